@@ -1,0 +1,3 @@
+from lt3d.cli import main
+
+main()

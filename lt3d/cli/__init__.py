@@ -1,0 +1,50 @@
+"""The ``lt3d-fuse`` command line (typer).
+
+Library code raises ``LT3DError``; only ``main`` turns it into an error message on stderr and exit
+code 1, with no traceback. Heavy modules are imported inside the commands, so ``--help`` is fast
+and never imports torch.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from lt3d.errors import LT3DError
+
+app = typer.Typer(
+    name="lt3d-fuse",
+    help="Long-tailed 3D detection: detection tables, post-hoc LiDAR-RGB fusion, the LT3D evaluator.",
+    context_settings={"help_option_names": ["-h", "--help"]},
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+from lt3d.cli import tables_cmds  # noqa: E402,F401  (registers commands on app)
+from lt3d.cli import eval_cmd  # noqa: E402,F401
+from lt3d.cli import fusion_cmds  # noqa: E402,F401
+from lt3d.cli import demo_cmd  # noqa: E402,F401
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the app, turning domain errors into one line per problem and exit 1."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except LT3DError as exc:
+        for line in str(exc).splitlines():
+            print(f"error: {line}", file=sys.stderr)
+        sys.exit(1)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        print("aborted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as exc:  # click usage errors
+        import click
+
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        raise

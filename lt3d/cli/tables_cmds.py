@@ -1,0 +1,156 @@
+"""``convert``, ``info`` and ``validate``: the detection-table commands."""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+import typer
+
+from lt3d.cli import app
+from lt3d.errors import LT3DError
+
+
+class Fmt(str, Enum):
+    parquet = "parquet"
+    nuscenes_json = "nuscenes-json"
+    av2_feather = "av2-feather"
+    av2_csv = "av2-csv"
+    boxes2d_csv = "boxes2d-csv"
+    boxes2d_txt = "boxes2d-txt"
+
+
+def _infer_input_format(path: Path) -> Fmt:
+    if path.is_dir():
+        return Fmt.boxes2d_txt
+    suffix = path.suffix.lower()
+    if suffix in (".parquet", ".pq"):
+        return Fmt.parquet
+    if suffix == ".json":
+        return Fmt.nuscenes_json
+    if suffix in (".feather", ".arrow"):
+        return Fmt.av2_feather
+    if suffix == ".csv":
+        header = path.open().readline() if path.is_file() else ""
+        return Fmt.boxes2d_csv if "x1" in header.split(",") else Fmt.av2_csv
+    raise LT3DError(f"{path}: cannot tell the format from the extension; pass --from")
+
+
+def _infer_output_format(path: Path) -> Fmt:
+    suffix = path.suffix.lower()
+    mapping = {".parquet": Fmt.parquet, ".pq": Fmt.parquet, ".json": Fmt.nuscenes_json,
+               ".feather": Fmt.av2_feather, ".arrow": Fmt.av2_feather, ".csv": Fmt.av2_csv}
+    if suffix not in mapping:
+        raise LT3DError(f"{path}: cannot tell the output format from the extension; pass --to")
+    return mapping[suffix]
+
+
+def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None):
+    from lt3d.convert.av2 import read_av2_boxes
+    from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
+    from lt3d.convert.nuscenes_json import read_nuscenes_results
+    from lt3d.tables.io import read_parquet
+
+    if fmt is Fmt.parquet:
+        return read_parquet(path)
+    if fmt is Fmt.nuscenes_json:
+        return read_nuscenes_results(path, taxonomy=taxonomy or "nuscenes-lt3d")
+    if fmt in (Fmt.av2_feather, Fmt.av2_csv):
+        return read_av2_boxes(path, taxonomy=taxonomy or "av2")
+    if fmt is Fmt.boxes2d_csv:
+        return read_boxes2d_csv(path, taxonomy=taxonomy or "nuscenes-lt3d")
+    if fmt is Fmt.boxes2d_txt:
+        return read_boxes2d_txt_dir(path, taxonomy=taxonomy or "nuscenes-lt3d")
+    raise NotImplementedError(fmt)
+
+
+@app.command()
+def convert(
+    input: Annotated[Path, typer.Argument(help="Input file (or folder of <token>@<CAM>.txt 2D files).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output file; format from its extension.")],
+    *,
+    taxonomy: Annotated[Optional[str], typer.Option(help="Taxonomy of the labels (name or JSON file).")] = None,
+    from_: Annotated[Optional[Fmt], typer.Option("--from", help="Input format (default: from the extension).")] = None,
+    to: Annotated[Optional[Fmt], typer.Option(help="Output format (default: from the extension).")] = None,
+) -> None:
+    """Convert between nuScenes results JSON, AV2 feather/CSV, 2D detection files and lt3d Parquet."""
+    from lt3d.convert.av2 import write_av2_boxes
+    from lt3d.convert.nuscenes_json import write_nuscenes_results
+    from lt3d.tables import TableKind, refuse_overwriting_inputs, write_parquet
+
+    refuse_overwriting_inputs(output, [input])
+    in_fmt = from_ or _infer_input_format(input)
+    out_fmt = to or _infer_output_format(output)
+    table = read_any_table(input, in_fmt, taxonomy)
+    if table.kind is not TableKind.BOXES3D and out_fmt is not Fmt.parquet:
+        raise LT3DError(f"a {table.kind.value} table can only be written as parquet")
+    if out_fmt is Fmt.parquet:
+        write_parquet(table, output)
+    elif out_fmt is Fmt.nuscenes_json:
+        write_nuscenes_results(table, output)
+    elif out_fmt in (Fmt.av2_feather, Fmt.av2_csv):
+        write_av2_boxes(table, output)
+    else:
+        raise LT3DError(f"{out_fmt.value} is an input-only format")
+    typer.echo(f"wrote {output}: {len(table)} {table.kind.value} rows, {len(table.sample_list())} samples")
+
+
+@app.command()
+def info(
+    table_path: Annotated[Path, typer.Argument(metavar="TABLE", help="A table (Parquet, nuScenes JSON, AV2 feather).")],
+    *,
+    json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+) -> None:
+    """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
+    table = read_any_table(table_path, _infer_input_format(table_path), None)
+    summary: dict = {
+        "path": str(table_path),
+        "kind": table.kind.value,
+        "frame": table.frame.value if table.frame else None,
+        "taxonomy": table.taxonomy,
+        "rows": len(table),
+        "samples": len(table.sample_list()),
+    }
+    if table.has("label"):
+        labels, counts = np.unique(table.col("label").astype(str), return_counts=True)
+        order = np.argsort(-counts, kind="stable")
+        summary["boxes_per_class"] = {str(labels[i]): int(counts[i]) for i in order}
+    if table.has("score") and len(table):
+        qs = (0.0, 0.25, 0.5, 0.75, 1.0)
+        values = np.quantile(table.col("score").astype(np.float64), qs)
+        summary["score_quantiles"] = {f"q{int(q * 100)}": round(float(v), 6) for q, v in zip(qs, values)}
+    summary["provenance"] = list(table.provenance)
+    if json_out:
+        typer.echo(json.dumps(summary, indent=1))
+        return
+    for key in ("path", "kind", "frame", "taxonomy", "rows", "samples"):
+        typer.echo(f"{key:9s} {summary[key]}")
+    if "boxes_per_class" in summary:
+        typer.echo("boxes per class:")
+        for label, n in summary["boxes_per_class"].items():
+            typer.echo(f"  {label:28s} {n}")
+    if "score_quantiles" in summary:
+        typer.echo("score quantiles: " + "  ".join(f"{k}={v:.4f}" for k, v in summary["score_quantiles"].items()))
+    typer.echo("provenance:")
+    for entry in table.provenance:
+        typer.echo(f"  {json.dumps(entry)}")
+
+
+@app.command()
+def validate(
+    tables: Annotated[list[Path], typer.Argument(metavar="TABLE...", help="Tables to check.")],
+) -> None:
+    """Check tables against the schema; print every problem, exit 1 if any."""
+    failures: list[str] = []
+    for path in tables:
+        try:
+            table = read_any_table(path, _infer_input_format(path), None)
+        except LT3DError as exc:
+            failures.extend(exc.problems)
+            continue
+        typer.echo(f"ok: {path} ({table.kind.value}, {len(table)} rows)")
+    if failures:
+        raise LT3DError(f"{len(failures)} problem(s) found", failures)

@@ -1,0 +1,156 @@
+"""nuScenes detection results JSON <-> Boxes3D tables (global frame).
+
+The JSON layout: ``{"meta": {...}, "results": {sample_token: [box, ...]}}`` with each box holding
+``translation`` (x, y, z, m, global, box centre), ``size`` (w, l, h), ``rotation`` (w, x, y, z),
+``velocity`` (vx, vy), ``detection_name``, ``detection_score`` and ``attribute_name``. Sample
+order, box order, the full quaternion and the ``meta`` block are preserved, so a JSON -> Parquet ->
+JSON round trip is lossless up to float32 storage of size, velocity and score.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lt3d.errors import LT3DError
+from lt3d.geometry import quat_to_yaw, yaw_to_quat
+from lt3d.tables.io import write_text
+from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
+from lt3d.tables.table import Table, table_from_columns
+from lt3d.tables.validate import raise_if_problems, validate_arrow
+from lt3d.taxonomy import load_taxonomy
+
+_BOX_KEYS = ("translation", "size", "rotation", "detection_name", "detection_score")
+
+
+def _load_json(path: Path) -> dict:
+    if not path.is_file():
+        raise LT3DError(f"{path}: no such file")
+    try:
+        with path.open() as fh:
+            doc = json.load(fh)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise LT3DError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("results"), dict):
+        raise LT3DError(f"{path}: not a nuScenes results file (no 'results' object)")
+    return doc
+
+
+def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table:
+    """Read a nuScenes results JSON into a validated Boxes3D table (frame ``global``).
+
+    Raises:
+        LT3DError: unreadable file, boxes missing keys or with wrong lengths, NaN coordinates,
+            unknown class names (all problems listed, one line each).
+    """
+    path = Path(path)
+    doc = _load_json(path)
+    results = doc["results"]
+    problems: list[str] = []
+    tokens, names, attrs, scores = [], [], [], []
+    trans, size, rot, vel = [], [], [], []
+    for sample_token, boxes in results.items():
+        if not isinstance(boxes, list):
+            problems.append(f"{path}: results['{sample_token}'] is not a list")
+            continue
+        for i, box in enumerate(boxes):
+            missing = [k for k in _BOX_KEYS if k not in box]
+            bad_len = [
+                k for k, n in (("translation", 3), ("size", 3), ("rotation", 4)) if k in box and len(box[k]) != n
+            ]
+            if missing or bad_len:
+                what = "missing " + ", ".join(missing) if missing else "wrong length of " + ", ".join(bad_len)
+                problems.append(f"{path}: sample {sample_token} box {i}: {what}")
+                continue
+            tokens.append(sample_token)
+            names.append(box["detection_name"])
+            scores.append(box["detection_score"])
+            attrs.append(box.get("attribute_name") or None)
+            trans.append(box["translation"])
+            size.append(box["size"])
+            rot.append(box["rotation"])
+            velocity = box.get("velocity", [math.nan, math.nan])
+            vel.append(velocity if velocity is not None and len(velocity) == 2 else [math.nan, math.nan])
+    raise_if_problems(problems, str(path))
+    try:
+        trans_a = np.asarray(trans, dtype=np.float64).reshape(-1, 3)
+        size_a = np.asarray(size, dtype=np.float64).reshape(-1, 3)
+        rot_a = np.asarray(rot, dtype=np.float64).reshape(-1, 4)
+        vel_a = np.asarray(vel, dtype=np.float64).reshape(-1, 2)
+        score_a = np.asarray(scores, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise LT3DError(f"{path}: a box has a non-numeric translation/size/rotation/velocity/score ({exc})") from None
+    columns = {
+        "sample_token": np.asarray(tokens, dtype=object),
+        "label": np.asarray(names, dtype=object),
+        "score": score_a,
+        "x": trans_a[:, 0],
+        "y": trans_a[:, 1],
+        "z": trans_a[:, 2],
+        "length": size_a[:, 1],
+        "width": size_a[:, 0],
+        "height": size_a[:, 2],
+        "yaw": quat_to_yaw(rot_a) if len(rot_a) else np.zeros(0),
+        "vx": vel_a[:, 0],
+        "vy": vel_a[:, 1],
+        "attribute": np.asarray(attrs, dtype=object),
+        **{c: rot_a[:, i] for i, c in enumerate(QUAT_WXYZ_COLS)},
+    }
+    table = table_from_columns(
+        columns,
+        TableKind.BOXES3D,
+        frame=Frame.GLOBAL,
+        taxonomy=taxonomy,
+        provenance=({"tool": "convert", "from": "nuscenes-json", "source": str(path)},),
+        samples=tuple(results.keys()),
+        extra={"nuscenes_meta": doc.get("meta", {})},
+    )
+    data, problems = validate_arrow(table.data, TableKind.BOXES3D, str(path), load_taxonomy(taxonomy))
+    raise_if_problems(problems, str(path))
+    return Table(data, table.kind, table.frame, table.taxonomy, table.provenance, table.samples, table.extra)
+
+
+def table_quaternions(table: Table) -> np.ndarray:
+    """(N,4) rotations (w, x, y, z): the stored quaternion if the table has one, else from yaw."""
+    if all(table.has(c) for c in QUAT_WXYZ_COLS):
+        return np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
+    return yaw_to_quat(table.col("yaw").astype(np.float64))
+
+
+def to_nuscenes_results(table: Table) -> dict:
+    """A Boxes3D table (frame global) -> the nuScenes results document."""
+    if table.frame is not Frame.GLOBAL:
+        raise LT3DError(f"nuScenes results are in the global frame; this table's frame is {table.frame}")
+    quat = table_quaternions(table)
+    trans = np.stack([table.col(c) for c in ("x", "y", "z")], axis=1).astype(np.float64)
+    size = np.stack([table.col(c) for c in ("width", "length", "height")], axis=1).astype(np.float64)
+    vel = np.stack([table.col("vx"), table.col("vy")], axis=1).astype(np.float64)
+    scores = table.col("score").astype(np.float64) if table.has("score") else np.full(len(table), -1.0)
+    attrs = table.col("attribute") if table.has("attribute") else np.full(len(table), None, dtype=object)
+    labels, tokens = table.col("label"), table.col("sample_token")
+    results: dict[str, list] = {t: [] for t in table.sample_list()}
+    for i in range(len(table)):
+        results.setdefault(tokens[i], []).append(
+            {
+                "sample_token": tokens[i],
+                "translation": trans[i].tolist(),
+                "size": size[i].tolist(),
+                "rotation": quat[i].tolist(),
+                "velocity": vel[i].tolist(),
+                "detection_name": labels[i],
+                "detection_score": float(scores[i]),
+                "attribute_name": attrs[i] or "",
+            }
+        )
+    meta = table.extra.get("nuscenes_meta") or {
+        "use_camera": False, "use_lidar": True, "use_radar": False, "use_map": False, "use_external": False,
+    }
+    return {"meta": meta, "results": results}
+
+
+def write_nuscenes_results(table: Table, path: str | Path) -> None:
+    write_text(path, json.dumps(to_nuscenes_results(table)))
+

@@ -1,0 +1,1 @@
+"""Dataset readers: nuScenes-format datasets, mmdet3d info files, Argoverse 2."""

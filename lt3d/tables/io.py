@@ -1,0 +1,135 @@
+"""Reading and writing tables: Parquet with lt3d metadata, atomic writes, format dispatch."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from lt3d.errors import LT3DError
+from lt3d.tables.schema import (
+    META_EXTRA,
+    META_FRAME,
+    META_KIND,
+    META_PROVENANCE,
+    META_SAMPLES,
+    META_TAXONOMY,
+    Frame,
+    TableKind,
+)
+from lt3d.tables.table import Table
+from lt3d.tables.validate import raise_if_problems, validate_arrow
+from lt3d.taxonomy import load_taxonomy
+
+PARQUET_SUFFIXES = (".parquet", ".pq")
+
+
+def _decode(meta: dict[bytes, bytes], key: bytes) -> str | None:
+    value = meta.get(key)
+    return value.decode() if value is not None else None
+
+
+def read_parquet(path: str | Path, kind: TableKind | None = None, *, gt: bool = False) -> Table:
+    """Read and validate a table written by lt3d (or any Parquet file with the schema's columns).
+
+    Args:
+        path: Parquet file.
+        kind: expected kind; when the file's metadata names another kind that is an error. When
+            the file has no lt3d metadata, ``kind`` is required.
+        gt: the table is ground truth (the ``score`` column may be absent).
+
+    Raises:
+        LT3DError: unreadable/corrupt file, wrong kind, or any validation problem (all listed).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LT3DError(f"{path}: no such file")
+    try:
+        data = pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise LT3DError(f"{path}: not a readable Parquet file ({str(exc).splitlines()[0]})") from None
+    meta = dict(data.schema.metadata or {})
+    file_kind = _decode(meta, META_KIND)
+    if file_kind is not None:
+        try:
+            found = TableKind(file_kind)
+        except ValueError:
+            raise LT3DError(f"{path}: unknown table kind '{file_kind}' in metadata") from None
+        if kind is not None and found is not kind:
+            raise LT3DError(f"{path}: is a {found.value} table, expected {kind.value}")
+        kind = found
+    if kind is None:
+        raise LT3DError(f"{path}: has no lt3d metadata; say which kind of table it is")
+    taxonomy_name = _decode(meta, META_TAXONOMY)
+    taxonomy = load_taxonomy(taxonomy_name) if taxonomy_name else None
+    data, problems = validate_arrow(data, kind, str(path), taxonomy, gt=gt)
+    raise_if_problems(problems, str(path))
+    frame = _decode(meta, META_FRAME)
+    samples = meta.get(META_SAMPLES)
+    extra = meta.get(META_EXTRA)
+    return Table(
+        data=data.replace_schema_metadata(None),
+        kind=kind,
+        frame=Frame(frame) if frame else None,
+        taxonomy=taxonomy_name,
+        provenance=tuple(json.loads(meta.get(META_PROVENANCE, b"[]"))),
+        samples=tuple(json.loads(samples)) if samples else None,
+        extra=json.loads(extra) if extra else {},
+    )
+
+
+def refuse_overwriting_inputs(output: str | Path, inputs: list[str | Path]) -> None:
+    """An output path equal to an input path is refused before any work is done."""
+    out = Path(output).resolve()
+    for inp in inputs:
+        if inp is not None and Path(inp).resolve() == out:
+            raise LT3DError(f"output {output} is the same file as input {inp}; refusing to overwrite an input")
+
+
+def atomic_write_bytes(path: str | Path, write) -> None:
+    """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_parquet(table: Table, path: str | Path) -> None:
+    """Write a table with its metadata, atomically."""
+    arrow = table.to_arrow()
+    atomic_write_bytes(path, lambda tmp: pq.write_table(arrow, tmp))
+
+
+def write_text(path: str | Path, text: str) -> None:
+    def _write(tmp: str) -> None:
+        Path(tmp).write_text(text)
+
+    atomic_write_bytes(path, _write)
+
+
+def read_boxes3d(path: str | Path, *, taxonomy: str | None = None, gt: bool = False) -> Table:
+    """A Boxes3D table from Parquet, a nuScenes results JSON, or AV2 feather/CSV (by extension)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in PARQUET_SUFFIXES:
+        return read_parquet(path, TableKind.BOXES3D, gt=gt)
+    if suffix == ".json":
+        from lt3d.convert.nuscenes_json import read_nuscenes_results
+
+        return read_nuscenes_results(path, taxonomy=taxonomy or "nuscenes-lt3d")
+    if suffix in (".feather", ".arrow", ".csv"):
+        from lt3d.convert.av2 import read_av2_boxes
+
+        return read_av2_boxes(path, taxonomy=taxonomy or "av2")
+    raise LT3DError(f"{path}: unknown 3D box format '{suffix}' (expected .parquet, .json, .feather or .csv)")

@@ -1,0 +1,165 @@
+"""``Table``: a pyarrow table plus what its metadata says about it.
+
+In the spirit of detectron2's ``Instances``: equal-length named columns, a mask or an index gives a
+new table, inputs are never mutated, and rows are not iterated one by one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from lt3d.tables.schema import (
+    META_EXTRA,
+    META_FRAME,
+    META_KIND,
+    META_PROVENANCE,
+    META_SAMPLES,
+    META_TAXONOMY,
+    REQUIRED_COLUMNS,
+    Frame,
+    TableKind,
+)
+
+
+@dataclass(frozen=True)
+class Table:
+    """A typed detection-toolkit table.
+
+    Attributes:
+        data: the Arrow table (required columns per ``kind``, extra columns preserved).
+        kind: what a row is.
+        frame: coordinate frame (Boxes3D only), else None.
+        taxonomy: taxonomy name of the ``label`` column, or None for unlabelled kinds.
+        provenance: one dict per tool/stage that produced the table, oldest first.
+        samples: every sample the table covers, in order, including samples with no rows; None
+            when unknown (then the distinct ``sample_token`` values are the samples).
+        extra: free-form metadata carried along (e.g. the nuScenes results ``meta`` block).
+    """
+
+    data: pa.Table
+    kind: TableKind
+    frame: Frame | None = None
+    taxonomy: str | None = None
+    provenance: tuple[dict[str, Any], ...] = ()
+    samples: tuple[str, ...] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return self.data.num_rows
+
+    def __iter__(self):  # noqa: D105 - deliberate: tables are processed column-wise
+        raise TypeError("Table rows are not iterated; use column arrays (table.col('x')) instead")
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self.data.column_names)
+
+    def col(self, name: str) -> np.ndarray:
+        """One column as a numpy array (strings as an object array; nulls as None / NaN)."""
+        column = self.data.column(name)
+        if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
+            return np.asarray(column.to_pylist(), dtype=object)
+        if column.null_count and (pa.types.is_floating(column.type)):
+            return column.to_numpy(zero_copy_only=False)
+        return column.to_numpy()
+
+    def has(self, name: str) -> bool:
+        return name in self.data.column_names
+
+    def sample_list(self) -> tuple[str, ...]:
+        """The declared samples, or the distinct sample tokens in first-appearance order."""
+        if self.samples is not None:
+            return self.samples
+        if not self.has("sample_token"):
+            return ()
+        return tuple(dict.fromkeys(self.data.column("sample_token").to_pylist()))
+
+    def filter(self, mask: np.ndarray) -> Table:
+        """Rows where ``mask`` is true; every column kept, samples list unchanged."""
+        return replace(self, data=self.data.filter(pa.array(np.asarray(mask, dtype=bool))))
+
+    def take(self, indices: np.ndarray) -> Table:
+        return replace(self, data=self.data.take(pa.array(np.asarray(indices, dtype=np.int64))))
+
+    def with_column(self, name: str, values: np.ndarray | pa.Array) -> Table:
+        """Replace (keeping its position and type) or append a column."""
+        names = self.data.column_names
+        if name in names:
+            old_type = self.data.schema.field(name).type
+            arr = pa.array(values).cast(old_type) if not isinstance(values, pa.Array) else values.cast(old_type)
+            return replace(self, data=self.data.set_column(names.index(name), name, arr))
+        return replace(self, data=self.data.append_column(name, pa.array(values)))
+
+    def with_provenance(self, entry: dict[str, Any]) -> Table:
+        return replace(self, provenance=(*self.provenance, entry))
+
+    def metadata(self) -> dict[bytes, bytes]:
+        meta = {META_KIND: self.kind.value.encode(), META_PROVENANCE: json.dumps(list(self.provenance)).encode()}
+        if self.frame is not None:
+            meta[META_FRAME] = self.frame.value.encode()
+        if self.taxonomy is not None:
+            meta[META_TAXONOMY] = self.taxonomy.encode()
+        if self.samples is not None:
+            meta[META_SAMPLES] = json.dumps(list(self.samples)).encode()
+        if self.extra:
+            meta[META_EXTRA] = json.dumps(self.extra).encode()
+        return meta
+
+    def to_arrow(self) -> pa.Table:
+        """The Arrow table with the lt3d metadata attached."""
+        existing = dict(self.data.schema.metadata or {})
+        existing.update(self.metadata())
+        return self.data.replace_schema_metadata(existing)
+
+    @staticmethod
+    def concat(tables: list[Table]) -> Table:
+        """Rows of several tables of the same kind/frame/taxonomy, in order."""
+        if not tables:
+            raise ValueError("Table.concat needs at least one table")
+        first = tables[0]
+        data = pa.concat_tables([t.data for t in tables], promote_options="default")
+        samples = None
+        if all(t.samples is not None for t in tables):
+            samples = tuple(dict.fromkeys(s for t in tables for s in t.samples))  # type: ignore[union-attr]
+        return replace(first, data=data, samples=samples)
+
+
+def table_from_columns(
+    columns: dict[str, Any],
+    kind: TableKind,
+    *,
+    frame: Frame | None = None,
+    taxonomy: str | None = None,
+    provenance: tuple[dict[str, Any], ...] = (),
+    samples: tuple[str, ...] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Table:
+    """Build a Table from numpy/list columns, casting the required columns to their schema types."""
+    required = REQUIRED_COLUMNS[kind]
+    arrays = {}
+    for name, values in columns.items():
+        arr = values if isinstance(values, (pa.Array, pa.ChunkedArray)) else pa.array(
+            values.tolist() if isinstance(values, np.ndarray) and values.dtype == object else values
+        )
+        if name in required:
+            arr = arr.cast(required[name])
+        arrays[name] = arr
+    data = pa.table(arrays) if arrays else pa.table({n: pa.array([], t) for n, t in required.items()})
+    return Table(data, kind, frame, taxonomy, provenance, samples, dict(extra or {}))
+
+
+def empty_like(table: Table) -> Table:
+    return table.filter(np.zeros(len(table), dtype=bool))
+
+
+def label_mask(table: Table, labels: set[str] | frozenset[str]) -> np.ndarray:
+    """Boolean mask of rows whose label is in ``labels``."""
+    return pc.is_in(table.data.column("label"), value_set=pa.array(sorted(labels), pa.string())).to_numpy(
+        zero_copy_only=False
+    ).astype(bool)

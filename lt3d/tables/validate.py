@@ -1,0 +1,124 @@
+"""Validation of tables against the schema: every problem at once, one line each."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from lt3d.errors import LT3DError, summarise_items
+from lt3d.tables.schema import (
+    BOXES3D_OPTIONAL_REQUIRED,
+    FINITE_COLUMNS,
+    KNOWN_OPTIONAL_COLUMNS,
+    LABELLED_KINDS,
+    POSITIVE_COLUMNS,
+    REQUIRED_COLUMNS,
+    TableKind,
+)
+from lt3d.taxonomy import Taxonomy
+
+_MAX_ROWS_LISTED = 5
+
+
+def _is_numeric(t: pa.DataType) -> bool:
+    return pa.types.is_integer(t) or pa.types.is_floating(t)
+
+
+def _is_string(t: pa.DataType) -> bool:
+    return pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_dictionary(t)
+
+
+def _rows(mask: np.ndarray) -> str:
+    rows = [str(i) for i in np.flatnonzero(mask)]
+    return f"{len(rows)} row(s): {summarise_items(rows, _MAX_ROWS_LISTED)}"
+
+
+def coerce_columns(data: pa.Table, kind: TableKind, where: str, problems: list[str], *, gt: bool = False) -> pa.Table:
+    """Cast required/known columns to their schema types; record missing or mistyped columns."""
+    specs = {**KNOWN_OPTIONAL_COLUMNS[kind], **REQUIRED_COLUMNS[kind]}
+    for name, target in specs.items():
+        if name not in data.column_names:
+            optional = name in KNOWN_OPTIONAL_COLUMNS[kind] or (gt and name in BOXES3D_OPTIONAL_REQUIRED)
+            if not optional:
+                problems.append(f"{where}: missing column '{name}' ({target})")
+            continue
+        current = data.schema.field(name).type
+        if current == target:
+            continue
+        ok = (_is_numeric(target) and _is_numeric(current)) or (_is_string(target) and _is_string(current))
+        if current == pa.null():
+            ok = True
+        if not ok:
+            problems.append(f"{where}: column '{name}' has type {current}, expected {target}")
+            continue
+        try:
+            data = data.set_column(data.column_names.index(name), name, data.column(name).cast(target))
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+            problems.append(f"{where}: column '{name}' cannot be cast to {target} ({exc})")
+    return data
+
+
+def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxonomy | None) -> list[str]:
+    """NaN/inf coordinates, non-positive sizes, NaN scores, unknown labels, duplicate camera rows."""
+    problems: list[str] = []
+    names = data.column_names
+    def numeric(name: str) -> bool:
+        return name in names and _is_numeric(data.schema.field(name).type)
+
+    for name in FINITE_COLUMNS[kind]:
+        if not numeric(name):
+            continue
+        values = data.column(name).to_numpy(zero_copy_only=False).astype(np.float64)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            problems.append(f"{where}: column '{name}' has NaN/inf in {_rows(bad)}")
+    for name in POSITIVE_COLUMNS[kind]:
+        if not numeric(name):
+            continue
+        values = data.column(name).to_numpy(zero_copy_only=False).astype(np.float64)
+        bad = np.isfinite(values) & (values <= 0)
+        if bad.any():
+            problems.append(f"{where}: column '{name}' must be > 0; not so in {_rows(bad)}")
+    if numeric("score") and kind in LABELLED_KINDS:
+        scores = data.column("score").to_numpy(zero_copy_only=False).astype(np.float64)
+        bad = np.isnan(scores)
+        if bad.any():
+            problems.append(f"{where}: column 'score' is NaN in {_rows(bad)}")
+    if "sample_token" in names and data.column("sample_token").null_count:
+        bad = pc.is_null(data.column("sample_token")).to_numpy(zero_copy_only=False)
+        problems.append(f"{where}: column 'sample_token' is null in {_rows(bad)}")
+    if taxonomy is not None and "label" in names and kind in LABELLED_KINDS:
+        labels = data.column("label")
+        known = pc.is_in(labels, value_set=pa.array(taxonomy.classes, pa.string()))
+        bad = ~known.to_numpy(zero_copy_only=False).astype(bool)
+        if bad.any():
+            unknown = sorted({str(v) for v in pc.filter(labels, pa.array(bad)).to_pylist()})
+            problems.append(
+                f"{where}: labels not in taxonomy '{taxonomy.name}': {summarise_items(unknown)} in {_rows(bad)}"
+            )
+    if kind is TableKind.CAMERAS and {"sample_token", "camera"} <= set(names):
+        keys = np.char.add(
+            np.asarray(data.column("sample_token").to_pylist(), dtype=str),
+            np.char.add("|", np.asarray(data.column("camera").to_pylist(), dtype=str)),
+        )
+        uniq, first, counts = np.unique(keys, return_index=True, return_counts=True)
+        if (counts > 1).any():
+            dups = [k.replace("|", " / ") for k in uniq[counts > 1]]
+            problems.append(f"{where}: duplicate (sample_token, camera) rows: {summarise_items(dups)}")
+    return problems
+
+
+def validate_arrow(
+    data: pa.Table, kind: TableKind, where: str, taxonomy: Taxonomy | None = None, *, gt: bool = False
+) -> tuple[pa.Table, list[str]]:
+    """Coerce and check one Arrow table; returns the coerced table and the list of problems."""
+    problems: list[str] = []
+    data = coerce_columns(data, kind, where, problems, gt=gt)
+    problems.extend(value_problems(data, kind, where, taxonomy))
+    return data, problems
+
+
+def raise_if_problems(problems: list[str], what: str) -> None:
+    if problems:
+        raise LT3DError(f"{what}: {len(problems)} problem(s) found", problems)

@@ -1,0 +1,56 @@
+"""Shared fixtures.
+
+Tests that read the real nuScenes/AV2 fixtures in ``../shared/data/real`` (CC BY-NC-SA, never copied
+into this repository) skip with a stated reason where that folder is absent; with
+``LT3D_NO_SKIP=1`` (set by ``.ci/run``) the skip becomes a failure.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_REAL = Path(os.environ.get("LT3D_SHARED_REAL", REPO.parent / "shared" / "data" / "real"))
+NUSC_KEYFRAME = SHARED_REAL / "nuscenes" / "v1.0-mini_scene-0061_ca9a282c"
+NUSC_INFOS = NUSC_KEYFRAME / "n015-2018-07-24-11-22-45+0800.infos.json"
+AV2_ROOT = SHARED_REAL / "av2"
+
+
+def require_shared(path: Path) -> Path:
+    """Skip (or, in CI, fail) when a real-data fixture is missing."""
+    if path.exists():
+        return path
+    reason = f"real-data fixture {path} is absent (it lives in ../shared, outside this repository)"
+    if os.environ.get("LT3D_NO_SKIP") == "1":
+        pytest.fail(reason + "; LT3D_NO_SKIP=1 makes this a failure")
+    pytest.skip(reason)
+
+
+@pytest.fixture
+def nusc_infos() -> Path:
+    return require_shared(NUSC_INFOS)
+
+
+@pytest.fixture
+def av2_root() -> Path:
+    return require_shared(AV2_ROOT)
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """Run ``lt3d-fuse`` in-process: returns (exit_code, stdout, stderr)."""
+    from lt3d.cli import main
+
+    def _run(*args: str) -> tuple[int, str, str]:
+        code = 0
+        try:
+            main([str(a) for a in args])
+        except SystemExit as exc:
+            code = int(exc.code or 0)
+        captured = capsys.readouterr()
+        return code, captured.out, captured.err
+
+    return _run

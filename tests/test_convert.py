@@ -1,0 +1,165 @@
+"""Converters: lossless nuScenes JSON round trip, AV2 feather/CSV, 2D text/CSV; CLI error handling."""
+
+import json
+
+import numpy as np
+import pyarrow.feather as feather
+import pytest
+
+from lt3d.convert.av2 import read_av2_boxes, write_av2_boxes
+from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
+from lt3d.convert.nuscenes_json import read_nuscenes_results, write_nuscenes_results
+from lt3d.errors import LT3DError
+from lt3d.taxonomy import load_taxonomy
+
+
+def random_results(n_samples=5, seed=0, taxonomy="nuscenes-lt3d"):
+    rng = np.random.default_rng(seed)
+    classes = load_taxonomy(taxonomy).classes
+    attrs = ["", "vehicle.moving", "pedestrian.standing", "cycle.with_rider"]
+    results = {}
+    for s in range(n_samples):
+        token = f"sample{s:03d}"
+        n = 0 if s == 2 else int(rng.integers(1, 8))  # one empty sample
+        boxes = []
+        for _ in range(n):
+            q = rng.normal(size=4)  # arbitrary rotation, pitch and roll included
+            q /= np.linalg.norm(q)
+            boxes.append({
+                "sample_token": token,
+                "translation": (rng.normal(size=3) * [300, 300, 2] + [400, 1100, 0]).tolist(),
+                "size": rng.uniform(0.2, 15, 3).tolist(),
+                "rotation": q.tolist(),
+                "velocity": (rng.normal(size=2) * 5).tolist(),
+                "detection_name": str(rng.choice(classes)),
+                "detection_score": float(rng.random()),
+                "attribute_name": str(rng.choice(attrs)),
+            })
+        results[token] = boxes
+    meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": True}
+    return {"meta": meta, "results": results}
+
+
+def test_nuscenes_json_parquet_json_round_trip_is_lossless(tmp_path, run_cli):
+    doc = random_results()
+    src = tmp_path / "in.json"
+    src.write_text(json.dumps(doc))
+    code, out, err = run_cli("convert", src, "-o", tmp_path / "t.parquet")
+    assert code == 0, err
+    code, out, err = run_cli("convert", tmp_path / "t.parquet", "-o", tmp_path / "back.json")
+    assert code == 0, err
+    back = json.loads((tmp_path / "back.json").read_text())
+    assert back["meta"] == doc["meta"]
+    assert list(back["results"]) == list(doc["results"])  # sample order, empty sample kept
+    for token, boxes in doc["results"].items():
+        assert len(back["results"][token]) == len(boxes)
+        for a, b in zip(boxes, back["results"][token]):
+            for key in ("translation", "size", "rotation", "velocity"):
+                np.testing.assert_allclose(b[key], a[key], atol=1e-6, rtol=0)
+            assert b["detection_name"] == a["detection_name"]
+            assert b["attribute_name"] == a["attribute_name"]
+            assert abs(b["detection_score"] - a["detection_score"]) < 1e-6
+
+
+def test_size_order_and_yaw(tmp_path):
+    doc = {"meta": {}, "results": {"s": [{"sample_token": "s", "translation": [1, 2, 3], "size": [2, 5, 1.5],
+                                          "rotation": [np.cos(0.3), 0, 0, np.sin(0.3)], "velocity": [1, 2],
+                                          "detection_name": "car", "detection_score": 0.5, "attribute_name": ""}]}}
+    (tmp_path / "a.json").write_text(json.dumps(doc))
+    table = read_nuscenes_results(tmp_path / "a.json")
+    assert table.col("length")[0] == 5 and table.col("width")[0] == 2
+    assert table.col("yaw")[0] == pytest.approx(0.6, abs=1e-6)
+    assert table.col("attribute")[0] is None
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda b: b.update(detection_name="unicorn"), "labels not in taxonomy 'nuscenes-lt3d': unicorn"),
+    (lambda b: b.update(translation=[float("nan"), 0, 0]), "column 'x' has NaN/inf"),
+    (lambda b: b.pop("size"), "missing size"),
+    (lambda b: b.update(size=[1, 1]), "wrong length of size"),
+])
+def test_bad_json_input_gives_clear_error_and_writes_nothing(tmp_path, run_cli, mutate, message):
+    doc = random_results(n_samples=2)
+    mutate(doc["results"]["sample000"][0])
+    src = tmp_path / "in.json"
+    src.write_text(json.dumps(doc))
+    out_path = tmp_path / "out.parquet"
+    code, out, err = run_cli("convert", src, "-o", out_path)
+    assert code == 1
+    assert message in err and "Traceback" not in err
+    assert not out_path.exists()
+
+
+def test_corrupt_json_and_same_output_as_input(tmp_path, run_cli):
+    src = tmp_path / "in.json"
+    src.write_text('{"results": {"s": [')
+    code, _, err = run_cli("convert", src, "-o", tmp_path / "o.parquet")
+    assert code == 1 and "not a readable JSON file" in err
+    good = tmp_path / "t.parquet"
+    src.write_text(json.dumps(random_results(2)))
+    run_cli("convert", src, "-o", good)
+    before = good.read_bytes()
+    code, _, err = run_cli("convert", good, "-o", good)
+    assert code == 1 and "refusing to overwrite an input" in err
+    assert good.read_bytes() == before
+
+
+def test_av2_feather_round_trip(tmp_path, av2_root):
+    dts = read_av2_boxes(av2_root / "eval_toy" / "detections.feather")
+    assert dts.frame.value == "ego" and dts.col("sample_token")[0].count(":") == 1
+    write_av2_boxes(dts, tmp_path / "d.feather")
+    original = feather.read_table(av2_root / "eval_toy" / "detections.feather").to_pandas()
+    back = feather.read_table(tmp_path / "d.feather").to_pandas()
+    for col in ("tx_m", "ty_m", "tz_m", "length_m", "width_m", "height_m", "qw", "qx", "qy", "qz", "score"):
+        np.testing.assert_allclose(back[col].to_numpy(), original[col].to_numpy(), atol=1e-6)
+    assert (back["log_id"] == original["log_id"]).all()
+    assert (back["timestamp_ns"] == original["timestamp_ns"]).all()
+    assert (back["category"] == original["category"]).all()
+    write_av2_boxes(dts, tmp_path / "d.csv")
+    again = read_av2_boxes(tmp_path / "d.csv")
+    np.testing.assert_allclose(again.col("x"), dts.col("x"))
+
+
+def test_av2_log_annotations(av2_root):
+    log = av2_root / "sensor" / "val" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
+    gt = read_av2_boxes(log / "annotations.feather", drop_unknown=True)
+    assert gt.col("sample_token")[0].startswith("7fab2350-7eaf-3b7e-a39d-6937a4c1bede:")
+    assert len(gt) == 11364 and not gt.has("score")
+    assert set(gt.col("label")) <= set(load_taxonomy("av2").classes)
+
+
+def test_boxes2d_text_files_and_csv(tmp_path):
+    folder = tmp_path / "dets2d"
+    folder.mkdir()
+    (folder / "tokA@CAM_FRONT.txt").write_text("9 10 20 30 60 0.9\n16 0 0 5 5 0.25")  # no trailing newline
+    (folder / "tokB@CAM_BACK.txt").write_text("")
+    table = read_boxes2d_txt_dir(folder)
+    assert list(table.col("label")) == ["child", "traffic_cone"]
+    np.testing.assert_allclose(table.col("score"), [0.9, 0.25], rtol=1e-6)
+    np.testing.assert_allclose(table.col("x2"), [30, 5])
+    csv = tmp_path / "d.csv"
+    csv.write_text("sample_token,camera,class_id,score,x1,y1,x2,y2\ntokA,CAM_FRONT,0,0.5,1,2,3,4\n")
+    assert read_boxes2d_csv(csv).col("label")[0] == "car"
+    (folder / "tokC@CAM_FRONT.txt").write_text("99 1 2 3 4 0.5\n")
+    with pytest.raises(LT3DError, match="class_id 99 outside 0..17"):
+        read_boxes2d_txt_dir(folder)
+
+
+def test_info_and_validate_commands(tmp_path, run_cli):
+    src = tmp_path / "in.json"
+    src.write_text(json.dumps(random_results()))
+    run_cli("convert", src, "-o", tmp_path / "t.parquet")
+    code, out, err = run_cli("info", tmp_path / "t.parquet")
+    assert code == 0 and "boxes3d" in out and "samples   5" in out and "score quantiles" in out
+    code, out, _ = run_cli("validate", tmp_path / "t.parquet")
+    assert code == 0 and out.startswith("ok:")
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(b"PAR1garbage")
+    code, out, err = run_cli("validate", tmp_path / "t.parquet", bad)
+    assert code == 1 and "not a readable Parquet file" in err
+
+
+def test_json_export_requires_global_frame(tmp_path, av2_root):
+    dts = read_av2_boxes(av2_root / "eval_toy" / "detections.feather")
+    with pytest.raises(LT3DError, match="global frame"):
+        write_nuscenes_results(dts, tmp_path / "x.json")
