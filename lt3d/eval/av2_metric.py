@@ -1,0 +1,185 @@
+"""The Argoverse 2 detection metric (AP, ATE, ASE, AOE, CDS), as ``av2.evaluation.detection.eval``.
+
+Reproduces av2 0.3.6 ``evaluate(dts, gts, cfg)`` with ``eval_only_roi_instances=False``: per sweep
+and category, detections sorted by score are capped to the first ``max_dets`` within range (3D
+norm < ``max_range_m``); each picks its nearest evaluated GT (3D centre distance) and only the
+first detection that picks a GT can be its TP; AP uses the VOC precision envelope at 101 recall
+points including 0; TP errors come from the 2 m matches; CDS = AP * mean(1 - ATE/2, 1 - ASE,
+1 - AOE/pi); the average row is the plain mean over classes; everything rounded to 3 decimals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from lt3d.tables.schema import QUAT_WXYZ_COLS
+from lt3d.tables.table import Table
+
+AV2_THRESHOLDS_M = (0.5, 1.0, 2.0, 4.0)
+AV2_TP_THRESHOLD_M = 2.0
+NUM_DECIMALS = 3
+EPS = np.finfo(float).eps
+
+
+@njit(cache=True, nogil=True)
+def _assign_kernel(dt_group, dt_xyz, gt_offsets, gt_xyz, n_gt):
+    """Each detection's nearest GT in its group, and whether it is the first to pick that GT."""
+    n = dt_group.shape[0]
+    nearest = np.full(n, -1, dtype=np.int64)
+    dist = np.full(n, np.inf)
+    first = np.zeros(n, dtype=np.bool_)
+    claimed = np.zeros(n_gt, dtype=np.bool_)
+    for i in range(n):
+        grp = dt_group[i]
+        if grp < 0:
+            continue
+        best = -1
+        best_d = np.inf
+        for g in range(gt_offsets[grp], gt_offsets[grp + 1]):
+            dx = dt_xyz[i, 0] - gt_xyz[g, 0]
+            dy = dt_xyz[i, 1] - gt_xyz[g, 1]
+            dz = dt_xyz[i, 2] - gt_xyz[g, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if d < best_d:
+                best_d = d
+                best = g
+        if best >= 0:
+            nearest[i] = best
+            dist[i] = best_d
+            if not claimed[best]:
+                claimed[best] = True
+                first[i] = True
+    return nearest, dist, first
+
+
+def _yaw_av2(quat_wxyz: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    if len(quat_wxyz) == 0:
+        return np.zeros(0)
+    return Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_euler("xyz")[:, 2]
+
+
+def _wrap_angles(angles: np.ndarray, period: float = np.pi) -> np.ndarray:
+    angles = np.abs(angles)
+    divs, mods = np.divmod(angles, period)
+    return np.where(divs != 0, period - mods, angles)
+
+
+def _quats(table: Table) -> np.ndarray:
+    if all(table.has(c) for c in QUAT_WXYZ_COLS):
+        return np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
+    half = table.col("yaw").astype(np.float64) / 2
+    return np.stack([np.cos(half), 0 * half, 0 * half, np.sin(half)], axis=1)
+
+
+def _sweep_keys(table: Table) -> tuple[np.ndarray, np.ndarray]:
+    """(log_id, timestamp_ns) sort keys: columns when present, else split from the sample token."""
+    if table.has("log_id") and table.has("timestamp_ns"):
+        return table.col("log_id").astype(str), table.col("timestamp_ns").astype(np.int64)
+    parts = np.char.rpartition(table.col("sample_token").astype(str), ":")
+    ts = np.array([int(t) if t.isdigit() else 0 for t in parts[:, 2]], dtype=np.int64)
+    return parts[:, 0], ts
+
+
+def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: float = 50.0,
+                 max_dets_per_class: int = 100) -> dict[str, dict[str, float]]:
+    """AV2 metrics per class plus ``AVERAGE_METRICS`` (rounded to 3 decimals, as av2 does).
+
+    Args:
+        gt: Boxes3D ground truth, ego frame; ``num_lidar_pts`` holds ``num_interior_pts``.
+        pred: Boxes3D detections, ego frame.
+        classes: the categories evaluated (AV2's 26).
+    """
+    cls_index = {c: i for i, c in enumerate(classes)}
+    sweeps: dict[str, int] = {}
+    for token in list(gt.col("sample_token").astype(str)) + list(pred.col("sample_token").astype(str)):
+        sweeps.setdefault(token, len(sweeps))
+    n_cls = len(classes)
+
+    def group_ids(table: Table) -> np.ndarray:
+        sweep = np.array([sweeps[t] for t in table.col("sample_token").astype(str)], dtype=np.int64)
+        label = np.array([cls_index.get(c, -1) for c in table.col("label").astype(str)], dtype=np.int64)
+        return np.where(label >= 0, sweep * n_cls + label, -1)
+
+    gt_xyz = np.stack([gt.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
+    gt_pts = gt.col("num_lidar_pts").astype(np.int64) if gt.has("num_lidar_pts") else np.ones(len(gt), np.int64)
+    gt_group = group_ids(gt)
+    gt_eval = (np.linalg.norm(gt_xyz, axis=1) < max_range_m) & (gt_pts > 0) & (gt_group >= 0)
+    gt_rows = np.flatnonzero(gt_eval)
+    gt_rows = gt_rows[np.argsort(gt_group[gt_rows], kind="stable")]
+    n_groups = len(sweeps) * n_cls
+    gt_offsets = np.r_[0, np.cumsum(np.bincount(gt_group[gt_rows], minlength=n_groups))].astype(np.int64)
+
+    dt_xyz = np.stack([pred.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
+    dt_score = pred.col("score").astype(np.float64)
+    dt_group = group_ids(pred)
+    log_ids, stamps = _sweep_keys(pred)
+    label_str = pred.col("label").astype(str)
+    # av2 sorts by (log_id, timestamp_ns, category), then by score inside each sweep x category.
+    frame_order = np.lexsort((label_str, stamps, log_ids))
+    ranked = frame_order[np.lexsort((-dt_score[frame_order], dt_group[frame_order]))]
+    in_range = np.linalg.norm(dt_xyz[ranked], axis=1) < max_range_m
+    grp_sorted = dt_group[ranked]
+    # Cap: in each group, from the first evaluated detection past the cap on, nothing is evaluated.
+    starts = np.r_[True, grp_sorted[1:] != grp_sorted[:-1]] if len(ranked) else np.zeros(0, bool)
+    seg = np.cumsum(starts) - 1
+    cum = np.cumsum(in_range)
+    seg_base = np.r_[0, cum][np.flatnonzero(starts)] if len(ranked) else np.zeros(0, np.int64)
+    cum_in_group = cum - seg_base[seg]
+    over = cum_in_group > max_dets_per_class
+    first_over = np.full(seg.max() + 1 if len(seg) else 0, np.iinfo(np.int64).max)
+    np.minimum.at(first_over, seg[over], np.flatnonzero(over))
+    evaluated = in_range & (np.arange(len(ranked)) < first_over[seg]) & (grp_sorted >= 0)
+    nearest, dist, first = _assign_kernel(np.where(evaluated, grp_sorted, -1), dt_xyz[ranked], gt_offsets,
+                                          gt_xyz[gt_rows], len(gt_rows))
+    tp = {t: first & (dist < t) for t in AV2_THRESHOLDS_M}
+    gt_q = _quats(gt)[gt_rows]
+    dt_q = _quats(pred)[ranked]
+    gt_lwh = np.stack([gt.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1)[gt_rows]
+    dt_lwh = np.stack([pred.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1)[ranked]
+    recall_points = np.linspace(0, 1, 101)
+    label_sorted = np.where(grp_sorted >= 0, grp_sorted % n_cls, -1)
+    gt_label = gt_group[gt_rows] % n_cls if len(gt_rows) else np.zeros(0, np.int64)
+    metrics: dict[str, dict[str, float]] = {}
+    for c, name in enumerate(classes):
+        row = {"AP": 0.0, "ATE": AV2_TP_THRESHOLD_M, "ASE": 1.0, "AOE": np.pi, "CDS": 0.0}
+        num_gts = int((gt_label == c).sum())
+        if num_gts == 0:
+            metrics[name] = row
+            continue
+        sel = np.flatnonzero(evaluated & (label_sorted == c))
+        # Stable sort by score over the (log, timestamp, category)-sorted frame.
+        frame_pos = np.argsort(frame_order)[ranked[sel]] if len(sel) else sel
+        sel = sel[np.argsort(frame_pos, kind="stable")]
+        sel = sel[np.argsort(-dt_score[ranked[sel]], kind="stable")]
+        aps = []
+        for t in AV2_THRESHOLDS_M:
+            is_tp = tp[t][sel]
+            if len(is_tp) == 0:
+                aps.append(0.0)
+                continue
+            cum_tp = np.cumsum(is_tp)
+            cum_fp = np.cumsum(~is_tp)
+            precision = cum_tp / (cum_tp + cum_fp + EPS)
+            recall = cum_tp / num_gts
+            precision = np.maximum.accumulate(precision[::-1])[::-1]
+            aps.append(float(np.mean(np.interp(recall_points, recall, precision, right=0))))
+        ap = float(np.mean(aps))
+        errors = np.array([AV2_TP_THRESHOLD_M, 1.0, np.pi])
+        tp_rows = sel[tp[AV2_TP_THRESHOLD_M][sel]]
+        if len(tp_rows):
+            g = nearest[tp_rows]
+            ate = np.linalg.norm(dt_xyz[ranked][tp_rows] - gt_xyz[gt_rows][g], axis=1)
+            ase = 1 - np.prod(np.minimum(dt_lwh[tp_rows], gt_lwh[g]), axis=1) / np.prod(
+                np.maximum(dt_lwh[tp_rows], gt_lwh[g]), axis=1)
+            aoe = _wrap_angles(_yaw_av2(dt_q[tp_rows]) - _yaw_av2(gt_q[g]))
+            errors = np.array([ate.mean(), ase.mean(), aoe.mean()])
+        scores = 1 - errors / np.array([AV2_TP_THRESHOLD_M, 1.0, np.pi])
+        metrics[name] = {"AP": ap, "ATE": float(errors[0]), "ASE": float(errors[1]), "AOE": float(errors[2]),
+                         "CDS": float(ap * np.mean(scores))}
+    keys = ("AP", "ATE", "ASE", "AOE", "CDS")
+    metrics["AVERAGE_METRICS"] = {k: float(np.mean([metrics[c][k] for c in classes])) for k in keys}
+    # pandas rounds with numpy (round half to even on the scaled value); so do we.
+    return {name: {k: float(np.round(v, NUM_DECIMALS)) for k, v in row.items()} for name, row in metrics.items()}

@@ -1,0 +1,131 @@
+"""Evaluation protocols as data: ``configs/<protocol>.json``, loaded into a frozen ``EvalConfig``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+from lt3d.errors import LT3DError
+from lt3d.taxonomy import Taxonomy, load_taxonomy
+
+PROTOCOLS = ("nuscenes", "nuscenes-lt3d", "av2-lt3d")
+TP_METRICS = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation protocol.
+
+    Attributes:
+        name: protocol name.
+        taxonomy: the classes evaluated, their hierarchy, groups and ranges.
+        class_range_m: per-class evaluation range, metres (BEV or 3D per ``taxonomy.range_metric``).
+        dist_ths_m: matching thresholds on the centre distance, metres.
+        dist_th_tp_m: threshold whose matches give the TP errors.
+        min_recall, min_precision: nuScenes AP clipping (stock 0.1; LT3D 0).
+        max_boxes_per_sample: input limit per sample (None: no limit).
+        mean_ap_weight: NDS weight of mAP.
+        lca_levels: hierarchical AP levels computed (0 is the standard AP).
+        confusion: compute within-superclass confusion matrices.
+        distance: "bev" (x, y) or "3d" (x, y, z) centre distance for matching.
+        tp_nan: class -> TP metrics reported as NaN (nuScenes: cone and barrier rules).
+        orient_period_pi: classes whose orientation error has period pi.
+        points_filter: drop GT with zero lidar+radar points.
+        bike_rack_filter: drop bicycle/motorcycle boxes inside a bike rack.
+        ap_interp: "nuscenes" (100 recall points above min_recall) or "av2-hierarchy" (101 points incl. 0).
+        av2_metrics: also compute the AV2 devkit's AP/ATE/ASE/AOE/CDS.
+        av2_max_dets_per_class: AV2 detections kept per class per sweep.
+    """
+
+    name: str
+    taxonomy: Taxonomy
+    class_range_m: dict[str, float]
+    dist_ths_m: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    dist_th_tp_m: float = 2.0
+    min_recall: float = 0.1
+    min_precision: float = 0.1
+    max_boxes_per_sample: int | None = 500
+    mean_ap_weight: float = 5.0
+    lca_levels: tuple[int, ...] = (0,)
+    confusion: bool = False
+    distance: str = "bev"
+    tp_nan: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    orient_period_pi: tuple[str, ...] = ()
+    points_filter: bool = True
+    bike_rack_filter: bool = True
+    ap_interp: str = "nuscenes"
+    av2_metrics: bool = False
+    av2_max_dets_per_class: int = 100
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return self.taxonomy.classes
+
+    def serialize(self) -> dict:
+        """The ``cfg`` block of metrics_summary.json (devkit key names where they exist)."""
+        return {
+            "name": self.name,
+            "taxonomy": self.taxonomy.name,
+            "class_range": self.class_range_m,
+            "dist_fcn": "center_distance" if self.distance == "bev" else "center_distance_3d",
+            "dist_ths": list(self.dist_ths_m),
+            "dist_th_tp": self.dist_th_tp_m,
+            "min_recall": self.min_recall,
+            "min_precision": self.min_precision,
+            "max_boxes_per_sample": self.max_boxes_per_sample,
+            "mean_ap_weight": self.mean_ap_weight,
+            "lca_levels": list(self.lca_levels),
+            "ap_interp": self.ap_interp,
+        }
+
+
+def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> EvalConfig:
+    known = set(EvalConfig.__dataclass_fields__) - {"taxonomy", "class_range_m"}
+    unknown = sorted(set(spec) - known - {"taxonomy", "class_range_m"})
+    if unknown:
+        raise LT3DError(f"{source}: unknown config keys: {', '.join(unknown)}")
+    tax = taxonomy or load_taxonomy(spec.get("taxonomy", "nuscenes-lt3d"))
+    ranges = dict(tax.class_range_m)
+    ranges.update({k: float(v) for k, v in spec.get("class_range_m", {}).items()})
+    bad = sorted(set(ranges) - set(tax.classes))
+    if bad:
+        raise LT3DError(f"{source}: class_range_m has classes not in taxonomy '{tax.name}': {', '.join(bad)}")
+    kwargs = {k: spec[k] for k in known if k in spec}
+    for key in ("dist_ths_m", "lca_levels", "orient_period_pi"):
+        if key in kwargs:
+            kwargs[key] = tuple(kwargs[key])
+    if "tp_nan" in kwargs:
+        kwargs["tp_nan"] = {k: tuple(v) for k, v in kwargs["tp_nan"].items()}
+    if any(level not in (0, 1, 2) for level in kwargs.get("lca_levels", (0,))):
+        raise LT3DError(f"{source}: lca_levels must be a subset of 0, 1, 2")
+    if 0 not in kwargs.get("lca_levels", (0,)):
+        raise LT3DError(f"{source}: lca_levels must include 0 (the standard AP)")
+    if not 0 <= kwargs.get("min_recall", 0.1) <= 1 or not 0 <= kwargs.get("min_precision", 0.1) < 1:
+        raise LT3DError(f"{source}: min_recall must be in [0, 1] and min_precision in [0, 1)")
+    return EvalConfig(taxonomy=tax, class_range_m=ranges, **kwargs)
+
+
+def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None = None,
+                class_range_m: dict[str, float] | None = None, taxonomy: str | Path | None = None) -> EvalConfig:
+    """A protocol's config, optionally overridden by a user JSON file, class ranges or a taxonomy."""
+    if protocol not in PROTOCOLS:
+        raise LT3DError(f"unknown protocol '{protocol}'; choose one of {', '.join(PROTOCOLS)}")
+    spec = json.loads(resources.files("lt3d.eval").joinpath("configs", f"{protocol}.json").read_text())
+    source = f"protocol {protocol}"
+    if config_file is not None:
+        path = Path(config_file)
+        try:
+            spec.update(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise LT3DError(f"{path}: not a readable config JSON ({exc})") from None
+        source = str(path)
+    tax = load_taxonomy(taxonomy) if taxonomy is not None else None
+    cfg = _from_spec(spec, source, tax)
+    if class_range_m:
+        bad = sorted(set(class_range_m) - set(cfg.class_names))
+        if bad:
+            raise LT3DError(f"class ranges given for classes not in '{cfg.taxonomy.name}': {', '.join(bad)}")
+        cfg = replace(cfg, class_range_m={**cfg.class_range_m, **class_range_m})
+    return cfg

@@ -1,0 +1,148 @@
+"""``evaluate``: tables in, ``EvalReport`` out. Orchestration only; kernels live elsewhere."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from lt3d.errors import LT3DError
+from lt3d.eval.config import TP_METRICS, EvalConfig, load_config
+from lt3d.eval.inputs import EvalInputs, prepare_inputs, restrict_to_range_bin
+from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices
+from lt3d.eval.report import EvalReport
+from lt3d.tables.table import Table
+
+Progress = Callable[[str], None]
+
+
+def _th_key(threshold: float) -> str:
+    return str(float(threshold))
+
+
+def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
+    """The devkit's summary keys from LCA0, NDS included."""
+    classes = cfg.class_names
+    level0 = cfg.lca_levels.index(0)
+    label_aps = {c: {_th_key(t): float(cm.ap[level0, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
+                 for i, c in enumerate(classes)}
+    mean_dist_aps = {c: float(np.mean(list(label_aps[c].values()))) for c in classes}
+    mean_ap = float(np.mean(list(mean_dist_aps.values())))
+    tp_errors = {}
+    for m in TP_METRICS:
+        values = np.array([cm.tp_errors[c][m] for c in classes], dtype=np.float64)
+        tp_errors[m] = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+    tp_scores = {m: max(0.0, 1.0 - tp_errors[m]) if np.isfinite(tp_errors[m]) else 0.0 for m in TP_METRICS}
+    nd_score = (cfg.mean_ap_weight * mean_ap + float(np.sum(list(tp_scores.values())))) / (
+        cfg.mean_ap_weight + len(tp_scores))
+    return {
+        "label_aps": label_aps,
+        "mean_dist_aps": mean_dist_aps,
+        "mean_ap": mean_ap,
+        "label_tp_errors": cm.tp_errors,
+        "tp_errors": tp_errors,
+        "tp_scores": tp_scores,
+        "nd_score": nd_score,
+    }
+
+
+def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
+    classes = cfg.class_names
+    lca_aps, mean_ap_lca = {}, {}
+    per_class_mean = {}
+    for li, level in enumerate(cfg.lca_levels):
+        lca_aps[str(level)] = {c: {_th_key(t): float(cm.ap[li, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
+                               for i, c in enumerate(classes)}
+        per_class_mean[level] = cm.ap[li].mean(axis=1)
+        mean_ap_lca[str(level)] = float(per_class_mean[level].mean())
+    groups: dict[str, dict[str, float]] = {}
+    for group, members in [*cfg.taxonomy.groups.items(), ("All", classes)]:
+        idx = [cfg.taxonomy.index(c) for c in members]
+        groups[group] = {str(level): float(per_class_mean[level][idx].mean()) if idx else float("nan")
+                         for level in cfg.lca_levels}
+    return {
+        "lca_aps": lca_aps,
+        "mean_ap_lca": mean_ap_lca,
+        "groups": groups,
+        "num_gt": {c: int(cm.npos[i]) for i, c in enumerate(classes)},
+        "num_pred": {c: int(cm.npred[i]) for i, c in enumerate(classes)},
+    }
+
+
+def _per_range(inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...], progress: Progress) -> tuple[dict, dict]:
+    per_range, per_range_map = {}, {}
+    for lo, hi in zip(edges_m[:-1], edges_m[1:]):
+        name = f"{lo:g}-{hi:g}"
+        progress(f"range bin {name} m")
+        cm = compute_class_metrics(restrict_to_range_bin(inputs, lo, hi), cfg, levels=(0,), with_tp=False)
+        aps = cm.ap[0].mean(axis=1)
+        per_range[name] = {c: float(aps[i]) for i, c in enumerate(cfg.class_names)}
+        per_range_map[name] = float(aps.mean())
+    return per_range, per_range_map
+
+
+def evaluate(
+    gt: Table,
+    pred: Table,
+    protocol: str | EvalConfig = "nuscenes-lt3d",
+    *,
+    frames: Table | None = None,
+    bike_racks: Table | None = None,
+    ranges_m: tuple[float, ...] | None = None,
+    allow_missing_samples: bool = False,
+    max_boxes_policy: str = "error",
+    progress: Progress | None = None,
+) -> EvalReport:
+    """Evaluate predictions against ground truth under one protocol.
+
+    Args:
+        gt: Boxes3D ground truth (global frame with ``frames``, or ego frame); its
+            ``num_lidar_pts``/``num_radar_pts`` drive the zero-point filter.
+        pred: Boxes3D predictions in the same frame.
+        protocol: "nuscenes", "nuscenes-lt3d", "av2-lt3d", or an ``EvalConfig``.
+        frames: Frames table (ego poses; its samples are the evaluated split).
+        bike_racks: Boxes3D of bicycle racks (nuScenes) for the bike-rack filter.
+        ranges_m: ascending bin edges, e.g. (0, 20, 30, 40, 50), for the per-distance breakdown.
+        allow_missing_samples: treat GT samples absent from the predictions as empty.
+        max_boxes_policy: "error" (default) or "truncate" (keep the top 500 per sample by score).
+        progress: called with a short message before each stage.
+
+    Returns:
+        The report; ``report.summary`` is metrics_summary.json.
+
+    Raises:
+        LT3DError: bad input (see ``prepare_inputs``) or bad options.
+    """
+    start = time.time()
+    cfg = load_config(protocol) if isinstance(protocol, str) else protocol
+    say = progress or (lambda _msg: None)
+    say("checking and filtering inputs")
+    inputs = prepare_inputs(gt, pred, cfg, frames, bike_racks, allow_missing_samples=allow_missing_samples,
+                            max_boxes_policy=max_boxes_policy)
+    say(f"matching {len(inputs.pred)} predictions to {len(inputs.gt)} GT boxes")
+    cm = compute_class_metrics(inputs, cfg)
+    summary = _summary(cm, cfg)
+    lt3d = _lt3d_block(cm, cfg)
+    if cfg.confusion:
+        say("confusion matrices")
+        lt3d["confusion"] = confusion_matrices(inputs, cfg)
+    if ranges_m is not None:
+        edges = tuple(float(e) for e in ranges_m)
+        if len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:])):
+            raise LT3DError(f"--ranges needs at least two ascending edges, got {','.join(map(str, ranges_m))}")
+        lt3d["per_range"], lt3d["per_range_mean_ap"] = _per_range(inputs, cfg, edges, say)
+    summary["lt3d"] = lt3d
+    if cfg.av2_metrics:
+        from lt3d.eval.av2_metric import evaluate_av2
+
+        say("AV2 metrics")
+        summary["av2"] = evaluate_av2(gt, pred, cfg.class_names, max(cfg.class_range_m.values()),
+                                      cfg.av2_max_dets_per_class)
+    summary["eval_time"] = time.time() - start
+    summary["cfg"] = cfg.serialize()
+    summary["meta"] = {"num_samples": len(inputs.sample_tokens), "num_gt_evaluated": len(inputs.gt),
+                       "num_pred_evaluated": len(inputs.pred)}
+    details = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
+    hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
+    return EvalReport(summary=summary, details=details, hier_details=hier)

@@ -1,0 +1,269 @@
+"""Turning GT / prediction tables into filtered numpy arrays: checks, ego distance, filters.
+
+Everything the devkit does before matching happens here: the sample-set check, the 500-box rule,
+label checks, the class-range cut (strict ``<``), the zero-point GT cut and the bike-rack cut,
+applied to both sides as in ``nuscenes/eval/common/loaders.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from lt3d.errors import LT3DError, summarise_items
+from lt3d.eval.config import EvalConfig
+from lt3d.geometry import quat_to_matrix, quat_to_yaw
+from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
+from lt3d.tables.table import Table
+from lt3d.tables.validate import raise_if_problems, validate_arrow
+
+
+@dataclass(frozen=True)
+class EvalBoxes:
+    """Boxes of one side (GT or predictions) as arrays, rows grouped by sample.
+
+    Attributes:
+        sample: (N,) int64 index into the evaluated sample list.
+        label: (N,) int32 index into the protocol's classes.
+        xyz: (N,3) float64 centres, metres (frame of the tables).
+        lwh: (N,3) float64 length, width, height, metres.
+        yaw: (N,) float64 heading, radians (from the full quaternion when the table has one).
+        vel: (N,2) float64 velocity, m/s (NaN unknown).
+        attr: (N,) object attribute names, "" for none.
+        score: (N,) float64 confidence (GT: 0).
+        order: (N,) int64 position in the devkit's box order (sample by sample), for score ties.
+        ego_dist: (N,) float64 distance to the ego used by the range cut, metres.
+        num_pts: (N,) int64 lidar+radar points (-1 unknown; predictions always -1).
+    """
+
+    sample: np.ndarray
+    label: np.ndarray
+    xyz: np.ndarray
+    lwh: np.ndarray
+    yaw: np.ndarray
+    vel: np.ndarray
+    attr: np.ndarray
+    score: np.ndarray
+    order: np.ndarray
+    ego_dist: np.ndarray
+    num_pts: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.sample)
+
+    def subset(self, mask_or_index: np.ndarray) -> EvalBoxes:
+        return EvalBoxes(**{k: getattr(self, k)[mask_or_index] for k in self.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class EvalInputs:
+    """Filtered GT and predictions plus the evaluated sample tokens."""
+
+    gt: EvalBoxes
+    pred: EvalBoxes
+    sample_tokens: tuple[str, ...]
+    num_pred_input: int
+    num_gt_input: int
+
+
+def _ego_positions(frames: Table | None, sample_tokens: tuple[str, ...], table_frame: Frame | None) -> np.ndarray:
+    """(S,3) ego translation per sample (zeros for ego-frame tables)."""
+    if table_frame is Frame.EGO or frames is None:
+        if table_frame is not Frame.EGO and frames is None:
+            raise LT3DError("global-frame ground truth needs the Frames table (ego poses) for the range cut")
+        return np.zeros((len(sample_tokens), 3))
+    tokens = frames.col("sample_token").astype(str)
+    index = {t: i for i, t in enumerate(tokens)}
+    missing = [t for t in sample_tokens if t not in index]
+    if missing:
+        raise LT3DError(f"frames table lacks {len(missing)} GT sample(s): {summarise_items(missing)}")
+    rows = np.array([index[t] for t in sample_tokens], dtype=np.int64)
+    return np.stack([frames.col(c).astype(np.float64)[rows] for c in ("ego_x", "ego_y", "ego_z")], axis=1)
+
+
+def _gt_labels(gt: Table, cfg: EvalConfig) -> Table:
+    """GT in the protocol's taxonomy: as is, or remapped from a raw ``category`` column."""
+    if gt.taxonomy == cfg.taxonomy.name or not gt.has("category"):
+        return gt
+    raw = gt.col("category").astype(str)
+    mapped = np.array([cfg.taxonomy.category_map.get(c, "") for c in raw], dtype=object)
+    keep = mapped != ""
+    return replace(gt.filter(keep).with_column("label", mapped[keep].tolist()), taxonomy=cfg.taxonomy.name)
+
+
+def _check_table(table: Table, cfg: EvalConfig, what: str, gt: bool) -> None:
+    if table.kind is not TableKind.BOXES3D:
+        raise LT3DError(f"{what}: expected a boxes3d table, got {table.kind.value}")
+    _, problems = validate_arrow(table.data, TableKind.BOXES3D, what, cfg.taxonomy, gt=gt)
+    raise_if_problems(problems, what)
+
+
+def _to_arrays(table: Table, sample_index: dict[str, int], cfg: EvalConfig, ego_xyz: np.ndarray) -> EvalBoxes:
+    tokens = table.col("sample_token").astype(str)
+    sample = np.array([sample_index[t] for t in tokens], dtype=np.int64) if len(tokens) else np.zeros(0, np.int64)
+    # Group rows by sample in sample-list order, keeping row order inside a sample (the devkit's order).
+    perm = np.argsort(sample, kind="stable")
+    n = len(table)
+    if all(table.has(c) for c in QUAT_WXYZ_COLS):
+        yaw = quat_to_yaw(np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1))
+    else:
+        yaw = table.col("yaw").astype(np.float64)
+    xyz = np.stack([table.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(n, 3)
+    delta = xyz - ego_xyz[sample] if n else xyz
+    if cfg.taxonomy.range_metric == "bev":
+        ego_dist = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
+    else:
+        ego_dist = np.sqrt(np.sum(delta * delta, axis=1))
+    if table.has("attribute"):
+        attr = np.array([a if a else "" for a in table.col("attribute")], dtype=object)
+    else:
+        attr = np.full(n, "", dtype=object)
+    if table.has("num_lidar_pts") or table.has("num_radar_pts"):
+        num_pts = np.zeros(n, np.int64)
+        for c in ("num_lidar_pts", "num_radar_pts"):
+            if table.has(c):
+                num_pts += np.nan_to_num(table.col(c).astype(np.float64), nan=0).astype(np.int64)
+    else:
+        num_pts = np.full(n, -1, np.int64)
+    boxes = EvalBoxes(
+        sample=sample,
+        label=cfg.taxonomy.label_codes(table.col("label")),
+        xyz=xyz,
+        lwh=np.stack([table.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1).reshape(n, 3),
+        yaw=yaw,
+        vel=np.stack([table.col("vx").astype(np.float64), table.col("vy").astype(np.float64)], axis=1).reshape(n, 2),
+        attr=attr,
+        score=table.col("score").astype(np.float64) if table.has("score") else np.zeros(n),
+        order=np.zeros(n, np.int64),
+        ego_dist=ego_dist,
+        num_pts=num_pts,
+    )
+    boxes = boxes.subset(perm)
+    return replace(boxes, order=np.arange(n, dtype=np.int64))
+
+
+def _in_bike_rack(boxes: EvalBoxes, racks: Table | None, sample_index: dict[str, int], cfg: EvalConfig) -> np.ndarray:
+    """(N,) bool: bicycle/motorcycle centre inside a bike-rack box of its sample (3D, rack rotation)."""
+    flagged = np.zeros(len(boxes), dtype=bool)
+    cycle_classes = [cfg.taxonomy.index(c) for c in ("bicycle", "motorcycle") if c in cfg.class_names]
+    if racks is None or len(racks) == 0 or not cycle_classes or not cfg.bike_rack_filter:
+        return flagged
+    rack_tokens = racks.col("sample_token").astype(str)
+    rack_sample = np.array([sample_index.get(t, -1) for t in rack_tokens])
+    rack_xyz = np.stack([racks.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1)
+    if all(racks.has(c) for c in QUAT_WXYZ_COLS):
+        quat = np.stack([racks.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
+    else:
+        half = racks.col("yaw").astype(np.float64) / 2
+        quat = np.stack([np.cos(half), 0 * half, 0 * half, np.sin(half)], axis=1)
+    rack_rot = quat_to_matrix(quat)
+    rack_half = np.stack([racks.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1) / 2
+    candidates = np.flatnonzero(np.isin(boxes.label, cycle_classes))
+    for r in range(len(racks)):
+        if rack_sample[r] < 0:
+            continue
+        idx = candidates[boxes.sample[candidates] == rack_sample[r]]
+        if len(idx) == 0:
+            continue
+        local = (boxes.xyz[idx] - rack_xyz[r]) @ rack_rot[r]  # rows: coordinates in the rack frame
+        flagged[idx] |= np.all(np.abs(local) <= rack_half[r], axis=1)
+    return flagged
+
+
+def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
+    limit = cfg.max_boxes_per_sample
+    if limit is None or len(pred) == 0:
+        return pred
+    tokens = pred.col("sample_token").astype(str)
+    uniq, inverse, counts = np.unique(tokens, return_inverse=True, return_counts=True)
+    over = counts > limit
+    if not over.any():
+        return pred
+    if policy == "error":
+        names = [f"{uniq[i]} ({counts[i]} boxes)" for i in np.flatnonzero(over)]
+        raise LT3DError(
+            f"{int(over.sum())} sample(s) have more than {limit} predicted boxes: {summarise_items(names)}; "
+            "pass --max-boxes-policy truncate to keep the top-scoring ones"
+        )
+    if policy != "truncate":
+        raise LT3DError(f"unknown max-boxes policy '{policy}' (error or truncate)")
+    score = pred.col("score").astype(np.float64)
+    order = np.lexsort((-score, inverse))  # by sample, then score descending (stable for ties)
+    rank = np.empty(len(order), np.int64)
+    starts = np.r_[0, np.cumsum(np.bincount(inverse, minlength=len(uniq)))[:-1]]
+    rank[order] = np.arange(len(order)) - starts[inverse[order]]
+    return pred.filter(rank < limit)
+
+
+def prepare_inputs(
+    gt: Table,
+    pred: Table,
+    cfg: EvalConfig,
+    frames: Table | None = None,
+    bike_racks: Table | None = None,
+    *,
+    allow_missing_samples: bool = False,
+    max_boxes_policy: str = "error",
+) -> EvalInputs:
+    """Check and filter GT and predictions for one protocol.
+
+    Raises:
+        LT3DError: samples missing from / extra in the predictions, too many boxes in a sample,
+            labels outside the protocol's taxonomy, NaN coordinates, a frame mismatch.
+    """
+    gt = _gt_labels(gt, cfg)
+    _check_table(gt, cfg, "ground truth", gt=True)
+    _check_table(pred, cfg, "predictions", gt=False)
+    if gt.frame is not None and pred.frame is not None and gt.frame is not pred.frame:
+        raise LT3DError(f"ground truth is in the {gt.frame.value} frame but predictions in the {pred.frame.value} frame")
+    sample_tokens = tuple(frames.col("sample_token").astype(str)) if frames is not None else gt.sample_list()
+    sample_set = set(sample_tokens)
+    stray_gt = sorted(set(gt.sample_list()) - sample_set)
+    if stray_gt:
+        raise LT3DError(f"{len(stray_gt)} GT sample(s) are not in the frames table: {summarise_items(stray_gt)}")
+    pred_samples = pred.sample_list()
+    extra = [t for t in pred_samples if t not in sample_set]
+    if extra:
+        raise LT3DError(
+            f"{len(extra)} sample(s) in the predictions are not in the ground truth: {summarise_items(extra)}"
+        )
+    pred_set = set(pred_samples)
+    missing = [t for t in sample_tokens if t not in pred_set]
+    if missing and not allow_missing_samples:
+        raise LT3DError(
+            f"{len(missing)} GT sample(s) are missing from the predictions: {summarise_items(missing)}; "
+            "pass --allow-missing-samples to treat them as empty"
+        )
+    pred = _limit_boxes(pred, cfg, max_boxes_policy)
+    # The devkit's prediction order follows the results file: samples in the predictions' order.
+    pred_order = list(pred_samples) + [t for t in sample_tokens if t not in pred_set]
+    sample_tokens_ordered = tuple(pred_order)
+    index = {t: i for i, t in enumerate(sample_tokens_ordered)}
+    ego_xyz = _ego_positions(frames, sample_tokens_ordered, gt.frame)
+    gt_boxes = _to_arrays(gt, index, cfg, ego_xyz)
+    pred_boxes = _to_arrays(pred, index, cfg, ego_xyz)
+    ranges = np.array([cfg.class_range_m[c] for c in cfg.class_names], dtype=np.float64)
+
+    def keep(boxes: EvalBoxes, is_gt: bool) -> np.ndarray:
+        mask = boxes.ego_dist < ranges[boxes.label]
+        if is_gt and cfg.points_filter:
+            mask &= boxes.num_pts != 0
+        return mask & ~_in_bike_rack(boxes, bike_racks, index, cfg)
+
+    return EvalInputs(
+        gt=gt_boxes.subset(keep(gt_boxes, True)),
+        pred=pred_boxes.subset(keep(pred_boxes, False)),
+        sample_tokens=sample_tokens_ordered,
+        num_pred_input=len(pred),
+        num_gt_input=len(gt),
+    )
+
+
+def restrict_to_range_bin(inputs: EvalInputs, lo_m: float, hi_m: float) -> EvalInputs:
+    """GT and predictions whose ego distance lies in [lo_m, hi_m) (both sides, as the range cut)."""
+
+    def in_bin(b: EvalBoxes) -> np.ndarray:
+        return (b.ego_dist >= lo_m) & (b.ego_dist < hi_m)
+
+    return replace(inputs, gt=inputs.gt.subset(in_bin(inputs.gt)), pred=inputs.pred.subset(in_bin(inputs.pred)))

@@ -1,0 +1,63 @@
+"""``EvalReport``: the evaluation result, serialisable to the devkit's JSON layout plus ``lt3d``."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lt3d.eval.accumulate import MetricData
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf -> None, recursively (JSON has no NaN)."""
+    if isinstance(value, float):
+        return None if not math.isfinite(value) else value
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """Result of one evaluation.
+
+    ``summary`` keeps the nuScenes devkit's metrics_summary.json keys (``label_aps``, ``mean_dist_aps``,
+    ``mean_ap``, ``label_tp_errors``, ``tp_errors``, ``tp_scores``, ``nd_score``, ``eval_time``, ``cfg``)
+    with LT3D additions under ``lt3d`` and, for av2-lt3d, the AV2 metrics under ``av2``. The headline
+    ``mean_ap`` is the LCA=0 mAP.
+    """
+
+    summary: dict[str, Any]
+    details: dict[str, MetricData] = field(default_factory=dict)
+    hier_details: dict[str, list[float]] = field(default_factory=dict)
+
+    @property
+    def mean_ap(self) -> float:
+        return float(self.summary["mean_ap"])
+
+    @property
+    def nd_score(self) -> float:
+        return float(self.summary["nd_score"])
+
+    def summary_json(self) -> str:
+        return json.dumps(_json_safe(self.summary), indent=2)
+
+    def details_json(self) -> str:
+        body: dict[str, Any] = {key: md.serialize() for key, md in self.details.items()}
+        body.update({key: {"precision": prec} for key, prec in self.hier_details.items()})
+        return json.dumps(_json_safe(body))
+
+    def write(self, out_dir: str | Path) -> list[Path]:
+        """Write metrics_summary.json and metrics_details.json atomically; returns the paths."""
+        from lt3d.tables.io import write_text
+
+        out = Path(out_dir)
+        paths = [out / "metrics_summary.json", out / "metrics_details.json"]
+        write_text(paths[0], self.summary_json())
+        write_text(paths[1], self.details_json())
+        return paths

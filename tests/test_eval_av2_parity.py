@@ -1,0 +1,60 @@
+"""Parity of the av2-lt3d protocol's AV2 metrics with av2 0.3.6 ``evaluate`` (3-decimal rounding)."""
+
+import os
+
+import numpy as np
+import pytest
+
+from lt3d.convert.av2 import boxes_to_av2_arrow
+from lt3d.eval import evaluate
+from lt3d.sim.cases import make_case
+from lt3d.tables.schema import Frame
+from lt3d.tables.table import Table
+
+
+def import_av2():
+    if os.environ.get("LT3D_NO_SKIP") == "1":
+        import av2.evaluation.detection.eval  # noqa: F401
+    return pytest.importorskip("av2.evaluation.detection.eval", reason="av2 is not installed")
+
+
+def to_av2_ego_case(seed: int):
+    """A random case moved into per-sweep ego frames, with AV2 sample tokens."""
+    case = make_case(n_samples=12, gt_per_sample=40, preds_per_sample=300, taxonomy="av2", seed=seed,
+                     max_range_m=70, tie_fraction=0.0, with_bike_racks=False)
+    ego = dict(zip(case.frames.col("sample_token"), np.stack([case.frames.col("ego_x"), case.frames.col("ego_y")], 1)))
+    logs = {t: (f"log{i % 3}", 315966265000000000 + i * 100_000_000) for i, t in enumerate(case.frames.col("sample_token"))}
+
+    def move(table: Table) -> Table:
+        tokens = table.col("sample_token")
+        off = np.stack([ego[t] for t in tokens]) if len(tokens) else np.zeros((0, 2))
+        out = table.with_column("x", table.col("x") - off[:, 0]).with_column("y", table.col("y") - off[:, 1])
+        out = out.with_column("sample_token", [f"{logs[t][0]}:{logs[t][1]}" for t in tokens])
+        from dataclasses import replace
+        return replace(out, frame=Frame.EGO, samples=None)
+
+    gt = move(case.gt)
+    gt = gt.with_column("num_lidar_pts", gt.col("num_lidar_pts"))
+    return gt, move(case.pred)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_av2_metrics_match_av2_devkit(seed):
+    av2_eval = import_av2()
+    from av2.evaluation.detection.utils import DetectionCfg
+
+    from lt3d.taxonomy import load_taxonomy
+
+    classes = load_taxonomy("av2").classes
+    gt, pred = to_av2_ego_case(seed)
+    ours = evaluate(gt, pred, "av2-lt3d").summary["av2"]
+    dts = boxes_to_av2_arrow(pred).to_pandas()
+    gts = boxes_to_av2_arrow(gt).to_pandas()
+    gts["score"] = -1.0
+    cfg = DetectionCfg(categories=classes, eval_only_roi_instances=False, max_range_m=50.0)
+    _, _, metrics = av2_eval.evaluate(dts, gts, cfg, n_jobs=1)
+    assert metrics.loc["AVERAGE_METRICS", "AP"] > 0.05
+    for name in [*classes, "AVERAGE_METRICS"]:
+        for col in ("AP", "ATE", "ASE", "AOE", "CDS"):
+            a, b = ours[name][col], float(metrics.loc[name, col])
+            assert abs(a - b) < 1e-9, f"{name} {col}: ours {a} av2 {b}"

@@ -1,0 +1,66 @@
+"""Exact parity with nuscenes-devkit 1.2.0 ``DetectionEval`` on random cases (to 1e-9).
+
+Cases stress what differs between implementations: many samples, long-tailed classes, an empty
+class, duplicates, misses, sibling confusions, boxes on both sides of the class ranges, tied
+scores, NaN velocities, zero-point GT and bike racks.
+"""
+
+import numpy as np
+import pytest
+
+from devkit_bridge import import_devkit, run_devkit
+from lt3d.eval import evaluate, load_config
+from lt3d.sim.cases import make_case
+
+TOL = 1e-9
+
+
+def _compare(ours: dict, theirs: dict, cfg) -> None:
+    for cls in cfg.class_names:
+        for th in cfg.dist_ths_m:
+            a = ours["label_aps"][cls][str(float(th))]
+            b = theirs["label_aps"][cls][th]
+            assert abs(a - b) < TOL, f"AP {cls}@{th}: ours {a} devkit {b}"
+        for metric, b in theirs["label_tp_errors"][cls].items():
+            a = ours["label_tp_errors"][cls][metric]
+            assert (np.isnan(a) and np.isnan(b)) or abs(a - b) < TOL, f"{metric} {cls}: ours {a} devkit {b}"
+    assert abs(ours["mean_ap"] - theirs["mean_ap"]) < TOL
+    assert abs(ours["nd_score"] - theirs["nd_score"]) < TOL
+    for metric in theirs["tp_errors"]:
+        assert abs(ours["tp_errors"][metric] - theirs["tp_errors"][metric]) < TOL
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nuscenes_protocol_matches_devkit(seed):
+    import_devkit()
+    case = make_case(n_samples=40, gt_per_sample=25, preds_per_sample=150, taxonomy="nuscenes", seed=seed)
+    cfg = load_config("nuscenes")
+    ours = evaluate(case.gt, case.pred, cfg, frames=case.frames, bike_racks=case.bike_racks).summary
+    theirs, _ = run_devkit(case.gt, case.pred, case.frames, case.bike_racks, cfg)
+    assert ours["mean_ap"] > 0.05  # a non-trivial case
+    _compare(ours, theirs, cfg)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_lt3d_standard_ap_matches_devkit_algorithm_with_18_classes(seed):
+    import_devkit()
+    case = make_case(n_samples=40, gt_per_sample=30, preds_per_sample=200, taxonomy="nuscenes-lt3d", seed=seed)
+    cfg = load_config("nuscenes-lt3d")
+    ours = evaluate(case.gt, case.pred, cfg, frames=case.frames, bike_racks=case.bike_racks).summary
+    theirs, _ = run_devkit(case.gt, case.pred, case.frames, case.bike_racks, cfg)
+    _compare(ours, theirs, cfg)
+    assert ours["lt3d"]["mean_ap_lca"]["0"] == ours["mean_ap"]
+
+
+def test_curves_match_devkit_metric_data():
+    import_devkit()
+    case = make_case(n_samples=20, gt_per_sample=20, preds_per_sample=100, taxonomy="nuscenes", seed=7)
+    cfg = load_config("nuscenes")
+    report = evaluate(case.gt, case.pred, cfg, frames=case.frames, bike_racks=case.bike_racks)
+    _, md_list = run_devkit(case.gt, case.pred, case.frames, case.bike_racks, cfg)
+    for (cls, th), md in md_list.md.items():
+        ours = report.details[f"{cls}:{th}"]
+        for field in ("precision", "recall", "confidence", "trans_err", "vel_err", "scale_err", "orient_err",
+                      "attr_err"):
+            np.testing.assert_allclose(getattr(ours, field), getattr(md, field), atol=TOL, rtol=0,
+                                       err_msg=f"{cls}:{th} {field}")
