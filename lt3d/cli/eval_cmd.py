@@ -1,0 +1,127 @@
+"""``lt3d-fuse eval``: score a detection table against a GT_DIR."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from lt3d.cli import app
+from lt3d.errors import LT3DError
+
+
+class Protocol(str, Enum):
+    nuscenes = "nuscenes"
+    nuscenes_lt3d = "nuscenes-lt3d"
+    av2_lt3d = "av2-lt3d"
+
+
+class MaxBoxesPolicy(str, Enum):
+    error = "error"
+    truncate = "truncate"
+
+
+def parse_floats(text: str | None, what: str) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise LT3DError(f"{what}: expected comma-separated numbers, got '{text}'") from None
+
+
+def parse_class_values(text: str | None, what: str) -> dict[str, float]:
+    """``adult=1,car=4`` -> {"adult": 1.0, "car": 4.0}."""
+    out: dict[str, float] = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise LT3DError(f"{what}: expected class=value pairs, got '{item}'") from None
+    return out
+
+
+def print_report(summary: dict, cfg) -> None:
+    """Per-class table (AP per LCA level, TP errors) and the group summary on stdout."""
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    lt3d = summary["lt3d"]
+    table = RichTable(title=f"{cfg.name}: per-class results", show_lines=False)
+    table.add_column("class")
+    for level in cfg.lca_levels:
+        table.add_column(f"AP LCA{level}", justify="right")
+    for m in ("ATE", "ASE", "AOE", "AVE", "AAE"):
+        table.add_column(m, justify="right")
+    table.add_column("GT", justify="right")
+    keys = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
+    for cls in cfg.class_names:
+        aps = [sum(lt3d["lca_aps"][str(lv)][cls].values()) / len(cfg.dist_ths_m) for lv in cfg.lca_levels]
+        errs = [summary["label_tp_errors"][cls][k] for k in keys]
+        table.add_row(cls, *[f"{a:.3f}" for a in aps], *["nan" if e != e else f"{e:.3f}" for e in errs],
+                      str(lt3d["num_gt"][cls]))
+    console = Console(width=160)
+    console.print(table)
+    groups = RichTable(title="group mAP")
+    groups.add_column("group")
+    for level in cfg.lca_levels:
+        groups.add_column(f"LCA{level}", justify="right")
+    for group, values in lt3d["groups"].items():
+        groups.add_row(group, *[f"{values[str(lv)]:.4f}" for lv in cfg.lca_levels])
+    console.print(groups)
+    console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   NDS {summary['nd_score']:.4f}")
+    if "av2" in summary:
+        avg = summary["av2"]["AVERAGE_METRICS"]
+        console.print("AV2 average: " + "  ".join(f"{k} {v:.3f}" for k, v in avg.items()))
+    if "per_range_mean_ap" in lt3d:
+        console.print("mAP per distance bin: " + "  ".join(f"{b} m: {v:.4f}" for b, v in lt3d["per_range_mean_ap"].items()))
+
+
+@app.command("eval")
+def eval_command(
+    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`).")],
+    pred: Annotated[Path, typer.Option("--pred", help="Predictions: Boxes3D Parquet or nuScenes results JSON.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics and plots.")],
+    *,
+    protocol: Annotated[Protocol, typer.Option(help="Evaluation protocol.")] = Protocol.nuscenes_lt3d,
+    ranges: Annotated[Optional[str], typer.Option(help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")] = None,
+    config: Annotated[Optional[Path], typer.Option(help="JSON file overriding protocol settings.")] = None,
+    class_range: Annotated[Optional[str], typer.Option(help="Per-class ranges, e.g. car=30,adult=20.")] = None,
+    taxonomy: Annotated[Optional[Path], typer.Option(help="A custom taxonomy JSON file.")] = None,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG plots.")] = False,
+    allow_missing_samples: Annotated[bool, typer.Option(help="Treat GT samples absent from the predictions as empty.")] = False,
+    max_boxes_policy: Annotated[MaxBoxesPolicy, typer.Option(help="More than 500 boxes in a sample: error or keep the top 500.")] = MaxBoxesPolicy.error,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
+) -> None:
+    """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
+    from lt3d.cli.progress import stage_progress
+    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.eval import evaluate, load_config
+    from lt3d.eval.plots import write_plots
+    from lt3d.tables.io import read_boxes3d
+
+    if output.exists() and not output.is_dir():
+        raise LT3DError(f"{output}: exists and is not a folder")
+    cfg = load_config(protocol.value, config, parse_class_values(class_range, "--class-range") or None,
+                      str(taxonomy) if taxonomy else None)
+    edges = parse_floats(ranges, "--ranges")
+    gt_dir = read_gt_dir(gt)
+    predictions = read_boxes3d(pred, taxonomy=cfg.taxonomy.name)
+    with stage_progress("eval", enabled=not quiet) as say:
+        report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
+                          ranges_m=edges, allow_missing_samples=allow_missing_samples,
+                          max_boxes_policy=max_boxes_policy.value, progress=say)
+        written = report.write(output)
+        if not no_plots:
+            say("plots")
+            written += write_plots(report, cfg, output / "plots")
+    if not quiet:
+        print_report(report.summary, cfg)
+    typer.echo(f"wrote {len(written)} files to {output}")

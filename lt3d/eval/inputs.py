@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.eval.config import EvalConfig
@@ -30,7 +32,7 @@ class EvalBoxes:
         lwh: (N,3) float64 length, width, height, metres.
         yaw: (N,) float64 heading, radians (from the full quaternion when the table has one).
         vel: (N,2) float64 velocity, m/s (NaN unknown).
-        attr: (N,) object attribute names, "" for none.
+        attr: (N,) int64 attribute code into ``EvalInputs.attributes``, 0 for none.
         score: (N,) float64 confidence (GT: 0).
         order: (N,) int64 position in the devkit's box order (sample by sample), for score ties.
         ego_dist: (N,) float64 distance to the ego used by the range cut, metres.
@@ -65,6 +67,18 @@ class EvalInputs:
     sample_tokens: tuple[str, ...]
     num_pred_input: int
     num_gt_input: int
+    attributes: tuple[str, ...] = ("",)
+
+
+def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
+    """(N,) int64 index of each row's string value in ``values`` (-1 if absent or null); Arrow-fast."""
+    codes = pc.index_in(table.data.column(column), value_set=pa.array(list(values), pa.string()))
+    return pc.fill_null(codes, -1).to_numpy(zero_copy_only=False).astype(np.int64)
+
+
+def unique_strings(table: Table, column: str) -> list[str]:
+    """Distinct non-null values of a string column in first-appearance order."""
+    return [v for v in pc.unique(table.data.column(column)).to_pylist() if v is not None]
 
 
 def _ego_positions(frames: Table | None, sample_tokens: tuple[str, ...], table_frame: Frame | None) -> np.ndarray:
@@ -99,9 +113,9 @@ def _check_table(table: Table, cfg: EvalConfig, what: str, gt: bool) -> None:
     raise_if_problems(problems, what)
 
 
-def _to_arrays(table: Table, sample_index: dict[str, int], cfg: EvalConfig, ego_xyz: np.ndarray) -> EvalBoxes:
-    tokens = table.col("sample_token").astype(str)
-    sample = np.array([sample_index[t] for t in tokens], dtype=np.int64) if len(tokens) else np.zeros(0, np.int64)
+def _to_arrays(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, ego_xyz: np.ndarray,
+               attributes: tuple[str, ...]) -> EvalBoxes:
+    sample = column_codes(table, "sample_token", sample_tokens)
     # Group rows by sample in sample-list order, keeping row order inside a sample (the devkit's order).
     perm = np.argsort(sample, kind="stable")
     n = len(table)
@@ -115,10 +129,7 @@ def _to_arrays(table: Table, sample_index: dict[str, int], cfg: EvalConfig, ego_
         ego_dist = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
     else:
         ego_dist = np.sqrt(np.sum(delta * delta, axis=1))
-    if table.has("attribute"):
-        attr = np.array([a if a else "" for a in table.col("attribute")], dtype=object)
-    else:
-        attr = np.full(n, "", dtype=object)
+    attr = np.maximum(column_codes(table, "attribute", attributes), 0) if table.has("attribute") else np.zeros(n, np.int64)
     if table.has("num_lidar_pts") or table.has("num_radar_pts"):
         num_pts = np.zeros(n, np.int64)
         for c in ("num_lidar_pts", "num_radar_pts"):
@@ -128,7 +139,7 @@ def _to_arrays(table: Table, sample_index: dict[str, int], cfg: EvalConfig, ego_
         num_pts = np.full(n, -1, np.int64)
     boxes = EvalBoxes(
         sample=sample,
-        label=cfg.taxonomy.label_codes(table.col("label")),
+        label=column_codes(table, "label", cfg.class_names).astype(np.int32),
         xyz=xyz,
         lwh=np.stack([table.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1).reshape(n, 3),
         yaw=yaw,
@@ -139,18 +150,18 @@ def _to_arrays(table: Table, sample_index: dict[str, int], cfg: EvalConfig, ego_
         ego_dist=ego_dist,
         num_pts=num_pts,
     )
-    boxes = boxes.subset(perm)
+    if n and np.any(np.diff(sample) < 0):
+        boxes = boxes.subset(perm)
     return replace(boxes, order=np.arange(n, dtype=np.int64))
 
 
-def _in_bike_rack(boxes: EvalBoxes, racks: Table | None, sample_index: dict[str, int], cfg: EvalConfig) -> np.ndarray:
+def _in_bike_rack(boxes: EvalBoxes, racks: Table | None, sample_tokens: tuple[str, ...], cfg: EvalConfig) -> np.ndarray:
     """(N,) bool: bicycle/motorcycle centre inside a bike-rack box of its sample (3D, rack rotation)."""
     flagged = np.zeros(len(boxes), dtype=bool)
     cycle_classes = [cfg.taxonomy.index(c) for c in ("bicycle", "motorcycle") if c in cfg.class_names]
     if racks is None or len(racks) == 0 or not cycle_classes or not cfg.bike_rack_filter:
         return flagged
-    rack_tokens = racks.col("sample_token").astype(str)
-    rack_sample = np.array([sample_index.get(t, -1) for t in rack_tokens])
+    rack_sample = column_codes(racks, "sample_token", sample_tokens)
     rack_xyz = np.stack([racks.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1)
     if all(racks.has(c) for c in QUAT_WXYZ_COLS):
         quat = np.stack([racks.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
@@ -160,12 +171,15 @@ def _in_bike_rack(boxes: EvalBoxes, racks: Table | None, sample_index: dict[str,
     rack_rot = quat_to_matrix(quat)
     rack_half = np.stack([racks.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1) / 2
     candidates = np.flatnonzero(np.isin(boxes.label, cycle_classes))
+    cand_order = np.argsort(boxes.sample[candidates], kind="stable")
+    candidates = candidates[cand_order]
+    cand_samples = boxes.sample[candidates]
+    lo = np.searchsorted(cand_samples, rack_sample, side="left")
+    hi = np.searchsorted(cand_samples, rack_sample, side="right")
     for r in range(len(racks)):
-        if rack_sample[r] < 0:
+        if rack_sample[r] < 0 or lo[r] == hi[r]:
             continue
-        idx = candidates[boxes.sample[candidates] == rack_sample[r]]
-        if len(idx) == 0:
-            continue
+        idx = candidates[lo[r]:hi[r]]
         local = (boxes.xyz[idx] - rack_xyz[r]) @ rack_rot[r]  # rows: coordinates in the rack frame
         flagged[idx] |= np.all(np.abs(local) <= rack_half[r], axis=1)
     return flagged
@@ -175,8 +189,9 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
     limit = cfg.max_boxes_per_sample
     if limit is None or len(pred) == 0:
         return pred
-    tokens = pred.col("sample_token").astype(str)
-    uniq, inverse, counts = np.unique(tokens, return_inverse=True, return_counts=True)
+    uniq = unique_strings(pred, "sample_token")
+    inverse = column_codes(pred, "sample_token", uniq)
+    counts = np.bincount(inverse, minlength=len(uniq))
     over = counts > limit
     if not over.any():
         return pred
@@ -219,10 +234,10 @@ def prepare_inputs(
         raise LT3DError(f"ground truth is in the {gt.frame.value} frame but predictions in the {pred.frame.value} frame")
     sample_tokens = tuple(frames.col("sample_token").astype(str)) if frames is not None else gt.sample_list()
     sample_set = set(sample_tokens)
-    stray_gt = sorted(set(gt.sample_list()) - sample_set)
+    stray_gt = sorted((set(gt.sample_list()) | set(unique_strings(gt, "sample_token"))) - sample_set)
     if stray_gt:
         raise LT3DError(f"{len(stray_gt)} GT sample(s) are not in the frames table: {summarise_items(stray_gt)}")
-    pred_samples = pred.sample_list()
+    pred_samples = tuple(dict.fromkeys([*pred.sample_list(), *unique_strings(pred, "sample_token")]))
     extra = [t for t in pred_samples if t not in sample_set]
     if extra:
         raise LT3DError(
@@ -239,17 +254,17 @@ def prepare_inputs(
     # The devkit's prediction order follows the results file: samples in the predictions' order.
     pred_order = list(pred_samples) + [t for t in sample_tokens if t not in pred_set]
     sample_tokens_ordered = tuple(pred_order)
-    index = {t: i for i, t in enumerate(sample_tokens_ordered)}
     ego_xyz = _ego_positions(frames, sample_tokens_ordered, gt.frame)
-    gt_boxes = _to_arrays(gt, index, cfg, ego_xyz)
-    pred_boxes = _to_arrays(pred, index, cfg, ego_xyz)
+    attributes = ("", *sorted({a for t in (gt, pred) if t.has("attribute") for a in unique_strings(t, "attribute")} - {""}))
+    gt_boxes = _to_arrays(gt, sample_tokens_ordered, cfg, ego_xyz, attributes)
+    pred_boxes = _to_arrays(pred, sample_tokens_ordered, cfg, ego_xyz, attributes)
     ranges = np.array([cfg.class_range_m[c] for c in cfg.class_names], dtype=np.float64)
 
     def keep(boxes: EvalBoxes, is_gt: bool) -> np.ndarray:
         mask = boxes.ego_dist < ranges[boxes.label]
         if is_gt and cfg.points_filter:
             mask &= boxes.num_pts != 0
-        return mask & ~_in_bike_rack(boxes, bike_racks, index, cfg)
+        return mask & ~_in_bike_rack(boxes, bike_racks, sample_tokens_ordered, cfg)
 
     return EvalInputs(
         gt=gt_boxes.subset(keep(gt_boxes, True)),
@@ -257,6 +272,7 @@ def prepare_inputs(
         sample_tokens=sample_tokens_ordered,
         num_pred_input=len(pred),
         num_gt_input=len(gt),
+        attributes=attributes,
     )
 
 

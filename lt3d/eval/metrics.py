@@ -54,7 +54,7 @@ def _tp_error_arrays(gt: EvalBoxes, pred: EvalBoxes, pred_idx: np.ndarray, gt_id
     """TP errors of matched pairs (rows of ``pred`` and ``gt``), in ranked order."""
     period = np.pi if class_name in cfg.orient_period_pi else 2 * np.pi
     gt_attr = gt.attr[gt_idx]
-    attr_acc = np.where(gt_attr == "", np.nan, (gt_attr == pred.attr[pred_idx]).astype(np.float64))
+    attr_acc = np.where(gt_attr == 0, np.nan, (gt_attr == pred.attr[pred_idx]).astype(np.float64))
     dv = gt.vel[gt_idx] - pred.vel[pred_idx]
     return {
         "trans_err": dist,

@@ -57,9 +57,22 @@ def class_attributes(tax: Taxonomy, label: np.ndarray, rng: np.random.Generator)
     return out
 
 
-def long_tail_probs(n_classes: int, exponent: float = 1.6, seed: int = 0) -> np.ndarray:
-    """Zipf-like class probabilities in a shuffled-but-deterministic order."""
-    p = 1.0 / np.arange(1, n_classes + 1) ** exponent
+# Rough relative frequencies with nuScenes's imbalance (consistent with the Many > 50k, Medium 5k-50k,
+# Few < 5k split of the LT3D paper); for generating worlds only, not a measured statistic.
+NUSCENES_LIKE_FREQUENCY = {
+    "car": 400, "adult": 160, "barrier": 120, "traffic_cone": 80, "truck": 70, "trailer": 20,
+    "pushable_pullable": 24, "bus": 13, "construction_vehicle": 12, "motorcycle": 10, "bicycle": 9,
+    "construction_worker": 9, "debris": 3, "emergency_vehicle": 2, "child": 1.6, "police_officer": 1.1,
+    "stroller": 1.0, "personal_mobility": 0.7, "pedestrian": 170,
+}
+
+
+def long_tail_probs(tax: Taxonomy, exponent: float = 1.6) -> np.ndarray:
+    """Class probabilities: nuScenes-like for nuScenes classes, Zipf-like in class order otherwise."""
+    if all(c in NUSCENES_LIKE_FREQUENCY for c in tax.classes):
+        p = np.array([NUSCENES_LIKE_FREQUENCY[c] for c in tax.classes], dtype=np.float64)
+    else:
+        p = 1.0 / np.arange(1, len(tax.classes) + 1) ** exponent
     return p / p.sum()
 
 
@@ -105,9 +118,9 @@ def make_case(n_samples: int = 50, gt_per_sample: float = 30.0, preds_per_sample
     rng = np.random.default_rng(seed)
     n_cls = len(tax.classes)
     tokens, frames, ego = make_frames(n_samples, rng)
-    probs = long_tail_probs(n_cls)
+    probs = long_tail_probs(tax)
     if empty_classes:
-        probs[-empty_classes:] = 0
+        probs[np.argsort(probs)[:empty_classes]] = 0
         probs /= probs.sum()
     counts = rng.poisson(gt_per_sample, n_samples)
     gt_sample = np.repeat(np.arange(n_samples), counts)
@@ -130,7 +143,7 @@ def make_case(n_samples: int = 50, gt_per_sample: float = 30.0, preds_per_sample
     det_src = np.flatnonzero(detected)
     dup_src = det_src[rng.random(len(det_src)) < 0.15]
     src = np.concatenate([det_src, dup_src])
-    n_fp = int(n_samples * max(1, preds_per_sample // 6))
+    n_fp = int(n_samples * max(1, preds_per_sample - 1.2 * gt_per_sample))
     fp_sample = rng.integers(0, n_samples, n_fp)
     sigma = np.where(rng.random(len(src)) < 0.7, 0.3, 1.5)
     p_xyz = gt_xyz[src] + rng.normal(0, 1, (len(src), 3)) * sigma[:, None] * [1, 1, 0.2]

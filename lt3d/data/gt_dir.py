@@ -1,0 +1,49 @@
+"""The GT_DIR layout every command reads: ``gt.parquet`` (Boxes3D), ``frames.parquet``,
+optional ``cameras.parquet`` and ``bike_racks.parquet`` (Boxes3D of nuScenes bicycle racks)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from lt3d.errors import LT3DError
+from lt3d.tables.io import read_parquet, write_parquet
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table
+
+GT_FILE, FRAMES_FILE, CAMERAS_FILE, RACKS_FILE = "gt.parquet", "frames.parquet", "cameras.parquet", "bike_racks.parquet"
+
+
+@dataclass(frozen=True)
+class GTDir:
+    gt: Table
+    frames: Table | None
+    cameras: Table | None = None
+    bike_racks: Table | None = None
+
+
+def read_gt_dir(path: str | Path) -> GTDir:
+    """Read a GT_DIR. ``frames.parquet`` is required for global-frame GT."""
+    path = Path(path)
+    if not path.is_dir():
+        raise LT3DError(f"{path}: not a GT folder (expected {GT_FILE} and {FRAMES_FILE} inside)")
+    if not (path / GT_FILE).is_file():
+        raise LT3DError(f"{path}: missing {GT_FILE}")
+    gt = read_parquet(path / GT_FILE, TableKind.BOXES3D, gt=True)
+    frames = read_parquet(path / FRAMES_FILE, TableKind.FRAMES) if (path / FRAMES_FILE).is_file() else None
+    if frames is None and (gt.frame is None or gt.frame.value == "global"):
+        raise LT3DError(f"{path}: missing {FRAMES_FILE} (ego poses are needed for global-frame GT)")
+    cameras = read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS) if (path / CAMERAS_FILE).is_file() else None
+    racks = read_parquet(path / RACKS_FILE, TableKind.BOXES3D, gt=True) if (path / RACKS_FILE).is_file() else None
+    return GTDir(gt=gt, frames=frames, cameras=cameras, bike_racks=racks)
+
+
+def write_gt_dir(out: str | Path, gt_dir: GTDir) -> list[Path]:
+    out = Path(out)
+    written = []
+    for name, table in ((GT_FILE, gt_dir.gt), (FRAMES_FILE, gt_dir.frames), (CAMERAS_FILE, gt_dir.cameras),
+                        (RACKS_FILE, gt_dir.bike_racks)):
+        if table is not None:
+            write_parquet(table, out / name)
+            written.append(out / name)
+    return written

@@ -1,0 +1,183 @@
+"""Evaluator behaviour: the LCA test vector, hierarchical rules against a brute-force reference,
+identity/empty cases, groups, confusion, range bins, and every bad-input case."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lt3d.errors import LT3DError
+from lt3d.eval import evaluate, load_config
+from lt3d.eval.accumulate import accumulate_curve, calc_ap
+from lt3d.sim.cases import make_case
+from lt3d.tables.schema import Frame, TableKind
+from lt3d.tables.table import table_from_columns
+from lt3d.taxonomy import load_taxonomy
+
+
+def boxes(rows, sample="s0", gt=False, frame=Frame.EGO, taxonomy="nuscenes-lt3d", samples=None):
+    """rows: (label, x, y[, score])."""
+    n = len(rows)
+    cols = {"sample_token": np.array([r[4] if len(r) > 4 else sample for r in rows] if n else [], dtype=object),
+            "label": np.array([r[0] for r in rows], dtype=object),
+            "x": np.array([r[1] for r in rows], dtype=float), "y": np.array([r[2] for r in rows], dtype=float),
+            "z": np.zeros(n), "length": np.ones(n), "width": np.ones(n), "height": np.ones(n), "yaw": np.zeros(n),
+            "vx": np.zeros(n), "vy": np.zeros(n)}
+    if not gt:
+        cols["score"] = np.array([r[3] if len(r) > 3 else 0.5 for r in rows], dtype=float)
+    return table_from_columns(cols, TableKind.BOXES3D, frame=frame, taxonomy=taxonomy,
+                              samples=samples or (sample,))
+
+
+def test_lca_test_vector_from_protocol():
+    """protocol.md §3: GT child (0,0), adult (20,0), car (40,0); 4 child predictions; d = 1 m."""
+    gt = boxes([("child", 0, 0), ("adult", 20, 0), ("car", 40, 0)], gt=True)
+    pred = boxes([("child", 0.1, 0, 0.9), ("child", 20.1, 0, 0.8), ("child", 40.1, 0, 0.7), ("child", 60, 0, 0.6)])
+    cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in load_taxonomy("nuscenes-lt3d").classes})
+    report = evaluate(gt, pred, cfg)
+    child = {lvl: report.summary["lt3d"]["lca_aps"][lvl]["child"]["1.0"] for lvl in ("0", "1", "2")}
+    assert child["0"] == pytest.approx(0.9925, abs=1e-12)
+    assert child["1"] == pytest.approx(0.99333, abs=1e-5)
+    assert child["2"] == pytest.approx(0.995, abs=1e-12)
+    assert report.summary["label_aps"]["child"]["1.0"] == child["0"]
+
+
+def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level, tax):
+    """protocol.md §3 pseudo-code, literally (one sample, BEV, LT3D config)."""
+    gts = [(lab, np.array([x, y])) for lab, x, y in gt_rows]
+    npos = sum(1 for lab, _ in gts if lab == cls)
+    preds = sorted([(s, i, np.array([x, y])) for i, (lab, x, y, s) in enumerate(pred_rows) if lab == cls],
+                   key=lambda t: (t[0], t[1]), reverse=True)
+    taken, flags = set(), []
+    for _, _, p in preds:
+        best, m = None, np.inf
+        for j, (lab, g) in enumerate(gts):
+            dist = np.linalg.norm(g - p)
+            if lab == cls and j not in taken and dist < m:
+                best, m = j, dist
+        if m < d:
+            taken.add(best)
+            flags.append(True)
+            continue
+        if level >= 1 and any(lab != cls and tax.lca_distance(lab, cls) <= level and np.linalg.norm(g - p) < d
+                              for lab, g in gts):
+            continue
+        flags.append(False)
+    if npos == 0 or not any(flags):
+        return 0.0
+    md = accumulate_curve(np.array(flags), np.linspace(1, 0, len(flags)), npos)
+    return calc_ap(md, 0.0, 0.0)
+
+
+LABELS = ("adult", "child", "police_officer", "car", "stroller", "debris")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3)), min_size=1, max_size=10),
+       st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3), st.integers(1, 99)),
+                min_size=1, max_size=14, unique_by=lambda r: r[3]))
+def test_hierarchical_ap_equals_brute_force(gt_rows, pred_rows):
+    tax = load_taxonomy("nuscenes-lt3d")
+    gt_rows = [(lab, x * 0.5, y * 0.5) for lab, x, y in gt_rows]
+    pred_rows = [(lab, x * 0.5 + 0.1, y * 0.5, s / 100) for lab, x, y, s in pred_rows]
+    cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in tax.classes})
+    report = evaluate(boxes(gt_rows, gt=True), boxes(pred_rows), cfg).summary["lt3d"]["lca_aps"]
+    for cls in set(lab for lab, *_ in pred_rows):
+        for d in (0.5, 1.0, 2.0):
+            for level in (0, 1, 2):
+                expected = brute_force_hier_ap(gt_rows, pred_rows, cls, d, level, tax)
+                assert report[str(level)][cls][str(d)] == pytest.approx(expected, abs=1e-12), (cls, d, level)
+
+
+def test_identity_gives_perfect_ap_and_empty_predictions_give_zero_report():
+    case = make_case(n_samples=10, taxonomy="nuscenes-lt3d", seed=3)
+    gt = case.gt.filter(case.gt.col("num_lidar_pts") + case.gt.col("num_radar_pts") > 0)  # points-filter-proof
+    gt_as_pred = gt.with_column("score", np.linspace(1, 0.1, len(gt)))
+    report = evaluate(gt, gt_as_pred, "nuscenes-lt3d", frames=case.frames)
+    present = [c for c, n in report.summary["lt3d"]["num_gt"].items() if n > 0]
+    assert all(report.summary["mean_dist_aps"][c] == pytest.approx(1.0) for c in present)
+    assert report.summary["label_tp_errors"][present[0]]["trans_err"] == pytest.approx(0.0)
+    empty = gt_as_pred.filter(np.zeros(len(gt_as_pred), bool))
+    zero = evaluate(gt, empty, "nuscenes-lt3d", frames=case.frames)
+    assert zero.summary["mean_ap"] == 0.0
+    assert all(v == 0.0 for g in zero.summary["lt3d"]["groups"].values() for v in g.values())
+    assert zero.summary["tp_errors"]["trans_err"] == 1.0
+
+
+def test_headline_is_lca0_and_groups_are_plain_means():
+    case = make_case(n_samples=30, taxonomy="nuscenes-lt3d", seed=5)
+    s = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames).summary
+    tax = load_taxonomy("nuscenes-lt3d")
+    assert s["mean_ap"] == s["lt3d"]["mean_ap_lca"]["0"]
+    for group, members in tax.groups.items():
+        assert s["lt3d"]["groups"][group]["0"] == pytest.approx(np.mean([s["mean_dist_aps"][c] for c in members]))
+        lca1 = np.mean([np.mean(list(s["lt3d"]["lca_aps"]["1"][c].values())) for c in members])
+        assert s["lt3d"]["groups"][group]["1"] == pytest.approx(lca1)
+    assert s["lt3d"]["groups"]["All"]["0"] == pytest.approx(s["mean_ap"])
+
+
+def test_confusion_rows_sum_to_one_and_count_siblings():
+    gt = boxes([("adult", 0, 0), ("child", 10, 0), ("car", 20, 0)], gt=True)
+    pred = boxes([("adult", 0.1, 0, 0.9), ("adult", 10.1, 0, 0.8), ("adult", 20.1, 0, 0.7), ("child", 10, 0.2, 0.6)])
+    cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in load_taxonomy("nuscenes-lt3d").classes})
+    conf = evaluate(gt, pred, cfg).summary["lt3d"]["confusion"]["pedestrian"]
+    i_adult, i_child = conf["classes"].index("adult"), conf["classes"].index("child")
+    assert conf["matrix"][i_adult][i_adult] == pytest.approx(0.5)  # adult preds: one on adult, one on child
+    assert conf["matrix"][i_adult][i_child] == pytest.approx(0.5)  # (the car-adjacent one is ignored)
+    assert conf["matrix"][i_child][i_child] == pytest.approx(1.0)
+    assert np.isnan(conf["matrix"][conf["classes"].index("stroller")][0])
+
+
+def test_range_bins_filter_both_sides():
+    gt = boxes([("car", 5, 0), ("car", 25, 0)], gt=True)
+    pred = boxes([("car", 5.1, 0, 0.9), ("car", 35, 0, 0.8)])
+    s = evaluate(gt, pred, "nuscenes-lt3d", ranges_m=(0, 20, 40)).summary["lt3d"]
+    assert s["per_range"]["0-20"]["car"] == pytest.approx(1.0)
+    assert s["per_range"]["20-40"]["car"] == 0.0
+
+
+def test_range_cut_is_strict_and_zero_point_gt_dropped():
+    gt = boxes([("debris", 29.999, 0), ("debris", 30.0, 5)], gt=True)
+    gt = gt.with_column("num_lidar_pts", np.array([1, 1], np.int32))
+    pred = boxes([("debris", 30.0, 0.0, 0.9)])  # exactly at 30 m: outside the 30 m debris range
+    s = evaluate(gt, pred, "nuscenes-lt3d").summary
+    assert s["lt3d"]["num_gt"]["debris"] == 1 and s["lt3d"]["num_pred"]["debris"] == 0
+    gt0 = gt.with_column("num_lidar_pts", np.array([0, 0], np.int32))
+    assert evaluate(gt0, pred, "nuscenes-lt3d").summary["lt3d"]["num_gt"]["debris"] == 0
+
+
+def test_missing_and_extra_samples():
+    gt = boxes([("car", 0, 0, 0, "a"), ("car", 0, 0, 0, "b")], gt=True, samples=("a", "b"))
+    pred = boxes([("car", 0, 0, 0.5, "a")], samples=("a",))
+    with pytest.raises(LT3DError, match=r"1 GT sample\(s\) are missing from the predictions: b"):
+        evaluate(gt, pred)
+    assert evaluate(gt, pred, allow_missing_samples=True).summary["label_aps"]["car"]["2.0"] == pytest.approx(0.5)
+    extra = boxes([("car", 0, 0, 0.5, "a"), ("car", 0, 0, 0.5, "zzz")], samples=("a", "b", "zzz"))
+    with pytest.raises(LT3DError, match="not in the ground truth: zzz"):
+        evaluate(gt, extra)
+
+
+def test_too_many_boxes_error_and_truncate():
+    gt = boxes([("car", 0, 0)], gt=True)
+    pred = boxes([("car", float(i), 0, i / 1000) for i in range(501)])
+    with pytest.raises(LT3DError, match=r"more than 500 predicted boxes: s0 \(501 boxes\)"):
+        evaluate(gt, pred)
+    report = evaluate(gt, pred, max_boxes_policy="truncate")  # drops the lowest score, the one at x=0
+    assert report.summary["meta"]["num_pred_evaluated"] < 501
+    assert report.summary["label_aps"]["car"]["0.5"] == 0.0
+
+
+def test_unknown_label_and_nan_are_errors():
+    gt = boxes([("car", 0, 0)], gt=True)
+    with pytest.raises(LT3DError, match="labels not in taxonomy 'nuscenes-lt3d': pedestrian"):
+        evaluate(gt, boxes([("pedestrian", 0, 0, 0.5)], taxonomy="nuscenes"))
+    with pytest.raises(LT3DError, match="'x' has NaN/inf"):
+        evaluate(gt, boxes([("car", float("nan"), 0, 0.5)]))
+
+
+def test_unknown_protocol_and_bad_ranges():
+    gt = boxes([("car", 0, 0)], gt=True)
+    with pytest.raises(LT3DError, match="unknown protocol"):
+        evaluate(gt, boxes([]), "kitti")
+    with pytest.raises(LT3DError, match="ascending"):
+        evaluate(gt, boxes([]), ranges_m=(20, 10))
