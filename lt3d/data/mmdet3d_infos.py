@@ -19,7 +19,7 @@ import numpy as np
 
 from lt3d.errors import LT3DError
 from lt3d.geometry import matrix_to_quat, quat_to_yaw, wrap_angle
-from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
+from lt3d.tables.schema import Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.data.frames import cameras_table, frames_table
 
@@ -36,7 +36,7 @@ class InfosTables:
 
 
 def lidar_boxes_to_global(bbox_3d: np.ndarray, velocity: np.ndarray, lidar2global: np.ndarray) -> dict[str, np.ndarray]:
-    """(N,7) LiDAR boxes [x,y,z,l,w,h,yaw] and (N,2) velocities -> global columns incl. quaternion."""
+    """(N,7) LiDAR boxes [x,y,z,l,w,h,yaw] and (N,2) velocities -> global-frame Boxes3D columns."""
     rot, trans = lidar2global[:3, :3], lidar2global[:3, 3]
     center = bbox_3d[:, :3] @ rot.T + trans
     yaw = bbox_3d[:, 6]
@@ -44,14 +44,14 @@ def lidar_boxes_to_global(bbox_3d: np.ndarray, velocity: np.ndarray, lidar2globa
     box_rot = np.zeros((len(yaw), 3, 3))
     box_rot[:, 0, 0], box_rot[:, 0, 1], box_rot[:, 1, 0], box_rot[:, 1, 1], box_rot[:, 2, 2] = cy, -sy, sy, cy, 1
     global_rot = rot[None] @ box_rot
-    quat = matrix_to_quat(global_rot) if len(yaw) else np.zeros((0, 4))
+    # nuScenes boxes are gravity-aligned in the global frame: keep the global heading only (the
+    # LiDAR-frame yaw would otherwise inherit the ego's pitch and roll).
+    global_yaw = wrap_angle(quat_to_yaw(matrix_to_quat(global_rot))) if len(yaw) else np.zeros(0)
     vel3 = np.concatenate([velocity, np.zeros((len(velocity), 1))], axis=1) @ rot.T
     return {
         "x": center[:, 0], "y": center[:, 1], "z": center[:, 2],
         "length": bbox_3d[:, 3], "width": bbox_3d[:, 4], "height": bbox_3d[:, 5],
-        "yaw": wrap_angle(quat_to_yaw(quat)) if len(yaw) else np.zeros(0),
-        "vx": vel3[:, 0], "vy": vel3[:, 1],
-        **{c: quat[:, i] for i, c in enumerate(QUAT_WXYZ_COLS)},
+        "yaw": global_yaw, "vx": vel3[:, 0], "vy": vel3[:, 1],
     }
 
 

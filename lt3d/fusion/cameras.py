@@ -1,0 +1,108 @@
+"""Camera rigs as arrays: per-sample camera rows, poses, intrinsics, and 2D detections per camera."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from lt3d.errors import LT3DError
+from lt3d.eval.inputs import column_codes
+from lt3d.geometry import quat_to_matrix, yaw_to_quat
+from lt3d.tables.schema import CAM_INTRINSIC_COLS, QUAT_WXYZ_COLS, TableKind
+from lt3d.tables.table import Table, table_from_columns
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Cameras of every sample, rows grouped by sample.
+
+    Attributes:
+        samples: sample tokens; ``offsets[i]:offsets[i+1]`` are sample i's camera rows.
+        keys: "sample|camera" per row.
+        rot, trans: (K,3,3), (K,3) camera-to-frame poses.
+        intr: (K,4) fx, fy, cx, cy.
+        wh: (K,2) image width, height.
+    """
+
+    samples: list[str]
+    offsets: np.ndarray
+    keys: list[str]
+    cameras: list[str]
+    rot: np.ndarray
+    trans: np.ndarray
+    intr: np.ndarray
+    wh: np.ndarray
+
+    @classmethod
+    def from_table(cls, cameras: Table) -> CameraRig:
+        if cameras.kind is not TableKind.CAMERAS:
+            raise LT3DError(f"expected a cameras table, got {cameras.kind.value}")
+        tokens = np.asarray(cameras.data.column("sample_token").to_pylist(), dtype=object)
+        order = np.argsort(tokens.astype(str), kind="stable")
+        cams = cameras.take(order)
+        tokens = tokens[order]
+        samples, first = np.unique(tokens.astype(str), return_index=True)
+        offsets = np.r_[first, len(tokens)].astype(np.int64)
+        quat = np.stack([cams.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
+        names = [str(c) for c in cams.data.column("camera").to_pylist()]
+        return cls(
+            samples=[str(s) for s in samples],
+            offsets=offsets,
+            keys=[f"{t}|{c}" for t, c in zip(tokens, names)],
+            cameras=names,
+            rot=quat_to_matrix(quat) if len(quat) else np.zeros((0, 3, 3)),
+            trans=np.stack([cams.col(c).astype(np.float64) for c in ("tx", "ty", "tz")], axis=1),
+            intr=np.stack([cams.col(c).astype(np.float64) for c in CAM_INTRINSIC_COLS], axis=1),
+            wh=np.stack([cams.col("width"), cams.col("height")], axis=1).astype(np.float64),
+        )
+
+
+def row_keys(table: Table) -> pa.Array:
+    """"sample|camera" per row of a table with sample_token and camera columns."""
+    return pc.binary_join_element_wise(table.data.column("sample_token"), table.data.column("camera"), "|")
+
+
+def box_arrays(table: Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N,3) centres, (N,3) lwh and (N,4) quaternions of a Boxes3D table."""
+    center = np.stack([table.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
+    lwh = np.stack([table.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1).reshape(-1, 3)
+    if all(table.has(c) for c in QUAT_WXYZ_COLS):
+        quat = np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
+    else:
+        quat = yaw_to_quat(table.col("yaw").astype(np.float64))
+    return center, lwh, quat.reshape(-1, 4)
+
+
+def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
+    """Project camera-tagged 3D detections (``camera`` column) into their own camera -> Boxes2D."""
+    from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
+
+    if not rgb.has("camera"):
+        raise LT3DError("3D RGB evidence for rescoring needs a 'camera' column naming the camera of each detection")
+    key_codes = pc.fill_null(pc.index_in(row_keys(rgb), value_set=pa.array(rig.keys)), -1).to_numpy(
+        zero_copy_only=False).astype(np.int64)
+    center, lwh, quat = box_arrays(rgb)
+    boxes, visible = project_in_cameras_kernel(center, lwh, quat, key_codes, rig.rot, rig.trans, rig.intr, rig.wh,
+                                               near_m, BOX_EDGES)
+    kept = rgb.filter(visible)
+    cols = {"sample_token": kept.data.column("sample_token"), "camera": kept.data.column("camera"),
+            "label": kept.data.column("label"), "score": kept.data.column("score")}
+    cols.update({c: boxes[visible, i] for i, c in enumerate(("x1", "y1", "x2", "y2"))})
+    return table_from_columns(cols, TableKind.BOXES2D, taxonomy=rgb.taxonomy,
+                              provenance=(*rgb.provenance, {"stage": "project-rgb-3d-to-2d"}))
+
+
+def detections_per_camera(boxes2d: Table, rig: CameraRig, labels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """2D detections grouped by camera row: (K+1,) offsets, (M,4) boxes, (M,) label codes."""
+    key_codes = pc.fill_null(pc.index_in(row_keys(boxes2d), value_set=pa.array(rig.keys)), -1).to_numpy(
+        zero_copy_only=False).astype(np.int64)
+    keep = key_codes >= 0
+    order = np.argsort(key_codes[keep], kind="stable")
+    rows = np.flatnonzero(keep)[order]
+    boxes = np.stack([boxes2d.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)[rows]
+    label = column_codes(boxes2d, "label", labels)[rows]
+    offsets = np.r_[0, np.cumsum(np.bincount(key_codes[rows], minlength=len(rig.keys)))].astype(np.int64)
+    return offsets, boxes, label

@@ -1,0 +1,136 @@
+"""The KD-tree multimodal filter (protocol §5).
+
+Keep a LiDAR box iff an RGB detection of its class (any class when class-agnostic) lies within
+``radius_m`` of it, in the same sample: BEV (x, y) distance for global-frame tables (nuScenes),
+3D distance for ego-frame tables (AV2). Classes outside ``classes`` pass through unchanged; a
+filtered class with no RGB detection in a sample loses all its LiDAR boxes there. Scores are
+unchanged.
+
+One ``cKDTree`` holds every RGB detection of every sample and class: the (sample, class) group
+is an extra coordinate scaled far beyond any radius, so one query answers all groups at once.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from lt3d.errors import LT3DError
+from lt3d.eval.inputs import column_codes, unique_strings
+from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
+from lt3d.tables.schema import Frame
+from lt3d.tables.table import Table
+
+GROUP_SEPARATION_M = 1.0e6  # groups sit this far apart on the extra axis: no radius reaches across
+
+
+def load_presets() -> dict[str, dict]:
+    return json.loads(resources.files("lt3d.fusion").joinpath("presets", "filter.json").read_text())
+
+
+@dataclass(frozen=True)
+class Filter(ComposableStage):
+    """KD-tree filter stage.
+
+    Attributes:
+        radius_m: keep radius, metres (strict: distance < radius).
+        radius_per_class_m: per-class radii overriding ``radius_m``.
+        classes: classes filtered; None filters every class, others pass through.
+        class_agnostic: an RGB detection of any class counts.
+        min_rgb_score: RGB detections scoring below this are ignored.
+        use_3d: 3D distance; None decides from the table frame (ego -> 3D, global -> BEV).
+    """
+
+    radius_m: float = 2.0
+    radius_per_class_m: dict[str, float] = field(default_factory=dict)
+    classes: tuple[str, ...] | None = None
+    class_agnostic: bool = False
+    min_rgb_score: float = 0.0
+    use_3d: bool | None = None
+    name: str = "filter"
+
+    @classmethod
+    def from_preset(cls, preset: str, **overrides) -> Filter:
+        presets = load_presets()
+        if preset not in presets:
+            raise LT3DError(f"unknown filter preset '{preset}'; choose one of {', '.join(presets)}")
+        spec = presets[preset]
+        params = {"radius_m": spec["radius_m"], "classes": tuple(spec["classes"])}
+        params.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**params)
+
+    def __post_init__(self) -> None:
+        if self.classes is not None:
+            object.__setattr__(self, "classes", tuple(self.classes))
+        radii = [self.radius_m, *self.radius_per_class_m.values()]
+        if any(not np.isfinite(r) and r != np.inf or r < 0 for r in radii):
+            raise LT3DError(f"filter radii must be >= 0 (inf allowed), got {radii}")
+
+    def check_evidence(self, evidence: Evidence) -> None:
+        evidence.require(self.name, rgb=True)
+
+    def nearest_rgb_distance(self, lidar: Table, rgb: Table, max_radius_m: float = np.inf) -> np.ndarray:
+        """(N,) distance from each LiDAR box to the nearest eligible RGB detection (inf if none
+        within ``max_radius_m``), in the same sample (and class unless class-agnostic)."""
+        rgb = rgb.filter(rgb.col("score").astype(np.float64) >= self.min_rgb_score) if self.min_rgb_score > 0 else rgb
+        use_3d = self.use_3d if self.use_3d is not None else lidar.frame is Frame.EGO
+        samples = unique_strings(lidar, "sample_token")
+        classes = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(rgb, "label")))
+
+        def groups(table: Table) -> np.ndarray:
+            s = column_codes(table, "sample_token", samples)
+            if self.class_agnostic:
+                return s
+            return np.where(s >= 0, s * len(classes) + column_codes(table, "label", classes), -1)
+
+        def coords(table: Table, group: np.ndarray) -> np.ndarray:
+            cols = ("x", "y", "z") if use_3d else ("x", "y")
+            xyz = [table.col(c).astype(np.float64) for c in cols]
+            return np.stack([*xyz, group.astype(np.float64) * GROUP_SEPARATION_M], axis=1)
+
+        out = np.full(len(lidar), np.inf)
+        rgb_group = groups(rgb)
+        valid = rgb_group >= 0  # RGB boxes of samples without LiDAR boxes cannot matter
+        if len(lidar) == 0 or not valid.any():
+            return out
+        tree = cKDTree(coords(rgb, rgb_group)[valid])
+        # A slightly generous bound: the keep decision is made afterwards with a strict "<".
+        bound = min(max_radius_m * (1 + 1e-9) + 1e-6, GROUP_SEPARATION_M / 2)
+        dist, _ = tree.query(coords(lidar, groups(lidar)), k=1, distance_upper_bound=bound, workers=-1)
+        return dist
+
+    def radii_per_row(self, lidar: Table) -> np.ndarray:
+        """(N,) the radius that applies to each LiDAR row; NaN for classes that pass through."""
+        labels = lidar.col("label").astype(str) if len(lidar) else np.zeros(0, dtype=str)
+        radius = np.full(len(lidar), float(self.radius_m))
+        for cls, r in self.radius_per_class_m.items():
+            radius[labels == cls] = r
+        if self.classes is not None:
+            radius[~np.isin(labels, np.asarray(self.classes, dtype=str))] = np.nan
+        return radius
+
+    def keep_mask(self, lidar: Table, distance: np.ndarray) -> np.ndarray:
+        radius = self.radii_per_row(lidar)
+        return np.isnan(radius) | (distance < radius)
+
+    def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
+        check_lidar(lidar, self.name)
+        self.check_evidence(evidence)
+        rgb = evidence.rgb
+        if rgb.frame is not None and lidar.frame is not None and rgb.frame is not lidar.frame:
+            raise LT3DError(f"filter: LiDAR table is in the {lidar.frame.value} frame, RGB in {rgb.frame.value}")
+        radius = self.radii_per_row(lidar)
+        finite = radius[np.isfinite(radius)]
+        max_r = float(finite.max()) if len(finite) else 0.0
+        if np.isinf(radius).any():
+            max_r = np.inf
+        distance = self.nearest_rgb_distance(lidar, rgb, max_r)
+        keep = np.isnan(radius) | (distance < radius)
+        labels = lidar.col("label")
+        summary = StageSummary(self.name, class_counts(labels, {"kept": keep, "removed": ~keep}))
+        return StageResult(self.stamp(lidar.filter(keep)), (summary,))
+

@@ -1,0 +1,179 @@
+"""Projecting 3D boxes into pinhole cameras, clipping against the near plane.
+
+A box partly behind the camera is clipped by the plane z = ``near_m`` (camera frame, OpenCV axes:
+x right, y down, z forward): its 2D box spans the projections of the corners in front of the plane
+and of the points where the box's 12 edges cross it. Since the box is convex, that is the image
+of the clipped solid. The result is then clipped to the image rectangle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# The 12 edges of a box in lt3d.geometry.box_corners' corner order.
+BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]],
+                     dtype=np.int64)
+DEFAULT_NEAR_M = 0.1
+
+
+@njit(cache=True, nogil=True)
+def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges):
+    """One box's 8 camera-frame corners -> clipped image box (x1, y1, x2, y2), visible flag."""
+    x1 = np.inf
+    y1 = np.inf
+    x2 = -np.inf
+    y2 = -np.inf
+    any_point = False
+    for i in range(8):
+        z = corners_cam[i, 2]
+        if z >= near_m:
+            u = fx * corners_cam[i, 0] / z + cx
+            v = fy * corners_cam[i, 1] / z + cy
+            x1 = min(x1, u)
+            x2 = max(x2, u)
+            y1 = min(y1, v)
+            y2 = max(y2, v)
+            any_point = True
+    for e in range(edges.shape[0]):
+        a = corners_cam[edges[e, 0]]
+        b = corners_cam[edges[e, 1]]
+        za = a[2] - near_m
+        zb = b[2] - near_m
+        if (za < 0.0) != (zb < 0.0):
+            t = za / (za - zb)
+            px = a[0] + t * (b[0] - a[0])
+            py = a[1] + t * (b[1] - a[1])
+            u = fx * px / near_m + cx
+            v = fy * py / near_m + cy
+            x1 = min(x1, u)
+            x2 = max(x2, u)
+            y1 = min(y1, v)
+            y2 = max(y2, v)
+            any_point = True
+    if not any_point:
+        return 0.0, 0.0, 0.0, 0.0, False
+    x1 = min(max(x1, 0.0), width)
+    x2 = min(max(x2, 0.0), width)
+    y1 = min(max(y1, 0.0), height)
+    y2 = min(max(y2, 0.0), height)
+    return x1, y1, x2, y2, (x2 > x1) and (y2 > y1)
+
+
+def world_to_camera(points: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarray) -> np.ndarray:
+    """Points (...,3) in the tables' frame -> camera frame, given the camera-to-frame pose (R, t)."""
+    return (np.asarray(points, dtype=np.float64) - cam_trans) @ cam_rot
+
+
+def project_boxes(corners: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarray, intrinsics: tuple[float, ...],
+                  image_wh: tuple[int, int], near_m: float = DEFAULT_NEAR_M) -> tuple[np.ndarray, np.ndarray]:
+    """(N,8,3) box corners -> (N,4) clipped image boxes and (N,) visibility in one camera.
+
+    Args:
+        corners: corners in the tables' frame (``lt3d.geometry.box_corners``).
+        cam_rot, cam_trans: camera-to-frame rotation (3,3) and translation (3,).
+        intrinsics: (fx, fy, cx, cy), pixels.
+        image_wh: image width and height, pixels.
+    """
+    cam = world_to_camera(corners, cam_rot, cam_trans)
+    boxes = np.zeros((len(cam), 4))
+    visible = np.zeros(len(cam), dtype=bool)
+    fx, fy, cx, cy = intrinsics
+    for i in range(len(cam)):
+        *box, vis = project_box_kernel(cam[i], fx, fy, cx, cy, float(image_wh[0]), float(image_wh[1]), near_m, BOX_EDGES)
+        boxes[i] = box
+        visible[i] = vis
+    return boxes, visible
+
+
+@njit(cache=True, nogil=True)
+def _box_corners_kernel(center, lwh, quat, out):
+    """Corners of one box (rotation from a (w, x, y, z) quaternion) into ``out`` (8,3)."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    sx = (0.5, 0.5, 0.5, 0.5, -0.5, -0.5, -0.5, -0.5)
+    sy = (0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5)
+    sz = (0.5, 0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5)
+    for i in range(8):
+        lx, ly, lz = sx[i] * lwh[0], sy[i] * lwh[1], sz[i] * lwh[2]
+        out[i, 0] = center[0] + r00 * lx + r01 * ly + r02 * lz
+        out[i, 1] = center[1] + r10 * lx + r11 * ly + r12 * lz
+        out[i, 2] = center[2] + r20 * lx + r21 * ly + r22 * lz
+
+
+@njit(cache=True, nogil=True)
+def _to_camera(corners, cam_rot, cam_trans, out):
+    for i in range(8):
+        dx = corners[i, 0] - cam_trans[0]
+        dy = corners[i, 1] - cam_trans[1]
+        dz = corners[i, 2] - cam_trans[2]
+        for k in range(3):
+            out[i, k] = dx * cam_rot[0, k] + dy * cam_rot[1, k] + dz * cam_rot[2, k]
+
+
+@njit(cache=True, nogil=True)
+def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, intr, wh, near_m, edges):
+    """Each box projected into one given camera (``cam_index[i]``, -1 to skip) -> (N,4), (N,) visible."""
+    n = center.shape[0]
+    boxes = np.zeros((n, 4))
+    visible = np.zeros(n, dtype=np.bool_)
+    corners = np.zeros((8, 3))
+    cam = np.zeros((8, 3))
+    for i in range(n):
+        k = cam_index[i]
+        if k < 0:
+            continue
+        _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+        _to_camera(corners, cam_rot[k], cam_trans[k], cam)
+        x1, y1, x2, y2, vis = project_box_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], wh[k, 0], wh[k, 1],
+                                                 near_m, edges)
+        boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3] = x1, y1, x2, y2
+        visible[i] = vis
+    return boxes, visible
+
+
+@njit(cache=True, nogil=True)
+def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_trans, intr, wh,
+                   det_offsets, det_boxes, det_label, class_agnostic, iou_threshold, near_m, edges):
+    """Per box: status 1 (IoU >= threshold with a 2D detection in some camera), 0 (visible in some
+    camera, no match), -1 (visible in none); and the best IoU found."""
+    n = center.shape[0]
+    status = np.full(n, -1, dtype=np.int8)
+    best_iou = np.zeros(n)
+    n_visible = np.zeros(n, dtype=np.int32)
+    corners = np.zeros((8, 3))
+    cam = np.zeros((8, 3))
+    for i in range(n):
+        s = sample[i]
+        if s < 0:
+            continue
+        _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+        for k in range(cam_offsets[s], cam_offsets[s + 1]):
+            _to_camera(corners, cam_rot[k], cam_trans[k], cam)
+            x1, y1, x2, y2, vis = project_box_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], wh[k, 0],
+                                                     wh[k, 1], near_m, edges)
+            if not vis:
+                continue
+            n_visible[i] += 1
+            if status[i] < 0:
+                status[i] = 0
+            area = (x2 - x1) * (y2 - y1)
+            for d in range(det_offsets[k], det_offsets[k + 1]):
+                if not class_agnostic and det_label[d] != label[i]:
+                    continue
+                ix = min(x2, det_boxes[d, 2]) - max(x1, det_boxes[d, 0])
+                iy = min(y2, det_boxes[d, 3]) - max(y1, det_boxes[d, 1])
+                if ix <= 0.0 or iy <= 0.0:
+                    continue
+                inter = ix * iy
+                other = (det_boxes[d, 2] - det_boxes[d, 0]) * (det_boxes[d, 3] - det_boxes[d, 1])
+                iou = inter / (area + other - inter)
+                if iou > best_iou[i]:
+                    best_iou[i] = iou
+                if iou >= iou_threshold:
+                    status[i] = 1
+    return status, best_iou, n_visible

@@ -1,0 +1,89 @@
+"""Projection + IoU rescoring (protocol §6).
+
+Each LiDAR box is projected into every camera of its sample (near-plane clipping, image clipping,
+axis-aligned 2D box) and compared with that camera's 2D detections: IoU >= ``iou_threshold`` with a
+same-class detection (any class when class-agnostic) in some camera -> score x ``up_factor``;
+visible in some camera but matched in none -> x ``down_factor``; visible in no camera -> unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from lt3d.errors import LT3DError
+from lt3d.eval.inputs import column_codes, unique_strings
+from lt3d.fusion.cameras import CameraRig, box_arrays, camera_boxes_to_2d, detections_per_camera
+from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
+from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
+from lt3d.tables.table import Table
+
+
+@dataclass(frozen=True)
+class Rescore(ComposableStage):
+    """Rescoring stage.
+
+    Attributes:
+        iou_threshold: IoU needed between the projected box and a 2D detection.
+        up_factor: score multiplier for a match.
+        down_factor: score multiplier for visible-but-unmatched boxes.
+        class_agnostic: match 2D detections of any class.
+        clip_scores: clip the new scores to [0, 1].
+        near_m: near clipping plane, metres in front of the camera.
+        min_2d_score: 2D detections scoring below this are ignored.
+    """
+
+    iou_threshold: float = 0.5
+    up_factor: float = 1.25
+    down_factor: float = 0.75
+    class_agnostic: bool = False
+    clip_scores: bool = False
+    near_m: float = DEFAULT_NEAR_M
+    min_2d_score: float = 0.0
+    name: str = "rescore"
+
+    def __post_init__(self) -> None:
+        if not 0 < self.iou_threshold <= 1:
+            raise LT3DError(f"rescore: iou_threshold must be in (0, 1], got {self.iou_threshold}")
+        if self.up_factor < 0 or self.down_factor < 0 or self.near_m <= 0:
+            raise LT3DError("rescore: factors must be >= 0 and near_m > 0")
+
+    def check_evidence(self, evidence: Evidence) -> None:
+        evidence.require(self.name, cameras=True)
+        if evidence.boxes2d is None and evidence.rgb is None:
+            raise LT3DError("stage 'rescore' needs --boxes2d (or camera-tagged --rgb) evidence, which was not given")
+
+    def evidence_2d(self, evidence: Evidence, rig: CameraRig) -> Table:
+        if evidence.boxes2d is not None:
+            boxes2d = evidence.boxes2d
+        else:
+            boxes2d = camera_boxes_to_2d(evidence.rgb, rig, self.near_m)
+        if self.min_2d_score > 0:
+            boxes2d = boxes2d.filter(boxes2d.col("score").astype(np.float64) >= self.min_2d_score)
+        return boxes2d
+
+    def match_status(self, lidar: Table, evidence: Evidence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N,) status (1 match, 0 visible-unmatched, -1 invisible), best IoU, cameras seeing the box."""
+        rig = CameraRig.from_table(evidence.cameras)
+        boxes2d = self.evidence_2d(evidence, rig)
+        labels = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(boxes2d, "label")))
+        det_offsets, det_boxes, det_label = detections_per_camera(boxes2d, rig, labels)
+        center, lwh, quat = box_arrays(lidar)
+        sample = column_codes(lidar, "sample_token", rig.samples)
+        return rescore_kernel(center, lwh, quat, column_codes(lidar, "label", labels), sample, rig.offsets, rig.rot,
+                              rig.trans, rig.intr, rig.wh, det_offsets, det_boxes, det_label, self.class_agnostic,
+                              self.iou_threshold, self.near_m, BOX_EDGES)
+
+    def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
+        check_lidar(lidar, self.name)
+        self.check_evidence(evidence)
+        status, _, _ = self.match_status(lidar, evidence)
+        factor = np.where(status == 1, self.up_factor, np.where(status == 0, self.down_factor, 1.0))
+        scores = lidar.col("score").astype(np.float64) * factor
+        if self.clip_scores:
+            scores = np.clip(scores, 0.0, 1.0)
+        out = replace(lidar.with_column("score", scores))
+        summary = StageSummary(self.name, class_counts(lidar.col("label"), {
+            "up": status == 1, "down": status == 0, "unchanged": status == -1}))
+        return StageResult(self.stamp(out), (summary,))

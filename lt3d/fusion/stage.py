@@ -1,0 +1,132 @@
+"""The stage protocol, evidence bundle, per-class summaries and pipelines.
+
+A stage takes the LiDAR detections plus an ``Evidence`` bundle and returns a ``StageResult``: a
+new table (same columns, same row order for the rows it keeps; inputs untouched) and a per-class
+summary. ``a | b`` and ``Pipeline([a, b])`` compose stages; a pipeline is a stage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from lt3d.errors import LT3DError
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What fusion stages may use besides the LiDAR detections.
+
+    Attributes:
+        rgb: Boxes3D camera detections (same frame as the LiDAR table), with a ``camera``
+            column when they are to be projected as 2D evidence.
+        boxes2d: Boxes2D image detections.
+        cameras: Cameras table (intrinsics and camera-to-frame poses per sample).
+    """
+
+    rgb: Table | None = None
+    boxes2d: Table | None = None
+    cameras: Table | None = None
+
+    def require(self, stage: str, **needs: bool) -> None:
+        """Raise before any work if a stage lacks evidence it needs."""
+        missing = [name for name, needed in needs.items() if needed and getattr(self, name) is None]
+        if missing:
+            flags = {"rgb": "--rgb", "boxes2d": "--boxes2d", "cameras": "--cameras"}
+            raise LT3DError(f"stage '{stage}' needs {', '.join(flags[m] for m in missing)} evidence, which was not given")
+
+
+@dataclass(frozen=True)
+class StageSummary:
+    """Per-class counts of what a stage did, e.g. {"kept": .., "removed": ..}."""
+
+    stage: str
+    counts: dict[str, dict[str, int]]
+
+    def totals(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for per_class in self.counts.values():
+            for key, n in per_class.items():
+                out[key] = out.get(key, 0) + n
+        return out
+
+    def to_dict(self) -> dict:
+        return {"stage": self.stage, "counts": self.counts, "totals": self.totals()}
+
+
+@dataclass(frozen=True)
+class StageResult:
+    table: Table
+    summaries: tuple[StageSummary, ...] = field(default_factory=tuple)
+
+
+def class_counts(labels: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, dict[str, int]]:
+    """Per-class counts of several boolean masks over rows with ``labels``."""
+    out: dict[str, dict[str, int]] = {}
+    names, codes = np.unique(labels.astype(str), return_inverse=True) if len(labels) else (np.array([]), np.array([]))
+    for key, mask in masks.items():
+        counts = np.bincount(codes[mask], minlength=len(names)) if len(labels) else []
+        for name, n in zip(names, counts):
+            out.setdefault(str(name), {})[key] = int(n)
+    return out
+
+
+@runtime_checkable
+class Stage(Protocol):
+    name: str
+
+    def __call__(self, lidar: Table, evidence: Evidence) -> StageResult: ...
+
+
+class ComposableStage:
+    """Mixin giving ``|`` composition and provenance stamping to stage dataclasses."""
+
+    name = "stage"
+
+    def __or__(self, other: Stage) -> Pipeline:
+        left = self.stages if isinstance(self, Pipeline) else (self,)
+        right = other.stages if isinstance(other, Pipeline) else (other,)
+        return Pipeline((*left, *right))
+
+    def parameters(self) -> dict[str, Any]:
+        params = asdict(self)  # type: ignore[call-overload]
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}
+
+    def stamp(self, table: Table) -> Table:
+        return table.with_provenance({"stage": self.name, "parameters": self.parameters()})
+
+
+def check_lidar(lidar: Table, stage: str) -> None:
+    if lidar.kind is not TableKind.BOXES3D:
+        raise LT3DError(f"stage '{stage}': the LiDAR input must be a boxes3d table, got {lidar.kind.value}")
+    if not lidar.has("score"):
+        raise LT3DError(f"stage '{stage}': the LiDAR table has no 'score' column")
+
+
+@dataclass(frozen=True)
+class Pipeline(ComposableStage):
+    """Stages applied in order; itself a stage."""
+
+    stages: tuple = ()
+    name: str = "pipeline"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stages", tuple(self.stages))
+
+    def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
+        for stage in self.stages:  # fail on missing evidence before any work
+            if hasattr(stage, "check_evidence"):
+                stage.check_evidence(evidence)
+        table, summaries = lidar, []
+        for stage in self.stages:
+            result = stage(table, evidence)
+            table = result.table
+            summaries.extend(result.summaries)
+        return StageResult(table, tuple(summaries))
+
+    def describe(self) -> list[dict[str, Any]]:
+        return [{"stage": s.name, "parameters": s.parameters()} for s in self.stages]

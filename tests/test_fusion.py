@@ -1,0 +1,236 @@
+"""Fusion stages: filter vs a brute-force reference (hypothesis), rescore branches, pipelines,
+and the projection of the real nuScenes keyframe's boxes against its stored 2D boxes."""
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lt3d.errors import LT3DError
+from lt3d.fusion import Evidence, Filter, Pipeline, Rescore
+from lt3d.tables.schema import Frame, TableKind
+from lt3d.tables.table import table_from_columns
+
+CLASSES = ("car", "child", "stroller", "adult")
+
+
+def boxes3d(rows, frame=Frame.GLOBAL, camera=None):
+    """rows: (sample, label, x, y, z, score[, length, width, height, yaw])."""
+    n = len(rows)
+    get = lambda i, default: np.array([r[i] if len(r) > i else default for r in rows], dtype=float)  # noqa: E731
+    cols = {"sample_token": np.array([r[0] for r in rows], dtype=object),
+            "label": np.array([r[1] for r in rows], dtype=object),
+            "x": get(2, 0), "y": get(3, 0), "z": get(4, 0), "score": get(5, 0.5),
+            "length": get(6, 1.0), "width": get(7, 1.0), "height": get(8, 1.0), "yaw": get(9, 0.0),
+            "vx": np.zeros(n), "vy": np.zeros(n), "keep_me": np.arange(n)}
+    if camera is not None:
+        cols["camera"] = np.array([camera] * n, dtype=object)
+    return table_from_columns(cols, TableKind.BOXES3D, frame=frame, taxonomy="nuscenes-lt3d")
+
+
+row_strategy = st.tuples(st.sampled_from(["s0", "s1", "s2"]), st.sampled_from(CLASSES),
+                         st.floats(-20, 20), st.floats(-20, 20), st.floats(-2, 2), st.floats(0, 1, width=32))
+
+
+def brute_force_keep(lidar_rows, rgb_rows, radius, classes=None, agnostic=False, use_3d=False, min_score=0.0):
+    keep = []
+    for s, c, x, y, z, _ in lidar_rows:
+        if classes is not None and c not in classes:
+            keep.append(True)
+            continue
+        best = np.inf
+        for s2, c2, x2, y2, z2, score in rgb_rows:
+            if s2 != s or (not agnostic and c2 != c) or score < min_score:
+                continue
+            d = np.sqrt((x - x2) ** 2 + (y - y2) ** 2 + ((z - z2) ** 2 if use_3d else 0))
+            best = min(best, d)
+        keep.append(best < radius)
+    return np.array(keep, dtype=bool)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(row_strategy, max_size=25), st.lists(row_strategy, max_size=25), st.floats(0, 30),
+       st.booleans(), st.booleans(), st.sampled_from([None, ("child", "stroller")]), st.floats(0, 0.5, width=32))
+def test_filter_equals_brute_force(lidar_rows, rgb_rows, radius, agnostic, ego, classes, min_score):
+    frame = Frame.EGO if ego else Frame.GLOBAL
+    lidar, rgb = boxes3d(lidar_rows, frame), boxes3d(rgb_rows, frame)
+    stage = Filter(radius_m=radius, class_agnostic=agnostic, classes=classes, min_rgb_score=min_score)
+    result = stage(lidar, Evidence(rgb=rgb))
+    expected = brute_force_keep(lidar_rows, rgb_rows, radius, classes, agnostic, ego, min_score)
+    np.testing.assert_array_equal(result.table.col("keep_me"), np.flatnonzero(expected))
+    assert result.table.columns == lidar.columns  # same columns, extra ones kept
+    assert result.summaries[0].totals().get("kept", 0) == expected.sum()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(row_strategy, min_size=1, max_size=25), st.lists(row_strategy, max_size=25),
+       st.lists(st.floats(0, 40), min_size=2, max_size=5))
+def test_filter_is_monotone_in_radius_and_inf_keeps_classes_with_rgb(lidar_rows, rgb_rows, radii):
+    lidar, rgb = boxes3d(lidar_rows), boxes3d(rgb_rows)
+    kept = [set(Filter(radius_m=r)(lidar, Evidence(rgb=rgb)).table.col("keep_me")) for r in sorted(radii)]
+    assert all(a <= b for a, b in zip(kept, kept[1:]))
+    inf_kept = set(Filter(radius_m=np.inf)(lidar, Evidence(rgb=rgb)).table.col("keep_me"))
+    has_rgb = {(s, c) for s, c, *_ in rgb_rows}
+    assert inf_kept == {i for i, (s, c, *_) in enumerate(lidar_rows) if (s, c) in has_rgb}
+    aware = set(Filter(radius_m=radii[0])(lidar, Evidence(rgb=rgb)).table.col("keep_me"))
+    agnostic = set(Filter(radius_m=radii[0], class_agnostic=True)(lidar, Evidence(rgb=rgb)).table.col("keep_me"))
+    assert aware <= agnostic
+
+
+def test_filter_per_class_radius_presets_and_empty_rgb():
+    lidar = boxes3d([("s0", "child", 0, 0, 0, 0.9), ("s0", "car", 0, 0, 0, 0.8), ("s0", "stroller", 0, 0, 0, 0.7)])
+    rgb = boxes3d([("s0", "child", 3, 0, 0, 0.9), ("s0", "stroller", 3, 0, 0, 0.9)])
+    out = Filter(radius_m=2, radius_per_class_m={"child": 4})(lidar, Evidence(rgb=rgb)).table
+    assert list(out.col("label")) == ["child"]  # car has no RGB box; stroller at 3 m > 2 m
+    preset = Filter.from_preset("nuscenes-lt3d")
+    assert preset.radius_m == 8 and "car" not in preset.classes and len(preset.classes) == 14
+    out = preset(lidar, Evidence(rgb=rgb)).table
+    assert list(out.col("label")) == ["child", "car", "stroller"]  # car passes through the preset
+    assert Filter.from_preset("nuscenes-lt3d", radius_m=1.0).radius_m == 1.0
+    empty = rgb.filter(np.zeros(len(rgb), bool))
+    assert len(Filter(radius_m=5)(lidar, Evidence(rgb=empty)).table) == 0
+    assert len(preset(lidar, Evidence(rgb=empty)).table) == 1  # only the pass-through car
+    assert len(Filter()(lidar.filter(np.zeros(3, bool)), Evidence(rgb=rgb)).table) == 0
+
+
+def test_filter_needs_rgb_evidence_and_keeps_inputs_untouched():
+    lidar = boxes3d([("s0", "child", 0, 0, 0, 0.9)])
+    with pytest.raises(LT3DError, match="needs --rgb"):
+        Filter()(lidar, Evidence())
+    before = lidar.data
+    Filter(radius_m=1)(lidar, Evidence(rgb=lidar))
+    assert lidar.data.equals(before)
+
+
+# --- rescore -----------------------------------------------------------------------------------
+
+def camera_rig(cams):
+    """cams: (sample, camera, yaw of the optical axis about +z). Cameras at the origin, 1 m up."""
+    rows = []
+    for sample, cam, yaw in cams:
+        # OpenCV camera: z forward (along yaw), x right, y down.
+        fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+        down = np.array([0.0, 0.0, -1.0])
+        rot = np.stack([right, down, fwd], axis=1)
+        from lt3d.geometry import matrix_to_quat
+        q = matrix_to_quat(rot[None])[0]
+        rows.append({"sample_token": sample, "camera": cam, "width": 1600, "height": 900, "fx": 500.0, "fy": 500.0,
+                     "cx": 800.0, "cy": 450.0, "tx": 0.0, "ty": 0.0, "tz": 1.0, "qw": q[0], "qx": q[1], "qy": q[2],
+                     "qz": q[3]})
+    cols = {k: [r[k] for r in rows] for k in rows[0]}
+    return table_from_columns(cols, TableKind.CAMERAS)
+
+
+def boxes2d(rows):
+    cols = {"sample_token": [r[0] for r in rows], "camera": [r[1] for r in rows], "label": [r[2] for r in rows],
+            "score": [0.9] * len(rows), "x1": [r[3] for r in rows], "y1": [r[4] for r in rows],
+            "x2": [r[5] for r in rows], "y2": [r[6] for r in rows]}
+    return table_from_columns(cols, TableKind.BOXES2D, taxonomy="nuscenes-lt3d")
+
+
+def projected(stage, lidar, cams):
+    from lt3d.fusion.cameras import CameraRig, box_arrays
+    from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
+
+    rig = CameraRig.from_table(cams)
+    c, l, q = box_arrays(lidar)
+    return project_in_cameras_kernel(c, l, q, np.zeros(len(c), np.int64), rig.rot, rig.trans, rig.intr, rig.wh,
+                                     stage.near_m, BOX_EDGES)
+
+
+def test_rescore_branches_match_unmatched_invisible_and_two_cameras():
+    cams = camera_rig([("s0", "CAM_FRONT", 0.0), ("s0", "CAM_LEFT", np.pi / 2)])
+    # Box 0 ahead (10 m), box 1 ahead too, box 2 behind (invisible), box 3 at 45 deg (seen by both).
+    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 10, 3, 1, 0.6), ("s0", "child", -10, 0, 1, 0.4),
+                     ("s0", "stroller", 8, 8, 1, 0.5)])
+    front = camera_rig([("s0", "CAM_FRONT", 0.0)])
+    proj, vis = projected(Rescore(), lidar, front)
+    assert vis.tolist() == [True, True, False, True]
+    left_proj, left_vis = projected(Rescore(), lidar, camera_rig([("s0", "CAM_LEFT", np.pi / 2)]))
+    assert left_vis[3]
+    dets = boxes2d([("s0", "CAM_FRONT", "child", *proj[0]),  # exact match for box 0
+                    ("s0", "CAM_FRONT", "adult", *proj[1]),  # right place, wrong class for box 1
+                    ("s0", "CAM_LEFT", "stroller", *left_proj[3])])  # box 3 matched in the second camera
+    result = Rescore()(lidar, Evidence(boxes2d=dets, cameras=cams))
+    np.testing.assert_allclose(result.table.col("score"), [0.8 * 1.25, 0.6 * 0.75, 0.4, 0.5 * 1.25], rtol=1e-6)
+    counts = result.summaries[0].totals()
+    assert counts == {"up": 2, "down": 1, "unchanged": 1}
+    agnostic = Rescore(class_agnostic=True)(lidar, Evidence(boxes2d=dets, cameras=cams))
+    assert agnostic.table.col("score")[1] == pytest.approx(0.6 * 1.25)
+    clipped = Rescore(up_factor=2.0, clip_scores=True)(lidar, Evidence(boxes2d=dets, cameras=cams))
+    assert clipped.table.col("score")[0] == pytest.approx(1.0)
+    assert list(result.table.col("keep_me")) == [0, 1, 2, 3]
+
+
+def test_box_straddling_the_camera_plane_is_clipped_not_dropped():
+    cams = camera_rig([("s0", "CAM_FRONT", 0.0)])
+    # A 10 m long box centred 1 m ahead: half of it is behind the camera.
+    lidar = boxes3d([("s0", "car", 1.0, 0, 1, 0.5, 10.0, 2.0, 1.5)])
+    proj, vis = projected(Rescore(), lidar, cams)
+    assert vis[0]
+    # Its near part fills the image: the clipped box spans the whole frame width.
+    assert proj[0][0] == 0.0 and proj[0][2] == 1600.0
+    # Corners-in-front-only would give a narrower box; the edge intersections reach the near plane.
+    dets = boxes2d([("s0", "CAM_FRONT", "car", *proj[0])])
+    out = Rescore()(lidar, Evidence(boxes2d=dets, cameras=cams)).table
+    assert out.col("score")[0] == pytest.approx(0.625)
+
+
+def test_rescore_with_camera_tagged_3d_evidence_and_missing_evidence():
+    cams = camera_rig([("s0", "CAM_FRONT", 0.0)])
+    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 10, 4, 1, 0.8)])
+    rgb = boxes3d([("s0", "child", 10.2, 0.1, 1, 0.7)], camera="CAM_FRONT")
+    out = Rescore(iou_threshold=0.5)(lidar, Evidence(rgb=rgb, cameras=cams)).table
+    np.testing.assert_allclose(out.col("score"), [1.0, 0.6], rtol=1e-6)
+    with pytest.raises(LT3DError, match="needs --cameras"):
+        Rescore()(lidar, Evidence(rgb=rgb))
+    with pytest.raises(LT3DError, match="camera"):
+        Rescore()(lidar, Evidence(rgb=boxes3d([("s0", "child", 10, 0, 1, 0.7)]), cameras=cams))
+
+
+def test_pipeline_composes_and_records_provenance():
+    cams = camera_rig([("s0", "CAM_FRONT", 0.0)])
+    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 30, 0, 1, 0.8)])
+    rgb = boxes3d([("s0", "child", 10.5, 0, 1, 0.7)], camera="CAM_FRONT")
+    pipe = Filter(radius_m=2) | Rescore()
+    assert isinstance(pipe, Pipeline) and len((pipe | Rescore()).stages) == 3
+    result = pipe(lidar, Evidence(rgb=rgb, cameras=cams))
+    assert len(result.table) == 1
+    assert [p["stage"] for p in result.table.provenance] == ["filter", "rescore"]
+    assert result.table.provenance[0]["parameters"]["radius_m"] == 2
+    with pytest.raises(LT3DError, match="needs --cameras"):  # checked before the filter runs
+        Pipeline([Filter(), Rescore()])(lidar, Evidence(rgb=rgb))
+
+
+def test_projection_matches_real_nuscenes_2d_boxes(nusc_infos):
+    """Our projection of the 69-box keyframe against the stored per-camera 2D boxes (mmdet3d)."""
+    from lt3d.data.mmdet3d_infos import read_infos
+    from lt3d.fusion.cameras import CameraRig, box_arrays
+    from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
+
+    tables = read_infos(nusc_infos)
+    info = json.loads(nusc_infos.read_text())["data_list"][0]
+    rig = CameraRig.from_table(tables.cameras)
+    center, lwh, quat = box_arrays(tables.gt)
+    errors = []
+    for cam, instances in info["cam_instances"].items():
+        k = rig.keys.index(f"{info['token']}|{cam}")
+        boxes, _ = project_in_cameras_kernel(center, lwh, quat, np.full(len(center), k), rig.rot, rig.trans, rig.intr,
+                                             rig.wh, 0.1, BOX_EDGES)
+        cam_xyz = (center - rig.trans[k]) @ rig.rot[k]
+        uv = rig.intr[k, :2] * cam_xyz[:, :2] / cam_xyz[:, 2:] + rig.intr[k, 2:]
+        for inst in instances:
+            if inst["bbox_label_3d"] < 0:
+                continue
+            offset = np.linalg.norm(uv - inst["center_2d"], axis=1)
+            offset[cam_xyz[:, 2] <= 0] = np.inf
+            j = int(np.argmin(offset))
+            assert offset[j] < 0.01  # the box centre lands on the stored centre
+            x1, y1, x2, y2 = inst["bbox"]
+            if x1 > 0.5 and y1 > 0.5 and x2 < 1599.5 and y2 < 899.5:  # not truncated by the image border
+                errors.append(np.abs(boxes[j] - inst["bbox"]).max())
+    assert len(errors) >= 60
+    assert np.median(errors) < 0.05 and max(errors) < 1.0
