@@ -1,0 +1,229 @@
+"""``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from lt3d.cli import app
+from lt3d.cli.eval_cmd import Protocol, parse_floats
+from lt3d.errors import LT3DError
+
+LidarOpt = Annotated[Path, typer.Option("--lidar", help="LiDAR detections: Boxes3D Parquet or nuScenes JSON.")]
+RgbOpt = Annotated[Optional[Path], typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")]
+Boxes2dOpt = Annotated[Optional[Path], typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")]
+CamerasOpt = Annotated[Optional[Path], typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")]
+OutOpt = Annotated[Path, typer.Option("-o", "--output", help="Output table (.parquet, or .json for nuScenes results).")]
+
+
+def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None):
+    from lt3d.cli.tables_cmds import _infer_input_format, read_any_table
+    from lt3d.fusion import Evidence
+    from lt3d.tables import TableKind, read_boxes3d, read_parquet
+
+    rgb_table = read_boxes3d(rgb, taxonomy=taxonomy) if rgb else None
+    b2d = read_any_table(boxes2d, _infer_input_format(boxes2d), taxonomy) if boxes2d else None
+    if b2d is not None and b2d.kind is not TableKind.BOXES2D:
+        raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
+    cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
+    return Evidence(rgb=rgb_table, boxes2d=b2d, cameras=cams)
+
+
+def write_output(table, output: Path) -> None:
+    from lt3d.convert.nuscenes_json import write_nuscenes_results
+    from lt3d.tables import write_parquet
+
+    if output.suffix.lower() == ".json":
+        write_nuscenes_results(table, output)
+    elif output.suffix.lower() in (".parquet", ".pq"):
+        write_parquet(table, output)
+    else:
+        raise LT3DError(f"{output}: output must end in .parquet or .json")
+
+
+def print_summaries(summaries) -> None:
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    console = Console(width=140)
+    for summary in summaries:
+        keys = list(summary.totals())
+        table = RichTable(title=f"{summary.stage}: per-class summary")
+        table.add_column("class")
+        for key in keys:
+            table.add_column(key, justify="right")
+        for cls in sorted(summary.counts):
+            table.add_row(cls, *[str(summary.counts[cls].get(k, 0)) for k in keys])
+        table.add_row("total", *[str(v) for v in summary.totals().values()], style="bold")
+        console.print(table)
+
+
+def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path, quiet: bool, taxonomy: str | None = None):
+    from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
+
+    refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
+    stage.check_evidence(load_evidence_lazy_check(evidence_paths))
+    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
+    evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
+    result = stage(lidar_table, evidence)
+    write_output(result.table, output)
+    if not quiet:
+        print_summaries(result.summaries)
+    typer.echo(f"wrote {output}: {len(result.table)} of {len(lidar_table)} boxes")
+
+
+def load_evidence_lazy_check(paths: tuple):
+    """An Evidence whose fields only say which evidence was given (for the up-front check)."""
+    from lt3d.fusion import Evidence
+
+    rgb, boxes2d, cameras = paths
+    marker = object()
+    return Evidence(rgb=marker if rgb else None, boxes2d=marker if boxes2d else None,  # type: ignore[arg-type]
+                    cameras=marker if cameras else None)  # type: ignore[arg-type]
+
+
+@app.command("filter")
+def filter_command(
+    lidar: LidarOpt,
+    rgb: Annotated[Path, typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")],
+    output: OutOpt,
+    *,
+    radius: Annotated[Optional[float], typer.Option(help="Keep radius in metres (overrides the preset's).")] = None,
+    preset: Annotated[Optional[str], typer.Option(help="nuscenes-lt3d (8 m, 14 classes) or av2-lt3d (12 m).")] = None,
+    classes: Annotated[Optional[str], typer.Option(help="Classes filtered, comma-separated (others pass through).")] = None,
+    radius_per_class: Annotated[Optional[str], typer.Option(help="adult=1,car=4 or a JSON file (e.g. sweep's best_radii.json).")] = None,
+    class_agnostic: Annotated[bool, typer.Option(help="An RGB detection of any class counts.")] = False,
+    min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Keep a LiDAR box only if an RGB detection of its class lies within the radius (KD-tree)."""
+    from lt3d.fusion import Filter
+    from lt3d.fusion.config import load_radius_per_class
+
+    per_class = load_radius_per_class(radius_per_class) if radius_per_class else {}
+    class_list = tuple(c for c in classes.split(",") if c) if classes else None
+    if radius_per_class and Path(radius_per_class).is_file() and class_list is None:
+        spec = json.loads(Path(radius_per_class).read_text())
+        class_list = tuple(spec["classes"]) if "classes" in spec else None
+    options = {"radius_m": radius, "classes": class_list, "radius_per_class_m": per_class or None,
+               "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
+    if preset:
+        stage = Filter.from_preset(preset, **options)
+    else:
+        stage = Filter(**{k: v for k, v in options.items() if v is not None})
+    run_stage(stage, lidar, (rgb, None, None), output, quiet)
+
+
+@app.command("rescore")
+def rescore_command(
+    lidar: LidarOpt,
+    output: OutOpt,
+    cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")],
+    *,
+    boxes2d: Boxes2dOpt = None,
+    rgb: Annotated[Optional[Path], typer.Option("--rgb", help="Camera-tagged RGB 3D detections, projected as 2D evidence.")] = None,
+    iou: Annotated[float, typer.Option(help="IoU needed with a 2D detection.")] = 0.5,
+    up: Annotated[float, typer.Option(help="Score factor for a match.")] = 1.25,
+    down: Annotated[float, typer.Option(help="Score factor for visible but unmatched boxes.")] = 0.75,
+    class_agnostic: Annotated[bool, typer.Option(help="Match 2D detections of any class.")] = False,
+    clip: Annotated[bool, typer.Option(help="Clip scores to [0, 1].")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Project LiDAR boxes into the cameras; x up on a 2D match, x down when visible but unmatched."""
+    from lt3d.fusion import Rescore
+
+    if (boxes2d is None) == (rgb is None):
+        raise LT3DError("rescore needs exactly one of --boxes2d or --rgb as 2D evidence")
+    stage = Rescore(iou_threshold=iou, up_factor=up, down_factor=down, class_agnostic=class_agnostic, clip_scores=clip)
+    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet)
+
+
+@app.command("run")
+def run_command(
+    lidar: LidarOpt,
+    output: Annotated[Optional[Path], typer.Option("-o", "--output", help="Output table (.parquet or .json).")] = None,
+    *,
+    rgb: RgbOpt = None,
+    boxes2d: Boxes2dOpt = None,
+    cameras: CamerasOpt = None,
+    stage: Annotated[Optional[list[str]], typer.Option("--stage", help="name:key=value,... e.g. filter:radius=2 (repeatable).")] = None,
+    pipeline: Annotated[Optional[Path], typer.Option(help="Pipeline TOML with [[stage]] tables.")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the resolved pipeline and stop.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Run a pipeline of stages given with --stage (in order) or --pipeline FILE."""
+    from lt3d.fusion import Pipeline
+    from lt3d.fusion.config import load_pipeline_toml, parse_stage_spec
+
+    if bool(stage) == bool(pipeline):
+        raise LT3DError("give the stages with --stage ... or --pipeline FILE (exactly one of them)")
+    pipe = load_pipeline_toml(pipeline) if pipeline else Pipeline(tuple(parse_stage_spec(s) for s in stage))
+    if dry_run:
+        typer.echo(json.dumps(pipe.describe(), indent=1))
+        return
+    if output is None:
+        raise LT3DError("run needs -o/--output (or --dry-run)")
+    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet)
+
+
+@app.command("sweep")
+def sweep_command(
+    lidar: LidarOpt,
+    rgb: Annotated[Path, typer.Option("--rgb", help="RGB 3D detections.")],
+    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR (gt.parquet, frames.parquet).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder.")],
+    radii: Annotated[str, typer.Option(help="Radii in metres, comma-separated.")] = "0.5,1,2,4,8",
+    *,
+    protocol: Annotated[Protocol, typer.Option(help="Evaluation protocol.")] = Protocol.nuscenes_lt3d,
+    preset: Annotated[Optional[str], typer.Option(help="Filter preset giving the filtered classes.")] = None,
+    classes: Annotated[Optional[str], typer.Option(help="Classes filtered, comma-separated.")] = None,
+    class_agnostic: Annotated[bool, typer.Option(help="Class-agnostic filter.")] = False,
+    min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
+    per_class: Annotated[bool, typer.Option("--per-class", help="Print per-class AP at every radius.")] = False,
+    workers: Annotated[Optional[int], typer.Option(help="Parallel evaluation processes (default: CPU count).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
+    from lt3d.cli.progress import stage_progress
+    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.eval import load_config
+    from lt3d.fusion import Filter
+    from lt3d.fusion.sweep import plot_sweep, sweep_csv, sweep_radii
+    from lt3d.tables import read_boxes3d
+    from lt3d.tables.io import write_text
+
+    radius_list = list(parse_floats(radii, "--radii") or ())
+    if not radius_list or any(r < 0 for r in radius_list):
+        raise LT3DError("--radii needs one or more non-negative radii")
+    cfg = load_config(protocol.value)
+    class_list = tuple(c for c in classes.split(",") if c) if classes else None
+    options = {"classes": class_list, "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
+    base = Filter.from_preset(preset, **options) if preset else Filter(**options)
+    gt_dir = read_gt_dir(gt)
+    lidar_table = read_boxes3d(lidar, taxonomy=cfg.taxonomy.name)
+    rgb_table = read_boxes3d(rgb, taxonomy=cfg.taxonomy.name)
+    with stage_progress("sweep", enabled=not quiet) as say:
+        result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
+                             gt_dir.bike_racks, workers, progress=say)
+    best_config = result.best_radius_config(base)
+    summary = {"radii": [r for r in result.radii], "groups": list(result.groups), "class_ap": list(result.class_ap),
+               "kept": list(result.kept), "best_radius_overall": result.best_overall(),
+               "best_radius_per_class": result.best_per_class(), "protocol": cfg.name}
+    write_text(output / "sweep.csv", sweep_csv(result))
+    write_text(output / "sweep.json", json.dumps(summary, indent=1))
+    write_text(output / "best_radii.json", json.dumps(best_config, indent=1))
+    plot_sweep(result, output / "sweep_map.png")
+    for radius, groups, kept in zip(result.radii, result.groups, result.kept):
+        name = "no filter" if radius is None else f"{radius:g} m"
+        typer.echo(f"{name:>10s}  kept {kept:>8d}  " + "  ".join(f"{g} {v:.4f}" for g, v in groups.items()))
+        if per_class:
+            ap = result.class_ap[result.radii.index(radius)]
+            typer.echo("            " + "  ".join(f"{c} {v:.3f}" for c, v in ap.items()))
+    best = result.best_overall()
+    typer.echo(f"best radius overall: {'no filter' if best is None else f'{best:g} m'}")
+    typer.echo("best radius per class: " + ", ".join(
+        f"{c}={'none' if r is None else f'{r:g}'}" for c, r in result.best_per_class().items()))
+    typer.echo(f"wrote sweep.csv, sweep.json, best_radii.json (use with --radius-per-class), sweep_map.png to {output}")

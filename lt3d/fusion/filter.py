@@ -105,13 +105,11 @@ class Filter(ComposableStage):
 
     def radii_per_row(self, lidar: Table) -> np.ndarray:
         """(N,) the radius that applies to each LiDAR row; NaN for classes that pass through."""
-        labels = lidar.col("label").astype(str) if len(lidar) else np.zeros(0, dtype=str)
-        radius = np.full(len(lidar), float(self.radius_m))
-        for cls, r in self.radius_per_class_m.items():
-            radius[labels == cls] = r
+        names = unique_strings(lidar, "label")
+        per_class = np.array([self.radius_per_class_m.get(c, float(self.radius_m)) for c in names], dtype=np.float64)
         if self.classes is not None:
-            radius[~np.isin(labels, np.asarray(self.classes, dtype=str))] = np.nan
-        return radius
+            per_class[~np.isin(np.asarray(names, dtype=object), np.asarray(self.classes, dtype=object))] = np.nan
+        return per_class[column_codes(lidar, "label", names)] if len(names) else np.zeros(0)
 
     def keep_mask(self, lidar: Table, distance: np.ndarray) -> np.ndarray:
         radius = self.radii_per_row(lidar)
@@ -128,9 +126,11 @@ class Filter(ComposableStage):
         max_r = float(finite.max()) if len(finite) else 0.0
         if np.isinf(radius).any():
             max_r = np.inf
-        distance = self.nearest_rgb_distance(lidar, rgb, max_r)
-        keep = np.isnan(radius) | (distance < radius)
-        labels = lidar.col("label")
-        summary = StageSummary(self.name, class_counts(labels, {"kept": keep, "removed": ~keep}))
+        filtered = ~np.isnan(radius)
+        distance = np.full(len(lidar), np.inf)
+        if filtered.any():
+            distance[filtered] = self.nearest_rgb_distance(lidar.filter(filtered), rgb, max_r)
+        keep = ~filtered | (distance < radius)
+        summary = StageSummary(self.name, class_counts(lidar, {"kept": keep, "removed": ~keep}))
         return StageResult(self.stamp(lidar.filter(keep)), (summary,))
 

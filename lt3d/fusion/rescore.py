@@ -84,6 +84,6 @@ class Rescore(ComposableStage):
         if self.clip_scores:
             scores = np.clip(scores, 0.0, 1.0)
         out = replace(lidar.with_column("score", scores))
-        summary = StageSummary(self.name, class_counts(lidar.col("label"), {
+        summary = StageSummary(self.name, class_counts(lidar, {
             "up": status == 1, "down": status == 0, "unchanged": status == -1}))
         return StageResult(self.stamp(out), (summary,))

@@ -64,14 +64,17 @@ class StageResult:
     summaries: tuple[StageSummary, ...] = field(default_factory=tuple)
 
 
-def class_counts(labels: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, dict[str, int]]:
-    """Per-class counts of several boolean masks over rows with ``labels``."""
-    out: dict[str, dict[str, int]] = {}
-    names, codes = np.unique(labels.astype(str), return_inverse=True) if len(labels) else (np.array([]), np.array([]))
+def class_counts(table: Table, masks: dict[str, np.ndarray]) -> dict[str, dict[str, int]]:
+    """Per-class counts of several boolean masks over the rows of ``table``."""
+    from lt3d.eval.inputs import column_codes, unique_strings
+
+    names = sorted(unique_strings(table, "label"))
+    codes = column_codes(table, "label", names)
+    out: dict[str, dict[str, int]] = {name: {} for name in names}
     for key, mask in masks.items():
-        counts = np.bincount(codes[mask], minlength=len(names)) if len(labels) else []
+        counts = np.bincount(codes[mask], minlength=len(names))
         for name, n in zip(names, counts):
-            out.setdefault(str(name), {})[key] = int(n)
+            out[name][key] = int(n)
     return out
 
 
@@ -94,7 +97,7 @@ class ComposableStage:
 
     def parameters(self) -> dict[str, Any]:
         params = asdict(self)  # type: ignore[call-overload]
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items() if k != "name"}
 
     def stamp(self, table: Table) -> Table:
         return table.with_provenance({"stage": self.name, "parameters": self.parameters()})
@@ -117,10 +120,13 @@ class Pipeline(ComposableStage):
     def __post_init__(self) -> None:
         object.__setattr__(self, "stages", tuple(self.stages))
 
-    def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
-        for stage in self.stages:  # fail on missing evidence before any work
+    def check_evidence(self, evidence: Evidence) -> None:
+        for stage in self.stages:
             if hasattr(stage, "check_evidence"):
                 stage.check_evidence(evidence)
+
+    def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
+        self.check_evidence(evidence)  # fail on missing evidence before any work
         table, summaries = lidar, []
         for stage in self.stages:
             result = stage(table, evidence)

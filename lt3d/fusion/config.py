@@ -1,0 +1,117 @@
+"""Stages from text: ``--stage filter:radius=2,classes=child|stroller`` and pipeline TOML files."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from lt3d.errors import LT3DError
+from lt3d.fusion.filter import Filter
+from lt3d.fusion.rescore import Rescore
+from lt3d.fusion.stage import Pipeline
+
+STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore}
+# Short CLI names -> dataclass fields.
+ALIASES = {
+    "radius": "radius_m", "iou": "iou_threshold", "up": "up_factor", "down": "down_factor",
+    "clip": "clip_scores", "agnostic": "class_agnostic", "min_score": "min_rgb_score",
+}
+BOOL_FIELDS = {"class_agnostic", "clip_scores", "use_3d"}
+FLOAT_FIELDS = {"radius_m", "iou_threshold", "up_factor", "down_factor", "min_rgb_score", "min_2d_score", "near_m"}
+
+
+def _coerce(stage_type: str, key: str, value: Any) -> Any:
+    if key in BOOL_FIELDS and isinstance(value, str):
+        if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+            raise LT3DError(f"stage {stage_type}: {key} must be true or false, got '{value}'")
+        return value.lower() in ("true", "1", "yes")
+    if key in FLOAT_FIELDS:
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise LT3DError(f"stage {stage_type}: {key} must be a number, got '{value}'") from None
+    if key == "classes" and isinstance(value, str):
+        return tuple(c for c in value.replace("|", ",").split(",") if c)
+    if key == "radius_per_class_m":
+        return load_radius_per_class(value)
+    return value
+
+
+def load_radius_per_class(value: Any) -> dict[str, float]:
+    """``adult=1|car=4``, a dict, or a JSON file (``{"radius_per_class_m": {...}}`` or a plain map)."""
+    if isinstance(value, dict):
+        return {str(k): float(v) for k, v in value.items()}
+    text = str(value)
+    if Path(text).is_file():
+        try:
+            spec = json.loads(Path(text).read_text())
+        except json.JSONDecodeError as exc:
+            raise LT3DError(f"{text}: not a readable radius JSON ({exc})") from None
+        spec = spec.get("radius_per_class_m", spec)
+        return {str(k): float(v) for k, v in spec.items()}
+    out = {}
+    for item in text.replace("|", ",").split(","):
+        if not item:
+            continue
+        name, sep, radius = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(radius)
+        except ValueError:
+            raise LT3DError(f"radius per class: expected class=metres pairs or a JSON file, got '{item}'") from None
+    return out
+
+
+def build_stage(stage_type: str, params: dict[str, Any]):
+    if stage_type not in STAGE_TYPES:
+        raise LT3DError(f"unknown stage '{stage_type}'; choose one of {', '.join(STAGE_TYPES)}")
+    cls = STAGE_TYPES[stage_type]
+    params = {ALIASES.get(k, k): v for k, v in params.items()}
+    preset = params.pop("preset", None)
+    fields = set(cls.__dataclass_fields__) - {"name"}
+    unknown = sorted(set(params) - fields)
+    if unknown:
+        raise LT3DError(f"stage {stage_type}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
+    params = {k: _coerce(stage_type, k, v) for k, v in params.items()}
+    if preset is not None:
+        if cls is not Filter:
+            raise LT3DError(f"stage {stage_type}: presets exist only for the filter")
+        return Filter.from_preset(str(preset), **params)
+    return cls(**params)
+
+
+def parse_stage_spec(spec: str):
+    """``name[:key=value,key=value]`` -> a stage; list values use ``|`` (classes=child|stroller)."""
+    stage_type, _, rest = spec.partition(":")
+    params: dict[str, Any] = {}
+    for item in rest.split(","):
+        if not item.strip():
+            continue
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise LT3DError(f"--stage {spec}: expected key=value, got '{item}'")
+        params[key.strip()] = value.strip()
+    return build_stage(stage_type.strip(), params)
+
+
+def load_pipeline_toml(path: str | Path) -> Pipeline:
+    """A TOML file with ``[[stage]]`` tables, each with ``type`` and the stage's parameters."""
+    path = Path(path)
+    try:
+        spec = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise LT3DError(f"{path}: not a readable pipeline TOML ({exc})") from None
+    stages = spec.get("stage")
+    if not isinstance(stages, list) or not stages:
+        raise LT3DError(f"{path}: needs one or more [[stage]] tables")
+    built = []
+    for i, entry in enumerate(stages):
+        entry = dict(entry)
+        stage_type = entry.pop("type", None)
+        if stage_type is None:
+            raise LT3DError(f"{path}: stage {i + 1} has no 'type'")
+        built.append(build_stage(stage_type, entry))
+    return Pipeline(tuple(built))

@@ -1,0 +1,127 @@
+"""Radius sweeps of the filter: nearest RGB distances once, one threshold per radius, evaluations
+in parallel worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from lt3d.eval import evaluate
+from lt3d.eval.config import EvalConfig
+from lt3d.fusion.filter import Filter
+from lt3d.tables.table import Table
+
+# Inputs shared with forked workers (copy-on-write), set by ``sweep_radii`` before the pool starts.
+_STATE: dict = {}
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """One row per setting: radius None is the unfiltered baseline.
+
+    Attributes:
+        radii: settings evaluated, baseline first.
+        groups: per setting, group -> LCA0 mAP (Many/Medium/Few/All).
+        class_ap: per setting, class -> LCA0 AP.
+        kept: per setting, LiDAR boxes kept.
+    """
+
+    radii: tuple[float | None, ...]
+    groups: tuple[dict[str, float], ...]
+    class_ap: tuple[dict[str, float], ...]
+    kept: tuple[int, ...]
+
+    def best_overall(self) -> float | None:
+        return self.radii[int(np.argmax([g["All"] for g in self.groups]))]
+
+    def best_per_class(self) -> dict[str, float | None]:
+        out = {}
+        for cls in self.class_ap[0]:
+            out[cls] = self.radii[int(np.argmax([ap[cls] for ap in self.class_ap]))]
+        return out
+
+    def best_radius_config(self, base: Filter) -> dict:
+        """A filter config using each class's best radius; classes best unfiltered pass through."""
+        best = self.best_per_class()
+        filtered = [c for c, r in best.items() if r is not None and (base.classes is None or c in base.classes)]
+        return {"radius_per_class_m": {c: best[c] for c in filtered}, "classes": filtered}
+
+
+def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
+    lidar: Table = _STATE["lidar"]
+    radius = _STATE["radii"][index]
+    table = lidar
+    if radius is not None:
+        stage = replace(_STATE["filter"], radius_m=radius, radius_per_class_m={})
+        table = lidar.filter(stage.keep_mask(lidar, _STATE["distance"]))
+    report = evaluate(_STATE["gt"], table, _STATE["cfg"], frames=_STATE["frames"], bike_racks=_STATE["racks"])
+    lt3d = report.summary["lt3d"]
+    groups = {g: v["0"] for g, v in lt3d["groups"].items()}
+    return groups, dict(report.summary["mean_dist_aps"]), len(table)
+
+
+def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: EvalConfig, radii: list[float],
+                base: Filter | None = None, bike_racks: Table | None = None, workers: int | None = None,
+                progress=None) -> SweepResult:
+    """Evaluate the unfiltered LiDAR table and the filter at each radius.
+
+    Nearest same-class RGB distances are computed once (up to the largest radius); each radius is
+    then a threshold. Evaluations run in ``workers`` forked processes (default: CPU count).
+    """
+    base = base or Filter()
+    settings: list[float | None] = [None, *sorted(float(r) for r in radii)]
+    distance = base.nearest_rgb_distance(lidar, rgb, max(radii) if radii else 0.0)
+    _STATE.update(lidar=lidar, radii=settings, filter=base, distance=distance, gt=gt, cfg=cfg, frames=frames,
+                  racks=bike_racks)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(settings)))
+    results = []
+    try:
+        if workers == 1 or "fork" not in mp.get_all_start_methods():
+            for i in range(len(settings)):
+                results.append(_evaluate_setting(i))
+                if progress:
+                    progress(f"{len(results)}/{len(settings)} settings")
+        else:
+            with mp.get_context("fork").Pool(workers) as pool:
+                for res in pool.imap(_evaluate_setting, range(len(settings))):
+                    results.append(res)
+                    if progress:
+                        progress(f"{len(results)}/{len(settings)} settings")
+    finally:
+        _STATE.clear()
+    return SweepResult(radii=tuple(settings), groups=tuple(r[0] for r in results),
+                       class_ap=tuple(r[1] for r in results), kept=tuple(r[2] for r in results))
+
+
+def sweep_csv(result: SweepResult) -> str:
+    classes = list(result.class_ap[0])
+    groups = list(result.groups[0])
+    lines = [",".join(["radius_m", "kept", *[f"mAP_{g}" for g in groups], *[f"AP_{c}" for c in classes]])]
+    for radius, g, ap, kept in zip(result.radii, result.groups, result.class_ap, result.kept):
+        name = "none" if radius is None else f"{radius:g}"
+        lines.append(",".join([name, str(kept), *[f"{g[k]:.6f}" for k in groups], *[f"{ap[c]:.6f}" for c in classes]]))
+    return "\n".join(lines) + "\n"
+
+
+def plot_sweep(result: SweepResult, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lt3d.tables.io import atomic_write_bytes
+
+    radii = [r for r in result.radii if r is not None]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for gi, group in enumerate(result.groups[0]):
+        values = [g[group] for r, g in zip(result.radii, result.groups) if r is not None]
+        ax.plot(radii, values, marker="o", color=f"C{gi}", label=group)
+        ax.axhline(result.groups[0][group], color=f"C{gi}", linestyle=":", linewidth=1)
+    ax.set_xscale("log")
+    ax.set(xlabel="filter radius (m), dotted: no filter", ylabel="mAP (LCA=0)", title="multimodal filter radius sweep")
+    ax.legend(fontsize=8)
+    atomic_write_bytes(path, lambda tmp: fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight"))
+    plt.close(fig)

@@ -1,0 +1,109 @@
+"""The fusion commands end to end on a small simulated world, and their bad-input behaviour."""
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from lt3d.data.gt_dir import GTDir, write_gt_dir
+from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
+from lt3d.tables import read_parquet, write_parquet
+
+
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("world")
+    world = simulate_world(n_samples=40, seed=4)
+    write_gt_dir(root / "gt", GTDir(world.gt, world.frames, world.cameras, world.bike_racks))
+    write_parquet(simulate_lidar(world, max_per_sample=200), root / "lidar.parquet")
+    write_parquet(simulate_rgb(world, max_per_sample=100), root / "rgb.parquet")
+    write_parquet(simulate_2d(world), root / "b2d.parquet")
+    return root
+
+
+def test_filter_rescore_run_agree(world_dir, run_cli, tmp_path):
+    d = world_dir
+    code, out, err = run_cli("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--radius", 3,
+                             "-o", tmp_path / "f.parquet")
+    assert code == 0, err
+    assert "filter: per-class summary" in out and "removed" in out
+    code, out, err = run_cli("rescore", "--lidar", tmp_path / "f.parquet", "--boxes2d", d / "b2d.parquet",
+                             "--cameras", d / "gt" / "cameras.parquet", "-o", tmp_path / "fr.parquet")
+    assert code == 0, err
+    code, out, err = run_cli("run", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--boxes2d",
+                             d / "b2d.parquet", "--cameras", d / "gt" / "cameras.parquet",
+                             "--stage", "filter:radius=3", "--stage", "rescore:iou=0.5", "-o", tmp_path / "run.parquet")
+    assert code == 0, err
+    two_step, one_go = read_parquet(tmp_path / "fr.parquet"), read_parquet(tmp_path / "run.parquet")
+    np.testing.assert_array_equal(two_step.col("score"), one_go.col("score"))
+    assert [p.get("stage") for p in one_go.provenance][-2:] == ["filter", "rescore"]
+    toml = tmp_path / "p.toml"
+    toml.write_text('[[stage]]\ntype = "filter"\nradius_m = 3\n[[stage]]\ntype = "rescore"\niou_threshold = 0.5\n')
+    code, out, err = run_cli("run", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--boxes2d",
+                             d / "b2d.parquet", "--cameras", d / "gt" / "cameras.parquet", "--pipeline", toml,
+                             "-o", tmp_path / "toml.parquet")
+    assert code == 0, err
+    np.testing.assert_array_equal(read_parquet(tmp_path / "toml.parquet").col("score"), one_go.col("score"))
+    code, out, _ = run_cli("run", "--lidar", d / "lidar.parquet", "--pipeline", toml, "--dry-run")
+    assert code == 0 and json.loads(out)[0]["parameters"]["radius_m"] == 3.0
+
+
+def test_json_inputs_and_outputs(world_dir, run_cli, tmp_path):
+    d = world_dir
+    code, _, err = run_cli("convert", d / "rgb.parquet", "-o", tmp_path / "rgb.json")
+    assert code == 0, err
+    code, _, err = run_cli("filter", "--lidar", d / "lidar.parquet", "--rgb", tmp_path / "rgb.json", "--preset",
+                           "nuscenes-lt3d", "-o", tmp_path / "f.json", "-q")
+    assert code == 0, err
+    assert "results" in json.loads((tmp_path / "f.json").read_text())
+
+
+def test_sweep_writes_tables_plot_and_best_radii(world_dir, run_cli, tmp_path):
+    d = world_dir
+    out_dir = tmp_path / "sweep"
+    code, out, err = run_cli("sweep", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--gt", d / "gt",
+                             "--radii", "1,4,16", "-o", out_dir, "--workers", 2, "-q")
+    assert code == 0, err
+    assert "best radius overall" in out
+    summary = json.loads((out_dir / "sweep.json").read_text())
+    assert summary["radii"] == [None, 1.0, 4.0, 16.0]
+    kept = summary["kept"]
+    assert kept[1] <= kept[2] <= kept[3] <= kept[0]  # monotone in the radius
+    assert (out_dir / "sweep_map.png").stat().st_size > 1000
+    lines = (out_dir / "sweep.csv").read_text().splitlines()
+    assert lines[0].startswith("radius_m,kept,mAP_Many") and len(lines) == 5
+    # The sweep's baseline equals a direct evaluation of the unfiltered table.
+    code, _, err = run_cli("eval", "--gt", d / "gt", "--pred", d / "lidar.parquet", "-o", tmp_path / "ev", "--no-plots", "-q")
+    assert code == 0, err
+    direct = json.loads((tmp_path / "ev" / "metrics_summary.json").read_text())
+    assert summary["groups"][0]["All"] == pytest.approx(direct["lt3d"]["groups"]["All"]["0"])
+    code, _, err = run_cli("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet",
+                           "--radius-per-class", out_dir / "best_radii.json", "-o", tmp_path / "best.parquet", "-q")
+    assert code == 0, err
+
+
+def test_bad_inputs(world_dir, run_cli, tmp_path):
+    d = world_dir
+    lidar = d / "lidar.parquet"
+    before = lidar.read_bytes()
+    code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", d / "rgb.parquet", "-o", lidar)
+    assert code == 1 and "refusing to overwrite an input" in err and lidar.read_bytes() == before
+    code, _, err = run_cli("run", "--lidar", lidar, "--rgb", d / "rgb.parquet", "--stage", "filter",
+                           "--stage", "rescore", "-o", tmp_path / "x.parquet")
+    assert code == 1 and "needs --cameras" in err and not (tmp_path / "x.parquet").exists()
+    code, _, err = run_cli("run", "--lidar", lidar, "--stage", "filter:radius=abc", "-o", tmp_path / "x.parquet")
+    assert code == 1 and "radius_m must be a number" in err
+    code, _, err = run_cli("run", "--lidar", lidar, "--stage", "blur", "-o", tmp_path / "x.parquet")
+    assert code == 1 and "unknown stage 'blur'" in err
+    bad = tmp_path / "bad.parquet"
+    table = pq.read_table(d / "rgb.parquet")
+    x = table.column("x").to_numpy().copy()
+    x[3] = np.nan
+    pq.write_table(table.set_column(table.column_names.index("x"), "x", [x]), bad)
+    code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", bad, "-o", tmp_path / "x.parquet")
+    assert code == 1 and "'x' has NaN/inf in 1 row(s): 3" in err and "Traceback" not in err
+    assert not (tmp_path / "x.parquet").exists()
+    code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", d / "rgb.parquet", "--preset", "kitti",
+                           "-o", tmp_path / "x.parquet")
+    assert code == 1 and "unknown filter preset" in err
