@@ -25,6 +25,7 @@ app = typer.Typer(
 from lt3d.cli import tables_cmds  # noqa: E402,F401  (registers commands on app)
 from lt3d.cli import eval_cmd  # noqa: E402,F401
 from lt3d.cli import fusion_cmds  # noqa: E402,F401
+from lt3d.cli import data_cmds  # noqa: E402,F401
 from lt3d.cli import demo_cmd  # noqa: E402,F401
 
 

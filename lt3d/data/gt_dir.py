@@ -29,12 +29,12 @@ def read_gt_dir(path: str | Path) -> GTDir:
         raise LT3DError(f"{path}: not a GT folder (expected {GT_FILE} and {FRAMES_FILE} inside)")
     if not (path / GT_FILE).is_file():
         raise LT3DError(f"{path}: missing {GT_FILE}")
-    gt = read_parquet(path / GT_FILE, TableKind.BOXES3D, gt=True)
+    gt = read_parquet(path / GT_FILE, TableKind.BOXES3D)
     frames = read_parquet(path / FRAMES_FILE, TableKind.FRAMES) if (path / FRAMES_FILE).is_file() else None
     if frames is None and (gt.frame is None or gt.frame.value == "global"):
         raise LT3DError(f"{path}: missing {FRAMES_FILE} (ego poses are needed for global-frame GT)")
     cameras = read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS) if (path / CAMERAS_FILE).is_file() else None
-    racks = read_parquet(path / RACKS_FILE, TableKind.BOXES3D, gt=True) if (path / RACKS_FILE).is_file() else None
+    racks = read_parquet(path / RACKS_FILE, TableKind.BOXES3D) if (path / RACKS_FILE).is_file() else None
     return GTDir(gt=gt, frames=frames, cameras=cameras, bike_racks=racks)
 
 

@@ -33,14 +33,15 @@ def _decode(meta: dict[bytes, bytes], key: bytes) -> str | None:
     return value.decode() if value is not None else None
 
 
-def read_parquet(path: str | Path, kind: TableKind | None = None, *, gt: bool = False) -> Table:
+def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False) -> Table:
     """Read and validate a table written by lt3d (or any Parquet file with the schema's columns).
 
     Args:
         path: Parquet file.
         kind: expected kind; when the file's metadata names another kind that is an error. When
             the file has no lt3d metadata, ``kind`` is required.
-        gt: the table is ground truth (the ``score`` column may be absent).
+        require_score: a Boxes3D table must have ``score`` (predictions); by default it may be
+            absent (ground truth omits it).
 
     Raises:
         LT3DError: unreadable/corrupt file, wrong kind, or any validation problem (all listed).
@@ -66,7 +67,7 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, gt: bool = 
         raise LT3DError(f"{path}: has no lt3d metadata; say which kind of table it is")
     taxonomy_name = _decode(meta, META_TAXONOMY)
     taxonomy = load_taxonomy(taxonomy_name) if taxonomy_name else None
-    data, problems = validate_arrow(data, kind, str(path), taxonomy, gt=gt)
+    data, problems = validate_arrow(data, kind, str(path), taxonomy, gt=not require_score)
     raise_if_problems(problems, str(path))
     frame = _decode(meta, META_FRAME)
     samples = meta.get(META_SAMPLES)
@@ -118,12 +119,12 @@ def write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, _write)
 
 
-def read_boxes3d(path: str | Path, *, taxonomy: str | None = None, gt: bool = False) -> Table:
+def read_boxes3d(path: str | Path, *, taxonomy: str | None = None) -> Table:
     """A Boxes3D table from Parquet, a nuScenes results JSON, or AV2 feather/CSV (by extension)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix in PARQUET_SUFFIXES:
-        return read_parquet(path, TableKind.BOXES3D, gt=gt)
+        return read_parquet(path, TableKind.BOXES3D)
     if suffix == ".json":
         from lt3d.convert.nuscenes_json import read_nuscenes_results
 

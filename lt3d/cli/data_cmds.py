@@ -1,0 +1,125 @@
+"""``synth``, ``gt`` and ``render``: the dataset commands."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from lt3d.cli import app
+from lt3d.errors import LT3DError
+
+
+@app.command("synth")
+def synth_command(
+    output: Annotated[Path, typer.Option("-o", "--output", help="Dataset root to write (nuScenes layout).")],
+    *,
+    scenes: Annotated[int, typer.Option(help="Scenes (10 = mini size, official mini scene names).")] = 10,
+    samples_per_scene: Annotated[int, typer.Option(help="Keyframes (2 Hz) per scene.")] = 20,
+    seed: Annotated[int, typer.Option(help="Random seed; output is deterministic given it.")] = 0,
+    sweeps: Annotated[int, typer.Option(help="LiDAR sweeps written per keyframe (keyframe + previous).")] = 10,
+    image_scale: Annotated[float, typer.Option(help="Camera image size factor (1 = 1600x900).")] = 1.0,
+    beams: Annotated[int, typer.Option(help="LiDAR beams (difficulty knob).")] = 32,
+    range_noise: Annotated[float, typer.Option(help="LiDAR range noise sigma, m.")] = 0.02,
+    appearance_similarity: Annotated[float, typer.Option(help="0: sibling classes look distinct; 1: identical.")] = 0.0,
+    clutter: Annotated[int, typer.Option(help="Unannotated background objects per scene.")] = 20,
+    tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent (<1 flattens the tail).")] = 1.0,
+    workers: Annotated[int, typer.Option(help="Processes generating scenes.")] = 2,
+) -> None:
+    """Generate the synthetic long-tailed world as a nuScenes-format dataset."""
+    from rich.progress import Progress
+
+    from lt3d.data.synth import SynthConfig, generate
+
+    if output.exists() and any(output.iterdir()):
+        raise LT3DError(f"{output}: exists and is not empty; choose a new folder")
+    if scenes < 1 or samples_per_scene < 1 or sweeps < 1 or image_scale <= 0:
+        raise LT3DError("scenes, samples-per-scene and sweeps must be >= 1 and image-scale > 0")
+    cfg = SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed, sweeps=sweeps,
+                      image_scale=image_scale, beams=beams, range_noise_m=range_noise,
+                      appearance_similarity=appearance_similarity, clutter=clutter, tail_boost=tail_boost,
+                      workers=workers)
+    start = time.time()
+    with Progress(transient=True) as bar:
+        task = bar.add_task("synth: scenes", total=scenes)
+        summary = generate(output, cfg, progress=lambda done, total: bar.update(task, completed=done))
+    elapsed = time.time() - start
+    typer.echo(f"wrote {summary['version']} at {output}: {summary['scenes']} scenes "
+               f"({summary['train_scenes']} train / {summary['val_scenes']} val), {summary['samples']} samples, "
+               f"{summary['annotations']} annotations in {elapsed:.1f} s ({summary['samples'] / elapsed:.1f} samples/s)")
+
+
+@app.command("gt")
+def gt_command(
+    output: Annotated[Path, typer.Option("-o", "--output", help="GT_DIR to write.")],
+    *,
+    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes-format dataset root.")] = None,
+    version: Annotated[Optional[str], typer.Option(help="e.g. v1.0-trainval, v1.0-mini (default: the one present).")] = None,
+    split: Annotated[str, typer.Option(help="train, val, test, mini_train, mini_val, all, or a scene-list file.")] = "val",
+    taxonomy: Annotated[str, typer.Option(help="Taxonomy of the exported labels.")] = "nuscenes-lt3d",
+    av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root (instead of --dataroot).")] = None,
+) -> None:
+    """Export ground truth, frames, cameras (and bike racks) to GT_DIR for eval and fusion."""
+    from lt3d.data.gt_dir import GTDir, write_gt_dir
+
+    if (dataroot is None) == (av2_root is None):
+        raise LT3DError("give exactly one of --dataroot (nuScenes format) or --av2-root")
+    start = time.time()
+    if av2_root is not None:
+        from lt3d.data.av2 import AV2Dataset
+
+        tables = AV2Dataset(av2_root, split).gt_tables()
+        gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], None)
+    else:
+        from lt3d.data.nuscenes import NuScenesDataset
+
+        if version is None:
+            found = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir()) if dataroot.is_dir() else []
+            if len(found) != 1:
+                raise LT3DError(f"{dataroot}: pass --version (found: {', '.join(found) or 'no v1.0-* folder'})")
+            version = found[0]
+        ds = NuScenesDataset(dataroot, version)
+        samples = ds.split_samples(split)
+        if not samples:
+            raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
+        tables = ds.gt_tables(samples, taxonomy)
+        gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+    written = write_gt_dir(output, gt_dir)
+    elapsed = time.time() - start
+    n = len(gt_dir.frames)
+    typer.echo(f"wrote {', '.join(p.name for p in written)} to {output}: {n} samples, {len(gt_dir.gt)} GT boxes "
+               f"in {elapsed:.1f} s ({n / elapsed:.0f} samples/s)")
+
+
+@app.command("render")
+def render_command(
+    dataroot: Annotated[Path, typer.Option(help="nuScenes-format dataset root.")],
+    sample: Annotated[str, typer.Option(help="Sample token.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")],
+    *,
+    version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
+    gt: Annotated[Optional[Path], typer.Option(help="GT_DIR whose gt.parquet to draw.")] = None,
+    pred: Annotated[Optional[list[Path]], typer.Option("--pred", help="Prediction tables to draw (repeatable).")] = None,
+    score_min: Annotated[float, typer.Option(help="Hide predictions below this score.")] = 0.3,
+    sweeps: Annotated[int, typer.Option(help="LiDAR sweeps to aggregate.")] = 1,
+) -> None:
+    """Bird's-eye view of a sample's LiDAR with GT/predicted boxes, and its cameras with boxes."""
+    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.data.nuscenes import NuScenesDataset
+    from lt3d.data.render import render_sample
+    from lt3d.tables import read_boxes3d
+
+    if version is None:
+        found = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir()) if dataroot.is_dir() else []
+        if len(found) != 1:
+            raise LT3DError(f"{dataroot}: pass --version (found: {', '.join(found) or 'no v1.0-* folder'})")
+        version = found[0]
+    ds = NuScenesDataset(dataroot, version)
+    if ds.sample(sample) < 0:
+        raise LT3DError(f"sample {sample} is not in {dataroot} ({version})")
+    gt_table = read_gt_dir(gt).gt if gt else None
+    preds = [(p.stem, read_boxes3d(p)) for p in pred or []]
+    render_sample(ds, sample, output, gt=gt_table, preds=preds, nsweeps=sweeps, score_min=score_min)
+    typer.echo(f"wrote {output}")

@@ -1,0 +1,333 @@
+"""A nuScenes-format dataset reader without nuscenes-devkit.
+
+Reads ``<dataroot>/<version>/*.json`` into columnar arrays indexed by token (no per-record Python
+objects are kept after loading, so v1.0-trainval fits a 24 GiB machine) and loads sensor data
+lazily. Serves real nuScenes and the synthetic world of ``lt3d.data.synth`` alike.
+
+Frames: nuScenes ``global`` (map) frame; ``ego_pose`` maps ego -> global; ``calibrated_sensor``
+maps sensor -> ego. LIDAR_TOP points are x, y, z, intensity, ring (N x 5 float32).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from lt3d.data.frames import cameras_table, frames_table, pose_matrix
+from lt3d.errors import LT3DError, summarise_items
+from lt3d.geometry import quat_to_yaw
+from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
+from lt3d.tables.table import Table, table_from_columns
+from lt3d.taxonomy import Taxonomy, load_taxonomy
+
+TABLES = ("sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "sample_annotation", "instance",
+          "category", "attribute", "scene", "log", "visibility")
+CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
+LIDAR = "LIDAR_TOP"
+SYNTH_SPLIT_FILE = "splits.json"
+MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity window
+
+
+def official_splits() -> dict[str, list[str]]:
+    """The official nuScenes scene lists (train, val, test, mini_train, mini_val)."""
+    return json.loads(resources.files("lt3d.data").joinpath("nuscenes_splits.json").read_text())
+
+
+class _Index:
+    """token -> row index for one table."""
+
+    def __init__(self, tokens: list[str]):
+        self.tokens = tokens
+        self.index = {t: i for i, t in enumerate(tokens)}
+
+    def __call__(self, token: str) -> int:
+        return self.index.get(token, -1) if token else -1
+
+    def many(self, tokens: list[str]) -> np.ndarray:
+        return np.fromiter((self.index.get(t, -1) if t else -1 for t in tokens), dtype=np.int64, count=len(tokens))
+
+
+@dataclass(frozen=True)
+class CameraRecord:
+    channel: str
+    image_path: Path
+    intrinsic: np.ndarray  # (3,3)
+    cam2global: np.ndarray  # (4,4)
+    width: int
+    height: int
+
+
+class NuScenesDataset:
+    """Columnar view of a nuScenes-format dataset.
+
+    Args:
+        dataroot: folder holding ``<version>/`` and the sensor files (``samples/``, ``sweeps/``).
+        version: e.g. ``v1.0-trainval``, ``v1.0-mini``.
+    """
+
+    def __init__(self, dataroot: str | Path, version: str):
+        self.dataroot = Path(dataroot)
+        self.version = version
+        table_root = self.dataroot / version
+        if not table_root.is_dir():
+            raise LT3DError(f"{table_root}: no such folder (dataroot {dataroot}, version {version})")
+        raw = {name: self._load(table_root / f"{name}.json") for name in TABLES}
+        self._build(raw)
+
+    @staticmethod
+    def _load(path: Path) -> list[dict]:
+        if not path.is_file():
+            raise LT3DError(f"{path}: missing nuScenes table")
+        try:
+            with path.open() as fh:
+                return json.load(fh)
+        except (OSError, json.JSONDecodeError) as exc:
+            raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
+
+    def _build(self, raw: dict[str, list[dict]]) -> None:
+        sensors = raw["sensor"]
+        sensor_channel = {s["token"]: s["channel"] for s in sensors}
+        sensor_modality = {s["token"]: s["modality"] for s in sensors}
+        cs = raw["calibrated_sensor"]
+        self.cs = _Index([c["token"] for c in cs])
+        self.cs_channel = [sensor_channel[c["sensor_token"]] for c in cs]
+        self.cs_modality = [sensor_modality[c["sensor_token"]] for c in cs]
+        self.cs_pose = pose_matrix(np.array([c["translation"] for c in cs], dtype=np.float64).reshape(-1, 3),
+                                   np.array([c["rotation"] for c in cs], dtype=np.float64).reshape(-1, 4))
+        self.cs_intrinsic = [np.asarray(c["camera_intrinsic"], dtype=np.float64) if c.get("camera_intrinsic") else None
+                             for c in cs]
+        ego = raw["ego_pose"]
+        self.ego = _Index([e["token"] for e in ego])
+        self.ego_pose = pose_matrix(np.array([e["translation"] for e in ego], dtype=np.float64).reshape(-1, 3),
+                                    np.array([e["rotation"] for e in ego], dtype=np.float64).reshape(-1, 4))
+        scenes = raw["scene"]
+        self.scene = _Index([s["token"] for s in scenes])
+        self.scene_name = [s["name"] for s in scenes]
+        samples = raw["sample"]
+        self.sample = _Index([s["token"] for s in samples])
+        self.sample_scene = self.scene.many([s["scene_token"] for s in samples])
+        self.sample_timestamp = np.array([s["timestamp"] for s in samples], dtype=np.int64)
+        sd = raw["sample_data"]
+        self.sd = _Index([d["token"] for d in sd])
+        self.sd_sample = self.sample.many([d["sample_token"] for d in sd])
+        self.sd_ego = self.ego.many([d["ego_pose_token"] for d in sd])
+        self.sd_cs = self.cs.many([d["calibrated_sensor_token"] for d in sd])
+        self.sd_timestamp = np.array([d["timestamp"] for d in sd], dtype=np.int64)
+        self.sd_key = np.array([bool(d["is_key_frame"]) for d in sd])
+        self.sd_filename = [d["filename"] for d in sd]
+        self.sd_prev = self.sd.many([d["prev"] for d in sd])
+        self.sd_wh = np.array([(d.get("width") or 0, d.get("height") or 0) for d in sd], dtype=np.int64).reshape(-1, 2)
+        channel = np.array([self.cs_channel[c] for c in self.sd_cs], dtype=object)
+        # Keyframe sample_data per (sample, channel), as the devkit's sample['data'].
+        self.keyframe: dict[str, np.ndarray] = {}
+        for ch in (LIDAR, *CAMERAS):
+            rows = np.flatnonzero(self.sd_key & (channel == ch))
+            table = np.full(len(samples), -1, np.int64)
+            table[self.sd_sample[rows]] = rows
+            self.keyframe[ch] = table
+        categories = raw["category"]
+        cat_name = {c["token"]: c["name"] for c in categories}
+        instances = raw["instance"]
+        self.instance = _Index([i["token"] for i in instances])
+        instance_category = [cat_name[i["category_token"]] for i in instances]
+        attr_name = {a["token"]: a["name"] for a in raw["attribute"]}
+        anns = raw["sample_annotation"]
+        self.ann = _Index([a["token"] for a in anns])
+        self.ann_sample = self.sample.many([a["sample_token"] for a in anns])
+        self.ann_instance = self.instance.many([a["instance_token"] for a in anns])
+        self.ann_category = np.array([instance_category[i] for i in self.ann_instance], dtype=object)
+        self.ann_translation = np.array([a["translation"] for a in anns], dtype=np.float64).reshape(-1, 3)
+        self.ann_size_wlh = np.array([a["size"] for a in anns], dtype=np.float64).reshape(-1, 3)
+        self.ann_rotation = np.array([a["rotation"] for a in anns], dtype=np.float64).reshape(-1, 4)
+        self.ann_prev = self.ann.many([a["prev"] for a in anns])
+        self.ann_next = self.ann.many([a["next"] for a in anns])
+        self.ann_num_lidar = np.array([a.get("num_lidar_pts", -1) for a in anns], dtype=np.int64)
+        self.ann_num_radar = np.array([a.get("num_radar_pts", -1) for a in anns], dtype=np.int64)
+        self.ann_visibility = np.array([a.get("visibility_token") or "" for a in anns], dtype=object)
+        multi = [a["token"] for a in anns if len(a["attribute_tokens"]) > 1]
+        if multi:
+            raise LT3DError(f"{len(multi)} annotation(s) have more than one attribute: {summarise_items(multi)}")
+        self.ann_attribute = np.array([attr_name[a["attribute_tokens"][0]] if a["attribute_tokens"] else ""
+                                       for a in anns], dtype=object)
+
+    # --- samples and splits -------------------------------------------------------------------
+    @property
+    def num_samples(self) -> int:
+        return len(self.sample.tokens)
+
+    def split_samples(self, split: str) -> list[str]:
+        """Sample tokens of a split, in ``sample.json`` order.
+
+        ``split``: an official split (train, val, test, mini_train, mini_val), ``all``, a split of
+        the dataset's own ``splits.json`` (the synthetic world writes one), or a file listing scene
+        names (one per line, or a JSON list).
+        """
+        scenes = self.split_scenes(split)
+        wanted = np.array([name in scenes for name in self.scene_name])
+        return [t for t, s in zip(self.sample.tokens, self.sample_scene) if s >= 0 and wanted[s]]
+
+    def split_scenes(self, split: str) -> set[str]:
+        if split == "all":
+            return set(self.scene_name)
+        own = self.dataroot / SYNTH_SPLIT_FILE
+        if own.is_file():
+            spec = json.loads(own.read_text())
+            if split in spec:
+                return set(spec[split])
+        official = official_splits()
+        if split in official and split != "source":
+            return set(official[split])
+        path = Path(split)
+        if path.is_file():
+            text = path.read_text()
+            names = json.loads(text) if text.lstrip().startswith("[") else text.split()
+            return set(names)
+        raise LT3DError(f"unknown split '{split}': not train/val/test/mini_train/mini_val/all, not in "
+                        f"{own.name}, and not a scene-list file")
+
+    # --- sensor data ---------------------------------------------------------------------------
+    def sd_pose_global(self, sd_index: int) -> np.ndarray:
+        """(4,4) sensor -> global at that sample_data's timestamp."""
+        return self.ego_pose[self.sd_ego[sd_index]] @ self.cs_pose[self.sd_cs[sd_index]]
+
+    def _read_points(self, sd_index: int) -> np.ndarray:
+        path = self.dataroot / self.sd_filename[sd_index]
+        try:
+            return np.fromfile(path, dtype=np.float32).reshape(-1, 5)
+        except (OSError, ValueError) as exc:
+            raise LT3DError(f"{path}: not a readable N x 5 float32 point cloud ({exc})") from None
+
+    def lidar_points(self, sample_token: str, nsweeps: int = 10) -> np.ndarray:
+        """Keyframe + previous sweeps in the keyframe's LIDAR_TOP frame.
+
+        Returns:
+            (N,5) float32: x, y, z (m, keyframe LIDAR_TOP frame), intensity, time lag (s, >= 0:
+            keyframe time minus sweep time). The CenterPoint input with ``nsweeps=10``.
+        """
+        s = self.sample(sample_token)
+        if s < 0:
+            raise LT3DError(f"unknown sample token {sample_token}")
+        key = int(self.keyframe[LIDAR][s])
+        if key < 0:
+            raise LT3DError(f"sample {sample_token} has no {LIDAR} keyframe")
+        global_to_key = np.linalg.inv(self.sd_pose_global(key))
+        out, sd = [], key
+        for _ in range(max(1, nsweeps)):
+            if sd < 0:
+                break
+            pts = self._read_points(sd)
+            transform = global_to_key @ self.sd_pose_global(sd)
+            xyz = pts[:, :3].astype(np.float64) @ transform[:3, :3].T + transform[:3, 3]
+            lag = np.full(len(pts), (self.sd_timestamp[key] - self.sd_timestamp[sd]) * 1e-6)
+            out.append(np.column_stack([xyz, pts[:, 3], lag]).astype(np.float32))
+            sd = int(self.sd_prev[sd])
+        return np.concatenate(out, axis=0)
+
+    def cameras(self, sample_token: str) -> list[CameraRecord]:
+        s = self.sample(sample_token)
+        records = []
+        for ch in CAMERAS:
+            sd = int(self.keyframe[ch][s]) if s >= 0 else -1
+            if sd < 0:
+                continue
+            records.append(CameraRecord(ch, self.dataroot / self.sd_filename[sd], self.cs_intrinsic[self.sd_cs[sd]],
+                                        self.sd_pose_global(sd), int(self.sd_wh[sd, 0]), int(self.sd_wh[sd, 1])))
+        return records
+
+    # --- ground truth --------------------------------------------------------------------------
+    @cached_property
+    def ann_velocity(self) -> np.ndarray:
+        """(A,2) velocity per annotation, m/s, as the devkit's ``box_velocity`` (NaN if unknown)."""
+        idx = np.arange(len(self.ann.tokens))
+        has_prev, has_next = self.ann_prev >= 0, self.ann_next >= 0
+        first = np.where(has_prev, self.ann_prev, idx)
+        last = np.where(has_next, self.ann_next, idx)
+        diff = self.ann_translation[last] - self.ann_translation[first]
+        ts = self.sample_timestamp[self.ann_sample]
+        time_diff = 1e-6 * ts[last].astype(np.float64) - 1e-6 * ts[first].astype(np.float64)
+        max_diff = np.where(has_prev & has_next, 2 * MAX_TIME_DIFF_S, MAX_TIME_DIFF_S)
+        valid = (has_prev | has_next) & (time_diff <= max_diff)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vel = diff[:, :2] / time_diff[:, None]
+        vel[~valid] = np.nan
+        return vel
+
+    def gt_tables(self, sample_tokens: list[str], taxonomy: Taxonomy | str = "nuscenes-lt3d") -> dict[str, Table]:
+        """GT Boxes3D (global frame), Frames, Cameras and bike racks of the given samples."""
+        tax = load_taxonomy(taxonomy) if isinstance(taxonomy, str) else taxonomy
+        s_idx = self.sample.many(sample_tokens)
+        if (s_idx < 0).any():
+            bad = [t for t, i in zip(sample_tokens, s_idx) if i < 0]
+            raise LT3DError(f"{len(bad)} unknown sample token(s): {summarise_items(bad)}")
+        wanted = np.zeros(self.num_samples, dtype=bool)
+        wanted[s_idx] = True
+        # Annotation order: sample by sample (in the requested order), then sample_annotation.json order.
+        rank = np.full(self.num_samples, -1, np.int64)
+        rank[s_idx] = np.arange(len(s_idx))
+        in_split = np.flatnonzero(wanted[self.ann_sample])
+        in_split = in_split[np.argsort(rank[self.ann_sample[in_split]], kind="stable")]
+        labels = np.array([tax.category_map.get(c, "") for c in self.ann_category[in_split]], dtype=object)
+        racks = in_split[self.ann_category[in_split] == (tax.bike_rack_category or "static_object.bicycle_rack")]
+        rows = in_split[labels != ""]
+        samples = tuple(sample_tokens)
+        gt = self._boxes(rows, np.array([tax.category_map[c] for c in self.ann_category[rows]], dtype=object),
+                         tax.name, samples)
+        bike_racks = self._boxes(racks, np.full(len(racks), "bicycle_rack", dtype=object), None, samples)
+        return {"gt": gt, "frames": self._frames(s_idx, sample_tokens), "cameras": self._cameras(s_idx),
+                "bike_racks": bike_racks}
+
+    def _boxes(self, rows: np.ndarray, labels: np.ndarray, taxonomy: str | None, samples: tuple[str, ...]) -> Table:
+        rot = self.ann_rotation[rows]
+        vel = self.ann_velocity[rows]
+        cols = {
+            "sample_token": np.asarray(self.sample.tokens, dtype=object)[self.ann_sample[rows]],
+            "label": labels,
+            "x": self.ann_translation[rows, 0], "y": self.ann_translation[rows, 1], "z": self.ann_translation[rows, 2],
+            "length": self.ann_size_wlh[rows, 1], "width": self.ann_size_wlh[rows, 0],
+            "height": self.ann_size_wlh[rows, 2],
+            "yaw": quat_to_yaw(rot) if len(rows) else np.zeros(0),
+            "vx": vel[:, 0], "vy": vel[:, 1],
+            **{c: rot[:, i] for i, c in enumerate(QUAT_WXYZ_COLS)},
+            "attribute": np.array([a or None for a in self.ann_attribute[rows]], dtype=object),
+            "num_lidar_pts": self.ann_num_lidar[rows].astype(np.int32),
+            "num_radar_pts": self.ann_num_radar[rows].astype(np.int32),
+            "instance": np.asarray(self.instance.tokens, dtype=object)[self.ann_instance[rows]],
+            "category": self.ann_category[rows],
+            "annotation": np.asarray(self.ann.tokens, dtype=object)[rows],
+            "visibility": self.ann_visibility[rows],
+        }
+        provenance = ({"tool": "gt", "dataroot": str(self.dataroot), "version": self.version},)
+        return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy=taxonomy,
+                                  provenance=provenance, samples=samples)
+
+    def _frames(self, s_idx: np.ndarray, sample_tokens: list[str]) -> Table:
+        lidar = self.keyframe[LIDAR][s_idx]
+        if (lidar < 0).any():
+            bad = [t for t, i in zip(sample_tokens, lidar) if i < 0]
+            raise LT3DError(f"{len(bad)} sample(s) have no {LIDAR} keyframe: {summarise_items(bad)}")
+        poses = self.ego_pose[self.sd_ego[lidar]]
+        scenes = [self.scene_name[i] for i in self.sample_scene[s_idx]]
+        return frames_table(list(sample_tokens), scenes, list(self.sample_timestamp[s_idx]), poses,
+                            {"tool": "gt", "dataroot": str(self.dataroot), "version": self.version})
+
+    def _cameras(self, s_idx: np.ndarray) -> Table:
+        tokens, names, wh, intr, poses, paths = [], [], [], [], [], []
+        for s in s_idx:
+            for ch in CAMERAS:
+                sd = int(self.keyframe[ch][s])
+                if sd < 0:
+                    continue
+                tokens.append(self.sample.tokens[s])
+                names.append(ch)
+                wh.append(self.sd_wh[sd])
+                intr.append(self.cs_intrinsic[self.sd_cs[sd]])
+                poses.append(self.sd_pose_global(sd))
+                paths.append(str(self.dataroot / self.sd_filename[sd]))
+        return cameras_table(tokens, names, np.asarray(wh).reshape(-1, 2), np.asarray(intr).reshape(-1, 3, 3),
+                             np.asarray(poses).reshape(-1, 4, 4), paths,
+                             {"tool": "gt", "dataroot": str(self.dataroot), "version": self.version})

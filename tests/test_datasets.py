@@ -1,0 +1,189 @@
+"""Dataset readers and the synthetic world: devkit loading and GT parity, determinism, sweeps,
+the real nuScenes keyframe's LiDAR and the real AV2 logs."""
+
+import json
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from lt3d.data.nuscenes import NuScenesDataset
+from lt3d.data.synth import SynthConfig, generate
+from lt3d.geometry import points_in_boxes
+
+SMALL = SynthConfig(scenes=3, samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60, seed=5)
+
+
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    generate(root, SMALL)
+    return root
+
+
+def import_devkit_nuscenes():
+    if os.environ.get("LT3D_NO_SKIP") == "1":
+        import nuscenes.nuscenes  # noqa: F401
+    return pytest.importorskip("nuscenes.nuscenes", reason="nuscenes-devkit is not installed")
+
+
+def test_synthetic_world_layout_and_reader(synth_root):
+    assert (synth_root / "v1.0-mini" / "sample.json").is_file()
+    splits = json.loads((synth_root / "splits.json").read_text())
+    assert len(splits["train"]) == 2 and splits["val"] == ["scene-0103"]
+    ds = NuScenesDataset(synth_root, "v1.0-mini")
+    assert ds.num_samples == 12
+    val = ds.split_samples("val")
+    assert val == ds.split_samples("mini_val") and len(val) == 4
+    tables = ds.gt_tables(val)
+    gt = tables["gt"]
+    assert gt.frame.value == "global" and len(gt) > 50
+    from lt3d.taxonomy import load_taxonomy
+
+    assert set(gt.col("label")) <= set(load_taxonomy("nuscenes-lt3d").classes)
+    assert set(gt.col("category")) >= {"vehicle.car", "human.pedestrian.adult"}
+    assert len(tables["frames"]) == 4 and len(tables["cameras"]) == 24
+    image = cv2.imread(str(tables["cameras"].col("image_path")[0]))
+    assert image.shape == (225, 400, 3)
+
+
+def test_lidar_counts_and_sweep_aggregation(synth_root):
+    ds = NuScenesDataset(synth_root, "v1.0-mini")
+    token = ds.split_samples("all")[5]
+    gt = ds.gt_tables([token])["gt"]
+    single = ds.lidar_points(token, 1)
+    assert single.shape[1] == 5 and (single[:, 4] == 0).all()
+    key = int(ds.keyframe["LIDAR_TOP"][ds.sample(token)])
+    lidar2global = ds.sd_pose_global(key)
+    xyz = single[:, :3].astype(np.float64) @ lidar2global[:3, :3].T + lidar2global[:3, 3]
+    centre = np.stack([gt.col(c) for c in "xyz"], 1)
+    lwh = np.stack([gt.col(c) for c in ("length", "width", "height")], 1)
+    counted = points_in_boxes(xyz, centre, lwh, gt.col("yaw").astype(np.float64)).sum(axis=0)
+    # num_lidar_pts comes from the ray cast; points inside the (possibly overlapping) boxes agree.
+    assert np.mean(counted == gt.col("num_lidar_pts")) > 0.8
+    assert np.corrcoef(counted, gt.col("num_lidar_pts"))[0, 1] > 0.99
+    multi = ds.lidar_points(token, 3)
+    assert len(multi) > 2 * len(single)
+    np.testing.assert_allclose(np.unique(multi[:, 4]), [0.0, 0.05, 0.1], atol=1e-6)
+    # Ground returns of the previous sweeps, moved into the keyframe frame, lie on the ground plane.
+    lagged = multi[multi[:, 4] > 0]
+    global_z = lagged[:, :3].astype(np.float64) @ lidar2global[2, :3] + lidar2global[2, 3]
+    assert np.median(np.abs(global_z[global_z < 0.2])) < 0.05
+
+
+def test_generation_is_deterministic(synth_root, tmp_path):
+    generate(tmp_path, SynthConfig(**{**SMALL.__dict__, "scenes": 1}))
+    a = json.loads((synth_root / "v1.0-mini" / "sample_annotation.json").read_text())
+    b = json.loads((tmp_path / "v1.0-mini" / "sample_annotation.json").read_text())
+    first_scene = [x for x in a if x["token"] in {y["token"] for y in b}]
+    assert first_scene == b
+    name = sorted((tmp_path / "samples" / "LIDAR_TOP").iterdir())[0].name
+    assert (tmp_path / "samples" / "LIDAR_TOP" / name).read_bytes() == (synth_root / "samples" / "LIDAR_TOP" / name).read_bytes()
+
+
+def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
+    """The official NuScenes class loads the world; our GT export equals its load_gt box for box."""
+    import_devkit_nuscenes()
+    from nuscenes.eval.common.loaders import load_gt
+    from nuscenes.eval.detection.data_classes import DetectionBox
+    from nuscenes.nuscenes import NuScenes
+
+    nusc = NuScenes("v1.0-mini", str(synth_root), verbose=False)
+    theirs = load_gt(nusc, "mini_val", DetectionBox, verbose=False)
+    ds = NuScenesDataset(synth_root, "v1.0-mini")
+    ours = ds.gt_tables(ds.split_samples("mini_val"), "nuscenes")["gt"]
+    assert list(theirs.sample_tokens) == list(ours.samples)
+    their_boxes = theirs.all
+    assert len(their_boxes) == len(ours) > 40
+    tokens = ours.col("sample_token")
+    for i, box in enumerate(their_boxes):
+        assert box.sample_token == tokens[i]
+        assert box.detection_name == ours.col("label")[i]
+        np.testing.assert_allclose(box.translation, [ours.col(c)[i] for c in "xyz"], atol=1e-9)
+        np.testing.assert_allclose(box.size, [ours.col(c)[i] for c in ("width", "length", "height")], rtol=1e-6)
+        np.testing.assert_allclose(box.rotation, [ours.col(c)[i] for c in ("qw", "qx", "qy", "qz")], atol=1e-12)
+        np.testing.assert_allclose(box.velocity, [ours.col("vx")[i], ours.col("vy")[i]], rtol=1e-6, atol=1e-6)
+        assert box.num_pts == ours.col("num_lidar_pts")[i] + ours.col("num_radar_pts")[i]
+        assert box.attribute_name == (ours.col("attribute")[i] or "")
+
+
+def test_class_frequencies_are_long_tailed():
+    from lt3d.data.synth.world import make_scene
+    from lt3d.taxonomy import load_taxonomy
+
+    tax = load_taxonomy("nuscenes-lt3d")
+    cfg = SynthConfig(scenes=1)
+    counts = {c: 0 for c in tax.classes}
+    for i in range(150):
+        for inst in make_scene(cfg, i, f"s{i}").instances:
+            if inst.cls in counts:
+                counts[inst.cls] += 1
+    mean = {g: np.mean([counts[c] for c in members]) for g, members in tax.groups.items()}
+    assert mean["Many"] > 5 * mean["Medium"] > 5 * mean["Few"] > 0
+    assert min(counts[c] for c in tax.groups["Few"]) > 0
+
+
+def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
+    code, out, err = run_cli("gt", "--dataroot", synth_root, "--split", "val", "-o", tmp_path / "gt")
+    assert code == 0, err
+    assert {p.name for p in (tmp_path / "gt").iterdir()} >= {"gt.parquet", "frames.parquet", "cameras.parquet"}
+    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "gt" / "gt.parquet", "-o",
+                             tmp_path / "ev", "--no-plots", "-q")
+    assert code == 1 and "no 'score'" not in out  # GT has no scores: a clear error
+    assert "missing column 'score'" in err
+    ds = NuScenesDataset(synth_root, "v1.0-mini")
+    token = ds.split_samples("val")[0]
+    code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "--gt", tmp_path / "gt",
+                             "-o", tmp_path / "r.png")
+    assert code == 0, err
+    assert cv2.imread(str(tmp_path / "r.png")).shape[1] > 1000
+    code, _, err = run_cli("synth", "-o", synth_root)
+    assert code == 1 and "not empty" in err
+    code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", "nope", "-o", tmp_path / "g2")
+    assert code == 1 and "unknown split 'nope'" in err and not (tmp_path / "g2").exists()
+
+
+def test_real_nuscenes_keyframe_lidar(nusc_infos):
+    """The real keyframe's .pcd.bin with the real GT: points inside boxes vs num_lidar_pts."""
+    from lt3d.data.mmdet3d_infos import read_infos
+
+    info = json.loads(nusc_infos.read_text())["data_list"][0]
+    points = np.fromfile(nusc_infos.parent / info["lidar_points"]["lidar_path_rel"], np.float32).reshape(-1, 5)
+    assert points.shape == (34688, 5)
+    tables = read_infos(nusc_infos)
+    lidar2global = np.array(info["ego2global"]) @ np.array(info["lidar_points"]["lidar2ego"])
+    xyz = points[:, :3].astype(np.float64) @ lidar2global[:3, :3].T + lidar2global[:3, 3]
+    gt = tables.gt
+    centre = np.stack([gt.col(c) for c in "xyz"], 1)
+    lwh = np.stack([gt.col(c) for c in ("length", "width", "height")], 1)
+    counted = points_in_boxes(xyz, centre, lwh, gt.col("yaw").astype(np.float64)).sum(axis=0)
+    exact = np.mean(counted == gt.col("num_lidar_pts"))
+    assert exact > 0.85 and np.mean(np.abs(counted - gt.col("num_lidar_pts")) <= 2) > 0.95
+
+
+def test_real_av2_logs(av2_root, run_cli, tmp_path):
+    from lt3d.data.av2 import AV2Dataset
+    from lt3d.geometry import quat_to_matrix
+    from lt3d.convert.nuscenes_json import table_quaternions
+
+    ds = AV2Dataset(av2_root / "sensor", "val")
+    tables = ds.gt_tables()
+    assert tables["gt"].frame.value == "ego" and len(tables["frames"]) == 312
+    assert tables["cameras"] is not None and len(tables["cameras"]) == 156 * 9  # one calibrated log
+    for log in ds.logs:
+        for ts in ds.lidar_timestamps(log):
+            token = f"{log}:{ts}"
+            pts = ds.lidar_points(token).astype(np.float64)
+            gt = tables["gt"].filter(tables["gt"].col("sample_token") == token)
+            rot = quat_to_matrix(table_quaternions(gt))
+            centre = np.stack([gt.col(c) for c in "xyz"], 1)
+            half = np.stack([gt.col(c) for c in ("length", "width", "height")], 1) / 2
+            counted = [int(np.all(np.abs((pts[:, :3] - centre[i]) @ rot[i]) <= half[i], axis=1).sum())
+                       for i in range(len(gt))]
+            np.testing.assert_array_equal(counted, gt.col("num_lidar_pts"))  # exact, every cuboid
+    code, _, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "av2gt")
+    assert code == 0, err
+    code, _, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", av2_root / "eval_toy" / "detections.feather",
+                           "-o", tmp_path / "ev", "--protocol", "av2-lt3d", "--no-plots", "-q")
+    assert code == 1 and "not in the ground truth" in err  # the toy detections belong to fake logs
