@@ -88,7 +88,8 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
                 ax.text(-ego_center[i, 1], ego_center[i, 0], f"{labels[i][:8]} {table.col('score')[i]:.2f}",
                         fontsize=5, color=colour)
     ax.set(xlim=(-BEV_RANGE_M, BEV_RANGE_M), ylim=(-BEV_RANGE_M, BEV_RANGE_M), aspect="equal",
-           title=f"{sample_token[:12]}: LiDAR BEV (ego frame, x up); solid GT, dashed " + ", ".join(n for n, *_ in layers[1:]))
+           title=f"{sample_token[:12]}: LiDAR BEV (ego frame, x up); solid: GT"
+           + (f", dashed: {', '.join(n for n, *_ in layers[1:])}" if len(layers) > 1 else ""))
     ax.legend(handles=[plt.Line2D([], [], color=c, label=n) for n, c in sorted(legend.items())], fontsize=6,
               loc="lower left", ncol=2)
     for k, cam in enumerate(cams[:6]):
