@@ -108,13 +108,12 @@ def test_av2_feather_round_trip(tmp_path, av2_root):
     dts = read_av2_boxes(av2_root / "eval_toy" / "detections.feather")
     assert dts.frame.value == "ego" and dts.col("sample_token")[0].count(":") == 1
     write_av2_boxes(dts, tmp_path / "d.feather")
-    original = feather.read_table(av2_root / "eval_toy" / "detections.feather").to_pandas()
-    back = feather.read_table(tmp_path / "d.feather").to_pandas()
+    original = feather.read_table(av2_root / "eval_toy" / "detections.feather")
+    back = feather.read_table(tmp_path / "d.feather")
     for col in ("tx_m", "ty_m", "tz_m", "length_m", "width_m", "height_m", "qw", "qx", "qy", "qz", "score"):
-        np.testing.assert_allclose(back[col].to_numpy(), original[col].to_numpy(), atol=1e-6)
-    assert (back["log_id"] == original["log_id"]).all()
-    assert (back["timestamp_ns"] == original["timestamp_ns"]).all()
-    assert (back["category"] == original["category"]).all()
+        np.testing.assert_allclose(back.column(col).to_numpy(), original.column(col).to_numpy(), atol=1e-6)
+    for col in ("log_id", "timestamp_ns", "category"):
+        assert back.column(col).to_pylist() == original.column(col).to_pylist()
     write_av2_boxes(dts, tmp_path / "d.csv")
     again = read_av2_boxes(tmp_path / "d.csv")
     np.testing.assert_allclose(again.col("x"), dts.col("x"))
