@@ -12,6 +12,16 @@ from lt3d.cli import app
 from lt3d.errors import LT3DError
 
 
+def resolve_version(dataroot: Path, version: str | None) -> str:
+    """The given version, or the single ``v1.0-*`` table folder under ``dataroot``."""
+    if version is not None:
+        return version
+    found = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir()) if dataroot.is_dir() else []
+    if len(found) != 1:
+        raise LT3DError(f"{dataroot}: pass --version (found: {', '.join(found) or 'no v1.0-* folder'})")
+    return found[0]
+
+
 @app.command("synth")
 def synth_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Dataset root to write (nuScenes layout).")],
@@ -75,12 +85,7 @@ def gt_command(
     else:
         from lt3d.data.nuscenes import NuScenesDataset
 
-        if version is None:
-            found = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir()) if dataroot.is_dir() else []
-            if len(found) != 1:
-                raise LT3DError(f"{dataroot}: pass --version (found: {', '.join(found) or 'no v1.0-* folder'})")
-            version = found[0]
-        ds = NuScenesDataset(dataroot, version)
+        ds = NuScenesDataset(dataroot, resolve_version(dataroot, version))
         samples = ds.split_samples(split)
         if not samples:
             raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
@@ -111,12 +116,7 @@ def render_command(
     from lt3d.data.render import render_sample
     from lt3d.tables import read_boxes3d
 
-    if version is None:
-        found = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir()) if dataroot.is_dir() else []
-        if len(found) != 1:
-            raise LT3DError(f"{dataroot}: pass --version (found: {', '.join(found) or 'no v1.0-* folder'})")
-        version = found[0]
-    ds = NuScenesDataset(dataroot, version)
+    ds = NuScenesDataset(dataroot, resolve_version(dataroot, version))
     if ds.sample(sample) < 0:
         raise LT3DError(f"sample {sample} is not in {dataroot} ({version})")
     gt_table = read_gt_dir(gt).gt if gt else None

@@ -10,6 +10,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
+from lt3d.options import parse_class_values, parse_floats
 
 
 class Protocol(str, Enum):
@@ -21,31 +22,6 @@ class Protocol(str, Enum):
 class MaxBoxesPolicy(str, Enum):
     error = "error"
     truncate = "truncate"
-
-
-def parse_floats(text: str | None, what: str) -> tuple[float, ...] | None:
-    if text is None:
-        return None
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise LT3DError(f"{what}: expected comma-separated numbers, got '{text}'") from None
-
-
-def parse_class_values(text: str | None, what: str) -> dict[str, float]:
-    """``adult=1,car=4`` -> {"adult": 1.0, "car": 4.0}."""
-    out: dict[str, float] = {}
-    for item in (text or "").split(","):
-        if not item.strip():
-            continue
-        name, sep, value = item.partition("=")
-        try:
-            if not sep:
-                raise ValueError
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise LT3DError(f"{what}: expected class=value pairs, got '{item}'") from None
-    return out
 
 
 def print_report(summary: dict, cfg) -> None:

@@ -9,7 +9,8 @@ from typing import Annotated, Optional
 import typer
 
 from lt3d.cli import app
-from lt3d.cli.eval_cmd import Protocol, parse_floats
+from lt3d.cli.eval_cmd import Protocol
+from lt3d.options import parse_floats
 from lt3d.errors import LT3DError
 
 LidarOpt = Annotated[Path, typer.Option("--lidar", help="LiDAR detections: Boxes3D Parquet or nuScenes JSON.")]

@@ -24,10 +24,14 @@ def _colour(i: int) -> tuple[float, float, float]:
     return matplotlib.colormaps["tab20"](i % 20)[:3]
 
 
-def _boxes_of(table: Table | None, token: str) -> Table | None:
+def _boxes_of(table: Table | None, token: str, score_min: float | None) -> Table | None:
+    """The rows of one sample, and with a score above ``score_min`` when given."""
     if table is None:
         return None
-    return table.filter(table.col("sample_token").astype(str) == token)
+    keep = table.col("sample_token").astype(str) == token
+    if score_min is not None and table.has("score"):
+        keep &= table.col("score").astype(np.float64) >= score_min
+    return table.filter(keep)
 
 
 def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, gt: Table | None = None,
@@ -60,7 +64,8 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
     cams = ds.cameras(sample_token)
     if camera is not None:
         cams = [c for c in cams if c.channel == camera]
-    layers = [("GT", _boxes_of(gt, sample_token), "-")] + [(n, _boxes_of(t, sample_token), "--") for n, t in preds or []]
+    layers = [("GT", _boxes_of(gt, sample_token, None), "-")]
+    layers += [(n, _boxes_of(t, sample_token, score_min), "--") for n, t in preds or []]
     classes = list(load_taxonomy("nuscenes-lt3d").classes)
     fig = plt.figure(figsize=(18, 8))
     grid = fig.add_gridspec(2, 4, width_ratios=[2.2, 1, 1, 1])
@@ -72,8 +77,6 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
     for name, table, style in layers:
         if table is None or len(table) == 0:
             continue
-        if table.has("score") and name != "GT":
-            table = table.filter(table.col("score").astype(np.float64) >= score_min)
         center, lwh, quat = box_arrays(table)
         ego_center = center @ global2ego[:3, :3].T + global2ego[:3, 3]
         yaw = quat_to_yaw(quat) - np.arctan2(ego2global[1, 0], ego2global[0, 0])
@@ -99,7 +102,7 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
             cax.set_title(f"{cam.channel}: image missing")
             continue
         image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-        _draw_projected(image, layers, cam, classes, score_min)
+        _draw_projected(image, layers, cam, classes)
         cax.imshow(image)
         cax.set_title(cam.channel, fontsize=8)
         cax.axis("off")
@@ -109,13 +112,11 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
     return out
 
 
-def _draw_projected(image: np.ndarray, layers, cam, classes, score_min: float) -> None:
+def _draw_projected(image: np.ndarray, layers, cam, classes) -> None:
     rot, trans = cam.cam2global[:3, :3], cam.cam2global[:3, 3]
     for name, table, style in layers:
         if table is None or len(table) == 0:
             continue
-        if table.has("score") and name != "GT":
-            table = table.filter(table.col("score").astype(np.float64) >= score_min)
         center, lwh, quat = box_arrays(table)
         corners = box_corners(center, lwh, quat_to_yaw(quat))
         cam_pts = (corners - trans) @ rot

@@ -15,6 +15,18 @@ from numba import njit
 from lt3d.eval.inputs import EvalBoxes
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _centre_distance(a, b, use_z):
+    """BEV (or 3D) distance between two centre rows, with the devkit's operation order."""
+    dx = a[0] - b[0]
+    dy = a[1] - b[1]
+    d2 = dx * dx + dy * dy
+    if use_z:
+        dz = a[2] - b[2]
+        d2 += dz * dz
+    return np.sqrt(d2)
+
+
 @njit(cache=True, nogil=True)
 def _greedy_kernel(pred_sample, pred_xyz, pred_label, pred_group, allowed, gt_offsets, gt_xyz, gt_label, thresholds,
                    use_z, n_groups):
@@ -38,13 +50,7 @@ def _greedy_kernel(pred_sample, pred_xyz, pred_label, pred_group, allowed, gt_of
                     continue
                 if taken[t, grp, g]:
                     continue
-                dx = gt_xyz[g, 0] - pred_xyz[p, 0]
-                dy = gt_xyz[g, 1] - pred_xyz[p, 1]
-                d2 = dx * dx + dy * dy
-                if use_z:
-                    dz = gt_xyz[g, 2] - pred_xyz[p, 2]
-                    d2 += dz * dz
-                d = np.sqrt(d2)
+                d = _centre_distance(gt_xyz[g], pred_xyz[p], use_z)
                 if d < best_d:
                     best_d = d
                     best = g
@@ -66,13 +72,7 @@ def _nearest_by_lca_kernel(pred_sample, pred_xyz, pred_label, gt_offsets, gt_xyz
             level = lca[c, gt_label[g]]
             if level == 0:
                 continue
-            dx = gt_xyz[g, 0] - pred_xyz[p, 0]
-            dy = gt_xyz[g, 1] - pred_xyz[p, 1]
-            d2 = dx * dx + dy * dy
-            if use_z:
-                dz = gt_xyz[g, 2] - pred_xyz[p, 2]
-                d2 += dz * dz
-            d = np.sqrt(d2)
+            d = _centre_distance(gt_xyz[g], pred_xyz[p], use_z)
             for lv in range(level, 3):
                 if d < out[p, lv]:
                     out[p, lv] = d

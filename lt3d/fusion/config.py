@@ -11,6 +11,7 @@ from lt3d.errors import LT3DError
 from lt3d.fusion.filter import Filter
 from lt3d.fusion.rescore import Rescore
 from lt3d.fusion.stage import Pipeline
+from lt3d.options import parse_class_values
 
 STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore}
 # Short CLI names -> dataclass fields.
@@ -51,18 +52,7 @@ def load_radius_per_class(value: Any) -> dict[str, float]:
             raise LT3DError(f"{text}: not a readable radius JSON ({exc})") from None
         spec = spec.get("radius_per_class_m", spec)
         return {str(k): float(v) for k, v in spec.items()}
-    out = {}
-    for item in text.replace("|", ",").split(","):
-        if not item:
-            continue
-        name, sep, radius = item.partition("=")
-        try:
-            if not sep:
-                raise ValueError
-            out[name.strip()] = float(radius)
-        except ValueError:
-            raise LT3DError(f"radius per class: expected class=metres pairs or a JSON file, got '{item}'") from None
-    return out
+    return parse_class_values(text, "radius per class (class=metres pairs or a JSON file)")
 
 
 def build_stage(stage_type: str, params: dict[str, Any]):

@@ -115,6 +115,13 @@ def _to_camera(corners, cam_rot, cam_trans, out):
             out[i, k] = dx * cam_rot[0, k] + dy * cam_rot[1, k] + dz * cam_rot[2, k]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam):
+    """Project one box's corners into camera row ``k`` (``cam`` is scratch space)."""
+    _to_camera(corners, cam_rot[k], cam_trans[k], cam)
+    return project_box_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], wh[k, 0], wh[k, 1], near_m, edges)
+
+
 @njit(cache=True, nogil=True)
 def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, intr, wh, near_m, edges):
     """Each box projected into one given camera (``cam_index[i]``, -1 to skip) -> (N,4), (N,) visible."""
@@ -128,9 +135,7 @@ def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, 
         if k < 0:
             continue
         _box_corners_kernel(center[i], lwh[i], quat[i], corners)
-        _to_camera(corners, cam_rot[k], cam_trans[k], cam)
-        x1, y1, x2, y2, vis = project_box_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], wh[k, 0], wh[k, 1],
-                                                 near_m, edges)
+        x1, y1, x2, y2, vis = _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam)
         boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3] = x1, y1, x2, y2
         visible[i] = vis
     return boxes, visible
@@ -153,9 +158,7 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
             continue
         _box_corners_kernel(center[i], lwh[i], quat[i], corners)
         for k in range(cam_offsets[s], cam_offsets[s + 1]):
-            _to_camera(corners, cam_rot[k], cam_trans[k], cam)
-            x1, y1, x2, y2, vis = project_box_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], wh[k, 0],
-                                                     wh[k, 1], near_m, edges)
+            x1, y1, x2, y2, vis = _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam)
             if not vis:
                 continue
             n_visible[i] += 1
