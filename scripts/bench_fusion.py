@@ -120,6 +120,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=6019)
     parser.add_argument("--baseline-samples", type=int, default=600)
+    parser.add_argument("--sweep-samples", type=int, default=1500)
     args = parser.parse_args()
 
     from lt3d.fusion import Evidence, Filter, Rescore
@@ -165,6 +166,31 @@ def main() -> None:
     print(f"brute-force rescore on {len(tokens)} samples: {t_bf_r:.2f} s (same result: "
           f"{np.array_equal(status_bf, status_ours)}); scaled x{scale:.1f}: {t_bf_r * scale:.1f} s -> "
           f"ours is {t_bf_r * scale / t_rescore:.0f}x faster")
+
+    sweep_cost(args.sweep_samples)
+
+
+def sweep_cost(n_samples: int) -> None:
+    """A 10-radius sweep against the cost of the evaluations it needs, on a smaller world."""
+    from lt3d.eval import evaluate, load_config
+    from lt3d.fusion import Filter
+    from lt3d.fusion.sweep import sweep_radii
+    from lt3d.sim.detectors import simulate_lidar, simulate_rgb, simulate_world
+
+    world = simulate_world(n_samples=n_samples, gt_per_sample=30, seed=3)
+    lidar, rgb = simulate_lidar(world, max_per_sample=500), simulate_rgb(world, max_per_sample=300)
+    cfg = load_config("nuscenes-lt3d")
+    t0 = time.perf_counter()
+    evaluate(world.gt, lidar, cfg, frames=world.frames, bike_racks=world.bike_racks)
+    t_eval = time.perf_counter() - t0
+    radii = [0.5, 1, 1.5, 2, 3, 4, 6, 8, 12, 16]
+    t0 = time.perf_counter()
+    sweep_radii(lidar, rgb, world.gt, world.frames, cfg, radii, Filter.from_preset("nuscenes-lt3d"),
+                world.bike_racks, workers=2)
+    t_sweep = time.perf_counter() - t0
+    print(f"sweep of {len(radii)} radii + baseline on {n_samples} samples ({len(lidar)} LiDAR boxes): {t_sweep:.1f} s "
+          f"with 2 workers; one evaluation of the unfiltered table: {t_eval:.2f} s; "
+          f"sweep / (11 evaluations) = {t_sweep / (11 * t_eval):.2f}")
 
 
 if __name__ == "__main__":

@@ -162,3 +162,56 @@ def test_json_export_requires_global_frame(tmp_path, av2_root):
     dts = read_av2_boxes(av2_root / "eval_toy" / "detections.feather")
     with pytest.raises(LT3DError, match="global frame"):
         write_nuscenes_results(dts, tmp_path / "x.json")
+
+
+def _bad_parquet_cases(tmp_path):
+    """(name, path, expected message) for every table problem the validator reports."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from lt3d.tables import Frame, TableKind, table_from_columns, write_parquet
+
+    n = 3
+    cols = {"sample_token": np.array(["a", "a", "b"], dtype=object), "label": np.array(["car", "adult", "child"], dtype=object),
+            "score": np.array([0.5, 0.6, 0.7]), "x": np.zeros(n), "y": np.zeros(n), "z": np.zeros(n),
+            "length": np.ones(n), "width": np.ones(n), "height": np.ones(n), "yaw": np.zeros(n),
+            "vx": np.zeros(n), "vy": np.zeros(n)}
+    good = table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy="nuscenes-lt3d").to_arrow()
+
+    def variant(name, arrow):
+        path = tmp_path / f"{name}.parquet"
+        pq.write_table(arrow, path)
+        return path
+
+    def setcol(name, values):
+        return good.set_column(good.column_names.index(name), name, pa.array(values))
+
+    cases = [
+        ("missing", variant("missing", good.drop_columns(["yaw"])), "missing column 'yaw'"),
+        ("mistyped", variant("mistyped", setcol("y", ["0", "1", "2"])), "column 'y' has type string"),
+        ("nan", variant("nan", setcol("z", [0.0, np.inf, 0.0])), "column 'z' has NaN/inf in 1 row(s): 1"),
+        ("size", variant("size", setcol("width", np.array([1, 0, 1], np.float32))), "column 'width' must be > 0"),
+        ("label", variant("label", setcol("label", ["car", "car", "ufo"])), "labels not in taxonomy 'nuscenes-lt3d': ufo"),
+        ("score", variant("score", setcol("score", np.array([0.5, np.nan, 0.1], np.float32))), "column 'score' is NaN"),
+    ]
+    cams = tmp_path / "cams.parquet"
+    cam_cols = {"sample_token": ["a", "a"], "camera": ["CAM_FRONT", "CAM_FRONT"], "width": [10, 10], "height": [10, 10],
+                "fx": [1.0, 1.0], "fy": [1.0, 1.0], "cx": [0.0, 0.0], "cy": [0.0, 0.0], "tx": [0.0, 0.0],
+                "ty": [0.0, 0.0], "tz": [0.0, 0.0], "qw": [1.0, 1.0], "qx": [0.0, 0.0], "qy": [0.0, 0.0], "qz": [0.0, 0.0]}
+    write_parquet(table_from_columns(cam_cols, TableKind.CAMERAS), cams)
+    cases.append(("cameras", cams, "duplicate (sample_token, camera) rows: a / CAM_FRONT"))
+    whole = variant("whole", good)
+    truncated = tmp_path / "truncated.parquet"
+    truncated.write_bytes(whole.read_bytes()[: len(whole.read_bytes()) // 2])
+    cases.append(("truncated", truncated, "not a readable Parquet file"))
+    return cases
+
+
+def test_every_bad_table_gives_one_line_exit_1_and_no_output(tmp_path, run_cli):
+    for name, path, message in _bad_parquet_cases(tmp_path):
+        out = tmp_path / f"out_{name}.json"
+        code, stdout, err = run_cli("convert", path, "-o", out) if name != "cameras" else run_cli("validate", path)
+        assert code == 1, name
+        assert message in err, (name, err)
+        assert "Traceback" not in err and all(line.startswith("error: ") for line in err.strip().splitlines())
+        assert not out.exists()

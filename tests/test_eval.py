@@ -1,6 +1,8 @@
 """Evaluator behaviour: the LCA test vector, hierarchical rules against a brute-force reference,
 identity/empty cases, groups, confusion, range bins, and every bad-input case."""
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -181,3 +183,28 @@ def test_unknown_protocol_and_bad_ranges():
         evaluate(gt, boxes([]), "kitti")
     with pytest.raises(LT3DError, match="ascending"):
         evaluate(gt, boxes([]), ranges_m=(20, 10))
+
+
+def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
+    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables import write_parquet
+
+    case = make_case(n_samples=6, seed=8)
+    write_gt_dir(tmp_path / "gt", GTDir(case.gt, case.frames, None, case.bike_racks))
+    tokens = case.frames.col("sample_token")
+    partial = case.pred.filter(case.pred.col("sample_token") != tokens[0])
+    from dataclasses import replace
+    write_parquet(replace(partial, samples=tuple(tokens[1:])), tmp_path / "partial.parquet")
+    code, _, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o",
+                           tmp_path / "out", "-q")
+    assert code == 1 and f"missing from the predictions: {tokens[0]}" in err
+    assert not (tmp_path / "out").exists()
+    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o",
+                             tmp_path / "out", "--allow-missing-samples", "--ranges", "0,20,40")
+    assert code == 0, err
+    names = {p.name for p in (tmp_path / "out" / "plots").iterdir()}
+    assert {"ap_by_class.png", "ap_vs_distance.png", "confusion_pedestrian.png", "car_pr.png", "car_tp.png"} <= names
+    summary = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
+    assert set(summary) >= {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
+                            "nd_score", "cfg", "lt3d"}
+    assert "group mAP" in out and "mAP (LCA=0)" in out

@@ -34,3 +34,11 @@ def test_real_keyframe_gt_in_global_frame(nusc_infos):
     # nuScenes size order: length 0.669 along the heading, width 0.621.
     assert tables.gt.col("length")[0] == np.float32(0.669) and tables.gt.col("width")[0] == np.float32(0.621)
     assert len(tables.cameras) == 6 and len(tables.frames) == 1
+
+
+def test_gt_command_on_real_infos(nusc_infos, run_cli, tmp_path):
+    code, out, err = run_cli("gt", "--infos", nusc_infos, "-o", tmp_path / "gt")
+    assert code == 0, err
+    assert "1 box(es) outside the 10 detection classes were dropped" in out and "68 GT boxes" in out
+    code, out, err = run_cli("info", tmp_path / "gt" / "gt.parquet")
+    assert code == 0 and "rows      68" in out and "frame     global" in out

@@ -70,14 +70,22 @@ def gt_command(
     split: Annotated[str, typer.Option(help="train, val, test, mini_train, mini_val, all, or a scene-list file.")] = "val",
     taxonomy: Annotated[str, typer.Option(help="Taxonomy of the exported labels.")] = "nuscenes-lt3d",
     av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root (instead of --dataroot).")] = None,
+    infos: Annotated[Optional[Path], typer.Option(help="mmdet3d nuScenes infos JSON (10 classes) instead of --dataroot.")] = None,
 ) -> None:
     """Export ground truth, frames, cameras (and bike racks) to GT_DIR for eval and fusion."""
     from lt3d.data.gt_dir import GTDir, write_gt_dir
 
-    if (dataroot is None) == (av2_root is None):
-        raise LT3DError("give exactly one of --dataroot (nuScenes format) or --av2-root")
+    if sum(x is not None for x in (dataroot, av2_root, infos)) != 1:
+        raise LT3DError("give exactly one of --dataroot (nuScenes format), --av2-root or --infos")
     start = time.time()
-    if av2_root is not None:
+    if infos is not None:
+        from lt3d.data.mmdet3d_infos import read_infos
+
+        tables = read_infos(infos)
+        if tables.dropped_unlabelled:
+            typer.echo(f"note: {tables.dropped_unlabelled} box(es) outside the 10 detection classes were dropped")
+        gt_dir = GTDir(tables.gt, tables.frames, tables.cameras, None)
+    elif av2_root is not None:
         from lt3d.data.av2 import AV2Dataset
 
         tables = AV2Dataset(av2_root, split).gt_tables()

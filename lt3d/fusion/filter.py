@@ -73,35 +73,47 @@ class Filter(ComposableStage):
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, rgb=True)
 
-    def nearest_rgb_distance(self, lidar: Table, rgb: Table, max_radius_m: float = np.inf) -> np.ndarray:
+    def nearest_rgb_distance(self, lidar: Table, rgb: Table, max_radius_m: float = np.inf,
+                             rows: np.ndarray | None = None) -> np.ndarray:
         """(N,) distance from each LiDAR box to the nearest eligible RGB detection (inf if none
-        within ``max_radius_m``), in the same sample (and class unless class-agnostic)."""
-        rgb = rgb.filter(rgb.col("score").astype(np.float64) >= self.min_rgb_score) if self.min_rgb_score > 0 else rgb
-        use_3d = self.use_3d if self.use_3d is not None else lidar.frame is Frame.EGO
-        samples = unique_strings(lidar, "sample_token")
-        classes = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(rgb, "label")))
+        within ``max_radius_m``), in the same sample (and class unless class-agnostic).
 
-        def groups(table: Table) -> np.ndarray:
-            s = column_codes(table, "sample_token", samples)
-            if self.class_agnostic:
-                return s
-            return np.where(s >= 0, s * len(classes) + column_codes(table, "label", classes), -1)
-
-        def coords(table: Table, group: np.ndarray) -> np.ndarray:
-            cols = ("x", "y", "z") if use_3d else ("x", "y")
-            xyz = [table.col(c).astype(np.float64) for c in cols]
-            return np.stack([*xyz, group.astype(np.float64) * GROUP_SEPARATION_M], axis=1)
-
+        ``rows`` (bool mask) limits the query to some LiDAR rows; the others get inf.
+        """
         out = np.full(len(lidar), np.inf)
-        rgb_group = groups(rgb)
-        valid = rgb_group >= 0  # RGB boxes of samples without LiDAR boxes cannot matter
-        if len(lidar) == 0 or not valid.any():
+        rows = np.ones(len(lidar), dtype=bool) if rows is None else rows
+        if not rows.any() or len(rgb) == 0:
             return out
-        tree = cKDTree(coords(rgb, rgb_group)[valid])
+        use_3d = self.use_3d if self.use_3d is not None else lidar.frame is Frame.EGO
+        samples = tuple(unique_strings(lidar, "sample_token"))
+        classes = tuple(sorted(unique_strings(lidar, "label")))
+        lidar_group = self._groups(lidar, samples, classes)[rows]
+        rgb_group = self._groups(rgb, samples, classes)
+        # RGB boxes of samples or classes that no queried LiDAR box has cannot matter.
+        eligible = rgb_group >= 0
+        if self.min_rgb_score > 0:
+            eligible &= rgb.col("score").astype(np.float64) >= self.min_rgb_score
+        if not eligible.any():
+            return out
+        cols = ("x", "y", "z") if use_3d else ("x", "y")
+
+        def coords(table: Table, mask: np.ndarray, group: np.ndarray) -> np.ndarray:
+            return np.column_stack([*(table.col(c)[mask] for c in cols), group * GROUP_SEPARATION_M]).astype(np.float64)
+
+        # Unbalanced, non-compact trees build several times faster and query as fast here.
+        tree = cKDTree(coords(rgb, eligible, rgb_group[eligible]), balanced_tree=False, compact_nodes=False)
         # A slightly generous bound: the keep decision is made afterwards with a strict "<".
         bound = min(max_radius_m * (1 + 1e-9) + 1e-6, GROUP_SEPARATION_M / 2)
-        dist, _ = tree.query(coords(lidar, groups(lidar)), k=1, distance_upper_bound=bound, workers=-1)
-        return dist
+        out[rows], _ = tree.query(coords(lidar, rows, lidar_group), k=1, distance_upper_bound=bound, workers=-1)
+        return out
+
+    def _groups(self, table: Table, samples: tuple[str, ...], classes: tuple[str, ...]) -> np.ndarray:
+        """(N,) int64 group per row: sample (x class unless class-agnostic); -1 outside them."""
+        s = column_codes(table, "sample_token", samples)
+        if self.class_agnostic:
+            return s
+        c = column_codes(table, "label", classes)
+        return np.where((s >= 0) & (c >= 0), s * len(classes) + c, -1)
 
     def radii_per_row(self, lidar: Table) -> np.ndarray:
         """(N,) the radius that applies to each LiDAR row; NaN for classes that pass through."""
@@ -127,9 +139,7 @@ class Filter(ComposableStage):
         if np.isinf(radius).any():
             max_r = np.inf
         filtered = ~np.isnan(radius)
-        distance = np.full(len(lidar), np.inf)
-        if filtered.any():
-            distance[filtered] = self.nearest_rgb_distance(lidar.filter(filtered), rgb, max_r)
+        distance = self.nearest_rgb_distance(lidar, rgb, max_r, rows=filtered)
         keep = ~filtered | (distance < radius)
         summary = StageSummary(self.name, class_counts(lidar, {"kept": keep, "removed": ~keep}))
         return StageResult(self.stamp(lidar.filter(keep)), (summary,))
