@@ -187,3 +187,22 @@ def test_real_av2_logs(av2_root, run_cli, tmp_path):
     code, _, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", av2_root / "eval_toy" / "detections.feather",
                            "-o", tmp_path / "ev", "--protocol", "av2-lt3d", "--no-plots", "-q")
     assert code == 1 and "not in the ground truth" in err  # the toy detections belong to fake logs
+
+
+def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
+    """A GT_DIR exported with the 18 LT3D classes keeps the raw category, so the nuscenes protocol
+    remaps it to the devkit's 10 classes (adult/child/police/worker -> pedestrian, rare ones dropped)."""
+    from lt3d.eval import evaluate
+
+    ds = NuScenesDataset(synth_root, "v1.0-mini")
+    samples = ds.split_samples("all")
+    lt3d_tables = ds.gt_tables(samples, "nuscenes-lt3d")
+    nus_gt = ds.gt_tables(samples, "nuscenes")["gt"]
+    has_points = (nus_gt.col("num_lidar_pts") + nus_gt.col("num_radar_pts")) > 0
+    pred = nus_gt.filter(has_points)
+    pred = pred.with_column("score", np.linspace(1.0, 0.1, len(pred)))
+    summary = evaluate(lt3d_tables["gt"], pred, "nuscenes", frames=lt3d_tables["frames"],
+                       bike_racks=lt3d_tables["bike_racks"]).summary
+    present = [c for c, n in summary["lt3d"]["num_gt"].items() if n > 0]
+    assert "pedestrian" in present
+    assert all(summary["mean_dist_aps"][c] == pytest.approx(1.0) for c in present)

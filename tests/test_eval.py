@@ -208,3 +208,23 @@ def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
     assert set(summary) >= {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
                             "nd_score", "cfg", "lt3d"}
     assert "group mAP" in out and "mAP (LCA=0)" in out
+
+
+def test_custom_taxonomy_and_config_files(tmp_path):
+    spec = {"name": "mini3", "classes": ["car", "adult", "child"], "hierarchy": {"vehicle": ["car"],
+            "pedestrian": ["adult", "child"]}, "class_range_m": {"car": 50, "adult": 40, "child": 40},
+            "groups": {"Many": ["car", "adult"], "Few": ["child"]}}
+    (tmp_path / "tax.json").write_text(json.dumps(spec))
+    (tmp_path / "cfg.json").write_text(json.dumps({"dist_ths_m": [1.0, 2.0], "min_recall": 0.0, "min_precision": 0.0}))
+    cfg = load_config("nuscenes-lt3d", tmp_path / "cfg.json", taxonomy=str(tmp_path / "tax.json"))
+    gt = boxes([("car", 0, 0), ("child", 5, 0), ("adult", 10, 0)], gt=True, taxonomy="mini3")
+    pred = boxes([("car", 0.2, 0, 0.9), ("adult", 5.1, 0, 0.8), ("child", 5.1, 0, 0.7)], taxonomy="mini3")
+    s = evaluate(gt, pred, cfg).summary
+    assert set(s["label_aps"]["car"]) == {"1.0", "2.0"}
+    assert s["lt3d"]["groups"]["Few"]["0"] == pytest.approx(1.0)
+    # The adult prediction sits on the child GT: an FP at LCA 0, ignored at LCA 1.
+    assert s["lt3d"]["lca_aps"]["0"]["adult"]["1.0"] == pytest.approx(0.0)
+    assert s["lt3d"]["lca_aps"]["1"]["adult"]["1.0"] == 0.0  # no TP at all: AP 0 at every level
+    with pytest.raises(LT3DError, match="unknown config keys: bogus"):
+        (tmp_path / "bad.json").write_text(json.dumps({"bogus": 1}))
+        load_config("nuscenes-lt3d", tmp_path / "bad.json")

@@ -58,3 +58,30 @@ def test_av2_metrics_match_av2_devkit(seed):
         for col in ("AP", "ATE", "ASE", "AOE", "CDS"):
             a, b = ours[name][col], float(metrics.loc[name, col])
             assert abs(a - b) < 1e-9, f"{name} {col}: ours {a} av2 {b}"
+
+
+def test_av2_hierarchical_ap_is_one_to_one_unlike_av2():
+    """Two detections of one GT (0.1 m and 0.2 m off) and a second GT 30 m away: one-to-one
+    matching gives AP 0.5 at LCA 0 (the duplicate is an FP). av2's accumulate_hierarchy marks a
+    stale GT index as taken, so there the duplicate becomes a second TP (AP 1.0, per the notes'
+    reading of its code)."""
+    from lt3d.tables.schema import TableKind
+    from lt3d.tables.table import table_from_columns
+
+    token = "log0:315966265000000000"
+
+    def boxes(xs, ys, scores=None):
+        n = len(xs)
+        cols = {"sample_token": [token] * n, "label": ["REGULAR_VEHICLE"] * n, "x": xs, "y": ys, "z": [0.0] * n,
+                "length": [4.0] * n, "width": [2.0] * n, "height": [1.5] * n, "yaw": [0.0] * n,
+                "vx": [0.0] * n, "vy": [0.0] * n, "num_lidar_pts": [10] * n}
+        if scores is not None:
+            cols["score"] = scores
+        return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.EGO, taxonomy="av2")
+
+    gt = boxes([10.0, 10.0], [0.0, 30.0])
+    pred = boxes([10.1, 10.2], [0.0, 0.0], [0.9, 0.8])
+    ours = evaluate(gt, pred, "av2-lt3d").summary["lt3d"]["lca_aps"]["0"]["REGULAR_VEHICLE"]
+    assert all(v == pytest.approx(0.5) for v in ours.values())
+    # av2 0.3.6's evaluate_hierarchy cannot serve as an oracle here: it reshapes the 11-column
+    # (cuboid + score) detection array to 10 columns and raises on this case.
