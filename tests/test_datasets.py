@@ -206,3 +206,21 @@ def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
     present = [c for c, n in summary["lt3d"]["num_gt"].items() if n > 0]
     assert "pedestrian" in present
     assert all(summary["mean_dist_aps"][c] == pytest.approx(1.0) for c in present)
+
+
+def test_reader_on_real_nuscenes_schema_tables(tmp_path):
+    """Real nuScenes-schema tables (one Lyft sample): token joins, LiDAR rows without width/height."""
+    from conftest import SHARED_REAL, require_shared
+    from lt3d.taxonomy import taxonomy_from_dict
+
+    root = require_shared(SHARED_REAL / "lyft_nuscenes_schema")
+    ds = NuScenesDataset(root, "v1.01-train")
+    tokens = ds.split_samples("all")
+    assert len(tokens) == 1
+    tax = taxonomy_from_dict({"name": "lyft-car", "classes": ["car"], "hierarchy": {"vehicle": ["car"]},
+                              "class_range_m": {"car": 50}, "category_map": {"car": "car"}}, "test")
+    tables = ds.gt_tables(tokens, tax)
+    assert len(tables["gt"]) == 4 and set(tables["gt"].col("label")) == {"car"}
+    cams = tables["cameras"]
+    assert len(cams) == 6 and set(cams.col("width")) == {1920} and set(cams.col("height")) == {1080}
+    assert abs(tables["frames"].col("ego_x")[0]) > 0  # the LIDAR_TOP keyframe's ego pose was joined
