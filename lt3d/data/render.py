@@ -114,7 +114,7 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
 
 def _draw_projected(image: np.ndarray, layers, cam, classes) -> None:
     rot, trans = cam.cam2global[:3, :3], cam.cam2global[:3, 3]
-    for name, table, style in layers:
+    for name, table, _style in layers:
         if table is None or len(table) == 0:
             continue
         center, lwh, quat = box_arrays(table)

@@ -110,7 +110,7 @@ def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written:
     plt = _plt()
     bins = list(per_range)
     fig, ax = plt.subplots(figsize=(7, 4))
-    for gi, (group, members) in enumerate([*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]):
+    for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
         ax.plot(bins, [np.mean([per_range[b][c] for c in members]) for b in bins], marker="o", label=group)
     ax.set(xlabel="ego distance bin (m)", ylabel="mAP (LCA=0)", ylim=(0, 1), title="AP vs distance")
     ax.legend(fontsize=8)

@@ -83,7 +83,6 @@ def _boxes_table(cols: dict, tax: Taxonomy, frame: Frame, samples: tuple[str, ..
 
 def make_frames(n_samples: int, rng: np.random.Generator, prefix: str = "sample") -> tuple[tuple[str, ...], Table, np.ndarray]:
     from lt3d.data.frames import frames_table
-    from lt3d.geometry import yaw_to_quat
 
     tokens = tuple(f"{prefix}{i:06d}" for i in range(n_samples))
     ego_xy = rng.uniform(0, 2000, (n_samples, 2))
@@ -94,7 +93,6 @@ def make_frames(n_samples: int, rng: np.random.Generator, prefix: str = "sample"
     poses[:, :2, 3] = ego_xy
     scenes = [f"scene-{i // 40:04d}" for i in range(n_samples)]
     frames = frames_table(list(tokens), scenes, list(np.arange(n_samples) * 500_000), poses, {"tool": "sim"})
-    del yaw_to_quat
     return tokens, frames, np.concatenate([ego_xy, np.zeros((n_samples, 1))], axis=1)
 
 
@@ -131,7 +129,7 @@ def make_case(n_samples: int = 50, gt_per_sample: float = 30.0, preds_per_sample
     gt_xyz = ego[gt_sample] + np.stack([radius * np.cos(angle), radius * np.sin(angle), rng.normal(0.9, 0.3, n_gt)], 1)
     gt_lwh = class_sizes(tax)[gt_label] * rng.uniform(0.85, 1.15, (n_gt, 3))
     gt_yaw = rng.uniform(-np.pi, np.pi, n_gt)
-    gt_vel = rng.normal(0, 2, (n_gt, 2)) * (tax.parent[tax.classes[0]] != "")
+    gt_vel = rng.normal(0, 2, (n_gt, 2))
     gt_vel[rng.random(n_gt) < 0.05] = np.nan
     gt_attr = class_attributes(tax, gt_label, rng)
     num_lidar = rng.poisson(np.maximum(1.0, 200.0 / (1 + radius)), n_gt).astype(np.int32)

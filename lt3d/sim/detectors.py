@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, cam_to_ego
 from lt3d.fusion.cameras import CameraRig, box_arrays
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_in_cameras_kernel
 from lt3d.geometry import wrap_angle
@@ -23,13 +24,6 @@ from lt3d.sim.cases import class_attributes, class_sizes, make_case
 from lt3d.tables.schema import Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
-
-# nuScenes-like rig: name, yaw of the optical axis w.r.t. the ego heading (deg), focal length (px).
-CAMERA_RIG = (("CAM_FRONT", 0.0, 1266.0), ("CAM_FRONT_RIGHT", -55.0, 1260.0), ("CAM_FRONT_LEFT", 55.0, 1257.0),
-              ("CAM_BACK", 180.0, 809.0), ("CAM_BACK_LEFT", 110.0, 1256.0), ("CAM_BACK_RIGHT", -110.0, 1259.0))
-IMAGE_WH = (1600, 900)
-CAMERA_HEIGHT_M = 1.5
-
 
 @dataclass(frozen=True)
 class World:
@@ -39,14 +33,6 @@ class World:
     bike_racks: Table | None
 
 
-def ego_to_camera_rotation(yaw_rad: float) -> np.ndarray:
-    """Camera-to-ego rotation of a level OpenCV camera looking along ``yaw_rad`` (ego x forward, z up)."""
-    fwd = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
-    right = np.array([np.sin(yaw_rad), -np.cos(yaw_rad), 0.0])
-    down = np.array([0.0, 0.0, -1.0])
-    return np.stack([right, down, fwd], axis=1)
-
-
 def make_cameras(frames: Table) -> Table:
     """Six nuScenes-like cameras per sample, posed from each sample's ego pose."""
     from lt3d.data.frames import cameras_table, pose_matrix
@@ -54,11 +40,8 @@ def make_cameras(frames: Table) -> Table:
     ego = pose_matrix(np.stack([frames.col(c) for c in ("ego_x", "ego_y", "ego_z")], 1),
                       np.stack([frames.col(c) for c in ("ego_qw", "ego_qx", "ego_qy", "ego_qz")], 1))
     tokens, names, poses, intr = [], [], [], []
-    for name, yaw_deg, focal in CAMERA_RIG:
-        cam2ego = np.eye(4)
-        cam2ego[:3, :3] = ego_to_camera_rotation(np.deg2rad(yaw_deg))
-        cam2ego[:3, 3] = [0.0, 0.0, CAMERA_HEIGHT_M]
-        poses.append(ego @ cam2ego)
+    for name, yaw_deg, focal, position in CAMERAS:
+        poses.append(ego @ cam_to_ego(yaw_deg, position))
         tokens.append(frames.col("sample_token"))
         names.append(np.full(len(frames), name, dtype=object))
         intr.append(np.tile(np.array([[focal, 0, IMAGE_WH[0] / 2], [0, focal, IMAGE_WH[1] / 2], [0, 0, 1]]),

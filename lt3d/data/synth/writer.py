@@ -14,17 +14,11 @@ from lt3d.data.nuscenes import official_splits
 from lt3d.data.synth.camera import render, write_jpeg
 from lt3d.data.synth.config import ATTRIBUTES, NUSCENES_CATEGORIES, VISIBILITY_LEVELS, SynthConfig
 from lt3d.data.synth.lidar import beam_directions, cast
+from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, LIDAR_TO_EGO_R, LIDAR_TO_EGO_T, cam_to_ego
 from lt3d.data.synth.world import ANNOTATION_RANGE_M, Scene, make_scene
 from lt3d.errors import LT3DError
 from lt3d.geometry import matrix_to_quat, points_in_boxes
 
-LIDAR_TO_EGO_T = np.array([0.943713, 0.0, 1.84023])
-# LIDAR_TOP axes as in nuScenes: lidar x = ego -y, lidar y = ego x (a -90 deg yaw).
-LIDAR_TO_EGO_R = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-# name, optical-axis yaw w.r.t. the ego heading (deg), focal length (px at 1600 x 900), position in the ego frame.
-CAMERAS = (("CAM_FRONT", 0.0, 1266.4, (1.70, 0.02, 1.51)), ("CAM_FRONT_RIGHT", -55.0, 1260.5, (1.55, -0.49, 1.50)),
-           ("CAM_FRONT_LEFT", 55.0, 1257.9, (1.52, 0.49, 1.51)), ("CAM_BACK", 180.0, 809.2, (0.03, 0.01, 1.59)),
-           ("CAM_BACK_LEFT", 110.0, 1256.7, (1.04, 0.48, 1.56)), ("CAM_BACK_RIGHT", -110.0, 1259.5, (1.05, -0.48, 1.56)))
 SWEEP_DT_S = 0.05  # 20 Hz LiDAR
 KEYFRAME_EVERY = 10  # 2 Hz keyframes
 BASE_TIMESTAMP_US = 1_533_000_000_000_000
@@ -33,16 +27,6 @@ FLOAT_TOL = 1e-12
 
 def token(seed: int, *parts) -> str:
     return hashlib.md5("|".join(map(str, (seed, *parts))).encode()).hexdigest()
-
-
-def cam_to_ego(yaw_deg: float, position) -> np.ndarray:
-    yaw = np.deg2rad(yaw_deg)
-    fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
-    pose = np.eye(4)
-    pose[:3, :3] = np.stack([right, np.array([0.0, 0.0, -1.0]), fwd], axis=1)
-    pose[:3, 3] = position
-    return pose
 
 
 def ego_matrix(position: np.ndarray, yaw: float) -> np.ndarray:
@@ -91,7 +75,7 @@ def simulate_scene(args: tuple[SynthConfig, int, str, str]) -> dict[str, list]:
                                       "rotation": matrix_to_quat(LIDAR_TO_EGO_R[None])[0].tolist(),
                                       "camera_intrinsic": []})
     scale = cfg.image_scale
-    width, height = int(round(1600 * scale)), int(round(900 * scale))
+    width, height = int(round(IMAGE_WH[0] * scale)), int(round(IMAGE_WH[1] * scale))
     cam_cs = {}
     for cam, yaw_deg, focal, pos in CAMERAS:
         pose = cam_to_ego(yaw_deg, pos)
