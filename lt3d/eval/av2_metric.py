@@ -83,6 +83,65 @@ def _sweep_keys(table: Table) -> tuple[np.ndarray, np.ndarray]:
     return parts[:, 0], ts
 
 
+def _evaluated_gt(gt: Table, group: np.ndarray, n_groups: int, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """GT rows evaluated (in range, with points, of an evaluated class) grouped by sweep x class,
+    and the (G+1,) group offsets into them."""
+    xyz = np.stack([gt.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
+    pts = gt.col("num_lidar_pts").astype(np.int64) if gt.has("num_lidar_pts") else np.ones(len(gt), np.int64)
+    rows = np.flatnonzero((np.linalg.norm(xyz, axis=1) < max_range_m) & (pts > 0) & (group >= 0))
+    rows = rows[np.argsort(group[rows], kind="stable")]
+    offsets = np.r_[0, np.cumsum(np.bincount(group[rows], minlength=n_groups))].astype(np.int64)
+    return rows, offsets
+
+
+def _ranked_detections(pred: Table, group: np.ndarray, max_range_m: float, cap: int):
+    """Detections in av2's order and which of them are evaluated.
+
+    av2 sorts by (log_id, timestamp_ns, category), then by score inside each sweep x category, and
+    in each group evaluates in-range detections up to the first one past the cap.
+
+    Returns:
+        frame_order (N,) the (log, timestamp, category) order; ranked (N,) the per-group score order;
+        evaluated (N,) bool over ``ranked``.
+    """
+    xyz = np.stack([pred.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
+    score = pred.col("score").astype(np.float64)
+    log_ids, stamps = _sweep_keys(pred)
+    frame_order = np.lexsort((pred.col("label").astype(str), stamps, log_ids))
+    ranked = frame_order[np.lexsort((-score[frame_order], group[frame_order]))]
+    in_range = np.linalg.norm(xyz[ranked], axis=1) < max_range_m
+    grp = group[ranked]
+    if len(ranked) == 0:
+        return frame_order, ranked, np.zeros(0, bool)
+    starts = np.r_[True, grp[1:] != grp[:-1]]
+    seg = np.cumsum(starts) - 1
+    cum = np.cumsum(in_range)
+    cum_in_group = cum - np.r_[0, cum][np.flatnonzero(starts)][seg]
+    over = cum_in_group > cap
+    first_over = np.full(seg.max() + 1, np.iinfo(np.int64).max)
+    np.minimum.at(first_over, seg[over], np.flatnonzero(over))
+    evaluated = in_range & (np.arange(len(ranked)) < first_over[seg]) & (grp >= 0)
+    return frame_order, ranked, evaluated
+
+
+def _average_precision(is_tp: np.ndarray, num_gts: int) -> float:
+    """VOC envelope, 101 recall points including 0 (av2 ``compute_average_precision``)."""
+    if len(is_tp) == 0:
+        return 0.0
+    cum_tp = np.cumsum(is_tp)
+    cum_fp = np.cumsum(~is_tp)
+    precision = np.maximum.accumulate((cum_tp / (cum_tp + cum_fp + EPS))[::-1])[::-1]
+    return float(np.mean(np.interp(np.linspace(0, 1, 101), cum_tp / num_gts, precision, right=0)))
+
+
+def _tp_errors(dt_xyz, gt_xyz, dt_lwh, gt_lwh, dt_q, gt_q) -> np.ndarray:
+    """Mean ATE (3D, m), ASE (1 - min/max volume ratio) and AOE (rad) of matched pairs."""
+    ate = np.linalg.norm(dt_xyz - gt_xyz, axis=1)
+    ase = 1 - np.prod(np.minimum(dt_lwh, gt_lwh), axis=1) / np.prod(np.maximum(dt_lwh, gt_lwh), axis=1)
+    aoe = _wrap_angles(_yaw_av2(dt_q) - _yaw_av2(gt_q))
+    return np.array([ate.mean(), ase.mean(), aoe.mean()])
+
+
 def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: float = 50.0,
                  max_dets_per_class: int = 100) -> dict[str, dict[str, float]]:
     """AV2 metrics per class plus ``AVERAGE_METRICS`` (rounded to 3 decimals, as av2 does).
@@ -103,82 +162,41 @@ def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: 
         label = np.array([cls_index.get(c, -1) for c in table.col("label").astype(str)], dtype=np.int64)
         return np.where(label >= 0, sweep * n_cls + label, -1)
 
-    gt_xyz = np.stack([gt.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
-    gt_pts = gt.col("num_lidar_pts").astype(np.int64) if gt.has("num_lidar_pts") else np.ones(len(gt), np.int64)
     gt_group = group_ids(gt)
-    gt_eval = (np.linalg.norm(gt_xyz, axis=1) < max_range_m) & (gt_pts > 0) & (gt_group >= 0)
-    gt_rows = np.flatnonzero(gt_eval)
-    gt_rows = gt_rows[np.argsort(gt_group[gt_rows], kind="stable")]
-    n_groups = len(sweeps) * n_cls
-    gt_offsets = np.r_[0, np.cumsum(np.bincount(gt_group[gt_rows], minlength=n_groups))].astype(np.int64)
-
-    dt_xyz = np.stack([pred.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
-    dt_score = pred.col("score").astype(np.float64)
+    gt_rows, gt_offsets = _evaluated_gt(gt, gt_group, len(sweeps) * n_cls, max_range_m)
     dt_group = group_ids(pred)
-    log_ids, stamps = _sweep_keys(pred)
-    label_str = pred.col("label").astype(str)
-    # av2 sorts by (log_id, timestamp_ns, category), then by score inside each sweep x category.
-    frame_order = np.lexsort((label_str, stamps, log_ids))
-    ranked = frame_order[np.lexsort((-dt_score[frame_order], dt_group[frame_order]))]
-    in_range = np.linalg.norm(dt_xyz[ranked], axis=1) < max_range_m
-    grp_sorted = dt_group[ranked]
-    # Cap: in each group, from the first evaluated detection past the cap on, nothing is evaluated.
-    starts = np.r_[True, grp_sorted[1:] != grp_sorted[:-1]] if len(ranked) else np.zeros(0, bool)
-    seg = np.cumsum(starts) - 1
-    cum = np.cumsum(in_range)
-    seg_base = np.r_[0, cum][np.flatnonzero(starts)] if len(ranked) else np.zeros(0, np.int64)
-    cum_in_group = cum - seg_base[seg]
-    over = cum_in_group > max_dets_per_class
-    first_over = np.full(seg.max() + 1 if len(seg) else 0, np.iinfo(np.int64).max)
-    np.minimum.at(first_over, seg[over], np.flatnonzero(over))
-    evaluated = in_range & (np.arange(len(ranked)) < first_over[seg]) & (grp_sorted >= 0)
-    nearest, dist, first = _assign_kernel(np.where(evaluated, grp_sorted, -1), dt_xyz[ranked], gt_offsets,
-                                          gt_xyz[gt_rows], len(gt_rows))
+    frame_order, ranked, evaluated = _ranked_detections(pred, dt_group, max_range_m, max_dets_per_class)
+    box = lambda t, rows: np.stack([t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")],  # noqa: E731
+                                   axis=1).reshape(-1, 6)[rows]
+    gt_box, dt_box = box(gt, gt_rows), box(pred, ranked)
+    gt_q, dt_q = _quats(gt)[gt_rows], _quats(pred)[ranked]
+    nearest, dist, first = _assign_kernel(np.where(evaluated, dt_group[ranked], -1), np.ascontiguousarray(dt_box[:, :3]),
+                                          gt_offsets, np.ascontiguousarray(gt_box[:, :3]), len(gt_rows))
     tp = {t: first & (dist < t) for t in AV2_THRESHOLDS_M}
-    gt_q = _quats(gt)[gt_rows]
-    dt_q = _quats(pred)[ranked]
-    gt_lwh = np.stack([gt.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1)[gt_rows]
-    dt_lwh = np.stack([pred.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1)[ranked]
-    recall_points = np.linspace(0, 1, 101)
-    label_sorted = np.where(grp_sorted >= 0, grp_sorted % n_cls, -1)
+    dt_score = pred.col("score").astype(np.float64)[ranked]
+    dt_label = np.where(dt_group[ranked] >= 0, dt_group[ranked] % n_cls, -1)
     gt_label = gt_group[gt_rows] % n_cls if len(gt_rows) else np.zeros(0, np.int64)
+    frame_pos = np.argsort(frame_order)[ranked]
+    normalisation = np.array([AV2_TP_THRESHOLD_M, 1.0, np.pi])
     metrics: dict[str, dict[str, float]] = {}
     for c, name in enumerate(classes):
-        row = {"AP": 0.0, "ATE": AV2_TP_THRESHOLD_M, "ASE": 1.0, "AOE": np.pi, "CDS": 0.0}
         num_gts = int((gt_label == c).sum())
         if num_gts == 0:
-            metrics[name] = row
+            metrics[name] = {"AP": 0.0, "ATE": AV2_TP_THRESHOLD_M, "ASE": 1.0, "AOE": np.pi, "CDS": 0.0}
             continue
-        sel = np.flatnonzero(evaluated & (label_sorted == c))
+        sel = np.flatnonzero(evaluated & (dt_label == c))
         # Stable sort by score over the (log, timestamp, category)-sorted frame.
-        frame_pos = np.argsort(frame_order)[ranked[sel]] if len(sel) else sel
-        sel = sel[np.argsort(frame_pos, kind="stable")]
-        sel = sel[np.argsort(-dt_score[ranked[sel]], kind="stable")]
-        aps = []
-        for t in AV2_THRESHOLDS_M:
-            is_tp = tp[t][sel]
-            if len(is_tp) == 0:
-                aps.append(0.0)
-                continue
-            cum_tp = np.cumsum(is_tp)
-            cum_fp = np.cumsum(~is_tp)
-            precision = cum_tp / (cum_tp + cum_fp + EPS)
-            recall = cum_tp / num_gts
-            precision = np.maximum.accumulate(precision[::-1])[::-1]
-            aps.append(float(np.mean(np.interp(recall_points, recall, precision, right=0))))
-        ap = float(np.mean(aps))
-        errors = np.array([AV2_TP_THRESHOLD_M, 1.0, np.pi])
+        sel = sel[np.argsort(frame_pos[sel], kind="stable")]
+        sel = sel[np.argsort(-dt_score[sel], kind="stable")]
+        ap = float(np.mean([_average_precision(tp[t][sel], num_gts) for t in AV2_THRESHOLDS_M]))
         tp_rows = sel[tp[AV2_TP_THRESHOLD_M][sel]]
+        errors = normalisation.copy()
         if len(tp_rows):
             g = nearest[tp_rows]
-            ate = np.linalg.norm(dt_xyz[ranked][tp_rows] - gt_xyz[gt_rows][g], axis=1)
-            ase = 1 - np.prod(np.minimum(dt_lwh[tp_rows], gt_lwh[g]), axis=1) / np.prod(
-                np.maximum(dt_lwh[tp_rows], gt_lwh[g]), axis=1)
-            aoe = _wrap_angles(_yaw_av2(dt_q[tp_rows]) - _yaw_av2(gt_q[g]))
-            errors = np.array([ate.mean(), ase.mean(), aoe.mean()])
-        scores = 1 - errors / np.array([AV2_TP_THRESHOLD_M, 1.0, np.pi])
-        metrics[name] = {"AP": ap, "ATE": float(errors[0]), "ASE": float(errors[1]), "AOE": float(errors[2]),
-                         "CDS": float(ap * np.mean(scores))}
+            errors = _tp_errors(dt_box[tp_rows, :3], gt_box[g, :3], dt_box[tp_rows, 3:], gt_box[g, 3:],
+                                dt_q[tp_rows], gt_q[g])
+        cds = ap * float(np.mean(1 - errors / normalisation))
+        metrics[name] = {"AP": ap, "ATE": float(errors[0]), "ASE": float(errors[1]), "AOE": float(errors[2]), "CDS": cds}
     keys = ("AP", "ATE", "ASE", "AOE", "CDS")
     metrics["AVERAGE_METRICS"] = {k: float(np.mean([metrics[c][k] for c in classes])) for k in keys}
     # pandas rounds with numpy (round half to even on the scaled value); so do we.

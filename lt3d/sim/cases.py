@@ -114,85 +114,98 @@ def make_case(n_samples: int = 50, gt_per_sample: float = 30.0, preds_per_sample
     """
     tax = load_taxonomy(taxonomy)
     rng = np.random.default_rng(seed)
-    n_cls = len(tax.classes)
     tokens, frames, ego = make_frames(n_samples, rng)
     probs = long_tail_probs(tax)
     if empty_classes:
         probs[np.argsort(probs)[:empty_classes]] = 0
         probs /= probs.sum()
-    counts = rng.poisson(gt_per_sample, n_samples)
-    gt_sample = np.repeat(np.arange(n_samples), counts)
-    n_gt = len(gt_sample)
-    gt_label = rng.choice(n_cls, n_gt, p=probs)
-    radius = max_range_m * np.sqrt(rng.random(n_gt))
-    angle = rng.uniform(-np.pi, np.pi, n_gt)
-    gt_xyz = ego[gt_sample] + np.stack([radius * np.cos(angle), radius * np.sin(angle), rng.normal(0.9, 0.3, n_gt)], 1)
-    gt_lwh = class_sizes(tax)[gt_label] * rng.uniform(0.85, 1.15, (n_gt, 3))
-    gt_yaw = rng.uniform(-np.pi, np.pi, n_gt)
-    gt_vel = rng.normal(0, 2, (n_gt, 2))
-    gt_vel[rng.random(n_gt) < 0.05] = np.nan
-    gt_attr = class_attributes(tax, gt_label, rng)
-    num_lidar = rng.poisson(np.maximum(1.0, 200.0 / (1 + radius)), n_gt).astype(np.int32)
-    num_lidar[rng.random(n_gt) < 0.05] = 0
-    num_radar = (rng.random(n_gt) < 0.3).astype(np.int32) * rng.integers(0, 3, n_gt).astype(np.int32)
+    gt = _random_gt(tax, rng, ego, gt_per_sample, probs, max_range_m)
+    pred = _random_predictions(tax, rng, ego, gt, preds_per_sample, gt_per_sample, max_range_m, tie_fraction)
+    names = np.asarray(tax.classes, dtype=object)
+    token_arr = np.asarray(tokens, dtype=object)
+    gt_cols = {"sample_token": token_arr[gt["sample"]], "label": names[gt["label"]], **_box_columns(gt),
+               "attribute": gt["attribute"], "num_lidar_pts": gt["num_lidar"], "num_radar_pts": gt["num_radar"]}
+    pred_cols = {"sample_token": token_arr[pred["sample"]], "label": names[pred["label"]], "score": pred["score"],
+                 **_box_columns(pred), "attribute": pred["attribute"]}
+    racks = _bike_racks(gt_cols, gt["sample"], gt["label"], tax, rng, tokens) if with_bike_racks else None
+    return Case(gt=_boxes_table(gt_cols, tax, Frame.GLOBAL, tokens, "sim.gt"),
+                pred=_boxes_table(pred_cols, tax, Frame.GLOBAL, tokens, "sim.pred"), frames=frames, bike_racks=racks)
 
-    # Predictions: detected GT (with noise and confusions), duplicates, background FPs.
-    detected = rng.random(n_gt) < 0.8
-    det_src = np.flatnonzero(detected)
-    dup_src = det_src[rng.random(len(det_src)) < 0.15]
-    src = np.concatenate([det_src, dup_src])
-    n_fp = int(n_samples * max(1, preds_per_sample - 1.2 * gt_per_sample))
+
+def _box_columns(boxes: dict) -> dict:
+    xyz, lwh, vel = boxes["xyz"], boxes["lwh"], boxes["vel"]
+    return {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "length": lwh[:, 0], "width": lwh[:, 1],
+            "height": lwh[:, 2], "yaw": boxes["yaw"], "vx": vel[:, 0], "vy": vel[:, 1]}
+
+
+def _disc(rng: np.random.Generator, centres: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points uniform in a disc around each centre (z ~ 0.9 m), and their distance to it."""
+    r = radius_m * np.sqrt(rng.random(len(centres)))
+    a = rng.uniform(-np.pi, np.pi, len(centres))
+    return centres + np.stack([r * np.cos(a), r * np.sin(a), rng.normal(0.9, 0.3, len(centres))], 1), r
+
+
+def _random_gt(tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, per_sample: float, probs: np.ndarray,
+               max_range_m: float) -> dict:
+    """GT arrays: long-tailed labels in a disc around each ego, 5% NaN velocities, 5% zero-point boxes."""
+    sample = np.repeat(np.arange(len(ego)), rng.poisson(per_sample, len(ego)))
+    n = len(sample)
+    label = rng.choice(len(tax.classes), n, p=probs)
+    xyz, radius = _disc(rng, ego[sample], max_range_m)
+    vel = rng.normal(0, 2, (n, 2))
+    vel[rng.random(n) < 0.05] = np.nan
+    num_lidar = rng.poisson(np.maximum(1.0, 200.0 / (1 + radius)), n).astype(np.int32)
+    num_lidar[rng.random(n) < 0.05] = 0
+    return {"sample": sample, "label": label, "xyz": xyz, "lwh": class_sizes(tax)[label] * rng.uniform(0.85, 1.15, (n, 3)),
+            "yaw": rng.uniform(-np.pi, np.pi, n), "vel": vel, "attribute": class_attributes(tax, label, rng),
+            "num_lidar": num_lidar,
+            "num_radar": (rng.random(n) < 0.3).astype(np.int32) * rng.integers(0, 3, n).astype(np.int32)}
+
+
+def _random_predictions(tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, gt: dict, per_sample: int,
+                        gt_per_sample: float, max_range_m: float, tie_fraction: float) -> dict:
+    """Detected GT (noise, 20% sibling confusions), 15% duplicates, background FPs; capped per sample."""
+    n_samples, n_cls = len(ego), len(tax.classes)
+    det_src = np.flatnonzero(rng.random(len(gt["sample"])) < 0.8)
+    src = np.concatenate([det_src, det_src[rng.random(len(det_src)) < 0.15]])
+    n_fp = int(n_samples * max(1, per_sample - 1.2 * gt_per_sample))
     fp_sample = rng.integers(0, n_samples, n_fp)
     sigma = np.where(rng.random(len(src)) < 0.7, 0.3, 1.5)
-    p_xyz = gt_xyz[src] + rng.normal(0, 1, (len(src), 3)) * sigma[:, None] * [1, 1, 0.2]
-    p_label = gt_label[src].copy()
-    confuse = rng.random(len(src)) < 0.2
-    if confuse.any():
-        lca = tax.lca_matrix
-        for i in np.flatnonzero(confuse):
-            siblings = np.flatnonzero(lca[p_label[i]] == 1)
-            if len(siblings):
-                p_label[i] = rng.choice(siblings)
-    fp_r = max_range_m * np.sqrt(rng.random(n_fp))
-    fp_a = rng.uniform(-np.pi, np.pi, n_fp)
-    fp_xyz = ego[fp_sample] + np.stack([fp_r * np.cos(fp_a), fp_r * np.sin(fp_a), rng.normal(0.9, 0.3, n_fp)], 1)
-    fp_label = rng.integers(0, n_cls, n_fp)
-    pred_sample = np.concatenate([gt_sample[src], fp_sample])
-    pred_xyz = np.concatenate([p_xyz, fp_xyz])
-    pred_label = np.concatenate([p_label, fp_label])
-    n_pred = len(pred_sample)
-    pred_lwh = class_sizes(tax)[pred_label] * rng.uniform(0.8, 1.2, (n_pred, 3))
-    pred_yaw = np.concatenate([wrap_angle(gt_yaw[src] + rng.normal(0, 0.3, len(src))), rng.uniform(-np.pi, np.pi, n_fp)])
-    pred_vel = np.concatenate([gt_vel[src] + rng.normal(0, 0.5, (len(src), 2)), rng.normal(0, 2, (n_fp, 2))])
-    pred_vel[rng.random(n_pred) < 0.05] = np.nan
+    p_xyz = gt["xyz"][src] + rng.normal(0, 1, (len(src), 3)) * sigma[:, None] * [1, 1, 0.2]
+    p_label = gt["label"][src].copy()
+    lca = tax.lca_matrix
+    for i in np.flatnonzero(rng.random(len(src)) < 0.2):
+        siblings = np.flatnonzero(lca[p_label[i]] == 1)
+        if len(siblings):
+            p_label[i] = rng.choice(siblings)
+    fp_xyz, _ = _disc(rng, ego[fp_sample], max_range_m)
+    sample = np.concatenate([gt["sample"][src], fp_sample])
+    label = np.concatenate([p_label, rng.integers(0, n_cls, n_fp)])
+    n = len(sample)
+    lwh = class_sizes(tax)[label] * rng.uniform(0.8, 1.2, (n, 3))
+    yaw = np.concatenate([wrap_angle(gt["yaw"][src] + rng.normal(0, 0.3, len(src))), rng.uniform(-np.pi, np.pi, n_fp)])
+    vel = np.concatenate([gt["vel"][src] + rng.normal(0, 0.5, (len(src), 2)), rng.normal(0, 2, (n_fp, 2))])
+    vel[rng.random(n) < 0.05] = np.nan
     score = np.concatenate([rng.beta(4, 2, len(src)), rng.beta(1.5, 4, n_fp)])
-    ties = rng.random(n_pred) < tie_fraction
+    ties = rng.random(n) < tie_fraction
     score[ties] = np.round(score[ties], 2)
-    pred_attr = class_attributes(tax, pred_label, rng)
-    # Cap per sample by score and group rows by sample, shuffled inside a sample.
-    perm = np.lexsort((rng.random(n_pred), pred_sample))
-    keys = (pred_sample[perm], -score[perm])
-    rank_order = np.lexsort((keys[1], keys[0]))
-    rank = np.empty(n_pred, np.int64)
-    starts = np.r_[0, np.cumsum(np.bincount(pred_sample, minlength=n_samples))[:-1]]
-    rank[rank_order] = np.arange(n_pred) - starts[pred_sample[perm][rank_order]]
-    perm = perm[rank < preds_per_sample]
+    attribute = class_attributes(tax, label, rng)
+    # Keep the top scores of each sample; rows grouped by sample, shuffled inside a sample.
+    keep = top_k_per_sample(sample, score, per_sample)
+    keep = keep[np.lexsort((rng.random(len(keep)), sample[keep]))]
+    xyz = np.concatenate([p_xyz, fp_xyz])
+    return {"sample": sample[keep], "label": label[keep], "score": score[keep], "xyz": xyz[keep], "lwh": lwh[keep],
+            "yaw": yaw[keep], "vel": vel[keep], "attribute": attribute[keep]}
 
-    def tok(idx: np.ndarray) -> np.ndarray:
-        return np.asarray(tokens, dtype=object)[idx]
 
-    gt_cols = {"sample_token": tok(gt_sample), "label": np.asarray(tax.classes, dtype=object)[gt_label],
-               "x": gt_xyz[:, 0], "y": gt_xyz[:, 1], "z": gt_xyz[:, 2], "length": gt_lwh[:, 0], "width": gt_lwh[:, 1],
-               "height": gt_lwh[:, 2], "yaw": gt_yaw, "vx": gt_vel[:, 0], "vy": gt_vel[:, 1], "attribute": gt_attr,
-               "num_lidar_pts": num_lidar, "num_radar_pts": num_radar}
-    pred_cols = {"sample_token": tok(pred_sample[perm]), "label": np.asarray(tax.classes, dtype=object)[pred_label[perm]],
-                 "score": score[perm], "x": pred_xyz[perm, 0], "y": pred_xyz[perm, 1], "z": pred_xyz[perm, 2],
-                 "length": pred_lwh[perm, 0], "width": pred_lwh[perm, 1], "height": pred_lwh[perm, 2],
-                 "yaw": pred_yaw[perm], "vx": pred_vel[perm, 0], "vy": pred_vel[perm, 1], "attribute": pred_attr[perm]}
-    gt = _boxes_table(gt_cols, tax, Frame.GLOBAL, tokens, "sim.gt")
-    pred = _boxes_table(pred_cols, tax, Frame.GLOBAL, tokens, "sim.pred")
-    racks = _bike_racks(gt_cols, gt_sample, gt_label, tax, rng, tokens) if with_bike_racks else None
-    return Case(gt=gt, pred=pred, frames=frames, bike_racks=racks)
+def top_k_per_sample(sample: np.ndarray, score: np.ndarray, k: int) -> np.ndarray:
+    """Sorted indices of the rows kept when each sample keeps its ``k`` highest scores."""
+    if len(sample) == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort((-score, sample))
+    starts = np.r_[0, np.cumsum(np.bincount(sample))][sample[order]]
+    rank = np.arange(len(order)) - starts
+    return np.sort(order[rank < k])
 
 
 def _bike_racks(gt_cols, gt_sample, gt_label, tax, rng, tokens) -> Table | None:

@@ -20,7 +20,7 @@ from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, cam_to_ego
 from lt3d.fusion.cameras import CameraRig, box_arrays
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_in_cameras_kernel
 from lt3d.geometry import wrap_angle
-from lt3d.sim.cases import class_attributes, class_sizes, make_case
+from lt3d.sim.cases import class_attributes, class_sizes, make_case, top_k_per_sample
 from lt3d.tables.schema import Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
@@ -78,14 +78,6 @@ def _confusion_targets(tax: Taxonomy) -> dict[int, int]:
 def _table(cols: dict, tax: Taxonomy, samples, tool: str) -> Table:
     return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy=tax.name,
                               provenance=({"tool": tool},), samples=tuple(samples))
-
-
-def _cap_per_sample(sample: np.ndarray, score: np.ndarray, cap: int) -> np.ndarray:
-    """Indices kept when each sample keeps its ``cap`` highest scores, grouped by sample."""
-    order = np.lexsort((-score, sample))
-    starts = np.r_[0, np.cumsum(np.bincount(sample))][sample[order]]
-    rank = np.arange(len(order)) - starts
-    return np.sort(order[rank < cap]) if len(order) else order
 
 
 def _background(world: World, n_per_sample: int, rng: np.random.Generator, tax: Taxonomy):
@@ -172,7 +164,7 @@ def simulate_rgb(world: World, seed: int = 2, max_per_sample: int = 300, depth_e
 
 
 def _assemble(world, tax, rng, sample, xyz, label, score, yaw, cap, tool, yaw_noise):
-    keep = _cap_per_sample(sample, score, cap)
+    keep = top_k_per_sample(sample, score, cap)
     sample, xyz, label, score, yaw = sample[keep], xyz[keep], label[keep], score[keep], yaw[keep]
     n = len(sample)
     lwh = class_sizes(tax)[label] * rng.uniform(0.9, 1.1, (n, 3))
@@ -246,7 +238,7 @@ def simulate_2d(world: World, seed: int = 3, max_per_camera: int = 50, jitter: f
     box[:, [1, 3]] = np.clip(box[:, [1, 3]], 0, rig.wh[k, 1:])
     box[:, 2] = np.maximum(box[:, 2], box[:, 0])
     box[:, 3] = np.maximum(box[:, 3], box[:, 1])
-    keep = _cap_per_sample(k, score, max_per_camera)
+    keep = top_k_per_sample(k, score, max_per_camera)
     keys = np.asarray(rig.keys)[k[keep]]
     parts = np.char.partition(keys.astype(str), "|")
     cols = {"sample_token": parts[:, 0].astype(object), "camera": parts[:, 2].astype(object),

@@ -22,7 +22,6 @@ from lt3d.geometry import matrix_to_quat, points_in_boxes
 SWEEP_DT_S = 0.05  # 20 Hz LiDAR
 KEYFRAME_EVERY = 10  # 2 Hz keyframes
 BASE_TIMESTAMP_US = 1_533_000_000_000_000
-FLOAT_TOL = 1e-12
 
 
 def token(seed: int, *parts) -> str:
@@ -55,140 +54,166 @@ def scene_names(cfg: SynthConfig) -> tuple[list[str], set[str]]:
     return sorted(train + val), set(val)
 
 
-def simulate_scene(args: tuple[SynthConfig, int, str, str]) -> dict[str, list]:
-    """Generate one scene's sensor files and table rows."""
-    cfg, index, name, out_dir = args
-    out = Path(out_dir)
-    seed = cfg.seed
-    scene = make_scene(cfg, index, name)
-    rng = np.random.default_rng([seed, index, 1])
-    dirs = beam_directions(cfg.beams, cfg.azimuth_steps)
-    rows: dict[str, list] = {k: [] for k in ("scene", "log", "sample", "sample_data", "ego_pose", "calibrated_sensor",
-                                             "sample_annotation", "instance")}
-    scene_tok = token(seed, "scene", name)
-    log_tok = token(seed, "log", name)
-    rows["log"].append({"token": log_tok, "logfile": f"synth-{name}", "vehicle": "synth", "date_captured": "2026-12-13",
-                        "location": "synth-city"})
-    lidar_cs = token(seed, "cs", name, "LIDAR_TOP")
-    rows["calibrated_sensor"].append({"token": lidar_cs, "sensor_token": token(seed, "sensor", "LIDAR_TOP"),
-                                      "translation": LIDAR_TO_EGO_T.tolist(),
-                                      "rotation": matrix_to_quat(LIDAR_TO_EGO_R[None])[0].tolist(),
-                                      "camera_intrinsic": []})
-    scale = cfg.image_scale
-    width, height = int(round(IMAGE_WH[0] * scale)), int(round(IMAGE_WH[1] * scale))
-    cam_cs = {}
-    for cam, yaw_deg, focal, pos in CAMERAS:
-        pose = cam_to_ego(yaw_deg, pos)
-        K = np.array([[focal * scale, 0, width / 2], [0, focal * scale, height / 2], [0, 0, 1]])
-        cam_cs[cam] = (token(seed, "cs", name, cam), pose, K)
-        rows["calibrated_sensor"].append({"token": cam_cs[cam][0], "sensor_token": token(seed, "sensor", cam),
-                                          "translation": pose[:3, 3].tolist(),
-                                          "rotation": matrix_to_quat(pose[None, :3, :3])[0].tolist(),
-                                          "camera_intrinsic": K.tolist()})
-    lidar_pose = np.eye(4)
-    lidar_pose[:3, :3], lidar_pose[:3, 3] = LIDAR_TO_EGO_R, LIDAR_TO_EGO_T
-    inst = scene.instances
-    annotated = [i for i, o in enumerate(inst) if o.category is not None]
-    lwh = np.array([o.lwh for o in inst]).reshape(-1, 3)
-    yaw_global = np.array([o.yaw + scene.theta for o in inst])
-    looks = [o.look for o in inst]
-    t0_us = BASE_TIMESTAMP_US + index * 100_000_000
-    n_sweeps_total = (cfg.samples_per_scene - 1) * KEYFRAME_EVERY + 1
-    sweep_ids = [j for j in range(-(cfg.sweeps - 1), n_sweeps_total)
-                 if j >= 0 and j % KEYFRAME_EVERY == 0 or (KEYFRAME_EVERY - j % KEYFRAME_EVERY) % KEYFRAME_EVERY < cfg.sweeps]
-    lidar_sd: list[dict] = []
-    key_hits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for j in sweep_ids:
+def sweep_indices(samples_per_scene: int, sweeps: int) -> list[int]:
+    """20 Hz sweep indices written: every keyframe (each 10th) and the ``sweeps - 1`` before it."""
+    keys = [k * KEYFRAME_EVERY for k in range(samples_per_scene)]
+    return sorted({key - d for key in keys for d in range(sweeps)})
+
+
+def _pose_row(tok: str, ts: int, pose: np.ndarray) -> dict:
+    return {"token": tok, "timestamp": ts, "translation": pose[:3, 3].tolist(),
+            "rotation": matrix_to_quat(pose[None, :3, :3])[0].tolist()}
+
+
+class _SceneWriter:
+    """Writes one scene's sensor files and collects its table rows (deterministic per scene)."""
+
+    def __init__(self, cfg: SynthConfig, index: int, name: str, out_dir: Path):
+        self.cfg, self.index, self.name, self.out = cfg, index, name, out_dir
+        self.seed = cfg.seed
+        self.scene = make_scene(cfg, index, name)
+        self.rng = np.random.default_rng([cfg.seed, index, 1])
+        self.dirs = beam_directions(cfg.beams, cfg.azimuth_steps)
+        self.rows: dict[str, list] = {k: [] for k in ("scene", "log", "sample", "sample_data", "ego_pose",
+                                                      "calibrated_sensor", "sample_annotation", "instance")}
+        self.t0_us = BASE_TIMESTAMP_US + index * 100_000_000
+        inst = self.scene.instances
+        self.lwh = np.array([o.lwh for o in inst]).reshape(-1, 3)
+        self.yaw = np.array([o.yaw + self.scene.theta for o in inst])
+        self.reflectivity = np.array([o.reflectivity for o in inst] + [0.0])
+        self.key_counts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._calibration()
+
+    def tok(self, *parts) -> str:
+        return token(self.seed, *parts)
+
+    def _calibration(self) -> None:
+        self.lidar_cs = self.tok("cs", self.name, "LIDAR_TOP")
+        self.rows["calibrated_sensor"].append({
+            "token": self.lidar_cs, "sensor_token": self.tok("sensor", "LIDAR_TOP"),
+            "translation": LIDAR_TO_EGO_T.tolist(), "rotation": matrix_to_quat(LIDAR_TO_EGO_R[None])[0].tolist(),
+            "camera_intrinsic": []})
+        self.lidar_pose = np.eye(4)
+        self.lidar_pose[:3, :3], self.lidar_pose[:3, 3] = LIDAR_TO_EGO_R, LIDAR_TO_EGO_T
+        scale = self.cfg.image_scale
+        self.width, self.height = int(round(IMAGE_WH[0] * scale)), int(round(IMAGE_WH[1] * scale))
+        self.cameras = {}
+        for cam, yaw_deg, focal, pos in CAMERAS:
+            pose = cam_to_ego(yaw_deg, pos)
+            K = np.array([[focal * scale, 0, self.width / 2], [0, focal * scale, self.height / 2], [0, 0, 1]])
+            self.cameras[cam] = (self.tok("cs", self.name, cam), pose, K)
+            self.rows["calibrated_sensor"].append({
+                "token": self.cameras[cam][0], "sensor_token": self.tok("sensor", cam),
+                "translation": pose[:3, 3].tolist(), "rotation": matrix_to_quat(pose[None, :3, :3])[0].tolist(),
+                "camera_intrinsic": K.tolist()})
+
+    def write_sweep(self, j: int) -> dict:
+        """Cast, write and index LiDAR sweep ``j`` (keyframes also get their camera images)."""
         t = j * SWEEP_DT_S
-        ts = t0_us + int(round(t * 1e6))
-        ego_pos, ego_yaw = scene.ego(t)
+        ts = self.t0_us + int(round(t * 1e6))
+        ego_pos, ego_yaw = self.scene.ego(t)
         ego = ego_matrix(ego_pos, ego_yaw)
-        sensor = ego @ lidar_pose
-        centers = scene.to_global(np.array([o.position(t) for o in inst]).reshape(-1, 3))
-        points, hit_box, ray, free = cast(sensor[:3, 3], ego_yaw, dirs, centers, lwh, yaw_global, rng,
-                                          cfg.range_noise_m, cfg.dropout)
+        sensor = ego @ self.lidar_pose
+        centers = self.scene.to_global(np.array([o.position(t) for o in self.scene.instances]).reshape(-1, 3))
+        points, hit_box, ray, free = cast(sensor[:3, 3], ego_yaw, self.dirs, centers, self.lwh, self.yaw, self.rng,
+                                          self.cfg.range_noise_m, self.cfg.dropout)
         local = (points - sensor[:3, 3]) @ sensor[:3, :3]
-        intensity = np.where(hit_box >= 0, np.array([o.reflectivity for o in inst] + [0.0])[hit_box],
-                             rng.uniform(2, 12, len(hit_box))) + rng.normal(0, 3, len(hit_box))
-        ring = ray // cfg.azimuth_steps
-        cloud = np.column_stack([local, np.clip(intensity, 0, 255), ring]).astype(np.float32)
+        intensity = np.where(hit_box >= 0, self.reflectivity[hit_box], self.rng.uniform(2, 12, len(hit_box)))
+        intensity = intensity + self.rng.normal(0, 3, len(hit_box))
+        cloud = np.column_stack([local, np.clip(intensity, 0, 255), ray // self.cfg.azimuth_steps]).astype(np.float32)
         is_key = j >= 0 and j % KEYFRAME_EVERY == 0
-        folder = "samples" if is_key else "sweeps"
-        filename = f"{folder}/LIDAR_TOP/{name}__LIDAR_TOP__{ts}.pcd.bin"
-        (out / filename).parent.mkdir(parents=True, exist_ok=True)
-        cloud.tofile(out / filename)
-        ego_tok = token(seed, "ego", name, "LIDAR_TOP", j)
-        rows["ego_pose"].append({"token": ego_tok, "timestamp": ts, "translation": ego[:3, 3].tolist(),
-                                 "rotation": matrix_to_quat(ego[None, :3, :3])[0].tolist()})
-        key_index = j // KEYFRAME_EVERY if is_key else None
-        # A sweep belongs to the next keyframe's sample (as in nuScenes, sample_token of sweeps).
-        owner = min(cfg.samples_per_scene - 1, max(0, -(-j // KEYFRAME_EVERY)))
-        lidar_sd.append({"token": token(seed, "sd", name, "LIDAR_TOP", j), "sample_token": token(seed, "sample", name, owner),
-                         "ego_pose_token": ego_tok, "calibrated_sensor_token": lidar_cs, "timestamp": ts,
-                         "fileformat": "pcd", "is_key_frame": is_key, "height": 0, "width": 0, "filename": filename})
+        filename = f"{'samples' if is_key else 'sweeps'}/LIDAR_TOP/{self.name}__LIDAR_TOP__{ts}.pcd.bin"
+        (self.out / filename).parent.mkdir(parents=True, exist_ok=True)
+        cloud.tofile(self.out / filename)
+        ego_tok = self.tok("ego", self.name, "LIDAR_TOP", j)
+        self.rows["ego_pose"].append(_pose_row(ego_tok, ts, ego))
         if is_key:
+            key = j // KEYFRAME_EVERY
             # num_lidar_pts as an annotator counts it: returned points inside the annotated box.
-            counts = points_in_boxes(points, centers, lwh, yaw_global).sum(axis=0) if len(inst) else np.zeros(0, int)
-            key_hits[key_index] = (counts, free)
-            for cam, (cs_tok, pose, K) in cam_cs.items():
-                cam2global = ego @ pose
-                image = render(centers, lwh, yaw_global, looks, cam2global, K, width, height,
-                               lane_marks=_lane_marks(scene, ego_pos))
-                cam_file = f"samples/{cam}/{name}__{cam}__{ts}.jpg"
-                write_jpeg(out / cam_file, image)
-                cam_ego = token(seed, "ego", name, cam, j)
-                rows["ego_pose"].append({"token": cam_ego, "timestamp": ts, "translation": ego[:3, 3].tolist(),
-                                         "rotation": matrix_to_quat(ego[None, :3, :3])[0].tolist()})
-                rows["sample_data"].append({"token": token(seed, "sd", name, cam, j),
-                                            "sample_token": token(seed, "sample", name, key_index),
-                                            "ego_pose_token": cam_ego, "calibrated_sensor_token": cs_tok,
-                                            "timestamp": ts, "fileformat": "jpg", "is_key_frame": True,
-                                            "height": height, "width": width, "filename": cam_file})
-    _link(lidar_sd)
-    for cam in cam_cs:
-        _link([r for r in rows["sample_data"] if f"__{cam}__" in r["filename"]])
-    rows["sample_data"].extend(lidar_sd)
-    # Samples, annotations and instances.
-    samples = []
-    for k in range(cfg.samples_per_scene):
-        samples.append({"token": token(seed, "sample", name, k), "timestamp": t0_us + int(round(k * 0.5 * 1e6)),
-                        "scene_token": scene_tok})
-    _link(samples)
-    rows["sample"] = samples
-    per_instance: dict[int, list[dict]] = {}
-    for k in range(cfg.samples_per_scene):
+            counts = points_in_boxes(points, centers, self.lwh, self.yaw).sum(axis=0) if len(centers) else np.zeros(0)
+            self.key_counts[key] = (counts, free)
+            self._render_cameras(j, key, ts, ego, ego_pos, centers)
+        # A sweep belongs to the next keyframe's sample (nuScenes' sample_token of sweeps).
+        owner = min(self.cfg.samples_per_scene - 1, max(0, -(-j // KEYFRAME_EVERY)))
+        return {"token": self.tok("sd", self.name, "LIDAR_TOP", j), "sample_token": self.tok("sample", self.name, owner),
+                "ego_pose_token": ego_tok, "calibrated_sensor_token": self.lidar_cs, "timestamp": ts,
+                "fileformat": "pcd", "is_key_frame": is_key, "height": 0, "width": 0, "filename": filename}
+
+    def _render_cameras(self, j: int, key: int, ts: int, ego: np.ndarray, ego_pos: np.ndarray,
+                        centers: np.ndarray) -> None:
+        looks = [o.look for o in self.scene.instances]
+        marks = _lane_marks(self.scene, ego_pos)
+        for cam, (cs_tok, pose, K) in self.cameras.items():
+            image = render(centers, self.lwh, self.yaw, looks, ego @ pose, K, self.width, self.height, lane_marks=marks)
+            cam_file = f"samples/{cam}/{self.name}__{cam}__{ts}.jpg"
+            write_jpeg(self.out / cam_file, image)
+            cam_ego = self.tok("ego", self.name, cam, j)
+            self.rows["ego_pose"].append(_pose_row(cam_ego, ts, ego))
+            self.rows["sample_data"].append({
+                "token": self.tok("sd", self.name, cam, j), "sample_token": self.tok("sample", self.name, key),
+                "ego_pose_token": cam_ego, "calibrated_sensor_token": cs_tok, "timestamp": ts, "fileformat": "jpg",
+                "is_key_frame": True, "height": self.height, "width": self.width, "filename": cam_file})
+
+    def annotation(self, i: int, k: int, sample_token: str) -> dict | None:
+        """Instance ``i`` at keyframe ``k``, or None when it is beyond the annotation range."""
+        inst = self.scene.instances[i]
         t = k * 0.5
-        ego_pos, _ = scene.ego(t)
-        counts, free = key_hits[k]
-        for i in annotated:
-            center = scene.to_global(inst[i].position(t))
-            if np.hypot(*(center[:2] - ego_pos[:2])) > ANNOTATION_RANGE_M:
-                continue
-            n_lidar = int(counts[i])
-            ratio = n_lidar / free[i] if free[i] > 0 else 0.0
-            vis = "4" if ratio > 0.8 else "3" if ratio > 0.6 else "2" if ratio > 0.4 else "1"
-            moving_vehicle = inst[i].speed > 0.2 and inst[i].category.startswith("vehicle")
-            n_radar = int(rng.poisson(min(6.0, 1.0 + n_lidar / 20))) if inst[i].category.startswith("vehicle") and (
-                moving_vehicle or n_lidar > 0) else 0
-            q = matrix_to_quat(ego_matrix(np.zeros(3), yaw_global[i])[None, :3, :3])[0]
-            ann = {"token": token(seed, "ann", name, i, k), "sample_token": samples[k]["token"],
-                   "instance_token": token(seed, "instance", name, i), "visibility_token": vis,
-                   "attribute_tokens": [token(seed, "attribute", inst[i].attribute)] if inst[i].attribute else [],
-                   "translation": center.tolist(), "size": [float(inst[i].lwh[1]), float(inst[i].lwh[0]),
-                                                            float(inst[i].lwh[2])],
-                   "rotation": q.tolist(), "num_lidar_pts": n_lidar, "num_radar_pts": n_radar}
-            per_instance.setdefault(i, []).append(ann)
-    for i, anns in per_instance.items():
-        _link(anns)
-        rows["sample_annotation"].extend(anns)
-        rows["instance"].append({"token": token(seed, "instance", name, i),
-                                 "category_token": token(seed, "category", inst[i].category),
-                                 "nbr_annotations": len(anns), "first_annotation_token": anns[0]["token"],
-                                 "last_annotation_token": anns[-1]["token"]})
-    rows["scene"].append({"token": scene_tok, "log_token": log_tok, "nbr_samples": len(samples),
-                          "first_sample_token": samples[0]["token"], "last_sample_token": samples[-1]["token"],
-                          "name": name, "description": f"synthetic long-tailed scene {index}"})
-    return rows
+        ego_pos, _ = self.scene.ego(t)
+        center = self.scene.to_global(inst.position(t))
+        if np.hypot(*(center[:2] - ego_pos[:2])) > ANNOTATION_RANGE_M:
+            return None
+        counts, free = self.key_counts[k]
+        n_lidar = int(counts[i])
+        ratio = n_lidar / free[i] if free[i] > 0 else 0.0
+        vis = "4" if ratio > 0.8 else "3" if ratio > 0.6 else "2" if ratio > 0.4 else "1"
+        is_vehicle = inst.category.startswith("vehicle")
+        n_radar = int(self.rng.poisson(min(6.0, 1.0 + n_lidar / 20))) if is_vehicle and (
+            inst.speed > 0.2 or n_lidar > 0) else 0
+        q = matrix_to_quat(ego_matrix(np.zeros(3), self.yaw[i])[None, :3, :3])[0]
+        return {"token": self.tok("ann", self.name, i, k), "sample_token": sample_token,
+                "instance_token": self.tok("instance", self.name, i), "visibility_token": vis,
+                "attribute_tokens": [self.tok("attribute", inst.attribute)] if inst.attribute else [],
+                "translation": center.tolist(), "size": [float(inst.lwh[1]), float(inst.lwh[0]), float(inst.lwh[2])],
+                "rotation": q.tolist(), "num_lidar_pts": n_lidar, "num_radar_pts": n_radar}
+
+    def run(self) -> dict[str, list]:
+        lidar_sd = [self.write_sweep(j) for j in sweep_indices(self.cfg.samples_per_scene, self.cfg.sweeps)]
+        _link(lidar_sd)
+        for cam in self.cameras:
+            _link([r for r in self.rows["sample_data"] if f"__{cam}__" in r["filename"]])
+        self.rows["sample_data"].extend(lidar_sd)
+        scene_tok, log_tok = self.tok("scene", self.name), self.tok("log", self.name)
+        samples = [{"token": self.tok("sample", self.name, k), "timestamp": self.t0_us + int(round(k * 0.5 * 1e6)),
+                    "scene_token": scene_tok} for k in range(self.cfg.samples_per_scene)]
+        _link(samples)
+        self.rows["sample"] = samples
+        per_instance: dict[int, list[dict]] = {}
+        annotated = [i for i, o in enumerate(self.scene.instances) if o.category is not None]
+        for k, sample in enumerate(samples):
+            for i in annotated:
+                ann = self.annotation(i, k, sample["token"])
+                if ann is not None:
+                    per_instance.setdefault(i, []).append(ann)
+        for i, anns in per_instance.items():
+            _link(anns)
+            self.rows["sample_annotation"].extend(anns)
+            self.rows["instance"].append({
+                "token": self.tok("instance", self.name, i),
+                "category_token": self.tok("category", self.scene.instances[i].category),
+                "nbr_annotations": len(anns), "first_annotation_token": anns[0]["token"],
+                "last_annotation_token": anns[-1]["token"]})
+        self.rows["scene"].append({"token": scene_tok, "log_token": log_tok, "nbr_samples": len(samples),
+                                   "first_sample_token": samples[0]["token"], "last_sample_token": samples[-1]["token"],
+                                   "name": self.name, "description": f"synthetic long-tailed scene {self.index}"})
+        self.rows["log"].append({"token": log_tok, "logfile": f"synth-{self.name}", "vehicle": "synth",
+                                 "date_captured": "2026-12-13", "location": "synth-city"})
+        return self.rows
+
+
+def simulate_scene(args: tuple[SynthConfig, int, str, str]) -> dict[str, list]:
+    """Generate one scene's sensor files and table rows (a pool worker's job)."""
+    cfg, index, name, out_dir = args
+    return _SceneWriter(cfg, index, name, Path(out_dir)).run()
 
 
 def _lane_marks(scene: Scene, ego_pos: np.ndarray) -> np.ndarray:
