@@ -18,3 +18,10 @@ def test_light_imports_and_help_do_not_import_torch():
 def test_python_dash_m_lt3d():
     out = subprocess.run([sys.executable, "-m", "lt3d", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "convert" in out.stdout
+
+
+def test_usage_errors_exit_2_with_a_message(run_cli):
+    code, out, err = run_cli("eval")
+    assert code == 2 and "Missing option" in err and "Traceback" not in err
+    code, out, err = run_cli("filter", "--lidar", "a.parquet", "--rgb", "b.parquet", "-o", "c.parquet", "--radius", "x")
+    assert code == 2 and "Invalid value" in err
