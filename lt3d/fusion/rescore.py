@@ -8,7 +8,7 @@ visible in some camera but matched in none -> x ``down_factor``; visible in no c
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -83,7 +83,7 @@ class Rescore(ComposableStage):
         scores = lidar.col("score").astype(np.float64) * factor
         if self.clip_scores:
             scores = np.clip(scores, 0.0, 1.0)
-        out = replace(lidar.with_column("score", scores))
+        out = lidar.with_column("score", scores)
         summary = StageSummary(self.name, class_counts(lidar, {
             "up": status == 1, "down": status == 0, "unchanged": status == -1}))
         return StageResult(self.stamp(out), (summary,))
