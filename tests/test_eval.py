@@ -228,3 +228,22 @@ def test_custom_taxonomy_and_config_files(tmp_path):
     with pytest.raises(LT3DError, match="unknown config keys: bogus"):
         (tmp_path / "bad.json").write_text(json.dumps({"bogus": 1}))
         load_config("nuscenes-lt3d", tmp_path / "bad.json")
+
+
+def test_eval_cli_reads_nuscenes_json_predictions(tmp_path, run_cli):
+    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables import write_parquet
+
+    case = make_case(n_samples=8, seed=9)
+    write_gt_dir(tmp_path / "gt", GTDir(case.gt, case.frames, None, case.bike_racks))
+    write_parquet(case.pred, tmp_path / "pred.parquet")
+    code, _, err = run_cli("convert", tmp_path / "pred.parquet", "-o", tmp_path / "pred.json")
+    assert code == 0, err
+    results = {}
+    for name in ("pred.parquet", "pred.json"):
+        code, _, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / name, "-o", tmp_path / name[-4:],
+                               "--no-plots", "-q")
+        assert code == 0, err
+        results[name] = json.loads((tmp_path / name[-4:] / "metrics_summary.json").read_text())
+    assert results["pred.json"]["mean_ap"] == pytest.approx(results["pred.parquet"]["mean_ap"], abs=1e-9)
+    assert results["pred.json"]["nd_score"] == pytest.approx(results["pred.parquet"]["nd_score"], abs=1e-6)

@@ -92,7 +92,7 @@ def demo_command(
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
-    with stage_progress("demo") as say:
+    with stage_progress("demo", total=10) as say:
         say("generating the synthetic world")
         generate(output / "synth", SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
                                                sweeps=2, image_scale=0.5, workers=workers))

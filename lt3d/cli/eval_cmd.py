@@ -90,7 +90,8 @@ def eval_command(
     edges = parse_floats(ranges, "--ranges")
     gt_dir = read_gt_dir(gt)
     predictions = read_boxes3d(pred, taxonomy=cfg.taxonomy.name)
-    with stage_progress("eval", enabled=not quiet) as say:
+    stages = 2 + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(not no_plots)
+    with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
                           max_boxes_policy=max_boxes_policy.value, progress=say)

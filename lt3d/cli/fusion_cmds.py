@@ -206,7 +206,7 @@ def sweep_command(
     gt_dir = read_gt_dir(gt)
     lidar_table = read_boxes3d(lidar, taxonomy=cfg.taxonomy.name)
     rgb_table = read_boxes3d(rgb, taxonomy=cfg.taxonomy.name)
-    with stage_progress("sweep", enabled=not quiet) as say:
+    with stage_progress("sweep", enabled=not quiet, total=len(radius_list) + 1) as say:
         result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
                              gt_dir.bike_racks, workers, progress=say)
     best_config = result.best_radius_config(base)

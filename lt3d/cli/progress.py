@@ -1,4 +1,4 @@
-"""Progress display for long commands: a rich spinner on stderr with the current stage."""
+"""Progress display for long commands: a rich progress bar on stderr, one step per stage."""
 
 from __future__ import annotations
 
@@ -8,18 +8,34 @@ from collections.abc import Callable, Iterator
 
 
 @contextlib.contextmanager
-def stage_progress(title: str, enabled: bool = True) -> Iterator[Callable[[str], None]]:
-    """Yields ``say(message)``; shows ``title: message (elapsed)`` while the block runs."""
+def stage_progress(title: str, enabled: bool = True, total: int | None = None) -> Iterator[Callable[[str], None]]:
+    """Yields ``say(message)``: each call completes the previous stage and names the next one.
+
+    With ``total`` (the number of stages) a bar fills as the stages pass; without it a spinner
+    shows the current stage. Elapsed time is shown throughout, the total at the end.
+    """
     if not enabled:
         yield lambda _msg: None
         return
     from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     console = Console(stderr=True)
+    columns = [SpinnerColumn(), TextColumn("{task.description}")]
+    if total is not None:
+        columns += [BarColumn(), MofNCompleteColumn()]
+    columns.append(TimeElapsedColumn())
     start = time.time()
-    with console.status(f"{title}: starting") as status:
+    with Progress(*columns, console=console, transient=True) as progress:
+        task = progress.add_task(f"{title}: starting", total=total)
+        calls = 0
+
         def say(message: str) -> None:
-            status.update(f"{title}: {message} ({time.time() - start:.1f} s)")
+            nonlocal calls
+            if calls:
+                progress.advance(task)
+            calls += 1
+            progress.update(task, description=f"{title}: {message}")
 
         yield say
     console.print(f"{title}: done in {time.time() - start:.1f} s", style="dim")

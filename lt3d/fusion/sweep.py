@@ -83,13 +83,13 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: 
             for i in range(len(settings)):
                 results.append(_evaluate_setting(i))
                 if progress:
-                    progress(f"{len(results)}/{len(settings)} settings")
+                    progress(f"evaluated {len(results)} of {len(settings)} settings")
         else:
             with mp.get_context("fork").Pool(workers) as pool:
                 for res in pool.imap(_evaluate_setting, range(len(settings))):
                     results.append(res)
                     if progress:
-                        progress(f"{len(results)}/{len(settings)} settings")
+                        progress(f"evaluated {len(results)} of {len(settings)} settings")
     finally:
         _STATE.clear()
     return SweepResult(radii=tuple(settings), groups=tuple(r[0] for r in results),
