@@ -14,7 +14,7 @@ import os
 import numpy as np
 import pytest
 
-from lt3d.convert.nuscenes_json import table_quaternions
+from lt3d.tables.table import table_quaternions
 from lt3d.eval.config import EvalConfig
 
 

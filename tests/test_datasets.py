@@ -165,7 +165,7 @@ def test_real_nuscenes_keyframe_lidar(nusc_infos):
 def test_real_av2_logs(av2_root, run_cli, tmp_path):
     from lt3d.data.av2 import AV2Dataset
     from lt3d.geometry import quat_to_matrix
-    from lt3d.convert.nuscenes_json import table_quaternions
+    from lt3d.tables.table import table_quaternions
 
     ds = AV2Dataset(av2_root / "sensor", "val")
     tables = ds.gt_tables()

@@ -19,7 +19,7 @@ from lt3d.errors import LT3DError
 from lt3d.geometry import quat_to_yaw
 from lt3d.tables.io import atomic_write_bytes
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import Table, table_from_columns
+from lt3d.tables.table import Table, table_from_columns, table_quaternions
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 from lt3d.taxonomy import load_taxonomy
 
@@ -121,8 +121,6 @@ def read_av2_boxes(path: str | Path, *, taxonomy: str = "av2", drop_unknown: boo
 
 def boxes_to_av2_arrow(table: Table) -> pa.Table:
     """A Boxes3D table (frame ego) -> AV2 columns (l/w/h order, quaternion, log_id, timestamp_ns)."""
-    from lt3d.convert.nuscenes_json import table_quaternions
-
     if table.frame is not Frame.EGO:
         raise LT3DError(f"AV2 tables are in the ego frame; this table's frame is {table.frame}")
     tokens = table.col("sample_token").astype(str)

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.errors import LT3DError
-from lt3d.geometry import quat_to_yaw, yaw_to_quat
+from lt3d.geometry import quat_to_yaw
 from lt3d.tables.io import write_text
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import Table, table_from_columns
+from lt3d.tables.table import Table, table_from_columns, table_quaternions
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 from lt3d.taxonomy import load_taxonomy
 
@@ -111,13 +111,6 @@ def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> 
     data, problems = validate_arrow(table.data, TableKind.BOXES3D, str(path), load_taxonomy(taxonomy))
     raise_if_problems(problems, str(path))
     return Table(data, table.kind, table.frame, table.taxonomy, table.provenance, table.samples, table.extra)
-
-
-def table_quaternions(table: Table) -> np.ndarray:
-    """(N,4) rotations (w, x, y, z): the stored quaternion if the table has one, else from yaw."""
-    if all(table.has(c) for c in QUAT_WXYZ_COLS):
-        return np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
-    return yaw_to_quat(table.col("yaw").astype(np.float64))
 
 
 def to_nuscenes_results(table: Table) -> dict:

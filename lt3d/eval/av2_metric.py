@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from lt3d.tables.schema import QUAT_WXYZ_COLS
-from lt3d.tables.table import Table
+from lt3d.tables.table import Table, table_quaternions
 
 AV2_THRESHOLDS_M = (0.5, 1.0, 2.0, 4.0)
 AV2_TP_THRESHOLD_M = 2.0
@@ -65,13 +64,6 @@ def _wrap_angles(angles: np.ndarray, period: float = np.pi) -> np.ndarray:
     angles = np.abs(angles)
     divs, mods = np.divmod(angles, period)
     return np.where(divs != 0, period - mods, angles)
-
-
-def _quats(table: Table) -> np.ndarray:
-    if all(table.has(c) for c in QUAT_WXYZ_COLS):
-        return np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
-    half = table.col("yaw").astype(np.float64) / 2
-    return np.stack([np.cos(half), 0 * half, 0 * half, np.sin(half)], axis=1)
 
 
 def _sweep_keys(table: Table) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +161,7 @@ def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: 
     box = lambda t, rows: np.stack([t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")],  # noqa: E731
                                    axis=1).reshape(-1, 6)[rows]
     gt_box, dt_box = box(gt, gt_rows), box(pred, ranked)
-    gt_q, dt_q = _quats(gt)[gt_rows], _quats(pred)[ranked]
+    gt_q, dt_q = table_quaternions(gt)[gt_rows], table_quaternions(pred)[ranked]
     nearest, dist, first = _assign_kernel(np.where(evaluated, dt_group[ranked], -1), np.ascontiguousarray(dt_box[:, :3]),
                                           gt_offsets, np.ascontiguousarray(gt_box[:, :3]), len(gt_rows))
     tp = {t: first & (dist < t) for t in AV2_THRESHOLDS_M}

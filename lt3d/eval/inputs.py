@@ -10,14 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
 
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.eval.config import EvalConfig
 from lt3d.geometry import quat_to_matrix, quat_to_yaw
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import Table
+from lt3d.tables.table import Table, column_codes, table_quaternions, unique_strings
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 
 
@@ -70,17 +68,6 @@ class EvalInputs:
     attributes: tuple[str, ...] = ("",)
 
 
-def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
-    """(N,) int64 index of each row's string value in ``values`` (-1 if absent or null); Arrow-fast."""
-    codes = pc.index_in(table.data.column(column), value_set=pa.array(list(values), pa.string()))
-    return pc.fill_null(codes, -1).to_numpy(zero_copy_only=False).astype(np.int64)
-
-
-def unique_strings(table: Table, column: str) -> list[str]:
-    """Distinct non-null values of a string column in first-appearance order."""
-    return [v for v in pc.unique(table.data.column(column)).to_pylist() if v is not None]
-
-
 def _ego_positions(frames: Table | None, sample_tokens: tuple[str, ...], table_frame: Frame | None) -> np.ndarray:
     """(S,3) ego translation per sample (zeros for ego-frame tables)."""
     if table_frame is Frame.EGO or frames is None:
@@ -119,10 +106,9 @@ def _to_arrays(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, eg
     # Group rows by sample in sample-list order, keeping row order inside a sample (the devkit's order).
     perm = np.argsort(sample, kind="stable")
     n = len(table)
-    if all(table.has(c) for c in QUAT_WXYZ_COLS):
-        yaw = quat_to_yaw(np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1))
-    else:
-        yaw = table.col("yaw").astype(np.float64)
+    # The full quaternion when stored: its yaw is what the devkit computes, float32 yaw is not.
+    has_quat = all(table.has(c) for c in QUAT_WXYZ_COLS)
+    yaw = quat_to_yaw(table_quaternions(table)) if has_quat else table.col("yaw").astype(np.float64)
     xyz = np.stack([table.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(n, 3)
     delta = xyz - ego_xyz[sample] if n else xyz
     if cfg.taxonomy.range_metric == "bev":
@@ -163,12 +149,7 @@ def _in_bike_rack(boxes: EvalBoxes, racks: Table | None, sample_tokens: tuple[st
         return flagged
     rack_sample = column_codes(racks, "sample_token", sample_tokens)
     rack_xyz = np.stack([racks.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1)
-    if all(racks.has(c) for c in QUAT_WXYZ_COLS):
-        quat = np.stack([racks.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
-    else:
-        half = racks.col("yaw").astype(np.float64) / 2
-        quat = np.stack([np.cos(half), 0 * half, 0 * half, np.sin(half)], axis=1)
-    rack_rot = quat_to_matrix(quat)
+    rack_rot = quat_to_matrix(table_quaternions(racks))
     rack_half = np.stack([racks.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1) / 2
     candidates = np.flatnonzero(np.isin(boxes.label, cycle_classes))
     cand_order = np.argsort(boxes.sample[candidates], kind="stable")

@@ -9,10 +9,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from lt3d.errors import LT3DError
-from lt3d.eval.inputs import column_codes
-from lt3d.geometry import quat_to_matrix, yaw_to_quat
+from lt3d.geometry import quat_to_matrix
 from lt3d.tables.schema import CAM_INTRINSIC_COLS, QUAT_WXYZ_COLS, TableKind
-from lt3d.tables.table import Table, table_from_columns
+from lt3d.tables.table import Table, column_codes, table_from_columns, table_quaternions
 
 
 @dataclass(frozen=True)
@@ -60,20 +59,18 @@ class CameraRig:
         )
 
 
-def row_keys(table: Table) -> pa.Array:
-    """"sample|camera" per row of a table with sample_token and camera columns."""
-    return pc.binary_join_element_wise(table.data.column("sample_token"), table.data.column("camera"), "|")
+def camera_rows(table: Table, rig: CameraRig) -> np.ndarray:
+    """(N,) the rig row of each row's (sample_token, camera), -1 where the rig has none."""
+    keys = pc.binary_join_element_wise(table.data.column("sample_token"), table.data.column("camera"), "|")
+    return pc.fill_null(pc.index_in(keys, value_set=pa.array(rig.keys)), -1).to_numpy(
+        zero_copy_only=False).astype(np.int64)
 
 
 def box_arrays(table: Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N,3) centres, (N,3) lwh and (N,4) quaternions of a Boxes3D table."""
     center = np.stack([table.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
     lwh = np.stack([table.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1).reshape(-1, 3)
-    if all(table.has(c) for c in QUAT_WXYZ_COLS):
-        quat = np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
-    else:
-        quat = yaw_to_quat(table.col("yaw").astype(np.float64))
-    return center, lwh, quat.reshape(-1, 4)
+    return center, lwh, table_quaternions(table)
 
 
 def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
@@ -82,8 +79,7 @@ def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
 
     if not rgb.has("camera"):
         raise LT3DError("3D RGB evidence for rescoring needs a 'camera' column naming the camera of each detection")
-    key_codes = pc.fill_null(pc.index_in(row_keys(rgb), value_set=pa.array(rig.keys)), -1).to_numpy(
-        zero_copy_only=False).astype(np.int64)
+    key_codes = camera_rows(rgb, rig)
     center, lwh, quat = box_arrays(rgb)
     boxes, visible = project_in_cameras_kernel(center, lwh, quat, key_codes, rig.rot, rig.trans, rig.intr, rig.wh,
                                                near_m, BOX_EDGES)
@@ -97,8 +93,7 @@ def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
 
 def detections_per_camera(boxes2d: Table, rig: CameraRig, labels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """2D detections grouped by camera row: (K+1,) offsets, (M,4) boxes, (M,) label codes."""
-    key_codes = pc.fill_null(pc.index_in(row_keys(boxes2d), value_set=pa.array(rig.keys)), -1).to_numpy(
-        zero_copy_only=False).astype(np.int64)
+    key_codes = camera_rows(boxes2d, rig)
     keep = key_codes >= 0
     order = np.argsort(key_codes[keep], kind="stable")
     rows = np.flatnonzero(keep)[order]

@@ -20,10 +20,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lt3d.errors import LT3DError
-from lt3d.eval.inputs import column_codes, unique_strings
 from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
 from lt3d.tables.schema import Frame
-from lt3d.tables.table import Table
+from lt3d.tables.table import Table, column_codes, unique_strings
 
 GROUP_SEPARATION_M = 1.0e6  # groups sit this far apart on the extra axis: no radius reaches across
 

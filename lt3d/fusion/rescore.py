@@ -13,11 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from lt3d.errors import LT3DError
-from lt3d.eval.inputs import column_codes, unique_strings
 from lt3d.fusion.cameras import CameraRig, box_arrays, camera_boxes_to_2d, detections_per_camera
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
 from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
-from lt3d.tables.table import Table
+from lt3d.tables.table import Table, column_codes, unique_strings
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import numpy as np
 
 from lt3d.errors import LT3DError
 from lt3d.tables.schema import TableKind
-from lt3d.tables.table import Table
+from lt3d.tables.table import Table, column_codes, unique_strings
 
 
 @dataclass(frozen=True)
@@ -66,8 +66,6 @@ class StageResult:
 
 def class_counts(table: Table, masks: dict[str, np.ndarray]) -> dict[str, dict[str, int]]:
     """Per-class counts of several boolean masks over the rows of ``table``."""
-    from lt3d.eval.inputs import column_codes, unique_strings
-
     names = sorted(unique_strings(table, "label"))
     codes = column_codes(table, "label", names)
     out: dict[str, dict[str, int]] = {name: {} for name in names}

@@ -22,7 +22,7 @@ from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_in_cameras
 from lt3d.geometry import wrap_angle
 from lt3d.sim.cases import class_attributes, class_sizes, make_case, top_k_per_sample
 from lt3d.tables.schema import Frame, TableKind
-from lt3d.tables.table import Table, table_from_columns
+from lt3d.tables.table import Table, column_codes, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
 
 @dataclass(frozen=True)
@@ -92,8 +92,6 @@ def _background(world: World, n_per_sample: int, rng: np.random.Generator, tax: 
 
 
 def _sample_index(world: World, table: Table) -> np.ndarray:
-    from lt3d.eval.inputs import column_codes
-
     return column_codes(table, "sample_token", list(world.frames.col("sample_token").astype(str)))
 
 

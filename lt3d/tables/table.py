@@ -21,6 +21,7 @@ from lt3d.tables.schema import (
     META_PROVENANCE,
     META_SAMPLES,
     META_TAXONOMY,
+    QUAT_WXYZ_COLS,
     REQUIRED_COLUMNS,
     Frame,
     TableKind,
@@ -154,12 +155,21 @@ def table_from_columns(
     return Table(data, kind, frame, taxonomy, provenance, samples, dict(extra or {}))
 
 
-def empty_like(table: Table) -> Table:
-    return table.filter(np.zeros(len(table), dtype=bool))
+def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
+    """(N,) int64 index of each row's string value in ``values`` (-1 if absent or null); Arrow-fast."""
+    codes = pc.index_in(table.data.column(column), value_set=pa.array(list(values), pa.string()))
+    return pc.fill_null(codes, -1).to_numpy(zero_copy_only=False).astype(np.int64)
 
 
-def label_mask(table: Table, labels: set[str] | frozenset[str]) -> np.ndarray:
-    """Boolean mask of rows whose label is in ``labels``."""
-    return pc.is_in(table.data.column("label"), value_set=pa.array(sorted(labels), pa.string())).to_numpy(
-        zero_copy_only=False
-    ).astype(bool)
+def unique_strings(table: Table, column: str) -> list[str]:
+    """Distinct non-null values of a string column in first-appearance order."""
+    return [v for v in pc.unique(table.data.column(column)).to_pylist() if v is not None]
+
+
+def table_quaternions(table: Table) -> np.ndarray:
+    """(N,4) box rotations (w, x, y, z): the stored quaternion if the table has one, else from yaw."""
+    from lt3d.geometry import yaw_to_quat
+
+    if all(table.has(c) for c in QUAT_WXYZ_COLS):
+        return np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
+    return yaw_to_quat(table.col("yaw").astype(np.float64)).reshape(-1, 4)
