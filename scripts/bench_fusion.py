@@ -162,7 +162,7 @@ def main() -> None:
     t0 = time.perf_counter()
     status_bf = brute_force_rescore_status(small_l, small_b, world.cameras, 0.5, 0.1)
     t_bf_r = time.perf_counter() - t0
-    status_ours, _, _ = Rescore().match_status(small_l, Evidence(boxes2d=small_b, cameras=world.cameras))
+    status_ours = Rescore().match_status(small_l, Evidence(boxes2d=small_b, cameras=world.cameras))
     print(f"brute-force rescore on {len(tokens)} samples: {t_bf_r:.2f} s (same result: "
           f"{np.array_equal(status_bf, status_ours)}); scaled x{scale:.1f}: {t_bf_r * scale:.1f} s -> "
           f"ours is {t_bf_r * scale / t_rescore:.0f}x faster")

@@ -145,11 +145,9 @@ def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, 
 def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_trans, intr, wh,
                    det_offsets, det_boxes, det_label, class_agnostic, iou_threshold, near_m, edges):
     """Per box: status 1 (IoU >= threshold with a 2D detection in some camera), 0 (visible in some
-    camera, no match), -1 (visible in none); and the best IoU found."""
+    camera, no match), -1 (visible in none)."""
     n = center.shape[0]
     status = np.full(n, -1, dtype=np.int8)
-    best_iou = np.zeros(n)
-    n_visible = np.zeros(n, dtype=np.int32)
     corners = np.zeros((8, 3))
     cam = np.zeros((8, 3))
     for i in range(n):
@@ -161,7 +159,6 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
             x1, y1, x2, y2, vis = _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam)
             if not vis:
                 continue
-            n_visible[i] += 1
             if status[i] < 0:
                 status[i] = 0
             area = (x2 - x1) * (y2 - y1)
@@ -174,9 +171,9 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
                     continue
                 inter = ix * iy
                 other = (det_boxes[d, 2] - det_boxes[d, 0]) * (det_boxes[d, 3] - det_boxes[d, 1])
-                iou = inter / (area + other - inter)
-                if iou > best_iou[i]:
-                    best_iou[i] = iou
-                if iou >= iou_threshold:
+                if inter / (area + other - inter) >= iou_threshold:
                     status[i] = 1
-    return status, best_iou, n_visible
+                    break
+            if status[i] == 1:  # matched: other cameras cannot change the outcome
+                break
+    return status

@@ -62,8 +62,8 @@ class Rescore(ComposableStage):
             boxes2d = boxes2d.filter(boxes2d.col("score").astype(np.float64) >= self.min_2d_score)
         return boxes2d
 
-    def match_status(self, lidar: Table, evidence: Evidence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(N,) status (1 match, 0 visible-unmatched, -1 invisible), best IoU, cameras seeing the box."""
+    def match_status(self, lidar: Table, evidence: Evidence) -> np.ndarray:
+        """(N,) int8 status per LiDAR box: 1 match, 0 visible but unmatched, -1 visible in no camera."""
         rig = CameraRig.from_table(evidence.cameras)
         boxes2d = self.evidence_2d(evidence, rig)
         labels = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(boxes2d, "label")))
@@ -77,7 +77,7 @@ class Rescore(ComposableStage):
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         check_lidar(lidar, self.name)
         self.check_evidence(evidence)
-        status, _, _ = self.match_status(lidar, evidence)
+        status = self.match_status(lidar, evidence)
         factor = np.where(status == 1, self.up_factor, np.where(status == 0, self.down_factor, 1.0))
         scores = lidar.col("score").astype(np.float64) * factor
         if self.clip_scores:

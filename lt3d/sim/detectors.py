@@ -20,7 +20,7 @@ from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, cam_to_ego
 from lt3d.fusion.cameras import CameraRig, box_arrays
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_in_cameras_kernel
 from lt3d.geometry import wrap_angle
-from lt3d.sim.cases import class_attributes, class_sizes, make_case, top_k_per_sample
+from lt3d.sim.cases import _boxes_table, class_attributes, class_sizes, make_case, top_k_per_sample
 from lt3d.tables.schema import Frame, TableKind
 from lt3d.tables.table import Table, column_codes, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
@@ -73,11 +73,6 @@ def _confusion_targets(tax: Taxonomy) -> dict[int, int]:
             if probs[top] > probs[i]:
                 out[i] = top
     return out
-
-
-def _table(cols: dict, tax: Taxonomy, samples, tool: str) -> Table:
-    return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy=tax.name,
-                              provenance=({"tool": tool},), samples=tuple(samples))
 
 
 def _background(world: World, n_per_sample: int, rng: np.random.Generator, tax: Taxonomy):
@@ -171,7 +166,7 @@ def _assemble(world, tax, rng, sample, xyz, label, score, yaw, cap, tool, yaw_no
             "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "length": lwh[:, 0], "width": lwh[:, 1],
             "height": lwh[:, 2], "yaw": wrap_angle(yaw + rng.normal(0, yaw_noise, n)),
             "vx": rng.normal(0, 1, n), "vy": rng.normal(0, 1, n), "attribute": class_attributes(tax, label, rng)}
-    return _table(cols, tax, tokens, tool)
+    return _boxes_table(cols, tax, Frame.GLOBAL, tuple(tokens), tool)
 
 
 def _camera_seeing_centre(table: Table, sample: np.ndarray, world: World, rig: CameraRig) -> np.ndarray:
