@@ -58,7 +58,12 @@ class EvalBoxes:
 
 @dataclass(frozen=True)
 class EvalInputs:
-    """Filtered GT and predictions plus the evaluated sample tokens."""
+    """Filtered GT and predictions plus the evaluated sample tokens.
+
+    ``pred`` rows are in ranking order: by class, then score descending, ties by the higher
+    devkit index first (the devkit's ``sorted(...)[::-1]``); GT rows are grouped by sample.
+    Masks (range bins) keep both orders.
+    """
 
     gt: EvalBoxes
     pred: EvalBoxes
@@ -192,6 +197,11 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
     return pred.filter(rank < limit)
 
 
+def ranked(pred: EvalBoxes) -> EvalBoxes:
+    """Predictions by class, then score descending, ties by higher devkit index first."""
+    return pred.subset(np.lexsort((-pred.order, -pred.score, pred.label)))
+
+
 def prepare_inputs(
     gt: Table,
     pred: Table,
@@ -249,7 +259,7 @@ def prepare_inputs(
 
     return EvalInputs(
         gt=gt_boxes.subset(keep(gt_boxes, True)),
-        pred=pred_boxes.subset(keep(pred_boxes, False)),
+        pred=ranked(pred_boxes.subset(keep(pred_boxes, False))),
         sample_tokens=sample_tokens_ordered,
         num_pred_input=len(pred),
         num_gt_input=len(gt),

@@ -84,17 +84,13 @@ def sample_offsets(gt: EvalBoxes, n_samples: int) -> np.ndarray:
     return np.r_[0, np.cumsum(np.bincount(gt.sample, minlength=n_samples))].astype(np.int64)
 
 
-def score_order(pred: EvalBoxes) -> np.ndarray:
-    """Prediction indices by class, then score descending, ties by higher devkit index first."""
-    return np.lexsort((-pred.order, -pred.score, pred.label))
-
-
 def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.ndarray, thresholds: np.ndarray,
                  use_z: bool, group: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Greedy matching of predictions (in the given row order) to GT.
 
     Args:
-        pred, gt: boxes; predictions are processed in their row order (sort them first).
+        pred, gt: boxes; predictions are processed in their row order (``EvalInputs.pred`` is
+            already in ranking order).
         n_samples: number of samples (GT offsets).
         allowed: (C, C) bool: allowed[i, j] says a class-i prediction may take class-j GT.
         thresholds: (T,) distance thresholds, metres.

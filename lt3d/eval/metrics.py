@@ -23,7 +23,7 @@ from lt3d.eval.accumulate import (
 )
 from lt3d.eval.config import TP_METRICS, EvalConfig
 from lt3d.eval.inputs import EvalBoxes, EvalInputs
-from lt3d.eval.matching import greedy_match, nearest_other_class, score_order
+from lt3d.eval.matching import greedy_match, nearest_other_class
 
 CONFUSION_THRESHOLD_M = 2.0
 
@@ -77,8 +77,7 @@ def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int
     th = np.asarray(thresholds, dtype=np.float64)
     use_z = cfg.distance == "3d"
     n_samples = len(inputs.sample_tokens)
-    order = score_order(inputs.pred)
-    pred = inputs.pred.subset(order)
+    pred = inputs.pred  # in ranking order
     match, dist = greedy_match(pred, inputs.gt, n_samples, np.eye(n_cls, dtype=bool), th, use_z)
     other = nearest_other_class(pred, inputs.gt, n_samples, cfg.taxonomy.lca_matrix, use_z) if max(levels) > 0 else None
     npos = np.bincount(inputs.gt.label, minlength=n_cls)
@@ -133,8 +132,7 @@ def confusion_matrices(inputs: EvalInputs, cfg: EvalConfig) -> dict[str, dict]:
     n_cls = len(tax.classes)
     parent = np.array([tax.coarse_classes.index(tax.parent[c]) for c in tax.classes])
     allowed = parent[:, None] == parent[None, :]
-    order = score_order(inputs.pred)
-    pred = inputs.pred.subset(order)
+    pred = inputs.pred  # in ranking order: each class's predictions by descending score
     match, _ = greedy_match(pred, inputs.gt, len(inputs.sample_tokens), allowed,
                             np.array([CONFUSION_THRESHOLD_M]), cfg.distance == "3d", group=pred.label)
     matched = match[0] >= 0
