@@ -21,12 +21,17 @@ def _th_key(threshold: float) -> str:
     return str(float(threshold))
 
 
+def _ap_table(cm: ClassMetrics, cfg: EvalConfig, level: int) -> dict[str, dict[str, float]]:
+    """class -> threshold key ("0.5", ...) -> AP at one LCA level."""
+    li = cfg.lca_levels.index(level)
+    return {c: {_th_key(t): float(cm.ap[li, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
+            for i, c in enumerate(cfg.class_names)}
+
+
 def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     """The devkit's summary keys from LCA0, NDS included."""
     classes = cfg.class_names
-    level0 = cfg.lca_levels.index(0)
-    label_aps = {c: {_th_key(t): float(cm.ap[level0, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
-                 for i, c in enumerate(classes)}
+    label_aps = _ap_table(cm, cfg, 0)
     mean_dist_aps = {c: float(np.mean(list(label_aps[c].values()))) for c in classes}
     mean_ap = float(np.mean(list(mean_dist_aps.values())))
     tp_errors = {}
@@ -52,8 +57,7 @@ def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     lca_aps, mean_ap_lca = {}, {}
     per_class_mean = {}
     for li, level in enumerate(cfg.lca_levels):
-        lca_aps[str(level)] = {c: {_th_key(t): float(cm.ap[li, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
-                               for i, c in enumerate(classes)}
+        lca_aps[str(level)] = _ap_table(cm, cfg, level)
         per_class_mean[level] = cm.ap[li].mean(axis=1)
         mean_ap_lca[str(level)] = float(per_class_mean[level].mean())
     groups: dict[str, dict[str, float]] = {}
