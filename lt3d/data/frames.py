@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lt3d.geometry import matrix_to_quat
+from lt3d.geometry import matrix_to_quat, quat_to_matrix
 from lt3d.tables.schema import CAM_POSE_COLS, EGO_POSE_COLS, TableKind
 from lt3d.tables.table import Table, table_from_columns
 
@@ -47,8 +47,6 @@ def cameras_table(tokens: list[str], cameras: list[str], sizes_wh: np.ndarray, i
 
 def pose_matrix(translation: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
     """(N,3) translations + (N,4) quaternions -> (N,4,4) homogeneous transforms."""
-    from lt3d.geometry import quat_to_matrix
-
     translation = np.asarray(translation, dtype=np.float64).reshape(-1, 3)
     out = np.tile(np.eye(4), (len(translation), 1, 1))
     out[:, :3, :3] = quat_to_matrix(np.asarray(quat_wxyz, dtype=np.float64).reshape(-1, 4))
