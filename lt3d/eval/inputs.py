@@ -197,9 +197,11 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
     return pred.filter(rank < limit)
 
 
-def ranked(pred: EvalBoxes) -> EvalBoxes:
-    """Predictions by class, then score descending, ties by higher devkit index first."""
-    return pred.subset(np.lexsort((-pred.order, -pred.score, pred.label)))
+def ranked(pred: EvalBoxes, keep: np.ndarray) -> EvalBoxes:
+    """The kept predictions by class, then score descending, ties by higher devkit index first
+    (one copy: the mask and the order are applied together)."""
+    rows = np.flatnonzero(keep)
+    return pred.subset(rows[np.lexsort((-pred.order[rows], -pred.score[rows], pred.label[rows]))])
 
 
 def prepare_inputs(
@@ -259,7 +261,7 @@ def prepare_inputs(
 
     return EvalInputs(
         gt=gt_boxes.subset(keep(gt_boxes, True)),
-        pred=ranked(pred_boxes.subset(keep(pred_boxes, False))),
+        pred=ranked(pred_boxes, keep(pred_boxes, False)),
         sample_tokens=sample_tokens_ordered,
         num_pred_input=len(pred),
         num_gt_input=len(gt),
