@@ -54,3 +54,30 @@ def run_cli(capsys):
         return code, captured.out, captured.err
 
     return _run
+
+
+# --- detector fixtures: a tiny synthetic world and a two-epoch CenterPoint run on it -----------
+from lt3d.data.synth import SynthConfig, generate  # noqa: E402
+
+WORLD = SynthConfig(scenes=2, samples_per_scene=4, sweeps=3, image_scale=0.1, objects_per_scene=45, seed=11)
+FAST = ("--preset", "tiny", "--epochs", "2", "--samples-per-epoch", "4", "--batch-size", "2", "--workers", "0")
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("detworld")
+    generate(root, WORLD)
+    return root
+
+
+@pytest.fixture(scope="session")
+def trained(world, tmp_path_factory):
+    """A two-epoch centerpoint run on the world's train split (shared by several tests)."""
+    from lt3d.cli import main
+
+    run = tmp_path_factory.mktemp("runs") / "cp"
+    try:
+        main(["train", "centerpoint", "--dataroot", str(world), "-o", str(run), *FAST])
+    except SystemExit as exc:
+        assert not exc.code
+    return run

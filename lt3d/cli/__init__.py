@@ -27,6 +27,7 @@ from lt3d.cli import eval_cmd  # noqa: E402,F401
 from lt3d.cli import fusion_cmds  # noqa: E402,F401
 from lt3d.cli import data_cmds  # noqa: E402,F401
 from lt3d.cli import demo_cmd  # noqa: E402,F401
+from lt3d.cli import detector_cmds  # noqa: E402,F401
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -5,7 +5,15 @@ objects are kept after loading, so v1.0-trainval fits a 24 GiB machine) and load
 lazily. Serves real nuScenes and the synthetic world of ``lt3d.data.synth`` alike.
 
 Frames: nuScenes ``global`` (map) frame; ``ego_pose`` maps ego -> global; ``calibrated_sensor``
-maps sensor -> ego. LIDAR_TOP points are x, y, z, intensity, ring (N x 5 float32).
+maps sensor -> ego. The ``.pcd.bin`` files hold x, y, z, intensity, ring (N x 5 float32);
+``lidar_points`` returns x, y, z, intensity, **time lag** (s): the fifth column is replaced by the
+sweep's age relative to the keyframe, the CenterPoint input.
+
+Multi-sweep aggregation follows the ``prev`` chain of LIDAR_TOP sample_data but never crosses into
+the previous keyframe: on real nuScenes (20 Hz LiDAR, 2 Hz keyframes) the 10 sweeps CenterPoint
+uses lie within one keyframe interval, and on a world written with fewer sweeps per keyframe
+(``lt3d-fuse synth --sweeps 2``) ``nsweeps`` is capped at what the world has instead of silently
+chaining into earlier keyframes (lags 0, 0.05, 0.5, 0.55, ...).
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
 from lt3d.errors import LT3DError, summarise_items
-from lt3d.geometry import quat_to_yaw
+from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
@@ -50,6 +58,22 @@ class _Index:
 
     def many(self, tokens: list[str]) -> np.ndarray:
         return np.fromiter((self.index.get(t, -1) if t else -1 for t in tokens), dtype=np.int64, count=len(tokens))
+
+
+@dataclass(frozen=True)
+class LidarBoxes:
+    """GT boxes of one sample in a LiDAR frame.
+
+    Attributes:
+        labels: (M,) int64 class indices in the taxonomy's class order.
+        boxes: (M,9) float32 x, y, z (box centre, m), length, width, height (m), yaw (rad, about
+            +z from +x), vx, vy (m/s, NaN unknown).
+        num_lidar_pts: (M,) annotated LiDAR point counts (-1 unknown).
+    """
+
+    labels: np.ndarray
+    boxes: np.ndarray
+    num_lidar_pts: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -167,7 +191,15 @@ class NuScenesDataset:
         the dataset's own ``splits.json`` (the synthetic world writes one), or a file listing scene
         names (one per line, or a JSON list).
         """
-        scenes = self.split_scenes(split)
+        return self.scene_samples(self.split_scenes(split))
+
+    def scene_samples(self, scenes: set[str] | list[str]) -> list[str]:
+        """Sample tokens of the named scenes, in ``sample.json`` order; an unknown name is an error."""
+        scenes = set(scenes)
+        unknown = sorted(scenes - set(self.scene_name))
+        if unknown and len(unknown) == len(scenes):
+            raise LT3DError(f"none of the {len(scenes)} scene(s) asked for is in {self.dataroot}: "
+                            f"{summarise_items(unknown)}")
         wanted = np.array([name in scenes for name in self.scene_name])
         return [t for t, s in zip(self.sample.tokens, self.sample_scene) if s >= 0 and wanted[s]]
 
@@ -218,8 +250,8 @@ class NuScenesDataset:
         global_to_key = np.linalg.inv(self.sd_pose_global(key))
         out, sd = [], key
         for _ in range(max(1, nsweeps)):
-            if sd < 0:
-                break
+            if sd < 0 or (sd != key and self.sd_key[sd]):
+                break  # no earlier sweep, or the previous keyframe: stay within one keyframe interval
             pts = self._read_points(sd)
             transform = global_to_key @ self.sd_pose_global(sd)
             xyz = pts[:, :3].astype(np.float64) @ transform[:3, :3].T + transform[:3, 3]
@@ -227,6 +259,51 @@ class NuScenesDataset:
             out.append(np.column_stack([xyz, pts[:, 3], lag]).astype(np.float32))
             sd = int(self.sd_prev[sd])
         return np.concatenate(out, axis=0)
+
+    def sweeps_available(self, sample_token: str) -> int:
+        """How many sweeps ``lidar_points`` can aggregate for this sample (keyframe included)."""
+        sd, count = int(self.keyframe[LIDAR][self.sample(sample_token)]), 0
+        while sd >= 0 and (count == 0 or not self.sd_key[sd]):
+            count += 1
+            sd = int(self.sd_prev[sd])
+        return count
+
+    def lidar_to_global(self, sample_token: str) -> np.ndarray:
+        """(4,4) keyframe LIDAR_TOP -> global pose of a sample (the frame ``lidar_points`` uses)."""
+        s = self.sample(sample_token)
+        key = int(self.keyframe[LIDAR][s]) if s >= 0 else -1
+        if key < 0:
+            raise LT3DError(f"sample {sample_token} has no {LIDAR} keyframe")
+        return self.sd_pose_global(key)
+
+    def gt_boxes_lidar(self, sample_token: str, taxonomy: Taxonomy) -> "LidarBoxes":
+        """A sample's GT boxes in its keyframe LIDAR_TOP frame, labelled in ``taxonomy``.
+
+        Annotations whose raw category the taxonomy drops are left out. Yaw is the heading in the
+        LiDAR frame's xy plane; velocity (m/s) is rotated into the LiDAR frame (NaN when unknown).
+        """
+        s = self.sample(sample_token)
+        if s < 0:
+            raise LT3DError(f"unknown sample token {sample_token}")
+        rows = self._sample_annotations[s]
+        labels = np.array([taxonomy.category_map.get(c, "") for c in self.ann_category[rows]], dtype=object)
+        rows = rows[labels != ""]
+        global_to_lidar = np.linalg.inv(self.lidar_to_global(sample_token))
+        rot, trans = global_to_lidar[:3, :3], global_to_lidar[:3, 3]
+        centers = self.ann_translation[rows] @ rot.T + trans
+        yaw = quat_to_yaw(self.ann_rotation[rows]) + np.arctan2(rot[1, 0], rot[0, 0]) if len(rows) else np.zeros(0)
+        vel = self.ann_velocity[rows]
+        vel_lidar = np.column_stack([vel, np.zeros(len(rows))]) @ rot.T if len(rows) else np.zeros((0, 3))
+        lwh = self.ann_size_wlh[rows][:, [1, 0, 2]]
+        return LidarBoxes(labels=np.array([taxonomy.index(x) for x in labels[labels != ""]], dtype=np.int64),
+                          boxes=np.column_stack([centers, lwh, wrap_angle(yaw), vel_lidar[:, :2]]).astype(np.float32),
+                          num_lidar_pts=self.ann_num_lidar[rows].copy())
+
+    @cached_property
+    def _sample_annotations(self) -> list[np.ndarray]:
+        order = np.argsort(self.ann_sample, kind="stable")
+        bounds = np.searchsorted(self.ann_sample[order], np.arange(self.num_samples + 1))
+        return [order[bounds[i]:bounds[i + 1]] for i in range(self.num_samples)]
 
     def cameras(self, sample_token: str) -> list[CameraRecord]:
         s = self.sample(sample_token)

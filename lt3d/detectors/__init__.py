@@ -1,5 +1,5 @@
-"""PyTorch detector plug-ins (CenterPoint, PointPillars, FCOS3D, a light CenterNet2).
+"""PyTorch detector plug-ins (CenterPoint, PointPillars) and the engines that train and run them.
 
-Not implemented yet: no detector issue has been worked on. When they land, torch is imported
-lazily inside this subpackage only, so ``lt3d``, ``lt3d.fusion`` and ``lt3d.eval`` stay torch-free.
+Torch is imported inside this subpackage only: ``lt3d``, ``lt3d.fusion``, ``lt3d.eval`` and
+``lt3d-fuse --help`` stay torch-free. Plug-ins are found through ``lt3d.detectors.registry``.
 """

@@ -1,0 +1,174 @@
+"""``detectors``, ``train`` and ``detect``: the detector plug-ins from the command line.
+
+Torch is imported inside the commands only, so ``lt3d-fuse --help`` stays torch-free.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from lt3d.cli import app
+from lt3d.errors import LT3DError
+
+
+def resolve_config(plugin, preset: str, *, epochs=None, batch_size=None, lr=None, hierarchy=None, head=None,
+                   samples_per_epoch=None):
+    """The preset's config with the given CLI overrides (None keeps the preset's value)."""
+    from dataclasses import fields, replace
+
+    presets = plugin.presets()
+    if preset not in presets:
+        raise LT3DError(f"unknown preset '{preset}' for {plugin.name}; known: {', '.join(presets)}")
+    cfg = presets[preset]
+    train = cfg.train
+    for name, value in (("epochs", epochs), ("batch_size", batch_size), ("samples_per_epoch", samples_per_epoch)):
+        if value is not None and value < 1:
+            raise LT3DError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if lr is not None and not (lr > 0):
+        raise LT3DError(f"--lr must be > 0, got {lr}")
+    train = replace(train, **{k: v for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr),
+                                                ("samples_per_epoch", samples_per_epoch)) if v is not None})
+    names = {f.name for f in fields(cfg)}
+    changes = {"train": train}
+    if hierarchy is not None:
+        changes["hierarchy"] = hierarchy
+    if head is not None:
+        if "head" not in names:
+            raise LT3DError(f"{plugin.name} has no --head option")
+        if head not in ("group-free", "multi-group"):
+            raise LT3DError(f"--head must be group-free or multi-group, got '{head}'")
+        changes["head"] = head
+    return replace(cfg, **changes)
+
+
+@app.command("detectors")
+def detectors_command() -> None:
+    """List the detector plug-ins: modality, presets and output table kind."""
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    from lt3d.detectors import registry
+    from lt3d.detectors.engine.checkpoint import BUNDLED, bundled_path
+
+    table = RichTable(title="lt3d detector plug-ins")
+    for col in ("name", "modality", "output", "presets", "bundled", "description"):
+        table.add_column(col)
+    for name in registry.names():
+        plugin = registry.get(name)
+        bundled = ", ".join(b for b in BUNDLED if bundled_path(name, b).is_file()) or "-"
+        table.add_row(name, plugin.modality, plugin.output_kind.value, ", ".join(plugin.presets()), bundled,
+                      getattr(plugin, "description", ""))
+    Console(width=160).print(table)
+
+
+@app.command("train")
+def train_command(
+    detector: Annotated[str, typer.Argument(help="Detector name (see `lt3d-fuse detectors`).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Run folder (checkpoints, config.json, metrics.csv).")],
+    *,
+    dataroot: Annotated[Path, typer.Option(help="nuScenes-format dataset root (real nuScenes or `lt3d-fuse synth`).")],
+    version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
+    split: Annotated[str, typer.Option(help="Training split: train, mini_train, a splits.json name or a scene-list file.")] = "train",
+    preset: Annotated[str, typer.Option(help="tiny (CPU, minutes) | small (CPU, ~1 h) | full (GPU).")] = "tiny",
+    epochs: Annotated[Optional[int], typer.Option(help="Override the preset's epochs.")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(help="Samples per step (per process under torchrun).")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Peak learning rate.")] = None,
+    samples_per_epoch: Annotated[Optional[int], typer.Option(help="Samples drawn per epoch.")] = None,
+    hierarchy: Annotated[Optional[bool], typer.Option("--hierarchy/--no-hierarchy", help="Coarse + object targets (default on).")] = None,
+    head: Annotated[Optional[str], typer.Option(help="group-free | multi-group (CenterPoint).")] = None,
+    taxonomy: Annotated[str, typer.Option(help="Label taxonomy.")] = "nuscenes-lt3d",
+    device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
+    workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed of the initialisation, sampling and augmentation.")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --output from last.pt.")] = False,
+    threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
+) -> None:
+    """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end."""
+    import torch
+
+    from lt3d.detectors import registry
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.engine.train import TrainRequest, resolve_device, train
+    from lt3d.cli.data_cmds import resolve_version
+
+    plugin = registry.get(detector)
+    cfg = resolve_config(plugin, preset, epochs=epochs, batch_size=batch_size, lr=lr, hierarchy=hierarchy, head=head,
+                         samples_per_epoch=samples_per_epoch)
+    resolve_device(device)
+    if workers < 0:
+        raise LT3DError(f"--workers must be >= 0, got {workers}")
+    if threads is not None:
+        torch.set_num_threads(threads)
+    source = NuScenesLidarSource(dataroot, resolve_version(dataroot, version), split, cfg.train.nsweeps, taxonomy)
+    if source.sweeps_used < cfg.train.nsweeps:
+        typer.echo(f"note: {dataroot} has {source.sweeps_used} sweep(s) per keyframe; the preset asks for "
+                   f"{cfg.train.nsweeps}, so {source.sweeps_used} are used", err=True)
+    start = time.time()
+    last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume))
+    typer.echo(f"trained {detector} ({preset}) on {len(source)} samples in {time.time() - start:.0f} s; "
+               f"checkpoint {last}")
+
+
+@app.command("detect")
+def detect_command(
+    detector: Annotated[str, typer.Argument(help="Detector name (see `lt3d-fuse detectors`).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Boxes3D table to write (.parquet or .json).")],
+    *,
+    checkpoint: Annotated[str, typer.Option(help="Checkpoint file, or a bundled name (synth-tiny).")],
+    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes-format dataset root.")] = None,
+    version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
+    split: Annotated[str, typer.Option(help="Split to detect on.")] = "val",
+    infos: Annotated[Optional[Path], typer.Option(help="mmdet3d infos JSON instead of --dataroot.")] = None,
+    av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor root instead of --dataroot (ego-frame output).")] = None,
+    batch_size: Annotated[int, typer.Option(help="Samples per forward pass.")] = 4,
+    device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
+    workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 0,
+    score_threshold: Annotated[Optional[float], typer.Option(help="Drop boxes scoring lower (default: the config's).")] = None,
+    taxonomy: Annotated[Optional[str], typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
+    threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
+) -> None:
+    """Run a detector over a split and write one Boxes3D table (every sample declared)."""
+    import math
+    import os
+
+    import torch
+
+    from lt3d.cli.fusion_cmds import write_output
+    from lt3d.detectors.data.sources import open_source
+    from lt3d.detectors.engine.checkpoint import load_checkpoint
+    from lt3d.detectors.engine.detect import detect
+    from lt3d.detectors.engine.train import resolve_device
+
+    if batch_size < 1:
+        raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
+    if score_threshold is not None and not (0 <= score_threshold <= 1) or (score_threshold is not None and math.isnan(score_threshold)):
+        raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
+    if output.suffix.lower() not in (".parquet", ".pq", ".json"):
+        raise LT3DError(f"{output}: output must end in .parquet or .json")
+    resolve_device(device)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    ck = load_checkpoint(detector, checkpoint, taxonomy)
+    source = open_source(dataroot=dataroot, version=version, split=split, nsweeps=ck.config.train.nsweeps, infos=infos,
+                         av2_root=av2_root, taxonomy=ck.taxonomy)
+    start = time.time()
+    from rich.progress import Progress
+
+
+
+    rank0 = os.environ.get("RANK", "0") == "0"
+    with Progress(transient=True, disable=not rank0) as bar:
+        task = bar.add_task(f"detect {detector}", total=len(source))
+        table = detect(ck, source, device=device, batch_size=batch_size, workers=workers, score_threshold=score_threshold,
+                       progress=lambda done, total: bar.update(task, completed=done))
+    if table is None:
+        return
+    write_output(table, output)
+    elapsed = time.time() - start
+    typer.echo(f"wrote {output}: {len(table)} boxes on {len(source)} samples ({table.frame.value} frame) in "
+               f"{elapsed:.1f} s ({1000 * elapsed / len(source):.0f} ms/sample)")
+

@@ -1,0 +1,241 @@
+"""CenterPoint (Yin et al., CVPR 2021) on pillars, with LT3D's group-free head and hierarchy.
+
+Pipeline: points -> pillar encoder + SECOND-FPN (``models.backbone``) -> centre heatmaps and box
+codes (``models.center_head``) -> peaks -> boxes, NMS within each class (``ops.bev_iou``).
+Training: Gaussian focal loss on the heatmaps (CornerNet radius, min 2 cells) plus
+``reg_weight`` (lambda = 0.25) x L1 on the box code at each GT centre (velocity terms x 0.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lt3d.detectors.base import ClassStats
+from lt3d.detectors.config import AugmentConfig, TrainConfig
+from lt3d.detectors.hierarchy import LabelSpace, combine_scores
+from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
+from lt3d.detectors.models.center_head import CenterHead
+from lt3d.detectors.ops.bev_iou import nms_per_class
+from lt3d.detectors.ops.coders import CenterCoder
+from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
+from lt3d.detectors.ops.losses import gaussian_focal_loss, weighted_l1
+from lt3d.detectors.ops.pillars import PillarGrid
+from lt3d.detectors.types import Detections
+from lt3d.tables.schema import TableKind
+from lt3d.taxonomy import Taxonomy
+
+HEAD_KINDS = ("group-free", "multi-group")
+# CenterPoint's multi-group task heads (similar-size classes share a head); for the 18 LT3D classes
+# the 10-class groups are extended with the new classes by size.
+MULTI_GROUPS = {
+    "nuscenes": [["car"], ["truck", "construction_vehicle"], ["bus", "trailer"], ["barrier"],
+                 ["motorcycle", "bicycle"], ["pedestrian", "traffic_cone"]],
+    "nuscenes-lt3d": [["car"], ["truck", "construction_vehicle", "emergency_vehicle"], ["bus", "trailer"], ["barrier"],
+                      ["motorcycle", "bicycle"], ["adult", "child", "police_officer", "construction_worker", "stroller",
+                                                  "personal_mobility", "traffic_cone"],
+                      ["pushable_pullable", "debris"]],
+}
+CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+
+
+@dataclass(frozen=True)
+class CenterPointConfig:
+    """CenterPoint sizes and options.
+
+    Attributes:
+        grid: the pillar grid.
+        backbone: BEV encoder sizes.
+        head: ``group-free`` (LT3D: one shared head, one classifier per output) or
+            ``multi-group`` (CenterPoint's task groups).
+        head_channels: channels of each task head's shared conv.
+        branch_convs: 3x3 convs per head branch before its 1x1 output.
+        hierarchy: also supervise coarse classes and ``object`` (22 heatmaps on nuScenes-LT3D).
+        inference_variant: ``fine`` | ``object`` | ``coarse`` | ``both`` (see ``hierarchy``).
+        reg_weight: lambda on the box-code L1 loss.
+        score_threshold: boxes scoring lower are dropped.
+        max_candidates: peaks decoded per sample before NMS.
+        nms_iou: rotated-BEV IoU above which a lower-scoring box of the same class is suppressed.
+        max_boxes: boxes kept per sample (the nuScenes limit is 500).
+        train: optimisation, sampling and augmentation.
+    """
+
+    grid: PillarGrid = PillarGrid()
+    backbone: BackboneConfig = BackboneConfig()
+    head: str = "group-free"
+    head_channels: int = 64
+    branch_convs: int = 0
+    hierarchy: bool = True
+    inference_variant: str = "fine"
+    reg_weight: float = 0.25
+    score_threshold: float = 0.1
+    max_candidates: int = 1000
+    nms_iou: float = 0.2
+    max_boxes: int = 500
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def centerpoint_presets() -> dict[str, CenterPointConfig]:
+    """``tiny``: 0.4 m pillars, a light SECOND, 3 sweeps, minutes on 2 CPU cores; ``small``: wider
+    and longer, about an hour on 2 cores; ``full``: the published nuScenes pillar config (0.2 m,
+    64/128/256 with 3/5/5 layers, a 512-filter group-free head, 10 sweeps, 20 epochs)."""
+    tiny = CenterPointConfig(
+        grid=PillarGrid(pillar_m=0.4),
+        backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
+        head_channels=64, branch_convs=0,
+        train=TrainConfig(epochs=4, batch_size=4, lr=3e-3, samples_per_epoch=640, nsweeps=3),
+    )
+    small = replace(
+        tiny,
+        backbone=BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
+        head_channels=96, branch_convs=0,
+        train=replace(tiny.train, epochs=10, lr=2e-3, samples_per_epoch=1200, nsweeps=3),
+    )
+    full = CenterPointConfig(
+        grid=PillarGrid(pillar_m=0.2),
+        backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,
+                                out_stride=4),
+        head_channels=512, branch_convs=1,
+        train=TrainConfig(epochs=20, batch_size=4, lr=1e-3, cbgs=True, cbgs_off_last=5, nsweeps=10,
+                          augment=AugmentConfig(paste_per_class=(2, 4, 6))),
+    )
+    return {"tiny": tiny, "small": small, "full": full}
+
+
+def task_groups(space: LabelSpace, taxonomy: Taxonomy, kind: str) -> list[list[int]]:
+    """Output indices per task head: one group (group-free), or size groups (multi-group), the
+    coarse and ``object`` outputs forming one more group."""
+    if kind not in HEAD_KINDS:
+        raise ValueError(f"head must be one of {HEAD_KINDS}, got {kind!r}")
+    if kind == "group-free":
+        return [list(range(len(space.names)))]
+    named = MULTI_GROUPS.get(taxonomy.name)
+    if named is None or sorted(c for g in named for c in g) != sorted(taxonomy.classes):
+        named = [list(taxonomy.members(coarse)) for coarse in taxonomy.coarse_classes]
+    groups = [[taxonomy.index(c) for c in g] for g in named]
+    if space.hierarchical:
+        groups.append(list(range(space.num_fine, len(space.names))))
+    return groups
+
+
+@dataclass(frozen=True)
+class CenterTargets:
+    """Heatmap and box-code targets of one frame (numpy, in the data-loader workers).
+
+    Returns ``heatmap`` (K,H,W) float32, ``ind`` (max_objects,) int64 flat cell index, ``group``
+    (max_objects,) int64 task group of each object, ``code`` (max_objects,10) float32,
+    ``code_weight`` (max_objects,10) float32 (0 for padding and unknown velocity).
+    """
+
+    coder: CenterCoder
+    size_hw: tuple[int, int]
+    class_targets: np.ndarray  # (num_fine, T) output indices per fine class
+    class_group: np.ndarray  # (num_fine,) task group of each fine class
+    num_outputs: int
+    max_objects: int = 500
+    min_radius: int = 2
+    min_overlap: float = 0.1
+
+    def __call__(self, boxes: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray]:
+        h, w = self.size_hw
+        heatmap = np.zeros((self.num_outputs, h, w), dtype=np.float32)
+        ind = np.zeros(self.max_objects, dtype=np.int64)
+        group = np.zeros(self.max_objects, dtype=np.int64)
+        code = np.zeros((self.max_objects, 10), dtype=np.float32)
+        weight = np.zeros((self.max_objects, 10), dtype=np.float32)
+        cells = self.coder.cells(boxes)
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        boxes, labels, cells = boxes[inside][:self.max_objects], labels[inside][:self.max_objects], cells[inside][:self.max_objects]
+        radius = np.maximum(self.min_radius, gaussian_radius(boxes[:, 3] / self.coder.cell_m, boxes[:, 4] / self.coder.cell_m,
+                                                             self.min_overlap).astype(np.int64))
+        for j, (label, (ix, iy), r) in enumerate(zip(labels, cells, radius)):
+            for out in self.class_targets[label]:
+                draw_gaussian(heatmap[out], int(ix), int(iy), int(r))
+        n = len(boxes)
+        ind[:n] = cells[:, 1] * w + cells[:, 0]
+        group[:n] = self.class_group[labels]
+        code[:n] = np.nan_to_num(self.coder.encode(boxes, cells))
+        weight[:n] = CODE_WEIGHTS
+        weight[:n, 8:] *= np.isfinite(boxes[:, 7:9])
+        return {"heatmap": heatmap, "ind": ind, "group": group, "code": code, "code_weight": weight}
+
+
+class CenterPoint(nn.Module):
+    """Pillar CenterPoint. See the module docstring; the engine contract is in ``lt3d.detectors.base``."""
+
+    def __init__(self, cfg: CenterPointConfig, taxonomy: Taxonomy):
+        super().__init__()
+        self.cfg = cfg
+        self.grid = cfg.grid
+        self.space = LabelSpace.build(taxonomy, cfg.hierarchy)
+        groups = task_groups(self.space, taxonomy, cfg.head)
+        self.encoder = BEVEncoder(cfg.grid, cfg.backbone)
+        self.head = CenterHead(cfg.backbone.out_channels, cfg.head_channels, groups, cfg.branch_convs)
+        nx, ny = cfg.grid.size_xy
+        stride = cfg.backbone.out_stride
+        self.size_hw = (ny // stride, nx // stride)
+        self.coder = CenterCoder((cfg.grid.range_m[0], cfg.grid.range_m[1]), cfg.grid.pillar_m * stride)
+        class_group = np.array([next(g for g, members in enumerate(groups) if c in members)
+                                for c in range(self.space.num_fine)], dtype=np.int64)
+        self.targets = CenterTargets(self.coder, self.size_hw, self.space.targets, class_group, len(self.space.names),
+                                     max_objects=cfg.max_boxes)
+
+    def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
+        return self.head(self.encoder(points, batch_index, batch_size))
+
+    def loss(self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t) -> dict[str, torch.Tensor]:
+        num_objects = count_mean((targets["code_weight"][..., 0] > 0).sum().to(out["heatmap"].dtype)).clamp(min=1.0)
+        heatmap = gaussian_focal_loss(out["heatmap"], targets["heatmap"]) / num_objects
+        b, g, c, h, w = out["box"].shape
+        box = out["box"].view(b, g, c, h * w)
+        rows = torch.arange(b, device=box.device)[:, None].expand_as(targets["ind"])
+        pred = box[rows, targets["group"], :, targets["ind"]]  # (B, M, 10)
+        reg = weighted_l1(pred, targets["code"], targets["code_weight"]) / num_objects
+        return {"loss": heatmap + self.cfg.reg_weight * reg, "heatmap": heatmap, "box": reg}
+
+    @torch.no_grad()
+    def detect(self, out: dict[str, torch.Tensor]) -> list[Detections]:
+        cfg = self.cfg
+        scores = combine_scores(torch.sigmoid(out["heatmap"]), self.space, cfg.inference_variant)
+        peaks = scores == F.max_pool2d(scores, 3, stride=1, padding=1)
+        scores = scores * peaks
+        b, k, h, w = scores.shape
+        top_scores, top_idx = scores.view(b, -1).topk(min(cfg.max_candidates, k * h * w), dim=1)
+        labels, cell = top_idx // (h * w), top_idx % (h * w)
+        group = self.head.group_of[labels]
+        box = out["box"].view(b, out["box"].shape[1], 10, h * w)
+        rows = torch.arange(b, device=box.device)[:, None].expand_as(cell)
+        codes = box[rows, group, :, cell]
+        boxes = self.coder.decode(codes, cell % w, cell // w)
+        results = []
+        x0, y0, _, x1, y1, _ = cfg.grid.range_m
+        for i in range(b):
+            keep = top_scores[i] >= cfg.score_threshold
+            bx, sc, lb = boxes[i][keep].cpu().numpy(), top_scores[i][keep].cpu().numpy(), labels[i][keep].cpu().numpy()
+            inside = (bx[:, 0] >= x0) & (bx[:, 0] < x1) & (bx[:, 1] >= y0) & (bx[:, 1] < y1)
+            bx, sc, lb = bx[inside], sc[inside], lb[inside]
+            kept = nms_per_class(bx[:, [0, 1, 3, 4, 6]], sc, lb, cfg.nms_iou)[:cfg.max_boxes]
+            results.append(Detections(bx[kept].astype(np.float32), sc[kept].astype(np.float32), lb[kept].astype(np.int64)))
+        return results
+
+
+class CenterPointPlugin:
+    """Registry entry for CenterPoint."""
+
+    name = "centerpoint"
+    modality = "lidar"
+    output_kind = TableKind.BOXES3D
+    config_cls = CenterPointConfig
+    description = "CenterPoint on pillars: centre heatmaps, group-free or multi-group head, hierarchy option"
+
+    @staticmethod
+    def presets() -> dict[str, CenterPointConfig]:
+        return centerpoint_presets()
+
+    @staticmethod
+    def build(cfg: CenterPointConfig, taxonomy: Taxonomy, class_stats: ClassStats | None = None) -> CenterPoint:
+        return CenterPoint(cfg, taxonomy)

@@ -1,0 +1,88 @@
+"""Frozen configuration dataclasses shared by the detectors (no string-typed config trees).
+
+Each detector has its own frozen config (model sizes + a ``TrainConfig``) and three presets:
+``tiny`` (CPU, trains in minutes: the demo, the tests, the bundled weights), ``small`` (CPU, about
+an hour) and ``full`` (the published sizes, for a GPU). CLI flags override preset fields with
+``dataclasses.replace``; the resolved config is stored in every checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, fields, is_dataclass
+from typing import Any, get_type_hints
+
+PRESETS = ("tiny", "small", "full")
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Global augmentation of a training frame (points and boxes together).
+
+    Attributes:
+        rotation_rad: uniform rotation about +z in [-r, r].
+        scale: uniform scaling range.
+        flip: random flips across the x and y axes (each with probability 0.5).
+        paste_per_class: ground-truth copy-paste: objects pasted per frame for each class group
+            (Many, Medium, Few); 0 switches pasting off for that group.
+        paste_min_points: objects with fewer points are not put in the paste database.
+    """
+
+    rotation_rad: float = 0.785
+    scale: tuple[float, float] = (0.95, 1.05)
+    flip: bool = True
+    paste_per_class: tuple[int, int, int] = (0, 2, 3)
+    paste_min_points: int = 5
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and sampling.
+
+    Attributes:
+        epochs: passes over the (class-balanced) sample list.
+        batch_size: samples per step (per process under DDP).
+        lr: peak learning rate of the one-cycle schedule (AdamW).
+        weight_decay: AdamW weight decay.
+        cbgs: class-balanced grouping and sampling of training samples.
+        cbgs_off_last: train the last K epochs on the plain sample list.
+        samples_per_epoch: cap on samples drawn per epoch (None: the whole list).
+        grad_clip: gradient-norm clip.
+        nsweeps: LiDAR sweeps aggregated per sample (capped at what the dataset has).
+    """
+
+    epochs: int = 20
+    batch_size: int = 4
+    lr: float = 2e-3
+    weight_decay: float = 0.01
+    cbgs: bool = True
+    cbgs_off_last: int = 0
+    samples_per_epoch: int | None = None
+    grad_clip: float = 35.0
+    nsweeps: int = 10
+    augment: AugmentConfig = AugmentConfig()
+
+
+def to_dict(cfg: Any) -> dict:
+    """A config as plain JSON-able data (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def from_dict(cls: type, data: dict) -> Any:
+    """Rebuild a (nested) frozen config dataclass from ``to_dict`` output; unknown keys are errors."""
+    hints = get_type_hints(cls)
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}")
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if is_dataclass(hint):
+            kwargs[name] = from_dict(hint, value)
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)

@@ -1,0 +1,1 @@
+"""Detector input: LiDAR sources per dataset format, augmentation, copy-paste, class-balanced sampling."""

@@ -1,0 +1,93 @@
+"""Ground-truth copy-paste (SECOND's database sampling): paste objects from other training
+frames, with their points, into a frame; pasted boxes that overlap an existing or an earlier
+pasted box in BEV are dropped, and the frame's own points inside a pasted box are removed.
+
+Objects keep their position relative to the sensor of the frame they came from, so range and
+point density stay plausible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lt3d.detectors.ops.bev_iou import rotated_iou_bev
+from lt3d.geometry import points_in_boxes
+
+
+@dataclass(frozen=True)
+class PasteDatabase:
+    """Objects of the training split.
+
+    Attributes:
+        boxes: (O,9) object boxes (sensor frame of their own frame).
+        labels: (O,) class indices.
+        points: (P,5) the objects' points, object after object.
+        offsets: (O+1,) start of each object's points in ``points``.
+    """
+
+    boxes: np.ndarray
+    labels: np.ndarray
+    points: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def build(cls, source, indices: list[int], min_points: int, classes: np.ndarray | None = None,
+              progress=None) -> "PasteDatabase":
+        """Collect the objects of ``classes`` (default: all) with at least ``min_points`` points."""
+        boxes, labels, chunks, counts = [], [], [], [0]
+        for done, i in enumerate(indices):
+            frame = source.load(i)
+            wanted = np.ones(len(frame.labels), bool) if classes is None else np.isin(frame.labels, classes)
+            if wanted.any():
+                inside = points_in_boxes(frame.points[:, :3], frame.boxes[:, :3], frame.boxes[:, 3:6], frame.boxes[:, 6])
+                for j in np.flatnonzero((inside.sum(axis=0) >= min_points) & wanted):
+                    boxes.append(frame.boxes[j])
+                    labels.append(frame.labels[j])
+                    chunks.append(frame.points[inside[:, j]])
+                    counts.append(len(chunks[-1]))
+            if progress:
+                progress(done + 1, len(indices))
+        return cls(np.asarray(boxes, dtype=np.float32).reshape(-1, 9), np.asarray(labels, dtype=np.int64),
+                   np.concatenate(chunks) if chunks else np.zeros((0, 5), np.float32), np.cumsum(counts))
+
+    def save(self, path: Path) -> None:
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, boxes=self.boxes, labels=self.labels, points=self.points, offsets=self.offsets)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> "PasteDatabase":
+        with np.load(path) as data:
+            return cls(data["boxes"], data["labels"], data["points"], data["offsets"])
+
+    def paste(self, points: np.ndarray, boxes: np.ndarray, labels: np.ndarray, per_class: np.ndarray,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Paste ``per_class[c]`` objects of each class c (fewer where they collide).
+
+        Returns new (points, boxes, labels): the pasted boxes appended after the frame's own.
+        """
+        picks = [rng.choice(np.flatnonzero(self.labels == c), size=n, replace=True)
+                 for c, n in enumerate(per_class) if n > 0 and (self.labels == c).any()]
+        if not picks:
+            return points, boxes, labels
+        cand = np.concatenate(picks)
+        cand_boxes = self.boxes[cand]
+        bev = lambda b: b[:, [0, 1, 3, 4, 6]]  # noqa: E731
+        clash = rotated_iou_bev(bev(cand_boxes), bev(boxes)).max(axis=1) > 0 if len(boxes) else np.zeros(len(cand), bool)
+        self_iou = rotated_iou_bev(bev(cand_boxes), bev(cand_boxes))
+        accepted: list[int] = []
+        for k in range(len(cand)):
+            if clash[k] or (accepted and self_iou[k, accepted].max() > 0):
+                continue
+            accepted.append(k)
+        if not accepted:
+            return points, boxes, labels
+        chosen = cand[accepted]
+        new_boxes = self.boxes[chosen]
+        covered = points_in_boxes(points[:, :3], new_boxes[:, :3], new_boxes[:, 3:6], new_boxes[:, 6]).any(axis=1)
+        pasted = [self.points[self.offsets[o]:self.offsets[o + 1]] for o in chosen]
+        return (np.concatenate([points[~covered], *pasted]), np.concatenate([boxes, new_boxes]),
+                np.concatenate([labels, self.labels[chosen]]))

@@ -1,0 +1,1 @@
+"""Training and detection engines shared by every detector plug-in."""

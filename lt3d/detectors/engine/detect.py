@@ -1,0 +1,92 @@
+"""The detection engine: a checkpoint and a LiDAR source in, one Boxes3D table out.
+
+Boxes come out in the source's output frame (global for nuScenes-format data, ego for AV2) with
+fine-class labels of the checkpoint's taxonomy, at most ``max_boxes`` per sample, and every sample
+of the split declared (also those with no box). Under torchrun the samples are sharded across
+ranks and rank 0 assembles the one table in split order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from lt3d.data.mmdet3d_infos import lidar_boxes_to_global
+from lt3d.detectors.config import to_dict
+from lt3d.detectors.data.dataset import InferenceSet, collate
+from lt3d.detectors.engine import distributed
+from lt3d.detectors.engine.checkpoint import LoadedCheckpoint, build_model
+from lt3d.detectors.engine.train import resolve_device
+from lt3d.detectors.types import Detections
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table, table_from_columns
+
+
+def run_model(model, source, indices: list[int], device: torch.device, batch_size: int, workers: int,
+              progress=None) -> dict[int, Detections]:
+    """Detections (sensor frame) for the given sample indices of ``source``."""
+    loader = torch.utils.data.DataLoader(InferenceSet(source, model.grid, indices), batch_size=batch_size,
+                                         num_workers=workers, collate_fn=collate)
+    out: dict[int, Detections] = {}
+    with torch.inference_mode():
+        for batch in loader:
+            raw = model(batch["points"].to(device), batch["batch_index"].to(device), batch["batch_size"])
+            for i, det in zip(batch["index"].tolist(), model.detect(raw)):
+                out[i] = det
+            if progress:
+                progress(len(out), len(indices))
+    return out
+
+
+def detections_table(dets: dict[int, Detections], source, ck: LoadedCheckpoint, score_threshold: float,
+                     max_boxes: int, provenance: dict) -> Table:
+    """Assemble per-sample detections into a Boxes3D table in the source's frame."""
+    cols: dict[str, list] = {k: [] for k in ("sample_token", "label", "score", "x", "y", "z", "length", "width",
+                                             "height", "yaw", "vx", "vy")}
+    classes = np.asarray(ck.taxonomy.classes, dtype=object)
+    for i, token in enumerate(source.sample_tokens):
+        det = dets[i]
+        keep = np.flatnonzero(det.scores >= score_threshold)
+        keep = keep[np.argsort(-det.scores[keep], kind="stable")][:max_boxes]
+        if not len(keep):
+            continue
+        boxes = det.boxes[keep].astype(np.float64)
+        frame_cols = lidar_boxes_to_global(boxes[:, :7], boxes[:, 7:9], _pose(source, i))
+        for key, values in frame_cols.items():
+            cols[key].append(np.asarray(values))
+        cols["sample_token"].append(np.full(len(keep), token, dtype=object))
+        cols["label"].append(classes[det.labels[keep]])
+        cols["score"].append(det.scores[keep])
+    arrays = {k: (np.concatenate(v) if v else np.zeros(0, dtype=object if k in ("sample_token", "label") else np.float64))
+              for k, v in cols.items()}
+    return table_from_columns(arrays, TableKind.BOXES3D, frame=source.frame, taxonomy=ck.taxonomy.name,
+                              provenance=(provenance,), samples=tuple(source.sample_tokens))
+
+
+def _pose(source, i: int) -> np.ndarray:
+    ds = getattr(source, "ds", None)
+    if ds is not None and hasattr(ds, "lidar_to_global"):
+        return ds.lidar_to_global(source.sample_tokens[i])
+    return source.load(i, with_gt=False).sensor_to_output
+
+
+def detect(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int = 4, workers: int = 0,
+           score_threshold: float | None = None, preset: str | None = None, progress=None) -> Table | None:
+    """Run a checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
+    dev = resolve_device(device)
+    ctx = distributed.setup(device)
+    model = build_model(ck).to(dev)
+    cfg = ck.config
+    threshold = cfg.score_threshold if score_threshold is None else score_threshold
+    indices = list(range(len(source)))[ctx.rank::ctx.world_size]
+    dets = run_model(model, source, indices, dev, batch_size, workers, progress if ctx.is_main else None)
+    gathered = distributed.gather_objects(ctx, dets)
+    table = None
+    if ctx.is_main:
+        merged = {k: v for part in gathered for k, v in part.items()}
+        provenance = {"tool": "detect", "detector": ck.payload["detector"], "checkpoint": str(ck.path),
+                      "checkpoint_sha256": ck.sha256, "preset": ck.payload.get("preset", preset),
+                      "config": to_dict(cfg), "score_threshold": threshold, "sweeps": source.sweeps_used}
+        table = detections_table(merged, source, ck, threshold, cfg.max_boxes, provenance)
+    distributed.shutdown(ctx)
+    return table

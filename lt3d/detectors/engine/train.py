@@ -1,0 +1,279 @@
+"""The training engine shared by the LiDAR detectors.
+
+One loop for every plug-in: class-balanced epochs deterministic in (seed, epoch), AdamW with a
+one-cycle schedule, a checkpoint after each epoch (``last.pt`` and ``epoch_N.pt``, atomic),
+``config.json`` and a per-step ``metrics.csv`` beside them, a loss-curve PNG at the end. Under
+torchrun, DDP with a shard of each epoch per rank; only rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lt3d.detectors.base import ClassStats
+from lt3d.detectors.config import to_dict
+from lt3d.detectors.data.dataset import TrainingSet, collate
+from lt3d.detectors.data.paste import PasteDatabase
+from lt3d.detectors.data.sampling import epoch_indices
+from lt3d.detectors.engine import distributed
+from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
+from lt3d.errors import LT3DError
+
+METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """What ``lt3d-fuse train`` asks for (the model config is already resolved)."""
+
+    detector: str
+    preset: str
+    run_dir: Path
+    device: str = "cpu"
+    workers: int = 2
+    seed: int = 0
+    resume: bool = False
+    progress: bool = True
+
+
+def resolve_device(device: str) -> torch.device:
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise LT3DError(f"--device {device}: CUDA is not available on this machine (use --device cpu)")
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise LT3DError(f"--device must be cpu or cuda[:N], got '{device}'")
+    return torch.device(device)
+
+
+def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
+    """Objects pasted per class from the (Many, Medium, Few) counts; taxonomies without groups
+    use the Medium count for every class."""
+    counts = np.full(len(taxonomy.classes), per_group[1], dtype=np.int64)
+    for name, value in zip(("Many", "Medium", "Few"), per_group):
+        for c in taxonomy.groups.get(name, ()):
+            counts[taxonomy.index(c)] = value
+    return counts
+
+
+def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
+    boxes, labels, per_sample = [], [], []
+    for i in range(len(source)):
+        gt = source.ds.gt_boxes_lidar(source.sample_tokens[i], source.taxonomy)
+        keep = gt.num_lidar_pts != 0
+        boxes.append(gt.boxes[keep])
+        labels.append(gt.labels[keep])
+        per_sample.append(gt.labels[keep])
+    return ClassStats.from_boxes(np.concatenate(boxes), np.concatenate(labels), num_classes), per_sample
+
+
+def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with metrics_csv.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return
+    steps = np.array([int(r["step"]) for r in rows])
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(steps, [float(r["loss"]) for r in rows], lw=0.6, alpha=0.4, label="loss")
+    parts = json.loads(rows[0]["parts"])
+    for name in parts:
+        ax.plot(steps, [json.loads(r["parts"])[name] for r in rows], lw=0.6, alpha=0.4, label=name)
+    window = max(1, len(rows) // 50)
+    smooth = np.convolve([float(r["loss"]) for r in rows], np.ones(window) / window, mode="valid")
+    ax.plot(steps[window - 1:], smooth, color="k", lw=1.5, label=f"loss (mean of {window})")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.set_title(f"training loss: {metrics_csv.parent.name}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = out_png.with_name(out_png.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(out_png)
+
+
+def train(plugin, cfg, source, request: TrainRequest) -> Path:
+    """Train ``plugin`` with ``cfg`` on ``source``; returns the path of ``last.pt``.
+
+    Raises ``LT3DError`` for an unusable request (no CUDA, ``--resume`` without a checkpoint, a
+    resume whose config differs) and when the loss stops being finite (naming the step; the last
+    good checkpoint stays).
+    """
+    device = resolve_device(request.device)
+    ctx = distributed.setup(request.device)
+    run_dir = request.run_dir
+    last = run_dir / "last.pt"
+    resume_payload = None
+    if request.resume:
+        if not last.is_file():
+            raise LT3DError(f"--resume: no checkpoint {last} to resume from")
+        resume_payload = torch.load(last, map_location="cpu", weights_only=True)
+        if resume_payload.get("config") != to_dict(cfg):
+            stored = resume_payload.get("config") or {}
+            diff = sorted(k for k in set(stored) | set(to_dict(cfg)) if stored.get(k) != to_dict(cfg).get(k))
+            raise LT3DError(f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
+                            f"resume with the same options")
+    elif ctx.is_main and last.exists():
+        raise LT3DError(f"{run_dir}: already holds a run (last.pt); pass --resume or choose a new folder")
+
+    tax = source.taxonomy
+    if not hasattr(getattr(source, "ds", None), "gt_boxes_lidar"):
+        raise LT3DError("training needs a nuScenes-format dataroot with annotations (--dataroot)")
+    torch.manual_seed(request.seed)
+    stats, sample_labels = _class_stats(source, len(tax.classes))
+    model = plugin.build(cfg, tax, stats).to(device)
+    tcfg = cfg.train
+    paste_db = None
+    per_class = paste_counts(tax, tcfg.augment.paste_per_class)
+    if per_class.any():
+        db_path = run_dir / "paste_db.npz"
+        if ctx.is_main and not db_path.is_file():
+            run_dir.mkdir(parents=True, exist_ok=True)
+            PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
+                                np.flatnonzero(per_class)).save(db_path)
+        distributed.barrier(ctx)
+        paste_db = PasteDatabase.load(db_path)
+    dataset = TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed)
+
+    def indices_for(epoch: int) -> np.ndarray:
+        balanced = tcfg.cbgs and epoch < tcfg.epochs - tcfg.cbgs_off_last
+        order = epoch_indices(len(source), sample_labels, len(tax.classes), epoch, request.seed, balanced,
+                              tcfg.samples_per_epoch)
+        per_step = tcfg.batch_size * ctx.world_size
+        order = order[:len(order) // per_step * per_step]
+        return order[ctx.rank::ctx.world_size]
+
+    steps_per_epoch = len(indices_for(0)) // tcfg.batch_size
+    if steps_per_epoch == 0:
+        raise LT3DError(f"the training split has {len(source)} samples: too few for batch size {tcfg.batch_size}"
+                        f" x {ctx.world_size} process(es)")
+    total_steps = steps_per_epoch * tcfg.epochs
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=tcfg.lr, total_steps=total_steps,
+                                                    pct_start=0.4, div_factor=10.0, final_div_factor=100.0)
+    start_epoch, step = 0, 0
+    if resume_payload is not None:
+        model.load_state_dict(resume_payload["model"])
+        optimizer.load_state_dict(resume_payload["optimizer"])
+        scheduler.load_state_dict(resume_payload["scheduler"])
+        start_epoch, step = int(resume_payload["epoch"]), int(resume_payload["step"])
+    net = model
+    if ctx.enabled:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[ctx.local_rank] if device.type == "cuda" else None)
+    reduce = distributed.count_mean(ctx)
+
+    meta = {"format": FORMAT, "detector": plugin.name, "preset": request.preset, "config": to_dict(cfg),
+            "taxonomy": {"name": tax.name, "classes": list(tax.classes)}, "class_stats": stats.to_dict(),
+            "train_samples": list(source.sample_tokens), "sweeps_used": source.sweeps_used, "seed": request.seed}
+    metrics_csv = run_dir / "metrics.csv"
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "train_samples"}, indent=1))
+        _truncate_metrics(metrics_csv, step)
+    progress = _Progress(request.progress and ctx.is_main, total_steps, step)
+    start = time.time()
+    try:
+        for epoch in range(start_epoch, tcfg.epochs):
+            dataset.epoch = epoch
+            order = indices_for(epoch)
+            loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
+                                                 num_workers=request.workers, collate_fn=collate, drop_last=True,
+                                                 persistent_workers=False)
+            net.train()
+            rows = []
+            for batch in loader:
+                t0 = time.time()
+                batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+                out = net(batch["points"], batch["batch_index"], batch["batch_size"])
+                losses = model.loss(out, batch, reduce)
+                loss = losses["loss"]
+                if not distributed.all_true(ctx, bool(torch.isfinite(loss).item())):
+                    raise LT3DError(f"training diverged: the loss is not finite at step {step + 1} (epoch {epoch + 1});"
+                                    f" the last good checkpoint is {last if last.exists() else 'none (first epoch)'}")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+                optimizer.step()
+                scheduler.step()
+                step += 1
+                rate = batch["batch_size"] * ctx.world_size / max(time.time() - t0, 1e-9)
+                parts = {k: round(float(v.detach()), 5) for k, v in losses.items() if k != "loss"}
+                rows.append({"step": step, "epoch": epoch + 1, "lr": f"{scheduler.get_last_lr()[0]:.6g}",
+                             "loss": f"{float(loss.detach()):.5f}", "parts": json.dumps(parts), "samples_per_s": f"{rate:.2f}",
+                             "wall_s": f"{time.time() - start:.1f}"})
+                progress.update(epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate)
+            if ctx.is_main:
+                _append_metrics(metrics_csv, rows)
+                payload = {**meta, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                           "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "step": step}
+                save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
+                save_checkpoint(payload, last)
+            distributed.barrier(ctx)
+    finally:
+        progress.close()
+    if ctx.is_main:
+        _loss_curve(metrics_csv, run_dir / "loss_curve.png")
+    distributed.shutdown(ctx)
+    return last
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Keep the rows up to ``step`` (a resumed run rewrites the steps after its checkpoint)."""
+    if not path.is_file():
+        return
+    with path.open() as fh:
+        rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, METRIC_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _append_metrics(path: Path, rows: list[dict]) -> None:
+    new = not path.is_file()
+    with path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, METRIC_FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+
+
+class _Progress:
+    """A rich bar on stderr: epoch, step m of n, running losses, samples/s, elapsed and ETA."""
+
+    def __init__(self, enabled: bool, total: int, completed: int):
+        self.bar = None
+        if not enabled:
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                            TimeRemainingColumn(), TextColumn("{task.fields[losses]}"), console=Console(stderr=True),
+                            transient=True)
+        self.task = self.bar.add_task("train", total=total, completed=completed, losses="")
+        self.bar.start()
+        self.mean = None
+
+    def update(self, epoch: int, epochs: int, loss: float, parts: dict, rate: float) -> None:
+        if self.bar is None:
+            return
+        self.mean = loss if self.mean is None or not math.isfinite(self.mean) else 0.95 * self.mean + 0.05 * loss
+        text = f"loss {self.mean:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in parts.items()) + f" | {rate:.1f} samples/s"
+        self.bar.update(self.task, advance=1, description=f"train epoch {epoch}/{epochs}", losses=text)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()

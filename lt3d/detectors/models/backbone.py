@@ -1,0 +1,109 @@
+"""Pillar feature net, SECOND-style 2D backbone and an FPN-style neck (pure torch, CPU-friendly)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from lt3d.detectors.models.norm import SyncBatchNorm1d, SyncBatchNorm2d
+from lt3d.detectors.ops.pillars import PillarGrid, pillar_point_features, pillarise
+
+POINT_FEATURES = 10  # see pillar_point_features
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """Sizes of the BEV encoder.
+
+    Attributes:
+        pillar_channels: channels of the learned per-point feature, max-pooled per pillar.
+        channels: output channels of each SECOND stage.
+        layers: 3x3 convolutions after the strided one, per stage.
+        strides: stride of each stage's first convolution (relative to the previous stage).
+        neck_channels: channels each stage is mapped to before concatenation.
+        out_stride: stride of the neck output relative to the pillar grid (every stage is
+            resampled to it).
+    """
+
+    pillar_channels: int = 32
+    channels: tuple[int, ...] = (64, 128, 128)
+    layers: tuple[int, ...] = (1, 2, 2)
+    strides: tuple[int, ...] = (2, 2, 2)
+    neck_channels: int = 32
+    out_stride: int = 2
+
+    @property
+    def out_channels(self) -> int:
+        return self.neck_channels * len(self.channels)
+
+
+def conv_bn_relu(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False), SyncBatchNorm2d(c_out, eps=1e-3, momentum=0.01),
+                         nn.ReLU(inplace=True))
+
+
+class PillarEncoder(nn.Module):
+    """Points -> (B, C, ny, nx) pseudo-image: a linear layer + BN + ReLU per decorated point,
+    max-pooled into its pillar (PointPillars' PFN with one layer)."""
+
+    def __init__(self, grid: PillarGrid, channels: int):
+        super().__init__()
+        self.grid = grid
+        self.channels = channels
+        self.linear = nn.Linear(POINT_FEATURES, channels, bias=False)
+        self.norm = SyncBatchNorm1d(channels, eps=1e-3, momentum=0.01)
+
+    def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:
+        p = pillarise(points, batch_index, batch_size, self.grid)
+        feats = torch.relu(self.norm(self.linear(pillar_point_features(p))))
+        nx, ny = self.grid.size_xy
+        bev = torch.zeros(batch_size * nx * ny, self.channels, dtype=feats.dtype, device=feats.device)
+        # ReLU outputs are >= 0, so max-pooling onto zeros leaves empty pillars at 0.
+        bev = bev.scatter_reduce_(0, p.cell[:, None].expand(-1, self.channels), feats, "amax", include_self=True)
+        return bev.view(batch_size, ny, nx, self.channels).permute(0, 3, 1, 2).contiguous()
+
+
+class SecondFPN(nn.Module):
+    """SECOND backbone (strided stages of 3x3 convs) and a neck that resamples every stage to
+    ``out_stride`` and concatenates them (SECOND-FPN)."""
+
+    def __init__(self, c_in: int, cfg: BackboneConfig):
+        super().__init__()
+        self.stages = nn.ModuleList()
+        self.necks = nn.ModuleList()
+        stride = 1
+        for c_out, n_layers, s in zip(cfg.channels, cfg.layers, cfg.strides):
+            blocks = [conv_bn_relu(c_in, c_out, s)] + [conv_bn_relu(c_out, c_out) for _ in range(n_layers)]
+            self.stages.append(nn.Sequential(*blocks))
+            stride *= s
+            c_in = c_out
+            if stride >= cfg.out_stride:
+                k = stride // cfg.out_stride
+                up = nn.ConvTranspose2d(c_out, cfg.neck_channels, k, k, bias=False) if k > 1 else \
+                    nn.Conv2d(c_out, cfg.neck_channels, 1, bias=False)
+            else:
+                k = cfg.out_stride // stride
+                up = nn.Conv2d(c_out, cfg.neck_channels, k, k, bias=False)
+            self.necks.append(nn.Sequential(up, SyncBatchNorm2d(cfg.neck_channels, eps=1e-3, momentum=0.01),
+                                            nn.ReLU(inplace=True)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        outs = []
+        for stage, neck in zip(self.stages, self.necks):
+            x = stage(x)
+            outs.append(neck(x))
+        return torch.cat(outs, dim=1)
+
+
+class BEVEncoder(nn.Module):
+    """Pillar encoder + SECOND-FPN: points -> (B, out_channels, ny / out_stride, nx / out_stride)."""
+
+    def __init__(self, grid: PillarGrid, cfg: BackboneConfig):
+        super().__init__()
+        self.pillars = PillarEncoder(grid, cfg.pillar_channels)
+        self.backbone = SecondFPN(cfg.pillar_channels, cfg)
+
+    def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:
+        return self.backbone(self.pillars(points, batch_index, batch_size))

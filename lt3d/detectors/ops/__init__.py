@@ -1,0 +1,1 @@
+"""Tensor operations shared by the detectors: pillar scatter, box coding, BEV IoU and NMS, losses."""

@@ -1,0 +1,50 @@
+"""The detector registry: a plain dict from name to plug-in class.
+
+Built-in plug-ins are listed by import path (imported on first use, so listing names costs no
+torch import); other packages add theirs through the ``lt3d.detectors`` entry-point group, e.g. in
+their ``pyproject.toml``::
+
+    [project.entry-points."lt3d.detectors"]
+    mydet = "mypkg.mydet:MyDetectorPlugin"
+
+A plug-in class has ``name``, ``modality`` (``lidar`` / ``camera``), ``output_kind`` (a
+``TableKind``), ``config_cls`` (a frozen dataclass), ``presets()`` -> {preset: config} and
+``build(config, taxonomy, class_stats)`` -> the model (see ``lt3d.detectors.base``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
+
+from lt3d.errors import LT3DError
+
+ENTRY_POINT_GROUP = "lt3d.detectors"
+BUILTIN: dict[str, str] = {
+    "centerpoint": "lt3d.detectors.centerpoint:CenterPointPlugin",
+    "pointpillars": "lt3d.detectors.pointpillars:PointPillarsPlugin",
+}
+
+
+def _paths() -> dict[str, str]:
+    paths = dict(BUILTIN)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        paths.setdefault(ep.name, ep.value)
+    return paths
+
+
+def names() -> list[str]:
+    """Registered detector names, built-in first."""
+    return list(_paths())
+
+
+def get(name: str) -> type:
+    """The plug-in class registered as ``name``; an unknown name lists the known ones."""
+    paths = _paths()
+    if name not in paths:
+        raise LT3DError(f"unknown detector '{name}'; known: {', '.join(paths)}")
+    module, _, attr = paths[name].partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise LT3DError(f"detector '{name}': cannot load {paths[name]} ({exc})") from None

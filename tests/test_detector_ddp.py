@@ -1,0 +1,61 @@
+"""torchrun scale-out with 2 CPU processes (gloo): DDP gradients equal one process on the union
+batch; sharded detection equals single-process detection row for row; DDP training runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import FAST
+
+pytestmark = pytest.mark.slow
+TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+
+
+def run(args, **kw):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run(args, capture_output=True, text=True, timeout=600, env=env, **kw)
+
+
+def test_ddp_first_step_gradients_equal_the_union_batch(world, tmp_path):
+    out = tmp_path / "grads.json"
+    proc = run([*TORCHRUN, str(Path(__file__).with_name("ddp_check.py")), str(world), str(out)])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(out.read_text())
+    assert result["world_size"] == 2 and result["params"] > 20
+    assert result["max_rel_diff"] < 1e-4, result
+
+
+def test_sharded_detection_equals_single_process(world, trained, tmp_path):
+    from lt3d.tables import read_parquet
+
+    common = ["detect", "centerpoint", "--checkpoint", str(trained / "last.pt"), "--dataroot", str(world),
+              "--split", "all", "--score-threshold", "0.0"]
+    single, sharded = tmp_path / "single.parquet", tmp_path / "sharded.parquet"
+    p1 = run([sys.executable, "-m", "lt3d", *common, "-o", str(single)])
+    assert p1.returncode == 0, p1.stderr[-3000:]
+    p2 = run([*TORCHRUN, "-m", "lt3d", *common, "-o", str(sharded)])
+    assert p2.returncode == 0, p2.stderr[-3000:]
+    a, b = read_parquet(single), read_parquet(sharded)
+    assert a.samples == b.samples and len(a) == len(b) > 0
+    for col in ("sample_token", "label"):
+        assert list(a.col(col)) == list(b.col(col))
+    for col in ("score", "x", "y", "z", "length", "width", "height", "yaw", "vx", "vy"):
+        np.testing.assert_allclose(a.col(col), b.col(col), rtol=1e-5, atol=1e-5)
+
+
+def test_ddp_training_writes_one_run(world, tmp_path):
+    run_dir = tmp_path / "ddp"
+    proc = run([*TORCHRUN, "-m", "lt3d", "train", "centerpoint", "--dataroot", str(world), "-o", str(run_dir), *FAST])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    import torch
+
+    ck = torch.load(run_dir / "last.pt", weights_only=True)
+    assert ck["epoch"] == 2 and ck["step"] == 2  # 4 samples per epoch = 2 processes x batch 2: one step each
+    assert len((run_dir / "metrics.csv").read_text().strip().splitlines()) == 3

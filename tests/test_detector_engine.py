@@ -1,0 +1,243 @@
+"""Training and detection engines on a tiny synthetic world: overfit, exact resume, the CLI's
+bad-input guarantees (one line, exit 1, nothing written), and detection on real data."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from lt3d.detectors.config import AugmentConfig
+from conftest import FAST
+
+def read_metrics(path):
+    with open(path) as fh:
+        return [(int(r["step"]), r["loss"], r["parts"]) for r in csv.DictReader(fh)]
+
+
+def test_train_writes_the_run_folder(trained):
+    names = {p.name for p in trained.iterdir()}
+    assert {"last.pt", "epoch_1.pt", "epoch_2.pt", "config.json", "metrics.csv", "loss_curve.png"} <= names
+    ck = torch.load(trained / "last.pt", weights_only=True)
+    assert ck["detector"] == "centerpoint" and ck["epoch"] == 2 and ck["step"] == 4
+    assert len(ck["train_samples"]) == 4 and ck["taxonomy"]["name"] == "nuscenes-lt3d"
+    assert {"model", "optimizer", "scheduler", "config", "class_stats"} <= set(ck)
+    rows = read_metrics(trained / "metrics.csv")
+    assert [r[0] for r in rows] == [1, 2, 3, 4] and all(np.isfinite(float(r[1])) for r in rows)
+    assert json.loads((trained / "config.json").read_text())["config"]["train"]["epochs"] == 2
+
+
+def test_resume_continues_exactly(trained, tmp_path, world, run_cli):
+    # The state an interruption after epoch 1 leaves on disk, then --resume.
+    run = tmp_path / "resumed"
+    run.mkdir()
+    shutil.copy(trained / "epoch_1.pt", run / "last.pt")
+    shutil.copy(trained / "paste_db.npz", run / "paste_db.npz")
+    with open(trained / "metrics.csv") as src, open(run / "metrics.csv", "w") as dst:
+        dst.writelines(src.readlines()[:3])  # header + the two steps of epoch 1
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
+    assert code == 0, err
+    assert read_metrics(run / "metrics.csv") == read_metrics(trained / "metrics.csv")
+    a = torch.load(trained / "last.pt", weights_only=True)["model"]
+    b = torch.load(run / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
+    from lt3d.data.nuscenes import NuScenesDataset
+    from lt3d.tables import read_parquet
+
+    out = tmp_path / "cp.parquet"
+    code, stdout, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
+                                "--split", "val", "-o", out, "--score-threshold", "0.0")
+    assert code == 0, err
+    table = read_parquet(out)
+    ds = NuScenesDataset(world, "v1.0-mini")
+    assert table.frame.value == "global" and table.taxonomy == "nuscenes-lt3d"
+    assert list(table.samples) == ds.split_samples("val")
+    counts = np.unique(table.col("sample_token"), return_counts=True)[1]
+    assert counts.max() <= 500
+    prov = table.provenance[-1]
+    assert prov["detector"] == "centerpoint" and len(prov["checkpoint_sha256"]) == 64 and prov["preset"] == "tiny"
+    # global frame: centres near the ego poses of their samples, not near the origin of a LiDAR frame
+    frames = ds.gt_tables(ds.split_samples("val"))["frames"]
+    ego = dict(zip(frames.col("sample_token"), zip(frames.col("ego_x"), frames.col("ego_y"))))
+    d = [np.hypot(x - ego[s][0], y - ego[s][1]) for s, x, y in zip(table.col("sample_token"), table.col("x"), table.col("y"))]
+    assert len(d) and max(d) < 75
+
+
+def test_overfit_a_few_frames(world):
+    """A few hundred CPU steps on 4 frames: AP at 2 m >= 0.5 on the classes present."""
+    from lt3d.data.nuscenes import NuScenesDataset
+    from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets
+    from lt3d.detectors.data.dataset import TrainingSet, collate
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.engine.detect import run_model
+    from lt3d.eval import evaluate
+
+    torch.manual_seed(0)
+    tiny = centerpoint_presets()["tiny"]
+    cfg = replace(tiny, train=replace(tiny.train, augment=AugmentConfig(rotation_rad=0.0, scale=(1.0, 1.0), flip=False,
+                                                                        paste_per_class=(0, 0, 0))))
+    source = NuScenesLidarSource(world, "v1.0-mini", "train", 3)
+    model = CenterPoint(cfg, source.taxonomy)
+    data = TrainingSet(source, model.targets, model.grid, None, None, None, seed=0)
+    batch = collate([data[i] for i in range(len(source))])
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    model.train()
+    for _ in range(220):
+        losses = model.loss(model(batch["points"], batch["batch_index"], batch["batch_size"]), batch)
+        opt.zero_grad()
+        losses["loss"].backward()
+        opt.step()
+    model.eval()
+    dets = run_model(model, source, list(range(len(source))), torch.device("cpu"), 4, 0)
+    from lt3d.detectors.engine.detect import detections_table
+
+    class _Ck:  # what detections_table needs of a checkpoint
+        taxonomy = source.taxonomy
+
+    table = detections_table(dets, source, _Ck, 0.05, 500, {"tool": "test"})
+    ds = NuScenesDataset(world, "v1.0-mini")
+    gt = ds.gt_tables(source.sample_tokens)
+    report = evaluate(gt["gt"], table, "nuscenes-lt3d", frames=gt["frames"], bike_racks=gt["bike_racks"])
+    present = sorted(set(gt["gt"].col("label")))
+    ap2 = {c: report.summary["label_aps"][c]["2.0"] for c in present}
+    assert np.mean(list(ap2.values())) >= 0.5, ap2
+
+
+# --- bad input: one line, exit 1, nothing written ------------------------------------------------
+
+def assert_clean_error(code, err, out_path, needle):
+    lines = [line for line in err.strip().splitlines() if line]
+    assert code == 1 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], err
+    assert not out_path.exists()
+
+
+def test_unknown_detector_lists_the_known_ones(tmp_path, world, run_cli):
+    code, _, err = run_cli("train", "yolo3d", "--dataroot", world, "-o", tmp_path / "r")
+    assert_clean_error(code, err, tmp_path / "r", "centerpoint, pointpillars")
+    code, _, err = run_cli("detect", "yolo3d", "--checkpoint", "synth-tiny", "--dataroot", world, "-o", tmp_path / "x.parquet")
+    assert_clean_error(code, err, tmp_path / "x.parquet", "unknown detector 'yolo3d'")
+
+
+def test_bad_checkpoints(tmp_path, world, trained, run_cli):
+    out = tmp_path / "x.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", tmp_path / "none.pt", "--dataroot", world, "-o", out)
+    assert_clean_error(code, err, out, "checkpoint not found")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes((trained / "last.pt").read_bytes()[:5000])
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", corrupt, "--dataroot", world, "-o", out)
+    assert_clean_error(code, err, out, "not a readable checkpoint")
+    code, _, err = run_cli("detect", "pointpillars", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out)
+    assert_clean_error(code, err, out, "a checkpoint of detector 'centerpoint', not 'pointpillars'")
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out,
+                           "--taxonomy", "av2")
+    assert_clean_error(code, err, out, "a checkpoint for taxonomy 'nuscenes-lt3d', not 'av2'")
+    other = tmp_path / "other_tax.pt"
+    payload = torch.load(trained / "last.pt", weights_only=True)
+    payload["taxonomy"] = {"name": "nuscenes", "classes": payload["taxonomy"]["classes"]}
+    torch.save(payload, other)
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", other, "--dataroot", world, "-o", out)
+    assert_clean_error(code, err, out, "class list differs from taxonomy 'nuscenes'")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error on a machine without CUDA")
+def test_cuda_without_cuda(tmp_path, world, trained, run_cli):
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", "--device", "cuda")
+    assert_clean_error(code, err, tmp_path / "r", "CUDA is not available")
+    out = tmp_path / "x.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out,
+                           "--device", "cuda")
+    assert_clean_error(code, err, out, "CUDA is not available")
+
+
+def test_dataroot_without_lidar_files_and_empty_split(tmp_path, world, trained, run_cli):
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    shutil.copytree(world / "v1.0-mini", bare / "v1.0-mini")
+    shutil.copy(world / "splits.json", bare / "splits.json")
+    out = tmp_path / "x.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", bare, "-o", out)
+    assert_clean_error(code, err, out, "have no LiDAR file")
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", bare, "-o", tmp_path / "r", *FAST)
+    assert_clean_error(code, err, tmp_path / "r", "have no LiDAR file")
+    scenes = tmp_path / "scenes.txt"
+    scenes.write_text("scene-9999\n")
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out,
+                           "--split", scenes)
+    assert_clean_error(code, err, out, "scene-9999")
+    scenes.write_text("")
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", "--split", scenes, *FAST)
+    assert_clean_error(code, err, tmp_path / "r", "has no samples")
+
+
+def test_resume_without_checkpoint(tmp_path, world, run_cli):
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--resume")
+    assert_clean_error(code, err, tmp_path / "r", "no checkpoint")
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, world, run_cli, monkeypatch):
+    from lt3d.detectors import centerpoint
+
+    real_loss = centerpoint.CenterPoint.loss
+    calls = {"n": 0}
+
+    def flaky(self, out, targets, count_mean=lambda t: t):
+        calls["n"] += 1
+        losses = real_loss(self, out, targets, count_mean)
+        if calls["n"] == 3:  # the first step of epoch 2
+            losses["loss"] = losses["loss"] * float("nan")
+        return losses
+
+    monkeypatch.setattr(centerpoint.CenterPoint, "loss", flaky)
+    run = tmp_path / "r"
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST)
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1 and "not finite at step 3 (epoch 2)" in lines[0] and "last.pt" in lines[0]
+    assert torch.load(run / "last.pt", weights_only=True)["epoch"] == 1
+    assert not (run / "epoch_2.pt").exists()
+
+
+def test_detectors_command_lists_the_plugins(run_cli):
+    code, out, _ = run_cli("detectors")
+    assert code == 0
+    for name in ("centerpoint", "pointpillars"):
+        line = next(line for line in out.splitlines() if name in line)
+        assert "lidar" in line and "boxes3d" in line and "tiny" in line
+
+
+# --- real data --------------------------------------------------------------------------------
+
+def test_detect_on_the_real_nuscenes_keyframe(nusc_infos, trained, tmp_path, run_cli):
+    from lt3d.tables import read_parquet
+
+    out = tmp_path / "real.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--infos", nusc_infos, "-o", out,
+                           "--score-threshold", "0.0")
+    assert code == 0, err
+    table = read_parquet(out)
+    assert table.frame.value == "global" and table.samples == ("ca9a282c9e77460f8360f564131a8af5",)
+    assert len(table) > 0
+    # global frame: the keyframe's ego is at about (600, 1640) in the Singapore map
+    info = json.loads(nusc_infos.read_text())["data_list"][0]
+    ego_xy = np.asarray(info["ego2global"])[:2, 3]
+    assert np.hypot(table.col("x") - ego_xy[0], table.col("y") - ego_xy[1]).max() < 75
+
+
+def test_detect_on_the_real_av2_log(av2_root, trained, tmp_path, run_cli):
+    from lt3d.tables import read_parquet
+
+    out = tmp_path / "av2.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--av2-root", av2_root / "sensor",
+                           "--split", "val", "-o", out, "--score-threshold", "0.0")
+    assert code == 0, err
+    table = read_parquet(out)
+    assert table.frame.value == "ego"
+    assert len(table.samples) == 3 and all(":" in s for s in table.samples)  # "{log_id}:{timestamp_ns}"
+    assert np.hypot(table.col("x"), table.col("y")).max() < 75  # ego frame: near the origin

@@ -1,0 +1,194 @@
+"""Detector building blocks against independent references: a Python loop for pillarisation,
+shapely for rotated IoU and NMS, hand computations for the coders, heatmaps and losses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely.geometry as sg
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lt3d.detectors.ops.bev_iou import nms_per_class, rotated_iou_bev
+from lt3d.detectors.ops.coders import AnchorResidualCoder, CenterCoder
+from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
+from lt3d.detectors.ops.losses import gaussian_focal_loss, sigmoid_focal_loss
+from lt3d.detectors.ops.pillars import PillarGrid, pillarise
+
+GRID = PillarGrid(range_m=(-4.0, -4.0, -2.0, 4.0, 4.0, 2.0), pillar_m=0.5)
+
+
+def random_points(rng, n):
+    pts = np.column_stack([rng.uniform(-5, 5, (n, 2)), rng.uniform(-3, 3, n), rng.uniform(0, 255, n),
+                           rng.uniform(0, 0.5, n)]).astype(np.float32)
+    return pts
+
+
+def test_pillarise_equals_a_python_loop():
+    rng = np.random.default_rng(0)
+    pts = random_points(rng, 3000)
+    batch = rng.integers(0, 3, len(pts))
+    p = pillarise(torch.from_numpy(pts), torch.from_numpy(batch), 3, GRID)
+    # Reference: walk the points one by one.
+    cells: dict[tuple, list[int]] = {}
+    kept = []
+    for i, (x, y, z, *_rest) in enumerate(pts):
+        if not (-4 <= x < 4 and -4 <= y < 4 and -2 <= z < 2):
+            continue
+        ix, iy = int(math.floor((x + 4) / 0.5)), int(math.floor((y + 4) / 0.5))
+        cells.setdefault((int(batch[i]), iy, ix), []).append(i)
+        kept.append((i, int(batch[i]) * 256 + iy * 16 + ix, (ix + 0.5) * 0.5 - 4, (iy + 0.5) * 0.5 - 4))
+    assert len(p.points) == len(kept)
+    np.testing.assert_array_equal(p.points.numpy(), pts[[k[0] for k in kept]])
+    np.testing.assert_array_equal(p.cell.numpy(), [k[1] for k in kept])
+    np.testing.assert_allclose(p.center_xy.numpy(), [(k[2], k[3]) for k in kept], atol=1e-6)
+    count = np.zeros(3 * 256)
+    for (b, iy, ix), members in cells.items():
+        count[b * 256 + iy * 16 + ix] = len(members)
+    np.testing.assert_array_equal(p.count.numpy(), count)
+    for row, (i, cell, _, _) in enumerate(kept):
+        b, iy, ix = cell // 256, (cell % 256) // 16, cell % 16
+        np.testing.assert_allclose(p.mean_xyz[row].numpy(), pts[cells[(b, iy, ix)], :3].mean(axis=0), atol=1e-5)
+
+
+def test_pillar_encoder_max_pools_each_pillar():
+    from lt3d.detectors.models.backbone import PillarEncoder
+    from lt3d.detectors.ops.pillars import pillar_point_features
+
+    torch.manual_seed(0)
+    enc = PillarEncoder(GRID, 8).eval()
+    rng = np.random.default_rng(1)
+    pts = torch.from_numpy(random_points(rng, 500))
+    batch = torch.zeros(len(pts), dtype=torch.long)
+    bev = enc(pts, batch, 1)  # (1, 8, 16, 16)
+    p = pillarise(pts, batch, 1, GRID)
+    feats = torch.relu(enc.norm(enc.linear(pillar_point_features(p))))
+    expected = torch.zeros(8, 16, 16)
+    for row in range(len(p.cell)):
+        iy, ix = divmod(int(p.cell[row]), 16)
+        expected[:, iy, ix] = torch.maximum(expected[:, iy, ix], feats[row])
+    torch.testing.assert_close(bev[0], expected)
+
+
+def shapely_iou(a, b):
+    def poly(box):
+        x, y, l, w, yaw = box
+        c, s = math.cos(yaw), math.sin(yaw)
+        corners = [(x + c * dx - s * dy, y + s * dx + c * dy) for dx, dy in
+                   ((l / 2, w / 2), (-l / 2, w / 2), (-l / 2, -w / 2), (l / 2, -w / 2))]
+        return sg.Polygon(corners)
+
+    pa, pb = poly(a), poly(b)
+    union = pa.union(pb).area
+    return pa.intersection(pb).area / union if union > 0 else 0.0
+
+
+def random_bev(rng, n, spread=4.0):
+    return np.column_stack([rng.uniform(-spread, spread, (n, 2)), rng.uniform(0.3, 4, (n, 2)), rng.uniform(-4, 4, n)])
+
+
+def test_rotated_iou_equals_shapely():
+    rng = np.random.default_rng(2)
+    a, b = random_bev(rng, 40), random_bev(rng, 30)
+    ref = np.array([[shapely_iou(x, y) for y in b] for x in a])
+    np.testing.assert_allclose(rotated_iou_bev(a, b), ref, atol=1e-9)
+    assert (ref > 0).mean() > 0.2  # the case exercises overlaps, not only disjoint pairs
+    same = rotated_iou_bev(a[:3], a[:3])
+    np.testing.assert_allclose(np.diag(same), 1.0)
+
+
+def greedy_nms_shapely(boxes, scores, threshold):
+    order = sorted(range(len(boxes)), key=lambda i: (-scores[i], i))
+    keep = []
+    for i in order:
+        if all(shapely_iou(boxes[i], boxes[j]) <= threshold for j in keep):
+            keep.append(i)
+    return keep
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 25), st.integers(1, 4), st.floats(0.0, 0.7))
+def test_nms_is_within_class_and_equals_a_shapely_greedy(seed, n, classes, threshold):
+    rng = np.random.default_rng(seed)
+    boxes = random_bev(rng, n, spread=2.0)
+    scores = rng.choice([0.2, 0.5, 0.9], n) + rng.integers(0, 2, n) * rng.uniform(0, 0.05, n)
+    labels = rng.integers(0, classes, n)
+    kept = set(nms_per_class(boxes, scores, labels, threshold).tolist())
+    expected = set()
+    for c in range(classes):
+        idx = np.flatnonzero(labels == c)
+        expected |= {int(idx[k]) for k in greedy_nms_shapely(boxes[idx], scores[idx], threshold)}
+    assert kept == expected
+    # Relabelling one class's boxes never changes what another class keeps (no cross-class suppression).
+    moved = labels.copy()
+    moved[labels == 0] = classes  # class 0 becomes a new class: the others' survivors are unchanged
+    kept_moved = set(nms_per_class(boxes, scores, moved, threshold).tolist())
+    assert {i for i in kept if labels[i] != 0} == {i for i in kept_moved if labels[i] != 0}
+
+
+def test_center_coder_round_trip():
+    rng = np.random.default_rng(3)
+    boxes = np.column_stack([rng.uniform(-50, 50, (50, 2)), rng.uniform(-3, 1, 50), rng.uniform(0.3, 12, (50, 3)),
+                             rng.uniform(-math.pi, math.pi, 50), rng.uniform(-10, 10, (50, 2))]).astype(np.float32)
+    coder = CenterCoder((-51.2, -51.2), 0.8)
+    cells = coder.cells(boxes)
+    assert ((boxes[:, 0] + 51.2) // 0.8 == cells[:, 0]).all()
+    code = coder.encode(boxes, cells)
+    assert (code[:, :2] >= 0).all() and (code[:, :2] < 1 + 1e-5).all()
+    back = coder.decode(torch.from_numpy(code), torch.from_numpy(cells[:, 0]), torch.from_numpy(cells[:, 1])).numpy()
+    np.testing.assert_allclose(back, boxes, rtol=1e-4, atol=1e-4)
+
+
+def test_anchor_coder_round_trip_with_direction_bins():
+    from lt3d.detectors.pointpillars import DIR_OFFSET
+
+    rng = np.random.default_rng(4)
+    n = 40
+    anchors = np.column_stack([rng.uniform(-50, 50, (n, 3)), rng.uniform(0.4, 12, (n, 3)), rng.choice([0, np.pi / 2], n)])
+    boxes = np.column_stack([anchors[:, :3] + rng.normal(0, 0.5, (n, 3)), anchors[:, 3:6] * rng.uniform(0.7, 1.3, (n, 3)),
+                             rng.uniform(-math.pi, math.pi, n), rng.normal(0, 3, (n, 2))]).astype(np.float32)
+    code = AnchorResidualCoder().encode(boxes, anchors.astype(np.float32))
+    back = AnchorResidualCoder().decode(torch.from_numpy(code), torch.from_numpy(anchors.astype(np.float32))).numpy()
+    np.testing.assert_allclose(back[:, :6], boxes[:, :6], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(back[:, 7:], boxes[:, 7:], atol=1e-5)
+    # The residual alone fixes yaw up to pi; the direction bin (as the target encodes it) restores it.
+    dir_bin = (np.mod(boxes[:, 6] - DIR_OFFSET, 2 * np.pi) >= np.pi).astype(float)
+    noisy = back[:, 6] + np.pi * rng.integers(0, 2, n)  # any pi-ambiguous yaw
+    restored = np.mod(noisy - DIR_OFFSET, np.pi) + DIR_OFFSET + np.pi * dir_bin
+    np.testing.assert_allclose(np.cos(restored - boxes[:, 6]), 1.0, atol=1e-5)
+
+
+def test_gaussian_radius_and_splat_by_hand():
+    # CornerNet case 3 for a 10 x 10 box at overlap 0.7: a = 2.8, b = -28, c = -30 -> r = (b' + sqrt(b'^2 - 4ac)) / 2.
+    a3, b3, c3 = 4 * 0.7, -2 * 0.7 * 20, (0.7 - 1) * 100
+    r3 = (b3 + math.sqrt(b3 ** 2 - 4 * a3 * c3)) / 2
+    b1, c1 = 20, 100 * 0.3 / 1.7
+    r1 = (b1 + math.sqrt(b1 ** 2 - 4 * c1)) / 2
+    b2, c2 = 40, 0.3 * 100
+    r2 = (b2 + math.sqrt(b2 ** 2 - 16 * c2)) / 2
+    assert gaussian_radius(np.array([10.0]), np.array([10.0]), 0.7)[0] == pytest.approx(min(r1, r2, r3))
+    heat = np.zeros((9, 9), np.float32)
+    draw_gaussian(heat, 4, 4, 2)
+    sigma = 5 / 6
+    assert heat[4, 4] == 1.0 and heat[4, 6] == pytest.approx(math.exp(-4 / (2 * sigma ** 2)), rel=1e-6)
+    assert heat[4, 7] == 0.0 and heat[1, 4] == 0.0  # outside the radius
+    draw_gaussian(heat, 0, 0, 2)  # at the border: clipped, never wraps
+    assert heat[8, 8] == 0.0 and heat[0, 0] == 1.0
+
+
+def test_focal_losses_by_hand():
+    logits = torch.tensor([0.0, 2.0, -1.0])
+    target = torch.tensor([1.0, 0.5, 0.0])
+    p = 1 / (1 + np.exp(-np.array([0.0, 2.0, -1.0])))
+    expected = -(1 - p[0]) ** 2 * np.log(p[0]) - (1 - 0.5) ** 4 * p[1] ** 2 * np.log(1 - p[1]) - p[2] ** 2 * np.log(1 - p[2])
+    assert float(gaussian_focal_loss(logits, target)) == pytest.approx(expected, rel=1e-5)
+    t = torch.tensor([1.0, 0.0, 0.0])
+    pt = np.array([p[0], 1 - p[1], 1 - p[2]])
+    alpha = np.array([0.25, 0.75, 0.75])
+    expected = (-alpha * (1 - pt) ** 2 * np.log(pt)).sum()
+    assert float(sigmoid_focal_loss(logits, t)) == pytest.approx(expected, rel=1e-5)
+    assert float(sigmoid_focal_loss(logits, t, weight=torch.tensor([1.0, 0.0, 0.0]))) == pytest.approx(
+        -0.25 * (1 - p[0]) ** 2 * np.log(p[0]), rel=1e-5)
