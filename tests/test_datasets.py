@@ -224,3 +224,34 @@ def test_reader_on_real_nuscenes_schema_tables(tmp_path):
     cams = tables["cameras"]
     assert len(cams) == 6 and set(cams.col("width")) == {1920} and set(cams.col("height")) == {1080}
     assert abs(tables["frames"].col("ego_x")[0]) > 0  # the LIDAR_TOP keyframe's ego pose was joined
+
+
+def test_sweeps_stay_within_one_keyframe_interval(world):
+    """A world written with 3 sweeps per keyframe gives at most 3 sweeps, never earlier keyframes."""
+    ds = NuScenesDataset(world, "v1.0-mini")
+    tokens = ds.split_samples("all")
+    later = tokens[2]  # a keyframe with earlier keyframes before it in its scene
+    lags = np.unique(ds.lidar_points(later, nsweeps=10)[:, 4])
+    np.testing.assert_allclose(lags, [0.0, 0.05, 0.1], atol=1e-6)
+    assert ds.sweeps_available(later) == 3
+
+
+def test_gt_in_the_lidar_frame_maps_back_to_the_global_boxes(world):
+    from lt3d.geometry import box_corners
+    from lt3d.taxonomy import load_taxonomy
+
+    ds = NuScenesDataset(world, "v1.0-mini")
+    token = ds.split_samples("val")[1]
+    lidar = ds.gt_boxes_lidar(token, load_taxonomy("nuscenes-lt3d"))
+    gt = ds.gt_tables([token])["gt"]
+    assert len(lidar.boxes) == len(gt) > 10
+    pose = ds.lidar_to_global(token)
+    b = lidar.boxes.astype(np.float64)
+    corners_lidar = box_corners(b[:, :3], b[:, 3:6], b[:, 6])
+    corners_global = corners_lidar @ pose[:3, :3].T + pose[:3, 3]
+    expected = box_corners(np.column_stack([gt.col("x"), gt.col("y"), gt.col("z")]),
+                           np.column_stack([gt.col("length"), gt.col("width"), gt.col("height")]), gt.col("yaw"))
+    np.testing.assert_allclose(corners_global, expected, atol=1e-3)
+    vel_global = np.column_stack([b[:, 7:9], np.zeros(len(b))]) @ pose[:3, :3].T
+    ok = np.isfinite(gt.col("vx"))
+    np.testing.assert_allclose(vel_global[ok, :2], np.column_stack([gt.col("vx"), gt.col("vy")])[ok], atol=1e-4)

@@ -182,6 +182,17 @@ def test_resume_without_checkpoint(tmp_path, world, run_cli):
     assert_clean_error(code, err, tmp_path / "r", "no checkpoint")
 
 
+def test_resume_with_other_options_is_refused(trained, tmp_path, world, run_cli):
+    run = tmp_path / "r"
+    run.mkdir()
+    shutil.copy(trained / "epoch_1.pt", run / "last.pt")
+    before = (run / "last.pt").read_bytes()
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--lr", "0.1", "--resume")
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1 and "the options differ" in lines[0] and "train" in lines[0]
+    assert (run / "last.pt").read_bytes() == before and sorted(p.name for p in run.iterdir()) == ["last.pt"]
+
+
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, world, run_cli, monkeypatch):
     from lt3d.detectors import centerpoint
 

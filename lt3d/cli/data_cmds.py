@@ -9,17 +9,8 @@ from typing import Annotated, Optional
 import typer
 
 from lt3d.cli import app
+from lt3d.data.nuscenes_version import resolve_version  # noqa: F401  (re-exported)
 from lt3d.errors import LT3DError
-
-
-def resolve_version(dataroot: Path, version: str | None) -> str:
-    """The given version, or the single ``v1.0-*`` table folder under ``dataroot``."""
-    if version is not None:
-        return version
-    found = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir()) if dataroot.is_dir() else []
-    if len(found) != 1:
-        raise LT3DError(f"{dataroot}: pass --version (found: {', '.join(found) or 'no v1.0-* folder'})")
-    return found[0]
 
 
 @app.command("synth")

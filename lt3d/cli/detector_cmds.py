@@ -93,7 +93,7 @@ def train_command(
     from lt3d.detectors import registry
     from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine.train import TrainRequest, resolve_device, train
-    from lt3d.cli.data_cmds import resolve_version
+    from lt3d.data.nuscenes_version import resolve_version
 
     plugin = registry.get(detector)
     cfg = resolve_config(plugin, preset, epochs=epochs, batch_size=batch_size, lr=lr, hierarchy=hierarchy, head=head,
@@ -129,6 +129,7 @@ def detect_command(
     workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 0,
     score_threshold: Annotated[Optional[float], typer.Option(help="Drop boxes scoring lower (default: the config's).")] = None,
     taxonomy: Annotated[Optional[str], typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
+    variant: Annotated[Optional[str], typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")] = None,
     threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
 ) -> None:
     """Run a detector over a split and write one Boxes3D table (every sample declared)."""
@@ -153,6 +154,16 @@ def detect_command(
     if threads is not None:
         torch.set_num_threads(threads)
     ck = load_checkpoint(detector, checkpoint, taxonomy)
+    if variant is not None:
+        from dataclasses import replace
+
+        from lt3d.detectors.hierarchy import INFERENCE_VARIANTS
+
+        if variant not in INFERENCE_VARIANTS:
+            raise LT3DError(f"--variant must be one of {', '.join(INFERENCE_VARIANTS)}, got '{variant}'")
+        if variant != "fine" and not ck.config.hierarchy:
+            raise LT3DError(f"--variant {variant} needs a checkpoint trained with --hierarchy")
+        ck = replace(ck, config=replace(ck.config, inference_variant=variant))
     source = open_source(dataroot=dataroot, version=version, split=split, nsweeps=ck.config.train.nsweeps, infos=infos,
                          av2_root=av2_root, taxonomy=ck.taxonomy)
     start = time.time()

@@ -87,13 +87,13 @@ def centerpoint_presets() -> dict[str, CenterPointConfig]:
         grid=PillarGrid(pillar_m=0.4),
         backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
         head_channels=64, branch_convs=0,
-        train=TrainConfig(epochs=4, batch_size=4, lr=3e-3, samples_per_epoch=640, nsweeps=3),
+        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3),
     )
     small = replace(
         tiny,
         backbone=BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
         head_channels=96, branch_convs=0,
-        train=replace(tiny.train, epochs=10, lr=2e-3, samples_per_epoch=1200, nsweeps=3),
+        train=replace(tiny.train, epochs=8, lr=2e-3, samples_per_epoch=1200, nsweeps=3),
     )
     full = CenterPointConfig(
         grid=PillarGrid(pillar_m=0.2),

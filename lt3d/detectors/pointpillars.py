@@ -19,7 +19,7 @@ from torch import nn
 
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import AugmentConfig, TrainConfig
-from lt3d.detectors.hierarchy import INFERENCE_VARIANTS, LabelSpace
+from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
 from lt3d.detectors.ops.bev_iou import nearest_aligned_iou_bev, nms_per_class
@@ -62,12 +62,12 @@ def pointpillars_presets() -> dict[str, PointPillarsConfig]:
     tiny = PointPillarsConfig(
         grid=PillarGrid(pillar_m=0.4),
         backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
-        train=TrainConfig(epochs=4, batch_size=4, lr=3e-3, samples_per_epoch=640, nsweeps=3),
+        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3),
     )
     small = replace(
         tiny,
         backbone=BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
-        train=replace(tiny.train, epochs=10, lr=2e-3, samples_per_epoch=1200),
+        train=replace(tiny.train, epochs=8, lr=2e-3, samples_per_epoch=1200),
     )
     full = PointPillarsConfig(
         grid=PillarGrid(range_m=(-50.0, -50.0, -5.0, 50.0, 50.0, 3.0), pillar_m=0.25),

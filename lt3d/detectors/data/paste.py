@@ -35,21 +35,19 @@ class PasteDatabase:
 
     @classmethod
     def build(cls, source, indices: list[int], min_points: int, classes: np.ndarray | None = None,
-              progress=None) -> "PasteDatabase":
-        """Collect the objects of ``classes`` (default: all) with at least ``min_points`` points."""
-        boxes, labels, chunks, counts = [], [], [], [0]
-        for done, i in enumerate(indices):
-            frame = source.load(i)
-            wanted = np.ones(len(frame.labels), bool) if classes is None else np.isin(frame.labels, classes)
-            if wanted.any():
-                inside = points_in_boxes(frame.points[:, :3], frame.boxes[:, :3], frame.boxes[:, 3:6], frame.boxes[:, 6])
-                for j in np.flatnonzero((inside.sum(axis=0) >= min_points) & wanted):
-                    boxes.append(frame.boxes[j])
-                    labels.append(frame.labels[j])
-                    chunks.append(frame.points[inside[:, j]])
-                    counts.append(len(chunks[-1]))
-            if progress:
-                progress(done + 1, len(indices))
+              workers: int = 0) -> "PasteDatabase":
+        """Collect the objects of ``classes`` (default: all) with at least ``min_points`` points,
+        frame by frame in ``indices`` order (frames are read by ``workers`` loader processes)."""
+        import torch
+
+        loader = torch.utils.data.DataLoader(_ObjectsOfFrame(source, indices, min_points, classes), batch_size=None,
+                                             num_workers=workers)
+        boxes, labels, chunks = [], [], []
+        for frame_boxes, frame_labels, frame_chunks in loader:
+            boxes.extend(frame_boxes)
+            labels.extend(frame_labels)
+            chunks.extend(frame_chunks)
+        counts = [0] + [len(c) for c in chunks]
         return cls(np.asarray(boxes, dtype=np.float32).reshape(-1, 9), np.asarray(labels, dtype=np.int64),
                    np.concatenate(chunks) if chunks else np.zeros((0, 5), np.float32), np.cumsum(counts))
 
@@ -91,3 +89,23 @@ class PasteDatabase:
         pasted = [self.points[self.offsets[o]:self.offsets[o + 1]] for o in chosen]
         return (np.concatenate([points[~covered], *pasted]), np.concatenate([boxes, new_boxes]),
                 np.concatenate([labels, self.labels[chosen]]))
+
+
+class _ObjectsOfFrame:
+    """Map-style dataset: frame k -> its qualifying objects (boxes, labels, point chunks)."""
+
+    def __init__(self, source, indices: list[int], min_points: int, classes: np.ndarray | None):
+        self.source, self.indices, self.min_points, self.classes = source, indices, min_points, classes
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k: int):
+        frame = self.source.load(self.indices[k])
+        wanted = np.ones(len(frame.labels), bool) if self.classes is None else np.isin(frame.labels, self.classes)
+        if not wanted.any():
+            return [], [], []
+        inside = points_in_boxes(frame.points[:, :3], frame.boxes[:, :3], frame.boxes[:, 3:6], frame.boxes[:, 6])
+        chosen = np.flatnonzero((inside.sum(axis=0) >= self.min_points) & wanted)
+        return ([frame.boxes[j] for j in chosen], [int(frame.labels[j]) for j in chosen],
+                [frame.points[inside[:, j]] for j in chosen])

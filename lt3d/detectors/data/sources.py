@@ -155,6 +155,6 @@ def open_source(*, dataroot: Path | None = None, version: str | None = None, spl
         return InfosLidarSource(infos, taxonomy)
     if av2_root is not None:
         return AV2LidarSource(av2_root, split, taxonomy)
-    from lt3d.cli.data_cmds import resolve_version
+    from lt3d.data.nuscenes_version import resolve_version
 
     return NuScenesLidarSource(dataroot, resolve_version(Path(dataroot), version), split, nsweeps, taxonomy)

@@ -142,7 +142,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         if ctx.is_main and not db_path.is_file():
             run_dir.mkdir(parents=True, exist_ok=True)
             PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
-                                np.flatnonzero(per_class)).save(db_path)
+                                np.flatnonzero(per_class), workers=request.workers).save(db_path)
         distributed.barrier(ctx)
         paste_db = PasteDatabase.load(db_path)
     dataset = TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed)
