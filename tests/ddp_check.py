@@ -1,5 +1,10 @@
 """Run by ``torchrun --nproc_per_node 2`` from ``test_detector_ddp.py``: the first DDP step's
-gradients against one process on the union batch. Rank 0 writes the comparison as JSON."""
+gradients against one process on the union batch. Rank 0 writes the comparison as JSON.
+
+In float64, so that the check is of the algorithm (synchronised batch norm, loss normalisation,
+gradient averaging) and not of float32 summation order: in float32 the two differ by up to 1.5%
+relative in a few backbone weights at initialisation (the forward passes agree to 1e-5), in
+float64 by about 1e-12."""
 
 import copy
 import json
@@ -17,9 +22,9 @@ def main(world: str, out: str) -> None:
     torch.set_num_threads(1)
     source = NuScenesLidarSource(world, "v1.0-mini", "train", 3)
     torch.manual_seed(0)
-    model = CenterPoint(centerpoint_presets()["tiny"], source.taxonomy)
+    model = CenterPoint(centerpoint_presets()["tiny"], source.taxonomy).double()
     data = TrainingSet(source, model.targets, model.grid, None, None, None, seed=0)
-    items = [data[i] for i in range(4)]
+    items = [{k: (v.double() if v.is_floating_point() else v) for k, v in data[i].items()} for i in range(4)]
 
     # One process, the union batch, before any process group exists (plain batch norm).
     single = copy.deepcopy(model).train()
@@ -32,12 +37,12 @@ def main(world: str, out: str) -> None:
     mine = collate(items[ctx.rank::ctx.world_size])
     out_ = ddp(mine["points"], mine["batch_index"], mine["batch_size"])
     model.loss(out_, mine, distributed.count_mean(ctx))["loss"].backward()
-    worst = 0.0
-    for name, p in model.named_parameters():
-        ref = reference[name]
-        worst = max(worst, float((p.grad - ref).abs().max() / ref.abs().max().clamp(min=1e-12)))
+    rel = {name: float((p.grad - reference[name]).abs().max() / reference[name].abs().max().clamp(min=1e-12))
+           for name, p in model.named_parameters()}
+    worst = max(rel, key=rel.get)
     if ctx.is_main:
-        json.dump({"world_size": ctx.world_size, "max_rel_diff": worst, "params": len(reference)}, open(out, "w"))
+        json.dump({"world_size": ctx.world_size, "max_rel_diff": rel[worst], "worst": worst, "params": len(reference),
+                   "top": sorted(rel.items(), key=lambda kv: -kv[1])[:6]}, open(out, "w"))
     distributed.shutdown(ctx)
 
 

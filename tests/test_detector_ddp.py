@@ -29,7 +29,7 @@ def test_ddp_first_step_gradients_equal_the_union_batch(world, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     assert result["world_size"] == 2 and result["params"] > 20
-    assert result["max_rel_diff"] < 1e-4, result
+    assert result["max_rel_diff"] < 1e-9, result
 
 
 def test_sharded_detection_equals_single_process(world, trained, tmp_path):

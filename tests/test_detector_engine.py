@@ -72,32 +72,35 @@ def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
 
 
 def test_overfit_a_few_frames(world):
-    """A few hundred CPU steps on 4 frames: AP at 2 m >= 0.5 on the classes present."""
+    """A few hundred CPU steps on 2 frames: AP at 2 m >= 0.5 on the classes present.
+
+    The grid is cropped to +-25.6 m (a quarter of tiny's cost) and the evaluation range to 24 m
+    from the ego, so every evaluated box lies inside the grid."""
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets
     from lt3d.detectors.data.dataset import TrainingSet, collate
     from lt3d.detectors.data.sources import NuScenesLidarSource
-    from lt3d.detectors.engine.detect import run_model
-    from lt3d.eval import evaluate
+    from lt3d.detectors.engine.detect import detections_table, run_model
+    from lt3d.detectors.ops.pillars import PillarGrid
+    from lt3d.eval import evaluate, load_config
 
     torch.manual_seed(0)
     tiny = centerpoint_presets()["tiny"]
-    cfg = replace(tiny, train=replace(tiny.train, augment=AugmentConfig(rotation_rad=0.0, scale=(1.0, 1.0), flip=False,
-                                                                        paste_per_class=(0, 0, 0))))
+    cfg = replace(tiny, grid=PillarGrid(range_m=(-25.6, -25.6, -5.0, 25.6, 25.6, 3.0), pillar_m=0.4))
     source = NuScenesLidarSource(world, "v1.0-mini", "train", 3)
+    source.sample_tokens = source.sample_tokens[:2]
     model = CenterPoint(cfg, source.taxonomy)
     data = TrainingSet(source, model.targets, model.grid, None, None, None, seed=0)
     batch = collate([data[i] for i in range(len(source))])
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     model.train()
-    for _ in range(220):
+    for _ in range(250):
         losses = model.loss(model(batch["points"], batch["batch_index"], batch["batch_size"]), batch)
         opt.zero_grad()
         losses["loss"].backward()
         opt.step()
     model.eval()
-    dets = run_model(model, source, list(range(len(source))), torch.device("cpu"), 4, 0)
-    from lt3d.detectors.engine.detect import detections_table
+    dets = run_model(model, source, list(range(len(source))), torch.device("cpu"), 2, 0)
 
     class _Ck:  # what detections_table needs of a checkpoint
         taxonomy = source.taxonomy
@@ -105,10 +108,11 @@ def test_overfit_a_few_frames(world):
     table = detections_table(dets, source, _Ck, 0.05, 500, {"tool": "test"})
     ds = NuScenesDataset(world, "v1.0-mini")
     gt = ds.gt_tables(source.sample_tokens)
-    report = evaluate(gt["gt"], table, "nuscenes-lt3d", frames=gt["frames"], bike_racks=gt["bike_racks"])
-    present = sorted(set(gt["gt"].col("label")))
+    eval_cfg = load_config("nuscenes-lt3d", class_range_m={c: 24.0 for c in source.taxonomy.classes})
+    report = evaluate(gt["gt"], table, eval_cfg, frames=gt["frames"], bike_racks=gt["bike_racks"])
+    present = [c for c, n in report.summary["lt3d"]["num_gt"].items() if n > 0]  # GT within 24 m
     ap2 = {c: report.summary["label_aps"][c]["2.0"] for c in present}
-    assert np.mean(list(ap2.values())) >= 0.5, ap2
+    assert len(ap2) >= 3 and np.mean(list(ap2.values())) >= 0.5, ap2
 
 
 # --- bad input: one line, exit 1, nothing written ------------------------------------------------

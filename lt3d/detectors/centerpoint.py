@@ -20,11 +20,11 @@ from lt3d.detectors.config import AugmentConfig, TrainConfig
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
 from lt3d.detectors.models.center_head import CenterHead
-from lt3d.detectors.ops.bev_iou import nms_per_class
 from lt3d.detectors.ops.coders import CenterCoder
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.losses import gaussian_focal_loss, weighted_l1
 from lt3d.detectors.ops.pillars import PillarGrid
+from lt3d.detectors.ops.postprocess import finalize
 from lt3d.detectors.types import Detections
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
@@ -87,7 +87,8 @@ def centerpoint_presets() -> dict[str, CenterPointConfig]:
         grid=PillarGrid(pillar_m=0.4),
         backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
         head_channels=64, branch_convs=0,
-        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3),
+        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3,
+                          warmup_fraction=0.15, ema=0.995),
     )
     small = replace(
         tiny,
@@ -212,14 +213,10 @@ class CenterPoint(nn.Module):
         codes = box[rows, group, :, cell]
         boxes = self.coder.decode(codes, cell % w, cell // w)
         results = []
-        x0, y0, _, x1, y1, _ = cfg.grid.range_m
         for i in range(b):
             keep = top_scores[i] >= cfg.score_threshold
-            bx, sc, lb = boxes[i][keep].cpu().numpy(), top_scores[i][keep].cpu().numpy(), labels[i][keep].cpu().numpy()
-            inside = (bx[:, 0] >= x0) & (bx[:, 0] < x1) & (bx[:, 1] >= y0) & (bx[:, 1] < y1)
-            bx, sc, lb = bx[inside], sc[inside], lb[inside]
-            kept = nms_per_class(bx[:, [0, 1, 3, 4, 6]], sc, lb, cfg.nms_iou)[:cfg.max_boxes]
-            results.append(Detections(bx[kept].astype(np.float32), sc[kept].astype(np.float32), lb[kept].astype(np.int64)))
+            results.append(finalize(boxes[i][keep].cpu().numpy(), top_scores[i][keep].cpu().numpy(),
+                                    labels[i][keep].cpu().numpy(), cfg.grid, cfg.nms_iou, cfg.max_boxes))
         return results
 
 

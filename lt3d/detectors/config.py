@@ -47,7 +47,10 @@ class TrainConfig:
         weight_decay: AdamW weight decay.
         cbgs: class-balanced grouping and sampling of training samples.
         cbgs_off_last: train the last K epochs on the plain sample list.
-        samples_per_epoch: cap on samples drawn per epoch (None: the whole list).
+        samples_per_epoch: samples drawn per epoch (None: the whole list once).
+        warmup_fraction: share of the steps spent rising to ``lr`` (the one-cycle ``pct_start``).
+        ema: decay of an exponential moving average of the weights, which is what the checkpoint's
+            ``model`` holds (0: off); the decay ramps up as ``min(ema, (1 + step) / (10 + step))``.
         grad_clip: gradient-norm clip.
         nsweeps: LiDAR sweeps aggregated per sample (capped at what the dataset has).
     """
@@ -59,6 +62,8 @@ class TrainConfig:
     cbgs: bool = True
     cbgs_off_last: int = 0
     samples_per_epoch: int | None = None
+    warmup_fraction: float = 0.4
+    ema: float = 0.0
     grad_clip: float = 35.0
     nsweeps: int = 10
     augment: AugmentConfig = AugmentConfig()

@@ -22,10 +22,11 @@ from lt3d.detectors.config import AugmentConfig, TrainConfig
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
-from lt3d.detectors.ops.bev_iou import nearest_aligned_iou_bev, nms_per_class
+from lt3d.detectors.ops.bev_iou import nearest_aligned_iou_bev
 from lt3d.detectors.ops.coders import AnchorResidualCoder
 from lt3d.detectors.ops.losses import sigmoid_focal_loss
 from lt3d.detectors.ops.pillars import PillarGrid
+from lt3d.detectors.ops.postprocess import finalize
 from lt3d.detectors.types import Detections
 from lt3d.geometry import wrap_angle
 from lt3d.tables.schema import TableKind
@@ -62,7 +63,8 @@ def pointpillars_presets() -> dict[str, PointPillarsConfig]:
     tiny = PointPillarsConfig(
         grid=PillarGrid(pillar_m=0.4),
         backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
-        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3),
+        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3,
+                          warmup_fraction=0.15, ema=0.995),
     )
     small = replace(
         tiny,
@@ -213,7 +215,6 @@ class PointPillars(nn.Module):
         labels = self.anchor_class.expand_as(scores)
         coder = AnchorResidualCoder()
         results = []
-        x0, y0, _, x1, y1, _ = cfg.grid.range_m
         for i in range(len(scores)):
             top_scores, top = scores[i].topk(min(cfg.max_candidates, scores.shape[1]))
             keep = top_scores >= cfg.score_threshold
@@ -224,10 +225,7 @@ class PointPillars(nn.Module):
             boxes[:, 6] = rot + DIR_OFFSET + np.pi * dir_bin
             bx, sc, lb = boxes.cpu().numpy(), top_scores.cpu().numpy(), labels[i, top].cpu().numpy()
             bx[:, 6] = wrap_angle(bx[:, 6])
-            inside = (bx[:, 0] >= x0) & (bx[:, 0] < x1) & (bx[:, 1] >= y0) & (bx[:, 1] < y1)
-            bx, sc, lb = bx[inside], sc[inside], lb[inside]
-            kept = nms_per_class(bx[:, [0, 1, 3, 4, 6]], sc, lb, cfg.nms_iou)[:cfg.max_boxes]
-            results.append(Detections(bx[kept].astype(np.float32), sc[kept].astype(np.float32), lb[kept].astype(np.int64)))
+            results.append(finalize(bx, sc, lb, cfg.grid, cfg.nms_iou, cfg.max_boxes))
         return results
 
 

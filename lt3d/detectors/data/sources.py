@@ -1,8 +1,9 @@
 """LiDAR sources: one interface over a nuScenes-format dataroot, mmdet3d infos and AV2 logs.
 
 A source has ``sample_tokens`` (the split, in order), ``frame`` (the output table's frame),
-``taxonomy`` and ``load(i) -> LidarFrame`` (points with the time-lag channel, the sensor-to-output
-pose and, where the dataset has them, GT boxes in the sensor frame).
+``taxonomy``, ``sensor_to_output(i)`` (4x4) and ``load(i) -> LidarFrame`` (points with the
+time-lag channel, the sensor-to-output pose and, where the dataset has them, GT boxes in the
+sensor frame).
 """
 
 from __future__ import annotations
@@ -66,6 +67,9 @@ class NuScenesLidarSource:
             boxes, labels = gt.boxes[keep], gt.labels[keep]
         return LidarFrame(token, points, self.ds.lidar_to_global(token), boxes, labels)
 
+    def sensor_to_output(self, i: int) -> np.ndarray:
+        return self.ds.lidar_to_global(self.sample_tokens[i])
+
     def gt_labels(self, i: int) -> np.ndarray:
         """Class indices of sample i's trainable GT boxes (no point cloud read)."""
         gt = self.ds.gt_boxes_lidar(self.sample_tokens[i], self.taxonomy)
@@ -114,14 +118,20 @@ class InfosLidarSource:
         except (OSError, ValueError) as exc:
             raise LT3DError(f"{path}: not a readable N x 5 float32 point cloud ({exc})") from None
         pts[:, 4] = 0.0  # the file's fifth column is the ring index; a single sweep has lag 0
-        pose = np.asarray(info["ego2global"], dtype=np.float64) @ np.asarray(info["lidar_points"]["lidar2ego"], dtype=np.float64)
-        return LidarFrame(info["token"], pts, pose)
+        return LidarFrame(info["token"], pts, self.sensor_to_output(i))
+
+    def sensor_to_output(self, i: int) -> np.ndarray:
+        info = self.infos[i]
+        return np.asarray(info["ego2global"], dtype=np.float64) @ np.asarray(info["lidar_points"]["lidar2ego"], dtype=np.float64)
 
 
 class AV2LidarSource:
-    """Sweeps of an AV2 sensor split. AV2 points are already in the ego frame (both lidars merged),
-    so the sensor frame is the ego frame and the output frame is ``ego``; intensity as stored,
-    time lag 0 (one sweep)."""
+    """Sweeps of an AV2 sensor split; the output frame is ``ego``.
+
+    AV2 points come in the ego frame (both lidars merged, origin on the ground at the rear axle).
+    The models were trained in a nuScenes LIDAR_TOP frame (1.84 m up, x to the ego's right), so
+    the points are moved into a virtual sensor with the nuScenes LIDAR_TOP-to-ego pose and the
+    boxes back to the ego frame with it. Intensity as stored, time lag 0 (one sweep)."""
 
     frame = Frame.EGO
 
@@ -141,8 +151,17 @@ class AV2LidarSource:
     def load(self, i: int, with_gt: bool = False) -> LidarFrame:
         token = self.sample_tokens[i]
         pts = self.ds.lidar_points(token).copy()
+        pose = self.sensor_to_output(i)
+        pts[:, :3] = (pts[:, :3] - pose[:3, 3]) @ pose[:3, :3]  # ego -> virtual sensor
         pts[:, 4] = 0.0
-        return LidarFrame(token, pts, np.eye(4))
+        return LidarFrame(token, pts, pose)
+
+    def sensor_to_output(self, i: int) -> np.ndarray:
+        from lt3d.data.synth.rig import LIDAR_TO_EGO_R, LIDAR_TO_EGO_T
+
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = LIDAR_TO_EGO_R, LIDAR_TO_EGO_T
+        return pose
 
 
 def open_source(*, dataroot: Path | None = None, version: str | None = None, split: str = "val", nsweeps: int = 10,

@@ -51,7 +51,7 @@ def detections_table(dets: dict[int, Detections], source, ck: LoadedCheckpoint, 
         if not len(keep):
             continue
         boxes = det.boxes[keep].astype(np.float64)
-        frame_cols = lidar_boxes_to_global(boxes[:, :7], boxes[:, 7:9], _pose(source, i))
+        frame_cols = lidar_boxes_to_global(boxes[:, :7], boxes[:, 7:9], source.sensor_to_output(i))
         for key, values in frame_cols.items():
             cols[key].append(np.asarray(values))
         cols["sample_token"].append(np.full(len(keep), token, dtype=object))
@@ -61,13 +61,6 @@ def detections_table(dets: dict[int, Detections], source, ck: LoadedCheckpoint, 
               for k, v in cols.items()}
     return table_from_columns(arrays, TableKind.BOXES3D, frame=source.frame, taxonomy=ck.taxonomy.name,
                               provenance=(provenance,), samples=tuple(source.sample_tokens))
-
-
-def _pose(source, i: int) -> np.ndarray:
-    ds = getattr(source, "ds", None)
-    if ds is not None and hasattr(ds, "lidar_to_global"):
-        return ds.lidar_to_global(source.sample_tokens[i])
-    return source.load(i, with_gt=False).sensor_to_output
 
 
 def detect(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int = 4, workers: int = 0,

@@ -162,10 +162,14 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     total_steps = steps_per_epoch * tcfg.epochs
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=tcfg.lr, total_steps=total_steps,
-                                                    pct_start=0.4, div_factor=10.0, final_div_factor=100.0)
+                                                    pct_start=tcfg.warmup_fraction, div_factor=10.0,
+                                                    final_div_factor=100.0)
+    ema = _Ema(model, tcfg.ema) if tcfg.ema > 0 else None
     start_epoch, step = 0, 0
     if resume_payload is not None:
-        model.load_state_dict(resume_payload["model"])
+        model.load_state_dict(resume_payload["model_raw"] if ema else resume_payload["model"])
+        if ema:
+            ema.model.load_state_dict(resume_payload["model"])
         optimizer.load_state_dict(resume_payload["optimizer"])
         scheduler.load_state_dict(resume_payload["scheduler"])
         start_epoch, step = int(resume_payload["epoch"]), int(resume_payload["step"])
@@ -208,6 +212,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 optimizer.step()
                 scheduler.step()
                 step += 1
+                if ema:
+                    ema.update(model, step)
                 rate = batch["batch_size"] * ctx.world_size / max(time.time() - t0, 1e-9)
                 parts = {k: round(float(v.detach()), 5) for k, v in losses.items() if k != "loss"}
                 rows.append({"step": step, "epoch": epoch + 1, "lr": f"{scheduler.get_last_lr()[0]:.6g}",
@@ -216,8 +222,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 progress.update(epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate)
             if ctx.is_main:
                 _append_metrics(metrics_csv, rows)
-                payload = {**meta, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                payload = {**meta, "model": (ema.model if ema else model).state_dict(), "optimizer": optimizer.state_dict(),
                            "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "step": step}
+                if ema:
+                    payload["model_raw"] = model.state_dict()
                 save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
                 save_checkpoint(payload, last)
             distributed.barrier(ctx)
@@ -227,6 +235,27 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         _loss_curve(metrics_csv, run_dir / "loss_curve.png")
     distributed.shutdown(ctx)
     return last
+
+
+class _Ema:
+    """An exponential moving average of a model's weights (buffers such as batch-norm running
+    statistics are copied as they are)."""
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        import copy
+
+        self.model = copy.deepcopy(model).eval()
+        self.decay = decay
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module, step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))
+        for e, p in zip(self.model.parameters(), model.parameters()):
+            e.mul_(d).add_(p.detach(), alpha=1 - d)
+        for e, b in zip(self.model.buffers(), model.buffers()):
+            e.copy_(b)
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
