@@ -36,13 +36,16 @@ def peak_rss_gib() -> float:
 
 
 def loop_pillarise(points: np.ndarray, x0: float, y0: float, pillar: float, nx: int, ny: int):
-    """Reference: one point at a time into a dict of cells (count and coordinate sums)."""
+    """Reference: one point at a time into a dict of cells (count and coordinate sums). The cell
+    index is computed in float32, as the tensors are (float64 would move points that lie within
+    rounding of a cell border)."""
     cells: dict[int, list[float]] = {}
     kept = []
+    f32 = np.float32
     for x, y, z, _i, _t in points.tolist():
         if not (x0 <= x < -x0 and y0 <= y < -y0 and -5.0 <= z < 3.0):
             continue
-        ix, iy = int((x - x0) // pillar), int((y - y0) // pillar)
+        ix, iy = int((f32(x) - f32(x0)) / f32(pillar)), int((f32(y) - f32(y0)) / f32(pillar))
         if not (0 <= ix < nx and 0 <= iy < ny):
             continue
         key = iy * nx + ix

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import torch
 
-from lt3d.detectors.config import AugmentConfig
 from conftest import FAST
 
 def read_metrics(path):

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.config import AugmentConfig, TrainConfig
+from lt3d.detectors.config import AugmentConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
 from lt3d.detectors.models.center_head import CenterHead
@@ -83,19 +83,10 @@ def centerpoint_presets() -> dict[str, CenterPointConfig]:
     """``tiny``: 0.4 m pillars, a light SECOND, 3 sweeps, minutes on 2 CPU cores; ``small``: wider
     and longer, about an hour on 2 cores; ``full``: the published nuScenes pillar config (0.2 m,
     64/128/256 with 3/5/5 layers, a 512-filter group-free head, 10 sweeps, 20 epochs)."""
-    tiny = CenterPointConfig(
-        grid=PillarGrid(pillar_m=0.4),
-        backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
-        head_channels=64, branch_convs=0,
-        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3,
-                          warmup_fraction=0.15, ema=0.995),
-    )
-    small = replace(
-        tiny,
-        backbone=BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
-        head_channels=96, branch_convs=0,
-        train=replace(tiny.train, epochs=8, lr=2e-3, samples_per_epoch=1200, nsweeps=3),
-    )
+    cpu = cpu_presets()
+    tiny = CenterPointConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], head_channels=64, branch_convs=0,
+                             train=cpu["tiny"][1])
+    small = replace(tiny, backbone=cpu["small"][0], head_channels=96, train=cpu["small"][1])
     full = CenterPointConfig(
         grid=PillarGrid(pillar_m=0.2),
         backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,

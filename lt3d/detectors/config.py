@@ -91,3 +91,18 @@ def from_dict(cls: type, data: dict) -> Any:
         else:
             kwargs[name] = value
     return cls(**kwargs)
+
+
+def cpu_presets():
+    """The encoder and training settings the CPU presets of both LiDAR detectors share:
+    {preset: (BackboneConfig, TrainConfig)} for ``tiny`` and ``small``."""
+    from lt3d.detectors.models.backbone import BackboneConfig
+
+    tiny_train = TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3, warmup_fraction=0.15,
+                             ema=0.995)
+    return {
+        "tiny": (BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
+                 tiny_train),
+        "small": (BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
+                  dataclasses.replace(tiny_train, epochs=8, lr=2e-3, samples_per_epoch=1200)),
+    }

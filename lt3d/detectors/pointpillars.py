@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.config import AugmentConfig, TrainConfig
+from lt3d.detectors.config import AugmentConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
@@ -60,17 +60,9 @@ class PointPillarsConfig:
 
 def pointpillars_presets() -> dict[str, PointPillarsConfig]:
     """``tiny`` and ``small`` mirror CenterPoint's encoders; ``full``: 0.25 m pillars, 64/128/256."""
-    tiny = PointPillarsConfig(
-        grid=PillarGrid(pillar_m=0.4),
-        backbone=BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
-        train=TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3,
-                          warmup_fraction=0.15, ema=0.995),
-    )
-    small = replace(
-        tiny,
-        backbone=BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
-        train=replace(tiny.train, epochs=8, lr=2e-3, samples_per_epoch=1200),
-    )
+    cpu = cpu_presets()
+    tiny = PointPillarsConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], train=cpu["tiny"][1])
+    small = replace(tiny, backbone=cpu["small"][0], train=cpu["small"][1])
     full = PointPillarsConfig(
         grid=PillarGrid(range_m=(-50.0, -50.0, -5.0, 50.0, 50.0, 3.0), pillar_m=0.25),
         backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,
