@@ -60,20 +60,18 @@ class NuScenesLidarSource:
     def load(self, i: int, with_gt: bool = True) -> LidarFrame:
         token = self.sample_tokens[i]
         points = self.ds.lidar_points(token, self.nsweeps)
-        boxes = labels = None
-        if with_gt:
-            gt = self.ds.gt_boxes_lidar(token, self.taxonomy)
-            keep = gt.num_lidar_pts != 0
-            boxes, labels = gt.boxes[keep], gt.labels[keep]
+        boxes, labels = self.trainable_gt(i) if with_gt else (None, None)
         return LidarFrame(token, points, self.ds.lidar_to_global(token), boxes, labels)
 
     def sensor_to_output(self, i: int) -> np.ndarray:
         return self.ds.lidar_to_global(self.sample_tokens[i])
 
-    def gt_labels(self, i: int) -> np.ndarray:
-        """Class indices of sample i's trainable GT boxes (no point cloud read)."""
+    def trainable_gt(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample i's GT boxes (M,9) and labels (M,) in the sensor frame, without the boxes that
+        hold no LiDAR point (no point cloud is read)."""
         gt = self.ds.gt_boxes_lidar(self.sample_tokens[i], self.taxonomy)
-        return gt.labels[gt.num_lidar_pts != 0]
+        keep = gt.num_lidar_pts != 0
+        return gt.boxes[keep], gt.labels[keep]
 
 
 class InfosLidarSource:

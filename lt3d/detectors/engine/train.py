@@ -63,14 +63,9 @@ def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
 
 
 def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
-    boxes, labels, per_sample = [], [], []
-    for i in range(len(source)):
-        gt = source.ds.gt_boxes_lidar(source.sample_tokens[i], source.taxonomy)
-        keep = gt.num_lidar_pts != 0
-        boxes.append(gt.boxes[keep])
-        labels.append(gt.labels[keep])
-        per_sample.append(gt.labels[keep])
-    return ClassStats.from_boxes(np.concatenate(boxes), np.concatenate(labels), num_classes), per_sample
+    """Class statistics of the training split and, per sample, its GT labels (for CBGS)."""
+    boxes, labels = zip(*(source.trainable_gt(i) for i in range(len(source))))
+    return ClassStats.from_boxes(np.concatenate(boxes), np.concatenate(labels), num_classes), list(labels)
 
 
 def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
@@ -129,7 +124,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         raise LT3DError(f"{run_dir}: already holds a run (last.pt); pass --resume or choose a new folder")
 
     tax = source.taxonomy
-    if not hasattr(getattr(source, "ds", None), "gt_boxes_lidar"):
+    if not hasattr(source, "trainable_gt"):
         raise LT3DError("training needs a nuScenes-format dataroot with annotations (--dataroot)")
     torch.manual_seed(request.seed)
     stats, sample_labels = _class_stats(source, len(tax.classes))
