@@ -8,7 +8,7 @@ Training: Gaussian focal loss on the heatmaps (CornerNet radius, min 2 cells) pl
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.config import AugmentConfig, TrainConfig, cpu_presets
+from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
 from lt3d.detectors.models.center_head import CenterHead
@@ -44,39 +44,21 @@ CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
 
 
 @dataclass(frozen=True)
-class CenterPointConfig:
-    """CenterPoint sizes and options.
+class CenterPointConfig(LidarDetectorConfig):
+    """CenterPoint sizes and options (the shared fields: ``LidarDetectorConfig``).
 
     Attributes:
-        grid: the pillar grid.
-        backbone: BEV encoder sizes.
         head: ``group-free`` (LT3D: one shared head, one classifier per output) or
             ``multi-group`` (CenterPoint's task groups).
         head_channels: channels of each task head's shared conv.
         branch_convs: 3x3 convs per head branch before its 1x1 output.
-        hierarchy: also supervise coarse classes and ``object`` (22 heatmaps on nuScenes-LT3D).
-        inference_variant: ``fine`` | ``object`` | ``coarse`` | ``both`` (see ``hierarchy``).
         reg_weight: lambda on the box-code L1 loss.
-        score_threshold: boxes scoring lower are dropped.
-        max_candidates: peaks decoded per sample before NMS.
-        nms_iou: rotated-BEV IoU above which a lower-scoring box of the same class is suppressed.
-        max_boxes: boxes kept per sample (the nuScenes limit is 500).
-        train: optimisation, sampling and augmentation.
     """
 
-    grid: PillarGrid = PillarGrid()
-    backbone: BackboneConfig = BackboneConfig()
     head: str = "group-free"
     head_channels: int = 64
     branch_convs: int = 0
-    hierarchy: bool = True
-    inference_variant: str = "fine"
     reg_weight: float = 0.25
-    score_threshold: float = 0.1
-    max_candidates: int = 1000
-    nms_iou: float = 0.2
-    max_boxes: int = 500
-    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 def centerpoint_presets() -> dict[str, CenterPointConfig]:

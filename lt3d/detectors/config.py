@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, get_type_hints
+
+from lt3d.detectors.models.backbone import BackboneConfig
+from lt3d.detectors.ops.pillars import PillarGrid
 
 PRESETS = ("tiny", "small", "full")
 
@@ -93,11 +96,36 @@ def from_dict(cls: type, data: dict) -> Any:
     return cls(**kwargs)
 
 
+@dataclass(frozen=True)
+class LidarDetectorConfig:
+    """What every LiDAR detector's config has; each detector's config adds its head's fields.
+
+    Attributes:
+        grid: the pillar grid.
+        backbone: BEV encoder sizes.
+        hierarchy: also supervise coarse classes and ``object`` (22 outputs on nuScenes-LT3D).
+        inference_variant: ``fine`` | ``object`` | ``coarse`` | ``both`` (see ``hierarchy``).
+        score_threshold: boxes scoring lower are dropped.
+        max_candidates: candidates decoded per sample before NMS.
+        nms_iou: rotated-BEV IoU above which a lower-scoring box of the same class is suppressed.
+        max_boxes: boxes kept per sample (the nuScenes limit is 500).
+        train: optimisation, sampling and augmentation.
+    """
+
+    grid: PillarGrid = PillarGrid()
+    backbone: BackboneConfig = BackboneConfig()
+    hierarchy: bool = True
+    inference_variant: str = "fine"
+    score_threshold: float = 0.1
+    max_candidates: int = 1000
+    nms_iou: float = 0.2
+    max_boxes: int = 500
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
 def cpu_presets():
     """The encoder and training settings the CPU presets of both LiDAR detectors share:
     {preset: (BackboneConfig, TrainConfig)} for ``tiny`` and ``small``."""
-    from lt3d.detectors.models.backbone import BackboneConfig
-
     tiny_train = TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3, warmup_fraction=0.15,
                              ema=0.995)
     return {

@@ -10,7 +10,7 @@ anchor, top ``max_candidates``, then rotated-BEV NMS within each class only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.config import AugmentConfig, TrainConfig, cpu_presets
+from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
@@ -37,25 +37,16 @@ CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
 
 
 @dataclass(frozen=True)
-class PointPillarsConfig:
-    """PointPillars sizes and options (see ``CenterPointConfig`` for the shared fields).
+class PointPillarsConfig(LidarDetectorConfig):
+    """PointPillars options (the shared fields: ``LidarDetectorConfig``).
 
     Attributes:
-        dir_weight: weight of the direction-classifier loss.
         box_weight: weight of the box-residual loss.
+        dir_weight: weight of the direction-classifier loss.
     """
 
-    grid: PillarGrid = PillarGrid()
-    backbone: BackboneConfig = BackboneConfig()
-    hierarchy: bool = True
-    inference_variant: str = "fine"
     box_weight: float = 1.0
     dir_weight: float = 0.2
-    score_threshold: float = 0.1
-    max_candidates: int = 1000
-    nms_iou: float = 0.2
-    max_boxes: int = 500
-    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 def pointpillars_presets() -> dict[str, PointPillarsConfig]:
