@@ -42,3 +42,24 @@ def test_gt_command_on_real_infos(nusc_infos, run_cli, tmp_path):
     assert "1 box(es) outside the 10 detection classes were dropped" in out and "68 GT boxes" in out
     code, out, err = run_cli("info", tmp_path / "gt" / "gt.parquet")
     assert code == 0 and "rows      68" in out and "frame     global" in out
+
+
+def test_gt2d_matches_the_infos_2d_boxes(nusc_infos):
+    """Our projected 2D GT against mmdet3d's stored per-camera boxes (made by its own projection
+    code): same boxes per camera, corners within a few pixels (truncated boxes differ most)."""
+    from lt3d.data.gt2d import project_gt_2d
+
+    tables = read_infos(nusc_infos)
+    gt2d = project_gt_2d(tables.gt, tables.cameras)
+    info = json.loads(nusc_infos.read_text())["data_list"][0]
+    diffs = []
+    for cam, instances in info["cam_instances"].items():
+        ours = gt2d.filter(np.asarray(gt2d.data.column("camera").to_pylist()) == cam)
+        theirs = np.array([inst["bbox"] for inst in instances if inst["bbox_label_3d"] >= 0]).reshape(-1, 4)
+        assert len(ours) == len(theirs), cam
+        mine = np.stack([ours.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)
+        for box in theirs:  # nearest of ours by the sum of corner offsets
+            err = np.abs(mine - box).sum(axis=1)
+            diffs.append(np.abs(mine[np.argmin(err)] - box).max())
+    diffs = np.array(diffs)
+    assert np.median(diffs) < 2.0 and (diffs < 10.0).mean() > 0.9, np.sort(diffs)[-10:]

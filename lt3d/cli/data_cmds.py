@@ -63,7 +63,8 @@ def gt_command(
     av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root (instead of --dataroot).")] = None,
     infos: Annotated[Optional[Path], typer.Option(help="mmdet3d nuScenes infos JSON (10 classes) instead of --dataroot.")] = None,
 ) -> None:
-    """Export ground truth, frames, cameras (and bike racks) to GT_DIR for eval and fusion."""
+    """Export ground truth, frames, cameras, bike racks and the 2D GT (when cameras are known) to
+    GT_DIR for eval, eval2d and fusion."""
     from lt3d.data.gt_dir import GTDir, write_gt_dir
 
     if sum(x is not None for x in (dataroot, av2_root, infos)) != 1:
@@ -90,6 +91,12 @@ def gt_command(
             raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
         tables = ds.gt_tables(samples, taxonomy)
         gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+    if gt_dir.cameras is not None and len(gt_dir.cameras):
+        from dataclasses import replace
+
+        from lt3d.data.gt2d import project_gt_2d
+
+        gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.gt, gt_dir.cameras))
     written = write_gt_dir(output, gt_dir)
     elapsed = time.time() - start
     n = len(gt_dir.frames)

@@ -102,3 +102,47 @@ def eval_command(
     if not quiet:
         print_report(report.summary, cfg)
     typer.echo(f"wrote {len(written)} files to {output}")
+
+
+@app.command("eval2d")
+def eval2d_command(
+    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with cameras.parquet and gt2d.parquet (from `lt3d-fuse gt`).")],
+    pred: Annotated[Path, typer.Option("--pred", help="Predictions: a Boxes2D Parquet table.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics_summary.json and PR plots.")],
+    *,
+    taxonomy: Annotated[str, typer.Option(help="Taxonomy of the labels (its classes and groups).")] = "nuscenes-lt3d",
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG plots.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
+) -> None:
+    """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
+    import time
+
+    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.eval.image.evaluate import evaluate_2d
+    from lt3d.tables.io import read_parquet
+    from lt3d.tables.schema import TableKind
+    from lt3d.taxonomy import load_taxonomy
+
+    if output.exists() and not output.is_dir():
+        raise LT3DError(f"{output}: exists and is not a folder")
+    tax = load_taxonomy(taxonomy)
+    start = time.time()
+    gt_dir = read_gt_dir(gt)
+    predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
+    report = evaluate_2d(gt_dir, predictions, tax)
+    written = report.write(output, plots=not no_plots)
+    s = report.summary
+    if not quiet:
+        from rich.console import Console
+        from rich.table import Table as RichTable
+
+        table = RichTable(title="eval2d: COCO AP per class")
+        for col in ("class", "AP@[.5:.95]", "AP@0.5", "GT"):
+            table.add_column(col, justify="left" if col == "class" else "right")
+        for cls, ap in s["ap"].items():
+            table.add_row(cls, f"{ap:.4f}", f"{s['ap50'][cls]:.4f}", str(s["num_gt"][cls]))
+        for name, g in s["groups"].items():
+            table.add_row(f"[b]{name}[/b]", f"{g['ap']:.4f}", f"{g['ap50']:.4f}", "")
+        Console(width=120).print(table)
+    typer.echo(f"mAP@[.5:.95] {s['mean_ap']:.4f}  mAP@0.5 {s['mean_ap50']:.4f} on {s['num_images']} images "
+               f"({s['num_pred']} predictions) in {time.time() - start:.1f} s; wrote {len(written)} files to {output}")

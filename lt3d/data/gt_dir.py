@@ -1,5 +1,6 @@
 """The GT_DIR layout every command reads: ``gt.parquet`` (Boxes3D), ``frames.parquet``,
-optional ``cameras.parquet`` and ``bike_racks.parquet`` (Boxes3D of nuScenes bicycle racks)."""
+optional ``cameras.parquet``, ``bike_racks.parquet`` (Boxes3D of nuScenes bicycle racks) and
+``gt2d.parquet`` (Boxes2D without score: the GT projected into the cameras, ``lt3d.data.gt2d``)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table
 
 GT_FILE, FRAMES_FILE, CAMERAS_FILE, RACKS_FILE = "gt.parquet", "frames.parquet", "cameras.parquet", "bike_racks.parquet"
+GT2D_FILE = "gt2d.parquet"
 
 
 @dataclass(frozen=True)
@@ -20,6 +22,7 @@ class GTDir:
     frames: Table | None
     cameras: Table | None = None
     bike_racks: Table | None = None
+    gt2d: Table | None = None
 
 
 def read_gt_dir(path: str | Path) -> GTDir:
@@ -35,14 +38,15 @@ def read_gt_dir(path: str | Path) -> GTDir:
         raise LT3DError(f"{path}: missing {FRAMES_FILE} (ego poses are needed for global-frame GT)")
     cameras = read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS) if (path / CAMERAS_FILE).is_file() else None
     racks = read_parquet(path / RACKS_FILE, TableKind.BOXES3D) if (path / RACKS_FILE).is_file() else None
-    return GTDir(gt=gt, frames=frames, cameras=cameras, bike_racks=racks)
+    gt2d = read_parquet(path / GT2D_FILE, TableKind.BOXES2D) if (path / GT2D_FILE).is_file() else None
+    return GTDir(gt=gt, frames=frames, cameras=cameras, bike_racks=racks, gt2d=gt2d)
 
 
 def write_gt_dir(out: str | Path, gt_dir: GTDir) -> list[Path]:
     out = Path(out)
     written = []
     for name, table in ((GT_FILE, gt_dir.gt), (FRAMES_FILE, gt_dir.frames), (CAMERAS_FILE, gt_dir.cameras),
-                        (RACKS_FILE, gt_dir.bike_racks)):
+                        (RACKS_FILE, gt_dir.bike_racks), (GT2D_FILE, gt_dir.gt2d)):
         if table is not None:
             write_parquet(table, out / name)
             written.append(out / name)

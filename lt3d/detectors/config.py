@@ -132,5 +132,5 @@ def cpu_presets():
         "tiny": (BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
                  tiny_train),
         "small": (BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
-                  dataclasses.replace(tiny_train, epochs=8, lr=2e-3, samples_per_epoch=1200)),
+                  dataclasses.replace(tiny_train, epochs=6, lr=2e-3, samples_per_epoch=1200)),
     }

@@ -18,8 +18,9 @@ DEFAULT_NEAR_M = 0.1
 
 
 @njit(cache=True, nogil=True)
-def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges):
-    """One box's 8 camera-frame corners -> clipped image box (x1, y1, x2, y2), visible flag."""
+def project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges):
+    """One box's 8 camera-frame corners -> unclipped image extent (x1, y1, x2, y2) of the part in
+    front of the near plane, and whether any part is in front."""
     x1 = np.inf
     y1 = np.inf
     x2 = -np.inf
@@ -51,6 +52,13 @@ def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges
             y1 = min(y1, v)
             y2 = max(y2, v)
             any_point = True
+    return x1, y1, x2, y2, any_point
+
+
+@njit(cache=True, nogil=True)
+def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges):
+    """One box's 8 camera-frame corners -> clipped image box (x1, y1, x2, y2), visible flag."""
+    x1, y1, x2, y2, any_point = project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges)
     if not any_point:
         return 0.0, 0.0, 0.0, 0.0, False
     x1 = min(max(x1, 0.0), width)
@@ -177,3 +185,55 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
             if status[i] == 1:  # matched: other cameras cannot change the outcome
                 break
     return status
+
+
+@njit(cache=True, nogil=True)
+def project_into_sample_cameras_kernel(center, lwh, quat, sample, cam_offsets, cam_rot, cam_trans, intr, wh, near_m,
+                                       edges):
+    """Every box into every camera of its sample (``cam_offsets[s]:cam_offsets[s+1]``).
+
+    Returns, per visible (box, camera) pair: box index (P,), camera row (P,), clipped image box
+    (P,4), truncation (P,) = 1 - clipped area / unclipped area of the projected extent, and depth
+    (P,) of the box centre along the optical axis, m.
+    """
+    n = center.shape[0]
+    cap = 0
+    for i in range(n):
+        if sample[i] >= 0:
+            cap += cam_offsets[sample[i] + 1] - cam_offsets[sample[i]]
+    box_index = np.empty(cap, np.int64)
+    cam_row = np.empty(cap, np.int64)
+    boxes = np.empty((cap, 4))
+    truncation = np.empty(cap)
+    depth = np.empty(cap)
+    corners = np.zeros((8, 3))
+    cam = np.zeros((8, 3))
+    p = 0
+    for i in range(n):
+        s = sample[i]
+        if s < 0:
+            continue
+        _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+        for k in range(cam_offsets[s], cam_offsets[s + 1]):
+            _to_camera(corners, cam_rot[k], cam_trans[k], cam)
+            ux1, uy1, ux2, uy2, front = project_extent_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3],
+                                                              near_m, edges)
+            if not front:
+                continue
+            x1 = min(max(ux1, 0.0), wh[k, 0])
+            x2 = min(max(ux2, 0.0), wh[k, 0])
+            y1 = min(max(uy1, 0.0), wh[k, 1])
+            y2 = min(max(uy2, 0.0), wh[k, 1])
+            if not (x2 > x1 and y2 > y1):
+                continue
+            full = (ux2 - ux1) * (uy2 - uy1)
+            box_index[p] = i
+            cam_row[p] = k
+            boxes[p, 0], boxes[p, 1], boxes[p, 2], boxes[p, 3] = x1, y1, x2, y2
+            truncation[p] = 1.0 - (x2 - x1) * (y2 - y1) / full if full > 0 else 0.0
+            d = 0.0
+            for c in range(8):
+                d += cam[c, 2]
+            depth[p] = d / 8.0
+            p += 1
+    return box_index[:p], cam_row[:p], boxes[:p], truncation[:p], depth[:p]

@@ -1,0 +1,110 @@
+"""From the precision table to AP per class, group and camera; ``metrics_summary.json``; PR plots."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lt3d.eval.image.accumulate import RECALL_POINTS, precision_table
+from lt3d.eval.image.inputs import ImageInputs
+from lt3d.eval.image.matching import MatchResult
+
+
+def _mean_valid(values: np.ndarray) -> float:
+    """pycocotools' summary: the mean over the entries that are not -1 (NaN when none is)."""
+    valid = values[values > -1]
+    return float(np.mean(valid)) if valid.size else float("nan")
+
+
+def summarise(precision: np.ndarray, classes: tuple[str, ...], groups: dict[str, tuple[str, ...]]) -> dict:
+    """AP@[.5:.95] and AP@0.5 per class with GT, their means (``stats[0]``, ``stats[1]``) and the
+    group means (over the group's classes with GT; All = every class with GT)."""
+    has_gt = precision[0, 0] > -1
+    ap = {c: float(np.mean(precision[:, :, k])) for k, c in enumerate(classes) if has_gt[k]}
+    ap50 = {c: float(np.mean(precision[0, :, k])) for k, c in enumerate(classes) if has_gt[k]}
+    group_ap = {}
+    for name, members in {**groups, "All": tuple(classes)}.items():
+        present = [c for c in members if c in ap]
+        group_ap[name] = {"ap": float(np.mean([ap[c] for c in present])) if present else float("nan"),
+                          "ap50": float(np.mean([ap50[c] for c in present])) if present else float("nan"),
+                          "classes_with_gt": len(present)}
+    return {"ap": ap, "ap50": ap50, "mean_ap": _mean_valid(precision), "mean_ap50": _mean_valid(precision[0]),
+            "groups": group_ap}
+
+
+@dataclass(frozen=True)
+class Eval2DReport:
+    """``summary``: the metrics_summary.json dict; ``precision``: (T, R, K) over all images."""
+
+    summary: dict
+    precision: np.ndarray
+    classes: tuple[str, ...]
+    groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    per_camera_precision: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def write(self, out_dir: str | Path, plots: bool = True) -> list[Path]:
+        from lt3d.tables.io import write_text
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / "metrics_summary.json"
+        write_text(path, json.dumps(_json_safe(self.summary), indent=2))
+        written = [path]
+        if plots:
+            written += plot_pr_curves(self, out)
+        return written
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def build_report(inputs: ImageInputs, match: MatchResult, groups: dict[str, tuple[str, ...]]) -> Eval2DReport:
+    k = len(inputs.classes)
+    precision = precision_table(match, inputs.gt, k)
+    summary = summarise(precision, inputs.classes, groups)
+    per_camera, per_camera_precision = {}, {}
+    for c, cam in enumerate(inputs.cameras):
+        mask = inputs.image_camera == c
+        p = precision_table(match, inputs.gt, k, image_mask=mask)
+        per_camera_precision[cam] = p
+        per_camera[cam] = {**summarise(p, inputs.classes, groups), "num_images": int(mask.sum())}
+    summary["per_camera"] = per_camera
+    summary["num_images"] = len(inputs.images)
+    summary["num_gt"] = {c: int(n) for c, n in zip(inputs.classes, np.bincount(inputs.gt.label, minlength=k))}
+    summary["num_pred"] = len(inputs.pred)
+    summary["iou_thresholds"] = [float(t) for t in match.thresholds]
+    return Eval2DReport(summary, precision, inputs.classes, dict(groups), per_camera_precision)
+
+
+def plot_pr_curves(report: Eval2DReport, out: Path) -> list[Path]:
+    """One PNG per group: precision vs recall at IoU 0.5 (solid) and 0.75 (dashed) per class."""
+    from lt3d.eval.plots import _plt, _save
+
+    plt = _plt()
+    written: list[Path] = []
+    thr = report.summary["iou_thresholds"]
+    t75 = int(np.argmin(np.abs(np.asarray(thr) - 0.75)))
+    for name, g in report.summary["groups"].items():
+        members = [c for c in report.groups.get(name, report.classes) if c in report.summary["ap"]]
+        if not members:
+            continue
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for cls in members:
+            k = report.classes.index(cls)
+            line, = ax.plot(RECALL_POINTS, report.precision[0, :, k], label=f"{cls}: AP50 {report.summary['ap50'][cls]:.3f}")
+            ax.plot(RECALL_POINTS, report.precision[t75, :, k], ls="--", color=line.get_color(), lw=0.8)
+        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
+               title=f"{name}: 2D PR at IoU 0.5 (solid) / 0.75 (dashed); AP50 {g['ap50']:.3f}")
+        ax.legend(loc="lower left", fontsize=7)
+        path = out / f"pr_{name}.png"
+        _save(fig, path, written)
+    return written
+
