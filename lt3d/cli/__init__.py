@@ -30,12 +30,24 @@ from lt3d.cli import demo_cmd  # noqa: E402,F401
 from lt3d.cli import detector_cmds  # noqa: E402,F401
 
 
+_WORKER_PREFIX = "Caught LT3DError in DataLoader worker"
+
+
+def _error_lines(message: str) -> list[str]:
+    """The lines to print. An error raised in a torch data-loader worker comes back wrapped in the
+    worker's traceback; only its own message (the last line) is for the user."""
+    lines = message.splitlines()
+    if lines and lines[0].startswith(_WORKER_PREFIX):
+        return [lines[-1].split("LT3DError: ", 1)[-1]]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app, turning domain errors into one line per problem and exit 1."""
     try:
         app(args=argv, standalone_mode=False)
     except LT3DError as exc:
-        for line in str(exc).splitlines():
+        for line in _error_lines(str(exc)):
             print(f"error: {line}", file=sys.stderr)
         sys.exit(1)
     except typer.Exit as exc:

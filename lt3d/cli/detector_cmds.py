@@ -103,13 +103,20 @@ def train_command(
         raise LT3DError(f"--workers must be >= 0, got {workers}")
     if threads is not None:
         torch.set_num_threads(threads)
-    source = NuScenesLidarSource(dataroot, resolve_version(dataroot, version), split, cfg.train.nsweeps, taxonomy)
-    if source.sweeps_used < cfg.train.nsweeps:
+    if plugin.modality == "camera":
+        from lt3d.detectors.data.camera_sources import open_camera_source
+
+        source = open_camera_source(image_wh=cfg.image_wh, dataroot=dataroot, version=version, split=split,
+                                    taxonomy=taxonomy)
+    else:
+        source = NuScenesLidarSource(dataroot, resolve_version(dataroot, version), split, cfg.train.nsweeps, taxonomy)
+    if plugin.modality == "lidar" and source.sweeps_used < cfg.train.nsweeps:
         typer.echo(f"note: {dataroot} has {source.sweeps_used} sweep(s) per keyframe; the preset asks for "
                    f"{cfg.train.nsweeps}, so {source.sweeps_used} are used", err=True)
     start = time.time()
     last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume))
-    typer.echo(f"trained {detector} ({preset}) on {len(source)} samples in {time.time() - start:.0f} s; "
+    unit = "images" if plugin.modality == "camera" else "samples"
+    typer.echo(f"trained {detector} ({preset}) on {len(source)} {unit} in {time.time() - start:.0f} s; "
                f"checkpoint {last}")
 
 
@@ -132,7 +139,7 @@ def detect_command(
     variant: Annotated[Optional[str], typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")] = None,
     threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
 ) -> None:
-    """Run a detector over a split and write one Boxes3D table (every sample declared)."""
+    """Run a detector over a split and write one table (Boxes3D; Boxes2D for 2D detectors), every sample declared."""
     import math
     import os
 
@@ -148,8 +155,13 @@ def detect_command(
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     if score_threshold is not None and not (0 <= score_threshold <= 1) or (score_threshold is not None and math.isnan(score_threshold)):
         raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
-    if output.suffix.lower() not in (".parquet", ".pq", ".json"):
-        raise LT3DError(f"{output}: output must end in .parquet or .json")
+    from lt3d.detectors import registry
+    from lt3d.tables.schema import TableKind
+
+    plugin = registry.get(detector)
+    suffixes = (".parquet", ".pq") if plugin.output_kind is TableKind.BOXES2D else (".parquet", ".pq", ".json")
+    if output.suffix.lower() not in suffixes:
+        raise LT3DError(f"{output}: output must end in {' or '.join(suffixes)} ({detector} writes {plugin.output_kind.value})")
     resolve_device(device)
     if threads is not None:
         torch.set_num_threads(threads)
@@ -164,22 +176,30 @@ def detect_command(
         if variant != "fine" and not ck.config.hierarchy:
             raise LT3DError(f"--variant {variant} needs a checkpoint trained with --hierarchy")
         ck = replace(ck, config=replace(ck.config, inference_variant=variant))
-    source = open_source(dataroot=dataroot, version=version, split=split, nsweeps=ck.config.train.nsweeps, infos=infos,
-                         av2_root=av2_root, taxonomy=ck.taxonomy)
+    if plugin.modality == "camera":
+        from lt3d.detectors.data.camera_sources import open_camera_source
+        from lt3d.detectors.engine.detect_camera import detect_images as run_detect
+
+        source = open_camera_source(image_wh=ck.config.image_wh, dataroot=dataroot, version=version, split=split,
+                                    infos=infos, av2_root=av2_root, taxonomy=ck.taxonomy, with_gt=False)
+    else:
+        run_detect = detect
+        source = open_source(dataroot=dataroot, version=version, split=split, nsweeps=ck.config.train.nsweeps,
+                             infos=infos, av2_root=av2_root, taxonomy=ck.taxonomy)
     start = time.time()
     from rich.progress import Progress
 
-
-
     rank0 = os.environ.get("RANK", "0") == "0"
+    unit = "image" if plugin.modality == "camera" else "sample"
     with Progress(transient=True, disable=not rank0) as bar:
         task = bar.add_task(f"detect {detector}", total=len(source))
-        table = detect(ck, source, device=device, batch_size=batch_size, workers=workers, score_threshold=score_threshold,
-                       progress=lambda done, total: bar.update(task, completed=done))
+        table = run_detect(ck, source, device=device, batch_size=batch_size, workers=workers,
+                           score_threshold=score_threshold, progress=lambda done, total: bar.update(task, completed=done))
     if table is None:
         return
     write_output(table, output)
     elapsed = time.time() - start
-    typer.echo(f"wrote {output}: {len(table)} boxes on {len(source)} samples ({table.frame.value} frame) in "
-               f"{elapsed:.1f} s ({1000 * elapsed / len(source):.0f} ms/sample)")
+    frame = f" ({table.frame.value} frame)" if table.frame is not None else ""
+    typer.echo(f"wrote {output}: {len(table)} boxes on {len(source.sample_tokens)} samples{frame} in "
+               f"{elapsed:.1f} s ({1000 * elapsed / len(source):.0f} ms/{unit})")
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, get_type_hints
 
 from lt3d.detectors.models.backbone import BackboneConfig
+from lt3d.detectors.models.resnet import ResNetConfig
 from lt3d.detectors.ops.pillars import PillarGrid
 
 PRESETS = ("tiny", "small", "full")
@@ -77,6 +78,10 @@ def to_dict(cfg: Any) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+def _tuples(value: Any) -> Any:
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
 def from_dict(cls: type, data: dict) -> Any:
     """Rebuild a (nested) frozen config dataclass from ``to_dict`` output; unknown keys are errors."""
     hints = get_type_hints(cls)
@@ -90,7 +95,7 @@ def from_dict(cls: type, data: dict) -> Any:
         if is_dataclass(hint):
             kwargs[name] = from_dict(hint, value)
         elif isinstance(value, list):
-            kwargs[name] = tuple(value)
+            kwargs[name] = _tuples(value)
         else:
             kwargs[name] = value
     return cls(**kwargs)
@@ -134,3 +139,42 @@ def cpu_presets():
         "small": (BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
                   dataclasses.replace(tiny_train, epochs=6, lr=2e-3, samples_per_epoch=1200)),
     }
+
+
+@dataclass(frozen=True)
+class CameraDetectorConfig:
+    """What every camera detector's config has (``nsweeps`` and ``augment`` of its ``TrainConfig``
+    are unused: images are flipped left-right at random when ``flip`` is on).
+
+    Attributes:
+        encoder: ResNet + FPN sizes (``lt3d.detectors.models.resnet``).
+        image_wh: input size; images are resized to it and the intrinsics scaled to match.
+        hierarchy: also supervise coarse classes and ``object``.
+        inference_variant: ``fine`` | ``object`` | ``coarse`` | ``both``.
+        level_ranges_px: per FPN level, the (low, high) object size it is responsible for, pixels
+            of the input image.
+        score_threshold: detections scoring lower are dropped.
+        nms_iou: IoU above which a lower-scoring detection of the same class is suppressed.
+        max_boxes: detections kept per image (2D) or sample (3D).
+        flip: random horizontal flips in training.
+        train: optimisation and sampling.
+    """
+
+    encoder: ResNetConfig = ResNetConfig()
+    image_wh: tuple[int, int] = (400, 225)
+    hierarchy: bool = True
+    inference_variant: str = "fine"
+    level_ranges_px: tuple[tuple[float, float], ...] = ((0.0, 40.0), (40.0, 80.0), (80.0, 1e5))
+    score_threshold: float = 0.05
+    nms_iou: float = 0.5
+    max_boxes: int = 100
+    flip: bool = True
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def camera_train_presets() -> dict[str, TrainConfig]:
+    """Training settings the camera presets share: ``tiny`` (about 10 minutes on 2 cores) and ``small``."""
+    tiny = TrainConfig(epochs=2, batch_size=8, lr=2e-3, samples_per_epoch=1200, warmup_fraction=0.1, ema=0.998,
+                       nsweeps=0, cbgs=True)
+    return {"tiny": tiny, "small": dataclasses.replace(tiny, epochs=8, samples_per_epoch=1800),
+            "full": TrainConfig(epochs=12, batch_size=16, lr=2e-3, warmup_fraction=0.05, nsweeps=0)}

@@ -23,6 +23,8 @@ ENTRY_POINT_GROUP = "lt3d.detectors"
 BUILTIN: dict[str, str] = {
     "centerpoint": "lt3d.detectors.centerpoint:CenterPointPlugin",
     "pointpillars": "lt3d.detectors.pointpillars:PointPillarsPlugin",
+    "fcos3d": "lt3d.detectors.fcos3d:FCOS3DPlugin",
+    "centernet2": "lt3d.detectors.centernet2:CenterNet2Plugin",
 }
 
 

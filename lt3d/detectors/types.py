@@ -34,8 +34,54 @@ class Detections:
         boxes: (K,9) float32 x, y, z, l, w, h, yaw, vx, vy.
         scores: (K,) float32 in [0, 1].
         labels: (K,) int64 fine-class indices.
+        attributes: (K,) int64 index into ``ATTRIBUTES`` (camera detectors), or None.
     """
 
     boxes: np.ndarray
     scores: np.ndarray
     labels: np.ndarray
+    attributes: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera image of a sample, resized for a camera detector.
+
+    Attributes:
+        sample_token, camera: the image's sample and camera name.
+        image: (H,W,3) uint8 RGB, resized to the detector's input size.
+        intrinsic: (3,3) pinhole intrinsics of the resized image, pixels.
+        cam_to_output: (4,4) camera (OpenCV axes: x right, y down, z forward) -> the output
+            table's frame (global for nuScenes, ego for AV2).
+        boxes: (M,9) float32 GT boxes in the camera frame: centre x, y, z (m), length, width,
+            height (m), yaw (rad, the heading's angle in the camera's x-z plane: atan2(h_z, h_x)),
+            vx, vz (m/s in the camera frame, NaN unknown); or None.
+        labels: (M,) int64 GT fine-class indices, or None.
+        boxes2d: (M,4) float32 image-clipped 2D boxes of the GT (x1, y1, x2, y2, resized pixels), or None.
+        attributes: (M,) int64 attribute index into ``ATTRIBUTES`` (-1 none/unknown), or None.
+    """
+
+    sample_token: str
+    camera: str
+    image: np.ndarray
+    intrinsic: np.ndarray
+    cam_to_output: np.ndarray
+    boxes: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    boxes2d: np.ndarray | None = None
+    attributes: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Detections2D:
+    """One image's 2D detections: ``boxes`` (K,4) float32 x1, y1, x2, y2 in the original image's
+    pixels; ``scores`` (K,) float32; ``labels`` (K,) int64 fine-class indices."""
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+
+
+# nuScenes attribute names (the FCOS3D attribute head's classes, in this order).
+ATTRIBUTES = ("cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
+              "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped")

@@ -82,15 +82,11 @@ class InferenceSet(torch.utils.data.Dataset):
         return {"points": torch.from_numpy(crop_points(frame.points, self.grid)), "index": torch.tensor(i)}
 
 
-def collate(items: list[dict]) -> dict:
-    """Points concatenated with a ``batch_index``; fixed-shape arrays stacked; ``pos_*`` arrays
-    concatenated with a ``pos_batch`` index."""
-    out: dict = {"points": torch.cat([it["points"] for it in items]),
-                 "batch_index": torch.cat([torch.full((len(it["points"]),), b, dtype=torch.long)
-                                           for b, it in enumerate(items)]),
-                 "batch_size": len(items)}
+def stack_fields(items: list[dict], skip: tuple[str, ...] = ()) -> dict:
+    """Fixed-shape arrays stacked; ``pos_*`` arrays concatenated with a ``pos_batch`` index."""
+    out: dict = {"batch_size": len(items)}
     for key in items[0]:
-        if key == "points":
+        if key in skip:
             continue
         if key.startswith("pos_"):
             out[key] = torch.cat([it[key] for it in items])
@@ -98,4 +94,12 @@ def collate(items: list[dict]) -> dict:
                 out["pos_batch"] = torch.cat([torch.full((len(it[key]),), b, dtype=torch.long) for b, it in enumerate(items)])
         else:
             out[key] = torch.stack([it[key] for it in items])
+    return out
+
+
+def collate(items: list[dict]) -> dict:
+    """Points concatenated with a ``batch_index``; the other fields as ``stack_fields``."""
+    out = stack_fields(items, skip=("points",))
+    out["points"] = torch.cat([it["points"] for it in items])
+    out["batch_index"] = torch.cat([torch.full((len(it["points"]),), b, dtype=torch.long) for b, it in enumerate(items)])
     return out

@@ -8,6 +8,8 @@ ranks and rank 0 assembles the one table in split order.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -68,9 +70,11 @@ def detect(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int
     """Run a checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
     dev = resolve_device(device)
     ctx = distributed.setup(device)
+    if score_threshold is not None:  # the model drops candidates below its config's threshold
+        ck = replace(ck, config=replace(ck.config, score_threshold=score_threshold))
     model = build_model(ck).to(dev)
     cfg = ck.config
-    threshold = cfg.score_threshold if score_threshold is None else score_threshold
+    threshold = cfg.score_threshold
     indices = list(range(len(source)))[ctx.rank::ctx.world_size]
     dets = run_model(model, source, indices, dev, batch_size, workers, progress if ctx.is_main else None)
     gathered = distributed.gather_objects(ctx, dets)

@@ -99,6 +99,35 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     tmp.replace(out_png)
 
 
+def model_inputs(plugin, batch: dict) -> tuple:
+    """The forward arguments of a plug-in's model from a collated batch: (points, batch_index,
+    batch_size) for LiDAR models, (images,) for camera models."""
+    if plugin.modality == "camera":
+        return (batch["image"],)
+    return batch["points"], batch["batch_index"], batch["batch_size"]
+
+
+def _training_set(plugin, model, cfg, source, request: TrainRequest, ctx):
+    """The training ``Dataset`` and its collate function: LiDAR frames with copy-paste (its
+    database built once, by rank 0, in the run folder) or camera images with flips."""
+    if plugin.modality == "camera":
+        from lt3d.detectors.data.image_dataset import ImageTrainingSet, collate_images
+
+        return ImageTrainingSet(source, model.targets, cfg.flip, request.seed), collate_images
+    tcfg = cfg.train
+    paste_db = None
+    per_class = paste_counts(source.taxonomy, tcfg.augment.paste_per_class)
+    if per_class.any():
+        db_path = request.run_dir / "paste_db.npz"
+        if ctx.is_main and not db_path.is_file():
+            request.run_dir.mkdir(parents=True, exist_ok=True)
+            PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
+                                np.flatnonzero(per_class), workers=request.workers).save(db_path)
+        distributed.barrier(ctx)
+        paste_db = PasteDatabase.load(db_path)
+    return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
+
+
 def train(plugin, cfg, source, request: TrainRequest) -> Path:
     """Train ``plugin`` with ``cfg`` on ``source``; returns the path of ``last.pt``.
 
@@ -130,17 +159,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     stats, sample_labels = _class_stats(source, len(tax.classes))
     model = plugin.build(cfg, tax, stats).to(device)
     tcfg = cfg.train
-    paste_db = None
-    per_class = paste_counts(tax, tcfg.augment.paste_per_class)
-    if per_class.any():
-        db_path = run_dir / "paste_db.npz"
-        if ctx.is_main and not db_path.is_file():
-            run_dir.mkdir(parents=True, exist_ok=True)
-            PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
-                                np.flatnonzero(per_class), workers=request.workers).save(db_path)
-        distributed.barrier(ctx)
-        paste_db = PasteDatabase.load(db_path)
-    dataset = TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed)
+    dataset, collate_fn = _training_set(plugin, model, cfg, source, request, ctx)
 
     def indices_for(epoch: int) -> np.ndarray:
         balanced = tcfg.cbgs and epoch < tcfg.epochs - tcfg.cbgs_off_last
@@ -188,14 +207,14 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             dataset.epoch = epoch
             order = indices_for(epoch)
             loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
-                                                 num_workers=request.workers, collate_fn=collate, drop_last=True,
+                                                 num_workers=request.workers, collate_fn=collate_fn, drop_last=True,
                                                  persistent_workers=False)
             net.train()
             rows = []
             for batch in loader:
                 t0 = time.time()
                 batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-                out = net(batch["points"], batch["batch_index"], batch["batch_size"])
+                out = net(*model_inputs(plugin, batch))
                 losses = model.loss(out, batch, reduce)
                 loss = losses["loss"]
                 if not distributed.all_true(ctx, bool(torch.isfinite(loss).item())):

@@ -1,0 +1,313 @@
+"""Camera detectors (FCOS3D, CenterNet2-lite): ops against brute force, targets round trip, the real
+keyframe's images, overfitting a few synthetic frames, the CLI and bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from lt3d.detectors import registry
+from lt3d.detectors.base import ClassStats
+from lt3d.detectors.data.camera_sources import open_camera_source
+from lt3d.detectors.data.image_dataset import collate_images, flip_frame
+from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
+from lt3d.detectors.engine.detect_camera import run_camera_model
+from lt3d.detectors.engine.train import TrainRequest, train
+from lt3d.detectors.ops.boxes2d import nms_2d, roi_align
+from lt3d.detectors.ops.camera_boxes import boxes_from_camera, boxes_to_camera
+from lt3d.detectors.types import CameraFrame
+from lt3d.geometry import quat_to_matrix
+from lt3d.taxonomy import load_taxonomy
+
+TAX = load_taxonomy("nuscenes-lt3d")
+STATS = ClassStats(np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else [0.7, 0.6, 1.6] for c in TAX.classes]),
+                   np.full(18, -1.0), np.ones(18))
+# nuScenes CAM_FRONT_LEFT-like pose: looking sideways, slightly pitched.
+POSE = np.eye(4)
+POSE[:3, :3] = quat_to_matrix(np.array([[0.6757, -0.6736, 0.2089, -0.2084]]))[0]
+POSE[:3, 3] = (410.0, 1180.0, 1.5)
+
+
+def brute_roi_align(feature: np.ndarray, roi: np.ndarray, stride: int, size: int, ratio: int) -> np.ndarray:
+    """Loops: bin centres of a regular ratio x ratio grid per bin, bilinear with zeros outside."""
+    c, h, w = feature.shape
+
+    def at(y, x):
+        return feature[:, y, x] if 0 <= y < h and 0 <= x < w else np.zeros(c)
+
+    x1, y1, x2, y2 = roi / stride - 0.5
+    bw, bh = (x2 - x1) / size, (y2 - y1) / size
+    out = np.zeros((c, size, size))
+    for py in range(size):
+        for px in range(size):
+            acc = np.zeros(c)
+            for iy in range(ratio):
+                for ix in range(ratio):
+                    y = y1 + (py + (iy + 0.5) / ratio) * bh
+                    x = x1 + (px + (ix + 0.5) / ratio) * bw
+                    y0, x0 = int(np.floor(y)), int(np.floor(x))
+                    ly, lx = y - y0, x - x0
+                    acc += ((1 - ly) * (1 - lx) * at(y0, x0) + (1 - ly) * lx * at(y0, x0 + 1)
+                            + ly * (1 - lx) * at(y0 + 1, x0) + ly * lx * at(y0 + 1, x0 + 1))
+            out[:, py, px] = acc / ratio ** 2
+    return out
+
+
+def test_roi_align_equals_a_brute_force_reference():
+    rng = np.random.default_rng(0)
+    feature = rng.normal(size=(2, 3, 12, 20))
+    rois = np.array([[4.0, 3.0, 60.0, 40.0], [-6.0, -5.0, 30.0, 20.0], [100.0, 70.0, 170.0, 110.0], [10.3, 11.7, 14.2, 13.9]])
+    batch = np.array([0, 1, 1, 0])
+    got = roi_align(torch.tensor(feature), torch.tensor(rois), torch.tensor(batch), stride=8, output_size=7).numpy()
+    for r in range(len(rois)):
+        np.testing.assert_allclose(got[r], brute_roi_align(feature[batch[r]], rois[r], 8, 7, 2), atol=1e-10)
+
+
+def test_nms_2d_never_suppresses_across_classes():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        boxes = rng.uniform(0, 50, (40, 2))
+        boxes = np.concatenate([boxes, boxes + rng.uniform(5, 20, (40, 2))], 1)
+        scores, labels = rng.random(40), rng.integers(0, 3, 40)
+        keep = nms_2d(torch.tensor(boxes), torch.tensor(scores), torch.tensor(labels), 0.3).numpy()
+        for c in range(3):  # per class the same as running on that class alone
+            alone = np.flatnonzero(labels == c)
+            k_alone = nms_2d(torch.tensor(boxes[alone]), torch.tensor(scores[alone]), torch.zeros(len(alone), dtype=torch.long), 0.3)
+            assert sorted(alone[k_alone.numpy()]) == sorted(k for k in keep if labels[k] == c)
+
+
+def test_camera_box_round_trip_through_a_pitched_camera():
+    rng = np.random.default_rng(2)
+    centre = POSE[:3, 3] + rng.normal(0, 10, (20, 3))
+    lwh, yaw, vel = rng.uniform(0.5, 5, (20, 3)), rng.uniform(-np.pi, np.pi, 20), rng.normal(0, 3, (20, 2))
+    cam = boxes_to_camera(centre, lwh, yaw, vel, POSE).astype(np.float64)
+    c2, l2, y2, v2 = boxes_from_camera(cam, POSE)
+    np.testing.assert_allclose(c2, centre, atol=1e-4)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (y2 - yaw))), 0, atol=1e-5)
+    np.testing.assert_allclose(v2, vel, atol=1e-5)
+
+
+def test_fcos3d_targets_decode_back_to_the_box():
+    """A 3D box -> FCOS3D targets -> the head's decoding (targets as outputs) -> the same box."""
+    cfg = registry.get("fcos3d").presets()["tiny"]
+    model = registry.get("fcos3d").build(cfg, TAX, STATS).eval()
+    k = np.array([[316.0, 0, 200.0], [0, 316.0, 112.0], [0, 0, 1]])
+    box = np.array([[2.0, 0.5, 15.0, 4.4, 1.8, 1.6, 0.7, 1.5, -0.5]], np.float32)  # camera frame
+    car = TAX.index("car")
+    corners_uv = []
+    for sx in (-1, 1):
+        for sz in (-1, 1):
+            for sy in (-1, 1):
+                corners_uv.append([k[0, 0] * (2 + sx * 2.2) / (15 + sz * 0.9) + 200, k[1, 1] * (0.5 + sy * 0.8) / (15 + sz * 0.9) + 112])
+    corners_uv = np.array(corners_uv)
+    b2d = np.array([[*corners_uv.min(0), *corners_uv.max(0)]], np.float32)
+    frame = CameraFrame("s", "CAM_FRONT", np.zeros((225, 400, 3), np.uint8), k, np.eye(4), box, np.array([car]), b2d,
+                        np.array([6]))
+    t = model.targets(frame)
+    pos = t["label"] >= 0
+    assert pos.sum() >= 1 and set(t["label"][pos]) == {car}
+    # Outputs that equal the targets: logits +/-20 for the class, the code itself, the direction bin.
+    n = len(t["label"])
+    cls = torch.full((1, n, len(model.space.names)), -20.0)
+    cls[0, torch.from_numpy(pos), car] = 20.0
+    out = {"cls": cls, "centerness": torch.where(torch.from_numpy(pos), 20.0, -20.0)[None],
+           "code": torch.from_numpy(t["code"])[None], "dir": torch.nn.functional.one_hot(torch.from_numpy(t["dir"]), 2)[None].float() * 20,
+           "attr": torch.zeros(1, n, 8)}
+    det = model.detect(out, {"intrinsic": torch.tensor(k, dtype=torch.float32)[None]})[0]
+    assert len(det.boxes) >= 1 and det.labels[0] == car
+    np.testing.assert_allclose(det.boxes[0, :6], box[0, :6], rtol=1e-4, atol=1e-3)
+    assert abs(np.angle(np.exp(1j * (det.boxes[0, 6] - box[0, 6])))) < 1e-4
+    np.testing.assert_allclose(det.boxes[0, 7:], box[0, 7:], atol=1e-5)
+
+
+def test_flip_mirrors_image_intrinsics_and_boxes():
+    k = np.array([[300.0, 0, 180.0], [0, 300.0, 100.0], [0, 0, 1]])
+    image = np.zeros((200, 400, 3), np.uint8)
+    image[:, :10] = 255
+    box = np.array([[3.0, 1.0, 12.0, 4, 2, 1.5, 0.4, 1.0, 2.0]], np.float32)
+    f = CameraFrame("s", "c", image, k, np.eye(4), box, np.array([0]), np.array([[10, 20, 50, 60]], np.float32), np.array([-1]))
+    g = flip_frame(f)
+    assert g.image[:, -10:].min() == 255 and g.intrinsic[0, 2] == 220.0
+    np.testing.assert_allclose(g.boxes2d, [[350, 20, 390, 60]])
+    # The projected centre mirrors: u' = W - u.
+    u = k[0, 0] * box[0, 0] / box[0, 2] + k[0, 2]
+    u2 = g.intrinsic[0, 0] * g.boxes[0, 0] / g.boxes[0, 2] + g.intrinsic[0, 2]
+    assert u2 == pytest.approx(400 - u)
+    assert np.cos(g.boxes[0, 6]) == pytest.approx(-np.cos(box[0, 6]), abs=1e-6)
+    assert np.sin(g.boxes[0, 6]) == pytest.approx(np.sin(box[0, 6]), abs=1e-6)
+
+
+@pytest.mark.parametrize("name", ["fcos3d", "centernet2"])
+def test_models_on_a_real_nuscenes_image(nusc_infos, name):
+    """Shapes and a finite loss (and gradients) on the real CAM_FRONT image, with its projected GT."""
+    plugin = registry.get(name)
+    cfg = plugin.presets()["tiny"]
+    source = open_camera_source(image_wh=cfg.image_wh, infos=nusc_infos, taxonomy="nuscenes")
+    front = source.cameras.index("CAM_FRONT")
+    frame = source.load(front)
+    assert frame.image.shape == (225, 400, 3) and len(frame.labels) >= 20  # 47 boxes in CAM_FRONT, most targets
+    assert frame.intrinsic[0, 0] == pytest.approx(1266.417 / 4, rel=1e-4)
+    tax = load_taxonomy("nuscenes")
+    model = plugin.build(cfg, tax, ClassStats(np.ones((10, 3)), np.zeros(10), np.ones(10)))
+    item = {"image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
+            "intrinsic": torch.from_numpy(frame.intrinsic.astype(np.float32))}
+    item.update({k: torch.from_numpy(v) for k, v in model.targets(frame).items()})
+    batch = collate_images([item])
+    out = model(batch["image"])
+    losses = model.loss(out, batch)
+    assert torch.isfinite(losses["loss"]) and losses["loss"] > 0
+    losses["loss"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+class _Images:
+    """A few images of a camera source (an overfitting set)."""
+
+    def __init__(self, source, idx):
+        self.source, self.idx = source, list(idx)
+        self.taxonomy, self.sample_tokens, self.sweeps_used = source.taxonomy, source.sample_tokens, None
+
+    def __len__(self):
+        return len(self.idx)
+
+    def trainable_gt(self, i):
+        return self.source.trainable_gt(self.idx[i])
+
+    def load(self, i, with_gt=True):
+        return self.source.load(self.idx[i], with_gt)
+
+
+def _overfit(name, world, tmp_path, steps):
+    plugin = registry.get(name)
+    cfg = plugin.presets()["tiny"]
+    wh = (200, 112)  # half the tiny input: the test world's images are small anyway
+    ranges = tuple((lo / 2, hi / 2) for lo, hi in cfg.level_ranges_px)
+    cfg = replace(cfg, image_wh=wh, level_ranges_px=ranges, flip=False,
+                  train=replace(cfg.train, epochs=1, batch_size=2, samples_per_epoch=2 * steps, ema=0.0, lr=3e-3,
+                                cbgs=False, warmup_fraction=0.1))
+    source = open_camera_source(image_wh=wh, dataroot=world, split="train")
+    counts = [len(source.trainable_gt(i)[1]) for i in range(len(source))]
+    images = _Images(source, np.argsort(counts, kind="stable")[::-1][:2])
+    last = train(plugin, cfg, images, TrainRequest(name, "tiny", tmp_path / name, workers=0, progress=False))
+    rows = list(csv.DictReader((tmp_path / name / "metrics.csv").open()))
+    assert float(rows[-1]["loss"]) < 0.2 * float(rows[0]["loss"])
+    model = build_model(load_checkpoint(name, last))
+    return images, run_camera_model(model, images, [0, 1], torch.device("cpu"), 2, 0)
+
+
+def test_centernet2_overfits_a_few_frames(world, tmp_path):
+    """AP@0.5 >= 0.5 on the two training images (eval2d's matching, checked against pycocotools elsewhere)."""
+    from lt3d.detectors.ops.boxes2d import box_iou
+
+    images, dets = _overfit("centernet2", world, tmp_path, 150)
+    found = []
+    for i in (0, 1):
+        frame, det = images.load(i), dets[i]
+        good = det.scores >= 0.3
+        iou = box_iou(torch.tensor(frame.boxes2d), torch.tensor(det.boxes[good])).numpy()
+        found.append(((iou >= 0.5) & (frame.labels[:, None] == det.labels[good][None])).any(axis=1))
+    recall = np.concatenate(found).mean()
+    assert recall >= 0.5, recall
+
+
+def test_fcos3d_overfits_a_few_frames(world, tmp_path):
+    """Most target boxes found by a same-class detection within 2 m (BEV centre distance)."""
+    images, dets = _overfit("fcos3d", world, tmp_path, 150)
+    found = []
+    for i in (0, 1):
+        frame, det = images.load(i), dets[i]
+        good = det.scores >= 0.2
+        d = np.hypot(frame.boxes[:, None, 0] - det.boxes[good][None, :, 0], frame.boxes[:, None, 2] - det.boxes[good][None, :, 2])
+        found.append(((d < 2.0) & (frame.labels[:, None] == det.labels[good][None])).any(axis=1))
+    recall = np.concatenate(found).mean()
+    assert recall >= 0.5, recall
+
+
+@pytest.fixture(scope="module")
+def camera_runs(world, tmp_path_factory):
+    """One-step training runs of both camera detectors (for the CLI tests)."""
+    from lt3d.cli import main
+
+    root = tmp_path_factory.mktemp("camruns")
+    for name in ("fcos3d", "centernet2"):
+        try:
+            main(["train", name, "--dataroot", str(world), "-o", str(root / name), "--preset", "tiny", "--epochs", "1",
+                  "--samples-per-epoch", "4", "--batch-size", "2", "--workers", "0"])
+        except SystemExit as exc:
+            assert not exc.code
+    return root
+
+
+def test_detect_writes_valid_camera_tables(camera_runs, world, tmp_path, run_cli):
+    from lt3d.tables.io import read_parquet
+    from lt3d.tables.schema import TableKind
+
+    for name, kind in (("fcos3d", TableKind.BOXES3D), ("centernet2", TableKind.BOXES2D)):
+        out = tmp_path / f"{name}.parquet"
+        code, _, err = run_cli("detect", name, "--checkpoint", camera_runs / name / "last.pt", "--dataroot", world,
+                               "--split", "val", "--score-threshold", "0.0", "-o", out)
+        assert code == 0, err
+        table = read_parquet(out, kind)
+        assert len(table.samples) == 4 and len(table) > 0
+        prov = table.provenance[-1]
+        assert prov["detector"] == name and len(prov["checkpoint_sha256"]) == 64
+        if kind is TableKind.BOXES3D:
+            assert table.frame.value == "global" and table.has("camera")
+            assert set(table.col("camera")) <= {"CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK",
+                                                "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}
+        else:
+            x1, x2 = table.col("x1"), table.col("x2")
+            assert (x2 >= x1).all() and x1.min() >= 0 and x2.max() <= 160  # the world's 160x90 images
+
+
+def test_detect_on_the_real_keyframe_six_images(nusc_infos, camera_runs, tmp_path, run_cli):
+    for name in ("fcos3d", "centernet2"):
+        out = tmp_path / f"{name}.parquet"
+        code, stdout, err = run_cli("detect", name, "--checkpoint", camera_runs / name / "last.pt", "--infos", nusc_infos,
+                                    "--score-threshold", "0.0", "-o", out)
+        assert code == 0, err
+        data = pq.read_table(out)
+        meta = json.loads(data.schema.metadata[b"lt3d.samples"])
+        assert meta == ["ca9a282c9e77460f8360f564131a8af5"]
+        if name == "centernet2":
+            cams = set(data.column("camera").to_pylist())
+            assert cams == {"CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}
+            assert max(data.column("x2").to_pylist()) <= 1600 and max(data.column("y2").to_pylist()) <= 900
+
+
+def test_camera_bad_input(camera_runs, world, tmp_path, run_cli):
+    # A checkpoint of another detector.
+    code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", world,
+                           "-o", tmp_path / "x.parquet")
+    assert code == 1 and "a checkpoint of detector 'fcos3d'" in err and not (tmp_path / "x.parquet").exists()
+    # Camera files missing for the split.
+    import shutil
+
+    broken = tmp_path / "world"
+    shutil.copytree(world, broken)
+    victim = sorted((broken / "samples" / "CAM_BACK").iterdir())[0]
+    victim.unlink()
+    code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
+                           "--split", "all", "-o", tmp_path / "y.parquet")
+    assert code == 1 and "camera images of the split are missing" in err and victim.name in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "y.parquet").exists()
+    # An unreadable image: named.
+    victim.write_bytes(b"not a jpeg")
+    code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
+                           "--split", "all", "-o", tmp_path / "y.parquet")
+    assert code == 1 and f"{victim}: not a readable image" in err and not (tmp_path / "y.parquet").exists()
+    # ... also when a data-loader worker reads it (the worker's traceback is not shown).
+    code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
+                           "--split", "all", "--workers", "1", "-o", tmp_path / "y.parquet")
+    assert code == 1 and err.strip() == f"error: {victim}: not a readable image"
+    # 2D output to a JSON results file is refused.
+    code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "centernet2" / "last.pt", "--dataroot",
+                           world, "-o", tmp_path / "z.json")
+    assert code == 1 and "boxes2d" in err
