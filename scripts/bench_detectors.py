@@ -1,8 +1,10 @@
-"""Detector benchmarks on CPU: pillarisation and BEV NMS against straightforward references
-(checked equal, with the ratio), then training samples/s and inference ms per sample of each
-LiDAR detector preset, with peak RSS.
+"""Detector benchmarks on CPU: pillarisation, BEV NMS and ROI align against straightforward
+references (checked equal, with the ratio); training samples/s and inference ms per sample of each
+LiDAR detector preset, training images/s and inference ms per image of each camera detector
+preset, with peak RSS; eval2d against pycocotools on a val-scale case (side by side, same numbers).
 
 Usage: python scripts/bench_detectors.py [--dataroot WORLD] [--presets tiny,small] [--threads N]
+           [--sections pillars,nms,lidar,roi,camera,eval2d] [--eval2d-samples 6019]
 
 With ``--dataroot`` (a world written with ``--sweeps 10``, e.g. ``lt3d-fuse synth --sweeps 10``)
 the frames are real 10-sweep samples of its val split; otherwise random points of the same size.
@@ -20,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import shapely.geometry as sg
 import torch
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def timed(fn, repeat: int = 5) -> tuple[float, object]:
@@ -188,20 +192,182 @@ def bench_models(points_list: list[np.ndarray], presets: list[str], repeat: int)
                   f"peak RSS {peak_rss_gib():.2f} GiB")
 
 
+def bench_roi_align() -> None:
+    import sys
+
+    sys.path.insert(0, str(REPO))
+    from lt3d.detectors.ops.boxes2d import roi_align
+    from tests.references import brute_roi_align
+
+    rng = np.random.default_rng(3)
+    feature = rng.normal(size=(2, 64, 57, 100)).astype(np.float32)
+    xy = rng.uniform(0, 380, (256, 2))
+    rois = np.column_stack([xy, xy + rng.uniform(4, 120, (256, 2))])
+    batch = rng.integers(0, 2, 256)
+    ft, rt, bt = torch.from_numpy(feature), torch.from_numpy(rois.astype(np.float32)), torch.from_numpy(batch)
+    t_ours, got = timed(lambda: roi_align(ft, rt, bt, stride=4, output_size=7))
+    n_ref = 16  # the loops are slow: time a subset and scale per ROI
+    t0 = time.perf_counter()
+    ref = [brute_roi_align(feature[batch[r]].astype(np.float64), rois[r].astype(np.float32).astype(np.float64), 4, 7, 2)
+           for r in range(n_ref)]
+    t_ref = (time.perf_counter() - t0) / n_ref * len(rois)
+    err = max(float(np.abs(got[r].numpy() - ref[r]).max()) for r in range(n_ref))
+    print(f"ROI align, 256 ROIs x 64 channels, 7x7, stride 4: ours {1000 * t_ours:.1f} ms, Python loops "
+          f"{1000 * t_ref:.0f} ms (timed on {n_ref} ROIs, scaled), max |diff| {err:.1e} (float32), "
+          f"ratio {t_ref / t_ours:.0f}x")
+
+
+def bench_camera_models(presets: list[str], repeat: int) -> None:
+    from lt3d.detectors import registry
+    from lt3d.detectors.base import ClassStats
+    from lt3d.detectors.data.image_dataset import collate_images
+    from lt3d.detectors.types import CameraFrame
+    from lt3d.taxonomy import load_taxonomy
+
+    tax = load_taxonomy("nuscenes-lt3d")
+    rng = np.random.default_rng(4)
+    stats = ClassStats(rng.uniform(0.5, 5, (18, 3)), np.full(18, -1.0), np.ones(18))
+    for name in ("fcos3d", "centernet2"):
+        plugin = registry.get(name)
+        for preset in presets:
+            cfg = plugin.presets()[preset]
+            torch.manual_seed(0)
+            model = plugin.build(cfg, tax, stats)
+            w, h = cfg.image_wh
+            k = np.array([[316.6 * w / 400, 0, w / 2], [0, 316.6 * w / 400, h / 2], [0, 0, 1]])
+            n = 12  # GT objects per image
+            xyz = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-1, 1, n), rng.uniform(6, 40, n)])
+            lwh = rng.uniform(0.5, 4.5, (n, 3))
+            boxes = np.column_stack([xyz, lwh, rng.uniform(-3, 3, n), np.zeros((n, 2))]).astype(np.float32)
+            uv = np.column_stack([k[0, 0] * xyz[:, 0] / xyz[:, 2] + k[0, 2], k[1, 1] * xyz[:, 1] / xyz[:, 2] + k[1, 2]])
+            half = k[0, 0] * lwh[:, :2] / xyz[:, 2:3] / 2
+            b2d = np.clip(np.column_stack([uv - half, uv + half]), 0, [w, h, w, h]).astype(np.float32)
+            items = []
+            for _ in range(cfg.train.batch_size):
+                img = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+                frame = CameraFrame("s", "CAM_FRONT", img, k, np.eye(4), boxes, rng.integers(0, 18, n), b2d,
+                                    np.full(n, -1))
+                item = {"image": torch.from_numpy(img).permute(2, 0, 1).contiguous(),
+                        "intrinsic": torch.from_numpy(k.astype(np.float32))}
+                item.update({key: torch.from_numpy(v) for key, v in model.targets(frame).items()})
+                items.append(item)
+            batch = collate_images(items)
+            opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+            model.train()
+
+            def step():
+                losses = model.loss(model(batch["image"]), batch)
+                opt.zero_grad()
+                losses["loss"].backward()
+                opt.step()
+
+            step()
+            t_train, _ = timed(step, repeat)
+            model.eval()
+            one = {"image": batch["image"][:1], "intrinsic": batch["intrinsic"][:1]}
+
+            def infer():
+                with torch.inference_mode():
+                    return model.detect(model(one["image"]), one)
+
+            infer()
+            t_inf, _ = timed(infer, repeat)
+            bs = cfg.train.batch_size
+            print(f"{name:12s} {preset:5s}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M params, "
+                  f"{w}x{h} input, train {bs / t_train:.1f} images/s (batch {bs}, {t_train:.2f} s/step), "
+                  f"inference {1000 * t_inf:.0f} ms/image, peak RSS {peak_rss_gib():.2f} GiB")
+
+
+def bench_eval2d(n_samples: int) -> None:
+    """eval2d vs pycocotools' COCOeval on n_samples x 6 cameras x ~50 boxes, side by side."""
+    import sys
+
+    sys.path.insert(0, str(REPO))
+    from lt3d.data.frames import cameras_table
+    from lt3d.data.gt_dir import GTDir
+    from lt3d.eval.image.evaluate import evaluate_2d
+    from lt3d.tables.schema import TableKind
+    from lt3d.tables.table import table_from_columns
+    from lt3d.taxonomy import load_taxonomy
+    from tests.coco_bridge import coco_eval
+
+    tax = load_taxonomy("nuscenes-lt3d")
+    rng = np.random.default_rng(5)
+    cams = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
+    tokens = np.repeat([f"s{i:05d}" for i in range(n_samples)], len(cams)).astype(object)
+    names = np.tile(cams, n_samples).astype(object)
+    k = np.array([[1266.0, 0, 800], [0, 1266.0, 450], [0, 0, 1]])
+    cameras = cameras_table(list(tokens), list(names), np.tile([1600, 900], (len(tokens), 1)),
+                            np.tile(k, (len(tokens), 1, 1)), np.tile(np.eye(4), (len(tokens), 1, 1)), None, {"tool": "bench"})
+    freq = np.array([50.0 / (1 + i) for i in range(18)])
+    per_image = 50
+
+    def boxes(n_img, n_per, jitter=None, base=None):
+        img = np.repeat(np.arange(n_img), n_per)
+        if base is None:
+            xy = rng.uniform(0, 1400, (len(img), 2))
+            wh = rng.uniform(8, 200, (len(img), 2))
+            lab = rng.choice(18, len(img), p=freq / freq.sum())
+        else:
+            xy, wh, lab = base
+            xy = xy + rng.normal(0, jitter, xy.shape)
+            lab = np.where(rng.random(len(lab)) < 0.85, lab, rng.integers(0, 18, len(lab)))
+        x1y1 = np.clip(xy, 0, [1599, 899])
+        x2y2 = np.clip(xy + wh, x1y1 + 1, [1600, 900])
+        return img, x1y1, x2y2, lab, (xy, wh, lab)
+
+    def table(img, x1y1, x2y2, lab, scores=None):
+        cols = {"sample_token": tokens[img], "camera": names[img], "label": np.asarray(tax.classes, dtype=object)[lab],
+                "x1": x1y1[:, 0], "y1": x1y1[:, 1], "x2": x2y2[:, 0], "y2": x2y2[:, 1]}
+        if scores is not None:
+            cols["score"] = scores
+        return table_from_columns(cols, TableKind.BOXES2D, taxonomy=tax.name)
+
+    n_img = len(tokens)
+    g_img, g1, g2, g_lab, base = boxes(n_img, per_image // 2)
+    gt2d = table(g_img, g1, g2, g_lab)
+    p_img, p1, p2, p_lab, _ = boxes(n_img, per_image // 2, jitter=6.0, base=base)
+    pred = table(p_img, p1, p2, p_lab, rng.random(len(p_img)).astype(np.float32))
+    print(f"eval2d case: {n_samples} samples x 6 cameras, {len(gt2d)} GT and {len(pred)} predicted boxes")
+    t0 = time.perf_counter()
+    report = evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, tax)
+    t_ours = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    stats0, stats1, _, _ = coco_eval(gt2d, pred, cameras, tax.classes)
+    t_ref = time.perf_counter() - t0
+    same = abs(report.summary["mean_ap"] - stats0) < 1e-9 and abs(report.summary["mean_ap50"] - stats1) < 1e-9
+    print(f"eval2d {t_ours:.1f} s vs pycocotools COCOeval {t_ref:.1f} s (evaluate+accumulate+summarize): "
+          f"mAP {report.summary['mean_ap']:.6f} / {stats0:.6f}, AP50 {report.summary['mean_ap50']:.6f} / {stats1:.6f}, "
+          f"equal={same}, ratio {t_ref / t_ours:.0f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataroot", type=Path)
     parser.add_argument("--presets", default="tiny,small")
     parser.add_argument("--threads", type=int)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--sections", default="pillars,nms,lidar,roi,camera,eval2d")
+    parser.add_argument("--eval2d-samples", type=int, default=6019, help="the nuScenes val size")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    sections = set(args.sections.split(","))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
-    pts10 = frames(args.dataroot, 4, 10)
-    bench_pillars(pts10[0])
-    bench_nms()
-    bench_models(pts10, args.presets.split(","), args.repeat)
+    if sections & {"pillars", "lidar"}:
+        pts10 = frames(args.dataroot, 4, 10)
+    if "pillars" in sections:
+        bench_pillars(pts10[0])
+    if "nms" in sections:
+        bench_nms()
+    if "lidar" in sections:
+        bench_models(pts10, args.presets.split(","), args.repeat)
+    if "roi" in sections:
+        bench_roi_align()
+    if "camera" in sections:
+        bench_camera_models(args.presets.split(","), args.repeat)
+    if "eval2d" in sections:
+        bench_eval2d(args.eval2d_samples)
 
 
 if __name__ == "__main__":

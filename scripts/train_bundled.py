@@ -5,13 +5,15 @@ Recipe (this script runs it; the defaults reproduce the shipped files):
     lt3d-fuse synth -o WORLD --scenes 40 --seed 0 --sweeps 10 --image-scale 0.25
     lt3d-fuse train centerpoint  --dataroot WORLD --split train --preset tiny --seed 0 -o RUNS/centerpoint
     lt3d-fuse train pointpillars --dataroot WORLD --split train --preset tiny --seed 0 -o RUNS/pointpillars
+    lt3d-fuse train fcos3d       --dataroot WORLD --split train --preset tiny --seed 0 -o RUNS/fcos3d
+    lt3d-fuse train centernet2   --dataroot WORLD --split train --preset tiny --seed 0 -o RUNS/centernet2
 
 then each run's ``last.pt`` is reduced to what detection needs (config, taxonomy, class
 statistics, the weights in float16, the recipe) and written atomically as
 ``<detector>-synth-tiny.pt``. Training is deterministic on CPU given the seed and the world, so a
 rerun reproduces the weights up to floating-point summation order across thread counts.
 
-Usage: python scripts/train_bundled.py [--world DIR] [--runs DIR] [--detectors centerpoint,pointpillars]
+Usage: python scripts/train_bundled.py [--world DIR] [--runs DIR] [--detectors centerpoint,pointpillars,fcos3d,centernet2]
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--world", type=Path, default=Path("out/bundled/world"))
     parser.add_argument("--runs", type=Path, default=Path("out/bundled/runs"))
-    parser.add_argument("--detectors", default="centerpoint,pointpillars")
+    parser.add_argument("--detectors", default="centerpoint,pointpillars,fcos3d,centernet2")
     args = parser.parse_args()
     if not (args.world / "v1.0-trainval").is_dir():
         lt3d("synth", "-o", str(args.world), *WORLD_ARGS)

@@ -25,6 +25,7 @@ from lt3d.detectors.ops.camera_boxes import boxes_from_camera, boxes_to_camera
 from lt3d.detectors.types import CameraFrame
 from lt3d.geometry import quat_to_matrix
 from lt3d.taxonomy import load_taxonomy
+from tests.references import brute_roi_align
 
 TAX = load_taxonomy("nuscenes-lt3d")
 STATS = ClassStats(np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else [0.7, 0.6, 1.6] for c in TAX.classes]),
@@ -33,31 +34,6 @@ STATS = ClassStats(np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else
 POSE = np.eye(4)
 POSE[:3, :3] = quat_to_matrix(np.array([[0.6757, -0.6736, 0.2089, -0.2084]]))[0]
 POSE[:3, 3] = (410.0, 1180.0, 1.5)
-
-
-def brute_roi_align(feature: np.ndarray, roi: np.ndarray, stride: int, size: int, ratio: int) -> np.ndarray:
-    """Loops: bin centres of a regular ratio x ratio grid per bin, bilinear with zeros outside."""
-    c, h, w = feature.shape
-
-    def at(y, x):
-        return feature[:, y, x] if 0 <= y < h and 0 <= x < w else np.zeros(c)
-
-    x1, y1, x2, y2 = roi / stride - 0.5
-    bw, bh = (x2 - x1) / size, (y2 - y1) / size
-    out = np.zeros((c, size, size))
-    for py in range(size):
-        for px in range(size):
-            acc = np.zeros(c)
-            for iy in range(ratio):
-                for ix in range(ratio):
-                    y = y1 + (py + (iy + 0.5) / ratio) * bh
-                    x = x1 + (px + (ix + 0.5) / ratio) * bw
-                    y0, x0 = int(np.floor(y)), int(np.floor(x))
-                    ly, lx = y - y0, x - x0
-                    acc += ((1 - ly) * (1 - lx) * at(y0, x0) + (1 - ly) * lx * at(y0, x0 + 1)
-                            + ly * (1 - lx) * at(y0 + 1, x0) + ly * lx * at(y0 + 1, x0 + 1))
-            out[:, py, px] = acc / ratio ** 2
-    return out
 
 
 def test_roi_align_equals_a_brute_force_reference():

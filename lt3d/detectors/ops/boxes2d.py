@@ -66,8 +66,9 @@ def roi_align(feature: torch.Tensor, rois: torch.Tensor, roi_batch: torch.Tensor
 
     Returns:
         (R, C, output_size, output_size): each bin the mean of ``sampling_ratio``^2 bilinear samples
-        at regularly spaced points inside it (zero outside the map), as torchvision's
-        ``roi_align(aligned=True)``.
+        at regularly spaced points inside it, with the half-cell offset of torchvision's
+        ``roi_align(aligned=True)``; neighbours outside the map count as zero (grid_sample's
+        padding; torchvision instead clamps samples within one cell of the border).
     """
     b, c, h, w = feature.shape
     r = len(rois)
