@@ -1,17 +1,46 @@
-"""The quick start's main job end to end, at a small size."""
+"""The quick start's main job end to end, at a small size: bundled detectors, and simulated ones."""
 
 import json
 
 
-def test_demo_runs_end_to_end(tmp_path, run_cli):
+def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypatch):
+    monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
     out = tmp_path / "demo"
-    code, stdout, err = run_cli("demo", "-o", out, "--scenes", 3, "--samples-per-scene", 4, "--workers", 1)
+    args = ("--scenes", 3, "--samples-per-scene", 3, "--workers", 0)
+    code, stdout, err = run_cli("demo", "-o", out, *args)
     assert code == 0, err
-    assert "LT3D mAP %" in stdout and "filter radius chosen on train" in stdout
+    assert "bundled synth-tiny tiny detectors" in stdout and "filter radius chosen on train" in stdout
+    assert "CenterNet2-lite 2D AP@0.5" in stdout
     summary = json.loads((out / "demo_summary.json").read_text())
-    assert len(summary) == 4 and all(set(v["groups"]) == {"Many", "Medium", "Few", "All"} for v in summary.values())
-    for path in ("gt_val/gt.parquet", "detections/lidar_val.parquet", "sweep/sweep.csv", "sample.png",
+    rows = summary["results"]
+    assert "CenterPoint (LiDAR)" in rows and "FCOS3D (RGB)" in rows
+    assert sum("groups" in v for v in rows.values()) == 4
+    assert all(set(v["groups"]) == {"Many", "Medium", "Few", "All"} for v in rows.values() if "groups" in v)
+    for path in ("gt_val/gt.parquet", "gt_val/gt2d.parquet", "detections/lidar_val.parquet", "detections/rgb_train.parquet",
+                 "detections/boxes2d_val.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
                  "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png"):
         assert (out / path).is_file(), path
+    provenance = json.loads(__import__("pyarrow.parquet", fromlist=["x"]).read_schema(
+        out / "detections" / "rgb_val.parquet").metadata[b"lt3d.provenance"])
+    assert provenance[-1]["detector"] == "fcos3d" and "synth-tiny" in provenance[-1]["checkpoint"]
     code, _, err = run_cli("demo", "-o", out)
     assert code == 1 and "not empty" in err
+    # A second run with the same parameters reuses the cached world.
+    world = tmp_path / "cache" / "worlds"
+    (stamp,) = [p / "world.json" for p in world.iterdir()]
+    before = stamp.stat().st_mtime_ns
+    code, _, err = run_cli("demo", "-o", tmp_path / "demo2", *args)
+    assert code == 0, err
+    assert stamp.stat().st_mtime_ns == before and len(list(world.iterdir())) == 1
+
+
+def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
+    monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "demo"
+    code, stdout, err = run_cli("demo", "-o", out, "--scenes", 3, "--samples-per-scene", 4, "--workers", 1, "--simulated")
+    assert code == 0, err
+    assert "simulated detectors" in stdout
+    summary = json.loads((out / "demo_summary.json").read_text())["results"]
+    assert len(summary) == 4 and "LiDAR (simulated)" in summary
+    code, _, err = run_cli("demo", "-o", tmp_path / "x", "--simulated", "--train")
+    assert code == 1 and "exclude each other" in err

@@ -1,9 +1,11 @@
 """``lt3d-fuse demo``: the quick start's main job on an embedded default.
 
-Generates a small synthetic long-tailed world (nuScenes format), exports its GT, simulates a
-LiDAR, an RGB (monocular 3D) and a 2D detector on it (no trained detectors exist yet), picks the
-filter radius with a sweep on the train scenes, filters and rescores the val scenes, evaluates
-every step and prints what fusion changed per Many/Medium/Few group.
+Generates a small synthetic long-tailed world (nuScenes format; cached by its parameters, so a
+second run reuses it), exports its GT, runs the bundled ``synth-tiny`` detectors on it
+(CenterPoint for LiDAR, FCOS3D for monocular 3D, CenterNet2-lite for 2D; ``--train`` retrains
+them first, ``--simulated`` uses detections simulated from the GT instead), picks the filter
+radius with a sweep on the train scenes, filters and rescores the val scenes, evaluates every step
+and prints what fusion changed per Many/Medium/Few group.
 """
 
 from __future__ import annotations
@@ -20,6 +22,50 @@ from lt3d.errors import LT3DError
 
 SWEEP_RADII_M = (1.0, 2.0, 4.0, 8.0, 16.0)
 GROUPS = ("Many", "Medium", "Few", "All")
+# The world the bundled weights were trained on has 10 sweeps and quarter-size images; the demo
+# world keeps that structure (the presets read 3 sweeps, the camera detectors 400x225 images).
+DEMO_SWEEPS = 3
+DEMO_IMAGE_SCALE = 0.25
+DETECTORS = {"lidar": "centerpoint", "rgb": "fcos3d", "boxes2d": "centernet2"}
+
+
+def cache_root() -> Path:
+    """Where generated worlds are cached: ``$LT3D_CACHE_DIR``, else ``$XDG_CACHE_HOME/lt3d-fuse``."""
+    import os
+
+    if os.environ.get("LT3D_CACHE_DIR"):
+        return Path(os.environ["LT3D_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "lt3d-fuse"
+
+
+def cached_world(cfg, say) -> Path:
+    """The world of ``cfg`` from the cache, generated (atomically: a temp folder renamed) if absent."""
+    import dataclasses
+    import hashlib
+    import shutil
+    import tempfile
+
+    from lt3d.data.synth import generate
+
+    params = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}
+    key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:12]
+    root = cache_root() / "worlds" / f"synth-{cfg.scenes}x{cfg.samples_per_scene}-seed{cfg.seed}-{key}"
+    if (root / "world.json").is_file():
+        say(f"reusing the cached world {root}")
+        return root
+    say(f"generating the synthetic world (cached in {root})")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
+    try:
+        generate(tmp, cfg)
+        (tmp / "world.json").write_text(json.dumps(params, indent=1))
+        if root.exists():  # a half-written world from an interrupted run
+            shutil.rmtree(root)
+        tmp.rename(root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return root
 
 
 def _export_splits(data_root: Path, output: Path, scenes: int) -> tuple:
@@ -27,11 +73,14 @@ def _export_splits(data_root: Path, output: Path, scenes: int) -> tuple:
     from lt3d.data.gt_dir import GTDir, write_gt_dir
     from lt3d.data.nuscenes import NuScenesDataset
 
+    from lt3d.data.gt2d import project_gt_2d
+
     ds = NuScenesDataset(data_root, "v1.0-mini" if scenes <= 10 else "v1.0-trainval")
     splits = {}
     for split in ("train", "val"):
         tables = ds.gt_tables(ds.split_samples(split), "nuscenes-lt3d")
-        splits[split] = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+        splits[split] = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"],
+                              project_gt_2d(tables["gt"], tables["cameras"]))
         write_gt_dir(output / f"gt_{split}", splits[split])
     return ds, splits
 
@@ -52,11 +101,67 @@ def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
     return detections
 
 
-def _print_results(results: dict, n_samples: int) -> None:
+def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, Path]:
+    """Train the three detectors' ``tiny`` presets on the world's train split; {role: last.pt}."""
+    from lt3d.cli.detector_cmds import resolve_config
+    from lt3d.data.nuscenes_version import resolve_version
+    from lt3d.detectors import registry
+    from lt3d.detectors.data.camera_sources import open_camera_source
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.engine.train import TrainRequest, train
+
+    paths = {}
+    for role, name in DETECTORS.items():
+        plugin = registry.get(name)
+        cfg = resolve_config(plugin, "tiny")
+        if plugin.modality == "camera":
+            source = open_camera_source(image_wh=cfg.image_wh, dataroot=world, split="train")
+        else:
+            source = NuScenesLidarSource(world, resolve_version(world, None), "train", cfg.train.nsweeps)
+        run = output / "runs" / name
+        say(f"training {name} (tiny, about 10 minutes on 2 cores)")
+        paths[role] = train(plugin, cfg, source, TrainRequest(name, "tiny", run, workers=workers,
+                                                              resume=(run / "last.pt").is_file()))
+    return paths
+
+
+def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object], workers: int, say) -> dict:
+    """{split: (lidar, rgb, boxes2d)} from the trained detectors (2D on val only: rescoring runs
+    there), written to output/detections."""
+    from lt3d.data.nuscenes_version import resolve_version
+    from lt3d.detectors.data.camera_sources import open_camera_source
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.engine.checkpoint import load_checkpoint
+    from lt3d.detectors.engine.detect import detect
+    from lt3d.detectors.engine.detect_camera import detect_images
+    from lt3d.tables import write_parquet
+
+    cks = {role: load_checkpoint(DETECTORS[role], spec) for role, spec in checkpoints.items()}
+    version = resolve_version(world, None)
+    detections = {}
+    for split in ("train", "val"):
+        say(f"detecting with {DETECTORS['lidar']} on {split}")
+        lidar = detect(cks["lidar"], NuScenesLidarSource(world, version, split, cks["lidar"].config.train.nsweeps),
+                       workers=workers)
+        images = open_camera_source(image_wh=cks["rgb"].config.image_wh, dataroot=world, split=split, with_gt=False)
+        say(f"detecting with {DETECTORS['rgb']} on {split} ({len(images)} images)")
+        rgb = detect_images(cks["rgb"], images, workers=workers)
+        boxes2d = None
+        if split == "val":
+            say(f"detecting with {DETECTORS['boxes2d']} on {split} ({len(images)} images)")
+            boxes2d = detect_images(cks["boxes2d"], images, workers=workers)
+        detections[split] = (lidar, rgb, boxes2d)
+        for name, table in zip(("lidar", "rgb", "boxes2d"), detections[split]):
+            if table is not None:
+                write_parquet(table, output / "detections" / f"{name}_{split}.parquet")
+    return detections
+
+
+def _print_results(results: dict, n_samples: int, what: str) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
-    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} val samples; simulated detectors")
+    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} val samples; {what}")
     table.add_column("method")
     for group in (*GROUPS, "NDS"):
         table.add_column(group, justify="right")
@@ -68,19 +173,21 @@ def _print_results(results: dict, n_samples: int) -> None:
 
 @app.command("demo")
 def demo_command(
-    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the world, tables, reports and plots.")] = Path("demo-out"),
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the tables, reports and plots.")] = Path("demo-out"),
     *,
     scenes: Annotated[int, typer.Option(help="Synthetic scenes.")] = 10,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
-    seed: Annotated[int, typer.Option(help="Seed of the world and the simulated detectors.")] = 0,
-    workers: Annotated[int, typer.Option(help="Processes for world generation and the sweep.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed of the world (and of the simulated detectors).")] = 0,
+    workers: Annotated[int, typer.Option(help="Processes for world generation, data loading and the sweep.")] = 2,
+    train: Annotated[bool, typer.Option("--train", help="Retrain the three detectors (tiny presets) first.")] = False,
+    simulated: Annotated[bool, typer.Option("--simulated", help="Detections simulated from the GT instead of trained detectors.")] = False,
 ) -> None:
-    """Synthetic world -> GT -> simulated LiDAR/RGB/2D detections -> sweep, filter, rescore, eval."""
+    """Synthetic world -> GT -> CenterPoint / FCOS3D / CenterNet2-lite -> sweep, filter, rescore, eval."""
     from dataclasses import replace
 
     from lt3d.cli.progress import stage_progress
     from lt3d.data.render import render_sample
-    from lt3d.data.synth import SynthConfig, generate
+    from lt3d.data.synth import SynthConfig
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.plots import write_plots
     from lt3d.fusion import Evidence, Filter, Rescore
@@ -90,21 +197,33 @@ def demo_command(
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
+    if train and simulated:
+        raise LT3DError("--train and --simulated exclude each other")
+    if train:
+        typer.echo("--train: training CenterPoint, FCOS3D and CenterNet2-lite (tiny presets) first, about 30 minutes "
+                   "on 2 cores", err=True)
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
-    with stage_progress("demo", total=10) as say:
-        say("generating the synthetic world")
-        generate(output / "synth", SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
-                                               sweeps=2, image_scale=0.5, workers=workers))
+    with stage_progress("demo", total=14 + 3 * int(train)) as say:
+        world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
+                                         sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
         say("exporting ground truth")
-        ds, splits = _export_splits(output / "synth", output, scenes)
-        say("simulating detectors")
-        detections = _simulate_detectors(splits, output, seed)
+        ds, splits = _export_splits(world, output, scenes)
+        if simulated:
+            say("simulating detectors")
+            detections = _simulate_detectors(splits, output, seed)
+            names = {"lidar": "LiDAR (simulated)", "rgb": "RGB (simulated monocular 3D)"}
+            what = "simulated detectors"
+        else:
+            checkpoints = _train_detectors(world, output, workers, say) if train else dict.fromkeys(DETECTORS, "synth-tiny")
+            detections = _trained_detections(world, output, checkpoints, workers, say)
+            names = {"lidar": "CenterPoint (LiDAR)", "rgb": "FCOS3D (RGB)"}
+            what = f"{'freshly trained' if train else 'bundled synth-tiny'} tiny detectors"
         say("sweeping the filter radius on train")
         base = Filter.from_preset("nuscenes-lt3d")
-        train = splits["train"]
-        sweep = sweep_radii(*detections["train"][:2], train.gt, train.frames, cfg, list(SWEEP_RADII_M), base,
-                            train.bike_racks, workers)
+        train_gt = splits["train"]
+        sweep = sweep_radii(*detections["train"][:2], train_gt.gt, train_gt.frames, cfg, list(SWEEP_RADII_M), base,
+                            train_gt.bike_racks, workers)
         write_text(output / "sweep" / "sweep.csv", sweep_csv(sweep))
         plot_sweep(sweep, output / "sweep" / "sweep_map.png")
         best = sweep.best_overall() or base.radius_m
@@ -115,9 +234,9 @@ def demo_command(
         fused = Rescore()(filtered, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
         write_parquet(filtered, output / "detections" / "lidar_filtered_val.parquet")
         write_parquet(fused, output / "detections" / "lidar_filtered_rescored_val.parquet")
-        runs = {"RGB (simulated monocular 3D)": ("rgb", rgb), "LiDAR (simulated)": ("lidar", lidar),
-                f"LiDAR + filter {best:g} m": ("lidar_filter", filtered),
-                f"LiDAR + filter {best:g} m + rescore": ("lidar_filter_rescore", fused)}
+        runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
+                f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
+                f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused)}
         results = {}
         for name, (slug, table) in runs.items():
             say(f"evaluating {name}")
@@ -125,11 +244,25 @@ def demo_command(
             report.write(output / "eval" / slug)
             results[name] = report.summary
         write_plots(report, cfg, output / "eval" / slug / "plots")
+        summary2d = None
+        if not simulated:
+            from lt3d.eval.image.evaluate import evaluate_2d
+
+            say("evaluating CenterNet2-lite (2D, COCO AP)")
+            report2d = evaluate_2d(val, boxes2d, cfg.taxonomy)
+            report2d.write(output / "eval" / "centernet2_2d")
+            summary2d = report2d.summary
         say("rendering a sample")
         samples = list(val.frames.col("sample_token"))
         render_sample(ds, samples[len(samples) // 2], output / "sample.png", gt=val.gt, preds=[("fused", fused)],
                       score_min=0.4)
-    _print_results(results, len(samples))
-    write_text(output / "demo_summary.json", json.dumps(
-        {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"]} for name, s in results.items()}, indent=1))
-    typer.echo(f"filter radius chosen on train by the sweep: {best:g} m; outputs in {output} ({time.time() - start:.0f} s)")
+    _print_results(results, len(samples), what)
+    summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"]} for name, s in results.items()}
+    if summary2d is not None:
+        groups = "  ".join(f"{g} {100 * v['ap50']:.1f}" for g, v in summary2d["groups"].items())
+        typer.echo(f"CenterNet2-lite 2D AP@0.5 % on val: {groups}")
+        summary["CenterNet2-lite (2D)"] = {"groups2d": summary2d["groups"]}
+    write_text(output / "demo_summary.json", json.dumps({"world": str(world), "detectors": what, "results": summary},
+                                                        indent=1))
+    typer.echo(f"filter radius chosen on train by the sweep: {best:g} m; world {world}; outputs in {output} "
+               f"({time.time() - start:.0f} s)")
