@@ -46,20 +46,24 @@ def test_gt_command_on_real_infos(nusc_infos, run_cli, tmp_path):
 
 def test_gt2d_matches_the_infos_2d_boxes(nusc_infos):
     """Our projected 2D GT against mmdet3d's stored per-camera boxes (made by its own projection
-    code): same boxes per camera, corners within a few pixels (truncated boxes differ most)."""
+    code): each of our boxes has its counterpart within a few pixels (truncated boxes differ most),
+    and the only boxes of theirs we lack are the 3 pedestrians no sensor saw (gt2d drops them)."""
     from lt3d.data.gt2d import project_gt_2d
 
     tables = read_infos(nusc_infos)
     gt2d = project_gt_2d(tables.gt, tables.cameras)
     info = json.loads(nusc_infos.read_text())["data_list"][0]
-    diffs = []
+    unseen = sum((inst["num_lidar_pts"] + inst["num_radar_pts"]) == 0 for inst in info["instances"])
+    assert unseen == 3
+    diffs, missing = [], 0
     for cam, instances in info["cam_instances"].items():
         ours = gt2d.filter(np.asarray(gt2d.data.column("camera").to_pylist()) == cam)
         theirs = np.array([inst["bbox"] for inst in instances if inst["bbox_label_3d"] >= 0]).reshape(-1, 4)
-        assert len(ours) == len(theirs), cam
+        missing += len(theirs) - len(ours)
         mine = np.stack([ours.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)
-        for box in theirs:  # nearest of ours by the sum of corner offsets
-            err = np.abs(mine - box).sum(axis=1)
-            diffs.append(np.abs(mine[np.argmin(err)] - box).max())
+        for box in mine:  # nearest of theirs by the sum of corner offsets
+            err = np.abs(theirs - box).sum(axis=1)
+            diffs.append(np.abs(theirs[np.argmin(err)] - box).max())
     diffs = np.array(diffs)
+    assert missing == unseen
     assert np.median(diffs) < 2.0 and (diffs < 10.0).mean() > 0.9, np.sort(diffs)[-10:]

@@ -1,6 +1,8 @@
 """2D ground truth: the GT 3D boxes projected into each camera of their sample.
 
-One row per (box, camera) in which the box is visible: the image-clipped axis-aligned box of the
+One row per (box, camera) in which the box is visible: GT boxes that no sensor saw (0 LiDAR and 0
+radar points, where the GT says) are left out, as the 3D evaluator drops them. Each row holds the
+image-clipped axis-aligned box of the
 projected cuboid (``lt3d.fusion.projection``, the projection the rescore stage uses), its
 ``truncation`` (1 - clipped area / area of the whole projected extent; 0 = fully inside the
 image) and ``depth_m`` (the box centre's depth along the optical axis). ``visibility`` and
@@ -29,6 +31,10 @@ def project_gt_2d(gt: Table, cameras: Table, near_m: float = DEFAULT_NEAR_M) -> 
     """
     rig = CameraRig.from_table(cameras)
     sample = column_codes(gt, "sample_token", rig.samples)
+    if gt.has("num_lidar_pts"):
+        points = gt.col("num_lidar_pts").astype(np.int64) + (gt.col("num_radar_pts").astype(np.int64)
+                                                               if gt.has("num_radar_pts") else 0)
+        sample = np.where(points == 0, -1, sample)  # -1: projected into no camera
     center, lwh, quat = box_arrays(gt)
     box_index, cam_row, boxes, truncation, depth = project_into_sample_cameras_kernel(
         center, lwh, quat, sample, rig.offsets, rig.rot, rig.trans, rig.intr, rig.wh, near_m, BOX_EDGES)

@@ -172,9 +172,10 @@ class CameraDetectorConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-def camera_train_presets() -> dict[str, TrainConfig]:
-    """Training settings the camera presets share: ``tiny`` (about 10 minutes on 2 cores) and ``small``."""
-    tiny = TrainConfig(epochs=2, batch_size=8, lr=2e-3, samples_per_epoch=1200, warmup_fraction=0.1, ema=0.998,
-                       nsweeps=0, cbgs=True)
-    return {"tiny": tiny, "small": dataclasses.replace(tiny, epochs=8, samples_per_epoch=1800),
+def camera_train_presets(tiny_epochs: int, tiny_images: int) -> dict[str, TrainConfig]:
+    """Training settings of a camera detector's presets from its ``tiny`` schedule (epochs x images
+    per epoch, sized to train in under 10 minutes on 2 cores); ``small`` runs 5x the images."""
+    tiny = TrainConfig(epochs=tiny_epochs, batch_size=8, lr=2e-3, samples_per_epoch=tiny_images, warmup_fraction=0.1,
+                       ema=0.998, nsweeps=0, cbgs=True)
+    return {"tiny": tiny, "small": dataclasses.replace(tiny, epochs=2 * tiny_epochs, samples_per_epoch=int(2.5 * tiny_images)),
             "full": TrainConfig(epochs=12, batch_size=16, lr=2e-3, warmup_fraction=0.05, nsweeps=0)}

@@ -65,7 +65,7 @@ class FCOS3DConfig(CameraDetectorConfig):
 def fcos3d_presets() -> dict[str, FCOS3DConfig]:
     """``tiny``/``small``: the CenterNet2-lite encoders at 400x225; ``full``: ResNet-18 widths on
     800x450 with 4-conv towers (the paper: ResNet-101-DCN at 1600x900)."""
-    train = camera_train_presets()
+    train = camera_train_presets(6, 2000)  # measured: about 9 minutes on 2 cores
     tiny = FCOS3DConfig(encoder=ResNetConfig(), train=train["tiny"], score_threshold=0.05)
     small = replace(tiny, encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1),
                                                fpn_channels=96), train=train["small"])
