@@ -9,13 +9,18 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     args = ("--scenes", 3, "--samples-per-scene", 3, "--workers", 0)
     code, stdout, err = run_cli("demo", "-o", out, *args)
     assert code == 0, err
-    assert "bundled synth-tiny tiny detectors" in stdout and "filter radius chosen on train" in stdout
+    assert "bundled synth-tiny" in stdout and "filter radius chosen on train" in stdout
     assert "CenterNet2-lite 2D AP@0.5" in stdout
     summary = json.loads((out / "demo_summary.json").read_text())
+    assert summary["detectors"] == "bundled synth-tiny tiny detectors"
     rows = summary["results"]
     assert "CenterPoint (LiDAR)" in rows and "FCOS3D (RGB)" in rows
     assert sum("groups" in v for v in rows.values()) == 4
     assert all(set(v["groups"]) == {"Many", "Medium", "Few", "All"} for v in rows.values() if "groups" in v)
+    lidar = rows["CenterPoint (LiDAR)"]["groups"]["Many"]["0"]
+    assert 0.0 < lidar <= 1.0  # trained weights find cars on a world they never saw
+    fused = [v for k, v in rows.items() if k.endswith("+ rescore")][0]["groups"]["All"]["0"]
+    assert fused != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]  # the fusion stages changed the scores
     for path in ("gt_val/gt.parquet", "gt_val/gt2d.parquet", "detections/lidar_val.parquet", "detections/rgb_train.parquet",
                  "detections/boxes2d_val.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
                  "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png"):

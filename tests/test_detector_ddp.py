@@ -59,3 +59,30 @@ def test_ddp_training_writes_one_run(world, tmp_path):
     ck = torch.load(run_dir / "last.pt", weights_only=True)
     assert ck["epoch"] == 2 and ck["step"] == 2  # 4 samples per epoch = 2 processes x batch 2: one step each
     assert len((run_dir / "metrics.csv").read_text().strip().splitlines()) == 3
+
+
+def test_camera_detectors_under_torchrun(world, tmp_path):
+    """FCOS3D trains under DDP (one run written); its sharded detection (images split across the
+    ranks, merged per sample by rank 0) equals single-process detection row for row."""
+    from lt3d.tables import read_parquet
+
+    run_dir = tmp_path / "fcos3d"
+    proc = run([*TORCHRUN, "-m", "lt3d", "train", "fcos3d", "--dataroot", str(world), "-o", str(run_dir), *FAST])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    import torch
+
+    ck = torch.load(run_dir / "last.pt", weights_only=True)
+    assert ck["epoch"] == 2 and ck["step"] == 2
+    common = ["detect", "fcos3d", "--checkpoint", str(run_dir / "last.pt"), "--dataroot", str(world), "--split", "all",
+              "--score-threshold", "0.0"]
+    single, sharded = tmp_path / "single.parquet", tmp_path / "sharded.parquet"
+    p1 = run([sys.executable, "-m", "lt3d", *common, "-o", str(single)])
+    assert p1.returncode == 0, p1.stderr[-3000:]
+    p2 = run([*TORCHRUN, "-m", "lt3d", *common, "-o", str(sharded)])
+    assert p2.returncode == 0, p2.stderr[-3000:]
+    a, b = read_parquet(single), read_parquet(sharded)
+    assert a.samples == b.samples and len(a) == len(b) > 0
+    for col in ("sample_token", "label", "camera"):
+        assert list(a.col(col)) == list(b.col(col))
+    for col in ("score", "x", "y", "z", "length", "width", "height", "yaw"):
+        np.testing.assert_allclose(a.col(col), b.col(col), rtol=1e-4, atol=1e-4)
