@@ -23,6 +23,15 @@ def run(args, **kw):
     return subprocess.run(args, capture_output=True, text=True, timeout=600, env=env, **kw)
 
 
+def assert_same_rows(a, b, exact: tuple[str, ...], close: tuple[str, ...], tol: float) -> None:
+    """Two detection tables with the same samples and the same rows in the same order."""
+    assert a.samples == b.samples and len(a) == len(b) > 0
+    for col in exact:
+        assert list(a.col(col)) == list(b.col(col)), col
+    for col in close:
+        np.testing.assert_allclose(a.col(col), b.col(col), rtol=tol, atol=tol)
+
+
 def test_ddp_first_step_gradients_equal_the_union_batch(world, tmp_path):
     out = tmp_path / "grads.json"
     proc = run([*TORCHRUN, str(Path(__file__).with_name("ddp_check.py")), str(world), str(out)])
@@ -42,12 +51,8 @@ def test_sharded_detection_equals_single_process(world, trained, tmp_path):
     assert p1.returncode == 0, p1.stderr[-3000:]
     p2 = run([*TORCHRUN, "-m", "lt3d", *common, "-o", str(sharded)])
     assert p2.returncode == 0, p2.stderr[-3000:]
-    a, b = read_parquet(single), read_parquet(sharded)
-    assert a.samples == b.samples and len(a) == len(b) > 0
-    for col in ("sample_token", "label"):
-        assert list(a.col(col)) == list(b.col(col))
-    for col in ("score", "x", "y", "z", "length", "width", "height", "yaw", "vx", "vy"):
-        np.testing.assert_allclose(a.col(col), b.col(col), rtol=1e-5, atol=1e-5)
+    assert_same_rows(read_parquet(single), read_parquet(sharded), ("sample_token", "label"),
+                     ("score", "x", "y", "z", "length", "width", "height", "yaw", "vx", "vy"), 1e-5)
 
 
 def test_ddp_training_writes_one_run(world, tmp_path):
@@ -80,9 +85,5 @@ def test_camera_detectors_under_torchrun(world, tmp_path):
     assert p1.returncode == 0, p1.stderr[-3000:]
     p2 = run([*TORCHRUN, "-m", "lt3d", *common, "-o", str(sharded)])
     assert p2.returncode == 0, p2.stderr[-3000:]
-    a, b = read_parquet(single), read_parquet(sharded)
-    assert a.samples == b.samples and len(a) == len(b) > 0
-    for col in ("sample_token", "label", "camera"):
-        assert list(a.col(col)) == list(b.col(col))
-    for col in ("score", "x", "y", "z", "length", "width", "height", "yaw"):
-        np.testing.assert_allclose(a.col(col), b.col(col), rtol=1e-4, atol=1e-4)
+    assert_same_rows(read_parquet(single), read_parquet(sharded), ("sample_token", "label", "camera"),
+                     ("score", "x", "y", "z", "length", "width", "height", "yaw"), 1e-4)

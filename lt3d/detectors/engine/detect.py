@@ -65,25 +65,37 @@ def detections_table(dets: dict[int, Detections], source, ck: LoadedCheckpoint, 
                               provenance=(provenance,), samples=tuple(source.sample_tokens))
 
 
-def detect(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int = 4, workers: int = 0,
-           score_threshold: float | None = None, preset: str | None = None, progress=None) -> Table | None:
-    """Run a checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
+def detect_sharded(ck: LoadedCheckpoint, source, run, assemble, *, device: str, batch_size: int, workers: int,
+                   score_threshold: float | None, progress, provenance: dict) -> Table | None:
+    """The detection flow both engines share: apply ``score_threshold`` to the model's config (the
+    model drops candidates below it), shard the source's items across torchrun ranks, run
+    ``run(model, source, indices, device, batch_size, workers, progress) -> {index: detections}``,
+    gather on rank 0 and ``assemble(merged, ck, provenance) -> Table`` there (None on other ranks)."""
     dev = resolve_device(device)
     ctx = distributed.setup(device)
-    if score_threshold is not None:  # the model drops candidates below its config's threshold
+    if score_threshold is not None:
         ck = replace(ck, config=replace(ck.config, score_threshold=score_threshold))
     model = build_model(ck).to(dev)
-    cfg = ck.config
-    threshold = cfg.score_threshold
     indices = list(range(len(source)))[ctx.rank::ctx.world_size]
-    dets = run_model(model, source, indices, dev, batch_size, workers, progress if ctx.is_main else None)
+    dets = run(model, source, indices, dev, batch_size, workers, progress if ctx.is_main else None)
     gathered = distributed.gather_objects(ctx, dets)
     table = None
     if ctx.is_main:
         merged = {k: v for part in gathered for k, v in part.items()}
         provenance = {"tool": "detect", "detector": ck.payload["detector"], "checkpoint": str(ck.path),
-                      "checkpoint_sha256": ck.sha256, "preset": ck.payload.get("preset", preset),
-                      "config": to_dict(cfg), "score_threshold": threshold, "sweeps": source.sweeps_used}
-        table = detections_table(merged, source, ck, threshold, cfg.max_boxes, provenance)
+                      "checkpoint_sha256": ck.sha256, "preset": ck.payload.get("preset"), "config": to_dict(ck.config),
+                      "score_threshold": ck.config.score_threshold, **provenance}
+        table = assemble(merged, ck, provenance)
     distributed.shutdown(ctx)
     return table
+
+
+def detect(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int = 4, workers: int = 0,
+           score_threshold: float | None = None, progress=None) -> Table | None:
+    """Run a LiDAR checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
+    def assemble(merged, ck, provenance):
+        return detections_table(merged, source, ck, ck.config.score_threshold, ck.config.max_boxes, provenance)
+
+    return detect_sharded(ck, source, run_model, assemble, device=device, batch_size=batch_size, workers=workers,
+                          score_threshold=score_threshold, progress=progress,
+                          provenance={"sweeps": source.sweeps_used})

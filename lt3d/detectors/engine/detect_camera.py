@@ -9,16 +9,12 @@ of the split is declared. Under torchrun the images are sharded across ranks and
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import torch
 
-from lt3d.detectors.config import to_dict
 from lt3d.detectors.data.image_dataset import ImageInferenceSet, collate_images
-from lt3d.detectors.engine import distributed
-from lt3d.detectors.engine.checkpoint import LoadedCheckpoint, build_model
-from lt3d.detectors.engine.train import resolve_device
+from lt3d.detectors.engine.checkpoint import LoadedCheckpoint
+from lt3d.detectors.engine.detect import detect_sharded
 from lt3d.detectors.ops.bev_iou import nms_per_class
 from lt3d.detectors.ops.camera_boxes import boxes_from_camera
 from lt3d.detectors.types import ATTRIBUTES
@@ -101,25 +97,12 @@ def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, score_threshold: flo
 def detect_images(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int = 8, workers: int = 0,
                   score_threshold: float | None = None, progress=None) -> Table | None:
     """Run a camera checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
-    dev = resolve_device(device)
-    ctx = distributed.setup(device)
-    if score_threshold is not None:  # the model drops candidates below its config's threshold
-        ck = replace(ck, config=replace(ck.config, score_threshold=score_threshold))
-    model = build_model(ck).to(dev)
-    cfg = ck.config
-    threshold = cfg.score_threshold
-    indices = list(range(len(source)))[ctx.rank::ctx.world_size]
-    dets = run_camera_model(model, source, indices, dev, batch_size, workers, progress if ctx.is_main else None)
-    gathered = distributed.gather_objects(ctx, dets)
-    table = None
-    if ctx.is_main:
-        merged = {k: v for part in gathered for k, v in part.items()}
-        provenance = {"tool": "detect", "detector": ck.payload["detector"], "checkpoint": str(ck.path),
-                      "checkpoint_sha256": ck.sha256, "preset": ck.payload.get("preset"), "config": to_dict(cfg),
-                      "score_threshold": threshold, "image_wh": list(cfg.image_wh)}
+    def assemble(merged, ck, provenance):
+        cfg = ck.config
         if ck.plugin.output_kind is TableKind.BOXES2D:
-            table = boxes2d_table(merged, source, ck, threshold, provenance)
-        else:
-            table = boxes3d_table(merged, source, ck, threshold, cfg.max_boxes, cfg.bev_nms_iou, provenance)
-    distributed.shutdown(ctx)
-    return table
+            return boxes2d_table(merged, source, ck, cfg.score_threshold, provenance)
+        return boxes3d_table(merged, source, ck, cfg.score_threshold, cfg.max_boxes, cfg.bev_nms_iou, provenance)
+
+    return detect_sharded(ck, source, run_camera_model, assemble, device=device, batch_size=batch_size,
+                          workers=workers, score_threshold=score_threshold, progress=progress,
+                          provenance={"image_wh": list(ck.config.image_wh)})
