@@ -67,3 +67,45 @@ def test_gt2d_matches_the_infos_2d_boxes(nusc_infos):
     diffs = np.array(diffs)
     assert missing == unseen
     assert np.median(diffs) < 2.0 and (diffs < 10.0).mean() > 0.9, np.sort(diffs)[-10:]
+
+
+def test_lt3d_to_nuscenes_class_mapping_by_hand():
+    from lt3d.taxonomy import class_mapping, load_taxonomy
+
+    m = class_mapping(load_taxonomy("nuscenes-lt3d"), load_taxonomy("nuscenes"))
+    assert {c for c, t in m.items() if t == "pedestrian"} == {"adult", "child", "police_officer", "construction_worker"}
+    assert m["car"] == "car" and m["bus"] == "bus" and m["traffic_cone"] == "traffic_cone"
+    assert not {"stroller", "personal_mobility", "emergency_vehicle", "debris", "pushable_pullable"} & set(m)
+
+
+def test_bundled_pipeline_on_the_real_keyframe(nusc_infos, run_cli, tmp_path):
+    """detect (bundled synth-tiny CenterPoint, FCOS3D, CenterNet2-lite) -> filter -> rescore ->
+    relabel to the 10 nuScenes classes -> eval against the keyframe's GT: every step exits 0 and
+    writes a valid table. (The scores mean little: the weights never saw real data.)"""
+    from lt3d.tables.io import read_parquet
+    from lt3d.tables.schema import TableKind
+
+    def ok(*args):
+        code, out, err = run_cli(*args)
+        assert code == 0, err
+        return out
+
+    ok("gt", "--infos", nusc_infos, "-o", tmp_path / "gt")
+    for name in ("centerpoint", "fcos3d", "centernet2"):
+        ok("detect", name, "--checkpoint", "synth-tiny", "--infos", nusc_infos, "-o", tmp_path / f"{name}.parquet")
+    ok("filter", "--lidar", tmp_path / "centerpoint.parquet", "--rgb", tmp_path / "fcos3d.parquet", "--radius", "4",
+       "-o", tmp_path / "filtered.parquet")
+    ok("rescore", "--lidar", tmp_path / "filtered.parquet", "--cameras", tmp_path / "gt" / "cameras.parquet",
+       "--boxes2d", tmp_path / "centernet2.parquet", "-o", tmp_path / "fused.parquet")
+    out = ok("convert", tmp_path / "fused.parquet", "-o", tmp_path / "fused10.parquet", "--to-taxonomy", "nuscenes")
+    assert "relabelled into nuscenes" in out
+    ok("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "fused10.parquet", "--protocol", "nuscenes",
+       "-o", tmp_path / "eval", "--no-plots", "-q")
+    fused = read_parquet(tmp_path / "fused.parquet", TableKind.BOXES3D)
+    fused10 = read_parquet(tmp_path / "fused10.parquet", TableKind.BOXES3D)
+    assert fused.frame.value == "global" and fused.samples == ("ca9a282c9e77460f8360f564131a8af5",)
+    assert fused10.taxonomy == "nuscenes" and 0 < len(fused10) <= len(fused)
+    assert set(fused10.col("label")) <= {"car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian",
+                                         "motorcycle", "bicycle", "traffic_cone", "barrier"}
+    summary = json.loads((tmp_path / "eval" / "metrics_summary.json").read_text())
+    assert 0.0 <= summary["mean_ap"] <= 1.0

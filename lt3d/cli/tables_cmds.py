@@ -75,6 +75,7 @@ def convert(
     taxonomy: Annotated[Optional[str], typer.Option(help="Taxonomy of the labels (name or JSON file).")] = None,
     from_: Annotated[Optional[Fmt], typer.Option("--from", help="Input format (default: from the extension).")] = None,
     to: Annotated[Optional[Fmt], typer.Option(help="Output format (default: from the extension).")] = None,
+    to_taxonomy: Annotated[Optional[str], typer.Option(help="Relabel into this taxonomy (classes without a counterpart are dropped).")] = None,
 ) -> None:
     """Convert between nuScenes results JSON, AV2 feather/CSV, 2D detection files and lt3d Parquet."""
     from lt3d.convert.av2 import write_av2_boxes
@@ -85,6 +86,12 @@ def convert(
     in_fmt = from_ or _infer_input_format(input)
     out_fmt = to or _infer_output_format(output)
     table = read_any_table(input, in_fmt, taxonomy)
+    if to_taxonomy is not None:
+        from lt3d.convert.relabel import relabel
+        from lt3d.taxonomy import load_taxonomy
+
+        table, dropped = relabel(table, load_taxonomy(to_taxonomy))
+        typer.echo(f"relabelled into {to_taxonomy}: {dropped} row(s) of classes without a counterpart dropped")
     if table.kind is not TableKind.BOXES3D and out_fmt is not Fmt.parquet:
         raise LT3DError(f"a {table.kind.value} table can only be written as parquet")
     if out_fmt is Fmt.parquet:

@@ -170,3 +170,14 @@ def derive_groups(instance_counts: dict[str, int], many_min: int = 50_000, few_m
         key = "Many" if n > many_min else ("Few" if n < few_max else "Medium")
         groups[key].append(cls)
     return {k: tuple(v) for k, v in groups.items()}
+
+
+def class_mapping(source: Taxonomy, target: Taxonomy) -> dict[str, str]:
+    """Each ``source`` class that maps onto exactly one ``target`` class through the raw dataset
+    categories both taxonomies map (e.g. nuScenes-LT3D ``adult``, ``child``, ``police_officer`` ->
+    nuScenes ``pedestrian``). A class whose categories reach no target class, or several, is left
+    out (``stroller`` and ``emergency_vehicle`` have no nuScenes detection class)."""
+    reached: dict[str, set[str | None]] = {c: set() for c in source.classes}
+    for raw, cls in source.category_map.items():
+        reached[cls].add(target.category_map.get(raw))
+    return {c: next(iter(t)) for c, t in reached.items() if len(t) == 1 and None not in t}
