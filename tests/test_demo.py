@@ -49,3 +49,17 @@ def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
     assert len(summary) == 4 and "LiDAR (simulated)" in summary
     code, _, err = run_cli("demo", "-o", tmp_path / "x", "--simulated", "--train")
     assert code == 1 and "exclude each other" in err
+
+
+def test_demo_on_a_given_dataroot(world, tmp_path, run_cli, monkeypatch):
+    """--dataroot: the demo runs on an existing nuScenes-format dataset (here a synthetic one)
+    instead of generating a world, and leaves the dataset untouched."""
+    monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
+    before = sorted(p.relative_to(world) for p in world.rglob("*"))
+    out = tmp_path / "demo"
+    code, stdout, err = run_cli("demo", "-o", out, "--dataroot", world, "--workers", 0)
+    assert code == 0, err
+    summary = json.loads((out / "demo_summary.json").read_text())
+    assert summary["world"] == str(world) and not (tmp_path / "cache").exists()
+    assert (out / "detections" / "lidar_val.parquet").is_file()
+    assert sorted(p.relative_to(world) for p in world.rglob("*")) == before

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -68,14 +68,16 @@ def cached_world(cfg, say) -> Path:
     return root
 
 
-def _export_splits(data_root: Path, output: Path, scenes: int) -> tuple:
+def _export_splits(data_root: Path, output: Path) -> tuple:
     """GT_DIRs of the train and val scenes; returns (dataset, {split: GTDir})."""
     from lt3d.data.gt_dir import GTDir, write_gt_dir
     from lt3d.data.nuscenes import NuScenesDataset
 
     from lt3d.data.gt2d import project_gt_2d
 
-    ds = NuScenesDataset(data_root, "v1.0-mini" if scenes <= 10 else "v1.0-trainval")
+    from lt3d.data.nuscenes_version import resolve_version
+
+    ds = NuScenesDataset(data_root, resolve_version(data_root, None))
     splits = {}
     for split in ("train", "val"):
         tables = ds.gt_tables(ds.split_samples(split), "nuscenes-lt3d")
@@ -181,6 +183,7 @@ def demo_command(
     workers: Annotated[int, typer.Option(help="Processes for world generation, data loading and the sweep.")] = 2,
     train: Annotated[bool, typer.Option("--train", help="Retrain the three detectors (tiny presets) first.")] = False,
     simulated: Annotated[bool, typer.Option("--simulated", help="Detections simulated from the GT instead of trained detectors.")] = False,
+    dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot to use instead of the synthetic world (its train and val splits).")] = None,
 ) -> None:
     """Synthetic world -> GT -> CenterPoint / FCOS3D / CenterNet2-lite -> sweep, filter, rescore, eval."""
     from dataclasses import replace
@@ -205,10 +208,14 @@ def demo_command(
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
     with stage_progress("demo", total=14 + 3 * int(train)) as say:
-        world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
-                                         sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
+        if dataroot is not None:
+            world = dataroot
+            say(f"using the dataset at {dataroot}")
+        else:
+            world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
+                                             sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
         say("exporting ground truth")
-        ds, splits = _export_splits(world, output, scenes)
+        ds, splits = _export_splits(world, output)
         if simulated:
             say("simulating detectors")
             detections = _simulate_detectors(splits, output, seed)
