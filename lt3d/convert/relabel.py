@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pyarrow as pa
 
@@ -24,6 +26,4 @@ def relabel(table: Table, target: Taxonomy) -> tuple[Table, int]:
     data = kept.data.set_column(kept.data.column_names.index("label"), "label",
                                 pa.array(list(new_label[keep]), pa.string()))
     provenance = (*table.provenance, {"stage": "relabel", "from": source.name, "to": target.name})
-    from dataclasses import replace
-
     return replace(kept, data=data, taxonomy=target.name, provenance=provenance), int((~keep).sum())

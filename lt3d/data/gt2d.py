@@ -16,7 +16,7 @@ import numpy as np
 from lt3d.fusion.cameras import CameraRig, box_arrays
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_into_sample_cameras_kernel
 from lt3d.tables.schema import BOX2D_COLS, TableKind
-from lt3d.tables.table import Table, column_codes, table_from_columns
+from lt3d.tables.table import Table, column_codes, sensor_points, table_from_columns
 
 CARRIED_COLUMNS = ("visibility", "instance", "annotation")
 
@@ -31,10 +31,7 @@ def project_gt_2d(gt: Table, cameras: Table, near_m: float = DEFAULT_NEAR_M) -> 
     """
     rig = CameraRig.from_table(cameras)
     sample = column_codes(gt, "sample_token", rig.samples)
-    if gt.has("num_lidar_pts"):
-        points = gt.col("num_lidar_pts").astype(np.int64) + (gt.col("num_radar_pts").astype(np.int64)
-                                                               if gt.has("num_radar_pts") else 0)
-        sample = np.where(points == 0, -1, sample)  # -1: projected into no camera
+    sample = np.where(sensor_points(gt) == 0, -1, sample)  # -1: projected into no camera
     center, lwh, quat = box_arrays(gt)
     box_index, cam_row, boxes, truncation, depth = project_into_sample_cameras_kernel(
         center, lwh, quat, sample, rig.offsets, rig.rot, rig.trans, rig.intr, rig.wh, near_m, BOX_EDGES)

@@ -15,7 +15,7 @@ from lt3d.errors import LT3DError, summarise_items
 from lt3d.eval.config import EvalConfig
 from lt3d.geometry import quat_to_matrix, quat_to_yaw
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import Table, column_codes, table_quaternions, unique_strings
+from lt3d.tables.table import Table, column_codes, sensor_points, table_quaternions, unique_strings
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 
 
@@ -121,13 +121,7 @@ def _to_arrays(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, eg
     else:
         ego_dist = np.sqrt(np.sum(delta * delta, axis=1))
     attr = np.maximum(column_codes(table, "attribute", attributes), 0) if table.has("attribute") else np.zeros(n, np.int64)
-    if table.has("num_lidar_pts") or table.has("num_radar_pts"):
-        num_pts = np.zeros(n, np.int64)
-        for c in ("num_lidar_pts", "num_radar_pts"):
-            if table.has(c):
-                num_pts += np.nan_to_num(table.col(c).astype(np.float64), nan=0).astype(np.int64)
-    else:
-        num_pts = np.full(n, -1, np.int64)
+    num_pts = sensor_points(table)
     boxes = EvalBoxes(
         sample=sample,
         label=column_codes(table, "label", cfg.class_names).astype(np.int32),

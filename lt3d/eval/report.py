@@ -11,14 +11,14 @@ from typing import Any
 from lt3d.eval.accumulate import MetricData
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """NaN/inf -> None, recursively (JSON has no NaN)."""
     if isinstance(value, float):
         return None if not math.isfinite(value) else value
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -45,12 +45,12 @@ class EvalReport:
         return float(self.summary["nd_score"])
 
     def summary_json(self) -> str:
-        return json.dumps(_json_safe(self.summary), indent=2)
+        return json.dumps(json_safe(self.summary), indent=2)
 
     def details_json(self) -> str:
         body: dict[str, Any] = {key: md.serialize() for key, md in self.details.items()}
         body.update({key: {"precision": prec} for key, prec in self.hier_details.items()})
-        return json.dumps(_json_safe(body))
+        return json.dumps(json_safe(body))
 
     def write(self, out_dir: str | Path) -> list[Path]:
         """Write metrics_summary.json and metrics_details.json atomically; returns the paths."""

@@ -55,17 +55,23 @@ def project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges):
     return x1, y1, x2, y2, any_point
 
 
+@njit(cache=True, nogil=True, inline="always")
+def clip_to_image(x1, y1, x2, y2, width, height):
+    """An image extent clipped to [0, width] x [0, height], and whether anything is left."""
+    x1 = min(max(x1, 0.0), width)
+    x2 = min(max(x2, 0.0), width)
+    y1 = min(max(y1, 0.0), height)
+    y2 = min(max(y2, 0.0), height)
+    return x1, y1, x2, y2, (x2 > x1) and (y2 > y1)
+
+
 @njit(cache=True, nogil=True)
 def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges):
     """One box's 8 camera-frame corners -> clipped image box (x1, y1, x2, y2), visible flag."""
     x1, y1, x2, y2, any_point = project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges)
     if not any_point:
         return 0.0, 0.0, 0.0, 0.0, False
-    x1 = min(max(x1, 0.0), width)
-    x2 = min(max(x2, 0.0), width)
-    y1 = min(max(y1, 0.0), height)
-    y2 = min(max(y2, 0.0), height)
-    return x1, y1, x2, y2, (x2 > x1) and (y2 > y1)
+    return clip_to_image(x1, y1, x2, y2, width, height)
 
 
 def world_to_camera(points: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarray) -> np.ndarray:
@@ -220,11 +226,8 @@ def project_into_sample_cameras_kernel(center, lwh, quat, sample, cam_offsets, c
                                                               near_m, edges)
             if not front:
                 continue
-            x1 = min(max(ux1, 0.0), wh[k, 0])
-            x2 = min(max(ux2, 0.0), wh[k, 0])
-            y1 = min(max(uy1, 0.0), wh[k, 1])
-            y2 = min(max(uy2, 0.0), wh[k, 1])
-            if not (x2 > x1 and y2 > y1):
+            x1, y1, x2, y2, visible = clip_to_image(ux1, uy1, ux2, uy2, wh[k, 0], wh[k, 1])
+            if not visible:
                 continue
             full = (ux2 - ux1) * (uy2 - uy1)
             box_index[p] = i

@@ -173,3 +173,15 @@ def table_quaternions(table: Table) -> np.ndarray:
     if all(table.has(c) for c in QUAT_WXYZ_COLS):
         return np.stack([table.col(c).astype(np.float64) for c in QUAT_WXYZ_COLS], axis=1)
     return yaw_to_quat(table.col("yaw").astype(np.float64)).reshape(-1, 4)
+
+
+def sensor_points(table: Table) -> np.ndarray:
+    """(N,) int64 LiDAR + radar points of each box (a missing column or NaN counts 0; -1 for every
+    row when the table has neither column: unknown)."""
+    if not (table.has("num_lidar_pts") or table.has("num_radar_pts")):
+        return np.full(len(table), -1, np.int64)
+    points = np.zeros(len(table), np.int64)
+    for c in ("num_lidar_pts", "num_radar_pts"):
+        if table.has(c):
+            points += np.nan_to_num(table.col(c).astype(np.float64), nan=0).astype(np.int64)
+    return points

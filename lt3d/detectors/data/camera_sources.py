@@ -18,7 +18,7 @@ from lt3d.detectors.types import ATTRIBUTES, CameraFrame
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import box_corners
 from lt3d.tables.schema import CAM_INTRINSIC_COLS, Frame
-from lt3d.tables.table import Table, column_codes
+from lt3d.tables.table import Table, column_codes, sensor_points
 from lt3d.taxonomy import Taxonomy, load_taxonomy
 
 # GT whose centre is closer to the camera plane than this is not a training target (its
@@ -26,9 +26,9 @@ from lt3d.taxonomy import Taxonomy, load_taxonomy
 MIN_DEPTH_M = 0.5
 
 
-def read_image(path: Path, image_wh: tuple[int, int]) -> tuple[np.ndarray, tuple[float, float]]:
-    """(H,W,3) uint8 RGB resized to ``image_wh`` and the (sx, sy) scale applied; one-line error
-    naming the file when it is missing or not a readable image."""
+def read_image(path: Path, image_wh: tuple[int, int]) -> np.ndarray:
+    """(H,W,3) uint8 RGB resized to ``image_wh``; one-line error naming the file when it is
+    missing or not a readable image."""
     import cv2
 
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -37,7 +37,7 @@ def read_image(path: Path, image_wh: tuple[int, int]) -> tuple[np.ndarray, tuple
     h0, w0 = bgr.shape[:2]
     w, h = image_wh
     resized = cv2.resize(bgr, (w, h), interpolation=cv2.INTER_AREA) if (w0, h0) != (w, h) else bgr
-    return np.ascontiguousarray(resized[:, :, ::-1]), (w / w0, h / h0)
+    return np.ascontiguousarray(resized[:, :, ::-1])
 
 
 class CameraSource:
@@ -86,10 +86,7 @@ class CameraSource:
         sample = column_codes(gt, "sample_token", self.sample_tokens)
         labels = column_codes(gt, "label", self.taxonomy.classes)
         keep = (sample >= 0) & (labels >= 0)
-        if gt.has("num_lidar_pts"):  # boxes no sensor saw are not targets (the evaluator drops them too)
-            pts = gt.col("num_lidar_pts").astype(np.int64) + (gt.col("num_radar_pts").astype(np.int64)
-                                                              if gt.has("num_radar_pts") else 0)
-            keep &= pts != 0
+        keep &= sensor_points(gt) != 0  # boxes no sensor saw are not targets (the evaluator drops them too)
         rows = np.flatnonzero(keep)
         order = rows[np.argsort(sample[rows], kind="stable")]
         bounds = np.searchsorted(sample[order], np.arange(len(self.sample_tokens) + 1))
@@ -106,7 +103,7 @@ class CameraSource:
         return len(self.paths)
 
     def scaled_intrinsic(self, i: int) -> np.ndarray:
-        sx, sy = self.image_wh[0] / self.size_wh[i, 0], self.image_wh[1] / self.size_wh[i, 1]
+        sx, sy = self.scale(i)
         fx, fy, cx, cy = self.intrinsics[i]
         return np.array([[fx * sx, 0.0, cx * sx], [0.0, fy * sy, cy * sy], [0.0, 0.0, 1.0]])
 
@@ -136,7 +133,7 @@ class CameraSource:
         return boxes, labels
 
     def load(self, i: int, with_gt: bool = True) -> CameraFrame:
-        image, _ = read_image(self.paths[i], self.image_wh)
+        image = read_image(self.paths[i], self.image_wh)
         token = self.sample_tokens[self.image_sample[i]]
         if not with_gt:
             return CameraFrame(token, self.cameras[i], image, self.scaled_intrinsic(i), self.poses[i])

@@ -32,6 +32,12 @@ def flip_frame(frame: CameraFrame) -> CameraFrame:
                    boxes2d=boxes2d)
 
 
+def image_tensors(frame: CameraFrame) -> dict:
+    """The model's inputs of one image: ``image`` (3,H,W) uint8 and ``intrinsic`` (3,3) float32."""
+    return {"image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
+            "intrinsic": torch.from_numpy(frame.intrinsic.astype(np.float32))}
+
+
 @dataclass
 class ImageTrainingSet(torch.utils.data.Dataset):
     """Training images: optional flip, then the model's targets (``targets(frame) -> dict``)."""
@@ -50,8 +56,7 @@ class ImageTrainingSet(torch.utils.data.Dataset):
         frame = self.source.load(int(i))
         if self.flip and rng.random() < 0.5:
             frame = flip_frame(frame)
-        item = {"image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
-                "intrinsic": torch.from_numpy(frame.intrinsic.astype(np.float32))}
+        item = image_tensors(frame)
         item.update({k: torch.from_numpy(v) for k, v in self.targets(frame).items()})
         return item
 
@@ -69,8 +74,7 @@ class ImageInferenceSet(torch.utils.data.Dataset):
     def __getitem__(self, k: int) -> dict:
         i = self.indices[k]
         frame = self.source.load(i, with_gt=False)
-        return {"image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
-                "intrinsic": torch.from_numpy(frame.intrinsic.astype(np.float32)), "index": torch.tensor(i)}
+        return {**image_tensors(frame), "index": torch.tensor(i)}
 
 
 def collate_images(items: list[dict]) -> dict:

@@ -43,45 +43,36 @@ class Eval2DReport:
     precision: np.ndarray
     classes: tuple[str, ...]
     groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
-    per_camera_precision: dict[str, np.ndarray] = field(default_factory=dict)
 
     def write(self, out_dir: str | Path, plots: bool = True) -> list[Path]:
+        from lt3d.eval.report import json_safe
         from lt3d.tables.io import write_text
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         path = out / "metrics_summary.json"
-        write_text(path, json.dumps(_json_safe(self.summary), indent=2))
+        write_text(path, json.dumps(json_safe(self.summary), indent=2))
         written = [path]
         if plots:
             written += plot_pr_curves(self, out)
         return written
 
 
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 def build_report(inputs: ImageInputs, match: MatchResult, groups: dict[str, tuple[str, ...]]) -> Eval2DReport:
     k = len(inputs.classes)
     precision = precision_table(match, inputs.gt, k)
     summary = summarise(precision, inputs.classes, groups)
-    per_camera, per_camera_precision = {}, {}
+    per_camera = {}
     for c, cam in enumerate(inputs.cameras):
         mask = inputs.image_camera == c
         p = precision_table(match, inputs.gt, k, image_mask=mask)
-        per_camera_precision[cam] = p
         per_camera[cam] = {**summarise(p, inputs.classes, groups), "num_images": int(mask.sum())}
     summary["per_camera"] = per_camera
     summary["num_images"] = len(inputs.images)
     summary["num_gt"] = {c: int(n) for c, n in zip(inputs.classes, np.bincount(inputs.gt.label, minlength=k))}
     summary["num_pred"] = len(inputs.pred)
     summary["iou_thresholds"] = [float(t) for t in match.thresholds]
-    return Eval2DReport(summary, precision, inputs.classes, dict(groups), per_camera_precision)
+    return Eval2DReport(summary, precision, inputs.classes, dict(groups))
 
 
 def plot_pr_curves(report: Eval2DReport, out: Path) -> list[Path]:
