@@ -1,24 +1,54 @@
-"""Benchmark the evaluator on a generated nuScenes-val-scale case, against nuscenes-devkit.
+"""Benchmark the evaluator against nuscenes-devkit: whole commands, and their parts.
 
-    python scripts/bench_eval.py [--samples 6019] [--devkit-samples 300]
+    python scripts/bench_eval.py            # whole processes on a 600-sample val split, kernels at val scale
+    python scripts/bench_eval.py --full     # whole processes at val scale (150 val scenes, ~6000 samples;
+                                            # the devkit takes minutes there)
 
-Every time is the median of ``--repeats`` runs (default 3). Prints: case size; our full nuscenes-lt3d report time (4 thresholds x 3 LCA levels, TP errors,
-confusion, no plots) and peak RSS; our `nuscenes` metric time; the devkit's DetectionEval.evaluate
-time on the first N samples (the devkit is too slow for the full case) scaled linearly by the
-prediction count (its matching cost is linear in predictions for a fixed GT density); the ratio.
+Three sections, each labelled:
+
+1. **Whole process** (the headline): a tables-only synthetic nuScenes dataroot
+   (``lt3d-fuse synth --tables-only``) and a results JSON of noisy detections of its val GT
+   (10 classes, as mmdetection3d writes them). Timed as a user runs them, start-up and I/O
+   included: ours ``lt3d-fuse eval --protocol nuscenes`` on a GT_DIR from ``lt3d-fuse gt`` (and
+   the ``gt`` export too), the devkit's ``NuScenesEval(...).main()`` with its
+   ``NuScenes(...)`` load, each in a fresh Python process. Both mAP and NDS are printed and
+   compared.
+2. **In-process kernels** at val scale (6019 generated samples, 500 predictions each): our full
+   ``nuscenes-lt3d`` report and the ``nuscenes`` metric, median of ``--repeats`` runs.
+3. **The devkit's parts** on the first ``--devkit-samples`` samples of that case, through the
+   test bridge (``tests/devkit_bridge.py``): building its ``DetectionBox`` objects,
+   ``filter_eval_boxes``, and ``DetectionEval.evaluate`` itself, timed separately, against our
+   in-process evaluation of the same subset.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import resource
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+LT3D_FUSE = str(Path(sys.executable).with_name("lt3d-fuse"))
+
+DEVKIT_WHOLE = """
+import sys
+from nuscenes import NuScenes
+from nuscenes.eval.common.config import config_factory
+from nuscenes.eval.detection.evaluate import NuScenesEval
+dataroot, results, out = sys.argv[1:4]
+nusc = NuScenes(version="v1.0-trainval", dataroot=dataroot, verbose=False)
+NuScenesEval(nusc, config_factory("detection_cvpr_2019"), results, eval_set="val", output_dir=out,
+             verbose=False).main(plot_examples=0, render_curves=False)
+"""
 
 
 def rss_gib() -> float:
@@ -35,25 +65,107 @@ def median_time(fn, repeats: int):
     return float(np.median(times)), result
 
 
-def subset(case, n):
-    from dataclasses import replace
+def timed_process(cmd: list[str]) -> float:
+    """Wall seconds of a whole child process (which must succeed)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    elapsed = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd[:3])} ... failed:\n{proc.stderr[-2000:]}")
+    return elapsed
 
-    tokens = set(case.frames.col("sample_token")[:n])
-    keep = lambda t: np.isin(t.col("sample_token").astype(str), list(tokens))  # noqa: E731
-    return replace(case, gt=replace(case.gt.filter(keep(case.gt)), samples=tuple(sorted(tokens))),
-                   pred=replace(case.pred.filter(keep(case.pred)), samples=tuple(case.frames.col("sample_token")[:n])),
-                   frames=case.frames.filter(keep(case.frames)), bike_racks=case.bike_racks.filter(keep(case.bike_racks)))
+
+def noisy_detections(gt_path: Path, preds_per_sample: int, seed: int):
+    """A Boxes3D table of detections of the GT: 85 % of the GT boxes found with centre noise
+    (sigma 0.4 m), plus false positives near the ego up to ``preds_per_sample`` per sample."""
+    from lt3d.tables.io import read_parquet
+    from lt3d.tables.schema import TableKind
+    from lt3d.tables.table import table_from_columns
+
+    gt = read_parquet(gt_path, TableKind.BOXES3D)
+    rng = np.random.default_rng(seed)
+    found = rng.random(len(gt)) < 0.85
+    cols = {c: gt.col(c)[found] for c in ("sample_token", "label", "x", "y", "z", "length", "width", "height",
+                                          "yaw", "vx", "vy", "attribute")}
+    n = int(found.sum())
+    cols["x"] = cols["x"] + rng.normal(0, 0.4, n)
+    cols["y"] = cols["y"] + rng.normal(0, 0.4, n)
+    cols["yaw"] = cols["yaw"] + rng.normal(0, 0.2, n)
+    cols["vx"] = np.nan_to_num(cols["vx"]) + rng.normal(0, 0.5, n)
+    cols["vy"] = np.nan_to_num(cols["vy"]) + rng.normal(0, 0.5, n)
+    cols["score"] = rng.uniform(0.3, 1.0, n)
+    samples, counts = np.unique(cols["sample_token"].astype(str), return_counts=True)
+    sample_index = {s: i for i, s in enumerate(samples)}
+    extra = np.maximum(preds_per_sample - counts, 0)
+    fp_sample = np.repeat(samples, extra)
+    # False positives scattered around each sample's true detections (the ego is near their mean).
+    centre = np.zeros((len(samples), 2))
+    np.add.at(centre, [sample_index[s] for s in cols["sample_token"]], np.stack([cols["x"], cols["y"]], 1))
+    centre /= counts[:, None]
+    m = len(fp_sample)
+    fp_centre = centre[[sample_index[s] for s in fp_sample]]
+    classes = np.unique(gt.col("label").astype(str))
+    attr_by_label = {lab: a for lab, a in zip(gt.col("label"), gt.col("attribute"))}
+    fp_label = rng.choice(classes, m)
+    fp = {"sample_token": fp_sample, "label": fp_label,
+          "x": fp_centre[:, 0] + rng.uniform(-45, 45, m), "y": fp_centre[:, 1] + rng.uniform(-45, 45, m),
+          "z": rng.uniform(0, 2, m), "length": rng.uniform(0.5, 5, m), "width": rng.uniform(0.5, 2.5, m),
+          "height": rng.uniform(0.5, 3, m), "yaw": rng.uniform(-np.pi, np.pi, m), "vx": rng.normal(0, 1, m),
+          "vy": rng.normal(0, 1, m), "attribute": np.array([attr_by_label[lab] for lab in fp_label], dtype=object),
+          "score": rng.uniform(0.0, 0.6, m)}
+    merged = {c: np.concatenate([np.asarray(cols[c], dtype=object if c in ("sample_token", "label", "attribute")
+                                            else np.float64),
+                                 np.asarray(fp[c], dtype=object if c in ("sample_token", "label", "attribute")
+                                            else np.float64)]) for c in cols}
+    return table_from_columns(merged, TableKind.BOXES3D, frame=gt.frame, taxonomy=gt.taxonomy, samples=gt.samples)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=6019)
-    parser.add_argument("--gt-per-sample", type=float, default=30)
-    parser.add_argument("--preds-per-sample", type=int, default=500)
-    parser.add_argument("--devkit-samples", type=int, default=300)
-    parser.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (median)")
-    args = parser.parse_args()
+def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path | None) -> None:
+    from lt3d.convert.nuscenes_json import write_nuscenes_results
 
+    with tempfile.TemporaryDirectory(prefix="lt3d-bench-eval-") as tmp:
+        tmp = Path(tmp)
+        if keep is not None:
+            keep.mkdir(parents=True)
+            tmp = keep
+        world = tmp / "world"
+        t_synth = timed_process([LT3D_FUSE, "synth", "-o", str(world), "--scenes", str(scenes),
+                                 "--samples-per-scene", "40", "--tables-only", "--workers", "2"])
+        gt_dir = tmp / "gt"
+        gt_cmd = [LT3D_FUSE, "gt", "--dataroot", str(world), "--split", "val", "--taxonomy", "nuscenes", "-o"]
+        t_gt = timed_process([*gt_cmd, str(gt_dir)])
+        pred = noisy_detections(gt_dir / "gt.parquet", preds_per_sample, seed=0)
+        results = tmp / "results.json"
+        write_nuscenes_results(pred, results)
+        n_samples = len(pred.samples)
+        print(f"whole process: tables-only world of {scenes} scenes x 40 samples (made in {t_synth:.0f} s); "
+              f"val split {n_samples} samples, {len(pred)} predictions ({preds_per_sample}/sample), "
+              f"results JSON {results.stat().st_size / 2**20:.0f} MiB", flush=True)
+        ours_cmd = [LT3D_FUSE, "eval", "--gt", str(gt_dir), "--pred", str(results), "--protocol", "nuscenes",
+                    "--no-plots", "-q", "-o"]
+        t_ours = []
+        for r in range(repeats):
+            t_ours.append(timed_process([*ours_cmd, str(tmp / f"ours{r}")]))
+        t_ours_med = float(np.median(t_ours))
+        t_gt_again = timed_process([*gt_cmd, str(tmp / "gt_again")])
+        print(f"  ours `lt3d-fuse eval --protocol nuscenes` (results JSON -> metrics_summary.json): "
+              f"{t_ours_med:.2f} s (median of {repeats}); `lt3d-fuse gt` export once: {t_gt_again:.2f} s "
+              f"(first, cold: {t_gt:.2f} s)", flush=True)
+        t_dev = timed_process([sys.executable, "-c", DEVKIT_WHOLE, str(world), str(results), str(tmp / "devkit")])
+        ours = json.loads((tmp / "ours0" / "metrics_summary.json").read_text())
+        theirs = json.loads((tmp / "devkit" / "metrics_summary.json").read_text())
+        # mAP is exact; NDS agrees to ~1e-8 because the Boxes3D schema stores sizes and velocities as
+        # float32 (ASE/AVE move in the 8th digit), where the devkit keeps the JSON's float64.
+        same = abs(ours["mean_ap"] - theirs["mean_ap"]) < 1e-12 and abs(ours["nd_score"] - theirs["nd_score"]) < 1e-6
+        print(f"  devkit NuScenes(...) + NuScenesEval(...).main(): {t_dev:.1f} s; mAP ours {ours['mean_ap']:.6f} "
+              f"devkit {theirs['mean_ap']:.6f}, NDS ours {ours['nd_score']:.6f} devkit {theirs['nd_score']:.6f} "
+              f"(differences {ours['mean_ap'] - theirs['mean_ap']:.1e} / {ours['nd_score'] - theirs['nd_score']:.1e}) "
+              f"(mAP equal, NDS within 1e-6: {same})")
+        print(f"  ratio devkit / ours, whole process: {t_dev / t_ours_med:.0f}x "
+              f"(with our gt export counted too: {t_dev / (t_ours_med + t_gt_again):.0f}x)", flush=True)
+
+
+def kernels(args) -> None:
     from lt3d.eval import evaluate, load_config
     from lt3d.sim.cases import make_case
 
@@ -62,39 +174,62 @@ def main() -> None:
     evaluate(warm.gt, warm.pred, "nuscenes-lt3d", frames=warm.frames)
 
     t0 = time.perf_counter()
-    case = make_case(n_samples=args.samples, gt_per_sample=args.gt_per_sample, preds_per_sample=args.preds_per_sample,
-                     taxonomy="nuscenes-lt3d", seed=0, tie_fraction=0.05)
-    print(f"case: {args.samples} samples, {len(case.gt)} GT, {len(case.pred)} predictions, 18 classes "
-          f"(generated in {time.perf_counter() - t0:.1f} s)")
+    case = make_case(n_samples=args.samples, gt_per_sample=30, preds_per_sample=500, taxonomy="nuscenes-lt3d",
+                     seed=0, tie_fraction=0.05)
+    print(f"in-process kernels: {args.samples} samples, {len(case.gt)} GT, {len(case.pred)} predictions, "
+          f"18 classes (generated in {time.perf_counter() - t0:.1f} s)")
     rss_before = rss_gib()
     t_lt3d, report = median_time(
         lambda: evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks),
         args.repeats)
-    print(f"ours nuscenes-lt3d full report: {t_lt3d:.2f} s, mAP {report.mean_ap:.4f}, "
+    print(f"  ours nuscenes-lt3d full report: {t_lt3d:.2f} s, mAP {report.mean_ap:.4f}, "
           f"peak RSS {rss_gib():.2f} GiB (before: {rss_before:.2f} GiB)")
-
-    nus = make_case(n_samples=args.samples, gt_per_sample=args.gt_per_sample, preds_per_sample=args.preds_per_sample,
-                    taxonomy="nuscenes", seed=1, tie_fraction=0.05)
+    nus = make_case(n_samples=args.samples, gt_per_sample=30, preds_per_sample=500, taxonomy="nuscenes", seed=1,
+                    tie_fraction=0.05)
     cfg = load_config("nuscenes")
     t_ours, full = median_time(lambda: evaluate(nus.gt, nus.pred, cfg, frames=nus.frames, bike_racks=nus.bike_racks),
                                args.repeats)
-    print(f"ours nuscenes metric, full case: {t_ours:.2f} s, mAP {full.mean_ap:.4f}, NDS {full.nd_score:.4f}")
-    try:
-        from devkit_bridge import run_devkit
-    except ImportError as exc:
-        print(f"devkit comparison skipped: {exc}")
-        return
-    small = subset(nus, args.devkit_samples)
-    t_ours_small, ours_small = median_time(
-        lambda: evaluate(small.gt, small.pred, cfg, frames=small.frames, bike_racks=small.bike_racks), args.repeats)
-    t_dev_small, (theirs, _) = median_time(
-        lambda: run_devkit(small.gt, small.pred, small.frames, small.bike_racks, cfg), args.repeats)
-    scale = len(nus.pred) / len(small.pred)
-    t_dev = t_dev_small * scale
-    print(f"subset of {args.devkit_samples} samples ({len(small.pred)} predictions): ours {t_ours_small:.2f} s, "
-          f"devkit {t_dev_small:.2f} s (same mAP: {abs(ours_small.mean_ap - theirs['mean_ap']) < 1e-9})")
-    print(f"devkit scaled to the full case (x{scale:.1f} predictions): {t_dev:.0f} s")
-    print(f"ratio devkit / ours, nuscenes metric on the full case: {t_dev / t_ours:.0f}x")
+    print(f"  ours nuscenes metric: {t_ours:.2f} s, mAP {full.mean_ap:.4f}, NDS {full.nd_score:.4f}", flush=True)
+    devkit_parts(nus, cfg, args)
+
+
+def devkit_parts(nus, cfg, args) -> None:
+    from dataclasses import replace
+
+    from devkit_bridge import run_devkit
+    from lt3d.eval import evaluate
+
+    tokens = set(nus.frames.col("sample_token")[:args.devkit_samples])
+    keep = lambda t: np.isin(t.col("sample_token").astype(str), list(tokens))  # noqa: E731
+    order = tuple(nus.frames.col("sample_token")[:args.devkit_samples])
+    gt = replace(nus.gt.filter(keep(nus.gt)), samples=tuple(sorted(tokens)))
+    pred = replace(nus.pred.filter(keep(nus.pred)), samples=order)
+    frames, racks = nus.frames.filter(keep(nus.frames)), nus.bike_racks.filter(keep(nus.bike_racks))
+    t_ours, ours = median_time(lambda: evaluate(gt, pred, cfg, frames=frames, bike_racks=racks), args.repeats)
+    timings: dict[str, float] = {}
+    theirs, _ = run_devkit(gt, pred, frames, racks, cfg, timings)
+    parts = ", ".join(f"{k} {v:.2f} s" for k, v in timings.items())
+    print(f"devkit parts on {args.devkit_samples} samples ({len(pred)} predictions), through the test bridge: {parts}; "
+          f"ours in-process {t_ours:.3f} s (same mAP: {abs(ours.mean_ap - theirs['mean_ap']) < 1e-9}); "
+          f"DetectionEval.evaluate / ours: {timings['DetectionEval.evaluate'] / t_ours:.0f}x")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--full", action="store_true",
+                        help="whole processes at val scale (850 scenes, 150 of them val); default 75 scenes (15 val)")
+    parser.add_argument("--scenes", type=int, help="world size for the whole-process section (overrides --full)")
+    parser.add_argument("--preds-per-sample", type=int, default=200)
+    parser.add_argument("--samples", type=int, default=6019, help="in-process kernel case size")
+    parser.add_argument("--devkit-samples", type=int, default=300)
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (median)")
+    parser.add_argument("--skip-kernels", action="store_true")
+    parser.add_argument("--keep", type=Path, help="a new folder to keep the whole-process files in")
+    args = parser.parse_args()
+    print(f"{os.cpu_count()} CPUs; python {sys.version.split()[0]}", flush=True)
+    whole_process(args.scenes or (850 if args.full else 75), args.preds_per_sample, args.repeats, args.keep)
+    if not args.skip_kernels:
+        kernels(args)
 
 
 if __name__ == "__main__":

@@ -47,68 +47,87 @@ def brute_force_filter(lidar, rgb, radius_m, classes):
     return keep
 
 
-def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
-    """Per sample, per camera: numpy corner projection with near-plane clipping, IoU matrix."""
-    from lt3d.fusion.cameras import CameraRig, box_arrays
-    from lt3d.fusion.projection import BOX_EDGES
-    from lt3d.geometry import quat_to_matrix
+# The 12 edges of a box, by corner index (corners enumerated as the sign triples below).
+_SIGNS = np.array([(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64) / 2
+_EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8)
+                   if np.count_nonzero(_SIGNS[a] != _SIGNS[b]) == 1])
 
-    rig = CameraRig.from_table(cameras)
-    center, lwh, quat = box_arrays(lidar)
-    rot = quat_to_matrix(quat)
-    sx = np.array([1, 1, 1, 1, -1, -1, -1, -1]) / 2
-    sy = np.array([1, -1, -1, 1, 1, -1, -1, 1]) / 2
-    sz = np.array([1, 1, -1, -1, 1, 1, -1, -1]) / 2
-    local = np.stack([lwh[:, :1] * sx, lwh[:, 1:2] * sy, lwh[:, 2:3] * sz], -1)
-    corners = np.einsum("nij,nkj->nki", rot, local) + center[:, None]
+
+def _quat_rotation(table, cols):
+    """(N,3,3) rotations from scalar-first quaternion columns, by scipy (not lt3d's geometry)."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.stack([table.col(c).astype(np.float64) for c in cols], 1)
+    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+
+
+def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
+    """Per sample, per camera: numpy corner projection with near-plane clipping, IoU matrix.
+
+    Written independently of lt3d's fusion code: camera poses and box rotations by scipy, corners,
+    edges and the clipping here. Status per LiDAR box: 1 matched, 0 visible but unmatched, -1 unseen.
+    """
+    from scipy.spatial.transform import Rotation
+
+    if all(lidar.has(c) for c in ("qw", "qx", "qy", "qz")):
+        rot = _quat_rotation(lidar, ("qw", "qx", "qy", "qz"))
+    else:
+        rot = Rotation.from_euler("z", lidar.col("yaw").astype(np.float64)[:, None]).as_matrix()
+    center = np.stack([lidar.col(c).astype(np.float64) for c in ("x", "y", "z")], 1)
+    lwh = np.stack([lidar.col(c).astype(np.float64) for c in ("length", "width", "height")], 1)
+    corners = np.einsum("nij,nkj->nki", rot, lwh[:, None, :] * _SIGNS[None]) + center[:, None]
     tokens = lidar.col("sample_token").astype(str)
     labels = lidar.col("label").astype(str)
-    d_key = np.char.add(np.char.add(boxes2d.col("sample_token").astype(str), "|"), boxes2d.col("camera").astype(str))
+    cam_rot = _quat_rotation(cameras, ("qw", "qx", "qy", "qz"))
+    cam_t = np.stack([cameras.col(c).astype(np.float64) for c in ("tx", "ty", "tz")], 1)
+    cam_tok, cam_name = cameras.col("sample_token").astype(str), cameras.col("camera").astype(str)
+    d_tok, d_cam = boxes2d.col("sample_token").astype(str), boxes2d.col("camera").astype(str)
     d_box = np.stack([boxes2d.col(c) for c in ("x1", "y1", "x2", "y2")], 1).astype(np.float64)
     d_lab = boxes2d.col("label").astype(str)
     dets = {}
-    for i, k in enumerate(d_key):
-        dets.setdefault(k, []).append(i)
-    status = np.full(len(lidar), -1, np.int8)
+    for i, key in enumerate(zip(d_tok, d_cam)):
+        dets.setdefault(key, []).append(i)
     by_sample = {}
     for i, t in enumerate(tokens):
         by_sample.setdefault(t, []).append(i)
-    for s, token in enumerate(rig.samples):
-        rows = np.array(by_sample.get(token, []), dtype=int)
+    status = np.full(len(lidar), -1, np.int8)
+    for k in range(len(cameras)):
+        rows = np.array(by_sample.get(cam_tok[k], []), dtype=int)
         if len(rows) == 0:
             continue
-        for k in range(rig.offsets[s], rig.offsets[s + 1]):
-            cam = (corners[rows] - rig.trans[k]) @ rig.rot[k]  # (n,8,3)
-            z = cam[..., 2]
-            a, b = cam[:, BOX_EDGES[:, 0]], cam[:, BOX_EDGES[:, 1]]
-            za, zb = a[..., 2] - near_m, b[..., 2] - near_m
-            cross = (za < 0) != (zb < 0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = za / (za - zb)
-                pts_edge = a + t[..., None] * (b - a)
-            pts = np.concatenate([cam, pts_edge], 1)
-            valid = np.concatenate([z >= near_m, cross], 1)
-            depth = np.where(valid, np.concatenate([z, np.full(cross.shape, near_m)], 1), 1.0)
-            u = rig.intr[k, 0] * pts[..., 0] / depth + rig.intr[k, 2]
-            v = rig.intr[k, 1] * pts[..., 1] / depth + rig.intr[k, 3]
-            x1 = np.where(valid, u, np.inf).min(1).clip(0, rig.wh[k, 0])
-            x2 = np.where(valid, u, -np.inf).max(1).clip(0, rig.wh[k, 0])
-            y1 = np.where(valid, v, np.inf).min(1).clip(0, rig.wh[k, 1])
-            y2 = np.where(valid, v, -np.inf).max(1).clip(0, rig.wh[k, 1])
-            vis = valid.any(1) & (x2 > x1) & (y2 > y1)
-            status[rows[vis & (status[rows] < 0)]] = 0
-            det_rows = np.array(dets.get(rig.keys[k], []), dtype=int)
-            if len(det_rows) == 0 or not vis.any():
-                continue
-            db = d_box[det_rows]
-            iw = np.minimum(x2[:, None], db[None, :, 2]) - np.maximum(x1[:, None], db[None, :, 0])
-            ih = np.minimum(y2[:, None], db[None, :, 3]) - np.maximum(y1[:, None], db[None, :, 1])
-            inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
-            area = ((x2 - x1) * (y2 - y1))[:, None] + ((db[:, 2] - db[:, 0]) * (db[:, 3] - db[:, 1]))[None]
-            iou = inter / np.where(area - inter > 0, area - inter, 1)
-            same = labels[rows][:, None] == d_lab[det_rows][None]
-            hit = vis & ((iou >= iou_threshold) & same).any(1)
-            status[rows[hit]] = 1
+        fx, fy, cx, cy = (float(cameras.col(c)[k]) for c in ("fx", "fy", "cx", "cy"))
+        width, height = float(cameras.col("width")[k]), float(cameras.col("height")[k])
+        cam = (corners[rows] - cam_t[k]) @ cam_rot[k]  # (n,8,3): world -> camera is R^T (p - t)
+        z = cam[..., 2]
+        a, b = cam[:, _EDGES[:, 0]], cam[:, _EDGES[:, 1]]
+        za, zb = a[..., 2] - near_m, b[..., 2] - near_m
+        cross = (za < 0) != (zb < 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = za / (za - zb)
+            pts_edge = a + t[..., None] * (b - a)
+        pts = np.concatenate([cam, pts_edge], 1)
+        valid = np.concatenate([z >= near_m, cross], 1)
+        depth = np.where(valid, np.concatenate([z, np.full(cross.shape, near_m)], 1), 1.0)
+        u = fx * pts[..., 0] / depth + cx
+        v = fy * pts[..., 1] / depth + cy
+        x1 = np.where(valid, u, np.inf).min(1).clip(0, width)
+        x2 = np.where(valid, u, -np.inf).max(1).clip(0, width)
+        y1 = np.where(valid, v, np.inf).min(1).clip(0, height)
+        y2 = np.where(valid, v, -np.inf).max(1).clip(0, height)
+        vis = valid.any(1) & (x2 > x1) & (y2 > y1)
+        status[rows[vis & (status[rows] < 0)]] = 0
+        det_rows = np.array(dets.get((cam_tok[k], cam_name[k]), []), dtype=int)
+        if len(det_rows) == 0 or not vis.any():
+            continue
+        db = d_box[det_rows]
+        iw = np.minimum(x2[:, None], db[None, :, 2]) - np.maximum(x1[:, None], db[None, :, 0])
+        ih = np.minimum(y2[:, None], db[None, :, 3]) - np.maximum(y1[:, None], db[None, :, 1])
+        inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
+        area = ((x2 - x1) * (y2 - y1))[:, None] + ((db[:, 2] - db[:, 0]) * (db[:, 3] - db[:, 1]))[None]
+        iou = inter / np.where(area - inter > 0, area - inter, 1)
+        same = labels[rows][:, None] == d_lab[det_rows][None]
+        hit = vis & ((iou >= iou_threshold) & same).any(1)
+        status[rows[hit]] = 1
     return status
 
 
@@ -180,16 +199,22 @@ def sweep_cost(n_samples: int) -> None:
     world = simulate_world(n_samples=n_samples, gt_per_sample=30, seed=3)
     lidar, rgb = simulate_lidar(world, max_per_sample=500), simulate_rgb(world, max_per_sample=300)
     cfg = load_config("nuscenes-lt3d")
-    t0 = time.perf_counter()
+    # A warm evaluation (median of 3 after a first call that pays caches and page faults): the
+    # sweep's evaluations run warm too, so a cold first call would flatter the ratio.
     evaluate(world.gt, lidar, cfg, frames=world.frames, bike_racks=world.bike_racks)
-    t_eval = time.perf_counter() - t0
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        evaluate(world.gt, lidar, cfg, frames=world.frames, bike_racks=world.bike_racks)
+        times.append(time.perf_counter() - t0)
+    t_eval = float(np.median(times))
     radii = [0.5, 1, 1.5, 2, 3, 4, 6, 8, 12, 16]
     t0 = time.perf_counter()
     sweep_radii(lidar, rgb, world.gt, world.frames, cfg, radii, Filter.from_preset("nuscenes-lt3d"),
                 world.bike_racks, workers=2)
     t_sweep = time.perf_counter() - t0
     print(f"sweep of {len(radii)} radii + baseline on {n_samples} samples ({len(lidar)} LiDAR boxes): {t_sweep:.1f} s "
-          f"with 2 workers; one evaluation of the unfiltered table: {t_eval:.2f} s; "
+          f"with 2 workers; one warm evaluation of the unfiltered table: {t_eval:.2f} s; "
           f"sweep / (11 evaluations) = {t_sweep / (11 * t_eval):.2f}")
 
 

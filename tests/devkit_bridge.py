@@ -80,12 +80,52 @@ def _eval_boxes(table, ego_xyz_by_sample, sample_tokens, is_gt):
     return boxes
 
 
-def run_devkit(gt, pred, frames, racks, cfg: EvalConfig):
-    """Devkit metrics (``DetectionMetrics.serialize()``) for our tables under ``cfg``."""
-    from nuscenes.eval.common.loaders import filter_eval_boxes
+# The LT3D protocol transcribed from ../shared/docs/protocol.md §1-§2 (not from lt3d's configs, so
+# that a wrong value in ours fails the parity tests instead of being copied into the oracle).
+LT3D_CLASSES = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle",
+                "emergency_vehicle", "adult", "child", "police_officer", "construction_worker", "stroller",
+                "personal_mobility", "pushable_pullable", "debris", "traffic_cone", "barrier")
+LT3D_CLASS_RANGE_M = {
+    **{c: 50.0 for c in ("car", "truck", "bus", "trailer", "construction_vehicle", "emergency_vehicle")},
+    **{c: 40.0 for c in ("adult", "child", "police_officer", "construction_worker", "stroller",
+                         "personal_mobility", "pushable_pullable", "motorcycle", "bicycle")},
+    **{c: 30.0 for c in ("barrier", "traffic_cone", "debris")},
+}
+LT3D_PROTOCOL = {"dist_fcn": "center_distance", "dist_ths": [0.5, 1.0, 2.0, 4.0], "dist_th_tp": 2.0,
+                 "min_recall": 0.0, "min_precision": 0.0, "max_boxes_per_sample": 500, "mean_ap_weight": 5}
+
+
+def devkit_config(protocol: str):
+    """The devkit's ``DetectionConfig`` for ``protocol``, built without lt3d's configs.
+
+    ``nuscenes``: the devkit's own ``config_factory('detection_cvpr_2019')``. ``nuscenes-lt3d``: the
+    values of protocol.md (the LT3D fork changes only the class list and the clipping).
+    """
+    from nuscenes.eval.common.config import config_factory
     from nuscenes.eval.detection.data_classes import DetectionConfig
+
+    if protocol == "nuscenes":
+        return config_factory("detection_cvpr_2019")
+    if protocol == "nuscenes-lt3d":
+        return DetectionConfig(class_range=dict(LT3D_CLASS_RANGE_M), **LT3D_PROTOCOL)
+    raise ValueError(f"no independent devkit config for protocol {protocol!r}")
+
+
+def devkit_evaluator(gt, pred, frames, racks, cfg: EvalConfig, timings: dict | None = None):
+    """A ready ``DetectionEval`` (boxes built, ``filter_eval_boxes`` applied) for our tables under the
+    protocol ``cfg.name``, with the devkit class list patched for LT3D (keep the patch active
+    while evaluating: use :func:`run_devkit`). ``timings`` receives the seconds of each part.
+
+    Only the protocol's name is taken from ``cfg``; the devkit's thresholds, ranges and clipping come
+    from :func:`devkit_config`.
+    """
+    import time
+
+    from nuscenes.eval.common.loaders import filter_eval_boxes
     from nuscenes.eval.detection.evaluate import DetectionEval
 
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
     sample_tokens = list(pred.sample_list())
     ego = dict(zip([str(t) for t in frames.col("sample_token")],
                    np.stack([frames.col(c).astype(np.float64) for c in ("ego_x", "ego_y", "ego_z")], 1)))
@@ -98,18 +138,31 @@ def run_devkit(gt, pred, frames, racks, cfg: EvalConfig):
                 "translation": [float(racks.col(c)[i]) for c in "xyz"],
                 "size": [float(racks.col(c)[i]) for c in ("width", "length", "height")],
                 "rotation": rq[i].tolist()})
-    with devkit_classes(cfg.class_names):
-        dk_cfg = DetectionConfig(class_range=dict(cfg.class_range_m), dist_fcn="center_distance",
-                                 dist_ths=list(cfg.dist_ths_m), dist_th_tp=cfg.dist_th_tp_m,
-                                 min_recall=cfg.min_recall, min_precision=cfg.min_precision,
-                                 max_boxes_per_sample=500, mean_ap_weight=int(cfg.mean_ap_weight))
-        gt_boxes = _eval_boxes(gt, ego, sample_tokens, True)
-        pred_boxes = _eval_boxes(pred, ego, sample_tokens, False)
-        nusc = _StubNusc(racks_by_sample)
-        ev = DetectionEval.__new__(DetectionEval)
-        ev.cfg, ev.verbose = dk_cfg, False
-        ev.pred_boxes = filter_eval_boxes(nusc, pred_boxes, dk_cfg.class_range)
-        ev.gt_boxes = filter_eval_boxes(nusc, gt_boxes, dk_cfg.class_range)
-        ev.sample_tokens = ev.gt_boxes.sample_tokens
+    dk_cfg = devkit_config(cfg.name)
+    gt_boxes = _eval_boxes(gt, ego, sample_tokens, True)
+    pred_boxes = _eval_boxes(pred, ego, sample_tokens, False)
+    timings["build DetectionBox objects"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    nusc = _StubNusc(racks_by_sample)
+    ev = DetectionEval.__new__(DetectionEval)
+    ev.cfg, ev.verbose = dk_cfg, False
+    ev.pred_boxes = filter_eval_boxes(nusc, pred_boxes, dk_cfg.class_range)
+    ev.gt_boxes = filter_eval_boxes(nusc, gt_boxes, dk_cfg.class_range)
+    ev.sample_tokens = ev.gt_boxes.sample_tokens
+    timings["filter_eval_boxes"] = time.perf_counter() - t0
+    return ev
+
+
+def run_devkit(gt, pred, frames, racks, cfg: EvalConfig, timings: dict | None = None):
+    """Devkit metrics (``DetectionMetrics.serialize()``) and metric data for our tables under the
+    protocol ``cfg.name`` (see :func:`devkit_evaluator`)."""
+    import time
+
+    timings = {} if timings is None else timings
+    names = LT3D_CLASSES if cfg.name == "nuscenes-lt3d" else None
+    with devkit_classes(names) if names else contextlib.nullcontext():
+        ev = devkit_evaluator(gt, pred, frames, racks, cfg, timings)
+        t0 = time.perf_counter()
         metrics, md_list = ev.evaluate()
+        timings["DetectionEval.evaluate"] = time.perf_counter() - t0
         return metrics.serialize(), md_list

@@ -97,7 +97,7 @@ def test_corrupt_json_and_same_output_as_input(tmp_path, run_cli):
     assert code == 1 and "not a readable JSON file" in err
     good = tmp_path / "t.parquet"
     src.write_text(json.dumps(random_results(2)))
-    run_cli("convert", src, "-o", good)
+    assert run_cli("convert", src, "-o", good)[0] == 0
     before = good.read_bytes()
     code, _, err = run_cli("convert", good, "-o", good)
     assert code == 1 and "refusing to overwrite an input" in err
@@ -147,7 +147,7 @@ def test_boxes2d_text_files_and_csv(tmp_path):
 def test_info_and_validate_commands(tmp_path, run_cli):
     src = tmp_path / "in.json"
     src.write_text(json.dumps(random_results()))
-    run_cli("convert", src, "-o", tmp_path / "t.parquet")
+    assert run_cli("convert", src, "-o", tmp_path / "t.parquet")[0] == 0
     code, out, err = run_cli("info", tmp_path / "t.parquet")
     assert code == 0 and "boxes3d" in out and "samples   5" in out and "score quantiles" in out
     code, out, _ = run_cli("validate", tmp_path / "t.parquet")

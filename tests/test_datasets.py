@@ -6,11 +6,13 @@ import os
 
 import cv2
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from lt3d.data.nuscenes import NuScenesDataset
 from lt3d.data.synth import SynthConfig, generate
 from lt3d.geometry import points_in_boxes
+from lt3d.taxonomy import load_taxonomy
 
 SMALL = SynthConfig(scenes=3, samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60, seed=5)
 
@@ -130,14 +132,29 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     assert {p.name for p in (tmp_path / "gt").iterdir()} >= {"gt.parquet", "frames.parquet", "cameras.parquet"}
     code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "gt" / "gt.parquet", "-o",
                              tmp_path / "ev", "--no-plots", "-q")
-    assert code == 1 and "no 'score'" not in out  # GT has no scores: a clear error
-    assert "missing column 'score'" in err
+    assert code == 1 and "missing column 'score'" in err  # GT has no scores: a clear error
+    assert all(ln.startswith("error: ") for ln in err.strip().splitlines()) and not (tmp_path / "ev").exists()
     ds = NuScenesDataset(synth_root, "v1.0-mini")
     token = ds.split_samples("val")[0]
     code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "--gt", tmp_path / "gt",
                              "-o", tmp_path / "r.png")
     assert code == 0, err
-    assert cv2.imread(str(tmp_path / "r.png")).shape[1] > 1000
+    code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "-o", tmp_path / "bare.png")
+    assert code == 0, err
+    with_gt, bare = cv2.imread(str(tmp_path / "r.png")), cv2.imread(str(tmp_path / "bare.png"))
+    assert with_gt.shape[1] > 1000
+    # The GT boxes are drawn in their class colours (tab20): pixels near car's colour appear with
+    # --gt and (almost) not without it.
+    import matplotlib
+
+    gt_labels = set(pq.read_table(tmp_path / "gt" / "gt.parquet").column("label").to_pylist())
+    assert "car" in gt_labels
+    car_bgr = np.array(matplotlib.colormaps["tab20"](load_taxonomy("nuscenes-lt3d").classes.index("car"))[:3][::-1]) * 255
+
+    def near_car(img):
+        return int((np.abs(img.astype(float) - car_bgr).max(axis=2) < 40).sum())
+
+    assert near_car(with_gt) > 200 and near_car(with_gt) > 5 * near_car(bare), (near_car(with_gt), near_car(bare))
     code, _, err = run_cli("synth", "-o", synth_root)
     assert code == 1 and "not empty" in err
     code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", "nope", "-o", tmp_path / "g2")
@@ -255,3 +272,32 @@ def test_gt_in_the_lidar_frame_maps_back_to_the_global_boxes(world):
     vel_global = np.column_stack([b[:, 7:9], np.zeros(len(b))]) @ pose[:3, :3].T
     ok = np.isfinite(gt.col("vx"))
     np.testing.assert_allclose(vel_global[ok, :2], np.column_stack([gt.col("vx"), gt.col("vy")])[ok], atol=1e-4)
+
+
+def test_tables_only_world_has_the_same_tables_and_no_sensor_files(synth_root, tmp_path):
+    """--tables-only (scale benchmarks): same scenes, samples, boxes and poses as the full world;
+    LiDAR keyframes only, no files; num_lidar_pts estimated without rays, close to the cast counts
+    for boxes the full world sees unoccluded."""
+    from dataclasses import replace
+
+    root = tmp_path / "tables"
+    generate(root, replace(SMALL, tables_only=True))
+    assert not (root / "samples").exists() and not (root / "sweeps").exists()
+    load = lambda r, name: json.loads((r / "v1.0-mini" / f"{name}.json").read_text())  # noqa: E731
+    assert load(root, "sample") == load(synth_root, "sample")
+    full = {a["token"]: a for a in load(synth_root, "sample_annotation")}
+    fast = {a["token"]: a for a in load(root, "sample_annotation")}
+    assert fast.keys() == full.keys()
+    for key in ("translation", "size", "rotation", "instance_token", "attribute_tokens"):
+        assert all(fast[t][key] == full[t][key] for t in full), key
+    lidar_rows = [r for r in load(root, "sample_data") if "LIDAR_TOP" in r["filename"]]
+    assert len(lidar_rows) == len(load(root, "sample")) and all(r["is_key_frame"] for r in lidar_rows)
+    unoccluded = [t for t in full if full[t]["visibility_token"] == "4" and full[t]["num_lidar_pts"] >= 20]
+    cast = np.array([full[t]["num_lidar_pts"] for t in unoccluded], float)
+    estimate = np.array([fast[t]["num_lidar_pts"] for t in unoccluded], float)
+    assert len(unoccluded) >= 20
+    assert np.corrcoef(np.log(cast), np.log(estimate + 1))[0, 1] > 0.8
+    assert 0.5 < np.median(estimate / cast) < 2.0
+    # Our reader loads it (the GT export needs no sensor file).
+    ds = NuScenesDataset(root, "v1.0-mini")
+    assert len(ds.split_samples("val")) == len(NuScenesDataset(synth_root, "v1.0-mini").split_samples("val"))

@@ -25,6 +25,14 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
                  "detections/boxes2d_val.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
                  "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png"):
         assert (out / path).is_file(), path
+    import pyarrow.parquet as pq
+
+    val_samples = set(pq.read_table(out / "gt_val" / "frames.parquet").column("sample_token").to_pylist())
+    lidar_val = pq.read_table(out / "detections" / "lidar_val.parquet")
+    assert lidar_val.num_rows > 0 and set(lidar_val.column("sample_token").to_pylist()) <= val_samples
+    fused_report = json.loads((out / "eval" / "lidar_filter_rescore" / "metrics_summary.json").read_text())
+    assert abs(fused_report["mean_ap"] - fused) < 1e-9  # All at LCA 0 is the report's mean AP over 18 classes
+    assert 0.0 <= fused_report["nd_score"] <= 1.0
     provenance = json.loads(__import__("pyarrow.parquet", fromlist=["x"]).read_schema(
         out / "detections" / "rgb_val.parquet").metadata[b"lt3d.provenance"])
     assert provenance[-1]["detector"] == "fcos3d" and "synth-tiny" in provenance[-1]["checkpoint"]
@@ -47,6 +55,8 @@ def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
     assert "simulated detectors" in stdout
     summary = json.loads((out / "demo_summary.json").read_text())["results"]
     assert len(summary) == 4 and "LiDAR (simulated)" in summary
+    alls = [v["groups"]["All"]["0"] for v in summary.values()]
+    assert all(0.0 < a <= 1.0 for a in alls) and len(set(alls)) == 4  # every stage changes the result
     code, _, err = run_cli("demo", "-o", tmp_path / "x", "--simulated", "--train")
     assert code == 1 and "exclude each other" in err
 

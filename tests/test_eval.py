@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 
 from lt3d.errors import LT3DError
 from lt3d.eval import evaluate, load_config
-from lt3d.eval.accumulate import accumulate_curve, calc_ap
 from lt3d.sim.cases import make_case
 from lt3d.tables.schema import Frame, TableKind
 from lt3d.tables.table import table_from_columns
@@ -44,14 +43,24 @@ def test_lca_test_vector_from_protocol():
     assert report.summary["label_aps"]["child"]["1.0"] == child["0"]
 
 
-def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level, tax):
-    """protocol.md §3 pseudo-code, literally (one sample, BEV, LT3D config)."""
+# protocol.md §1's superclasses of the labels the brute force uses (transcribed, not lt3d's taxonomy).
+SUPERCLASS = {"adult": "pedestrian", "child": "pedestrian", "police_officer": "pedestrian",
+              "stroller": "pedestrian", "car": "vehicle", "debris": "movable"}
+
+
+def protocol_lca(a, b):
+    return 0 if a == b else 1 if SUPERCLASS[a] == SUPERCLASS[b] else 2
+
+
+def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level):
+    """protocol.md §3's pseudo-code and §2.4's AP, written from the text alone (one sample, BEV,
+    LT3D config: min_recall = min_precision = 0). Ties in score: higher original index first."""
     gts = [(lab, np.array([x, y])) for lab, x, y in gt_rows]
     npos = sum(1 for lab, _ in gts if lab == cls)
-    preds = sorted([(s, i, np.array([x, y])) for i, (lab, x, y, s) in enumerate(pred_rows) if lab == cls],
-                   key=lambda t: (t[0], t[1]), reverse=True)
+    order = sorted([(s, i) for i, (lab, _, _, s) in enumerate(pred_rows) if lab == cls], reverse=True)
     taken, flags = set(), []
-    for _, _, p in preds:
+    for _, i in order:
+        p = np.array(pred_rows[i][1:3])
         best, m = None, np.inf
         for j, (lab, g) in enumerate(gts):
             dist = np.linalg.norm(g - p)
@@ -61,33 +70,39 @@ def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level, tax):
             taken.add(best)
             flags.append(True)
             continue
-        if level >= 1 and any(lab != cls and tax.lca_distance(lab, cls) <= level and np.linalg.norm(g - p) < d
-                              for lab, g in gts):
-            continue
+        if level >= 1:
+            sibling = [np.linalg.norm(g - p) for j, (lab, g) in enumerate(gts)
+                       if lab != cls and j not in taken and protocol_lca(lab, cls) <= level]
+            if sibling and min(sibling) < d:
+                continue  # ignored: neither TP nor FP
         flags.append(False)
     if npos == 0 or not any(flags):
         return 0.0
-    md = accumulate_curve(np.array(flags), np.linspace(1, 0, len(flags)), npos)
-    return calc_ap(md, 0.0, 0.0)
+    tp = np.cumsum(flags)
+    fp = np.cumsum(np.logical_not(flags))
+    prec, rec = tp / (tp + fp), tp / npos
+    prec_at = np.interp(np.linspace(0, 1, 101), rec, prec, right=0)
+    return float(np.mean(np.maximum(prec_at[1:], 0.0)))
 
 
-LABELS = ("adult", "child", "police_officer", "car", "stroller", "debris")
+LABELS = tuple(SUPERCLASS)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3)), min_size=1, max_size=10),
-       st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3), st.integers(1, 99)),
-                min_size=1, max_size=14, unique_by=lambda r: r[3]))
+       st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3), st.integers(1, 6)),
+                min_size=1, max_size=14))
 def test_hierarchical_ap_equals_brute_force(gt_rows, pred_rows):
+    """Scores drawn from 6 values, so most cases have tied scores (the tie rule is exercised)."""
     tax = load_taxonomy("nuscenes-lt3d")
     gt_rows = [(lab, x * 0.5, y * 0.5) for lab, x, y in gt_rows]
-    pred_rows = [(lab, x * 0.5 + 0.1, y * 0.5, s / 100) for lab, x, y, s in pred_rows]
+    pred_rows = [(lab, x * 0.5 + 0.1, y * 0.5, s / 10) for lab, x, y, s in pred_rows]
     cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in tax.classes})
     report = evaluate(boxes(gt_rows, gt=True), boxes(pred_rows), cfg).summary["lt3d"]["lca_aps"]
     for cls in set(lab for lab, *_ in pred_rows):
         for d in (0.5, 1.0, 2.0):
             for level in (0, 1, 2):
-                expected = brute_force_hier_ap(gt_rows, pred_rows, cls, d, level, tax)
+                expected = brute_force_hier_ap(gt_rows, pred_rows, cls, d, level)
                 assert report[str(level)][cls][str(d)] == pytest.approx(expected, abs=1e-12), (cls, d, level)
 
 
@@ -165,8 +180,11 @@ def test_too_many_boxes_error_and_truncate():
     with pytest.raises(LT3DError, match=r"more than 500 predicted boxes: s0 \(501 boxes\)"):
         evaluate(gt, pred)
     report = evaluate(gt, pred, max_boxes_policy="truncate")  # drops the lowest score, the one at x=0
-    assert report.summary["meta"]["num_pred_evaluated"] < 501
+    # Kept: x = 1..500 m; of those, x = 1..49 lie inside car's 50 m range (strict).
+    assert report.summary["meta"]["num_pred_evaluated"] == 49
     assert report.summary["label_aps"]["car"]["0.5"] == 0.0
+    assert report.summary["label_aps"]["car"]["1.0"] == 0.0  # the nearest kept box is 1 m away (strict <)
+    assert report.summary["label_aps"]["car"]["2.0"] > 0.0
 
 
 def test_unknown_label_and_nan_are_errors():

@@ -85,3 +85,26 @@ def test_av2_hierarchical_ap_is_one_to_one_unlike_av2():
     assert all(v == pytest.approx(0.5) for v in ours.values())
     # av2 0.3.6's evaluate_hierarchy cannot serve as an oracle here: it reshapes the 11-column
     # (cuboid + score) detection array to 10 columns and raises on this case.
+
+
+@pytest.mark.parametrize("detections, ground_truth, expected", [
+    ("detections_identity", "identity", {"AP": 1.0, "ATE": 0.0, "ASE": 0.0, "AOE": 0.0}),
+    ("detections_assignment", "labels", {"AP": 0.999}),
+    ("detections", "labels", {"ATE": 0.017, "ASE": 0.033, "AOE": 0.524}),
+])
+def test_av2_published_reference_results(av2_root, detections, ground_truth, expected):
+    """av2-api's own test oracles for its eval_toy files (``../shared/data/real/README.md``: one class,
+    REGULAR_VEHICLE, no ROI, other settings default; AVERAGE_METRICS rounded to 3 decimals)."""
+    from lt3d.convert.av2 import read_av2_boxes
+    from lt3d.eval.av2_metric import evaluate_av2
+
+    toy = av2_root / "eval_toy"
+    pred = read_av2_boxes(toy / f"{detections}.feather")
+    if ground_truth == "identity":
+        # "itself, with num_interior_pts set to 1 for all 6 rows"
+        gt = pred.with_column("num_lidar_pts", np.ones(len(pred), np.int64))
+    else:
+        gt = read_av2_boxes(toy / f"{ground_truth}.feather")
+    ours = evaluate_av2(gt, pred, ("REGULAR_VEHICLE",))["AVERAGE_METRICS"]
+    for metric, value in expected.items():
+        assert ours[metric] == pytest.approx(value, abs=5e-4), f"{detections} {metric}: ours {ours[metric]}, av2 {value}"

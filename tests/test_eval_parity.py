@@ -8,7 +8,7 @@ scores, NaN velocities, zero-point GT and bike racks.
 import numpy as np
 import pytest
 
-from devkit_bridge import import_devkit, run_devkit
+from devkit_bridge import LT3D_CLASS_RANGE_M, LT3D_PROTOCOL, devkit_config, import_devkit, run_devkit
 from lt3d.eval import evaluate, load_config
 from lt3d.sim.cases import make_case
 
@@ -16,8 +16,12 @@ TOL = 1e-9
 
 
 def _compare(ours: dict, theirs: dict, cfg) -> None:
-    for cls in cfg.class_names:
-        for th in cfg.dist_ths_m:
+    # The devkit's classes and thresholds drive the comparison, so a class or threshold that our
+    # config lacks (or adds) fails here.
+    assert set(ours["label_aps"]) == set(theirs["label_aps"])
+    for cls in theirs["label_aps"]:
+        assert {float(k) for k in ours["label_aps"][cls]} == set(theirs["label_aps"][cls])
+        for th in theirs["label_aps"][cls]:
             a = ours["label_aps"][cls][str(float(th))]
             b = theirs["label_aps"][cls][th]
             assert abs(a - b) < TOL, f"AP {cls}@{th}: ours {a} devkit {b}"
@@ -28,6 +32,22 @@ def _compare(ours: dict, theirs: dict, cfg) -> None:
     assert abs(ours["nd_score"] - theirs["nd_score"]) < TOL
     for metric in theirs["tp_errors"]:
         assert abs(ours["tp_errors"][metric] - theirs["tp_errors"][metric]) < TOL
+
+
+def test_nuscenes_config_is_the_devkits_config_factory():
+    import_devkit()
+    theirs = devkit_config("nuscenes").serialize()
+    ours = load_config("nuscenes").serialize()
+    for key in ("class_range", "dist_fcn", "dist_ths", "dist_th_tp", "min_recall", "min_precision",
+                "max_boxes_per_sample", "mean_ap_weight"):
+        assert ours[key] == theirs[key], f"{key}: ours {ours[key]} devkit {theirs[key]}"
+
+
+def test_lt3d_config_is_the_protocol_documents():
+    cfg = load_config("nuscenes-lt3d").serialize()
+    assert cfg["class_range"] == LT3D_CLASS_RANGE_M
+    for key, value in LT3D_PROTOCOL.items():
+        assert cfg[key] == value, f"{key}: ours {cfg[key]} protocol.md {value}"
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

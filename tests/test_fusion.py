@@ -95,6 +95,16 @@ def test_filter_per_class_radius_presets_and_empty_rgb():
     assert len(Filter()(lidar.filter(np.zeros(3, bool)), Evidence(rgb=rgb)).table) == 0
 
 
+def test_filter_radius_is_strict():
+    """protocol.md §5 / the reference's KD-tree query: an RGB box exactly at the radius does not count."""
+    lidar = boxes3d([("s0", "child", 0, 0, 0, 0.9), ("s1", "child", 0, 0, 0, 0.9)])
+    rgb = boxes3d([("s0", "child", 3, 0, 0, 0.9), ("s1", "child", 0, 4, 0, 0.9)])  # 3 m and 4 m, exact in float
+    assert list(Filter(radius_m=3.0)(lidar, Evidence(rgb=rgb)).table.col("sample_token")) == []
+    assert list(Filter(radius_m=np.nextafter(3.0, 4.0))(lidar, Evidence(rgb=rgb)).table.col("sample_token")) == ["s0"]
+    assert list(Filter(radius_m=4.0, radius_per_class_m={"child": 4.0})(lidar, Evidence(rgb=rgb)).table
+                .col("sample_token")) == ["s0"]
+
+
 def test_filter_needs_rgb_evidence_and_keeps_inputs_untouched():
     lidar = boxes3d([("s0", "child", 0, 0, 0, 0.9)])
     with pytest.raises(LT3DError, match="needs --rgb"):
@@ -131,25 +141,48 @@ def boxes2d(rows):
     return table_from_columns(cols, TableKind.BOXES2D, taxonomy="nuscenes-lt3d")
 
 
-def projected(stage, lidar, cams):
-    from lt3d.fusion.cameras import CameraRig, box_arrays
-    from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
+def opencv_projection(rows, cam_yaw):
+    """Image boxes of ``boxes3d`` rows (yaw 0, wholly in front of the camera) in a ``camera_rig``
+    camera, by ``cv2.projectPoints`` on corners built here: an oracle independent of lt3d's
+    projection. Returns (boxes (N, 4) clipped to 1600 x 900, visible (N,))."""
+    import cv2
 
-    rig = CameraRig.from_table(cams)
-    c, l, q = box_arrays(lidar)
-    return project_in_cameras_kernel(c, l, q, np.zeros(len(c), np.int64), rig.rot, rig.trans, rig.intr, rig.wh,
-                                     stage.near_m, BOX_EDGES)
+    fwd = np.array([np.cos(cam_yaw), np.sin(cam_yaw), 0.0])
+    right = np.array([np.sin(cam_yaw), -np.cos(cam_yaw), 0.0])
+    cam_to_world = np.stack([right, [0.0, 0.0, -1.0], fwd], axis=1)
+    world_to_cam = cam_to_world.T
+    rvec, _ = cv2.Rodrigues(world_to_cam)
+    tvec = -world_to_cam @ np.array([0.0, 0.0, 1.0])
+    k = np.array([[500.0, 0, 800.0], [0, 500.0, 450.0], [0, 0, 1]])
+    boxes, visible = [], []
+    for r in rows:
+        x, y, z = r[2:5]
+        length, width, height = (list(r[6:9]) + [1.0, 1.0, 1.0])[:3]
+        corners = np.array([[x + sx * length / 2, y + sy * width / 2, z + sz * height / 2]
+                            for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        depth = (corners - [0.0, 0.0, 1.0]) @ fwd
+        if (depth <= 0).any():
+            boxes.append([np.nan] * 4)
+            visible.append(False)
+            continue
+        uv, _ = cv2.projectPoints(corners, rvec, tvec, k, None)
+        uv = uv.reshape(-1, 2)
+        x1, y1 = max(uv[:, 0].min(), 0.0), max(uv[:, 1].min(), 0.0)
+        x2, y2 = min(uv[:, 0].max(), 1600.0), min(uv[:, 1].max(), 900.0)
+        visible.append(bool(x2 > x1 and y2 > y1))
+        boxes.append([x1, y1, x2, y2])
+    return np.array(boxes), np.array(visible)
 
 
 def test_rescore_branches_match_unmatched_invisible_and_two_cameras():
     cams = camera_rig([("s0", "CAM_FRONT", 0.0), ("s0", "CAM_LEFT", np.pi / 2)])
     # Box 0 ahead (10 m), box 1 ahead too, box 2 behind (invisible), box 3 at 45 deg (seen by both).
-    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 10, 3, 1, 0.6), ("s0", "child", -10, 0, 1, 0.4),
-                     ("s0", "stroller", 8, 8, 1, 0.5)])
-    front = camera_rig([("s0", "CAM_FRONT", 0.0)])
-    proj, vis = projected(Rescore(), lidar, front)
+    rows = [("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 10, 3, 1, 0.6), ("s0", "child", -10, 0, 1, 0.4),
+            ("s0", "stroller", 8, 8, 1, 0.5)]
+    lidar = boxes3d(rows)
+    proj, vis = opencv_projection(rows, 0.0)
     assert vis.tolist() == [True, True, False, True]
-    left_proj, left_vis = projected(Rescore(), lidar, camera_rig([("s0", "CAM_LEFT", np.pi / 2)]))
+    left_proj, left_vis = opencv_projection(rows, np.pi / 2)
     assert left_vis[3]
     dets = boxes2d([("s0", "CAM_FRONT", "child", *proj[0]),  # exact match for box 0
                     ("s0", "CAM_FRONT", "adult", *proj[1]),  # right place, wrong class for box 1
@@ -169,14 +202,17 @@ def test_box_straddling_the_camera_plane_is_clipped_not_dropped():
     cams = camera_rig([("s0", "CAM_FRONT", 0.0)])
     # A 10 m long box centred 1 m ahead: half of it is behind the camera.
     lidar = boxes3d([("s0", "car", 1.0, 0, 1, 0.5, 10.0, 2.0, 1.5)])
-    proj, vis = projected(Rescore(), lidar, cams)
-    assert vis[0]
-    # Its near part fills the image: the clipped box spans the whole frame width.
-    assert proj[0][0] == 0.0 and proj[0][2] == 1600.0
-    # Corners-in-front-only would give a narrower box; the edge intersections reach the near plane.
-    dets = boxes2d([("s0", "CAM_FRONT", "car", *proj[0])])
-    out = Rescore()(lidar, Evidence(boxes2d=dets, cameras=cams)).table
+    # By hand: the box's section by the near plane (0.1 m ahead) spans 2 m x 1.5 m, i.e. 10^4 pixels
+    # each way at f = 500, so the clipped image box is the whole 1600 x 900 frame. Corners in front
+    # only (the far half, 1-6 m ahead) would give a box narrower than the frame.
+    whole_frame = boxes2d([("s0", "CAM_FRONT", "car", 0.0, 0.0, 1600.0, 900.0)])
+    out = Rescore()(lidar, Evidence(boxes2d=whole_frame, cameras=cams)).table
     assert out.col("score")[0] == pytest.approx(0.625)
+    # A 2D box where the front corners alone project (x = 6 m, y = +-1 m, z = +-0.75 m about the
+    # camera: u = 800 +- 500/6, v = 450 +- 62.5) overlaps the clipped box by 1.4 %: no match.
+    corners_only = boxes2d([("s0", "CAM_FRONT", "car", 800 - 500 / 6, 450 - 62.5, 800 + 500 / 6, 450 + 62.5)])
+    narrowed = Rescore()(lidar, Evidence(boxes2d=corners_only, cameras=cams)).table
+    assert narrowed.col("score")[0] == pytest.approx(0.375)
 
 
 def test_rescore_with_camera_tagged_3d_evidence_and_missing_evidence():

@@ -28,6 +28,8 @@ def synth_command(
     clutter: Annotated[int, typer.Option(help="Unannotated background objects per scene.")] = 20,
     tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent (<1 flattens the tail).")] = 1.0,
     workers: Annotated[int, typer.Option(help="Processes generating scenes.")] = 2,
+    tables_only: Annotated[bool, typer.Option("--tables-only", help="Write the nuScenes tables only, no sensor "
+                                              "files (trainval-scale benchmarks).")] = False,
 ) -> None:
     """Generate the synthetic long-tailed world as a nuScenes-format dataset."""
     from rich.progress import Progress
@@ -41,7 +43,7 @@ def synth_command(
     cfg = SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed, sweeps=sweeps,
                       image_scale=image_scale, beams=beams, range_noise_m=range_noise,
                       appearance_similarity=appearance_similarity, clutter=clutter, tail_boost=tail_boost,
-                      workers=workers)
+                      workers=workers, tables_only=tables_only)
     start = time.time()
     with Progress(transient=True) as bar:
         task = bar.add_task("synth: scenes", total=scenes)

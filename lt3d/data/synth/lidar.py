@@ -100,3 +100,28 @@ def cast(origin: np.ndarray, yaw: float, dirs_sensor: np.ndarray, centers: np.nd
     points = origin + dirs[rays] * d[:, None]
     box = np.where(hit[rays] >= 0, idx[np.maximum(hit[rays], 0)], -1)
     return points, box, rays, free
+
+
+def expected_point_counts(origin: np.ndarray, centers: np.ndarray, lwh: np.ndarray, yaws: np.ndarray, beams: int,
+                          azimuth_steps: int, dropout: float, max_range_m: float = MAX_RANGE_M) -> np.ndarray:
+    """(M,) LiDAR returns each box would get with nothing in front of it, without casting rays.
+
+    For tables-only worlds (scale benchmarks): the box's azimuth extent seen from ``origin`` over
+    the azimuth step, times its elevation extent (clipped to the beams' -30.67..+10.67 deg fan)
+    over the beam spacing, times (1 - dropout); 0 beyond ``max_range_m``. No occlusion, so
+    counts are those of an unoccluded cast, roughly.
+    """
+    if len(centers) == 0:
+        return np.zeros(0, np.int64)
+    rel = centers - origin
+    dist = np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 0.5)
+    bearing = np.arctan2(rel[:, 1], rel[:, 0])
+    facing = yaws - bearing
+    across = np.abs(lwh[:, 0] * np.sin(facing)) + np.abs(lwh[:, 1] * np.cos(facing))
+    n_azimuth = 2 * np.arctan(across / 2 / dist) / (2 * np.pi / azimuth_steps)
+    low, high = np.deg2rad(-30.67), np.deg2rad(10.67)
+    top = np.clip(np.arctan((rel[:, 2] + lwh[:, 2] / 2) / dist), low, high)
+    bottom = np.clip(np.arctan((rel[:, 2] - lwh[:, 2] / 2) / dist), low, high)
+    n_elevation = (top - bottom) / ((high - low) / max(beams - 1, 1))
+    counts = np.floor(n_azimuth * n_elevation * (1 - dropout)).astype(np.int64)
+    return np.where(dist < max_range_m, counts, 0)

@@ -13,7 +13,7 @@ import numpy as np
 from lt3d.data.nuscenes import official_splits
 from lt3d.data.synth.camera import render, write_jpeg
 from lt3d.data.synth.config import ATTRIBUTES, NUSCENES_CATEGORIES, VISIBILITY_LEVELS, SynthConfig
-from lt3d.data.synth.lidar import beam_directions, cast
+from lt3d.data.synth.lidar import beam_directions, cast, expected_point_counts
 from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, LIDAR_TO_EGO_R, LIDAR_TO_EGO_T, cam_to_ego
 from lt3d.data.synth.world import ANNOTATION_RANGE_M, Scene, make_scene
 from lt3d.errors import LT3DError
@@ -115,24 +115,34 @@ class _SceneWriter:
         ego = ego_matrix(ego_pos, ego_yaw)
         sensor = ego @ self.lidar_pose
         centers = self.scene.to_global(np.array([o.position(t) for o in self.scene.instances]).reshape(-1, 3))
-        points, hit_box, ray, free = cast(sensor[:3, 3], ego_yaw, self.dirs, centers, self.lwh, self.yaw, self.rng,
-                                          self.cfg.range_noise_m, self.cfg.dropout)
-        local = (points - sensor[:3, 3]) @ sensor[:3, :3]
-        intensity = np.where(hit_box >= 0, self.reflectivity[hit_box], self.rng.uniform(2, 12, len(hit_box)))
-        intensity = intensity + self.rng.normal(0, 3, len(hit_box))
-        cloud = np.column_stack([local, np.clip(intensity, 0, 255), ray // self.cfg.azimuth_steps]).astype(np.float32)
         is_key = j >= 0 and j % KEYFRAME_EVERY == 0
         filename = f"{'samples' if is_key else 'sweeps'}/LIDAR_TOP/{self.name}__LIDAR_TOP__{ts}.pcd.bin"
-        (self.out / filename).parent.mkdir(parents=True, exist_ok=True)
-        cloud.tofile(self.out / filename)
         ego_tok = self.tok("ego", self.name, "LIDAR_TOP", j)
         self.rows["ego_pose"].append(_pose_row(ego_tok, ts, ego))
-        if is_key:
-            key = j // KEYFRAME_EVERY
-            # num_lidar_pts as an annotator counts it: returned points inside the annotated box.
-            counts = points_in_boxes(points, centers, self.lwh, self.yaw).sum(axis=0) if len(centers) else np.zeros(0)
-            self.key_counts[key] = (counts, free)
-            self._render_cameras(j, key, ts, ego, ego_pos, centers)
+        if self.cfg.tables_only:
+            # No rays: unoccluded point counts from the boxes' angular extents (a tables-only world
+            # is for scale benchmarks; its num_lidar_pts are estimates, every box fully visible).
+            counts = expected_point_counts(sensor[:3, 3], centers, self.lwh, self.yaw, self.cfg.beams,
+                                           self.cfg.azimuth_steps, self.cfg.dropout)
+            if is_key:
+                self.key_counts[j // KEYFRAME_EVERY] = (counts, counts)
+                self._render_cameras(j, j // KEYFRAME_EVERY, ts, ego, ego_pos, centers)
+        else:
+            points, hit_box, ray, free = cast(sensor[:3, 3], ego_yaw, self.dirs, centers, self.lwh, self.yaw,
+                                              self.rng, self.cfg.range_noise_m, self.cfg.dropout)
+            local = (points - sensor[:3, 3]) @ sensor[:3, :3]
+            intensity = np.where(hit_box >= 0, self.reflectivity[hit_box], self.rng.uniform(2, 12, len(hit_box)))
+            intensity = intensity + self.rng.normal(0, 3, len(hit_box))
+            cloud = np.column_stack([local, np.clip(intensity, 0, 255), ray // self.cfg.azimuth_steps])
+            (self.out / filename).parent.mkdir(parents=True, exist_ok=True)
+            cloud.astype(np.float32).tofile(self.out / filename)
+            if is_key:
+                key = j // KEYFRAME_EVERY
+                # num_lidar_pts as an annotator counts it: returned points inside the annotated box.
+                counts = points_in_boxes(points, centers, self.lwh, self.yaw).sum(axis=0) if len(centers) \
+                    else np.zeros(0)
+                self.key_counts[key] = (counts, free)
+                self._render_cameras(j, key, ts, ego, ego_pos, centers)
         # A sweep belongs to the next keyframe's sample (nuScenes' sample_token of sweeps).
         owner = min(self.cfg.samples_per_scene - 1, max(0, -(-j // KEYFRAME_EVERY)))
         return {"token": self.tok("sd", self.name, "LIDAR_TOP", j), "sample_token": self.tok("sample", self.name, owner),
@@ -142,11 +152,13 @@ class _SceneWriter:
     def _render_cameras(self, j: int, key: int, ts: int, ego: np.ndarray, ego_pos: np.ndarray,
                         centers: np.ndarray) -> None:
         looks = [o.look for o in self.scene.instances]
-        marks = _lane_marks(self.scene, ego_pos)
+        marks = None if self.cfg.tables_only else _lane_marks(self.scene, ego_pos)
         for cam, (cs_tok, pose, K) in self.cameras.items():
-            image = render(centers, self.lwh, self.yaw, looks, ego @ pose, K, self.width, self.height, lane_marks=marks)
             cam_file = f"samples/{cam}/{self.name}__{cam}__{ts}.jpg"
-            write_jpeg(self.out / cam_file, image)
+            if not self.cfg.tables_only:
+                image = render(centers, self.lwh, self.yaw, looks, ego @ pose, K, self.width, self.height,
+                               lane_marks=marks)
+                write_jpeg(self.out / cam_file, image)
             cam_ego = self.tok("ego", self.name, cam, j)
             self.rows["ego_pose"].append(_pose_row(cam_ego, ts, ego))
             self.rows["sample_data"].append({
@@ -177,7 +189,9 @@ class _SceneWriter:
                 "rotation": q.tolist(), "num_lidar_pts": n_lidar, "num_radar_pts": n_radar}
 
     def run(self) -> dict[str, list]:
-        lidar_sd = [self.write_sweep(j) for j in sweep_indices(self.cfg.samples_per_scene, self.cfg.sweeps)]
+        # Tables only: keyframes alone (their casts give num_lidar_pts), no sensor files written.
+        sweeps = 1 if self.cfg.tables_only else self.cfg.sweeps
+        lidar_sd = [self.write_sweep(j) for j in sweep_indices(self.cfg.samples_per_scene, sweeps)]
         _link(lidar_sd)
         for cam in self.cameras:
             _link([r for r in self.rows["sample_data"] if f"__{cam}__" in r["filename"]])
