@@ -83,8 +83,20 @@ def test_av2_hierarchical_ap_is_one_to_one_unlike_av2():
     pred = boxes([10.1, 10.2], [0.0, 0.0], [0.9, 0.8])
     ours = evaluate(gt, pred, "av2-lt3d").summary["lt3d"]["lca_aps"]["0"]["REGULAR_VEHICLE"]
     assert all(v == pytest.approx(0.5) for v in ours.values())
-    # av2 0.3.6's evaluate_hierarchy cannot serve as an oracle here: it reshapes the 11-column
-    # (cuboid + score) detection array to 10 columns and raises on this case.
+    # av2 0.3.6 itself: its evaluate_hierarchy reshapes the 11-column (cuboid + score) detection
+    # array to 10 columns and raises on this case, so call its accumulate_hierarchy directly.
+    import_av2()
+    from av2.evaluation.detection.utils import DetectionCfg, accumulate_hierarchy
+
+    cuboid = lambda x, y, score: [x, y, 0.0, 4.0, 2.0, 1.5, 1.0, 0.0, 0.0, 0.0, score]  # noqa: E731
+    dts = np.array([cuboid(10.1, 0.0, 0.9), cuboid(10.2, 0.0, 0.8)])
+    gts = np.array([cuboid(10.0, 0.0, -1.0), cuboid(10.0, 30.0, -1.0)])
+    uuids = np.array([["log0", 315966265000000000]] * 2, dtype=object)
+    cats = np.array(["REGULAR_VEHICLE"] * 2, dtype=object)
+    cfg = DetectionCfg(categories=("REGULAR_VEHICLE",), eval_only_roi_instances=False)
+    theirs, _, _ = accumulate_hierarchy(dts, gts, cats, cats, uuids, uuids.copy(), "REGULAR_VEHICLE",
+                                        ("REGULAR_VEHICLE",), "LCA0", cfg)
+    assert theirs == pytest.approx(1.0)  # the duplicate counted as a second TP: av2's stale-index bug
 
 
 @pytest.mark.parametrize("detections, ground_truth, expected", [

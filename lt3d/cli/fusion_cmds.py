@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -140,6 +141,89 @@ def rescore_command(
         raise LT3DError("rescore needs exactly one of --boxes2d or --rgb as 2D evidence")
     stage = Rescore(iou_threshold=iou, up_factor=up, down_factor=down, class_agnostic=class_agnostic, clip_scores=clip)
     run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet)
+
+
+class Relabel(str, Enum):
+    always = "always"
+    same_superclass = "same-superclass"
+    never = "never"
+
+
+def late_fusion_stage(preset: str | None, calibration: Path | None, **params):
+    from lt3d.fusion import Calibration, LateFusion
+
+    if (preset is None) == (calibration is None):
+        raise LT3DError("give exactly one of --preset lt3d-lf or --calibration calib.json")
+    params = {k: v for k, v in params.items() if v is not None}
+    if preset is not None:
+        return LateFusion.from_preset(preset, **params)
+    return LateFusion(calibration=Calibration.read(calibration), **params)
+
+
+@app.command("latefuse")
+def latefuse_command(
+    lidar: LidarOpt,
+    boxes2d: Annotated[Path, typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")],
+    cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")],
+    output: OutOpt,
+    *,
+    preset: Annotated[Optional[str], typer.Option(help="lt3d-lf: the follow-up's published calibration and thresholds.")] = None,
+    calibration: Annotated[Optional[Path], typer.Option(help="calib.json from `lt3d-fuse calibrate` (fitted on another split).")] = None,
+    iou: Annotated[Optional[float], typer.Option(help="IoU a pair must exceed [0.5].")] = None,
+    relabel: Annotated[Optional[Relabel], typer.Option(help="Relabel a LiDAR box matched by another class [always].")] = None,
+    unmatched_factor: Annotated[Optional[float], typer.Option(help="Score factor, visible but unmatched [0.3].")] = None,
+    min_lidar_score: Annotated[Optional[float], typer.Option(help="Drop LiDAR boxes scoring <= this [0.1].")] = None,
+    min_2d_score: Annotated[Optional[float], typer.Option(help="Ignore 2D boxes scoring < this [0.2].")] = None,
+    allow_calibration_overlap: Annotated[bool, typer.Option(help="Fuse samples the calibration was fitted on (recorded in provenance).")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Calibrated late fusion in the image plane: match projected LiDAR boxes to 2D boxes one to one,
+    fuse matched scores (Bayes), relabel, down-weight visible-but-unmatched boxes."""
+    stage = late_fusion_stage(preset, calibration, iou_threshold=iou, relabel=relabel.value if relabel else None,
+                              unmatched_factor=unmatched_factor, min_lidar_score=min_lidar_score,
+                              min_2d_score=min_2d_score, allow_calibration_overlap=allow_calibration_overlap)
+    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet)
+
+
+@app.command("calibrate")
+def calibrate_command(
+    lidar: LidarOpt,
+    boxes2d: Annotated[Path, typer.Option("--boxes2d", help="2D detections of the calibration split.")],
+    cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table of the calibration split.")],
+    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR of the calibration split (never the evaluated one).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Calibration JSON to write.")],
+    *,
+    start: Annotated[str, typer.Option(help="Starting calibration: a preset name or a calib.json.")] = "lt3d-lf",
+    step: Annotated[float, typer.Option(help="Search step of the per-class factor c.")] = 0.1,
+    relabel: Annotated[Relabel, typer.Option(help="Relabel mode of the stage being calibrated.")] = Relabel.always,
+    iou: Annotated[float, typer.Option(help="IoU threshold of the stage being calibrated.")] = 0.5,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Fit late fusion's per-class c on a held-out split by the follow-up's coordinate search
+    (objective: each class's LCA 0 AP there); the file records the split's samples."""
+    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.fusion import Calibration, Evidence, LateFusion
+    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
+    from lt3d.tables.io import write_text
+
+    refuse_overwriting_inputs(output, [lidar, boxes2d, cameras])
+    if output.suffix.lower() != ".json":
+        raise LT3DError(f"{output}: the calibration is written as .json")
+    base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
+    stage = LateFusion.from_preset("lt3d-lf", calibration=base, relabel=relabel.value, iou_threshold=iou)
+    lidar_table = read_boxes3d(lidar)
+    evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy)
+    gt_dir = read_gt_dir(gt)
+    lines = []
+    fitted = fit_coordinate(stage, lidar_table, Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras),
+                            gt_dir.gt, gt_dir.frames, gt_dir.bike_racks, step=step,
+                            progress=lambda cls, c0, c1: lines.append(f"  {cls:22s} c {c0:.2f} -> {c1:.2f}"))
+    write_text(output, json.dumps(fitted.to_json(), indent=1))
+    if not quiet:
+        typer.echo("\n".join(lines))
+    typer.echo(f"wrote {output}: c fitted for {len(lines)} class(es) on {len(fitted.samples)} samples "
+               f"(sha256 {fitted.samples_sha256[:12]}...)")
 
 
 @app.command("run")

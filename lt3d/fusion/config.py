@@ -8,19 +8,23 @@ from pathlib import Path
 from typing import Any
 
 from lt3d.errors import LT3DError
+from lt3d.fusion.calibration import Calibration
 from lt3d.fusion.filter import Filter
+from lt3d.fusion.latefusion import LateFusion
 from lt3d.fusion.rescore import Rescore
 from lt3d.fusion.stage import Pipeline
 from lt3d.options import parse_class_values
 
-STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore}
+STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore, "latefusion": LateFusion}
 # Short CLI names -> dataclass fields.
 ALIASES = {
     "radius": "radius_m", "iou": "iou_threshold", "up": "up_factor", "down": "down_factor",
     "clip": "clip_scores", "agnostic": "class_agnostic", "min_score": "min_rgb_score",
+    "unmatched": "unmatched_factor", "allow_overlap": "allow_calibration_overlap",
 }
-BOOL_FIELDS = {"class_agnostic", "clip_scores", "use_3d"}
-FLOAT_FIELDS = {"radius_m", "iou_threshold", "up_factor", "down_factor", "min_rgb_score", "min_2d_score", "near_m"}
+BOOL_FIELDS = {"class_agnostic", "clip_scores", "use_3d", "allow_calibration_overlap"}
+FLOAT_FIELDS = {"radius_m", "iou_threshold", "up_factor", "down_factor", "min_rgb_score", "min_2d_score", "near_m",
+                "unmatched_factor", "min_lidar_score"}
 
 
 def _coerce(stage_type: str, key: str, value: Any) -> Any:
@@ -37,6 +41,8 @@ def _coerce(stage_type: str, key: str, value: Any) -> Any:
         return tuple(c for c in value.replace("|", ",").split(",") if c)
     if key == "radius_per_class_m":
         return load_radius_per_class(value)
+    if key == "calibration" and not isinstance(value, Calibration):
+        return Calibration.read(str(value))
     return value
 
 
@@ -67,9 +73,9 @@ def build_stage(stage_type: str, params: dict[str, Any]):
         raise LT3DError(f"stage {stage_type}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
     params = {k: _coerce(stage_type, k, v) for k, v in params.items()}
     if preset is not None:
-        if cls is not Filter:
-            raise LT3DError(f"stage {stage_type}: presets exist only for the filter")
-        return Filter.from_preset(str(preset), **params)
+        if cls not in (Filter, LateFusion):
+            raise LT3DError(f"stage {stage_type}: presets exist only for the filter and late fusion")
+        return cls.from_preset(str(preset), **params)
     return cls(**params)
 
 

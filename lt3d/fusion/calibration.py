@@ -1,0 +1,169 @@
+"""Per-class score calibration for late fusion: the data, its JSON file, and the overlap guard.
+
+A calibration says, per class, how much to trust each modality's score before the Bayesian rule
+combines them: ``c`` scales the 2D detector's score (the LT3D late-fusion follow-up's factor),
+``p`` is the prior of the rule, and optional Platt coefficients map a raw score to a probability
+(``sigmoid(slope * logit(score) + intercept)``) for the 2D and the 3D score. It records the
+samples it was fitted on, so that fusing those samples again (tuning on the evaluation split)
+can be refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from lt3d.errors import LT3DError
+
+FORMAT = "lt3d-latefusion-calibration/1"
+PROB_EPS = 1e-6
+
+
+def samples_digest(samples) -> str:
+    """sha256 of the sorted sample tokens, newline-joined."""
+    return hashlib.sha256("\n".join(sorted(str(s) for s in samples)).encode()).hexdigest()
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, dtype=np.float64), PROB_EPS, 1 - PROB_EPS)
+    return np.log(p / (1 - p))
+
+
+@dataclass(frozen=True)
+class ClassCalibration:
+    """One class's calibration.
+
+    Attributes:
+        c: factor on the 2D score (used when ``platt_2d`` is None).
+        p: prior probability of the Bayesian rule, in (0, 1).
+        platt_2d, platt_3d: (slope, intercept) of a logistic map of the score's logit, or None
+            (2D: ``c * s2``; 3D: the raw score).
+    """
+
+    c: float = 1.0
+    p: float = 0.1
+    platt_2d: tuple[float, float] | None = None
+    platt_3d: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per-class calibration of a (LiDAR detector, 2D detector) pair.
+
+    Attributes:
+        taxonomy: the taxonomy of both tables' labels.
+        classes: class -> its calibration (every class that may be matched must be present).
+        method: how it was made ("preset:lt3d-lf", "coordinate", "platt").
+        samples: the calibration split's sample tokens (empty for a published preset).
+        samples_sha256: their digest (:func:`samples_digest`).
+        source: where it was read from (for provenance), not saved.
+    """
+
+    taxonomy: str
+    classes: dict[str, ClassCalibration]
+    method: str
+    samples: tuple[str, ...] = ()
+    samples_sha256: str = ""
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        for name, cal in self.classes.items():
+            if not (np.isfinite(cal.c) and cal.c >= 0):
+                raise LT3DError(f"calibration: class {name}: c must be a finite number >= 0, got {cal.c}")
+            if not 0 < cal.p < 1:
+                raise LT3DError(f"calibration: class {name}: prior p must be in (0, 1), got {cal.p}")
+
+    @classmethod
+    def from_preset(cls, name: str) -> Calibration:
+        presets = load_latefusion_presets()
+        if name not in presets:
+            raise LT3DError(f"unknown late-fusion preset '{name}'; choose one of {', '.join(presets)}")
+        spec = presets[name]
+        return cls(taxonomy=spec["taxonomy"], method=f"preset:{name}", source=f"preset:{name}",
+                   classes={k: ClassCalibration(c=float(v), p=float(spec["p"])) for k, v in spec["c"].items()})
+
+    @classmethod
+    def read(cls, path: str | Path) -> Calibration:
+        path = Path(path)
+        try:
+            spec = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise LT3DError(f"{path}: not a readable calibration JSON ({exc})") from None
+        if not isinstance(spec, dict) or spec.get("format") != FORMAT:
+            raise LT3DError(f"{path}: not an lt3d late-fusion calibration (expected format '{FORMAT}')")
+        try:
+            classes = {str(k): ClassCalibration(
+                c=float(v.get("c", 1.0)), p=float(v.get("p", 0.1)),
+                platt_2d=tuple(map(float, v["platt_2d"])) if v.get("platt_2d") is not None else None,
+                platt_3d=tuple(map(float, v["platt_3d"])) if v.get("platt_3d") is not None else None)
+                for k, v in spec["classes"].items()}
+            samples = tuple(str(s) for s in spec.get("samples", []))
+            cal = cls(taxonomy=str(spec["taxonomy"]), classes=classes, method=str(spec.get("method", "")),
+                      samples=samples, samples_sha256=str(spec.get("samples_sha256", "")), source=str(path))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise LT3DError(f"{path}: malformed calibration ({type(exc).__name__}: {exc})") from None
+        if samples and cal.samples_sha256 != samples_digest(samples):
+            raise LT3DError(f"{path}: samples_sha256 does not match its sample list (edited by hand?)")
+        return cal
+
+    def to_json(self) -> dict:
+        return {"format": FORMAT, "taxonomy": self.taxonomy, "method": self.method,
+                "classes": {k: {"c": v.c, "p": v.p, "platt_2d": list(v.platt_2d) if v.platt_2d else None,
+                                "platt_3d": list(v.platt_3d) if v.platt_3d else None}
+                            for k, v in self.classes.items()},
+                "num_samples": len(self.samples), "samples_sha256": self.samples_sha256,
+                "samples": list(self.samples)}
+
+    def with_class(self, name: str, **changes) -> Calibration:
+        return replace(self, classes={**self.classes, name: replace(self.classes[name], **changes)})
+
+    def summary(self) -> dict:
+        """What provenance records: method, source, the digest and size of the calibration split."""
+        return {"method": self.method, "source": self.source, "taxonomy": self.taxonomy,
+                "num_samples": len(self.samples), "samples_sha256": self.samples_sha256}
+
+    def require_classes(self, labels, what: str) -> None:
+        missing = sorted(set(labels) - set(self.classes))
+        if missing:
+            raise LT3DError(f"the calibration ({self.source or self.method}) lacks class(es) {', '.join(missing)} "
+                            f"that the {what} use")
+
+    def arrays(self, classes: list[str]) -> dict[str, np.ndarray]:
+        """Per-class arrays in ``classes`` order (NaN Platt coefficients where none)."""
+        cal = [self.classes.get(c, ClassCalibration()) for c in classes]
+        nan2 = (np.nan, np.nan)
+        return {"c": np.array([k.c for k in cal]), "p": np.array([k.p for k in cal]),
+                "platt_2d": np.array([k.platt_2d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2),
+                "platt_3d": np.array([k.platt_3d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2)}
+
+
+def calibrated(score: np.ndarray, label: np.ndarray, factor: np.ndarray | None, platt: np.ndarray) -> np.ndarray:
+    """A modality's probability per row: Platt where the row's class has coefficients, else
+    ``factor[label] * score`` (or the score itself when ``factor`` is None), in [0, 1 - 1e-6]."""
+    score = np.asarray(score, dtype=np.float64)
+    out = score * factor[label] if factor is not None else score.copy()
+    coef = platt[label]
+    has = np.isfinite(coef[:, 0])
+    if has.any():
+        out[has] = _sigmoid(coef[has, 0] * logit(score[has]) + coef[has, 1])
+    return np.clip(out, 0.0, 1.0 - PROB_EPS)
+
+
+def bayes_fuse(a: np.ndarray, b: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """The follow-up's calibrated Bayesian rule for two independent detectors' probabilities:
+    (a*b/p) / (a*b/p + (1-a)(1-b)/(1-p)). ``a``, ``b`` must lie in [0, 1)."""
+    num = a * b / prior
+    return num / (num + (1 - a) * (1 - b) / (1 - prior))
+
+
+def load_latefusion_presets() -> dict[str, dict]:
+    return json.loads(resources.files("lt3d.fusion").joinpath("presets", "latefusion.json").read_text())
