@@ -3,10 +3,12 @@
     python scripts/bench_fusion.py [--samples 6019] [--baseline-samples 600]
 
 Case: 500 LiDAR and 300 RGB 3D detections per sample, 6 cameras with up to 50 2D detections each.
-Prints the Filter and Rescore times, and the times of straightforward per-sample implementations
-(a dense distance matrix per sample and class, as the public LT3D code does; per-sample numpy
-projection and IoU matrices per camera) measured in the same run on the first N samples and
-scaled linearly to the full case; both outputs are checked equal on that subset.
+Prints the Filter, Rescore and LateFusion times, and the times of straightforward per-sample
+implementations written here, independently of lt3d's fusion code (a dense distance matrix per
+sample and class, as the public LT3D code does; per-camera numpy projection with scipy rotations,
+IoU matrices and scipy's assignment) measured in the same run on the first N samples and scaled
+linearly to the full case; both outputs are checked equal on that subset. Then a 10-radius
+sweep against warm evaluations, and the late-fusion calibration on a 1500-sample split.
 """
 
 from __future__ import annotations
@@ -61,11 +63,12 @@ def _quat_rotation(table, cols):
     return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
 
 
-def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
-    """Per sample, per camera: numpy corner projection with near-plane clipping, IoU matrix.
+def projected_per_camera(lidar, cameras, near_m):
+    """Yield (camera row, camera name, sample token, LiDAR rows, (n,4) image boxes, (n,) visible),
+    camera by camera: numpy corner projection with near-plane clipping.
 
     Written independently of lt3d's fusion code: camera poses and box rotations by scipy, corners,
-    edges and the clipping here. Status per LiDAR box: 1 matched, 0 visible but unmatched, -1 unseen.
+    edges and the clipping here.
     """
     from scipy.spatial.transform import Rotation
 
@@ -76,21 +79,12 @@ def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
     center = np.stack([lidar.col(c).astype(np.float64) for c in ("x", "y", "z")], 1)
     lwh = np.stack([lidar.col(c).astype(np.float64) for c in ("length", "width", "height")], 1)
     corners = np.einsum("nij,nkj->nki", rot, lwh[:, None, :] * _SIGNS[None]) + center[:, None]
-    tokens = lidar.col("sample_token").astype(str)
-    labels = lidar.col("label").astype(str)
     cam_rot = _quat_rotation(cameras, ("qw", "qx", "qy", "qz"))
     cam_t = np.stack([cameras.col(c).astype(np.float64) for c in ("tx", "ty", "tz")], 1)
     cam_tok, cam_name = cameras.col("sample_token").astype(str), cameras.col("camera").astype(str)
-    d_tok, d_cam = boxes2d.col("sample_token").astype(str), boxes2d.col("camera").astype(str)
-    d_box = np.stack([boxes2d.col(c) for c in ("x1", "y1", "x2", "y2")], 1).astype(np.float64)
-    d_lab = boxes2d.col("label").astype(str)
-    dets = {}
-    for i, key in enumerate(zip(d_tok, d_cam)):
-        dets.setdefault(key, []).append(i)
     by_sample = {}
-    for i, t in enumerate(tokens):
+    for i, t in enumerate(lidar.col("sample_token").astype(str)):
         by_sample.setdefault(t, []).append(i)
-    status = np.full(len(lidar), -1, np.int8)
     for k in range(len(cameras)):
         rows = np.array(by_sample.get(cam_tok[k], []), dtype=int)
         if len(rows) == 0:
@@ -115,20 +109,80 @@ def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
         y1 = np.where(valid, v, np.inf).min(1).clip(0, height)
         y2 = np.where(valid, v, -np.inf).max(1).clip(0, height)
         vis = valid.any(1) & (x2 > x1) & (y2 > y1)
+        yield k, cam_name[k], cam_tok[k], rows, np.stack([x1, y1, x2, y2], 1), vis
+
+
+def _iou(a, b):
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
+    area = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None] + ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))[None]
+    return inter / np.where(area - inter > 0, area - inter, 1)
+
+
+def _dets_by_camera(boxes2d):
+    d_tok, d_cam = boxes2d.col("sample_token").astype(str), boxes2d.col("camera").astype(str)
+    dets = {}
+    for i, key in enumerate(zip(d_tok, d_cam)):
+        dets.setdefault(key, []).append(i)
+    box = np.stack([boxes2d.col(c) for c in ("x1", "y1", "x2", "y2")], 1).astype(np.float64)
+    return dets, box, boxes2d.col("label").astype(str), boxes2d.col("score").astype(np.float64)
+
+
+def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
+    """Per sample, per camera: the projection above and an IoU matrix. Status per LiDAR box:
+    1 matched, 0 visible but unmatched, -1 unseen."""
+    labels = lidar.col("label").astype(str)
+    dets, d_box, d_lab, _ = _dets_by_camera(boxes2d)
+    status = np.full(len(lidar), -1, np.int8)
+    for _, name, token, rows, box, vis in projected_per_camera(lidar, cameras, near_m):
         status[rows[vis & (status[rows] < 0)]] = 0
-        det_rows = np.array(dets.get((cam_tok[k], cam_name[k]), []), dtype=int)
+        det_rows = np.array(dets.get((token, name), []), dtype=int)
         if len(det_rows) == 0 or not vis.any():
             continue
-        db = d_box[det_rows]
-        iw = np.minimum(x2[:, None], db[None, :, 2]) - np.maximum(x1[:, None], db[None, :, 0])
-        ih = np.minimum(y2[:, None], db[None, :, 3]) - np.maximum(y1[:, None], db[None, :, 1])
-        inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
-        area = ((x2 - x1) * (y2 - y1))[:, None] + ((db[:, 2] - db[:, 0]) * (db[:, 3] - db[:, 1]))[None]
-        iou = inter / np.where(area - inter > 0, area - inter, 1)
+        iou = _iou(box, d_box[det_rows])
         same = labels[rows][:, None] == d_lab[det_rows][None]
         hit = vis & ((iou >= iou_threshold) & same).any(1)
         status[rows[hit]] = 1
     return status
+
+
+def brute_force_latefusion(lidar, boxes2d, cameras, c, prior, iou_threshold=0.5, min_lidar=0.1, min_2d=0.2,
+                           factor=0.3, near_m=0.1):
+    """The follow-up's late fusion (relabel always), per camera with scipy's assignment on the
+    projection above: (kept rows, their scores, their labels)."""
+    from scipy.optimize import linear_sum_assignment
+
+    s3_all = lidar.col("score").astype(np.float64)
+    kept = s3_all > min_lidar
+    labels = lidar.col("label").astype(str)
+    score, label = s3_all.copy(), labels.astype(object).copy()
+    best = np.full(len(lidar), -np.inf)
+    visible = np.zeros(len(lidar), bool)
+    dets, d_box, d_lab, d_score = _dets_by_camera(boxes2d)
+    for _, name, token, rows, box, vis in projected_per_camera(lidar.filter(kept), cameras, near_m):
+        rows_all = np.flatnonzero(kept)[rows]
+        visible[rows_all[vis]] = True
+        det_rows = np.array([d for d in dets.get((token, name), []) if d_score[d] >= min_2d], dtype=int)
+        if len(det_rows) == 0 or not vis.any():
+            continue
+        iou = np.where(vis[:, None], _iou(box, d_box[det_rows]), 0.0)
+        r, col = linear_sum_assignment(np.where(iou > iou_threshold, iou - iou_threshold, 0.0), maximize=True)
+        for i, j in zip(r, col):
+            if iou[i, j] <= iou_threshold:
+                continue
+            row, det = rows_all[i], det_rows[j]
+            s3, s2, n2 = s3_all[row], d_score[det], d_lab[det]
+            if labels[row] == n2:
+                a, b, p = min(c[n2] * s2, 1 - 1e-6), min(s3, 1 - 1e-6), prior
+                fused = (a * b / p) / (a * b / p + (1 - a) * (1 - b) / (1 - p))
+            else:
+                fused = s2
+            if fused > best[row]:
+                best[row], score[row], label[row] = fused, fused, n2
+    unmatched = visible & ~np.isfinite(best)
+    score[unmatched] = s3_all[unmatched] * factor
+    return np.flatnonzero(kept), score[kept], label[kept]
 
 
 def subset(table, tokens):
@@ -156,6 +210,10 @@ def main() -> None:
     warm_tokens = world.frames.col("sample_token")[:5].astype(str)
     stage(subset(lidar, warm_tokens), Evidence(rgb=subset(rgb, warm_tokens)))  # JIT/caches warm
     Rescore()(subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens), cameras=world.cameras))
+    from lt3d.fusion import LateFusion
+
+    LateFusion.from_preset("lt3d-lf")(subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens),
+                                                                            cameras=world.cameras))
 
     t0 = time.perf_counter()
     filtered = stage(lidar, Evidence(rgb=rgb))
@@ -186,7 +244,50 @@ def main() -> None:
           f"{np.array_equal(status_bf, status_ours)}); scaled x{scale:.1f}: {t_bf_r * scale:.1f} s -> "
           f"ours is {t_bf_r * scale / t_rescore:.0f}x faster")
 
+    late_fusion_cost(lidar, boxes2d, world.cameras, tokens)
     sweep_cost(args.sweep_samples)
+    calibrate_cost(args.sweep_samples)
+
+
+def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:
+    """LateFusion (lt3d-lf preset) on the whole case; the reference on the first samples."""
+    from lt3d.fusion import Evidence, LateFusion
+
+    stage = LateFusion.from_preset("lt3d-lf")
+    cal = stage.active_calibration
+    t0 = time.perf_counter()
+    result = stage(lidar, Evidence(boxes2d=boxes2d, cameras=cameras))
+    t_ours = time.perf_counter() - t0
+    print(f"ours LateFusion (lt3d-lf; all {len(lidar)} LiDAR boxes x 6 cameras): {t_ours:.2f} s, "
+          f"{result.summaries[0].totals()}")
+    small_l, small_b = subset(lidar, tokens), subset(boxes2d, tokens)
+    t0 = time.perf_counter()
+    _, score_bf, label_bf = brute_force_latefusion(small_l, small_b, cameras, {k: v.c for k, v in cal.classes.items()},
+                                                   0.1)
+    t_bf = time.perf_counter() - t0
+    ours = stage(small_l, Evidence(boxes2d=small_b, cameras=cameras)).table
+    # Scores compared to float32 precision: the schema stores score as float32.
+    same = len(ours) == len(score_bf) and np.allclose(ours.col("score"), score_bf, rtol=1e-6, atol=1e-7) and \
+        list(ours.col("label")) == list(label_bf)
+    scale = len(lidar) / len(small_l)
+    print(f"per-sample late-fusion reference on {len(tokens)} samples: {t_bf:.2f} s (same result: {same}); "
+          f"scaled x{scale:.1f}: {t_bf * scale:.1f} s -> ours is {t_bf * scale / t_ours:.0f}x faster")
+
+
+def calibrate_cost(n_samples: int) -> None:
+    """The coordinate-search calibration on an n-sample split (all 18 classes)."""
+    from lt3d.fusion import Evidence, LateFusion
+    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_world
+
+    world = simulate_world(n_samples=n_samples, gt_per_sample=30, seed=5)
+    lidar, boxes2d = simulate_lidar(world, max_per_sample=500), simulate_2d(world, max_per_camera=50)
+    tuned = []
+    t0 = time.perf_counter()
+    fit_coordinate(LateFusion.from_preset("lt3d-lf"), lidar, Evidence(boxes2d=boxes2d, cameras=world.cameras), world.gt,
+                   world.frames, world.bike_racks, progress=lambda cls, c0, c1: tuned.append(c0 != c1))
+    print(f"calibrate (coordinate search, {len(tuned)} classes searched, {sum(tuned)} changed) on {n_samples} samples "
+          f"({len(lidar)} LiDAR, {len(boxes2d)} 2D boxes): {time.perf_counter() - t0:.1f} s")
 
 
 def sweep_cost(n_samples: int) -> None:

@@ -193,7 +193,8 @@ def demo_command(
     from lt3d.data.synth import SynthConfig
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.plots import write_plots
-    from lt3d.fusion import Evidence, Filter, Rescore
+    from lt3d.fusion import Evidence, Filter, LateFusion, Rescore
+    from lt3d.fusion.calibrate import fit_coordinate
     from lt3d.fusion.sweep import plot_sweep, sweep_csv, sweep_radii
     from lt3d.tables import write_parquet
     from lt3d.tables.io import write_text
@@ -207,7 +208,7 @@ def demo_command(
                    "on 2 cores", err=True)
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
-    with stage_progress("demo", total=14 + 3 * int(train)) as say:
+    with stage_progress("demo", total=16 + 3 * int(train)) as say:
         if dataroot is not None:
             world = dataroot
             say(f"using the dataset at {dataroot}")
@@ -241,9 +242,18 @@ def demo_command(
         fused = Rescore()(filtered, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
         write_parquet(filtered, output / "detections" / "lidar_filtered_val.parquet")
         write_parquet(fused, output / "detections" / "lidar_filtered_rescored_val.parquet")
+        say("calibrating late fusion on train (coordinate search), fusing val")
+        late = LateFusion.from_preset("lt3d-lf")
+        calibration = fit_coordinate(late, detections["train"][0], Evidence(boxes2d=detections["train"][2],
+                                                                            cameras=train_gt.cameras),
+                                     train_gt.gt, train_gt.frames, train_gt.bike_racks)
+        write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
+        late_fused = replace(late, calibration=calibration)(lidar, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
+        write_parquet(late_fused, output / "detections" / "lidar_latefusion_val.parquet")
         runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
                 f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
-                f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused)}
+                f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
+                f"{names['lidar']} + late fusion (calibrated on train)": ("lidar_latefusion", late_fused)}
         results = {}
         for name, (slug, table) in runs.items():
             say(f"evaluating {name}")
