@@ -7,7 +7,9 @@ and never imports torch.
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 
 import typer
 
@@ -42,10 +44,37 @@ def _error_lines(message: str) -> list[str]:
     return lines
 
 
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived: unwinds like KeyboardInterrupt, so that temporary outputs are
+    removed on the way out (``atomic_write_bytes``, ``atomic_output_dir``)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame) -> None:
+    raise Interrupted(signum)
+
+
+def _install_signal_handlers() -> None:
+    # Explicitly, because a process started in the background by a shell inherits SIGINT ignored,
+    # and SIGTERM's default kills without unwinding (temporary files would be left behind).
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _raise_interrupted)
+        signal.signal(signal.SIGTERM, _raise_interrupted)
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: run the app, turning domain errors into one line per problem and exit 1."""
+    """Entry point: run the app, turning domain errors into one line per problem and exit 1;
+    SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    _install_signal_handlers()
     try:
         app(args=argv, standalone_mode=False)
+    except Interrupted as exc:
+        print(f"error: interrupted ({signal.Signals(exc.signum).name})", file=sys.stderr)
+        sys.exit(128 + exc.signum)
     except LT3DError as exc:
         for line in _error_lines(str(exc)):
             print(f"error: {line}", file=sys.stderr)
@@ -62,3 +91,7 @@ def main(argv: list[str] | None = None) -> None:
             exc.show()
             sys.exit(exc.exit_code)
         raise
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)

@@ -45,9 +45,12 @@ def synth_command(
                       appearance_similarity=appearance_similarity, clutter=clutter, tail_boost=tail_boost,
                       workers=workers, tables_only=tables_only)
     start = time.time()
-    with Progress(transient=True) as bar:
+    from lt3d.tables.io import atomic_output_dir
+
+    with Progress(transient=True) as bar, atomic_output_dir(output) as tmp:
         task = bar.add_task("synth: scenes", total=scenes)
-        summary = generate(output, cfg, progress=lambda done, total: bar.update(task, completed=done))
+        summary = generate(tmp, cfg, progress=lambda done, total: bar.update(task, completed=done))
+        summary["dataroot"] = str(output)
     elapsed = time.time() - start
     typer.echo(f"wrote {summary['version']} at {output}: {summary['scenes']} scenes "
                f"({summary['train_scenes']} train / {summary['val_scenes']} val), {summary['samples']} samples, "
@@ -99,7 +102,10 @@ def gt_command(
         from lt3d.data.gt2d import project_gt_2d
 
         gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.gt, gt_dir.cameras))
-    written = write_gt_dir(output, gt_dir)
+    from lt3d.tables.io import atomic_output_dir
+
+    with atomic_output_dir(output) as tmp:
+        written = write_gt_dir(tmp, gt_dir)
     elapsed = time.time() - start
     n = len(gt_dir.frames)
     typer.echo(f"wrote {', '.join(p.name for p in written)} to {output}: {n} samples, {len(gt_dir.gt)} GT boxes "

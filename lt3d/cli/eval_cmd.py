@@ -81,7 +81,7 @@ def eval_command(
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.plots import write_plots
-    from lt3d.tables.io import read_boxes3d
+    from lt3d.tables.io import atomic_output_dir, read_boxes3d
 
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
@@ -95,10 +95,11 @@ def eval_command(
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
                           max_boxes_policy=max_boxes_policy.value, progress=say)
-        written = report.write(output)
-        if not no_plots:
-            say("plots")
-            written += write_plots(report, cfg, output / "plots")
+        with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
+            written = report.write(tmp)
+            if not no_plots:
+                say("plots")
+                written += write_plots(report, cfg, tmp / "plots")
     if not quiet:
         print_report(report.summary, cfg)
     typer.echo(f"wrote {len(written)} files to {output}")
@@ -119,7 +120,7 @@ def eval2d_command(
 
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.eval.image.evaluate import evaluate_2d
-    from lt3d.tables.io import read_parquet
+    from lt3d.tables.io import atomic_output_dir, read_parquet
     from lt3d.tables.schema import TableKind
     from lt3d.taxonomy import load_taxonomy
 
@@ -130,7 +131,8 @@ def eval2d_command(
     gt_dir = read_gt_dir(gt)
     predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
     report = evaluate_2d(gt_dir, predictions, tax)
-    written = report.write(output, plots=not no_plots)
+    with atomic_output_dir(output) as tmp:
+        written = report.write(tmp, plots=not no_plots)
     s = report.summary
     if not quiet:
         from rich.console import Console

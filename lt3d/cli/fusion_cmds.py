@@ -297,10 +297,13 @@ def sweep_command(
     summary = {"radii": [r for r in result.radii], "groups": list(result.groups), "class_ap": list(result.class_ap),
                "kept": list(result.kept), "best_radius_overall": result.best_overall(),
                "best_radius_per_class": result.best_per_class(), "protocol": cfg.name}
-    write_text(output / "sweep.csv", sweep_csv(result))
-    write_text(output / "sweep.json", json.dumps(summary, indent=1))
-    write_text(output / "best_radii.json", json.dumps(best_config, indent=1))
-    plot_sweep(result, output / "sweep_map.png")
+    from lt3d.tables.io import atomic_output_dir
+
+    with atomic_output_dir(output) as tmp:  # the four files appear together or not at all
+        write_text(tmp / "sweep.csv", sweep_csv(result))
+        write_text(tmp / "sweep.json", json.dumps(summary, indent=1))
+        write_text(tmp / "best_radii.json", json.dumps(best_config, indent=1))
+        plot_sweep(result, tmp / "sweep_map.png")
     for radius, groups, kept in zip(result.radii, result.groups, result.kept):
         name = "no filter" if radius is None else f"{radius:g} m"
         typer.echo(f"{name:>10s}  kept {kept:>8d}  " + "  ".join(f"{g} {v:.4f}" for g, v in groups.items()))

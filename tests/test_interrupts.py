@@ -1,0 +1,32 @@
+"""SIGINT / SIGTERM on a real subprocess: exit 130 / 143, one line, and no partial output or
+temporary file left at the target (the multi-file outputs are written into a temporary folder
+that is renamed at the end)."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_synth_exits_with_the_signal_status_and_leaves_nothing(tmp_path, sig, code):
+    target = tmp_path / "world"
+    # Started with SIGINT ignored, as a shell's background job is: the CLI must still honour it.
+    proc = subprocess.Popen([sys.executable, "-m", "lt3d", "synth", "-o", str(target), "--scenes", "8",
+                             "--workers", "1", "--image-scale", "0.25"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.time() + 60
+    # Wait until the generator has started writing (its temporary folder exists), then signal.
+    while time.time() < deadline and not any(p.name.startswith(".world.") for p in tmp_path.iterdir()):
+        if proc.poll() is not None:
+            pytest.fail(f"synth ended before it could be interrupted: {proc.communicate()}")
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, (out, err)
+    assert err.strip() == f"error: interrupted ({sig.name})"
+    assert list(tmp_path.iterdir()) == []  # neither the target nor a temporary folder
