@@ -215,3 +215,28 @@ def test_every_bad_table_gives_one_line_exit_1_and_no_output(tmp_path, run_cli):
         assert message in err, (name, err)
         assert "Traceback" not in err and all(line.startswith("error: ") for line in err.strip().splitlines())
         assert not out.exists()
+
+
+def test_results_json_fast_and_tolerant_readers_agree(tmp_path, monkeypatch):
+    """The msgspec path (valid files) and the tolerant path (NaN literals, malformed boxes) give
+    the same table; a NaN velocity literal takes the tolerant path and still reads."""
+    import lt3d.convert.nuscenes_json as nj
+
+    doc = random_results(n_samples=12, seed=3)
+    first = next(t for t, b in doc["results"].items() if b)
+    doc["results"][first][0].pop("velocity")  # velocity is optional
+    doc["results"][first][0]["attribute_name"] = ""
+    src = tmp_path / "r.json"
+    src.write_text(json.dumps(doc))
+    fast = nj.read_nuscenes_results(src)
+    assert nj._fast_columns(src) is not None
+    monkeypatch.setattr(nj, "_fast_columns", lambda path: None)
+    slow = nj.read_nuscenes_results(src)
+    monkeypatch.undo()
+    assert fast.data.schema == slow.data.schema and fast.samples == slow.samples and fast.extra == slow.extra
+    for column in fast.columns:  # (assert_array_equal counts NaN equal to NaN)
+        np.testing.assert_array_equal(fast.col(column), slow.col(column), err_msg=column)
+    doc["results"][first][0]["velocity"] = [float("nan"), float("nan")]
+    src.write_text(json.dumps(doc))  # json.dumps writes the NaN literal, which strict JSON parsers refuse
+    assert nj._fast_columns(src) is None
+    assert np.isnan(nj.read_nuscenes_results(src).col("vx")[0])

@@ -9,10 +9,13 @@ JSON round trip is lossless up to float32 storage of size, velocity and score.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
+from typing import Optional
 
+import msgspec
 import numpy as np
 
 from lt3d.errors import LT3DError
@@ -39,6 +42,46 @@ def _load_json(path: Path) -> dict:
     return doc
 
 
+class _Box(msgspec.Struct, gc=False):  # gc=False: no GC tracking of a million small objects
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    detection_name: str
+    detection_score: float
+    velocity: Optional[tuple[float, float]] = None
+    attribute_name: Optional[str] = None
+
+
+class _Results(msgspec.Struct):
+    results: dict[str, list[_Box]]
+    meta: dict = {}
+
+
+def _fast_columns(path: Path):
+    """(columns, sample tokens, meta) decoded and type-checked by msgspec, or None when the file
+    needs the tolerant path (NaN literals, malformed boxes: that path names every problem)."""
+    try:
+        doc = msgspec.json.decode(path.read_bytes(), type=_Results)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    except OSError as exc:
+        raise LT3DError(f"{path}: not a readable JSON file ({exc})") from None
+    boxes = [b for bs in doc.results.values() for b in bs]
+    counts = [len(bs) for bs in doc.results.values()]
+    tokens = np.repeat(np.asarray(list(doc.results), dtype=object), counts) if boxes else np.zeros(0, dtype=object)
+    nan2 = (math.nan, math.nan)
+    n = len(boxes)
+
+    def flat(values, width):  # fromiter over the flattened tuples: several times np.asarray's speed
+        return np.fromiter(itertools.chain.from_iterable(values), np.float64, count=n * width).reshape(n, width)
+
+    return {"tokens": tokens, "names": [b.detection_name for b in boxes],
+            "scores": np.fromiter((b.detection_score for b in boxes), np.float64, count=n),
+            "attrs": [b.attribute_name or None for b in boxes], "trans": flat((b.translation for b in boxes), 3),
+            "size": flat((b.size for b in boxes), 3), "rot": flat((b.rotation for b in boxes), 4),
+            "vel": flat((b.velocity or nan2 for b in boxes), 2)}, tuple(doc.results), doc.meta
+
+
 def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table:
     """Read a nuScenes results JSON into a validated Boxes3D table (frame ``global``).
 
@@ -47,6 +90,12 @@ def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> 
             unknown class names (all problems listed, one line each).
     """
     path = Path(path)
+    if not path.is_file():
+        raise LT3DError(f"{path}: no such file")
+    fast = _fast_columns(path)
+    if fast is not None:
+        cols, sample_tokens, meta = fast
+        return _results_table(path, taxonomy, cols, sample_tokens, meta)
     doc = _load_json(path)
     results = doc["results"]
     problems: list[str] = []
@@ -75,17 +124,23 @@ def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> 
             velocity = box.get("velocity", [math.nan, math.nan])
             vel.append(velocity if velocity is not None and len(velocity) == 2 else [math.nan, math.nan])
     raise_if_problems(problems, str(path))
+    cols = {"tokens": np.asarray(tokens, dtype=object), "names": names, "scores": scores, "attrs": attrs,
+            "trans": trans, "size": size, "rot": rot, "vel": vel}
+    return _results_table(path, taxonomy, cols, tuple(results.keys()), doc.get("meta", {}))
+
+
+def _results_table(path: Path, taxonomy: str, cols: dict, sample_tokens: tuple[str, ...], meta: dict) -> Table:
     try:
-        trans_a = np.asarray(trans, dtype=np.float64).reshape(-1, 3)
-        size_a = np.asarray(size, dtype=np.float64).reshape(-1, 3)
-        rot_a = np.asarray(rot, dtype=np.float64).reshape(-1, 4)
-        vel_a = np.asarray(vel, dtype=np.float64).reshape(-1, 2)
-        score_a = np.asarray(scores, dtype=np.float64)
+        trans_a = np.asarray(cols["trans"], dtype=np.float64).reshape(-1, 3)
+        size_a = np.asarray(cols["size"], dtype=np.float64).reshape(-1, 3)
+        rot_a = np.asarray(cols["rot"], dtype=np.float64).reshape(-1, 4)
+        vel_a = np.asarray(cols["vel"], dtype=np.float64).reshape(-1, 2)
+        score_a = np.asarray(cols["scores"], dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise LT3DError(f"{path}: a box has a non-numeric translation/size/rotation/velocity/score ({exc})") from None
     columns = {
-        "sample_token": np.asarray(tokens, dtype=object),
-        "label": np.asarray(names, dtype=object),
+        "sample_token": cols["tokens"],
+        "label": np.asarray(cols["names"], dtype=object),
         "score": score_a,
         "x": trans_a[:, 0],
         "y": trans_a[:, 1],
@@ -96,7 +151,7 @@ def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> 
         "yaw": quat_to_yaw(rot_a) if len(rot_a) else np.zeros(0),
         "vx": vel_a[:, 0],
         "vy": vel_a[:, 1],
-        "attribute": np.asarray(attrs, dtype=object),
+        "attribute": np.asarray(cols["attrs"], dtype=object),
         **{c: rot_a[:, i] for i, c in enumerate(QUAT_WXYZ_COLS)},
     }
     table = table_from_columns(
@@ -105,8 +160,8 @@ def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> 
         frame=Frame.GLOBAL,
         taxonomy=taxonomy,
         provenance=({"tool": "convert", "from": "nuscenes-json", "source": str(path)},),
-        samples=tuple(results.keys()),
-        extra={"nuscenes_meta": doc.get("meta", {})},
+        samples=sample_tokens,
+        extra={"nuscenes_meta": meta},
     )
     data, problems = validate_arrow(table.data, TableKind.BOXES3D, str(path), load_taxonomy(taxonomy))
     raise_if_problems(problems, str(path))
