@@ -78,6 +78,19 @@ def test_sweep_writes_tables_plot_and_best_radii(world_dir, run_cli, tmp_path):
     assert code == 0, err
     direct = json.loads((tmp_path / "ev" / "metrics_summary.json").read_text())
     assert summary["groups"][0]["All"] == pytest.approx(direct["lt3d"]["groups"]["All"]["0"])
+    # Each radius equals filtering with the filter command and evaluating that table (the sweep
+    # prepares the GT once and masks the prepared predictions instead).
+    for i, radius in enumerate(summary["radii"][1:], start=1):
+        code, _, err = run_cli("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--radius", radius,
+                               "-o", tmp_path / f"f{i}.parquet", "-q")
+        assert code == 0, err
+        code, _, err = run_cli("eval", "--gt", d / "gt", "--pred", tmp_path / f"f{i}.parquet", "-o", tmp_path / f"e{i}",
+                               "--no-plots", "-q")
+        assert code == 0, err
+        direct = json.loads((tmp_path / f"e{i}" / "metrics_summary.json").read_text())
+        for group, value in summary["groups"][i].items():
+            assert value == pytest.approx(direct["lt3d"]["groups"][group]["0"], abs=1e-12), (radius, group)
+        assert summary["kept"][i] == pq.read_metadata(tmp_path / f"f{i}.parquet").num_rows
     code, _, err = run_cli("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet",
                            "--radius-per-class", out_dir / "best_radii.json", "-o", tmp_path / "best.parquet", "-q")
     assert code == 0, err

@@ -86,6 +86,13 @@ def _per_range(inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...], 
     return per_range, per_range_map
 
 
+def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, float], dict[str, dict]]:
+    """(class -> mean-over-thresholds AP at LCA 0, the ``lt3d`` block's groups) of prepared inputs:
+    what a sweep needs from each setting, without re-preparing the ground truth."""
+    cm = compute_class_metrics(inputs, cfg)
+    return dict(_summary(cm, cfg)["mean_dist_aps"]), _lt3d_block(cm, cfg)["groups"]
+
+
 def evaluate(
     gt: Table,
     pred: Table,

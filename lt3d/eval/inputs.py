@@ -35,6 +35,7 @@ class EvalBoxes:
         order: (N,) int64 position in the devkit's box order (sample by sample), for score ties.
         ego_dist: (N,) float64 distance to the ego used by the range cut, metres.
         num_pts: (N,) int64 lidar+radar points (-1 unknown; predictions always -1).
+        row: (N,) int64 the box's row in the table it came from.
     """
 
     sample: np.ndarray
@@ -48,6 +49,7 @@ class EvalBoxes:
     order: np.ndarray
     ego_dist: np.ndarray
     num_pts: np.ndarray
+    row: np.ndarray
 
     def __len__(self) -> int:
         return len(self.sample)
@@ -134,6 +136,7 @@ def _to_arrays(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, eg
         order=np.zeros(n, np.int64),
         ego_dist=ego_dist,
         num_pts=num_pts,
+        row=np.arange(n, dtype=np.int64),
     )
     if n and np.any(np.diff(sample) < 0):
         boxes = boxes.subset(perm)

@@ -9,8 +9,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from lt3d.eval import evaluate
 from lt3d.eval.config import EvalConfig
+from lt3d.eval.evaluate import class_and_group_aps
+from lt3d.eval.inputs import EvalInputs, prepare_inputs
 from lt3d.fusion.filter import Filter
 from lt3d.tables.table import Table
 
@@ -51,16 +52,21 @@ class SweepResult:
 
 
 def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
+    """One setting, from the inputs prepared once: the filter's keep mask (over the LiDAR table's
+    rows) selects the prepared predictions, in their ranking order. Equal to evaluating the
+    filtered table (tested): the filter only removes rows, so sample order, ranking and ties of
+    the kept rows are unchanged."""
     lidar: Table = _STATE["lidar"]
+    inputs: EvalInputs = _STATE["inputs"]
     radius = _STATE["radii"][index]
-    table = lidar
+    kept = len(lidar)
     if radius is not None:
         stage = replace(_STATE["filter"], radius_m=radius, radius_per_class_m={})
-        table = lidar.filter(stage.keep_mask(lidar, _STATE["distance"]))
-    report = evaluate(_STATE["gt"], table, _STATE["cfg"], frames=_STATE["frames"], bike_racks=_STATE["racks"])
-    lt3d = report.summary["lt3d"]
-    groups = {g: v["0"] for g, v in lt3d["groups"].items()}
-    return groups, dict(report.summary["mean_dist_aps"]), len(table)
+        keep = stage.keep_mask(lidar, _STATE["distance"])
+        kept = int(keep.sum())
+        inputs = replace(inputs, pred=inputs.pred.subset(keep[inputs.pred.row]))
+    class_ap, groups = class_and_group_aps(inputs, _STATE["cfg"])
+    return {g: v["0"] for g, v in groups.items()}, class_ap, kept
 
 
 def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: EvalConfig, radii: list[float],
@@ -74,8 +80,9 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: 
     base = base or Filter()
     settings: list[float | None] = [None, *sorted(float(r) for r in radii)]
     distance = base.nearest_rgb_distance(lidar, rgb, max(radii) if radii else 0.0)
-    _STATE.update(lidar=lidar, radii=settings, filter=base, distance=distance, gt=gt, cfg=cfg, frames=frames,
-                  racks=bike_racks)
+    # The GT checks, range and point filters and arrays are the same for every setting: once.
+    inputs = prepare_inputs(gt, lidar, cfg, frames, bike_racks)
+    _STATE.update(lidar=lidar, radii=settings, filter=base, distance=distance, inputs=inputs, cfg=cfg)
     workers = max(1, min(workers or os.cpu_count() or 1, len(settings)))
     results = []
     try:
