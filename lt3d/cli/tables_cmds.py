@@ -7,7 +7,6 @@ from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
-import numpy as np
 import typer
 
 from lt3d.cli import app
@@ -112,6 +111,8 @@ def info(
     json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
 ) -> None:
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
+    import numpy as np
+
     table = read_any_table(table_path, _infer_input_format(table_path), None)
     summary: dict = {
         "path": str(table_path),
