@@ -120,3 +120,26 @@ def test_bad_inputs(world_dir, run_cli, tmp_path):
     code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", d / "rgb.parquet", "--preset", "kitti",
                            "-o", tmp_path / "x.parquet")
     assert code == 1 and "unknown filter preset" in err
+
+
+def test_the_cards_own_command_writes_a_default_output_beside_its_input(world_dir, run_cli, tmp_path):
+    """`lt3d-fuse filter --lidar cp.parquet --rgb fcos.parquet --radius 2`, exactly as the card
+    writes it: no -o, the output is named after the stage and its parameters."""
+    import shutil
+
+    shutil.copy(world_dir / "lidar.parquet", tmp_path / "cp.parquet")
+    shutil.copy(world_dir / "rgb.parquet", tmp_path / "fcos.parquet")
+    code, out, err = run_cli("filter", "--lidar", tmp_path / "cp.parquet", "--rgb", tmp_path / "fcos.parquet",
+                             "--radius", "2", "-q")
+    assert code == 0, err
+    target = tmp_path / "cp.filter-r2.parquet"
+    assert f"wrote {target}" in out and pq.read_metadata(target).num_rows > 0
+    cams = world_dir / "gt" / "cameras.parquet"
+    code, out, err = run_cli("rescore", "--lidar", target, "--cameras", cams, "--boxes2d", world_dir / "b2d.parquet",
+                             "-q")
+    assert code == 0, err
+    assert (tmp_path / "cp.filter-r2.rescore-iou0.5.parquet").is_file()
+    code, out, err = run_cli("run", "--lidar", tmp_path / "cp.parquet", "--rgb", tmp_path / "fcos.parquet",
+                             "--stage", "filter:radius=4", "-q")
+    assert code == 0, err
+    assert (tmp_path / "cp.filter-r4.parquet").is_file()

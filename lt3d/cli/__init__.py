@@ -24,6 +24,20 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+def _version(value: bool) -> None:
+    if value:
+        from lt3d import __version__
+
+        typer.echo(f"lt3d-fuse {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.", callback=_version,
+                                       is_eager=True)) -> None:
+    """Long-tailed 3D detection: detection tables, post-hoc LiDAR-RGB fusion, the LT3D evaluator."""
+
+
 from lt3d.cli import tables_cmds  # noqa: E402,F401  (registers commands on app)
 from lt3d.cli import eval_cmd  # noqa: E402,F401
 from lt3d.cli import fusion_cmds  # noqa: E402,F401

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
@@ -18,7 +19,8 @@ LidarOpt = Annotated[Path, typer.Option("--lidar", help="LiDAR detections: Boxes
 RgbOpt = Annotated[Optional[Path], typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")]
 Boxes2dOpt = Annotated[Optional[Path], typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")]
 CamerasOpt = Annotated[Optional[Path], typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")]
-OutOpt = Annotated[Path, typer.Option("-o", "--output", help="Output table (.parquet, or .json for nuScenes results).")]
+OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Output table (.parquet, or .json for nuScenes "
+                                                "results); default: beside the LiDAR input, named after the stage.")]
 
 
 def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None):
@@ -63,9 +65,39 @@ def print_summaries(summaries) -> None:
         console.print(table)
 
 
-def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path, quiet: bool, taxonomy: str | None = None):
+def _slug(value) -> str:
+    text = f"{value:g}" if isinstance(value, float) else str(value)
+    return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")
+
+
+def stage_slug(stage) -> str:
+    """A short name for a stage and its main parameters, e.g. ``filter-r2`` or ``rescore-iou0.5``."""
+    from lt3d.fusion import Filter, LateFusion, Pipeline, Rescore
+
+    if isinstance(stage, Pipeline):
+        return "+".join(stage_slug(s) for s in stage.stages)
+    if isinstance(stage, Filter):
+        return f"filter-r{_slug(float(stage.radius_m))}"
+    if isinstance(stage, Rescore):
+        return f"rescore-iou{_slug(float(stage.iou_threshold))}"
+    if isinstance(stage, LateFusion):
+        cal = stage.active_calibration
+        name = cal.method.removeprefix("preset:") if cal.method.startswith("preset:") else Path(cal.source).stem
+        return f"latefusion-{_slug(name)}"
+    return _slug(getattr(stage, "name", "stage"))
+
+
+def default_output(lidar: Path, stage) -> Path:
+    """``cp.parquet`` + filter at 2 m -> ``cp.filter-r2.parquet`` beside the input (same format)."""
+    suffix = ".json" if lidar.suffix.lower() == ".json" else ".parquet"
+    return lidar.with_name(f"{lidar.stem}.{stage_slug(stage)}{suffix}")
+
+
+def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, quiet: bool,
+              taxonomy: str | None = None):
     from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
 
+    output = output if output is not None else default_output(lidar, stage)
     refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
     stage.check_evidence(load_evidence_lazy_check(evidence_paths))
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
@@ -91,7 +123,7 @@ def load_evidence_lazy_check(paths: tuple):
 def filter_command(
     lidar: LidarOpt,
     rgb: Annotated[Path, typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")],
-    output: OutOpt,
+    output: OutOpt = None,
     *,
     radius: Annotated[Optional[float], typer.Option(help="Keep radius in metres (overrides the preset's).")] = None,
     preset: Annotated[Optional[str], typer.Option(help="nuscenes-lt3d (8 m, 14 classes) or av2-lt3d (12 m).")] = None,
@@ -122,8 +154,8 @@ def filter_command(
 @app.command("rescore")
 def rescore_command(
     lidar: LidarOpt,
-    output: OutOpt,
     cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")],
+    output: OutOpt = None,
     *,
     boxes2d: Boxes2dOpt = None,
     rgb: Annotated[Optional[Path], typer.Option("--rgb", help="Camera-tagged RGB 3D detections, projected as 2D evidence.")] = None,
@@ -165,7 +197,7 @@ def latefuse_command(
     lidar: LidarOpt,
     boxes2d: Annotated[Path, typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")],
     cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")],
-    output: OutOpt,
+    output: OutOpt = None,
     *,
     preset: Annotated[Optional[str], typer.Option(help="lt3d-lf: the follow-up's published calibration and thresholds.")] = None,
     calibration: Annotated[Optional[Path], typer.Option(help="calib.json from `lt3d-fuse calibrate` (fitted on another split).")] = None,
@@ -249,8 +281,6 @@ def run_command(
     if dry_run:
         typer.echo(json.dumps(pipe.describe(), indent=1))
         return
-    if output is None:
-        raise LT3DError("run needs -o/--output (or --dry-run)")
     run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet)
 
 
