@@ -103,3 +103,21 @@ def test_table_ops_are_pure():
     assert kept.samples == table.samples
     with pytest.raises(TypeError):
         iter(table)
+
+
+def test_pandas_round_trip_and_validation():
+    pd = pytest.importorskip("pandas")
+    from lt3d.errors import LT3DError
+    from lt3d.tables import TableKind
+    from lt3d.tables.table import Table
+
+    frame = pd.DataFrame({"sample_token": ["a", "a", "b"], "label": ["car", "child", "car"], "score": [0.9, 0.5, 0.1],
+                          "x": [1.0, 2.0, 3.0], "y": [0.0, 1.0, 2.0], "z": [0.0, 0.0, 0.0], "length": [4.0, 0.5, 4.0],
+                          "width": [2.0, 0.5, 2.0], "height": [1.5, 1.0, 1.5], "yaw": [0.0, 0.1, 0.2],
+                          "vx": [0.0, 0.0, 0.0], "vy": [0.0, 0.0, 0.0]})
+    table = Table.from_pandas(frame, TableKind.BOXES3D, taxonomy="nuscenes-lt3d")
+    assert len(table) == 3 and table.taxonomy == "nuscenes-lt3d"
+    back = table.to_pandas()
+    assert list(back["label"]) == ["car", "child", "car"] and np.allclose(back["x"], [1, 2, 3])
+    with pytest.raises(LT3DError, match="labels not in"):
+        Table.from_pandas(frame.assign(label=["car", "Car", "car"]), TableKind.BOXES3D, taxonomy="nuscenes-lt3d")

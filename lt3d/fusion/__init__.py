@@ -10,5 +10,7 @@ from lt3d.fusion.filter import Filter
 from lt3d.fusion.latefusion import LateFusion
 from lt3d.fusion.rescore import Rescore
 from lt3d.fusion.stage import Evidence, Pipeline, StageResult, StageSummary
+from lt3d.fusion.sweep import SweepResult, sweep_radii
 
-__all__ = ["Calibration", "Evidence", "Filter", "LateFusion", "Pipeline", "Rescore", "StageResult", "StageSummary"]
+__all__ = ["Calibration", "Evidence", "Filter", "LateFusion", "Pipeline", "Rescore", "StageResult", "StageSummary",
+           "SweepResult", "sweep_radii"]

@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from lt3d.errors import LT3DError
 from lt3d.tables.schema import (
     META_EXTRA,
     META_FRAME,
@@ -117,6 +118,28 @@ class Table:
         existing = dict(self.data.schema.metadata or {})
         existing.update(self.metadata())
         return self.data.replace_schema_metadata(existing)
+
+    def to_pandas(self):
+        """The rows as a pandas DataFrame (pandas is optional; metadata stays on the Table)."""
+        try:
+            import pandas  # noqa: F401
+        except ImportError:
+            raise LT3DError("Table.to_pandas needs pandas (pip install pandas)") from None
+        return self.data.to_pandas()
+
+    @classmethod
+    def from_pandas(cls, frame, kind: TableKind, **metadata) -> Table:
+        """A validated table from a pandas DataFrame with the schema's columns (``metadata``:
+        frame, taxonomy, provenance, samples as for ``table_from_columns``)."""
+        from lt3d.tables.validate import raise_if_problems, validate_arrow
+        from lt3d.taxonomy import load_taxonomy
+
+        columns = {c: frame[c].to_numpy() for c in frame.columns}
+        table = table_from_columns(columns, kind, **metadata)
+        tax = load_taxonomy(table.taxonomy) if table.taxonomy else None
+        data, problems = validate_arrow(table.data, kind, "DataFrame", tax)
+        raise_if_problems(problems, "DataFrame")
+        return replace(table, data=data)
 
     @staticmethod
     def concat(tables: list[Table]) -> Table:
