@@ -181,7 +181,7 @@ def test_too_many_boxes_error_and_truncate():
         evaluate(gt, pred)
     report = evaluate(gt, pred, max_boxes_policy="truncate")  # drops the lowest score, the one at x=0
     # Kept: x = 1..500 m; of those, x = 1..49 lie inside car's 50 m range (strict).
-    assert report.summary["meta"]["num_pred_evaluated"] == 49
+    assert report.summary["lt3d"]["counts"]["num_pred_evaluated"] == 49
     assert report.summary["label_aps"]["car"]["0.5"] == 0.0
     assert report.summary["label_aps"]["car"]["1.0"] == 0.0  # the nearest kept box is 1 m away (strict <)
     assert report.summary["label_aps"]["car"]["2.0"] > 0.0

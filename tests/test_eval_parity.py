@@ -84,3 +84,30 @@ def test_curves_match_devkit_metric_data():
                       "attr_err"):
             np.testing.assert_allclose(getattr(ours, field), getattr(md, field), atol=TOL, rtol=0,
                                        err_msg=f"{cls}:{th} {field}")
+
+
+def test_report_files_load_in_the_devkit(tmp_path):
+    """metrics_summary.json -> DetectionMetrics.deserialize and metrics_details.json ->
+    DetectionMetricDataList.deserialize; the devkit's own mAP / NDS from the loaded file equal ours."""
+    import json
+
+    import_devkit()
+    from nuscenes.eval.detection.data_classes import DetectionMetricDataList, DetectionMetrics
+
+    case = make_case(n_samples=20, gt_per_sample=20, preds_per_sample=100, taxonomy="nuscenes", seed=8)
+    report = evaluate(case.gt, case.pred, "nuscenes", frames=case.frames, bike_racks=case.bike_racks)
+    paths = report.write(tmp_path)
+    assert [p.name for p in paths] == ["metrics_summary.json", "metrics_details.json"]
+    loaded = DetectionMetrics.deserialize(json.loads((tmp_path / "metrics_summary.json").read_text()))
+    assert abs(loaded.mean_ap - report.mean_ap) < TOL and abs(loaded.nd_score - report.nd_score) < TOL
+    assert np.isnan(loaded.get_label_tp("traffic_cone", "attr_err"))  # NaN survives as NaN, not null
+    details = DetectionMetricDataList.deserialize(json.loads((tmp_path / "metrics_details.json").read_text()))
+    md = details[("car", 2.0)]
+    np.testing.assert_allclose(md.precision, report.details["car:2.0"].precision, atol=TOL, rtol=0)
+    assert report.summary["lt3d"]["counts"]["num_samples"] == 20
+    # The LT3D protocol's hierarchical curves go to their own file, so the devkit's still loads.
+    case18 = make_case(n_samples=10, taxonomy="nuscenes-lt3d", seed=9)
+    paths = evaluate(case18.gt, case18.pred, "nuscenes-lt3d", frames=case18.frames).write(tmp_path / "lt3d")
+    assert [p.name for p in paths] == ["metrics_summary.json", "metrics_details.json", "metrics_details_lca.json"]
+    details18 = DetectionMetricDataList.deserialize(json.loads(paths[1].read_text()))
+    assert ("child", 1.0) in details18.md

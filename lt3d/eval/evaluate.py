@@ -152,8 +152,11 @@ def evaluate(
                                       cfg.av2_max_dets_per_class)
     summary["eval_time"] = time.time() - start
     summary["cfg"] = cfg.serialize()
-    summary["meta"] = {"num_samples": len(inputs.sample_tokens), "num_gt_evaluated": len(inputs.gt),
-                       "num_pred_evaluated": len(inputs.pred)}
+    # The devkit's ``meta`` is the results file's modality block; our counts go under ``lt3d``.
+    summary["meta"] = dict(pred.extra.get("nuscenes_meta", {})) if isinstance(pred.extra.get("nuscenes_meta"), dict) \
+        else {}
+    summary["lt3d"]["counts"] = {"num_samples": len(inputs.sample_tokens), "num_gt_evaluated": len(inputs.gt),
+                                 "num_pred_evaluated": len(inputs.pred)}
     details = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
     hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
     return EvalReport(summary=summary, details=details, hier_details=hier)

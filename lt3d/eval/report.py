@@ -45,19 +45,29 @@ class EvalReport:
         return float(self.summary["nd_score"])
 
     def summary_json(self) -> str:
-        return json.dumps(json_safe(self.summary), indent=2)
+        # NaN as the devkit writes it (Python's NaN literal), so that the devkit's
+        # DetectionMetrics.deserialize reads the file back; null would not load.
+        return json.dumps(self.summary, indent=2)
 
     def details_json(self) -> str:
-        body: dict[str, Any] = {key: md.serialize() for key, md in self.details.items()}
-        body.update({key: {"precision": prec} for key, prec in self.hier_details.items()})
-        return json.dumps(json_safe(body))
+        """The devkit's metrics_details.json: ``"class:threshold"`` -> MetricData (loadable with
+        ``DetectionMetricDataList.deserialize``)."""
+        return json.dumps({key: md.serialize() for key, md in self.details.items()})
+
+    def lca_details_json(self) -> str:
+        """The hierarchical precision curves, ``"class:threshold/lcaN"`` -> {"precision": [...]}."""
+        return json.dumps(json_safe({key: {"precision": prec} for key, prec in self.hier_details.items()}))
 
     def write(self, out_dir: str | Path) -> list[Path]:
-        """Write metrics_summary.json and metrics_details.json atomically; returns the paths."""
+        """Write metrics_summary.json, metrics_details.json and (with hierarchical levels)
+        metrics_details_lca.json, each atomically; returns the paths."""
         from lt3d.tables.io import write_text
 
         out = Path(out_dir)
         paths = [out / "metrics_summary.json", out / "metrics_details.json"]
         write_text(paths[0], self.summary_json())
         write_text(paths[1], self.details_json())
+        if self.hier_details:
+            paths.append(out / "metrics_details_lca.json")
+            write_text(paths[2], self.lca_details_json())
         return paths
