@@ -226,6 +226,13 @@ def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
     assert set(summary) >= {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
                             "nd_score", "cfg", "lt3d"}
     assert "group mAP" in out and "mAP (LCA=0)" in out
+    # The devkit's console block, in its format (NuScenesEval.main's prints), from the same summary.
+    lines = out.splitlines()
+    assert f"mAP: {summary['mean_ap']:.4f}" in lines and f"NDS: {summary['nd_score']:.4f}" in lines
+    assert f"mATE: {summary['tp_errors']['trans_err']:.4f}" in lines
+    assert "Object Class\tAP\tATE\tASE\tAOE\tAVE\tAAE" in lines
+    car = summary["label_tp_errors"]["car"]
+    assert f"car\t{summary['mean_dist_aps']['car']:.3f}\t{car['trans_err']:.3f}\t{car['scale_err']:.3f}" in out
 
 
 def test_custom_taxonomy_and_config_files(tmp_path):

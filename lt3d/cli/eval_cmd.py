@@ -24,6 +24,25 @@ class MaxBoxesPolicy(str, Enum):
     truncate = "truncate"
 
 
+DEVKIT_ERR_NAMES = {"trans_err": "mATE", "scale_err": "mASE", "orient_err": "mAOE", "vel_err": "mAVE",
+                    "attr_err": "mAAE"}
+
+
+def print_devkit_block(summary: dict) -> None:
+    """The lines nuscenes-devkit's NuScenesEval.main prints, in its format, so logs grep the same."""
+    print(f"mAP: {summary['mean_ap']:.4f}")
+    for name, value in summary["tp_errors"].items():
+        print(f"{DEVKIT_ERR_NAMES[name]}: {value:.4f}")
+    print(f"NDS: {summary['nd_score']:.4f}")
+    print(f"Eval time: {summary['eval_time']:.1f}s")
+    print()
+    print("Per-class results:")
+    print("Object Class\tAP\tATE\tASE\tAOE\tAVE\tAAE")
+    for cls, ap in summary["mean_dist_aps"].items():
+        errs = summary["label_tp_errors"][cls]
+        print(f"{cls}\t{ap:.3f}\t" + "\t".join(f"{errs[k]:.3f}" for k in DEVKIT_ERR_NAMES))
+
+
 def print_report(summary: dict, cfg) -> None:
     """Per-class table (AP per LCA level, TP errors) and the group summary on stdout."""
     from rich.console import Console
@@ -53,6 +72,7 @@ def print_report(summary: dict, cfg) -> None:
         groups.add_row(group, *[f"{values[str(lv)]:.4f}" for lv in cfg.lca_levels])
     console.print(groups)
     console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   NDS {summary['nd_score']:.4f}")
+    print_devkit_block(summary)
     if "av2" in summary:
         avg = summary["av2"]["AVERAGE_METRICS"]
         console.print("AV2 average: " + "  ".join(f"{k} {v:.3f}" for k, v in avg.items()))
