@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pyarrow.parquet as pq
 import pyarrow.feather as feather
 import pytest
 
@@ -73,7 +74,7 @@ def test_size_order_and_yaw(tmp_path):
 
 
 @pytest.mark.parametrize("mutate, message", [
-    (lambda b: b.update(detection_name="unicorn"), "labels not in taxonomy 'nuscenes-lt3d': unicorn"),
+    (lambda b: b.update(detection_name="unicorn"), "labels fit no built-in taxonomy (closest: 'nuscenes-lt3d' lacks unicorn)"),
     (lambda b: b.update(translation=[float("nan"), 0, 0]), "column 'x' has NaN/inf"),
     (lambda b: b.pop("size"), "missing size"),
     (lambda b: b.update(size=[1, 1]), "wrong length of size"),
@@ -240,3 +241,29 @@ def test_results_json_fast_and_tolerant_readers_agree(tmp_path, monkeypatch):
     src.write_text(json.dumps(doc))  # json.dumps writes the NaN literal, which strict JSON parsers refuse
     assert nj._fast_columns(src) is None
     assert np.isnan(nj.read_nuscenes_results(src).col("vx")[0])
+
+
+def test_taxonomy_is_inferred_for_files_that_do_not_say_theirs(tmp_path, run_cli):
+    """A 10-class results JSON (as mmdetection3d writes it) converts without --taxonomy; a plain
+    Parquet table's labels are checked against the taxonomy its labels fit; 'Car' fits none."""
+    import pandas as pd
+
+    doc = random_results(n_samples=4, seed=1, taxonomy="nuscenes")
+    assert any(b["detection_name"] == "pedestrian" for bs in doc["results"].values() for b in bs)
+    src = tmp_path / "mmdet3d.json"
+    src.write_text(json.dumps(doc))
+    code, out, err = run_cli("convert", src, "-o", tmp_path / "r.parquet")
+    assert code == 0, err
+    assert pq.read_schema(tmp_path / "r.parquet").metadata[b"lt3d.taxonomy"] == b"nuscenes"
+    plain = pd.DataFrame({"sample_token": ["a", "b"], "label": ["car", "Car"], "score": [0.5, 0.4],
+                          "x": [0.0, 1.0], "y": [0.0, 1.0], "z": [0.0, 0.0], "length": [4.0, 4.0], "width": [2.0, 2.0],
+                          "height": [1.5, 1.5], "yaw": [0.0, 0.0], "vx": [0.0, 0.0], "vy": [0.0, 0.0]})
+    plain.to_parquet(tmp_path / "plain.parquet")
+    code, _, err = run_cli("filter", "--lidar", tmp_path / "plain.parquet", "--rgb", tmp_path / "plain.parquet",
+                           "-o", tmp_path / "f.parquet")
+    assert code == 1 and "labels fit no built-in taxonomy" in err and "lacks Car" in err
+    assert not (tmp_path / "f.parquet").exists()
+    plain.assign(label=["car", "truck"]).to_parquet(tmp_path / "plain_ok.parquet")
+    code, _, err = run_cli("filter", "--lidar", tmp_path / "plain_ok.parquet", "--rgb", tmp_path / "plain_ok.parquet",
+                           "-o", tmp_path / "f.parquet", "-q")
+    assert code == 0, err

@@ -56,7 +56,7 @@ def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None):
     if fmt is Fmt.parquet:
         return read_parquet(path)
     if fmt is Fmt.nuscenes_json:
-        return read_nuscenes_results(path, taxonomy=taxonomy or "nuscenes-lt3d")
+        return read_nuscenes_results(path, taxonomy=taxonomy)
     if fmt in (Fmt.av2_feather, Fmt.av2_csv):
         return read_av2_boxes(path, taxonomy=taxonomy or "av2")
     if fmt is Fmt.boxes2d_csv:

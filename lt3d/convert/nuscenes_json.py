@@ -24,7 +24,7 @@ from lt3d.tables.io import write_text
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns, table_quaternions
 from lt3d.tables.validate import raise_if_problems, validate_arrow
-from lt3d.taxonomy import load_taxonomy
+from lt3d.taxonomy import infer_taxonomy, load_taxonomy
 
 _BOX_KEYS = ("translation", "size", "rotation", "detection_name", "detection_score")
 
@@ -82,8 +82,11 @@ def _fast_columns(path: Path):
             "vel": flat((b.velocity or nan2 for b in boxes), 2)}, tuple(doc.results), doc.meta
 
 
-def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table:
+def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Table:
     """Read a nuScenes results JSON into a validated Boxes3D table (frame ``global``).
+
+    ``taxonomy`` None: the built-in taxonomy containing all the file's labels (``nuscenes-lt3d``
+    first; a 10-class file as mmdetection3d writes it is ``nuscenes``).
 
     Raises:
         LT3DError: unreadable file, boxes missing keys or with wrong lengths, NaN coordinates,
@@ -129,7 +132,9 @@ def read_nuscenes_results(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> 
     return _results_table(path, taxonomy, cols, tuple(results.keys()), doc.get("meta", {}))
 
 
-def _results_table(path: Path, taxonomy: str, cols: dict, sample_tokens: tuple[str, ...], meta: dict) -> Table:
+def _results_table(path: Path, taxonomy: str | None, cols: dict, sample_tokens: tuple[str, ...], meta: dict) -> Table:
+    if taxonomy is None:
+        taxonomy = infer_taxonomy(set(cols["names"]), str(path)) if len(cols["names"]) else "nuscenes-lt3d"
     try:
         trans_a = np.asarray(cols["trans"], dtype=np.float64).reshape(-1, 3)
         size_a = np.asarray(cols["size"], dtype=np.float64).reshape(-1, 3)

@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from lt3d.errors import LT3DError
@@ -25,7 +26,7 @@ from lt3d.tables.schema import (
 )
 from lt3d.tables.table import Table
 from lt3d.tables.validate import raise_if_problems, validate_arrow
-from lt3d.taxonomy import load_taxonomy
+from lt3d.taxonomy import infer_taxonomy, load_taxonomy
 
 PARQUET_SUFFIXES = (".parquet", ".pq")
 
@@ -68,6 +69,12 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     if kind is None:
         raise LT3DError(f"{path}: has no lt3d metadata; say which kind of table it is")
     taxonomy_name = _decode(meta, META_TAXONOMY)
+    if taxonomy_name is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names \
+            and data.num_rows:
+        # A plain Parquet table (pandas, polars, another tool): its labels must still be a
+        # taxonomy's, or 'Car' vs 'car' would drop boxes silently downstream.
+        labels = pc.unique(data.column("label")).to_pylist()
+        taxonomy_name = infer_taxonomy([x for x in labels if x is not None], str(path))
     taxonomy = load_taxonomy(taxonomy_name) if taxonomy_name else None
     data, problems = validate_arrow(data, kind, str(path), taxonomy, gt=not require_score)
     raise_if_problems(problems, str(path))
@@ -156,7 +163,7 @@ def read_boxes3d(path: str | Path, *, taxonomy: str | None = None) -> Table:
     if suffix == ".json":
         from lt3d.convert.nuscenes_json import read_nuscenes_results
 
-        return read_nuscenes_results(path, taxonomy=taxonomy or "nuscenes-lt3d")
+        return read_nuscenes_results(path, taxonomy=taxonomy)
     if suffix in (".feather", ".arrow", ".csv"):
         from lt3d.convert.av2 import read_av2_boxes
 

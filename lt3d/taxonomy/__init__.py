@@ -163,6 +163,33 @@ def load_taxonomy(name_or_path: str | Path) -> Taxonomy:
     return taxonomy_from_dict(spec, str(path))
 
 
+# Preference when several built-in taxonomies contain every label (e.g. only "car" and "truck").
+INFERENCE_ORDER = ("nuscenes-lt3d", "nuscenes", "av2")
+
+
+def infer_taxonomy(labels, where: str) -> str:
+    """The built-in taxonomy whose classes contain every label (``nuscenes-lt3d`` first, then
+    ``nuscenes``, then ``av2``), for tables and results files that do not say theirs.
+
+    Raises:
+        LT3DError: no built-in taxonomy has them all; names the closest ones and the labels
+            each lacks (e.g. 'Car' against 'car').
+    """
+    found = set(str(x) for x in labels)
+    misses = {}
+    for name in INFERENCE_ORDER:
+        missing = sorted(found - set(_load_builtin(name).classes))
+        if not missing:
+            return name
+        misses[name] = missing
+    fewest = min(len(m) for m in misses.values())
+    closest = [n for n in INFERENCE_ORDER if len(misses[n]) == fewest]
+    detail = "; ".join(f"'{n}' lacks {', '.join(misses[n][:8])}" + (" ..." if len(misses[n]) > 8 else "")
+                       for n in closest)
+    raise LT3DError(f"{where}: labels fit no built-in taxonomy (closest: {detail}); pass --taxonomy with a "
+                    "taxonomy file if the labels are your own")
+
+
 def derive_groups(instance_counts: dict[str, int], many_min: int = 50_000, few_max: int = 5_000) -> dict[str, tuple[str, ...]]:
     """Many/Medium/Few split from training-set instance counts (LT3D thresholds: >50k, 5k-50k, <5k)."""
     groups: dict[str, list[str]] = {"Many": [], "Medium": [], "Few": []}
