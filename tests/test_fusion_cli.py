@@ -143,3 +143,16 @@ def test_the_cards_own_command_writes_a_default_output_beside_its_input(world_di
                              "--stage", "filter:radius=4", "-q")
     assert code == 0, err
     assert (tmp_path / "cp.filter-r4.parquet").is_file()
+
+
+@pytest.mark.parametrize("args", [("filter", "--classes", "spaceship"), ("filter", "--radius-per-class", "spaceship=2"),
+                                  ("run", "--stage", "filter:classes=child|spaceship"),
+                                  ("sweep", "--classes", "spaceship")])
+def test_unknown_class_names_are_errors_in_every_command(world_dir, run_cli, tmp_path, args):
+    d = world_dir
+    command, *rest = args
+    extra = ("--gt", d / "gt", "--radii", "1,2") if command == "sweep" else ()
+    code, _, err = run_cli(command, "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", *rest, *extra,
+                           "-o", tmp_path / "out.parquet" if command != "sweep" else tmp_path / "sweep")
+    assert code == 1 and "not in taxonomy 'nuscenes-lt3d': spaceship" in err, err
+    assert list(tmp_path.iterdir()) == []

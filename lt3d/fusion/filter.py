@@ -72,6 +72,19 @@ class Filter(ComposableStage):
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, rgb=True)
 
+    def check_class_names(self, taxonomy: str | None) -> None:
+        """Every class the filter names (``classes``, ``radius_per_class_m``) is in the taxonomy:
+        a misspelt class would otherwise switch the filter off for nothing, silently."""
+        if taxonomy is None:
+            return
+        from lt3d.taxonomy import load_taxonomy
+
+        known = set(load_taxonomy(taxonomy).classes)
+        named = set(self.classes or ()) | set(self.radius_per_class_m)
+        unknown = sorted(named - known)
+        if unknown:
+            raise LT3DError(f"filter: class(es) not in taxonomy '{taxonomy}': {', '.join(unknown)}")
+
     def nearest_rgb_distance(self, lidar: Table, rgb: Table, max_radius_m: float = np.inf,
                              rows: np.ndarray | None = None) -> np.ndarray:
         """(N,) distance from each LiDAR box to the nearest eligible RGB detection (inf if none
@@ -129,6 +142,7 @@ class Filter(ComposableStage):
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         check_lidar(lidar, self.name)
         self.check_evidence(evidence)
+        self.check_class_names(lidar.taxonomy)
         rgb = evidence.rgb
         if rgb.frame is not None and lidar.frame is not None and rgb.frame is not lidar.frame:
             raise LT3DError(f"filter: LiDAR table is in the {lidar.frame.value} frame, RGB in {rgb.frame.value}")

@@ -78,6 +78,7 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: 
     then a threshold. Evaluations run in ``workers`` forked processes (default: CPU count).
     """
     base = base or Filter()
+    base.check_class_names(lidar.taxonomy)
     settings: list[float | None] = [None, *sorted(float(r) for r in radii)]
     distance = base.nearest_rgb_distance(lidar, rgb, max(radii) if radii else 0.0)
     # The GT checks, range and point filters and arrays are the same for every setting: once.

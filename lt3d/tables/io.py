@@ -69,9 +69,10 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     if kind is None:
         raise LT3DError(f"{path}: has no lt3d metadata; say which kind of table it is")
     taxonomy_name = _decode(meta, META_TAXONOMY)
-    if taxonomy_name is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names \
+    if file_kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names \
             and data.num_rows:
-        # A plain Parquet table (pandas, polars, another tool): its labels must still be a
+        # A plain Parquet table (pandas, polars, another tool; lt3d's own tables say their kind and,
+        # where they have one, their taxonomy): its labels must still be a
         # taxonomy's, or 'Car' vs 'car' would drop boxes silently downstream.
         labels = pc.unique(data.column("label")).to_pylist()
         taxonomy_name = infer_taxonomy([x for x in labels if x is not None], str(path))
