@@ -220,6 +220,7 @@ def test_calibration_is_fitted_on_one_split_and_guards_the_other():
 
 
 def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
+    from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet
 
@@ -228,7 +229,8 @@ def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
     for name, (lidar, b2d, cams, gt, frames, racks) in zip(("cal", "val"), splits):
         for kind, table in (("lidar", lidar), ("b2d", b2d), ("cams", cams)):
             write_parquet(table, tmp_path / f"{name}_{kind}.parquet")
-        write_gt_dir(tmp_path / f"{name}_gt", GTDir(gt=gt, frames=frames, cameras=cams, bike_racks=racks))
+        write_gt_dir(tmp_path / f"{name}_gt", GTDir(gt=gt, frames=frames, cameras=cams, bike_racks=racks,
+                                                     gt2d=project_gt_2d(gt, cams)))
         paths[name] = {k: tmp_path / f"{name}_{k}.parquet" for k in ("lidar", "b2d", "cams")}
     cal, val = paths["cal"], paths["val"]
     code, out, err = run_cli("calibrate", "--lidar", cal["lidar"], "--boxes2d", cal["b2d"], "--cameras", cal["cams"],
@@ -236,6 +238,10 @@ def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
     assert code == 0, err
     calib = json.loads((tmp_path / "calib.json").read_text())
     assert calib["method"] == "coordinate" and calib["num_samples"] == 30 and "c fitted for" in out
+    code, out, err = run_cli("calibrate", "--lidar", cal["lidar"], "--boxes2d", cal["b2d"], "--cameras", cal["cams"],
+                             "--gt", tmp_path / "cal_gt", "--method", "platt", "-o", tmp_path / "platt.json")
+    assert code == 0, err
+    assert json.loads((tmp_path / "platt.json").read_text())["method"] == "platt" and "Platt coefficients" in out
     common = ("--boxes2d", val["b2d"], "--cameras", val["cams"])
     code, out, err = run_cli("latefuse", "--lidar", val["lidar"], *common, "--calibration", tmp_path / "calib.json",
                              "-o", tmp_path / "lf.parquet")
@@ -265,3 +271,54 @@ def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
     code, _, err = run_cli("latefuse", "--lidar", val["lidar"], "--boxes2d", val["b2d"], "--cameras", val["lidar"],
                            "--preset", "lt3d-lf", "-o", tmp_path / "bad.parquet")
     assert code == 1 and "Traceback" not in err and not (tmp_path / "bad.parquet").exists()
+
+
+def test_logistic_fit_equals_scikit_learn():
+    sklearn = pytest.importorskip("sklearn.linear_model", reason="scikit-learn is the reference here")
+    from lt3d.fusion.calibrate import logistic_fit
+    from lt3d.fusion.calibration import logit
+
+    rng = np.random.default_rng(0)
+    score = rng.uniform(0.01, 0.99, 400)
+    is_tp = rng.random(400) < 1 / (1 + np.exp(-(2.0 * logit(score) - 0.5)))
+    ours = logistic_fit(score, is_tp, l2=0.0)
+    ref = sklearn.LogisticRegression(C=np.inf, tol=1e-10, max_iter=1000).fit(logit(score)[:, None], is_tp)
+    assert ours == pytest.approx((ref.coef_[0, 0], ref.intercept_[0]), abs=1e-4)
+    assert logistic_fit(score[:5], is_tp[:5]) is None and logistic_fit(score, np.ones(400, bool)) is None
+
+
+def test_lidar_tp_labels_by_hand():
+    """Two GT cars at (10, 0) and (20, 0); predictions by score: 0.9 at (10.5, 0) takes the first,
+    0.8 at (10.2, 0) finds it taken and the second 9.8 m away (FP), 0.7 at (21.5, 0) takes the
+    second (1.5 m < 2 m), 0.6 child at (10, 0) has no child GT (FP)."""
+    from lt3d.eval import load_config
+    from lt3d.fusion.calibrate import lidar_tp_labels
+    from test_eval import boxes as eval_boxes
+
+    gt = eval_boxes([("car", 10, 0), ("car", 20, 0)], gt=True)
+    pred = eval_boxes([("car", 21.5, 0, 0.7), ("car", 10.5, 0, 0.9), ("child", 10, 0, 0.6), ("car", 10.2, 0, 0.8)])
+    rows, is_tp = lidar_tp_labels(pred, gt, None, None, load_config("nuscenes-lt3d"))
+    assert dict(zip(rows.tolist(), is_tp.tolist())) == {0: True, 1: True, 2: False, 3: False}
+
+
+def test_platt_calibration_on_a_held_out_split(tmp_path, run_cli):
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.fusion.calibrate import fit_platt
+    from lt3d.fusion.calibration import calibrated
+
+    _, ((l_cal, b_cal, c_cal, gt_cal, f_cal, r_cal), (l_val, b_val, c_val, *_)) = split_world()
+    stage = LateFusion.from_preset("lt3d-lf")
+    gt2d = project_gt_2d(gt_cal, c_cal)
+    fitted = fit_platt(stage, l_cal, Evidence(boxes2d=b_cal, cameras=c_cal), gt_cal, f_cal, gt2d, r_cal)
+    assert fitted.method == "platt" and set(fitted.samples) == set(l_cal.sample_list())
+    car = fitted.classes["car"]
+    assert car.platt_3d is not None and car.platt_2d is not None
+    assert car.platt_3d[0] > 0 and car.platt_2d[0] > 0  # higher scores are likelier TPs in this world
+    assert 0.01 <= car.p <= 0.99
+    # The stage uses the fitted maps: a matched car's fused score follows them.
+    probs = calibrated(np.array([0.2, 0.8]), np.array([0, 0]), None, np.array([car.platt_3d]))
+    assert probs[1] > probs[0]
+    out = LateFusion.from_preset("lt3d-lf", calibration=fitted)(l_val, Evidence(boxes2d=b_val, cameras=c_val)).table
+    assert len(out) > 0
+    with pytest.raises(LT3DError, match="needs the 2D ground truth"):
+        fit_platt(stage, l_cal, Evidence(boxes2d=b_cal, cameras=c_cal), gt_cal, f_cal, None, r_cal)

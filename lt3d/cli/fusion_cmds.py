@@ -175,6 +175,11 @@ def rescore_command(
     run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet)
 
 
+class CalibrationMethod(str, Enum):
+    coordinate = "coordinate"
+    platt = "platt"
+
+
 class Relabel(str, Enum):
     always = "always"
     same_superclass = "same-superclass"
@@ -225,6 +230,8 @@ def calibrate_command(
     gt: Annotated[Path, typer.Option("--gt", help="GT_DIR of the calibration split (never the evaluated one).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Calibration JSON to write.")],
     *,
+    method: Annotated[CalibrationMethod, typer.Option(help="coordinate: the follow-up's search on c; platt: "
+                                                      "per-class logistic calibration of both scores.")] = CalibrationMethod.coordinate,
     start: Annotated[str, typer.Option(help="Starting calibration: a preset name or a calib.json.")] = "lt3d-lf",
     step: Annotated[float, typer.Option(help="Search step of the per-class factor c.")] = 0.1,
     relabel: Annotated[Relabel, typer.Option(help="Relabel mode of the stage being calibrated.")] = Relabel.always,
@@ -235,7 +242,7 @@ def calibrate_command(
     (objective: each class's LCA 0 AP there); the file records the split's samples."""
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.fusion import Calibration, Evidence, LateFusion
-    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.fusion.calibrate import fit_coordinate, fit_platt
     from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
     from lt3d.tables.io import write_text
 
@@ -248,13 +255,22 @@ def calibrate_command(
     evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy)
     gt_dir = read_gt_dir(gt)
     lines = []
-    fitted = fit_coordinate(stage, lidar_table, Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras),
-                            gt_dir.gt, gt_dir.frames, gt_dir.bike_racks, step=step,
-                            progress=lambda cls, c0, c1: lines.append(f"  {cls:22s} c {c0:.2f} -> {c1:.2f}"))
+    split = Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras)
+    if method is CalibrationMethod.platt:
+        fitted = fit_platt(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.gt2d, gt_dir.bike_racks)
+        for cls, cal in fitted.classes.items():
+            if cal.platt_2d or cal.platt_3d:
+                fmt = lambda c: "-" if c is None else f"{c[0]:.2f}*logit+{c[1]:.2f}"  # noqa: E731
+                lines.append(f"  {cls:22s} 2D {fmt(cal.platt_2d):>18s}  3D {fmt(cal.platt_3d):>18s}  p {cal.p:.3f}")
+        what = "Platt coefficients fitted"
+    else:
+        fitted = fit_coordinate(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.bike_racks, step=step,
+                                progress=lambda cls, c0, c1: lines.append(f"  {cls:22s} c {c0:.2f} -> {c1:.2f}"))
+        what = "c fitted"
     write_text(output, json.dumps(fitted.to_json(), indent=1))
     if not quiet:
         typer.echo("\n".join(lines))
-    typer.echo(f"wrote {output}: c fitted for {len(lines)} class(es) on {len(fitted.samples)} samples "
+    typer.echo(f"wrote {output}: {what} for {len(lines)} class(es) on {len(fitted.samples)} samples "
                f"(sha256 {fitted.samples_sha256[:12]}...)")
 
 

@@ -1,5 +1,10 @@
 """Fitting a late-fusion calibration on a held-out split (never the evaluated one).
 
+``fit_platt`` is the alternative: per class and modality, a logistic map of the score's logit
+fitted on the calibration split's TP/FP labels (LiDAR: greedy one-to-one within 2 m of a
+same-class GT box, the evaluator's matching; 2D: COCO matching at IoU 0.5 against ``gt2d``), and
+the prior p = that class's LiDAR TP rate.
+
 ``fit_coordinate`` is the follow-up's search (``main_tune.py``), run on a calibration split: per
 class, starting from a value of ``c``, try ``c + step``; keep going up while the class's LCA 0 AP
 (mean over the distance thresholds) improves; otherwise try ``c - step`` and keep going down; stop
@@ -48,6 +53,95 @@ def coordinate_search(objective: Callable[[float], float], start: float, step: f
         if moved:
             break  # improving upward: the follow-up does not also try downward
     return best_c
+
+
+MIN_PLATT_SAMPLES = 10
+
+
+def logistic_fit(score: np.ndarray, is_tp: np.ndarray, l2: float = 1e-3) -> tuple[float, float] | None:
+    """(slope, intercept) of P(TP | score) = sigmoid(slope * logit(score) + intercept), by
+    maximum likelihood with a small L2 penalty; None with fewer than 10 labels or one class only."""
+    from scipy.optimize import minimize
+
+    from lt3d.fusion.calibration import logit
+
+    y = np.asarray(is_tp, dtype=np.float64)
+    if len(y) < MIN_PLATT_SAMPLES or y.min() == y.max():
+        return None
+    x = logit(score)
+
+    def loss_grad(w):
+        z = w[0] * x + w[1]
+        prob = 1.0 / (1.0 + np.exp(-z))
+        loss = np.sum(np.logaddexp(0.0, z) - y * z) + l2 * float(w @ w)
+        return loss, np.array([np.sum((prob - y) * x), np.sum(prob - y)]) + 2 * l2 * w
+
+    res = minimize(loss_grad, np.array([1.0, 0.0]), jac=True, method="L-BFGS-B")
+    return float(res.x[0]), float(res.x[1])
+
+
+def lidar_tp_labels(lidar: Table, gt: Table, frames: Table | None, bike_racks: Table | None, cfg,
+                    threshold_m: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, is_tp) of the LiDAR boxes the protocol evaluates (inside the class ranges): TP when
+    greedily matched, by score, to a same-class GT box within ``threshold_m``."""
+    from lt3d.eval.inputs import prepare_inputs
+    from lt3d.eval.matching import greedy_match
+
+    inputs = prepare_inputs(gt, lidar, cfg, frames, bike_racks)
+    allowed = np.eye(len(cfg.class_names), dtype=bool)
+    match, _ = greedy_match(inputs.pred, inputs.gt, len(inputs.sample_tokens), allowed, np.array([threshold_m]),
+                            cfg.distance == "3d")
+    return inputs.pred.row, match[0] >= 0
+
+
+def boxes2d_tp_labels(boxes2d: Table, gt2d: Table, cameras: Table, classes: tuple[str, ...]) -> np.ndarray:
+    """(N,) per 2D box: a TP at IoU 0.5 under COCO matching against ``gt2d``."""
+    from lt3d.eval.image.inputs import prepare_image_inputs
+    from lt3d.eval.image.matching import match_images
+
+    inputs = prepare_image_inputs(gt2d, boxes2d, cameras, classes)
+    result = match_images(inputs.pred, inputs.gt, len(inputs.images), len(classes))
+    at_50 = int(np.argmin(np.abs(result.thresholds - 0.5)))
+    return result.matched[at_50].astype(bool)
+
+
+def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None, gt2d: Table,
+              bike_racks: Table | None = None, start: Calibration | None = None,
+              protocol: str = "nuscenes-lt3d") -> Calibration:
+    """Per-class Platt coefficients for both modalities and the prior, fitted on this split.
+
+    Only boxes the stage would use are fitted on (LiDAR score > ``min_lidar_score``, 2D score >=
+    ``min_2d_score``). A class with too few labels keeps the start's ``c`` (2D) or the raw score
+    (3D), and its start prior.
+    """
+    base = start or stage.active_calibration
+    stage = replace(stage, calibration=base, allow_calibration_overlap=True)
+    stage.check_inputs(lidar, evidence)
+    if gt2d is None:
+        raise LT3DError("calibrate --method platt needs the 2D ground truth (gt2d.parquet in GT_DIR; lt3d-fuse gt "
+                        "writes it when cameras are known)")
+    cfg = load_config(protocol)
+    rows, is_tp = lidar_tp_labels(lidar, gt, frames, bike_racks, cfg)
+    s3 = lidar.col("score").astype(np.float64)[rows]
+    labels3 = lidar.col("label").astype(str)[rows]
+    use3 = s3 > stage.min_lidar_score
+    b2 = evidence.boxes2d
+    tp2 = boxes2d_tp_labels(b2, gt2d, evidence.cameras, cfg.class_names)
+    s2 = b2.col("score").astype(np.float64)
+    labels2 = b2.col("label").astype(str)
+    use2 = s2 >= stage.min_2d_score
+    current = base
+    for cls in cfg.class_names:
+        if cls not in current.classes:
+            continue
+        m3 = use3 & (labels3 == cls)
+        m2 = use2 & (labels2 == cls)
+        platt_3d, platt_2d = logistic_fit(s3[m3], is_tp[m3]), logistic_fit(s2[m2], tp2[m2])
+        prior = float(np.clip(is_tp[m3].mean(), 0.01, 0.99)) if m3.sum() >= MIN_PLATT_SAMPLES else \
+            current.classes[cls].p
+        current = current.with_class(cls, platt_3d=platt_3d, platt_2d=platt_2d, p=prior)
+    samples = tuple(lidar.sample_list())
+    return replace(current, method="platt", samples=samples, samples_sha256=samples_digest(samples), source="")
 
 
 def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None,
