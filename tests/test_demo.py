@@ -15,12 +15,13 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert summary["detectors"] == "bundled synth-tiny tiny detectors"
     rows = summary["results"]
     assert "CenterPoint (LiDAR)" in rows and "FCOS3D (RGB)" in rows
-    assert sum("groups" in v for v in rows.values()) == 5
+    assert sum("groups" in v for v in rows.values()) == 7
     assert all(set(v["groups"]) == {"Many", "Medium", "Few", "All"} for v in rows.values() if "groups" in v)
     lidar = rows["CenterPoint (LiDAR)"]["groups"]["Many"]["0"]
     assert 0.0 < lidar <= 1.0  # trained weights find cars on a world they never saw
     fused = [v for k, v in rows.items() if k.endswith("+ rescore")][0]["groups"]["All"]["0"]
-    late = [v for k, v in rows.items() if "late fusion" in k][0]["groups"]["All"]["0"]
+    late = [v for k, v in rows.items() if k.endswith("+ late fusion (calibrated on train)") and "filter" not in k][0][
+        "groups"]["All"]["0"]
     assert 0.0 <= late <= 1.0 and late != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]
     assert json.loads((out / "latefusion_calibration.json").read_text())["method"] == "coordinate"
     assert fused != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]  # the fusion stages changed the scores
@@ -57,9 +58,9 @@ def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
     assert code == 0, err
     assert "simulated detectors" in stdout
     summary = json.loads((out / "demo_summary.json").read_text())["results"]
-    assert len(summary) == 5 and "LiDAR (simulated)" in summary
+    assert len(summary) == 7 and "LiDAR (simulated)" in summary
     alls = [v["groups"]["All"]["0"] for v in summary.values()]
-    assert all(0.0 < a <= 1.0 for a in alls) and len(set(alls)) == 5  # every stage changes the result
+    assert all(0.0 < a <= 1.0 for a in alls) and len(set(alls)) == 7  # every stage changes the result
     code, _, err = run_cli("demo", "-o", tmp_path / "x", "--simulated", "--train")
     assert code == 1 and "exclude each other" in err
 

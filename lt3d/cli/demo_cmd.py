@@ -208,7 +208,7 @@ def demo_command(
                    "on 2 cores", err=True)
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
-    with stage_progress("demo", total=16 + 3 * int(train)) as say:
+    with stage_progress("demo", total=18 + 3 * int(train)) as say:
         if dataroot is not None:
             world = dataroot
             say(f"using the dataset at {dataroot}")
@@ -248,12 +248,19 @@ def demo_command(
                                                                             cameras=train_gt.cameras),
                                      train_gt.gt, train_gt.frames, train_gt.bike_racks)
         write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
-        late_fused = replace(late, calibration=calibration)(lidar, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
+        late_stage = replace(late, calibration=calibration)
+        late_fused = late_stage(lidar, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
+        filtered_late = late_stage(filtered, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
+        rescored = Rescore()(lidar, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
         write_parquet(late_fused, output / "detections" / "lidar_latefusion_val.parquet")
+        write_parquet(filtered_late, output / "detections" / "lidar_filtered_latefusion_val.parquet")
+        lf = "late fusion (calibrated on train)"
         runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
                 f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
+                f"{names['lidar']} + rescore": ("lidar_rescore", rescored),
                 f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
-                f"{names['lidar']} + late fusion (calibrated on train)": ("lidar_latefusion", late_fused)}
+                f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
+                f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late)}
         results = {}
         for name, (slug, table) in runs.items():
             say(f"evaluating {name}")
