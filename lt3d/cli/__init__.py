@@ -44,6 +44,7 @@ from lt3d.cli import fusion_cmds  # noqa: E402,F401
 from lt3d.cli import data_cmds  # noqa: E402,F401
 from lt3d.cli import demo_cmd  # noqa: E402,F401
 from lt3d.cli import detector_cmds  # noqa: E402,F401
+from lt3d.cli import reproduce_cmd  # noqa: E402,F401
 
 
 _WORKER_PREFIX = "Caught LT3DError in DataLoader worker"

@@ -128,8 +128,7 @@ def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, 
 
 
 def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object], workers: int, say) -> dict:
-    """{split: (lidar, rgb, boxes2d)} from the trained detectors (2D on val only: rescoring runs
-    there), written to output/detections."""
+    """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections."""
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors.data.camera_sources import open_camera_source
     from lt3d.detectors.data.sources import NuScenesLidarSource
@@ -148,10 +147,9 @@ def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object
         images = open_camera_source(image_wh=cks["rgb"].config.image_wh, dataroot=world, split=split, with_gt=False)
         say(f"detecting with {DETECTORS['rgb']} on {split} ({len(images)} images)")
         rgb = detect_images(cks["rgb"], images, workers=workers)
-        boxes2d = None
-        if split == "val":
-            say(f"detecting with {DETECTORS['boxes2d']} on {split} ({len(images)} images)")
-            boxes2d = detect_images(cks["boxes2d"], images, workers=workers)
+        # 2D on both splits: rescoring runs on val, and late fusion is calibrated on train.
+        say(f"detecting with {DETECTORS['boxes2d']} on {split} ({len(images)} images)")
+        boxes2d = detect_images(cks["boxes2d"], images, workers=workers)
         detections[split] = (lidar, rgb, boxes2d)
         for name, table in zip(("lidar", "rgb", "boxes2d"), detections[split]):
             if table is not None:
@@ -208,7 +206,7 @@ def demo_command(
                    "on 2 cores", err=True)
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
-    with stage_progress("demo", total=18 + 3 * int(train)) as say:
+    with stage_progress("demo", total=19 + 3 * int(train)) as say:
         if dataroot is not None:
             world = dataroot
             say(f"using the dataset at {dataroot}")
@@ -267,7 +265,8 @@ def demo_command(
             report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks)
             report.write(output / "eval" / slug)
             results[name] = report.summary
-        write_plots(report, cfg, output / "eval" / slug / "plots")
+            if slug == "lidar_filter_rescore":  # the paper's pipeline gets the plots (they take seconds)
+                write_plots(report, cfg, output / "eval" / slug / "plots")
         summary2d = None
         if not simulated:
             from lt3d.eval.image.evaluate import evaluate_2d

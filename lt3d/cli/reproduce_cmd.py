@@ -1,0 +1,248 @@
+"""``lt3d-fuse reproduce``: the LT3D study (the paper's Table 1 / 3 rows) on a generated world.
+
+One command that makes the world, exports its GT, trains the six detectors it needs, detects on
+train and val, chooses the filter radius on train, fuses on val and evaluates every row. Every
+step is an ``lt3d-fuse`` command line, run in-process and written to ``commands.sh``; a step
+whose output exists is skipped, so re-running resumes (an interrupted training resumes from
+its ``last.pt``).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from lt3d.cli import app
+from lt3d.errors import LT3DError
+
+GROUPS = ("Many", "Medium", "Few", "All")
+MIN_VAL_BOXES = 5
+DIST_EDGES_M = "0,10,20,30,40,50"
+# Trainings: run name -> (detector, extra train flags).
+TRAININGS = {
+    "fcos3d": ("fcos3d", ()),
+    "centernet2": ("centernet2", ()),
+    "pointpillars": ("pointpillars", ("--no-hierarchy",)),
+    "pointpillars_hier": ("pointpillars", ("--hierarchy",)),
+    "centerpoint": ("centerpoint", ("--no-hierarchy",)),
+    "centerpoint_hier": ("centerpoint", ("--hierarchy",)),
+}
+
+
+class Study:
+    """Runs and records the study's commands under one folder."""
+
+    def __init__(self, out: Path, say):
+        self.out, self.say, self.commands = out, say, []
+        self.log = out / "commands.sh"
+
+    def flush(self) -> None:
+        self.log.write_text("#!/bin/sh\n# The commands `lt3d-fuse reproduce` ran, in order (this run).\nset -e\n"
+                            + "\n".join(self.commands) + "\n")
+
+    def run(self, argv: list[str], done: Path | None, what: str) -> None:
+        """Run ``lt3d-fuse argv`` unless ``done`` exists (then it is recorded as skipped)."""
+        from lt3d.cli import main
+
+        line = "lt3d-fuse " + " ".join(shlex.quote(str(a)) for a in argv)
+        if done is not None and done.exists():
+            self.commands.append(f"# done already: {line}")
+            return
+        self.say(what)
+        self.commands.append(line)
+        self.flush()
+        try:
+            main([str(a) for a in argv])
+        except SystemExit as exc:
+            if exc.code:
+                raise LT3DError(f"reproduce: step failed ({what}): {line}") from None
+
+
+def _val_counts(gt_dir: Path) -> dict[str, int]:
+    import pyarrow.parquet as pq
+
+    from lt3d.taxonomy import load_taxonomy
+
+    labels = pq.read_table(gt_dir / "gt.parquet", columns=["label", "num_lidar_pts", "num_radar_pts"])
+    pts = labels.column("num_lidar_pts").to_numpy() + labels.column("num_radar_pts").to_numpy()
+    names = [n for n, p in zip(labels.column("label").to_pylist(), pts) if p > 0]  # what the evaluator keeps
+    return {c: names.count(c) for c in load_taxonomy("nuscenes-lt3d").classes}
+
+
+def _row(summary: dict) -> dict[str, float]:
+    groups = summary["lt3d"]["groups"]
+    return {f"{g}@{lvl}": 100 * groups[g][lvl] for g in GROUPS for lvl in ("0", "1")}
+
+
+def _write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict) -> str:
+    from lt3d.tables.io import write_text
+
+    head = "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " |"
+    lines = [head, "|" + "---|" * (len(GROUPS) + 1)]
+    for name, r in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r[f'{g}@0']:.1f} / {r[f'{g}@1']:.1f}" for g in GROUPS) + " |")
+    few = min(counts.values())
+    md = "\n".join(lines) + (f"\n\nmAP % on the val split ({preset} presets); {minutes:.0f} min in all; fewest val "
+                             f"boxes of a class: {few}.\n")
+    write_text(out / "table.md", md)
+    csv = ["method," + ",".join(f"{g}_lca{lvl}" for g in GROUPS for lvl in ("0", "1"))]
+    csv += [f"{name}," + ",".join(f"{r[f'{g}@{lvl}']:.4f}" for g in GROUPS for lvl in ("0", "1"))
+            for name, r in rows.items()]
+    write_text(out / "table.csv", "\n".join(csv) + "\n")
+    return md
+
+
+def _plots(out: Path, reports: dict[str, dict]) -> None:
+    """Within-superclass confusion of CenterPoint and FCOS3D side by side; AP vs distance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from lt3d.tables.io import atomic_write_bytes
+
+    pair = {"CenterPoint + hierarchy": reports["CenterPoint + hierarchy"], "FCOS3D": reports["FCOS3D"]}
+    supers = list(next(iter(pair.values()))["lt3d"]["confusion"])
+    fig, axes = plt.subplots(len(supers), 2, figsize=(11, 4.2 * len(supers)), squeeze=False)
+    for col, (name, summary) in enumerate(pair.items()):
+        for row, sup in enumerate(supers):
+            conf = summary["lt3d"]["confusion"][sup]
+            matrix = np.array(conf["matrix"], dtype=float)
+            ax = axes[row, col]
+            ax.imshow(np.nan_to_num(matrix, nan=0.0), vmin=0, vmax=1, cmap="viridis")
+            ax.set_xticks(range(len(conf["classes"])), conf["classes"], rotation=60, fontsize=7, ha="right")
+            ax.set_yticks(range(len(conf["classes"])), conf["classes"], fontsize=7)
+            ax.set(title=f"{name}: {sup}", xlabel="matched GT class", ylabel="predicted class")
+            for i in range(matrix.shape[0]):
+                for j in range(matrix.shape[1]):
+                    if np.isfinite(matrix[i, j]):
+                        ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=6,
+                                color="white" if matrix[i, j] < 0.6 else "black")
+    fig.tight_layout()
+    atomic_write_bytes(out / "confusion_centerpoint_vs_fcos3d.png",
+                       lambda tmp: fig.savefig(tmp, dpi=90, format="png"))
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, summary in pair.items():
+        bins = summary["lt3d"]["per_range_mean_ap"]
+        ax.plot(range(len(bins)), [100 * v for v in bins.values()], marker="o", label=name)
+        ax.set_xticks(range(len(bins)), list(bins), fontsize=8)
+    ax.set(xlabel="distance to the ego (m)", ylabel="mAP % (LCA 0, nuscenes-lt3d)", title="AP vs distance, val")
+    ax.legend()
+    atomic_write_bytes(out / "ap_vs_distance.png", lambda tmp: fig.savefig(tmp, dpi=90, format="png",
+                                                                         bbox_inches="tight"))
+    plt.close(fig)
+
+
+@app.command("reproduce")
+def reproduce_command(
+    output: Annotated[Path, typer.Option("-o", "--output", help="Study folder (re-running resumes it).")] = Path("study"),
+    *,
+    scenes: Annotated[int, typer.Option(help="Scenes of the generated world.")] = 40,
+    samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
+    preset: Annotated[str, typer.Option(help="tiny (CPU, minutes per model) or small (about an hour each).")] = "tiny",
+    seed: Annotated[int, typer.Option(help="Seed of the world and the trainings.")] = 0,
+    tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent of the world (< 1 flattens the tail).")] = 0.7,
+    dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot instead of a generated world.")] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Override the presets' epochs (quick checks).")] = None,
+    samples_per_epoch: Annotated[Optional[int], typer.Option(help="Override the presets' samples per epoch.")] = None,
+    workers: Annotated[int, typer.Option(help="Processes for generation, data loading and sweeps.")] = 2,
+) -> None:
+    """Reproduce the LT3D study: train, detect, fuse (filter radius chosen on train) and evaluate on val."""
+    from lt3d.cli.progress import stage_progress
+    from lt3d.tables.io import write_text
+
+    if preset not in ("tiny", "small"):
+        raise LT3DError(f"reproduce: --preset must be tiny or small, got '{preset}'")
+    output.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    train_extra = [*(["--epochs", epochs] if epochs else []),
+                   *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch else [])]
+    with stage_progress("reproduce", total=8 + 3 * len(TRAININGS) + 12) as say:
+        study = Study(output, say)
+        world = dataroot or output / "world"
+        if dataroot is None:
+            study.run(["synth", "-o", world, "--scenes", scenes, "--samples-per-scene", samples_per_scene, "--seed", seed,
+                       "--sweeps", 3, "--image-scale", 0.25, "--tail-boost", tail_boost, "--workers", workers],
+                      world / "splits.json", "generating the world")
+        gts = {s: output / f"gt_{s}" for s in ("train", "val")}
+        for split, gt in gts.items():
+            study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
+        counts = _val_counts(gts["val"])
+        runs, det = output / "runs", output / "detections"
+        for name, (detector, flags) in TRAININGS.items():
+            run = runs / name
+            resume = ["--resume"] if (run / "last.pt").is_file() else []
+            study.run(["train", detector, "--dataroot", world, "--split", "train", "-o", run, "--preset", preset,
+                       "--seed", seed, "--workers", workers, *flags, *train_extra, *resume], run / "done.json",
+                      f"training {name} ({preset})")
+            write_text(run / "done.json", json.dumps({"detector": detector, "preset": preset}))
+            for split in ("train", "val"):
+                study.run(["detect", detector, "--checkpoint", run / "last.pt", "--dataroot", world, "--split", split,
+                           "-o", det / f"{name}_{split}.parquet", "--workers", workers],
+                          det / f"{name}_{split}.parquet", f"detecting with {name} on {split}")
+        fused, sweeps = output / "fused", output / "sweep"
+        radii = {}
+        for lidar in ("pointpillars_hier", "centerpoint_hier"):
+            study.run(["sweep", "--lidar", det / f"{lidar}_train.parquet", "--rgb", det / "fcos3d_train.parquet",
+                       "--gt", gts["train"], "--preset", "nuscenes-lt3d", "--radii", "1,2,4,8,16", "-o",
+                       sweeps / lidar, "--workers", workers, "-q"], sweeps / lidar / "sweep.json",
+                      f"sweeping the filter radius on train ({lidar})")
+            best = json.loads((sweeps / lidar / "sweep.json").read_text())["best_radius_overall"]
+            radii[lidar] = 8.0 if best is None else float(best)
+            study.run(["filter", "--lidar", det / f"{lidar}_val.parquet", "--rgb", det / "fcos3d_val.parquet",
+                       "--preset", "nuscenes-lt3d", "--radius", radii[lidar], "-o", fused / f"{lidar}_filter.parquet",
+                       "-q"], fused / f"{lidar}_filter.parquet", f"filtering {lidar} on val")
+        cams = gts["val"] / "cameras.parquet"
+        cp = det / "centerpoint_hier_val.parquet"
+        b2d_val, b2d_train = det / "centernet2_val.parquet", det / "centernet2_train.parquet"
+        study.run(["rescore", "--lidar", cp, "--boxes2d", b2d_val, "--cameras", cams, "-o",
+                   fused / "cp_rescore.parquet", "-q"], fused / "cp_rescore.parquet", "rescoring CenterPoint on val")
+        study.run(["rescore", "--lidar", fused / "centerpoint_hier_filter.parquet", "--boxes2d", b2d_val, "--cameras",
+                   cams, "-o", fused / "cp_filter_rescore.parquet", "-q"], fused / "cp_filter_rescore.parquet",
+                  "filter + rescore on val")
+        study.run(["calibrate", "--lidar", det / "centerpoint_hier_train.parquet", "--boxes2d", b2d_train, "--cameras",
+                   gts["train"] / "cameras.parquet", "--gt", gts["train"], "-o", output / "latefusion_calib.json", "-q"],
+                  output / "latefusion_calib.json", "calibrating late fusion on train")
+        study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_val, "--cameras", cams, "--calibration",
+                   output / "latefusion_calib.json", "-o", fused / "cp_latefusion.parquet", "-q"],
+                  fused / "cp_latefusion.parquet", "late fusion on val")
+        rows_in = {
+            "FCOS3D": det / "fcos3d_val.parquet",
+            "PointPillars": det / "pointpillars_val.parquet",
+            "PointPillars + hierarchy": det / "pointpillars_hier_val.parquet",
+            f"PointPillars + hierarchy + filter ({radii['pointpillars_hier']:g} m)":
+                fused / "pointpillars_hier_filter.parquet",
+            "CenterPoint": det / "centerpoint_val.parquet",
+            "CenterPoint + hierarchy": cp,
+            f"CenterPoint + hierarchy + filter ({radii['centerpoint_hier']:g} m)": fused / "centerpoint_hier_filter.parquet",
+            "CenterPoint + hierarchy + rescore": fused / "cp_rescore.parquet",
+            "CenterPoint + hierarchy + filter + rescore": fused / "cp_filter_rescore.parquet",
+            "CenterPoint + hierarchy + late fusion (calibrated on train)": fused / "cp_latefusion.parquet",
+        }
+        reports = {}
+        for i, (name, table) in enumerate(rows_in.items()):
+            ev = output / "eval" / f"{i:02d}_{table.stem}"
+            study.run(["eval", "--gt", gts["val"], "--pred", table, "--protocol", "nuscenes-lt3d", "--ranges",
+                       DIST_EDGES_M, "-o", ev, "-q"], ev / "metrics_summary.json", f"evaluating {name}")
+            reports[name] = json.loads((ev / "metrics_summary.json").read_text())
+        say("writing the table and the plots")
+        study.flush()
+        rows = {name: _row(s) for name, s in reports.items()}
+        md = _write_table(output, rows, (time.time() - start) / 60, preset, counts)
+        _plots(output, reports)
+    typer.echo("val GT boxes per class (after the zero-point filter): "
+               + ", ".join(f"{c} {n}" for c, n in counts.items()))
+    thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]
+    if thin:
+        typer.echo(f"warning: {len(thin)} class(es) have fewer than {MIN_VAL_BOXES} val boxes ({', '.join(thin)}): "
+                   "their AP is noise; use more --scenes or a lower --tail-boost", err=True)
+    typer.echo(md)
+    typer.echo(f"wrote table.md, table.csv, confusion_centerpoint_vs_fcos3d.png, ap_vs_distance.png and commands.sh "
+               f"to {output} ({(time.time() - start) / 60:.1f} min)")

@@ -1,0 +1,37 @@
+"""`lt3d-fuse reproduce` end to end at a toy size (one epoch of four samples per detector): every
+row, the table files, the plots and the commands; a second run skips every step."""
+
+import json
+
+import pytest
+
+
+@pytest.mark.slow
+def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
+    out = tmp_path / "study"
+    args = ("reproduce", "-o", out, "--scenes", 3, "--samples-per-scene", 3, "--epochs", 1, "--samples-per-epoch", 4,
+            "--workers", 0)
+    code, stdout, err = run_cli(*args)
+    assert code == 0, err
+    rows = (out / "table.csv").read_text().splitlines()
+    assert rows[0] == "method,Many_lca0,Many_lca1,Medium_lca0,Medium_lca1,Few_lca0,Few_lca1,All_lca0,All_lca1"
+    names = [r.split(",")[0] for r in rows[1:]]
+    assert names[:3] == ["FCOS3D", "PointPillars", "PointPillars + hierarchy"] and len(names) == 10
+    assert any(n.startswith("CenterPoint + hierarchy + filter (") for n in names)
+    assert names[-1] == "CenterPoint + hierarchy + late fusion (calibrated on train)"
+    values = [float(v) for r in rows[1:] for v in r.split(",")[1:]]
+    assert all(0.0 <= v <= 100.0 for v in values)
+    for png in ("confusion_centerpoint_vs_fcos3d.png", "ap_vs_distance.png"):
+        assert (out / png).stat().st_size > 5000
+    commands = (out / "commands.sh").read_text()
+    assert commands.count("lt3d-fuse train ") == 6 and "lt3d-fuse calibrate" in commands
+    assert "val GT boxes per class" in stdout
+    # The filter radius was chosen on train: the sweep ran on the train detections only.
+    sweep = json.loads((out / "sweep" / "centerpoint_hier" / "sweep.json").read_text())
+    assert sweep["best_radius_overall"] is None or sweep["best_radius_overall"] > 0
+    assert "centerpoint_hier_train.parquet" in commands.split("lt3d-fuse sweep")[2].split("\n")[0]
+    # Re-running resumes: every step is already done.
+    code, _, err = run_cli(*args)
+    assert code == 0, err
+    again = (out / "commands.sh").read_text()
+    assert "lt3d-fuse train " not in again.replace("# done already: lt3d-fuse train ", "")
