@@ -19,7 +19,7 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert all(set(v["groups"]) == {"Many", "Medium", "Few", "All"} for v in rows.values() if "groups" in v)
     lidar = rows["CenterPoint (LiDAR)"]["groups"]["Many"]["0"]
     assert 0.0 < lidar <= 1.0  # trained weights find cars on a world they never saw
-    fused = [v for k, v in rows.items() if k.endswith("+ rescore")][0]["groups"]["All"]["0"]
+    fused = [v for k, v in rows.items() if k.endswith("+ rescore") and "filter" in k][0]["groups"]["All"]["0"]
     late = [v for k, v in rows.items() if k.endswith("+ late fusion (calibrated on train)") and "filter" not in k][0][
         "groups"]["All"]["0"]
     assert 0.0 <= late <= 1.0 and late != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]
@@ -35,7 +35,8 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     lidar_val = pq.read_table(out / "detections" / "lidar_val.parquet")
     assert lidar_val.num_rows > 0 and set(lidar_val.column("sample_token").to_pylist()) <= val_samples
     fused_report = json.loads((out / "eval" / "lidar_filter_rescore" / "metrics_summary.json").read_text())
-    assert abs(fused_report["mean_ap"] - fused) < 1e-9  # All at LCA 0 is the report's mean AP over 18 classes
+    assert abs(fused_report["lt3d"]["groups"]["All"]["0"] - fused) < 1e-12  # the table shows the report's value
+    assert abs(fused_report["mean_ap"] - fused) < 1e-12  # All at LCA 0 is the mean AP over the 18 classes
     assert 0.0 <= fused_report["nd_score"] <= 1.0
     provenance = json.loads(__import__("pyarrow.parquet", fromlist=["x"]).read_schema(
         out / "detections" / "rgb_val.parquet").metadata[b"lt3d.provenance"])

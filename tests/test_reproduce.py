@@ -10,7 +10,7 @@ import pytest
 def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     out = tmp_path / "study"
     args = ("reproduce", "-o", out, "--scenes", 3, "--samples-per-scene", 3, "--epochs", 1, "--samples-per-epoch", 4,
-            "--workers", 0)
+            "--batch-size", 2, "--workers", 0)
     code, stdout, err = run_cli(*args)
     assert code == 0, err
     rows = (out / "table.csv").read_text().splitlines()

@@ -152,6 +152,7 @@ def reproduce_command(
     dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot instead of a generated world.")] = None,
     epochs: Annotated[Optional[int], typer.Option(help="Override the presets' epochs (quick checks).")] = None,
     samples_per_epoch: Annotated[Optional[int], typer.Option(help="Override the presets' samples per epoch.")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(help="Override the presets' batch size.")] = None,
     workers: Annotated[int, typer.Option(help="Processes for generation, data loading and sweeps.")] = 2,
 ) -> None:
     """Reproduce the LT3D study: train, detect, fuse (filter radius chosen on train) and evaluate on val."""
@@ -163,7 +164,8 @@ def reproduce_command(
     output.mkdir(parents=True, exist_ok=True)
     start = time.time()
     train_extra = [*(["--epochs", epochs] if epochs else []),
-                   *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch else [])]
+                   *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch else []),
+                   *(["--batch-size", batch_size] if batch_size else [])]
     with stage_progress("reproduce", total=8 + 3 * len(TRAININGS) + 12) as say:
         study = Study(output, say)
         world = dataroot or output / "world"
