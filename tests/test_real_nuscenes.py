@@ -20,8 +20,6 @@ def test_real_keyframe_gt_in_global_frame(nusc_infos):
     lidar2ego = np.array(info["lidar_points"]["lidar2ego"])
     ego2global = np.array(info["ego2global"])
     x, y, z = info["instances"][0]["bbox_3d"][:3]
-    # (An assertion of this product against the rounded coefficients of the same matrix was
-    # removed: it could not fail. The oracle is the hand-checked global position below.)
     ego = lidar2ego[:3, :3] @ [x, y, z] + lidar2ego[:3, 3]
     glob = ego2global[:3, :3] @ ego + ego2global[:3, 3]
     np.testing.assert_allclose([tables.gt.col(c)[0] for c in "xyz"], glob, atol=1e-9)
