@@ -38,8 +38,19 @@ def synth_command(
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder")
-    if scenes < 1 or samples_per_scene < 1 or sweeps < 1 or image_scale <= 0:
-        raise LT3DError("scenes, samples-per-scene and sweeps must be >= 1 and image-scale > 0")
+    import math
+
+    checks = {"--scenes": scenes >= 1, "--samples-per-scene": samples_per_scene >= 1, "--sweeps": sweeps >= 1,
+              "--image-scale": math.isfinite(image_scale) and image_scale > 0, "--beams": beams >= 2,
+              "--range-noise": math.isfinite(range_noise) and range_noise >= 0,
+              "--appearance-similarity": math.isfinite(appearance_similarity) and 0 <= appearance_similarity <= 1,
+              "--clutter": clutter >= 0, "--tail-boost": math.isfinite(tail_boost) and tail_boost > 0,
+              "--workers": workers >= 1}
+    bad = [k for k, ok in checks.items() if not ok]
+    if bad:
+        raise LT3DError(f"synth: invalid {', '.join(bad)} (scenes, samples-per-scene, sweeps, workers >= 1; beams >= 2; "
+                        "image-scale, tail-boost > 0; range-noise, clutter >= 0; appearance-similarity in [0, 1]; "
+                        "no NaN)")
     cfg = SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed, sweeps=sweeps,
                       image_scale=image_scale, beams=beams, range_noise_m=range_noise,
                       appearance_similarity=appearance_similarity, clutter=clutter, tail_boost=tail_boost,

@@ -68,6 +68,8 @@ class Filter(ComposableStage):
         radii = [self.radius_m, *self.radius_per_class_m.values()]
         if any(not np.isfinite(r) and r != np.inf or r < 0 for r in radii):
             raise LT3DError(f"filter radii must be >= 0 (inf allowed), got {radii}")
+        if not (np.isfinite(self.min_rgb_score)):
+            raise LT3DError(f"filter: min_rgb_score must be a number, got {self.min_rgb_score}")
 
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, rgb=True)

@@ -45,8 +45,9 @@ class Rescore(ComposableStage):
     def __post_init__(self) -> None:
         if not 0 < self.iou_threshold <= 1:
             raise LT3DError(f"rescore: iou_threshold must be in (0, 1], got {self.iou_threshold}")
-        if self.up_factor < 0 or self.down_factor < 0 or self.near_m <= 0:
-            raise LT3DError("rescore: factors must be >= 0 and near_m > 0")
+        values = (self.up_factor, self.down_factor, self.near_m, self.min_2d_score)
+        if not all(np.isfinite(values)) or self.up_factor < 0 or self.down_factor < 0 or self.near_m <= 0:
+            raise LT3DError("rescore: factors must be finite and >= 0, near_m > 0 and min_2d_score a number")
 
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, cameras=True)
