@@ -270,3 +270,17 @@ def test_projection_matches_real_nuscenes_2d_boxes(nusc_infos):
                 errors.append(np.abs(boxes[j] - inst["bbox"]).max())
     assert len(errors) >= 60
     assert np.median(errors) < 0.05 and max(errors) < 1.0
+
+
+def test_rescore_and_late_fusion_refuse_a_frame_mismatch():
+    from dataclasses import replace
+
+    from lt3d.fusion import LateFusion
+
+    cams = replace(camera_rig([("s0", "CAM_FRONT", 0.0)]), frame=Frame.GLOBAL)
+    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8)], frame=Frame.EGO)
+    dets = boxes2d([("s0", "CAM_FRONT", "child", 700, 400, 900, 500)])
+    with pytest.raises(LT3DError, match="LiDAR table is in the ego frame but the cameras table in the global frame"):
+        Rescore()(lidar, Evidence(boxes2d=dets, cameras=cams))
+    with pytest.raises(LT3DError, match="ego frame but the cameras table in the global frame"):
+        LateFusion()(lidar, Evidence(boxes2d=dets, cameras=cams))

@@ -78,6 +78,12 @@ class Rescore(ComposableStage):
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         check_lidar(lidar, self.name)
         self.check_evidence(evidence)
+        cams = evidence.cameras
+        for table, what in ((lidar, "LiDAR"), (evidence.rgb, "RGB")):
+            if table is not None and table.frame is not None and cams.frame is not None and table.frame != cams.frame:
+                # Projecting ego-frame boxes with global-frame camera poses gives silently wrong scores.
+                raise LT3DError(f"rescore: the {what} table is in the {table.frame.value} frame but the cameras table "
+                                f"in the {cams.frame.value} frame")
         status = self.match_status(lidar, evidence)
         factor = np.where(status == 1, self.up_factor, np.where(status == 0, self.down_factor, 1.0))
         scores = lidar.col("score").astype(np.float64) * factor
