@@ -68,6 +68,17 @@ class Interrupted(BaseException):
         self.signum = signum
 
 
+def _interrupted_cause(exc: BaseException) -> Interrupted | None:
+    """The Interrupted in ``exc``'s cause/context chain, if any."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, Interrupted):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def _raise_interrupted(signum, frame) -> None:
     raise Interrupted(signum)
 
@@ -100,6 +111,12 @@ def main(argv: list[str] | None = None) -> None:
         print("aborted", file=sys.stderr)
         sys.exit(130)
     except Exception as exc:
+        # A signal that arrives inside compiled code (a numba kernel) comes back wrapped in a
+        # SystemError whose cause is our Interrupted.
+        interrupted = _interrupted_cause(exc)
+        if interrupted is not None:
+            print(f"error: interrupted ({signal.Signals(interrupted.signum).name})", file=sys.stderr)
+            sys.exit(128 + interrupted.signum)
         # Usage errors (missing or bad options): click's exception, vendored by recent typer
         # versions, so recognised by its interface rather than its class.
         if hasattr(exc, "show") and isinstance(getattr(exc, "exit_code", None), int):
