@@ -30,3 +30,18 @@ def test_interrupted_synth_exits_with_the_signal_status_and_leaves_nothing(tmp_p
     assert proc.returncode == code, (out, err)
     assert err.strip() == f"error: interrupted ({sig.name})"
     assert list(tmp_path.iterdir()) == []  # neither the target nor a temporary folder
+
+
+def test_an_interrupt_wrapped_by_compiled_code_is_still_an_interrupt():
+    """A signal inside a numba kernel surfaces as SystemError("... returned a result with an
+    exception set") caused by the handler's exception: it must still exit 130/143."""
+    from lt3d.cli import Interrupted, _interrupted_cause
+
+    try:
+        try:
+            raise Interrupted(signal.SIGTERM)
+        except Interrupted as inner:
+            raise SystemError("CPUDispatcher(cast_kernel) returned a result with an exception set") from inner
+    except SystemError as outer:
+        assert _interrupted_cause(outer).signum == signal.SIGTERM
+    assert _interrupted_cause(ValueError("unrelated")) is None
