@@ -45,10 +45,10 @@ def synth_command(
               "--range-noise": math.isfinite(range_noise) and range_noise >= 0,
               "--appearance-similarity": math.isfinite(appearance_similarity) and 0 <= appearance_similarity <= 1,
               "--clutter": clutter >= 0, "--tail-boost": math.isfinite(tail_boost) and tail_boost > 0,
-              "--workers": workers >= 1}
+              "--workers": workers >= 0}
     bad = [k for k, ok in checks.items() if not ok]
     if bad:
-        raise LT3DError(f"synth: invalid {', '.join(bad)} (scenes, samples-per-scene, sweeps, workers >= 1; beams >= 2; "
+        raise LT3DError(f"synth: invalid {', '.join(bad)} (scenes, samples-per-scene, sweeps >= 1; workers >= 0; beams >= 2; "
                         "image-scale, tail-boost > 0; range-noise, clutter >= 0; appearance-similarity in [0, 1]; "
                         "no NaN)")
     cfg = SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed, sweeps=sweeps,
