@@ -79,6 +79,11 @@ def _interrupted_cause(exc: BaseException) -> Interrupted | None:
     return None
 
 
+def _exit_interrupted(exc: Interrupted) -> None:
+    print(f"error: interrupted ({signal.Signals(exc.signum).name})", file=sys.stderr)
+    sys.exit(128 + exc.signum)
+
+
 def _raise_interrupted(signum, frame) -> None:
     raise Interrupted(signum)
 
@@ -99,8 +104,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         app(args=argv, standalone_mode=False)
     except Interrupted as exc:
-        print(f"error: interrupted ({signal.Signals(exc.signum).name})", file=sys.stderr)
-        sys.exit(128 + exc.signum)
+        _exit_interrupted(exc)
     except LT3DError as exc:
         for line in _error_lines(str(exc)):
             print(f"error: {line}", file=sys.stderr)
@@ -115,8 +119,7 @@ def main(argv: list[str] | None = None) -> None:
         # SystemError whose cause is our Interrupted.
         interrupted = _interrupted_cause(exc)
         if interrupted is not None:
-            print(f"error: interrupted ({signal.Signals(interrupted.signum).name})", file=sys.stderr)
-            sys.exit(128 + interrupted.signum)
+            _exit_interrupted(interrupted)
         # Usage errors (missing or bad options): click's exception, vendored by recent typer
         # versions, so recognised by its interface rather than its class.
         if hasattr(exc, "show") and isinstance(getattr(exc, "exit_code", None), int):

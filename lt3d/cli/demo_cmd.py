@@ -237,7 +237,8 @@ def demo_command(
         val = splits["val"]
         lidar, rgb, boxes2d = detections["val"]
         filtered = replace(base, radius_m=best)(lidar, Evidence(rgb=rgb)).table
-        fused = Rescore()(filtered, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
+        val_2d = Evidence(boxes2d=boxes2d, cameras=val.cameras)
+        fused = Rescore()(filtered, val_2d).table
         write_parquet(filtered, output / "detections" / "lidar_filtered_val.parquet")
         write_parquet(fused, output / "detections" / "lidar_filtered_rescored_val.parquet")
         say("calibrating late fusion on train (coordinate search), fusing val")
@@ -247,9 +248,9 @@ def demo_command(
                                      train_gt.gt, train_gt.frames, train_gt.bike_racks)
         write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
         late_stage = replace(late, calibration=calibration)
-        late_fused = late_stage(lidar, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
-        filtered_late = late_stage(filtered, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
-        rescored = Rescore()(lidar, Evidence(boxes2d=boxes2d, cameras=val.cameras)).table
+        late_fused = late_stage(lidar, val_2d).table
+        filtered_late = late_stage(filtered, val_2d).table
+        rescored = Rescore()(lidar, val_2d).table
         write_parquet(late_fused, output / "detections" / "lidar_latefusion_val.parquet")
         write_parquet(filtered_late, output / "detections" / "lidar_filtered_latefusion_val.parquet")
         lf = "late fusion (calibrated on train)"

@@ -153,8 +153,8 @@ def evaluate(
     summary["eval_time"] = time.time() - start
     summary["cfg"] = cfg.serialize()
     # The devkit's ``meta`` is the results file's modality block; our counts go under ``lt3d``.
-    summary["meta"] = dict(pred.extra.get("nuscenes_meta", {})) if isinstance(pred.extra.get("nuscenes_meta"), dict) \
-        else {}
+    results_meta = pred.extra.get("nuscenes_meta")
+    summary["meta"] = dict(results_meta) if isinstance(results_meta, dict) else {}
     summary["lt3d"]["counts"] = {"num_samples": len(inputs.sample_tokens), "num_gt_evaluated": len(inputs.gt),
                                  "num_pred_evaluated": len(inputs.pred)}
     details = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}

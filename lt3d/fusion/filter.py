@@ -20,7 +20,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lt3d.errors import LT3DError
-from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
+                               class_counts)
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table, column_codes, unique_strings
 
@@ -68,7 +69,7 @@ class Filter(ComposableStage):
         radii = [self.radius_m, *self.radius_per_class_m.values()]
         if any(not np.isfinite(r) and r != np.inf or r < 0 for r in radii):
             raise LT3DError(f"filter radii must be >= 0 (inf allowed), got {radii}")
-        if not (np.isfinite(self.min_rgb_score)):
+        if not np.isfinite(self.min_rgb_score):
             raise LT3DError(f"filter: min_rgb_score must be a number, got {self.min_rgb_score}")
 
     def check_evidence(self, evidence: Evidence) -> None:
@@ -146,8 +147,7 @@ class Filter(ComposableStage):
         self.check_evidence(evidence)
         self.check_class_names(lidar.taxonomy)
         rgb = evidence.rgb
-        if rgb.frame is not None and lidar.frame is not None and rgb.frame is not lidar.frame:
-            raise LT3DError(f"filter: LiDAR table is in the {lidar.frame.value} frame, RGB in {rgb.frame.value}")
+        check_same_frame(self.name, lidar, "LiDAR", rgb, "RGB")
         radius = self.radii_per_row(lidar)
         finite = radius[np.isfinite(radius)]
         max_r = float(finite.max()) if len(finite) else 0.0

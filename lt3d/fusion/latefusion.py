@@ -38,7 +38,8 @@ from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
 from lt3d.fusion.cameras import CameraRig, box_arrays, camera_rows
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_into_sample_cameras_kernel
-from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
+                               class_counts)
 from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.taxonomy import load_taxonomy
 
@@ -164,9 +165,7 @@ class LateFusion(ComposableStage):
             if table.taxonomy is not None and table.taxonomy != cal.taxonomy:
                 raise LT3DError(f"latefusion: the {what} is in taxonomy '{table.taxonomy}' but the calibration "
                                 f"({cal.source or cal.method}) is for '{cal.taxonomy}'")
-        if evidence.cameras.frame is not None and lidar.frame is not None and evidence.cameras.frame != lidar.frame:
-            raise LT3DError(f"latefusion: the LiDAR table is in the {lidar.frame.value} frame but the cameras table "
-                            f"in the {evidence.cameras.frame.value} frame")
+        check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
         tax = load_taxonomy(cal.taxonomy)
         for table, what in ((lidar, "LiDAR boxes"), (evidence.boxes2d, "2D boxes")):
             unknown = sorted(set(unique_strings(table, "label")) - set(tax.classes))

@@ -15,7 +15,8 @@ import numpy as np
 from lt3d.errors import LT3DError
 from lt3d.fusion.cameras import CameraRig, box_arrays, camera_boxes_to_2d, detections_per_camera
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
-from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar, class_counts
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
+                               class_counts)
 from lt3d.tables.table import Table, column_codes, unique_strings
 
 
@@ -78,12 +79,8 @@ class Rescore(ComposableStage):
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         check_lidar(lidar, self.name)
         self.check_evidence(evidence)
-        cams = evidence.cameras
-        for table, what in ((lidar, "LiDAR"), (evidence.rgb, "RGB")):
-            if table is not None and table.frame is not None and cams.frame is not None and table.frame != cams.frame:
-                # Projecting ego-frame boxes with global-frame camera poses gives silently wrong scores.
-                raise LT3DError(f"rescore: the {what} table is in the {table.frame.value} frame but the cameras table "
-                                f"in the {cams.frame.value} frame")
+        check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
+        check_same_frame(self.name, evidence.rgb, "RGB", evidence.cameras, "cameras")
         status = self.match_status(lidar, evidence)
         factor = np.where(status == 1, self.up_factor, np.where(status == 0, self.down_factor, 1.0))
         scores = lidar.col("score").astype(np.float64) * factor

@@ -101,6 +101,15 @@ class ComposableStage:
         return table.with_provenance({"stage": self.name, "parameters": self.parameters()})
 
 
+def check_same_frame(stage: str, table: Table | None, what: str, other: Table | None, other_what: str) -> None:
+    """Two tables a stage combines must declare the same frame (when both declare one): an
+    ego-frame table projected with global-frame poses gives silently wrong results."""
+    if table is None or other is None or table.frame is None or other.frame is None or table.frame is other.frame:
+        return
+    raise LT3DError(f"{stage}: the {what} table is in the {table.frame.value} frame but the {other_what} table in the "
+                    f"{other.frame.value} frame")
+
+
 def check_lidar(lidar: Table, stage: str) -> None:
     if lidar.kind is not TableKind.BOXES3D:
         raise LT3DError(f"stage '{stage}': the LiDAR input must be a boxes3d table, got {lidar.kind.value}")

@@ -69,9 +69,9 @@ class SynthConfig:
         tail_boost: exponent < 1 flattens the class frequencies (1.0 = nuScenes-like imbalance).
         val_fraction: fraction of scenes in the val split.
         workers: processes generating scenes.
-        tables_only: write the nuScenes tables only, no sensor files (scale benchmarks): keyframes
-            are still cast so that ``num_lidar_pts`` and visibility are the same as with files, but
-            no sweep or image is written and ``sweeps`` is ignored (one LiDAR sample_data per sample).
+        tables_only: write the nuScenes tables only, no sensor files (scale benchmarks): no ray is
+            cast, ``num_lidar_pts`` is estimated from each box's angular extent (no occlusion, so
+            every box is fully visible), and ``sweeps`` is ignored (one LiDAR sample_data per sample).
     """
 
     scenes: int = 10

@@ -122,11 +122,11 @@ class _SceneWriter:
         if self.cfg.tables_only:
             # No rays: unoccluded point counts from the boxes' angular extents (a tables-only world
             # is for scale benchmarks; its num_lidar_pts are estimates, every box fully visible).
+            # Only keyframes are visited (run() passes one sweep per sample).
             counts = expected_point_counts(sensor[:3, 3], centers, self.lwh, self.yaw, self.cfg.beams,
                                            self.cfg.azimuth_steps, self.cfg.dropout)
-            if is_key:
-                self.key_counts[j // KEYFRAME_EVERY] = (counts, counts)
-                self._render_cameras(j, j // KEYFRAME_EVERY, ts, ego, ego_pos, centers)
+            self.key_counts[j // KEYFRAME_EVERY] = (counts, counts)
+            self._render_cameras(j, j // KEYFRAME_EVERY, ts, ego, ego_pos, centers)
         else:
             points, hit_box, ray, free = cast(sensor[:3, 3], ego_yaw, self.dirs, centers, self.lwh, self.yaw,
                                               self.rng, self.cfg.range_noise_m, self.cfg.dropout)
@@ -189,7 +189,7 @@ class _SceneWriter:
                 "rotation": q.tolist(), "num_lidar_pts": n_lidar, "num_radar_pts": n_radar}
 
     def run(self) -> dict[str, list]:
-        # Tables only: keyframes alone (their casts give num_lidar_pts), no sensor files written.
+        # Tables only: keyframes alone, no sensor files written.
         sweeps = 1 if self.cfg.tables_only else self.cfg.sweeps
         lidar_sd = [self.write_sweep(j) for j in sweep_indices(self.cfg.samples_per_scene, sweeps)]
         _link(lidar_sd)
