@@ -97,8 +97,8 @@ def _install_signal_handlers() -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: run the app, turning domain errors into one line per problem and exit 1;
-    SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
+    """Entry point: run the app, turning domain and filesystem errors into one line per problem and
+    exit 1; SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _install_signal_handlers()
     try:
@@ -114,6 +114,14 @@ def main(argv: list[str] | None = None) -> None:
     except (typer.Abort, KeyboardInterrupt):
         print("aborted", file=sys.stderr)
         sys.exit(130)
+    except OSError as exc:
+        # Filesystem errors are user errors: the atomic writers already name their output; this
+        # catches the rest (an input that is a folder, an unreadable file) with the file's name.
+        if _interrupted_cause(exc) is not None:
+            _exit_interrupted(_interrupted_cause(exc))
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        sys.exit(1)
     except Exception as exc:
         # A signal that arrives inside compiled code (a numba kernel) comes back wrapped in a
         # SystemError whose cause is our Interrupted.

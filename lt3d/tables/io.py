@@ -101,19 +101,85 @@ def refuse_overwriting_inputs(output: str | Path, inputs: list[str | Path]) -> N
             raise LT3DError(f"output {output} is the same file as input {inp}; refusing to overwrite an input")
 
 
-def atomic_write_bytes(path: str | Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file."""
-    path = Path(path)
+def _make_parents(path: Path) -> Path | None:
+    """Create ``path``'s missing parent folders; return the topmost one created (removed again if
+    the write fails, so that a failed command leaves nothing behind), or None."""
+    created = None
+    for parent in path.parents:
+        if parent.exists():
+            break
+        created = parent
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    return created
+
+
+def write_error(path: Path, exc: OSError) -> LT3DError:
+    """One line naming the output path and the cause of a filesystem failure (read-only folder,
+    full disk, a folder where a file is expected, a file where a folder is needed)."""
+    if isinstance(exc, IsADirectoryError) and path.is_dir():
+        return LT3DError(f"cannot write {path}: it is an existing folder (give a file path)")
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        return LT3DError(f"cannot write {path}: {blocking} is a file, not a folder")
+    return LT3DError(f"cannot write {path}: {exc.strerror or exc}")
+
+
+@contextlib.contextmanager
+def _removed_on_failure(path: Path, tmp_suffix: str, make_tmp):
+    """The shared core of the atomic writers: create missing parents and a temporary sibling, yield
+    it, and on any failure or interruption remove the temporary and the parents created; an
+    OSError becomes an LT3DError naming ``path``."""
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        created = _make_parents(path)
+    except OSError as exc:
+        raise write_error(path, exc) from exc
+    tmp = None
+    try:
+        tmp = make_tmp(prefix=f".{path.name}.", suffix=tmp_suffix, dir=path.parent)
+        try:
+            yield tmp
+        except BaseException:
+            if os.path.isdir(tmp):
+                shutil.rmtree(tmp, ignore_errors=True)
+            elif os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+    except BaseException as exc:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        if isinstance(exc, OSError) and _concerns_output(exc, path):
+            raise write_error(path, exc) from exc
+        if isinstance(exc, LT3DError) and tmp and tmp in str(exc):
+            # A file written inside a temporary output folder: name where it was going.
+            raise LT3DError(str(exc).replace(tmp, str(path))) from exc
         raise
+
+
+def _concerns_output(exc: OSError, path: Path) -> bool:
+    """Whether a filesystem error came from writing ``path`` (or its temporary), rather than from
+    reading some input inside the ``with`` block (that error keeps its own file name)."""
+    names = [str(n) for n in (exc.filename, exc.filename2) if n]
+    targets = [str(path), *(str(p) for p in path.parents)]
+    tmp_prefix = str(path.parent / f".{path.name}.")
+    return not names or any(n in targets or n.startswith(tmp_prefix) for n in names)
+
+
+def _mkstemp_path(**kwargs) -> str:
+    fd, tmp = tempfile.mkstemp(**kwargs)
+    os.close(fd)
+    return tmp
+
+
+def atomic_write_bytes(path: str | Path, write, *, tmp_suffix: str = ".tmp") -> None:
+    """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file, and a
+    failure (LT3DError naming ``path`` for filesystem errors) leaves nothing behind. ``tmp_suffix``
+    is for writers that insist on an extension (``np.savez``)."""
+    path = Path(path)
+    with _removed_on_failure(path, tmp_suffix, _mkstemp_path) as tmp:
+        write(tmp)
+        if path.is_dir():
+            raise IsADirectoryError(21, "Is a directory", str(path))
+        os.replace(tmp, path)
 
 
 @contextlib.contextmanager
@@ -123,10 +189,9 @@ def atomic_output_dir(path: str | Path):
     is removed. Readers never see half a report."""
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise LT3DError(f"{path}: exists and is not a folder")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    try:
+        raise LT3DError(f"cannot write {path}: it exists and is not a folder")
+    with _removed_on_failure(path, ".tmp", tempfile.mkdtemp) as tmp:
+        tmp = Path(tmp)
         yield tmp
         if path.exists():
             for entry in tmp.iterdir():
@@ -137,9 +202,6 @@ def atomic_output_dir(path: str | Path):
             tmp.rmdir()
         else:
             os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_parquet(table: Table, path: str | Path) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from lt3d.detectors.ops.bev_iou import rotated_iou_bev
 from lt3d.geometry import points_in_boxes
+from lt3d.tables.io import atomic_write_bytes
 
 
 @dataclass(frozen=True)
@@ -52,9 +53,8 @@ class PasteDatabase:
                    np.concatenate(chunks) if chunks else np.zeros((0, 5), np.float32), np.cumsum(counts))
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, boxes=self.boxes, labels=self.labels, points=self.points, offsets=self.offsets)
-        tmp.replace(path)
+        atomic_write_bytes(path, lambda tmp: np.savez(tmp, boxes=self.boxes, labels=self.labels, points=self.points,
+                                                      offsets=self.offsets), tmp_suffix=".npz")
 
     @classmethod
     def load(cls, path: Path) -> "PasteDatabase":

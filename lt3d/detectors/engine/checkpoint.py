@@ -10,8 +10,6 @@ checkpoints ``optimizer``, ``scheduler``, ``epoch`` (epochs completed), ``step``
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -22,6 +20,7 @@ from lt3d.detectors import registry
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import from_dict
 from lt3d.errors import LT3DError
+from lt3d.tables.io import atomic_write_bytes
 from lt3d.taxonomy import Taxonomy, load_taxonomy
 
 FORMAT = "lt3d-detector-checkpoint/1"
@@ -35,16 +34,7 @@ def bundled_path(detector: str, name: str) -> Path:
 
 def save_checkpoint(payload: dict, path: Path) -> None:
     """``torch.save`` to a temp file in the same folder, then rename: never a partial checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, lambda tmp: torch.save(payload, tmp))
 
 
 def sha256(path: Path) -> str:

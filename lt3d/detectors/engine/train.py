@@ -26,6 +26,7 @@ from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.errors import LT3DError
+from lt3d.tables.io import atomic_write_bytes
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
 
@@ -93,10 +94,8 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     ax.set_title(f"training loss: {metrics_csv.parent.name}")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = out_png.with_name(out_png.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    atomic_write_bytes(out_png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-    tmp.replace(out_png)
 
 
 def model_inputs(plugin, batch: dict) -> tuple:
