@@ -2,6 +2,7 @@
 temporary file left at the target (the multi-file outputs are written into a temporary folder
 that is renamed at the end)."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -45,3 +46,25 @@ def test_an_interrupt_wrapped_by_compiled_code_is_still_an_interrupt():
     except SystemError as outer:
         assert _interrupted_cause(outer).signum == signal.SIGTERM
     assert _interrupted_cause(ValueError("unrelated")) is None
+
+
+def test_worker_processes_leave_interrupts_to_the_parent(tmp_path):
+    """Forked workers inherit the CLI's handlers; they must neither print a traceback when the pool
+    stops them at the end of a successful run (``Pool.terminate`` sends SIGTERM), nor when a Ctrl-C
+    reaches the whole process group: the parent alone reports, once."""
+    cmd = [sys.executable, "-m", "lt3d", "synth", "--scenes", "4", "--samples-per-scene", "3", "--workers", "2",
+           "--tables-only"]
+    done = subprocess.run([*cmd, "-o", str(tmp_path / "ok")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
+    target = tmp_path / "interrupted"
+    proc = subprocess.Popen([*cmd[:5], "40", *cmd[6:], "-o", str(target)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not any(p.name.startswith(".interrupted.") for p in tmp_path.iterdir()):
+        time.sleep(0.1)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: every process of the group
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert err.strip() == "error: interrupted (SIGINT)", err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok"]

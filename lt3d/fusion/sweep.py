@@ -14,6 +14,7 @@ from lt3d.eval.evaluate import class_and_group_aps
 from lt3d.eval.inputs import EvalInputs, prepare_inputs
 from lt3d.fusion.filter import Filter
 from lt3d.tables.table import Table
+from lt3d.parallel import fork_pool
 
 # Inputs shared with forked workers (copy-on-write), set by ``sweep_radii`` before the pool starts.
 _STATE: dict = {}
@@ -93,7 +94,7 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: 
                 if progress:
                     progress(f"evaluated {len(results)} of {len(settings)} settings")
         else:
-            with mp.get_context("fork").Pool(workers) as pool:
+            with fork_pool(workers) as pool:
                 for res in pool.imap(_evaluate_setting, range(len(settings))):
                     results.append(res)
                     if progress:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
 from pathlib import Path
 
 import cv2
@@ -18,6 +17,7 @@ from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, LIDAR_TO_EGO_R, LIDAR_TO_EGO_
 from lt3d.data.synth.world import ANNOTATION_RANGE_M, Scene, make_scene
 from lt3d.errors import LT3DError
 from lt3d.geometry import matrix_to_quat, points_in_boxes
+from lt3d.parallel import fork_pool
 
 SWEEP_DT_S = 0.05  # 20 Hz LiDAR
 KEYFRAME_EVERY = 10  # 2 Hz keyframes
@@ -275,7 +275,7 @@ def generate(out_dir: str | Path, cfg: SynthConfig, progress=None) -> dict:
     jobs = [(cfg, i, name, str(out)) for i, name in enumerate(names)]
     results = []
     if cfg.workers > 1 and len(jobs) > 1:
-        with mp.get_context("fork").Pool(cfg.workers) as pool:
+        with fork_pool(cfg.workers) as pool:
             for res in pool.imap(simulate_scene, jobs):
                 results.append(res)
                 if progress:

@@ -27,6 +27,7 @@ from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.errors import LT3DError
 from lt3d.tables.io import atomic_write_bytes
+from lt3d.parallel import quiet_worker_signals
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
 
@@ -206,8 +207,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             dataset.epoch = epoch
             order = indices_for(epoch)
             loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
-                                                 num_workers=request.workers, collate_fn=collate_fn, drop_last=True,
-                                                 persistent_workers=False)
+                                                 worker_init_fn=quiet_worker_signals, num_workers=request.workers,
+                                                 collate_fn=collate_fn, drop_last=True, persistent_workers=False)
             net.train()
             rows = []
             for batch in loader:
