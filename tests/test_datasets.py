@@ -141,6 +141,18 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     assert code == 0, err
     code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "-o", tmp_path / "bare.png")
     assert code == 0, err
+    # An ego-frame prediction table on a global-frame dataroot is refused (hardening §3), nothing drawn.
+    from dataclasses import replace
+
+    from lt3d.data.render import render_sample
+    from lt3d.errors import LT3DError
+    from lt3d.tables import read_parquet
+    from lt3d.tables.schema import Frame
+
+    ego = replace(read_parquet(tmp_path / "gt" / "gt.parquet"), frame=Frame.EGO)
+    with pytest.raises(LT3DError, match="render: the ego table is in the ego frame"):
+        render_sample(ds, token, tmp_path / "ego.png", preds=[("ego", ego)])
+    assert not (tmp_path / "ego.png").exists()
     with_gt, bare = cv2.imread(str(tmp_path / "r.png")), cv2.imread(str(tmp_path / "bare.png"))
     assert with_gt.shape[1] > 1000
     # The GT boxes are drawn in their class colours (tab20): pixels near car's colour appear with

@@ -12,6 +12,8 @@ from lt3d.data.nuscenes import NuScenesDataset
 from lt3d.fusion.cameras import box_arrays
 from lt3d.fusion.projection import BOX_EDGES
 from lt3d.geometry import box_corners, quat_to_yaw
+from lt3d.errors import LT3DError
+from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table
 
 BEV_RANGE_M = 60.0
@@ -34,6 +36,15 @@ def _boxes_of(table: Table | None, token: str, score_min: float | None) -> Table
     return table.filter(keep)
 
 
+def check_global_frame(tables: list[tuple[str, Table | None]], command: str) -> None:
+    """A nuScenes-format dataroot places LiDAR and cameras in the global frame; a table declared in
+    another frame would be drawn (or projected) off by the ego pose: refused."""
+    for name, table in tables:
+        if table is not None and table.frame is not None and table.frame is not Frame.GLOBAL:
+            raise LT3DError(f"{command}: the {name} table is in the {table.frame.value} frame, but a nuScenes-format "
+                            "dataroot's sensors are in the global frame")
+
+
 def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, gt: Table | None = None,
                   preds: list[tuple[str, Table]] | None = None, nsweeps: int = 1, score_min: float = 0.3,
                   camera: str | None = None) -> Path:
@@ -47,6 +58,7 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
         score_min: predictions below this score are not drawn.
         camera: draw only this camera (default: all six in a grid).
     """
+    check_global_frame([("GT", gt), *(preds or [])], "render")
     import matplotlib
 
     matplotlib.use("Agg")
