@@ -56,6 +56,22 @@ def run_cli(capsys):
     return _run
 
 
+@pytest.fixture(scope="session")
+def small_tables(tmp_path_factory):
+    """A 6-sample simulated world: GT_DIR ``gt`` and LiDAR, RGB and 2D detection tables."""
+    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
+    from lt3d.tables import write_parquet
+
+    root = tmp_path_factory.mktemp("small_tables")
+    world = simulate_world(n_samples=6, seed=2)
+    write_gt_dir(root / "gt", GTDir(world.gt, world.frames, world.cameras, world.bike_racks))
+    write_parquet(simulate_lidar(world, max_per_sample=40), root / "lidar.parquet")
+    write_parquet(simulate_rgb(world, max_per_sample=20), root / "rgb.parquet")
+    write_parquet(simulate_2d(world), root / "b2d.parquet")
+    return root
+
+
 # --- detector fixtures: a tiny synthetic world and a two-epoch CenterPoint run on it -----------
 from lt3d.data.synth import SynthConfig, generate  # noqa: E402
 

@@ -171,6 +171,9 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     assert code == 1 and "not empty" in err
     code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", "nope", "-o", tmp_path / "g2")
     assert code == 1 and "unknown split 'nope'" in err and not (tmp_path / "g2").exists()
+    # A taxonomy that maps none of the dataset's categories is refused, not an empty export.
+    code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", "val", "--taxonomy", "av2", "-o", tmp_path / "g3")
+    assert code == 1 and "taxonomy 'av2' maps none of the" in err and not (tmp_path / "g3").exists(), err
 
 
 def test_real_nuscenes_keyframe_lidar(nusc_infos):

@@ -13,20 +13,11 @@ import tempfile
 import pyarrow.parquet as pq
 import pytest
 
-from lt3d.data.gt_dir import GTDir, write_gt_dir
-from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
-from lt3d.tables import write_parquet
 
 
-@pytest.fixture(scope="module")
-def inputs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fs_inputs")
-    world = simulate_world(n_samples=6, seed=2)
-    write_gt_dir(root / "gt", GTDir(world.gt, world.frames, world.cameras, world.bike_racks))
-    write_parquet(simulate_lidar(world, max_per_sample=40), root / "lidar.parquet")
-    write_parquet(simulate_rgb(world, max_per_sample=20), root / "rgb.parquet")
-    write_parquet(simulate_2d(world), root / "b2d.parquet")
-    return root
+@pytest.fixture
+def inputs(small_tables):
+    return small_tables
 
 
 # Each writing command with its output placeholder OUT; `folder` marks commands whose output is a folder.

@@ -40,6 +40,9 @@ def test_gt_command_on_real_infos(nusc_infos, run_cli, tmp_path):
     assert "1 box(es) outside the 10 detection classes were dropped" in out and "68 GT boxes" in out
     code, out, err = run_cli("info", tmp_path / "gt" / "gt.parquet")
     assert code == 0 and "rows      68" in out and "frame     global" in out
+    # The infos carry their own 10-class labels: a --taxonomy would be silently ignored, so it is refused.
+    code, _, err = run_cli("gt", "--infos", nusc_infos, "--taxonomy", "av2", "-o", tmp_path / "gt2")
+    assert code == 1 and "--taxonomy applies to --dataroot only" in err and not (tmp_path / "gt2").exists()
 
 
 def test_gt2d_matches_the_infos_2d_boxes(nusc_infos):

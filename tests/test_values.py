@@ -24,3 +24,29 @@ def test_stages_refuse_nan_parameters(stage, kwargs):
     cls = {"filter": Filter, "rescore": Rescore, "latefusion": LateFusion}[stage]
     with pytest.raises(LT3DError):
         cls(**kwargs)
+
+
+@pytest.mark.parametrize("value", ["-5", "0", "nan"])
+def test_eval_refuses_class_ranges_that_are_not_distances(small_tables, run_cli, tmp_path, value):
+    code, _, err = run_cli("eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet",
+                           "--class-range", f"car={value}", "-o", tmp_path / "ev", "-q", "--no-plots")
+    assert code == 1 and "class ranges must be > 0 m" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "ev").exists()
+
+
+def test_an_infinite_class_range_is_no_limit(small_tables, run_cli, tmp_path):
+    """inf stays allowed: every car with points counts, however far (a count by hand), more than
+    within the default 50 m."""
+    import json
+
+    from lt3d.tables import read_parquet
+
+    num_gt = {}
+    for name, extra in (("inf", ["--class-range", "car=inf"]), ("default", [])):
+        code, _, err = run_cli("eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", *extra,
+                               "-o", tmp_path / name, "-q", "--no-plots")
+        assert code == 0, err
+        num_gt[name] = json.loads((tmp_path / name / "metrics_summary.json").read_text())["lt3d"]["num_gt"]["car"]
+    gt = read_parquet(small_tables / "gt" / "gt.parquet")
+    n_cars = int(((gt.col("label") == "car") & (gt.col("num_lidar_pts") + gt.col("num_radar_pts") > 0)).sum())
+    assert num_gt["inf"] == n_cars > num_gt["default"], (num_gt, n_cars)

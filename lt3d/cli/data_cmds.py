@@ -75,7 +75,8 @@ def gt_command(
     dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes-format dataset root.")] = None,
     version: Annotated[Optional[str], typer.Option(help="e.g. v1.0-trainval, v1.0-mini (default: the one present).")] = None,
     split: Annotated[str, typer.Option(help="train, val, test, mini_train, mini_val, all, or a scene-list file.")] = "val",
-    taxonomy: Annotated[str, typer.Option(help="Taxonomy of the exported labels.")] = "nuscenes-lt3d",
+    taxonomy: Annotated[Optional[str], typer.Option(
+        help="Taxonomy of the exported labels (--dataroot only; default nuscenes-lt3d).")] = None,
     av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root (instead of --dataroot).")] = None,
     infos: Annotated[Optional[Path], typer.Option(help="mmdet3d nuScenes infos JSON (10 classes) instead of --dataroot.")] = None,
 ) -> None:
@@ -85,6 +86,12 @@ def gt_command(
 
     if sum(x is not None for x in (dataroot, av2_root, infos)) != 1:
         raise LT3DError("give exactly one of --dataroot (nuScenes format), --av2-root or --infos")
+    source = "--infos" if infos is not None else "--av2-root" if av2_root is not None else None
+    if source and taxonomy is not None:
+        # Their labels come with the file (the infos' 10 classes, AV2's categories): a taxonomy
+        # cannot be chosen, and a silently ignored option would mislead.
+        raise LT3DError(f"gt: --taxonomy applies to --dataroot only; {source} exports its own labels "
+                        f"({'nuscenes' if infos is not None else 'av2'} taxonomy)")
     start = time.time()
     if infos is not None:
         from lt3d.data.mmdet3d_infos import read_infos
@@ -105,7 +112,7 @@ def gt_command(
         samples = ds.split_samples(split)
         if not samples:
             raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
-        tables = ds.gt_tables(samples, taxonomy)
+        tables = ds.gt_tables(samples, taxonomy or "nuscenes-lt3d")
         gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
     if gt_dir.cameras is not None and len(gt_dir.cameras):
         from dataclasses import replace

@@ -351,6 +351,10 @@ class NuScenesDataset:
         labels = np.array([tax.category_map.get(c, "") for c in self.ann_category[in_split]], dtype=object)
         racks = in_split[self.ann_category[in_split] == (tax.bike_rack_category or "static_object.bicycle_rack")]
         rows = in_split[labels != ""]
+        if len(in_split) and not len(rows):
+            seen = sorted(set(self.ann_category[in_split]))
+            raise LT3DError(f"taxonomy '{tax.name}' maps none of the {len(in_split)} annotations of {self.dataroot} "
+                            f"(categories {summarise_items(seen, 3)}): it has no category map for this dataset")
         samples = tuple(sample_tokens)
         gt = self._boxes(rows, np.array([tax.category_map[c] for c in self.ann_category[rows]], dtype=object),
                          tax.name, samples)

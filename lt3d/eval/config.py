@@ -81,6 +81,13 @@ class EvalConfig:
         }
 
 
+def _check_ranges(ranges: dict[str, float], what: str) -> None:
+    """Evaluation ranges are distances: positive, inf for no limit (NaN would silently drop every box)."""
+    bad = [f"{c}={v}" for c, v in ranges.items() if not float(v) > 0]
+    if bad:
+        raise LT3DError(f"{what} must be > 0 m (inf for no limit), got {', '.join(bad)}")
+
+
 def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> EvalConfig:
     known = set(EvalConfig.__dataclass_fields__) - {"taxonomy", "class_range_m"}
     unknown = sorted(set(spec) - known - {"taxonomy", "class_range_m"})
@@ -92,6 +99,7 @@ def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> Eva
     bad = sorted(set(ranges) - set(tax.classes))
     if bad:
         raise LT3DError(f"{source}: class_range_m has classes not in taxonomy '{tax.name}': {', '.join(bad)}")
+    _check_ranges(ranges, f"{source}: class_range_m")
     kwargs = {k: spec[k] for k in known if k in spec}
     for key in ("dist_ths_m", "lca_levels", "orient_period_pi"):
         if key in kwargs:
@@ -127,5 +135,6 @@ def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None 
         bad = sorted(set(class_range_m) - set(cfg.class_names))
         if bad:
             raise LT3DError(f"class ranges given for classes not in '{cfg.taxonomy.name}': {', '.join(bad)}")
+        _check_ranges(class_range_m, "class ranges")
         cfg = replace(cfg, class_range_m={**cfg.class_range_m, **class_range_m})
     return cfg
