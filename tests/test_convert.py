@@ -73,22 +73,46 @@ def test_size_order_and_yaw(tmp_path):
     assert table.col("attribute")[0] is None
 
 
+def _box(doc):
+    return doc["results"]["sample000"][0]
+
+
 @pytest.mark.parametrize("mutate, message", [
-    (lambda b: b.update(detection_name="unicorn"), "labels fit no built-in taxonomy (closest: 'nuscenes-lt3d' lacks unicorn)"),
-    (lambda b: b.update(translation=[float("nan"), 0, 0]), "column 'x' has NaN/inf"),
-    (lambda b: b.pop("size"), "missing size"),
-    (lambda b: b.update(size=[1, 1]), "wrong length of size"),
+    (lambda d: _box(d).update(detection_name="unicorn"), "labels fit no built-in taxonomy (closest: 'nuscenes-lt3d' lacks unicorn)"),
+    (lambda d: _box(d).update(translation=[float("nan"), 0, 0]), "column 'x' has NaN/inf in 1 row(s): 0 (sample sample000)"),
+    (lambda d: _box(d).pop("size"), "sample sample000 box 0: missing size"),
+    (lambda d: _box(d).update(size=[1, 1]), "sample sample000 box 0: 'size' is not a list of 3 numbers ([1, 1])"),
+    (lambda d: _box(d).update(translation=3.0), "sample sample000 box 0: 'translation' is not a list of 3 numbers (3.0)"),
+    (lambda d: _box(d).update(detection_name=7), "sample sample000 box 0: 'detection_name' is not a string (7)"),
+    (lambda d: d["results"]["sample000"].__setitem__(0, 5), "sample sample000 box 0: is not an object (a JSON int)"),
+    # A zero rotation quaternion would silently become yaw 0.
+    (lambda d: _box(d).update(rotation=[0, 0, 0, 0]), "quaternion (qw, qx, qy, qz) is not unit length (zero or scaled) "
+                                                      "in 1 row(s): 0 (sample sample000)"),
+    (lambda d: _box(d).update(velocity=[float("inf"), 0]), "column 'vx' is infinite in 1 row(s): 0 (sample sample000)"),
+    (lambda d: _box(d).update(velocity=[1, "fast"]), "sample sample000 box 0: 'velocity' has a non-numeric entry"),
 ])
 def test_bad_json_input_gives_clear_error_and_writes_nothing(tmp_path, run_cli, mutate, message):
     doc = random_results(n_samples=2)
-    mutate(doc["results"]["sample000"][0])
+    mutate(doc)
     src = tmp_path / "in.json"
     src.write_text(json.dumps(doc))
     out_path = tmp_path / "out.parquet"
     code, out, err = run_cli("convert", src, "-o", out_path)
     assert code == 1
-    assert message in err and "Traceback" not in err
+    assert message in err and "Traceback" not in err, err
     assert not out_path.exists()
+
+
+def test_a_sample_given_twice_is_refused(tmp_path, run_cli):
+    """JSON readers keep the last of duplicate keys: the first copy's boxes would vanish silently."""
+    doc = random_results(n_samples=2)
+    text = json.dumps(doc)
+    first = json.dumps(doc["results"]["sample000"])
+    src = tmp_path / "dup.json"
+    src.write_text(text.replace('"results": {', '"results": {"sample001": ' + first + ", ", 1))
+    code, _, err = run_cli("convert", src, "-o", tmp_path / "out.parquet")
+    assert code == 1 and "duplicate key(s) sample001" in err, err
+    assert not (tmp_path / "out.parquet").exists()
 
 
 def test_corrupt_json_and_same_output_as_input(tmp_path, run_cli):

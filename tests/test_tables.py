@@ -121,3 +121,109 @@ def test_pandas_round_trip_and_validation():
     assert list(back["label"]) == ["car", "child", "car"] and np.allclose(back["x"], [1, 2, 3])
     with pytest.raises(LT3DError, match="labels not in"):
         Table.from_pandas(frame.assign(label=["car", "Car", "car"]), TableKind.BOXES3D, taxonomy="nuscenes-lt3d")
+
+
+# --- plain Parquet (no lt3d metadata) and corrupt metadata (hardening §5, §6) -----------------
+
+def _plain(small_tables, tmp_path, name: str, src: str) -> str:
+    """A copy of one of the small tables without its lt3d metadata, as pandas/polars would write it."""
+    path = tmp_path / name
+    pq.write_table(pq.read_table(small_tables / src).replace_schema_metadata(None), path)
+    return str(path)
+
+
+PLAIN = {"boxes3d": "lidar.parquet", "boxes2d": "b2d.parquet", "cameras": "gt/cameras.parquet",
+         "frames": "gt/frames.parquet"}
+
+
+@pytest.mark.parametrize("kind", list(PLAIN))
+@pytest.mark.parametrize("command", ["info", "validate", "convert"])
+def test_every_table_command_accepts_plain_parquet_and_infers_the_kind(small_tables, run_cli, tmp_path, kind,
+                                                                     command):
+    plain = _plain(small_tables, tmp_path, "plain.parquet", PLAIN[kind])
+    rows = pq.read_metadata(plain).num_rows
+    args = {"info": ["info", plain, "--json"], "validate": ["validate", plain],
+            "convert": ["convert", plain, "-o", tmp_path / "out.parquet"]}[command]
+    code, out, err = run_cli(*args)
+    assert code == 0, err
+    if command == "info":
+        import json
+
+        summary = json.loads(out)
+        assert summary["kind"] == kind and summary["rows"] == rows
+    elif command == "validate":
+        assert f"ok: {plain} ({kind}, {rows} rows)" in out
+    else:
+        assert read_parquet(tmp_path / "out.parquet").kind.value == kind
+
+
+def test_kind_override_and_the_errors_of_inference(small_tables, run_cli, tmp_path):
+    plain = _plain(small_tables, tmp_path, "plain.parquet", "lidar.parquet")
+    code, _, err = run_cli("validate", plain, "--kind", "cameras")
+    assert code == 1 and "missing column 'fx'" in err
+    # Columns of no kind: the closest kind and what it lacks.
+    pq.write_table(pa.table({"sample_token": ["a"], "label": ["car"], "x1": [0.0], "y1": [0.0]}), tmp_path / "odd.parquet")
+    code, _, err = run_cli("info", tmp_path / "odd.parquet")
+    assert code == 1 and "fit no table kind (closest: boxes2d, which lacks camera, score, x2, y2)" in err, err
+    # Columns of two kinds at once: ambiguous, --kind decides.
+    both = pq.read_table(small_tables / "b2d.parquet").replace_schema_metadata(None)
+    for name in ("x", "y", "z", "length", "width", "height", "yaw", "vx", "vy"):
+        both = both.append_column(name, pa.array(np.ones(both.num_rows)))
+    pq.write_table(both, tmp_path / "both.parquet")
+    code, _, err = run_cli("info", tmp_path / "both.parquet")
+    assert code == 1 and "fit several kinds (boxes3d, boxes2d); pass --kind" in err, err
+    code, out, err = run_cli("validate", tmp_path / "both.parquet", "--kind", "boxes2d")
+    assert code == 0 and "(boxes2d," in out, err
+
+
+def test_rescore_takes_plain_2d_and_camera_tables(small_tables, run_cli, tmp_path):
+    b2d = _plain(small_tables, tmp_path, "b2d.parquet", "b2d.parquet")
+    cams = _plain(small_tables, tmp_path, "cams.parquet", "gt/cameras.parquet")
+    for boxes2d, cameras, out in ((small_tables / "b2d.parquet", small_tables / "gt/cameras.parquet", "lt3d"),
+                                  (b2d, cams, "plain")):
+        code, _, err = run_cli("rescore", "--lidar", small_tables / "lidar.parquet", "--boxes2d", boxes2d, "--cameras",
+                               cameras, "-o", tmp_path / f"{out}.parquet", "-q")
+        assert code == 0, err
+    np.testing.assert_array_equal(read_parquet(tmp_path / "plain.parquet").col("score"),
+                                  read_parquet(tmp_path / "lt3d.parquet").col("score"))
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("lt3d.frame", b"sideways", "corrupt lt3d metadata 'lt3d.frame' ('sideways', expected global or ego)"),
+    ("lt3d.provenance", b"{not json", "corrupt lt3d metadata 'lt3d.provenance' (not JSON"),
+    ("lt3d.provenance", b"[1, 2]", "corrupt lt3d metadata 'lt3d.provenance' (expected a list of objects)"),
+    ("lt3d.samples", b"{\"a\": 1}", "corrupt lt3d metadata 'lt3d.samples' (a JSON dict, expected a list)"),
+    ("lt3d.samples", b"[1, 2]", "corrupt lt3d metadata 'lt3d.samples' (expected a list of sample tokens)"),
+    ("lt3d.taxonomy", b"klingon", "lt3d metadata 'lt3d.taxonomy': unknown taxonomy 'klingon'"),
+    ("lt3d.kind", b"spaceship", "unknown table kind 'spaceship' in metadata"),
+    ("lt3d.extra", b"\xff\xfe", "corrupt lt3d metadata 'lt3d.extra' (not UTF-8)"),
+])
+def test_corrupt_metadata_is_one_line_naming_the_key(tmp_path, run_cli, key, value, message):
+    path = tmp_path / "t.parquet"
+    write_parquet(boxes(), path)
+    data = pq.read_table(path)
+    pq.write_table(data.replace_schema_metadata({**data.schema.metadata, key.encode(): value}), path)
+    code, _, err = run_cli("info", path)
+    assert code == 1 and err.startswith(f"error: {path}: ") and message in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind, src, column, value, message", [
+    ("boxes2d", "b2d.parquet", "x2", -1.0, "inverted box (x2 < x1)"),
+    ("cameras", "gt/cameras.parquet", "qw", 0.0, "quaternion (qw, qx, qy, qz) is not unit length"),
+    ("frames", "gt/frames.parquet", "ego_qw", 2.0, "quaternion (ego_qw, ego_qx, ego_qy, ego_qz) is not unit length"),
+    ("boxes3d", "lidar.parquet", "vy", float("-inf"), "column 'vy' is infinite"),
+])
+def test_values_that_make_stages_silently_wrong_are_refused(small_tables, tmp_path, kind, src, column, value, message):
+    data = pq.read_table(small_tables / src)
+    values = data.column(column).to_numpy().copy()
+    values[0] = value
+    if column in ("qw", "ego_qw"):
+        for other in (c for c in data.column_names if c[-2:] in ("qx", "qy", "qz")):
+            data = data.set_column(data.column_names.index(other), other, pa.array(np.zeros(len(values))))
+    data = data.set_column(data.column_names.index(column), column, pa.array(values, data.schema.field(column).type))
+    pq.write_table(data, tmp_path / "bad.parquet")
+    token = data.column("sample_token")[0].as_py()
+    with pytest.raises(LT3DError) as info:
+        read_parquet(tmp_path / "bad.parquet", TableKind(kind))
+    assert any(message in p and f"0 (sample {token})" in p for p in info.value.problems), info.value.problems

@@ -47,14 +47,28 @@ def _infer_output_format(path: Path) -> Fmt:
     return mapping[suffix]
 
 
-def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None):
+class Kind(str, Enum):
+    boxes3d = "boxes3d"
+    boxes2d = "boxes2d"
+    frames = "frames"
+    cameras = "cameras"
+
+
+KIND_HELP = "Kind of a plain Parquet table (default: from its columns; lt3d tables say their own)."
+
+
+def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None = None):
     from lt3d.convert.av2 import read_av2_boxes
     from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
     from lt3d.convert.nuscenes_json import read_nuscenes_results
     from lt3d.tables.io import read_parquet
 
     if fmt is Fmt.parquet:
-        return read_parquet(path)
+        from lt3d.tables import TableKind
+
+        return read_parquet(path, TableKind(kind.value) if kind else None)
+    if kind is not None and kind is not (Kind.boxes2d if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt) else Kind.boxes3d):
+        raise LT3DError(f"{path}: --kind {kind.value} does not fit a {fmt.value} input")
     if fmt is Fmt.nuscenes_json:
         return read_nuscenes_results(path, taxonomy=taxonomy)
     if fmt in (Fmt.av2_feather, Fmt.av2_csv):
@@ -75,6 +89,7 @@ def convert(
     from_: Annotated[Optional[Fmt], typer.Option("--from", help="Input format (default: from the extension).")] = None,
     to: Annotated[Optional[Fmt], typer.Option(help="Output format (default: from the extension).")] = None,
     to_taxonomy: Annotated[Optional[str], typer.Option(help="Relabel into this taxonomy (classes without a counterpart are dropped).")] = None,
+    kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
 ) -> None:
     """Convert between nuScenes results JSON, AV2 feather/CSV, 2D detection files and lt3d Parquet."""
     from lt3d.convert.av2 import write_av2_boxes
@@ -84,7 +99,7 @@ def convert(
     refuse_overwriting_inputs(output, [input])
     in_fmt = from_ or _infer_input_format(input)
     out_fmt = to or _infer_output_format(output)
-    table = read_any_table(input, in_fmt, taxonomy)
+    table = read_any_table(input, in_fmt, taxonomy, kind)
     if to_taxonomy is not None:
         from lt3d.convert.relabel import relabel
         from lt3d.taxonomy import load_taxonomy
@@ -109,11 +124,12 @@ def info(
     table_path: Annotated[Path, typer.Argument(metavar="TABLE", help="A table (Parquet, nuScenes JSON, AV2 feather).")],
     *,
     json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+    kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
 ) -> None:
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
     import numpy as np
 
-    table = read_any_table(table_path, _infer_input_format(table_path), None)
+    table = read_any_table(table_path, _infer_input_format(table_path), None, kind)
     summary: dict = {
         "path": str(table_path),
         "kind": table.kind.value,
@@ -150,12 +166,14 @@ def info(
 @app.command()
 def validate(
     tables: Annotated[list[Path], typer.Argument(metavar="TABLE...", help="Tables to check.")],
+    *,
+    kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
 ) -> None:
     """Check tables against the schema; print every problem, exit 1 if any."""
     failures: list[str] = []
     for path in tables:
         try:
-            table = read_any_table(path, _infer_input_format(path), None)
+            table = read_any_table(path, _infer_input_format(path), None, kind)
         except LT3DError as exc:
             failures.extend(exc.problems)
             continue

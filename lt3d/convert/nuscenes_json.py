@@ -18,7 +18,7 @@ from typing import Optional
 import msgspec
 import numpy as np
 
-from lt3d.errors import LT3DError
+from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw
 from lt3d.tables.io import write_text
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -30,16 +30,55 @@ _BOX_KEYS = ("translation", "size", "rotation", "detection_name", "detection_sco
 
 
 def _load_json(path: Path) -> dict:
+    """The document, refusing duplicate keys (a sample given twice: json keeps only the last)."""
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
+    duplicates: list[str] = []
+
+    def pairs(items: list[tuple[str, object]]) -> dict:
+        out = dict(items)
+        if len(out) != len(items):
+            seen: set[str] = set()
+            duplicates.extend(k for k, _ in items if k in seen or seen.add(k))
+        return out
+
     try:
         with path.open() as fh:
-            doc = json.load(fh)
+            doc = json.load(fh, object_pairs_hook=pairs)
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise LT3DError(f"{path}: not a readable JSON file ({exc})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("results"), dict):
         raise LT3DError(f"{path}: not a nuScenes results file (no 'results' object)")
+    if duplicates:
+        raise LT3DError(f"{path}: duplicate key(s) {summarise_items(sorted(set(duplicates)))} (a sample or a box "
+                        "field given twice; JSON readers keep only the last)")
     return doc
+
+
+def _box_problem(box) -> str | None:
+    """What is wrong with one results box, or None."""
+    if not isinstance(box, dict):
+        return f"is not an object (a JSON {type(box).__name__})"
+    missing = [k for k in _BOX_KEYS if k not in box]
+    if missing:
+        return "missing " + ", ".join(missing)
+    for key, n in (("translation", 3), ("size", 3), ("rotation", 4), ("velocity", 2)):
+        value = box.get(key)
+        if key == "velocity" and value is None:
+            continue
+        if not isinstance(value, list) or len(value) != n:
+            return f"'{key}' is not a list of {n} numbers ({json.dumps(value)[:40]})"
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return f"'{key}' has a non-numeric entry ({json.dumps(value)[:40]})"
+    if not isinstance(box["detection_name"], str):
+        return f"'detection_name' is not a string ({json.dumps(box['detection_name'])[:40]})"
+    score = box["detection_score"]
+    if not isinstance(score, (int, float)) or isinstance(score, bool):
+        return f"'detection_score' is not a number ({json.dumps(score)[:40]})"
+    attribute = box.get("attribute_name")
+    if attribute is not None and not isinstance(attribute, str):
+        return f"'attribute_name' is not a string ({json.dumps(attribute)[:40]})"
+    return None
 
 
 class _Box(msgspec.Struct, gc=False):  # gc=False: no GC tracking of a million small objects
@@ -61,12 +100,15 @@ def _fast_columns(path: Path):
     """(columns, sample tokens, meta) decoded and type-checked by msgspec, or None when the file
     needs the tolerant path (NaN literals, malformed boxes: that path names every problem)."""
     try:
-        doc = msgspec.json.decode(path.read_bytes(), type=_Results)
+        raw = path.read_bytes()
+        doc = msgspec.json.decode(raw, type=_Results)
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
     except OSError as exc:
         raise LT3DError(f"{path}: not a readable JSON file ({exc})") from None
     boxes = [b for bs in doc.results.values() for b in bs]
+    if raw.count(b'"detection_name"') != len(boxes):
+        return None  # boxes lost to a sample key given twice (decoders keep the last): the tolerant path names it
     counts = [len(bs) for bs in doc.results.values()]
     tokens = np.repeat(np.asarray(list(doc.results), dtype=object), counts) if boxes else np.zeros(0, dtype=object)
     nan2 = (math.nan, math.nan)
@@ -109,12 +151,8 @@ def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Tabl
             problems.append(f"{path}: results['{sample_token}'] is not a list")
             continue
         for i, box in enumerate(boxes):
-            missing = [k for k in _BOX_KEYS if k not in box]
-            bad_len = [
-                k for k, n in (("translation", 3), ("size", 3), ("rotation", 4)) if k in box and len(box[k]) != n
-            ]
-            if missing or bad_len:
-                what = "missing " + ", ".join(missing) if missing else "wrong length of " + ", ".join(bad_len)
+            what = _box_problem(box)
+            if what is not None:
                 problems.append(f"{path}: sample {sample_token} box {i}: {what}")
                 continue
             tokens.append(sample_token)
@@ -124,8 +162,8 @@ def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Tabl
             trans.append(box["translation"])
             size.append(box["size"])
             rot.append(box["rotation"])
-            velocity = box.get("velocity", [math.nan, math.nan])
-            vel.append(velocity if velocity is not None and len(velocity) == 2 else [math.nan, math.nan])
+            velocity = box.get("velocity")
+            vel.append(velocity if velocity is not None else [math.nan, math.nan])
     raise_if_problems(problems, str(path))
     cols = {"tokens": np.asarray(tokens, dtype=object), "names": names, "scores": scores, "attrs": attrs,
             "trans": trans, "size": size, "rot": rot, "vel": vel}
@@ -174,9 +212,10 @@ def _results_table(path: Path, taxonomy: str | None, cols: dict, sample_tokens: 
 
 
 def to_nuscenes_results(table: Table) -> dict:
-    """A Boxes3D table (frame global) -> the nuScenes results document."""
-    if table.frame is not Frame.GLOBAL:
-        raise LT3DError(f"nuScenes results are in the global frame; this table's frame is {table.frame}")
+    """A Boxes3D table (frame global, or undeclared as in a plain Parquet file) -> the nuScenes
+    results document."""
+    if table.frame is not None and table.frame is not Frame.GLOBAL:
+        raise LT3DError(f"nuScenes results are in the global frame; this table is in the {table.frame.value} frame")
     quat = table_quaternions(table)
     trans = np.stack([table.col(c) for c in ("x", "y", "z")], axis=1).astype(np.float64)
     size = np.stack([table.col(c) for c in ("width", "length", "height")], axis=1).astype(np.float64)

@@ -23,6 +23,7 @@ from lt3d.tables.schema import (
     META_TAXONOMY,
     Frame,
     TableKind,
+    infer_kind,
 )
 from lt3d.tables.table import Table
 from lt3d.tables.validate import raise_if_problems, validate_arrow
@@ -31,9 +32,29 @@ from lt3d.taxonomy import infer_taxonomy, load_taxonomy
 PARQUET_SUFFIXES = (".parquet", ".pq")
 
 
-def _decode(meta: dict[bytes, bytes], key: bytes) -> str | None:
+def _decode(meta: dict[bytes, bytes], key: bytes, where: Path) -> str | None:
     value = meta.get(key)
-    return value.decode() if value is not None else None
+    if value is None:
+        return None
+    try:
+        return value.decode()
+    except UnicodeDecodeError:
+        raise LT3DError(f"{where}: corrupt lt3d metadata '{key.decode()}' (not UTF-8)") from None
+
+
+def _decode_json(meta: dict[bytes, bytes], key: bytes, where: Path, expected: type, default):
+    """A JSON metadata value of the ``expected`` type; a corrupt one is an error naming the key."""
+    text = _decode(meta, key, where)
+    if text is None:
+        return default
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise LT3DError(f"{where}: corrupt lt3d metadata '{key.decode()}' (not JSON: {exc.msg})") from None
+    if not isinstance(value, expected):
+        raise LT3DError(f"{where}: corrupt lt3d metadata '{key.decode()}' (a JSON {type(value).__name__}, "
+                        f"expected a {expected.__name__})")
+    return value
 
 
 def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False) -> Table:
@@ -42,7 +63,8 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     Args:
         path: Parquet file.
         kind: expected kind; when the file's metadata names another kind that is an error. When
-            the file has no lt3d metadata, ``kind`` is required.
+            the file has no lt3d metadata, ``kind`` (if given) says what it is, else it is inferred
+            from the columns (``infer_kind``).
         require_score: a Boxes3D table must have ``score`` (predictions); by default it may be
             absent (ground truth omits it).
 
@@ -57,7 +79,7 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     except (pa.ArrowException, OSError) as exc:
         raise LT3DError(f"{path}: not a readable Parquet file ({str(exc).splitlines()[0]})") from None
     meta = dict(data.schema.metadata or {})
-    file_kind = _decode(meta, META_KIND)
+    file_kind = _decode(meta, META_KIND, path)
     if file_kind is not None:
         try:
             found = TableKind(file_kind)
@@ -67,8 +89,19 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
             raise LT3DError(f"{path}: is a {found.value} table, expected {kind.value}")
         kind = found
     if kind is None:
-        raise LT3DError(f"{path}: has no lt3d metadata; say which kind of table it is")
-    taxonomy_name = _decode(meta, META_TAXONOMY)
+        kind = infer_kind(data.column_names, str(path))
+    taxonomy_name = _decode(meta, META_TAXONOMY, path)
+    frame = _decode(meta, META_FRAME, path)
+    if frame is not None and frame not in {f.value for f in Frame}:
+        raise LT3DError(f"{path}: corrupt lt3d metadata 'lt3d.frame' ('{frame}', expected "
+                        f"{' or '.join(f.value for f in Frame)})")
+    provenance = _decode_json(meta, META_PROVENANCE, path, list, [])
+    if not all(isinstance(step, dict) for step in provenance):
+        raise LT3DError(f"{path}: corrupt lt3d metadata 'lt3d.provenance' (expected a list of objects)")
+    samples = _decode_json(meta, META_SAMPLES, path, list, None)
+    if samples is not None and not all(isinstance(t, str) for t in samples):
+        raise LT3DError(f"{path}: corrupt lt3d metadata 'lt3d.samples' (expected a list of sample tokens)")
+    extra = _decode_json(meta, META_EXTRA, path, dict, {})
     if file_kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names \
             and data.num_rows:
         # A plain Parquet table (pandas, polars, another tool; lt3d's own tables say their kind and,
@@ -76,20 +109,20 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
         # taxonomy's, or 'Car' vs 'car' would drop boxes silently downstream.
         labels = pc.unique(data.column("label")).to_pylist()
         taxonomy_name = infer_taxonomy([x for x in labels if x is not None], str(path))
-    taxonomy = load_taxonomy(taxonomy_name) if taxonomy_name else None
+    try:
+        taxonomy = load_taxonomy(taxonomy_name) if taxonomy_name else None
+    except LT3DError as exc:
+        raise LT3DError(f"{path}: lt3d metadata 'lt3d.taxonomy': {exc}") from None
     data, problems = validate_arrow(data, kind, str(path), taxonomy, gt=not require_score)
     raise_if_problems(problems, str(path))
-    frame = _decode(meta, META_FRAME)
-    samples = meta.get(META_SAMPLES)
-    extra = meta.get(META_EXTRA)
     return Table(
         data=data.replace_schema_metadata(None),
         kind=kind,
         frame=Frame(frame) if frame else None,
         taxonomy=taxonomy_name,
-        provenance=tuple(json.loads(meta.get(META_PROVENANCE, b"[]"))),
-        samples=tuple(json.loads(samples)) if samples else None,
-        extra=json.loads(extra) if extra else {},
+        provenance=tuple(provenance),
+        samples=tuple(samples) if samples is not None else None,
+        extra=extra,
     )
 
 

@@ -118,7 +118,42 @@ POSITIVE_COLUMNS: Final[dict[TableKind, tuple[str, ...]]] = {
     TableKind.FRAMES: (),
     TableKind.CAMERAS: ("width", "height", "fx", "fy"),
 }
+# Velocity may be NaN (unknown) but never infinite.
+NO_INF_COLUMNS: Final[dict[TableKind, tuple[str, ...]]] = {TableKind.BOXES3D: VELOCITY_COLS}
+# Quaternions (w, x, y, z) that must have unit length when present: a zero or scaled one would
+# silently become some other rotation.
+UNIT_QUATERNIONS: Final[dict[TableKind, tuple[tuple[str, ...], ...]]] = {
+    TableKind.BOXES3D: (QUAT_WXYZ_COLS,),
+    TableKind.FRAMES: (EGO_POSE_COLS[3:],),
+    TableKind.CAMERAS: (CAM_POSE_COLS[3:],),
+}
+UNIT_QUATERNION_TOL: Final = 1e-3
+# (low, high) column pairs that must not be inverted.
+ORDERED_PAIRS: Final[dict[TableKind, tuple[tuple[str, str], ...]]] = {TableKind.BOXES2D: (("x1", "x2"), ("y1", "y2"))}
 LABELLED_KINDS: Final = (TableKind.BOXES3D, TableKind.BOXES2D)
+
+
+def infer_kind(columns: list[str], where: str) -> TableKind:
+    """The kind of a plain table (no lt3d metadata) from its columns: the one kind whose required
+    columns it has (a Boxes3D score may be absent, as in ground truth).
+
+    Raises:
+        LT3DError: no kind fits (names the closest and what it lacks) or several do.
+    """
+    from lt3d.errors import LT3DError
+
+    have = set(columns)
+    missing = {kind: [c for c in req if c not in have and not (kind is TableKind.BOXES3D and c == "score")]
+               for kind, req in REQUIRED_COLUMNS.items()}
+    fits = [kind for kind, lacks in missing.items() if not lacks]
+    if len(fits) == 1:
+        return fits[0]
+    if fits:
+        raise LT3DError(f"{where}: has no lt3d metadata and its columns fit several kinds "
+                        f"({', '.join(k.value for k in fits)}); pass --kind")
+    closest = min(missing, key=lambda k: len(missing[k]) / len(REQUIRED_COLUMNS[k]))
+    raise LT3DError(f"{where}: has no lt3d metadata and its columns fit no table kind (closest: {closest.value}, "
+                    f"which lacks {', '.join(missing[closest])})")
 
 # Parquet key-value metadata keys.
 META_KIND: Final = b"lt3d.kind"

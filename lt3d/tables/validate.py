@@ -12,8 +12,12 @@ from lt3d.tables.schema import (
     FINITE_COLUMNS,
     KNOWN_OPTIONAL_COLUMNS,
     LABELLED_KINDS,
+    NO_INF_COLUMNS,
+    ORDERED_PAIRS,
     POSITIVE_COLUMNS,
     REQUIRED_COLUMNS,
+    UNIT_QUATERNION_TOL,
+    UNIT_QUATERNIONS,
     TableKind,
 )
 from lt3d.taxonomy import Taxonomy
@@ -29,9 +33,18 @@ def _is_string(t: pa.DataType) -> bool:
     return pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_dictionary(t)
 
 
-def _rows(mask: np.ndarray) -> str:
-    rows = [str(i) for i in np.flatnonzero(mask)]
-    return f"{len(rows)} row(s): {summarise_items(rows, _MAX_ROWS_LISTED)}"
+def _rows_of(mask: np.ndarray, tokens: pa.ChunkedArray | None = None) -> str:
+    """``3 row(s): 0 (sample s1), 4 (sample s2), 9 (sample s2)``: the offending rows, with their
+    sample tokens when the table has them (a row number alone is hard to find in a JSON file)."""
+    where = np.flatnonzero(mask)
+    shown = where[:_MAX_ROWS_LISTED]
+    if tokens is not None:
+        names = tokens.take(pa.array(shown)).to_pylist()
+        rows = [f"{i} (sample {t})" for i, t in zip(shown, names)]
+    else:
+        rows = [str(i) for i in shown]
+    more = f" (and {len(where) - len(shown)} more)" if len(where) > len(shown) else ""
+    return f"{len(where)} row(s): {', '.join(rows)}{more}"
 
 
 def coerce_columns(data: pa.Table, kind: TableKind, where: str, problems: list[str], *, gt: bool = False) -> pa.Table:
@@ -60,11 +73,18 @@ def coerce_columns(data: pa.Table, kind: TableKind, where: str, problems: list[s
 
 
 def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxonomy | None) -> list[str]:
-    """NaN/inf coordinates, non-positive sizes, NaN scores, unknown labels, duplicate camera rows."""
+    """NaN/inf coordinates, infinite velocities, non-unit quaternions, inverted 2D boxes, non-positive
+    sizes, NaN scores, unknown labels, duplicate camera rows."""
     problems: list[str] = []
     names = data.column_names
+    tokens = data.column("sample_token") if "sample_token" in names and _is_string(
+        data.schema.field("sample_token").type) else None
+
     def numeric(name: str) -> bool:
         return name in names and _is_numeric(data.schema.field(name).type)
+
+    def _rows(mask: np.ndarray) -> str:
+        return _rows_of(mask, tokens)
 
     for name in FINITE_COLUMNS[kind]:
         if not numeric(name):
@@ -80,6 +100,25 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
         bad = np.isfinite(values) & (values <= 0)
         if bad.any():
             problems.append(f"{where}: column '{name}' must be > 0; not so in {_rows(bad)}")
+    for name in NO_INF_COLUMNS.get(kind, ()):
+        if numeric(name):
+            bad = np.isinf(data.column(name).to_numpy(zero_copy_only=False).astype(np.float64))
+            if bad.any():
+                problems.append(f"{where}: column '{name}' is infinite in {_rows(bad)} (NaN means unknown)")
+    for quat in UNIT_QUATERNIONS.get(kind, ()):
+        if all(numeric(c) for c in quat):
+            q = np.stack([data.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in quat], axis=1)
+            norm = np.linalg.norm(q, axis=1)
+            bad = np.isfinite(norm) & (np.abs(norm - 1.0) > UNIT_QUATERNION_TOL)
+            if bad.any():
+                problems.append(f"{where}: quaternion ({', '.join(quat)}) is not unit length (zero or scaled) in "
+                                f"{_rows(bad)}")
+    for low, high in ORDERED_PAIRS.get(kind, ()):
+        if numeric(low) and numeric(high):
+            lo, hi = (data.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in (low, high))
+            bad = hi < lo
+            if bad.any():
+                problems.append(f"{where}: inverted box ({high} < {low}) in {_rows(bad)}")
     if numeric("score") and kind in LABELLED_KINDS:
         scores = data.column("score").to_numpy(zero_copy_only=False).astype(np.float64)
         bad = np.isnan(scores)
