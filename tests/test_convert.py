@@ -291,3 +291,25 @@ def test_taxonomy_is_inferred_for_files_that_do_not_say_theirs(tmp_path, run_cli
     code, _, err = run_cli("filter", "--lidar", tmp_path / "plain_ok.parquet", "--rgb", tmp_path / "plain_ok.parquet",
                            "-o", tmp_path / "f.parquet", "-q")
     assert code == 0, err
+
+
+@pytest.mark.parametrize("given, actual", [("nuscenes-json", "parquet"), ("parquet", "nuscenes-json"),
+                                           ("av2-feather", "nuscenes-json")])
+def test_a_wrong_from_is_named_as_the_cause(tmp_path, run_cli, given, actual):
+    """A wrong --from used to be blamed on the file ('not a readable JSON file')."""
+    doc = random_results(n_samples=1)
+    (tmp_path / "r.json").write_text(json.dumps(doc))
+    src = tmp_path / "r.json"
+    if actual == "parquet":
+        code, _, err = run_cli("convert", src, "-o", tmp_path / "r.parquet")
+        assert code == 0, err
+        src = tmp_path / "r.parquet"
+    code, _, err = run_cli("convert", src, "--from", given, "-o", tmp_path / "out.feather")
+    assert code == 1 and f"--from {given} was given, but the file is {actual}" in err, err
+    assert not (tmp_path / "out.feather").exists()
+
+
+def test_info_does_not_suggest_an_option_it_lacks(tmp_path, run_cli):
+    (tmp_path / "t.txt").write_text("x")
+    code, _, err = run_cli("info", tmp_path / "t.txt")
+    assert code == 1 and "cannot tell the format" in err and "--from" not in err, err

@@ -316,3 +316,17 @@ def test_tables_only_world_has_the_same_tables_and_no_sensor_files(synth_root, t
     # Our reader loads it (the GT export needs no sensor file).
     ds = NuScenesDataset(root, "v1.0-mini")
     assert len(ds.split_samples("val")) == len(NuScenesDataset(synth_root, "v1.0-mini").split_samples("val"))
+
+
+@pytest.mark.parametrize("command", ["gt", "render", "detect"])
+def test_dataroot_errors_name_the_real_cause(tmp_path, run_cli, command):
+    """'pass --version' was the answer to a dataroot that does not exist, or is not one."""
+    extra = {"gt": ["gt", "-o", tmp_path / "g"], "render": ["render", "--sample", "x", "-o", tmp_path / "r.png"],
+             "detect": ["detect", "centerpoint", "--checkpoint", "synth-tiny", "--split", "val", "-o",
+                        tmp_path / "d.parquet"]}[command]
+    (tmp_path / "empty").mkdir()
+    for root, message in ((tmp_path / "missing", "no such dataroot folder"),
+                          (tmp_path / "empty", "not a nuScenes-format dataroot (no v1.0-* folder")):
+        code, _, err = run_cli(*extra, "--dataroot", root)
+        assert code == 1 and f"{root}: {message}" in err and "--version" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]

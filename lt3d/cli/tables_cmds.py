@@ -22,7 +22,31 @@ class Fmt(str, Enum):
     boxes2d_txt = "boxes2d-txt"
 
 
-def _infer_input_format(path: Path) -> Fmt:
+def _sniff_format(path: Path) -> Fmt | None:
+    """The format the file's first bytes show (Parquet, Arrow/Feather, JSON), or None (CSV, text,
+    unreadable): lets a wrong --from be named as the cause instead of blaming the file."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(8)
+    except OSError:
+        return None
+    if head.startswith(b"PAR1"):
+        return Fmt.parquet
+    if head.startswith((b"ARROW1", b"FEA1")):
+        return Fmt.av2_feather
+    if head.lstrip()[:1] == b"{":
+        return Fmt.nuscenes_json
+    return None
+
+
+def _check_from(path: Path, given: Fmt) -> None:
+    found = _sniff_format(path) if path.is_file() else None
+    if found is not None and found is not given:
+        raise LT3DError(f"{path}: --from {given.value} was given, but the file is {found.value} "
+                        f"(pass --from {found.value}, or leave --from out)")
+
+
+def _infer_input_format(path: Path, hint: str = "; pass --from") -> Fmt:
     if path.is_dir():
         return Fmt.boxes2d_txt
     suffix = path.suffix.lower()
@@ -35,7 +59,8 @@ def _infer_input_format(path: Path) -> Fmt:
     if suffix == ".csv":
         header = path.open().readline() if path.is_file() else ""
         return Fmt.boxes2d_csv if "x1" in header.split(",") else Fmt.av2_csv
-    raise LT3DError(f"{path}: cannot tell the format from the extension; pass --from")
+    raise LT3DError(f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or "
+                    f".csv){hint}")
 
 
 def _infer_output_format(path: Path) -> Fmt:
@@ -97,6 +122,8 @@ def convert(
     from lt3d.tables import TableKind, refuse_overwriting_inputs, write_parquet
 
     refuse_overwriting_inputs(output, [input])
+    if from_ is not None:
+        _check_from(input, from_)
     in_fmt = from_ or _infer_input_format(input)
     out_fmt = to or _infer_output_format(output)
     table = read_any_table(input, in_fmt, taxonomy, kind)
@@ -129,7 +156,7 @@ def info(
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
     import numpy as np
 
-    table = read_any_table(table_path, _infer_input_format(table_path), None, kind)
+    table = read_any_table(table_path, _infer_input_format(table_path, ""), None, kind)
     summary: dict = {
         "path": str(table_path),
         "kind": table.kind.value,
@@ -173,7 +200,7 @@ def validate(
     failures: list[str] = []
     for path in tables:
         try:
-            table = read_any_table(path, _infer_input_format(path), None, kind)
+            table = read_any_table(path, _infer_input_format(path, ""), None, kind)
         except LT3DError as exc:
             failures.extend(exc.problems)
             continue
