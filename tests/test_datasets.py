@@ -330,3 +330,17 @@ def test_dataroot_errors_name_the_real_cause(tmp_path, run_cli, command):
         code, _, err = run_cli(*extra, "--dataroot", root)
         assert code == 1 and f"{root}: {message}" in err and "--version" not in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]
+
+
+def test_a_scene_list_naming_an_unknown_scene_is_refused(synth_root, run_cli, tmp_path):
+    """One typo in a user's scene list used to shrink the split silently."""
+    ds = NuScenesDataset(synth_root, "v1.0-mini")
+    known = ds.scene_name[0]
+    (tmp_path / "scenes.txt").write_text(f"{known}\nscene-typo\n")
+    code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", tmp_path / "scenes.txt", "-o", tmp_path / "g")
+    assert code == 1 and "1 of the 2 scene(s) asked for are not in" in err and "scene-typo" in err, err
+    assert not (tmp_path / "g").exists()
+    (tmp_path / "scenes.txt").write_text(f"{known}\n")
+    code, out, err = run_cli("gt", "--dataroot", synth_root, "--split", tmp_path / "scenes.txt", "-o", tmp_path / "g")
+    n = sum(1 for s in ds.sample_scene if ds.scene_name[s] == known)
+    assert code == 0 and f"{n} samples" in out, (out, err)

@@ -191,34 +191,50 @@ class NuScenesDataset:
         the dataset's own ``splits.json`` (the synthetic world writes one), or a file listing scene
         names (one per line, or a JSON list).
         """
-        return self.scene_samples(self.split_scenes(split))
+        scenes, from_file = self._split_scenes(split)
+        return self.scene_samples(scenes, strict=from_file)
 
-    def scene_samples(self, scenes: set[str] | list[str]) -> list[str]:
-        """Sample tokens of the named scenes, in ``sample.json`` order; an unknown name is an error."""
+    def scene_samples(self, scenes: set[str] | list[str], *, strict: bool = True) -> list[str]:
+        """Sample tokens of the named scenes, in ``sample.json`` order.
+
+        An unknown name is an error when ``strict`` (a user's scene list: a typo must not shrink
+        the split silently); otherwise only when no name is known (an official split names all
+        850 scenes, of which a copy such as v1.0-mini holds a few)."""
         scenes = set(scenes)
         unknown = sorted(scenes - set(self.scene_name))
-        if unknown and len(unknown) == len(scenes):
-            raise LT3DError(f"none of the {len(scenes)} scene(s) asked for is in {self.dataroot}: "
-                            f"{summarise_items(unknown)}")
+        if unknown and (strict or len(unknown) == len(scenes)):
+            which = "none" if len(unknown) == len(scenes) else f"{len(unknown)}"
+            raise LT3DError(f"{which} of the {len(scenes)} scene(s) asked for {'is' if which == 'none' else 'are not'} "
+                            f"in {self.dataroot}: {summarise_items(unknown)}")
         wanted = np.array([name in scenes for name in self.scene_name])
         return [t for t, s in zip(self.sample.tokens, self.sample_scene) if s >= 0 and wanted[s]]
 
     def split_scenes(self, split: str) -> set[str]:
+        """The scene names of a split (see ``split_samples``)."""
+        return self._split_scenes(split)[0]
+
+    def _split_scenes(self, split: str) -> tuple[set[str], bool]:
+        """(scene names, whether they came from a user's scene-list file)."""
         if split == "all":
-            return set(self.scene_name)
+            return set(self.scene_name), False
         own = self.dataroot / SYNTH_SPLIT_FILE
         if own.is_file():
             spec = json.loads(own.read_text())
             if split in spec:
-                return set(spec[split])
+                return set(spec[split]), False
         official = official_splits()
         if split in official and split != "source":
-            return set(official[split])
+            return set(official[split]), False
         path = Path(split)
         if path.is_file():
             text = path.read_text()
-            names = json.loads(text) if text.lstrip().startswith("[") else text.split()
-            return set(names)
+            try:
+                names = json.loads(text) if text.lstrip().startswith("[") else text.split()
+            except json.JSONDecodeError as exc:
+                raise LT3DError(f"{path}: not a readable scene list ({exc.msg})") from None
+            if not all(isinstance(n, str) for n in names):
+                raise LT3DError(f"{path}: a scene list holds scene names (strings)")
+            return set(names), True
         raise LT3DError(f"unknown split '{split}': not train/val/test/mini_train/mini_val/all, not in "
                         f"{own.name}, and not a scene-list file")
 
