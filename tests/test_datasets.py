@@ -338,7 +338,8 @@ def test_a_scene_list_naming_an_unknown_scene_is_refused(synth_root, run_cli, tm
     known = ds.scene_name[0]
     (tmp_path / "scenes.txt").write_text(f"{known}\nscene-typo\n")
     code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", tmp_path / "scenes.txt", "-o", tmp_path / "g")
-    assert code == 1 and "1 of the 2 scene(s) asked for are not in" in err and "scene-typo" in err, err
+    assert code == 1 and f"{tmp_path / 'scenes.txt'}: 1 of the 2 scene(s) asked for are not in" in err, err
+    assert "scene-typo" in err
     assert not (tmp_path / "g").exists()
     (tmp_path / "scenes.txt").write_text(f"{known}\n")
     code, out, err = run_cli("gt", "--dataroot", synth_root, "--split", tmp_path / "scenes.txt", "-o", tmp_path / "g")

@@ -61,7 +61,7 @@ def read_infos(path: str | Path) -> InfosTables:
     try:
         doc = json.loads(path.read_text())
         data_list = doc["data_list"]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise LT3DError(f"{path}: not a readable mmdet3d infos JSON ({exc})") from None
     gt_cols: dict[str, list] = {}
     tokens, timestamps, ego_poses = [], [], []

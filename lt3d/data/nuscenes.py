@@ -110,7 +110,7 @@ class NuScenesDataset:
         try:
             with path.open() as fh:
                 return json.load(fh)
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
 
     def _build(self, raw: dict[str, list[dict]]) -> None:
@@ -192,7 +192,10 @@ class NuScenesDataset:
         names (one per line, or a JSON list).
         """
         scenes, from_file = self._split_scenes(split)
-        return self.scene_samples(scenes, strict=from_file)
+        try:
+            return self.scene_samples(scenes, strict=from_file)
+        except LT3DError as exc:
+            raise LT3DError(f"{split}: {exc}" if from_file else str(exc)) from None
 
     def scene_samples(self, scenes: set[str] | list[str], *, strict: bool = True) -> list[str]:
         """Sample tokens of the named scenes, in ``sample.json`` order.
@@ -227,11 +230,11 @@ class NuScenesDataset:
             return set(official[split]), False
         path = Path(split)
         if path.is_file():
-            text = path.read_text()
             try:
+                text = path.read_text()
                 names = json.loads(text) if text.lstrip().startswith("[") else text.split()
-            except json.JSONDecodeError as exc:
-                raise LT3DError(f"{path}: not a readable scene list ({exc.msg})") from None
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise LT3DError(f"{path}: not a readable scene list ({exc})") from None
             if not all(isinstance(n, str) for n in names):
                 raise LT3DError(f"{path}: a scene list holds scene names (strings)")
             return set(names), True

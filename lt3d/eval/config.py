@@ -125,9 +125,12 @@ def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None 
     if config_file is not None:
         path = Path(config_file)
         try:
-            spec.update(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as exc:
+            user = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise LT3DError(f"{path}: not a readable config JSON ({exc})") from None
+        if not isinstance(user, dict):
+            raise LT3DError(f"{path}: a config JSON is an object of config keys, not a JSON {type(user).__name__}")
+        spec.update(user)
         source = str(path)
     tax = load_taxonomy(taxonomy) if taxonomy is not None else None
     cfg = _from_spec(spec, source, tax)

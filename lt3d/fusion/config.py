@@ -54,9 +54,13 @@ def load_radius_per_class(value: Any) -> dict[str, float]:
     if Path(text).is_file():
         try:
             spec = json.loads(Path(text).read_text())
-        except json.JSONDecodeError as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise LT3DError(f"{text}: not a readable radius JSON ({exc})") from None
-        spec = spec.get("radius_per_class_m", spec)
+        spec = spec.get("radius_per_class_m", spec) if isinstance(spec, dict) else spec
+        if not isinstance(spec, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 for v in spec.values()):
+            raise LT3DError(f"{text}: a radius JSON maps class names to metres "
+                            '({"radius_per_class_m": {"car": 4, ...}} or {"car": 4, ...})')
         return {str(k): float(v) for k, v in spec.items()}
     return parse_class_values(text, "radius per class (class=metres pairs or a JSON file)")
 
@@ -98,7 +102,7 @@ def load_pipeline_toml(path: str | Path) -> Pipeline:
     path = Path(path)
     try:
         spec = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise LT3DError(f"{path}: not a readable pipeline TOML ({exc})") from None
     stages = spec.get("stage")
     if not isinstance(stages, list) or not stages:

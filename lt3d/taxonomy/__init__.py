@@ -158,7 +158,7 @@ def load_taxonomy(name_or_path: str | Path) -> Taxonomy:
         )
     try:
         spec = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LT3DError(f"{path}: not a readable taxonomy JSON file ({exc})") from None
     return taxonomy_from_dict(spec, str(path))
 
