@@ -117,20 +117,58 @@ def test_identity_gives_perfect_ap_and_empty_predictions_give_zero_report():
     empty = gt_as_pred.filter(np.zeros(len(gt_as_pred), bool))
     zero = evaluate(gt, empty, "nuscenes-lt3d", frames=case.frames)
     assert zero.summary["mean_ap"] == 0.0
-    assert all(v == 0.0 for g in zero.summary["lt3d"]["groups"].values() for v in g.values())
+    assert all(v == 0.0 for g in zero.summary["lt3d"]["groups_ap0"].values() for v in g.values())
+    # Groups average the classes with GT; a group whose classes have none in this split is n/a.
+    for group, g in zero.summary["lt3d"]["groups"].items():
+        averaged = zero.summary["lt3d"]["group_classes"][group]["averaged"]
+        assert all((v == 0.0) if averaged else np.isnan(v) for v in g.values()), (group, g)
     assert zero.summary["tp_errors"]["trans_err"] == 1.0
 
 
-def test_headline_is_lca0_and_groups_are_plain_means():
+def test_headline_is_lca0_and_groups_are_means_over_classes_with_gt():
     case = make_case(n_samples=30, taxonomy="nuscenes-lt3d", seed=5)
     s = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames).summary
     tax = load_taxonomy("nuscenes-lt3d")
     assert s["mean_ap"] == s["lt3d"]["mean_ap_lca"]["0"]
+    num_gt = s["lt3d"]["num_gt"]
     for group, members in tax.groups.items():
-        assert s["lt3d"]["groups"][group]["0"] == pytest.approx(np.mean([s["mean_dist_aps"][c] for c in members]))
-        lca1 = np.mean([np.mean(list(s["lt3d"]["lca_aps"]["1"][c].values())) for c in members])
+        with_gt = [c for c in members if num_gt[c] > 0]
+        assert s["lt3d"]["group_classes"][group] == {"averaged": len(with_gt), "classes": len(members)}
+        assert s["lt3d"]["groups"][group]["0"] == pytest.approx(np.mean([s["mean_dist_aps"][c] for c in with_gt]))
+        lca1 = np.mean([np.mean(list(s["lt3d"]["lca_aps"]["1"][c].values())) for c in with_gt])
         assert s["lt3d"]["groups"][group]["1"] == pytest.approx(lca1)
-    assert s["lt3d"]["groups"]["All"]["0"] == pytest.approx(s["mean_ap"])
+        # The devkit's rule, beside: every class, AP 0 without GT.
+        assert s["lt3d"]["groups_ap0"][group]["0"] == pytest.approx(np.mean([s["mean_dist_aps"][c] for c in members]))
+    assert s["lt3d"]["groups_ap0"]["All"]["0"] == pytest.approx(s["mean_ap"])
+
+
+def test_a_class_without_gt_is_na_in_the_group_means_but_ap_0_in_map():
+    """Few = {child, stroller}; the split has no stroller. Few is child's AP alone (1/1 averaged),
+    while mAP keeps the devkit's rule. A group none of whose classes has GT is n/a (NaN)."""
+    spec = {"name": "mini4", "classes": ["car", "adult", "child", "stroller"],
+            "hierarchy": {"vehicle": ["car"], "pedestrian": ["adult", "child"], "movable": ["stroller"]},
+            "class_range_m": {"car": 50, "adult": 40, "child": 40, "stroller": 40},
+            "groups": {"Many": ["car", "adult"], "Few": ["child", "stroller"]}}
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = f"{tmp}/tax.json"
+        with open(path, "w") as fh:
+            json.dump(spec, fh)
+        cfg = load_config("nuscenes-lt3d", taxonomy=path)
+        gt = boxes([("car", 0, 0), ("child", 5, 0), ("adult", 10, 0)], gt=True, taxonomy="mini4")
+        pred = boxes([("car", 0.2, 0, 0.9), ("child", 5.1, 0, 0.7), ("stroller", 20, 0, 0.6)], taxonomy="mini4")
+        s = evaluate(gt, pred, cfg).summary
+        # Hand computation: car, child found exactly (AP 1); adult missed (0); stroller no GT.
+        aps = s["mean_dist_aps"]
+        assert aps["car"] == pytest.approx(1.0) and aps["child"] == pytest.approx(1.0) and aps["adult"] == 0.0
+        assert aps["stroller"] == 0.0 and s["lt3d"]["num_gt"]["stroller"] == 0
+        lt = s["lt3d"]
+        assert lt["groups"]["Few"]["0"] == pytest.approx(1.0) and lt["group_classes"]["Few"]["averaged"] == 1
+        assert lt["groups_ap0"]["Few"]["0"] == pytest.approx(0.5)
+        assert lt["groups"]["All"]["0"] == pytest.approx(2 / 3) and s["mean_ap"] == pytest.approx(0.5)
+        none = evaluate(gt.filter(gt.col("label") != "child"), pred, cfg).summary["lt3d"]
+        assert np.isnan(none["groups"]["Few"]["0"]) and none["group_classes"]["Few"]["averaged"] == 0
 
 
 def test_confusion_rows_sum_to_one_and_count_siblings():

@@ -161,13 +161,16 @@ def _print_results(results: dict, n_samples: int, what: str) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
-    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} val samples; {what}")
+    from lt3d.eval.report import format_ap
+
+    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} val samples; {what}",
+                      caption="group means average the classes with val GT (n/a: none has any)")
     table.add_column("method")
     for group in (*GROUPS, "NDS"):
         table.add_column(group, justify="right")
     for name, summary in results.items():
         groups = summary["lt3d"]["groups"]
-        table.add_row(name, *[f"{100 * groups[g]['0']:.1f}" for g in GROUPS], f"{100 * summary['nd_score']:.1f}")
+        table.add_row(name, *[format_ap(groups[g]["0"], 1, 100) for g in GROUPS], f"{100 * summary['nd_score']:.1f}")
     Console(width=140).print(table)
 
 

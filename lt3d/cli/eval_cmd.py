@@ -48,6 +48,8 @@ def print_report(summary: dict, cfg) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
+    from lt3d.eval.report import format_ap
+
     lt3d = summary["lt3d"]
     table = RichTable(title=f"{cfg.name}: per-class results", show_lines=False)
     table.add_column("class")
@@ -64,12 +66,17 @@ def print_report(summary: dict, cfg) -> None:
                       str(lt3d["num_gt"][cls]))
     console = Console(width=160)
     console.print(table)
-    groups = RichTable(title="group mAP")
+    groups = RichTable(title="group mAP (classes with GT; n/a: none)", caption="devkit rule: a class without GT "
+                       "counts as AP 0 (mAP, groups_ap0)")
     groups.add_column("group")
     for level in cfg.lca_levels:
         groups.add_column(f"LCA{level}", justify="right")
+    groups.add_column("classes with GT", justify="right")
+    groups.add_column("AP0-rule LCA0", justify="right")
     for group, values in lt3d["groups"].items():
-        groups.add_row(group, *[f"{values[str(lv)]:.4f}" for lv in cfg.lca_levels])
+        n = lt3d["group_classes"][group]
+        groups.add_row(group, *[format_ap(values[str(lv)], 4) for lv in cfg.lca_levels],
+                       f"{n['averaged']}/{n['classes']}", format_ap(lt3d["groups_ap0"][group]["0"], 4))
     console.print(groups)
     console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   NDS {summary['nd_score']:.4f}")
     print_devkit_block(summary)

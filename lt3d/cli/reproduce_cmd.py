@@ -80,12 +80,14 @@ def _row(summary: dict) -> dict[str, float]:
 
 
 def _write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict) -> str:
+    from lt3d.eval.report import format_ap
     from lt3d.tables.io import write_text
 
     head = "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " |"
     lines = [head, "|" + "---|" * (len(GROUPS) + 1)]
     for name, r in rows.items():
-        lines.append(f"| {name} | " + " | ".join(f"{r[f'{g}@0']:.1f} / {r[f'{g}@1']:.1f}" for g in GROUPS) + " |")
+        lines.append(f"| {name} | " + " | ".join(f"{format_ap(r[f'{g}@0'], 1)} / {format_ap(r[f'{g}@1'], 1)}"
+                                                for g in GROUPS) + " |")
     few = min(counts.values())
     md = "\n".join(lines) + (f"\n\nmAP % on the val split ({preset} presets); {minutes:.0f} min in all; fewest val "
                              f"boxes of a class: {few}.\n")

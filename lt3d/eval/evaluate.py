@@ -60,15 +60,27 @@ def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
         lca_aps[str(level)] = _ap_table(cm, cfg, level)
         per_class_mean[level] = cm.ap[li].mean(axis=1)
         mean_ap_lca[str(level)] = float(per_class_mean[level].mean())
+    # Group means average the classes that have GT in the evaluated split: a class without GT has
+    # no AP to speak of (n/a, NaN), and counting it as 0 would cap a Few mean by the split's luck.
+    # The devkit's rule (AP 0, as in mean_ap, kept for parity) is reported beside as groups_ap0.
+    has_gt = cm.npos > 0
     groups: dict[str, dict[str, float]] = {}
+    groups_ap0: dict[str, dict[str, float]] = {}
+    group_classes: dict[str, dict[str, int]] = {}
     for group, members in [*cfg.taxonomy.groups.items(), ("All", classes)]:
-        idx = [cfg.taxonomy.index(c) for c in members]
-        groups[group] = {str(level): float(per_class_mean[level][idx].mean()) if idx else float("nan")
+        idx = np.array([cfg.taxonomy.index(c) for c in members], dtype=np.int64)
+        with_gt = idx[has_gt[idx]] if len(idx) else idx
+        groups[group] = {str(level): float(per_class_mean[level][with_gt].mean()) if len(with_gt) else float("nan")
                          for level in cfg.lca_levels}
+        groups_ap0[group] = {str(level): float(per_class_mean[level][idx].mean()) if len(idx) else float("nan")
+                             for level in cfg.lca_levels}
+        group_classes[group] = {"averaged": int(len(with_gt)), "classes": int(len(idx))}
     return {
         "lca_aps": lca_aps,
         "mean_ap_lca": mean_ap_lca,
         "groups": groups,
+        "group_classes": group_classes,
+        "groups_ap0": groups_ap0,
         "num_gt": {c: int(cm.npos[i]) for i, c in enumerate(classes)},
         "num_pred": {c: int(cm.npred[i]) for i, c in enumerate(classes)},
     }

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.eval.config import TP_METRICS, EvalConfig
-from lt3d.eval.report import EvalReport
+from lt3d.eval.report import EvalReport, format_ap
 
 _TP_UNITS = {"trans_err": "m", "scale_err": "1-IoU", "orient_err": "rad", "vel_err": "m/s", "attr_err": "1-acc"}
 
@@ -75,8 +75,9 @@ def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[P
     for gi, (group, members) in enumerate(tax.groups.items()):
         n = len(members)
         ax.axvspan(start - 0.5, start + n - 0.5, color=f"C{gi + 4}", alpha=0.08)
-        mean0 = lt3d["groups"][group]["0"]
-        ax.text(start + n / 2 - 0.5, 1.01, f"{group}: {mean0:.3f}", ha="center", fontsize=8)
+        mean0, counted = lt3d["groups"][group]["0"], lt3d["group_classes"][group]
+        ax.text(start + n / 2 - 0.5, 1.01, f"{group}: {format_ap(mean0)} ({counted['averaged']}/{counted['classes']} "
+                "with GT)", ha="center", fontsize=8)
         start += n
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
     ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=f"AP per class, mAP {report.mean_ap:.3f}")

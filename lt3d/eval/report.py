@@ -71,3 +71,8 @@ class EvalReport:
             paths.append(out / "metrics_details_lca.json")
             write_text(paths[2], self.lca_details_json())
         return paths
+
+
+def format_ap(value: float, digits: int = 3, scale: float = 1.0) -> str:
+    """An AP for tables and plots: ``n/a`` when NaN (a group whose classes have no GT)."""
+    return "n/a" if value != value else f"{scale * value:.{digits}f}"
