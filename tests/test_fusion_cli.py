@@ -156,3 +156,45 @@ def test_unknown_class_names_are_errors_in_every_command(world_dir, run_cli, tmp
                            "-o", tmp_path / "out.parquet" if command != "sweep" else tmp_path / "sweep")
     assert code == 1 and "not in taxonomy 'nuscenes-lt3d': spaceship" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+TAXONOMY_COMMANDS = {
+    "filter": lambda d, o: ["filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "-o", o, "-q"],
+    "rescore": lambda d, o: ["rescore", "--lidar", d / "lidar.parquet", "--boxes2d", d / "b2d.parquet", "--cameras",
+                             d / "gt" / "cameras.parquet", "-o", o, "-q"],
+    "run": lambda d, o: ["run", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--stage",
+                         "filter:radius=2", "-o", o, "-q"],
+    "latefuse": lambda d, o: ["latefuse", "--lidar", d / "lidar.parquet", "--boxes2d", d / "b2d.parquet", "--cameras",
+                              d / "gt" / "cameras.parquet", "--preset", "lt3d-lf", "-o", o, "-q"],
+    "sweep": lambda d, o: ["sweep", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--gt", d / "gt",
+                           "--radii", "2", "-o", o.with_suffix(""), "--workers", "0", "-q"],
+    "info": lambda d, o: ["info", d / "lidar.parquet"],
+    "validate": lambda d, o: ["validate", d / "lidar.parquet"],
+    "convert": lambda d, o: ["convert", d / "lidar.parquet", "-o", o],
+}
+
+
+@pytest.mark.parametrize("command", list(TAXONOMY_COMMANDS))
+def test_every_command_reading_labels_honours_taxonomy(small_tables, run_cli, tmp_path, command):
+    """--taxonomy is accepted everywhere labels are read, and a table declaring another taxonomy is
+    refused rather than read as if it were in the given one."""
+    out = tmp_path / "out.parquet"
+    args = TAXONOMY_COMMANDS[command](small_tables, out)
+    code, _, err = run_cli(*args, "--taxonomy", "av2")
+    assert code == 1 and "its labels are in taxonomy 'nuscenes-lt3d', not 'av2'" in err, err
+    assert not out.exists() and not out.with_suffix("").exists()
+    code, _, err = run_cli(*args, "--taxonomy", "nuscenes-lt3d")
+    assert code == 0, err
+
+
+def test_taxonomy_decides_a_plain_tables_labels(small_tables, run_cli, tmp_path):
+    """Labels that fit both built-ins ('car', 'truck') read as nuscenes-lt3d by default and as the
+    10-class nuscenes taxonomy when told."""
+    data = pq.read_table(small_tables / "lidar.parquet").replace_schema_metadata(None)
+    labels = np.asarray(data.column("label").to_pylist())
+    data = data.filter(np.isin(labels, ["car", "truck"]))
+    pq.write_table(data, tmp_path / "plain.parquet")
+    for given, expected in ((None, "nuscenes-lt3d"), ("nuscenes", "nuscenes")):
+        code, out, err = run_cli("info", tmp_path / "plain.parquet", "--json", *(["--taxonomy", given] if given else []))
+        assert code == 0, err
+        assert json.loads(out)["taxonomy"] == expected

@@ -19,6 +19,9 @@ LidarOpt = Annotated[Path, typer.Option("--lidar", help="LiDAR detections: Boxes
 RgbOpt = Annotated[Optional[Path], typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")]
 Boxes2dOpt = Annotated[Optional[Path], typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")]
 CamerasOpt = Annotated[Optional[Path], typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")]
+TaxonomyOpt = Annotated[Optional[str], typer.Option(
+    help="Taxonomy of the input labels (name or JSON file): for JSON/CSV inputs and plain Parquet (default: the "
+         "built-in one containing all labels); a table declaring another taxonomy is refused.")]
 OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Output table (.parquet, or .json for nuScenes "
                                                 "results); default: beside the LiDAR input, named after the stage.")]
 
@@ -131,6 +134,7 @@ def filter_command(
     radius_per_class: Annotated[Optional[str], typer.Option(help="adult=1,car=4 or a JSON file (e.g. sweep's best_radii.json).")] = None,
     class_agnostic: Annotated[bool, typer.Option(help="An RGB detection of any class counts.")] = False,
     min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
+    taxonomy: TaxonomyOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Keep a LiDAR box only if an RGB detection of its class lies within the radius (KD-tree)."""
@@ -148,7 +152,7 @@ def filter_command(
         stage = Filter.from_preset(preset, **options)
     else:
         stage = Filter(**{k: v for k, v in options.items() if v is not None})
-    run_stage(stage, lidar, (rgb, None, None), output, quiet)
+    run_stage(stage, lidar, (rgb, None, None), output, quiet, taxonomy)
 
 
 @app.command("rescore")
@@ -164,6 +168,7 @@ def rescore_command(
     down: Annotated[float, typer.Option(help="Score factor for visible but unmatched boxes.")] = 0.75,
     class_agnostic: Annotated[bool, typer.Option(help="Match 2D detections of any class.")] = False,
     clip: Annotated[bool, typer.Option(help="Clip scores to [0, 1].")] = False,
+    taxonomy: TaxonomyOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Project LiDAR boxes into the cameras; x up on a 2D match, x down when visible but unmatched."""
@@ -172,7 +177,7 @@ def rescore_command(
     if (boxes2d is None) == (rgb is None):
         raise LT3DError("rescore needs exactly one of --boxes2d or --rgb as 2D evidence")
     stage = Rescore(iou_threshold=iou, up_factor=up, down_factor=down, class_agnostic=class_agnostic, clip_scores=clip)
-    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet)
+    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy)
 
 
 class CalibrationMethod(str, Enum):
@@ -212,6 +217,7 @@ def latefuse_command(
     min_lidar_score: Annotated[Optional[float], typer.Option(help="Drop LiDAR boxes scoring <= this [0.1].")] = None,
     min_2d_score: Annotated[Optional[float], typer.Option(help="Ignore 2D boxes scoring < this [0.2].")] = None,
     allow_calibration_overlap: Annotated[bool, typer.Option(help="Fuse samples the calibration was fitted on (recorded in provenance).")] = False,
+    taxonomy: TaxonomyOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Calibrated late fusion in the image plane: match projected LiDAR boxes to 2D boxes one to one,
@@ -219,7 +225,7 @@ def latefuse_command(
     stage = late_fusion_stage(preset, calibration, iou_threshold=iou, relabel=relabel.value if relabel else None,
                               unmatched_factor=unmatched_factor, min_lidar_score=min_lidar_score,
                               min_2d_score=min_2d_score, allow_calibration_overlap=allow_calibration_overlap)
-    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet)
+    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy)
 
 
 @app.command("calibrate")
@@ -236,6 +242,7 @@ def calibrate_command(
     step: Annotated[float, typer.Option(help="Search step of the per-class factor c.")] = 0.1,
     relabel: Annotated[Relabel, typer.Option(help="Relabel mode of the stage being calibrated.")] = Relabel.always,
     iou: Annotated[float, typer.Option(help="IoU threshold of the stage being calibrated.")] = 0.5,
+    taxonomy: TaxonomyOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Fit late fusion's per-class c on a held-out split by the follow-up's coordinate search
@@ -251,7 +258,7 @@ def calibrate_command(
         raise LT3DError(f"{output}: the calibration is written as .json")
     base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
     stage = LateFusion.from_preset("lt3d-lf", calibration=base, relabel=relabel.value, iou_threshold=iou)
-    lidar_table = read_boxes3d(lidar)
+    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
     evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy)
     gt_dir = read_gt_dir(gt)
     lines = []
@@ -285,6 +292,7 @@ def run_command(
     stage: Annotated[Optional[list[str]], typer.Option("--stage", help="name:key=value,... e.g. filter:radius=2 (repeatable).")] = None,
     pipeline: Annotated[Optional[Path], typer.Option(help="Pipeline TOML with [[stage]] tables.")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the resolved pipeline and stop.")] = False,
+    taxonomy: TaxonomyOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Run a pipeline of stages given with --stage (in order) or --pipeline FILE."""
@@ -297,7 +305,7 @@ def run_command(
     if dry_run:
         typer.echo(json.dumps(pipe.describe(), indent=1))
         return
-    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet)
+    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy)
 
 
 @app.command("sweep")
@@ -315,6 +323,7 @@ def sweep_command(
     min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
     per_class: Annotated[bool, typer.Option("--per-class", help="Print per-class AP at every radius.")] = False,
     workers: Annotated[Optional[int], typer.Option(help="Parallel evaluation processes (default: CPU count).")] = None,
+    taxonomy: TaxonomyOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
@@ -329,13 +338,13 @@ def sweep_command(
     radius_list = list(parse_floats(radii, "--radii") or ())
     if not radius_list or any(r < 0 for r in radius_list):
         raise LT3DError("--radii needs one or more non-negative radii")
-    cfg = load_config(protocol.value)
+    cfg = load_config(protocol.value, taxonomy=taxonomy)
     class_list = tuple(c for c in classes.split(",") if c) if classes else None
     options = {"classes": class_list, "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
     base = Filter.from_preset(preset, **options) if preset else Filter(**options)
     gt_dir = read_gt_dir(gt)
-    lidar_table = read_boxes3d(lidar, taxonomy=cfg.taxonomy.name)
-    rgb_table = read_boxes3d(rgb, taxonomy=cfg.taxonomy.name)
+    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy or cfg.taxonomy.name)
+    rgb_table = read_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name)
     with stage_progress("sweep", enabled=not quiet, total=len(radius_list) + 1) as say:
         result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
                              gt_dir.bike_racks, workers, progress=say)

@@ -79,6 +79,8 @@ class Kind(str, Enum):
     cameras = "cameras"
 
 
+TAXONOMY_HELP = ("Taxonomy of the labels (name or JSON file) of JSON/CSV inputs and plain Parquet; a table declaring "
+                 "another is refused.")
 KIND_HELP = "Kind of a plain Parquet table (default: from its columns; lt3d tables say their own)."
 
 
@@ -91,7 +93,7 @@ def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None
     if fmt is Fmt.parquet:
         from lt3d.tables import TableKind
 
-        return read_parquet(path, TableKind(kind.value) if kind else None)
+        return read_parquet(path, TableKind(kind.value) if kind else None, taxonomy=taxonomy)
     if kind is not None and kind is not (Kind.boxes2d if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt) else Kind.boxes3d):
         raise LT3DError(f"{path}: --kind {kind.value} does not fit a {fmt.value} input")
     if fmt is Fmt.nuscenes_json:
@@ -152,11 +154,12 @@ def info(
     *,
     json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
     kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
+    taxonomy: Annotated[Optional[str], typer.Option(help=TAXONOMY_HELP)] = None,
 ) -> None:
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
     import numpy as np
 
-    table = read_any_table(table_path, _infer_input_format(table_path, ""), None, kind)
+    table = read_any_table(table_path, _infer_input_format(table_path, ""), taxonomy, kind)
     summary: dict = {
         "path": str(table_path),
         "kind": table.kind.value,
@@ -195,12 +198,13 @@ def validate(
     tables: Annotated[list[Path], typer.Argument(metavar="TABLE...", help="Tables to check.")],
     *,
     kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
+    taxonomy: Annotated[Optional[str], typer.Option(help=TAXONOMY_HELP)] = None,
 ) -> None:
     """Check tables against the schema; print every problem, exit 1 if any."""
     failures: list[str] = []
     for path in tables:
         try:
-            table = read_any_table(path, _infer_input_format(path, ""), None, kind)
+            table = read_any_table(path, _infer_input_format(path, ""), taxonomy, kind)
         except LT3DError as exc:
             failures.extend(exc.problems)
             continue

@@ -57,7 +57,8 @@ def _decode_json(meta: dict[bytes, bytes], key: bytes, where: Path, expected: ty
     return value
 
 
-def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False) -> Table:
+def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False,
+                 taxonomy: str | None = None) -> Table:
     """Read and validate a table written by lt3d (or any Parquet file with the schema's columns).
 
     Args:
@@ -67,6 +68,8 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
             from the columns (``infer_kind``).
         require_score: a Boxes3D table must have ``score`` (predictions); by default it may be
             absent (ground truth omits it).
+        taxonomy: the labels' taxonomy (name or JSON file) for a plain table (default: the built-in
+            one that contains all its labels); a table declaring another one is refused.
 
     Raises:
         LT3DError: unreadable/corrupt file, wrong kind, or any validation problem (all listed).
@@ -91,6 +94,10 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     if kind is None:
         kind = infer_kind(data.column_names, str(path))
     taxonomy_name = _decode(meta, META_TAXONOMY, path)
+    given = load_taxonomy(taxonomy) if taxonomy is not None else None
+    if given is not None and taxonomy_name is not None and taxonomy_name not in (taxonomy, given.name):
+        raise LT3DError(f"{path}: its labels are in taxonomy '{taxonomy_name}', not '{given.name}' as --taxonomy says "
+                        f"(relabel with: lt3d-fuse convert {path.name} --to-taxonomy {given.name} -o ...)")
     frame = _decode(meta, META_FRAME, path)
     if frame is not None and frame not in {f.value for f in Frame}:
         raise LT3DError(f"{path}: corrupt lt3d metadata 'lt3d.frame' ('{frame}', expected "
@@ -102,15 +109,17 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     if samples is not None and not all(isinstance(t, str) for t in samples):
         raise LT3DError(f"{path}: corrupt lt3d metadata 'lt3d.samples' (expected a list of sample tokens)")
     extra = _decode_json(meta, META_EXTRA, path, dict, {})
-    if file_kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names \
-            and data.num_rows:
+    if file_kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names:
         # A plain Parquet table (pandas, polars, another tool; lt3d's own tables say their kind and,
         # where they have one, their taxonomy): its labels must still be a
         # taxonomy's, or 'Car' vs 'car' would drop boxes silently downstream.
-        labels = pc.unique(data.column("label")).to_pylist()
-        taxonomy_name = infer_taxonomy([x for x in labels if x is not None], str(path))
+        if given is not None:
+            taxonomy_name = str(taxonomy)  # as given: a custom taxonomy's file path loads again downstream
+        elif data.num_rows:
+            labels = pc.unique(data.column("label")).to_pylist()
+            taxonomy_name = infer_taxonomy([x for x in labels if x is not None], str(path))
     try:
-        taxonomy = load_taxonomy(taxonomy_name) if taxonomy_name else None
+        taxonomy = given if given is not None else load_taxonomy(taxonomy_name) if taxonomy_name else None
     except LT3DError as exc:
         raise LT3DError(f"{path}: lt3d metadata 'lt3d.taxonomy': {exc}") from None
     data, problems = validate_arrow(data, kind, str(path), taxonomy, gt=not require_score)
@@ -255,7 +264,7 @@ def read_boxes3d(path: str | Path, *, taxonomy: str | None = None) -> Table:
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix in PARQUET_SUFFIXES:
-        return read_parquet(path, TableKind.BOXES3D)
+        return read_parquet(path, TableKind.BOXES3D, taxonomy=taxonomy)
     if suffix == ".json":
         from lt3d.convert.nuscenes_json import read_nuscenes_results
 
