@@ -223,8 +223,61 @@ def test_rescore_with_camera_tagged_3d_evidence_and_missing_evidence():
     np.testing.assert_allclose(out.col("score"), [1.0, 0.6], rtol=1e-6)
     with pytest.raises(LT3DError, match="needs --cameras"):
         Rescore()(lidar, Evidence(rgb=rgb))
-    with pytest.raises(LT3DError, match="camera"):
-        Rescore()(lidar, Evidence(rgb=boxes3d([("s0", "child", 10, 0, 1, 0.7)]), cameras=cams))
+
+
+def opencv_centre_camera(rows, cams):
+    """Oracle for merged-camera evidence: the camera (of ``camera_rig`` cams) whose image the box
+    centre projects into (``cv2.projectPoints``), nearest to the image centre in half-sizes; None
+    if none sees it."""
+    import cv2
+
+    k = np.array([[500.0, 0, 800.0], [0, 500.0, 450.0], [0, 0, 1]])
+    out = []
+    for r in rows:
+        centre = np.array([r[2:5]], dtype=np.float64)
+        best, best_d = None, np.inf
+        for _, name, yaw in cams:
+            fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+            cam_to_world = np.stack([[np.sin(yaw), -np.cos(yaw), 0.0], [0.0, 0.0, -1.0], fwd], axis=1)
+            if (centre[0] - [0.0, 0.0, 1.0]) @ fwd <= 0.1:
+                continue
+            rvec, _ = cv2.Rodrigues(cam_to_world.T)
+            uv, _ = cv2.projectPoints(centre, rvec, -cam_to_world.T @ np.array([0.0, 0.0, 1.0]), k, None)
+            u, v = uv.reshape(2)
+            if 0 <= u < 1600 and 0 <= v < 900:
+                d = ((u - 800) / 800) ** 2 + ((v - 450) / 450) ** 2
+                if d < best_d:
+                    best, best_d = name, d
+        out.append(best)
+    return out
+
+
+def test_rescore_with_3d_evidence_merged_across_cameras():
+    """FCOS3D results as a nuScenes JSON holds them have no camera column: each box is given the
+    camera that sees its centre (nearest the image centre where two do), then rescoring is the same
+    as with that camera named."""
+    spec = [("s0", "CAM_FRONT", 0.0), ("s0", "CAM_FRONT_LEFT", np.deg2rad(55.0))]
+    cams = camera_rig(spec)
+    rgb_rows = [("s0", "child", 10.2, 0.1, 1, 0.7),   # front only
+                ("s0", "child", 6.0, 5.0, 1, 0.6),    # both see it; nearer the left image's centre
+                ("s0", "adult", 8.0, 2.0, 1, 0.5),    # both see it; nearer the front image's centre
+                ("s0", "adult", 1.0, 9.0, 1, 0.4),    # left only
+                ("s0", "car", -10.0, 0.0, 1, 0.9)]    # behind both: no camera
+    truth = opencv_centre_camera(rgb_rows, spec)
+    assert truth == ["CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_LEFT", None]
+    from lt3d.fusion.cameras import CameraRig, camera_boxes_to_2d
+
+    merged = boxes3d(rgb_rows)
+    projected = camera_boxes_to_2d(merged, CameraRig.from_table(cams), 0.1)
+    assert projected.data.column("camera").to_pylist() == [c for c in truth if c is not None]
+    tagged = boxes3d([r for r, c in zip(rgb_rows, truth) if c is not None])
+    tagged = tagged.with_column("camera", np.array([c for c in truth if c is not None], dtype=object))
+    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 6, 5.2, 1, 0.8), ("s0", "adult", 8, 2, 1, 0.8),
+                     ("s0", "adult", 1, 9, 1, 0.8), ("s0", "car", 30, -3, 1, 0.8)])
+    by_merged = Rescore()(lidar, Evidence(rgb=merged, cameras=cams)).table.col("score")
+    by_tagged = Rescore()(lidar, Evidence(rgb=tagged, cameras=cams)).table.col("score")
+    np.testing.assert_array_equal(by_merged, by_tagged)
+    assert (by_merged > 0.8).sum() >= 3  # the evidence did match
 
 
 def test_pipeline_composes_and_records_provenance():

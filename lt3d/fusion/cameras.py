@@ -73,18 +73,61 @@ def box_arrays(table: Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return center, lwh, table_quaternions(table)
 
 
+def assign_cameras(boxes: Table, rig: CameraRig, near_m: float) -> np.ndarray:
+    """(N,) the rig row of the camera that sees each box's centre, -1 where none does.
+
+    For detections merged across cameras (a nuScenes results JSON from FCOS3D has no ``camera``):
+    the centre, in the camera frame (``rot``/``trans`` are camera-to-frame), must lie ``near_m`` in
+    front of the camera and project inside its image; where several cameras see it (image
+    overlaps), the one whose image centre it projects nearest to wins, in units of the image's
+    half width and height (so cameras of different resolutions compare fairly).
+    """
+    n = len(boxes)
+    out = np.full(n, -1, dtype=np.int64)
+    if n == 0 or not len(rig.keys):
+        return out
+    sample = column_codes(boxes, "sample_token", rig.samples)
+    centre = np.stack([boxes.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1)
+    has_rig = sample >= 0
+    counts = np.diff(rig.offsets)
+    best = np.full(n, np.inf)
+    for j in range(int(counts.max()) if len(counts) else 0):
+        rows = np.flatnonzero(has_rig)
+        rows = rows[counts[sample[rows]] > j]
+        k = rig.offsets[sample[rows]] + j
+        # frame -> camera: R^T (x - t), as row vectors (x - t) @ R
+        p = np.einsum("ni,nij->nj", centre[rows] - rig.trans[k], rig.rot[k])
+        fx, fy, cx, cy = rig.intr[k].T
+        w, h = rig.wh[k].T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = fx * p[:, 0] / p[:, 2] + cx
+            v = fy * p[:, 1] / p[:, 2] + cy
+        inside = (p[:, 2] > near_m) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        dist = np.where(inside, ((u - w / 2) / (w / 2)) ** 2 + ((v - h / 2) / (h / 2)) ** 2, np.inf)
+        better = dist < best[rows]
+        best[rows[better]] = dist[better]
+        out[rows[better]] = k[better]
+    return out
+
+
 def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
-    """Project camera-tagged 3D detections (``camera`` column) into their own camera -> Boxes2D."""
+    """Project 3D camera detections into their camera -> Boxes2D: the ``camera`` column's camera,
+    or, for detections merged across cameras (no such column), the camera that sees the centre
+    (``assign_cameras``); boxes no camera sees are dropped."""
     from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
 
-    if not rgb.has("camera"):
-        raise LT3DError("3D RGB evidence for rescoring needs a 'camera' column naming the camera of each detection")
-    key_codes = camera_rows(rgb, rig)
+    if rgb.has("camera"):
+        key_codes = camera_rows(rgb, rig)
+    else:
+        key_codes = assign_cameras(rgb, rig, near_m)
     center, lwh, quat = box_arrays(rgb)
     boxes, visible = project_in_cameras_kernel(center, lwh, quat, key_codes, rig.rot, rig.trans, rig.intr, rig.wh,
                                                near_m, BOX_EDGES)
     kept = rgb.filter(visible)
-    cols = {"sample_token": kept.data.column("sample_token"), "camera": kept.data.column("camera"),
+    camera = kept.data.column("camera") if rgb.has("camera") else pa.array(
+        np.asarray(rig.cameras, dtype=object)[key_codes[visible]] if visible.any() else np.zeros(0, dtype=object),
+        pa.string())
+    cols = {"sample_token": kept.data.column("sample_token"), "camera": camera,
             "label": kept.data.column("label"), "score": kept.data.column("score")}
     cols.update({c: boxes[visible, i] for i, c in enumerate(("x1", "y1", "x2", "y2"))})
     return table_from_columns(cols, TableKind.BOXES2D, taxonomy=rgb.taxonomy,
