@@ -20,6 +20,7 @@ class Fmt(str, Enum):
     av2_csv = "av2-csv"
     boxes2d_csv = "boxes2d-csv"
     boxes2d_txt = "boxes2d-txt"
+    coco = "coco"
 
 
 def _sniff_format(path: Path) -> Fmt | None:
@@ -41,6 +42,8 @@ def _sniff_format(path: Path) -> Fmt | None:
 
 def _check_from(path: Path, given: Fmt) -> None:
     found = _sniff_format(path) if path.is_file() else None
+    if found is Fmt.nuscenes_json and given is Fmt.coco:
+        return  # both JSON; the COCO reader names what is wrong inside
     if found is not None and found is not given:
         raise LT3DError(f"{path}: --from {given.value} was given, but the file is {found.value} "
                         f"(pass --from {found.value}, or leave --from out)")
@@ -53,7 +56,7 @@ def _infer_input_format(path: Path, hint: str = "; pass --from") -> Fmt:
     if suffix in (".parquet", ".pq"):
         return Fmt.parquet
     if suffix == ".json":
-        return Fmt.nuscenes_json
+        return _json_flavour(path)
     if suffix in (".feather", ".arrow"):
         return Fmt.av2_feather
     if suffix == ".csv":
@@ -61,6 +64,20 @@ def _infer_input_format(path: Path, hint: str = "; pass --from") -> Fmt:
         return Fmt.boxes2d_csv if "x1" in header.split(",") else Fmt.av2_csv
     raise LT3DError(f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or "
                     f".csv){hint}")
+
+
+def _json_flavour(path: Path) -> Fmt:
+    """nuScenes results (an object with 'results') or COCO detections (a list, or an object with
+    'annotations'/'images'), from the file's start."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return Fmt.nuscenes_json  # its reader names the problem
+    start = head.lstrip()[:1]
+    if start == b"[" or (b'"results"' not in head and (b'"annotations"' in head or b'"images"' in head)):
+        return Fmt.coco
+    return Fmt.nuscenes_json
 
 
 def _infer_output_format(path: Path) -> Fmt:
@@ -84,7 +101,8 @@ TAXONOMY_HELP = ("Taxonomy of the labels (name or JSON file) of JSON/CSV inputs 
 KIND_HELP = "Kind of a plain Parquet table (default: from its columns; lt3d tables say their own)."
 
 
-def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None = None):
+def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None = None,
+                   image_map: Path | None = None):
     from lt3d.convert.av2 import read_av2_boxes
     from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
     from lt3d.convert.nuscenes_json import read_nuscenes_results
@@ -94,7 +112,8 @@ def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None
         from lt3d.tables import TableKind
 
         return read_parquet(path, TableKind(kind.value) if kind else None, taxonomy=taxonomy)
-    if kind is not None and kind is not (Kind.boxes2d if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt) else Kind.boxes3d):
+    if kind is not None and kind is not (Kind.boxes2d if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt, Fmt.coco)
+                                         else Kind.boxes3d):
         raise LT3DError(f"{path}: --kind {kind.value} does not fit a {fmt.value} input")
     if fmt is Fmt.nuscenes_json:
         return read_nuscenes_results(path, taxonomy=taxonomy)
@@ -104,6 +123,10 @@ def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None
         return read_boxes2d_csv(path, taxonomy=taxonomy or "nuscenes-lt3d")
     if fmt is Fmt.boxes2d_txt:
         return read_boxes2d_txt_dir(path, taxonomy=taxonomy or "nuscenes-lt3d")
+    if fmt is Fmt.coco:
+        from lt3d.convert.coco import read_coco_detections
+
+        return read_coco_detections(path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map)
     raise NotImplementedError(fmt)
 
 
@@ -117,8 +140,10 @@ def convert(
     to: Annotated[Optional[Fmt], typer.Option(help="Output format (default: from the extension).")] = None,
     to_taxonomy: Annotated[Optional[str], typer.Option(help="Relabel into this taxonomy (classes without a counterpart are dropped).")] = None,
     kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
+    image_map: Annotated[Optional[Path], typer.Option(
+        help="COCO input: image id -> sample token and camera (a JSON map, or a COCO dataset with 'images').")] = None,
 ) -> None:
-    """Convert between nuScenes results JSON, AV2 feather/CSV, 2D detection files and lt3d Parquet."""
+    """Convert between nuScenes results JSON, AV2 feather/CSV, COCO and other 2D detection files, and lt3d Parquet."""
     from lt3d.convert.av2 import write_av2_boxes
     from lt3d.convert.nuscenes_json import write_nuscenes_results
     from lt3d.tables import TableKind, refuse_overwriting_inputs, write_parquet
@@ -128,17 +153,29 @@ def convert(
         _check_from(input, from_)
     in_fmt = from_ or _infer_input_format(input)
     out_fmt = to or _infer_output_format(output)
-    table = read_any_table(input, in_fmt, taxonomy, kind)
+    if image_map is not None and in_fmt is not Fmt.coco:
+        raise LT3DError(f"--image-map applies to COCO input; {input} is read as {in_fmt.value}")
+    table = read_any_table(input, in_fmt, taxonomy, kind, image_map)
     if to_taxonomy is not None:
         from lt3d.convert.relabel import relabel
         from lt3d.taxonomy import load_taxonomy
 
         table, dropped = relabel(table, load_taxonomy(to_taxonomy))
         typer.echo(f"relabelled into {to_taxonomy}: {dropped} row(s) of classes without a counterpart dropped")
-    if table.kind is not TableKind.BOXES3D and out_fmt is not Fmt.parquet:
-        raise LT3DError(f"a {table.kind.value} table can only be written as parquet")
+    if table.kind is TableKind.BOXES2D and out_fmt is Fmt.nuscenes_json and to is None:
+        out_fmt = Fmt.coco  # a .json of 2D detections: COCO (nuScenes results hold 3D boxes)
+    if out_fmt is Fmt.coco and table.kind is not TableKind.BOXES2D:
+        raise LT3DError(f"COCO output holds 2D detections; {input} is a {table.kind.value} table")
+    if table.kind not in (TableKind.BOXES3D, TableKind.BOXES2D) and out_fmt is not Fmt.parquet \
+            or table.kind is TableKind.BOXES2D and out_fmt not in (Fmt.parquet, Fmt.coco):
+        raise LT3DError(f"a {table.kind.value} table can only be written as parquet"
+                        + (" or COCO JSON" if table.kind is TableKind.BOXES2D else ""))
     if out_fmt is Fmt.parquet:
         write_parquet(table, output)
+    elif out_fmt is Fmt.coco:
+        from lt3d.convert.coco import write_coco
+
+        write_coco(table, output)
     elif out_fmt is Fmt.nuscenes_json:
         write_nuscenes_results(table, output)
     elif out_fmt in (Fmt.av2_feather, Fmt.av2_csv):

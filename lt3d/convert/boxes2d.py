@@ -21,21 +21,16 @@ from lt3d.tables.validate import raise_if_problems, validate_arrow
 from lt3d.taxonomy import load_taxonomy
 
 
-def _finish(columns: dict, where: str, taxonomy: str) -> Table:
+def finish_boxes2d(columns: dict, where: str, taxonomy: str) -> Table:
     table = table_from_columns(
         columns, TableKind.BOXES2D, taxonomy=taxonomy, provenance=({"tool": "convert", "from": "2d", "source": where},)
     )
     data, problems = validate_arrow(table.data, TableKind.BOXES2D, where, load_taxonomy(taxonomy))
-    bad = (data.column("x2").to_numpy() < data.column("x1").to_numpy()) | (
-        data.column("y2").to_numpy() < data.column("y1").to_numpy()
-    )
-    if bad.any():
-        problems.append(f"{where}: x2 < x1 or y2 < y1 in {int(bad.sum())} row(s), first row {int(np.flatnonzero(bad)[0])}")
     raise_if_problems(problems, where)
     return Table(data, table.kind, None, taxonomy, table.provenance)
 
 
-def _labels_from_ids(ids: np.ndarray, taxonomy: str, where: str) -> np.ndarray:
+def labels_from_ids(ids: np.ndarray, taxonomy: str, where: str) -> np.ndarray:
     classes = np.asarray(load_taxonomy(taxonomy).classes, dtype=object)
     bad = (ids < 0) | (ids >= len(classes))
     if bad.any():
@@ -55,12 +50,12 @@ def read_boxes2d_csv(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table
     cols = {name: data.column(name) for name in data.column_names}
     if "label" not in cols and "class_id" in cols:
         ids = data.column("class_id").to_numpy(zero_copy_only=False).astype(np.int64)
-        cols["label"] = pa.array(_labels_from_ids(ids, taxonomy, str(path)).tolist(), pa.string())
+        cols["label"] = pa.array(labels_from_ids(ids, taxonomy, str(path)).tolist(), pa.string())
         del cols["class_id"]
     missing = [c for c in ("sample_token", "camera", "label", "score", "x1", "y1", "x2", "y2") if c not in cols]
     if missing:
         raise LT3DError(f"{path}: missing column(s): {', '.join(missing)}")
-    return _finish(cols, str(path), taxonomy)
+    return finish_boxes2d(cols, str(path), taxonomy)
 
 
 def read_boxes2d_txt_dir(folder: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table:
@@ -93,8 +88,8 @@ def read_boxes2d_txt_dir(folder: str | Path, taxonomy: str = "nuscenes-lt3d") ->
     cols = {
         "sample_token": np.asarray(tokens, dtype=object),
         "camera": np.asarray(cams, dtype=object),
-        "label": _labels_from_ids(np.asarray(ids, dtype=np.int64), taxonomy, str(folder)),
+        "label": labels_from_ids(np.asarray(ids, dtype=np.int64), taxonomy, str(folder)),
         "score": np.asarray(scores, dtype=np.float64),
         **{c: box_a[:, i] for i, c in enumerate(("x1", "y1", "x2", "y2"))},
     }
-    return _finish(cols, str(folder), taxonomy)
+    return finish_boxes2d(cols, str(folder), taxonomy)

@@ -1,0 +1,164 @@
+"""COCO-style 2D detections <-> Boxes2D tables.
+
+In: a COCO results list ``[{"image_id", "category_id", "bbox": [x, y, w, h], "score"}, ...]``, or a
+COCO dataset object whose ``annotations`` carry scores (what ``write_coco`` writes). Image ids become
+(sample token, camera) through the file's own ``images`` list or an image map: a JSON object
+``{"<image_id>": {"sample_token": ..., "camera": ...}}`` (or ``[token, camera]`` pairs), or any COCO
+dataset JSON with ``images`` (and ``categories``), such as mmdetection3d's nuScenes mono3d COCO file
+(its images hold ``token`` and ``cam_name``). Category ids are resolved through ``categories`` when
+known, else they index the taxonomy's classes (as the text layout does).
+
+Out: a COCO dataset object — ``images`` (one per sample and camera, with ``sample_token`` and
+``camera``), ``categories`` (the taxonomy's classes, ids from 1) and ``annotations`` (the
+detections, with ``score``) — that pycocotools loads as it is and this reader reads back.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from lt3d.convert.boxes2d import finish_boxes2d, labels_from_ids
+from lt3d.errors import LT3DError, summarise_items
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table
+from lt3d.taxonomy import load_taxonomy
+
+_CAMERA_IN_PATH = re.compile(r"(?:^|/)(CAM_[A-Z_]+|ring_[a-z_]+|stereo_[a-z_]+)(?:/|__|$)")
+
+
+def _load(path: Path, what: str):
+    if not path.is_file():
+        raise LT3DError(f"{path}: no such file")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LT3DError(f"{path}: not a readable {what} JSON ({exc})") from None
+
+
+def _image_key(image: dict, where: str) -> tuple[str, str]:
+    """(sample token, camera) of a COCO ``images`` entry."""
+    token = image.get("sample_token", image.get("token"))
+    camera = image.get("camera", image.get("cam_name"))
+    if camera is None and isinstance(image.get("file_name"), str):
+        found = _CAMERA_IN_PATH.search(image["file_name"])
+        camera = found.group(1) if found else None
+    if not isinstance(token, str) or not isinstance(camera, str):
+        raise LT3DError(f"{where}: image {image.get('id')!r} names no sample token and camera (expected "
+                        "'sample_token'/'token' and 'camera'/'cam_name', or a CAM_* folder in 'file_name')")
+    return token, camera
+
+
+def _image_map(doc, where: str) -> tuple[dict, dict | None]:
+    """({image id: (token, camera)}, {category id: name} or None) from a map or a COCO dataset."""
+    if isinstance(doc, dict) and isinstance(doc.get("images"), list):
+        images = {}
+        for image in doc["images"]:
+            if not isinstance(image, dict) or "id" not in image:
+                raise LT3DError(f"{where}: an 'images' entry is not an object with an 'id'")
+            images[image["id"]] = _image_key(image, where)
+        categories = None
+        if isinstance(doc.get("categories"), list):
+            categories = {c["id"]: c["name"] for c in doc["categories"] if isinstance(c, dict) and "id" in c}
+        return images, categories
+    if isinstance(doc, dict):
+        images = {}
+        for key, value in doc.items():
+            if isinstance(value, dict):
+                value = (value.get("sample_token"), value.get("camera"))
+            if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(isinstance(v, str) for v in value)):
+                raise LT3DError(f"{where}: image {key!r} maps to {json.dumps(value)[:60]}, expected "
+                                '{"sample_token": ..., "camera": ...}')
+            images[key] = tuple(value)
+        return images, None
+    raise LT3DError(f"{where}: an image map is a JSON object (image id -> sample token and camera) or a COCO "
+                    "dataset with 'images'")
+
+
+def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", image_map: str | Path | None = None
+                         ) -> Table:
+    """Read COCO-style 2D detections into a validated Boxes2D table (see the module docstring).
+
+    Raises:
+        LT3DError: unreadable file, a detection that is not ``{image_id, category_id, bbox, score}``,
+            an image id with no (sample token, camera), an unknown category.
+    """
+    path = Path(path)
+    doc = _load(path, "COCO detections")
+    dets = doc.get("annotations") if isinstance(doc, dict) else doc
+    if not isinstance(dets, list):
+        raise LT3DError(f"{path}: not COCO detections (a list of detections, or an object with 'annotations')")
+    images, categories = _image_map(doc, str(path)) if isinstance(doc, dict) else ({}, None)
+    if image_map is not None:
+        mapped, mapped_categories = _image_map(_load(Path(image_map), "image map"), str(image_map))
+        images = {**images, **mapped}
+        categories = categories or mapped_categories
+    # Image ids are ints in COCO files and strings in JSON object keys: match either way.
+    images.update({str(k): v for k, v in list(images.items())})
+    tokens, cams, cat_ids, boxes, scores, missing = [], [], [], [], [], set()
+    for i, det in enumerate(dets):
+        ok = isinstance(det, dict) and {"image_id", "category_id", "bbox", "score"} <= set(det)
+        bbox = det.get("bbox") if ok else None
+        if not ok or not (isinstance(bbox, list) and len(bbox) == 4):
+            raise LT3DError(f"{path}: detection {i} is not {{image_id, category_id, bbox: [x, y, w, h], score}}")
+        key = images.get(det["image_id"], images.get(str(det["image_id"])))
+        if key is None:
+            missing.add(str(det["image_id"]))
+            continue
+        tokens.append(key[0])
+        cams.append(key[1])
+        cat_ids.append(det["category_id"])
+        boxes.append(bbox)
+        scores.append(det["score"])
+    if missing:
+        raise LT3DError(f"{path}: image id(s) {summarise_items(sorted(missing))} have no sample token and camera "
+                        "(give --image-map: a JSON image map or the COCO dataset file with 'images')")
+    try:
+        xywh = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        score = np.asarray(scores, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise LT3DError(f"{path}: a detection has a non-numeric bbox or score") from None
+    if categories is not None:
+        unknown = sorted({str(c) for c in cat_ids if c not in categories})
+        if unknown:
+            raise LT3DError(f"{path}: category id(s) {summarise_items(unknown)} are not in the file's categories")
+        labels = np.asarray([categories[c] for c in cat_ids], dtype=object)
+    else:
+        labels = labels_from_ids(np.asarray(cat_ids, dtype=np.int64), taxonomy, str(path))
+    cols = {"sample_token": np.asarray(tokens, dtype=object), "camera": np.asarray(cams, dtype=object),
+            "label": labels, "score": score, "x1": xywh[:, 0], "y1": xywh[:, 1],
+            "x2": xywh[:, 0] + xywh[:, 2], "y2": xywh[:, 1] + xywh[:, 3]}
+    return finish_boxes2d(cols, str(path), taxonomy)
+
+
+def to_coco(table: Table) -> dict:
+    """A Boxes2D table -> a COCO dataset object with scored annotations (see the module docstring)."""
+    if table.kind is not TableKind.BOXES2D:
+        raise LT3DError(f"COCO output holds 2D detections; this is a {table.kind.value} table")
+    classes = load_taxonomy(table.taxonomy or "nuscenes-lt3d").classes
+    tokens = table.data.column("sample_token").to_pylist()
+    cameras = table.data.column("camera").to_pylist()
+    image_ids: dict[tuple[str, str], int] = {}
+    for key in zip(tokens, cameras):
+        image_ids.setdefault(key, len(image_ids) + 1)
+    category = {c: i + 1 for i, c in enumerate(classes)}
+    x1, y1, x2, y2 = (table.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2"))
+    score = table.col("score").astype(np.float64)
+    annotations = [{"id": i + 1, "image_id": image_ids[(t, c)], "category_id": category[lab],
+                    "bbox": [float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])],
+                    "area": float((x2[i] - x1[i]) * (y2[i] - y1[i])), "iscrowd": 0, "score": float(score[i])}
+                   for i, (t, c, lab) in enumerate(zip(tokens, cameras, table.data.column("label").to_pylist()))]
+    return {"info": {"description": "lt3d-fuse Boxes2D detections", "taxonomy": table.taxonomy},
+            "images": [{"id": i, "file_name": f"{c}/{t}", "sample_token": t, "camera": c}
+                       for (t, c), i in image_ids.items()],
+            "categories": [{"id": i, "name": c} for c, i in category.items()],
+            "annotations": annotations}
+
+
+def write_coco(table: Table, path: str | Path) -> None:
+    from lt3d.tables.io import write_text
+
+    write_text(path, json.dumps(to_coco(table)))
