@@ -1,9 +1,12 @@
 """The real nuScenes keyframe (../shared) converts to a global-frame Boxes3D table."""
 
 import json
+from pathlib import Path
 
 import numpy as np
+import pytest
 
+from conftest import require_shared
 from lt3d.data.mmdet3d_infos import read_infos
 
 
@@ -110,3 +113,67 @@ def test_bundled_pipeline_on_the_real_keyframe(nusc_infos, run_cli, tmp_path):
                                          "motorcycle", "bicycle", "traffic_cone", "barrier"}
     summary = json.loads((tmp_path / "eval" / "metrics_summary.json").read_text())
     assert 0.0 <= summary["mean_ap"] <= 1.0
+
+
+@pytest.fixture
+def nusc_pkl(nusc_infos):
+    return require_shared(nusc_infos.parent / "n015-2018-07-24-11-22-45+0800.pkl")
+
+
+def test_the_original_pkl_reads_as_its_json_conversion(nusc_pkl, nusc_infos, run_cli, tmp_path):
+    """mmdetection3d's own .pkl (restricted unpickler) gives the same tables as the JSON made from
+    it; the images are found where mmdet3d's data prefixes put them (the .pkl names bare files)."""
+    from_pkl, from_json = read_infos(nusc_pkl), read_infos(nusc_infos)
+    for name in ("gt", "frames", "cameras"):
+        a, b = getattr(from_pkl, name).data, getattr(from_json, name).data
+        assert a.column_names == b.column_names
+        for col in a.column_names:
+            x, y = a.column(col).to_pylist(), b.column(col).to_pylist()
+            if isinstance(next((v for v in x if v is not None), None), float):
+                np.testing.assert_array_equal(np.array(x, float), np.array(y, float), err_msg=f"{name}.{col}")
+            else:
+                assert x == y, (name, col)
+    assert all(Path(p).is_file() for p in from_pkl.cameras.data.column("image_path").to_pylist())
+    code, out, err = run_cli("gt", "--infos", nusc_pkl, "-o", tmp_path / "gt")
+    assert code == 0 and "68 GT boxes" in out, err
+    # The scene is the log here (these infos hold no scene token), not the dataset version.
+    assert set(from_pkl.frames.data.column("scene").to_pylist()) == {"n015-2018-07-24-11-22-45+0800"}
+    code, _, err = run_cli("gt", "--infos", nusc_pkl, "--split", "val", "-o", tmp_path / "gt2")
+    assert code == 1 and "an infos file is one split already" in err and not (tmp_path / "gt2").exists()
+
+
+def test_attributes_come_from_the_camera_instances(nusc_infos):
+    """Each camera instance's attr_label lands on its 3D instance. Oracle: the 3D instance whose
+    centre, projected with the infos' own cam2img @ lidar2cam, falls on the camera instance's stored
+    center_2d (the other route between the two lists)."""
+    info = json.loads(nusc_infos.read_text())["data_list"][0]
+    names = ["cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
+             "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped", None]
+    kept = [inst for inst in info["instances"] if inst["bbox_label_3d"] >= 0]
+    centres = np.array([inst["bbox_3d"][:3] for inst in kept])
+    expected = [None] * len(kept)
+    for cam, instances in info["cam_instances"].items():
+        image = info["images"][cam]
+        proj = np.asarray(image["cam2img"])[:3, :3] @ (np.asarray(image["lidar2cam"]) @ np.c_[centres, np.ones(len(kept))].T)[:3]
+        uv = (proj[:2] / proj[2]).T
+        for inst in instances:
+            d = np.linalg.norm(uv - inst["center_2d"], axis=1) + 1e6 * (proj[2] <= 0)
+            j = int(np.argmin(d))
+            if d[j] < 2.0 and expected[j] is None:
+                expected[j] = names[inst["attr_label"]]
+    got = read_infos(nusc_infos).gt.data.column("attribute").to_pylist()
+    assert sum(a is not None for a in expected) == 43  # the boxes some camera sees
+    assert got == expected
+
+
+def test_a_pickle_that_holds_more_than_data_is_refused(tmp_path, run_cli):
+    import pickle
+
+    # What a malicious or foreign pickle does: reference a callable (here a harmless one).
+    (tmp_path / "evil.pkl").write_bytes(pickle.dumps({"data_list": [print]}))
+    code, _, err = run_cli("gt", "--infos", tmp_path / "evil.pkl", "-o", tmp_path / "g")
+    assert code == 1 and "refusing to load builtins.print" in err, err
+    (tmp_path / "old.pkl").write_bytes(pickle.dumps({"infos": [], "metadata": {"version": "v1.0-mini"}}))
+    code, _, err = run_cli("gt", "--infos", tmp_path / "old.pkl", "-o", tmp_path / "g")
+    assert code == 1 and "older mmdetection3d layout" in err
+    assert not (tmp_path / "g").exists()

@@ -74,11 +74,13 @@ def gt_command(
     *,
     dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes-format dataset root.")] = None,
     version: Annotated[Optional[str], typer.Option(help="e.g. v1.0-trainval, v1.0-mini (default: the one present).")] = None,
-    split: Annotated[str, typer.Option(help="train, val, test, mini_train, mini_val, all, or a scene-list file.")] = "val",
+    split: Annotated[Optional[str], typer.Option(
+        help="train, val, test, mini_train, mini_val, all, or a scene-list file (default val; not with --infos).")] = None,
     taxonomy: Annotated[Optional[str], typer.Option(
         help="Taxonomy of the exported labels (--dataroot only; default nuscenes-lt3d).")] = None,
     av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root (instead of --dataroot).")] = None,
-    infos: Annotated[Optional[Path], typer.Option(help="mmdet3d nuScenes infos JSON (10 classes) instead of --dataroot.")] = None,
+    infos: Annotated[Optional[Path], typer.Option(
+        help="mmdet3d nuScenes infos (.pkl as create_data.py writes it, or JSON; 10 classes) instead of --dataroot.")] = None,
 ) -> None:
     """Export ground truth, frames, cameras, bike racks and the 2D GT (when cameras are known) to
     GT_DIR for eval, eval2d and fusion."""
@@ -92,6 +94,9 @@ def gt_command(
         # cannot be chosen, and a silently ignored option would mislead.
         raise LT3DError(f"gt: --taxonomy applies to --dataroot only; {source} exports its own labels "
                         f"({'nuscenes' if infos is not None else 'av2'} taxonomy)")
+    if infos is not None and split is not None:
+        raise LT3DError("gt: an infos file is one split already; --split applies to --dataroot and --av2-root")
+    split = split or "val"
     start = time.time()
     if infos is not None:
         from lt3d.data.mmdet3d_infos import read_infos

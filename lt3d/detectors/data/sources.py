@@ -81,13 +81,10 @@ class InfosLidarSource:
     frame = Frame.GLOBAL
 
     def __init__(self, path: str | Path, taxonomy: Taxonomy | str = "nuscenes-lt3d"):
-        import json
+        from lt3d.data.mmdet3d_infos import load_infos_document
 
         path = Path(path)
-        try:
-            self.infos = json.loads(path.read_text())["data_list"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise LT3DError(f"{path}: not a readable mmdet3d infos JSON ({exc})") from None
+        self.infos = load_infos_document(path)["data_list"]
         self.root = path.parent
         self.taxonomy = load_taxonomy(taxonomy) if isinstance(taxonomy, str) else taxonomy
         self.sample_tokens = [info["token"] for info in self.infos]
@@ -99,11 +96,9 @@ class InfosLidarSource:
                 raise LT3DError(f"{path}: LiDAR file {self._lidar_path(info)} of sample {info['token']} is missing")
 
     def _lidar_path(self, info: dict) -> Path:
-        rel = info["lidar_points"]["lidar_path"]
-        for candidate in (self.root / rel, self.root / "samples" / "LIDAR_TOP" / Path(rel).name):
-            if candidate.is_file():
-                return candidate
-        return self.root / rel
+        from lt3d.data.mmdet3d_infos import infos_file
+
+        return infos_file(self.root, info["lidar_points"]["lidar_path"], "LIDAR_TOP")
 
     def __len__(self) -> int:
         return len(self.infos)
