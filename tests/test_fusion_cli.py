@@ -198,3 +198,24 @@ def test_taxonomy_decides_a_plain_tables_labels(small_tables, run_cli, tmp_path)
         code, out, err = run_cli("info", tmp_path / "plain.parquet", "--json", *(["--taxonomy", given] if given else []))
         assert code == 0, err
         assert json.loads(out)["taxonomy"] == expected
+
+
+def test_av2_feather_in_and_out_of_the_stage_commands(av2_root, run_cli, tmp_path):
+    """AV2 users keep their format: a filter on av2 detections .feather writes .feather (by default
+    beside the input, named after the stage), with the same boxes a Parquet run keeps."""
+    import shutil
+
+    src = tmp_path / "dets.feather"
+    shutil.copy(av2_root / "eval_toy" / "detections.feather", src)
+    code, out, err = run_cli("filter", "--lidar", src, "--rgb", src, "--radius", 2, "--preset", "av2-lt3d", "-q")
+    assert code == 0 and (tmp_path / "dets.filter-r2.feather").is_file(), err
+    code, _, err = run_cli("filter", "--lidar", src, "--rgb", src, "--radius", 2, "--preset", "av2-lt3d",
+                           "-o", tmp_path / "f.parquet", "-q")
+    assert code == 0, err
+    from lt3d.tables import read_boxes3d
+
+    feather_out, parquet_out = read_boxes3d(tmp_path / "dets.filter-r2.feather"), read_parquet(tmp_path / "f.parquet")
+    assert len(feather_out) == len(parquet_out) > 0
+    np.testing.assert_allclose(np.sort(feather_out.col("score")), np.sort(parquet_out.col("score")), rtol=1e-6)
+    code, _, err = run_cli("filter", "--lidar", src, "--rgb", src, "--radius", 2, "-o", tmp_path / "f.txt", "-q")
+    assert code == 1 and "is written as .parquet, .json (nuScenes results), .feather or .csv" in err

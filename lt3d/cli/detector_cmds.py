@@ -145,7 +145,7 @@ def detect_command(
 
     import torch
 
-    from lt3d.cli.fusion_cmds import write_output
+    from lt3d.tables.io import write_detections
     from lt3d.detectors.data.sources import open_source
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.detect import detect
@@ -197,7 +197,7 @@ def detect_command(
                            score_threshold=score_threshold, progress=lambda done, total: bar.update(task, completed=done))
     if table is None:
         return
-    write_output(table, output)
+    write_detections(table, output)
     elapsed = time.time() - start
     frame = f" ({table.frame.value} frame)" if table.frame is not None else ""
     typer.echo(f"wrote {output}: {len(table)} boxes on {len(source.sample_tokens)} samples{frame} in "

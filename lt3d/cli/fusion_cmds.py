@@ -39,18 +39,6 @@ def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, 
     return Evidence(rgb=rgb_table, boxes2d=b2d, cameras=cams)
 
 
-def write_output(table, output: Path) -> None:
-    from lt3d.convert.nuscenes_json import write_nuscenes_results
-    from lt3d.tables import write_parquet
-
-    if output.suffix.lower() == ".json":
-        write_nuscenes_results(table, output)
-    elif output.suffix.lower() in (".parquet", ".pq"):
-        write_parquet(table, output)
-    else:
-        raise LT3DError(f"{output}: output must end in .parquet or .json")
-
-
 def print_summaries(summaries) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
@@ -92,21 +80,25 @@ def stage_slug(stage) -> str:
 
 def default_output(lidar: Path, stage) -> Path:
     """``cp.parquet`` + filter at 2 m -> ``cp.filter-r2.parquet`` beside the input (same format)."""
-    suffix = ".json" if lidar.suffix.lower() == ".json" else ".parquet"
+    from lt3d.tables.io import BOXES3D_OUTPUT_SUFFIXES
+
+    suffix = lidar.suffix.lower() if lidar.suffix.lower() in BOXES3D_OUTPUT_SUFFIXES else ".parquet"
     return lidar.with_name(f"{lidar.stem}.{stage_slug(stage)}{suffix}")
 
 
 def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, quiet: bool,
               taxonomy: str | None = None):
     from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
+    from lt3d.tables.io import check_boxes3d_output, write_boxes3d
 
     output = output if output is not None else default_output(lidar, stage)
+    check_boxes3d_output(output)
     refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
     stage.check_evidence(load_evidence_lazy_check(evidence_paths))
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
     evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
     result = stage(lidar_table, evidence)
-    write_output(result.table, output)
+    write_boxes3d(result.table, output)
     if not quiet:
         print_summaries(result.summaries)
     typer.echo(f"wrote {output}: {len(result.table)} of {len(lidar_table)} boxes")

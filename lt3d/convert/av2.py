@@ -122,7 +122,8 @@ def read_av2_boxes(path: str | Path, *, taxonomy: str = "av2", drop_unknown: boo
 def boxes_to_av2_arrow(table: Table) -> pa.Table:
     """A Boxes3D table (frame ego) -> AV2 columns (l/w/h order, quaternion, log_id, timestamp_ns)."""
     if table.frame is not Frame.EGO:
-        raise LT3DError(f"AV2 tables are in the ego frame; this table's frame is {table.frame}")
+        raise LT3DError("AV2 tables are in the ego frame; this table is in the "
+                        f"{table.frame.value if table.frame else 'undeclared'} frame")
     tokens = table.col("sample_token").astype(str)
     if len(tokens) and not all(":" in t for t in tokens[:1000]):
         raise LT3DError("AV2 export needs sample tokens of the form '{log_id}:{timestamp_ns}'")

@@ -274,3 +274,46 @@ def read_boxes3d(path: str | Path, *, taxonomy: str | None = None) -> Table:
 
         return read_av2_boxes(path, taxonomy=taxonomy or "av2")
     raise LT3DError(f"{path}: unknown 3D box format '{suffix}' (expected .parquet, .json, .feather or .csv)")
+
+
+BOXES3D_OUTPUT_SUFFIXES = (*PARQUET_SUFFIXES, ".json", ".feather", ".arrow", ".csv")
+
+
+def check_boxes3d_output(path: str | Path) -> None:
+    """Refuse, before any work, an output path whose extension names no 3D box format."""
+    if Path(path).suffix.lower() not in BOXES3D_OUTPUT_SUFFIXES:
+        raise LT3DError(f"{path}: a 3D box table is written as .parquet, .json (nuScenes results), .feather or .csv "
+                        "(AV2)")
+
+
+def write_boxes3d(table: Table, path: str | Path) -> None:
+    """Write a Boxes3D table in the format its extension names (see ``read_boxes3d``), atomically."""
+    check_boxes3d_output(path)
+    suffix = Path(path).suffix.lower()
+    if suffix in PARQUET_SUFFIXES:
+        write_parquet(table, path)
+    elif suffix == ".json":
+        from lt3d.convert.nuscenes_json import write_nuscenes_results
+
+        write_nuscenes_results(table, path)
+    else:
+        from lt3d.convert.av2 import write_av2_boxes
+
+        write_av2_boxes(table, path)
+
+
+def write_detections(table: Table, path: str | Path) -> None:
+    """A detector's table by extension: Boxes3D as ``write_boxes3d``; Boxes2D as Parquet or, to
+    ``.json``, a COCO dataset (``lt3d.convert.coco``)."""
+    suffix = Path(path).suffix.lower()
+    if table.kind is TableKind.BOXES3D:
+        write_boxes3d(table, path)
+    elif table.kind is TableKind.BOXES2D and suffix == ".json":
+        from lt3d.convert.coco import write_coco
+
+        write_coco(table, path)
+    elif suffix in PARQUET_SUFFIXES:
+        write_parquet(table, path)
+    else:
+        raise LT3DError(f"{path}: a {table.kind.value} table is written as .parquet"
+                        + (" or .json (COCO)" if table.kind is TableKind.BOXES2D else ""))
