@@ -219,6 +219,22 @@ def test_real_av2_logs(av2_root, run_cli, tmp_path):
     code, _, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", av2_root / "eval_toy" / "detections.feather",
                            "-o", tmp_path / "ev", "--protocol", "av2-lt3d", "--no-plots", "-q")
     assert code == 1 and "not in the ground truth" in err  # the toy detections belong to fake logs
+    # The GT as predictions (with scores), without --protocol: an AV2 GT_DIR picks av2-lt3d, and the
+    # console leads with av2's own metrics, with no NDS built from AVE/AAE placeholders.
+    from lt3d.tables import read_parquet, write_parquet
+
+    gt = read_parquet(tmp_path / "av2gt" / "gt.parquet")
+    gt = gt.filter(gt.col("num_lidar_pts") > 0)  # the evaluated GT (a copy of an empty cuboid is an FP)
+    write_parquet(gt.with_column("score", np.linspace(1.0, 0.5, len(gt))), tmp_path / "pred.parquet")
+    code, out, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", tmp_path / "pred.parquet", "-o",
+                             tmp_path / "ev2", "--no-plots")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "ev2" / "metrics_summary.json").read_text())
+    assert summary["cfg"]["name"] == "av2-lt3d"
+    assert "AV2 metrics (av2-api's definitions)" in out and "\nNDS:" not in out and "mAOE" not in out
+    present = [c for c, row in summary["av2"].items() if c != "AVERAGE_METRICS" and
+               summary["lt3d"]["num_gt"].get(c, 0) > 0]
+    assert len(present) == 12 and all(summary["av2"][c]["AP"] == 1.0 for c in present)  # GT finds itself
 
 
 def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):

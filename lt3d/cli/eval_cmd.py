@@ -43,6 +43,17 @@ def print_devkit_block(summary: dict) -> None:
         print(f"{cls}\t{ap:.3f}\t" + "\t".join(f"{errs[k]:.3f}" for k in DEVKIT_ERR_NAMES))
 
 
+def print_av2_block(av2: dict) -> None:
+    """av2's own summary (what its ``evaluate`` returns): AP, ATE, ASE, AOE, CDS per class and on average."""
+    keys = ("AP", "ATE", "ASE", "AOE", "CDS")
+    avg = av2["AVERAGE_METRICS"]
+    print("AV2 metrics (av2-api's definitions): " + "  ".join(f"{k} {avg[k]:.3f}" for k in keys))
+    print("Object Class\t" + "\t".join(keys))
+    for cls, row in av2.items():
+        if cls != "AVERAGE_METRICS":
+            print(f"{cls}\t" + "\t".join(f"{row[k]:.3f}" for k in keys))
+
+
 def print_report(summary: dict, cfg) -> None:
     """Per-class table (AP per LCA level, TP errors) and the group summary on stdout."""
     from rich.console import Console
@@ -78,11 +89,14 @@ def print_report(summary: dict, cfg) -> None:
         groups.add_row(group, *[format_ap(values[str(lv)], 4) for lv in cfg.lca_levels],
                        f"{n['averaged']}/{n['classes']}", format_ap(lt3d["groups_ap0"][group]["0"], 4))
     console.print(groups)
-    console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   NDS {summary['nd_score']:.4f}")
-    print_devkit_block(summary)
     if "av2" in summary:
-        avg = summary["av2"]["AVERAGE_METRICS"]
-        console.print("AV2 average: " + "  ".join(f"{k} {v:.3f}" for k, v in avg.items()))
+        # AV2 has no attributes and our AV2 exports no velocities: an NDS would be built from
+        # AVE = AAE = 1 placeholders, so the AV2 protocol reports av2's own metrics and no NDS.
+        console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   (no NDS: the AV2 protocol's summary is av2's CDS)")
+        print_av2_block(summary["av2"])
+    else:
+        console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   NDS {summary['nd_score']:.4f}")
+        print_devkit_block(summary)
     if "per_range_mean_ap" in lt3d:
         console.print("mAP per distance bin: " + "  ".join(f"{b} m: {v:.4f}" for b, v in lt3d["per_range_mean_ap"].items()))
 
@@ -93,7 +107,8 @@ def eval_command(
     pred: Annotated[Path, typer.Option("--pred", help="Predictions: Boxes3D Parquet or nuScenes results JSON.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics and plots.")],
     *,
-    protocol: Annotated[Protocol, typer.Option(help="Evaluation protocol.")] = Protocol.nuscenes_lt3d,
+    protocol: Annotated[Optional[Protocol], typer.Option(
+        help="Evaluation protocol (default: av2-lt3d for an AV2 GT_DIR, else nuscenes-lt3d).")] = None,
     ranges: Annotated[Optional[str], typer.Option(help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")] = None,
     config: Annotated[Optional[Path], typer.Option(help="JSON file overriding protocol settings.")] = None,
     class_range: Annotated[Optional[str], typer.Option(help="Per-class ranges, e.g. car=30,adult=20.")] = None,
@@ -112,10 +127,13 @@ def eval_command(
 
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
+    gt_dir = read_gt_dir(gt)
+    if protocol is None:
+        # The GT says which world it is: AV2 exports carry the av2 taxonomy (and the ego frame).
+        protocol = Protocol.av2_lt3d if gt_dir.gt.taxonomy == "av2" else Protocol.nuscenes_lt3d
     cfg = load_config(protocol.value, config, parse_class_values(class_range, "--class-range") or None,
                       str(taxonomy) if taxonomy else None)
     edges = parse_floats(ranges, "--ranges")
-    gt_dir = read_gt_dir(gt)
     predictions = read_boxes3d(pred, taxonomy=cfg.taxonomy.name)
     stages = 2 + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(not no_plots)
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
