@@ -310,3 +310,55 @@ def test_eval_cli_reads_nuscenes_json_predictions(tmp_path, run_cli):
         results[name] = json.loads((tmp_path / name[-4:] / "metrics_summary.json").read_text())
     assert results["pred.json"]["mean_ap"] == pytest.approx(results["pred.parquet"]["mean_ap"], abs=1e-9)
     assert results["pred.json"]["nd_score"] == pytest.approx(results["pred.parquet"]["nd_score"], abs=1e-6)
+
+
+def test_plots_name_the_protocol_mark_the_clipping_and_say_when_a_class_has_no_gt(monkeypatch, tmp_path):
+    """What each plot shows, read off the matplotlib figures before they are saved."""
+    from lt3d.eval import plots
+
+    shown = {}
+
+    def capture(fig, path, written):
+        ax = fig.axes[0]
+        shown[path.name] = {"title": ax.get_title(), "texts": [t.get_text() for t in ax.texts],
+                            "ylim": ax.get_ylim(), "lines": [(tuple(ln.get_xdata()), tuple(ln.get_ydata()))
+                                                             for ln in ax.lines]}
+        plots._plt().close(fig)
+        written.append(path)
+
+    monkeypatch.setattr(plots, "_save", capture)
+    case = make_case(n_samples=8, taxonomy="nuscenes-lt3d", seed=4, empty_classes=1)
+    above = []
+    for protocol in ("nuscenes", "nuscenes-lt3d"):
+        gt, pred = case.gt, case.pred
+        if protocol == "nuscenes-lt3d":  # headings turned around: orientation errors near pi
+            assert not pred.has("qw")
+            pred = pred.with_column("yaw", np.angle(np.exp(1j * (pred.col("yaw").astype(np.float64) + np.pi))))
+        if protocol == "nuscenes":
+            from lt3d.convert.relabel import relabel
+
+            gt, _ = relabel(gt, load_taxonomy("nuscenes"))
+            pred, _ = relabel(pred, load_taxonomy("nuscenes"))
+        report = evaluate(gt, pred, protocol, frames=case.frames)
+        cfg = load_config(protocol)
+        shown.clear()
+        plots.write_plots(report, cfg, tmp_path / protocol)
+        num_gt = report.summary["lt3d"]["num_gt"]
+        with_gt = next(c for c in cfg.class_names if num_gt[c] > 0)
+        title = shown[f"{with_gt}_pr.png"]["title"]
+        assert title == (f"{with_gt} (nuscenes)" if protocol == "nuscenes" else f"{with_gt} (nuscenes-lt3d LCA=0)")
+        # The devkit's dashed markers: a vertical line at min_recall, a horizontal one at min_precision.
+        lines = shown[f"{with_gt}_pr.png"]["lines"]
+        assert ((cfg.min_recall, cfg.min_recall), (0, 1)) in lines and ((0, 1), (cfg.min_precision, cfg.min_precision)) in lines
+        missing = [c for c in cfg.class_names if num_gt[c] == 0]
+        if protocol == "nuscenes-lt3d":
+            assert missing  # make_case leaves one class without GT
+        for cls in missing:
+            assert any(f"no {cls} GT in the evaluated split" in t for t in shown[f"{cls}_pr.png"]["texts"])
+        # TP-error axes reach the largest error drawn (orientation errors go up to pi).
+        for cls in cfg.class_names:
+            tp = shown[f"{cls}_tp.png"]
+            drawn = [max(y) for x, y in tp["lines"] if len(y) > 2 and np.isfinite(y).all()]
+            assert tp["ylim"][1] >= max([1.5, *drawn]) - 1e-9
+            above.extend(d for d in drawn if d > 1.5)
+    assert above  # some error curve does exceed 1.5 here, so the check above can fail

@@ -29,16 +29,37 @@ def _save(fig, path: Path, written: list[Path]) -> None:
     written.append(path)
 
 
+def _title(cfg: EvalConfig, text: str) -> str:
+    """Plot titles name the protocol; "LCA=0" only where the protocol has other levels to tell apart."""
+    level = " LCA=0" if len(cfg.lca_levels) > 1 else ""
+    return f"{text} ({cfg.name}{level})"
+
+
+def _no_gt_note(ax, report: EvalReport, cls: str) -> bool:
+    """A note instead of an empty panel for a class without GT in the evaluated split."""
+    if report.summary["lt3d"]["num_gt"].get(cls, 0) > 0:
+        return False
+    n_pred = report.summary["lt3d"]["num_pred"].get(cls, 0)
+    ax.text(0.5, 0.5, f"no {cls} GT in the evaluated split\n({n_pred} predictions, all false positives)",
+            ha="center", va="center", fontsize=9, transform=ax.transAxes)
+    return True
+
+
 def plot_pr_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path]) -> None:
     plt = _plt()
     for cls in cfg.class_names:
         fig, ax = plt.subplots(figsize=(5, 4))
-        for th in cfg.dist_ths_m:
-            md = report.details[f"{cls}:{th}"]
-            ap = report.summary["label_aps"][cls][str(float(th))]
-            ax.plot(md.recall, md.precision, label=f"{th:g} m: AP {ap:.3f}")
-        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision", title=f"{cls} (LCA=0)")
-        ax.legend(loc="upper right", fontsize=8)
+        if not _no_gt_note(ax, report, cls):
+            for th in cfg.dist_ths_m:
+                md = report.details[f"{cls}:{th}"]
+                ap = report.summary["label_aps"][cls][str(float(th))]
+                ax.plot(md.recall, md.precision, label=f"{th:g} m: AP {ap:.3f}")
+            # As the devkit draws them: AP integrates only above min_recall and precision above
+            # min_precision.
+            ax.axvline(cfg.min_recall, linestyle="--", color=(0, 0, 0, 0.3))
+            ax.axhline(cfg.min_precision, linestyle="--", color=(0, 0, 0, 0.3))
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision", title=_title(cfg, cls))
         _save(fig, out / f"{cls}_pr.png", written)
 
 
@@ -48,13 +69,21 @@ def plot_tp_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list
         md = report.details[f"{cls}:{cfg.dist_th_tp_m}"]
         last = md.max_recall_ind
         fig, ax = plt.subplots(figsize=(5, 4))
-        for metric in TP_METRICS:
-            err = report.summary["label_tp_errors"][cls][metric]
-            if err is None or not np.isfinite(err):
-                continue
-            ax.plot(md.recall[1:last + 1], getattr(md, metric)[1:last + 1], label=f"{metric} ({_TP_UNITS[metric]}): {err:.3f}")
-        ax.set(xlim=(0, 1), ylim=(0, 1.5), xlabel="recall", ylabel="error", title=f"{cls}: TP errors at {cfg.dist_th_tp_m:g} m")
-        ax.legend(loc="upper right", fontsize=7)
+        top = 1.5
+        if not _no_gt_note(ax, report, cls):
+            for metric in TP_METRICS:
+                err = report.summary["label_tp_errors"][cls][metric]
+                if err is None or not np.isfinite(err):
+                    continue
+                curve = np.asarray(getattr(md, metric)[1:last + 1], dtype=np.float64)
+                ax.plot(md.recall[1:last + 1], curve, label=f"{metric} ({_TP_UNITS[metric]}): {err:.3f}")
+                if np.isfinite(curve).any():
+                    top = max(top, 1.05 * float(np.nanmax(curve)))  # show errors above 1.5 (e.g. AOE up to pi)
+            ax.axvline(cfg.min_recall, linestyle="--", color=(0, 0, 0, 0.3))
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(loc="upper right", fontsize=7)
+        ax.set(xlim=(0, 1), ylim=(0, top), xlabel="recall", ylabel="error",
+               title=_title(cfg, f"{cls}: TP errors at {cfg.dist_th_tp_m:g} m"))
         _save(fig, out / f"{cls}_tp.png", written)
 
 
@@ -80,7 +109,7 @@ def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[P
                 "with GT)", ha="center", fontsize=8)
         start += n
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
-    ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=f"AP per class, mAP {report.mean_ap:.3f}")
+    ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=_title(cfg, f"AP per class, mAP {report.mean_ap:.3f}"))
     ax.legend(fontsize=8, loc="upper right")
     _save(fig, out / "ap_by_class.png", written)
 
@@ -113,7 +142,7 @@ def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written:
     fig, ax = plt.subplots(figsize=(7, 4))
     for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
         ax.plot(bins, [np.mean([per_range[b][c] for c in members]) for b in bins], marker="o", label=group)
-    ax.set(xlabel="ego distance bin (m)", ylabel="mAP (LCA=0)", ylim=(0, 1), title="AP vs distance")
+    ax.set(xlabel="ego distance bin (m)", ylabel="mAP", ylim=(0, 1), title=_title(cfg, "AP vs distance"))
     ax.legend(fontsize=8)
     _save(fig, out / "ap_vs_distance.png", written)
 
