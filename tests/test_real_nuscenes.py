@@ -177,3 +177,71 @@ def test_a_pickle_that_holds_more_than_data_is_refused(tmp_path, run_cli):
     code, _, err = run_cli("gt", "--infos", tmp_path / "old.pkl", "-o", tmp_path / "g")
     assert code == 1 and "older mmdetection3d layout" in err
     assert not (tmp_path / "g").exists()
+
+
+def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_path, monkeypatch):
+    """render reads what mmdet3d users have (the .pkl and its files), gives each prediction table
+    its own line style and legend entry, and keeps score labels inside the axes."""
+    code, _, err = run_cli("gt", "--infos", nusc_pkl, "-o", tmp_path / "gt")
+    assert code == 0, err
+    from lt3d.tables import read_parquet, write_parquet
+
+    gt = read_parquet(tmp_path / "gt" / "gt.parquet")
+    write_parquet(gt.with_column("score", np.full(len(gt), 0.9)), tmp_path / "a.parquet")
+    shifted = gt.with_column("x", gt.col("x") + 1.0).with_column("score", np.full(len(gt), 0.8))
+    write_parquet(shifted, tmp_path / "b.parquet")
+    token = gt.data.column("sample_token")[0].as_py()
+    import lt3d.tables.io as io
+
+    figures = []
+    real_write = io.atomic_write_bytes
+
+    def keep_figure(path, write, **kw):
+        import inspect
+
+        fig = inspect.currentframe().f_back.f_locals.get("fig")
+        figures.append(fig)
+        return real_write(path, write, **kw)
+
+    monkeypatch.setattr(io, "atomic_write_bytes", keep_figure)
+    code, out, err = run_cli("render", "--infos", nusc_pkl, "--sample", token, "--gt", tmp_path / "gt", "--pred",
+                             tmp_path / "a.parquet", "--pred", tmp_path / "b.parquet", "-o", tmp_path / "r.png")
+    assert code == 0, err
+    import cv2
+
+    assert cv2.imread(str(tmp_path / "r.png")).shape[1] > 1000
+    bev = figures[0].axes[0]
+    legends = [c for c in bev.get_children() if type(c).__name__ == "Legend"]
+    tables = next(lg for lg in legends if lg.get_title().get_text() == "tables")
+    assert [t.get_text() for t in tables.get_texts()] == [f"GT ({len(gt)})", f"a ({len(gt)})", f"b ({len(gt)})"]
+    styles = [h.get_linestyle() for h in tables.legend_handles]
+    assert len(set(styles)) == 3  # solid, and one style per prediction table
+    assert all(t.get_clip_on() for t in bev.texts)
+    assert "(m" in bev.get_xlabel() and "(m" in bev.get_ylabel()
+    titles = [a.get_title() for a in figures[0].axes[1:]]
+    assert sorted(titles) == sorted(["CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT",
+                                     "CAM_BACK_RIGHT"])  # every image found and drawn
+
+
+def test_render_draws_an_av2_sweep(av2_root, run_cli, tmp_path):
+    from lt3d.data.av2 import AV2Dataset
+
+    ds = AV2Dataset(av2_root / "sensor", "val")
+    log = next(lg for lg in ds.logs if ds.lidar_timestamps(lg))
+    token = f"{log}:{ds.lidar_timestamps(log)[0]}"
+    code, _, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "gt")
+    assert code == 0, err
+    code, _, err = run_cli("render", "--av2-root", av2_root / "sensor", "--sample", token, "--gt", tmp_path / "gt",
+                           "-o", tmp_path / "av2.png")
+    assert code == 0 and (tmp_path / "av2.png").stat().st_size > 10000, err
+    # A global-frame table on an ego-frame dataset is refused.
+    from dataclasses import replace
+
+    from lt3d.tables import Frame, read_parquet, write_parquet
+
+    gt = read_parquet(tmp_path / "gt" / "gt.parquet")
+    write_parquet(replace(gt.with_column("score", np.full(len(gt), 0.5)), frame=Frame.GLOBAL), tmp_path / "g.parquet")
+    code, _, err = run_cli("render", "--av2-root", av2_root / "sensor", "--sample", token, "--pred",
+                           tmp_path / "g.parquet", "-o", tmp_path / "x.png")
+    assert code == 1 and "the g table is in the global frame, but this dataset's sensors are in the ego frame" in err
+    assert not (tmp_path / "x.png").exists()

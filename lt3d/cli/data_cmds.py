@@ -137,26 +137,40 @@ def gt_command(
 
 @app.command("render")
 def render_command(
-    dataroot: Annotated[Path, typer.Option(help="nuScenes-format dataset root.")],
-    sample: Annotated[str, typer.Option(help="Sample token.")],
+    sample: Annotated[str, typer.Option(help="Sample token (AV2: {log_id}:{timestamp_ns}).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")],
     *,
+    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes-format dataset root.")] = None,
+    infos: Annotated[Optional[Path], typer.Option(help="mmdet3d infos (.pkl or JSON) instead of --dataroot.")] = None,
+    av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root instead of --dataroot.")] = None,
+    split: Annotated[str, typer.Option(help="AV2 split folder (with --av2-root).")] = "val",
     version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
     gt: Annotated[Optional[Path], typer.Option(help="GT_DIR whose gt.parquet to draw.")] = None,
     pred: Annotated[Optional[list[Path]], typer.Option("--pred", help="Prediction tables to draw (repeatable).")] = None,
     score_min: Annotated[float, typer.Option(help="Hide predictions below this score.")] = 0.3,
-    sweeps: Annotated[int, typer.Option(help="LiDAR sweeps to aggregate.")] = 1,
+    sweeps: Annotated[int, typer.Option(help="LiDAR sweeps to aggregate (nuScenes format).")] = 1,
 ) -> None:
-    """Bird's-eye view of a sample's LiDAR with GT/predicted boxes, and its cameras with boxes."""
+    """Bird's-eye view of a sample's LiDAR with GT/predicted boxes, and its cameras with boxes:
+    nuScenes-format dataroots, mmdet3d infos and AV2 logs."""
     from lt3d.data.gt_dir import read_gt_dir
-    from lt3d.data.nuscenes import NuScenesDataset
-    from lt3d.data.render import render_sample
+    from lt3d.data.render import render_sample, view_from_av2, view_from_infos, view_from_nuscenes
     from lt3d.tables import read_boxes3d
 
-    ds = NuScenesDataset(dataroot, resolve_version(dataroot, version))
-    if ds.sample(sample) < 0:
-        raise LT3DError(f"sample {sample} is not in {dataroot} ({version})")
+    if sum(x is not None for x in (dataroot, infos, av2_root)) != 1:
+        raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
+    if not score_min == score_min:
+        raise LT3DError("invalid --score-min: nan")
+    if sweeps < 1:
+        raise LT3DError(f"invalid --sweeps: {sweeps} (>= 1)")
+    if dataroot is not None:
+        from lt3d.data.nuscenes import NuScenesDataset
+
+        view = view_from_nuscenes(NuScenesDataset(dataroot, resolve_version(dataroot, version)), sample, sweeps)
+    elif infos is not None:
+        view = view_from_infos(infos, sample)
+    else:
+        view = view_from_av2(av2_root, split, sample)
     gt_table = read_gt_dir(gt).gt if gt else None
     preds = [(p.stem, read_boxes3d(p)) for p in pred or []]
-    render_sample(ds, sample, output, gt=gt_table, preds=preds, nsweeps=sweeps, score_min=score_min)
+    render_sample(view, sample, output, gt=gt_table, preds=preds, score_min=score_min)
     typer.echo(f"wrote {output}")

@@ -3,12 +3,13 @@ images with the boxes projected: the picture users want when a number looks odd.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from lt3d.data.nuscenes import NuScenesDataset
+from lt3d.data.nuscenes import CameraRecord, NuScenesDataset
 from lt3d.fusion.cameras import box_arrays
 from lt3d.fusion.projection import BOX_EDGES
 from lt3d.geometry import box_corners, quat_to_yaw
@@ -36,29 +37,118 @@ def _boxes_of(table: Table | None, token: str, score_min: float | None) -> Table
     return table.filter(keep)
 
 
-def check_global_frame(tables: list[tuple[str, Table | None]], command: str) -> None:
-    """A nuScenes-format dataroot places LiDAR and cameras in the global frame; a table declared in
-    another frame would be drawn (or projected) off by the ego pose: refused."""
+@dataclass(frozen=True)
+class SampleView:
+    """What ``render`` draws of one sample, whatever the dataset.
+
+    Attributes:
+        token: the sample token.
+        frame: the frame box tables must be in (global for nuScenes and mmdet3d infos, ego for AV2).
+        ego_points: (N,3) LiDAR points in the ego frame, m.
+        frame2ego: (4,4) the boxes' frame -> ego (identity for AV2).
+        cameras: camera records (channel, image path, intrinsic, camera -> ``frame`` pose).
+        source: what was read, for the title.
+    """
+
+    token: str
+    frame: Frame
+    ego_points: np.ndarray
+    frame2ego: np.ndarray
+    cameras: list[CameraRecord]
+    source: str
+
+
+def view_from_nuscenes(ds: NuScenesDataset, sample_token: str, nsweeps: int = 1) -> SampleView:
+    if ds.sample(sample_token) < 0:
+        raise LT3DError(f"sample {sample_token} is not in {ds.dataroot} ({ds.version})")
+    points = ds.lidar_points(sample_token, nsweeps)
+    key = int(ds.keyframe["LIDAR_TOP"][ds.sample(sample_token)])
+    lidar2global = ds.sd_pose_global(key)
+    global2ego = np.linalg.inv(ds.ego_pose[ds.sd_ego[key]])
+    lidar2ego = global2ego @ lidar2global
+    return SampleView(sample_token, Frame.GLOBAL, points[:, :3] @ lidar2ego[:3, :3].T + lidar2ego[:3, 3], global2ego,
+                      ds.cameras(sample_token), str(ds.dataroot))
+
+
+def _records(cameras: Table, token: str) -> list[CameraRecord]:
+    from lt3d.geometry import quat_to_matrix
+
+    rows = cameras.filter(cameras.col("sample_token").astype(str) == token)
+    out = []
+    paths = rows.data.column("image_path").to_pylist() if rows.has("image_path") else [None] * len(rows)
+    for i in range(len(rows)):
+        pose = np.eye(4)
+        pose[:3, :3] = quat_to_matrix(np.array([[rows.col(c)[i] for c in ("qw", "qx", "qy", "qz")]], dtype=np.float64))[0]
+        pose[:3, 3] = [rows.col(c)[i] for c in ("tx", "ty", "tz")]
+        fx, fy, cx, cy = (float(rows.col(c)[i]) for c in ("fx", "fy", "cx", "cy"))
+        out.append(CameraRecord(str(rows.data.column("camera")[i]), Path(paths[i]) if paths[i] else Path(""),
+                                np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), pose, int(rows.col("width")[i]),
+                                int(rows.col("height")[i])))
+    return out
+
+
+def view_from_infos(infos: str | Path, sample_token: str) -> SampleView:
+    """A sample of an mmdet3d infos file (``.pkl`` or JSON): its LiDAR file and camera images."""
+    from lt3d.data.mmdet3d_infos import infos_file, load_infos_document, read_infos
+
+    infos = Path(infos)
+    info = next((i for i in load_infos_document(infos)["data_list"] if i.get("token") == sample_token), None)
+    if info is None:
+        raise LT3DError(f"sample {sample_token} is not in {infos}")
+    path = infos_file(infos.parent, info["lidar_points"]["lidar_path"], "LIDAR_TOP")
+    try:
+        points = np.fromfile(path, dtype=np.float32).reshape(-1, int(info["lidar_points"].get("num_pts_feats", 5)))
+    except (OSError, ValueError) as exc:
+        raise LT3DError(f"{path}: not a readable point cloud ({exc})") from None
+    lidar2ego = np.asarray(info["lidar_points"]["lidar2ego"], dtype=np.float64)
+    global2ego = np.linalg.inv(np.asarray(info["ego2global"], dtype=np.float64))
+    return SampleView(sample_token, Frame.GLOBAL, points[:, :3] @ lidar2ego[:3, :3].T + lidar2ego[:3, 3], global2ego,
+                      _records(read_infos(infos).cameras, sample_token), str(infos))
+
+
+def view_from_av2(root: str | Path, split: str, sample_token: str) -> SampleView:
+    """A sweep of an AV2 sensor log (``{log_id}:{timestamp_ns}``): ego-frame points and boxes; the
+    cameras' calibration when the log has it (AV2 images are taken at other times than the sweep,
+    so the panels name the cameras but draw no image)."""
+    from lt3d.data.av2 import AV2Dataset
+
+    ds = AV2Dataset(root, split)
+    points = ds.lidar_points(sample_token)
+    log_id = sample_token.rpartition(":")[0]
+    cameras = ds.gt_tables([log_id])["cameras"]
+    return SampleView(sample_token, Frame.EGO, points[:, :3].astype(np.float64), np.eye(4),
+                      _records(cameras, sample_token) if cameras is not None else [], f"{root} ({split})")
+
+
+def check_frame(tables: list[tuple[str, Table | None]], frame: Frame, command: str) -> None:
+    """Tables drawn on a dataset must be in its frame (global for nuScenes-format data and mmdet3d
+    infos, ego for AV2): a table declared in another frame would be drawn off by the ego pose."""
     for name, table in tables:
-        if table is not None and table.frame is not None and table.frame is not Frame.GLOBAL:
-            raise LT3DError(f"{command}: the {name} table is in the {table.frame.value} frame, but a nuScenes-format "
-                            "dataroot's sensors are in the global frame")
+        if table is not None and table.frame is not None and table.frame is not frame:
+            raise LT3DError(f"{command}: the {name} table is in the {table.frame.value} frame, but this dataset's "
+                            f"sensors are in the {frame.value} frame")
 
 
-def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, gt: Table | None = None,
+# One line style per prediction table (GT is solid), so several tables stay apart in one picture.
+PRED_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)))
+
+
+def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path: str | Path, gt: Table | None = None,
                   preds: list[tuple[str, Table]] | None = None, nsweeps: int = 1, score_min: float = 0.3,
                   camera: str | None = None) -> Path:
     """Write a PNG: BEV (ego-centred, x forward up) on the left, camera images with boxes on the right.
 
     Args:
-        ds: the dataset.
+        ds: a nuScenes-format dataset, or a ``SampleView`` built by ``view_from_*`` (mmdet3d
+            infos, AV2 logs).
         sample_token: the sample to draw.
-        gt: Boxes3D ground truth (global frame), e.g. GT_DIR/gt.parquet.
-        preds: (name, Boxes3D) prediction tables, drawn dashed with labels and scores.
+        gt: Boxes3D ground truth in the view's frame, e.g. GT_DIR/gt.parquet.
+        preds: (name, Boxes3D) prediction tables, each in its own line style, with labels and scores.
         score_min: predictions below this score are not drawn.
-        camera: draw only this camera (default: all six in a grid).
+        camera: draw only this camera (default: up to six in a grid).
     """
-    check_global_frame([("GT", gt), *(preds or [])], "render")
+    view = ds if isinstance(ds, SampleView) else view_from_nuscenes(ds, sample_token, nsweeps)
+    check_frame([("GT", gt), *(preds or [])], view.frame, "render")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -67,51 +157,57 @@ def render_sample(ds: NuScenesDataset, sample_token: str, out_path: str | Path, 
     from lt3d.tables.io import atomic_write_bytes
     from lt3d.taxonomy import load_taxonomy
 
-    points = ds.lidar_points(sample_token, nsweeps)
-    key = int(ds.keyframe["LIDAR_TOP"][ds.sample(sample_token)])
-    lidar2global = ds.sd_pose_global(key)
-    ego2global = ds.ego_pose[ds.sd_ego[key]]
-    global2ego = np.linalg.inv(ego2global)
-    ego_pts = points[:, :3] @ (global2ego @ lidar2global)[:3, :3].T + (global2ego @ lidar2global)[:3, 3]
-    cams = ds.cameras(sample_token)
-    if camera is not None:
-        cams = [c for c in cams if c.channel == camera]
+    frame2ego = view.frame2ego
+    ego_pts = view.ego_points
+    cams = [c for c in view.cameras if camera is None or c.channel == camera]
     layers = [("GT", _boxes_of(gt, sample_token, None), "-")]
-    layers += [(n, _boxes_of(t, sample_token, score_min), "--") for n, t in preds or []]
-    classes = list(load_taxonomy("nuscenes-lt3d").classes)
+    layers += [(n, _boxes_of(t, sample_token, score_min), PRED_STYLES[i % len(PRED_STYLES)])
+               for i, (n, t) in enumerate(preds or [])]
+    tax_name = next((t.taxonomy for _, t, _ in layers if t is not None and t.taxonomy), "nuscenes-lt3d")
+    try:
+        classes = list(load_taxonomy(tax_name).classes)
+    except LT3DError:
+        classes = []
     fig = plt.figure(figsize=(18, 8))
     grid = fig.add_gridspec(2, 4, width_ratios=[2.2, 1, 1, 1])
     ax = fig.add_subplot(grid[:, 0])
     keep = np.abs(ego_pts[:, :2]).max(axis=1) < BEV_RANGE_M
     ax.scatter(-ego_pts[keep, 1], ego_pts[keep, 0], s=0.3, c=np.clip(ego_pts[keep, 2], -0.5, 3), cmap="viridis",
                zorder=3)
-    legend = {}
+    class_colours, table_handles = {}, []
+    frame_yaw = np.arctan2(frame2ego[1, 0], frame2ego[0, 0])
     for name, table, style in layers:
-        if table is None or len(table) == 0:
+        if table is None:
+            continue
+        table_handles.append(plt.Line2D([], [], color="k", linestyle=style, label=f"{name} ({len(table)})"))
+        if len(table) == 0:
             continue
         center, lwh, quat = box_arrays(table)
-        ego_center = center @ global2ego[:3, :3].T + global2ego[:3, 3]
-        yaw = quat_to_yaw(quat) - np.arctan2(ego2global[1, 0], ego2global[0, 0])
-        corners = box_corners(ego_center, lwh, yaw)
+        ego_center = center @ frame2ego[:3, :3].T + frame2ego[:3, 3]
+        corners = box_corners(ego_center, lwh, quat_to_yaw(quat) + frame_yaw)
         labels = table.col("label").astype(str)
         for i in range(len(table)):
             colour = _colour(classes.index(labels[i]) if labels[i] in classes else 19)
             ring = corners[i, [0, 1, 5, 4, 0], :2]
-            ax.plot(-ring[:, 1], ring[:, 0], style, color=colour, linewidth=0.9, alpha=0.8)
-            legend[labels[i]] = colour
-            if name != "GT" and table.has("score"):
+            ax.plot(-ring[:, 1], ring[:, 0], linestyle=style, color=colour, linewidth=0.9, alpha=0.8)
+            class_colours[labels[i]] = colour
+            inside = np.abs(ego_center[i, :2]).max() < BEV_RANGE_M * 0.97
+            if name != "GT" and table.has("score") and inside:
                 ax.text(-ego_center[i, 1], ego_center[i, 0], f"{labels[i][:8]} {table.col('score')[i]:.2f}",
-                        fontsize=5, color=colour)
+                        fontsize=5, color=colour, clip_on=True)
     ax.set(xlim=(-BEV_RANGE_M, BEV_RANGE_M), ylim=(-BEV_RANGE_M, BEV_RANGE_M), aspect="equal",
-           title=f"{sample_token[:12]}: LiDAR BEV (ego frame, x up); solid: GT"
-           + (f", dashed: {', '.join(n for n, *_ in layers[1:])}" if len(layers) > 1 else ""))
-    ax.legend(handles=[plt.Line2D([], [], color=c, label=n) for n, c in sorted(legend.items())], fontsize=6,
-              loc="lower left", ncol=2)
+           xlabel="-y, ego frame (m, left of the vehicle is negative)", ylabel="x, ego frame (m, forward)",
+           title=f"{sample_token[:24]}: LiDAR bird's-eye view")
+    first = ax.legend(handles=table_handles, fontsize=7, loc="upper left", title="tables", title_fontsize=7)
+    ax.add_artist(first)
+    ax.legend(handles=[plt.Line2D([], [], color=c, label=n) for n, c in sorted(class_colours.items())], fontsize=6,
+              loc="lower left", ncol=2, title="classes", title_fontsize=6)
     for k, cam in enumerate(cams[:6]):
         cax = fig.add_subplot(grid[k // 3, 1 + k % 3])
-        image = cv2.imread(str(cam.image_path))
+        image = cv2.imread(str(cam.image_path)) if str(cam.image_path) not in ("", ".") else None
         if image is None:
-            cax.set_title(f"{cam.channel}: image missing")
+            cax.set_title(f"{cam.channel}: no image", fontsize=8)
+            cax.axis("off")
             continue
         image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
         _draw_projected(image, layers, cam, classes)
