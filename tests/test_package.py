@@ -25,3 +25,23 @@ def test_usage_errors_exit_2_with_a_message(run_cli):
     assert code == 2 and "Missing option" in err and "Traceback" not in err
     code, out, err = run_cli("filter", "--lidar", "a.parquet", "--rgb", "b.parquet", "-o", "c.parquet", "--radius", "x")
     assert code == 2 and "Invalid value" in err
+
+
+def test_without_torch_the_light_commands_run_and_the_detectors_say_what_to_install(small_tables, tmp_path):
+    """torch is the optional 'detectors' extra. With it absent (blocked in sys.modules), eval and the
+    fusion stages work and a detector command says what to install, in one line."""
+    block = "import sys\nsys.modules['torch'] = None\nfrom lt3d.cli import main\nmain(sys.argv[1:])\n"
+    d = small_tables
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-c", block, *map(str, args)], capture_output=True, text=True)
+
+    ok = run("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--radius", 2, "-o",
+             tmp_path / "f.parquet", "-q")
+    assert ok.returncode == 0, ok.stderr
+    ok = run("eval", "--gt", d / "gt", "--pred", tmp_path / "f.parquet", "-o", tmp_path / "ev", "--no-plots", "-q")
+    assert ok.returncode == 0, ok.stderr
+    refused = run("train", "centerpoint", "--dataroot", tmp_path, "-o", tmp_path / "run")
+    assert refused.returncode == 1 and "Traceback" not in refused.stderr, refused.stderr
+    assert refused.stderr.strip() == ("error: this command runs the detectors, which need PyTorch: pip install "
+                                      "'lt3d-fuse[detectors]' (the CPU wheel: pip install torch==2.13.0)")

@@ -114,6 +114,13 @@ def main(argv: list[str] | None = None) -> None:
     except (typer.Abort, KeyboardInterrupt):
         print("aborted", file=sys.stderr)
         sys.exit(130)
+    except ModuleNotFoundError as exc:
+        if exc.name != "torch":
+            raise
+        # torch is the optional 'detectors' extra: evaluation and fusion run without it.
+        print("error: this command runs the detectors, which need PyTorch: pip install 'lt3d-fuse[detectors]' "
+              "(the CPU wheel: pip install torch==2.13.0)", file=sys.stderr)
+        sys.exit(1)
     except OSError as exc:
         # Filesystem errors are user errors: the atomic writers already name their output; this
         # catches the rest (an input that is a folder, an unreadable file) with the file's name.
