@@ -56,20 +56,24 @@ def run_cli(capsys):
     return _run
 
 
-@pytest.fixture(scope="session")
-def small_tables(tmp_path_factory):
-    """A 6-sample simulated world: GT_DIR ``gt`` and LiDAR, RGB and 2D detection tables."""
+def write_simulated_tables(root: Path, n_samples: int, seed: int, lidar_per_sample: int, rgb_per_sample: int) -> Path:
+    """A simulated world under ``root``: GT_DIR ``gt`` and ``lidar``/``rgb``/``b2d`` detection tables."""
     from lt3d.data.gt_dir import GTDir, write_gt_dir
     from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
     from lt3d.tables import write_parquet
 
-    root = tmp_path_factory.mktemp("small_tables")
-    world = simulate_world(n_samples=6, seed=2)
+    world = simulate_world(n_samples=n_samples, seed=seed)
     write_gt_dir(root / "gt", GTDir(world.gt, world.frames, world.cameras, world.bike_racks))
-    write_parquet(simulate_lidar(world, max_per_sample=40), root / "lidar.parquet")
-    write_parquet(simulate_rgb(world, max_per_sample=20), root / "rgb.parquet")
+    write_parquet(simulate_lidar(world, max_per_sample=lidar_per_sample), root / "lidar.parquet")
+    write_parquet(simulate_rgb(world, max_per_sample=rgb_per_sample), root / "rgb.parquet")
     write_parquet(simulate_2d(world), root / "b2d.parquet")
     return root
+
+
+@pytest.fixture(scope="session")
+def small_tables(tmp_path_factory):
+    """A 6-sample simulated world (``write_simulated_tables``)."""
+    return write_simulated_tables(tmp_path_factory.mktemp("small_tables"), 6, 2, 40, 20)
 
 
 # --- detector fixtures: a tiny synthetic world and a two-epoch CenterPoint run on it -----------

@@ -6,20 +6,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from lt3d.data.gt_dir import GTDir, write_gt_dir
-from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
-from lt3d.tables import read_parquet, write_parquet
+from conftest import write_simulated_tables
+from lt3d.tables import read_parquet
 
 
 @pytest.fixture(scope="module")
 def world_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("world")
-    world = simulate_world(n_samples=40, seed=4)
-    write_gt_dir(root / "gt", GTDir(world.gt, world.frames, world.cameras, world.bike_racks))
-    write_parquet(simulate_lidar(world, max_per_sample=200), root / "lidar.parquet")
-    write_parquet(simulate_rgb(world, max_per_sample=100), root / "rgb.parquet")
-    write_parquet(simulate_2d(world), root / "b2d.parquet")
-    return root
+    return write_simulated_tables(tmp_path_factory.mktemp("world"), 40, 4, 200, 100)
 
 
 def test_filter_rescore_run_agree(world_dir, run_cli, tmp_path):
