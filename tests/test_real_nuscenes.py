@@ -245,3 +245,62 @@ def test_render_draws_an_av2_sweep(av2_root, run_cli, tmp_path):
                            tmp_path / "g.parquet", "-o", tmp_path / "x.png")
     assert code == 1 and "the g table is in the global frame, but this dataset's sensors are in the ego frame" in err
     assert not (tmp_path / "x.png").exists()
+
+
+def _fake_mmdet3d_boxes_class(monkeypatch, name: str):
+    """A class that pickles as mmdet3d's box class would (module path and attributes), without mmdet3d."""
+    import sys
+    import types
+
+    module = "mmdet3d.structures.bbox_3d.lidar_box3d"
+    parts = module.split(".")
+    for i in range(1, len(parts) + 1):
+        monkeypatch.setitem(sys.modules, ".".join(parts[:i]), types.ModuleType(".".join(parts[:i])))
+    cls = type(name, (), {"__module__": module})
+    setattr(sys.modules[module], name, cls)
+    return cls
+
+
+def test_mmdet3d_results_pkl_converts_with_its_infos(nusc_pkl, run_cli, tmp_path, monkeypatch):
+    """A results.pkl as mmdet3d dumps it (LiDARInstance3DBoxes of bottom-centred LiDAR-frame boxes,
+    torch tensors), holding the keyframe's own GT: converted with the infos it must give back the
+    GT table that read_infos builds (itself checked against a hand computation above)."""
+    import pickle
+
+    import torch
+
+    boxes_cls = _fake_mmdet3d_boxes_class(monkeypatch, "LiDARInstance3DBoxes")
+    from lt3d.data.mmdet3d_infos import load_infos_document
+
+    info = load_infos_document(nusc_pkl)["data_list"][0]
+    kept = [inst for inst in info["instances"] if inst["bbox_label_3d"] >= 0]
+    rows = np.array([[*inst["bbox_3d"], *inst["velocity"]] for inst in kept], dtype=np.float64)
+    rows[:, 2] -= rows[:, 5] / 2  # mmdet3d's boxes stand on their bottom centre
+    boxes = boxes_cls()
+    boxes.tensor, boxes.box_dim, boxes.with_yaw = torch.tensor(rows, dtype=torch.float32), 9, True
+    scores = torch.linspace(0.9, 0.2, len(kept))
+    labels = torch.tensor([inst["bbox_label_3d"] for inst in kept])
+    (tmp_path / "results.pkl").write_bytes(pickle.dumps(
+        [{"pts_bbox": {"boxes_3d": boxes, "scores_3d": scores, "labels_3d": labels}}]))
+    code, out, err = run_cli("convert", tmp_path / "results.pkl", "--infos", nusc_pkl, "-o", tmp_path / "r.parquet")
+    assert code == 0, err
+    from lt3d.tables import read_parquet
+
+    got, gt = read_parquet(tmp_path / "r.parquet"), read_infos(nusc_pkl).gt
+    assert got.frame.value == "global" and got.data.column("label").to_pylist() == gt.data.column("label").to_pylist()
+    for col in ("x", "y", "z", "length", "width", "height", "yaw", "vx", "vy"):
+        np.testing.assert_allclose(got.col(col), gt.col(col), atol=2e-4, err_msg=col)  # float32 tensors
+    np.testing.assert_allclose(got.col("score"), scores.numpy(), rtol=1e-6)
+    # Without the infos there are no tokens or poses; a pickle with anything but data is refused.
+    code, _, err = run_cli("convert", tmp_path / "results.pkl", "-o", tmp_path / "x.parquet")
+    assert code == 1 and "needs --infos" in err
+    (tmp_path / "evil.pkl").write_bytes(pickle.dumps([{"pts_bbox": {"boxes_3d": print}}]))
+    code, _, err = run_cli("convert", tmp_path / "evil.pkl", "--infos", nusc_pkl, "-o", tmp_path / "x.parquet")
+    assert code == 1 and "refusing to load builtins.print" in err
+    cam_cls = _fake_mmdet3d_boxes_class(monkeypatch, "CameraInstance3DBoxes")
+    cam = cam_cls()
+    cam.tensor = torch.zeros(0, 9)
+    (tmp_path / "cam.pkl").write_bytes(pickle.dumps([{"img_bbox": {"boxes_3d": cam}}]))
+    code, _, err = run_cli("convert", tmp_path / "cam.pkl", "--infos", nusc_pkl, "-o", tmp_path / "x.parquet")
+    assert code == 1 and "camera boxes" in err
+    assert not (tmp_path / "x.parquet").exists()

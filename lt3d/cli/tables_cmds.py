@@ -21,6 +21,7 @@ class Fmt(str, Enum):
     boxes2d_csv = "boxes2d-csv"
     boxes2d_txt = "boxes2d-txt"
     coco = "coco"
+    mmdet3d_pkl = "mmdet3d-pkl"
 
 
 def _sniff_format(path: Path) -> Fmt | None:
@@ -57,6 +58,8 @@ def _infer_input_format(path: Path, hint: str = "; pass --from") -> Fmt:
         return Fmt.parquet
     if suffix == ".json":
         return _json_flavour(path)
+    if suffix == ".pkl":
+        return Fmt.mmdet3d_pkl
     if suffix in (".feather", ".arrow"):
         return Fmt.av2_feather
     if suffix == ".csv":
@@ -102,7 +105,7 @@ KIND_HELP = "Kind of a plain Parquet table (default: from its columns; lt3d tabl
 
 
 def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None = None,
-                   image_map: Path | None = None):
+                   image_map: Path | None = None, infos: Path | None = None):
     from lt3d.convert.av2 import read_av2_boxes
     from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
     from lt3d.convert.nuscenes_json import read_nuscenes_results
@@ -123,6 +126,13 @@ def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None
         return read_boxes2d_csv(path, taxonomy=taxonomy or "nuscenes-lt3d")
     if fmt is Fmt.boxes2d_txt:
         return read_boxes2d_txt_dir(path, taxonomy=taxonomy or "nuscenes-lt3d")
+    if fmt is Fmt.mmdet3d_pkl:
+        if infos is None:
+            raise LT3DError(f"{path}: an mmdet3d results.pkl needs --infos (the infos the model was run on: sample "
+                            "tokens and poses)")
+        from lt3d.convert.mmdet3d_results import read_mmdet3d_results
+
+        return read_mmdet3d_results(path, infos)
     if fmt is Fmt.coco:
         from lt3d.convert.coco import read_coco_detections
 
@@ -142,6 +152,8 @@ def convert(
     kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
     image_map: Annotated[Optional[Path], typer.Option(
         help="COCO input: image id -> sample token and camera (a JSON map, or a COCO dataset with 'images').")] = None,
+    infos: Annotated[Optional[Path], typer.Option(
+        help="mmdet3d results.pkl input: the infos (.pkl or JSON) it was computed on.")] = None,
 ) -> None:
     """Convert between nuScenes results JSON, AV2 feather/CSV, COCO and other 2D detection files, and lt3d Parquet."""
     from lt3d.convert.av2 import write_av2_boxes
@@ -155,7 +167,9 @@ def convert(
     out_fmt = to or _infer_output_format(output)
     if image_map is not None and in_fmt is not Fmt.coco:
         raise LT3DError(f"--image-map applies to COCO input; {input} is read as {in_fmt.value}")
-    table = read_any_table(input, in_fmt, taxonomy, kind, image_map)
+    if infos is not None and in_fmt is not Fmt.mmdet3d_pkl:
+        raise LT3DError(f"--infos applies to an mmdet3d results.pkl; {input} is read as {in_fmt.value}")
+    table = read_any_table(input, in_fmt, taxonomy, kind, image_map, infos)
     if to_taxonomy is not None:
         from lt3d.convert.relabel import relabel
         from lt3d.taxonomy import load_taxonomy
