@@ -173,10 +173,64 @@ def test_a_pickle_that_holds_more_than_data_is_refused(tmp_path, run_cli):
     (tmp_path / "evil.pkl").write_bytes(pickle.dumps({"data_list": [print]}))
     code, _, err = run_cli("gt", "--infos", tmp_path / "evil.pkl", "-o", tmp_path / "g")
     assert code == 1 and "refusing to load builtins.print" in err, err
-    (tmp_path / "old.pkl").write_bytes(pickle.dumps({"infos": [], "metadata": {"version": "v1.0-mini"}}))
+    (tmp_path / "old.pkl").write_bytes(pickle.dumps({"infos": [{"token": "t"}], "metadata": {"version": "v1.0-mini"}}))
     code, _, err = run_cli("gt", "--infos", tmp_path / "old.pkl", "-o", tmp_path / "g")
-    assert code == 1 and "older mmdetection3d layout" in err
+    assert code == 1 and "older layout lacks or mistypes a field" in err
     assert not (tmp_path / "g").exists()
+
+
+def test_the_older_infos_layout_reads_as_the_v1_layout(nusc_infos, tmp_path):
+    """The keyframe rewritten by hand in the older layout (gt_boxes/gt_names, cams with
+    sensor2lidar, translation + quaternion poses; quaternions by scipy) reads into the same GT,
+    frames and cameras as the v1.x file (attributes aside: the older layout has no cam_instances)."""
+    import pickle
+
+    from scipy.spatial.transform import Rotation
+
+    def quat_wxyz(matrix):
+        x, y, z, w = Rotation.from_matrix(np.asarray(matrix)[:3, :3]).as_quat()
+        return [w, x, y, z]
+
+    doc = json.loads(nusc_infos.read_text())
+    classes = ["car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle", "pedestrian",
+               "traffic_cone", "barrier"]
+    old = []
+    for info in doc["data_list"]:
+        inst = info["instances"]
+        lidar2ego, ego2global = np.asarray(info["lidar_points"]["lidar2ego"]), np.asarray(info["ego2global"])
+        cams = {}
+        for cam, image in info["images"].items():
+            sensor2lidar = np.linalg.inv(np.asarray(image["lidar2cam"]))
+            cams[cam] = {"data_path": f"./data/nuscenes/samples/{cam}/{image['img_path']}",
+                         "sensor2lidar_rotation": sensor2lidar[:3, :3].tolist(),
+                         "sensor2lidar_translation": sensor2lidar[:3, 3].tolist(),
+                         "cam_intrinsic": np.asarray(image["cam2img"])[:3, :3].tolist()}
+        old.append({"token": info["token"], "timestamp": int(round(info["timestamp"] * 1e6)),
+                    "lidar_path": f"./data/nuscenes/samples/LIDAR_TOP/{info['lidar_points']['lidar_path']}",
+                    "lidar2ego_translation": lidar2ego[:3, 3].tolist(), "lidar2ego_rotation": quat_wxyz(lidar2ego),
+                    "ego2global_translation": ego2global[:3, 3].tolist(), "ego2global_rotation": quat_wxyz(ego2global),
+                    "gt_boxes": np.array([i["bbox_3d"] for i in inst]), "gt_velocity": np.array([i["velocity"] for i in inst]),
+                    "gt_names": np.array([classes[i["bbox_label_3d"]] if i["bbox_label_3d"] >= 0 else "ignore"
+                                          for i in inst]),
+                    "num_lidar_pts": np.array([i["num_lidar_pts"] for i in inst]),
+                    "num_radar_pts": np.array([i["num_radar_pts"] for i in inst]), "cams": cams})
+    path = tmp_path / "old.pkl"
+    path.write_bytes(pickle.dumps({"infos": old, "metadata": {"version": "v1.0-mini"}}))
+    # The sensor files sit beside the v1.x infos: point the older file's folder there.
+    (tmp_path / "samples").symlink_to(nusc_infos.parent / "samples")
+    from_old, from_new = read_infos(path), read_infos(nusc_infos)
+    for name in ("gt", "frames", "cameras"):
+        a, b = getattr(from_old, name).data, getattr(from_new, name).data
+        for col in b.column_names:
+            if col in ("attribute", "image_path"):
+                continue
+            x, y = a.column(col).to_pylist(), b.column(col).to_pylist()
+            if isinstance(next((v for v in y if v is not None), None), float):
+                np.testing.assert_allclose(np.array(x, float), np.array(y, float), atol=1e-6, err_msg=f"{name}.{col}")
+            else:
+                assert x == y, (name, col)
+    assert [Path(p).name for p in from_old.cameras.data.column("image_path").to_pylist()] == \
+        [Path(p).name for p in from_new.cameras.data.column("image_path").to_pylist()]
 
 
 def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_path, monkeypatch):

@@ -13,7 +13,9 @@ lies on the 3D instance's); an instance no camera sees has none.
 The camera-to-global pose is ``ego2global @ lidar2ego @ inv(lidar2cam)``: the infos' ``lidar2cam``
 already includes the ego motion between the LiDAR and camera timestamps. Files are found where
 mmdetection3d's data prefixes put them: ``<infos folder>/<path>`` or
-``<infos folder>/samples/<CHANNEL>/<file name>``. Image sizes come from the infos when they hold
+``<infos folder>/samples/<CHANNEL>/<file name>``. The older layout (``infos`` with ``gt_boxes`` /
+``gt_names``, as mmdetection3d 1.0 wrote it) is mapped as its ``update_infos_to_v2.py`` does.
+Image sizes come from the infos when they hold
 them, else 1600 x 900 (every nuScenes camera). Frames' ``scene`` is the sample's ``scene_token``
 when the infos hold one, else its log (the LiDAR file name's prefix).
 """
@@ -87,12 +89,54 @@ def load_infos_document(path: str | Path) -> dict:
             doc = json.loads(raw)
     except (OSError, pickle.UnpicklingError, EOFError, ValueError, UnicodeDecodeError) as exc:
         raise LT3DError(f"{path}: not a readable mmdet3d infos file ({exc})") from None
-    if isinstance(doc, dict) and "infos" in doc and "data_list" not in doc:
-        raise LT3DError(f"{path}: an infos file of the older mmdetection3d layout ('infos' with gt_boxes/gt_names); "
-                        "convert it with mmdetection3d's tools/dataset_converters/update_infos_to_v2.py")
+    if isinstance(doc, dict) and isinstance(doc.get("infos"), list) and "data_list" not in doc:
+        doc = _from_older_layout(doc, path)
     if not isinstance(doc, dict) or not isinstance(doc.get("data_list"), list):
         raise LT3DError(f"{path}: not an mmdet3d infos file (no 'data_list' of samples)")
     return doc
+
+
+def _pose(translation, rotation_wxyz) -> list:
+    from lt3d.data.frames import pose_matrix
+
+    return pose_matrix(np.asarray([translation], np.float64), np.asarray([rotation_wxyz], np.float64))[0].tolist()
+
+
+def _from_older_layout(doc: dict, path: Path) -> dict:
+    """The older layout (``infos`` with ``gt_boxes``/``gt_names``, ``cams``, translation +
+    quaternion poses) in the v1.x one, field by field as mmdetection3d's ``update_infos_to_v2.py``
+    maps it: ``bbox_3d`` is ``gt_boxes`` unchanged (the v1.0 coordinate convention: infos written by
+    mmdetection3d < 1.0 used another box layout and must be regenerated), ``lidar2cam`` the inverse
+    of ``sensor2lidar``, the timestamp in seconds."""
+    classes = list(INFO_CLASSES)
+    data_list = []
+    try:
+        for info in doc["infos"]:
+            names = list(info.get("gt_names", []))
+            boxes = np.asarray(info.get("gt_boxes", np.zeros((0, 7))), np.float64).reshape(-1, 7)
+            velocity = np.asarray(info.get("gt_velocity", np.zeros((len(boxes), 2))), np.float64).reshape(-1, 2)
+            instances = [{"bbox_3d": boxes[i].tolist(), "velocity": velocity[i].tolist(),
+                          "bbox_label_3d": classes.index(n) if n in classes else -1,
+                          "num_lidar_pts": int(info["num_lidar_pts"][i]), "num_radar_pts": int(info["num_radar_pts"][i])}
+                         for i, n in enumerate(names)]
+            images = {}
+            for cam, c in (info.get("cams") or {}).items():
+                sensor2lidar = np.eye(4)
+                sensor2lidar[:3, :3] = np.asarray(c["sensor2lidar_rotation"], np.float64)
+                sensor2lidar[:3, 3] = np.asarray(c["sensor2lidar_translation"], np.float64)
+                cam2img = np.eye(4)
+                cam2img[:3, :3] = np.asarray(c["cam_intrinsic"], np.float64)
+                images[cam] = {"img_path": Path(c["data_path"]).name, "cam2img": cam2img.tolist(),
+                               "lidar2cam": np.linalg.inv(sensor2lidar).tolist()}
+            data_list.append({
+                "token": info["token"], "timestamp": info["timestamp"] / 1e6, "images": images, "instances": instances,
+                "ego2global": _pose(info["ego2global_translation"], info["ego2global_rotation"]),
+                "lidar_points": {"lidar_path": Path(info["lidar_path"]).name,
+                                 "lidar2ego": _pose(info["lidar2ego_translation"], info["lidar2ego_rotation"])},
+                **({"scene_token": info["scene_token"]} if "scene_token" in info else {})})
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise LT3DError(f"{path}: an infos file of the older layout lacks or mistypes a field ({exc!r})") from None
+    return {"metainfo": {"version": (doc.get("metadata") or {}).get("version", "")}, "data_list": data_list}
 
 
 def infos_file(root: Path, name: str, channel: str) -> Path:
