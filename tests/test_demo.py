@@ -27,7 +27,8 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert fused != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]  # the fusion stages changed the scores
     for path in ("gt_val/gt.parquet", "gt_val/gt2d.parquet", "detections/lidar_val.parquet", "detections/rgb_train.parquet",
                  "detections/boxes2d_val.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
-                 "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png"):
+                 "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png",
+                 "eval/lidar/plots/ap_by_class.png", "eval/rgb/plots/car_pr.png"):  # plots for every evaluation
         assert (out / path).is_file(), path
     import pyarrow.parquet as pq
 
@@ -36,7 +37,10 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert lidar_val.num_rows > 0 and set(lidar_val.column("sample_token").to_pylist()) <= val_samples
     fused_report = json.loads((out / "eval" / "lidar_filter_rescore" / "metrics_summary.json").read_text())
     assert abs(fused_report["lt3d"]["groups"]["All"]["0"] - fused) < 1e-12  # the table shows the report's value
-    assert abs(fused_report["mean_ap"] - fused) < 1e-12  # All at LCA 0 is the mean AP over the 18 classes
+    # All at LCA 0 is the mean AP over the classes with val GT; over all 18 (AP 0 without GT) it is mean_ap.
+    with_gt = [c for c, n in fused_report["lt3d"]["num_gt"].items() if n > 0]
+    assert abs(sum(fused_report["mean_dist_aps"][c] for c in with_gt) / len(with_gt) - fused) < 1e-12
+    assert abs(fused_report["lt3d"]["groups_ap0"]["All"]["0"] - fused_report["mean_ap"]) < 1e-12
     assert 0.0 <= fused_report["nd_score"] <= 1.0
     provenance = json.loads(__import__("pyarrow.parquet", fromlist=["x"]).read_schema(
         out / "detections" / "rgb_val.parquet").metadata[b"lt3d.provenance"])

@@ -269,8 +269,7 @@ def demo_command(
             report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks)
             report.write(output / "eval" / slug)
             results[name] = report.summary
-            if slug == "lidar_filter_rescore":  # the paper's pipeline gets the plots (they take seconds)
-                write_plots(report, cfg, output / "eval" / slug / "plots")
+            write_plots(report, cfg, output / "eval" / slug / "plots")  # every evaluation: a few seconds each
         summary2d = None
         if not simulated:
             from lt3d.eval.image.evaluate import evaluate_2d
