@@ -20,7 +20,11 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     assert any(n.startswith("CenterPoint + hierarchy + filter (") for n in names)
     assert names[-1] == "CenterPoint + hierarchy + late fusion (calibrated on train)"
     values = [float(v) for r in rows[1:] for v in r.split(",")[1:]]
-    assert all(0.0 <= v <= 100.0 for v in values)
+    # A group none of whose classes has val GT (likely on a 3-scene world) is n/a (NaN), the rest APs.
+    assert all(v != v or 0.0 <= v <= 100.0 for v in values)
+    assert all(0.0 <= float(v) <= 100.0 for r in rows[1:] for v in r.split(",")[-2:])  # All: some class has GT
+    if any(v != v for v in values):
+        assert "n/a" in (out / "table.md").read_text()
     for png in ("confusion_centerpoint_vs_fcos3d.png", "ap_vs_distance.png"):
         assert (out / png).stat().st_size > 5000
     commands = (out / "commands.sh").read_text()
