@@ -124,8 +124,9 @@ def main(argv: list[str] | None = None) -> None:
     except OSError as exc:
         # Filesystem errors are user errors: the atomic writers already name their output; this
         # catches the rest (an input that is a folder, an unreadable file) with the file's name.
-        if _interrupted_cause(exc) is not None:
-            _exit_interrupted(_interrupted_cause(exc))
+        interrupted = _interrupted_cause(exc)
+        if interrupted is not None:
+            _exit_interrupted(interrupted)
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         sys.exit(1)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lt3d.data.mmdet3d_infos import info_classes, lidar_boxes_to_global, load_infos_document
+from lt3d.data.mmdet3d_infos import NUMPY_PICKLE_GLOBALS, info_classes, lidar_boxes_to_global, load_infos_document
 from lt3d.errors import LT3DError
 from lt3d.tables.schema import Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
@@ -51,9 +51,7 @@ class _ResultsUnpickler(pickle.Unpickler):
         if (module, name) == ("torch.storage", "_load_from_bytes"):
             return _weights_only_storage  # torch's own loader would unpickle the storage unrestricted
         if (module, name) in {("torch._utils", "_rebuild_tensor_v2"), ("collections", "OrderedDict"),
-                              ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-                              ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-                              ("numpy", "dtype"), ("numpy", "ndarray"), ("_codecs", "encode")}:
+                              *NUMPY_PICKLE_GLOBALS}:
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"refusing to load {module}.{name}: a results file holds boxes, scores and "
                                      "labels only")

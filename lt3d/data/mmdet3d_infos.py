@@ -44,7 +44,7 @@ INFO_ATTRIBUTES = ("cycle.with_rider", "cycle.without_rider", "pedestrian.moving
 NUSCENES_IMAGE_WH = (1600, 900)
 # What a pickled infos file may reference: numpy arrays, scalars and dtypes (both numpy 1 and 2
 # module names) and the codec numpy uses for bytes. Anything else (a class, a function) is refused.
-_ALLOWED_GLOBALS = {
+NUMPY_PICKLE_GLOBALS = {
     ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
     ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
     ("numpy", "dtype"), ("numpy", "ndarray"), ("_codecs", "encode"),
@@ -53,7 +53,7 @@ _ALLOWED_GLOBALS = {
 
 class _InfosUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str):
-        if (module, name) not in _ALLOWED_GLOBALS:
+        if (module, name) not in NUMPY_PICKLE_GLOBALS:
             raise pickle.UnpicklingError(f"refusing to load {module}.{name}: an infos file holds only data")
         return super().find_class(module, name)
 
@@ -213,7 +213,12 @@ def lidar_boxes_to_global(bbox_3d: np.ndarray, velocity: np.ndarray, lidar2globa
 def read_infos(path: str | Path) -> InfosTables:
     """Read an mmdet3d infos file (``.pkl`` or JSON) into GT, Frames and Cameras tables."""
     path = Path(path)
-    doc = load_infos_document(path)
+    return infos_tables(load_infos_document(path), path)
+
+
+def infos_tables(doc: dict, path: Path) -> InfosTables:
+    """GT, Frames and Cameras tables of an infos document (``load_infos_document``) read from ``path``
+    (its folder locates the sensor files)."""
     classes = info_classes(doc)
     gt_cols: dict[str, list] = {}
     tokens, scenes, timestamps, ego_poses = [], [], [], []

@@ -89,10 +89,11 @@ def _records(cameras: Table, token: str) -> list[CameraRecord]:
 
 def view_from_infos(infos: str | Path, sample_token: str) -> SampleView:
     """A sample of an mmdet3d infos file (``.pkl`` or JSON): its LiDAR file and camera images."""
-    from lt3d.data.mmdet3d_infos import infos_file, load_infos_document, read_infos
+    from lt3d.data.mmdet3d_infos import infos_file, infos_tables, load_infos_document
 
     infos = Path(infos)
-    info = next((i for i in load_infos_document(infos)["data_list"] if i.get("token") == sample_token), None)
+    doc = load_infos_document(infos)
+    info = next((i for i in doc["data_list"] if i.get("token") == sample_token), None)
     if info is None:
         raise LT3DError(f"sample {sample_token} is not in {infos}")
     path = infos_file(infos.parent, info["lidar_points"]["lidar_path"], "LIDAR_TOP")
@@ -103,7 +104,7 @@ def view_from_infos(infos: str | Path, sample_token: str) -> SampleView:
     lidar2ego = np.asarray(info["lidar_points"]["lidar2ego"], dtype=np.float64)
     global2ego = np.linalg.inv(np.asarray(info["ego2global"], dtype=np.float64))
     return SampleView(sample_token, Frame.GLOBAL, points[:, :3] @ lidar2ego[:3, :3].T + lidar2ego[:3, 3], global2ego,
-                      _records(read_infos(infos).cameras, sample_token), str(infos))
+                      _records(infos_tables({**doc, "data_list": [info]}, infos).cameras, sample_token), str(infos))
 
 
 def view_from_av2(root: str | Path, split: str, sample_token: str) -> SampleView:
