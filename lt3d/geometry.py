@@ -92,6 +92,41 @@ def points_in_boxes(points: np.ndarray, center: np.ndarray, lwh: np.ndarray, yaw
     )
 
 
+def points_in_boxes_pairs(points: np.ndarray, center: np.ndarray, lwh: np.ndarray,
+                          yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (point, box) pairs of ``points_in_boxes`` without its (P,N) matrix.
+
+    Returns (point_index, box_index), int64, ordered by box and then point. Equal to
+    ``np.nonzero(points_in_boxes(...).T)`` reversed, but each box tests only the points of the
+    x-strip of its circumscribed circle (the points sorted by x once), so a frame of ~10^5 points
+    and ~10^2 boxes costs a few ms instead of a dense matrix.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    center = np.asarray(center, dtype=np.float64).reshape(-1, 3)
+    lwh = np.asarray(lwh, dtype=np.float64).reshape(-1, 3)
+    yaw = np.asarray(yaw, dtype=np.float64).reshape(-1)
+    by_x = np.argsort(points[:, 0], kind="stable")
+    xs = points[by_x, 0]
+    # 1e-6 m of slack: the strip must never lose a border point to rounding.
+    reach = 0.5 * np.hypot(lwh[:, 0], lwh[:, 1]) + 1e-6
+    lo = np.searchsorted(xs, center[:, 0] - reach, side="left")
+    hi = np.searchsorted(xs, center[:, 0] + reach, side="right")
+    cos, sin = np.cos(yaw), np.sin(yaw)  # vectorised, as ``points_in_boxes`` computes them
+    point_parts, box_parts = [], []
+    for j in range(len(center)):
+        cand = np.sort(by_x[lo[j]:hi[j]])
+        # The same arithmetic as ``points_in_boxes`` on these rows, so the two agree bit for bit.
+        rel = points[cand] - center[j]
+        c, s = cos[j], sin[j]
+        inside = ((np.abs(c * rel[:, 0] + s * rel[:, 1]) <= lwh[j, 0] / 2)
+                  & (np.abs(-s * rel[:, 0] + c * rel[:, 1]) <= lwh[j, 1] / 2) & (np.abs(rel[:, 2]) <= lwh[j, 2] / 2))
+        point_parts.append(cand[inside])
+        box_parts.append(np.full(int(inside.sum()), j, dtype=np.int64))
+    if not point_parts:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(point_parts).astype(np.int64), np.concatenate(box_parts)
+
+
 def transform_points(rot: np.ndarray, trans: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply p' = R p + t. rot (3,3), trans (3,), points (...,3)."""
     return np.asarray(points, dtype=np.float64) @ np.asarray(rot).T + np.asarray(trans)

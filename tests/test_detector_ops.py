@@ -192,3 +192,130 @@ def test_focal_losses_by_hand():
     assert float(sigmoid_focal_loss(logits, t)) == pytest.approx(expected, rel=1e-5)
     assert float(sigmoid_focal_loss(logits, t, weight=torch.tensor([1.0, 0.0, 0.0]))) == pytest.approx(
         -0.25 * (1 - p[0]) ** 2 * np.log(p[0]), rel=1e-5)
+
+
+def _dense_anchor_assignment(anchors, anchor_class, pos_iou, neg_iou, class_coarse, boxes, labels):
+    """Brute force of PointPillars' assignment: for every class and output column, the full
+    (class-c anchors x column GT) IoU matrix of yaw-snapped rectangles, argmax rules as SECOND's."""
+    def rects(b):  # (N,5) x, y, l, w, yaw -> x0, y0, x1, y1 with the yaw snapped to an axis
+        out = np.zeros((len(b), 4))
+        for i, (x, y, length, width, yaw) in enumerate(np.asarray(b, dtype=np.float64)):
+            folded = abs((yaw + math.pi / 2) % math.pi - math.pi / 2)
+            dx, dy = (width, length) if folded > math.pi / 4 else (length, width)
+            out[i] = (x - dx / 2, y - dy / 2, x + dx / 2, y + dy / 2)
+        return out
+
+    ra, rb = rects(anchors[:, [0, 1, 3, 4, 6]]), rects(boxes[:, [0, 1, 3, 4, 6]])
+    columns = 1 if class_coarse is None else 3
+    label = np.zeros((len(anchors), columns), dtype=np.int64)
+    matched = np.full(len(anchors), -1)
+    for c in range(len(pos_iou)):
+        ids = np.flatnonzero(anchor_class == c)
+        groups = [labels == c]
+        if columns == 3:
+            groups += [class_coarse[labels] == class_coarse[c], np.ones(len(labels), bool)]
+        for col, members in enumerate(groups):
+            gts = np.flatnonzero(members)
+            if not len(gts):
+                continue
+            a, b = ra[ids][:, None], rb[gts][None]
+            w = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+            h = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+            area = lambda r: (r[..., 2] - r[..., 0]) * (r[..., 3] - r[..., 1])  # noqa: E731
+            iou = w * h / np.maximum(area(a) + area(b) - w * h, 1e-12)
+            best = iou.max(axis=1)
+            pos = best >= pos_iou[c]
+            pos[iou.argmax(axis=0)[iou.max(axis=0) > 0]] = True
+            ignore = (best >= neg_iou[c]) & ~pos
+            label[ids[ignore], col], label[ids[pos], col] = -1, 1
+            if col == 0:
+                matched[ids[pos]] = gts[iou.argmax(axis=1)[pos]]
+    return label, matched
+
+
+@pytest.mark.parametrize("hierarchy", [False, True])
+def test_anchor_assignment_equals_the_dense_brute_force(hierarchy):
+    from lt3d.detectors.models.anchor_head import make_anchors
+    from lt3d.detectors.pointpillars import AnchorTargets, iou_thresholds
+
+    rng = np.random.default_rng(3)
+    lwh = np.array([[4.5, 2, 1.6], [10, 2.5, 3], [0.7, 0.7, 1.8], [0.4, 0.4, 1], [2, 0.8, 1.2], [0.5, 2.5, 1]])
+    anchors = make_anchors((24, 24), (-9.6, -9.6), 0.8, lwh, np.full(len(lwh), -1.0))
+    anchor_class = np.tile(np.repeat(np.arange(len(lwh)), 2), 24 * 24)
+    pos_iou, neg_iou = iou_thresholds(lwh)
+    coarse = np.array([0, 0, 1, 1, 2, 2]) if hierarchy else None
+    targets = AnchorTargets(anchors, anchor_class, pos_iou, neg_iou, coarse)
+    for trial in range(12):
+        m = int(rng.integers(0, 25))
+        labels = rng.integers(0, len(lwh), m)
+        boxes = np.zeros((m, 9), np.float32)
+        boxes[:, :2] = rng.uniform(-11, 11, (m, 2))  # some past the grid's edge
+        boxes[:, 3:6] = lwh[labels] * rng.uniform(0.7, 1.3, (m, 3))
+        boxes[:, 6] = rng.choice([0.0, math.pi / 2, math.pi / 4, -math.pi], m) if trial % 3 == 0 else rng.uniform(-4, 4, m)
+        if trial % 2:
+            boxes[:, :2] = np.round(boxes[:, :2] / 0.4) * 0.4  # centres on cell centres and borders: ties
+        got = targets(boxes, labels)
+        label, matched = _dense_anchor_assignment(anchors, anchor_class, pos_iou, neg_iou, coarse, boxes, labels)
+        assert np.array_equal(got["anchor_label"], label), trial
+        assert np.array_equal(got["pos_index"], np.flatnonzero(label[:, 0] == 1))
+        # the residuals encode each positive's matched GT: decode back to it
+        from lt3d.detectors.ops.coders import AnchorResidualCoder
+        decoded = AnchorResidualCoder().decode(torch.from_numpy(got["pos_code"]),
+                                               torch.from_numpy(anchors[got["pos_index"]]))
+        expect = boxes[matched[got["pos_index"]]]
+        np.testing.assert_allclose(decoded.numpy()[:, :6], expect[:, :6], atol=1e-4)
+
+
+def test_points_in_boxes_pairs_equals_the_dense_test():
+    from lt3d.geometry import points_in_boxes, points_in_boxes_pairs
+
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        p, n = int(rng.integers(0, 2000)), int(rng.integers(0, 30))
+        points = rng.uniform(-15, 15, (p, 3))
+        centre = rng.uniform(-15, 15, (n, 3)) * [1, 1, 0.1]
+        lwh, yaw = rng.uniform(0.3, 8, (n, 3)), rng.uniform(-4, 4, n)
+        if n and p:  # points exactly on faces and corners, which both tests include
+            k = min(n, p)
+            corner = np.stack([lwh[:k, 0] / 2, lwh[:k, 1] / 2 * rng.choice([-1, 1], k), np.zeros(k)], axis=1)
+            c, s = np.cos(yaw[:k]), np.sin(yaw[:k])
+            points[:k] = centre[:k] + np.stack([c * corner[:, 0] - s * corner[:, 1],
+                                                s * corner[:, 0] + c * corner[:, 1], corner[:, 2]], axis=1)
+        # Reference: each point against each box, one at a time.
+        expect = [(i, j) for j in range(n) for i in range(p)
+                  if abs(math.cos(yaw[j]) * (points[i, 0] - centre[j, 0]) + math.sin(yaw[j]) * (points[i, 1] - centre[j, 1]))
+                  <= lwh[j, 0] / 2 + 1e-9
+                  and abs(-math.sin(yaw[j]) * (points[i, 0] - centre[j, 0]) + math.cos(yaw[j]) * (points[i, 1] - centre[j, 1]))
+                  <= lwh[j, 1] / 2 + 1e-9
+                  and abs(points[i, 2] - centre[j, 2]) <= lwh[j, 2] / 2 + 1e-9]
+        point_index, box_index = points_in_boxes_pairs(points, centre, lwh, yaw)
+        got = set(zip(point_index.tolist(), box_index.tolist()))
+        # Points placed on corners may round either way in the loop's scalar arithmetic ...
+        assert got <= set(expect) and len(set(expect) - got) <= 2 * min(n, p), trial
+        # ... and exactly as the dense (P,N) test of the same arithmetic, order included.
+        dense_box, dense_point = np.nonzero(points_in_boxes(points, centre, lwh, yaw).T)
+        assert np.array_equal(point_index, dense_point) and np.array_equal(box_index, dense_box), trial
+
+
+def test_paste_removes_the_frames_points_inside_pasted_boxes_and_appends_the_objects():
+    from lt3d.detectors.data.paste import PasteDatabase
+
+    rng = np.random.default_rng(9)
+    # Two database objects of class 1: 2 x 1 x 1 m boxes at (5, 0) and (-5, 3), yawed.
+    db_boxes = np.array([[5, 0, 0, 2, 1, 1, 0.3, 0, 0], [-5, 3, 0, 2, 1, 1, -1.1, 0, 0]], np.float32)
+    db_points = np.concatenate([np.c_[rng.uniform(-0.3, 0.3, (4, 3)) + db_boxes[k, :3], np.zeros((4, 2))]
+                                for k in range(2)]).astype(np.float32)
+    db = PasteDatabase(db_boxes, np.array([1, 1]), db_points, np.array([0, 4, 8]))
+    frame_points = np.c_[rng.uniform(-8, 8, (3000, 2)), rng.uniform(-0.6, 0.6, 3000), np.zeros((3000, 2))]
+    own_box = np.array([[0, -6, 0, 1, 1, 1, 0, 0, 0]], np.float32)
+    points, boxes, labels = db.paste(frame_points, own_box, np.array([0]), np.array([0, 6]), np.random.default_rng(0))
+    assert len(boxes) == 3 and list(labels) == [0, 1, 1]  # the two objects, each once (clashes dropped)
+    # Reference: a point of the frame survives unless it lies inside a pasted box (loop, by hand).
+    def inside(p, b):
+        dx, dy = p[0] - b[0], p[1] - b[1]
+        c, s = math.cos(b[6]), math.sin(b[6])
+        return abs(c * dx + s * dy) <= b[3] / 2 and abs(-s * dx + c * dy) <= b[4] / 2 and abs(p[2] - b[2]) <= b[5] / 2
+    kept = [p for p in frame_points if not any(inside(p, b) for b in db_boxes)]
+    assert len(kept) < len(frame_points)
+    np.testing.assert_array_equal(points[:len(kept)], np.asarray(kept))
+    assert sorted(map(tuple, points[len(kept):])) == sorted(map(tuple, db_points))

@@ -32,6 +32,9 @@ TRAININGS = {
     "centerpoint": ("centerpoint", ("--no-hierarchy",)),
     "centerpoint_hier": ("centerpoint", ("--hierarchy",)),
 }
+# Runs whose train-split detections a later step reads (the radius sweeps, the late-fusion
+# calibration); the others are detected on val only.
+TRAIN_DETECTIONS = ("fcos3d", "centernet2", "pointpillars_hier", "centerpoint_hier")
 
 
 class Study:
@@ -150,7 +153,7 @@ def reproduce_command(
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
     preset: Annotated[str, typer.Option(help="tiny (CPU, minutes per model) or small (about an hour each).")] = "tiny",
     seed: Annotated[int, typer.Option(help="Seed of the world and the trainings.")] = 0,
-    tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent of the world (< 1 flattens the tail).")] = 0.7,
+    tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent of the world (< 1 flattens the tail).")] = 0.5,
     dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot instead of a generated world.")] = None,
     epochs: Annotated[Optional[int], typer.Option(help="Override the presets' epochs (quick checks).")] = None,
     samples_per_epoch: Annotated[Optional[int], typer.Option(help="Override the presets' samples per epoch.")] = None,
@@ -168,7 +171,9 @@ def reproduce_command(
     train_extra = [*(["--epochs", epochs] if epochs else []),
                    *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch else []),
                    *(["--batch-size", batch_size] if batch_size else [])]
-    with stage_progress("reproduce", total=8 + 3 * len(TRAININGS) + 12) as say:
+    # world + 2 GT, train + val detect per run, train detects, 2 sweeps + 2 filters + 4 fusion steps, 10 evals, table
+    steps = 3 + 2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11
+    with stage_progress("reproduce", total=steps) as say:
         study = Study(output, say)
         world = dataroot or output / "world"
         if dataroot is None:
@@ -187,7 +192,7 @@ def reproduce_command(
                        "--seed", seed, "--workers", workers, *flags, *train_extra, *resume], run / "done.json",
                       f"training {name} ({preset})")
             write_text(run / "done.json", json.dumps({"detector": detector, "preset": preset}))
-            for split in ("train", "val"):
+            for split in ("train", "val") if name in TRAIN_DETECTIONS else ("val",):
                 study.run(["detect", detector, "--checkpoint", run / "last.pt", "--dataroot", world, "--split", split,
                            "-o", det / f"{name}_{split}.parquet", "--workers", workers],
                           det / f"{name}_{split}.parquet", f"detecting with {name} on {split}")

@@ -22,7 +22,7 @@ from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfi
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
-from lt3d.detectors.ops.bev_iou import nearest_aligned_iou_bev
+from lt3d.detectors.ops.bev_iou import axis_snapped_rects, rect_iou
 from lt3d.detectors.ops.coders import AnchorResidualCoder
 from lt3d.detectors.ops.losses import sigmoid_focal_loss
 from lt3d.detectors.ops.pillars import PillarGrid
@@ -89,51 +89,72 @@ class AnchorTargets:
     neg_iou: np.ndarray  # (C,)
     class_coarse: np.ndarray | None  # (C,) coarse index of each class, None without the hierarchy
 
-    def _assign(self, iou: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(anchors of class c) x (candidate GT) IoU -> (positive, ignored, best GT) per anchor."""
-        best_gt = iou.argmax(axis=1)
-        best = iou[np.arange(len(iou)), best_gt]
-        pos = best >= self.pos_iou[c]
-        forced = iou.argmax(axis=0)[iou.max(axis=0) > 0]  # every GT keeps its best anchor
-        pos[forced] = True
-        ignore = (best >= self.neg_iou[c]) & ~pos
-        return pos, ignore, best_gt
+    def _candidate_pairs(self, rects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(anchor, GT) index pairs whose axis-snapped rectangles may overlap: for each GT box and
+        each anchor shape (class x rotation), the cells whose centres lie within the two
+        half-extents (plus 1 mm of slack for rounding; the exact IoU decides). Replaces a dense
+        anchors x GT matrix, nearly all zeros, with the few hundred pairs per box that matter."""
+        per_cell = len(self.pos_iou) * len(ROTATIONS)
+        cells_xy = self.anchors[::per_cell, :2].astype(np.float64)
+        xs, ys = np.unique(cells_xy[:, 0]), np.unique(cells_xy[:, 1])
+        cell_m = float(xs[1] - xs[0]) if len(xs) > 1 else 1.0
+        shape_rects = axis_snapped_rects(self.anchors[:per_cell][:, [0, 1, 3, 4, 6]])
+        shape_half = 0.5 * (shape_rects[:, 2:] - shape_rects[:, :2])
+        box_half = 0.5 * (rects[:, 2:] - rects[:, :2])
+        centre = 0.5 * (rects[:, 2:] + rects[:, :2])
+        reach = box_half[:, None, :] + shape_half[None, :, :] + 1e-3  # (M, A, 2); overlap needs < reach
+        lo = np.ceil((centre[:, None, :] - reach - [xs[0], ys[0]]) / cell_m).astype(np.int64)
+        hi = np.floor((centre[:, None, :] + reach - [xs[0], ys[0]]) / cell_m).astype(np.int64)
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, [len(xs) - 1, len(ys) - 1])
+        n = np.clip(hi - lo + 1, 0, None)  # cells per axis
+        count = (n[..., 0] * n[..., 1]).ravel()
+        which = np.repeat(np.arange(len(count)), count)
+        k = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
+        gt, shape = np.divmod(which, len(shape_half))
+        nx = n[..., 0].ravel()[which]
+        ix = lo[..., 0].ravel()[which] + k % nx
+        iy = lo[..., 1].ravel()[which] + k // nx
+        return (iy * len(xs) + ix) * per_cell + shape, gt
+
+    def _assign(self, anchor: np.ndarray, gt: np.ndarray, iou: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Assignment over positive-IoU (anchor, GT) pairs of one output column. Per anchor: its best
+        GT (ties: the lower GT index) and positive / ignored by its class's thresholds; every GT
+        also makes its best anchor of each class positive (ties: the lower anchor index).
+        Returns (anchors, positive, ignored, best GT)."""
+        cls = self.anchor_class[anchor]
+        first = np.lexsort((gt, -iou, anchor))
+        head = first[np.r_[True, anchor[first][1:] != anchor[first][:-1]]]
+        anchors, best, best_gt = anchor[head], iou[head], gt[head]
+        pos = best >= self.pos_iou[cls[head]]
+        key = gt * len(self.pos_iou) + cls
+        per_gt = np.lexsort((anchor, -iou, key))
+        forced = anchor[per_gt[np.r_[True, key[per_gt][1:] != key[per_gt][:-1]]]]
+        pos |= np.isin(anchors, forced)
+        ignore = (best >= self.neg_iou[cls[head]]) & ~pos
+        return anchors, pos, ignore, best_gt
 
     def __call__(self, boxes: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray]:
         n = len(self.anchors)
         columns = 1 if self.class_coarse is None else 3
         label = np.zeros((n, columns), dtype=np.int64)
         matched = np.full(n, -1, dtype=np.int64)
-        bev = boxes[:, [0, 1, 3, 4, 6]]
-        # Only anchors whose cell is near some GT box can overlap one: a cheap distance pre-filter
-        # on the cells (anchors are laid out cell by cell, ``per_cell`` of them).
-        per_cell = len(self.pos_iou) * len(ROTATIONS)
-        cells_xy = self.anchors[::per_cell, :2]
-        reach = 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + 0.5 * np.hypot(self.anchors[:, 3], self.anchors[:, 4]).max()
-        near_cells = np.zeros(len(cells_xy), dtype=bool)
-        for start in range(0, len(boxes), 64):
-            chunk = slice(start, start + 64)
-            d2 = (cells_xy[:, None, 0] - boxes[None, chunk, 0]) ** 2 + (cells_xy[:, None, 1] - boxes[None, chunk, 1]) ** 2
-            near_cells |= (d2 < reach[None, chunk] ** 2).any(axis=1)
-        near_base = np.flatnonzero(near_cells) * per_cell
-        for c in range(len(self.pos_iou)):
-            idx_near = (near_base[:, None] + c * len(ROTATIONS) + np.arange(len(ROTATIONS))[None]).ravel()
-            groups = [labels == c]
-            if columns == 3:
-                groups += [self.class_coarse[labels] == self.class_coarse[c], np.ones(len(labels), bool)]
-            if not len(idx_near) or not len(boxes):
+        rects = axis_snapped_rects(boxes[:, [0, 1, 3, 4, 6]])
+        anchor, gt = self._candidate_pairs(rects)
+        iou = rect_iou(axis_snapped_rects(self.anchors[anchor][:, [0, 1, 3, 4, 6]]), rects[gt])
+        overlap = iou > 0
+        anchor, gt, iou = anchor[overlap], gt[overlap], iou[overlap]
+        anchor_class, gt_class = self.anchor_class[anchor], labels[gt]
+        members = [gt_class == anchor_class]  # column 0: the anchor's own class
+        if columns == 3:  # the anchor class's coarse class, then every GT box
+            members += [self.class_coarse[gt_class] == self.class_coarse[anchor_class], np.ones(len(gt), bool)]
+        for col, keep in enumerate(members):
+            if not keep.any():
                 continue
-            # One IoU matrix per class; each column's GT set is a subset of its columns.
-            iou_all = nearest_aligned_iou_bev(self.anchors[idx_near][:, [0, 1, 3, 4, 6]], bev)
-            for col, members in enumerate(groups):
-                if not members.any():
-                    continue
-                gts = np.flatnonzero(members)
-                pos, ignore, best_gt = self._assign(iou_all[:, gts], c)
-                label[idx_near[ignore], col] = -1
-                label[idx_near[pos], col] = 1
-                if col == 0:
-                    matched[idx_near[pos]] = gts[best_gt[pos]]
+            anchors, pos, ignore, best_gt = self._assign(anchor[keep], gt[keep], iou[keep])
+            label[anchors[ignore], col] = -1
+            label[anchors[pos], col] = 1
+            if col == 0:
+                matched[anchors[pos]] = best_gt[pos]
         pos_index = np.flatnonzero(label[:, 0] == 1)
         gt = boxes[matched[pos_index]]
         code = np.nan_to_num(AnchorResidualCoder().encode(gt, self.anchors[pos_index]))

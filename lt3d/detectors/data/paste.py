@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.detectors.ops.bev_iou import rotated_iou_bev
-from lt3d.geometry import points_in_boxes
+from lt3d.geometry import points_in_boxes_pairs
 from lt3d.tables.io import atomic_write_bytes
 from lt3d.parallel import quiet_worker_signals
 
@@ -86,7 +86,8 @@ class PasteDatabase:
             return points, boxes, labels
         chosen = cand[accepted]
         new_boxes = self.boxes[chosen]
-        covered = points_in_boxes(points[:, :3], new_boxes[:, :3], new_boxes[:, 3:6], new_boxes[:, 6]).any(axis=1)
+        covered = np.zeros(len(points), dtype=bool)
+        covered[points_in_boxes_pairs(points[:, :3], new_boxes[:, :3], new_boxes[:, 3:6], new_boxes[:, 6])[0]] = True
         pasted = [self.points[self.offsets[o]:self.offsets[o + 1]] for o in chosen]
         return (np.concatenate([points[~covered], *pasted]), np.concatenate([boxes, new_boxes]),
                 np.concatenate([labels, self.labels[chosen]]))
@@ -106,7 +107,10 @@ class _ObjectsOfFrame:
         wanted = np.ones(len(frame.labels), bool) if self.classes is None else np.isin(frame.labels, self.classes)
         if not wanted.any():
             return [], [], []
-        inside = points_in_boxes(frame.points[:, :3], frame.boxes[:, :3], frame.boxes[:, 3:6], frame.boxes[:, 6])
-        chosen = np.flatnonzero((inside.sum(axis=0) >= self.min_points) & wanted)
+        point_index, box_index = points_in_boxes_pairs(frame.points[:, :3], frame.boxes[:, :3], frame.boxes[:, 3:6],
+                                                       frame.boxes[:, 6])
+        counts = np.bincount(box_index, minlength=len(frame.boxes))
+        starts = np.concatenate([[0], np.cumsum(counts)])  # pairs come box by box
+        chosen = np.flatnonzero((counts >= self.min_points) & wanted)
         return ([frame.boxes[j] for j in chosen], [int(frame.labels[j]) for j in chosen],
-                [frame.points[inside[:, j]] for j in chosen])
+                [frame.points[point_index[starts[j]:starts[j + 1]]] for j in chosen])

@@ -121,21 +121,23 @@ def nms_per_class(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, iou
     return kept[np.argsort(-np.asarray(scores)[kept], kind="stable")]
 
 
-def nearest_aligned_iou_bev(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise BEV IoU after snapping each box's yaw to the nearest axis (0 or pi/2), as SECOND's
-    and mmdet3d's anchor assigners approximate rotated IoU. (N,5) x (M,5) -> (N,M)."""
-    def aligned(boxes: np.ndarray) -> np.ndarray:
-        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
-        yaw = np.abs(np.mod(boxes[:, 4] + np.pi / 2, np.pi) - np.pi / 2)  # in [0, pi/2]
-        swap = yaw > np.pi / 4
-        dx = np.where(swap, boxes[:, 3], boxes[:, 2]) / 2
-        dy = np.where(swap, boxes[:, 2], boxes[:, 3]) / 2
-        return np.stack([boxes[:, 0] - dx, boxes[:, 1] - dy, boxes[:, 0] + dx, boxes[:, 1] + dy], axis=1)
+def axis_snapped_rects(boxes: np.ndarray) -> np.ndarray:
+    """(N,5) BEV boxes -> (N,4) axis-aligned rectangles (x0, y0, x1, y1) after snapping each yaw
+    to the nearest axis (0 or pi/2), as SECOND's and mmdet3d's anchor assigners do."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    yaw = np.abs(np.mod(boxes[:, 4] + np.pi / 2, np.pi) - np.pi / 2)  # in [0, pi/2]
+    swap = yaw > np.pi / 4
+    dx = np.where(swap, boxes[:, 3], boxes[:, 2]) / 2
+    dy = np.where(swap, boxes[:, 2], boxes[:, 3]) / 2
+    return np.stack([boxes[:, 0] - dx, boxes[:, 1] - dy, boxes[:, 0] + dx, boxes[:, 1] + dy], axis=1)
 
-    pa, pb = aligned(a), aligned(b)
-    w = np.clip(np.minimum(pa[:, None, 2], pb[None, :, 2]) - np.maximum(pa[:, None, 0], pb[None, :, 0]), 0, None)
-    h = np.clip(np.minimum(pa[:, None, 3], pb[None, :, 3]) - np.maximum(pa[:, None, 1], pb[None, :, 1]), 0, None)
+
+def rect_iou(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """IoU of axis-aligned rectangles (..., 4) x (..., 4), broadcasting (x0, y0, x1, y1)."""
+    w = np.clip(np.minimum(pa[..., 2], pb[..., 2]) - np.maximum(pa[..., 0], pb[..., 0]), 0, None)
+    h = np.clip(np.minimum(pa[..., 3], pb[..., 3]) - np.maximum(pa[..., 1], pb[..., 1]), 0, None)
     inter = w * h
-    area_a = (pa[:, 2] - pa[:, 0]) * (pa[:, 3] - pa[:, 1])
-    area_b = (pb[:, 2] - pb[:, 0]) * (pb[:, 3] - pb[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-12)
+    area_a = (pa[..., 2] - pa[..., 0]) * (pa[..., 3] - pa[..., 1])
+    area_b = (pb[..., 2] - pb[..., 0]) * (pb[..., 3] - pb[..., 1])
+    return inter / np.maximum(area_a + area_b - inter, 1e-12)
+
