@@ -259,7 +259,6 @@ def test_anchor_assignment_equals_the_dense_brute_force(hierarchy):
         assert np.array_equal(got["anchor_label"], label), trial
         assert np.array_equal(got["pos_index"], np.flatnonzero(label[:, 0] == 1))
         # the residuals encode each positive's matched GT: decode back to it
-        from lt3d.detectors.ops.coders import AnchorResidualCoder
         decoded = AnchorResidualCoder().decode(torch.from_numpy(got["pos_code"]),
                                                torch.from_numpy(anchors[got["pos_index"]]))
         expect = boxes[matched[got["pos_index"]]]
