@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from pathlib import Path
 
 
 CHILD = """
@@ -59,7 +60,7 @@ def whole_process(body: str, *argv: str) -> tuple[float, float, float]:
     return wall, body_s, rss
 
 
-def trainval(workers: int, scenes: int) -> None:
+def trainval(workers: int, scenes: int, existing: "Path | None" = None) -> None:
     import subprocess
     import sys
     from pathlib import Path
@@ -67,10 +68,15 @@ def trainval(workers: int, scenes: int) -> None:
     lt3d_fuse = str(Path(sys.executable).with_name("lt3d-fuse"))
     with tempfile.TemporaryDirectory(prefix="lt3d-bench-data-") as tmp:
         world = Path(tmp) / "trainval"
-        t0 = time.perf_counter()
-        out = subprocess.run([lt3d_fuse, "synth", "-o", str(world), "--scenes", str(scenes), "--samples-per-scene", "40",
-                              "--tables-only", "--workers", str(workers)], capture_output=True, text=True, check=True)
-        print(f"{out.stdout.strip()} (whole command {time.perf_counter() - t0:.0f} s)", flush=True)
+        if existing is not None:
+            world = existing
+            print(f"world: {world} (made earlier by the same synth command)")
+        else:
+            t0 = time.perf_counter()
+            out = subprocess.run([lt3d_fuse, "synth", "-o", str(world), "--scenes", str(scenes), "--samples-per-scene",
+                                  "40", "--tables-only", "--workers", str(workers)], capture_output=True, text=True,
+                                 check=True)
+            print(f"{out.stdout.strip()} (whole command {time.perf_counter() - t0:.0f} s)", flush=True)
         sizes = {p.name: p.stat().st_size / 2**20 for p in (world / "v1.0-trainval").glob("*.json")}
         print("largest tables: " + ", ".join(f"{k} {v:.0f} MiB" for k, v in sorted(sizes.items(), key=lambda kv: -kv[1])[:3]))
         ours = whole_process(OURS_BODY, str(world), str(Path(tmp) / "gt_val"))
@@ -88,9 +94,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--trainval", action="store_true", help="the reader at trainval scale (see above)")
     parser.add_argument("--trainval-scenes", type=int, default=850, help="scenes of the --trainval world")
+    parser.add_argument("--world", type=Path, help="--trainval on this tables-only world instead of a new one")
     args = parser.parse_args()
     if args.trainval:
-        trainval(args.workers, args.trainval_scenes)
+        trainval(args.workers, args.trainval_scenes, args.world)
         return
 
     from lt3d.data.nuscenes import NuScenesDataset

@@ -361,3 +361,29 @@ def test_a_scene_list_naming_an_unknown_scene_is_refused(synth_root, run_cli, tm
     code, out, err = run_cli("gt", "--dataroot", synth_root, "--split", tmp_path / "scenes.txt", "-o", tmp_path / "g")
     n = sum(1 for s in ds.sample_scene if ds.scene_name[s] == known)
     assert code == 0 and f"{n} samples" in out, (out, err)
+
+
+@pytest.mark.parametrize("table, row, edit, message", [
+    ("sample_data", 3, lambda r: r.pop("token"), "missing required field `token` - at `$[3]`"),
+    ("sample_annotation", 5, lambda r: r.update(translation=[1.0, 2.0]), "at `$[5].translation`"),
+    ("ego_pose", 0, lambda r: r.update(rotation="north"), "at `$[0].rotation`"),
+    ("sample", None, None, "not a readable JSON table"),
+])
+def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, run_cli, tmp_path, table, row, edit,
+                                                                     message):
+    """A record without a field the reader needs (or of the wrong shape) used to be a KeyError
+    traceback; now the decoder names the file and the row."""
+    import shutil
+
+    root = tmp_path / "world"
+    shutil.copytree(synth_root / "v1.0-mini", root / "v1.0-mini")
+    path = root / "v1.0-mini" / f"{table}.json"
+    if edit is None:
+        path.write_text(path.read_text()[:-20])  # truncated
+    else:
+        records = json.loads(path.read_text())
+        edit(records[row])
+        path.write_text(json.dumps(records))
+    code, _, err = run_cli("gt", "--dataroot", root, "--split", "val", "-o", tmp_path / "g")
+    assert code == 1 and err.startswith(f"error: {path}: ") and message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "g").exists()

@@ -18,6 +18,7 @@ chaining into earlier keyframes (lags 0, 0.05, 0.5, 0.55, ...).
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 from functools import cached_property
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
+from lt3d.data.nuscenes_tables import load_table
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -44,6 +46,12 @@ MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity window
 def official_splits() -> dict[str, list[str]]:
     """The official nuScenes scene lists (train, val, test, mini_train, mini_val)."""
     return json.loads(resources.files("lt3d.data").joinpath("nuscenes_splits.json").read_text())
+
+
+def _floats(rows: list[tuple], width: int) -> np.ndarray:
+    """(N, width) float64 from N fixed-length tuples (fromiter over the flat values: several
+    times np.array's speed on millions of rows)."""
+    return np.fromiter(itertools.chain.from_iterable(rows), dtype=np.float64, count=width * len(rows)).reshape(-1, width)
 
 
 class _Index:
@@ -100,53 +108,44 @@ class NuScenesDataset:
         table_root = self.dataroot / version
         if not table_root.is_dir():
             raise LT3DError(f"{table_root}: no such folder (dataroot {dataroot}, version {version})")
-        raw = {name: self._load(table_root / f"{name}.json") for name in TABLES}
+        raw = {name: load_table(table_root, name) for name in TABLES}
         self._build(raw)
 
-    @staticmethod
-    def _load(path: Path) -> list[dict]:
-        if not path.is_file():
-            raise LT3DError(f"{path}: missing nuScenes table")
-        try:
-            with path.open() as fh:
-                return json.load(fh)
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
-
-    def _build(self, raw: dict[str, list[dict]]) -> None:
+    def _build(self, raw: dict[str, list]) -> None:
+        """Columnar arrays from the decoded records (``lt3d.data.nuscenes_tables``)."""
         sensors = raw["sensor"]
-        sensor_channel = {s["token"]: s["channel"] for s in sensors}
-        sensor_modality = {s["token"]: s["modality"] for s in sensors}
+        sensor_channel = {s.token: s.channel for s in sensors}
+        sensor_modality = {s.token: s.modality for s in sensors}
         cs = raw["calibrated_sensor"]
-        self.cs = _Index([c["token"] for c in cs])
-        self.cs_channel = [sensor_channel[c["sensor_token"]] for c in cs]
-        self.cs_modality = [sensor_modality[c["sensor_token"]] for c in cs]
-        self.cs_pose = pose_matrix(np.array([c["translation"] for c in cs], dtype=np.float64).reshape(-1, 3),
-                                   np.array([c["rotation"] for c in cs], dtype=np.float64).reshape(-1, 4))
-        self.cs_intrinsic = [np.asarray(c["camera_intrinsic"], dtype=np.float64) if c.get("camera_intrinsic") else None
+        self.cs = _Index([c.token for c in cs])
+        self.cs_channel = [sensor_channel[c.sensor_token] for c in cs]
+        self.cs_modality = [sensor_modality[c.sensor_token] for c in cs]
+        self.cs_pose = pose_matrix(np.array([c.translation for c in cs], dtype=np.float64).reshape(-1, 3),
+                                   np.array([c.rotation for c in cs], dtype=np.float64).reshape(-1, 4))
+        self.cs_intrinsic = [np.asarray(c.camera_intrinsic, dtype=np.float64) if c.camera_intrinsic else None
                              for c in cs]
         ego = raw["ego_pose"]
-        self.ego = _Index([e["token"] for e in ego])
-        self.ego_pose = pose_matrix(np.array([e["translation"] for e in ego], dtype=np.float64).reshape(-1, 3),
-                                    np.array([e["rotation"] for e in ego], dtype=np.float64).reshape(-1, 4))
+        self.ego = _Index([e.token for e in ego])
+        self.ego_pose = pose_matrix(_floats([e.translation for e in ego], 3), _floats([e.rotation for e in ego], 4))
         scenes = raw["scene"]
-        self.scene = _Index([s["token"] for s in scenes])
-        self.scene_name = [s["name"] for s in scenes]
+        self.scene = _Index([s.token for s in scenes])
+        self.scene_name = [s.name for s in scenes]
         samples = raw["sample"]
-        self.sample = _Index([s["token"] for s in samples])
-        self.sample_scene = self.scene.many([s["scene_token"] for s in samples])
-        self.sample_timestamp = np.array([s["timestamp"] for s in samples], dtype=np.int64)
+        self.sample = _Index([s.token for s in samples])
+        self.sample_scene = self.scene.many([s.scene_token for s in samples])
+        self.sample_timestamp = np.fromiter((s.timestamp for s in samples), dtype=np.int64, count=len(samples))
         sd = raw["sample_data"]
-        self.sd = _Index([d["token"] for d in sd])
-        self.sd_sample = self.sample.many([d["sample_token"] for d in sd])
-        self.sd_ego = self.ego.many([d["ego_pose_token"] for d in sd])
-        self.sd_cs = self.cs.many([d["calibrated_sensor_token"] for d in sd])
-        self.sd_timestamp = np.array([d["timestamp"] for d in sd], dtype=np.int64)
-        self.sd_key = np.array([bool(d["is_key_frame"]) for d in sd])
-        self.sd_filename = [d["filename"] for d in sd]
-        self.sd_prev = self.sd.many([d["prev"] for d in sd])
-        self.sd_wh = np.array([(d.get("width") or 0, d.get("height") or 0) for d in sd], dtype=np.int64).reshape(-1, 2)
-        channel = np.array([self.cs_channel[c] for c in self.sd_cs], dtype=object)
+        self.sd = _Index([d.token for d in sd])
+        self.sd_sample = self.sample.many([d.sample_token for d in sd])
+        self.sd_ego = self.ego.many([d.ego_pose_token for d in sd])
+        self.sd_cs = self.cs.many([d.calibrated_sensor_token for d in sd])
+        self.sd_timestamp = np.fromiter((d.timestamp for d in sd), dtype=np.int64, count=len(sd))
+        self.sd_key = np.fromiter((d.is_key_frame for d in sd), dtype=bool, count=len(sd))
+        self.sd_filename = [d.filename for d in sd]
+        self.sd_prev = self.sd.many([d.prev for d in sd])
+        self.sd_wh = np.fromiter(itertools.chain.from_iterable((d.width or 0, d.height or 0) for d in sd),
+                                 dtype=np.int64, count=2 * len(sd)).reshape(-1, 2)
+        channel = np.array(self.cs_channel, dtype=object)[self.sd_cs] if len(sd) else np.zeros(0, dtype=object)
         # Keyframe sample_data per (sample, channel), as the devkit's sample['data'].
         self.keyframe: dict[str, np.ndarray] = {}
         for ch in (LIDAR, *CAMERAS):
@@ -154,29 +153,28 @@ class NuScenesDataset:
             table = np.full(len(samples), -1, np.int64)
             table[self.sd_sample[rows]] = rows
             self.keyframe[ch] = table
-        categories = raw["category"]
-        cat_name = {c["token"]: c["name"] for c in categories}
+        cat_name = {c.token: c.name for c in raw["category"]}
         instances = raw["instance"]
-        self.instance = _Index([i["token"] for i in instances])
-        instance_category = [cat_name[i["category_token"]] for i in instances]
-        attr_name = {a["token"]: a["name"] for a in raw["attribute"]}
+        self.instance = _Index([i.token for i in instances])
+        instance_category = np.array([cat_name[i.category_token] for i in instances], dtype=object)
+        attr_name = {a.token: a.name for a in raw["attribute"]}
         anns = raw["sample_annotation"]
-        self.ann = _Index([a["token"] for a in anns])
-        self.ann_sample = self.sample.many([a["sample_token"] for a in anns])
-        self.ann_instance = self.instance.many([a["instance_token"] for a in anns])
-        self.ann_category = np.array([instance_category[i] for i in self.ann_instance], dtype=object)
-        self.ann_translation = np.array([a["translation"] for a in anns], dtype=np.float64).reshape(-1, 3)
-        self.ann_size_wlh = np.array([a["size"] for a in anns], dtype=np.float64).reshape(-1, 3)
-        self.ann_rotation = np.array([a["rotation"] for a in anns], dtype=np.float64).reshape(-1, 4)
-        self.ann_prev = self.ann.many([a["prev"] for a in anns])
-        self.ann_next = self.ann.many([a["next"] for a in anns])
-        self.ann_num_lidar = np.array([a.get("num_lidar_pts", -1) for a in anns], dtype=np.int64)
-        self.ann_num_radar = np.array([a.get("num_radar_pts", -1) for a in anns], dtype=np.int64)
-        self.ann_visibility = np.array([a.get("visibility_token") or "" for a in anns], dtype=object)
-        multi = [a["token"] for a in anns if len(a["attribute_tokens"]) > 1]
+        self.ann = _Index([a.token for a in anns])
+        self.ann_sample = self.sample.many([a.sample_token for a in anns])
+        self.ann_instance = self.instance.many([a.instance_token for a in anns])
+        self.ann_category = instance_category[self.ann_instance] if len(anns) else np.zeros(0, dtype=object)
+        self.ann_translation = _floats([a.translation for a in anns], 3)
+        self.ann_size_wlh = _floats([a.size for a in anns], 3)
+        self.ann_rotation = _floats([a.rotation for a in anns], 4)
+        self.ann_prev = self.ann.many([a.prev for a in anns])
+        self.ann_next = self.ann.many([a.next for a in anns])
+        self.ann_num_lidar = np.fromiter((a.num_lidar_pts for a in anns), dtype=np.int64, count=len(anns))
+        self.ann_num_radar = np.fromiter((a.num_radar_pts for a in anns), dtype=np.int64, count=len(anns))
+        self.ann_visibility = np.array([a.visibility_token or "" for a in anns], dtype=object)
+        multi = [a.token for a in anns if len(a.attribute_tokens) > 1]
         if multi:
             raise LT3DError(f"{len(multi)} annotation(s) have more than one attribute: {summarise_items(multi)}")
-        self.ann_attribute = np.array([attr_name[a["attribute_tokens"][0]] if a["attribute_tokens"] else ""
+        self.ann_attribute = np.array([attr_name[a.attribute_tokens[0]] if a.attribute_tokens else ""
                                        for a in anns], dtype=object)
 
     # --- samples and splits -------------------------------------------------------------------

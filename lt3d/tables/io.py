@@ -78,7 +78,10 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
     try:
-        data = pq.read_table(path)
+        # ParquetFile, not read_table: read_table goes through pyarrow.dataset, whose import
+        # (pandas included) costs more start-up than reading a GT_DIR.
+        with pq.ParquetFile(path) as parquet:
+            data = parquet.read()
     except (pa.ArrowException, OSError) as exc:
         raise LT3DError(f"{path}: not a readable Parquet file ({str(exc).splitlines()[0]})") from None
     meta = dict(data.schema.metadata or {})
