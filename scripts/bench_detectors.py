@@ -1,10 +1,11 @@
 """Detector benchmarks on CPU: pillarisation, BEV NMS and ROI align against straightforward
 references (checked equal, with the ratio); training samples/s and inference ms per sample of each
 LiDAR detector preset, training images/s and inference ms per image of each camera detector
-preset, with peak RSS; eval2d against pycocotools on a val-scale case (side by side, same numbers).
+preset, with peak RSS; eval2d against pycocotools on a val-scale case (side by side, same numbers);
+the LiDAR detectors' training-sample loading (read, paste, targets) against dense baselines.
 
 Usage: python scripts/bench_detectors.py [--dataroot WORLD] [--presets tiny,small] [--threads N]
-           [--sections pillars,nms,lidar,roi,camera,eval2d] [--eval2d-samples 6019]
+           [--sections pillars,nms,lidar,roi,camera,eval2d,loading] [--eval2d-samples 6019]
 
 With ``--dataroot`` (a world written with ``--sweeps 10``, e.g. ``lt3d-fuse synth --sweeps 10``)
 the frames are real 10-sweep samples of its val split; otherwise random points of the same size.
@@ -16,6 +17,8 @@ import argparse
 import math
 import resource
 import statistics
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -341,13 +344,81 @@ def bench_eval2d(n_samples: int) -> None:
           f"equal={same}, ratio {t_ref / t_ours:.0f}x")
 
 
+def bench_loading(dataroot: Path | None, n: int = 20) -> None:
+    """Training-sample loading of the LiDAR detectors (``tiny``, with the hierarchy): per sample,
+    reading 3 sweeps, copy-paste and the model's targets, as a data-loader worker does. Baselines
+    in the same run: the dense points-in-boxes test for the paste and, for PointPillars' anchor
+    targets, the dense per-class IoU brute force of ``tests/test_detector_ops.py`` (checked equal)."""
+    if dataroot is None:
+        print("loading: needs --dataroot (a synthetic world with annotations); skipped")
+        return
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_detector_ops import _dense_anchor_assignment
+
+    from lt3d.data.nuscenes_version import resolve_version
+    from lt3d.detectors import registry
+    from lt3d.detectors.data.augment import augment_frame
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.engine import distributed
+    from lt3d.detectors.engine.train import TrainRequest, _class_stats, _training_set
+    from lt3d.geometry import points_in_boxes, points_in_boxes_pairs
+
+    for name in ("centerpoint", "pointpillars"):
+        plugin = registry.get(name)
+        cfg = plugin.presets()["tiny"]
+        source = NuScenesLidarSource(dataroot, resolve_version(dataroot, None), "train", cfg.train.nsweeps,
+                                     "nuscenes-lt3d")
+        stats, _ = _class_stats(source, len(source.taxonomy.classes))
+        model = plugin.build(cfg, source.taxonomy, stats)
+        with tempfile.TemporaryDirectory() as tmp:
+            request = TrainRequest(name, "tiny", Path(tmp), "cpu", 0, 0, False)
+            dataset, _ = _training_set(plugin, model, cfg, source, request, distributed.setup("cpu"))
+        t_load = t_paste = t_targets = t_paste_dense = t_targets_dense = 0.0
+        equal = True
+        for i in range(n):
+            rng = np.random.default_rng([0, 0, i])
+            t0 = time.perf_counter()
+            frame = source.load(i)
+            t1 = time.perf_counter()
+            points, boxes, labels = dataset.paste_db.paste(frame.points, frame.boxes, frame.labels,
+                                                           dataset.paste_per_class, rng)
+            t2 = time.perf_counter()
+            points, boxes = augment_frame(points, boxes, dataset.augment, rng)
+            t3 = time.perf_counter()
+            got = model.targets(boxes, labels)
+            t4 = time.perf_counter()
+            t_load, t_paste, t_targets = t_load + t1 - t0, t_paste + t2 - t1, t_targets + t4 - t3
+            added = boxes[len(frame.boxes):]
+            t5 = time.perf_counter()
+            points_in_boxes(frame.points[:, :3], added[:, :3], added[:, 3:6], added[:, 6]).any(axis=1)
+            t_paste_dense += time.perf_counter() - t5
+            equal &= bool(np.array_equal(np.sort(points_in_boxes_pairs(frame.points[:, :3], added[:, :3], added[:, 3:6],
+                                                                       added[:, 6])[0]),
+                                         np.flatnonzero(points_in_boxes(frame.points[:, :3], added[:, :3],
+                                                                        added[:, 3:6], added[:, 6]).any(axis=1))))
+            if name == "pointpillars" and i < 5:  # the brute force is slow: five samples
+                t6 = time.perf_counter()
+                tg = model.targets
+                label, _ = _dense_anchor_assignment(tg.anchors, tg.anchor_class, tg.pos_iou, tg.neg_iou,
+                                                    tg.class_coarse, boxes, labels)
+                t_targets_dense += (time.perf_counter() - t6) * n / min(n, 5)  # per-sample mean, n samples
+                equal &= bool(np.array_equal(label, got["anchor_label"]))
+        ms = lambda t: 1000 * t / n  # noqa: E731
+        line = (f"{name:12s} tiny loading, {n} train samples: read {ms(t_load):.0f} ms, paste {ms(t_paste):.0f} ms "
+                f"(dense points-in-boxes alone {ms(t_paste_dense):.0f} ms), targets {ms(t_targets):.0f} ms")
+        if name == "pointpillars":
+            line += f" (dense brute force {ms(t_targets_dense):.0f} ms, ratio {t_targets_dense / t_targets:.0f}x)"
+        print(line + f", same result: {equal}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataroot", type=Path)
     parser.add_argument("--presets", default="tiny,small")
     parser.add_argument("--threads", type=int)
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--sections", default="pillars,nms,lidar,roi,camera,eval2d")
+    parser.add_argument("--sections", default="pillars,nms,lidar,roi,camera,eval2d",
+                        help="any of pillars,nms,lidar,roi,camera,eval2d,loading (loading needs --dataroot)")
     parser.add_argument("--eval2d-samples", type=int, default=6019, help="the nuScenes val size")
     args = parser.parse_args()
     if args.threads:
@@ -368,6 +439,8 @@ def main() -> None:
         bench_camera_models(args.presets.split(","), args.repeat)
     if "eval2d" in sections:
         bench_eval2d(args.eval2d_samples)
+    if "loading" in sections:
+        bench_loading(args.dataroot)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@
     python scripts/bench_eval.py --full     # whole processes at val scale (150 val scenes, ~6000 samples;
                                             # the devkit takes minutes there)
 
-Three sections, each labelled:
+Four sections, each labelled:
+
+0. **Start-up**: ``lt3d-fuse --help`` and the evaluator's imports, next to the bare interpreter.
 
 1. **Whole process** (the headline): a tables-only synthetic nuScenes dataroot
    (``lt3d-fuse synth --tables-only``) and a results JSON of noisy detections of its val GT
@@ -214,6 +216,17 @@ def devkit_parts(nus, cfg, args) -> None:
           f"DetectionEval.evaluate / ours: {timings['DetectionEval.evaluate'] / t_ours:.0f}x")
 
 
+def startup(repeats: int) -> None:
+    """Start-up, whole processes, median of ``repeats``: ``lt3d-fuse --help`` next to the bare
+    interpreter and to importing the evaluator (numpy, pyarrow, numba)."""
+    bare = float(np.median([timed_process([sys.executable, "-c", "pass"]) for _ in range(repeats)]))
+    help_s = float(np.median([timed_process([LT3D_FUSE, "--help"]) for _ in range(repeats)]))
+    imports = float(np.median([timed_process([sys.executable, "-c", "import lt3d.eval.evaluate, lt3d.data.gt_dir"])
+                               for _ in range(repeats)]))
+    print(f"start-up (median of {repeats}): `lt3d-fuse --help` {help_s:.3f} s; bare `python -c pass` {bare:.3f} s; "
+          f"importing the evaluator and the GT reader {imports:.3f} s", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--full", action="store_true",
@@ -227,6 +240,7 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, help="a new folder to keep the whole-process files in")
     args = parser.parse_args()
     print(f"{os.cpu_count()} CPUs; python {sys.version.split()[0]}", flush=True)
+    startup(max(args.repeats, 11))
     whole_process(args.scenes or (850 if args.full else 75), args.preds_per_sample, args.repeats, args.keep)
     if not args.skip_kernels:
         kernels(args)

@@ -59,13 +59,14 @@ class _Index:
 
     def __init__(self, tokens: list[str]):
         self.tokens = tokens
-        self.index = {t: i for i, t in enumerate(tokens)}
+        self.index = dict(zip(tokens, range(len(tokens))))  # C-level loops: millions of rows at trainval scale
 
     def __call__(self, token: str) -> int:
         return self.index.get(token, -1) if token else -1
 
     def many(self, tokens: list[str]) -> np.ndarray:
-        return np.fromiter((self.index.get(t, -1) if t else -1 for t in tokens), dtype=np.int64, count=len(tokens))
+        """Row of each token, -1 for an empty or unknown one (no token is ``""``)."""
+        return np.fromiter(map(self.index.get, tokens, itertools.repeat(-1)), dtype=np.int64, count=len(tokens))
 
 
 @dataclass(frozen=True)
