@@ -387,3 +387,27 @@ def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, 
     code, _, err = run_cli("gt", "--dataroot", root, "--split", "val", "-o", tmp_path / "g")
     assert code == 1 and err.startswith(f"error: {path}: ") and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "g").exists()
+
+
+def test_chunked_annotation_reading_equals_reading_the_table_whole(synth_root, tmp_path):
+    """sample_annotation is decoded a chunk at a time; any chunk size gives the records of one
+    whole decode, and a file whose strings hold braces (cuts inside a string) falls back to it."""
+    from lt3d.data.nuscenes_tables import load_columns, load_table
+
+    table_root = synth_root / "v1.0-mini"
+    whole = load_table(table_root, "sample_annotation")
+    fields = ("token", "translation", "prev", "attribute_tokens", "num_lidar_pts", "visibility_token")
+    for chunk_bytes in (1, 700, 5000, 1 << 20):
+        cols = load_columns(table_root, "sample_annotation", {f: list for f in fields}, chunk_bytes=chunk_bytes)
+        for f in fields:
+            assert [v for part in cols[f] for v in part] == [getattr(r, f) for r in whole], (chunk_bytes, f)
+        assert chunk_bytes == 1 << 20 or len(cols["token"]) > 1  # it did cut
+    records = json.loads((table_root / "sample_annotation.json").read_text())
+    for r in records[::7]:
+        r["visibility_token"] = '},{"x": 1}'  # a cut here lands inside a string
+    odd = tmp_path / "v1.0-mini"
+    odd.mkdir()
+    (odd / "sample_annotation.json").write_text(json.dumps(records, indent=2))
+    cols = load_columns(odd, "sample_annotation", {"token": list, "visibility_token": list}, chunk_bytes=300)
+    assert [v for part in cols["visibility_token"] for v in part] == [r["visibility_token"] for r in records]
+    assert [v for part in cols["token"] for v in part] == [r["token"] for r in records]

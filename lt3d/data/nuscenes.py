@@ -18,6 +18,7 @@ chaining into earlier keyframes (lags 0, 0.05, 0.5, 0.55, ...).
 
 from __future__ import annotations
 
+import gc
 import itertools
 import json
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
-from lt3d.data.nuscenes_tables import load_table
+from lt3d.data.nuscenes_tables import load_columns, load_table
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -109,8 +110,21 @@ class NuScenesDataset:
         table_root = self.dataroot / version
         if not table_root.is_dir():
             raise LT3DError(f"{table_root}: no such folder (dataroot {dataroot}, version {version})")
-        raw = {name: load_table(table_root, name) for name in TABLES}
-        self._build(raw)
+        # sample_annotation, the largest table by far, is read in chunks (``load_columns``) once
+        # the tables it refers to are indexed.
+        # The cyclic GC is paused while loading: millions of fresh containers (the records'
+        # lists) would trigger full collections that traverse everything alive, a third of the
+        # load time at trainval scale; the records hold no cycles.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            raw = {name: load_table(table_root, name) for name in TABLES if name != "sample_annotation"}
+            self._build(raw)
+            del raw
+            self._build_annotations(table_root)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
 
     def _build(self, raw: dict[str, list]) -> None:
         """Columnar arrays from the decoded records (``lt3d.data.nuscenes_tables``)."""
@@ -158,25 +172,44 @@ class NuScenesDataset:
         instances = raw["instance"]
         self.instance = _Index([i.token for i in instances])
         instance_category = np.array([cat_name[i.category_token] for i in instances], dtype=object)
-        attr_name = {a.token: a.name for a in raw["attribute"]}
-        anns = raw["sample_annotation"]
-        self.ann = _Index([a.token for a in anns])
-        self.ann_sample = self.sample.many([a.sample_token for a in anns])
-        self.ann_instance = self.instance.many([a.instance_token for a in anns])
-        self.ann_category = instance_category[self.ann_instance] if len(anns) else np.zeros(0, dtype=object)
-        self.ann_translation = _floats([a.translation for a in anns], 3)
-        self.ann_size_wlh = _floats([a.size for a in anns], 3)
-        self.ann_rotation = _floats([a.rotation for a in anns], 4)
-        self.ann_prev = self.ann.many([a.prev for a in anns])
-        self.ann_next = self.ann.many([a.next for a in anns])
-        self.ann_num_lidar = np.fromiter((a.num_lidar_pts for a in anns), dtype=np.int64, count=len(anns))
-        self.ann_num_radar = np.fromiter((a.num_radar_pts for a in anns), dtype=np.int64, count=len(anns))
-        self.ann_visibility = np.array([a.visibility_token or "" for a in anns], dtype=object)
-        multi = [a.token for a in anns if len(a.attribute_tokens) > 1]
-        if multi:
-            raise LT3DError(f"{len(multi)} annotation(s) have more than one attribute: {summarise_items(multi)}")
-        self.ann_attribute = np.array([attr_name[a.attribute_tokens[0]] if a.attribute_tokens else ""
-                                       for a in anns], dtype=object)
+        self._attr_name = {a.token: a.name for a in raw["attribute"]}
+        self._instance_category = instance_category
+
+    def _build_annotations(self, table_root: Path) -> None:
+        """The annotation columns, a chunk of records at a time (only the columns stay)."""
+        attr_name = self._attr_name
+
+        def attribute(values: list[list[str]]) -> np.ndarray:
+            multi = sum(len(v) > 1 for v in values)
+            if multi:
+                raise LT3DError(f"{table_root / 'sample_annotation.json'}: {multi} annotation(s) have more than one "
+                                f"attribute")
+            return np.array([attr_name[v[0]] if v else "" for v in values], dtype=object)
+
+        def ints(values: list) -> np.ndarray:
+            return np.fromiter(values, dtype=np.int64, count=len(values))
+
+        cols = load_columns(table_root, "sample_annotation", {
+            "token": list, "sample_token": self.sample.many, "instance_token": self.instance.many,
+            "translation": lambda v: _floats(v, 3), "size": lambda v: _floats(v, 3), "rotation": lambda v: _floats(v, 4),
+            "prev": list, "next": list, "num_lidar_pts": ints, "num_radar_pts": ints,
+            "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object), "attribute_tokens": attribute})
+        join = lambda parts, empty: np.concatenate(parts) if parts else empty  # noqa: E731
+        tokens = [t for part in cols["token"] for t in part]
+        self.ann = _Index(tokens)
+        self.ann_sample = join(cols["sample_token"], np.zeros(0, np.int64))
+        self.ann_instance = join(cols["instance_token"], np.zeros(0, np.int64))
+        self.ann_category = (self._instance_category[self.ann_instance] if len(tokens)
+                             else np.zeros(0, dtype=object))
+        self.ann_translation = join(cols["translation"], np.zeros((0, 3)))
+        self.ann_size_wlh = join(cols["size"], np.zeros((0, 3)))
+        self.ann_rotation = join(cols["rotation"], np.zeros((0, 4)))
+        self.ann_prev = self.ann.many([t for part in cols["prev"] for t in part])
+        self.ann_next = self.ann.many([t for part in cols["next"] for t in part])
+        self.ann_num_lidar = join(cols["num_lidar_pts"], np.zeros(0, np.int64))
+        self.ann_num_radar = join(cols["num_radar_pts"], np.zeros(0, np.int64))
+        self.ann_visibility = join(cols["visibility_token"], np.zeros(0, dtype=object))
+        self.ann_attribute = join(cols["attribute_tokens"], np.zeros(0, dtype=object))
 
     # --- samples and splits -------------------------------------------------------------------
     @property

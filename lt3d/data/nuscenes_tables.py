@@ -11,7 +11,7 @@ file and the row (``$[i]``).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Union
+from typing import Callable, Iterator, Optional, Union
 
 import msgspec
 
@@ -127,3 +127,73 @@ def load_table(table_root: Path, name: str) -> list:
         raise LT3DError(f"{path}: not a valid nuScenes {name} table ({exc})") from None
     except msgspec.DecodeError as exc:
         raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
+
+
+CHUNK_BYTES = 64 << 20
+
+
+class _NotChunkable(Exception):
+    """A chunk boundary fell inside a string or the layout is unusual: decode the file whole."""
+
+
+def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list]:
+    """The top-level array of ``path`` decoded ``chunk_bytes`` at a time. nuScenes records hold
+    no nested objects, so every ``}`` outside a string ends a record: each chunk is cut after its
+    last ``}`` and decoded as an array of its own; the separators between chunks are checked, and
+    a cut that lands inside a string makes the chunk invalid JSON (raised as ``_NotChunkable``)."""
+    decoder = msgspec.json.Decoder(list[record])
+    with path.open("rb") as fh:
+        buf = fh.read(chunk_bytes).lstrip()
+        if not buf.startswith(b"["):
+            raise _NotChunkable
+        buf, first = buf[1:], True
+        while True:
+            more = fh.read(chunk_bytes)
+            data = buf + more
+            if not more:
+                body = data.rstrip()
+                if not body.endswith(b"]"):
+                    raise _NotChunkable
+                body, buf = body[:-1], b""
+            else:
+                cut = data.rfind(b"}")
+                if cut < 0:
+                    buf = data
+                    continue
+                body, buf = data[:cut + 1], data[cut + 1:]
+            body = body.strip()
+            if not first and body:
+                if not body.startswith(b","):
+                    raise _NotChunkable
+                body = body[1:]
+            if body or first:
+                try:
+                    yield decoder.decode(b"[" + body + b"]")
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    raise _NotChunkable from None
+                first = False
+            if not more:
+                return
+
+
+def load_columns(table_root: Path, name: str, columns: dict[str, Callable[[list], object]],
+                 chunk_bytes: int = CHUNK_BYTES) -> dict[str, list]:
+    """Per field of ``RECORDS[name]``, the list of ``columns[field](values of one chunk)``, the
+    file decoded a chunk at a time so that only one chunk's records are alive at once (the
+    largest tables of v1.0-trainval are a GiB; their records, whole, several GiB). Concatenate
+    the parts in order. Errors as ``load_table``; a file the chunking cannot split is decoded whole.
+    """
+    path = table_root / f"{name}.json"
+    if not path.is_file():
+        raise LT3DError(f"{path}: missing nuScenes table")
+    parts: dict[str, list] = {field: [] for field in columns}
+    try:
+        for records in _record_chunks(path, RECORDS[name], chunk_bytes):
+            for field, convert in columns.items():
+                parts[field].append(convert([getattr(r, field) for r in records]))
+    except _NotChunkable:
+        records = load_table(table_root, name)  # names the real problem, with the right row
+        parts = {field: [convert([getattr(r, field) for r in records])] for field, convert in columns.items()}
+    except OSError as exc:
+        raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
+    return parts
