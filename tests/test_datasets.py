@@ -367,6 +367,8 @@ def test_a_scene_list_naming_an_unknown_scene_is_refused(synth_root, run_cli, tm
     ("sample_data", 3, lambda r: r.pop("token"), "missing required field `token` - at `$[3]`"),
     ("sample_annotation", 5, lambda r: r.update(translation=[1.0, 2.0]), "at `$[5].translation`"),
     ("ego_pose", 0, lambda r: r.update(rotation="north"), "at `$[0].rotation`"),
+    ("sample_annotation", 2, lambda r: r.update(attribute_tokens=["a", "b"]),
+     "1 annotation(s) have more than one attribute: "),
     ("sample", None, None, "not a readable JSON table"),
 ])
 def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, run_cli, tmp_path, table, row, edit,

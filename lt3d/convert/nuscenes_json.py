@@ -9,7 +9,6 @@ JSON round trip is lossless up to float32 storage of size, velocity and score.
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Optional
 import msgspec
 import numpy as np
 
+from lt3d.data.nuscenes_tables import stack_floats
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw
 from lt3d.tables.io import write_text
@@ -114,14 +114,12 @@ def _fast_columns(path: Path):
     nan2 = (math.nan, math.nan)
     n = len(boxes)
 
-    def flat(values, width):  # fromiter over the flattened tuples: several times np.asarray's speed
-        return np.fromiter(itertools.chain.from_iterable(values), np.float64, count=n * width).reshape(n, width)
-
     return {"tokens": tokens, "names": [b.detection_name for b in boxes],
             "scores": np.fromiter((b.detection_score for b in boxes), np.float64, count=n),
-            "attrs": [b.attribute_name or None for b in boxes], "trans": flat((b.translation for b in boxes), 3),
-            "size": flat((b.size for b in boxes), 3), "rot": flat((b.rotation for b in boxes), 4),
-            "vel": flat((b.velocity or nan2 for b in boxes), 2)}, tuple(doc.results), doc.meta
+            "attrs": [b.attribute_name or None for b in boxes],
+            "trans": stack_floats((b.translation for b in boxes), 3, n), "size": stack_floats((b.size for b in boxes), 3, n),
+            "rot": stack_floats((b.rotation for b in boxes), 4, n),
+            "vel": stack_floats((b.velocity or nan2 for b in boxes), 2, n)}, tuple(doc.results), doc.meta
 
 
 def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Table:

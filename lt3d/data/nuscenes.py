@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
-from lt3d.data.nuscenes_tables import load_columns, load_table
+from lt3d.data.nuscenes_tables import load_columns, load_table, stack_floats
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -47,12 +47,6 @@ MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity window
 def official_splits() -> dict[str, list[str]]:
     """The official nuScenes scene lists (train, val, test, mini_train, mini_val)."""
     return json.loads(resources.files("lt3d.data").joinpath("nuscenes_splits.json").read_text())
-
-
-def _floats(rows: list[tuple], width: int) -> np.ndarray:
-    """(N, width) float64 from N fixed-length tuples (fromiter over the flat values: several
-    times np.array's speed on millions of rows)."""
-    return np.fromiter(itertools.chain.from_iterable(rows), dtype=np.float64, count=width * len(rows)).reshape(-1, width)
 
 
 class _Index:
@@ -119,9 +113,12 @@ class NuScenesDataset:
         gc.disable()
         try:
             raw = {name: load_table(table_root, name) for name in TABLES if name != "sample_annotation"}
+            cat_name = {c.token: c.name for c in raw["category"]}
+            attr_name = {a.token: a.name for a in raw["attribute"]}
+            instances = raw["instance"]
             self._build(raw)
-            del raw
-            self._build_annotations(table_root)
+            del raw  # the other tables' records go before the annotations are decoded
+            self._build_annotations(table_root, instances, cat_name, attr_name)
         finally:
             if gc_was_enabled:
                 gc.enable()
@@ -141,7 +138,8 @@ class NuScenesDataset:
                              for c in cs]
         ego = raw["ego_pose"]
         self.ego = _Index([e.token for e in ego])
-        self.ego_pose = pose_matrix(_floats([e.translation for e in ego], 3), _floats([e.rotation for e in ego], 4))
+        self.ego_pose = pose_matrix(stack_floats((e.translation for e in ego), 3, len(ego)),
+                                    stack_floats((e.rotation for e in ego), 4, len(ego)))
         scenes = raw["scene"]
         self.scene = _Index([s.token for s in scenes])
         self.scene_name = [s.name for s in scenes]
@@ -168,48 +166,46 @@ class NuScenesDataset:
             table = np.full(len(samples), -1, np.int64)
             table[self.sd_sample[rows]] = rows
             self.keyframe[ch] = table
-        cat_name = {c.token: c.name for c in raw["category"]}
-        instances = raw["instance"]
+    def _build_annotations(self, table_root: Path, instances: list, cat_name: dict[str, str],
+                           attr_name: dict[str, str]) -> None:
+        """The instance index and the annotation columns, the annotations a chunk of records at a
+        time (only the columns stay)."""
         self.instance = _Index([i.token for i in instances])
         instance_category = np.array([cat_name[i.category_token] for i in instances], dtype=object)
-        self._attr_name = {a.token: a.name for a in raw["attribute"]}
-        self._instance_category = instance_category
 
-    def _build_annotations(self, table_root: Path) -> None:
-        """The annotation columns, a chunk of records at a time (only the columns stay)."""
-        attr_name = self._attr_name
-
-        def attribute(values: list[list[str]]) -> np.ndarray:
-            multi = sum(len(v) > 1 for v in values)
-            if multi:
-                raise LT3DError(f"{table_root / 'sample_annotation.json'}: {multi} annotation(s) have more than one "
-                                f"attribute")
-            return np.array([attr_name[v[0]] if v else "" for v in values], dtype=object)
+        def attribute(values: list[list[str]]) -> np.ndarray:  # None marks more than one (refused below)
+            return np.array([None if len(v) > 1 else attr_name[v[0]] if v else "" for v in values], dtype=object)
 
         def ints(values: list) -> np.ndarray:
             return np.fromiter(values, dtype=np.int64, count=len(values))
 
+        def floats(width: int):
+            return lambda values: stack_floats(values, width, len(values))
+
         cols = load_columns(table_root, "sample_annotation", {
             "token": list, "sample_token": self.sample.many, "instance_token": self.instance.many,
-            "translation": lambda v: _floats(v, 3), "size": lambda v: _floats(v, 3), "rotation": lambda v: _floats(v, 4),
-            "prev": list, "next": list, "num_lidar_pts": ints, "num_radar_pts": ints,
+            "translation": floats(3), "size": floats(3), "rotation": floats(4), "prev": list, "next": list,
+            "num_lidar_pts": ints, "num_radar_pts": ints,
             "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object), "attribute_tokens": attribute})
-        join = lambda parts, empty: np.concatenate(parts) if parts else empty  # noqa: E731
+        # load_columns gives every field at least one part (an empty table: one empty part).
         tokens = [t for part in cols["token"] for t in part]
+        self.ann_attribute = np.concatenate(cols["attribute_tokens"])
+        multi = np.flatnonzero(np.equal(self.ann_attribute, None))
+        if len(multi):
+            raise LT3DError(f"{table_root / 'sample_annotation.json'}: {len(multi)} annotation(s) have more than one "
+                            f"attribute: {summarise_items([tokens[i] for i in multi])}")
         self.ann = _Index(tokens)
-        self.ann_sample = join(cols["sample_token"], np.zeros(0, np.int64))
-        self.ann_instance = join(cols["instance_token"], np.zeros(0, np.int64))
-        self.ann_category = (self._instance_category[self.ann_instance] if len(tokens)
-                             else np.zeros(0, dtype=object))
-        self.ann_translation = join(cols["translation"], np.zeros((0, 3)))
-        self.ann_size_wlh = join(cols["size"], np.zeros((0, 3)))
-        self.ann_rotation = join(cols["rotation"], np.zeros((0, 4)))
+        self.ann_sample = np.concatenate(cols["sample_token"])
+        self.ann_instance = np.concatenate(cols["instance_token"])
+        self.ann_category = instance_category[self.ann_instance]
+        self.ann_translation = np.concatenate(cols["translation"])
+        self.ann_size_wlh = np.concatenate(cols["size"])
+        self.ann_rotation = np.concatenate(cols["rotation"])
         self.ann_prev = self.ann.many([t for part in cols["prev"] for t in part])
         self.ann_next = self.ann.many([t for part in cols["next"] for t in part])
-        self.ann_num_lidar = join(cols["num_lidar_pts"], np.zeros(0, np.int64))
-        self.ann_num_radar = join(cols["num_radar_pts"], np.zeros(0, np.int64))
-        self.ann_visibility = join(cols["visibility_token"], np.zeros(0, dtype=object))
-        self.ann_attribute = join(cols["attribute_tokens"], np.zeros(0, dtype=object))
+        self.ann_num_lidar = np.concatenate(cols["num_lidar_pts"])
+        self.ann_num_radar = np.concatenate(cols["num_radar_pts"])
+        self.ann_visibility = np.concatenate(cols["visibility_token"])
 
     # --- samples and splits -------------------------------------------------------------------
     @property

@@ -10,16 +10,24 @@ file and the row (``$[i]``).
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
-from typing import Callable, Iterator, Optional, Union
+from typing import Callable, Iterable, Iterator, Optional, Union
 
 import msgspec
+import numpy as np
 
 from lt3d.errors import LT3DError
 
 Number = Union[int, float]  # some exports (Lyft's) write integers as floats; the reader truncates
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
+
+
+def stack_floats(rows: Iterable[tuple], width: int, count: int) -> np.ndarray:
+    """(count, width) float64 from ``count`` fixed-length tuples of decoded records: fromiter over
+    the flattened values, several times np.array's speed on millions of rows."""
+    return np.fromiter(itertools.chain.from_iterable(rows), np.float64, count=count * width).reshape(count, width)
 
 
 class Sensor(msgspec.Struct, gc=False):

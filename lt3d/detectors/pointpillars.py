@@ -11,6 +11,7 @@ anchor, top ``max_candidates``, then rotated-BEV NMS within each class only.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -89,17 +90,24 @@ class AnchorTargets:
     neg_iou: np.ndarray  # (C,)
     class_coarse: np.ndarray | None  # (C,) coarse index of each class, None without the hierarchy
 
-    def _candidate_pairs(self, rects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(anchor, GT) index pairs whose axis-snapped rectangles may overlap: for each GT box and
-        each anchor shape (class x rotation), the cells whose centres lie within the two
-        half-extents (plus 1 mm of slack for rounding; the exact IoU decides). Replaces a dense
-        anchors x GT matrix, nearly all zeros, with the few hundred pairs per box that matter."""
+    @cached_property
+    def _layout(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """The anchor grid, derived once from ``anchors``: cell-centre xs and ys (m), the cell size
+        (m) and each anchor shape's (class x rotation) axis-snapped half-extents (A,2)."""
         per_cell = len(self.pos_iou) * len(ROTATIONS)
         cells_xy = self.anchors[::per_cell, :2].astype(np.float64)
         xs, ys = np.unique(cells_xy[:, 0]), np.unique(cells_xy[:, 1])
         cell_m = float(xs[1] - xs[0]) if len(xs) > 1 else 1.0
         shape_rects = axis_snapped_rects(self.anchors[:per_cell][:, [0, 1, 3, 4, 6]])
-        shape_half = 0.5 * (shape_rects[:, 2:] - shape_rects[:, :2])
+        return xs, ys, cell_m, 0.5 * (shape_rects[:, 2:] - shape_rects[:, :2])
+
+    def _candidate_pairs(self, rects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(anchor, GT) index pairs whose axis-snapped rectangles may overlap: for each GT box and
+        each anchor shape (class x rotation), the cells whose centres lie within the two
+        half-extents (plus 1 mm of slack for rounding; the exact IoU decides). Replaces a dense
+        anchors x GT matrix, nearly all zeros, with the few hundred pairs per box that matter."""
+        xs, ys, cell_m, shape_half = self._layout
+        per_cell = len(shape_half)
         box_half = 0.5 * (rects[:, 2:] - rects[:, :2])
         centre = 0.5 * (rects[:, 2:] + rects[:, :2])
         reach = box_half[:, None, :] + shape_half[None, :, :] + 1e-3  # (M, A, 2); overlap needs < reach
@@ -110,7 +118,7 @@ class AnchorTargets:
         count = (n[..., 0] * n[..., 1]).ravel()
         which = np.repeat(np.arange(len(count)), count)
         k = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
-        gt, shape = np.divmod(which, len(shape_half))
+        gt, shape = np.divmod(which, per_cell)
         nx = n[..., 0].ravel()[which]
         ix = lo[..., 0].ravel()[which] + k % nx
         iy = lo[..., 1].ravel()[which] + k // nx

@@ -78,8 +78,8 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
     try:
-        # ParquetFile, not read_table: read_table goes through pyarrow.dataset, whose import
-        # (pandas included) costs more start-up than reading a GT_DIR.
+        # ParquetFile, not read_table: one file needs no pyarrow.dataset (read_table's route, an
+        # extra import at every command's start).
         with pq.ParquetFile(path) as parquet:
             data = parquet.read()
     except (pa.ArrowException, OSError) as exc:
