@@ -21,3 +21,33 @@ def quiet_worker_signals(*_) -> None:
 def fork_pool(workers: int):
     """A fork-context ``multiprocessing.Pool`` of ``workers`` processes with quiet signals."""
     return mp.get_context("fork").Pool(workers, initializer=quiet_worker_signals)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# Below this many rows a range, threads cost more than they save.
+MIN_ROWS_PER_THREAD = 20000
+
+
+def map_row_chunks(fn, n_rows: int) -> list:
+    """``[fn(lo, hi), ...]`` over contiguous row ranges that cover ``range(n_rows)`` in order, run
+    in threads, one range a CPU (a single call when there are fewer than 2 x
+    ``MIN_ROWS_PER_THREAD`` rows). For kernels that release the GIL (numba ``nogil=True``) and
+    whose rows are independent, so that concatenating the results in order equals one call on all
+    rows."""
+    chunks = min(usable_cpus(), max(1, n_rows // MIN_ROWS_PER_THREAD))
+    if chunks <= 1:
+        return [fn(0, n_rows)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    edges = [n_rows * i // chunks for i in range(chunks + 1)]
+    with ThreadPoolExecutor(chunks) as pool:
+        return list(pool.map(fn, edges[:-1], edges[1:]))

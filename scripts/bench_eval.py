@@ -186,6 +186,7 @@ def kernels(args) -> None:
         args.repeats)
     print(f"  ours nuscenes-lt3d full report: {t_lt3d:.2f} s, mAP {report.mean_ap:.4f}, "
           f"peak RSS {rss_gib():.2f} GiB (before: {rss_before:.2f} GiB)")
+    full_report_process(case, report.mean_ap, t_lt3d, args.repeats)
     nus = make_case(n_samples=args.samples, gt_per_sample=30, preds_per_sample=500, taxonomy="nuscenes", seed=1,
                     tie_fraction=0.05)
     cfg = load_config("nuscenes")
@@ -193,6 +194,46 @@ def kernels(args) -> None:
                                args.repeats)
     print(f"  ours nuscenes metric: {t_ours:.2f} s, mAP {full.mean_ap:.4f}, NDS {full.nd_score:.4f}", flush=True)
     devkit_parts(nus, cfg, args)
+
+
+# A fresh process that runs a command and prints its peak RSS (GiB): RUSAGE_CHILDREN of a wrapper
+# that has waited for nothing else is that one command's peak.
+PEAK_RSS = """
+import resource, subprocess, sys
+proc = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+if proc.returncode:
+    sys.exit(proc.stderr[-2000:])
+print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20)
+"""
+
+
+def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int) -> None:
+    """The same full report as a user runs it: the case written as a GT_DIR and a predictions
+    Parquet, then ``lt3d-fuse eval --protocol nuscenes-lt3d --no-plots`` in fresh processes."""
+    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.io import write_parquet
+
+    with tempfile.TemporaryDirectory(prefix="lt3d-bench-report-") as tmp:
+        tmp = Path(tmp)
+        write_gt_dir(tmp / "gt", GTDir(gt=case.gt, frames=case.frames, bike_racks=case.bike_racks))
+        write_parquet(case.pred, tmp / "pred.parquet")
+        cmd = [LT3D_FUSE, "eval", "--gt", str(tmp / "gt"), "--pred", str(tmp / "pred.parquet"), "--protocol",
+               "nuscenes-lt3d", "--no-plots", "-q", "-o"]
+        times, peaks = [], []
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", PEAK_RSS, *cmd, str(tmp / f"out{r}")], capture_output=True,
+                                 text=True)
+            times.append(time.perf_counter() - t0)
+            if out.returncode:
+                raise SystemExit(f"lt3d-fuse eval failed:\n{out.stderr[-2000:]}")
+            peaks.append(float(out.stdout.split()[-1]))
+        written = json.loads((tmp / "out0" / "metrics_summary.json").read_text())["mean_ap"]
+        t_cmd = float(np.median(times))
+        print(f"  the same report as a whole process (`lt3d-fuse eval --protocol nuscenes-lt3d --no-plots` on the "
+              f"case written as Parquet): {t_cmd:.2f} s (median of {repeats}), peak RSS {max(peaks):.2f} GiB, "
+              f"mAP equal to in-process: {written == mean_ap}; whole process / in-process = "
+              f"{t_cmd / t_in_process:.2f}", flush=True)
 
 
 def devkit_parts(nus, cfg, args) -> None:

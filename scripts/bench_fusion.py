@@ -7,14 +7,23 @@ Prints the Filter, Rescore and LateFusion times, and the times of straightforwar
 implementations written here, independently of lt3d's fusion code (a dense distance matrix per
 sample and class, as the public LT3D code does; per-camera numpy projection with scipy rotations,
 IoU matrices and scipy's assignment) measured in the same run on the first N samples and scaled
-linearly to the full case; both outputs are checked equal on that subset. Then a 10-radius
-sweep against warm evaluations, and the late-fusion calibration on a 1500-sample split.
+linearly to the full case; both outputs are checked equal on that subset. Then the whole
+commands as a user runs them (``lt3d-fuse filter`` / ``rescore`` on the case written as Parquet,
+start-up and I/O included) next to the Parquet I/O floor (a fresh process that only reads the
+same inputs and writes the same output with pyarrow), a 10-radius sweep against warm
+evaluations, and the late-fusion calibration on a 1500-sample split.
+
+    python scripts/bench_fusion.py --sections commands,sweep   # a subset of the sections
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from dataclasses import replace
 
 import numpy as np
@@ -194,24 +203,44 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=6019)
     parser.add_argument("--baseline-samples", type=int, default=600)
     parser.add_argument("--sweep-samples", type=int, default=1500)
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help=f"comma-separated subset of {','.join(SECTIONS)}")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs of each whole command (median)")
     args = parser.parse_args()
+    sections = set(args.sections.split(","))
+    if sections - set(SECTIONS):
+        parser.error(f"unknown sections {sorted(sections - set(SECTIONS))}; choose from {', '.join(SECTIONS)}")
+    if sections & {"stages", "latefusion", "commands"}:
+        from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
 
-    from lt3d.fusion import Evidence, Filter, Rescore
-    from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
+        t0 = time.perf_counter()
+        world = simulate_world(n_samples=args.samples, gt_per_sample=30, seed=0)
+        lidar = simulate_lidar(world, max_per_sample=500)
+        rgb = simulate_rgb(world, max_per_sample=300)
+        boxes2d = simulate_2d(world, max_per_camera=50)
+        print(f"case: {args.samples} samples, {len(lidar)} LiDAR, {len(rgb)} RGB 3D, {len(boxes2d)} 2D detections, "
+              f"{len(world.cameras)} cameras (generated in {time.perf_counter() - t0:.1f} s)")
+        tokens = world.frames.col("sample_token")[:args.baseline_samples].astype(str)
+    if "stages" in sections:
+        stage_costs(lidar, rgb, boxes2d, world, tokens)
+    if "latefusion" in sections:
+        late_fusion_cost(lidar, boxes2d, world.cameras, tokens)
+    if "commands" in sections:
+        whole_commands(lidar, rgb, boxes2d, world.cameras, args.repeats)
+    if "sweep" in sections:
+        sweep_cost(args.sweep_samples)
+    if "calibrate" in sections:
+        calibrate_cost(args.sweep_samples)
 
-    t0 = time.perf_counter()
-    world = simulate_world(n_samples=args.samples, gt_per_sample=30, seed=0)
-    lidar = simulate_lidar(world, max_per_sample=500)
-    rgb = simulate_rgb(world, max_per_sample=300)
-    boxes2d = simulate_2d(world, max_per_camera=50)
-    print(f"case: {args.samples} samples, {len(lidar)} LiDAR, {len(rgb)} RGB 3D, {len(boxes2d)} 2D detections, "
-          f"{len(world.cameras)} cameras (generated in {time.perf_counter() - t0:.1f} s)")
+
+def stage_costs(lidar, rgb, boxes2d, world, tokens) -> None:
+    """Filter and Rescore in-process on the whole case; the brute-force references on ``tokens``."""
+    from lt3d.fusion import Evidence, Filter, LateFusion, Rescore
+
     stage = Filter.from_preset("nuscenes-lt3d", radius_m=4.0)
-    warm_tokens = world.frames.col("sample_token")[:5].astype(str)
+    warm_tokens = tokens[:5]
     stage(subset(lidar, warm_tokens), Evidence(rgb=subset(rgb, warm_tokens)))  # JIT/caches warm
     Rescore()(subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens), cameras=world.cameras))
-    from lt3d.fusion import LateFusion
-
     LateFusion.from_preset("lt3d-lf")(subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens),
                                                                             cameras=world.cameras))
 
@@ -225,7 +254,6 @@ def main() -> None:
     print(f"ours Rescore (all {len(lidar)} LiDAR boxes x 6 cameras): {t_rescore:.2f} s, "
           f"{rescored.summaries[0].totals()}")
 
-    tokens = world.frames.col("sample_token")[:args.baseline_samples].astype(str)
     small_l, small_r, small_b = subset(lidar, tokens), subset(rgb, tokens), subset(boxes2d, tokens)
     scale = len(lidar) / len(small_l)
     t0 = time.perf_counter()
@@ -244,9 +272,59 @@ def main() -> None:
           f"{np.array_equal(status_bf, status_ours)}); scaled x{scale:.1f}: {t_bf_r * scale:.1f} s -> "
           f"ours is {t_bf_r * scale / t_rescore:.0f}x faster")
 
-    late_fusion_cost(lidar, boxes2d, world.cameras, tokens)
-    sweep_cost(args.sweep_samples)
-    calibrate_cost(args.sweep_samples)
+
+SECTIONS = ("stages", "latefusion", "commands", "sweep", "calibrate")
+LT3D_FUSE = str(Path(sys.executable).with_name("lt3d-fuse"))
+
+# The Parquet I/O floor of a command: read the inputs' columns and write the output's rows, with
+# pyarrow alone, in a fresh process (what any implementation reading and writing Parquet pays).
+IO_FLOOR = """
+import sys
+import pyarrow.parquet as pq
+*inputs, out, rows = sys.argv[1:]
+tables = [pq.ParquetFile(path).read() for path in inputs]
+pq.write_table(tables[0].slice(0, int(rows)), out)
+"""
+
+
+def _median_process(cmd: list[str], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        times.append(time.perf_counter() - t0)
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd[:3])} ... failed:\n{proc.stderr[-2000:]}")
+    return float(np.median(times))
+
+
+def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
+    """``lt3d-fuse filter`` and ``rescore`` as whole processes on the case written as Parquet, next
+    to the I/O floor of the same files (median of ``repeats``)."""
+    import pyarrow.parquet as pq
+
+    from lt3d.tables.io import write_parquet
+
+    with tempfile.TemporaryDirectory(prefix="lt3d-bench-fusion-") as tmp:
+        tmp = Path(tmp)
+        paths = {name: tmp / f"{name}.parquet" for name in ("lidar", "rgb", "boxes2d", "cameras")}
+        for name, table in zip(paths, (lidar, rgb, boxes2d, cameras)):
+            write_parquet(table, paths[name])
+        commands = {
+            "filter": (["filter", "--lidar", paths["lidar"], "--rgb", paths["rgb"], "--preset", "nuscenes-lt3d",
+                        "--radius", "4"], [paths["lidar"], paths["rgb"]]),
+            "rescore": (["rescore", "--lidar", paths["lidar"], "--boxes2d", paths["boxes2d"], "--cameras",
+                         paths["cameras"]], [paths["lidar"], paths["boxes2d"], paths["cameras"]]),
+        }
+        for name, (args, inputs) in commands.items():
+            out = tmp / f"{name}_out.parquet"
+            t_cmd = _median_process([LT3D_FUSE, *map(str, args), "-o", str(out), "-q"], repeats)
+            rows = pq.read_metadata(out).num_rows
+            t_floor = _median_process([sys.executable, "-c", IO_FLOOR, *map(str, inputs), str(tmp / "floor.parquet"),
+                                       str(rows)], repeats)
+            print(f"whole command `lt3d-fuse {name}` ({rows} rows out): {t_cmd:.2f} s (median of {repeats}); "
+                  f"Parquet I/O floor of the same files {t_floor:.2f} s; command / floor = {t_cmd / t_floor:.1f}",
+                  flush=True)
 
 
 def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:

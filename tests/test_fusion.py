@@ -337,3 +337,107 @@ def test_rescore_and_late_fusion_refuse_a_frame_mismatch():
         Rescore()(lidar, Evidence(boxes2d=dets, cameras=cams))
     with pytest.raises(LT3DError, match="ego frame but the cameras table in the global frame"):
         LateFusion()(lidar, Evidence(boxes2d=dets, cameras=cams))
+
+
+def _visible_by_clipped_projection(corners_cam, fx, fy, cx, cy, width, height, near_m):
+    """Oracle written here: a box's camera-frame corners (8, 3) -> whether any of it shows in the
+    image, clipping its 12 edges (pairs of corners that differ in one coordinate sign) against the
+    near plane and projecting what is in front."""
+    points = [c for c in corners_cam if c[2] >= near_m]
+    for a in range(8):
+        for b in range(a + 1, 8):
+            if bin(a ^ b).count("1") != 1:
+                continue
+            za, zb = corners_cam[a, 2], corners_cam[b, 2]
+            if (za < near_m) != (zb < near_m):
+                t = (near_m - za) / (zb - za)
+                points.append(corners_cam[a] + t * (corners_cam[b] - corners_cam[a]))
+    if not points:
+        return False
+    p = np.array(points)
+    u, v = fx * p[:, 0] / p[:, 2] + cx, fy * p[:, 1] / p[:, 2] + cy
+    x1, x2 = np.clip(u.min(), 0, width), np.clip(u.max(), 0, width)
+    y1, y2 = np.clip(v.min(), 0, height), np.clip(v.max(), 0, height)
+    return bool(x2 > x1 and y2 > y1)
+
+
+def test_the_bounding_sphere_cull_only_drops_boxes_that_show_nowhere():
+    """Rescore and late fusion skip a (box, camera) pair when the box's bounding sphere is wholly
+    behind the near plane or beyond an image side; every pair skipped must be invisible by a full
+    clipped projection, and the random pairs must exercise both outcomes."""
+    from scipy.spatial.transform import Rotation
+
+    from lt3d.fusion.projection import _outside_view
+
+    rng = np.random.default_rng(7)
+    signs = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
+    culled = visible = 0
+    for _ in range(4000):
+        cam_rot = Rotation.random(random_state=rng).as_matrix()
+        cam_trans = rng.uniform(-5, 5, 3)
+        width, height = 1600.0, 900.0
+        intr = np.array([rng.uniform(300, 1500), rng.uniform(300, 1500), rng.uniform(0, width), rng.uniform(0, height)])
+        lwh = rng.uniform(0.2, 12.0, 3)
+        box_rot = Rotation.random(random_state=rng).as_matrix()
+        center = cam_trans + rng.normal(0, 15, 3)
+        corners = center + (signs * lwh) @ box_rot.T
+        corners_cam = (corners - cam_trans) @ cam_rot
+        shows = _visible_by_clipped_projection(corners_cam, *intr, width, height, 0.1)
+        radius = 0.5 * float(np.linalg.norm(lwh))
+        skipped = _outside_view(center, radius, cam_rot, cam_trans, intr, width, height, 0.1)
+        assert not (skipped and shows), (center, lwh, intr)
+        culled += skipped
+        visible += shows
+    assert culled > 1000 and visible > 500, (culled, visible)
+
+
+def test_threaded_row_ranges_equal_one_call(monkeypatch):
+    """Rescore, late fusion's projection, the 2D GT and the evaluator's nearest-other-class search
+    split their rows into ranges run in threads on large tables; forced onto a small case (ranges
+    of a few rows, 3 threads), each must give exactly what one call gives."""
+    import dataclasses
+
+    import lt3d.parallel
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.eval import load_config
+    from lt3d.eval.inputs import prepare_inputs
+    from lt3d.eval.matching import nearest_other_class
+    from lt3d.fusion import LateFusion
+    from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_world
+
+    world = simulate_world(n_samples=12, gt_per_sample=30, seed=4)
+    lidar, boxes2d = simulate_lidar(world, max_per_sample=80), simulate_2d(world, max_per_camera=20)
+    evidence = Evidence(boxes2d=boxes2d, cameras=world.cameras)
+    cfg = load_config("nuscenes-lt3d")
+    inputs = prepare_inputs(world.gt, lidar, cfg, world.frames, world.bike_racks)
+
+    def outputs():
+        matches = LateFusion.from_preset("lt3d-lf").match(lidar, evidence)
+        return (Rescore().match_status(lidar, evidence), *dataclasses.astuple(matches),
+                project_gt_2d(world.gt, world.cameras).data,
+                nearest_other_class(inputs.pred, inputs.gt, len(inputs.sample_tokens), cfg.taxonomy.lca_matrix, False))
+
+    one_call = outputs()
+    calls = []
+    real = lt3d.parallel.map_row_chunks
+
+    def counted(fn, n_rows):
+        parts = real(fn, n_rows)
+        calls.append(len(parts))
+        return parts
+
+    monkeypatch.setattr(lt3d.parallel, "MIN_ROWS_PER_THREAD", 7)
+    monkeypatch.setattr(lt3d.parallel, "usable_cpus", lambda: 3)
+    for module in ("lt3d.fusion.rescore", "lt3d.eval.matching"):
+        monkeypatch.setattr(f"{module}.map_row_chunks", counted)
+    monkeypatch.setattr(lt3d.parallel, "map_row_chunks", counted)
+    threaded = outputs()
+    assert calls and min(calls) == 3, calls
+    assert len(threaded) == len(one_call)
+    for a, b in zip(one_call, threaded):
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+        elif hasattr(a, "equals"):
+            assert a.equals(b)
+        else:
+            assert a == b

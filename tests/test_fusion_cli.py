@@ -83,6 +83,8 @@ def test_sweep_writes_tables_plot_and_best_radii(world_dir, run_cli, tmp_path):
         direct = json.loads((tmp_path / f"e{i}" / "metrics_summary.json").read_text())
         for group, value in summary["groups"][i].items():
             assert value == pytest.approx(direct["lt3d"]["groups"][group]["0"], abs=1e-12), (radius, group)
+        for cls, value in summary["class_ap"][i].items():
+            assert value == pytest.approx(direct["mean_dist_aps"][cls], abs=1e-12), (radius, cls)
         assert summary["kept"][i] == pq.read_metadata(tmp_path / f"f{i}.parquet").num_rows
     code, _, err = run_cli("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet",
                            "--radius-per-class", out_dir / "best_radii.json", "-o", tmp_path / "best.parquet", "-q")

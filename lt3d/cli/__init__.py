@@ -22,6 +22,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain click help: typer's rich help imports rich.markdown and markdown-it (~0.1 s of the
+    # start-up that every `--help`, script and sweep worker pays); the help text has no markup.
+    rich_markup_mode=None,
 )
 
 def _version(value: bool) -> None:

@@ -31,8 +31,9 @@ def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, 
     from lt3d.fusion import Evidence
     from lt3d.tables import TableKind, read_boxes3d, read_parquet
 
-    rgb_table = read_boxes3d(rgb, taxonomy=taxonomy) if rgb else None
-    b2d = read_any_table(boxes2d, _infer_input_format(boxes2d), taxonomy) if boxes2d else None
+    # String columns stay dictionary codes: the stages only compare, group and copy them.
+    rgb_table = read_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None
+    b2d = read_any_table(boxes2d, _infer_input_format(boxes2d), taxonomy, dictionary_strings=True) if boxes2d else None
     if b2d is not None and b2d.kind is not TableKind.BOXES2D:
         raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
     cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
@@ -95,7 +96,7 @@ def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, qu
     check_boxes3d_output(output)
     refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
     stage.check_evidence(load_evidence_lazy_check(evidence_paths))
-    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
+    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
     evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
     result = stage(lidar_table, evidence)
     write_boxes3d(result.table, output)
@@ -250,7 +251,7 @@ def calibrate_command(
         raise LT3DError(f"{output}: the calibration is written as .json")
     base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
     stage = LateFusion.from_preset("lt3d-lf", calibration=base, relabel=relabel.value, iou_threshold=iou)
-    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
+    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
     evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy)
     gt_dir = read_gt_dir(gt)
     lines = []

@@ -105,7 +105,7 @@ KIND_HELP = "Kind of a plain Parquet table (default: from its columns; lt3d tabl
 
 
 def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None = None,
-                   image_map: Path | None = None, infos: Path | None = None):
+                   image_map: Path | None = None, infos: Path | None = None, dictionary_strings: bool = False):
     from lt3d.convert.av2 import read_av2_boxes
     from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
     from lt3d.convert.nuscenes_json import read_nuscenes_results
@@ -114,7 +114,8 @@ def read_any_table(path: Path, fmt: Fmt, taxonomy: str | None, kind: Kind | None
     if fmt is Fmt.parquet:
         from lt3d.tables import TableKind
 
-        return read_parquet(path, TableKind(kind.value) if kind else None, taxonomy=taxonomy)
+        return read_parquet(path, TableKind(kind.value) if kind else None, taxonomy=taxonomy,
+                            dictionary_strings=dictionary_strings)
     if kind is not None and kind is not (Kind.boxes2d if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt, Fmt.coco)
                                          else Kind.boxes3d):
         raise LT3DError(f"{path}: --kind {kind.value} does not fit a {fmt.value} input")

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from lt3d.fusion.cameras import CameraRig, box_arrays
-from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_into_sample_cameras_kernel
+from lt3d.fusion.cameras import CameraRig, box_arrays, project_into_sample_cameras
+from lt3d.fusion.projection import DEFAULT_NEAR_M
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, column_codes, sensor_points, table_from_columns
 
@@ -33,8 +33,7 @@ def project_gt_2d(gt: Table, cameras: Table, near_m: float = DEFAULT_NEAR_M) -> 
     sample = column_codes(gt, "sample_token", rig.samples)
     sample = np.where(sensor_points(gt) == 0, -1, sample)  # -1: projected into no camera
     center, lwh, quat = box_arrays(gt)
-    box_index, cam_row, boxes, truncation, depth = project_into_sample_cameras_kernel(
-        center, lwh, quat, sample, rig.offsets, rig.rot, rig.trans, rig.intr, rig.wh, near_m, BOX_EDGES)
+    box_index, cam_row, boxes, truncation, depth = project_into_sample_cameras(center, lwh, quat, sample, rig, near_m)
     # Rows by image (sample, camera) then GT order: what eval2d and the 2D targets read.
     order = np.lexsort((box_index, cam_row))
     box_index, cam_row = box_index[order], cam_row[order]

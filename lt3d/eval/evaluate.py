@@ -52,6 +52,29 @@ def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     }
 
 
+def _group_means(per_class_mean: dict[int, np.ndarray], npos: np.ndarray, cfg: EvalConfig
+                 ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]], dict[str, dict[str, int]]]:
+    """(groups, groups_ap0, group_classes) from each LCA level's (C,) per-class mean AP.
+
+    Group means average the classes that have GT in the evaluated split: a class without GT has
+    no AP to speak of (n/a, NaN), and counting it as 0 would cap a Few mean by the split's luck.
+    The devkit's rule (AP 0, as in mean_ap, kept for parity) is reported beside as groups_ap0.
+    """
+    has_gt = npos > 0
+    groups: dict[str, dict[str, float]] = {}
+    groups_ap0: dict[str, dict[str, float]] = {}
+    group_classes: dict[str, dict[str, int]] = {}
+    for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
+        idx = np.array([cfg.taxonomy.index(c) for c in members], dtype=np.int64)
+        with_gt = idx[has_gt[idx]] if len(idx) else idx
+        groups[group] = {str(level): float(mean[with_gt].mean()) if len(with_gt) else float("nan")
+                         for level, mean in per_class_mean.items()}
+        groups_ap0[group] = {str(level): float(mean[idx].mean()) if len(idx) else float("nan")
+                             for level, mean in per_class_mean.items()}
+        group_classes[group] = {"averaged": int(len(with_gt)), "classes": int(len(idx))}
+    return groups, groups_ap0, group_classes
+
+
 def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     classes = cfg.class_names
     lca_aps, mean_ap_lca = {}, {}
@@ -60,21 +83,7 @@ def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
         lca_aps[str(level)] = _ap_table(cm, cfg, level)
         per_class_mean[level] = cm.ap[li].mean(axis=1)
         mean_ap_lca[str(level)] = float(per_class_mean[level].mean())
-    # Group means average the classes that have GT in the evaluated split: a class without GT has
-    # no AP to speak of (n/a, NaN), and counting it as 0 would cap a Few mean by the split's luck.
-    # The devkit's rule (AP 0, as in mean_ap, kept for parity) is reported beside as groups_ap0.
-    has_gt = cm.npos > 0
-    groups: dict[str, dict[str, float]] = {}
-    groups_ap0: dict[str, dict[str, float]] = {}
-    group_classes: dict[str, dict[str, int]] = {}
-    for group, members in [*cfg.taxonomy.groups.items(), ("All", classes)]:
-        idx = np.array([cfg.taxonomy.index(c) for c in members], dtype=np.int64)
-        with_gt = idx[has_gt[idx]] if len(idx) else idx
-        groups[group] = {str(level): float(per_class_mean[level][with_gt].mean()) if len(with_gt) else float("nan")
-                         for level in cfg.lca_levels}
-        groups_ap0[group] = {str(level): float(per_class_mean[level][idx].mean()) if len(idx) else float("nan")
-                             for level in cfg.lca_levels}
-        group_classes[group] = {"averaged": int(len(with_gt)), "classes": int(len(idx))}
+    groups, groups_ap0, group_classes = _group_means(per_class_mean, cm.npos, cfg)
     return {
         "lca_aps": lca_aps,
         "mean_ap_lca": mean_ap_lca,
@@ -98,11 +107,17 @@ def _per_range(inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...], 
     return per_range, per_range_map
 
 
-def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, float], dict[str, dict]]:
-    """(class -> mean-over-thresholds AP at LCA 0, the ``lt3d`` block's groups) of prepared inputs:
-    what a sweep needs from each setting, without re-preparing the ground truth."""
-    cm = compute_class_metrics(inputs, cfg)
-    return dict(_summary(cm, cfg)["mean_dist_aps"]), _lt3d_block(cm, cfg)["groups"]
+def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, float], dict[str, float]]:
+    """(class -> mean-over-thresholds AP at LCA 0, group -> LCA 0 mAP as in the ``lt3d`` block's
+    groups) of prepared inputs: what a sweep needs from each setting, without re-preparing the
+    ground truth. LCA 0 only and no TP errors: the hierarchical levels' nearest-other-class search
+    and the TP error arrays are most of an evaluation's time, and no sweep figure reads them (the
+    LCA 0 APs do not depend on them)."""
+    cm = compute_class_metrics(inputs, cfg, levels=(0,), with_tp=False)
+    per_class_mean = cm.ap[0].mean(axis=1)
+    class_ap = {c: float(per_class_mean[i]) for i, c in enumerate(cfg.class_names)}
+    groups = _group_means({0: per_class_mean}, cm.npos, cfg)[0]
+    return class_ap, {g: v["0"] for g, v in groups.items()}
 
 
 def evaluate(

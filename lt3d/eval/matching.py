@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from lt3d.eval.inputs import EvalBoxes
+from lt3d.parallel import map_row_chunks
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -68,14 +69,21 @@ def _nearest_by_lca_kernel(pred_sample, pred_xyz, pred_label, gt_offsets, gt_xyz
     for p in range(n_pred):
         s = pred_sample[p]
         c = pred_label[p]
+        # Minimum over siblings (LCA 1) and over every other class (LCA <= 2), kept in registers;
+        # the minimum of the distances is the distance of the minimum, so one sqrt per level.
+        best1 = np.inf
+        best2 = np.inf
         for g in range(gt_offsets[s], gt_offsets[s + 1]):
             level = lca[c, gt_label[g]]
             if level == 0:
                 continue
             d = _centre_distance(gt_xyz[g], pred_xyz[p], use_z)
-            for lv in range(level, 3):
-                if d < out[p, lv]:
-                    out[p, lv] = d
+            if d < best2:
+                best2 = d
+            if level == 1 and d < best1:
+                best1 = d
+        out[p, 1] = best1
+        out[p, 2] = best2
     return out
 
 
@@ -119,6 +127,13 @@ def nearest_other_class(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, lca: np.
     """
     if len(pred) == 0:
         return np.full((0, 3), np.inf)
-    return _nearest_by_lca_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64),
-                                  sample_offsets(gt, n_samples), np.ascontiguousarray(gt.xyz),
-                                  gt.label.astype(np.int64), lca.astype(np.int64), use_z)
+    xyz, label = np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64)
+    offsets, gt_xyz, gt_label = sample_offsets(gt, n_samples), np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64)
+    lca = lca.astype(np.int64)
+
+    def rows(lo: int, hi: int) -> np.ndarray:
+        return _nearest_by_lca_kernel(pred.sample[lo:hi], xyz[lo:hi], label[lo:hi], offsets, gt_xyz, gt_label, lca,
+                                      use_z)
+
+    # Each prediction's distances are its own: row ranges run in parallel threads (nogil kernel).
+    return np.concatenate(map_row_chunks(rows, len(pred)))

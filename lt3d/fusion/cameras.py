@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from lt3d.errors import LT3DError
 from lt3d.geometry import quat_to_matrix
@@ -59,11 +58,40 @@ class CameraRig:
         )
 
 
+def project_into_sample_cameras(center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, sample: np.ndarray,
+                                rig: CameraRig, near_m: float):
+    """Every box into every camera of its sample (``sample``: (N,) row of ``rig.samples``, -1 for
+    none), the visible (box, camera) pairs in box order: box index (P,), camera row (P,), clipped
+    image box (P,4), truncation (P,), centre depth (P,) m (``project_into_sample_cameras_kernel``).
+    Row ranges run in parallel threads; the pairs come back in the order one call gives."""
+    from lt3d.fusion.projection import BOX_EDGES, project_into_sample_cameras_kernel
+    from lt3d.parallel import map_row_chunks
+
+    def pairs_of_rows(lo: int, hi: int):
+        box_index, *rest = project_into_sample_cameras_kernel(
+            center[lo:hi], lwh[lo:hi], quat[lo:hi], sample[lo:hi], rig.offsets, rig.rot, rig.trans, rig.intr, rig.wh,
+            near_m, BOX_EDGES)
+        return (box_index + lo, *rest)
+
+    parts = map_row_chunks(pairs_of_rows, len(center))
+    return tuple(np.concatenate(arrays) for arrays in zip(*parts))
+
+
 def camera_rows(table: Table, rig: CameraRig) -> np.ndarray:
-    """(N,) the rig row of each row's (sample_token, camera), -1 where the rig has none."""
-    keys = pc.binary_join_element_wise(table.data.column("sample_token"), table.data.column("camera"), "|")
-    return pc.fill_null(pc.index_in(keys, value_set=pa.array(rig.keys)), -1).to_numpy(
-        zero_copy_only=False).astype(np.int64)
+    """(N,) the rig row of each row's (sample_token, camera), -1 where the rig has none.
+
+    From the codes of the two columns (plain or dictionary-encoded strings) through a (sample,
+    camera name) grid of rig rows: no per-row string is built."""
+    if not rig.cameras:
+        return np.full(len(table), -1, np.int64)
+    names = sorted(set(rig.cameras))
+    grid = np.full((len(rig.samples), len(names)), -1, np.int64)
+    rig_sample = np.repeat(np.arange(len(rig.samples)), np.diff(rig.offsets))
+    grid[rig_sample, np.searchsorted(names, rig.cameras)] = np.arange(len(rig.cameras))
+    sample = column_codes(table, "sample_token", rig.samples)
+    camera = column_codes(table, "camera", names)
+    known = (sample >= 0) & (camera >= 0)
+    return np.where(known, grid[np.maximum(sample, 0), np.maximum(camera, 0)], -1)
 
 
 def box_arrays(table: Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,8 +36,8 @@ from scipy.optimize import linear_sum_assignment
 
 from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
-from lt3d.fusion.cameras import CameraRig, box_arrays, camera_rows
-from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_into_sample_cameras_kernel
+from lt3d.fusion.cameras import CameraRig, box_arrays, camera_rows, project_into_sample_cameras
+from lt3d.fusion.projection import DEFAULT_NEAR_M
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
                                class_counts)
 from lt3d.tables.table import Table, column_codes, unique_strings
@@ -192,8 +192,7 @@ class LateFusion(ComposableStage):
         center, lwh, quat = box_arrays(lidar)
         sample = np.full(len(lidar), -1, np.int64)
         sample[rows] = column_codes(lidar.take(rows), "sample_token", rig.samples)
-        box_index, cam_row, proj, _, _ = project_into_sample_cameras_kernel(
-            center, lwh, quat, sample, rig.offsets, rig.rot, rig.trans, rig.intr, rig.wh, self.near_m, BOX_EDGES)
+        box_index, cam_row, proj, _, _ = project_into_sample_cameras(center, lwh, quat, sample, rig, self.near_m)
         visible = np.zeros(len(lidar), bool)
         visible[box_index] = True
         b2 = evidence.boxes2d

@@ -129,6 +129,44 @@ def _to_camera(corners, cam_rot, cam_trans, out):
             out[i, k] = dx * cam_rot[0, k] + dy * cam_rot[1, k] + dz * cam_rot[2, k]
 
 
+# Margin (m) of the bounding-sphere test: a sphere must clear a frustum plane by this much more than
+# its radius, so that no rounding of the corner or projection arithmetic can bring a point back in.
+_SPHERE_MARGIN_M = 1e-6
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _outside_view(center, radius, cam_rot, cam_trans, intr, w, h, near_m):
+    """True if a sphere (``center`` in the tables' frame, ``radius`` m) lies wholly behind the near
+    plane or wholly beyond one side of the image (u < 0, u > w, v < 0 or v > h for every point in
+    front of the near plane): then the box inside it projects to no visible pixel, and its 8
+    corners need not be projected. The test is exact in that direction (False says nothing)."""
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    if not (fx > 0.0 and fy > 0.0):
+        return False
+    dx = center[0] - cam_trans[0]
+    dy = center[1] - cam_trans[1]
+    dz = center[2] - cam_trans[2]
+    x = dx * cam_rot[0, 0] + dy * cam_rot[1, 0] + dz * cam_rot[2, 0]
+    y = dx * cam_rot[0, 1] + dy * cam_rot[1, 1] + dz * cam_rot[2, 1]
+    z = dx * cam_rot[0, 2] + dy * cam_rot[1, 2] + dz * cam_rot[2, 2]
+    r = radius + _SPHERE_MARGIN_M
+    if z + r < near_m:
+        return True
+    # Each image side is a plane through the camera centre: u < 0 <=> fx x + cx z < 0 for z > 0.
+    if (fx * x + cx * z) < -r * np.sqrt(fx * fx + cx * cx):
+        return True
+    if (fx * x + (cx - w) * z) > r * np.sqrt(fx * fx + (cx - w) * (cx - w)):
+        return True
+    if (fy * y + cy * z) < -r * np.sqrt(fy * fy + cy * cy):
+        return True
+    return (fy * y + (cy - h) * z) > r * np.sqrt(fy * fy + (cy - h) * (cy - h))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _half_diagonal(lwh):
+    return 0.5 * np.sqrt(lwh[0] * lwh[0] + lwh[1] * lwh[1] + lwh[2] * lwh[2])
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam):
     """Project one box's corners into camera row ``k`` (``cam`` is scratch space)."""
@@ -168,8 +206,16 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
         s = sample[i]
         if s < 0:
             continue
-        _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+        radius = _half_diagonal(lwh[i])
+        have_corners = False
         for k in range(cam_offsets[s], cam_offsets[s + 1]):
+            # Most boxes are in view of one or two of a sample's cameras: rule the others out from
+            # the centre before projecting 8 corners and 12 edges.
+            if _outside_view(center[i], radius, cam_rot[k], cam_trans[k], intr[k], wh[k, 0], wh[k, 1], near_m):
+                continue
+            if not have_corners:
+                _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+                have_corners = True
             x1, y1, x2, y2, vis = _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam)
             if not vis:
                 continue
@@ -219,8 +265,14 @@ def project_into_sample_cameras_kernel(center, lwh, quat, sample, cam_offsets, c
         s = sample[i]
         if s < 0:
             continue
-        _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+        radius = _half_diagonal(lwh[i])
+        have_corners = False
         for k in range(cam_offsets[s], cam_offsets[s + 1]):
+            if _outside_view(center[i], radius, cam_rot[k], cam_trans[k], intr[k], wh[k, 0], wh[k, 1], near_m):
+                continue  # not visible there (skipped below too), without projecting the corners
+            if not have_corners:
+                _box_corners_kernel(center[i], lwh[i], quat[i], corners)
+                have_corners = True
             _to_camera(corners, cam_rot[k], cam_trans[k], cam)
             ux1, uy1, ux2, uy2, front = project_extent_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3],
                                                               near_m, edges)

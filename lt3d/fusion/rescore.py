@@ -17,6 +17,7 @@ from lt3d.fusion.cameras import CameraRig, box_arrays, camera_boxes_to_2d, detec
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
                                class_counts)
+from lt3d.parallel import map_row_chunks
 from lt3d.tables.table import Table, column_codes, unique_strings
 
 
@@ -72,9 +73,15 @@ class Rescore(ComposableStage):
         det_offsets, det_boxes, det_label = detections_per_camera(boxes2d, rig, labels)
         center, lwh, quat = box_arrays(lidar)
         sample = column_codes(lidar, "sample_token", rig.samples)
-        return rescore_kernel(center, lwh, quat, column_codes(lidar, "label", labels), sample, rig.offsets, rig.rot,
-                              rig.trans, rig.intr, rig.wh, det_offsets, det_boxes, det_label, self.class_agnostic,
-                              self.iou_threshold, self.near_m, BOX_EDGES)
+        label = column_codes(lidar, "label", labels)
+
+        def status_of_rows(lo: int, hi: int) -> np.ndarray:
+            return rescore_kernel(center[lo:hi], lwh[lo:hi], quat[lo:hi], label[lo:hi], sample[lo:hi], rig.offsets,
+                                  rig.rot, rig.trans, rig.intr, rig.wh, det_offsets, det_boxes, det_label,
+                                  self.class_agnostic, self.iou_threshold, self.near_m, BOX_EDGES)
+
+        # Each box's status is its own: row ranges run in parallel threads (the kernel drops the GIL).
+        return np.concatenate(map_row_chunks(status_of_rows, len(lidar)))
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         check_lidar(lidar, self.name)

@@ -67,7 +67,7 @@ def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
         kept = int(keep.sum())
         inputs = replace(inputs, pred=inputs.pred.subset(keep[inputs.pred.row]))
     class_ap, groups = class_and_group_aps(inputs, _STATE["cfg"])
-    return {g: v["0"] for g, v in groups.items()}, class_ap, kept
+    return groups, class_ap, kept
 
 
 def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: EvalConfig, radii: list[float],

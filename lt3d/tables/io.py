@@ -58,7 +58,7 @@ def _decode_json(meta: dict[bytes, bytes], key: bytes, where: Path, expected: ty
 
 
 def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False,
-                 taxonomy: str | None = None) -> Table:
+                 taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:
     """Read and validate a table written by lt3d (or any Parquet file with the schema's columns).
 
     Args:
@@ -70,6 +70,11 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
             absent (ground truth omits it).
         taxonomy: the labels' taxonomy (name or JSON file) for a plain table (default: the built-in
             one that contains all its labels); a table declaring another one is refused.
+        dictionary_strings: read the string columns (sample_token, label, ...) dictionary-encoded,
+            as Parquet stores them: integer codes into each row group's distinct values instead of
+            one Python-visible string per row. For code that only compares, groups and copies them
+            (the fusion commands); ``Table.col`` decodes, and ``write_parquet`` writes them back as
+            plain strings.
 
     Raises:
         LT3DError: unreadable/corrupt file, wrong kind, or any validation problem (all listed).
@@ -81,7 +86,13 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
         # ParquetFile, not read_table: one file needs no pyarrow.dataset (read_table's route, an
         # extra import at every command's start).
         with pq.ParquetFile(path) as parquet:
-            data = parquet.read()
+            strings = [f.name for f in parquet.schema_arrow
+                       if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)] if dictionary_strings else []
+            if not strings:
+                data = parquet.read()
+        if strings:
+            with pq.ParquetFile(path, read_dictionary=strings) as parquet:
+                data = parquet.read()
     except (pa.ArrowException, OSError) as exc:
         raise LT3DError(f"{path}: not a readable Parquet file ({str(exc).splitlines()[0]})") from None
     meta = dict(data.schema.metadata or {})
@@ -262,12 +273,13 @@ def write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, _write)
 
 
-def read_boxes3d(path: str | Path, *, taxonomy: str | None = None) -> Table:
-    """A Boxes3D table from Parquet, a nuScenes results JSON, or AV2 feather/CSV (by extension)."""
+def read_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:
+    """A Boxes3D table from Parquet, a nuScenes results JSON, or AV2 feather/CSV (by extension);
+    ``dictionary_strings`` as for ``read_parquet`` (Parquet only)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix in PARQUET_SUFFIXES:
-        return read_parquet(path, TableKind.BOXES3D, taxonomy=taxonomy)
+        return read_parquet(path, TableKind.BOXES3D, taxonomy=taxonomy, dictionary_strings=dictionary_strings)
     if suffix == ".json":
         from lt3d.convert.nuscenes_json import read_nuscenes_results
 

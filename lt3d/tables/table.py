@@ -65,6 +65,8 @@ class Table:
     def col(self, name: str) -> np.ndarray:
         """One column as a numpy array (strings as an object array; nulls as None / NaN)."""
         column = self.data.column(name)
+        if pa.types.is_dictionary(column.type):
+            column = column.cast(column.type.value_type)
         if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
             return np.asarray(column.to_pylist(), dtype=object)
         if column.null_count and (pa.types.is_floating(column.type)):
@@ -114,10 +116,10 @@ class Table:
         return meta
 
     def to_arrow(self) -> pa.Table:
-        """The Arrow table with the lt3d metadata attached."""
+        """The Arrow table with the lt3d metadata attached (dictionary-encoded strings decoded)."""
         existing = dict(self.data.schema.metadata or {})
         existing.update(self.metadata())
-        return self.data.replace_schema_metadata(existing)
+        return plain_strings(self.data).replace_schema_metadata(existing)
 
     def to_pandas(self):
         """The rows as a pandas DataFrame (pandas is optional; metadata stays on the Table)."""
@@ -147,7 +149,7 @@ class Table:
         if not tables:
             raise ValueError("Table.concat needs at least one table")
         first = tables[0]
-        data = pa.concat_tables([t.data for t in tables], promote_options="default")
+        data = pa.concat_tables([plain_strings(t.data) for t in tables], promote_options="default")
         samples = None
         if all(t.samples is not None for t in tables):
             samples = tuple(dict.fromkeys(s for t in tables for s in t.samples))  # type: ignore[union-attr]
@@ -176,6 +178,15 @@ def table_from_columns(
         arrays[name] = arr
     data = pa.table(arrays) if arrays else pa.table({n: pa.array([], t) for n, t in required.items()})
     return Table(data, kind, frame, taxonomy, provenance, samples, dict(extra or {}))
+
+
+def plain_strings(data: pa.Table) -> pa.Table:
+    """``data`` with dictionary-encoded columns decoded to their value type (as they are written:
+    files keep the schema's plain string columns)."""
+    for i, f in enumerate(data.schema):
+        if pa.types.is_dictionary(f.type):
+            data = data.set_column(i, f.name, data.column(i).cast(f.type.value_type))
+    return data
 
 
 def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:

@@ -33,6 +33,11 @@ def _is_string(t: pa.DataType) -> bool:
     return pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_dictionary(t)
 
 
+def is_dictionary_of_strings(t: pa.DataType) -> bool:
+    """A dictionary-encoded string column (``read_parquet(..., dictionary_strings=True)``)."""
+    return pa.types.is_dictionary(t) and (pa.types.is_string(t.value_type) or pa.types.is_large_string(t.value_type))
+
+
 def _rows_of(mask: np.ndarray, tokens: pa.ChunkedArray | None = None) -> str:
     """``3 row(s): 0 (sample s1), 4 (sample s2), 9 (sample s2)``: the offending rows, with their
     sample tokens when the table has them (a row number alone is hard to find in a JSON file)."""
@@ -57,8 +62,8 @@ def coerce_columns(data: pa.Table, kind: TableKind, where: str, problems: list[s
                 problems.append(f"{where}: missing column '{name}' ({target})")
             continue
         current = data.schema.field(name).type
-        if current == target:
-            continue
+        if current == target or (pa.types.is_string(target) and is_dictionary_of_strings(current)):
+            continue  # dictionary-encoded strings stay codes (they are written back as strings)
         ok = (_is_numeric(target) and _is_numeric(current)) or (_is_string(target) and _is_string(current))
         if current == pa.null():
             ok = True
