@@ -38,6 +38,32 @@ def test_roundtrip_keeps_types_metadata_and_extra_columns(tmp_path):
     assert list(path.parent.iterdir()) == [path]  # no temp file left behind
 
 
+def test_dictionary_strings_read_as_codes_decode_and_write_back_plain(tmp_path):
+    """``dictionary_strings=True`` keeps string columns as dictionary codes in memory; values,
+    validation and the file written back are those of a plain read."""
+    table = boxes(n=40, attribute=np.array([["", "vehicle.moving"][i % 2] for i in range(40)], dtype=object))
+    path = tmp_path / "t.parquet"
+    pq.write_table(table.to_arrow(), path, row_group_size=16)  # several row groups: one dictionary each
+    plain, coded = read_parquet(path), read_parquet(path, dictionary_strings=True)
+    assert pa.types.is_dictionary(coded.data.schema.field("sample_token").type)
+    assert pa.types.is_dictionary(coded.data.schema.field("label").type)
+    for name in ("sample_token", "label", "attribute"):
+        assert list(coded.col(name)) == list(plain.col(name)) == list(table.col(name))
+    write_parquet(coded.filter(np.arange(40) % 3 == 0), tmp_path / "out.parquet")
+    back = pq.read_table(tmp_path / "out.parquet")
+    assert back.schema.field("label").type == pa.string()
+    assert back.column("label").to_pylist() == [table.col("label")[i] for i in range(0, 40, 3)]
+    from lt3d.tables.table import Table
+
+    merged = Table.concat([coded, plain])
+    assert merged.data.schema.field("sample_token").type == pa.string() and len(merged) == 80
+    bad = table.to_arrow().set_column(1, "label", pa.array(["car", "unicorn"] * 20))
+    pq.write_table(bad, tmp_path / "bad.parquet")
+    with pytest.raises(LT3DError) as info:
+        read_parquet(tmp_path / "bad.parquet", dictionary_strings=True)
+    assert any("unicorn" in p and "20 row(s): 1 (sample s1)" in p for p in info.value.problems)
+
+
 def test_validation_reports_every_problem(tmp_path):
     table = boxes(x=np.array([0.0, np.nan, 1.0, 2.0]), length=np.array([4.0, 4.0, -1.0, 4.0]),
                   label=np.array(["car", "unicorn", "child", "debris"], dtype=object),

@@ -134,7 +134,8 @@ def eval_command(
     cfg = load_config(protocol.value, config, parse_class_values(class_range, "--class-range") or None,
                       str(taxonomy) if taxonomy else None)
     edges = parse_floats(ranges, "--ranges")
-    predictions = read_boxes3d(pred, taxonomy=cfg.taxonomy.name)
+    # String columns stay dictionary codes: the evaluator only maps them to codes and groups by them.
+    predictions = read_boxes3d(pred, taxonomy=cfg.taxonomy.name, dictionary_strings=True)
     stages = 2 + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(not no_plots)
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
