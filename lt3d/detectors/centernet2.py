@@ -68,7 +68,10 @@ class CenterNet2Config(CameraDetectorConfig):
 def centernet2_presets() -> dict[str, CenterNet2Config]:
     """``tiny``: a 4-stage ResNet of widths 24-144, a 64-wide FPN P2-P5, 400x225 input; ``small``:
     wider (32-192, 96-wide FPN); ``full``: ResNet-18 widths with 2 blocks per stage on 800x450 input."""
-    train = camera_train_presets(4, 1400)  # measured: about 9 minutes on 2 cores
+    # tiny: measured 9.4 minutes on 2 cores. small: 6 x 2800 images, about 50 minutes at the 5.6
+    # images/s the small network trains at with image loading (bench_detectors: 6.2 images/s for
+    # the model step; tiny trains at 0.91 of its model-step rate overall).
+    train = camera_train_presets(4, 1400, 6, 2800)
     # Four levels from stride 4: distant pedestrians and cones are a few pixels wide at 400x225, and
     # two of them often share a stride-8 cell (one centre peak each is all a cell can give).
     ranges = ((0.0, 16.0), (16.0, 40.0), (40.0, 80.0), (80.0, 1e5))

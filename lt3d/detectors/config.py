@@ -172,10 +172,12 @@ class CameraDetectorConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-def camera_train_presets(tiny_epochs: int, tiny_images: int) -> dict[str, TrainConfig]:
-    """Training settings of a camera detector's presets from its ``tiny`` schedule (epochs x images
-    per epoch, sized to train in under 10 minutes on 2 cores); ``small`` runs 5x the images."""
+def camera_train_presets(tiny_epochs: int, tiny_images: int, small_epochs: int, small_images: int
+                         ) -> dict[str, TrainConfig]:
+    """Training settings of a camera detector's presets: ``tiny`` and ``small`` schedules (epochs x
+    images per epoch), each sized from the detector's measured training throughput on 2 cores to
+    fit its budget (``tiny`` 10 minutes, ``small`` 60)."""
     tiny = TrainConfig(epochs=tiny_epochs, batch_size=8, lr=2e-3, samples_per_epoch=tiny_images, warmup_fraction=0.1,
                        ema=0.998, nsweeps=0, cbgs=True)
-    return {"tiny": tiny, "small": dataclasses.replace(tiny, epochs=2 * tiny_epochs, samples_per_epoch=int(2.5 * tiny_images)),
+    return {"tiny": tiny, "small": dataclasses.replace(tiny, epochs=small_epochs, samples_per_epoch=small_images),
             "full": TrainConfig(epochs=12, batch_size=16, lr=2e-3, warmup_fraction=0.05, nsweeps=0)}

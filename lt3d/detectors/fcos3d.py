@@ -65,7 +65,10 @@ class FCOS3DConfig(CameraDetectorConfig):
 def fcos3d_presets() -> dict[str, FCOS3DConfig]:
     """``tiny``/``small``: the CenterNet2-lite encoders at 400x225; ``full``: ResNet-18 widths on
     800x450 with 4-conv towers (the paper: ResNet-101-DCN at 1600x900)."""
-    train = camera_train_presets(6, 2000)  # measured: about 9 minutes on 2 cores
+    # tiny: measured 8 minutes on 2 cores. small: 8 x 4800 images, about 50 minutes at the
+    # 13 images/s that the small network trains at with image loading (bench_detectors: 18.3
+    # images/s for the model step; tiny trains at 0.71 of its model-step rate overall).
+    train = camera_train_presets(6, 2000, 8, 4800)
     tiny = FCOS3DConfig(encoder=ResNetConfig(), train=train["tiny"], score_threshold=0.05)
     small = replace(tiny, encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1),
                                                fpn_channels=96), train=train["small"])
