@@ -7,6 +7,7 @@ into this repository) skip with a stated reason where that folder is absent; wit
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -17,6 +18,27 @@ SHARED_REAL = Path(os.environ.get("LT3D_SHARED_REAL", REPO.parent / "shared" / "
 NUSC_KEYFRAME = SHARED_REAL / "nuscenes" / "v1.0-mini_scene-0061_ca9a282c"
 NUSC_INFOS = NUSC_KEYFRAME / "n015-2018-07-24-11-22-45+0800.infos.json"
 AV2_ROOT = SHARED_REAL / "av2"
+
+
+@contextlib.contextmanager
+def matching_backend(name: str):
+    """Force the evaluator's greedy matcher onto one implementation: "numpy" or "numba"
+    (``lt3d.eval.matching`` picks by case size; both must give the devkit's numbers)."""
+    import lt3d.eval.matching as matching
+
+    old = matching.NUMPY_MAX_PAIRS
+    matching.NUMPY_MAX_PAIRS = float("inf") if name == "numpy" else -1.0
+    try:
+        yield name
+    finally:
+        matching.NUMPY_MAX_PAIRS = old
+
+
+@pytest.fixture(params=["numpy", "numba"])
+def matcher(request):
+    """Runs a test once with each matching implementation."""
+    with matching_backend(request.param):
+        yield request.param
 
 
 def require_shared(path: Path) -> Path:

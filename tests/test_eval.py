@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import matching_backend
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -98,12 +99,50 @@ def test_hierarchical_ap_equals_brute_force(gt_rows, pred_rows):
     gt_rows = [(lab, x * 0.5, y * 0.5) for lab, x, y in gt_rows]
     pred_rows = [(lab, x * 0.5 + 0.1, y * 0.5, s / 10) for lab, x, y, s in pred_rows]
     cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in tax.classes})
-    report = evaluate(boxes(gt_rows, gt=True), boxes(pred_rows), cfg).summary["lt3d"]["lca_aps"]
-    for cls in set(lab for lab, *_ in pred_rows):
-        for d in (0.5, 1.0, 2.0):
-            for level in (0, 1, 2):
-                expected = brute_force_hier_ap(gt_rows, pred_rows, cls, d, level)
-                assert report[str(level)][cls][str(d)] == pytest.approx(expected, abs=1e-12), (cls, d, level)
+    for backend in ("numpy", "numba"):
+        with matching_backend(backend):
+            report = evaluate(boxes(gt_rows, gt=True), boxes(pred_rows), cfg).summary["lt3d"]["lca_aps"]
+        for cls in set(lab for lab, *_ in pred_rows):
+            for d in (0.5, 1.0, 2.0):
+                for level in (0, 1, 2):
+                    expected = brute_force_hier_ap(gt_rows, pred_rows, cls, d, level)
+                    assert report[str(level)][cls][str(d)] == pytest.approx(expected, abs=1e-12), (backend, cls, d,
+                                                                                                   level)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_both_matchers_agree_on_groups_cross_class_rules_and_distance_ties(seed):
+    """The numpy and numba matchers on the rules the evaluator, the confusion matrices and the
+    late-fusion calibration use (own class; superclass with one taken-group per class; an
+    arbitrary allowed matrix with random groups), on a case whose GT sit on a 1 m grid so that
+    many candidate distances tie."""
+    from dataclasses import replace
+
+    from lt3d.eval.inputs import prepare_inputs
+    from lt3d.eval.matching import greedy_match, nearest_other_class
+    from lt3d.sim.cases import make_case
+
+    case = make_case(n_samples=30, gt_per_sample=30, preds_per_sample=120, taxonomy="nuscenes-lt3d", seed=seed,
+                     tie_fraction=0.2)
+    cfg = load_config("nuscenes-lt3d")
+    inputs = prepare_inputs(case.gt, case.pred, cfg, case.frames, case.bike_racks)
+    gt = replace(inputs.gt, xyz=np.round(inputs.gt.xyz))
+    pred = replace(inputs.pred, xyz=np.round(inputs.pred.xyz * 2) / 2)
+    tax, rng = cfg.taxonomy, np.random.default_rng(seed)
+    n = len(tax.classes)
+    parent = np.array([tax.coarse_classes.index(tax.parent[c]) for c in tax.classes])
+    rules = [(np.eye(n, dtype=bool), None), (parent[:, None] == parent[None, :], pred.label),
+             (rng.random((n, n)) < 0.3, rng.integers(0, 3, len(pred)))]
+    thresholds = np.array([0.5, 1.0, 2.0, 4.0])
+    for allowed, group in rules:
+        results = {}
+        for backend in ("numpy", "numba"):
+            with matching_backend(backend):
+                results[backend] = (*greedy_match(pred, gt, len(inputs.sample_tokens), allowed, thresholds, False, group),
+                                    nearest_other_class(pred, gt, len(inputs.sample_tokens), tax.lca_matrix, True))
+        for a, b in zip(results["numpy"], results["numba"]):
+            np.testing.assert_array_equal(a, b)
+        assert (results["numpy"][0] >= 0).sum() > 100  # matches were made
 
 
 def test_identity_gives_perfect_ap_and_empty_predictions_give_zero_report():

@@ -51,7 +51,7 @@ def test_lt3d_config_is_the_protocol_documents():
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_nuscenes_protocol_matches_devkit(seed):
+def test_nuscenes_protocol_matches_devkit(seed, matcher):
     import_devkit()
     case = make_case(n_samples=40, gt_per_sample=25, preds_per_sample=150, taxonomy="nuscenes", seed=seed)
     cfg = load_config("nuscenes")
@@ -62,7 +62,7 @@ def test_nuscenes_protocol_matches_devkit(seed):
 
 
 @pytest.mark.parametrize("seed", [3, 4])
-def test_lt3d_standard_ap_matches_devkit_algorithm_with_18_classes(seed):
+def test_lt3d_standard_ap_matches_devkit_algorithm_with_18_classes(seed, matcher):
     import_devkit()
     case = make_case(n_samples=40, gt_per_sample=30, preds_per_sample=200, taxonomy="nuscenes-lt3d", seed=seed)
     cfg = load_config("nuscenes-lt3d")

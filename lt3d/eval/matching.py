@@ -1,95 +1,103 @@
-"""Greedy nearest-untaken matching, the devkit's rule, compiled with numba.
+"""Greedy nearest-untaken matching, the devkit's rule, in numpy for small cases and numba for large.
 
 The devkit matches each class's predictions in descending score order; each takes the nearest
 *untaken* GT of its class in its own sample and is a TP if that distance is < the threshold.
 Matching is independent per sample, so one pass over predictions sorted by (class, score) with one
 ``taken`` flag per GT and threshold reproduces it for every class at once (a GT can only be taken
 by a prediction of an allowed class).
+
+Two implementations give identical results (both are tested against the devkit): the numba
+kernels (``matching_kernels``), one prediction after another, and a numpy one that takes the
+predictions in rounds, the r-th prediction of every (sample, taken-group[, class]) at once —
+predictions of different such keys never compete for a GT, so only the order within a key
+matters. numpy pays per round and per candidate pair; numba pays about half a second once per
+process to import and initialise (the cached kernels need no compiling), so small cases — one
+whole ``lt3d-fuse eval`` on a few hundred samples — run faster without it.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from lt3d.eval.inputs import EvalBoxes
 from lt3d.parallel import map_row_chunks
 
-
-@njit(cache=True, nogil=True, inline="always")
-def _centre_distance(a, b, use_z):
-    """BEV (or 3D) distance between two centre rows, with the devkit's operation order."""
-    dx = a[0] - b[0]
-    dy = a[1] - b[1]
-    d2 = dx * dx + dy * dy
-    if use_z:
-        dz = a[2] - b[2]
-        d2 += dz * dz
-    return np.sqrt(d2)
-
-
-@njit(cache=True, nogil=True)
-def _greedy_kernel(pred_sample, pred_xyz, pred_label, pred_group, allowed, gt_offsets, gt_xyz, gt_label, thresholds,
-                   use_z, n_groups):
-    n_pred = pred_sample.shape[0]
-    n_th = thresholds.shape[0]
-    n_gt = gt_xyz.shape[0]
-    match = np.full((n_th, n_pred), -1, dtype=np.int64)
-    dist_out = np.full((n_th, n_pred), np.inf)
-    taken = np.zeros((n_th, n_groups, n_gt), dtype=np.bool_)
-    for p in range(n_pred):
-        s = pred_sample[p]
-        grp = pred_group[p]
-        c = pred_label[p]
-        start = gt_offsets[s]
-        stop = gt_offsets[s + 1]
-        for t in range(n_th):
-            best = -1
-            best_d = np.inf
-            for g in range(start, stop):
-                if not allowed[c, gt_label[g]]:
-                    continue
-                if taken[t, grp, g]:
-                    continue
-                d = _centre_distance(gt_xyz[g], pred_xyz[p], use_z)
-                if d < best_d:
-                    best_d = d
-                    best = g
-            if best >= 0 and best_d < thresholds[t]:
-                taken[t, grp, best] = True
-                match[t, p] = best
-                dist_out[t, p] = best_d
-    return match, dist_out
-
-
-@njit(cache=True, nogil=True)
-def _nearest_by_lca_kernel(pred_sample, pred_xyz, pred_label, gt_offsets, gt_xyz, gt_label, lca, use_z):
-    n_pred = pred_sample.shape[0]
-    out = np.full((n_pred, 3), np.inf)
-    for p in range(n_pred):
-        s = pred_sample[p]
-        c = pred_label[p]
-        # Minimum over siblings (LCA 1) and over every other class (LCA <= 2), kept in registers;
-        # the minimum of the distances is the distance of the minimum, so one sqrt per level.
-        best1 = np.inf
-        best2 = np.inf
-        for g in range(gt_offsets[s], gt_offsets[s + 1]):
-            level = lca[c, gt_label[g]]
-            if level == 0:
-                continue
-            d = _centre_distance(gt_xyz[g], pred_xyz[p], use_z)
-            if d < best2:
-                best2 = d
-            if level == 1 and d < best1:
-                best1 = d
-        out[p, 1] = best1
-        out[p, 2] = best2
-    return out
+# Cases with at most this many (prediction, candidate GT, threshold) evaluations use numpy; the
+# measured break-even against numba's start-up (bench_eval.py --sections matching) is near it.
+NUMPY_MAX_PAIRS = 3e7
+# (prediction, GT) pairs per numpy block of the nearest-other-class search (bounds its arrays).
+_BLOCK_PAIRS = 4_000_000
 
 
 def sample_offsets(gt: EvalBoxes, n_samples: int) -> np.ndarray:
     """(S+1,) start of each sample's GT rows (GT rows are grouped by sample)."""
     return np.r_[0, np.cumsum(np.bincount(gt.sample, minlength=n_samples))].astype(np.int64)
+
+
+def _use_numpy(n_pred: int, offsets: np.ndarray, n_thresholds: int) -> bool:
+    most_gt = int(np.diff(offsets).max()) if len(offsets) > 1 else 0
+    return n_pred * most_gt * n_thresholds <= NUMPY_MAX_PAIRS
+
+
+def _candidates(pred_sample: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, M) GT rows of each prediction's sample (padded with 0) and the (A, M) mask of real ones."""
+    start = offsets[pred_sample]
+    count = offsets[pred_sample + 1] - start
+    width = int(count.max()) if len(count) else 0
+    slot = np.arange(width)
+    real = slot[None, :] < count[:, None]
+    return np.where(real, start[:, None] + slot[None, :], 0), real
+
+
+def _distances(gt_xyz: np.ndarray, gt_rows: np.ndarray, pred_xyz: np.ndarray, use_z: bool) -> np.ndarray:
+    """(A, M) centre distances, with the kernels' (and the devkit's) operation order."""
+    dx = gt_xyz[gt_rows, 0] - pred_xyz[:, None, 0]
+    dy = gt_xyz[gt_rows, 1] - pred_xyz[:, None, 1]
+    d2 = dx * dx + dy * dy
+    if use_z:
+        dz = gt_xyz[gt_rows, 2] - pred_xyz[:, None, 2]
+        d2 += dz * dz
+    return np.sqrt(d2)
+
+
+def _greedy_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, allowed: np.ndarray, thresholds: np.ndarray,
+                  use_z: bool, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n_pred, n_th = len(pred), len(thresholds)
+    match = np.full((n_th, n_pred), -1, np.int64)
+    dist = np.full((n_th, n_pred), np.inf)
+    n_groups = int(group.max()) + 1
+    label = pred.label.astype(np.int64)
+    # Predictions compete only within a sample and a taken-group; with a diagonal ``allowed``
+    # only within a class too (a class-c prediction can take class-c GT alone).
+    key = pred.sample * n_groups + group
+    if np.array_equal(allowed, np.diag(np.diag(allowed))):
+        key = key * allowed.shape[0] + label
+    order = np.argsort(key, kind="stable")  # row order kept within a key
+    first = np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1]])
+    rank = np.empty(n_pred, np.int64)
+    rank[order] = np.arange(n_pred) - np.repeat(first, np.diff(np.r_[first, n_pred]))
+    by_round = np.argsort(rank, kind="stable")
+    bounds = np.searchsorted(rank[by_round], np.arange(int(rank.max()) + 2))
+    taken = np.zeros((n_th, n_groups, len(gt)), dtype=bool)
+    gt_label = gt.label.astype(np.int64)
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        rows = by_round[lo:hi]
+        gt_rows, eligible = _candidates(pred.sample[rows], offsets)
+        if gt_rows.shape[1] == 0:
+            continue
+        eligible &= allowed[label[rows][:, None], gt_label[gt_rows]]
+        d = _distances(gt.xyz, gt_rows, pred.xyz[rows], use_z)
+        grp = group[rows]
+        for t in range(n_th):
+            free = np.where(eligible & ~taken[t, grp[:, None], gt_rows], d, np.inf)
+            best = np.argmin(free, axis=1)  # the first of equal distances, as the kernel's strict '<'
+            best_d = free[np.arange(len(rows)), best]
+            hit = best_d < thresholds[t]
+            won = gt_rows[hit, best[hit]]
+            taken[t, grp[hit], won] = True
+            match[t, rows[hit]] = won
+            dist[t, rows[hit]] = best_d[hit]
+    return match, dist
 
 
 def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.ndarray, thresholds: np.ndarray,
@@ -110,13 +118,33 @@ def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.nda
     """
     offsets = sample_offsets(gt, n_samples)
     group = np.zeros(len(pred), np.int64) if group is None else group.astype(np.int64)
-    n_groups = int(group.max()) + 1 if len(group) else 1
+    thresholds = np.asarray(thresholds, dtype=np.float64)
+    allowed = np.ascontiguousarray(allowed, dtype=np.bool_)
     if len(pred) == 0:
         return np.full((len(thresholds), 0), -1, np.int64), np.full((len(thresholds), 0), np.inf)
-    return _greedy_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64), group,
-                          np.ascontiguousarray(allowed, dtype=np.bool_),
-                          offsets, np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64),
-                          np.asarray(thresholds, dtype=np.float64), use_z, n_groups)
+    if _use_numpy(len(pred), offsets, len(thresholds)):
+        return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group)
+    from lt3d.eval.matching_kernels import greedy_kernel
+
+    return greedy_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64), group, allowed,
+                         offsets, np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64), thresholds, use_z,
+                         int(group.max()) + 1)
+
+
+def _nearest_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, lca: np.ndarray, use_z: bool) -> np.ndarray:
+    out = np.full((len(pred), 3), np.inf)
+    label, gt_label = pred.label.astype(np.int64), gt.label.astype(np.int64)
+    block = max(1, _BLOCK_PAIRS // max(1, int(np.diff(offsets).max())))
+    for lo in range(0, len(pred), block):
+        rows = slice(lo, lo + block)
+        gt_rows, real = _candidates(pred.sample[rows], offsets)
+        if gt_rows.shape[1] == 0:
+            continue
+        level = np.where(real, lca[label[rows][:, None], gt_label[gt_rows]], 0)
+        d = _distances(gt.xyz, gt_rows, pred.xyz[rows], use_z)
+        out[rows, 1] = np.where(level == 1, d, np.inf).min(axis=1)
+        out[rows, 2] = np.where(level >= 1, d, np.inf).min(axis=1)
+    return out
 
 
 def nearest_other_class(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, lca: np.ndarray, use_z: bool) -> np.ndarray:
@@ -127,13 +155,18 @@ def nearest_other_class(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, lca: np.
     """
     if len(pred) == 0:
         return np.full((0, 3), np.inf)
-    xyz, label = np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64)
-    offsets, gt_xyz, gt_label = sample_offsets(gt, n_samples), np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64)
+    offsets = sample_offsets(gt, n_samples)
     lca = lca.astype(np.int64)
+    if _use_numpy(len(pred), offsets, 1):
+        return _nearest_numpy(pred, offsets, gt, lca, use_z)
+    from lt3d.eval.matching_kernels import nearest_by_lca_kernel
+
+    xyz, label = np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64)
+    gt_xyz, gt_label = np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64)
 
     def rows(lo: int, hi: int) -> np.ndarray:
-        return _nearest_by_lca_kernel(pred.sample[lo:hi], xyz[lo:hi], label[lo:hi], offsets, gt_xyz, gt_label, lca,
-                                      use_z)
+        return nearest_by_lca_kernel(pred.sample[lo:hi], xyz[lo:hi], label[lo:hi], offsets, gt_xyz, gt_label, lca,
+                                     use_z)
 
     # Each prediction's distances are its own: row ranges run in parallel threads (nogil kernel).
     return np.concatenate(map_row_chunks(rows, len(pred)))
