@@ -257,6 +257,58 @@ def devkit_parts(nus, cfg, args) -> None:
           f"DetectionEval.evaluate / ours: {timings['DetectionEval.evaluate'] / t_ours:.0f}x")
 
 
+# numba's one-off cost in a fresh process: import it and make the first call of a cached kernel.
+NUMBA_START = """
+import time
+import numpy as np
+import lt3d.eval
+t0 = time.perf_counter()
+from lt3d.eval.matching_kernels import nearest_by_lca_kernel
+z = np.zeros(1, np.int64)
+nearest_by_lca_kernel(z, np.zeros((1, 3)), z, np.zeros(2, np.int64), np.zeros((0, 3)), z[:0], np.zeros((1, 1), np.int64),
+                      False)
+print(time.perf_counter() - t0)
+"""
+
+
+def matching_break_even(repeats: int) -> None:
+    """The evaluator's two matchers on cases of growing size (in-process, numba warm), next to
+    numba's one-off start-up in a fresh process: numpy is the faster choice while its time is
+    below numba's time plus that start-up."""
+    import lt3d.eval.matching as matching
+    from lt3d.eval import load_config
+    from lt3d.eval.inputs import prepare_inputs
+    from lt3d.sim.cases import make_case
+
+    subprocess.run([sys.executable, "-c", NUMBA_START], capture_output=True, check=True)  # the cache is written
+    start = float(np.median([float(subprocess.run([sys.executable, "-c", NUMBA_START], capture_output=True, text=True,
+                                                  check=True).stdout) for _ in range(max(repeats, 5))]))
+    print(f"matching: numba import + first cached-kernel call in a fresh process {start:.2f} s (median)", flush=True)
+    cfg = load_config("nuscenes")
+    eye = np.eye(len(cfg.class_names), dtype=bool)
+    thresholds = np.array([0.5, 1.0, 2.0, 4.0])
+    old = matching.NUMPY_MAX_PAIRS
+    try:
+        for n_samples in (150, 300, 600, 1200, 2400):
+            case = make_case(n_samples=n_samples, gt_per_sample=40, preds_per_sample=200, taxonomy="nuscenes", seed=0)
+            inputs = prepare_inputs(case.gt, case.pred, cfg, case.frames, case.bike_racks)
+            offsets = matching.sample_offsets(inputs.gt, len(inputs.sample_tokens))
+            pairs = len(inputs.pred) * int(np.diff(offsets).max()) * len(thresholds)
+            times = {}
+            for backend, limit in (("numpy", float("inf")), ("numba", -1.0)):
+                matching.NUMPY_MAX_PAIRS = limit
+                run = lambda: matching.greedy_match(inputs.pred, inputs.gt, len(inputs.sample_tokens), eye,  # noqa: E731
+                                                    thresholds, False)
+                run()
+                times[backend] = median_time(run, repeats)[0]
+            print(f"  {n_samples} samples, {len(inputs.pred)} predictions, {pairs:.1e} candidate evaluations: numpy "
+                  f"{times['numpy']:.3f} s, numba warm {times['numba']:.3f} s (+{start:.2f} s start-up once per "
+                  f"process): numpy is {'faster' if times['numpy'] < times['numba'] + start else 'slower'}",
+                  flush=True)
+    finally:
+        matching.NUMPY_MAX_PAIRS = old
+
+
 def startup(repeats: int) -> None:
     """Start-up, whole processes, median of ``repeats``: ``lt3d-fuse --help`` next to the bare
     interpreter and to importing the evaluator (numpy, pyarrow, numba)."""
@@ -279,12 +331,22 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (median)")
     parser.add_argument("--skip-kernels", action="store_true")
     parser.add_argument("--keep", type=Path, help="a new folder to keep the whole-process files in")
+    parser.add_argument("--sections", default="startup,whole,kernels",
+                        help="comma-separated subset of startup, whole, kernels, matching (the numpy/numba "
+                             "matcher break-even; not in the default)")
     args = parser.parse_args()
+    sections = set(args.sections.split(","))
+    if args.skip_kernels:
+        sections.discard("kernels")
     print(f"{os.cpu_count()} CPUs; python {sys.version.split()[0]}", flush=True)
-    startup(max(args.repeats, 11))
-    whole_process(args.scenes or (850 if args.full else 75), args.preds_per_sample, args.repeats, args.keep)
-    if not args.skip_kernels:
+    if "startup" in sections:
+        startup(max(args.repeats, 11))
+    if "whole" in sections:
+        whole_process(args.scenes or (850 if args.full else 75), args.preds_per_sample, args.repeats, args.keep)
+    if "kernels" in sections:
         kernels(args)
+    if "matching" in sections:
+        matching_break_even(args.repeats)
 
 
 if __name__ == "__main__":

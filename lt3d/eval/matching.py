@@ -39,10 +39,9 @@ def _use_numpy(n_pred: int, offsets: np.ndarray, n_thresholds: int) -> bool:
     return n_pred * most_gt * n_thresholds <= NUMPY_MAX_PAIRS
 
 
-def _candidates(pred_sample: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(A, M) GT rows of each prediction's sample (padded with 0) and the (A, M) mask of real ones."""
-    start = offsets[pred_sample]
-    count = offsets[pred_sample + 1] - start
+def _candidates(start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, M) GT rows ``start[a] .. start[a] + count[a] - 1`` of each prediction (padded with 0)
+    and the (A, M) mask of real ones."""
     width = int(count.max()) if len(count) else 0
     slot = np.arange(width)
     real = slot[None, :] < count[:, None]
@@ -61,17 +60,27 @@ def _distances(gt_xyz: np.ndarray, gt_rows: np.ndarray, pred_xyz: np.ndarray, us
 
 
 def _greedy_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, allowed: np.ndarray, thresholds: np.ndarray,
-                  use_z: bool, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  use_z: bool, group: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
     n_pred, n_th = len(pred), len(thresholds)
     match = np.full((n_th, n_pred), -1, np.int64)
     dist = np.full((n_th, n_pred), np.inf)
     n_groups = int(group.max()) + 1
-    label = pred.label.astype(np.int64)
+    label, gt_label = pred.label.astype(np.int64), gt.label.astype(np.int64)
+    n_cls = allowed.shape[0]
     # Predictions compete only within a sample and a taken-group; with a diagonal ``allowed``
-    # only within a class too (a class-c prediction can take class-c GT alone).
+    # only within a class too (a class-c prediction can take class-c GT alone), and then its
+    # candidates are its class's GT of the sample: GT sorted by (sample, class), rows kept in
+    # order within (so the first of equal distances is the kernel's).
     key = pred.sample * n_groups + group
     if np.array_equal(allowed, np.diag(np.diag(allowed))):
-        key = key * allowed.shape[0] + label
+        key = key * n_cls + label
+        gt_order = np.lexsort((gt_label, gt.sample))
+        class_offsets = np.searchsorted((gt.sample * n_cls + gt_label)[gt_order], np.arange(n_samples * n_cls + 1))
+        pred_cell = pred.sample * n_cls + label
+        start, stop = class_offsets[pred_cell], class_offsets[pred_cell + 1]
+    else:
+        gt_order = np.arange(len(gt))
+        start, stop = offsets[pred.sample], offsets[pred.sample + 1]
     order = np.argsort(key, kind="stable")  # row order kept within a key
     first = np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1]])
     rank = np.empty(n_pred, np.int64)
@@ -79,12 +88,12 @@ def _greedy_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, allowed: 
     by_round = np.argsort(rank, kind="stable")
     bounds = np.searchsorted(rank[by_round], np.arange(int(rank.max()) + 2))
     taken = np.zeros((n_th, n_groups, len(gt)), dtype=bool)
-    gt_label = gt.label.astype(np.int64)
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         rows = by_round[lo:hi]
-        gt_rows, eligible = _candidates(pred.sample[rows], offsets)
-        if gt_rows.shape[1] == 0:
+        slots, eligible = _candidates(start[rows], stop[rows] - start[rows])
+        if slots.shape[1] == 0:
             continue
+        gt_rows = gt_order[slots]
         eligible &= allowed[label[rows][:, None], gt_label[gt_rows]]
         d = _distances(gt.xyz, gt_rows, pred.xyz[rows], use_z)
         grp = group[rows]
@@ -123,7 +132,7 @@ def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.nda
     if len(pred) == 0:
         return np.full((len(thresholds), 0), -1, np.int64), np.full((len(thresholds), 0), np.inf)
     if _use_numpy(len(pred), offsets, len(thresholds)):
-        return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group)
+        return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group, n_samples)
     from lt3d.eval.matching_kernels import greedy_kernel
 
     return greedy_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64), group, allowed,
@@ -137,7 +146,8 @@ def _nearest_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, lca: np.
     block = max(1, _BLOCK_PAIRS // max(1, int(np.diff(offsets).max())))
     for lo in range(0, len(pred), block):
         rows = slice(lo, lo + block)
-        gt_rows, real = _candidates(pred.sample[rows], offsets)
+        start = offsets[pred.sample[rows]]
+        gt_rows, real = _candidates(start, offsets[pred.sample[rows] + 1] - start)
         if gt_rows.shape[1] == 0:
             continue
         level = np.where(real, lca[label[rows][:, None], gt_label[gt_rows]], 0)
