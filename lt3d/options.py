@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import Any
+
 from lt3d.errors import LT3DError
 
 
@@ -29,3 +33,22 @@ def parse_class_values(text: str | None, what: str) -> dict[str, float]:
         except ValueError:
             raise LT3DError(f"{what}: expected class=value pairs, got '{item}'") from None
     return out
+
+
+def load_radius_per_class(value: Any) -> dict[str, float]:
+    """``adult=1|car=4``, a dict, or a JSON file (``{"radius_per_class_m": {...}}`` or a plain map)."""
+    if isinstance(value, dict):
+        return {str(k): float(v) for k, v in value.items()}
+    text = str(value)
+    if Path(text).is_file():
+        try:
+            spec = json.loads(Path(text).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise LT3DError(f"{text}: not a readable radius JSON ({exc})") from None
+        spec = spec.get("radius_per_class_m", spec) if isinstance(spec, dict) else spec
+        if not isinstance(spec, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 for v in spec.values()):
+            raise LT3DError(f"{text}: a radius JSON maps class names to metres "
+                            '({"radius_per_class_m": {"car": 4, ...}} or {"car": 4, ...})')
+        return {str(k): float(v) for k, v in spec.items()}
+    return parse_class_values(text, "radius per class (class=metres pairs or a JSON file)")

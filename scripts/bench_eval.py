@@ -287,7 +287,7 @@ def matching_break_even(repeats: int) -> None:
     cfg = load_config("nuscenes")
     eye = np.eye(len(cfg.class_names), dtype=bool)
     thresholds = np.array([0.5, 1.0, 2.0, 4.0])
-    old = matching.NUMPY_MAX_PAIRS
+    old = matching.BACKEND
     try:
         for n_samples in (150, 300, 600, 1200, 2400):
             case = make_case(n_samples=n_samples, gt_per_sample=40, preds_per_sample=200, taxonomy="nuscenes", seed=0)
@@ -295,8 +295,8 @@ def matching_break_even(repeats: int) -> None:
             offsets = matching.sample_offsets(inputs.gt, len(inputs.sample_tokens))
             pairs = len(inputs.pred) * int(np.diff(offsets).max()) * len(thresholds)
             times = {}
-            for backend, limit in (("numpy", float("inf")), ("numba", -1.0)):
-                matching.NUMPY_MAX_PAIRS = limit
+            for backend in ("numpy", "numba"):
+                matching.BACKEND = backend
                 run = lambda: matching.greedy_match(inputs.pred, inputs.gt, len(inputs.sample_tokens), eye,  # noqa: E731
                                                     thresholds, False)
                 run()
@@ -306,7 +306,7 @@ def matching_break_even(repeats: int) -> None:
                   f"process): numpy is {'faster' if times['numpy'] < times['numba'] + start else 'slower'}",
                   flush=True)
     finally:
-        matching.NUMPY_MAX_PAIRS = old
+        matching.BACKEND = old
 
 
 def startup(repeats: int) -> None:

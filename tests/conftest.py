@@ -26,12 +26,12 @@ def matching_backend(name: str):
     (``lt3d.eval.matching`` picks by case size; both must give the devkit's numbers)."""
     import lt3d.eval.matching as matching
 
-    old = matching.NUMPY_MAX_PAIRS
-    matching.NUMPY_MAX_PAIRS = float("inf") if name == "numpy" else -1.0
+    old = matching.BACKEND
+    matching.BACKEND = name
     try:
         yield name
     finally:
-        matching.NUMPY_MAX_PAIRS = old
+        matching.BACKEND = old
 
 
 @pytest.fixture(params=["numpy", "numba"])

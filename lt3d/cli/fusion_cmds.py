@@ -132,7 +132,7 @@ def filter_command(
 ) -> None:
     """Keep a LiDAR box only if an RGB detection of its class lies within the radius (KD-tree)."""
     from lt3d.fusion import Filter
-    from lt3d.fusion.config import load_radius_per_class
+    from lt3d.options import load_radius_per_class
 
     per_class = load_radius_per_class(radius_per_class) if radius_per_class else {}
     class_list = tuple(c for c in classes.split(",") if c) if classes else None

@@ -22,9 +22,14 @@ import numpy as np
 from lt3d.eval.inputs import EvalBoxes
 from lt3d.parallel import map_row_chunks
 
-# Cases with at most this many (prediction, candidate GT, threshold) evaluations use numpy; the
-# measured break-even against numba's start-up (bench_eval.py --sections matching) is near it.
-NUMPY_MAX_PAIRS = 3e7
+# Cases with at most this many (prediction, candidate GT, threshold) evaluations use numpy while
+# numba has not started in this process: the measured break-even against numba's start-up
+# (bench_eval.py --sections matching: numpy ~9 ns a pair, numba ~2 ns plus 0.4 s once) is ~5e7.
+NUMPY_MAX_PAIRS = 5e7
+# Set once a numba kernel has run here: from then on numba is the faster choice at every size.
+_numba_started = False
+# "numpy" or "numba" forces one implementation (tests, benchmarks); None chooses as above.
+BACKEND: str | None = None
 # (prediction, GT) pairs per numpy block of the nearest-other-class search (bounds its arrays).
 _BLOCK_PAIRS = 4_000_000
 
@@ -35,8 +40,14 @@ def sample_offsets(gt: EvalBoxes, n_samples: int) -> np.ndarray:
 
 
 def _use_numpy(n_pred: int, offsets: np.ndarray, n_thresholds: int) -> bool:
+    global _numba_started
+    if BACKEND is not None:
+        return BACKEND == "numpy"
     most_gt = int(np.diff(offsets).max()) if len(offsets) > 1 else 0
-    return n_pred * most_gt * n_thresholds <= NUMPY_MAX_PAIRS
+    if not _numba_started and n_pred * most_gt * n_thresholds <= NUMPY_MAX_PAIRS:
+        return True
+    _numba_started = True
+    return False
 
 
 def _candidates(start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,7 @@ from lt3d.fusion.filter import Filter
 from lt3d.fusion.latefusion import LateFusion
 from lt3d.fusion.rescore import Rescore
 from lt3d.fusion.stage import Pipeline
-from lt3d.options import parse_class_values
+from lt3d.options import load_radius_per_class
 
 STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore, "latefusion": LateFusion}
 # Short CLI names -> dataclass fields.
@@ -44,25 +43,6 @@ def _coerce(stage_type: str, key: str, value: Any) -> Any:
     if key == "calibration" and not isinstance(value, Calibration):
         return Calibration.read(str(value))
     return value
-
-
-def load_radius_per_class(value: Any) -> dict[str, float]:
-    """``adult=1|car=4``, a dict, or a JSON file (``{"radius_per_class_m": {...}}`` or a plain map)."""
-    if isinstance(value, dict):
-        return {str(k): float(v) for k, v in value.items()}
-    text = str(value)
-    if Path(text).is_file():
-        try:
-            spec = json.loads(Path(text).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise LT3DError(f"{text}: not a readable radius JSON ({exc})") from None
-        spec = spec.get("radius_per_class_m", spec) if isinstance(spec, dict) else spec
-        if not isinstance(spec, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                 for v in spec.values()):
-            raise LT3DError(f"{text}: a radius JSON maps class names to metres "
-                            '({"radius_per_class_m": {"car": 4, ...}} or {"car": 4, ...})')
-        return {str(k): float(v) for k, v in spec.items()}
-    return parse_class_values(text, "radius per class (class=metres pairs or a JSON file)")
 
 
 def build_stage(stage_type: str, params: dict[str, Any]):

@@ -189,10 +189,28 @@ def plain_strings(data: pa.Table) -> pa.Table:
     return data
 
 
+def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -> np.ndarray:
+    """(N,) int64 index of each row's string in ``values`` (-1 if absent or null). A dictionary-
+    encoded column is looked up once per distinct value of each chunk, its rows by their codes."""
+    value_set = pa.array(list(values), pa.string())
+    if not pa.types.is_dictionary(column.type):
+        return pc.fill_null(pc.index_in(column, value_set=value_set), -1).to_numpy(
+            zero_copy_only=False).astype(np.int64)
+    parts = []
+    for chunk in column.chunks:
+        of_value = pc.fill_null(pc.index_in(chunk.dictionary, value_set=value_set), -1).to_numpy(
+            zero_copy_only=False).astype(np.int64)
+        indices = chunk.indices.to_numpy(zero_copy_only=False)
+        codes = of_value[np.nan_to_num(indices, nan=0).astype(np.int64)] if len(of_value) else np.full(len(chunk), -1)
+        if chunk.null_count:
+            codes[np.asarray(chunk.is_null())] = -1
+        parts.append(codes)
+    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+
 def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
     """(N,) int64 index of each row's string value in ``values`` (-1 if absent or null); Arrow-fast."""
-    codes = pc.index_in(table.data.column(column), value_set=pa.array(list(values), pa.string()))
-    return pc.fill_null(codes, -1).to_numpy(zero_copy_only=False).astype(np.int64)
+    return string_codes(table.data.column(column), values)
 
 
 def unique_strings(table: Table, column: str) -> list[str]:

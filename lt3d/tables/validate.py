@@ -20,6 +20,7 @@ from lt3d.tables.schema import (
     UNIT_QUATERNIONS,
     TableKind,
 )
+from lt3d.tables.table import string_codes
 from lt3d.taxonomy import Taxonomy
 
 _MAX_ROWS_LISTED = 5
@@ -91,28 +92,33 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
     def _rows(mask: np.ndarray) -> str:
         return _rows_of(mask, tokens)
 
+    def column_values(name: str) -> np.ndarray:
+        # In the column's own dtype (float32 stays float32: the checks need no float64 copy);
+        # nulls come back as NaN.
+        return data.column(name).to_numpy(zero_copy_only=False)
+
     for name in FINITE_COLUMNS[kind]:
         if not numeric(name):
             continue
-        values = data.column(name).to_numpy(zero_copy_only=False).astype(np.float64)
+        values = column_values(name)
         bad = ~np.isfinite(values)
         if bad.any():
             problems.append(f"{where}: column '{name}' has NaN/inf in {_rows(bad)}")
     for name in POSITIVE_COLUMNS[kind]:
         if not numeric(name):
             continue
-        values = data.column(name).to_numpy(zero_copy_only=False).astype(np.float64)
+        values = column_values(name)
         bad = np.isfinite(values) & (values <= 0)
         if bad.any():
             problems.append(f"{where}: column '{name}' must be > 0; not so in {_rows(bad)}")
     for name in NO_INF_COLUMNS.get(kind, ()):
         if numeric(name):
-            bad = np.isinf(data.column(name).to_numpy(zero_copy_only=False).astype(np.float64))
+            bad = np.isinf(column_values(name))
             if bad.any():
                 problems.append(f"{where}: column '{name}' is infinite in {_rows(bad)} (NaN means unknown)")
     for quat in UNIT_QUATERNIONS.get(kind, ()):
         if all(numeric(c) for c in quat):
-            q = np.stack([data.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in quat], axis=1)
+            q = np.stack([column_values(c).astype(np.float64) for c in quat], axis=1)
             norm = np.linalg.norm(q, axis=1)
             bad = np.isfinite(norm) & (np.abs(norm - 1.0) > UNIT_QUATERNION_TOL)
             if bad.any():
@@ -120,12 +126,12 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
                                 f"{_rows(bad)}")
     for low, high in ORDERED_PAIRS.get(kind, ()):
         if numeric(low) and numeric(high):
-            lo, hi = (data.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in (low, high))
+            lo, hi = (column_values(c) for c in (low, high))
             bad = hi < lo
             if bad.any():
                 problems.append(f"{where}: inverted box ({high} < {low}) in {_rows(bad)}")
     if numeric("score") and kind in LABELLED_KINDS:
-        scores = data.column("score").to_numpy(zero_copy_only=False).astype(np.float64)
+        scores = column_values("score")
         bad = np.isnan(scores)
         if bad.any():
             problems.append(f"{where}: column 'score' is NaN in {_rows(bad)}")
@@ -134,8 +140,8 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
         problems.append(f"{where}: column 'sample_token' is null in {_rows(bad)}")
     if taxonomy is not None and "label" in names and kind in LABELLED_KINDS:
         labels = data.column("label")
-        known = pc.is_in(labels, value_set=pa.array(taxonomy.classes, pa.string()))
-        bad = ~known.to_numpy(zero_copy_only=False).astype(bool)
+        bad = string_codes(labels, taxonomy.classes) < 0 if _is_string(labels.type) else ~pc.is_in(
+            labels, value_set=pa.array(taxonomy.classes, pa.string())).to_numpy(zero_copy_only=False).astype(bool)
         if bad.any():
             unknown = sorted({str(v) for v in pc.filter(labels, pa.array(bad)).to_pylist()})
             problems.append(
