@@ -163,12 +163,14 @@ def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
 
 
 def detections_per_camera(boxes2d: Table, rig: CameraRig, labels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """2D detections grouped by camera row: (K+1,) offsets, (M,4) boxes, (M,) label codes."""
-    key_codes = camera_rows(boxes2d, rig)
-    keep = key_codes >= 0
-    order = np.argsort(key_codes[keep], kind="stable")
-    rows = np.flatnonzero(keep)[order]
+    """2D detections grouped by camera row, then by class: (K*L+1,) offsets — camera row k's
+    class-l detections are ``offsets[k*L+l] : offsets[k*L+l+1]``, all of camera k's
+    ``offsets[k*L] : offsets[(k+1)*L]`` (L = len(labels)) — (M,4) boxes, (M,) label codes."""
+    n_labels = len(labels)
+    label = column_codes(boxes2d, "label", labels)
+    cell = camera_rows(boxes2d, rig) * n_labels + label
+    keep = (cell >= 0) & (label >= 0)
+    rows = np.flatnonzero(keep)[np.argsort(cell[keep], kind="stable")]
     boxes = np.stack([boxes2d.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)[rows]
-    label = column_codes(boxes2d, "label", labels)[rows]
-    offsets = np.r_[0, np.cumsum(np.bincount(key_codes[rows], minlength=len(rig.keys)))].astype(np.int64)
-    return offsets, boxes, label
+    offsets = np.r_[0, np.cumsum(np.bincount(cell[rows], minlength=len(rig.keys) * n_labels))].astype(np.int64)
+    return offsets, boxes, label[rows]

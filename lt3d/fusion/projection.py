@@ -195,9 +195,10 @@ def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, 
 
 @njit(cache=True, nogil=True)
 def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_trans, intr, wh,
-                   det_offsets, det_boxes, det_label, class_agnostic, iou_threshold, near_m, edges):
+                   det_offsets, det_boxes, n_labels, class_agnostic, iou_threshold, near_m, edges):
     """Per box: status 1 (IoU >= threshold with a 2D detection in some camera), 0 (visible in some
-    camera, no match), -1 (visible in none)."""
+    camera, no match), -1 (visible in none). Detections are grouped by (camera row, class):
+    ``det_offsets[k * n_labels + c]`` starts camera k's class-c ones (``detections_per_camera``)."""
     n = center.shape[0]
     status = np.full(n, -1, dtype=np.int8)
     corners = np.zeros((8, 3))
@@ -222,9 +223,13 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
             if status[i] < 0:
                 status[i] = 0
             area = (x2 - x1) * (y2 - y1)
-            for d in range(det_offsets[k], det_offsets[k + 1]):
-                if not class_agnostic and det_label[d] != label[i]:
-                    continue
+            if class_agnostic:
+                d_lo, d_hi = det_offsets[k * n_labels], det_offsets[(k + 1) * n_labels]
+            elif label[i] < 0:
+                continue
+            else:  # only this class's detections of the camera
+                d_lo, d_hi = det_offsets[k * n_labels + label[i]], det_offsets[k * n_labels + label[i] + 1]
+            for d in range(d_lo, d_hi):
                 ix = min(x2, det_boxes[d, 2]) - max(x1, det_boxes[d, 0])
                 iy = min(y2, det_boxes[d, 3]) - max(y1, det_boxes[d, 1])
                 if ix <= 0.0 or iy <= 0.0:

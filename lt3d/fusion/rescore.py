@@ -70,14 +70,14 @@ class Rescore(ComposableStage):
         rig = CameraRig.from_table(evidence.cameras)
         boxes2d = self.evidence_2d(evidence, rig)
         labels = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(boxes2d, "label")))
-        det_offsets, det_boxes, det_label = detections_per_camera(boxes2d, rig, labels)
+        det_offsets, det_boxes, _ = detections_per_camera(boxes2d, rig, labels)
         center, lwh, quat = box_arrays(lidar)
         sample = column_codes(lidar, "sample_token", rig.samples)
         label = column_codes(lidar, "label", labels)
 
         def status_of_rows(lo: int, hi: int) -> np.ndarray:
             return rescore_kernel(center[lo:hi], lwh[lo:hi], quat[lo:hi], label[lo:hi], sample[lo:hi], rig.offsets,
-                                  rig.rot, rig.trans, rig.intr, rig.wh, det_offsets, det_boxes, det_label,
+                                  rig.rot, rig.trans, rig.intr, rig.wh, det_offsets, det_boxes, len(labels),
                                   self.class_agnostic, self.iou_threshold, self.near_m, BOX_EDGES)
 
         # Each box's status is its own: row ranges run in parallel threads (the kernel drops the GIL).
