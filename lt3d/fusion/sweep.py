@@ -85,20 +85,25 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: 
     # The GT checks, range and point filters and arrays are the same for every setting: once.
     inputs = prepare_inputs(gt, lidar, cfg, frames, bike_racks)
     _STATE.update(lidar=lidar, radii=settings, filter=base, distance=distance, inputs=inputs, cfg=cfg)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(settings)))
+    workers = max(1, min(workers or os.cpu_count() or 1, len(settings) - 1))
     results = []
+
+    def done(result) -> None:
+        results.append(result)
+        if progress:
+            progress(f"evaluated {len(results)} of {len(settings)} settings")
+
     try:
+        # The baseline in this process first: where the case is large enough for the numba
+        # matcher, numba starts here once and the forked workers inherit it started.
+        done(_evaluate_setting(0))
         if workers == 1 or "fork" not in mp.get_all_start_methods():
-            for i in range(len(settings)):
-                results.append(_evaluate_setting(i))
-                if progress:
-                    progress(f"evaluated {len(results)} of {len(settings)} settings")
+            for i in range(1, len(settings)):
+                done(_evaluate_setting(i))
         else:
             with fork_pool(workers) as pool:
-                for res in pool.imap(_evaluate_setting, range(len(settings))):
-                    results.append(res)
-                    if progress:
-                        progress(f"evaluated {len(results)} of {len(settings)} settings")
+                for res in pool.imap(_evaluate_setting, range(1, len(settings))):
+                    done(res)
     finally:
         _STATE.clear()
     return SweepResult(radii=tuple(settings), groups=tuple(r[0] for r in results),
