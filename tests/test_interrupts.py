@@ -57,7 +57,9 @@ def test_worker_processes_leave_interrupts_to_the_parent(tmp_path):
     done = subprocess.run([*cmd, "-o", str(tmp_path / "ok")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
     target = tmp_path / "interrupted"
-    proc = subprocess.Popen([*cmd[:5], "40", *cmd[6:], "-o", str(target)], stdout=subprocess.PIPE,
+    # 400 scenes: about 10 s of generation, so that the Ctrl-C below lands mid-run (40 scenes
+    # finished within the second the test waits, on a quiet machine).
+    proc = subprocess.Popen([*cmd[:5], "400", *cmd[6:], "-o", str(target)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 60
     while time.time() < deadline and not any(p.name.startswith(".interrupted.") for p in tmp_path.iterdir()):
