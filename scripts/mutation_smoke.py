@@ -59,6 +59,8 @@ MUTATIONS = (
     Mutation("tie-rule-lower-index-first", "lt3d/eval/inputs.py",
              "np.lexsort((-pred.order[rows], -pred.score[rows]", "np.lexsort((pred.order[rows], -pred.score[rows]",
              ("tests/test_eval.py", *EVAL_PARITY)),
+    Mutation("numpy-matcher-threshold-inclusive", "lt3d/eval/matching.py",
+             "hit = best_d < thresholds[t]", "hit = best_d <= thresholds[t]", ("tests/test_eval.py",)),
     Mutation("filter-less-or-equal", "lt3d/fusion/filter.py",
              "keep = ~filtered | (distance < radius)", "keep = ~filtered | (distance <= radius)", FUSION_NO_REAL),
     Mutation("rescore-up-1.3", "lt3d/fusion/rescore.py",
