@@ -390,12 +390,10 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
             t_load, t_paste, t_targets = t_load + t1 - t0, t_paste + t2 - t1, t_targets + t4 - t3
             added = boxes[len(frame.boxes):]
             t5 = time.perf_counter()
-            points_in_boxes(frame.points[:, :3], added[:, :3], added[:, 3:6], added[:, 6]).any(axis=1)
+            inside = points_in_boxes(frame.points[:, :3], added[:, :3], added[:, 3:6], added[:, 6]).any(axis=1)
             t_paste_dense += time.perf_counter() - t5
-            equal &= bool(np.array_equal(np.sort(points_in_boxes_pairs(frame.points[:, :3], added[:, :3], added[:, 3:6],
-                                                                       added[:, 6])[0]),
-                                         np.flatnonzero(points_in_boxes(frame.points[:, :3], added[:, :3],
-                                                                        added[:, 3:6], added[:, 6]).any(axis=1))))
+            pairs = points_in_boxes_pairs(frame.points[:, :3], added[:, :3], added[:, 3:6], added[:, 6])[0]
+            equal &= bool(np.array_equal(np.sort(pairs), np.flatnonzero(inside)))
             if name == "pointpillars" and i < 5:  # the brute force is slow: five samples
                 t6 = time.perf_counter()
                 tg = model.targets

@@ -19,7 +19,6 @@ evaluations, and the late-fusion calibration on a 1500-sample split.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 import time
@@ -274,7 +273,6 @@ def stage_costs(lidar, rgb, boxes2d, world, tokens) -> None:
 
 
 SECTIONS = ("stages", "latefusion", "commands", "sweep", "calibrate")
-LT3D_FUSE = str(Path(sys.executable).with_name("lt3d-fuse"))
 
 # The Parquet I/O floor of a command: read the inputs' columns and write the output's rows, with
 # pyarrow alone, in a fresh process (what any implementation reading and writing Parquet pays).
@@ -287,23 +285,16 @@ pq.write_table(tables[0].slice(0, int(rows)), out)
 """
 
 
-def _median_process(cmd: list[str], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        times.append(time.perf_counter() - t0)
-        if proc.returncode != 0:
-            raise SystemExit(f"{' '.join(cmd[:3])} ... failed:\n{proc.stderr[-2000:]}")
-    return float(np.median(times))
-
-
 def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
     """``lt3d-fuse filter`` and ``rescore`` as whole processes on the case written as Parquet, next
     to the I/O floor of the same files (median of ``repeats``)."""
     import pyarrow.parquet as pq
 
+    from bench_eval import LT3D_FUSE, timed_process  # the same whole-process timing as the eval benchmark
     from lt3d.tables.io import write_parquet
+
+    def median_process(cmd: list[str]) -> float:
+        return float(np.median([timed_process(cmd) for _ in range(repeats)]))
 
     with tempfile.TemporaryDirectory(prefix="lt3d-bench-fusion-") as tmp:
         tmp = Path(tmp)
@@ -318,10 +309,10 @@ def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
         }
         for name, (args, inputs) in commands.items():
             out = tmp / f"{name}_out.parquet"
-            t_cmd = _median_process([LT3D_FUSE, *map(str, args), "-o", str(out), "-q"], repeats)
+            t_cmd = median_process([LT3D_FUSE, *map(str, args), "-o", str(out), "-q"])
             rows = pq.read_metadata(out).num_rows
-            t_floor = _median_process([sys.executable, "-c", IO_FLOOR, *map(str, inputs), str(tmp / "floor.parquet"),
-                                       str(rows)], repeats)
+            t_floor = median_process([sys.executable, "-c", IO_FLOOR, *map(str, inputs), str(tmp / "floor.parquet"),
+                                      str(rows)])
             print(f"whole command `lt3d-fuse {name}` ({rows} rows out): {t_cmd:.2f} s (median of {repeats}); "
                   f"Parquet I/O floor of the same files {t_floor:.2f} s; command / floor = {t_cmd / t_floor:.1f}",
                   flush=True)

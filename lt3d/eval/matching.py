@@ -71,8 +71,8 @@ def _distances(gt_xyz: np.ndarray, gt_rows: np.ndarray, pred_xyz: np.ndarray, us
 
 
 def _greedy_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, allowed: np.ndarray, thresholds: np.ndarray,
-                  use_z: bool, group: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
-    n_pred, n_th = len(pred), len(thresholds)
+                  use_z: bool, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n_pred, n_th, n_samples = len(pred), len(thresholds), len(offsets) - 1
     match = np.full((n_th, n_pred), -1, np.int64)
     dist = np.full((n_th, n_pred), np.inf)
     n_groups = int(group.max()) + 1
@@ -143,7 +143,7 @@ def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.nda
     if len(pred) == 0:
         return np.full((len(thresholds), 0), -1, np.int64), np.full((len(thresholds), 0), np.inf)
     if _use_numpy(len(pred), offsets, len(thresholds)):
-        return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group, n_samples)
+        return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group)
     from lt3d.eval.matching_kernels import greedy_kernel
 
     return greedy_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64), group, allowed,
