@@ -53,6 +53,33 @@ NuScenesEval(nusc, config_factory("detection_cvpr_2019"), results, eval_set="val
 """
 
 
+# The part of any evaluation of a results JSON that no reader avoids: its bytes decoded (msgspec, the
+# fastest decoder installed, into untracked typed structs, its fastest mode), timed in a fresh process.
+JSON_DECODE = """
+import sys, time
+from typing import Optional
+import msgspec
+
+class Box(msgspec.Struct, gc=False):
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    detection_name: str
+    detection_score: float
+    velocity: Optional[tuple[float, float]] = None
+    attribute_name: Optional[str] = None
+
+class Results(msgspec.Struct):
+    results: dict[str, list[Box]]
+    meta: dict = {}
+
+t0 = time.perf_counter()
+with open(sys.argv[1], "rb") as f:
+    msgspec.json.decode(f.read(), type=Results)
+print(time.perf_counter() - t0)
+"""
+
+
 def rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
@@ -153,6 +180,11 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
         print(f"  ours `lt3d-fuse eval --protocol nuscenes` (results JSON -> metrics_summary.json): "
               f"{t_ours_med:.2f} s (median of {repeats}); `lt3d-fuse gt` export once: {t_gt_again:.2f} s "
               f"(first, cold: {t_gt:.2f} s)", flush=True)
+        t_decode = float(np.median([float(subprocess.run([sys.executable, "-c", JSON_DECODE, str(results)], check=True,
+                                                         capture_output=True, text=True).stdout)
+                                    for _ in range(repeats)]))
+        print(f"  floor: reading and decoding the results JSON alone (msgspec typed structs, in a fresh process) {t_decode:.2f} s",
+              flush=True)
         t_dev = timed_process([sys.executable, "-c", DEVKIT_WHOLE, str(world), str(results), str(tmp / "devkit")])
         ours = json.loads((tmp / "ours0" / "metrics_summary.json").read_text())
         theirs = json.loads((tmp / "devkit" / "metrics_summary.json").read_text())

@@ -19,6 +19,7 @@ evaluations, and the late-fusion calibration on a 1500-sample split.
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import tempfile
 import time
@@ -285,6 +286,48 @@ pq.write_table(tables[0].slice(0, int(rows)), out)
 """
 
 
+FILTER_RADIUS_M = 4.0  # the whole-command filter's radius (with the nuscenes-lt3d preset's classes)
+
+SCIPY_SPATIAL_IMPORT = """
+import time
+import numpy, pyarrow  # the command has these already when it reaches the filter
+t0 = time.perf_counter()
+import scipy.spatial
+print(time.perf_counter() - t0)
+"""
+
+
+def kdtree_floor(lidar, rgb, classes, radius_m: float, repeats: int) -> float:
+    """The neighbour search the filter cannot avoid, in-process, median of ``repeats``: one
+    ``cKDTree`` over the RGB boxes of the filtered classes (BEV + a group axis per (sample, class),
+    the filter's own construction) and the LiDAR boxes' bounded nearest-neighbour query, on arrays
+    prepared here with pyarrow, not with lt3d's fusion code."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    from scipy.spatial import cKDTree
+
+    def column(table, name):
+        return table.data.column(name).combine_chunks()
+
+    n_lidar = len(lidar)
+    tokens = pc.dictionary_encode(pa.concat_arrays([column(lidar, "sample_token"), column(rgb, "sample_token")]))
+    labels = pa.concat_arrays([column(lidar, "label"), column(rgb, "label")])
+    class_code = pc.fill_null(pc.index_in(labels, value_set=pa.array(list(classes), pa.string())), -1).to_numpy()
+    group = tokens.indices.to_numpy().astype(np.int64) * len(classes) + class_code
+    filtered = class_code >= 0
+    xy = np.concatenate([np.stack([lidar.col("x"), lidar.col("y")], 1), np.stack([rgb.col("x"), rgb.col("y")], 1)])
+    points = np.column_stack([xy.astype(np.float64), group * 1.0e6])
+    queries, data = points[:n_lidar][filtered[:n_lidar]], points[n_lidar:][filtered[n_lidar:]]
+
+    def search():
+        tree = cKDTree(data, balanced_tree=False, compact_nodes=False)
+        tree.query(queries, k=1, distance_upper_bound=radius_m, workers=-1)
+
+    from bench_eval import median_time  # the same in-process timing as the eval benchmark
+
+    return median_time(search, repeats)[0]
+
+
 def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
     """``lt3d-fuse filter`` and ``rescore`` as whole processes on the case written as Parquet, next
     to the I/O floor of the same files (median of ``repeats``)."""
@@ -303,7 +346,7 @@ def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
             write_parquet(table, paths[name])
         commands = {
             "filter": (["filter", "--lidar", paths["lidar"], "--rgb", paths["rgb"], "--preset", "nuscenes-lt3d",
-                        "--radius", "4"], [paths["lidar"], paths["rgb"]]),
+                        "--radius", str(FILTER_RADIUS_M)], [paths["lidar"], paths["rgb"]]),
             "rescore": (["rescore", "--lidar", paths["lidar"], "--boxes2d", paths["boxes2d"], "--cameras",
                          paths["cameras"]], [paths["lidar"], paths["boxes2d"], paths["cameras"]]),
         }
@@ -316,6 +359,17 @@ def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
             print(f"whole command `lt3d-fuse {name}` ({rows} rows out): {t_cmd:.2f} s (median of {repeats}); "
                   f"Parquet I/O floor of the same files {t_floor:.2f} s; command / floor = {t_cmd / t_floor:.1f}",
                   flush=True)
+            if name == "filter":
+                from lt3d.fusion import Filter
+
+                preset = Filter.from_preset("nuscenes-lt3d", radius_m=FILTER_RADIUS_M)
+                t_tree = kdtree_floor(lidar, rgb, preset.classes, preset.radius_m, repeats)
+                t_import = float(np.median([float(subprocess.run(
+                    [sys.executable, "-c", SCIPY_SPATIAL_IMPORT], check=True, capture_output=True, text=True).stdout)
+                    for _ in range(repeats)]))
+                print(f"  the filter's KD-tree floor: `import scipy.spatial` {t_import:.2f} s (fresh process) + "
+                      f"cKDTree build and bounded query of the same points {t_tree:.2f} s (in-process); "
+                      f"I/O floor + KD-tree floor = {t_floor + t_import + t_tree:.2f} s", flush=True)
 
 
 def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:

@@ -45,3 +45,28 @@ def test_without_torch_the_light_commands_run_and_the_detectors_say_what_to_inst
     assert refused.returncode == 1 and "Traceback" not in refused.stderr, refused.stderr
     assert refused.stderr.strip() == ("error: this command runs the detectors, which need PyTorch: pip install "
                                       "'lt3d-fuse[detectors]' (the CPU wheel: pip install torch==2.13.0)")
+
+
+def test_commands_do_not_import_pandas_and_to_pandas_still_works(small_tables, tmp_path):
+    """pyarrow imports pandas at its first array (0.2-0.4 s of start-up); the command line settles
+    that probe without pandas. Checked in a fresh process: a filter and an eval leave pandas
+    unimported, and a pandas conversion afterwards still works where pandas is installed."""
+    import importlib.util
+
+    d = small_tables
+    code = ("import sys\nfrom lt3d.cli import main\n"
+            "for argv in (sys.argv[1:10], sys.argv[10:]):\n"
+            "    try:\n        main(argv)\n    except SystemExit as exc:\n        assert exc.code in (0, None), exc.code\n"
+            "assert 'pandas' not in sys.modules, 'a command imported pandas'\n"
+            "from lt3d.tables import read_parquet\n"
+            "table = read_parquet(sys.argv[9])\n"
+            "try:\n    import pandas\nexcept ImportError:\n    print('no pandas')\n"
+            "else:\n    frame = table.to_pandas()\n    assert len(frame) == len(table) > 0\n"
+            "    assert list(frame['score']) == list(table.col('score'))\n    print('to_pandas ok')\n")
+    argv = ["filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--radius", "2", "-o",
+            tmp_path / "f.parquet", "eval", "--gt", d / "gt", "--pred", tmp_path / "f.parquet", "-o", tmp_path / "ev",
+            "--no-plots", "-q"]
+    out = subprocess.run([sys.executable, "-c", code, *map(str, argv)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    expected = "to_pandas ok" if importlib.util.find_spec("pandas") else "no pandas"
+    assert out.stdout.strip().splitlines()[-1] == expected

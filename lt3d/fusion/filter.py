@@ -102,10 +102,13 @@ class Filter(ComposableStage):
         use_3d = self.use_3d if self.use_3d is not None else lidar.frame is Frame.EGO
         samples = tuple(unique_strings(lidar, "sample_token"))
         classes = tuple(sorted(unique_strings(lidar, "label")))
-        lidar_group = self._groups(lidar, samples, classes)[rows]
-        rgb_group = self._groups(rgb, samples, classes)
+        lidar_group, lidar_class = self._groups(lidar, samples, classes)
+        lidar_group = lidar_group[rows]
+        rgb_group, rgb_class = self._groups(rgb, samples, classes)
         # RGB boxes of samples or classes that no queried LiDAR box has cannot matter.
         eligible = rgb_group >= 0
+        if not self.class_agnostic and not rows.all():
+            eligible &= np.isin(rgb_class, np.unique(lidar_class[rows]))
         if self.min_rgb_score > 0:
             eligible &= rgb.col("score").astype(np.float64) >= self.min_rgb_score
         if not eligible.any():
@@ -113,7 +116,11 @@ class Filter(ComposableStage):
         cols = ("x", "y", "z") if use_3d else ("x", "y")
 
         def coords(table: Table, mask: np.ndarray, group: np.ndarray) -> np.ndarray:
-            return np.column_stack([*(table.col(c)[mask] for c in cols), group * GROUP_SEPARATION_M]).astype(np.float64)
+            points = np.empty((len(group), len(cols) + 1))  # float64, filled in place
+            for i, c in enumerate(cols):
+                points[:, i] = table.col(c)[mask]
+            np.multiply(group, GROUP_SEPARATION_M, out=points[:, -1])
+            return points
 
         # Unbalanced, non-compact trees build several times faster and query as fast here.
         tree = cKDTree(coords(rgb, eligible, rgb_group[eligible]), balanced_tree=False, compact_nodes=False)
@@ -122,13 +129,15 @@ class Filter(ComposableStage):
         out[rows], _ = tree.query(coords(lidar, rows, lidar_group), k=1, distance_upper_bound=bound, workers=-1)
         return out
 
-    def _groups(self, table: Table, samples: tuple[str, ...], classes: tuple[str, ...]) -> np.ndarray:
-        """(N,) int64 group per row: sample (x class unless class-agnostic); -1 outside them."""
+    def _groups(self, table: Table, samples: tuple[str, ...],
+                classes: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray | None]:
+        """((N,) int64 group per row: sample (x class unless class-agnostic), -1 outside them;
+        (N,) int64 class code per row, -1 outside ``classes``, or None when class-agnostic)."""
         s = column_codes(table, "sample_token", samples)
         if self.class_agnostic:
-            return s
+            return s, None
         c = column_codes(table, "label", classes)
-        return np.where((s >= 0) & (c >= 0), s * len(classes) + c, -1)
+        return np.where((s >= 0) & (c >= 0), s * len(classes) + c, -1), c
 
     def radii_per_row(self, lidar: Table) -> np.ndarray:
         """(N,) the radius that applies to each LiDAR row; NaN for classes that pass through."""
