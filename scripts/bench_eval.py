@@ -149,7 +149,8 @@ def noisy_detections(gt_path: Path, preds_per_sample: int, seed: int):
     return table_from_columns(merged, TableKind.BOXES3D, frame=gt.frame, taxonomy=gt.taxonomy, samples=gt.samples)
 
 
-def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path | None) -> None:
+def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path | None,
+                  world: Path | None = None) -> None:
     from lt3d.convert.nuscenes_json import write_nuscenes_results
 
     with tempfile.TemporaryDirectory(prefix="lt3d-bench-eval-") as tmp:
@@ -157,9 +158,13 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
         if keep is not None:
             keep.mkdir(parents=True)
             tmp = keep
-        world = tmp / "world"
-        t_synth = timed_process([LT3D_FUSE, "synth", "-o", str(world), "--scenes", str(scenes),
-                                 "--samples-per-scene", "40", "--tables-only", "--workers", "2"])
+        if world is None:
+            world = tmp / "world"
+            t_synth = timed_process([LT3D_FUSE, "synth", "-o", str(world), "--scenes", str(scenes),
+                                     "--samples-per-scene", "40", "--tables-only", "--workers", "2"])
+            made = f"made in {t_synth:.0f} s"
+        else:
+            made = f"given: {world}"
         gt_dir = tmp / "gt"
         gt_cmd = [LT3D_FUSE, "gt", "--dataroot", str(world), "--split", "val", "--taxonomy", "nuscenes", "-o"]
         t_gt = timed_process([*gt_cmd, str(gt_dir)])
@@ -167,7 +172,7 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
         results = tmp / "results.json"
         write_nuscenes_results(pred, results)
         n_samples = len(pred.samples)
-        print(f"whole process: tables-only world of {scenes} scenes x 40 samples (made in {t_synth:.0f} s); "
+        print(f"whole process: tables-only world of {scenes} scenes x 40 samples ({made}); "
               f"val split {n_samples} samples, {len(pred)} predictions ({preds_per_sample}/sample), "
               f"results JSON {results.stat().st_size / 2**20:.0f} MiB", flush=True)
         ours_cmd = [LT3D_FUSE, "eval", "--gt", str(gt_dir), "--pred", str(results), "--protocol", "nuscenes",
@@ -363,6 +368,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (median)")
     parser.add_argument("--skip-kernels", action="store_true")
     parser.add_argument("--keep", type=Path, help="a new folder to keep the whole-process files in")
+    parser.add_argument("--world", type=Path,
+                        help="an existing tables-only world for the whole-process section (`lt3d-fuse synth "
+                             "--tables-only --samples-per-scene 40 --scenes N`, N as --scenes/--full say) instead "
+                             "of making one")
     parser.add_argument("--sections", default="startup,whole,kernels",
                         help="comma-separated subset of startup, whole, kernels, matching (the numpy/numba "
                              "matcher break-even; not in the default)")
@@ -374,7 +383,8 @@ def main() -> None:
     if "startup" in sections:
         startup(max(args.repeats, 11))
     if "whole" in sections:
-        whole_process(args.scenes or (850 if args.full else 75), args.preds_per_sample, args.repeats, args.keep)
+        whole_process(args.scenes or (850 if args.full else 75), args.preds_per_sample, args.repeats, args.keep,
+                      args.world)
     if "kernels" in sections:
         kernels(args)
     if "matching" in sections:
