@@ -182,11 +182,19 @@ class NuScenesDataset:
         def floats(width: int):
             return lambda values: stack_floats(values, width, len(values))
 
+        # Every prev/next token is also some record's token: one string object per distinct token
+        # (the first seen), so the 2 x 1.9 M prev/next strings of trainval are not held twice.
+        pool: dict[str, str] = {}
+
+        def shared(values: list[str]) -> list[str]:
+            return list(map(pool.setdefault, values, values))
+
         cols = load_columns(table_root, "sample_annotation", {
-            "token": list, "sample_token": self.sample.many, "instance_token": self.instance.many,
-            "translation": floats(3), "size": floats(3), "rotation": floats(4), "prev": list, "next": list,
+            "token": shared, "sample_token": self.sample.many, "instance_token": self.instance.many,
+            "translation": floats(3), "size": floats(3), "rotation": floats(4), "prev": shared, "next": shared,
             "num_lidar_pts": ints, "num_radar_pts": ints,
             "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object), "attribute_tokens": attribute})
+        pool.clear()
         # load_columns gives every field at least one part (an empty table: one empty part).
         tokens = [t for part in cols["token"] for t in part]
         self.ann_attribute = np.concatenate(cols["attribute_tokens"])
@@ -366,14 +374,20 @@ class NuScenesDataset:
     # --- ground truth --------------------------------------------------------------------------
     @cached_property
     def ann_velocity(self) -> np.ndarray:
-        """(A,2) velocity per annotation, m/s, as the devkit's ``box_velocity`` (NaN if unknown)."""
-        idx = np.arange(len(self.ann.tokens))
-        has_prev, has_next = self.ann_prev >= 0, self.ann_next >= 0
-        first = np.where(has_prev, self.ann_prev, idx)
-        last = np.where(has_next, self.ann_next, idx)
+        """(A,2) velocity per annotation, m/s, as the devkit's ``box_velocity`` (NaN if unknown);
+        kept for the per-sample readers, which come back to every annotation."""
+        return self.annotation_velocity(np.arange(len(self.ann.tokens)))
+
+    def annotation_velocity(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),2) velocity of the annotations ``rows``, m/s, as ``ann_velocity``: a split's
+        export computes only its own rows (trainval's 1.9 M rows would cost ~0.3 GiB of temporaries)."""
+        prev, next_ = self.ann_prev[rows], self.ann_next[rows]
+        has_prev, has_next = prev >= 0, next_ >= 0
+        first = np.where(has_prev, prev, rows)
+        last = np.where(has_next, next_, rows)
         diff = self.ann_translation[last] - self.ann_translation[first]
-        ts = self.sample_timestamp[self.ann_sample]
-        time_diff = 1e-6 * ts[last].astype(np.float64) - 1e-6 * ts[first].astype(np.float64)
+        ts_first, ts_last = (self.sample_timestamp[self.ann_sample[a]].astype(np.float64) for a in (first, last))
+        time_diff = 1e-6 * ts_last - 1e-6 * ts_first
         max_diff = np.where(has_prev & has_next, 2 * MAX_TIME_DIFF_S, MAX_TIME_DIFF_S)
         valid = (has_prev | has_next) & (time_diff <= max_diff)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -411,7 +425,7 @@ class NuScenesDataset:
 
     def _boxes(self, rows: np.ndarray, labels: np.ndarray, taxonomy: str | None, samples: tuple[str, ...]) -> Table:
         rot = self.ann_rotation[rows]
-        vel = self.ann_velocity[rows]
+        vel = self.annotation_velocity(rows)
         cols = {
             "sample_token": np.asarray(self.sample.tokens, dtype=object)[self.ann_sample[rows]],
             "label": labels,
