@@ -53,29 +53,16 @@ NuScenesEval(nusc, config_factory("detection_cvpr_2019"), results, eval_set="val
 """
 
 
-# The part of any evaluation of a results JSON that no reader avoids: its bytes decoded (msgspec, the
-# fastest decoder installed, into untracked typed structs, its fastest mode), timed in a fresh process.
+# The part of any evaluation of a results JSON that no reader avoids: its bytes decoded, with the
+# reader's own typed structs (msgspec's fastest mode: no dicts, no GC tracking) but none of the
+# reader's column building or checks, timed in a fresh process.
 JSON_DECODE = """
 import sys, time
-from typing import Optional
 import msgspec
-
-class Box(msgspec.Struct, gc=False):
-    translation: tuple[float, float, float]
-    size: tuple[float, float, float]
-    rotation: tuple[float, float, float, float]
-    detection_name: str
-    detection_score: float
-    velocity: Optional[tuple[float, float]] = None
-    attribute_name: Optional[str] = None
-
-class Results(msgspec.Struct):
-    results: dict[str, list[Box]]
-    meta: dict = {}
-
+from lt3d.convert.nuscenes_json import _Results
 t0 = time.perf_counter()
 with open(sys.argv[1], "rb") as f:
-    msgspec.json.decode(f.read(), type=Results)
+    msgspec.json.decode(f.read(), type=_Results)
 print(time.perf_counter() - t0)
 """
 
@@ -188,7 +175,7 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
         t_decode = float(np.median([float(subprocess.run([sys.executable, "-c", JSON_DECODE, str(results)], check=True,
                                                          capture_output=True, text=True).stdout)
                                     for _ in range(repeats)]))
-        print(f"  floor: reading and decoding the results JSON alone (msgspec typed structs, in a fresh process) {t_decode:.2f} s",
+        print(f"  floor: reading and decoding the results JSON alone (the reader's msgspec structs, in a fresh process) {t_decode:.2f} s",
               flush=True)
         t_dev = timed_process([sys.executable, "-c", DEVKIT_WHOLE, str(world), str(results), str(tmp / "devkit")])
         ours = json.loads((tmp / "ours0" / "metrics_summary.json").read_text())
