@@ -107,45 +107,74 @@ def _check_table(table: Table, cfg: EvalConfig, what: str, gt: bool) -> None:
     raise_if_problems(problems, what)
 
 
-def _to_arrays(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, ego_xyz: np.ndarray,
-               attributes: tuple[str, ...]) -> EvalBoxes:
-    sample = column_codes(table, "sample_token", sample_tokens)
-    # Group rows by sample in sample-list order, keeping row order inside a sample (the devkit's order).
-    perm = np.argsort(sample, kind="stable")
+@dataclass(frozen=True)
+class _Located:
+    """What the filters need of every row of a table, before any row is dropped: (N,) sample
+    code, label code, (N,3) float64 centre, ego distance, sensor points, and the row's position in
+    the devkit's box order (rows grouped by sample in sample-list order, file order inside one)."""
+
+    sample: np.ndarray
+    label: np.ndarray
+    xyz: np.ndarray
+    ego_dist: np.ndarray
+    num_pts: np.ndarray
+    devkit_index: np.ndarray
+
+
+def _locate(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, ego_xyz: np.ndarray) -> _Located:
     n = len(table)
-    # The full quaternion when stored: its yaw is what the devkit computes, float32 yaw is not.
-    has_quat = all(table.has(c) for c in QUAT_WXYZ_COLS)
-    yaw = quat_to_yaw(table_quaternions(table)) if has_quat else table.col("yaw").astype(np.float64)
-    xyz = np.stack([table.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(n, 3)
+    sample = column_codes(table, "sample_token", sample_tokens)
+    xyz = np.empty((n, 3))
+    for i, c in enumerate(("x", "y", "z")):
+        xyz[:, i] = table.col(c)
     delta = xyz - ego_xyz[sample] if n else xyz
     if cfg.taxonomy.range_metric == "bev":
         ego_dist = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
     else:
         ego_dist = np.sqrt(np.sum(delta * delta, axis=1))
-    attr = np.maximum(column_codes(table, "attribute", attributes), 0) if table.has("attribute") else np.zeros(n, np.int64)
-    num_pts = sensor_points(table)
-    boxes = EvalBoxes(
-        sample=sample,
-        label=column_codes(table, "label", cfg.class_names).astype(np.int32),
-        xyz=xyz,
-        lwh=np.stack([table.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1).reshape(n, 3),
+    devkit_index = np.empty(n, np.int64)
+    devkit_index[np.argsort(sample, kind="stable")] = np.arange(n)
+    return _Located(sample, column_codes(table, "label", cfg.class_names).astype(np.int32), xyz, ego_dist,
+                    sensor_points(table), devkit_index)
+
+
+def _gather(table: Table, located: _Located, rows: np.ndarray, attributes: tuple[str, ...]) -> EvalBoxes:
+    """The EvalBoxes of ``rows`` (table row indices, in the order wanted), each field gathered once
+    from the table's columns (the float32 columns are gathered before widening: half the bytes)."""
+    n = len(rows)
+
+    def floats(columns: tuple[str, ...]) -> np.ndarray:
+        out = np.empty((n, len(columns)))
+        for i, c in enumerate(columns):
+            out[:, i] = table.col(c)[rows]
+        return out
+
+    # The full quaternion when stored: its yaw is what the devkit computes, float32 yaw is not.
+    if all(table.has(c) for c in QUAT_WXYZ_COLS):
+        yaw = quat_to_yaw(floats(QUAT_WXYZ_COLS)) if n else np.zeros(0)
+    else:
+        yaw = table.col("yaw")[rows].astype(np.float64)
+    attr = (np.maximum(column_codes(table, "attribute", attributes), 0)[rows] if table.has("attribute")
+            else np.zeros(n, np.int64))
+    return EvalBoxes(
+        sample=located.sample[rows],
+        label=located.label[rows],
+        xyz=located.xyz[rows],
+        lwh=floats(("length", "width", "height")),
         yaw=yaw,
-        vel=np.stack([table.col("vx").astype(np.float64), table.col("vy").astype(np.float64)], axis=1).reshape(n, 2),
+        vel=floats(("vx", "vy")),
         attr=attr,
-        score=table.col("score").astype(np.float64) if table.has("score") else np.zeros(n),
-        order=np.zeros(n, np.int64),
-        ego_dist=ego_dist,
-        num_pts=num_pts,
-        row=np.arange(n, dtype=np.int64),
+        score=table.col("score")[rows].astype(np.float64) if table.has("score") else np.zeros(n),
+        order=located.devkit_index[rows],
+        ego_dist=located.ego_dist[rows],
+        num_pts=located.num_pts[rows],
+        row=rows.astype(np.int64),
     )
-    if n and np.any(np.diff(sample) < 0):
-        boxes = boxes.subset(perm)
-    return replace(boxes, order=np.arange(n, dtype=np.int64))
 
 
-def _in_bike_rack(boxes: EvalBoxes, racks: Table | None, sample_tokens: tuple[str, ...], cfg: EvalConfig) -> np.ndarray:
+def _in_bike_rack(boxes: _Located, racks: Table | None, sample_tokens: tuple[str, ...], cfg: EvalConfig) -> np.ndarray:
     """(N,) bool: bicycle/motorcycle centre inside a bike-rack box of its sample (3D, rack rotation)."""
-    flagged = np.zeros(len(boxes), dtype=bool)
+    flagged = np.zeros(len(boxes.sample), dtype=bool)
     cycle_classes = [cfg.taxonomy.index(c) for c in ("bicycle", "motorcycle") if c in cfg.class_names]
     if racks is None or len(racks) == 0 or not cycle_classes or not cfg.bike_rack_filter:
         return flagged
@@ -194,11 +223,11 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
     return pred.filter(rank < limit)
 
 
-def ranked(pred: EvalBoxes, keep: np.ndarray) -> EvalBoxes:
-    """The kept predictions by class, then score descending, ties by higher devkit index first
-    (one copy: the mask and the order are applied together)."""
+def ranking(located: _Located, score: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The kept rows by class, then score descending, ties by the higher devkit index first (the
+    devkit's ``sorted(...)[::-1]``)."""
     rows = np.flatnonzero(keep)
-    return pred.subset(rows[np.lexsort((-pred.order[rows], -pred.score[rows], pred.label[rows]))])
+    return rows[np.lexsort((-located.devkit_index[rows], -score[rows], located.label[rows]))]
 
 
 def prepare_inputs(
@@ -246,19 +275,23 @@ def prepare_inputs(
     sample_tokens_ordered = tuple(pred_order)
     ego_xyz = _ego_positions(frames, sample_tokens_ordered, gt.frame)
     attributes = ("", *sorted({a for t in (gt, pred) if t.has("attribute") for a in unique_strings(t, "attribute")} - {""}))
-    gt_boxes = _to_arrays(gt, sample_tokens_ordered, cfg, ego_xyz, attributes)
-    pred_boxes = _to_arrays(pred, sample_tokens_ordered, cfg, ego_xyz, attributes)
+    gt_at, pred_at = (_locate(t, sample_tokens_ordered, cfg, ego_xyz) for t in (gt, pred))
     ranges = np.array([cfg.class_range_m[c] for c in cfg.class_names], dtype=np.float64)
 
-    def keep(boxes: EvalBoxes, is_gt: bool) -> np.ndarray:
-        mask = boxes.ego_dist < ranges[boxes.label]
+    def keep(located: _Located, is_gt: bool) -> np.ndarray:
+        mask = located.ego_dist < ranges[located.label]
         if is_gt and cfg.points_filter:
-            mask &= boxes.num_pts != 0
-        return mask & ~_in_bike_rack(boxes, bike_racks, sample_tokens_ordered, cfg)
+            mask &= located.num_pts != 0
+        return mask & ~_in_bike_rack(located, bike_racks, sample_tokens_ordered, cfg)
 
+    # Rows are chosen and ordered first, then every field gathered once in that order.
+    gt_rows = np.argsort(gt_at.devkit_index)  # grouped by sample
+    gt_rows = gt_rows[keep(gt_at, True)[gt_rows]]
+    pred_score = pred.col("score").astype(np.float64) if pred.has("score") else np.zeros(len(pred))
+    pred_rows = ranking(pred_at, pred_score, keep(pred_at, False))
     return EvalInputs(
-        gt=gt_boxes.subset(keep(gt_boxes, True)),
-        pred=ranked(pred_boxes, keep(pred_boxes, False)),
+        gt=_gather(gt, gt_at, gt_rows, attributes),
+        pred=_gather(pred, pred_at, pred_rows, attributes),
         sample_tokens=sample_tokens_ordered,
         num_pred_input=len(pred),
         num_gt_input=len(gt),
