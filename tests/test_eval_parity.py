@@ -61,6 +61,22 @@ def test_nuscenes_protocol_matches_devkit(seed, matcher):
     _compare(ours, theirs, cfg)
 
 
+def test_rows_not_grouped_by_sample_match_devkit(matcher):
+    """Tables whose rows interleave samples (as a user's concatenation can): the devkit's box order
+    is per sample in row order, which our grouping must reproduce for score ties."""
+    import_devkit()
+    case = make_case(n_samples=30, gt_per_sample=20, preds_per_sample=120, taxonomy="nuscenes", seed=7,
+                     tie_fraction=0.3)
+    rng = np.random.default_rng(0)
+    gt, pred = (t.take(rng.permutation(len(t))) for t in (case.gt, case.pred))
+    assert np.any(pred.col("sample_token")[1:] != pred.col("sample_token")[:-1])
+    cfg = load_config("nuscenes")
+    ours = evaluate(gt, pred, cfg, frames=case.frames, bike_racks=case.bike_racks).summary
+    theirs, _ = run_devkit(gt, pred, case.frames, case.bike_racks, cfg)
+    assert ours["mean_ap"] > 0.05
+    _compare(ours, theirs, cfg)
+
+
 @pytest.mark.parametrize("seed", [3, 4])
 def test_lt3d_standard_ap_matches_devkit_algorithm_with_18_classes(seed, matcher):
     import_devkit()

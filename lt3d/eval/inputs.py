@@ -132,8 +132,11 @@ def _locate(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, ego_x
         ego_dist = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
     else:
         ego_dist = np.sqrt(np.sum(delta * delta, axis=1))
-    devkit_index = np.empty(n, np.int64)
-    devkit_index[np.argsort(sample, kind="stable")] = np.arange(n)
+    if n and np.any(sample[1:] < sample[:-1]):
+        devkit_index = np.empty(n, np.int64)
+        devkit_index[np.argsort(sample, kind="stable")] = np.arange(n)
+    else:  # already grouped by sample, as the files lt3d writes are
+        devkit_index = np.arange(n, dtype=np.int64)
     return _Located(sample, column_codes(table, "label", cfg.class_names).astype(np.int32), xyz, ego_dist,
                     sensor_points(table), devkit_index)
 
@@ -285,7 +288,8 @@ def prepare_inputs(
         return mask & ~_in_bike_rack(located, bike_racks, sample_tokens_ordered, cfg)
 
     # Rows are chosen and ordered first, then every field gathered once in that order.
-    gt_rows = np.argsort(gt_at.devkit_index)  # grouped by sample
+    gt_rows = np.empty(len(gt), np.int64)
+    gt_rows[gt_at.devkit_index] = np.arange(len(gt))  # grouped by sample
     gt_rows = gt_rows[keep(gt_at, True)[gt_rows]]
     pred_score = pred.col("score").astype(np.float64) if pred.has("score") else np.zeros(len(pred))
     pred_rows = ranking(pred_at, pred_score, keep(pred_at, False))
