@@ -38,6 +38,23 @@ def test_roundtrip_keeps_types_metadata_and_extra_columns(tmp_path):
     assert list(path.parent.iterdir()) == [path]  # no temp file left behind
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_string_codes_equal_a_python_lookup_for_plain_and_dictionary_columns(seed):
+    """Codes of plain and dictionary-encoded chunked columns (nulls, empty and all-null chunks,
+    values outside the list) equal ``values.index(v)`` or -1, computed row by row here."""
+    from lt3d.tables.table import string_codes
+
+    rng = np.random.default_rng(seed)
+    pool = ["a", "bb", "c", "d", None]
+    chunks = [[pool[i] for i in rng.integers(0, 5, rng.integers(0, 30))] for _ in range(4)] + [[None, None], []]
+    values = [v for v in ("bb", "d", "zz", "a") if rng.random() < 0.8]
+    expected = [values.index(v) if v in values else -1 for chunk in chunks for v in chunk]
+    plain = pa.chunked_array([pa.array(c, pa.string()) for c in chunks])
+    coded = pa.chunked_array([pa.array(c, pa.string()).dictionary_encode() for c in chunks])
+    assert string_codes(plain, values).tolist() == expected
+    assert string_codes(coded, values).tolist() == expected
+
+
 def test_dictionary_strings_read_as_codes_decode_and_write_back_plain(tmp_path):
     """``dictionary_strings=True`` keeps string columns as dictionary codes in memory; values,
     validation and the file written back are those of a plain read."""

@@ -108,7 +108,9 @@ class Filter(ComposableStage):
         # RGB boxes of samples or classes that no queried LiDAR box has cannot matter.
         eligible = rgb_group >= 0
         if not self.class_agnostic and not rows.all():
-            eligible &= np.isin(rgb_class, np.unique(lidar_class[rows]))
+            queried = np.zeros(len(classes), dtype=bool)  # classes come from the LiDAR table: codes >= 0
+            queried[lidar_class[rows]] = True
+            eligible &= queried[np.maximum(rgb_class, 0)]  # rows outside the classes are already ineligible
         if self.min_rgb_score > 0:
             eligible &= rgb.col("score").astype(np.float64) >= self.min_rgb_score
         if not eligible.any():

@@ -196,16 +196,22 @@ def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -
     if not pa.types.is_dictionary(column.type):
         return pc.fill_null(pc.index_in(column, value_set=value_set), -1).to_numpy(
             zero_copy_only=False).astype(np.int64)
-    parts = []
+    out = np.empty(len(column), np.int64)
+    start = 0
     for chunk in column.chunks:
+        stop = start + len(chunk)
         of_value = pc.fill_null(pc.index_in(chunk.dictionary, value_set=value_set), -1).to_numpy(
             zero_copy_only=False).astype(np.int64)
-        indices = chunk.indices.to_numpy(zero_copy_only=False)
-        codes = of_value[np.nan_to_num(indices, nan=0).astype(np.int64)] if len(of_value) else np.full(len(chunk), -1)
-        if chunk.null_count:
-            codes[np.asarray(chunk.is_null())] = -1
-        parts.append(codes)
-    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        if not len(of_value):
+            out[start:stop] = -1
+        else:
+            # Null rows take code 0 here and -1 below; the indices stay int32, read without a copy.
+            indices = chunk.indices if not chunk.null_count else pc.fill_null(chunk.indices, 0)
+            np.take(of_value, indices.to_numpy(zero_copy_only=False), out=out[start:stop])
+            if chunk.null_count:
+                out[start:stop][np.asarray(chunk.is_null())] = -1
+        start = stop
+    return out
 
 
 def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
