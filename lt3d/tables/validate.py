@@ -92,10 +92,17 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
     def _rows(mask: np.ndarray) -> str:
         return _rows_of(mask, tokens)
 
+    values_of: dict[str, np.ndarray] = {}
+
     def column_values(name: str) -> np.ndarray:
         # In the column's own dtype (float32 stays float32: the checks need no float64 copy);
-        # nulls come back as NaN.
-        return data.column(name).to_numpy(zero_copy_only=False)
+        # nulls come back as NaN. A chunk without nulls is viewed, not copied, and each column is
+        # read once however many checks look at it.
+        if name not in values_of:
+            chunks = data.column(name).chunks
+            parts = [c.to_numpy(zero_copy_only=False) for c in chunks]
+            values_of[name] = parts[0] if len(parts) == 1 else data.column(name).to_numpy(zero_copy_only=False)
+        return values_of[name]
 
     for name in FINITE_COLUMNS[kind]:
         if not numeric(name):
