@@ -228,9 +228,18 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
 
 def ranking(located: _Located, score: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """The kept rows by class, then score descending, ties by the higher devkit index first (the
-    devkit's ``sorted(...)[::-1]``)."""
-    rows = np.flatnonzero(keep)
-    return rows[np.lexsort((-located.devkit_index[rows], -score[rows], located.label[rows]))]
+    devkit's ``sorted(...)[::-1]``).
+
+    Two stable sorts instead of a three-key lexsort: the rows in descending devkit index, then by
+    score, then by class as int16 (numpy's stable sort of 16-bit keys is a radix sort)."""
+    rows = np.flatnonzero(keep)[::-1]
+    index = located.devkit_index[rows]
+    if np.any(index[1:] > index[:-1]):  # not grouped by sample: put them in descending devkit order
+        rows = rows[np.argsort(-index, kind="stable")]
+    rows = rows[np.argsort(-score[rows], kind="stable")]
+    label = located.label[rows]
+    key = label.astype(np.int16) if len(label) and int(label.max()) < 2**15 else label
+    return rows[np.argsort(key, kind="stable")]
 
 
 def prepare_inputs(
