@@ -36,6 +36,8 @@ from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
 
+# Read a chunk at a time (``load_columns``): the tables of millions of rows.
+CHUNKED_TABLES = ("sample_data", "sample_annotation")
 TABLES = ("sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "sample_annotation", "instance",
           "category", "attribute", "scene", "log", "visibility")
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
@@ -112,19 +114,20 @@ class NuScenesDataset:
         gc_was_enabled = gc.isenabled()
         gc.disable()
         try:
-            raw = {name: load_table(table_root, name) for name in TABLES if name != "sample_annotation"}
+            raw = {name: load_table(table_root, name) for name in TABLES if name not in CHUNKED_TABLES}
             cat_name = {c.token: c.name for c in raw["category"]}
             attr_name = {a.token: a.name for a in raw["attribute"]}
             instances = raw["instance"]
-            self._build(raw)
+            self._build(raw, table_root)
             del raw  # the other tables' records go before the annotations are decoded
             self._build_annotations(table_root, instances, cat_name, attr_name)
         finally:
             if gc_was_enabled:
                 gc.enable()
 
-    def _build(self, raw: dict[str, list]) -> None:
-        """Columnar arrays from the decoded records (``lt3d.data.nuscenes_tables``)."""
+    def _build(self, raw: dict[str, list], table_root: Path) -> None:
+        """Columnar arrays from the decoded records (``lt3d.data.nuscenes_tables``); sample_data
+        (2.6 M rows in v1.0-trainval) read a chunk at a time once the tables it refers to are indexed."""
         sensors = raw["sensor"]
         sensor_channel = {s.token: s.channel for s in sensors}
         sensor_modality = {s.token: s.modality for s in sensors}
@@ -147,18 +150,30 @@ class NuScenesDataset:
         self.sample = _Index([s.token for s in samples])
         self.sample_scene = self.scene.many([s.scene_token for s in samples])
         self.sample_timestamp = np.fromiter((s.timestamp for s in samples), dtype=np.int64, count=len(samples))
-        sd = raw["sample_data"]
-        self.sd = _Index([d.token for d in sd])
-        self.sd_sample = self.sample.many([d.sample_token for d in sd])
-        self.sd_ego = self.ego.many([d.ego_pose_token for d in sd])
-        self.sd_cs = self.cs.many([d.calibrated_sensor_token for d in sd])
-        self.sd_timestamp = np.fromiter((d.timestamp for d in sd), dtype=np.int64, count=len(sd))
-        self.sd_key = np.fromiter((d.is_key_frame for d in sd), dtype=bool, count=len(sd))
-        self.sd_filename = [d.filename for d in sd]
-        self.sd_prev = self.sd.many([d.prev for d in sd])
-        self.sd_wh = np.fromiter(itertools.chain.from_iterable((d.width or 0, d.height or 0) for d in sd),
-                                 dtype=np.int64, count=2 * len(sd)).reshape(-1, 2)
-        channel = np.array(self.cs_channel, dtype=object)[self.sd_cs] if len(sd) else np.zeros(0, dtype=object)
+        pool: dict[str, str] = {}  # one string per distinct token (prev tokens are record tokens)
+
+        def shared(values: list[str]) -> list[str]:
+            return list(map(pool.setdefault, values, values))
+
+        def ints(values: list) -> np.ndarray:
+            return np.fromiter((v or 0 for v in values), dtype=np.int64, count=len(values))
+
+        sd = load_columns(table_root, "sample_data", {
+            "token": shared, "sample_token": self.sample.many, "ego_pose_token": self.ego.many,
+            "calibrated_sensor_token": self.cs.many, "timestamp": ints,
+            "is_key_frame": lambda v: np.fromiter(v, dtype=bool, count=len(v)), "filename": list, "prev": shared,
+            "width": ints, "height": ints})
+        pool.clear()
+        self.sd = _Index([t for part in sd.pop("token") for t in part])
+        self.sd_sample = np.concatenate(sd.pop("sample_token"))
+        self.sd_ego = np.concatenate(sd.pop("ego_pose_token"))
+        self.sd_cs = np.concatenate(sd.pop("calibrated_sensor_token"))
+        self.sd_timestamp = np.concatenate(sd.pop("timestamp"))
+        self.sd_key = np.concatenate(sd.pop("is_key_frame"))
+        self.sd_filename = [f for part in sd.pop("filename") for f in part]
+        self.sd_prev = self.sd.many([t for part in sd.pop("prev") for t in part])
+        self.sd_wh = np.stack([np.concatenate(sd.pop("width")), np.concatenate(sd.pop("height"))], axis=1)
+        channel = np.array(self.cs_channel, dtype=object)[self.sd_cs] if len(self.sd_cs) else np.zeros(0, dtype=object)
         # Keyframe sample_data per (sample, channel), as the devkit's sample['data'].
         self.keyframe: dict[str, np.ndarray] = {}
         for ch in (LIDAR, *CAMERAS):
@@ -166,6 +181,7 @@ class NuScenesDataset:
             table = np.full(len(samples), -1, np.int64)
             table[self.sd_sample[rows]] = rows
             self.keyframe[ch] = table
+
     def _build_annotations(self, table_root: Path, instances: list, cat_name: dict[str, str],
                            attr_name: dict[str, str]) -> None:
         """The instance index and the annotation columns, the annotations a chunk of records at a
@@ -195,25 +211,34 @@ class NuScenesDataset:
             "num_lidar_pts": ints, "num_radar_pts": ints,
             "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object), "attribute_tokens": attribute})
         pool.clear()
+
+        # Each field's parts are dropped as soon as they are joined (cols.pop): at trainval scale
+        # holding every part beside every joined column doubled ~0.5 GB at the end of the load.
+        def joined(field: str) -> np.ndarray:
+            return np.concatenate(cols.pop(field))
+
+        def flat(field: str) -> list:
+            return [t for part in cols.pop(field) for t in part]
+
         # load_columns gives every field at least one part (an empty table: one empty part).
-        tokens = [t for part in cols["token"] for t in part]
-        self.ann_attribute = np.concatenate(cols["attribute_tokens"])
+        tokens = flat("token")
+        self.ann_attribute = joined("attribute_tokens")
         multi = np.flatnonzero(np.equal(self.ann_attribute, None))
         if len(multi):
             raise LT3DError(f"{table_root / 'sample_annotation.json'}: {len(multi)} annotation(s) have more than one "
                             f"attribute: {summarise_items([tokens[i] for i in multi])}")
         self.ann = _Index(tokens)
-        self.ann_sample = np.concatenate(cols["sample_token"])
-        self.ann_instance = np.concatenate(cols["instance_token"])
+        self.ann_sample = joined("sample_token")
+        self.ann_instance = joined("instance_token")
         self.ann_category = instance_category[self.ann_instance]
-        self.ann_translation = np.concatenate(cols["translation"])
-        self.ann_size_wlh = np.concatenate(cols["size"])
-        self.ann_rotation = np.concatenate(cols["rotation"])
-        self.ann_prev = self.ann.many([t for part in cols["prev"] for t in part])
-        self.ann_next = self.ann.many([t for part in cols["next"] for t in part])
-        self.ann_num_lidar = np.concatenate(cols["num_lidar_pts"])
-        self.ann_num_radar = np.concatenate(cols["num_radar_pts"])
-        self.ann_visibility = np.concatenate(cols["visibility_token"])
+        self.ann_translation = joined("translation")
+        self.ann_size_wlh = joined("size")
+        self.ann_rotation = joined("rotation")
+        self.ann_prev = self.ann.many(flat("prev"))
+        self.ann_next = self.ann.many(flat("next"))
+        self.ann_num_lidar = joined("num_lidar_pts")
+        self.ann_num_radar = joined("num_radar_pts")
+        self.ann_visibility = joined("visibility_token")
 
     # --- samples and splits -------------------------------------------------------------------
     @property

@@ -137,7 +137,9 @@ def load_table(table_root: Path, name: str) -> list:
         raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
 
 
-CHUNK_BYTES = 64 << 20
+# 16 MiB of JSON is ~60 k annotation records (~50 MB of Python objects, plus a few copies of the
+# bytes) alive at once; larger chunks only raise the peak (64 MiB: ~0.2 GB more at trainval scale).
+CHUNK_BYTES = 16 << 20
 
 
 class _NotChunkable(Exception):
