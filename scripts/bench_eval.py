@@ -67,6 +67,29 @@ print(time.perf_counter() - t0)
 """
 
 
+# The eval command's steps, each timed, in one fresh process (what `lt3d-fuse eval --protocol
+# nuscenes --no-plots -q` runs, in its order; the CLI's own start-up is the --help figure).
+EVAL_PARTS = """
+import sys, tempfile, time
+t0 = time.perf_counter()
+from lt3d.data.gt_dir import read_gt_dir
+from lt3d.eval import evaluate, load_config
+from lt3d.tables.io import read_boxes3d
+t1 = time.perf_counter()
+gt_dir = read_gt_dir(sys.argv[1])
+cfg = load_config("nuscenes")
+t2 = time.perf_counter()
+pred = read_boxes3d(sys.argv[2], taxonomy=cfg.taxonomy.name, dictionary_strings=True)
+t3 = time.perf_counter()
+report = evaluate(gt_dir.gt, pred, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks)
+t4 = time.perf_counter()
+with tempfile.TemporaryDirectory() as tmp:
+    report.write(tmp)
+t5 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+"""
+
+
 def rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
@@ -177,6 +200,12 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
                                     for _ in range(repeats)]))
         print(f"  floor: reading and decoding the results JSON alone (the reader's msgspec structs, in a fresh process) {t_decode:.2f} s",
               flush=True)
+        parts = np.median([[float(v) for v in subprocess.run(
+            [sys.executable, "-c", EVAL_PARTS, str(gt_dir), str(results)], check=True, capture_output=True,
+            text=True).stdout.split()] for _ in range(repeats)], axis=0)
+        print("  its steps, timed inside one fresh process (median of {}): imports {:.2f} s, GT_DIR read {:.2f} s, "
+              "results JSON read and checked {:.2f} s, evaluation {:.2f} s, report written {:.2f} s".format(
+                  repeats, *parts), flush=True)
         t_dev = timed_process([sys.executable, "-c", DEVKIT_WHOLE, str(world), str(results), str(tmp / "devkit")])
         ours = json.loads((tmp / "ours0" / "metrics_summary.json").read_text())
         theirs = json.loads((tmp / "devkit" / "metrics_summary.json").read_text())
