@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 
 def test_light_imports_and_help_do_not_import_torch():
     code = ("import sys, lt3d, lt3d.fusion, lt3d.eval, lt3d.tables, lt3d.data.nuscenes, lt3d.cli\n"
@@ -70,3 +72,39 @@ def test_commands_do_not_import_pandas_and_to_pandas_still_works(small_tables, t
     assert out.returncode == 0, out.stderr
     expected = "to_pandas ok" if importlib.util.find_spec("pandas") else "no pandas"
     assert out.stdout.strip().splitlines()[-1] == expected
+
+
+def test_a_training_in_a_fresh_process_imports_torch_dynamo(world, tmp_path):
+    """The pandas block must not reach the detector commands: torch asks importlib.util.find_spec
+    about pandas when the optimizer imports torch._dynamo, and an error there stops training. Run
+    as a user runs it (a fresh process), since in-process tests have pandas imported already."""
+    from conftest import FAST
+
+    out = subprocess.run([sys.executable, "-m", "lt3d", "train", "centerpoint", "--dataroot", str(world), "-o",
+                          str(tmp_path / "run"), *FAST[:2], "--epochs", "1", "--samples-per-epoch", "2",
+                          "--batch-size", "2", "--workers", "0"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (tmp_path / "run" / "last.pt").is_file()
+
+
+def test_pandas_block_is_limited_to_the_table_commands():
+    """Inside the block of a table command ``import pandas`` fails; for any other command (the
+    detector ones) nothing changes and find_spec answers; outside, nothing changes."""
+    import importlib.util
+
+    from lt3d.pandas_probe import BLOCKED_FOR, command_of, pandas_blocked
+
+    assert command_of(["--quiet", "filter", "--lidar", "x"]) == "filter" and command_of(["--help"]) is None
+    assert {"train", "detect", "demo", "reproduce"}.isdisjoint(BLOCKED_FOR)
+    code = ("import importlib.util, sys\nfrom lt3d.pandas_probe import pandas_blocked\n"
+            "with pandas_blocked('train'):\n    importlib.util.find_spec('pandas')\n"
+            "with pandas_blocked('eval'):\n    try:\n        import pandas\n    except ImportError:\n        print('refused')\n"
+            "    else:\n        print('imported')\n"
+            "import pandas\nprint('after', pandas.__name__)\n")
+    if importlib.util.find_spec("pandas") is None:
+        pytest.skip("pandas is not installed: there is nothing to block (CI installs it for the devkits)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["refused", "after", "pandas"]
+    with pandas_blocked("train"):
+        assert "pandas" in sys.modules or importlib.util.find_spec("pandas") is not None

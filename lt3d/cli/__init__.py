@@ -104,10 +104,11 @@ def main(argv: list[str] | None = None) -> None:
     exit 1; SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _install_signal_handlers()
-    from lt3d.pandas_probe import pandas_blocked
+    from lt3d.pandas_probe import command_of, pandas_blocked
 
     try:
-        with pandas_blocked():  # pyarrow's pandas import is start-up time no command uses
+        # pyarrow's pandas import is start-up time that no table command uses (lt3d.pandas_probe).
+        with pandas_blocked(command_of(sys.argv[1:] if argv is None else argv)):
             app(args=argv, standalone_mode=False)
     except Interrupted as exc:
         _exit_interrupted(exc)
