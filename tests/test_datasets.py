@@ -413,3 +413,22 @@ def test_chunked_annotation_reading_equals_reading_the_table_whole(synth_root, t
     cols = load_columns(odd, "sample_annotation", {"token": list, "visibility_token": list}, chunk_bytes=300)
     assert [v for part in cols["visibility_token"] for v in part] == [r["visibility_token"] for r in records]
     assert [v for part in cols["token"] for v in part] == [r["token"] for r in records]
+
+
+def test_gc_paused_pauses_and_restores_the_collector_state():
+    import gc
+
+    from lt3d.data.nuscenes_tables import gc_paused
+
+    was = gc.isenabled()
+    try:
+        for start in (True, False):
+            gc.enable() if start else gc.disable()
+            with gc_paused():
+                assert not gc.isenabled()
+            assert gc.isenabled() is start
+            with pytest.raises(ZeroDivisionError), gc_paused():
+                1 / 0
+            assert gc.isenabled() is start
+    finally:
+        gc.enable() if was else gc.disable()

@@ -17,7 +17,7 @@ from typing import Optional
 import msgspec
 import numpy as np
 
-from lt3d.data.nuscenes_tables import stack_floats
+from lt3d.data.nuscenes_tables import gc_paused, stack_floats
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw
 from lt3d.tables.io import write_text
@@ -135,10 +135,11 @@ def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Tabl
     path = Path(path)
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
-    fast = _fast_columns(path)
-    if fast is not None:
-        cols, sample_tokens, meta = fast
-        return _results_table(path, taxonomy, cols, sample_tokens, meta)
+    with gc_paused():  # a million decoded boxes (see gc_paused)
+        fast = _fast_columns(path)
+        if fast is not None:
+            cols, sample_tokens, meta = fast
+            return _results_table(path, taxonomy, cols, sample_tokens, meta)
     doc = _load_json(path)
     results = doc["results"]
     problems: list[str] = []

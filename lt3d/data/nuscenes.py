@@ -18,7 +18,6 @@ chaining into earlier keyframes (lags 0, 0.05, 0.5, 0.55, ...).
 
 from __future__ import annotations
 
-import gc
 import itertools
 import json
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
-from lt3d.data.nuscenes_tables import load_columns, load_table, stack_floats
+from lt3d.data.nuscenes_tables import gc_paused, load_columns, load_table, stack_floats
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -108,12 +107,7 @@ class NuScenesDataset:
             raise LT3DError(f"{table_root}: no such folder (dataroot {dataroot}, version {version})")
         # sample_annotation, the largest table by far, is read in chunks (``load_columns``) once
         # the tables it refers to are indexed.
-        # The cyclic GC is paused while loading: millions of fresh containers (the records'
-        # lists) would trigger full collections that traverse everything alive, a third of the
-        # load time at trainval scale; the records hold no cycles.
-        gc_was_enabled = gc.isenabled()
-        gc.disable()
-        try:
+        with gc_paused():  # millions of decoded records (see gc_paused)
             raw = {name: load_table(table_root, name) for name in TABLES if name not in CHUNKED_TABLES}
             cat_name = {c.token: c.name for c in raw["category"]}
             attr_name = {a.token: a.name for a in raw["attribute"]}
@@ -121,9 +115,6 @@ class NuScenesDataset:
             self._build(raw, table_root)
             del raw  # the other tables' records go before the annotations are decoded
             self._build_annotations(table_root, instances, cat_name, attr_name)
-        finally:
-            if gc_was_enabled:
-                gc.enable()
 
     def _build(self, raw: dict[str, list], table_root: Path) -> None:
         """Columnar arrays from the decoded records (``lt3d.data.nuscenes_tables``); sample_data
