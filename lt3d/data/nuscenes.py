@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
-from lt3d.data.nuscenes_tables import gc_paused, load_columns, load_table, stack_floats
+from lt3d.data.nuscenes_tables import gc_paused, load_columns, load_table, stack_floats, token_pool
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -141,10 +141,7 @@ class NuScenesDataset:
         self.sample = _Index([s.token for s in samples])
         self.sample_scene = self.scene.many([s.scene_token for s in samples])
         self.sample_timestamp = np.fromiter((s.timestamp for s in samples), dtype=np.int64, count=len(samples))
-        pool: dict[str, str] = {}  # one string per distinct token (prev tokens are record tokens)
-
-        def shared(values: list[str]) -> list[str]:
-            return list(map(pool.setdefault, values, values))
+        shared = token_pool()
 
         def ints(values: list) -> np.ndarray:
             return np.fromiter((v or 0 for v in values), dtype=np.int64, count=len(values))
@@ -154,7 +151,7 @@ class NuScenesDataset:
             "calibrated_sensor_token": self.cs.many, "timestamp": ints,
             "is_key_frame": lambda v: np.fromiter(v, dtype=bool, count=len(v)), "filename": list, "prev": shared,
             "width": ints, "height": ints})
-        pool.clear()
+        del shared  # and its pool
         self.sd = _Index([t for part in sd.pop("token") for t in part])
         self.sd_sample = np.concatenate(sd.pop("sample_token"))
         self.sd_ego = np.concatenate(sd.pop("ego_pose_token"))
@@ -189,19 +186,15 @@ class NuScenesDataset:
         def floats(width: int):
             return lambda values: stack_floats(values, width, len(values))
 
-        # Every prev/next token is also some record's token: one string object per distinct token
-        # (the first seen), so the 2 x 1.9 M prev/next strings of trainval are not held twice.
-        pool: dict[str, str] = {}
-
-        def shared(values: list[str]) -> list[str]:
-            return list(map(pool.setdefault, values, values))
-
+        # Every prev/next token is also some record's token: the 2 x 1.9 M prev/next strings of
+        # trainval are then not held twice.
+        shared = token_pool()
         cols = load_columns(table_root, "sample_annotation", {
             "token": shared, "sample_token": self.sample.many, "instance_token": self.instance.many,
             "translation": floats(3), "size": floats(3), "rotation": floats(4), "prev": shared, "next": shared,
             "num_lidar_pts": ints, "num_radar_pts": ints,
             "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object), "attribute_tokens": attribute})
-        pool.clear()
+        del shared  # and its pool
 
         # Each field's parts are dropped as soon as they are joined (cols.pop): at trainval scale
         # holding every part beside every joined column doubled ~0.5 GB at the end of the load.

@@ -41,6 +41,15 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+def token_pool() -> Callable[[list[str]], list[str]]:
+    """A converter for ``load_columns`` that returns one string object per distinct value across
+    all its calls (the first seen): prev/next tokens name other records, so without it each token
+    of a trainval table is held two or three times. Drop the converter when the load is done; its
+    pool goes with it."""
+    pool: dict[str, str] = {}
+    return lambda values: list(map(pool.setdefault, values, values))
+
+
 def stack_floats(rows: Iterable[tuple], width: int, count: int) -> np.ndarray:
     """(count, width) float64 from ``count`` fixed-length tuples of decoded records: fromiter over
     the flattened values, several times np.array's speed on millions of rows."""

@@ -109,15 +109,17 @@ def _check_table(table: Table, cfg: EvalConfig, what: str, gt: bool) -> None:
 
 @dataclass(frozen=True)
 class _Located:
-    """What the filters need of every row of a table, before any row is dropped: (N,) sample
-    code, label code, (N,3) float64 centre, ego distance, sensor points, and the row's position in
-    the devkit's box order (rows grouped by sample in sample-list order, file order inside one)."""
+    """What the filters and the ranking need of every row of a table, before any row is dropped:
+    (N,) sample code, label code, (N,3) float64 centre, ego distance, sensor points, float64 score
+    (0 without a score column), and the row's position in the devkit's box order (rows grouped by
+    sample in sample-list order, file order inside one)."""
 
     sample: np.ndarray
     label: np.ndarray
     xyz: np.ndarray
     ego_dist: np.ndarray
     num_pts: np.ndarray
+    score: np.ndarray
     devkit_index: np.ndarray
 
 
@@ -137,8 +139,9 @@ def _locate(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, ego_x
         devkit_index[np.argsort(sample, kind="stable")] = np.arange(n)
     else:  # already grouped by sample, as the files lt3d writes are
         devkit_index = np.arange(n, dtype=np.int64)
+    score = table.col("score").astype(np.float64) if table.has("score") else np.zeros(n)
     return _Located(sample, column_codes(table, "label", cfg.class_names).astype(np.int32), xyz, ego_dist,
-                    sensor_points(table), devkit_index)
+                    sensor_points(table), score, devkit_index)
 
 
 def _gather(table: Table, located: _Located, rows: np.ndarray, attributes: tuple[str, ...]) -> EvalBoxes:
@@ -167,7 +170,7 @@ def _gather(table: Table, located: _Located, rows: np.ndarray, attributes: tuple
         yaw=yaw,
         vel=floats(("vx", "vy")),
         attr=attr,
-        score=table.col("score")[rows].astype(np.float64) if table.has("score") else np.zeros(n),
+        score=located.score[rows],
         order=located.devkit_index[rows],
         ego_dist=located.ego_dist[rows],
         num_pts=located.num_pts[rows],
@@ -226,7 +229,7 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
     return pred.filter(rank < limit)
 
 
-def ranking(located: _Located, score: np.ndarray, keep: np.ndarray) -> np.ndarray:
+def ranking(located: _Located, keep: np.ndarray) -> np.ndarray:
     """The kept rows by class, then score descending, ties by the higher devkit index first (the
     devkit's ``sorted(...)[::-1]``).
 
@@ -236,7 +239,7 @@ def ranking(located: _Located, score: np.ndarray, keep: np.ndarray) -> np.ndarra
     index = located.devkit_index[rows]
     if np.any(index[1:] > index[:-1]):  # not grouped by sample: put them in descending devkit order
         rows = rows[np.argsort(-index, kind="stable")]
-    rows = rows[np.argsort(-score[rows], kind="stable")]
+    rows = rows[np.argsort(-located.score[rows], kind="stable")]
     label = located.label[rows]
     key = label.astype(np.int16) if len(label) and int(label.max()) < 2**15 else label
     return rows[np.argsort(key, kind="stable")]
@@ -300,8 +303,7 @@ def prepare_inputs(
     gt_rows = np.empty(len(gt), np.int64)
     gt_rows[gt_at.devkit_index] = np.arange(len(gt))  # grouped by sample
     gt_rows = gt_rows[keep(gt_at, True)[gt_rows]]
-    pred_score = pred.col("score").astype(np.float64) if pred.has("score") else np.zeros(len(pred))
-    pred_rows = ranking(pred_at, pred_score, keep(pred_at, False))
+    pred_rows = ranking(pred_at, keep(pred_at, False))
     return EvalInputs(
         gt=_gather(gt, gt_at, gt_rows, attributes),
         pred=_gather(pred, pred_at, pred_rows, attributes),

@@ -99,9 +99,8 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
         # nulls come back as NaN. A chunk without nulls is viewed, not copied, and each column is
         # read once however many checks look at it.
         if name not in values_of:
-            chunks = data.column(name).chunks
-            parts = [c.to_numpy(zero_copy_only=False) for c in chunks]
-            values_of[name] = parts[0] if len(parts) == 1 else data.column(name).to_numpy(zero_copy_only=False)
+            column = data.column(name)
+            values_of[name] = (column.chunk(0) if column.num_chunks == 1 else column).to_numpy(zero_copy_only=False)
         return values_of[name]
 
     for name in FINITE_COLUMNS[kind]:
