@@ -35,14 +35,16 @@ POSE[:3, :3] = quat_to_matrix(np.array([[0.6757, -0.6736, 0.2089, -0.2084]]))[0]
 POSE[:3, 3] = (410.0, 1180.0, 1.5)
 
 
-def test_roi_align_equals_a_brute_force_reference():
+@pytest.mark.parametrize("sampling_ratio", [1, 2])
+def test_roi_align_equals_a_brute_force_reference(sampling_ratio):
     rng = np.random.default_rng(0)
     feature = rng.normal(size=(2, 3, 12, 20))
     rois = np.array([[4.0, 3.0, 60.0, 40.0], [-6.0, -5.0, 30.0, 20.0], [100.0, 70.0, 170.0, 110.0], [10.3, 11.7, 14.2, 13.9]])
     batch = np.array([0, 1, 1, 0])
-    got = roi_align(torch.tensor(feature), torch.tensor(rois), torch.tensor(batch), stride=8, output_size=7).numpy()
+    got = roi_align(torch.tensor(feature), torch.tensor(rois), torch.tensor(batch), stride=8, output_size=7,
+                    sampling_ratio=sampling_ratio).numpy()
     for r in range(len(rois)):
-        np.testing.assert_allclose(got[r], brute_roi_align(feature[batch[r]], rois[r], 8, 7, 2), atol=1e-10)
+        np.testing.assert_allclose(got[r], brute_roi_align(feature[batch[r]], rois[r], 8, 7, sampling_ratio), atol=1e-10)
 
 
 def test_nms_2d_never_suppresses_across_classes():

@@ -48,6 +48,8 @@ class CenterNet2Config(CameraDetectorConfig):
         proposals_train, proposals_test: first-stage proposals per image.
         proposal_nms_iou: class-agnostic NMS of the proposals.
         roi_size: ROI align output size; roi_hidden: width of the two FC layers.
+        roi_sampling_ratio: bilinear samples per bin side in ROI align (torchvision's
+            ``sampling_ratio``); 1 samples each bin at its centre, at a quarter of the cost of 2.
         rois_per_image: proposals sampled per image for the second stage's loss, at most
             ``positive_fraction`` of them positive (IoU >= ``fg_iou`` with a GT box).
         max_objects: GT boxes per image kept for the second stage.
@@ -59,6 +61,7 @@ class CenterNet2Config(CameraDetectorConfig):
     proposal_nms_iou: float = 0.9
     roi_size: int = 7
     roi_hidden: int = 256
+    roi_sampling_ratio: int = 2
     rois_per_image: int = 128
     positive_fraction: float = 0.25
     fg_iou: float = 0.5
@@ -68,16 +71,19 @@ class CenterNet2Config(CameraDetectorConfig):
 def centernet2_presets() -> dict[str, CenterNet2Config]:
     """``tiny``: a 4-stage ResNet of widths 24-144, a 64-wide FPN P2-P5, 400x225 input; ``small``:
     wider (32-192, 96-wide FPN); ``full``: ResNet-18 widths with 2 blocks per stage on 800x450 input."""
-    # tiny: measured 9.4 minutes on 2 cores. small: 6 x 2800 images, about 50 minutes at the 5.6
-    # images/s the small network trains at with image loading (bench_detectors: 6.2 images/s for
-    # the model step; tiny trains at 0.91 of its model-step rate overall).
-    train = camera_train_presets(4, 1400, 6, 2800)
+    # tiny: measured 9.4 minutes on 2 cores. small: 6 x 1600 images, sized on 2026-12-17 to about
+    # 50 minutes at 3.3 images/s on that day's 2 cores (AMD EPYC, Zen 2: about 2.3x slower for
+    # these convolutions than the machine the tiny schedule was measured on). One sample per ROI bin
+    # costs a quarter of four; the ROIs are small (median GT 16 px tall: 4 cells on P2), so
+    # 7x7 centre samples already cover each cell.
+    train = camera_train_presets(4, 1400, 6, 1600)
     # Four levels from stride 4: distant pedestrians and cones are a few pixels wide at 400x225, and
     # two of them often share a stride-8 cell (one centre peak each is all a cell can give).
     ranges = ((0.0, 16.0), (16.0, 40.0), (40.0, 80.0), (80.0, 1e5))
     tiny = CenterNet2Config(encoder=ResNetConfig(out_stages=4), level_ranges_px=ranges, train=train["tiny"])
     small = replace(tiny, encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1),
-                                               fpn_channels=96, out_stages=4), roi_hidden=384, train=train["small"])
+                                               fpn_channels=96, out_stages=4), roi_hidden=384, roi_sampling_ratio=1,
+                    train=train["small"])
     full = CenterNet2Config(encoder=ResNetConfig(stem_channels=64, channels=(64, 128, 256, 512), blocks=(2, 2, 2, 2),
                                                  fpn_channels=256, out_stages=4), image_wh=(800, 450), proposals_test=256,
                             level_ranges_px=tuple((2 * lo, 2 * hi) for lo, hi in ranges), roi_hidden=1024,
@@ -264,7 +270,7 @@ class CenterNet2(nn.Module):
         for lv, (f, s) in enumerate(zip(feats, self.strides)):
             sel = torch.nonzero(levels == lv).squeeze(1)
             if len(sel):
-                pooled[sel] = roi_align(f, rois[sel], roi_batch[sel], s, self.cfg.roi_size)
+                pooled[sel] = roi_align(f, rois[sel], roi_batch[sel], s, self.cfg.roi_size, self.cfg.roi_sampling_ratio)
         hidden = self.roi_fc(pooled)
         return self.roi_cls(hidden), self.roi_box(hidden)
 
