@@ -185,6 +185,21 @@ def test_resume_without_checkpoint(tmp_path, world, run_cli):
     assert_clean_error(code, err, tmp_path / "r", "no checkpoint")
 
 
+def test_resume_of_a_run_saved_before_a_config_field_was_added(trained, tmp_path, world, run_cli):
+    # A run written before `reg_weight` existed: the stored config lacks it; the field's default
+    # (0.25, CenterPointConfig's) is what the run used, so --resume goes on.
+    run = tmp_path / "old"
+    run.mkdir()
+    payload = torch.load(trained / "epoch_1.pt", weights_only=True)
+    assert payload["config"]["reg_weight"] == 0.25
+    del payload["config"]["reg_weight"]
+    torch.save(payload, run / "last.pt")
+    shutil.copy(trained / "paste_db.npz", run / "paste_db.npz")
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
+    assert code == 0, err
+    assert torch.load(run / "last.pt", weights_only=True)["epoch"] == 2
+
+
 def test_resume_with_other_options_is_refused(trained, tmp_path, world, run_cli):
     run = tmp_path / "r"
     run.mkdir()

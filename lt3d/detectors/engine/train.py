@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.config import to_dict
+from lt3d.detectors.config import from_dict, to_dict
 from lt3d.detectors.data.dataset import TrainingSet, collate
 from lt3d.detectors.data.paste import PasteDatabase
 from lt3d.detectors.data.sampling import epoch_indices
@@ -128,6 +128,15 @@ def _training_set(plugin, model, cfg, source, request: TrainRequest, ctx):
     return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
 
 
+def _stored_config(cls: type, stored: dict | None) -> dict | None:
+    """A checkpoint's config as ``to_dict`` writes it today: fields added since the run was saved
+    take their defaults (so an older run still resumes); an unreadable config stays as stored."""
+    try:
+        return to_dict(from_dict(cls, stored))
+    except (TypeError, ValueError):
+        return stored
+
+
 def train(plugin, cfg, source, request: TrainRequest) -> Path:
     """Train ``plugin`` with ``cfg`` on ``source``; returns the path of ``last.pt``.
 
@@ -144,7 +153,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         if not last.is_file():
             raise LT3DError(f"--resume: no checkpoint {last} to resume from")
         resume_payload = torch.load(last, map_location="cpu", weights_only=True)
-        if resume_payload.get("config") != to_dict(cfg):
+        if _stored_config(type(cfg), resume_payload.get("config")) != to_dict(cfg):
             stored = resume_payload.get("config") or {}
             diff = sorted(k for k in set(stored) | set(to_dict(cfg)) if stored.get(k) != to_dict(cfg).get(k))
             raise LT3DError(f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
