@@ -71,12 +71,13 @@ class CenterNet2Config(CameraDetectorConfig):
 def centernet2_presets() -> dict[str, CenterNet2Config]:
     """``tiny``: a 4-stage ResNet of widths 24-144, a 64-wide FPN P2-P5, 400x225 input; ``small``:
     wider (32-192, 96-wide FPN); ``full``: ResNet-18 widths with 2 blocks per stage on 800x450 input."""
-    # tiny: measured 9.4 minutes on 2 cores. small: 6 x 1600 images, sized on 2026-12-17 to about
-    # 50 minutes at 3.3 images/s on that day's 2 cores (AMD EPYC, Zen 2: about 2.3x slower for
-    # these convolutions than the machine the tiny schedule was measured on). One sample per ROI bin
-    # costs a quarter of four; the ROIs are small (median GT 16 px tall: 4 cells on P2), so
-    # 7x7 centre samples already cover each cell.
-    train = camera_train_presets(4, 1400, 6, 1600)
+    # tiny: measured 9.4 minutes on 2 cores. small: 6 x 1760 images, sized to about 55 minutes at
+    # the 3.2 images/s (whole run) measured on 2026-12-17's 2 cores (AMD EPYC, Zen 2: about 2.3x
+    # slower for these convolutions than the machine the tiny schedule was measured on); its loss was
+    # still falling at the end of the 6 x 1600 schedule, so the hour's remaining minutes go to images.
+    # One sample per ROI bin costs a quarter of four; the ROIs are small (median GT 16 px tall: 4
+    # cells on P2), so 7x7 centre samples already cover each cell.
+    train = camera_train_presets(4, 1400, 6, 1760)
     # Four levels from stride 4: distant pedestrians and cones are a few pixels wide at 400x225, and
     # two of them often share a stride-8 cell (one centre peak each is all a cell can give).
     ranges = ((0.0, 16.0), (16.0, 40.0), (40.0, 80.0), (80.0, 1e5))

@@ -89,4 +89,5 @@ def roi_align(feature: torch.Tensor, rois: torch.Tensor, roi_batch: torch.Tensor
         g = grid[sel].reshape(1, len(sel) * n, n, 2)
         sampled = F.grid_sample(feature[i:i + 1], g, mode="bilinear", padding_mode="zeros", align_corners=False)
         out[sel] = sampled.view(c, len(sel), n, n).permute(1, 0, 2, 3)
-    return F.avg_pool2d(out, sampling_ratio)
+    # One sample per bin is its own mean; avg_pool2d(kernel 1) would only copy it (2.5% of a step).
+    return out if sampling_ratio == 1 else F.avg_pool2d(out, sampling_ratio)
