@@ -278,7 +278,8 @@ def bench_camera_models(presets: list[str], repeat: int) -> None:
             bs = cfg.train.batch_size
             print(f"{name:12s} {preset:5s}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M params, "
                   f"{w}x{h} input, train {bs / t_train:.1f} images/s (batch {bs}, {t_train:.2f} s/step), "
-                  f"inference {1000 * t_inf:.0f} ms/image, peak RSS {peak_rss_gib():.2f} GiB")
+                  f"inference {1000 * t_inf:.0f} ms/image{' (with the test-time flip)' if getattr(cfg, 'test_flip', False) else ''}, "
+                  f"peak RSS {peak_rss_gib():.2f} GiB")
 
 
 def bench_eval2d(n_samples: int) -> None:

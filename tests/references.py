@@ -29,3 +29,27 @@ def brute_roi_align(feature: np.ndarray, roi: np.ndarray, stride: int, size: int
                             + ly * (1 - lx) * at(y0 + 1, x0) + ly * lx * at(y0 + 1, x0 + 1))
             out[:, py, px] = acc / ratio ** 2
     return out
+
+
+def brute_soft_nms(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, sigma: float,
+                   score_threshold: float) -> list[tuple[int, float]]:
+    """Gaussian Soft-NMS as the paper's pseudo-code, one label at a time, IoU by hand:
+    (index, decayed score) pairs sorted by decayed score (descending)."""
+    def iou(a, b):
+        iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+        ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+        inter = iw * ih
+        union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+        return inter / union if union > 0 else 0.0
+
+    out = []
+    for label in sorted(set(labels.tolist())):
+        remaining = {int(i): float(scores[i]) for i in np.flatnonzero(labels == label) if scores[i] >= score_threshold}
+        while remaining:
+            best = max(remaining, key=lambda i: (remaining[i], -i))
+            out.append((best, remaining.pop(best)))
+            for i in list(remaining):
+                remaining[i] *= float(np.exp(-iou(boxes[best], boxes[i]) ** 2 / sigma))
+                if remaining[i] < score_threshold:
+                    del remaining[i]
+    return sorted(out, key=lambda t: -t[1])

@@ -19,12 +19,12 @@ from lt3d.detectors.data.image_dataset import collate_images, flip_frame
 from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
 from lt3d.detectors.engine.detect_camera import run_camera_model
 from lt3d.detectors.engine.train import TrainRequest, train
-from lt3d.detectors.ops.boxes2d import nms_2d, roi_align
+from lt3d.detectors.ops.boxes2d import nms_2d, roi_align, soft_nms_2d
 from lt3d.detectors.ops.camera_boxes import boxes_from_camera, boxes_to_camera
 from lt3d.detectors.types import CameraFrame
 from lt3d.geometry import quat_to_matrix
 from lt3d.taxonomy import load_taxonomy
-from tests.references import brute_roi_align
+from tests.references import brute_roi_align, brute_soft_nms
 
 TAX = load_taxonomy("nuscenes-lt3d")
 STATS = ClassStats(np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else [0.7, 0.6, 1.6] for c in TAX.classes]),
@@ -58,6 +58,29 @@ def test_nms_2d_never_suppresses_across_classes():
             alone = np.flatnonzero(labels == c)
             k_alone = nms_2d(torch.tensor(boxes[alone]), torch.tensor(scores[alone]), torch.zeros(len(alone), dtype=torch.long), 0.3)
             assert sorted(alone[k_alone.numpy()]) == sorted(k for k in keep if labels[k] == c)
+
+
+@pytest.mark.parametrize("sigma", [0.3, 0.5])
+def test_soft_nms_equals_the_papers_loop(sigma):
+    """Crowded same-class rows (parked cars), other classes on top, exact duplicates (ties)."""
+    rng = np.random.default_rng(7)
+    xy = np.concatenate([np.column_stack([np.arange(12) * 9.0, np.full(12, 40.0)]), rng.uniform(0, 150, (48, 2))])
+    wh = np.concatenate([np.full((12, 2), 14.0), rng.uniform(4, 40, (48, 2))])
+    boxes = np.column_stack([xy, xy + wh])
+    boxes = np.concatenate([boxes, boxes[:3]])
+    scores = np.round(rng.uniform(0, 1, len(boxes)), 2)  # rounding makes ties
+    labels = np.concatenate([np.zeros(12, int), rng.integers(0, 4, 51)])
+    keep, kept = soft_nms_2d(torch.tensor(boxes), torch.tensor(scores), torch.tensor(labels), sigma, 0.05)
+    expected = brute_soft_nms(boxes, scores, labels, sigma, 0.05)
+    assert len(keep) == len(expected) > 40
+    np.testing.assert_allclose(kept.numpy(), [s for _, s in expected], rtol=1e-9)
+    assert (np.diff(kept.numpy()) <= 0).all()
+    # Same kept set; where decayed scores tie, the order among them is free.
+    assert sorted(keep.tolist()) == sorted(i for i, _ in expected)
+    # Stopping after max_keep picks gives the head of the full result.
+    _, head = soft_nms_2d(torch.tensor(boxes), torch.tensor(scores), torch.tensor(labels), sigma, 0.05, max_keep=10)
+    np.testing.assert_allclose(head.numpy(), [s for _, s in expected[:10]], rtol=1e-9)
+    assert soft_nms_2d(torch.zeros((0, 4)), torch.zeros(0), torch.zeros(0, dtype=torch.long), sigma, 0.05)[0].numel() == 0
 
 
 def test_camera_box_round_trip_through_a_pitched_camera():
@@ -207,6 +230,61 @@ def test_fcos3d_overfits_a_few_frames(world, tmp_path):
     assert recall >= 0.5, recall
 
 
+def test_centernet2_class_score_weight_is_a_weighted_geometric_mean():
+    """w = 0 scores every class with the proposal's objectness, w = 1 with the second stage's class
+    probability alone, and any w with P(O)^(1-w) P(C|O)^w of the two."""
+    torch.manual_seed(0)
+    cfg = replace(registry.get("centernet2").presets()["tiny"], image_wh=(128, 72))
+    weights = registry.get("centernet2").build(cfg, TAX).state_dict()
+    image = torch.rand(2, 3, 72, 128)
+    scores = {}
+    for w in (0.0, 0.5, 0.8, 1.0):
+        model = registry.get("centernet2").build(replace(cfg, class_score_weight=w), TAX).eval()
+        model.load_state_dict(weights)
+        with torch.no_grad():
+            out = model(image)
+            boxes, roi_batch, scores[w] = model._scored_rois(out)
+            objectness = torch.cat([p[1] for p in model.proposals(out, cfg.proposals_test)])
+    assert len(boxes) > 50 and (roi_batch.unique() == torch.tensor([0, 1])).all()
+    torch.testing.assert_close(scores[0.0], objectness[:, None].expand_as(scores[0.0]))
+    for w in (0.5, 0.8):
+        torch.testing.assert_close(scores[w], scores[0.0] ** (1 - w) * scores[1.0] ** w)
+
+
+@pytest.mark.parametrize("soft_nms_sigma", [0.0, 0.5])
+def test_centernet2_test_flip_makes_detection_mirror_equivariant(soft_nms_sigma):
+    """With ``test_flip`` the detections of a mirrored image are the mirrored detections of the image
+    (an untrained network is not equivariant by itself: without the flip they differ)."""
+    torch.manual_seed(0)
+    cfg = replace(registry.get("centernet2").presets()["tiny"], image_wh=(128, 72), score_threshold=0.0 if not soft_nms_sigma else 1e-3,
+                  soft_nms_sigma=soft_nms_sigma)
+
+    def detect(config, images):
+        model = registry.get("centernet2").build(config, TAX).eval()
+        model.load_state_dict(weights)
+        with torch.no_grad():
+            return model.detect(model(images))[0]
+
+    weights = registry.get("centernet2").build(cfg, TAX).state_dict()
+    image = torch.rand(1, 3, 72, 128)
+
+    def mirrored_sorted(det, mirror):
+        boxes = det.boxes.astype(np.float64)
+        if mirror:
+            boxes = np.stack([128 - boxes[:, 2], boxes[:, 1], 128 - boxes[:, 0], boxes[:, 3]], axis=1)
+        order = np.lexsort((boxes[:, 0], boxes[:, 1], det.labels, -det.scores))
+        return boxes[order], det.scores[order], det.labels[order]
+
+    flip_cfg = replace(cfg, test_flip=True)
+    for config, equivariant in ((flip_cfg, True), (cfg, False)):
+        plain = mirrored_sorted(detect(config, image), mirror=False)
+        mirrored = mirrored_sorted(detect(config, image.flip(-1)), mirror=True)
+        assert len(plain[0]) > 10
+        same = (len(plain[0]) == len(mirrored[0]) and np.allclose(plain[0], mirrored[0], atol=1e-3)
+                and np.allclose(plain[1], mirrored[1], atol=1e-6) and (plain[2] == mirrored[2]).all())
+        assert same == equivariant
+
+
 @pytest.fixture(scope="module")
 def camera_runs(world, tmp_path_factory):
     """One-step training runs of both camera detectors (for the CLI tests)."""
@@ -226,10 +304,12 @@ def test_detect_writes_valid_camera_tables(camera_runs, world, tmp_path, run_cli
     from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
-    for name, kind in (("fcos3d", TableKind.BOXES3D), ("centernet2", TableKind.BOXES2D)):
-        out = tmp_path / f"{name}.parquet"
+    for name, kind, extra in (("fcos3d", TableKind.BOXES3D, ()), ("centernet2", TableKind.BOXES2D, ()),
+                              ("centernet2", TableKind.BOXES2D, ("--test-flip", "--soft-nms-sigma", "0.5",
+                                                                 "--class-score-weight", "0.8"))):
+        out = tmp_path / f"{name}{len(extra)}.parquet"
         code, _, err = run_cli("detect", name, "--checkpoint", camera_runs / name / "last.pt", "--dataroot", world,
-                               "--split", "val", "--score-threshold", "0.0", "-o", out)
+                               "--split", "val", "--score-threshold", "0.0", *extra, "-o", out)
         assert code == 0, err
         table = read_parquet(out, kind)
         assert len(table.samples) == 4 and len(table) > 0
@@ -284,6 +364,13 @@ def test_camera_bad_input(camera_runs, world, tmp_path, run_cli):
     code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
                            "--split", "all", "--workers", "1", "-o", tmp_path / "y.parquet")
     assert code == 1 and err.strip() == f"error: {victim}: not a readable image"
+    # The test-time flip is CenterNet2-lite's alone.
+    code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", world,
+                           "--test-flip", "-o", tmp_path / "f.parquet")
+    assert code == 1 and "--test-flip: fcos3d has no such setting" in err and not (tmp_path / "f.parquet").exists()
+    code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "centernet2" / "last.pt", "--dataroot",
+                           world, "--class-score-weight", "1.5", "-o", tmp_path / "f.parquet")
+    assert code == 1 and "--class-score-weight must be in [0, 1], got 1.5" in err and not (tmp_path / "f.parquet").exists()
     # 2D output to a JSON results file is refused.
     code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "centernet2" / "last.pt", "--dataroot",
                            world, "-o", tmp_path / "z.json")

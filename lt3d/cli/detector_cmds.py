@@ -116,8 +116,10 @@ def train_command(
     start = time.time()
     last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume))
     unit = "images" if plugin.modality == "camera" else "samples"
-    typer.echo(f"trained {detector} ({preset}) on {len(source)} {unit} in {time.time() - start:.0f} s; "
-               f"checkpoint {last}")
+    seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
+            else f"{cfg.train.epochs} epochs")
+    typer.echo(f"trained {detector} ({preset}) on a split of {len(source)} {unit} ({seen}) in "
+               f"{time.time() - start:.0f} s; checkpoint {last}")
 
 
 @app.command("detect")
@@ -138,6 +140,9 @@ def detect_command(
     taxonomy: Annotated[Optional[str], typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
     variant: Annotated[Optional[str], typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")] = None,
     threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
+    test_flip: Annotated[Optional[bool], typer.Option("--test-flip/--no-test-flip", help="Also detect on the mirrored image and merge (centernet2; default: the config's).")] = None,
+    soft_nms_sigma: Annotated[Optional[float], typer.Option(help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; default: the config's).")] = None,
+    class_score_weight: Annotated[Optional[float], typer.Option(help="w in P(O)^(1-w) P(C|O)^w (centernet2; default: the config's).")] = None,
 ) -> None:
     """Run a detector over a split and write one table (Boxes3D; Boxes2D for 2D detectors), every sample declared."""
     import math
@@ -166,9 +171,9 @@ def detect_command(
     if threads is not None:
         torch.set_num_threads(threads)
     ck = load_checkpoint(detector, checkpoint, taxonomy)
-    if variant is not None:
-        from dataclasses import replace
+    from dataclasses import fields, replace
 
+    if variant is not None:
         from lt3d.detectors.hierarchy import INFERENCE_VARIANTS
 
         if variant not in INFERENCE_VARIANTS:
@@ -176,6 +181,18 @@ def detect_command(
         if variant != "fine" and not ck.config.hierarchy:
             raise LT3DError(f"--variant {variant} needs a checkpoint trained with --hierarchy")
         ck = replace(ck, config=replace(ck.config, inference_variant=variant))
+    for flag, name, value, ok in (("--test-flip", "test_flip", test_flip, True),
+                                  ("--soft-nms-sigma", "soft_nms_sigma", soft_nms_sigma,
+                                   soft_nms_sigma is None or soft_nms_sigma >= 0),
+                                  ("--class-score-weight", "class_score_weight", class_score_weight,
+                                   class_score_weight is None or 0 <= class_score_weight <= 1)):
+        if value is None:
+            continue
+        if name not in {f.name for f in fields(ck.config)}:
+            raise LT3DError(f"{flag}: {detector} has no such setting (centernet2 has)")
+        if not ok:  # NaN fails both comparisons
+            raise LT3DError(f"{flag} must be {'>= 0' if name == 'soft_nms_sigma' else 'in [0, 1]'}, got {value}")
+        ck = replace(ck, config=replace(ck.config, **{name: value}))
     if plugin.modality == "camera":
         from lt3d.detectors.data.camera_sources import open_camera_source
         from lt3d.detectors.engine.detect_camera import detect_images as run_detect

@@ -11,7 +11,13 @@ box refinement.
 Final score: sqrt(P(O) * P(C | O)). The paper writes the product P(O) P(C | O); its public code
 (``MULT_PROPOSAL_SCORE``) ranks by the geometric mean, which orders detections identically within
 a class (a monotone function of the product) but keeps the scores on the scale of either stage's
-probabilities, so one score threshold suits both calibrations. NMS within each class per image.
+probabilities, so one score threshold suits both calibrations. ``class_score_weight`` w generalises
+it to the weighted geometric mean P(O)^(1-w) P(C | O)^w (w = 0.5: the above), which does reorder:
+w > 0.5 trusts the second stage, which has seen the pooled proposal, more than the first. NMS within each class per image.
+NMS is greedy, or with ``soft_nms_sigma`` > 0 Gaussian Soft-NMS (``ops.boxes2d.soft_nms_2d``).
+With ``test_flip`` both stages also run on the horizontally mirrored image and its detections,
+mirrored back, join that NMS (a two-view ensemble at twice the inference cost; it makes detection
+equivariant to mirroring the input).
 The second stage is trained with a sigmoid (multi-label) loss rather than the paper's softmax, so
 that the hierarchy's coarse and ``object`` outputs can be supervised alongside the fine class.
 """
@@ -29,7 +35,7 @@ from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
-from lt3d.detectors.ops.boxes2d import box_area, box_iou, giou_loss, nms_2d, roi_align
+from lt3d.detectors.ops.boxes2d import box_area, box_iou, giou_loss, nms_2d, roi_align, soft_nms_2d
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.losses import gaussian_focal_loss
 from lt3d.detectors.types import CameraFrame, Detections2D
@@ -53,6 +59,10 @@ class CenterNet2Config(CameraDetectorConfig):
         rois_per_image: proposals sampled per image for the second stage's loss, at most
             ``positive_fraction`` of them positive (IoU >= ``fg_iou`` with a GT box).
         max_objects: GT boxes per image kept for the second stage.
+        test_flip: at inference, also detect on the mirrored image (module docstring).
+        class_score_weight: w of the final score P(O)^(1-w) P(C | O)^w (module docstring).
+        soft_nms_sigma: > 0: the final per-class NMS is Gaussian Soft-NMS with this sigma (0.5 is
+            the Soft-NMS paper's); 0: greedy NMS at ``nms_iou``.
     """
 
     head_convs: int = 2
@@ -66,11 +76,16 @@ class CenterNet2Config(CameraDetectorConfig):
     positive_fraction: float = 0.25
     fg_iou: float = 0.5
     max_objects: int = 100
+    test_flip: bool = False
+    soft_nms_sigma: float = 0.0
+    class_score_weight: float = 0.5
 
 
 def centernet2_presets() -> dict[str, CenterNet2Config]:
     """``tiny``: a 4-stage ResNet of widths 24-144, a 64-wide FPN P2-P5, 400x225 input; ``small``:
-    wider (32-192, 96-wide FPN); ``full``: ResNet-18 widths with 2 blocks per stage on 800x450 input."""
+    wider (32-192, 96-wide FPN), with the test-time flip, Soft-NMS and class score weight 0.8 (chosen
+    on the synthetic world's train split, README); ``full``: ResNet-18 widths with 2 blocks per
+    stage on 800x450 input."""
     # tiny: measured 9.4 minutes on 2 cores. small: 6 x 1760 images, sized to about 55 minutes at
     # the 3.2 images/s (whole run) measured on 2026-12-17's 2 cores (AMD EPYC, Zen 2: about 2.3x
     # slower for these convolutions than the machine the tiny schedule was measured on); its loss was
@@ -84,7 +99,7 @@ def centernet2_presets() -> dict[str, CenterNet2Config]:
     tiny = CenterNet2Config(encoder=ResNetConfig(out_stages=4), level_ranges_px=ranges, train=train["tiny"])
     small = replace(tiny, encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1),
                                                fpn_channels=96, out_stages=4), roi_hidden=384, roi_sampling_ratio=1,
-                    train=train["small"])
+                    test_flip=True, soft_nms_sigma=0.5, class_score_weight=0.8, train=train["small"])
     full = CenterNet2Config(encoder=ResNetConfig(stem_channels=64, channels=(64, 128, 256, 512), blocks=(2, 2, 2, 2),
                                                  fpn_channels=256, out_stages=4), image_wh=(800, 450), proposals_test=256,
                             level_ranges_px=tuple((2 * lo, 2 * hi) for lo, hi in ranges), roi_hidden=1024,
@@ -184,7 +199,8 @@ def decode_deltas(proposals: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor
 
 class CenterNet2(nn.Module):
     """See the module docstring. ``forward(images)`` -> first-stage outputs and the FPN levels;
-    ``loss`` runs the second stage on sampled proposals; ``detect`` both stages."""
+    ``loss`` runs the second stage on sampled proposals; ``detect`` both stages. In eval mode with
+    ``test_flip``, ``forward`` also returns the mirrored image's outputs under ``flipped``."""
 
     def __init__(self, cfg: CenterNet2Config, taxonomy: Taxonomy):
         super().__init__()
@@ -216,6 +232,12 @@ class CenterNet2(nn.Module):
         return h, w
 
     def forward(self, images: torch.Tensor) -> dict:
+        out = self._first_stage(images)
+        if self.cfg.test_flip and not self.training:
+            out["flipped"] = self._first_stage(images.flip(-1))
+        return out
+
+    def _first_stage(self, images: torch.Tensor) -> dict:
         feats = self.encoder(images)
         heat, sides = [], []
         for f in feats:
@@ -331,8 +353,9 @@ class CenterNet2(nn.Module):
         return {"loss": total, "heatmap": heat_loss, "giou": reg_loss, "roi_cls": cls_loss, "roi_box": box_loss}
 
     @torch.no_grad()
-    def detect(self, out: dict, batch: dict | None = None) -> list[Detections2D]:
-        """Per image: boxes in *input* pixels (the engine rescales them to the original image)."""
+    def _scored_rois(self, out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Both stages on one view: (R,4) refined boxes (input pixels, clipped), (R,) their image and
+        (R,K) per-class scores P(O)^(1-w) P(C | O)^w."""
         cfg = self.cfg
         props = self.proposals(out, cfg.proposals_test)
         rois = torch.cat([p[0] for p in props])
@@ -340,22 +363,43 @@ class CenterNet2(nn.Module):
         objectness = torch.cat([p[1] for p in props])
         cls_logits, deltas = self._roi_outputs(out["features"], rois, roi_batch)
         class_prob = combine_scores(torch.sigmoid(cls_logits), self.space, cfg.inference_variant)
-        scores = torch.sqrt(objectness[:, None] * class_prob)
         boxes = decode_deltas(rois, deltas)
         w, h = cfg.image_wh
         boxes = torch.stack([boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h), boxes[:, 2].clamp(0, w),
                              boxes[:, 3].clamp(0, h)], dim=1)
+        w_cls = cfg.class_score_weight
+        if w_cls == 0.5:
+            scores = torch.sqrt(objectness[:, None] * class_prob)
+        else:
+            scores = objectness[:, None] ** (1 - w_cls) * class_prob ** w_cls
+        return boxes, roi_batch, scores
+
+    @torch.no_grad()
+    def detect(self, out: dict, batch: dict | None = None) -> list[Detections2D]:
+        """Per image: boxes in *input* pixels (the engine rescales them to the original image)."""
+        cfg = self.cfg
+        boxes, roi_batch, scores = self._scored_rois(out)
+        if "flipped" in out:
+            f_boxes, f_batch, f_scores = self._scored_rois(out["flipped"])
+            w = cfg.image_wh[0]
+            f_boxes = torch.stack([w - f_boxes[:, 2], f_boxes[:, 1], w - f_boxes[:, 0], f_boxes[:, 3]], dim=1)
+            boxes, roi_batch, scores = torch.cat([boxes, f_boxes]), torch.cat([roi_batch, f_batch]), torch.cat([scores, f_scores])
         results = []
-        for b in range(len(props)):
+        for b in range(len(out["heatmap"])):
             sel = torch.nonzero(roi_batch == b).squeeze(1)
             s = scores[sel]
             r, k = torch.nonzero(s >= cfg.score_threshold, as_tuple=True)
             cand_boxes, cand_scores, cand_labels = boxes[sel][r], s[r, k], k
             ok = box_area(cand_boxes) > 0
             cand_boxes, cand_scores, cand_labels = cand_boxes[ok], cand_scores[ok], cand_labels[ok]
-            keep = nms_2d(cand_boxes, cand_scores, cand_labels, cfg.nms_iou)[:cfg.max_boxes]
+            if cfg.soft_nms_sigma > 0:
+                keep, kept_scores = soft_nms_2d(cand_boxes, cand_scores, cand_labels, cfg.soft_nms_sigma,
+                                                cfg.score_threshold, cfg.max_boxes)
+            else:
+                keep = nms_2d(cand_boxes, cand_scores, cand_labels, cfg.nms_iou)[:cfg.max_boxes]
+                kept_scores = cand_scores[keep]
             results.append(Detections2D(cand_boxes[keep].cpu().numpy().astype(np.float32),
-                                        cand_scores[keep].cpu().numpy().astype(np.float32),
+                                        kept_scores.cpu().numpy().astype(np.float32),
                                         cand_labels[keep].cpu().numpy().astype(np.int64)))
         return results
 

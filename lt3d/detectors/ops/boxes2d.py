@@ -55,6 +55,37 @@ def nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, iou_
     return order[torch.tensor(keep, dtype=torch.long, device=boxes.device)]
 
 
+def soft_nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, sigma: float,
+                score_threshold: float, max_keep: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gaussian Soft-NMS within each label (Bodla et al., 2017).
+
+    Greedily takes the highest-scoring remaining box and multiplies the score of every remaining
+    box of its label by exp(-IoU^2 / sigma) instead of removing the overlapping ones, so an
+    occluded object beside a detected one keeps a lower score rather than vanishing (rows of parked
+    cars, barriers). Boxes whose decayed score falls below ``score_threshold`` are dropped.
+
+    Returns (kept indices, their decayed scores), in descending decayed-score order: each pick
+    outscores every box left and those only decay, so stopping after ``max_keep`` picks gives the
+    first ``max_keep`` of the full result (and bounds the work by max_keep x N, not N^2).
+    """
+    if boxes.numel() == 0:
+        return torch.zeros(0, dtype=torch.long, device=boxes.device), scores.new_zeros(0)
+    span = (boxes.max() - boxes.min()).abs() + 1.0
+    shifted = boxes + (labels.to(boxes.dtype) * span * 2)[:, None]  # other labels: IoU 0
+    current = scores.clone()
+    alive = current >= score_threshold
+    keep, kept_scores = [], []
+    while bool(alive.any()) and (max_keep is None or len(keep) < max_keep):
+        i = int(torch.where(alive, current, current.new_tensor(-1.0)).argmax())
+        keep.append(i)
+        kept_scores.append(current[i].clone())
+        alive[i] = False
+        decay = torch.exp(-box_iou(shifted[i:i + 1], shifted)[0] ** 2 / sigma)
+        current = torch.where(alive, current * decay, current)
+        alive &= current >= score_threshold
+    return torch.tensor(keep, dtype=torch.long, device=boxes.device), torch.stack(kept_scores)
+
+
 def roi_align(feature: torch.Tensor, rois: torch.Tensor, roi_batch: torch.Tensor, stride: int, output_size: int = 7,
               sampling_ratio: int = 2) -> torch.Tensor:
     """ROI align (the "aligned" variant) with ``grid_sample``.
