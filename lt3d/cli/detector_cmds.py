@@ -181,17 +181,20 @@ def detect_command(
         if variant != "fine" and not ck.config.hierarchy:
             raise LT3DError(f"--variant {variant} needs a checkpoint trained with --hierarchy")
         ck = replace(ck, config=replace(ck.config, inference_variant=variant))
-    for flag, name, value, ok in (("--test-flip", "test_flip", test_flip, True),
-                                  ("--soft-nms-sigma", "soft_nms_sigma", soft_nms_sigma,
-                                   soft_nms_sigma is None or soft_nms_sigma >= 0),
-                                  ("--class-score-weight", "class_score_weight", class_score_weight,
-                                   class_score_weight is None or 0 <= class_score_weight <= 1)):
+    # Inference settings that only some detectors' configs have: (flag, field, value, valid, rule).
+    settings = (("--test-flip", "test_flip", test_flip, True, ""),
+                ("--soft-nms-sigma", "soft_nms_sigma", soft_nms_sigma,
+                 soft_nms_sigma is not None and soft_nms_sigma >= 0, ">= 0"),
+                ("--class-score-weight", "class_score_weight", class_score_weight,
+                 class_score_weight is not None and 0 <= class_score_weight <= 1, "in [0, 1]"))
+    config_fields = {f.name for f in fields(ck.config)}
+    for flag, name, value, valid, rule in settings:
         if value is None:
             continue
-        if name not in {f.name for f in fields(ck.config)}:
+        if name not in config_fields:
             raise LT3DError(f"{flag}: {detector} has no such setting (centernet2 has)")
-        if not ok:  # NaN fails both comparisons
-            raise LT3DError(f"{flag} must be {'>= 0' if name == 'soft_nms_sigma' else 'in [0, 1]'}, got {value}")
+        if not valid:  # NaN fails every comparison
+            raise LT3DError(f"{flag} must be {rule}, got {value}")
         ck = replace(ck, config=replace(ck.config, **{name: value}))
     if plugin.modality == "camera":
         from lt3d.detectors.data.camera_sources import open_camera_source

@@ -35,7 +35,7 @@ from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
-from lt3d.detectors.ops.boxes2d import box_area, box_iou, giou_loss, nms_2d, roi_align, soft_nms_2d
+from lt3d.detectors.ops.boxes2d import box_area, box_iou, clip_boxes, giou_loss, nms_2d, roi_align, soft_nms_2d
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.losses import gaussian_focal_loss
 from lt3d.detectors.types import CameraFrame, Detections2D
@@ -277,9 +277,7 @@ class CenterNet2(nn.Module):
         for b in range(len(prob)):
             top, idx = scores[b].topk(min(k, scores.shape[1]))
             c = locs[idx]
-            boxes = torch.cat([c - ltrb[b, idx, :2], c + ltrb[b, idx, 2:]], dim=1)
-            boxes = torch.stack([boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h), boxes[:, 2].clamp(0, w),
-                                 boxes[:, 3].clamp(0, h)], dim=1)
+            boxes = clip_boxes(torch.cat([c - ltrb[b, idx, :2], c + ltrb[b, idx, 2:]], dim=1), w, h)
             ok = (box_area(boxes) > 0) & (top > 0)
             boxes, top = boxes[ok], top[ok]
             keep = nms_2d(boxes, top, torch.zeros_like(top, dtype=torch.long), self.cfg.proposal_nms_iou)
@@ -363,12 +361,9 @@ class CenterNet2(nn.Module):
         objectness = torch.cat([p[1] for p in props])
         cls_logits, deltas = self._roi_outputs(out["features"], rois, roi_batch)
         class_prob = combine_scores(torch.sigmoid(cls_logits), self.space, cfg.inference_variant)
-        boxes = decode_deltas(rois, deltas)
-        w, h = cfg.image_wh
-        boxes = torch.stack([boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h), boxes[:, 2].clamp(0, w),
-                             boxes[:, 3].clamp(0, h)], dim=1)
+        boxes = clip_boxes(decode_deltas(rois, deltas), *cfg.image_wh)
         w_cls = cfg.class_score_weight
-        if w_cls == 0.5:
+        if w_cls == 0.5:  # the geometric mean as before the weight existed, bit for bit
             scores = torch.sqrt(objectness[:, None] * class_prob)
         else:
             scores = objectness[:, None] ** (1 - w_cls) * class_prob ** w_cls
@@ -381,8 +376,7 @@ class CenterNet2(nn.Module):
         boxes, roi_batch, scores = self._scored_rois(out)
         if "flipped" in out:
             f_boxes, f_batch, f_scores = self._scored_rois(out["flipped"])
-            w = cfg.image_wh[0]
-            f_boxes = torch.stack([w - f_boxes[:, 2], f_boxes[:, 1], w - f_boxes[:, 0], f_boxes[:, 3]], dim=1)
+            f_boxes[:, [0, 2]] = cfg.image_wh[0] - f_boxes[:, [2, 0]]  # back into the unmirrored image
             boxes, roi_batch, scores = torch.cat([boxes, f_boxes]), torch.cat([roi_batch, f_batch]), torch.cat([scores, f_scores])
         results = []
         for b in range(len(out["heatmap"])):

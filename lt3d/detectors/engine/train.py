@@ -153,9 +153,12 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         if not last.is_file():
             raise LT3DError(f"--resume: no checkpoint {last} to resume from")
         resume_payload = torch.load(last, map_location="cpu", weights_only=True)
-        if _stored_config(type(cfg), resume_payload.get("config")) != to_dict(cfg):
-            stored = resume_payload.get("config") or {}
-            diff = sorted(k for k in set(stored) | set(to_dict(cfg)) if stored.get(k) != to_dict(cfg).get(k))
+        current = to_dict(cfg)
+        stored = _stored_config(type(cfg), resume_payload.get("config"))
+        if stored != current:
+            stored = stored or {}
+            # Compared after normalising, so fields added since the run was saved are not listed.
+            diff = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
             raise LT3DError(f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
                             f"resume with the same options")
     elif ctx.is_main and last.exists():

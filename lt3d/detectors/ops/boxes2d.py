@@ -32,6 +32,18 @@ def giou_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return 1 - (inter / union - (hull - union) / hull.clamp(min=1e-9))
 
 
+def clip_boxes(boxes: torch.Tensor, width: float, height: float) -> torch.Tensor:
+    """(N,4) x1,y1,x2,y2 boxes clamped into the [0, width] x [0, height] image."""
+    return torch.minimum(boxes.clamp(min=0), boxes.new_tensor([width, height, width, height]))
+
+
+def _apart_by_label(boxes: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Boxes offset by label so far apart that boxes of different labels never overlap: one IoU
+    pass then separates the classes."""
+    span = (boxes.max() - boxes.min()).abs() + 1.0
+    return boxes + (labels.to(boxes.dtype) * span * 2)[:, None]
+
+
 def nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, iou_threshold: float) -> torch.Tensor:
     """Greedy NMS within each label (boxes of different labels never suppress each other).
 
@@ -40,8 +52,7 @@ def nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, iou_
     """
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
-    span = (boxes.max() - boxes.min()).abs() + 1.0
-    shifted = boxes + (labels.to(boxes.dtype) * span * 2)[:, None]
+    shifted = _apart_by_label(boxes, labels)
     order = torch.argsort(scores, descending=True, stable=True)
     iou = box_iou(shifted[order], shifted[order])
     n = len(order)
@@ -70,8 +81,7 @@ def soft_nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
     """
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device), scores.new_zeros(0)
-    span = (boxes.max() - boxes.min()).abs() + 1.0
-    shifted = boxes + (labels.to(boxes.dtype) * span * 2)[:, None]  # other labels: IoU 0
+    shifted = _apart_by_label(boxes, labels)
     current = scores.clone()
     alive = current >= score_threshold
     keep, kept_scores = [], []
