@@ -2,7 +2,7 @@
 the real nuScenes keyframe's LiDAR and the real AV2 logs."""
 
 import json
-import os
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -14,7 +14,8 @@ from lt3d.data.synth import SynthConfig, generate
 from lt3d.geometry import points_in_boxes
 from lt3d.taxonomy import load_taxonomy
 
-SMALL = SynthConfig(scenes=3, samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60, seed=5)
+SMALL = SynthConfig(scenes=4, splits=(2, 1, 1), samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60,
+                    seed=5)
 
 
 @pytest.fixture(scope="module")
@@ -25,17 +26,21 @@ def synth_root(tmp_path_factory):
 
 
 def import_devkit_nuscenes():
-    if os.environ.get("LT3D_NO_SKIP") == "1":
-        import nuscenes.nuscenes  # noqa: F401
-    return pytest.importorskip("nuscenes.nuscenes", reason="nuscenes-devkit is not installed")
+    from conftest import require_reference
+
+    return require_reference("nuscenes.nuscenes", "nuscenes-devkit")
 
 
 def test_synthetic_world_layout_and_reader(synth_root):
     assert (synth_root / "v1.0-mini" / "sample.json").is_file()
     splits = json.loads((synth_root / "splits.json").read_text())
-    assert len(splits["train"]) == 2 and splits["val"] == ["scene-0103"]
+    assert len(splits["train"]) == 2 and splits["val"] == ["scene-0103"] and len(splits["test"]) == 1
+    official = json.loads((Path(__file__).parents[1] / "lt3d" / "data" / "nuscenes_splits.json").read_text())
+    for split in ("train", "val", "test"):  # every name's split is its official one
+        assert set(splits[split]) <= set(official[split]), split
     ds = NuScenesDataset(synth_root, "v1.0-mini")
-    assert ds.num_samples == 12
+    assert ds.num_samples == 16
+    assert len(ds.split_samples("test")) == 4 and not set(ds.split_samples("test")) & set(ds.split_samples("train"))
     val = ds.split_samples("val")
     assert val == ds.split_samples("mini_val") and len(val) == 4
     tables = ds.gt_tables(val)
@@ -75,7 +80,7 @@ def test_lidar_counts_and_sweep_aggregation(synth_root):
 
 
 def test_generation_is_deterministic(synth_root, tmp_path):
-    generate(tmp_path, SynthConfig(**{**SMALL.__dict__, "scenes": 1}))
+    generate(tmp_path, SynthConfig(**{**SMALL.__dict__, "scenes": 1, "splits": None}))
     a = json.loads((synth_root / "v1.0-mini" / "sample_annotation.json").read_text())
     b = json.loads((tmp_path / "v1.0-mini" / "sample_annotation.json").read_text())
     first_scene = [x for x in a if x["token"] in {y["token"] for y in b}]
@@ -84,6 +89,41 @@ def test_generation_is_deterministic(synth_root, tmp_path):
     assert (tmp_path / "samples" / "LIDAR_TOP" / name).read_bytes() == (synth_root / "samples" / "LIDAR_TOP" / name).read_bytes()
 
 
+def _scene_content(root: Path) -> dict[str, list]:
+    """{scene name: its annotations and sample tokens}, read from the JSON tables directly."""
+    tables = {name: json.loads((root / "v1.0-mini" / f"{name}.json").read_text())
+              for name in ("scene", "sample", "sample_annotation")}
+    scene_of = {s["token"]: s["name"] for s in tables["scene"]}
+    sample_scene = {s["token"]: scene_of[s["scene_token"]] for s in tables["sample"]}
+    out: dict[str, list] = {}
+    for s in tables["sample"]:
+        out.setdefault(sample_scene[s["token"]], []).append(("sample", s["token"], s["timestamp"]))
+    for a in tables["sample_annotation"]:
+        out[sample_scene[a["sample_token"]]].append(("ann", a["token"], a["translation"], a["size"], a["rotation"]))
+    return {k: sorted(v, key=repr) for k, v in out.items()}
+
+
+def test_worlds_of_one_seed_agree_on_every_scene_they_share(tmp_path):
+    """The held-out issue's case: a 10-scene and a 5-scene world of the same seed. Every scene
+    name they share carries the same samples and boxes, and sits in the same split, so weights
+    trained on one world's train split never see the other's val or test scenes."""
+    small, large = tmp_path / "w5", tmp_path / "w10"
+    base = dict(samples_per_scene=2, seed=7, tables_only=True)
+    generate(small, SynthConfig(scenes=5, **base))
+    generate(large, SynthConfig(scenes=10, splits=(5, 3, 2), **base))
+    a, b = _scene_content(small), _scene_content(large)
+    shared = set(a) & set(b)
+    assert len(shared) == 5 and all(a[name] == b[name] for name in shared)
+    split_a, split_b = (json.loads((r / "splits.json").read_text()) for r in (small, large))
+    where = lambda splits: {n: k for k, names in splits.items() for n in names}  # noqa: E731
+    assert all(where(split_a)[n] == where(split_b)[n] for n in shared)
+    # A scene's content depends on its name: another name draws another scene.
+    sizes = {name: sorted(tuple(x[3]) for x in rows if x[0] == "ann") for name, rows in a.items()}
+    names = sorted(a)
+    assert sizes[names[0]] != sizes[names[1]]
+
+
+@pytest.mark.parity
 def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
     """The official NuScenes class loads the world; our GT export equals its load_gt box for box."""
     import_devkit_nuscenes()
@@ -91,7 +131,13 @@ def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
     from nuscenes.eval.detection.data_classes import DetectionBox
     from nuscenes.nuscenes import NuScenes
 
+    from nuscenes.utils.splits import create_splits_scenes
+
     nusc = NuScenes("v1.0-mini", str(synth_root), verbose=False)
+    # The world's test scenes are the devkit's own test scenes (and it loads them).
+    ours_test = json.loads((synth_root / "splits.json").read_text())["test"]
+    assert ours_test and set(ours_test) <= set(create_splits_scenes()["test"])
+    assert set(ours_test) <= {s["name"] for s in nusc.scene}
     theirs = load_gt(nusc, "mini_val", DetectionBox, verbose=False)
     ds = NuScenesDataset(synth_root, "v1.0-mini")
     ours = ds.gt_tables(ds.split_samples("mini_val"), "nuscenes")["gt"]

@@ -17,7 +17,12 @@ from lt3d.errors import LT3DError
 def synth_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Dataset root to write (nuScenes layout).")],
     *,
-    scenes: Annotated[int, typer.Option(help="Scenes (10 = mini size, official mini scene names).")] = 10,
+    scenes: Annotated[Optional[int], typer.Option(
+        help="Scenes (default 10, or the sum of --splits; <= 10 is mini size, version v1.0-mini).")] = None,
+    splits: Annotated[Optional[str], typer.Option(
+        help="Scene counts TRAIN,VAL,TEST, e.g. 32,8,8 (default: from the fractions).")] = None,
+    val_fraction: Annotated[float, typer.Option(help="Share of scenes in val when --splits is not given.")] = 0.2,
+    test_fraction: Annotated[float, typer.Option(help="Share of scenes in test when --splits is not given.")] = 0.2,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes (2 Hz) per scene.")] = 20,
     seed: Annotated[int, typer.Option(help="Random seed; output is deterministic given it.")] = 0,
     sweeps: Annotated[int, typer.Option(help="LiDAR sweeps written per keyframe (keyframe + previous).")] = 10,
@@ -32,15 +37,28 @@ def synth_command(
                                               "files (trainval-scale benchmarks).")] = False,
 ) -> None:
     """Generate the synthetic long-tailed world as a nuScenes-format dataset."""
-    from rich.progress import Progress
-
+    from lt3d.cli.progress import count_progress
     from lt3d.data.synth import SynthConfig, generate
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder")
     import math
 
-    checks = {"--scenes": scenes >= 1, "--samples-per-scene": samples_per_scene >= 1, "--sweeps": sweeps >= 1,
+    split_sizes = None
+    if splits is not None:
+        try:
+            split_sizes = tuple(int(v) for v in splits.split(","))
+        except ValueError:
+            split_sizes = ()
+        if len(split_sizes) != 3 or min(split_sizes) < 0 or split_sizes[0] < 1:
+            raise LT3DError(f"synth: --splits {splits!r}: three scene counts TRAIN,VAL,TEST (>= 0, train >= 1)")
+        if scenes is not None and scenes != sum(split_sizes):
+            raise LT3DError(f"synth: --splits {splits} sums to {sum(split_sizes)} scenes, not --scenes {scenes}")
+        scenes = sum(split_sizes)
+    scenes = 10 if scenes is None else scenes
+    checks = {"--scenes": scenes >= 1,
+              "--val-fraction": math.isfinite(val_fraction) and 0 <= val_fraction < 1,
+              "--test-fraction": math.isfinite(test_fraction) and 0 <= test_fraction < 1, "--samples-per-scene": samples_per_scene >= 1, "--sweeps": sweeps >= 1,
               "--image-scale": math.isfinite(image_scale) and image_scale > 0, "--beams": beams >= 2,
               "--range-noise": math.isfinite(range_noise) and range_noise >= 0,
               "--appearance-similarity": math.isfinite(appearance_similarity) and 0 <= appearance_similarity <= 1,
@@ -50,21 +68,25 @@ def synth_command(
     if bad:
         raise LT3DError(f"synth: invalid {', '.join(bad)} (scenes, samples-per-scene, sweeps >= 1; workers >= 0; beams >= 2; "
                         "image-scale, tail-boost > 0; range-noise, clutter >= 0; appearance-similarity in [0, 1]; "
+                        "val/test fractions in [0, 1); "
                         "no NaN)")
     cfg = SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed, sweeps=sweeps,
                       image_scale=image_scale, beams=beams, range_noise_m=range_noise,
                       appearance_similarity=appearance_similarity, clutter=clutter, tail_boost=tail_boost,
-                      workers=workers, tables_only=tables_only)
+                      workers=workers, tables_only=tables_only, val_fraction=val_fraction,
+                      test_fraction=test_fraction, splits=split_sizes)
+    from lt3d.data.synth.writer import scene_names
+
+    scene_names(cfg)  # a split that cannot be named fails before any folder is made
     start = time.time()
     from lt3d.tables.io import atomic_output_dir
 
-    with Progress(transient=True) as bar, atomic_output_dir(output) as tmp:
-        task = bar.add_task("synth: scenes", total=scenes)
-        summary = generate(tmp, cfg, progress=lambda done, total: bar.update(task, completed=done))
+    with count_progress("synth: scenes", scenes) as update, atomic_output_dir(output) as tmp:
+        summary = generate(tmp, cfg, progress=lambda done, total: update(done))
         summary["dataroot"] = str(output)
     elapsed = time.time() - start
     typer.echo(f"wrote {summary['version']} at {output}: {summary['scenes']} scenes "
-               f"({summary['train_scenes']} train / {summary['val_scenes']} val), {summary['samples']} samples, "
+               f"({summary['train_scenes']} train / {summary['val_scenes']} val / {summary['test_scenes']} test), {summary['samples']} samples, "
                f"{summary['annotations']} annotations in {elapsed:.1f} s ({summary['samples'] / elapsed:.1f} samples/s)")
 
 

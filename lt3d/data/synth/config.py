@@ -67,7 +67,9 @@ class SynthConfig:
         appearance_similarity: 0 = sibling classes look distinct in images, 1 = identical.
         clutter: extra static background boxes (poles, bins) per scene, unannotated.
         tail_boost: exponent < 1 flattens the class frequencies (1.0 = nuScenes-like imbalance).
-        val_fraction: fraction of scenes in the val split.
+        val_fraction: fraction of scenes in the val split (used when ``splits`` is None).
+        test_fraction: fraction of scenes in the test split (used when ``splits`` is None).
+        splits: (train, val, test) scene counts summing to ``scenes``; None: from the fractions.
         workers: processes generating scenes.
         tables_only: write the nuScenes tables only, no sensor files (scale benchmarks): no ray is
             cast, ``num_lidar_pts`` is estimated from each box's angular extent (no occlusion, so
@@ -88,9 +90,24 @@ class SynthConfig:
     clutter: int = 20
     tail_boost: float = 1.0
     val_fraction: float = 0.2
+    test_fraction: float = 0.2
+    splits: tuple[int, int, int] | None = None
     workers: int = 1
     tables_only: bool = False
 
     @property
     def version(self) -> str:
         return "v1.0-mini" if self.scenes <= 10 else "v1.0-trainval"
+
+    def split_sizes(self) -> tuple[int, int, int]:
+        """(train, val, test) scene counts: ``splits`` as given, else from the fractions (at
+        least one val scene from 2 scenes on and one test scene from 3 on, when the fraction is > 0)."""
+        if self.splits is not None:
+            return tuple(int(n) for n in self.splits)
+        n = self.scenes
+        n_val = max(1, round(n * self.val_fraction)) if n >= 2 and self.val_fraction > 0 else 0
+        n_test = max(1, round(n * self.test_fraction)) if n >= 3 and self.test_fraction > 0 else 0
+        n_train = n - n_val - n_test
+        if n_train < 1:
+            raise ValueError(f"{n} scenes leave no train scene at val {self.val_fraction}, test {self.test_fraction}")
+        return n_train, n_val, n_test

@@ -111,7 +111,8 @@ def _overlaps(p: np.ndarray, lwh: np.ndarray, placed: list[tuple[np.ndarray, flo
 
 
 def make_scene(cfg: SynthConfig, index: int, name: str) -> Scene:
-    """Draw one scene deterministically from (seed, index)."""
+    """Draw one scene deterministically from (seed, index); the writer passes the number of the
+    scene's name as ``index`` (``writer.scene_number``), so a scene's content follows its name."""
     rng = np.random.default_rng([cfg.seed, index])
     duration = cfg.samples_per_scene * 0.5
     ego_speed = rng.uniform(2.0, 9.0)
@@ -164,6 +165,9 @@ def make_scene(cfg: SynthConfig, index: int, name: str) -> Scene:
         p0 = np.array([rng.uniform(*x_range), side * rng.uniform(15.0, 22.0), lwh[2] / 2])
         instances.append(Instance("clutter", None, lwh, p0, rng.uniform(-np.pi, np.pi), 0.0, "",
                                   class_look("clutter", None, 0, rng), 25.0))
-    origin = np.array([400.0 + 3000.0 * (index % 10), 900.0 + 3000.0 * (index // 10), 0.0])
+    # Scenes 3 km apart on a 10 x 10 grid (global coordinates stay within ~30 km, as float32
+    # consumers of global positions expect); scenes 100 numbers apart share a place, as logs of
+    # one city do.
+    origin = np.array([400.0 + 3000.0 * (index % 10), 900.0 + 3000.0 * ((index // 10) % 10), 0.0])
     return Scene(name=name, index=index, origin=origin, theta=float(rng.uniform(-np.pi, np.pi)), ego_speed=ego_speed,
                  instances=instances)

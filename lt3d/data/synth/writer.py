@@ -36,22 +36,45 @@ def ego_matrix(position: np.ndarray, yaw: float) -> np.ndarray:
     return pose
 
 
-def scene_names(cfg: SynthConfig) -> tuple[list[str], set[str]]:
-    """Scene names from the official lists (so the devkit's splits apply) and the val names."""
-    splits = official_splits()
-    if cfg.scenes <= 10:
-        n_val = min(len(splits["mini_val"]), max(1, round(cfg.scenes * cfg.val_fraction))) if cfg.scenes > 1 else 0
-        n_train = cfg.scenes - n_val
-        if n_train > len(splits["mini_train"]):
-            n_train, n_val = len(splits["mini_train"]), cfg.scenes - len(splits["mini_train"])
-        train, val = splits["mini_train"][:n_train], splits["mini_val"][:n_val]
-    else:
-        n_val = min(len(splits["val"]), max(1, round(cfg.scenes * cfg.val_fraction)))
-        n_train = cfg.scenes - n_val
-        if n_train > len(splits["train"]):
-            raise LT3DError(f"at most {len(splits['train']) + len(splits['val'])} scenes (official scene names)")
-        train, val = splits["train"][:n_train], splits["val"][:n_val]
-    return sorted(train + val), set(val)
+def split_name_pools() -> dict[str, list[str]]:
+    """The scene names each split draws from, in order: a name's split is its official one
+    (train, val or test), so that no scene is val in one world and train in another. Mini names
+    come first (the devkit's ``mini_val`` split applies to a mini-size world)."""
+    official = official_splits()
+    train, val = set(official["train"]), set(official["val"])
+    mini = official["mini_train"] + official["mini_val"]
+    pools = {}
+    for split, members in (("train", train), ("val", val)):
+        first = [n for n in official["mini_val"] + official["mini_train"] if n in members]
+        pools[split] = first + [n for n in official[split] if n not in set(first)]
+    pools["test"] = [n for n in official["test"] if n not in set(mini)]
+    return pools
+
+
+def scene_names(cfg: SynthConfig) -> dict[str, list[str]]:
+    """Scene names per split (train, val, test), from the official lists (``split_name_pools``):
+    a world of any size with the same seed names, splits and draws each scene the same way."""
+    try:
+        sizes = dict(zip(("train", "val", "test"), cfg.split_sizes()))
+    except ValueError as exc:
+        raise LT3DError(f"synth: {exc}") from None
+    if sum(sizes.values()) != cfg.scenes or min(sizes.values()) < 0 or sizes["train"] < 1:
+        raise LT3DError(f"synth: splits {tuple(sizes.values())} must be >= 0 with >= 1 train scene and sum to "
+                        f"--scenes {cfg.scenes}")
+    pools = split_name_pools()
+    for split, n in sizes.items():
+        if n > len(pools[split]):
+            raise LT3DError(f"synth: at most {len(pools[split])} {split} scenes (official scene names)")
+    return {split: pools[split][:n] for split, n in sizes.items()}
+
+
+def scene_number(name: str) -> int:
+    """The number of an official scene name (``scene-0103`` -> 103): with the seed, it draws the
+    scene's content, so content depends on the name, never on its place in a world."""
+    try:
+        return int(name.rsplit("-", 1)[1])
+    except (IndexError, ValueError):
+        raise LT3DError(f"synth: scene name {name!r} is not of the form scene-NNNN") from None
 
 
 def sweep_indices(samples_per_scene: int, sweeps: int) -> list[int]:
@@ -71,12 +94,12 @@ class _SceneWriter:
     def __init__(self, cfg: SynthConfig, index: int, name: str, out_dir: Path):
         self.cfg, self.index, self.name, self.out = cfg, index, name, out_dir
         self.seed = cfg.seed
-        self.scene = make_scene(cfg, index, name)
-        self.rng = np.random.default_rng([cfg.seed, index, 1])
+        self.scene = make_scene(cfg, scene_number(name), name)
+        self.rng = np.random.default_rng([cfg.seed, scene_number(name), 1])
         self.dirs = beam_directions(cfg.beams, cfg.azimuth_steps)
         self.rows: dict[str, list] = {k: [] for k in ("scene", "log", "sample", "sample_data", "ego_pose",
                                                       "calibrated_sensor", "sample_annotation", "instance")}
-        self.t0_us = BASE_TIMESTAMP_US + index * 100_000_000
+        self.t0_us = BASE_TIMESTAMP_US + scene_number(name) * 100_000_000
         inst = self.scene.instances
         self.lwh = np.array([o.lwh for o in inst]).reshape(-1, 3)
         self.yaw = np.array([o.yaw + self.scene.theta for o in inst])
@@ -270,7 +293,8 @@ def _static_tables(seed: int, log_tokens: list[str]) -> dict[str, list]:
 def generate(out_dir: str | Path, cfg: SynthConfig, progress=None) -> dict:
     """Write the dataset under ``out_dir``; returns a summary (version, scenes, samples, split sizes)."""
     out = Path(out_dir)
-    names, val = scene_names(cfg)
+    split = scene_names(cfg)
+    names = sorted(n for members in split.values() for n in members)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(cfg, i, name, str(out)) for i, name in enumerate(names)]
     results = []
@@ -296,8 +320,8 @@ def generate(out_dir: str | Path, cfg: SynthConfig, progress=None) -> dict:
         (table_dir / f"{key}.json").write_text(json.dumps(values))
     (out / "maps").mkdir(exist_ok=True)
     cv2.imwrite(str(out / "maps" / "synth.png"), np.full((64, 64), 255, np.uint8))
-    split = {"train": [n for n in names if n not in val], "val": [n for n in names if n in val]}
+    split = {k: sorted(v) for k, v in split.items()}
     (out / "splits.json").write_text(json.dumps(split, indent=1))
     return {"dataroot": str(out), "version": cfg.version, "scenes": len(names), "samples": len(tables["sample"]),
             "annotations": len(tables["sample_annotation"]), "train_scenes": len(split["train"]),
-            "val_scenes": len(split["val"])}
+            "val_scenes": len(split["val"]), "test_scenes": len(split["test"])}
