@@ -115,6 +115,8 @@ def eval_command(
     taxonomy: Annotated[Optional[Path], typer.Option(help="A custom taxonomy JSON file.")] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG plots.")] = False,
     allow_missing_samples: Annotated[bool, typer.Option(help="Treat GT samples absent from the predictions as empty.")] = False,
+    allow_train_overlap: Annotated[bool, typer.Option(
+        help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
     max_boxes_policy: Annotated[MaxBoxesPolicy, typer.Option(help="More than 500 boxes in a sample: error or keep the top 500.")] = MaxBoxesPolicy.error,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
@@ -140,6 +142,7 @@ def eval_command(
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
+                          allow_train_overlap=allow_train_overlap,
                           max_boxes_policy=max_boxes_policy.value, progress=say)
         with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
             written = report.write(tmp)
@@ -159,6 +162,8 @@ def eval2d_command(
     *,
     taxonomy: Annotated[str, typer.Option(help="Taxonomy of the labels (its classes and groups).")] = "nuscenes-lt3d",
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG plots.")] = False,
+    allow_train_overlap: Annotated[bool, typer.Option(
+        help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
     """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
@@ -176,7 +181,7 @@ def eval2d_command(
     start = time.time()
     gt_dir = read_gt_dir(gt)
     predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
-    report = evaluate_2d(gt_dir, predictions, tax)
+    report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap)
     with atomic_output_dir(output) as tmp:
         written = report.write(tmp, plots=not no_plots)
     s = report.summary

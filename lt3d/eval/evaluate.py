@@ -12,6 +12,7 @@ from lt3d.eval.config import TP_METRICS, EvalConfig, load_config
 from lt3d.eval.inputs import EvalInputs, prepare_inputs, restrict_to_range_bin
 from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices
 from lt3d.eval.report import EvalReport
+from lt3d.tables.provenance import check_training_overlap
 from lt3d.tables.table import Table
 
 Progress = Callable[[str], None]
@@ -129,6 +130,7 @@ def evaluate(
     bike_racks: Table | None = None,
     ranges_m: tuple[float, ...] | None = None,
     allow_missing_samples: bool = False,
+    allow_train_overlap: bool = False,
     max_boxes_policy: str = "error",
     progress: Progress | None = None,
 ) -> EvalReport:
@@ -143,6 +145,9 @@ def evaluate(
         bike_racks: Boxes3D of bicycle racks (nuScenes) for the bike-rack filter.
         ranges_m: ascending bin edges, e.g. (0, 20, 30, 40, 50), for the per-distance breakdown.
         allow_missing_samples: treat GT samples absent from the predictions as empty.
+        allow_train_overlap: score predictions of a detector that trained on evaluated samples
+            (by the training records ``detect`` writes into provenance; the report's
+            ``lt3d.training_overlap`` lists what overlapped). Without it, that is an error.
         max_boxes_policy: "error" (default) or "truncate" (keep the top 500 per sample by score).
         progress: called with a short message before each stage.
 
@@ -158,6 +163,7 @@ def evaluate(
     say("checking and filtering inputs")
     inputs = prepare_inputs(gt, pred, cfg, frames, bike_racks, allow_missing_samples=allow_missing_samples,
                             max_boxes_policy=max_boxes_policy)
+    overlap = check_training_overlap(pred, inputs.sample_tokens, allow=allow_train_overlap, command="eval")
     say(f"matching {len(inputs.pred)} predictions to {len(inputs.gt)} GT boxes")
     cm = compute_class_metrics(inputs, cfg)
     summary = _summary(cm, cfg)
@@ -170,6 +176,7 @@ def evaluate(
         if len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:])):
             raise LT3DError(f"--ranges needs at least two ascending edges, got {','.join(map(str, ranges_m))}")
         lt3d["per_range"], lt3d["per_range_mean_ap"] = _per_range(inputs, cfg, edges, say)
+    lt3d["training_overlap"] = overlap
     summary["lt3d"] = lt3d
     if cfg.av2_metrics:
         from lt3d.eval.av2_metric import evaluate_av2

@@ -31,7 +31,9 @@ def class_ap(fused: Table, gt: Table, cls: str, cfg, frames: Table | None, bike_
     """LCA 0 AP of one class (mean over thresholds), evaluating that class's rows alone."""
     pred = fused.filter(fused.col("label").astype(str) == cls)
     truth = gt.filter(gt.col("label").astype(str) == cls)
-    report = evaluate(truth, pred, cfg, frames=frames, bike_racks=bike_racks)
+    # Calibration is a setting chosen on a split the protocol allows to be the detector's
+    # training split; the overlap guard is for reported figures (eval, eval2d).
+    report = evaluate(truth, pred, cfg, frames=frames, bike_racks=bike_racks, allow_train_overlap=True)
     return float(report.summary["mean_dist_aps"][cls])
 
 

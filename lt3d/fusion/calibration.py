@@ -10,7 +10,6 @@ can be refused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -19,14 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.errors import LT3DError
+from lt3d.tables.provenance import samples_digest  # noqa: F401  (re-exported: calibrate, tests)
 
 FORMAT = "lt3d-latefusion-calibration/1"
 PROB_EPS = 1e-6
-
-
-def samples_digest(samples) -> str:
-    """sha256 of the sorted sample tokens, newline-joined."""
-    return hashlib.sha256("\n".join(sorted(str(s) for s in samples)).encode()).hexdigest()
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

@@ -168,5 +168,5 @@ class Filter(ComposableStage):
         distance = self.nearest_rgb_distance(lidar, rgb, max_r, rows=filtered)
         keep = ~filtered | (distance < radius)
         summary = StageSummary(self.name, class_counts(lidar, {"kept": keep, "removed": ~keep}))
-        return StageResult(self.stamp(lidar.filter(keep)), (summary,))
+        return StageResult(self.stamp(lidar.filter(keep), rgb), (summary,))
 

@@ -225,7 +225,8 @@ class LateFusion(ComposableStage):
         return Matches(kept=kept, visible=visible & kept, box=box, camera=cam_name, camera_order=cam,
                        score_2d=det_score[det], label_2d=det_label[det], classes=classes, camera_names=camera_names)
 
-    def fuse(self, lidar: Table, matches: Matches, calibration: Calibration | None = None) -> StageResult:
+    def fuse(self, lidar: Table, matches: Matches, calibration: Calibration | None = None,
+             evidence_tables: tuple = ()) -> StageResult:
         """Apply a calibration to precomputed matches (the calibration search calls this often)."""
         cal = calibration or self.active_calibration
         classes = matches.classes
@@ -274,8 +275,8 @@ class LateFusion(ComposableStage):
             "matched_unchanged": keep & matched & ~bayes & ~relabelled,
             "down_weighted": keep & matches.visible & ~matched, "unseen": keep & ~matches.visible,
             "dropped": ~keep}))
-        return StageResult(self.stamp(out), (summary,))
+        return StageResult(self.stamp(out, *evidence_tables), (summary,))
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         self.check_inputs(lidar, evidence)
-        return self.fuse(lidar, self.match(lidar, evidence))
+        return self.fuse(lidar, self.match(lidar, evidence), evidence_tables=(evidence.boxes2d, evidence.rgb))

@@ -96,4 +96,4 @@ class Rescore(ComposableStage):
         out = lidar.with_column("score", scores)
         summary = StageSummary(self.name, class_counts(lidar, {
             "up": status == 1, "down": status == 0, "unchanged": status == -1}))
-        return StageResult(self.stamp(out), (summary,))
+        return StageResult(self.stamp(out, evidence.boxes2d, evidence.rgb), (summary,))

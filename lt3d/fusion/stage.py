@@ -13,6 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from lt3d.errors import LT3DError
+from lt3d.tables.provenance import evidence_records
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, column_codes, unique_strings
 
@@ -97,8 +98,14 @@ class ComposableStage:
         params = asdict(self)  # type: ignore[call-overload]
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items() if k != "name"}
 
-    def stamp(self, table: Table) -> Table:
-        return table.with_provenance({"stage": self.name, "parameters": self.parameters()})
+    def stamp(self, table: Table, *evidence: Table | None) -> Table:
+        """Append this stage's entry; the evidence tables' training records come along, so the
+        evaluator's overlap guard also sees the detectors that shaped the scores."""
+        entry = {"stage": self.name, "parameters": self.parameters()}
+        records = evidence_records(*evidence)
+        if records:
+            entry["evidence_training"] = records
+        return table.with_provenance(entry)
 
 
 def check_same_frame(stage: str, table: Table | None, what: str, other: Table | None, other_what: str) -> None:
