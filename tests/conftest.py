@@ -3,6 +3,13 @@
 Tests that read the real nuScenes/AV2 fixtures in ``../shared/data/real`` (CC BY-NC-SA, never copied
 into this repository) skip with a stated reason where that folder is absent; with
 ``LT3D_NO_SKIP=1`` (set by ``.ci/run``) the skip becomes a failure.
+
+Tests whose oracle is a reference toolkit that ``.[dev]`` does not install (nuscenes-devkit, av2,
+scikit-learn) carry the ``parity`` marker and import it through ``require_reference``: absent, they
+skip with a stated reason; with ``LT3D_REQUIRE_REFERENCES=1`` (``.ci/run``'s parity stage, which
+installs them) that skip is a failure too.
+
+Tiers (markers, see pyproject.toml): the default run leaves out ``train``, ``e2e`` and ``slow``.
 """
 
 from __future__ import annotations
@@ -12,6 +19,22 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests: a quick profile for the default run, a thorough one for CI (HYPOTHESIS_PROFILE=ci).
+settings.register_profile("dev", max_examples=20, deadline=None)
+settings.register_profile("ci", max_examples=120, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+
+def pytest_collection_modifyitems(config, items):
+    """Property tests (hypothesis) get the ``property`` marker, so CI can rerun them alone at the
+    thorough profile."""
+    for item in items:
+        if getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
+            item.add_marker(pytest.mark.property)
+
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_REAL = Path(os.environ.get("LT3D_SHARED_REAL", REPO.parent / "shared" / "data" / "real"))
@@ -39,6 +62,20 @@ def matcher(request):
     """Runs a test once with each matching implementation."""
     with matching_backend(request.param):
         yield request.param
+
+
+def require_reference(module: str, package: str):
+    """Import a reference toolkit's ``module``; skip when ``package`` is not installed (a failure
+    under ``LT3D_REQUIRE_REFERENCES=1``)."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        reason = f"{package} is not installed (the reference toolkit of this parity test; {exc})"
+        if os.environ.get("LT3D_REQUIRE_REFERENCES") == "1":
+            pytest.fail(reason + "; LT3D_REQUIRE_REFERENCES=1 makes this a failure")
+        pytest.skip(reason)
 
 
 def require_shared(path: Path) -> Path:
@@ -123,3 +160,34 @@ def trained(world, tmp_path_factory):
     except SystemExit as exc:
         assert not exc.code
     return run
+
+
+@pytest.fixture(scope="session")
+def overfit_centerpoint(world):
+    """The tiny CenterPoint preset overfit on the world's first 2 train frames: 250 AdamW steps on a
+    grid cropped to +-25.6 m (a quarter of tiny's cost). Returns (model in eval mode, source, the
+    training batch); shared by the detection and the velocity overfit tests."""
+    import torch
+    from dataclasses import replace
+
+    from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets
+    from lt3d.detectors.data.dataset import TrainingSet, collate
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.ops.pillars import PillarGrid
+
+    torch.manual_seed(0)
+    tiny = centerpoint_presets()["tiny"]
+    cfg = replace(tiny, grid=PillarGrid(range_m=(-25.6, -25.6, -5.0, 25.6, 25.6, 3.0), pillar_m=0.4))
+    source = NuScenesLidarSource(world, "v1.0-mini", "train", 3)
+    source.sample_tokens = source.sample_tokens[:2]
+    model = CenterPoint(cfg, source.taxonomy)
+    data = TrainingSet(source, model.targets, model.grid, None, None, None, seed=0)
+    batch = collate([data[i] for i in range(len(source))])
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    model.train()
+    for _ in range(250):
+        losses = model.loss(model(batch["points"], batch["batch_index"], batch["batch_size"]), batch)
+        opt.zero_grad()
+        losses["loss"].backward()
+        opt.step()
+    return model.eval(), source, batch

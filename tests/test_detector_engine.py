@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -70,35 +69,17 @@ def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
     assert len(d) and max(d) < 75
 
 
-def test_overfit_a_few_frames(world):
+@pytest.mark.train
+def test_overfit_a_few_frames(world, overfit_centerpoint):
     """A few hundred CPU steps on 2 frames: AP at 2 m >= 0.5 on the classes present.
 
     The grid is cropped to +-25.6 m (a quarter of tiny's cost) and the evaluation range to 24 m
     from the ego, so every evaluated box lies inside the grid."""
     from lt3d.data.nuscenes import NuScenesDataset
-    from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets
-    from lt3d.detectors.data.dataset import TrainingSet, collate
-    from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine.detect import detections_table, run_model
-    from lt3d.detectors.ops.pillars import PillarGrid
     from lt3d.eval import evaluate, load_config
 
-    torch.manual_seed(0)
-    tiny = centerpoint_presets()["tiny"]
-    cfg = replace(tiny, grid=PillarGrid(range_m=(-25.6, -25.6, -5.0, 25.6, 25.6, 3.0), pillar_m=0.4))
-    source = NuScenesLidarSource(world, "v1.0-mini", "train", 3)
-    source.sample_tokens = source.sample_tokens[:2]
-    model = CenterPoint(cfg, source.taxonomy)
-    data = TrainingSet(source, model.targets, model.grid, None, None, None, seed=0)
-    batch = collate([data[i] for i in range(len(source))])
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    model.train()
-    for _ in range(250):
-        losses = model.loss(model(batch["points"], batch["batch_index"], batch["batch_size"]), batch)
-        opt.zero_grad()
-        losses["loss"].backward()
-        opt.step()
-    model.eval()
+    model, source, _ = overfit_centerpoint
     dets = run_model(model, source, list(range(len(source))), torch.device("cpu"), 2, 0)
 
     class _Ck:  # what detections_table needs of a checkpoint
@@ -209,6 +190,33 @@ def test_resume_with_other_options_is_refused(trained, tmp_path, world, run_cli)
     lines = err.strip().splitlines()
     assert code == 1 and len(lines) == 1 and "the options differ" in lines[0] and "train" in lines[0]
     assert (run / "last.pt").read_bytes() == before and sorted(p.name for p in run.iterdir()) == ["last.pt"]
+
+
+@pytest.mark.parametrize("extra, needle", [(("--seed", "3"), "seed"),
+                                           (("--split", "val"), "training samples (dataroot/split)")])
+def test_resume_of_another_seed_or_data_is_refused(trained, tmp_path, world, run_cli, extra, needle):
+    """The config alone is not the run: another seed or split would replace the checkpoint's
+    training-sample list, which the evaluator's overlap guard reads."""
+    run = tmp_path / "r"
+    run.mkdir()
+    shutil.copy(trained / "epoch_1.pt", run / "last.pt")
+    before = (run / "last.pt").read_bytes()
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, *extra, "--resume")
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1 and needle in lines[0] and "--resume" in lines[0], err
+    assert (run / "last.pt").read_bytes() == before
+
+
+def test_checkpoints_record_their_thread_count(world, tmp_path, run_cli):
+    """Bit-reproducibility per seed holds only at one intra-op thread count: the run stores it."""
+    before = torch.get_num_threads()
+    try:
+        code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--epochs", "1",
+                               "--threads", "1")
+    finally:
+        torch.set_num_threads(before)
+    assert code == 0, err
+    assert torch.load(tmp_path / "r" / "last.pt", weights_only=True)["threads"] == 1
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, world, run_cli, monkeypatch):

@@ -3,7 +3,8 @@
 Pipeline: points -> pillar encoder + SECOND-FPN (``models.backbone``) -> centre heatmaps and box
 codes (``models.center_head``) -> peaks -> boxes, NMS within each class (``ops.bev_iou``).
 Training: Gaussian focal loss on the heatmaps (CornerNet radius, min 2 cells) plus
-``reg_weight`` (lambda = 0.25) x L1 on the box code at each GT centre (velocity terms x 0.2).
+``reg_weight`` (lambda = 0.25) x L1 on the box code at each GT centre (velocity terms x
+``velocity_weight``: the published 0.2 for ``full``; 1.0 for the short CPU schedules).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ MULTI_GROUPS = {
                                                   "personal_mobility", "traffic_cone"],
                       ["pushable_pullable", "debris"]],
 }
-CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+BOX_CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)  # then the two velocity terms
 
 
 @dataclass(frozen=True)
@@ -53,12 +54,16 @@ class CenterPointConfig(LidarDetectorConfig):
         head_channels: channels of each task head's shared conv.
         branch_convs: 3x3 convs per head branch before its 1x1 output.
         reg_weight: lambda on the box-code L1 loss.
+        velocity_weight: weight of the two velocity terms inside the box-code L1 (the published
+            CenterPoint: 0.2). The CPU presets' 420-step schedules use 1.0: at 0.2 the velocity
+            head had not left zero by the end of training.
     """
 
     head: str = "group-free"
     head_channels: int = 64
     branch_convs: int = 0
     reg_weight: float = 0.25
+    velocity_weight: float = 0.2
 
 
 def centerpoint_presets() -> dict[str, CenterPointConfig]:
@@ -67,12 +72,12 @@ def centerpoint_presets() -> dict[str, CenterPointConfig]:
     64/128/256 with 3/5/5 layers, a 512-filter group-free head, 10 sweeps, 20 epochs)."""
     cpu = cpu_presets()
     tiny = CenterPointConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], head_channels=64, branch_convs=0,
-                             train=cpu["tiny"][1])
+                             velocity_weight=1.0, train=cpu["tiny"][1])
     small = replace(tiny, backbone=cpu["small"][0], head_channels=96, train=cpu["small"][1])
     full = CenterPointConfig(
         grid=PillarGrid(pillar_m=0.2),
         backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,
-                                out_stride=4),
+                                out_stride=4, lag_scale=10.0),
         head_channels=512, branch_convs=1,
         train=TrainConfig(epochs=20, batch_size=4, lr=1e-3, cbgs=True, cbgs_off_last=5, nsweeps=10,
                           augment=AugmentConfig(paste_per_class=(2, 4, 6))),
@@ -113,6 +118,7 @@ class CenterTargets:
     max_objects: int = 500
     min_radius: int = 2
     min_overlap: float = 0.1
+    velocity_weight: float = 0.2
 
     def __call__(self, boxes: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray]:
         h, w = self.size_hw
@@ -133,7 +139,7 @@ class CenterTargets:
         ind[:n] = cells[:, 1] * w + cells[:, 0]
         group[:n] = self.class_group[labels]
         code[:n] = np.nan_to_num(self.coder.encode(boxes, cells))
-        weight[:n] = CODE_WEIGHTS
+        weight[:n] = BOX_CODE_WEIGHTS + (self.velocity_weight,) * 2
         weight[:n, 8:] *= np.isfinite(boxes[:, 7:9])
         return {"heatmap": heatmap, "ind": ind, "group": group, "code": code, "code_weight": weight}
 
@@ -156,7 +162,7 @@ class CenterPoint(nn.Module):
         class_group = np.array([next(g for g, members in enumerate(groups) if c in members)
                                 for c in range(self.space.num_fine)], dtype=np.int64)
         self.targets = CenterTargets(self.coder, self.size_hw, self.space.targets, class_group, len(self.space.names),
-                                     max_objects=cfg.max_boxes)
+                                     max_objects=cfg.max_boxes, velocity_weight=cfg.velocity_weight)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         return self.head(self.encoder(points, batch_index, batch_size))

@@ -134,9 +134,11 @@ def cpu_presets():
     tiny_train = TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3, warmup_fraction=0.15,
                              ema=0.995)
     return {
-        "tiny": (BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32),
+        "tiny": (BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32,
+                                lag_scale=10.0),
                  tiny_train),
-        "small": (BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48),
+        "small": (BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48,
+                                 lag_scale=10.0),
                   dataclasses.replace(tiny_train, epochs=6, lr=2e-3, samples_per_epoch=1200)),
     }
 

@@ -34,7 +34,7 @@ from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
 DIR_OFFSET = np.pi / 4
-CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+BOX_CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)  # then the two velocity terms
 
 
 @dataclass(frozen=True)
@@ -44,21 +44,25 @@ class PointPillarsConfig(LidarDetectorConfig):
     Attributes:
         box_weight: weight of the box-residual loss.
         dir_weight: weight of the direction-classifier loss.
+        velocity_weight: weight of the two velocity residuals (published: 0.2; the CPU presets'
+            short schedules use 1.0, as CenterPoint's do).
     """
 
     box_weight: float = 1.0
     dir_weight: float = 0.2
+    velocity_weight: float = 0.2
 
 
 def pointpillars_presets() -> dict[str, PointPillarsConfig]:
     """``tiny`` and ``small`` mirror CenterPoint's encoders; ``full``: 0.25 m pillars, 64/128/256."""
     cpu = cpu_presets()
-    tiny = PointPillarsConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], train=cpu["tiny"][1])
+    tiny = PointPillarsConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], velocity_weight=1.0,
+                              train=cpu["tiny"][1])
     small = replace(tiny, backbone=cpu["small"][0], train=cpu["small"][1])
     full = PointPillarsConfig(
         grid=PillarGrid(range_m=(-50.0, -50.0, -5.0, 50.0, 50.0, 3.0), pillar_m=0.25),
         backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,
-                                out_stride=2),
+                                out_stride=2, lag_scale=10.0),
         train=TrainConfig(epochs=24, batch_size=4, lr=1e-3, nsweeps=10, augment=AugmentConfig(paste_per_class=(2, 4, 6))),
     )
     return {"tiny": tiny, "small": small, "full": full}
@@ -89,6 +93,7 @@ class AnchorTargets:
     pos_iou: np.ndarray  # (C,)
     neg_iou: np.ndarray  # (C,)
     class_coarse: np.ndarray | None  # (C,) coarse index of each class, None without the hierarchy
+    velocity_weight: float = 0.2
 
     @cached_property
     def _layout(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
@@ -166,7 +171,8 @@ class AnchorTargets:
         pos_index = np.flatnonzero(label[:, 0] == 1)
         gt = boxes[matched[pos_index]]
         code = np.nan_to_num(AnchorResidualCoder().encode(gt, self.anchors[pos_index]))
-        weight = np.tile(np.asarray(CODE_WEIGHTS, dtype=np.float32), (len(pos_index), 1))
+        weight = np.tile(np.asarray(BOX_CODE_WEIGHTS + (self.velocity_weight,) * 2, dtype=np.float32),
+                         (len(pos_index), 1))
         weight[:, 7:] *= np.isfinite(gt[:, 7:9])
         rot = np.mod(gt[:, 6] - DIR_OFFSET, 2 * np.pi)
         return {"anchor_label": label, "pos_index": pos_index, "pos_code": code.astype(np.float32),
@@ -195,7 +201,7 @@ class PointPillars(nn.Module):
         self.register_buffer("anchor_class", torch.from_numpy(anchor_class), persistent=False)
         pos, neg = iou_thresholds(np.asarray(class_stats.mean_lwh))
         coarse = self.space.coarse_of - self.space.num_fine if cfg.hierarchy else None
-        self.targets = AnchorTargets(anchors, anchor_class, pos, neg, coarse)
+        self.targets = AnchorTargets(anchors, anchor_class, pos, neg, coarse, cfg.velocity_weight)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         return self.head(self.encoder(points, batch_index, batch_size))

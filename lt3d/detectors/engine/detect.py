@@ -19,7 +19,9 @@ from lt3d.detectors.data.dataset import InferenceSet, collate
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import LoadedCheckpoint, build_model
 from lt3d.detectors.engine.train import resolve_device
+from lt3d.detectors.ops.attributes import speed_attributes
 from lt3d.detectors.types import Detections
+from lt3d.tables.provenance import training_record
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.parallel import quiet_worker_signals
@@ -43,7 +45,8 @@ def run_model(model, source, indices: list[int], device: torch.device, batch_siz
 
 def detections_table(dets: dict[int, Detections], source, ck: LoadedCheckpoint, score_threshold: float,
                      max_boxes: int, provenance: dict) -> Table:
-    """Assemble per-sample detections into a Boxes3D table in the source's frame."""
+    """Assemble per-sample detections into a Boxes3D table in the source's frame, with each box's
+    nuScenes attribute named from its class and predicted speed (``ops.attributes``)."""
     cols: dict[str, list] = {k: [] for k in ("sample_token", "label", "score", "x", "y", "z", "length", "width",
                                              "height", "yaw", "vx", "vy")}
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
@@ -62,6 +65,9 @@ def detections_table(dets: dict[int, Detections], source, ck: LoadedCheckpoint, 
         cols["score"].append(det.scores[keep])
     arrays = {k: (np.concatenate(v) if v else np.zeros(0, dtype=object if k in ("sample_token", "label") else np.float64))
               for k, v in cols.items()}
+    attributes = speed_attributes(arrays["label"], arrays["vx"], arrays["vy"], ck.taxonomy.name)
+    if attributes is not None:
+        arrays["attribute"] = attributes
     return table_from_columns(arrays, TableKind.BOXES3D, frame=source.frame, taxonomy=ck.taxonomy.name,
                               provenance=(provenance,), samples=tuple(source.sample_tokens))
 
@@ -85,7 +91,11 @@ def detect_sharded(ck: LoadedCheckpoint, source, run, assemble, *, device: str, 
         merged = {k: v for part in gathered for k, v in part.items()}
         provenance = {"tool": "detect", "detector": ck.payload["detector"], "checkpoint": str(ck.path),
                       "checkpoint_sha256": ck.sha256, "preset": ck.payload.get("preset"), "config": to_dict(ck.config),
-                      "score_threshold": ck.config.score_threshold, **provenance}
+                      "score_threshold": ck.config.score_threshold,
+                      # What the evaluator's training-overlap guard reads (lt3d.tables.provenance).
+                      "training": training_record(ck.payload["detector"], str(ck.path), ck.sha256,
+                                                  ck.payload.get("train_samples")),
+                      **provenance}
         table = assemble(merged, ck, provenance)
     distributed.shutdown(ctx)
     return table

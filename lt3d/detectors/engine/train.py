@@ -161,6 +161,15 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             diff = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
             raise LT3DError(f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
                             f"resume with the same options")
+        # The data, split and seed are part of the run too: resuming on other samples would
+        # replace the checkpoint's training-sample list (what the overlap guard reads).
+        changed = [name for name, same in (
+            ("seed", resume_payload.get("seed") == request.seed),
+            ("training samples (dataroot/split)", list(resume_payload.get("train_samples") or []) == list(source.sample_tokens)),
+        ) if not same]
+        if changed:
+            raise LT3DError(f"--resume: the run in {run_dir} differs in {', '.join(changed)}; resume with the same "
+                            f"data, split and seed")
     elif ctx.is_main and last.exists():
         raise LT3DError(f"{run_dir}: already holds a run (last.pt); pass --resume or choose a new folder")
 
@@ -206,7 +215,9 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
 
     meta = {"format": FORMAT, "detector": plugin.name, "preset": request.preset, "config": to_dict(cfg),
             "taxonomy": {"name": tax.name, "classes": list(tax.classes)}, "class_stats": stats.to_dict(),
-            "train_samples": list(source.sample_tokens), "sweeps_used": source.sweeps_used, "seed": request.seed}
+            "train_samples": list(source.sample_tokens), "sweeps_used": source.sweeps_used, "seed": request.seed,
+            # Results are bit-reproducible per seed only at the same intra-op thread count.
+            "threads": torch.get_num_threads()}
     metrics_csv = run_dir / "metrics.csv"
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -245,7 +256,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 rows.append({"step": step, "epoch": epoch + 1, "lr": f"{scheduler.get_last_lr()[0]:.6g}",
                              "loss": f"{float(loss.detach()):.5f}", "parts": json.dumps(parts), "samples_per_s": f"{rate:.2f}",
                              "wall_s": f"{time.time() - start:.1f}"})
-                progress.update(epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate)
+                progress.update(epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate,
+                                epoch_end=step % steps_per_epoch == 0)
             if ctx.is_main:
                 _append_metrics(metrics_csv, rows)
                 payload = {**meta, "model": (ema.model if ema else model).state_dict(), "optimizer": optimizer.state_dict(),
@@ -306,11 +318,18 @@ def _append_metrics(path: Path, rows: list[dict]) -> None:
 
 
 class _Progress:
-    """A rich bar on stderr: epoch, step m of n, running losses, samples/s, elapsed and ETA."""
+    """A rich bar on stderr: epoch, step m of n, running losses, samples/s, elapsed and ETA; when
+    stderr is not a terminal, one plain line every ``LOG_EVERY_STEPS`` steps and at each epoch's end."""
+
+    LOG_EVERY_STEPS = 20
 
     def __init__(self, enabled: bool, total: int, completed: int):
+        import sys
+
         self.bar = None
-        if not enabled:
+        self.lines = enabled and not sys.stderr.isatty()
+        self.total, self.step, self.start, self.mean = total, completed, time.time(), None
+        if not enabled or self.lines:
             return
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -322,12 +341,19 @@ class _Progress:
         self.bar.start()
         self.mean = None
 
-    def update(self, epoch: int, epochs: int, loss: float, parts: dict, rate: float) -> None:
-        if self.bar is None:
+    def update(self, epoch: int, epochs: int, loss: float, parts: dict, rate: float, epoch_end: bool = False) -> None:
+        if self.bar is None and not self.lines:
             return
+        self.step += 1
         self.mean = loss if self.mean is None or not math.isfinite(self.mean) else 0.95 * self.mean + 0.05 * loss
         text = f"loss {self.mean:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in parts.items()) + f" | {rate:.1f} samples/s"
-        self.bar.update(self.task, advance=1, description=f"train epoch {epoch}/{epochs}", losses=text)
+        if self.bar is not None:
+            self.bar.update(self.task, advance=1, description=f"train epoch {epoch}/{epochs}", losses=text)
+        elif self.step % self.LOG_EVERY_STEPS == 0 or epoch_end or self.step == self.total:
+            import sys
+
+            print(f"train: epoch {epoch}/{epochs} step {self.step}/{self.total} {text} "
+                  f"(+{time.time() - self.start:.0f} s)", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -25,6 +25,11 @@ class BackboneConfig:
         neck_channels: channels each stage is mapped to before concatenation.
         out_stride: stride of the neck output relative to the pillar grid (every stage is
             resampled to it).
+        lag_scale: factor on the points' time lag (s) in the decorated point features. Every
+            preset uses 10 (tenths of a second): in seconds (0 .. 0.1 for 3 sweeps) the lag is
+            ~1/200 of the coordinates' scale, the first linear layer all but ignored it, and the
+            velocity head had no motion cue on unseen frames (held-out mAVE 2.0 m/s, predicted
+            speeds ~0). The default 1.0 is what checkpoints saved before the field read back as.
     """
 
     pillar_channels: int = 32
@@ -33,6 +38,7 @@ class BackboneConfig:
     strides: tuple[int, ...] = (2, 2, 2)
     neck_channels: int = 32
     out_stride: int = 2
+    lag_scale: float = 1.0
 
     @property
     def out_channels(self) -> int:
@@ -48,16 +54,17 @@ class PillarEncoder(nn.Module):
     """Points -> (B, C, ny, nx) pseudo-image: a linear layer + BN + ReLU per decorated point,
     max-pooled into its pillar (PointPillars' PFN with one layer)."""
 
-    def __init__(self, grid: PillarGrid, channels: int):
+    def __init__(self, grid: PillarGrid, channels: int, lag_scale: float = 1.0):
         super().__init__()
         self.grid = grid
         self.channels = channels
+        self.lag_scale = lag_scale
         self.linear = nn.Linear(POINT_FEATURES, channels, bias=False)
         self.norm = SyncBatchNorm1d(channels, eps=1e-3, momentum=0.01)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:
         p = pillarise(points, batch_index, batch_size, self.grid)
-        feats = torch.relu(self.norm(self.linear(pillar_point_features(p))))
+        feats = torch.relu(self.norm(self.linear(pillar_point_features(p, self.lag_scale))))
         nx, ny = self.grid.size_xy
         bev = torch.zeros(batch_size * nx * ny, self.channels, dtype=feats.dtype, device=feats.device)
         # ReLU outputs are >= 0, so max-pooling onto zeros leaves empty pillars at 0.
@@ -102,7 +109,7 @@ class BEVEncoder(nn.Module):
 
     def __init__(self, grid: PillarGrid, cfg: BackboneConfig):
         super().__init__()
-        self.pillars = PillarEncoder(grid, cfg.pillar_channels)
+        self.pillars = PillarEncoder(grid, cfg.pillar_channels, cfg.lag_scale)
         self.backbone = SecondFPN(cfg.pillar_channels, cfg)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:

@@ -83,9 +83,10 @@ def pillarise(points: torch.Tensor, batch_index: torch.Tensor, batch_size: int, 
     return Pillars(pts, cell, count, mean_xyz, center_xy, batch_size)
 
 
-def pillar_point_features(p: Pillars) -> torch.Tensor:
-    """(P, 10) decorated point features: x, y, z, intensity/255, lag, offsets to the pillar's mean
-    (3) and to the pillar's centre (2), as PointPillars and CenterPoint decorate them."""
+def pillar_point_features(p: Pillars, lag_scale: float = 1.0) -> torch.Tensor:
+    """(P, 10) decorated point features: x, y, z (m), intensity/255, lag (s) x ``lag_scale``,
+    offsets to the pillar's mean (3) and to the pillar's centre (2), as PointPillars and
+    CenterPoint decorate them."""
     pts = p.points
-    return torch.cat([pts[:, :3], pts[:, 3:4] / 255.0, pts[:, 4:5], pts[:, :3] - p.mean_xyz,
+    return torch.cat([pts[:, :3], pts[:, 3:4] / 255.0, pts[:, 4:5] * lag_scale, pts[:, :3] - p.mean_xyz,
                       pts[:, :2] - p.center_xy], dim=1)
