@@ -2,6 +2,11 @@
 
 import json
 
+import pytest
+
+# The quick start's whole chain: CI's long tier (the README's first command runs it at full size).
+pytestmark = pytest.mark.e2e
+
 
 def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypatch):
     monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
@@ -9,7 +14,8 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     args = ("--scenes", 3, "--samples-per-scene", 3, "--workers", 0)
     code, stdout, err = run_cli("demo", "-o", out, *args)
     assert code == 0, err
-    assert "bundled synth-tiny" in stdout and "filter radius chosen on train" in stdout
+    assert "bundled synth-tiny" in stdout and "filter radius chosen on val" in stdout
+    assert "held-out test samples" in stdout
     assert "CenterNet2-lite 2D AP@0.5" in stdout
     summary = json.loads((out / "demo_summary.json").read_text())
     assert summary["detectors"] == "bundled synth-tiny tiny detectors"
@@ -20,21 +26,36 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     lidar = rows["CenterPoint (LiDAR)"]["groups"]["Many"]["0"]
     assert 0.0 < lidar <= 1.0  # trained weights find cars on a world they never saw
     fused = [v for k, v in rows.items() if k.endswith("+ rescore") and "filter" in k][0]["groups"]["All"]["0"]
-    late = [v for k, v in rows.items() if k.endswith("+ late fusion (calibrated on train)") and "filter" not in k][0][
+    late = [v for k, v in rows.items() if k.endswith("+ late fusion (calibrated on val)") and "filter" not in k][0][
         "groups"]["All"]["0"]
     assert 0.0 <= late <= 1.0 and late != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]
     assert json.loads((out / "latefusion_calibration.json").read_text())["method"] == "coordinate"
     assert fused != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]  # the fusion stages changed the scores
-    for path in ("gt_val/gt.parquet", "gt_val/gt2d.parquet", "detections/lidar_val.parquet", "detections/rgb_train.parquet",
-                 "detections/boxes2d_val.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
+    for path in ("gt_test/gt.parquet", "gt_test/gt2d.parquet", "detections/lidar_test.parquet", "detections/rgb_val.parquet",
+                 "detections/boxes2d_test.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
                  "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png",
-                 "eval/lidar/plots/ap_by_class.png", "eval/rgb/plots/car_pr.png"):  # plots for every evaluation
+                 "eval/lidar/plots/ap_by_class.png", "eval/rgb/plots/ap_by_class.png"):  # plots for every evaluation
         assert (out / path).is_file(), path
+    assert not (out / "eval" / "rgb" / "plots" / "car_pr.png").exists()  # the summary set only
     import pyarrow.parquet as pq
 
-    val_samples = set(pq.read_table(out / "gt_val" / "frames.parquet").column("sample_token").to_pylist())
-    lidar_val = pq.read_table(out / "detections" / "lidar_val.parquet")
-    assert lidar_val.num_rows > 0 and set(lidar_val.column("sample_token").to_pylist()) <= val_samples
+    test_samples = set(pq.read_table(out / "gt_test" / "frames.parquet").column("sample_token").to_pylist())
+    lidar_test = pq.read_table(out / "detections" / "lidar_test.parquet")
+    assert lidar_test.num_rows > 0 and set(lidar_test.column("sample_token").to_pylist()) <= test_samples
+    # Held out: no evaluated sample is one the bundled weights trained on. Checked here from the
+    # checkpoints themselves, independently of the guard, and the guard's records agree.
+    import torch
+
+    from lt3d.detectors.engine.checkpoint import bundled_path
+
+    for det in ("centerpoint", "fcos3d", "centernet2"):
+        trained_on = set(torch.load(bundled_path(det, "synth-tiny"), weights_only=True)["train_samples"])
+        assert len(trained_on) == 640 and not trained_on & test_samples, det
+    tune_samples = set(pq.read_table(out / "gt_val" / "frames.parquet").column("sample_token").to_pylist())
+    assert not tune_samples & test_samples
+    records = [r for rows_ in summary["training_overlap"].values() for r in rows_]
+    assert {r["detector"] for r in records} >= {"centerpoint", "fcos3d", "centernet2"}
+    assert all(r["num_overlapping"] == 0 and r["num_train_samples"] == 640 for r in records)
     fused_report = json.loads((out / "eval" / "lidar_filter_rescore" / "metrics_summary.json").read_text())
     assert abs(fused_report["lt3d"]["groups"]["All"]["0"] - fused) < 1e-12  # the table shows the report's value
     # All at LCA 0 is the mean AP over the classes with val GT; over all 18 (AP 0 without GT) it is mean_ap.
@@ -62,6 +83,10 @@ def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
     code, stdout, err = run_cli("demo", "-o", out, "--scenes", 3, "--samples-per-scene", 4, "--workers", 1, "--simulated")
     assert code == 0, err
     assert "simulated detectors" in stdout
+    # stderr is not a terminal here: one line per stage as it happens, numbered, with the time.
+    stages = [line for line in err.splitlines() if line.startswith("demo: [")]
+    assert len(stages) >= 10 and stages[0].startswith("demo: [1/") and "(+" in stages[-1]
+    assert any("evaluating" in line for line in stages) and err.rstrip().splitlines()[-1].startswith("demo: done in")
     summary = json.loads((out / "demo_summary.json").read_text())["results"]
     assert len(summary) == 7 and "LiDAR (simulated)" in summary
     alls = [v["groups"]["All"]["0"] for v in summary.values()]
@@ -76,9 +101,14 @@ def test_demo_on_a_given_dataroot(world, tmp_path, run_cli, monkeypatch):
     monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
     before = sorted(p.relative_to(world) for p in world.rglob("*"))
     out = tmp_path / "demo"
-    code, stdout, err = run_cli("demo", "-o", out, "--dataroot", world, "--workers", 0)
+    # The fixture world has train and val scenes only: tune on train, report on val.
+    code, stdout, err = run_cli("demo", "-o", out, "--dataroot", world, "--workers", 0, "--tune-split", "train",
+                                "--eval-split", "val")
     assert code == 0, err
     summary = json.loads((out / "demo_summary.json").read_text())
     assert summary["world"] == str(world) and not (tmp_path / "cache").exists()
     assert (out / "detections" / "lidar_val.parquet").is_file()
+    code, _, err = run_cli("demo", "-o", tmp_path / "same", "--dataroot", world, "--tune-split", "val",
+                           "--eval-split", "val")
+    assert code == 1 and "would not be held out" in err
     assert sorted(p.relative_to(world) for p in world.rglob("*")) == before

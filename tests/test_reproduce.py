@@ -18,9 +18,9 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     names = [r.split(",")[0] for r in rows[1:]]
     assert names[:3] == ["FCOS3D", "PointPillars", "PointPillars + hierarchy"] and len(names) == 10
     assert any(n.startswith("CenterPoint + hierarchy + filter (") for n in names)
-    assert names[-1] == "CenterPoint + hierarchy + late fusion (calibrated on train)"
+    assert names[-1] == "CenterPoint + hierarchy + late fusion (calibrated on val)"
     values = [float(v) for r in rows[1:] for v in r.split(",")[1:]]
-    # A group none of whose classes has val GT (likely on a 3-scene world) is n/a (NaN), the rest APs.
+    # A group none of whose classes has test GT (likely on a 3-scene world) is n/a (NaN), the rest APs.
     assert all(v != v or 0.0 <= v <= 100.0 for v in values)
     assert all(0.0 <= float(v) <= 100.0 for r in rows[1:] for v in r.split(",")[-2:])  # All: some class has GT
     if any(v != v for v in values):
@@ -29,11 +29,14 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
         assert (out / png).stat().st_size > 5000
     commands = (out / "commands.sh").read_text()
     assert commands.count("lt3d-fuse train ") == 6 and "lt3d-fuse calibrate" in commands
-    assert "val GT boxes per class" in stdout
-    # The filter radius was chosen on train: the sweep ran on the train detections only.
+    assert "test GT boxes per class" in stdout
+    # The filter radius was chosen on val: the sweep ran on the val detections only, and every
+    # evaluation on test (held out from training and from every choice).
     sweep = json.loads((out / "sweep" / "centerpoint_hier" / "sweep.json").read_text())
     assert sweep["best_radius_overall"] is None or sweep["best_radius_overall"] > 0
-    assert "centerpoint_hier_train.parquet" in commands.split("lt3d-fuse sweep")[2].split("\n")[0]
+    assert "centerpoint_hier_val.parquet" in commands.split("lt3d-fuse sweep")[2].split("\n")[0]
+    evals = [line for line in commands.splitlines() if line.startswith("lt3d-fuse eval ")]
+    assert len(evals) == 10 and all("gt_test" in line for line in evals)
     # Re-running resumes: every step is already done.
     code, _, err = run_cli(*args)
     assert code == 0, err

@@ -3,9 +3,15 @@
 Generates a small synthetic long-tailed world (nuScenes format; cached by its parameters, so a
 second run reuses it), exports its GT, runs the bundled ``synth-tiny`` detectors on it
 (CenterPoint for LiDAR, FCOS3D for monocular 3D, CenterNet2-lite for 2D; ``--train`` retrains
-them first, ``--simulated`` uses detections simulated from the GT instead), picks the filter
-radius with a sweep on the train scenes, filters and rescores the val scenes, evaluates every step
-and prints what fusion changed per Many/Medium/Few group.
+them on the world's train scenes first, ``--simulated`` uses detections simulated from the GT
+instead), picks the filter radius with a sweep and calibrates late fusion on the val scenes, then
+filters, rescores and late-fuses the test scenes, evaluates every step there and prints what fusion
+changed per Many/Medium/Few group.
+
+Held out by construction: the bundled weights were trained on the train scenes of the seed-0
+world (``scripts/train_bundled.py``), a scene's content follows its name, and the demo world's
+val and test scenes are val and test scenes there too; the evaluator's training-overlap guard
+(``lt3d.tables.provenance``) checks it on every evaluation from the detectors' provenance.
 """
 
 from __future__ import annotations
@@ -68,8 +74,8 @@ def cached_world(cfg, say) -> Path:
     return root
 
 
-def _export_splits(data_root: Path, output: Path) -> tuple:
-    """GT_DIRs of the train and val scenes; returns (dataset, {split: GTDir})."""
+def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> tuple:
+    """GT_DIRs of the named splits; returns (dataset, {split: GTDir})."""
     from lt3d.data.gt_dir import GTDir, write_gt_dir
     from lt3d.data.nuscenes import NuScenesDataset
 
@@ -79,8 +85,11 @@ def _export_splits(data_root: Path, output: Path) -> tuple:
 
     ds = NuScenesDataset(data_root, resolve_version(data_root, None))
     splits = {}
-    for split in ("train", "val"):
-        tables = ds.gt_tables(ds.split_samples(split), "nuscenes-lt3d")
+    for split in split_names:
+        samples = ds.split_samples(split)
+        if not samples:
+            raise LT3DError(f"{data_root}: split '{split}' has no samples")
+        tables = ds.gt_tables(samples, "nuscenes-lt3d")
         splits[split] = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"],
                               project_gt_2d(tables["gt"], tables["cameras"]))
         write_gt_dir(output / f"gt_{split}", splits[split])
@@ -127,7 +136,8 @@ def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, 
     return paths
 
 
-def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object], workers: int, say) -> dict:
+def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object], workers: int, say,
+                        split_names: tuple[str, ...]) -> dict:
     """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections."""
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors.data.camera_sources import open_camera_source
@@ -140,14 +150,14 @@ def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object
     cks = {role: load_checkpoint(DETECTORS[role], spec) for role, spec in checkpoints.items()}
     version = resolve_version(world, None)
     detections = {}
-    for split in ("train", "val"):
+    for split in split_names:
         say(f"detecting with {DETECTORS['lidar']} on {split}")
         lidar = detect(cks["lidar"], NuScenesLidarSource(world, version, split, cks["lidar"].config.train.nsweeps),
                        workers=workers)
         images = open_camera_source(image_wh=cks["rgb"].config.image_wh, dataroot=world, split=split, with_gt=False)
         say(f"detecting with {DETECTORS['rgb']} on {split} ({len(images)} images)")
         rgb = detect_images(cks["rgb"], images, workers=workers)
-        # 2D on both splits: rescoring runs on val, and late fusion is calibrated on train.
+        # 2D on both splits: late fusion is calibrated on the tuning split, rescoring runs on the other.
         say(f"detecting with {DETECTORS['boxes2d']} on {split} ({len(images)} images)")
         boxes2d = detect_images(cks["boxes2d"], images, workers=workers)
         detections[split] = (lidar, rgb, boxes2d)
@@ -157,14 +167,14 @@ def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object
     return detections
 
 
-def _print_results(results: dict, n_samples: int, what: str) -> None:
+def _print_results(results: dict, n_samples: int, what: str, split: str) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
     from lt3d.eval.report import format_ap
 
-    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} val samples; {what}",
-                      caption="group means average the classes with val GT (n/a: none has any)")
+    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} held-out {split} samples; {what}",
+                      caption=f"group means average the classes with {split} GT (n/a: none has any)")
     table.add_column("method")
     for group in (*GROUPS, "NDS"):
         table.add_column(group, justify="right")
@@ -184,7 +194,9 @@ def demo_command(
     workers: Annotated[int, typer.Option(help="Processes for world generation, data loading and the sweep.")] = 2,
     train: Annotated[bool, typer.Option("--train", help="Retrain the three detectors (tiny presets) first.")] = False,
     simulated: Annotated[bool, typer.Option("--simulated", help="Detections simulated from the GT instead of trained detectors.")] = False,
-    dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot to use instead of the synthetic world (its train and val splits).")] = None,
+    dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot to use instead of the synthetic world.")] = None,
+    tune_split: Annotated[str, typer.Option(help="Split the filter radius and the late-fusion calibration are chosen on.")] = "val",
+    eval_split: Annotated[str, typer.Option(help="Held-out split every method is reported on.")] = "test",
 ) -> None:
     """Synthetic world -> GT -> CenterPoint / FCOS3D / CenterNet2-lite -> sweep, filter, rescore, eval."""
     from dataclasses import replace
@@ -204,6 +216,11 @@ def demo_command(
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
     if train and simulated:
         raise LT3DError("--train and --simulated exclude each other")
+    if tune_split == eval_split:
+        raise LT3DError(f"--tune-split and --eval-split are both '{eval_split}': settings chosen on the reported "
+                        f"split would not be held out")
+    if train and "train" in (tune_split, eval_split):
+        raise LT3DError("--train trains on the train split; tune and report on two other splits")
     if train:
         typer.echo("--train: training CenterPoint, FCOS3D and CenterNet2-lite (tiny presets) first, about 30 minutes "
                    "on 2 cores", err=True)
@@ -217,7 +234,7 @@ def demo_command(
             world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
                                              sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
         say("exporting ground truth")
-        ds, splits = _export_splits(world, output)
+        ds, splits = _export_splits(world, output, (tune_split, eval_split))
         if simulated:
             say("simulating detectors")
             detections = _simulate_detectors(splits, output, seed)
@@ -225,51 +242,54 @@ def demo_command(
             what = "simulated detectors"
         else:
             checkpoints = _train_detectors(world, output, workers, say) if train else dict.fromkeys(DETECTORS, "synth-tiny")
-            detections = _trained_detections(world, output, checkpoints, workers, say)
+            detections = _trained_detections(world, output, checkpoints, workers, say, (tune_split, eval_split))
             names = {"lidar": "CenterPoint (LiDAR)", "rgb": "FCOS3D (RGB)"}
             what = f"{'freshly trained' if train else 'bundled synth-tiny'} tiny detectors"
-        say("sweeping the filter radius on train")
+        say(f"sweeping the filter radius on {tune_split}")
         base = Filter.from_preset("nuscenes-lt3d")
-        train_gt = splits["train"]
-        sweep = sweep_radii(*detections["train"][:2], train_gt.gt, train_gt.frames, cfg, list(SWEEP_RADII_M), base,
-                            train_gt.bike_racks, workers)
+        tune_gt = splits[tune_split]
+        sweep = sweep_radii(*detections[tune_split][:2], tune_gt.gt, tune_gt.frames, cfg, list(SWEEP_RADII_M), base,
+                            tune_gt.bike_racks, workers)
         write_text(output / "sweep" / "sweep.csv", sweep_csv(sweep))
         plot_sweep(sweep, output / "sweep" / "sweep_map.png")
         best = sweep.best_overall() or base.radius_m
-        say(f"fusing val (filter at {best:g} m, then rescore)")
-        val = splits["val"]
-        lidar, rgb, boxes2d = detections["val"]
+        say(f"fusing {eval_split} (filter at {best:g} m, then rescore)")
+        val = splits[eval_split]
+        lidar, rgb, boxes2d = detections[eval_split]
         filtered = replace(base, radius_m=best)(lidar, Evidence(rgb=rgb)).table
         val_2d = Evidence(boxes2d=boxes2d, cameras=val.cameras)
         fused = Rescore()(filtered, val_2d).table
-        write_parquet(filtered, output / "detections" / "lidar_filtered_val.parquet")
-        write_parquet(fused, output / "detections" / "lidar_filtered_rescored_val.parquet")
-        say("calibrating late fusion on train (coordinate search), fusing val")
+        write_parquet(filtered, output / "detections" / f"lidar_filtered_{eval_split}.parquet")
+        write_parquet(fused, output / "detections" / f"lidar_filtered_rescored_{eval_split}.parquet")
+        say(f"calibrating late fusion on {tune_split} (coordinate search), fusing {eval_split}")
         late = LateFusion.from_preset("lt3d-lf")
-        calibration = fit_coordinate(late, detections["train"][0], Evidence(boxes2d=detections["train"][2],
-                                                                            cameras=train_gt.cameras),
-                                     train_gt.gt, train_gt.frames, train_gt.bike_racks)
+        calibration = fit_coordinate(late, detections[tune_split][0], Evidence(boxes2d=detections[tune_split][2],
+                                                                              cameras=tune_gt.cameras),
+                                     tune_gt.gt, tune_gt.frames, tune_gt.bike_racks)
         write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
         late_stage = replace(late, calibration=calibration)
         late_fused = late_stage(lidar, val_2d).table
         filtered_late = late_stage(filtered, val_2d).table
         rescored = Rescore()(lidar, val_2d).table
-        write_parquet(late_fused, output / "detections" / "lidar_latefusion_val.parquet")
-        write_parquet(filtered_late, output / "detections" / "lidar_filtered_latefusion_val.parquet")
-        lf = "late fusion (calibrated on train)"
+        write_parquet(late_fused, output / "detections" / f"lidar_latefusion_{eval_split}.parquet")
+        write_parquet(filtered_late, output / "detections" / f"lidar_filtered_latefusion_{eval_split}.parquet")
+        lf = f"late fusion (calibrated on {tune_split})"
         runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
                 f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
                 f"{names['lidar']} + rescore": ("lidar_rescore", rescored),
                 f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
                 f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
                 f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late)}
-        results = {}
+        results, overlap = {}, {}
         for name, (slug, table) in runs.items():
             say(f"evaluating {name}")
             report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks)
             report.write(output / "eval" / slug)
             results[name] = report.summary
-            write_plots(report, cfg, output / "eval" / slug / "plots")  # every evaluation: a few seconds each
+            overlap[name] = report.summary["lt3d"]["training_overlap"]
+            # The summary plots of every evaluation; per-class curves (36 figures each) are what
+            # `lt3d-fuse eval` on a table of demo-out/detections writes.
+            write_plots(report, cfg, output / "eval" / slug / "plots", per_class=False)
         summary2d = None
         if not simulated:
             from lt3d.eval.image.evaluate import evaluate_2d
@@ -282,13 +302,14 @@ def demo_command(
         samples = list(val.frames.col("sample_token"))
         render_sample(ds, samples[len(samples) // 2], output / "sample.png", gt=val.gt, preds=[("fused", fused)],
                       score_min=0.4)
-    _print_results(results, len(samples), what)
+    _print_results(results, len(samples), what, eval_split)
     summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"]} for name, s in results.items()}
     if summary2d is not None:
         groups = "  ".join(f"{g} {100 * v['ap50']:.1f}" for g, v in summary2d["groups"].items())
-        typer.echo(f"CenterNet2-lite 2D AP@0.5 % on val: {groups}")
+        typer.echo(f"CenterNet2-lite 2D AP@0.5 % on {eval_split}: {groups}")
         summary["CenterNet2-lite (2D)"] = {"groups2d": summary2d["groups"]}
-    write_text(output / "demo_summary.json", json.dumps({"world": str(world), "detectors": what, "results": summary},
-                                                        indent=1))
-    typer.echo(f"filter radius chosen on train by the sweep: {best:g} m; world {world}; outputs in {output} "
+    write_text(output / "demo_summary.json", json.dumps({
+        "world": str(world), "detectors": what, "tune_split": tune_split, "eval_split": eval_split,
+        "results": summary, "training_overlap": overlap}, indent=1))
+    typer.echo(f"filter radius chosen on {tune_split} by the sweep: {best:g} m; world {world}; outputs in {output} "
                f"({time.time() - start:.0f} s)")

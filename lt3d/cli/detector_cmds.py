@@ -207,14 +207,13 @@ def detect_command(
         source = open_source(dataroot=dataroot, version=version, split=split, nsweeps=ck.config.train.nsweeps,
                              infos=infos, av2_root=av2_root, taxonomy=ck.taxonomy)
     start = time.time()
-    from rich.progress import Progress
+    from lt3d.cli.progress import count_progress
 
     rank0 = os.environ.get("RANK", "0") == "0"
     unit = "image" if plugin.modality == "camera" else "sample"
-    with Progress(transient=True, disable=not rank0) as bar:
-        task = bar.add_task(f"detect {detector}", total=len(source))
+    with count_progress(f"detect {detector}", len(source), enabled=rank0, unit=f"{unit}s") as update:
         table = run_detect(ck, source, device=device, batch_size=batch_size, workers=workers,
-                           score_threshold=score_threshold, progress=lambda done, total: bar.update(task, completed=done))
+                           score_threshold=score_threshold, progress=lambda done, total: update(done))
     if table is None:
         return
     write_detections(table, output)

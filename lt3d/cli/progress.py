@@ -39,3 +39,32 @@ def stage_progress(title: str, enabled: bool = True, total: int | None = None) -
 
         yield say
     console.print(f"{title}: done in {time.time() - start:.1f} s", style="dim")
+
+
+@contextlib.contextmanager
+def count_progress(title: str, total: int, enabled: bool = True, unit: str = "") -> Iterator[Callable[[int], None]]:
+    """Yields ``update(done)`` for a countable job (scenes, samples): a rich bar on a terminal;
+    otherwise a plain line at every tenth of ``total`` with the elapsed time, flushed."""
+    import sys
+
+    if not enabled:
+        yield lambda _done: None
+        return
+    start = time.time()
+    if not sys.stderr.isatty():
+        reported = [0]
+
+        def update_line(done: int) -> None:
+            if done == total or done * 10 // max(total, 1) > reported[0] * 10 // max(total, 1):
+                reported[0] = done
+                print(f"{title}: {done}/{total}{' ' + unit if unit else ''} (+{time.time() - start:.1f} s)",
+                      file=sys.stderr, flush=True)
+
+        yield update_line
+        return
+    from rich.console import Console
+    from rich.progress import Progress
+
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        task = bar.add_task(title, total=total)
+        yield lambda done: bar.update(task, completed=done)

@@ -1,7 +1,8 @@
 """``lt3d-fuse reproduce``: the LT3D study (the paper's Table 1 / 3 rows) on a generated world.
 
-One command that makes the world, exports its GT, trains the six detectors it needs, detects on
-train and val, chooses the filter radius on train, fuses on val and evaluates every row. Every
+One command that makes the world, exports its GT, trains the six detectors it needs on train,
+detects on val and test, chooses the filter radius and calibrates late fusion on val, fuses on
+test and evaluates every row there (the held-out protocol: nothing is chosen on test). Every
 step is an ``lt3d-fuse`` command line, run in-process and written to ``commands.sh``; a step
 whose output exists is skipped, so re-running resumes (an interrupted training resumes from
 its ``last.pt``).
@@ -32,8 +33,10 @@ TRAININGS = {
     "centerpoint": ("centerpoint", ("--no-hierarchy",)),
     "centerpoint_hier": ("centerpoint", ("--hierarchy",)),
 }
-# Runs whose train-split detections a later step reads (the radius sweeps, the late-fusion
-# calibration); the others are detected on val only.
+# The split settings are chosen on (the radius sweeps, the late-fusion calibration) and the
+# held-out split every row is reported on.
+TUNE, REPORT = "val", "test"
+# Runs whose tuning-split detections a later step reads; the others are detected on REPORT only.
 TRAIN_DETECTIONS = ("fcos3d", "centernet2", "pointpillars_hier", "centerpoint_hier")
 
 
@@ -92,7 +95,7 @@ def _write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, p
         lines.append(f"| {name} | " + " | ".join(f"{format_ap(r[f'{g}@0'], 1)} / {format_ap(r[f'{g}@1'], 1)}"
                                                 for g in GROUPS) + " |")
     few = min(counts.values())
-    md = "\n".join(lines) + (f"\n\nmAP % on the val split ({preset} presets); {minutes:.0f} min in all; fewest val "
+    md = "\n".join(lines) + (f"\n\nmAP % on the held-out {REPORT} split ({preset} presets); {minutes:.0f} min in all; fewest {REPORT} "
                              f"boxes of a class: {few}.\n")
     write_text(out / "table.md", md)
     csv = ["method," + ",".join(f"{g}_lca{lvl}" for g in GROUPS for lvl in ("0", "1"))]
@@ -138,7 +141,7 @@ def _plots(out: Path, reports: dict[str, dict]) -> None:
         bins = summary["lt3d"]["per_range_mean_ap"]
         ax.plot(range(len(bins)), [100 * v for v in bins.values()], marker="o", label=name)
         ax.set_xticks(range(len(bins)), list(bins), fontsize=8)
-    ax.set(xlabel="distance to the ego (m)", ylabel="mAP % (LCA 0, nuscenes-lt3d)", title="AP vs distance, val")
+    ax.set(xlabel="distance to the ego (m)", ylabel="mAP % (LCA 0, nuscenes-lt3d)", title=f"AP vs distance, {REPORT}")
     ax.legend()
     atomic_write_bytes(out / "ap_vs_distance.png", lambda tmp: fig.savefig(tmp, dpi=90, format="png",
                                                                          bbox_inches="tight"))
@@ -160,7 +163,8 @@ def reproduce_command(
     batch_size: Annotated[Optional[int], typer.Option(help="Override the presets' batch size.")] = None,
     workers: Annotated[int, typer.Option(help="Processes for generation, data loading and sweeps.")] = 2,
 ) -> None:
-    """Reproduce the LT3D study: train, detect, fuse (filter radius chosen on train) and evaluate on val."""
+    """Reproduce the LT3D study: train on train, choose the filter radius and calibration on val, fuse and
+    evaluate on test."""
     from lt3d.cli.progress import stage_progress
     from lt3d.tables.io import write_text
 
@@ -180,10 +184,10 @@ def reproduce_command(
             study.run(["synth", "-o", world, "--scenes", scenes, "--samples-per-scene", samples_per_scene, "--seed", seed,
                        "--sweeps", 3, "--image-scale", 0.25, "--tail-boost", tail_boost, "--workers", workers],
                       world / "splits.json", "generating the world")
-        gts = {s: output / f"gt_{s}" for s in ("train", "val")}
+        gts = {s: output / f"gt_{s}" for s in (TUNE, REPORT)}
         for split, gt in gts.items():
             study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
-        counts = _val_counts(gts["val"])
+        counts = _val_counts(gts[REPORT])
         runs, det = output / "runs", output / "detections"
         for name, (detector, flags) in TRAININGS.items():
             run = runs / name
@@ -192,53 +196,53 @@ def reproduce_command(
                        "--seed", seed, "--workers", workers, *flags, *train_extra, *resume], run / "done.json",
                       f"training {name} ({preset})")
             write_text(run / "done.json", json.dumps({"detector": detector, "preset": preset}))
-            for split in ("train", "val") if name in TRAIN_DETECTIONS else ("val",):
+            for split in (TUNE, REPORT) if name in TRAIN_DETECTIONS else (REPORT,):
                 study.run(["detect", detector, "--checkpoint", run / "last.pt", "--dataroot", world, "--split", split,
                            "-o", det / f"{name}_{split}.parquet", "--workers", workers],
                           det / f"{name}_{split}.parquet", f"detecting with {name} on {split}")
         fused, sweeps = output / "fused", output / "sweep"
         radii = {}
         for lidar in ("pointpillars_hier", "centerpoint_hier"):
-            study.run(["sweep", "--lidar", det / f"{lidar}_train.parquet", "--rgb", det / "fcos3d_train.parquet",
-                       "--gt", gts["train"], "--preset", "nuscenes-lt3d", "--radii", "1,2,4,8,16", "-o",
+            study.run(["sweep", "--lidar", det / f"{lidar}_{TUNE}.parquet", "--rgb", det / f"fcos3d_{TUNE}.parquet",
+                       "--gt", gts[TUNE], "--preset", "nuscenes-lt3d", "--radii", "1,2,4,8,16", "-o",
                        sweeps / lidar, "--workers", workers, "-q"], sweeps / lidar / "sweep.json",
-                      f"sweeping the filter radius on train ({lidar})")
+                      f"sweeping the filter radius on {TUNE} ({lidar})")
             best = json.loads((sweeps / lidar / "sweep.json").read_text())["best_radius_overall"]
             radii[lidar] = 8.0 if best is None else float(best)
-            study.run(["filter", "--lidar", det / f"{lidar}_val.parquet", "--rgb", det / "fcos3d_val.parquet",
+            study.run(["filter", "--lidar", det / f"{lidar}_{REPORT}.parquet", "--rgb", det / f"fcos3d_{REPORT}.parquet",
                        "--preset", "nuscenes-lt3d", "--radius", radii[lidar], "-o", fused / f"{lidar}_filter.parquet",
-                       "-q"], fused / f"{lidar}_filter.parquet", f"filtering {lidar} on val")
-        cams = gts["val"] / "cameras.parquet"
-        cp = det / "centerpoint_hier_val.parquet"
-        b2d_val, b2d_train = det / "centernet2_val.parquet", det / "centernet2_train.parquet"
-        study.run(["rescore", "--lidar", cp, "--boxes2d", b2d_val, "--cameras", cams, "-o",
-                   fused / "cp_rescore.parquet", "-q"], fused / "cp_rescore.parquet", "rescoring CenterPoint on val")
-        study.run(["rescore", "--lidar", fused / "centerpoint_hier_filter.parquet", "--boxes2d", b2d_val, "--cameras",
+                       "-q"], fused / f"{lidar}_filter.parquet", f"filtering {lidar} on {REPORT}")
+        cams = gts[REPORT] / "cameras.parquet"
+        cp = det / f"centerpoint_hier_{REPORT}.parquet"
+        b2d_report, b2d_tune = det / f"centernet2_{REPORT}.parquet", det / f"centernet2_{TUNE}.parquet"
+        study.run(["rescore", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "-o",
+                   fused / "cp_rescore.parquet", "-q"], fused / "cp_rescore.parquet", f"rescoring CenterPoint on {REPORT}")
+        study.run(["rescore", "--lidar", fused / "centerpoint_hier_filter.parquet", "--boxes2d", b2d_report, "--cameras",
                    cams, "-o", fused / "cp_filter_rescore.parquet", "-q"], fused / "cp_filter_rescore.parquet",
-                  "filter + rescore on val")
-        study.run(["calibrate", "--lidar", det / "centerpoint_hier_train.parquet", "--boxes2d", b2d_train, "--cameras",
-                   gts["train"] / "cameras.parquet", "--gt", gts["train"], "-o", output / "latefusion_calib.json", "-q"],
-                  output / "latefusion_calib.json", "calibrating late fusion on train")
-        study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_val, "--cameras", cams, "--calibration",
+                  f"filter + rescore on {REPORT}")
+        study.run(["calibrate", "--lidar", det / f"centerpoint_hier_{TUNE}.parquet", "--boxes2d", b2d_tune, "--cameras",
+                   gts[TUNE] / "cameras.parquet", "--gt", gts[TUNE], "-o", output / "latefusion_calib.json", "-q"],
+                  output / "latefusion_calib.json", f"calibrating late fusion on {TUNE}")
+        study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "--calibration",
                    output / "latefusion_calib.json", "-o", fused / "cp_latefusion.parquet", "-q"],
-                  fused / "cp_latefusion.parquet", "late fusion on val")
+                  fused / "cp_latefusion.parquet", f"late fusion on {REPORT}")
         rows_in = {
-            "FCOS3D": det / "fcos3d_val.parquet",
-            "PointPillars": det / "pointpillars_val.parquet",
-            "PointPillars + hierarchy": det / "pointpillars_hier_val.parquet",
+            "FCOS3D": det / f"fcos3d_{REPORT}.parquet",
+            "PointPillars": det / f"pointpillars_{REPORT}.parquet",
+            "PointPillars + hierarchy": det / f"pointpillars_hier_{REPORT}.parquet",
             f"PointPillars + hierarchy + filter ({radii['pointpillars_hier']:g} m)":
                 fused / "pointpillars_hier_filter.parquet",
-            "CenterPoint": det / "centerpoint_val.parquet",
+            "CenterPoint": det / f"centerpoint_{REPORT}.parquet",
             "CenterPoint + hierarchy": cp,
             f"CenterPoint + hierarchy + filter ({radii['centerpoint_hier']:g} m)": fused / "centerpoint_hier_filter.parquet",
             "CenterPoint + hierarchy + rescore": fused / "cp_rescore.parquet",
             "CenterPoint + hierarchy + filter + rescore": fused / "cp_filter_rescore.parquet",
-            "CenterPoint + hierarchy + late fusion (calibrated on train)": fused / "cp_latefusion.parquet",
+            f"CenterPoint + hierarchy + late fusion (calibrated on {TUNE})": fused / "cp_latefusion.parquet",
         }
         reports = {}
         for i, (name, table) in enumerate(rows_in.items()):
             ev = output / "eval" / f"{i:02d}_{table.stem}"
-            study.run(["eval", "--gt", gts["val"], "--pred", table, "--protocol", "nuscenes-lt3d", "--ranges",
+            study.run(["eval", "--gt", gts[REPORT], "--pred", table, "--protocol", "nuscenes-lt3d", "--ranges",
                        DIST_EDGES_M, "-o", ev, "-q"], ev / "metrics_summary.json", f"evaluating {name}")
             reports[name] = json.loads((ev / "metrics_summary.json").read_text())
         say("writing the table and the plots")
@@ -246,11 +250,11 @@ def reproduce_command(
         rows = {name: _row(s) for name, s in reports.items()}
         md = _write_table(output, rows, (time.time() - start) / 60, preset, counts)
         _plots(output, reports)
-    typer.echo("val GT boxes per class (after the zero-point filter): "
+    typer.echo(f"{REPORT} GT boxes per class (after the zero-point filter): "
                + ", ".join(f"{c} {n}" for c, n in counts.items()))
     thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]
     if thin:
-        typer.echo(f"warning: {len(thin)} class(es) have fewer than {MIN_VAL_BOXES} val boxes ({', '.join(thin)}): "
+        typer.echo(f"warning: {len(thin)} class(es) have fewer than {MIN_VAL_BOXES} {REPORT} boxes ({', '.join(thin)}): "
                    "their AP is noise; use more --scenes or a lower --tail-boost", err=True)
     typer.echo(md)
     typer.echo(f"wrote table.md, table.csv, confusion_centerpoint_vs_fcos3d.png, ap_vs_distance.png and commands.sh "

@@ -147,12 +147,15 @@ def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written:
     _save(fig, out / "ap_vs_distance.png", written)
 
 
-def write_plots(report: EvalReport, cfg: EvalConfig, out_dir: str | Path) -> list[Path]:
-    """All plots into ``out_dir``; returns the written paths."""
+def write_plots(report: EvalReport, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True) -> list[Path]:
+    """The plots into ``out_dir``; returns the written paths. ``per_class=False`` leaves out the
+    per-class PR and TP-error curves (two figures per class, most of the cost) and keeps the
+    summary set: AP per class and group, confusion, AP vs distance."""
     out = Path(out_dir)
     written: list[Path] = []
-    plot_pr_curves(report, cfg, out, written)
-    plot_tp_curves(report, cfg, out, written)
+    if per_class:
+        plot_pr_curves(report, cfg, out, written)
+        plot_tp_curves(report, cfg, out, written)
     plot_ap_bars(report, cfg, out, written)
     plot_confusion(report, out, written)
     plot_ap_vs_distance(report, cfg, out, written)
