@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -62,6 +63,15 @@ def matcher(request):
     """Runs a test once with each matching implementation."""
     with matching_backend(request.param):
         yield request.param
+
+
+_PROGRESS_LINE = re.compile(r"^[\w .-]+: (.*\(\+\d+(\.\d+)? s\)|done in \d+(\.\d+)? s)$")
+
+
+def error_lines(err: str) -> list[str]:
+    """stderr's lines without the progress lines that long commands print when stderr is not a
+    terminal (``title: ... (+12.3 s)``, ``title: done in 4.5 s``): what a user reads as the error."""
+    return [line for line in err.strip().splitlines() if line and not _PROGRESS_LINE.match(line)]
 
 
 def require_reference(module: str, package: str):
@@ -138,6 +148,7 @@ def small_tables(tmp_path_factory):
 # --- detector fixtures: a tiny synthetic world and a two-epoch CenterPoint run on it -----------
 from lt3d.data.synth import SynthConfig, generate  # noqa: E402
 
+# 3 sweeps: what the CPU presets read (fewer would print the cap note on every train and detect).
 WORLD = SynthConfig(scenes=2, samples_per_scene=4, sweeps=3, image_scale=0.1, objects_per_scene=45, seed=11)
 FAST = ("--preset", "tiny", "--epochs", "2", "--samples-per-epoch", "4", "--batch-size", "2", "--workers", "0")
 

@@ -9,19 +9,17 @@ the LT3D fork changes (``detection/constants.py``).
 from __future__ import annotations
 
 import contextlib
-import os
 
 import numpy as np
-import pytest
 
 from lt3d.tables.table import table_quaternions
 from lt3d.eval.config import EvalConfig
 
 
 def import_devkit():
-    if os.environ.get("LT3D_NO_SKIP") == "1":
-        import nuscenes.eval.detection.evaluate  # noqa: F401  (fail loudly in CI)
-    return pytest.importorskip("nuscenes.eval.detection.evaluate", reason="nuscenes-devkit is not installed")
+    from conftest import require_reference
+
+    return require_reference("nuscenes.eval.detection.evaluate", "nuscenes-devkit")
 
 
 class _StubNusc:

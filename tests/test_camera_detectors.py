@@ -25,6 +25,7 @@ from lt3d.detectors.types import CameraFrame
 from lt3d.geometry import quat_to_matrix
 from lt3d.taxonomy import load_taxonomy
 from tests.references import brute_roi_align, brute_soft_nms
+from conftest import error_lines
 
 TAX = load_taxonomy("nuscenes-lt3d")
 STATS = ClassStats(np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else [0.7, 0.6, 1.6] for c in TAX.classes]),
@@ -202,6 +203,7 @@ def _overfit(name, world, tmp_path, steps):
     return images, run_camera_model(model, images, [0, 1], torch.device("cpu"), 2, 0)
 
 
+@pytest.mark.train
 def test_centernet2_overfits_a_few_frames(world, tmp_path):
     """AP@0.5 >= 0.5 on the two training images (eval2d's matching, checked against pycocotools elsewhere)."""
     from lt3d.detectors.ops.boxes2d import box_iou
@@ -217,6 +219,7 @@ def test_centernet2_overfits_a_few_frames(world, tmp_path):
     assert recall >= 0.5, recall
 
 
+@pytest.mark.train
 def test_fcos3d_overfits_a_few_frames(world, tmp_path):
     """Most target boxes found by a same-class detection within 2 m (BEV centre distance)."""
     images, dets = _overfit("fcos3d", world, tmp_path, 150)
@@ -300,6 +303,7 @@ def camera_runs(world, tmp_path_factory):
     return root
 
 
+@pytest.mark.train
 def test_detect_writes_valid_camera_tables(camera_runs, world, tmp_path, run_cli):
     from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
@@ -324,6 +328,7 @@ def test_detect_writes_valid_camera_tables(camera_runs, world, tmp_path, run_cli
             assert (x2 >= x1).all() and x1.min() >= 0 and x2.max() <= 160  # the world's 160x90 images
 
 
+@pytest.mark.train
 def test_detect_on_the_real_keyframe_six_images(nusc_infos, camera_runs, tmp_path, run_cli):
     for name in ("fcos3d", "centernet2"):
         out = tmp_path / f"{name}.parquet"
@@ -339,6 +344,7 @@ def test_detect_on_the_real_keyframe_six_images(nusc_infos, camera_runs, tmp_pat
             assert max(data.column("x2").to_pylist()) <= 1600 and max(data.column("y2").to_pylist()) <= 900
 
 
+@pytest.mark.train
 def test_camera_bad_input(camera_runs, world, tmp_path, run_cli):
     # A checkpoint of another detector.
     code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", world,
@@ -354,7 +360,7 @@ def test_camera_bad_input(camera_runs, world, tmp_path, run_cli):
     code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
                            "--split", "all", "-o", tmp_path / "y.parquet")
     assert code == 1 and "camera images of the split are missing" in err and victim.name in err
-    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "y.parquet").exists()
+    assert len(error_lines(err)) == 1 and not (tmp_path / "y.parquet").exists()
     # An unreadable image: named.
     victim.write_bytes(b"not a jpeg")
     code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
@@ -363,7 +369,7 @@ def test_camera_bad_input(camera_runs, world, tmp_path, run_cli):
     # ... also when a data-loader worker reads it (the worker's traceback is not shown).
     code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", broken,
                            "--split", "all", "--workers", "1", "-o", tmp_path / "y.parquet")
-    assert code == 1 and err.strip() == f"error: {victim}: not a readable image"
+    assert code == 1 and error_lines(err) == [f"error: {victim}: not a readable image"], err
     # The test-time flip is CenterNet2-lite's alone.
     code, _, err = run_cli("detect", "fcos3d", "--checkpoint", camera_runs / "fcos3d" / "last.pt", "--dataroot", world,
                            "--test-flip", "-o", tmp_path / "f.parquet")

@@ -12,6 +12,7 @@ from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
 from lt3d.convert.nuscenes_json import read_nuscenes_results, write_nuscenes_results
 from lt3d.errors import LT3DError
 from lt3d.taxonomy import load_taxonomy
+from conftest import error_lines
 
 
 def random_results(n_samples=5, seed=0, taxonomy="nuscenes-lt3d"):
@@ -238,7 +239,7 @@ def test_every_bad_table_gives_one_line_exit_1_and_no_output(tmp_path, run_cli):
         code, stdout, err = run_cli("convert", path, "-o", out) if name != "cameras" else run_cli("validate", path)
         assert code == 1, name
         assert message in err, (name, err)
-        assert "Traceback" not in err and all(line.startswith("error: ") for line in err.strip().splitlines())
+        assert "Traceback" not in err and all(line.startswith("error: ") for line in error_lines(err))
         assert not out.exists()
 
 

@@ -13,6 +13,7 @@ from lt3d.data.nuscenes import NuScenesDataset
 from lt3d.data.synth import SynthConfig, generate
 from lt3d.geometry import points_in_boxes
 from lt3d.taxonomy import load_taxonomy
+from conftest import error_lines
 
 SMALL = SynthConfig(scenes=4, splits=(2, 1, 1), samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60,
                     seed=5)
@@ -172,6 +173,7 @@ def test_class_frequencies_are_long_tailed():
     assert min(counts[c] for c in tax.groups["Few"]) > 0
 
 
+@pytest.mark.slow
 def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     code, out, err = run_cli("gt", "--dataroot", synth_root, "--split", "val", "-o", tmp_path / "gt")
     assert code == 0, err
@@ -179,7 +181,7 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "gt" / "gt.parquet", "-o",
                              tmp_path / "ev", "--no-plots", "-q")
     assert code == 1 and "missing column 'score'" in err  # GT has no scores: a clear error
-    assert all(ln.startswith("error: ") for ln in err.strip().splitlines()) and not (tmp_path / "ev").exists()
+    assert all(ln.startswith("error: ") for ln in error_lines(err)) and not (tmp_path / "ev").exists()
     ds = NuScenesDataset(synth_root, "v1.0-mini")
     token = ds.split_samples("val")[0]
     code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "--gt", tmp_path / "gt",
@@ -201,8 +203,8 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     assert not (tmp_path / "ego.png").exists()
     with_gt, bare = cv2.imread(str(tmp_path / "r.png")), cv2.imread(str(tmp_path / "bare.png"))
     assert with_gt.shape[1] > 1000
-    # The GT boxes are drawn in their class colours (tab20): pixels near car's colour appear with
-    # --gt and (almost) not without it.
+    # The GT boxes are drawn in their class colours (tab20): --gt adds thousands of pixels near
+    # car's colour (the camera images themselves hold some: rendered objects of similar hue).
     import matplotlib
 
     gt_labels = set(pq.read_table(tmp_path / "gt" / "gt.parquet").column("label").to_pylist())
@@ -212,7 +214,7 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     def near_car(img):
         return int((np.abs(img.astype(float) - car_bgr).max(axis=2) < 40).sum())
 
-    assert near_car(with_gt) > 200 and near_car(with_gt) > 5 * near_car(bare), (near_car(with_gt), near_car(bare))
+    assert near_car(with_gt) - near_car(bare) > 2000, (near_car(with_gt), near_car(bare))
     code, _, err = run_cli("synth", "-o", synth_root)
     assert code == 1 and "not empty" in err
     code, _, err = run_cli("gt", "--dataroot", synth_root, "--split", "nope", "-o", tmp_path / "g2")
@@ -240,6 +242,7 @@ def test_real_nuscenes_keyframe_lidar(nusc_infos):
     assert exact > 0.85 and np.mean(np.abs(counted - gt.col("num_lidar_pts")) <= 2) > 0.95
 
 
+@pytest.mark.slow
 def test_real_av2_logs(av2_root, run_cli, tmp_path):
     from lt3d.data.av2 import AV2Dataset
     from lt3d.geometry import quat_to_matrix
@@ -433,7 +436,7 @@ def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, 
         edit(records[row])
         path.write_text(json.dumps(records))
     code, _, err = run_cli("gt", "--dataroot", root, "--split", "val", "-o", tmp_path / "g")
-    assert code == 1 and err.startswith(f"error: {path}: ") and message in err and len(err.strip().splitlines()) == 1, err
+    assert code == 1 and len(error_lines(err)) == 1 and error_lines(err)[0].startswith(f"error: {path}: ") and message in err, err
     assert not (tmp_path / "g").exists()
 
 
@@ -478,3 +481,18 @@ def test_gc_paused_pauses_and_restores_the_collector_state():
             assert gc.isenabled() is start
     finally:
         gc.enable() if was else gc.disable()
+
+
+def test_synth_splits_option(tmp_path, run_cli):
+    code, out, err = run_cli("synth", "-o", tmp_path / "w", "--splits", "2,1,1", "--samples-per-scene", 1,
+                             "--tables-only", "--workers", 0)
+    assert code == 0, err
+    assert "2 train / 1 val / 1 test" in out
+    splits = json.loads((tmp_path / "w" / "splits.json").read_text())
+    assert [len(splits[k]) for k in ("train", "val", "test")] == [2, 1, 1]
+    for bad, needle in ((("--splits", "2,1"), "three scene counts"), (("--splits", "0,1,1"), "three scene counts"),
+                        (("--splits", "2,1,1", "--scenes", 5), "sums to 4 scenes, not --scenes 5"),
+                        (("--scenes", 3, "--test-fraction", 1.5), "--test-fraction")):
+        code, _, err = run_cli("synth", "-o", tmp_path / "bad", *bad, "--tables-only")
+        assert code == 1 and needle in err and len(error_lines(err)) == 1, err
+        assert not (tmp_path / "bad").exists()

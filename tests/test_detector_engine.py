@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import FAST
+from conftest import FAST, error_lines
 
 def read_metrics(path):
     with open(path) as fh:
@@ -98,7 +98,7 @@ def test_overfit_a_few_frames(world, overfit_centerpoint):
 # --- bad input: one line, exit 1, nothing written ------------------------------------------------
 
 def assert_clean_error(code, err, out_path, needle):
-    lines = [line for line in err.strip().splitlines() if line]
+    lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], err
     assert not out_path.exists()
 
@@ -187,7 +187,7 @@ def test_resume_with_other_options_is_refused(trained, tmp_path, world, run_cli)
     shutil.copy(trained / "epoch_1.pt", run / "last.pt")
     before = (run / "last.pt").read_bytes()
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--lr", "0.1", "--resume")
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and "the options differ" in lines[0] and "train" in lines[0]
     assert (run / "last.pt").read_bytes() == before and sorted(p.name for p in run.iterdir()) == ["last.pt"]
 
@@ -202,7 +202,7 @@ def test_resume_of_another_seed_or_data_is_refused(trained, tmp_path, world, run
     shutil.copy(trained / "epoch_1.pt", run / "last.pt")
     before = (run / "last.pt").read_bytes()
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, *extra, "--resume")
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and needle in lines[0] and "--resume" in lines[0], err
     assert (run / "last.pt").read_bytes() == before
 
@@ -235,7 +235,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, world, run_
     monkeypatch.setattr(centerpoint.CenterPoint, "loss", flaky)
     run = tmp_path / "r"
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST)
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and "not finite at step 3 (epoch 2)" in lines[0] and "last.pt" in lines[0]
     assert torch.load(run / "last.pt", weights_only=True)["epoch"] == 1
     assert not (run / "epoch_2.pt").exists()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import shapely.geometry as sg
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from lt3d.detectors.ops.bev_iou import nms_per_class, rotated_iou_bev
@@ -109,7 +109,6 @@ def greedy_nms_shapely(boxes, scores, threshold):
     return keep
 
 
-@settings(max_examples=40, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 25), st.integers(1, 4), st.floats(0.0, 0.7))
 def test_nms_is_within_class_and_equals_a_shapely_greedy(seed, n, classes, threshold):
     rng = np.random.default_rng(seed)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 from conftest import matching_backend
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from lt3d.errors import LT3DError
@@ -89,7 +89,6 @@ def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level):
 LABELS = tuple(SUPERCLASS)
 
 
-@settings(max_examples=80, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3)), min_size=1, max_size=10),
        st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3), st.integers(1, 6)),
                 min_size=1, max_size=14))
@@ -280,6 +279,7 @@ def test_unknown_protocol_and_bad_ranges():
         evaluate(gt, boxes([]), ranges_m=(20, 10))
 
 
+@pytest.mark.slow
 def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
     from lt3d.data.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet

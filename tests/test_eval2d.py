@@ -16,6 +16,7 @@ from lt3d.tables.schema import TableKind
 from lt3d.tables.table import table_from_columns
 from lt3d.taxonomy import load_taxonomy
 from tests.coco_bridge import coco_eval, import_pycocotools
+from conftest import error_lines
 
 TAX = load_taxonomy("nuscenes-lt3d")
 CAMS = ("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT")
@@ -145,7 +146,7 @@ def test_eval2d_cli(tmp_path: Path, run_cli):
     assert set(summary) >= {"ap", "ap50", "mean_ap", "mean_ap50", "groups", "per_camera"}
     assert (tmp_path / "out" / "pr_All.png").is_file()
     code, out, err = run_cli("eval2d", "--gt", gt_dir, "--pred", tmp_path / "missing.parquet", "-o", tmp_path / "o2")
-    assert code == 1 and "no such file" in err and len(err.strip().splitlines()) == 1
+    assert code == 1 and "no such file" in err and len(error_lines(err)) == 1
     assert not (tmp_path / "o2").exists()
 
 

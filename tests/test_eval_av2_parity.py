@@ -1,6 +1,5 @@
 """Parity of the av2-lt3d protocol's AV2 metrics with av2 0.3.6 ``evaluate`` (3-decimal rounding)."""
 
-import os
 
 import numpy as np
 import pytest
@@ -11,11 +10,14 @@ from lt3d.sim.cases import make_case
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table
 
+# Their oracle is a reference toolkit (installed by CI's parity stage).
+pytestmark = pytest.mark.parity
+
 
 def import_av2():
-    if os.environ.get("LT3D_NO_SKIP") == "1":
-        import av2.evaluation.detection.eval  # noqa: F401
-    return pytest.importorskip("av2.evaluation.detection.eval", reason="av2 is not installed")
+    from conftest import require_reference
+
+    return require_reference("av2.evaluation.detection.eval", "av2")
 
 
 def to_av2_ego_case(seed: int):

@@ -12,6 +12,9 @@ from devkit_bridge import LT3D_CLASS_RANGE_M, LT3D_PROTOCOL, devkit_config, impo
 from lt3d.eval import evaluate, load_config
 from lt3d.sim.cases import make_case
 
+# Their oracle is a reference toolkit (installed by CI's parity stage).
+pytestmark = pytest.mark.parity
+
 TOL = 1e-9
 
 

@@ -12,6 +12,7 @@ import tempfile
 
 import pyarrow.parquet as pq
 import pytest
+from conftest import error_lines
 
 
 
@@ -49,7 +50,7 @@ def _listing(root) -> set[str]:
 
 
 def _one_error_line(code: int, err: str, *needles: str) -> None:
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1, err
     assert len(lines) == 1 and lines[0].startswith("error: cannot write"), err
     for needle in needles:
@@ -106,7 +107,7 @@ def test_full_disk_mid_write_leaves_nothing(name, inputs, run_cli, tmp_path, mon
     monkeypatch.setattr(type(tmp_path), "write_text", full_after_some_bytes(real_write_text))
     nested = tmp_path / "new" / "deeper" / "out"
     code, _, err = run_cli(*_args(name, inputs, nested))
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and "No space left on device" in lines[0], err
     assert lines[0].startswith("error: cannot write " + str(tmp_path / "new" / "deeper")), err
     assert ".tmp" not in lines[0]  # the message names the output, not our temporary
@@ -115,5 +116,5 @@ def test_full_disk_mid_write_leaves_nothing(name, inputs, run_cli, tmp_path, mon
 
 def test_input_that_is_a_folder_or_unreadable(inputs, run_cli, tmp_path):
     code, _, err = run_cli("convert", tmp_path, "-o", tmp_path / "x.json")
-    assert code == 1 and len(err.strip().splitlines()) == 1 and str(tmp_path) in err, err
+    assert code == 1 and len(error_lines(err)) == 1 and str(tmp_path) in err, err
     assert "Traceback" not in err and not (tmp_path / "x.json").exists()

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from lt3d.errors import LT3DError
@@ -50,7 +50,6 @@ def brute_force_keep(lidar_rows, rgb_rows, radius, classes=None, agnostic=False,
     return np.array(keep, dtype=bool)
 
 
-@settings(max_examples=80, deadline=None)
 @given(st.lists(row_strategy, max_size=25), st.lists(row_strategy, max_size=25), st.floats(0, 30),
        st.booleans(), st.booleans(), st.sampled_from([None, ("child", "stroller")]), st.floats(0, 0.5, width=32))
 def test_filter_equals_brute_force(lidar_rows, rgb_rows, radius, agnostic, ego, classes, min_score):
@@ -64,7 +63,6 @@ def test_filter_equals_brute_force(lidar_rows, rgb_rows, radius, agnostic, ego, 
     assert result.summaries[0].totals().get("kept", 0) == expected.sum()
 
 
-@settings(max_examples=40, deadline=None)
 @given(st.lists(row_strategy, min_size=1, max_size=25), st.lists(row_strategy, max_size=25),
        st.lists(st.floats(0, 40), min_size=2, max_size=5))
 def test_filter_is_monotone_in_radius_and_inf_keeps_classes_with_rgb(lidar_rows, rgb_rows, radii):

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import WORLD
+from conftest import WORLD, error_lines
 from lt3d.data.synth import generate
 from lt3d.tables import read_parquet, write_parquet
 from lt3d.tables.provenance import samples_digest
@@ -67,7 +67,7 @@ def test_eval_refuses_a_world_of_the_same_seed_that_holds_the_training_scenes(de
     out = tmp_path / "eval"
     code, _, err = run_cli("eval", "--gt", detected / "gt_train", "--pred", detected / "cp_train.parquet", "-o", out,
                            "--no-plots", "-q")
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and lines[0].startswith("error: eval: detector centerpoint"), err
     assert "4 of the 8 evaluated GT samples" in lines[0] and "--allow-train-overlap" in lines[0]
     assert str(trained / "last.pt") in lines[0] and not out.exists()

@@ -9,9 +9,11 @@ import sys
 import time
 
 import pytest
+from conftest import error_lines
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.slow
 def test_interrupted_synth_exits_with_the_signal_status_and_leaves_nothing(tmp_path, sig, code):
     target = tmp_path / "world"
     # Started with SIGINT ignored, as a shell's background job is: the CLI must still honour it.
@@ -29,7 +31,7 @@ def test_interrupted_synth_exits_with_the_signal_status_and_leaves_nothing(tmp_p
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == code, (out, err)
-    assert err.strip() == f"error: interrupted ({sig.name})"
+    assert error_lines(err) == [f"error: interrupted ({sig.name})"], err  # after any progress lines
     assert list(tmp_path.iterdir()) == []  # neither the target nor a temporary folder
 
 
@@ -48,6 +50,7 @@ def test_an_interrupt_wrapped_by_compiled_code_is_still_an_interrupt():
     assert _interrupted_cause(ValueError("unrelated")) is None
 
 
+@pytest.mark.slow
 def test_worker_processes_leave_interrupts_to_the_parent(tmp_path):
     """Forked workers inherit the CLI's handlers; they must neither print a traceback when the pool
     stops them at the end of a successful run (``Pool.terminate`` sends SIGTERM), nor when a Ctrl-C
@@ -68,5 +71,5 @@ def test_worker_processes_leave_interrupts_to_the_parent(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: every process of the group
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (out, err)
-    assert err.strip() == "error: interrupted (SIGINT)", err
+    assert error_lines(err) == ["error: interrupted (SIGINT)"], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ok"]

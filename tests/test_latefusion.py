@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from lt3d.errors import LT3DError
@@ -39,7 +39,6 @@ def brute_best_gain(iou, thr):
     return best
 
 
-@settings(max_examples=120, deadline=None)
 @given(st.integers(1, 4), st.integers(1, 4), st.integers(0, 2**31 - 1), st.sampled_from([0.3, 0.5]))
 def test_assignment_is_the_best_matching(n, m, seed, thr):
     iou = np.random.default_rng(seed).choice([0.0, 0.2, 0.4, 0.5, 0.55, 0.7, 0.9, 1.0], size=(n, m))
@@ -273,8 +272,11 @@ def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
     assert code == 1 and "Traceback" not in err and not (tmp_path / "bad.parquet").exists()
 
 
+@pytest.mark.parity
 def test_logistic_fit_equals_scikit_learn():
-    sklearn = pytest.importorskip("sklearn.linear_model", reason="scikit-learn is the reference here")
+    from conftest import require_reference
+
+    sklearn = require_reference("sklearn.linear_model", "scikit-learn")
     from lt3d.fusion.calibrate import logistic_fit
     from lt3d.fusion.calibration import logit
 

@@ -74,6 +74,7 @@ def test_commands_do_not_import_pandas_and_to_pandas_still_works(small_tables, t
     assert out.stdout.strip().splitlines()[-1] == expected
 
 
+@pytest.mark.slow
 def test_a_training_in_a_fresh_process_imports_torch_dynamo(world, tmp_path):
     """The pandas block must not reach the detector commands: torch asks importlib.util.find_spec
     about pandas when the optimizer imports torch._dynamo, and an error there stops training. Run
@@ -108,3 +109,66 @@ def test_pandas_block_is_limited_to_the_table_commands():
     assert out.stdout.split() == ["refused", "after", "pandas"]
     with pandas_blocked("train"):
         assert "pandas" in sys.modules or importlib.util.find_spec("pandas") is not None
+
+
+# Import names of the distributions `pip install -e '.[dev]'` installs (pyproject.toml).
+DEV_MODULES = {"numpy", "scipy", "cv2", "shapely", "pyarrow", "typer", "matplotlib", "msgspec", "numba", "rich",
+               "torch", "pytest", "hypothesis", "pycocotools", "pandas", "_pytest"}
+# Reference toolkits only CI's parity stage installs: imported by parity-marked tests alone.
+REFERENCE_MODULES = {"nuscenes", "av2", "sklearn"}
+
+
+def _imports(tree) -> list[tuple[str, object]]:
+    """(root module, enclosing top-level node) of every import in a parsed file."""
+    import ast
+
+    found = []
+    for top in tree.body:
+        for node in ast.walk(top):
+            if isinstance(node, ast.Import):
+                found += [(alias.name.split(".")[0], top) for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.append((node.module.split(".")[0], top))
+    return found
+
+
+def _is_parity(tree, node) -> bool:
+    import ast
+
+    module_mark = any(isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "pytestmark" for t in n.targets)
+                      and "parity" in ast.unparse(n.value) for n in tree.body)
+    decorated = isinstance(node, (ast.FunctionDef, ast.ClassDef)) and any(
+        "parity" in ast.unparse(d) for d in node.decorator_list)
+    return module_mark or decorated
+
+
+def test_every_module_the_tests_import_comes_with_the_dev_install():
+    """A fresh `pip install -e '.[dev]'` runs the default tier: every module a test file imports
+    is the standard library, lt3d, a tests/ helper or a dev dependency; a reference toolkit is
+    imported only by parity-marked tests (directly, or through a helper that only they use)."""
+    import ast
+    from pathlib import Path
+
+    tests = Path(__file__).parent
+    helpers = {p.stem for p in tests.glob("*.py") if not p.stem.startswith("test_")}
+    first_party = {"lt3d", "tests", *(p.stem for p in tests.glob("*.py"))}
+    problems, reference_helpers = [], set()
+    parsed = {p: ast.parse(p.read_text()) for p in sorted(tests.glob("*.py"))}
+    for path, tree in parsed.items():
+        for root, node in _imports(tree):
+            if root in sys.stdlib_module_names or root in first_party or root in DEV_MODULES:
+                continue
+            if root in REFERENCE_MODULES:
+                if path.stem in helpers:
+                    reference_helpers.add(path.stem)
+                elif not _is_parity(tree, node):
+                    problems.append(f"{path.name}: imports {root} outside a parity-marked test")
+                continue
+            problems.append(f"{path.name}: imports {root}, which the dev install does not provide")
+    for path, tree in parsed.items():
+        if path.stem.startswith("test_"):
+            for root, node in _imports(tree):
+                if root in reference_helpers and not _is_parity(tree, node):
+                    problems.append(f"{path.name}: uses the reference helper {root} outside a parity-marked test")
+    assert not problems, problems
+    assert reference_helpers == {"devkit_bridge"}  # the check sees the helper it guards

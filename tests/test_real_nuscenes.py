@@ -233,6 +233,7 @@ def test_the_older_infos_layout_reads_as_the_v1_layout(nusc_infos, tmp_path):
         [Path(p).name for p in from_new.cameras.data.column("image_path").to_pylist()]
 
 
+@pytest.mark.slow
 def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_path, monkeypatch):
     """render reads what mmdet3d users have (the .pkl and its files), gives each prediction table
     its own line style and legend entry, and keeps score labels inside the axes."""
@@ -277,6 +278,7 @@ def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_pa
                                      "CAM_BACK_RIGHT"])  # every image found and drawn
 
 
+@pytest.mark.slow
 def test_render_draws_an_av2_sweep(av2_root, run_cli, tmp_path):
     from lt3d.data.av2 import AV2Dataset
 

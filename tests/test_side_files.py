@@ -5,6 +5,7 @@ line naming the file: exit 1, no traceback, nothing written (hardening §5)."""
 import os
 
 import pytest
+from conftest import error_lines
 
 CONTENTS = {"binary": bytes(range(256)) * 4, "malformed": b'{"a": ', "list": b"[1, 2]", "strings": b'{"car": "far"}'}
 
@@ -31,7 +32,7 @@ def test_a_bad_side_file_is_one_line_naming_it(small_tables, run_cli, tmp_path, 
     out = tmp_path / "out"
     out.mkdir()
     code, _, err = run_cli(*OPTIONS[option](small_tables, side, out))
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert code == 1 and "Traceback" not in err, err
     assert lines and lines[0].startswith("error: ") and str(side) in lines[0], err
     assert os.listdir(out) == []
@@ -42,7 +43,7 @@ def test_a_bad_scene_list_is_one_line_naming_it(synth_tables_root, run_cli, tmp_
     side = tmp_path / "scenes.json"
     side.write_bytes({"strings": b'[1, 2]'}.get(content, CONTENTS[content]))
     code, _, err = run_cli("gt", "--dataroot", synth_tables_root, "--split", side, "-o", tmp_path / "g")
-    assert code == 1 and err.startswith(f"error: {side}: ") and "Traceback" not in err, err
+    assert code == 1 and error_lines(err)[0].startswith(f"error: {side}: ") and "Traceback" not in err, err
     assert not (tmp_path / "g").exists()
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from lt3d.errors import LT3DError
 from lt3d.tables import Frame, TableKind, read_parquet, table_from_columns, write_parquet
+from conftest import error_lines
 
 
 def boxes(n=4, labels=("car", "adult", "child", "debris"), **overrides):
@@ -247,8 +248,8 @@ def test_corrupt_metadata_is_one_line_naming_the_key(tmp_path, run_cli, key, val
     data = pq.read_table(path)
     pq.write_table(data.replace_schema_metadata({**data.schema.metadata, key.encode(): value}), path)
     code, _, err = run_cli("info", path)
-    assert code == 1 and err.startswith(f"error: {path}: ") and message in err, err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert code == 1 and error_lines(err)[0].startswith(f"error: {path}: ") and message in err, err
+    assert len(error_lines(err)) == 1 and "Traceback" not in err
 
 
 @pytest.mark.parametrize("kind, src, column, value, message", [

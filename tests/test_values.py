@@ -1,6 +1,7 @@
 """Numeric options are range-checked, NaN included: one line, exit 1, nothing written."""
 
 import pytest
+from conftest import error_lines
 
 
 @pytest.mark.parametrize("option, value", [("--image-scale", "nan"), ("--beams", "0"), ("--clutter", "-5"),
@@ -8,7 +9,7 @@ import pytest
                                            ("--tail-boost", "nan"), ("--range-noise", "-0.1")])
 def test_synth_refuses_out_of_range_values(tmp_path, run_cli, option, value):
     code, _, err = run_cli("synth", "-o", tmp_path / "w", "--scenes", 1, option, value)
-    assert code == 1 and f"invalid {option}" in err and len(err.strip().splitlines()) == 1
+    assert code == 1 and f"invalid {option}" in err and len(error_lines(err)) == 1
     assert not (tmp_path / "w").exists()
 
 
@@ -30,7 +31,7 @@ def test_stages_refuse_nan_parameters(stage, kwargs):
 def test_eval_refuses_class_ranges_that_are_not_distances(small_tables, run_cli, tmp_path, value):
     code, _, err = run_cli("eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet",
                            "--class-range", f"car={value}", "-o", tmp_path / "ev", "-q", "--no-plots")
-    assert code == 1 and "class ranges must be > 0 m" in err and len(err.strip().splitlines()) == 1, err
+    assert code == 1 and "class ranges must be > 0 m" in err and len(error_lines(err)) == 1, err
     assert not (tmp_path / "ev").exists()
 
 

@@ -120,37 +120,43 @@ def gt_command(
         raise LT3DError("gt: an infos file is one split already; --split applies to --dataroot and --av2-root")
     split = split or "val"
     start = time.time()
-    if infos is not None:
-        from lt3d.data.mmdet3d_infos import read_infos
+    from lt3d.cli.progress import stage_progress
 
-        tables = read_infos(infos)
-        if tables.dropped_unlabelled:
-            typer.echo(f"note: {tables.dropped_unlabelled} box(es) outside the 10 detection classes were dropped")
-        gt_dir = GTDir(tables.gt, tables.frames, tables.cameras, None)
-    elif av2_root is not None:
-        from lt3d.data.av2 import AV2Dataset
+    with stage_progress("gt", total=3) as say:
+        say("reading the annotations")
+        if infos is not None:
+            from lt3d.data.mmdet3d_infos import read_infos
 
-        tables = AV2Dataset(av2_root, split).gt_tables()
-        gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], None)
-    else:
-        from lt3d.data.nuscenes import NuScenesDataset
+            tables = read_infos(infos)
+            if tables.dropped_unlabelled:
+                typer.echo(f"note: {tables.dropped_unlabelled} box(es) outside the 10 detection classes were dropped")
+            gt_dir = GTDir(tables.gt, tables.frames, tables.cameras, None)
+        elif av2_root is not None:
+            from lt3d.data.av2 import AV2Dataset
 
-        ds = NuScenesDataset(dataroot, resolve_version(dataroot, version))
-        samples = ds.split_samples(split)
-        if not samples:
-            raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
-        tables = ds.gt_tables(samples, taxonomy or "nuscenes-lt3d")
-        gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
-    if gt_dir.cameras is not None and len(gt_dir.cameras):
-        from dataclasses import replace
+            tables = AV2Dataset(av2_root, split).gt_tables()
+            gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], None)
+        else:
+            from lt3d.data.nuscenes import NuScenesDataset
 
-        from lt3d.data.gt2d import project_gt_2d
+            ds = NuScenesDataset(dataroot, resolve_version(dataroot, version))
+            samples = ds.split_samples(split)
+            if not samples:
+                raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
+            tables = ds.gt_tables(samples, taxonomy or "nuscenes-lt3d")
+            gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+        if gt_dir.cameras is not None and len(gt_dir.cameras):
+            from dataclasses import replace
 
-        gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.gt, gt_dir.cameras))
-    from lt3d.tables.io import atomic_output_dir
+            from lt3d.data.gt2d import project_gt_2d
 
-    with atomic_output_dir(output) as tmp:
-        written = write_gt_dir(tmp, gt_dir)
+            say("projecting the GT into the cameras (2D GT)")
+            gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.gt, gt_dir.cameras))
+        from lt3d.tables.io import atomic_output_dir
+
+        say(f"writing {output}")
+        with atomic_output_dir(output) as tmp:
+            written = write_gt_dir(tmp, gt_dir)
     elapsed = time.time() - start
     n = len(gt_dir.frames)
     typer.echo(f"wrote {', '.join(p.name for p in written)} to {output}: {n} samples, {len(gt_dir.gt)} GT boxes "

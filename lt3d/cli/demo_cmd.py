@@ -29,7 +29,7 @@ from lt3d.errors import LT3DError
 SWEEP_RADII_M = (1.0, 2.0, 4.0, 8.0, 16.0)
 GROUPS = ("Many", "Medium", "Few", "All")
 # The world the bundled weights were trained on has 10 sweeps and quarter-size images; the demo
-# world keeps that structure (the presets read 3 sweeps, the camera detectors 400x225 images).
+# world keeps that structure (the LiDAR presets read 3 sweeps, the camera detectors 400x225 images).
 DEMO_SWEEPS = 3
 DEMO_IMAGE_SCALE = 0.25
 DETECTORS = {"lidar": "centerpoint", "rgb": "fcos3d", "boxes2d": "centernet2"}
@@ -226,7 +226,9 @@ def demo_command(
                    "on 2 cores", err=True)
     start = time.time()
     cfg = load_config("nuscenes-lt3d")
-    with stage_progress("demo", total=19 + 3 * int(train)) as say:
+    # world, GT, 6 detections (1 when simulated), sweep, fuse, calibrate, 7 evaluations, eval2d (not when
+    # simulated), render; --train adds 3 trainings.
+    with stage_progress("demo", total=20 - 6 * int(simulated) + 3 * int(train)) as say:
         if dataroot is not None:
             world = dataroot
             say(f"using the dataset at {dataroot}")

@@ -1,4 +1,4 @@
-"""Progress display for long commands: a rich progress bar on stderr, one step per stage."""
+"""Progress display for long commands on stderr: a rich bar on a terminal, plain timed lines in a log."""
 
 from __future__ import annotations
 
@@ -12,10 +12,28 @@ def stage_progress(title: str, enabled: bool = True, total: int | None = None) -
     """Yields ``say(message)``: each call completes the previous stage and names the next one.
 
     With ``total`` (the number of stages) a bar fills as the stages pass; without it a spinner
-    shows the current stage. Elapsed time is shown throughout, the total at the end.
+    shows the current stage. Elapsed time is shown throughout, the total at the end. When stderr is
+    not a terminal (a log file, CI) each stage is one plain line instead,
+    ``title: [k/total] message (+elapsed s)``, flushed as it happens, so a redirected log shows the
+    stages as they pass.
     """
     if not enabled:
         yield lambda _msg: None
+        return
+    import sys
+
+    if not sys.stderr.isatty():
+        start = time.time()
+        calls = 0
+
+        def say_line(message: str) -> None:
+            nonlocal calls
+            calls += 1
+            count = f"[{calls}/{total}] " if total is not None else ""
+            print(f"{title}: {count}{message} (+{time.time() - start:.1f} s)", file=sys.stderr, flush=True)
+
+        yield say_line
+        print(f"{title}: done in {time.time() - start:.1f} s", file=sys.stderr, flush=True)
         return
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn

@@ -131,6 +131,8 @@ class LidarDetectorConfig:
 def cpu_presets():
     """The encoder and training settings the CPU presets of both LiDAR detectors share:
     {preset: (BackboneConfig, TrainConfig)} for ``tiny`` and ``small``."""
+    # 3 sweeps: 6 were tried for the velocity head (2026-12-17) and did not move it (held-out car
+    # velocity error 4.65 vs 4.67 m/s), at 14% more training time and a slower demo world.
     tiny_train = TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3, warmup_fraction=0.15,
                              ema=0.995)
     return {

@@ -1,0 +1,99 @@
+"""Train and evaluate one detector preset over several seeds; report mean +- sd per group on test.
+
+The held-out protocol: each seed trains on the world's ``train`` split and is scored on ``test``
+(nothing is chosen on test). 3D detectors are scored with ``eval`` (LT3D mAP at LCA 0 per
+Many/Medium/Few/All, NDS and its TP errors), CenterNet2-lite with ``eval2d`` (AP@0.5 per group).
+Each run records the intra-op thread count it used (results are bit-reproducible per seed only
+at the same count).
+
+Usage:
+    python scripts/seeds.py --world WORLD --detector centerpoint --preset tiny --seeds 0,1,2 --out runs/seeds
+
+Writes ``OUT/<detector>-<preset>/seeds.csv`` (one row per seed) and ``seeds.md`` (mean +- sd).
+A seed whose run folder already holds a finished evaluation is not retrained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+GROUPS = ("Many", "Medium", "Few", "All")
+TP_ERRORS = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
+
+
+def lt3d(*args: str) -> None:
+    cmd = [sys.executable, "-m", "lt3d", *map(str, args)]
+    print("$ lt3d-fuse", " ".join(cmd[3:]), flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def run_seed(world: Path, detector: str, preset: str, seed: int, out: Path, threads: int) -> dict:
+    run = out / f"seed{seed}"
+    metrics = run / ("eval2d" if detector == "centernet2" else "eval") / "metrics_summary.json"
+    start = time.time()
+    if not metrics.is_file():
+        if not (run / "train" / "last.pt").is_file():
+            lt3d("train", detector, "--dataroot", world, "--split", "train", "--preset", preset, "--seed", seed,
+                 "-o", run / "train", "--threads", threads)
+        pred = run / "test.parquet"
+        if not pred.is_file():
+            lt3d("detect", detector, "--checkpoint", run / "train" / "last.pt", "--dataroot", world, "--split", "test",
+                 "-o", pred)
+        gt = out.parent / "gt_test"
+        if not (gt / "gt.parquet").is_file():
+            lt3d("gt", "--dataroot", world, "--split", "test", "-o", gt)
+        lt3d("eval2d" if detector == "centernet2" else "eval", "--gt", gt, "--pred", pred, "-o", metrics.parent,
+             "--no-plots", "-q")
+    summary = json.loads(metrics.read_text())
+    row = {"seed": seed, "threads": threads, "wall_s": round(time.time() - start)}
+    if detector == "centernet2":
+        row.update({g: summary["groups"][g]["ap50"] for g in GROUPS})
+    else:
+        row.update({g: summary["lt3d"]["groups"][g]["0"] for g in GROUPS})
+        row["NDS"] = summary["nd_score"]
+        row.update({k: summary["tp_errors"][k] for k in TP_ERRORS})
+    return row
+
+
+def mean_sd(values: list[float]) -> str:
+    values = [v for v in values if v == v]
+    if not values:
+        return "n/a"
+    sd = statistics.stdev(values) if len(values) > 1 else float("nan")
+    return f"{statistics.fmean(values):.3f} ± {sd:.3f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--world", type=Path, required=True, help="a world with train and test splits (synth)")
+    parser.add_argument("--detector", default="centerpoint")
+    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("out/seeds"))
+    args = parser.parse_args()
+    out = args.out / f"{args.detector}-{args.preset}"
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [run_seed(args.world, args.detector, args.preset, int(s), out, args.threads) for s in args.seeds.split(",")]
+    with open(out / "seeds.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    metric = "AP@0.5" if args.detector == "centernet2" else "mAP (LCA 0)"
+    cols = [c for c in rows[0] if c not in ("seed", "threads", "wall_s")]
+    lines = [f"{args.detector} {args.preset}, seeds {args.seeds} ({args.threads} threads), test split; {metric} "
+             f"per group, mean ± sd over {len(rows)} seeds", "", "| " + " | ".join(cols) + " |",
+             "|" + "---|" * len(cols), "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
+    (out / "seeds.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

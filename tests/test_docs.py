@@ -1,0 +1,71 @@
+"""The docs cannot drift from the code: every Python snippet in README.md and docs/ runs, the CLI
+reference equals what the command definitions generate, and the README stays a front page."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from dataclasses import replace
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+SNIPPET = re.compile(r"^```python\n(.*?)^```$", re.M | re.S)
+
+
+def _snippets() -> list[tuple[str, str]]:
+    out = []
+    for page in PAGES:
+        for k, match in enumerate(SNIPPET.finditer(page.read_text())):
+            out.append((f"{page.name}#{k + 1}", match.group(1)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def docs_data(tmp_path_factory):
+    """What the snippets name: simulated train and val tables, and the files ``gt/``, ``cp.parquet``."""
+    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
+    from lt3d.tables import write_parquet
+
+    root = tmp_path_factory.mktemp("docs")
+    world = simulate_world(n_samples=16, seed=1)
+    tables = {"lidar": simulate_lidar(world, seed=11), "rgb": simulate_rgb(world), "b2d": simulate_2d(world),
+              "cams": world.cameras, "gt": world.gt, "frames": world.frames, "racks": world.bike_racks}
+    tokens = list(world.frames.sample_list())
+    names = {}
+    for split, members in (("train", tokens[:8]), ("val", tokens[8:])):  # two disjoint splits of one world
+        for key, table in tables.items():
+            keep = np.isin(table.col("sample_token").astype(str), members)
+            names[f"{key}_{split}"] = replace(table.filter(keep), samples=tuple(members))
+    names.update(lidar_table=names["lidar_val"], rgb_table=names["rgb_val"], boxes2d_table=names["b2d_val"],
+                 cameras_table=names["cams_val"])
+    write_gt_dir(root / "gt", GTDir(names["gt_val"], names["frames_val"], names["cams_val"], names["racks_val"]))
+    write_parquet(names["lidar_val"], root / "cp.parquet")
+    return root, names
+
+
+@pytest.mark.parametrize("where, code", _snippets(), ids=[w for w, _ in _snippets()])
+def test_every_python_snippet_runs(where, code, docs_data, monkeypatch):
+    root, names = docs_data
+    monkeypatch.chdir(root)
+    exec(compile(code, where, "exec"), dict(names))
+
+
+def test_the_cli_reference_is_generated_from_the_commands():
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "gen_cli_docs.py"), "--check"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_the_readme_is_a_front_page():
+    text = (REPO / "README.md").read_text()
+    assert len(text.splitlines()) <= 200
+    # The docs the code cites ship with it.
+    assert (REPO / "docs" / "protocol.md").is_file()
+    for link in re.findall(r"\]\((docs/[^)#]+)", text):
+        assert (REPO / link).is_file(), link
