@@ -157,6 +157,7 @@ def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
         assert box.attribute_name == (ours.col("attribute")[i] or "")
 
 
+@pytest.mark.slow
 def test_class_frequencies_are_long_tailed():
     from lt3d.data.synth.world import make_scene
     from lt3d.taxonomy import load_taxonomy

@@ -207,6 +207,7 @@ def test_resume_of_another_seed_or_data_is_refused(trained, tmp_path, world, run
     assert (run / "last.pt").read_bytes() == before
 
 
+@pytest.mark.train
 def test_checkpoints_record_their_thread_count(world, tmp_path, run_cli):
     """Bit-reproducibility per seed holds only at one intra-op thread count: the run stores it."""
     before = torch.get_num_threads()

@@ -52,6 +52,7 @@ def test_json_inputs_and_outputs(world_dir, run_cli, tmp_path):
     assert "results" in json.loads((tmp_path / "f.json").read_text())
 
 
+@pytest.mark.slow
 def test_sweep_writes_tables_plot_and_best_radii(world_dir, run_cli, tmp_path):
     d = world_dir
     out_dir = tmp_path / "sweep"

@@ -50,6 +50,7 @@ def _trained_samples(trained) -> set[str]:
     return set(torch.load(trained / "last.pt", weights_only=True)["train_samples"])
 
 
+@pytest.mark.e2e
 def test_detect_records_the_training_samples(detected, trained):
     provenance = read_parquet(detected / "cp_test.parquet").provenance
     record = provenance[-1]["training"]
@@ -61,6 +62,7 @@ def test_detect_records_the_training_samples(detected, trained):
     assert record["samples_sha256"] == hashlib.sha256("\n".join(sorted(tokens)).encode()).hexdigest()
 
 
+@pytest.mark.e2e
 def test_eval_refuses_a_world_of_the_same_seed_that_holds_the_training_scenes(detected, trained, tmp_path, run_cli):
     gt_train = set(pq.read_table(detected / "gt_train" / "frames.parquet").column("sample_token").to_pylist())
     assert _trained_samples(trained) <= gt_train  # the situation: same seed, another size
@@ -78,6 +80,7 @@ def test_eval_refuses_a_world_of_the_same_seed_that_holds_the_training_scenes(de
     assert record["num_overlapping"] == 4 and set(record["overlapping_samples"]) == _trained_samples(trained)
 
 
+@pytest.mark.e2e
 def test_eval_accepts_held_out_scenes(detected, tmp_path, run_cli):
     out = tmp_path / "eval"
     code, _, err = run_cli("eval", "--gt", detected / "gt_test", "--pred", detected / "cp_test.parquet", "-o", out,
@@ -87,6 +90,7 @@ def test_eval_accepts_held_out_scenes(detected, tmp_path, run_cli):
     assert record["num_overlapping"] == 0 and record["num_train_samples"] == 4
 
 
+@pytest.mark.e2e
 def test_a_fused_table_still_knows_its_detectors(detected, tmp_path, run_cli):
     """The filter keeps the LiDAR table's provenance; with the LiDAR table as its own RGB
     evidence, the evidence's training record is carried too. Both make the guard refuse."""
@@ -109,6 +113,7 @@ def _edited(detected, tmp_path, edit) -> str:
     return str(path)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("edit, why", [
     (lambda r: {**r, "samples": r["samples"][1:]}, "counts 4 samples but lists 3"),
     (lambda r: {**r, "samples": [], "num_samples": 4}, "counts 4 samples but lists 0"),
@@ -145,3 +150,38 @@ def test_eval2d_refuses_samples_its_detector_trained_on(small_tables, tmp_path, 
     (rec,) = json.loads((tmp_path / "e" / "metrics_summary.json").read_text())["training_overlap"]
     assert rec["num_overlapping"] == 2 and rec["overlapping_samples"] == sorted(samples[:2])
     assert record["samples_sha256"] == samples_digest(samples[:2]) and np.all(rec["num_train_samples"] == 2)
+
+
+def test_evaluate_refuses_and_records_overlap_from_the_library(small_tables):
+    """The guard in the library (what the CLI calls), on simulated tables: a training record that
+    lists two GT samples is refused, --allow-train-overlap records them; a record of other
+    samples passes; a fused table carries its evidence's record."""
+    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.errors import LT3DError
+    from lt3d.eval import evaluate
+    from lt3d.fusion import Evidence, Filter
+    from lt3d.tables.provenance import training_record
+
+    gt = read_gt_dir(small_tables / "gt")
+    samples = list(gt.frames.sample_list())
+    lidar = read_parquet(small_tables / "lidar.parquet")
+
+    def trained_on(table, tokens):
+        return table.with_provenance({"tool": "detect", "training": training_record("centerpoint", "ck.pt", "0" * 64,
+                                                                                     tokens)})
+
+    overlapping = trained_on(lidar, samples[:2])
+    with pytest.raises(LT3DError, match=f"2 of the {len(samples)} evaluated GT samples"):
+        evaluate(gt.gt, overlapping, "nuscenes-lt3d", frames=gt.frames, bike_racks=gt.bike_racks)
+    report = evaluate(gt.gt, overlapping, "nuscenes-lt3d", frames=gt.frames, bike_racks=gt.bike_racks,
+                      allow_train_overlap=True)
+    (rec,) = report.summary["lt3d"]["training_overlap"]
+    assert rec["overlapping_samples"] == sorted(samples[:2]) and rec["num_train_samples"] == 2
+    held_out = trained_on(lidar, ["another-sample"])
+    report = evaluate(gt.gt, held_out, "nuscenes-lt3d", frames=gt.frames, bike_racks=gt.bike_racks)
+    assert report.summary["lt3d"]["training_overlap"][0]["num_overlapping"] == 0
+    # The RGB evidence's detector trained on the evaluated samples: the filtered table says so.
+    rgb = trained_on(read_parquet(small_tables / "rgb.parquet"), samples)
+    fused = Filter.from_preset("nuscenes-lt3d", radius_m=4.0)(lidar, Evidence(rgb=rgb)).table
+    with pytest.raises(LT3DError, match="detector centerpoint"):
+        evaluate(gt.gt, fused, "nuscenes-lt3d", frames=gt.frames, bike_racks=gt.bike_racks)

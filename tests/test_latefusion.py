@@ -218,6 +218,7 @@ def test_calibration_is_fitted_on_one_split_and_guards_the_other():
     assert len(out) > 0 and set(out.sample_list()) == set(l_val.sample_list())
 
 
+@pytest.mark.slow
 def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.gt_dir import GTDir, write_gt_dir
