@@ -41,13 +41,15 @@ def split_name_pools() -> dict[str, list[str]]:
     (train, val or test), so that no scene is val in one world and train in another. Mini names
     come first (the devkit's ``mini_val`` split applies to a mini-size world)."""
     official = official_splits()
-    train, val = set(official["train"]), set(official["val"])
-    mini = official["mini_train"] + official["mini_val"]
+    mini = official["mini_val"] + official["mini_train"]
     pools = {}
-    for split, members in (("train", train), ("val", val)):
-        first = [n for n in official["mini_val"] + official["mini_train"] if n in members]
-        pools[split] = first + [n for n in official[split] if n not in set(first)]
-    pools["test"] = [n for n in official["test"] if n not in set(mini)]
+    for split in ("train", "val"):
+        members = set(official[split])
+        first = [n for n in mini if n in members]
+        taken = set(first)
+        pools[split] = first + [n for n in official[split] if n not in taken]
+    excluded = set(mini)
+    pools["test"] = [n for n in official["test"] if n not in excluded]
     return pools
 
 
@@ -94,12 +96,13 @@ class _SceneWriter:
     def __init__(self, cfg: SynthConfig, index: int, name: str, out_dir: Path):
         self.cfg, self.index, self.name, self.out = cfg, index, name, out_dir
         self.seed = cfg.seed
-        self.scene = make_scene(cfg, scene_number(name), name)
-        self.rng = np.random.default_rng([cfg.seed, scene_number(name), 1])
+        number = scene_number(name)
+        self.scene = make_scene(cfg, number, name)
+        self.rng = np.random.default_rng([cfg.seed, number, 1])
         self.dirs = beam_directions(cfg.beams, cfg.azimuth_steps)
         self.rows: dict[str, list] = {k: [] for k in ("scene", "log", "sample", "sample_data", "ego_pose",
                                                       "calibrated_sensor", "sample_annotation", "instance")}
-        self.t0_us = BASE_TIMESTAMP_US + scene_number(name) * 100_000_000
+        self.t0_us = BASE_TIMESTAMP_US + number * 100_000_000
         inst = self.scene.instances
         self.lwh = np.array([o.lwh for o in inst]).reshape(-1, 3)
         self.yaw = np.array([o.yaw + self.scene.theta for o in inst])
