@@ -1,11 +1,65 @@
 """lt3d-fuse: long-tailed 3D detection toolkit.
 
+The common path needs one import::
+
+    import lt3d
+    lidar, rgb = lt3d.read_table("cp.parquet"), lt3d.read_table("fcos.parquet")
+    gt = lt3d.read_gt("gt_val/")
+    pipeline = lt3d.Filter.from_preset("nuscenes-lt3d") | lt3d.Rescore()
+    fused = pipeline(lidar, lt3d.Evidence(rgb=rgb, cameras=gt.cameras)).table
+    report = lt3d.evaluate(gt.gt, fused, "nuscenes-lt3d", frames=gt.frames)
+    report.table("polars")
+
 Detection tables (``lt3d.tables``) are the contract; post-hoc fusion stages live in
-``lt3d.fusion``, the LT3D evaluator in ``lt3d.eval``, dataset readers in ``lt3d.data`` and the
-PyTorch detectors in ``lt3d.detectors`` (imported lazily: importing ``lt3d`` never imports torch).
+``lt3d.fusion``, the LT3D evaluator in ``lt3d.eval``, dataset readers in ``lt3d.data``, format
+converters in ``lt3d.convert`` and the PyTorch detectors in ``lt3d.detectors``. The names below
+are imported on first use, so ``import lt3d`` costs nothing at a command's start-up and never
+imports torch.
 """
+
+from __future__ import annotations
+
+from importlib import import_module
 
 from lt3d.errors import LT3DError
 
-__all__ = ["LT3DError"]
 __version__ = "0.1.0"
+
+# name -> defining module, imported on first attribute access (PEP 562).
+_LAZY = {
+    "Table": "lt3d.tables.table",
+    "TableKind": "lt3d.tables.schema",
+    "Frame": "lt3d.tables.schema",
+    "read_parquet": "lt3d.tables.io",
+    "write_parquet": "lt3d.tables.io",
+    "read_table": "lt3d.convert.formats",
+    "write_table": "lt3d.convert.formats",
+    "read_gt": "lt3d.data.gt_dir",
+    "Evidence": "lt3d.fusion.stage",
+    "Pipeline": "lt3d.fusion.stage",
+    "Filter": "lt3d.fusion.filter",
+    "Rescore": "lt3d.fusion.rescore",
+    "LateFusion": "lt3d.fusion.latefusion",
+    "sweep_radii": "lt3d.fusion.sweep",
+    "evaluate": "lt3d.eval.evaluate",
+    "evaluate_2d": "lt3d.eval.image.evaluate",
+    "load_config": "lt3d.eval.config",
+    "load_taxonomy": "lt3d.taxonomy",
+    "example_tables": "lt3d.sim.detectors",
+}
+_RENAMED = {"read_gt": "read_gt_dir"}
+
+__all__ = ["LT3DError", "__version__", *_LAZY]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'lt3d' has no attribute {name!r}")
+    value = getattr(import_module(module), _RENAMED.get(name, name))
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -52,3 +52,11 @@ def load_radius_per_class(value: Any) -> dict[str, float]:
                             '({"radius_per_class_m": {"car": 4, ...}} or {"car": 4, ...})')
         return {str(k): float(v) for k, v in spec.items()}
     return parse_class_values(text, "radius per class (class=metres pairs or a JSON file)")
+
+
+def check_ranges(values: dict[str, tuple[int | None, int]]) -> None:
+    """``{"--flag": (value, minimum)}``: each given integer option at least its minimum, else one
+    line naming the flag (None: not given, the preset's value stands)."""
+    for flag, (value, minimum) in values.items():
+        if value is not None and value < minimum:
+            raise LT3DError(f"{flag} must be >= {minimum}, got {value}")

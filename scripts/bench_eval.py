@@ -8,7 +8,8 @@ Four sections, each labelled:
 
 0. **Start-up**: ``lt3d-fuse --help`` and the evaluator's imports, next to the bare interpreter.
 
-1. **Whole process** (the headline): a tables-only synthetic nuScenes dataroot
+1. **Whole process** (the headline; also the default figures' cost as a ratio to ``--no-plots``):
+   a tables-only synthetic nuScenes dataroot
    (``lt3d-fuse synth --tables-only``) and a results JSON of noisy detections of its val GT
    (10 classes, as mmdetection3d writes them). Timed as a user runs them, start-up and I/O
    included: ours ``lt3d-fuse eval --protocol nuscenes`` on a GT_DIR from ``lt3d-fuse gt`` (and
@@ -74,7 +75,7 @@ import sys, tempfile, time
 t0 = time.perf_counter()
 from lt3d.data.gt_dir import read_gt_dir
 from lt3d.eval import evaluate, load_config
-from lt3d.tables.io import read_boxes3d
+from lt3d.convert.formats import read_boxes3d
 t1 = time.perf_counter()
 gt_dir = read_gt_dir(sys.argv[1])
 cfg = load_config("nuscenes")
@@ -191,6 +192,13 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
         for r in range(repeats):
             t_ours.append(timed_process([*ours_cmd, str(tmp / f"ours{r}")]))
         t_ours_med = float(np.median(t_ours))
+        # The figures a user gets by default (the summary set) and all of them, against --no-plots.
+        plots_cmd = [LT3D_FUSE, "eval", "--gt", str(gt_dir), "--pred", str(results), "--protocol", "nuscenes", "-q", "-o"]
+        t_plots = float(np.median([timed_process([*plots_cmd, str(tmp / f"plots{r}")]) for r in range(repeats)]))
+        t_all = timed_process([*plots_cmd[:-1], "--plots", "all", "-o", str(tmp / "plots_all")])
+        print(f"  with its default figures (`eval` without --no-plots: the summary set) {t_plots:.2f} s = "
+              f"{t_plots / t_ours_med:.2f}x the --no-plots run (target <= 1.5x); `--plots all` (+ per-class curves) "
+              f"{t_all:.2f} s = {t_all / t_ours_med:.2f}x", flush=True)
         t_gt_again = timed_process([*gt_cmd, str(tmp / "gt_again")])
         print(f"  ours `lt3d-fuse eval --protocol nuscenes` (results JSON -> metrics_summary.json): "
               f"{t_ours_med:.2f} s (median of {repeats}); `lt3d-fuse gt` export once: {t_gt_again:.2f} s "

@@ -265,8 +265,8 @@ def test_too_many_boxes_error_and_truncate():
 
 def test_unknown_label_and_nan_are_errors():
     gt = boxes([("car", 0, 0)], gt=True)
-    with pytest.raises(LT3DError, match="labels not in taxonomy 'nuscenes-lt3d': pedestrian"):
-        evaluate(gt, boxes([("pedestrian", 0, 0, 0.5)], taxonomy="nuscenes"))
+    with pytest.raises(LT3DError, match="labels not in protocol 'nuscenes-lt3d' .pedestrian.; fix: protocol='nuscenes'"):
+        evaluate(gt, boxes([("pedestrian", 0, 0, 0.5)], taxonomy="nuscenes"), "nuscenes-lt3d")
     with pytest.raises(LT3DError, match="'x' has NaN/inf"):
         evaluate(gt, boxes([("car", float("nan"), 0, 0.5)]))
 
@@ -357,15 +357,16 @@ def test_plots_name_the_protocol_mark_the_clipping_and_say_when_a_class_has_no_g
 
     shown = {}
 
-    def capture(fig, path, written):
+    def capture(fig, path, style, written):
         ax = fig.axes[0]
+        path = path.with_suffix(f".{style.format}")
         shown[path.name] = {"title": ax.get_title(), "texts": [t.get_text() for t in ax.texts],
                             "ylim": ax.get_ylim(), "lines": [(tuple(ln.get_xdata()), tuple(ln.get_ydata()))
                                                              for ln in ax.lines]}
-        plots._plt().close(fig)
+        plots.pyplot().close(fig)
         written.append(path)
 
-    monkeypatch.setattr(plots, "_save", capture)
+    monkeypatch.setattr(plots, "save_figure", capture)
     case = make_case(n_samples=8, taxonomy="nuscenes-lt3d", seed=4, empty_classes=1)
     above = []
     for protocol in ("nuscenes", "nuscenes-lt3d"):

@@ -30,7 +30,7 @@ def test_filter_rescore_run_agree(world_dir, run_cli, tmp_path):
     assert code == 0, err
     two_step, one_go = read_parquet(tmp_path / "fr.parquet"), read_parquet(tmp_path / "run.parquet")
     np.testing.assert_array_equal(two_step.col("score"), one_go.col("score"))
-    assert [p.get("stage") for p in one_go.provenance][-2:] == ["filter", "rescore"]
+    assert [p["stage"] for p in one_go.provenance if "stage" in p][-2:] == ["filter", "rescore"]
     toml = tmp_path / "p.toml"
     toml.write_text('[[stage]]\ntype = "filter"\nradius_m = 3\n[[stage]]\ntype = "rescore"\niou_threshold = 0.5\n')
     code, out, err = run_cli("run", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--boxes2d",
@@ -204,14 +204,65 @@ def test_av2_feather_in_and_out_of_the_stage_commands(av2_root, run_cli, tmp_pat
     src = tmp_path / "dets.feather"
     shutil.copy(av2_root / "eval_toy" / "detections.feather", src)
     code, out, err = run_cli("filter", "--lidar", src, "--rgb", src, "--radius", 2, "--preset", "av2-lt3d", "-q")
-    assert code == 0 and (tmp_path / "dets.filter-r2.feather").is_file(), err
+    outputs = list(tmp_path.glob("dets.filter-r2-*.feather"))  # the preset's classes: a digest in the name
+    assert code == 0 and len(outputs) == 1, err
     code, _, err = run_cli("filter", "--lidar", src, "--rgb", src, "--radius", 2, "--preset", "av2-lt3d",
                            "-o", tmp_path / "f.parquet", "-q")
     assert code == 0, err
-    from lt3d.tables import read_boxes3d
+    from lt3d.convert.formats import read_boxes3d
 
-    feather_out, parquet_out = read_boxes3d(tmp_path / "dets.filter-r2.feather"), read_parquet(tmp_path / "f.parquet")
+    feather_out, parquet_out = read_boxes3d(outputs[0]), read_parquet(tmp_path / "f.parquet")
     assert len(feather_out) == len(parquet_out) > 0
     np.testing.assert_allclose(np.sort(feather_out.col("score")), np.sort(parquet_out.col("score")), rtol=1e-6)
     code, _, err = run_cli("filter", "--lidar", src, "--rgb", src, "--radius", 2, "-o", tmp_path / "f.txt", "-q")
     assert code == 1 and "is written as .parquet, .json (nuScenes results), .feather or .csv" in err
+
+
+def test_outputs_are_never_replaced_silently_and_name_their_inputs(world_dir, run_cli, tmp_path):
+    """#28: `filter --radius 4` after `filter --preset nuscenes-lt3d --radius 4` used to overwrite
+    the first output (both defaulted to cp.filter-r4.parquet); an existing output is now refused
+    without --overwrite, the default names differ, and provenance names each input with its SHA-256."""
+    import hashlib
+    import os
+    import shutil
+
+    lidar, rgb = tmp_path / "cp.parquet", tmp_path / "fcos.parquet"
+    shutil.copy(world_dir / "lidar.parquet", lidar)
+    shutil.copy(world_dir / "rgb.parquet", rgb)
+    code, out, err = run_cli("filter", "--lidar", lidar, "--rgb", rgb, "--preset", "nuscenes-lt3d", "--radius", 4)
+    assert code == 0, err
+    assert "for 14 classes (truck, trailer" in out and "4 pass through unfiltered (car, adult, traffic_cone, barrier)" in out
+    first = sorted(tmp_path.glob("cp.filter-r4*.parquet"))
+    assert len(first) == 1 and first[0].name != "cp.filter-r4.parquet"  # the preset's classes are in the name
+    code, out, err = run_cli("filter", "--lidar", lidar, "--rgb", rgb, "--radius", 4)
+    assert code == 0, err
+    assert "for every class" in out
+    assert (tmp_path / "cp.filter-r4.parquet").is_file() and first[0].is_file()
+    before = (tmp_path / "cp.filter-r4.parquet").read_bytes()
+    code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", rgb, "--radius", 4, "--min-rgb-score", 0.0)
+    assert code == 1 and "cp.filter-r4.parquet already exists; pass --overwrite" in err
+    assert (tmp_path / "cp.filter-r4.parquet").read_bytes() == before
+    code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", rgb, "--radius", 4, "--overwrite")
+    assert code == 0, err
+    entry = read_parquet(tmp_path / "cp.filter-r4.parquet").provenance[-1]
+    assert entry["tool"] == "lt3d-fuse filter"
+    for role, path in (("lidar", lidar), ("rgb", rgb)):
+        assert entry["inputs"][role] == {"path": str(path.resolve()),
+                                         "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    # Written files get the mode the umask gives (the temporary file's 0600 does not survive).
+    old = os.umask(0o022)
+    try:
+        code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", rgb, "--radius", 1, "-o", tmp_path / "m.parquet")
+        assert code == 0, err
+        assert (tmp_path / "m.parquet").stat().st_mode & 0o777 == 0o644
+        code, _, err = run_cli("sweep", "--lidar", lidar, "--rgb", rgb, "--gt", world_dir / "gt", "--radii", "1,2",
+                               "-o", tmp_path / "sweep", "-q", "--workers", 1)
+        assert code == 0, err
+        assert (tmp_path / "sweep").stat().st_mode & 0o777 == 0o755
+        assert (tmp_path / "sweep" / "sweep.csv").stat().st_mode & 0o777 == 0o644
+        os.umask(0o077)
+        code, _, err = run_cli("filter", "--lidar", lidar, "--rgb", rgb, "--radius", 1, "-o", tmp_path / "p.parquet")
+        assert code == 0, err
+        assert (tmp_path / "p.parquet").stat().st_mode & 0o777 == 0o600
+    finally:
+        os.umask(old)

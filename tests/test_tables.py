@@ -145,8 +145,6 @@ def test_table_ops_are_pure():
     kept = table.filter(np.array([True, False, True, False]))
     assert len(kept) == 2 and len(table) == 4
     assert kept.samples == table.samples
-    with pytest.raises(TypeError):
-        iter(table)
 
 
 def test_pandas_round_trip_and_validation():

@@ -79,7 +79,7 @@ def synth_command(
 
     scene_names(cfg)  # a split that cannot be named fails before any folder is made
     start = time.time()
-    from lt3d.tables.io import atomic_output_dir
+    from lt3d.files import atomic_output_dir
 
     with count_progress("synth: scenes", scenes) as update, atomic_output_dir(output) as tmp:
         summary = generate(tmp, cfg, progress=lambda done, total: update(done))
@@ -152,7 +152,7 @@ def gt_command(
 
             say("projecting the GT into the cameras (2D GT)")
             gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.gt, gt_dir.cameras))
-        from lt3d.tables.io import atomic_output_dir
+        from lt3d.files import atomic_output_dir
 
         say(f"writing {output}")
         with atomic_output_dir(output) as tmp:
@@ -182,7 +182,7 @@ def render_command(
     nuScenes-format dataroots, mmdet3d infos and AV2 logs."""
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.data.render import render_sample, view_from_av2, view_from_infos, view_from_nuscenes
-    from lt3d.tables import read_boxes3d
+    from lt3d.convert.formats import read_boxes3d
 
     if sum(x is not None for x in (dataroot, infos, av2_root)) != 1:
         raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")

@@ -25,6 +25,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
+from lt3d.options import check_ranges
 
 SWEEP_RADII_M = (1.0, 2.0, 4.0, 8.0, 16.0)
 GROUPS = ("Many", "Medium", "Few", "All")
@@ -208,12 +209,13 @@ def demo_command(
     from lt3d.eval.plots import write_plots
     from lt3d.fusion import Evidence, Filter, LateFusion, Rescore
     from lt3d.fusion.calibrate import fit_coordinate
-    from lt3d.fusion.sweep import plot_sweep, sweep_csv, sweep_radii
+    from lt3d.fusion.sweep import sweep_radii
     from lt3d.tables import write_parquet
-    from lt3d.tables.io import write_text
+    from lt3d.files import removed_on_failure, write_text
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
+    check_ranges({"--scenes": (scenes, 3), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0)})
     if train and simulated:
         raise LT3DError("--train and --simulated exclude each other")
     if tune_split == eval_split:
@@ -224,94 +226,96 @@ def demo_command(
     if train:
         typer.echo("--train: training CenterPoint, FCOS3D and CenterNet2-lite (tiny presets) first, about 30 minutes "
                    "on 2 cores", err=True)
-    start = time.time()
-    cfg = load_config("nuscenes-lt3d")
-    # world, GT, 6 detections (1 when simulated), sweep, fuse, calibrate, 7 evaluations, eval2d (not when
-    # simulated), render; --train adds 3 trainings.
-    with stage_progress("demo", total=20 - 6 * int(simulated) + 3 * int(train)) as say:
-        if dataroot is not None:
-            world = dataroot
-            say(f"using the dataset at {dataroot}")
-        else:
-            world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
-                                             sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
-        say("exporting ground truth")
-        ds, splits = _export_splits(world, output, (tune_split, eval_split))
-        if simulated:
-            say("simulating detectors")
-            detections = _simulate_detectors(splits, output, seed)
-            names = {"lidar": "LiDAR (simulated)", "rgb": "RGB (simulated monocular 3D)"}
-            what = "simulated detectors"
-        else:
-            checkpoints = _train_detectors(world, output, workers, say) if train else dict.fromkeys(DETECTORS, "synth-tiny")
-            detections = _trained_detections(world, output, checkpoints, workers, say, (tune_split, eval_split))
-            names = {"lidar": "CenterPoint (LiDAR)", "rgb": "FCOS3D (RGB)"}
-            what = f"{'freshly trained' if train else 'bundled synth-tiny'} tiny detectors"
-        say(f"sweeping the filter radius on {tune_split}")
-        base = Filter.from_preset("nuscenes-lt3d")
-        tune_gt = splits[tune_split]
-        sweep = sweep_radii(*detections[tune_split][:2], tune_gt.gt, tune_gt.frames, cfg, list(SWEEP_RADII_M), base,
-                            tune_gt.bike_racks, workers)
-        write_text(output / "sweep" / "sweep.csv", sweep_csv(sweep))
-        plot_sweep(sweep, output / "sweep" / "sweep_map.png")
-        best = sweep.best_overall() or base.radius_m
-        say(f"fusing {eval_split} (filter at {best:g} m, then rescore)")
-        val = splits[eval_split]
-        lidar, rgb, boxes2d = detections[eval_split]
-        filtered = replace(base, radius_m=best)(lidar, Evidence(rgb=rgb)).table
-        val_2d = Evidence(boxes2d=boxes2d, cameras=val.cameras)
-        fused = Rescore()(filtered, val_2d).table
-        write_parquet(filtered, output / "detections" / f"lidar_filtered_{eval_split}.parquet")
-        write_parquet(fused, output / "detections" / f"lidar_filtered_rescored_{eval_split}.parquet")
-        say(f"calibrating late fusion on {tune_split} (coordinate search), fusing {eval_split}")
-        late = LateFusion.from_preset("lt3d-lf")
-        calibration = fit_coordinate(late, detections[tune_split][0], Evidence(boxes2d=detections[tune_split][2],
-                                                                              cameras=tune_gt.cameras),
-                                     tune_gt.gt, tune_gt.frames, tune_gt.bike_racks)
-        write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
-        late_stage = replace(late, calibration=calibration)
-        late_fused = late_stage(lidar, val_2d).table
-        filtered_late = late_stage(filtered, val_2d).table
-        rescored = Rescore()(lidar, val_2d).table
-        write_parquet(late_fused, output / "detections" / f"lidar_latefusion_{eval_split}.parquet")
-        write_parquet(filtered_late, output / "detections" / f"lidar_filtered_latefusion_{eval_split}.parquet")
-        lf = f"late fusion (calibrated on {tune_split})"
-        runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
-                f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
-                f"{names['lidar']} + rescore": ("lidar_rescore", rescored),
-                f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
-                f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
-                f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late)}
-        results, overlap = {}, {}
-        for name, (slug, table) in runs.items():
-            say(f"evaluating {name}")
-            report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks)
-            report.write(output / "eval" / slug)
-            results[name] = report.summary
-            overlap[name] = report.summary["lt3d"]["training_overlap"]
-            # The summary plots of every evaluation; per-class curves (36 figures each) are what
-            # `lt3d-fuse eval` on a table of demo-out/detections writes.
-            write_plots(report, cfg, output / "eval" / slug / "plots", per_class=False)
-        summary2d = None
-        if not simulated:
-            from lt3d.eval.image.evaluate import evaluate_2d
+    # A demo that fails or is interrupted leaves no half-written folder to block its re-run.
+    with removed_on_failure(output):
+        start = time.time()
+        cfg = load_config("nuscenes-lt3d")
+        # world, GT, 6 detections (1 when simulated), sweep, fuse, calibrate, 7 evaluations, eval2d (not when
+        # simulated), render; --train adds 3 trainings.
+        with stage_progress("demo", total=20 - 6 * int(simulated) + 3 * int(train)) as say:
+            if dataroot is not None:
+                world = dataroot
+                say(f"using the dataset at {dataroot}")
+            else:
+                world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
+                                                 sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
+            say("exporting ground truth")
+            ds, splits = _export_splits(world, output, (tune_split, eval_split))
+            if simulated:
+                say("simulating detectors")
+                detections = _simulate_detectors(splits, output, seed)
+                names = {"lidar": "LiDAR (simulated)", "rgb": "RGB (simulated monocular 3D)"}
+                what = "simulated detectors"
+            else:
+                checkpoints = _train_detectors(world, output, workers, say) if train else dict.fromkeys(DETECTORS, "synth-tiny")
+                detections = _trained_detections(world, output, checkpoints, workers, say, (tune_split, eval_split))
+                names = {"lidar": "CenterPoint (LiDAR)", "rgb": "FCOS3D (RGB)"}
+                what = f"{'freshly trained' if train else 'bundled synth-tiny'} tiny detectors"
+            say(f"sweeping the filter radius on {tune_split}")
+            base = Filter.from_preset("nuscenes-lt3d")
+            tune_gt = splits[tune_split]
+            sweep = sweep_radii(*detections[tune_split][:2], tune_gt.gt, tune_gt.frames, cfg, list(SWEEP_RADII_M), base,
+                                tune_gt.bike_racks, workers, title=f"{names['lidar']} filtered by {names['rgb']}, {tune_split}")
+            write_text(output / "sweep" / "sweep.csv", sweep.csv())
+            sweep.plot(output / "sweep" / "sweep_map")
+            best = sweep.best_radius_m or base.radius_m
+            say(f"fusing {eval_split} (filter at {best:g} m, then rescore)")
+            val = splits[eval_split]
+            lidar, rgb, boxes2d = detections[eval_split]
+            filtered = replace(base, radius_m=best)(lidar, Evidence(rgb=rgb)).table
+            val_2d = Evidence(boxes2d=boxes2d, cameras=val.cameras)
+            fused = Rescore()(filtered, val_2d).table
+            write_parquet(filtered, output / "detections" / f"lidar_filtered_{eval_split}.parquet")
+            write_parquet(fused, output / "detections" / f"lidar_filtered_rescored_{eval_split}.parquet")
+            say(f"calibrating late fusion on {tune_split} (coordinate search), fusing {eval_split}")
+            late = LateFusion.from_preset("lt3d-lf")
+            calibration = fit_coordinate(late, detections[tune_split][0], Evidence(boxes2d=detections[tune_split][2],
+                                                                                  cameras=tune_gt.cameras),
+                                         tune_gt.gt, tune_gt.frames, tune_gt.bike_racks)
+            write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
+            late_stage = replace(late, calibration=calibration)
+            late_fused = late_stage(lidar, val_2d).table
+            filtered_late = late_stage(filtered, val_2d).table
+            rescored = Rescore()(lidar, val_2d).table
+            write_parquet(late_fused, output / "detections" / f"lidar_latefusion_{eval_split}.parquet")
+            write_parquet(filtered_late, output / "detections" / f"lidar_filtered_latefusion_{eval_split}.parquet")
+            lf = f"late fusion (calibrated on {tune_split})"
+            runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
+                    f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
+                    f"{names['lidar']} + rescore": ("lidar_rescore", rescored),
+                    f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
+                    f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
+                    f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late)}
+            results, overlap = {}, {}
+            for name, (slug, table) in runs.items():
+                say(f"evaluating {name}")
+                report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks)
+                report.write(output / "eval" / slug)
+                results[name] = report.summary
+                overlap[name] = report.summary["lt3d"]["training_overlap"]
+                # The summary plots of every evaluation; per-class curves (36 figures each) are what
+                # `lt3d-fuse eval` on a table of demo-out/detections writes.
+                write_plots(report, cfg, output / "eval" / slug / "plots", per_class=False)
+            summary2d = None
+            if not simulated:
+                from lt3d.eval.image.evaluate import evaluate_2d
 
-            say("evaluating CenterNet2-lite (2D, COCO AP)")
-            report2d = evaluate_2d(val, boxes2d, cfg.taxonomy)
-            report2d.write(output / "eval" / "centernet2_2d")
-            summary2d = report2d.summary
-        say("rendering a sample")
-        samples = list(val.frames.col("sample_token"))
-        render_sample(ds, samples[len(samples) // 2], output / "sample.png", gt=val.gt, preds=[("fused", fused)],
-                      score_min=0.4)
-    _print_results(results, len(samples), what, eval_split)
-    summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"]} for name, s in results.items()}
-    if summary2d is not None:
-        groups = "  ".join(f"{g} {100 * v['ap50']:.1f}" for g, v in summary2d["groups"].items())
-        typer.echo(f"CenterNet2-lite 2D AP@0.5 % on {eval_split}: {groups}")
-        summary["CenterNet2-lite (2D)"] = {"groups2d": summary2d["groups"]}
-    write_text(output / "demo_summary.json", json.dumps({
-        "world": str(world), "detectors": what, "tune_split": tune_split, "eval_split": eval_split,
-        "results": summary, "training_overlap": overlap}, indent=1))
-    typer.echo(f"filter radius chosen on {tune_split} by the sweep: {best:g} m; world {world}; outputs in {output} "
-               f"({time.time() - start:.0f} s)")
+                say("evaluating CenterNet2-lite (2D, COCO AP)")
+                report2d = evaluate_2d(val, boxes2d, cfg.taxonomy)
+                report2d.write(output / "eval" / "centernet2_2d")
+                summary2d = report2d.summary
+            say("rendering a sample")
+            samples = list(val.frames.col("sample_token"))
+            render_sample(ds, samples[len(samples) // 2], output / "sample.png", gt=val.gt, preds=[("fused", fused)],
+                          score_min=0.4)
+        _print_results(results, len(samples), what, eval_split)
+        summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"]} for name, s in results.items()}
+        if summary2d is not None:
+            groups = "  ".join(f"{g} {100 * v['ap50']:.1f}" for g, v in summary2d["groups"].items())
+            typer.echo(f"CenterNet2-lite 2D AP@0.5 % on {eval_split}: {groups}")
+            summary["CenterNet2-lite (2D)"] = {"groups2d": summary2d["groups"]}
+        write_text(output / "demo_summary.json", json.dumps({
+            "world": str(world), "detectors": what, "tune_split": tune_split, "eval_split": eval_split,
+            "results": summary, "training_overlap": overlap}, indent=1))
+        typer.echo(f"filter radius chosen on {tune_split} by the sweep: {best:g} m; world {world}; outputs in {output} "
+                   f"({time.time() - start:.0f} s)")

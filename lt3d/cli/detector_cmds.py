@@ -150,7 +150,7 @@ def detect_command(
 
     import torch
 
-    from lt3d.tables.io import write_detections
+    from lt3d.convert.formats import write_detections
     from lt3d.detectors.data.sources import open_source
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.detect import detect

@@ -10,6 +10,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
+from lt3d.cli.shared_options import DpiOpt, NoPlotsOpt, PlotFormat, PlotFormatOpt, PlotSet, PlotsOpt, plot_set
 from lt3d.options import parse_class_values, parse_floats
 
 
@@ -108,12 +109,16 @@ def eval_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics and plots.")],
     *,
     protocol: Annotated[Optional[Protocol], typer.Option(
-        help="Evaluation protocol (default: av2-lt3d for an AV2 GT_DIR, else nuscenes-lt3d).")] = None,
+        help="Evaluation protocol [default: from the predictions' labels: the 10 nuScenes classes -> nuscenes, "
+             "LT3D classes -> nuscenes-lt3d, AV2 classes -> av2-lt3d; printed].")] = None,
     ranges: Annotated[Optional[str], typer.Option(help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")] = None,
     config: Annotated[Optional[Path], typer.Option(help="JSON file overriding protocol settings.")] = None,
     class_range: Annotated[Optional[str], typer.Option(help="Per-class ranges, e.g. car=30,adult=20.")] = None,
     taxonomy: Annotated[Optional[Path], typer.Option(help="A custom taxonomy JSON file.")] = None,
-    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG plots.")] = False,
+    plots: PlotsOpt = PlotSet.summary,
+    no_plots: NoPlotsOpt = False,
+    plot_format: PlotFormatOpt = PlotFormat.png,
+    dpi: DpiOpt = 150,
     allow_missing_samples: Annotated[bool, typer.Option(help="Treat GT samples absent from the predictions as empty.")] = False,
     allow_train_overlap: Annotated[bool, typer.Option(
         help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
@@ -123,32 +128,40 @@ def eval_command(
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
     from lt3d.cli.progress import stage_progress
     from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.convert.formats import read_boxes3d
     from lt3d.eval import evaluate, load_config
-    from lt3d.eval.plots import write_plots
-    from lt3d.tables.io import atomic_output_dir, read_boxes3d
+    from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
+    from lt3d.files import atomic_output_dir
+    from lt3d.plotting import PlotStyle
 
+    figures = plot_set(plots, no_plots)
+    PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
     gt_dir = read_gt_dir(gt)
-    if protocol is None:
-        # The GT says which world it is: AV2 exports carry the av2 taxonomy (and the ego frame).
-        protocol = Protocol.av2_lt3d if gt_dir.gt.taxonomy == "av2" else Protocol.nuscenes_lt3d
-    cfg = load_config(protocol.value, config, parse_class_values(class_range, "--class-range") or None,
-                      str(taxonomy) if taxonomy else None)
-    edges = parse_floats(ranges, "--ranges")
     # String columns stay dictionary codes: the evaluator only maps them to codes and groups by them.
-    predictions = read_boxes3d(pred, taxonomy=cfg.taxonomy.name, dictionary_strings=True)
-    stages = 2 + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(not no_plots)
+    predictions = read_boxes3d(pred, taxonomy=str(taxonomy) if taxonomy else None, dictionary_strings=True)
+    why = None
+    if protocol is None:
+        name, why = infer_protocol(gt_dir.gt, predictions)
+        typer.echo(f"eval: protocol {name} ({why}; --protocol chooses another)")
+    else:
+        name = protocol.value
+    cfg = load_config(name, config, parse_class_values(class_range, "--class-range") or None,
+                      str(taxonomy) if taxonomy else None)
+    predictions = labels_for_protocol(predictions, cfg, str(pred), cli=True)
+    edges = parse_floats(ranges, "--ranges")
+    stages = 2 + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
                           allow_train_overlap=allow_train_overlap,
                           max_boxes_policy=max_boxes_policy.value, progress=say)
+        report.summary["lt3d"]["protocol_inferred"] = why
         with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
-            written = report.write(tmp)
-            if not no_plots:
-                say("plots")
-                written += write_plots(report, cfg, tmp / "plots")
+            if figures != "none":
+                say(f"plots ({figures})")
+            written = report.write(tmp, plots=figures, plot_format=plot_format.value, dpi=dpi)
     if not quiet:
         print_report(report.summary, cfg)
     typer.echo(f"wrote {len(written)} files to {output}")
@@ -161,7 +174,11 @@ def eval2d_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics_summary.json and PR plots.")],
     *,
     taxonomy: Annotated[str, typer.Option(help="Taxonomy of the labels (its classes and groups).")] = "nuscenes-lt3d",
-    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG plots.")] = False,
+    plots: Annotated[PlotSet, typer.Option("--plots", help="PR curves per group (summary and all) or none.")
+                     ] = PlotSet.summary,
+    no_plots: NoPlotsOpt = False,
+    plot_format: PlotFormatOpt = PlotFormat.png,
+    dpi: DpiOpt = 150,
     allow_train_overlap: Annotated[bool, typer.Option(
         help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
@@ -171,10 +188,13 @@ def eval2d_command(
 
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.eval.image.evaluate import evaluate_2d
-    from lt3d.tables.io import atomic_output_dir, read_parquet
+    from lt3d.tables.io import read_parquet
+    from lt3d.files import atomic_output_dir
     from lt3d.tables.schema import TableKind
+    from lt3d.plotting import PlotStyle
     from lt3d.taxonomy import load_taxonomy
 
+    style = PlotStyle(plot_format.value, dpi)
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
     tax = load_taxonomy(taxonomy)
@@ -183,7 +203,7 @@ def eval2d_command(
     predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
     report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap)
     with atomic_output_dir(output) as tmp:
-        written = report.write(tmp, plots=not no_plots)
+        written = report.write(tmp, plots=plot_set(plots, no_plots) != "none", style=style)
     s = report.summary
     if not quiet:
         from rich.console import Console

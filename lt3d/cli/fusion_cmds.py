@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from enum import Enum
@@ -11,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 
 from lt3d.cli import app
+from lt3d.cli.shared_options import DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt
 from lt3d.cli.eval_cmd import Protocol
 from lt3d.options import parse_floats
 from lt3d.errors import LT3DError
@@ -27,13 +29,13 @@ OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Output t
 
 
 def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None):
-    from lt3d.cli.tables_cmds import _infer_input_format, read_any_table
+    from lt3d.convert.formats import read_boxes3d, read_table
     from lt3d.fusion import Evidence
-    from lt3d.tables import TableKind, read_boxes3d, read_parquet
+    from lt3d.tables import TableKind, read_parquet
 
     # String columns stay dictionary codes: the stages only compare, group and copy them.
     rgb_table = read_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None
-    b2d = read_any_table(boxes2d, _infer_input_format(boxes2d), taxonomy, dictionary_strings=True) if boxes2d else None
+    b2d = read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True) if boxes2d else None
     if b2d is not None and b2d.kind is not TableKind.BOXES2D:
         raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
     cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
@@ -62,57 +64,70 @@ def _slug(value) -> str:
     return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")
 
 
+def _digest_unless(stage, default) -> str:
+    """``-<6 hex>`` of the stage's parameters when they differ from ``default`` beyond the slug's
+    main one: two runs with other settings never share a default output name."""
+    if stage == default:
+        return ""
+    text = json.dumps(stage.parameters(), sort_keys=True, default=str)
+    return "-" + hashlib.sha256(text.encode()).hexdigest()[:6]
+
+
 def stage_slug(stage) -> str:
-    """A short name for a stage and its main parameters, e.g. ``filter-r2`` or ``rescore-iou0.5``."""
+    """A short name for a stage and its parameters: ``filter-r2``, ``rescore-iou0.5``, and a short
+    digest of every other parameter that differs from the defaults (``filter-r8-3f9a1c``)."""
     from lt3d.fusion import Filter, LateFusion, Pipeline, Rescore
 
     if isinstance(stage, Pipeline):
         return "+".join(stage_slug(s) for s in stage.stages)
     if isinstance(stage, Filter):
-        return f"filter-r{_slug(float(stage.radius_m))}"
+        return f"filter-r{_slug(float(stage.radius_m))}" + _digest_unless(stage, Filter(radius_m=stage.radius_m))
     if isinstance(stage, Rescore):
-        return f"rescore-iou{_slug(float(stage.iou_threshold))}"
+        return (f"rescore-iou{_slug(float(stage.iou_threshold))}"
+                + _digest_unless(stage, Rescore(iou_threshold=stage.iou_threshold)))
     if isinstance(stage, LateFusion):
         cal = stage.active_calibration
         name = cal.method.removeprefix("preset:") if cal.method.startswith("preset:") else Path(cal.source).stem
-        return f"latefusion-{_slug(name)}"
+        # calibration is compare=False: the name above says it; the digest covers the thresholds.
+        return f"latefusion-{_slug(name)}" + _digest_unless(stage, LateFusion.from_preset("lt3d-lf"))
     return _slug(getattr(stage, "name", "stage"))
 
 
 def default_output(lidar: Path, stage) -> Path:
     """``cp.parquet`` + filter at 2 m -> ``cp.filter-r2.parquet`` beside the input (same format)."""
-    from lt3d.tables.io import BOXES3D_OUTPUT_SUFFIXES
+    from lt3d.convert.formats import BOXES3D_OUTPUT_SUFFIXES
 
     suffix = lidar.suffix.lower() if lidar.suffix.lower() in BOXES3D_OUTPUT_SUFFIXES else ".parquet"
     return lidar.with_name(f"{lidar.stem}.{stage_slug(stage)}{suffix}")
 
 
 def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, quiet: bool,
-              taxonomy: str | None = None):
-    from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
-    from lt3d.tables.io import check_boxes3d_output, write_boxes3d
+              taxonomy: str | None = None, overwrite: bool = False, command: str = "run"):
+    """Read the inputs, run ``stage``, write its table: refused up front when the output exists
+    (unless ``overwrite``), is an input, or has no table extension, or evidence is missing. The
+    output's provenance names each input file with its SHA-256."""
+    from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
+    from lt3d.files import input_records, refuse_existing_output, refuse_overwriting_inputs
+    from lt3d.fusion import Evidence, Filter, Pipeline
 
     output = output if output is not None else default_output(lidar, stage)
     check_boxes3d_output(output)
     refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
-    stage.check_evidence(load_evidence_lazy_check(evidence_paths))
+    refuse_existing_output(output, overwrite)
+    stage.check_evidence(Evidence.given(*(p is not None for p in evidence_paths)))
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
     evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
+    if not quiet:
+        for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
+            if isinstance(part, Filter):
+                typer.echo(part.describe_classes(lidar_table.taxonomy))
     result = stage(lidar_table, evidence)
-    write_boxes3d(result.table, output)
+    inputs = dict(zip(("lidar", "rgb", "boxes2d", "cameras"), (lidar, *evidence_paths)))
+    table = result.table.with_provenance({"tool": f"lt3d-fuse {command}", "inputs": input_records(inputs)})
+    write_boxes3d(table, output)
     if not quiet:
         print_summaries(result.summaries)
     typer.echo(f"wrote {output}: {len(result.table)} of {len(lidar_table)} boxes")
-
-
-def load_evidence_lazy_check(paths: tuple):
-    """An Evidence whose fields only say which evidence was given (for the up-front check)."""
-    from lt3d.fusion import Evidence
-
-    rgb, boxes2d, cameras = paths
-    marker = object()
-    return Evidence(rgb=marker if rgb else None, boxes2d=marker if boxes2d else None,  # type: ignore[arg-type]
-                    cameras=marker if cameras else None)  # type: ignore[arg-type]
 
 
 @app.command("filter")
@@ -121,16 +136,26 @@ def filter_command(
     rgb: Annotated[Path, typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")],
     output: OutOpt = None,
     *,
-    radius: Annotated[Optional[float], typer.Option(help="Keep radius in metres (overrides the preset's).")] = None,
-    preset: Annotated[Optional[str], typer.Option(help="nuscenes-lt3d (8 m, 14 classes) or av2-lt3d (12 m).")] = None,
-    classes: Annotated[Optional[str], typer.Option(help="Classes filtered, comma-separated (others pass through).")] = None,
+    radius: Annotated[Optional[float], typer.Option(
+        help="Keep radius in metres [default: 2, or the preset's].")] = None,
+    preset: Annotated[Optional[str], typer.Option(
+        help="nuscenes-lt3d (8 m; filters 14 classes, car, adult, traffic_cone and barrier pass through) or av2-lt3d "
+             "(12 m, 14 classes).")] = None,
+    classes: Annotated[Optional[str], typer.Option(
+        help="Classes filtered, comma-separated; the others pass through [default: every class, or the preset's].")
+    ] = None,
     radius_per_class: Annotated[Optional[str], typer.Option(help="adult=1,car=4 or a JSON file (e.g. sweep's best_radii.json).")] = None,
     class_agnostic: Annotated[bool, typer.Option(help="An RGB detection of any class counts.")] = False,
     min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
     taxonomy: TaxonomyOpt = None,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
-    """Keep a LiDAR box only if an RGB detection of its class lies within the radius (KD-tree)."""
+    """Keep a LiDAR box only if an RGB detection of its class lies within the radius (KD-tree).
+
+    Without --preset or --classes every class is filtered, cars included; the classes filtered and
+    passed through are printed. The default output is beside the LiDAR input, named after the
+    stage and its settings (cp.filter-r2.parquet)."""
     from lt3d.fusion import Filter
     from lt3d.options import load_radius_per_class
 
@@ -145,7 +170,7 @@ def filter_command(
         stage = Filter.from_preset(preset, **options)
     else:
         stage = Filter(**{k: v for k, v in options.items() if v is not None})
-    run_stage(stage, lidar, (rgb, None, None), output, quiet, taxonomy)
+    run_stage(stage, lidar, (rgb, None, None), output, quiet, taxonomy, overwrite, "filter")
 
 
 @app.command("rescore")
@@ -162,6 +187,7 @@ def rescore_command(
     class_agnostic: Annotated[bool, typer.Option(help="Match 2D detections of any class.")] = False,
     clip: Annotated[bool, typer.Option(help="Clip scores to [0, 1].")] = False,
     taxonomy: TaxonomyOpt = None,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Project LiDAR boxes into the cameras; x up on a 2D match, x down when visible but unmatched."""
@@ -170,7 +196,7 @@ def rescore_command(
     if (boxes2d is None) == (rgb is None):
         raise LT3DError("rescore needs exactly one of --boxes2d or --rgb as 2D evidence")
     stage = Rescore(iou_threshold=iou, up_factor=up, down_factor=down, class_agnostic=class_agnostic, clip_scores=clip)
-    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy)
+    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy, overwrite, "rescore")
 
 
 class CalibrationMethod(str, Enum):
@@ -211,6 +237,7 @@ def latefuse_command(
     min_2d_score: Annotated[Optional[float], typer.Option(help="Ignore 2D boxes scoring < this [0.2].")] = None,
     allow_calibration_overlap: Annotated[bool, typer.Option(help="Fuse samples the calibration was fitted on (recorded in provenance).")] = False,
     taxonomy: TaxonomyOpt = None,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Calibrated late fusion in the image plane: match projected LiDAR boxes to 2D boxes one to one,
@@ -218,7 +245,7 @@ def latefuse_command(
     stage = late_fusion_stage(preset, calibration, iou_threshold=iou, relabel=relabel.value if relabel else None,
                               unmatched_factor=unmatched_factor, min_lidar_score=min_lidar_score,
                               min_2d_score=min_2d_score, allow_calibration_overlap=allow_calibration_overlap)
-    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy)
+    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy, overwrite, "latefuse")
 
 
 @app.command("calibrate")
@@ -243,8 +270,9 @@ def calibrate_command(
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.fusion import Calibration, Evidence, LateFusion
     from lt3d.fusion.calibrate import fit_coordinate, fit_platt
-    from lt3d.tables import read_boxes3d, refuse_overwriting_inputs
-    from lt3d.tables.io import write_text
+    from lt3d.convert.formats import read_boxes3d
+    from lt3d.files import refuse_overwriting_inputs
+    from lt3d.files import write_text
 
     refuse_overwriting_inputs(output, [lidar, boxes2d, cameras])
     if output.suffix.lower() != ".json":
@@ -286,6 +314,7 @@ def run_command(
     pipeline: Annotated[Optional[Path], typer.Option(help="Pipeline TOML with [[stage]] tables.")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the resolved pipeline and stop.")] = False,
     taxonomy: TaxonomyOpt = None,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Run a pipeline of stages given with --stage (in order) or --pipeline FILE."""
@@ -298,7 +327,7 @@ def run_command(
     if dry_run:
         typer.echo(json.dumps(pipe.describe(), indent=1))
         return
-    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy)
+    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy, overwrite, "run")
 
 
 @app.command("sweep")
@@ -317,6 +346,8 @@ def sweep_command(
     per_class: Annotated[bool, typer.Option("--per-class", help="Print per-class AP at every radius.")] = False,
     workers: Annotated[Optional[int], typer.Option(help="Parallel evaluation processes (default: CPU count).")] = None,
     taxonomy: TaxonomyOpt = None,
+    plot_format: PlotFormatOpt = PlotFormat.png,
+    dpi: DpiOpt = 150,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
@@ -324,9 +355,11 @@ def sweep_command(
     from lt3d.data.gt_dir import read_gt_dir
     from lt3d.eval import load_config
     from lt3d.fusion import Filter
-    from lt3d.fusion.sweep import plot_sweep, sweep_csv, sweep_radii
-    from lt3d.tables import read_boxes3d
-    from lt3d.tables.io import write_text
+    from lt3d.convert.formats import read_boxes3d
+    from lt3d.fusion.sweep import sweep_radii
+    from lt3d.plotting import PlotStyle
+
+    style = PlotStyle(plot_format.value, dpi)
 
     radius_list = list(parse_floats(radii, "--radii") or ())
     if not radius_list or any(r < 0 for r in radius_list):
@@ -340,26 +373,17 @@ def sweep_command(
     rgb_table = read_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name)
     with stage_progress("sweep", enabled=not quiet, total=len(radius_list) + 1) as say:
         result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
-                             gt_dir.bike_racks, workers, progress=say)
-    best_config = result.best_radius_config(base)
-    summary = {"radii": [r for r in result.radii], "groups": list(result.groups), "class_ap": list(result.class_ap),
-               "kept": list(result.kept), "best_radius_overall": result.best_overall(),
-               "best_radius_per_class": result.best_per_class(), "protocol": cfg.name}
-    from lt3d.tables.io import atomic_output_dir
-
-    with atomic_output_dir(output) as tmp:  # the four files appear together or not at all
-        write_text(tmp / "sweep.csv", sweep_csv(result))
-        write_text(tmp / "sweep.json", json.dumps(summary, indent=1))
-        write_text(tmp / "best_radii.json", json.dumps(best_config, indent=1))
-        plot_sweep(result, tmp / "sweep_map.png")
+                             gt_dir.bike_racks, workers, progress=say,
+                             title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})")
+    written = result.write(output, base, style)
     for radius, groups, kept in zip(result.radii, result.groups, result.kept):
         name = "no filter" if radius is None else f"{radius:g} m"
         typer.echo(f"{name:>10s}  kept {kept:>8d}  " + "  ".join(f"{g} {v:.4f}" for g, v in groups.items()))
         if per_class:
             ap = result.class_ap[result.radii.index(radius)]
             typer.echo("            " + "  ".join(f"{c} {v:.3f}" for c, v in ap.items()))
-    best = result.best_overall()
+    best = result.best_radius_m
     typer.echo(f"best radius overall: {'no filter' if best is None else f'{best:g} m'}")
     typer.echo("best radius per class: " + ", ".join(
-        f"{c}={'none' if r is None else f'{r:g}'}" for c, r in result.best_per_class().items()))
-    typer.echo(f"wrote sweep.csv, sweep.json, best_radii.json (use with --radius-per-class), sweep_map.png to {output}")
+        f"{c}={'none' if r is None else f'{r:g}'}" for c, r in result.best_radius_per_class_m.items()))
+    typer.echo(f"wrote {', '.join(p.name for p in written)} to {output} (best_radii.json: use with --radius-per-class)")

@@ -11,6 +11,7 @@ its ``last.pt``).
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import time
 from pathlib import Path
@@ -20,6 +21,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
+from lt3d.options import check_ranges
 
 GROUPS = ("Many", "Medium", "Few", "All")
 MIN_VAL_BOXES = 5
@@ -65,6 +67,8 @@ class Study:
         try:
             main([str(a) for a in argv])
         except SystemExit as exc:
+            if exc.code in (130, 143):  # interrupted (Ctrl-C, SIGTERM): the step said so; exit as it did
+                raise
             if exc.code:
                 raise LT3DError(f"reproduce: step failed ({what}): {line}") from None
 
@@ -87,7 +91,7 @@ def _row(summary: dict) -> dict[str, float]:
 
 def _write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict) -> str:
     from lt3d.eval.report import format_ap
-    from lt3d.tables.io import write_text
+    from lt3d.files import write_text
 
     head = "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " |"
     lines = [head, "|" + "---|" * (len(GROUPS) + 1)]
@@ -113,7 +117,7 @@ def _plots(out: Path, reports: dict[str, dict]) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from lt3d.tables.io import atomic_write_bytes
+    from lt3d.files import atomic_write_bytes
 
     pair = {"CenterPoint + hierarchy": reports["CenterPoint + hierarchy"], "FCOS3D": reports["FCOS3D"]}
     supers = list(next(iter(pair.values()))["lt3d"]["confusion"])
@@ -166,15 +170,20 @@ def reproduce_command(
     """Reproduce the LT3D study: train on train, choose the filter radius and calibration on val, fuse and
     evaluate on test."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.tables.io import write_text
+    from lt3d.files import write_text
 
     if preset not in ("tiny", "small"):
         raise LT3DError(f"reproduce: --preset must be tiny or small, got '{preset}'")
+    check_ranges({"--scenes": (scenes, 1), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0),
+                  "--epochs": (epochs, 1), "--samples-per-epoch": (samples_per_epoch, 1),
+                  "--batch-size": (batch_size, 1)})
+    if not (tail_boost > 0 and math.isfinite(tail_boost)):
+        raise LT3DError(f"--tail-boost must be a finite number > 0, got {tail_boost}")
     output.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    train_extra = [*(["--epochs", epochs] if epochs else []),
-                   *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch else []),
-                   *(["--batch-size", batch_size] if batch_size else [])]
+    train_extra = [*(["--epochs", epochs] if epochs is not None else []),
+                   *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch is not None else []),
+                   *(["--batch-size", batch_size] if batch_size is not None else [])]
     # world + 2 GT, train + val detect per run, train detects, 2 sweeps + 2 filters + 4 fusion steps, 10 evals, table
     steps = 3 + 2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11
     with stage_progress("reproduce", total=steps) as say:

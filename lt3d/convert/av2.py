@@ -17,7 +17,7 @@ import pyarrow.feather as feather
 
 from lt3d.errors import LT3DError
 from lt3d.geometry import quat_to_yaw
-from lt3d.tables.io import atomic_write_bytes
+from lt3d.files import atomic_write_bytes
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns, table_quaternions
 from lt3d.tables.validate import raise_if_problems, validate_arrow

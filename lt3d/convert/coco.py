@@ -159,6 +159,6 @@ def to_coco(table: Table) -> dict:
 
 
 def write_coco(table: Table, path: str | Path) -> None:
-    from lt3d.tables.io import write_text
+    from lt3d.files import write_text
 
     write_text(path, json.dumps(to_coco(table)))

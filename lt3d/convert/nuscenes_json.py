@@ -20,7 +20,7 @@ import numpy as np
 from lt3d.data.nuscenes_tables import gc_paused, stack_floats
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw
-from lt3d.tables.io import write_text
+from lt3d.files import write_text
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns, table_quaternions
 from lt3d.tables.validate import raise_if_problems, validate_arrow

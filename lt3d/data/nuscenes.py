@@ -43,6 +43,8 @@ CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BA
 LIDAR = "LIDAR_TOP"
 SYNTH_SPLIT_FILE = "splits.json"
 MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity window
+POINT_RECORD_BYTES = 20  # a .pcd.bin point: x, y, z, intensity, ring index as float32
+MIN_SWEEP_POINTS = 1000  # below any spinning LiDAR's sweep (nuScenes: ~34k; the synthetic world: ~20k)
 
 
 def official_splits() -> dict[str, list[str]]:
@@ -294,9 +296,18 @@ class NuScenesDataset:
     def _read_points(self, sd_index: int) -> np.ndarray:
         path = self.dataroot / self.sd_filename[sd_index]
         try:
-            return np.fromfile(path, dtype=np.float32).reshape(-1, 5)
-        except (OSError, ValueError) as exc:
-            raise LT3DError(f"{path}: not a readable N x 5 float32 point cloud ({exc})") from None
+            size = path.stat().st_size
+            points = np.fromfile(path, dtype=np.float32)
+        except OSError as exc:
+            raise LT3DError(f"{path}: not a readable N x 5 float32 point cloud ({exc.strerror or exc})") from None
+        # np.fromfile drops a partial record without a word: a cut file would read as a small cloud.
+        if size % POINT_RECORD_BYTES:
+            raise LT3DError(f"{path}: {size} bytes is not a whole number of {POINT_RECORD_BYTES}-byte point records "
+                            "(x, y, z, intensity, ring as float32): truncated?")
+        if size < MIN_SWEEP_POINTS * POINT_RECORD_BYTES:
+            raise LT3DError(f"{path}: only {size // POINT_RECORD_BYTES} points (a LIDAR_TOP sweep holds thousands): "
+                            "truncated?")
+        return points.reshape(-1, 5)
 
     def lidar_points(self, sample_token: str, nsweeps: int = 10) -> np.ndarray:
         """Keyframe + previous sweeps in the keyframe's LIDAR_TOP frame.

@@ -155,7 +155,7 @@ def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lt3d.tables.io import atomic_write_bytes
+    from lt3d.files import atomic_write_bytes
     from lt3d.taxonomy import load_taxonomy
 
     frame2ego = view.frame2ego

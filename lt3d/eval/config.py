@@ -141,3 +141,14 @@ def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None 
         _check_ranges(class_range_m, "class ranges")
         cfg = replace(cfg, class_range_m={**cfg.class_range_m, **class_range_m})
     return cfg
+
+
+def as_config(protocol: object, where: str) -> EvalConfig:
+    """A protocol name ("nuscenes", "nuscenes-lt3d", "av2-lt3d") or an ``EvalConfig`` as an
+    ``EvalConfig``; anything else is an LT3DError saying what ``where`` accepts."""
+    if isinstance(protocol, EvalConfig):
+        return protocol
+    if isinstance(protocol, str):
+        return load_config(protocol)
+    raise LT3DError(f"{where}: the protocol is a name ({', '.join(PROTOCOLS)}) or an EvalConfig from "
+                    f"lt3d.eval.load_config, not a {type(protocol).__name__}")

@@ -8,12 +8,14 @@ from collections.abc import Callable
 import numpy as np
 
 from lt3d.errors import LT3DError
-from lt3d.eval.config import TP_METRICS, EvalConfig, load_config
+from lt3d.eval.config import TP_METRICS, EvalConfig, as_config
 from lt3d.eval.inputs import EvalInputs, prepare_inputs, restrict_to_range_bin
 from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices
+from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
 from lt3d.eval.report import EvalReport
 from lt3d.tables.provenance import check_training_overlap
-from lt3d.tables.table import Table
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table, require_table
 
 Progress = Callable[[str], None]
 
@@ -124,7 +126,7 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
 def evaluate(
     gt: Table,
     pred: Table,
-    protocol: str | EvalConfig = "nuscenes-lt3d",
+    protocol: str | EvalConfig | None = None,
     *,
     frames: Table | None = None,
     bike_racks: Table | None = None,
@@ -140,7 +142,9 @@ def evaluate(
         gt: Boxes3D ground truth (global frame with ``frames``, or ego frame); its
             ``num_lidar_pts``/``num_radar_pts`` drive the zero-point filter.
         pred: Boxes3D predictions in the same frame.
-        protocol: "nuscenes", "nuscenes-lt3d", "av2-lt3d", or an ``EvalConfig``.
+        protocol: "nuscenes", "nuscenes-lt3d", "av2-lt3d", or an ``EvalConfig``; None infers it
+            from the labels (10 nuScenes classes -> nuscenes, LT3D -> nuscenes-lt3d, AV2 -> av2-lt3d;
+            ``lt3d.eval.protocol_choice``) and the report's ``lt3d.protocol_inferred`` says why.
         frames: Frames table (ego poses; its samples are the evaluated split).
         bike_racks: Boxes3D of bicycle racks (nuScenes) for the bike-rack filter.
         ranges_m: ascending bin edges, e.g. (0, 20, 30, 40, 50), for the per-distance breakdown.
@@ -158,7 +162,15 @@ def evaluate(
         LT3DError: bad input (see ``prepare_inputs``) or bad options.
     """
     start = time.time()
-    cfg = load_config(protocol) if isinstance(protocol, str) else protocol
+    for name, value in (("gt", gt), ("pred", pred)):
+        require_table(value, name, "evaluate", TableKind.BOXES3D)
+    require_table(frames, "frames", "evaluate", TableKind.FRAMES, optional=True)
+    require_table(bike_racks, "bike_racks", "evaluate", TableKind.BOXES3D, optional=True)
+    inferred = None
+    if protocol is None:
+        protocol, inferred = infer_protocol(gt, pred)
+    cfg = as_config(protocol, "evaluate")
+    pred = labels_for_protocol(pred, cfg, "predictions")
     say = progress or (lambda _msg: None)
     say("checking and filtering inputs")
     inputs = prepare_inputs(gt, pred, cfg, frames, bike_racks, allow_missing_samples=allow_missing_samples,
@@ -177,6 +189,7 @@ def evaluate(
             raise LT3DError(f"--ranges needs at least two ascending edges, got {','.join(map(str, ranges_m))}")
         lt3d["per_range"], lt3d["per_range_mean_ap"] = _per_range(inputs, cfg, edges, say)
     lt3d["training_overlap"] = overlap
+    lt3d["protocol_inferred"] = inferred
     summary["lt3d"] = lt3d
     if cfg.av2_metrics:
         from lt3d.eval.av2_metric import evaluate_av2
@@ -193,4 +206,4 @@ def evaluate(
                                  "num_pred_evaluated": len(inputs.pred)}
     details = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
     hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
-    return EvalReport(summary=summary, details=details, hier_details=hier)
+    return EvalReport(summary=summary, details=details, hier_details=hier, config=cfg)

@@ -149,5 +149,6 @@ def confusion_matrices(inputs: EvalInputs, cfg: EvalConfig) -> dict[str, dict]:
             "classes": [tax.classes[i] for i in members],
             "matrix": frac.tolist(),
             "matched": block.sum(axis=1).astype(int).tolist(),
+            "counts": block.astype(int).tolist(),
         }
     return out

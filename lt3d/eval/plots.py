@@ -1,4 +1,4 @@
-"""PNG plots of an ``EvalReport`` (matplotlib, Agg backend: no display needed)."""
+"""The figures of an ``EvalReport`` (``lt3d.plotting``: png/pdf/svg, legends outside the data)."""
 
 from __future__ import annotations
 
@@ -7,26 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.eval.config import TP_METRICS, EvalConfig
+from lt3d.eval.metrics import CONFUSION_THRESHOLD_M
 from lt3d.eval.report import EvalReport, format_ap
+from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save_figure
 
 _TP_UNITS = {"trans_err": "m", "scale_err": "1-IoU", "orient_err": "rad", "vel_err": "m/s", "attr_err": "1-acc"}
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path, written: list[Path]) -> None:
-    from lt3d.tables.io import atomic_write_bytes
-
-    atomic_write_bytes(path, lambda tmp: fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight"))
-    _plt().close(fig)
-    written.append(path)
 
 
 def _title(cfg: EvalConfig, text: str) -> str:
@@ -45,8 +30,9 @@ def _no_gt_note(ax, report: EvalReport, cls: str) -> bool:
     return True
 
 
-def plot_pr_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path]) -> None:
-    plt = _plt()
+def plot_pr_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+                   style: PlotStyle = DEFAULT_STYLE) -> None:
+    plt = pyplot()
     for cls in cfg.class_names:
         fig, ax = plt.subplots(figsize=(5, 4))
         if not _no_gt_note(ax, report, cls):
@@ -58,13 +44,14 @@ def plot_pr_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list
             # min_precision.
             ax.axvline(cfg.min_recall, linestyle="--", color=(0, 0, 0, 0.3))
             ax.axhline(cfg.min_precision, linestyle="--", color=(0, 0, 0, 0.3))
-            ax.legend(loc="upper right", fontsize=8)
+            legend_outside(ax)
         ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision", title=_title(cfg, cls))
-        _save(fig, out / f"{cls}_pr.png", written)
+        save_figure(fig, out / f"{cls}_pr", style, written)
 
 
-def plot_tp_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path]) -> None:
-    plt = _plt()
+def plot_tp_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+                   style: PlotStyle = DEFAULT_STYLE) -> None:
+    plt = pyplot()
     for cls in cfg.class_names:
         md = report.details[f"{cls}:{cfg.dist_th_tp_m}"]
         last = md.max_recall_ind
@@ -81,15 +68,16 @@ def plot_tp_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list
                     top = max(top, 1.05 * float(np.nanmax(curve)))  # show errors above 1.5 (e.g. AOE up to pi)
             ax.axvline(cfg.min_recall, linestyle="--", color=(0, 0, 0, 0.3))
             if ax.get_legend_handles_labels()[0]:
-                ax.legend(loc="upper right", fontsize=7)
+                legend_outside(ax)
         ax.set(xlim=(0, 1), ylim=(0, top), xlabel="recall", ylabel="error",
                title=_title(cfg, f"{cls}: TP errors at {cfg.dist_th_tp_m:g} m"))
-        _save(fig, out / f"{cls}_tp.png", written)
+        save_figure(fig, out / f"{cls}_tp", style, written)
 
 
-def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path]) -> None:
+def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+                   style: PlotStyle = DEFAULT_STYLE) -> None:
     """AP per class at every LCA level, classes ordered and shaded by Many/Medium/Few."""
-    plt = _plt()
+    plt = pyplot()
     tax = cfg.taxonomy
     lt3d = report.summary["lt3d"]
     order = [c for g in tax.groups.values() for c in g] or list(tax.classes)
@@ -108,55 +96,72 @@ def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[P
         ax.text(start + n / 2 - 0.5, 1.01, f"{group}: {format_ap(mean0)} ({counted['averaged']}/{counted['classes']} "
                 "with GT)", ha="center", fontsize=8)
         start += n
+    for xi, cls in enumerate(order):  # an empty slot says why: nothing to score, not AP 0
+        if lt3d["num_gt"].get(cls, 0) == 0:
+            ax.text(xi, 0.02, "no GT", rotation=90, ha="center", va="bottom", fontsize=7, color="0.35")
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
     ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=_title(cfg, f"AP per class, mAP {report.mean_ap:.3f}"))
-    ax.legend(fontsize=8, loc="upper right")
-    _save(fig, out / "ap_by_class.png", written)
+    legend_outside(ax)
+    save_figure(fig, out / "ap_by_class", style, written)
 
 
-def plot_confusion(report: EvalReport, out: Path, written: list[Path]) -> None:
-    plt = _plt()
+def plot_confusion(report: EvalReport, out: Path, written: list[Path],
+                   style: PlotStyle = DEFAULT_STYLE) -> None:
+    """Per coarse class: the share of each predicted class's matched boxes per GT class, with the
+    count in each cell; a predicted class with no match at all is hatched "no matches" (not 0)."""
+    plt = pyplot()
     for coarse, block in report.summary["lt3d"].get("confusion", {}).items():
         matrix = np.array(block["matrix"], dtype=float)
         names = block["classes"]
-        fig, ax = plt.subplots(figsize=(1.0 + 0.7 * len(names), 0.8 + 0.6 * len(names)))
-        im = ax.imshow(matrix, vmin=0, vmax=1, cmap="viridis")
-        for i in range(len(names)):
-            for j in range(len(names)):
-                if np.isfinite(matrix[i, j]):
-                    ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=7,
-                            color="white" if matrix[i, j] < 0.6 else "black")
-        ax.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=8)
-        ax.set_yticks(range(len(names)), names, fontsize=8)
-        ax.set(xlabel="matched GT class", ylabel="predicted class", title=f"{coarse}: confusion within 2 m")
-        fig.colorbar(im, ax=ax, fraction=0.046)
-        _save(fig, out / f"confusion_{coarse}.png", written)
+        counts = np.array(block.get("counts", np.zeros_like(matrix)), dtype=int)
+        matched = block.get("matched", counts.sum(axis=1).tolist())
+        n = len(names)
+        fig, ax = plt.subplots(figsize=(2.2 + 0.8 * n, 1.2 + 0.65 * n))
+        im = ax.imshow(np.ma.masked_invalid(matrix), vmin=0, vmax=1, cmap="viridis")
+        for i in range(n):
+            if not np.isfinite(matrix[i]).any():
+                ax.add_patch(plt.Rectangle((-0.5, i - 0.5), n, 1, facecolor="0.92", edgecolor="0.6", hatch="//"))
+                ax.text((n - 1) / 2, i, "no matches", ha="center", va="center", fontsize=8, color="0.3")
+                continue
+            for j in range(n):
+                value = matrix[i, j]
+                ax.text(j, i, f"{value:.2f}\n({counts[i, j]})", ha="center", va="center", fontsize=7,
+                        color="white" if value < 0.6 else "black")
+        ax.set_xticks(range(n), names, rotation=45, ha="right", fontsize=8)
+        ax.set_yticks(range(n), [f"{c} ({k})" for c, k in zip(names, matched)], fontsize=8)
+        ax.set(xlabel="matched GT class", ylabel="predicted class (matched boxes)",
+               title=f"{coarse}: confusion within {CONFUSION_THRESHOLD_M:g} m")
+        fig.colorbar(im, ax=ax, fraction=0.046, label="share of the row's matches")
+        save_figure(fig, out / f"confusion_{coarse}", style, written)
 
 
-def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path]) -> None:
+def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+                   style: PlotStyle = DEFAULT_STYLE) -> None:
     per_range = report.summary["lt3d"].get("per_range")
     if not per_range:
         return
-    plt = _plt()
+    plt = pyplot()
     bins = list(per_range)
     fig, ax = plt.subplots(figsize=(7, 4))
     for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
         ax.plot(bins, [np.mean([per_range[b][c] for c in members]) for b in bins], marker="o", label=group)
     ax.set(xlabel="ego distance bin (m)", ylabel="mAP", ylim=(0, 1), title=_title(cfg, "AP vs distance"))
-    ax.legend(fontsize=8)
-    _save(fig, out / "ap_vs_distance.png", written)
+    legend_outside(ax)
+    save_figure(fig, out / "ap_vs_distance", style, written)
 
 
-def write_plots(report: EvalReport, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True) -> list[Path]:
+def write_plots(report: EvalReport, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True, *,
+                plot_format: str = "png", dpi: int = 150) -> list[Path]:
     """The plots into ``out_dir``; returns the written paths. ``per_class=False`` leaves out the
     per-class PR and TP-error curves (two figures per class, most of the cost) and keeps the
     summary set: AP per class and group, confusion, AP vs distance."""
     out = Path(out_dir)
+    style = PlotStyle(plot_format, dpi)
     written: list[Path] = []
     if per_class:
-        plot_pr_curves(report, cfg, out, written)
-        plot_tp_curves(report, cfg, out, written)
-    plot_ap_bars(report, cfg, out, written)
-    plot_confusion(report, out, written)
-    plot_ap_vs_distance(report, cfg, out, written)
+        plot_pr_curves(report, cfg, out, written, style)
+        plot_tp_curves(report, cfg, out, written, style)
+    plot_ap_bars(report, cfg, out, written, style)
+    plot_confusion(report, out, written, style)
+    plot_ap_vs_distance(report, cfg, out, written, style)
     return written

@@ -10,6 +10,8 @@ from typing import Any
 
 from lt3d.eval.accumulate import MetricData
 
+PLOT_SETS = ("none", "summary", "all")
+
 
 def json_safe(value: Any) -> Any:
     """NaN/inf -> None, recursively (JSON has no NaN)."""
@@ -33,8 +35,9 @@ class EvalReport:
     """
 
     summary: dict[str, Any]
-    details: dict[str, MetricData] = field(default_factory=dict)
-    hier_details: dict[str, list[float]] = field(default_factory=dict)
+    details: dict[str, MetricData] = field(default_factory=dict, repr=False)
+    hier_details: dict[str, list[float]] = field(default_factory=dict, repr=False)
+    config: Any = field(default=None, repr=False, compare=False)  # the EvalConfig it was scored under
 
     @property
     def mean_ap(self) -> float:
@@ -43,6 +46,63 @@ class EvalReport:
     @property
     def nd_score(self) -> float:
         return float(self.summary["nd_score"])
+
+    @property
+    def protocol(self) -> str:
+        return str(self.summary.get("cfg", {}).get("name", "?"))
+
+    @property
+    def groups(self) -> dict[str, float]:
+        """Group -> mAP at LCA 0 (Many/Medium/Few/All, over the classes with GT)."""
+        return {g: float(v["0"]) for g, v in self.summary.get("lt3d", {}).get("groups", {}).items()}
+
+    def __repr__(self) -> str:
+        counts = self.summary.get("lt3d", {}).get("counts", {})
+        groups = ", ".join(f"{g} {format_ap(v)}" for g, v in self.groups.items())
+        return (f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)}, NDS {format_ap(self.nd_score)}; "
+                f"{groups}; {len(self.summary.get('mean_dist_aps', {}))} classes, "
+                f"{counts.get('num_samples', '?')} samples)")
+
+    def table(self, to: str = "arrow"):
+        """One row per class: ``class``, ``group``, ``num_gt``, ``num_pred``, ``ap`` (LCA 0, mean
+        over the distance thresholds, as ``mean_dist_aps``), ``ap_lca1``/``ap_lca2`` where the
+        protocol has them, ``ap_<t>m`` per threshold, and the TP errors. ``to``: "arrow",
+        "pandas" or "polars"."""
+        import numpy as np
+        import pyarrow as pa
+
+        from lt3d.tables.arrow import as_frame
+
+        s, lt3d = self.summary, self.summary.get("lt3d", {})
+        classes = list(s["mean_dist_aps"])
+        group_of = {}
+        if self.config is not None:
+            group_of = {c: g for g, members in self.config.taxonomy.groups.items() for c in members}
+        cols: dict[str, Any] = {"class": classes, "group": [group_of.get(c) for c in classes],
+                                "num_gt": [lt3d.get("num_gt", {}).get(c) for c in classes],
+                                "num_pred": [lt3d.get("num_pred", {}).get(c) for c in classes],
+                                "ap": [s["mean_dist_aps"][c] for c in classes]}
+        for level, aps in lt3d.get("lca_aps", {}).items():
+            if level != "0":
+                cols[f"ap_lca{level}"] = [float(np.mean(list(aps[c].values()))) for c in classes]
+        for th in s["label_aps"][classes[0]] if classes else ():
+            cols[f"ap_{float(th):g}m"] = [s["label_aps"][c][th] for c in classes]
+        for metric in s.get("tp_errors", {}):
+            cols[metric] = [float(s["label_tp_errors"][c][metric]) for c in classes]
+        return as_frame(pa.table(cols), to)
+
+    def plot(self, out_dir: str | Path, *, plots: str = "summary", plot_format: str = "png",
+             dpi: int = 150) -> list[Path]:
+        """The evaluator's figures into ``out_dir`` ("summary": AP per class and group, confusion,
+        AP vs distance; "all" adds the per-class PR and TP-error curves); returns the paths."""
+        from lt3d.eval.plots import write_plots
+
+        if self.config is None:
+            from lt3d.errors import LT3DError
+
+            raise LT3DError("this report carries no EvalConfig (it was not made by lt3d.eval.evaluate); "
+                            "pass it to lt3d.eval.plots.write_plots")
+        return write_plots(self, self.config, out_dir, per_class=plots == "all", plot_format=plot_format, dpi=dpi)
 
     def summary_json(self) -> str:
         # NaN as the devkit writes it (Python's NaN literal), so that the devkit's
@@ -58,11 +118,17 @@ class EvalReport:
         """The hierarchical precision curves, ``"class:threshold/lcaN"`` -> {"precision": [...]}."""
         return json.dumps(json_safe({key: {"precision": prec} for key, prec in self.hier_details.items()}))
 
-    def write(self, out_dir: str | Path) -> list[Path]:
+    def write(self, out_dir: str | Path, *, plots: str = "none", plot_format: str = "png",
+              dpi: int = 150) -> list[Path]:
         """Write metrics_summary.json, metrics_details.json and (with hierarchical levels)
-        metrics_details_lca.json, each atomically; returns the paths."""
-        from lt3d.tables.io import write_text
+        metrics_details_lca.json, each atomically, and with ``plots`` ("summary" or "all", as
+        ``lt3d-fuse eval --plots``) the figures under ``plots/``; returns the paths."""
+        from lt3d.files import write_text
 
+        if plots not in PLOT_SETS:
+            from lt3d.errors import LT3DError
+
+            raise LT3DError(f"plots must be one of {', '.join(PLOT_SETS)}, not {plots!r}")
         out = Path(out_dir)
         paths = [out / "metrics_summary.json", out / "metrics_details.json"]
         write_text(paths[0], self.summary_json())
@@ -70,6 +136,8 @@ class EvalReport:
         if self.hier_details:
             paths.append(out / "metrics_details_lca.json")
             write_text(paths[2], self.lca_details_json())
+        if plots != "none":
+            paths += self.plot(out / "plots", plots=plots, plot_format=plot_format, dpi=dpi)
         return paths
 
 

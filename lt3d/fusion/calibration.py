@@ -76,6 +76,11 @@ class Calibration:
                 raise LT3DError(f"calibration: class {name}: c must be a finite number >= 0, got {cal.c}")
             if not 0 < cal.p < 1:
                 raise LT3DError(f"calibration: class {name}: prior p must be in (0, 1), got {cal.p}")
+            for key in ("platt_2d", "platt_3d"):
+                coef = getattr(cal, key)
+                if coef is not None and (len(coef) != 2 or not np.isfinite(coef).all()):
+                    raise LT3DError(f"calibration: class {name}: {key} must be two finite numbers (slope, "
+                                    f"intercept), got {list(coef)}")
 
     @classmethod
     def from_preset(cls, name: str) -> Calibration:
@@ -108,6 +113,11 @@ class Calibration:
             raise LT3DError(f"{path}: malformed calibration ({type(exc).__name__}: {exc})") from None
         if samples and cal.samples_sha256 != samples_digest(samples):
             raise LT3DError(f"{path}: samples_sha256 does not match its sample list (edited by hand?)")
+        if not samples and not cal.method.startswith("preset:"):
+            # Fail closed: a fitted calibration that lists no samples cannot prove it was fitted
+            # off the evaluated split (an emptied list would switch the overlap guard off).
+            raise LT3DError(f"{path}: a '{cal.method or 'fitted'}' calibration that records no samples (emptied by "
+                            "hand?); refit it with lt3d-fuse calibrate")
         return cal
 
     def to_json(self) -> dict:

@@ -20,8 +20,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lt3d.errors import LT3DError
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
-                               class_counts)
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
+                               check_lidar, check_same_frame, class_counts)
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table, column_codes, unique_strings
 
@@ -32,7 +32,7 @@ def load_presets() -> dict[str, dict]:
     return json.loads(resources.files("lt3d.fusion").joinpath("presets", "filter.json").read_text())
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Filter(ComposableStage):
     """KD-tree filter stage.
 
@@ -64,8 +64,23 @@ class Filter(ComposableStage):
         return cls(**params)
 
     def __post_init__(self) -> None:
+        def number(value: object, what: str) -> None:
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                hint = " (a SweepResult's best radius is result.best_radius_m)" if type(value).__name__ in (
+                    "SweepResult", "method") else ""
+                raise LT3DError(f"filter: {what} must be a number of metres, not a {type(value).__name__}{hint}")
+
+        number(self.radius_m, "radius_m")
+        if not isinstance(self.radius_per_class_m, dict):
+            raise LT3DError(f"filter: radius_per_class_m must be a dict class -> metres, not a "
+                            f"{type(self.radius_per_class_m).__name__}")
+        for cls, radius in self.radius_per_class_m.items():
+            number(radius, f"radius_per_class_m['{cls}']")
+        if isinstance(self.classes, str):
+            raise LT3DError(f"filter: classes is a list of class names, not the string {self.classes!r}")
         if self.classes is not None:
             object.__setattr__(self, "classes", tuple(self.classes))
+        number(self.min_rgb_score, "min_rgb_score")
         radii = [self.radius_m, *self.radius_per_class_m.values()]
         if any(not np.isfinite(r) and r != np.inf or r < 0 for r in radii):
             raise LT3DError(f"filter radii must be >= 0 (inf allowed), got {radii}")
@@ -74,6 +89,19 @@ class Filter(ComposableStage):
 
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, rgb=True)
+
+    def describe_classes(self, taxonomy: str | None) -> str:
+        """One line: which classes this filter filters (and at what radius) and which pass through."""
+        from lt3d.taxonomy import load_taxonomy
+
+        every = list(load_taxonomy(taxonomy).classes) if taxonomy else []
+        filtered = list(self.classes) if self.classes is not None else every
+        passed = [c for c in every if c not in filtered]
+        radius = f"{self.radius_m:g} m" + (f" ({len(self.radius_per_class_m)} classes with their own radius)"
+                                           if self.radius_per_class_m else "")
+        what = "every class" if self.classes is None else f"{len(filtered)} classes ({', '.join(filtered)})"
+        tail = f"; {len(passed)} pass through unfiltered ({', '.join(passed)})" if passed else ""
+        return f"filter: keeps a box only near an RGB detection within {radius}, for {what}{tail}"
 
     def check_class_names(self, taxonomy: str | None) -> None:
         """Every class the filter names (``classes``, ``radius_per_class_m``) is in the taxonomy:
@@ -159,6 +187,7 @@ class Filter(ComposableStage):
         self.check_class_names(lidar.taxonomy)
         rgb = evidence.rgb
         check_same_frame(self.name, lidar, "LiDAR", rgb, "RGB")
+        check_evidence_covers(self.name, lidar, rgb, "RGB detections")
         radius = self.radii_per_row(lidar)
         finite = radius[np.isfinite(radius)]
         max_r = float(finite.max()) if len(finite) else 0.0

@@ -38,8 +38,8 @@ from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
 from lt3d.fusion.cameras import CameraRig, box_arrays, camera_rows, project_into_sample_cameras
 from lt3d.fusion.projection import DEFAULT_NEAR_M
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
-                               class_counts)
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
+                               check_lidar, check_same_frame, class_counts)
 from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.taxonomy import load_taxonomy
 
@@ -96,7 +96,7 @@ class Matches:
     camera_names: list[str]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class LateFusion(ComposableStage):
     """Late-fusion stage (module docstring).
 
@@ -124,14 +124,15 @@ class LateFusion(ComposableStage):
     def __post_init__(self) -> None:
         if self.relabel not in RELABEL_MODES:
             raise LT3DError(f"latefusion: relabel must be one of {', '.join(RELABEL_MODES)}, got '{self.relabel}'")
-        checks = {"iou_threshold": 0 <= self.iou_threshold < 1, "min_lidar_score": np.isfinite(self.min_lidar_score),
-                  "min_2d_score": np.isfinite(self.min_2d_score),
+        checks = {"iou_threshold": 0 <= self.iou_threshold < 1,
+                  "min_lidar_score": np.isfinite(self.min_lidar_score) and 0 <= self.min_lidar_score < 1,
+                  "min_2d_score": np.isfinite(self.min_2d_score) and 0 <= self.min_2d_score < 1,
                   "unmatched_factor": np.isfinite(self.unmatched_factor) and self.unmatched_factor >= 0,
                   "near_m": self.near_m > 0}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise LT3DError(f"latefusion: invalid {', '.join(f'{k}={getattr(self, k)}' for k in bad)} "
-                            "(iou in [0, 1), finite scores, unmatched_factor >= 0, near_m > 0)")
+                            "(iou and the score thresholds in [0, 1), unmatched_factor >= 0, near_m > 0)")
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> LateFusion:
@@ -166,6 +167,8 @@ class LateFusion(ComposableStage):
                 raise LT3DError(f"latefusion: the {what} is in taxonomy '{table.taxonomy}' but the calibration "
                                 f"({cal.source or cal.method}) is for '{cal.taxonomy}'")
         check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
+        check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
+        check_evidence_covers(self.name, lidar, evidence.boxes2d, "2D boxes")
         tax = load_taxonomy(cal.taxonomy)
         for table, what in ((lidar, "LiDAR boxes"), (evidence.boxes2d, "2D boxes")):
             unknown = sorted(set(unique_strings(table, "label")) - set(tax.classes))

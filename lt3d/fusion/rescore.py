@@ -15,13 +15,13 @@ import numpy as np
 from lt3d.errors import LT3DError
 from lt3d.fusion.cameras import CameraRig, box_arrays, camera_boxes_to_2d, detections_per_camera
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_lidar, check_same_frame,
-                               class_counts)
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
+                               check_lidar, check_same_frame, class_counts)
 from lt3d.parallel import map_row_chunks
 from lt3d.tables.table import Table, column_codes, unique_strings
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Rescore(ComposableStage):
     """Rescoring stage.
 
@@ -88,6 +88,9 @@ class Rescore(ComposableStage):
         self.check_evidence(evidence)
         check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
         check_same_frame(self.name, evidence.rgb, "RGB", evidence.cameras, "cameras")
+        check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
+        check_evidence_covers(self.name, lidar, evidence.boxes2d if evidence.boxes2d is not None else evidence.rgb,
+                              "2D boxes" if evidence.boxes2d is not None else "RGB detections")
         status = self.match_status(lidar, evidence)
         factor = np.where(status == 1, self.up_factor, np.where(status == 0, self.down_factor, 1.0))
         scores = lidar.col("score").astype(np.float64) * factor

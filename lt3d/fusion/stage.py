@@ -7,7 +7,7 @@ summary. ``a | b`` and ``Pipeline([a, b])`` compose stages; a pipeline is a stag
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -15,7 +15,10 @@ import numpy as np
 from lt3d.errors import LT3DError
 from lt3d.tables.provenance import evidence_records
 from lt3d.tables.schema import TableKind
-from lt3d.tables.table import Table, column_codes, unique_strings
+from lt3d.tables.table import Table, column_codes, require_table, unique_strings
+
+
+GIVEN = type("Given", (), {"__repr__": lambda self: "<given>"})()  # Evidence.given's stand-in for a table
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,18 @@ class Evidence:
     rgb: Table | None = None
     boxes2d: Table | None = None
     cameras: Table | None = None
+
+    def __post_init__(self) -> None:
+        for name, kind in (("rgb", TableKind.BOXES3D), ("boxes2d", TableKind.BOXES2D), ("cameras", TableKind.CAMERAS)):
+            if getattr(self, name) is not GIVEN:
+                require_table(getattr(self, name), name, "Evidence", kind, optional=True)
+
+    @classmethod
+    def given(cls, rgb: bool = False, boxes2d: bool = False, cameras: bool = False) -> Evidence:
+        """Which evidence a command was given, before reading it: for ``check_evidence`` up front,
+        so that a missing input is named before any file is read."""
+        return cls(rgb=GIVEN if rgb else None, boxes2d=GIVEN if boxes2d else None,  # type: ignore[arg-type]
+                   cameras=GIVEN if cameras else None)  # type: ignore[arg-type]
 
     def require(self, stage: str, **needs: bool) -> None:
         """Raise before any work if a stage lacks evidence it needs."""
@@ -58,11 +73,31 @@ class StageSummary:
     def to_dict(self) -> dict:
         return {"stage": self.stage, "counts": self.counts, "totals": self.totals()}
 
+    def __repr__(self) -> str:
+        totals = ", ".join(f"{k} {v:,}" for k, v in self.totals().items())
+        return f"StageSummary({self.stage}: {totals}; {len(self.counts)} classes)"
+
+    def table(self, to: str = "arrow"):
+        """One row per class: ``class`` and one column per count (kept, removed, ...)."""
+        import pyarrow as pa
+
+        from lt3d.tables.arrow import as_frame
+
+        keys = list(dict.fromkeys(k for per_class in self.counts.values() for k in per_class))
+        cols = {"class": list(self.counts)}
+        cols.update({k: [self.counts[c].get(k, 0) for c in self.counts] for k in keys})
+        return as_frame(pa.table(cols), to)
+
 
 @dataclass(frozen=True)
 class StageResult:
+    """A stage's output table and what each stage did (one summary per stage of a pipeline)."""
+
     table: Table
     summaries: tuple[StageSummary, ...] = field(default_factory=tuple)
+
+    def __repr__(self) -> str:
+        return f"StageResult({len(self.table):,} rows; " + "; ".join(map(repr, self.summaries)) + ")"
 
 
 def class_counts(table: Table, masks: dict[str, np.ndarray]) -> dict[str, dict[str, int]]:
@@ -94,6 +129,17 @@ class ComposableStage:
         right = other.stages if isinstance(other, Pipeline) else (other,)
         return Pipeline((*left, *right))
 
+    def __repr__(self) -> str:
+        """The parameters that differ from the defaults, long lists cut (``parameters()`` has all)."""
+        shown = []
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if f.name == "name" or value == f.default or (f.default_factory is not MISSING
+                                                         and value == f.default_factory()):
+                continue
+            shown.append(f"{f.name}={_short(value)}")
+        return f"{type(self).__name__}({', '.join(shown)})"
+
     def parameters(self) -> dict[str, Any]:
         params = asdict(self)  # type: ignore[call-overload]
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items() if k != "name"}
@@ -108,6 +154,21 @@ class ComposableStage:
         return table.with_provenance(entry)
 
 
+def _short(value: Any, limit: int = 4) -> str:
+    if isinstance(value, ComposableStage):
+        return repr(value)
+    if isinstance(value, (tuple, list)):
+        items = [_short(v) for v in value[:limit]]
+        more = f", … +{len(value) - limit}" if len(value) > limit else ""
+        return "(" + ", ".join(items) + more + ")"
+    if isinstance(value, dict):
+        items = [f"{k}: {_short(v)}" for k, v in list(value.items())[:limit]]
+        more = f", … +{len(value) - limit}" if len(value) > limit else ""
+        return "{" + ", ".join(items) + more + "}"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def check_same_frame(stage: str, table: Table | None, what: str, other: Table | None, other_what: str) -> None:
     """Two tables a stage combines must declare the same frame (when both declare one): an
     ego-frame table projected with global-frame poses gives silently wrong results."""
@@ -117,14 +178,35 @@ def check_same_frame(stage: str, table: Table | None, what: str, other: Table | 
                     f"{other.frame.value} frame")
 
 
+MIN_EVIDENCE_SHARE = 0.5
+
+
+def check_evidence_covers(stage: str, lidar: Table, evidence: Table | None, what: str,
+                          min_share: float = MIN_EVIDENCE_SHARE) -> None:
+    """Evidence of other samples (another split's 2D boxes or cameras) would leave every box
+    unmatched and exit 0: refuse when it covers fewer than ``min_share`` of the LiDAR table's
+    samples (its declared samples, or its distinct tokens)."""
+    if evidence is None or evidence is GIVEN:
+        return
+    samples = lidar.sample_list()
+    if not samples:
+        return
+    have = set(evidence.sample_list())
+    shared = sum(token in have for token in samples)
+    if shared < min_share * len(samples):
+        raise LT3DError(f"stage '{stage}': the {what} cover {shared} of the LiDAR table's {len(samples)} samples "
+                        f"(evidence of other samples: another split?); give the {what} of the same samples")
+
+
 def check_lidar(lidar: Table, stage: str) -> None:
+    require_table(lidar, "the LiDAR input", f"stage '{stage}'")
     if lidar.kind is not TableKind.BOXES3D:
         raise LT3DError(f"stage '{stage}': the LiDAR input must be a boxes3d table, got {lidar.kind.value}")
     if not lidar.has("score"):
         raise LT3DError(f"stage '{stage}': the LiDAR table has no 'score' column")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Pipeline(ComposableStage):
     """Stages applied in order; itself a stage."""
 

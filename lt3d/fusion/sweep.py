@@ -5,16 +5,21 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import json
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
-from lt3d.eval.config import EvalConfig
+from lt3d.errors import LT3DError
+from lt3d.eval.config import EvalConfig, as_config
 from lt3d.eval.evaluate import class_and_group_aps
 from lt3d.eval.inputs import EvalInputs, prepare_inputs
 from lt3d.fusion.filter import Filter
-from lt3d.tables.table import Table
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table, require_table
 from lt3d.parallel import fork_pool
+from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save_figure
 
 # Inputs shared with forked workers (copy-on-write), set by ``sweep_radii`` before the pool starts.
 _STATE: dict = {}
@@ -29,27 +34,81 @@ class SweepResult:
         groups: per setting, group -> LCA0 mAP (Many/Medium/Few/All).
         class_ap: per setting, class -> LCA0 AP.
         kept: per setting, LiDAR boxes kept.
+        title: what was swept (detectors, split), shown on the plot.
     """
 
     radii: tuple[float | None, ...]
     groups: tuple[dict[str, float], ...]
     class_ap: tuple[dict[str, float], ...]
     kept: tuple[int, ...]
+    title: str = ""
 
-    def best_overall(self) -> float | None:
+    @property
+    def best_radius_m(self) -> float | None:
+        """The radius with the highest All mAP (None: no filter is best)."""
         return self.radii[int(np.argmax([g["All"] for g in self.groups]))]
 
-    def best_per_class(self) -> dict[str, float | None]:
-        out = {}
-        for cls in self.class_ap[0]:
-            out[cls] = self.radii[int(np.argmax([ap[cls] for ap in self.class_ap]))]
-        return out
+    @property
+    def best_radius_per_class_m(self) -> dict[str, float | None]:
+        """Class -> its best radius by LCA0 AP (None: best unfiltered)."""
+        return {cls: self.radii[int(np.argmax([ap[cls] for ap in self.class_ap]))] for cls in self.class_ap[0]}
 
     def best_radius_config(self, base: Filter) -> dict:
         """A filter config using each class's best radius; classes best unfiltered pass through."""
-        best = self.best_per_class()
+        best = self.best_radius_per_class_m
         filtered = [c for c, r in best.items() if r is not None and (base.classes is None or c in base.classes)]
         return {"radius_per_class_m": {c: best[c] for c in filtered}, "classes": filtered}
+
+    def __repr__(self) -> str:
+        best = self.best_radius_m
+        tried = ", ".join(f"{r:g}" for r in self.radii if r is not None)
+        gain = self.groups[self.radii.index(best)]["All"] - self.groups[0]["All"]
+        return (f"SweepResult({self.title + ': ' if self.title else ''}radii {tried} m; best "
+                f"{'no filter' if best is None else f'{best:g} m'} (All mAP {self.groups[0]['All']:.3f} -> "
+                f"{self.groups[0]['All'] + gain:.3f}))")
+
+    def table(self, to: str = "arrow"):
+        """One row per setting: ``radius_m`` (null: no filter), ``kept``, ``mAP_<group>`` and
+        ``AP_<class>`` at LCA 0. ``to``: "arrow", "pandas" or "polars"."""
+        import pyarrow as pa
+
+        from lt3d.tables.arrow import as_frame
+
+        cols: dict = {"radius_m": pa.array(self.radii, pa.float64()), "kept": list(self.kept)}
+        cols.update({f"mAP_{g}": [row[g] for row in self.groups] for g in self.groups[0]})
+        cols.update({f"AP_{c}": [row[c] for row in self.class_ap] for c in self.class_ap[0]})
+        return as_frame(pa.table(cols), to)
+
+    def csv(self) -> str:
+        """``table()`` as CSV (radius ``none`` for the baseline), what ``lt3d-fuse sweep`` writes."""
+        classes, groups = list(self.class_ap[0]), list(self.groups[0])
+        lines = [",".join(["radius_m", "kept", *[f"mAP_{g}" for g in groups], *[f"AP_{c}" for c in classes]])]
+        for radius, g, ap, kept in zip(self.radii, self.groups, self.class_ap, self.kept):
+            name = "none" if radius is None else f"{radius:g}"
+            lines.append(",".join([name, str(kept), *[f"{g[k]:.6f}" for k in groups],
+                                   *[f"{ap[c]:.6f}" for c in classes]]))
+        return "\n".join(lines) + "\n"
+
+    def plot(self, path: str | Path, style: PlotStyle = DEFAULT_STYLE) -> Path:
+        """mAP per group against the radius (log axis, a tick at each radius tried), the unfiltered
+        baseline dotted, the chosen radius marked; returns the written path."""
+        return plot_sweep(self, path, style)
+
+    def write(self, out_dir: str | Path, base: Filter | None = None, style: PlotStyle = DEFAULT_STYLE) -> list[Path]:
+        """What ``lt3d-fuse sweep`` writes into ``out_dir``: sweep.csv, sweep.json, best_radii.json
+        (for ``--radius-per-class``) and the plot, atomically as one folder; returns the paths."""
+        from lt3d.files import atomic_output_dir, write_text
+
+        out = Path(out_dir)
+        summary = {"radii": list(self.radii), "groups": list(self.groups), "class_ap": list(self.class_ap),
+                   "kept": list(self.kept), "best_radius_overall": self.best_radius_m,
+                   "best_radius_per_class": self.best_radius_per_class_m, "title": self.title}
+        with atomic_output_dir(out) as tmp:  # the files appear together or not at all
+            write_text(tmp / "sweep.csv", self.csv())
+            write_text(tmp / "sweep.json", json.dumps(summary, indent=1))
+            write_text(tmp / "best_radii.json", json.dumps(self.best_radius_config(base or Filter()), indent=1))
+            figure = plot_sweep(self, tmp / "sweep_map", style)
+        return [out / "sweep.csv", out / "sweep.json", out / "best_radii.json", out / figure.name]
 
 
 def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
@@ -70,14 +129,41 @@ def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
     return groups, class_ap, kept
 
 
-def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: EvalConfig, radii: list[float],
+DEFAULT_RADII_M = (0.5, 1.0, 2.0, 4.0, 8.0)
+
+
+def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None,
+                cfg: str | EvalConfig = "nuscenes-lt3d", radii: tuple[float, ...] | list[float] = DEFAULT_RADII_M,
                 base: Filter | None = None, bike_racks: Table | None = None, workers: int | None = None,
-                progress=None) -> SweepResult:
+                progress=None, title: str = "") -> SweepResult:
     """Evaluate the unfiltered LiDAR table and the filter at each radius.
 
+    Args:
+        lidar, rgb: Boxes3D predictions (the filtered detector, the RGB evidence).
+        gt, frames, bike_racks: as for ``evaluate`` (``read_gt_dir`` gives all three).
+        cfg: a protocol name or an ``EvalConfig``.
+        radii: radii in metres (>= 0, finite).
+        base: the filter whose radius is swept (classes, class-agnostic, min RGB score);
+            default ``Filter()``: every class.
+        workers: forked evaluation processes (default: CPU count).
+        title: what was swept, for the plot (e.g. "CenterPoint + FCOS3D, val").
+
     Nearest same-class RGB distances are computed once (up to the largest radius); each radius is
-    then a threshold. Evaluations run in ``workers`` forked processes (default: CPU count).
+    then a threshold.
     """
+    for name, value, kind in (("lidar", lidar, TableKind.BOXES3D), ("rgb", rgb, TableKind.BOXES3D),
+                              ("gt", gt, TableKind.BOXES3D)):
+        require_table(value, name, "sweep_radii", kind)
+    require_table(frames, "frames", "sweep_radii", TableKind.FRAMES, optional=True)
+    cfg = as_config(cfg, "sweep_radii")
+    try:
+        radii = [float(r) for r in radii]
+    except (TypeError, ValueError):
+        raise LT3DError(f"sweep_radii: radii must be numbers in metres, got {radii!r}") from None
+    if not radii or not all(np.isfinite(r) and r >= 0 for r in radii):
+        raise LT3DError(f"sweep_radii: radii must be one or more finite radii >= 0 m, got {radii}")
+    if base is not None and not isinstance(base, Filter):
+        raise LT3DError(f"sweep_radii: base must be a Filter, not a {type(base).__name__}")
     base = base or Filter()
     base.check_class_names(lidar.taxonomy)
     settings: list[float | None] = [None, *sorted(float(r) for r in radii)]
@@ -107,35 +193,33 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None, cfg: 
     finally:
         _STATE.clear()
     return SweepResult(radii=tuple(settings), groups=tuple(r[0] for r in results),
-                       class_ap=tuple(r[1] for r in results), kept=tuple(r[2] for r in results))
+                       class_ap=tuple(r[1] for r in results), kept=tuple(r[2] for r in results), title=title)
 
 
-def sweep_csv(result: SweepResult) -> str:
-    classes = list(result.class_ap[0])
-    groups = list(result.groups[0])
-    lines = [",".join(["radius_m", "kept", *[f"mAP_{g}" for g in groups], *[f"AP_{c}" for c in classes]])]
-    for radius, g, ap, kept in zip(result.radii, result.groups, result.class_ap, result.kept):
-        name = "none" if radius is None else f"{radius:g}"
-        lines.append(",".join([name, str(kept), *[f"{g[k]:.6f}" for k in groups], *[f"{ap[c]:.6f}" for c in classes]]))
-    return "\n".join(lines) + "\n"
+def plot_sweep(result: SweepResult, path: str | Path, style: PlotStyle = DEFAULT_STYLE) -> Path:
+    """``SweepResult.plot``: the figure at ``path`` (its extension set by ``style``)."""
+    from matplotlib.ticker import FixedLocator, NullLocator
 
-
-def plot_sweep(result: SweepResult, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lt3d.tables.io import atomic_write_bytes
-
+    plt = pyplot()
     radii = [r for r in result.radii if r is not None]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    best = result.best_radius_m
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
     for gi, group in enumerate(result.groups[0]):
         values = [g[group] for r, g in zip(result.radii, result.groups) if r is not None]
         ax.plot(radii, values, marker="o", color=f"C{gi}", label=group)
         ax.axhline(result.groups[0][group], color=f"C{gi}", linestyle=":", linewidth=1)
-    ax.set_xscale("log")
-    ax.set(xlabel="filter radius (m), dotted: no filter", ylabel="mAP (LCA=0)", title="multimodal filter radius sweep")
-    ax.legend(fontsize=8)
-    atomic_write_bytes(path, lambda tmp: fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight"))
-    plt.close(fig)
+    if min(radii, default=0) > 0:
+        ax.set_xscale("log")
+    # One labelled tick per radius tried, no log-scale minor labels piling up between them.
+    ax.xaxis.set_major_locator(FixedLocator(radii))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.set_xticks(radii, [f"{r:g}" for r in radii])
+    if best is not None:
+        ax.axvline(best, color="0.3", linestyle="--", linewidth=1, label=f"chosen: {best:g} m (best All)")
+    else:
+        ax.plot([], [], " ", label="chosen: no filter")
+    ax.plot([], [], color="0.4", linestyle=":", label="no filter (baseline)")
+    title = "Filter radius sweep" + (f": {result.title}" if result.title else "")
+    ax.set(xlabel="filter radius (m)", ylabel="mAP (LCA 0)", title=title)
+    legend_outside(ax)
+    return save_figure(fig, path, style)

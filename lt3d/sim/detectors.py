@@ -238,3 +238,31 @@ def simulate_2d(world: World, seed: int = 3, max_per_camera: int = 50, jitter: f
             "label": np.asarray(tax.classes, dtype=object)[label[keep]], "score": score[keep],
             **{c: box[keep, i] for i, c in enumerate(("x1", "y1", "x2", "y2"))}}
     return table_from_columns(cols, TableKind.BOXES2D, taxonomy=tax.name, provenance=({"tool": "sim.2d"},))
+
+
+@dataclass(frozen=True)
+class Example:
+    """A simulated world and its three detectors' tables: what the tutorials run on.
+
+    ``gt``, ``frames``, ``cameras``, ``bike_racks``: as ``read_gt`` gives them; ``lidar`` and
+    ``rgb``: Boxes3D predictions (global frame); ``boxes2d``: image detections."""
+
+    gt: Table
+    frames: Table
+    cameras: Table
+    bike_racks: Table | None
+    lidar: Table
+    rgb: Table
+    boxes2d: Table
+
+    def __repr__(self) -> str:
+        return (f"Example({len(self.frames)} samples: gt {len(self.gt)}, lidar {len(self.lidar)}, rgb {len(self.rgb)}, "
+                f"boxes2d {len(self.boxes2d)} rows)")
+
+
+def example_tables(n_samples: int = 20, seed: int = 0) -> Example:
+    """Simulated GT and LiDAR / RGB / 2D detections of ``n_samples`` samples (tables only, no
+    sensor data; a fraction of a second): ``lt3d.example_tables()``."""
+    world = simulate_world(n_samples=n_samples, seed=seed)
+    return Example(world.gt, world.frames, world.cameras, world.bike_racks, simulate_lidar(world),
+                   simulate_rgb(world), simulate_2d(world))

@@ -1,13 +1,17 @@
 """``Table``: a pyarrow table plus what its metadata says about it.
 
 In the spirit of detectron2's ``Instances``: equal-length named columns, a mask or an index gives a
-new table, inputs are never mutated, and rows are not iterated one by one.
+new table, inputs are never mutated; code works on whole columns (iteration yields samples, not rows).
 """
 
 from __future__ import annotations
 
+import html
+import importlib
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,7 +30,12 @@ from lt3d.tables.schema import (
     REQUIRED_COLUMNS,
     Frame,
     TableKind,
+    infer_kind,
 )
+from lt3d.tables.arrow import plain_strings, string_codes
+from lt3d.tables.metadata import TableMetadata, decode_metadata, metadata_from_dict
+from lt3d.tables.validate import raise_if_problems, validate_arrow
+from lt3d.taxonomy import infer_taxonomy, load_taxonomy
 
 
 @dataclass(frozen=True)
@@ -42,6 +51,11 @@ class Table:
         samples: every sample the table covers, in order, including samples with no rows; None
             when unknown (then the distinct ``sample_token`` values are the samples).
         extra: free-form metadata carried along (e.g. the nuScenes results ``meta`` block).
+
+    ``len(t)`` is the number of rows, ``t["score"]`` a column as numpy (``col``), and iterating
+    gives ``(sample_token, Table)`` per sample of ``sample_list()`` (samples without rows
+    included). The Arrow PyCapsule stream (``__arrow_c_stream__``) hands the rows and the lt3d
+    metadata to ``pa.table(t)``, ``pl.DataFrame(t)`` or DuckDB without a copy through pandas.
     """
 
     data: pa.Table
@@ -55,8 +69,34 @@ class Table:
     def __len__(self) -> int:
         return self.data.num_rows
 
-    def __iter__(self):  # noqa: D105 - deliberate: tables are processed column-wise
-        raise TypeError("Table rows are not iterated; use column arrays (table.col('x')) instead")
+    def __getitem__(self, name: str) -> np.ndarray:
+        if not isinstance(name, str):
+            raise LT3DError(f"a Table is indexed by a column name (t['score']), not a {type(name).__name__}; "
+                            "use t.filter(mask) or t.take(indices) for rows")
+        if name not in self.data.column_names:
+            raise LT3DError(f"the {self.kind.value} table has no column '{name}' (it has: {', '.join(self.columns)})")
+        return self.col(name)
+
+    def __iter__(self) -> Iterator[tuple[str, Table]]:
+        """``(sample_token, rows of that sample)`` for each sample, in ``sample_list()`` order."""
+        tokens = self.sample_list()
+        if not self.has("sample_token"):
+            raise LT3DError(f"a {self.kind.value} table without sample_token has no samples to iterate")
+        codes = string_codes(self.data.column("sample_token"), tokens)
+        order = np.argsort(codes, kind="stable")
+        bounds = np.searchsorted(codes[order], np.arange(len(tokens) + 1))
+        for i, token in enumerate(tokens):
+            yield token, self.take(order[bounds[i]:bounds[i + 1]])
+
+    def __repr__(self) -> str:
+        return _table_repr(self)
+
+    def _repr_html_(self) -> str:
+        return _table_html(self)
+
+    def __arrow_c_stream__(self, requested_schema: object | None = None) -> object:
+        """The Arrow C stream of ``to_arrow()`` (rows plus lt3d schema metadata)."""
+        return self.to_arrow().__arrow_c_stream__(requested_schema)
 
     @property
     def columns(self) -> list[str]:
@@ -122,26 +162,68 @@ class Table:
         return plain_strings(self.data).replace_schema_metadata(existing)
 
     def to_pandas(self):
-        """The rows as a pandas DataFrame (pandas is optional; metadata stays on the Table)."""
-        try:
-            import pandas  # noqa: F401
-        except ImportError:
-            raise LT3DError("Table.to_pandas needs pandas (pip install pandas)") from None
-        return self.data.to_pandas()
+        """The rows as a pandas DataFrame; the lt3d metadata (kind, frame, taxonomy, provenance,
+        samples, extra) rides in ``df.attrs['lt3d']``, which ``Table.from_pandas`` reads back.
+        Needs pandas (``pip install 'lt3d-fuse[pandas]'``)."""
+        _require("pandas", "Table.to_pandas")
+        frame = self.to_arrow().to_pandas()
+        frame.attrs["lt3d"] = decode_metadata(self.metadata(), "table").as_dict()
+        return frame
+
+    def to_polars(self):
+        """The rows as a polars DataFrame (zero-copy through Arrow). Polars frames hold no
+        metadata: keep the Table, or pass ``like=table`` to ``Table.from_polars`` to restore kind,
+        frame, taxonomy, provenance and samples. Needs polars (``pip install 'lt3d-fuse[polars]'``)."""
+        pl = _require("polars", "Table.to_polars")
+        return pl.from_arrow(self.to_arrow())
 
     @classmethod
-    def from_pandas(cls, frame, kind: TableKind, **metadata) -> Table:
-        """A validated table from a pandas DataFrame with the schema's columns (``metadata``:
-        frame, taxonomy, provenance, samples as for ``table_from_columns``)."""
-        from lt3d.tables.validate import raise_if_problems, validate_arrow
-        from lt3d.taxonomy import load_taxonomy
+    def from_arrow(cls, data: Any, kind: TableKind | None = None, *, where: str = "Arrow table",
+                   require_score: bool = False, taxonomy: str | None = None) -> Table:
+        """A validated table from a ``pa.Table`` or any object with ``__arrow_c_stream__``
+        (a polars or DuckDB result, another Table); its lt3d schema metadata, where present, says
+        kind, frame, taxonomy, provenance and samples.
 
-        columns = {c: frame[c].to_numpy() for c in frame.columns}
-        table = table_from_columns(columns, kind, **metadata)
-        tax = load_taxonomy(table.taxonomy) if table.taxonomy else None
-        data, problems = validate_arrow(table.data, kind, "DataFrame", tax)
-        raise_if_problems(problems, "DataFrame")
-        return replace(table, data=data)
+        Args:
+            kind: expected kind; a table whose metadata names another kind is refused. Without
+                metadata, ``kind`` (if given) says what it is, else it is inferred from the columns.
+            where: named in error messages (a file path, "DataFrame").
+            require_score: a Boxes3D table must have ``score`` (predictions).
+            taxonomy: the labels' taxonomy (name or JSON file) for a table whose metadata names
+                none (default: the built-in one that holds all its labels); a table declaring
+                another one is refused.
+        """
+        if not isinstance(data, pa.Table):
+            if not hasattr(data, "__arrow_c_stream__"):
+                raise LT3DError(f"{where}: Table.from_arrow needs a pyarrow Table or an object with the Arrow "
+                                f"stream interface, not a {type(data).__name__}")
+            data = pa.table(data)
+        return _validated(data, decode_metadata(data.schema.metadata, where), kind, where, require_score, taxonomy)
+
+    @classmethod
+    def from_pandas(cls, df: Any, /, kind: TableKind | None = None, **metadata: Any) -> Table:
+        """A validated table from a pandas DataFrame with the schema's columns. The lt3d metadata
+        ``to_pandas`` put in ``df.attrs['lt3d']`` is read back; ``kind`` and ``metadata``
+        (frame, taxonomy, provenance, samples, extra) given here take precedence."""
+        _require("pandas", "Table.from_pandas")
+        import pandas as pd
+
+        if not isinstance(df, pd.DataFrame):
+            raise LT3DError(f"Table.from_pandas needs a pandas DataFrame, not a {type(df).__name__}")
+        stored = metadata_from_dict(df.attrs.get("lt3d"), "DataFrame attrs")
+        data = pa.Table.from_pandas(df, preserve_index=False)
+        return _from_frame(data, stored, kind, metadata, "DataFrame")
+
+    @classmethod
+    def from_polars(cls, df: Any, /, kind: TableKind | None = None, *, like: Table | None = None,
+                    **metadata: Any) -> Table:
+        """A validated table from a polars DataFrame with the schema's columns; ``like`` (a Table)
+        lends its kind, frame, taxonomy, provenance and samples, ``kind``/``metadata`` override."""
+        pl = _require("polars", "Table.from_polars")
+        if not isinstance(df, pl.DataFrame):
+            raise LT3DError(f"Table.from_polars needs a polars DataFrame, not a {type(df).__name__}")
+        stored = decode_metadata(like.metadata(), "like") if like is not None else TableMetadata()
+        return _from_frame(df.to_arrow(), stored, kind, metadata, "polars DataFrame")
 
     @staticmethod
     def concat(tables: list[Table]) -> Table:
@@ -154,6 +236,116 @@ class Table:
         if all(t.samples is not None for t in tables):
             samples = tuple(dict.fromkeys(s for t in tables for s in t.samples))  # type: ignore[union-attr]
         return replace(first, data=data, samples=samples)
+
+
+def _require(module: str, what: str):
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise LT3DError(f"{what} needs {module} (pip install 'lt3d-fuse[{module}]')") from None
+
+
+METADATA_FIELDS = ("frame", "taxonomy", "provenance", "samples", "extra")
+
+
+def _from_frame(data: pa.Table, stored: TableMetadata, kind: TableKind | None, given: dict, where: str) -> Table:
+    unknown = sorted(set(given) - set(METADATA_FIELDS))
+    if unknown:
+        raise LT3DError(f"{where}: unknown metadata {', '.join(unknown)} (expected: {', '.join(METADATA_FIELDS)})")
+    frame = given.get("frame", stored.frame)
+    merged = TableMetadata(kind=kind or stored.kind, frame=Frame(frame) if frame is not None else None,
+                           taxonomy=given.get("taxonomy", stored.taxonomy),
+                           provenance=tuple(given.get("provenance", stored.provenance)),
+                           samples=tuple(given["samples"]) if given.get("samples") is not None else stored.samples,
+                           extra=dict(given.get("extra", stored.extra)))
+    return _validated(data, merged, None, where, False, None)
+
+
+def _validated(data: pa.Table, meta: TableMetadata, kind: TableKind | None, where: str, require_score: bool,
+               taxonomy: str | None) -> Table:
+    """``data`` checked against its kind's schema and taxonomy, as ``read_parquet`` reads a file."""
+    if meta.kind is not None:
+        if kind is not None and meta.kind is not kind:
+            raise LT3DError(f"{where}: is a {meta.kind.value} table, expected {kind.value}")
+        kind = meta.kind
+    if kind is None:
+        kind = infer_kind(data.column_names, where)
+    taxonomy_name = meta.taxonomy
+    given = load_taxonomy(taxonomy) if taxonomy is not None else None
+    if given is not None and taxonomy_name is not None and taxonomy_name not in (taxonomy, given.name):
+        raise LT3DError(f"{where}: its labels are in taxonomy '{taxonomy_name}', not '{given.name}' as asked "
+                        f"(relabel with: lt3d-fuse convert {Path(where).name} --to-taxonomy {given.name} -o ...)")
+    if meta.kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names:
+        # A plain table (pandas, polars, another tool; lt3d's own tables say their kind and, where
+        # they have one, their taxonomy): its labels must still be a taxonomy's, or 'Car' vs 'car'
+        # would drop boxes silently downstream.
+        if given is not None:
+            taxonomy_name = str(taxonomy)  # as given: a custom taxonomy's file path loads again downstream
+        elif taxonomy_name is None and data.num_rows:
+            labels = pc.unique(data.column("label")).to_pylist()
+            taxonomy_name = infer_taxonomy([x for x in labels if x is not None], where)
+    try:
+        tax = given if given is not None else load_taxonomy(taxonomy_name) if taxonomy_name else None
+    except LT3DError as exc:
+        raise LT3DError(f"{where}: lt3d metadata 'lt3d.taxonomy': {exc}") from None
+    data, problems = validate_arrow(data, kind, where, tax, gt=not require_score)
+    raise_if_problems(problems, where)
+    return Table(data=data.replace_schema_metadata(None), kind=kind, frame=meta.frame, taxonomy=taxonomy_name,
+                 provenance=meta.provenance, samples=meta.samples, extra=meta.extra)
+
+
+REPR_COLUMNS = 6
+REPR_ROWS = 3
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    text = str(value)
+    return text if len(text) <= 14 else text[:12] + "…"
+
+
+def _header(t: Table) -> str:
+    parts = [t.kind.value]
+    if t.frame is not None:
+        parts.append(f"frame={t.frame.value}")
+    if t.taxonomy is not None:
+        parts.append(f"taxonomy={t.taxonomy}")
+    samples = len(t.samples) if t.samples is not None else len(t.sample_list()) if len(t) <= 200_000 else "?"
+    parts += [f"{len(t):,} rows", f"{samples} samples"]
+    if t.provenance:
+        parts.append("made by " + " > ".join(str(p.get("tool", p.get("stage", "?"))) for p in t.provenance[-3:]))
+    return ", ".join(parts)
+
+
+def _preview(t: Table) -> tuple[list[str], list[list[str]]]:
+    names = t.columns[:REPR_COLUMNS]
+    head = t.data.slice(0, REPR_ROWS).select(names)
+    cols = [plain_strings(head).column(n).to_pylist() for n in names]
+    return names, [[_cell(c[i]) for c in cols] for i in range(head.num_rows)]
+
+
+def _table_repr(t: Table) -> str:
+    """≤ ~1,000 characters whatever the table's size: kind and metadata, typed columns, a few rows."""
+    types = [f"{f.name}: {f.type}" for f in t.data.schema]
+    shown = ", ".join(types[:14]) + (f", … (+{len(types) - 14} more)" if len(types) > 14 else "")
+    names, rows = _preview(t)
+    widths = [max(len(n), *(len(r[i]) for r in rows)) for i, n in enumerate(names)]
+    lines = [f"Table({_header(t)})", f"  columns: {shown}",
+             "  " + "  ".join(n.ljust(w) for n, w in zip(names, widths))]
+    lines += ["  " + "  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in rows]
+    if len(t) > len(rows):
+        lines.append(f"  … {len(t) - len(rows):,} more rows")
+    return "\n".join(lines)
+
+
+def _table_html(t: Table) -> str:
+    names, rows = _preview(t)
+    head = "".join(f"<th>{html.escape(n)}</th>" for n in names)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in r) + "</tr>" for r in rows)
+    more = f"<p>… {len(t) - len(rows):,} more rows; {len(t.columns)} columns</p>" if len(t) > len(rows) else ""
+    return (f"<div><p><b>Table</b>({html.escape(_header(t))})</p>"
+            f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{more}</div>")
 
 
 def table_from_columns(
@@ -178,40 +370,6 @@ def table_from_columns(
         arrays[name] = arr
     data = pa.table(arrays) if arrays else pa.table({n: pa.array([], t) for n, t in required.items()})
     return Table(data, kind, frame, taxonomy, provenance, samples, dict(extra or {}))
-
-
-def plain_strings(data: pa.Table) -> pa.Table:
-    """``data`` with dictionary-encoded columns decoded to their value type (as they are written:
-    files keep the schema's plain string columns)."""
-    for i, f in enumerate(data.schema):
-        if pa.types.is_dictionary(f.type):
-            data = data.set_column(i, f.name, data.column(i).cast(f.type.value_type))
-    return data
-
-
-def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -> np.ndarray:
-    """(N,) int64 index of each row's string in ``values`` (-1 if absent or null). A dictionary-
-    encoded column is looked up once per distinct value of each chunk, its rows by their codes."""
-    value_set = pa.array(list(values), pa.string())
-    if not pa.types.is_dictionary(column.type):
-        return pc.fill_null(pc.index_in(column, value_set=value_set), -1).to_numpy(
-            zero_copy_only=False).astype(np.int64)
-    out = np.empty(len(column), np.int64)
-    start = 0
-    for chunk in column.chunks:
-        stop = start + len(chunk)
-        of_value = pc.fill_null(pc.index_in(chunk.dictionary, value_set=value_set), -1).to_numpy(
-            zero_copy_only=False).astype(np.int64)
-        if not len(of_value):
-            out[start:stop] = -1
-        else:
-            # Null rows take code 0 here and -1 below; the indices stay int32, read without a copy.
-            indices = chunk.indices if not chunk.null_count else pc.fill_null(chunk.indices, 0)
-            np.take(of_value, indices.to_numpy(zero_copy_only=False), out=out[start:stop])
-            if chunk.null_count:
-                out[start:stop][np.asarray(chunk.is_null())] = -1
-        start = stop
-    return out
 
 
 def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
@@ -243,3 +401,16 @@ def sensor_points(table: Table) -> np.ndarray:
         if table.has(c):
             points += np.nan_to_num(table.col(c).astype(np.float64), nan=0).astype(np.int64)
     return points
+
+
+def require_table(value: object, name: str, where: str, kind: TableKind | None = None,
+                  optional: bool = False) -> None:
+    """An argument that must be a ``Table`` (of ``kind``): anything else is an LT3DError naming
+    the argument and how to make one (``read_table``)."""
+    if value is None and optional:
+        return
+    if not isinstance(value, Table):
+        raise LT3DError(f"{where}: {name} must be an lt3d Table (lt3d.read_table(path) reads one), not a "
+                        f"{type(value).__name__}")
+    if kind is not None and value.kind is not kind:
+        raise LT3DError(f"{where}: {name} must be a {kind.value} table, not {value.kind.value}")

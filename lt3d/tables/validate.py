@@ -20,7 +20,7 @@ from lt3d.tables.schema import (
     UNIT_QUATERNIONS,
     TableKind,
 )
-from lt3d.tables.table import string_codes
+from lt3d.tables.arrow import string_codes
 from lt3d.taxonomy import Taxonomy
 
 _MAX_ROWS_LISTED = 5

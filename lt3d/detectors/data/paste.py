@@ -15,7 +15,7 @@ import numpy as np
 
 from lt3d.detectors.ops.bev_iou import rotated_iou_bev
 from lt3d.geometry import points_in_boxes_pairs
-from lt3d.tables.io import atomic_write_bytes
+from lt3d.files import atomic_write_bytes
 from lt3d.parallel import quiet_worker_signals
 
 

@@ -9,7 +9,6 @@ checkpoints ``optimizer``, ``scheduler``, ``epoch`` (epochs completed), ``step``
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,7 +19,7 @@ from lt3d.detectors import registry
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import from_dict
 from lt3d.errors import LT3DError
-from lt3d.tables.io import atomic_write_bytes
+from lt3d.files import atomic_write_bytes, file_sha256
 from lt3d.taxonomy import Taxonomy, load_taxonomy
 
 FORMAT = "lt3d-detector-checkpoint/1"
@@ -35,14 +34,6 @@ def bundled_path(detector: str, name: str) -> Path:
 def save_checkpoint(payload: dict, path: Path) -> None:
     """``torch.save`` to a temp file in the same folder, then rename: never a partial checkpoint."""
     atomic_write_bytes(path, lambda tmp: torch.save(payload, tmp))
-
-
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -100,7 +91,7 @@ def load_checkpoint(detector: str, spec: str | Path, taxonomy: str | None = None
     except (KeyError, TypeError, ValueError) as exc:
         raise LT3DError(f"{path}: config does not fit {detector} ({exc})") from None
     stats = ClassStats.from_dict(payload["class_stats"]) if payload.get("class_stats") else None
-    return LoadedCheckpoint(path, sha256(path), payload, config, tax, stats, plugin)
+    return LoadedCheckpoint(path, file_sha256(path), payload, config, tax, stats, plugin)
 
 
 def build_model(ck: LoadedCheckpoint) -> torch.nn.Module:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,7 @@ from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.errors import LT3DError
-from lt3d.tables.io import atomic_write_bytes
+from lt3d.files import atomic_write_bytes
 from lt3d.parallel import quiet_worker_signals
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
@@ -68,6 +69,21 @@ def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]
     """Class statistics of the training split and, per sample, its GT labels (for CBGS)."""
     boxes, labels = zip(*(source.trainable_gt(i) for i in range(len(source))))
     return ClassStats.from_boxes(np.concatenate(boxes), np.concatenate(labels), num_classes), list(labels)
+
+
+def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int, say: bool = True) -> None:
+    """No training box of any class (the dataset's categories map to none of the taxonomy's: a
+    nuScenes world with ``--taxonomy av2``) is an error; classes the head will predict without a
+    single training box are named in one warning line."""
+    if int(stats.counts.sum()) == 0:
+        raise LT3DError(f"the training split's {num_samples} samples hold no GT box of any class of taxonomy "
+                        f"'{taxonomy.name}' (its categories map to none of them?); pass the taxonomy of the "
+                        "dataset's labels with --taxonomy")
+    empty = [c for c, n in zip(taxonomy.classes, stats.counts) if n == 0]
+    if empty and say:
+        print(f"train: warning: {len(empty)} of {len(taxonomy.classes)} classes have no training box ("
+              f"{', '.join(empty[:8])}{' ...' if len(empty) > 8 else ''}); the head still predicts them",
+              file=sys.stderr, flush=True)
 
 
 def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
@@ -178,6 +194,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         raise LT3DError("training needs a nuScenes-format dataroot with annotations (--dataroot)")
     torch.manual_seed(request.seed)
     stats, sample_labels = _class_stats(source, len(tax.classes))
+    check_training_boxes(stats, tax, len(source), ctx.is_main)
     model = plugin.build(cfg, tax, stats).to(device)
     tcfg = cfg.train
     dataset, collate_fn = _training_set(plugin, model, cfg, source, request, ctx)
@@ -324,7 +341,6 @@ class _Progress:
     LOG_EVERY_STEPS = 20
 
     def __init__(self, enabled: bool, total: int, completed: int):
-        import sys
 
         self.bar = None
         self.lines = enabled and not sys.stderr.isatty()

@@ -40,13 +40,35 @@ class Eval2DReport:
     """``summary``: the metrics_summary.json dict; ``precision``: (T, R, K) over all images."""
 
     summary: dict
-    precision: np.ndarray
-    classes: tuple[str, ...]
-    groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    precision: np.ndarray = field(repr=False)
+    classes: tuple[str, ...] = field(repr=False)
+    groups: dict[str, tuple[str, ...]] = field(default_factory=dict, repr=False)
 
-    def write(self, out_dir: str | Path, plots: bool = True) -> list[Path]:
+    def __repr__(self) -> str:
+        s = self.summary
+        groups = ", ".join(f"{g} {v['ap50']:.3f}" for g, v in s.get("groups", {}).items())
+        return (f"Eval2DReport(AP@0.5 {groups}; {len(s.get('ap', {}))} classes with GT, "
+                f"{s.get('num_images', '?')} images, {s.get('num_pred', '?')} predictions)")
+
+    def table(self, to: str = "arrow"):
+        """One row per class with GT: ``class``, ``group``, ``num_gt``, ``ap`` (AP@[.5:.95]),
+        ``ap50``. ``to``: "arrow", "pandas" or "polars"."""
+        import pyarrow as pa
+
+        from lt3d.tables.arrow import as_frame
+
+        classes = list(self.summary["ap"])
+        group_of = {c: g for g, members in self.groups.items() if g != "All" for c in members}
+        return as_frame(pa.table({"class": classes, "group": [group_of.get(c) for c in classes],
+                                  "num_gt": [self.summary["num_gt"].get(c) for c in classes],
+                                  "ap": [self.summary["ap"][c] for c in classes],
+                                  "ap50": [self.summary["ap50"][c] for c in classes]}), to)
+
+    def write(self, out_dir: str | Path, plots: bool = True, style=None) -> list[Path]:
+        """metrics_summary.json and (``plots``) a PR figure per group, in ``style`` (a
+        ``lt3d.plotting.PlotStyle``; default png at 150 dpi)."""
         from lt3d.eval.report import json_safe
-        from lt3d.tables.io import write_text
+        from lt3d.files import write_text
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -54,7 +76,7 @@ class Eval2DReport:
         write_text(path, json.dumps(json_safe(self.summary), indent=2))
         written = [path]
         if plots:
-            written += plot_pr_curves(self, out)
+            written += plot_pr_curves(self, out, style)
         return written
 
 
@@ -75,11 +97,11 @@ def build_report(inputs: ImageInputs, match: MatchResult, groups: dict[str, tupl
     return Eval2DReport(summary, precision, inputs.classes, dict(groups))
 
 
-def plot_pr_curves(report: Eval2DReport, out: Path) -> list[Path]:
-    """One PNG per group: precision vs recall at IoU 0.5 (solid) and 0.75 (dashed) per class."""
-    from lt3d.eval.plots import _plt, _save
+def plot_pr_curves(report: Eval2DReport, out: Path, style=None) -> list[Path]:
+    """One figure per group: precision vs recall at IoU 0.5 (solid) and 0.75 (dashed) per class."""
+    from lt3d.plotting import DEFAULT_STYLE, legend_outside, pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     written: list[Path] = []
     thr = report.summary["iou_thresholds"]
     t75 = int(np.argmin(np.abs(np.asarray(thr) - 0.75)))
@@ -94,8 +116,7 @@ def plot_pr_curves(report: Eval2DReport, out: Path) -> list[Path]:
             ax.plot(RECALL_POINTS, report.precision[t75, :, k], ls="--", color=line.get_color(), lw=0.8)
         ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
                title=f"{name}: 2D PR at IoU 0.5 (solid) / 0.75 (dashed); AP50 {g['ap50']:.3f}")
-        ax.legend(loc="lower left", fontsize=7)
-        path = out / f"pr_{name}.png"
-        _save(fig, path, written)
+        legend_outside(ax)
+        save_figure(fig, out / f"pr_{name}", style or DEFAULT_STYLE, written)
     return written
 

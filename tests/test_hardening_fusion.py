@@ -1,0 +1,71 @@
+"""Hardening II (#29) for the fusion stages and late-fusion calibration: evidence of other samples
+and hand-edited calibrations are refused in one line instead of giving silently wrong scores."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lt3d.errors import LT3DError
+from lt3d.fusion import Calibration, Evidence, Filter, LateFusion, Rescore
+from lt3d.tables.provenance import samples_digest
+
+
+@pytest.fixture(scope="module")
+def halves():
+    from test_latefusion import split_world
+
+    _, parts = split_world(40)
+    return parts
+
+
+def test_evidence_of_another_split_is_refused(halves):
+    (l_a, b_a, c_a, *_), (l_b, b_b, c_b, *_) = halves
+    with pytest.raises(LT3DError, match=r"stage 'latefusion': the 2D boxes cover 0 of the LiDAR table's 20 samples"):
+        LateFusion.from_preset("lt3d-lf")(l_a, Evidence(boxes2d=b_b, cameras=c_a))
+    with pytest.raises(LT3DError, match=r"stage 'latefusion': the cameras cover 0 of the LiDAR table's 20 samples"):
+        LateFusion.from_preset("lt3d-lf")(l_a, Evidence(boxes2d=b_a, cameras=c_b))
+    with pytest.raises(LT3DError, match=r"stage 'rescore': the 2D boxes cover 0 of"):
+        Rescore()(l_a, Evidence(boxes2d=b_b, cameras=c_a))
+    with pytest.raises(LT3DError, match=r"stage 'filter': the RGB detections cover 0 of"):
+        Filter()(l_a, Evidence(rgb=l_b))
+    # The same split's evidence is accepted (every sample covered).
+    assert len(LateFusion.from_preset("lt3d-lf")(l_a, Evidence(boxes2d=b_a, cameras=c_a)).table)
+
+
+def test_calibrate_with_evidence_of_another_split_is_refused(halves):
+    from lt3d.fusion.calibrate import fit_coordinate
+
+    (l_a, b_a, c_a, gt_a, f_a, r_a), (_, b_b, c_b, *_) = halves
+    with pytest.raises(LT3DError, match="the cameras cover 0 of the LiDAR table's 20 samples"):
+        fit_coordinate(LateFusion.from_preset("lt3d-lf"), l_a, Evidence(boxes2d=b_b, cameras=c_b), gt_a, f_a, r_a)
+
+
+def _calibration_file(tmp_path, edit):
+    cal = Calibration.from_preset("lt3d-lf")
+    samples = ("s0", "s1")
+    spec = Calibration(cal.taxonomy, cal.classes, "coordinate", samples, samples_digest(samples)).to_json()
+    edit(spec)
+    path = tmp_path / "calib.json"
+    path.write_text(json.dumps(spec))
+    return path
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s["classes"]["car"].update(platt_3d=[1.0, float("nan")]), "class car: platt_3d must be two finite numbers"),
+    (lambda s: s["classes"]["car"].update(platt_2d=[1.0]), "class car: platt_2d must be two finite numbers"),
+    (lambda s: s.update(samples=[], samples_sha256=""), "a 'coordinate' calibration that records no samples"),
+])
+def test_hand_edited_calibrations_fail_closed(tmp_path, edit, message):
+    path = _calibration_file(tmp_path, edit)
+    with pytest.raises(LT3DError, match=message):
+        Calibration.read(path)
+
+
+def test_score_thresholds_out_of_range_are_refused(run_cli, tmp_path):
+    with pytest.raises(LT3DError, match=r"invalid min_2d_score=2.0 .*score thresholds in \[0, 1\)"):
+        LateFusion.from_preset("lt3d-lf", min_2d_score=2.0)
+    code, _, err = run_cli("latefuse", "--lidar", tmp_path / "x.parquet", "--boxes2d", tmp_path / "b.parquet",
+                           "--cameras", tmp_path / "c.parquet", "--preset", "lt3d-lf", "--min-2d-score", 2)
+    assert code == 1 and "invalid min_2d_score=2.0" in err and len(err.strip().splitlines()) == 1

@@ -1,0 +1,125 @@
+"""The Python user's path: one ``import lt3d``, objects with short reprs and tidy tables, arguments
+checked with a sentence, and report objects that write what the CLI writes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import lt3d
+from lt3d.errors import LT3DError
+
+
+@pytest.fixture(scope="module")
+def example():
+    return lt3d.example_tables(n_samples=12, seed=3)
+
+
+@pytest.fixture(scope="module")
+def fused_report(example):
+    pipeline = lt3d.Filter.from_preset("nuscenes-lt3d", radius_m=4.0) | lt3d.Rescore()
+    result = pipeline(example.lidar, lt3d.Evidence(rgb=example.rgb, boxes2d=example.boxes2d, cameras=example.cameras))
+    report = lt3d.evaluate(example.gt, result.table, "nuscenes-lt3d", frames=example.frames,
+                           bike_racks=example.bike_racks)
+    return pipeline, result, report
+
+
+def test_import_lt3d_is_light_and_names_the_common_path():
+    code = ("import sys, lt3d\nheavy = [m for m in ('numpy', 'pyarrow', 'torch', 'matplotlib') if m in sys.modules]\n"
+            "print(heavy)\nlt3d.Filter, lt3d.evaluate\nprint('pyarrow' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == "[]" and out[1] == "True"  # nothing heavy until a name is used
+    from lt3d.eval.evaluate import evaluate
+    from lt3d.fusion.filter import Filter
+
+    assert lt3d.Filter is Filter and lt3d.evaluate is evaluate
+    assert {"read_table", "read_gt", "Filter", "Rescore", "LateFusion", "evaluate", "sweep_radii"} <= set(dir(lt3d))
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        lt3d.nope
+
+
+def test_filter_rescore_evaluate_to_a_frame_from_one_import(fused_report):
+    pl = pytest.importorskip("polars", reason="polars is in the dev extra")
+    _, _, report = fused_report
+    frame = report.table("polars")
+    assert frame.columns[:5] == ["class", "group", "num_gt", "num_pred", "ap"]
+    summary = report.summary
+    assert frame["class"].to_list() == list(summary["mean_dist_aps"])
+    np.testing.assert_allclose(frame["ap"].to_numpy(), list(summary["mean_dist_aps"].values()))
+    np.testing.assert_allclose(frame["ap_2m"].to_numpy(), [v["2.0"] for v in summary["label_aps"].values()])
+    # The group column follows the taxonomy; a group's mAP is the mean over its classes with GT.
+    many = frame.filter((pl.col("group") == "Many") & (pl.col("num_gt") > 0))["ap"].mean()
+    assert many == pytest.approx(report.groups["Many"])
+    pandas = report.table("pandas")
+    assert list(pandas["class"]) == frame["class"].to_list()
+    with pytest.raises(LT3DError, match="to must be one of arrow, pandas, polars"):
+        report.table("excel")
+
+
+def test_every_public_object_has_a_short_repr(example, fused_report, tmp_path):
+    from lt3d.eval.image.summary import Eval2DReport
+
+    pipeline, result, report = fused_report
+    sweep = lt3d.sweep_radii(example.lidar, example.rgb, example.gt, example.frames, "nuscenes-lt3d", [1, 2, 4],
+                             workers=1)
+    classes = tuple(f"class_{i}" for i in range(18))
+    report2d = Eval2DReport({"ap": dict.fromkeys(classes, 0.5), "ap50": dict.fromkeys(classes, 0.7),
+                             "groups": {"All": {"ap": 0.5, "ap50": 0.7}}, "num_gt": dict.fromkeys(classes, 3),
+                             "num_images": 60, "num_pred": 900}, np.zeros((10, 101, 18)), classes)
+    objects = [example, example.lidar, pipeline, result, *result.summaries, report, sweep, report2d,
+               lt3d.read_gt  # a function: its repr is Python's
+               ]
+    for obj in objects:
+        assert len(repr(obj)) <= 1000, (type(obj).__name__, len(repr(obj)))
+    assert repr(report).startswith("EvalReport(nuscenes-lt3d: mAP ")
+    assert repr(sweep).startswith("SweepResult(radii 1, 2, 4 m; best ")
+    assert "filter: kept" in repr(result.summaries[0])
+    assert report2d.table().column("ap50").to_pylist() == [0.7] * 18
+
+
+def test_wrong_argument_types_are_one_sentence(example):
+    with pytest.raises(LT3DError, match="evaluate: pred must be an lt3d Table .*not a str"):
+        lt3d.evaluate(example.gt, "cp.parquet")
+    with pytest.raises(LT3DError, match="the protocol is a name .* not a int"):
+        lt3d.evaluate(example.gt, example.lidar, 3)
+    with pytest.raises(LT3DError, match="unknown protocol 'kitti'"):
+        lt3d.evaluate(example.gt, example.lidar, "kitti")
+    with pytest.raises(LT3DError, match="Evidence: rgb must be a boxes3d table, not frames"):
+        lt3d.Evidence(rgb=example.frames)
+    with pytest.raises(LT3DError, match="sweep_radii: radii must be one or more finite radii"):
+        lt3d.sweep_radii(example.lidar, example.rgb, example.gt, example.frames, "nuscenes-lt3d", [float("inf")])
+    sweep = lt3d.sweep_radii(example.lidar, example.rgb, example.gt, example.frames, "nuscenes-lt3d", [2], workers=1)
+    with pytest.raises(LT3DError, match="radius_m must be a number of metres, not a SweepResult .*best_radius_m"):
+        lt3d.Filter(radius_m=sweep)
+    with pytest.raises(LT3DError, match="classes is a list of class names, not the string 'car'"):
+        lt3d.Filter(classes="car")
+    best = sweep.best_radius_m
+    assert best is None or best == 2.0
+    assert lt3d.Filter(radius_m=2.0 if best is None else best).radius_m == 2.0
+
+
+def test_reports_write_what_the_cli_writes(example, fused_report, tmp_path):
+    _, _, report = fused_report
+    written = report.write(tmp_path / "report", plots="summary", plot_format="svg")
+    names = sorted(p.relative_to(tmp_path / "report").as_posix() for p in written)
+    assert "metrics_summary.json" in names and "plots/ap_by_class.svg" in names
+    assert not any(n.endswith("_pr.svg") for n in names)  # per-class curves only with plots="all"
+    assert all(p.is_file() for p in written)
+    assert json.loads((tmp_path / "report" / "metrics_summary.json").read_text())["mean_ap"] == pytest.approx(
+        report.mean_ap)
+    with pytest.raises(LT3DError, match="plots must be one of none, summary, all"):
+        report.write(tmp_path / "again", plots="some")
+
+    sweep = lt3d.sweep_radii(example.lidar, example.rgb, example.gt, example.frames, radii=[1, 4], workers=1,
+                             title="simulated, 12 samples")
+    files = sweep.write(tmp_path / "sweep")
+    assert [p.name for p in files] == ["sweep.csv", "sweep.json", "best_radii.json", "sweep_map.png"]
+    rows = (tmp_path / "sweep" / "sweep.csv").read_text().splitlines()
+    assert rows[1].startswith("none,") and len(rows) == 4
+    table = sweep.table()
+    assert table.column("radius_m").to_pylist() == [None, 1.0, 4.0]
+    assert json.loads((tmp_path / "sweep" / "sweep.json").read_text())["best_radius_overall"] == sweep.best_radius_m
