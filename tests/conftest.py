@@ -68,10 +68,14 @@ def matcher(request):
 _PROGRESS_LINE = re.compile(r"^[\w .-]+: (.*\(\+\d+(\.\d+)? s\)|done in \d+(\.\d+)? s)$")
 
 
+_WARNING_LINE = re.compile(r"^[a-z0-9-]+: warning: ")  # a stated warning (train: classes without boxes)
+
+
 def error_lines(err: str) -> list[str]:
     """stderr's lines without the progress lines that long commands print when stderr is not a
     terminal (``title: ... (+12.3 s)``, ``title: done in 4.5 s``): what a user reads as the error."""
-    return [line for line in err.strip().splitlines() if line and not _PROGRESS_LINE.match(line)]
+    return [line for line in err.strip().splitlines()
+            if line and not _PROGRESS_LINE.match(line) and not _WARNING_LINE.match(line)]
 
 
 def require_reference(module: str, package: str):

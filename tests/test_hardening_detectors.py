@@ -42,3 +42,56 @@ def test_training_on_a_taxonomy_the_data_does_not_have_is_refused(world, run_cli
     assert code == 1 and len(lines) == 1, err
     assert "hold no GT box of any class of taxonomy 'av2'" in lines[0]
     assert not (run / "last.pt").exists() and not (run / "paste_db.npz").exists()
+
+
+def test_resume_survives_a_corrupt_last_checkpoint(trained, world, run_cli, tmp_path):
+    """A corrupt last.pt used to end --resume in a torch traceback; the newest readable epoch
+    checkpoint is used instead (said in one line), and none readable is one error line."""
+    run = tmp_path / "cp"
+    shutil.copytree(trained, run)
+    (run / "last.pt").write_bytes(b"not a checkpoint")
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, "--resume", *FAST)
+    assert code == 0, err
+    assert "train: --resume: last.pt: " in err and "resuming from epoch_2.pt" in err
+    for path in run.glob("*.pt"):
+        path.write_bytes(b"\0" * 10)
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, "--resume", *FAST)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and "--resume: no readable checkpoint in" in lines[0], err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("command, flags, message", [
+    ("reproduce", ["--epochs", "0"], "--epochs must be >= 1, got 0"),
+    ("reproduce", ["--batch-size", "0"], "--batch-size must be >= 1, got 0"),
+    ("reproduce", ["--scenes", "0"], "--scenes must be >= 1, got 0"),
+    ("reproduce", ["--tail-boost", "nan"], "--tail-boost must be a finite number > 0"),
+    ("demo", ["--scenes", "2"], "--scenes must be >= 3, got 2"),
+    ("demo", ["--workers", "-1"], "--workers must be >= 0, got -1"),
+])
+def test_study_and_demo_options_are_checked_before_any_work(command, flags, message, run_cli, tmp_path):
+    code, _, err = run_cli(command, "-o", tmp_path / "out", *flags)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and message in lines[0], err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_a_failed_demo_leaves_nothing_that_blocks_its_rerun(run_cli, tmp_path):
+    out = tmp_path / "demo-out"
+    code, _, err = run_cli("demo", "-o", out, "--dataroot", tmp_path / "no-such-world")
+    assert code == 1 and len(error_lines(err)) == 1, err
+    assert not out.exists()
+
+
+def test_an_interrupted_reproduce_step_exits_with_the_signal_status(monkeypatch, tmp_path):
+    """Ctrl-C inside a step used to end reproduce as 'step failed', exit 1."""
+    import lt3d.cli
+    from lt3d.cli.reproduce_cmd import Study
+
+    def interrupted(argv):
+        raise SystemExit(130)
+
+    monkeypatch.setattr(lt3d.cli, "main", interrupted)
+    with pytest.raises(SystemExit) as exc:
+        Study(tmp_path, lambda msg: None).run(["gt", "--help"], None, "a step")
+    assert exc.value.code == 130

@@ -69,3 +69,30 @@ def test_score_thresholds_out_of_range_are_refused(run_cli, tmp_path):
     code, _, err = run_cli("latefuse", "--lidar", tmp_path / "x.parquet", "--boxes2d", tmp_path / "b.parquet",
                            "--cameras", tmp_path / "c.parquet", "--preset", "lt3d-lf", "--min-2d-score", 2)
     assert code == 1 and "invalid min_2d_score=2.0" in err and len(err.strip().splitlines()) == 1
+
+
+def test_camera_frames_are_declared_and_checked_by_geometry_when_not(halves):
+    """The cameras table carried no frame, so ego-frame boxes rescored with camera-to-global poses
+    were all down-weighted, exit 0. Cameras now declare their frame; a table that declares none
+    is checked by where the boxes lie."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from lt3d.tables.schema import Frame
+
+    (lidar, b2d, cams, _, frames, _), _ = halves
+    assert cams.frame is Frame.GLOBAL
+    ego = lidar  # the same boxes moved near the origin, as an ego-frame table holds them
+    tokens = frames.col("sample_token")
+    ego_x = dict(zip(tokens, frames.col("ego_x"))), dict(zip(tokens, frames.col("ego_y")))
+    sample = lidar.col("sample_token")
+    ego = ego.with_column("x", lidar.col("x") - np.array([ego_x[0][t] for t in sample]))
+    ego = ego.with_column("y", lidar.col("y") - np.array([ego_x[1][t] for t in sample]))
+    with pytest.raises(LT3DError, match="frame"):
+        Rescore()(replace(ego, frame=Frame.EGO), Evidence(boxes2d=b2d, cameras=cams))
+    undeclared = replace(cams, frame=None)
+    for stage in (Rescore(), LateFusion.from_preset("lt3d-lf")):
+        with pytest.raises(LT3DError, match=r"km \(median\) from their samples' cameras.*look like different frames"):
+            stage(replace(ego, frame=None), Evidence(boxes2d=b2d, cameras=undeclared))
+    assert len(Rescore()(lidar, Evidence(boxes2d=b2d, cameras=undeclared)).table) == len(lidar)  # global: fine

@@ -18,6 +18,7 @@ import pyarrow.feather as feather
 from lt3d.convert.av2 import av2_arrow_to_boxes
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
 from lt3d.errors import LT3DError
+from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table
 
 
@@ -124,4 +125,4 @@ class AV2Dataset:
                 poses.append(pose_matrix(np.array([[e["tx_m"], e["ty_m"], e["tz_m"]]]),
                                          np.array([[e["qw"], e["qx"], e["qy"], e["qz"]]]))[0])
         return cameras_table(tokens, names, np.asarray(wh), np.asarray(ks, dtype=np.float64), np.asarray(poses), None,
-                             {"tool": "gt", "log": log_id})
+                             {"tool": "gt", "log": log_id}, frame=Frame.EGO)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from lt3d.geometry import matrix_to_quat, quat_to_matrix
-from lt3d.tables.schema import CAM_POSE_COLS, EGO_POSE_COLS, TableKind
+from lt3d.tables.schema import CAM_POSE_COLS, EGO_POSE_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 
 
@@ -22,8 +22,11 @@ def frames_table(tokens: list[str], scenes: list[str], timestamps_us: list[int],
 
 
 def cameras_table(tokens: list[str], cameras: list[str], sizes_wh: np.ndarray, intrinsics: np.ndarray,
-                  cam2global: np.ndarray, image_paths: list[str] | None, provenance: dict) -> Table:
-    """Cameras from (K,2) image sizes, (K,3,3) intrinsics and (K,4,4) camera-to-global poses."""
+                  cam2global: np.ndarray, image_paths: list[str] | None, provenance: dict,
+                  frame: Frame = Frame.GLOBAL) -> Table:
+    """Cameras from (K,2) image sizes, (K,3,3) intrinsics and (K,4,4) camera-to-``frame`` poses
+    (global for nuScenes, ego for AV2); the table declares its frame, so that every stage that
+    projects boxes with it can check the boxes' frame against it."""
     intrinsics = np.asarray(intrinsics, dtype=np.float64).reshape(-1, 3, 3)
     cam2global = np.asarray(cam2global, dtype=np.float64).reshape(-1, 4, 4)
     quat = matrix_to_quat(cam2global[:, :3, :3]) if len(cam2global) else np.zeros((0, 4))
@@ -42,7 +45,7 @@ def cameras_table(tokens: list[str], cameras: list[str], sizes_wh: np.ndarray, i
     cols.update({c: pose[:, i] for i, c in enumerate(CAM_POSE_COLS)})
     if image_paths is not None:
         cols["image_path"] = np.asarray(image_paths, dtype=object)
-    return table_from_columns(cols, TableKind.CAMERAS, provenance=(provenance,))
+    return table_from_columns(cols, TableKind.CAMERAS, frame=frame, provenance=(provenance,))
 
 
 def pose_matrix(translation: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:

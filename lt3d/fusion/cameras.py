@@ -174,3 +174,26 @@ def detections_per_camera(boxes2d: Table, rig: CameraRig, labels: list[str]) -> 
     boxes = np.stack([boxes2d.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)[rows]
     offsets = np.r_[0, np.cumsum(np.bincount(cell[rows], minlength=len(rig.keys) * n_labels))].astype(np.int64)
     return offsets, boxes, label[rows]
+
+
+FAR_FROM_CAMERAS_M = 500.0  # no camera of a sample sees a box this far: frames must differ
+
+
+def check_frames_by_geometry(stage: str, boxes: Table, cameras: Table, rig: CameraRig) -> None:
+    """A cameras table that declares no frame (written before frames were declared) is checked
+    by geometry: when the median box lies kilometres from every camera of its sample, the boxes
+    and the camera poses are in different frames (ego boxes against camera-to-global poses)."""
+    if cameras.frame is not None or not len(boxes) or not len(rig.samples):
+        return
+    sample = column_codes(boxes, "sample_token", rig.samples)
+    rows = np.flatnonzero(sample >= 0)
+    if not len(rows):
+        return
+    centre = np.stack([boxes.col(c).astype(np.float64)[rows] for c in ("x", "y", "z")], axis=1)
+    first = rig.offsets[sample[rows]]  # a sample's cameras sit within metres of each other: one is enough
+    distance = np.linalg.norm(centre - rig.trans[first], axis=1)
+    median = float(np.median(distance))
+    if median > FAR_FROM_CAMERAS_M:
+        raise LT3DError(f"stage '{stage}': the boxes lie {median / 1000:.1f} km (median) from their samples' cameras; "
+                        f"the boxes ({boxes.frame.value if boxes.frame else 'undeclared frame'}) and the cameras table "
+                        "(no frame declared) look like different frames (ego vs global?)")

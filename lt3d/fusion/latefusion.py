@@ -36,7 +36,8 @@ from scipy.optimize import linear_sum_assignment
 
 from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
-from lt3d.fusion.cameras import CameraRig, box_arrays, camera_rows, project_into_sample_cameras
+from lt3d.fusion.cameras import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry,
+                                 project_into_sample_cameras)
 from lt3d.fusion.projection import DEFAULT_NEAR_M
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
                                check_lidar, check_same_frame, class_counts)
@@ -188,6 +189,7 @@ class LateFusion(ComposableStage):
     def match(self, lidar: Table, evidence: Evidence) -> Matches:
         """Project, compute IoU per camera and assign one-to-one (no scores are fused here)."""
         rig = CameraRig.from_table(evidence.cameras)
+        check_frames_by_geometry(self.name, lidar, evidence.cameras, rig)
         cal = self.active_calibration
         classes = list(load_taxonomy(cal.taxonomy).classes)
         kept = lidar.col("score").astype(np.float64) > self.min_lidar_score

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lt3d.errors import LT3DError
-from lt3d.fusion.cameras import CameraRig, box_arrays, camera_boxes_to_2d, detections_per_camera
+from lt3d.fusion.cameras import (CameraRig, box_arrays, camera_boxes_to_2d, check_frames_by_geometry,
+                                 detections_per_camera)
 from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
                                check_lidar, check_same_frame, class_counts)
@@ -68,6 +69,7 @@ class Rescore(ComposableStage):
     def match_status(self, lidar: Table, evidence: Evidence) -> np.ndarray:
         """(N,) int8 status per LiDAR box: 1 match, 0 visible but unmatched, -1 visible in no camera."""
         rig = CameraRig.from_table(evidence.cameras)
+        check_frames_by_geometry(self.name, lidar, evidence.cameras, rig)
         boxes2d = self.evidence_2d(evidence, rig)
         labels = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(boxes2d, "label")))
         det_offsets, det_boxes, _ = detections_per_camera(boxes2d, rig, labels)

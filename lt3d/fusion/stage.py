@@ -185,8 +185,10 @@ def check_evidence_covers(stage: str, lidar: Table, evidence: Table | None, what
                           min_share: float = MIN_EVIDENCE_SHARE) -> None:
     """Evidence of other samples (another split's 2D boxes or cameras) would leave every box
     unmatched and exit 0: refuse when it covers fewer than ``min_share`` of the LiDAR table's
-    samples (its declared samples, or its distinct tokens)."""
-    if evidence is None or evidence is GIVEN:
+    samples. Checked where the evidence declares the samples it covers (what ``detect``, ``gt``
+    and the converters write): a hand-made table without that list may rightly hold no row of a
+    sample, and then nothing can be told from it."""
+    if evidence is None or evidence is GIVEN or evidence.samples is None:
         return
     samples = lidar.sample_list()
     if not samples:

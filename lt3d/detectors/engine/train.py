@@ -144,6 +144,37 @@ def _training_set(plugin, model, cfg, source, request: TrainRequest, ctx):
     return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
 
 
+def _resume_checkpoint(run_dir: Path, say: bool = True) -> dict:
+    """The payload ``--resume`` continues from: ``last.pt``, or where it is missing or unreadable
+    (cut by a full disk, an interrupt in an older version) the newest readable ``epoch_N.pt``,
+    named in one line; none readable is an LT3DError naming the run folder."""
+    def epoch_of(path: Path) -> int:
+        tail = path.stem.removeprefix("epoch_")
+        return int(tail) if tail.isdigit() else -1
+
+    last = run_dir / "last.pt"
+    candidates = [last, *sorted(run_dir.glob("epoch_*.pt"), key=epoch_of, reverse=True)]
+    problems = []
+    for path in candidates:
+        if not path.is_file():
+            continue
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many types on a cut or corrupt file
+            problems.append(f"{path.name}: {str(exc).splitlines()[0][:120]}")
+            continue
+        if not isinstance(payload, dict) or "model" not in payload:
+            problems.append(f"{path.name}: not an lt3d training checkpoint")
+            continue
+        if path != last and say:
+            print(f"train: --resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
+                  file=sys.stderr, flush=True)
+        return payload
+    if not problems:
+        raise LT3DError(f"--resume: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
+    raise LT3DError(f"--resume: no readable checkpoint in {run_dir} to resume from ({'; '.join(problems)})")
+
+
 def _stored_config(cls: type, stored: dict | None) -> dict | None:
     """A checkpoint's config as ``to_dict`` writes it today: fields added since the run was saved
     take their defaults (so an older run still resumes); an unreadable config stays as stored."""
@@ -166,9 +197,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     last = run_dir / "last.pt"
     resume_payload = None
     if request.resume:
-        if not last.is_file():
-            raise LT3DError(f"--resume: no checkpoint {last} to resume from")
-        resume_payload = torch.load(last, map_location="cpu", weights_only=True)
+        resume_payload = _resume_checkpoint(run_dir, ctx.is_main)
         current = to_dict(cfg)
         stored = _stored_config(type(cfg), resume_payload.get("config"))
         if stored != current:
@@ -281,8 +310,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                            "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "step": step}
                 if ema:
                     payload["model_raw"] = model.state_dict()
-                save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
+                # last.pt first: an interrupt between the two writes still leaves the newest
+                # epoch resumable.
                 save_checkpoint(payload, last)
+                save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
             distributed.barrier(ctx)
     finally:
         progress.close()
