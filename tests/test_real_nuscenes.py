@@ -246,19 +246,16 @@ def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_pa
     shifted = gt.with_column("x", gt.col("x") + 1.0).with_column("score", np.full(len(gt), 0.8))
     write_parquet(shifted, tmp_path / "b.parquet")
     token = gt.data.column("sample_token")[0].as_py()
-    import lt3d.tables.io as io
+    import lt3d.plotting as plotting
 
     figures = []
-    real_write = io.atomic_write_bytes
+    real_save = plotting.save_figure
 
-    def keep_figure(path, write, **kw):
-        import inspect
-
-        fig = inspect.currentframe().f_back.f_locals.get("fig")
+    def keep_figure(fig, path, *args, **kw):
         figures.append(fig)
-        return real_write(path, write, **kw)
+        return real_save(fig, path, *args, **kw)
 
-    monkeypatch.setattr(io, "atomic_write_bytes", keep_figure)
+    monkeypatch.setattr(plotting, "save_figure", keep_figure)
     code, out, err = run_cli("render", "--infos", nusc_pkl, "--sample", token, "--gt", tmp_path / "gt", "--pred",
                              tmp_path / "a.parquet", "--pred", tmp_path / "b.parquet", "-o", tmp_path / "r.png")
     assert code == 0, err

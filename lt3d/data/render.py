@@ -130,14 +130,16 @@ def check_frame(tables: list[tuple[str, Table | None]], frame: Frame, command: s
                             f"sensors are in the {frame.value} frame")
 
 
+LABEL_GAP_M = 6.0  # BEV labels closer than this (x) / half of it (y) to a drawn one are left out
+
 # One line style per prediction table (GT is solid), so several tables stay apart in one picture.
 PRED_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)))
 
 
 def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path: str | Path, gt: Table | None = None,
                   preds: list[tuple[str, Table]] | None = None, nsweeps: int = 1, score_min: float = 0.3,
-                  camera: str | None = None) -> Path:
-    """Write a PNG: BEV (ego-centred, x forward up) on the left, camera images with boxes on the right.
+                  camera: str | None = None, plot_style=None) -> Path:
+    """Write a figure: BEV (ego-centred, x forward up) on the left, camera images with boxes on the right.
 
     Args:
         ds: a nuScenes-format dataset, or a ``SampleView`` built by ``view_from_*`` (mmdet3d
@@ -146,21 +148,20 @@ def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path:
         gt: Boxes3D ground truth in the view's frame, e.g. GT_DIR/gt.parquet.
         preds: (name, Boxes3D) prediction tables, each in its own line style, with labels and scores.
         score_min: predictions below this score are not drawn.
-        camera: draw only this camera (default: up to six in a grid).
+        camera: draw only this camera (default: up to six in a grid; cameras without an image,
+            as AV2's sweeps have, are left out rather than drawn as empty panels).
+        plot_style: a ``lt3d.plotting.PlotStyle`` (format, dpi); default png at 150 dpi. The file's
+            extension follows the format.
     """
     view = ds if isinstance(ds, SampleView) else view_from_nuscenes(ds, sample_token, nsweeps)
     check_frame([("GT", gt), *(preds or [])], view.frame, "render")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lt3d.files import atomic_write_bytes
+    from lt3d.plotting import DEFAULT_STYLE, pyplot, save_figure
     from lt3d.taxonomy import load_taxonomy
 
+    plt = pyplot()
     frame2ego = view.frame2ego
     ego_pts = view.ego_points
-    cams = [c for c in view.cameras if camera is None or c.channel == camera]
+    cams = [c for c in view.cameras if (camera is None or c.channel == camera) and _has_image(c)]
     layers = [("GT", _boxes_of(gt, sample_token, None), "-")]
     layers += [(n, _boxes_of(t, sample_token, score_min), PRED_STYLES[i % len(PRED_STYLES)])
                for i, (n, t) in enumerate(preds or [])]
@@ -169,12 +170,16 @@ def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path:
         classes = list(load_taxonomy(tax_name).classes)
     except LT3DError:
         classes = []
-    fig = plt.figure(figsize=(18, 8))
-    grid = fig.add_gridspec(2, 4, width_ratios=[2.2, 1, 1, 1])
+    cams = cams[:6]
+    columns = min(3, len(cams))
+    fig = plt.figure(figsize=(8 + 4 * columns, 8))
+    grid = fig.add_gridspec(2, 1 + columns, width_ratios=[2.2, *([1] * columns)])
     ax = fig.add_subplot(grid[:, 0])
     keep = np.abs(ego_pts[:, :2]).max(axis=1) < BEV_RANGE_M
-    ax.scatter(-ego_pts[keep, 1], ego_pts[keep, 0], s=0.3, c=np.clip(ego_pts[keep, 2], -0.5, 3), cmap="viridis",
-               zorder=3)
+    # Points in light grey under the boxes: the boxes' class colours are what the picture is about.
+    ax.scatter(-ego_pts[keep, 1], ego_pts[keep, 0], s=0.2, c=np.clip(ego_pts[keep, 2], -0.5, 3), cmap="Greys",
+               vmin=-6, vmax=8, zorder=1, rasterized=True)
+    placed: list[tuple[float, float]] = []  # label positions so far: a label near another is left out
     class_colours, table_handles = {}, []
     frame_yaw = np.arctan2(frame2ego[1, 0], frame2ego[0, 0])
     for name, table, style in layers:
@@ -190,24 +195,28 @@ def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path:
         for i in range(len(table)):
             colour = _colour(classes.index(labels[i]) if labels[i] in classes else 19)
             ring = corners[i, [0, 1, 5, 4, 0], :2]
-            ax.plot(-ring[:, 1], ring[:, 0], linestyle=style, color=colour, linewidth=0.9, alpha=0.8)
+            ax.plot(-ring[:, 1], ring[:, 0], linestyle=style, color=colour, linewidth=1.4 if name == "GT" else 0.9,
+                    alpha=0.9, zorder=3 if name == "GT" else 4)
             class_colours[labels[i]] = colour
+            at = (-ego_center[i, 1], ego_center[i, 0])
             inside = np.abs(ego_center[i, :2]).max() < BEV_RANGE_M * 0.97
-            if name != "GT" and table.has("score") and inside:
-                ax.text(-ego_center[i, 1], ego_center[i, 0], f"{labels[i][:8]} {table.col('score')[i]:.2f}",
-                        fontsize=5, color=colour, clip_on=True)
+            crowded = any(abs(at[0] - x) < LABEL_GAP_M and abs(at[1] - y) < LABEL_GAP_M / 2 for x, y in placed)
+            if name != "GT" and table.has("score") and inside and not crowded:
+                ax.text(*at, f"{labels[i]} {table.col('score')[i]:.2f}", fontsize=5, color=colour, clip_on=True,
+                        zorder=5)
+                placed.append(at)
     ax.set(xlim=(-BEV_RANGE_M, BEV_RANGE_M), ylim=(-BEV_RANGE_M, BEV_RANGE_M), aspect="equal",
-           xlabel="-y, ego frame (m, left of the vehicle is negative)", ylabel="x, ego frame (m, forward)",
-           title=f"{sample_token[:24]}: LiDAR bird's-eye view")
+           xlabel="-y, ego frame (m, left of the vehicle is negative)", ylabel="x, ego frame (m, forward)")
+    ax.set_title(f"LiDAR bird's-eye view of sample\n{sample_token}", fontsize=9)
     first = ax.legend(handles=table_handles, fontsize=7, loc="upper left", title="tables", title_fontsize=7)
     ax.add_artist(first)
     ax.legend(handles=[plt.Line2D([], [], color=c, label=n) for n, c in sorted(class_colours.items())], fontsize=6,
               loc="lower left", ncol=2, title="classes", title_fontsize=6)
-    for k, cam in enumerate(cams[:6]):
-        cax = fig.add_subplot(grid[k // 3, 1 + k % 3])
-        image = cv2.imread(str(cam.image_path)) if str(cam.image_path) not in ("", ".") else None
+    for k, cam in enumerate(cams):
+        cax = fig.add_subplot(grid[k // columns, 1 + k % columns])
+        image = cv2.imread(str(cam.image_path))
         if image is None:
-            cax.set_title(f"{cam.channel}: no image", fontsize=8)
+            cax.set_title(f"{cam.channel}: unreadable image", fontsize=8)
             cax.axis("off")
             continue
         image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
@@ -215,10 +224,15 @@ def render_sample(ds: NuScenesDataset | SampleView, sample_token: str, out_path:
         cax.imshow(image)
         cax.set_title(cam.channel, fontsize=8)
         cax.axis("off")
-    out = Path(out_path)
-    atomic_write_bytes(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight"))
-    plt.close(fig)
-    return out
+    if not cams:
+        fig.text(0.72, 0.5, "no camera image for this sample\n(AV2 sweeps: images are taken at other times)",
+                 ha="center", va="center", fontsize=9, color="0.4")
+    return save_figure(fig, Path(out_path), plot_style or DEFAULT_STYLE)
+
+
+def _has_image(cam) -> bool:
+    path = str(cam.image_path)
+    return path not in ("", ".", "None") and Path(path).is_file()
 
 
 def _draw_projected(image: np.ndarray, layers, cam, classes) -> None:

@@ -35,8 +35,10 @@ from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
+from lt3d.detectors.models.towers import conv_tower
 from lt3d.detectors.ops.boxes2d import box_area, box_iou, clip_boxes, giou_loss, nms_2d, roi_align, soft_nms_2d
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
+from lt3d.detectors.ops.levels import assign_levels
 from lt3d.detectors.ops.losses import gaussian_focal_loss
 from lt3d.detectors.types import CameraFrame, Detections2D
 from lt3d.tables.schema import TableKind
@@ -107,12 +109,6 @@ def centernet2_presets() -> dict[str, CenterNet2Config]:
     return {"tiny": tiny, "small": small, "full": full}
 
 
-def assign_levels(sizes: np.ndarray, ranges: tuple[tuple[float, float], ...]) -> np.ndarray:
-    """(N,) object sizes (pixels) -> (N,) level index whose range holds them (clamped)."""
-    highs = np.array([hi for _, hi in ranges])
-    return np.minimum(np.searchsorted(highs, sizes, side="right"), len(ranges) - 1)
-
-
 @dataclass(frozen=True)
 class CenterNet2Targets:
     """First-stage heatmap / side-distance targets and padded GT for the second stage (numpy).
@@ -172,13 +168,6 @@ class CenterNet2Targets:
                 "reg_weight": np.concatenate(weight_maps), "gt_boxes": gt_boxes, "gt_labels": gt_labels}
 
 
-def _tower(channels: int, convs: int) -> nn.Sequential:
-    layers = []
-    for _ in range(convs):
-        layers += [nn.Conv2d(channels, channels, 3, padding=1), nn.GroupNorm(8, channels), nn.ReLU(inplace=True)]
-    return nn.Sequential(*layers)
-
-
 def encode_deltas(proposals: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     pw, ph = (proposals[:, 2] - proposals[:, 0]).clamp(min=1e-3), (proposals[:, 3] - proposals[:, 1]).clamp(min=1e-3)
     tw, th = (targets[:, 2] - targets[:, 0]).clamp(min=1e-3), (targets[:, 3] - targets[:, 1]).clamp(min=1e-3)
@@ -208,7 +197,7 @@ class CenterNet2(nn.Module):
         self.space = LabelSpace.build(taxonomy, cfg.hierarchy)
         self.encoder = ImageEncoder(cfg.encoder)
         c = cfg.encoder.fpn_channels
-        self.tower = _tower(c, cfg.head_convs)
+        self.tower = conv_tower(c, cfg.head_convs)
         self.heat = nn.Conv2d(c, 1, 3, padding=1)
         self.sides = nn.Conv2d(c, 4, 3, padding=1)
         nn.init.constant_(self.heat.bias, -4.6)  # prior objectness 0.01

@@ -23,7 +23,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.centernet2 import _tower, assign_levels
+from lt3d.detectors.models.towers import conv_tower
+from lt3d.detectors.ops.levels import assign_levels
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
@@ -154,8 +155,8 @@ class FCOS3D(nn.Module):
         self.space = LabelSpace.build(taxonomy, cfg.hierarchy)
         self.encoder = ImageEncoder(cfg.encoder)
         c = cfg.encoder.fpn_channels
-        self.cls_tower = _tower(c, cfg.head_convs)
-        self.reg_tower = _tower(c, cfg.head_convs)
+        self.cls_tower = conv_tower(c, cfg.head_convs)
+        self.reg_tower = conv_tower(c, cfg.head_convs)
         self.cls = nn.Conv2d(c, len(self.space.names), 3, padding=1)
         nn.init.constant_(self.cls.bias, -4.6)
         self.centerness = nn.Conv2d(c, 1, 3, padding=1)

@@ -27,7 +27,6 @@ from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.errors import LT3DError
-from lt3d.files import atomic_write_bytes
 from lt3d.parallel import quiet_worker_signals
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
@@ -87,17 +86,17 @@ def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int, say: boo
 
 
 def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The losses per step (log scale), a running mean, and a dotted line at each epoch's start."""
+    from lt3d.plotting import legend_outside, pyplot, save_figure
 
     with metrics_csv.open() as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
         return
+    plt = pyplot()
     steps = np.array([int(r["step"]) for r in rows])
-    fig, ax = plt.subplots(figsize=(7, 4))
+    epochs = np.array([int(r["epoch"]) for r in rows]) if "epoch" in rows[0] else np.ones(len(rows), int)
+    fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(steps, [float(r["loss"]) for r in rows], lw=0.6, alpha=0.4, label="loss")
     parts = json.loads(rows[0]["parts"])
     for name in parts:
@@ -105,14 +104,13 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     window = max(1, len(rows) // 50)
     smooth = np.convolve([float(r["loss"]) for r in rows], np.ones(window) / window, mode="valid")
     ax.plot(steps[window - 1:], smooth, color="k", lw=1.5, label=f"loss (mean of {window})")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    ax.set_yscale("log")
-    ax.set_title(f"training loss: {metrics_csv.parent.name}")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    atomic_write_bytes(out_png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
+    for k in np.flatnonzero(np.diff(epochs)) + 1:  # the first step of each later epoch
+        ax.axvline(steps[k], color="0.5", linestyle=":", linewidth=0.8)
+        ax.text(steps[k], 1.0, f" epoch {epochs[k]}", transform=ax.get_xaxis_transform(), fontsize=7,
+                va="top", color="0.35")
+    ax.set(xlabel="step", ylabel="loss", yscale="log", title=f"training loss: {metrics_csv.parent.name}")
+    legend_outside(ax)
+    save_figure(fig, out_png)
 
 
 def model_inputs(plugin, batch: dict) -> tuple:
