@@ -5,6 +5,7 @@ Torch is imported inside the commands only, so ``lt3d-fuse --help`` stays torch-
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -15,39 +16,56 @@ from lt3d.cli import app
 from lt3d.errors import LT3DError
 
 
-def resolve_config(plugin, preset: str, *, epochs=None, batch_size=None, lr=None, hierarchy=None, head=None,
-                   samples_per_epoch=None):
-    """The preset's config with the given CLI overrides (None keeps the preset's value)."""
-    from dataclasses import fields, replace
+def resolve_config(plugin, preset: str, *, config_file: Path | None = None, sets: list[str] | None = None,
+                   epochs=None, batch_size=None, lr=None, hierarchy=None, head=None, samples_per_epoch=None):
+    """The preset's config, then the ``--config`` file, then the shorthand flags (each a
+    ``--set``: ``--epochs 3`` is ``--set train.epochs=3``), then the ``--set`` assignments in
+    order (``lt3d.detectors.config_overrides``). None keeps the value."""
+    from lt3d.detectors.config_overrides import apply_config, read_config_file
 
     presets = plugin.presets()
     if preset not in presets:
         raise LT3DError(f"unknown preset '{preset}' for {plugin.name}; known: {', '.join(presets)}")
     cfg = presets[preset]
+    if head is not None and head not in ("group-free", "multi-group"):
+        raise LT3DError(f"--head must be group-free or multi-group, got '{head}'")
+    if head is not None and not hasattr(cfg, "head"):
+        raise LT3DError(f"{plugin.name} has no --head option")
+    shorthands = [f"{key}={json.dumps(value)}" for key, value in (
+        ("train.epochs", epochs), ("train.batch_size", batch_size), ("train.lr", lr),
+        ("train.samples_per_epoch", samples_per_epoch), ("hierarchy", hierarchy), ("head", head)) if value is not None]
+    file_data = read_config_file(config_file, plugin.name) if config_file is not None else None
+    cfg = apply_config(cfg, file_data, [*shorthands, *(sets or [])], str(config_file or "--set"))
     train = cfg.train
-    for name, value in (("epochs", epochs), ("batch_size", batch_size), ("samples_per_epoch", samples_per_epoch)):
+    for name, value in (("epochs", train.epochs), ("batch_size", train.batch_size),
+                        ("samples_per_epoch", train.samples_per_epoch)):
         if value is not None and value < 1:
-            raise LT3DError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    if lr is not None and not (lr > 0):
-        raise LT3DError(f"--lr must be > 0, got {lr}")
-    train = replace(train, **{k: v for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr),
-                                                ("samples_per_epoch", samples_per_epoch)) if v is not None})
-    names = {f.name for f in fields(cfg)}
-    changes = {"train": train}
-    if hierarchy is not None:
-        changes["hierarchy"] = hierarchy
-    if head is not None:
-        if "head" not in names:
-            raise LT3DError(f"{plugin.name} has no --head option")
-        if head not in ("group-free", "multi-group"):
-            raise LT3DError(f"--head must be group-free or multi-group, got '{head}'")
-        changes["head"] = head
-    return replace(cfg, **changes)
+            raise LT3DError(f"--{name.replace('_', '-')} (train.{name}) must be >= 1, got {value}")
+    if not (train.lr > 0):
+        raise LT3DError(f"--lr (train.lr) must be > 0, got {train.lr}")
+    return cfg
 
 
 @app.command("detectors")
-def detectors_command() -> None:
-    """List the detector plug-ins: modality, presets and output table kind."""
+def detectors_command(
+    name: Annotated[Optional[str], typer.Argument(help="A detector, for --show-config.")] = None,
+    show_config: Annotated[bool, typer.Option("--show-config", help="Print the detector's config as JSON (what "
+                                              "`train --config` reads and a run's config.json holds).")] = False,
+    preset: Annotated[str, typer.Option(help="The preset --show-config prints.")] = "tiny",
+) -> None:
+    """List the detector plug-ins (modality, presets, output table kind), or print one's config."""
+    if show_config or name is not None:
+        from lt3d.detectors import registry
+        from lt3d.detectors.config import to_dict
+
+        if name is None:
+            raise LT3DError("--show-config needs a detector name (lt3d-fuse detectors centerpoint --show-config)")
+        plugin = registry.get(name)
+        presets = plugin.presets()
+        if preset not in presets:
+            raise LT3DError(f"unknown preset '{preset}' for {name}; known: {', '.join(presets)}")
+        typer.echo(json.dumps(to_dict(presets[preset]), indent=1))
+        return
     from rich.console import Console
     from rich.table import Table as RichTable
 
@@ -74,12 +92,19 @@ def train_command(
     version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
     split: Annotated[str, typer.Option(help="Training split: train, mini_train, a splits.json name or a scene-list file.")] = "train",
     preset: Annotated[str, typer.Option(help="tiny (CPU, minutes) | small (CPU, ~1 h) | full (GPU).")] = "tiny",
-    epochs: Annotated[Optional[int], typer.Option(help="Override the preset's epochs.")] = None,
-    batch_size: Annotated[Optional[int], typer.Option(help="Samples per step (per process under torchrun).")] = None,
-    lr: Annotated[Optional[float], typer.Option(help="Peak learning rate.")] = None,
-    samples_per_epoch: Annotated[Optional[int], typer.Option(help="Samples drawn per epoch.")] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Override the preset's epochs (= --set train.epochs=N).")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(
+        help="Samples per step, per process under torchrun (= --set train.batch_size=N).")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Peak learning rate (= --set train.lr=X).")] = None,
+    samples_per_epoch: Annotated[Optional[int], typer.Option(
+        help="Samples drawn per epoch (= --set train.samples_per_epoch=N).")] = None,
     hierarchy: Annotated[Optional[bool], typer.Option("--hierarchy/--no-hierarchy", help="Coarse + object targets (default on).")] = None,
     head: Annotated[Optional[str], typer.Option(help="group-free | multi-group (CenterPoint).")] = None,
+    config: Annotated[Optional[Path], typer.Option(
+        "--config", help="A config file (TOML or JSON, e.g. a run's config.json) merged onto the preset.")] = None,
+    set_: Annotated[Optional[list[str]], typer.Option(
+        "--set", help="Override one field, by dotted path: --set train.lr=0.001 --set head_channels=96 (repeatable; "
+                      "applied after --config and the shorthand flags).")] = None,
     taxonomy: Annotated[str, typer.Option(help="Label taxonomy.")] = "nuscenes-lt3d",
     device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
     workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 2,
@@ -96,8 +121,8 @@ def train_command(
     from lt3d.data.nuscenes_version import resolve_version
 
     plugin = registry.get(detector)
-    cfg = resolve_config(plugin, preset, epochs=epochs, batch_size=batch_size, lr=lr, hierarchy=hierarchy, head=head,
-                         samples_per_epoch=samples_per_epoch)
+    cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
+                         hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)
     resolve_device(device)
     if workers < 0:
         raise LT3DError(f"--workers must be >= 0, got {workers}")

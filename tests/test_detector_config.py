@@ -1,0 +1,71 @@
+"""Configs a researcher can change (#31 §2): --config files and --set overrides, checked against the
+config dataclasses; a run's config.json is what --config reads back."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from lt3d.cli.detector_cmds import resolve_config
+from lt3d.detectors import registry
+from lt3d.errors import LT3DError
+
+
+def plain(cfg) -> dict:
+    """The config as JSON data, through dataclasses.asdict (not the code under test's to_dict)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+@pytest.mark.parametrize("name", ["centerpoint", "pointpillars", "fcos3d", "centernet2"])
+def test_show_config_round_trips_through_config(name, run_cli, tmp_path):
+    code, out, err = run_cli("detectors", name, "--show-config", "--preset", "small")
+    assert code == 0, err
+    preset = registry.get(name).presets()["small"]
+    assert json.loads(out) == plain(preset)
+    (tmp_path / "c.json").write_text(out)
+    assert resolve_config(registry.get(name), "tiny", config_file=tmp_path / "c.json") == preset
+
+
+def test_set_and_toml_override_fields_by_path(tmp_path):
+    plugin = registry.get("centerpoint")
+    tiny = plugin.presets()["tiny"]
+    cfg = resolve_config(plugin, "tiny", sets=["train.lr=0.001", "head_channels=96", "train.augment.flip=false",
+                                               "head=multi-group", "train.augment.paste_per_class=[1, 2, 3]"])
+    assert cfg.train.lr == 0.001 and cfg.head_channels == 96 and cfg.train.augment.flip is False
+    assert cfg.head == "multi-group" and cfg.train.augment.paste_per_class == (1, 2, 3)
+    assert cfg.train.epochs == tiny.train.epochs and cfg.grid == tiny.grid  # everything else the preset's
+    toml = tmp_path / "run.toml"
+    toml.write_text("head_channels = 32\n[train]\nepochs = 2\n")
+    cfg = resolve_config(plugin, "tiny", config_file=toml, epochs=5, sets=["train.batch_size=2"])
+    # Order: preset, file, shorthand flags, --set.
+    assert cfg.head_channels == 32 and cfg.train.epochs == 5 and cfg.train.batch_size == 2
+
+
+@pytest.mark.parametrize("sets, message", [
+    (["train.lrr=1"], "unknown config key 'train.lrr' (fields of TrainConfig: epochs, batch_size, lr"),
+    (["head_channels=abc"], "'head_channels' must be an integer, not 'abc'"),
+    (["train=3"], "'train' is a table of fields (epochs, batch_size"),
+    (["train.augment.flip=1"], "'train.augment.flip' must be true or false, not 1"),
+    (["lr"], "--set takes key=value"),
+    (["train.epochs=0"], "(train.epochs) must be >= 1, got 0"),
+])
+def test_a_bad_override_is_one_line_naming_it(sets, message, run_cli, world, tmp_path):
+    with pytest.raises(LT3DError) as exc:
+        resolve_config(registry.get("centerpoint"), "tiny", sets=sets)
+    assert message in str(exc.value)
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", "--set", sets[0])
+    assert code == 1 and len(err.strip().splitlines()) == 1 and message in err and not (tmp_path / "r").exists()
+
+
+def test_a_runs_config_json_is_what_config_reads_back(trained):
+    """The shared two-epoch run was trained with shorthand flags; its config.json, read back with
+    --config, gives the checkpoint's config exactly."""
+    import torch
+
+    stored = torch.load(trained / "last.pt", map_location="cpu", weights_only=True)["config"]
+    again = resolve_config(registry.get("centerpoint"), "tiny", config_file=trained / "config.json")
+    assert plain(again) == json.loads(json.dumps(stored)) == json.loads((trained / "config.json").read_text())["config"]
+    with pytest.raises(LT3DError, match="the config of a centerpoint run, not fcos3d"):
+        resolve_config(registry.get("fcos3d"), "tiny", config_file=trained / "config.json")
