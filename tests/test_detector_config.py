@@ -10,6 +10,7 @@ import pytest
 
 from lt3d.cli.detector_cmds import resolve_config
 from lt3d.detectors import registry
+from conftest import FAST
 from lt3d.errors import LT3DError
 
 
@@ -69,3 +70,45 @@ def test_a_runs_config_json_is_what_config_reads_back(trained):
     assert plain(again) == json.loads(json.dumps(stored)) == json.loads((trained / "config.json").read_text())["config"]
     with pytest.raises(LT3DError, match="the config of a centerpoint run, not fcos3d"):
         resolve_config(registry.get("fcos3d"), "tiny", config_file=trained / "config.json")
+
+
+@pytest.mark.train
+def test_eval_during_training_writes_metrics_and_best(world, run_cli, tmp_path):
+    """--val-split val --eval-every 1: a row per epoch in val_metrics.csv, equal to what detect +
+    eval give for that epoch's checkpoint; best.pt is the best epoch's; the curve is drawn."""
+    import csv
+
+    run = tmp_path / "run"
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--val-split", "val",
+                           "--eval-every", 1)
+    assert code == 0, err
+    assert "train: val after epoch 1: Many" in err
+    rows = list(csv.DictReader((run / "val_metrics.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2] and (run / "val_curve.png").is_file()
+    code, _, err = run_cli("gt", "--dataroot", world, "--split", "val", "-o", tmp_path / "gt_val")
+    assert code == 0, err
+    for row in rows:
+        epoch = row["epoch"]
+        code, _, err = run_cli("detect", "centerpoint", "--checkpoint", run / f"epoch_{epoch}.pt", "--dataroot",
+                               world, "--split", "val", "-o", tmp_path / f"val{epoch}.parquet", "--workers", 0)
+        assert code == 0, err
+        code, _, err = run_cli("eval", "--gt", tmp_path / "gt_val", "--pred", tmp_path / f"val{epoch}.parquet",
+                               "-o", tmp_path / f"eval{epoch}", "--plots", "none", "-q")
+        assert code == 0, err
+        groups = json.loads((tmp_path / f"eval{epoch}" / "metrics_summary.json").read_text())["lt3d"]["groups"]
+        for g in ("Many", "All"):
+            logged, scored = float(row[g]), groups[g]["0"]
+            assert logged == pytest.approx(scored, abs=1e-6) or (logged != logged and scored is None)
+    best_epoch = max(rows, key=lambda r: float(r["All"]) if r["All"] != "nan" else -1)["epoch"]
+    import torch
+
+    best = torch.load(run / "best.pt", map_location="cpu", weights_only=True)
+    assert best["epoch"] == int(best_epoch)
+
+
+@pytest.mark.parametrize("split, message", [("test", "the test split is where figures are reported"),
+                                            ("train", "is the training split")])
+def test_eval_during_training_refuses_the_reported_and_the_training_split(split, message, world, run_cli, tmp_path):
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST,
+                           "--val-split", split)
+    assert code == 1 and message in err and not (tmp_path / "r").exists()

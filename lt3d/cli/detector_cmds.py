@@ -111,8 +111,14 @@ def train_command(
     seed: Annotated[int, typer.Option(help="Seed of the initialisation, sampling and augmentation.")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --output from last.pt.")] = False,
     threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
+    val_split: Annotated[Optional[str], typer.Option(
+        help="Evaluate on this held-out split during training (never the training split or test).")] = None,
+    eval_every: Annotated[int, typer.Option(help="With --val-split: epochs between evaluations (and the last).")] = 1,
+    best_metric: Annotated[str, typer.Option(help="With --val-split: the group whose metric picks best.pt "
+                                             "(Many, Medium, Few, All).")] = "All",
 ) -> None:
-    """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end."""
+    """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end; with
+    --val-split, evaluation every --eval-every epochs (val_metrics.csv, best.pt, val_curve.png)."""
     import torch
 
     from lt3d.detectors import registry
@@ -138,13 +144,49 @@ def train_command(
     if plugin.modality == "lidar" and source.sweeps_used < cfg.train.nsweeps:
         typer.echo(f"note: {dataroot} has {source.sweeps_used} sweep(s) per keyframe; the preset asks for "
                    f"{cfg.train.nsweeps}, so {source.sweeps_used} are used", err=True)
+    validation = None
+    if val_split is not None:
+        validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
-    last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume))
+    last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume,
+                                                   validation=validation))
     unit = "images" if plugin.modality == "camera" else "samples"
     seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
             else f"{cfg.train.epochs} epochs")
     typer.echo(f"trained {detector} ({preset}) on a split of {len(source)} {unit} ({seen}) in "
                f"{time.time() - start:.0f} s; checkpoint {last}")
+
+
+def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str, taxonomy: str, every: int,
+                metric: str):
+    """The held-out split's source and GT for evaluation during training."""
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.data.gt_dir import GTDir
+    from lt3d.data.nuscenes import NuScenesDataset
+    from lt3d.data.nuscenes_version import resolve_version
+    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors.engine.validation import Validation, check_split
+
+    check_split(val_split, split)
+    Validation(None, None, every, metric, val_split)  # the option checks, before any data is read
+    version = resolve_version(dataroot, version)
+    ds = NuScenesDataset(dataroot, version)
+    samples = ds.split_samples(val_split)
+    if not samples:
+        raise LT3DError(f"--val-split {val_split} has no samples in {dataroot} ({version})")
+    tables = ds.gt_tables(samples, taxonomy)
+    gt = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+    if plugin.modality == "camera":
+        from dataclasses import replace
+
+        from lt3d.detectors.data.camera_sources import open_camera_source
+
+        source = open_camera_source(image_wh=cfg.image_wh, dataroot=dataroot, version=version, split=val_split,
+                                    taxonomy=taxonomy)
+        gt = replace(gt, gt2d=project_gt_2d(gt.gt, gt.cameras))
+    else:
+        source = NuScenesLidarSource(dataroot, version, val_split, cfg.train.nsweeps, taxonomy)
+    return Validation(source, gt, every, metric, val_split)
 
 
 @app.command("detect")

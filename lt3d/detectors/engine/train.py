@@ -26,8 +26,10 @@ from lt3d.detectors.data.paste import PasteDatabase
 from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
+from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
 from lt3d.errors import LT3DError
 from lt3d.parallel import quiet_worker_signals
+from lt3d.tables.schema import TableKind
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
 
@@ -44,6 +46,7 @@ class TrainRequest:
     seed: int = 0
     resume: bool = False
     progress: bool = True
+    validation: Validation | None = None  # evaluation during training (engine/validation.py)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -191,6 +194,9 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     """
     device = resolve_device(request.device)
     ctx = distributed.setup(request.device)
+    if request.validation is not None and ctx.enabled:
+        raise LT3DError("--eval-every runs in a single process; under torchrun evaluate the epoch checkpoints "
+                        "with lt3d-fuse detect and eval")
     run_dir = request.run_dir
     last = run_dir / "last.pt"
     resume_payload = None
@@ -312,13 +318,30 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 # epoch resumable.
                 save_checkpoint(payload, last)
                 save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
+                if request.validation is not None and request.validation.due(epoch + 1, tcfg.epochs):
+                    _validate(plugin.name, last, run_dir, epoch + 1, step, request)
             distributed.barrier(ctx)
     finally:
         progress.close()
     if ctx.is_main:
         _loss_curve(metrics_csv, run_dir / "loss_curve.png")
+        if request.validation is not None:
+            plot_curves(run_dir, "AP@0.5" if plugin.output_kind is TableKind.BOXES2D else "mAP (LCA 0)")
     distributed.shutdown(ctx)
     return last
+
+
+def _validate(detector: str, last: Path, run_dir: Path, epoch: int, step: int, request: TrainRequest) -> None:
+    """Score the epoch's checkpoint on the validation split; keep it as best.pt when its metric is
+    the best so far; one line on stderr."""
+    validation = request.validation
+    metrics = evaluate_checkpoint(detector, last, validation, request.device)
+    best = record(run_dir, epoch, step, metrics, validation.metric)
+    if best:
+        keep_best(last, run_dir)
+    text = " ".join(f"{g} {v:.4f}" for g, v in metrics.items())
+    print(f"train: {validation.split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}",
+          file=sys.stderr, flush=True)
 
 
 class _Ema:

@@ -1,0 +1,127 @@
+"""Evaluation during training: every N epochs the saved checkpoint is run over a held-out split
+and scored with the project's evaluator (LT3D mAP at LCA 0 for 3D detectors, COCO AP@0.5 for 2D
+ones), through the same code as ``lt3d-fuse detect`` and ``eval``/``eval2d``.
+
+Results go to ``val_metrics.csv`` beside the per-step ``metrics.csv`` (one row per evaluation:
+epoch, step, the group metrics), the best checkpoint by the chosen group metric to ``best.pt``,
+and the curves to ``val_curve.png``. The split is chosen on: it must be neither the training split
+nor ``test``, the split headline figures are reported on.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from lt3d.data.gt_dir import GTDir
+from lt3d.errors import LT3DError
+
+GROUPS = ("Many", "Medium", "Few", "All")
+VAL_FILE = "val_metrics.csv"
+REPORTED_SPLIT = "test"
+
+
+@dataclass(frozen=True)
+class Validation:
+    """``source``: the split's detector source (the training source's kind); ``gt``: its GT
+    (``gt``/``frames``/``bike_racks`` for 3D, ``cameras``/``gt2d`` for 2D); ``every``: epochs
+    between evaluations (the last epoch is always evaluated); ``metric``: the group whose value
+    picks ``best.pt``; ``split``: its name, for messages."""
+
+    source: object
+    gt: GTDir
+    every: int
+    metric: str = "All"
+    split: str = "val"
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise LT3DError(f"--eval-every must be >= 1, got {self.every}")
+        if self.metric not in GROUPS:
+            raise LT3DError(f"--best-metric must be one of {', '.join(GROUPS)}, got '{self.metric}'")
+        if self.split == REPORTED_SPLIT:
+            raise LT3DError(f"--val-split {REPORTED_SPLIT}: the test split is where figures are reported; evaluate "
+                            "during training on val (settings are chosen there)")
+
+    def due(self, epoch: int, epochs: int) -> bool:
+        """Whether to evaluate after ``epoch`` (1-based) of ``epochs``."""
+        return epoch % self.every == 0 or epoch == epochs
+
+
+def check_split(val_split: str, train_split: str) -> None:
+    if val_split == train_split:
+        raise LT3DError(f"--val-split {val_split} is the training split; evaluate on a held-out split (val)")
+
+
+def evaluate_checkpoint(detector: str, checkpoint: Path, validation: Validation, device: str = "cpu") -> dict[str, float]:
+    """Group metrics of ``checkpoint`` on the validation split: LT3D mAP at LCA 0 (3D) or COCO
+    AP@0.5 (2D) per Many/Medium/Few/All."""
+    from lt3d.detectors.engine.checkpoint import load_checkpoint
+    from lt3d.detectors.engine.detect import detect
+    from lt3d.detectors.engine.detect_camera import detect_images
+    from lt3d.tables.schema import TableKind
+
+    ck = load_checkpoint(detector, checkpoint)
+    run = detect_images if ck.plugin.modality == "camera" else detect
+    table = run(ck, validation.source, device=device)
+    if table.kind is TableKind.BOXES2D:
+        from lt3d.eval.image.evaluate import evaluate_2d
+
+        summary = evaluate_2d(validation.gt, table, ck.taxonomy).summary
+        return {g: float(summary["groups"][g]["ap50"]) for g in GROUPS if g in summary["groups"]}
+    from lt3d.eval.evaluate import evaluate
+
+    gt = validation.gt
+    report = evaluate(gt.gt, table, frames=gt.frames, bike_racks=gt.bike_racks)
+    return {g: v for g, v in report.groups.items() if g in GROUPS}
+
+
+def record(run_dir: Path, epoch: int, step: int, metrics: dict[str, float], metric: str) -> bool:
+    """Append a row to ``val_metrics.csv``; returns whether ``metric`` is the best so far (NaN
+    never is)."""
+    path = run_dir / VAL_FILE
+    rows = read_rows(path)
+    rows = [r for r in rows if int(r["epoch"]) < epoch]  # a resumed run rewrites what follows
+    previous = [float(r[metric]) for r in rows if r.get(metric) not in (None, "", "nan")]
+    value = metrics.get(metric, float("nan"))
+    rows.append({"epoch": epoch, "step": step, **{g: f"{metrics.get(g, float('nan')):.6f}" for g in GROUPS}})
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["epoch", "step", *GROUPS])
+        writer.writeheader()
+        writer.writerows(rows)
+    return value == value and (not previous or value > max(previous))
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def keep_best(last: Path, run_dir: Path) -> Path:
+    best = run_dir / "best.pt"
+    tmp = run_dir / ".best.pt.tmp"
+    shutil.copyfile(last, tmp)
+    tmp.replace(best)
+    return best
+
+
+def plot_curves(run_dir: Path, metric_name: str) -> Path | None:
+    """The group metrics against the epoch (``val_curve.png``)."""
+    from lt3d.plotting import legend_outside, pyplot, save_figure
+
+    rows = read_rows(run_dir / VAL_FILE)
+    if not rows:
+        return None
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    epochs = [int(r["epoch"]) for r in rows]
+    for group in GROUPS:
+        ax.plot(epochs, [float(r[group]) for r in rows], marker="o", label=group)
+    ax.set(xlabel="epoch", ylabel=metric_name, title=f"validation during training: {run_dir.name}")
+    ax.set_xticks(epochs)
+    legend_outside(ax)
+    return save_figure(fig, run_dir / "val_curve.png")
