@@ -116,6 +116,8 @@ def train_command(
     eval_every: Annotated[int, typer.Option(help="With --val-split: epochs between evaluations (and the last).")] = 1,
     best_metric: Annotated[str, typer.Option(help="With --val-split: the group whose metric picks best.pt "
                                              "(Many, Medium, Few, All).")] = "All",
+    amp: Annotated[bool, typer.Option("--amp", help="Mixed precision: float16 autocast + GradScaler on CUDA, "
+                                      "bfloat16 autocast on CPU.")] = False,
 ) -> None:
     """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end; with
     --val-split, evaluation every --eval-every epochs (val_metrics.csv, best.pt, val_curve.png)."""
@@ -149,12 +151,14 @@ def train_command(
         validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
     last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume,
-                                                   validation=validation))
+                                                   validation=validation, amp=amp))
     unit = "images" if plugin.modality == "camera" else "samples"
     seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
             else f"{cfg.train.epochs} epochs")
     typer.echo(f"trained {detector} ({preset}) on a split of {len(source)} {unit} ({seen}) in "
                f"{time.time() - start:.0f} s; checkpoint {last}")
+    if device.startswith("cuda"):
+        typer.echo(f"peak GPU memory {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB")
 
 
 def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str, taxonomy: str, every: int,

@@ -280,7 +280,9 @@ class CenterNet2(nn.Module):
         for lv, (f, s) in enumerate(zip(feats, self.strides)):
             sel = torch.nonzero(levels == lv).squeeze(1)
             if len(sel):
-                pooled[sel] = roi_align(f, rois[sel], roi_batch[sel], s, self.cfg.roi_size, self.cfg.roi_sampling_ratio)
+                # .to: under autocast the pyramid's levels may come out in different dtypes.
+                pooled[sel] = roi_align(f, rois[sel], roi_batch[sel], s, self.cfg.roi_size,
+                                        self.cfg.roi_sampling_ratio).to(pooled.dtype)
         hidden = self.roi_fc(pooled)
         return self.roi_cls(hidden), self.roi_box(hidden)
 

@@ -47,6 +47,12 @@ class TrainRequest:
     resume: bool = False
     progress: bool = True
     validation: Validation | None = None  # evaluation during training (engine/validation.py)
+    amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
+
+
+def amp_dtype_for(device: torch.device) -> torch.dtype:
+    """The autocast dtype of ``--amp``: float16 on CUDA (with a GradScaler), bfloat16 on CPU."""
+    return torch.float16 if device.type == "cuda" else torch.bfloat16
 
 
 def resolve_device(device: str) -> torch.device:
@@ -258,6 +264,9 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         optimizer.load_state_dict(resume_payload["optimizer"])
         scheduler.load_state_dict(resume_payload["scheduler"])
         start_epoch, step = int(resume_payload["epoch"]), int(resume_payload["step"])
+    amp_dtype = amp_dtype_for(device) if request.amp else None
+    # fp16 gradients underflow without loss scaling; bf16 keeps float32's exponent range.
+    scaler = torch.amp.GradScaler(device.type, enabled=amp_dtype is torch.float16)
     net = model
     if ctx.enabled:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[ctx.local_rank] if device.type == "cuda" else None)
@@ -281,22 +290,28 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             order = indices_for(epoch)
             loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
                                                  worker_init_fn=quiet_worker_signals, num_workers=request.workers,
-                                                 collate_fn=collate_fn, drop_last=True, persistent_workers=False)
+                                                 collate_fn=collate_fn, drop_last=True, persistent_workers=False,
+                                                 pin_memory=device.type == "cuda")
             net.train()
             rows = []
             for batch in loader:
                 t0 = time.time()
-                batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-                out = net(*model_inputs(plugin, batch))
-                losses = model.loss(out, batch, reduce)
-                loss = losses["loss"]
+                batch = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+                # Forward and loss under autocast (CenterNet2's second stage runs inside its loss);
+                # autocast keeps reductions, logs and exps in float32.
+                with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
+                    out = net(*model_inputs(plugin, batch))
+                    losses = model.loss(out, batch, reduce)
+                loss = losses["loss"].float()
                 if not distributed.all_true(ctx, bool(torch.isfinite(loss).item())):
                     raise LT3DError(f"training diverged: the loss is not finite at step {step + 1} (epoch {epoch + 1});"
                                     f" the last good checkpoint is {last if last.exists() else 'none (first epoch)'}")
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                scaler.scale(loss).backward()
+                scaler.unscale_(optimizer)  # clip the true gradients, not the scaled ones
                 torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-                optimizer.step()
+                scaler.step(optimizer)
+                scaler.update()
                 scheduler.step()
                 step += 1
                 if ema:

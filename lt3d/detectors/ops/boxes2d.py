@@ -6,6 +6,7 @@ at (row r, column c) is centred at ((c + 0.5) s, (r + 0.5) s)).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -47,22 +48,23 @@ def _apart_by_label(boxes: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 def nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, iou_threshold: float) -> torch.Tensor:
     """Greedy NMS within each label (boxes of different labels never suppress each other).
 
-    Returns kept indices in descending score order. The classes are separated by offsetting each
-    label's boxes far apart, so one pass handles them all.
+    Returns kept indices in descending score order, on the boxes' device. The classes are
+    separated by offsetting each label's boxes far apart, so one pass handles them all. The IoU
+    matrix is computed on the boxes' device and copied to the host once: the greedy pass then
+    costs no device synchronisation per box (on CUDA each ``suppressed[i]`` test would be one).
     """
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     shifted = _apart_by_label(boxes, labels)
     order = torch.argsort(scores, descending=True, stable=True)
-    iou = box_iou(shifted[order], shifted[order])
-    n = len(order)
-    suppressed = torch.zeros(n, dtype=torch.bool, device=boxes.device)
+    over = (box_iou(shifted[order], shifted[order]) > iou_threshold).cpu().numpy()
+    suppressed = np.zeros(len(order), dtype=bool)
     keep = []
-    for i in range(n):  # n is at most a few hundred candidates per image
+    for i in range(len(order)):  # at most a few hundred candidates per image
         if suppressed[i]:
             continue
         keep.append(i)
-        suppressed |= iou[i] > iou_threshold
+        suppressed |= over[i]
     return order[torch.tensor(keep, dtype=torch.long, device=boxes.device)]
 
 
@@ -124,11 +126,12 @@ def roi_align(feature: torch.Tensor, rois: torch.Tensor, roi_batch: torch.Tensor
     gx = (x + 0.5) / w * 2 - 1
     gy = (y + 0.5) / h * 2 - 1
     grid = torch.stack([gx[:, None, :].expand(r, n, n), gy[:, :, None].expand(r, n, n)], dim=-1)  # (R,n,n,2)
+    grid = grid.to(feature.dtype)  # under autocast the features may be bf16/fp16 and the boxes float32
     out = feature.new_zeros((r, c, n, n))
     for i in torch.unique(roi_batch).tolist():
         sel = torch.nonzero(roi_batch == i).squeeze(1)
         g = grid[sel].reshape(1, len(sel) * n, n, 2)
         sampled = F.grid_sample(feature[i:i + 1], g, mode="bilinear", padding_mode="zeros", align_corners=False)
-        out[sel] = sampled.view(c, len(sel), n, n).permute(1, 0, 2, 3)
+        out[sel] = sampled.view(c, len(sel), n, n).permute(1, 0, 2, 3).to(out.dtype)  # autocast: grid_sample is fp32
     # One sample per bin is its own mean; avg_pool2d(kernel 1) would only copy it (2.5% of a step).
     return out if sampling_ratio == 1 else F.avg_pool2d(out, sampling_ratio)
