@@ -46,7 +46,7 @@ def test_nms_2d_equals_the_textbook_greedy_loop(seed):
 
 
 def test_amp_uses_bf16_on_cpu_and_fp16_on_cuda():
-    from lt3d.detectors.engine.train import amp_dtype_for
+    from lt3d.detectors.engine.device import amp_dtype_for
 
     assert amp_dtype_for(torch.device("cpu")) is torch.bfloat16
     assert amp_dtype_for(torch.device("cuda")) is torch.float16

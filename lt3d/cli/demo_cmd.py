@@ -172,7 +172,7 @@ def _print_results(results: dict, n_samples: int, what: str, split: str) -> None
     from rich.console import Console
     from rich.table import Table as RichTable
 
-    from lt3d.eval.report import format_ap
+    from lt3d.eval.numbers import format_ap
 
     table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} held-out {split} samples; {what}",
                       caption=f"group means average the classes with {split} GT (n/a: none has any)")

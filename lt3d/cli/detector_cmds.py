@@ -125,7 +125,8 @@ def train_command(
 
     from lt3d.detectors import registry
     from lt3d.detectors.data.sources import NuScenesLidarSource
-    from lt3d.detectors.engine.train import TrainRequest, resolve_device, train
+    from lt3d.detectors.engine.device import resolve_device
+    from lt3d.detectors.engine.train import TrainRequest, train
     from lt3d.data.nuscenes_version import resolve_version
 
     plugin = registry.get(detector)
@@ -225,7 +226,7 @@ def detect_command(
     from lt3d.detectors.data.sources import open_source
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.detect import detect
-    from lt3d.detectors.engine.train import resolve_device
+    from lt3d.detectors.engine.device import resolve_device
 
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")

@@ -60,7 +60,7 @@ def print_report(summary: dict, cfg) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
-    from lt3d.eval.report import format_ap
+    from lt3d.eval.numbers import format_ap
 
     lt3d = summary["lt3d"]
     table = RichTable(title=f"{cfg.name}: per-class results", show_lines=False)

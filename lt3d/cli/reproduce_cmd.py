@@ -90,7 +90,7 @@ def _row(summary: dict) -> dict[str, float]:
 
 
 def _write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict) -> str:
-    from lt3d.eval.report import format_ap
+    from lt3d.eval.numbers import format_ap
     from lt3d.files import write_text
 
     head = "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " |"

@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
 from lt3d.eval.config import TP_METRICS, EvalConfig
 from lt3d.eval.metrics import CONFUSION_THRESHOLD_M
-from lt3d.eval.report import EvalReport, format_ap
+from lt3d.eval.numbers import format_ap
 from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save_figure
+
+
+class EvalReport(Protocol):
+    """What the plots read of an ``lt3d.eval.report.EvalReport`` (named here, not imported: the
+    report's ``plot`` method calls these functions)."""
+
+    summary: dict[str, Any]
+    details: dict[str, Any]
+
+    @property
+    def mean_ap(self) -> float: ...
 
 _TP_UNITS = {"trans_err": "m", "scale_err": "1-IoU", "orient_err": "rad", "vel_err": "m/s", "attr_err": "1-acc"}
 

@@ -3,25 +3,14 @@
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from lt3d.eval.accumulate import MetricData
+from lt3d.eval.numbers import format_ap, json_safe
 
 PLOT_SETS = ("none", "summary", "all")
-
-
-def json_safe(value: Any) -> Any:
-    """NaN/inf -> None, recursively (JSON has no NaN)."""
-    if isinstance(value, float):
-        return None if not math.isfinite(value) else value
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    return value
 
 
 @dataclass(frozen=True)
@@ -139,8 +128,3 @@ class EvalReport:
         if plots != "none":
             paths += self.plot(out / "plots", plots=plots, plot_format=plot_format, dpi=dpi)
         return paths
-
-
-def format_ap(value: float, digits: int = 3, scale: float = 1.0) -> str:
-    """An AP for tables and plots: ``n/a`` when NaN (a group whose classes have no GT)."""
-    return "n/a" if value != value else f"{scale * value:.{digits}f}"

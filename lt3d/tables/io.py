@@ -60,10 +60,3 @@ def write_parquet(table: Table, path: str | Path) -> None:
     """Write a table with its metadata, atomically."""
     arrow = table.to_arrow()
     atomic_write_bytes(path, lambda tmp: pq.write_table(arrow, tmp))
-
-
-
-
-# TEMP-SESSION11: names moved to lt3d.files / lt3d.convert.formats, kept importable while a
-# background training started before the move still runs (its lazy imports resolve here).
-from lt3d.files import atomic_output_dir, atomic_write_bytes, write_text  # noqa: E402,F401

@@ -18,7 +18,7 @@ from lt3d.detectors.config import to_dict
 from lt3d.detectors.data.dataset import InferenceSet, collate
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import LoadedCheckpoint, build_model
-from lt3d.detectors.engine.train import resolve_device
+from lt3d.detectors.engine.device import resolve_device
 from lt3d.detectors.ops.attributes import speed_attributes
 from lt3d.detectors.types import Detections
 from lt3d.tables.provenance import training_record

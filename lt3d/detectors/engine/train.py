@@ -26,6 +26,7 @@ from lt3d.detectors.data.paste import PasteDatabase
 from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
+from lt3d.detectors.engine.device import amp_dtype_for, resolve_device
 from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
 from lt3d.errors import LT3DError
 from lt3d.parallel import quiet_worker_signals
@@ -48,19 +49,6 @@ class TrainRequest:
     progress: bool = True
     validation: Validation | None = None  # evaluation during training (engine/validation.py)
     amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
-
-
-def amp_dtype_for(device: torch.device) -> torch.dtype:
-    """The autocast dtype of ``--amp``: float16 on CUDA (with a GradScaler), bfloat16 on CPU."""
-    return torch.float16 if device.type == "cuda" else torch.bfloat16
-
-
-def resolve_device(device: str) -> torch.device:
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise LT3DError(f"--device {device}: CUDA is not available on this machine (use --device cpu)")
-    if not (device == "cpu" or device.startswith("cuda")):
-        raise LT3DError(f"--device must be cpu or cuda[:N], got '{device}'")
-    return torch.device(device)
 
 
 def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:

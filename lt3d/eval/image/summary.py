@@ -67,7 +67,7 @@ class Eval2DReport:
     def write(self, out_dir: str | Path, plots: bool = True, style=None) -> list[Path]:
         """metrics_summary.json and (``plots``) a PR figure per group, in ``style`` (a
         ``lt3d.plotting.PlotStyle``; default png at 150 dpi)."""
-        from lt3d.eval.report import json_safe
+        from lt3d.eval.numbers import json_safe
         from lt3d.files import write_text
 
         out = Path(out_dir)
