@@ -14,10 +14,18 @@ from lt3d.tables.provenance import samples_digest
 
 @pytest.fixture(scope="module")
 def halves():
+    """Two splits of a simulated world; every table declares its split's samples, as the tables
+    detect and gt write do."""
+    from dataclasses import replace
+
     from test_latefusion import split_world
 
     _, parts = split_world(40)
-    return parts
+    out = []
+    for part in parts:
+        tokens = tuple(part[4].col("sample_token"))  # the split's frames
+        out.append(tuple(t if t is None else replace(t, samples=tokens) for t in part))
+    return out
 
 
 def test_evidence_of_another_split_is_refused(halves):
