@@ -17,6 +17,7 @@ import torch
 
 from lt3d.detectors.data.dataset import TrainingSet, collate
 from lt3d.detectors.data.sources import NuScenesLidarSource
+from lt3d.detectors.centerpoint import box_code_at_targets
 from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
 
 
@@ -37,10 +38,7 @@ def main() -> None:
         batch = collate([data[i] for i in range(len(src))])
         with torch.no_grad():
             out = model(batch["points"], batch["batch_index"], batch["batch_size"])
-        b, g, c, h, w = out["box"].shape
-        box = out["box"].view(b, g, c, h * w)
-        rows = torch.arange(b)[:, None].expand_as(batch["ind"])
-        pred = box[rows, batch["group"], :, batch["ind"]].numpy()[..., 8:10]
+        pred = box_code_at_targets(out, batch).numpy()[..., 8:10]
         target = batch["code"].numpy()[..., 8:10]
         known = batch["code_weight"].numpy()[..., 8] > 0
         speed = np.hypot(target[..., 0], target[..., 1])

@@ -42,7 +42,7 @@ def test_detect_writes_attributes_from_the_predicted_speed(trained, world, tmp_p
 def test_centerpoint_learns_the_speed_of_a_few_moving_objects(overfit_centerpoint):
     """Overfit two frames (3 sweeps each) with the tiny preset's velocity settings: at the centres
     of the moving GT objects (> 1 m/s) the predicted BEV velocity is within 0.3 m/s (median)."""
-    from lt3d.detectors.centerpoint import centerpoint_presets
+    from lt3d.detectors.centerpoint import box_code_at_targets, centerpoint_presets
 
     tiny = centerpoint_presets()["tiny"]
     assert tiny.velocity_weight == 1.0 and tiny.backbone.lag_scale == 10.0
@@ -50,10 +50,7 @@ def test_centerpoint_learns_the_speed_of_a_few_moving_objects(overfit_centerpoin
     assert model.cfg.velocity_weight == 1.0 and model.encoder.pillars.lag_scale == 10.0
     with torch.no_grad():
         out = model(batch["points"], batch["batch_index"], batch["batch_size"])
-    b, g, c, h, w = out["box"].shape
-    box = out["box"].view(b, g, c, h * w)
-    rows = torch.arange(b)[:, None].expand_as(batch["ind"])
-    pred = box[rows, batch["group"], :, batch["ind"]].numpy()[..., 8:10]
+    pred = box_code_at_targets(out, batch).numpy()[..., 8:10]
     target = batch["code"].numpy()[..., 8:10]
     known = batch["code_weight"].numpy()[..., 8] > 0
     moving = known & (np.hypot(*np.moveaxis(target, -1, 0)) > 1.0)

@@ -144,6 +144,15 @@ class CenterTargets:
         return {"heatmap": heatmap, "ind": ind, "group": group, "code": code, "code_weight": weight}
 
 
+
+def box_code_at_targets(out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor]) -> torch.Tensor:
+    """(B, max_objects, 10) the head's box code at each target object's centre cell and task
+    group: what the regression loss compares with ``targets["code"]`` (velocity in [..., 8:10])."""
+    b, g, c, h, w = out["box"].shape
+    box = out["box"].view(b, g, c, h * w)
+    rows = torch.arange(b, device=box.device)[:, None].expand_as(targets["ind"])
+    return box[rows, targets["group"], :, targets["ind"]]
+
 class CenterPoint(nn.Module):
     """Pillar CenterPoint. See the module docstring; the engine contract is in ``lt3d.detectors.base``."""
 
@@ -170,10 +179,7 @@ class CenterPoint(nn.Module):
     def loss(self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t) -> dict[str, torch.Tensor]:
         num_objects = count_mean((targets["code_weight"][..., 0] > 0).sum().to(out["heatmap"].dtype)).clamp(min=1.0)
         heatmap = gaussian_focal_loss(out["heatmap"], targets["heatmap"]) / num_objects
-        b, g, c, h, w = out["box"].shape
-        box = out["box"].view(b, g, c, h * w)
-        rows = torch.arange(b, device=box.device)[:, None].expand_as(targets["ind"])
-        pred = box[rows, targets["group"], :, targets["ind"]]  # (B, M, 10)
+        pred = box_code_at_targets(out, targets)
         reg = weighted_l1(pred, targets["code"], targets["code_weight"]) / num_objects
         return {"loss": heatmap + self.cfg.reg_weight * reg, "heatmap": heatmap, "box": reg}
 
