@@ -298,7 +298,14 @@ def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
                              tmp_path / "out", "--allow-missing-samples", "--ranges", "0,20,40")
     assert code == 0, err
     names = {p.name for p in (tmp_path / "out" / "plots").iterdir()}
-    assert {"ap_by_class.png", "ap_vs_distance.png", "confusion_pedestrian.png", "car_pr.png", "car_tp.png"} <= names
+    # The default figures are the summary set; --plots all adds each class's PR and TP curves.
+    assert {"ap_by_class.png", "ap_vs_distance.png", "confusion_pedestrian.png"} <= names
+    assert "car_pr.png" not in names
+    code, out_all, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o",
+                                 tmp_path / "all", "--allow-missing-samples", "--plots", "all", "--plot-format", "svg",
+                                 "-q")
+    assert code == 0, err
+    assert {"car_pr.svg", "car_tp.svg", "ap_by_class.svg"} <= {p.name for p in (tmp_path / "all" / "plots").iterdir()}
     summary = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
     assert set(summary) >= {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
                             "nd_score", "cfg", "lt3d"}

@@ -218,6 +218,7 @@ def test_av2_feather_in_and_out_of_the_stage_commands(av2_root, run_cli, tmp_pat
     assert code == 1 and "is written as .parquet, .json (nuScenes results), .feather or .csv" in err
 
 
+@pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
 def test_outputs_are_never_replaced_silently_and_name_their_inputs(world_dir, run_cli, tmp_path):
     """#28: `filter --radius 4` after `filter --preset nuscenes-lt3d --radius 4` used to overwrite
     the first output (both defaulted to cp.filter-r4.parquet); an existing output is now refused

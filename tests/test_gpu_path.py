@@ -52,6 +52,7 @@ def test_amp_uses_bf16_on_cpu_and_fp16_on_cuda():
     assert amp_dtype_for(torch.device("cuda")) is torch.float16
 
 
+@pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
 def test_bf16_autocast_forward_stays_close_to_float32(world):
     """The CenterPoint tiny forward under CPU bf16 autocast agrees with float32 to bf16 precision."""
     from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets

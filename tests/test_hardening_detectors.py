@@ -17,6 +17,7 @@ def world_copy(world, tmp_path):
     return copy
 
 
+@pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
 def test_a_truncated_lidar_file_is_named(world_copy, run_cli, tmp_path):
     """A keyframe cut from ~500 kB to 1,003 bytes used to read as a 50-point cloud, exit 0."""
     victim = sorted((world_copy / "samples" / "LIDAR_TOP").iterdir())[0]
@@ -34,6 +35,7 @@ def test_a_truncated_lidar_file_is_named(world_copy, run_cli, tmp_path):
     assert code == 1 and "only 50 points" in err and victim.name in err and not out.exists()
 
 
+@pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
 def test_training_on_a_taxonomy_the_data_does_not_have_is_refused(world, run_cli, tmp_path):
     """`train --taxonomy av2` on a nuScenes world used to train on 0 GT boxes, exit 0."""
     run = tmp_path / "run"
@@ -44,6 +46,7 @@ def test_training_on_a_taxonomy_the_data_does_not_have_is_refused(world, run_cli
     assert not (run / "last.pt").exists() and not (run / "paste_db.npz").exists()
 
 
+@pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
 def test_resume_survives_a_corrupt_last_checkpoint(trained, world, run_cli, tmp_path):
     """A corrupt last.pt used to end --resume in a torch traceback; the newest readable epoch
     checkpoint is used instead (said in one line), and none readable is one error line."""
@@ -95,3 +98,19 @@ def test_an_interrupted_reproduce_step_exits_with_the_signal_status(monkeypatch,
     with pytest.raises(SystemExit) as exc:
         Study(tmp_path, lambda msg: None).run(["gt", "--help"], None, "a step")
     assert exc.value.code == 130
+
+
+def test_messages_name_the_cause(run_cli, tmp_path):
+    """A v1.01-train table folder is named with the --version that reads it; a JSON list that is
+    not COCO says it was read as COCO and why."""
+    root = tmp_path / "lyft"
+    (root / "v1.01-train").mkdir(parents=True)
+    (root / "v1.01-train" / "sample.json").write_text("[]")
+    code, _, err = run_cli("gt", "--dataroot", root, "--split", "val", "-o", tmp_path / "gt")
+    assert code == 1 and "its table folder is v1.01-train: pass --version v1.01-train" in err
+    listed = tmp_path / "boxes.json"
+    listed.write_text('[{"translation": [0, 0, 0]}]')
+    code, _, err = run_cli("info", listed)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and "read as COCO detections: the JSON is a list" in lines[0]
+    assert "--from" not in lines[0]  # info has no --from to blame

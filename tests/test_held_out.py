@@ -98,8 +98,10 @@ def test_a_fused_table_still_knows_its_detectors(detected, tmp_path, run_cli):
     code, _, err = run_cli("filter", "--lidar", detected / "cp_train.parquet", "--rgb", detected / "cp_train.parquet",
                            "--radius", 2, "-o", fused)
     assert code == 0, err
-    entry = read_parquet(fused).provenance[-1]
+    provenance = read_parquet(fused).provenance
+    entry = next(p for p in reversed(provenance) if "stage" in p)  # the last entry is the command's inputs
     assert entry["stage"] == "filter" and entry["evidence_training"][0]["detector"] == "centerpoint"
+    assert provenance[-1]["tool"] == "lt3d-fuse filter" and set(provenance[-1]["inputs"]) == {"lidar", "rgb"}
     code, _, err = run_cli("eval", "--gt", detected / "gt_train", "--pred", fused, "-o", tmp_path / "e", "--no-plots", "-q")
     assert code == 1 and "detector centerpoint" in err and "--allow-train-overlap" in err
 

@@ -102,6 +102,7 @@ def test_wrong_argument_types_are_one_sentence(example):
     assert lt3d.Filter(radius_m=2.0 if best is None else best).radius_m == 2.0
 
 
+@pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
 def test_reports_write_what_the_cli_writes(example, fused_report, tmp_path):
     _, _, report = fused_report
     written = report.write(tmp_path / "report", plots="summary", plot_format="svg")

@@ -11,7 +11,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
-from lt3d.convert.formats import Fmt, check_given_format, input_format, read_table
+from lt3d.convert.formats import Fmt, check_given_format, read_table
 
 
 class Kind(str, Enum):
@@ -71,7 +71,7 @@ def info(
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
     import numpy as np
 
-    table = read_table(table_path, input_format(table_path, ""), taxonomy=taxonomy, kind=kind.value if kind else None)
+    table = read_table(table_path, taxonomy=taxonomy, kind=kind.value if kind else None, format_hint="")
     summary: dict = {
         "path": str(table_path),
         "kind": table.kind.value,
@@ -116,7 +116,7 @@ def validate(
     failures: list[str] = []
     for path in tables:
         try:
-            table = read_table(path, input_format(path, ""), taxonomy=taxonomy, kind=kind.value if kind else None)
+            table = read_table(path, taxonomy=taxonomy, kind=kind.value if kind else None, format_hint="")
         except LT3DError as exc:
             failures.extend(exc.problems)
             continue

@@ -101,7 +101,7 @@ def output_format(path: Path) -> Fmt:
 
 def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str | None = None,
                kind: TableKind | str | None = None, image_map: Path | None = None, infos: Path | None = None,
-               dictionary_strings: bool = False) -> Table:
+               dictionary_strings: bool = False, format_hint: str = "; pass --from") -> Table:
     """Any table lt3d reads: lt3d Parquet, a nuScenes results JSON, AV2 feather/CSV, COCO
     detections, 2D CSV or a folder of ``<token>@<CAM>.txt`` files, an mmdet3d ``results.pkl``.
 
@@ -115,12 +115,15 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
         image_map: COCO input: image id -> sample token and camera.
         infos: mmdet3d results.pkl input: the infos it was computed on.
         dictionary_strings: Parquet only, as for ``read_parquet``.
+        format_hint: appended to the error when the extension names no format (a command
+            without ``--from`` passes "").
     """
     from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
     path = Path(path)
-    fmt = input_format(path) if fmt is None else Fmt(fmt)
+    guessed = fmt is None
+    fmt = input_format(path, format_hint) if fmt is None else Fmt(fmt)
     kind = TableKind(kind) if kind is not None else None
     if image_map is not None and fmt is not Fmt.coco:
         raise LT3DError(f"--image-map applies to COCO input; {path} is read as {fmt.value}")
@@ -153,7 +156,15 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
     if fmt is Fmt.coco:
         from lt3d.convert.coco import read_coco_detections
 
-        return read_coco_detections(path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map)
+        try:
+            return read_coco_detections(path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map)
+        except LT3DError as exc:
+            if not guessed:
+                raise
+            # The format was guessed from the file's start: say so, or a list of something else
+            # fails with a COCO complaint that names no cause.
+            raise LT3DError(f"{exc} (read as COCO detections: the JSON is a list or has 'annotations'/'images'; a "
+                            "nuScenes results file is an object with 'results')") from None
     raise NotImplementedError(fmt)
 
 def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None) -> Fmt:
