@@ -344,6 +344,19 @@ def test_mmdet3d_results_pkl_converts_with_its_infos(nusc_pkl, run_cli, tmp_path
     for col in ("x", "y", "z", "length", "width", "height", "yaw", "vx", "vy"):
         np.testing.assert_allclose(got.col(col), gt.col(col), atol=2e-4, err_msg=col)  # float32 tensors
     np.testing.assert_allclose(got.col("score"), scores.numpy(), rtol=1e-6)
+    # Evaluated without --protocol, the converted 10-class results are scored by the nuscenes
+    # protocol (#28: this used to fail with "not 'nuscenes-lt3d' as --taxonomy says").
+    code, _, err = run_cli("gt", "--infos", nusc_pkl, "-o", tmp_path / "gt")
+    assert code == 0, err
+    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "r.parquet", "-o", tmp_path / "ev",
+                             "--plots", "none", "-q")
+    assert code == 0, err
+    assert "eval: protocol nuscenes (" in out
+    summary = json.loads((tmp_path / "ev" / "metrics_summary.json").read_text())
+    assert summary["cfg"]["name"] == "nuscenes"
+    # The boxes are the GT itself, so every class with GT scores high (not all exactly 1: the
+    # evaluator's GT filters keep fewer pedestrians than the predictions hold; AP 0.90 here).
+    assert all(summary["label_aps"][c]["0.5"] >= 0.9 for c, n in summary["lt3d"]["num_gt"].items() if n > 0)
     # Without the infos there are no tokens or poses; a pickle with anything but data is refused.
     code, _, err = run_cli("convert", tmp_path / "results.pkl", "-o", tmp_path / "x.parquet")
     assert code == 1 and "needs --infos" in err
