@@ -49,7 +49,13 @@ def docs_data(tmp_path_factory):
     return root, names
 
 
-@pytest.mark.parametrize("where, code", _snippets(), ids=[w for w, _ in _snippets()])
+def _marked(where: str, code: str):
+    """The README's snippets run in the default tier; the docs pages' in CI's long tier (slow),
+    which keeps the default tier under 3 minutes."""
+    return pytest.param(where, code, id=where, marks=() if where.startswith("README") else pytest.mark.slow)
+
+
+@pytest.mark.parametrize("where, code", [_marked(w, c) for w, c in _snippets()])
 def test_every_python_snippet_runs(where, code, docs_data, monkeypatch):
     root, names = docs_data
     monkeypatch.chdir(root)

@@ -29,6 +29,7 @@ def test_usage_errors_exit_2_with_a_message(run_cli):
     assert code == 2 and "Invalid value" in err
 
 
+@pytest.mark.slow  # fresh interpreters: CI's long tier; the default tier stays under 3 minutes
 def test_without_torch_the_light_commands_run_and_the_detectors_say_what_to_install(small_tables, tmp_path):
     """torch is the optional 'detectors' extra. With it absent (blocked in sys.modules), eval and the
     fusion stages work and a detector command says what to install, in one line."""
@@ -49,6 +50,7 @@ def test_without_torch_the_light_commands_run_and_the_detectors_say_what_to_inst
                                       "'lt3d-fuse[detectors]' (the CPU wheel: pip install torch==2.13.0)")
 
 
+@pytest.mark.slow  # fresh interpreters: CI's long tier; the default tier stays under 3 minutes
 def test_commands_do_not_import_pandas_and_to_pandas_still_works(small_tables, tmp_path):
     """pyarrow imports pandas at its first array (0.2-0.4 s of start-up); the command line settles
     that probe without pandas. Checked in a fresh process: a filter and an eval leave pandas

@@ -139,12 +139,15 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None
     """Evaluate the unfiltered LiDAR table and the filter at each radius.
 
     Args:
-        lidar, rgb: Boxes3D predictions (the filtered detector, the RGB evidence).
-        gt, frames, bike_racks: as for ``evaluate`` (``read_gt_dir`` gives all three).
+        lidar: Boxes3D predictions of the detector the filter thins out.
+        rgb: Boxes3D RGB detections, the filter's evidence.
+        gt: Boxes3D ground truth, as for ``evaluate`` (``read_gt`` gives it with the next two).
+        frames: the Frames table of the evaluated samples.
         cfg: a protocol name or an ``EvalConfig``.
         radii: radii in metres (>= 0, finite).
         base: the filter whose radius is swept (classes, class-agnostic, min RGB score);
             default ``Filter()``: every class.
+        bike_racks: bicycle racks (nuScenes) for the bike-rack filter.
         workers: forked evaluation processes (default: CPU count).
         title: what was swept, for the plot (e.g. "CenterPoint + FCOS3D, val").
 
