@@ -266,9 +266,12 @@ def test_real_av2_logs(av2_root, run_cli, tmp_path):
             np.testing.assert_array_equal(counted, gt.col("num_lidar_pts"))  # exact, every cuboid
     code, _, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "av2gt")
     assert code == 0, err
-    code, _, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", av2_root / "eval_toy" / "detections.feather",
-                           "-o", tmp_path / "ev", "--protocol", "av2-lt3d", "--no-plots", "-q")
-    assert code == 1 and "not in the ground truth" in err  # the toy detections belong to fake logs
+    # Without --protocol: the feather's AV2 labels pick av2-lt3d (#28), and the toy detections,
+    # which belong to fake logs, are refused as samples the GT lacks.
+    code, out, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", av2_root / "eval_toy" / "detections.feather",
+                             "-o", tmp_path / "ev", "--no-plots", "-q")
+    assert code == 1 and "not in the ground truth" in err
+    assert "eval: protocol av2-lt3d (the predictions use AV2 classes" in out
     # The GT as predictions (with scores), without --protocol: an AV2 GT_DIR picks av2-lt3d, and the
     # console leads with av2's own metrics, with no NDS built from AVE/AAE placeholders.
     from lt3d.tables import read_parquet, write_parquet
