@@ -13,7 +13,7 @@ from lt3d.eval.numbers import format_ap
 from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save_figure
 
 
-class EvalReport(Protocol):
+class ReportView(Protocol):
     """What the plots read of an ``lt3d.eval.report.EvalReport`` (named here, not imported: the
     report's ``plot`` method calls these functions)."""
 
@@ -32,7 +32,7 @@ def _title(cfg: EvalConfig, text: str) -> str:
     return f"{text} ({cfg.name}{level})"
 
 
-def _no_gt_note(ax, report: EvalReport, cls: str) -> bool:
+def _no_gt_note(ax, report: ReportView, cls: str) -> bool:
     """A note instead of an empty panel for a class without GT in the evaluated split."""
     if report.summary["lt3d"]["num_gt"].get(cls, 0) > 0:
         return False
@@ -42,7 +42,7 @@ def _no_gt_note(ax, report: EvalReport, cls: str) -> bool:
     return True
 
 
-def plot_pr_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+def plot_pr_curves(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
                    style: PlotStyle = DEFAULT_STYLE) -> None:
     plt = pyplot()
     for cls in cfg.class_names:
@@ -61,7 +61,7 @@ def plot_pr_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list
         save_figure(fig, out / f"{cls}_pr", style, written)
 
 
-def plot_tp_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+def plot_tp_curves(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
                    style: PlotStyle = DEFAULT_STYLE) -> None:
     plt = pyplot()
     for cls in cfg.class_names:
@@ -86,7 +86,7 @@ def plot_tp_curves(report: EvalReport, cfg: EvalConfig, out: Path, written: list
         save_figure(fig, out / f"{cls}_tp", style, written)
 
 
-def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+def plot_ap_bars(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
                    style: PlotStyle = DEFAULT_STYLE) -> None:
     """AP per class at every LCA level, classes ordered and shaded by Many/Medium/Few."""
     plt = pyplot()
@@ -117,7 +117,7 @@ def plot_ap_bars(report: EvalReport, cfg: EvalConfig, out: Path, written: list[P
     save_figure(fig, out / "ap_by_class", style, written)
 
 
-def plot_confusion(report: EvalReport, out: Path, written: list[Path],
+def plot_confusion(report: ReportView, out: Path, written: list[Path],
                    style: PlotStyle = DEFAULT_STYLE) -> None:
     """Per coarse class: the share of each predicted class's matched boxes per GT class, with the
     count in each cell; a predicted class with no match at all is hatched "no matches" (not 0)."""
@@ -147,7 +147,7 @@ def plot_confusion(report: EvalReport, out: Path, written: list[Path],
         save_figure(fig, out / f"confusion_{coarse}", style, written)
 
 
-def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written: list[Path],
+def plot_ap_vs_distance(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
                    style: PlotStyle = DEFAULT_STYLE) -> None:
     per_range = report.summary["lt3d"].get("per_range")
     if not per_range:
@@ -162,7 +162,7 @@ def plot_ap_vs_distance(report: EvalReport, cfg: EvalConfig, out: Path, written:
     save_figure(fig, out / "ap_vs_distance", style, written)
 
 
-def write_plots(report: EvalReport, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True, *,
+def write_plots(report: ReportView, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True, *,
                 plot_format: str = "png", dpi: int = 150) -> list[Path]:
     """The plots into ``out_dir``; returns the written paths. ``per_class=False`` leaves out the
     per-class PR and TP-error curves (two figures per class, most of the cost) and keeps the
