@@ -145,6 +145,7 @@ def test_flip_mirrors_image_intrinsics_and_boxes():
     assert np.sin(g.boxes[0, 6]) == pytest.approx(np.sin(box[0, 6]), abs=1e-6)
 
 
+@pytest.mark.slow  # heavier model runs: CI's long tier; the default tier stays under 3 minutes
 @pytest.mark.parametrize("name", ["fcos3d", "centernet2"])
 def test_models_on_a_real_nuscenes_image(nusc_infos, name):
     """Shapes and a finite loss (and gradients) on the real CAM_FRONT image, with its projected GT."""
@@ -233,6 +234,7 @@ def test_fcos3d_overfits_a_few_frames(world, tmp_path):
     assert recall >= 0.5, recall
 
 
+@pytest.mark.slow  # heavier model runs: CI's long tier; the default tier stays under 3 minutes
 def test_centernet2_class_score_weight_is_a_weighted_geometric_mean():
     """w = 0 scores every class with the proposal's objectness, w = 1 with the second stage's class
     probability alone, and any w with P(O)^(1-w) P(C|O)^w of the two."""
@@ -254,6 +256,7 @@ def test_centernet2_class_score_weight_is_a_weighted_geometric_mean():
         torch.testing.assert_close(scores[w], scores[0.0] ** (1 - w) * scores[1.0] ** w)
 
 
+@pytest.mark.slow  # heavier model runs: CI's long tier; the default tier stays under 3 minutes
 @pytest.mark.parametrize("soft_nms_sigma", [0.0, 0.5])
 def test_centernet2_test_flip_makes_detection_mirror_equivariant(soft_nms_sigma):
     """With ``test_flip`` the detections of a mirrored image are the mirrored detections of the image

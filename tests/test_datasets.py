@@ -80,6 +80,7 @@ def test_lidar_counts_and_sweep_aggregation(synth_root):
     assert np.median(np.abs(global_z[global_z < 0.2])) < 0.05
 
 
+@pytest.mark.slow  # generates a second world: CI's long tier; the default tier stays under 3 minutes
 def test_generation_is_deterministic(synth_root, tmp_path):
     generate(tmp_path, SynthConfig(**{**SMALL.__dict__, "scenes": 1, "splits": None}))
     a = json.loads((synth_root / "v1.0-mini" / "sample_annotation.json").read_text())
