@@ -3,9 +3,13 @@ by code. Used by ``table`` and ``validate`` alike (so neither imports the other 
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+
+from lt3d.errors import LT3DError
 
 
 def plain_strings(data: pa.Table) -> pa.Table:
@@ -45,17 +49,21 @@ def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -
 FRAME_KINDS = ("arrow", "pandas", "polars")
 
 
+def optional_module(name: str, what: str):
+    """The optional extra ``name`` (pandas, polars), or an LT3DError saying that ``what`` needs it
+    and how to install it."""
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        raise LT3DError(f"{what} needs {name} (pip install 'lt3d-fuse[{name}]')") from None
+
+
 def as_frame(data: pa.Table, to: str = "arrow"):
     """``data`` as the frame a caller asked for: the Arrow table itself, or a pandas or polars
     DataFrame (each an optional extra; a missing one is an LT3DError naming the install)."""
-    from lt3d.errors import LT3DError
-
     if to == "arrow":
         return data
     if to not in FRAME_KINDS:
         raise LT3DError(f"to must be one of {', '.join(FRAME_KINDS)}, not {to!r}")
-    try:
-        module = __import__(to)
-    except ImportError:
-        raise LT3DError(f"a {to} frame needs {to} (pip install 'lt3d-fuse[{to}]')") from None
+    module = optional_module(to, f"a {to} frame")
     return data.to_pandas() if to == "pandas" else module.from_arrow(data)

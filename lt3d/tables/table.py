@@ -7,7 +7,6 @@ new table, inputs are never mutated; code works on whole columns (iteration yiel
 from __future__ import annotations
 
 import html
-import importlib
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
@@ -32,7 +31,7 @@ from lt3d.tables.schema import (
     TableKind,
     infer_kind,
 )
-from lt3d.tables.arrow import plain_strings, string_codes
+from lt3d.tables.arrow import optional_module, plain_strings, string_codes
 from lt3d.tables.metadata import TableMetadata, decode_metadata, metadata_from_dict
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 from lt3d.taxonomy import infer_taxonomy, load_taxonomy
@@ -165,7 +164,7 @@ class Table:
         """The rows as a pandas DataFrame; the lt3d metadata (kind, frame, taxonomy, provenance,
         samples, extra) rides in ``df.attrs['lt3d']``, which ``Table.from_pandas`` reads back.
         Needs pandas (``pip install 'lt3d-fuse[pandas]'``)."""
-        _require("pandas", "Table.to_pandas")
+        optional_module("pandas", "Table.to_pandas")
         frame = self.to_arrow().to_pandas()
         frame.attrs["lt3d"] = decode_metadata(self.metadata(), "table").as_dict()
         return frame
@@ -174,7 +173,7 @@ class Table:
         """The rows as a polars DataFrame (zero-copy through Arrow). Polars frames hold no
         metadata: keep the Table, or pass ``like=table`` to ``Table.from_polars`` to restore kind,
         frame, taxonomy, provenance and samples. Needs polars (``pip install 'lt3d-fuse[polars]'``)."""
-        pl = _require("polars", "Table.to_polars")
+        pl = optional_module("polars", "Table.to_polars")
         return pl.from_arrow(self.to_arrow())
 
     @classmethod
@@ -205,7 +204,7 @@ class Table:
         """A validated table from a pandas DataFrame with the schema's columns. The lt3d metadata
         ``to_pandas`` put in ``df.attrs['lt3d']`` is read back; ``kind`` and ``metadata``
         (frame, taxonomy, provenance, samples, extra) given here take precedence."""
-        _require("pandas", "Table.from_pandas")
+        optional_module("pandas", "Table.from_pandas")
         import pandas as pd
 
         if not isinstance(df, pd.DataFrame):
@@ -219,7 +218,7 @@ class Table:
                     **metadata: Any) -> Table:
         """A validated table from a polars DataFrame with the schema's columns; ``like`` (a Table)
         lends its kind, frame, taxonomy, provenance and samples, ``kind``/``metadata`` override."""
-        pl = _require("polars", "Table.from_polars")
+        pl = optional_module("polars", "Table.from_polars")
         if not isinstance(df, pl.DataFrame):
             raise LT3DError(f"Table.from_polars needs a polars DataFrame, not a {type(df).__name__}")
         stored = decode_metadata(like.metadata(), "like") if like is not None else TableMetadata()
@@ -236,13 +235,6 @@ class Table:
         if all(t.samples is not None for t in tables):
             samples = tuple(dict.fromkeys(s for t in tables for s in t.samples))  # type: ignore[union-attr]
         return replace(first, data=data, samples=samples)
-
-
-def _require(module: str, what: str):
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        raise LT3DError(f"{what} needs {module} (pip install 'lt3d-fuse[{module}]')") from None
 
 
 METADATA_FIELDS = ("frame", "taxonomy", "provenance", "samples", "extra")
