@@ -34,7 +34,7 @@ _LAZY = {
     "write_parquet": "lt3d.tables.io",
     "read_table": "lt3d.convert.formats",
     "write_table": "lt3d.convert.formats",
-    "read_gt": "lt3d.data.gt_dir",
+    "read_gt": "lt3d.tables.gt_dir",
     "Evidence": "lt3d.fusion.stage",
     "Pipeline": "lt3d.fusion.stage",
     "Filter": "lt3d.fusion.filter",

@@ -288,7 +288,7 @@ def bench_eval2d(n_samples: int) -> None:
 
     sys.path.insert(0, str(REPO))
     from lt3d.data.frames import cameras_table
-    from lt3d.data.gt_dir import GTDir
+    from lt3d.tables.gt_dir import GTDir
     from lt3d.eval.image.evaluate import evaluate_2d
     from lt3d.tables.schema import TableKind
     from lt3d.tables.table import table_from_columns

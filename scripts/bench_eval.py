@@ -73,7 +73,7 @@ print(time.perf_counter() - t0)
 EVAL_PARTS = """
 import sys, tempfile, time
 t0 = time.perf_counter()
-from lt3d.data.gt_dir import read_gt_dir
+from lt3d.tables.gt_dir import read_gt_dir
 from lt3d.eval import evaluate, load_config
 from lt3d.convert.formats import read_boxes3d
 t1 = time.perf_counter()
@@ -271,7 +271,7 @@ print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20)
 def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int) -> None:
     """The same full report as a user runs it: the case written as a GT_DIR and a predictions
     Parquet, then ``lt3d-fuse eval --protocol nuscenes-lt3d --no-plots`` in fresh processes."""
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables.io import write_parquet
 
     with tempfile.TemporaryDirectory(prefix="lt3d-bench-report-") as tmp:
@@ -375,7 +375,7 @@ def startup(repeats: int) -> None:
     interpreter and to importing the evaluator (numpy, pyarrow, numba)."""
     bare = float(np.median([timed_process([sys.executable, "-c", "pass"]) for _ in range(repeats)]))
     help_s = float(np.median([timed_process([LT3D_FUSE, "--help"]) for _ in range(repeats)]))
-    imports = float(np.median([timed_process([sys.executable, "-c", "import lt3d.eval.evaluate, lt3d.data.gt_dir"])
+    imports = float(np.median([timed_process([sys.executable, "-c", "import lt3d.eval.evaluate, lt3d.tables.gt_dir"])
                                for _ in range(repeats)]))
     print(f"start-up (median of {repeats}): `lt3d-fuse --help` {help_s:.3f} s; bare `python -c pass` {bare:.3f} s; "
           f"importing the evaluator and the GT reader {imports:.3f} s", flush=True)

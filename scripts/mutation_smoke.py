@@ -52,7 +52,7 @@ MUTATIONS = (
              '  2.0,\n  4.0\n', '  2.0,\n  3.0\n', EVAL_PARITY),
     Mutation("lt3d-debris-range-40", "lt3d/taxonomy/data/nuscenes-lt3d.json",
              '"debris": 30\n', '"debris": 40\n', EVAL_PARITY),
-    Mutation("projection-cx-cy-swapped", "lt3d/fusion/projection.py",
+    Mutation("projection-cx-cy-swapped", "lt3d/cameras/projection.py",
              "u = fx * corners_cam[i, 0] / z + cx\n            v = fy * corners_cam[i, 1] / z + cy",
              "u = fx * corners_cam[i, 0] / z + cy\n            v = fy * corners_cam[i, 1] / z + cx",
              FUSION_NO_REAL),

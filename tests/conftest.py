@@ -131,7 +131,7 @@ def run_cli(capsys):
 
 def write_simulated_tables(root: Path, n_samples: int, seed: int, lidar_per_sample: int, rgb_per_sample: int) -> Path:
     """A simulated world under ``root``: GT_DIR ``gt`` and ``lidar``/``rgb``/``b2d`` detection tables."""
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
     from lt3d.tables import write_parquet
 

@@ -28,7 +28,7 @@ def _snippets() -> list[tuple[str, str]]:
 @pytest.fixture(scope="module")
 def docs_data(tmp_path_factory):
     """What the snippets name: simulated train and val tables, and the files ``gt/``, ``cp.parquet``."""
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
     from lt3d.tables import write_parquet
 

@@ -281,7 +281,7 @@ def test_unknown_protocol_and_bad_ranges():
 
 @pytest.mark.slow
 def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet
 
     case = make_case(n_samples=6, seed=8)
@@ -340,7 +340,7 @@ def test_custom_taxonomy_and_config_files(tmp_path):
 
 
 def test_eval_cli_reads_nuscenes_json_predictions(tmp_path, run_cli):
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet
 
     case = make_case(n_samples=8, seed=9)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lt3d.data.frames import cameras_table
-from lt3d.data.gt_dir import GTDir, write_gt_dir
+from lt3d.tables.gt_dir import GTDir, write_gt_dir
 from lt3d.errors import LT3DError
 from lt3d.eval.image.evaluate import evaluate_2d
 from lt3d.tables.schema import TableKind
@@ -132,6 +132,40 @@ def test_eval2d_bad_predictions(mutate, message):
     with pytest.raises(LT3DError, match=message):
         evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, TAX)
 
+
+
+def test_eval2d_refuses_predictions_that_miss_gt_samples(tmp_path: Path, run_cli):
+    """Predictions for 3 of 6 GT samples: refused in one line (the recall would silently halve);
+    ``allow_missing_samples`` scores the missing ones as empty images, as pycocotools does with
+    the same tables; samples a table declares (a detector that found nothing there) count as
+    covered."""
+    from dataclasses import replace
+
+    import_pycocotools()
+    cameras, gt2d, pred = random_case(0)
+    kept = np.isin(np.asarray(pred.data.column("sample_token").to_pylist()), ["s000", "s001", "s002"])
+    half = pred.filter(kept)
+    gt_dir = GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d)
+    with pytest.raises(LT3DError, match=r"3 of the GT's 6 sample\(s\) are missing .*s003.*--allow-missing-samples"):
+        evaluate_2d(gt_dir, half, TAX)
+    report = evaluate_2d(gt_dir, half, TAX, allow_missing_samples=True)
+    stats0, stats1, _, _ = coco_eval(gt2d, half, cameras, TAX.classes)
+    assert report.summary["missing_samples"] == 3
+    assert report.summary["mean_ap"] == pytest.approx(stats0, abs=1e-9)
+    assert report.summary["mean_ap50"] == pytest.approx(stats1, abs=1e-9)
+    declared = replace(half, samples=tuple(f"s{i:03d}" for i in range(6)))
+    assert evaluate_2d(gt_dir, declared, TAX).summary["missing_samples"] == 0
+    from lt3d.tables.io import write_parquet
+
+    write_gt_dir(tmp_path / "gt", GTDir(gt=boxes3d_stub(), frames=None, cameras=cameras, gt2d=gt2d))
+    write_parquet(half, tmp_path / "half.parquet")
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt", "--pred", tmp_path / "half.parquet", "-o", tmp_path / "o")
+    assert code == 1 and len(error_lines(err)) == 1 and "--allow-missing-samples" in err
+    assert not (tmp_path / "o").exists()
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt", "--pred", tmp_path / "half.parquet", "-o", tmp_path / "o",
+                           "--allow-missing-samples", "--no-plots", "-q")
+    assert code == 0, err
+    assert json.loads((tmp_path / "o" / "metrics_summary.json").read_text())["missing_samples"] == 3
 
 def test_eval2d_cli(tmp_path: Path, run_cli):
     cameras, gt2d, pred = random_case(11)

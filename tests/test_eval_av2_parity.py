@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from lt3d.convert.av2 import boxes_to_av2_arrow
+from lt3d.data.av2_cuboids import boxes_to_av2_arrow
 from lt3d.eval import evaluate
 from lt3d.sim.cases import make_case
 from lt3d.tables.schema import Frame

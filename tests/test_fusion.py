@@ -263,7 +263,7 @@ def test_rescore_with_3d_evidence_merged_across_cameras():
                 ("s0", "car", -10.0, 0.0, 1, 0.9)]    # behind both: no camera
     truth = opencv_centre_camera(rgb_rows, spec)
     assert truth == ["CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_LEFT", None]
-    from lt3d.fusion.cameras import CameraRig, camera_boxes_to_2d
+    from lt3d.cameras.rig import CameraRig, camera_boxes_to_2d
 
     merged = boxes3d(rgb_rows)
     projected = camera_boxes_to_2d(merged, CameraRig.from_table(cams), 0.1)
@@ -295,8 +295,8 @@ def test_pipeline_composes_and_records_provenance():
 def test_projection_matches_real_nuscenes_2d_boxes(nusc_infos):
     """Our projection of the 69-box keyframe against the stored per-camera 2D boxes (mmdet3d)."""
     from lt3d.data.mmdet3d_infos import read_infos
-    from lt3d.fusion.cameras import CameraRig, box_arrays
-    from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
+    from lt3d.cameras.rig import CameraRig, box_arrays
+    from lt3d.cameras.projection import BOX_EDGES, project_in_cameras_kernel
 
     tables = read_infos(nusc_infos)
     info = json.loads(nusc_infos.read_text())["data_list"][0]
@@ -365,7 +365,7 @@ def test_the_bounding_sphere_cull_only_drops_boxes_that_show_nowhere():
     clipped projection, and the random pairs must exercise both outcomes."""
     from scipy.spatial.transform import Rotation
 
-    from lt3d.fusion.projection import _outside_view
+    from lt3d.cameras.projection import _outside_view
 
     rng = np.random.default_rng(7)
     signs = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])

@@ -132,7 +132,7 @@ def test_a_hand_edited_training_record_fails_closed(detected, tmp_path, run_cli,
 def test_eval2d_refuses_samples_its_detector_trained_on(small_tables, tmp_path, run_cli):
     """A 2D table whose training record lists GT samples; eval2d refuses, then records them."""
     from lt3d.data.gt2d import project_gt_2d
-    from lt3d.data.gt_dir import read_gt_dir, write_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir, write_gt_dir
     from lt3d.tables.provenance import training_record
 
     gt_dir = read_gt_dir(small_tables / "gt")
@@ -158,7 +158,7 @@ def test_evaluate_refuses_and_records_overlap_from_the_library(small_tables):
     """The guard in the library (what the CLI calls), on simulated tables: a training record that
     lists two GT samples is refused, --allow-train-overlap records them; a record of other
     samples passes; a fused table carries its evidence's record."""
-    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.errors import LT3DError
     from lt3d.eval import evaluate
     from lt3d.fusion import Evidence, Filter

@@ -221,7 +221,7 @@ def test_calibration_is_fitted_on_one_split_and_guards_the_other():
 @pytest.mark.slow
 def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
     from lt3d.data.gt2d import project_gt_2d
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet
 
     _, splits = split_world(60)

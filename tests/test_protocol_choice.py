@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from lt3d.data.gt_dir import GTDir, write_gt_dir
+from lt3d.tables.gt_dir import GTDir, write_gt_dir
 from lt3d.sim.detectors import simulate_lidar, simulate_world
 from lt3d.tables import write_parquet
 from lt3d.taxonomy import load_taxonomy

@@ -106,7 +106,7 @@ def gt_command(
 ) -> None:
     """Export ground truth, frames, cameras, bike racks and the 2D GT (when cameras are known) to
     GT_DIR for eval, eval2d and fusion."""
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
 
     if sum(x is not None for x in (dataroot, av2_root, infos)) != 1:
         raise LT3DError("give exactly one of --dataroot (nuScenes format), --av2-root or --infos")
@@ -180,7 +180,7 @@ def render_command(
 ) -> None:
     """Bird's-eye view of a sample's LiDAR with GT/predicted boxes, and its cameras with boxes:
     nuScenes-format dataroots, mmdet3d infos and AV2 logs."""
-    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.data.render import render_sample, view_from_av2, view_from_infos, view_from_nuscenes
     from lt3d.convert.formats import read_boxes3d
 

@@ -77,7 +77,7 @@ def cached_world(cfg, say) -> Path:
 
 def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> tuple:
     """GT_DIRs of the named splits; returns (dataset, {split: GTDir})."""
-    from lt3d.data.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.data.nuscenes import NuScenesDataset
 
     from lt3d.data.gt2d import project_gt_2d

@@ -166,7 +166,7 @@ def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str
                 metric: str):
     """The held-out split's source and GT for evaluation during training."""
     from lt3d.data.gt2d import project_gt_2d
-    from lt3d.data.gt_dir import GTDir
+    from lt3d.tables.gt_dir import GTDir
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors.data.sources import NuScenesLidarSource

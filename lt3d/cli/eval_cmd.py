@@ -127,7 +127,7 @@ def eval_command(
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
@@ -181,12 +181,14 @@ def eval2d_command(
     dpi: DpiOpt = 150,
     allow_train_overlap: Annotated[bool, typer.Option(
         help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
+    allow_missing_samples: Annotated[bool, typer.Option(
+        help="Treat GT samples absent from the predictions as empty (refused by default).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
     """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
     import time
 
-    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.eval.image.evaluate import evaluate_2d
     from lt3d.tables.io import read_parquet
     from lt3d.files import atomic_output_dir
@@ -201,7 +203,8 @@ def eval2d_command(
     start = time.time()
     gt_dir = read_gt_dir(gt)
     predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
-    report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap)
+    report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap,
+                         allow_missing_samples=allow_missing_samples)
     with atomic_output_dir(output) as tmp:
         written = report.write(tmp, plots=plot_set(plots, no_plots) != "none", style=style)
     s = report.summary

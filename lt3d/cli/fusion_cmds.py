@@ -267,7 +267,7 @@ def calibrate_command(
 ) -> None:
     """Fit late fusion's per-class c on a held-out split by the follow-up's coordinate search
     (objective: each class's LCA 0 AP there); the file records the split's samples."""
-    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.fusion import Calibration, Evidence, LateFusion
     from lt3d.fusion.calibrate import fit_coordinate, fit_platt
     from lt3d.convert.formats import read_boxes3d
@@ -352,7 +352,7 @@ def sweep_command(
 ) -> None:
     """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.data.gt_dir import read_gt_dir
+    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.eval import load_config
     from lt3d.fusion import Filter
     from lt3d.convert.formats import read_boxes3d

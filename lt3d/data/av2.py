@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.feather as feather
 
-from lt3d.convert.av2 import av2_arrow_to_boxes
+from lt3d.data.av2_cuboids import av2_arrow_to_boxes
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
 from lt3d.errors import LT3DError
 from lt3d.tables.schema import Frame

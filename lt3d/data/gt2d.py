@@ -3,7 +3,7 @@
 One row per (box, camera) in which the box is visible: GT boxes that no sensor saw (0 LiDAR and 0
 radar points, where the GT says) are left out, as the 3D evaluator drops them. Each row holds the
 image-clipped axis-aligned box of the
-projected cuboid (``lt3d.fusion.projection``, the projection the rescore stage uses), its
+projected cuboid (``lt3d.cameras.projection``, the projection the rescore stage uses), its
 ``truncation`` (1 - clipped area / area of the whole projected extent; 0 = fully inside the
 image) and ``depth_m`` (the box centre's depth along the optical axis). ``visibility`` and
 ``instance`` are carried over from the 3D GT when it has them.
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from lt3d.fusion.cameras import CameraRig, box_arrays, project_into_sample_cameras
-from lt3d.fusion.projection import DEFAULT_NEAR_M
+from lt3d.cameras.rig import CameraRig, box_arrays, project_into_sample_cameras
+from lt3d.cameras.projection import DEFAULT_NEAR_M
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, column_codes, sensor_points, table_from_columns
 

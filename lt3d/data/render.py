@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 
 from lt3d.data.nuscenes import CameraRecord, NuScenesDataset
-from lt3d.fusion.cameras import box_arrays
-from lt3d.fusion.projection import BOX_EDGES
+from lt3d.cameras.rig import box_arrays
+from lt3d.cameras.projection import BOX_EDGES
 from lt3d.geometry import box_corners, quat_to_yaw
 from lt3d.errors import LT3DError
 from lt3d.tables.schema import Frame

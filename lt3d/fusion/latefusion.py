@@ -36,9 +36,9 @@ from scipy.optimize import linear_sum_assignment
 
 from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
-from lt3d.fusion.cameras import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry,
+from lt3d.cameras.rig import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry,
                                  project_into_sample_cameras)
-from lt3d.fusion.projection import DEFAULT_NEAR_M
+from lt3d.cameras.projection import DEFAULT_NEAR_M
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
                                check_lidar, check_same_frame, class_counts)
 from lt3d.tables.table import Table, column_codes, unique_strings

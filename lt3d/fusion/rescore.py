@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from lt3d.errors import LT3DError
-from lt3d.fusion.cameras import (CameraRig, box_arrays, camera_boxes_to_2d, check_frames_by_geometry,
+from lt3d.cameras.rig import (CameraRig, box_arrays, camera_boxes_to_2d, check_frames_by_geometry,
                                  detections_per_camera)
-from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
+from lt3d.cameras.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
                                check_lidar, check_same_frame, class_counts)
 from lt3d.parallel import map_row_chunks

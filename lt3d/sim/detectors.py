@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lt3d.data.synth.rig import CAMERAS, IMAGE_WH, cam_to_ego
-from lt3d.fusion.cameras import CameraRig, box_arrays
-from lt3d.fusion.projection import BOX_EDGES, DEFAULT_NEAR_M, project_in_cameras_kernel
+from lt3d.cameras.rig import CameraRig, box_arrays
+from lt3d.cameras.projection import BOX_EDGES, DEFAULT_NEAR_M, project_in_cameras_kernel
 from lt3d.geometry import wrap_angle
 from lt3d.sim.cases import _boxes_table, class_attributes, class_sizes, make_case, top_k_per_sample
 from lt3d.tables.schema import Frame, TableKind

@@ -113,7 +113,7 @@ class CameraSource:
 
     def _image_gt(self, i: int) -> tuple[np.ndarray, ...]:
         """Camera-frame boxes (M,9), labels, clipped 2D boxes (M,4), attributes of the GT visible in image i."""
-        from lt3d.fusion.projection import project_boxes
+        from lt3d.cameras.projection import project_boxes
 
         rows = self._gt_rows[self.image_sample[i]]
         if self.gt is None or not len(rows):

@@ -15,7 +15,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from lt3d.data.gt_dir import GTDir
+from lt3d.tables.gt_dir import GTDir
 from lt3d.errors import LT3DError
 
 GROUPS = ("Many", "Medium", "Few", "All")

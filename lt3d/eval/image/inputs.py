@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lt3d.errors import LT3DError, summarise_items
-from lt3d.fusion.cameras import CameraRig, camera_rows
+from lt3d.cameras.rig import CameraRig, camera_rows
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.tables.validate import raise_if_problems, validate_arrow
@@ -66,6 +66,22 @@ def _check_boxes(table: Table, rig: CameraRig, rows: np.ndarray, what: str) -> N
         i = int(np.flatnonzero(outside)[0])
         raise LT3DError(f"{what}: {int(outside.sum())} box(es) outside their image (first: row {i}, box "
                         f"{np.round(xyxy[i], 1).tolist()} in a {int(wh[i, 0])}x{int(wh[i, 1])} image)")
+
+
+def check_prediction_samples(pred: Table, gt_samples: tuple[str, ...], allow_missing_samples: bool = False) -> int:
+    """How many GT samples the predictions do not cover; refuses them unless ``allow_missing_samples``.
+
+    A sample is covered when the predictions declare it (their samples list, which a detector
+    writes for every sample it ran on, empty ones included) or hold a box of it. Scoring a table
+    that covers half the GT would halve the recall and look like a weak detector, so it is one
+    line, as in ``eval``. Returns the count of missing samples (0 when all are covered).
+    """
+    covered = set(pred.sample_list()) | set(unique_strings(pred, "sample_token"))
+    missing = [t for t in gt_samples if t not in covered]
+    if missing and not allow_missing_samples:
+        raise LT3DError(f"predictions: {len(missing)} of the GT's {len(gt_samples)} sample(s) are missing from "
+                        f"them: {summarise_items(missing)}; pass --allow-missing-samples to treat them as empty")
+    return len(missing)
 
 
 def prepare_image_inputs(gt2d: Table, pred: Table, cameras: Table, classes: tuple[str, ...], taxonomy=None) -> ImageInputs:

@@ -64,7 +64,7 @@ def project_into_sample_cameras(center: np.ndarray, lwh: np.ndarray, quat: np.nd
     none), the visible (box, camera) pairs in box order: box index (P,), camera row (P,), clipped
     image box (P,4), truncation (P,), centre depth (P,) m (``project_into_sample_cameras_kernel``).
     Row ranges run in parallel threads; the pairs come back in the order one call gives."""
-    from lt3d.fusion.projection import BOX_EDGES, project_into_sample_cameras_kernel
+    from lt3d.cameras.projection import BOX_EDGES, project_into_sample_cameras_kernel
     from lt3d.parallel import map_row_chunks
 
     def pairs_of_rows(lo: int, hi: int):
@@ -142,7 +142,7 @@ def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
     """Project 3D camera detections into their camera -> Boxes2D: the ``camera`` column's camera,
     or, for detections merged across cameras (no such column), the camera that sees the centre
     (``assign_cameras``); boxes no camera sees are dropped."""
-    from lt3d.fusion.projection import BOX_EDGES, project_in_cameras_kernel
+    from lt3d.cameras.projection import BOX_EDGES, project_in_cameras_kernel
 
     if rgb.has("camera"):
         key_codes = camera_rows(rgb, rig)
