@@ -133,8 +133,7 @@ def train_command(
     cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
                          hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)
     resolve_device(device)
-    if workers < 0:
-        raise LT3DError(f"--workers must be >= 0, got {workers}")
+    check_workers_threads(workers, threads)
     if threads is not None:
         torch.set_num_threads(threads)
     if plugin.modality == "camera":
@@ -194,6 +193,15 @@ def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str
     return Validation(source, gt, every, metric, val_split)
 
 
+def check_workers_threads(workers: int, threads: int | None) -> None:
+    """``--workers`` (>= 0) and ``--threads`` (>= 1) in one line each, before torch sees them (it
+    raises a ValueError / RuntimeError traceback)."""
+    if workers < 0:
+        raise LT3DError(f"--workers must be >= 0, got {workers}")
+    if threads is not None and threads < 1:
+        raise LT3DError(f"--threads must be >= 1, got {threads}")
+
+
 @app.command("detect")
 def detect_command(
     detector: Annotated[str, typer.Argument(help="Detector name (see `lt3d-fuse detectors`).")],
@@ -230,6 +238,7 @@ def detect_command(
 
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
+    check_workers_threads(workers, threads)
     if score_threshold is not None and not (0 <= score_threshold <= 1) or (score_threshold is not None and math.isnan(score_threshold)):
         raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
     from lt3d.detectors import registry

@@ -163,8 +163,8 @@ def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
     Returns:
         A calibration with method "coordinate" recording the split's samples.
     """
-    if not step > 0:
-        raise LT3DError(f"calibrate: step must be > 0, got {step}")
+    if not 0 < step < float("inf"):
+        raise LT3DError(f"calibrate: --step must be a finite number > 0, got {step}")
     base = start or stage.active_calibration
     stage = replace(stage, calibration=base, allow_calibration_overlap=True)
     stage.check_inputs(lidar, evidence)
