@@ -2,6 +2,7 @@
 identity/empty cases, groups, confusion, range bins, and every bad-input case."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -338,6 +339,47 @@ def test_custom_taxonomy_and_config_files(tmp_path):
         (tmp_path / "bad.json").write_text(json.dumps({"bogus": 1}))
         load_config("nuscenes-lt3d", tmp_path / "bad.json")
 
+
+
+def test_config_files_in_the_devkits_key_names_read_back(tmp_path):
+    """``--config`` takes the nuScenes devkit's key names (``dist_ths``, ``dist_th_tp``,
+    ``class_range``, ``dist_fcn``), so the "cfg" a report writes reads back as the same config;
+    hand-written expectations for the renamed fields."""
+    (tmp_path / "devkit.json").write_text(json.dumps({"dist_ths": [1.0, 3.0], "dist_th_tp": 3.0,
+                                                       "dist_fcn": "center_distance_3d", "class_range": {"car": 30}}))
+    cfg = load_config("nuscenes-lt3d", tmp_path / "devkit.json")
+    assert cfg.dist_ths_m == (1.0, 3.0) and cfg.dist_th_tp_m == 3.0 and cfg.distance == "3d"
+    assert cfg.class_range_m["car"] == 30 and cfg.class_range_m["adult"] == 40
+    (tmp_path / "written.json").write_text(json.dumps(cfg.serialize()))
+    assert load_config("nuscenes-lt3d", tmp_path / "written.json") == cfg
+
+
+@pytest.mark.parametrize("spec, message", [
+    ({"dist_ths": []}, "dist_ths_m needs at least one threshold"),
+    ({"dist_ths_m": [0.5, float("nan")]}, "every dist_ths_m threshold must be a finite number > 0"),
+    ({"dist_ths": [0.5, "x"]}, "every dist_ths_m threshold must be a finite number > 0, got 'x'"),
+    ({"dist_th_tp": -1}, "dist_th_tp_m must be a finite number > 0, got -1"),
+    ({"max_boxes_per_sample": 0}, "max_boxes_per_sample must be an integer >= 1 or null, got 0"),
+    ({"mean_ap_weight": -2}, "mean_ap_weight must be a finite number >= 0"),
+    ({"dist_fcn": "iou"}, "dist_fcn must be one of center_distance, center_distance_3d"),
+    ({"dist_ths": [1.0], "dist_ths_m": [2.0]}, "both 'dist_ths' and 'dist_ths_m' are given"),
+])
+def test_config_file_values_are_checked(spec, message, tmp_path):
+    (tmp_path / "cfg.json").write_text(json.dumps(spec))
+    with pytest.raises(LT3DError, match=re.escape(message)):
+        load_config("nuscenes-lt3d", tmp_path / "cfg.json")
+
+
+@pytest.mark.parametrize("ranges, message", [
+    ((10.0, float("nan")), "at least two ascending edges"),
+    ((-5.0, 10.0), "edges are distances in metres"),
+    ((0.0, float("inf"), float("inf")), "at least two ascending edges"),
+])
+def test_distance_bins_are_checked_before_any_work(ranges, message):
+    gt = boxes([("car", 0, 0)], gt=True)
+    pred = boxes([("car", 0.1, 0, 0.9)])
+    with pytest.raises(LT3DError, match=message):
+        evaluate(gt, pred, load_config("nuscenes-lt3d"), ranges_m=ranges)
 
 def test_eval_cli_reads_nuscenes_json_predictions(tmp_path, run_cli):
     from lt3d.tables.gt_dir import GTDir, write_gt_dir

@@ -46,6 +46,16 @@ def test_nuscenes_config_is_the_devkits_config_factory():
         assert ours[key] == theirs[key], f"{key}: ours {ours[key]} devkit {theirs[key]}"
 
 
+
+def test_the_devkits_own_config_file_reads_back_as_the_nuscenes_protocol(tmp_path):
+    """The devkit's serialised detection_cvpr_2019 config, passed as --config, is our nuscenes
+    protocol (its key names are the devkit's, not our field names)."""
+    import json
+
+    import_devkit()
+    (tmp_path / "devkit.json").write_text(json.dumps(devkit_config("nuscenes").serialize()))
+    assert load_config("nuscenes", tmp_path / "devkit.json") == load_config("nuscenes")
+
 def test_lt3d_config_is_the_protocol_documents():
     cfg = load_config("nuscenes-lt3d").serialize()
     assert cfg["class_range"] == LT3D_CLASS_RANGE_M

@@ -88,7 +88,54 @@ def _check_ranges(ranges: dict[str, float], what: str) -> None:
         raise LT3DError(f"{what} must be > 0 m (inf for no limit), got {', '.join(bad)}")
 
 
+# The nuScenes devkit's config keys (its detection_cvpr_2019.json, and what ``serialize`` writes
+# into metrics_summary.json's "cfg") -> EvalConfig fields, so that either file reads back.
+DEVKIT_KEYS = {"class_range": "class_range_m", "dist_ths": "dist_ths_m", "dist_th_tp": "dist_th_tp_m"}
+DEVKIT_DIST_FCN = {"center_distance": "bev", "center_distance_3d": "3d"}
+
+
+def _devkit_names(spec: dict, source: str) -> dict:
+    spec = dict(spec)
+    for devkit, ours in DEVKIT_KEYS.items():
+        if devkit in spec:
+            if ours in spec and spec[ours] != spec[devkit]:
+                raise LT3DError(f"{source}: both '{devkit}' and '{ours}' are given, with different values")
+            spec[ours] = spec.pop(devkit)
+    if "dist_fcn" in spec:
+        fcn = spec.pop("dist_fcn")
+        if fcn not in DEVKIT_DIST_FCN:
+            raise LT3DError(f"{source}: dist_fcn must be one of {', '.join(DEVKIT_DIST_FCN)}, got {fcn!r}")
+        spec["distance"] = DEVKIT_DIST_FCN[fcn]
+    return spec
+
+
+def _finite(value, low: float, what: str, source: str, strict: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value < float("inf") and (
+        value > low if strict else value >= low)
+    if not ok:
+        raise LT3DError(f"{source}: {what} must be a finite number {'>' if strict else '>='} {low:g}, got {value!r}")
+
+
+def _check_values(kwargs: dict, source: str) -> None:
+    """Numbers of a user config that would otherwise fail deep in the matching, or silently."""
+    ths = kwargs.get("dist_ths_m", (0.5,))
+    if not ths:
+        raise LT3DError(f"{source}: dist_ths_m needs at least one threshold")
+    for th in ths:
+        _finite(th, 0, "every dist_ths_m threshold", source, strict=True)
+    if "dist_th_tp_m" in kwargs:
+        _finite(kwargs["dist_th_tp_m"], 0, "dist_th_tp_m", source, strict=True)
+    if "mean_ap_weight" in kwargs:
+        _finite(kwargs["mean_ap_weight"], 0, "mean_ap_weight", source)
+    boxes = kwargs.get("max_boxes_per_sample")
+    if boxes is not None and (not isinstance(boxes, int) or isinstance(boxes, bool) or boxes < 1):
+        raise LT3DError(f"{source}: max_boxes_per_sample must be an integer >= 1 or null, got {boxes!r}")
+    if kwargs.get("distance", "bev") not in ("bev", "3d"):
+        raise LT3DError(f"{source}: distance must be 'bev' or '3d', got {kwargs['distance']!r}")
+
+
 def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> EvalConfig:
+    spec = _devkit_names(spec, source)
     known = set(EvalConfig.__dataclass_fields__) - {"taxonomy", "class_range_m"}
     unknown = sorted(set(spec) - known - {"taxonomy", "class_range_m"})
     if unknown:
@@ -112,6 +159,7 @@ def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> Eva
         raise LT3DError(f"{source}: lca_levels must include 0 (the standard AP)")
     if not 0 <= kwargs.get("min_recall", 0.1) <= 1 or not 0 <= kwargs.get("min_precision", 0.1) < 1:
         raise LT3DError(f"{source}: min_recall must be in [0, 1] and min_precision in [0, 1)")
+    _check_values(kwargs, source)
     return EvalConfig(taxonomy=tax, class_range_m=ranges, **kwargs)
 
 
@@ -130,8 +178,8 @@ def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None 
             raise LT3DError(f"{path}: not a readable config JSON ({exc})") from None
         if not isinstance(user, dict):
             raise LT3DError(f"{path}: a config JSON is an object of config keys, not a JSON {type(user).__name__}")
-        spec.update(user)
         source = str(path)
+        spec.update(_devkit_names(user, source))
     tax = load_taxonomy(taxonomy) if taxonomy is not None else None
     cfg = _from_spec(spec, source, tax)
     if class_range_m:

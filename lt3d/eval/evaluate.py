@@ -123,6 +123,21 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
     return class_ap, {g: v["0"] for g, v in groups.items()}
 
 
+def _range_edges(ranges_m) -> tuple[float, ...]:
+    """``--ranges`` as float edges: at least two, ascending, distances (>= 0; the last may be inf).
+    Checked before any work: a NaN edge used to give an empty bin and exit 0."""
+    try:
+        edges = tuple(float(e) for e in ranges_m)
+    except (TypeError, ValueError):
+        raise LT3DError(f"--ranges: expected numbers, got {ranges_m!r}") from None
+    text = ",".join(map(str, edges))
+    if len(edges) < 2 or any(not b > a for a, b in zip(edges[:-1], edges[1:])):
+        raise LT3DError(f"--ranges needs at least two ascending edges, got {text}")
+    if not edges[0] >= 0 or any(not e < float("inf") for e in edges[:-1]):
+        raise LT3DError(f"--ranges edges are distances in metres (>= 0, only the last may be inf), got {text}")
+    return edges
+
+
 def evaluate(
     gt: Table,
     pred: Table,
@@ -162,6 +177,7 @@ def evaluate(
         LT3DError: bad input (see ``prepare_inputs``) or bad options.
     """
     start = time.time()
+    edges = None if ranges_m is None else _range_edges(ranges_m)
     for name, value in (("gt", gt), ("pred", pred)):
         require_table(value, name, "evaluate", TableKind.BOXES3D)
     require_table(frames, "frames", "evaluate", TableKind.FRAMES, optional=True)
@@ -183,10 +199,7 @@ def evaluate(
     if cfg.confusion:
         say("confusion matrices")
         lt3d["confusion"] = confusion_matrices(inputs, cfg)
-    if ranges_m is not None:
-        edges = tuple(float(e) for e in ranges_m)
-        if len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:])):
-            raise LT3DError(f"--ranges needs at least two ascending edges, got {','.join(map(str, ranges_m))}")
+    if edges is not None:
         lt3d["per_range"], lt3d["per_range_mean_ap"] = _per_range(inputs, cfg, edges, say)
     lt3d["training_overlap"] = overlap
     lt3d["protocol_inferred"] = inferred
