@@ -68,12 +68,18 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert provenance[-1]["detector"] == "fcos3d" and "synth-tiny" in provenance[-1]["checkpoint"]
     code, _, err = run_cli("demo", "-o", out)
     assert code == 1 and "not empty" in err
-    # A second run with the same parameters reuses the cached world.
+    # The same parameters reuse the cached world (the cache lookup the demo makes, called directly:
+    # a second whole demo cost CI's long tier ~50 s for this one check).
+    from lt3d.cli.demo_cmd import DEMO_IMAGE_SCALE, DEMO_SWEEPS, cached_world
+    from lt3d.data.synth import SynthConfig
+
     world = tmp_path / "cache" / "worlds"
     (stamp,) = [p / "world.json" for p in world.iterdir()]
     before = stamp.stat().st_mtime_ns
-    code, _, err = run_cli("demo", "-o", tmp_path / "demo2", *args)
-    assert code == 0, err
+    said = []
+    again = cached_world(SynthConfig(scenes=3, samples_per_scene=3, seed=0, sweeps=DEMO_SWEEPS,
+                                     image_scale=DEMO_IMAGE_SCALE, workers=2), said.append)
+    assert again == stamp.parent and said == [f"reusing the cached world {again}"]
     assert stamp.stat().st_mtime_ns == before and len(list(world.iterdir())) == 1
 
 
