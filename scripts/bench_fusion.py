@@ -400,7 +400,7 @@ def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:
 def calibrate_cost(n_samples: int) -> None:
     """The coordinate-search calibration on an n-sample split (all 18 classes)."""
     from lt3d.fusion import Evidence, LateFusion
-    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.fusion.calibration_fit import fit_coordinate
     from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_world
 
     world = simulate_world(n_samples=n_samples, gt_per_sample=30, seed=5)

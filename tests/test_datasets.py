@@ -448,7 +448,7 @@ def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, 
 def test_chunked_annotation_reading_equals_reading_the_table_whole(synth_root, tmp_path):
     """sample_annotation is decoded a chunk at a time; any chunk size gives the records of one
     whole decode, and a file whose strings hold braces (cuts inside a string) falls back to it."""
-    from lt3d.data.nuscenes_tables import load_columns, load_table
+    from lt3d.data.nuscenes_records import load_columns, load_table
 
     table_root = synth_root / "v1.0-mini"
     whole = load_table(table_root, "sample_annotation")
@@ -472,7 +472,7 @@ def test_chunked_annotation_reading_equals_reading_the_table_whole(synth_root, t
 def test_gc_paused_pauses_and_restores_the_collector_state():
     import gc
 
-    from lt3d.data.nuscenes_tables import gc_paused
+    from lt3d.data.nuscenes_records import gc_paused
 
     was = gc.isenabled()
     try:

@@ -43,7 +43,7 @@ def test_evidence_of_another_split_is_refused(halves):
 
 
 def test_calibrate_with_evidence_of_another_split_is_refused(halves):
-    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.fusion.calibration_fit import fit_coordinate
 
     (l_a, b_a, c_a, gt_a, f_a, r_a), (_, b_b, c_b, *_) = halves
     with pytest.raises(LT3DError, match="the cameras cover 0 of the LiDAR table's 20 samples"):

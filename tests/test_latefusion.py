@@ -159,7 +159,7 @@ def test_bad_input():
 
 
 def test_coordinate_search_on_known_objectives():
-    from lt3d.fusion.calibrate import coordinate_search
+    from lt3d.fusion.calibration_fit import coordinate_search
 
     peak = lambda top: (lambda c: -abs(c - top))  # noqa: E731
     assert coordinate_search(peak(1.37), 0.6, 0.1) == pytest.approx(1.4)  # climbs up to the nearest grid point
@@ -191,7 +191,7 @@ def split_world(n=80):
 
 def test_calibration_is_fitted_on_one_split_and_guards_the_other():
     from lt3d.eval import evaluate
-    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.fusion.calibration_fit import fit_coordinate
 
     _, ((l_cal, b_cal, c_cal, gt_cal, f_cal, r_cal), (l_val, b_val, c_val, gt_val, f_val, r_val)) = split_world()
     stage = LateFusion.from_preset("lt3d-lf")
@@ -278,7 +278,7 @@ def test_logistic_fit_equals_scikit_learn():
     from conftest import require_reference
 
     sklearn = require_reference("sklearn.linear_model", "scikit-learn")
-    from lt3d.fusion.calibrate import logistic_fit
+    from lt3d.fusion.calibration_fit import logistic_fit
     from lt3d.fusion.calibration import logit
 
     rng = np.random.default_rng(0)
@@ -295,7 +295,7 @@ def test_lidar_tp_labels_by_hand():
     0.8 at (10.2, 0) finds it taken and the second 9.8 m away (FP), 0.7 at (21.5, 0) takes the
     second (1.5 m < 2 m), 0.6 child at (10, 0) has no child GT (FP)."""
     from lt3d.eval import load_config
-    from lt3d.fusion.calibrate import lidar_tp_labels
+    from lt3d.fusion.calibration_fit import lidar_tp_labels
     from test_eval import boxes as eval_boxes
 
     gt = eval_boxes([("car", 10, 0), ("car", 20, 0)], gt=True)
@@ -306,7 +306,7 @@ def test_lidar_tp_labels_by_hand():
 
 def test_platt_calibration_on_a_held_out_split(tmp_path, run_cli):
     from lt3d.data.gt2d import project_gt_2d
-    from lt3d.fusion.calibrate import fit_platt
+    from lt3d.fusion.calibration_fit import fit_platt
     from lt3d.fusion.calibration import calibrated
 
     _, ((l_cal, b_cal, c_cal, gt_cal, f_cal, r_cal), (l_val, b_val, c_val, *_)) = split_world()

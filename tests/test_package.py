@@ -95,11 +95,11 @@ def test_pandas_block_is_limited_to_the_table_commands():
     detector ones) nothing changes and find_spec answers; outside, nothing changes."""
     import importlib.util
 
-    from lt3d.pandas_probe import BLOCKED_FOR, command_of, pandas_blocked
+    from lt3d.pandas_block import BLOCKED_FOR, command_of, pandas_blocked
 
     assert command_of(["--quiet", "filter", "--lidar", "x"]) == "filter" and command_of(["--help"]) is None
     assert {"train", "detect", "demo", "reproduce"}.isdisjoint(BLOCKED_FOR)
-    code = ("import importlib.util, sys\nfrom lt3d.pandas_probe import pandas_blocked\n"
+    code = ("import importlib.util, sys\nfrom lt3d.pandas_block import pandas_blocked\n"
             "with pandas_blocked('train'):\n    importlib.util.find_spec('pandas')\n"
             "with pandas_blocked('eval'):\n    try:\n        import pandas\n    except ImportError:\n        print('refused')\n"
             "    else:\n        print('imported')\n"

@@ -104,10 +104,10 @@ def main(argv: list[str] | None = None) -> None:
     exit 1; SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _install_signal_handlers()
-    from lt3d.pandas_probe import command_of, pandas_blocked
+    from lt3d.pandas_block import command_of, pandas_blocked
 
     try:
-        # pyarrow's pandas import is start-up time that no table command uses (lt3d.pandas_probe).
+        # pyarrow's pandas import is start-up time that no table command uses (lt3d.pandas_block).
         with pandas_blocked(command_of(sys.argv[1:] if argv is None else argv)):
             app(args=argv, standalone_mode=False)
     except Interrupted as exc:

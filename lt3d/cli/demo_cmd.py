@@ -208,7 +208,7 @@ def demo_command(
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.plots import write_plots
     from lt3d.fusion import Evidence, Filter, LateFusion, Rescore
-    from lt3d.fusion.calibrate import fit_coordinate
+    from lt3d.fusion.calibration_fit import fit_coordinate
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.tables import write_parquet
     from lt3d.files import removed_on_failure, write_text

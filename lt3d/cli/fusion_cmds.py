@@ -269,7 +269,7 @@ def calibrate_command(
     (objective: each class's LCA 0 AP there); the file records the split's samples."""
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.fusion import Calibration, Evidence, LateFusion
-    from lt3d.fusion.calibrate import fit_coordinate, fit_platt
+    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt
     from lt3d.convert.formats import read_boxes3d
     from lt3d.files import refuse_overwriting_inputs
     from lt3d.files import write_text

@@ -17,7 +17,7 @@ from typing import Optional
 import msgspec
 import numpy as np
 
-from lt3d.data.nuscenes_tables import gc_paused, stack_floats
+from lt3d.data.nuscenes_records import gc_paused, stack_floats
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw
 from lt3d.files import write_text

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
-from lt3d.data.nuscenes_tables import gc_paused, load_columns, load_table, stack_floats, token_pool
+from lt3d.data.nuscenes_records import gc_paused, load_columns, load_table, stack_floats, token_pool
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
@@ -119,7 +119,7 @@ class NuScenesDataset:
             self._build_annotations(table_root, instances, cat_name, attr_name)
 
     def _build(self, raw: dict[str, list], table_root: Path) -> None:
-        """Columnar arrays from the decoded records (``lt3d.data.nuscenes_tables``); sample_data
+        """Columnar arrays from the decoded records (``lt3d.data.nuscenes_records``); sample_data
         (2.6 M rows in v1.0-trainval) read a chunk at a time once the tables it refers to are indexed."""
         sensors = raw["sensor"]
         sensor_channel = {s.token: s.channel for s in sensors}
