@@ -116,7 +116,7 @@ def main() -> None:
         tables = ds.gt_tables(samples, "nuscenes-lt3d")
         t_gt = time.perf_counter() - t0
         print(f"GT export (load tables + GT/frames/cameras of all samples): {len(samples)} samples, "
-              f"{len(tables['gt'])} boxes in {t_gt:.2f} s = {len(samples) / t_gt:.0f} samples/s")
+              f"{len(tables.gt)} boxes in {t_gt:.2f} s = {len(samples) / t_gt:.0f} samples/s")
         val = ds.split_samples("val")
         t0 = time.perf_counter()
         n_points = sum(len(ds.lidar_points(s, 10)) for s in val)

@@ -45,21 +45,21 @@ def test_synthetic_world_layout_and_reader(synth_root):
     val = ds.split_samples("val")
     assert val == ds.split_samples("mini_val") and len(val) == 4
     tables = ds.gt_tables(val)
-    gt = tables["gt"]
+    gt = tables.gt
     assert gt.frame.value == "global" and len(gt) > 50
     from lt3d.taxonomy import load_taxonomy
 
     assert set(gt.col("label")) <= set(load_taxonomy("nuscenes-lt3d").classes)
     assert set(gt.col("category")) >= {"vehicle.car", "human.pedestrian.adult"}
-    assert len(tables["frames"]) == 4 and len(tables["cameras"]) == 24
-    image = cv2.imread(str(tables["cameras"].col("image_path")[0]))
+    assert len(tables.frames) == 4 and len(tables.cameras) == 24
+    image = cv2.imread(str(tables.cameras.col("image_path")[0]))
     assert image.shape == (225, 400, 3)
 
 
 def test_lidar_counts_and_sweep_aggregation(synth_root):
     ds = NuScenesDataset(synth_root, "v1.0-mini")
     token = ds.split_samples("all")[5]
-    gt = ds.gt_tables([token])["gt"]
+    gt = ds.gt_tables([token]).gt
     single = ds.lidar_points(token, 1)
     assert single.shape[1] == 5 and (single[:, 4] == 0).all()
     key = int(ds.keyframe["LIDAR_TOP"][ds.sample(token)])
@@ -142,7 +142,7 @@ def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
     assert set(ours_test) <= {s["name"] for s in nusc.scene}
     theirs = load_gt(nusc, "mini_val", DetectionBox, verbose=False)
     ds = NuScenesDataset(synth_root, "v1.0-mini")
-    ours = ds.gt_tables(ds.split_samples("mini_val"), "nuscenes")["gt"]
+    ours = ds.gt_tables(ds.split_samples("mini_val"), "nuscenes").gt
     assert list(theirs.sample_tokens) == list(ours.samples)
     their_boxes = theirs.all
     assert len(their_boxes) == len(ours) > 40
@@ -252,13 +252,13 @@ def test_real_av2_logs(av2_root, run_cli, tmp_path):
 
     ds = AV2Dataset(av2_root / "sensor", "val")
     tables = ds.gt_tables()
-    assert tables["gt"].frame.value == "ego" and len(tables["frames"]) == 312
-    assert tables["cameras"] is not None and len(tables["cameras"]) == 156 * 9  # one calibrated log
+    assert tables.gt.frame.value == "ego" and len(tables.frames) == 312
+    assert tables.cameras is not None and len(tables.cameras) == 156 * 9  # one calibrated log
     for log in ds.logs:
         for ts in ds.lidar_timestamps(log):
             token = f"{log}:{ts}"
             pts = ds.lidar_points(token).astype(np.float64)
-            gt = tables["gt"].filter(tables["gt"].col("sample_token") == token)
+            gt = tables.gt.filter(tables.gt.col("sample_token") == token)
             rot = quat_to_matrix(table_quaternions(gt))
             centre = np.stack([gt.col(c) for c in "xyz"], 1)
             half = np.stack([gt.col(c) for c in ("length", "width", "height")], 1) / 2
@@ -299,12 +299,12 @@ def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
     ds = NuScenesDataset(synth_root, "v1.0-mini")
     samples = ds.split_samples("all")
     lt3d_tables = ds.gt_tables(samples, "nuscenes-lt3d")
-    nus_gt = ds.gt_tables(samples, "nuscenes")["gt"]
+    nus_gt = ds.gt_tables(samples, "nuscenes").gt
     has_points = (nus_gt.col("num_lidar_pts") + nus_gt.col("num_radar_pts")) > 0
     pred = nus_gt.filter(has_points)
     pred = pred.with_column("score", np.linspace(1.0, 0.1, len(pred)))
-    summary = evaluate(lt3d_tables["gt"], pred, "nuscenes", frames=lt3d_tables["frames"],
-                       bike_racks=lt3d_tables["bike_racks"]).summary
+    summary = evaluate(lt3d_tables.gt, pred, "nuscenes", frames=lt3d_tables.frames,
+                       bike_racks=lt3d_tables.bike_racks).summary
     present = [c for c, n in summary["lt3d"]["num_gt"].items() if n > 0]
     assert "pedestrian" in present
     assert all(summary["mean_dist_aps"][c] == pytest.approx(1.0) for c in present)
@@ -322,10 +322,10 @@ def test_reader_on_real_nuscenes_schema_tables(tmp_path):
     tax = taxonomy_from_dict({"name": "lyft-car", "classes": ["car"], "hierarchy": {"vehicle": ["car"]},
                               "class_range_m": {"car": 50}, "category_map": {"car": "car"}}, "test")
     tables = ds.gt_tables(tokens, tax)
-    assert len(tables["gt"]) == 4 and set(tables["gt"].col("label")) == {"car"}
-    cams = tables["cameras"]
+    assert len(tables.gt) == 4 and set(tables.gt.col("label")) == {"car"}
+    cams = tables.cameras
     assert len(cams) == 6 and set(cams.col("width")) == {1920} and set(cams.col("height")) == {1080}
-    assert abs(tables["frames"].col("ego_x")[0]) > 0  # the LIDAR_TOP keyframe's ego pose was joined
+    assert abs(tables.frames.col("ego_x")[0]) > 0  # the LIDAR_TOP keyframe's ego pose was joined
 
 
 def test_sweeps_stay_within_one_keyframe_interval(world):
@@ -345,7 +345,7 @@ def test_gt_in_the_lidar_frame_maps_back_to_the_global_boxes(world):
     ds = NuScenesDataset(world, "v1.0-mini")
     token = ds.split_samples("val")[1]
     lidar = ds.gt_boxes_lidar(token, load_taxonomy("nuscenes-lt3d"))
-    gt = ds.gt_tables([token])["gt"]
+    gt = ds.gt_tables([token]).gt
     assert len(lidar.boxes) == len(gt) > 10
     pose = ds.lidar_to_global(token)
     b = lidar.boxes.astype(np.float64)

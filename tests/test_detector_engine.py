@@ -63,7 +63,7 @@ def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
     prov = table.provenance[-1]
     assert prov["detector"] == "centerpoint" and len(prov["checkpoint_sha256"]) == 64 and prov["preset"] == "tiny"
     # global frame: centres near the ego poses of their samples, not near the origin of a LiDAR frame
-    frames = ds.gt_tables(ds.split_samples("val"))["frames"]
+    frames = ds.gt_tables(ds.split_samples("val")).frames
     ego = dict(zip(frames.col("sample_token"), zip(frames.col("ego_x"), frames.col("ego_y"))))
     d = [np.hypot(x - ego[s][0], y - ego[s][1]) for s, x, y in zip(table.col("sample_token"), table.col("x"), table.col("y"))]
     assert len(d) and max(d) < 75
@@ -89,7 +89,7 @@ def test_overfit_a_few_frames(world, overfit_centerpoint):
     ds = NuScenesDataset(world, "v1.0-mini")
     gt = ds.gt_tables(source.sample_tokens)
     eval_cfg = load_config("nuscenes-lt3d", class_range_m={c: 24.0 for c in source.taxonomy.classes})
-    report = evaluate(gt["gt"], table, eval_cfg, frames=gt["frames"], bike_racks=gt["bike_racks"])
+    report = evaluate(gt.gt, table, eval_cfg, frames=gt.frames, bike_racks=gt.bike_racks)
     present = [c for c, n in report.summary["lt3d"]["num_gt"].items() if n > 0]  # GT within 24 m
     ap2 = {c: report.summary["label_aps"][c]["2.0"] for c in present}
     assert len(ap2) >= 3 and np.mean(list(ap2.values())) >= 0.5, ap2

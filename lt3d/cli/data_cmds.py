@@ -108,8 +108,9 @@ def gt_command(
     GT_DIR for eval, eval2d and fusion."""
     from lt3d.tables.gt_dir import GTDir, write_gt_dir
 
-    if sum(x is not None for x in (dataroot, av2_root, infos)) != 1:
-        raise LT3DError("give exactly one of --dataroot (nuScenes format), --av2-root or --infos")
+    from lt3d.data.datasets import dataset_kind, read_dataset_gt
+
+    dataset_kind(dataroot, infos, av2_root)
     source = "--infos" if infos is not None else "--av2-root" if av2_root is not None else None
     if source and taxonomy is not None:
         # Their labels come with the file (the infos' 10 classes, AV2's categories): a taxonomy
@@ -124,27 +125,10 @@ def gt_command(
 
     with stage_progress("gt", total=3) as say:
         say("reading the annotations")
-        if infos is not None:
-            from lt3d.data.mmdet3d_infos import read_infos
-
-            tables = read_infos(infos)
-            if tables.dropped_unlabelled:
-                typer.echo(f"note: {tables.dropped_unlabelled} box(es) outside the 10 detection classes were dropped")
-            gt_dir = GTDir(tables.gt, tables.frames, tables.cameras, None)
-        elif av2_root is not None:
-            from lt3d.data.av2 import AV2Dataset
-
-            tables = AV2Dataset(av2_root, split).gt_tables()
-            gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], None)
-        else:
-            from lt3d.data.nuscenes import NuScenesDataset
-
-            ds = NuScenesDataset(dataroot, resolve_version(dataroot, version))
-            samples = ds.split_samples(split)
-            if not samples:
-                raise LT3DError(f"split '{split}' has no samples in {dataroot} ({version})")
-            tables = ds.gt_tables(samples, taxonomy or "nuscenes-lt3d")
-            gt_dir = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+        gt_dir = read_dataset_gt(dataroot=dataroot, version=version, split=split, infos=infos, av2_root=av2_root,
+                                 taxonomy=taxonomy or "nuscenes-lt3d")
+        if getattr(gt_dir, "dropped_unlabelled", 0):
+            typer.echo(f"note: {gt_dir.dropped_unlabelled} box(es) outside the 10 detection classes were dropped")
         if gt_dir.cameras is not None and len(gt_dir.cameras):
             from dataclasses import replace
 
@@ -184,8 +168,9 @@ def render_command(
     from lt3d.data.render import render_sample, view_from_av2, view_from_infos, view_from_nuscenes
     from lt3d.convert.formats import read_boxes3d
 
-    if sum(x is not None for x in (dataroot, infos, av2_root)) != 1:
-        raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
+    from lt3d.data.datasets import dataset_kind
+
+    dataset_kind(dataroot, infos, av2_root)
     if not score_min == score_min:
         raise LT3DError("invalid --score-min: nan")
     if sweeps < 1:

@@ -77,22 +77,18 @@ def cached_world(cfg, say) -> Path:
 
 def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> tuple:
     """GT_DIRs of the named splits; returns (dataset, {split: GTDir})."""
-    from lt3d.tables.gt_dir import GTDir, write_gt_dir
-    from lt3d.data.nuscenes import NuScenesDataset
+    from dataclasses import replace
 
     from lt3d.data.gt2d import project_gt_2d
-
+    from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
+    from lt3d.tables.gt_dir import write_gt_dir
 
     ds = NuScenesDataset(data_root, resolve_version(data_root, None))
     splits = {}
     for split in split_names:
-        samples = ds.split_samples(split)
-        if not samples:
-            raise LT3DError(f"{data_root}: split '{split}' has no samples")
-        tables = ds.gt_tables(samples, "nuscenes-lt3d")
-        splits[split] = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"],
-                              project_gt_2d(tables["gt"], tables["cameras"]))
+        tables = ds.split_gt(split, "nuscenes-lt3d")
+        splits[split] = replace(tables, gt2d=project_gt_2d(tables.gt, tables.cameras))
         write_gt_dir(output / f"gt_{split}", splits[split])
     return ds, splits
 

@@ -165,7 +165,6 @@ def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str
                 metric: str):
     """The held-out split's source and GT for evaluation during training."""
     from lt3d.data.gt2d import project_gt_2d
-    from lt3d.tables.gt_dir import GTDir
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors.data.sources import NuScenesLidarSource
@@ -174,12 +173,7 @@ def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str
     check_split(val_split, split)
     Validation(None, None, every, metric, val_split)  # the option checks, before any data is read
     version = resolve_version(dataroot, version)
-    ds = NuScenesDataset(dataroot, version)
-    samples = ds.split_samples(val_split)
-    if not samples:
-        raise LT3DError(f"--val-split {val_split} has no samples in {dataroot} ({version})")
-    tables = ds.gt_tables(samples, taxonomy)
-    gt = GTDir(tables["gt"], tables["frames"], tables["cameras"], tables["bike_racks"])
+    gt = NuScenesDataset(dataroot, version).split_gt(val_split, taxonomy)
     if plugin.modality == "camera":
         from dataclasses import replace
 

@@ -18,6 +18,7 @@ import pyarrow.feather as feather
 from lt3d.data.av2_cuboids import av2_arrow_to_boxes
 from lt3d.data.frames import cameras_table, frames_table, pose_matrix
 from lt3d.errors import LT3DError
+from lt3d.tables.gt_dir import GTDir
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table
 
@@ -58,7 +59,7 @@ class AV2Dataset:
         cols = [t.column(c).to_numpy().astype(np.float32) for c in ("x", "y", "z", "intensity", "laser_number")]
         return np.stack(cols, axis=1)
 
-    def gt_tables(self, logs: list[str] | None = None, only_with_lidar: bool = False) -> dict[str, Table]:
+    def gt_tables(self, logs: list[str] | None = None, only_with_lidar: bool = False) -> GTDir:
         """GT (26 AV2 classes, ego frame, ``num_lidar_pts`` = ``num_interior_pts``), Frames, Cameras.
 
         Args:
@@ -85,7 +86,7 @@ class AV2Dataset:
         all_frames = T.concat(frames)
         gt = T(gt.data, gt.kind, gt.frame, gt.taxonomy, ({"tool": "gt", "av2_root": str(self.root)},),
                tuple(all_frames.col("sample_token").astype(str)))
-        return {"gt": gt, "frames": all_frames, "cameras": T.concat(cameras) if cameras else None}
+        return GTDir(gt, all_frames, T.concat(cameras) if cameras else None)
 
     def _frames(self, log_id: str, stamps: np.ndarray) -> Table:
         path = self.log_dir(log_id) / "city_SE3_egovehicle.feather"

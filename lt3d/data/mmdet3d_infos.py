@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lt3d.tables.gt_dir import GTDir
 from lt3d.errors import LT3DError
 from lt3d.geometry import matrix_to_quat, quat_to_yaw, wrap_angle
 from lt3d.tables.schema import Frame, TableKind
@@ -183,11 +184,11 @@ def _instance_attributes(info: dict, boxes_lidar: np.ndarray) -> list[str | None
 
 
 @dataclass(frozen=True)
-class InfosTables:
-    gt: Table
-    frames: Table
-    cameras: Table
-    dropped_unlabelled: int
+class InfosTables(GTDir):
+    """The GT_DIR tables of an infos file (no bike racks: the infos carry none), and how many of
+    its boxes lie outside the 10 detection classes (dropped)."""
+
+    dropped_unlabelled: int = 0
 
 
 def lidar_boxes_to_global(bbox_3d: np.ndarray, velocity: np.ndarray, lidar2global: np.ndarray) -> dict[str, np.ndarray]:

@@ -31,6 +31,7 @@ from lt3d.data.frames import cameras_table, frames_table, pose_matrix
 from lt3d.data.nuscenes_records import gc_paused, load_columns, load_table, stack_floats, token_pool
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.geometry import quat_to_yaw, wrap_angle
+from lt3d.tables.gt_dir import GTDir
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns
 from lt3d.taxonomy import Taxonomy, load_taxonomy
@@ -415,8 +416,16 @@ class NuScenesDataset:
         vel[~valid] = np.nan
         return vel
 
-    def gt_tables(self, sample_tokens: list[str], taxonomy: Taxonomy | str = "nuscenes-lt3d") -> dict[str, Table]:
-        """GT Boxes3D (global frame), Frames, Cameras and bike racks of the given samples."""
+    def split_gt(self, split: str, taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
+        """``gt_tables`` of a split's samples; a split without samples is an error naming it."""
+        samples = self.split_samples(split)
+        if not samples:
+            raise LT3DError(f"split '{split}' has no samples in {self.dataroot} ({self.version})")
+        return self.gt_tables(samples, taxonomy)
+
+    def gt_tables(self, sample_tokens: list[str], taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
+        """GT Boxes3D (global frame), Frames, Cameras and bike racks of the given samples (no 2D
+        GT: ``lt3d.data.gt2d.project_gt_2d`` derives it from GT and cameras)."""
         tax = load_taxonomy(taxonomy) if isinstance(taxonomy, str) else taxonomy
         s_idx = self.sample.many(sample_tokens)
         if (s_idx < 0).any():
@@ -440,8 +449,7 @@ class NuScenesDataset:
         gt = self._boxes(rows, np.array([tax.category_map[c] for c in self.ann_category[rows]], dtype=object),
                          tax.name, samples)
         bike_racks = self._boxes(racks, np.full(len(racks), "bicycle_rack", dtype=object), None, samples)
-        return {"gt": gt, "frames": self._frames(s_idx, sample_tokens), "cameras": self._cameras(s_idx),
-                "bike_racks": bike_racks}
+        return GTDir(gt, self._frames(s_idx, sample_tokens), self._cameras(s_idx), bike_racks)
 
     def _boxes(self, rows: np.ndarray, labels: np.ndarray, taxonomy: str | None, samples: tuple[str, ...]) -> Table:
         rot = self.ann_rotation[rows]

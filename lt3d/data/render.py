@@ -116,7 +116,7 @@ def view_from_av2(root: str | Path, split: str, sample_token: str) -> SampleView
     ds = AV2Dataset(root, split)
     points = ds.lidar_points(sample_token)
     log_id = sample_token.rpartition(":")[0]
-    cameras = ds.gt_tables([log_id])["cameras"]
+    cameras = ds.gt_tables([log_id]).cameras
     return SampleView(sample_token, Frame.EGO, points[:, :3].astype(np.float64), np.eye(4),
                       _records(cameras, sample_token) if cameras is not None else [], f"{root} ({split})")
 

@@ -146,27 +146,17 @@ def open_camera_source(*, image_wh: tuple[int, int], dataroot: Path | None = Non
                        split: str = "val", infos: Path | None = None, av2_root: Path | None = None,
                        taxonomy: Taxonomy | str = "nuscenes-lt3d", with_gt: bool = True) -> CameraSource:
     """The camera source for exactly one of ``dataroot`` (nuScenes format) or ``infos``."""
-    if sum(x is not None for x in (dataroot, infos, av2_root)) != 1:
-        raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
-    if av2_root is not None:
+    from lt3d.data.datasets import dataset_kind, read_dataset_gt
+
+    if dataset_kind(dataroot, infos, av2_root) == "av2":
         raise LT3DError(f"{av2_root}: the camera detectors read nuScenes-format images (--dataroot or --infos); "
                         f"AV2 camera input is not supported")
+    tables = read_dataset_gt(dataroot=dataroot, version=version, split=split, infos=infos, taxonomy=taxonomy)
     if infos is not None:
-        from lt3d.data.mmdet3d_infos import read_infos
-
-        tables = read_infos(infos)
         return CameraSource(tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=str(infos))
-    from lt3d.data.nuscenes import NuScenesDataset
-    from lt3d.data.nuscenes_version import resolve_version
-
-    ds = NuScenesDataset(dataroot, resolve_version(Path(dataroot), version))
-    samples = ds.split_samples(split)
-    if not samples:
-        raise LT3DError(f"split '{split}' has no samples in {dataroot} ({ds.version})")
-    tables = ds.gt_tables(samples, taxonomy)
-    bad = sorted(set(samples) - set(tables["cameras"].data.column("sample_token").to_pylist()))
+    bad = sorted(set(tables.frames.sample_list()) - set(tables.cameras.data.column("sample_token").to_pylist()))
     if bad:
         raise LT3DError(f"{dataroot}: {len(bad)} sample(s) of split '{split}' have no camera keyframes: "
                         f"{summarise_items(bad)}")
-    return CameraSource(tables["cameras"], tables["gt"] if with_gt else None, taxonomy, image_wh,
+    return CameraSource(tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh,
                         where=f"{dataroot} (split {split})")

@@ -161,11 +161,12 @@ def open_source(*, dataroot: Path | None = None, version: str | None = None, spl
                 infos: Path | None = None, av2_root: Path | None = None,
                 taxonomy: Taxonomy | str = "nuscenes-lt3d"):
     """The source for exactly one of ``dataroot`` (nuScenes format), ``infos`` or ``av2_root``."""
-    if sum(x is not None for x in (dataroot, infos, av2_root)) != 1:
-        raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
-    if infos is not None:
+    from lt3d.data.datasets import dataset_kind
+
+    kind = dataset_kind(dataroot, infos, av2_root)
+    if kind == "infos":
         return InfosLidarSource(infos, taxonomy)
-    if av2_root is not None:
+    if kind == "av2":
         return AV2LidarSource(av2_root, split, taxonomy)
     from lt3d.data.nuscenes_version import resolve_version
 

@@ -1,0 +1,50 @@
+"""Which dataset a command reads, and its ground truth in one shape.
+
+Every command that reads a dataset takes exactly one of ``--dataroot`` (nuScenes format: real
+nuScenes or the synthetic world), ``--infos`` (an mmdet3d infos file) or ``--av2-root`` (an AV2
+sensor-dataset root). ``dataset_kind`` is that rule, written once; ``read_dataset_gt`` returns
+each reader's tables as the one ``GTDir`` shape (GT, frames, cameras, bike racks).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from lt3d.errors import LT3DError
+from lt3d.tables.gt_dir import GTDir
+from lt3d.taxonomy import Taxonomy
+
+DatasetKind = Literal["nuscenes", "infos", "av2"]
+
+
+def dataset_kind(dataroot: Path | None = None, infos: Path | None = None, av2_root: Path | None = None) -> DatasetKind:
+    """The kind of the one dataset given; none or several is one line naming the three options."""
+    given = [kind for kind, path in (("nuscenes", dataroot), ("infos", infos), ("av2", av2_root)) if path is not None]
+    if len(given) != 1:
+        raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
+    return given[0]
+
+
+def read_dataset_gt(*, dataroot: Path | None = None, version: str | None = None, split: str = "val",
+                    infos: Path | None = None, av2_root: Path | None = None,
+                    taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
+    """The GT_DIR tables of one split of the dataset given (``dataset_kind``).
+
+    nuScenes format: the split's samples in ``taxonomy`` (global frame, with bike racks); infos:
+    the file's samples and its 10 classes (an ``InfosTables``, which also counts the boxes it
+    dropped); AV2: the split's logs in the AV2 taxonomy (ego frame). No 2D GT (``gt2d``).
+    """
+    kind = dataset_kind(dataroot, infos, av2_root)
+    if kind == "infos":
+        from lt3d.data.mmdet3d_infos import read_infos
+
+        return read_infos(infos)
+    if kind == "av2":
+        from lt3d.data.av2 import AV2Dataset
+
+        return AV2Dataset(av2_root, split).gt_tables()
+    from lt3d.data.nuscenes import NuScenesDataset
+    from lt3d.data.nuscenes_version import resolve_version
+
+    return NuScenesDataset(dataroot, resolve_version(Path(dataroot), version)).split_gt(split, taxonomy)
