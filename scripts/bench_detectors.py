@@ -361,7 +361,7 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
     from lt3d.detectors.data.augment import augment_frame
     from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine import distributed
-    from lt3d.detectors.engine.train import TrainRequest, _class_stats, _training_set
+    from lt3d.detectors.engine.train import TrainRequest, _class_stats
     from lt3d.geometry import points_in_boxes, points_in_boxes_pairs
 
     for name in ("centerpoint", "pointpillars"):
@@ -373,7 +373,7 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
         model = plugin.build(cfg, source.taxonomy, stats)
         with tempfile.TemporaryDirectory() as tmp:
             request = TrainRequest(name, "tiny", Path(tmp), "cpu", 0, 0, False)
-            dataset, _ = _training_set(plugin, model, cfg, source, request, distributed.setup("cpu"))
+            dataset, _ = plugin.training_set(model, cfg, source, request, distributed.setup("cpu"))
         t_load = t_paste = t_targets = t_paste_dense = t_targets_dense = 0.0
         equal = True
         for i in range(n):

@@ -112,20 +112,14 @@ def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
 def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, Path]:
     """Train the three detectors' ``tiny`` presets on the world's train split; {role: last.pt}."""
     from lt3d.cli.detector_cmds import resolve_config
-    from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors import registry
-    from lt3d.detectors.data.camera_sources import open_camera_source
-    from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine.train import TrainRequest, train
 
     paths = {}
     for role, name in DETECTORS.items():
         plugin = registry.get(name)
         cfg = resolve_config(plugin, "tiny")
-        if plugin.modality == "camera":
-            source = open_camera_source(image_wh=cfg.image_wh, dataroot=world, split="train")
-        else:
-            source = NuScenesLidarSource(world, resolve_version(world, None), "train", cfg.train.nsweeps)
+        source = plugin.open_source(cfg, dataroot=world, split="train")
         run = output / "runs" / name
         say(f"training {name} (tiny, about 10 minutes on 2 cores)")
         paths[role] = train(plugin, cfg, source, TrainRequest(name, "tiny", run, workers=workers,

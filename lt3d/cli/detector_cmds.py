@@ -124,10 +124,8 @@ def train_command(
     import torch
 
     from lt3d.detectors import registry
-    from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine.device import resolve_device
     from lt3d.detectors.engine.train import TrainRequest, train
-    from lt3d.data.nuscenes_version import resolve_version
 
     plugin = registry.get(detector)
     cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
@@ -136,14 +134,9 @@ def train_command(
     check_workers_threads(workers, threads)
     if threads is not None:
         torch.set_num_threads(threads)
-    if plugin.modality == "camera":
-        from lt3d.detectors.data.camera_sources import open_camera_source
-
-        source = open_camera_source(image_wh=cfg.image_wh, dataroot=dataroot, version=version, split=split,
-                                    taxonomy=taxonomy)
-    else:
-        source = NuScenesLidarSource(dataroot, resolve_version(dataroot, version), split, cfg.train.nsweeps, taxonomy)
-    if plugin.modality == "lidar" and source.sweeps_used < cfg.train.nsweeps:
+    source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=split, taxonomy=taxonomy)
+    sweeps_used = getattr(source, "sweeps_used", None)  # LiDAR sources say how many sweeps they aggregate
+    if sweeps_used is not None and sweeps_used < cfg.train.nsweeps:
         typer.echo(f"note: {dataroot} has {source.sweeps_used} sweep(s) per keyframe; the preset asks for "
                    f"{cfg.train.nsweeps}, so {source.sweeps_used} are used", err=True)
     validation = None
@@ -152,7 +145,7 @@ def train_command(
     start = time.time()
     last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume,
                                                    validation=validation, amp=amp))
-    unit = "images" if plugin.modality == "camera" else "samples"
+    unit = f"{plugin.unit}s"
     seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
             else f"{cfg.train.epochs} epochs")
     typer.echo(f"trained {detector} ({preset}) on a split of {len(source)} {unit} ({seen}) in "
@@ -167,23 +160,18 @@ def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
-    from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine.validation import Validation, check_split
+    from lt3d.tables.schema import TableKind
 
     check_split(val_split, split)
     Validation(None, None, every, metric, val_split)  # the option checks, before any data is read
     version = resolve_version(dataroot, version)
     gt = NuScenesDataset(dataroot, version).split_gt(val_split, taxonomy)
-    if plugin.modality == "camera":
+    if plugin.output_kind is TableKind.BOXES2D:  # scored by eval2d, against the projected GT
         from dataclasses import replace
 
-        from lt3d.detectors.data.camera_sources import open_camera_source
-
-        source = open_camera_source(image_wh=cfg.image_wh, dataroot=dataroot, version=version, split=val_split,
-                                    taxonomy=taxonomy)
         gt = replace(gt, gt2d=project_gt_2d(gt.gt, gt.cameras))
-    else:
-        source = NuScenesLidarSource(dataroot, version, val_split, cfg.train.nsweeps, taxonomy)
+    source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=val_split, taxonomy=taxonomy)
     return Validation(source, gt, every, metric, val_split)
 
 
@@ -225,9 +213,7 @@ def detect_command(
     import torch
 
     from lt3d.convert.formats import write_detections
-    from lt3d.detectors.data.sources import open_source
     from lt3d.detectors.engine.checkpoint import load_checkpoint
-    from lt3d.detectors.engine.detect import detect
     from lt3d.detectors.engine.device import resolve_device
 
     if batch_size < 1:
@@ -271,23 +257,15 @@ def detect_command(
         if not valid:  # NaN fails every comparison
             raise LT3DError(f"{flag} must be {rule}, got {value}")
         ck = replace(ck, config=replace(ck.config, **{name: value}))
-    if plugin.modality == "camera":
-        from lt3d.detectors.data.camera_sources import open_camera_source
-        from lt3d.detectors.engine.detect_camera import detect_images as run_detect
-
-        source = open_camera_source(image_wh=ck.config.image_wh, dataroot=dataroot, version=version, split=split,
-                                    infos=infos, av2_root=av2_root, taxonomy=ck.taxonomy, with_gt=False)
-    else:
-        run_detect = detect
-        source = open_source(dataroot=dataroot, version=version, split=split, nsweeps=ck.config.train.nsweeps,
-                             infos=infos, av2_root=av2_root, taxonomy=ck.taxonomy)
+    source = plugin.open_source(ck.config, dataroot=dataroot, version=version, split=split, infos=infos,
+                                av2_root=av2_root, taxonomy=ck.taxonomy, with_gt=False)
     start = time.time()
     from lt3d.cli.progress import count_progress
 
     rank0 = os.environ.get("RANK", "0") == "0"
-    unit = "image" if plugin.modality == "camera" else "sample"
+    unit = plugin.unit
     with count_progress(f"detect {detector}", len(source), enabled=rank0, unit=f"{unit}s") as update:
-        table = run_detect(ck, source, device=device, batch_size=batch_size, workers=workers,
+        table = plugin.detect(ck, source, device=device, batch_size=batch_size, workers=workers,
                            score_threshold=score_threshold, progress=lambda done, total: update(done))
     if table is None:
         return

@@ -1,16 +1,20 @@
-"""What every LiDAR detector model provides to the training and detection engines.
+"""What every detector model provides to the training and detection engines.
 
 A model is an ``nn.Module`` with:
 
-* ``forward(points, batch_index, batch_size) -> dict[str, Tensor]``: raw head outputs;
-* ``targets``: a picklable numpy callable ``(boxes (M,9), labels (M,)) -> dict[str, ndarray]`` run in
-  the data-loader workers (fixed-shape arrays are stacked per batch; keys starting with ``pos_``
-  are variable-length and concatenated with a ``pos_batch`` index);
+* ``forward(*inputs) -> dict[str, Tensor]``: raw head outputs, where ``inputs`` is what its
+  plug-in's ``model_inputs(batch)`` returns — ``(points, batch_index, batch_size)`` for LiDAR
+  models, ``(images,)`` for camera models (``lt3d.detectors.plugin``);
+* ``targets``: a picklable numpy callable run in the data-loader workers — LiDAR: ``(boxes (M,9),
+  labels (M,)) -> dict[str, ndarray]``; camera: ``(CameraFrame) -> dict[str, ndarray]``
+  (fixed-shape arrays are stacked per batch; keys starting with ``pos_`` are variable-length and
+  concatenated with a ``pos_batch`` index);
 * ``loss(outputs, targets, count_mean) -> dict[str, Tensor]`` with a ``loss`` total; ``count_mean``
   turns a local positive count into the mean over DDP ranks so that every rank normalises by the
   same number (identity in a single process);
-* ``detect(outputs) -> list[Detections]``: decoded boxes per sample, NMS within each class only;
-* ``grid``: its ``PillarGrid`` (points outside it are dropped before batching).
+* ``detect(outputs[, batch]) -> list[Detections]``: decoded boxes per sample or image, NMS within
+  each class only;
+* LiDAR models: ``grid``, their ``PillarGrid`` (points outside it are dropped before batching).
 """
 
 from __future__ import annotations

@@ -38,9 +38,10 @@ from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locat
 from lt3d.detectors.models.towers import conv_tower
 from lt3d.detectors.ops.boxes2d import box_area, box_iou, clip_boxes, giou_loss, nms_2d, roi_align, soft_nms_2d
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
-from lt3d.detectors.ops.levels import assign_levels
+from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.ops.losses import gaussian_focal_loss
 from lt3d.detectors.types import CameraFrame, Detections2D
+from lt3d.detectors.plugin import CameraPlugin
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
@@ -209,16 +210,9 @@ class CenterNet2(nn.Module):
         nn.init.normal_(self.roi_box.weight, std=0.001)
         nn.init.zeros_(self.roi_box.bias)
         w, h = cfg.image_wh
-        self.level_shapes = tuple(self._level_shape(h, w, s) for s in cfg.encoder.strides)
+        self.level_shapes = tuple(level_shape(h, w, s) for s in cfg.encoder.strides)
         self.strides = cfg.encoder.strides
         self.targets = CenterNet2Targets(self.level_shapes, self.strides, cfg.level_ranges_px, cfg.max_objects)
-
-    @staticmethod
-    def _level_shape(h: int, w: int, stride: int) -> tuple[int, int]:
-        # The stem and every stage round up (3x3 convs, padding 1, stride 2).
-        for _ in range(int(np.log2(stride))):
-            h, w = (h + 1) // 2, (w + 1) // 2
-        return h, w
 
     def forward(self, images: torch.Tensor) -> dict:
         out = self._first_stage(images)
@@ -389,11 +383,10 @@ class CenterNet2(nn.Module):
         return results
 
 
-class CenterNet2Plugin:
+class CenterNet2Plugin(CameraPlugin):
     """Registry entry for CenterNet2-lite."""
 
     name = "centernet2"
-    modality = "camera"
     output_kind = TableKind.BOXES2D
     config_cls = CenterNet2Config
     description = "CenterNet2-lite: class-agnostic centre proposals + ROI-align classifier, 2D boxes"

@@ -27,6 +27,7 @@ from lt3d.detectors.ops.losses import gaussian_focal_loss, weighted_l1
 from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.ops.postprocess import finalize
 from lt3d.detectors.types import Detections
+from lt3d.detectors.plugin import LidarPlugin
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
@@ -205,11 +206,10 @@ class CenterPoint(nn.Module):
         return results
 
 
-class CenterPointPlugin:
+class CenterPointPlugin(LidarPlugin):
     """Registry entry for CenterPoint."""
 
     name = "centerpoint"
-    modality = "lidar"
     output_kind = TableKind.BOXES3D
     config_cls = CenterPointConfig
     description = "CenterPoint on pillars: centre heatmaps, group-free or multi-group head, hierarchy option"

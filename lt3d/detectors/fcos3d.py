@@ -24,7 +24,7 @@ from torch import nn
 
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.models.towers import conv_tower
-from lt3d.detectors.ops.levels import assign_levels
+from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
@@ -32,6 +32,7 @@ from lt3d.detectors.ops.bev_iou import nms_per_class
 from lt3d.detectors.ops.camera_boxes import local_yaw, project_centres
 from lt3d.detectors.ops.losses import sigmoid_focal_loss, weighted_l1
 from lt3d.detectors.types import ATTRIBUTES, CameraFrame, Detections
+from lt3d.detectors.plugin import CameraPlugin
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
@@ -149,8 +150,6 @@ class FCOS3D(nn.Module):
 
     def __init__(self, cfg: FCOS3DConfig, taxonomy: Taxonomy, stats: ClassStats):
         super().__init__()
-        from lt3d.detectors.centernet2 import CenterNet2
-
         self.cfg = cfg
         self.space = LabelSpace.build(taxonomy, cfg.hierarchy)
         self.encoder = ImageEncoder(cfg.encoder)
@@ -166,7 +165,7 @@ class FCOS3D(nn.Module):
         self.scales = nn.Parameter(torch.ones(len(cfg.encoder.strides)))  # per-level scale of the regression
         self.register_buffer("mean_lwh", torch.as_tensor(np.asarray(stats.mean_lwh, dtype=np.float32)))
         w, h = cfg.image_wh
-        self.level_shapes = tuple(CenterNet2._level_shape(h, w, s) for s in cfg.encoder.strides)
+        self.level_shapes = tuple(level_shape(h, w, s) for s in cfg.encoder.strides)
         self.strides = cfg.encoder.strides
         self.targets = FCOS3DTargets(self.level_shapes, self.strides, cfg.level_ranges_px, cfg.radius_strides,
                                      np.asarray(stats.mean_lwh, dtype=np.float64))
@@ -246,11 +245,10 @@ class FCOS3D(nn.Module):
         return results
 
 
-class FCOS3DPlugin:
+class FCOS3DPlugin(CameraPlugin):
     """Registry entry for FCOS3D."""
 
     name = "fcos3d"
-    modality = "camera"
     output_kind = TableKind.BOXES3D
     config_cls = FCOS3DConfig
     description = "FCOS3D: monocular 3D boxes per camera (ResNet + FPN, centre-ness, depth, local yaw)"

@@ -29,6 +29,7 @@ from lt3d.detectors.ops.losses import sigmoid_focal_loss
 from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.ops.postprocess import finalize
 from lt3d.detectors.types import Detections
+from lt3d.detectors.plugin import LidarPlugin
 from lt3d.geometry import wrap_angle
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
@@ -247,11 +248,10 @@ class PointPillars(nn.Module):
         return results
 
 
-class PointPillarsPlugin:
+class PointPillarsPlugin(LidarPlugin):
     """Registry entry for PointPillars."""
 
     name = "pointpillars"
-    modality = "lidar"
     output_kind = TableKind.BOXES3D
     config_cls = PointPillarsConfig
     description = "PointPillars: per-class anchors from training statistics, direction classifier, hierarchy option"

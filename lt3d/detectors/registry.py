@@ -7,9 +7,11 @@ their ``pyproject.toml``::
     [project.entry-points."lt3d.detectors"]
     mydet = "mypkg.mydet:MyDetectorPlugin"
 
-A plug-in class has ``name``, ``modality`` (``lidar`` / ``camera``), ``output_kind`` (a
-``TableKind``), ``config_cls`` (a frozen dataclass), ``presets()`` -> {preset: config} and
-``build(config, taxonomy, class_stats)`` -> the model (see ``lt3d.detectors.base``).
+A plug-in class satisfies ``lt3d.detectors.plugin.DetectorPlugin``: ``name``, ``modality``,
+``unit``, ``output_kind``, ``config_cls`` (a frozen dataclass), ``presets()``, ``build(config,
+taxonomy, class_stats)`` -> the model (``lt3d.detectors.base``), and the engine hooks
+(``open_source``, ``training_set``, ``model_inputs``, ``detect``) that subclassing
+``LidarPlugin`` or ``CameraPlugin`` provides.
 """
 
 from __future__ import annotations

@@ -114,3 +114,13 @@ class _ObjectsOfFrame:
         chosen = np.flatnonzero((counts >= self.min_points) & wanted)
         return ([frame.boxes[j] for j in chosen], [int(frame.labels[j]) for j in chosen],
                 [frame.points[point_index[starts[j]:starts[j + 1]]] for j in chosen])
+
+
+def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
+    """Objects pasted per class from the (Many, Medium, Few) counts; taxonomies without groups
+    use the Medium count for every class."""
+    counts = np.full(len(taxonomy.classes), per_group[1], dtype=np.int64)
+    for name, value in zip(("Many", "Medium", "Few"), per_group):
+        for c in taxonomy.groups.get(name, ()):
+            counts[taxonomy.index(c)] = value
+    return counts

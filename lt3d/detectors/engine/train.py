@@ -21,8 +21,6 @@ import torch
 
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import from_dict, to_dict
-from lt3d.detectors.data.dataset import TrainingSet, collate
-from lt3d.detectors.data.paste import PasteDatabase
 from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
@@ -49,16 +47,6 @@ class TrainRequest:
     progress: bool = True
     validation: Validation | None = None  # evaluation during training (engine/validation.py)
     amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
-
-
-def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
-    """Objects pasted per class from the (Many, Medium, Few) counts; taxonomies without groups
-    use the Medium count for every class."""
-    counts = np.full(len(taxonomy.classes), per_group[1], dtype=np.int64)
-    for name, value in zip(("Many", "Medium", "Few"), per_group):
-        for c in taxonomy.groups.get(name, ()):
-            counts[taxonomy.index(c)] = value
-    return counts
 
 
 def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
@@ -108,35 +96,6 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     ax.set(xlabel="step", ylabel="loss", yscale="log", title=f"training loss: {metrics_csv.parent.name}")
     legend_outside(ax)
     save_figure(fig, out_png)
-
-
-def model_inputs(plugin, batch: dict) -> tuple:
-    """The forward arguments of a plug-in's model from a collated batch: (points, batch_index,
-    batch_size) for LiDAR models, (images,) for camera models."""
-    if plugin.modality == "camera":
-        return (batch["image"],)
-    return batch["points"], batch["batch_index"], batch["batch_size"]
-
-
-def _training_set(plugin, model, cfg, source, request: TrainRequest, ctx):
-    """The training ``Dataset`` and its collate function: LiDAR frames with copy-paste (its
-    database built once, by rank 0, in the run folder) or camera images with flips."""
-    if plugin.modality == "camera":
-        from lt3d.detectors.data.image_dataset import ImageTrainingSet, collate_images
-
-        return ImageTrainingSet(source, model.targets, cfg.flip, request.seed), collate_images
-    tcfg = cfg.train
-    paste_db = None
-    per_class = paste_counts(source.taxonomy, tcfg.augment.paste_per_class)
-    if per_class.any():
-        db_path = request.run_dir / "paste_db.npz"
-        if ctx.is_main and not db_path.is_file():
-            request.run_dir.mkdir(parents=True, exist_ok=True)
-            PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
-                                np.flatnonzero(per_class), workers=request.workers).save(db_path)
-        distributed.barrier(ctx)
-        paste_db = PasteDatabase.load(db_path)
-    return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
 
 
 def _resume_checkpoint(run_dir: Path, say: bool = True) -> dict:
@@ -224,7 +183,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     check_training_boxes(stats, tax, len(source), ctx.is_main)
     model = plugin.build(cfg, tax, stats).to(device)
     tcfg = cfg.train
-    dataset, collate_fn = _training_set(plugin, model, cfg, source, request, ctx)
+    dataset, collate_fn = plugin.training_set(model, cfg, source, request, ctx)
 
     def indices_for(epoch: int) -> np.ndarray:
         balanced = tcfg.cbgs and epoch < tcfg.epochs - tcfg.cbgs_off_last
@@ -288,7 +247,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 # Forward and loss under autocast (CenterNet2's second stage runs inside its loss);
                 # autocast keeps reductions, logs and exps in float32.
                 with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
-                    out = net(*model_inputs(plugin, batch))
+                    out = net(*plugin.model_inputs(batch))
                     losses = model.loss(out, batch, reduce)
                 loss = losses["loss"].float()
                 if not distributed.all_true(ctx, bool(torch.isfinite(loss).item())):

@@ -59,13 +59,10 @@ def evaluate_checkpoint(detector: str, checkpoint: Path, validation: Validation,
     """Group metrics of ``checkpoint`` on the validation split: LT3D mAP at LCA 0 (3D) or COCO
     AP@0.5 (2D) per Many/Medium/Few/All."""
     from lt3d.detectors.engine.checkpoint import load_checkpoint
-    from lt3d.detectors.engine.detect import detect
-    from lt3d.detectors.engine.detect_camera import detect_images
     from lt3d.tables.schema import TableKind
 
     ck = load_checkpoint(detector, checkpoint)
-    run = detect_images if ck.plugin.modality == "camera" else detect
-    table = run(ck, validation.source, device=device)
+    table = ck.plugin.detect(ck, validation.source, device=device)
     if table.kind is TableKind.BOXES2D:
         from lt3d.eval.image.evaluate import evaluate_2d
 

@@ -1,0 +1,135 @@
+"""The detector plug-in contract, in code: what the engine and the CLI ask a plug-in.
+
+A plug-in class (registered in ``lt3d.detectors.registry``, or through the ``lt3d.detectors``
+entry-point group by another package) satisfies ``DetectorPlugin``. The engine and the commands
+never switch on its modality: they ask it to open its data source, build its training set, turn a
+batch into its model's forward arguments and run detection. ``LidarPlugin`` and ``CameraPlugin``
+implement those four for point-cloud and image detectors; a plug-in subclasses one and adds its
+``name``, ``config_cls``, ``presets()`` and ``build()`` (the model contract:
+``lt3d.detectors.base``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+from lt3d.tables.schema import TableKind
+
+
+@runtime_checkable
+class DetectorPlugin(Protocol):
+    """What a registered detector class provides (class attributes and static/class methods)."""
+
+    name: ClassVar[str]
+    modality: ClassVar[str]  # "lidar" or "camera": what it reads (shown by `lt3d-fuse detectors`)
+    unit: ClassVar[str]  # one detection input: "sample" (a LiDAR sweep stack) or "image"
+    output_kind: ClassVar[TableKind]
+    config_cls: ClassVar[type]
+    description: ClassVar[str]
+
+    @staticmethod
+    def presets() -> dict[str, Any]: ...
+
+    @staticmethod
+    def build(cfg: Any, taxonomy: Any, class_stats: Any = None) -> Any: ...
+
+    @classmethod
+    def open_source(cls, cfg: Any, *, dataroot: Path | None = None, version: str | None = None, split: str = "val",
+                    infos: Path | None = None, av2_root: Path | None = None, taxonomy: Any = "nuscenes-lt3d",
+                    with_gt: bool = True) -> Any: ...
+
+    @classmethod
+    def training_set(cls, model: Any, cfg: Any, source: Any, request: Any, ctx: Any) -> tuple[Any, Any]: ...
+
+    @staticmethod
+    def model_inputs(batch: dict) -> tuple: ...
+
+    @staticmethod
+    def detect(ck: Any, source: Any, **options: Any) -> Any: ...
+
+
+class LidarPlugin:
+    """The four engine hooks for point-cloud detectors (a model of ``lt3d.detectors.base``)."""
+
+    modality: ClassVar[str] = "lidar"
+    unit: ClassVar[str] = "sample"
+    output_kind: ClassVar[TableKind] = TableKind.BOXES3D
+
+    @classmethod
+    def open_source(cls, cfg, *, dataroot=None, version=None, split="val", infos=None, av2_root=None,
+                    taxonomy="nuscenes-lt3d", with_gt=True):
+        """A LiDAR source (nuScenes format, infos or AV2) aggregating ``cfg.train.nsweeps`` sweeps;
+        GT is read on demand, so ``with_gt`` costs nothing either way."""
+        from lt3d.detectors.data.sources import open_source
+
+        return open_source(dataroot=dataroot, version=version, split=split, nsweeps=cfg.train.nsweeps, infos=infos,
+                           av2_root=av2_root, taxonomy=taxonomy)
+
+    @classmethod
+    def training_set(cls, model, cfg, source, request, ctx):
+        """LiDAR frames with copy-paste (its database built once, by rank 0, in the run folder) and
+        the global augmentation; returns (dataset, collate)."""
+        import numpy as np
+
+        from lt3d.detectors.data.dataset import TrainingSet, collate
+        from lt3d.detectors.data.paste import PasteDatabase, paste_counts
+        from lt3d.detectors.engine import distributed
+
+        tcfg = cfg.train
+        paste_db = None
+        per_class = paste_counts(source.taxonomy, tcfg.augment.paste_per_class)
+        if per_class.any():
+            db_path = request.run_dir / "paste_db.npz"
+            if ctx.is_main and not db_path.is_file():
+                request.run_dir.mkdir(parents=True, exist_ok=True)
+                PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
+                                    np.flatnonzero(per_class), workers=request.workers).save(db_path)
+            distributed.barrier(ctx)
+            paste_db = PasteDatabase.load(db_path)
+        return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
+
+    @staticmethod
+    def model_inputs(batch: dict) -> tuple:
+        """(points, batch_index, batch_size): the forward arguments of a LiDAR model."""
+        return batch["points"], batch["batch_index"], batch["batch_size"]
+
+    @staticmethod
+    def detect(ck, source, **options):
+        from lt3d.detectors.engine.detect import detect
+
+        return detect(ck, source, **options)
+
+
+class CameraPlugin:
+    """The four engine hooks for image detectors (nuScenes-format images or infos)."""
+
+    modality: ClassVar[str] = "camera"
+    unit: ClassVar[str] = "image"
+
+    @classmethod
+    def open_source(cls, cfg, *, dataroot=None, version=None, split="val", infos=None, av2_root=None,
+                    taxonomy="nuscenes-lt3d", with_gt=True):
+        """The split's camera images, resized to ``cfg.image_wh``, with their GT when ``with_gt``."""
+        from lt3d.detectors.data.camera_sources import open_camera_source
+
+        return open_camera_source(image_wh=cfg.image_wh, dataroot=dataroot, version=version, split=split, infos=infos,
+                                  av2_root=av2_root, taxonomy=taxonomy, with_gt=with_gt)
+
+    @classmethod
+    def training_set(cls, model, cfg, source, request, ctx):
+        """Images with horizontal flips (``cfg.flip``); returns (dataset, collate)."""
+        from lt3d.detectors.data.image_dataset import ImageTrainingSet, collate_images
+
+        return ImageTrainingSet(source, model.targets, cfg.flip, request.seed), collate_images
+
+    @staticmethod
+    def model_inputs(batch: dict) -> tuple:
+        """(images,): the forward arguments of a camera model."""
+        return (batch["image"],)
+
+    @staticmethod
+    def detect(ck, source, **options):
+        from lt3d.detectors.engine.detect_camera import detect_images
+
+        return detect_images(ck, source, **options)
