@@ -91,3 +91,90 @@ def test_models_on_the_real_nuscenes_sweep(nusc_infos):
         for d in dets:
             assert d.boxes.shape[1] == 9 and len(d.boxes) == len(d.scores) == len(d.labels) <= 500
             assert ((d.labels >= 0) & (d.labels < 18)).all()
+
+
+def _micro_centerpoint(**changes) -> CenterPoint:
+    from lt3d.detectors.models.backbone import BackboneConfig
+    from lt3d.detectors.ops.pillars import PillarGrid
+
+    cfg = replace(centerpoint_presets()["tiny"], grid=PillarGrid(range_m=(-12.8, -12.8, -5.0, 12.8, 12.8, 3.0),
+                                                                 pillar_m=0.8),
+                  backbone=BackboneConfig(pillar_channels=8, channels=(8, 8, 8), layers=(0, 0, 0), neck_channels=8,
+                                          lag_scale=10.0), head_channels=8, **changes)
+    torch.manual_seed(0)
+    return CenterPoint(cfg, load_taxonomy("nuscenes-lt3d")).eval()
+
+
+def _random_cloud(seed: int, n: int = 3000) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack([rng.uniform(-12, 12, (n, 2)), rng.uniform(-2, 1, n), rng.uniform(0, 255, n),
+                           rng.choice([0.0, 0.05, 0.1], n)])
+    return torch.from_numpy(pts.astype(np.float32))
+
+
+def test_centerpoint_double_flip_averages_the_mirrored_views_flipped_back():
+    """Oracle: the plain model run on each mirrored cloud, its maps mirrored back in numpy by hand
+    (rows for y, columns for x, offsets 1 - o, sin/cos and vx/vy signs), averaged."""
+    plain = _micro_centerpoint()
+    tta = _micro_centerpoint(test_flip=True)
+    tta.load_state_dict(plain.state_dict())
+    cloud = _random_cloud(0)
+    batch = torch.zeros(len(cloud), dtype=torch.long)
+    with torch.no_grad():
+        got = tta(cloud, batch, 1)
+        probs, boxes = [], []
+        for flip_y, flip_x in ((False, False), (True, False), (False, True), (True, True)):
+            view = cloud.clone()
+            view[:, 1] *= -1 if flip_y else 1
+            view[:, 0] *= -1 if flip_x else 1
+            out = plain(view, batch, 1)
+            p = torch.sigmoid(out["heatmap"])[0].numpy()
+            b = out["box"][0].numpy().copy()  # (G, 10, H, W)
+            if flip_y:
+                p, b = p[:, ::-1, :], b[:, :, ::-1, :].copy()
+                b[:, 1] = 1 - b[:, 1]
+                b[:, 6] *= -1
+                b[:, 9] *= -1
+            if flip_x:
+                p, b = p[:, :, ::-1], b[:, :, :, ::-1].copy()
+                b[:, 0] = 1 - b[:, 0]
+                b[:, 7] *= -1
+                b[:, 8] *= -1
+            probs.append(p)
+            boxes.append(b)
+    np.testing.assert_allclose(torch.sigmoid(got["heatmap"])[0].numpy(), np.mean(probs, axis=0), atol=1e-5)
+    np.testing.assert_allclose(got["box"][0].numpy(), np.mean(boxes, axis=0), atol=1e-5)
+
+
+def test_centerpoint_double_flip_makes_detection_mirror_equivariant():
+    """With test_flip, the boxes of the cloud mirrored across x are the mirrored boxes (y, yaw, vy
+    negated), score for score."""
+    tta = _micro_centerpoint(test_flip=True, score_threshold=0.0)
+    cloud = _random_cloud(1)
+    mirrored = cloud.clone()
+    mirrored[:, 1] *= -1
+    batch = torch.zeros(len(cloud), dtype=torch.long)
+    with torch.no_grad():
+        (a,) = tta.detect(tta(cloud, batch, 1))
+        (b,) = tta.detect(tta(mirrored, batch, 1))
+    key_a = np.lexsort((a.boxes[:, 0], -a.scores))[:50]
+    key_b = np.lexsort((b.boxes[:, 0], -b.scores))[:50]
+    np.testing.assert_allclose(b.scores[key_b], a.scores[key_a], atol=1e-5)
+    expected = a.boxes[key_a].copy()
+    expected[:, 1] *= -1
+    expected[:, 6] = np.arctan2(-np.sin(expected[:, 6]), np.cos(expected[:, 6]))
+    expected[:, 8] *= -1
+    np.testing.assert_allclose(b.boxes[key_b][:, [0, 1, 2, 3, 4, 5, 7, 8]], expected[:, [0, 1, 2, 3, 4, 5, 7, 8]],
+                               atol=1e-3)
+    np.testing.assert_allclose(np.sin(b.boxes[key_b][:, 6] - expected[:, 6]), 0, atol=1e-3)
+
+
+def test_double_flip_refuses_an_asymmetric_grid():
+    import pytest
+
+    from lt3d.detectors.ops.pillars import PillarGrid
+
+    model = _micro_centerpoint(test_flip=True)
+    model.grid = PillarGrid(range_m=(0.0, -12.8, -5.0, 25.6, 12.8, 3.0), pillar_m=0.8)
+    with pytest.raises(ValueError, match="symmetric about the sensor"):
+        model(_random_cloud(2), torch.zeros(3000, dtype=torch.long), 1)

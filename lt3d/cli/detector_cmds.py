@@ -202,7 +202,8 @@ def detect_command(
     taxonomy: Annotated[Optional[str], typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
     variant: Annotated[Optional[str], typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")] = None,
     threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
-    test_flip: Annotated[Optional[bool], typer.Option("--test-flip/--no-test-flip", help="Also detect on the mirrored image and merge (centernet2; default: the config's).")] = None,
+    test_flip: Annotated[Optional[bool], typer.Option("--test-flip/--no-test-flip", help="Test-time flips: centernet2 also detects on the mirrored image and merges; centerpoint "
+                              "averages its maps over the cloud mirrored across x, y and both (default: the config's).")] = None,
     soft_nms_sigma: Annotated[Optional[float], typer.Option(help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; default: the config's).")] = None,
     class_score_weight: Annotated[Optional[float], typer.Option(help="w in P(O)^(1-w) P(C|O)^w (centernet2; default: the config's).")] = None,
 ) -> None:
@@ -253,7 +254,8 @@ def detect_command(
         if value is None:
             continue
         if name not in config_fields:
-            raise LT3DError(f"{flag}: {detector} has no such setting (centernet2 has)")
+            having = [n for n in registry.names() if name in {f.name for f in fields(registry.get(n).config_cls)}]
+            raise LT3DError(f"{flag}: {detector} has no such setting ({', '.join(having) or 'no detector'} has)")
         if not valid:  # NaN fails every comparison
             raise LT3DError(f"{flag} must be {rule}, got {value}")
         ck = replace(ck, config=replace(ck.config, **{name: value}))

@@ -55,6 +55,11 @@ class CenterPointConfig(LidarDetectorConfig):
         head_channels: channels of each task head's shared conv.
         branch_convs: 3x3 convs per head branch before its 1x1 output.
         reg_weight: lambda on the box-code L1 loss.
+        test_flip: at inference, LT3D's double-flip test-time augmentation: the head also runs on
+            the cloud mirrored across x, across y and across both; each output map is mirrored
+            back (cell offsets, sin/cos of the yaw and the velocity components with it) and the
+            four heatmaps (as probabilities) and box codes are averaged before decoding. Needs a
+            grid symmetric about the sensor. 4x the inference cost.
         velocity_weight: weight of the two velocity terms inside the box-code L1 (the published
             CenterPoint: 0.2). The CPU presets' 420-step schedules use 1.0: at 0.2 the velocity
             head had not left zero by the end of training.
@@ -65,6 +70,7 @@ class CenterPointConfig(LidarDetectorConfig):
     branch_convs: int = 0
     reg_weight: float = 0.25
     velocity_weight: float = 0.2
+    test_flip: bool = False
 
 
 def centerpoint_presets() -> dict[str, CenterPointConfig]:
@@ -175,7 +181,45 @@ class CenterPoint(nn.Module):
                                      max_objects=cfg.max_boxes, velocity_weight=cfg.velocity_weight)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
+        if self.cfg.test_flip and not self.training:
+            return self._double_flip(points, batch_index, batch_size)
         return self.head(self.encoder(points, batch_index, batch_size))
+
+    def _double_flip(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
+        """``forward`` averaged over the identity and the three mirrored clouds (``test_flip``)."""
+        x0, y0, _, x1, y1, _ = self.grid.range_m
+        if x0 != -x1 or y0 != -y1:
+            raise ValueError(f"test_flip needs a grid symmetric about the sensor, got range {self.grid.range_m}")
+        flips = ((False, False), (True, False), (False, True), (True, True))  # (mirror y, mirror x)
+        views = []
+        for flip_y, flip_x in flips:
+            view = points.clone()
+            if flip_y:
+                view[:, 1] = -view[:, 1]
+            if flip_x:
+                view[:, 0] = -view[:, 0]
+            views.append(view)
+        index = torch.cat([batch_index + k * batch_size for k in range(len(flips))])
+        out = self.head(self.encoder(torch.cat(views), index, len(flips) * batch_size))
+        prob = torch.sigmoid(out["heatmap"]).unflatten(0, (len(flips), batch_size))
+        box = out["box"].unflatten(0, (len(flips), batch_size))  # (4, B, G, 10, H, W): code on dim 2 of b
+        probs, boxes = [], []
+        for k, (flip_y, flip_x) in enumerate(flips):
+            p, b = prob[k], box[k].clone()
+            # A mirrored cell's sub-cell offset is 1 - offset; mirroring across x negates sin(yaw)
+            # and vy, across y cos(yaw) and vx (yaw -> pi - yaw).
+            if flip_y:
+                p, b = p.flip(-2), b.flip(-2)
+                b[:, :, 1] = 1 - b[:, :, 1]
+                b[:, :, 6], b[:, :, 9] = -b[:, :, 6], -b[:, :, 9]
+            if flip_x:
+                p, b = p.flip(-1), b.flip(-1)
+                b[:, :, 0] = 1 - b[:, :, 0]
+                b[:, :, 7], b[:, :, 8] = -b[:, :, 7], -b[:, :, 8]
+            probs.append(p)
+            boxes.append(b)
+        mean_prob = torch.stack(probs).mean(0).clamp(1e-6, 1 - 1e-6)
+        return {"heatmap": torch.logit(mean_prob), "box": torch.stack(boxes).mean(0)}
 
     def loss(self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t) -> dict[str, torch.Tensor]:
         num_objects = count_mean((targets["code_weight"][..., 0] > 0).sum().to(out["heatmap"].dtype)).clamp(min=1.0)
