@@ -7,8 +7,12 @@ import importlib
 import json
 
 import numpy as np
+import pytest
 
 from conftest import FAST
+
+# It trains (two epochs of four samples): the train tier, which CI runs.
+pytestmark = pytest.mark.train
 
 # The other package's module: a micro CenterPoint under its own name and preset (what a
 # researcher's variant looks like: a plug-in class, its presets, the model it builds).
