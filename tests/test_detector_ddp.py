@@ -72,7 +72,10 @@ def test_camera_detectors_under_torchrun(world, tmp_path):
     from lt3d.tables import read_parquet
 
     run_dir = tmp_path / "fcos3d"
-    proc = run([*TORCHRUN, "-m", "lt3d", "train", "fcos3d", "--dataroot", str(world), "-o", str(run_dir), *FAST])
+    # Quarter-area images (the sharding logic does not depend on the size; the preset's 400 x 225
+    # made this CI's third-slowest test).
+    proc = run([*TORCHRUN, "-m", "lt3d", "train", "fcos3d", "--dataroot", str(world), "-o", str(run_dir), *FAST,
+                "--set", "image_wh=[200,112]"])
     assert proc.returncode == 0, proc.stderr[-3000:]
     import torch
 

@@ -115,15 +115,21 @@ def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, qu
     refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
     refuse_existing_output(output, overwrite)
     stage.check_evidence(Evidence.given(*(p is not None for p in evidence_paths)))
-    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
-    evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
-    if not quiet:
-        for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
-            if isinstance(part, Filter):
-                typer.echo(part.describe_classes(lidar_table.taxonomy))
-    result = stage(lidar_table, evidence)
+    from concurrent.futures import ThreadPoolExecutor
+
     inputs = dict(zip(("lidar", "rgb", "boxes2d", "cameras"), (lidar, *evidence_paths)))
-    table = result.table.with_provenance({"tool": f"lt3d-fuse {command}", "inputs": input_records(inputs)})
+    # The inputs' SHA-256 for the provenance, hashed in a thread while they are read and fused
+    # (hashlib and pyarrow release the GIL), not in a second pass over the files after the stage.
+    with ThreadPoolExecutor(1) as pool:
+        records = pool.submit(input_records, inputs)
+        lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
+        evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
+        if not quiet:
+            for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
+                if isinstance(part, Filter):
+                    typer.echo(part.describe_classes(lidar_table.taxonomy))
+        result = stage(lidar_table, evidence)
+        table = result.table.with_provenance({"tool": f"lt3d-fuse {command}", "inputs": records.result()})
     write_boxes3d(table, output)
     if not quiet:
         print_summaries(result.summaries)
