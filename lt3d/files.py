@@ -127,9 +127,23 @@ def _mkstemp_path(**kwargs) -> str:
 def umask_mode(directory: bool = False) -> int:
     """The mode ``open``/``mkdir`` would give a new file (0o666) or folder (0o777) under the
     process umask: mkstemp/mkdtemp create 0600/0700, and a rename keeps the temporary's mode."""
+    return (0o777 if directory else 0o666) & ~_process_umask()
+
+
+def _process_umask() -> int:
+    """The process umask, read without changing it where the OS reports it (Linux's
+    /proc/self/status): setting it to learn it (``os.umask``) is visible to other threads for a
+    moment, and a file they create then would get mode 0666."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
     mask = os.umask(0)
     os.umask(mask)
-    return (0o777 if directory else 0o666) & ~mask
+    return mask
 
 
 def atomic_write_bytes(path: str | Path, write, *, tmp_suffix: str = ".tmp") -> None:
