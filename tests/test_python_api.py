@@ -123,4 +123,9 @@ def test_reports_write_what_the_cli_writes(example, fused_report, tmp_path):
     assert rows[1].startswith("none,") and len(rows) == 4
     table = sweep.table()
     assert table.column("radius_m").to_pylist() == [None, 1.0, 4.0]
+    # The same figure options as report.write: plot_format and dpi, checked before writing.
+    assert sweep.write(tmp_path / "sweep_pdf", plot_format="pdf")[-1].name == "sweep_map.pdf"
+    with pytest.raises(LT3DError, match="plot dpi must be an integer"):
+        sweep.write(tmp_path / "sweep_bad", dpi=10)
+    assert not (tmp_path / "sweep_bad").exists()
     assert json.loads((tmp_path / "sweep" / "sweep.json").read_text())["best_radius_overall"] == sweep.best_radius_m

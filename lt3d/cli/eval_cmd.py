@@ -196,7 +196,7 @@ def eval2d_command(
     from lt3d.plotting import PlotStyle
     from lt3d.taxonomy import load_taxonomy
 
-    style = PlotStyle(plot_format.value, dpi)
+    PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
     tax = load_taxonomy(taxonomy)
@@ -206,7 +206,7 @@ def eval2d_command(
     report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap,
                          allow_missing_samples=allow_missing_samples)
     with atomic_output_dir(output) as tmp:
-        written = report.write(tmp, plots=plot_set(plots, no_plots) != "none", style=style)
+        written = report.write(tmp, plots=plot_set(plots, no_plots) != "none", plot_format=plot_format.value, dpi=dpi)
     s = report.summary
     if not quiet:
         from rich.console import Console

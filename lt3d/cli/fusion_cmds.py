@@ -365,7 +365,7 @@ def sweep_command(
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.plotting import PlotStyle
 
-    style = PlotStyle(plot_format.value, dpi)
+    PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before the sweep runs
 
     radius_list = list(parse_floats(radii, "--radii") or ())
     if not radius_list or any(r < 0 for r in radius_list):
@@ -381,7 +381,7 @@ def sweep_command(
         result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
                              gt_dir.bike_racks, workers, progress=say,
                              title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})")
-    written = result.write(output, base, style)
+    written = result.write(output, base, plot_format=plot_format.value, dpi=dpi)
     for radius, groups, kept in zip(result.radii, result.groups, result.kept):
         name = "no filter" if radius is None else f"{radius:g} m"
         typer.echo(f"{name:>10s}  kept {kept:>8d}  " + "  ".join(f"{g} {v:.4f}" for g, v in groups.items()))

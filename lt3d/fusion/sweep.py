@@ -89,15 +89,20 @@ class SweepResult:
                                    *[f"{ap[c]:.6f}" for c in classes]]))
         return "\n".join(lines) + "\n"
 
-    def plot(self, path: str | Path, style: PlotStyle = DEFAULT_STYLE) -> Path:
+    def plot(self, path: str | Path, *, plot_format: str = "png", dpi: int = 150) -> Path:
         """mAP per group against the radius (log axis, a tick at each radius tried), the unfiltered
-        baseline dotted, the chosen radius marked; returns the written path."""
-        return plot_sweep(self, path, style)
+        baseline dotted, the chosen radius marked, as ``plot_format`` (png, pdf or svg) at
+        ``dpi``; returns the written path."""
+        return plot_sweep(self, path, PlotStyle(plot_format, dpi))
 
-    def write(self, out_dir: str | Path, base: Filter | None = None, style: PlotStyle = DEFAULT_STYLE) -> list[Path]:
+    def write(self, out_dir: str | Path, base: Filter | None = None, *, plot_format: str = "png",
+              dpi: int = 150) -> list[Path]:
         """What ``lt3d-fuse sweep`` writes into ``out_dir``: sweep.csv, sweep.json, best_radii.json
-        (for ``--radius-per-class``) and the plot, atomically as one folder; returns the paths."""
+        (for ``--radius-per-class``) and the plot (``plot_format`` at ``dpi``), atomically as one
+        folder; returns the paths."""
         from lt3d.files import atomic_output_dir, write_text
+
+        style = PlotStyle(plot_format, dpi)  # checked before anything is written
 
         out = Path(out_dir)
         summary = {"radii": list(self.radii), "groups": list(self.groups), "class_ap": list(self.class_ap),

@@ -64,11 +64,15 @@ class Eval2DReport:
                                   "ap": [self.summary["ap"][c] for c in classes],
                                   "ap50": [self.summary["ap50"][c] for c in classes]}), to)
 
-    def write(self, out_dir: str | Path, plots: bool = True, style=None) -> list[Path]:
-        """metrics_summary.json and (``plots``) a PR figure per group, in ``style`` (a
-        ``lt3d.plotting.PlotStyle``; default png at 150 dpi)."""
+    def write(self, out_dir: str | Path, *, plots: bool = True, plot_format: str = "png",
+              dpi: int = 150) -> list[Path]:
+        """metrics_summary.json and (``plots``) a PR figure per group as ``plot_format`` (png, pdf
+        or svg) at ``dpi``: the figure options of ``EvalReport.write`` and ``SweepResult.write``."""
         from lt3d.eval.numbers import json_safe
         from lt3d.files import write_text
+        from lt3d.plotting import PlotStyle
+
+        style = PlotStyle(plot_format, dpi)  # checked before anything is written
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
