@@ -73,6 +73,30 @@ def test_pillar_encoder_max_pools_each_pillar():
     torch.testing.assert_close(bev[0], expected)
 
 
+
+def test_time_bins_pillarise_each_bin_apart_with_shared_weights():
+    """With ``time_bin_edges_s`` the pseudo-image is, per bin, exactly the one-bin encoder's image
+    of that bin's points alone (oracle: the one-bin encoder run on each subset, same weights),
+    stacked bin-major along the channels; lags on an edge go to the later bin."""
+    from lt3d.detectors.models.backbone import PillarEncoder
+
+    torch.manual_seed(0)
+    edges = (0.025, 0.075)
+    binned = PillarEncoder(GRID, 8, 10.0, edges).eval()
+    single = PillarEncoder(GRID, 8, 10.0).eval()
+    single.load_state_dict(binned.state_dict())
+    rng = np.random.default_rng(2)
+    pts = torch.from_numpy(random_points(rng, 600))
+    pts[:, 4] = torch.from_numpy(rng.choice([0.0, 0.025, 0.05, 0.1], len(pts)).astype(np.float32))
+    batch = torch.from_numpy(rng.integers(0, 2, len(pts)))
+    bev = binned(pts, batch, 2)
+    assert bev.shape == (2, 24, 16, 16) and binned.out_channels == 24
+    lag = pts[:, 4].numpy()
+    members = [lag < 0.025, (lag >= 0.025) & (lag < 0.075), lag >= 0.075]
+    for k, keep in enumerate(members):
+        keep = torch.from_numpy(keep)
+        torch.testing.assert_close(bev[:, 8 * k:8 * (k + 1)], single(pts[keep], batch[keep], 2))
+
 def shapely_iou(a, b):
     def poly(box):
         x, y, l, w, yaw = box

@@ -30,6 +30,15 @@ class BackboneConfig:
             ~1/200 of the coordinates' scale, the first linear layer all but ignored it, and the
             velocity head had no motion cue on unseen frames (held-out mAVE 2.0 m/s, predicted
             speeds ~0). The default 1.0 is what checkpoints saved before the field read back as.
+        time_bin_edges_s: time lags (s) that split the points into separate pseudo-images,
+            concatenated along the channels: a point of lag ``t`` goes to bin
+            ``#{edges <= t}``. With ``(0.025,)`` the keyframe's points and the earlier sweeps'
+            points are pillarised apart, so a moving object shows as two occupancy patterns offset
+            along its velocity, which the first 3x3 convolutions see directly (the temporal
+            channel stacking of Fast-and-Furious-style detectors). In one pseudo-image the max-pool
+            mixes all sweeps of a pillar and the velocity head did not learn (2026-12-17, held-out
+            car velocity error 4.7 m/s, predicted speeds ~0). ``()``: one pseudo-image, what
+            checkpoints saved before the field read back as.
     """
 
     pillar_channels: int = 32
@@ -39,6 +48,12 @@ class BackboneConfig:
     neck_channels: int = 32
     out_stride: int = 2
     lag_scale: float = 1.0
+    time_bin_edges_s: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        edges = self.time_bin_edges_s
+        if any(not (0 < e < float("inf")) for e in edges) or list(edges) != sorted(set(edges)):
+            raise ValueError(f"backbone.time_bin_edges_s must be increasing positive lags in seconds, got {list(edges)}")
 
     @property
     def out_channels(self) -> int:
@@ -51,25 +66,41 @@ def conv_bn_relu(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
 
 
 class PillarEncoder(nn.Module):
-    """Points -> (B, C, ny, nx) pseudo-image: a linear layer + BN + ReLU per decorated point,
-    max-pooled into its pillar (PointPillars' PFN with one layer)."""
+    """Points -> (B, C x T, ny, nx) pseudo-image: a linear layer + BN + ReLU per decorated point,
+    max-pooled into its pillar (PointPillars' PFN with one layer), one C-channel image per time
+    bin (``BackboneConfig.time_bin_edges_s``; T = 1 without edges), bin-major along the channels."""
 
-    def __init__(self, grid: PillarGrid, channels: int, lag_scale: float = 1.0):
+    def __init__(self, grid: PillarGrid, channels: int, lag_scale: float = 1.0,
+                 time_bin_edges_s: tuple[float, ...] = ()):
         super().__init__()
         self.grid = grid
         self.channels = channels
         self.lag_scale = lag_scale
+        self.time_bin_edges_s = tuple(time_bin_edges_s)
+        self.time_bins = len(self.time_bin_edges_s) + 1
         self.linear = nn.Linear(POINT_FEATURES, channels, bias=False)
         self.norm = SyncBatchNorm1d(channels, eps=1e-3, momentum=0.01)
 
+    @property
+    def out_channels(self) -> int:
+        return self.channels * self.time_bins
+
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:
-        p = pillarise(points, batch_index, batch_size, self.grid)
+        bins = self.time_bins
+        if bins > 1:
+            # Each (sample, time bin) is pillarised as a sample of its own: per-bin counts, means
+            # and max-pools come from the same scatter, with no second code path.
+            edges = torch.tensor(self.time_bin_edges_s, dtype=points.dtype, device=points.device)
+            time_bin = torch.bucketize(points[:, 4].contiguous(), edges, right=True)
+            batch_index = batch_index * bins + time_bin
+        p = pillarise(points, batch_index, batch_size * bins, self.grid)
         feats = torch.relu(self.norm(self.linear(pillar_point_features(p, self.lag_scale))))
         nx, ny = self.grid.size_xy
-        bev = torch.zeros(batch_size * nx * ny, self.channels, dtype=feats.dtype, device=feats.device)
+        bev = torch.zeros(batch_size * bins * nx * ny, self.channels, dtype=feats.dtype, device=feats.device)
         # ReLU outputs are >= 0, so max-pooling onto zeros leaves empty pillars at 0.
         bev = bev.scatter_reduce_(0, p.cell[:, None].expand(-1, self.channels), feats, "amax", include_self=True)
-        return bev.view(batch_size, ny, nx, self.channels).permute(0, 3, 1, 2).contiguous()
+        return bev.view(batch_size, bins, ny, nx, self.channels).permute(0, 1, 4, 2, 3).reshape(
+            batch_size, bins * self.channels, ny, nx)
 
 
 class SecondFPN(nn.Module):
@@ -109,8 +140,8 @@ class BEVEncoder(nn.Module):
 
     def __init__(self, grid: PillarGrid, cfg: BackboneConfig):
         super().__init__()
-        self.pillars = PillarEncoder(grid, cfg.pillar_channels, cfg.lag_scale)
-        self.backbone = SecondFPN(cfg.pillar_channels, cfg)
+        self.pillars = PillarEncoder(grid, cfg.pillar_channels, cfg.lag_scale, cfg.time_bin_edges_s)
+        self.backbone = SecondFPN(self.pillars.out_channels, cfg)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:
         return self.backbone(self.pillars(points, batch_index, batch_size))
