@@ -88,7 +88,9 @@ def main() -> None:
         train_args = ["train", det, "--dataroot", str(args.world), "--split", "train", "--preset", "tiny",
                       "--seed", "0", "-o", str(run)]
         start = time.time()
-        recipe = [" ".join(["lt3d-fuse synth -o WORLD", *WORLD_ARGS]), " ".join(["lt3d-fuse", *train_args])]
+        # The recipe names the world and the run folder by role, not by this machine's paths.
+        shown = ["WORLD" if a == str(args.world) else f"RUNS/{det}" if a == str(run) else a for a in train_args]
+        recipe = [" ".join(["lt3d-fuse synth -o WORLD", *WORLD_ARGS]), " ".join(["lt3d-fuse", *shown])]
         if reusable(run, det, recipe, args.world):
             print(f"{det}: reusing {run / 'last.pt'} (same recipe, preset, seed and training samples)")
         else:
