@@ -92,22 +92,26 @@ def test_study_and_demo_options_are_checked_before_any_work(command, flags, mess
     ("latefuse", ["--min-lidar-score", "2"], "invalid min_lidar_score=2.0"),
     ("calibrate", ["--step", "inf"], "--step must be a finite number > 0, got inf"),
     ("calibrate", ["--iou", "2"], "invalid iou_threshold=2.0"),
+    ("detect", ["-o", "boxes.txt"], "a 3D box table is written as .parquet, .json"),
+    ("detect2d", ["-o", "boxes.feather"], "a boxes2d table is written as .parquet or .json (a COCO detections file)"),
 ])
 def test_detector_and_late_fusion_options_are_range_checked(command, flags, message, small_tables, run_cli, tmp_path):
     """Each used to reach torch or numpy as a traceback, or to run with the value (inf step)."""
     out = tmp_path / ("out.json" if command == "calibrate" else "out.parquet")
     common = {
         "detect": ["detect", "centerpoint", "--checkpoint", "synth-tiny", "--dataroot", tmp_path / "no-world", "-o", out],
+        "detect2d": ["detect", "centernet2", "--checkpoint", "synth-tiny", "--dataroot", tmp_path / "no-world", "-o", out],
         "train": ["train", "centerpoint", "--dataroot", tmp_path / "no-world", "-o", tmp_path / "run"],
         "latefuse": ["latefuse", "--lidar", small_tables / "lidar.parquet", "--boxes2d", small_tables / "b2d.parquet",
                      "--cameras", small_tables / "gt" / "cameras.parquet", "--preset", "lt3d-lf", "-o", out],
         "calibrate": ["calibrate", "--lidar", small_tables / "lidar.parquet", "--boxes2d", small_tables / "b2d.parquet",
                       "--cameras", small_tables / "gt" / "cameras.parquet", "--gt", small_tables / "gt", "-o", out],
     }[command]
+    flags = [str(tmp_path / f) if f.startswith("boxes.") else f for f in flags]  # an output path of another format
     code, _, err = run_cli(*common, *flags)
     lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and message in lines[0], err
-    assert not out.exists() and not (tmp_path / "run").exists()
+    assert not out.exists() and not (tmp_path / "run").exists() and not list(tmp_path.glob("boxes.*"))
 
 def test_a_failed_demo_leaves_nothing_that_blocks_its_rerun(run_cli, tmp_path):
     out = tmp_path / "demo-out"

@@ -213,7 +213,7 @@ def detect_command(
 
     import torch
 
-    from lt3d.convert.formats import write_detections
+    from lt3d.convert.formats import check_detections_output, write_detections
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.device import resolve_device
 
@@ -223,12 +223,9 @@ def detect_command(
     if score_threshold is not None and not (0 <= score_threshold <= 1) or (score_threshold is not None and math.isnan(score_threshold)):
         raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
     from lt3d.detectors import registry
-    from lt3d.tables.schema import TableKind
 
     plugin = registry.get(detector)
-    suffixes = (".parquet", ".pq") if plugin.output_kind is TableKind.BOXES2D else (".parquet", ".pq", ".json")
-    if output.suffix.lower() not in suffixes:
-        raise LT3DError(f"{output}: output must end in {' or '.join(suffixes)} ({detector} writes {plugin.output_kind.value})")
+    check_detections_output(output, plugin.output_kind)
     resolve_device(device)
     if threads is not None:
         torch.set_num_threads(threads)

@@ -248,6 +248,18 @@ def write_boxes3d(table: Table, path: str | Path) -> None:
         write_av2_boxes(table, path)
 
 
+def check_detections_output(path: str | Path, kind) -> None:
+    """Refuse, before any work, an output path ``write_detections`` cannot write a ``kind``
+    (a ``TableKind``) table to: Boxes3D as ``check_boxes3d_output``; Boxes2D as Parquet or COCO
+    ``.json``."""
+    from lt3d.tables.schema import TableKind
+
+    if kind is TableKind.BOXES3D:
+        check_boxes3d_output(path)
+    elif Path(path).suffix.lower() not in (*PARQUET_SUFFIXES, ".json"):
+        raise LT3DError(f"{path}: a {kind.value} table is written as .parquet or .json (a COCO detections file)")
+
+
 def write_detections(table: Table, path: str | Path) -> None:
     """A detector's table by extension: Boxes3D as ``write_boxes3d``; Boxes2D as Parquet or, to
     ``.json``, a COCO dataset (``lt3d.convert.coco``)."""
