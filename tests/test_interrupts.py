@@ -73,3 +73,25 @@ def test_worker_processes_leave_interrupts_to_the_parent(tmp_path):
     assert proc.returncode == 130, (out, err)
     assert error_lines(err) == ["error: interrupted (SIGINT)"], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ok"]
+
+
+@pytest.mark.slow
+def test_sigterm_to_a_training_process_group_is_one_line(world, tmp_path):
+    """``kill -TERM -PGID`` (what a job scheduler sends) reaches train and its two data-loader
+    workers at once: exit 143, one line, no worker traceback (#29)."""
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "lt3d", "train", "centerpoint", "--dataroot", str(world), "-o",
+                             str(run), "--preset", "tiny", "--epochs", "50", "--samples-per-epoch", "8",
+                             "--batch-size", "2", "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 120
+    # Training has begun once the first step is logged (the workers are then running).
+    while time.time() < deadline and not (run / "metrics.csv").is_file():
+        if proc.poll() is not None:
+            pytest.fail(f"train ended before it could be interrupted: {proc.communicate()}")
+        time.sleep(0.2)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, (out, err)
+    assert "Traceback" not in err and error_lines(err) == ["error: interrupted (SIGTERM)"], err
