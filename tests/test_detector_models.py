@@ -115,14 +115,14 @@ def _random_cloud(seed: int, n: int = 3000) -> torch.Tensor:
 def test_centerpoint_double_flip_averages_the_mirrored_views_flipped_back():
     """Oracle: the plain model run on each mirrored cloud, its maps mirrored back in numpy by hand
     (rows for y, columns for x, offsets 1 - o, sin/cos and vx/vy signs), averaged."""
-    plain = _micro_centerpoint()
-    tta = _micro_centerpoint(test_flip=True)
+    plain = _micro_centerpoint(velocity_gate_mps=0.5)  # with the moving/static map, mirrored back too
+    tta = _micro_centerpoint(velocity_gate_mps=0.5, test_flip=True)
     tta.load_state_dict(plain.state_dict())
     cloud = _random_cloud(0)
     batch = torch.zeros(len(cloud), dtype=torch.long)
     with torch.no_grad():
         got = tta(cloud, batch, 1)
-        probs, boxes = [], []
+        probs, boxes, motions = [], [], []
         for flip_y, flip_x in ((False, False), (True, False), (False, True), (True, True)):
             view = cloud.clone()
             view[:, 1] *= -1 if flip_y else 1
@@ -130,19 +130,22 @@ def test_centerpoint_double_flip_averages_the_mirrored_views_flipped_back():
             out = plain(view, batch, 1)
             p = torch.sigmoid(out["heatmap"])[0].numpy()
             b = out["box"][0].numpy().copy()  # (G, 10, H, W)
+            m = torch.sigmoid(out["motion"])[0].numpy()  # (G, 1, H, W)
             if flip_y:
-                p, b = p[:, ::-1, :], b[:, :, ::-1, :].copy()
+                p, b, m = p[:, ::-1, :], b[:, :, ::-1, :].copy(), m[:, :, ::-1, :]
                 b[:, 1] = 1 - b[:, 1]
                 b[:, 6] *= -1
                 b[:, 9] *= -1
             if flip_x:
-                p, b = p[:, :, ::-1], b[:, :, :, ::-1].copy()
+                p, b, m = p[:, :, ::-1], b[:, :, :, ::-1].copy(), m[:, :, :, ::-1]
                 b[:, 0] = 1 - b[:, 0]
                 b[:, 7] *= -1
                 b[:, 8] *= -1
             probs.append(p)
             boxes.append(b)
+            motions.append(m)
     np.testing.assert_allclose(torch.sigmoid(got["heatmap"])[0].numpy(), np.mean(probs, axis=0), atol=1e-5)
+    np.testing.assert_allclose(torch.sigmoid(got["motion"])[0].numpy(), np.mean(motions, axis=0), atol=1e-5)
     np.testing.assert_allclose(got["box"][0].numpy(), np.mean(boxes, axis=0), atol=1e-5)
 
 

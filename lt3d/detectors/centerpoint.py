@@ -55,6 +55,11 @@ class CenterPointConfig(LidarDetectorConfig):
         head_channels: channels of each task head's shared conv.
         branch_convs: 3x3 convs per head branch before its 1x1 output.
         reg_weight: lambda on the box-code L1 loss.
+        velocity_gate_mps: 0 (default): CenterPoint's plain velocity regression. > 0: a
+            moving/static classifier at each centre (moving: GT speed above this, m/s; binary
+            cross-entropy), the velocity L1 over moving objects only, and a decoded velocity of 0
+            where the classifier says static. Under L1 alone, a head that cannot yet tell moving
+            from static objects (about half of them are static) sits at the median, zero.
         test_flip: at inference, LT3D's double-flip test-time augmentation: the head also runs on
             the cloud mirrored across x, across y and across both; each output map is mirrored
             back (cell offsets, sin/cos of the yaw and the velocity components with it) and the
@@ -70,7 +75,12 @@ class CenterPointConfig(LidarDetectorConfig):
     branch_convs: int = 0
     reg_weight: float = 0.25
     velocity_weight: float = 0.2
+    velocity_gate_mps: float = 0.0
     test_flip: bool = False
+
+    def __post_init__(self):
+        if not 0 <= self.velocity_gate_mps < float("inf"):
+            raise ValueError(f"velocity_gate_mps must be a finite speed >= 0 m/s, got {self.velocity_gate_mps}")
 
 
 def centerpoint_presets() -> dict[str, CenterPointConfig]:
@@ -114,7 +124,10 @@ class CenterTargets:
 
     Returns ``heatmap`` (K,H,W) float32, ``ind`` (max_objects,) int64 flat cell index, ``group``
     (max_objects,) int64 task group of each object, ``code`` (max_objects,10) float32,
-    ``code_weight`` (max_objects,10) float32 (0 for padding and unknown velocity).
+    ``code_weight`` (max_objects,10) float32 (0 for padding and unknown velocity; with
+    ``velocity_gate_mps`` > 0 also for the velocity of static objects), and with the gate
+    ``moving`` (max_objects,) float32 (1: GT speed above the gate) and ``moving_weight``
+    (max_objects,) float32 (1 for real objects of known velocity).
     """
 
     coder: CenterCoder
@@ -126,6 +139,7 @@ class CenterTargets:
     min_radius: int = 2
     min_overlap: float = 0.1
     velocity_weight: float = 0.2
+    velocity_gate_mps: float = 0.0
 
     def __call__(self, boxes: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray]:
         h, w = self.size_hw
@@ -147,16 +161,26 @@ class CenterTargets:
         group[:n] = self.class_group[labels]
         code[:n] = np.nan_to_num(self.coder.encode(boxes, cells))
         weight[:n] = BOX_CODE_WEIGHTS + (self.velocity_weight,) * 2
-        weight[:n, 8:] *= np.isfinite(boxes[:, 7:9])
-        return {"heatmap": heatmap, "ind": ind, "group": group, "code": code, "code_weight": weight}
+        known = np.isfinite(boxes[:, 7:9]).all(axis=1)
+        weight[:n, 8:] *= known[:, None]
+        out = {"heatmap": heatmap, "ind": ind, "group": group, "code": code, "code_weight": weight}
+        if self.velocity_gate_mps > 0:
+            moving = np.zeros(self.max_objects, dtype=np.float32)
+            moving_weight = np.zeros(self.max_objects, dtype=np.float32)
+            moving[:n] = known & (np.hypot(*np.nan_to_num(boxes[:, 7:9]).T) > self.velocity_gate_mps)
+            moving_weight[:n] = known
+            weight[:n, 8:] *= moving[:n, None]  # the regression learns the speed of moving objects only
+            out.update(moving=moving, moving_weight=moving_weight)
+        return out
 
 
 
-def box_code_at_targets(out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor]) -> torch.Tensor:
-    """(B, max_objects, 10) the head's box code at each target object's centre cell and task
-    group: what the regression loss compares with ``targets["code"]`` (velocity in [..., 8:10])."""
-    b, g, c, h, w = out["box"].shape
-    box = out["box"].view(b, g, c, h * w)
+def box_code_at_targets(out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], key: str = "box") -> torch.Tensor:
+    """(B, max_objects, C) the head's ``key`` map (``box``: the 10 box-code channels; ``motion``:
+    the moving logit) at each target object's centre cell and task group: what the regression
+    loss compares with ``targets["code"]`` (velocity in [..., 8:10])."""
+    b, g, c, h, w = out[key].shape
+    box = out[key].view(b, g, c, h * w)
     rows = torch.arange(b, device=box.device)[:, None].expand_as(targets["ind"])
     return box[rows, targets["group"], :, targets["ind"]]
 
@@ -170,7 +194,8 @@ class CenterPoint(nn.Module):
         self.space = LabelSpace.build(taxonomy, cfg.hierarchy)
         groups = task_groups(self.space, taxonomy, cfg.head)
         self.encoder = BEVEncoder(cfg.grid, cfg.backbone)
-        self.head = CenterHead(cfg.backbone.out_channels, cfg.head_channels, groups, cfg.branch_convs)
+        self.head = CenterHead(cfg.backbone.out_channels, cfg.head_channels, groups, cfg.branch_convs,
+                               motion=cfg.velocity_gate_mps > 0)
         nx, ny = cfg.grid.size_xy
         stride = cfg.backbone.out_stride
         self.size_hw = (ny // stride, nx // stride)
@@ -178,7 +203,8 @@ class CenterPoint(nn.Module):
         class_group = np.array([next(g for g, members in enumerate(groups) if c in members)
                                 for c in range(self.space.num_fine)], dtype=np.int64)
         self.targets = CenterTargets(self.coder, self.size_hw, self.space.targets, class_group, len(self.space.names),
-                                     max_objects=cfg.max_boxes, velocity_weight=cfg.velocity_weight)
+                                     max_objects=cfg.max_boxes, velocity_weight=cfg.velocity_weight,
+                                     velocity_gate_mps=cfg.velocity_gate_mps)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         if self.cfg.test_flip and not self.training:
@@ -201,32 +227,47 @@ class CenterPoint(nn.Module):
             views.append(view)
         index = torch.cat([batch_index + k * batch_size for k in range(len(flips))])
         out = self.head(self.encoder(torch.cat(views), index, len(flips) * batch_size))
+        motion = torch.sigmoid(out["motion"]).unflatten(0, (len(flips), batch_size)) if "motion" in out else None
         prob = torch.sigmoid(out["heatmap"]).unflatten(0, (len(flips), batch_size))
         box = out["box"].unflatten(0, (len(flips), batch_size))  # (4, B, G, 10, H, W): code on dim 2 of b
-        probs, boxes = [], []
+        probs, boxes, motions = [], [], []
         for k, (flip_y, flip_x) in enumerate(flips):
             p, b = prob[k], box[k].clone()
+            m = motion[k] if motion is not None else None
             # A mirrored cell's sub-cell offset is 1 - offset; mirroring across x negates sin(yaw)
             # and vy, across y cos(yaw) and vx (yaw -> pi - yaw).
             if flip_y:
                 p, b = p.flip(-2), b.flip(-2)
+                m = m.flip(-2) if m is not None else None
                 b[:, :, 1] = 1 - b[:, :, 1]
                 b[:, :, 6], b[:, :, 9] = -b[:, :, 6], -b[:, :, 9]
             if flip_x:
                 p, b = p.flip(-1), b.flip(-1)
+                m = m.flip(-1) if m is not None else None
                 b[:, :, 0] = 1 - b[:, :, 0]
                 b[:, :, 7], b[:, :, 8] = -b[:, :, 7], -b[:, :, 8]
             probs.append(p)
             boxes.append(b)
+            motions.append(m)
         mean_prob = torch.stack(probs).mean(0).clamp(1e-6, 1 - 1e-6)
-        return {"heatmap": torch.logit(mean_prob), "box": torch.stack(boxes).mean(0)}
+        merged = {"heatmap": torch.logit(mean_prob), "box": torch.stack(boxes).mean(0)}
+        if motion is not None:
+            merged["motion"] = torch.logit(torch.stack(motions).mean(0).clamp(1e-6, 1 - 1e-6))
+        return merged
 
     def loss(self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t) -> dict[str, torch.Tensor]:
         num_objects = count_mean((targets["code_weight"][..., 0] > 0).sum().to(out["heatmap"].dtype)).clamp(min=1.0)
         heatmap = gaussian_focal_loss(out["heatmap"], targets["heatmap"]) / num_objects
         pred = box_code_at_targets(out, targets)
         reg = weighted_l1(pred, targets["code"], targets["code_weight"]) / num_objects
-        return {"loss": heatmap + self.cfg.reg_weight * reg, "heatmap": heatmap, "box": reg}
+        losses = {"loss": heatmap + self.cfg.reg_weight * reg, "heatmap": heatmap, "box": reg}
+        if "motion" in out:
+            logit = box_code_at_targets(out, targets, "motion")[..., 0]
+            motion = (F.binary_cross_entropy_with_logits(logit, targets["moving"], reduction="none")
+                      * targets["moving_weight"]).sum() / num_objects
+            losses["loss"] = losses["loss"] + motion
+            losses["motion"] = motion
+        return losses
 
     @torch.no_grad()
     def detect(self, out: dict[str, torch.Tensor]) -> list[Detections]:
@@ -241,6 +282,9 @@ class CenterPoint(nn.Module):
         box = out["box"].view(b, out["box"].shape[1], 10, h * w)
         rows = torch.arange(b, device=box.device)[:, None].expand_as(cell)
         codes = box[rows, group, :, cell]
+        if "motion" in out:  # the classifier's static centres get velocity 0
+            moving = out["motion"].view(b, out["motion"].shape[1], h * w)[rows, group, cell] > 0
+            codes = torch.cat([codes[..., :8], codes[..., 8:10] * moving[..., None]], dim=-1)
         boxes = self.coder.decode(codes, cell % w, cell // w)
         results = []
         for i in range(b):

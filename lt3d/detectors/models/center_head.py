@@ -26,19 +26,21 @@ def _branch(c_in: int, c_out: int, convs: int) -> nn.Sequential:
 
 
 class TaskHead(nn.Module):
-    """One task: a shared 3x3 conv, heatmap logits for its outputs, and the box branches."""
+    """One task: a shared 3x3 conv, heatmap logits for its outputs, the box branches and, with
+    ``motion``, a moving/static logit (CenterPoint's ``velocity_gate_mps``)."""
 
-    def __init__(self, c_in: int, channels: int, num_outputs: int, branch_convs: int):
+    def __init__(self, c_in: int, channels: int, num_outputs: int, branch_convs: int, motion: bool = False):
         super().__init__()
         self.shared = conv_bn_relu(c_in, channels)
         self.heatmap = _branch(channels, num_outputs, branch_convs)
         nn.init.constant_(self.heatmap[-1].bias, -math.log((1 - HEATMAP_PRIOR) / HEATMAP_PRIOR))
         self.branches = nn.ModuleDict({name: _branch(channels, n, branch_convs) for name, n in BRANCHES})
+        self.motion = _branch(channels, 1, branch_convs) if motion else None
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         x = self.shared(x)
         box = torch.cat([self.branches[name](x) for name, _ in BRANCHES], dim=1)  # (B, 10, H, W)
-        return self.heatmap(x), box
+        return self.heatmap(x), box, (self.motion(x) if self.motion is not None else None)
 
 
 class CenterHead(nn.Module):
@@ -50,9 +52,10 @@ class CenterHead(nn.Module):
         groups: output indices per task; ``[[0, ..., K-1]]`` is the group-free head.
         branch_convs: 3x3 convs in each branch before its 1x1 output (1 in CenterPoint; 0 keeps
             the CPU presets cheap).
+        motion: also a moving/static logit per task, returned as ``motion`` (B, G, 1, H, W).
     """
 
-    def __init__(self, c_in: int, channels: int, groups: list[list[int]], branch_convs: int):
+    def __init__(self, c_in: int, channels: int, groups: list[list[int]], branch_convs: int, motion: bool = False):
         super().__init__()
         self.groups = [list(g) for g in groups]
         self.num_outputs = sum(len(g) for g in groups)
@@ -65,9 +68,12 @@ class CenterHead(nn.Module):
         for g, members in enumerate(self.groups):
             group_of[members] = g
         self.register_buffer("group_of", group_of, persistent=False)
-        self.tasks = nn.ModuleList(TaskHead(c_in, channels, len(g), branch_convs) for g in self.groups)
+        self.tasks = nn.ModuleList(TaskHead(c_in, channels, len(g), branch_convs, motion) for g in self.groups)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        heatmaps, boxes = zip(*(task(x) for task in self.tasks))
+        heatmaps, boxes, motions = zip(*(task(x) for task in self.tasks))
         heatmap = torch.cat(heatmaps, dim=1)[:, self.perm]  # back to output order
-        return {"heatmap": heatmap, "box": torch.stack(boxes, dim=1)}
+        out = {"heatmap": heatmap, "box": torch.stack(boxes, dim=1)}
+        if motions[0] is not None:
+            out["motion"] = torch.stack(motions, dim=1)
+        return out
