@@ -17,4 +17,5 @@ run() {
 }
 run time_bins_3_sweeps --set 'backbone.time_bin_edges_s=[0.025]'
 run time_bins_10_sweeps --set train.nsweeps=10 --set 'backbone.time_bin_edges_s=[0.025,0.225]'
+run velocity_gate --set velocity_gate_mps=0.5
 python scripts/velocity_probe.py --world "$WORLD" --checkpoint "$OUT/time_bins_3_sweeps/last.pt"
