@@ -279,3 +279,38 @@ def test_detect_on_the_real_av2_log(av2_root, trained, tmp_path, run_cli):
     assert table.frame.value == "ego"
     assert len(table.samples) == 3 and all(":" in s for s in table.samples)  # "{log_id}:{timestamp_ns}"
     assert np.hypot(table.col("x"), table.col("y")).max() < 75  # ego frame: near the origin
+
+
+@pytest.mark.train
+def test_train_logs_to_tensorboard_the_numbers_of_metrics_csv(world, tmp_path, run_cli):
+    """--log tensorboard writes event files whose train/loss and parts, step by step, are
+    metrics.csv's (read back with TensorBoard's own event reader)."""
+    pytest.importorskip("tensorboard", reason="tensorboard is in the dev extra; --log tensorboard needs it")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = tmp_path / "run"
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--log", "tensorboard")
+    assert code == 0, err
+    events = EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    with open(run / "metrics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    logged = {e.step: e.value for e in events.Scalars("train/loss")}
+    assert sorted(logged) == [int(r["step"]) for r in rows] and len(rows) == 4
+    for r in rows:
+        assert logged[int(r["step"])] == pytest.approx(float(r["loss"]), rel=1e-6)
+        for name, value in json.loads(r["parts"]).items():
+            (entry,) = [e for e in events.Scalars(f"train/{name}") if e.step == int(r["step"])]
+            assert entry.value == pytest.approx(value, rel=1e-5, abs=1e-6)
+
+
+def test_train_log_option_is_checked_before_any_work(world, tmp_path, run_cli, monkeypatch):
+    import sys
+
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--log", "wandb")
+    assert code == 1 and error_lines(err) == ["error: --log must be one of csv, tensorboard, got 'wandb'"], err
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as where the package is not installed
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--log",
+                           "tensorboard")
+    assert code == 1 and len(error_lines(err)) == 1 and "needs the tensorboard package" in err, err
+    assert not (tmp_path / "r").exists()

@@ -118,6 +118,8 @@ def train_command(
                                              "(Many, Medium, Few, All).")] = "All",
     amp: Annotated[bool, typer.Option("--amp", help="Mixed precision: float16 autocast + GradScaler on CUDA, "
                                       "bfloat16 autocast on CPU.")] = False,
+    log: Annotated[str, typer.Option("--log", help="csv (metrics.csv) or tensorboard (also event files under "
+                                     "RUN/tensorboard; needs the tensorboard package).")] = "csv",
 ) -> None:
     """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end; with
     --val-split, evaluation every --eval-every epochs (val_metrics.csv, best.pt, val_curve.png)."""
@@ -125,6 +127,7 @@ def train_command(
 
     from lt3d.detectors import registry
     from lt3d.detectors.engine.device import resolve_device
+    from lt3d.detectors.engine.scalars import check_log_kind
     from lt3d.detectors.engine.train import TrainRequest, train
 
     plugin = registry.get(detector)
@@ -132,6 +135,7 @@ def train_command(
                          hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)
     resolve_device(device)
     check_workers_threads(workers, threads)
+    check_log_kind(log)
     if threads is not None:
         torch.set_num_threads(threads)
     source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=split, taxonomy=taxonomy)
@@ -144,7 +148,7 @@ def train_command(
         validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
     last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume,
-                                                   validation=validation, amp=amp))
+                                                   validation=validation, amp=amp, log=log))
     unit = f"{plugin.unit}s"
     seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
             else f"{cfg.train.epochs} epochs")

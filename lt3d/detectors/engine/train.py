@@ -25,6 +25,7 @@ from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.detectors.engine.device import amp_dtype_for, resolve_device
+from lt3d.detectors.engine.scalars import ScalarLog
 from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
 from lt3d.errors import LT3DError
 from lt3d.parallel import quiet_worker_signals
@@ -47,6 +48,7 @@ class TrainRequest:
     progress: bool = True
     validation: Validation | None = None  # evaluation during training (engine/validation.py)
     amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
+    log: str = "csv"  # "tensorboard": also TensorBoard event files (engine/scalars.py)
 
 
 def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
@@ -230,6 +232,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         (run_dir / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "train_samples"}, indent=1))
         _truncate_metrics(metrics_csv, step)
     progress = _Progress(request.progress and ctx.is_main, total_steps, step)
+    scalars = ScalarLog(run_dir if ctx.is_main else None, request.log)
     start = time.time()
     try:
         for epoch in range(start_epoch, tcfg.epochs):
@@ -272,6 +275,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                                 epoch_end=step % steps_per_epoch == 0)
             if ctx.is_main:
                 _append_metrics(metrics_csv, rows)
+                scalars.steps(rows)
                 payload = {**meta, "model": (ema.model if ema else model).state_dict(), "optimizer": optimizer.state_dict(),
                            "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "step": step}
                 if ema:
@@ -281,10 +285,11 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 save_checkpoint(payload, last)
                 save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
                 if request.validation is not None and request.validation.due(epoch + 1, tcfg.epochs):
-                    _validate(plugin.name, last, run_dir, epoch + 1, step, request)
+                    _validate(plugin.name, last, run_dir, epoch + 1, step, request, scalars)
             distributed.barrier(ctx)
     finally:
         progress.close()
+        scalars.close()
     if ctx.is_main:
         _loss_curve(metrics_csv, run_dir / "loss_curve.png")
         if request.validation is not None:
@@ -293,11 +298,13 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     return last
 
 
-def _validate(detector: str, last: Path, run_dir: Path, epoch: int, step: int, request: TrainRequest) -> None:
+def _validate(detector: str, last: Path, run_dir: Path, epoch: int, step: int, request: TrainRequest,
+              scalars: ScalarLog) -> None:
     """Score the epoch's checkpoint on the validation split; keep it as best.pt when its metric is
     the best so far; one line on stderr."""
     validation = request.validation
     metrics = evaluate_checkpoint(detector, last, validation, request.device)
+    scalars.validation(validation.split, metrics, step)
     best = record(run_dir, epoch, step, metrics, validation.metric)
     if best:
         keep_best(last, run_dir)
