@@ -18,6 +18,18 @@ def quiet_worker_signals(*_) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+def quiet_loader_worker_signals(*_) -> None:
+    """``worker_init_fn`` of a torch DataLoader: its workers ignore SIGINT and SIGTERM alike.
+
+    A SIGTERM to the process group (a scheduler stopping a job) would otherwise kill them first,
+    and torch's SIGCHLD handler in the parent then raises "DataLoader worker ... is killed by
+    signal: Terminated" from the loader's ``__del__`` while the parent unwinds its own SIGTERM
+    (a traceback after the one-line message). Ignoring it, the workers leave when the parent's
+    loader shuts them down (or when their watchdog sees the parent gone)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def fork_pool(workers: int):
     """A fork-context ``multiprocessing.Pool`` of ``workers`` processes with quiet signals."""
     return mp.get_context("fork").Pool(workers, initializer=quiet_worker_signals)

@@ -16,7 +16,7 @@ import numpy as np
 from lt3d.detectors.ops.bev_iou import rotated_iou_bev
 from lt3d.geometry import points_in_boxes_pairs
 from lt3d.files import atomic_write_bytes
-from lt3d.parallel import quiet_worker_signals
+from lt3d.parallel import quiet_loader_worker_signals
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class PasteDatabase:
         import torch
 
         loader = torch.utils.data.DataLoader(_ObjectsOfFrame(source, indices, min_points, classes), batch_size=None,
-                                             worker_init_fn=quiet_worker_signals, num_workers=workers)
+                                             worker_init_fn=quiet_loader_worker_signals, num_workers=workers)
         boxes, labels, chunks = [], [], []
         for frame_boxes, frame_labels, frame_chunks in loader:
             boxes.extend(frame_boxes)

@@ -24,14 +24,14 @@ from lt3d.detectors.types import Detections
 from lt3d.tables.provenance import training_record
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, table_from_columns
-from lt3d.parallel import quiet_worker_signals
+from lt3d.parallel import quiet_loader_worker_signals
 
 
 def run_model(model, source, indices: list[int], device: torch.device, batch_size: int, workers: int,
               progress=None) -> dict[int, Detections]:
     """Detections (sensor frame) for the given sample indices of ``source``."""
     loader = torch.utils.data.DataLoader(InferenceSet(source, model.grid, indices), batch_size=batch_size,
-                                         worker_init_fn=quiet_worker_signals, num_workers=workers, collate_fn=collate)
+                                         worker_init_fn=quiet_loader_worker_signals, num_workers=workers, collate_fn=collate)
     out: dict[int, Detections] = {}
     with torch.inference_mode():
         for batch in loader:

@@ -20,14 +20,14 @@ from lt3d.detectors.ops.camera_boxes import boxes_from_camera
 from lt3d.detectors.types import ATTRIBUTES
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, table_from_columns
-from lt3d.parallel import quiet_worker_signals
+from lt3d.parallel import quiet_loader_worker_signals
 
 
 def run_camera_model(model, source, indices: list[int], device: torch.device, batch_size: int, workers: int,
                      progress=None) -> dict:
     """Per image index: the model's detections (camera frame / input pixels)."""
     loader = torch.utils.data.DataLoader(ImageInferenceSet(source, indices), batch_size=batch_size,
-                                         worker_init_fn=quiet_worker_signals, num_workers=workers, collate_fn=collate_images)
+                                         worker_init_fn=quiet_loader_worker_signals, num_workers=workers, collate_fn=collate_images)
     out: dict = {}
     with torch.inference_mode():
         for batch in loader:

@@ -28,7 +28,7 @@ from lt3d.detectors.engine.device import amp_dtype_for, resolve_device
 from lt3d.detectors.engine.scalars import ScalarLog
 from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
 from lt3d.errors import LT3DError
-from lt3d.parallel import quiet_worker_signals
+from lt3d.parallel import quiet_loader_worker_signals
 from lt3d.tables.schema import TableKind
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
@@ -239,7 +239,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             dataset.epoch = epoch
             order = indices_for(epoch)
             loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
-                                                 worker_init_fn=quiet_worker_signals, num_workers=request.workers,
+                                                 worker_init_fn=quiet_loader_worker_signals, num_workers=request.workers,
                                                  collate_fn=collate_fn, drop_last=True, persistent_workers=False,
                                                  pin_memory=device.type == "cuda")
             net.train()
