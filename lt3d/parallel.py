@@ -13,21 +13,30 @@ import signal
 
 
 def quiet_worker_signals(*_) -> None:
-    """Initializer of a worker process (``Pool(initializer=...)``, ``DataLoader(worker_init_fn=...)``)."""
+    """Initializer of a ``multiprocessing.Pool`` worker (``Pool(initializer=...)``): SIGINT ignored,
+    SIGTERM the default (``Pool.terminate`` stops workers with it)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def quiet_loader_worker_signals(*_) -> None:
-    """``worker_init_fn`` of a torch DataLoader: its workers ignore SIGINT and SIGTERM alike.
+    """``worker_init_fn`` of a torch DataLoader: its workers ignore SIGINT and leave on SIGTERM
+    with exit status 0.
 
-    A SIGTERM to the process group (a scheduler stopping a job) would otherwise kill them first,
-    and torch's SIGCHLD handler in the parent then raises "DataLoader worker ... is killed by
-    signal: Terminated" from the loader's ``__del__`` while the parent unwinds its own SIGTERM
-    (a traceback after the one-line message). Ignoring it, the workers leave when the parent's
-    loader shuts them down (or when their watchdog sees the parent gone)."""
+    A SIGTERM to the process group (a scheduler stopping a job) used to kill them by the signal
+    first, and torch's SIGCHLD handler in the parent then raised "DataLoader worker ... is killed
+    by signal: Terminated" from the loader's ``__del__`` while the parent unwound its own SIGTERM
+    (a traceback after the one-line message). A worker that exits normally is no error to that
+    handler. SIGTERM must still end a worker: multiprocessing stops daemonic children with it
+    when the parent exits, and joins them without a timeout."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_quietly)
+
+
+def _exit_quietly(*_) -> None:
+    import os
+
+    os._exit(0)
 
 
 def fork_pool(workers: int):

@@ -380,7 +380,13 @@ def test_camera_bad_input(camera_runs, world, tmp_path, run_cli):
     code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "centernet2" / "last.pt", "--dataroot",
                            world, "--class-score-weight", "1.5", "-o", tmp_path / "f.parquet")
     assert code == 1 and "--class-score-weight must be in [0, 1], got 1.5" in err and not (tmp_path / "f.parquet").exists()
-    # 2D output to a JSON results file is refused.
+    # 2D output goes to Parquet or a COCO detections file (what write_detections writes); another
+    # extension is refused before any work.
     code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "centernet2" / "last.pt", "--dataroot",
-                           world, "-o", tmp_path / "z.json")
-    assert code == 1 and "boxes2d" in err
+                           world, "-o", tmp_path / "z.feather")
+    assert code == 1 and "boxes2d" in err and not (tmp_path / "z.feather").exists()
+    code, _, err = run_cli("detect", "centernet2", "--checkpoint", camera_runs / "centernet2" / "last.pt", "--dataroot",
+                           world, "--score-threshold", "0", "-o", tmp_path / "z.json")
+    coco = json.loads((tmp_path / "z.json").read_text())
+    assert code == 0 and {"images", "annotations", "categories"} <= set(coco) and len(coco["annotations"]) > 0, err
+    assert all(len(a["bbox"]) == 4 and "score" in a for a in coco["annotations"])

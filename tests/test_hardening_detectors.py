@@ -33,6 +33,16 @@ def test_a_truncated_lidar_file_is_named(world_copy, run_cli, tmp_path):
     code, _, err = run_cli("detect", "centerpoint", "--checkpoint", "synth-tiny", "--dataroot", world_copy,
                            "--split", "train", "-o", out, "--workers", 0)
     assert code == 1 and "only 50 points" in err and victim.name in err and not out.exists()
+    # The same read by a data-loader worker, in a process of its own: one line, and the process
+    # ends (multiprocessing stops a daemonic worker at exit with SIGTERM and waits for it).
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "lt3d", "detect", "centerpoint", "--checkpoint", "synth-tiny",
+                           "--dataroot", str(world_copy), "--split", "train", "-o", str(out), "--workers", "1"],
+                          capture_output=True, text=True, timeout=180)
+    assert done.returncode == 1 and "only 50 points" in done.stderr, done.stderr
+    assert len(error_lines(done.stderr)) == 1 and "Traceback" not in done.stderr and not out.exists()
 
 
 @pytest.mark.slow  # the default tier stays under 3 minutes; CI's long tier runs it
