@@ -341,3 +341,27 @@ def test_paste_removes_the_frames_points_inside_pasted_boxes_and_appends_the_obj
     assert len(kept) < len(frame_points)
     np.testing.assert_array_equal(points[:len(kept)], np.asarray(kept))
     assert sorted(map(tuple, points[len(kept):])) == sorted(map(tuple, db_points))
+
+
+def test_a_paste_database_is_reused_only_for_what_it_was_built_from(tmp_path):
+    """A run folder's paste_db.npz from a failed start with another split, sweep count, minimum
+    point count or class set is not pasted from (it used to be reused whatever it held)."""
+    from types import SimpleNamespace
+
+    from lt3d.detectors.data.paste import PasteDatabase, database_key
+
+    db = PasteDatabase(np.zeros((1, 9), np.float32), np.array([1]), np.zeros((4, 5), np.float32), np.array([0, 4]))
+    source = SimpleNamespace(sample_tokens=["a", "b"], sweeps_used=3)
+    key = database_key(source, 5, np.array([1, 2]))
+    db.save(tmp_path / "paste_db.npz", key)
+    assert PasteDatabase.load_if_built_from(tmp_path / "paste_db.npz", key) is not None
+    others = [database_key(SimpleNamespace(sample_tokens=["a", "c"], sweeps_used=3), 5, np.array([1, 2])),
+              database_key(SimpleNamespace(sample_tokens=["a", "b"], sweeps_used=10), 5, np.array([1, 2])),
+              database_key(source, 8, np.array([1, 2])), database_key(source, 5, np.array([1]))]
+    assert len(set(others) | {key}) == 5
+    assert all(PasteDatabase.load_if_built_from(tmp_path / "paste_db.npz", k) is None for k in others)
+    np.savez(tmp_path / "old.npz", boxes=db.boxes, labels=db.labels, points=db.points, offsets=db.offsets)  # no key
+    assert PasteDatabase.load_if_built_from(tmp_path / "old.npz", key) is None
+    (tmp_path / "cut.npz").write_bytes(b"PK\x03\x04 truncated")
+    assert PasteDatabase.load_if_built_from(tmp_path / "cut.npz", key) is None
+    assert PasteDatabase.load_if_built_from(tmp_path / "missing.npz", key) is None

@@ -73,7 +73,7 @@ class LidarPlugin:
         import numpy as np
 
         from lt3d.detectors.data.dataset import TrainingSet, collate
-        from lt3d.detectors.data.paste import PasteDatabase, paste_counts
+        from lt3d.detectors.data.paste import PasteDatabase, database_key, paste_counts
         from lt3d.detectors.engine import distributed
 
         tcfg = cfg.train
@@ -81,10 +81,12 @@ class LidarPlugin:
         per_class = paste_counts(source.taxonomy, tcfg.augment.paste_per_class)
         if per_class.any():
             db_path = request.run_dir / "paste_db.npz"
-            if ctx.is_main and not db_path.is_file():
+            classes = np.flatnonzero(per_class)
+            key = database_key(source, tcfg.augment.paste_min_points, classes)
+            if ctx.is_main and PasteDatabase.load_if_built_from(db_path, key) is None:
                 request.run_dir.mkdir(parents=True, exist_ok=True)
-                PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points,
-                                    np.flatnonzero(per_class), workers=request.workers).save(db_path)
+                PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points, classes,
+                                    workers=request.workers).save(db_path, key)
             distributed.barrier(ctx)
             paste_db = PasteDatabase.load(db_path)
         return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate

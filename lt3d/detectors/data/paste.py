@@ -8,6 +8,7 @@ point density stay plausible.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,14 +54,28 @@ class PasteDatabase:
         return cls(np.asarray(boxes, dtype=np.float32).reshape(-1, 9), np.asarray(labels, dtype=np.int64),
                    np.concatenate(chunks) if chunks else np.zeros((0, 5), np.float32), np.cumsum(counts))
 
-    def save(self, path: Path) -> None:
+    def save(self, path: Path, key: str = "") -> None:
+        """Write the database with ``key`` (``database_key``: what it was built from)."""
         atomic_write_bytes(path, lambda tmp: np.savez(tmp, boxes=self.boxes, labels=self.labels, points=self.points,
-                                                      offsets=self.offsets), tmp_suffix=".npz")
+                                                      offsets=self.offsets, key=np.array(key)), tmp_suffix=".npz")
 
     @classmethod
     def load(cls, path: Path) -> "PasteDatabase":
         with np.load(path) as data:
             return cls(data["boxes"], data["labels"], data["points"], data["offsets"])
+
+    @classmethod
+    def load_if_built_from(cls, path: Path, key: str) -> "PasteDatabase | None":
+        """The database at ``path`` if it exists, is readable and was built from ``key``; else None
+        (a run folder's database from a failed start with other data or settings is rebuilt, not
+        silently pasted from)."""
+        try:
+            with np.load(path) as data:
+                if "key" not in data.files or str(data["key"]) != key:
+                    return None
+                return cls(data["boxes"], data["labels"], data["points"], data["offsets"])
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            return None
 
     def paste(self, points: np.ndarray, boxes: np.ndarray, labels: np.ndarray, per_class: np.ndarray,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -124,3 +139,14 @@ def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
         for c in taxonomy.groups.get(name, ()):
             counts[taxonomy.index(c)] = value
     return counts
+
+
+def database_key(source, min_points: int, classes: np.ndarray) -> str:
+    """SHA-256 of what a paste database is built from: the source's samples and sweeps, the
+    minimum points per object and the pasted classes."""
+    import hashlib
+    import json
+
+    spec = {"samples": list(source.sample_tokens), "sweeps": getattr(source, "sweeps_used", None),
+            "min_points": int(min_points), "classes": [int(c) for c in classes]}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
