@@ -77,7 +77,9 @@ def main() -> None:
     for det in args.detectors.split(","):
         n, split_times = parts(det, args.world, args.split)
         wall = whole_command(det, args.world, args.split)
-        unit = "sample" if det in ("centerpoint", "pointpillars") else "image"
+        from lt3d.detectors import registry
+
+        unit = registry.get(det).unit
         inside = sum(split_times.values())
         print(f"{det}: whole command {wall:.1f} s for {n} {unit}s = {1000 * wall / n:.0f} ms/{unit}; in-process "
               + ", ".join(f"{k} {1000 * v / n:.0f}" for k, v in split_times.items())

@@ -354,14 +354,14 @@ def test_a_paste_database_is_reused_only_for_what_it_was_built_from(tmp_path):
     source = SimpleNamespace(sample_tokens=["a", "b"], sweeps_used=3)
     key = database_key(source, 5, np.array([1, 2]))
     db.save(tmp_path / "paste_db.npz", key)
-    assert PasteDatabase.load_if_built_from(tmp_path / "paste_db.npz", key) is not None
+    assert PasteDatabase.built_from(tmp_path / "paste_db.npz", key)
     others = [database_key(SimpleNamespace(sample_tokens=["a", "c"], sweeps_used=3), 5, np.array([1, 2])),
               database_key(SimpleNamespace(sample_tokens=["a", "b"], sweeps_used=10), 5, np.array([1, 2])),
               database_key(source, 8, np.array([1, 2])), database_key(source, 5, np.array([1]))]
     assert len(set(others) | {key}) == 5
-    assert all(PasteDatabase.load_if_built_from(tmp_path / "paste_db.npz", k) is None for k in others)
+    assert not any(PasteDatabase.built_from(tmp_path / "paste_db.npz", k) for k in others)
     np.savez(tmp_path / "old.npz", boxes=db.boxes, labels=db.labels, points=db.points, offsets=db.offsets)  # no key
-    assert PasteDatabase.load_if_built_from(tmp_path / "old.npz", key) is None
+    assert not PasteDatabase.built_from(tmp_path / "old.npz", key)
     (tmp_path / "cut.npz").write_bytes(b"PK\x03\x04 truncated")
-    assert PasteDatabase.load_if_built_from(tmp_path / "cut.npz", key) is None
-    assert PasteDatabase.load_if_built_from(tmp_path / "missing.npz", key) is None
+    assert not PasteDatabase.built_from(tmp_path / "cut.npz", key)
+    assert not PasteDatabase.built_from(tmp_path / "missing.npz", key)

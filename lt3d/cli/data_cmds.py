@@ -110,8 +110,7 @@ def gt_command(
 
     from lt3d.data.datasets import dataset_kind, read_dataset_gt
 
-    dataset_kind(dataroot, infos, av2_root)
-    source = "--infos" if infos is not None else "--av2-root" if av2_root is not None else None
+    source = {"infos": "--infos", "av2": "--av2-root"}.get(dataset_kind(dataroot, infos, av2_root))
     if source and taxonomy is not None:
         # Their labels come with the file (the infos' 10 classes, AV2's categories): a taxonomy
         # cannot be chosen, and a silently ignored option would mislead.

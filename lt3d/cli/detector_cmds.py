@@ -14,6 +14,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
+from lt3d.options import check_ranges
 
 
 def resolve_config(plugin, preset: str, *, config_file: Path | None = None, sets: list[str] | None = None,
@@ -134,15 +135,15 @@ def train_command(
     cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
                          hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)
     resolve_device(device)
-    check_workers_threads(workers, threads)
+    check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
     check_log_kind(log)
     if threads is not None:
         torch.set_num_threads(threads)
     source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=split, taxonomy=taxonomy)
     sweeps_used = getattr(source, "sweeps_used", None)  # LiDAR sources say how many sweeps they aggregate
     if sweeps_used is not None and sweeps_used < cfg.train.nsweeps:
-        typer.echo(f"note: {dataroot} has {source.sweeps_used} sweep(s) per keyframe; the preset asks for "
-                   f"{cfg.train.nsweeps}, so {source.sweeps_used} are used", err=True)
+        typer.echo(f"note: {dataroot} has {sweeps_used} sweep(s) per keyframe; the preset asks for "
+                   f"{cfg.train.nsweeps}, so {sweeps_used} are used", err=True)
     validation = None
     if val_split is not None:
         validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
@@ -177,15 +178,6 @@ def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str
         gt = replace(gt, gt2d=project_gt_2d(gt.gt, gt.cameras))
     source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=val_split, taxonomy=taxonomy)
     return Validation(source, gt, every, metric, val_split)
-
-
-def check_workers_threads(workers: int, threads: int | None) -> None:
-    """``--workers`` (>= 0) and ``--threads`` (>= 1) in one line each, before torch sees them (it
-    raises a ValueError / RuntimeError traceback)."""
-    if workers < 0:
-        raise LT3DError(f"--workers must be >= 0, got {workers}")
-    if threads is not None and threads < 1:
-        raise LT3DError(f"--threads must be >= 1, got {threads}")
 
 
 @app.command("detect")
@@ -223,7 +215,7 @@ def detect_command(
 
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
-    check_workers_threads(workers, threads)
+    check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
     if score_threshold is not None and not (0 <= score_threshold <= 1) or (score_threshold is not None and math.isnan(score_threshold)):
         raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
     from lt3d.detectors import registry

@@ -83,7 +83,7 @@ class LidarPlugin:
             db_path = request.run_dir / "paste_db.npz"
             classes = np.flatnonzero(per_class)
             key = database_key(source, tcfg.augment.paste_min_points, classes)
-            if ctx.is_main and PasteDatabase.load_if_built_from(db_path, key) is None:
+            if ctx.is_main and not PasteDatabase.built_from(db_path, key):
                 request.run_dir.mkdir(parents=True, exist_ok=True)
                 PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points, classes,
                                     workers=request.workers).save(db_path, key)

@@ -15,7 +15,7 @@ from lt3d.errors import LT3DError, summarise_items
 from lt3d.eval.config import EvalConfig
 from lt3d.geometry import quat_to_matrix, quat_to_yaw
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import Table, column_codes, sensor_points, table_quaternions, unique_strings
+from lt3d.tables.table import Table, column_codes, covered_samples, sensor_points, table_quaternions, unique_strings
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 
 
@@ -268,10 +268,10 @@ def prepare_inputs(
         raise LT3DError(f"ground truth is in the {gt.frame.value} frame but predictions in the {pred.frame.value} frame")
     sample_tokens = tuple(frames.col("sample_token").astype(str)) if frames is not None else gt.sample_list()
     sample_set = set(sample_tokens)
-    stray_gt = sorted((set(gt.sample_list()) | set(unique_strings(gt, "sample_token"))) - sample_set)
+    stray_gt = sorted(set(covered_samples(gt)) - sample_set)
     if stray_gt:
         raise LT3DError(f"{len(stray_gt)} GT sample(s) are not in the frames table: {summarise_items(stray_gt)}")
-    pred_samples = tuple(dict.fromkeys([*pred.sample_list(), *unique_strings(pred, "sample_token")]))
+    pred_samples = covered_samples(pred)
     extra = [t for t in pred_samples if t not in sample_set]
     if extra:
         raise LT3DError(

@@ -374,6 +374,13 @@ def unique_strings(table: Table, column: str) -> list[str]:
     return [v for v in pc.unique(table.data.column(column)).to_pylist() if v is not None]
 
 
+def covered_samples(table: Table) -> tuple[str, ...]:
+    """Every sample a table speaks for: its declared samples (``sample_list``; a detector declares
+    the empty ones too), then any sample token among its rows that the list lacks, in
+    first-appearance order."""
+    return tuple(dict.fromkeys([*table.sample_list(), *unique_strings(table, "sample_token")]))
+
+
 def table_quaternions(table: Table) -> np.ndarray:
     """(N,4) box rotations (w, x, y, z): the stored quaternion if the table has one, else from yaw."""
     from lt3d.geometry import yaw_to_quat

@@ -64,18 +64,16 @@ class PasteDatabase:
         with np.load(path) as data:
             return cls(data["boxes"], data["labels"], data["points"], data["offsets"])
 
-    @classmethod
-    def load_if_built_from(cls, path: Path, key: str) -> "PasteDatabase | None":
-        """The database at ``path`` if it exists, is readable and was built from ``key``; else None
-        (a run folder's database from a failed start with other data or settings is rebuilt, not
-        silently pasted from)."""
+    @staticmethod
+    def built_from(path: Path, key: str) -> bool:
+        """Whether the database at ``path`` exists, is readable and was built from ``key`` (a run
+        folder's database from a failed start with other data or settings is rebuilt, not
+        silently pasted from). Reads the key alone, not the arrays."""
         try:
             with np.load(path) as data:
-                if "key" not in data.files or str(data["key"]) != key:
-                    return None
-                return cls(data["boxes"], data["labels"], data["points"], data["offsets"])
+                return "key" in data.files and str(data["key"]) == key
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            return None
+            return False
 
     def paste(self, points: np.ndarray, boxes: np.ndarray, labels: np.ndarray, per_class: np.ndarray,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -37,8 +37,10 @@ class BackboneConfig:
             along its velocity, which the first 3x3 convolutions see directly (the temporal
             channel stacking of Fast-and-Furious-style detectors). In one pseudo-image the max-pool
             mixes all sweeps of a pillar and the velocity head did not learn (2026-12-17, held-out
-            car velocity error 4.7 m/s, predicted speeds ~0). ``()``: one pseudo-image, what
-            checkpoints saved before the field read back as.
+            car velocity error 4.7 m/s, predicted speeds ~0); with the bins, over 3 or 10 sweeps,
+            the ``tiny`` schedule's head did not learn it either (docs/detectors.md, measured on
+            val 2026-12-18). ``()``: one pseudo-image, what checkpoints saved before the field
+            read back as.
     """
 
     pillar_channels: int = 32

@@ -14,7 +14,7 @@ import numpy as np
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.cameras.rig import CameraRig, camera_rows
 from lt3d.tables.schema import BOX2D_COLS, TableKind
-from lt3d.tables.table import Table, column_codes, unique_strings
+from lt3d.tables.table import Table, column_codes, covered_samples, unique_strings
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 
 # Predicted boxes may overhang the image by this much (resampling round-off), pixels.
@@ -76,7 +76,7 @@ def check_prediction_samples(pred: Table, gt_samples: tuple[str, ...], allow_mis
     that covers half the GT would halve the recall and look like a weak detector, so it is one
     line, as in ``eval``. Returns the count of missing samples (0 when all are covered).
     """
-    covered = set(pred.sample_list()) | set(unique_strings(pred, "sample_token"))
+    covered = set(covered_samples(pred))
     missing = [t for t in gt_samples if t not in covered]
     if missing and not allow_missing_samples:
         raise LT3DError(f"predictions: {len(missing)} of the GT's {len(gt_samples)} sample(s) are missing from "
