@@ -13,6 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lt3d.detectors.ops.bev_iou import nms_per_class, rotated_iou_bev
+from lt3d.detectors.ops.peaks import is_peak, max_3x3
 from lt3d.detectors.ops.coders import AnchorResidualCoder, CenterCoder
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.losses import gaussian_focal_loss, sigmoid_focal_loss
@@ -139,12 +140,15 @@ def test_nms_is_within_class_and_equals_a_shapely_greedy(seed, n, classes, thres
     boxes = random_bev(rng, n, spread=2.0)
     scores = rng.choice([0.2, 0.5, 0.9], n) + rng.integers(0, 2, n) * rng.uniform(0, 0.05, n)
     labels = rng.integers(0, classes, n)
-    kept = set(nms_per_class(boxes, scores, labels, threshold).tolist())
+    kept_order = nms_per_class(boxes, scores, labels, threshold).tolist()
+    kept = set(kept_order)
     expected = set()
     for c in range(classes):
         idx = np.flatnonzero(labels == c)
         expected |= {int(idx[k]) for k in greedy_nms_shapely(boxes[idx], scores[idx], threshold)}
     assert kept == expected
+    # Best first; equal scores by label, then index.
+    assert kept_order == sorted(expected, key=lambda i: (-scores[i], labels[i], i))
     # Relabelling one class's boxes never changes what another class keeps (no cross-class suppression).
     moved = labels.copy()
     moved[labels == 0] = classes  # class 0 becomes a new class: the others' survivors are unchanged
@@ -365,3 +369,17 @@ def test_a_paste_database_is_reused_only_for_what_it_was_built_from(tmp_path):
     (tmp_path / "cut.npz").write_bytes(b"PK\x03\x04 truncated")
     assert not PasteDatabase.built_from(tmp_path / "cut.npz", key)
     assert not PasteDatabase.built_from(tmp_path / "missing.npz", key)
+
+
+def test_max_3x3_equals_torch_max_pool():
+    # Ties (repeated values), -inf and maps of one row or column exercise the borders.
+    gen = torch.Generator().manual_seed(0)
+    for shape in [(2, 3, 7, 9), (1, 1, 1, 5), (1, 2, 6, 1), (4, 18, 32, 32)]:
+        scores = torch.randint(0, 4, shape, generator=gen).float() / 4
+        scores[..., 0, 0] = float("-inf")
+        expected = torch.nn.functional.max_pool2d(scores, 3, stride=1, padding=1)
+        assert torch.equal(max_3x3(scores), expected)
+        assert torch.equal(is_peak(scores), scores == expected)
+    # A view with a batch stride (a channel slice, as the heads pass it) gives the same answer.
+    wide = torch.rand(2, 20, 16, 16, generator=gen)
+    assert torch.equal(max_3x3(wide[:, :18]), torch.nn.functional.max_pool2d(wide[:, :18], 3, 1, 1))

@@ -40,6 +40,7 @@ from lt3d.detectors.ops.boxes2d import box_area, box_iou, clip_boxes, giou_loss,
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.ops.losses import gaussian_focal_loss
+from lt3d.detectors.ops.peaks import is_peak
 from lt3d.detectors.types import CameraFrame, Detections2D
 from lt3d.detectors.plugin import CameraPlugin
 from lt3d.tables.schema import TableKind
@@ -251,7 +252,7 @@ class CenterNet2(nn.Module):
         peaks, start = [], 0
         for (lh, lw) in self.level_shapes:
             p = prob[:, start:start + lh * lw].view(-1, 1, lh, lw)
-            peaks.append((p == F.max_pool2d(p, 3, 1, 1)).flatten(1))
+            peaks.append(is_peak(p).flatten(1))
             start += lh * lw
         scores = prob * torch.cat(peaks, 1)
         ltrb = self._ltrb(out["sides"], strides)

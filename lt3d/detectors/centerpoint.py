@@ -24,6 +24,7 @@ from lt3d.detectors.models.center_head import CenterHead
 from lt3d.detectors.ops.coders import CenterCoder
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.losses import gaussian_focal_loss, weighted_l1
+from lt3d.detectors.ops.peaks import is_peak
 from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.ops.postprocess import finalize
 from lt3d.detectors.types import Detections
@@ -273,8 +274,7 @@ class CenterPoint(nn.Module):
     def detect(self, out: dict[str, torch.Tensor]) -> list[Detections]:
         cfg = self.cfg
         scores = combine_scores(torch.sigmoid(out["heatmap"]), self.space, cfg.inference_variant)
-        peaks = scores == F.max_pool2d(scores, 3, stride=1, padding=1)
-        scores = scores * peaks
+        scores = scores * is_peak(scores)
         b, k, h, w = scores.shape
         top_scores, top_idx = scores.view(b, -1).topk(min(cfg.max_candidates, k * h * w), dim=1)
         labels, cell = top_idx // (h * w), top_idx % (h * w)

@@ -63,6 +63,21 @@ def _intersection_area(poly_a: np.ndarray, poly_b: np.ndarray) -> np.ndarray:
     return np.where(count >= 3, 0.5 * np.abs(terms.sum(axis=1)), 0.0)
 
 
+def _overlap_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (ia, ib) of boxes whose circumscribed circles meet (the only pairs that can overlap)."""
+    ra = 0.5 * np.hypot(a[:, 2], a[:, 3])
+    rb = 0.5 * np.hypot(b[:, 2], b[:, 3])
+    dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+    return np.nonzero(dist < ra[:, None] + rb[None, :])
+
+
+def _pair_iou(a: np.ndarray, b: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+    """(K,) BEV IoU of the pairs (a[ia], b[ib])."""
+    inter = _intersection_area(bev_corners(a[ia]), bev_corners(b[ib]))
+    union = a[ia, 2] * a[ia, 3] + b[ib, 2] * b[ib, 3] - inter
+    return np.clip(inter / np.maximum(union, 1e-12), 0.0, 1.0)
+
+
 def rotated_iou_bev(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pairwise BEV IoU of rotated boxes.
 
@@ -78,16 +93,24 @@ def rotated_iou_bev(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     iou = np.zeros((len(a), len(b)))
     if not len(a) or not len(b):
         return iou
-    ra = 0.5 * np.hypot(a[:, 2], a[:, 3])
-    rb = 0.5 * np.hypot(b[:, 2], b[:, 3])
-    dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-    ia, ib = np.nonzero(dist < ra[:, None] + rb[None, :])
-    if not len(ia):
-        return iou
-    inter = _intersection_area(bev_corners(a)[ia], bev_corners(b)[ib])
-    union = a[ia, 2] * a[ia, 3] + b[ib, 2] * b[ib, 3] - inter
-    iou[ia, ib] = np.clip(inter / np.maximum(union, 1e-12), 0.0, 1.0)
+    ia, ib = _overlap_pairs(a, b)
+    if len(ia):
+        iou[ia, ib] = _pair_iou(a, b, ia, ib)
     return iou
+
+
+def _greedy(order_len: int, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+    """Greedy suppression over positions 0..order_len-1 (best first): position ib is suppressed by
+    ia < ib when the pair (ia, ib) is listed and ia survives. Returns the surviving positions."""
+    suppressed = np.zeros(order_len, dtype=bool)
+    # The pairs grouped by their better box: one slice of victims per position.
+    by_first = np.argsort(ia, kind="stable")
+    ia, ib = ia[by_first], ib[by_first]
+    starts = np.searchsorted(ia, np.arange(order_len + 1))
+    for i in np.unique(ia):
+        if not suppressed[i]:
+            suppressed[ib[starts[i]:starts[i + 1]]] = True
+    return np.flatnonzero(~suppressed)
 
 
 def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
@@ -96,29 +119,29 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
     A box is suppressed when its IoU with a kept, higher-scoring box is > ``iou_threshold``.
     Ties in score keep the lower index first (a stable sort).
     """
-    order = np.argsort(-np.asarray(scores), kind="stable")
-    if len(order) == 0:
-        return order
-    iou = rotated_iou_bev(boxes[order], boxes[order])
-    suppressed = np.zeros(len(order), dtype=bool)
-    keep = []
-    for i in range(len(order)):
-        if suppressed[i]:
-            continue
-        keep.append(i)
-        suppressed |= iou[i] > iou_threshold
-    return order[np.asarray(keep, dtype=np.int64)]
+    return nms_per_class(boxes, scores, np.zeros(len(scores), dtype=np.int64), iou_threshold)
 
 
 def nms_per_class(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, iou_threshold: float) -> np.ndarray:
     """NMS within each class only, never across classes (LT3D's prescription: a box of a rare
     class is not suppressed by an overlapping box of a common one). Returns kept indices sorted
-    by descending score."""
-    labels = np.asarray(labels)
-    keep = [np.flatnonzero(labels == c)[nms_bev(boxes[labels == c], scores[labels == c], iou_threshold)]
-            for c in np.unique(labels)]
-    kept = np.concatenate(keep) if keep else np.zeros(0, dtype=np.int64)
-    return kept[np.argsort(-np.asarray(scores)[kept], kind="stable")]
+    by descending score (equal scores: lower label, then lower index, first).
+
+    All classes are done in one pass: the IoU is computed only for pairs of the same class whose
+    circumscribed circles meet, and one greedy sweep over the score order suppresses within those
+    pairs, which is exactly a greedy NMS run class by class.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    scores, labels = np.asarray(scores), np.asarray(labels)
+    order = np.lexsort((np.arange(len(scores)), labels, -scores))
+    if not len(order):
+        return order.astype(np.int64)
+    b, lab = boxes[order], labels[order]
+    ia, ib = _overlap_pairs(b, b)
+    better = (ia < ib) & (lab[ia] == lab[ib])  # position ia outranks ib: only it can suppress ib
+    ia, ib = ia[better], ib[better]
+    over = _pair_iou(b, b, ia, ib) > iou_threshold if len(ia) else np.zeros(0, dtype=bool)
+    return order[_greedy(len(order), ia[over], ib[over])].astype(np.int64)
 
 
 def axis_snapped_rects(boxes: np.ndarray) -> np.ndarray:
