@@ -268,6 +268,16 @@ print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20)
 """
 
 
+# What any evaluator of a GT_DIR and a predictions Parquet pays: Python's start and the inputs read
+# with pyarrow into Arrow tables (no conversion to numpy, no checks), in a fresh process.
+READ_FLOOR = """
+import sys
+import pyarrow.parquet as pq
+for path in sys.argv[1:]:
+    pq.read_table(path)
+"""
+
+
 def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int) -> None:
     """The same full report as a user runs it: the case written as a GT_DIR and a predictions
     Parquet, then ``lt3d-fuse eval --protocol nuscenes-lt3d --no-plots`` in fresh processes."""
@@ -291,10 +301,14 @@ def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int)
             peaks.append(float(out.stdout.split()[-1]))
         written = json.loads((tmp / "out0" / "metrics_summary.json").read_text())["mean_ap"]
         t_cmd = float(np.median(times))
+        inputs = [str(p) for p in sorted((tmp / "gt").glob("*.parquet"))] + [str(tmp / "pred.parquet")]
+        t_read = float(np.median([timed_process([sys.executable, "-c", READ_FLOOR, *inputs]) for _ in range(repeats)]))
         print(f"  the same report as a whole process (`lt3d-fuse eval --protocol nuscenes-lt3d --no-plots` on the "
               f"case written as Parquet): {t_cmd:.2f} s (median of {repeats}), peak RSS {max(peaks):.2f} GiB, "
               f"mAP equal to in-process: {written == mean_ap}; whole process / in-process = "
               f"{t_cmd / t_in_process:.2f}", flush=True)
+        print(f"  floor: a fresh Python reading the same {len(inputs)} Parquet inputs with pyarrow alone {t_read:.2f} s; "
+              f"the report / that floor = {t_cmd / t_read:.2f}x (target <= 3x)", flush=True)
 
 
 def devkit_parts(nus, cfg, args) -> None:
@@ -377,8 +391,17 @@ def startup(repeats: int) -> None:
     help_s = float(np.median([timed_process([LT3D_FUSE, "--help"]) for _ in range(repeats)]))
     imports = float(np.median([timed_process([sys.executable, "-c", "import lt3d.eval.evaluate, lt3d.tables.gt_dir"])
                                for _ in range(repeats)]))
-    print(f"start-up (median of {repeats}): `lt3d-fuse --help` {help_s:.3f} s; bare `python -c pass` {bare:.3f} s; "
-          f"importing the evaluator and the GT reader {imports:.3f} s", flush=True)
+    # The floors no CLI of ours goes below: typer (which `--help` needs to build its page) and the
+    # array libraries every table command reads with, each imported in a bare interpreter.
+    typer_s = float(np.median([timed_process([sys.executable, "-c", "import typer"]) for _ in range(repeats)]))
+    arrays_s = float(np.median([timed_process([sys.executable, "-c", "import numpy, pyarrow.parquet"])
+                                for _ in range(repeats)]))
+    print(f"start-up (median of {repeats}, whole processes): `lt3d-fuse --help` {help_s:.3f} s = "
+          f"{help_s / bare:.1f}x bare `python -c pass` {bare:.3f} s (target <= 3x); floor `python -c 'import typer'` "
+          f"{typer_s:.3f} s = {typer_s / bare:.1f}x; --help above that floor {help_s - typer_s:.3f} s", flush=True)
+    print(f"  importing the evaluator and the GT reader {imports:.3f} s, {imports - bare:.3f} s of it the imports "
+          f"(target <= 0.3 s); floor `import numpy, pyarrow.parquet` {arrays_s:.3f} s ({arrays_s - bare:.3f} s of "
+          f"imports)", flush=True)
 
 
 def main() -> None:

@@ -352,7 +352,8 @@ def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
         }
         for name, (args, inputs) in commands.items():
             out = tmp / f"{name}_out.parquet"
-            t_cmd = median_process([LT3D_FUSE, *map(str, args), "-o", str(out), "-q"])
+            # --overwrite: the repeats write the same output (a first run refuses to replace a file).
+            t_cmd = median_process([LT3D_FUSE, *map(str, args), "-o", str(out), "--overwrite", "-q"])
             rows = pq.read_metadata(out).num_rows
             t_floor = median_process([sys.executable, "-c", IO_FLOOR, *map(str, inputs), str(tmp / "floor.parquet"),
                                       str(rows)])

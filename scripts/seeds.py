@@ -24,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+import torch
+
 GROUPS = ("Many", "Medium", "Few", "All")
 TP_ERRORS = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 
@@ -52,7 +54,10 @@ def run_seed(world: Path, detector: str, preset: str, seed: int, out: Path, thre
         lt3d("eval2d" if detector == "centernet2" else "eval", "--gt", gt, "--pred", pred, "-o", metrics.parent,
              "--no-plots", "-q")
     summary = json.loads(metrics.read_text())
-    row = {"seed": seed, "threads": threads, "wall_s": round(time.time() - start)}
+    # The thread count the weights were trained with, as the checkpoint stored it (a seed-0 run may
+    # be the bundled training, made by another command than this one).
+    trained = torch.load(run / "train" / "last.pt", map_location="cpu", weights_only=True)
+    row = {"seed": seed, "threads": trained.get("threads", threads), "wall_s": round(time.time() - start)}
     if detector == "centernet2":
         row.update({g: summary["groups"][g]["ap50"] for g in GROUPS})
     else:
@@ -88,7 +93,7 @@ def main() -> None:
         writer.writerows(rows)
     metric = "AP@0.5" if args.detector == "centernet2" else "mAP (LCA 0)"
     cols = [c for c in rows[0] if c not in ("seed", "threads", "wall_s")]
-    lines = [f"{args.detector} {args.preset}, seeds {args.seeds} ({args.threads} threads), test split; {metric} "
+    lines = [f"{args.detector} {args.preset}, seeds {args.seeds} (intra-op threads per seed: {', '.join(str(r['threads']) for r in rows)}), test split; {metric} "
              f"per group, mean ± sd over {len(rows)} seeds", "", "| " + " | ".join(cols) + " |",
              "|" + "---|" * len(cols), "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
     (out / "seeds.md").write_text("\n".join(lines) + "\n")
