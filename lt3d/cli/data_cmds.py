@@ -1,6 +1,5 @@
 """``synth``, ``gt`` and ``render``: the dataset commands."""
 
-from __future__ import annotations
 
 import time
 from pathlib import Path

@@ -1,6 +1,5 @@
 """``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
 
-from __future__ import annotations
 
 import hashlib
 import json

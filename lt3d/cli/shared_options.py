@@ -1,6 +1,5 @@
 """Options several commands share: which figures, their file format and dpi; --overwrite."""
 
-from __future__ import annotations
 
 from enum import Enum
 from typing import Annotated

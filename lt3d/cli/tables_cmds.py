@@ -1,6 +1,5 @@
 """``convert``, ``info`` and ``validate``: the detection-table commands."""
 
-from __future__ import annotations
 
 import json
 from enum import Enum
