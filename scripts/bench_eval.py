@@ -69,9 +69,13 @@ print(time.perf_counter() - t0)
 
 
 # The eval command's steps, each timed, in one fresh process (what `lt3d-fuse eval --protocol
-# nuscenes --no-plots -q` runs, in its order; the CLI's own start-up is the --help figure).
+# nuscenes --no-plots -q` runs, in its order; the CLI's own start-up is the --help figure). Inside
+# the CLI's pandas block, as the command runs: pyarrow would otherwise import pandas (~0.5 s) at
+# the first table read.
 EVAL_PARTS = """
 import sys, tempfile, time
+from lt3d.pandas_block import pandas_blocked
+pandas_blocked("eval").__enter__()
 t0 = time.perf_counter()
 from lt3d.tables.gt_dir import read_gt_dir
 from lt3d.eval import evaluate, load_config
