@@ -149,13 +149,13 @@ def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.nda
     xyz, label = np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64)
     gt_xyz, gt_label, n_groups = np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64), int(group.max()) + 1
 
-    def run(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def run(rows: np.ndarray | slice) -> tuple[np.ndarray, np.ndarray]:
         return greedy_kernel(pred.sample[rows], xyz[rows], label[rows], group[rows], allowed, offsets, gt_xyz, gt_label,
                              thresholds, use_z, n_groups)
 
     shards = thread_count(len(pred))
     if shards == 1:
-        return run(np.arange(len(pred)))
+        return run(slice(None))  # views, no copies
     # Samples never compete (a prediction takes only GT of its own sample), so the predictions of
     # every shards-th sample, in their order, are matched in a thread of their own (nogil kernel).
     parts = [np.flatnonzero(pred.sample % shards == i) for i in range(shards)]
