@@ -58,28 +58,17 @@ def usable_cpus() -> int:
 MIN_ROWS_PER_THREAD = 20000
 
 
-def thread_count(n_rows: int) -> int:
-    """Threads worth using on ``n_rows`` independent rows: one a CPU, none below
-    ``MIN_ROWS_PER_THREAD`` rows each."""
-    return min(usable_cpus(), max(1, n_rows // MIN_ROWS_PER_THREAD))
-
-
-def map_threads(fn, items: list) -> list:
-    """``[fn(item) for item in items]``, one thread an item (for GIL-releasing kernels)."""
-    if len(items) <= 1:
-        return [fn(item) for item in items]
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(len(items)) as pool:
-        return list(pool.map(fn, items))
-
-
 def map_row_chunks(fn, n_rows: int) -> list:
     """``[fn(lo, hi), ...]`` over contiguous row ranges that cover ``range(n_rows)`` in order, run
     in threads, one range a CPU (a single call when there are fewer than 2 x
     ``MIN_ROWS_PER_THREAD`` rows). For kernels that release the GIL (numba ``nogil=True``) and
     whose rows are independent, so that concatenating the results in order equals one call on all
     rows."""
-    chunks = thread_count(n_rows)
+    chunks = min(usable_cpus(), max(1, n_rows // MIN_ROWS_PER_THREAD))
+    if chunks <= 1:
+        return [fn(0, n_rows)]
+    from concurrent.futures import ThreadPoolExecutor
+
     edges = [n_rows * i // chunks for i in range(chunks + 1)]
-    return map_threads(lambda lo_hi: fn(*lo_hi), list(zip(edges[:-1], edges[1:])))
+    with ThreadPoolExecutor(chunks) as pool:
+        return list(pool.map(fn, edges[:-1], edges[1:]))

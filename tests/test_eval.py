@@ -110,19 +110,14 @@ def test_hierarchical_ap_equals_brute_force(gt_rows, pred_rows):
                                                                                                    level)
 
 
-@pytest.mark.parametrize("seed, rows_per_thread", [(0, 20000), (1, 20000), (2, 500)])
-def test_both_matchers_agree_on_groups_cross_class_rules_and_distance_ties(seed, rows_per_thread, monkeypatch):
+@pytest.mark.parametrize("seed", [0, 1])
+def test_both_matchers_agree_on_groups_cross_class_rules_and_distance_ties(seed):
     """The numpy and numba matchers on the rules the evaluator, the confusion matrices and the
     late-fusion calibration use (own class; superclass with one taken-group per class; an
     arbitrary allowed matrix with random groups), on a case whose GT sit on a 1 m grid so that
-    many candidate distances tie. With 500 rows a thread the numba kernels run split across
-    threads (the greedy one by sample), as on a val-scale case."""
+    many candidate distances tie."""
     from dataclasses import replace
 
-    import lt3d.parallel
-
-    monkeypatch.setattr(lt3d.parallel, "MIN_ROWS_PER_THREAD", rows_per_thread)
-    monkeypatch.setattr(lt3d.parallel, "usable_cpus", lambda: 3)  # three shards even on a 2-CPU machine
     from lt3d.eval.inputs import prepare_inputs
     from lt3d.eval.matching import greedy_match, nearest_other_class
     from lt3d.sim.cases import make_case

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from lt3d.eval.inputs import EvalBoxes
-from lt3d.parallel import map_row_chunks, map_threads, thread_count
+from lt3d.parallel import map_row_chunks
 
 # Cases with at most this many (prediction, candidate GT, threshold) evaluations use numpy while
 # numba has not started in this process: the measured break-even against numba's start-up
@@ -146,24 +146,9 @@ def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.nda
         return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group)
     from lt3d.eval.matching_kernels import greedy_kernel
 
-    xyz, label = np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64)
-    gt_xyz, gt_label, n_groups = np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64), int(group.max()) + 1
-
-    def run(rows: np.ndarray | slice) -> tuple[np.ndarray, np.ndarray]:
-        return greedy_kernel(pred.sample[rows], xyz[rows], label[rows], group[rows], allowed, offsets, gt_xyz, gt_label,
-                             thresholds, use_z, n_groups)
-
-    shards = thread_count(len(pred))
-    if shards == 1:
-        return run(slice(None))  # views, no copies
-    # Samples never compete (a prediction takes only GT of its own sample), so the predictions of
-    # every shards-th sample, in their order, are matched in a thread of their own (nogil kernel).
-    parts = [np.flatnonzero(pred.sample % shards == i) for i in range(shards)]
-    match = np.empty((len(thresholds), len(pred)), np.int64)
-    dist = np.empty((len(thresholds), len(pred)))
-    for rows, (part_match, part_dist) in zip(parts, map_threads(run, parts)):
-        match[:, rows], dist[:, rows] = part_match, part_dist
-    return match, dist
+    return greedy_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64), group, allowed,
+                         offsets, np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64), thresholds, use_z,
+                         int(group.max()) + 1)
 
 
 def _nearest_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, lca: np.ndarray, use_z: bool) -> np.ndarray:
