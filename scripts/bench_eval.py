@@ -175,7 +175,10 @@ def whole_process(scenes: int, preds_per_sample: int, repeats: int, keep: Path |
             tmp = keep
         if world is None:
             world = tmp / "world"
-            t_synth = timed_process([LT3D_FUSE, "synth", "-o", str(world), "--scenes", str(scenes),
+            # The official lists name 150 val and 150 test scenes: a world beyond 750 scenes gives
+            # val its 150 and no test split (the default fractions would ask for more names).
+            splits = [] if scenes <= 750 else ["--splits", f"{scenes - 150},150,0"]
+            t_synth = timed_process([LT3D_FUSE, "synth", "-o", str(world), "--scenes", str(scenes), *splits,
                                      "--samples-per-scene", "40", "--tables-only", "--workers", "2"])
             made = f"made in {t_synth:.0f} s"
         else:
