@@ -74,11 +74,11 @@ def main() -> None:
     subprocess.run([sys.executable, "-c", "import torch"], check=True)
     torch_start = time.perf_counter() - start
     print(f"python -c 'import torch': {torch_start:.2f} s (no detect command can start faster)")
+    from lt3d.detectors import registry
+
     for det in args.detectors.split(","):
         n, split_times = parts(det, args.world, args.split)
         wall = whole_command(det, args.world, args.split)
-        from lt3d.detectors import registry
-
         unit = registry.get(det).unit
         inside = sum(split_times.values())
         print(f"{det}: whole command {wall:.1f} s for {n} {unit}s = {1000 * wall / n:.0f} ms/{unit}; in-process "

@@ -93,8 +93,9 @@ def main() -> None:
         writer.writerows(rows)
     metric = "AP@0.5" if args.detector == "centernet2" else "mAP (LCA 0)"
     cols = [c for c in rows[0] if c not in ("seed", "threads", "wall_s")]
-    lines = [f"{args.detector} {args.preset}, seeds {args.seeds} (intra-op threads per seed: {', '.join(str(r['threads']) for r in rows)}), test split; {metric} "
-             f"per group, mean ± sd over {len(rows)} seeds", "", "| " + " | ".join(cols) + " |",
+    threads = ", ".join(str(r["threads"]) for r in rows)
+    lines = [f"{args.detector} {args.preset}, seeds {args.seeds} (intra-op threads per seed: {threads}), test split; "
+             f"{metric} per group, mean ± sd over {len(rows)} seeds", "", "| " + " | ".join(cols) + " |",
              "|" + "---|" * len(cols), "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
     (out / "seeds.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

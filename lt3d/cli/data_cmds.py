@@ -1,6 +1,5 @@
 """``synth``, ``gt`` and ``render``: the dataset commands."""
 
-
 import time
 from pathlib import Path
 from typing import Annotated, Optional

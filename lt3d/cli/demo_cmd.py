@@ -14,7 +14,6 @@ val and test scenes are val and test scenes there too; the evaluator's training-
 (``lt3d.tables.provenance``) checks it on every evaluation from the detectors' provenance.
 """
 
-
 import json
 import time
 from pathlib import Path

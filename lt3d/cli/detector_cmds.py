@@ -3,7 +3,6 @@
 Torch is imported inside the commands only, so ``lt3d-fuse --help`` stays torch-free.
 """
 
-
 import json
 import time
 from pathlib import Path

@@ -1,6 +1,5 @@
 """``lt3d-fuse eval``: score a detection table against a GT_DIR."""
 
-
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional

@@ -1,6 +1,5 @@
 """``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
 
-
 import hashlib
 import json
 import re

@@ -8,7 +8,6 @@ whose output exists is skipped, so re-running resumes (an interrupted training r
 its ``last.pt``).
 """
 
-
 import json
 import math
 import shlex

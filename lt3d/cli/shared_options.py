@@ -1,6 +1,5 @@
 """Options several commands share: which figures, their file format and dpi; --overwrite."""
 
-
 from enum import Enum
 from typing import Annotated
 

@@ -1,6 +1,5 @@
 """``convert``, ``info`` and ``validate``: the detection-table commands."""
 
-
 import json
 from enum import Enum
 from pathlib import Path

@@ -107,7 +107,7 @@ def _greedy(order_len: int, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
     by_first = np.argsort(ia, kind="stable")
     ia, ib = ia[by_first], ib[by_first]
     starts = np.searchsorted(ia, np.arange(order_len + 1))
-    for i in np.unique(ia):
+    for i in np.flatnonzero(starts[1:] > starts[:-1]):  # the positions with victims, best first
         if not suppressed[i]:
             suppressed[ib[starts[i]:starts[i + 1]]] = True
     return np.flatnonzero(~suppressed)
