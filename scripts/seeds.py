@@ -10,7 +10,8 @@ Usage:
     python scripts/seeds.py --world WORLD --detector centerpoint --preset tiny --seeds 0,1,2 --out runs/seeds
 
 Writes ``OUT/<detector>-<preset>/seeds.csv`` (one row per seed) and ``seeds.md`` (mean +- sd).
-A seed whose run folder already holds a finished evaluation is not retrained.
+A seed whose run folder already holds a finished evaluation is not retrained; a training cut
+before its last epoch (a session's end) is resumed from its checkpoint.
 """
 
 from __future__ import annotations
@@ -36,14 +37,42 @@ def lt3d(*args: str) -> None:
     subprocess.run(cmd, check=True)
 
 
+def training_state(run_dir: Path) -> str:
+    """``"none"`` (no checkpoint), ``"cut"`` (``last.pt`` holds fewer epochs than its config asks
+    for, or is unreadable while an ``epoch_N.pt`` is there) or ``"finished"``."""
+    last = run_dir / "last.pt"
+    if not last.is_file():
+        return "cut" if any(run_dir.glob("epoch_*.pt")) else "none"
+    try:
+        payload = torch.load(last, map_location="cpu", weights_only=True)
+    except Exception:  # a cut write; train --resume falls back to the newest epoch_N.pt
+        return "cut"
+    return "finished" if payload["epoch"] >= payload["config"]["train"]["epochs"] else "cut"
+
+
+def training_seconds(run_dir: Path) -> float:
+    """The training loop's wall time from ``metrics.csv`` (each row's ``wall_s`` counts from its
+    process's start, so a resumed run adds one segment per process); NaN without the file."""
+    metrics_csv = run_dir / "metrics.csv"
+    if not metrics_csv.is_file():
+        return float("nan")
+    with open(metrics_csv, newline="") as fh:
+        walls = [float(r["wall_s"]) for r in csv.DictReader(fh)]
+    segment_ends = [a for a, b in zip(walls, walls[1:]) if b < a] + walls[-1:]
+    return round(sum(segment_ends))
+
+
 def run_seed(world: Path, detector: str, preset: str, seed: int, out: Path, threads: int) -> dict:
     run = out / f"seed{seed}"
     metrics = run / ("eval2d" if detector == "centernet2" else "eval") / "metrics_summary.json"
     start = time.time()
     if not metrics.is_file():
-        if not (run / "train" / "last.pt").is_file():
+        state = training_state(run / "train")
+        if state != "finished":
+            # A session's end may cut a long training: its per-epoch checkpoint is resumed, not
+            # taken for the finished run.
             lt3d("train", detector, "--dataroot", world, "--split", "train", "--preset", preset, "--seed", seed,
-                 "-o", run / "train", "--threads", threads)
+                 "-o", run / "train", "--threads", threads, *(["--resume"] if state == "cut" else []))
         pred = run / "test.parquet"
         if not pred.is_file():
             lt3d("detect", detector, "--checkpoint", run / "train" / "last.pt", "--dataroot", world, "--split", "test",
@@ -57,7 +86,10 @@ def run_seed(world: Path, detector: str, preset: str, seed: int, out: Path, thre
     # The thread count the weights were trained with, as the checkpoint stored it (a seed-0 run may
     # be the bundled training, made by another command than this one).
     trained = torch.load(run / "train" / "last.pt", map_location="cpu", weights_only=True)
-    row = {"seed": seed, "threads": trained.get("threads", threads), "wall_s": round(time.time() - start)}
+    # train_s is the training's own time (also when a later call only reads the result back);
+    # wall_s is this call's, detection and evaluation included.
+    row = {"seed": seed, "threads": trained.get("threads", threads), "train_s": training_seconds(run / "train"),
+           "wall_s": round(time.time() - start)}
     if detector == "centernet2":
         row.update({g: summary["groups"][g]["ap50"] for g in GROUPS})
     else:
@@ -92,11 +124,12 @@ def main() -> None:
         writer.writeheader()
         writer.writerows(rows)
     metric = "AP@0.5" if args.detector == "centernet2" else "mAP (LCA 0)"
-    cols = [c for c in rows[0] if c not in ("seed", "threads", "wall_s")]
+    cols = [c for c in rows[0] if c not in ("seed", "threads", "train_s", "wall_s")]
     threads = ", ".join(str(r["threads"]) for r in rows)
     lines = [f"{args.detector} {args.preset}, seeds {args.seeds} (intra-op threads per seed: {threads}), test split; "
              f"{metric} per group, mean ± sd over {len(rows)} seeds", "", "| " + " | ".join(cols) + " |",
              "|" + "---|" * len(cols), "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
+    lines += ["", "Training wall time per seed (s): " + ", ".join(f"{r['seed']}: {r['train_s']}" for r in rows)]
     (out / "seeds.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
