@@ -42,3 +42,49 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     assert code == 0, err
     again = (out / "commands.sh").read_text()
     assert "lt3d-fuse train " not in again.replace("# done already: lt3d-fuse train ", "")
+
+
+@pytest.mark.slow
+def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, run_cli):
+    import numpy as np
+
+    out = tmp_path / "study"
+    code, stdout, err = run_cli("reproduce", "-o", out, "--scenes", 3, "--samples-per-scene", 3, "--epochs", 1,
+                                "--samples-per-epoch", 4, "--batch-size", 2, "--workers", 0, "--seeds", "0,1")
+    assert code == 0, err
+    # One world and one GT per split, shared; each seed trains its own six runs.
+    assert (out / "world" / "splits.json").is_file() and not (out / "seed0" / "world").exists()
+    commands = (out / "commands.sh").read_text()
+    trains = [line for line in commands.splitlines() if line.startswith("lt3d-fuse train ")]
+    assert len(trains) == 12
+    assert sum("--seed 0 " in t for t in trains) == 6 and sum("--seed 1 " in t for t in trains) == 6
+    assert all("/seed0/" in t for t in trains if "--seed 0 " in t)
+
+    def read(path):
+        lines = (path / "table.csv").read_text().splitlines()
+        header = lines[0].split(",")
+        return header, {r.split(",")[0]: [float(v) for v in r.split(",")[1:]] for r in lines[1:]}
+
+    _, seed0 = read(out / "seed0")
+    _, seed1 = read(out / "seed1")
+    header, summary = read(out)
+    assert header[1:3] == ["Many_lca0_mean", "Many_lca0_sd"] and len(header) == 17
+    assert len(summary) == 10
+    # The oracle: numpy's mean and sample sd (ddof=1) of the two seeds' own tables, row by row.
+    # A seed's filter row is named with the radius it chose, so rows are matched by position.
+    for (name, got), a, b in zip(summary.items(), seed0.values(), seed1.values()):
+        pair = np.array([a, b])
+        want = np.stack([pair.mean(0), pair.std(0, ddof=1)], axis=1).ravel()
+        finite = np.isfinite(want)
+        assert np.allclose(np.array(got)[finite], want[finite], atol=1e-3), name
+        assert np.isnan(np.array(got)[~finite]).all(), name
+    assert (out / "table.png").stat().st_size > 5000
+    assert "mean ± sd over training seeds 0, 1" in (out / "table.md").read_text()
+    assert (out / "seed1" / "ap_vs_distance.png").is_file()
+
+
+@pytest.mark.parametrize("seeds", ["0,a", "1,1", "-1,2"])
+def test_reproduce_refuses_bad_seed_lists_before_any_work(tmp_path, run_cli, seeds):
+    code, _, err = run_cli("reproduce", "-o", tmp_path / "study", "--seeds", seeds)
+    assert code != 0 and "--seeds" in err and err.count("\n") <= 1
+    assert not (tmp_path / "study").exists()

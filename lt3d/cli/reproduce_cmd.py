@@ -150,6 +150,158 @@ def _plots(out: Path, reports: dict[str, dict]) -> None:
     plt.close(fig)
 
 
+def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, preset: str, seed: int, workers: int,
+                train_extra: list) -> tuple[list[tuple[str, str, Path]], dict[str, dict]]:
+    """Train, detect, tune on TUNE, fuse and evaluate on REPORT, all with training seed ``seed``
+    under ``out``; returns the rows as (method, its tuned detail, table) and each method's report."""
+    from lt3d.files import write_text
+
+    runs, det = out / "runs", out / "detections"
+    for name, (detector, flags) in TRAININGS.items():
+        run = runs / name
+        resume = ["--resume"] if (run / "last.pt").is_file() else []
+        study.run(["train", detector, "--dataroot", world, "--split", "train", "-o", run, "--preset", preset,
+                   "--seed", seed, "--workers", workers, *flags, *train_extra, *resume], run / "done.json",
+                  f"training {name} ({preset}, seed {seed})")
+        write_text(run / "done.json", json.dumps({"detector": detector, "preset": preset, "seed": seed}))
+        for split in (TUNE, REPORT) if name in TRAIN_DETECTIONS else (REPORT,):
+            study.run(["detect", detector, "--checkpoint", run / "last.pt", "--dataroot", world, "--split", split,
+                       "-o", det / f"{name}_{split}.parquet", "--workers", workers],
+                      det / f"{name}_{split}.parquet", f"detecting with {name} on {split}")
+    fused, sweeps = out / "fused", out / "sweep"
+    radii = {}
+    for lidar in ("pointpillars_hier", "centerpoint_hier"):
+        study.run(["sweep", "--lidar", det / f"{lidar}_{TUNE}.parquet", "--rgb", det / f"fcos3d_{TUNE}.parquet",
+                   "--gt", gts[TUNE], "--preset", "nuscenes-lt3d", "--radii", "1,2,4,8,16", "-o",
+                   sweeps / lidar, "--workers", workers, "-q"], sweeps / lidar / "sweep.json",
+                  f"sweeping the filter radius on {TUNE} ({lidar})")
+        best = json.loads((sweeps / lidar / "sweep.json").read_text())["best_radius_overall"]
+        radii[lidar] = 8.0 if best is None else float(best)
+        study.run(["filter", "--lidar", det / f"{lidar}_{REPORT}.parquet", "--rgb", det / f"fcos3d_{REPORT}.parquet",
+                   "--preset", "nuscenes-lt3d", "--radius", radii[lidar], "-o", fused / f"{lidar}_filter.parquet",
+                   "-q"], fused / f"{lidar}_filter.parquet", f"filtering {lidar} on {REPORT}")
+    cams = gts[REPORT] / "cameras.parquet"
+    cp = det / f"centerpoint_hier_{REPORT}.parquet"
+    b2d_report, b2d_tune = det / f"centernet2_{REPORT}.parquet", det / f"centernet2_{TUNE}.parquet"
+    study.run(["rescore", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "-o",
+               fused / "cp_rescore.parquet", "-q"], fused / "cp_rescore.parquet", f"rescoring CenterPoint on {REPORT}")
+    study.run(["rescore", "--lidar", fused / "centerpoint_hier_filter.parquet", "--boxes2d", b2d_report, "--cameras",
+               cams, "-o", fused / "cp_filter_rescore.parquet", "-q"], fused / "cp_filter_rescore.parquet",
+              f"filter + rescore on {REPORT}")
+    study.run(["calibrate", "--lidar", det / f"centerpoint_hier_{TUNE}.parquet", "--boxes2d", b2d_tune, "--cameras",
+               gts[TUNE] / "cameras.parquet", "--gt", gts[TUNE], "-o", out / "latefusion_calib.json", "-q"],
+              out / "latefusion_calib.json", f"calibrating late fusion on {TUNE}")
+    study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "--calibration",
+               out / "latefusion_calib.json", "-o", fused / "cp_latefusion.parquet", "-q"],
+              fused / "cp_latefusion.parquet", f"late fusion on {REPORT}")
+    # (method, the setting chosen on TUNE or "", table): the method names stay the same over
+    # seeds, so the seeds' rows can be averaged; the chosen radius may differ per seed.
+    rows = [
+        ("FCOS3D", "", det / f"fcos3d_{REPORT}.parquet"),
+        ("PointPillars", "", det / f"pointpillars_{REPORT}.parquet"),
+        ("PointPillars + hierarchy", "", det / f"pointpillars_hier_{REPORT}.parquet"),
+        ("PointPillars + hierarchy + filter", f"{radii['pointpillars_hier']:g} m", fused / "pointpillars_hier_filter.parquet"),
+        ("CenterPoint", "", det / f"centerpoint_{REPORT}.parquet"),
+        ("CenterPoint + hierarchy", "", cp),
+        ("CenterPoint + hierarchy + filter", f"{radii['centerpoint_hier']:g} m", fused / "centerpoint_hier_filter.parquet"),
+        ("CenterPoint + hierarchy + rescore", "", fused / "cp_rescore.parquet"),
+        ("CenterPoint + hierarchy + filter + rescore", "", fused / "cp_filter_rescore.parquet"),
+        ("CenterPoint + hierarchy + late fusion", f"calibrated on {TUNE}", fused / "cp_latefusion.parquet"),
+    ]
+    reports = {}
+    for i, (method, _, table) in enumerate(rows):
+        ev = out / "eval" / f"{i:02d}_{table.stem}"
+        study.run(["eval", "--gt", gts[REPORT], "--pred", table, "--protocol", "nuscenes-lt3d", "--ranges",
+                   DIST_EDGES_M, "-o", ev, "-q"], ev / "metrics_summary.json", f"evaluating {method}")
+        reports[method] = json.loads((ev / "metrics_summary.json").read_text())
+    return rows, reports
+
+
+def _label(method: str, details: list[str]) -> str:
+    """``method (detail)``, or with several seeds whose details differ ``method (d0, d1, ...)``."""
+    if not any(details):
+        return method
+    unique = list(dict.fromkeys(details))
+    return f"{method} ({unique[0]})" if len(unique) == 1 else f"{method} ({', '.join(details)} per seed)"
+
+
+def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]], labels: dict[str, str],
+                      minutes: float, preset: str, world_seed: int, counts: dict) -> str:
+    """table.md / table.csv of mean ± sd (sample sd, n - 1) over the seeds' rows, and table.png."""
+    import statistics
+
+    from lt3d.eval.numbers import format_ap
+    from lt3d.files import write_text
+
+    seeds = list(per_seed)
+    keys = [f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1")]
+
+    def stats(method: str, key: str) -> tuple[float, float]:
+        values = [per_seed[s][method][key] for s in seeds]
+        if any(v != v for v in values):
+            return float("nan"), float("nan")
+        return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else float("nan")
+
+    def cell(method: str, key: str) -> str:
+        mean, sd = stats(method, key)
+        return "n/a" if mean != mean else f"{format_ap(mean, 1)} ± {format_ap(sd, 1)}"
+
+    lines = ["| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " | All (LCA 0) per seed |",
+             "|" + "---|" * (len(GROUPS) + 2)]
+    for method, label in labels.items():
+        per = ", ".join(format_ap(per_seed[s][method]["All@0"], 1) for s in seeds)
+        lines.append(f"| {label} | " + " | ".join(f"{cell(method, f'{g}@0')} / {cell(method, f'{g}@1')}"
+                                                 for g in GROUPS) + f" | {per} |")
+    few = min(counts.values())
+    md = "\n".join(lines) + (
+        f"\n\nmAP % on the held-out {REPORT} split ({preset} presets), mean ± sd over training seeds "
+        f"{', '.join(map(str, seeds))} (one world, seed {world_seed}); {minutes:.0f} min in all; fewest {REPORT} "
+        f"boxes of a class: {few}. Each seed's own table: seed<N>/table.md.\n")
+    write_text(out / "table.md", md)
+    csv = ["method," + ",".join(f"{k.replace('@', '_lca')}_{m}" for k in keys for m in ("mean", "sd"))]
+    csv += [f"{method}," + ",".join(f"{v:.4f}" for k in keys for v in stats(method, k)) for method in labels]
+    write_text(out / "table.csv", "\n".join(csv) + "\n")
+    _seed_bars(out, {labels[m]: [stats(m, f"{g}@0") for g in GROUPS] for m in labels}, seeds)
+    return md
+
+
+def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: list[int]) -> None:
+    """table.png: each method's mAP % at LCA 0 per group, bars at the mean, whiskers ± 1 sd."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from lt3d.files import atomic_write_bytes
+
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    width = 0.8 / len(GROUPS)
+    x = np.arange(len(rows))
+    for j, group in enumerate(GROUPS):
+        means = np.array([r[j][0] for r in rows.values()])
+        sds = np.array([r[j][1] for r in rows.values()])
+        ax.bar(x + (j - (len(GROUPS) - 1) / 2) * width, np.nan_to_num(means), width, yerr=np.nan_to_num(sds),
+               capsize=2, label=group)
+    ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=7)
+    ax.set(ylabel="mAP % (LCA 0)", title=f"the study on {REPORT}: mean ± sd over seeds {', '.join(map(str, seeds))}")
+    ax.legend(fontsize=8)
+    atomic_write_bytes(out / "table.png", lambda tmp: fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight"))
+    plt.close(fig)
+
+
+def _seed_list(text: str | None, seed: int) -> list[int]:
+    if text is None:
+        return [seed]
+    try:
+        seeds = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise LT3DError(f"--seeds must be comma-separated integers, e.g. 0,1,2; got '{text}'") from None
+    if len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise LT3DError(f"--seeds must be distinct integers >= 0, got '{text}'")
+    return seeds
+
+
 @app.command("reproduce")
 def reproduce_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Study folder (re-running resumes it).")] = Path("study"),
@@ -157,7 +309,9 @@ def reproduce_command(
     scenes: Annotated[int, typer.Option(help="Scenes of the generated world.")] = 40,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
     preset: Annotated[str, typer.Option(help="tiny (CPU, minutes per model) or small (about an hour each).")] = "tiny",
-    seed: Annotated[int, typer.Option(help="Seed of the world and the trainings.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the world (and of the trainings without --seeds).")] = 0,
+    seeds: Annotated[Optional[str], typer.Option(help="Training seeds, e.g. 0,1,2: the study runs once per seed on the "
+                                                      "one world (seed<N>/ each) and table.md shows mean ± sd.")] = None,
     tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent of the world (< 1 flattens the tail).")] = 0.5,
     dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot instead of a generated world.")] = None,
     epochs: Annotated[Optional[int], typer.Option(help="Override the presets' epochs (quick checks).")] = None,
@@ -168,7 +322,6 @@ def reproduce_command(
     """Reproduce the LT3D study: train on train, choose the filter radius and calibration on val, fuse and
     evaluate on test."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.files import write_text
 
     if preset not in ("tiny", "small"):
         raise LT3DError(f"reproduce: --preset must be tiny or small, got '{preset}'")
@@ -177,13 +330,15 @@ def reproduce_command(
                   "--batch-size": (batch_size, 1)})
     if not (tail_boost > 0 and math.isfinite(tail_boost)):
         raise LT3DError(f"--tail-boost must be a finite number > 0, got {tail_boost}")
+    train_seeds = _seed_list(seeds, seed)
     output.mkdir(parents=True, exist_ok=True)
     start = time.time()
     train_extra = [*(["--epochs", epochs] if epochs is not None else []),
                    *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch is not None else []),
                    *(["--batch-size", batch_size] if batch_size is not None else [])]
-    # world + 2 GT, train + val detect per run, train detects, 2 sweeps + 2 filters + 4 fusion steps, 10 evals, table
-    steps = 3 + 2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11
+    # world + 2 GT; per seed: train + val detect per run, train detects, 2 sweeps + 2 filters + 4 fusion steps,
+    # 10 evals, the table
+    steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11)
     with stage_progress("reproduce", total=steps) as say:
         study = Study(output, say)
         world = dataroot or output / "world"
@@ -195,68 +350,22 @@ def reproduce_command(
         for split, gt in gts.items():
             study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
         counts = _val_counts(gts[REPORT])
-        runs, det = output / "runs", output / "detections"
-        for name, (detector, flags) in TRAININGS.items():
-            run = runs / name
-            resume = ["--resume"] if (run / "last.pt").is_file() else []
-            study.run(["train", detector, "--dataroot", world, "--split", "train", "-o", run, "--preset", preset,
-                       "--seed", seed, "--workers", workers, *flags, *train_extra, *resume], run / "done.json",
-                      f"training {name} ({preset})")
-            write_text(run / "done.json", json.dumps({"detector": detector, "preset": preset}))
-            for split in (TUNE, REPORT) if name in TRAIN_DETECTIONS else (REPORT,):
-                study.run(["detect", detector, "--checkpoint", run / "last.pt", "--dataroot", world, "--split", split,
-                           "-o", det / f"{name}_{split}.parquet", "--workers", workers],
-                          det / f"{name}_{split}.parquet", f"detecting with {name} on {split}")
-        fused, sweeps = output / "fused", output / "sweep"
-        radii = {}
-        for lidar in ("pointpillars_hier", "centerpoint_hier"):
-            study.run(["sweep", "--lidar", det / f"{lidar}_{TUNE}.parquet", "--rgb", det / f"fcos3d_{TUNE}.parquet",
-                       "--gt", gts[TUNE], "--preset", "nuscenes-lt3d", "--radii", "1,2,4,8,16", "-o",
-                       sweeps / lidar, "--workers", workers, "-q"], sweeps / lidar / "sweep.json",
-                      f"sweeping the filter radius on {TUNE} ({lidar})")
-            best = json.loads((sweeps / lidar / "sweep.json").read_text())["best_radius_overall"]
-            radii[lidar] = 8.0 if best is None else float(best)
-            study.run(["filter", "--lidar", det / f"{lidar}_{REPORT}.parquet", "--rgb", det / f"fcos3d_{REPORT}.parquet",
-                       "--preset", "nuscenes-lt3d", "--radius", radii[lidar], "-o", fused / f"{lidar}_filter.parquet",
-                       "-q"], fused / f"{lidar}_filter.parquet", f"filtering {lidar} on {REPORT}")
-        cams = gts[REPORT] / "cameras.parquet"
-        cp = det / f"centerpoint_hier_{REPORT}.parquet"
-        b2d_report, b2d_tune = det / f"centernet2_{REPORT}.parquet", det / f"centernet2_{TUNE}.parquet"
-        study.run(["rescore", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "-o",
-                   fused / "cp_rescore.parquet", "-q"], fused / "cp_rescore.parquet", f"rescoring CenterPoint on {REPORT}")
-        study.run(["rescore", "--lidar", fused / "centerpoint_hier_filter.parquet", "--boxes2d", b2d_report, "--cameras",
-                   cams, "-o", fused / "cp_filter_rescore.parquet", "-q"], fused / "cp_filter_rescore.parquet",
-                  f"filter + rescore on {REPORT}")
-        study.run(["calibrate", "--lidar", det / f"centerpoint_hier_{TUNE}.parquet", "--boxes2d", b2d_tune, "--cameras",
-                   gts[TUNE] / "cameras.parquet", "--gt", gts[TUNE], "-o", output / "latefusion_calib.json", "-q"],
-                  output / "latefusion_calib.json", f"calibrating late fusion on {TUNE}")
-        study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "--calibration",
-                   output / "latefusion_calib.json", "-o", fused / "cp_latefusion.parquet", "-q"],
-                  fused / "cp_latefusion.parquet", f"late fusion on {REPORT}")
-        rows_in = {
-            "FCOS3D": det / f"fcos3d_{REPORT}.parquet",
-            "PointPillars": det / f"pointpillars_{REPORT}.parquet",
-            "PointPillars + hierarchy": det / f"pointpillars_hier_{REPORT}.parquet",
-            f"PointPillars + hierarchy + filter ({radii['pointpillars_hier']:g} m)":
-                fused / "pointpillars_hier_filter.parquet",
-            "CenterPoint": det / f"centerpoint_{REPORT}.parquet",
-            "CenterPoint + hierarchy": cp,
-            f"CenterPoint + hierarchy + filter ({radii['centerpoint_hier']:g} m)": fused / "centerpoint_hier_filter.parquet",
-            "CenterPoint + hierarchy + rescore": fused / "cp_rescore.parquet",
-            "CenterPoint + hierarchy + filter + rescore": fused / "cp_filter_rescore.parquet",
-            f"CenterPoint + hierarchy + late fusion (calibrated on {TUNE})": fused / "cp_latefusion.parquet",
-        }
-        reports = {}
-        for i, (name, table) in enumerate(rows_in.items()):
-            ev = output / "eval" / f"{i:02d}_{table.stem}"
-            study.run(["eval", "--gt", gts[REPORT], "--pred", table, "--protocol", "nuscenes-lt3d", "--ranges",
-                       DIST_EDGES_M, "-o", ev, "-q"], ev / "metrics_summary.json", f"evaluating {name}")
-            reports[name] = json.loads((ev / "metrics_summary.json").read_text())
-        say("writing the table and the plots")
-        study.flush()
-        rows = {name: _row(s) for name, s in reports.items()}
-        md = _write_table(output, rows, (time.time() - start) / 60, preset, counts)
-        _plots(output, reports)
+        per_seed, details = {}, {}
+        for train_seed in train_seeds:
+            # One seed keeps the layout of a single study; several put each seed's runs in seed<N>/.
+            out = output if seeds is None else output / f"seed{train_seed}"
+            rows, reports = _study_rows(study, world, gts, out, preset, train_seed, workers, train_extra)
+            say("writing the table and the plots")
+            study.flush()
+            per_seed[train_seed] = {method: _row(summary) for method, summary in reports.items()}
+            for method, detail, _ in rows:
+                details.setdefault(method, []).append(detail)
+            md = _write_table(out, {_label(m, [d]): per_seed[train_seed][m] for m, d, _ in rows},
+                              (time.time() - start) / 60, preset, counts)
+            _plots(out, reports)
+        if seeds is not None:
+            labels = {method: _label(method, ds) for method, ds in details.items()}
+            md = _write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
     typer.echo(f"{REPORT} GT boxes per class (after the zero-point filter): "
                + ", ".join(f"{c} {n}" for c, n in counts.items()))
     thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]
@@ -264,5 +373,6 @@ def reproduce_command(
         typer.echo(f"warning: {len(thin)} class(es) have fewer than {MIN_VAL_BOXES} {REPORT} boxes ({', '.join(thin)}): "
                    "their AP is noise; use more --scenes or a lower --tail-boost", err=True)
     typer.echo(md)
-    typer.echo(f"wrote table.md, table.csv, confusion_centerpoint_vs_fcos3d.png, ap_vs_distance.png and commands.sh "
-               f"to {output} ({(time.time() - start) / 60:.1f} min)")
+    written = "table.md, table.csv, table.png, commands.sh and seed<N>/ for each seed" if seeds is not None else \
+        "table.md, table.csv, confusion_centerpoint_vs_fcos3d.png, ap_vs_distance.png and commands.sh"
+    typer.echo(f"wrote {written} to {output} ({(time.time() - start) / 60:.1f} min)")
