@@ -69,6 +69,22 @@ def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
     assert len(d) and max(d) < 75
 
 
+def test_detect_refuses_an_existing_output_unless_overwrite(trained, world, tmp_path, run_cli):
+    from lt3d.tables import read_parquet
+
+    out = tmp_path / "cp.parquet"
+    out.write_bytes(b"an earlier result")
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
+                           "--split", "val", "-o", out)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and "already exists; pass --overwrite" in lines[0], err
+    assert out.read_bytes() == b"an earlier result"  # untouched
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
+                           "--split", "val", "-o", out, "--overwrite")
+    assert code == 0, err
+    assert read_parquet(out).provenance[-1]["detector"] == "centerpoint"
+
+
 @pytest.mark.train
 def test_overfit_a_few_frames(world, overfit_centerpoint):
     """A few hundred CPU steps on 2 frames: AP at 2 m >= 0.5 on the classes present.

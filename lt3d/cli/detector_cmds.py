@@ -11,6 +11,7 @@ from typing import Annotated, Optional
 import typer
 
 from lt3d.cli import app
+from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.errors import LT3DError
 from lt3d.options import check_ranges
 
@@ -200,6 +201,7 @@ def detect_command(
                               "averages its maps over the cloud mirrored across x, y and both (default: the config's).")] = None,
     soft_nms_sigma: Annotated[Optional[float], typer.Option(help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; default: the config's).")] = None,
     class_score_weight: Annotated[Optional[float], typer.Option(help="w in P(O)^(1-w) P(C|O)^w (centernet2; default: the config's).")] = None,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Run a detector over a split and write one table (Boxes3D; Boxes2D for 2D detectors), every sample declared."""
     import math
@@ -211,6 +213,11 @@ def detect_command(
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.device import resolve_device
 
+    from lt3d.files import refuse_existing_output
+
+    # Before any work: a detection run of minutes must not end by replacing an earlier table
+    # (as the table commands, detect refuses an existing output unless --overwrite).
+    refuse_existing_output(output, overwrite)
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
