@@ -11,6 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from torch import nn
 
 from lt3d.detectors import registry
 from lt3d.detectors.base import ClassStats
@@ -289,6 +290,60 @@ def test_centernet2_test_flip_makes_detection_mirror_equivariant(soft_nms_sigma)
         same = (len(plain[0]) == len(mirrored[0]) and np.allclose(plain[0], mirrored[0], atol=1e-3)
                 and np.allclose(plain[1], mirrored[1], atol=1e-6) and (plain[2] == mirrored[2]).all())
         assert same == equivariant
+
+
+def test_centernet2_cascade_of_copies_without_refinement_is_the_single_stage():
+    """The oracle is the one-stage model: a cascade whose later stages are copies of the first stage
+    with a zero box layer pools the same boxes, gets the same class probabilities (their mean is
+    each) and keeps the boxes, so it detects what the one-stage model detects. A one-stage
+    checkpoint has no cascade weights (old checkpoints load)."""
+    torch.manual_seed(0)
+    plugin = registry.get("centernet2")
+    cfg = replace(plugin.presets()["tiny"], image_wh=(128, 72), score_threshold=0.0)
+    single = plugin.build(cfg, TAX).eval()
+    assert not any(k.startswith("cascade.") for k in single.state_dict())
+    cascade = plugin.build(replace(cfg, cascade_ious=(0.6, 0.7)), TAX).eval()
+    missing, unexpected = cascade.load_state_dict(single.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("cascade.") for k in missing)
+    for stage in cascade.cascade:
+        stage.fc.load_state_dict(single.roi_fc.state_dict())
+        stage.cls.load_state_dict(single.roi_cls.state_dict())
+        nn.init.zeros_(stage.box.weight)
+        nn.init.zeros_(stage.box.bias)
+    image = torch.rand(2, 3, 72, 128)
+    with torch.no_grad():
+        want, got = single.detect(single(image)), cascade.detect(cascade(image))
+    assert sum(len(d.boxes) for d in want) > 20
+    for a, b in zip(want, got):
+        np.testing.assert_allclose(b.boxes, a.boxes, atol=1e-4)
+        np.testing.assert_allclose(b.scores, a.scores, rtol=1e-5)
+        assert (a.labels == b.labels).all()
+
+
+def test_centernet2_cascade_trains_every_stage(world):
+    """One loss of a three-stage cascade on real frames: finite, and every stage gets gradients."""
+    from lt3d.detectors.data.image_dataset import ImageTrainingSet, collate_images
+
+    torch.manual_seed(0)
+    plugin = registry.get("centernet2")
+    cfg = plugin.presets()["tiny"]
+    cfg = replace(cfg, image_wh=(200, 112), level_ranges_px=tuple((lo / 2, hi / 2) for lo, hi in cfg.level_ranges_px),
+                  cascade_ious=(0.6, 0.7))
+    model = plugin.build(cfg, TAX).train()
+    source = open_camera_source(image_wh=cfg.image_wh, dataroot=world, split="train")
+    counts = [len(source.trainable_gt(i)[1]) for i in range(len(source))]
+    items = ImageTrainingSet(source, model.targets, flip=False, seed=0)
+    batch = collate_images([items[int(i)] for i in np.argsort(counts, kind="stable")[::-1][:2]])
+    losses = model.loss(model(batch["image"]), batch)
+    assert torch.isfinite(losses["loss"]) and losses["roi_box"] > 0
+    losses["loss"].backward()
+    for stage in model.cascade:
+        assert stage.cls.weight.grad.abs().sum() > 0 and stage.box.weight.grad.abs().sum() > 0
+
+
+def test_centernet2_cascade_ious_must_increase_from_fg_iou():
+    with pytest.raises(ValueError, match="cascade_ious must increase"):
+        replace(registry.get("centernet2").presets()["tiny"], cascade_ious=(0.7, 0.6))
 
 
 @pytest.fixture(scope="module")

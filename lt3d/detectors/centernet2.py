@@ -20,6 +20,13 @@ mirrored back, join that NMS (a two-view ensemble at twice the inference cost; i
 equivariant to mirroring the input).
 The second stage is trained with a sigmoid (multi-label) loss rather than the paper's softmax, so
 that the hierarchy's coarse and ``object`` outputs can be supervised alongside the fine class.
+
+With ``cascade_ious`` the second stage is a cascade, as in the paper (CenterNet2 = CenterNet
+proposals + Cascade R-CNN, Cai and Vasconcelos 2018): each further stage pools the previous
+stage's refined boxes, is trained with its own, higher foreground IoU, and refines them again; at
+inference the boxes are the last stage's and P(C | O) is the mean of the stages' class
+probabilities. Localisation is what the single stage lacks on the synthetic world: on val, the
+class-agnostic AP@0.5 of the ``small`` model is 0.62 against 0.84 at IoU 0.1.
 """
 
 from __future__ import annotations
@@ -67,6 +74,8 @@ class CenterNet2Config(CameraDetectorConfig):
         class_score_weight: w of the final score P(O)^(1-w) P(C | O)^w (module docstring).
         soft_nms_sigma: > 0: the final per-class NMS is Gaussian Soft-NMS with this sigma (0.5 is
             the Soft-NMS paper's); 0: greedy NMS at ``nms_iou``.
+        cascade_ious: the foreground IoU of each further refinement stage after the first (whose
+            is ``fg_iou``), increasing; empty: one stage (module docstring).
     """
 
     head_convs: int = 2
@@ -83,6 +92,13 @@ class CenterNet2Config(CameraDetectorConfig):
     test_flip: bool = False
     soft_nms_sigma: float = 0.0
     class_score_weight: float = 0.5
+    cascade_ious: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        ious = (self.fg_iou, *self.cascade_ious)
+        if not all(0 < a < b < 1 for a, b in zip(ious, ious[1:])) or not all(0 < v < 1 for v in ious):
+            raise ValueError(f"cascade_ious must increase from fg_iou ({self.fg_iou}) and stay below 1, "
+                             f"got {list(self.cascade_ious)}")
 
 
 def centernet2_presets() -> dict[str, CenterNet2Config]:
@@ -170,22 +186,47 @@ class CenterNet2Targets:
                 "reg_weight": np.concatenate(weight_maps), "gt_boxes": gt_boxes, "gt_labels": gt_labels}
 
 
-def encode_deltas(proposals: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+def stage_delta_scale(stage: int) -> tuple[float, ...]:
+    """The delta normalisation of refinement stage ``stage`` (0 first): Cascade R-CNN's, which
+    halves and thirds it for the later stages, whose boxes are already closer to their GT."""
+    return tuple(v / (stage + 1) for v in DELTA_SCALE)
+
+
+def encode_deltas(proposals: torch.Tensor, targets: torch.Tensor, scale: tuple[float, ...] = DELTA_SCALE) -> torch.Tensor:
     pw, ph = (proposals[:, 2] - proposals[:, 0]).clamp(min=1e-3), (proposals[:, 3] - proposals[:, 1]).clamp(min=1e-3)
     tw, th = (targets[:, 2] - targets[:, 0]).clamp(min=1e-3), (targets[:, 3] - targets[:, 1]).clamp(min=1e-3)
     d = torch.stack([((targets[:, 0] + targets[:, 2]) - (proposals[:, 0] + proposals[:, 2])) / 2 / pw,
                      ((targets[:, 1] + targets[:, 3]) - (proposals[:, 1] + proposals[:, 3])) / 2 / ph,
                      torch.log(tw / pw), torch.log(th / ph)], dim=1)
-    return d / d.new_tensor(DELTA_SCALE)
+    return d / d.new_tensor(scale)
 
 
-def decode_deltas(proposals: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:
-    d = deltas * deltas.new_tensor(DELTA_SCALE)
+def decode_deltas(proposals: torch.Tensor, deltas: torch.Tensor, scale: tuple[float, ...] = DELTA_SCALE) -> torch.Tensor:
+    d = deltas * deltas.new_tensor(scale)
     pw, ph = proposals[:, 2] - proposals[:, 0], proposals[:, 3] - proposals[:, 1]
     cx = (proposals[:, 0] + proposals[:, 2]) / 2 + d[:, 0] * pw
     cy = (proposals[:, 1] + proposals[:, 3]) / 2 + d[:, 1] * ph
     w, h = pw * torch.exp(d[:, 2].clamp(max=4.0)), ph * torch.exp(d[:, 3].clamp(max=4.0))
     return torch.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], dim=1)
+
+
+class RoiStage(nn.Module):
+    """One refinement stage of the cascade: two FC layers on the pooled ROI, a per-class
+    classifier and a class-agnostic box refinement."""
+
+    def __init__(self, in_features: int, hidden: int, num_outputs: int):
+        super().__init__()
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(in_features, hidden), nn.ReLU(inplace=True),
+                                nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
+        self.cls = nn.Linear(hidden, num_outputs)
+        self.box = nn.Linear(hidden, 4)
+        nn.init.constant_(self.cls.bias, -2.0)
+        nn.init.normal_(self.box.weight, std=0.001)
+        nn.init.zeros_(self.box.bias)
+
+    def forward(self, pooled: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        hidden = self.fc(pooled)
+        return self.cls(hidden), self.box(hidden)
 
 
 class CenterNet2(nn.Module):
@@ -210,6 +251,9 @@ class CenterNet2(nn.Module):
         nn.init.constant_(self.roi_cls.bias, -2.0)
         nn.init.normal_(self.roi_box.weight, std=0.001)
         nn.init.zeros_(self.roi_box.bias)
+        # The cascade's further stages (the first keeps its roi_* names, so one-stage checkpoints load).
+        self.cascade = nn.ModuleList(RoiStage(c * cfg.roi_size ** 2, cfg.roi_hidden, len(self.space.names))
+                                     for _ in cfg.cascade_ious)
         w, h = cfg.image_wh
         self.level_shapes = tuple(level_shape(h, w, s) for s in cfg.encoder.strides)
         self.strides = cfg.encoder.strides
@@ -268,7 +312,8 @@ class CenterNet2(nn.Module):
             result.append((boxes[keep], top[keep]))
         return result
 
-    def _roi_outputs(self, feats: list[torch.Tensor], rois: torch.Tensor, roi_batch: torch.Tensor):
+    def _roi_outputs(self, feats: list[torch.Tensor], rois: torch.Tensor, roi_batch: torch.Tensor, stage: int = 0):
+        """(R,K) class logits and (R,4) box deltas of cascade stage ``stage`` (0: the first) at ``rois``."""
         sizes = torch.sqrt(box_area(rois).clamp(min=1.0)).detach().cpu().numpy()
         levels = torch.from_numpy(assign_levels(sizes, self.cfg.level_ranges_px)).to(rois.device)
         pooled = feats[0].new_zeros((len(rois), feats[0].shape[1], self.cfg.roi_size, self.cfg.roi_size))
@@ -278,8 +323,37 @@ class CenterNet2(nn.Module):
                 # .to: under autocast the pyramid's levels may come out in different dtypes.
                 pooled[sel] = roi_align(f, rois[sel], roi_batch[sel], s, self.cfg.roi_size,
                                         self.cfg.roi_sampling_ratio).to(pooled.dtype)
+        if self.cascade and torch.is_grad_enabled():
+            # Cascade R-CNN's gradient scaling: the stages share the pyramid, which gets the mean
+            # of their gradients rather than the sum.
+            scale = 1.0 / (1 + len(self.cascade))
+            pooled = pooled * scale + pooled.detach() * (1 - scale)
+        if stage:
+            return self.cascade[stage - 1](pooled)
         hidden = self.roi_fc(pooled)
         return self.roi_cls(hidden), self.roi_box(hidden)
+
+    def _cascade_targets(self, rois: torch.Tensor, roi_batch: torch.Tensor, targets: dict, fg_iou: float,
+                         scale: tuple[float, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(R,K) class targets, (P,4) delta targets of the positives and (R,) positive mask of the
+        ROIs a later stage refines: each ROI takes its best GT of its image at IoU >= ``fg_iou``."""
+        label_targets = torch.as_tensor(self.space.targets, device=rois.device)
+        cls_t = torch.zeros((len(rois), len(self.space.names)), device=rois.device)
+        is_pos = torch.zeros(len(rois), dtype=torch.bool, device=rois.device)
+        matched = torch.zeros((len(rois), 4), device=rois.device)
+        for b in range(len(targets["gt_labels"])):
+            rows = torch.nonzero(roi_batch == b).squeeze(1)
+            valid = targets["gt_labels"][b] >= 0
+            gt_boxes, gt_labels = targets["gt_boxes"][b][valid], targets["gt_labels"][b][valid]
+            if not len(rows) or not len(gt_boxes):
+                continue
+            iou, match = box_iou(rois[rows], gt_boxes).max(dim=1)
+            pos = rows[iou >= fg_iou]
+            if len(pos):
+                is_pos[pos] = True
+                matched[pos] = gt_boxes[match[iou >= fg_iou]]
+                cls_t[pos[:, None], label_targets[gt_labels[match[iou >= fg_iou]]]] = 1.0
+        return cls_t, encode_deltas(rois[is_pos], matched[is_pos], scale), is_pos
 
     def loss(self, out: dict, targets: dict, count_mean=lambda t: t) -> dict[str, torch.Tensor]:
         cfg = self.cfg
@@ -333,6 +407,17 @@ class CenterNet2(nn.Module):
             box_loss = F.smooth_l1_loss(deltas[is_pos], torch.cat(delta_t), beta=1 / 9, reduction="sum") / n_rois
         else:
             box_loss = deltas.sum() * 0.0
+        stage_rois = rois.detach()
+        for stage, fg_iou in enumerate(cfg.cascade_ious, start=1):
+            # The previous stage's refined boxes, detached (Cascade R-CNN), with this stage's IoU.
+            stage_rois = clip_boxes(decode_deltas(stage_rois, deltas.detach(), stage_delta_scale(stage - 1)),
+                                    *cfg.image_wh)
+            scale = stage_delta_scale(stage)
+            stage_cls_t, stage_delta_t, stage_pos = self._cascade_targets(stage_rois, roi_batch, targets, fg_iou, scale)
+            stage_logits, deltas = self._roi_outputs(out["features"], stage_rois, roi_batch, stage)
+            cls_loss = cls_loss + F.binary_cross_entropy_with_logits(stage_logits, stage_cls_t, reduction="sum") / n_rois
+            box_loss = box_loss + (F.smooth_l1_loss(deltas[stage_pos], stage_delta_t, beta=1 / 9, reduction="sum")
+                                   / n_rois if stage_pos.any() else deltas.sum() * 0.0)
         total = heat_loss + reg_loss + cls_loss + box_loss
         return {"loss": total, "heatmap": heat_loss, "giou": reg_loss, "roi_cls": cls_loss, "roi_box": box_loss}
 
@@ -346,8 +431,15 @@ class CenterNet2(nn.Module):
         roi_batch = torch.cat([torch.full((len(p[0]),), b, dtype=torch.long, device=rois.device) for b, p in enumerate(props)])
         objectness = torch.cat([p[1] for p in props])
         cls_logits, deltas = self._roi_outputs(out["features"], rois, roi_batch)
-        class_prob = combine_scores(torch.sigmoid(cls_logits), self.space, cfg.inference_variant)
+        probs = torch.sigmoid(cls_logits)
         boxes = clip_boxes(decode_deltas(rois, deltas), *cfg.image_wh)
+        for stage in range(1, 1 + len(cfg.cascade_ious)):
+            cls_logits, deltas = self._roi_outputs(out["features"], boxes, roi_batch, stage)
+            probs = probs + torch.sigmoid(cls_logits)  # the stages' mean, below
+            boxes = clip_boxes(decode_deltas(boxes, deltas, stage_delta_scale(stage)), *cfg.image_wh)
+        if cfg.cascade_ious:
+            probs = probs / (1 + len(cfg.cascade_ious))
+        class_prob = combine_scores(probs, self.space, cfg.inference_variant)
         w_cls = cfg.class_score_weight
         if w_cls == 0.5:  # the geometric mean as before the weight existed, bit for bit
             scores = torch.sqrt(objectness[:, None] * class_prob)
