@@ -267,15 +267,11 @@ def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]
 
 def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: list[int]) -> None:
     """table.png: each method's mAP % at LCA 0 per group, bars at the mean, whiskers ± 1 sd."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
-    from lt3d.files import atomic_write_bytes
+    from lt3d.plotting import PlotStyle, pyplot, save_figure
 
-    fig, ax = plt.subplots(figsize=(11, 4.5))
+    fig, ax = pyplot().subplots(figsize=(11, 4.5))
     width = 0.8 / len(GROUPS)
     x = np.arange(len(rows))
     for j, group in enumerate(GROUPS):
@@ -286,8 +282,7 @@ def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: lis
     ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=7)
     ax.set(ylabel="mAP % (LCA 0)", title=f"the study on {REPORT}: mean ± sd over seeds {', '.join(map(str, seeds))}")
     ax.legend(fontsize=8)
-    atomic_write_bytes(out / "table.png", lambda tmp: fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight"))
-    plt.close(fig)
+    save_figure(fig, out / "table.png", PlotStyle(dpi=90))  # the study's other figures' resolution
 
 
 def _seed_list(text: str | None, seed: int) -> list[int]:

@@ -348,11 +348,11 @@ class CenterNet2(nn.Module):
             if not len(rows) or not len(gt_boxes):
                 continue
             iou, match = box_iou(rois[rows], gt_boxes).max(dim=1)
-            pos = rows[iou >= fg_iou]
-            if len(pos):
-                is_pos[pos] = True
-                matched[pos] = gt_boxes[match[iou >= fg_iou]]
-                cls_t[pos[:, None], label_targets[gt_labels[match[iou >= fg_iou]]]] = 1.0
+            hit = iou >= fg_iou
+            pos, match = rows[hit], match[hit]
+            is_pos[pos] = True
+            matched[pos] = gt_boxes[match]
+            cls_t[pos[:, None], label_targets[gt_labels[match]]] = 1.0
         return cls_t, encode_deltas(rois[is_pos], matched[is_pos], scale), is_pos
 
     def loss(self, out: dict, targets: dict, count_mean=lambda t: t) -> dict[str, torch.Tensor]:
@@ -435,10 +435,9 @@ class CenterNet2(nn.Module):
         boxes = clip_boxes(decode_deltas(rois, deltas), *cfg.image_wh)
         for stage in range(1, 1 + len(cfg.cascade_ious)):
             cls_logits, deltas = self._roi_outputs(out["features"], boxes, roi_batch, stage)
-            probs = probs + torch.sigmoid(cls_logits)  # the stages' mean, below
+            probs = probs + torch.sigmoid(cls_logits)
             boxes = clip_boxes(decode_deltas(boxes, deltas, stage_delta_scale(stage)), *cfg.image_wh)
-        if cfg.cascade_ious:
-            probs = probs / (1 + len(cfg.cascade_ious))
+        probs = probs / (1 + len(cfg.cascade_ious))  # the stages' mean (/ 1 is exact: one stage keeps its bits)
         class_prob = combine_scores(probs, self.space, cfg.inference_variant)
         w_cls = cfg.class_score_weight
         if w_cls == 0.5:  # the geometric mean as before the weight existed, bit for bit
