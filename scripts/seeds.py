@@ -9,7 +9,8 @@ at the same count).
 Usage:
     python scripts/seeds.py --world WORLD --detector centerpoint --preset tiny --seeds 0,1,2 --out runs/seeds
 
-Writes ``OUT/<detector>-<preset>/seeds.csv`` (one row per seed) and ``seeds.md`` (mean +- sd).
+Writes ``OUT/<detector>-<preset>/seeds.csv`` (one row per seed) and ``seeds.md`` (mean +- sd),
+anew after each seed.
 A seed whose run folder already holds a finished evaluation is not retrained; a training cut
 before its last epoch (a session's end) is resumed from its checkpoint.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import statistics
 import subprocess
@@ -26,6 +28,8 @@ import time
 from pathlib import Path
 
 import torch
+
+from lt3d.files import write_text
 
 GROUPS = ("Many", "Medium", "Few", "All")
 TP_ERRORS = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
@@ -100,11 +104,34 @@ def run_seed(world: Path, detector: str, preset: str, seed: int, out: Path, thre
 
 
 def mean_sd(values: list[float]) -> str:
+    """``mean ± sample sd`` of the finite values; one value has no spread and says so."""
     values = [v for v in values if v == v]
     if not values:
         return "n/a"
-    sd = statistics.stdev(values) if len(values) > 1 else float("nan")
-    return f"{statistics.fmean(values):.3f} ± {sd:.3f}"
+    if len(values) == 1:
+        return f"{values[0]:.3f} (one seed)"
+    return f"{statistics.fmean(values):.3f} ± {statistics.stdev(values):.3f}"
+
+
+def write_tables(out: Path, detector: str, preset: str, rows: list[dict]) -> str:
+    """``seeds.csv`` (a row per seed) and ``seeds.md`` (mean ± sd per column) for the seeds done so far."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(out / "seeds.csv", buffer.getvalue())  # atomic: a cut leaves the previous table
+    metric = "AP@0.5" if detector == "centernet2" else "mAP (LCA 0)"
+    cols = [c for c in rows[0] if c not in ("seed", "threads", "train_s", "wall_s")]
+    seeds = ",".join(str(r["seed"]) for r in rows)
+    threads = ", ".join(str(r["threads"]) for r in rows)
+    lines = [f"{detector} {preset}, seeds {seeds} (intra-op threads per seed: {threads}), test split; "
+             f"{metric} per group, " + (f"mean ± sd over {len(rows)} seeds" if len(rows) > 1 else "one seed (no spread yet)"), "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols),
+             "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
+    lines += ["", "Training wall time per seed (s): " + ", ".join(f"{r['seed']}: {r['train_s']}" for r in rows)]
+    md = "\n".join(lines) + "\n"
+    write_text(out / "seeds.md", md)
+    return md
 
 
 def main() -> None:
@@ -118,21 +145,12 @@ def main() -> None:
     args = parser.parse_args()
     out = args.out / f"{args.detector}-{args.preset}"
     out.mkdir(parents=True, exist_ok=True)
-    rows = [run_seed(args.world, args.detector, args.preset, int(s), out, args.threads) for s in args.seeds.split(",")]
-    with open(out / "seeds.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    metric = "AP@0.5" if args.detector == "centernet2" else "mAP (LCA 0)"
-    cols = [c for c in rows[0] if c not in ("seed", "threads", "train_s", "wall_s")]
-    threads = ", ".join(str(r["threads"]) for r in rows)
-    lines = [f"{args.detector} {args.preset}, seeds {args.seeds} (intra-op threads per seed: {threads}), test split; "
-             f"{metric} per group, mean ± sd over {len(rows)} seeds", "", "| " + " | ".join(cols) + " |",
-             "|" + "---|" * len(cols), "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
-    lines += ["", "Training wall time per seed (s): " + ", ".join(f"{r['seed']}: {r['train_s']}" for r in rows)]
-    (out / "seeds.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-
+    rows = []
+    for seed in args.seeds.split(","):
+        rows.append(run_seed(args.world, args.detector, args.preset, int(seed), out, args.threads))
+        # After every seed, so that a session's end mid-way leaves the finished seeds' tables.
+        md = write_tables(out, args.detector, args.preset, rows)
+    print(md, end="")
 
 if __name__ == "__main__":
     main()

@@ -40,3 +40,24 @@ def test_training_seconds_adds_the_segments_of_a_resumed_run(seeds, tmp_path):
             "4,3,0.5", "5,3,7.0"]  # resumed: counts from 0 again, 7 s
     (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
     assert seeds.training_seconds(tmp_path) == 17
+
+
+def test_mean_sd_is_the_sample_sd_and_one_seed_has_none(seeds):
+    # 0.1, 0.2, 0.4: mean 0.7/3; deviations -0.1333, -0.0333, 0.1667; sum of squares 0.04667 / 2
+    # -> sd 0.15275 (by hand).
+    assert seeds.mean_sd([0.1, 0.2, 0.4]) == "0.233 ± 0.153"
+    assert seeds.mean_sd([0.5, float("nan")]) == "0.500 (one seed)"  # a NaN (no GT) is left out
+    assert seeds.mean_sd([float("nan")]) == "n/a"
+
+
+def test_tables_are_written_for_the_seeds_done_so_far(seeds, tmp_path):
+    row0 = {"seed": 0, "threads": 2, "train_s": 100, "wall_s": 0, "Many": 0.5, "All": 0.3}
+    md = seeds.write_tables(tmp_path, "centerpoint", "small", [row0])
+    assert "seeds 0 " in md and "0.500 (one seed)" in md and "±" not in md
+    row1 = dict(row0, seed=1, train_s=120, Many=0.7, All=0.5)
+    md = seeds.write_tables(tmp_path, "centerpoint", "small", [row0, row1])
+    # Many: mean 0.6, sd sqrt(((-0.1)^2 + 0.1^2) / 1) = 0.1414
+    assert "seeds 0,1 " in md and "0.600 ± 0.141" in md and "0: 100, 1: 120" in md
+    assert (tmp_path / "seeds.csv").read_text().splitlines() == [
+        "seed,threads,train_s,wall_s,Many,All", "0,2,100,0,0.5,0.3", "1,2,120,0,0.7,0.5"]
+    assert (tmp_path / "seeds.md").read_text() == md
