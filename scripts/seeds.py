@@ -124,8 +124,9 @@ def write_tables(out: Path, detector: str, preset: str, rows: list[dict]) -> str
     cols = [c for c in rows[0] if c not in ("seed", "threads", "train_s", "wall_s")]
     seeds = ",".join(str(r["seed"]) for r in rows)
     threads = ", ".join(str(r["threads"]) for r in rows)
+    spread = f"mean ± sd over {len(rows)} seeds" if len(rows) > 1 else "one seed (no spread yet)"
     lines = [f"{detector} {preset}, seeds {seeds} (intra-op threads per seed: {threads}), test split; "
-             f"{metric} per group, " + (f"mean ± sd over {len(rows)} seeds" if len(rows) > 1 else "one seed (no spread yet)"), "",
+             f"{metric} per group, {spread}", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols),
              "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
     lines += ["", "Training wall time per seed (s): " + ", ".join(f"{r['seed']}: {r['train_s']}" for r in rows)]
@@ -151,6 +152,7 @@ def main() -> None:
         # After every seed, so that a session's end mid-way leaves the finished seeds' tables.
         md = write_tables(out, args.detector, args.preset, rows)
     print(md, end="")
+
 
 if __name__ == "__main__":
     main()
