@@ -223,6 +223,40 @@ def test_resume_of_another_seed_or_data_is_refused(trained, tmp_path, world, run
     assert (run / "last.pt").read_bytes() == before
 
 
+def test_resuming_a_finished_run_keeps_it_as_it_is(trained, tmp_path, world, run_cli):
+    """What `reproduce` relies on to reuse a copied training: the options, seed and samples are
+    checked, nothing is trained, and the checkpoint's bytes stay the same."""
+    run = tmp_path / "copied"
+    run.mkdir()
+    for name in ("last.pt", "epoch_2.pt", "paste_db.npz"):
+        shutil.copy(trained / name, run / name)
+    before = (run / "last.pt").read_bytes()
+    assert torch.load(run / "last.pt", weights_only=True)["epoch"] == 2  # FAST: 2 epochs, finished
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
+    assert code == 0, err
+    assert "is finished (2 of 2 epochs); nothing to train" in err
+    assert (run / "last.pt").read_bytes() == before
+    assert sorted(p.name for p in run.iterdir()) == ["epoch_2.pt", "last.pt", "paste_db.npz"]
+    # A copy made with other options is still refused, finished or not.
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--lr", "0.1", "--resume")
+    assert code == 1 and "the options differ" in err
+
+
+def test_resuming_a_finished_run_whose_last_pt_was_cut_writes_it_again(trained, tmp_path, world, run_cli):
+    run = tmp_path / "cut"
+    run.mkdir()
+    shutil.copy(trained / "epoch_2.pt", run / "epoch_2.pt")
+    shutil.copy(trained / "paste_db.npz", run / "paste_db.npz")
+    (run / "last.pt").write_bytes((trained / "last.pt").read_bytes()[:1000])  # cut mid-write
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
+    assert code == 0, err
+    assert "resuming from epoch_2.pt" in err and "nothing to train" in err
+    reloaded = torch.load(run / "last.pt", weights_only=True)
+    expected = torch.load(trained / "epoch_2.pt", weights_only=True)
+    assert reloaded["epoch"] == 2
+    assert all(torch.equal(reloaded["model"][k], v) for k, v in expected["model"].items())
+
+
 @pytest.mark.train
 def test_checkpoints_record_their_thread_count(world, tmp_path, run_cli):
     """Bit-reproducibility per seed holds only at one intra-op thread count: the run stores it."""

@@ -100,10 +100,10 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     save_figure(fig, out_png)
 
 
-def _resume_checkpoint(run_dir: Path, say: bool = True) -> dict:
-    """The payload ``--resume`` continues from: ``last.pt``, or where it is missing or unreadable
-    (cut by a full disk, an interrupt in an older version) the newest readable ``epoch_N.pt``,
-    named in one line; none readable is an LT3DError naming the run folder."""
+def _resume_checkpoint(run_dir: Path, say: bool = True) -> tuple[dict, Path]:
+    """The payload ``--resume`` continues from and its file: ``last.pt``, or where it is missing
+    or unreadable (cut by a full disk, an interrupt in an older version) the newest readable
+    ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder."""
     def epoch_of(path: Path) -> int:
         tail = path.stem.removeprefix("epoch_")
         return int(tail) if tail.isdigit() else -1
@@ -125,7 +125,7 @@ def _resume_checkpoint(run_dir: Path, say: bool = True) -> dict:
         if path != last and say:
             print(f"train: --resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
                   file=sys.stderr, flush=True)
-        return payload
+        return payload, path
     if not problems:
         raise LT3DError(f"--resume: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
     raise LT3DError(f"--resume: no readable checkpoint in {run_dir} to resume from ({'; '.join(problems)})")
@@ -156,7 +156,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     last = run_dir / "last.pt"
     resume_payload = None
     if request.resume:
-        resume_payload = _resume_checkpoint(run_dir, ctx.is_main)
+        resume_payload, resume_path = _resume_checkpoint(run_dir, ctx.is_main)
         current = to_dict(cfg)
         stored = _stored_config(type(cfg), resume_payload.get("config"))
         if stored != current:
@@ -174,6 +174,17 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         if changed:
             raise LT3DError(f"--resume: the run in {run_dir} differs in {', '.join(changed)}; resume with the same "
                             f"data, split and seed")
+        done = int(resume_payload.get("epoch", 0))
+        if done >= cfg.train.epochs:
+            # A finished run (say one copied into a study folder to reuse it) is checked above
+            # and kept as it is; only a last.pt cut after the final epoch is written again.
+            if ctx.is_main:
+                if resume_path != last:
+                    save_checkpoint(resume_payload, last)
+                print(f"train: --resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); "
+                      "nothing to train", file=sys.stderr, flush=True)
+            distributed.shutdown(ctx)
+            return last
     elif ctx.is_main and last.exists():
         raise LT3DError(f"{run_dir}: already holds a run (last.pt); pass --resume or choose a new folder")
 
