@@ -74,6 +74,20 @@ def test_pillar_encoder_max_pools_each_pillar():
     torch.testing.assert_close(bev[0], expected)
 
 
+@pytest.mark.parametrize("edges", [(), (0.025,)])
+def test_pillar_encoder_returns_a_contiguous_nchw_image(edges):
+    """The pseudo-image is plain NCHW memory (oracle: the strides of a freshly made contiguous
+    tensor), one bin or several: a channels-last view reaches the same values but sends the
+    convolutions down other kernels, which changed trainings' bits from the first step."""
+    from lt3d.detectors.models.backbone import PillarEncoder
+
+    torch.manual_seed(0)
+    enc = PillarEncoder(GRID, 8, 10.0, edges).eval()
+    rng = np.random.default_rng(3)
+    pts = torch.from_numpy(random_points(rng, 300))
+    bev = enc(pts, torch.zeros(len(pts), dtype=torch.long), 1)
+    assert bev.stride() == torch.empty(bev.shape).stride()
+
 
 def test_time_bins_pillarise_each_bin_apart_with_shared_weights():
     """With ``time_bin_edges_s`` the pseudo-image is, per bin, exactly the one-bin encoder's image

@@ -101,8 +101,12 @@ class PillarEncoder(nn.Module):
         bev = torch.zeros(batch_size * bins * nx * ny, self.channels, dtype=feats.dtype, device=feats.device)
         # ReLU outputs are >= 0, so max-pooling onto zeros leaves empty pillars at 0.
         bev = bev.scatter_reduce_(0, p.cell[:, None].expand(-1, self.channels), feats, "amax", include_self=True)
+        # contiguous(): with one bin the reshape is a channels-last *view*, and the convolutions
+        # pick their kernels (and so their float summation order) by memory format; that view
+        # changed every training's bits from step 1 (CenterPoint tiny, seed 0: step-1 loss
+        # 21.69566 vs 21.69557 before time bins), though "no edges" is meant to be the old encoder.
         return bev.view(batch_size, bins, ny, nx, self.channels).permute(0, 1, 4, 2, 3).reshape(
-            batch_size, bins * self.channels, ny, nx)
+            batch_size, bins * self.channels, ny, nx).contiguous()
 
 
 class SecondFPN(nn.Module):
