@@ -80,6 +80,29 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
         assert np.isnan(np.array(got)[~finite]).all(), name
     assert (out / "table.png").stat().st_size > 5000
     assert "mean ± sd over training seeds 0, 1" in (out / "table.md").read_text()
+    # gaps.csv: each changed row minus the row it changes, seed by seed (oracle: the seeds' own
+    # tables, subtracted here; rows named by their method, the chosen radius stripped).
+    def by_method(table):
+        return {name.split(" (")[0]: values for name, values in table.items()}
+
+    per_seed = [by_method(seed0), by_method(seed1)]
+    lines = (out / "gaps.csv").read_text().splitlines()
+    assert lines[0].split(",")[:7] == ["method", "base", "Many_lca0_mean", "Many_lca0_sd", "Many_lca0_up",
+                                       "Many_lca0_down", "Many_lca0_called"]
+    gaps = {r.split(",")[0]: r.split(",") for r in lines[1:]}
+    assert gaps["CenterPoint + hierarchy + late fusion"][1] == "CenterPoint + hierarchy" and len(gaps) == 7
+    for method, row in gaps.items():
+        for col in range(8):  # Many, Medium, Few, All at LCA 0 and 1, as the seed tables order them
+            diffs = np.array([t[method][col] - t[row[1]][col] for t in per_seed])
+            mean, sd, up, down, called = row[2 + 5 * col: 7 + 5 * col]
+            if np.isnan(diffs).any():
+                assert mean == "nan" and called == "0", method
+                continue
+            assert abs(float(mean) - diffs.mean()) < 1e-3 and abs(float(sd) - diffs.std(ddof=1)) < 1e-3, method
+            assert (int(up), int(down)) == ((diffs > 0).sum(), (diffs < 0).sum()), method
+            agree = (diffs > 0).all() or (diffs < 0).all()
+            assert called == str(int(bool(agree and abs(diffs.mean()) > diffs.std(ddof=1)))), method
+    assert "Paired gaps in mAP points" in (out / "gaps.md").read_text()
     assert (out / "seed1" / "ap_vs_distance.png").is_file()
 
 

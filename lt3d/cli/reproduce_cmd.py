@@ -38,6 +38,17 @@ TRAININGS = {
 TUNE, REPORT = "val", "test"
 # Runs whose tuning-split detections a later step reads; the others are detected on REPORT only.
 TRAIN_DETECTIONS = ("fcos3d", "centernet2", "pointpillars_hier", "centerpoint_hier")
+# Each row that changes one thing, and the row it changes: over seeds, gaps.md reports the paired
+# gap (same seed: the fused row holds the very boxes of its base), on which a finding rests.
+BASES = {
+    "PointPillars + hierarchy": "PointPillars",
+    "PointPillars + hierarchy + filter": "PointPillars + hierarchy",
+    "CenterPoint + hierarchy": "CenterPoint",
+    "CenterPoint + hierarchy + filter": "CenterPoint + hierarchy",
+    "CenterPoint + hierarchy + rescore": "CenterPoint + hierarchy",
+    "CenterPoint + hierarchy + filter + rescore": "CenterPoint + hierarchy + rescore",
+    "CenterPoint + hierarchy + late fusion": "CenterPoint + hierarchy",
+}
 
 
 class Study:
@@ -228,19 +239,16 @@ def _label(method: str, details: list[str]) -> str:
 def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]], labels: dict[str, str],
                       minutes: float, preset: str, world_seed: int, counts: dict) -> str:
     """table.md / table.csv of mean ± sd (sample sd, n - 1) over the seeds' rows, and table.png."""
-    import statistics
-
     from lt3d.eval.numbers import format_ap
+    from lt3d.eval.seed_stats import Spread
     from lt3d.files import write_text
 
     seeds = list(per_seed)
     keys = [f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1")]
 
     def stats(method: str, key: str) -> tuple[float, float]:
-        values = [per_seed[s][method][key] for s in seeds]
-        if any(v != v for v in values):
-            return float("nan"), float("nan")
-        return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else float("nan")
+        spread = Spread.of([per_seed[s][method][key] for s in seeds])
+        return spread.mean, spread.sd
 
     def cell(method: str, key: str) -> str:
         mean, sd = stats(method, key)
@@ -262,6 +270,48 @@ def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]
     csv += [f"{method}," + ",".join(f"{v:.4f}" for k in keys for v in stats(method, k)) for method in labels]
     write_text(out / "table.csv", "\n".join(csv) + "\n")
     _seed_bars(out, {labels[m]: [stats(m, f"{g}@0") for g in GROUPS] for m in labels}, seeds)
+    return md
+
+
+def _write_gap_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]], labels: dict[str, str]) -> str:
+    """gaps.md / gaps.csv: each BASES row minus its base, seed by seed, at LCA 0 and 1 per group:
+    mean ± sd of the paired gaps in mAP points, how many seeds go up / down, and whether the
+    gap is called a finding (``PairedGap.called``)."""
+    from lt3d.eval.numbers import format_ap
+    from lt3d.eval.seed_stats import PairedGap
+    from lt3d.files import write_text
+
+    seeds = list(per_seed)
+    keys = [f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1")]
+
+    def gap(method: str, key: str) -> PairedGap:
+        return PairedGap.of([per_seed[s][method][key] for s in seeds], [per_seed[s][BASES[method]][key] for s in seeds])
+
+    def cell(g: PairedGap) -> str:
+        s = g.spread
+        if s.mean != s.mean:
+            return "n/a"
+        text = f"{s.mean:+.1f} ± {format_ap(s.sd, 1)} ({g.up}↑ {g.down}↓)"
+        return f"**{text}**" if g.called else text
+
+    pairs = [m for m in labels if m in BASES]
+    lines = ["| change | from | " + " | ".join(f"{g} (LCA 0)" for g in GROUPS) + " |", "|" + "---|" * (len(GROUPS) + 2)]
+    for m in pairs:
+        lines.append(f"| {labels[m]} | {labels[BASES[m]]} | " + " | ".join(cell(gap(m, f"{g}@0")) for g in GROUPS) + " |")
+    md = "\n".join(lines) + (
+        f"\n\nPaired gaps in mAP points (a row minus the row it changes, seed by seed: training seeds "
+        f"{', '.join(map(str, seeds))}), mean ± sd over the seeds, and how many seeds go up (↑) or down (↓). "
+        "**Bold**: called a finding (every seed moves the same way and |mean| > sd); the rest are not. "
+        "LCA 1 in gaps.csv.\n")
+    write_text(out / "gaps.md", md)
+    csv = ["method,base," + ",".join(f"{k.replace('@', '_lca')}_{c}" for k in keys for c in ("mean", "sd", "up", "down", "called"))]
+    for m in pairs:
+        cells = []
+        for k in keys:
+            g = gap(m, k)
+            cells += [f"{g.spread.mean:.4f}", f"{g.spread.sd:.4f}", str(g.up), str(g.down), str(int(g.called))]
+        csv.append(f"{m},{BASES[m]}," + ",".join(cells))
+    write_text(out / "gaps.csv", "\n".join(csv) + "\n")
     return md
 
 
@@ -361,6 +411,7 @@ def reproduce_command(
         if seeds is not None:
             labels = {method: _label(method, ds) for method, ds in details.items()}
             md = _write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
+            md += "\n" + _write_gap_table(output, per_seed, labels)
     typer.echo(f"{REPORT} GT boxes per class (after the zero-point filter): "
                + ", ".join(f"{c} {n}" for c, n in counts.items()))
     thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]
@@ -368,6 +419,6 @@ def reproduce_command(
         typer.echo(f"warning: {len(thin)} class(es) have fewer than {MIN_VAL_BOXES} {REPORT} boxes ({', '.join(thin)}): "
                    "their AP is noise; use more --scenes or a lower --tail-boost", err=True)
     typer.echo(md)
-    written = "table.md, table.csv, table.png, commands.sh and seed<N>/ for each seed" if seeds is not None else \
+    written = "table.md, table.csv, table.png, gaps.md, gaps.csv, commands.sh and seed<N>/ for each seed" if seeds is not None else \
         "table.md, table.csv, confusion_centerpoint_vs_fcos3d.png, ap_vs_distance.png and commands.sh"
     typer.echo(f"wrote {written} to {output} ({(time.time() - start) / 60:.1f} min)")
