@@ -22,6 +22,8 @@ from lt3d.errors import LT3DError
 from lt3d.options import check_ranges
 
 GROUPS = ("Many", "Medium", "Few", "All")
+# A row's figures: "<group>@<LCA level>", in the tables' column order.
+KEYS = tuple(f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1"))
 MIN_VAL_BOXES = 5
 DIST_EDGES_M = "0,10,20,30,40,50"
 # Trainings: run name -> (detector, extra train flags).
@@ -244,7 +246,6 @@ def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]
     from lt3d.files import write_text
 
     seeds = list(per_seed)
-    keys = [f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1")]
 
     def stats(method: str, key: str) -> tuple[float, float]:
         spread = Spread.of([per_seed[s][method][key] for s in seeds])
@@ -266,8 +267,8 @@ def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]
         f"{', '.join(map(str, seeds))} (one world, seed {world_seed}); {minutes:.0f} min in all; fewest {REPORT} "
         f"boxes of a class: {few}. Each seed's own table: seed<N>/table.md.\n")
     write_text(out / "table.md", md)
-    csv = ["method," + ",".join(f"{k.replace('@', '_lca')}_{m}" for k in keys for m in ("mean", "sd"))]
-    csv += [f"{method}," + ",".join(f"{v:.4f}" for k in keys for v in stats(method, k)) for method in labels]
+    csv = ["method," + ",".join(f"{k.replace('@', '_lca')}_{m}" for k in KEYS for m in ("mean", "sd"))]
+    csv += [f"{method}," + ",".join(f"{v:.4f}" for k in KEYS for v in stats(method, k)) for method in labels]
     write_text(out / "table.csv", "\n".join(csv) + "\n")
     _seed_bars(out, {labels[m]: [stats(m, f"{g}@0") for g in GROUPS] for m in labels}, seeds)
     return md
@@ -282,10 +283,10 @@ def _write_gap_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]]
     from lt3d.files import write_text
 
     seeds = list(per_seed)
-    keys = [f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1")]
 
-    def gap(method: str, key: str) -> PairedGap:
-        return PairedGap.of([per_seed[s][method][key] for s in seeds], [per_seed[s][BASES[method]][key] for s in seeds])
+    pairs = [m for m in labels if m in BASES]
+    gaps = {(m, k): PairedGap.of([per_seed[s][m][k] for s in seeds], [per_seed[s][BASES[m]][k] for s in seeds])
+            for m in pairs for k in KEYS}
 
     def cell(g: PairedGap) -> str:
         s = g.spread
@@ -294,21 +295,20 @@ def _write_gap_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]]
         text = f"{s.mean:+.1f} ± {format_ap(s.sd, 1)} ({g.up}↑ {g.down}↓)"
         return f"**{text}**" if g.called else text
 
-    pairs = [m for m in labels if m in BASES]
     lines = ["| change | from | " + " | ".join(f"{g} (LCA 0)" for g in GROUPS) + " |", "|" + "---|" * (len(GROUPS) + 2)]
     for m in pairs:
-        lines.append(f"| {labels[m]} | {labels[BASES[m]]} | " + " | ".join(cell(gap(m, f"{g}@0")) for g in GROUPS) + " |")
+        lines.append(f"| {labels[m]} | {labels[BASES[m]]} | " + " | ".join(cell(gaps[m, f"{g}@0"]) for g in GROUPS) + " |")
     md = "\n".join(lines) + (
         f"\n\nPaired gaps in mAP points (a row minus the row it changes, seed by seed: training seeds "
         f"{', '.join(map(str, seeds))}), mean ± sd over the seeds, and how many seeds go up (↑) or down (↓). "
         "**Bold**: called a finding (every seed moves the same way and |mean| > sd); the rest are not. "
         "LCA 1 in gaps.csv.\n")
     write_text(out / "gaps.md", md)
-    csv = ["method,base," + ",".join(f"{k.replace('@', '_lca')}_{c}" for k in keys for c in ("mean", "sd", "up", "down", "called"))]
+    csv = ["method,base," + ",".join(f"{k.replace('@', '_lca')}_{c}" for k in KEYS for c in ("mean", "sd", "up", "down", "called"))]
     for m in pairs:
         cells = []
-        for k in keys:
-            g = gap(m, k)
+        for k in KEYS:
+            g = gaps[m, k]
             cells += [f"{g.spread.mean:.4f}", f"{g.spread.sd:.4f}", str(g.up), str(g.down), str(int(g.called))]
         csv.append(f"{m},{BASES[m]}," + ",".join(cells))
     write_text(out / "gaps.csv", "\n".join(csv) + "\n")
