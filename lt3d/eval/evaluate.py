@@ -8,9 +8,17 @@ from collections.abc import Callable
 import numpy as np
 
 from lt3d.errors import LT3DError
+from lt3d.eval.bootstrap import (
+    SceneDraws,
+    check_bootstrap_options,
+    interval_block,
+    sample_scenes,
+    scene_bootstrap,
+    scene_of_samples,
+)
 from lt3d.eval.config import TP_METRICS, EvalConfig, as_config
-from lt3d.eval.inputs import EvalInputs, prepare_inputs, restrict_to_range_bin
-from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices
+from lt3d.eval.inputs import EvalInputs, gt_in_taxonomy, prepare_inputs, restrict_to_range_bin
+from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices, match_predictions
 from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
 from lt3d.eval.report import EvalReport
 from lt3d.tables.provenance import check_training_overlap
@@ -149,6 +157,9 @@ def evaluate(
     allow_missing_samples: bool = False,
     allow_train_overlap: bool = False,
     max_boxes_policy: str = "error",
+    bootstrap: int = 0,
+    seed: int = 0,
+    ci: float = 0.95,
     progress: Progress | None = None,
 ) -> EvalReport:
     """Evaluate predictions against ground truth under one protocol.
@@ -168,6 +179,12 @@ def evaluate(
             (by the training records ``detect`` writes into provenance; the report's
             ``lt3d.training_overlap`` lists what overlapped). Without it, that is an error.
         max_boxes_policy: "error" (default) or "truncate" (keep the top 500 per sample by score).
+        bootstrap: scene-bootstrap replicates (0: none). The report's ``bootstrap`` block holds
+            percentile intervals of mAP, NDS, every group and class at every LCA level
+            (``report.ci("Few")``); scenes come from the frames table (``lt3d.eval.bootstrap``).
+        seed: the bootstrap's random seed (two evaluations of one split with one seed draw the
+            same scenes: ``lt3d.compare`` pairs on that).
+        ci: the intervals' confidence level.
         progress: called with a short message before each stage.
 
     Returns:
@@ -178,6 +195,7 @@ def evaluate(
     """
     start = time.time()
     edges = None if ranges_m is None else _range_edges(ranges_m)
+    check_bootstrap_options(bootstrap, ci, seed)
     for name, value in (("gt", gt), ("pred", pred)):
         require_table(value, name, "evaluate", TableKind.BOXES3D)
     require_table(frames, "frames", "evaluate", TableKind.FRAMES, optional=True)
@@ -192,10 +210,19 @@ def evaluate(
     inputs = prepare_inputs(gt, pred, cfg, frames, bike_racks, allow_missing_samples=allow_missing_samples,
                             max_boxes_policy=max_boxes_policy)
     overlap = check_training_overlap(pred, inputs.sample_tokens, allow=allow_train_overlap, command="eval")
+    scene_of_sample = scene_of_samples(frames, inputs.sample_tokens) if bootstrap else None
     say(f"matching {len(inputs.pred)} predictions to {len(inputs.gt)} GT boxes")
-    cm = compute_class_metrics(inputs, cfg)
+    matched = match_predictions(inputs, cfg)
+    cm = compute_class_metrics(inputs, cfg, matched=matched)
     summary = _summary(cm, cfg)
     lt3d = _lt3d_block(cm, cfg)
+    lt3d["num_objects"] = _object_counts(gt, inputs, cfg)
+    lt3d["group_definition"] = {g: list(members) for g, members in cfg.taxonomy.groups.items()}
+    replicates = None
+    if bootstrap:
+        draws = SceneDraws.draw(tuple(scene_of_sample.values()), bootstrap, seed)
+        say(f"scene bootstrap: {bootstrap} replicates over {len(draws.scenes)} scenes")
+        replicates = scene_bootstrap(inputs, cfg, matched, draws, sample_scenes(inputs, scene_of_sample, draws))
     if cfg.confusion:
         say("confusion matrices")
         lt3d["confusion"] = confusion_matrices(inputs, cfg)
@@ -204,6 +231,8 @@ def evaluate(
     lt3d["training_overlap"] = overlap
     lt3d["protocol_inferred"] = inferred
     summary["lt3d"] = lt3d
+    if replicates is not None:
+        summary["bootstrap"] = interval_block(replicates, cfg, ci, lt3d["num_objects"])
     if cfg.av2_metrics:
         from lt3d.eval.av2_metric import evaluate_av2
 
@@ -219,4 +248,15 @@ def evaluate(
                                  "num_pred_evaluated": len(inputs.pred)}
     details = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
     hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
-    return EvalReport(summary=summary, details=details, hier_details=hier, config=cfg)
+    return EvalReport(summary=summary, details=details, hier_details=hier, config=cfg, replicates=replicates)
+
+
+def _object_counts(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict[str, int | None]:
+    """class -> distinct ``instance`` among the evaluated GT boxes (None without that column):
+    keyframes of one object are one object, however many boxes they make."""
+    gt = gt_in_taxonomy(gt, cfg)  # the table whose rows inputs.gt.row counts
+    if not gt.has("instance"):
+        return {c: None for c in cfg.class_names}
+    instance = np.asarray(gt.col("instance")).astype(str)[inputs.gt.row]
+    label = inputs.gt.label
+    return {c: int(len(np.unique(instance[label == i]))) for i, c in enumerate(cfg.class_names)}

@@ -90,7 +90,7 @@ def _ego_positions(frames: Table | None, sample_tokens: tuple[str, ...], table_f
     return np.stack([frames.col(c).astype(np.float64)[rows] for c in ("ego_x", "ego_y", "ego_z")], axis=1)
 
 
-def _gt_labels(gt: Table, cfg: EvalConfig) -> Table:
+def gt_in_taxonomy(gt: Table, cfg: EvalConfig) -> Table:
     """GT in the protocol's taxonomy: as is, or remapped from a raw ``category`` column."""
     if gt.taxonomy == cfg.taxonomy.name or not gt.has("category"):
         return gt
@@ -261,7 +261,7 @@ def prepare_inputs(
         LT3DError: samples missing from / extra in the predictions, too many boxes in a sample,
             labels outside the protocol's taxonomy, NaN coordinates, a frame mismatch.
     """
-    gt = _gt_labels(gt, cfg)
+    gt = gt_in_taxonomy(gt, cfg)
     _check_table(gt, cfg, "ground truth", gt=True)
     _check_table(pred, cfg, "predictions", gt=False)
     if gt.frame is not None and pred.frame is not None and gt.frame is not pred.frame:

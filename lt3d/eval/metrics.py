@@ -65,21 +65,75 @@ def _tp_error_arrays(gt: EvalBoxes, pred: EvalBoxes, pred_idx: np.ndarray, gt_id
     }
 
 
-def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ...] | None = None,
-                          with_tp: bool = True) -> ClassMetrics:
-    """AP for every class x threshold x LCA level, plus TP errors at ``cfg.dist_th_tp_m``."""
-    levels = cfg.lca_levels if levels is None else levels
-    classes = cfg.class_names
-    n_cls = len(classes)
+@dataclass(frozen=True)
+class MatchedPredictions:
+    """The greedy match of every prediction, once, for all that is computed from it.
+
+    Attributes:
+        thresholds: the matching thresholds, metres: the protocol's, then ``dist_th_tp_m`` when
+            TP errors are wanted and it is not one of them.
+        match: (T, P) GT row matched at each threshold, -1 for a false positive.
+        dist: (T, P) distance to that GT, metres (inf for none).
+        other: (P, 3) distance to the nearest GT of another class at LCA <= level (column 1
+            siblings, 2 any), None when no hierarchical level is computed.
+        levels: the LCA levels computed.
+        tp_col: the row of ``match`` at ``dist_th_tp_m``, -1 without TP errors.
+    """
+
+    thresholds: tuple[float, ...]
+    match: np.ndarray
+    dist: np.ndarray
+    other: np.ndarray | None
+    levels: tuple[int, ...]
+    tp_col: int
+
+    def ignored(self, rows: slice | np.ndarray, t: int, level: int) -> np.ndarray:
+        """Of the predictions ``rows``, the false positives at threshold row ``t`` that ``level``
+        ignores (an other-class GT at LCA <= level lies within the threshold)."""
+        if level == 0:
+            return np.zeros(len(self.match[t, rows]), dtype=bool)
+        return (self.match[t, rows] < 0) & (self.other[rows, level] < self.thresholds[t])
+
+
+def match_predictions(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ...] | None = None,
+                      with_tp: bool = True) -> MatchedPredictions:
+    """Greedy-match the predictions (already in ranking order) at every threshold, and find each
+    one's nearest other-class GT when a hierarchical level is asked for."""
+    levels = tuple(cfg.lca_levels if levels is None else levels)
     thresholds = list(cfg.dist_ths_m)
     if with_tp and cfg.dist_th_tp_m not in thresholds:
         thresholds.append(cfg.dist_th_tp_m)
     th = np.asarray(thresholds, dtype=np.float64)
     use_z = cfg.distance == "3d"
     n_samples = len(inputs.sample_tokens)
+    n_cls = len(cfg.class_names)
+    match, dist = greedy_match(inputs.pred, inputs.gt, n_samples, np.eye(n_cls, dtype=bool), th, use_z)
+    other = (nearest_other_class(inputs.pred, inputs.gt, n_samples, cfg.taxonomy.lca_matrix, use_z)
+             if max(levels) > 0 else None)
+    tp_col = thresholds.index(cfg.dist_th_tp_m) if with_tp else -1
+    return MatchedPredictions(tuple(float(t) for t in thresholds), match, dist, other, levels, tp_col)
+
+
+def tp_error_arrays(inputs: EvalInputs, matched: MatchedPredictions, rows: np.ndarray, class_name: str,
+                    cfg: EvalConfig) -> dict[str, np.ndarray]:
+    """TP errors at ``dist_th_tp_m`` of the prediction rows ``rows`` (true positives there), in
+    their order."""
+    t = matched.tp_col
+    return _tp_error_arrays(inputs.gt, inputs.pred, rows, matched.match[t, rows], matched.dist[t, rows], class_name,
+                            cfg)
+
+
+def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ...] | None = None,
+                          with_tp: bool = True, matched: MatchedPredictions | None = None) -> ClassMetrics:
+    """AP for every class x threshold x LCA level, plus TP errors at ``cfg.dist_th_tp_m``
+    (``matched``: a match already made with the same levels and ``with_tp``)."""
+    matched = matched or match_predictions(inputs, cfg, levels, with_tp)
+    levels, with_tp = matched.levels, matched.tp_col >= 0
+    classes = cfg.class_names
+    n_cls = len(classes)
+    thresholds = list(matched.thresholds)
     pred = inputs.pred  # in ranking order
-    match, dist = greedy_match(pred, inputs.gt, n_samples, np.eye(n_cls, dtype=bool), th, use_z)
-    other = nearest_other_class(pred, inputs.gt, n_samples, cfg.taxonomy.lca_matrix, use_z) if max(levels) > 0 else None
+    match = matched.match
     npos = np.bincount(inputs.gt.label, minlength=n_cls)
     npred = np.bincount(pred.label, minlength=n_cls)
     bounds = np.r_[0, np.cumsum(npred)]
@@ -87,7 +141,7 @@ def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int
     curves: dict[tuple[str, float], MetricData] = {}
     hier_precision: dict[tuple[int, str, float], np.ndarray] = {}
     tp_errors: dict[str, dict[str, float]] = {}
-    tp_col = thresholds.index(cfg.dist_th_tp_m) if with_tp else -1
+    tp_col = matched.tp_col
     for c, name in enumerate(classes):
         block = slice(bounds[c], bounds[c + 1])
         scores = pred.score[block]
@@ -96,7 +150,7 @@ def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int
             errors = None
             if with_tp:
                 tp_rows = np.flatnonzero(is_tp) + bounds[c]
-                errors = _tp_error_arrays(inputs.gt, pred, tp_rows, match[t, tp_rows], dist[t, tp_rows], name, cfg)
+                errors = tp_error_arrays(inputs, matched, tp_rows, name, cfg)
             md = accumulate_curve(is_tp, scores, int(npos[c]), errors)
             if t == tp_col:
                 tp_errors[name] = {
@@ -109,7 +163,7 @@ def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int
                 if level == 0:
                     kept_tp, kept_scores = is_tp, scores
                 else:
-                    ignored = ~is_tp & (other[block, level] < threshold)
+                    ignored = matched.ignored(block, t, level)
                     kept_tp, kept_scores = is_tp[~ignored], scores[~ignored]
                 if cfg.ap_interp == "av2-hierarchy":
                     ap[li, c, t] = calc_ap_av2_hierarchy(kept_tp, int(npos[c]))

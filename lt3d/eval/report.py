@@ -27,6 +27,8 @@ class EvalReport:
     details: dict[str, MetricData] = field(default_factory=dict, repr=False)
     hier_details: dict[str, list[float]] = field(default_factory=dict, repr=False)
     config: Any = field(default=None, repr=False, compare=False)  # the EvalConfig it was scored under
+    # lt3d.eval.bootstrap.Replicates when evaluated with bootstrap=N: every replicate's figures
+    replicates: Any = field(default=None, repr=False, compare=False)
 
     @property
     def mean_ap(self) -> float:
@@ -44,6 +46,25 @@ class EvalReport:
     def groups(self) -> dict[str, float]:
         """Group -> mAP at LCA 0 (Many/Medium/Few/All, over the classes with GT)."""
         return {g: float(v["0"]) for g, v in self.summary.get("lt3d", {}).get("groups", {}).items()}
+
+    def ci(self, figure: str = "All", level: int = 0) -> tuple[float, float]:
+        """(lo, hi) of the scene-bootstrap interval of a group ("Many", "Few", "All", ...), a class,
+        or "mean_ap" / "nd_score", at an LCA level; needs ``evaluate(..., bootstrap=N)``."""
+        from lt3d.errors import LT3DError
+
+        block = self.summary.get("bootstrap")
+        if block is None:
+            raise LT3DError("this report has no bootstrap intervals: evaluate with bootstrap=N (eval --bootstrap N)")
+        if figure in ("mean_ap", "nd_score"):
+            found = block[figure]
+        else:
+            scope = block if level == 0 else block.get("lca", {}).get(str(level))
+            if scope is None:
+                raise LT3DError(f"no LCA level {level} in this report (levels: 0, {', '.join(block.get('lca', {}))})")
+            found = scope["groups"].get(figure, scope["classes"].get(figure))
+            if found is None:
+                raise LT3DError(f"no group or class {figure!r} in this report's intervals")
+        return float(found["lo"]), float(found["hi"])
 
     def __repr__(self) -> str:
         counts = self.summary.get("lt3d", {}).get("counts", {})
