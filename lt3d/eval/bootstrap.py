@@ -115,8 +115,9 @@ class Replicates:
 
 
 def _segments(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, scene_of_pred: np.ndarray):
-    """Concatenated (is_tp, score, scene) of every (level, class, threshold) ranked list, with the
-    segment bounds and classes, in (level, class, threshold) order."""
+    """Concatenated (code, score) of every (level, class, threshold) ranked list (code: scene * 2 +
+    is_tp, as the kernels read it), with the segment bounds and classes, in (level, class,
+    threshold) order."""
     n_cls, n_th = len(cfg.class_names), len(cfg.dist_ths_m)
     pred = inputs.pred
     parts_tp, parts_score, parts_scene = [], [], []
@@ -134,8 +135,12 @@ def _segments(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, 
             parts_scene.append(scene_of_pred[kept])
             offset += len(kept)
     seg_class = np.broadcast_to(np.arange(n_cls)[None, :, None], lo.shape).ravel().astype(np.int64)
-    return (np.concatenate(parts_tp), np.concatenate(parts_score), np.concatenate(parts_scene),
-            lo.ravel(), hi.ravel(), seg_class)
+    code = _codes(np.concatenate(parts_scene), np.concatenate(parts_tp))
+    return code, np.concatenate(parts_score), lo.ravel(), hi.ravel(), seg_class
+
+
+def _codes(scene: np.ndarray, is_tp: np.ndarray) -> np.ndarray:
+    return (scene.astype(np.int32) << 1) | is_tp.astype(np.int32)
 
 
 def _tp_errors(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, counts: np.ndarray,
@@ -154,8 +159,9 @@ def _tp_errors(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions,
         for m, metric in enumerate(TP_METRICS):
             errors[rows, m] = arrays[metric]
     first = round(100 * cfg.min_recall) + 1
+    code = _codes(scene_of_pred, is_tp)
     out = _in_threads(lambda part, part_npos: segment_tp_errors(
-        is_tp, pred.score, scene_of_pred, errors, bounds[:-1].copy(), bounds[1:].copy(), np.arange(n_cls),
+        code, pred.score, errors, bounds[:-1].copy(), bounds[1:].copy(), np.arange(n_cls),
         part, part_npos, x_grid, first), counts, npos_w)
     for c, name in enumerate(cfg.class_names):
         for m, metric in enumerate(TP_METRICS):
@@ -216,13 +222,13 @@ def scene_bootstrap(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredict
     npos_w = counts @ per_scene.T  # (R, C) weighted GT counts: whole numbers in float64
     scene_of_pred = sample_scene[inputs.pred.sample]
     x_grid = np.linspace(0, 1, N_RECALL_POINTS)
-    is_tp, score, scene, lo, hi, seg_class = _segments(inputs, cfg, matched, scene_of_pred)
+    code, score, lo, hi, seg_class = _segments(inputs, cfg, matched, scene_of_pred)
     if cfg.ap_interp == "av2-hierarchy":  # every recall point, no precision floor
         first, min_precision = 0, 0.0
     else:
         first, min_precision = round(100 * cfg.min_recall) + 1, float(cfg.min_precision)
-    ap = _in_threads(lambda part, part_npos: segment_aps(is_tp, score, scene, lo, hi, seg_class, part, part_npos,
-                                                         x_grid, first, min_precision), counts, npos_w)
+    ap = _in_threads(lambda part, part_npos: segment_aps(code, score, lo, hi, seg_class, part, part_npos, x_grid,
+                                                         first, min_precision), counts, npos_w)
     ap = ap.reshape(len(counts), n_lev, n_cls, n_th)
     class_ap = ap.mean(axis=3)
     groups, groups_ap0 = _group_figures(class_ap, npos_w, cfg)

@@ -36,29 +36,32 @@ def _recall_counts(npos, grid, out_k):
 
 
 @njit(cache=True, nogil=True)
-def _walk(is_tp, score, scene, lo, hi, weights, k_at, fp_at, prev_score, next_score):
-    """One pass over rows lo..hi: per recall point, the weighted FP count before the (K+1)-th TP
-    copy, the score of the expanded element just before it and of that copy. Returns (total TP,
-    total FP, score of the last weighted element)."""
+def _walk(code, score, lo, hi, weights, k_at, fp_at, prev_score, next_score):
+    """One pass over rows lo..hi (``code``: scene * 2 + is_tp, int32, so that the pass reads 4
+    bytes a prediction): per recall point, the weighted FP count before the (K+1)-th TP copy, the
+    score of the expanded element just before it and of that copy. Returns (total TP, total FP,
+    score of the last weighted element)."""
     n_grid = k_at.shape[0]
     tp = 0
     fp = 0
     gi = 0
-    last_score = np.nan
+    last = -1
     for i in range(lo, hi):
-        w = weights[scene[i]]
-        if w == 0:
-            continue
-        if is_tp[i]:
+        c = code[i]
+        w = weights[c >> 1]
+        t = c & 1
+        if t * w > 0:
             while gi < n_grid and k_at[gi] < tp + w:
                 fp_at[gi] = fp
                 next_score[gi] = score[i]
-                prev_score[gi] = last_score if k_at[gi] == tp else score[i]
+                prev_score[gi] = (score[last] if last >= 0 else np.nan) if k_at[gi] == tp else score[i]
                 gi += 1
             tp += w
-        else:
-            fp += w
-        last_score = score[i]
+        # without branches: which scenes a replicate left out is random, a branch on it mispredicts
+        fp += w * (1 - t)
+        seen = w > 0
+        last = i * seen + last * (1 - seen)
+    last_score = score[last] if last >= 0 else np.nan
     for g in range(gi, n_grid):
         fp_at[g] = fp
         prev_score[g] = last_score
@@ -113,7 +116,7 @@ def _ap(x_grid, k_at, fp_at, tp_total, fp_total, npos, first, min_precision):
 
 
 @njit(cache=True, nogil=True)
-def segment_aps(is_tp, score, scene, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first, min_precision):
+def segment_aps(code, score, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first, min_precision):
     """(R, G) AP of each segment (one class's ranked predictions at one threshold and LCA level)
     in each replicate; ``counts`` (R, S) how often each scene is drawn, ``npos_w`` (R, C) the
     weighted GT count per class."""
@@ -129,15 +132,15 @@ def segment_aps(is_tp, score, scene, seg_lo, seg_hi, seg_class, counts, npos_w, 
             if npos == 0 or seg_hi[s] == seg_lo[s]:
                 continue
             _recall_counts(npos, x_grid, k_at)
-            tp_total, fp_total, _ = _walk(is_tp, score, scene, seg_lo[s], seg_hi[s], counts[r], k_at, fp_at,
-                                          prev_score, next_score)
+            tp_total, fp_total, _ = _walk(code, score, seg_lo[s], seg_hi[s], counts[r], k_at, fp_at, prev_score,
+                                          next_score)
             if tp_total > 0:
                 out[r, s] = _ap(x_grid, k_at, fp_at, tp_total, fp_total, npos, first, min_precision)
     return out
 
 
 @njit(cache=True, nogil=True)
-def segment_tp_errors(is_tp, score, scene, errors, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first):
+def segment_tp_errors(code, score, errors, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first):
     """(R, G, M) the devkit's ``calc_tp`` of each TP metric (``errors`` (N, M), NaN where a
     metric has no value) per segment and replicate: 1.0 where nothing is matched."""
     n_rep, n_seg, n_grid = counts.shape[0], seg_lo.shape[0], x_grid.shape[0]
@@ -163,7 +166,7 @@ def segment_tp_errors(is_tp, score, scene, errors, seg_lo, seg_hi, seg_class, co
             if npos == 0 or seg_hi[s] == seg_lo[s]:
                 continue
             _recall_counts(npos, x_grid, k_at)
-            tp_total, fp_total, last_score = _walk(is_tp, score, scene, seg_lo[s], seg_hi[s], weights, k_at, fp_at,
+            tp_total, fp_total, last_score = _walk(code, score, seg_lo[s], seg_hi[s], weights, k_at, fp_at,
                                                    prev_score, next_score)
             if tp_total == 0:
                 continue
@@ -177,8 +180,8 @@ def segment_tp_errors(is_tp, score, scene, errors, seg_lo, seg_hi, seg_class, co
                 continue
             n_tp = 0
             for i in range(seg_lo[s], seg_hi[s]):
-                w = weights[scene[i]]
-                if w > 0 and is_tp[i]:
+                w = weights[code[i] >> 1]
+                if w > 0 and code[i] & 1:
                     tp_score[n_tp] = score[i]
                     tp_row[n_tp] = i
                     tp_w[n_tp] = w
