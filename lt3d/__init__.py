@@ -43,6 +43,7 @@ _LAZY = {
     "sweep_radii": "lt3d.fusion.sweep",
     "evaluate": "lt3d.eval.evaluate",
     "evaluate_2d": "lt3d.eval.image.evaluate",
+    "compare": "lt3d.eval.compare",
     "load_config": "lt3d.eval.config",
     "load_taxonomy": "lt3d.taxonomy",
     "example_tables": "lt3d.sim.detectors",

@@ -318,6 +318,73 @@ def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int)
               f"the report / that floor = {t_cmd / t_read:.2f}x (target <= 3x)", flush=True)
 
 
+# The floor of an `eval` of a GT_DIR and a predictions Parquet: the interpreter, the evaluator's
+# imports and the inputs read with pyarrow (no conversion, no checks), in a fresh process.
+EVAL_FLOOR = """
+import sys
+import pyarrow.parquet as pq
+import lt3d.eval.evaluate, lt3d.tables.gt_dir, lt3d.convert.formats
+for path in sys.argv[1:]:
+    pq.read_table(path)
+"""
+
+
+def write_plain_parquet(table, path: Path) -> None:
+    """The table as the data-science stack writes it: pandas' to_parquet, no lt3d metadata (no
+    declared samples, kind, frame or taxonomy)."""
+    table.to_pandas().to_parquet(path, index=False)
+
+
+def bootstrap_and_plain(args) -> None:
+    """`eval --bootstrap 1000` against plain `eval` at 600 samples (whole processes and in-process),
+    and `eval` on a plain pandas-written Parquet against its floor, in one run."""
+    from lt3d.eval import evaluate
+    from lt3d.sim.cases import make_case
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
+    from lt3d.tables.io import write_parquet
+
+    case = make_case(n_samples=600, gt_per_sample=30, preds_per_sample=200, taxonomy="nuscenes-lt3d", seed=0,
+                     tie_fraction=0.05)
+    scenes = np.array([f"scene-{i // 40:04d}" for i in range(len(case.frames))], dtype=object)  # 40 keyframes a scene
+    frames = case.frames.with_column("scene", scenes)
+    warm = make_case(n_samples=8, seed=99)
+    evaluate(warm.gt, warm.pred, "nuscenes-lt3d", frames=warm.frames, bootstrap=2)  # numba's cache, not timed
+    t_plain, report = median_time(lambda: evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=frames,
+                                                   bike_racks=case.bike_racks), args.repeats)
+    t_boot, boot = median_time(lambda: evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=frames,
+                                                bike_racks=case.bike_racks, bootstrap=1000), args.repeats)
+    print(f"bootstrap: 600 samples (15 scenes of 40), {len(case.pred)} predictions, nuscenes-lt3d (18 classes, "
+          f"4 thresholds, LCA 0/1/2)", flush=True)
+    print(f"  in-process: plain evaluation {t_plain:.2f} s; with 1000 scene-bootstrap replicates {t_boot:.2f} s = "
+          f"{t_boot / t_plain:.1f}x (All {report.groups['All']:.4f}, 95% [{boot.ci('All')[0]:.4f}, "
+          f"{boot.ci('All')[1]:.4f}])", flush=True)
+    with tempfile.TemporaryDirectory(prefix="lt3d-bench-boot-") as tmp:
+        tmp = Path(tmp)
+        write_gt_dir(tmp / "gt", GTDir(gt=case.gt, frames=frames, bike_racks=case.bike_racks))
+        write_parquet(case.pred, tmp / "pred.parquet")
+        write_plain_parquet(case.pred, tmp / "plain.parquet")
+        base = [LT3D_FUSE, "eval", "--gt", str(tmp / "gt"), "--protocol", "nuscenes-lt3d", "-q"]
+
+        def whole(pred: str, *extra: str) -> float:
+            return float(np.median([timed_process([*base, "--pred", str(tmp / pred), *extra, "-o",
+                                                   str(tmp / f"out{r}{pred}{len(extra)}")])
+                                    for r in range(args.repeats)]))
+
+        t_eval = whole("pred.parquet", "--no-plots")
+        t_eval_boot = whole("pred.parquet", "--no-plots", "--bootstrap", "1000")
+        print(f"  whole process `eval --no-plots`: {t_eval:.2f} s; with `--bootstrap 1000`: {t_eval_boot:.2f} s = "
+              f"{t_eval_boot / t_eval:.2f}x (target <= 5x)", flush=True)
+        inputs = [str(p) for p in sorted((tmp / "gt").glob("*.parquet"))]
+        floor = float(np.median([timed_process([sys.executable, "-c", EVAL_FLOOR, *inputs, str(tmp / "plain.parquet")])
+                                 for _ in range(args.repeats)]))
+        t_plainfile = whole("plain.parquet", "--no-plots")
+        t_plainfile_plots = whole("plain.parquet")
+        print(f"  plain Parquet (pandas to_parquet, no declared samples): `eval --no-plots` {t_plainfile:.2f} s, "
+              f"with its default figures {t_plainfile_plots:.2f} s; our own table {t_eval:.2f} s", flush=True)
+        print(f"  floor (interpreter, the evaluator's imports, the inputs read by pyarrow) {floor:.2f} s: "
+              f"`eval --no-plots` on plain Parquet / floor = {t_plainfile / floor:.2f}x (target <= 2x)", flush=True)
+
+
 def devkit_parts(nus, cfg, args) -> None:
     from dataclasses import replace
 
@@ -441,6 +508,8 @@ def main() -> None:
                       args.world)
     if "kernels" in sections:
         kernels(args)
+    if "bootstrap" in sections:
+        bootstrap_and_plain(args)
     if "matching" in sections:
         matching_break_even(args.repeats)
 

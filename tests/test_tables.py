@@ -269,3 +269,26 @@ def test_values_that_make_stages_silently_wrong_are_refused(small_tables, tmp_pa
     with pytest.raises(LT3DError) as info:
         read_parquet(tmp_path / "bad.parquet", TableKind(kind))
     assert any(message in p and f"0 (sample {token})" in p for p in info.value.problems), info.value.problems
+
+
+@pytest.mark.parametrize("encoding", ["plain", "dictionary", "dictionary per chunk"])
+def test_sample_list_of_an_undeclared_table_is_first_appearance_order(encoding):
+    """Tables from pandas declare no samples: the list is the tokens in first-appearance order
+    (oracle: a Python dict over the tokens), whatever the column's encoding and chunking."""
+    import pyarrow as pa
+
+    from lt3d.tables.schema import TableKind
+    from lt3d.tables.table import Table
+
+    rng = np.random.default_rng(1)
+    tokens = np.repeat([f"s{i:04d}" for i in rng.permutation(300)], 7)
+    rng.shuffle(tokens)
+    chunks = [pa.array(tokens[:1000].tolist()), pa.array(tokens[1000:].tolist())]
+    if encoding == "dictionary":
+        column = pa.chunked_array(chunks).dictionary_encode()
+    elif encoding == "dictionary per chunk":
+        column = pa.chunked_array([c.dictionary_encode() for c in chunks])
+    else:
+        column = pa.chunked_array(chunks)
+    table = Table(pa.table({"sample_token": column}), TableKind.BOXES3D)
+    assert table.sample_list() == tuple(dict.fromkeys(tokens.tolist()))

@@ -43,6 +43,7 @@ def _root(version: bool = typer.Option(False, "--version", help="Print the versi
 
 from lt3d.cli import tables_cmds  # noqa: E402,F401  (registers commands on app)
 from lt3d.cli import eval_cmd  # noqa: E402,F401
+from lt3d.cli import compare_cmd  # noqa: E402,F401
 from lt3d.cli import fusion_cmds  # noqa: E402,F401
 from lt3d.cli import data_cmds  # noqa: E402,F401
 from lt3d.cli import demo_cmd  # noqa: E402,F401

@@ -8,7 +8,18 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
-from lt3d.cli.shared_options import DpiOpt, NoPlotsOpt, PlotFormat, PlotFormatOpt, PlotSet, PlotsOpt, plot_set
+from lt3d.cli.shared_options import (
+    BootstrapOpt,
+    BootstrapSeedOpt,
+    CiOpt,
+    DpiOpt,
+    NoPlotsOpt,
+    PlotFormat,
+    PlotFormatOpt,
+    PlotSet,
+    PlotsOpt,
+    plot_set,
+)
 from lt3d.options import parse_class_values, parse_floats
 
 
@@ -67,27 +78,52 @@ def print_report(summary: dict, cfg) -> None:
         table.add_column(f"AP LCA{level}", justify="right")
     for m in ("ATE", "ASE", "AOE", "AVE", "AAE"):
         table.add_column(m, justify="right")
-    table.add_column("GT", justify="right")
+    table.add_column("GT boxes", justify="right")
+    table.add_column("objects", justify="right")
     keys = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
+    objects = lt3d.get("num_objects", {})
     for cls in cfg.class_names:
         aps = [sum(lt3d["lca_aps"][str(lv)][cls].values()) / len(cfg.dist_ths_m) for lv in cfg.lca_levels]
         errs = [summary["label_tp_errors"][cls][k] for k in keys]
+        n_obj = objects.get(cls)
         table.add_row(cls, *[f"{a:.3f}" for a in aps], *["nan" if e != e else f"{e:.3f}" for e in errs],
-                      str(lt3d["num_gt"][cls]))
+                      str(lt3d["num_gt"][cls]), "?" if n_obj is None else str(n_obj))
     console = Console(width=160)
     console.print(table)
-    groups = RichTable(title="group mAP (classes with GT; n/a: none)", caption="devkit rule: a class without GT "
-                       "counts as AP 0 (mAP, groups_ap0)")
+    boot = summary.get("bootstrap")
+    title = "group mAP (classes with GT; n/a: none)"
+    if boot is not None:
+        title += (f"; [{boot['level']:.0%} scene-bootstrap interval, {boot['replicates']} draws of "
+                  f"{boot['num_scenes']} scenes]")
+    groups = RichTable(title=title, caption="devkit rule: a class without GT counts as AP 0 (mAP, groups_ap0)")
     groups.add_column("group")
     for level in cfg.lca_levels:
         groups.add_column(f"LCA{level}", justify="right")
     groups.add_column("classes with GT", justify="right")
     groups.add_column("AP0-rule LCA0", justify="right")
+    objects = lt3d.get("num_objects", {})
+    members = {**lt3d.get("group_definition", {}), "All": list(cfg.class_names)}
+    groups.add_column("objects", justify="right")
+
+    def cell(value: float, level: int, group: str) -> str:
+        if boot is None:
+            return format_ap(value, 4)
+        band = (boot if level == 0 else boot["lca"][str(level)])["groups"][group]
+        return f"{format_ap(value, 4)} [{format_ap(band['lo'], 4)}, {format_ap(band['hi'], 4)}]"
+
     for group, values in lt3d["groups"].items():
         n = lt3d["group_classes"][group]
-        groups.add_row(group, *[format_ap(values[str(lv)], 4) for lv in cfg.lca_levels],
-                       f"{n['averaged']}/{n['classes']}", format_ap(lt3d["groups_ap0"][group]["0"], 4))
+        counts = [objects.get(c) for c in members.get(group, [])]
+        n_obj = "?" if any(c is None for c in counts) else str(sum(counts))
+        groups.add_row(group, *[cell(values[str(lv)], lv, group) for lv in cfg.lca_levels],
+                       f"{n['averaged']}/{n['classes']}", format_ap(lt3d["groups_ap0"][group]["0"], 4), n_obj)
     console.print(groups)
+    if boot is not None:
+        for where, note in boot["notes"].items():
+            console.print(f"note ({where}): {note}")
+        if "av2" not in summary:
+            console.print(f"mAP [{boot['mean_ap']['lo']:.4f}, {boot['mean_ap']['hi']:.4f}]   "
+                          f"NDS [{boot['nd_score']['lo']:.4f}, {boot['nd_score']['hi']:.4f}] ({boot['level']:.0%})")
     if "av2" in summary:
         # AV2 has no attributes and our AV2 exports no velocities: an NDS would be built from
         # AVE = AAE = 1 placeholders, so the AV2 protocol reports av2's own metrics and no NDS.
@@ -121,6 +157,9 @@ def eval_command(
     allow_train_overlap: Annotated[bool, typer.Option(
         help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
     max_boxes_policy: Annotated[MaxBoxesPolicy, typer.Option(help="More than 500 boxes in a sample: error or keep the top 500.")] = MaxBoxesPolicy.error,
+    bootstrap: BootstrapOpt = 0,
+    seed: BootstrapSeedOpt = 0,
+    ci: CiOpt = 0.95,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
@@ -128,12 +167,14 @@ def eval_command(
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval import evaluate, load_config
+    from lt3d.eval.bootstrap import check_bootstrap_options
     from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
     from lt3d.files import atomic_output_dir
     from lt3d.plotting import PlotStyle
 
     figures = plot_set(plots, no_plots)
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
+    check_bootstrap_options(bootstrap, ci, seed)
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
     gt_dir = read_gt_dir(gt)
@@ -149,12 +190,13 @@ def eval_command(
                       str(taxonomy) if taxonomy else None)
     predictions = labels_for_protocol(predictions, cfg, str(pred), cli=True)
     edges = parse_floats(ranges, "--ranges")
-    stages = 2 + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
+    stages = 2 + int(bool(bootstrap)) + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
                           allow_train_overlap=allow_train_overlap,
-                          max_boxes_policy=max_boxes_policy.value, progress=say)
+                          max_boxes_policy=max_boxes_policy.value, bootstrap=bootstrap, seed=seed, ci=ci,
+                          progress=say)
         report.summary["lt3d"]["protocol_inferred"] = why
         with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
             if figures != "none":

@@ -32,3 +32,10 @@ def plot_set(plots: PlotSet, no_plots: bool) -> str:
 
 OverwriteOpt = Annotated[bool, typer.Option(
     "--overwrite", help="Replace an output that already exists (by default an existing output is refused).")]
+
+
+BootstrapOpt = Annotated[int, typer.Option(
+    "--bootstrap", help="Scene-bootstrap replicates (0: none): percentile intervals of mAP, NDS, every group and "
+    "class, resampling whole scenes with replacement.")]
+BootstrapSeedOpt = Annotated[int, typer.Option("--seed", help="Random seed of the scene draws.")]
+CiOpt = Annotated[float, typer.Option("--ci", help="Confidence level of the intervals.")]

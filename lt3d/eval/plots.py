@@ -97,22 +97,42 @@ def plot_ap_bars(report: ReportView, cfg: EvalConfig, out: Path, written: list[P
     x = np.arange(len(order))
     width = 0.8 / len(cfg.lca_levels)
     fig, ax = plt.subplots(figsize=(max(8, len(order) * 0.55), 4.5))
+    boot = report.summary.get("bootstrap")
     for i, level in enumerate(cfg.lca_levels):
         aps = [np.mean(list(lt3d["lca_aps"][str(level)][c].values())) for c in order]
-        ax.bar(x + (i - (len(cfg.lca_levels) - 1) / 2) * width, aps, width, label=f"LCA={level}")
+        offset = x + (i - (len(cfg.lca_levels) - 1) / 2) * width
+        ax.bar(offset, aps, width, label=f"LCA={level}")
+        if boot is not None:  # the scene bootstrap's interval of each class
+            scope = boot if level == 0 else boot["lca"][str(level)]
+            lo = [scope["classes"][c]["lo"] for c in order]
+            hi = [scope["classes"][c]["hi"] for c in order]
+            err = np.clip([np.subtract(aps, lo), np.subtract(hi, aps)], 0, None)
+            ax.errorbar(offset, aps, yerr=np.nan_to_num(err), fmt="none", ecolor="0.2", elinewidth=0.8, capsize=1.5)
     start = 0
     for gi, (group, members) in enumerate(tax.groups.items()):
         n = len(members)
         ax.axvspan(start - 0.5, start + n - 0.5, color=f"C{gi + 4}", alpha=0.08)
         mean0, counted = lt3d["groups"][group]["0"], lt3d["group_classes"][group]
-        ax.text(start + n / 2 - 0.5, 1.01, f"{group}: {format_ap(mean0)} ({counted['averaged']}/{counted['classes']} "
-                "with GT)", ha="center", fontsize=8)
+        label = f"{group}: {format_ap(mean0)}"
+        if boot is not None:
+            band = boot["groups"][group]
+            label += f" [{format_ap(band['lo'])}, {format_ap(band['hi'])}]"
+            if np.isfinite(mean0):  # the group mean at LCA 0 and its interval across the group's slots
+                ax.hlines(mean0, start - 0.45, start + n - 0.55, colors=f"C{gi + 4}", linewidths=1.2)
+                ax.fill_between([start - 0.45, start + n - 0.55], band["lo"], band["hi"], color=f"C{gi + 4}",
+                                alpha=0.18, linewidth=0)
+        ax.text(start + n / 2 - 0.5, 1.01, f"{label} ({counted['averaged']}/{counted['classes']} with GT)",
+                ha="center", fontsize=8)
         start += n
     for xi, cls in enumerate(order):  # an empty slot says why: nothing to score, not AP 0
         if lt3d["num_gt"].get(cls, 0) == 0:
             ax.text(xi, 0.02, "no GT", rotation=90, ha="center", va="bottom", fontsize=7, color="0.35")
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
-    ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=_title(cfg, f"AP per class, mAP {report.mean_ap:.3f}"))
+    title = f"AP per class, mAP {report.mean_ap:.3f}"
+    if boot is not None:
+        title += (f" [{boot['mean_ap']['lo']:.3f}, {boot['mean_ap']['hi']:.3f}]; {boot['level']:.0%} scene-bootstrap "
+                  f"intervals ({boot['replicates']} draws of {boot['num_scenes']} scenes)")
+    ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=_title(cfg, title))
     legend_outside(ax)
     save_figure(fig, out / "ap_by_class", style, written)
 

@@ -121,7 +121,9 @@ class Table:
             return self.samples
         if not self.has("sample_token"):
             return ()
-        return tuple(dict.fromkeys(self.data.column("sample_token").to_pylist()))
+        # Arrow's hash kernel keeps first-appearance order (a Python dict over to_pylist() did the
+        # same at 10-100x the cost: 6.7 s of a val-scale report on a plain Parquet table).
+        return tuple(pc.unique(self.data.column("sample_token")).to_pylist())
 
     def filter(self, mask: np.ndarray) -> Table:
         """Rows where ``mask`` is true; every column kept, samples list unchanged."""

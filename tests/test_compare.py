@@ -1,0 +1,132 @@
+"""Paired comparison (``lt3d.compare``, ``lt3d-fuse compare``) and ``eval --bootstrap`` from the CLI."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_bootstrap import with_scenes
+
+import lt3d
+from lt3d.errors import LT3DError
+from lt3d.sim.cases import make_case
+from lt3d.tables.gt_dir import GTDir, write_gt_dir
+from lt3d.tables.io import write_parquet
+
+
+@pytest.fixture(scope="module")
+def case():
+    return with_scenes(make_case(n_samples=40, gt_per_sample=15, preds_per_sample=80, seed=8), 4)
+
+
+def _worse(case, seed=0):
+    """The case's predictions with half their scores shuffled: a weaker detector on the same boxes."""
+    rng = np.random.default_rng(seed)
+    score = np.asarray(case.pred.col("score"), dtype=float).copy()
+    pick = rng.random(len(score)) < 0.5
+    score[pick] = rng.permutation(score[pick])
+    return case.pred.with_column("score", score)
+
+
+def test_a_table_against_itself_is_exactly_zero(case):
+    result = lt3d.compare(case.gt, case.pred, case.pred, frames=case.frames, bike_racks=case.bike_racks,
+                          bootstrap=60)
+    checked = 0
+    for group, value in result.reports[0].groups.items():
+        if np.isnan(value):  # a group without GT in the split has no figure to compare
+            assert np.isnan(result.delta("B", group)["delta"])
+            continue
+        assert result.delta("B", group) == {"delta": 0.0, "lo": 0.0, "hi": 0.0, "p_better": 0.0}
+        checked += 1
+    assert checked >= 3
+    assert result.delta("B", "mean_ap")["lo"] == result.delta("B", "mean_ap")["hi"] == 0.0
+    assert result.delta("B", "car", level=2)["delta"] == 0.0
+
+
+def test_paired_deltas_are_replicate_differences_under_the_same_draws(case):
+    worse = _worse(case)
+    result = lt3d.compare(case.gt, case.pred, worse, names=["full", "shuffled"], frames=case.frames,
+                          bike_racks=case.bike_racks, bootstrap=80, seed=4)
+    a, b = (lt3d.evaluate(case.gt, t, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
+                          bootstrap=80, seed=4) for t in (case.pred, worse))
+    assert np.array_equal(a.replicates.draws.counts, b.replicates.draws.counts)
+    diff = b.replicates.groups["All"][:, 0] - a.replicates.groups["All"][:, 0]
+    d = result.delta("shuffled", "All")
+    assert d["delta"] == pytest.approx(b.groups["All"] - a.groups["All"])
+    assert (d["lo"], d["hi"]) == (pytest.approx(np.percentile(diff, 2.5)), pytest.approx(np.percentile(diff, 97.5)))
+    assert d["p_better"] == pytest.approx(np.mean(diff > 0))
+    assert d["delta"] < 0 and d["hi"] < 0  # shuffling scores hurts in every draw here
+    md = result.markdown()
+    assert "| shuffled − full |" in md and "paired scene-bootstrap" in md
+
+
+def test_compare_refuses_bad_calls(case):
+    with pytest.raises(LT3DError, match="at least two"):
+        lt3d.compare(case.gt, case.pred, frames=case.frames)
+    with pytest.raises(LT3DError, match="names"):
+        lt3d.compare(case.gt, case.pred, case.pred, names=["x"], frames=case.frames)
+    with pytest.raises(LT3DError, match="own name"):
+        lt3d.compare(case.gt, case.pred, case.pred, names=["x", "x"], frames=case.frames)
+    with pytest.raises(LT3DError, match="bootstrap"):
+        lt3d.compare(case.gt, case.pred, case.pred, frames=case.frames, bootstrap=0)
+
+
+@pytest.fixture(scope="module")
+def files(case, tmp_path_factory):
+    root = tmp_path_factory.mktemp("compare")
+    write_gt_dir(root / "gt", GTDir(case.gt, case.frames, None, case.bike_racks))
+    write_parquet(case.pred, root / "full.parquet")
+    write_parquet(_worse(case), root / "shuffled.parquet")
+    return root
+
+
+def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
+    out = tmp_path / "cmp"
+    code, stdout, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
+                                files / "shuffled.parquet", "--bootstrap", "50", "-o", out)
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["compare.json", "compare.md", "compare_deltas.png"]
+    summary = json.loads((out / "compare.json").read_text())
+    assert summary["baseline"] == "full" and summary["methods"] == ["full", "shuffled"]
+    assert summary["bootstrap"]["replicates"] == 50 and summary["bootstrap"]["unit"] == "scene"
+    assert set(summary["deltas"]["shuffled"]["groups"]) == {"Many", "Medium", "Few", "All"}
+    assert "| shuffled − full |" in stdout
+    # the same folder again: refused, nothing changed; with --overwrite only the report's files are replaced
+    (out / "mine.txt").write_text("keep me")
+    before = (out / "compare.json").read_bytes()
+    code, _, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
+                           files / "shuffled.parquet", "--bootstrap", "20", "-o", out)
+    assert code == 1 and "not empty" in err and "--overwrite" in err
+    assert (out / "compare.json").read_bytes() == before
+    code, _, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
+                           files / "shuffled.parquet", "--bootstrap", "20", "-o", out, "--overwrite", "-q")
+    assert code == 0, err
+    assert (out / "mine.txt").read_text() == "keep me"
+    assert json.loads((out / "compare.json").read_text())["bootstrap"]["replicates"] == 20
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--bootstrap", "0"], "--bootstrap"), (["--ci", "1.5"], "ci"), (["--names", "a"], "--names"),
+    (["--seed", "-1"], "seed")])
+def test_compare_cli_refuses_before_any_work(files, tmp_path, run_cli, args, message):
+    out = tmp_path / "cmp"
+    code, _, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
+                           files / "shuffled.parquet", "-o", out, *args)
+    assert code == 1 and message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_eval_cli_bootstrap(files, tmp_path, run_cli):
+    out = tmp_path / "report"
+    code, stdout, err = run_cli("eval", "--gt", files / "gt", "--pred", files / "full.parquet", "-o", out,
+                                "--bootstrap", "40", "--seed", "3", "--ci", "0.9", "--no-plots")
+    assert code == 0, err
+    summary = json.loads((out / "metrics_summary.json").read_text())
+    block = summary["bootstrap"]
+    assert (block["replicates"], block["seed"], block["level"], block["num_scenes"]) == (40, 3, 0.9, 10)
+    lo, hi = block["groups"]["All"]["lo"], block["groups"]["All"]["hi"]
+    assert lo <= summary["lt3d"]["groups"]["All"]["0"] <= hi
+    assert f"[{lo:.4f}, {hi:.4f}]" in stdout
+    code, _, err = run_cli("eval", "--gt", files / "gt", "--pred", files / "full.parquet", "-o", tmp_path / "r2",
+                           "--bootstrap", "-5")
+    assert code == 1 and "bootstrap" in err and not (tmp_path / "r2").exists()
