@@ -125,6 +125,38 @@ def test_worlds_of_one_seed_agree_on_every_scene_they_share(tmp_path):
     assert sizes[names[0]] != sizes[names[1]]
 
 
+def test_test_scene_overrides_change_test_scenes_only(tmp_path):
+    """--test-samples-per-scene / --test-tail-boost: test scenes get their own keyframe count and
+    class frequencies; train and val scenes are those of the world without the overrides (so
+    weights trained on one stay held out from the other's val and test)."""
+    plain, boosted = tmp_path / "plain", tmp_path / "boosted"
+    base = dict(scenes=6, splits=(2, 1, 3), samples_per_scene=4, seed=3, tables_only=True)
+    generate(plain, SynthConfig(**base))
+    generate(boosted, SynthConfig(**base, test_samples_per_scene=2, test_tail_boost=0.2))
+    a, b = _scene_content(plain), _scene_content(boosted)
+    splits = json.loads((boosted / "splits.json").read_text())
+    assert splits == json.loads((plain / "splits.json").read_text())
+    for name in splits["train"] + splits["val"]:
+        assert a[name] == b[name], name
+    for name in splits["test"]:
+        assert sum(row[0] == "sample" for row in b[name]) == 2 and sum(row[0] == "sample" for row in a[name]) == 4
+    # flatter frequencies: cars make up less of the test scenes' objects than without the boost
+    def car_share(root: Path) -> float:
+        tables = {n: json.loads((root / "v1.0-mini" / f"{n}.json").read_text())
+                  for n in ("scene", "sample", "sample_annotation", "instance", "category")}
+        test_scenes = {s["token"] for s in tables["scene"] if s["name"] in splits["test"]}
+        test_samples = {s["token"] for s in tables["sample"] if s["scene_token"] in test_scenes}
+        instances = {a["instance_token"] for a in tables["sample_annotation"] if a["sample_token"] in test_samples}
+        names = {c["token"]: c["name"] for c in tables["category"]}
+        cats = [names[i["category_token"]] for i in tables["instance"] if i["token"] in instances]
+        return cats.count("vehicle.car") / len(cats)
+
+    assert car_share(boosted) < 0.5 * car_share(plain)
+    assert SynthConfig(**base, test_tail_boost=0.5).for_split("train") == SynthConfig(**base, test_tail_boost=0.5)
+    test_cfg = SynthConfig(**base, test_samples_per_scene=2, test_tail_boost=0.5).for_split("test")
+    assert (test_cfg.samples_per_scene, test_cfg.tail_boost) == (2, 0.5)
+
+
 @pytest.mark.parity
 def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
     """The official NuScenes class loads the world; our GT export equals its load_gt box for box."""

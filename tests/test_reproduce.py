@@ -87,17 +87,27 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
 
     per_seed = [by_method(seed0), by_method(seed1)]
     lines = (out / "gaps.csv").read_text().splitlines()
-    assert lines[0].split(",")[:7] == ["method", "base", "Many_lca0_mean", "Many_lca0_sd", "Many_lca0_up",
-                                       "Many_lca0_down", "Many_lca0_called"]
+    assert lines[0].split(",")[:8] == ["method", "base", "Many_lca0_mean", "Many_lca0_sd", "Many_lca0_up",
+                                       "Many_lca0_down", "Many_lca0_called", "Many_lca0_scenes_agree"]
+    scene_rows = [r.split(",") for r in (out / "gaps_scenes.csv").read_text().splitlines()[1:]]
+    scene = {(r[0], int(r[2]), r[3]): [float(v) for v in r[4:]] for r in scene_rows}
+    assert len(scene) == 7 * 2 * 8
+    keys = [f"{g}@{lvl}" for g in ("Many", "Medium", "Few", "All") for lvl in ("0", "1")]
     gaps = {r.split(",")[0]: r.split(",") for r in lines[1:]}
     assert gaps["CenterPoint + hierarchy + late fusion"][1] == "CenterPoint + hierarchy" and len(gaps) == 7
     for method, row in gaps.items():
         for col in range(8):  # Many, Medium, Few, All at LCA 0 and 1, as the seed tables order them
             diffs = np.array([t[method][col] - t[row[1]][col] for t in per_seed])
-            mean, sd, up, down, called = row[2 + 5 * col: 7 + 5 * col]
+            mean, sd, up, down, called, agree = row[2 + 6 * col: 8 + 6 * col]
+            intervals = [scene[method, s, keys[col]] for s in (0, 1)]
             if np.isnan(diffs).any():
-                assert mean == "nan" and called == "0", method
+                assert mean == "nan" and called == "0" and agree == "0", method
                 continue
+            # each seed's scene-bootstrap point difference is that seed's table difference (AP points)
+            for (delta, lo, hi, _), d in zip(intervals, diffs):
+                assert abs(100 * delta - d) < 1e-2 and lo <= hi, method
+            side = [(lo > 0) if diffs.mean() > 0 else (hi < 0) for _, lo, hi, _ in intervals]
+            assert int(agree) == (sum(side) if diffs.mean() != 0 else 0), method
             assert abs(float(mean) - diffs.mean()) < 1e-3 and abs(float(sd) - diffs.std(ddof=1)) < 1e-3, method
             assert (int(up), int(down)) == ((diffs > 0).sum(), (diffs < 0).sum()), method
             agree = (diffs > 0).all() or (diffs < 0).all()

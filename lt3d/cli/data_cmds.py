@@ -30,6 +30,10 @@ def synth_command(
     appearance_similarity: Annotated[float, typer.Option(help="0: sibling classes look distinct; 1: identical.")] = 0.0,
     clutter: Annotated[int, typer.Option(help="Unannotated background objects per scene.")] = 20,
     tail_boost: Annotated[float, typer.Option(help="Class-frequency exponent (<1 flattens the tail).")] = 1.0,
+    test_samples_per_scene: Annotated[Optional[int], typer.Option(
+        help="Keyframes of each test scene [default: --samples-per-scene].")] = None,
+    test_tail_boost: Annotated[Optional[float], typer.Option(
+        help="Class-frequency exponent of the test scenes [default: --tail-boost].")] = None,
     workers: Annotated[int, typer.Option(help="Processes generating scenes.")] = 2,
     tables_only: Annotated[bool, typer.Option("--tables-only", help="Write the nuScenes tables only, no sensor "
                                               "files (trainval-scale benchmarks).")] = False,
@@ -61,18 +65,21 @@ def synth_command(
               "--range-noise": math.isfinite(range_noise) and range_noise >= 0,
               "--appearance-similarity": math.isfinite(appearance_similarity) and 0 <= appearance_similarity <= 1,
               "--clutter": clutter >= 0, "--tail-boost": math.isfinite(tail_boost) and tail_boost > 0,
+              "--test-samples-per-scene": test_samples_per_scene is None or test_samples_per_scene >= 1,
+              "--test-tail-boost": test_tail_boost is None or (math.isfinite(test_tail_boost) and test_tail_boost > 0),
               "--workers": workers >= 0}
     bad = [k for k, ok in checks.items() if not ok]
     if bad:
         raise LT3DError(f"synth: invalid {', '.join(bad)} (scenes, samples-per-scene, sweeps >= 1; workers >= 0; beams >= 2; "
-                        "image-scale, tail-boost > 0; range-noise, clutter >= 0; appearance-similarity in [0, 1]; "
+                        "image-scale, tail-boost, test-tail-boost > 0; test-samples-per-scene >= 1; range-noise, clutter >= 0; appearance-similarity in [0, 1]; "
                         "val/test fractions in [0, 1); "
                         "no NaN)")
     cfg = SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed, sweeps=sweeps,
                       image_scale=image_scale, beams=beams, range_noise_m=range_noise,
                       appearance_similarity=appearance_similarity, clutter=clutter, tail_boost=tail_boost,
                       workers=workers, tables_only=tables_only, val_fraction=val_fraction,
-                      test_fraction=test_fraction, splits=split_sizes)
+                      test_fraction=test_fraction, splits=split_sizes, test_samples_per_scene=test_samples_per_scene,
+                      test_tail_boost=test_tail_boost)
     from lt3d.data.synth.writer import scene_names
 
     scene_names(cfg)  # a split that cannot be named fails before any folder is made

@@ -32,6 +32,15 @@ GROUPS = ("Many", "Medium", "Few", "All")
 DEMO_SWEEPS = 3
 DEMO_IMAGE_SCALE = 0.25
 DETECTORS = {"lidar": "centerpoint", "rgb": "fcos3d", "boxes2d": "centernet2"}
+# The default world: the bundled weights' 6 train and 2 val scenes as they were, and a test split
+# sized for the tail (test scenes cost generation and detection, never training): 12 short scenes
+# of 8 keyframes whose classes are drawn with frequencies^0.3, so that every Few class the split
+# holds rests on several objects. The bundled weights never saw any of these scenes.
+DEMO_SPLITS = (6, 2, 12)
+DEMO_TEST_SAMPLES_PER_SCENE = 8
+DEMO_TEST_TAIL_BOOST = 0.3
+# Scene-bootstrap replicates behind every interval the demo prints.
+DEMO_BOOTSTRAP = 1000
 
 
 def cache_root() -> Path:
@@ -71,6 +80,22 @@ def cached_world(cfg, say) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return root
+
+
+def demo_world_config(scenes: int | None, samples_per_scene: int, test_samples_per_scene: int | None,
+                      test_tail_boost: float | None, seed: int, workers: int):
+    """The demo's SynthConfig: the default world (``DEMO_SPLITS``, short tail-boosted test scenes)
+    unless ``scenes`` asks for a world split by the default fractions."""
+    from lt3d.data.synth import SynthConfig
+
+    default_world = scenes is None
+    if default_world:
+        test_samples_per_scene = test_samples_per_scene or DEMO_TEST_SAMPLES_PER_SCENE
+        test_tail_boost = DEMO_TEST_TAIL_BOOST if test_tail_boost is None else test_tail_boost
+    return SynthConfig(scenes=sum(DEMO_SPLITS) if default_world else scenes,
+                       splits=DEMO_SPLITS if default_world else None, samples_per_scene=samples_per_scene, seed=seed,
+                       sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers,
+                       test_samples_per_scene=test_samples_per_scene, test_tail_boost=test_tail_boost)
 
 
 def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> tuple:
@@ -156,29 +181,78 @@ def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object
     return detections
 
 
-def _print_results(results: dict, n_samples: int, what: str, split: str) -> None:
+def _paired_gains(reports: dict, base_name: str) -> dict:
+    """Each row that fuses the LiDAR table minus the LiDAR row, per group, paired over the same
+    scene draws (``lt3d.eval.compare.paired_deltas``)."""
+    from lt3d.eval.compare import paired_deltas
+
+    base = reports[base_name]
+    return {name: {g: paired_deltas(base, report, 0.95)["groups"][g] for g in GROUPS}
+            for name, report in reports.items() if name.startswith(base_name) and name != base_name}
+
+
+def _print_results(results: dict, gains: dict, n_samples: int, what: str, split: str) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
     from lt3d.eval.numbers import format_ap
 
+    first = next(iter(results.values()))
+    boot = first.get("bootstrap")
+
+    def cell(summary: dict, group: str) -> str:
+        value = format_ap(summary["lt3d"]["groups"][group]["0"], 1, 100)
+        if "bootstrap" not in summary:
+            return value
+        band = summary["bootstrap"]["groups"][group]
+        return f"{value} [{format_ap(band['lo'], 1, 100)}, {format_ap(band['hi'], 1, 100)}]"
+
+    objects = first["lt3d"].get("num_objects", {})
+    members = {**first["lt3d"].get("group_definition", {}), "All": list(first["lt3d"]["num_gt"])}
+    counts = {g: sum(objects.get(c) or 0 for c in members.get(g, [])) for g in GROUPS}
+    caption = f"group means average the classes with {split} GT (n/a: none has any)"
+    if boot is not None:
+        caption += (f"; [95% interval]: scene bootstrap, {boot['replicates']} draws of the {boot['num_scenes']} "
+                    f"{split} scenes")
     table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} held-out {split} samples; {what}",
-                      caption=f"group means average the classes with {split} GT (n/a: none has any)")
+                      caption=caption)
     table.add_column("method")
-    for group in (*GROUPS, "NDS"):
-        table.add_column(group, justify="right")
+    for group in GROUPS:
+        table.add_column(f"{group} ({counts[group]} obj.)", justify="right")
+    table.add_column("NDS", justify="right")
     for name, summary in results.items():
-        groups = summary["lt3d"]["groups"]
-        table.add_row(name, *[format_ap(groups[g]["0"], 1, 100) for g in GROUPS], f"{100 * summary['nd_score']:.1f}")
-    Console(width=140).print(table)
+        table.add_row(name, *[cell(summary, g) for g in GROUPS], f"{100 * summary['nd_score']:.1f}")
+    console = Console(width=170)
+    console.print(table)
+    if gains:
+        paired = RichTable(title="gain over the LiDAR row, AP points, paired over the same scene draws [95% interval]",
+                           caption="P: share of draws in which the fused row is better")
+        paired.add_column("method")
+        for group in GROUPS:
+            paired.add_column(group, justify="right")
+        for name, row in gains.items():
+            paired.add_row(name, *[f"{format_ap(d['delta'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, "
+                                   f"{format_ap(d['hi'], 1, 100)}] P {d['p_better']:.2f}" for d in row.values()])
+        console.print(paired)
+    if boot is not None:
+        for where, note in boot["notes"].items():
+            console.print(f"note ({where}): {note}")
 
 
 @app.command("demo")
 def demo_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the tables, reports and plots.")] = Path("demo-out"),
     *,
-    scenes: Annotated[int, typer.Option(help="Synthetic scenes.")] = 10,
+    scenes: Annotated[Optional[int], typer.Option(
+        help="Synthetic scenes, split by the default fractions (60/20/20 %), instead of the default world "
+             "(6 train, 2 val, 12 short tail-boosted test scenes).")] = None,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
+    test_samples_per_scene: Annotated[Optional[int], typer.Option(
+        help="Keyframes per test scene [default: 8 in the default world, else --samples-per-scene].")] = None,
+    test_tail_boost: Annotated[Optional[float], typer.Option(
+        help="Class-frequency exponent of the test scenes [default: 0.3 in the default world, else 1].")] = None,
+    bootstrap: Annotated[int, typer.Option(
+        help="Scene-bootstrap replicates behind the printed intervals (0: none).")] = DEMO_BOOTSTRAP,
     seed: Annotated[int, typer.Option(help="Seed of the world (and of the simulated detectors).")] = 0,
     workers: Annotated[int, typer.Option(help="Processes for world generation, data loading and the sweep.")] = 2,
     train: Annotated[bool, typer.Option("--train", help="Retrain the three detectors (tiny presets) first.")] = False,
@@ -192,18 +266,21 @@ def demo_command(
 
     from lt3d.cli.progress import stage_progress
     from lt3d.data.render import render_sample
-    from lt3d.data.synth import SynthConfig
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.plots import write_plots
     from lt3d.fusion import Evidence, Filter, LateFusion, Rescore
     from lt3d.fusion.calibration_fit import fit_coordinate
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.tables import write_parquet
+    from lt3d.eval.numbers import json_safe
     from lt3d.files import removed_on_failure, write_text
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
-    check_ranges({"--scenes": (scenes, 3), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0)})
+    check_ranges({"--scenes": (scenes, 3), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0),
+                  "--test-samples-per-scene": (test_samples_per_scene, 1), "--bootstrap": (bootstrap, 0)})
+    if test_tail_boost is not None and not (0 < test_tail_boost < float("inf")):
+        raise LT3DError(f"--test-tail-boost must be a finite number > 0, got {test_tail_boost}")
     if train and simulated:
         raise LT3DError("--train and --simulated exclude each other")
     if tune_split == eval_split:
@@ -225,8 +302,8 @@ def demo_command(
                 world = dataroot
                 say(f"using the dataset at {dataroot}")
             else:
-                world = cached_world(SynthConfig(scenes=scenes, samples_per_scene=samples_per_scene, seed=seed,
-                                                 sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers), say)
+                world = cached_world(demo_world_config(scenes, samples_per_scene, test_samples_per_scene,
+                                                       test_tail_boost, seed, workers), say)
             say("exporting ground truth")
             ds, splits = _export_splits(world, output, (tune_split, eval_split))
             if simulated:
@@ -274,12 +351,14 @@ def demo_command(
                     f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
                     f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
                     f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late)}
-            results, overlap = {}, {}
+            results, overlap, reports = {}, {}, {}
             for name, (slug, table) in runs.items():
                 say(f"evaluating {name}")
-                report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks)
+                report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks,
+                                  bootstrap=bootstrap, seed=seed)
                 report.write(output / "eval" / slug)
                 results[name] = report.summary
+                reports[name] = report
                 overlap[name] = report.summary["lt3d"]["training_overlap"]
                 # The summary plots of every evaluation; per-class curves (36 figures each) are what
                 # `lt3d-fuse eval` on a table of demo-out/detections writes.
@@ -296,14 +375,22 @@ def demo_command(
             samples = list(val.frames.col("sample_token"))
             render_sample(ds, samples[len(samples) // 2], output / "sample.png", gt=val.gt, preds=[("fused", fused)],
                           score_min=0.4)
-        _print_results(results, len(samples), what, eval_split)
-        summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"]} for name, s in results.items()}
+        gains = _paired_gains(reports, names["lidar"]) if bootstrap else {}
+        _print_results(results, gains, len(samples), what, eval_split)
+        summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"],
+                          **({"bootstrap": {k: s["bootstrap"][k] for k in ("groups", "mean_ap", "nd_score")}}
+                             if "bootstrap" in s else {})} for name, s in results.items()}
         if summary2d is not None:
             groups = "  ".join(f"{g} {100 * v['ap50']:.1f}" for g, v in summary2d["groups"].items())
             typer.echo(f"CenterNet2-lite 2D AP@0.5 % on {eval_split}: {groups}")
             summary["CenterNet2-lite (2D)"] = {"groups2d": summary2d["groups"]}
-        write_text(output / "demo_summary.json", json.dumps({
+        first = next(iter(results.values()))
+        write_text(output / "demo_summary.json", json.dumps(json_safe({
             "world": str(world), "detectors": what, "tune_split": tune_split, "eval_split": eval_split,
-            "results": summary, "training_overlap": overlap}, indent=1))
+            "results": summary, "paired_gains": gains, "num_gt": first["lt3d"]["num_gt"],
+            "num_objects": first["lt3d"]["num_objects"],
+            "bootstrap": {k: v for k, v in first["bootstrap"].items() if k in (
+                "replicates", "unit", "level", "seed", "num_scenes", "notes")} if "bootstrap" in first else None,
+            "training_overlap": overlap}), indent=1))
         typer.echo(f"filter radius chosen on {tune_split} by the sweep: {best:g} m; world {world}; outputs in {output} "
                    f"({time.time() - start:.0f} s)")

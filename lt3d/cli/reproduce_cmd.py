@@ -51,6 +51,8 @@ BASES = {
     "CenterPoint + hierarchy + filter + rescore": "CenterPoint + hierarchy + rescore",
     "CenterPoint + hierarchy + late fusion": "CenterPoint + hierarchy",
 }
+# Scene-bootstrap replicates behind each seed's paired comparison of a row with its base.
+SCENE_BOOTSTRAP = 1000
 
 
 class Study:
@@ -164,9 +166,10 @@ def _plots(out: Path, reports: dict[str, dict]) -> None:
 
 
 def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, preset: str, seed: int, workers: int,
-                train_extra: list) -> tuple[list[tuple[str, str, Path]], dict[str, dict]]:
+                train_extra: list) -> tuple[list[tuple[str, str, Path]], dict[str, dict], dict[str, dict]]:
     """Train, detect, tune on TUNE, fuse and evaluate on REPORT, all with training seed ``seed``
-    under ``out``; returns the rows as (method, its tuned detail, table) and each method's report."""
+    under ``out``; returns the rows as (method, its tuned detail, table), each method's report,
+    and each BASES row's paired scene-bootstrap difference to its base (``_scene_gaps``)."""
     from lt3d.files import write_text
 
     runs, det = out / "runs", out / "detections"
@@ -227,7 +230,23 @@ def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, pres
         study.run(["eval", "--gt", gts[REPORT], "--pred", table, "--protocol", "nuscenes-lt3d", "--ranges",
                    DIST_EDGES_M, "-o", ev, "-q"], ev / "metrics_summary.json", f"evaluating {method}")
         reports[method] = json.loads((ev / "metrics_summary.json").read_text())
-    return rows, reports
+    return rows, reports, _scene_gaps(study, gts, out, {method: table for method, _, table in rows})
+
+
+def _scene_gaps(study: Study, gts: dict[str, Path], out: Path, tables: dict[str, Path]) -> dict[str, dict]:
+    """method -> "<group>@<level>" -> {delta, lo, hi, p_better}: each BASES row minus its base on
+    REPORT, paired over the same scene draws (one ``lt3d-fuse compare`` per pair)."""
+    gaps = {}
+    for i, (method, base) in enumerate(BASES.items()):
+        folder = out / "compare" / f"{i:02d}"
+        study.run(["compare", "--gt", gts[REPORT], "--pred", tables[base], "--pred", tables[method], "--names",
+                   "base,row", "--protocol", "nuscenes-lt3d", "--bootstrap", SCENE_BOOTSTRAP, "--seed", 0,
+                   "--no-plots", "-q", "-o", folder], folder / "compare.json",
+                  f"scene bootstrap of {method} against {base}")
+        deltas = json.loads((folder / "compare.json").read_text())["deltas"]["row"]
+        gaps[method] = {f"{g}@{lvl}": (deltas if lvl == "0" else deltas["lca"][lvl])["groups"][g]
+                        for g in GROUPS for lvl in ("0", "1")}
+    return gaps
 
 
 def _label(method: str, details: list[str]) -> str:
@@ -274,10 +293,20 @@ def _write_seed_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]
     return md
 
 
-def _write_gap_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]], labels: dict[str, str]) -> str:
+def scenes_agree(intervals: list[dict[str, float]], mean_gap: float) -> int:
+    """How many seeds' paired scene-bootstrap intervals exclude 0 on the side of ``mean_gap``."""
+    if mean_gap != mean_gap or mean_gap == 0:
+        return 0
+    return sum((d["lo"] > 0) if mean_gap > 0 else (d["hi"] < 0) for d in intervals)
+
+
+def _write_gap_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]], labels: dict[str, str],
+                     scene_gaps: dict[int, dict[str, dict]]) -> str:
     """gaps.md / gaps.csv: each BASES row minus its base, seed by seed, at LCA 0 and 1 per group:
-    mean ± sd of the paired gaps in mAP points, how many seeds go up / down, and whether the
-    gap is called a finding (``PairedGap.called``)."""
+    mean ± sd of the paired gaps in mAP points, how many seeds go up / down, whether the gap is
+    called over seeds (``PairedGap.called``), and in how many seeds the paired scene-bootstrap
+    interval excludes 0 on the same side (called over scenes when all do); gaps_scenes.csv holds
+    each seed's scene-bootstrap difference and interval."""
     from lt3d.eval.numbers import format_ap
     from lt3d.eval.seed_stats import PairedGap
     from lt3d.files import write_text
@@ -287,31 +316,47 @@ def _write_gap_table(out: Path, per_seed: dict[int, dict[str, dict[str, float]]]
     pairs = [m for m in labels if m in BASES]
     gaps = {(m, k): PairedGap.of([per_seed[s][m][k] for s in seeds], [per_seed[s][BASES[m]][k] for s in seeds])
             for m in pairs for k in KEYS}
+    agree = {(m, k): scenes_agree([scene_gaps[s][m][k] for s in seeds], gaps[m, k].spread.mean)
+             for m in pairs for k in KEYS}
 
-    def cell(g: PairedGap) -> str:
+    def cell(m: str, k: str) -> str:
+        g = gaps[m, k]
         s = g.spread
         if s.mean != s.mean:
             return "n/a"
-        text = f"{s.mean:+.1f} ± {format_ap(s.sd, 1)} ({g.up}↑ {g.down}↓)"
-        return f"**{text}**" if g.called else text
+        text = f"{s.mean:+.1f} ± {format_ap(s.sd, 1)} ({g.up}↑ {g.down}↓; scenes {agree[m, k]}/{len(seeds)})"
+        both = g.called and agree[m, k] == len(seeds)
+        return f"**{text}**{' ✓' if both else ''}" if g.called else text
 
     lines = ["| change | from | " + " | ".join(f"{g} (LCA 0)" for g in GROUPS) + " |", "|" + "---|" * (len(GROUPS) + 2)]
     for m in pairs:
-        lines.append(f"| {labels[m]} | {labels[BASES[m]]} | " + " | ".join(cell(gaps[m, f"{g}@0"]) for g in GROUPS) + " |")
+        lines.append(f"| {labels[m]} | {labels[BASES[m]]} | " + " | ".join(cell(m, f"{g}@0") for g in GROUPS) + " |")
     md = "\n".join(lines) + (
         f"\n\nPaired gaps in mAP points (a row minus the row it changes, seed by seed: training seeds "
         f"{', '.join(map(str, seeds))}), mean ± sd over the seeds, and how many seeds go up (↑) or down (↓). "
-        "**Bold**: called a finding (every seed moves the same way and |mean| > sd); the rest are not. "
-        "LCA 1 in gaps.csv.\n")
+        "**Bold**: called a finding over training seeds (every seed moves the same way and |mean| > sd); the rest "
+        f"are not. \"scenes k/n\": in k of the n seeds the paired {SCENE_BOOTSTRAP}-draw scene-bootstrap 95 % "
+        "interval of the gap excludes 0 on the same side (`lt3d-fuse compare` on the report split); ✓: called "
+        "over both sources of variation, seeds and scenes. LCA 1 in gaps.csv; each seed's interval in "
+        "gaps_scenes.csv.\n")
     write_text(out / "gaps.md", md)
-    csv = ["method,base," + ",".join(f"{k.replace('@', '_lca')}_{c}" for k in KEYS for c in ("mean", "sd", "up", "down", "called"))]
+    csv = ["method,base," + ",".join(f"{k.replace('@', '_lca')}_{c}" for k in KEYS
+                                     for c in ("mean", "sd", "up", "down", "called", "scenes_agree"))]
     for m in pairs:
         cells = []
         for k in KEYS:
             g = gaps[m, k]
-            cells += [f"{g.spread.mean:.4f}", f"{g.spread.sd:.4f}", str(g.up), str(g.down), str(int(g.called))]
+            cells += [f"{g.spread.mean:.4f}", f"{g.spread.sd:.4f}", str(g.up), str(g.down), str(int(g.called)),
+                      str(agree[m, k])]
         csv.append(f"{m},{BASES[m]}," + ",".join(cells))
     write_text(out / "gaps.csv", "\n".join(csv) + "\n")
+    scenes = ["method,base,seed,key,delta,lo,hi,p_better"]
+    for m in pairs:
+        for s in seeds:
+            for k in KEYS:
+                d = scene_gaps[s][m][k]
+                scenes.append(f"{m},{BASES[m]},{s},{k},{d['delta']:.4f},{d['lo']:.4f},{d['hi']:.4f},{d['p_better']:.4f}")
+    write_text(out / "gaps_scenes.csv", "\n".join(scenes) + "\n")
     return md
 
 
@@ -382,8 +427,8 @@ def reproduce_command(
                    *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch is not None else []),
                    *(["--batch-size", batch_size] if batch_size is not None else [])]
     # world + 2 GT; per seed: train + val detect per run, train detects, 2 sweeps + 2 filters + 4 fusion steps,
-    # 10 evals, the table
-    steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11)
+    # 10 evals, the paired scene bootstraps, the table
+    steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11 + len(BASES))
     with stage_progress("reproduce", total=steps) as say:
         study = Study(output, say)
         world = dataroot or output / "world"
@@ -395,11 +440,12 @@ def reproduce_command(
         for split, gt in gts.items():
             study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
         counts = _val_counts(gts[REPORT])
-        per_seed, details = {}, {}
+        per_seed, details, scene_gaps = {}, {}, {}
         for train_seed in train_seeds:
             # One seed keeps the layout of a single study; several put each seed's runs in seed<N>/.
             out = output if seeds is None else output / f"seed{train_seed}"
-            rows, reports = _study_rows(study, world, gts, out, preset, train_seed, workers, train_extra)
+            rows, reports, scene_gaps[train_seed] = _study_rows(study, world, gts, out, preset, train_seed, workers,
+                                                                train_extra)
             say("writing the table and the plots")
             study.flush()
             per_seed[train_seed] = {method: _row(summary) for method, summary in reports.items()}
@@ -411,7 +457,7 @@ def reproduce_command(
         if seeds is not None:
             labels = {method: _label(method, ds) for method, ds in details.items()}
             md = _write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
-            md += "\n" + _write_gap_table(output, per_seed, labels)
+            md += "\n" + _write_gap_table(output, per_seed, labels, scene_gaps)
     typer.echo(f"{REPORT} GT boxes per class (after the zero-point filter): "
                + ", ".join(f"{c} {n}" for c, n in counts.items()))
     thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]

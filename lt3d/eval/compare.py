@@ -98,7 +98,9 @@ def paired_delta(a: np.ndarray, b: np.ndarray, point: float, level: float) -> di
             "p_better": float(np.mean(finite > 0)) if len(finite) else float("nan")}
 
 
-def _deltas(base: EvalReport, other: EvalReport, level: float) -> dict[str, Any]:
+def paired_deltas(base: EvalReport, other: EvalReport, level: float) -> dict[str, Any]:
+    """``other - base`` of two reports scored with the same bootstrap draws: mean_ap, nd_score,
+    groups and classes at LCA 0, and the other levels under ``lca``."""
     ra, rb = base.replicates, other.replicates
     sa, sb = base.summary, other.summary
 
@@ -173,7 +175,7 @@ def compare(gt: Table, baseline: Table, *others: Table, protocol: Any = None, na
         "bootstrap": {k: boot[k] for k in ("replicates", "unit", "level", "seed", "num_scenes", "method", "notes")},
         "figures": {name: {"mean_ap": r.mean_ap, "nd_score": r.nd_score, "groups": r.summary["lt3d"]["groups"],
                            "classes": r.summary["mean_dist_aps"]} for name, r in zip(names, reports)},
-        "deltas": {name: _deltas(first, r, ci) for name, r in zip(names[1:], reports[1:])},
+        "deltas": {name: paired_deltas(first, r, ci) for name, r in zip(names[1:], reports[1:])},
         "num_gt": first.summary["lt3d"]["num_gt"], "num_objects": first.summary["lt3d"]["num_objects"],
         "group_definition": first.summary["lt3d"]["group_definition"],
     }

@@ -70,6 +70,11 @@ class SynthConfig:
         val_fraction: fraction of scenes in the val split (used when ``splits`` is None).
         test_fraction: fraction of scenes in the test split (used when ``splits`` is None).
         splits: (train, val, test) scene counts summing to ``scenes``; None: from the fractions.
+        test_samples_per_scene: keyframes of each **test** scene (None: ``samples_per_scene``).
+            Test scenes need generation and detection but no training, so a split sized for the
+            tail can have many short scenes cheaply.
+        test_tail_boost: ``tail_boost`` of the test scenes (None: ``tail_boost``): rare classes
+            drawn more often where they are scored, so that a Few group rests on several objects.
         workers: processes generating scenes.
         tables_only: write the nuScenes tables only, no sensor files (scale benchmarks): no ray is
             cast, ``num_lidar_pts`` is estimated from each box's angular extent (no occlusion, so
@@ -92,8 +97,20 @@ class SynthConfig:
     val_fraction: float = 0.2
     test_fraction: float = 0.2
     splits: tuple[int, int, int] | None = None
+    test_samples_per_scene: int | None = None
+    test_tail_boost: float | None = None
     workers: int = 1
     tables_only: bool = False
+
+    def for_split(self, split: str) -> SynthConfig:
+        """The settings a scene of ``split`` is drawn with (the test overrides applied to test)."""
+        if split != "test" or (self.test_samples_per_scene is None and self.test_tail_boost is None):
+            return self
+        from dataclasses import replace
+
+        return replace(self, samples_per_scene=self.test_samples_per_scene or self.samples_per_scene,
+                       tail_boost=self.tail_boost if self.test_tail_boost is None else self.test_tail_boost,
+                       test_samples_per_scene=None, test_tail_boost=None)
 
     @property
     def version(self) -> str:

@@ -297,9 +297,10 @@ def generate(out_dir: str | Path, cfg: SynthConfig, progress=None) -> dict:
     """Write the dataset under ``out_dir``; returns a summary (version, scenes, samples, split sizes)."""
     out = Path(out_dir)
     split = scene_names(cfg)
-    names = sorted(n for members in split.values() for n in members)
+    split_of = {n: s for s, members in split.items() for n in members}
+    names = sorted(split_of)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(cfg, i, name, str(out)) for i, name in enumerate(names)]
+    jobs = [(cfg.for_split(split_of[name]), i, name, str(out)) for i, name in enumerate(names)]
     results = []
     if cfg.workers > 1 and len(jobs) > 1:
         with fork_pool(cfg.workers) as pool:
