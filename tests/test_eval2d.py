@@ -191,3 +191,105 @@ def boxes3d_stub():
     from lt3d.tables.schema import Frame
 
     return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.EGO, taxonomy=TAX.name)
+
+
+def test_eval2d_cli_takes_a_2d_only_gt_folder(tmp_path: Path, run_cli):
+    """A GT folder of cameras.parquet and gt2d.parquet alone, as eval2d's help says."""
+    cameras, gt2d, pred = random_case(12)
+    write_gt_dir(tmp_path / "gt2d_only", GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d))
+    assert sorted(p.name for p in (tmp_path / "gt2d_only").iterdir()) == ["cameras.parquet", "gt2d.parquet"]
+    from lt3d.tables.io import write_parquet
+
+    write_parquet(pred, tmp_path / "pred.parquet")
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt2d_only", "--pred", tmp_path / "pred.parquet", "-o",
+                           tmp_path / "out", "--no-plots")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
+    direct = evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, TAX).summary
+    assert summary["mean_ap"] == pytest.approx(direct["mean_ap"], abs=1e-12)
+    (tmp_path / "half").mkdir()
+    write_gt_dir(tmp_path / "half", GTDir(gt=None, frames=None, cameras=cameras))
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "half", "--pred", tmp_path / "pred.parquet", "-o",
+                           tmp_path / "o2")
+    assert code == 1 and "gt2d.parquet" in err and len(error_lines(err)) == 1 and not (tmp_path / "o2").exists()
+
+
+def _coco_files(tmp_path: Path, seed: int, raw_names: bool):
+    """A plain COCO dataset JSON (no sample tokens or cameras) and a results list of the same case."""
+    cameras, gt2d, pred = random_case(seed, ties=True)
+    keys = sorted(set(zip(cameras.data.column("sample_token").to_pylist(), cameras.data.column("camera").to_pylist())))
+    image_id = {k: 100 + i for i, k in enumerate(keys)}
+    raw = {v: k for k, v in TAX.category_map.items()} if raw_names else {}
+    cat_id = {c: 7 + k for k, c in enumerate(TAX.classes)}
+    categories = [{"id": i, "name": raw.get(c, c)} for c, i in cat_id.items()]
+
+    def rows(table):
+        xyxy = np.stack([table.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)
+        keys_ = zip(table.data.column("sample_token").to_pylist(), table.data.column("camera").to_pylist())
+        return [(image_id[k], cat_id[lab], [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])])
+                for k, lab, b in zip(keys_, table.data.column("label").to_pylist(), xyxy)]
+
+    anns = [{"id": i + 1, "image_id": im, "category_id": c, "bbox": b, "area": b[2] * b[3], "iscrowd": 0}
+            for i, (im, c, b) in enumerate(rows(gt2d))]
+    images = [{"id": i, "file_name": f"img{i}.jpg", "width": W, "height": H} for i in image_id.values()]
+    (tmp_path / "gt.json").write_text(json.dumps({"images": images, "annotations": anns, "categories": categories}))
+    scores = pred.col("score").astype(np.float64)
+    results = [{"image_id": im, "category_id": c, "bbox": b, "score": float(s)}
+               for (im, c, b), s in zip(rows(pred), scores)]
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    return categories
+
+
+@pytest.mark.parametrize("seed, raw_names", [(21, False), (22, True)])
+def test_eval2d_on_coco_json_files_equals_pycocotools_on_them(tmp_path: Path, run_cli, seed, raw_names):
+    """What a pycocotools user has: a COCO dataset JSON as --gt and a results list as --pred (tied
+    scores included; raw nuScenes category names mapped through the taxonomy). The oracle is
+    pycocotools' COCOeval on the very same two files."""
+    import_pycocotools()
+    import contextlib
+    import io
+
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    categories = _coco_files(tmp_path, seed, raw_names)
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt.json", "--pred", tmp_path / "results.json", "-o",
+                           tmp_path / "out", "--no-plots")
+    assert code == 0, err
+    ours = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO(str(tmp_path / "gt.json"))
+        ev = COCOeval(gt, gt.loadRes(str(tmp_path / "results.json")), "bbox")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    assert ours["mean_ap"] == pytest.approx(ev.stats[0], abs=1e-6)
+    assert ours["mean_ap50"] == pytest.approx(ev.stats[1], abs=1e-6)
+    precision = ev.eval["precision"][:, :, :, 0, 2]
+    checked = 0
+    for k, cat in enumerate(sorted(categories, key=lambda c: c["id"])):
+        if (precision[:, :, k] > -1).any():
+            label = TAX.category_map.get(cat["name"], cat["name"]) if raw_names else cat["name"]
+            assert ours["ap"][label] == pytest.approx(float(np.mean(precision[:, :, k])), abs=1e-6), label
+            checked += 1
+    assert checked >= 5
+
+
+def test_coco_ground_truth_refusals(tmp_path: Path, run_cli):
+    _coco_files(tmp_path, 23, False)
+    doc = json.loads((tmp_path / "gt.json").read_text())
+    doc["annotations"][0]["iscrowd"] = 1
+    (tmp_path / "crowd.json").write_text(json.dumps(doc))
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "crowd.json", "--pred", tmp_path / "results.json", "-o",
+                           tmp_path / "o")
+    assert code == 1 and "crowd" in err and len(error_lines(err)) == 1 and not (tmp_path / "o").exists()
+    doc = json.loads((tmp_path / "gt.json").read_text())
+    for c in doc["categories"]:
+        c["name"] = "person"
+    (tmp_path / "person.json").write_text(json.dumps(doc))
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "person.json", "--pred", tmp_path / "results.json", "-o",
+                           tmp_path / "o")
+    assert code == 1 and "none of the categories" in err and not (tmp_path / "o").exists()
+    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt.json", "--pred", tmp_path / "results.json", "-o",
+                           tmp_path / "o", "--image-map", tmp_path / "gt.json")
+    assert code == 1 and "--image-map" in err

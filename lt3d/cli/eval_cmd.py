@@ -209,8 +209,11 @@ def eval_command(
 
 @app.command("eval2d")
 def eval2d_command(
-    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with cameras.parquet and gt2d.parquet (from `lt3d-fuse gt`).")],
-    pred: Annotated[Path, typer.Option("--pred", help="Predictions: a Boxes2D Parquet table.")],
+    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with cameras.parquet and gt2d.parquet (from `lt3d-fuse gt`; "
+                                     "gt.parquet is not needed), or a COCO dataset JSON (images, annotations, categories).")],
+    pred: Annotated[Path, typer.Option("--pred", help="Predictions: a Boxes2D Parquet table, or a COCO results JSON "
+                                       "([{image_id, category_id, bbox, score}]) whose image ids are those of a COCO "
+                                       "--gt or of --image-map.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics_summary.json and PR plots.")],
     *,
     taxonomy: Annotated[str, typer.Option(help="Taxonomy of the labels (its classes and groups).")] = "nuscenes-lt3d",
@@ -223,6 +226,9 @@ def eval2d_command(
         help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
     allow_missing_samples: Annotated[bool, typer.Option(
         help="Treat GT samples absent from the predictions as empty (refused by default).")] = False,
+    image_map: Annotated[Optional[Path], typer.Option(
+        help="For a COCO results --pred with a GT_DIR: image id -> sample token and camera (a JSON map, or a COCO "
+             "dataset file with 'images').")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
     """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
@@ -241,8 +247,27 @@ def eval2d_command(
         raise LT3DError(f"{output}: exists and is not a folder")
     tax = load_taxonomy(taxonomy)
     start = time.time()
-    gt_dir = read_gt_dir(gt)
-    predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
+    coco_gt = gt.suffix.lower() == ".json"
+    if coco_gt:
+        from lt3d.convert.coco import read_coco_ground_truth
+
+        gt_dir = read_coco_ground_truth(gt, taxonomy)
+    else:
+        gt_dir = read_gt_dir(gt, two_d_only=True)
+    if pred.suffix.lower() == ".json":
+        from lt3d.convert.coco import read_coco_detections
+
+        if coco_gt and image_map is not None:
+            raise LT3DError("--image-map: a COCO --gt already maps its image ids; give one or the other")
+        predictions = read_coco_detections(pred, taxonomy, image_map=gt if coco_gt else image_map,
+                                           plain_images=coco_gt)
+        # A COCO results list cannot list an image without detections: as pycocotools does, an
+        # image it does not mention has none (the summary counts them: missing_samples).
+        allow_missing_samples = True
+    else:
+        if image_map is not None:
+            raise LT3DError("--image-map applies to a COCO results --pred only")
+        predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
     report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap,
                          allow_missing_samples=allow_missing_samples)
     with atomic_output_dir(output) as tmp:

@@ -24,7 +24,7 @@ import numpy as np
 from lt3d.convert.boxes2d import finish_boxes2d, labels_from_ids
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.tables.schema import TableKind
-from lt3d.tables.table import Table
+from lt3d.tables.table import Table, table_from_columns
 from lt3d.taxonomy import load_taxonomy
 
 _CAMERA_IN_PATH = re.compile(r"(?:^|/)(CAM_[A-Z_]+|ring_[a-z_]+|stereo_[a-z_]+)(?:/|__|$)")
@@ -39,27 +39,36 @@ def _load(path: Path, what: str):
         raise LT3DError(f"{path}: not a readable {what} JSON ({exc})") from None
 
 
-def _image_key(image: dict, where: str) -> tuple[str, str]:
-    """(sample token, camera) of a COCO ``images`` entry."""
+# The camera of an image in a plain COCO dataset, which knows no sample tokens or cameras: each
+# image is its own sample (token ``coco-<image id>``) seen by this one camera.
+PLAIN_COCO_CAMERA = "image"
+
+
+def _image_key(image: dict, where: str, plain: bool = False) -> tuple[str, str]:
+    """(sample token, camera) of a COCO ``images`` entry; with ``plain``, an image that names
+    neither is sample ``coco-<id>`` of camera ``image``."""
     token = image.get("sample_token", image.get("token"))
     camera = image.get("camera", image.get("cam_name"))
     if camera is None and isinstance(image.get("file_name"), str):
         found = _CAMERA_IN_PATH.search(image["file_name"])
         camera = found.group(1) if found else None
+    if plain and token is None and camera is None:
+        return f"coco-{image.get('id')}", PLAIN_COCO_CAMERA
     if not isinstance(token, str) or not isinstance(camera, str):
         raise LT3DError(f"{where}: image {image.get('id')!r} names no sample token and camera (expected "
                         "'sample_token'/'token' and 'camera'/'cam_name', or a CAM_* folder in 'file_name')")
     return token, camera
 
 
-def _image_map(doc, where: str) -> tuple[dict, dict | None]:
-    """({image id: (token, camera)}, {category id: name} or None) from a map or a COCO dataset."""
+def _image_map(doc, where: str, plain: bool = False) -> tuple[dict, dict | None]:
+    """({image id: (token, camera)}, {category id: name} or None) from a map or a COCO dataset
+    (``plain``: images of a plain COCO dataset become their own samples, ``_image_key``)."""
     if isinstance(doc, dict) and isinstance(doc.get("images"), list):
         images = {}
         for image in doc["images"]:
             if not isinstance(image, dict) or "id" not in image:
                 raise LT3DError(f"{where}: an 'images' entry is not an object with an 'id'")
-            images[image["id"]] = _image_key(image, where)
+            images[image["id"]] = _image_key(image, where, plain)
         categories = None
         if isinstance(doc.get("categories"), list):
             categories = {c["id"]: c["name"] for c in doc["categories"] if isinstance(c, dict) and "id" in c}
@@ -78,8 +87,14 @@ def _image_map(doc, where: str) -> tuple[dict, dict | None]:
                     "dataset with 'images'")
 
 
-def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", image_map: str | Path | None = None
-                         ) -> Table:
+def taxonomy_label(name: str, tax, unknown: str = "") -> str:
+    """A COCO category name as a class of ``tax``: itself, or what the taxonomy's category map maps
+    a raw dataset category to; ``unknown`` for a name that is neither (the taxonomy drops it)."""
+    return name if name in tax.classes else tax.category_map.get(name, unknown)
+
+
+def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", image_map: str | Path | None = None,
+                         *, plain_images: bool = False) -> Table:
     """Read COCO-style 2D detections into a validated Boxes2D table (see the module docstring).
 
     Raises:
@@ -93,7 +108,7 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
         raise LT3DError(f"{path}: not COCO detections (a list of detections, or an object with 'annotations')")
     images, categories = _image_map(doc, str(path)) if isinstance(doc, dict) else ({}, None)
     if image_map is not None:
-        mapped, mapped_categories = _image_map(_load(Path(image_map), "image map"), str(image_map))
+        mapped, mapped_categories = _image_map(_load(Path(image_map), "image map"), str(image_map), plain_images)
         images = {**images, **mapped}
         categories = categories or mapped_categories
     # Image ids are ints in COCO files and strings in JSON object keys: match either way.
@@ -125,7 +140,10 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
         unknown = sorted({str(c) for c in cat_ids if c not in categories})
         if unknown:
             raise LT3DError(f"{path}: category id(s) {summarise_items(unknown)} are not in the file's categories")
-        labels = np.asarray([categories[c] for c in cat_ids], dtype=object)
+        # raw dataset categories (human.pedestrian.adult, ...) through the taxonomy's category map;
+        # a name that is neither a class nor mapped stays as it is, and the label check names it
+        tax = load_taxonomy(taxonomy)
+        labels = np.asarray([taxonomy_label(categories[c], tax, unknown=categories[c]) for c in cat_ids], dtype=object)
     else:
         labels = labels_from_ids(np.asarray(cat_ids, dtype=np.int64), taxonomy, str(path))
     cols = {"sample_token": np.asarray(tokens, dtype=object), "camera": np.asarray(cams, dtype=object),
@@ -162,3 +180,70 @@ def write_coco(table: Table, path: str | Path) -> None:
     from lt3d.files import write_text
 
     write_text(path, json.dumps(to_coco(table)))
+
+
+def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):
+    """A COCO dataset JSON (``images`` with ``width``/``height``, ``annotations``, ``categories``)
+    as a 2D GT folder: ``GTDir(gt=None, frames=None, cameras=..., gt2d=...)`` for ``evaluate_2d``.
+
+    An image that names a sample token and camera (mmdetection3d's nuScenes files, ours) keeps
+    them; a plain COCO image is sample ``coco-<id>`` of camera ``image``. Category names are the
+    taxonomy's classes or raw categories its ``category_map`` maps; annotations of categories it
+    drops are dropped. Crowd annotations (``iscrowd: 1``), which pycocotools treats as ignore
+    regions, are refused: this evaluator has no ignore regions.
+    """
+    from lt3d.data.frames import cameras_table
+    from lt3d.tables.gt_dir import GTDir
+
+    path = Path(path)
+    doc = _load(path, "COCO ground truth")
+    if not (isinstance(doc, dict) and isinstance(doc.get("images"), list) and isinstance(doc.get("annotations"), list)
+            and isinstance(doc.get("categories"), list)):
+        raise LT3DError(f"{path}: not a COCO dataset (an object with 'images', 'annotations' and 'categories')")
+    images, categories = _image_map(doc, str(path), plain=True)
+    tax = load_taxonomy(taxonomy)
+    names = {cid: taxonomy_label(name, tax) for cid, name in (categories or {}).items()}
+    sizes = []
+    for image in doc["images"]:
+        w, h = image.get("width"), image.get("height")
+        if not (isinstance(w, (int, float)) and isinstance(h, (int, float)) and w > 0 and h > 0):
+            raise LT3DError(f"{path}: image {image.get('id')!r} has no positive 'width' and 'height'")
+        sizes.append((w, h))
+    keys = [images[image["id"]] for image in doc["images"]]
+    if len(set(keys)) != len(keys):
+        raise LT3DError(f"{path}: two images name the same sample token and camera")
+    n = len(keys)
+    cameras = cameras_table([k[0] for k in keys], [k[1] for k in keys], np.asarray(sizes).reshape(-1, 2),
+                            np.tile(np.eye(3), (n, 1, 1)), np.tile(np.eye(4), (n, 1, 1)), None,
+                            {"tool": "convert", "from": "coco", "source": str(path)})
+    rows = {"sample_token": [], "camera": [], "label": [], "x1": [], "y1": [], "x2": [], "y2": []}
+    for i, ann in enumerate(doc["annotations"]):
+        ok = isinstance(ann, dict) and {"image_id", "category_id", "bbox"} <= set(ann)
+        bbox = ann.get("bbox") if ok else None
+        if not ok or not (isinstance(bbox, list) and len(bbox) == 4):
+            raise LT3DError(f"{path}: annotation {i} is not {{image_id, category_id, bbox: [x, y, w, h]}}")
+        if ann.get("iscrowd", 0):
+            raise LT3DError(f"{path}: annotation {i} is a crowd region (iscrowd 1); crowd regions are not supported")
+        if ann["image_id"] not in images:
+            raise LT3DError(f"{path}: annotation {i} names image {ann['image_id']!r}, which 'images' lacks")
+        if ann["category_id"] not in names:
+            raise LT3DError(f"{path}: annotation {i} names category {ann['category_id']!r}, which 'categories' lacks")
+        label = names[ann["category_id"]]
+        if not label:
+            continue
+        token, camera = images[ann["image_id"]]
+        x, y, w, h = (float(v) for v in bbox)
+        for key, value in zip(rows, (token, camera, label, x, y, x + w, y + h)):
+            rows[key].append(value)
+    if doc["annotations"] and not rows["label"]:
+        raise LT3DError(f"{path}: none of the categories ({summarise_items(sorted(set((categories or {}).values())))}) "
+                        f"is a class of taxonomy '{taxonomy}' or a raw category its category map maps")
+    cols = {k: np.asarray(v, dtype=object if k in ("sample_token", "camera", "label") else np.float64)
+            for k, v in rows.items()}
+    table = table_from_columns(cols, TableKind.BOXES2D, taxonomy=taxonomy,
+                               provenance=({"tool": "convert", "from": "coco", "source": str(path)},))
+    from lt3d.tables.validate import raise_if_problems, validate_arrow
+
+    _, problems = validate_arrow(table.data, TableKind.BOXES2D, str(path), tax, gt=True)
+    raise_if_problems(problems, str(path))
+    return GTDir(gt=None, frames=None, cameras=cameras, gt2d=table)

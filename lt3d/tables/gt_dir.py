@@ -18,18 +18,28 @@ GT2D_FILE = "gt2d.parquet"
 
 @dataclass(frozen=True)
 class GTDir:
-    gt: Table
+    """A GT_DIR's tables; ``gt`` is None only in a 2D-only folder (cameras and gt2d, for eval2d)."""
+
+    gt: Table | None
     frames: Table | None
     cameras: Table | None = None
     bike_racks: Table | None = None
     gt2d: Table | None = None
 
 
-def read_gt_dir(path: str | Path) -> GTDir:
-    """Read a GT_DIR. ``frames.parquet`` is required for global-frame GT."""
+def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
+    """Read a GT_DIR. ``frames.parquet`` is required for global-frame GT. With ``two_d_only``
+    (2D evaluation) a folder of ``cameras.parquet`` and ``gt2d.parquet`` alone is enough."""
     path = Path(path)
     if not path.is_dir():
-        raise LT3DError(f"{path}: not a GT folder (expected {GT_FILE} and {FRAMES_FILE} inside)")
+        expected = f"{CAMERAS_FILE} and {GT2D_FILE}" if two_d_only else f"{GT_FILE} and {FRAMES_FILE}"
+        raise LT3DError(f"{path}: not a GT folder (expected {expected} inside)")
+    if two_d_only and not (path / GT_FILE).is_file():
+        missing = [name for name in (CAMERAS_FILE, GT2D_FILE) if not (path / name).is_file()]
+        if missing:
+            raise LT3DError(f"{path}: a 2D GT folder needs {CAMERAS_FILE} and {GT2D_FILE}; missing {', '.join(missing)}")
+        return GTDir(gt=None, frames=None, cameras=read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS),
+                     gt2d=read_parquet(path / GT2D_FILE, TableKind.BOXES2D))
     if not (path / GT_FILE).is_file():
         raise LT3DError(f"{path}: missing {GT_FILE}")
     gt = read_parquet(path / GT_FILE, TableKind.BOXES3D)
