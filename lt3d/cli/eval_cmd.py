@@ -29,6 +29,15 @@ class Protocol(str, Enum):
     av2_lt3d = "av2-lt3d"
 
 
+class StrataKind(str, Enum):
+    lidar_points = "lidar-points"
+
+
+class StrataRule(str, Enum):
+    restrict = "restrict"
+    ignore = "ignore"
+
+
 class MaxBoxesPolicy(str, Enum):
     error = "error"
     truncate = "truncate"
@@ -160,6 +169,15 @@ def eval_command(
     bootstrap: BootstrapOpt = 0,
     seed: BootstrapSeedOpt = 0,
     ci: CiOpt = 0.95,
+    strata: Annotated[Optional[StrataKind], typer.Option(
+        help="lidar-points: AP per class and group for sparse and dense GT (each class split at its median "
+             "num_lidar_pts), under lt3d.strata.")] = None,
+    strata_rule: Annotated[Optional[StrataRule], typer.Option(
+        help="GT outside a stratum: restrict (cut both sides by distance; the --ranges default) or ignore (a "
+             "prediction near another stratum's GT is neither TP nor FP; applies to --ranges too) [default: "
+             "restrict for --ranges, ignore for --strata].")] = None,
+    details: Annotated[bool, typer.Option("--details", help="Write details.parquet: every evaluated box's match, "
+                                          "distance and TP/FP per threshold and LCA level.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
@@ -168,6 +186,7 @@ def eval_command(
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.bootstrap import check_bootstrap_options
+    from lt3d.eval.strata import check_strata_options
     from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
     from lt3d.files import atomic_output_dir
     from lt3d.plotting import PlotStyle
@@ -175,6 +194,7 @@ def eval_command(
     figures = plot_set(plots, no_plots)
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
     check_bootstrap_options(bootstrap, ci, seed)
+    check_strata_options(strata.value if strata else None, strata_rule.value if strata_rule else None)
     if output.exists() and not output.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
     gt_dir = read_gt_dir(gt)
@@ -190,13 +210,14 @@ def eval_command(
                       str(taxonomy) if taxonomy else None)
     predictions = labels_for_protocol(predictions, cfg, str(pred), cli=True)
     edges = parse_floats(ranges, "--ranges")
-    stages = 2 + int(bool(bootstrap)) + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
+    stages = 2 + int(bool(bootstrap)) + int(strata is not None) + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
                           allow_train_overlap=allow_train_overlap,
                           max_boxes_policy=max_boxes_policy.value, bootstrap=bootstrap, seed=seed, ci=ci,
-                          progress=say)
+                          strata=strata.value if strata else None,
+                          strata_rule=strata_rule.value if strata_rule else None, details=details, progress=say)
         report.summary["lt3d"]["protocol_inferred"] = why
         with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
             if figures != "none":

@@ -16,11 +16,14 @@ from lt3d.eval.bootstrap import (
     scene_bootstrap,
     scene_of_samples,
 )
+from lt3d.eval.calibration_error import calibration_block
 from lt3d.eval.config import TP_METRICS, EvalConfig, as_config
+from lt3d.eval.details import details_table
 from lt3d.eval.inputs import EvalInputs, gt_in_taxonomy, prepare_inputs, restrict_to_range_bin
 from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices, match_predictions
 from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
 from lt3d.eval.report import EvalReport
+from lt3d.eval.strata import check_strata_options, distance_strata_ignore, lidar_point_strata
 from lt3d.tables.provenance import check_training_overlap
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, require_table
@@ -160,6 +163,9 @@ def evaluate(
     bootstrap: int = 0,
     seed: int = 0,
     ci: float = 0.95,
+    strata: str | None = None,
+    strata_rule: str | None = None,
+    details: bool = False,
     progress: Progress | None = None,
 ) -> EvalReport:
     """Evaluate predictions against ground truth under one protocol.
@@ -185,6 +191,15 @@ def evaluate(
         seed: the bootstrap's random seed (two evaluations of one split with one seed draw the
             same scenes: ``lt3d.compare`` pairs on that).
         ci: the intervals' confidence level.
+        strata: "lidar-points": AP per class and group for sparse and dense objects (each class
+            split at its median in-box LiDAR point count), under ``lt3d["strata"]``.
+        strata_rule: how GT outside a stratum counts (``lt3d.eval.strata``): "restrict" (the
+            distance bins' default: both sides cut by ego distance) or "ignore" (a prediction
+            near another stratum's GT is neither TP nor FP; the lidar-points rule). "ignore"
+            applies to ``ranges_m`` too.
+        details: keep every evaluated box's match, distance and TP/FP per threshold and LCA level
+            (``report.box_details``, an Arrow table; ``report.write`` writes details.parquet;
+            ``lt3d.eval.details``).
         progress: called with a short message before each stage.
 
     Returns:
@@ -196,6 +211,7 @@ def evaluate(
     start = time.time()
     edges = None if ranges_m is None else _range_edges(ranges_m)
     check_bootstrap_options(bootstrap, ci, seed)
+    check_strata_options(strata, strata_rule)
     for name, value in (("gt", gt), ("pred", pred)):
         require_table(value, name, "evaluate", TableKind.BOXES3D)
     require_table(frames, "frames", "evaluate", TableKind.FRAMES, optional=True)
@@ -218,6 +234,8 @@ def evaluate(
     lt3d = _lt3d_block(cm, cfg)
     lt3d["num_objects"] = _object_counts(gt, inputs, cfg)
     lt3d["group_definition"] = {g: list(members) for g, members in cfg.taxonomy.groups.items()}
+    lt3d["calibration"] = calibration_block(inputs, cfg, matched)
+    box_details = details_table(gt, inputs, cfg, matched) if details else None
     replicates = None
     if bootstrap:
         draws = SceneDraws.draw(tuple(scene_of_sample.values()), bootstrap, seed)
@@ -227,7 +245,15 @@ def evaluate(
         say("confusion matrices")
         lt3d["confusion"] = confusion_matrices(inputs, cfg)
     if edges is not None:
-        lt3d["per_range"], lt3d["per_range_mean_ap"] = _per_range(inputs, cfg, edges, say)
+        if strata_rule == "ignore":
+            say("distance bins (ignore rule)")
+            lt3d["per_range"], lt3d["per_range_mean_ap"] = distance_strata_ignore(inputs, cfg, edges)
+        else:
+            lt3d["per_range"], lt3d["per_range_mean_ap"] = _per_range(inputs, cfg, edges, say)
+        lt3d["per_range_rule"] = strata_rule or "restrict"
+    if strata == "lidar-points":
+        say("lidar-point strata")
+        lt3d["strata"] = {"lidar-points": lidar_point_strata(gt, inputs, cfg)}
     lt3d["training_overlap"] = overlap
     lt3d["protocol_inferred"] = inferred
     summary["lt3d"] = lt3d
@@ -246,9 +272,10 @@ def evaluate(
     summary["meta"] = dict(results_meta) if isinstance(results_meta, dict) else {}
     summary["lt3d"]["counts"] = {"num_samples": len(inputs.sample_tokens), "num_gt_evaluated": len(inputs.gt),
                                  "num_pred_evaluated": len(inputs.pred)}
-    details = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
+    curves = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
     hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
-    return EvalReport(summary=summary, details=details, hier_details=hier, config=cfg, replicates=replicates)
+    return EvalReport(summary=summary, details=curves, hier_details=hier, config=cfg, replicates=replicates,
+                      box_details=box_details)
 
 
 def _object_counts(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict[str, int | None]:

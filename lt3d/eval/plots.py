@@ -182,11 +182,38 @@ def plot_ap_vs_distance(report: ReportView, cfg: EvalConfig, out: Path, written:
     save_figure(fig, out / "ap_vs_distance", style, written)
 
 
+def plot_reliability(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
+                     style: PlotStyle = DEFAULT_STYLE) -> None:
+    """Reliability diagram per group: share of true positives (at the TP-error threshold) against
+    the mean score in each score bin, the diagonal, each bin's count and the group's ECE."""
+    block = report.summary["lt3d"].get("calibration")
+    if block is None:
+        return
+    plt = pyplot()
+    groups = block["groups"]
+    fig, axes = plt.subplots(1, len(groups), figsize=(3.2 * len(groups), 3.4), squeeze=False, sharey=True)
+    width = 1.0 / block["bins"]
+    centres = (np.arange(block["bins"]) + 0.5) * width
+    for ax, (group, r) in zip(axes[0], groups.items()):
+        accuracy = np.nan_to_num(np.asarray(r["accuracy"], dtype=float))
+        ax.bar(centres, accuracy, width * 0.9, color="C0", label="share TP")
+        ax.plot([0, 1], [0, 1], "--", color="0.4", linewidth=0.8, label="calibrated")
+        for x, n in zip(centres, r["count"]):
+            if n:
+                ax.text(x, 0.02, str(n), rotation=90, ha="center", va="bottom", fontsize=6, color="white")
+        ece = "n/a" if r["ece"] != r["ece"] else f"{r['ece']:.3f}"
+        ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="score", title=f"{group}: ECE {ece} ({r['num_pred']} det.)")
+    axes[0][0].set_ylabel(f"share of TPs (match within {block['threshold_m']:g} m)")
+    legend_outside(axes[0][-1])
+    fig.suptitle(_title(cfg, "score calibration"), fontsize=9)
+    save_figure(fig, out / "reliability", style, written)
+
+
 def write_plots(report: ReportView, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True, *,
                 plot_format: str = "png", dpi: int = 150) -> list[Path]:
     """The plots into ``out_dir``; returns the written paths. ``per_class=False`` leaves out the
     per-class PR and TP-error curves (two figures per class, most of the cost) and keeps the
-    summary set: AP per class and group, confusion, AP vs distance."""
+    summary set: AP per class and group, confusion, AP vs distance, the reliability diagram."""
     out = Path(out_dir)
     style = PlotStyle(plot_format, dpi)
     written: list[Path] = []
@@ -196,4 +223,5 @@ def write_plots(report: ReportView, cfg: EvalConfig, out_dir: str | Path, per_cl
     plot_ap_bars(report, cfg, out, written, style)
     plot_confusion(report, out, written, style)
     plot_ap_vs_distance(report, cfg, out, written, style)
+    plot_reliability(report, cfg, out, written, style)
     return written

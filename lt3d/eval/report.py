@@ -29,6 +29,8 @@ class EvalReport:
     config: Any = field(default=None, repr=False, compare=False)  # the EvalConfig it was scored under
     # lt3d.eval.bootstrap.Replicates when evaluated with bootstrap=N: every replicate's figures
     replicates: Any = field(default=None, repr=False, compare=False)
+    # pyarrow.Table of every evaluated box's match (evaluate(..., details=True)): details.parquet
+    box_details: Any = field(default=None, repr=False, compare=False)
 
     @property
     def mean_ap(self) -> float:
@@ -130,8 +132,8 @@ class EvalReport:
 
     def write(self, out_dir: str | Path, *, plots: str = "none", plot_format: str = "png",
               dpi: int = 150) -> list[Path]:
-        """Write metrics_summary.json, metrics_details.json and (with hierarchical levels)
-        metrics_details_lca.json, each atomically, and with ``plots`` ("summary" or "all", as
+        """Write metrics_summary.json, metrics_details.json, (with hierarchical levels)
+        metrics_details_lca.json and (evaluated with ``details=True``) details.parquet, each atomically, and with ``plots`` ("summary" or "all", as
         ``lt3d-fuse eval --plots``) the figures under ``plots/``; returns the paths."""
         from lt3d.files import write_text
 
@@ -145,7 +147,14 @@ class EvalReport:
         write_text(paths[1], self.details_json())
         if self.hier_details:
             paths.append(out / "metrics_details_lca.json")
-            write_text(paths[2], self.lca_details_json())
+            write_text(paths[-1], self.lca_details_json())
+        if self.box_details is not None:
+            import pyarrow.parquet as pq
+
+            from lt3d.files import atomic_write_bytes
+
+            paths.append(out / "details.parquet")
+            atomic_write_bytes(paths[-1], lambda tmp: pq.write_table(self.box_details, tmp))
         if plots != "none":
             paths += self.plot(out / "plots", plots=plots, plot_format=plot_format, dpi=dpi)
         return paths
