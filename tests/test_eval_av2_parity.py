@@ -122,3 +122,98 @@ def test_av2_published_reference_results(av2_root, detections, ground_truth, exp
     ours = evaluate_av2(gt, pred, ("REGULAR_VEHICLE",))["AVERAGE_METRICS"]
     for metric, value in expected.items():
         assert ours[metric] == pytest.approx(value, abs=5e-4), f"{detections} {metric}: ours {ours[metric]}, av2 {value}"
+
+
+def _real_av2_case(av2_root, seed: int):
+    """The real AV2 val logs (with their maps) as a GT_DIR, and detections of their GT: jittered
+    boxes (some moved by metres, so they cross the ROI's edge), duplicates, and false positives
+    scattered up to 60 m around the ego, many of them off the drivable area."""
+    from lt3d.data.av2 import AV2Dataset
+
+    gt_dir = AV2Dataset(av2_root / "sensor", "val").gt_tables()
+    gt = gt_dir.gt
+    rng = np.random.default_rng(seed)
+    n = len(gt)
+    keep = rng.random(n) < 0.8
+    pred = gt.filter(keep)
+    m = len(pred)
+    shift = np.where(rng.random(m) < 0.2, 4.0, 0.4)
+    pred = pred.with_column("x", pred.col("x") + rng.normal(0, 1, m) * shift)
+    pred = pred.with_column("y", pred.col("y") + rng.normal(0, 1, m) * shift)
+    pred = pred.with_column("score", rng.random(m))
+    fp = gt.take(rng.integers(0, n, n // 2))
+    k = len(fp)
+    fp = fp.with_column("x", rng.uniform(-60, 60, k)).with_column("y", rng.uniform(-60, 60, k))
+    fp = fp.with_column("score", rng.random(k) * 0.6)
+    from lt3d.tables.table import Table as T
+
+    pred = T.concat([pred, fp])
+    from dataclasses import replace
+
+    return gt_dir, replace(pred, samples=gt.samples)
+
+
+def test_roi_mask_equals_av2_on_the_real_logs(av2_root):
+    """Box by box: our region-of-interest mask equals av2's ``compute_objects_in_roi_mask`` with
+    the log's own map (``ArgoverseStaticMap.from_map_dir(..., build_raster=True)``) and pose, for
+    the GT and the detections of both real logs (hundreds of them at the ROI's edge)."""
+    import_av2()
+    from av2.evaluation.detection.utils import compute_objects_in_roi_mask
+    from av2.map.map_api import ArgoverseStaticMap
+    from av2.utils.io import read_city_SE3_ego
+
+    from lt3d.eval.av2_roi import RoiRaster, roi_mask
+    from lt3d.data.av2_map import polygons_from_table
+
+    gt_dir, pred = _real_av2_case(av2_root, 0)
+    assert gt_dir.roi is not None
+    rasters = {log: RoiRaster.from_polygons(p) for log, p in polygons_from_table(gt_dir.roi).items()}
+    val = av2_root / "sensor" / "val"
+    checked = 0
+    for table in (gt_dir.gt, pred):
+        ours = roi_mask(table, gt_dir.frames, rasters)
+        arrow = boxes_to_av2_arrow(table).to_pandas()
+        cols = ["tx_m", "ty_m", "tz_m", "length_m", "width_m", "height_m", "qw", "qx", "qy", "qz"]
+        for log in arrow["log_id"].unique():
+            avm = ArgoverseStaticMap.from_map_dir(val / log / "map", build_raster=True)
+            poses = read_city_SE3_ego(val / log)
+            for stamp in arrow.loc[arrow["log_id"] == log, "timestamp_ns"].unique():
+                rows = np.flatnonzero(((arrow["log_id"] == log) & (arrow["timestamp_ns"] == stamp)).to_numpy())
+                theirs = compute_objects_in_roi_mask(arrow.iloc[rows][cols].to_numpy().astype(float),
+                                                     poses[int(stamp)], avm)
+                assert np.array_equal(ours[rows], theirs), (log, stamp)
+                checked += len(rows)
+    assert checked == len(gt_dir.gt) + len(pred)
+    inside = roi_mask(pred, gt_dir.frames, rasters)
+    assert 0.2 < inside.mean() < 0.95  # both sides of the edge are exercised
+
+
+def test_av2_metrics_with_roi_match_av2_on_the_real_logs(av2_root):
+    """``eval --protocol av2-lt3d`` with the GT_DIR's roi.parquet equals av2 0.3.6's own
+    ``evaluate(..., eval_only_roi_instances=True, dataset_dir=...)`` per class (after av2's
+    3-decimal rounding, to 1e-9), and differs from the unpruned figures."""
+    av2_eval = import_av2()
+    from av2.evaluation.detection.utils import DetectionCfg
+
+    from lt3d.taxonomy import load_taxonomy
+
+    gt_dir, pred = _real_av2_case(av2_root, 1)
+    classes = load_taxonomy("av2").classes
+    report = evaluate(gt_dir.gt, pred, "av2-lt3d", frames=gt_dir.frames, roi=gt_dir.roi)
+    ours = report.summary["av2"]
+    dts = boxes_to_av2_arrow(pred).to_pandas()
+    gts = boxes_to_av2_arrow(gt_dir.gt).to_pandas()
+    gts["score"] = -1.0
+    cfg = DetectionCfg(categories=classes, eval_only_roi_instances=True, dataset_dir=av2_root / "sensor" / "val",
+                       max_range_m=50.0)
+    _, _, metrics = av2_eval.evaluate(dts, gts, cfg, n_jobs=1)
+    with_gt = [c for c in classes if metrics.loc[c, "AP"] > 0]
+    assert len(with_gt) >= 4
+    for name in [*classes, "AVERAGE_METRICS"]:
+        for col in ("AP", "ATE", "ASE", "AOE", "CDS"):
+            a, b = ours[name][col], float(metrics.loc[name, col])
+            assert abs(a - b) < 1e-9, f"{name} {col}: ours {a} av2 {b}"
+    unpruned = evaluate(gt_dir.gt, pred, "av2-lt3d", frames=gt_dir.frames).summary["av2"]
+    assert unpruned != ours
+    block = report.summary["lt3d"]["roi"]
+    assert block["gt_kept"] < block["gt_total"] and block["pred_kept"] < block["pred_total"]

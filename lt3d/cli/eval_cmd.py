@@ -178,6 +178,8 @@ def eval_command(
              "restrict for --ranges, ignore for --strata].")] = None,
     details: Annotated[bool, typer.Option("--details", help="Write details.parquet: every evaluated box's match, "
                                           "distance and TP/FP per threshold and LCA level.")] = False,
+    no_roi: Annotated[bool, typer.Option("--no-roi", help="av2-lt3d: score every box, not only those in av2's region "
+                                         "of interest (applied by default when the GT_DIR has roi.parquet).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
@@ -210,14 +212,19 @@ def eval_command(
                       str(taxonomy) if taxonomy else None)
     predictions = labels_for_protocol(predictions, cfg, str(pred), cli=True)
     edges = parse_floats(ranges, "--ranges")
-    stages = 2 + int(bool(bootstrap)) + int(strata is not None) + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
+    roi = gt_dir.roi if cfg.av2_metrics and not no_roi else None
+    if cfg.av2_metrics and not no_roi and gt_dir.roi is None:
+        typer.echo(f"eval: no region-of-interest pruning: {gt} has no roi.parquet (export the GT with "
+                   "`lt3d-fuse gt --av2-root` to score as LT3D and av2's defaults do)", err=True)
+    stages = 2 + int(bool(bootstrap)) + int(strata is not None) + int(roi is not None) + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
                           ranges_m=edges, allow_missing_samples=allow_missing_samples,
                           allow_train_overlap=allow_train_overlap,
                           max_boxes_policy=max_boxes_policy.value, bootstrap=bootstrap, seed=seed, ci=ci,
                           strata=strata.value if strata else None,
-                          strata_rule=strata_rule.value if strata_rule else None, details=details, progress=say)
+                          strata_rule=strata_rule.value if strata_rule else None, details=details, roi=roi,
+                          progress=say)
         report.summary["lt3d"]["protocol_inferred"] = why
         with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
             if figures != "none":

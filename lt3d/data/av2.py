@@ -66,7 +66,9 @@ class AV2Dataset:
             logs: logs to export (default: all of the split).
             only_with_lidar: keep only sweeps whose LiDAR file is present.
         """
-        boxes, frames, cameras = [], [], []
+        from lt3d.data.av2_map import drivable_area_polygons, roi_table
+
+        boxes, frames, cameras, polygons = [], [], [], {}
         for log_id in logs or self.logs:
             log = self.log_dir(log_id)
             ann = _read(log / "annotations.feather")
@@ -80,13 +82,16 @@ class AV2Dataset:
             cams = self._cameras(log_id, stamps)
             if cams is not None:
                 cameras.append(cams)
+            areas = drivable_area_polygons(log)
+            if areas:
+                polygons[log_id] = areas
         from lt3d.tables.table import Table as T
 
         gt = T.concat(boxes)
         all_frames = T.concat(frames)
         gt = T(gt.data, gt.kind, gt.frame, gt.taxonomy, ({"tool": "gt", "av2_root": str(self.root)},),
                tuple(all_frames.col("sample_token").astype(str)))
-        return GTDir(gt, all_frames, T.concat(cameras) if cameras else None)
+        return GTDir(gt, all_frames, T.concat(cameras) if cameras else None, roi=roi_table(polygons) if polygons else None)
 
     def _frames(self, log_id: str, stamps: np.ndarray) -> Table:
         path = self.log_dir(log_id) / "city_SE3_egovehicle.feather"

@@ -75,22 +75,28 @@ def _sweep_keys(table: Table) -> tuple[np.ndarray, np.ndarray]:
     return parts[:, 0], ts
 
 
-def _evaluated_gt(gt: Table, group: np.ndarray, n_groups: int, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+def _evaluated_gt(gt: Table, group: np.ndarray, n_groups: int, max_range_m: float,
+                  in_roi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """GT rows evaluated (in range, with points, of an evaluated class) grouped by sweep x class,
     and the (G+1,) group offsets into them."""
     xyz = np.stack([gt.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
     pts = gt.col("num_lidar_pts").astype(np.int64) if gt.has("num_lidar_pts") else np.ones(len(gt), np.int64)
-    rows = np.flatnonzero((np.linalg.norm(xyz, axis=1) < max_range_m) & (pts > 0) & (group >= 0))
+    keep = (np.linalg.norm(xyz, axis=1) < max_range_m) & (pts > 0) & (group >= 0)
+    if in_roi is not None:
+        keep &= in_roi
+    rows = np.flatnonzero(keep)
     rows = rows[np.argsort(group[rows], kind="stable")]
     offsets = np.r_[0, np.cumsum(np.bincount(group[rows], minlength=n_groups))].astype(np.int64)
     return rows, offsets
 
 
-def _ranked_detections(pred: Table, group: np.ndarray, max_range_m: float, cap: int):
+def _ranked_detections(pred: Table, group: np.ndarray, max_range_m: float, cap: int, in_roi: np.ndarray | None = None):
     """Detections in av2's order and which of them are evaluated.
 
     av2 sorts by (log_id, timestamp_ns, category), then by score inside each sweep x category, and
-    in each group evaluates in-range detections up to the first one past the cap.
+    in each group evaluates in-range detections up to the first one past the cap; with ROI
+    pruning, of those only the ones in the ROI (the cap counts in-range detections, in the ROI or
+    not: av2 applies it after, and independently of, the ROI mask).
 
     Returns:
         frame_order (N,) the (log, timestamp, category) order; ranked (N,) the per-group score order;
@@ -113,6 +119,8 @@ def _ranked_detections(pred: Table, group: np.ndarray, max_range_m: float, cap: 
     first_over = np.full(seg.max() + 1, np.iinfo(np.int64).max)
     np.minimum.at(first_over, seg[over], np.flatnonzero(over))
     evaluated = in_range & (np.arange(len(ranked)) < first_over[seg]) & (grp >= 0)
+    if in_roi is not None:
+        evaluated &= in_roi[ranked]
     return frame_order, ranked, evaluated
 
 
@@ -135,13 +143,16 @@ def _tp_errors(dt_xyz, gt_xyz, dt_lwh, gt_lwh, dt_q, gt_q) -> np.ndarray:
 
 
 def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: float = 50.0,
-                 max_dets_per_class: int = 100) -> dict[str, dict[str, float]]:
+                 max_dets_per_class: int = 100, gt_in_roi: np.ndarray | None = None,
+                 pred_in_roi: np.ndarray | None = None) -> dict[str, dict[str, float]]:
     """AV2 metrics per class plus ``AVERAGE_METRICS`` (rounded to 3 decimals, as av2 does).
 
     Args:
         gt: Boxes3D ground truth, ego frame; ``num_lidar_pts`` holds ``num_interior_pts``.
         pred: Boxes3D detections, ego frame.
         classes: the categories evaluated (AV2's 26).
+        gt_in_roi, pred_in_roi: (N,) bool over each table's rows, the boxes in the region of
+            interest (``lt3d.eval.av2_roi.roi_mask``): av2's ``eval_only_roi_instances``.
     """
     cls_index = {c: i for i, c in enumerate(classes)}
     sweeps: dict[str, int] = {}
@@ -155,9 +166,9 @@ def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: 
         return np.where(label >= 0, sweep * n_cls + label, -1)
 
     gt_group = group_ids(gt)
-    gt_rows, gt_offsets = _evaluated_gt(gt, gt_group, len(sweeps) * n_cls, max_range_m)
+    gt_rows, gt_offsets = _evaluated_gt(gt, gt_group, len(sweeps) * n_cls, max_range_m, gt_in_roi)
     dt_group = group_ids(pred)
-    frame_order, ranked, evaluated = _ranked_detections(pred, dt_group, max_range_m, max_dets_per_class)
+    frame_order, ranked, evaluated = _ranked_detections(pred, dt_group, max_range_m, max_dets_per_class, pred_in_roi)
     box = lambda t, rows: np.stack([t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")],  # noqa: E731
                                    axis=1).reshape(-1, 6)[rows]
     gt_box, dt_box = box(gt, gt_rows), box(pred, ranked)

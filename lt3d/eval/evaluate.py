@@ -166,6 +166,7 @@ def evaluate(
     strata: str | None = None,
     strata_rule: str | None = None,
     details: bool = False,
+    roi=None,
     progress: Progress | None = None,
 ) -> EvalReport:
     """Evaluate predictions against ground truth under one protocol.
@@ -200,6 +201,10 @@ def evaluate(
         details: keep every evaluated box's match, distance and TP/FP per threshold and LCA level
             (``report.box_details``, an Arrow table; ``report.write`` writes details.parquet;
             ``lt3d.eval.details``).
+        roi: AV2 only: each log's drivable-area polygons (``GTDir.roi``, roi.parquet of a GT_DIR
+            from ``lt3d-fuse gt --av2-root``). Both sides are then pruned to av2's region of
+            interest, as LT3D evaluated AV2 (``lt3d.eval.av2_roi``): the AV2 metrics reproduce av2's
+            ``eval_only_roi_instances=True``, and the LT3D figures score the boxes in the ROI.
         progress: called with a short message before each stage.
 
     Returns:
@@ -221,6 +226,13 @@ def evaluate(
         protocol, inferred = infer_protocol(gt, pred)
     cfg = as_config(protocol, "evaluate")
     pred = labels_for_protocol(pred, cfg, "predictions")
+    roi_masks = None
+    if roi is not None:
+        say_roi = progress or (lambda _msg: None)
+        say_roi("region of interest (AV2 drivable area, dilated 5 m)")
+        roi_masks, roi_block = _roi_masks(gt, pred, frames, roi)
+        gt_full, pred_full = gt, pred
+        gt, pred = gt.filter(roi_masks[0]), pred.filter(roi_masks[1])
     say = progress or (lambda _msg: None)
     say("checking and filtering inputs")
     inputs = prepare_inputs(gt, pred, cfg, frames, bike_racks, allow_missing_samples=allow_missing_samples,
@@ -259,12 +271,18 @@ def evaluate(
     summary["lt3d"] = lt3d
     if replicates is not None:
         summary["bootstrap"] = interval_block(replicates, cfg, ci, lt3d["num_objects"])
+    if roi_masks is not None:
+        summary["lt3d"]["roi"] = roi_block
     if cfg.av2_metrics:
         from lt3d.eval.av2_metric import evaluate_av2
 
         say("AV2 metrics")
-        summary["av2"] = evaluate_av2(gt, pred, cfg.class_names, max(cfg.class_range_m.values()),
-                                      cfg.av2_max_dets_per_class)
+        if roi_masks is None:
+            summary["av2"] = evaluate_av2(gt, pred, cfg.class_names, max(cfg.class_range_m.values()),
+                                          cfg.av2_max_dets_per_class)
+        else:  # av2 caps the in-range detections before the ROI mask: the unpruned tables, masked
+            summary["av2"] = evaluate_av2(gt_full, pred_full, cfg.class_names, max(cfg.class_range_m.values()),
+                                          cfg.av2_max_dets_per_class, *roi_masks)
     summary["eval_time"] = time.time() - start
     summary["cfg"] = cfg.serialize()
     # The devkit's ``meta`` is the results file's modality block; our counts go under ``lt3d``.
@@ -276,6 +294,23 @@ def evaluate(
     hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
     return EvalReport(summary=summary, details=curves, hier_details=hier, config=cfg, replicates=replicates,
                       box_details=box_details)
+
+
+def _roi_masks(gt: Table, pred: Table, frames: Table | None, roi) -> tuple[tuple[np.ndarray, np.ndarray], dict]:
+    """((GT in ROI, predictions in ROI), the report's ``lt3d["roi"]`` block)."""
+    from lt3d.data.av2_map import polygons_from_table
+    from lt3d.eval.av2_roi import RoiRaster, roi_mask
+
+    if frames is None:
+        raise LT3DError("roi: ROI pruning needs the frames table (each sweep's city pose)")
+    polygons = polygons_from_table(roi) if not isinstance(roi, dict) else roi
+    rasters = {log: RoiRaster.from_polygons(polys) for log, polys in polygons.items() if polys}
+    logs = sorted(set(np.asarray(frames.col("scene")).astype(str)))
+    masks = (roi_mask(gt, frames, rasters), roi_mask(pred, frames, rasters))
+    block = {"applied": True, "rule": "any of the 8 vertices in av2's ROI raster (drivable area dilated 5 m)",
+             "gt_kept": int(masks[0].sum()), "gt_total": len(gt), "pred_kept": int(masks[1].sum()),
+             "pred_total": len(pred), "logs_without_map": [log for log in logs if log not in rasters]}
+    return masks, block
 
 
 def _object_counts(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict[str, int | None]:

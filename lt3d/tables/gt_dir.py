@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import pyarrow as pa
+
 from lt3d.errors import LT3DError
 from lt3d.tables.io import read_parquet, write_parquet
 from lt3d.tables.schema import TableKind
@@ -14,6 +16,7 @@ from lt3d.tables.table import Table
 
 GT_FILE, FRAMES_FILE, CAMERAS_FILE, RACKS_FILE = "gt.parquet", "frames.parquet", "cameras.parquet", "bike_racks.parquet"
 GT2D_FILE = "gt2d.parquet"
+ROI_FILE = "roi.parquet"
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,8 @@ class GTDir:
     cameras: Table | None = None
     bike_racks: Table | None = None
     gt2d: Table | None = None
+    # AV2: each log's drivable-area polygons (lt3d.data.av2_map, roi.parquet), for ROI pruning
+    roi: pa.Table | None = None
 
 
 def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
@@ -49,7 +54,18 @@ def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
     cameras = read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS) if (path / CAMERAS_FILE).is_file() else None
     racks = read_parquet(path / RACKS_FILE, TableKind.BOXES3D) if (path / RACKS_FILE).is_file() else None
     gt2d = read_parquet(path / GT2D_FILE, TableKind.BOXES2D) if (path / GT2D_FILE).is_file() else None
-    return GTDir(gt=gt, frames=frames, cameras=cameras, bike_racks=racks, gt2d=gt2d)
+    roi = None
+    if (path / ROI_FILE).is_file():
+        import pyarrow.parquet as pq
+
+        from lt3d.data.av2_map import polygons_from_table
+
+        try:
+            roi = pq.read_table(path / ROI_FILE)
+        except (OSError, pa.ArrowException) as exc:
+            raise LT3DError(f"{path / ROI_FILE}: not a readable Parquet file ({str(exc).splitlines()[0]})") from None
+        polygons_from_table(roi, str(path / ROI_FILE))  # its columns checked here, before any work
+    return GTDir(gt=gt, frames=frames, cameras=cameras, bike_racks=racks, gt2d=gt2d, roi=roi)
 
 
 def write_gt_dir(out: str | Path, gt_dir: GTDir) -> list[Path]:
@@ -60,4 +76,11 @@ def write_gt_dir(out: str | Path, gt_dir: GTDir) -> list[Path]:
         if table is not None:
             write_parquet(table, out / name)
             written.append(out / name)
+    if gt_dir.roi is not None:
+        import pyarrow.parquet as pq
+
+        from lt3d.files import atomic_write_bytes
+
+        atomic_write_bytes(out / ROI_FILE, lambda tmp: pq.write_table(gt_dir.roi, tmp))
+        written.append(out / ROI_FILE)
     return written
