@@ -255,6 +255,16 @@ def kernels(args) -> None:
     print(f"  ours nuscenes-lt3d full report: {t_lt3d:.2f} s, mAP {report.mean_ap:.4f}, "
           f"peak RSS {rss_gib():.2f} GiB (before: {rss_before:.2f} GiB)")
     full_report_process(case, report.mean_ap, t_lt3d, args.repeats)
+    # The scene bootstrap at val scale: 40 keyframes a scene, as nuScenes has
+    scenes = np.array([f"scene-{i // 40:04d}" for i in range(len(case.frames))], dtype=object)
+    frames = case.frames.with_column("scene", scenes)
+    t0 = time.perf_counter()
+    boot = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=frames, bike_racks=case.bike_racks, bootstrap=1000)
+    t_boot = time.perf_counter() - t0
+    print(f"  the same report with 1000 scene-bootstrap replicates ({len(set(scenes))} scenes): {t_boot:.2f} s = "
+          f"{t_boot / t_lt3d:.1f}x the plain report (one pass over {len(case.pred)} ranked predictions x 4 "
+          f"thresholds x 3 LCA levels a replicate); All 95% {boot.ci('All')[0]:.4f}..{boot.ci('All')[1]:.4f}",
+          flush=True)
     nus = make_case(n_samples=args.samples, gt_per_sample=30, preds_per_sample=500, taxonomy="nuscenes", seed=1,
                     tie_fraction=0.05)
     cfg = load_config("nuscenes")
@@ -287,7 +297,8 @@ for path in sys.argv[1:]:
 
 def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int) -> None:
     """The same full report as a user runs it: the case written as a GT_DIR and a predictions
-    Parquet, then ``lt3d-fuse eval --protocol nuscenes-lt3d --no-plots`` in fresh processes."""
+    Parquet (ours, with declared samples, and the same table written by pandas, without lt3d's
+    metadata), then ``lt3d-fuse eval --protocol nuscenes-lt3d --no-plots`` in fresh processes."""
     from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables.io import write_parquet
 
@@ -316,6 +327,15 @@ def full_report_process(case, mean_ap: float, t_in_process: float, repeats: int)
               f"{t_cmd / t_in_process:.2f}", flush=True)
         print(f"  floor: a fresh Python reading the same {len(inputs)} Parquet inputs with pyarrow alone {t_read:.2f} s; "
               f"the report / that floor = {t_cmd / t_read:.2f}x (target <= 3x)", flush=True)
+        write_plain_parquet(case.pred, tmp / "plain.parquet")
+        plain_cmd = [*cmd[:5], str(tmp / "plain.parquet"), *cmd[6:]]
+        t_plain = float(np.median([timed_process([*plain_cmd, str(tmp / f"plain{r}")]) for r in range(repeats)]))
+        plain_inputs = [*inputs[:-1], str(tmp / "plain.parquet")]
+        t_read_plain = float(np.median([timed_process([sys.executable, "-c", READ_FLOOR, *plain_inputs])
+                                        for _ in range(repeats)]))
+        print(f"  the same report on the predictions as pandas writes them (no declared samples): {t_plain:.2f} s; "
+              f"its read floor {t_read_plain:.2f} s; report / floor = {t_plain / t_read_plain:.2f}x (target <= 3x)",
+              flush=True)
 
 
 # The floor of an `eval` of a GT_DIR and a predictions Parquet: the interpreter, the evaluator's
