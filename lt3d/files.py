@@ -39,6 +39,30 @@ def input_records(inputs: dict[str, str | Path | None]) -> dict[str, dict[str, s
     return out
 
 
+def check_file_output(output: str | Path, inputs: list, overwrite: bool, flag: str = "--overwrite") -> None:
+    """The output rules of every command that writes one file, checked before any work: never over
+    one of its ``inputs``, a folder where a file is asked for is refused, and an existing file is
+    replaced only with ``overwrite`` (``flag`` names the option in the message)."""
+    path = Path(output)
+    if path.is_dir():
+        raise LT3DError(f"cannot write {output}: it is an existing folder; give the output file's path")
+    refuse_overwriting_inputs(output, inputs)
+    refuse_existing_output(output, overwrite, flag)
+
+
+def check_report_folder(output: str | Path, overwrite: bool, flag: str = "--overwrite") -> None:
+    """The output rule of a report command (eval, eval2d, sweep, compare): a folder that holds
+    anything is refused unless ``overwrite``; then the report's files replace their namesakes and
+    everything else in the folder stays (``atomic_output_dir``). A file where the folder should
+    be is refused."""
+    path = Path(output)
+    if path.exists() and not path.is_dir():
+        raise LT3DError(f"{output}: exists and is not a folder")
+    if path.is_dir() and any(path.iterdir()) and not overwrite:
+        raise LT3DError(f"{output}: the folder is not empty; pass {flag} to replace the report's files in it, "
+                        "or choose another folder")
+
+
 def refuse_existing_output(output: str | Path, overwrite: bool, flag: str = "--overwrite") -> None:
     """An output file that already exists is refused unless ``overwrite``: a rerun with other
     settings must not silently replace an earlier result. (A folder where a file is asked for is
@@ -171,15 +195,28 @@ def atomic_output_dir(path: str | Path):
         tmp = Path(tmp)
         yield tmp
         if path.exists():
-            for entry in tmp.iterdir():
-                target = path / entry.name
-                if target.is_dir() and not target.is_symlink():
-                    shutil.rmtree(target)
-                os.replace(entry, target)
-            tmp.rmdir()
+            _merge_into(tmp, path)
+            shutil.rmtree(tmp, ignore_errors=True)
         else:
             os.chmod(tmp, umask_mode(directory=True))
             os.replace(tmp, path)
+
+
+def _merge_into(src: Path, dst: Path) -> None:
+    """Move ``src``'s files onto their namesakes under ``dst``, folder by folder: a subfolder of
+    ``dst`` (a report's ``plots/``) keeps the files that are not the new output's."""
+    for entry in src.iterdir():
+        target = dst / entry.name
+        if entry.is_dir() and not entry.is_symlink():
+            if target.is_dir() and not target.is_symlink():
+                _merge_into(entry, target)
+                continue
+            if target.exists() or target.is_symlink():
+                target.unlink()
+            os.chmod(entry, umask_mode(directory=True))
+        elif target.is_dir() and not target.is_symlink():
+            raise LT3DError(f"cannot write {target}: a folder is in the way of the report's file")
+        os.replace(entry, target)
 
 
 def write_text(path: str | Path, text: str) -> None:

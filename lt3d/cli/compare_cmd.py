@@ -40,7 +40,7 @@ def compare_command(
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval.bootstrap import check_bootstrap_options
     from lt3d.eval.compare import compare
-    from lt3d.files import atomic_output_dir
+    from lt3d.files import atomic_output_dir, check_report_folder
     from lt3d.plotting import PlotStyle
     from lt3d.tables.gt_dir import read_gt_dir
 
@@ -55,7 +55,7 @@ def compare_command(
         raise LT3DError(f"--names gives {len(name_list)} name(s) for {len(pred)} --pred tables")
     if name_list is None and len({p.stem for p in pred}) == len(pred):
         name_list = [p.stem for p in pred]  # the files' names where they tell the tables apart
-    refuse_report_folder(output, overwrite)
+    check_report_folder(output, overwrite)
     gt_dir = read_gt_dir(gt)
     tables = [read_boxes3d(p, dictionary_strings=True) for p in pred]
     result = compare(gt_dir.gt, *tables, protocol=protocol.value if protocol else None,
@@ -70,13 +70,3 @@ def compare_command(
         for where, note in result.summary["bootstrap"]["notes"].items():
             typer.echo(f"note ({where}): {note}")
     typer.echo(f"wrote {len(written)} files to {output}")
-
-
-def refuse_report_folder(output: Path, overwrite: bool) -> None:
-    """A report into a folder that holds anything is refused unless ``--overwrite`` (which then
-    replaces only the report's own files: the folder's other files stay)."""
-    if output.exists() and not output.is_dir():
-        raise LT3DError(f"{output}: exists and is not a folder")
-    if output.is_dir() and any(output.iterdir()) and not overwrite:
-        raise LT3DError(f"{output}: the folder is not empty; pass --overwrite to replace the report's files in it "
-                        "or choose another folder")

@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from lt3d.cli import app
+from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.data.nuscenes_version import resolve_version  # noqa: F401  (re-exported)
 from lt3d.errors import LT3DError
 
@@ -165,6 +166,7 @@ def render_command(
     pred: Annotated[Optional[list[Path]], typer.Option("--pred", help="Prediction tables to draw (repeatable).")] = None,
     score_min: Annotated[float, typer.Option(help="Hide predictions below this score.")] = 0.3,
     sweeps: Annotated[int, typer.Option(help="LiDAR sweeps to aggregate (nuScenes format).")] = 1,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Bird's-eye view of a sample's LiDAR with GT/predicted boxes, and its cameras with boxes:
     nuScenes-format dataroots, mmdet3d infos and AV2 logs."""
@@ -175,6 +177,11 @@ def render_command(
     from lt3d.data.datasets import dataset_kind
 
     dataset_kind(dataroot, infos, av2_root)
+    from lt3d.files import check_file_output
+
+    if output.suffix.lower() != ".png":
+        raise LT3DError(f"{output}: render writes a PNG; give a file path ending in .png")
+    check_file_output(output, [p for p in (gt, *(pred or [])) if p is not None], overwrite)
     if not score_min == score_min:
         raise LT3DError("invalid --score-min: nan")
     if sweeps < 1:
@@ -189,5 +196,5 @@ def render_command(
         view = view_from_av2(av2_root, split, sample)
     gt_table = read_gt_dir(gt).gt if gt else None
     preds = [(p.stem, read_boxes3d(p)) for p in pred or []]
-    render_sample(view, sample, output, gt=gt_table, preds=preds, score_min=score_min)
-    typer.echo(f"wrote {output}")
+    written = render_sample(view, sample, output, gt=gt_table, preds=preds, score_min=score_min)
+    typer.echo(f"wrote {written}")

@@ -213,11 +213,11 @@ def detect_command(
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.device import resolve_device
 
-    from lt3d.files import refuse_existing_output
+    from lt3d.files import check_file_output
 
     # Before any work: a detection run of minutes must not end by replacing an earlier table
     # (as the table commands, detect refuses an existing output unless --overwrite).
-    refuse_existing_output(output, overwrite)
+    check_file_output(output, [], overwrite)
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback

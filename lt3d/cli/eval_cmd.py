@@ -14,6 +14,7 @@ from lt3d.cli.shared_options import (
     CiOpt,
     DpiOpt,
     NoPlotsOpt,
+    OverwriteOpt,
     PlotFormat,
     PlotFormatOpt,
     PlotSet,
@@ -180,6 +181,7 @@ def eval_command(
                                           "distance and TP/FP per threshold and LCA level.")] = False,
     no_roi: Annotated[bool, typer.Option("--no-roi", help="av2-lt3d: score every box, not only those in av2's region "
                                          "of interest (applied by default when the GT_DIR has roi.parquet).")] = False,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
@@ -190,15 +192,14 @@ def eval_command(
     from lt3d.eval.bootstrap import check_bootstrap_options
     from lt3d.eval.strata import check_strata_options
     from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
-    from lt3d.files import atomic_output_dir
+    from lt3d.files import atomic_output_dir, check_report_folder
     from lt3d.plotting import PlotStyle
 
     figures = plot_set(plots, no_plots)
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
     check_bootstrap_options(bootstrap, ci, seed)
     check_strata_options(strata.value if strata else None, strata_rule.value if strata_rule else None)
-    if output.exists() and not output.is_dir():
-        raise LT3DError(f"{output}: exists and is not a folder")
+    check_report_folder(output, overwrite)
     gt_dir = read_gt_dir(gt)
     # String columns stay dictionary codes: the evaluator only maps them to codes and groups by them.
     predictions = read_boxes3d(pred, taxonomy=str(taxonomy) if taxonomy else None, dictionary_strings=True)
@@ -257,6 +258,7 @@ def eval2d_command(
     image_map: Annotated[Optional[Path], typer.Option(
         help="For a COCO results --pred with a GT_DIR: image id -> sample token and camera (a JSON map, or a COCO "
              "dataset file with 'images').")] = None,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
     """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
@@ -265,14 +267,13 @@ def eval2d_command(
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.eval.image.evaluate import evaluate_2d
     from lt3d.tables.io import read_parquet
-    from lt3d.files import atomic_output_dir
+    from lt3d.files import atomic_output_dir, check_report_folder
     from lt3d.tables.schema import TableKind
     from lt3d.plotting import PlotStyle
     from lt3d.taxonomy import load_taxonomy
 
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
-    if output.exists() and not output.is_dir():
-        raise LT3DError(f"{output}: exists and is not a folder")
+    check_report_folder(output, overwrite)
     tax = load_taxonomy(taxonomy)
     start = time.time()
     coco_gt = gt.suffix.lower() == ".json"

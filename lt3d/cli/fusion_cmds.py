@@ -105,13 +105,12 @@ def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, qu
     (unless ``overwrite``), is an input, or has no table extension, or evidence is missing. The
     output's provenance names each input file with its SHA-256."""
     from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
-    from lt3d.files import input_records, refuse_existing_output, refuse_overwriting_inputs
+    from lt3d.files import check_file_output, input_records
     from lt3d.fusion import Evidence, Filter, Pipeline
 
     output = output if output is not None else default_output(lidar, stage)
+    check_file_output(output, [lidar, *[p for p in evidence_paths if p is not None]], overwrite)
     check_boxes3d_output(output)
-    refuse_overwriting_inputs(output, [lidar, *[p for p in evidence_paths if p is not None]])
-    refuse_existing_output(output, overwrite)
     stage.check_evidence(Evidence.given(*(p is not None for p in evidence_paths)))
     from concurrent.futures import ThreadPoolExecutor
 
@@ -267,6 +266,7 @@ def calibrate_command(
     relabel: Annotated[Relabel, typer.Option(help="Relabel mode of the stage being calibrated.")] = Relabel.always,
     iou: Annotated[float, typer.Option(help="IoU threshold of the stage being calibrated.")] = 0.5,
     taxonomy: TaxonomyOpt = None,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Fit late fusion's per-class c on a held-out split by the follow-up's coordinate search
@@ -275,10 +275,11 @@ def calibrate_command(
     from lt3d.fusion import Calibration, Evidence, LateFusion
     from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt
     from lt3d.convert.formats import read_boxes3d
-    from lt3d.files import refuse_overwriting_inputs
-    from lt3d.files import write_text
+    from lt3d.files import check_file_output, write_text
 
-    refuse_overwriting_inputs(output, [lidar, boxes2d, cameras])
+    check_file_output(output, [lidar, boxes2d, cameras, start if start.endswith(".json") else None], overwrite)
+    if not 0 < step < float("inf"):
+        raise LT3DError(f"--step must be a finite number > 0, got {step}")
     if output.suffix.lower() != ".json":
         raise LT3DError(f"{output}: the calibration is written as .json")
     base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
@@ -352,6 +353,7 @@ def sweep_command(
     taxonomy: TaxonomyOpt = None,
     plot_format: PlotFormatOpt = PlotFormat.png,
     dpi: DpiOpt = 150,
+    overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
@@ -363,7 +365,10 @@ def sweep_command(
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.plotting import PlotStyle
 
+    from lt3d.files import check_report_folder
+
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before the sweep runs
+    check_report_folder(output, overwrite)
 
     radius_list = list(parse_floats(radii, "--radii") or ())
     if not radius_list or any(r < 0 for r in radius_list):

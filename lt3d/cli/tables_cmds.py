@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from lt3d.cli import app
+from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.errors import LT3DError
 from lt3d.convert.formats import Fmt, check_given_format, read_table
 
@@ -38,12 +39,13 @@ def convert(
         help="COCO input: image id -> sample token and camera (a JSON map, or a COCO dataset with 'images').")] = None,
     infos: Annotated[Optional[Path], typer.Option(
         help="mmdet3d results.pkl input: the infos (.pkl or JSON) it was computed on.")] = None,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Convert between nuScenes results JSON, AV2 feather/CSV, COCO and other 2D detection files, and lt3d Parquet."""
     from lt3d.convert.formats import write_table
-    from lt3d.files import refuse_overwriting_inputs
+    from lt3d.files import check_file_output
 
-    refuse_overwriting_inputs(output, [input])
+    check_file_output(output, [input, image_map, infos], overwrite)
     if from_ is not None:
         check_given_format(input, from_)
     table = read_table(input, from_, taxonomy=taxonomy, kind=kind.value if kind else None, image_map=image_map,

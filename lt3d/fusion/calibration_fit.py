@@ -107,6 +107,14 @@ def boxes2d_tp_labels(boxes2d: Table, gt2d: Table, cameras: Table, classes: tupl
     return result.matched[at_50].astype(bool)
 
 
+def require_something_to_fit(lidar: Table, gt: Table) -> None:
+    """A calibration fitted on nothing would be the start calibration under a new name: refused."""
+    if len(lidar) == 0:
+        raise LT3DError("calibrate: the LiDAR table (lidar) has no rows: there is nothing to fit on")
+    if len(gt) == 0:
+        raise LT3DError("calibrate: the ground truth (gt) has no boxes: there is nothing to fit against")
+
+
 def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None, gt2d: Table,
               bike_racks: Table | None = None, start: Calibration | None = None,
               protocol: str = "nuscenes-lt3d") -> Calibration:
@@ -119,9 +127,10 @@ def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, fr
     base = start or stage.active_calibration
     stage = replace(stage, calibration=base, allow_calibration_overlap=True)
     stage.check_inputs(lidar, evidence)
+    require_something_to_fit(lidar, gt)
     if gt2d is None:
-        raise LT3DError("calibrate --method platt needs the 2D ground truth (gt2d.parquet in GT_DIR; lt3d-fuse gt "
-                        "writes it when cameras are known)")
+        raise LT3DError("fit_platt needs the 2D ground truth (gt2d: gt2d.parquet in a GT_DIR, which lt3d-fuse gt "
+                        "writes when cameras are known)")
     cfg = load_config(protocol)
     rows, is_tp = lidar_tp_labels(lidar, gt, frames, bike_racks, cfg)
     s3 = lidar.col("score").astype(np.float64)[rows]
@@ -164,10 +173,11 @@ def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
         A calibration with method "coordinate" recording the split's samples.
     """
     if not 0 < step < float("inf"):
-        raise LT3DError(f"calibrate: --step must be a finite number > 0, got {step}")
+        raise LT3DError(f"calibrate: step must be a finite number > 0, got {step}")
     base = start or stage.active_calibration
     stage = replace(stage, calibration=base, allow_calibration_overlap=True)
     stage.check_inputs(lidar, evidence)
+    require_something_to_fit(lidar, gt)
     cfg = replace(load_config(protocol), lca_levels=(0,), confusion=False)
     if cfg.taxonomy.name != base.taxonomy:
         raise LT3DError(f"calibrate: protocol '{protocol}' evaluates taxonomy '{cfg.taxonomy.name}' but the "

@@ -80,7 +80,8 @@ def coerce_columns(data: pa.Table, kind: TableKind, where: str, problems: list[s
 
 def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxonomy | None) -> list[str]:
     """NaN/inf coordinates, infinite velocities, non-unit quaternions, inverted 2D boxes, non-positive
-    sizes, NaN scores, unknown labels, duplicate camera rows."""
+    sizes, NaN or infinite scores, infinite values in any other float column, unknown labels,
+    duplicate camera rows."""
     problems: list[str] = []
     names = data.column_names
     tokens = data.column("sample_token") if "sample_token" in names and _is_string(
@@ -138,9 +139,17 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
                 problems.append(f"{where}: inverted box ({high} < {low}) in {_rows(bad)}")
     if numeric("score") and kind in LABELLED_KINDS:
         scores = column_values("score")
-        bad = np.isnan(scores)
-        if bad.any():
-            problems.append(f"{where}: column 'score' is NaN in {_rows(bad)}")
+        for bad, what in ((np.isnan(scores), "NaN"), (np.isinf(scores), "infinite")):
+            if bad.any():
+                problems.append(f"{where}: column 'score' is {what} in {_rows(bad)}")
+    # Every other floating column (extras a user or a stage added included): NaN may mean unknown,
+    # an infinity never does.
+    checked = {*FINITE_COLUMNS[kind], *NO_INF_COLUMNS.get(kind, ()), "score"}
+    for name in names:
+        if name not in checked and pa.types.is_floating(data.schema.field(name).type):
+            bad = np.isinf(column_values(name))
+            if bad.any():
+                problems.append(f"{where}: column '{name}' is infinite in {_rows(bad)}")
     if "sample_token" in names and data.column("sample_token").null_count:
         bad = pc.is_null(data.column("sample_token")).to_numpy(zero_copy_only=False)
         problems.append(f"{where}: column 'sample_token' is null in {_rows(bad)}")

@@ -140,6 +140,16 @@ def _stored_config(cls: type, stored: dict | None) -> dict | None:
         return stored
 
 
+def _checkpoints_in(run_dir: Path) -> list[Path]:
+    """The run folder's checkpoints, newest first: ``last.pt``, then ``epoch_N.pt`` by N."""
+    def epoch_of(path: Path) -> int:
+        tail = path.stem.removeprefix("epoch_")
+        return int(tail) if tail.isdigit() else -1
+
+    epochs = sorted(run_dir.glob("epoch_*.pt"), key=epoch_of, reverse=True) if run_dir.is_dir() else []
+    return [p for p in (run_dir / "last.pt", *epochs) if p.exists()]
+
+
 def train(plugin, cfg, source, request: TrainRequest) -> Path:
     """Train ``plugin`` with ``cfg`` on ``source``; returns the path of ``last.pt``.
 
@@ -185,8 +195,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                       "nothing to train", file=sys.stderr, flush=True)
             distributed.shutdown(ctx)
             return last
-    elif ctx.is_main and last.exists():
-        raise LT3DError(f"{run_dir}: already holds a run (last.pt); pass --resume or choose a new folder")
+    elif ctx.is_main:
+        held = _checkpoints_in(run_dir)
+        if held:
+            raise LT3DError(f"{run_dir}: already holds a run ({held[0].name}); pass --resume or choose another folder")
 
     tax = source.taxonomy
     if not hasattr(source, "trainable_gt"):

@@ -1,0 +1,165 @@
+"""The output rules, command by command (hardening III): a command that writes a file refuses an
+existing one unless --overwrite, never writes over one of its inputs and refuses a folder given as
+a file; a report command refuses a non-empty folder unless --overwrite, and then replaces only
+its own files. Each case is one error line, exit 1, nothing written or lost."""
+
+from pathlib import Path
+
+import pytest
+from conftest import error_lines
+
+
+def _file_commands(t: Path) -> dict[str, list]:
+    """command -> its arguments before ``-o OUT`` (the small_tables fixture's files)."""
+    cams = t / "gt" / "cameras.parquet"
+    return {
+        "convert": ["convert", t / "lidar.parquet"],
+        "filter": ["filter", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--radius", "2"],
+        "rescore": ["rescore", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras", cams],
+        "latefuse": ["latefuse", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras", cams,
+                     "--preset", "lt3d-lf"],
+        "run": ["run", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--stage", "filter:radius=2"],
+        "calibrate": ["calibrate", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras", cams,
+                      "--gt", t / "gt", "--step", "0.5"],
+    }
+
+
+SUFFIX = {"convert": ".json", "calibrate": ".json"}
+COMMANDS = ("convert", "filter", "rescore", "latefuse", "run", "calibrate")
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_an_existing_output_is_kept_unless_overwrite(command, small_tables, tmp_path, run_cli):
+    args = _file_commands(small_tables)[command]
+    out = tmp_path / f"out{SUFFIX.get(command, '.parquet')}"
+    out.write_text("a user's file")
+    code, _, err = run_cli(*args, "-o", out)
+    assert code == 1 and len(error_lines(err)) == 1 and "--overwrite" in err, err
+    assert out.read_text() == "a user's file"
+    code, _, err = run_cli(*args, "-o", out, "--overwrite", *(["-q"] if command != "convert" else []))
+    assert code == 0, err
+    assert out.read_bytes() != b"a user's file"
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_an_input_or_a_folder_as_the_output_is_refused(command, small_tables, tmp_path, run_cli):
+    args = _file_commands(small_tables)[command]
+    lidar = small_tables / "lidar.parquet"
+    before = lidar.read_bytes()
+    code, _, err = run_cli(*args, "-o", lidar, "--overwrite")
+    assert code == 1 and len(error_lines(err)) == 1 and "input" in err, err
+    assert lidar.read_bytes() == before
+    folder = tmp_path / f"folder{SUFFIX.get(command, '.parquet')}"
+    folder.mkdir()
+    (folder / "mine.txt").write_text("keep")
+    code, _, err = run_cli(*args, "-o", folder, "--overwrite")
+    assert code == 1 and "existing folder" in err, err
+    assert [p.name for p in folder.iterdir()] == ["mine.txt"]
+
+
+def test_calibrate_never_writes_over_its_start_calibration(small_tables, tmp_path, run_cli):
+    args = _file_commands(small_tables)["calibrate"]
+    start = tmp_path / "start.json"
+    code, _, err = run_cli(*args, "-o", start, "-q")
+    assert code == 0, err
+    before = start.read_bytes()
+    code, _, err = run_cli(*args, "--start", start, "-o", start, "--overwrite")
+    assert code == 1 and "input" in err and start.read_bytes() == before
+
+
+def _report_commands(t: Path, gt2d_dir: Path) -> dict[str, list]:
+    return {
+        "eval": ["eval", "--gt", t / "gt", "--pred", t / "lidar.parquet", "--protocol", "nuscenes-lt3d"],
+        "eval2d": ["eval2d", "--gt", gt2d_dir, "--pred", t / "b2d.parquet"],
+        "sweep": ["sweep", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--gt", t / "gt", "--radii",
+                  "2", "--workers", "1"],
+        "compare": ["compare", "--gt", t / "gt", "--pred", t / "lidar.parquet", "--pred", t / "rgb.parquet",
+                    "--bootstrap", "5"],
+    }
+
+
+@pytest.fixture(scope="module")
+def gt2d_dir(small_tables, tmp_path_factory):
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.tables.gt_dir import GTDir, read_gt_dir, write_gt_dir
+
+    gt = read_gt_dir(small_tables / "gt")
+    out = tmp_path_factory.mktemp("gt2d")
+    write_gt_dir(out, GTDir(gt=None, frames=None, cameras=gt.cameras, gt2d=project_gt_2d(gt.gt, gt.cameras)))
+    return out
+
+
+@pytest.mark.parametrize("command", ("eval", "eval2d", "sweep", "compare"))
+def test_a_report_folder_keeps_the_users_files(command, small_tables, gt2d_dir, tmp_path, run_cli):
+    args = _report_commands(small_tables, gt2d_dir)[command]
+    out = tmp_path / "report"
+    code, _, err = run_cli(*args, "-o", out)
+    assert code == 0, err
+    made = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    (out / "notes.txt").write_text("mine")
+    sub = next((p for p in out.iterdir() if p.is_dir()), None)
+    if sub is not None:  # a user's file inside the report's own subfolder (plots/) too
+        (sub / "my_figure.png").write_text("mine")
+    code, _, err = run_cli(*args, "-o", out)
+    assert code == 1 and len(error_lines(err)) == 1 and "not empty" in err and "--overwrite" in err, err
+    code, _, err = run_cli(*args, "-o", out, "--overwrite")
+    assert code == 0, err
+    assert (out / "notes.txt").read_text() == "mine"
+    if sub is not None:
+        assert (sub / "my_figure.png").read_text() == "mine"
+    after = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert set(made) <= set(after)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    code, _, err = run_cli(*args, "-o", a_file)
+    assert code == 1 and "not a folder" in err and a_file.read_text() == "x"
+
+
+@pytest.mark.parametrize("column, value", [("score", float("inf")), ("score", float("-inf")), ("my_extra", float("inf"))])
+def test_infinite_scores_and_values_are_refused_by_every_reader(column, value, small_tables, tmp_path, run_cli):
+    """An infinite score (or any infinite float, extras included) used to pass the readers, and
+    late fusion carried it into its output: refused in one place, the table checks, for every
+    command that reads the table."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = pq.read_table(small_tables / "lidar.parquet")
+    values = np.asarray(data.column("score").to_numpy() if column == "score" else np.zeros(data.num_rows), np.float64)
+    values[3] = value
+    if column == "score":
+        data = data.set_column(data.column_names.index("score"), "score", pa.array(values.astype(np.float32)))
+    else:
+        data = data.append_column(column, pa.array(values))
+    bad = tmp_path / "bad.parquet"
+    pq.write_table(data, bad)
+    for args in (["convert", bad, "-o", tmp_path / "x.json"],
+                 ["filter", "--lidar", bad, "--rgb", small_tables / "rgb.parquet", "--radius", "2", "-o",
+                  tmp_path / "f.parquet"],
+                 ["latefuse", "--lidar", bad, "--boxes2d", small_tables / "b2d.parquet", "--cameras",
+                  small_tables / "gt" / "cameras.parquet", "--preset", "lt3d-lf", "-o", tmp_path / "l.parquet"],
+                 ["eval", "--gt", small_tables / "gt", "--pred", bad, "-o", tmp_path / "r"]):
+        code, _, err = run_cli(*args)
+        assert code == 1 and f"'{column}' is infinite" in err, (args[0], err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.parquet"]
+
+
+def test_calibrate_refuses_to_fit_on_nothing(small_tables, tmp_path, run_cli):
+    """An empty LiDAR table or a GT_DIR without boxes used to write the start preset as a fitted
+    calibration (exit 0): now one line saying what is empty, nothing written."""
+    import pyarrow.parquet as pq
+
+    from lt3d.tables.gt_dir import GTDir, read_gt_dir, write_gt_dir
+
+    data = pq.read_table(small_tables / "lidar.parquet")
+    empty = tmp_path / "empty.parquet"
+    pq.write_table(data.slice(0, 0).replace_schema_metadata(data.schema.metadata), empty)
+    args = ["--boxes2d", small_tables / "b2d.parquet", "--cameras", small_tables / "gt" / "cameras.parquet"]
+    code, _, err = run_cli("calibrate", "--lidar", empty, *args, "--gt", small_tables / "gt", "-o", tmp_path / "c.json")
+    assert code == 1 and "no rows" in err and not (tmp_path / "c.json").exists(), err
+    gt = read_gt_dir(small_tables / "gt")
+    write_gt_dir(tmp_path / "nogt", GTDir(gt.gt.filter(gt.gt.col("x") > 1e9), gt.frames, gt.cameras, gt.bike_racks))
+    for method in ("coordinate", "platt"):
+        code, _, err = run_cli("calibrate", "--lidar", small_tables / "lidar.parquet", *args, "--gt", tmp_path / "nogt",
+                               "-o", tmp_path / "c.json", "--method", method)
+        assert code == 1 and "no boxes" in err and not (tmp_path / "c.json").exists(), (method, err)
