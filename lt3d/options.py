@@ -60,3 +60,14 @@ def check_ranges(values: dict[str, tuple[int | None, int]]) -> None:
     for flag, (value, minimum) in values.items():
         if value is not None and value < minimum:
             raise LT3DError(f"{flag} must be >= {minimum}, got {value}")
+
+
+MAX_SEED = 2**63  # numpy and torch take seeds below this
+
+
+def check_seeds(values: dict[str, int | None]) -> None:
+    """``{"--flag": seed}``: each given seed a whole number in 0 .. 2^63 - 1, checked before any
+    work (torch raised "Overflow when unpacking long long" after the world was generated)."""
+    for flag, value in values.items():
+        if value is not None and not 0 <= value < MAX_SEED:
+            raise LT3DError(f"{flag} must be a whole number in 0 .. 2^63-1, got {value}")

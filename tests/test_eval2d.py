@@ -146,7 +146,7 @@ def test_eval2d_refuses_predictions_that_miss_gt_samples(tmp_path: Path, run_cli
     kept = np.isin(np.asarray(pred.data.column("sample_token").to_pylist()), ["s000", "s001", "s002"])
     half = pred.filter(kept)
     gt_dir = GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d)
-    with pytest.raises(LT3DError, match=r"3 of the GT's 6 sample\(s\) are missing .*s003.*--allow-missing-samples"):
+    with pytest.raises(LT3DError, match=r"3 of the GT.s 6 sample\(s\) are missing .*s003.*allow_missing_samples=True"):
         evaluate_2d(gt_dir, half, TAX)
     report = evaluate_2d(gt_dir, half, TAX, allow_missing_samples=True)
     stats0, stats1, _, _ = coco_eval(gt2d, half, cameras, TAX.classes)

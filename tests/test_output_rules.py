@@ -163,3 +163,109 @@ def test_calibrate_refuses_to_fit_on_nothing(small_tables, tmp_path, run_cli):
         code, _, err = run_cli("calibrate", "--lidar", small_tables / "lidar.parquet", *args, "--gt", tmp_path / "nogt",
                                "-o", tmp_path / "c.json", "--method", method)
         assert code == 1 and "no boxes" in err and not (tmp_path / "c.json").exists(), (method, err)
+
+
+@pytest.mark.parametrize("command, flag", [
+    ("synth", "--seed"), ("demo", "--seed"), ("train", "--seed"), ("reproduce", "--seed"), ("reproduce", "--seeds"),
+    ("eval", "--seed"), ("compare", "--seed")])
+@pytest.mark.parametrize("value", ["99999999999999999999", "-1"])
+def test_every_seed_is_range_checked_before_any_work(command, flag, value, small_tables, tmp_path, run_cli):
+    out = tmp_path / "out"
+    args = {
+        "synth": ["synth", "-o", out, "--tables-only"],
+        "demo": ["demo", "-o", out, "--simulated"],
+        "train": ["train", "centerpoint", "--dataroot", tmp_path, "-o", out],
+        "reproduce": ["reproduce", "-o", out, "--scenes", "3"],
+        "eval": ["eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", "-o", out, "--bootstrap",
+                 "5"],
+        "compare": ["compare", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", "--pred",
+                    small_tables / "lidar.parquet", "-o", out],
+    }[command]
+    if flag == "--seeds":
+        value = f"0,{value}" if not value.startswith("-") else value
+    code, _, err = run_cli(*args, flag, value)
+    assert code != 0 and len(error_lines(err)) == 1, err
+    assert "seed" in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("config, key", [({"min_recall": "abc"}, "min_recall"), ({"dist_ths_m": 2}, "dist_ths_m"),
+                                         ({"lca_levels": ["0"]}, "lca_levels"), ({"confusion": "yes"}, "confusion")])
+def test_hand_written_eval_configs_are_type_checked(config, key, small_tables, tmp_path, run_cli):
+    import json
+
+    path = tmp_path / "cfg.json"
+    path.write_text(json.dumps(config))
+    code, _, err = run_cli("eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", "-o",
+                           tmp_path / "r", "--config", path)
+    assert code == 1 and len(error_lines(err)) == 1 and f"'{key}' must be" in err and "Traceback" not in err, err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("toml, needle", [('type = ["filter"]', "'type' must be a string"),
+                                          ('type = "filter"\nclasses = 5', "classes must be a list"),
+                                          ('type = "filter"\nclass_agnostic = 3', "must be true or false"),
+                                          ('type = "filter"\nradius = "far"', "must be a number")])
+def test_pipeline_toml_values_are_type_checked(toml, needle, small_tables, tmp_path, run_cli):
+    path = tmp_path / "p.toml"
+    path.write_text(f"[[stage]]\n{toml}\n")
+    code, _, err = run_cli("run", "--lidar", small_tables / "lidar.parquet", "--rgb", small_tables / "rgb.parquet",
+                           "--pipeline", path, "-o", tmp_path / "o.parquet")
+    assert code == 1 and len(error_lines(err)) == 1 and needle in err and "stage 1" in err, err
+    assert not (tmp_path / "o.parquet").exists()
+
+
+def _without_samples(src: Path, dst: Path, drop_first_sample: bool = False, repeat: int = 1) -> Path:
+    """The table with its declared-sample list removed (and, optionally, its first sample's rows
+    dropped or every row repeated), as another toolkit would write it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = pq.read_table(src)
+    meta = {k: v for k, v in (data.schema.metadata or {}).items() if k != b"lt3d.samples"}
+    if drop_first_sample:
+        tokens = data.column("sample_token").to_pylist()
+        data = data.filter(pa.array([t != tokens[0] for t in tokens]))
+    if repeat > 1:
+        data = pa.concat_tables([data] * repeat)
+    pq.write_table(data.replace_schema_metadata(meta), dst)
+    return dst
+
+
+def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path, run_cli):
+    """Each command's refusals, walked: every --flag an error line names is an option of the
+    command that printed it (calibrate and sweep used to advise --allow-missing-samples and
+    --max-boxes-policy, which they lack; the library now names parameters and the CLI maps them)."""
+    import re
+
+    from lt3d.cli import _command_options
+
+    t = small_tables
+    partial = _without_samples(t / "lidar.parquet", tmp_path / "partial.parquet", drop_first_sample=True)
+    crowded = _without_samples(t / "lidar.parquet", tmp_path / "crowded.parquet", repeat=60)
+    cams = t / "gt" / "cameras.parquet"
+    cases = [
+        ["eval", "--gt", t / "gt", "--pred", partial, "-o", tmp_path / "e1"],
+        ["eval", "--gt", t / "gt", "--pred", crowded, "-o", tmp_path / "e2"],
+        ["calibrate", "--lidar", partial, "--boxes2d", t / "b2d.parquet", "--cameras", cams, "--gt", t / "gt", "-o",
+         tmp_path / "c.json"],
+        ["sweep", "--lidar", crowded, "--rgb", t / "rgb.parquet", "--gt", t / "gt", "-o", tmp_path / "s", "--radii",
+         "2", "--workers", "1"],
+        ["sweep", "--lidar", partial, "--rgb", t / "rgb.parquet", "--gt", t / "gt", "-o", tmp_path / "s2", "--radii",
+         "2", "--workers", "1"],
+        ["compare", "--gt", t / "gt", "--pred", partial, "--pred", t / "lidar.parquet", "-o", tmp_path / "k"],
+        ["demo", "-o", tmp_path / "d", "--eval-split", "train"],
+        ["convert", t / "lidar.parquet", "-o", tmp_path / "x.unknown"],
+    ]
+    advised = 0
+    for args in cases:
+        code, _, err = run_cli(*args)
+        assert code == 1, (args[0], err)
+        lines = error_lines(err)
+        assert lines, (args[0], err)
+        options = _command_options([str(a) for a in args])
+        named = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", " ".join(lines)))
+        assert named <= options, (args[0], named - options, err)
+        advised += bool(named)
+        assert "=True" not in err and "max_boxes_policy" not in err, err  # parameter advice is translated
+    assert advised >= 3  # the commands that have the options still get the advice

@@ -13,7 +13,7 @@ import threading
 
 import typer
 
-from lt3d.errors import LT3DError
+from lt3d.errors import LT3DError, advice_for_command
 
 app = typer.Typer(
     name="lt3d-fuse",
@@ -83,6 +83,19 @@ def _interrupted_cause(exc: BaseException) -> Interrupted | None:
     return None
 
 
+def _command_options(argv: list[str]) -> set[str]:
+    """The option strings (``--overwrite``, ``-o``, ...) of the command ``argv`` runs, so that an
+    error's advice names only options it has (``lt3d.errors.advice_for_command``)."""
+    import typer.main
+
+    name = next((a for a in argv if not str(a).startswith("-")), None)
+    group = typer.main.get_command(app)
+    command = getattr(group, "commands", {}).get(str(name)) if name is not None else None
+    if command is None:
+        return set()
+    return {opt for param in command.params for opt in (*param.opts, *param.secondary_opts)}
+
+
 def _exit_interrupted(exc: Interrupted) -> None:
     print(f"error: interrupted ({signal.Signals(exc.signum).name})", file=sys.stderr)
     sys.exit(128 + exc.signum)
@@ -114,8 +127,9 @@ def main(argv: list[str] | None = None) -> None:
     except Interrupted as exc:
         _exit_interrupted(exc)
     except LT3DError as exc:
+        options = _command_options(sys.argv[1:] if argv is None else argv)
         for line in _error_lines(str(exc)):
-            print(f"error: {line}", file=sys.stderr)
+            print(f"error: {advice_for_command(line, options)}", file=sys.stderr)
         sys.exit(1)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)

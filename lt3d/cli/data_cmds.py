@@ -47,6 +47,10 @@ def synth_command(
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder")
     import math
 
+    from lt3d.options import check_seeds
+
+    check_seeds({"--seed": seed})
+
     split_sizes = None
     if splits is not None:
         try:

@@ -23,7 +23,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
-from lt3d.options import check_ranges
+from lt3d.options import check_ranges, check_seeds
 
 SWEEP_RADII_M = (1.0, 2.0, 4.0, 8.0, 16.0)
 GROUPS = ("Many", "Medium", "Few", "All")
@@ -277,6 +277,7 @@ def demo_command(
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
+    check_seeds({"--seed": seed})
     check_ranges({"--scenes": (scenes, 3), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0),
                   "--test-samples-per-scene": (test_samples_per_scene, 1), "--bootstrap": (bootstrap, 0)})
     if test_tail_boost is not None and not (0 < test_tail_boost < float("inf")):
@@ -288,6 +289,10 @@ def demo_command(
                         f"split would not be held out")
     if train and "train" in (tune_split, eval_split):
         raise LT3DError("--train trains on the train split; tune and report on two other splits")
+    if not (train or simulated) and dataroot is None and eval_split == "train":
+        # The bundled weights' training scenes are known up front: the synthetic world's train split.
+        raise LT3DError("--eval-split train: the bundled detectors were trained on the synthetic world's train "
+                        "scenes, so they cannot be scored there; report on val or test")
     if train:
         typer.echo("--train: training CenterPoint, FCOS3D and CenterNet2-lite (tiny presets) first, about 30 minutes "
                    "on 2 cores", err=True)

@@ -13,7 +13,7 @@ import typer
 from lt3d.cli import app
 from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.errors import LT3DError
-from lt3d.options import check_ranges
+from lt3d.options import check_ranges, check_seeds
 
 
 def resolve_config(plugin, preset: str, *, config_file: Path | None = None, sets: list[str] | None = None,
@@ -130,6 +130,7 @@ def train_command(
     from lt3d.detectors.engine.scalars import check_log_kind
     from lt3d.detectors.engine.train import TrainRequest, train
 
+    check_seeds({"--seed": seed})
     plugin = registry.get(detector)
     cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
                          hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)

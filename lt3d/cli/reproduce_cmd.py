@@ -19,7 +19,7 @@ import typer
 
 from lt3d.cli import app
 from lt3d.errors import LT3DError
-from lt3d.options import check_ranges
+from lt3d.options import check_ranges, check_seeds
 
 GROUPS = ("Many", "Medium", "Few", "All")
 # A row's figures: "<group>@<LCA level>", in the tables' column order.
@@ -381,6 +381,7 @@ def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: lis
 
 
 def _seed_list(text: str | None, seed: int) -> list[int]:
+    check_seeds({"--seed": seed})
     if text is None:
         return [seed]
     try:
@@ -389,6 +390,7 @@ def _seed_list(text: str | None, seed: int) -> list[int]:
         raise LT3DError(f"--seeds must be comma-separated integers, e.g. 0,1,2; got '{text}'") from None
     if len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise LT3DError(f"--seeds must be distinct integers >= 0, got '{text}'")
+    check_seeds({"--seeds": max(seeds)})
     return seeds
 
 

@@ -155,7 +155,7 @@ def _tp_errors(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions,
     bounds = np.searchsorted(pred.label, np.arange(n_cls + 1))
     for c, name in enumerate(cfg.class_names):
         rows = np.flatnonzero(is_tp[bounds[c]:bounds[c + 1]]) + bounds[c]
-        arrays = tp_error_arrays(inputs, matched, rows, name, cfg)
+        arrays = tp_error_arrays(inputs, matched, rows, name, cfg, t)
         for m, metric in enumerate(TP_METRICS):
             errors[rows, m] = arrays[metric]
     first = round(100 * cfg.min_recall) + 1

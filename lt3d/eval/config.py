@@ -148,6 +148,7 @@ def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> Eva
         raise LT3DError(f"{source}: class_range_m has classes not in taxonomy '{tax.name}': {', '.join(bad)}")
     _check_ranges(ranges, f"{source}: class_range_m")
     kwargs = {k: spec[k] for k in known if k in spec}
+    _check_types(kwargs, source)
     for key in ("dist_ths_m", "lca_levels", "orient_period_pi"):
         if key in kwargs:
             kwargs[key] = tuple(kwargs[key])
@@ -161,6 +162,43 @@ def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> Eva
         raise LT3DError(f"{source}: min_recall must be in [0, 1] and min_precision in [0, 1)")
     _check_values(kwargs, source)
     return EvalConfig(taxonomy=tax, class_range_m=ranges, **kwargs)
+
+
+_NUMBER = (int, float)
+# key -> (what it must be, the check): a hand-written config is checked before it is used, so a
+# wrong type is one line naming the key, not a traceback from a comparison deep inside.
+_KEY_TYPES = {
+    "name": ("a string", lambda v: isinstance(v, str)),
+    "dist_ths_m": ("a list of numbers", lambda v: isinstance(v, list) and all(_is_number(x) for x in v)),
+    "dist_th_tp_m": ("a number", lambda v: _is_number(v)),
+    "min_recall": ("a number", lambda v: _is_number(v)),
+    "min_precision": ("a number", lambda v: _is_number(v)),
+    "max_boxes_per_sample": ("a whole number or null", lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool))),
+    "mean_ap_weight": ("a number", lambda v: _is_number(v)),
+    "lca_levels": ("a list of whole numbers", lambda v: isinstance(v, list) and all(
+        isinstance(x, int) and not isinstance(x, bool) for x in v)),
+    "confusion": ("true or false", lambda v: isinstance(v, bool)),
+    "distance": ("a string (bev or 3d)", lambda v: isinstance(v, str)),
+    "tp_nan": ("an object of class -> list of metric names", lambda v: isinstance(v, dict) and all(
+        isinstance(k, str) and isinstance(x, list) and all(isinstance(m, str) for m in x) for k, x in v.items())),
+    "orient_period_pi": ("a list of class names", lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)),
+    "points_filter": ("true or false", lambda v: isinstance(v, bool)),
+    "bike_rack_filter": ("true or false", lambda v: isinstance(v, bool)),
+    "ap_interp": ("a string", lambda v: isinstance(v, str)),
+    "av2_metrics": ("true or false", lambda v: isinstance(v, bool)),
+    "av2_max_dets_per_class": ("a whole number", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+}
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, _NUMBER) and not isinstance(value, bool)
+
+
+def _check_types(kwargs: dict, source: str) -> None:
+    for key, value in kwargs.items():
+        expected = _KEY_TYPES.get(key)
+        if expected is not None and not expected[1](value):
+            raise LT3DError(f"{source}: '{key}' must be {expected[0]}, got {value!r}")
 
 
 def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None = None,

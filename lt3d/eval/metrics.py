@@ -115,10 +115,9 @@ def match_predictions(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ..
 
 
 def tp_error_arrays(inputs: EvalInputs, matched: MatchedPredictions, rows: np.ndarray, class_name: str,
-                    cfg: EvalConfig) -> dict[str, np.ndarray]:
-    """TP errors at ``dist_th_tp_m`` of the prediction rows ``rows`` (true positives there), in
-    their order."""
-    t = matched.tp_col
+                    cfg: EvalConfig, t: int) -> dict[str, np.ndarray]:
+    """TP errors of the prediction rows ``rows`` (true positives at threshold row ``t`` of the
+    match), in their order, against the GT each matched there."""
     return _tp_error_arrays(inputs.gt, inputs.pred, rows, matched.match[t, rows], matched.dist[t, rows], class_name,
                             cfg)
 
@@ -150,7 +149,7 @@ def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int
             errors = None
             if with_tp:
                 tp_rows = np.flatnonzero(is_tp) + bounds[c]
-                errors = tp_error_arrays(inputs, matched, tp_rows, name, cfg)
+                errors = tp_error_arrays(inputs, matched, tp_rows, name, cfg, t)
             md = accumulate_curve(is_tp, scores, int(npos[c]), errors)
             if t == tp_col:
                 tp_errors[name] = {

@@ -38,6 +38,12 @@ def _coerce(stage_type: str, key: str, value: Any) -> Any:
             raise LT3DError(f"stage {stage_type}: {key} must be a number, got '{value}'") from None
     if key == "classes" and isinstance(value, str):
         return tuple(c for c in value.replace("|", ",").split(",") if c)
+    if key == "classes" and not (isinstance(value, (list, tuple)) and all(isinstance(c, str) for c in value)):
+        raise LT3DError(f"stage {stage_type}: classes must be a list of class names, got {value!r}")
+    if key in BOOL_FIELDS and not isinstance(value, bool):
+        raise LT3DError(f"stage {stage_type}: {key} must be true or false, got {value!r}")
+    if key == "preset" and not isinstance(value, str):
+        raise LT3DError(f"stage {stage_type}: preset must be a name, got {value!r}")
     if key == "radius_per_class_m":
         return load_radius_per_class(value)
     if key == "calibration" and not isinstance(value, Calibration):
@@ -93,5 +99,11 @@ def load_pipeline_toml(path: str | Path) -> Pipeline:
         stage_type = entry.pop("type", None)
         if stage_type is None:
             raise LT3DError(f"{path}: stage {i + 1} has no 'type'")
-        built.append(build_stage(stage_type, entry))
+        if not isinstance(stage_type, str):
+            raise LT3DError(f"{path}: stage {i + 1}: 'type' must be a string ({', '.join(STAGE_TYPES)}), "
+                            f"got {stage_type!r}")
+        try:
+            built.append(build_stage(stage_type, entry))
+        except LT3DError as exc:
+            raise LT3DError(f"{path}: stage {i + 1}: {exc}") from None
     return Pipeline(tuple(built))
