@@ -40,6 +40,8 @@ def load_radius_per_class(value: Any) -> dict[str, float]:
     if isinstance(value, dict):
         return {str(k): float(v) for k, v in value.items()}
     text = str(value)
+    if "=" not in text and (text.lower().endswith(".json") or "/" in text) and not Path(text).is_file():
+        raise LT3DError(f"{text}: no such file (a radius per class is class=metres pairs or a JSON file)")
     if Path(text).is_file():
         try:
             spec = json.loads(Path(text).read_text())

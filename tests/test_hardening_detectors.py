@@ -158,3 +158,95 @@ def test_messages_name_the_cause(run_cli, tmp_path):
     lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and "read as COCO detections: the JSON is a list" in lines[0]
     assert "--from" not in lines[0]  # info has no --from to blame
+
+
+@pytest.mark.slow  # needs the two-epoch run (trained fixture); CI's long tier runs it
+@pytest.mark.parametrize("damage, message", [
+    ("last_is_folder", "last.pt is a folder, not a checkpoint"),
+    ("all_empty", "last.pt: an empty file (0 bytes)"),
+    ("bundled", "last.pt: inference-only weights"),
+    ("other_detector", "last.pt: a pointpillars checkpoint, not centerpoint"),
+])
+def test_resume_says_what_a_checkpoint_file_is_before_training(damage, message, trained, world, run_cli, tmp_path):
+    """Each of these used to train an epoch and then lose it, raise an IndexError traceback, or
+    say "the options differ (fields: train)": now one line naming what the file is, before any
+    training, and the folder as it was."""
+    import torch
+
+    from lt3d.detectors.engine.checkpoint import bundled_path
+
+    run = tmp_path / "cp"
+    shutil.copytree(trained, run)
+    last = run / "last.pt"
+    if damage == "last_is_folder":
+        last.unlink()
+        last.mkdir()
+    elif damage == "all_empty":
+        for path in run.glob("*.pt"):
+            path.write_bytes(b"")
+    elif damage == "bundled":
+        for path in run.glob("epoch_*.pt"):
+            path.unlink()
+        shutil.copy(bundled_path("centerpoint", "synth-tiny"), last)
+    else:
+        for path in run.glob("epoch_*.pt"):
+            path.unlink()
+        payload = torch.load(last, weights_only=True)
+        payload["detector"] = "pointpillars"
+        torch.save(payload, last)
+    before = sorted((p.name, p.stat().st_size if p.is_file() else -1) for p in run.iterdir())
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, "--resume", *FAST)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and message in lines[0], err
+    assert "Traceback" not in err and "epoch 1/" not in err
+    assert sorted((p.name, p.stat().st_size if p.is_file() else -1) for p in run.iterdir()) == before
+
+
+@pytest.mark.slow
+def test_a_finished_run_cannot_be_extended_and_says_why(trained, world, run_cli, tmp_path):
+    run = tmp_path / "cp"
+    shutil.copytree(trained, run)
+    fast = list(FAST)
+    fast[fast.index("--epochs") + 1] = "3"
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, "--resume", *fast)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and "train.epochs" in lines[0] and "cannot be extended" in lines[0], err
+
+
+@pytest.mark.slow
+def test_training_over_a_run_with_epoch_checkpoints_only_is_refused(trained, world, run_cli, tmp_path):
+    """A folder with epoch_N.pt but no last.pt used to be trained over (its checkpoints, config
+    and metrics replaced): refused, naming the newest checkpoint."""
+    run = tmp_path / "cp"
+    shutil.copytree(trained, run)
+    (run / "last.pt").unlink()
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and "epoch_2.pt" in lines[0] and "--resume" in lines[0], err
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+
+
+@pytest.mark.slow
+def test_a_batch_larger_than_the_split_is_refused_before_the_run_folder_exists(world, run_cli, tmp_path):
+    run = tmp_path / "run"
+    fast = list(FAST)
+    fast[fast.index("--batch-size") + 1] = "1000"
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *fast)
+    lines = error_lines(err)
+    assert code == 1 and len(lines) == 1 and "too few for batch size 1000" in lines[0], err
+    assert not run.exists()
+
+
+@pytest.mark.slow
+def test_detect_takes_a_run_folder_as_its_checkpoint(trained, world, run_cli, tmp_path):
+    """A run folder used to be "checkpoint not found": its last.pt is used; a folder without one
+    is named as a folder."""
+    out = tmp_path / "cp.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained, "--dataroot", world, "--split", "val",
+                           "-o", out, "--workers", 0)
+    assert code == 0 and out.is_file(), err
+    (tmp_path / "empty_run").mkdir()
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", tmp_path / "empty_run", "--dataroot", world,
+                           "--split", "val", "-o", tmp_path / "x.parquet", "--workers", 0)
+    assert code == 1 and "a folder without last.pt" in err and not (tmp_path / "x.parquet").exists(), err

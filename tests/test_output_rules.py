@@ -269,3 +269,45 @@ def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path
         advised += bool(named)
         assert "=True" not in err and "max_boxes_policy" not in err, err  # parameter advice is translated
     assert advised >= 3  # the commands that have the options still get the advice
+
+
+def test_messages_that_used_to_send_the_user_the_wrong_way(small_tables, tmp_path, run_cli):
+    t = small_tables
+    # --radius-per-class with a missing JSON file: "no such file", not a class=value parse error
+    code, _, err = run_cli("filter", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--radius-per-class",
+                           tmp_path / "missing.json", "-o", tmp_path / "f.parquet")
+    assert code == 1 and "missing.json: no such file" in err, err
+    # --cameras GT_DIR: its cameras.parquet is used
+    code, _, err = run_cli("rescore", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras",
+                           t / "gt", "-o", tmp_path / "r.parquet", "-q")
+    assert code == 0 and (tmp_path / "r.parquet").is_file(), err
+    # info on a GT_DIR: says it is a folder of tables and lists them
+    code, _, err = run_cli("info", t / "gt")
+    assert code == 1 and "a GT folder" in err and "gt.parquet" in err and len(error_lines(err)) == 1, err
+    # a table in another taxonomy than the one it is combined with: no "as asked" when nothing was asked
+    import pyarrow.parquet as pq
+
+    data = pq.read_table(t / "rgb.parquet")
+    meta = dict(data.schema.metadata)
+    meta[b"lt3d.taxonomy"] = b"nuscenes"
+    pq.write_table(data.replace_schema_metadata(meta), tmp_path / "rgb_other.parquet")
+    code, _, err = run_cli("filter", "--lidar", t / "lidar.parquet", "--rgb", tmp_path / "rgb_other.parquet",
+                           "--radius", "2", "-o", tmp_path / "f2.parquet")
+    assert code == 1 and "as asked" not in err and "is expected here" in err, err
+
+
+def test_a_code_running_pickle_is_refused_as_not_ours(tmp_path, run_cli, small_tables):
+    """torch.load(weights_only=True) refuses it with advice to pass weights_only=False: the
+    user sees neither torch's warning nor that advice, only what the file is."""
+    import pickle
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("this should never run",))
+
+    path = tmp_path / "evil.pt"
+    path.write_bytes(pickle.dumps(Evil()))
+    code, out, err = run_cli("detect", "centerpoint", "--checkpoint", path, "--dataroot", tmp_path, "-o",
+                             tmp_path / "d.parquet")
+    assert code == 1 and "not a checkpoint this toolkit wrote" in err and "weights_only" not in err, err
+    assert "this should never run" not in out + err

@@ -36,6 +36,11 @@ def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, 
     b2d = read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True) if boxes2d else None
     if b2d is not None and b2d.kind is not TableKind.BOXES2D:
         raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
+    if cameras is not None and cameras.is_dir():
+        # a GT_DIR: its cameras.parquet (what `lt3d-fuse gt` writes next to gt.parquet)
+        if not (cameras / "cameras.parquet").is_file():
+            raise LT3DError(f"--cameras {cameras}: a folder without cameras.parquet; give the cameras table")
+        cameras = cameras / "cameras.parquet"
     cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
     return Evidence(rgb=rgb_table, boxes2d=b2d, cameras=cams)
 

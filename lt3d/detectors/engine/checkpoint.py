@@ -56,6 +56,11 @@ def resolve_checkpoint_path(detector: str, spec: str | Path) -> Path:
                             f"make it with scripts/train_bundled.py")
         return path
     path = Path(spec)
+    if path.is_dir():
+        if (path / "last.pt").is_file():
+            return path / "last.pt"  # a run folder: its latest checkpoint
+        raise LT3DError(f"{path}: a folder without last.pt; give a checkpoint file (a run folder's last.pt or "
+                        "epoch_N.pt), or a bundled name: " + ", ".join(BUNDLED))
     if not path.is_file():
         raise LT3DError(f"{path}: checkpoint not found (give a file, or a bundled name: {', '.join(BUNDLED)})")
     return path
@@ -69,10 +74,19 @@ def load_checkpoint(detector: str, spec: str | Path, taxonomy: str | None = None
     """
     plugin = registry.get(detector)
     path = resolve_checkpoint_path(detector, spec)
+    import warnings
+
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            # torch's message on a pickle that runs code advises weights_only=False: never ours to give
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types on corrupt/truncated files
-        raise LT3DError(f"{path}: not a readable checkpoint ({str(exc).splitlines()[0][:200]})") from None
+        if "weights_only" in str(exc) or "Unsupported global" in str(exc):
+            raise LT3DError(f"{path}: not a checkpoint this toolkit wrote (it holds Python objects beyond tensors "
+                            "and plain data; refused unread)") from None
+        first = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+        raise LT3DError(f"{path}: not a readable checkpoint ({first})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise LT3DError(f"{path}: not an lt3d detector checkpoint (no '{FORMAT}' format tag)")
     if payload.get("detector") != detector:

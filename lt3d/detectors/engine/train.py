@@ -100,27 +100,50 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     save_figure(fig, out_png)
 
 
-def _resume_checkpoint(run_dir: Path, say: bool = True) -> tuple[dict, Path]:
+def _describe_checkpoint(path: Path, detector: str) -> tuple[dict | None, str | None]:
+    """(payload, None) for a training checkpoint of ``detector`` at ``path``, else (None, what the
+    file is instead): a folder, an empty or unreadable file, inference-only weights, another
+    detector's checkpoint."""
+    if path.is_dir():
+        return None, f"{path.name}: a folder, not a checkpoint"
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        return None, f"{path.name}: {exc.strerror or exc}"
+    if size == 0:
+        return None, f"{path.name}: an empty file (0 bytes)"
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's advice to pass weights_only=False is not ours
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types on a cut, corrupt or foreign file
+        first = (str(exc).splitlines() or [type(exc).__name__])[0][:120]
+        return None, f"{path.name}: not a checkpoint this toolkit wrote ({first})"
+    if not isinstance(payload, dict) or "model" not in payload:
+        return None, f"{path.name}: not an lt3d training checkpoint"
+    if payload.get("detector") not in (None, detector):
+        return None, f"{path.name}: a {payload.get('detector')} checkpoint, not {detector}"
+    if "optimizer" not in payload or "epoch" not in payload:
+        return None, f"{path.name}: inference-only weights (no optimiser state), which cannot be resumed"
+    return payload, None
+
+
+def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, Path]:
     """The payload ``--resume`` continues from and its file: ``last.pt``, or where it is missing
     or unreadable (cut by a full disk, an interrupt in an older version) the newest readable
-    ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder."""
-    def epoch_of(path: Path) -> int:
-        tail = path.stem.removeprefix("epoch_")
-        return int(tail) if tail.isdigit() else -1
-
+    ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder and
+    what each file is. A ``last.pt`` that is a folder is refused outright: the first epoch's
+    checkpoint could not be written over it."""
     last = run_dir / "last.pt"
-    candidates = [last, *sorted(run_dir.glob("epoch_*.pt"), key=epoch_of, reverse=True)]
+    if last.is_dir():
+        raise LT3DError(f"--resume: {last} is a folder, not a checkpoint; move it away or choose another folder")
     problems = []
-    for path in candidates:
-        if not path.is_file():
-            continue
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises many types on a cut or corrupt file
-            problems.append(f"{path.name}: {str(exc).splitlines()[0][:120]}")
-            continue
-        if not isinstance(payload, dict) or "model" not in payload:
-            problems.append(f"{path.name}: not an lt3d training checkpoint")
+    for path in _checkpoints_in(run_dir):
+        payload, problem = _describe_checkpoint(path, detector)
+        if problem is not None:
+            problems.append(problem)
             continue
         if path != last and say:
             print(f"train: --resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
@@ -129,6 +152,18 @@ def _resume_checkpoint(run_dir: Path, say: bool = True) -> tuple[dict, Path]:
     if not problems:
         raise LT3DError(f"--resume: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
     raise LT3DError(f"--resume: no readable checkpoint in {run_dir} to resume from ({'; '.join(problems)})")
+
+
+def _config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
+    """Dotted names of the fields that differ (``train.epochs``), nested dicts walked."""
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _config_diff(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}")
+    return out
 
 
 def _stored_config(cls: type, stored: dict | None) -> dict | None:
@@ -166,13 +201,18 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     last = run_dir / "last.pt"
     resume_payload = None
     if request.resume:
-        resume_payload, resume_path = _resume_checkpoint(run_dir, ctx.is_main)
+        resume_payload, resume_path = _resume_checkpoint(run_dir, ctx.is_main, request.detector)
         current = to_dict(cfg)
         stored = _stored_config(type(cfg), resume_payload.get("config"))
         if stored != current:
             stored = stored or {}
             # Compared after normalising, so fields added since the run was saved are not listed.
-            diff = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
+            diff = _config_diff(stored, current)
+            if diff == ["train.epochs"] and int(resume_payload.get("epoch", 0)) >= int(
+                    stored.get("train", {}).get("epochs", 0)):
+                raise LT3DError(f"--resume: train.epochs: the run in {run_dir} finished its "
+                                f"{stored['train']['epochs']} epochs, and a finished run cannot be extended (its "
+                                "learning-rate schedule has ended); start a new folder")
             raise LT3DError(f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
                             f"resume with the same options")
         # The data, split and seed are part of the run too: resuming on other samples would
@@ -206,9 +246,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     torch.manual_seed(request.seed)
     stats, sample_labels = _class_stats(source, len(tax.classes))
     check_training_boxes(stats, tax, len(source), ctx.is_main)
-    model = plugin.build(cfg, tax, stats).to(device)
     tcfg = cfg.train
-    dataset, collate_fn = plugin.training_set(model, cfg, source, request, ctx)
 
     def indices_for(epoch: int) -> np.ndarray:
         balanced = tcfg.cbgs and epoch < tcfg.epochs - tcfg.cbgs_off_last
@@ -222,6 +260,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     if steps_per_epoch == 0:
         raise LT3DError(f"the training split has {len(source)} samples: too few for batch size {tcfg.batch_size}"
                         f" x {ctx.world_size} process(es)")
+    # Only now the model and the training set (which writes the run folder's paste database): a
+    # request refused above leaves no folder behind.
+    model = plugin.build(cfg, tax, stats).to(device)
+    dataset, collate_fn = plugin.training_set(model, cfg, source, request, ctx)
     total_steps = steps_per_epoch * tcfg.epochs
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=tcfg.lr, total_steps=total_steps,
