@@ -311,3 +311,25 @@ def test_a_code_running_pickle_is_refused_as_not_ours(tmp_path, run_cli, small_t
                              tmp_path / "d.parquet")
     assert code == 1 and "not a checkpoint this toolkit wrote" in err and "weights_only" not in err, err
     assert "this should never run" not in out + err
+
+
+def test_render_refuses_a_folder_and_an_existing_png_and_says_what_it_wrote(av2_root, tmp_path, run_cli):
+    """`render -o FOLDER` used to print "wrote FOLDER" and write FOLDER.png beside it."""
+    from lt3d.data.av2 import AV2Dataset
+
+    ds = AV2Dataset(av2_root / "sensor", "val")
+    log = next(lg for lg in ds.logs if ds.lidar_timestamps(lg))
+    token = f"{log}:{ds.lidar_timestamps(log)[0]}"
+    base = ["render", "--av2-root", av2_root / "sensor", "--sample", token]
+    folder = tmp_path / "figs"
+    folder.mkdir()
+    code, _, err = run_cli(*base, "-o", folder)
+    assert code == 1 and len(error_lines(err)) == 1 and ".png" in err, err
+    assert list(tmp_path.iterdir()) == [folder] and not list(folder.iterdir())
+    png = tmp_path / "bev.png"
+    code, out, err = run_cli(*base, "-o", png)
+    assert code == 0 and f"wrote {png}" in out, err
+    code, _, err = run_cli(*base, "-o", png)
+    assert code == 1 and "--overwrite" in err
+    code, _, err = run_cli(*base, "-o", png, "--overwrite")
+    assert code == 0, err
