@@ -12,6 +12,17 @@ class LT3DError(Exception):
         super().__init__(message if not problems else "\n".join([message, *problems]))
 
 
+class LT3DWarning(UserWarning):
+    """Something a result must be read with (boxes a stage could not use, ...). The CLI prints it
+    once as ``warning: ...``; in Python it is a warning of this class (``warnings`` filters apply)."""
+
+
+def warn(message: str) -> None:
+    import warnings
+
+    warnings.warn(message, LT3DWarning, stacklevel=3)
+
+
 def summarise_items(items: list[str], limit: int = 5) -> str:
     """``a, b, c (and 7 more)``: the first few offending items and a count, for error messages."""
     head = ", ".join(items[:limit])

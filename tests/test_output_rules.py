@@ -293,7 +293,7 @@ def test_messages_that_used_to_send_the_user_the_wrong_way(small_tables, tmp_pat
     pq.write_table(data.replace_schema_metadata(meta), tmp_path / "rgb_other.parquet")
     code, _, err = run_cli("filter", "--lidar", t / "lidar.parquet", "--rgb", tmp_path / "rgb_other.parquet",
                            "--radius", "2", "-o", tmp_path / "f2.parquet")
-    assert code == 1 and "as asked" not in err and "is expected here" in err, err
+    assert code == 1 and "as asked" not in err and "expected here" in err, err
 
 
 def test_a_code_running_pickle_is_refused_as_not_ours(tmp_path, run_cli, small_tables):

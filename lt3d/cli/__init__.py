@@ -83,6 +83,24 @@ def _interrupted_cause(exc: BaseException) -> Interrupted | None:
     return None
 
 
+def _show_library_warnings() -> None:
+    """Library warnings (``lt3d.errors.LT3DWarning``) as one ``warning: ...`` line on stderr,
+    without Python's file and line; other warnings as Python shows them."""
+    import warnings
+
+    from lt3d.errors import LT3DWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, LT3DWarning):
+            print(f"warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+
+
 def _command_options(argv: list[str]) -> set[str]:
     """The option strings (``--overwrite``, ``-o``, ...) of the command ``argv`` runs, so that an
     error's advice names only options it has (``lt3d.errors.advice_for_command``)."""
@@ -118,6 +136,7 @@ def main(argv: list[str] | None = None) -> None:
     exit 1; SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _install_signal_handlers()
+    _show_library_warnings()
     from lt3d.pandas_block import command_of, pandas_blocked
 
     try:

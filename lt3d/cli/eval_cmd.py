@@ -96,8 +96,11 @@ def print_report(summary: dict, cfg) -> None:
         aps = [sum(lt3d["lca_aps"][str(lv)][cls].values()) / len(cfg.dist_ths_m) for lv in cfg.lca_levels]
         errs = [summary["label_tp_errors"][cls][k] for k in keys]
         n_obj = objects.get(cls)
-        table.add_row(cls, *[f"{a:.3f}" for a in aps], *["nan" if e != e else f"{e:.3f}" for e in errs],
-                      str(lt3d["num_gt"][cls]), "?" if n_obj is None else str(n_obj))
+        # AV2 has no attributes and our AV2 tables no velocities: AVE and AAE would be placeholders
+        cells = ["n/a" if "av2" in summary and k in ("vel_err", "attr_err") else "nan" if e != e else f"{e:.3f}"
+                 for k, e in zip(keys, errs)]
+        table.add_row(cls, *[f"{a:.3f}" for a in aps], *cells, str(lt3d["num_gt"][cls]),
+                      "?" if n_obj is None else str(n_obj))
     console = Console(width=160)
     console.print(table)
     boot = summary.get("bootstrap")

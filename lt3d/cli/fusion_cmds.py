@@ -254,6 +254,11 @@ def latefuse_command(
                               unmatched_factor=unmatched_factor, min_lidar_score=min_lidar_score,
                               min_2d_score=min_2d_score, allow_calibration_overlap=allow_calibration_overlap)
     run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy, overwrite, "latefuse")
+    if calibration is None and preset is not None:
+        # Its factors are published values tuned on real nuScenes val: say so where they are used.
+        typer.echo(f"note: preset {preset}'s calibration factors were tuned on real nuScenes val by their "
+                   "authors (not fitted here); on other data fit your own on a held-out split (lt3d-fuse calibrate)",
+                   err=True)
 
 
 @app.command("calibrate")

@@ -236,10 +236,30 @@ def to_nuscenes_results(table: Table) -> dict:
                 "attribute_name": attrs[i] or "",
             }
         )
-    meta = table.extra.get("nuscenes_meta") or {
-        "use_camera": False, "use_lidar": True, "use_radar": False, "use_map": False, "use_external": False,
-    }
+    meta = table.extra.get("nuscenes_meta") or modality_meta(table.provenance)
     return {"meta": meta, "results": results}
+
+
+# The bundled detectors' modalities, for tables written before `detect` recorded its own.
+DETECTOR_MODALITY = {"centerpoint": "lidar", "pointpillars": "lidar", "fcos3d": "camera", "centernet2": "camera"}
+# Stages whose output scores or boxes depend on camera detections (RGB 3D or 2D evidence).
+CAMERA_STAGES = ("filter", "rescore", "latefusion")
+
+
+def modality_meta(provenance: tuple[dict, ...]) -> dict:
+    """The nuScenes results ``meta`` block from a table's provenance: ``use_camera`` when a camera
+    detector made it or a stage fused camera evidence into it, ``use_lidar`` when a LiDAR detector
+    made it (or nothing says otherwise: a table of unknown origin is taken for a LiDAR one)."""
+    lidar = camera = False
+    for entry in provenance:
+        kind = entry.get("modality") or DETECTOR_MODALITY.get(str(entry.get("detector", "")))
+        lidar |= kind == "lidar"
+        camera |= kind == "camera" or entry.get("stage") in CAMERA_STAGES
+        for stage in entry.get("stages", ()) if isinstance(entry.get("stages"), list) else ():
+            camera |= isinstance(stage, dict) and stage.get("stage") in CAMERA_STAGES
+    if not lidar and not camera:
+        lidar = True
+    return {"use_camera": camera, "use_lidar": lidar, "use_radar": False, "use_map": False, "use_external": False}
 
 
 def write_nuscenes_results(table: Table, path: str | Path) -> None:

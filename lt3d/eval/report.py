@@ -71,7 +71,9 @@ class EvalReport:
     def __repr__(self) -> str:
         counts = self.summary.get("lt3d", {}).get("counts", {})
         groups = ", ".join(f"{g} {format_ap(v)}" for g, v in self.groups.items())
-        return (f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)}, NDS {format_ap(self.nd_score)}; "
+        # AV2's summary is av2's own CDS; an NDS there would rest on AVE = AAE = 1 placeholders
+        nds = "" if "av2" in self.summary else f", NDS {format_ap(self.nd_score)}"
+        return (f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)}{nds}; "
                 f"{groups}; {len(self.summary.get('mean_dist_aps', {}))} classes, "
                 f"{counts.get('num_samples', '?')} samples)")
 

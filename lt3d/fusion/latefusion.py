@@ -39,8 +39,8 @@ from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_la
 from lt3d.cameras.rig import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry,
                                  project_into_sample_cameras)
 from lt3d.cameras.projection import DEFAULT_NEAR_M
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
-                               check_lidar, check_same_frame, class_counts)
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_boxes2d_in_images,
+                               check_evidence_covers, check_lidar, check_same_frame, class_counts, no_camera_mask)
 from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.taxonomy import load_taxonomy
 
@@ -84,6 +84,7 @@ class Matches:
         camera_order: (M,) rig row of each pair (the order cameras are visited).
         score_2d: (M,) the 2D score; label_2d: (M,) its class code into ``classes``.
         classes: class names the codes index; camera_names: camera names.
+        no_camera: (N,) rows whose sample has no camera rows at all (counted apart from unseen).
     """
 
     kept: np.ndarray
@@ -95,6 +96,7 @@ class Matches:
     label_2d: np.ndarray
     classes: list[str]
     camera_names: list[str]
+    no_camera: np.ndarray | None = None
 
 
 @dataclass(frozen=True, repr=False)
@@ -170,6 +172,7 @@ class LateFusion(ComposableStage):
         check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
         check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
         check_evidence_covers(self.name, lidar, evidence.boxes2d, "2D boxes")
+        check_boxes2d_in_images(self.name, evidence.boxes2d, evidence.cameras)
         tax = load_taxonomy(cal.taxonomy)
         for table, what in ((lidar, "LiDAR boxes"), (evidence.boxes2d, "2D boxes")):
             unknown = sorted(set(unique_strings(table, "label")) - set(tax.classes))
@@ -228,7 +231,8 @@ class LateFusion(ComposableStage):
         name_code = {n: i for i, n in enumerate(camera_names)}
         cam_name = np.array([name_code[rig.cameras[k]] for k in cam], np.int64)
         return Matches(kept=kept, visible=visible & kept, box=box, camera=cam_name, camera_order=cam,
-                       score_2d=det_score[det], label_2d=det_label[det], classes=classes, camera_names=camera_names)
+                       score_2d=det_score[det], label_2d=det_label[det], classes=classes, camera_names=camera_names,
+                       no_camera=no_camera_mask(self.name, lidar, evidence.cameras))
 
     def fuse(self, lidar: Table, matches: Matches, calibration: Calibration | None = None,
              evidence_tables: tuple = ()) -> StageResult:
@@ -271,15 +275,18 @@ class LateFusion(ComposableStage):
         bayes = np.zeros(n, bool)
         bayes[box[best]] = same[best]
         keep = matches.kept
+        no_camera = matches.no_camera if matches.no_camera is not None else np.zeros(n, bool)
         source = lidar.col("label")
         out = lidar.with_column("score", score).with_column("label", np.array(classes, dtype=object)[label])
         out = out.with_column("fusion_matched_camera", pa.array(camera.tolist(), pa.string()))
         out = out.with_column("fusion_source_label", pa.array(source.tolist(), pa.string())).filter(keep)
-        summary = StageSummary(self.name, class_counts(lidar, {
-            "fused": keep & bayes, "relabelled": keep & relabelled,
-            "matched_unchanged": keep & matched & ~bayes & ~relabelled,
-            "down_weighted": keep & matches.visible & ~matched, "unseen": keep & ~matches.visible,
-            "dropped": ~keep}))
+        counts = {"fused": keep & bayes, "relabelled": keep & relabelled,
+                  "matched_unchanged": keep & matched & ~bayes & ~relabelled,
+                  "down_weighted": keep & matches.visible & ~matched, "unseen": keep & ~matches.visible & ~no_camera}
+        if no_camera.any():  # counted apart from unseen: no camera rows at all for their samples
+            counts["no_camera"] = keep & no_camera
+        counts["dropped"] = ~keep
+        summary = StageSummary(self.name, class_counts(lidar, counts))
         return StageResult(self.stamp(out, *evidence_tables), (summary,))
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:

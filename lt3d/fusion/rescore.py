@@ -3,7 +3,12 @@
 Each LiDAR box is projected into every camera of its sample (near-plane clipping, image clipping,
 axis-aligned 2D box) and compared with that camera's 2D detections: IoU >= ``iou_threshold`` with a
 same-class detection (any class when class-agnostic) in some camera -> score x ``up_factor``;
-visible in some camera but matched in none -> x ``down_factor``; visible in no camera -> unchanged.
+visible in some camera but matched in none -> x ``down_factor``; visible in no camera -> unchanged
+(a box whose sample has no camera rows at all is counted apart, as ``no_camera``, and warned about).
+
+Evidence: the 2D detections (``Evidence.boxes2d``) when given, else the RGB 3D detections
+projected into the cameras; given both, the 2D boxes are used and the RGB table is not. The
+provenance entry records which (``evidence_used``).
 """
 
 from __future__ import annotations
@@ -16,8 +21,8 @@ from lt3d.errors import LT3DError
 from lt3d.cameras.rig import (CameraRig, box_arrays, camera_boxes_to_2d, check_frames_by_geometry,
                                  detections_per_camera)
 from lt3d.cameras.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
-                               check_lidar, check_same_frame, class_counts)
+from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_boxes2d_in_images,
+                               check_evidence_covers, check_lidar, check_same_frame, class_counts, no_camera_mask)
 from lt3d.parallel import map_row_chunks
 from lt3d.tables.table import Table, column_codes, unique_strings
 
@@ -93,12 +98,17 @@ class Rescore(ComposableStage):
         check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
         check_evidence_covers(self.name, lidar, evidence.boxes2d if evidence.boxes2d is not None else evidence.rgb,
                               "2D boxes" if evidence.boxes2d is not None else "RGB detections")
+        check_boxes2d_in_images(self.name, evidence.boxes2d, evidence.cameras)
+        no_camera = no_camera_mask(self.name, lidar, evidence.cameras)
         status = self.match_status(lidar, evidence)
         factor = np.where(status == 1, self.up_factor, np.where(status == 0, self.down_factor, 1.0))
         scores = lidar.col("score").astype(np.float64) * factor
         if self.clip_scores:
             scores = np.clip(scores, 0.0, 1.0)
         out = lidar.with_column("score", scores)
-        summary = StageSummary(self.name, class_counts(lidar, {
-            "up": status == 1, "down": status == 0, "unchanged": status == -1}))
-        return StageResult(self.stamp(out, evidence.boxes2d, evidence.rgb), (summary,))
+        counts = {"up": status == 1, "down": status == 0, "unchanged": (status == -1) & ~no_camera}
+        if no_camera.any():  # counted apart: boxes no camera could ever see, not boxes rescoring left alone
+            counts["no_camera"] = no_camera
+        summary = StageSummary(self.name, class_counts(lidar, counts))
+        used = "boxes2d" if evidence.boxes2d is not None else "rgb projected into the cameras"
+        return StageResult(self.stamp(out, evidence.boxes2d, evidence.rgb, evidence_used=used), (summary,))

@@ -144,10 +144,13 @@ class ComposableStage:
         params = asdict(self)  # type: ignore[call-overload]
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items() if k != "name"}
 
-    def stamp(self, table: Table, *evidence: Table | None) -> Table:
+    def stamp(self, table: Table, *evidence: Table | None, evidence_used: str | None = None) -> Table:
         """Append this stage's entry; the evidence tables' training records come along, so the
-        evaluator's overlap guard also sees the detectors that shaped the scores."""
+        evaluator's overlap guard also sees the detectors that shaped the scores. ``evidence_used``
+        names the evidence the scores came from, where a stage chooses among what it was given."""
         entry = {"stage": self.name, "parameters": self.parameters()}
+        if evidence_used is not None:
+            entry["evidence_used"] = evidence_used
         records = evidence_records(*evidence)
         if records:
             entry["evidence_training"] = records
@@ -198,6 +201,66 @@ def check_evidence_covers(stage: str, lidar: Table, evidence: Table | None, what
     if shared < min_share * len(samples):
         raise LT3DError(f"stage '{stage}': the {what} cover {shared} of the LiDAR table's {len(samples)} samples "
                         f"(evidence of other samples: another split?); give the {what} of the same samples")
+
+
+# Share of a camera's 2D boxes that may fall outside its image before the table is refused as
+# being on another pixel scale (detectors clip to the image; a few boxes may overhang by rounding).
+MAX_OUTSIDE_SHARE = 0.02
+OUTSIDE_TOLERANCE_PX = 0.5
+
+
+def check_boxes2d_in_images(stage: str, boxes2d: Table | None, cameras: Table | None) -> None:
+    """2D boxes on another pixel scale than the cameras (a full-resolution run against a
+    quarter-size cameras table) match nothing, down-weight every box and keep the ranking, so the
+    AP does not move and the stage looks useless: refuse a table in which more than
+    ``MAX_OUTSIDE_SHARE`` of some camera's boxes leave ``[0, width] x [0, height]``, naming the
+    camera, the image size and how far the boxes reach."""
+    if boxes2d is None or cameras is None or len(boxes2d) == 0:
+        return
+    keys = np.char.add(np.asarray(cameras.col("sample_token")).astype(str),
+                       np.char.add("|", np.asarray(cameras.col("camera")).astype(str)))
+    box_keys = np.char.add(np.asarray(boxes2d.col("sample_token")).astype(str),
+                           np.char.add("|", np.asarray(boxes2d.col("camera")).astype(str)))
+    order = np.argsort(keys)
+    pos = np.searchsorted(keys[order], box_keys)
+    pos = np.clip(pos, 0, len(keys) - 1)
+    row = order[pos]
+    known = keys[row] == box_keys
+    width, height = (np.asarray(cameras.col(c), dtype=np.float64)[row] for c in ("width", "height"))
+    x1, y1, x2, y2 = (np.asarray(boxes2d.col(c), dtype=np.float64) for c in ("x1", "y1", "x2", "y2"))
+    tol = OUTSIDE_TOLERANCE_PX
+    outside = known & ((x1 < -tol) | (y1 < -tol) | (x2 > width + tol) | (y2 > height + tol))
+    names = np.asarray(boxes2d.col("camera")).astype(str)
+    for cam in np.unique(names[known]):
+        mine = known & (names == cam)
+        share = outside[mine].sum() / mine.sum()
+        if share > MAX_OUTSIDE_SHARE:
+            w, h = int(width[mine].max()), int(height[mine].max())
+            reach_x, reach_y = float(x2[mine].max()), float(y2[mine].max())
+            raise LT3DError(f"stage '{stage}': {100 * share:.0f} % of camera {cam}'s 2D boxes fall outside its "
+                            f"{w}x{h} images (they reach x {reach_x:.0f}, y {reach_y:.0f}: "
+                            f"{max(reach_x / w, reach_y / h):.1f}x the image size); the 2D boxes and the cameras "
+                            "table are on different pixel scales (a full-resolution run against resized images?)")
+
+
+def no_camera_mask(stage: str, lidar: Table, cameras: Table | None) -> np.ndarray:
+    """(N,) bool: the LiDAR boxes whose sample has no camera rows (no 2D evidence can ever apply to
+    them); warned once, naming the samples (or, for AV2 tokens ``log:timestamp``, the logs)."""
+    if cameras is None or len(lidar) == 0:
+        return np.zeros(len(lidar), dtype=bool)
+    from lt3d.errors import summarise_items, warn
+
+    tokens = np.asarray(lidar.col("sample_token")).astype(str)
+    have = set(np.asarray(cameras.col("sample_token")).astype(str).tolist())
+    missing = ~np.isin(tokens, list(have))
+    if missing.any():
+        lost = sorted(set(tokens[missing].tolist()))
+        logs = sorted({t.rsplit(":", 1)[0] for t in lost if ":" in t})
+        where = f"log(s) {summarise_items(logs)}" if logs and len(logs) < len(lost) else \
+            f"sample(s) {summarise_items(lost)}"
+        warn(f"{stage}: {int(missing.sum())} LiDAR box(es) in {len(lost)} sample(s) have no camera rows "
+             f"({where}): left as they are and counted as no_camera, not as rescored")
+    return missing
 
 
 def check_lidar(lidar: Table, stage: str) -> None:

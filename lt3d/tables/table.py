@@ -267,8 +267,8 @@ def _validated(data: pa.Table, meta: TableMetadata, kind: TableKind | None, wher
     taxonomy_name = meta.taxonomy
     given = load_taxonomy(taxonomy) if taxonomy is not None else None
     if given is not None and taxonomy_name is not None and taxonomy_name not in (taxonomy, given.name):
-        raise LT3DError(f"{where}: its labels are in taxonomy '{taxonomy_name}', but '{given.name}' is expected here "
-                        "(the taxonomy asked for, or that of the table it is combined with; relabel with: lt3d-fuse "
+        raise LT3DError(f"{where}: its labels are in taxonomy '{taxonomy_name}', not '{given.name}', the taxonomy "
+                        "expected here (asked for, or that of the table it is combined with; relabel with: lt3d-fuse "
                         f"convert {Path(where).name} --to-taxonomy {given.name} -o ...)")
     if meta.kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names:
         # A plain table (pandas, polars, another tool; lt3d's own tables say their kind and, where

@@ -89,7 +89,8 @@ def detect_sharded(ck: LoadedCheckpoint, source, run, assemble, *, device: str, 
     table = None
     if ctx.is_main:
         merged = {k: v for part in gathered for k, v in part.items()}
-        provenance = {"tool": "detect", "detector": ck.payload["detector"], "checkpoint": str(ck.path),
+        provenance = {"tool": "detect", "detector": ck.payload["detector"], "modality": ck.plugin.modality,
+                      "checkpoint": str(ck.path),
                       "checkpoint_sha256": ck.sha256, "preset": ck.payload.get("preset"), "config": to_dict(ck.config),
                       "score_threshold": ck.config.score_threshold,
                       # What the evaluator's training-overlap guard reads (lt3d.tables.provenance).
