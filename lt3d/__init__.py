@@ -44,6 +44,7 @@ _LAZY = {
     "evaluate": "lt3d.eval.evaluate",
     "evaluate_2d": "lt3d.eval.image.evaluate",
     "compare": "lt3d.eval.compare",
+    "read_report": "lt3d.eval.report",
     "load_config": "lt3d.eval.config",
     "load_taxonomy": "lt3d.taxonomy",
     "example_tables": "lt3d.sim.detectors",

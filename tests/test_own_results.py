@@ -129,3 +129,140 @@ def test_av2_reports_no_nds_and_no_placeholder_errors(av2_root, tmp_path, run_cl
     gt = read_gt_dir(tmp_path / "gt")
     report = evaluate(gt.gt, read_parquet(tmp_path / "p.parquet"), "av2-lt3d", frames=gt.frames)
     assert "NDS" not in repr(report) and "mAP" in repr(report)
+
+
+def test_rescore_with_coco_results_and_nuscenes_file_names_equals_parquet(world, tmp_path, run_cli):
+    """What mmdetection writes: a COCO results list whose images file names each image by its
+    nuScenes path (samples/CAM_*/...jpg), no sample tokens. With --image-map it resolves through
+    cameras.parquet's image_path and rescores exactly as the same boxes in Parquet do."""
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.tables.gt_dir import read_gt_dir
+    from lt3d.tables.io import read_parquet, write_parquet
+
+    code, _, err = run_cli("gt", "--dataroot", world, "--split", "val", "-o", tmp_path / "gt")
+    assert code == 0, err
+    gt = read_gt_dir(tmp_path / "gt")
+    lidar = gt.gt.with_column("score", np.linspace(0.2, 0.9, len(gt.gt)).astype(np.float32))
+    write_parquet(lidar, tmp_path / "lidar.parquet")
+    rng = np.random.default_rng(0)
+    b2d = project_gt_2d(gt.gt, gt.cameras)
+    b2d = b2d.with_column("score", rng.uniform(0.3, 1.0, len(b2d)).astype(np.float32))
+    write_parquet(b2d, tmp_path / "b2d.parquet")
+    paths = dict(zip(zip(gt.cameras.col("sample_token"), gt.cameras.col("camera")), gt.cameras.col("image_path")))
+    keys = sorted(set(zip(b2d.col("sample_token"), b2d.col("camera"))))
+    image_id = {k: 10 + i for i, k in enumerate(keys)}
+    from lt3d.taxonomy import load_taxonomy
+
+    classes = load_taxonomy("nuscenes-lt3d").classes
+    raw = {v: k for k, v in load_taxonomy("nuscenes-lt3d").category_map.items()}
+    images = {"images": [{"id": i, "file_name": "samples/" + str(paths[k]).split("/samples/")[1]}
+                         for k, i in image_id.items()],
+              "categories": [{"id": j + 1, "name": raw.get(c, c)} for j, c in enumerate(classes)]}
+    (tmp_path / "images.json").write_text(json.dumps(images))
+    x1, y1, x2, y2 = (b2d.col(c).astype(float) for c in ("x1", "y1", "x2", "y2"))
+    results = [{"image_id": image_id[(t, c)], "category_id": classes.index(lab) + 1,
+                "bbox": [float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])],
+                "score": float(b2d.col("score")[i])}
+               for i, (t, c, lab) in enumerate(zip(b2d.col("sample_token"), b2d.col("camera"), b2d.col("label")))]
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    base = ["rescore", "--lidar", tmp_path / "lidar.parquet", "--cameras", tmp_path / "gt", "-q"]
+    code, _, err = run_cli(*base, "--boxes2d", tmp_path / "b2d.parquet", "-o", tmp_path / "a.parquet")
+    assert code == 0, err
+    code, _, err = run_cli(*base, "--boxes2d", tmp_path / "results.json", "--image-map", tmp_path / "images.json",
+                           "-o", tmp_path / "b.parquet")
+    assert code == 0, err
+    a, b = read_parquet(tmp_path / "a.parquet"), read_parquet(tmp_path / "b.parquet")
+    assert np.array_equal(a.col("score"), b.col("score"))
+    assert not np.array_equal(a.col("score"), lidar.col("score"))  # rescoring changed something
+    # without the image map the images cannot be placed: one line, naming the option this command has
+    code, _, err = run_cli(*base, "--boxes2d", tmp_path / "results.json", "-o", tmp_path / "c.parquet")
+    assert code == 1 and "--image-map" in err and not (tmp_path / "c.parquet").exists()
+
+
+def test_read_report_round_trip_and_the_long_table(tmp_path):
+    import lt3d
+    from lt3d.sim.cases import make_case
+
+    case = make_case(n_samples=20, seed=4)
+    report = lt3d.evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
+                           bootstrap=20, details=True)
+    report.write(tmp_path / "r")
+    again = lt3d.read_report(tmp_path / "r")
+    assert json.dumps(again.summary) == json.dumps(report.summary)
+    assert set(again.details) == set(report.details)
+    key = next(iter(report.details))
+    assert np.array_equal(again.details[key].precision, report.details[key].precision)
+    assert repr(again) == repr(report)
+    np.testing.assert_array_equal(again.ci("All"), report.ci("All"))
+    np.testing.assert_equal(again.table().to_pydict(), report.table().to_pydict())  # NaN == NaN here
+    assert again.box_details.num_rows == report.box_details.num_rows
+    assert again.config.lca_levels == report.config.lca_levels
+    long = again.table(long=True).to_pylist()
+    # one row per figure; the oracle is the summary itself
+    car_ap = [r["value"] for r in long if r["class"] == "car" and r["lca"] == 2 and r["metric"] == "ap"]
+    assert car_ap == [pytest.approx(np.mean(list(report.summary["lt3d"]["lca_aps"]["2"]["car"].values())))]
+    assert {type(r["lca"]) for r in long} == {int} and {r["lca"] for r in long} == {0, 1, 2}
+    assert any(r["metric"] == "trans_err" for r in long)
+    assert again.plot(tmp_path / "plots")  # the figures draw from a read report too
+    with pytest.raises(lt3d.LT3DError, match="not a report folder"):
+        lt3d.read_report(tmp_path)
+
+
+def test_notebook_reprs_of_empty_tables_and_gt_folders(small_tables):
+    """repr() of an empty table raised TypeError (so displaying read_gt(dir) crashed where
+    bike_racks was empty); a GTDir shows one line."""
+    from lt3d.tables.gt_dir import read_gt_dir
+
+    gt = read_gt_dir(small_tables / "gt")
+    empty = gt.gt.filter(np.zeros(len(gt.gt), bool))
+    text = repr(empty)
+    assert "0 rows" in text and "sample_token" in text
+    line = repr(gt)
+    assert line.startswith("GTDir(gt: ") and "frames: 6 rows" in line and "\n" not in line and len(line) < 300
+
+
+def test_info_shows_training_records_as_a_count_and_digest(world, tmp_path, run_cli):
+    out = tmp_path / "cp.parquet"
+    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", "synth-tiny", "--dataroot", world, "--split",
+                           "val", "-o", out, "--workers", 0)
+    assert code == 0, err
+    code, text, err = run_cli("info", out, "--json")
+    assert code == 0, err
+    record = json.loads(text)["provenance"][-1]["training"]
+    assert record["samples"].startswith("640 tokens (sha256 ") and len(text) < 6000
+
+
+def test_2d_boxes_given_to_the_filter_say_where_they_go(small_tables, tmp_path, run_cli):
+    """`filter --rgb` with 2D boxes said "not a nuScenes results file (no 'results' object)"."""
+    import lt3d
+    from lt3d.tables.io import read_parquet
+
+    t = small_tables
+    to_coco = run_cli("convert", t / "b2d.parquet", "-o", tmp_path / "b2d.json")
+    assert to_coco[0] == 0, to_coco[2]
+    for rgb in (t / "b2d.parquet", tmp_path / "b2d.json"):
+        for command in (["filter", "--radius", "2", "-o", tmp_path / "f.parquet"],
+                        ["sweep", "--gt", t / "gt", "--radii", "2", "-o", tmp_path / "s"]):
+            code, _, err = run_cli(command[0], "--lidar", t / "lidar.parquet", "--rgb", rgb, *command[1:])
+            assert code == 1 and "holds 2D boxes" in err and "rescore or latefuse" in err, (rgb.name, err)
+    with pytest.raises(lt3d.LT3DError, match="2D boxes go in boxes2d and feed Rescore or LateFusion"):
+        lt3d.Filter()(read_parquet(t / "lidar.parquet"), lt3d.Evidence(rgb=read_parquet(t / "b2d.parquet")))
+
+
+def test_sweep_on_av2_infers_its_protocol_and_says_why_a_class_gets_no_radius(av2_root, tmp_path, run_cli):
+    code, _, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "gt")
+    assert code == 0, err
+    data = pq.read_table(tmp_path / "gt" / "gt.parquet")
+    rng = np.random.default_rng(0)
+    pq.write_table(data.append_column("score", pa.array(rng.random(data.num_rows).astype(np.float32))),
+                   tmp_path / "p.parquet")
+    code, out, err = run_cli("sweep", "--lidar", tmp_path / "p.parquet", "--rgb", tmp_path / "p.parquet", "--gt",
+                             tmp_path / "gt", "--radii", "2", "-o", tmp_path / "s", "--workers", "1")
+    assert code == 0, err
+    assert "sweep: protocol av2-lt3d" in out and "=none" not in out
+    summary = json.loads((tmp_path / "s" / "sweep.json").read_text())
+    choice, num_gt = summary["best_radius_choice"], summary["num_gt"]
+    assert {v for c, v in choice.items() if num_gt[c] == 0} == {"no GT"}
+    assert all(v.startswith("too few GT") for c, v in choice.items() if 0 < num_gt[c] < 10)
+    best = json.loads((tmp_path / "s" / "best_radii.json").read_text())
+    assert all(num_gt[c] >= 10 for c in best.get("radius_per_class_m", {}))

@@ -22,26 +22,34 @@ CamerasOpt = Annotated[Optional[Path], typer.Option("--cameras", help="Cameras t
 TaxonomyOpt = Annotated[Optional[str], typer.Option(
     help="Taxonomy of the input labels (name or JSON file): for JSON/CSV inputs and plain Parquet (default: the "
          "built-in one containing all labels); a table declaring another taxonomy is refused.")]
+ImageMapOpt = Annotated[Optional[Path], typer.Option(
+    "--image-map", help="For COCO results as --boxes2d: image id -> sample token and camera (a JSON map, or the COCO "
+    "dataset file with 'images'; images named by their samples/CAM_*/ file resolve through the cameras).")]
 OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Output table (.parquet, or .json for nuScenes "
                                                 "results); default: beside the LiDAR input, named after the stage.")]
 
 
-def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None):
-    from lt3d.convert.formats import read_boxes3d, read_table
+def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None,
+                  image_map: Path | None = None):
+    from lt3d.convert.formats import read_rgb_boxes3d, read_table
     from lt3d.fusion import Evidence
     from lt3d.tables import TableKind, read_parquet
 
-    # String columns stay dictionary codes: the stages only compare, group and copy them.
-    rgb_table = read_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None
-    b2d = read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True) if boxes2d else None
-    if b2d is not None and b2d.kind is not TableKind.BOXES2D:
-        raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
     if cameras is not None and cameras.is_dir():
         # a GT_DIR: its cameras.parquet (what `lt3d-fuse gt` writes next to gt.parquet)
         if not (cameras / "cameras.parquet").is_file():
             raise LT3DError(f"--cameras {cameras}: a folder without cameras.parquet; give the cameras table")
         cameras = cameras / "cameras.parquet"
     cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
+    # String columns stay dictionary codes: the stages only compare, group and copy them.
+    rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None
+    # COCO results resolve their images through --image-map and the cameras' image files
+    b2d = read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True, image_map=image_map,
+                     cameras=cams) if boxes2d else None
+    if b2d is not None and b2d.kind is not TableKind.BOXES2D:
+        raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
+    if image_map is not None and boxes2d is None:
+        raise LT3DError("--image-map maps the images of a COCO --boxes2d, which was not given")
     return Evidence(rgb=rgb_table, boxes2d=b2d, cameras=cams)
 
 
@@ -105,7 +113,7 @@ def default_output(lidar: Path, stage) -> Path:
 
 
 def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, quiet: bool,
-              taxonomy: str | None = None, overwrite: bool = False, command: str = "run"):
+              taxonomy: str | None = None, overwrite: bool = False, command: str = "run", image_map: Path | None = None):
     """Read the inputs, run ``stage``, write its table: refused up front when the output exists
     (unless ``overwrite``), is an input, or has no table extension, or evidence is missing. The
     output's provenance names each input file with its SHA-256."""
@@ -114,7 +122,7 @@ def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, qu
     from lt3d.fusion import Evidence, Filter, Pipeline
 
     output = output if output is not None else default_output(lidar, stage)
-    check_file_output(output, [lidar, *[p for p in evidence_paths if p is not None]], overwrite)
+    check_file_output(output, [lidar, image_map, *[p for p in evidence_paths if p is not None]], overwrite)
     check_boxes3d_output(output)
     stage.check_evidence(Evidence.given(*(p is not None for p in evidence_paths)))
     from concurrent.futures import ThreadPoolExecutor
@@ -125,7 +133,7 @@ def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, qu
     with ThreadPoolExecutor(1) as pool:
         records = pool.submit(input_records, inputs)
         lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
-        evidence = load_evidence(*evidence_paths, lidar_table.taxonomy)
+        evidence = load_evidence(*evidence_paths, lidar_table.taxonomy, image_map)
         if not quiet:
             for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
                 if isinstance(part, Filter):
@@ -195,6 +203,7 @@ def rescore_command(
     class_agnostic: Annotated[bool, typer.Option(help="Match 2D detections of any class.")] = False,
     clip: Annotated[bool, typer.Option(help="Clip scores to [0, 1].")] = False,
     taxonomy: TaxonomyOpt = None,
+    image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
@@ -204,7 +213,7 @@ def rescore_command(
     if (boxes2d is None) == (rgb is None):
         raise LT3DError("rescore needs exactly one of --boxes2d or --rgb as 2D evidence")
     stage = Rescore(iou_threshold=iou, up_factor=up, down_factor=down, class_agnostic=class_agnostic, clip_scores=clip)
-    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy, overwrite, "rescore")
+    run_stage(stage, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy, overwrite, "rescore", image_map)
 
 
 class CalibrationMethod(str, Enum):
@@ -245,6 +254,7 @@ def latefuse_command(
     min_2d_score: Annotated[Optional[float], typer.Option(help="Ignore 2D boxes scoring < this [0.2].")] = None,
     allow_calibration_overlap: Annotated[bool, typer.Option(help="Fuse samples the calibration was fitted on (recorded in provenance).")] = False,
     taxonomy: TaxonomyOpt = None,
+    image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
@@ -253,7 +263,7 @@ def latefuse_command(
     stage = late_fusion_stage(preset, calibration, iou_threshold=iou, relabel=relabel.value if relabel else None,
                               unmatched_factor=unmatched_factor, min_lidar_score=min_lidar_score,
                               min_2d_score=min_2d_score, allow_calibration_overlap=allow_calibration_overlap)
-    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy, overwrite, "latefuse")
+    run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy, overwrite, "latefuse", image_map)
     if calibration is None and preset is not None:
         # Its factors are published values tuned on real nuScenes val: say so where they are used.
         typer.echo(f"note: preset {preset}'s calibration factors were tuned on real nuScenes val by their "
@@ -276,6 +286,7 @@ def calibrate_command(
     relabel: Annotated[Relabel, typer.Option(help="Relabel mode of the stage being calibrated.")] = Relabel.always,
     iou: Annotated[float, typer.Option(help="IoU threshold of the stage being calibrated.")] = 0.5,
     taxonomy: TaxonomyOpt = None,
+    image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
@@ -287,7 +298,8 @@ def calibrate_command(
     from lt3d.convert.formats import read_boxes3d
     from lt3d.files import check_file_output, write_text
 
-    check_file_output(output, [lidar, boxes2d, cameras, start if start.endswith(".json") else None], overwrite)
+    check_file_output(output, [lidar, boxes2d, cameras, image_map, start if start.endswith(".json") else None],
+                      overwrite)
     if not 0 < step < float("inf"):
         raise LT3DError(f"--step must be a finite number > 0, got {step}")
     if output.suffix.lower() != ".json":
@@ -295,7 +307,7 @@ def calibrate_command(
     base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
     stage = LateFusion.from_preset("lt3d-lf", calibration=base, relabel=relabel.value, iou_threshold=iou)
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
-    evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy)
+    evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy, image_map)
     gt_dir = read_gt_dir(gt)
     lines = []
     split = Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras)
@@ -329,6 +341,7 @@ def run_command(
     pipeline: Annotated[Optional[Path], typer.Option(help="Pipeline TOML with [[stage]] tables.")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the resolved pipeline and stop.")] = False,
     taxonomy: TaxonomyOpt = None,
+    image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
@@ -342,7 +355,7 @@ def run_command(
     if dry_run:
         typer.echo(json.dumps(pipe.describe(), indent=1))
         return
-    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy, overwrite, "run")
+    run_stage(pipe, lidar, (rgb, boxes2d, cameras), output, quiet, taxonomy, overwrite, "run", image_map)
 
 
 @app.command("sweep")
@@ -353,7 +366,8 @@ def sweep_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder.")],
     radii: Annotated[str, typer.Option(help="Radii in metres, comma-separated.")] = "0.5,1,2,4,8",
     *,
-    protocol: Annotated[Protocol, typer.Option(help="Evaluation protocol.")] = Protocol.nuscenes_lt3d,
+    protocol: Annotated[Optional[Protocol], typer.Option(
+        help="Evaluation protocol [default: from the labels, as eval does; printed].")] = None,
     preset: Annotated[Optional[str], typer.Option(help="Filter preset giving the filtered classes.")] = None,
     classes: Annotated[Optional[str], typer.Option(help="Classes filtered, comma-separated.")] = None,
     class_agnostic: Annotated[bool, typer.Option(help="Class-agnostic filter.")] = False,
@@ -371,7 +385,7 @@ def sweep_command(
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.eval import load_config
     from lt3d.fusion import Filter
-    from lt3d.convert.formats import read_boxes3d
+    from lt3d.convert.formats import read_boxes3d, read_rgb_boxes3d
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.plotting import PlotStyle
 
@@ -383,13 +397,21 @@ def sweep_command(
     radius_list = list(parse_floats(radii, "--radii") or ())
     if not radius_list or any(r < 0 for r in radius_list):
         raise LT3DError("--radii needs one or more non-negative radii")
-    cfg = load_config(protocol.value, taxonomy=taxonomy)
+    gt_dir = read_gt_dir(gt)
+    if protocol is None:
+        from lt3d.eval.protocol_choice import infer_protocol
+
+        probe = read_boxes3d(lidar, taxonomy=taxonomy)
+        name, why = infer_protocol(gt_dir.gt, probe)
+        typer.echo(f"sweep: protocol {name} ({why}; --protocol chooses another)")
+    else:
+        name = protocol.value
+    cfg = load_config(name, taxonomy=taxonomy)
     class_list = tuple(c for c in classes.split(",") if c) if classes else None
     options = {"classes": class_list, "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
     base = Filter.from_preset(preset, **options) if preset else Filter(**options)
-    gt_dir = read_gt_dir(gt)
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy or cfg.taxonomy.name)
-    rgb_table = read_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name)
+    rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name)
     with stage_progress("sweep", enabled=not quiet, total=len(radius_list) + 1) as say:
         result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
                              gt_dir.bike_racks, workers, progress=say,
@@ -403,6 +425,5 @@ def sweep_command(
             typer.echo("            " + "  ".join(f"{c} {v:.3f}" for c, v in ap.items()))
     best = result.best_radius_m
     typer.echo(f"best radius overall: {'no filter' if best is None else f'{best:g} m'}")
-    typer.echo("best radius per class: " + ", ".join(
-        f"{c}={'none' if r is None else f'{r:g}'}" for c, r in result.best_radius_per_class_m.items()))
+    typer.echo("best radius per class: " + ", ".join(f"{c} {why}" for c, why in result.best_radius_choice().items()))
     typer.echo(f"wrote {', '.join(p.name for p in written)} to {output} (best_radii.json: use with --radius-per-class)")

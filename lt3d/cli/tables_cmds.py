@@ -60,6 +60,21 @@ def convert(
     typer.echo(f"wrote {output}: {len(table)} {table.kind.value} rows, {len(table.sample_list())} samples")
 
 
+def _brief_provenance(entry: dict) -> dict:
+    def brief(record):
+        if isinstance(record, dict) and isinstance(record.get("samples"), list):
+            return {**{k: v for k, v in record.items() if k != "samples"}, "samples": f"{len(record['samples'])} tokens "
+                    f"(sha256 {str(record.get('samples_sha256', ''))[:16]}...)"}
+        return record
+
+    out = dict(entry)
+    if "training" in out:
+        out["training"] = brief(out["training"])
+    if isinstance(out.get("evidence_training"), list):
+        out["evidence_training"] = [brief(r) for r in out["evidence_training"]]
+    return out
+
+
 @app.command()
 def info(
     table_path: Annotated[Path, typer.Argument(metavar="TABLE", help="A table (Parquet, nuScenes JSON, AV2 feather).")],
@@ -91,7 +106,8 @@ def info(
         qs = (0.0, 0.25, 0.5, 0.75, 1.0)
         values = np.quantile(table.col("score").astype(np.float64), qs)
         summary["score_quantiles"] = {f"q{int(q * 100)}": round(float(v), 6) for q, v in zip(qs, values)}
-    summary["provenance"] = list(table.provenance)
+    # A training record lists every training sample (tens of KB): shown as its count and digest.
+    summary["provenance"] = [_brief_provenance(entry) for entry in table.provenance]
     if json_out:
         typer.echo(json.dumps(summary, indent=1))
         return

@@ -44,11 +44,17 @@ def _load(path: Path, what: str):
 PLAIN_COCO_CAMERA = "image"
 
 
-def _image_key(image: dict, where: str, plain: bool = False) -> tuple[str, str]:
-    """(sample token, camera) of a COCO ``images`` entry; with ``plain``, an image that names
-    neither is sample ``coco-<id>`` of camera ``image``."""
+def _image_key(image: dict, where: str, plain: bool = False, by_file: dict | None = None) -> tuple[str, str]:
+    """(sample token, camera) of a COCO ``images`` entry; an image named only by its file (the
+    nuScenes ``samples/CAM_*/...jpg`` path mmdetection writes) through ``by_file`` (file base name
+    -> key, from a cameras table's ``image_path``); with ``plain``, an image that names neither is
+    sample ``coco-<id>`` of camera ``image``."""
     token = image.get("sample_token", image.get("token"))
     camera = image.get("camera", image.get("cam_name"))
+    if token is None and by_file and isinstance(image.get("file_name"), str):
+        found = by_file.get(Path(image["file_name"]).name)
+        if found is not None:
+            return found
     if camera is None and isinstance(image.get("file_name"), str):
         found = _CAMERA_IN_PATH.search(image["file_name"])
         camera = found.group(1) if found else None
@@ -60,15 +66,16 @@ def _image_key(image: dict, where: str, plain: bool = False) -> tuple[str, str]:
     return token, camera
 
 
-def _image_map(doc, where: str, plain: bool = False) -> tuple[dict, dict | None]:
+def _image_map(doc, where: str, plain: bool = False, by_file: dict | None = None) -> tuple[dict, dict | None]:
     """({image id: (token, camera)}, {category id: name} or None) from a map or a COCO dataset
-    (``plain``: images of a plain COCO dataset become their own samples, ``_image_key``)."""
+    (``plain``: images of a plain COCO dataset become their own samples; ``by_file``: file base
+    name -> key, ``_image_key``)."""
     if isinstance(doc, dict) and isinstance(doc.get("images"), list):
         images = {}
         for image in doc["images"]:
             if not isinstance(image, dict) or "id" not in image:
                 raise LT3DError(f"{where}: an 'images' entry is not an object with an 'id'")
-            images[image["id"]] = _image_key(image, where, plain)
+            images[image["id"]] = _image_key(image, where, plain, by_file)
         categories = None
         if isinstance(doc.get("categories"), list):
             categories = {c["id"]: c["name"] for c in doc["categories"] if isinstance(c, dict) and "id" in c}
@@ -93,8 +100,18 @@ def taxonomy_label(name: str, tax, unknown: str = "") -> str:
     return name if name in tax.classes else tax.category_map.get(name, unknown)
 
 
+def image_files(cameras: Table | None) -> dict[str, tuple[str, str]]:
+    """File base name -> (sample token, camera) from a cameras table's ``image_path`` column."""
+    if cameras is None or not cameras.has("image_path"):
+        return {}
+    paths = np.asarray(cameras.col("image_path"), dtype=object)
+    tokens = np.asarray(cameras.col("sample_token")).astype(str)
+    names = np.asarray(cameras.col("camera")).astype(str)
+    return {Path(str(p)).name: (t, c) for p, t, c in zip(paths, tokens, names) if p}
+
+
 def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", image_map: str | Path | None = None,
-                         *, plain_images: bool = False) -> Table:
+                         *, plain_images: bool = False, cameras: Table | None = None) -> Table:
     """Read COCO-style 2D detections into a validated Boxes2D table (see the module docstring).
 
     Raises:
@@ -106,9 +123,11 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
     dets = doc.get("annotations") if isinstance(doc, dict) else doc
     if not isinstance(dets, list):
         raise LT3DError(f"{path}: not COCO detections (a list of detections, or an object with 'annotations')")
-    images, categories = _image_map(doc, str(path)) if isinstance(doc, dict) else ({}, None)
+    by_file = image_files(cameras)
+    images, categories = _image_map(doc, str(path), by_file=by_file) if isinstance(doc, dict) else ({}, None)
     if image_map is not None:
-        mapped, mapped_categories = _image_map(_load(Path(image_map), "image map"), str(image_map), plain_images)
+        mapped, mapped_categories = _image_map(_load(Path(image_map), "image map"), str(image_map), plain_images,
+                                               by_file)
         images = {**images, **mapped}
         categories = categories or mapped_categories
     # Image ids are ints in COCO files and strings in JSON object keys: match either way.
@@ -130,7 +149,8 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
         scores.append(det["score"])
     if missing:
         raise LT3DError(f"{path}: image id(s) {summarise_items(sorted(missing))} have no sample token and camera "
-                        "(give --image-map: a JSON image map or the COCO dataset file with 'images')")
+                        "(give --image-map: a JSON image map or the COCO dataset file with 'images', whose images "
+                        "name a sample token or a file of the cameras table)")
     try:
         xywh = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         score = np.asarray(scores, dtype=np.float64)

@@ -101,7 +101,7 @@ def output_format(path: Path) -> Fmt:
 
 def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str | None = None,
                kind: TableKind | str | None = None, image_map: Path | None = None, infos: Path | None = None,
-               dictionary_strings: bool = False, format_hint: str = "; pass --from") -> Table:
+               dictionary_strings: bool = False, format_hint: str = "; pass --from", cameras=None) -> Table:
     """Any table lt3d reads: lt3d Parquet, a nuScenes results JSON, AV2 feather/CSV, COCO
     detections, 2D CSV or a folder of ``<token>@<CAM>.txt`` files, an mmdet3d ``results.pkl``.
 
@@ -113,6 +113,8 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
             declare another are refused).
         kind: expected kind (Parquet: a plain table's kind; other formats: checked).
         image_map: COCO input: image id -> sample token and camera.
+        cameras: COCO input: a cameras table whose ``image_path`` resolves images named by their
+            file (``samples/CAM_*/...jpg``) to a sample and camera.
         infos: mmdet3d results.pkl input: the infos it was computed on.
         dictionary_strings: Parquet only, as for ``read_parquet``.
         format_hint: appended to the error when the extension names no format (a command
@@ -157,7 +159,8 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
         from lt3d.convert.coco import read_coco_detections
 
         try:
-            return read_coco_detections(path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map)
+            return read_coco_detections(path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map,
+                                        cameras=cameras)
         except LT3DError as exc:
             if not guessed:
                 raise
@@ -197,6 +200,42 @@ def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None) ->
     else:
         raise LT3DError(f"{out_fmt.value} is an input-only format")
     return out_fmt
+
+
+def read_rgb_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:
+    """``read_boxes3d`` for the filter's RGB evidence: a file of 2D boxes given there is named as
+    what it is, with where 2D boxes go, instead of failing as a malformed 3D file."""
+    try:
+        return read_boxes3d(path, taxonomy=taxonomy, dictionary_strings=dictionary_strings)
+    except LT3DError as exc:
+        what = two_d_kind(Path(path))
+        if what is None:
+            raise
+        raise LT3DError(f"{path}: holds 2D boxes ({what}); the filter takes RGB 3D detections (a Boxes3D table or a "
+                        "nuScenes results JSON, such as FCOS3D's); 2D boxes feed rescore or latefuse (--boxes2d)"
+                        ) from exc
+
+
+def two_d_kind(path: Path) -> str | None:
+    """What kind of 2D box file ``path`` is (COCO, a 2D CSV or text folder, a Boxes2D Parquet), or
+    None when it is none of them."""
+    try:
+        fmt = input_format(path, "")
+    except LT3DError:
+        return None
+    if fmt in (Fmt.coco, Fmt.boxes2d_csv, Fmt.boxes2d_txt):
+        return {Fmt.coco: "COCO detections", Fmt.boxes2d_csv: "a 2D box CSV",
+                Fmt.boxes2d_txt: "2D text files"}[fmt]
+    if fmt is Fmt.parquet:
+        import pyarrow.parquet as pq
+
+        try:
+            meta = pq.read_schema(path).metadata or {}
+        except Exception:  # noqa: BLE001 (an unreadable file is read_boxes3d's error to name)
+            return None
+        if meta.get(b"lt3d.kind") == b"boxes2d" or {"x1", "y1", "x2", "y2"} <= set(pq.read_schema(path).names):
+            return "a Boxes2D table"
+    return None
 
 
 def read_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:

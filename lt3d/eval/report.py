@@ -77,15 +77,22 @@ class EvalReport:
                 f"{groups}; {len(self.summary.get('mean_dist_aps', {}))} classes, "
                 f"{counts.get('num_samples', '?')} samples)")
 
-    def table(self, to: str = "arrow"):
+    def table(self, to: str = "arrow", *, long: bool = False):
         """One row per class: ``class``, ``group``, ``num_gt``, ``num_pred``, ``ap`` (LCA 0, mean
         over the distance thresholds, as ``mean_dist_aps``), ``ap_lca1``/``ap_lca2`` where the
         protocol has them, ``ap_<t>m`` per threshold, and the TP errors. ``to``: "arrow",
-        "pandas" or "polars"."""
+        "pandas" or "polars".
+
+        ``long=True``: one row per figure instead, ``class``, ``group``, ``lca`` (an int),
+        ``metric`` ("ap", "ap_<t>m", or a TP error at LCA 0) and ``value``: what a paper's table
+        or a plotting library groups by."""
         import numpy as np
         import pyarrow as pa
 
         from lt3d.tables.arrow import as_frame
+
+        if long:
+            return as_frame(self._long_table(), to)
 
         s, lt3d = self.summary, self.summary.get("lt3d", {})
         classes = list(s["mean_dist_aps"])
@@ -104,6 +111,33 @@ class EvalReport:
         for metric in s.get("tp_errors", {}):
             cols[metric] = [float(s["label_tp_errors"][c][metric]) for c in classes]
         return as_frame(pa.table(cols), to)
+
+    def _long_table(self):
+        import numpy as np
+        import pyarrow as pa
+
+        s, lt3d = self.summary, self.summary.get("lt3d", {})
+        group_of = {}
+        if self.config is not None:
+            group_of = {c: g for g, members in self.config.taxonomy.groups.items() for c in members}
+        rows: dict[str, list] = {"class": [], "group": [], "lca": [], "metric": [], "value": []}
+
+        def add(cls: str, lca: int, metric: str, value) -> None:
+            for key, v in zip(rows, (cls, group_of.get(cls), lca, metric, float(value))):
+                rows[key].append(v)
+
+        levels = lt3d.get("lca_aps") or {"0": s["label_aps"]}
+        for level, aps in levels.items():
+            for cls, per_th in aps.items():
+                add(cls, int(level), "ap", np.mean(list(per_th.values())))
+                for th, value in per_th.items():
+                    add(cls, int(level), f"ap_{float(th):g}m", value)
+        for cls, errors in s.get("label_tp_errors", {}).items():
+            for metric, value in errors.items():
+                add(cls, 0, metric, value)
+        return pa.table({"class": pa.array(rows["class"], pa.string()), "group": pa.array(rows["group"], pa.string()),
+                         "lca": pa.array(rows["lca"], pa.int8()), "metric": pa.array(rows["metric"], pa.string()),
+                         "value": pa.array(rows["value"], pa.float64())})
 
     def plot(self, out_dir: str | Path, *, plots: str = "summary", plot_format: str = "png",
              dpi: int = 150) -> list[Path]:
@@ -160,3 +194,49 @@ class EvalReport:
         if plots != "none":
             paths += self.plot(out / "plots", plots=plots, plot_format=plot_format, dpi=dpi)
         return paths
+
+
+def read_report(folder: str | Path) -> EvalReport:
+    """A report folder that ``lt3d-fuse eval`` (or ``EvalReport.write``) wrote, as an ``EvalReport``
+    again: its summary, curves, hierarchical curves, per-box details where written, and the
+    protocol it was scored under (so ``table()``, ``plot()`` and ``ci()`` work). The bootstrap's
+    replicates are not saved; their intervals are, in the summary."""
+    import dataclasses
+
+    import numpy as np
+
+    from lt3d.errors import LT3DError
+
+    folder = Path(folder)
+    path = folder / "metrics_summary.json"
+    if not path.is_file():
+        raise LT3DError(f"{folder}: not a report folder (no metrics_summary.json)")
+    try:
+        summary = json.loads(path.read_text())
+        details_path = folder / "metrics_details.json"
+        raw = json.loads(details_path.read_text()) if details_path.is_file() else {}
+        lca_path = folder / "metrics_details_lca.json"
+        hier_raw = json.loads(lca_path.read_text()) if lca_path.is_file() else {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LT3DError(f"{folder}: an unreadable report file ({exc})") from None
+    details = {key: MetricData(**{k: np.asarray(v, dtype=np.float64) for k, v in md.items()})
+               for key, md in raw.items()}
+    hier = {key: [float("nan") if v is None else v for v in value["precision"]] for key, value in hier_raw.items()}
+    config = None
+    cfg = summary.get("cfg", {})
+    from lt3d.eval.config import PROTOCOLS, load_config
+
+    if cfg.get("name") in PROTOCOLS:
+        base = load_config(cfg["name"], taxonomy=cfg.get("taxonomy"))
+        config = dataclasses.replace(
+            base, class_range_m={**base.class_range_m, **cfg.get("class_range", {})},
+            dist_ths_m=tuple(cfg.get("dist_ths", base.dist_ths_m)), dist_th_tp_m=cfg.get("dist_th_tp", base.dist_th_tp_m),
+            min_recall=cfg.get("min_recall", base.min_recall), min_precision=cfg.get("min_precision", base.min_precision),
+            mean_ap_weight=cfg.get("mean_ap_weight", base.mean_ap_weight),
+            lca_levels=tuple(cfg.get("lca_levels", base.lca_levels)), ap_interp=cfg.get("ap_interp", base.ap_interp))
+    box_details = None
+    if (folder / "details.parquet").is_file():
+        import pyarrow.parquet as pq
+
+        box_details = pq.read_table(folder / "details.parquet")
+    return EvalReport(summary=summary, details=details, hier_details=hier, config=config, box_details=box_details)

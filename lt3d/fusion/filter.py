@@ -32,6 +32,15 @@ def load_presets() -> dict[str, dict]:
     return json.loads(resources.files("lt3d.fusion").joinpath("presets", "filter.json").read_text())
 
 
+def check_rgb_is_3d(rgb, where: str) -> None:
+    """The filter's evidence is RGB **3D** detections; 2D boxes are Rescore's and LateFusion's."""
+    from lt3d.tables.schema import TableKind
+
+    if isinstance(rgb, Table) and rgb.kind is TableKind.BOXES2D:
+        raise LT3DError(f"{where}: the RGB evidence holds 2D boxes; the filter takes RGB 3D detections (a Boxes3D "
+                        "table, e.g. FCOS3D's); 2D boxes feed Rescore or LateFusion (Evidence.boxes2d)")
+
+
 @dataclass(frozen=True, repr=False)
 class Filter(ComposableStage):
     """KD-tree filter stage.
@@ -89,6 +98,7 @@ class Filter(ComposableStage):
 
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, rgb=True)
+        check_rgb_is_3d(evidence.rgb, "filter")
 
     def describe_classes(self, taxonomy: str | None) -> str:
         """One line: which classes this filter filters (and at what radius) and which pass through."""

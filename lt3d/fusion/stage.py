@@ -37,6 +37,10 @@ class Evidence:
     cameras: Table | None = None
 
     def __post_init__(self) -> None:
+        rgb = self.rgb
+        if isinstance(rgb, Table) and rgb.kind is TableKind.BOXES2D:
+            raise LT3DError("Evidence: rgb holds 2D boxes; rgb is RGB 3D detections (a Boxes3D table, e.g. FCOS3D's) "
+                            "for the filter; 2D boxes go in boxes2d and feed Rescore or LateFusion")
         for name, kind in (("rgb", TableKind.BOXES3D), ("boxes2d", TableKind.BOXES2D), ("cameras", TableKind.CAMERAS)):
             if getattr(self, name) is not GIVEN:
                 require_table(getattr(self, name), name, "Evidence", kind, optional=True)

@@ -25,6 +25,10 @@ from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save
 _STATE: dict = {}
 
 
+# A class's own radius is chosen only on at least this many evaluated GT boxes.
+MIN_GT_FOR_CHOICE = 10
+
+
 @dataclass(frozen=True)
 class SweepResult:
     """One row per setting: radius None is the unfiltered baseline.
@@ -42,6 +46,26 @@ class SweepResult:
     class_ap: tuple[dict[str, float], ...]
     kept: tuple[int, ...]
     title: str = ""
+    num_gt: dict[str, int] | None = None  # evaluated GT boxes per class (the choice's support)
+    filtered: tuple[str, ...] | None = None  # the classes the swept filter thins (None: all)
+
+    def best_radius_choice(self) -> dict[str, str]:
+        """Class -> why it gets what it gets, in words: "4 m" (its best radius), "unfiltered" (no
+        radius beats no filter), "passthrough" (the filter does not thin this class), "no GT"
+        (nothing to score it on), or "too few GT (n < 10)" (a choice on fewer boxes is noise, so
+        none is made)."""
+        out = {}
+        for cls, radius in self.best_radius_per_class_m.items():
+            n = (self.num_gt or {}).get(cls)
+            if self.filtered is not None and cls not in self.filtered:
+                out[cls] = "passthrough"
+            elif n == 0:
+                out[cls] = "no GT"
+            elif n is not None and n < MIN_GT_FOR_CHOICE:
+                out[cls] = f"too few GT ({n} < {MIN_GT_FOR_CHOICE})"
+            else:
+                out[cls] = "unfiltered" if radius is None else f"{radius:g} m"
+        return out
 
     @property
     def best_radius_m(self) -> float | None:
@@ -54,9 +78,12 @@ class SweepResult:
         return {cls: self.radii[int(np.argmax([ap[cls] for ap in self.class_ap]))] for cls in self.class_ap[0]}
 
     def best_radius_config(self, base: Filter) -> dict:
-        """A filter config using each class's best radius; classes best unfiltered pass through."""
+        """A filter config using each class's best radius; classes best unfiltered, without enough
+        GT to choose on (``best_radius_choice``) or outside the base filter pass through."""
         best = self.best_radius_per_class_m
-        filtered = [c for c, r in best.items() if r is not None and (base.classes is None or c in base.classes)]
+        counts = self.num_gt or {}
+        filtered = [c for c, r in best.items() if r is not None and (base.classes is None or c in base.classes)
+                    and counts.get(c, MIN_GT_FOR_CHOICE) >= MIN_GT_FOR_CHOICE]
         return {"radius_per_class_m": {c: best[c] for c in filtered}, "classes": filtered}
 
     def __repr__(self) -> str:
@@ -107,7 +134,8 @@ class SweepResult:
         out = Path(out_dir)
         summary = {"radii": list(self.radii), "groups": list(self.groups), "class_ap": list(self.class_ap),
                    "kept": list(self.kept), "best_radius_overall": self.best_radius_m,
-                   "best_radius_per_class": self.best_radius_per_class_m, "title": self.title}
+                   "best_radius_per_class": self.best_radius_per_class_m,
+                   "best_radius_choice": self.best_radius_choice(), "num_gt": self.num_gt, "title": self.title}
         with atomic_output_dir(out) as tmp:  # the files appear together or not at all
             write_text(tmp / "sweep.csv", self.csv())
             write_text(tmp / "sweep.json", json.dumps(summary, indent=1))
@@ -159,6 +187,9 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None
     Nearest same-class RGB distances are computed once (up to the largest radius); each radius is
     then a threshold.
     """
+    from lt3d.fusion.filter import check_rgb_is_3d
+
+    check_rgb_is_3d(rgb, "sweep_radii")
     for name, value, kind in (("lidar", lidar, TableKind.BOXES3D), ("rgb", rgb, TableKind.BOXES3D),
                               ("gt", gt, TableKind.BOXES3D)):
         require_table(value, name, "sweep_radii", kind)
@@ -200,8 +231,11 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None
                     done(res)
     finally:
         _STATE.clear()
+    npos = np.bincount(inputs.gt.label, minlength=len(cfg.class_names))
     return SweepResult(radii=tuple(settings), groups=tuple(r[0] for r in results),
-                       class_ap=tuple(r[1] for r in results), kept=tuple(r[2] for r in results), title=title)
+                       class_ap=tuple(r[1] for r in results), kept=tuple(r[2] for r in results), title=title,
+                       num_gt={c: int(npos[i]) for i, c in enumerate(cfg.class_names)},
+                       filtered=tuple(base.classes) if base.classes is not None else None)
 
 
 def plot_sweep(result: SweepResult, path: str | Path, style: PlotStyle = DEFAULT_STYLE) -> Path:

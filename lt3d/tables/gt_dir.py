@@ -31,6 +31,21 @@ class GTDir:
     # AV2: each log's drivable-area polygons (lt3d.data.av2_map, roi.parquet), for ROI pruning
     roi: pa.Table | None = None
 
+    def __repr__(self) -> str:
+        """One line: what the folder holds, by table (a notebook shows this, not 5 table previews)."""
+        parts = []
+        if self.gt is not None:
+            frame = self.gt.frame.value if self.gt.frame else "frame ?"
+            parts.append(f"gt: {len(self.gt):,} boxes in {len(self.gt.sample_list()):,} samples "
+                         f"({self.gt.taxonomy or 'taxonomy ?'}, {frame})")
+        for name in ("frames", "cameras", "bike_racks", "gt2d"):
+            table = getattr(self, name)
+            if table is not None:
+                parts.append(f"{name}: {len(table):,} rows")
+        if self.roi is not None:
+            parts.append(f"roi: {len(set(self.roi.column('log_id').to_pylist()))} log(s)")
+        return f"GTDir({'; '.join(parts) or 'empty'})"
+
 
 def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
     """Read a GT_DIR. ``frames.parquet`` is required for global-frame GT. With ``two_d_only``

@@ -325,7 +325,7 @@ def _table_repr(t: Table) -> str:
     types = [f"{f.name}: {f.type}" for f in t.data.schema]
     shown = ", ".join(types[:14]) + (f", … (+{len(types) - 14} more)" if len(types) > 14 else "")
     names, rows = _preview(t)
-    widths = [max(len(n), *(len(r[i]) for r in rows)) for i, n in enumerate(names)]
+    widths = [max([len(n), *(len(r[i]) for r in rows)]) for i, n in enumerate(names)]  # an empty table too
     lines = [f"Table({_header(t)})", f"  columns: {shown}",
              "  " + "  ".join(n.ljust(w) for n, w in zip(names, widths))]
     lines += ["  " + "  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in rows]
