@@ -42,7 +42,9 @@ def pyplot():
 
 
 def legend_outside(ax, **kwargs) -> None:
-    """The legend right of the axes, never over the data."""
+    """The legend right of the axes, never over the data (none where nothing is labelled)."""
+    if not ax.get_legend_handles_labels()[0] and "handles" not in kwargs:
+        return
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8, frameon=False, **kwargs)
 
 

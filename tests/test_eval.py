@@ -315,9 +315,12 @@ def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
     lines = out.splitlines()
     assert f"mAP: {summary['mean_ap']:.4f}" in lines and f"NDS: {summary['nd_score']:.4f}" in lines
     assert f"mATE: {summary['tp_errors']['trans_err']:.4f}" in lines
-    assert "Object Class\tAP\tATE\tASE\tAOE\tAVE\tAAE" in lines
+    # The per-class table is printed once (the rich table; the devkit's TSV repeated it).
+    assert "Object Class\tAP\tATE\tASE\tAOE\tAVE\tAAE" not in lines
     car = summary["label_tp_errors"]["car"]
-    assert f"car\t{summary['mean_dist_aps']['car']:.3f}\t{car['trans_err']:.3f}\t{car['scale_err']:.3f}" in out
+    row = next(line for line in lines if line.startswith("│ car "))
+    assert f"{summary['mean_dist_aps']['car']:.3f}" in row and f"{car['trans_err']:.3f}" in row
+    assert f"{car['scale_err']:.3f}" in row
 
 
 def test_custom_taxonomy_and_config_files(tmp_path):

@@ -266,3 +266,77 @@ def test_sweep_on_av2_infers_its_protocol_and_says_why_a_class_gets_no_radius(av
     assert all(v.startswith("too few GT") for c, v in choice.items() if 0 < num_gt[c] < 10)
     best = json.loads((tmp_path / "s" / "best_radii.json").read_text())
     assert all(num_gt[c] >= 10 for c in best.get("radius_per_class_m", {}))
+
+
+def test_getting_started_bring_your_own_results_runs_as_written(world, av2_root, tmp_path, run_cli, monkeypatch):
+    """The commands of docs/getting-started.md's "Bring your own results", verbatim, on files
+    made here the way mmdetection3d, mmdetection and an AV2 detector write them."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    from lt3d.data.av2_cuboids import boxes_to_av2_arrow
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.tables.gt_dir import read_gt_dir
+    from lt3d.taxonomy import load_taxonomy
+
+    text = (Path(__file__).parents[1] / "docs" / "getting-started.md").read_text()
+    section = text.split("## Bring your own results", 1)[1]
+    block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    commands = [line for line in block.splitlines() if line.strip()]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "nuscenes").symlink_to(world)
+    (tmp_path / "av2").symlink_to(av2_root)
+    for i, line in enumerate(commands):
+        args = shlex.split(line)
+        assert args[0] == "lt3d-fuse"
+        if i == 1:  # before eval: the user's files, made from the GT the first command exported
+            gt = read_gt_dir(tmp_path / "gt_val")
+            rng = np.random.default_rng(0)
+            nusc = load_taxonomy("nuscenes")
+            raw = np.asarray(gt.gt.col("category")).astype(str)
+            label = np.array([nusc.category_map.get(c, "") for c in raw], dtype=object)
+            keep = label != ""
+            pred = gt.gt.filter(keep).with_column("label", label[keep])
+            pred = pred.with_column("score", rng.uniform(0.2, 1.0, len(pred)).astype(np.float32))
+            from dataclasses import replace
+
+            from lt3d.convert.nuscenes_json import write_nuscenes_results
+
+            write_nuscenes_results(replace(pred, taxonomy="nuscenes", extra={}), tmp_path / "results_nusc.json")
+            b2d = project_gt_2d(gt.gt, gt.cameras)
+            paths = dict(zip(zip(gt.cameras.col("sample_token"), gt.cameras.col("camera")),
+                             gt.cameras.col("image_path")))
+            keys = sorted(set(zip(b2d.col("sample_token"), b2d.col("camera"))))
+            ids = {k: 1 + j for j, k in enumerate(keys)}
+            raw2d = np.asarray(b2d.col("category")).astype(str) if b2d.has("category") else None
+            lt3d_tax = load_taxonomy("nuscenes-lt3d")
+            inverse = {}
+            for r, c in lt3d_tax.category_map.items():
+                inverse.setdefault(c, r)
+            names = sorted(set(inverse.values()))
+            cat_id = {n: 1 + j for j, n in enumerate(names)}
+            (tmp_path / "coco_images.json").write_text(json.dumps({
+                "images": [{"id": ids[k], "file_name": "samples/" + str(paths[k]).split("/samples/")[1],
+                            "width": 400, "height": 225} for k in keys],
+                "categories": [{"id": j, "name": n} for n, j in cat_id.items()]}))
+            x1, y1, x2, y2 = (b2d.col(c).astype(float) for c in ("x1", "y1", "x2", "y2"))
+            labels = np.asarray(b2d.col("label")).astype(str)
+            (tmp_path / "coco_results.json").write_text(json.dumps([
+                {"image_id": ids[(t, c)], "category_id": cat_id[inverse[labels[j]]],
+                 "bbox": [float(x1[j]), float(y1[j]), float(x2[j] - x1[j]), float(y2[j] - y1[j])],
+                 "score": float(rng.uniform(0.3, 1.0))}
+                for j, (t, c) in enumerate(zip(b2d.col("sample_token"), b2d.col("camera")))]))
+            del raw2d
+        if "--av2-root" not in line and "gt_av2" in line:  # before the AV2 eval: its detections file
+            av2_gt = read_gt_dir(tmp_path / "gt_av2").gt
+            table = av2_gt.with_column("score", np.linspace(0.1, 1, len(av2_gt)).astype(np.float32))
+            import pyarrow.feather as feather
+
+            feather.write_feather(boxes_to_av2_arrow(table), tmp_path / "av2_detections.feather")
+        code, out, err = run_cli(*args[1:])
+        assert code == 0, (line, err)
+    assert (tmp_path / "report" / "metrics_summary.json").is_file()
+    assert json.loads((tmp_path / "report_av2" / "metrics_summary.json").read_text())["lt3d"]["roi"]["applied"]
+    assert json.loads((tmp_path / "compare" / "compare.json").read_text())["methods"] == ["mmdet3d", "rescored"]
+    assert json.loads((tmp_path / "report2d" / "metrics_summary.json").read_text())["num_images"] > 0

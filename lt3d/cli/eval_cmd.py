@@ -49,18 +49,13 @@ DEVKIT_ERR_NAMES = {"trans_err": "mATE", "scale_err": "mASE", "orient_err": "mAO
 
 
 def print_devkit_block(summary: dict) -> None:
-    """The lines nuscenes-devkit's NuScenesEval.main prints, in its format, so logs grep the same."""
+    """The summary lines nuscenes-devkit's NuScenesEval.main prints, in its format, so logs grep
+    the same (its per-class table is the one above, printed once)."""
     print(f"mAP: {summary['mean_ap']:.4f}")
     for name, value in summary["tp_errors"].items():
         print(f"{DEVKIT_ERR_NAMES[name]}: {value:.4f}")
     print(f"NDS: {summary['nd_score']:.4f}")
     print(f"Eval time: {summary['eval_time']:.1f}s")
-    print()
-    print("Per-class results:")
-    print("Object Class\tAP\tATE\tASE\tAOE\tAVE\tAAE")
-    for cls, ap in summary["mean_dist_aps"].items():
-        errs = summary["label_tp_errors"][cls]
-        print(f"{cls}\t{ap:.3f}\t" + "\t".join(f"{errs[k]:.3f}" for k in DEVKIT_ERR_NAMES))
 
 
 def print_av2_block(av2: dict) -> None:
@@ -292,7 +287,7 @@ def eval2d_command(
         if coco_gt and image_map is not None:
             raise LT3DError("--image-map: a COCO --gt already maps its image ids; give one or the other")
         predictions = read_coco_detections(pred, taxonomy, image_map=gt if coco_gt else image_map,
-                                           plain_images=coco_gt)
+                                           plain_images=coco_gt, cameras=gt_dir.cameras)
         # A COCO results list cannot list an image without detections: as pycocotools does, an
         # image it does not mention has none (the summary counts them: missing_samples).
         allow_missing_samples = True

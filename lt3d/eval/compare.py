@@ -191,6 +191,9 @@ def plot_class_deltas(comparison: Comparison, path: Path, style) -> Path:
     cfg = comparison.reports[0].config
     group_of = {c: g for g, members in cfg.taxonomy.groups.items() for c in members}
     colours = {g: f"C{i}" for i, g in enumerate(cfg.taxonomy.groups)}
+    if any(c not in group_of for c in cfg.class_names):  # a taxonomy without groups (nuScenes' 10)
+        colours["classes" if not cfg.taxonomy.groups else "other"] = "0.3"
+        group_of = {c: group_of.get(c, "classes" if not cfg.taxonomy.groups else "other") for c in cfg.class_names}
     n_cls = len(cfg.class_names)
     fig, axes = plt.subplots(len(others), 1, figsize=(max(7.0, 0.45 * n_cls), 4.2 * len(others)), squeeze=False,
                              layout="constrained")

@@ -169,12 +169,10 @@ _NUMBER = (int, float)
 # wrong type is one line naming the key, not a traceback from a comparison deep inside.
 _KEY_TYPES = {
     "name": ("a string", lambda v: isinstance(v, str)),
-    "dist_ths_m": ("a list of numbers", lambda v: isinstance(v, list) and all(_is_number(x) for x in v)),
-    "dist_th_tp_m": ("a number", lambda v: _is_number(v)),
+    # its values, dist_th_tp_m, mean_ap_weight and max_boxes_per_sample: _check_values
+    "dist_ths_m": ("a list of numbers", lambda v: isinstance(v, (list, tuple))),
     "min_recall": ("a number", lambda v: _is_number(v)),
     "min_precision": ("a number", lambda v: _is_number(v)),
-    "max_boxes_per_sample": ("a whole number or null", lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool))),
-    "mean_ap_weight": ("a number", lambda v: _is_number(v)),
     "lca_levels": ("a list of whole numbers", lambda v: isinstance(v, list) and all(
         isinstance(x, int) and not isinstance(x, bool) for x in v)),
     "confusion": ("true or false", lambda v: isinstance(v, bool)),

@@ -128,7 +128,7 @@ def plot_ap_bars(report: ReportView, cfg: EvalConfig, out: Path, written: list[P
         if lt3d["num_gt"].get(cls, 0) == 0:
             ax.text(xi, 0.02, "no GT", rotation=90, ha="center", va="bottom", fontsize=7, color="0.35")
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
-    title = f"AP per class, mAP {report.mean_ap:.3f}"
+    title = f"AP per class; mAP {report.mean_ap:.3f} over all {len(order)} classes (no GT: 0), groups over those with GT"
     if boot is not None:
         title += (f" [{boot['mean_ap']['lo']:.3f}, {boot['mean_ap']['hi']:.3f}]; {boot['level']:.0%} scene-bootstrap "
                   f"intervals ({boot['replicates']} draws of {boot['num_scenes']} scenes)")

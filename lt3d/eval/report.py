@@ -46,7 +46,10 @@ class EvalReport:
 
     @property
     def groups(self) -> dict[str, float]:
-        """Group -> mAP at LCA 0 (Many/Medium/Few/All, over the classes with GT)."""
+        """Group -> mAP at LCA 0 (Many/Medium/Few/All) over the group's classes **that have GT in
+        the evaluated split** (NaN where none has; ``summary["lt3d"]["group_classes"]`` says how
+        many). The devkit's rule, a class without GT counting 0, is ``summary["lt3d"]["groups_ap0"]``
+        and, over every class, ``mean_ap``."""
         return {g: float(v["0"]) for g, v in self.summary.get("lt3d", {}).get("groups", {}).items()}
 
     def ci(self, figure: str = "All", level: int = 0) -> tuple[float, float]:
@@ -69,13 +72,22 @@ class EvalReport:
         return float(found["lo"]), float(found["hi"])
 
     def __repr__(self) -> str:
-        counts = self.summary.get("lt3d", {}).get("counts", {})
-        groups = ", ".join(f"{g} {format_ap(v)}" for g, v in self.groups.items())
+        """Both headline conventions, named: ``mAP`` is the devkit's (over every class of the
+        protocol, a class without GT counting 0); the groups and All average the classes that have
+        GT in the evaluated split, with how many that is."""
+        lt3d = self.summary.get("lt3d", {})
+        counts, counted = lt3d.get("counts", {}), lt3d.get("group_classes", {})
+        n_classes = len(self.summary.get("mean_dist_aps", {}))
+
+        def group(g: str, v: float) -> str:
+            c = counted.get(g)
+            return f"{g} {format_ap(v)}" + (f" ({c['averaged']}/{c['classes']})" if c else "")
+
+        groups = ", ".join(group(g, v) for g, v in self.groups.items())
         # AV2's summary is av2's own CDS; an NDS there would rest on AVE = AAE = 1 placeholders
         nds = "" if "av2" in self.summary else f", NDS {format_ap(self.nd_score)}"
-        return (f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)}{nds}; "
-                f"{groups}; {len(self.summary.get('mean_dist_aps', {}))} classes, "
-                f"{counts.get('num_samples', '?')} samples)")
+        return (f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)} over {n_classes} classes (no GT: 0){nds}; "
+                f"over the classes with GT: {groups}; {counts.get('num_samples', '?')} samples)")
 
     def table(self, to: str = "arrow", *, long: bool = False):
         """One row per class: ``class``, ``group``, ``num_gt``, ``num_pred``, ``ap`` (LCA 0, mean
