@@ -130,3 +130,32 @@ def test_eval_cli_bootstrap(files, tmp_path, run_cli):
     code, _, err = run_cli("eval", "--gt", files / "gt", "--pred", files / "full.parquet", "-o", tmp_path / "r2",
                            "--bootstrap", "-5")
     assert code == 1 and "bootstrap" in err and not (tmp_path / "r2").exists()
+
+
+def test_compare_saved_report_folders_as_a_papers_table(files, tmp_path, run_cli):
+    reports = []
+    for name in ("full", "shuffled"):
+        out = tmp_path / name
+        code, _, err = run_cli("eval", "--gt", files / "gt", "--pred", files / f"{name}.parquet", "-o", out,
+                               "--no-plots", "-q", *(["--bootstrap", "20"] if name == "full" else []))
+        assert code == 0, err
+        reports.append(out)
+    summaries = [json.loads((r / "metrics_summary.json").read_text()) for r in reports]
+    for fmt, suffix in (("md", "md"), ("latex", "tex"), ("csv", "csv")):
+        out = tmp_path / f"cmp_{fmt}"
+        code, stdout, err = run_cli("compare", "--report", reports[0], "--report", reports[1], "--names", "CP,shuf",
+                                    "--format", fmt, "-o", out)
+        assert code == 0, err
+        text = (out / f"table.{suffix}").read_text()
+        assert (out / "per_class.png").is_file()
+        # the oracle: the reports' own summaries, in %
+        all_full = f"{100 * summaries[0]['lt3d']['groups']['All']['0']:.1f}"
+        all_shuf = f"{100 * summaries[1]['lt3d']['groups']['All']['0']:.1f}"
+        assert all_full in text and all_shuf in text and "CP" in text and "shuf" in text
+        lo = 100 * summaries[0]["bootstrap"]["groups"]["All"]["lo"]
+        assert f"{lo:.1f}" in text  # the saved interval of the report that has one
+    rows = (tmp_path / "cmp_csv" / "table.csv").read_text().splitlines()
+    assert rows[0] == "method,Many,Medium,Few,All,NDS" and len(rows) == 3
+    assert "\\begin{tabular}" in (tmp_path / "cmp_latex" / "table.tex").read_text()
+    code, _, err = run_cli("compare", "--report", reports[0], "--gt", files / "gt", "-o", tmp_path / "x")
+    assert code == 1 and "not both" in err

@@ -15,12 +15,18 @@ REPORT_FILES = ("compare.json", "compare.md")
 
 @app.command("compare")
 def compare_command(
-    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`).")],
-    pred: Annotated[list[Path], typer.Option(
-        "--pred", help="A prediction table (Parquet or nuScenes results JSON); give it twice or more: the first is "
-        "the baseline A, each other is compared with it.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder: compare.json, compare.md, the figure.")],
+    gt: Annotated[Optional[Path], typer.Option(
+        "--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`), with --pred.")] = None,
+    pred: Annotated[Optional[list[Path]], typer.Option(
+        "--pred", help="A prediction table (Parquet or nuScenes results JSON); give it twice or more: the first is "
+        "the baseline A, each other is compared with it.")] = None,
     *,
+    report: Annotated[Optional[list[Path]], typer.Option(
+        "--report", help="Instead of --gt/--pred: saved report folders (from eval), side by side in a table (their "
+        "own intervals where they have them; unpaired).")] = None,
+    format: Annotated[str, typer.Option("--format", help="With --report: table.md, table.tex or table.csv "
+                                        "(md, latex, csv).")] = "md",
     names: Annotated[Optional[str], typer.Option(help="A name per --pred, comma-separated [default: the file names, or A,B,C,... where two share one].")] = None,
     bootstrap: Annotated[int, typer.Option("--bootstrap", help="Scene-bootstrap replicates (>= 1).")] = 1000,
     seed: BootstrapSeedOpt = 0,
@@ -45,6 +51,14 @@ def compare_command(
     from lt3d.tables.gt_dir import read_gt_dir
 
     PlotStyle(plot_format.value, dpi)
+    if report:
+        if gt is not None or pred:
+            raise LT3DError("give either --report folders or --gt with --pred, not both")
+        _compare_reports(report, names, format, output, overwrite, not no_plots, PlotStyle(plot_format.value, dpi),
+                         quiet)
+        return
+    if gt is None or not pred:
+        raise LT3DError("compare needs --gt and --pred (twice or more), or --report folders")
     check_bootstrap_options(bootstrap, ci, seed)
     if bootstrap < 1:
         raise LT3DError("--bootstrap: a paired comparison needs at least 1 replicate")
@@ -70,3 +84,29 @@ def compare_command(
         for where, note in result.summary["bootstrap"]["notes"].items():
             typer.echo(f"note ({where}): {note}")
     typer.echo(f"wrote {len(written)} files to {output}")
+
+
+def _compare_reports(folders: list[Path], names: str | None, fmt: str, output: Path, overwrite: bool, plots: bool,
+                     style, quiet: bool) -> None:
+    from lt3d.eval.compare import FORMATS, plot_per_class_bars, table_of_reports
+    from lt3d.eval.report import read_report
+    from lt3d.files import atomic_output_dir, check_report_folder, write_text
+
+    if fmt not in FORMATS:
+        raise LT3DError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    name_list = [n.strip() for n in names.split(",")] if names else [f.name for f in folders]
+    if len(name_list) != len(folders):
+        raise LT3DError(f"--names gives {len(name_list)} name(s) for {len(folders)} --report folders")
+    check_report_folder(output, overwrite)
+    table = table_of_reports([read_report(f) for f in folders], name_list)
+    text = table.render(fmt)
+    suffix = {"md": "md", "latex": "tex", "csv": "csv"}[fmt]
+    with atomic_output_dir(output) as tmp:
+        write_text(tmp / f"table.{suffix}", text)
+        written = 1
+        if plots:
+            plot_per_class_bars(table, tmp / "per_class", style)
+            written += 1
+    if not quiet:
+        typer.echo(text)
+    typer.echo(f"wrote {written} files to {output}")

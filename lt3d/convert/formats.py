@@ -101,7 +101,8 @@ def output_format(path: Path) -> Fmt:
 
 def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str | None = None,
                kind: TableKind | str | None = None, image_map: Path | None = None, infos: Path | None = None,
-               dictionary_strings: bool = False, format_hint: str = "; pass --from", cameras=None) -> Table:
+               dictionary_strings: bool = False, format_hint: str = "; pass --from",
+               cameras: Table | None = None) -> Table:
     """Any table lt3d reads: lt3d Parquet, a nuScenes results JSON, AV2 feather/CSV, COCO
     detections, 2D CSV or a folder of ``<token>@<CAM>.txt`` files, an mmdet3d ``results.pkl``.
 

@@ -53,11 +53,17 @@ def _assign_kernel(dt_group, dt_xyz, gt_offsets, gt_xyz, n_gt):
 
 
 def _yaw_av2(quat_wxyz: np.ndarray) -> np.ndarray:
+    import warnings
+
     from scipy.spatial.transform import Rotation
 
     if len(quat_wxyz) == 0:
         return np.zeros(0)
-    return Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_euler("xyz")[:, 2]
+    with warnings.catch_warnings():
+        # scipy's "Gimbal lock detected" for a box pitched by 90 degrees: av2 computes the same
+        # angles the same way, and the warning tells a user of our CLI nothing
+        warnings.simplefilter("ignore", UserWarning)
+        return Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_euler("xyz")[:, 2]
 
 
 def _wrap_angles(angles: np.ndarray, period: float = np.pi) -> np.ndarray:

@@ -134,11 +134,21 @@ def compare(gt: Table, baseline: Table, *others: Table, protocol: Any = None, na
     other minus the baseline, per group and class at every LCA level and for mAP and NDS.
 
     Args:
-        gt, frames, bike_racks, protocol, allow_*, max_boxes_policy: as ``lt3d.evaluate`` (the
-            protocol, when None, is inferred from the baseline and used for every table).
-        baseline, others: the tables; at least one other.
+        gt: the ground truth, as for ``lt3d.evaluate`` (so are ``frames``, ``bike_racks``,
+            ``allow_missing_samples``, ``allow_train_overlap`` and ``max_boxes_policy``).
+        baseline: the table the others are compared with (A).
+        *others: one or more tables to compare with it.
+        protocol: as ``lt3d.evaluate``; None infers it from the baseline and uses it for every table.
         names: a name per table (default A, B, C, ...).
-        bootstrap: replicates (>= 1), seed, ci: as ``lt3d.evaluate``.
+        frames: the Frames table (its ``scene`` column gives the scenes resampled).
+        bike_racks: bicycle racks (nuScenes).
+        bootstrap: replicates (>= 1).
+        seed: the draws' seed.
+        ci: the intervals' confidence level.
+        allow_missing_samples: as ``lt3d.evaluate``.
+        allow_train_overlap: as ``lt3d.evaluate``.
+        max_boxes_policy: as ``lt3d.evaluate``.
+        progress: called with a short message per table.
 
     Returns:
         The ``Comparison``; ``summary`` is compare.json.
@@ -221,4 +231,97 @@ def plot_class_deltas(comparison: Comparison, path: Path, style) -> Path:
     fig.suptitle(f"per-class AP difference, LCA 0, {boot['level']:.0%} paired scene-bootstrap intervals "
                  f"({boot['replicates']} draws of {boot['num_scenes']} scenes); classes without GT left out",
                  fontsize=9)
+    return save_figure(fig, path, style)
+
+
+FORMATS = ("md", "latex", "csv")
+
+
+@dataclass(frozen=True)
+class ReportsTable:
+    """Saved reports side by side, as a paper's table: methods x Many/Medium/Few/All (LCA 0, the
+    classes with GT) and NDS, in %, each with its scene-bootstrap interval where the report has
+    one. Unpaired: for paired differences, score the tables with ``compare``."""
+
+    names: tuple[str, ...]
+    reports: tuple[EvalReport, ...]
+
+    @property
+    def groups(self) -> list[str]:
+        return list(self.reports[0].groups)
+
+    def cells(self, report: EvalReport) -> list[str]:
+        boot = report.summary.get("bootstrap")
+        out = []
+        for g in self.groups:
+            value = format_ap(report.groups[g], 1, 100)
+            if boot is not None:
+                band = boot["groups"][g]
+                value += f" [{format_ap(band['lo'], 1, 100)}, {format_ap(band['hi'], 1, 100)}]"
+            out.append(value)
+        out.append("" if "av2" in report.summary else format_ap(report.nd_score, 1, 100))
+        return out
+
+    def render(self, fmt: str = "md") -> str:
+        if fmt not in FORMATS:
+            raise LT3DError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+        head = ["method", *self.groups, "NDS"]
+        rows = [[name, *self.cells(r)] for name, r in zip(self.names, self.reports)]
+        if fmt == "csv":
+            import csv
+            import io
+
+            buffer = io.StringIO()
+            writer = csv.writer(buffer, lineterminator="\n")
+            writer.writerows([head, *rows])
+            return buffer.getvalue()
+        if fmt == "latex":
+            def tex(text: str) -> str:
+                return text.replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+
+            lines = [r"\begin{tabular}{l" + "r" * (len(head) - 1) + "}", r"\toprule",
+                     " & ".join(tex(h) for h in head) + r" \\", r"\midrule"]
+            lines += [" & ".join(tex(c) for c in row) + r" \\" for row in rows]
+            lines += [r"\bottomrule", r"\end{tabular}"]
+            return "\n".join(lines) + "\n"
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(row) + " |" for row in rows]
+        return "\n".join(lines) + "\n"
+
+
+def table_of_reports(reports: Sequence[EvalReport], names: Sequence[str] | None = None) -> ReportsTable:
+    """``ReportsTable`` of saved (``lt3d.read_report``) or fresh reports of one protocol."""
+    reports = tuple(reports)
+    if len(reports) < 1:
+        raise LT3DError("reports: give at least one report")
+    names = tuple(names) if names is not None else tuple(chr(ord("A") + i) for i in range(len(reports)))
+    if len(names) != len(reports):
+        raise LT3DError(f"names: {len(names)} name(s) for {len(reports)} reports")
+    protocols = {r.protocol for r in reports}
+    if len(protocols) > 1:
+        raise LT3DError(f"reports: scored under different protocols ({', '.join(sorted(protocols))}); their figures "
+                        "do not compare")
+    return ReportsTable(names, reports)
+
+
+def plot_per_class_bars(table: ReportsTable, path: Path, style) -> Path:
+    """Grouped bars: each class's AP (LCA 0) per method, classes in group order, no-GT classes
+    left out."""
+    from lt3d.plotting import legend_outside, pyplot, save_figure
+
+    plt = pyplot()
+    first = table.reports[0]
+    tax = first.config.taxonomy if first.config is not None else None
+    order = [c for g in (tax.groups.values() if tax else []) for c in g] or list(first.summary["mean_dist_aps"])
+    order = [c for c in order if first.summary["lt3d"]["num_gt"].get(c, 0) > 0]
+    x = np.arange(len(order))
+    width = 0.8 / len(table.reports)
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.5 * len(order)), 4.2))
+    for i, (name, report) in enumerate(zip(table.names, table.reports)):
+        aps = [report.summary["mean_dist_aps"].get(c, np.nan) for c in order]
+        ax.bar(x + (i - (len(table.reports) - 1) / 2) * width, aps, width, label=name)
+    ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
+    ax.set(ylim=(0, 1.05), ylabel="AP (LCA 0, mean over thresholds)",
+           title=f"AP per class ({first.protocol}); classes without GT left out")
+    legend_outside(ax)
     return save_figure(fig, path, style)

@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import pyarrow as pa
 
 from lt3d.errors import LT3DError
 from lt3d.eval.bootstrap import (
@@ -166,7 +167,7 @@ def evaluate(
     strata: str | None = None,
     strata_rule: str | None = None,
     details: bool = False,
-    roi=None,
+    roi: pa.Table | dict | None = None,
     progress: Progress | None = None,
 ) -> EvalReport:
     """Evaluate predictions against ground truth under one protocol.
