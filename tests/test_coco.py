@@ -12,7 +12,7 @@ def test_boxes2d_to_coco_loads_in_pycocotools_and_round_trips(small_tables, run_
     from pycocotools.coco import COCO  # a dev dependency: always there in CI
 
     src = small_tables / "b2d.parquet"
-    code, out, err = run_cli("convert", src, "-o", tmp_path / "dets.json")
+    code, out, err = run_cli("convert", src, "-o", tmp_path / "dets.json", "--coco-kind", "dataset")
     assert code == 0, err
     table = read_parquet(src)
     coco = COCO(str(tmp_path / "dets.json"))  # pycocotools reads our file as a dataset
@@ -92,3 +92,35 @@ def test_coco_results_with_a_plain_image_map_and_the_errors(tmp_path, run_cli):
                            tmp_path / "e.json")
     assert code == 1 and "--image-map applies to COCO input" in err
     assert not any((tmp_path / n).exists() for n in ("c.parquet", "d.parquet", "e.json"))
+
+
+def test_convert_to_coco_writes_a_results_list_and_its_images(small_tables, run_cli, tmp_path):
+    """A scored 2D table goes to COCO as the results list pycocotools' loadRes takes, its images
+    and categories beside it; read back with --image-map it is the same table."""
+    import contextlib
+    import io
+
+    from pycocotools.coco import COCO
+
+    src = small_tables / "b2d.parquet"
+    code, out, err = run_cli("convert", src, "-o", tmp_path / "res.json")
+    assert code == 0 and "res.images.json" in out, err
+    results = json.loads((tmp_path / "res.json").read_text())
+    assert isinstance(results, list) and set(results[0]) == {"image_id", "category_id", "bbox", "score"}
+    images = json.loads((tmp_path / "res.images.json").read_text())
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO()
+        gt.dataset = {**images, "annotations": []}
+        gt.createIndex()
+        loaded = gt.loadRes(str(tmp_path / "res.json"))
+    assert len(loaded.getAnnIds()) == len(read_parquet(src))
+    code, _, err = run_cli("convert", tmp_path / "res.json", "--image-map", tmp_path / "res.images.json", "-o",
+                           tmp_path / "back.parquet")
+    assert code == 0, err
+    back, table = read_parquet(tmp_path / "back.parquet"), read_parquet(src)
+    assert back.data.column("sample_token").to_pylist() == table.data.column("sample_token").to_pylist()
+    np.testing.assert_allclose(back.col("score"), table.col("score"), rtol=1e-6)
+    # the images file is an output too: never replaced without --overwrite
+    (tmp_path / "other.images.json").write_text("mine")
+    code, _, err = run_cli("convert", src, "-o", tmp_path / "other.json")
+    assert code == 1 and "--overwrite" in err and (tmp_path / "other.images.json").read_text() == "mine"

@@ -340,3 +340,38 @@ def test_getting_started_bring_your_own_results_runs_as_written(world, av2_root,
     assert json.loads((tmp_path / "report_av2" / "metrics_summary.json").read_text())["lt3d"]["roi"]["applied"]
     assert json.loads((tmp_path / "compare" / "compare.json").read_text())["methods"] == ["mmdet3d", "rescored"]
     assert json.loads((tmp_path / "report2d" / "metrics_summary.json").read_text())["num_images"] > 0
+
+
+def test_av2_from_the_cli_derived_groups_and_a_labels_feather(av2_root, tmp_path, run_cli):
+    """Many/Medium/Few on AV2 needed Python: `gt --derive-groups` writes a taxonomy --taxonomy
+    takes, every class assigned by the split's box counts (oracle: the counts, thresholded here);
+    `eval --gt` takes an AV2 labels feather."""
+    code, out, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "gt",
+                             "--derive-groups", tmp_path / "groups.json")
+    assert code == 0, err
+    spec = json.loads((tmp_path / "groups.json").read_text())
+    data = pq.read_table(tmp_path / "gt" / "gt.parquet")
+    labels, counts = np.unique(np.asarray(data.column("label").to_pylist()), return_counts=True)
+    n = dict(zip(labels.tolist(), counts.tolist()))
+    members = [c for g in spec["groups"].values() for c in g]
+    assert sorted(members) == sorted(spec["classes"])  # every class in exactly one group
+    for cls in spec["classes"]:
+        want = "Many" if n.get(cls, 0) > 50_000 else ("Few" if n.get(cls, 0) < 5_000 else "Medium")
+        assert cls in spec["groups"][want], cls
+    pq.write_table(data.append_column("score", pa.array(np.ones(data.num_rows, np.float32))), tmp_path / "p.parquet")
+    code, _, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "p.parquet", "-o", tmp_path / "r",
+                           "--taxonomy", tmp_path / "groups.json", "--no-plots", "-q")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "r" / "metrics_summary.json").read_text())
+    assert summary["lt3d"]["group_definition"] == spec["groups"]
+    # a labels feather as --gt: one log's annotations, that log's detections
+    log = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
+    tokens = np.asarray(data.column("sample_token").to_pylist()).astype(str)
+    mine = np.char.startswith(tokens, log)
+    one = data.filter(pa.array(mine)).append_column("score", pa.array(np.ones(int(mine.sum()), np.float32)))
+    meta = {k: v for k, v in (one.schema.metadata or {}).items() if k != b"lt3d.samples"}  # this log's samples only
+    pq.write_table(one.replace_schema_metadata(meta), tmp_path / "one_log.parquet")
+    code, _, err = run_cli("eval", "--gt", av2_root / "sensor" / "val" / log / "annotations.feather", "--pred",
+                           tmp_path / "one_log.parquet", "-o", tmp_path / "r2", "--no-plots", "-q")
+    assert code == 0, err
+    assert json.loads((tmp_path / "r2" / "metrics_summary.json").read_text())["lt3d"]["groups"]["All"]["0"] > 0.9

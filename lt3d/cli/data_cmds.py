@@ -113,6 +113,11 @@ def gt_command(
     av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor-dataset root (instead of --dataroot).")] = None,
     infos: Annotated[Optional[Path], typer.Option(
         help="mmdet3d nuScenes infos (.pkl as create_data.py writes it, or JSON; 10 classes) instead of --dataroot.")] = None,
+    derive_groups: Annotated[Optional[Path], typer.Option(
+        help="Also write a taxonomy JSON whose Many/Medium/Few groups come from this split's GT box counts (LT3D's "
+             "thresholds: > 50k Many, < 5k Few); --taxonomy takes it (for AV2, which has no published split; "
+             "derive it on train).")] = None,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Export ground truth, frames, cameras, bike racks and the 2D GT (when cameras are known) to
     GT_DIR for eval, eval2d and fusion."""
@@ -129,6 +134,12 @@ def gt_command(
     if infos is not None and split is not None:
         raise LT3DError("gt: an infos file is one split already; --split applies to --dataroot and --av2-root")
     split = split or "val"
+    if derive_groups is not None:
+        from lt3d.files import check_file_output
+
+        if derive_groups.suffix.lower() != ".json":
+            raise LT3DError(f"--derive-groups {derive_groups}: a taxonomy is written as .json")
+        check_file_output(derive_groups, [], overwrite)
     start = time.time()
     from lt3d.cli.progress import stage_progress
 
@@ -150,6 +161,20 @@ def gt_command(
         say(f"writing {output}")
         with atomic_output_dir(output) as tmp:
             written = write_gt_dir(tmp, gt_dir)
+    if derive_groups is not None:
+        import json
+
+        import numpy as np
+
+        from lt3d.files import write_text
+        from lt3d.taxonomy import with_derived_groups
+
+        labels, counts = np.unique(np.asarray(gt_dir.gt.col("label")).astype(str), return_counts=True)
+        spec = with_derived_groups(gt_dir.gt.taxonomy, dict(zip(labels.tolist(), counts.tolist())),
+                                   f"the {split} split's GT boxes")
+        write_text(derive_groups, json.dumps(spec, indent=1))
+        typer.echo(f"wrote {derive_groups}: " + "; ".join(f"{g} {len(m)}" for g, m in spec["groups"].items())
+                   + " classes (use it with --taxonomy)")
     elapsed = time.time() - start
     n = len(gt_dir.frames)
     typer.echo(f"wrote {', '.join(p.name for p in written)} to {output}: {n} samples, {len(gt_dir.gt)} GT boxes "

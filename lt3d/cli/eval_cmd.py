@@ -146,8 +146,10 @@ def print_report(summary: dict, cfg) -> None:
 
 @app.command("eval")
 def eval_command(
-    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`).")],
-    pred: Annotated[Path, typer.Option("--pred", help="Predictions: Boxes3D Parquet or nuScenes results JSON.")],
+    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`), or "
+                                     "an AV2 labels feather.")],
+    pred: Annotated[Path, typer.Option("--pred", help="Predictions: Boxes3D Parquet, nuScenes results JSON or an AV2 "
+                                       "feather.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics and plots.")],
     *,
     protocol: Annotated[Optional[Protocol], typer.Option(
@@ -198,7 +200,15 @@ def eval_command(
     check_bootstrap_options(bootstrap, ci, seed)
     check_strata_options(strata.value if strata else None, strata_rule.value if strata_rule else None)
     check_report_folder(output, overwrite)
-    gt_dir = read_gt_dir(gt)
+    if gt.is_file() and gt.suffix.lower() in (".feather", ".arrow"):
+        # An AV2 labels file (annotations.feather, or a labels feather as av2's evaluator takes):
+        # ego-frame boxes, no frames needed (and no ROI: that needs the log's map, via `gt --av2-root`)
+        from lt3d.convert.av2 import read_av2_boxes
+        from lt3d.tables.gt_dir import GTDir
+
+        gt_dir = GTDir(gt=read_av2_boxes(gt, taxonomy=str(taxonomy) if taxonomy else "av2"), frames=None)
+    else:
+        gt_dir = read_gt_dir(gt)
     # String columns stay dictionary codes: the evaluator only maps them to codes and groups by them.
     predictions = read_boxes3d(pred, taxonomy=str(taxonomy) if taxonomy else None, dictionary_strings=True)
     why = None

@@ -39,6 +39,9 @@ def convert(
         help="COCO input: image id -> sample token and camera (a JSON map, or a COCO dataset with 'images').")] = None,
     infos: Annotated[Optional[Path], typer.Option(
         help="mmdet3d results.pkl input: the infos (.pkl or JSON) it was computed on.")] = None,
+    coco_kind: Annotated[Optional[str], typer.Option(
+        help="COCO output: results (a results list, and its images in <name>.images.json; the default for a scored "
+             "table) or dataset (one COCO dataset with scored annotations).")] = None,
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Convert between nuScenes results JSON, AV2 feather/CSV, COCO and other 2D detection files, and lt3d Parquet."""
@@ -46,6 +49,8 @@ def convert(
     from lt3d.files import check_file_output
 
     check_file_output(output, [input, image_map, infos], overwrite)
+    if coco_kind is not None and coco_kind not in ("results", "dataset"):
+        raise LT3DError(f"--coco-kind must be results or dataset, got {coco_kind!r}")
     if from_ is not None:
         check_given_format(input, from_)
     table = read_table(input, from_, taxonomy=taxonomy, kind=kind.value if kind else None, image_map=image_map,
@@ -56,8 +61,22 @@ def convert(
 
         table, dropped = relabel(table, load_taxonomy(to_taxonomy))
         typer.echo(f"relabelled into {to_taxonomy}: {dropped} row(s) of classes without a counterpart dropped")
-    write_table(table, output, to)
+    from lt3d.tables.schema import TableKind
+
+    if table.kind is TableKind.BOXES2D and output.suffix.lower() == ".json" and (
+            coco_kind or ("results" if table.has("score") else "dataset")) == "results":
+        from lt3d.convert.coco import images_file
+        from lt3d.files import check_file_output as check
+
+        check(images_file(output), [input, image_map], overwrite)  # the results' images file beside it
+    written = write_table(table, output, to, coco_kind=coco_kind)
     typer.echo(f"wrote {output}: {len(table)} {table.kind.value} rows, {len(table.sample_list())} samples")
+    from lt3d.convert.formats import Fmt
+
+    if written is Fmt.coco and (coco_kind or ("results" if table.has("score") else "dataset")) == "results":
+        from lt3d.convert.coco import images_file
+
+        typer.echo(f"wrote {images_file(output)}: its images and categories (read the results back with --image-map)")
 
 
 def _brief_provenance(entry: dict) -> dict:

@@ -196,10 +196,37 @@ def to_coco(table: Table) -> dict:
             "annotations": annotations}
 
 
-def write_coco(table: Table, path: str | Path) -> None:
+COCO_KINDS = ("results", "dataset")
+
+
+def images_file(path: str | Path) -> Path:
+    """Where a results list's images (the image map it needs) are written: ``X.images.json``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.images.json")
+
+
+def write_coco(table: Table, path: str | Path, kind: str | None = None) -> list[Path]:
+    """Write a Boxes2D table as COCO: ``kind`` "results" (the default for a table with scores) is
+    the list pycocotools' ``loadRes`` takes, with its images and categories beside it in
+    ``images_file(path)`` (give that as ``--image-map`` to read it back); "dataset" is one COCO
+    dataset object whose annotations carry the scores. Returns the paths written."""
     from lt3d.files import write_text
 
-    write_text(path, json.dumps(to_coco(table)))
+    kind = kind or ("results" if table.has("score") else "dataset")
+    if kind not in COCO_KINDS:
+        raise LT3DError(f"coco_kind: expected one of {', '.join(COCO_KINDS)}, got {kind!r}")
+    doc = to_coco(table)
+    if kind == "dataset":
+        write_text(path, json.dumps(doc))
+        return [Path(path)]
+    if not table.has("score"):
+        raise LT3DError("COCO results need scores; this table has none (write it as --coco-kind dataset)")
+    results = [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"], "score": a["score"]}
+               for a in doc["annotations"]]
+    images = {k: v for k, v in doc.items() if k != "annotations"}
+    write_text(images_file(path), json.dumps(images))
+    write_text(path, json.dumps(results))
+    return [Path(path), images_file(path)]
 
 
 def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):

@@ -171,7 +171,8 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
                             "nuScenes results file is an object with 'results')") from None
     raise NotImplementedError(fmt)
 
-def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None) -> Fmt:
+def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *,
+                coco_kind: str | None = None) -> Fmt:
     """Write ``table`` atomically in ``fmt`` (default from the extension; a ``.json`` of 2D boxes
     is COCO); returns the format written. A kind the format cannot hold is refused first."""
     from lt3d.convert.av2 import write_av2_boxes
@@ -193,7 +194,7 @@ def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None) ->
     if out_fmt is Fmt.parquet:
         write_parquet(table, path)
     elif out_fmt is Fmt.coco:
-        write_coco(table, path)
+        write_coco(table, path, coco_kind)
     elif out_fmt is Fmt.nuscenes_json:
         write_nuscenes_results(table, path)
     elif out_fmt in (Fmt.av2_feather, Fmt.av2_csv):

@@ -199,6 +199,26 @@ def derive_groups(instance_counts: dict[str, int], many_min: int = 50_000, few_m
     return {k: tuple(v) for k, v in groups.items()}
 
 
+def builtin_spec(name: str) -> dict:
+    """A built-in taxonomy's JSON layout (the dict ``taxonomy_from_dict`` takes)."""
+    if name not in BUILTIN_TAXONOMIES:
+        raise LT3DError(f"unknown built-in taxonomy '{name}' (one of {', '.join(BUILTIN_TAXONOMIES)})")
+    return json.loads(resources.files("lt3d.taxonomy").joinpath("data", f"{name}.json").read_text())
+
+
+def with_derived_groups(name: str, counts: dict[str, int], source: str) -> dict:
+    """The built-in taxonomy ``name`` with Many/Medium/Few derived from ``counts`` (GT boxes per
+    class of a training split, ``derive_groups``' thresholds); every class is in a group (a class
+    without boxes is Few). Checked by building it."""
+    spec = builtin_spec(name)
+    full = {c: int(counts.get(c, 0)) for c in spec["classes"]}
+    spec["groups"] = {g: list(members) for g, members in derive_groups(full).items()}
+    spec["description"] = (f"{spec.get('description', name)} Many/Medium/Few derived from {source}: "
+                           + ", ".join(f"{c} {n}" for c, n in full.items()))
+    taxonomy_from_dict(spec, f"derived taxonomy of {name}")
+    return spec
+
+
 def class_mapping(source: Taxonomy, target: Taxonomy) -> dict[str, str]:
     """Each ``source`` class that maps onto exactly one ``target`` class through the raw dataset
     categories both taxonomies map (e.g. nuScenes-LT3D ``adult``, ``child``, ``police_officer`` ->
