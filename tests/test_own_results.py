@@ -375,3 +375,13 @@ def test_av2_from_the_cli_derived_groups_and_a_labels_feather(av2_root, tmp_path
                            tmp_path / "one_log.parquet", "-o", tmp_path / "r2", "--no-plots", "-q")
     assert code == 0, err
     assert json.loads((tmp_path / "r2" / "metrics_summary.json").read_text())["lt3d"]["groups"]["All"]["0"] > 0.9
+
+
+def test_an_fcos3d_export_says_use_camera(world, tmp_path, run_cli):
+    code, _, err = run_cli("detect", "fcos3d", "--checkpoint", "synth-tiny", "--dataroot", world, "--split", "val",
+                           "-o", tmp_path / "fcos.parquet", "--workers", 0)
+    assert code == 0, err
+    code, _, err = run_cli("convert", tmp_path / "fcos.parquet", "-o", tmp_path / "fcos.json")
+    assert code == 0, err
+    meta = json.loads((tmp_path / "fcos.json").read_text())["meta"]
+    assert meta["use_camera"] is True and meta["use_lidar"] is False
