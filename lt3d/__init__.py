@@ -40,6 +40,7 @@ _LAZY = {
     "Filter": "lt3d.fusion.filter",
     "Rescore": "lt3d.fusion.rescore",
     "LateFusion": "lt3d.fusion.latefusion",
+    "Ensemble": "lt3d.fusion.ensemble",
     "sweep_radii": "lt3d.fusion.sweep",
     "evaluate": "lt3d.eval.evaluate",
     "evaluate_2d": "lt3d.eval.image.evaluate",

@@ -125,7 +125,7 @@ def bench_pillars(points: np.ndarray) -> None:
 
 
 def bench_nms() -> None:
-    from lt3d.detectors.ops.bev_iou import nms_per_class
+    from lt3d.bev_iou import nms_per_class
 
     rng = np.random.default_rng(1)
     n = 1000

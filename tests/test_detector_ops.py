@@ -12,7 +12,7 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from lt3d.detectors.ops.bev_iou import nms_per_class, rotated_iou_bev
+from lt3d.bev_iou import nms_per_class, rotated_iou_bev
 from lt3d.detectors.ops.peaks import is_peak, max_3x3
 from lt3d.detectors.ops.coders import AnchorResidualCoder, CenterCoder
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius

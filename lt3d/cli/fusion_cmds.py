@@ -427,3 +427,44 @@ def sweep_command(
     typer.echo(f"best radius overall: {'no filter' if best is None else f'{best:g} m'}")
     typer.echo("best radius per class: " + ", ".join(f"{c} {why}" for c, why in result.best_radius_choice().items()))
     typer.echo(f"wrote {', '.join(p.name for p in written)} to {output} (best_radii.json: use with --radius-per-class)")
+
+
+@app.command("ensemble")
+def ensemble_command(
+    tables: Annotated[list[Path], typer.Argument(help="Two or more Boxes3D tables of the same samples (Parquet, "
+                                                 "nuScenes results JSON, AV2 feather).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output table (.parquet or .json).")],
+    *,
+    method: Annotated[str, typer.Option(help="wbf (weighted boxes fusion), nms or soft-nms.")] = "wbf",
+    iou: Annotated[float, typer.Option(help="Rotated BEV IoU above which boxes cluster (wbf) or suppress (nms).")] = 0.55,
+    score: Annotated[str, typer.Option(help="WBF's fused score: avg, max, box-and-model-avg or "
+                                       "absent-model-aware-avg (all in [0, 1]).")] = "avg",
+    weights: Annotated[Optional[str], typer.Option(help="A weight per table, comma-separated, e.g. 2,1.")] = None,
+    class_agnostic: Annotated[bool, typer.Option("--class-agnostic", help="Cluster boxes of every class together.")] = False,
+    skip_score: Annotated[float, typer.Option(help="Drop boxes scoring below this first.")] = 0.0,
+    taxonomy: TaxonomyOpt = None,
+    overwrite: OverwriteOpt = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Fuse several 3D detection tables: weighted boxes fusion with rotated IoU (or NMS / soft-NMS)."""
+    from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
+    from lt3d.files import check_file_output
+    from lt3d.fusion.ensemble import Ensemble
+
+    if len(tables) < 2:
+        raise LT3DError("ensemble needs two or more tables")
+    check_file_output(output, list(tables), overwrite)
+    check_boxes3d_output(output)
+    weight_list = None
+    if weights is not None:
+        weight_list = tuple(parse_floats(weights, "--weights") or ())
+        if len(weight_list) != len(tables):
+            raise LT3DError(f"--weights gives {len(weight_list)} weight(s) for {len(tables)} tables")
+    stage = Ensemble(method=method, iou_threshold=iou, score=score, weights=weight_list, class_agnostic=class_agnostic,
+                     skip_score=skip_score)
+    read = [read_boxes3d(t, taxonomy=taxonomy, dictionary_strings=True) for t in tables]
+    result = stage.ensemble(read)
+    write_boxes3d(result.table, output)
+    if not quiet:
+        print_summaries(result.summaries)
+    typer.echo(f"wrote {output}: {len(result.table)} boxes fused from {sum(len(t) for t in read)} of {len(read)} tables")

@@ -1,7 +1,7 @@
 """CenterPoint (Yin et al., CVPR 2021) on pillars, with LT3D's group-free head and hierarchy.
 
 Pipeline: points -> pillar encoder + SECOND-FPN (``models.backbone``) -> centre heatmaps and box
-codes (``models.center_head``) -> peaks -> boxes, NMS within each class (``ops.bev_iou``).
+codes (``models.center_head``) -> peaks -> boxes, NMS within each class (``lt3d.bev_iou``).
 Training: Gaussian focal loss on the heatmaps (CornerNet radius, min 2 cells) plus
 ``reg_weight`` (lambda = 0.25) x L1 on the box code at each GT centre (velocity terms x
 ``velocity_weight``: the published 0.2 for ``full``; 1.0 for the short CPU schedules).

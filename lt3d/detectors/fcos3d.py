@@ -28,7 +28,7 @@ from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
-from lt3d.detectors.ops.bev_iou import nms_per_class
+from lt3d.bev_iou import nms_per_class
 from lt3d.detectors.ops.camera_boxes import local_yaw, project_centres
 from lt3d.detectors.ops.losses import sigmoid_focal_loss, weighted_l1
 from lt3d.detectors.types import ATTRIBUTES, CameraFrame, Detections

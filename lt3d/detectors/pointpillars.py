@@ -23,7 +23,7 @@ from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfi
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
-from lt3d.detectors.ops.bev_iou import axis_snapped_rects, rect_iou
+from lt3d.bev_iou import axis_snapped_rects, rect_iou
 from lt3d.detectors.ops.coders import AnchorResidualCoder
 from lt3d.detectors.ops.losses import sigmoid_focal_loss
 from lt3d.detectors.ops.pillars import PillarGrid

@@ -15,6 +15,7 @@ import importlib
 
 _MODULE_OF = {
     "Calibration": "lt3d.fusion.calibration",
+    "Ensemble": "lt3d.fusion.ensemble",
     "Filter": "lt3d.fusion.filter",
     "LateFusion": "lt3d.fusion.latefusion",
     "Rescore": "lt3d.fusion.rescore",

@@ -30,11 +30,14 @@ class Evidence:
             column when they are to be projected as 2D evidence.
         boxes2d: Boxes2D image detections.
         cameras: Cameras table (intrinsics and camera-to-frame poses per sample).
+        others: Boxes3D tables of other detectors (or seeds, or flips) of the same samples, for
+            the ensemble.
     """
 
     rgb: Table | None = None
     boxes2d: Table | None = None
     cameras: Table | None = None
+    others: tuple = ()
 
     def __post_init__(self) -> None:
         rgb = self.rgb
@@ -44,6 +47,10 @@ class Evidence:
         for name, kind in (("rgb", TableKind.BOXES3D), ("boxes2d", TableKind.BOXES2D), ("cameras", TableKind.CAMERAS)):
             if getattr(self, name) is not GIVEN:
                 require_table(getattr(self, name), name, "Evidence", kind, optional=True)
+        if not isinstance(self.others, tuple):
+            object.__setattr__(self, "others", tuple(self.others))
+        for i, table in enumerate(self.others):
+            require_table(table, f"others[{i}]", "Evidence", TableKind.BOXES3D)
 
     @classmethod
     def given(cls, rgb: bool = False, boxes2d: bool = False, cameras: bool = False) -> Evidence:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lt3d.detectors.ops.bev_iou import rotated_iou_bev
+from lt3d.bev_iou import rotated_iou_bev
 from lt3d.geometry import points_in_boxes_pairs
 from lt3d.files import atomic_write_bytes
 from lt3d.parallel import quiet_loader_worker_signals

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lt3d.detectors.ops.bev_iou import nms_per_class
+from lt3d.bev_iou import nms_per_class
 from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.types import Detections
 
