@@ -313,7 +313,7 @@ def write_detections(table: Table, path: str | Path) -> None:
     elif table.kind is TableKind.BOXES2D and suffix == ".json":
         from lt3d.convert.coco import write_coco
 
-        write_coco(table, path)
+        write_coco(table, path, "dataset")  # one self-contained file per detection run
     elif suffix in PARQUET_SUFFIXES:
         write_parquet(table, path)
     else:

@@ -100,7 +100,9 @@ def roi_mask(boxes, frames, rasters: dict[str, RoiRaster]) -> np.ndarray:
     tokens = np.asarray(boxes.col("sample_token")).astype(str)
     frame_tokens = np.asarray(frames.col("sample_token")).astype(str)
     index = {t: i for i, t in enumerate(frame_tokens)}
-    rows = np.array([index[t] for t in tokens], dtype=np.int64)
+    rows = np.array([index.get(t, -1) for t in tokens], dtype=np.int64)
+    known = rows >= 0  # a sample the frames lack is the evaluator's error to name, after this
+    rows = np.where(known, rows, 0)
     ego_xyz = np.stack([frames.col(c).astype(np.float64) for c in ("ego_x", "ego_y", "ego_z")], axis=1)[rows]
     ego_q = np.stack([frames.col(c).astype(np.float64) for c in ("ego_qw", "ego_qx", "ego_qy", "ego_qz")], axis=1)[rows]
     xyz = np.stack([boxes.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1)
@@ -108,11 +110,11 @@ def roi_mask(boxes, frames, rasters: dict[str, RoiRaster]) -> np.ndarray:
     vertices = box_vertices_city(xyz, lwh, table_quaternions(boxes), ego_xyz, ego_q)
     logs = np.asarray(frames.col("scene")).astype(str)[rows]
     out = np.ones(n, dtype=bool)
-    for log in np.unique(logs):
+    for log in np.unique(logs[known]):
         raster = rasters.get(log)
         if raster is None:
             continue
-        mine = np.flatnonzero(logs == log)
+        mine = np.flatnonzero((logs == log) & known)
         inside = raster.contains(vertices[mine, :, :2].reshape(-1, 2)).reshape(-1, 8)
         out[mine] = inside.any(axis=1)
     return out
