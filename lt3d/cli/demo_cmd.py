@@ -34,10 +34,10 @@ DEMO_IMAGE_SCALE = 0.25
 DETECTORS = {"lidar": "centerpoint", "rgb": "fcos3d", "boxes2d": "centernet2"}
 # The default world: the bundled weights' 6 train and 2 val scenes as they were, and a test split
 # sized for the tail (test scenes cost generation and detection, never training): 12 short scenes
-# of 8 keyframes whose classes are drawn with frequencies^0.3, so that every Few class the split
+# of 6 keyframes whose classes are drawn with frequencies^0.3, so that every Few class the split
 # holds rests on several objects. The bundled weights never saw any of these scenes.
 DEMO_SPLITS = (6, 2, 12)
-DEMO_TEST_SAMPLES_PER_SCENE = 8
+DEMO_TEST_SAMPLES_PER_SCENE = 6
 DEMO_TEST_TAIL_BOOST = 0.3
 # Scene-bootstrap replicates behind every interval the demo prints.
 DEMO_BOOTSTRAP = 1000
@@ -248,7 +248,7 @@ def demo_command(
              "(6 train, 2 val, 12 short tail-boosted test scenes).")] = None,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
     test_samples_per_scene: Annotated[Optional[int], typer.Option(
-        help="Keyframes per test scene [default: 8 in the default world, else --samples-per-scene].")] = None,
+        help="Keyframes per test scene [default: 6 in the default world, else --samples-per-scene].")] = None,
     test_tail_boost: Annotated[Optional[float], typer.Option(
         help="Class-frequency exponent of the test scenes [default: 0.3 in the default world, else 1].")] = None,
     bootstrap: Annotated[int, typer.Option(
