@@ -20,6 +20,7 @@ from lt3d.eval.bootstrap import (
 from lt3d.eval.calibration_error import calibration_block
 from lt3d.eval.config import TP_METRICS, EvalConfig, as_config
 from lt3d.eval.details import details_table
+from lt3d.eval.group_means import class_group_means, group_means
 from lt3d.eval.inputs import EvalInputs, gt_in_taxonomy, prepare_inputs, restrict_to_range_bin
 from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_matrices, match_predictions
 from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
@@ -67,29 +68,6 @@ def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     }
 
 
-def _group_means(per_class_mean: dict[int, np.ndarray], npos: np.ndarray, cfg: EvalConfig
-                 ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]], dict[str, dict[str, int]]]:
-    """(groups, groups_ap0, group_classes) from each LCA level's (C,) per-class mean AP.
-
-    Group means average the classes that have GT in the evaluated split: a class without GT has
-    no AP to speak of (n/a, NaN), and counting it as 0 would cap a Few mean by the split's luck.
-    The devkit's rule (AP 0, as in mean_ap, kept for parity) is reported beside as groups_ap0.
-    """
-    has_gt = npos > 0
-    groups: dict[str, dict[str, float]] = {}
-    groups_ap0: dict[str, dict[str, float]] = {}
-    group_classes: dict[str, dict[str, int]] = {}
-    for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
-        idx = np.array([cfg.taxonomy.index(c) for c in members], dtype=np.int64)
-        with_gt = idx[has_gt[idx]] if len(idx) else idx
-        groups[group] = {str(level): float(mean[with_gt].mean()) if len(with_gt) else float("nan")
-                         for level, mean in per_class_mean.items()}
-        groups_ap0[group] = {str(level): float(mean[idx].mean()) if len(idx) else float("nan")
-                             for level, mean in per_class_mean.items()}
-        group_classes[group] = {"averaged": int(len(with_gt)), "classes": int(len(idx))}
-    return groups, groups_ap0, group_classes
-
-
 def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     classes = cfg.class_names
     lca_aps, mean_ap_lca = {}, {}
@@ -98,7 +76,7 @@ def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
         lca_aps[str(level)] = _ap_table(cm, cfg, level)
         per_class_mean[level] = cm.ap[li].mean(axis=1)
         mean_ap_lca[str(level)] = float(per_class_mean[level].mean())
-    groups, groups_ap0, group_classes = _group_means(per_class_mean, cm.npos, cfg)
+    groups, groups_ap0, group_classes = group_means(per_class_mean, cm.npos, cfg)
     return {
         "lca_aps": lca_aps,
         "mean_ap_lca": mean_ap_lca,
@@ -131,8 +109,7 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
     cm = compute_class_metrics(inputs, cfg, levels=(0,), with_tp=False)
     per_class_mean = cm.ap[0].mean(axis=1)
     class_ap = {c: float(per_class_mean[i]) for i, c in enumerate(cfg.class_names)}
-    groups = _group_means({0: per_class_mean}, cm.npos, cfg)[0]
-    return class_ap, {g: v["0"] for g, v in groups.items()}
+    return class_ap, class_group_means(per_class_mean, cm.npos, cfg)
 
 
 def _range_edges(ranges_m) -> tuple[float, ...]:

@@ -22,6 +22,7 @@ import numpy as np
 from lt3d.errors import LT3DError
 from lt3d.eval.accumulate import accumulate_curve, calc_ap, calc_ap_av2_hierarchy
 from lt3d.eval.config import EvalConfig
+from lt3d.eval.group_means import class_group_means
 from lt3d.eval.inputs import EvalInputs, gt_in_taxonomy
 from lt3d.eval.matching import greedy_match, nearest_other_class
 from lt3d.tables.table import Table
@@ -69,17 +70,9 @@ def stratum_class_aps(inputs: EvalInputs, cfg: EvalConfig, selected: np.ndarray)
     return ap.mean(axis=1), npos
 
 
-def _group_means(class_ap: np.ndarray, npos: np.ndarray, cfg: EvalConfig) -> dict[str, float]:
-    out = {}
-    for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
-        idx = [cfg.taxonomy.index(c) for c in members if npos[cfg.taxonomy.index(c)] > 0]
-        out[group] = float(class_ap[idx].mean()) if idx else float("nan")
-    return out
-
-
 def _stratum_block(class_ap: np.ndarray, npos: np.ndarray, cfg: EvalConfig) -> dict:
     return {"classes": {c: float(class_ap[i]) for i, c in enumerate(cfg.class_names)},
-            "groups": _group_means(class_ap, npos, cfg),
+            "groups": class_group_means(class_ap, npos, cfg),
             "num_gt": {c: int(npos[i]) for i, c in enumerate(cfg.class_names)}}
 
 
