@@ -50,12 +50,11 @@ def compare_command(
     from lt3d.plotting import PlotStyle
     from lt3d.tables.gt_dir import read_gt_dir
 
-    PlotStyle(plot_format.value, dpi)
+    style = PlotStyle(plot_format.value, dpi)  # checks --dpi before any work
     if report:
         if gt is not None or pred:
             raise LT3DError("give either --report folders or --gt with --pred, not both")
-        _compare_reports(report, names, format, output, overwrite, not no_plots, PlotStyle(plot_format.value, dpi),
-                         quiet)
+        _compare_reports(report, names, format, output, overwrite, not no_plots, style, quiet)
         return
     if gt is None or not pred:
         raise LT3DError("compare needs --gt and --pred (twice or more), or --report folders")

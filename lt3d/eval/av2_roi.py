@@ -92,15 +92,12 @@ def box_vertices_city(xyz: np.ndarray, lwh: np.ndarray, quat_wxyz: np.ndarray, e
 def roi_mask(boxes, frames, rasters: dict[str, RoiRaster]) -> np.ndarray:
     """(N,) bool over a Boxes3D table (ego frame, AV2 sample tokens ``log:timestamp``): the box is
     in its log's ROI. A log without a raster keeps its boxes (as av2 cannot prune without a map)."""
-    from lt3d.tables.table import table_quaternions
+    from lt3d.tables.table import column_codes, table_quaternions
 
     n = len(boxes)
     if n == 0:
         return np.zeros(0, dtype=bool)
-    tokens = np.asarray(boxes.col("sample_token")).astype(str)
-    frame_tokens = np.asarray(frames.col("sample_token")).astype(str)
-    index = {t: i for i, t in enumerate(frame_tokens)}
-    rows = np.array([index.get(t, -1) for t in tokens], dtype=np.int64)
+    rows = column_codes(boxes, "sample_token", np.asarray(frames.col("sample_token")).astype(str).tolist())
     known = rows >= 0  # a sample the frames lack is the evaluator's error to name, after this
     rows = np.where(known, rows, 0)
     ego_xyz = np.stack([frames.col(c).astype(np.float64) for c in ("ego_x", "ego_y", "ego_z")], axis=1)[rows]

@@ -122,6 +122,14 @@ def paired_deltas(base: EvalReport, other: EvalReport, level: float) -> dict[str
             "lca": {str(lv): per_level(li, lv) for li, lv in enumerate(ra.levels) if lv != 0}}
 
 
+def _names(names: Sequence[str] | None, count: int, what: str) -> tuple[str, ...]:
+    """The given names (one per table or report), or A, B, C, ..."""
+    names = tuple(names) if names is not None else tuple(chr(ord("A") + i) for i in range(count))
+    if len(names) != count:
+        raise LT3DError(f"names: {len(names)} name(s) for {count} {what}")
+    return names
+
+
 def _same_draws(a: Replicates, b: Replicates) -> bool:
     return a.draws.scenes == b.draws.scenes and np.array_equal(a.draws.counts, b.draws.counts)
 
@@ -158,9 +166,7 @@ def compare(gt: Table, baseline: Table, *others: Table, protocol: Any = None, na
     tables = (baseline, *others)
     if not others:
         raise LT3DError("compare needs at least two tables: a baseline and one to compare with it")
-    names = tuple(names) if names is not None else tuple(chr(ord("A") + i) for i in range(len(tables)))
-    if len(names) != len(tables):
-        raise LT3DError(f"names: {len(names)} name(s) for {len(tables)} tables")
+    names = _names(names, len(tables), "tables")
     if len(set(names)) != len(names):
         raise LT3DError(f"names: each table needs its own name, got {', '.join(names)}")
     if isinstance(bootstrap, bool) or not isinstance(bootstrap, (int, np.integer)) or bootstrap < 1:
@@ -294,9 +300,7 @@ def table_of_reports(reports: Sequence[EvalReport], names: Sequence[str] | None 
     reports = tuple(reports)
     if len(reports) < 1:
         raise LT3DError("reports: give at least one report")
-    names = tuple(names) if names is not None else tuple(chr(ord("A") + i) for i in range(len(reports)))
-    if len(names) != len(reports):
-        raise LT3DError(f"names: {len(names)} name(s) for {len(reports)} reports")
+    names = _names(names, len(reports), "reports")
     protocols = {r.protocol for r in reports}
     if len(protocols) > 1:
         raise LT3DError(f"reports: scored under different protocols ({', '.join(sorted(protocols))}); their figures "

@@ -114,8 +114,7 @@ class Ensemble(ComposableStage):
             rows, clipped = self._wbf(pool, weights)
         else:
             rows, clipped = self._nms(pool, weights), 0
-        samples = list(dict.fromkeys(s for t in tables for s in t.sample_list()))
-        out = _table(rows, pool, tables[0], samples)
+        out = _table(rows, pool, tables[0], pool["sample_names"])
         counts = {"fused": int(len(rows["score"])), "input": int(len(pool["score"]))}
         if clipped:
             counts["score_clipped_to_1"] = clipped
@@ -159,8 +158,9 @@ class Ensemble(ComposableStage):
         score = pool["score"] * weights[pool["model"]] / weights.sum()
         label = np.zeros(len(score), np.int64) if self.class_agnostic else pool["label"]
         out = []
-        for sample in np.unique(pool["sample"]):
-            idx = np.flatnonzero(pool["sample"] == sample)
+        by_sample = np.argsort(pool["sample"], kind="stable")
+        bounds = np.flatnonzero(np.diff(pool["sample"][by_sample])) + 1
+        for idx in np.split(by_sample, bounds) if len(by_sample) else []:
             bev = _bev(pool, idx)
             if self.method == "nms":
                 keep = nms_per_class(bev, score[idx], label[idx], self.iou_threshold)
