@@ -37,9 +37,11 @@ def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, 
 
     if cameras is not None and cameras.is_dir():
         # a GT_DIR: its cameras.parquet (what `lt3d-fuse gt` writes next to gt.parquet)
-        if not (cameras / "cameras.parquet").is_file():
-            raise LT3DError(f"--cameras {cameras}: a folder without cameras.parquet; give the cameras table")
-        cameras = cameras / "cameras.parquet"
+        from lt3d.tables.gt_dir import CAMERAS_FILE
+
+        if not (cameras / CAMERAS_FILE).is_file():
+            raise LT3DError(f"--cameras {cameras}: a folder without {CAMERAS_FILE}; give the cameras table")
+        cameras = cameras / CAMERAS_FILE
     cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
     # String columns stay dictionary codes: the stages only compare, group and copy them.
     rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None

@@ -105,7 +105,9 @@ def info(
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
     import numpy as np
 
-    if table_path.is_dir() and ((table_path / "gt.parquet").is_file() or (table_path / "cameras.parquet").is_file()):
+    from lt3d.tables.gt_dir import CAMERAS_FILE, GT_FILE
+
+    if table_path.is_dir() and ((table_path / GT_FILE).is_file() or (table_path / CAMERAS_FILE).is_file()):
         tables = ", ".join(sorted(p.name for p in table_path.glob("*.parquet")))
         raise LT3DError(f"{table_path}: a GT folder; give one of its tables ({tables})")
     table = read_table(table_path, taxonomy=taxonomy, kind=kind.value if kind else None, format_hint="")
