@@ -77,6 +77,38 @@ def project_into_sample_cameras(center: np.ndarray, lwh: np.ndarray, quat: np.nd
     return tuple(np.concatenate(arrays) for arrays in zip(*parts))
 
 
+CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (0.5, -0.5) for sy in (0.5, -0.5) for sz in (0.5, -0.5)])
+
+
+def corner_boxes(center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, box_index: np.ndarray, cam_row: np.ndarray,
+                 rig: CameraRig, min_depth_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Image boxes of (box, camera) pairs as mmdet3d-era releases compute them (the IJCV
+    late-fusion release's ``build_projected_boxes``): only the corners deeper than ``min_depth_m``
+    are projected (no clipping of the edges at a near plane), their pixel coordinates truncated to
+    integers, and the box of those corners clipped to the image. Returns (P,4) boxes and (P,)
+    whether the pair has one (some corner deep enough, non-zero width and height)."""
+    if not len(box_index):
+        return np.zeros((0, 4)), np.zeros(0, bool)
+    rot_box = quat_to_matrix(quat[box_index])
+    local = CORNER_SIGNS[None] * lwh[box_index][:, None, :]
+    corners = center[box_index][:, None, :] + np.einsum("pij,pkj->pki", rot_box, local)
+    in_cam = np.einsum("pki,pij->pkj", corners - rig.trans[cam_row][:, None, :], rig.rot[cam_row])
+    depth = in_cam[..., 2]
+    valid = depth > min_depth_m
+    safe = np.where(valid, depth, 1.0)
+    fx, fy, cx, cy = (rig.intr[cam_row, k][:, None] for k in range(4))
+    u = np.trunc(np.where(valid, fx * in_cam[..., 0] / safe + cx, np.nan))
+    v = np.trunc(np.where(valid, fy * in_cam[..., 1] / safe + cy, np.nan))
+    width, height = rig.wh[cam_row, 0], rig.wh[cam_row, 1]
+    has = valid.any(1)
+    with np.errstate(invalid="ignore"):
+        x1 = np.clip(np.nanmin(np.where(has[:, None], u, 0.0), 1), 0, width)
+        x2 = np.clip(np.nanmax(np.where(has[:, None], u, 0.0), 1), 0, width)
+        y1 = np.clip(np.nanmin(np.where(has[:, None], v, 0.0), 1), 0, height)
+        y2 = np.clip(np.nanmax(np.where(has[:, None], v, 0.0), 1), 0, height)
+    return np.stack([x1, y1, x2, y2], 1), has & (x2 - x1 > 0) & (y2 - y1 > 0)
+
+
 def camera_rows(table: Table, rig: CameraRig) -> np.ndarray:
     """(N,) the rig row of each row's (sample_token, camera), -1 where the rig has none.
 

@@ -1,5 +1,6 @@
 """``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
 
+import dataclasses
 import hashlib
 import json
 import re
@@ -233,11 +234,11 @@ def late_fusion_stage(preset: str | None, calibration: Path | None, **params):
     from lt3d.fusion import Calibration, LateFusion
 
     if (preset is None) == (calibration is None):
-        raise LT3DError("give exactly one of --preset lt3d-lf or --calibration calib.json")
+        raise LT3DError("give exactly one of --preset lt3d-lf|lt3d-lf-ijcv or --calibration calib.json")
     params = {k: v for k, v in params.items() if v is not None}
     if preset is not None:
         return LateFusion.from_preset(preset, **params)
-    return LateFusion(calibration=Calibration.read(calibration), **params)
+    return LateFusion.from_calibration(Calibration.read(calibration), **params)
 
 
 @app.command("latefuse")
@@ -247,8 +248,10 @@ def latefuse_command(
     cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")],
     output: OutOpt = None,
     *,
-    preset: Annotated[Optional[str], typer.Option(help="lt3d-lf: the follow-up's published calibration and thresholds.")] = None,
-    calibration: Annotated[Optional[Path], typer.Option(help="calib.json from `lt3d-fuse calibrate` (fitted on another split).")] = None,
+    preset: Annotated[Optional[str], typer.Option(help="lt3d-lf: the follow-up's published rule and calibration; lt3d-lf-ijcv: "
+                                                  "the IJCV release's final rule (57.0 mAP on nuScenes val).")] = None,
+    calibration: Annotated[Optional[Path], typer.Option(help="calib.json from `lt3d-fuse calibrate` (fitted on another split; "
+                                                        "its rule with it).")] = None,
     iou: Annotated[Optional[float], typer.Option(help="IoU a pair must exceed [0.5].")] = None,
     relabel: Annotated[Optional[Relabel], typer.Option(help="Relabel a LiDAR box matched by another class [always].")] = None,
     unmatched_factor: Annotated[Optional[float], typer.Option(help="Score factor, visible but unmatched [0.3].")] = None,
@@ -281,33 +284,42 @@ def calibrate_command(
     gt: Annotated[Path, typer.Option("--gt", help="GT_DIR of the calibration split (never the evaluated one).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Calibration JSON to write.")],
     *,
+    preset: Annotated[str, typer.Option(help="The rule calibrated: lt3d-lf or lt3d-lf-ijcv (whose per-class LiDAR "
+                                        "thresholds are fitted too).")] = "lt3d-lf",
     method: Annotated[CalibrationMethod, typer.Option(help="coordinate: the follow-up's search on c; platt: "
                                                       "per-class logistic calibration of both scores.")] = CalibrationMethod.coordinate,
-    start: Annotated[str, typer.Option(help="Starting calibration: a preset name or a calib.json.")] = "lt3d-lf",
+    start: Annotated[Optional[str], typer.Option(help="Starting calibration: a preset name or a calib.json "
+                                                 "[the --preset's].")] = None,
     step: Annotated[float, typer.Option(help="Search step of the per-class factor c.")] = 0.1,
-    relabel: Annotated[Relabel, typer.Option(help="Relabel mode of the stage being calibrated.")] = Relabel.always,
-    iou: Annotated[float, typer.Option(help="IoU threshold of the stage being calibrated.")] = 0.5,
+    threshold_step: Annotated[float, typer.Option(help="Search step of the per-class LiDAR thresholds.")] = 0.01,
+    relabel: Annotated[Optional[Relabel], typer.Option(help="Relabel mode of the stage being calibrated [the preset's].")] = None,
+    iou: Annotated[Optional[float], typer.Option(help="IoU threshold of the stage being calibrated [the preset's].")] = None,
     taxonomy: TaxonomyOpt = None,
     image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Fit late fusion's per-class c on a held-out split by the follow-up's coordinate search
-    (objective: each class's LCA 0 AP there); the file records the split's samples."""
+    (objective: each class's LCA 0 AP there), and for lt3d-lf-ijcv its per-class LiDAR thresholds;
+    the file records the split's samples and the rule."""
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.fusion import Calibration, Evidence, LateFusion
-    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt
+    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt, fit_thresholds
     from lt3d.convert.formats import read_boxes3d
     from lt3d.files import check_file_output, write_text
 
+    start = start or preset
     check_file_output(output, [lidar, boxes2d, cameras, image_map, start if start.endswith(".json") else None],
                       overwrite)
-    if not 0 < step < float("inf"):
-        raise LT3DError(f"--step must be a finite number > 0, got {step}")
+    for flag, value in (("--step", step), ("--threshold-step", threshold_step)):
+        if not 0 < value < float("inf"):
+            raise LT3DError(f"{flag} must be a finite number > 0, got {value}")
     if output.suffix.lower() != ".json":
         raise LT3DError(f"{output}: the calibration is written as .json")
     base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
-    stage = LateFusion.from_preset("lt3d-lf", calibration=base, relabel=relabel.value, iou_threshold=iou)
+    base = dataclasses.replace(base, rule=preset)
+    overrides = {k: v for k, v in (("relabel", relabel.value if relabel else None), ("iou_threshold", iou)) if v is not None}
+    stage = LateFusion.from_preset(preset, calibration=base, **overrides)
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
     evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy, image_map)
     gt_dir = read_gt_dir(gt)
@@ -324,10 +336,16 @@ def calibrate_command(
         fitted = fit_coordinate(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.bike_racks, step=step,
                                 progress=lambda cls, c0, c1: lines.append(f"  {cls:22s} c {c0:.2f} -> {c1:.2f}"))
         what = "c fitted"
+    if stage.min_lidar_score_per_class:  # the rule has per-class LiDAR thresholds: fitted with c
+        fitted = fit_thresholds(dataclasses.replace(stage, calibration=fitted), lidar_table, split, gt_dir.gt,
+                                gt_dir.frames, gt_dir.bike_racks, step=threshold_step,
+                                progress=lambda cls, t0, t1: lines.append(f"  {cls:22s} LiDAR threshold {t0:.2f} -> {t1:.2f}"))
+        what += " and LiDAR thresholds"
     write_text(output, json.dumps(fitted.to_json(), indent=1))
     if not quiet:
         typer.echo("\n".join(lines))
-    typer.echo(f"wrote {output}: {what} for {len(lines)} class(es) on {len(fitted.samples)} samples "
+    classes = {line.split()[0] for line in lines}
+    typer.echo(f"wrote {output}: {what} for {len(classes)} class(es) on {len(fitted.samples)} samples "
                f"(sha256 {fitted.samples_sha256[:12]}...)")
 
 

@@ -61,6 +61,10 @@ class Calibration:
         samples: the calibration split's sample tokens (empty for a published preset).
         samples_sha256: their digest (:func:`samples_digest`).
         source: where it was read from (for provenance), not saved.
+        rule: the late-fusion preset whose rule it calibrates ("lt3d-lf", "lt3d-lf-ijcv"):
+            ``LateFusion.from_calibration`` builds that rule with it.
+        lidar_thresholds: per-class LiDAR score thresholds fitted (or published) with it; they set
+            the stage's ``min_lidar_score_per_class``.
     """
 
     taxonomy: str
@@ -69,6 +73,8 @@ class Calibration:
     samples: tuple[str, ...] = ()
     samples_sha256: str = ""
     source: str = field(default="", compare=False)
+    rule: str = "lt3d-lf"
+    lidar_thresholds: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name, cal in self.classes.items():
@@ -81,6 +87,12 @@ class Calibration:
                 if coef is not None and (len(coef) != 2 or not np.isfinite(coef).all()):
                     raise LT3DError(f"calibration: class {name}: {key} must be two finite numbers (slope, "
                                     f"intercept), got {list(coef)}")
+        for name, value in self.lidar_thresholds.items():
+            if not (np.isfinite(value) and 0 <= value < 1):
+                raise LT3DError(f"calibration: class {name}: LiDAR threshold must be in [0, 1), got {value}")
+        if self.rule not in load_latefusion_presets():
+            raise LT3DError(f"calibration: rule '{self.rule}' is not a late-fusion preset "
+                            f"({', '.join(load_latefusion_presets())})")
 
     @classmethod
     def from_preset(cls, name: str) -> Calibration:
@@ -88,7 +100,7 @@ class Calibration:
         if name not in presets:
             raise LT3DError(f"unknown late-fusion preset '{name}'; choose one of {', '.join(presets)}")
         spec = presets[name]
-        return cls(taxonomy=spec["taxonomy"], method=f"preset:{name}", source=f"preset:{name}",
+        return cls(taxonomy=spec["taxonomy"], method=f"preset:{name}", source=f"preset:{name}", rule=name,
                    classes={k: ClassCalibration(c=float(v), p=float(spec["p"])) for k, v in spec["c"].items()})
 
     @classmethod
@@ -107,8 +119,12 @@ class Calibration:
                 platt_3d=tuple(map(float, v["platt_3d"])) if v.get("platt_3d") is not None else None)
                 for k, v in spec["classes"].items()}
             samples = tuple(str(s) for s in spec.get("samples", []))
+            thresholds = {str(k): float(v) for k, v in (spec.get("lidar_thresholds") or {}).items()}
             cal = cls(taxonomy=str(spec["taxonomy"]), classes=classes, method=str(spec.get("method", "")),
-                      samples=samples, samples_sha256=str(spec.get("samples_sha256", "")), source=str(path))
+                      samples=samples, samples_sha256=str(spec.get("samples_sha256", "")), source=str(path),
+                      rule=str(spec.get("rule", "lt3d-lf")), lidar_thresholds=thresholds)
+        except LT3DError as exc:
+            raise LT3DError(f"{path}: {exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise LT3DError(f"{path}: malformed calibration ({type(exc).__name__}: {exc})") from None
         if samples and cal.samples_sha256 != samples_digest(samples):
@@ -121,7 +137,8 @@ class Calibration:
         return cal
 
     def to_json(self) -> dict:
-        return {"format": FORMAT, "taxonomy": self.taxonomy, "method": self.method,
+        return {"format": FORMAT, "taxonomy": self.taxonomy, "method": self.method, "rule": self.rule,
+                "lidar_thresholds": dict(self.lidar_thresholds),
                 "classes": {k: {"c": v.c, "p": v.p, "platt_2d": list(v.platt_2d) if v.platt_2d else None,
                                 "platt_3d": list(v.platt_3d) if v.platt_3d else None}
                             for k, v in self.classes.items()},
@@ -133,7 +150,7 @@ class Calibration:
 
     def summary(self) -> dict:
         """What provenance records: method, source, the digest and size of the calibration split."""
-        return {"method": self.method, "source": self.source, "taxonomy": self.taxonomy,
+        return {"method": self.method, "source": self.source, "taxonomy": self.taxonomy, "rule": self.rule,
                 "num_samples": len(self.samples), "samples_sha256": self.samples_sha256}
 
     def require_classes(self, labels, what: str) -> None:
@@ -151,16 +168,18 @@ class Calibration:
                 "platt_3d": np.array([k.platt_3d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2)}
 
 
-def calibrated(score: np.ndarray, label: np.ndarray, factor: np.ndarray | None, platt: np.ndarray) -> np.ndarray:
+def calibrated(score: np.ndarray, label: np.ndarray, factor: np.ndarray | None, platt: np.ndarray,
+               clip: bool = True) -> np.ndarray:
     """A modality's probability per row: Platt where the row's class has coefficients, else
-    ``factor[label] * score`` (or the score itself when ``factor`` is None), in [0, 1 - 1e-6]."""
+    ``factor[label] * score`` (or the score itself when ``factor`` is None), clipped to
+    [0, 1 - 1e-6] unless ``clip`` is False (the IJCV release's rule: ``c * s`` may exceed 1)."""
     score = np.asarray(score, dtype=np.float64)
     out = score * factor[label] if factor is not None else score.copy()
     coef = platt[label]
     has = np.isfinite(coef[:, 0])
     if has.any():
         out[has] = _sigmoid(coef[has, 0] * logit(score[has]) + coef[has, 1])
-    return np.clip(out, 0.0, 1.0 - PROB_EPS)
+    return np.clip(out, 0.0, 1.0 - PROB_EPS) if clip else out
 
 
 def bayes_fuse(a: np.ndarray, b: np.ndarray, prior: np.ndarray) -> np.ndarray:

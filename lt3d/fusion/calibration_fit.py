@@ -10,6 +10,10 @@ class, starting from a value of ``c``, try ``c + step``; keep going up while the
 (mean over the distance thresholds) improves; otherwise try ``c - step`` and keep going down; stop
 at the first step that does not improve. The matches are computed once (they do not depend on
 ``c``); each trial re-fuses and evaluates that class alone, which is what makes it fast.
+
+``fit_thresholds`` is the same search on the per-class LiDAR score thresholds of a rule that has
+them (the IJCV release tuned ``final_lidar_threshold_map.json`` on the split it reports): each
+trial re-matches, since a threshold changes which boxes compete for the 2D boxes.
 """
 
 from __future__ import annotations
@@ -37,16 +41,17 @@ def class_ap(fused: Table, gt: Table, cls: str, cfg, frames: Table | None, bike_
     return float(report.summary["mean_dist_aps"][cls])
 
 
-def coordinate_search(objective: Callable[[float], float], start: float, step: float, max_steps: int = 50) -> float:
+def coordinate_search(objective: Callable[[float], float], start: float, step: float, max_steps: int = 50,
+                      bounds: tuple[float, float] = (0.0, np.inf)) -> float:
     """The follow-up's 1-D search: from ``start`` try ``+step`` repeatedly while the objective
-    strictly improves; if the first upward step does not improve, go down instead (staying >= 0).
-    Returns the last improving value (``start`` if none)."""
+    strictly improves; if the first upward step does not improve, go down instead (staying within
+    ``bounds``, inclusive). Returns the last improving value (``start`` if none)."""
     best_c, best = start, objective(start)
     for direction in (+1, -1):
         c, moved = best_c, False
         for _ in range(max_steps):
             trial = round(c + direction * step, 6)
-            if trial < 0:
+            if not bounds[0] <= trial <= bounds[1]:
                 break
             value = objective(trial)
             if value <= best:
@@ -202,3 +207,42 @@ def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
             progress(cls, c0, best_c)
     samples = tuple(lidar.sample_list())
     return replace(current, method="coordinate", samples=samples, samples_sha256=samples_digest(samples), source="")
+
+
+THRESHOLD_BOUNDS = (0.01, 0.5)
+
+
+def fit_thresholds(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None,
+                   bike_racks: Table | None = None, calibration: Calibration | None = None, step: float = 0.01,
+                   max_steps: int = 30, protocol: str = "nuscenes-lt3d",
+                   progress: Callable[[str, float, float], None] | None = None) -> Calibration:
+    """Per-class LiDAR score thresholds by coordinate search on this (calibration) split.
+
+    Each class with GT here and LiDAR boxes starts from the stage's threshold for it
+    (``min_lidar_score_per_class``, else ``min_lidar_score``) and moves by ``step`` within
+    [0.01, 0.5] while its LCA 0 AP improves; every trial re-matches and re-fuses the whole table
+    and evaluates that class. Returns ``calibration`` (default: the stage's) with
+    ``lidar_thresholds`` set and the split's samples recorded.
+    """
+    if not 0 < step < float("inf"):
+        raise LT3DError(f"calibrate: step must be a finite number > 0, got {step}")
+    cal = calibration or stage.active_calibration
+    stage = replace(stage, calibration=cal, allow_calibration_overlap=True)
+    stage.check_inputs(lidar, evidence)
+    require_something_to_fit(lidar, gt)
+    cfg = replace(load_config(protocol), lca_levels=(0,), confusion=False)
+    thresholds = dict(stage.min_lidar_score_per_class)
+    present = set(unique_strings(gt, "label")) & set(unique_strings(lidar, "label"))
+    for cls in [c for c in cfg.class_names if c in present]:
+        def score(t: float) -> float:
+            trial = replace(stage, min_lidar_score_per_class={**thresholds, cls: t})
+            fused = trial.fuse(lidar, trial.match(lidar, evidence)).table
+            return class_ap(fused, gt, cls, cfg, frames, bike_racks)
+
+        t0 = thresholds.get(cls, stage.min_lidar_score)
+        thresholds[cls] = coordinate_search(score, t0, step, max_steps, bounds=THRESHOLD_BOUNDS)
+        if progress:
+            progress(cls, t0, thresholds[cls])
+    samples = tuple(lidar.sample_list())
+    return replace(cal, lidar_thresholds=thresholds, samples=samples, samples_sha256=samples_digest(samples),
+                   source="")

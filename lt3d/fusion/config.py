@@ -20,10 +20,42 @@ ALIASES = {
     "radius": "radius_m", "iou": "iou_threshold", "up": "up_factor", "down": "down_factor",
     "clip": "clip_scores", "agnostic": "class_agnostic", "min_score": "min_rgb_score",
     "unmatched": "unmatched_factor", "allow_overlap": "allow_calibration_overlap",
+    "compatible": "compatible_labels", "rescue": "rescue_classes",
 }
-BOOL_FIELDS = {"class_agnostic", "clip_scores", "use_3d", "allow_calibration_overlap"}
+BOOL_FIELDS = {"class_agnostic", "clip_scores", "use_3d", "allow_calibration_overlap", "clip_probabilities"}
 FLOAT_FIELDS = {"radius_m", "iou_threshold", "up_factor", "down_factor", "min_rgb_score", "min_2d_score", "near_m",
-                "unmatched_factor", "min_lidar_score"}
+                "unmatched_factor", "min_lidar_score", "relaxed_iou", "min_ioa_2d", "rescue_min_score",
+                "rescue_unmatched_factor"}
+NAME_LIST_FIELDS = {"classes", "rescue_classes", "camera_order"}
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(c for c in text.replace("|", ",").split(",") if c)
+
+
+def _class_scores(stage_type: str, key: str, value: Any) -> dict[str, float]:
+    """``car:0.08|truck:0.06`` (text) or a TOML table -> {class: score}."""
+    if isinstance(value, str):
+        pairs = [item.partition(":") for item in _names(value)]
+        if any(not sep for _, sep, _ in pairs):
+            raise LT3DError(f"stage {stage_type}: {key} is class:score pairs (car:0.08|truck:0.06), got '{value}'")
+        value = {k: v for k, _, v in pairs}
+    if not isinstance(value, dict):
+        raise LT3DError(f"stage {stage_type}: {key} must map classes to scores, got {value!r}")
+    try:
+        return {str(k): float(v) for k, v in value.items()}
+    except (TypeError, ValueError):
+        raise LT3DError(f"stage {stage_type}: {key} must map classes to numbers, got {value!r}") from None
+
+
+def _label_pairs(stage_type: str, value: Any) -> tuple[tuple[str, str], ...]:
+    """``adult>child|a>b`` (text) or a TOML list of [LiDAR label, 2D label] pairs."""
+    if isinstance(value, str):
+        value = [item.split(">") for item in _names(value)]
+    if not isinstance(value, (list, tuple)) or any(
+            not isinstance(p, (list, tuple)) or len(p) != 2 or not all(isinstance(v, str) for v in p) for p in value):
+        raise LT3DError(f"stage {stage_type}: compatible_labels are LiDAR>2D label pairs (adult>child), got {value!r}")
+    return tuple((a, b) for a, b in value)
 
 
 def _coerce(stage_type: str, key: str, value: Any) -> Any:
@@ -31,15 +63,21 @@ def _coerce(stage_type: str, key: str, value: Any) -> Any:
         if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
             raise LT3DError(f"stage {stage_type}: {key} must be true or false, got '{value}'")
         return value.lower() in ("true", "1", "yes")
-    if key in FLOAT_FIELDS:
+    if key == "centre_inside_score" and isinstance(value, str) and value.lower() in ("none", "off", ""):
+        return None
+    if key in FLOAT_FIELDS or key == "centre_inside_score":
         try:
             return float(value)
         except (TypeError, ValueError):
             raise LT3DError(f"stage {stage_type}: {key} must be a number, got '{value}'") from None
-    if key == "classes" and isinstance(value, str):
-        return tuple(c for c in value.replace("|", ",").split(",") if c)
-    if key == "classes" and not (isinstance(value, (list, tuple)) and all(isinstance(c, str) for c in value)):
-        raise LT3DError(f"stage {stage_type}: classes must be a list of class names, got {value!r}")
+    if key in NAME_LIST_FIELDS and isinstance(value, str):
+        return _names(value)
+    if key in NAME_LIST_FIELDS and not (isinstance(value, (list, tuple)) and all(isinstance(c, str) for c in value)):
+        raise LT3DError(f"stage {stage_type}: {key} must be a list of names, got {value!r}")
+    if key == "min_lidar_score_per_class":
+        return _class_scores(stage_type, key, value)
+    if key == "compatible_labels":
+        return _label_pairs(stage_type, value)
     if key in BOOL_FIELDS and not isinstance(value, bool):
         raise LT3DError(f"stage {stage_type}: {key} must be true or false, got {value!r}")
     if key == "preset" and not isinstance(value, str):

@@ -2,33 +2,52 @@
 
 Per sample, with the LiDAR Boxes3D, a Boxes2D table and the Cameras table:
 
-1. LiDAR boxes scoring <= ``min_lidar_score`` are dropped from the output; 2D boxes scoring below
+1. LiDAR candidates: a box scoring above its class's threshold (``min_lidar_score_per_class``,
+   else ``min_lidar_score``), or a *rescue* candidate (its class in ``rescue_classes``, scoring
+   above ``rescue_min_score``). Every other box leaves the output. 2D boxes scoring below
    ``min_2d_score`` are ignored.
-2. Per camera, every LiDAR box is projected with the rescore stage's projection (near-plane
-   clipping, clipped to the image; ``project_into_sample_cameras_kernel``). Class-agnostic IoU
-   with that camera's 2D boxes; pairs with IoU > ``iou_threshold`` are candidates; the one-to-one
-   assignment maximises the sum of (IoU - threshold) over matched pairs (what the follow-up's
-   cost-limited Jonker-Volgenant call computes; ``scipy.optimize.linear_sum_assignment`` here).
+2. Per camera, every candidate is projected with the rescore stage's projection (near-plane
+   clipping, clipped to the image; ``project_into_sample_cameras_kernel``) and scored against that
+   camera's 2D boxes by ``match_mode``:
+
+   - ``iou`` (the follow-up): class-agnostic; pairs with IoU > ``iou_threshold``, gain IoU - threshold.
+   - ``class_iou``: as ``iou``, compatible classes only.
+   - ``class_relaxed`` (the IJCV release): compatible classes (the same label, or a (LiDAR label,
+     2D label) pair of ``compatible_labels``) with IoU >= ``relaxed_iou``, or IoA (overlap / 2D
+     box area) >= ``min_ioa_2d``, or the 2D box's centre inside the projected box (bounds
+     inclusive; off when ``centre_inside_score`` is None). Match score S = max(IoU, IoA,
+     ``centre_inside_score`` if the centre is inside); gain S - 1e-6.
+
+   The one-to-one assignment maximises the sum of the gains over matched pairs (what the
+   releases' cost-limited Jonker-Volgenant call computes; ``scipy.optimize.linear_sum_assignment``
+   here; among tied optima either may be taken).
 3. A matched pair (LiDAR score s3, class n3; 2D score s2, class n2): same class -> the Bayesian
    rule of :func:`lt3d.fusion.calibration.bayes_fuse` with a = calibrated 2D probability
    (``c[n2] * s2``, or Platt), b = calibrated 3D probability (s3, or Platt), prior p[n2].
    Different classes -> by ``relabel``: ``always`` (the follow-up: class n2, score s2),
    ``same-superclass`` (that, only when n2 and n3 share a coarse class; otherwise matched with
    n3's score unchanged), ``never`` (matched, n3's score unchanged).
-4. A box matched in several cameras keeps its highest fused score (and that match's label); a box
-   visible in some camera but matched in none: score x ``unmatched_factor``; visible in none:
-   unchanged.
+4. A box matched in several cameras keeps its highest fused score (and that match's label; ties
+   keep the camera visited first: ``camera_order``, then the cameras table's order). A rescue
+   candidate matched in none: score x ``rescue_unmatched_factor``; another box visible in some
+   camera but matched in none: score x ``unmatched_factor``; visible in none: unchanged.
 5. Output: the kept rows in input order, same columns, ``label`` updated where relabelled, plus
    ``fusion_matched_camera`` (null if none) and ``fusion_source_label`` (the label before fusion).
 
 Departures from the follow-up's code, on purpose: a and b are clipped to [0, 1 - 1e-6] (its a
 can exceed 1, which makes the rule return values outside [0, 1]); the projection is ours
 (near plane at ``near_m`` with edge clipping instead of dropping corners closer than 0.5 m).
+
+``clip_probabilities=False`` (the ``lt3d-lf-ijcv`` preset) keeps the release's unclipped rule, so
+fused scores above 1 are written as the release writes them; where its denominator
+ab/p + (1-a)(1-b)/(1-p) is <= 0 (a > 1 with a low LiDAR score) the release writes a negative or
+infinite score, and this stage writes 0.0 instead (ranked last, as the release's negative values
+rank) and counts the box as ``rule_overflow``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyarrow as pa
@@ -36,8 +55,8 @@ from scipy.optimize import linear_sum_assignment
 
 from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
-from lt3d.cameras.rig import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry,
-                                 project_into_sample_cameras)
+from lt3d.cameras.rig import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry, corner_boxes,
+                              project_into_sample_cameras)
 from lt3d.cameras.projection import DEFAULT_NEAR_M
 from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_boxes2d_in_images,
                                check_evidence_covers, check_lidar, check_same_frame, class_counts, no_camera_mask)
@@ -45,31 +64,53 @@ from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.taxonomy import load_taxonomy
 
 RELABEL_MODES = ("always", "same-superclass", "never")
+PROJECTIONS = ("clip", "corners")
+MATCH_MODES = ("iou", "class_iou", "class_relaxed")
+MIN_MATCH_SCORE = 1e-6  # the IJCV release's LAP cost limit is 1 - this
 
 
-def assign_pairs(iou: np.ndarray, iou_threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """One-to-one assignment of rows to columns maximising sum(IoU - threshold) over the pairs
-    with IoU > threshold. Returns (rows, cols) of the matched pairs."""
-    valid = iou > iou_threshold
+def assign_by_gain(gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one assignment of rows to columns maximising the sum of ``gain`` over matched pairs;
+    pairs with gain <= 0 are never matched. Returns (rows, cols) of the matched pairs."""
+    valid = gain > 0
     if not valid.any():
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rows_any, cols_any = np.flatnonzero(valid.any(1)), np.flatnonzero(valid.any(0))
-    sub = iou[np.ix_(rows_any, cols_any)]
-    gain = np.where(sub > iou_threshold, sub - iou_threshold, 0.0)
-    r, c = linear_sum_assignment(gain, maximize=True)
-    ok = sub[r, c] > iou_threshold
+    sub = np.where(valid, gain, 0.0)[np.ix_(rows_any, cols_any)]
+    r, c = linear_sum_assignment(sub, maximize=True)
+    ok = sub[r, c] > 0
     return rows_any[r[ok]], cols_any[c[ok]]
+
+
+def assign_pairs(iou: np.ndarray, iou_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one assignment maximising sum(IoU - threshold) over the pairs with IoU > threshold."""
+    return assign_by_gain(np.where(iou > iou_threshold, iou - iou_threshold, 0.0))
+
+
+def overlap_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,4) x (M,4) axis-aligned boxes (x1, y1, x2, y2) -> (N,M) IoU and (N,M) IoA of ``b``
+    (overlap / area of the ``b`` box; 0 where that area is 0)."""
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+    ioa_b = np.where(area_b[None, :] > 0, inter / np.where(area_b > 0, area_b, 1.0)[None, :], 0.0)
+    return iou, ioa_b
 
 
 def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N,4) x (M,4) axis-aligned boxes (x1, y1, x2, y2) -> (N,M) IoU."""
-    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+    return overlap_matrices(a, b)[0]
+
+
+def centre_inside(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """(N,M): the centre of ``inner`` box j lies in ``outer`` box i, bounds inclusive."""
+    cx, cy = (inner[:, 0] + inner[:, 2]) / 2, (inner[:, 1] + inner[:, 3]) / 2
+    return ((cx[None, :] >= outer[:, None, 0]) & (cx[None, :] <= outer[:, None, 2])
+            & (cy[None, :] >= outer[:, None, 1]) & (cy[None, :] <= outer[:, None, 3]))
 
 
 @dataclass(frozen=True)
@@ -77,11 +118,12 @@ class Matches:
     """Image-plane matches of one LiDAR table (independent of the calibration).
 
     Attributes:
-        kept: (N,) rows of the LiDAR table kept (score > ``min_lidar_score``).
+        kept: (N,) rows of the LiDAR table kept (candidates: above their class's threshold, or rescue).
         visible: (N,) kept rows that project into some camera.
         box: (M,) LiDAR row of each matched pair.
         camera: (M,) camera name index (into ``camera_names``) of each pair.
-        camera_order: (M,) rig row of each pair (the order cameras are visited).
+        camera_order: (M,) rank of each pair's camera in the visiting order (``camera_order``
+            first, then the rig's rows): ties between cameras go to the lower rank.
         score_2d: (M,) the 2D score; label_2d: (M,) its class code into ``classes``.
         classes: class names the codes index; camera_names: camera names.
         no_camera: (N,) rows whose sample has no camera rows at all (counted apart from unseen).
@@ -97,6 +139,7 @@ class Matches:
     classes: list[str]
     camera_names: list[str]
     no_camera: np.ndarray | None = None
+    rescue: np.ndarray | None = None
 
 
 @dataclass(frozen=True, repr=False)
@@ -105,13 +148,31 @@ class LateFusion(ComposableStage):
 
     Attributes:
         calibration: per-class calibration; None means the ``lt3d-lf`` preset's published values.
-        iou_threshold: IoU a (projected LiDAR box, 2D box) pair must exceed.
-        min_lidar_score: LiDAR boxes scoring at or below this are dropped.
+        iou_threshold: IoU a (projected LiDAR box, 2D box) pair must exceed (``iou``, ``class_iou``).
+        min_lidar_score: LiDAR boxes scoring at or below this are dropped (unless rescued).
+        min_lidar_score_per_class: per-class thresholds overriding ``min_lidar_score``.
         min_2d_score: 2D boxes scoring below this are ignored.
         relabel: "always", "same-superclass" or "never".
         unmatched_factor: score multiplier for boxes visible in some camera and matched in none.
-        near_m: near clipping plane of the projection, metres.
+        near_m: near clipping plane of the projection, metres (``corners``: the depth a corner must exceed).
+        projection: "clip" (the rescore stage's: edges clipped at the near plane, sub-pixel) or
+            "corners" (the IJCV release's: the box of the corners deeper than ``near_m``, integer
+            pixels; :func:`lt3d.cameras.rig.corner_boxes`).
         allow_calibration_overlap: fuse even samples the calibration was fitted on.
+        match_mode: "iou", "class_iou" or "class_relaxed" (module docstring).
+        relaxed_iou: ``class_relaxed``: IoU at or above which a compatible pair is valid.
+        min_ioa_2d: ``class_relaxed``: overlap / 2D-box area at or above which it is valid.
+        centre_inside_score: ``class_relaxed``: match score of a pair whose 2D box's centre lies in
+            the projected box (which makes it valid); None: the centre test is off.
+        compatible_labels: (LiDAR label, 2D label) pairs that also count as compatible in the
+            class modes (the IJCV release: ("adult", "child")).
+        rescue_classes: classes whose boxes below their threshold are kept as rescue candidates
+            when scoring above ``rescue_min_score``.
+        rescue_min_score: score a rescue candidate must exceed.
+        rescue_unmatched_factor: score multiplier for rescue candidates matched in no camera.
+        camera_order: cameras visited first, in this order (ties between cameras go to the first).
+        clip_probabilities: clip the calibrated probabilities to [0, 1 - 1e-6] before the Bayesian
+            rule (False: the release's unclipped rule; see the module docstring).
     """
 
     calibration: Calibration | None = field(default=None, compare=False)
@@ -122,39 +183,137 @@ class LateFusion(ComposableStage):
     unmatched_factor: float = 0.3
     near_m: float = DEFAULT_NEAR_M
     allow_calibration_overlap: bool = False
+    min_lidar_score_per_class: dict[str, float] = field(default_factory=dict)
+    match_mode: str = "iou"
+    relaxed_iou: float = 0.3
+    min_ioa_2d: float = 0.7
+    centre_inside_score: float | None = 0.51
+    compatible_labels: tuple[tuple[str, str], ...] = ()
+    rescue_classes: tuple[str, ...] = ()
+    rescue_min_score: float = 0.05
+    rescue_unmatched_factor: float = 0.0
+    camera_order: tuple[str, ...] = ()
+    clip_probabilities: bool = True
+    projection: str = "clip"
     name: str = "latefusion"
 
     def __post_init__(self) -> None:
         if self.relabel not in RELABEL_MODES:
             raise LT3DError(f"latefusion: relabel must be one of {', '.join(RELABEL_MODES)}, got '{self.relabel}'")
-        checks = {"iou_threshold": 0 <= self.iou_threshold < 1,
-                  "min_lidar_score": np.isfinite(self.min_lidar_score) and 0 <= self.min_lidar_score < 1,
-                  "min_2d_score": np.isfinite(self.min_2d_score) and 0 <= self.min_2d_score < 1,
-                  "unmatched_factor": np.isfinite(self.unmatched_factor) and self.unmatched_factor >= 0,
-                  "near_m": self.near_m > 0}
+        if self.projection not in PROJECTIONS:
+            raise LT3DError(f"latefusion: projection must be one of {', '.join(PROJECTIONS)}, got '{self.projection}'")
+        if self.match_mode not in MATCH_MODES:
+            raise LT3DError(f"latefusion: match_mode must be one of {', '.join(MATCH_MODES)}, got '{self.match_mode}'")
+        if not isinstance(self.min_lidar_score_per_class, dict):
+            raise LT3DError("latefusion: min_lidar_score_per_class must be a dict class -> score, not a "
+                            f"{type(self.min_lidar_score_per_class).__name__}")
+        for key in ("rescue_classes", "camera_order"):
+            value = getattr(self, key)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise LT3DError(f"latefusion: {key} must be a list of names, got {value!r}")
+            object.__setattr__(self, key, tuple(value))
+        pairs = tuple(tuple(p) for p in self.compatible_labels)
+        if any(len(p) != 2 or not all(isinstance(v, str) for v in p) for p in pairs):
+            raise LT3DError(f"latefusion: compatible_labels must be (LiDAR label, 2D label) pairs, got "
+                            f"{self.compatible_labels!r}")
+        object.__setattr__(self, "compatible_labels", pairs)
+
+        def unit(x) -> bool:
+            return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and 0 <= x < 1
+
+        def factor(x) -> bool:
+            return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and x >= 0
+
+        checks = {"iou_threshold": unit(self.iou_threshold), "min_lidar_score": unit(self.min_lidar_score),
+                  "min_2d_score": unit(self.min_2d_score), "unmatched_factor": factor(self.unmatched_factor),
+                  "near_m": self.near_m > 0, "relaxed_iou": unit(self.relaxed_iou) or self.relaxed_iou == 1,
+                  "min_ioa_2d": factor(self.min_ioa_2d), "rescue_min_score": unit(self.rescue_min_score),
+                  "rescue_unmatched_factor": factor(self.rescue_unmatched_factor),
+                  "centre_inside_score": self.centre_inside_score is None or factor(self.centre_inside_score)}
+        checks.update({f"min_lidar_score_per_class['{k}']": unit(v) for k, v in self.min_lidar_score_per_class.items()})
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
-            raise LT3DError(f"latefusion: invalid {', '.join(f'{k}={getattr(self, k)}' for k in bad)} "
-                            "(iou and the score thresholds in [0, 1), unmatched_factor >= 0, near_m > 0)")
+            values = {**{k: getattr(self, k, None) for k in checks},
+                      **{f"min_lidar_score_per_class['{k}']": v for k, v in self.min_lidar_score_per_class.items()}}
+            raise LT3DError(f"latefusion: invalid {', '.join(f'{k}={values[k]}' for k in bad)} "
+                            "(IoU and the score thresholds in [0, 1), factors, IoA and the centre score >= 0, "
+                            "near_m > 0)")
+        classes = set(load_taxonomy(self.active_calibration.taxonomy).classes)
+        named = {"min_lidar_score_per_class": list(self.min_lidar_score_per_class), "rescue_classes": self.rescue_classes,
+                 "compatible_labels": [c for p in self.compatible_labels for c in p]}
+        for key, names in named.items():
+            unknown = sorted(set(names) - classes)
+            if unknown:
+                raise LT3DError(f"latefusion: {key} names class(es) not in taxonomy "
+                                f"'{self.active_calibration.taxonomy}': {', '.join(unknown)}")
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> LateFusion:
-        """The preset's calibration and thresholds (``lt3d-lf``: the follow-up's), then ``overrides``."""
+        """The preset's rule, calibration and thresholds (``lt3d-lf``: the follow-up's;
+        ``lt3d-lf-ijcv``: the IJCV release's final rule), then ``overrides``. A calibration with
+        fitted LiDAR thresholds (``Calibration.lidar_thresholds``) sets them unless
+        ``min_lidar_score_per_class`` is overridden too."""
         presets = load_latefusion_presets()
         if name not in presets:
             raise LT3DError(f"unknown late-fusion preset '{name}'; choose one of {', '.join(presets)}")
         params = {**presets[name]["stage"], "calibration": Calibration.from_preset(name), **overrides}
+        cal = params["calibration"]
+        if cal is not None and cal.lidar_thresholds and "min_lidar_score_per_class" not in overrides:
+            params["min_lidar_score_per_class"] = {**params.get("min_lidar_score_per_class", {}),
+                                                   **cal.lidar_thresholds}
         return cls(**params)
+
+    @classmethod
+    def from_calibration(cls, calibration: Calibration, **overrides) -> LateFusion:
+        """The rule a calibration was fitted for (``calibration.rule``, a preset) with it."""
+        return cls.from_preset(calibration.rule, calibration=calibration, **overrides)
 
     @property
     def active_calibration(self) -> Calibration:
         return self.calibration if self.calibration is not None else Calibration.from_preset("lt3d-lf")
 
     def parameters(self) -> dict:
-        params = {k: getattr(self, k) for k in ("iou_threshold", "min_lidar_score", "min_2d_score", "relabel",
-                                                 "unmatched_factor", "near_m", "allow_calibration_overlap")}
+        params = {k: getattr(self, k) for k in ("match_mode", "iou_threshold", "min_lidar_score", "min_2d_score",
+                                                 "relabel", "unmatched_factor", "near_m", "projection",
+                                                 "allow_calibration_overlap")}
+        if self.match_mode == "class_relaxed":
+            params.update(relaxed_iou=self.relaxed_iou, min_ioa_2d=self.min_ioa_2d,
+                          centre_inside_score=self.centre_inside_score)
+        if self.match_mode != "iou":
+            params["compatible_labels"] = [list(p) for p in self.compatible_labels]
+        if self.min_lidar_score_per_class:
+            params["min_lidar_score_per_class"] = dict(self.min_lidar_score_per_class)
+        if self.rescue_classes:
+            params.update(rescue_classes=list(self.rescue_classes), rescue_min_score=self.rescue_min_score,
+                          rescue_unmatched_factor=self.rescue_unmatched_factor)
+        if self.camera_order:
+            params["camera_order"] = list(self.camera_order)
+        params["clip_probabilities"] = self.clip_probabilities
         params["calibration"] = self.active_calibration.summary()
         return params
+
+    def candidates(self, lidar: Table, classes: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) kept rows (above their class's threshold, or rescue candidates) and (N,) rescue rows."""
+        code = column_codes(lidar, "label", classes)
+        threshold = np.array([self.min_lidar_score_per_class.get(c, self.min_lidar_score) for c in classes] + [np.inf])
+        score = lidar.col("score").astype(np.float64)
+        base = score > threshold[code]  # code -1 (not a class) -> inf: never a candidate
+        rescuable = np.isin(code, [classes.index(c) for c in self.rescue_classes])
+        rescue = ~base & rescuable & (score > self.rescue_min_score)
+        return base | rescue, rescue
+
+    def pair_gain(self, proj: np.ndarray, det_box: np.ndarray, compatible: np.ndarray) -> np.ndarray:
+        """(P,D) the assignment gain of each (projected box, 2D box) pair (<= 0: not a match)."""
+        iou, ioa = overlap_matrices(proj, det_box)
+        if self.match_mode != "class_relaxed":
+            ok = iou > self.iou_threshold
+            if self.match_mode == "class_iou":
+                ok &= compatible
+            return np.where(ok, iou - self.iou_threshold, 0.0)
+        inside = centre_inside(proj, det_box) if self.centre_inside_score is not None else np.zeros_like(compatible)
+        valid = compatible & ((iou >= self.relaxed_iou) | (ioa >= self.min_ioa_2d) | inside)
+        score = np.maximum(np.maximum(iou, ioa), np.where(inside, self.centre_inside_score or 0.0, 0.0))
+        return np.where(valid, score - MIN_MATCH_SCORE, 0.0)
 
     # --- checks -----------------------------------------------------------------------------
 
@@ -195,12 +354,18 @@ class LateFusion(ComposableStage):
         check_frames_by_geometry(self.name, lidar, evidence.cameras, rig)
         cal = self.active_calibration
         classes = list(load_taxonomy(cal.taxonomy).classes)
-        kept = lidar.col("score").astype(np.float64) > self.min_lidar_score
+        kept, rescue = self.candidates(lidar, classes)
         rows = np.flatnonzero(kept)
         center, lwh, quat = box_arrays(lidar)
         sample = np.full(len(lidar), -1, np.int64)
         sample[rows] = column_codes(lidar.take(rows), "sample_token", rig.samples)
-        box_index, cam_row, proj, _, _ = project_into_sample_cameras(center, lwh, quat, sample, rig, self.near_m)
+        if self.projection == "clip":
+            box_index, cam_row, proj, _, _ = project_into_sample_cameras(center, lwh, quat, sample, rig, self.near_m)
+        else:  # the pairs the clipping projection sees (a superset), boxed from their deep corners
+            box_index, cam_row, _, _, _ = project_into_sample_cameras(center, lwh, quat, sample, rig,
+                                                                       min(self.near_m, DEFAULT_NEAR_M))
+            proj, has = corner_boxes(center, lwh, quat, box_index, cam_row, rig, self.near_m)
+            box_index, cam_row, proj = box_index[has], cam_row[has], proj[has]
         visible = np.zeros(len(lidar), bool)
         visible[box_index] = True
         b2 = evidence.boxes2d
@@ -209,6 +374,10 @@ class LateFusion(ComposableStage):
         det_box = np.stack([b2.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], 1).reshape(-1, 4)
         det_score = b2.col("score").astype(np.float64)
         det_label = column_codes(b2, "label", classes)
+        box_label = column_codes(lidar, "label", classes)
+        compatible = np.eye(len(classes), dtype=bool)
+        for a, b in self.compatible_labels:
+            compatible[classes.index(a), classes.index(b)] = True
         det_order = np.argsort(det_cam, kind="stable")
         det_cam_sorted = det_cam[det_order]
         pair_order = np.argsort(cam_row, kind="stable")
@@ -221,7 +390,8 @@ class LateFusion(ComposableStage):
                 continue
             pairs = pair_order[lo:hi]
             dets = det_order[d_lo:d_hi]
-            r, c = assign_pairs(iou_matrix(proj[pairs], det_box[dets]), self.iou_threshold)
+            pair_compatible = compatible[np.ix_(box_label[box_index[pairs]], det_label[dets])]
+            r, c = assign_by_gain(self.pair_gain(proj[pairs], det_box[dets], pair_compatible))
             out_box.append(box_index[pairs[r]])
             out_cam.append(np.full(len(r), k, np.int64))
             out_det.append(dets[c])
@@ -230,9 +400,12 @@ class LateFusion(ComposableStage):
         camera_names = sorted(set(rig.cameras))
         name_code = {n: i for i, n in enumerate(camera_names)}
         cam_name = np.array([name_code[rig.cameras[k]] for k in cam], np.int64)
-        return Matches(kept=kept, visible=visible & kept, box=box, camera=cam_name, camera_order=cam,
-                       score_2d=det_score[det], label_2d=det_label[det], classes=classes, camera_names=camera_names,
-                       no_camera=no_camera_mask(self.name, lidar, evidence.cameras))
+        first = {n: i for i, n in enumerate(self.camera_order)}
+        rank = np.array([first.get(n, len(first) + k) for k, n in enumerate(rig.cameras)], np.int64)
+        return Matches(kept=kept, visible=visible & kept, box=box, camera=cam_name,
+                       camera_order=rank[cam] if len(cam) else cam, score_2d=det_score[det], label_2d=det_label[det],
+                       classes=classes, camera_names=camera_names,
+                       no_camera=no_camera_mask(self.name, lidar, evidence.cameras), rescue=rescue)
 
     def fuse(self, lidar: Table, matches: Matches, calibration: Calibration | None = None,
              evidence_tables: tuple = ()) -> StageResult:
@@ -248,9 +421,14 @@ class LateFusion(ComposableStage):
         box = matches.box
         n3, n2, s2 = n3_all[box], matches.label_2d, matches.score_2d
         same = n3 == n2
-        a = calibrated(s2, n2, arr["c"], arr["platt_2d"])
-        b = calibrated(s3[box], n3, None, arr["platt_3d"])
-        fused_same = bayes_fuse(a, b, arr["p"][n2])
+        a = calibrated(s2, n2, arr["c"], arr["platt_2d"], clip=self.clip_probabilities)
+        b = calibrated(s3[box], n3, None, arr["platt_3d"], clip=self.clip_probabilities)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fused_same = bayes_fuse(a, b, arr["p"][n2])
+        # Unclipped, a > 1 can make the rule's denominator <= 0 (a negative or infinite score in
+        # the release): written as 0.0 and counted (module docstring).
+        overflow_pair = same & ~(np.isfinite(fused_same) & (fused_same >= 0))
+        fused_same = np.where(overflow_pair, 0.0, fused_same)
         if self.relabel == "always":
             take_2d = ~same
         elif self.relabel == "same-superclass":
@@ -265,7 +443,9 @@ class LateFusion(ComposableStage):
         best = order[first]
         matched = np.zeros(n, bool)
         matched[box[best]] = True
+        rescue = matches.rescue if matches.rescue is not None else np.zeros(n, bool)
         score = np.where(matches.visible & ~matched, s3 * self.unmatched_factor, s3)
+        score = np.where(rescue & ~matched, s3 * self.rescue_unmatched_factor, score)
         score[box[best]] = pair_score[best]
         label = n3_all.copy()
         label[box[best]] = pair_label[best]
@@ -274,17 +454,24 @@ class LateFusion(ComposableStage):
         camera[box[best]] = np.array(matches.camera_names, dtype=object)[matches.camera[best]]
         bayes = np.zeros(n, bool)
         bayes[box[best]] = same[best]
+        overflow = np.zeros(n, bool)
+        overflow[box[best]] = overflow_pair[best]
         keep = matches.kept
         no_camera = matches.no_camera if matches.no_camera is not None else np.zeros(n, bool)
         source = lidar.col("label")
         out = lidar.with_column("score", score).with_column("label", np.array(classes, dtype=object)[label])
         out = out.with_column("fusion_matched_camera", pa.array(camera.tolist(), pa.string()))
         out = out.with_column("fusion_source_label", pa.array(source.tolist(), pa.string())).filter(keep)
-        counts = {"fused": keep & bayes, "relabelled": keep & relabelled,
+        unfused = keep & ~matched & ~rescue
+        counts = {"fused": keep & bayes & ~overflow, "relabelled": keep & relabelled,
                   "matched_unchanged": keep & matched & ~bayes & ~relabelled,
-                  "down_weighted": keep & matches.visible & ~matched, "unseen": keep & ~matches.visible & ~no_camera}
-        if no_camera.any():  # counted apart from unseen: no camera rows at all for their samples
-            counts["no_camera"] = keep & no_camera
+                  "down_weighted": unfused & matches.visible, "unseen": unfused & ~matches.visible & ~no_camera}
+        if not self.clip_probabilities:
+            counts["rule_overflow"] = keep & overflow
+        if self.rescue_classes:
+            counts["rescue_unmatched"] = keep & rescue & ~matched
+        if (unfused & no_camera).any():  # counted apart from unseen: no camera rows at all for their samples
+            counts["no_camera"] = unfused & no_camera
         counts["dropped"] = ~keep
         summary = StageSummary(self.name, class_counts(lidar, counts))
         return StageResult(self.stamp(out, *evidence_tables), (summary,))
