@@ -193,3 +193,24 @@ def test_ensemble_cli(tmp_path, run_cli):
     assert code == 1 and "--weights" in err and not (tmp_path / "x.parquet").exists()
     code, _, err = run_cli("ensemble", tmp_path / "a.parquet", tmp_path / "b.parquet", "-o", tmp_path / "e.parquet")
     assert code == 1 and "--overwrite" in err
+
+
+def test_fused_tables_keep_the_nuscenes_limit_per_sample():
+    """Boxes no other table confirms stay, so two tables of 400 disjoint boxes fuse to 800: the
+    default cap keeps each sample's 500 highest scores (oracle: a sort by hand)."""
+    from test_fusion import boxes3d
+
+    rng = np.random.default_rng(0)
+    a = boxes3d([("s0", "car", 10.0 * i, 0, 0, float(rng.uniform(0.1, 1))) for i in range(400)]
+                + [("s1", "car", 0, 0, 0, 0.5)])
+    b = boxes3d([("s0", "car", 10.0 * i, 50, 0, float(rng.uniform(0.1, 1))) for i in range(400)])
+    result = Ensemble().ensemble([a, b])
+    out = result.table
+    s0 = out.filter(out.col("sample_token") == "s0")
+    assert len(s0) == 500 and len(out) == 501
+    every = np.sort(np.r_[a.col("score")[:400], b.col("score")])[::-1]
+    np.testing.assert_allclose(np.sort(s0.col("score"))[::-1], every[:500] / 2)  # avg of one box of two tables
+    assert result.summaries[0].totals()["capped"] == 300
+    assert len(Ensemble(max_per_sample=None).ensemble([a, b]).table) == 801
+    with pytest.raises(LT3DError, match="max_per_sample must be a whole number"):
+        Ensemble(max_per_sample=0)

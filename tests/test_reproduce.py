@@ -16,9 +16,11 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     rows = (out / "table.csv").read_text().splitlines()
     assert rows[0] == "method,Many_lca0,Many_lca1,Medium_lca0,Medium_lca1,Few_lca0,Few_lca1,All_lca0,All_lca1"
     names = [r.split(",")[0] for r in rows[1:]]
-    assert names[:3] == ["FCOS3D", "PointPillars", "PointPillars + hierarchy"] and len(names) == 10
+    assert names[:3] == ["FCOS3D", "PointPillars", "PointPillars + hierarchy"] and len(names) == 12
     assert any(n.startswith("CenterPoint + hierarchy + filter (") for n in names)
-    assert names[-1] == "CenterPoint + hierarchy + late fusion (calibrated on val)"
+    assert names[-3:] == ["CenterPoint + hierarchy + late fusion (calibrated on val)",
+                          "CenterPoint + hierarchy + IJCV late fusion (calibrated on val)",
+                          "CenterPoint + hierarchy ⊕ PointPillars + hierarchy (WBF)"]
     values = [float(v) for r in rows[1:] for v in r.split(",")[1:]]
     # A group none of whose classes has test GT (likely on a 3-scene world) is n/a (NaN), the rest APs.
     assert all(v != v or 0.0 <= v <= 100.0 for v in values)
@@ -28,7 +30,14 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     for png in ("confusion_centerpoint_vs_fcos3d.png", "ap_vs_distance.png"):
         assert (out / png).stat().st_size > 5000
     commands = (out / "commands.sh").read_text()
-    assert commands.count("lt3d-fuse train ") == 6 and "lt3d-fuse calibrate" in commands
+    assert commands.count("lt3d-fuse train ") == 6 and commands.count("lt3d-fuse calibrate ") == 2
+    # The IJCV rule is calibrated on val (its c and LiDAR thresholds) and fuses test with that file.
+    ijcv = [line for line in commands.splitlines() if "--preset lt3d-lf-ijcv" in line]
+    assert len(ijcv) == 1 and "centerpoint_hier_val.parquet" in ijcv[0] and "gt_val" in ijcv[0]
+    assert json.loads((out / "latefusion_ijcv_calib.json").read_text())["rule"] == "lt3d-lf-ijcv"
+    ensembles = [line for line in commands.splitlines() if line.startswith("lt3d-fuse ensemble ")]
+    assert len(ensembles) == 1 and "centerpoint_hier_test.parquet" in ensembles[0] and \
+        "pointpillars_hier_test.parquet" in ensembles[0]
     assert "test GT boxes per class" in stdout
     # The filter radius was chosen on val: the sweep ran on the val detections only, and every
     # evaluation on test (held out from training and from every choice).
@@ -36,7 +45,7 @@ def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
     assert sweep["best_radius_overall"] is None or sweep["best_radius_overall"] > 0
     assert "centerpoint_hier_val.parquet" in commands.split("lt3d-fuse sweep")[2].split("\n")[0]
     evals = [line for line in commands.splitlines() if line.startswith("lt3d-fuse eval ")]
-    assert len(evals) == 10 and all("gt_test" in line for line in evals)
+    assert len(evals) == 12 and all("gt_test" in line for line in evals)
     # Re-running resumes: every step is already done.
     code, _, err = run_cli(*args)
     assert code == 0, err
@@ -69,7 +78,7 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
     _, seed1 = read(out / "seed1")
     header, summary = read(out)
     assert header[1:3] == ["Many_lca0_mean", "Many_lca0_sd"] and len(header) == 17
-    assert len(summary) == 10
+    assert len(summary) == 12
     # The oracle: numpy's mean and sample sd (ddof=1) of the two seeds' own tables, row by row.
     # A seed's filter row is named with the radius it chose, so rows are matched by position.
     for (name, got), a, b in zip(summary.items(), seed0.values(), seed1.values()):
@@ -91,10 +100,11 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
                                        "Many_lca0_down", "Many_lca0_called", "Many_lca0_scenes_agree"]
     scene_rows = [r.split(",") for r in (out / "gaps_scenes.csv").read_text().splitlines()[1:]]
     scene = {(r[0], int(r[2]), r[3]): [float(v) for v in r[4:]] for r in scene_rows}
-    assert len(scene) == 7 * 2 * 8
+    assert len(scene) == 9 * 2 * 8
     keys = [f"{g}@{lvl}" for g in ("Many", "Medium", "Few", "All") for lvl in ("0", "1")]
     gaps = {r.split(",")[0]: r.split(",") for r in lines[1:]}
-    assert gaps["CenterPoint + hierarchy + late fusion"][1] == "CenterPoint + hierarchy" and len(gaps) == 7
+    assert gaps["CenterPoint + hierarchy + late fusion"][1] == "CenterPoint + hierarchy" and len(gaps) == 9
+    assert gaps["CenterPoint + hierarchy + IJCV late fusion"][1] == "CenterPoint + hierarchy + late fusion"
     for method, row in gaps.items():
         for col in range(8):  # Many, Medium, Few, All at LCA 0 and 1, as the seed tables order them
             diffs = np.array([t[method][col] - t[row[1]][col] for t in per_seed])
@@ -114,6 +124,17 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
             assert called == str(int(bool(agree and abs(diffs.mean()) > diffs.std(ddof=1)))), method
     assert "Paired gaps in mAP points" in (out / "gaps.md").read_text()
     assert (out / "seed1" / "ap_vs_distance.png").is_file()
+    # The seed ensemble: the two seeds' CenterPoint + hierarchy tables fused once; its row's gain
+    # is the ensemble's figure minus each seed's own table (oracle: the seeds' table.csv).
+    ensemble = (out / "ensemble.md").read_text()
+    assert "seeds 0, 1 ensembled (WBF)" in ensemble and "minus each seed's own table" in ensemble
+    report = json.loads((out / "ensemble" / "eval" / "metrics_summary.json").read_text())
+    all_ens = 100 * report["lt3d"]["groups"]["All"]["0"]
+    col_all = 6  # All at LCA 0 in the seed tables' columns
+    gains = np.array([all_ens - t["CenterPoint + hierarchy"][col_all] for t in per_seed])
+    cell = ensemble.split("| minus each seed's own table |")[1].split("|")[3].strip()  # Many, Medium, Few, All
+    assert cell.startswith(f"{gains.mean():+.1f} ± "), (cell, gains)
+    assert report["bootstrap"]["replicates"] == 1000
 
 
 @pytest.mark.parametrize("seeds", ["0,a", "1,1", "-1,2"])

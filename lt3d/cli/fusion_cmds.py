@@ -462,6 +462,8 @@ def ensemble_command(
     weights: Annotated[Optional[str], typer.Option(help="A weight per table, comma-separated, e.g. 2,1.")] = None,
     class_agnostic: Annotated[bool, typer.Option("--class-agnostic", help="Cluster boxes of every class together.")] = False,
     skip_score: Annotated[float, typer.Option(help="Drop boxes scoring below this first.")] = 0.0,
+    max_per_sample: Annotated[int, typer.Option(help="Keep each sample's top-scoring boxes up to this many (the "
+                                                "nuScenes limit); 0 keeps all.")] = 500,
     taxonomy: TaxonomyOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
@@ -473,6 +475,8 @@ def ensemble_command(
 
     if len(tables) < 2:
         raise LT3DError("ensemble needs two or more tables")
+    if max_per_sample < 0:
+        raise LT3DError(f"--max-per-sample must be >= 0 (0 keeps all), got {max_per_sample}")
     check_file_output(output, list(tables), overwrite)
     check_boxes3d_output(output)
     weight_list = None
@@ -481,7 +485,7 @@ def ensemble_command(
         if len(weight_list) != len(tables):
             raise LT3DError(f"--weights gives {len(weight_list)} weight(s) for {len(tables)} tables")
     stage = Ensemble(method=method, iou_threshold=iou, score=score, weights=weight_list, class_agnostic=class_agnostic,
-                     skip_score=skip_score)
+                     skip_score=skip_score, max_per_sample=max_per_sample or None)
     read = [read_boxes3d(t, taxonomy=taxonomy, dictionary_strings=True) for t in tables]
     result = stage.ensemble(read)
     write_boxes3d(result.table, output)

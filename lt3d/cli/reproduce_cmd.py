@@ -50,7 +50,11 @@ BASES = {
     "CenterPoint + hierarchy + rescore": "CenterPoint + hierarchy",
     "CenterPoint + hierarchy + filter + rescore": "CenterPoint + hierarchy + rescore",
     "CenterPoint + hierarchy + late fusion": "CenterPoint + hierarchy",
+    "CenterPoint + hierarchy + IJCV late fusion": "CenterPoint + hierarchy + late fusion",
+    "CenterPoint + hierarchy ⊕ PointPillars + hierarchy": "CenterPoint + hierarchy",
 }
+# The ensemble rows' rule (lt3d-fuse ensemble's defaults: WBF, rotated BEV IoU 0.55, class-aware).
+ENSEMBLE = ("--method", "wbf", "--iou", 0.55)
 # Scene-bootstrap replicates behind each seed's paired comparison of a row with its base.
 SCENE_BOOTSTRAP = 1000
 
@@ -210,6 +214,16 @@ def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, pres
     study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "--calibration",
                out / "latefusion_calib.json", "-o", fused / "cp_latefusion.parquet", "-q"],
               fused / "cp_latefusion.parquet", f"late fusion on {REPORT}")
+    study.run(["calibrate", "--lidar", det / f"centerpoint_hier_{TUNE}.parquet", "--boxes2d", b2d_tune, "--cameras",
+               gts[TUNE] / "cameras.parquet", "--gt", gts[TUNE], "--preset", "lt3d-lf-ijcv", "-o",
+               out / "latefusion_ijcv_calib.json", "-q"],
+              out / "latefusion_ijcv_calib.json", f"calibrating the IJCV late-fusion rule on {TUNE}")
+    study.run(["latefuse", "--lidar", cp, "--boxes2d", b2d_report, "--cameras", cams, "--calibration",
+               out / "latefusion_ijcv_calib.json", "-o", fused / "cp_latefusion_ijcv.parquet", "-q"],
+              fused / "cp_latefusion_ijcv.parquet", f"IJCV late fusion on {REPORT}")
+    study.run(["ensemble", cp, det / f"pointpillars_hier_{REPORT}.parquet", *ENSEMBLE, "-o",
+               fused / "cp_pp_ensemble.parquet", "-q"], fused / "cp_pp_ensemble.parquet",
+              f"ensembling CenterPoint and PointPillars on {REPORT}")
     # (method, the setting chosen on TUNE or "", table): the method names stay the same over
     # seeds, so the seeds' rows can be averaged; the chosen radius may differ per seed.
     rows = [
@@ -223,6 +237,8 @@ def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, pres
         ("CenterPoint + hierarchy + rescore", "", fused / "cp_rescore.parquet"),
         ("CenterPoint + hierarchy + filter + rescore", "", fused / "cp_filter_rescore.parquet"),
         ("CenterPoint + hierarchy + late fusion", f"calibrated on {TUNE}", fused / "cp_latefusion.parquet"),
+        ("CenterPoint + hierarchy + IJCV late fusion", f"calibrated on {TUNE}", fused / "cp_latefusion_ijcv.parquet"),
+        ("CenterPoint + hierarchy ⊕ PointPillars + hierarchy", "WBF", fused / "cp_pp_ensemble.parquet"),
     ]
     reports = {}
     for i, (method, _, table) in enumerate(rows):
@@ -247,6 +263,50 @@ def _scene_gaps(study: Study, gts: dict[str, Path], out: Path, tables: dict[str,
         gaps[method] = {f"{g}@{lvl}": (deltas if lvl == "0" else deltas["lca"][lvl])["groups"][g]
                         for g in GROUPS for lvl in ("0", "1")}
     return gaps
+
+
+def _seed_ensemble(study: Study, output: Path, gts: dict[str, Path], seeds: list[int]) -> str:
+    """The training seeds' CenterPoint + hierarchy tables ensembled (WBF) on REPORT, scored with its
+    scene-bootstrap interval and compared, paired over the same scene draws, with each seed's own
+    table; ensemble.md says what the ensemble adds. Returns that Markdown."""
+    from lt3d.eval.numbers import format_ap
+    from lt3d.eval.seed_stats import Spread
+    from lt3d.files import write_text
+
+    tables = [output / f"seed{s}" / "detections" / f"centerpoint_hier_{REPORT}.parquet" for s in seeds]
+    fused = output / "ensemble" / f"centerpoint_hier_seeds_{REPORT}.parquet"
+    study.run(["ensemble", *tables, *ENSEMBLE, "-o", fused, "-q"], fused,
+              f"ensembling the {len(seeds)} seeds' CenterPoint + hierarchy on {REPORT}")
+    ev = output / "ensemble" / "eval"
+    study.run(["eval", "--gt", gts[REPORT], "--pred", fused, "--protocol", "nuscenes-lt3d", "--bootstrap",
+               SCENE_BOOTSTRAP, "--seed", 0, "--no-plots", "-q", "-o", ev], ev / "metrics_summary.json",
+              "evaluating the seed ensemble")
+    report = json.loads((ev / "metrics_summary.json").read_text())
+    gaps = {}
+    for s, table in zip(seeds, tables):
+        folder = output / "ensemble" / f"compare_seed{s}"
+        study.run(["compare", "--gt", gts[REPORT], "--pred", table, "--pred", fused, "--names", "seed,ensemble",
+                   "--protocol", "nuscenes-lt3d", "--bootstrap", SCENE_BOOTSTRAP, "--seed", 0, "--no-plots", "-q",
+                   "-o", folder], folder / "compare.json", f"scene bootstrap of the seed ensemble against seed {s}")
+        gaps[s] = json.loads((folder / "compare.json").read_text())["deltas"]["ensemble"]["groups"]
+    row = _row(report)
+    boot = report["bootstrap"]["groups"]
+    lines = ["| method | " + " | ".join(f"{g} (LCA 0) [95 % CI]" for g in GROUPS) + " |", "|" + "---|" * (len(GROUPS) + 1)]
+    lines.append(f"| CenterPoint + hierarchy, seeds {', '.join(map(str, seeds))} ensembled (WBF) | " + " | ".join(
+        f"{row[f'{g}@0']:.1f} [{100 * boot[g]['lo']:.1f}, {100 * boot[g]['hi']:.1f}]" for g in GROUPS) + " |")
+    cells = []
+    for g in GROUPS:
+        gain = Spread.of([100 * gaps[s][g]["delta"] for s in seeds])
+        excl = scenes_agree([gaps[s][g] for s in seeds], gain.mean)
+        cells.append(f"{gain.mean:+.1f} ± {format_ap(gain.sd, 1)} (scenes {excl}/{len(seeds)})")
+    lines.append("| minus each seed's own table | " + " | ".join(cells) + " |")
+    md = ("\n".join(lines) + f"\n\nThe {len(seeds)} training seeds' CenterPoint + hierarchy tables on {REPORT} fused by "
+          "`lt3d-fuse ensemble` (weighted boxes fusion, rotated BEV IoU 0.55): one table, so its interval is the "
+          f"{SCENE_BOOTSTRAP}-draw scene bootstrap (`eval --bootstrap`), and its gain is the ensemble minus each seed's "
+          "own table, mean ± sd over the seeds in mAP points; \"scenes k/n\": in k seeds the paired scene-bootstrap "
+          "95 % interval of that gain excludes 0 on the same side.\n")
+    write_text(output / "ensemble.md", md)
+    return md
 
 
 def _label(method: str, details: list[str]) -> str:
@@ -428,9 +488,10 @@ def reproduce_command(
     train_extra = [*(["--epochs", epochs] if epochs is not None else []),
                    *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch is not None else []),
                    *(["--batch-size", batch_size] if batch_size is not None else [])]
-    # world + 2 GT; per seed: train + val detect per run, train detects, 2 sweeps + 2 filters + 4 fusion steps,
-    # 10 evals, the paired scene bootstraps, the table
-    steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 8 + 11 + len(BASES))
+    # world + 2 GT; per seed: train + val detect per run, train detects, 2 sweeps + 2 filters + 7 fusion steps,
+    # 12 evals, the paired scene bootstraps, the table; with several seeds, the seed ensemble (3 + a compare a seed)
+    steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 11 + 13 + len(BASES))
+    steps += 2 + len(train_seeds) if len(train_seeds) > 1 else 0
     with stage_progress("reproduce", total=steps) as say:
         study = Study(output, say)
         world = dataroot or output / "world"
@@ -460,6 +521,7 @@ def reproduce_command(
             labels = {method: _label(method, ds) for method, ds in details.items()}
             md = _write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
             md += "\n" + _write_gap_table(output, per_seed, labels, scene_gaps)
+            md += "\n" + _seed_ensemble(study, output, gts, train_seeds)
     typer.echo(f"{REPORT} GT boxes per class (after the zero-point filter): "
                + ", ".join(f"{c} {n}" for c, n in counts.items()))
     thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]

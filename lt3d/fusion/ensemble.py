@@ -20,6 +20,10 @@ the largest weight), ``box-and-model-avg`` and ``absent-model-aware-avg``. WBF's
 the summary counts the clipped boxes. ``nms``: greedy NMS with rotated IoU over the pooled boxes
 (scores x weight / total weight, as ensemble-boxes' ``nms``); ``soft-nms``: Gaussian soft-NMS,
 whose decayed scores are written (ensemble-boxes returns the undecayed ones).
+
+A fused table can hold more boxes per sample than any input (boxes no other table confirms stay):
+``max_per_sample`` (default 500, the nuScenes detection challenge's limit, which its evaluation
+refuses to exceed) keeps each sample's top-scoring boxes and counts the rest as ``capped``.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from lt3d.bev_iou import nms_per_class, rotated_iou_bev
 from lt3d.errors import LT3DError
 from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar
 from lt3d.tables.schema import TableKind
-from lt3d.tables.table import Table, table_from_columns
+from lt3d.tables.table import Table, column_codes, table_from_columns
 
 METHODS = ("wbf", "nms", "soft-nms")
 SCORES = ("avg", "max", "box-and-model-avg", "absent-model-aware-avg")
@@ -55,6 +59,7 @@ class Ensemble(ComposableStage):
         skip_score: boxes scoring below this are dropped first.
         soft_nms_sigma: the Gaussian's sigma (soft-NMS).
         soft_nms_min_score: soft-NMS drops boxes whose decayed score falls below this.
+        max_per_sample: keep each sample's top-scoring boxes up to this many (None: all).
 
     As a stage, ``Ensemble()(lidar, Evidence(others=(t2, t3)))`` fuses ``lidar`` with the others;
     ``ensemble([t1, t2, t3])`` says the same.
@@ -68,6 +73,7 @@ class Ensemble(ComposableStage):
     skip_score: float = 0.0
     soft_nms_sigma: float = 0.5
     soft_nms_min_score: float = 0.001
+    max_per_sample: int | None = 500
     name: str = "ensemble"
 
     def __post_init__(self) -> None:
@@ -83,6 +89,10 @@ class Ensemble(ComposableStage):
                 raise LT3DError(f"ensemble: weights must be positive numbers, one per table, got {self.weights!r}")
         if not self.soft_nms_sigma > 0:
             raise LT3DError(f"ensemble: soft_nms_sigma must be > 0, got {self.soft_nms_sigma}")
+        if self.max_per_sample is not None and (isinstance(self.max_per_sample, bool) or
+                                                not isinstance(self.max_per_sample, (int, np.integer)) or
+                                                self.max_per_sample < 1):
+            raise LT3DError(f"ensemble: max_per_sample must be a whole number >= 1 or None, got {self.max_per_sample!r}")
 
     def check_evidence(self, evidence: Evidence) -> None:
         if not evidence.others:
@@ -116,6 +126,12 @@ class Ensemble(ComposableStage):
             rows, clipped = self._nms(pool, weights), 0
         out = _table(rows, pool, tables[0], pool["sample_names"])
         counts = {"fused": int(len(rows["score"])), "input": int(len(pool["score"]))}
+        if self.max_per_sample is not None:
+            keep = _top_per_sample(column_codes(out, "sample_token", pool["sample_names"]),
+                                   out.col("score"), self.max_per_sample)
+            if not keep.all():
+                out = out.filter(keep)
+                counts["fused"], counts["capped"] = int(keep.sum()), int((~keep).sum())
         if clipped:
             counts["score_clipped_to_1"] = clipped
         summary = StageSummary(self.name, {"all": counts})
@@ -283,3 +299,14 @@ def _table(rows: dict, pool: dict, like: Table, samples: list[str]) -> Table:
     cols["ensemble_tables"] = pa.array(rows["models"][order], pa.int32())
     return table_from_columns(cols, TableKind.BOXES3D, frame=like.frame, taxonomy=like.taxonomy,
                               provenance=like.provenance, samples=tuple(samples))
+
+
+def _top_per_sample(sample: np.ndarray, score: np.ndarray, cap: int) -> np.ndarray:
+    """(N,) the rows within each sample's ``cap`` highest scores (ties: the earlier row)."""
+    order = np.lexsort((-np.asarray(score, dtype=np.float64), sample))
+    s = sample[order]
+    start = np.r_[0, np.flatnonzero(s[1:] != s[:-1]) + 1]
+    rank = np.arange(len(s)) - np.repeat(start, np.diff(np.r_[start, len(s)]))
+    keep = np.zeros(len(s), bool)
+    keep[order[rank < cap]] = True
+    return keep
