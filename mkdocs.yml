@@ -35,6 +35,7 @@ nav:
   - Detectors: detectors.md
   - Datasets: datasets.md
   - The LT3D study: study.md
+  - The study on a cluster: cluster.md
   - Benchmarks: benchmarks.md
   - Testing: testing.md
   - Architecture: architecture.md

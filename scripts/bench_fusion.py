@@ -396,6 +396,13 @@ def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:
     scale = len(lidar) / len(small_l)
     print(f"per-sample late-fusion reference on {len(tokens)} samples: {t_bf:.2f} s (same result: {same}); "
           f"scaled x{scale:.1f}: {t_bf * scale:.1f} s -> ours is {t_bf * scale / t_ours:.0f}x faster")
+    # The IJCV release's rule: class-relaxed matching (IoU, IoA, centre) and the corner projection.
+    ijcv = LateFusion.from_preset("lt3d-lf-ijcv")
+    t0 = time.perf_counter()
+    result = ijcv(lidar, Evidence(boxes2d=boxes2d, cameras=cameras))
+    t_ijcv = time.perf_counter() - t0
+    print(f"ours LateFusion (lt3d-lf-ijcv; all {len(lidar)} LiDAR boxes x 6 cameras): {t_ijcv:.2f} s "
+          f"({t_ijcv / t_ours:.2f}x lt3d-lf's), {result.summaries[0].totals()}")
 
 
 def calibrate_cost(n_samples: int) -> None:

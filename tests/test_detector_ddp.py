@@ -90,3 +90,29 @@ def test_camera_detectors_under_torchrun(world, tmp_path):
     assert p2.returncode == 0, p2.stderr[-3000:]
     assert_same_rows(read_parquet(single), read_parquet(sharded), ("sample_token", "label", "camera"),
                      ("score", "x", "y", "z", "length", "width", "height", "yaw"), 1e-4)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_nodes_through_c10d_rendezvous(world, tmp_path):
+    """Two torchrun "nodes" on this machine (one process each, gloo), meeting through the c10d
+    rendezvous as nodes of a cluster do: the first DDP step's gradients equal one process on the
+    union batch, as for two processes of one node."""
+    out = tmp_path / "grads.json"
+    port = free_port()
+    node = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "2", "--nproc-per-node", "1",
+            "--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--rdzv-id", "lt3d-test",
+            str(Path(__file__).with_name("ddp_check.py")), str(world), str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    procs = [subprocess.Popen(node, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+             for _ in range(2)]
+    logs = [p.communicate(timeout=600)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), "\n".join(log[-2000:] for log in logs)
+    result = json.loads(out.read_text())
+    assert result["world_size"] == 2 and result["max_rel_diff"] < 1e-9, result

@@ -70,6 +70,12 @@ class Study:
         self.log.write_text("#!/bin/sh\n# The commands `lt3d-fuse reproduce` ran, in order (this run).\nset -e\n"
                             + "\n".join(self.commands) + "\n")
 
+    def record_jobs(self, steps) -> None:
+        """Steps that ran as jobs: their command lines, marked so (each job's folder has its log)."""
+        for step in steps:
+            self.commands.append(f"# as a job (jobs/{step.name}/): {step.command_line}")
+        self.flush()
+
     def run(self, argv: list[str], done: Path | None, what: str) -> None:
         """Run ``lt3d-fuse argv`` unless ``done`` exists (then it is recorded as skipped)."""
         from lt3d.cli import main
@@ -174,20 +180,12 @@ def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, pres
     """Train, detect, tune on TUNE, fuse and evaluate on REPORT, all with training seed ``seed``
     under ``out``; returns the rows as (method, its tuned detail, table), each method's report,
     and each BASES row's paired scene-bootstrap difference to its base (``_scene_gaps``)."""
-    from lt3d.files import write_text
-
-    runs, det = out / "runs", out / "detections"
-    for name, (detector, flags) in TRAININGS.items():
-        run = runs / name
-        resume = ["--resume"] if (run / "last.pt").is_file() else []
-        study.run(["train", detector, "--dataroot", world, "--split", "train", "-o", run, "--preset", preset,
-                   "--seed", seed, "--workers", workers, *flags, *train_extra, *resume], run / "done.json",
-                  f"training {name} ({preset}, seed {seed})")
-        write_text(run / "done.json", json.dumps({"detector": detector, "preset": preset, "seed": seed}))
-        for split in (TUNE, REPORT) if name in TRAIN_DETECTIONS else (REPORT,):
-            study.run(["detect", detector, "--checkpoint", run / "last.pt", "--dataroot", world, "--split", split,
-                       "-o", det / f"{name}_{split}.parquet", "--workers", workers],
-                      det / f"{name}_{split}.parquet", f"detecting with {name} on {split}")
+    det = out / "detections"
+    for step in _training_steps(world, out, preset, seed, workers, train_extra):
+        study.run(list(step.argv), step.done, step.what)
+        _mark_trained(step)
+    for step in _detection_steps(world, out, workers):
+        study.run(list(step.argv), step.done, step.what)
     fused, sweeps = out / "fused", out / "sweep"
     radii = {}
     for lidar in ("pointpillars_hier", "centerpoint_hier"):
@@ -247,6 +245,47 @@ def _study_rows(study: Study, world: Path, gts: dict[str, Path], out: Path, pres
                    DIST_EDGES_M, "-o", ev, "-q"], ev / "metrics_summary.json", f"evaluating {method}")
         reports[method] = json.loads((ev / "metrics_summary.json").read_text())
     return rows, reports, _scene_gaps(study, gts, out, {method: table for method, _, table in rows})
+
+
+def _training_steps(world: Path, out: Path, preset: str, seed: int, workers: int, train_extra: list) -> list:
+    """The six trainings of one seed as steps (done: the run's done.json, which the study writes)."""
+    from lt3d.study.launchers import Step
+
+    steps = []
+    for name, (detector, flags) in TRAININGS.items():
+        run = out / "runs" / name
+        resume = ["--resume"] if (run / "last.pt").is_file() else []
+        argv = ["train", detector, "--dataroot", world, "--split", "train", "-o", run, "--preset", preset, "--seed",
+                seed, "--workers", workers, *flags, *train_extra, *resume]
+        steps.append(Step(tuple(map(str, argv)), run / "done.json", f"training {name} ({preset}, seed {seed})",
+                          f"{out.name}-train-{name}" if out.name.startswith("seed") else f"train-{name}",
+                          resume_from=run / "last.pt"))
+    return steps
+
+
+def _mark_trained(step) -> None:
+    """The run's done.json: the training finished (a later study skips it)."""
+    from lt3d.files import write_text
+
+    argv = list(step.argv)
+    write_text(step.done, json.dumps({"detector": argv[1], "preset": argv[argv.index("--preset") + 1],
+                                      "seed": int(argv[argv.index("--seed") + 1])}))
+
+
+def _detection_steps(world: Path, out: Path, workers: int) -> list:
+    """Each training's detections on test (and on val for the runs a later step tunes with)."""
+    from lt3d.study.launchers import Step
+
+    det, steps = out / "detections", []
+    for name, (detector, _) in TRAININGS.items():
+        for split in (TUNE, REPORT) if name in TRAIN_DETECTIONS else (REPORT,):
+            table = det / f"{name}_{split}.parquet"
+            argv = ["detect", detector, "--checkpoint", out / "runs" / name / "last.pt", "--dataroot", world,
+                    "--split", split, "-o", table, "--workers", workers]
+            prefix = f"{out.name}-" if out.name.startswith("seed") else ""
+            steps.append(Step(tuple(map(str, argv)), table, f"detecting with {name} on {split}",
+                              f"{prefix}detect-{name}-{split}"))
+    return steps
 
 
 def _scene_gaps(study: Study, gts: dict[str, Path], out: Path, tables: dict[str, Path]) -> dict[str, dict]:
@@ -440,6 +479,24 @@ def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: lis
     save_figure(fig, out / "table.png", PlotStyle(dpi=90))  # the study's other figures' resolution
 
 
+def _launcher(name: str, output: Path, jobs: int, partition: str | None, gpus: int, time_min: int, parallelism: int,
+              extra: list[str] | None):
+    """The launcher of ``--launcher`` (None: local), its options checked before any work."""
+    from lt3d.study.launchers import (LAUNCHERS, LocalJobsLauncher, SlurmLauncher, SlurmOptions, check_submitit,
+                                      parse_slurm_extra)
+
+    if name not in LAUNCHERS:
+        raise LT3DError(f"--launcher must be one of {', '.join(LAUNCHERS)}, got '{name}'")
+    check_ranges({"--jobs": (jobs, 1), "--slurm-gpus-per-job": (gpus, 0), "--slurm-time": (time_min, 1),
+                  "--slurm-array-parallelism": (parallelism, 1)})
+    options = SlurmOptions(partition=partition, gpus_per_job=gpus, time_min=time_min, array_parallelism=parallelism,
+                           extra=parse_slurm_extra(extra))
+    if name == "local":
+        return None
+    check_submitit()
+    return LocalJobsLauncher(output, jobs) if name == "submitit-local" else SlurmLauncher(output, options)
+
+
 def _seed_list(text: str | None, seed: int) -> list[int]:
     check_seeds({"--seed": seed})
     if text is None:
@@ -460,7 +517,8 @@ def reproduce_command(
     *,
     scenes: Annotated[int, typer.Option(help="Scenes of the generated world.")] = 40,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
-    preset: Annotated[str, typer.Option(help="tiny (CPU, minutes per model) or small (about an hour each).")] = "tiny",
+    preset: Annotated[str, typer.Option(help="tiny (CPU, minutes per model), small (about an hour each) or full (the "
+                                        "published settings: a GPU day or more each; see --launcher).")] = "tiny",
     seed: Annotated[int, typer.Option(help="Seed of the world (and of the trainings without --seeds).")] = 0,
     seeds: Annotated[Optional[str], typer.Option(help="Training seeds, e.g. 0,1,2: the study runs once per seed on the "
                                                       "one world (seed<N>/ each) and table.md shows mean ± sd.")] = None,
@@ -470,19 +528,31 @@ def reproduce_command(
     samples_per_epoch: Annotated[Optional[int], typer.Option(help="Override the presets' samples per epoch.")] = None,
     batch_size: Annotated[Optional[int], typer.Option(help="Override the presets' batch size.")] = None,
     workers: Annotated[int, typer.Option(help="Processes for generation, data loading and sweeps.")] = 2,
+    launcher: Annotated[str, typer.Option(help="local: every step in this process; submitit: the trainings, then the "
+                                          "detections, as SLURM job arrays; submitit-local: the same jobs as local "
+                                          "processes (--jobs at once).")] = "local",
+    jobs: Annotated[int, typer.Option(help="submitit-local: jobs at once.")] = 2,
+    slurm_partition: Annotated[Optional[str], typer.Option(help="submitit: the SLURM partition.")] = None,
+    slurm_gpus_per_job: Annotated[int, typer.Option(help="submitit: GPUs per job.")] = 1,
+    slurm_time: Annotated[int, typer.Option(help="submitit: each job's time limit, minutes.")] = 24 * 60,
+    slurm_array_parallelism: Annotated[int, typer.Option(help="submitit: jobs of an array running at once.")] = 18,
+    slurm_extra: Annotated[Optional[list[str]], typer.Option(help="submitit: another sbatch option, key=value "
+                                                             "(repeatable), e.g. account=lt3d.")] = None,
 ) -> None:
     """Reproduce the LT3D study: train on train, choose the filter radius and calibration on val, fuse and
     evaluate on test."""
     from lt3d.cli.progress import stage_progress
 
-    if preset not in ("tiny", "small"):
-        raise LT3DError(f"reproduce: --preset must be tiny or small, got '{preset}'")
+    if preset not in ("tiny", "small", "full"):
+        raise LT3DError(f"reproduce: --preset must be tiny, small or full, got '{preset}'")
     check_ranges({"--scenes": (scenes, 1), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0),
                   "--epochs": (epochs, 1), "--samples-per-epoch": (samples_per_epoch, 1),
                   "--batch-size": (batch_size, 1)})
     if not (tail_boost > 0 and math.isfinite(tail_boost)):
         raise LT3DError(f"--tail-boost must be a finite number > 0, got {tail_boost}")
     train_seeds = _seed_list(seeds, seed)
+    launch = _launcher(launcher, output, jobs, slurm_partition, slurm_gpus_per_job, slurm_time,
+                       slurm_array_parallelism, slurm_extra)
     output.mkdir(parents=True, exist_ok=True)
     start = time.time()
     train_extra = [*(["--epochs", epochs] if epochs is not None else []),
@@ -492,6 +562,7 @@ def reproduce_command(
     # 12 evals, the paired scene bootstraps, the table; with several seeds, the seed ensemble (3 + a compare a seed)
     steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 11 + 13 + len(BASES))
     steps += 2 + len(train_seeds) if len(train_seeds) > 1 else 0
+    steps += 2 if launcher != "local" else 0  # the two job batches
     with stage_progress("reproduce", total=steps) as say:
         study = Study(output, say)
         world = dataroot or output / "world"
@@ -503,6 +574,17 @@ def reproduce_command(
         for split, gt in gts.items():
             study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
         counts = _val_counts(gts[REPORT])
+        if launch is not None:  # the long steps of every seed as jobs: all trainings, then all detections
+            launch.say = say
+            outs = [output if seeds is None else output / f"seed{s}" for s in train_seeds]
+            trainings = [st for s, out in zip(train_seeds, outs)
+                         for st in _training_steps(world, out, preset, s, workers, train_extra)]
+            launch.run(trainings, "the trainings")
+            for step in trainings:
+                _mark_trained(step)
+            detections = [st for out in outs for st in _detection_steps(world, out, workers)]
+            launch.run(detections, "the detections")
+            study.record_jobs([*trainings, *detections])
         per_seed, details, scene_gaps = {}, {}, {}
         for train_seed in train_seeds:
             # One seed keeps the layout of a single study; several put each seed's runs in seed<N>/.
