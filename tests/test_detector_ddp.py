@@ -116,3 +116,38 @@ def test_two_nodes_through_c10d_rendezvous(world, tmp_path):
     assert all(p.returncode == 0 for p in procs), "\n".join(log[-2000:] for log in logs)
     result = json.loads(out.read_text())
     assert result["world_size"] == 2 and result["max_rel_diff"] < 1e-9, result
+
+
+def test_elastic_restart_after_a_lost_worker_resumes_the_run(world, tmp_path):
+    """torchrun --max-restarts 1: one worker is killed (SIGKILL, a lost node) after the first
+    mid-epoch checkpoint; torchrun restarts the group, which resumes from last.pt (the restart is
+    a resume, not a refused existing run) and ends with the weights of an uninterrupted run."""
+    import signal
+    import time
+
+    import torch
+
+    args = ["-m", "lt3d", "train", "centerpoint", "--dataroot", str(world), "--preset", "tiny", "--epochs", "3",
+            "--samples-per-epoch", "8", "--batch-size", "2", "--workers", "0", "--checkpoint-every", "1"]
+    elastic = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+               "--max-restarts", "1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    whole = run([*elastic, *args, "-o", str(tmp_path / "whole")])
+    assert whole.returncode == 0, whole.stderr[-3000:]
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([*elastic, *args, "-o", str(killed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    deadline = time.time() + 300
+    while not (killed / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    workers = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+    assert len(workers) == 2, workers
+    os.kill(int(max(workers, key=int)), signal.SIGKILL)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert "torchrun restarted the group: resuming the run" in err, err[-3000:]
+    a = torch.load(tmp_path / "whole" / "last.pt", weights_only=True)
+    b = torch.load(killed / "last.pt", weights_only=True)
+    assert (a["epoch"], a["step"]) == (b["epoch"], b["step"]) == (3, 6)
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])

@@ -46,6 +46,41 @@ def test_resume_continues_exactly(trained, tmp_path, world, run_cli):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_a_resume_from_a_mid_epoch_checkpoint_continues_exactly(trained, tmp_path, world, run_cli, monkeypatch):
+    """--checkpoint-every 1, a SIGTERM (a scheduler's preemption) during step 4, the second of epoch
+    2: last.pt holds step 3, mid-epoch; --resume skips the batch epoch 2 has had and ends with the
+    uninterrupted run's weights and metrics (the ``trained`` fixture: the same options)."""
+    import signal
+
+    from lt3d.cli import Interrupted
+
+    run = tmp_path / "mid"
+    real_clip, calls = torch.nn.utils.clip_grad_norm_, []
+
+    def clip_then_interrupt(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 4:
+            raise Interrupted(signal.SIGTERM)  # what the CLI's handler raises on the signal
+        return real_clip(*args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", clip_then_interrupt)
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--checkpoint-every", 1)
+    assert code == 143, err
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", real_clip)
+    ck = torch.load(run / "last.pt", weights_only=True)
+    assert (ck["epoch"], ck["step"], ck["epoch_step"]) == (1, 3, 1)
+    assert [r[0] for r in read_metrics(run / "metrics.csv")] == [1, 2, 3]
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
+    assert code == 0, err
+    assert read_metrics(run / "metrics.csv") == read_metrics(trained / "metrics.csv")
+    a = torch.load(trained / "last.pt", weights_only=True)["model"]
+    b = torch.load(run / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "x", *FAST,
+                           "--checkpoint-every", -1)
+    assert code != 0 and "--checkpoint-every" in err
+
+
 def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.tables import read_parquet

@@ -95,3 +95,17 @@ def test_sigterm_to_a_training_process_group_is_one_line(world, tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, (out, err)
     assert "Traceback" not in err and error_lines(err) == ["error: interrupted (SIGTERM)"], err
+
+
+def test_a_keyboard_interrupt_no_handler_saw_exits_130(run_cli, monkeypatch):
+    """A KeyboardInterrupt raised in a command (not through the CLI's signal handler, e.g. by a
+    library) is typer's exit 130, which typer returns instead of raising outside standalone mode:
+    the CLI exits with it and says so, instead of exiting 0."""
+    from lt3d.detectors import registry
+
+    def interrupted(*_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(registry, "get", interrupted)
+    code, _, err = run_cli("detectors", "centerpoint", "--show-config")
+    assert code == 130 and err.strip().splitlines()[-1] == "aborted", err

@@ -142,7 +142,13 @@ def main(argv: list[str] | None = None) -> None:
     try:
         # pyarrow's pandas import is start-up time that no table command uses (lt3d.pandas_block).
         with pandas_blocked(command_of(sys.argv[1:] if argv is None else argv)):
-            app(args=argv, standalone_mode=False)
+            code = app(args=argv, standalone_mode=False)
+        # Outside standalone mode typer returns (not raises) the status of an Exit it made itself,
+        # e.g. 130 for a KeyboardInterrupt that no signal handler of ours turned into Interrupted.
+        if isinstance(code, int) and code:
+            if code == 130:
+                print("aborted", file=sys.stderr)
+            sys.exit(code)
     except Interrupted as exc:
         _exit_interrupted(exc)
     except LT3DError as exc:

@@ -120,6 +120,8 @@ def train_command(
                                       "bfloat16 autocast on CPU.")] = False,
     log: Annotated[str, typer.Option("--log", help="csv (metrics.csv) or tensorboard (also event files under "
                                      "RUN/tensorboard; needs the tensorboard package).")] = "csv",
+    checkpoint_every: Annotated[int, typer.Option(help="Also write last.pt every N steps within an epoch (0: at epoch "
+                                                  "ends only); a resume continues mid-epoch.")] = 0,
 ) -> None:
     """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end; with
     --val-split, evaluation every --eval-every epochs (val_metrics.csv, best.pt, val_curve.png)."""
@@ -135,7 +137,8 @@ def train_command(
     cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
                          hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)
     resolve_device(device)
-    check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
+    check_ranges({"--workers": (workers, 0), "--threads": (threads, 1),
+                  "--checkpoint-every": (checkpoint_every, 0)})  # before torch, which raises a traceback
     check_log_kind(log)
     if threads is not None:
         torch.set_num_threads(threads)
@@ -149,7 +152,8 @@ def train_command(
         validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
     last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume,
-                                                   validation=validation, amp=amp, log=log))
+                                                   validation=validation, amp=amp, log=log,
+                                                   checkpoint_every=checkpoint_every))
     unit = f"{plugin.unit}s"
     seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
             else f"{cfg.train.epochs} epochs")

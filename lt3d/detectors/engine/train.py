@@ -13,7 +13,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +49,17 @@ class TrainRequest:
     validation: Validation | None = None  # evaluation during training (engine/validation.py)
     amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
     log: str = "csv"  # "tensorboard": also TensorBoard event files (engine/scalars.py)
+    # Also write last.pt every this many steps within an epoch (0: at epoch ends only); a resume
+    # from such a checkpoint continues mid-epoch, skipping the batches its epoch has had.
+    checkpoint_every: int = 0
+
+
+def elastic_restart() -> bool:
+    """Whether this process is a torchrun restart of its group (``--max-restarts``): the run in its
+    folder is then continued (as with ``--resume``), not refused as an existing run."""
+    import os
+
+    return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") or 0) > 0
 
 
 def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
@@ -200,6 +211,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     run_dir = request.run_dir
     last = run_dir / "last.pt"
     resume_payload = None
+    if not request.resume and elastic_restart() and _checkpoints_in(run_dir):
+        if ctx.is_main:
+            print(f"train: torchrun restarted the group: resuming the run in {run_dir}", file=sys.stderr, flush=True)
+        request = replace(request, resume=True)
     if request.resume:
         resume_payload, resume_path = _resume_checkpoint(run_dir, ctx.is_main, request.detector)
         current = to_dict(cfg)
@@ -278,6 +293,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         optimizer.load_state_dict(resume_payload["optimizer"])
         scheduler.load_state_dict(resume_payload["scheduler"])
         start_epoch, step = int(resume_payload["epoch"]), int(resume_payload["step"])
+    # A checkpoint written within an epoch (checkpoint_every): that epoch's first batches are done.
+    skip_steps = int(resume_payload.get("epoch_step", 0)) if resume_payload is not None else 0
     amp_dtype = amp_dtype_for(device) if request.amp else None
     # fp16 gradients underflow without loss scaling; bf16 keeps float32's exponent range.
     scaler = torch.amp.GradScaler(device.type, enabled=amp_dtype is torch.float16)
@@ -303,6 +320,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         for epoch in range(start_epoch, tcfg.epochs):
             dataset.epoch = epoch
             order = indices_for(epoch)
+            if epoch == start_epoch and skip_steps:
+                order = order[skip_steps * tcfg.batch_size:]
             loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
                                                  worker_init_fn=quiet_loader_worker_signals, num_workers=request.workers,
                                                  collate_fn=collate_fn, drop_last=True, persistent_workers=False,
@@ -338,6 +357,19 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                              "wall_s": f"{time.time() - start:.1f}"})
                 progress.update(epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate,
                                 epoch_end=step % steps_per_epoch == 0)
+                in_epoch = step - epoch * steps_per_epoch
+                if request.checkpoint_every and in_epoch % request.checkpoint_every == 0 and in_epoch < steps_per_epoch:
+                    if ctx.is_main:  # mid-epoch: last.pt only, with how far into its epoch it is
+                        _append_metrics(metrics_csv, rows)
+                        scalars.steps(rows)
+                        rows = []
+                        payload = {**meta, "model": (ema.model if ema else model).state_dict(),
+                                   "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                                   "epoch": epoch, "step": step, "epoch_step": in_epoch}
+                        if ema:
+                            payload["model_raw"] = model.state_dict()
+                        save_checkpoint(payload, last)
+                    distributed.barrier(ctx)
             if ctx.is_main:
                 _append_metrics(metrics_csv, rows)
                 scalars.steps(rows)
