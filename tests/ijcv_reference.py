@@ -3,8 +3,8 @@
 
 Written from reading ``lt3d_lf/fusion.py`` (``make_fine_fusion`` with ``match_mode=class_relaxed``)
 and the configs it runs with (``configs/final_*.json``, ``final_fusion_codino_swat_stage2.yaml``),
-not from lt3d's code: plain Python loops per sample and camera, box corners from nuscenes-devkit's
-``Box``, the release's own projection (corners more than 0.5 m in front, pixel coordinates cast to
+not from lt3d's code: plain Python loops per sample and camera, box corners and camera rotations
+through scipy's ``Rotation``, the release's own projection (corners more than 0.5 m in front, pixel coordinates cast to
 int32, the box of the visible corners clipped to the image) and its own solver (``lap.lapjv`` with
 the extended cost matrix and the cost limit 1 - 1e-6). The numbers below are the release's; the
 lt3d preset keeps its own copy in ``lt3d/fusion/presets/latefusion.json``, and a test compares the two.
@@ -33,20 +33,21 @@ RELAXED_IOU, IOA_DET, CENTRE_SCORE = 0.30, 0.70, 0.51
 
 
 def corners(row: dict) -> np.ndarray:
-    """(8, 3) corners of a box row (x, y, z, length, width, height, yaw) by nuscenes-devkit."""
-    from nuscenes.utils.data_classes import Box
-    from pyquaternion import Quaternion
+    """(8, 3) corners of a box row (x, y, z, length, width, height, yaw): the box's half extents
+    turned by its yaw (scipy's rotation) and moved to its centre."""
+    from scipy.spatial.transform import Rotation
 
-    box = Box([row["x"], row["y"], row["z"]], [row["width"], row["length"], row["height"]],
-              Quaternion(axis=[0, 0, 1], angle=row["yaw"]))
-    return box.corners().T
+    half = np.array([row["length"], row["width"], row["height"]]) / 2
+    signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=float)
+    turn = Rotation.from_euler("z", row["yaw"]).as_matrix()
+    return (signs * half) @ turn.T + [row["x"], row["y"], row["z"]]
 
 
 def release_projection(pts: np.ndarray, cam: dict) -> tuple[float, float, float, float] | None:
     """The release's image box of one box's corners in one camera, or None where it has none."""
-    from pyquaternion import Quaternion
+    from scipy.spatial.transform import Rotation
 
-    rot = Quaternion(cam["qw"], cam["qx"], cam["qy"], cam["qz"]).rotation_matrix  # camera -> frame
+    rot = Rotation.from_quat([cam["qx"], cam["qy"], cam["qz"], cam["qw"]]).as_matrix()  # camera -> frame
     in_cam = (pts - [cam["tx"], cam["ty"], cam["tz"]]) @ rot
     valid = in_cam[:, 2] > 0.5
     if not valid.any():

@@ -115,7 +115,8 @@ def test_pandas_block_is_limited_to_the_table_commands():
 
 # Import names of the distributions `pip install -e '.[dev]'` installs (pyproject.toml).
 DEV_MODULES = {"numpy", "scipy", "cv2", "shapely", "pyarrow", "typer", "matplotlib", "msgspec", "numba", "rich",
-               "torch", "pytest", "hypothesis", "pycocotools", "pandas", "_pytest", "tensorboard", "PIL", "ensemble_boxes"}
+               "torch", "pytest", "hypothesis", "pycocotools", "pandas", "_pytest", "tensorboard", "PIL", "ensemble_boxes",
+               "lap", "submitit"}
 # Reference toolkits only CI's parity stage installs: imported by parity-marked tests alone.
 REFERENCE_MODULES = {"nuscenes", "av2", "sklearn"}
 
