@@ -113,15 +113,6 @@ def _greedy(order_len: int, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
     return np.flatnonzero(~suppressed)
 
 
-def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
-    """Greedy NMS with rotated BEV IoU. Returns kept indices, by descending score.
-
-    A box is suppressed when its IoU with a kept, higher-scoring box is > ``iou_threshold``.
-    Ties in score keep the lower index first (a stable sort).
-    """
-    return nms_per_class(boxes, scores, np.zeros(len(scores), dtype=np.int64), iou_threshold)
-
-
 def nms_per_class(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, iou_threshold: float) -> np.ndarray:
     """NMS within each class only, never across classes (LT3D's prescription: a box of a rare
     class is not suppressed by an overlapping box of a common one). Returns kept indices sorted

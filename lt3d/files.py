@@ -15,6 +15,8 @@ from pathlib import Path
 
 from lt3d.errors import LT3DError
 
+PARQUET_SUFFIXES = (".parquet", ".pq")  # what the table readers and writers take for Parquet
+
 
 def file_sha256(path: str | Path) -> str:
     """SHA-256 of a file's bytes (read in 1 MiB chunks)."""

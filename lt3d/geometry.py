@@ -125,8 +125,3 @@ def points_in_boxes_pairs(points: np.ndarray, center: np.ndarray, lwh: np.ndarra
     if not point_parts:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     return np.concatenate(point_parts).astype(np.int64), np.concatenate(box_parts)
-
-
-def transform_points(rot: np.ndarray, trans: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply p' = R p + t. rot (3,3), trans (3,), points (...,3)."""
-    return np.asarray(points, dtype=np.float64) @ np.asarray(rot).T + np.asarray(trans)

@@ -18,6 +18,16 @@ def read_metrics(path):
         return [(int(r["step"]), r["loss"], r["parts"]) for r in csv.DictReader(fh)]
 
 
+def resume_and_compare(run, trained, world, run_cli):
+    """``train --resume`` in ``run`` ends with ``trained``'s metrics and weights (the same options)."""
+    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
+    assert code == 0, err
+    assert read_metrics(run / "metrics.csv") == read_metrics(trained / "metrics.csv")
+    a = torch.load(trained / "last.pt", weights_only=True)["model"]
+    b = torch.load(run / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_train_writes_the_run_folder(trained):
     names = {p.name for p in trained.iterdir()}
     assert {"last.pt", "epoch_1.pt", "epoch_2.pt", "config.json", "metrics.csv", "loss_curve.png"} <= names
@@ -38,12 +48,7 @@ def test_resume_continues_exactly(trained, tmp_path, world, run_cli):
     shutil.copy(trained / "paste_db.npz", run / "paste_db.npz")
     with open(trained / "metrics.csv") as src, open(run / "metrics.csv", "w") as dst:
         dst.writelines(src.readlines()[:3])  # header + the two steps of epoch 1
-    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
-    assert code == 0, err
-    assert read_metrics(run / "metrics.csv") == read_metrics(trained / "metrics.csv")
-    a = torch.load(trained / "last.pt", weights_only=True)["model"]
-    b = torch.load(run / "last.pt", weights_only=True)["model"]
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    resume_and_compare(run, trained, world, run_cli)
 
 
 def test_a_resume_from_a_mid_epoch_checkpoint_continues_exactly(trained, tmp_path, world, run_cli, monkeypatch):
@@ -70,12 +75,7 @@ def test_a_resume_from_a_mid_epoch_checkpoint_continues_exactly(trained, tmp_pat
     ck = torch.load(run / "last.pt", weights_only=True)
     assert (ck["epoch"], ck["step"], ck["epoch_step"]) == (1, 3, 1)
     assert [r[0] for r in read_metrics(run / "metrics.csv")] == [1, 2, 3]
-    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--resume")
-    assert code == 0, err
-    assert read_metrics(run / "metrics.csv") == read_metrics(trained / "metrics.csv")
-    a = torch.load(trained / "last.pt", weights_only=True)["model"]
-    b = torch.load(run / "last.pt", weights_only=True)["model"]
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    resume_and_compare(run, trained, world, run_cli)
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "x", *FAST,
                            "--checkpoint-every", -1)
     assert code != 0 and "--checkpoint-every" in err

@@ -189,6 +189,23 @@ def split_world(n=80):
                     part(world.bike_racks, h)) for h in halves]
 
 
+def write_split_world(folder, splits, names):
+    """Each split's tables as ``<name>_lidar|b2d|cams.parquet`` and its GT_DIR ``<name>_gt`` (with
+    the projected 2D GT) under ``folder``; returns name -> {"lidar", "b2d", "cams"} paths."""
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.tables import write_parquet
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
+
+    paths = {}
+    for name, (lidar, b2d, cams, gt, frames, racks) in zip(names, splits):
+        for kind, table in (("lidar", lidar), ("b2d", b2d), ("cams", cams)):
+            write_parquet(table, folder / f"{name}_{kind}.parquet")
+        write_gt_dir(folder / f"{name}_gt", GTDir(gt=gt, frames=frames, cameras=cams, bike_racks=racks,
+                                                   gt2d=project_gt_2d(gt, cams)))
+        paths[name] = {k: folder / f"{name}_{k}.parquet" for k in ("lidar", "b2d", "cams")}
+    return paths
+
+
 def test_calibration_is_fitted_on_one_split_and_guards_the_other():
     from lt3d.eval import evaluate
     from lt3d.fusion.calibration_fit import fit_coordinate
@@ -220,18 +237,7 @@ def test_calibration_is_fitted_on_one_split_and_guards_the_other():
 
 @pytest.mark.slow
 def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
-    from lt3d.data.gt2d import project_gt_2d
-    from lt3d.tables.gt_dir import GTDir, write_gt_dir
-    from lt3d.tables import write_parquet
-
-    _, splits = split_world(60)
-    paths = {}
-    for name, (lidar, b2d, cams, gt, frames, racks) in zip(("cal", "val"), splits):
-        for kind, table in (("lidar", lidar), ("b2d", b2d), ("cams", cams)):
-            write_parquet(table, tmp_path / f"{name}_{kind}.parquet")
-        write_gt_dir(tmp_path / f"{name}_gt", GTDir(gt=gt, frames=frames, cameras=cams, bike_racks=racks,
-                                                     gt2d=project_gt_2d(gt, cams)))
-        paths[name] = {k: tmp_path / f"{name}_{k}.parquet" for k in ("lidar", "b2d", "cams")}
+    paths = write_split_world(tmp_path, split_world(60)[1], ("cal", "val"))
     cal, val = paths["cal"], paths["val"]
     code, out, err = run_cli("calibrate", "--lidar", cal["lidar"], "--boxes2d", cal["b2d"], "--cameras", cal["cams"],
                              "--gt", tmp_path / "cal_gt", "-o", tmp_path / "calib.json")

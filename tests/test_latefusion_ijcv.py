@@ -327,20 +327,10 @@ def test_calibration_of_the_rule_on_one_split_guards_the_other(tmp_path):
 
 @pytest.mark.slow
 def test_cli_calibrate_the_ijcv_rule_then_fuse(tmp_path, run_cli):
-    from lt3d.data.gt2d import project_gt_2d
-    from lt3d.tables import write_parquet
-    from lt3d.tables.gt_dir import GTDir, write_gt_dir
-    from test_latefusion import split_world
+    from test_latefusion import split_world, write_split_world
 
-    _, splits = split_world(40)
-    paths = {}
-    for name, (lidar, b2d, cams, gt, frames, racks) in zip(("val", "test"), splits):
-        for kind, table in (("lidar", lidar), ("b2d", b2d), ("cams", cams)):
-            write_parquet(table, tmp_path / f"{name}_{kind}.parquet")
-        write_gt_dir(tmp_path / f"{name}_gt", GTDir(gt=gt, frames=frames, cameras=cams, bike_racks=racks,
-                                                     gt2d=project_gt_2d(gt, cams)))
-        paths[name] = ("--lidar", tmp_path / f"{name}_lidar.parquet", "--boxes2d", tmp_path / f"{name}_b2d.parquet",
-                       "--cameras", tmp_path / f"{name}_cams.parquet")
+    files = write_split_world(tmp_path, split_world(40)[1], ("val", "test"))
+    paths = {name: ("--lidar", f["lidar"], "--boxes2d", f["b2d"], "--cameras", f["cams"]) for name, f in files.items()}
     code, out, err = run_cli("calibrate", *paths["val"], "--gt", tmp_path / "val_gt", "--preset", "lt3d-lf-ijcv",
                              "-o", tmp_path / "ijcv.json")
     assert code == 0, err

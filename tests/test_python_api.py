@@ -129,3 +129,20 @@ def test_reports_write_what_the_cli_writes(example, fused_report, tmp_path):
         sweep.write(tmp_path / "sweep_bad", dpi=10)
     assert not (tmp_path / "sweep_bad").exists()
     assert json.loads((tmp_path / "sweep" / "sweep.json").read_text())["best_radius_overall"] == sweep.best_radius_m
+
+
+def test_the_lazy_names_are_visible_to_type_checkers():
+    """lt3d's names load on first use (PEP 562); its ``if TYPE_CHECKING:`` block imports each one
+    from the module it loads from, so editors and mypy see the same names (checked on the source)."""
+    import ast
+    import inspect
+
+    import lt3d
+
+    tree = ast.parse(inspect.getsource(lt3d))
+    block = next(n for n in tree.body if isinstance(n, ast.If) and ast.unparse(n.test) == "TYPE_CHECKING")
+    seen = {alias.asname or alias.name: (node.module, alias.name) for node in block.body for alias in node.names}
+    renamed = lt3d._RENAMED
+    assert seen == {name: (module, renamed.get(name, name)) for name, module in lt3d._LAZY.items()}
+    for name in lt3d._LAZY:
+        assert getattr(lt3d, name) is not None

@@ -13,7 +13,8 @@ from lt3d.errors import LT3DError
 
 submitit = pytest.importorskip("submitit", reason="the cluster launchers need submitit: pip install -e .[dev]")
 
-from lt3d.study.launchers import LocalJobsLauncher, SlurmLauncher, SlurmOptions, Step, parse_slurm_extra, run_step  # noqa: E402
+from lt3d.cli.reproduce_cmd import parse_slurm_extra  # noqa: E402
+from lt3d.study.launchers import LocalJobsLauncher, SlurmLauncher, SlurmOptions, Step, run_step  # noqa: E402
 
 
 def convert_step(tmp_path: Path, name: str, source: Path) -> Step:

@@ -479,11 +479,21 @@ def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: lis
     save_figure(fig, out / "table.png", PlotStyle(dpi=90))  # the study's other figures' resolution
 
 
+def parse_slurm_extra(items: list[str] | None) -> dict[str, str]:
+    """``["account=lt3d", "qos=high"]`` -> {"account": "lt3d", "qos": "high"}."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise LT3DError(f"--slurm-extra takes key=value (an sbatch option), got '{item}'")
+        out[key.strip().replace("-", "_")] = value.strip()
+    return out
+
+
 def _launcher(name: str, output: Path, jobs: int, partition: str | None, gpus: int, time_min: int, parallelism: int,
               extra: list[str] | None):
     """The launcher of ``--launcher`` (None: local), its options checked before any work."""
-    from lt3d.study.launchers import (LAUNCHERS, LocalJobsLauncher, SlurmLauncher, SlurmOptions, check_submitit,
-                                      parse_slurm_extra)
+    from lt3d.study.launchers import LAUNCHERS, LocalJobsLauncher, SlurmLauncher, SlurmOptions, check_submitit
 
     if name not in LAUNCHERS:
         raise LT3DError(f"--launcher must be one of {', '.join(LAUNCHERS)}, got '{name}'")

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from lt3d.errors import LT3DError
+from lt3d.files import PARQUET_SUFFIXES
 
 if TYPE_CHECKING:
     from lt3d.tables.schema import TableKind
@@ -17,7 +18,6 @@ if TYPE_CHECKING:
 
 # pyarrow and the converters are imported where a file is read or written: the CLI imports this
 # module at start-up for its --from/--to choices.
-PARQUET_SUFFIXES = (".parquet", ".pq")
 
 
 class Fmt(str, Enum):

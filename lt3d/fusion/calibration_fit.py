@@ -160,6 +160,18 @@ def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, fr
     return replace(current, method="platt", samples=samples, samples_sha256=samples_digest(samples), source="")
 
 
+def _search_setup(stage: LateFusion, calibration: Calibration, lidar: Table, evidence: Evidence, gt: Table,
+                  step: float, protocol: str):
+    """A coordinate search's checks and set-up: the stage with ``calibration`` (free to fuse the
+    split it is fitted on) and the protocol's LCA 0 config."""
+    if not 0 < step < float("inf"):
+        raise LT3DError(f"calibrate: step must be a finite number > 0, got {step}")
+    stage = replace(stage, calibration=calibration, allow_calibration_overlap=True)
+    stage.check_inputs(lidar, evidence)
+    require_something_to_fit(lidar, gt)
+    return stage, replace(load_config(protocol), lca_levels=(0,), confusion=False)
+
+
 def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None,
                    bike_racks: Table | None = None, start: Calibration | None = None, step: float = 0.1,
                    max_steps: int = 50, protocol: str = "nuscenes-lt3d",
@@ -177,13 +189,8 @@ def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
     Returns:
         A calibration with method "coordinate" recording the split's samples.
     """
-    if not 0 < step < float("inf"):
-        raise LT3DError(f"calibrate: step must be a finite number > 0, got {step}")
     base = start or stage.active_calibration
-    stage = replace(stage, calibration=base, allow_calibration_overlap=True)
-    stage.check_inputs(lidar, evidence)
-    require_something_to_fit(lidar, gt)
-    cfg = replace(load_config(protocol), lca_levels=(0,), confusion=False)
+    stage, cfg = _search_setup(stage, base, lidar, evidence, gt, step, protocol)
     if cfg.taxonomy.name != base.taxonomy:
         raise LT3DError(f"calibrate: protocol '{protocol}' evaluates taxonomy '{cfg.taxonomy.name}' but the "
                         f"calibration is for '{base.taxonomy}'")
@@ -224,13 +231,8 @@ def fit_thresholds(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
     and evaluates that class. Returns ``calibration`` (default: the stage's) with
     ``lidar_thresholds`` set and the split's samples recorded.
     """
-    if not 0 < step < float("inf"):
-        raise LT3DError(f"calibrate: step must be a finite number > 0, got {step}")
     cal = calibration or stage.active_calibration
-    stage = replace(stage, calibration=cal, allow_calibration_overlap=True)
-    stage.check_inputs(lidar, evidence)
-    require_something_to_fit(lidar, gt)
-    cfg = replace(load_config(protocol), lca_levels=(0,), confusion=False)
+    stage, cfg = _search_setup(stage, cal, lidar, evidence, gt, step, protocol)
     thresholds = dict(stage.min_lidar_score_per_class)
     present = set(unique_strings(gt, "label")) & set(unique_strings(lidar, "label"))
     for cls in [c for c in cfg.class_names if c in present]:

@@ -184,17 +184,6 @@ def _resume(step: Step) -> str | None:
     return str(step.resume_from) if step.resume_from is not None else None
 
 
-def parse_slurm_extra(items: list[str] | None) -> dict[str, str]:
-    """``["account=lt3d", "qos=high"]`` -> {"account": "lt3d", "qos": "high"}."""
-    out = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise LT3DError(f"--slurm-extra takes key=value (an sbatch option), got '{item}'")
-        out[key.strip().replace("-", "_")] = value.strip()
-    return out
-
-
 def check_submitit() -> None:
     """Refuse a submitit launcher up front when submitit is not installed."""
     try:

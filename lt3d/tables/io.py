@@ -12,7 +12,6 @@ from lt3d.files import atomic_write_bytes
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table
 
-PARQUET_SUFFIXES = (".parquet", ".pq")
 
 
 def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False,
