@@ -157,6 +157,32 @@ WORLD = SynthConfig(scenes=2, samples_per_scene=4, sweeps=3, image_scale=0.1, ob
 FAST = ("--preset", "tiny", "--epochs", "2", "--samples-per-epoch", "4", "--batch-size", "2", "--workers", "0")
 
 
+# The toy study: one epoch of four samples per detector on a 3-scene world (tests/test_reproduce.py,
+# tests/test_study_launchers.py).
+TOY_STUDY = ("--scenes", "3", "--samples-per-scene", "3", "--epochs", "1", "--samples-per-epoch", "4",
+             "--batch-size", "2", "--workers", "0")
+
+
+@pytest.fixture(scope="session")
+def toy_study(tmp_path_factory):
+    """``reproduce`` at toy size with the local launcher, run once for the tests that read it:
+    (the study folder, what it printed on stdout)."""
+    import contextlib
+    import io
+
+    from lt3d.cli import main
+
+    out = tmp_path_factory.mktemp("toy") / "study"
+    printed, errors = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(errors):
+            main(["reproduce", "-o", str(out), *TOY_STUDY])
+    except SystemExit as exc:
+        if exc.code:
+            raise RuntimeError(f"the toy study failed: {errors.getvalue()[-3000:]}") from None
+    return out, printed.getvalue()
+
+
 @pytest.fixture(scope="session")
 def world(tmp_path_factory):
     root = tmp_path_factory.mktemp("detworld")

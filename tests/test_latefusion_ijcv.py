@@ -282,6 +282,7 @@ def test_cli_preset_and_stage_spec(tmp_path, run_cli):
     assert code != 0 and "compatible_labels are LiDAR>2D label pairs" in err and not (tmp_path / "bad.parquet").exists()
 
 
+@pytest.mark.slow
 def test_calibration_of_the_rule_on_one_split_guards_the_other(tmp_path):
     """c and the per-class LiDAR thresholds fitted on one split (as the release tuned them on the
     split it reports, here a held-out one): each fitted class's AP there is at least its start's; the

@@ -5,14 +5,13 @@ import json
 
 import pytest
 
+from conftest import TOY_STUDY
+
 
 @pytest.mark.slow
-def test_reproduce_runs_every_row_and_resumes(tmp_path, run_cli):
-    out = tmp_path / "study"
-    args = ("reproduce", "-o", out, "--scenes", 3, "--samples-per-scene", 3, "--epochs", 1, "--samples-per-epoch", 4,
-            "--batch-size", 2, "--workers", 0)
-    code, stdout, err = run_cli(*args)
-    assert code == 0, err
+def test_reproduce_runs_every_row_and_resumes(toy_study, run_cli):
+    out, stdout = toy_study
+    args = ("reproduce", "-o", out, *TOY_STUDY)
     rows = (out / "table.csv").read_text().splitlines()
     assert rows[0] == "method,Many_lca0,Many_lca1,Medium_lca0,Medium_lca1,Few_lca0,Few_lca1,All_lca0,All_lca1"
     names = [r.split(",")[0] for r in rows[1:]]

@@ -103,18 +103,34 @@ def test_reproduce_refuses_bad_launcher_options_before_any_work(tmp_path, run_cl
 
 
 @pytest.mark.slow
-def test_reproduce_with_local_jobs_gives_the_local_tables(tmp_path, run_cli):
-    toy = ("--scenes", 3, "--samples-per-scene", 3, "--epochs", 1, "--samples-per-epoch", 4, "--batch-size", 2,
-           "--workers", 0)
-    code, _, err = run_cli("reproduce", "-o", tmp_path / "local", *toy)
+def test_reproduce_with_local_jobs_gives_the_local_tables(tmp_path, run_cli, toy_study):
+    """A toy study with --launcher submitit-local --jobs 2 whose CenterPoint training fails (its
+    folder holds a last.pt that is a folder): the run stops naming that job and its log; with the
+    cause gone, a second run submits only what is missing and its tables equal the local launcher's
+    (``toy_study``: the same study with the local launcher)."""
+    from conftest import TOY_STUDY
+
+    local_study, _ = toy_study
+    jobs = ("reproduce", "-o", tmp_path / "jobs", *TOY_STUDY, "--launcher", "submitit-local", "--jobs", 2)
+    (tmp_path / "jobs" / "runs" / "centerpoint" / "last.pt").mkdir(parents=True)
+    code, _, err = run_cli(*jobs)
+    assert code == 1 and "1 job(s) failed: train-centerpoint (lt3d-fuse train centerpoint" in err, err
+    log = tmp_path / "jobs" / "jobs" / "train-centerpoint" / "log.txt"
+    assert f"log {log}" in err and "last.pt is a folder" in log.read_text()
+    assert not (tmp_path / "jobs" / "table.csv").exists()
+    (tmp_path / "jobs" / "runs" / "centerpoint" / "last.pt").rmdir()
+    code, _, err = run_cli(*jobs)
     assert code == 0, err
-    code, _, err = run_cli("reproduce", "-o", tmp_path / "jobs", *toy, "--launcher", "submitit-local", "--jobs", 2)
-    assert code == 0, err
-    local, jobs = (tmp_path / "local" / "table.csv").read_text(), (tmp_path / "jobs" / "table.csv").read_text()
-    assert local == jobs and len(local.splitlines()) == 13
+    local, mine = (local_study / "table.csv").read_text(), (tmp_path / "jobs" / "table.csv").read_text()
+    assert local == mine and len(local.splitlines()) == 13
     job_dirs = sorted(p.name for p in (tmp_path / "jobs" / "jobs").iterdir() if p.name != "submitit")
     assert len(job_dirs) == 6 + 10 and "train-centerpoint_hier" in job_dirs and "detect-fcos3d-val" in job_dirs
     for name in job_dirs:
         assert (tmp_path / "jobs" / "jobs" / name / "log.txt").stat().st_size > 0
     commands = (tmp_path / "jobs" / "commands.sh").read_text()
-    assert commands.count("# as a job (jobs/train-") == 6 and "lt3d-fuse eval " in commands
+    # The second run: one training ran as a job (five were done already in the batch, and all six
+    # are listed as done again by the steps that follow), then the ten detections.
+    assert commands.count("# as a job (jobs/train-") == 1 and "# as a job (jobs/train-centerpoint/)" in commands
+    assert commands.count("# done already: lt3d-fuse train ") == 5 + 6
+    assert commands.count("# as a job (jobs/detect-") == 10
+    assert "lt3d-fuse eval " in commands

@@ -70,10 +70,13 @@ class Study:
         self.log.write_text("#!/bin/sh\n# The commands `lt3d-fuse reproduce` ran, in order (this run).\nset -e\n"
                             + "\n".join(self.commands) + "\n")
 
-    def record_jobs(self, steps) -> None:
-        """Steps that ran as jobs: their command lines, marked so (each job's folder has its log)."""
+    def record_jobs(self, steps, submitted) -> None:
+        """A batch of job steps: those ``submitted`` marked as jobs (each job's folder has its log),
+        the others as done already."""
+        names = {step.name for step in submitted}
         for step in steps:
-            self.commands.append(f"# as a job (jobs/{step.name}/): {step.command_line}")
+            mark = f"as a job (jobs/{step.name}/)" if step.name in names else "done already"
+            self.commands.append(f"# {mark}: {step.command_line}")
         self.flush()
 
     def run(self, argv: list[str], done: Path | None, what: str) -> None:
@@ -589,12 +592,10 @@ def reproduce_command(
             outs = [output if seeds is None else output / f"seed{s}" for s in train_seeds]
             trainings = [st for s, out in zip(train_seeds, outs)
                          for st in _training_steps(world, out, preset, s, workers, train_extra)]
-            launch.run(trainings, "the trainings")
-            for step in trainings:
-                _mark_trained(step)
+            trained = launch.run(trainings, "the trainings", succeeded=_mark_trained)
             detections = [st for out in outs for st in _detection_steps(world, out, workers)]
-            launch.run(detections, "the detections")
-            study.record_jobs([*trainings, *detections])
+            detected = launch.run(detections, "the detections")
+            study.record_jobs([*trainings, *detections], [*trained, *detected])
         per_seed, details, scene_gaps = {}, {}, {}
         for train_seed in train_seeds:
             # One seed keeps the layout of a single study; several put each seed's runs in seed<N>/.

@@ -102,22 +102,29 @@ class JobsLauncher:
         return executor.map_array(run_step, [argv for _, argv, _ in todo], [log for _, _, log in todo],
                                   [_resume(step) for step, _, _ in todo])
 
-    def run(self, steps: list[Step], what: str) -> None:
-        """Run ``steps`` (a batch with no order among them) as jobs; raise if any fails."""
+    def run(self, steps: list[Step], what: str, succeeded: Callable[[Step], None] | None = None) -> list[Step]:
+        """Run ``steps`` (a batch with no order among them) as jobs; ``succeeded(step)`` for each
+        job that finished well (before any failure is raised, so that a re-run skips them); raise
+        if any failed. Returns the steps submitted (the others were done already)."""
         todo = self.prepare(steps)
         if not todo:
-            return
+            return []
         self.say(f"{what}: {len(todo)} job(s) submitted ({type(self).__name__})")
         jobs = self.submit(todo)
-        self.wait(todo, jobs)
+        self.wait(todo, jobs, succeeded)
+        return [step for step, _, _ in todo]
 
-    def wait(self, todo: list[tuple[Step, list[str], str]], jobs: list) -> None:
+    def wait(self, todo: list[tuple[Step, list[str], str]], jobs: list,
+             succeeded: Callable[[Step], None] | None = None) -> None:
         failed = []
         for (step, _, log), job in zip(todo, jobs):
             try:
                 job.result()
             except Exception as exc:  # a failed job: submitit's error holds the job's traceback
                 failed.append(f"{step.name} ({step.command_line}): {_why(str(exc))}; log {log}")
+                continue
+            if succeeded is not None:
+                succeeded(step)
         if failed:
             raise LT3DError(f"reproduce: {len(failed)} job(s) failed: " + " | ".join(failed))
 
