@@ -614,7 +614,8 @@ def reproduce_command(
             labels = {method: _label(method, ds) for method, ds in details.items()}
             md = _write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
             md += "\n" + _write_gap_table(output, per_seed, labels, scene_gaps)
-            md += "\n" + _seed_ensemble(study, output, gts, train_seeds)
+            if len(train_seeds) > 1:  # one seed (--seeds 0) has nothing to ensemble
+                md += "\n" + _seed_ensemble(study, output, gts, train_seeds)
     typer.echo(f"{REPORT} GT boxes per class (after the zero-point filter): "
                + ", ".join(f"{c} {n}" for c, n in counts.items()))
     thin = [c for c, n in counts.items() if n < MIN_VAL_BOXES]
