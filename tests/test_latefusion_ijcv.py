@@ -20,9 +20,8 @@ pytest.importorskip("lap", reason="the release's solver (lap) is a dev dependenc
 
 
 def rows_of(table, columns):
-    cols = {c: table.col(c) for c in columns}
-    return [{c: (v.item() if hasattr(v, "item") else v) for c, v in zip(columns, values)}
-            for values in zip(*cols.values())]
+    """The table's rows as dicts of those columns (pyarrow's own conversion, not lt3d's)."""
+    return table.data.select(list(columns)).to_pylist()
 
 
 def perturbed_world(seed: int, n_samples: int = 24):
@@ -277,6 +276,12 @@ def test_cli_preset_and_stage_spec(tmp_path, run_cli):
     code, _, err = run_cli("run", *args, "--pipeline", toml, "-o", tmp_path / "toml2.parquet")
     assert code == 0, err
     assert {r["keep_me"] for r in pq.read_table(tmp_path / "toml2.parquet").to_pylist()} & {0, 10} == {10}
+    # The same per-class threshold as text in a stage spec (class=score pairs, as radius_per_class).
+    code, _, err = run_cli("run", *args, "--stage", "latefusion:preset=lt3d-lf-ijcv,min_lidar_score_per_class=car=0.55",
+                           "-o", tmp_path / "text.parquet")
+    assert code == 0, err
+    assert pq.read_table(tmp_path / "text.parquet").column("score").to_pylist() == \
+        pq.read_table(tmp_path / "toml2.parquet").column("score").to_pylist()
     code, _, err = run_cli("run", *args, "--stage", "latefusion:preset=lt3d-lf-ijcv,compatible=adult",
                            "-o", tmp_path / "bad.parquet")
     assert code != 0 and "compatible_labels are LiDAR>2D label pairs" in err and not (tmp_path / "bad.parquet").exists()

@@ -261,9 +261,14 @@ def _training_steps(world: Path, out: Path, preset: str, seed: int, workers: int
         argv = ["train", detector, "--dataroot", world, "--split", "train", "-o", run, "--preset", preset, "--seed",
                 seed, "--workers", workers, *flags, *train_extra, *resume]
         steps.append(Step(tuple(map(str, argv)), run / "done.json", f"training {name} ({preset}, seed {seed})",
-                          f"{out.name}-train-{name}" if out.name.startswith("seed") else f"train-{name}",
-                          resume_from=run / "last.pt"))
+                          _job_name(out, f"train-{name}"), resume_from=run / "last.pt"))
     return steps
+
+
+def _job_name(out: Path, step: str) -> str:
+    """A step's job folder name: ``seed1-train-fcos3d`` in a seed's folder, ``train-fcos3d`` in a
+    single study's."""
+    return f"{out.name}-{step}" if out.name.startswith("seed") else step
 
 
 def _mark_trained(step) -> None:
@@ -285,9 +290,8 @@ def _detection_steps(world: Path, out: Path, workers: int) -> list:
             table = det / f"{name}_{split}.parquet"
             argv = ["detect", detector, "--checkpoint", out / "runs" / name / "last.pt", "--dataroot", world,
                     "--split", split, "-o", table, "--workers", workers]
-            prefix = f"{out.name}-" if out.name.startswith("seed") else ""
             steps.append(Step(tuple(map(str, argv)), table, f"detecting with {name} on {split}",
-                              f"{prefix}detect-{name}-{split}"))
+                              _job_name(out, f"detect-{name}-{split}")))
     return steps
 
 

@@ -15,7 +15,8 @@ from lt3d.errors import LT3DError, summarise_items
 from lt3d.eval.config import EvalConfig
 from lt3d.geometry import quat_to_matrix, quat_to_yaw
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import Table, column_codes, covered_samples, sensor_points, table_quaternions, unique_strings
+from lt3d.tables.table import (Table, column_codes, covered_samples, rank_in_group, sensor_points, table_quaternions,
+                              unique_strings)
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 
 
@@ -221,12 +222,7 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
         )
     if policy != "truncate":
         raise LT3DError(f"unknown max-boxes policy '{policy}' (error or truncate)")
-    score = pred.col("score").astype(np.float64)
-    order = np.lexsort((-score, inverse))  # by sample, then score descending (stable for ties)
-    rank = np.empty(len(order), np.int64)
-    starts = np.r_[0, np.cumsum(np.bincount(inverse, minlength=len(uniq)))[:-1]]
-    rank[order] = np.arange(len(order)) - starts[inverse[order]]
-    return pred.filter(rank < limit)
+    return pred.filter(rank_in_group(inverse, pred.col("score")) < limit)
 
 
 def ranking(located: _Located, keep: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from lt3d.fusion.filter import Filter
 from lt3d.fusion.latefusion import LateFusion
 from lt3d.fusion.rescore import Rescore
 from lt3d.fusion.stage import Pipeline
-from lt3d.options import load_radius_per_class
+from lt3d.options import load_radius_per_class, parse_class_values
 
 STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore, "latefusion": LateFusion}
 # Short CLI names -> dataclass fields.
@@ -34,12 +34,9 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 def _class_scores(stage_type: str, key: str, value: Any) -> dict[str, float]:
-    """``car:0.08|truck:0.06`` (text) or a TOML table -> {class: score}."""
+    """``car=0.08|truck=0.06`` (text, as radius_per_class is given) or a TOML table -> {class: score}."""
     if isinstance(value, str):
-        pairs = [item.partition(":") for item in _names(value)]
-        if any(not sep for _, sep, _ in pairs):
-            raise LT3DError(f"stage {stage_type}: {key} is class:score pairs (car:0.08|truck:0.06), got '{value}'")
-        value = {k: v for k, _, v in pairs}
+        return parse_class_values(value, f"stage {stage_type}: {key}")
     if not isinstance(value, dict):
         raise LT3DError(f"stage {stage_type}: {key} must map classes to scores, got {value!r}")
     try:

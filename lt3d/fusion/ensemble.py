@@ -38,7 +38,7 @@ from lt3d.bev_iou import nms_per_class, rotated_iou_bev
 from lt3d.errors import LT3DError
 from lt3d.fusion.stage import ComposableStage, Evidence, StageResult, StageSummary, check_lidar
 from lt3d.tables.schema import TableKind
-from lt3d.tables.table import Table, column_codes, table_from_columns
+from lt3d.tables.table import Table, column_codes, rank_in_group, table_from_columns
 
 METHODS = ("wbf", "nms", "soft-nms")
 SCORES = ("avg", "max", "box-and-model-avg", "absent-model-aware-avg")
@@ -127,8 +127,8 @@ class Ensemble(ComposableStage):
         out = _table(rows, pool, tables[0], pool["sample_names"])
         counts = {"fused": int(len(rows["score"])), "input": int(len(pool["score"]))}
         if self.max_per_sample is not None:
-            keep = _top_per_sample(column_codes(out, "sample_token", pool["sample_names"]),
-                                   out.col("score"), self.max_per_sample)
+            keep = rank_in_group(column_codes(out, "sample_token", pool["sample_names"]),
+                                 out.col("score")) < self.max_per_sample
             if not keep.all():
                 out = out.filter(keep)
                 counts["fused"], counts["capped"] = int(keep.sum()), int((~keep).sum())
@@ -300,13 +300,3 @@ def _table(rows: dict, pool: dict, like: Table, samples: list[str]) -> Table:
     return table_from_columns(cols, TableKind.BOXES3D, frame=like.frame, taxonomy=like.taxonomy,
                               provenance=like.provenance, samples=tuple(samples))
 
-
-def _top_per_sample(sample: np.ndarray, score: np.ndarray, cap: int) -> np.ndarray:
-    """(N,) the rows within each sample's ``cap`` highest scores (ties: the earlier row)."""
-    order = np.lexsort((-np.asarray(score, dtype=np.float64), sample))
-    s = sample[order]
-    start = np.r_[0, np.flatnonzero(s[1:] != s[:-1]) + 1]
-    rank = np.arange(len(s)) - np.repeat(start, np.diff(np.r_[start, len(s)]))
-    keep = np.zeros(len(s), bool)
-    keep[order[rank < cap]] = True
-    return keep

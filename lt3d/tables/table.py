@@ -367,6 +367,19 @@ def table_from_columns(
     return Table(data, kind, frame, taxonomy, provenance, samples, dict(extra or {}))
 
 
+def rank_in_group(group: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """(N,) each row's rank among the rows of its group by descending score (0: the highest; equal
+    scores: the earlier row first); ``group`` holds codes >= 0. ``rank < k`` keeps each group's k
+    top-scoring rows."""
+    group = np.asarray(group)
+    order = np.lexsort((-np.asarray(score, dtype=np.float64), group))  # by group, then score descending
+    counts = np.bincount(group, minlength=int(group.max()) + 1) if len(group) else np.zeros(0, np.int64)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order)) - starts[group[order]]
+    return rank
+
+
 def column_codes(table: Table, column: str, values: list[str] | tuple[str, ...]) -> np.ndarray:
     """(N,) int64 index of each row's string value in ``values`` (-1 if absent or null); Arrow-fast."""
     return string_codes(table.data.column(column), values)

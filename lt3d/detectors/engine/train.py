@@ -316,6 +316,19 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     progress = _Progress(request.progress and ctx.is_main, total_steps, step)
     scalars = ScalarLog(run_dir if ctx.is_main else None, request.log)
     start = time.time()
+
+    def checkpoint(rows: list[dict], paths: list[Path], **position) -> None:
+        """Rank 0: the steps' metrics appended, then the run's state at ``position`` (epoch, step,
+        and within an epoch its epoch_step) written to ``paths`` in order."""
+        _append_metrics(metrics_csv, rows)
+        scalars.steps(rows)
+        payload = {**meta, "model": (ema.model if ema else model).state_dict(), "optimizer": optimizer.state_dict(),
+                   "scheduler": scheduler.state_dict(), **position}
+        if ema:
+            payload["model_raw"] = model.state_dict()
+        for path in paths:
+            save_checkpoint(payload, path)
+
     try:
         for epoch in range(start_epoch, tcfg.epochs):
             dataset.epoch = epoch
@@ -360,27 +373,13 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 in_epoch = step - epoch * steps_per_epoch
                 if request.checkpoint_every and in_epoch % request.checkpoint_every == 0 and in_epoch < steps_per_epoch:
                     if ctx.is_main:  # mid-epoch: last.pt only, with how far into its epoch it is
-                        _append_metrics(metrics_csv, rows)
-                        scalars.steps(rows)
+                        checkpoint(rows, [last], epoch=epoch, step=step, epoch_step=in_epoch)
                         rows = []
-                        payload = {**meta, "model": (ema.model if ema else model).state_dict(),
-                                   "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                                   "epoch": epoch, "step": step, "epoch_step": in_epoch}
-                        if ema:
-                            payload["model_raw"] = model.state_dict()
-                        save_checkpoint(payload, last)
                     distributed.barrier(ctx)
             if ctx.is_main:
-                _append_metrics(metrics_csv, rows)
-                scalars.steps(rows)
-                payload = {**meta, "model": (ema.model if ema else model).state_dict(), "optimizer": optimizer.state_dict(),
-                           "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "step": step}
-                if ema:
-                    payload["model_raw"] = model.state_dict()
                 # last.pt first: an interrupt between the two writes still leaves the newest
                 # epoch resumable.
-                save_checkpoint(payload, last)
-                save_checkpoint(payload, run_dir / f"epoch_{epoch + 1}.pt")
+                checkpoint(rows, [last, run_dir / f"epoch_{epoch + 1}.pt"], epoch=epoch + 1, step=step)
                 if request.validation is not None and request.validation.due(epoch + 1, tcfg.epochs):
                     _validate(plugin.name, last, run_dir, epoch + 1, step, request, scalars)
             distributed.barrier(ctx)
