@@ -44,7 +44,7 @@ def test_local_jobs_report_failures_and_a_rerun_submits_only_what_is_missing(tmp
     # The missing input appears; a second run submits only the failed step, which now completes.
     a_table(tmp_path / "missing.parquet")
     (jobs / "good" / "log.txt").unlink()
-    assert [s.name for s, _, _ in launcher.prepare([good, bad])] == ["bad"]
+    assert [s.name for s in launcher.prepare([good, bad])] == ["bad"]
     launcher.run([good, bad], "the batch")
     assert bad.done.exists() and not (jobs / "good" / "log.txt").exists()
     assert json.loads(bad.done.read_text())  # a results JSON

@@ -323,28 +323,33 @@ def calibrate_command(
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
     evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy, image_map)
     gt_dir = read_gt_dir(gt)
-    lines = []
+    lines: list[str] = []
+    classes: set[str] = set()  # the classes something was fitted for
+
+    def note(cls: str, text: str) -> None:
+        classes.add(cls)
+        lines.append(f"  {cls:22s} {text}")
+
     split = Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras)
     if method is CalibrationMethod.platt:
         fitted = fit_platt(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.gt2d, gt_dir.bike_racks)
         for cls, cal in fitted.classes.items():
             if cal.platt_2d or cal.platt_3d:
                 fmt = lambda c: "-" if c is None else f"{c[0]:.2f}*logit+{c[1]:.2f}"  # noqa: E731
-                lines.append(f"  {cls:22s} 2D {fmt(cal.platt_2d):>18s}  3D {fmt(cal.platt_3d):>18s}  p {cal.p:.3f}")
+                note(cls, f"2D {fmt(cal.platt_2d):>18s}  3D {fmt(cal.platt_3d):>18s}  p {cal.p:.3f}")
         what = "Platt coefficients fitted"
     else:
         fitted = fit_coordinate(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.bike_racks, step=step,
-                                progress=lambda cls, c0, c1: lines.append(f"  {cls:22s} c {c0:.2f} -> {c1:.2f}"))
+                                progress=lambda cls, c0, c1: note(cls, f"c {c0:.2f} -> {c1:.2f}"))
         what = "c fitted"
     if stage.min_lidar_score_per_class:  # the rule has per-class LiDAR thresholds: fitted with c
         fitted = fit_thresholds(dataclasses.replace(stage, calibration=fitted), lidar_table, split, gt_dir.gt,
                                 gt_dir.frames, gt_dir.bike_racks, step=threshold_step,
-                                progress=lambda cls, t0, t1: lines.append(f"  {cls:22s} LiDAR threshold {t0:.2f} -> {t1:.2f}"))
+                                progress=lambda cls, t0, t1: note(cls, f"LiDAR threshold {t0:.2f} -> {t1:.2f}"))
         what += " and LiDAR thresholds"
     write_text(output, json.dumps(fitted.to_json(), indent=1))
     if not quiet:
         typer.echo("\n".join(lines))
-    classes = {line.split()[0] for line in lines}
     typer.echo(f"wrote {output}: {what} for {len(classes)} class(es) on {len(fitted.samples)} samples "
                f"(sha256 {fitted.samples_sha256[:12]}...)")
 

@@ -47,7 +47,7 @@ rank) and counts the box as ``rule_overflow``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
@@ -99,11 +99,6 @@ def overlap_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
     ioa_b = np.where(area_b[None, :] > 0, inter / np.where(area_b > 0, area_b, 1.0)[None, :], 0.0)
     return iou, ioa_b
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N,4) x (M,4) axis-aligned boxes (x1, y1, x2, y2) -> (N,M) IoU."""
-    return overlap_matrices(a, b)[0]
 
 
 def centre_inside(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
@@ -292,9 +287,9 @@ class LateFusion(ComposableStage):
         params["calibration"] = self.active_calibration.summary()
         return params
 
-    def candidates(self, lidar: Table, classes: list[str]) -> tuple[np.ndarray, np.ndarray]:
-        """(N,) kept rows (above their class's threshold, or rescue candidates) and (N,) rescue rows."""
-        code = column_codes(lidar, "label", classes)
+    def candidates(self, lidar: Table, code: np.ndarray, classes: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) kept rows (above their class's threshold, or rescue candidates) and (N,) rescue rows;
+        ``code``: each row's label code into ``classes`` (-1: none of them)."""
         threshold = np.array([self.min_lidar_score_per_class.get(c, self.min_lidar_score) for c in classes] + [np.inf])
         score = lidar.col("score").astype(np.float64)
         base = score > threshold[code]  # code -1 (not a class) -> inf: never a candidate
@@ -303,7 +298,8 @@ class LateFusion(ComposableStage):
         return base | rescue, rescue
 
     def pair_gain(self, proj: np.ndarray, det_box: np.ndarray, compatible: np.ndarray) -> np.ndarray:
-        """(P,D) the assignment gain of each (projected box, 2D box) pair (<= 0: not a match)."""
+        """(P,D) the assignment gain of each (projected box, 2D box) pair (<= 0: not a match);
+        ``compatible`` (P,D) is read by the class modes only (None in ``iou`` mode)."""
         iou, ioa = overlap_matrices(proj, det_box)
         if self.match_mode != "class_relaxed":
             ok = iou > self.iou_threshold
@@ -354,7 +350,8 @@ class LateFusion(ComposableStage):
         check_frames_by_geometry(self.name, lidar, evidence.cameras, rig)
         cal = self.active_calibration
         classes = list(load_taxonomy(cal.taxonomy).classes)
-        kept, rescue = self.candidates(lidar, classes)
+        box_label = column_codes(lidar, "label", classes)
+        kept, rescue = self.candidates(lidar, box_label, classes)
         rows = np.flatnonzero(kept)
         center, lwh, quat = box_arrays(lidar)
         sample = np.full(len(lidar), -1, np.int64)
@@ -374,7 +371,6 @@ class LateFusion(ComposableStage):
         det_box = np.stack([b2.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], 1).reshape(-1, 4)
         det_score = b2.col("score").astype(np.float64)
         det_label = column_codes(b2, "label", classes)
-        box_label = column_codes(lidar, "label", classes)
         compatible = np.eye(len(classes), dtype=bool)
         for a, b in self.compatible_labels:
             compatible[classes.index(a), classes.index(b)] = True
@@ -390,7 +386,8 @@ class LateFusion(ComposableStage):
                 continue
             pairs = pair_order[lo:hi]
             dets = det_order[d_lo:d_hi]
-            pair_compatible = compatible[np.ix_(box_label[box_index[pairs]], det_label[dets])]
+            pair_compatible = (compatible[np.ix_(box_label[box_index[pairs]], det_label[dets])]
+                               if self.match_mode != "iou" else None)
             r, c = assign_by_gain(self.pair_gain(proj[pairs], det_box[dets], pair_compatible))
             out_box.append(box_index[pairs[r]])
             out_cam.append(np.full(len(r), k, np.int64))

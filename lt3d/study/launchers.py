@@ -84,23 +84,25 @@ class JobsLauncher:
     def executor(self):  # pragma: no cover - each subclass makes its own
         raise NotImplementedError
 
-    def prepare(self, steps: list[Step]) -> list[tuple[Step, list[str], str]]:
-        """The steps to submit (their outputs missing), each with its argv and log path, their job
-        folders written (``command.sh``)."""
-        todo = []
-        for step in steps:
-            if step.done.exists():
-                continue
-            job_dir = self.folder / step.name
-            job_dir.mkdir(parents=True, exist_ok=True)
-            (job_dir / "command.sh").write_text(f"#!/bin/sh\n{step.command_line}\n")
-            todo.append((step, [str(a) for a in step.argv], str(job_dir / "log.txt")))
+    def log(self, step: Step) -> Path:
+        """The job's output, in its folder."""
+        return self.folder / step.name / "log.txt"
+
+    def prepare(self, steps: list[Step]) -> list[Step]:
+        """The steps to submit (their outputs missing), their job folders written (``command.sh``)."""
+        todo = [step for step in steps if not step.done.exists()]
+        for step in todo:
+            self.log(step).parent.mkdir(parents=True, exist_ok=True)
+            (self.folder / step.name / "command.sh").write_text(f"#!/bin/sh\n{step.command_line}\n")
         return todo
 
-    def submit(self, todo: list[tuple[Step, list[str], str]]) -> list:
+    def job_args(self, step: Step) -> tuple[list[str], str, str | None]:
+        """``run_step``'s arguments for ``step``."""
+        return list(step.argv), str(self.log(step)), str(step.resume_from) if step.resume_from is not None else None
+
+    def submit(self, todo: list[Step]) -> list:
         executor = self.executor()
-        return executor.map_array(run_step, [argv for _, argv, _ in todo], [log for _, _, log in todo],
-                                  [_resume(step) for step, _, _ in todo])
+        return executor.map_array(run_step, *zip(*(self.job_args(step) for step in todo)))
 
     def run(self, steps: list[Step], what: str, succeeded: Callable[[Step], None] | None = None) -> list[Step]:
         """Run ``steps`` (a batch with no order among them) as jobs; ``succeeded(step)`` for each
@@ -110,18 +112,16 @@ class JobsLauncher:
         if not todo:
             return []
         self.say(f"{what}: {len(todo)} job(s) submitted ({type(self).__name__})")
-        jobs = self.submit(todo)
-        self.wait(todo, jobs, succeeded)
-        return [step for step, _, _ in todo]
+        self.wait(todo, self.submit(todo), succeeded)
+        return todo
 
-    def wait(self, todo: list[tuple[Step, list[str], str]], jobs: list,
-             succeeded: Callable[[Step], None] | None = None) -> None:
+    def wait(self, todo: list[Step], jobs: list, succeeded: Callable[[Step], None] | None = None) -> None:
         failed = []
-        for (step, _, log), job in zip(todo, jobs):
+        for step, job in zip(todo, jobs):
             try:
                 job.result()
             except Exception as exc:  # a failed job: submitit's error holds the job's traceback
-                failed.append(f"{step.name} ({step.command_line}): {_why(str(exc))}; log {log}")
+                failed.append(f"{step.name} ({step.command_line}): {_why(str(exc))}; log {self.log(step)}")
                 continue
             if succeeded is not None:
                 succeeded(step)
@@ -145,15 +145,14 @@ class LocalJobsLauncher(JobsLauncher):
         executor.update_parameters(timeout_min=7 * 24 * 60)
         return executor
 
-    def submit(self, todo: list[tuple[Step, list[str], str]]) -> list:
+    def submit(self, todo: list[Step]) -> list:
         # The local executor starts every job it is given at once: hand them over ``jobs`` at a time.
         executor = self.executor()
         jobs: list = []
         pending = list(todo)
         while pending or any(not j.done() for j in jobs):
             while pending and sum(not j.done() for j in jobs) < self.jobs:
-                step, argv, log = pending.pop(0)
-                jobs.append(executor.submit(run_step, argv, log, _resume(step)))
+                jobs.append(executor.submit(run_step, *self.job_args(pending.pop(0))))
             time.sleep(0.5)
         return jobs
 
@@ -185,10 +184,6 @@ def _why(message: str) -> str:
             return "exit status " + line.split("exit status ", 1)[1].split(";")[0].strip()
     lines = [line.strip() for line in message.splitlines() if line.strip()]
     return lines[-1] if lines else "failed"
-
-
-def _resume(step: Step) -> str | None:
-    return str(step.resume_from) if step.resume_from is not None else None
 
 
 def check_submitit() -> None:
