@@ -118,6 +118,30 @@ def test_two_nodes_through_c10d_rendezvous(world, tmp_path):
     assert result["world_size"] == 2 and result["max_rel_diff"] < 1e-9, result
 
 
+def test_a_restarted_attempt_never_meets_in_the_previous_attempts_keys():
+    """torchrun keeps its agent's store over restarts (pytorch/pytorch#135712): a second attempt
+    whose rank 0 is slow read rank 0's first-attempt address from it and hung or failed
+    ("Connection refused", as in a CI run of the elastic test below). Here a store outlives two
+    fake attempts as torchrun's does; in the second, rank 0 joins 5 s after rank 1. Both attempts
+    all-reduce. (By hand, with the keys shared between attempts, the second attempt hung past
+    300 s.)"""
+    import torch.distributed as dist
+
+    agent = dist.TCPStore("127.0.0.1", 0, is_master=True, wait_for_workers=False)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WORLD_SIZE": "2", "GROUP_WORLD_SIZE": "1",
+           "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(agent.port), "TORCHELASTIC_USE_AGENT_STORE": "True",
+           "TORCHELASTIC_MAX_RESTARTS": "1"}
+    for attempt, rank0_delay_s in ((0, 0), (1, 5)):
+        procs = [subprocess.Popen([sys.executable, str(Path(__file__).with_name("attempt_store_check.py")),
+                                   str(rank0_delay_s)],
+                                  env={**env, "RANK": str(r), "LOCAL_RANK": str(r),
+                                       "TORCHELASTIC_RESTART_COUNT": str(attempt)},
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for r in range(2)]
+        logs = [p.communicate(timeout=120)[0] for p in procs]
+        assert [p.returncode for p in procs] == [0, 0], (attempt, logs)
+        assert all(log.strip().endswith("sum 2") for log in logs), (attempt, logs)
+
+
 def test_elastic_restart_after_a_lost_worker_resumes_the_run(world, tmp_path):
     """torchrun --max-restarts 1: one worker is killed (SIGKILL, a lost node) after the first
     mid-epoch checkpoint; torchrun restarts the group, which resumes from last.pt (the restart is

@@ -7,6 +7,7 @@ we initialise gloo on CPU and nccl on CUDA. Outside torchrun everything degrades
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -34,11 +35,44 @@ def setup(device: str) -> Dist:
     if world <= 1:
         return Dist()
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+        backend = "nccl" if device.startswith("cuda") else "gloo"
+        store = attempt_store(world)
+        if store is None:
+            dist.init_process_group(backend)
+        else:
+            dist.init_process_group(backend, store=store, rank=int(os.environ["RANK"]), world_size=world)
     local = int(os.environ.get("LOCAL_RANK", "0"))
     if device.startswith("cuda"):
         torch.cuda.set_device(local)
     return Dist(dist.get_rank(), dist.get_world_size(), local)
+
+
+def attempt_store(world_size: int) -> dist.Store | None:
+    """The store this attempt of a torchrun group meets in; None for torch's own ``env://``.
+
+    torchrun's c10d rendezvous lends its agent's TCPStore to the workers and keeps it over
+    restarts, so without a prefix a restarted group can read the addresses its previous attempt
+    published and hang or fail to connect (gloo: "Connection refused"; nccl: a wrong port), as in
+    pytorch/pytorch#135712. On one node every worker of an attempt has the same
+    ``TORCHELASTIC_RESTART_COUNT``, which names the attempt's keys. Over several nodes the
+    agents count restarts apart, so that count cannot name them: rank 0 says to launch with
+    ``TORCH_DISABLE_SHARE_RDZV_TCP_STORE=1`` (each attempt then gets a store of its own).
+    """
+    if os.environ.get("TORCHELASTIC_USE_AGENT_STORE") != "True":
+        return None
+    if int(os.environ.get("TORCHELASTIC_MAX_RESTARTS", "0") or 0) == 0:
+        return None
+    if int(os.environ.get("GROUP_WORLD_SIZE", "1") or 1) > 1:
+        if os.environ.get("RANK") == "0" and os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") == "0":
+            print("lt3d: torchrun --max-restarts over several nodes: launch with TORCH_DISABLE_SHARE_RDZV_TCP_STORE=1 "
+                  "so that a restarted group cannot meet in its previous attempt's keys (pytorch/pytorch#135712)",
+                  file=sys.stderr)
+        return None
+    from torch.distributed.constants import default_pg_timeout
+
+    agent = dist.TCPStore(os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), world_size,
+                          is_master=False, timeout=default_pg_timeout)
+    return dist.PrefixStore(f"lt3d/attempt_{os.environ.get('TORCHELASTIC_RESTART_COUNT', '0')}", agent)
 
 
 def count_mean(ctx: Dist):
