@@ -27,7 +27,8 @@ from lt3d.errors import LT3DError
 __version__ = "0.1.0"
 
 if TYPE_CHECKING:  # what editors and type checkers see; at run time the names load lazily (below)
-    from lt3d.convert.formats import read_table as read_table, write_table as write_table
+    from lt3d.convert.formats import read_table as read_table
+    from lt3d.convert.formats import write_table as write_table
     from lt3d.eval.compare import compare as compare
     from lt3d.eval.config import load_config as load_config
     from lt3d.eval.evaluate import evaluate as evaluate
@@ -37,12 +38,15 @@ if TYPE_CHECKING:  # what editors and type checkers see; at run time the names l
     from lt3d.fusion.filter import Filter as Filter
     from lt3d.fusion.latefusion import LateFusion as LateFusion
     from lt3d.fusion.rescore import Rescore as Rescore
-    from lt3d.fusion.stage import Evidence as Evidence, Pipeline as Pipeline
+    from lt3d.fusion.stage import Evidence as Evidence
+    from lt3d.fusion.stage import Pipeline as Pipeline
     from lt3d.fusion.sweep import sweep_radii as sweep_radii
     from lt3d.sim.detectors import example_tables as example_tables
-    from lt3d.tables.gt_dir import read_gt_dir as read_gt
-    from lt3d.tables.io import read_parquet as read_parquet, write_parquet as write_parquet
-    from lt3d.tables.schema import Frame as Frame, TableKind as TableKind
+    from lt3d.tables.gt_dir import read_gt_dir as read_gt  # noqa: F401  (in __all__ through _LAZY)
+    from lt3d.tables.io import read_parquet as read_parquet
+    from lt3d.tables.io import write_parquet as write_parquet
+    from lt3d.tables.schema import Frame as Frame
+    from lt3d.tables.schema import TableKind as TableKind
     from lt3d.tables.table import Table as Table
     from lt3d.taxonomy import load_taxonomy as load_taxonomy
 

@@ -68,7 +68,8 @@ def _overlap_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray
     ra = 0.5 * np.hypot(a[:, 2], a[:, 3])
     rb = 0.5 * np.hypot(b[:, 2], b[:, 3])
     dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-    return np.nonzero(dist < ra[:, None] + rb[None, :])
+    rows, cols = np.nonzero(dist < ra[:, None] + rb[None, :])
+    return rows, cols
 
 
 def _pair_iou(a: np.ndarray, b: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
@@ -101,7 +102,8 @@ def rotated_iou_bev(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _greedy(order_len: int, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
     """Greedy suppression over positions 0..order_len-1 (best first): position ib is suppressed by
-    ia < ib when the pair (ia, ib) is listed and ia survives. Returns the surviving positions."""
+    ia < ib when the pair (ia, ib) is listed and ia survives. Returns the surviving positions.
+    """
     suppressed = np.zeros(order_len, dtype=bool)
     # The pairs grouped by their better box: one slice of victims per position.
     by_first = np.argsort(ia, kind="stable")
@@ -109,7 +111,7 @@ def _greedy(order_len: int, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
     starts = np.searchsorted(ia, np.arange(order_len + 1))
     for i in np.flatnonzero(starts[1:] > starts[:-1]):  # the positions with victims, best first
         if not suppressed[i]:
-            suppressed[ib[starts[i]:starts[i + 1]]] = True
+            suppressed[ib[starts[i] : starts[i + 1]]] = True
     return np.flatnonzero(~suppressed)
 
 
@@ -137,7 +139,8 @@ def nms_per_class(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, iou
 
 def axis_snapped_rects(boxes: np.ndarray) -> np.ndarray:
     """(N,5) BEV boxes -> (N,4) axis-aligned rectangles (x0, y0, x1, y1) after snapping each yaw
-    to the nearest axis (0 or pi/2), as SECOND's and mmdet3d's anchor assigners do."""
+    to the nearest axis (0 or pi/2), as SECOND's and mmdet3d's anchor assigners do.
+    """
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     yaw = np.abs(np.mod(boxes[:, 4] + np.pi / 2, np.pi) - np.pi / 2)  # in [0, pi/2]
     swap = yaw > np.pi / 4
@@ -154,4 +157,3 @@ def rect_iou(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
     area_a = (pa[..., 2] - pa[..., 0]) * (pa[..., 3] - pa[..., 1])
     area_b = (pb[..., 2] - pb[..., 0]) * (pb[..., 3] - pb[..., 1])
     return inter / np.maximum(area_a + area_b - inter, 1e-12)
-

@@ -14,7 +14,8 @@ class LT3DError(Exception):
 
 class LT3DWarning(UserWarning):
     """Something a result must be read with (boxes a stage could not use, ...). The CLI prints it
-    once as ``warning: ...``; in Python it is a warning of this class (``warnings`` filters apply)."""
+    once as ``warning: ...``; in Python it is a warning of this class (``warnings`` filters apply).
+    """
 
 
 def warn(message: str) -> None:
@@ -43,7 +44,8 @@ PARAMETER_FLAGS: dict[str, str] = {
 def advice_for_command(message: str, options: set[str]) -> str:
     """``message`` with each parameter advice turned into the command's flag, and every piece of
     advice naming a flag the command does not have (``options``: its option strings) left out:
-    a user is never told to pass an option the command lacks."""
+    a user is never told to pass an option the command lacks.
+    """
     import re
 
     for phrase, flag in PARAMETER_FLAGS.items():

@@ -29,7 +29,8 @@ def file_sha256(path: str | Path) -> str:
 
 def input_records(inputs: dict[str, str | Path | None]) -> dict[str, dict[str, str]]:
     """``{role: {"path", "sha256"}}`` for each given input file (a folder: its path only), for a
-    command's provenance entry: which files, exactly, an output was made from."""
+    command's provenance entry: which files, exactly, an output was made from.
+    """
     out = {}
     for role, path in inputs.items():
         if path is None:
@@ -44,7 +45,8 @@ def input_records(inputs: dict[str, str | Path | None]) -> dict[str, dict[str, s
 def check_file_output(output: str | Path, inputs: list, overwrite: bool, flag: str = "--overwrite") -> None:
     """The output rules of every command that writes one file, checked before any work: never over
     one of its ``inputs``, a folder where a file is asked for is refused, and an existing file is
-    replaced only with ``overwrite`` (``flag`` names the option in the message)."""
+    replaced only with ``overwrite`` (``flag`` names the option in the message).
+    """
     path = Path(output)
     if path.is_dir():
         raise LT3DError(f"cannot write {output}: it is an existing folder; give the output file's path")
@@ -56,19 +58,23 @@ def check_report_folder(output: str | Path, overwrite: bool, flag: str = "--over
     """The output rule of a report command (eval, eval2d, sweep, compare): a folder that holds
     anything is refused unless ``overwrite``; then the report's files replace their namesakes and
     everything else in the folder stays (``atomic_output_dir``). A file where the folder should
-    be is refused."""
+    be is refused.
+    """
     path = Path(output)
     if path.exists() and not path.is_dir():
         raise LT3DError(f"{output}: exists and is not a folder")
     if path.is_dir() and any(path.iterdir()) and not overwrite:
-        raise LT3DError(f"{output}: the folder is not empty; pass {flag} to replace the report's files in it, "
-                        "or choose another folder")
+        raise LT3DError(
+            f"{output}: the folder is not empty; pass {flag} to replace the report's files in it, "
+            "or choose another folder"
+        )
 
 
 def refuse_existing_output(output: str | Path, overwrite: bool, flag: str = "--overwrite") -> None:
     """An output file that already exists is refused unless ``overwrite``: a rerun with other
-    settings must not silently replace an earlier result. (A folder where a file is asked for is
-    the writer's error to name.)"""
+    settings must not silently replace an earlier result. A folder where a file is asked for is
+    the writer's error to name.
+    """
     if not overwrite and Path(output).is_file():
         raise LT3DError(f"{output} already exists; pass {flag} to replace it, or choose another output")
 
@@ -83,7 +89,8 @@ def refuse_overwriting_inputs(output: str | Path, inputs: list[str | Path]) -> N
 
 def _make_parents(path: Path) -> Path | None:
     """Create ``path``'s missing parent folders; return the topmost one created (removed again if
-    the write fails, so that a failed command leaves nothing behind), or None."""
+    the write fails, so that a failed command leaves nothing behind), or None.
+    """
     created = None
     for parent in path.parents:
         if parent.exists():
@@ -95,7 +102,8 @@ def _make_parents(path: Path) -> Path | None:
 
 def write_error(path: Path, exc: OSError) -> LT3DError:
     """One line naming the output path and the cause of a filesystem failure (read-only folder,
-    full disk, a folder where a file is expected, a file where a folder is needed)."""
+    full disk, a folder where a file is expected, a file where a folder is needed).
+    """
     if isinstance(exc, IsADirectoryError) and path.is_dir():
         return LT3DError(f"cannot write {path}: it is an existing folder (give a file path)")
     blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
@@ -108,7 +116,8 @@ def write_error(path: Path, exc: OSError) -> LT3DError:
 def _removed_on_failure(path: Path, tmp_suffix: str, make_tmp):
     """The shared core of the atomic writers: create missing parents and a temporary sibling, yield
     it, and on any failure or interruption remove the temporary and the parents created; an
-    OSError becomes an LT3DError naming ``path``."""
+    OSError becomes an LT3DError naming ``path``.
+    """
     try:
         created = _make_parents(path)
     except OSError as exc:
@@ -137,7 +146,8 @@ def _removed_on_failure(path: Path, tmp_suffix: str, make_tmp):
 
 def _concerns_output(exc: OSError, path: Path) -> bool:
     """Whether a filesystem error came from writing ``path`` (or its temporary), rather than from
-    reading some input inside the ``with`` block (that error keeps its own file name)."""
+    reading some input inside the ``with`` block (that error keeps its own file name).
+    """
     names = [str(n) for n in (exc.filename, exc.filename2) if n]
     targets = [str(path), *(str(p) for p in path.parents)]
     tmp_prefix = str(path.parent / f".{path.name}.")
@@ -152,14 +162,16 @@ def _mkstemp_path(**kwargs) -> str:
 
 def umask_mode(directory: bool = False) -> int:
     """The mode ``open``/``mkdir`` would give a new file (0o666) or folder (0o777) under the
-    process umask: mkstemp/mkdtemp create 0600/0700, and a rename keeps the temporary's mode."""
+    process umask: mkstemp/mkdtemp create 0600/0700, and a rename keeps the temporary's mode.
+    """
     return (0o777 if directory else 0o666) & ~_process_umask()
 
 
 def _process_umask() -> int:
     """The process umask, read without changing it where the OS reports it (Linux's
     /proc/self/status): setting it to learn it (``os.umask``) is visible to other threads for a
-    moment, and a file they create then would get mode 0666."""
+    moment, and a file they create then would get mode 0666.
+    """
     try:
         with open("/proc/self/status") as fh:
             for line in fh:
@@ -175,7 +187,8 @@ def _process_umask() -> int:
 def atomic_write_bytes(path: str | Path, write, *, tmp_suffix: str = ".tmp") -> None:
     """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file, and a
     failure (LT3DError naming ``path`` for filesystem errors) leaves nothing behind. ``tmp_suffix``
-    is for writers that insist on an extension (``np.savez``)."""
+    is for writers that insist on an extension (``np.savez``).
+    """
     path = Path(path)
     with _removed_on_failure(path, tmp_suffix, _mkstemp_path) as tmp:
         write(tmp)
@@ -189,7 +202,8 @@ def atomic_write_bytes(path: str | Path, write, *, tmp_suffix: str = ".tmp") -> 
 def atomic_output_dir(path: str | Path):
     """Yield a temporary sibling folder to write a multi-file output into; on success its files
     replace the same names in ``path`` (or it becomes ``path``), on any failure or interruption it
-    is removed. Readers never see half a report."""
+    is removed. Readers never see half a report.
+    """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise LT3DError(f"cannot write {path}: it exists and is not a folder")
@@ -206,7 +220,8 @@ def atomic_output_dir(path: str | Path):
 
 def _merge_into(src: Path, dst: Path) -> None:
     """Move ``src``'s files onto their namesakes under ``dst``, folder by folder: a subfolder of
-    ``dst`` (a report's ``plots/``) keeps the files that are not the new output's."""
+    ``dst`` (a report's ``plots/``) keeps the files that are not the new output's.
+    """
     for entry in src.iterdir():
         target = dst / entry.name
         if entry.is_dir() and not entry.is_symlink():
@@ -232,7 +247,8 @@ def write_text(path: str | Path, text: str) -> None:
 def removed_on_failure(folder: str | Path):
     """A multi-step command's output folder: if the block fails or is interrupted, what it wrote is
     removed (the folder itself too when the block created it), so a re-run is not blocked by
-    half an output. The folder must be new or empty on entry."""
+    half an output. The folder must be new or empty on entry.
+    """
     folder = Path(folder)
     existed = folder.exists()
     try:

@@ -87,13 +87,12 @@ def points_in_boxes(points: np.ndarray, center: np.ndarray, lwh: np.ndarray, yaw
     local_x = c * rel[..., 0] + s * rel[..., 1]
     local_y = -s * rel[..., 0] + c * rel[..., 1]
     half = np.asarray(lwh, dtype=np.float64).reshape(-1, 3)[None] / 2
-    return (
-        (np.abs(local_x) <= half[..., 0]) & (np.abs(local_y) <= half[..., 1]) & (np.abs(rel[..., 2]) <= half[..., 2])
-    )
+    return (np.abs(local_x) <= half[..., 0]) & (np.abs(local_y) <= half[..., 1]) & (np.abs(rel[..., 2]) <= half[..., 2])
 
 
-def points_in_boxes_pairs(points: np.ndarray, center: np.ndarray, lwh: np.ndarray,
-                          yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def points_in_boxes_pairs(
+    points: np.ndarray, center: np.ndarray, lwh: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The (point, box) pairs of ``points_in_boxes`` without its (P,N) matrix.
 
     Returns (point_index, box_index), int64, ordered by box and then point. Equal to
@@ -114,12 +113,15 @@ def points_in_boxes_pairs(points: np.ndarray, center: np.ndarray, lwh: np.ndarra
     cos, sin = np.cos(yaw), np.sin(yaw)  # vectorised, as ``points_in_boxes`` computes them
     point_parts, box_parts = [], []
     for j in range(len(center)):
-        cand = np.sort(by_x[lo[j]:hi[j]])
+        cand = np.sort(by_x[lo[j] : hi[j]])
         # The same arithmetic as ``points_in_boxes`` on these rows, so the two agree bit for bit.
         rel = points[cand] - center[j]
         c, s = cos[j], sin[j]
-        inside = ((np.abs(c * rel[:, 0] + s * rel[:, 1]) <= lwh[j, 0] / 2)
-                  & (np.abs(-s * rel[:, 0] + c * rel[:, 1]) <= lwh[j, 1] / 2) & (np.abs(rel[:, 2]) <= lwh[j, 2] / 2))
+        inside = (
+            (np.abs(c * rel[:, 0] + s * rel[:, 1]) <= lwh[j, 0] / 2)
+            & (np.abs(-s * rel[:, 0] + c * rel[:, 1]) <= lwh[j, 1] / 2)
+            & (np.abs(rel[:, 2]) <= lwh[j, 2] / 2)
+        )
         point_parts.append(cand[inside])
         box_parts.append(np.full(int(inside.sum()), j, dtype=np.int64))
     if not point_parts:

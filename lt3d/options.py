@@ -48,17 +48,21 @@ def load_radius_per_class(value: Any) -> dict[str, float]:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise LT3DError(f"{text}: not a readable radius JSON ({exc})") from None
         spec = spec.get("radius_per_class_m", spec) if isinstance(spec, dict) else spec
-        if not isinstance(spec, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                 for v in spec.values()):
-            raise LT3DError(f"{text}: a radius JSON maps class names to metres "
-                            '({"radius_per_class_m": {"car": 4, ...}} or {"car": 4, ...})')
+        if not isinstance(spec, dict) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec.values()
+        ):
+            raise LT3DError(
+                f"{text}: a radius JSON maps class names to metres "
+                '({"radius_per_class_m": {"car": 4, ...}} or {"car": 4, ...})'
+            )
         return {str(k): float(v) for k, v in spec.items()}
     return parse_class_values(text, "radius per class (class=metres pairs or a JSON file)")
 
 
 def check_ranges(values: dict[str, tuple[int | None, int]]) -> None:
     """``{"--flag": (value, minimum)}``: each given integer option at least its minimum, else one
-    line naming the flag (None: not given, the preset's value stands)."""
+    line naming the flag (None: not given, the preset's value stands).
+    """
     for flag, (value, minimum) in values.items():
         if value is not None and value < minimum:
             raise LT3DError(f"{flag} must be >= {minimum}, got {value}")
@@ -69,7 +73,8 @@ MAX_SEED = 2**63  # numpy and torch take seeds below this
 
 def check_seeds(values: dict[str, int | None]) -> None:
     """``{"--flag": seed}``: each given seed a whole number in 0 .. 2^63 - 1, checked before any
-    work (torch raised "Overflow when unpacking long long" after the world was generated)."""
+    work (torch raised "Overflow when unpacking long long" after the world was generated).
+    """
     for flag, value in values.items():
         if value is not None and not 0 <= value < MAX_SEED:
             raise LT3DError(f"{flag} must be a whole number in 0 .. 2^63-1, got {value}")

@@ -23,13 +23,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 # The commands that only read, check, fuse, evaluate and write tables (no torch, no plugins).
-BLOCKED_FOR = frozenset({"eval", "eval2d", "filter", "rescore", "latefuse", "calibrate", "run", "sweep", "gt",
-                         "convert"})
+BLOCKED_FOR = frozenset(
+    {"eval", "eval2d", "filter", "rescore", "latefuse", "calibrate", "run", "sweep", "gt", "convert"}
+)
 
 
 class _RefusePandas:
     """A meta-path finder that fails ``import pandas`` (a ``None`` entry in ``sys.modules`` would
-    not do: Cython's import, which pyarrow's probe uses, returns it as the module)."""
+    not do: Cython's import, which pyarrow's probe uses, returns it as the module).
+    """
 
     @staticmethod
     def find_spec(name: str, path=None, target=None):
@@ -46,7 +48,8 @@ def command_of(argv: list[str]) -> str | None:
 @contextmanager
 def pandas_blocked(command: str | None) -> Iterator[None]:
     """Within the block ``import pandas`` raises ImportError when ``command`` is one of
-    ``BLOCKED_FOR`` and pandas is not imported yet; otherwise the block changes nothing."""
+    ``BLOCKED_FOR`` and pandas is not imported yet; otherwise the block changes nothing.
+    """
     if command not in BLOCKED_FOR or "pandas" in sys.modules:
         yield
         return

@@ -14,7 +14,8 @@ import signal
 
 def quiet_worker_signals(*_) -> None:
     """Initializer of a ``multiprocessing.Pool`` worker (``Pool(initializer=...)``): SIGINT ignored,
-    SIGTERM the default (``Pool.terminate`` stops workers with it)."""
+    SIGTERM the default (``Pool.terminate`` stops workers with it).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
@@ -28,7 +29,8 @@ def quiet_loader_worker_signals(*_) -> None:
     by signal: Terminated" from the loader's ``__del__`` while the parent unwound its own SIGTERM
     (a traceback after the one-line message). A worker that exits normally is no error to that
     handler. SIGTERM must still end a worker: multiprocessing stops daemonic children with it
-    when the parent exits, and joins them without a timeout."""
+    when the parent exits, and joins them without a timeout.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit_quietly)
 
@@ -63,7 +65,8 @@ def map_row_chunks(fn, n_rows: int) -> list:
     in threads, one range a CPU (a single call when there are fewer than 2 x
     ``MIN_ROWS_PER_THREAD`` rows). For kernels that release the GIL (numba ``nogil=True``) and
     whose rows are independent, so that concatenating the results in order equals one call on all
-    rows."""
+    rows.
+    """
     chunks = min(usable_cpus(), max(1, n_rows // MIN_ROWS_PER_THREAD))
     if chunks <= 1:
         return [fn(0, n_rows)]

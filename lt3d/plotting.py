@@ -50,7 +50,8 @@ def legend_outside(ax, **kwargs) -> None:
 
 def save_figure(fig, path: str | Path, style: PlotStyle = DEFAULT_STYLE, written: list[Path] | None = None) -> Path:
     """Save ``fig`` atomically as ``path`` with the style's extension, close it, and return (and
-    append to ``written``) the path."""
+    append to ``written``) the path.
+    """
     from lt3d.files import atomic_write_bytes
 
     path = Path(path).with_suffix(f".{style.format}")

@@ -21,7 +21,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 CHILD = """
 import resource, sys, time
 t0 = time.perf_counter()
@@ -60,7 +59,7 @@ def whole_process(body: str, *argv: str) -> tuple[float, float, float]:
     return wall, body_s, rss
 
 
-def trainval(workers: int, scenes: int, existing: "Path | None" = None) -> None:
+def trainval(workers: int, scenes: int, existing: Path | None = None) -> None:
     import subprocess
     import sys
     from pathlib import Path
@@ -73,17 +72,41 @@ def trainval(workers: int, scenes: int, existing: "Path | None" = None) -> None:
             print(f"world: {world} (made earlier by the same synth command)")
         else:
             t0 = time.perf_counter()
-            out = subprocess.run([lt3d_fuse, "synth", "-o", str(world), "--scenes", str(scenes), "--samples-per-scene",
-                                  "40", "--tables-only", "--workers", str(workers)], capture_output=True, text=True,
-                                 check=True)
+            out = subprocess.run(
+                [
+                    lt3d_fuse,
+                    "synth",
+                    "-o",
+                    str(world),
+                    "--scenes",
+                    str(scenes),
+                    "--samples-per-scene",
+                    "40",
+                    "--tables-only",
+                    "--workers",
+                    str(workers),
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             print(f"{out.stdout.strip()} (whole command {time.perf_counter() - t0:.0f} s)", flush=True)
         sizes = {p.name: p.stat().st_size / 2**20 for p in (world / "v1.0-trainval").glob("*.json")}
-        print("largest tables: " + ", ".join(f"{k} {v:.0f} MiB" for k, v in sorted(sizes.items(), key=lambda kv: -kv[1])[:3]))
+        print(
+            "largest tables: "
+            + ", ".join(f"{k} {v:.0f} MiB" for k, v in sorted(sizes.items(), key=lambda kv: -kv[1])[:3])
+        )
         ours = whole_process(OURS_BODY, str(world), str(Path(tmp) / "gt_val"))
-        print(f"ours `lt3d-fuse gt --split val`: {ours[0]:.1f} s whole process ({ours[1]:.1f} s after start-up), "
-              f"peak RSS {ours[2]:.2f} GiB", flush=True)
+        print(
+            f"ours `lt3d-fuse gt --split val`: {ours[0]:.1f} s whole process ({ours[1]:.1f} s after start-up), "
+            f"peak RSS {ours[2]:.2f} GiB",
+            flush=True,
+        )
         dev = whole_process(DEVKIT_BODY, str(world))
-        print(f"devkit NuScenes('v1.0-trainval') + load_gt('val'): {dev[0]:.1f} s whole process, peak RSS {dev[2]:.2f} GiB")
+        print(
+            f"devkit NuScenes('v1.0-trainval') + load_gt('val'): {dev[0]:.1f} s whole process, "
+            f"peak RSS {dev[2]:.2f} GiB"
+        )
         print(f"ours / devkit: time {ours[0] / dev[0]:.2f}, peak memory {ours[2] / dev[2]:.2f}")
 
 
@@ -108,21 +131,28 @@ def main() -> None:
         t0 = time.perf_counter()
         summary = generate(root, cfg)
         t_gen = time.perf_counter() - t0
-        print(f"synthetic generation: {summary['samples']} samples ({summary['scenes']} scenes, {cfg.sweeps} sweeps, "
-              f"6 cameras 1600x900) in {t_gen:.1f} s with {args.workers} workers = {summary['samples'] / t_gen:.1f} samples/s")
+        print(
+            f"synthetic generation: {summary['samples']} samples ({summary['scenes']} scenes, {cfg.sweeps} sweeps, "
+            f"6 cameras 1600x900) in {t_gen:.1f} s with {args.workers} workers = "
+            f"{summary['samples'] / t_gen:.1f} samples/s"
+        )
         t0 = time.perf_counter()
         ds = NuScenesDataset(root, cfg.version)
         samples = ds.split_samples("all")
         tables = ds.gt_tables(samples, "nuscenes-lt3d")
         t_gt = time.perf_counter() - t0
-        print(f"GT export (load tables + GT/frames/cameras of all samples): {len(samples)} samples, "
-              f"{len(tables.gt)} boxes in {t_gt:.2f} s = {len(samples) / t_gt:.0f} samples/s")
+        print(
+            f"GT export (load tables + GT/frames/cameras of all samples): {len(samples)} samples, "
+            f"{len(tables.gt)} boxes in {t_gt:.2f} s = {len(samples) / t_gt:.0f} samples/s"
+        )
         val = ds.split_samples("val")
         t0 = time.perf_counter()
         n_points = sum(len(ds.lidar_points(s, 10)) for s in val)
         t_sweeps = time.perf_counter() - t0
-        print(f"10-sweep aggregation: {1000 * t_sweeps / len(val):.1f} ms per sample "
-              f"({n_points / len(val):.0f} points per sample, {len(val)} val samples)")
+        print(
+            f"10-sweep aggregation: {1000 * t_sweeps / len(val):.1f} ms per sample "
+            f"({n_points / len(val):.0f} points per sample, {len(val)} val samples)"
+        )
         try:
             from nuscenes.eval.common.loaders import load_gt
             from nuscenes.eval.detection.data_classes import DetectionBox
@@ -139,8 +169,10 @@ def main() -> None:
         ours = NuScenesDataset(root, cfg.version)
         ours.gt_tables(ours.split_samples(split), "nuscenes")
         t_ours = time.perf_counter() - t0
-        print(f"baseline: devkit NuScenes() + load_gt('{split}'): {t_dev:.2f} s; ours (same split): {t_ours:.2f} s "
-              f"-> {t_dev / t_ours:.1f}x ({len(gt.all)} boxes)")
+        print(
+            f"baseline: devkit NuScenes() + load_gt('{split}'): {t_dev:.2f} s; ours (same split): {t_ours:.2f} s "
+            f"-> {t_dev / t_ours:.1f}x ({len(gt.all)} boxes)"
+        )
 
 
 if __name__ == "__main__":

@@ -23,9 +23,25 @@ from pathlib import Path
 def whole_command(detector: str, world: Path, split: str) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "lt3d", "detect", detector, "--checkpoint", "synth-tiny", "--dataroot",
-                        str(world), "--split", split, "-o", str(Path(tmp) / "out.parquet")], check=True,
-                       capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "lt3d",
+                "detect",
+                detector,
+                "--checkpoint",
+                "synth-tiny",
+                "--dataroot",
+                str(world),
+                "--split",
+                split,
+                "-o",
+                str(Path(tmp) / "out.parquet"),
+            ],
+            check=True,
+            capture_output=True,
+        )
         return time.perf_counter() - start
 
 
@@ -42,11 +58,13 @@ def parts(detector: str, world: Path, split: str) -> tuple[int, dict[str, float]
     times = dict.fromkeys(("read inputs", "forward", "decode + NMS"), 0.0)
     batch_size = 4 if plugin.modality == "lidar" else 8
     if plugin.modality == "lidar":
-        from lt3d.detectors.data.dataset import InferenceSet, collate as collate_fn
+        from lt3d.detectors.data.dataset import InferenceSet
+        from lt3d.detectors.data.dataset import collate as collate_fn
 
         items = InferenceSet(source, model.grid, list(range(len(source))))
     else:
-        from lt3d.detectors.data.image_dataset import ImageInferenceSet, collate_images as collate_fn
+        from lt3d.detectors.data.image_dataset import ImageInferenceSet
+        from lt3d.detectors.data.image_dataset import collate_images as collate_fn
 
         items = ImageInferenceSet(source, list(range(len(source))))
     with torch.inference_mode():
@@ -81,10 +99,12 @@ def main() -> None:
         wall = whole_command(det, args.world, args.split)
         unit = registry.get(det).unit
         inside = sum(split_times.values())
-        print(f"{det}: whole command {wall:.1f} s for {n} {unit}s = {1000 * wall / n:.0f} ms/{unit}; in-process "
-              + ", ".join(f"{k} {1000 * v / n:.0f}" for k, v in split_times.items())
-              + f" ms/{unit} (sum {1000 * inside / n:.0f}; start-up, checkpoint, table and writing "
-              f"{1000 * (wall - inside) / n:.0f} ms/{unit} amortised)")
+        print(
+            f"{det}: whole command {wall:.1f} s for {n} {unit}s = {1000 * wall / n:.0f} ms/{unit}; in-process "
+            + ", ".join(f"{k} {1000 * v / n:.0f}" for k, v in split_times.items())
+            + f" ms/{unit} (sum {1000 * inside / n:.0f}; start-up, checkpoint, table and writing "
+            f"{1000 * (wall - inside) / n:.0f} ms/{unit} amortised)"
+        )
 
 
 if __name__ == "__main__":

@@ -39,13 +39,14 @@ def timed(fn, repeat: int = 5) -> tuple[float, object]:
 
 
 def peak_rss_gib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def loop_pillarise(points: np.ndarray, x0: float, y0: float, pillar: float, nx: int, ny: int):
     """Reference: one point at a time into a dict of cells (count and coordinate sums). The cell
     index is computed in float32, as the tensors are (float64 would move points that lie within
-    rounding of a cell border)."""
+    rounding of a cell border).
+    """
     cells: dict[int, list[float]] = {}
     kept = []
     f32 = np.float32
@@ -67,11 +68,16 @@ def loop_pillarise(points: np.ndarray, x0: float, y0: float, pillar: float, nx: 
 
 def shapely_nms(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, threshold: float) -> set[int]:
     """Reference: per class, greedy NMS with shapely polygon IoU between every pair it needs."""
+
     def poly(b):
-        x, y, l, w, yaw = b
+        x, y, length, w, yaw = b
         c, s = math.cos(yaw), math.sin(yaw)
-        return sg.Polygon([(x + c * dx - s * dy, y + s * dx + c * dy)
-                           for dx, dy in ((l / 2, w / 2), (-l / 2, w / 2), (-l / 2, -w / 2), (l / 2, -w / 2))])
+        return sg.Polygon(
+            [
+                (x + c * dx - s * dy, y + s * dx + c * dy)
+                for dx, dy in ((length / 2, w / 2), (-length / 2, w / 2), (-length / 2, -w / 2), (length / 2, -w / 2))
+            ]
+        )
 
     polys = [poly(b) for b in boxes]
     kept: set[int] = set()
@@ -94,11 +100,19 @@ def shapely_nms(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, thres
 def frames(dataroot: Path | None, n: int, nsweeps: int) -> list[np.ndarray]:
     if dataroot is None:
         rng = np.random.default_rng(0)
-        return [np.column_stack([rng.uniform(-60, 60, (247_000, 2)), rng.uniform(-3, 2, 247_000),
-                                 rng.uniform(0, 255, 247_000), rng.uniform(0, 0.45, 247_000)]).astype(np.float32)
-                for _ in range(n)]
-    from lt3d.data.nuscenes_version import resolve_version
+        return [
+            np.column_stack(
+                [
+                    rng.uniform(-60, 60, (247_000, 2)),
+                    rng.uniform(-3, 2, 247_000),
+                    rng.uniform(0, 255, 247_000),
+                    rng.uniform(0, 0.45, 247_000),
+                ]
+            ).astype(np.float32)
+            for _ in range(n)
+        ]
     from lt3d.data.nuscenes import NuScenesDataset
+    from lt3d.data.nuscenes_version import resolve_version
 
     ds = NuScenesDataset(dataroot, resolve_version(dataroot, None))
     tokens = ds.split_samples("val")[:n]
@@ -120,8 +134,10 @@ def bench_pillars(points: np.ndarray) -> None:
     for key, acc in cells.items():
         count[key] = acc[0]
     same = (p.cell.numpy().tolist() == kept) and np.array_equal(p.count.numpy(), count)
-    print(f"pillarisation of {len(points)} points (0.2 m, {nx}x{ny}): ours {1000 * t_ours:.1f} ms, "
-          f"Python loop {1000 * t_ref:.0f} ms, equal={same}, ratio {t_ref / t_ours:.0f}x")
+    print(
+        f"pillarisation of {len(points)} points (0.2 m, {nx}x{ny}): ours {1000 * t_ours:.1f} ms, "
+        f"Python loop {1000 * t_ref:.0f} ms, equal={same}, ratio {t_ref / t_ours:.0f}x"
+    )
 
 
 def bench_nms() -> None:
@@ -138,8 +154,10 @@ def bench_nms() -> None:
     t0 = time.perf_counter()
     ref = shapely_nms(boxes, scores, labels, 0.2)
     t_ref = time.perf_counter() - t0
-    print(f"BEV NMS within classes, {n} boxes / 18 classes: ours {1000 * t_ours:.1f} ms, shapely pairwise "
-          f"{1000 * t_ref:.0f} ms, equal={set(kept.tolist()) == ref}, ratio {t_ref / t_ours:.0f}x")
+    print(
+        f"BEV NMS within classes, {n} boxes / 18 classes: ours {1000 * t_ours:.1f} ms, shapely pairwise "
+        f"{1000 * t_ref:.0f} ms, equal={set(kept.tolist()) == ref}, ratio {t_ref / t_ours:.0f}x"
+    )
 
 
 def bench_models(points_list: list[np.ndarray], presets: list[str], repeat: int) -> None:
@@ -151,8 +169,15 @@ def bench_models(points_list: list[np.ndarray], presets: list[str], repeat: int)
     tax = load_taxonomy("nuscenes-lt3d")
     rng = np.random.default_rng(2)
     stats = ClassStats(rng.uniform(0.5, 5, (18, 3)), np.full(18, -1.0), np.ones(18))
-    boxes = np.column_stack([rng.uniform(-45, 45, (70, 2)), np.full(70, -1.0), rng.uniform(0.4, 5, (70, 3)),
-                             rng.uniform(-3, 3, 70), rng.normal(0, 2, (70, 2))]).astype(np.float32)
+    boxes = np.column_stack(
+        [
+            rng.uniform(-45, 45, (70, 2)),
+            np.full(70, -1.0),
+            rng.uniform(0.4, 5, (70, 3)),
+            rng.uniform(-3, 3, 70),
+            rng.normal(0, 2, (70, 2)),
+        ]
+    ).astype(np.float32)
     labels = rng.integers(0, 18, 70)
     for name in ("centerpoint", "pointpillars"):
         plugin = registry.get(name)
@@ -189,10 +214,12 @@ def bench_models(points_list: list[np.ndarray], presets: list[str], repeat: int)
 
             infer()
             t_inf, _ = timed(infer, repeat)
-            print(f"{name:12s} {preset:5s}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M params, "
-                  f"{len(pts[0])} points/sample ({nsweeps} sweeps), train {bs / t_train:.1f} samples/s "
-                  f"(batch {bs}, {t_train:.2f} s/step), inference {1000 * t_inf:.0f} ms/sample, "
-                  f"peak RSS {peak_rss_gib():.2f} GiB")
+            print(
+                f"{name:12s} {preset:5s}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M params, "
+                f"{len(pts[0])} points/sample ({nsweeps} sweeps), train {bs / t_train:.1f} samples/s "
+                f"(batch {bs}, {t_train:.2f} s/step), inference {1000 * t_inf:.0f} ms/sample, "
+                f"peak RSS {peak_rss_gib():.2f} GiB"
+            )
 
 
 def bench_roi_align() -> None:
@@ -211,13 +238,17 @@ def bench_roi_align() -> None:
     t_ours, got = timed(lambda: roi_align(ft, rt, bt, stride=4, output_size=7))
     n_ref = 16  # the loops are slow: time a subset and scale per ROI
     t0 = time.perf_counter()
-    ref = [brute_roi_align(feature[batch[r]].astype(np.float64), rois[r].astype(np.float32).astype(np.float64), 4, 7, 2)
-           for r in range(n_ref)]
+    ref = [
+        brute_roi_align(feature[batch[r]].astype(np.float64), rois[r].astype(np.float32).astype(np.float64), 4, 7, 2)
+        for r in range(n_ref)
+    ]
     t_ref = (time.perf_counter() - t0) / n_ref * len(rois)
     err = max(float(np.abs(got[r].numpy() - ref[r]).max()) for r in range(n_ref))
-    print(f"ROI align, 256 ROIs x 64 channels, 7x7, stride 4: ours {1000 * t_ours:.1f} ms, Python loops "
-          f"{1000 * t_ref:.0f} ms (timed on {n_ref} ROIs, scaled), max |diff| {err:.1e} (float32), "
-          f"ratio {t_ref / t_ours:.0f}x")
+    print(
+        f"ROI align, 256 ROIs x 64 channels, 7x7, stride 4: ours {1000 * t_ours:.1f} ms, Python loops "
+        f"{1000 * t_ref:.0f} ms (timed on {n_ref} ROIs, scaled), max |diff| {err:.1e} (float32), "
+        f"ratio {t_ref / t_ours:.0f}x"
+    )
 
 
 def bench_camera_models(presets: list[str], repeat: int) -> None:
@@ -248,10 +279,13 @@ def bench_camera_models(presets: list[str], repeat: int) -> None:
             items = []
             for _ in range(cfg.train.batch_size):
                 img = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
-                frame = CameraFrame("s", "CAM_FRONT", img, k, np.eye(4), boxes, rng.integers(0, 18, n), b2d,
-                                    np.full(n, -1))
-                item = {"image": torch.from_numpy(img).permute(2, 0, 1).contiguous(),
-                        "intrinsic": torch.from_numpy(k.astype(np.float32))}
+                frame = CameraFrame(
+                    "s", "CAM_FRONT", img, k, np.eye(4), boxes, rng.integers(0, 18, n), b2d, np.full(n, -1)
+                )
+                item = {
+                    "image": torch.from_numpy(img).permute(2, 0, 1).contiguous(),
+                    "intrinsic": torch.from_numpy(k.astype(np.float32)),
+                }
                 item.update({key: torch.from_numpy(v) for key, v in model.targets(frame).items()})
                 items.append(item)
             batch = collate_images(items)
@@ -276,10 +310,13 @@ def bench_camera_models(presets: list[str], repeat: int) -> None:
             infer()
             t_inf, _ = timed(infer, repeat)
             bs = cfg.train.batch_size
-            print(f"{name:12s} {preset:5s}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M params, "
-                  f"{w}x{h} input, train {bs / t_train:.1f} images/s (batch {bs}, {t_train:.2f} s/step), "
-                  f"inference {1000 * t_inf:.0f} ms/image{' (with the test-time flip)' if getattr(cfg, 'test_flip', False) else ''}, "
-                  f"peak RSS {peak_rss_gib():.2f} GiB")
+            print(
+                f"{name:12s} {preset:5s}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M params, "
+                f"{w}x{h} input, train {bs / t_train:.1f} images/s (batch {bs}, {t_train:.2f} s/step), "
+                f"inference {1000 * t_inf:.0f} ms/image"
+                f"{' (with the test-time flip)' if getattr(cfg, 'test_flip', False) else ''}, "
+                f"peak RSS {peak_rss_gib():.2f} GiB"
+            )
 
 
 def bench_eval2d(n_samples: int) -> None:
@@ -288,8 +325,8 @@ def bench_eval2d(n_samples: int) -> None:
 
     sys.path.insert(0, str(REPO))
     from lt3d.data.frames import cameras_table
-    from lt3d.tables.gt_dir import GTDir
     from lt3d.eval.image.evaluate import evaluate_2d
+    from lt3d.tables.gt_dir import GTDir
     from lt3d.tables.schema import TableKind
     from lt3d.tables.table import table_from_columns
     from lt3d.taxonomy import load_taxonomy
@@ -301,8 +338,15 @@ def bench_eval2d(n_samples: int) -> None:
     tokens = np.repeat([f"s{i:05d}" for i in range(n_samples)], len(cams)).astype(object)
     names = np.tile(cams, n_samples).astype(object)
     k = np.array([[1266.0, 0, 800], [0, 1266.0, 450], [0, 0, 1]])
-    cameras = cameras_table(list(tokens), list(names), np.tile([1600, 900], (len(tokens), 1)),
-                            np.tile(k, (len(tokens), 1, 1)), np.tile(np.eye(4), (len(tokens), 1, 1)), None, {"tool": "bench"})
+    cameras = cameras_table(
+        list(tokens),
+        list(names),
+        np.tile([1600, 900], (len(tokens), 1)),
+        np.tile(k, (len(tokens), 1, 1)),
+        np.tile(np.eye(4), (len(tokens), 1, 1)),
+        None,
+        {"tool": "bench"},
+    )
     freq = np.array([50.0 / (1 + i) for i in range(18)])
     per_image = 50
 
@@ -321,8 +365,15 @@ def bench_eval2d(n_samples: int) -> None:
         return img, x1y1, x2y2, lab, (xy, wh, lab)
 
     def table(img, x1y1, x2y2, lab, scores=None):
-        cols = {"sample_token": tokens[img], "camera": names[img], "label": np.asarray(tax.classes, dtype=object)[lab],
-                "x1": x1y1[:, 0], "y1": x1y1[:, 1], "x2": x2y2[:, 0], "y2": x2y2[:, 1]}
+        cols = {
+            "sample_token": tokens[img],
+            "camera": names[img],
+            "label": np.asarray(tax.classes, dtype=object)[lab],
+            "x1": x1y1[:, 0],
+            "y1": x1y1[:, 1],
+            "x2": x2y2[:, 0],
+            "y2": x2y2[:, 1],
+        }
         if scores is not None:
             cols["score"] = scores
         return table_from_columns(cols, TableKind.BOXES2D, taxonomy=tax.name)
@@ -340,16 +391,19 @@ def bench_eval2d(n_samples: int) -> None:
     stats0, stats1, _, _ = coco_eval(gt2d, pred, cameras, tax.classes)
     t_ref = time.perf_counter() - t0
     same = abs(report.summary["mean_ap"] - stats0) < 1e-9 and abs(report.summary["mean_ap50"] - stats1) < 1e-9
-    print(f"eval2d {t_ours:.1f} s vs pycocotools COCOeval {t_ref:.1f} s (evaluate+accumulate+summarize): "
-          f"mAP {report.summary['mean_ap']:.6f} / {stats0:.6f}, AP50 {report.summary['mean_ap50']:.6f} / {stats1:.6f}, "
-          f"equal={same}, ratio {t_ref / t_ours:.0f}x")
+    print(
+        f"eval2d {t_ours:.1f} s vs pycocotools COCOeval {t_ref:.1f} s (evaluate+accumulate+summarize): "
+        f"mAP {report.summary['mean_ap']:.6f} / {stats0:.6f}, AP50 {report.summary['mean_ap50']:.6f} / {stats1:.6f}, "
+        f"equal={same}, ratio {t_ref / t_ours:.0f}x"
+    )
 
 
 def bench_loading(dataroot: Path | None, n: int = 20) -> None:
     """Training-sample loading of the LiDAR detectors (``tiny``, with the hierarchy): per sample,
     reading 3 sweeps, copy-paste and the model's targets, as a data-loader worker does. Baselines
     in the same run: the dense points-in-boxes test for the paste and, for PointPillars' anchor
-    targets, the dense per-class IoU brute force of ``tests/test_detector_ops.py`` (checked equal)."""
+    targets, the dense per-class IoU brute force of ``tests/test_detector_ops.py`` (checked equal).
+    """
     if dataroot is None:
         print("loading: needs --dataroot (a synthetic world with annotations); skipped")
         return
@@ -367,8 +421,9 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
     for name in ("centerpoint", "pointpillars"):
         plugin = registry.get(name)
         cfg = plugin.presets()["tiny"]
-        source = NuScenesLidarSource(dataroot, resolve_version(dataroot, None), "train", cfg.train.nsweeps,
-                                     "nuscenes-lt3d")
+        source = NuScenesLidarSource(
+            dataroot, resolve_version(dataroot, None), "train", cfg.train.nsweeps, "nuscenes-lt3d"
+        )
         stats, _ = _class_stats(source, len(source.taxonomy.classes))
         model = plugin.build(cfg, source.taxonomy, stats)
         with tempfile.TemporaryDirectory() as tmp:
@@ -381,15 +436,16 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
             t0 = time.perf_counter()
             frame = source.load(i)
             t1 = time.perf_counter()
-            points, boxes, labels = dataset.paste_db.paste(frame.points, frame.boxes, frame.labels,
-                                                           dataset.paste_per_class, rng)
+            points, boxes, labels = dataset.paste_db.paste(
+                frame.points, frame.boxes, frame.labels, dataset.paste_per_class, rng
+            )
             t2 = time.perf_counter()
             points, boxes = augment_frame(points, boxes, dataset.augment, rng)
             t3 = time.perf_counter()
             got = model.targets(boxes, labels)
             t4 = time.perf_counter()
             t_load, t_paste, t_targets = t_load + t1 - t0, t_paste + t2 - t1, t_targets + t4 - t3
-            added = boxes[len(frame.boxes):]
+            added = boxes[len(frame.boxes) :]
             t5 = time.perf_counter()
             inside = points_in_boxes(frame.points[:, :3], added[:, :3], added[:, 3:6], added[:, 6]).any(axis=1)
             t_paste_dense += time.perf_counter() - t5
@@ -398,13 +454,16 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
             if name == "pointpillars" and i < 5:  # the brute force is slow: five samples
                 t6 = time.perf_counter()
                 tg = model.targets
-                label, _ = _dense_anchor_assignment(tg.anchors, tg.anchor_class, tg.pos_iou, tg.neg_iou,
-                                                    tg.class_coarse, boxes, labels)
+                label, _ = _dense_anchor_assignment(
+                    tg.anchors, tg.anchor_class, tg.pos_iou, tg.neg_iou, tg.class_coarse, boxes, labels
+                )
                 t_targets_dense += (time.perf_counter() - t6) * n / min(n, 5)  # per-sample mean, n samples
                 equal &= bool(np.array_equal(label, got["anchor_label"]))
         ms = lambda t: 1000 * t / n  # noqa: E731
-        line = (f"{name:12s} tiny loading, {n} train samples: read {ms(t_load):.0f} ms, paste {ms(t_paste):.0f} ms "
-                f"(dense points-in-boxes alone {ms(t_paste_dense):.0f} ms), targets {ms(t_targets):.0f} ms")
+        line = (
+            f"{name:12s} tiny loading, {n} train samples: read {ms(t_load):.0f} ms, paste {ms(t_paste):.0f} ms "
+            f"(dense points-in-boxes alone {ms(t_paste_dense):.0f} ms), targets {ms(t_targets):.0f} ms"
+        )
         if name == "pointpillars":
             line += f" (dense brute force {ms(t_targets_dense):.0f} ms, ratio {t_targets_dense / t_targets:.0f}x)"
         print(line + f", same result: {equal}", flush=True)
@@ -416,8 +475,11 @@ def main() -> None:
     parser.add_argument("--presets", default="tiny,small")
     parser.add_argument("--threads", type=int)
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--sections", default="pillars,nms,lidar,roi,camera,eval2d",
-                        help="any of pillars,nms,lidar,roi,camera,eval2d,loading (loading needs --dataroot)")
+    parser.add_argument(
+        "--sections",
+        default="pillars,nms,lidar,roi,camera,eval2d",
+        help="any of pillars,nms,lidar,roi,camera,eval2d,loading (loading needs --dataroot)",
+    )
     parser.add_argument("--eval2d-samples", type=int, default=6019, help="the nuScenes val size")
     args = parser.parse_args()
     if args.threads:

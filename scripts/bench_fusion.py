@@ -23,8 +23,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import distance_matrix
@@ -60,8 +60,7 @@ def brute_force_filter(lidar, rgb, radius_m, classes):
 
 # The 12 edges of a box, by corner index (corners enumerated as the sign triples below).
 _SIGNS = np.array([(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64) / 2
-_EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8)
-                   if np.count_nonzero(_SIGNS[a] != _SIGNS[b]) == 1])
+_EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if np.count_nonzero(_SIGNS[a] != _SIGNS[b]) == 1])
 
 
 def _quat_rotation(table, cols):
@@ -140,7 +139,8 @@ def _dets_by_camera(boxes2d):
 
 def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
     """Per sample, per camera: the projection above and an IoU matrix. Status per LiDAR box:
-    1 matched, 0 visible but unmatched, -1 unseen."""
+    1 matched, 0 visible but unmatched, -1 unseen.
+    """
     labels = lidar.col("label").astype(str)
     dets, d_box, d_lab, _ = _dets_by_camera(boxes2d)
     status = np.full(len(lidar), -1, np.int8)
@@ -156,10 +156,12 @@ def brute_force_rescore_status(lidar, boxes2d, cameras, iou_threshold, near_m):
     return status
 
 
-def brute_force_latefusion(lidar, boxes2d, cameras, c, prior, iou_threshold=0.5, min_lidar=0.1, min_2d=0.2,
-                           factor=0.3, near_m=0.1):
+def brute_force_latefusion(
+    lidar, boxes2d, cameras, c, prior, iou_threshold=0.5, min_lidar=0.1, min_2d=0.2, factor=0.3, near_m=0.1
+):
     """The follow-up's late fusion (relabel always), per camera with scipy's assignment on the
-    projection above: (kept rows, their scores, their labels)."""
+    projection above: (kept rows, their scores, their labels).
+    """
     from scipy.optimize import linear_sum_assignment
 
     s3_all = lidar.col("score").astype(np.float64)
@@ -203,8 +205,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=6019)
     parser.add_argument("--baseline-samples", type=int, default=600)
     parser.add_argument("--sweep-samples", type=int, default=1500)
-    parser.add_argument("--sections", default=",".join(SECTIONS),
-                        help=f"comma-separated subset of {','.join(SECTIONS)}")
+    parser.add_argument(
+        "--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {','.join(SECTIONS)}"
+    )
     parser.add_argument("--repeats", type=int, default=3, help="timed runs of each whole command (median)")
     args = parser.parse_args()
     sections = set(args.sections.split(","))
@@ -218,9 +221,11 @@ def main() -> None:
         lidar = simulate_lidar(world, max_per_sample=500)
         rgb = simulate_rgb(world, max_per_sample=300)
         boxes2d = simulate_2d(world, max_per_camera=50)
-        print(f"case: {args.samples} samples, {len(lidar)} LiDAR, {len(rgb)} RGB 3D, {len(boxes2d)} 2D detections, "
-              f"{len(world.cameras)} cameras (generated in {time.perf_counter() - t0:.1f} s)")
-        tokens = world.frames.col("sample_token")[:args.baseline_samples].astype(str)
+        print(
+            f"case: {args.samples} samples, {len(lidar)} LiDAR, {len(rgb)} RGB 3D, {len(boxes2d)} 2D detections, "
+            f"{len(world.cameras)} cameras (generated in {time.perf_counter() - t0:.1f} s)"
+        )
+        tokens = world.frames.col("sample_token")[: args.baseline_samples].astype(str)
     if "stages" in sections:
         stage_costs(lidar, rgb, boxes2d, world, tokens)
     if "latefusion" in sections:
@@ -241,8 +246,9 @@ def stage_costs(lidar, rgb, boxes2d, world, tokens) -> None:
     warm_tokens = tokens[:5]
     stage(subset(lidar, warm_tokens), Evidence(rgb=subset(rgb, warm_tokens)))  # JIT/caches warm
     Rescore()(subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens), cameras=world.cameras))
-    LateFusion.from_preset("lt3d-lf")(subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens),
-                                                                            cameras=world.cameras))
+    LateFusion.from_preset("lt3d-lf")(
+        subset(lidar, warm_tokens), Evidence(boxes2d=subset(boxes2d, warm_tokens), cameras=world.cameras)
+    )
 
     t0 = time.perf_counter()
     filtered = stage(lidar, Evidence(rgb=rgb))
@@ -251,8 +257,9 @@ def stage_costs(lidar, rgb, boxes2d, world, tokens) -> None:
     t0 = time.perf_counter()
     rescored = Rescore()(lidar, Evidence(boxes2d=boxes2d, cameras=world.cameras))
     t_rescore = time.perf_counter() - t0
-    print(f"ours Rescore (all {len(lidar)} LiDAR boxes x 6 cameras): {t_rescore:.2f} s, "
-          f"{rescored.summaries[0].totals()}")
+    print(
+        f"ours Rescore (all {len(lidar)} LiDAR boxes x 6 cameras): {t_rescore:.2f} s, {rescored.summaries[0].totals()}"
+    )
 
     small_l, small_r, small_b = subset(lidar, tokens), subset(rgb, tokens), subset(boxes2d, tokens)
     scale = len(lidar) / len(small_l)
@@ -262,15 +269,19 @@ def stage_costs(lidar, rgb, boxes2d, world, tokens) -> None:
     ours_small = stage.keep_mask(small_l, stage.nearest_rgb_distance(small_l, small_r, stage.radius_m))
     filtered_classes = np.isin(small_l.col("label").astype(str), stage.classes)
     same = np.array_equal(ours_small[filtered_classes], keep_bf[filtered_classes])
-    print(f"brute-force filter on {len(tokens)} samples: {t_bf:.2f} s (same result: {same}); "
-          f"scaled x{scale:.1f}: {t_bf * scale:.1f} s -> ours is {t_bf * scale / t_filter:.0f}x faster")
+    print(
+        f"brute-force filter on {len(tokens)} samples: {t_bf:.2f} s (same result: {same}); "
+        f"scaled x{scale:.1f}: {t_bf * scale:.1f} s -> ours is {t_bf * scale / t_filter:.0f}x faster"
+    )
     t0 = time.perf_counter()
     status_bf = brute_force_rescore_status(small_l, small_b, world.cameras, 0.5, 0.1)
     t_bf_r = time.perf_counter() - t0
     status_ours = Rescore().match_status(small_l, Evidence(boxes2d=small_b, cameras=world.cameras))
-    print(f"brute-force rescore on {len(tokens)} samples: {t_bf_r:.2f} s (same result: "
-          f"{np.array_equal(status_bf, status_ours)}); scaled x{scale:.1f}: {t_bf_r * scale:.1f} s -> "
-          f"ours is {t_bf_r * scale / t_rescore:.0f}x faster")
+    print(
+        f"brute-force rescore on {len(tokens)} samples: {t_bf_r:.2f} s (same result: "
+        f"{np.array_equal(status_bf, status_ours)}); scaled x{scale:.1f}: {t_bf_r * scale:.1f} s -> "
+        f"ours is {t_bf_r * scale / t_rescore:.0f}x faster"
+    )
 
 
 SECTIONS = ("stages", "latefusion", "commands", "sweep", "calibrate")
@@ -301,7 +312,8 @@ def kdtree_floor(lidar, rgb, classes, radius_m: float, repeats: int) -> float:
     """The neighbour search the filter cannot avoid, in-process, median of ``repeats``: one
     ``cKDTree`` over the RGB boxes of the filtered classes (BEV + a group axis per (sample, class),
     the filter's own construction) and the LiDAR boxes' bounded nearest-neighbour query, on arrays
-    prepared here with pyarrow, not with lt3d's fusion code."""
+    prepared here with pyarrow, not with lt3d's fusion code.
+    """
     import pyarrow as pa
     import pyarrow.compute as pc
     from scipy.spatial import cKDTree
@@ -330,10 +342,11 @@ def kdtree_floor(lidar, rgb, classes, radius_m: float, repeats: int) -> float:
 
 def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
     """``lt3d-fuse filter`` and ``rescore`` as whole processes on the case written as Parquet, next
-    to the I/O floor of the same files (median of ``repeats``)."""
+    to the I/O floor of the same files (median of ``repeats``).
+    """
     import pyarrow.parquet as pq
-
     from bench_eval import LT3D_FUSE, timed_process  # the same whole-process timing as the eval benchmark
+
     from lt3d.tables.io import write_parquet
 
     def median_process(cmd: list[str]) -> float:
@@ -345,32 +358,64 @@ def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
         for name, table in zip(paths, (lidar, rgb, boxes2d, cameras)):
             write_parquet(table, paths[name])
         commands = {
-            "filter": (["filter", "--lidar", paths["lidar"], "--rgb", paths["rgb"], "--preset", "nuscenes-lt3d",
-                        "--radius", str(FILTER_RADIUS_M)], [paths["lidar"], paths["rgb"]]),
-            "rescore": (["rescore", "--lidar", paths["lidar"], "--boxes2d", paths["boxes2d"], "--cameras",
-                         paths["cameras"]], [paths["lidar"], paths["boxes2d"], paths["cameras"]]),
+            "filter": (
+                [
+                    "filter",
+                    "--lidar",
+                    paths["lidar"],
+                    "--rgb",
+                    paths["rgb"],
+                    "--preset",
+                    "nuscenes-lt3d",
+                    "--radius",
+                    str(FILTER_RADIUS_M),
+                ],
+                [paths["lidar"], paths["rgb"]],
+            ),
+            "rescore": (
+                ["rescore", "--lidar", paths["lidar"], "--boxes2d", paths["boxes2d"], "--cameras", paths["cameras"]],
+                [paths["lidar"], paths["boxes2d"], paths["cameras"]],
+            ),
         }
         for name, (args, inputs) in commands.items():
             out = tmp / f"{name}_out.parquet"
             # --overwrite: the repeats write the same output (a first run refuses to replace a file).
             t_cmd = median_process([LT3D_FUSE, *map(str, args), "-o", str(out), "--overwrite", "-q"])
             rows = pq.read_metadata(out).num_rows
-            t_floor = median_process([sys.executable, "-c", IO_FLOOR, *map(str, inputs), str(tmp / "floor.parquet"),
-                                      str(rows)])
-            print(f"whole command `lt3d-fuse {name}` ({rows} rows out): {t_cmd:.2f} s (median of {repeats}); "
-                  f"Parquet I/O floor of the same files {t_floor:.2f} s; command / floor = {t_cmd / t_floor:.1f}",
-                  flush=True)
+            t_floor = median_process(
+                [sys.executable, "-c", IO_FLOOR, *map(str, inputs), str(tmp / "floor.parquet"), str(rows)]
+            )
+            print(
+                f"whole command `lt3d-fuse {name}` ({rows} rows out): {t_cmd:.2f} s (median of {repeats}); "
+                f"Parquet I/O floor of the same files {t_floor:.2f} s; command / floor = {t_cmd / t_floor:.1f}",
+                flush=True,
+            )
             if name == "filter":
                 from lt3d.fusion import Filter
 
                 preset = Filter.from_preset("nuscenes-lt3d", radius_m=FILTER_RADIUS_M)
                 t_tree = kdtree_floor(lidar, rgb, preset.classes, preset.radius_m, repeats)
-                t_import = float(np.median([float(subprocess.run(
-                    [sys.executable, "-c", SCIPY_SPATIAL_IMPORT], check=True, capture_output=True, text=True).stdout)
-                    for _ in range(repeats)]))
-                print(f"  the filter's KD-tree floor: `import scipy.spatial` {t_import:.2f} s (fresh process) + "
-                      f"cKDTree build and bounded query of the same points {t_tree:.2f} s (in-process); "
-                      f"I/O floor + KD-tree floor = {t_floor + t_import + t_tree:.2f} s", flush=True)
+                t_import = float(
+                    np.median(
+                        [
+                            float(
+                                subprocess.run(
+                                    [sys.executable, "-c", SCIPY_SPATIAL_IMPORT],
+                                    check=True,
+                                    capture_output=True,
+                                    text=True,
+                                ).stdout
+                            )
+                            for _ in range(repeats)
+                        ]
+                    )
+                )
+                print(
+                    f"  the filter's KD-tree floor: `import scipy.spatial` {t_import:.2f} s (fresh process) + "
+                    f"cKDTree build and bounded query of the same points {t_tree:.2f} s (in-process); "
+                    f"I/O floor + KD-tree floor = {t_floor + t_import + t_tree:.2f} s",
+                    flush=True,
+                )
 
 
 def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:
@@ -382,27 +427,37 @@ def late_fusion_cost(lidar, boxes2d, cameras, tokens) -> None:
     t0 = time.perf_counter()
     result = stage(lidar, Evidence(boxes2d=boxes2d, cameras=cameras))
     t_ours = time.perf_counter() - t0
-    print(f"ours LateFusion (lt3d-lf; all {len(lidar)} LiDAR boxes x 6 cameras): {t_ours:.2f} s, "
-          f"{result.summaries[0].totals()}")
+    print(
+        f"ours LateFusion (lt3d-lf; all {len(lidar)} LiDAR boxes x 6 cameras): {t_ours:.2f} s, "
+        f"{result.summaries[0].totals()}"
+    )
     small_l, small_b = subset(lidar, tokens), subset(boxes2d, tokens)
     t0 = time.perf_counter()
-    _, score_bf, label_bf = brute_force_latefusion(small_l, small_b, cameras, {k: v.c for k, v in cal.classes.items()},
-                                                   0.1)
+    _, score_bf, label_bf = brute_force_latefusion(
+        small_l, small_b, cameras, {k: v.c for k, v in cal.classes.items()}, 0.1
+    )
     t_bf = time.perf_counter() - t0
     ours = stage(small_l, Evidence(boxes2d=small_b, cameras=cameras)).table
     # Scores compared to float32 precision: the schema stores score as float32.
-    same = len(ours) == len(score_bf) and np.allclose(ours.col("score"), score_bf, rtol=1e-6, atol=1e-7) and \
-        list(ours.col("label")) == list(label_bf)
+    same = (
+        len(ours) == len(score_bf)
+        and np.allclose(ours.col("score"), score_bf, rtol=1e-6, atol=1e-7)
+        and list(ours.col("label")) == list(label_bf)
+    )
     scale = len(lidar) / len(small_l)
-    print(f"per-sample late-fusion reference on {len(tokens)} samples: {t_bf:.2f} s (same result: {same}); "
-          f"scaled x{scale:.1f}: {t_bf * scale:.1f} s -> ours is {t_bf * scale / t_ours:.0f}x faster")
+    print(
+        f"per-sample late-fusion reference on {len(tokens)} samples: {t_bf:.2f} s (same result: {same}); "
+        f"scaled x{scale:.1f}: {t_bf * scale:.1f} s -> ours is {t_bf * scale / t_ours:.0f}x faster"
+    )
     # The IJCV release's rule: class-relaxed matching (IoU, IoA, centre) and the corner projection.
     ijcv = LateFusion.from_preset("lt3d-lf-ijcv")
     t0 = time.perf_counter()
     result = ijcv(lidar, Evidence(boxes2d=boxes2d, cameras=cameras))
     t_ijcv = time.perf_counter() - t0
-    print(f"ours LateFusion (lt3d-lf-ijcv; all {len(lidar)} LiDAR boxes x 6 cameras): {t_ijcv:.2f} s "
-          f"({t_ijcv / t_ours:.2f}x lt3d-lf's), {result.summaries[0].totals()}")
+    print(
+        f"ours LateFusion (lt3d-lf-ijcv; all {len(lidar)} LiDAR boxes x 6 cameras): {t_ijcv:.2f} s "
+        f"({t_ijcv / t_ours:.2f}x lt3d-lf's), {result.summaries[0].totals()}"
+    )
 
 
 def calibrate_cost(n_samples: int) -> None:
@@ -415,10 +470,19 @@ def calibrate_cost(n_samples: int) -> None:
     lidar, boxes2d = simulate_lidar(world, max_per_sample=500), simulate_2d(world, max_per_camera=50)
     tuned = []
     t0 = time.perf_counter()
-    fit_coordinate(LateFusion.from_preset("lt3d-lf"), lidar, Evidence(boxes2d=boxes2d, cameras=world.cameras), world.gt,
-                   world.frames, world.bike_racks, progress=lambda cls, c0, c1: tuned.append(c0 != c1))
-    print(f"calibrate (coordinate search, {len(tuned)} classes searched, {sum(tuned)} changed) on {n_samples} samples "
-          f"({len(lidar)} LiDAR, {len(boxes2d)} 2D boxes): {time.perf_counter() - t0:.1f} s")
+    fit_coordinate(
+        LateFusion.from_preset("lt3d-lf"),
+        lidar,
+        Evidence(boxes2d=boxes2d, cameras=world.cameras),
+        world.gt,
+        world.frames,
+        world.bike_racks,
+        progress=lambda cls, c0, c1: tuned.append(c0 != c1),
+    )
+    print(
+        f"calibrate (coordinate search, {len(tuned)} classes searched, {sum(tuned)} changed) on {n_samples} samples "
+        f"({len(lidar)} LiDAR, {len(boxes2d)} 2D boxes): {time.perf_counter() - t0:.1f} s"
+    )
 
 
 def sweep_cost(n_samples: int) -> None:
@@ -442,12 +506,15 @@ def sweep_cost(n_samples: int) -> None:
     t_eval = float(np.median(times))
     radii = [0.5, 1, 1.5, 2, 3, 4, 6, 8, 12, 16]
     t0 = time.perf_counter()
-    sweep_radii(lidar, rgb, world.gt, world.frames, cfg, radii, Filter.from_preset("nuscenes-lt3d"),
-                world.bike_racks, workers=2)
+    sweep_radii(
+        lidar, rgb, world.gt, world.frames, cfg, radii, Filter.from_preset("nuscenes-lt3d"), world.bike_racks, workers=2
+    )
     t_sweep = time.perf_counter() - t0
-    print(f"sweep of {len(radii)} radii + baseline on {n_samples} samples ({len(lidar)} LiDAR boxes): {t_sweep:.1f} s "
-          f"with 2 workers; one warm evaluation of the unfiltered table: {t_eval:.2f} s; "
-          f"sweep / (11 evaluations) = {t_sweep / (11 * t_eval):.2f}")
+    print(
+        f"sweep of {len(radii)} radii + baseline on {n_samples} samples ({len(lidar)} LiDAR boxes): {t_sweep:.1f} s "
+        f"with 2 workers; one warm evaluation of the unfiltered table: {t_eval:.2f} s; "
+        f"sweep / (11 evaluations) = {t_sweep / (11 * t_eval):.2f}"
+    )
 
 
 if __name__ == "__main__":

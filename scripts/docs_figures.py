@@ -27,14 +27,23 @@ def main() -> None:
     ex = lt3d.example_tables(n_samples=30, seed=0)
     pipeline = lt3d.Filter.from_preset("nuscenes-lt3d", radius_m=4.0) | lt3d.Rescore()
     fused = pipeline(ex.lidar, lt3d.Evidence(rgb=ex.rgb, boxes2d=ex.boxes2d, cameras=ex.cameras)).table
-    report = lt3d.evaluate(ex.gt, fused, "nuscenes-lt3d", frames=ex.frames, bike_racks=ex.bike_racks,
-                           ranges_m=(0, 20, 30, 40, 50))
+    report = lt3d.evaluate(
+        ex.gt, fused, "nuscenes-lt3d", frames=ex.frames, bike_racks=ex.bike_racks, ranges_m=(0, 20, 30, 40, 50)
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for path in report.plot(tmp):
             if path.name in ("ap_by_class.png", "confusion_pedestrian.png"):
                 shutil.copy(path, OUT / path.name)
-    sweep = lt3d.sweep_radii(ex.lidar, ex.rgb, ex.gt, ex.frames, "nuscenes-lt3d", [0.5, 1, 2, 4, 8, 16], workers=1,
-                             title="simulated LiDAR filtered by simulated RGB, 30 samples")
+    sweep = lt3d.sweep_radii(
+        ex.lidar,
+        ex.rgb,
+        ex.gt,
+        ex.frames,
+        "nuscenes-lt3d",
+        [0.5, 1, 2, 4, 8, 16],
+        workers=1,
+        title="simulated LiDAR filtered by simulated RGB, 30 samples",
+    )
     sweep.plot(OUT / "sweep_map.png")
     if args.loss_from is not None:
         from lt3d.detectors.engine.train import _loss_curve

@@ -33,14 +33,20 @@ def _default(param) -> str:
 
 def cli_markdown() -> str:
     """The reference page: typer's own help record of every option (flags with their metavar,
-    help), and the default as the command defines it."""
+    help), and the default as the command defines it.
+    """
     import typer
 
     import lt3d.cli as cli
 
     group = typer.main.get_command(cli.app)
-    lines = ["# CLI reference", "", "Generated from the command definitions by `python scripts/gen_cli_docs.py`; "
-             "`lt3d-fuse COMMAND --help` prints the same.", ""]
+    lines = [
+        "# CLI reference",
+        "",
+        "Generated from the command definitions by `python scripts/gen_cli_docs.py`; "
+        "`lt3d-fuse COMMAND --help` prints the same.",
+        "",
+    ]
     for name in sorted(group.commands):
         command = group.commands[name]
         if command.hidden:

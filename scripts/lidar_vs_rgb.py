@@ -29,8 +29,10 @@ def main() -> None:
     parser.add_argument("--lidar", type=Path, required=True)
     parser.add_argument("--rgb", type=Path, required=True)
     args = parser.parse_args()
-    runs = {name: json.loads((path / "metrics_summary.json").read_text()) for name, path in
-            (("LiDAR", args.lidar), ("RGB", args.rgb))}
+    runs = {
+        name: json.loads((path / "metrics_summary.json").read_text())
+        for name, path in (("LiDAR", args.lidar), ("RGB", args.rgb))
+    }
     print(f"{'superclass':12s} {'detector':6s} {'own-class share':>16s} {'matched':>8s} {'mean ATE (m)':>13s}")
     for coarse, block in runs["LiDAR"]["lt3d"]["confusion"].items():
         for name, summary in runs.items():

@@ -50,13 +50,17 @@ def main() -> None:
             continue
         kept = (inputs.pred.label == k) & match.kept
         ceiling = match.matched[at, kept].sum() / n_gt
-        print(f"{name:15s} " + "  ".join(f"{precision[i, :, k].mean():6.3f}" for i in range(len(THRESHOLDS)))
-              + f"  {ceiling:18.3f}  {n_gt}")
+        print(
+            f"{name:15s} "
+            + "  ".join(f"{precision[i, :, k].mean():6.3f}" for i in range(len(THRESHOLDS)))
+            + f"  {ceiling:18.3f}  {n_gt}"
+        )
     # Every box one class: what is left is localisation and recall.
     agnostic_pred = replace(inputs.pred, label=np.zeros_like(inputs.pred.label))
     agnostic_gt = replace(inputs.gt, label=np.zeros_like(inputs.gt.label))
-    agnostic = precision_table(match_images(agnostic_pred, agnostic_gt, len(inputs.images), 1, THRESHOLDS),
-                               agnostic_gt, 1)
+    agnostic = precision_table(
+        match_images(agnostic_pred, agnostic_gt, len(inputs.images), 1, THRESHOLDS), agnostic_gt, 1
+    )
     print(f"{'class-agnostic':15s} " + "  ".join(f"{agnostic[i, :, 0].mean():6.3f}" for i in range(len(THRESHOLDS))))
 
 

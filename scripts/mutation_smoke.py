@@ -40,33 +40,76 @@ class Mutation:
 
 
 MUTATIONS = (
-    Mutation("nuscenes-barrier-range-40", "lt3d/taxonomy/data/nuscenes.json",
-             '"barrier": 30\n', '"barrier": 40\n', EVAL_PARITY),
-    Mutation("nuscenes-car-range-60", "lt3d/taxonomy/data/nuscenes.json",
-             '"car": 50,', '"car": 60,', EVAL_PARITY),
-    Mutation("nuscenes-min-recall-0.2", "lt3d/eval/configs/nuscenes.json",
-             '"min_recall": 0.1,', '"min_recall": 0.2,', EVAL_PARITY),
-    Mutation("nuscenes-min-precision-0.2", "lt3d/eval/configs/nuscenes.json",
-             '"min_precision": 0.1,', '"min_precision": 0.2,', EVAL_PARITY),
-    Mutation("nuscenes-thresholds-0.5-1-2-3", "lt3d/eval/configs/nuscenes.json",
-             '  2.0,\n  4.0\n', '  2.0,\n  3.0\n', EVAL_PARITY),
-    Mutation("lt3d-debris-range-40", "lt3d/taxonomy/data/nuscenes-lt3d.json",
-             '"debris": 30\n', '"debris": 40\n', EVAL_PARITY),
-    Mutation("projection-cx-cy-swapped", "lt3d/cameras/projection.py",
-             "u = fx * corners_cam[i, 0] / z + cx\n            v = fy * corners_cam[i, 1] / z + cy",
-             "u = fx * corners_cam[i, 0] / z + cy\n            v = fy * corners_cam[i, 1] / z + cx",
-             FUSION_NO_REAL),
-    Mutation("tie-rule-lower-index-first", "lt3d/eval/inputs.py",
-             "np.lexsort((-pred.order[rows], -pred.score[rows]", "np.lexsort((pred.order[rows], -pred.score[rows]",
-             ("tests/test_eval.py", *EVAL_PARITY)),
-    Mutation("numpy-matcher-threshold-inclusive", "lt3d/eval/matching.py",
-             "hit = best_d < thresholds[t]", "hit = best_d <= thresholds[t]", ("tests/test_eval.py",)),
-    Mutation("filter-less-or-equal", "lt3d/fusion/filter.py",
-             "keep = ~filtered | (distance < radius)", "keep = ~filtered | (distance <= radius)", FUSION_NO_REAL),
-    Mutation("rescore-up-1.3", "lt3d/fusion/rescore.py",
-             "up_factor: float = 1.25", "up_factor: float = 1.3", FUSION_NO_REAL),
-    Mutation("rescore-down-0.7", "lt3d/fusion/rescore.py",
-             "down_factor: float = 0.75", "down_factor: float = 0.7", FUSION_NO_REAL),
+    Mutation(
+        "nuscenes-barrier-range-40",
+        "lt3d/taxonomy/data/nuscenes.json",
+        '"barrier": 30\n',
+        '"barrier": 40\n',
+        EVAL_PARITY,
+    ),
+    Mutation("nuscenes-car-range-60", "lt3d/taxonomy/data/nuscenes.json", '"car": 50,', '"car": 60,', EVAL_PARITY),
+    Mutation(
+        "nuscenes-min-recall-0.2",
+        "lt3d/eval/configs/nuscenes.json",
+        '"min_recall": 0.1,',
+        '"min_recall": 0.2,',
+        EVAL_PARITY,
+    ),
+    Mutation(
+        "nuscenes-min-precision-0.2",
+        "lt3d/eval/configs/nuscenes.json",
+        '"min_precision": 0.1,',
+        '"min_precision": 0.2,',
+        EVAL_PARITY,
+    ),
+    Mutation(
+        "nuscenes-thresholds-0.5-1-2-3",
+        "lt3d/eval/configs/nuscenes.json",
+        "  2.0,\n  4.0\n",
+        "  2.0,\n  3.0\n",
+        EVAL_PARITY,
+    ),
+    Mutation(
+        "lt3d-debris-range-40", "lt3d/taxonomy/data/nuscenes-lt3d.json", '"debris": 30\n', '"debris": 40\n', EVAL_PARITY
+    ),
+    Mutation(
+        "projection-cx-cy-swapped",
+        "lt3d/cameras/projection.py",
+        "u = fx * corners_cam[i, 0] / z + cx\n            v = fy * corners_cam[i, 1] / z + cy",
+        "u = fx * corners_cam[i, 0] / z + cy\n            v = fy * corners_cam[i, 1] / z + cx",
+        FUSION_NO_REAL,
+    ),
+    Mutation(
+        "tie-rule-lower-index-first",
+        "lt3d/eval/inputs.py",
+        "np.lexsort((-pred.order[rows], -pred.score[rows]",
+        "np.lexsort((pred.order[rows], -pred.score[rows]",
+        ("tests/test_eval.py", *EVAL_PARITY),
+    ),
+    Mutation(
+        "numpy-matcher-threshold-inclusive",
+        "lt3d/eval/matching.py",
+        "hit = best_d < thresholds[t]",
+        "hit = best_d <= thresholds[t]",
+        ("tests/test_eval.py",),
+    ),
+    Mutation(
+        "filter-less-or-equal",
+        "lt3d/fusion/filter.py",
+        "keep = ~filtered | (distance < radius)",
+        "keep = ~filtered | (distance <= radius)",
+        FUSION_NO_REAL,
+    ),
+    Mutation(
+        "rescore-up-1.3", "lt3d/fusion/rescore.py", "up_factor: float = 1.25", "up_factor: float = 1.3", FUSION_NO_REAL
+    ),
+    Mutation(
+        "rescore-down-0.7",
+        "lt3d/fusion/rescore.py",
+        "down_factor: float = 0.75",
+        "down_factor: float = 0.7",
+        FUSION_NO_REAL,
+    ),
 )
 
 
@@ -79,16 +122,31 @@ def tracked_copy(dest: Path) -> None:
 
 
 def run_tests(copy: Path, tests: tuple[str, ...]) -> tuple[int, str]:
-    env = dict(os.environ, PYTHONPATH=str(copy), LT3D_NO_SKIP="1", NUMBA_CACHE_DIR=str(copy / ".numba"),
-               LT3D_SHARED_REAL=str(Path(os.environ.get("LT3D_SHARED_REAL", REPO.parent / "shared/data/real"))
-                                    .resolve()))
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(copy),
+        LT3D_NO_SKIP="1",
+        NUMBA_CACHE_DIR=str(copy / ".numba"),
+        LT3D_SHARED_REAL=str(Path(os.environ.get("LT3D_SHARED_REAL", REPO.parent / "shared/data/real")).resolve()),
+    )
     # Make sure the copy, not the editable install, is what the tests import.
-    check = subprocess.run([sys.executable, "-c", "import lt3d; print(lt3d.__file__)"], cwd=copy, env=env,
-                           capture_output=True, text=True, check=True).stdout.strip()
+    check = subprocess.run(
+        [sys.executable, "-c", "import lt3d; print(lt3d.__file__)"],
+        cwd=copy,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     if not check.startswith(str(copy)):
         raise SystemExit(f"the copy is not imported (lt3d from {check}); is PYTHONPATH honoured?")
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-x", "-rf", "-p", "no:cacheprovider", *tests],
-                          cwd=copy, env=env, capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-x", "-rf", "-p", "no:cacheprovider", *tests],
+        cwd=copy,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     lines = [ln.strip() for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()]
     failed = [ln.split(" - ")[0].removeprefix("FAILED ") for ln in lines if ln.startswith("FAILED ")]
     totals = lines[-1].strip("= ") if lines else "no output"
@@ -110,8 +168,11 @@ def main() -> int:
         all_tests = tuple(sorted({t for m in chosen for t in m.tests if t.startswith("tests/")}))
         start = time.perf_counter()
         code, last = run_tests(copy, all_tests)
-        print(f"baseline (unmutated) {' '.join(all_tests)}: {'pass' if code == 0 else 'FAIL'} ({last}, "
-              f"{time.perf_counter() - start:.0f} s)", flush=True)
+        print(
+            f"baseline (unmutated) {' '.join(all_tests)}: {'pass' if code == 0 else 'FAIL'} ({last}, "
+            f"{time.perf_counter() - start:.0f} s)",
+            flush=True,
+        )
         if code != 0:
             print("the unmutated copy fails its tests: fix that first")
             return 1
@@ -129,10 +190,15 @@ def main() -> int:
             caught = code != 0
             if not caught:
                 survivors.append(m.name)
-            print(f"{m.name:32s} {'caught' if caught else 'SURVIVED'}  ({' '.join(m.tests)}: {last}, "
-                  f"{time.perf_counter() - start:.0f} s)", flush=True)
-    print(f"{len(chosen) - len(survivors)}/{len(chosen)} mutations caught"
-          + (f"; survived: {', '.join(survivors)}" if survivors else ""))
+            print(
+                f"{m.name:32s} {'caught' if caught else 'SURVIVED'}  ({' '.join(m.tests)}: {last}, "
+                f"{time.perf_counter() - start:.0f} s)",
+                flush=True,
+            )
+    print(
+        f"{len(chosen) - len(survivors)}/{len(chosen)} mutations caught"
+        + (f"; survived: {', '.join(survivors)}" if survivors else "")
+    )
     return 1 if survivors else 0
 
 

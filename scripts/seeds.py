@@ -43,7 +43,8 @@ def lt3d(*args: str) -> None:
 
 def training_state(run_dir: Path) -> str:
     """``"none"`` (no checkpoint), ``"cut"`` (``last.pt`` holds fewer epochs than its config asks
-    for, or is unreadable while an ``epoch_N.pt`` is there) or ``"finished"``."""
+    for, or is unreadable while an ``epoch_N.pt`` is there) or ``"finished"``.
+    """
     last = run_dir / "last.pt"
     if not last.is_file():
         return "cut" if any(run_dir.glob("epoch_*.pt")) else "none"
@@ -56,7 +57,8 @@ def training_state(run_dir: Path) -> str:
 
 def training_seconds(run_dir: Path) -> float:
     """The training loop's wall time from ``metrics.csv`` (each row's ``wall_s`` counts from its
-    process's start, so a resumed run adds one segment per process); NaN without the file."""
+    process's start, so a resumed run adds one segment per process); NaN without the file.
+    """
     metrics_csv = run_dir / "metrics.csv"
     if not metrics_csv.is_file():
         return float("nan")
@@ -75,25 +77,63 @@ def run_seed(world: Path, detector: str, preset: str, seed: int, out: Path, thre
         if state != "finished":
             # A session's end may cut a long training: its per-epoch checkpoint is resumed, not
             # taken for the finished run.
-            lt3d("train", detector, "--dataroot", world, "--split", "train", "--preset", preset, "--seed", seed,
-                 "-o", run / "train", "--threads", threads, *(["--resume"] if state == "cut" else []))
+            lt3d(
+                "train",
+                detector,
+                "--dataroot",
+                world,
+                "--split",
+                "train",
+                "--preset",
+                preset,
+                "--seed",
+                seed,
+                "-o",
+                run / "train",
+                "--threads",
+                threads,
+                *(["--resume"] if state == "cut" else []),
+            )
         pred = run / "test.parquet"
         if not pred.is_file():
-            lt3d("detect", detector, "--checkpoint", run / "train" / "last.pt", "--dataroot", world, "--split", "test",
-                 "-o", pred)
+            lt3d(
+                "detect",
+                detector,
+                "--checkpoint",
+                run / "train" / "last.pt",
+                "--dataroot",
+                world,
+                "--split",
+                "test",
+                "-o",
+                pred,
+            )
         gt = out.parent / "gt_test"
         if not (gt / "gt.parquet").is_file():
             lt3d("gt", "--dataroot", world, "--split", "test", "-o", gt)
-        lt3d("eval2d" if detector == "centernet2" else "eval", "--gt", gt, "--pred", pred, "-o", metrics.parent,
-             "--no-plots", "-q")
+        lt3d(
+            "eval2d" if detector == "centernet2" else "eval",
+            "--gt",
+            gt,
+            "--pred",
+            pred,
+            "-o",
+            metrics.parent,
+            "--no-plots",
+            "-q",
+        )
     summary = json.loads(metrics.read_text())
     # The thread count the weights were trained with, as the checkpoint stored it (a seed-0 run may
     # be the bundled training, made by another command than this one).
     trained = torch.load(run / "train" / "last.pt", map_location="cpu", weights_only=True)
     # train_s is the training's own time (also when a later call only reads the result back);
     # wall_s is this call's, detection and evaluation included.
-    row = {"seed": seed, "threads": trained.get("threads", threads), "train_s": training_seconds(run / "train"),
-           "wall_s": round(time.time() - start)}
+    row = {
+        "seed": seed,
+        "threads": trained.get("threads", threads),
+        "train_s": training_seconds(run / "train"),
+        "wall_s": round(time.time() - start),
+    }
     if detector == "centernet2":
         row.update({g: summary["groups"][g]["ap50"] for g in GROUPS})
     else:
@@ -125,10 +165,14 @@ def write_tables(out: Path, detector: str, preset: str, rows: list[dict]) -> str
     seeds = ",".join(str(r["seed"]) for r in rows)
     threads = ", ".join(str(r["threads"]) for r in rows)
     spread = f"mean ± sd over {len(rows)} seeds" if len(rows) > 1 else "one seed (no spread yet)"
-    lines = [f"{detector} {preset}, seeds {seeds} (intra-op threads per seed: {threads}), test split; "
-             f"{metric} per group, {spread}", "",
-             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols),
-             "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |"]
+    lines = [
+        f"{detector} {preset}, seeds {seeds} (intra-op threads per seed: {threads}), test split; "
+        f"{metric} per group, {spread}",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+        "| " + " | ".join(mean_sd([r[c] for r in rows]) for c in cols) + " |",
+    ]
     lines += ["", "Training wall time per seed (s): " + ", ".join(f"{r['seed']}: {r['train_s']}" for r in rows)]
     md = "\n".join(lines) + "\n"
     write_text(out / "seeds.md", md)

@@ -21,7 +21,8 @@ A run folder that already holds a finished ``last.pt`` is reused only when its r
 (``recipe.json``: the world and train commands), its config (today's preset), seed and training
 samples all match; anything else (a stale run of an older recipe or preset) is trained afresh.
 
-Usage: python scripts/train_bundled.py [--world DIR] [--runs DIR] [--detectors centerpoint,pointpillars,fcos3d,centernet2]
+Usage: python scripts/train_bundled.py [--world DIR] [--runs DIR]
+           [--detectors centerpoint,pointpillars,fcos3d,centernet2]
 """
 
 from __future__ import annotations
@@ -39,8 +40,18 @@ import torch
 from lt3d.detectors.engine.checkpoint import bundled_path, save_checkpoint
 
 WORLD_ARGS = ["--splits", "32,8,8", "--seed", "0", "--sweeps", "10", "--image-scale", "0.25"]
-KEEP = ("format", "detector", "preset", "config", "taxonomy", "class_stats", "sweeps_used", "seed", "train_samples",
-        "threads")
+KEEP = (
+    "format",
+    "detector",
+    "preset",
+    "config",
+    "taxonomy",
+    "class_stats",
+    "sweeps_used",
+    "seed",
+    "train_samples",
+    "threads",
+)
 
 
 def lt3d(*args: str) -> None:
@@ -71,8 +82,12 @@ def reusable(run: Path, detector: str, recipe: list[str], world: Path) -> bool:
     ck = torch.load(last, map_location="cpu", weights_only=True)
     preset = registry.get(detector).presets()["tiny"]
     train_samples = NuScenesDataset(world, "v1.0-trainval").split_samples("train")
-    return (_stored_config(type(preset), ck.get("config")) == to_dict(preset) and ck.get("seed") == 0
-            and list(ck.get("train_samples") or []) == train_samples and ck.get("epoch") == preset.train.epochs)
+    return (
+        _stored_config(type(preset), ck.get("config")) == to_dict(preset)
+        and ck.get("seed") == 0
+        and list(ck.get("train_samples") or []) == train_samples
+        and ck.get("epoch") == preset.train.epochs
+    )
 
 
 def main() -> None:
@@ -85,8 +100,20 @@ def main() -> None:
         lt3d("synth", "-o", str(args.world), *WORLD_ARGS)
     for det in args.detectors.split(","):
         run = args.runs / det
-        train_args = ["train", det, "--dataroot", str(args.world), "--split", "train", "--preset", "tiny",
-                      "--seed", "0", "-o", str(run)]
+        train_args = [
+            "train",
+            det,
+            "--dataroot",
+            str(args.world),
+            "--split",
+            "train",
+            "--preset",
+            "tiny",
+            "--seed",
+            "0",
+            "-o",
+            str(run),
+        ]
         start = time.time()
         # The recipe names the world and the run folder by role, not by this machine's paths.
         shown = ["WORLD" if a == str(args.world) else f"RUNS/{det}" if a == str(run) else a for a in train_args]

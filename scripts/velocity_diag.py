@@ -15,9 +15,9 @@ import argparse
 import numpy as np
 import torch
 
+from lt3d.detectors.centerpoint import box_code_at_targets
 from lt3d.detectors.data.dataset import TrainingSet, collate
 from lt3d.detectors.data.sources import NuScenesLidarSource
-from lt3d.detectors.centerpoint import box_code_at_targets
 from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
 
 
@@ -33,7 +33,7 @@ def main() -> None:
     model = build_model(load_checkpoint("centerpoint", args.checkpoint))
     for split in args.split or ["train", "test"]:
         src = NuScenesLidarSource(args.world, args.version, split, model.cfg.train.nsweeps)
-        src.sample_tokens = src.sample_tokens[::max(1, len(src.sample_tokens) // args.frames)][:args.frames]
+        src.sample_tokens = src.sample_tokens[:: max(1, len(src.sample_tokens) // args.frames)][: args.frames]
         data = TrainingSet(src, model.targets, model.grid, None, None, None, seed=0)
         batch = collate([data[i] for i in range(len(src))])
         with torch.no_grad():
@@ -45,10 +45,12 @@ def main() -> None:
         moving, static = known & (speed > 1.0), known & (speed <= 1.0)
         predicted = np.hypot(pred[..., 0], pred[..., 1])
         error = np.hypot(*(pred - target).transpose(2, 0, 1))
-        print(f"{split}: {len(src)} frames, {known.sum()} objects, {moving.sum()} moving "
-              f"({moving.sum() / max(known.sum(), 1):.0%}; median {np.median(speed[moving]):.2f} m/s); predicted speed "
-              f"median {np.median(predicted[moving]):.3f} m/s at moving, {np.median(predicted[static]):.3f} at static; "
-              f"velocity error median {np.median(error[moving]):.2f} m/s moving, {np.median(error[static]):.2f} static")
+        print(
+            f"{split}: {len(src)} frames, {known.sum()} objects, {moving.sum()} moving "
+            f"({moving.sum() / max(known.sum(), 1):.0%}; median {np.median(speed[moving]):.2f} m/s); predicted speed "
+            f"median {np.median(predicted[moving]):.3f} m/s at moving, {np.median(predicted[static]):.3f} at static; "
+            f"velocity error median {np.median(error[moving]):.2f} m/s moving, {np.median(error[static]):.2f} static"
+        )
 
 
 if __name__ == "__main__":

@@ -24,10 +24,10 @@ from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
 def centre_features(model, source, frames: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, C) shared-head features and (N, 2) GT velocities at the known-velocity GT centres."""
     tokens = source.sample_tokens
-    chosen = tokens[::max(1, len(tokens) // frames)][:frames]
+    chosen = tokens[:: max(1, len(tokens) // frames)][:frames]
     feats, velocity = [], []
     for lo in range(0, len(chosen), 4):
-        source.sample_tokens = chosen[lo:lo + 4]
+        source.sample_tokens = chosen[lo : lo + 4]
         data = TrainingSet(source, model.targets, model.grid, None, None, None, seed=0)
         batch = collate([data[i] for i in range(len(source.sample_tokens))])
         with torch.no_grad():
@@ -68,8 +68,11 @@ def main() -> None:
         pred = held @ w
         err = np.linalg.norm(pred - truth, axis=1)
         sign = np.mean(np.sign(pred[moving, 1]) == np.sign(truth[moving, 1]))
-        print(f"{name} probe: sign(vy) right for {sign:.0%} of moving objects; median error moving {np.median(err[moving]):.2f} "
-              f"m/s (zero: {np.median(zero[moving]):.2f}); mean error all {err.mean():.2f} m/s (zero: {zero.mean():.2f})")
+        print(
+            f"{name} probe: sign(vy) right for {sign:.0%} of moving objects; "
+            f"median error moving {np.median(err[moving]):.2f} "
+            f"m/s (zero: {np.median(zero[moving]):.2f}); mean error all {err.mean():.2f} m/s (zero: {zero.mean():.2f})"
+        )
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """One worker of a fake torchrun attempt: rank 0 waits ``argv[1]`` seconds before it joins, so the
-other rank looks up its address first; then the group all-reduces a one and prints the sum."""
+other rank looks up its address first; then the group all-reduces a one and prints the sum.
+"""
 
 import os
 import sys

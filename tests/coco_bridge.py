@@ -32,8 +32,13 @@ def coco_eval(gt2d, pred, cameras, classes):
     def rows(table, scored):
         out = []
         xyxy = np.stack([table.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)
-        for i, (s, c, lab) in enumerate(zip(table.data.column("sample_token").to_pylist(),
-                                            table.data.column("camera").to_pylist(), table.data.column("label").to_pylist())):
+        for i, (s, c, lab) in enumerate(
+            zip(
+                table.data.column("sample_token").to_pylist(),
+                table.data.column("camera").to_pylist(),
+                table.data.column("label").to_pylist(),
+            )
+        ):
             x1, y1, x2, y2 = (float(v) for v in xyxy[i])
             ann = {"image_id": image_id[(s, c)], "category_id": cat_id[lab], "bbox": [x1, y1, x2 - x1, y2 - y1]}
             if scored:
@@ -44,8 +49,11 @@ def coco_eval(gt2d, pred, cameras, classes):
         return out
 
     gt = COCO()
-    gt.dataset = {"images": [{"id": i} for i in image_id.values()], "annotations": rows(gt2d, False),
-                  "categories": [{"id": i, "name": c} for c, i in cat_id.items()]}
+    gt.dataset = {
+        "images": [{"id": i} for i in image_id.values()],
+        "annotations": rows(gt2d, False),
+        "categories": [{"id": i, "name": c} for c, i in cat_id.items()],
+    }
     with contextlib.redirect_stdout(io.StringIO()):
         gt.createIndex()
         dt = gt.loadRes(rows(pred, True))

@@ -28,10 +28,10 @@ settings.register_profile("ci", max_examples=120, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
-
 def pytest_collection_modifyitems(config, items):
     """Property tests (hypothesis) get the ``property`` marker, so CI can rerun them alone at the
-    thorough profile."""
+    thorough profile.
+    """
     for item in items:
         if getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
             item.add_marker(pytest.mark.property)
@@ -47,7 +47,8 @@ AV2_ROOT = SHARED_REAL / "av2"
 @contextlib.contextmanager
 def matching_backend(name: str):
     """Force the evaluator's greedy matcher onto one implementation: "numpy" or "numba"
-    (``lt3d.eval.matching`` picks by case size; both must give the devkit's numbers)."""
+    (``lt3d.eval.matching`` picks by case size; both must give the devkit's numbers).
+    """
     import lt3d.eval.matching as matching
 
     old = matching.BACKEND
@@ -72,15 +73,20 @@ _WARNING_LINE = re.compile(r"^[a-z0-9-]+: warning: ")  # a stated warning (train
 
 
 def error_lines(err: str) -> list[str]:
-    """stderr's lines without the progress lines that long commands print when stderr is not a
-    terminal (``title: ... (+12.3 s)``, ``title: done in 4.5 s``): what a user reads as the error."""
-    return [line for line in err.strip().splitlines()
-            if line and not _PROGRESS_LINE.match(line) and not _WARNING_LINE.match(line)]
+    """Stderr's lines without the progress lines that long commands print when stderr is not a
+    terminal (``title: ... (+12.3 s)``, ``title: done in 4.5 s``): what a user reads as the error.
+    """
+    return [
+        line
+        for line in err.strip().splitlines()
+        if line and not _PROGRESS_LINE.match(line) and not _WARNING_LINE.match(line)
+    ]
 
 
 def require_reference(module: str, package: str):
     """Import a reference toolkit's ``module``; skip when ``package`` is not installed (a failure
-    under ``LT3D_REQUIRE_REFERENCES=1``)."""
+    under ``LT3D_REQUIRE_REFERENCES=1``).
+    """
     import importlib
 
     try:
@@ -131,9 +137,9 @@ def run_cli(capsys):
 
 def write_simulated_tables(root: Path, n_samples: int, seed: int, lidar_per_sample: int, rgb_per_sample: int) -> Path:
     """A simulated world under ``root``: GT_DIR ``gt`` and ``lidar``/``rgb``/``b2d`` detection tables."""
-    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
     from lt3d.tables import write_parquet
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
 
     world = simulate_world(n_samples=n_samples, seed=seed)
     write_gt_dir(root / "gt", GTDir(world.gt, world.frames, world.cameras, world.bike_racks))
@@ -159,14 +165,27 @@ FAST = ("--preset", "tiny", "--epochs", "2", "--samples-per-epoch", "4", "--batc
 
 # The toy study: one epoch of four samples per detector on a 3-scene world (tests/test_reproduce.py,
 # tests/test_study_launchers.py).
-TOY_STUDY = ("--scenes", "3", "--samples-per-scene", "3", "--epochs", "1", "--samples-per-epoch", "4",
-             "--batch-size", "2", "--workers", "0")
+TOY_STUDY = (
+    "--scenes",
+    "3",
+    "--samples-per-scene",
+    "3",
+    "--epochs",
+    "1",
+    "--samples-per-epoch",
+    "4",
+    "--batch-size",
+    "2",
+    "--workers",
+    "0",
+)
 
 
 @pytest.fixture(scope="session")
 def toy_study(tmp_path_factory):
     """``reproduce`` at toy size with the local launcher, run once for the tests that read it:
-    (the study folder, what it printed on stdout)."""
+    (the study folder, what it printed on stdout).
+    """
     import contextlib
     import io
 
@@ -207,9 +226,11 @@ def trained(world, tmp_path_factory):
 def overfit_centerpoint(world):
     """The tiny CenterPoint preset overfit on the world's first 2 train frames: 250 AdamW steps on a
     grid cropped to +-25.6 m (a quarter of tiny's cost). Returns (model in eval mode, source, the
-    training batch); shared by the detection and the velocity overfit tests."""
-    import torch
+    training batch); shared by the detection and the velocity overfit tests.
+    """
     from dataclasses import replace
+
+    import torch
 
     from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets
     from lt3d.detectors.data.dataset import TrainingSet, collate

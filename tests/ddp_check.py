@@ -4,7 +4,8 @@ gradients against one process on the union batch. Rank 0 writes the comparison a
 In float64, so that the check is of the algorithm (synchronised batch norm, loss normalisation,
 gradient averaging) and not of float32 summation order: in float32 the two differ by up to 1.5%
 relative in a few backbone weights at initialisation (the forward passes agree to 1e-5), in
-float64 by about 1e-12."""
+float64 by about 1e-12.
+"""
 
 import copy
 import json
@@ -34,15 +35,25 @@ def main(world: str, out: str) -> None:
 
     ctx = distributed.setup("cpu")
     ddp = torch.nn.parallel.DistributedDataParallel(model.train())
-    mine = collate(items[ctx.rank::ctx.world_size])
+    mine = collate(items[ctx.rank :: ctx.world_size])
     out_ = ddp(mine["points"], mine["batch_index"], mine["batch_size"])
     model.loss(out_, mine, distributed.count_mean(ctx))["loss"].backward()
-    rel = {name: float((p.grad - reference[name]).abs().max() / reference[name].abs().max().clamp(min=1e-12))
-           for name, p in model.named_parameters()}
+    rel = {
+        name: float((p.grad - reference[name]).abs().max() / reference[name].abs().max().clamp(min=1e-12))
+        for name, p in model.named_parameters()
+    }
     worst = max(rel, key=rel.get)
     if ctx.is_main:
-        json.dump({"world_size": ctx.world_size, "max_rel_diff": rel[worst], "worst": worst, "params": len(reference),
-                   "top": sorted(rel.items(), key=lambda kv: -kv[1])[:6]}, open(out, "w"))
+        json.dump(
+            {
+                "world_size": ctx.world_size,
+                "max_rel_diff": rel[worst],
+                "worst": worst,
+                "params": len(reference),
+                "top": sorted(rel.items(), key=lambda kv: -kv[1])[:6],
+            },
+            open(out, "w"),
+        )
     distributed.shutdown(ctx)
 
 

@@ -12,8 +12,8 @@ import contextlib
 
 import numpy as np
 
-from lt3d.tables.table import table_quaternions
 from lt3d.eval.config import EvalConfig
+from lt3d.tables.table import table_quaternions
 
 
 def import_devkit():
@@ -67,12 +67,20 @@ def _eval_boxes(table, ego_xyz_by_sample, sample_tokens, is_gt):
     per_sample: dict[str, list] = {t: [] for t in sample_tokens}
     for i in range(len(table)):
         ego = ego_xyz_by_sample[tokens[i]]
-        per_sample[tokens[i]].append(DetectionBox(
-            sample_token=tokens[i], translation=tuple(xyz[i].tolist()), size=tuple(wlh[i].tolist()),
-            rotation=tuple(quat[i].tolist()), velocity=tuple(vel[i].tolist()),
-            ego_translation=tuple((xyz[i] - ego).tolist()), num_pts=int(pts[i]),
-            detection_name=labels[i], detection_score=float(scores[i]) if not is_gt else -1.0,
-            attribute_name=attrs[i] or ""))
+        per_sample[tokens[i]].append(
+            DetectionBox(
+                sample_token=tokens[i],
+                translation=tuple(xyz[i].tolist()),
+                size=tuple(wlh[i].tolist()),
+                rotation=tuple(quat[i].tolist()),
+                velocity=tuple(vel[i].tolist()),
+                ego_translation=tuple((xyz[i] - ego).tolist()),
+                num_pts=int(pts[i]),
+                detection_name=labels[i],
+                detection_score=float(scores[i]) if not is_gt else -1.0,
+                attribute_name=attrs[i] or "",
+            )
+        )
     for token, bs in per_sample.items():
         boxes.add_boxes(token, bs)
     return boxes
@@ -80,17 +88,53 @@ def _eval_boxes(table, ego_xyz_by_sample, sample_tokens, is_gt):
 
 # The LT3D protocol transcribed from ../shared/docs/protocol.md §1-§2 (not from lt3d's configs, so
 # that a wrong value in ours fails the parity tests instead of being copied into the oracle).
-LT3D_CLASSES = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle",
-                "emergency_vehicle", "adult", "child", "police_officer", "construction_worker", "stroller",
-                "personal_mobility", "pushable_pullable", "debris", "traffic_cone", "barrier")
+LT3D_CLASSES = (
+    "car",
+    "truck",
+    "trailer",
+    "bus",
+    "construction_vehicle",
+    "bicycle",
+    "motorcycle",
+    "emergency_vehicle",
+    "adult",
+    "child",
+    "police_officer",
+    "construction_worker",
+    "stroller",
+    "personal_mobility",
+    "pushable_pullable",
+    "debris",
+    "traffic_cone",
+    "barrier",
+)
 LT3D_CLASS_RANGE_M = {
     **{c: 50.0 for c in ("car", "truck", "bus", "trailer", "construction_vehicle", "emergency_vehicle")},
-    **{c: 40.0 for c in ("adult", "child", "police_officer", "construction_worker", "stroller",
-                         "personal_mobility", "pushable_pullable", "motorcycle", "bicycle")},
+    **{
+        c: 40.0
+        for c in (
+            "adult",
+            "child",
+            "police_officer",
+            "construction_worker",
+            "stroller",
+            "personal_mobility",
+            "pushable_pullable",
+            "motorcycle",
+            "bicycle",
+        )
+    },
     **{c: 30.0 for c in ("barrier", "traffic_cone", "debris")},
 }
-LT3D_PROTOCOL = {"dist_fcn": "center_distance", "dist_ths": [0.5, 1.0, 2.0, 4.0], "dist_th_tp": 2.0,
-                 "min_recall": 0.0, "min_precision": 0.0, "max_boxes_per_sample": 500, "mean_ap_weight": 5}
+LT3D_PROTOCOL = {
+    "dist_fcn": "center_distance",
+    "dist_ths": [0.5, 1.0, 2.0, 4.0],
+    "dist_th_tp": 2.0,
+    "min_recall": 0.0,
+    "min_precision": 0.0,
+    "max_boxes_per_sample": 500,
+    "mean_ap_weight": 5,
+}
 
 
 def devkit_config(protocol: str):
@@ -125,17 +169,24 @@ def devkit_evaluator(gt, pred, frames, racks, cfg: EvalConfig, timings: dict | N
     timings = {} if timings is None else timings
     t0 = time.perf_counter()
     sample_tokens = list(pred.sample_list())
-    ego = dict(zip([str(t) for t in frames.col("sample_token")],
-                   np.stack([frames.col(c).astype(np.float64) for c in ("ego_x", "ego_y", "ego_z")], 1)))
+    ego = dict(
+        zip(
+            [str(t) for t in frames.col("sample_token")],
+            np.stack([frames.col(c).astype(np.float64) for c in ("ego_x", "ego_y", "ego_z")], 1),
+        )
+    )
     racks_by_sample: dict[str, list[dict]] = {}
     if racks is not None:
         rq = table_quaternions(racks)
         for i, t in enumerate(str(v) for v in racks.col("sample_token")):
-            racks_by_sample.setdefault(t, []).append({
-                "category_name": "static_object.bicycle_rack",
-                "translation": [float(racks.col(c)[i]) for c in "xyz"],
-                "size": [float(racks.col(c)[i]) for c in ("width", "length", "height")],
-                "rotation": rq[i].tolist()})
+            racks_by_sample.setdefault(t, []).append(
+                {
+                    "category_name": "static_object.bicycle_rack",
+                    "translation": [float(racks.col(c)[i]) for c in "xyz"],
+                    "size": [float(racks.col(c)[i]) for c in ("width", "length", "height")],
+                    "rotation": rq[i].tolist(),
+                }
+            )
     dk_cfg = devkit_config(cfg.name)
     gt_boxes = _eval_boxes(gt, ego, sample_tokens, True)
     pred_boxes = _eval_boxes(pred, ego, sample_tokens, False)
@@ -153,7 +204,8 @@ def devkit_evaluator(gt, pred, frames, racks, cfg: EvalConfig, timings: dict | N
 
 def run_devkit(gt, pred, frames, racks, cfg: EvalConfig, timings: dict | None = None):
     """Devkit metrics (``DetectionMetrics.serialize()``) and metric data for our tables under the
-    protocol ``cfg.name`` (see :func:`devkit_evaluator`)."""
+    protocol ``cfg.name`` (see :func:`devkit_evaluator`).
+    """
     import time
 
     timings = {} if timings is None else timings

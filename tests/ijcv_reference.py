@@ -17,16 +17,57 @@ import numpy as np
 VIEWS = ["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT"]
 SCORE_2D_THRESH = 0.15
 DEFAULT_3D_THRESH = 0.10
-THRESH_3D = {"adult": 0.08, "barrier": 0.08, "bicycle": 0.04, "bus": 0.04, "car": 0.08, "child": 0.08,
-             "construction_vehicle": 0.08, "construction_worker": 0.04, "debris": 0.15, "emergency_vehicle": 0.04,
-             "pushable_pullable": 0.08, "stroller": 0.08, "traffic_cone": 0.12, "trailer": 0.08, "truck": 0.06}
-RESCUE = {"bicycle", "child", "construction_vehicle", "construction_worker", "debris", "emergency_vehicle",
-          "personal_mobility", "police_officer", "pushable_pullable", "stroller", "trailer"}
+THRESH_3D = {
+    "adult": 0.08,
+    "barrier": 0.08,
+    "bicycle": 0.04,
+    "bus": 0.04,
+    "car": 0.08,
+    "child": 0.08,
+    "construction_vehicle": 0.08,
+    "construction_worker": 0.04,
+    "debris": 0.15,
+    "emergency_vehicle": 0.04,
+    "pushable_pullable": 0.08,
+    "stroller": 0.08,
+    "traffic_cone": 0.12,
+    "trailer": 0.08,
+    "truck": 0.06,
+}
+RESCUE = {
+    "bicycle",
+    "child",
+    "construction_vehicle",
+    "construction_worker",
+    "debris",
+    "emergency_vehicle",
+    "personal_mobility",
+    "police_officer",
+    "pushable_pullable",
+    "stroller",
+    "trailer",
+}
 RESCUE_THRESH = 0.05
-COEFF = {"adult": 0.1, "barrier": 0.216, "bicycle": 0.72, "bus": 0.7, "car": 0.17, "child": 1.512,
-         "construction_vehicle": 0.5, "construction_worker": 1.152, "debris": 0.52416, "emergency_vehicle": 1.672,
-         "motorcycle": 0.4, "personal_mobility": 1.672, "police_officer": 1.856, "pushable_pullable": 1.56,
-         "stroller": 1.35, "traffic_cone": 0.36, "trailer": 0.44, "truck": 0.4}
+COEFF = {
+    "adult": 0.1,
+    "barrier": 0.216,
+    "bicycle": 0.72,
+    "bus": 0.7,
+    "car": 0.17,
+    "child": 1.512,
+    "construction_vehicle": 0.5,
+    "construction_worker": 1.152,
+    "debris": 0.52416,
+    "emergency_vehicle": 1.672,
+    "motorcycle": 0.4,
+    "personal_mobility": 1.672,
+    "police_officer": 1.856,
+    "pushable_pullable": 1.56,
+    "stroller": 1.35,
+    "traffic_cone": 0.36,
+    "trailer": 0.44,
+    "truck": 0.4,
+}
 PRIOR = 0.1
 UNMATCHED = 0.20
 RELAXED_IOU, IOA_DET, CENTRE_SCORE = 0.30, 0.70, 0.51
@@ -34,7 +75,8 @@ RELAXED_IOU, IOA_DET, CENTRE_SCORE = 0.30, 0.70, 0.51
 
 def corners(row: dict) -> np.ndarray:
     """(8, 3) corners of a box row (x, y, z, length, width, height, yaw): the box's half extents
-    turned by its yaw (scipy's rotation) and moved to its centre."""
+    turned by its yaw (scipy's rotation) and moved to its centre.
+    """
     from scipy.spatial.transform import Rotation
 
     half = np.array([row["length"], row["width"], row["height"]]) / 2
@@ -84,7 +126,8 @@ def match_score(proj, det, name_3d: str, name_2d: str) -> float:
 
 def fuse_sample(boxes: list[dict], cams: dict[str, dict], dets: dict[str, list[dict]]) -> list[dict]:
     """One sample: ``boxes`` LiDAR rows, ``cams`` camera name -> row, ``dets`` camera -> 2D rows.
-    Returns, per input box, {"kept", "score", "label", "branch"}."""
+    Returns, per input box, {"kept", "score", "label", "branch"}.
+    """
     import lap
 
     out = []
@@ -92,9 +135,19 @@ def fuse_sample(boxes: list[dict], cams: dict[str, dict], dets: dict[str, list[d
         s3 = np.float32(b["score"])
         base = s3 > np.float32(THRESH_3D.get(b["label"], DEFAULT_3D_THRESH))
         rescue = not base and b["label"] in RESCUE and s3 > np.float32(RESCUE_THRESH)
-        out.append({"kept": bool(base or rescue), "rescue": rescue, "score": float(s3), "label": b["label"],
-                    "fused": False, "projected": False, "branch": "dropped",
-                    "camera": None, "match_score": 0.0})
+        out.append(
+            {
+                "kept": bool(base or rescue),
+                "rescue": rescue,
+                "score": float(s3),
+                "label": b["label"],
+                "fused": False,
+                "projected": False,
+                "branch": "dropped",
+                "camera": None,
+                "match_score": 0.0,
+            }
+        )
     cand = [i for i, o in enumerate(out) if o["kept"]]
     pts = {i: corners(boxes[i]) for i in cand}
     views = VIEWS + sorted(set(cams) - set(VIEWS))
@@ -105,8 +158,12 @@ def fuse_sample(boxes: list[dict], cams: dict[str, dict], dets: dict[str, list[d
         det = [d for d in dets.get(view, []) if d["score"] >= SCORE_2D_THRESH]
         matched_here = set()
         if projected and det:
-            score = np.array([[match_score(p, (d["x1"], d["y1"], d["x2"], d["y2"]), boxes[i]["label"], d["label"])
-                               for d in det] for i, p in projected])
+            score = np.array(
+                [
+                    [match_score(p, (d["x1"], d["y1"], d["x2"], d["y2"]), boxes[i]["label"], d["label"]) for d in det]
+                    for i, p in projected
+                ]
+            )
             _, _, col_to_row = lap.lapjv(1 - score, extend_cost=True, cost_limit=1 - 1e-6)
             for j, r in enumerate(col_to_row):
                 if r < 0:
@@ -124,8 +181,14 @@ def fuse_sample(boxes: list[dict], cams: dict[str, dict], dets: dict[str, list[d
                 matched_here.add(i)
                 o = out[i]
                 if not o["fused"] or f > o["score"]:
-                    o.update(score=f, label=d["label"], fused=True, branch=branch, camera=view,
-                             match_score=float(score[r, j]))
+                    o.update(
+                        score=f,
+                        label=d["label"],
+                        fused=True,
+                        branch=branch,
+                        camera=view,
+                        match_score=float(score[r, j]),
+                    )
         for i, _ in projected:
             o = out[i]
             o["projected"] = True

@@ -1,5 +1,6 @@
 """Straightforward reference implementations (loops) that tests and benchmarks check the fast
-code against; never used by the package."""
+code against; never used by the package.
+"""
 
 from __future__ import annotations
 
@@ -25,16 +26,23 @@ def brute_roi_align(feature: np.ndarray, roi: np.ndarray, stride: int, size: int
                     x = x1 + (px + (ix + 0.5) / ratio) * bw
                     y0, x0 = int(np.floor(y)), int(np.floor(x))
                     ly, lx = y - y0, x - x0
-                    acc += ((1 - ly) * (1 - lx) * at(y0, x0) + (1 - ly) * lx * at(y0, x0 + 1)
-                            + ly * (1 - lx) * at(y0 + 1, x0) + ly * lx * at(y0 + 1, x0 + 1))
-            out[:, py, px] = acc / ratio ** 2
+                    acc += (
+                        (1 - ly) * (1 - lx) * at(y0, x0)
+                        + (1 - ly) * lx * at(y0, x0 + 1)
+                        + ly * (1 - lx) * at(y0 + 1, x0)
+                        + ly * lx * at(y0 + 1, x0 + 1)
+                    )
+            out[:, py, px] = acc / ratio**2
     return out
 
 
-def brute_soft_nms(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, sigma: float,
-                   score_threshold: float) -> list[tuple[int, float]]:
+def brute_soft_nms(
+    boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, sigma: float, score_threshold: float
+) -> list[tuple[int, float]]:
     """Gaussian Soft-NMS as the paper's pseudo-code, one label at a time, IoU by hand:
-    (index, decayed score) pairs sorted by decayed score (descending)."""
+    (index, decayed score) pairs sorted by decayed score (descending).
+    """
+
     def iou(a, b):
         iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
         ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
@@ -49,7 +57,7 @@ def brute_soft_nms(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, si
             best = max(remaining, key=lambda i: (remaining[i], -i))
             out.append((best, remaining.pop(best)))
             for i in list(remaining):
-                remaining[i] *= float(np.exp(-iou(boxes[best], boxes[i]) ** 2 / sigma))
+                remaining[i] *= float(np.exp(-(iou(boxes[best], boxes[i]) ** 2) / sigma))
                 if remaining[i] < score_threshold:
                     del remaining[i]
     return sorted(out, key=lambda t: -t[1])

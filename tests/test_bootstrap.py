@@ -1,5 +1,6 @@
 """The scene bootstrap against its brute force: every replicate's tables built (a scene drawn k
-times copied k times, its samples renamed) and scored by the plain evaluator."""
+times copied k times, its samples renamed) and scored by the plain evaluator.
+"""
 
 from dataclasses import replace
 
@@ -32,8 +33,11 @@ def _renamed(table: Table, drawn: list[tuple[str, int]], scene_of: dict[str, str
         names.append(np.char.add(tokens[rows], f"~{copy}"))
     rows = np.concatenate(parts) if parts else np.zeros(0, np.int64)
     data = table.data.take(pa.array(rows))
-    data = data.set_column(data.column_names.index("sample_token"), "sample_token",
-                           pa.array(np.concatenate(names).tolist() if names else [], pa.string()))
+    data = data.set_column(
+        data.column_names.index("sample_token"),
+        "sample_token",
+        pa.array(np.concatenate(names).tolist() if names else [], pa.string()),
+    )
     samples = None
     if table.samples is not None:
         samples = tuple(f"{t}~{copy}" for scene, copy in drawn for t in table.samples if scene_of[t] == scene)
@@ -54,13 +58,23 @@ def brute_force_replicate(case, counts_row: np.ndarray, scenes: tuple[str, ...],
 def test_each_replicate_equals_the_plain_evaluator_on_its_tables(protocol):
     """Same draws both ways: every replicate's mAP, NDS, group and class AP at every LCA level
     equal the plain evaluator's on the replicate built as tables (so the intervals are equal too:
-    the fast path adds no Monte-Carlo error of its own)."""
-    case = with_scenes(make_case(n_samples=48, gt_per_sample=12, preds_per_sample=60, seed=3, tie_fraction=0.0,
-                                 taxonomy="av2" if protocol == "av2-lt3d" else
-                                 ("nuscenes" if protocol == "nuscenes" else "nuscenes-lt3d")), 4)
+    the fast path adds no Monte-Carlo error of its own).
+    """
+    case = with_scenes(
+        make_case(
+            n_samples=48,
+            gt_per_sample=12,
+            preds_per_sample=60,
+            seed=3,
+            tie_fraction=0.0,
+            taxonomy="av2" if protocol == "av2-lt3d" else ("nuscenes" if protocol == "nuscenes" else "nuscenes-lt3d"),
+        ),
+        4,
+    )
     replicates = 12
-    report = evaluate(case.gt, case.pred, protocol, frames=case.frames, bike_racks=case.bike_racks,
-                      bootstrap=replicates, seed=7)
+    report = evaluate(
+        case.gt, case.pred, protocol, frames=case.frames, bike_racks=case.bike_racks, bootstrap=replicates, seed=7
+    )
     rep = report.replicates
     assert rep.draws.counts.shape == (replicates, 12) and (rep.draws.counts.sum(axis=1) == 12).all()
     assert (rep.draws.counts == 0).any() and (rep.draws.counts >= 2).any()  # scenes left out and repeated
@@ -77,17 +91,18 @@ def test_each_replicate_equals_the_plain_evaluator_on_its_tables(protocol):
                 assert rep.class_ap[r, li, c] == pytest.approx(expected, abs=1e-12), (r, level, name)
             for group, values in rep.groups.items():
                 np.testing.assert_allclose(values[r, li], lt3d["groups"][group][str(level)], atol=1e-12, equal_nan=True)
-                np.testing.assert_allclose(rep.groups_ap0[group][r, li], lt3d["groups_ap0"][group][str(level)],
-                                           atol=1e-12, equal_nan=True)
+                np.testing.assert_allclose(
+                    rep.groups_ap0[group][r, li], lt3d["groups_ap0"][group][str(level)], atol=1e-12, equal_nan=True
+                )
         assert rep.num_gt[r].tolist() == [lt3d["num_gt"][c] for c in rep.classes]
 
 
 def test_drawing_every_scene_once_is_the_plain_evaluation():
     """A replicate that draws each scene once is the split itself: it reproduces the point
-    estimate exactly (TP errors and the LCA levels included)."""
+    estimate exactly (TP errors and the LCA levels included).
+    """
     case = with_scenes(make_case(n_samples=40, gt_per_sample=15, preds_per_sample=80, seed=5), 5)
-    report = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
-                      bootstrap=1)
+    report = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks, bootstrap=1)
     draws = report.replicates.draws
     identity = SceneDraws(draws.scenes, np.ones((1, len(draws.scenes)), np.int64), 0)
     from lt3d.eval.bootstrap import sample_scenes, scene_bootstrap, scene_of_samples
@@ -96,8 +111,13 @@ def test_drawing_every_scene_once_is_the_plain_evaluation():
 
     cfg = report.config
     inputs = prepare_inputs(case.gt, case.pred, cfg, case.frames, case.bike_racks)
-    rep = scene_bootstrap(inputs, cfg, match_predictions(inputs, cfg), identity,
-                          sample_scenes(inputs, scene_of_samples(case.frames, inputs.sample_tokens), identity))
+    rep = scene_bootstrap(
+        inputs,
+        cfg,
+        match_predictions(inputs, cfg),
+        identity,
+        sample_scenes(inputs, scene_of_samples(case.frames, inputs.sample_tokens), identity),
+    )
     assert rep.mean_ap[0] == pytest.approx(report.mean_ap, abs=1e-12)
     assert rep.nd_score[0] == pytest.approx(report.nd_score, abs=1e-12)
     for group, value in report.summary["lt3d"]["groups"].items():
@@ -109,7 +129,8 @@ def test_intervals_from_independent_seeds_agree_within_the_monte_carlo_error():
     """Two seeds, 400 replicates each: the 2.5 % and 97.5 % points agree within the order
     statistic bound. With n replicates, the empirical q-quantile lies between the order
     statistics n*q -/+ 3*sqrt(n*q*(1-q)) of the bootstrap distribution with probability > 0.997;
-    the tolerance is the spread of the pooled replicates between those ranks, for each seed."""
+    the tolerance is the spread of the pooled replicates between those ranks, for each seed.
+    """
     case = with_scenes(make_case(n_samples=60, gt_per_sample=12, preds_per_sample=60, seed=11), 5)
     a = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bootstrap=400, seed=1)
     b = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bootstrap=400, seed=2)
@@ -125,11 +146,24 @@ def test_intervals_from_independent_seeds_agree_within_the_monte_carlo_error():
 
 def test_bootstrap_block_keys_and_report_ci():
     case = with_scenes(make_case(n_samples=40, seed=2), 4)
-    report = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
-                      bootstrap=50, seed=3, ci=0.9)
+    report = evaluate(
+        case.gt,
+        case.pred,
+        "nuscenes-lt3d",
+        frames=case.frames,
+        bike_racks=case.bike_racks,
+        bootstrap=50,
+        seed=3,
+        ci=0.9,
+    )
     block = report.summary["bootstrap"]
     assert {k: block[k] for k in ("replicates", "unit", "level", "seed", "num_scenes")} == {
-        "replicates": 50, "unit": "scene", "level": 0.9, "seed": 3, "num_scenes": 10}
+        "replicates": 50,
+        "unit": "scene",
+        "level": 0.9,
+        "seed": 3,
+        "num_scenes": 10,
+    }
     assert set(block["groups"]) == {"Many", "Medium", "Few", "All"}
     assert set(block["classes"]) == set(report.config.class_names)
     assert set(block["lca"]) == {"1", "2"}
@@ -137,10 +171,14 @@ def test_bootstrap_block_keys_and_report_ci():
     # the interval is the 5th and 95th percentile of the replicates (hand: numpy on the arrays)
     lo, hi = np.percentile(rep.groups["Few"][:, 0][np.isfinite(rep.groups["Few"][:, 0])], [5, 95])
     assert report.ci("Few") == (pytest.approx(lo), pytest.approx(hi))
-    assert report.ci("mean_ap") == (pytest.approx(np.percentile(rep.mean_ap, 5)),
-                                    pytest.approx(np.percentile(rep.mean_ap, 95)))
-    assert report.ci("car", level=2) == (block["lca"]["2"]["classes"]["car"]["lo"],
-                                         block["lca"]["2"]["classes"]["car"]["hi"])
+    assert report.ci("mean_ap") == (
+        pytest.approx(np.percentile(rep.mean_ap, 5)),
+        pytest.approx(np.percentile(rep.mean_ap, 95)),
+    )
+    assert report.ci("car", level=2) == (
+        block["lca"]["2"]["classes"]["car"]["lo"],
+        block["lca"]["2"]["classes"]["car"]["hi"],
+    )
     # the GT of make_case has no instance column: objects are not counted, and the notes say so
     assert "instance" in block["notes"]["Few"]
     with pytest.raises(LT3DError, match="no group or class"):
@@ -176,9 +214,16 @@ def test_object_counts_are_distinct_instances_of_evaluated_boxes():
     assert lt3d["group_definition"]["Few"] == list(report.config.taxonomy.groups["Few"])
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"bootstrap": -1}, "bootstrap"), ({"bootstrap": 2.5}, "bootstrap"), ({"bootstrap": 10, "ci": 1.0}, "ci"),
-    ({"bootstrap": 10, "seed": -3}, "seed"), ({"bootstrap": 10, "seed": 2**64}, "seed")])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"bootstrap": -1}, "bootstrap"),
+        ({"bootstrap": 2.5}, "bootstrap"),
+        ({"bootstrap": 10, "ci": 1.0}, "ci"),
+        ({"bootstrap": 10, "seed": -3}, "seed"),
+        ({"bootstrap": 10, "seed": 2**64}, "seed"),
+    ],
+)
 def test_bad_bootstrap_options_are_refused_before_any_work(kwargs, match):
     case = make_case(n_samples=4, seed=0)
     with pytest.raises(LT3DError, match=match):

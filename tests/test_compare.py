@@ -1,7 +1,6 @@
 """Paired comparison (``lt3d.compare``, ``lt3d-fuse compare``) and ``eval --bootstrap`` from the CLI."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -29,8 +28,7 @@ def _worse(case, seed=0):
 
 
 def test_a_table_against_itself_is_exactly_zero(case):
-    result = lt3d.compare(case.gt, case.pred, case.pred, frames=case.frames, bike_racks=case.bike_racks,
-                          bootstrap=60)
+    result = lt3d.compare(case.gt, case.pred, case.pred, frames=case.frames, bike_racks=case.bike_racks, bootstrap=60)
     checked = 0
     for group, value in result.reports[0].groups.items():
         if np.isnan(value):  # a group without GT in the split has no figure to compare
@@ -45,10 +43,20 @@ def test_a_table_against_itself_is_exactly_zero(case):
 
 def test_paired_deltas_are_replicate_differences_under_the_same_draws(case):
     worse = _worse(case)
-    result = lt3d.compare(case.gt, case.pred, worse, names=["full", "shuffled"], frames=case.frames,
-                          bike_racks=case.bike_racks, bootstrap=80, seed=4)
-    a, b = (lt3d.evaluate(case.gt, t, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
-                          bootstrap=80, seed=4) for t in (case.pred, worse))
+    result = lt3d.compare(
+        case.gt,
+        case.pred,
+        worse,
+        names=["full", "shuffled"],
+        frames=case.frames,
+        bike_racks=case.bike_racks,
+        bootstrap=80,
+        seed=4,
+    )
+    a, b = (
+        lt3d.evaluate(case.gt, t, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks, bootstrap=80, seed=4)
+        for t in (case.pred, worse)
+    )
     assert np.array_equal(a.replicates.draws.counts, b.replicates.draws.counts)
     diff = b.replicates.groups["All"][:, 0] - a.replicates.groups["All"][:, 0]
     d = result.delta("shuffled", "All")
@@ -82,8 +90,19 @@ def files(case, tmp_path_factory):
 
 def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     out = tmp_path / "cmp"
-    code, stdout, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
-                                files / "shuffled.parquet", "--bootstrap", "50", "-o", out)
+    code, stdout, err = run_cli(
+        "compare",
+        "--gt",
+        files / "gt",
+        "--pred",
+        files / "full.parquet",
+        "--pred",
+        files / "shuffled.parquet",
+        "--bootstrap",
+        "50",
+        "-o",
+        out,
+    )
     assert code == 0, err
     assert sorted(p.name for p in out.iterdir()) == ["compare.json", "compare.md", "compare_deltas.png"]
     summary = json.loads((out / "compare.json").read_text())
@@ -94,32 +113,86 @@ def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     # the same folder again: refused, nothing changed; with --overwrite only the report's files are replaced
     (out / "mine.txt").write_text("keep me")
     before = (out / "compare.json").read_bytes()
-    code, _, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
-                           files / "shuffled.parquet", "--bootstrap", "20", "-o", out)
+    code, _, err = run_cli(
+        "compare",
+        "--gt",
+        files / "gt",
+        "--pred",
+        files / "full.parquet",
+        "--pred",
+        files / "shuffled.parquet",
+        "--bootstrap",
+        "20",
+        "-o",
+        out,
+    )
     assert code == 1 and "not empty" in err and "--overwrite" in err
     assert (out / "compare.json").read_bytes() == before
-    code, _, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
-                           files / "shuffled.parquet", "--bootstrap", "20", "-o", out, "--overwrite", "-q")
+    code, _, err = run_cli(
+        "compare",
+        "--gt",
+        files / "gt",
+        "--pred",
+        files / "full.parquet",
+        "--pred",
+        files / "shuffled.parquet",
+        "--bootstrap",
+        "20",
+        "-o",
+        out,
+        "--overwrite",
+        "-q",
+    )
     assert code == 0, err
     assert (out / "mine.txt").read_text() == "keep me"
     assert json.loads((out / "compare.json").read_text())["bootstrap"]["replicates"] == 20
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--bootstrap", "0"], "--bootstrap"), (["--ci", "1.5"], "ci"), (["--names", "a"], "--names"),
-    (["--seed", "-1"], "seed")])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--bootstrap", "0"], "--bootstrap"),
+        (["--ci", "1.5"], "ci"),
+        (["--names", "a"], "--names"),
+        (["--seed", "-1"], "seed"),
+    ],
+)
 def test_compare_cli_refuses_before_any_work(files, tmp_path, run_cli, args, message):
     out = tmp_path / "cmp"
-    code, _, err = run_cli("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred",
-                           files / "shuffled.parquet", "-o", out, *args)
+    code, _, err = run_cli(
+        "compare",
+        "--gt",
+        files / "gt",
+        "--pred",
+        files / "full.parquet",
+        "--pred",
+        files / "shuffled.parquet",
+        "-o",
+        out,
+        *args,
+    )
     assert code == 1 and message in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
 
 
 def test_eval_cli_bootstrap(files, tmp_path, run_cli):
     out = tmp_path / "report"
-    code, stdout, err = run_cli("eval", "--gt", files / "gt", "--pred", files / "full.parquet", "-o", out,
-                                "--bootstrap", "40", "--seed", "3", "--ci", "0.9", "--no-plots")
+    code, stdout, err = run_cli(
+        "eval",
+        "--gt",
+        files / "gt",
+        "--pred",
+        files / "full.parquet",
+        "-o",
+        out,
+        "--bootstrap",
+        "40",
+        "--seed",
+        "3",
+        "--ci",
+        "0.9",
+        "--no-plots",
+    )
     assert code == 0, err
     summary = json.loads((out / "metrics_summary.json").read_text())
     block = summary["bootstrap"]
@@ -127,8 +200,9 @@ def test_eval_cli_bootstrap(files, tmp_path, run_cli):
     lo, hi = block["groups"]["All"]["lo"], block["groups"]["All"]["hi"]
     assert lo <= summary["lt3d"]["groups"]["All"]["0"] <= hi
     assert f"[{lo:.4f}, {hi:.4f}]" in stdout
-    code, _, err = run_cli("eval", "--gt", files / "gt", "--pred", files / "full.parquet", "-o", tmp_path / "r2",
-                           "--bootstrap", "-5")
+    code, _, err = run_cli(
+        "eval", "--gt", files / "gt", "--pred", files / "full.parquet", "-o", tmp_path / "r2", "--bootstrap", "-5"
+    )
     assert code == 1 and "bootstrap" in err and not (tmp_path / "r2").exists()
 
 
@@ -136,15 +210,26 @@ def test_compare_saved_report_folders_as_a_papers_table(files, tmp_path, run_cli
     reports = []
     for name in ("full", "shuffled"):
         out = tmp_path / name
-        code, _, err = run_cli("eval", "--gt", files / "gt", "--pred", files / f"{name}.parquet", "-o", out,
-                               "--no-plots", "-q", *(["--bootstrap", "20"] if name == "full" else []))
+        code, _, err = run_cli(
+            "eval",
+            "--gt",
+            files / "gt",
+            "--pred",
+            files / f"{name}.parquet",
+            "-o",
+            out,
+            "--no-plots",
+            "-q",
+            *(["--bootstrap", "20"] if name == "full" else []),
+        )
         assert code == 0, err
         reports.append(out)
     summaries = [json.loads((r / "metrics_summary.json").read_text()) for r in reports]
     for fmt, suffix in (("md", "md"), ("latex", "tex"), ("csv", "csv")):
         out = tmp_path / f"cmp_{fmt}"
-        code, stdout, err = run_cli("compare", "--report", reports[0], "--report", reports[1], "--names", "CP,shuf",
-                                    "--format", fmt, "-o", out)
+        code, stdout, err = run_cli(
+            "compare", "--report", reports[0], "--report", reports[1], "--names", "CP,shuf", "--format", fmt, "-o", out
+        )
         assert code == 0, err
         text = (out / f"table.{suffix}").read_text()
         assert (out / "per_class.png").is_file()

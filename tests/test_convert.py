@@ -3,16 +3,16 @@
 import json
 
 import numpy as np
-import pyarrow.parquet as pq
 import pyarrow.feather as feather
+import pyarrow.parquet as pq
 import pytest
+from conftest import error_lines
 
 from lt3d.convert.av2 import read_av2_boxes, write_av2_boxes
 from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
 from lt3d.convert.nuscenes_json import read_nuscenes_results, write_nuscenes_results
 from lt3d.errors import LT3DError
 from lt3d.taxonomy import load_taxonomy
-from conftest import error_lines
 
 
 def random_results(n_samples=5, seed=0, taxonomy="nuscenes-lt3d"):
@@ -27,16 +27,18 @@ def random_results(n_samples=5, seed=0, taxonomy="nuscenes-lt3d"):
         for _ in range(n):
             q = rng.normal(size=4)  # arbitrary rotation, pitch and roll included
             q /= np.linalg.norm(q)
-            boxes.append({
-                "sample_token": token,
-                "translation": (rng.normal(size=3) * [300, 300, 2] + [400, 1100, 0]).tolist(),
-                "size": rng.uniform(0.2, 15, 3).tolist(),
-                "rotation": q.tolist(),
-                "velocity": (rng.normal(size=2) * 5).tolist(),
-                "detection_name": str(rng.choice(classes)),
-                "detection_score": float(rng.random()),
-                "attribute_name": str(rng.choice(attrs)),
-            })
+            boxes.append(
+                {
+                    "sample_token": token,
+                    "translation": (rng.normal(size=3) * [300, 300, 2] + [400, 1100, 0]).tolist(),
+                    "size": rng.uniform(0.2, 15, 3).tolist(),
+                    "rotation": q.tolist(),
+                    "velocity": (rng.normal(size=2) * 5).tolist(),
+                    "detection_name": str(rng.choice(classes)),
+                    "detection_score": float(rng.random()),
+                    "attribute_name": str(rng.choice(attrs)),
+                }
+            )
         results[token] = boxes
     meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": True}
     return {"meta": meta, "results": results}
@@ -64,9 +66,23 @@ def test_nuscenes_json_parquet_json_round_trip_is_lossless(tmp_path, run_cli):
 
 
 def test_size_order_and_yaw(tmp_path):
-    doc = {"meta": {}, "results": {"s": [{"sample_token": "s", "translation": [1, 2, 3], "size": [2, 5, 1.5],
-                                          "rotation": [np.cos(0.3), 0, 0, np.sin(0.3)], "velocity": [1, 2],
-                                          "detection_name": "car", "detection_score": 0.5, "attribute_name": ""}]}}
+    doc = {
+        "meta": {},
+        "results": {
+            "s": [
+                {
+                    "sample_token": "s",
+                    "translation": [1, 2, 3],
+                    "size": [2, 5, 1.5],
+                    "rotation": [np.cos(0.3), 0, 0, np.sin(0.3)],
+                    "velocity": [1, 2],
+                    "detection_name": "car",
+                    "detection_score": 0.5,
+                    "attribute_name": "",
+                }
+            ]
+        },
+    }
     (tmp_path / "a.json").write_text(json.dumps(doc))
     table = read_nuscenes_results(tmp_path / "a.json")
     assert table.col("length")[0] == 5 and table.col("width")[0] == 2
@@ -78,20 +94,40 @@ def _box(doc):
     return doc["results"]["sample000"][0]
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda d: _box(d).update(detection_name="unicorn"), "labels fit no built-in taxonomy (closest: 'nuscenes-lt3d' lacks unicorn)"),
-    (lambda d: _box(d).update(translation=[float("nan"), 0, 0]), "column 'x' has NaN/inf in 1 row(s): 0 (sample sample000)"),
-    (lambda d: _box(d).pop("size"), "sample sample000 box 0: missing size"),
-    (lambda d: _box(d).update(size=[1, 1]), "sample sample000 box 0: 'size' is not a list of 3 numbers ([1, 1])"),
-    (lambda d: _box(d).update(translation=3.0), "sample sample000 box 0: 'translation' is not a list of 3 numbers (3.0)"),
-    (lambda d: _box(d).update(detection_name=7), "sample sample000 box 0: 'detection_name' is not a string (7)"),
-    (lambda d: d["results"]["sample000"].__setitem__(0, 5), "sample sample000 box 0: is not an object (a JSON int)"),
-    # A zero rotation quaternion would silently become yaw 0.
-    (lambda d: _box(d).update(rotation=[0, 0, 0, 0]), "quaternion (qw, qx, qy, qz) is not unit length (zero or scaled) "
-                                                      "in 1 row(s): 0 (sample sample000)"),
-    (lambda d: _box(d).update(velocity=[float("inf"), 0]), "column 'vx' is infinite in 1 row(s): 0 (sample sample000)"),
-    (lambda d: _box(d).update(velocity=[1, "fast"]), "sample sample000 box 0: 'velocity' has a non-numeric entry"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (
+            lambda d: _box(d).update(detection_name="unicorn"),
+            "labels fit no built-in taxonomy (closest: 'nuscenes-lt3d' lacks unicorn)",
+        ),
+        (
+            lambda d: _box(d).update(translation=[float("nan"), 0, 0]),
+            "column 'x' has NaN/inf in 1 row(s): 0 (sample sample000)",
+        ),
+        (lambda d: _box(d).pop("size"), "sample sample000 box 0: missing size"),
+        (lambda d: _box(d).update(size=[1, 1]), "sample sample000 box 0: 'size' is not a list of 3 numbers ([1, 1])"),
+        (
+            lambda d: _box(d).update(translation=3.0),
+            "sample sample000 box 0: 'translation' is not a list of 3 numbers (3.0)",
+        ),
+        (lambda d: _box(d).update(detection_name=7), "sample sample000 box 0: 'detection_name' is not a string (7)"),
+        (
+            lambda d: d["results"]["sample000"].__setitem__(0, 5),
+            "sample sample000 box 0: is not an object (a JSON int)",
+        ),
+        # A zero rotation quaternion would silently become yaw 0.
+        (
+            lambda d: _box(d).update(rotation=[0, 0, 0, 0]),
+            "quaternion (qw, qx, qy, qz) is not unit length (zero or scaled) in 1 row(s): 0 (sample sample000)",
+        ),
+        (
+            lambda d: _box(d).update(velocity=[float("inf"), 0]),
+            "column 'vx' is infinite in 1 row(s): 0 (sample sample000)",
+        ),
+        (lambda d: _box(d).update(velocity=[1, "fast"]), "sample sample000 box 0: 'velocity' has a non-numeric entry"),
+    ],
+)
 def test_bad_json_input_gives_clear_error_and_writes_nothing(tmp_path, run_cli, mutate, message):
     doc = random_results(n_samples=2)
     mutate(doc)
@@ -198,10 +234,20 @@ def _bad_parquet_cases(tmp_path):
     from lt3d.tables import Frame, TableKind, table_from_columns, write_parquet
 
     n = 3
-    cols = {"sample_token": np.array(["a", "a", "b"], dtype=object), "label": np.array(["car", "adult", "child"], dtype=object),
-            "score": np.array([0.5, 0.6, 0.7]), "x": np.zeros(n), "y": np.zeros(n), "z": np.zeros(n),
-            "length": np.ones(n), "width": np.ones(n), "height": np.ones(n), "yaw": np.zeros(n),
-            "vx": np.zeros(n), "vy": np.zeros(n)}
+    cols = {
+        "sample_token": np.array(["a", "a", "b"], dtype=object),
+        "label": np.array(["car", "adult", "child"], dtype=object),
+        "score": np.array([0.5, 0.6, 0.7]),
+        "x": np.zeros(n),
+        "y": np.zeros(n),
+        "z": np.zeros(n),
+        "length": np.ones(n),
+        "width": np.ones(n),
+        "height": np.ones(n),
+        "yaw": np.zeros(n),
+        "vx": np.zeros(n),
+        "vy": np.zeros(n),
+    }
     good = table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy="nuscenes-lt3d").to_arrow()
 
     def variant(name, arrow):
@@ -217,13 +263,31 @@ def _bad_parquet_cases(tmp_path):
         ("mistyped", variant("mistyped", setcol("y", ["0", "1", "2"])), "column 'y' has type string"),
         ("nan", variant("nan", setcol("z", [0.0, np.inf, 0.0])), "column 'z' has NaN/inf in 1 row(s): 1"),
         ("size", variant("size", setcol("width", np.array([1, 0, 1], np.float32))), "column 'width' must be > 0"),
-        ("label", variant("label", setcol("label", ["car", "car", "ufo"])), "labels not in taxonomy 'nuscenes-lt3d': ufo"),
+        (
+            "label",
+            variant("label", setcol("label", ["car", "car", "ufo"])),
+            "labels not in taxonomy 'nuscenes-lt3d': ufo",
+        ),
         ("score", variant("score", setcol("score", np.array([0.5, np.nan, 0.1], np.float32))), "column 'score' is NaN"),
     ]
     cams = tmp_path / "cams.parquet"
-    cam_cols = {"sample_token": ["a", "a"], "camera": ["CAM_FRONT", "CAM_FRONT"], "width": [10, 10], "height": [10, 10],
-                "fx": [1.0, 1.0], "fy": [1.0, 1.0], "cx": [0.0, 0.0], "cy": [0.0, 0.0], "tx": [0.0, 0.0],
-                "ty": [0.0, 0.0], "tz": [0.0, 0.0], "qw": [1.0, 1.0], "qx": [0.0, 0.0], "qy": [0.0, 0.0], "qz": [0.0, 0.0]}
+    cam_cols = {
+        "sample_token": ["a", "a"],
+        "camera": ["CAM_FRONT", "CAM_FRONT"],
+        "width": [10, 10],
+        "height": [10, 10],
+        "fx": [1.0, 1.0],
+        "fy": [1.0, 1.0],
+        "cx": [0.0, 0.0],
+        "cy": [0.0, 0.0],
+        "tx": [0.0, 0.0],
+        "ty": [0.0, 0.0],
+        "tz": [0.0, 0.0],
+        "qw": [1.0, 1.0],
+        "qx": [0.0, 0.0],
+        "qy": [0.0, 0.0],
+        "qz": [0.0, 0.0],
+    }
     write_parquet(table_from_columns(cam_cols, TableKind.CAMERAS), cams)
     cases.append(("cameras", cams, "duplicate (sample_token, camera) rows: a / CAM_FRONT"))
     whole = variant("whole", good)
@@ -245,7 +309,8 @@ def test_every_bad_table_gives_one_line_exit_1_and_no_output(tmp_path, run_cli):
 
 def test_results_json_fast_and_tolerant_readers_agree(tmp_path, monkeypatch):
     """The msgspec path (valid files) and the tolerant path (NaN literals, malformed boxes) give
-    the same table; a NaN velocity literal takes the tolerant path and still reads."""
+    the same table; a NaN velocity literal takes the tolerant path and still reads.
+    """
     import lt3d.convert.nuscenes_json as nj
 
     doc = random_results(n_samples=12, seed=3)
@@ -270,7 +335,8 @@ def test_results_json_fast_and_tolerant_readers_agree(tmp_path, monkeypatch):
 
 def test_taxonomy_is_inferred_for_files_that_do_not_say_theirs(tmp_path, run_cli):
     """A 10-class results JSON (as mmdetection3d writes it) converts without --taxonomy; a plain
-    Parquet table's labels are checked against the taxonomy its labels fit; 'Car' fits none."""
+    Parquet table's labels are checked against the taxonomy its labels fit; 'Car' fits none.
+    """
     import pandas as pd
 
     doc = random_results(n_samples=4, seed=1, taxonomy="nuscenes")
@@ -280,22 +346,51 @@ def test_taxonomy_is_inferred_for_files_that_do_not_say_theirs(tmp_path, run_cli
     code, out, err = run_cli("convert", src, "-o", tmp_path / "r.parquet")
     assert code == 0, err
     assert pq.read_schema(tmp_path / "r.parquet").metadata[b"lt3d.taxonomy"] == b"nuscenes"
-    plain = pd.DataFrame({"sample_token": ["a", "b"], "label": ["car", "Car"], "score": [0.5, 0.4],
-                          "x": [0.0, 1.0], "y": [0.0, 1.0], "z": [0.0, 0.0], "length": [4.0, 4.0], "width": [2.0, 2.0],
-                          "height": [1.5, 1.5], "yaw": [0.0, 0.0], "vx": [0.0, 0.0], "vy": [0.0, 0.0]})
+    plain = pd.DataFrame(
+        {
+            "sample_token": ["a", "b"],
+            "label": ["car", "Car"],
+            "score": [0.5, 0.4],
+            "x": [0.0, 1.0],
+            "y": [0.0, 1.0],
+            "z": [0.0, 0.0],
+            "length": [4.0, 4.0],
+            "width": [2.0, 2.0],
+            "height": [1.5, 1.5],
+            "yaw": [0.0, 0.0],
+            "vx": [0.0, 0.0],
+            "vy": [0.0, 0.0],
+        }
+    )
     plain.to_parquet(tmp_path / "plain.parquet")
-    code, _, err = run_cli("filter", "--lidar", tmp_path / "plain.parquet", "--rgb", tmp_path / "plain.parquet",
-                           "-o", tmp_path / "f.parquet")
+    code, _, err = run_cli(
+        "filter",
+        "--lidar",
+        tmp_path / "plain.parquet",
+        "--rgb",
+        tmp_path / "plain.parquet",
+        "-o",
+        tmp_path / "f.parquet",
+    )
     assert code == 1 and "labels fit no built-in taxonomy" in err and "lacks Car" in err
     assert not (tmp_path / "f.parquet").exists()
     plain.assign(label=["car", "truck"]).to_parquet(tmp_path / "plain_ok.parquet")
-    code, _, err = run_cli("filter", "--lidar", tmp_path / "plain_ok.parquet", "--rgb", tmp_path / "plain_ok.parquet",
-                           "-o", tmp_path / "f.parquet", "-q")
+    code, _, err = run_cli(
+        "filter",
+        "--lidar",
+        tmp_path / "plain_ok.parquet",
+        "--rgb",
+        tmp_path / "plain_ok.parquet",
+        "-o",
+        tmp_path / "f.parquet",
+        "-q",
+    )
     assert code == 0, err
 
 
-@pytest.mark.parametrize("given, actual", [("nuscenes-json", "parquet"), ("parquet", "nuscenes-json"),
-                                           ("av2-feather", "nuscenes-json")])
+@pytest.mark.parametrize(
+    "given, actual", [("nuscenes-json", "parquet"), ("parquet", "nuscenes-json"), ("av2-feather", "nuscenes-json")]
+)
 def test_a_wrong_from_is_named_as_the_cause(tmp_path, run_cli, given, actual):
     """A wrong --from used to be blamed on the file ('not a readable JSON file')."""
     doc = random_results(n_samples=1)

@@ -1,5 +1,6 @@
 """Dataset readers and the synthetic world: devkit loading and GT parity, determinism, sweeps,
-the real nuScenes keyframe's LiDAR and the real AV2 logs."""
+the real nuScenes keyframe's LiDAR and the real AV2 logs.
+"""
 
 import json
 from pathlib import Path
@@ -8,15 +9,16 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import error_lines
 
 from lt3d.data.nuscenes import NuScenesDataset
 from lt3d.data.synth import SynthConfig, generate
 from lt3d.geometry import points_in_boxes
 from lt3d.taxonomy import load_taxonomy
-from conftest import error_lines
 
-SMALL = SynthConfig(scenes=4, splits=(2, 1, 1), samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60,
-                    seed=5)
+SMALL = SynthConfig(
+    scenes=4, splits=(2, 1, 1), samples_per_scene=4, sweeps=3, image_scale=0.25, objects_per_scene=60, seed=5
+)
 
 
 @pytest.fixture(scope="module")
@@ -88,13 +90,17 @@ def test_generation_is_deterministic(synth_root, tmp_path):
     first_scene = [x for x in a if x["token"] in {y["token"] for y in b}]
     assert first_scene == b
     name = sorted((tmp_path / "samples" / "LIDAR_TOP").iterdir())[0].name
-    assert (tmp_path / "samples" / "LIDAR_TOP" / name).read_bytes() == (synth_root / "samples" / "LIDAR_TOP" / name).read_bytes()
+    assert (tmp_path / "samples" / "LIDAR_TOP" / name).read_bytes() == (
+        synth_root / "samples" / "LIDAR_TOP" / name
+    ).read_bytes()
 
 
 def _scene_content(root: Path) -> dict[str, list]:
     """{scene name: its annotations and sample tokens}, read from the JSON tables directly."""
-    tables = {name: json.loads((root / "v1.0-mini" / f"{name}.json").read_text())
-              for name in ("scene", "sample", "sample_annotation")}
+    tables = {
+        name: json.loads((root / "v1.0-mini" / f"{name}.json").read_text())
+        for name in ("scene", "sample", "sample_annotation")
+    }
     scene_of = {s["token"]: s["name"] for s in tables["scene"]}
     sample_scene = {s["token"]: scene_of[s["scene_token"]] for s in tables["sample"]}
     out: dict[str, list] = {}
@@ -108,7 +114,8 @@ def _scene_content(root: Path) -> dict[str, list]:
 def test_worlds_of_one_seed_agree_on_every_scene_they_share(tmp_path):
     """The held-out issue's case: a 10-scene and a 5-scene world of the same seed. Every scene
     name they share carries the same samples and boxes, and sits in the same split, so weights
-    trained on one world's train split never see the other's val or test scenes."""
+    trained on one world's train split never see the other's val or test scenes.
+    """
     small, large = tmp_path / "w5", tmp_path / "w10"
     base = dict(samples_per_scene=2, seed=7, tables_only=True)
     generate(small, SynthConfig(scenes=5, **base))
@@ -128,7 +135,8 @@ def test_worlds_of_one_seed_agree_on_every_scene_they_share(tmp_path):
 def test_test_scene_overrides_change_test_scenes_only(tmp_path):
     """--test-samples-per-scene / --test-tail-boost: test scenes get their own keyframe count and
     class frequencies; train and val scenes are those of the world without the overrides (so
-    weights trained on one stay held out from the other's val and test)."""
+    weights trained on one stay held out from the other's val and test).
+    """
     plain, boosted = tmp_path / "plain", tmp_path / "boosted"
     base = dict(scenes=6, splits=(2, 1, 3), samples_per_scene=4, seed=3, tables_only=True)
     generate(plain, SynthConfig(**base))
@@ -140,10 +148,13 @@ def test_test_scene_overrides_change_test_scenes_only(tmp_path):
         assert a[name] == b[name], name
     for name in splits["test"]:
         assert sum(row[0] == "sample" for row in b[name]) == 2 and sum(row[0] == "sample" for row in a[name]) == 4
+
     # flatter frequencies: cars make up less of the test scenes' objects than without the boost
     def car_share(root: Path) -> float:
-        tables = {n: json.loads((root / "v1.0-mini" / f"{n}.json").read_text())
-                  for n in ("scene", "sample", "sample_annotation", "instance", "category")}
+        tables = {
+            n: json.loads((root / "v1.0-mini" / f"{n}.json").read_text())
+            for n in ("scene", "sample", "sample_annotation", "instance", "category")
+        }
         test_scenes = {s["token"] for s in tables["scene"] if s["name"] in splits["test"]}
         test_samples = {s["token"] for s in tables["sample"] if s["scene_token"] in test_scenes}
         instances = {a["instance_token"] for a in tables["sample_annotation"] if a["sample_token"] in test_samples}
@@ -164,7 +175,6 @@ def test_devkit_loads_synthetic_world_and_gt_matches(synth_root):
     from nuscenes.eval.common.loaders import load_gt
     from nuscenes.eval.detection.data_classes import DetectionBox
     from nuscenes.nuscenes import NuScenes
-
     from nuscenes.utils.splits import create_splits_scenes
 
     nusc = NuScenes("v1.0-mini", str(synth_root), verbose=False)
@@ -212,14 +222,24 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
     code, out, err = run_cli("gt", "--dataroot", synth_root, "--split", "val", "-o", tmp_path / "gt")
     assert code == 0, err
     assert {p.name for p in (tmp_path / "gt").iterdir()} >= {"gt.parquet", "frames.parquet", "cameras.parquet"}
-    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "gt" / "gt.parquet", "-o",
-                             tmp_path / "ev", "--no-plots", "-q")
+    code, out, err = run_cli(
+        "eval",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "gt" / "gt.parquet",
+        "-o",
+        tmp_path / "ev",
+        "--no-plots",
+        "-q",
+    )
     assert code == 1 and "missing column 'score'" in err  # GT has no scores: a clear error
     assert all(ln.startswith("error: ") for ln in error_lines(err)) and not (tmp_path / "ev").exists()
     ds = NuScenesDataset(synth_root, "v1.0-mini")
     token = ds.split_samples("val")[0]
-    code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "--gt", tmp_path / "gt",
-                             "-o", tmp_path / "r.png")
+    code, out, err = run_cli(
+        "render", "--dataroot", synth_root, "--sample", token, "--gt", tmp_path / "gt", "-o", tmp_path / "r.png"
+    )
     assert code == 0, err
     code, out, err = run_cli("render", "--dataroot", synth_root, "--sample", token, "-o", tmp_path / "bare.png")
     assert code == 0, err
@@ -243,7 +263,9 @@ def test_gt_and_render_commands(synth_root, run_cli, tmp_path):
 
     gt_labels = set(pq.read_table(tmp_path / "gt" / "gt.parquet").column("label").to_pylist())
     assert "car" in gt_labels
-    car_bgr = np.array(matplotlib.colormaps["tab20"](load_taxonomy("nuscenes-lt3d").classes.index("car"))[:3][::-1]) * 255
+    car_bgr = (
+        np.array(matplotlib.colormaps["tab20"](load_taxonomy("nuscenes-lt3d").classes.index("car"))[:3][::-1]) * 255
+    )
 
     def near_car(img):
         return int((np.abs(img.astype(float) - car_bgr).max(axis=2) < 40).sum())
@@ -294,15 +316,25 @@ def test_real_av2_logs(av2_root, run_cli, tmp_path):
             rot = quat_to_matrix(table_quaternions(gt))
             centre = np.stack([gt.col(c) for c in "xyz"], 1)
             half = np.stack([gt.col(c) for c in ("length", "width", "height")], 1) / 2
-            counted = [int(np.all(np.abs((pts[:, :3] - centre[i]) @ rot[i]) <= half[i], axis=1).sum())
-                       for i in range(len(gt))]
+            counted = [
+                int(np.all(np.abs((pts[:, :3] - centre[i]) @ rot[i]) <= half[i], axis=1).sum()) for i in range(len(gt))
+            ]
             np.testing.assert_array_equal(counted, gt.col("num_lidar_pts"))  # exact, every cuboid
     code, _, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "av2gt")
     assert code == 0, err
     # Without --protocol: the feather's AV2 labels pick av2-lt3d (#28), and the toy detections,
     # which belong to fake logs, are refused as samples the GT lacks.
-    code, out, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", av2_root / "eval_toy" / "detections.feather",
-                             "-o", tmp_path / "ev", "--no-plots", "-q")
+    code, out, err = run_cli(
+        "eval",
+        "--gt",
+        tmp_path / "av2gt",
+        "--pred",
+        av2_root / "eval_toy" / "detections.feather",
+        "-o",
+        tmp_path / "ev",
+        "--no-plots",
+        "-q",
+    )
     assert code == 1 and "not in the ground truth" in err
     assert "eval: protocol av2-lt3d (the predictions use AV2 classes" in out
     # The GT as predictions (with scores), without --protocol: an AV2 GT_DIR picks av2-lt3d, and the
@@ -312,20 +344,23 @@ def test_real_av2_logs(av2_root, run_cli, tmp_path):
     gt = read_parquet(tmp_path / "av2gt" / "gt.parquet")
     gt = gt.filter(gt.col("num_lidar_pts") > 0)  # the evaluated GT (a copy of an empty cuboid is an FP)
     write_parquet(gt.with_column("score", np.linspace(1.0, 0.5, len(gt))), tmp_path / "pred.parquet")
-    code, out, err = run_cli("eval", "--gt", tmp_path / "av2gt", "--pred", tmp_path / "pred.parquet", "-o",
-                             tmp_path / "ev2", "--no-plots")
+    code, out, err = run_cli(
+        "eval", "--gt", tmp_path / "av2gt", "--pred", tmp_path / "pred.parquet", "-o", tmp_path / "ev2", "--no-plots"
+    )
     assert code == 0, err
     summary = json.loads((tmp_path / "ev2" / "metrics_summary.json").read_text())
     assert summary["cfg"]["name"] == "av2-lt3d"
     assert "AV2 metrics (av2-api's definitions)" in out and "\nNDS:" not in out and "mAOE" not in out
-    present = [c for c, row in summary["av2"].items() if c != "AVERAGE_METRICS" and
-               summary["lt3d"]["num_gt"].get(c, 0) > 0]
+    present = [
+        c for c, row in summary["av2"].items() if c != "AVERAGE_METRICS" and summary["lt3d"]["num_gt"].get(c, 0) > 0
+    ]
     assert len(present) == 12 and all(summary["av2"][c]["AP"] == 1.0 for c in present)  # GT finds itself
 
 
 def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
     """A GT_DIR exported with the 18 LT3D classes keeps the raw category, so the nuscenes protocol
-    remaps it to the devkit's 10 classes (adult/child/police/worker -> pedestrian, rare ones dropped)."""
+    remaps it to the devkit's 10 classes (adult/child/police/worker -> pedestrian, rare ones dropped).
+    """
     from lt3d.eval import evaluate
 
     ds = NuScenesDataset(synth_root, "v1.0-mini")
@@ -335,8 +370,9 @@ def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
     has_points = (nus_gt.col("num_lidar_pts") + nus_gt.col("num_radar_pts")) > 0
     pred = nus_gt.filter(has_points)
     pred = pred.with_column("score", np.linspace(1.0, 0.1, len(pred)))
-    summary = evaluate(lt3d_tables.gt, pred, "nuscenes", frames=lt3d_tables.frames,
-                       bike_racks=lt3d_tables.bike_racks).summary
+    summary = evaluate(
+        lt3d_tables.gt, pred, "nuscenes", frames=lt3d_tables.frames, bike_racks=lt3d_tables.bike_racks
+    ).summary
     present = [c for c, n in summary["lt3d"]["num_gt"].items() if n > 0]
     assert "pedestrian" in present
     assert all(summary["mean_dist_aps"][c] == pytest.approx(1.0) for c in present)
@@ -345,14 +381,23 @@ def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
 def test_reader_on_real_nuscenes_schema_tables(tmp_path):
     """Real nuScenes-schema tables (one Lyft sample): token joins, LiDAR rows without width/height."""
     from conftest import SHARED_REAL, require_shared
+
     from lt3d.taxonomy import taxonomy_from_dict
 
     root = require_shared(SHARED_REAL / "lyft_nuscenes_schema")
     ds = NuScenesDataset(root, "v1.01-train")
     tokens = ds.split_samples("all")
     assert len(tokens) == 1
-    tax = taxonomy_from_dict({"name": "lyft-car", "classes": ["car"], "hierarchy": {"vehicle": ["car"]},
-                              "class_range_m": {"car": 50}, "category_map": {"car": "car"}}, "test")
+    tax = taxonomy_from_dict(
+        {
+            "name": "lyft-car",
+            "classes": ["car"],
+            "hierarchy": {"vehicle": ["car"]},
+            "class_range_m": {"car": 50},
+            "category_map": {"car": "car"},
+        },
+        "test",
+    )
     tables = ds.gt_tables(tokens, tax)
     assert len(tables.gt) == 4 and set(tables.gt.col("label")) == {"car"}
     cams = tables.cameras
@@ -383,8 +428,11 @@ def test_gt_in_the_lidar_frame_maps_back_to_the_global_boxes(world):
     b = lidar.boxes.astype(np.float64)
     corners_lidar = box_corners(b[:, :3], b[:, 3:6], b[:, 6])
     corners_global = corners_lidar @ pose[:3, :3].T + pose[:3, 3]
-    expected = box_corners(np.column_stack([gt.col("x"), gt.col("y"), gt.col("z")]),
-                           np.column_stack([gt.col("length"), gt.col("width"), gt.col("height")]), gt.col("yaw"))
+    expected = box_corners(
+        np.column_stack([gt.col("x"), gt.col("y"), gt.col("z")]),
+        np.column_stack([gt.col("length"), gt.col("width"), gt.col("height")]),
+        gt.col("yaw"),
+    )
     np.testing.assert_allclose(corners_global, expected, atol=1e-3)
     vel_global = np.column_stack([b[:, 7:9], np.zeros(len(b))]) @ pose[:3, :3].T
     ok = np.isfinite(gt.col("vx"))
@@ -394,7 +442,8 @@ def test_gt_in_the_lidar_frame_maps_back_to_the_global_boxes(world):
 def test_tables_only_world_has_the_same_tables_and_no_sensor_files(synth_root, tmp_path):
     """--tables-only (scale benchmarks): same scenes, samples, boxes and poses as the full world;
     LiDAR keyframes only, no files; num_lidar_pts estimated without rays, close to the cast counts
-    for boxes the full world sees unoccluded."""
+    for boxes the full world sees unoccluded.
+    """
     from dataclasses import replace
 
     root = tmp_path / "tables"
@@ -423,12 +472,25 @@ def test_tables_only_world_has_the_same_tables_and_no_sensor_files(synth_root, t
 @pytest.mark.parametrize("command", ["gt", "render", "detect"])
 def test_dataroot_errors_name_the_real_cause(tmp_path, run_cli, command):
     """'pass --version' was the answer to a dataroot that does not exist, or is not one."""
-    extra = {"gt": ["gt", "-o", tmp_path / "g"], "render": ["render", "--sample", "x", "-o", tmp_path / "r.png"],
-             "detect": ["detect", "centerpoint", "--checkpoint", "synth-tiny", "--split", "val", "-o",
-                        tmp_path / "d.parquet"]}[command]
+    extra = {
+        "gt": ["gt", "-o", tmp_path / "g"],
+        "render": ["render", "--sample", "x", "-o", tmp_path / "r.png"],
+        "detect": [
+            "detect",
+            "centerpoint",
+            "--checkpoint",
+            "synth-tiny",
+            "--split",
+            "val",
+            "-o",
+            tmp_path / "d.parquet",
+        ],
+    }[command]
     (tmp_path / "empty").mkdir()
-    for root, message in ((tmp_path / "missing", "no such dataroot folder"),
-                          (tmp_path / "empty", "not a nuScenes-format dataroot (no v1.0-* folder")):
+    for root, message in (
+        (tmp_path / "missing", "no such dataroot folder"),
+        (tmp_path / "empty", "not a nuScenes-format dataroot (no v1.0-* folder"),
+    ):
         code, _, err = run_cli(*extra, "--dataroot", root)
         assert code == 1 and f"{root}: {message}" in err and "--version" not in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]
@@ -449,18 +511,27 @@ def test_a_scene_list_naming_an_unknown_scene_is_refused(synth_root, run_cli, tm
     assert code == 0 and f"{n} samples" in out, (out, err)
 
 
-@pytest.mark.parametrize("table, row, edit, message", [
-    ("sample_data", 3, lambda r: r.pop("token"), "missing required field `token` - at `$[3]`"),
-    ("sample_annotation", 5, lambda r: r.update(translation=[1.0, 2.0]), "at `$[5].translation`"),
-    ("ego_pose", 0, lambda r: r.update(rotation="north"), "at `$[0].rotation`"),
-    ("sample_annotation", 2, lambda r: r.update(attribute_tokens=["a", "b"]),
-     "1 annotation(s) have more than one attribute: "),
-    ("sample", None, None, "not a readable JSON table"),
-])
-def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, run_cli, tmp_path, table, row, edit,
-                                                                     message):
+@pytest.mark.parametrize(
+    "table, row, edit, message",
+    [
+        ("sample_data", 3, lambda r: r.pop("token"), "missing required field `token` - at `$[3]`"),
+        ("sample_annotation", 5, lambda r: r.update(translation=[1.0, 2.0]), "at `$[5].translation`"),
+        ("ego_pose", 0, lambda r: r.update(rotation="north"), "at `$[0].rotation`"),
+        (
+            "sample_annotation",
+            2,
+            lambda r: r.update(attribute_tokens=["a", "b"]),
+            "1 annotation(s) have more than one attribute: ",
+        ),
+        ("sample", None, None, "not a readable JSON table"),
+    ],
+)
+def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(
+    synth_root, run_cli, tmp_path, table, row, edit, message
+):
     """A record without a field the reader needs (or of the wrong shape) used to be a KeyError
-    traceback; now the decoder names the file and the row."""
+    traceback; now the decoder names the file and the row.
+    """
     import shutil
 
     root = tmp_path / "world"
@@ -473,13 +544,19 @@ def test_a_malformed_nuscenes_table_is_one_line_naming_file_and_row(synth_root, 
         edit(records[row])
         path.write_text(json.dumps(records))
     code, _, err = run_cli("gt", "--dataroot", root, "--split", "val", "-o", tmp_path / "g")
-    assert code == 1 and len(error_lines(err)) == 1 and error_lines(err)[0].startswith(f"error: {path}: ") and message in err, err
+    assert (
+        code == 1
+        and len(error_lines(err)) == 1
+        and error_lines(err)[0].startswith(f"error: {path}: ")
+        and message in err
+    ), err
     assert not (tmp_path / "g").exists()
 
 
 def test_chunked_annotation_reading_equals_reading_the_table_whole(synth_root, tmp_path):
     """sample_annotation is decoded a chunk at a time; any chunk size gives the records of one
-    whole decode, and a file whose strings hold braces (cuts inside a string) falls back to it."""
+    whole decode, and a file whose strings hold braces (cuts inside a string) falls back to it.
+    """
     from lt3d.data.nuscenes_records import load_columns, load_table
 
     table_root = synth_root / "v1.0-mini"
@@ -514,22 +591,26 @@ def test_gc_paused_pauses_and_restores_the_collector_state():
                 assert not gc.isenabled()
             assert gc.isenabled() is start
             with pytest.raises(ZeroDivisionError), gc_paused():
-                1 / 0
+                _ = 1 / 0
             assert gc.isenabled() is start
     finally:
         gc.enable() if was else gc.disable()
 
 
 def test_synth_splits_option(tmp_path, run_cli):
-    code, out, err = run_cli("synth", "-o", tmp_path / "w", "--splits", "2,1,1", "--samples-per-scene", 1,
-                             "--tables-only", "--workers", 0)
+    code, out, err = run_cli(
+        "synth", "-o", tmp_path / "w", "--splits", "2,1,1", "--samples-per-scene", 1, "--tables-only", "--workers", 0
+    )
     assert code == 0, err
     assert "2 train / 1 val / 1 test" in out
     splits = json.loads((tmp_path / "w" / "splits.json").read_text())
     assert [len(splits[k]) for k in ("train", "val", "test")] == [2, 1, 1]
-    for bad, needle in ((("--splits", "2,1"), "three scene counts"), (("--splits", "0,1,1"), "three scene counts"),
-                        (("--splits", "2,1,1", "--scenes", 5), "sums to 4 scenes, not --scenes 5"),
-                        (("--scenes", 3, "--test-fraction", 1.5), "--test-fraction")):
+    for bad, needle in (
+        (("--splits", "2,1"), "three scene counts"),
+        (("--splits", "0,1,1"), "three scene counts"),
+        (("--splits", "2,1,1", "--scenes", 5), "sums to 4 scenes, not --scenes 5"),
+        (("--scenes", 3, "--test-fraction", 1.5), "--test-fraction"),
+    ):
         code, _, err = run_cli("synth", "-o", tmp_path / "bad", *bad, "--tables-only")
         assert code == 1 and needle in err and len(error_lines(err)) == 1, err
         assert not (tmp_path / "bad").exists()

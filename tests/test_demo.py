@@ -27,14 +27,25 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert 0.0 < lidar <= 1.0  # trained weights find cars on a world they never saw
     fused = [v for k, v in rows.items() if k.endswith("+ rescore") and "filter" in k][0]["groups"]["All"]["0"]
     late = [v for k, v in rows.items() if k.endswith("+ late fusion (calibrated on val)") and "filter" not in k][0][
-        "groups"]["All"]["0"]
+        "groups"
+    ]["All"]["0"]
     assert 0.0 <= late <= 1.0 and late != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]
     assert json.loads((out / "latefusion_calibration.json").read_text())["method"] == "coordinate"
     assert fused != rows["CenterPoint (LiDAR)"]["groups"]["All"]["0"]  # the fusion stages changed the scores
-    for path in ("gt_test/gt.parquet", "gt_test/gt2d.parquet", "detections/lidar_test.parquet", "detections/rgb_val.parquet",
-                 "detections/boxes2d_test.parquet", "sweep/sweep.csv", "sample.png", "eval/centernet2_2d/metrics_summary.json",
-                 "eval/lidar_filter_rescore/metrics_summary.json", "eval/lidar_filter_rescore/plots/ap_by_class.png",
-                 "eval/lidar/plots/ap_by_class.png", "eval/rgb/plots/ap_by_class.png"):  # plots for every evaluation
+    for path in (
+        "gt_test/gt.parquet",
+        "gt_test/gt2d.parquet",
+        "detections/lidar_test.parquet",
+        "detections/rgb_val.parquet",
+        "detections/boxes2d_test.parquet",
+        "sweep/sweep.csv",
+        "sample.png",
+        "eval/centernet2_2d/metrics_summary.json",
+        "eval/lidar_filter_rescore/metrics_summary.json",
+        "eval/lidar_filter_rescore/plots/ap_by_class.png",
+        "eval/lidar/plots/ap_by_class.png",
+        "eval/rgb/plots/ap_by_class.png",
+    ):  # plots for every evaluation
         assert (out / path).is_file(), path
     assert not (out / "eval" / "rgb" / "plots" / "car_pr.png").exists()  # the summary set only
     import pyarrow.parquet as pq
@@ -63,8 +74,11 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     assert abs(sum(fused_report["mean_dist_aps"][c] for c in with_gt) / len(with_gt) - fused) < 1e-12
     assert abs(fused_report["lt3d"]["groups_ap0"]["All"]["0"] - fused_report["mean_ap"]) < 1e-12
     assert 0.0 <= fused_report["nd_score"] <= 1.0
-    provenance = json.loads(__import__("pyarrow.parquet", fromlist=["x"]).read_schema(
-        out / "detections" / "rgb_val.parquet").metadata[b"lt3d.provenance"])
+    provenance = json.loads(
+        __import__("pyarrow.parquet", fromlist=["x"])
+        .read_schema(out / "detections" / "rgb_val.parquet")
+        .metadata[b"lt3d.provenance"]
+    )
     assert provenance[-1]["detector"] == "fcos3d" and "synth-tiny" in provenance[-1]["checkpoint"]
     code, _, err = run_cli("demo", "-o", out)
     assert code == 1 and "not empty" in err
@@ -77,8 +91,10 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
     (stamp,) = [p / "world.json" for p in world.iterdir()]
     before = stamp.stat().st_mtime_ns
     said = []
-    again = cached_world(SynthConfig(scenes=3, samples_per_scene=3, seed=0, sweeps=DEMO_SWEEPS,
-                                     image_scale=DEMO_IMAGE_SCALE, workers=2), said.append)
+    again = cached_world(
+        SynthConfig(scenes=3, samples_per_scene=3, seed=0, sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=2),
+        said.append,
+    )
     assert again == stamp.parent and said == [f"reusing the cached world {again}"]
     assert stamp.stat().st_mtime_ns == before and len(list(world.iterdir())) == 1
 
@@ -86,7 +102,9 @@ def test_demo_runs_the_bundled_detectors_end_to_end(tmp_path, run_cli, monkeypat
 def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
     monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
     out = tmp_path / "demo"
-    code, stdout, err = run_cli("demo", "-o", out, "--scenes", 3, "--samples-per-scene", 4, "--workers", 1, "--simulated")
+    code, stdout, err = run_cli(
+        "demo", "-o", out, "--scenes", 3, "--samples-per-scene", 4, "--workers", 1, "--simulated"
+    )
     assert code == 0, err
     assert "simulated detectors" in stdout
     # stderr is not a terminal here: one line per stage as it happens, numbered, with the time.
@@ -103,18 +121,21 @@ def test_demo_with_simulated_detectors(tmp_path, run_cli, monkeypatch):
 
 def test_demo_on_a_given_dataroot(world, tmp_path, run_cli, monkeypatch):
     """--dataroot: the demo runs on an existing nuScenes-format dataset (here a synthetic one)
-    instead of generating a world, and leaves the dataset untouched."""
+    instead of generating a world, and leaves the dataset untouched.
+    """
     monkeypatch.setenv("LT3D_CACHE_DIR", str(tmp_path / "cache"))
     before = sorted(p.relative_to(world) for p in world.rglob("*"))
     out = tmp_path / "demo"
     # The fixture world has train and val scenes only: tune on train, report on val.
-    code, stdout, err = run_cli("demo", "-o", out, "--dataroot", world, "--workers", 0, "--tune-split", "train",
-                                "--eval-split", "val")
+    code, stdout, err = run_cli(
+        "demo", "-o", out, "--dataroot", world, "--workers", 0, "--tune-split", "train", "--eval-split", "val"
+    )
     assert code == 0, err
     summary = json.loads((out / "demo_summary.json").read_text())
     assert summary["world"] == str(world) and not (tmp_path / "cache").exists()
     assert (out / "detections" / "lidar_val.parquet").is_file()
-    code, _, err = run_cli("demo", "-o", tmp_path / "same", "--dataroot", world, "--tune-split", "val",
-                           "--eval-split", "val")
+    code, _, err = run_cli(
+        "demo", "-o", tmp_path / "same", "--dataroot", world, "--tune-split", "val", "--eval-split", "val"
+    )
     assert code == 1 and "would not be held out" in err
     assert sorted(p.relative_to(world) for p in world.rglob("*")) == before

@@ -1,5 +1,6 @@
 """Configs a researcher can change (#31 §2): --config files and --set overrides, checked against the
-config dataclasses; a run's config.json is what --config reads back."""
+config dataclasses; a run's config.json is what --config reads back.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +8,10 @@ import dataclasses
 import json
 
 import pytest
+from conftest import FAST
 
 from lt3d.cli.detector_cmds import resolve_config
 from lt3d.detectors import registry
-from conftest import FAST
 from lt3d.errors import LT3DError
 
 
@@ -32,8 +33,17 @@ def test_show_config_round_trips_through_config(name, run_cli, tmp_path):
 def test_set_and_toml_override_fields_by_path(tmp_path):
     plugin = registry.get("centerpoint")
     tiny = plugin.presets()["tiny"]
-    cfg = resolve_config(plugin, "tiny", sets=["train.lr=0.001", "head_channels=96", "train.augment.flip=false",
-                                               "head=multi-group", "train.augment.paste_per_class=[1, 2, 3]"])
+    cfg = resolve_config(
+        plugin,
+        "tiny",
+        sets=[
+            "train.lr=0.001",
+            "head_channels=96",
+            "train.augment.flip=false",
+            "head=multi-group",
+            "train.augment.paste_per_class=[1, 2, 3]",
+        ],
+    )
     assert cfg.train.lr == 0.001 and cfg.head_channels == 96 and cfg.train.augment.flip is False
     assert cfg.head == "multi-group" and cfg.train.augment.paste_per_class == (1, 2, 3)
     assert cfg.train.epochs == tiny.train.epochs and cfg.grid == tiny.grid  # everything else the preset's
@@ -44,14 +54,17 @@ def test_set_and_toml_override_fields_by_path(tmp_path):
     assert cfg.head_channels == 32 and cfg.train.epochs == 5 and cfg.train.batch_size == 2
 
 
-@pytest.mark.parametrize("sets, message", [
-    (["train.lrr=1"], "unknown config key 'train.lrr' (fields of TrainConfig: epochs, batch_size, lr"),
-    (["head_channels=abc"], "'head_channels' must be an integer, not 'abc'"),
-    (["train=3"], "'train' is a table of fields (epochs, batch_size"),
-    (["train.augment.flip=1"], "'train.augment.flip' must be true or false, not 1"),
-    (["lr"], "--set takes key=value"),
-    (["train.epochs=0"], "(train.epochs) must be >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "sets, message",
+    [
+        (["train.lrr=1"], "unknown config key 'train.lrr' (fields of TrainConfig: epochs, batch_size, lr"),
+        (["head_channels=abc"], "'head_channels' must be an integer, not 'abc'"),
+        (["train=3"], "'train' is a table of fields (epochs, batch_size"),
+        (["train.augment.flip=1"], "'train.augment.flip' must be true or false, not 1"),
+        (["lr"], "--set takes key=value"),
+        (["train.epochs=0"], "(train.epochs) must be >= 1, got 0"),
+    ],
+)
 def test_a_bad_override_is_one_line_naming_it(sets, message, run_cli, world, tmp_path):
     with pytest.raises(LT3DError) as exc:
         resolve_config(registry.get("centerpoint"), "tiny", sets=sets)
@@ -62,7 +75,8 @@ def test_a_bad_override_is_one_line_naming_it(sets, message, run_cli, world, tmp
 
 def test_a_runs_config_json_is_what_config_reads_back(trained):
     """The shared two-epoch run was trained with shorthand flags; its config.json, read back with
-    --config, gives the checkpoint's config exactly."""
+    --config, gives the checkpoint's config exactly.
+    """
     import torch
 
     stored = torch.load(trained / "last.pt", map_location="cpu", weights_only=True)["config"]
@@ -75,12 +89,14 @@ def test_a_runs_config_json_is_what_config_reads_back(trained):
 @pytest.mark.train
 def test_eval_during_training_writes_metrics_and_best(world, run_cli, tmp_path):
     """--val-split val --eval-every 1: a row per epoch in val_metrics.csv, equal to what detect +
-    eval give for that epoch's checkpoint; best.pt is the best epoch's; the curve is drawn."""
+    eval give for that epoch's checkpoint; best.pt is the best epoch's; the curve is drawn.
+    """
     import csv
 
     run = tmp_path / "run"
-    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--val-split", "val",
-                           "--eval-every", 1)
+    code, _, err = run_cli(
+        "train", "centerpoint", "--dataroot", world, "-o", run, *FAST, "--val-split", "val", "--eval-every", 1
+    )
     assert code == 0, err
     assert "train: val after epoch 1: Many" in err
     rows = list(csv.DictReader((run / "val_metrics.csv").open()))
@@ -89,11 +105,33 @@ def test_eval_during_training_writes_metrics_and_best(world, run_cli, tmp_path):
     assert code == 0, err
     for row in rows:
         epoch = row["epoch"]
-        code, _, err = run_cli("detect", "centerpoint", "--checkpoint", run / f"epoch_{epoch}.pt", "--dataroot",
-                               world, "--split", "val", "-o", tmp_path / f"val{epoch}.parquet", "--workers", 0)
+        code, _, err = run_cli(
+            "detect",
+            "centerpoint",
+            "--checkpoint",
+            run / f"epoch_{epoch}.pt",
+            "--dataroot",
+            world,
+            "--split",
+            "val",
+            "-o",
+            tmp_path / f"val{epoch}.parquet",
+            "--workers",
+            0,
+        )
         assert code == 0, err
-        code, _, err = run_cli("eval", "--gt", tmp_path / "gt_val", "--pred", tmp_path / f"val{epoch}.parquet",
-                               "-o", tmp_path / f"eval{epoch}", "--plots", "none", "-q")
+        code, _, err = run_cli(
+            "eval",
+            "--gt",
+            tmp_path / "gt_val",
+            "--pred",
+            tmp_path / f"val{epoch}.parquet",
+            "-o",
+            tmp_path / f"eval{epoch}",
+            "--plots",
+            "none",
+            "-q",
+        )
         assert code == 0, err
         groups = json.loads((tmp_path / f"eval{epoch}" / "metrics_summary.json").read_text())["lt3d"]["groups"]
         for g in ("Many", "All"):
@@ -106,9 +144,11 @@ def test_eval_during_training_writes_metrics_and_best(world, run_cli, tmp_path):
     assert best["epoch"] == int(best_epoch)
 
 
-@pytest.mark.parametrize("split, message", [("test", "the test split is where figures are reported"),
-                                            ("train", "is the training split")])
+@pytest.mark.parametrize(
+    "split, message", [("test", "the test split is where figures are reported"), ("train", "is the training split")]
+)
 def test_eval_during_training_refuses_the_reported_and_the_training_split(split, message, world, run_cli, tmp_path):
-    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST,
-                           "--val-split", split)
+    code, _, err = run_cli(
+        "train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--val-split", split
+    )
     assert code == 1 and message in err and not (tmp_path / "r").exists()

@@ -1,5 +1,6 @@
 """Training and detection engines on a tiny synthetic world: overfit, exact resume, the CLI's
-bad-input guarantees (one line, exit 1, nothing written), and detection on real data."""
+bad-input guarantees (one line, exit 1, nothing written), and detection on real data.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import shutil
 import numpy as np
 import pytest
 import torch
-
 from conftest import FAST, error_lines
+
 
 def read_metrics(path):
     with open(path) as fh:
@@ -54,7 +55,8 @@ def test_resume_continues_exactly(trained, tmp_path, world, run_cli):
 def test_a_resume_from_a_mid_epoch_checkpoint_continues_exactly(trained, tmp_path, world, run_cli, monkeypatch):
     """--checkpoint-every 1, a SIGTERM (a scheduler's preemption) during step 4, the second of epoch
     2: last.pt holds step 3, mid-epoch; --resume skips the batch epoch 2 has had and ends with the
-    uninterrupted run's weights and metrics (the ``trained`` fixture: the same options)."""
+    uninterrupted run's weights and metrics (the ``trained`` fixture: the same options).
+    """
     import signal
 
     from lt3d.cli import Interrupted
@@ -76,8 +78,9 @@ def test_a_resume_from_a_mid_epoch_checkpoint_continues_exactly(trained, tmp_pat
     assert (ck["epoch"], ck["step"], ck["epoch_step"]) == (1, 3, 1)
     assert [r[0] for r in read_metrics(run / "metrics.csv")] == [1, 2, 3]
     resume_and_compare(run, trained, world, run_cli)
-    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "x", *FAST,
-                           "--checkpoint-every", -1)
+    code, _, err = run_cli(
+        "train", "centerpoint", "--dataroot", world, "-o", tmp_path / "x", *FAST, "--checkpoint-every", -1
+    )
     assert code != 0 and "--checkpoint-every" in err
 
 
@@ -86,8 +89,20 @@ def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
     from lt3d.tables import read_parquet
 
     out = tmp_path / "cp.parquet"
-    code, stdout, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
-                                "--split", "val", "-o", out, "--score-threshold", "0.0")
+    code, stdout, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        trained / "last.pt",
+        "--dataroot",
+        world,
+        "--split",
+        "val",
+        "-o",
+        out,
+        "--score-threshold",
+        "0.0",
+    )
     assert code == 0, err
     table = read_parquet(out)
     ds = NuScenesDataset(world, "v1.0-mini")
@@ -100,7 +115,10 @@ def test_detect_writes_a_valid_global_table(trained, world, tmp_path, run_cli):
     # global frame: centres near the ego poses of their samples, not near the origin of a LiDAR frame
     frames = ds.gt_tables(ds.split_samples("val")).frames
     ego = dict(zip(frames.col("sample_token"), zip(frames.col("ego_x"), frames.col("ego_y"))))
-    d = [np.hypot(x - ego[s][0], y - ego[s][1]) for s, x, y in zip(table.col("sample_token"), table.col("x"), table.col("y"))]
+    d = [
+        np.hypot(x - ego[s][0], y - ego[s][1])
+        for s, x, y in zip(table.col("sample_token"), table.col("x"), table.col("y"))
+    ]
     assert len(d) and max(d) < 75
 
 
@@ -109,13 +127,25 @@ def test_detect_refuses_an_existing_output_unless_overwrite(trained, world, tmp_
 
     out = tmp_path / "cp.parquet"
     out.write_bytes(b"an earlier result")
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
-                           "--split", "val", "-o", out)
+    code, _, err = run_cli(
+        "detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "--split", "val", "-o", out
+    )
     lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and "already exists; pass --overwrite" in lines[0], err
     assert out.read_bytes() == b"an earlier result"  # untouched
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
-                           "--split", "val", "-o", out, "--overwrite")
+    code, _, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        trained / "last.pt",
+        "--dataroot",
+        world,
+        "--split",
+        "val",
+        "-o",
+        out,
+        "--overwrite",
+    )
     assert code == 0, err
     assert read_parquet(out).provenance[-1]["detector"] == "centerpoint"
 
@@ -125,7 +155,8 @@ def test_overfit_a_few_frames(world, overfit_centerpoint):
     """A few hundred CPU steps on 2 frames: AP at 2 m >= 0.5 on the classes present.
 
     The grid is cropped to +-25.6 m (a quarter of tiny's cost) and the evaluation range to 24 m
-    from the ego, so every evaluated box lies inside the grid."""
+    from the ego, so every evaluated box lies inside the grid.
+    """
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.detectors.engine.detect import detections_table, run_model
     from lt3d.eval import evaluate, load_config
@@ -148,6 +179,7 @@ def test_overfit_a_few_frames(world, overfit_centerpoint):
 
 # --- bad input: one line, exit 1, nothing written ------------------------------------------------
 
+
 def assert_clean_error(code, err, out_path, needle):
     lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], err
@@ -157,22 +189,38 @@ def assert_clean_error(code, err, out_path, needle):
 def test_unknown_detector_lists_the_known_ones(tmp_path, world, run_cli):
     code, _, err = run_cli("train", "yolo3d", "--dataroot", world, "-o", tmp_path / "r")
     assert_clean_error(code, err, tmp_path / "r", "centerpoint, pointpillars")
-    code, _, err = run_cli("detect", "yolo3d", "--checkpoint", "synth-tiny", "--dataroot", world, "-o", tmp_path / "x.parquet")
+    code, _, err = run_cli(
+        "detect", "yolo3d", "--checkpoint", "synth-tiny", "--dataroot", world, "-o", tmp_path / "x.parquet"
+    )
     assert_clean_error(code, err, tmp_path / "x.parquet", "unknown detector 'yolo3d'")
 
 
 def test_bad_checkpoints(tmp_path, world, trained, run_cli):
     out = tmp_path / "x.parquet"
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", tmp_path / "none.pt", "--dataroot", world, "-o", out)
+    code, _, err = run_cli(
+        "detect", "centerpoint", "--checkpoint", tmp_path / "none.pt", "--dataroot", world, "-o", out
+    )
     assert_clean_error(code, err, out, "checkpoint not found")
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes((trained / "last.pt").read_bytes()[:5000])
     code, _, err = run_cli("detect", "centerpoint", "--checkpoint", corrupt, "--dataroot", world, "-o", out)
     assert_clean_error(code, err, out, "not a readable checkpoint")
-    code, _, err = run_cli("detect", "pointpillars", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out)
+    code, _, err = run_cli(
+        "detect", "pointpillars", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out
+    )
     assert_clean_error(code, err, out, "a checkpoint of detector 'centerpoint', not 'pointpillars'")
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out,
-                           "--taxonomy", "av2")
+    code, _, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        trained / "last.pt",
+        "--dataroot",
+        world,
+        "-o",
+        out,
+        "--taxonomy",
+        "av2",
+    )
     assert_clean_error(code, err, out, "a checkpoint for taxonomy 'nuscenes-lt3d', not 'av2'")
     other = tmp_path / "other_tax.pt"
     payload = torch.load(trained / "last.pt", weights_only=True)
@@ -187,8 +235,9 @@ def test_cuda_without_cuda(tmp_path, world, trained, run_cli):
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", "--device", "cuda")
     assert_clean_error(code, err, tmp_path / "r", "CUDA is not available")
     out = tmp_path / "x.parquet"
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out,
-                           "--device", "cuda")
+    code, _, err = run_cli(
+        "detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out, "--device", "cuda"
+    )
     assert_clean_error(code, err, out, "CUDA is not available")
 
 
@@ -204,8 +253,9 @@ def test_dataroot_without_lidar_files_and_empty_split(tmp_path, world, trained, 
     assert_clean_error(code, err, tmp_path / "r", "have no LiDAR file")
     scenes = tmp_path / "scenes.txt"
     scenes.write_text("scene-9999\n")
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out,
-                           "--split", scenes)
+    code, _, err = run_cli(
+        "detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "-o", out, "--split", scenes
+    )
     assert_clean_error(code, err, out, "scene-9999")
     scenes.write_text("")
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", "--split", scenes, *FAST)
@@ -243,11 +293,13 @@ def test_resume_with_other_options_is_refused(trained, tmp_path, world, run_cli)
     assert (run / "last.pt").read_bytes() == before and sorted(p.name for p in run.iterdir()) == ["last.pt"]
 
 
-@pytest.mark.parametrize("extra, needle", [(("--seed", "3"), "seed"),
-                                           (("--split", "val"), "training samples (dataroot/split)")])
+@pytest.mark.parametrize(
+    "extra, needle", [(("--seed", "3"), "seed"), (("--split", "val"), "training samples (dataroot/split)")]
+)
 def test_resume_of_another_seed_or_data_is_refused(trained, tmp_path, world, run_cli, extra, needle):
     """The config alone is not the run: another seed or split would replace the checkpoint's
-    training-sample list, which the evaluator's overlap guard reads."""
+    training-sample list, which the evaluator's overlap guard reads.
+    """
     run = tmp_path / "r"
     run.mkdir()
     shutil.copy(trained / "epoch_1.pt", run / "last.pt")
@@ -260,7 +312,8 @@ def test_resume_of_another_seed_or_data_is_refused(trained, tmp_path, world, run
 
 def test_resuming_a_finished_run_keeps_it_as_it_is(trained, tmp_path, world, run_cli):
     """What `reproduce` relies on to reuse a copied training: the options, seed and samples are
-    checked, nothing is trained, and the checkpoint's bytes stay the same."""
+    checked, nothing is trained, and the checkpoint's bytes stay the same.
+    """
     run = tmp_path / "copied"
     run.mkdir()
     for name in ("last.pt", "epoch_2.pt", "paste_db.npz"):
@@ -297,8 +350,9 @@ def test_checkpoints_record_their_thread_count(world, tmp_path, run_cli):
     """Bit-reproducibility per seed holds only at one intra-op thread count: the run stores it."""
     before = torch.get_num_threads()
     try:
-        code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--epochs", "1",
-                               "--threads", "1")
+        code, _, err = run_cli(
+            "train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--epochs", "1", "--threads", "1"
+        )
     finally:
         torch.set_num_threads(before)
     assert code == 0, err
@@ -337,12 +391,23 @@ def test_detectors_command_lists_the_plugins(run_cli):
 
 # --- real data --------------------------------------------------------------------------------
 
+
 def test_detect_on_the_real_nuscenes_keyframe(nusc_infos, trained, tmp_path, run_cli):
     from lt3d.tables import read_parquet
 
     out = tmp_path / "real.parquet"
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--infos", nusc_infos, "-o", out,
-                           "--score-threshold", "0.0")
+    code, _, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        trained / "last.pt",
+        "--infos",
+        nusc_infos,
+        "-o",
+        out,
+        "--score-threshold",
+        "0.0",
+    )
     assert code == 0, err
     table = read_parquet(out)
     assert table.frame.value == "global" and table.samples == ("ca9a282c9e77460f8360f564131a8af5",)
@@ -357,8 +422,20 @@ def test_detect_on_the_real_av2_log(av2_root, trained, tmp_path, run_cli):
     from lt3d.tables import read_parquet
 
     out = tmp_path / "av2.parquet"
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--av2-root", av2_root / "sensor",
-                           "--split", "val", "-o", out, "--score-threshold", "0.0")
+    code, _, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        trained / "last.pt",
+        "--av2-root",
+        av2_root / "sensor",
+        "--split",
+        "val",
+        "-o",
+        out,
+        "--score-threshold",
+        "0.0",
+    )
     assert code == 0, err
     table = read_parquet(out)
     assert table.frame.value == "ego"
@@ -369,7 +446,8 @@ def test_detect_on_the_real_av2_log(av2_root, trained, tmp_path, run_cli):
 @pytest.mark.train
 def test_train_logs_to_tensorboard_the_numbers_of_metrics_csv(world, tmp_path, run_cli):
     """--log tensorboard writes event files whose train/loss and parts, step by step, are
-    metrics.csv's (read back with TensorBoard's own event reader)."""
+    metrics.csv's (read back with TensorBoard's own event reader).
+    """
     pytest.importorskip("tensorboard", reason="tensorboard is in the dev extra; --log tensorboard needs it")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -395,7 +473,8 @@ def test_train_log_option_is_checked_before_any_work(world, tmp_path, run_cli, m
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--log", "wandb")
     assert code == 1 and error_lines(err) == ["error: --log must be one of csv, tensorboard, got 'wandb'"], err
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as where the package is not installed
-    code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--log",
-                           "tensorboard")
+    code, _, err = run_cli(
+        "train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--log", "tensorboard"
+    )
     assert code == 1 and len(error_lines(err)) == 1 and "needs the tensorboard package" in err, err
     assert not (tmp_path / "r").exists()

@@ -19,8 +19,11 @@ TAX = load_taxonomy("nuscenes-lt3d")
 CHILD = TAX.index("child")
 ADULT = TAX.index("adult")
 CAR = TAX.index("car")
-STATS = ClassStats(np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else [0.7, 0.6, 1.6] for c in TAX.classes]),
-                   np.full(18, -1.0), np.ones(18))
+STATS = ClassStats(
+    np.array([[4.6, 1.9, 1.7] if c in TAX.members("vehicle") else [0.7, 0.6, 1.6] for c in TAX.classes]),
+    np.full(18, -1.0),
+    np.ones(18),
+)
 
 
 def child_box(x=3.0, y=2.0):
@@ -37,7 +40,9 @@ def test_centerpoint_child_lights_child_pedestrian_and_object():
     lit = {names[k] for k in range(22) if t["heatmap"][k, iy, ix] == 1.0}
     assert lit == {"child", "pedestrian", "object"}
     assert t["heatmap"][ADULT].max() == 0.0
-    assert t["ind"][0] == iy * model.size_hw[1] + ix and t["code_weight"][0, 0] == 1.0 and t["code_weight"][1].sum() == 0
+    assert (
+        t["ind"][0] == iy * model.size_hw[1] + ix and t["code_weight"][0, 0] == 1.0 and t["code_weight"][1].sum() == 0
+    )
     flat = CenterPoint(replace(centerpoint_presets()["tiny"], hierarchy=False), TAX)
     t_flat = flat.targets(boxes, labels)
     assert t_flat["heatmap"].shape[0] == 18
@@ -64,8 +69,18 @@ def _real_batch(nusc_infos):
     source = InfosLidarSource(nusc_infos)
     frame = source.load(0)
     info = json.loads(nusc_infos.read_text())["data_list"][0]
-    names = ["car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle", "adult",
-             "traffic_cone", "barrier"]
+    names = [
+        "car",
+        "truck",
+        "trailer",
+        "bus",
+        "construction_vehicle",
+        "bicycle",
+        "motorcycle",
+        "adult",
+        "traffic_cone",
+        "barrier",
+    ]
     inst = [i for i in info["instances"] if i["bbox_label_3d"] >= 0]
     boxes = np.array([i["bbox_3d"] + i["velocity"] for i in inst], np.float32)
     labels = np.array([TAX.index(names[i["bbox_label_3d"]]) for i in inst])
@@ -75,7 +90,10 @@ def _real_batch(nusc_infos):
 def test_models_on_the_real_nuscenes_sweep(nusc_infos):
     frame, boxes, labels = _real_batch(nusc_infos)
     assert frame.points.shape == (34688, 5) and (frame.points[:, 4] == 0).all()
-    for model in (CenterPoint(centerpoint_presets()["tiny"], TAX), PointPillars(pointpillars_presets()["tiny"], TAX, STATS)):
+    for model in (
+        CenterPoint(centerpoint_presets()["tiny"], TAX),
+        PointPillars(pointpillars_presets()["tiny"], TAX, STATS),
+    ):
         item = {"points": torch.from_numpy(crop_points(frame.points, model.grid))}
         item.update({k: torch.from_numpy(v) for k, v in model.targets(boxes, labels).items()})
         batch = collate([item, item])
@@ -97,24 +115,31 @@ def _micro_centerpoint(**changes) -> CenterPoint:
     from lt3d.detectors.models.backbone import BackboneConfig
     from lt3d.detectors.ops.pillars import PillarGrid
 
-    cfg = replace(centerpoint_presets()["tiny"], grid=PillarGrid(range_m=(-12.8, -12.8, -5.0, 12.8, 12.8, 3.0),
-                                                                 pillar_m=0.8),
-                  backbone=BackboneConfig(pillar_channels=8, channels=(8, 8, 8), layers=(0, 0, 0), neck_channels=8,
-                                          lag_scale=10.0), head_channels=8, **changes)
+    cfg = replace(
+        centerpoint_presets()["tiny"],
+        grid=PillarGrid(range_m=(-12.8, -12.8, -5.0, 12.8, 12.8, 3.0), pillar_m=0.8),
+        backbone=BackboneConfig(
+            pillar_channels=8, channels=(8, 8, 8), layers=(0, 0, 0), neck_channels=8, lag_scale=10.0
+        ),
+        head_channels=8,
+        **changes,
+    )
     torch.manual_seed(0)
     return CenterPoint(cfg, load_taxonomy("nuscenes-lt3d")).eval()
 
 
 def _random_cloud(seed: int, n: int = 3000) -> torch.Tensor:
     rng = np.random.default_rng(seed)
-    pts = np.column_stack([rng.uniform(-12, 12, (n, 2)), rng.uniform(-2, 1, n), rng.uniform(0, 255, n),
-                           rng.choice([0.0, 0.05, 0.1], n)])
+    pts = np.column_stack(
+        [rng.uniform(-12, 12, (n, 2)), rng.uniform(-2, 1, n), rng.uniform(0, 255, n), rng.choice([0.0, 0.05, 0.1], n)]
+    )
     return torch.from_numpy(pts.astype(np.float32))
 
 
 def test_centerpoint_double_flip_averages_the_mirrored_views_flipped_back():
     """Oracle: the plain model run on each mirrored cloud, its maps mirrored back in numpy by hand
-    (rows for y, columns for x, offsets 1 - o, sin/cos and vx/vy signs), averaged."""
+    (rows for y, columns for x, offsets 1 - o, sin/cos and vx/vy signs), averaged.
+    """
     plain = _micro_centerpoint(velocity_gate_mps=0.5)  # with the moving/static map, mirrored back too
     tta = _micro_centerpoint(velocity_gate_mps=0.5, test_flip=True)
     tta.load_state_dict(plain.state_dict())
@@ -151,7 +176,8 @@ def test_centerpoint_double_flip_averages_the_mirrored_views_flipped_back():
 
 def test_centerpoint_double_flip_makes_detection_mirror_equivariant():
     """With test_flip, the boxes of the cloud mirrored across x are the mirrored boxes (y, yaw, vy
-    negated), score for score."""
+    negated), score for score.
+    """
     tta = _micro_centerpoint(test_flip=True, score_threshold=0.0)
     cloud = _random_cloud(1)
     mirrored = cloud.clone()
@@ -167,8 +193,9 @@ def test_centerpoint_double_flip_makes_detection_mirror_equivariant():
     expected[:, 1] *= -1
     expected[:, 6] = np.arctan2(-np.sin(expected[:, 6]), np.cos(expected[:, 6]))
     expected[:, 8] *= -1
-    np.testing.assert_allclose(b.boxes[key_b][:, [0, 1, 2, 3, 4, 5, 7, 8]], expected[:, [0, 1, 2, 3, 4, 5, 7, 8]],
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        b.boxes[key_b][:, [0, 1, 2, 3, 4, 5, 7, 8]], expected[:, [0, 1, 2, 3, 4, 5, 7, 8]], atol=1e-3
+    )
     np.testing.assert_allclose(np.sin(b.boxes[key_b][:, 6] - expected[:, 6]), 0, atol=1e-3)
 
 

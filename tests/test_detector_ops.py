@@ -1,5 +1,6 @@
 """Detector building blocks against independent references: a Python loop for pillarisation,
-shapely for rotated IoU and NMS, hand computations for the coders, heatmaps and losses."""
+shapely for rotated IoU and NMS, hand computations for the coders, heatmaps and losses.
+"""
 
 from __future__ import annotations
 
@@ -13,18 +14,19 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lt3d.bev_iou import nms_per_class, rotated_iou_bev
-from lt3d.detectors.ops.peaks import is_peak, max_3x3
 from lt3d.detectors.ops.coders import AnchorResidualCoder, CenterCoder
 from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.losses import gaussian_focal_loss, sigmoid_focal_loss
+from lt3d.detectors.ops.peaks import is_peak, max_3x3
 from lt3d.detectors.ops.pillars import PillarGrid, pillarise
 
 GRID = PillarGrid(range_m=(-4.0, -4.0, -2.0, 4.0, 4.0, 2.0), pillar_m=0.5)
 
 
 def random_points(rng, n):
-    pts = np.column_stack([rng.uniform(-5, 5, (n, 2)), rng.uniform(-3, 3, n), rng.uniform(0, 255, n),
-                           rng.uniform(0, 0.5, n)]).astype(np.float32)
+    pts = np.column_stack(
+        [rng.uniform(-5, 5, (n, 2)), rng.uniform(-3, 3, n), rng.uniform(0, 255, n), rng.uniform(0, 0.5, n)]
+    ).astype(np.float32)
     return pts
 
 
@@ -50,7 +52,7 @@ def test_pillarise_equals_a_python_loop():
     for (b, iy, ix), members in cells.items():
         count[b * 256 + iy * 16 + ix] = len(members)
     np.testing.assert_array_equal(p.count.numpy(), count)
-    for row, (i, cell, _, _) in enumerate(kept):
+    for row, (_, cell, _, _) in enumerate(kept):
         b, iy, ix = cell // 256, (cell % 256) // 16, cell % 16
         np.testing.assert_allclose(p.mean_xyz[row].numpy(), pts[cells[(b, iy, ix)], :3].mean(axis=0), atol=1e-5)
 
@@ -78,7 +80,8 @@ def test_pillar_encoder_max_pools_each_pillar():
 def test_pillar_encoder_returns_a_contiguous_nchw_image(edges):
     """The pseudo-image is plain NCHW memory (oracle: the strides of a freshly made contiguous
     tensor), one bin or several: a channels-last view reaches the same values but sends the
-    convolutions down other kernels, which changed trainings' bits from the first step."""
+    convolutions down other kernels, which changed trainings' bits from the first step.
+    """
     from lt3d.detectors.models.backbone import PillarEncoder
 
     torch.manual_seed(0)
@@ -92,7 +95,8 @@ def test_pillar_encoder_returns_a_contiguous_nchw_image(edges):
 def test_time_bins_pillarise_each_bin_apart_with_shared_weights():
     """With ``time_bin_edges_s`` the pseudo-image is, per bin, exactly the one-bin encoder's image
     of that bin's points alone (oracle: the one-bin encoder run on each subset, same weights),
-    stacked bin-major along the channels; lags on an edge go to the later bin."""
+    stacked bin-major along the channels; lags on an edge go to the later bin.
+    """
     from lt3d.detectors.models.backbone import PillarEncoder
 
     torch.manual_seed(0)
@@ -110,14 +114,17 @@ def test_time_bins_pillarise_each_bin_apart_with_shared_weights():
     members = [lag < 0.025, (lag >= 0.025) & (lag < 0.075), lag >= 0.075]
     for k, keep in enumerate(members):
         keep = torch.from_numpy(keep)
-        torch.testing.assert_close(bev[:, 8 * k:8 * (k + 1)], single(pts[keep], batch[keep], 2))
+        torch.testing.assert_close(bev[:, 8 * k : 8 * (k + 1)], single(pts[keep], batch[keep], 2))
+
 
 def shapely_iou(a, b):
     def poly(box):
-        x, y, l, w, yaw = box
+        x, y, length, w, yaw = box
         c, s = math.cos(yaw), math.sin(yaw)
-        corners = [(x + c * dx - s * dy, y + s * dx + c * dy) for dx, dy in
-                   ((l / 2, w / 2), (-l / 2, w / 2), (-l / 2, -w / 2), (l / 2, -w / 2))]
+        corners = [
+            (x + c * dx - s * dy, y + s * dx + c * dy)
+            for dx, dy in ((length / 2, w / 2), (-length / 2, w / 2), (-length / 2, -w / 2), (length / 2, -w / 2))
+        ]
         return sg.Polygon(corners)
 
     pa, pb = poly(a), poly(b)
@@ -172,8 +179,15 @@ def test_nms_is_within_class_and_equals_a_shapely_greedy(seed, n, classes, thres
 
 def test_center_coder_round_trip():
     rng = np.random.default_rng(3)
-    boxes = np.column_stack([rng.uniform(-50, 50, (50, 2)), rng.uniform(-3, 1, 50), rng.uniform(0.3, 12, (50, 3)),
-                             rng.uniform(-math.pi, math.pi, 50), rng.uniform(-10, 10, (50, 2))]).astype(np.float32)
+    boxes = np.column_stack(
+        [
+            rng.uniform(-50, 50, (50, 2)),
+            rng.uniform(-3, 1, 50),
+            rng.uniform(0.3, 12, (50, 3)),
+            rng.uniform(-math.pi, math.pi, 50),
+            rng.uniform(-10, 10, (50, 2)),
+        ]
+    ).astype(np.float32)
     coder = CenterCoder((-51.2, -51.2), 0.8)
     cells = coder.cells(boxes)
     assert ((boxes[:, 0] + 51.2) // 0.8 == cells[:, 0]).all()
@@ -188,9 +202,17 @@ def test_anchor_coder_round_trip_with_direction_bins():
 
     rng = np.random.default_rng(4)
     n = 40
-    anchors = np.column_stack([rng.uniform(-50, 50, (n, 3)), rng.uniform(0.4, 12, (n, 3)), rng.choice([0, np.pi / 2], n)])
-    boxes = np.column_stack([anchors[:, :3] + rng.normal(0, 0.5, (n, 3)), anchors[:, 3:6] * rng.uniform(0.7, 1.3, (n, 3)),
-                             rng.uniform(-math.pi, math.pi, n), rng.normal(0, 3, (n, 2))]).astype(np.float32)
+    anchors = np.column_stack(
+        [rng.uniform(-50, 50, (n, 3)), rng.uniform(0.4, 12, (n, 3)), rng.choice([0, np.pi / 2], n)]
+    )
+    boxes = np.column_stack(
+        [
+            anchors[:, :3] + rng.normal(0, 0.5, (n, 3)),
+            anchors[:, 3:6] * rng.uniform(0.7, 1.3, (n, 3)),
+            rng.uniform(-math.pi, math.pi, n),
+            rng.normal(0, 3, (n, 2)),
+        ]
+    ).astype(np.float32)
     code = AnchorResidualCoder().encode(boxes, anchors.astype(np.float32))
     back = AnchorResidualCoder().decode(torch.from_numpy(code), torch.from_numpy(anchors.astype(np.float32))).numpy()
     np.testing.assert_allclose(back[:, :6], boxes[:, :6], rtol=1e-4, atol=1e-4)
@@ -205,16 +227,16 @@ def test_anchor_coder_round_trip_with_direction_bins():
 def test_gaussian_radius_and_splat_by_hand():
     # CornerNet case 3 for a 10 x 10 box at overlap 0.7: a = 2.8, b = -28, c = -30 -> r = (b' + sqrt(b'^2 - 4ac)) / 2.
     a3, b3, c3 = 4 * 0.7, -2 * 0.7 * 20, (0.7 - 1) * 100
-    r3 = (b3 + math.sqrt(b3 ** 2 - 4 * a3 * c3)) / 2
+    r3 = (b3 + math.sqrt(b3**2 - 4 * a3 * c3)) / 2
     b1, c1 = 20, 100 * 0.3 / 1.7
-    r1 = (b1 + math.sqrt(b1 ** 2 - 4 * c1)) / 2
+    r1 = (b1 + math.sqrt(b1**2 - 4 * c1)) / 2
     b2, c2 = 40, 0.3 * 100
-    r2 = (b2 + math.sqrt(b2 ** 2 - 16 * c2)) / 2
+    r2 = (b2 + math.sqrt(b2**2 - 16 * c2)) / 2
     assert gaussian_radius(np.array([10.0]), np.array([10.0]), 0.7)[0] == pytest.approx(min(r1, r2, r3))
     heat = np.zeros((9, 9), np.float32)
     draw_gaussian(heat, 4, 4, 2)
     sigma = 5 / 6
-    assert heat[4, 4] == 1.0 and heat[4, 6] == pytest.approx(math.exp(-4 / (2 * sigma ** 2)), rel=1e-6)
+    assert heat[4, 4] == 1.0 and heat[4, 6] == pytest.approx(math.exp(-4 / (2 * sigma**2)), rel=1e-6)
     assert heat[4, 7] == 0.0 and heat[1, 4] == 0.0  # outside the radius
     draw_gaussian(heat, 0, 0, 2)  # at the border: clipped, never wraps
     assert heat[8, 8] == 0.0 and heat[0, 0] == 1.0
@@ -224,7 +246,9 @@ def test_focal_losses_by_hand():
     logits = torch.tensor([0.0, 2.0, -1.0])
     target = torch.tensor([1.0, 0.5, 0.0])
     p = 1 / (1 + np.exp(-np.array([0.0, 2.0, -1.0])))
-    expected = -(1 - p[0]) ** 2 * np.log(p[0]) - (1 - 0.5) ** 4 * p[1] ** 2 * np.log(1 - p[1]) - p[2] ** 2 * np.log(1 - p[2])
+    expected = (
+        -((1 - p[0]) ** 2) * np.log(p[0]) - (1 - 0.5) ** 4 * p[1] ** 2 * np.log(1 - p[1]) - p[2] ** 2 * np.log(1 - p[2])
+    )
     assert float(gaussian_focal_loss(logits, target)) == pytest.approx(expected, rel=1e-5)
     t = torch.tensor([1.0, 0.0, 0.0])
     pt = np.array([p[0], 1 - p[1], 1 - p[2]])
@@ -232,12 +256,15 @@ def test_focal_losses_by_hand():
     expected = (-alpha * (1 - pt) ** 2 * np.log(pt)).sum()
     assert float(sigmoid_focal_loss(logits, t)) == pytest.approx(expected, rel=1e-5)
     assert float(sigmoid_focal_loss(logits, t, weight=torch.tensor([1.0, 0.0, 0.0]))) == pytest.approx(
-        -0.25 * (1 - p[0]) ** 2 * np.log(p[0]), rel=1e-5)
+        -0.25 * (1 - p[0]) ** 2 * np.log(p[0]), rel=1e-5
+    )
 
 
 def _dense_anchor_assignment(anchors, anchor_class, pos_iou, neg_iou, class_coarse, boxes, labels):
     """Brute force of PointPillars' assignment: for every class and output column, the full
-    (class-c anchors x column GT) IoU matrix of yaw-snapped rectangles, argmax rules as SECOND's."""
+    (class-c anchors x column GT) IoU matrix of yaw-snapped rectangles, argmax rules as SECOND's.
+    """
+
     def rects(b):  # (N,5) x, y, l, w, yaw -> x0, y0, x1, y1 with the yaw snapped to an axis
         out = np.zeros((len(b), 4))
         for i, (x, y, length, width, yaw) in enumerate(np.asarray(b, dtype=np.float64)):
@@ -292,7 +319,9 @@ def test_anchor_assignment_equals_the_dense_brute_force(hierarchy):
         boxes = np.zeros((m, 9), np.float32)
         boxes[:, :2] = rng.uniform(-11, 11, (m, 2))  # some past the grid's edge
         boxes[:, 3:6] = lwh[labels] * rng.uniform(0.7, 1.3, (m, 3))
-        boxes[:, 6] = rng.choice([0.0, math.pi / 2, math.pi / 4, -math.pi], m) if trial % 3 == 0 else rng.uniform(-4, 4, m)
+        boxes[:, 6] = (
+            rng.choice([0.0, math.pi / 2, math.pi / 4, -math.pi], m) if trial % 3 == 0 else rng.uniform(-4, 4, m)
+        )
         if trial % 2:
             boxes[:, :2] = np.round(boxes[:, :2] / 0.4) * 0.4  # centres on cell centres and borders: ties
         got = targets(boxes, labels)
@@ -300,8 +329,9 @@ def test_anchor_assignment_equals_the_dense_brute_force(hierarchy):
         assert np.array_equal(got["anchor_label"], label), trial
         assert np.array_equal(got["pos_index"], np.flatnonzero(label[:, 0] == 1))
         # the residuals encode each positive's matched GT: decode back to it
-        decoded = AnchorResidualCoder().decode(torch.from_numpy(got["pos_code"]),
-                                               torch.from_numpy(anchors[got["pos_index"]]))
+        decoded = AnchorResidualCoder().decode(
+            torch.from_numpy(got["pos_code"]), torch.from_numpy(anchors[got["pos_index"]])
+        )
         expect = boxes[matched[got["pos_index"]]]
         np.testing.assert_allclose(decoded.numpy()[:, :6], expect[:, :6], atol=1e-4)
 
@@ -319,15 +349,22 @@ def test_points_in_boxes_pairs_equals_the_dense_test():
             k = min(n, p)
             corner = np.stack([lwh[:k, 0] / 2, lwh[:k, 1] / 2 * rng.choice([-1, 1], k), np.zeros(k)], axis=1)
             c, s = np.cos(yaw[:k]), np.sin(yaw[:k])
-            points[:k] = centre[:k] + np.stack([c * corner[:, 0] - s * corner[:, 1],
-                                                s * corner[:, 0] + c * corner[:, 1], corner[:, 2]], axis=1)
+            points[:k] = centre[:k] + np.stack(
+                [c * corner[:, 0] - s * corner[:, 1], s * corner[:, 0] + c * corner[:, 1], corner[:, 2]], axis=1
+            )
         # Reference: each point against each box, one at a time.
-        expect = [(i, j) for j in range(n) for i in range(p)
-                  if abs(math.cos(yaw[j]) * (points[i, 0] - centre[j, 0]) + math.sin(yaw[j]) * (points[i, 1] - centre[j, 1]))
-                  <= lwh[j, 0] / 2 + 1e-9
-                  and abs(-math.sin(yaw[j]) * (points[i, 0] - centre[j, 0]) + math.cos(yaw[j]) * (points[i, 1] - centre[j, 1]))
-                  <= lwh[j, 1] / 2 + 1e-9
-                  and abs(points[i, 2] - centre[j, 2]) <= lwh[j, 2] / 2 + 1e-9]
+        expect = [
+            (i, j)
+            for j in range(n)
+            for i in range(p)
+            if abs(math.cos(yaw[j]) * (points[i, 0] - centre[j, 0]) + math.sin(yaw[j]) * (points[i, 1] - centre[j, 1]))
+            <= lwh[j, 0] / 2 + 1e-9
+            and abs(
+                -math.sin(yaw[j]) * (points[i, 0] - centre[j, 0]) + math.cos(yaw[j]) * (points[i, 1] - centre[j, 1])
+            )
+            <= lwh[j, 1] / 2 + 1e-9
+            and abs(points[i, 2] - centre[j, 2]) <= lwh[j, 2] / 2 + 1e-9
+        ]
         point_index, box_index = points_in_boxes_pairs(points, centre, lwh, yaw)
         got = set(zip(point_index.tolist(), box_index.tolist()))
         # Points placed on corners may round either way in the loop's scalar arithmetic ...
@@ -343,27 +380,31 @@ def test_paste_removes_the_frames_points_inside_pasted_boxes_and_appends_the_obj
     rng = np.random.default_rng(9)
     # Two database objects of class 1: 2 x 1 x 1 m boxes at (5, 0) and (-5, 3), yawed.
     db_boxes = np.array([[5, 0, 0, 2, 1, 1, 0.3, 0, 0], [-5, 3, 0, 2, 1, 1, -1.1, 0, 0]], np.float32)
-    db_points = np.concatenate([np.c_[rng.uniform(-0.3, 0.3, (4, 3)) + db_boxes[k, :3], np.zeros((4, 2))]
-                                for k in range(2)]).astype(np.float32)
+    db_points = np.concatenate(
+        [np.c_[rng.uniform(-0.3, 0.3, (4, 3)) + db_boxes[k, :3], np.zeros((4, 2))] for k in range(2)]
+    ).astype(np.float32)
     db = PasteDatabase(db_boxes, np.array([1, 1]), db_points, np.array([0, 4, 8]))
     frame_points = np.c_[rng.uniform(-8, 8, (3000, 2)), rng.uniform(-0.6, 0.6, 3000), np.zeros((3000, 2))]
     own_box = np.array([[0, -6, 0, 1, 1, 1, 0, 0, 0]], np.float32)
     points, boxes, labels = db.paste(frame_points, own_box, np.array([0]), np.array([0, 6]), np.random.default_rng(0))
     assert len(boxes) == 3 and list(labels) == [0, 1, 1]  # the two objects, each once (clashes dropped)
+
     # Reference: a point of the frame survives unless it lies inside a pasted box (loop, by hand).
     def inside(p, b):
         dx, dy = p[0] - b[0], p[1] - b[1]
         c, s = math.cos(b[6]), math.sin(b[6])
         return abs(c * dx + s * dy) <= b[3] / 2 and abs(-s * dx + c * dy) <= b[4] / 2 and abs(p[2] - b[2]) <= b[5] / 2
+
     kept = [p for p in frame_points if not any(inside(p, b) for b in db_boxes)]
     assert len(kept) < len(frame_points)
-    np.testing.assert_array_equal(points[:len(kept)], np.asarray(kept))
-    assert sorted(map(tuple, points[len(kept):])) == sorted(map(tuple, db_points))
+    np.testing.assert_array_equal(points[: len(kept)], np.asarray(kept))
+    assert sorted(map(tuple, points[len(kept) :])) == sorted(map(tuple, db_points))
 
 
 def test_a_paste_database_is_reused_only_for_what_it_was_built_from(tmp_path):
     """A run folder's paste_db.npz from a failed start with another split, sweep count, minimum
-    point count or class set is not pasted from (it used to be reused whatever it held)."""
+    point count or class set is not pasted from (it used to be reused whatever it held).
+    """
     from types import SimpleNamespace
 
     from lt3d.detectors.data.paste import PasteDatabase, database_key
@@ -373,9 +414,12 @@ def test_a_paste_database_is_reused_only_for_what_it_was_built_from(tmp_path):
     key = database_key(source, 5, np.array([1, 2]))
     db.save(tmp_path / "paste_db.npz", key)
     assert PasteDatabase.built_from(tmp_path / "paste_db.npz", key)
-    others = [database_key(SimpleNamespace(sample_tokens=["a", "c"], sweeps_used=3), 5, np.array([1, 2])),
-              database_key(SimpleNamespace(sample_tokens=["a", "b"], sweeps_used=10), 5, np.array([1, 2])),
-              database_key(source, 8, np.array([1, 2])), database_key(source, 5, np.array([1]))]
+    others = [
+        database_key(SimpleNamespace(sample_tokens=["a", "c"], sweeps_used=3), 5, np.array([1, 2])),
+        database_key(SimpleNamespace(sample_tokens=["a", "b"], sweeps_used=10), 5, np.array([1, 2])),
+        database_key(source, 8, np.array([1, 2])),
+        database_key(source, 5, np.array([1])),
+    ]
     assert len(set(others) | {key}) == 5
     assert not any(PasteDatabase.built_from(tmp_path / "paste_db.npz", k) for k in others)
     np.savez(tmp_path / "old.npz", boxes=db.boxes, labels=db.labels, points=db.points, offsets=db.offsets)  # no key

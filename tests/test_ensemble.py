@@ -1,5 +1,6 @@
 """The ensemble stage: weighted boxes fusion equal to ensemble-boxes on axis-aligned boxes, a
-brute force with shapely on rotated ones, scores in [0, 1], NMS baselines, provenance."""
+brute force with shapely on rotated ones, scores in [0, 1], NMS baselines, provenance.
+"""
 
 import numpy as np
 import pytest
@@ -16,17 +17,34 @@ CLASSES = load_taxonomy("nuscenes-lt3d").classes[:3]
 
 def table(x, y, length, width, yaw, score, label, sample="s0", tool="m"):
     n = len(x)
-    cols = {"sample_token": np.array([sample] * n, dtype=object), "label": np.array([CLASSES[i] for i in label], dtype=object),
-            "score": np.asarray(score, float), "x": np.asarray(x, float), "y": np.asarray(y, float), "z": np.zeros(n),
-            "length": np.asarray(length, float), "width": np.asarray(width, float), "height": np.ones(n),
-            "yaw": np.asarray(yaw, float), "vx": np.zeros(n), "vy": np.zeros(n)}
-    return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.EGO, taxonomy="nuscenes-lt3d",
-                              provenance=({"tool": tool},), samples=(sample,))
+    cols = {
+        "sample_token": np.array([sample] * n, dtype=object),
+        "label": np.array([CLASSES[i] for i in label], dtype=object),
+        "score": np.asarray(score, float),
+        "x": np.asarray(x, float),
+        "y": np.asarray(y, float),
+        "z": np.zeros(n),
+        "length": np.asarray(length, float),
+        "width": np.asarray(width, float),
+        "height": np.ones(n),
+        "yaw": np.asarray(yaw, float),
+        "vx": np.zeros(n),
+        "vy": np.zeros(n),
+    }
+    return table_from_columns(
+        cols,
+        TableKind.BOXES3D,
+        frame=Frame.EGO,
+        taxonomy="nuscenes-lt3d",
+        provenance=({"tool": tool},),
+        samples=(sample,),
+    )
 
 
 def _models(seed: int, n_models: int = 3, n_objects: int = 12):
     """Normalised axis-aligned boxes as ensemble-boxes wants them: objects seen by several models
-    with jitter, plus clutter; distinct scores (no ties)."""
+    with jitter, plus clutter; distinct scores (no ties).
+    """
     rng = np.random.default_rng(seed)
     centres = rng.uniform(0.15, 0.85, (n_objects, 2))
     sizes = rng.uniform(0.04, 0.15, (n_objects, 2))
@@ -50,20 +68,41 @@ def _models(seed: int, n_models: int = 3, n_objects: int = 12):
 @pytest.mark.parametrize("seed, weights", [(0, [1, 1, 1]), (1, [2, 1, 1]), (2, [1, 3, 2])])
 def test_wbf_equals_ensemble_boxes_on_axis_aligned_boxes(conf_type, seed, weights):
     import ensemble_boxes as eb  # a dev dependency: always there in CI
+
     models = _models(seed)
     want_boxes, want_scores, want_labels = eb.weighted_boxes_fusion(
-        [m[0].tolist() for m in models], [m[1].tolist() for m in models], [m[2].tolist() for m in models],
-        weights=weights, iou_thr=0.55, skip_box_thr=0.0, conf_type=conf_type)
-    tables = [table((b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2, b[:, 2] - b[:, 0], b[:, 3] - b[:, 1],
-                    np.zeros(len(b)), s, lab) for b, s, lab in models]
-    fused = Ensemble(weights=tuple(weights), iou_threshold=0.55, score=conf_type.replace("_", "-")).ensemble(tables).table
+        [m[0].tolist() for m in models],
+        [m[1].tolist() for m in models],
+        [m[2].tolist() for m in models],
+        weights=weights,
+        iou_thr=0.55,
+        skip_box_thr=0.0,
+        conf_type=conf_type,
+    )
+    tables = [
+        table(
+            (b[:, 0] + b[:, 2]) / 2,
+            (b[:, 1] + b[:, 3]) / 2,
+            b[:, 2] - b[:, 0],
+            b[:, 3] - b[:, 1],
+            np.zeros(len(b)),
+            s,
+            lab,
+        )
+        for b, s, lab in models
+    ]
+    fused = (
+        Ensemble(weights=tuple(weights), iou_threshold=0.55, score=conf_type.replace("_", "-")).ensemble(tables).table
+    )
     got_scores = fused.col("score").astype(float)
     want = np.clip(want_scores, None, 1.0)  # ours clips WBF's avg where it exceeds 1
     order_want, order_got = np.argsort(-want, kind="stable"), np.argsort(-got_scores, kind="stable")
     assert len(got_scores) == len(want_scores)
     np.testing.assert_allclose(got_scores[order_got], want[order_want], atol=1e-5)
-    x, y, l, w = (fused.col(c).astype(float)[order_got] for c in ("x", "y", "length", "width"))
-    np.testing.assert_allclose(np.c_[x - l / 2, y - w / 2, x + l / 2, y + w / 2], want_boxes[order_want], atol=1e-5)
+    x, y, length, w = (fused.col(c).astype(float)[order_got] for c in ("x", "y", "length", "width"))
+    np.testing.assert_allclose(
+        np.c_[x - length / 2, y - w / 2, x + length / 2, y + w / 2], want_boxes[order_want], atol=1e-5
+    )
     labels = [CLASSES.index(c) for c in fused.col("label")[order_got]]
     assert labels == want_labels[order_want].astype(int).tolist()
     assert (got_scores >= 0).all() and (got_scores <= 1).all()
@@ -74,9 +113,15 @@ def _shapely_iou(a, b):
 
     def poly(x, y, length, width, yaw):
         c, s = np.cos(yaw), np.sin(yaw)
-        pts = [(x + c * dx - s * dy, y + s * dx + c * dy)
-               for dx, dy in ((length / 2, width / 2), (-length / 2, width / 2), (-length / 2, -width / 2),
-                              (length / 2, -width / 2))]
+        pts = [
+            (x + c * dx - s * dy, y + s * dx + c * dy)
+            for dx, dy in (
+                (length / 2, width / 2),
+                (-length / 2, width / 2),
+                (-length / 2, -width / 2),
+                (length / 2, -width / 2),
+            )
+        ]
         return Polygon(pts)
 
     pa, pb = poly(*a), poly(*b)
@@ -86,7 +131,8 @@ def _shapely_iou(a, b):
 
 def _brute_force_wbf(boxes, scores, labels, models, weights, thr):
     """WBF's clustering written plainly with shapely's rotated IoU; returns clusters (member
-    index lists) in creation order per label."""
+    index lists) in creation order per label.
+    """
     ws = scores * np.asarray(weights)[models]
     clusters = []
     for label in sorted(set(labels)):
@@ -131,8 +177,14 @@ def test_rotated_wbf_equals_a_brute_force_with_shapely():
     fused = Ensemble(weights=weights, iou_threshold=0.3).ensemble(tabs).table
     clusters = _brute_force_wbf(arr[:, :5], arr[:, 5], arr[:, 6].astype(int), arr[:, 7].astype(int), weights, 0.3)
     assert len(fused) == len(clusters)
-    got = sorted(zip(fused.col("x").astype(float), fused.col("y").astype(float), fused.col("yaw").astype(float),
-                     fused.col("ensemble_members")))
+    got = sorted(
+        zip(
+            fused.col("x").astype(float),
+            fused.col("y").astype(float),
+            fused.col("yaw").astype(float),
+            fused.col("ensemble_members"),
+        )
+    )
     want = sorted((f[0], f[1], f[4], len(m)) for _, m, f in clusters)
     for g, w in zip(got, want):
         assert g[0] == pytest.approx(w[0], abs=1e-6) and g[1] == pytest.approx(w[1], abs=1e-6)
@@ -183,13 +235,22 @@ def test_ensemble_cli(tmp_path, run_cli):
     b = table([0.2, 30], [0, 0], [4, 2], [2, 1], [0.1, 0], [0.8, 0.7], [0, 1])
     write_parquet(a, tmp_path / "a.parquet")
     write_parquet(b, tmp_path / "b.parquet")
-    code, out, err = run_cli("ensemble", tmp_path / "a.parquet", tmp_path / "b.parquet", "--weights", "2,1",
-                             "-o", tmp_path / "e.parquet", "-q")
+    code, out, err = run_cli(
+        "ensemble",
+        tmp_path / "a.parquet",
+        tmp_path / "b.parquet",
+        "--weights",
+        "2,1",
+        "-o",
+        tmp_path / "e.parquet",
+        "-q",
+    )
     assert code == 0, err
     fused = read_parquet(tmp_path / "e.parquet")
     assert len(fused) == 3 and sorted(fused.col("ensemble_members").tolist()) == [1, 1, 2]
-    code, _, err = run_cli("ensemble", tmp_path / "a.parquet", tmp_path / "b.parquet", "--weights", "2",
-                           "-o", tmp_path / "x.parquet")
+    code, _, err = run_cli(
+        "ensemble", tmp_path / "a.parquet", tmp_path / "b.parquet", "--weights", "2", "-o", tmp_path / "x.parquet"
+    )
     assert code == 1 and "--weights" in err and not (tmp_path / "x.parquet").exists()
     code, _, err = run_cli("ensemble", tmp_path / "a.parquet", tmp_path / "b.parquet", "-o", tmp_path / "e.parquet")
     assert code == 1 and "--overwrite" in err
@@ -197,12 +258,14 @@ def test_ensemble_cli(tmp_path, run_cli):
 
 def test_fused_tables_keep_the_nuscenes_limit_per_sample():
     """Boxes no other table confirms stay, so two tables of 400 disjoint boxes fuse to 800: the
-    default cap keeps each sample's 500 highest scores (oracle: a sort by hand)."""
+    default cap keeps each sample's 500 highest scores (oracle: a sort by hand).
+    """
     from test_fusion import boxes3d
 
     rng = np.random.default_rng(0)
-    a = boxes3d([("s0", "car", 10.0 * i, 0, 0, float(rng.uniform(0.1, 1))) for i in range(400)]
-                + [("s1", "car", 0, 0, 0, 0.5)])
+    a = boxes3d(
+        [("s0", "car", 10.0 * i, 0, 0, float(rng.uniform(0.1, 1))) for i in range(400)] + [("s1", "car", 0, 0, 0, 0.5)]
+    )
     b = boxes3d([("s0", "car", 10.0 * i, 50, 0, float(rng.uniform(0.1, 1))) for i in range(400)])
     result = Ensemble().ensemble([a, b])
     out = result.table

@@ -1,5 +1,6 @@
 """Evaluator behaviour: the LCA test vector, hierarchical rules against a brute-force reference,
-identity/empty cases, groups, confusion, range bins, and every bad-input case."""
+identity/empty cases, groups, confusion, range bins, and every bad-input case.
+"""
 
 import json
 import re
@@ -21,15 +22,22 @@ from lt3d.taxonomy import load_taxonomy
 def boxes(rows, sample="s0", gt=False, frame=Frame.EGO, taxonomy="nuscenes-lt3d", samples=None):
     """rows: (label, x, y[, score])."""
     n = len(rows)
-    cols = {"sample_token": np.array([r[4] if len(r) > 4 else sample for r in rows] if n else [], dtype=object),
-            "label": np.array([r[0] for r in rows], dtype=object),
-            "x": np.array([r[1] for r in rows], dtype=float), "y": np.array([r[2] for r in rows], dtype=float),
-            "z": np.zeros(n), "length": np.ones(n), "width": np.ones(n), "height": np.ones(n), "yaw": np.zeros(n),
-            "vx": np.zeros(n), "vy": np.zeros(n)}
+    cols = {
+        "sample_token": np.array([r[4] if len(r) > 4 else sample for r in rows] if n else [], dtype=object),
+        "label": np.array([r[0] for r in rows], dtype=object),
+        "x": np.array([r[1] for r in rows], dtype=float),
+        "y": np.array([r[2] for r in rows], dtype=float),
+        "z": np.zeros(n),
+        "length": np.ones(n),
+        "width": np.ones(n),
+        "height": np.ones(n),
+        "yaw": np.zeros(n),
+        "vx": np.zeros(n),
+        "vy": np.zeros(n),
+    }
     if not gt:
         cols["score"] = np.array([r[3] if len(r) > 3 else 0.5 for r in rows], dtype=float)
-    return table_from_columns(cols, TableKind.BOXES3D, frame=frame, taxonomy=taxonomy,
-                              samples=samples or (sample,))
+    return table_from_columns(cols, TableKind.BOXES3D, frame=frame, taxonomy=taxonomy, samples=samples or (sample,))
 
 
 def test_lca_test_vector_from_protocol():
@@ -46,8 +54,14 @@ def test_lca_test_vector_from_protocol():
 
 
 # protocol.md §1's superclasses of the labels the brute force uses (transcribed, not lt3d's taxonomy).
-SUPERCLASS = {"adult": "pedestrian", "child": "pedestrian", "police_officer": "pedestrian",
-              "stroller": "pedestrian", "car": "vehicle", "debris": "movable"}
+SUPERCLASS = {
+    "adult": "pedestrian",
+    "child": "pedestrian",
+    "police_officer": "pedestrian",
+    "stroller": "pedestrian",
+    "car": "vehicle",
+    "debris": "movable",
+}
 
 
 def protocol_lca(a, b):
@@ -56,7 +70,8 @@ def protocol_lca(a, b):
 
 def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level):
     """protocol.md §3's pseudo-code and §2.4's AP, written from the text alone (one sample, BEV,
-    LT3D config: min_recall = min_precision = 0). Ties in score: higher original index first."""
+    LT3D config: min_recall = min_precision = 0). Ties in score: higher original index first.
+    """
     gts = [(lab, np.array([x, y])) for lab, x, y in gt_rows]
     npos = sum(1 for lab, _ in gts if lab == cls)
     order = sorted([(s, i) for i, (lab, _, _, s) in enumerate(pred_rows) if lab == cls], reverse=True)
@@ -73,8 +88,11 @@ def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level):
             flags.append(True)
             continue
         if level >= 1:
-            sibling = [np.linalg.norm(g - p) for j, (lab, g) in enumerate(gts)
-                       if lab != cls and j not in taken and protocol_lca(lab, cls) <= level]
+            sibling = [
+                np.linalg.norm(g - p)
+                for j, (lab, g) in enumerate(gts)
+                if lab != cls and j not in taken and protocol_lca(lab, cls) <= level
+            ]
             if sibling and min(sibling) < d:
                 continue  # ignored: neither TP nor FP
         flags.append(False)
@@ -90,9 +108,14 @@ def brute_force_hier_ap(gt_rows, pred_rows, cls, d, level):
 LABELS = tuple(SUPERCLASS)
 
 
-@given(st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3)), min_size=1, max_size=10),
-       st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3), st.integers(1, 6)),
-                min_size=1, max_size=14))
+@given(
+    st.lists(st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3)), min_size=1, max_size=10),
+    st.lists(
+        st.tuples(st.sampled_from(LABELS), st.integers(0, 12), st.integers(0, 3), st.integers(1, 6)),
+        min_size=1,
+        max_size=14,
+    ),
+)
 def test_hierarchical_ap_equals_brute_force(gt_rows, pred_rows):
     """Scores drawn from 6 values, so most cases have tied scores (the tie rule is exercised)."""
     tax = load_taxonomy("nuscenes-lt3d")
@@ -106,8 +129,12 @@ def test_hierarchical_ap_equals_brute_force(gt_rows, pred_rows):
             for d in (0.5, 1.0, 2.0):
                 for level in (0, 1, 2):
                     expected = brute_force_hier_ap(gt_rows, pred_rows, cls, d, level)
-                    assert report[str(level)][cls][str(d)] == pytest.approx(expected, abs=1e-12), (backend, cls, d,
-                                                                                                   level)
+                    assert report[str(level)][cls][str(d)] == pytest.approx(expected, abs=1e-12), (
+                        backend,
+                        cls,
+                        d,
+                        level,
+                    )
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -115,15 +142,17 @@ def test_both_matchers_agree_on_groups_cross_class_rules_and_distance_ties(seed)
     """The numpy and numba matchers on the rules the evaluator, the confusion matrices and the
     late-fusion calibration use (own class; superclass with one taken-group per class; an
     arbitrary allowed matrix with random groups), on a case whose GT sit on a 1 m grid so that
-    many candidate distances tie."""
+    many candidate distances tie.
+    """
     from dataclasses import replace
 
     from lt3d.eval.inputs import prepare_inputs
     from lt3d.eval.matching import greedy_match, nearest_other_class
     from lt3d.sim.cases import make_case
 
-    case = make_case(n_samples=30, gt_per_sample=30, preds_per_sample=120, taxonomy="nuscenes-lt3d", seed=seed,
-                     tie_fraction=0.2)
+    case = make_case(
+        n_samples=30, gt_per_sample=30, preds_per_sample=120, taxonomy="nuscenes-lt3d", seed=seed, tie_fraction=0.2
+    )
     cfg = load_config("nuscenes-lt3d")
     inputs = prepare_inputs(case.gt, case.pred, cfg, case.frames, case.bike_racks)
     gt = replace(inputs.gt, xyz=np.round(inputs.gt.xyz))
@@ -131,15 +160,20 @@ def test_both_matchers_agree_on_groups_cross_class_rules_and_distance_ties(seed)
     tax, rng = cfg.taxonomy, np.random.default_rng(seed)
     n = len(tax.classes)
     parent = np.array([tax.coarse_classes.index(tax.parent[c]) for c in tax.classes])
-    rules = [(np.eye(n, dtype=bool), None), (parent[:, None] == parent[None, :], pred.label),
-             (rng.random((n, n)) < 0.3, rng.integers(0, 3, len(pred)))]
+    rules = [
+        (np.eye(n, dtype=bool), None),
+        (parent[:, None] == parent[None, :], pred.label),
+        (rng.random((n, n)) < 0.3, rng.integers(0, 3, len(pred))),
+    ]
     thresholds = np.array([0.5, 1.0, 2.0, 4.0])
     for allowed, group in rules:
         results = {}
         for backend in ("numpy", "numba"):
             with matching_backend(backend):
-                results[backend] = (*greedy_match(pred, gt, len(inputs.sample_tokens), allowed, thresholds, False, group),
-                                    nearest_other_class(pred, gt, len(inputs.sample_tokens), tax.lca_matrix, True))
+                results[backend] = (
+                    *greedy_match(pred, gt, len(inputs.sample_tokens), allowed, thresholds, False, group),
+                    nearest_other_class(pred, gt, len(inputs.sample_tokens), tax.lca_matrix, True),
+                )
         for a, b in zip(results["numpy"], results["numba"]):
             np.testing.assert_array_equal(a, b)
         assert (results["numpy"][0] >= 0).sum() > 100  # matches were made
@@ -183,11 +217,15 @@ def test_headline_is_lca0_and_groups_are_means_over_classes_with_gt():
 
 def test_a_class_without_gt_is_na_in_the_group_means_but_ap_0_in_map():
     """Few = {child, stroller}; the split has no stroller. Few is child's AP alone (1/1 averaged),
-    while mAP keeps the devkit's rule. A group none of whose classes has GT is n/a (NaN)."""
-    spec = {"name": "mini4", "classes": ["car", "adult", "child", "stroller"],
-            "hierarchy": {"vehicle": ["car"], "pedestrian": ["adult", "child"], "movable": ["stroller"]},
-            "class_range_m": {"car": 50, "adult": 40, "child": 40, "stroller": 40},
-            "groups": {"Many": ["car", "adult"], "Few": ["child", "stroller"]}}
+    while mAP keeps the devkit's rule. A group none of whose classes has GT is n/a (NaN).
+    """
+    spec = {
+        "name": "mini4",
+        "classes": ["car", "adult", "child", "stroller"],
+        "hierarchy": {"vehicle": ["car"], "pedestrian": ["adult", "child"], "movable": ["stroller"]},
+        "class_range_m": {"car": 50, "adult": 40, "child": 40, "stroller": 40},
+        "groups": {"Many": ["car", "adult"], "Few": ["child", "stroller"]},
+    }
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -266,7 +304,9 @@ def test_too_many_boxes_error_and_truncate():
 
 def test_unknown_label_and_nan_are_errors():
     gt = boxes([("car", 0, 0)], gt=True)
-    with pytest.raises(LT3DError, match="labels not in protocol 'nuscenes-lt3d' .pedestrian.; fix: protocol='nuscenes'"):
+    with pytest.raises(
+        LT3DError, match="labels not in protocol 'nuscenes-lt3d' .pedestrian.; fix: protocol='nuscenes'"
+    ):
         evaluate(gt, boxes([("pedestrian", 0, 0, 0.5)], taxonomy="nuscenes"), "nuscenes-lt3d")
     with pytest.raises(LT3DError, match="'x' has NaN/inf"):
         evaluate(gt, boxes([("car", float("nan"), 0, 0.5)]))
@@ -282,34 +322,67 @@ def test_unknown_protocol_and_bad_ranges():
 
 @pytest.mark.slow
 def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
-    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
 
     case = make_case(n_samples=6, seed=8)
     write_gt_dir(tmp_path / "gt", GTDir(case.gt, case.frames, None, case.bike_racks))
     tokens = case.frames.col("sample_token")
     partial = case.pred.filter(case.pred.col("sample_token") != tokens[0])
     from dataclasses import replace
+
     write_parquet(replace(partial, samples=tuple(tokens[1:])), tmp_path / "partial.parquet")
-    code, _, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o",
-                           tmp_path / "out", "-q")
+    code, _, err = run_cli(
+        "eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o", tmp_path / "out", "-q"
+    )
     assert code == 1 and f"missing from the predictions: {tokens[0]}" in err
     assert not (tmp_path / "out").exists()
-    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o",
-                             tmp_path / "out", "--allow-missing-samples", "--ranges", "0,20,40")
+    code, out, err = run_cli(
+        "eval",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "partial.parquet",
+        "-o",
+        tmp_path / "out",
+        "--allow-missing-samples",
+        "--ranges",
+        "0,20,40",
+    )
     assert code == 0, err
     names = {p.name for p in (tmp_path / "out" / "plots").iterdir()}
     # The default figures are the summary set; --plots all adds each class's PR and TP curves.
     assert {"ap_by_class.png", "ap_vs_distance.png", "confusion_pedestrian.png"} <= names
     assert "car_pr.png" not in names
-    code, out_all, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "partial.parquet", "-o",
-                                 tmp_path / "all", "--allow-missing-samples", "--plots", "all", "--plot-format", "svg",
-                                 "-q")
+    code, out_all, err = run_cli(
+        "eval",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "partial.parquet",
+        "-o",
+        tmp_path / "all",
+        "--allow-missing-samples",
+        "--plots",
+        "all",
+        "--plot-format",
+        "svg",
+        "-q",
+    )
     assert code == 0, err
     assert {"car_pr.svg", "car_tp.svg", "ap_by_class.svg"} <= {p.name for p in (tmp_path / "all" / "plots").iterdir()}
     summary = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
-    assert set(summary) >= {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
-                            "nd_score", "cfg", "lt3d"}
+    assert set(summary) >= {
+        "label_aps",
+        "mean_dist_aps",
+        "mean_ap",
+        "label_tp_errors",
+        "tp_errors",
+        "tp_scores",
+        "nd_score",
+        "cfg",
+        "lt3d",
+    }
     assert "group mAP" in out and "mAP (LCA=0)" in out
     # The devkit's console block, in its format (NuScenesEval.main's prints), from the same summary.
     lines = out.splitlines()
@@ -324,9 +397,13 @@ def test_eval_cli_bad_input_writes_nothing(tmp_path, run_cli):
 
 
 def test_custom_taxonomy_and_config_files(tmp_path):
-    spec = {"name": "mini3", "classes": ["car", "adult", "child"], "hierarchy": {"vehicle": ["car"],
-            "pedestrian": ["adult", "child"]}, "class_range_m": {"car": 50, "adult": 40, "child": 40},
-            "groups": {"Many": ["car", "adult"], "Few": ["child"]}}
+    spec = {
+        "name": "mini3",
+        "classes": ["car", "adult", "child"],
+        "hierarchy": {"vehicle": ["car"], "pedestrian": ["adult", "child"]},
+        "class_range_m": {"car": 50, "adult": 40, "child": 40},
+        "groups": {"Many": ["car", "adult"], "Few": ["child"]},
+    }
     (tmp_path / "tax.json").write_text(json.dumps(spec))
     (tmp_path / "cfg.json").write_text(json.dumps({"dist_ths_m": [1.0, 2.0], "min_recall": 0.0, "min_precision": 0.0}))
     cfg = load_config("nuscenes-lt3d", tmp_path / "cfg.json", taxonomy=str(tmp_path / "tax.json"))
@@ -343,13 +420,16 @@ def test_custom_taxonomy_and_config_files(tmp_path):
         load_config("nuscenes-lt3d", tmp_path / "bad.json")
 
 
-
 def test_config_files_in_the_devkits_key_names_read_back(tmp_path):
     """``--config`` takes the nuScenes devkit's key names (``dist_ths``, ``dist_th_tp``,
     ``class_range``, ``dist_fcn``), so the "cfg" a report writes reads back as the same config;
-    hand-written expectations for the renamed fields."""
-    (tmp_path / "devkit.json").write_text(json.dumps({"dist_ths": [1.0, 3.0], "dist_th_tp": 3.0,
-                                                       "dist_fcn": "center_distance_3d", "class_range": {"car": 30}}))
+    hand-written expectations for the renamed fields.
+    """
+    (tmp_path / "devkit.json").write_text(
+        json.dumps(
+            {"dist_ths": [1.0, 3.0], "dist_th_tp": 3.0, "dist_fcn": "center_distance_3d", "class_range": {"car": 30}}
+        )
+    )
     cfg = load_config("nuscenes-lt3d", tmp_path / "devkit.json")
     assert cfg.dist_ths_m == (1.0, 3.0) and cfg.dist_th_tp_m == 3.0 and cfg.distance == "3d"
     assert cfg.class_range_m["car"] == 30 and cfg.class_range_m["adult"] == 40
@@ -357,36 +437,43 @@ def test_config_files_in_the_devkits_key_names_read_back(tmp_path):
     assert load_config("nuscenes-lt3d", tmp_path / "written.json") == cfg
 
 
-@pytest.mark.parametrize("spec, message", [
-    ({"dist_ths": []}, "dist_ths_m needs at least one threshold"),
-    ({"dist_ths_m": [0.5, float("nan")]}, "every dist_ths_m threshold must be a finite number > 0"),
-    ({"dist_ths": [0.5, "x"]}, "every dist_ths_m threshold must be a finite number > 0, got 'x'"),
-    ({"dist_th_tp": -1}, "dist_th_tp_m must be a finite number > 0, got -1"),
-    ({"max_boxes_per_sample": 0}, "max_boxes_per_sample must be an integer >= 1 or null, got 0"),
-    ({"mean_ap_weight": -2}, "mean_ap_weight must be a finite number >= 0"),
-    ({"dist_fcn": "iou"}, "dist_fcn must be one of center_distance, center_distance_3d"),
-    ({"dist_ths": [1.0], "dist_ths_m": [2.0]}, "both 'dist_ths' and 'dist_ths_m' are given"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"dist_ths": []}, "dist_ths_m needs at least one threshold"),
+        ({"dist_ths_m": [0.5, float("nan")]}, "every dist_ths_m threshold must be a finite number > 0"),
+        ({"dist_ths": [0.5, "x"]}, "every dist_ths_m threshold must be a finite number > 0, got 'x'"),
+        ({"dist_th_tp": -1}, "dist_th_tp_m must be a finite number > 0, got -1"),
+        ({"max_boxes_per_sample": 0}, "max_boxes_per_sample must be an integer >= 1 or null, got 0"),
+        ({"mean_ap_weight": -2}, "mean_ap_weight must be a finite number >= 0"),
+        ({"dist_fcn": "iou"}, "dist_fcn must be one of center_distance, center_distance_3d"),
+        ({"dist_ths": [1.0], "dist_ths_m": [2.0]}, "both 'dist_ths' and 'dist_ths_m' are given"),
+    ],
+)
 def test_config_file_values_are_checked(spec, message, tmp_path):
     (tmp_path / "cfg.json").write_text(json.dumps(spec))
     with pytest.raises(LT3DError, match=re.escape(message)):
         load_config("nuscenes-lt3d", tmp_path / "cfg.json")
 
 
-@pytest.mark.parametrize("ranges, message", [
-    ((10.0, float("nan")), "at least two ascending edges"),
-    ((-5.0, 10.0), "edges are distances in metres"),
-    ((0.0, float("inf"), float("inf")), "at least two ascending edges"),
-])
+@pytest.mark.parametrize(
+    "ranges, message",
+    [
+        ((10.0, float("nan")), "at least two ascending edges"),
+        ((-5.0, 10.0), "edges are distances in metres"),
+        ((0.0, float("inf"), float("inf")), "at least two ascending edges"),
+    ],
+)
 def test_distance_bins_are_checked_before_any_work(ranges, message):
     gt = boxes([("car", 0, 0)], gt=True)
     pred = boxes([("car", 0.1, 0, 0.9)])
     with pytest.raises(LT3DError, match=message):
         evaluate(gt, pred, load_config("nuscenes-lt3d"), ranges_m=ranges)
 
+
 def test_eval_cli_reads_nuscenes_json_predictions(tmp_path, run_cli):
-    from lt3d.tables.gt_dir import GTDir, write_gt_dir
     from lt3d.tables import write_parquet
+    from lt3d.tables.gt_dir import GTDir, write_gt_dir
 
     case = make_case(n_samples=8, seed=9)
     write_gt_dir(tmp_path / "gt", GTDir(case.gt, case.frames, None, case.bike_racks))
@@ -395,8 +482,9 @@ def test_eval_cli_reads_nuscenes_json_predictions(tmp_path, run_cli):
     assert code == 0, err
     results = {}
     for name in ("pred.parquet", "pred.json"):
-        code, _, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / name, "-o", tmp_path / name[-4:],
-                               "--no-plots", "-q")
+        code, _, err = run_cli(
+            "eval", "--gt", tmp_path / "gt", "--pred", tmp_path / name, "-o", tmp_path / name[-4:], "--no-plots", "-q"
+        )
         assert code == 0, err
         results[name] = json.loads((tmp_path / name[-4:] / "metrics_summary.json").read_text())
     assert results["pred.json"]["mean_ap"] == pytest.approx(results["pred.parquet"]["mean_ap"], abs=1e-9)
@@ -412,9 +500,12 @@ def test_plots_name_the_protocol_mark_the_clipping_and_say_when_a_class_has_no_g
     def capture(fig, path, style, written):
         ax = fig.axes[0]
         path = path.with_suffix(f".{style.format}")
-        shown[path.name] = {"title": ax.get_title(), "texts": [t.get_text() for t in ax.texts],
-                            "ylim": ax.get_ylim(), "lines": [(tuple(ln.get_xdata()), tuple(ln.get_ydata()))
-                                                             for ln in ax.lines]}
+        shown[path.name] = {
+            "title": ax.get_title(),
+            "texts": [t.get_text() for t in ax.texts],
+            "ylim": ax.get_ylim(),
+            "lines": [(tuple(ln.get_xdata()), tuple(ln.get_ydata())) for ln in ax.lines],
+        }
         plots.pyplot().close(fig)
         written.append(path)
 
@@ -441,7 +532,10 @@ def test_plots_name_the_protocol_mark_the_clipping_and_say_when_a_class_has_no_g
         assert title == (f"{with_gt} (nuscenes)" if protocol == "nuscenes" else f"{with_gt} (nuscenes-lt3d LCA=0)")
         # The devkit's dashed markers: a vertical line at min_recall, a horizontal one at min_precision.
         lines = shown[f"{with_gt}_pr.png"]["lines"]
-        assert ((cfg.min_recall, cfg.min_recall), (0, 1)) in lines and ((0, 1), (cfg.min_precision, cfg.min_precision)) in lines
+        assert ((cfg.min_recall, cfg.min_recall), (0, 1)) in lines and (
+            (0, 1),
+            (cfg.min_precision, cfg.min_precision),
+        ) in lines
         missing = [c for c in cfg.class_names if num_gt[c] == 0]
         if protocol == "nuscenes-lt3d":
             assert missing  # make_case leaves one class without GT

@@ -7,16 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import error_lines
 
 from lt3d.data.frames import cameras_table
-from lt3d.tables.gt_dir import GTDir, write_gt_dir
 from lt3d.errors import LT3DError
 from lt3d.eval.image.evaluate import evaluate_2d
+from lt3d.tables.gt_dir import GTDir, write_gt_dir
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import table_from_columns
 from lt3d.taxonomy import load_taxonomy
 from tests.coco_bridge import coco_eval, import_pycocotools
-from conftest import error_lines
 
 TAX = load_taxonomy("nuscenes-lt3d")
 CAMS = ("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT")
@@ -27,15 +27,24 @@ def make_cameras(n_samples, cams=CAMS):
     tokens = [f"s{i:03d}" for i in range(n_samples) for _ in cams]
     names = [c for _ in range(n_samples) for c in cams]
     k = np.array([[250.0, 0, 200], [0, 250.0, 112], [0, 0, 1]])
-    return cameras_table(tokens, names, np.tile([W, H], (len(tokens), 1)), np.tile(k, (len(tokens), 1, 1)),
-                         np.tile(np.eye(4), (len(tokens), 1, 1)), None, {"tool": "test"})
+    return cameras_table(
+        tokens,
+        names,
+        np.tile([W, H], (len(tokens), 1)),
+        np.tile(k, (len(tokens), 1, 1)),
+        np.tile(np.eye(4), (len(tokens), 1, 1)),
+        None,
+        {"tool": "test"},
+    )
 
 
 def boxes2d(rows, scored):
-    cols = {"sample_token": np.array([r[0] for r in rows], dtype=object),
-            "camera": np.array([r[1] for r in rows], dtype=object),
-            "label": np.array([r[2] for r in rows], dtype=object),
-            **{c: np.array([r[3 + i] for r in rows], dtype=np.float64) for i, c in enumerate(("x1", "y1", "x2", "y2"))}}
+    cols = {
+        "sample_token": np.array([r[0] for r in rows], dtype=object),
+        "camera": np.array([r[1] for r in rows], dtype=object),
+        "label": np.array([r[2] for r in rows], dtype=object),
+        **{c: np.array([r[3 + i] for r in rows], dtype=np.float64) for i, c in enumerate(("x1", "y1", "x2", "y2"))},
+    }
     if scored:
         cols["score"] = np.array([r[7] for r in rows], dtype=np.float32)
     return table_from_columns(cols, TableKind.BOXES2D, taxonomy=TAX.name)
@@ -75,9 +84,17 @@ def random_case(seed, n_samples=6, classes=TAX.classes[:8], integer=False, crowd
     return make_cameras(n_samples), boxes2d(gt_rows, False), boxes2d(pred_rows, True)
 
 
-@pytest.mark.parametrize("case", [dict(seed=0), dict(seed=1, ties=True), dict(seed=2, integer=True, ties=True),
-                                  dict(seed=3, crowd=True), dict(seed=4, crowd=True, ties=True, integer=True),
-                                  dict(seed=5, classes=TAX.classes)])
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(seed=0),
+        dict(seed=1, ties=True),
+        dict(seed=2, integer=True, ties=True),
+        dict(seed=3, crowd=True),
+        dict(seed=4, crowd=True, ties=True, integer=True),
+        dict(seed=5, classes=TAX.classes),
+    ],
+)
 def test_eval2d_equals_pycocotools(case):
     import_pycocotools()
     cameras, gt2d, pred = random_case(**case)
@@ -98,8 +115,10 @@ def test_eval2d_per_camera_equals_pycocotools_on_that_camera():
     cameras, gt2d, pred = random_case(7, ties=True)
     report = evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, TAX)
     for cam in CAMS:
-        def only(t):
+
+        def only(t, cam=cam):
             return t.filter(np.asarray(t.data.column("camera").to_pylist()) == cam)
+
         stats0, stats1, _, _ = coco_eval(only(gt2d), only(pred), only(cameras), TAX.classes)
         assert report.summary["per_camera"][cam]["mean_ap"] == pytest.approx(stats0, abs=1e-9)
         assert report.summary["per_camera"][cam]["mean_ap50"] == pytest.approx(stats1, abs=1e-9)
@@ -109,8 +128,14 @@ def test_eval2d_hand_case():
     """Two GT cars, three detections: a hit at IoU 1, a duplicate, a miss -> AP50 by hand."""
     cameras = make_cameras(1)
     gt2d = boxes2d([("s000", "CAM_FRONT", "car", 0, 0, 10, 10), ("s000", "CAM_FRONT", "car", 50, 50, 60, 60)], False)
-    pred = boxes2d([("s000", "CAM_FRONT", "car", 0, 0, 10, 10, 0.9), ("s000", "CAM_FRONT", "car", 0, 0, 10, 10, 0.8),
-                    ("s000", "CAM_FRONT", "car", 52, 50, 62, 60, 0.7)], True)
+    pred = boxes2d(
+        [
+            ("s000", "CAM_FRONT", "car", 0, 0, 10, 10, 0.9),
+            ("s000", "CAM_FRONT", "car", 0, 0, 10, 10, 0.8),
+            ("s000", "CAM_FRONT", "car", 52, 50, 62, 60, 0.7),
+        ],
+        True,
+    )
     report = evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, TAX)
     # IoU of the third box with the second GT: 8x10 / (100 + 100 - 80) = 2/3 >= 0.5: TP at 0.5.
     # Ranked: TP, FP, TP -> precision 1, 1/2, 2/3; recall 1/2, 1/2, 1. Envelope: 1 up to recall .5, 2/3 after.
@@ -118,13 +143,16 @@ def test_eval2d_hand_case():
     assert report.summary["ap50"]["car"] == pytest.approx(expected, abs=1e-12)
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda rows: rows + [("s000", "CAM_SIDE", "car", 0, 0, 5, 5, 0.5)], "not cameras of the GT"),
-    (lambda rows: rows + [("s999", "CAM_FRONT", "car", 0, 0, 5, 5, 0.5)], "not in the GT's cameras.parquet"),
-    (lambda rows: rows + [("s000", "CAM_FRONT", "car", 10, 0, 5, 5, 0.5)], "x2 < x1"),
-    (lambda rows: rows + [("s000", "CAM_FRONT", "car", 390, 0, 420, 5, 0.5)], "outside their image"),
-    (lambda rows: rows + [("s000", "CAM_FRONT", "car", np.nan, 0, 5, 5, 0.5)], "NaN"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda rows: rows + [("s000", "CAM_SIDE", "car", 0, 0, 5, 5, 0.5)], "not cameras of the GT"),
+        (lambda rows: rows + [("s999", "CAM_FRONT", "car", 0, 0, 5, 5, 0.5)], "not in the GT's cameras.parquet"),
+        (lambda rows: rows + [("s000", "CAM_FRONT", "car", 10, 0, 5, 5, 0.5)], "x2 < x1"),
+        (lambda rows: rows + [("s000", "CAM_FRONT", "car", 390, 0, 420, 5, 0.5)], "outside their image"),
+        (lambda rows: rows + [("s000", "CAM_FRONT", "car", np.nan, 0, 5, 5, 0.5)], "NaN"),
+    ],
+)
 def test_eval2d_bad_predictions(mutate, message):
     cameras = make_cameras(1)
     gt2d = boxes2d([("s000", "CAM_FRONT", "car", 0, 0, 10, 10)], False)
@@ -133,12 +161,12 @@ def test_eval2d_bad_predictions(mutate, message):
         evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, TAX)
 
 
-
 def test_eval2d_refuses_predictions_that_miss_gt_samples(tmp_path: Path, run_cli):
     """Predictions for 3 of 6 GT samples: refused in one line (the recall would silently halve);
     ``allow_missing_samples`` scores the missing ones as empty images, as pycocotools does with
     the same tables; samples a table declares (a detector that found nothing there) count as
-    covered."""
+    covered.
+    """
     from dataclasses import replace
 
     import_pycocotools()
@@ -162,10 +190,21 @@ def test_eval2d_refuses_predictions_that_miss_gt_samples(tmp_path: Path, run_cli
     code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt", "--pred", tmp_path / "half.parquet", "-o", tmp_path / "o")
     assert code == 1 and len(error_lines(err)) == 1 and "--allow-missing-samples" in err
     assert not (tmp_path / "o").exists()
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt", "--pred", tmp_path / "half.parquet", "-o", tmp_path / "o",
-                           "--allow-missing-samples", "--no-plots", "-q")
+    code, _, err = run_cli(
+        "eval2d",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "half.parquet",
+        "-o",
+        tmp_path / "o",
+        "--allow-missing-samples",
+        "--no-plots",
+        "-q",
+    )
     assert code == 0, err
     assert json.loads((tmp_path / "o" / "metrics_summary.json").read_text())["missing_samples"] == 3
+
 
 def test_eval2d_cli(tmp_path: Path, run_cli):
     cameras, gt2d, pred = random_case(11)
@@ -185,9 +224,14 @@ def test_eval2d_cli(tmp_path: Path, run_cli):
 
 
 def boxes3d_stub():
-    cols = {"sample_token": np.array(["s000"], dtype=object), "label": np.array(["car"], dtype=object),
-            **{c: np.array([1.0]) for c in ("x", "y", "z", "length", "width", "height")},
-            "yaw": np.zeros(1), "vx": np.zeros(1), "vy": np.zeros(1)}
+    cols = {
+        "sample_token": np.array(["s000"], dtype=object),
+        "label": np.array(["car"], dtype=object),
+        **{c: np.array([1.0]) for c in ("x", "y", "z", "length", "width", "height")},
+        "yaw": np.zeros(1),
+        "vx": np.zeros(1),
+        "vy": np.zeros(1),
+    }
     from lt3d.tables.schema import Frame
 
     return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.EGO, taxonomy=TAX.name)
@@ -201,16 +245,25 @@ def test_eval2d_cli_takes_a_2d_only_gt_folder(tmp_path: Path, run_cli):
     from lt3d.tables.io import write_parquet
 
     write_parquet(pred, tmp_path / "pred.parquet")
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt2d_only", "--pred", tmp_path / "pred.parquet", "-o",
-                           tmp_path / "out", "--no-plots")
+    code, _, err = run_cli(
+        "eval2d",
+        "--gt",
+        tmp_path / "gt2d_only",
+        "--pred",
+        tmp_path / "pred.parquet",
+        "-o",
+        tmp_path / "out",
+        "--no-plots",
+    )
     assert code == 0, err
     summary = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
     direct = evaluate_2d(GTDir(gt=None, frames=None, cameras=cameras, gt2d=gt2d), pred, TAX).summary
     assert summary["mean_ap"] == pytest.approx(direct["mean_ap"], abs=1e-12)
     (tmp_path / "half").mkdir()
     write_gt_dir(tmp_path / "half", GTDir(gt=None, frames=None, cameras=cameras))
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "half", "--pred", tmp_path / "pred.parquet", "-o",
-                           tmp_path / "o2")
+    code, _, err = run_cli(
+        "eval2d", "--gt", tmp_path / "half", "--pred", tmp_path / "pred.parquet", "-o", tmp_path / "o2"
+    )
     assert code == 1 and "gt2d.parquet" in err and len(error_lines(err)) == 1 and not (tmp_path / "o2").exists()
 
 
@@ -226,16 +279,21 @@ def _coco_files(tmp_path: Path, seed: int, raw_names: bool):
     def rows(table):
         xyxy = np.stack([table.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], axis=1)
         keys_ = zip(table.data.column("sample_token").to_pylist(), table.data.column("camera").to_pylist())
-        return [(image_id[k], cat_id[lab], [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])])
-                for k, lab, b in zip(keys_, table.data.column("label").to_pylist(), xyxy)]
+        return [
+            (image_id[k], cat_id[lab], [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])])
+            for k, lab, b in zip(keys_, table.data.column("label").to_pylist(), xyxy)
+        ]
 
-    anns = [{"id": i + 1, "image_id": im, "category_id": c, "bbox": b, "area": b[2] * b[3], "iscrowd": 0}
-            for i, (im, c, b) in enumerate(rows(gt2d))]
+    anns = [
+        {"id": i + 1, "image_id": im, "category_id": c, "bbox": b, "area": b[2] * b[3], "iscrowd": 0}
+        for i, (im, c, b) in enumerate(rows(gt2d))
+    ]
     images = [{"id": i, "file_name": f"img{i}.jpg", "width": W, "height": H} for i in image_id.values()]
     (tmp_path / "gt.json").write_text(json.dumps({"images": images, "annotations": anns, "categories": categories}))
     scores = pred.col("score").astype(np.float64)
-    results = [{"image_id": im, "category_id": c, "bbox": b, "score": float(s)}
-               for (im, c, b), s in zip(rows(pred), scores)]
+    results = [
+        {"image_id": im, "category_id": c, "bbox": b, "score": float(s)} for (im, c, b), s in zip(rows(pred), scores)
+    ]
     (tmp_path / "results.json").write_text(json.dumps(results))
     return categories
 
@@ -244,7 +302,8 @@ def _coco_files(tmp_path: Path, seed: int, raw_names: bool):
 def test_eval2d_on_coco_json_files_equals_pycocotools_on_them(tmp_path: Path, run_cli, seed, raw_names):
     """What a pycocotools user has: a COCO dataset JSON as --gt and a results list as --pred (tied
     scores included; raw nuScenes category names mapped through the taxonomy). The oracle is
-    pycocotools' COCOeval on the very same two files."""
+    pycocotools' COCOeval on the very same two files.
+    """
     import_pycocotools()
     import contextlib
     import io
@@ -253,8 +312,16 @@ def test_eval2d_on_coco_json_files_equals_pycocotools_on_them(tmp_path: Path, ru
     from pycocotools.cocoeval import COCOeval
 
     categories = _coco_files(tmp_path, seed, raw_names)
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt.json", "--pred", tmp_path / "results.json", "-o",
-                           tmp_path / "out", "--no-plots")
+    code, _, err = run_cli(
+        "eval2d",
+        "--gt",
+        tmp_path / "gt.json",
+        "--pred",
+        tmp_path / "results.json",
+        "-o",
+        tmp_path / "out",
+        "--no-plots",
+    )
     assert code == 0, err
     ours = json.loads((tmp_path / "out" / "metrics_summary.json").read_text())
     with contextlib.redirect_stdout(io.StringIO()):
@@ -280,16 +347,27 @@ def test_coco_ground_truth_refusals(tmp_path: Path, run_cli):
     doc = json.loads((tmp_path / "gt.json").read_text())
     doc["annotations"][0]["iscrowd"] = 1
     (tmp_path / "crowd.json").write_text(json.dumps(doc))
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "crowd.json", "--pred", tmp_path / "results.json", "-o",
-                           tmp_path / "o")
+    code, _, err = run_cli(
+        "eval2d", "--gt", tmp_path / "crowd.json", "--pred", tmp_path / "results.json", "-o", tmp_path / "o"
+    )
     assert code == 1 and "crowd" in err and len(error_lines(err)) == 1 and not (tmp_path / "o").exists()
     doc = json.loads((tmp_path / "gt.json").read_text())
     for c in doc["categories"]:
         c["name"] = "person"
     (tmp_path / "person.json").write_text(json.dumps(doc))
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "person.json", "--pred", tmp_path / "results.json", "-o",
-                           tmp_path / "o")
+    code, _, err = run_cli(
+        "eval2d", "--gt", tmp_path / "person.json", "--pred", tmp_path / "results.json", "-o", tmp_path / "o"
+    )
     assert code == 1 and "none of the categories" in err and not (tmp_path / "o").exists()
-    code, _, err = run_cli("eval2d", "--gt", tmp_path / "gt.json", "--pred", tmp_path / "results.json", "-o",
-                           tmp_path / "o", "--image-map", tmp_path / "gt.json")
+    code, _, err = run_cli(
+        "eval2d",
+        "--gt",
+        tmp_path / "gt.json",
+        "--pred",
+        tmp_path / "results.json",
+        "-o",
+        tmp_path / "o",
+        "--image-map",
+        tmp_path / "gt.json",
+    )
     assert code == 1 and "--image-map" in err

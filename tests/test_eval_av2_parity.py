@@ -1,6 +1,5 @@
 """Parity of the av2-lt3d protocol's AV2 metrics with av2 0.3.6 ``evaluate`` (3-decimal rounding)."""
 
-
 import numpy as np
 import pytest
 
@@ -22,10 +21,20 @@ def import_av2():
 
 def to_av2_ego_case(seed: int):
     """A random case moved into per-sweep ego frames, with AV2 sample tokens."""
-    case = make_case(n_samples=12, gt_per_sample=40, preds_per_sample=300, taxonomy="av2", seed=seed,
-                     max_range_m=70, tie_fraction=0.0, with_bike_racks=False)
+    case = make_case(
+        n_samples=12,
+        gt_per_sample=40,
+        preds_per_sample=300,
+        taxonomy="av2",
+        seed=seed,
+        max_range_m=70,
+        tie_fraction=0.0,
+        with_bike_racks=False,
+    )
     ego = dict(zip(case.frames.col("sample_token"), np.stack([case.frames.col("ego_x"), case.frames.col("ego_y")], 1)))
-    logs = {t: (f"log{i % 3}", 315966265000000000 + i * 100_000_000) for i, t in enumerate(case.frames.col("sample_token"))}
+    logs = {
+        t: (f"log{i % 3}", 315966265000000000 + i * 100_000_000) for i, t in enumerate(case.frames.col("sample_token"))
+    }
 
     def move(table: Table) -> Table:
         tokens = table.col("sample_token")
@@ -33,6 +42,7 @@ def to_av2_ego_case(seed: int):
         out = table.with_column("x", table.col("x") - off[:, 0]).with_column("y", table.col("y") - off[:, 1])
         out = out.with_column("sample_token", [f"{logs[t][0]}:{logs[t][1]}" for t in tokens])
         from dataclasses import replace
+
         return replace(out, frame=Frame.EGO, samples=None)
 
     gt = move(case.gt)
@@ -66,7 +76,8 @@ def test_av2_hierarchical_ap_is_one_to_one_unlike_av2():
     """Two detections of one GT (0.1 m and 0.2 m off) and a second GT 30 m away: one-to-one
     matching gives AP 0.5 at LCA 0 (the duplicate is an FP). av2's accumulate_hierarchy marks a
     stale GT index as taken, so there the duplicate becomes a second TP (AP 1.0, per the notes'
-    reading of its code)."""
+    reading of its code).
+    """
     from lt3d.tables.schema import TableKind
     from lt3d.tables.table import table_from_columns
 
@@ -74,9 +85,20 @@ def test_av2_hierarchical_ap_is_one_to_one_unlike_av2():
 
     def boxes(xs, ys, scores=None):
         n = len(xs)
-        cols = {"sample_token": [token] * n, "label": ["REGULAR_VEHICLE"] * n, "x": xs, "y": ys, "z": [0.0] * n,
-                "length": [4.0] * n, "width": [2.0] * n, "height": [1.5] * n, "yaw": [0.0] * n,
-                "vx": [0.0] * n, "vy": [0.0] * n, "num_lidar_pts": [10] * n}
+        cols = {
+            "sample_token": [token] * n,
+            "label": ["REGULAR_VEHICLE"] * n,
+            "x": xs,
+            "y": ys,
+            "z": [0.0] * n,
+            "length": [4.0] * n,
+            "width": [2.0] * n,
+            "height": [1.5] * n,
+            "yaw": [0.0] * n,
+            "vx": [0.0] * n,
+            "vy": [0.0] * n,
+            "num_lidar_pts": [10] * n,
+        }
         if scores is not None:
             cols["score"] = scores
         return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.EGO, taxonomy="av2")
@@ -96,19 +118,24 @@ def test_av2_hierarchical_ap_is_one_to_one_unlike_av2():
     uuids = np.array([["log0", 315966265000000000]] * 2, dtype=object)
     cats = np.array(["REGULAR_VEHICLE"] * 2, dtype=object)
     cfg = DetectionCfg(categories=("REGULAR_VEHICLE",), eval_only_roi_instances=False)
-    theirs, _, _ = accumulate_hierarchy(dts, gts, cats, cats, uuids, uuids.copy(), "REGULAR_VEHICLE",
-                                        ("REGULAR_VEHICLE",), "LCA0", cfg)
+    theirs, _, _ = accumulate_hierarchy(
+        dts, gts, cats, cats, uuids, uuids.copy(), "REGULAR_VEHICLE", ("REGULAR_VEHICLE",), "LCA0", cfg
+    )
     assert theirs == pytest.approx(1.0)  # the duplicate counted as a second TP: av2's stale-index bug
 
 
-@pytest.mark.parametrize("detections, ground_truth, expected", [
-    ("detections_identity", "identity", {"AP": 1.0, "ATE": 0.0, "ASE": 0.0, "AOE": 0.0}),
-    ("detections_assignment", "labels", {"AP": 0.999}),
-    ("detections", "labels", {"ATE": 0.017, "ASE": 0.033, "AOE": 0.524}),
-])
+@pytest.mark.parametrize(
+    "detections, ground_truth, expected",
+    [
+        ("detections_identity", "identity", {"AP": 1.0, "ATE": 0.0, "ASE": 0.0, "AOE": 0.0}),
+        ("detections_assignment", "labels", {"AP": 0.999}),
+        ("detections", "labels", {"ATE": 0.017, "ASE": 0.033, "AOE": 0.524}),
+    ],
+)
 def test_av2_published_reference_results(av2_root, detections, ground_truth, expected):
     """av2-api's own test oracles for its eval_toy files (``../shared/data/real/README.md``: one class,
-    REGULAR_VEHICLE, no ROI, other settings default; AVERAGE_METRICS rounded to 3 decimals)."""
+    REGULAR_VEHICLE, no ROI, other settings default; AVERAGE_METRICS rounded to 3 decimals).
+    """
     from lt3d.convert.av2 import read_av2_boxes
     from lt3d.eval.av2_metric import evaluate_av2
 
@@ -121,13 +148,16 @@ def test_av2_published_reference_results(av2_root, detections, ground_truth, exp
         gt = read_av2_boxes(toy / f"{ground_truth}.feather")
     ours = evaluate_av2(gt, pred, ("REGULAR_VEHICLE",))["AVERAGE_METRICS"]
     for metric, value in expected.items():
-        assert ours[metric] == pytest.approx(value, abs=5e-4), f"{detections} {metric}: ours {ours[metric]}, av2 {value}"
+        assert ours[metric] == pytest.approx(value, abs=5e-4), (
+            f"{detections} {metric}: ours {ours[metric]}, av2 {value}"
+        )
 
 
 def _real_av2_case(av2_root, seed: int):
     """The real AV2 val logs (with their maps) as a GT_DIR, and detections of their GT: jittered
     boxes (some moved by metres, so they cross the ROI's edge), duplicates, and false positives
-    scattered up to 60 m around the ego, many of them off the drivable area."""
+    scattered up to 60 m around the ego, many of them off the drivable area.
+    """
     from lt3d.data.av2 import AV2Dataset
 
     gt_dir = AV2Dataset(av2_root / "sensor", "val").gt_tables()
@@ -156,14 +186,15 @@ def _real_av2_case(av2_root, seed: int):
 def test_roi_mask_equals_av2_on_the_real_logs(av2_root):
     """Box by box: our region-of-interest mask equals av2's ``compute_objects_in_roi_mask`` with
     the log's own map (``ArgoverseStaticMap.from_map_dir(..., build_raster=True)``) and pose, for
-    the GT and the detections of both real logs (hundreds of them at the ROI's edge)."""
+    the GT and the detections of both real logs (hundreds of them at the ROI's edge).
+    """
     import_av2()
     from av2.evaluation.detection.utils import compute_objects_in_roi_mask
     from av2.map.map_api import ArgoverseStaticMap
     from av2.utils.io import read_city_SE3_ego
 
-    from lt3d.eval.av2_roi import RoiRaster, roi_mask
     from lt3d.data.av2_map import polygons_from_table
+    from lt3d.eval.av2_roi import RoiRaster, roi_mask
 
     gt_dir, pred = _real_av2_case(av2_root, 0)
     assert gt_dir.roi is not None
@@ -179,8 +210,9 @@ def test_roi_mask_equals_av2_on_the_real_logs(av2_root):
             poses = read_city_SE3_ego(val / log)
             for stamp in arrow.loc[arrow["log_id"] == log, "timestamp_ns"].unique():
                 rows = np.flatnonzero(((arrow["log_id"] == log) & (arrow["timestamp_ns"] == stamp)).to_numpy())
-                theirs = compute_objects_in_roi_mask(arrow.iloc[rows][cols].to_numpy().astype(float),
-                                                     poses[int(stamp)], avm)
+                theirs = compute_objects_in_roi_mask(
+                    arrow.iloc[rows][cols].to_numpy().astype(float), poses[int(stamp)], avm
+                )
                 assert np.array_equal(ours[rows], theirs), (log, stamp)
                 checked += len(rows)
     assert checked == len(gt_dir.gt) + len(pred)
@@ -191,7 +223,8 @@ def test_roi_mask_equals_av2_on_the_real_logs(av2_root):
 def test_av2_metrics_with_roi_match_av2_on_the_real_logs(av2_root):
     """``eval --protocol av2-lt3d`` with the GT_DIR's roi.parquet equals av2 0.3.6's own
     ``evaluate(..., eval_only_roi_instances=True, dataset_dir=...)`` per class (after av2's
-    3-decimal rounding, to 1e-9), and differs from the unpruned figures."""
+    3-decimal rounding, to 1e-9), and differs from the unpruned figures.
+    """
     av2_eval = import_av2()
     from av2.evaluation.detection.utils import DetectionCfg
 
@@ -204,8 +237,9 @@ def test_av2_metrics_with_roi_match_av2_on_the_real_logs(av2_root):
     dts = boxes_to_av2_arrow(pred).to_pandas()
     gts = boxes_to_av2_arrow(gt_dir.gt).to_pandas()
     gts["score"] = -1.0
-    cfg = DetectionCfg(categories=classes, eval_only_roi_instances=True, dataset_dir=av2_root / "sensor" / "val",
-                       max_range_m=50.0)
+    cfg = DetectionCfg(
+        categories=classes, eval_only_roi_instances=True, dataset_dir=av2_root / "sensor" / "val", max_range_m=50.0
+    )
     _, _, metrics = av2_eval.evaluate(dts, gts, cfg, n_jobs=1)
     with_gt = [c for c in classes if metrics.loc[c, "AP"] > 0]
     assert len(with_gt) >= 4

@@ -1,5 +1,6 @@
 """Score calibration (ECE, reliability) and per-box details, against hand computations and
-brute-force loops."""
+brute-force loops.
+"""
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -18,7 +19,8 @@ TAX = load_taxonomy("nuscenes-lt3d")
 def test_reliability_by_hand():
     """Scores 0.05, 0.15, 0.95, 0.95 with TP flags F, T, T, F: bins 0, 1 and 9 hold 1, 1, 2; per
     bin |accuracy - confidence| = 0.05, 0.85, 0.45: ECE = (0.05 + 0.85 + 2 x 0.45) / 4 = 0.45. A
-    score of 1.0 falls in the last bin, 1.3 too, -0.2 in the first."""
+    score of 1.0 falls in the last bin, 1.3 too, -0.2 in the first.
+    """
     r = reliability(np.array([0.05, 0.15, 0.95, 0.95]), np.array([False, True, True, False]))
     assert r["ece"] == pytest.approx(0.45)
     assert r["count"] == [1, 1, 0, 0, 0, 0, 0, 0, 0, 2] and r["num_pred"] == 4
@@ -30,10 +32,19 @@ def test_reliability_by_hand():
 
 def _boxes(rows, gt):
     n = len(rows)
-    cols = {"sample_token": np.array([r[0] for r in rows], dtype=object),
-            "label": np.array([r[1] for r in rows], dtype=object), "x": np.array([r[2] for r in rows], float),
-            "y": np.zeros(n), "z": np.zeros(n), "length": np.ones(n), "width": np.ones(n), "height": np.ones(n),
-            "yaw": np.zeros(n), "vx": np.zeros(n), "vy": np.zeros(n)}
+    cols = {
+        "sample_token": np.array([r[0] for r in rows], dtype=object),
+        "label": np.array([r[1] for r in rows], dtype=object),
+        "x": np.array([r[2] for r in rows], float),
+        "y": np.zeros(n),
+        "z": np.zeros(n),
+        "length": np.ones(n),
+        "width": np.ones(n),
+        "height": np.ones(n),
+        "yaw": np.zeros(n),
+        "vx": np.zeros(n),
+        "vy": np.zeros(n),
+    }
     if gt:
         cols["annotation"] = np.array([r[3] for r in rows], dtype=object)
     else:
@@ -44,7 +55,8 @@ def _boxes(rows, gt):
 def test_details_by_hand():
     """s0: GT car a1 at x=0, adult a2 at x=10; s1: car a3 at x=0. Predictions: car 0.9 at x=0.7
     (TP from 1 m on, matching a1), car 0.8 at x=10.2 (an FP that LCA 2 ignores: the adult is
-    0.2 m away), car 0.7 in s1 at x=0.1 (TP everywhere, a3)."""
+    0.2 m away), car 0.7 in s1 at x=0.1 (TP everywhere, a3).
+    """
     gt = _boxes([("s0", "car", 0.0, "a1"), ("s0", "adult", 10.0, "a2"), ("s1", "car", 0.0, "a3")], gt=True)
     pred = _boxes([("s0", "car", 0.7, 0.9), ("s0", "car", 10.2, 0.8), ("s1", "car", 0.1, 0.7)], gt=False)
     cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in TAX.classes})
@@ -65,14 +77,16 @@ def test_details_by_hand():
 def test_details_agree_with_the_report_and_a_brute_force_match(tmp_path):
     """On a random case: each threshold's TP count per class is the report's (its AP rests on
     them), the GT side mirrors the prediction side, and the calibration block's per-class ECE is
-    a brute-force loop over the details' rows."""
+    a brute-force loop over the details' rows.
+    """
     case = make_case(n_samples=12, seed=3)
-    report = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
-                      details=True)
+    report = evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks, details=True)
     report.write(tmp_path)
     table = pq.read_table(tmp_path / "details.parquet")
-    assert table.num_rows == report.summary["lt3d"]["counts"]["num_gt_evaluated"] + \
-        report.summary["lt3d"]["counts"]["num_pred_evaluated"]
+    assert (
+        table.num_rows
+        == report.summary["lt3d"]["counts"]["num_gt_evaluated"] + report.summary["lt3d"]["counts"]["num_pred_evaluated"]
+    )
     rows = table.to_pylist()
     preds = [r for r in rows if r["side"] == "pred"]
     gts = [r for r in rows if r["side"] == "gt"]

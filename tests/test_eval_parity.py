@@ -7,8 +7,8 @@ scores, NaN velocities, zero-point GT and bike racks.
 
 import numpy as np
 import pytest
-
 from devkit_bridge import LT3D_CLASS_RANGE_M, LT3D_PROTOCOL, devkit_config, import_devkit, run_devkit
+
 from lt3d.eval import evaluate, load_config
 from lt3d.sim.cases import make_case
 
@@ -41,20 +41,29 @@ def test_nuscenes_config_is_the_devkits_config_factory():
     import_devkit()
     theirs = devkit_config("nuscenes").serialize()
     ours = load_config("nuscenes").serialize()
-    for key in ("class_range", "dist_fcn", "dist_ths", "dist_th_tp", "min_recall", "min_precision",
-                "max_boxes_per_sample", "mean_ap_weight"):
+    for key in (
+        "class_range",
+        "dist_fcn",
+        "dist_ths",
+        "dist_th_tp",
+        "min_recall",
+        "min_precision",
+        "max_boxes_per_sample",
+        "mean_ap_weight",
+    ):
         assert ours[key] == theirs[key], f"{key}: ours {ours[key]} devkit {theirs[key]}"
-
 
 
 def test_the_devkits_own_config_file_reads_back_as_the_nuscenes_protocol(tmp_path):
     """The devkit's serialised detection_cvpr_2019 config, passed as --config, is our nuscenes
-    protocol (its key names are the devkit's, not our field names)."""
+    protocol (its key names are the devkit's, not our field names).
+    """
     import json
 
     import_devkit()
     (tmp_path / "devkit.json").write_text(json.dumps(devkit_config("nuscenes").serialize()))
     assert load_config("nuscenes", tmp_path / "devkit.json") == load_config("nuscenes")
+
 
 def test_lt3d_config_is_the_protocol_documents():
     cfg = load_config("nuscenes-lt3d").serialize()
@@ -76,10 +85,12 @@ def test_nuscenes_protocol_matches_devkit(seed, matcher):
 
 def test_rows_not_grouped_by_sample_match_devkit(matcher):
     """Tables whose rows interleave samples (as a user's concatenation can): the devkit's box order
-    is per sample in row order, which our grouping must reproduce for score ties."""
+    is per sample in row order, which our grouping must reproduce for score ties.
+    """
     import_devkit()
-    case = make_case(n_samples=30, gt_per_sample=20, preds_per_sample=120, taxonomy="nuscenes", seed=7,
-                     tie_fraction=0.3)
+    case = make_case(
+        n_samples=30, gt_per_sample=20, preds_per_sample=120, taxonomy="nuscenes", seed=7, tie_fraction=0.3
+    )
     rng = np.random.default_rng(0)
     gt, pred = (t.take(rng.permutation(len(t))) for t in (case.gt, case.pred))
     assert np.any(pred.col("sample_token")[1:] != pred.col("sample_token")[:-1])
@@ -109,15 +120,25 @@ def test_curves_match_devkit_metric_data():
     _, md_list = run_devkit(case.gt, case.pred, case.frames, case.bike_racks, cfg)
     for (cls, th), md in md_list.md.items():
         ours = report.details[f"{cls}:{th}"]
-        for field in ("precision", "recall", "confidence", "trans_err", "vel_err", "scale_err", "orient_err",
-                      "attr_err"):
-            np.testing.assert_allclose(getattr(ours, field), getattr(md, field), atol=TOL, rtol=0,
-                                       err_msg=f"{cls}:{th} {field}")
+        for field in (
+            "precision",
+            "recall",
+            "confidence",
+            "trans_err",
+            "vel_err",
+            "scale_err",
+            "orient_err",
+            "attr_err",
+        ):
+            np.testing.assert_allclose(
+                getattr(ours, field), getattr(md, field), atol=TOL, rtol=0, err_msg=f"{cls}:{th} {field}"
+            )
 
 
 def test_report_files_load_in_the_devkit(tmp_path):
     """metrics_summary.json -> DetectionMetrics.deserialize and metrics_details.json ->
-    DetectionMetricDataList.deserialize; the devkit's own mAP / NDS from the loaded file equal ours."""
+    DetectionMetricDataList.deserialize; the devkit's own mAP / NDS from the loaded file equal ours.
+    """
     import json
 
     import_devkit()

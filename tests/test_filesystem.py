@@ -2,7 +2,8 @@
 that is an existing folder, a file where a folder is needed. Every writing command answers with one
 line naming the path and the cause, exit 1, and leaves nothing behind (no temporary file, no half
 report, no folder it created). Faults that need privileges (a read-only mount, a full disk) are
-injected at the system-call boundary the writers use, so that these tests run as root and in CI."""
+injected at the system-call boundary the writers use, so that these tests run as root and in CI.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +16,6 @@ import pytest
 from conftest import error_lines
 
 
-
 @pytest.fixture
 def inputs(small_tables):
     return small_tables
@@ -24,15 +24,71 @@ def inputs(small_tables):
 # Each writing command with its output placeholder OUT; `folder` marks commands whose output is a folder.
 COMMANDS = {
     "convert": (["convert", "{d}/lidar.parquet", "-o", "OUT.json"], False),
-    "filter": (["filter", "--lidar", "{d}/lidar.parquet", "--rgb", "{d}/rgb.parquet", "--radius", "2",
-                "-o", "OUT.parquet", "-q"], False),
-    "rescore": (["rescore", "--lidar", "{d}/lidar.parquet", "--boxes2d", "{d}/b2d.parquet", "--cameras",
-                 "{d}/gt/cameras.parquet", "-o", "OUT.parquet", "-q"], False),
-    "run": (["run", "--lidar", "{d}/lidar.parquet", "--rgb", "{d}/rgb.parquet", "--stage", "filter:radius=2",
-             "-o", "OUT.parquet", "-q"], False),
+    "filter": (
+        [
+            "filter",
+            "--lidar",
+            "{d}/lidar.parquet",
+            "--rgb",
+            "{d}/rgb.parquet",
+            "--radius",
+            "2",
+            "-o",
+            "OUT.parquet",
+            "-q",
+        ],
+        False,
+    ),
+    "rescore": (
+        [
+            "rescore",
+            "--lidar",
+            "{d}/lidar.parquet",
+            "--boxes2d",
+            "{d}/b2d.parquet",
+            "--cameras",
+            "{d}/gt/cameras.parquet",
+            "-o",
+            "OUT.parquet",
+            "-q",
+        ],
+        False,
+    ),
+    "run": (
+        [
+            "run",
+            "--lidar",
+            "{d}/lidar.parquet",
+            "--rgb",
+            "{d}/rgb.parquet",
+            "--stage",
+            "filter:radius=2",
+            "-o",
+            "OUT.parquet",
+            "-q",
+        ],
+        False,
+    ),
     "eval": (["eval", "--gt", "{d}/gt", "--pred", "{d}/lidar.parquet", "-o", "OUT", "--no-plots", "-q"], True),
-    "sweep": (["sweep", "--lidar", "{d}/lidar.parquet", "--rgb", "{d}/rgb.parquet", "--gt", "{d}/gt",
-               "--radii", "1,4", "-o", "OUT", "--workers", "0", "-q"], True),
+    "sweep": (
+        [
+            "sweep",
+            "--lidar",
+            "{d}/lidar.parquet",
+            "--rgb",
+            "{d}/rgb.parquet",
+            "--gt",
+            "{d}/gt",
+            "--radii",
+            "1,4",
+            "-o",
+            "OUT",
+            "--workers",
+            "0",
+            "-q",
+        ],
+        True,
+    ),
 }
 
 
@@ -42,7 +98,7 @@ def _args(name: str, d, out) -> list[str]:
 
 def _output(name: str, base) -> str:
     args = COMMANDS[name][0]
-    return str(base) + args[args.index("-o") + 1][len("OUT"):]
+    return str(base) + args[args.index("-o") + 1][len("OUT") :]
 
 
 def _listing(root) -> set[str]:
@@ -93,7 +149,8 @@ def test_read_only_folder(name, inputs, run_cli, tmp_path, monkeypatch):
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_full_disk_mid_write_leaves_nothing(name, inputs, run_cli, tmp_path, monkeypatch):
     """The disk fills while the output's bytes are written: the partial temporary is removed, and
-    so are the missing parent folders the command created."""
+    so are the missing parent folders the command created.
+    """
     real_write_table = pq.write_table
     real_write_text = type(tmp_path).write_text
 
@@ -101,6 +158,7 @@ def test_full_disk_mid_write_leaves_nothing(name, inputs, run_cli, tmp_path, mon
         def _write(*args, **kwargs):
             write(*args, **kwargs)  # some bytes reached the disk, then it was full
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
         return _write
 
     monkeypatch.setattr(pq, "write_table", full_after_some_bytes(real_write_table))

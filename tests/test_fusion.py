@@ -1,5 +1,6 @@
 """Fusion stages: filter vs a brute-force reference (hypothesis), rescore branches, pipelines,
-and the projection of the real nuScenes keyframe's boxes against its stored 2D boxes."""
+and the projection of the real nuScenes keyframe's boxes against its stored 2D boxes.
+"""
 
 import json
 
@@ -20,18 +21,34 @@ def boxes3d(rows, frame=Frame.GLOBAL, camera=None):
     """rows: (sample, label, x, y, z, score[, length, width, height, yaw])."""
     n = len(rows)
     get = lambda i, default: np.array([r[i] if len(r) > i else default for r in rows], dtype=float)  # noqa: E731
-    cols = {"sample_token": np.array([r[0] for r in rows], dtype=object),
-            "label": np.array([r[1] for r in rows], dtype=object),
-            "x": get(2, 0), "y": get(3, 0), "z": get(4, 0), "score": get(5, 0.5),
-            "length": get(6, 1.0), "width": get(7, 1.0), "height": get(8, 1.0), "yaw": get(9, 0.0),
-            "vx": np.zeros(n), "vy": np.zeros(n), "keep_me": np.arange(n)}
+    cols = {
+        "sample_token": np.array([r[0] for r in rows], dtype=object),
+        "label": np.array([r[1] for r in rows], dtype=object),
+        "x": get(2, 0),
+        "y": get(3, 0),
+        "z": get(4, 0),
+        "score": get(5, 0.5),
+        "length": get(6, 1.0),
+        "width": get(7, 1.0),
+        "height": get(8, 1.0),
+        "yaw": get(9, 0.0),
+        "vx": np.zeros(n),
+        "vy": np.zeros(n),
+        "keep_me": np.arange(n),
+    }
     if camera is not None:
         cols["camera"] = np.array([camera] * n, dtype=object)
     return table_from_columns(cols, TableKind.BOXES3D, frame=frame, taxonomy="nuscenes-lt3d")
 
 
-row_strategy = st.tuples(st.sampled_from(["s0", "s1", "s2"]), st.sampled_from(CLASSES),
-                         st.floats(-20, 20), st.floats(-20, 20), st.floats(-2, 2), st.floats(0, 1, width=32))
+row_strategy = st.tuples(
+    st.sampled_from(["s0", "s1", "s2"]),
+    st.sampled_from(CLASSES),
+    st.floats(-20, 20),
+    st.floats(-20, 20),
+    st.floats(-2, 2),
+    st.floats(0, 1, width=32),
+)
 
 
 def brute_force_keep(lidar_rows, rgb_rows, radius, classes=None, agnostic=False, use_3d=False, min_score=0.0):
@@ -50,8 +67,15 @@ def brute_force_keep(lidar_rows, rgb_rows, radius, classes=None, agnostic=False,
     return np.array(keep, dtype=bool)
 
 
-@given(st.lists(row_strategy, max_size=25), st.lists(row_strategy, max_size=25), st.floats(0, 30),
-       st.booleans(), st.booleans(), st.sampled_from([None, ("child", "stroller")]), st.floats(0, 0.5, width=32))
+@given(
+    st.lists(row_strategy, max_size=25),
+    st.lists(row_strategy, max_size=25),
+    st.floats(0, 30),
+    st.booleans(),
+    st.booleans(),
+    st.sampled_from([None, ("child", "stroller")]),
+    st.floats(0, 0.5, width=32),
+)
 def test_filter_equals_brute_force(lidar_rows, rgb_rows, radius, agnostic, ego, classes, min_score):
     frame = Frame.EGO if ego else Frame.GLOBAL
     lidar, rgb = boxes3d(lidar_rows, frame), boxes3d(rgb_rows, frame)
@@ -63,8 +87,11 @@ def test_filter_equals_brute_force(lidar_rows, rgb_rows, radius, agnostic, ego, 
     assert result.summaries[0].totals().get("kept", 0) == expected.sum()
 
 
-@given(st.lists(row_strategy, min_size=1, max_size=25), st.lists(row_strategy, max_size=25),
-       st.lists(st.floats(0, 40), min_size=2, max_size=5))
+@given(
+    st.lists(row_strategy, min_size=1, max_size=25),
+    st.lists(row_strategy, max_size=25),
+    st.lists(st.floats(0, 40), min_size=2, max_size=5),
+)
 def test_filter_is_monotone_in_radius_and_inf_keeps_classes_with_rgb(lidar_rows, rgb_rows, radii):
     lidar, rgb = boxes3d(lidar_rows), boxes3d(rgb_rows)
     kept = [set(Filter(radius_m=r)(lidar, Evidence(rgb=rgb)).table.col("keep_me")) for r in sorted(radii)]
@@ -99,8 +126,9 @@ def test_filter_radius_is_strict():
     rgb = boxes3d([("s0", "child", 3, 0, 0, 0.9), ("s1", "child", 0, 4, 0, 0.9)])  # 3 m and 4 m, exact in float
     assert list(Filter(radius_m=3.0)(lidar, Evidence(rgb=rgb)).table.col("sample_token")) == []
     assert list(Filter(radius_m=np.nextafter(3.0, 4.0))(lidar, Evidence(rgb=rgb)).table.col("sample_token")) == ["s0"]
-    assert list(Filter(radius_m=4.0, radius_per_class_m={"child": 4.0})(lidar, Evidence(rgb=rgb)).table
-                .col("sample_token")) == ["s0"]
+    assert list(
+        Filter(radius_m=4.0, radius_per_class_m={"child": 4.0})(lidar, Evidence(rgb=rgb)).table.col("sample_token")
+    ) == ["s0"]
 
 
 def test_filter_needs_rgb_evidence_and_keeps_inputs_untouched():
@@ -114,6 +142,7 @@ def test_filter_needs_rgb_evidence_and_keeps_inputs_untouched():
 
 # --- rescore -----------------------------------------------------------------------------------
 
+
 def camera_rig(cams):
     """cams: (sample, camera, yaw of the optical axis about +z). Cameras at the origin, 1 m up."""
     rows = []
@@ -124,25 +153,50 @@ def camera_rig(cams):
         down = np.array([0.0, 0.0, -1.0])
         rot = np.stack([right, down, fwd], axis=1)
         from lt3d.geometry import matrix_to_quat
+
         q = matrix_to_quat(rot[None])[0]
-        rows.append({"sample_token": sample, "camera": cam, "width": 1600, "height": 900, "fx": 500.0, "fy": 500.0,
-                     "cx": 800.0, "cy": 450.0, "tx": 0.0, "ty": 0.0, "tz": 1.0, "qw": q[0], "qx": q[1], "qy": q[2],
-                     "qz": q[3]})
+        rows.append(
+            {
+                "sample_token": sample,
+                "camera": cam,
+                "width": 1600,
+                "height": 900,
+                "fx": 500.0,
+                "fy": 500.0,
+                "cx": 800.0,
+                "cy": 450.0,
+                "tx": 0.0,
+                "ty": 0.0,
+                "tz": 1.0,
+                "qw": q[0],
+                "qx": q[1],
+                "qy": q[2],
+                "qz": q[3],
+            }
+        )
     cols = {k: [r[k] for r in rows] for k in rows[0]}
     return table_from_columns(cols, TableKind.CAMERAS)
 
 
 def boxes2d(rows):
-    cols = {"sample_token": [r[0] for r in rows], "camera": [r[1] for r in rows], "label": [r[2] for r in rows],
-            "score": [0.9] * len(rows), "x1": [r[3] for r in rows], "y1": [r[4] for r in rows],
-            "x2": [r[5] for r in rows], "y2": [r[6] for r in rows]}
+    cols = {
+        "sample_token": [r[0] for r in rows],
+        "camera": [r[1] for r in rows],
+        "label": [r[2] for r in rows],
+        "score": [0.9] * len(rows),
+        "x1": [r[3] for r in rows],
+        "y1": [r[4] for r in rows],
+        "x2": [r[5] for r in rows],
+        "y2": [r[6] for r in rows],
+    }
     return table_from_columns(cols, TableKind.BOXES2D, taxonomy="nuscenes-lt3d")
 
 
 def opencv_projection(rows, cam_yaw):
     """Image boxes of ``boxes3d`` rows (yaw 0, wholly in front of the camera) in a ``camera_rig``
     camera, by ``cv2.projectPoints`` on corners built here: an oracle independent of lt3d's
-    projection. Returns (boxes (N, 4) clipped to 1600 x 900, visible (N,))."""
+    projection. Returns (boxes (N, 4) clipped to 1600 x 900, visible (N,)).
+    """
     import cv2
 
     fwd = np.array([np.cos(cam_yaw), np.sin(cam_yaw), 0.0])
@@ -156,8 +210,14 @@ def opencv_projection(rows, cam_yaw):
     for r in rows:
         x, y, z = r[2:5]
         length, width, height = (list(r[6:9]) + [1.0, 1.0, 1.0])[:3]
-        corners = np.array([[x + sx * length / 2, y + sy * width / 2, z + sz * height / 2]
-                            for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        corners = np.array(
+            [
+                [x + sx * length / 2, y + sy * width / 2, z + sz * height / 2]
+                for sx in (-1, 1)
+                for sy in (-1, 1)
+                for sz in (-1, 1)
+            ]
+        )
         depth = (corners - [0.0, 0.0, 1.0]) @ fwd
         if (depth <= 0).any():
             boxes.append([np.nan] * 4)
@@ -175,16 +235,24 @@ def opencv_projection(rows, cam_yaw):
 def test_rescore_branches_match_unmatched_invisible_and_two_cameras():
     cams = camera_rig([("s0", "CAM_FRONT", 0.0), ("s0", "CAM_LEFT", np.pi / 2)])
     # Box 0 ahead (10 m), box 1 ahead too, box 2 behind (invisible), box 3 at 45 deg (seen by both).
-    rows = [("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 10, 3, 1, 0.6), ("s0", "child", -10, 0, 1, 0.4),
-            ("s0", "stroller", 8, 8, 1, 0.5)]
+    rows = [
+        ("s0", "child", 10, 0, 1, 0.8),
+        ("s0", "child", 10, 3, 1, 0.6),
+        ("s0", "child", -10, 0, 1, 0.4),
+        ("s0", "stroller", 8, 8, 1, 0.5),
+    ]
     lidar = boxes3d(rows)
     proj, vis = opencv_projection(rows, 0.0)
     assert vis.tolist() == [True, True, False, True]
     left_proj, left_vis = opencv_projection(rows, np.pi / 2)
     assert left_vis[3]
-    dets = boxes2d([("s0", "CAM_FRONT", "child", *proj[0]),  # exact match for box 0
-                    ("s0", "CAM_FRONT", "adult", *proj[1]),  # right place, wrong class for box 1
-                    ("s0", "CAM_LEFT", "stroller", *left_proj[3])])  # box 3 matched in the second camera
+    dets = boxes2d(
+        [
+            ("s0", "CAM_FRONT", "child", *proj[0]),  # exact match for box 0
+            ("s0", "CAM_FRONT", "adult", *proj[1]),  # right place, wrong class for box 1
+            ("s0", "CAM_LEFT", "stroller", *left_proj[3]),
+        ]
+    )  # box 3 matched in the second camera
     result = Rescore()(lidar, Evidence(boxes2d=dets, cameras=cams))
     np.testing.assert_allclose(result.table.col("score"), [0.8 * 1.25, 0.6 * 0.75, 0.4, 0.5 * 1.25], rtol=1e-6)
     counts = result.summaries[0].totals()
@@ -226,7 +294,8 @@ def test_rescore_with_camera_tagged_3d_evidence_and_missing_evidence():
 def opencv_centre_camera(rows, cams):
     """Oracle for merged-camera evidence: the camera (of ``camera_rig`` cams) whose image the box
     centre projects into (``cv2.projectPoints``), nearest to the image centre in half-sizes; None
-    if none sees it."""
+    if none sees it.
+    """
     import cv2
 
     k = np.array([[500.0, 0, 800.0], [0, 500.0, 450.0], [0, 0, 1]])
@@ -253,14 +322,17 @@ def opencv_centre_camera(rows, cams):
 def test_rescore_with_3d_evidence_merged_across_cameras():
     """FCOS3D results as a nuScenes JSON holds them have no camera column: each box is given the
     camera that sees its centre (nearest the image centre where two do), then rescoring is the same
-    as with that camera named."""
+    as with that camera named.
+    """
     spec = [("s0", "CAM_FRONT", 0.0), ("s0", "CAM_FRONT_LEFT", np.deg2rad(55.0))]
     cams = camera_rig(spec)
-    rgb_rows = [("s0", "child", 10.2, 0.1, 1, 0.7),   # front only
-                ("s0", "child", 6.0, 5.0, 1, 0.6),    # both see it; nearer the left image's centre
-                ("s0", "adult", 8.0, 2.0, 1, 0.5),    # both see it; nearer the front image's centre
-                ("s0", "adult", 1.0, 9.0, 1, 0.4),    # left only
-                ("s0", "car", -10.0, 0.0, 1, 0.9)]    # behind both: no camera
+    rgb_rows = [
+        ("s0", "child", 10.2, 0.1, 1, 0.7),  # front only
+        ("s0", "child", 6.0, 5.0, 1, 0.6),  # both see it; nearer the left image's centre
+        ("s0", "adult", 8.0, 2.0, 1, 0.5),  # both see it; nearer the front image's centre
+        ("s0", "adult", 1.0, 9.0, 1, 0.4),  # left only
+        ("s0", "car", -10.0, 0.0, 1, 0.9),
+    ]  # behind both: no camera
     truth = opencv_centre_camera(rgb_rows, spec)
     assert truth == ["CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_LEFT", None]
     from lt3d.cameras.rig import CameraRig, camera_boxes_to_2d
@@ -270,8 +342,15 @@ def test_rescore_with_3d_evidence_merged_across_cameras():
     assert projected.data.column("camera").to_pylist() == [c for c in truth if c is not None]
     tagged = boxes3d([r for r, c in zip(rgb_rows, truth) if c is not None])
     tagged = tagged.with_column("camera", np.array([c for c in truth if c is not None], dtype=object))
-    lidar = boxes3d([("s0", "child", 10, 0, 1, 0.8), ("s0", "child", 6, 5.2, 1, 0.8), ("s0", "adult", 8, 2, 1, 0.8),
-                     ("s0", "adult", 1, 9, 1, 0.8), ("s0", "car", 30, -3, 1, 0.8)])
+    lidar = boxes3d(
+        [
+            ("s0", "child", 10, 0, 1, 0.8),
+            ("s0", "child", 6, 5.2, 1, 0.8),
+            ("s0", "adult", 8, 2, 1, 0.8),
+            ("s0", "adult", 1, 9, 1, 0.8),
+            ("s0", "car", 30, -3, 1, 0.8),
+        ]
+    )
     by_merged = Rescore()(lidar, Evidence(rgb=merged, cameras=cams)).table.col("score")
     by_tagged = Rescore()(lidar, Evidence(rgb=tagged, cameras=cams)).table.col("score")
     np.testing.assert_array_equal(by_merged, by_tagged)
@@ -294,9 +373,9 @@ def test_pipeline_composes_and_records_provenance():
 
 def test_projection_matches_real_nuscenes_2d_boxes(nusc_infos):
     """Our projection of the 69-box keyframe against the stored per-camera 2D boxes (mmdet3d)."""
-    from lt3d.data.mmdet3d_infos import read_infos
-    from lt3d.cameras.rig import CameraRig, box_arrays
     from lt3d.cameras.projection import BOX_EDGES, project_in_cameras_kernel
+    from lt3d.cameras.rig import CameraRig, box_arrays
+    from lt3d.data.mmdet3d_infos import read_infos
 
     tables = read_infos(nusc_infos)
     info = json.loads(nusc_infos.read_text())["data_list"][0]
@@ -305,8 +384,9 @@ def test_projection_matches_real_nuscenes_2d_boxes(nusc_infos):
     errors = []
     for cam, instances in info["cam_instances"].items():
         k = rig.keys.index(f"{info['token']}|{cam}")
-        boxes, _ = project_in_cameras_kernel(center, lwh, quat, np.full(len(center), k), rig.rot, rig.trans, rig.intr,
-                                             rig.wh, 0.1, BOX_EDGES)
+        boxes, _ = project_in_cameras_kernel(
+            center, lwh, quat, np.full(len(center), k), rig.rot, rig.trans, rig.intr, rig.wh, 0.1, BOX_EDGES
+        )
         cam_xyz = (center - rig.trans[k]) @ rig.rot[k]
         uv = rig.intr[k, :2] * cam_xyz[:, :2] / cam_xyz[:, 2:] + rig.intr[k, 2:]
         for inst in instances:
@@ -340,7 +420,8 @@ def test_rescore_and_late_fusion_refuse_a_frame_mismatch():
 def _visible_by_clipped_projection(corners_cam, fx, fy, cx, cy, width, height, near_m):
     """Oracle written here: a box's camera-frame corners (8, 3) -> whether any of it shows in the
     image, clipping its 12 edges (pairs of corners that differ in one coordinate sign) against the
-    near plane and projecting what is in front."""
+    near plane and projecting what is in front.
+    """
     points = [c for c in corners_cam if c[2] >= near_m]
     for a in range(8):
         for b in range(a + 1, 8):
@@ -362,7 +443,8 @@ def _visible_by_clipped_projection(corners_cam, fx, fy, cx, cy, width, height, n
 def test_the_bounding_sphere_cull_only_drops_boxes_that_show_nowhere():
     """Rescore and late fusion skip a (box, camera) pair when the box's bounding sphere is wholly
     behind the near plane or beyond an image side; every pair skipped must be invisible by a full
-    clipped projection, and the random pairs must exercise both outcomes."""
+    clipped projection, and the random pairs must exercise both outcomes.
+    """
     from scipy.spatial.transform import Rotation
 
     from lt3d.cameras.projection import _outside_view
@@ -392,7 +474,8 @@ def test_the_bounding_sphere_cull_only_drops_boxes_that_show_nowhere():
 def test_threaded_row_ranges_equal_one_call(monkeypatch):
     """Rescore, late fusion's projection, the 2D GT and the evaluator's nearest-other-class search
     split their rows into ranges run in threads on large tables; forced onto a small case (ranges
-    of a few rows, 3 threads), each must give exactly what one call gives."""
+    of a few rows, 3 threads), each must give exactly what one call gives.
+    """
     import dataclasses
 
     import lt3d.parallel
@@ -411,9 +494,12 @@ def test_threaded_row_ranges_equal_one_call(monkeypatch):
 
     def outputs():
         matches = LateFusion.from_preset("lt3d-lf").match(lidar, evidence)
-        return (Rescore().match_status(lidar, evidence), *dataclasses.astuple(matches),
-                project_gt_2d(world.gt, world.cameras).data,
-                nearest_other_class(inputs.pred, inputs.gt, len(inputs.sample_tokens), cfg.taxonomy.lca_matrix, False))
+        return (
+            Rescore().match_status(lidar, evidence),
+            *dataclasses.astuple(matches),
+            project_gt_2d(world.gt, world.cameras).data,
+            nearest_other_class(inputs.pred, inputs.gt, len(inputs.sample_tokens), cfg.taxonomy.lca_matrix, False),
+        )
 
     one_call = outputs()
     calls = []

@@ -1,5 +1,6 @@
 """The GPU path's code, exercised on CPU (#31 §4): mixed precision (bf16 autocast here, fp16 +
-GradScaler on CUDA) and the device-agnostic 2D NMS. scripts/gpu_check.sh runs the CUDA side."""
+GradScaler on CUDA) and the device-agnostic 2D NMS. scripts/gpu_check.sh runs the CUDA side.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from conftest import FAST
 
 

@@ -1,5 +1,6 @@
 """Hardening II (#29) for the fusion stages and late-fusion calibration: evidence of other samples
-and hand-edited calibrations are refused in one line instead of giving silently wrong scores."""
+and hand-edited calibrations are refused in one line instead of giving silently wrong scores.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ from lt3d.tables.provenance import samples_digest
 @pytest.fixture(scope="module")
 def halves():
     """Two splits of a simulated world; every table declares its split's samples, as the tables
-    detect and gt write do."""
+    detect and gt write do.
+    """
     from dataclasses import replace
 
     from test_latefusion import split_world
@@ -60,11 +62,17 @@ def _calibration_file(tmp_path, edit):
     return path
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda s: s["classes"]["car"].update(platt_3d=[1.0, float("nan")]), "class car: platt_3d must be two finite numbers"),
-    (lambda s: s["classes"]["car"].update(platt_2d=[1.0]), "class car: platt_2d must be two finite numbers"),
-    (lambda s: s.update(samples=[], samples_sha256=""), "a 'coordinate' calibration that records no samples"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda s: s["classes"]["car"].update(platt_3d=[1.0, float("nan")]),
+            "class car: platt_3d must be two finite numbers",
+        ),
+        (lambda s: s["classes"]["car"].update(platt_2d=[1.0]), "class car: platt_2d must be two finite numbers"),
+        (lambda s: s.update(samples=[], samples_sha256=""), "a 'coordinate' calibration that records no samples"),
+    ],
+)
 def test_hand_edited_calibrations_fail_closed(tmp_path, edit, message):
     path = _calibration_file(tmp_path, edit)
     with pytest.raises(LT3DError, match=message):
@@ -74,15 +82,27 @@ def test_hand_edited_calibrations_fail_closed(tmp_path, edit, message):
 def test_score_thresholds_out_of_range_are_refused(run_cli, tmp_path):
     with pytest.raises(LT3DError, match=r"invalid min_2d_score=2.0 .*score thresholds in \[0, 1\)"):
         LateFusion.from_preset("lt3d-lf", min_2d_score=2.0)
-    code, _, err = run_cli("latefuse", "--lidar", tmp_path / "x.parquet", "--boxes2d", tmp_path / "b.parquet",
-                           "--cameras", tmp_path / "c.parquet", "--preset", "lt3d-lf", "--min-2d-score", 2)
+    code, _, err = run_cli(
+        "latefuse",
+        "--lidar",
+        tmp_path / "x.parquet",
+        "--boxes2d",
+        tmp_path / "b.parquet",
+        "--cameras",
+        tmp_path / "c.parquet",
+        "--preset",
+        "lt3d-lf",
+        "--min-2d-score",
+        2,
+    )
     assert code == 1 and "invalid min_2d_score=2.0" in err and len(err.strip().splitlines()) == 1
 
 
 def test_camera_frames_are_declared_and_checked_by_geometry_when_not(halves):
     """The cameras table carried no frame, so ego-frame boxes rescored with camera-to-global poses
     were all down-weighted, exit 0. Cameras now declare their frame; a table that declares none
-    is checked by where the boxes lie."""
+    is checked by where the boxes lie.
+    """
     from dataclasses import replace
 
     import numpy as np

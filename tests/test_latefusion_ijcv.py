@@ -1,20 +1,19 @@
 """The ``lt3d-lf-ijcv`` preset (the IJCV late-fusion release's final rule) against an independent
 re-implementation of the release (``ijcv_reference``: its projection, its solver ``lap.lapjv``, its
 loops), on generated worlds perturbed to exercise every branch; each branch by hand; the preset's
-numbers against the release's configs as the reference module copies them; calibration on val."""
+numbers against the release's configs as the reference module copies them; calibration on val.
+"""
 
 import json
 
+import ijcv_reference as ref
 import numpy as np
 import pytest
+from test_fusion import boxes2d, boxes3d, camera_rig, opencv_projection
 
-import ijcv_reference as ref
 from lt3d.errors import LT3DError
 from lt3d.fusion import Evidence
 from lt3d.fusion.latefusion import LateFusion
-from lt3d.tables.schema import TableKind
-from lt3d.tables.table import table_from_columns
-from test_fusion import boxes2d, boxes3d, camera_rig, opencv_projection
 
 pytest.importorskip("lap", reason="the release's solver (lap) is a dev dependency: pip install -e .[dev]")
 
@@ -28,7 +27,8 @@ def perturbed_world(seed: int, n_samples: int = 24):
     """A simulated world whose 2D boxes and LiDAR scores are perturbed so that every branch of the
     rule occurs: 2D children over LiDAR adults, shrunken 2D boxes (IoA-only matches), enlarged ones
     (centre-inside-only matches), rare-class LiDAR scores in the rescue band, and samples missing
-    their back cameras (boxes no camera sees)."""
+    their back cameras (boxes no camera sees).
+    """
     from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_world
 
     rng = np.random.default_rng(seed)
@@ -59,17 +59,37 @@ def perturbed_world(seed: int, n_samples: int = 24):
     cams = world.cameras
     samples = np.array(lidar.sample_list(), dtype=object)
     no_back = set(samples[rng.random(len(samples)) < 0.25])
-    drop = np.isin(cams.col("sample_token").astype(str), sorted(no_back)) & \
-        np.char.startswith(cams.col("camera").astype(str), "CAM_BACK")
+    drop = np.isin(cams.col("sample_token").astype(str), sorted(no_back)) & np.char.startswith(
+        cams.col("camera").astype(str), "CAM_BACK"
+    )
     cams = cams.filter(~drop)
-    b2 = b2.filter(~(np.isin(b2.col("sample_token").astype(str), sorted(no_back))
-                     & np.char.startswith(b2.col("camera").astype(str), "CAM_BACK")))
+    b2 = b2.filter(
+        ~(
+            np.isin(b2.col("sample_token").astype(str), sorted(no_back))
+            & np.char.startswith(b2.col("camera").astype(str), "CAM_BACK")
+        )
+    )
     return lidar, b2, cams
 
 
 BOX_COLUMNS = ("sample_token", "label", "score", "x", "y", "z", "length", "width", "height", "yaw")
-CAM_COLUMNS = ("sample_token", "camera", "width", "height", "fx", "fy", "cx", "cy", "tx", "ty", "tz",
-               "qw", "qx", "qy", "qz")
+CAM_COLUMNS = (
+    "sample_token",
+    "camera",
+    "width",
+    "height",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "tx",
+    "ty",
+    "tz",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+)
 DET_COLUMNS = ("sample_token", "camera", "label", "score", "x1", "y1", "x2", "y2")
 
 
@@ -122,6 +142,7 @@ def test_scores_stay_finite_and_non_negative():
 
 # --- each branch by hand ---------------------------------------------------------------------
 
+
 def hand_scene():
     """CAM_FRONT (yaw 0) and CAM_FRONT_LEFT (yaw 60 deg) at the origin. LiDAR rows:
     0 car 0.5 ahead, 2D car 0.8 on it (fused by the Bayesian rule);
@@ -137,13 +158,23 @@ def hand_scene():
     9 truck 0.5 behind: unseen, unchanged;
     10 car 0.6 at 30 deg, in both cameras: 2D car 0.3 in front, 0.9 in front-left (higher wins);
     11 emergency_vehicle 0.041, 2D emergency_vehicle 0.99: the rule's denominator < 0 -> 0.0;
-    12 adult 0.5 ahead, 2D car on it (incompatible: not matched, down-weighted)."""
-    rows = [("s0", "car", 20, 0, 1, 0.5, 4, 2, 1.5), ("s0", "adult", 12, 4, 1, 0.6, 0.6, 0.6, 1.7),
-            ("s0", "child", 12, -4, 1, 0.4, 0.5, 0.5, 1.2), ("s0", "stroller", 14, 7, 1, 0.3),
-            ("s0", "debris", 10, 1.5, 1, 0.06), ("s0", "debris", 16, -7, 1, 0.10),
-            ("s0", "car", 25, 5, 1, 0.07), ("s0", "motorcycle", 25, -5, 1, 0.09), ("s0", "truck", 30, 8, 1, 0.5),
-            ("s0", "truck", -20, 0, 1, 0.5), ("s0", "car", 17, 10, 1, 0.6), ("s0", "emergency_vehicle", 22, -9, 1, 0.041),
-            ("s0", "adult", 9, -2, 1, 0.5, 0.6, 0.6, 1.7)]
+    12 adult 0.5 ahead, 2D car on it (incompatible: not matched, down-weighted).
+    """
+    rows = [
+        ("s0", "car", 20, 0, 1, 0.5, 4, 2, 1.5),
+        ("s0", "adult", 12, 4, 1, 0.6, 0.6, 0.6, 1.7),
+        ("s0", "child", 12, -4, 1, 0.4, 0.5, 0.5, 1.2),
+        ("s0", "stroller", 14, 7, 1, 0.3),
+        ("s0", "debris", 10, 1.5, 1, 0.06),
+        ("s0", "debris", 16, -7, 1, 0.10),
+        ("s0", "car", 25, 5, 1, 0.07),
+        ("s0", "motorcycle", 25, -5, 1, 0.09),
+        ("s0", "truck", 30, 8, 1, 0.5),
+        ("s0", "truck", -20, 0, 1, 0.5),
+        ("s0", "car", 17, 10, 1, 0.6),
+        ("s0", "emergency_vehicle", 22, -9, 1, 0.041),
+        ("s0", "adult", 9, -2, 1, 0.5, 0.6, 0.6, 1.7),
+    ]
     front, _ = opencv_projection(rows, 0.0)
     left, _ = opencv_projection(rows, np.pi / 3)
 
@@ -151,12 +182,18 @@ def hand_scene():
         cx, cy, hw, hh = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2, (b[2] - b[0]) / 2 * k, (b[3] - b[1]) / 2 * k
         return cx - hw, cy - hh, cx + hw, cy + hh
 
-    dets = [("s0", "CAM_FRONT", "car", *front[0], 0.8), ("s0", "CAM_FRONT", "child", *front[1], 0.7),
-            ("s0", "CAM_FRONT", "child", *scaled(front[2], 0.3), 0.8),
-            ("s0", "CAM_FRONT", "stroller", *scaled(front[3], 3.0), 0.5),
-            ("s0", "CAM_FRONT", "debris", *front[5], 0.9), ("s0", "CAM_FRONT", "car", *front[10], 0.3),
-            ("s0", "CAM_FRONT_LEFT", "car", *left[10], 0.9), ("s0", "CAM_FRONT", "emergency_vehicle", *front[11], 0.99),
-            ("s0", "CAM_FRONT", "car", *front[12], 0.9), ("s0", "CAM_FRONT", "car", 0, 0, 30, 30, 0.14)]
+    dets = [
+        ("s0", "CAM_FRONT", "car", *front[0], 0.8),
+        ("s0", "CAM_FRONT", "child", *front[1], 0.7),
+        ("s0", "CAM_FRONT", "child", *scaled(front[2], 0.3), 0.8),
+        ("s0", "CAM_FRONT", "stroller", *scaled(front[3], 3.0), 0.5),
+        ("s0", "CAM_FRONT", "debris", *front[5], 0.9),
+        ("s0", "CAM_FRONT", "car", *front[10], 0.3),
+        ("s0", "CAM_FRONT_LEFT", "car", *left[10], 0.9),
+        ("s0", "CAM_FRONT", "emergency_vehicle", *front[11], 0.99),
+        ("s0", "CAM_FRONT", "car", *front[12], 0.9),
+        ("s0", "CAM_FRONT", "car", 0, 0, 30, 30, 0.14),
+    ]
     table2d = boxes2d([d[:7] for d in dets]).with_column("score", np.array([d[7] for d in dets]))
     cams = camera_rig([("s0", "CAM_FRONT", 0.0), ("s0", "CAM_FRONT_LEFT", np.pi / 3)])
     return boxes3d(rows), Evidence(boxes2d=table2d, cameras=cams), front, left
@@ -175,10 +212,19 @@ def test_every_branch_by_hand():
     out = result.table
     got = {int(k): (lab, float(s)) for k, lab, s in zip(out.col("keep_me"), out.col("label"), out.col("score"))}
     assert sorted(got) == [0, 1, 2, 3, 4, 5, 8, 9, 10, 11, 12]  # 6 and 7 dropped
-    expected = {0: ("car", bayes(0.17, 0.8, 0.5)), 1: ("child", 0.7), 2: ("child", bayes(1.512, 0.8, 0.4)),
-                3: ("stroller", bayes(1.35, 0.5, 0.3)), 4: ("debris", 0.0), 5: ("debris", bayes(0.52416, 0.9, 0.10)),
-                8: ("truck", 0.5 * 0.2), 9: ("truck", 0.5), 10: ("car", bayes(0.17, 0.9, 0.6)),
-                11: ("emergency_vehicle", 0.0), 12: ("adult", 0.5 * 0.2)}
+    expected = {
+        0: ("car", bayes(0.17, 0.8, 0.5)),
+        1: ("child", 0.7),
+        2: ("child", bayes(1.512, 0.8, 0.4)),
+        3: ("stroller", bayes(1.35, 0.5, 0.3)),
+        4: ("debris", 0.0),
+        5: ("debris", bayes(0.52416, 0.9, 0.10)),
+        8: ("truck", 0.5 * 0.2),
+        9: ("truck", 0.5),
+        10: ("car", bayes(0.17, 0.9, 0.6)),
+        11: ("emergency_vehicle", 0.0),
+        12: ("adult", 0.5 * 0.2),
+    }
     for row, (lab, s) in expected.items():
         assert got[row][0] == lab and got[row][1] == pytest.approx(s, rel=1e-6, abs=1e-7), (row, got[row], s)
     # Row 2's fused score exceeds 1 and is finite; row 11's denominator is negative (a = 1.655, b = 0.041).
@@ -186,11 +232,20 @@ def test_every_branch_by_hand():
     camera = dict(zip(out.col("keep_me"), out.col("fusion_matched_camera")))
     assert camera[10] == "CAM_FRONT_LEFT" and camera[0] == "CAM_FRONT" and camera[8] is None
     totals = result.summaries[0].totals()
-    assert totals == {"fused": 5, "relabelled": 1, "matched_unchanged": 0, "down_weighted": 2, "unseen": 1,
-                      "rule_overflow": 1, "rescue_unmatched": 1, "dropped": 2}
+    assert totals == {
+        "fused": 5,
+        "relabelled": 1,
+        "matched_unchanged": 0,
+        "down_weighted": 2,
+        "unseen": 1,
+        "rule_overflow": 1,
+        "rescue_unmatched": 1,
+        "dropped": 2,
+    }
     # The reference agrees on every row of the hand-built scene too.
-    expected_ref = ref.fuse_tables(rows_of(lidar, BOX_COLUMNS), rows_of(evidence.cameras, CAM_COLUMNS),
-                                   rows_of(evidence.boxes2d, DET_COLUMNS))
+    expected_ref = ref.fuse_tables(
+        rows_of(lidar, BOX_COLUMNS), rows_of(evidence.cameras, CAM_COLUMNS), rows_of(evidence.boxes2d, DET_COLUMNS)
+    )
     for row, e in enumerate(expected_ref):
         if e["branch"] == "rule_overflow":  # the release writes a negative score; the preset 0.0
             assert row == 11 and e["score"] < 0 and got[row] == ("emergency_vehicle", 0.0)
@@ -206,12 +261,20 @@ def test_preset_numbers_are_the_release_configs():
     assert {k: v.c for k, v in cal.classes.items()} == ref.COEFF and {v.p for v in cal.classes.values()} == {ref.PRIOR}
     assert stage.min_lidar_score_per_class == ref.THRESH_3D and stage.min_lidar_score == ref.DEFAULT_3D_THRESH
     assert set(stage.rescue_classes) == ref.RESCUE and stage.rescue_min_score == ref.RESCUE_THRESH
-    assert (stage.min_2d_score, stage.unmatched_factor, stage.relaxed_iou, stage.min_ioa_2d,
-            stage.centre_inside_score) == (ref.SCORE_2D_THRESH, ref.UNMATCHED, ref.RELAXED_IOU, ref.IOA_DET,
-                                           ref.CENTRE_SCORE)
+    assert (
+        stage.min_2d_score,
+        stage.unmatched_factor,
+        stage.relaxed_iou,
+        stage.min_ioa_2d,
+        stage.centre_inside_score,
+    ) == (ref.SCORE_2D_THRESH, ref.UNMATCHED, ref.RELAXED_IOU, ref.IOA_DET, ref.CENTRE_SCORE)
     assert list(stage.camera_order) == ref.VIEWS and stage.compatible_labels == (("adult", "child"),)
-    assert (stage.match_mode, stage.relabel, stage.clip_probabilities, stage.rescue_unmatched_factor) == \
-        ("class_relaxed", "always", False, 0.0)
+    assert (stage.match_mode, stage.relabel, stage.clip_probabilities, stage.rescue_unmatched_factor) == (
+        "class_relaxed",
+        "always",
+        False,
+        0.0,
+    )
 
 
 def test_options_are_fields_that_ablate():
@@ -248,8 +311,14 @@ def test_cli_preset_and_stage_spec(tmp_path, run_cli):
     lidar, evidence, _, _ = hand_scene()
     for name, table in (("lidar", lidar), ("b2", evidence.boxes2d), ("cams", evidence.cameras)):
         write_parquet(table, tmp_path / f"{name}.parquet")
-    args = ("--lidar", tmp_path / "lidar.parquet", "--boxes2d", tmp_path / "b2.parquet", "--cameras",
-            tmp_path / "cams.parquet")
+    args = (
+        "--lidar",
+        tmp_path / "lidar.parquet",
+        "--boxes2d",
+        tmp_path / "b2.parquet",
+        "--cameras",
+        tmp_path / "cams.parquet",
+    )
     code, out, err = run_cli("latefuse", *args, "--preset", "lt3d-lf-ijcv", "-o", tmp_path / "out.parquet")
     assert code == 0, err
     assert "rule_overflow" in out and "rescue_unmatched" in out and "tuned on real nuScenes val" in err
@@ -259,59 +328,92 @@ def test_cli_preset_and_stage_spec(tmp_path, run_cli):
     assert code == 0, err
     assert pq.read_table(tmp_path / "run.parquet").column("score").to_pylist() == fused.column("score").to_pylist()
     # Ablations from the stage spec: no rescue, no adult -> child.
-    code, _, err = run_cli("run", *args, "--stage", "latefusion:preset=lt3d-lf-ijcv,rescue=,compatible=",
-                           "-o", tmp_path / "ablated.parquet")
+    code, _, err = run_cli(
+        "run",
+        *args,
+        "--stage",
+        "latefusion:preset=lt3d-lf-ijcv,rescue=,compatible=",
+        "-o",
+        tmp_path / "ablated.parquet",
+    )
     assert code == 0, err
     ablated = pq.read_table(tmp_path / "ablated.parquet").to_pylist()
     kept = {r["keep_me"]: r for r in ablated}
     assert 4 not in kept and 5 not in kept and kept[1]["label"] == "adult"
     toml = tmp_path / "ijcv.toml"
-    toml.write_text('[[stage]]\ntype = "latefusion"\npreset = "lt3d-lf-ijcv"\ncompatible_labels = [["adult", "child"]]\n'
-                    'min_lidar_score_per_class = {car = 0.45}\n')
+    toml.write_text(
+        '[[stage]]\ntype = "latefusion"\npreset = "lt3d-lf-ijcv"\ncompatible_labels = [["adult", "child"]]\n'
+        "min_lidar_score_per_class = {car = 0.45}\n"
+    )
     code, _, err = run_cli("run", *args, "--pipeline", toml, "-o", tmp_path / "toml.parquet")
     assert code == 0, err
     rows = {r["keep_me"]: r for r in pq.read_table(tmp_path / "toml.parquet").to_pylist()}
     assert 0 in rows and 10 in rows and 1 in rows and rows[1]["label"] == "child"  # cars 0.5 and 0.6 > 0.45
-    toml.write_text('[[stage]]\ntype = "latefusion"\npreset = "lt3d-lf-ijcv"\nmin_lidar_score_per_class = {car = 0.55}\n')
+    toml.write_text(
+        '[[stage]]\ntype = "latefusion"\npreset = "lt3d-lf-ijcv"\nmin_lidar_score_per_class = {car = 0.55}\n'
+    )
     code, _, err = run_cli("run", *args, "--pipeline", toml, "-o", tmp_path / "toml2.parquet")
     assert code == 0, err
     assert {r["keep_me"] for r in pq.read_table(tmp_path / "toml2.parquet").to_pylist()} & {0, 10} == {10}
     # The same per-class threshold as text in a stage spec (class=score pairs, as radius_per_class).
-    code, _, err = run_cli("run", *args, "--stage", "latefusion:preset=lt3d-lf-ijcv,min_lidar_score_per_class=car=0.55",
-                           "-o", tmp_path / "text.parquet")
+    code, _, err = run_cli(
+        "run",
+        *args,
+        "--stage",
+        "latefusion:preset=lt3d-lf-ijcv,min_lidar_score_per_class=car=0.55",
+        "-o",
+        tmp_path / "text.parquet",
+    )
     assert code == 0, err
-    assert pq.read_table(tmp_path / "text.parquet").column("score").to_pylist() == \
-        pq.read_table(tmp_path / "toml2.parquet").column("score").to_pylist()
-    code, _, err = run_cli("run", *args, "--stage", "latefusion:preset=lt3d-lf-ijcv,compatible=adult",
-                           "-o", tmp_path / "bad.parquet")
+    assert (
+        pq.read_table(tmp_path / "text.parquet").column("score").to_pylist()
+        == pq.read_table(tmp_path / "toml2.parquet").column("score").to_pylist()
+    )
+    code, _, err = run_cli(
+        "run", *args, "--stage", "latefusion:preset=lt3d-lf-ijcv,compatible=adult", "-o", tmp_path / "bad.parquet"
+    )
     assert code != 0 and "compatible_labels are LiDAR>2D label pairs" in err and not (tmp_path / "bad.parquet").exists()
 
 
 @pytest.mark.slow
 def test_calibration_of_the_rule_on_one_split_guards_the_other(tmp_path):
-    """c and the per-class LiDAR thresholds fitted on one split (as the release tuned them on the
+    """C and the per-class LiDAR thresholds fitted on one split (as the release tuned them on the
     split it reports, here a held-out one): each fitted class's AP there is at least its start's; the
-    file keeps the rule and thresholds; fusing that split again is refused; the other is fused."""
+    file keeps the rule and thresholds; fusing that split again is refused; the other is fused.
+    """
+    from test_latefusion import split_world
+
     from lt3d.eval import evaluate
     from lt3d.fusion.calibration import Calibration
     from lt3d.fusion.calibration_fit import fit_coordinate, fit_thresholds
-    from test_latefusion import split_world
 
     _, ((l_a, b_a, c_a, gt_a, f_a, r_a), (l_b, b_b, c_b, _, _, _)) = split_world(60)
     ev_a, ev_b = Evidence(boxes2d=b_a, cameras=c_a), Evidence(boxes2d=b_b, cameras=c_b)
     stage = LateFusion.from_preset("lt3d-lf-ijcv")
     fitted_c = fit_coordinate(stage, l_a, ev_a, gt_a, f_a, r_a)
     moved = []
-    fitted = fit_thresholds(LateFusion.from_preset("lt3d-lf-ijcv", calibration=fitted_c), l_a, ev_a, gt_a, f_a, r_a,
-                            progress=lambda cls, t0, t1: moved.append((cls, t0, t1)))
+    fitted = fit_thresholds(
+        LateFusion.from_preset("lt3d-lf-ijcv", calibration=fitted_c),
+        l_a,
+        ev_a,
+        gt_a,
+        f_a,
+        r_a,
+        progress=lambda cls, t0, t1: moved.append((cls, t0, t1)),
+    )
     assert fitted.rule == "lt3d-lf-ijcv" and fitted.method == "coordinate"
     assert set(fitted.samples) == set(l_a.sample_list()) and moved and any(t0 != t1 for _, t0, t1 in moved)
     assert all(0.01 <= t <= 0.5 for t in fitted.lidar_thresholds.values())
     start = LateFusion.from_preset("lt3d-lf-ijcv", calibration=fitted_c, allow_calibration_overlap=True)
     tuned = LateFusion.from_calibration(fitted, allow_calibration_overlap=True)
     assert tuned.min_lidar_score_per_class == fitted.lidar_thresholds and tuned.match_mode == "class_relaxed"
-    ap = lambda s: evaluate(gt_a, s(l_a, ev_a).table, "nuscenes-lt3d", frames=f_a, bike_racks=r_a,  # noqa: E731
-                            allow_train_overlap=True).summary["mean_dist_aps"]
+
+    def ap(stage):
+        fused = stage(l_a, ev_a).table
+        return evaluate(gt_a, fused, "nuscenes-lt3d", frames=f_a, bike_racks=r_a, allow_train_overlap=True).summary[
+            "mean_dist_aps"
+        ]
+
     ap_start, ap_tuned = ap(start), ap(tuned)
     for cls, t0, t1 in moved:
         if t0 != t1:
@@ -337,16 +439,26 @@ def test_cli_calibrate_the_ijcv_rule_then_fuse(tmp_path, run_cli):
 
     files = write_split_world(tmp_path, split_world(40)[1], ("val", "test"))
     paths = {name: ("--lidar", f["lidar"], "--boxes2d", f["b2d"], "--cameras", f["cams"]) for name, f in files.items()}
-    code, out, err = run_cli("calibrate", *paths["val"], "--gt", tmp_path / "val_gt", "--preset", "lt3d-lf-ijcv",
-                             "-o", tmp_path / "ijcv.json")
+    code, out, err = run_cli(
+        "calibrate",
+        *paths["val"],
+        "--gt",
+        tmp_path / "val_gt",
+        "--preset",
+        "lt3d-lf-ijcv",
+        "-o",
+        tmp_path / "ijcv.json",
+    )
     assert code == 0, err
     assert "c fitted and LiDAR thresholds for" in out and "LiDAR threshold 0.08 ->" in out
     spec = json.loads((tmp_path / "ijcv.json").read_text())
     assert spec["rule"] == "lt3d-lf-ijcv" and spec["lidar_thresholds"] and spec["num_samples"] == 20
-    code, out, err = run_cli("latefuse", *paths["test"], "--calibration", tmp_path / "ijcv.json",
-                             "-o", tmp_path / "fused.parquet")
+    code, out, err = run_cli(
+        "latefuse", *paths["test"], "--calibration", tmp_path / "ijcv.json", "-o", tmp_path / "fused.parquet"
+    )
     assert code == 0, err
     assert "rescue_unmatched" in out  # the IJCV rule came with its calibration
-    code, _, err = run_cli("latefuse", *paths["val"], "--calibration", tmp_path / "ijcv.json",
-                           "-o", tmp_path / "refused.parquet")
+    code, _, err = run_cli(
+        "latefuse", *paths["val"], "--calibration", tmp_path / "ijcv.json", "-o", tmp_path / "refused.parquet"
+    )
     assert code != 0 and "were used to fit the calibration" in err and not (tmp_path / "refused.parquet").exists()

@@ -1,7 +1,8 @@
 """The output rules, command by command (hardening III): a command that writes a file refuses an
 existing one unless --overwrite, never writes over one of its inputs and refuses a folder given as
 a file; a report command refuses a non-empty folder unless --overwrite, and then replaces only
-its own files. Each case is one error line, exit 1, nothing written or lost."""
+its own files. Each case is one error line, exit 1, nothing written or lost.
+"""
 
 from pathlib import Path
 
@@ -10,17 +11,37 @@ from conftest import error_lines
 
 
 def _file_commands(t: Path) -> dict[str, list]:
-    """command -> its arguments before ``-o OUT`` (the small_tables fixture's files)."""
+    """Command -> its arguments before ``-o OUT`` (the small_tables fixture's files)."""
     cams = t / "gt" / "cameras.parquet"
     return {
         "convert": ["convert", t / "lidar.parquet"],
         "filter": ["filter", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--radius", "2"],
         "rescore": ["rescore", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras", cams],
-        "latefuse": ["latefuse", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras", cams,
-                     "--preset", "lt3d-lf"],
+        "latefuse": [
+            "latefuse",
+            "--lidar",
+            t / "lidar.parquet",
+            "--boxes2d",
+            t / "b2d.parquet",
+            "--cameras",
+            cams,
+            "--preset",
+            "lt3d-lf",
+        ],
         "run": ["run", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--stage", "filter:radius=2"],
-        "calibrate": ["calibrate", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras", cams,
-                      "--gt", t / "gt", "--step", "0.5"],
+        "calibrate": [
+            "calibrate",
+            "--lidar",
+            t / "lidar.parquet",
+            "--boxes2d",
+            t / "b2d.parquet",
+            "--cameras",
+            cams,
+            "--gt",
+            t / "gt",
+            "--step",
+            "0.5",
+        ],
     }
 
 
@@ -71,10 +92,30 @@ def _report_commands(t: Path, gt2d_dir: Path) -> dict[str, list]:
     return {
         "eval": ["eval", "--gt", t / "gt", "--pred", t / "lidar.parquet", "--protocol", "nuscenes-lt3d"],
         "eval2d": ["eval2d", "--gt", gt2d_dir, "--pred", t / "b2d.parquet"],
-        "sweep": ["sweep", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--gt", t / "gt", "--radii",
-                  "2", "--workers", "1"],
-        "compare": ["compare", "--gt", t / "gt", "--pred", t / "lidar.parquet", "--pred", t / "rgb.parquet",
-                    "--bootstrap", "5"],
+        "sweep": [
+            "sweep",
+            "--lidar",
+            t / "lidar.parquet",
+            "--rgb",
+            t / "rgb.parquet",
+            "--gt",
+            t / "gt",
+            "--radii",
+            "2",
+            "--workers",
+            "1",
+        ],
+        "compare": [
+            "compare",
+            "--gt",
+            t / "gt",
+            "--pred",
+            t / "lidar.parquet",
+            "--pred",
+            t / "rgb.parquet",
+            "--bootstrap",
+            "5",
+        ],
     }
 
 
@@ -115,11 +156,14 @@ def test_a_report_folder_keeps_the_users_files(command, small_tables, gt2d_dir, 
     assert code == 1 and "not a folder" in err and a_file.read_text() == "x"
 
 
-@pytest.mark.parametrize("column, value", [("score", float("inf")), ("score", float("-inf")), ("my_extra", float("inf"))])
+@pytest.mark.parametrize(
+    "column, value", [("score", float("inf")), ("score", float("-inf")), ("my_extra", float("inf"))]
+)
 def test_infinite_scores_and_values_are_refused_by_every_reader(column, value, small_tables, tmp_path, run_cli):
     """An infinite score (or any infinite float, extras included) used to pass the readers, and
     late fusion carried it into its output: refused in one place, the table checks, for every
-    command that reads the table."""
+    command that reads the table.
+    """
     import numpy as np
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -133,12 +177,34 @@ def test_infinite_scores_and_values_are_refused_by_every_reader(column, value, s
         data = data.append_column(column, pa.array(values))
     bad = tmp_path / "bad.parquet"
     pq.write_table(data, bad)
-    for args in (["convert", bad, "-o", tmp_path / "x.json"],
-                 ["filter", "--lidar", bad, "--rgb", small_tables / "rgb.parquet", "--radius", "2", "-o",
-                  tmp_path / "f.parquet"],
-                 ["latefuse", "--lidar", bad, "--boxes2d", small_tables / "b2d.parquet", "--cameras",
-                  small_tables / "gt" / "cameras.parquet", "--preset", "lt3d-lf", "-o", tmp_path / "l.parquet"],
-                 ["eval", "--gt", small_tables / "gt", "--pred", bad, "-o", tmp_path / "r"]):
+    for args in (
+        ["convert", bad, "-o", tmp_path / "x.json"],
+        [
+            "filter",
+            "--lidar",
+            bad,
+            "--rgb",
+            small_tables / "rgb.parquet",
+            "--radius",
+            "2",
+            "-o",
+            tmp_path / "f.parquet",
+        ],
+        [
+            "latefuse",
+            "--lidar",
+            bad,
+            "--boxes2d",
+            small_tables / "b2d.parquet",
+            "--cameras",
+            small_tables / "gt" / "cameras.parquet",
+            "--preset",
+            "lt3d-lf",
+            "-o",
+            tmp_path / "l.parquet",
+        ],
+        ["eval", "--gt", small_tables / "gt", "--pred", bad, "-o", tmp_path / "r"],
+    ):
         code, _, err = run_cli(*args)
         assert code == 1 and f"'{column}' is infinite" in err, (args[0], err)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.parquet"]
@@ -146,7 +212,8 @@ def test_infinite_scores_and_values_are_refused_by_every_reader(column, value, s
 
 def test_calibrate_refuses_to_fit_on_nothing(small_tables, tmp_path, run_cli):
     """An empty LiDAR table or a GT_DIR without boxes used to write the start preset as a fitted
-    calibration (exit 0): now one line saying what is empty, nothing written."""
+    calibration (exit 0): now one line saying what is empty, nothing written.
+    """
     import pyarrow.parquet as pq
 
     from lt3d.tables.gt_dir import GTDir, read_gt_dir, write_gt_dir
@@ -160,14 +227,33 @@ def test_calibrate_refuses_to_fit_on_nothing(small_tables, tmp_path, run_cli):
     gt = read_gt_dir(small_tables / "gt")
     write_gt_dir(tmp_path / "nogt", GTDir(gt.gt.filter(gt.gt.col("x") > 1e9), gt.frames, gt.cameras, gt.bike_racks))
     for method in ("coordinate", "platt"):
-        code, _, err = run_cli("calibrate", "--lidar", small_tables / "lidar.parquet", *args, "--gt", tmp_path / "nogt",
-                               "-o", tmp_path / "c.json", "--method", method)
+        code, _, err = run_cli(
+            "calibrate",
+            "--lidar",
+            small_tables / "lidar.parquet",
+            *args,
+            "--gt",
+            tmp_path / "nogt",
+            "-o",
+            tmp_path / "c.json",
+            "--method",
+            method,
+        )
         assert code == 1 and "no boxes" in err and not (tmp_path / "c.json").exists(), (method, err)
 
 
-@pytest.mark.parametrize("command, flag", [
-    ("synth", "--seed"), ("demo", "--seed"), ("train", "--seed"), ("reproduce", "--seed"), ("reproduce", "--seeds"),
-    ("eval", "--seed"), ("compare", "--seed")])
+@pytest.mark.parametrize(
+    "command, flag",
+    [
+        ("synth", "--seed"),
+        ("demo", "--seed"),
+        ("train", "--seed"),
+        ("reproduce", "--seed"),
+        ("reproduce", "--seeds"),
+        ("eval", "--seed"),
+        ("compare", "--seed"),
+    ],
+)
 @pytest.mark.parametrize("value", ["99999999999999999999", "-1"])
 def test_every_seed_is_range_checked_before_any_work(command, flag, value, small_tables, tmp_path, run_cli):
     out = tmp_path / "out"
@@ -176,10 +262,28 @@ def test_every_seed_is_range_checked_before_any_work(command, flag, value, small
         "demo": ["demo", "-o", out, "--simulated"],
         "train": ["train", "centerpoint", "--dataroot", tmp_path, "-o", out],
         "reproduce": ["reproduce", "-o", out, "--scenes", "3"],
-        "eval": ["eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", "-o", out, "--bootstrap",
-                 "5"],
-        "compare": ["compare", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", "--pred",
-                    small_tables / "lidar.parquet", "-o", out],
+        "eval": [
+            "eval",
+            "--gt",
+            small_tables / "gt",
+            "--pred",
+            small_tables / "lidar.parquet",
+            "-o",
+            out,
+            "--bootstrap",
+            "5",
+        ],
+        "compare": [
+            "compare",
+            "--gt",
+            small_tables / "gt",
+            "--pred",
+            small_tables / "lidar.parquet",
+            "--pred",
+            small_tables / "lidar.parquet",
+            "-o",
+            out,
+        ],
     }[command]
     if flag == "--seeds":
         value = f"0,{value}" if not value.startswith("-") else value
@@ -189,35 +293,66 @@ def test_every_seed_is_range_checked_before_any_work(command, flag, value, small
     assert not out.exists()
 
 
-@pytest.mark.parametrize("config, key", [({"min_recall": "abc"}, "min_recall"), ({"dist_ths_m": 2}, "dist_ths_m"),
-                                         ({"lca_levels": ["0"]}, "lca_levels"), ({"confusion": "yes"}, "confusion")])
+@pytest.mark.parametrize(
+    "config, key",
+    [
+        ({"min_recall": "abc"}, "min_recall"),
+        ({"dist_ths_m": 2}, "dist_ths_m"),
+        ({"lca_levels": ["0"]}, "lca_levels"),
+        ({"confusion": "yes"}, "confusion"),
+    ],
+)
 def test_hand_written_eval_configs_are_type_checked(config, key, small_tables, tmp_path, run_cli):
     import json
 
     path = tmp_path / "cfg.json"
     path.write_text(json.dumps(config))
-    code, _, err = run_cli("eval", "--gt", small_tables / "gt", "--pred", small_tables / "lidar.parquet", "-o",
-                           tmp_path / "r", "--config", path)
+    code, _, err = run_cli(
+        "eval",
+        "--gt",
+        small_tables / "gt",
+        "--pred",
+        small_tables / "lidar.parquet",
+        "-o",
+        tmp_path / "r",
+        "--config",
+        path,
+    )
     assert code == 1 and len(error_lines(err)) == 1 and f"'{key}' must be" in err and "Traceback" not in err, err
     assert not (tmp_path / "r").exists()
 
 
-@pytest.mark.parametrize("toml, needle", [('type = ["filter"]', "'type' must be a string"),
-                                          ('type = "filter"\nclasses = 5', "classes must be a list"),
-                                          ('type = "filter"\nclass_agnostic = 3', "must be true or false"),
-                                          ('type = "filter"\nradius = "far"', "must be a number")])
+@pytest.mark.parametrize(
+    "toml, needle",
+    [
+        ('type = ["filter"]', "'type' must be a string"),
+        ('type = "filter"\nclasses = 5', "classes must be a list"),
+        ('type = "filter"\nclass_agnostic = 3', "must be true or false"),
+        ('type = "filter"\nradius = "far"', "must be a number"),
+    ],
+)
 def test_pipeline_toml_values_are_type_checked(toml, needle, small_tables, tmp_path, run_cli):
     path = tmp_path / "p.toml"
     path.write_text(f"[[stage]]\n{toml}\n")
-    code, _, err = run_cli("run", "--lidar", small_tables / "lidar.parquet", "--rgb", small_tables / "rgb.parquet",
-                           "--pipeline", path, "-o", tmp_path / "o.parquet")
+    code, _, err = run_cli(
+        "run",
+        "--lidar",
+        small_tables / "lidar.parquet",
+        "--rgb",
+        small_tables / "rgb.parquet",
+        "--pipeline",
+        path,
+        "-o",
+        tmp_path / "o.parquet",
+    )
     assert code == 1 and len(error_lines(err)) == 1 and needle in err and "stage 1" in err, err
     assert not (tmp_path / "o.parquet").exists()
 
 
 def _without_samples(src: Path, dst: Path, drop_first_sample: bool = False, repeat: int = 1) -> Path:
     """The table with its declared-sample list removed (and, optionally, its first sample's rows
-    dropped or every row repeated), as another toolkit would write it."""
+    dropped or every row repeated), as another toolkit would write it.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -235,7 +370,8 @@ def _without_samples(src: Path, dst: Path, drop_first_sample: bool = False, repe
 def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path, run_cli):
     """Each command's refusals, walked: every --flag an error line names is an option of the
     command that printed it (calibrate and sweep used to advise --allow-missing-samples and
-    --max-boxes-policy, which they lack; the library now names parameters and the CLI maps them)."""
+    --max-boxes-policy, which they lack; the library now names parameters and the CLI maps them).
+    """
     import re
 
     from lt3d.cli import _command_options
@@ -247,12 +383,49 @@ def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path
     cases = [
         ["eval", "--gt", t / "gt", "--pred", partial, "-o", tmp_path / "e1"],
         ["eval", "--gt", t / "gt", "--pred", crowded, "-o", tmp_path / "e2"],
-        ["calibrate", "--lidar", partial, "--boxes2d", t / "b2d.parquet", "--cameras", cams, "--gt", t / "gt", "-o",
-         tmp_path / "c.json"],
-        ["sweep", "--lidar", crowded, "--rgb", t / "rgb.parquet", "--gt", t / "gt", "-o", tmp_path / "s", "--radii",
-         "2", "--workers", "1"],
-        ["sweep", "--lidar", partial, "--rgb", t / "rgb.parquet", "--gt", t / "gt", "-o", tmp_path / "s2", "--radii",
-         "2", "--workers", "1"],
+        [
+            "calibrate",
+            "--lidar",
+            partial,
+            "--boxes2d",
+            t / "b2d.parquet",
+            "--cameras",
+            cams,
+            "--gt",
+            t / "gt",
+            "-o",
+            tmp_path / "c.json",
+        ],
+        [
+            "sweep",
+            "--lidar",
+            crowded,
+            "--rgb",
+            t / "rgb.parquet",
+            "--gt",
+            t / "gt",
+            "-o",
+            tmp_path / "s",
+            "--radii",
+            "2",
+            "--workers",
+            "1",
+        ],
+        [
+            "sweep",
+            "--lidar",
+            partial,
+            "--rgb",
+            t / "rgb.parquet",
+            "--gt",
+            t / "gt",
+            "-o",
+            tmp_path / "s2",
+            "--radii",
+            "2",
+            "--workers",
+            "1",
+        ],
         ["compare", "--gt", t / "gt", "--pred", partial, "--pred", t / "lidar.parquet", "-o", tmp_path / "k"],
         ["demo", "-o", tmp_path / "d", "--eval-split", "train"],
         ["convert", t / "lidar.parquet", "-o", tmp_path / "x.unknown"],
@@ -274,12 +447,31 @@ def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path
 def test_messages_that_used_to_send_the_user_the_wrong_way(small_tables, tmp_path, run_cli):
     t = small_tables
     # --radius-per-class with a missing JSON file: "no such file", not a class=value parse error
-    code, _, err = run_cli("filter", "--lidar", t / "lidar.parquet", "--rgb", t / "rgb.parquet", "--radius-per-class",
-                           tmp_path / "missing.json", "-o", tmp_path / "f.parquet")
+    code, _, err = run_cli(
+        "filter",
+        "--lidar",
+        t / "lidar.parquet",
+        "--rgb",
+        t / "rgb.parquet",
+        "--radius-per-class",
+        tmp_path / "missing.json",
+        "-o",
+        tmp_path / "f.parquet",
+    )
     assert code == 1 and "missing.json: no such file" in err, err
     # --cameras GT_DIR: its cameras.parquet is used
-    code, _, err = run_cli("rescore", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras",
-                           t / "gt", "-o", tmp_path / "r.parquet", "-q")
+    code, _, err = run_cli(
+        "rescore",
+        "--lidar",
+        t / "lidar.parquet",
+        "--boxes2d",
+        t / "b2d.parquet",
+        "--cameras",
+        t / "gt",
+        "-o",
+        tmp_path / "r.parquet",
+        "-q",
+    )
     assert code == 0 and (tmp_path / "r.parquet").is_file(), err
     # info on a GT_DIR: says it is a folder of tables and lists them
     code, _, err = run_cli("info", t / "gt")
@@ -291,14 +483,24 @@ def test_messages_that_used_to_send_the_user_the_wrong_way(small_tables, tmp_pat
     meta = dict(data.schema.metadata)
     meta[b"lt3d.taxonomy"] = b"nuscenes"
     pq.write_table(data.replace_schema_metadata(meta), tmp_path / "rgb_other.parquet")
-    code, _, err = run_cli("filter", "--lidar", t / "lidar.parquet", "--rgb", tmp_path / "rgb_other.parquet",
-                           "--radius", "2", "-o", tmp_path / "f2.parquet")
+    code, _, err = run_cli(
+        "filter",
+        "--lidar",
+        t / "lidar.parquet",
+        "--rgb",
+        tmp_path / "rgb_other.parquet",
+        "--radius",
+        "2",
+        "-o",
+        tmp_path / "f2.parquet",
+    )
     assert code == 1 and "as asked" not in err and "expected here" in err, err
 
 
 def test_a_code_running_pickle_is_refused_as_not_ours(tmp_path, run_cli, small_tables):
     """torch.load(weights_only=True) refuses it with advice to pass weights_only=False: the
-    user sees neither torch's warning nor that advice, only what the file is."""
+    user sees neither torch's warning nor that advice, only what the file is.
+    """
     import pickle
 
     class Evil:
@@ -307,8 +509,9 @@ def test_a_code_running_pickle_is_refused_as_not_ours(tmp_path, run_cli, small_t
 
     path = tmp_path / "evil.pt"
     path.write_bytes(pickle.dumps(Evil()))
-    code, out, err = run_cli("detect", "centerpoint", "--checkpoint", path, "--dataroot", tmp_path, "-o",
-                             tmp_path / "d.parquet")
+    code, out, err = run_cli(
+        "detect", "centerpoint", "--checkpoint", path, "--dataroot", tmp_path, "-o", tmp_path / "d.parquet"
+    )
     assert code == 1 and "not a checkpoint this toolkit wrote" in err and "weights_only" not in err, err
     assert "this should never run" not in out + err
 

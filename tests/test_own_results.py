@@ -1,6 +1,7 @@
 """Bring your own results (#46): plausible-but-wrong numbers refused or said — 2D boxes on another
 pixel scale, boxes no camera can see, the nuScenes JSON meta, the evidence a stage used, the
-lt3d-lf preset's origin, AV2's placeholders."""
+lt3d-lf preset's origin, AV2's placeholders.
+"""
 
 import json
 
@@ -14,8 +15,9 @@ from conftest import error_lines
 def _scaled(src, dst, factor: float):
     data = pq.read_table(src)
     for c in ("x1", "y1", "x2", "y2"):
-        data = data.set_column(data.column_names.index(c), c,
-                               pa.array((data.column(c).to_numpy() * factor).astype(np.float32)))
+        data = data.set_column(
+            data.column_names.index(c), c, pa.array((data.column(c).to_numpy() * factor).astype(np.float32))
+        )
     pq.write_table(data, dst)
     return dst
 
@@ -23,27 +25,43 @@ def _scaled(src, dst, factor: float):
 @pytest.mark.parametrize("command", ["rescore", "latefuse", "calibrate"])
 def test_2d_boxes_on_another_pixel_scale_are_refused(command, small_tables, tmp_path, run_cli):
     """A full-resolution 2D table against quarter-size cameras used to rescore every box down and
-    leave the mAP where it was: refused, naming the camera and the sizes."""
+    leave the mAP where it was: refused, naming the camera and the sizes.
+    """
     t = small_tables
     big = _scaled(t / "b2d.parquet", tmp_path / "b2d_x4.parquet", 4.0)
-    args = {"rescore": ["rescore"], "latefuse": ["latefuse", "--preset", "lt3d-lf"],
-            "calibrate": ["calibrate", "--gt", t / "gt"]}[command]
+    args = {
+        "rescore": ["rescore"],
+        "latefuse": ["latefuse", "--preset", "lt3d-lf"],
+        "calibrate": ["calibrate", "--gt", t / "gt"],
+    }[command]
     out = tmp_path / ("c.json" if command == "calibrate" else "o.parquet")
-    code, _, err = run_cli(*args, "--lidar", t / "lidar.parquet", "--boxes2d", big, "--cameras",
-                           t / "gt" / "cameras.parquet", "-o", out)
+    code, _, err = run_cli(
+        *args, "--lidar", t / "lidar.parquet", "--boxes2d", big, "--cameras", t / "gt" / "cameras.parquet", "-o", out
+    )
     lines = error_lines(err)
     assert code == 1 and len(lines) == 1 and "pixel scales" in lines[0] and "CAM_" in lines[0], err
     assert "x the image size" in lines[0] and not out.exists()
     # the boxes as they are pass the check
-    code, _, err = run_cli(*args, "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras",
-                           t / "gt" / "cameras.parquet", "-o", out, "-q")
+    code, _, err = run_cli(
+        *args,
+        "--lidar",
+        t / "lidar.parquet",
+        "--boxes2d",
+        t / "b2d.parquet",
+        "--cameras",
+        t / "gt" / "cameras.parquet",
+        "-o",
+        out,
+        "-q",
+    )
     assert code == 0, err
 
 
 def test_boxes_of_a_log_without_cameras_are_warned_about_and_counted(av2_root, tmp_path, run_cli):
     """On the real AV2 logs one log has no calibration: its boxes used to come out 'unchanged' and be
     evaluated beside rescored ones. Now: one warning line naming the log, and counted as
-    no_camera, apart from unchanged."""
+    no_camera, apart from unchanged.
+    """
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.fusion import Evidence, Rescore
     from lt3d.tables.gt_dir import read_gt_dir
@@ -59,8 +77,17 @@ def test_boxes_of_a_log_without_cameras_are_warned_about_and_counted(av2_root, t
 
     write_parquet(lidar, pq_path)
     write_parquet(b2d, tmp_path / "b2d.parquet")
-    code, out, err = run_cli("rescore", "--lidar", pq_path, "--boxes2d", tmp_path / "b2d.parquet", "--cameras",
-                             tmp_path / "gt" / "cameras.parquet", "-o", tmp_path / "r.parquet")
+    code, out, err = run_cli(
+        "rescore",
+        "--lidar",
+        pq_path,
+        "--boxes2d",
+        tmp_path / "b2d.parquet",
+        "--cameras",
+        tmp_path / "gt" / "cameras.parquet",
+        "-o",
+        tmp_path / "r.parquet",
+    )
     assert code == 0, err
     warnings = [line for line in err.splitlines() if line.startswith("warning:")]
     no_cam_log = "adcf7d18-0510-35b0-a2fa-b4cea13a6d76"
@@ -75,18 +102,39 @@ def test_boxes_of_a_log_without_cameras_are_warned_about_and_counted(av2_root, t
 
 def test_nuscenes_json_meta_follows_the_provenance(small_tables, tmp_path, run_cli):
     """The meta block was hard-coded to use_lidar true, use_camera false, for FCOS3D exports and
-    fused tables too."""
+    fused tables too.
+    """
     from lt3d.convert.nuscenes_json import modality_meta
 
     assert modality_meta(({"tool": "detect", "detector": "fcos3d", "modality": "camera"},)) == {
-        "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
+    }
     assert modality_meta(({"tool": "detect", "detector": "centerpoint"}, {"stage": "rescore"}))["use_camera"]
     assert modality_meta(({"tool": "detect", "detector": "centerpoint"},)) == {
-        "use_camera": False, "use_lidar": True, "use_radar": False, "use_map": False, "use_external": False}
+        "use_camera": False,
+        "use_lidar": True,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
+    }
     assert modality_meta(())["use_lidar"] and not modality_meta(())["use_camera"]
     t = small_tables
-    code, _, err = run_cli("rescore", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras",
-                           t / "gt" / "cameras.parquet", "-o", tmp_path / "fused.json", "-q")
+    code, _, err = run_cli(
+        "rescore",
+        "--lidar",
+        t / "lidar.parquet",
+        "--boxes2d",
+        t / "b2d.parquet",
+        "--cameras",
+        t / "gt" / "cameras.parquet",
+        "-o",
+        tmp_path / "fused.json",
+        "-q",
+    )
     assert code == 0, err
     assert json.loads((tmp_path / "fused.json").read_text())["meta"]["use_camera"] is True
 
@@ -107,8 +155,20 @@ def test_rescore_records_the_evidence_it_used(small_tables):
 
 def test_the_lt3d_lf_preset_says_where_its_factors_come_from(small_tables, tmp_path, run_cli):
     t = small_tables
-    code, _, err = run_cli("latefuse", "--lidar", t / "lidar.parquet", "--boxes2d", t / "b2d.parquet", "--cameras",
-                           t / "gt" / "cameras.parquet", "--preset", "lt3d-lf", "-o", tmp_path / "l.parquet", "-q")
+    code, _, err = run_cli(
+        "latefuse",
+        "--lidar",
+        t / "lidar.parquet",
+        "--boxes2d",
+        t / "b2d.parquet",
+        "--cameras",
+        t / "gt" / "cameras.parquet",
+        "--preset",
+        "lt3d-lf",
+        "-o",
+        tmp_path / "l.parquet",
+        "-q",
+    )
     assert code == 0 and "tuned on real nuScenes val" in err, err
 
 
@@ -117,8 +177,9 @@ def test_av2_reports_no_nds_and_no_placeholder_errors(av2_root, tmp_path, run_cl
     assert code == 0, err
     data = pq.read_table(tmp_path / "gt" / "gt.parquet")
     pq.write_table(data.append_column("score", pa.array(np.ones(data.num_rows, np.float32))), tmp_path / "p.parquet")
-    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "p.parquet", "-o", tmp_path / "r",
-                             "--no-plots")
+    code, out, err = run_cli(
+        "eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "p.parquet", "-o", tmp_path / "r", "--no-plots"
+    )
     assert code == 0, err
     rows = [line for line in out.splitlines() if line.startswith("│ REGULAR_VEHICLE")]
     assert rows and rows[0].count("n/a") == 2 and "1.000 │ 1.000" not in rows[0], out
@@ -134,7 +195,8 @@ def test_av2_reports_no_nds_and_no_placeholder_errors(av2_root, tmp_path, run_cl
 def test_rescore_with_coco_results_and_nuscenes_file_names_equals_parquet(world, tmp_path, run_cli):
     """What mmdetection writes: a COCO results list whose images file names each image by its
     nuScenes path (samples/CAM_*/...jpg), no sample tokens. With --image-map it resolves through
-    cameras.parquet's image_path and rescores exactly as the same boxes in Parquet do."""
+    cameras.parquet's image_path and rescores exactly as the same boxes in Parquet do.
+    """
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.tables.io import read_parquet, write_parquet
@@ -155,21 +217,36 @@ def test_rescore_with_coco_results_and_nuscenes_file_names_equals_parquet(world,
 
     classes = load_taxonomy("nuscenes-lt3d").classes
     raw = {v: k for k, v in load_taxonomy("nuscenes-lt3d").category_map.items()}
-    images = {"images": [{"id": i, "file_name": "samples/" + str(paths[k]).split("/samples/")[1]}
-                         for k, i in image_id.items()],
-              "categories": [{"id": j + 1, "name": raw.get(c, c)} for j, c in enumerate(classes)]}
+    images = {
+        "images": [
+            {"id": i, "file_name": "samples/" + str(paths[k]).split("/samples/")[1]} for k, i in image_id.items()
+        ],
+        "categories": [{"id": j + 1, "name": raw.get(c, c)} for j, c in enumerate(classes)],
+    }
     (tmp_path / "images.json").write_text(json.dumps(images))
     x1, y1, x2, y2 = (b2d.col(c).astype(float) for c in ("x1", "y1", "x2", "y2"))
-    results = [{"image_id": image_id[(t, c)], "category_id": classes.index(lab) + 1,
-                "bbox": [float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])],
-                "score": float(b2d.col("score")[i])}
-               for i, (t, c, lab) in enumerate(zip(b2d.col("sample_token"), b2d.col("camera"), b2d.col("label")))]
+    results = [
+        {
+            "image_id": image_id[(t, c)],
+            "category_id": classes.index(lab) + 1,
+            "bbox": [float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])],
+            "score": float(b2d.col("score")[i]),
+        }
+        for i, (t, c, lab) in enumerate(zip(b2d.col("sample_token"), b2d.col("camera"), b2d.col("label")))
+    ]
     (tmp_path / "results.json").write_text(json.dumps(results))
     base = ["rescore", "--lidar", tmp_path / "lidar.parquet", "--cameras", tmp_path / "gt", "-q"]
     code, _, err = run_cli(*base, "--boxes2d", tmp_path / "b2d.parquet", "-o", tmp_path / "a.parquet")
     assert code == 0, err
-    code, _, err = run_cli(*base, "--boxes2d", tmp_path / "results.json", "--image-map", tmp_path / "images.json",
-                           "-o", tmp_path / "b.parquet")
+    code, _, err = run_cli(
+        *base,
+        "--boxes2d",
+        tmp_path / "results.json",
+        "--image-map",
+        tmp_path / "images.json",
+        "-o",
+        tmp_path / "b.parquet",
+    )
     assert code == 0, err
     a, b = read_parquet(tmp_path / "a.parquet"), read_parquet(tmp_path / "b.parquet")
     assert np.array_equal(a.col("score"), b.col("score"))
@@ -184,8 +261,9 @@ def test_read_report_round_trip_and_the_long_table(tmp_path):
     from lt3d.sim.cases import make_case
 
     case = make_case(n_samples=20, seed=4)
-    report = lt3d.evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks,
-                           bootstrap=20, details=True)
+    report = lt3d.evaluate(
+        case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks, bootstrap=20, details=True
+    )
     report.write(tmp_path / "r")
     again = lt3d.read_report(tmp_path / "r")
     assert json.dumps(again.summary) == json.dumps(report.summary)
@@ -210,7 +288,8 @@ def test_read_report_round_trip_and_the_long_table(tmp_path):
 
 def test_notebook_reprs_of_empty_tables_and_gt_folders(small_tables):
     """repr() of an empty table raised TypeError (so displaying read_gt(dir) crashed where
-    bike_racks was empty); a GTDir shows one line."""
+    bike_racks was empty); a GTDir shows one line.
+    """
     from lt3d.tables.gt_dir import read_gt_dir
 
     gt = read_gt_dir(small_tables / "gt")
@@ -223,8 +302,20 @@ def test_notebook_reprs_of_empty_tables_and_gt_folders(small_tables):
 
 def test_info_shows_training_records_as_a_count_and_digest(world, tmp_path, run_cli):
     out = tmp_path / "cp.parquet"
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", "synth-tiny", "--dataroot", world, "--split",
-                           "val", "-o", out, "--workers", 0)
+    code, _, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        "synth-tiny",
+        "--dataroot",
+        world,
+        "--split",
+        "val",
+        "-o",
+        out,
+        "--workers",
+        0,
+    )
     assert code == 0, err
     code, text, err = run_cli("info", out, "--json")
     assert code == 0, err
@@ -241,8 +332,10 @@ def test_2d_boxes_given_to_the_filter_say_where_they_go(small_tables, tmp_path, 
     to_coco = run_cli("convert", t / "b2d.parquet", "-o", tmp_path / "b2d.json")
     assert to_coco[0] == 0, to_coco[2]
     for rgb in (t / "b2d.parquet", tmp_path / "b2d.json"):
-        for command in (["filter", "--radius", "2", "-o", tmp_path / "f.parquet"],
-                        ["sweep", "--gt", t / "gt", "--radii", "2", "-o", tmp_path / "s"]):
+        for command in (
+            ["filter", "--radius", "2", "-o", tmp_path / "f.parquet"],
+            ["sweep", "--gt", t / "gt", "--radii", "2", "-o", tmp_path / "s"],
+        ):
             code, _, err = run_cli(command[0], "--lidar", t / "lidar.parquet", "--rgb", rgb, *command[1:])
             assert code == 1 and "holds 2D boxes" in err and "rescore or latefuse" in err, (rgb.name, err)
     with pytest.raises(lt3d.LT3DError, match="2D boxes go in boxes2d and feed Rescore or LateFusion"):
@@ -254,10 +347,24 @@ def test_sweep_on_av2_infers_its_protocol_and_says_why_a_class_gets_no_radius(av
     assert code == 0, err
     data = pq.read_table(tmp_path / "gt" / "gt.parquet")
     rng = np.random.default_rng(0)
-    pq.write_table(data.append_column("score", pa.array(rng.random(data.num_rows).astype(np.float32))),
-                   tmp_path / "p.parquet")
-    code, out, err = run_cli("sweep", "--lidar", tmp_path / "p.parquet", "--rgb", tmp_path / "p.parquet", "--gt",
-                             tmp_path / "gt", "--radii", "2", "-o", tmp_path / "s", "--workers", "1")
+    pq.write_table(
+        data.append_column("score", pa.array(rng.random(data.num_rows).astype(np.float32))), tmp_path / "p.parquet"
+    )
+    code, out, err = run_cli(
+        "sweep",
+        "--lidar",
+        tmp_path / "p.parquet",
+        "--rgb",
+        tmp_path / "p.parquet",
+        "--gt",
+        tmp_path / "gt",
+        "--radii",
+        "2",
+        "-o",
+        tmp_path / "s",
+        "--workers",
+        "1",
+    )
     assert code == 0, err
     assert "sweep: protocol av2-lt3d" in out and "=none" not in out
     summary = json.loads((tmp_path / "s" / "sweep.json").read_text())
@@ -270,7 +377,8 @@ def test_sweep_on_av2_infers_its_protocol_and_says_why_a_class_gets_no_radius(av
 
 def test_getting_started_bring_your_own_results_runs_as_written(world, av2_root, tmp_path, run_cli, monkeypatch):
     """The commands of docs/getting-started.md's "Bring your own results", verbatim, on files
-    made here the way mmdetection3d, mmdetection and an AV2 detector write them."""
+    made here the way mmdetection3d, mmdetection and an AV2 detector write them.
+    """
     import re
     import shlex
     from pathlib import Path
@@ -305,8 +413,9 @@ def test_getting_started_bring_your_own_results_runs_as_written(world, av2_root,
 
             write_nuscenes_results(replace(pred, taxonomy="nuscenes", extra={}), tmp_path / "results_nusc.json")
             b2d = project_gt_2d(gt.gt, gt.cameras)
-            paths = dict(zip(zip(gt.cameras.col("sample_token"), gt.cameras.col("camera")),
-                             gt.cameras.col("image_path")))
+            paths = dict(
+                zip(zip(gt.cameras.col("sample_token"), gt.cameras.col("camera")), gt.cameras.col("image_path"))
+            )
             keys = sorted(set(zip(b2d.col("sample_token"), b2d.col("camera"))))
             ids = {k: 1 + j for j, k in enumerate(keys)}
             raw2d = np.asarray(b2d.col("category")).astype(str) if b2d.has("category") else None
@@ -316,17 +425,37 @@ def test_getting_started_bring_your_own_results_runs_as_written(world, av2_root,
                 inverse.setdefault(c, r)
             names = sorted(set(inverse.values()))
             cat_id = {n: 1 + j for j, n in enumerate(names)}
-            (tmp_path / "coco_images.json").write_text(json.dumps({
-                "images": [{"id": ids[k], "file_name": "samples/" + str(paths[k]).split("/samples/")[1],
-                            "width": 400, "height": 225} for k in keys],
-                "categories": [{"id": j, "name": n} for n, j in cat_id.items()]}))
+            (tmp_path / "coco_images.json").write_text(
+                json.dumps(
+                    {
+                        "images": [
+                            {
+                                "id": ids[k],
+                                "file_name": "samples/" + str(paths[k]).split("/samples/")[1],
+                                "width": 400,
+                                "height": 225,
+                            }
+                            for k in keys
+                        ],
+                        "categories": [{"id": j, "name": n} for n, j in cat_id.items()],
+                    }
+                )
+            )
             x1, y1, x2, y2 = (b2d.col(c).astype(float) for c in ("x1", "y1", "x2", "y2"))
             labels = np.asarray(b2d.col("label")).astype(str)
-            (tmp_path / "coco_results.json").write_text(json.dumps([
-                {"image_id": ids[(t, c)], "category_id": cat_id[inverse[labels[j]]],
-                 "bbox": [float(x1[j]), float(y1[j]), float(x2[j] - x1[j]), float(y2[j] - y1[j])],
-                 "score": float(rng.uniform(0.3, 1.0))}
-                for j, (t, c) in enumerate(zip(b2d.col("sample_token"), b2d.col("camera")))]))
+            (tmp_path / "coco_results.json").write_text(
+                json.dumps(
+                    [
+                        {
+                            "image_id": ids[(t, c)],
+                            "category_id": cat_id[inverse[labels[j]]],
+                            "bbox": [float(x1[j]), float(y1[j]), float(x2[j] - x1[j]), float(y2[j] - y1[j])],
+                            "score": float(rng.uniform(0.3, 1.0)),
+                        }
+                        for j, (t, c) in enumerate(zip(b2d.col("sample_token"), b2d.col("camera")))
+                    ]
+                )
+            )
             del raw2d
         if "--av2-root" not in line and "gt_av2" in line:  # before the AV2 eval: its detections file
             av2_gt = read_gt_dir(tmp_path / "gt_av2").gt
@@ -345,9 +474,19 @@ def test_getting_started_bring_your_own_results_runs_as_written(world, av2_root,
 def test_av2_from_the_cli_derived_groups_and_a_labels_feather(av2_root, tmp_path, run_cli):
     """Many/Medium/Few on AV2 needed Python: `gt --derive-groups` writes a taxonomy --taxonomy
     takes, every class assigned by the split's box counts (oracle: the counts, thresholded here);
-    `eval --gt` takes an AV2 labels feather."""
-    code, out, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "gt",
-                             "--derive-groups", tmp_path / "groups.json")
+    `eval --gt` takes an AV2 labels feather.
+    """
+    code, out, err = run_cli(
+        "gt",
+        "--av2-root",
+        av2_root / "sensor",
+        "--split",
+        "val",
+        "-o",
+        tmp_path / "gt",
+        "--derive-groups",
+        tmp_path / "groups.json",
+    )
     assert code == 0, err
     spec = json.loads((tmp_path / "groups.json").read_text())
     data = pq.read_table(tmp_path / "gt" / "gt.parquet")
@@ -359,8 +498,19 @@ def test_av2_from_the_cli_derived_groups_and_a_labels_feather(av2_root, tmp_path
         want = "Many" if n.get(cls, 0) > 50_000 else ("Few" if n.get(cls, 0) < 5_000 else "Medium")
         assert cls in spec["groups"][want], cls
     pq.write_table(data.append_column("score", pa.array(np.ones(data.num_rows, np.float32))), tmp_path / "p.parquet")
-    code, _, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "p.parquet", "-o", tmp_path / "r",
-                           "--taxonomy", tmp_path / "groups.json", "--no-plots", "-q")
+    code, _, err = run_cli(
+        "eval",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "p.parquet",
+        "-o",
+        tmp_path / "r",
+        "--taxonomy",
+        tmp_path / "groups.json",
+        "--no-plots",
+        "-q",
+    )
     assert code == 0, err
     summary = json.loads((tmp_path / "r" / "metrics_summary.json").read_text())
     assert summary["lt3d"]["group_definition"] == spec["groups"]
@@ -371,15 +521,36 @@ def test_av2_from_the_cli_derived_groups_and_a_labels_feather(av2_root, tmp_path
     one = data.filter(pa.array(mine)).append_column("score", pa.array(np.ones(int(mine.sum()), np.float32)))
     meta = {k: v for k, v in (one.schema.metadata or {}).items() if k != b"lt3d.samples"}  # this log's samples only
     pq.write_table(one.replace_schema_metadata(meta), tmp_path / "one_log.parquet")
-    code, _, err = run_cli("eval", "--gt", av2_root / "sensor" / "val" / log / "annotations.feather", "--pred",
-                           tmp_path / "one_log.parquet", "-o", tmp_path / "r2", "--no-plots", "-q")
+    code, _, err = run_cli(
+        "eval",
+        "--gt",
+        av2_root / "sensor" / "val" / log / "annotations.feather",
+        "--pred",
+        tmp_path / "one_log.parquet",
+        "-o",
+        tmp_path / "r2",
+        "--no-plots",
+        "-q",
+    )
     assert code == 0, err
     assert json.loads((tmp_path / "r2" / "metrics_summary.json").read_text())["lt3d"]["groups"]["All"]["0"] > 0.9
 
 
 def test_an_fcos3d_export_says_use_camera(world, tmp_path, run_cli):
-    code, _, err = run_cli("detect", "fcos3d", "--checkpoint", "synth-tiny", "--dataroot", world, "--split", "val",
-                           "-o", tmp_path / "fcos.parquet", "--workers", 0)
+    code, _, err = run_cli(
+        "detect",
+        "fcos3d",
+        "--checkpoint",
+        "synth-tiny",
+        "--dataroot",
+        world,
+        "--split",
+        "val",
+        "-o",
+        tmp_path / "fcos.parquet",
+        "--workers",
+        0,
+    )
     assert code == 0, err
     code, _, err = run_cli("convert", tmp_path / "fcos.parquet", "-o", tmp_path / "fcos.json")
     assert code == 0, err

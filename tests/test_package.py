@@ -7,12 +7,16 @@ import pytest
 
 
 def test_light_imports_and_help_do_not_import_torch():
-    code = ("import sys, lt3d, lt3d.fusion, lt3d.eval, lt3d.tables, lt3d.data.nuscenes, lt3d.cli\n"
-            "assert 'torch' not in sys.modules, 'torch was imported'\n")
+    code = (
+        "import sys, lt3d, lt3d.fusion, lt3d.eval, lt3d.tables, lt3d.data.nuscenes, lt3d.cli\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
-    help_code = ("import sys\nfrom lt3d.cli import main\n"
-                 "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-                 "assert 'torch' not in sys.modules\n")
+    help_code = (
+        "import sys\nfrom lt3d.cli import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "assert 'torch' not in sys.modules\n"
+    )
     out = subprocess.run([sys.executable, "-c", help_code], check=True, capture_output=True, text=True).stdout
     assert "filter" in out and "eval" in out and "synth" in out
 
@@ -31,45 +35,78 @@ def test_usage_errors_exit_2_with_a_message(run_cli):
 
 @pytest.mark.slow  # fresh interpreters: CI's long tier; the default tier stays under 3 minutes
 def test_without_torch_the_light_commands_run_and_the_detectors_say_what_to_install(small_tables, tmp_path):
-    """torch is the optional 'detectors' extra. With it absent (blocked in sys.modules), eval and the
-    fusion stages work and a detector command says what to install, in one line."""
+    """Torch is the optional 'detectors' extra. With it absent (blocked in sys.modules), eval and the
+    fusion stages work and a detector command says what to install, in one line.
+    """
     block = "import sys\nsys.modules['torch'] = None\nfrom lt3d.cli import main\nmain(sys.argv[1:])\n"
     d = small_tables
 
     def run(*args):
         return subprocess.run([sys.executable, "-c", block, *map(str, args)], capture_output=True, text=True)
 
-    ok = run("filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--radius", 2, "-o",
-             tmp_path / "f.parquet", "-q")
+    ok = run(
+        "filter",
+        "--lidar",
+        d / "lidar.parquet",
+        "--rgb",
+        d / "rgb.parquet",
+        "--radius",
+        2,
+        "-o",
+        tmp_path / "f.parquet",
+        "-q",
+    )
     assert ok.returncode == 0, ok.stderr
     ok = run("eval", "--gt", d / "gt", "--pred", tmp_path / "f.parquet", "-o", tmp_path / "ev", "--no-plots", "-q")
     assert ok.returncode == 0, ok.stderr
     refused = run("train", "centerpoint", "--dataroot", tmp_path, "-o", tmp_path / "run")
     assert refused.returncode == 1 and "Traceback" not in refused.stderr, refused.stderr
-    assert refused.stderr.strip() == ("error: this command runs the detectors, which need PyTorch: pip install "
-                                      "'lt3d-fuse[detectors]' (the CPU wheel: pip install torch==2.13.0)")
+    assert refused.stderr.strip() == (
+        "error: this command runs the detectors, which need PyTorch: pip install "
+        "'lt3d-fuse[detectors]' (the CPU wheel: pip install torch==2.13.0)"
+    )
 
 
 @pytest.mark.slow  # fresh interpreters: CI's long tier; the default tier stays under 3 minutes
 def test_commands_do_not_import_pandas_and_to_pandas_still_works(small_tables, tmp_path):
-    """pyarrow imports pandas at its first array (0.2-0.4 s of start-up); the command line settles
+    """Pyarrow imports pandas at its first array (0.2-0.4 s of start-up); the command line settles
     that probe without pandas. Checked in a fresh process: a filter and an eval leave pandas
-    unimported, and a pandas conversion afterwards still works where pandas is installed."""
+    unimported, and a pandas conversion afterwards still works where pandas is installed.
+    """
     import importlib.util
 
     d = small_tables
-    code = ("import sys\nfrom lt3d.cli import main\n"
-            "for argv in (sys.argv[1:10], sys.argv[10:]):\n"
-            "    try:\n        main(argv)\n    except SystemExit as exc:\n        assert exc.code in (0, None), exc.code\n"
-            "assert 'pandas' not in sys.modules, 'a command imported pandas'\n"
-            "from lt3d.tables import read_parquet\n"
-            "table = read_parquet(sys.argv[9])\n"
-            "try:\n    import pandas\nexcept ImportError:\n    print('no pandas')\n"
-            "else:\n    frame = table.to_pandas()\n    assert len(frame) == len(table) > 0\n"
-            "    assert list(frame['score']) == list(table.col('score'))\n    print('to_pandas ok')\n")
-    argv = ["filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet", "--radius", "2", "-o",
-            tmp_path / "f.parquet", "eval", "--gt", d / "gt", "--pred", tmp_path / "f.parquet", "-o", tmp_path / "ev",
-            "--no-plots", "-q"]
+    code = (
+        "import sys\nfrom lt3d.cli import main\n"
+        "for argv in (sys.argv[1:10], sys.argv[10:]):\n"
+        "    try:\n        main(argv)\n    except SystemExit as exc:\n        assert exc.code in (0, None), exc.code\n"
+        "assert 'pandas' not in sys.modules, 'a command imported pandas'\n"
+        "from lt3d.tables import read_parquet\n"
+        "table = read_parquet(sys.argv[9])\n"
+        "try:\n    import pandas\nexcept ImportError:\n    print('no pandas')\n"
+        "else:\n    frame = table.to_pandas()\n    assert len(frame) == len(table) > 0\n"
+        "    assert list(frame['score']) == list(table.col('score'))\n    print('to_pandas ok')\n"
+    )
+    argv = [
+        "filter",
+        "--lidar",
+        d / "lidar.parquet",
+        "--rgb",
+        d / "rgb.parquet",
+        "--radius",
+        "2",
+        "-o",
+        tmp_path / "f.parquet",
+        "eval",
+        "--gt",
+        d / "gt",
+        "--pred",
+        tmp_path / "f.parquet",
+        "-o",
+        tmp_path / "ev",
+        "--no-plots",
+        "-q",
+    ]
     out = subprocess.run([sys.executable, "-c", code, *map(str, argv)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     expected = "to_pandas ok" if importlib.util.find_spec("pandas") else "no pandas"
@@ -80,30 +117,56 @@ def test_commands_do_not_import_pandas_and_to_pandas_still_works(small_tables, t
 def test_a_training_in_a_fresh_process_imports_torch_dynamo(world, tmp_path):
     """The pandas block must not reach the detector commands: torch asks importlib.util.find_spec
     about pandas when the optimizer imports torch._dynamo, and an error there stops training. Run
-    as a user runs it (a fresh process), since in-process tests have pandas imported already."""
+    as a user runs it (a fresh process), since in-process tests have pandas imported already.
+    """
     from conftest import FAST
 
-    out = subprocess.run([sys.executable, "-m", "lt3d", "train", "centerpoint", "--dataroot", str(world), "-o",
-                          str(tmp_path / "run"), *FAST[:2], "--epochs", "1", "--samples-per-epoch", "2",
-                          "--batch-size", "2", "--workers", "0"], capture_output=True, text=True)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lt3d",
+            "train",
+            "centerpoint",
+            "--dataroot",
+            str(world),
+            "-o",
+            str(tmp_path / "run"),
+            *FAST[:2],
+            "--epochs",
+            "1",
+            "--samples-per-epoch",
+            "2",
+            "--batch-size",
+            "2",
+            "--workers",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "run" / "last.pt").is_file()
 
 
 def test_pandas_block_is_limited_to_the_table_commands():
     """Inside the block of a table command ``import pandas`` fails; for any other command (the
-    detector ones) nothing changes and find_spec answers; outside, nothing changes."""
+    detector ones) nothing changes and find_spec answers; outside, nothing changes.
+    """
     import importlib.util
 
     from lt3d.pandas_block import BLOCKED_FOR, command_of, pandas_blocked
 
     assert command_of(["--quiet", "filter", "--lidar", "x"]) == "filter" and command_of(["--help"]) is None
     assert {"train", "detect", "demo", "reproduce"}.isdisjoint(BLOCKED_FOR)
-    code = ("import importlib.util, sys\nfrom lt3d.pandas_block import pandas_blocked\n"
-            "with pandas_blocked('train'):\n    importlib.util.find_spec('pandas')\n"
-            "with pandas_blocked('eval'):\n    try:\n        import pandas\n    except ImportError:\n        print('refused')\n"
-            "    else:\n        print('imported')\n"
-            "import pandas\nprint('after', pandas.__name__)\n")
+    code = (
+        "import importlib.util, sys\nfrom lt3d.pandas_block import pandas_blocked\n"
+        "with pandas_blocked('train'):\n    importlib.util.find_spec('pandas')\n"
+        "with pandas_blocked('eval'):\n    try:\n        import pandas\n"
+        "    except ImportError:\n        print('refused')\n"
+        "    else:\n        print('imported')\n"
+        "import pandas\nprint('after', pandas.__name__)\n"
+    )
     if importlib.util.find_spec("pandas") is None:
         pytest.skip("pandas is not installed: there is nothing to block (CI installs it for the devkits)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -114,9 +177,29 @@ def test_pandas_block_is_limited_to_the_table_commands():
 
 
 # Import names of the distributions `pip install -e '.[dev]'` installs (pyproject.toml).
-DEV_MODULES = {"numpy", "scipy", "cv2", "shapely", "pyarrow", "typer", "matplotlib", "msgspec", "numba", "rich",
-               "torch", "pytest", "hypothesis", "pycocotools", "pandas", "_pytest", "tensorboard", "PIL", "ensemble_boxes",
-               "lap", "submitit"}
+DEV_MODULES = {
+    "numpy",
+    "scipy",
+    "cv2",
+    "shapely",
+    "pyarrow",
+    "typer",
+    "matplotlib",
+    "msgspec",
+    "numba",
+    "rich",
+    "torch",
+    "pytest",
+    "hypothesis",
+    "pycocotools",
+    "pandas",
+    "_pytest",
+    "tensorboard",
+    "PIL",
+    "ensemble_boxes",
+    "lap",
+    "submitit",
+}
 # Reference toolkits only CI's parity stage installs: imported by parity-marked tests alone.
 REFERENCE_MODULES = {"nuscenes", "av2", "sklearn"}
 
@@ -138,17 +221,23 @@ def _imports(tree) -> list[tuple[str, object]]:
 def _is_parity(tree, node) -> bool:
     import ast
 
-    module_mark = any(isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "pytestmark" for t in n.targets)
-                      and "parity" in ast.unparse(n.value) for n in tree.body)
+    module_mark = any(
+        isinstance(n, ast.Assign)
+        and any(getattr(t, "id", "") == "pytestmark" for t in n.targets)
+        and "parity" in ast.unparse(n.value)
+        for n in tree.body
+    )
     decorated = isinstance(node, (ast.FunctionDef, ast.ClassDef)) and any(
-        "parity" in ast.unparse(d) for d in node.decorator_list)
+        "parity" in ast.unparse(d) for d in node.decorator_list
+    )
     return module_mark or decorated
 
 
 def test_every_module_the_tests_import_comes_with_the_dev_install():
     """A fresh `pip install -e '.[dev]'` runs the default tier: every module a test file imports
     is the standard library, lt3d, a tests/ helper or a dev dependency; a reference toolkit is
-    imported only by parity-marked tests (directly, or through a helper that only they use)."""
+    imported only by parity-marked tests (directly, or through a helper that only they use).
+    """
     import ast
     from pathlib import Path
 

@@ -1,5 +1,6 @@
 """A detector from another package: registered through the ``lt3d.detectors`` entry-point group,
-it is listed, trains and detects through the same commands as the built-in detectors."""
+it is listed, trains and detects through the same commands as the built-in detectors.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import FAST
 
 # It trains (two epochs of four samples): the train tier, which CI runs.
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.train
 
 # The other package's module: a micro CenterPoint under its own name and preset (what a
 # researcher's variant looks like: a plug-in class, its presets, the model it builds).
-TOY_MODULE = '''
+TOY_MODULE = """
 from dataclasses import replace
 
 from lt3d.detectors.centerpoint import CenterPointPlugin, centerpoint_presets
@@ -35,12 +35,13 @@ class ToyPlugin(CenterPointPlugin):
                                   lag_scale=10.0)
         return {"tiny": replace(tiny, grid=PillarGrid(range_m=(-25.6, -25.6, -5.0, 25.6, 25.6, 3.0), pillar_m=0.8),
                                 backbone=backbone, head_channels=16)}
-'''
+"""
 
 
 def install_toy_package(root, monkeypatch) -> None:
     """A minimal installed distribution on sys.path: its module and a dist-info folder whose
-    entry_points.txt names the plug-in (what pip writes for ``[project.entry-points]``)."""
+    entry_points.txt names the plug-in (what pip writes for ``[project.entry-points]``).
+    """
     root.mkdir()
     (root / "toydet_pkg.py").write_text(TOY_MODULE)
     dist = root / "toydet-0.1.dist-info"
@@ -74,8 +75,20 @@ def test_a_plugin_from_another_package_is_listed_trains_and_detects(world, tmp_p
     assert code == 0, err
     assert (run / "last.pt").is_file()
     pred = tmp_path / "toy.parquet"
-    code, out, err = run_cli("detect", "toydet", "--checkpoint", run / "last.pt", "--dataroot", world,
-                             "--split", "val", "--score-threshold", "0", "-o", pred)
+    code, out, err = run_cli(
+        "detect",
+        "toydet",
+        "--checkpoint",
+        run / "last.pt",
+        "--dataroot",
+        world,
+        "--split",
+        "val",
+        "--score-threshold",
+        "0",
+        "-o",
+        pred,
+    )
     assert code == 0, err
     table = read_parquet(pred)
     val = NuScenesDataset(world, "v1.0-mini").split_samples("val")

@@ -1,5 +1,6 @@
 """The Python user's path: one ``import lt3d``, objects with short reprs and tidy tables, arguments
-checked with a sentence, and report objects that write what the CLI writes."""
+checked with a sentence, and report objects that write what the CLI writes.
+"""
 
 from __future__ import annotations
 
@@ -23,14 +24,17 @@ def example():
 def fused_report(example):
     pipeline = lt3d.Filter.from_preset("nuscenes-lt3d", radius_m=4.0) | lt3d.Rescore()
     result = pipeline(example.lidar, lt3d.Evidence(rgb=example.rgb, boxes2d=example.boxes2d, cameras=example.cameras))
-    report = lt3d.evaluate(example.gt, result.table, "nuscenes-lt3d", frames=example.frames,
-                           bike_racks=example.bike_racks)
+    report = lt3d.evaluate(
+        example.gt, result.table, "nuscenes-lt3d", frames=example.frames, bike_racks=example.bike_racks
+    )
     return pipeline, result, report
 
 
 def test_import_lt3d_is_light_and_names_the_common_path():
-    code = ("import sys, lt3d\nheavy = [m for m in ('numpy', 'pyarrow', 'torch', 'matplotlib') if m in sys.modules]\n"
-            "print(heavy)\nlt3d.Filter, lt3d.evaluate\nprint('pyarrow' in sys.modules)")
+    code = (
+        "import sys, lt3d\nheavy = [m for m in ('numpy', 'pyarrow', 'torch', 'matplotlib') if m in sys.modules]\n"
+        "print(heavy)\nlt3d.Filter, lt3d.evaluate\nprint('pyarrow' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
     assert out[0] == "[]" and out[1] == "True"  # nothing heavy until a name is used
     from lt3d.eval.evaluate import evaluate
@@ -39,7 +43,7 @@ def test_import_lt3d_is_light_and_names_the_common_path():
     assert lt3d.Filter is Filter and lt3d.evaluate is evaluate
     assert {"read_table", "read_gt", "Filter", "Rescore", "LateFusion", "evaluate", "sweep_radii"} <= set(dir(lt3d))
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        lt3d.nope
+        _ = lt3d.nope
 
 
 def test_filter_rescore_evaluate_to_a_frame_from_one_import(fused_report):
@@ -64,15 +68,33 @@ def test_every_public_object_has_a_short_repr(example, fused_report, tmp_path):
     from lt3d.eval.image.summary import Eval2DReport
 
     pipeline, result, report = fused_report
-    sweep = lt3d.sweep_radii(example.lidar, example.rgb, example.gt, example.frames, "nuscenes-lt3d", [1, 2, 4],
-                             workers=1)
+    sweep = lt3d.sweep_radii(
+        example.lidar, example.rgb, example.gt, example.frames, "nuscenes-lt3d", [1, 2, 4], workers=1
+    )
     classes = tuple(f"class_{i}" for i in range(18))
-    report2d = Eval2DReport({"ap": dict.fromkeys(classes, 0.5), "ap50": dict.fromkeys(classes, 0.7),
-                             "groups": {"All": {"ap": 0.5, "ap50": 0.7}}, "num_gt": dict.fromkeys(classes, 3),
-                             "num_images": 60, "num_pred": 900}, np.zeros((10, 101, 18)), classes)
-    objects = [example, example.lidar, pipeline, result, *result.summaries, report, sweep, report2d,
-               lt3d.read_gt  # a function: its repr is Python's
-               ]
+    report2d = Eval2DReport(
+        {
+            "ap": dict.fromkeys(classes, 0.5),
+            "ap50": dict.fromkeys(classes, 0.7),
+            "groups": {"All": {"ap": 0.5, "ap50": 0.7}},
+            "num_gt": dict.fromkeys(classes, 3),
+            "num_images": 60,
+            "num_pred": 900,
+        },
+        np.zeros((10, 101, 18)),
+        classes,
+    )
+    objects = [
+        example,
+        example.lidar,
+        pipeline,
+        result,
+        *result.summaries,
+        report,
+        sweep,
+        report2d,
+        lt3d.read_gt,  # a function: its repr is Python's
+    ]
     for obj in objects:
         assert len(repr(obj)) <= 1000, (type(obj).__name__, len(repr(obj)))
     assert repr(report).startswith("EvalReport(nuscenes-lt3d: mAP ")
@@ -111,12 +133,14 @@ def test_reports_write_what_the_cli_writes(example, fused_report, tmp_path):
     assert not any(n.endswith("_pr.svg") for n in names)  # per-class curves only with plots="all"
     assert all(p.is_file() for p in written)
     assert json.loads((tmp_path / "report" / "metrics_summary.json").read_text())["mean_ap"] == pytest.approx(
-        report.mean_ap)
+        report.mean_ap
+    )
     with pytest.raises(LT3DError, match="plots must be one of none, summary, all"):
         report.write(tmp_path / "again", plots="some")
 
-    sweep = lt3d.sweep_radii(example.lidar, example.rgb, example.gt, example.frames, radii=[1, 4], workers=1,
-                             title="simulated, 12 samples")
+    sweep = lt3d.sweep_radii(
+        example.lidar, example.rgb, example.gt, example.frames, radii=[1, 4], workers=1, title="simulated, 12 samples"
+    )
     files = sweep.write(tmp_path / "sweep")
     assert [p.name for p in files] == ["sweep.csv", "sweep.json", "best_radii.json", "sweep_map.png"]
     rows = (tmp_path / "sweep" / "sweep.csv").read_text().splitlines()
@@ -133,7 +157,8 @@ def test_reports_write_what_the_cli_writes(example, fused_report, tmp_path):
 
 def test_the_lazy_names_are_visible_to_type_checkers():
     """lt3d's names load on first use (PEP 562); its ``if TYPE_CHECKING:`` block imports each one
-    from the module it loads from, so editors and mypy see the same names (checked on the source)."""
+    from the module it loads from, so editors and mypy see the same names (checked on the source).
+    """
     import ast
     import inspect
 

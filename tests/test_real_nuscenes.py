@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import require_shared
+
 from lt3d.data.mmdet3d_infos import read_infos
 
 
@@ -16,8 +16,16 @@ def test_real_keyframe_gt_in_global_frame(nusc_infos):
     assert len(tables.gt) + tables.dropped_unlabelled == 69 and tables.dropped_unlabelled == 1
     assert tables.gt.frame.value == "global"
     counts = dict(zip(*np.unique(tables.gt.col("label").astype(str), return_counts=True)))
-    assert counts == {"pedestrian": 30, "barrier": 22, "car": 8, "traffic_cone": 3, "truck": 2, "bicycle": 1,
-                      "bus": 1, "construction_vehicle": 1}
+    assert counts == {
+        "pedestrian": 30,
+        "barrier": 22,
+        "car": 8,
+        "traffic_cone": 3,
+        "truck": 2,
+        "bicycle": 1,
+        "bus": 1,
+        "construction_vehicle": 1,
+    }
     info = json.loads(nusc_infos.read_text())["data_list"][0]
     # Box 0 by hand: lidar (18.414, 59.516, 0.770) -> ego: lidar2ego = [R|t]; ego -> global.
     lidar2ego = np.array(info["lidar_points"]["lidar2ego"])
@@ -51,7 +59,8 @@ def test_gt_command_on_real_infos(nusc_infos, run_cli, tmp_path):
 def test_gt2d_matches_the_infos_2d_boxes(nusc_infos):
     """Our projected 2D GT against mmdet3d's stored per-camera boxes (made by its own projection
     code): each of our boxes has its counterpart within a few pixels (truncated boxes differ most),
-    and the only boxes of theirs we lack are the 3 pedestrians no sensor saw (gt2d drops them)."""
+    and the only boxes of theirs we lack are the 3 pedestrians no sensor saw (gt2d drops them).
+    """
     from lt3d.data.gt2d import project_gt_2d
 
     tables = read_infos(nusc_infos)
@@ -83,9 +92,10 @@ def test_lt3d_to_nuscenes_class_mapping_by_hand():
 
 
 def test_bundled_pipeline_on_the_real_keyframe(nusc_infos, run_cli, tmp_path):
-    """detect (bundled synth-tiny CenterPoint, FCOS3D, CenterNet2-lite) -> filter -> rescore ->
+    """Detect (bundled synth-tiny CenterPoint, FCOS3D, CenterNet2-lite) -> filter -> rescore ->
     relabel to the 10 nuScenes classes -> eval against the keyframe's GT: every step exits 0 and
-    writes a valid table. (The scores mean little: the weights never saw real data.)"""
+    writes a valid table. The scores mean little: the weights never saw real data.
+    """
     from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
@@ -97,20 +107,59 @@ def test_bundled_pipeline_on_the_real_keyframe(nusc_infos, run_cli, tmp_path):
     ok("gt", "--infos", nusc_infos, "-o", tmp_path / "gt")
     for name in ("centerpoint", "fcos3d", "centernet2"):
         ok("detect", name, "--checkpoint", "synth-tiny", "--infos", nusc_infos, "-o", tmp_path / f"{name}.parquet")
-    ok("filter", "--lidar", tmp_path / "centerpoint.parquet", "--rgb", tmp_path / "fcos3d.parquet", "--radius", "4",
-       "-o", tmp_path / "filtered.parquet")
-    ok("rescore", "--lidar", tmp_path / "filtered.parquet", "--cameras", tmp_path / "gt" / "cameras.parquet",
-       "--boxes2d", tmp_path / "centernet2.parquet", "-o", tmp_path / "fused.parquet")
+    ok(
+        "filter",
+        "--lidar",
+        tmp_path / "centerpoint.parquet",
+        "--rgb",
+        tmp_path / "fcos3d.parquet",
+        "--radius",
+        "4",
+        "-o",
+        tmp_path / "filtered.parquet",
+    )
+    ok(
+        "rescore",
+        "--lidar",
+        tmp_path / "filtered.parquet",
+        "--cameras",
+        tmp_path / "gt" / "cameras.parquet",
+        "--boxes2d",
+        tmp_path / "centernet2.parquet",
+        "-o",
+        tmp_path / "fused.parquet",
+    )
     out = ok("convert", tmp_path / "fused.parquet", "-o", tmp_path / "fused10.parquet", "--to-taxonomy", "nuscenes")
     assert "relabelled into nuscenes" in out
-    ok("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "fused10.parquet", "--protocol", "nuscenes",
-       "-o", tmp_path / "eval", "--no-plots", "-q")
+    ok(
+        "eval",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "fused10.parquet",
+        "--protocol",
+        "nuscenes",
+        "-o",
+        tmp_path / "eval",
+        "--no-plots",
+        "-q",
+    )
     fused = read_parquet(tmp_path / "fused.parquet", TableKind.BOXES3D)
     fused10 = read_parquet(tmp_path / "fused10.parquet", TableKind.BOXES3D)
     assert fused.frame.value == "global" and fused.samples == ("ca9a282c9e77460f8360f564131a8af5",)
     assert fused10.taxonomy == "nuscenes" and 0 < len(fused10) <= len(fused)
-    assert set(fused10.col("label")) <= {"car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian",
-                                         "motorcycle", "bicycle", "traffic_cone", "barrier"}
+    assert set(fused10.col("label")) <= {
+        "car",
+        "truck",
+        "bus",
+        "trailer",
+        "construction_vehicle",
+        "pedestrian",
+        "motorcycle",
+        "bicycle",
+        "traffic_cone",
+        "barrier",
+    }
     summary = json.loads((tmp_path / "eval" / "metrics_summary.json").read_text())
     assert 0.0 <= summary["mean_ap"] <= 1.0
 
@@ -122,7 +171,8 @@ def nusc_pkl(nusc_infos):
 
 def test_the_original_pkl_reads_as_its_json_conversion(nusc_pkl, nusc_infos, run_cli, tmp_path):
     """mmdetection3d's own .pkl (restricted unpickler) gives the same tables as the JSON made from
-    it; the images are found where mmdet3d's data prefixes put them (the .pkl names bare files)."""
+    it; the images are found where mmdet3d's data prefixes put them (the .pkl names bare files).
+    """
     from_pkl, from_json = read_infos(nusc_pkl), read_infos(nusc_infos)
     for name in ("gt", "frames", "cameras"):
         a, b = getattr(from_pkl, name).data, getattr(from_json, name).data
@@ -145,16 +195,29 @@ def test_the_original_pkl_reads_as_its_json_conversion(nusc_pkl, nusc_infos, run
 def test_attributes_come_from_the_camera_instances(nusc_infos):
     """Each camera instance's attr_label lands on its 3D instance. Oracle: the 3D instance whose
     centre, projected with the infos' own cam2img @ lidar2cam, falls on the camera instance's stored
-    center_2d (the other route between the two lists)."""
+    center_2d (the other route between the two lists).
+    """
     info = json.loads(nusc_infos.read_text())["data_list"][0]
-    names = ["cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
-             "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped", None]
+    names = [
+        "cycle.with_rider",
+        "cycle.without_rider",
+        "pedestrian.moving",
+        "pedestrian.standing",
+        "pedestrian.sitting_lying_down",
+        "vehicle.moving",
+        "vehicle.parked",
+        "vehicle.stopped",
+        None,
+    ]
     kept = [inst for inst in info["instances"] if inst["bbox_label_3d"] >= 0]
     centres = np.array([inst["bbox_3d"][:3] for inst in kept])
     expected = [None] * len(kept)
     for cam, instances in info["cam_instances"].items():
         image = info["images"][cam]
-        proj = np.asarray(image["cam2img"])[:3, :3] @ (np.asarray(image["lidar2cam"]) @ np.c_[centres, np.ones(len(kept))].T)[:3]
+        proj = (
+            np.asarray(image["cam2img"])[:3, :3]
+            @ (np.asarray(image["lidar2cam"]) @ np.c_[centres, np.ones(len(kept))].T)[:3]
+        )
         uv = (proj[:2] / proj[2]).T
         for inst in instances:
             d = np.linalg.norm(uv - inst["center_2d"], axis=1) + 1e6 * (proj[2] <= 0)
@@ -182,7 +245,8 @@ def test_a_pickle_that_holds_more_than_data_is_refused(tmp_path, run_cli):
 def test_the_older_infos_layout_reads_as_the_v1_layout(nusc_infos, tmp_path):
     """The keyframe rewritten by hand in the older layout (gt_boxes/gt_names, cams with
     sensor2lidar, translation + quaternion poses; quaternions by scipy) reads into the same GT,
-    frames and cameras as the v1.x file (attributes aside: the older layout has no cam_instances)."""
+    frames and cameras as the v1.x file (attributes aside: the older layout has no cam_instances).
+    """
     import pickle
 
     from scipy.spatial.transform import Rotation
@@ -192,8 +256,18 @@ def test_the_older_infos_layout_reads_as_the_v1_layout(nusc_infos, tmp_path):
         return [w, x, y, z]
 
     doc = json.loads(nusc_infos.read_text())
-    classes = ["car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle", "pedestrian",
-               "traffic_cone", "barrier"]
+    classes = [
+        "car",
+        "truck",
+        "trailer",
+        "bus",
+        "construction_vehicle",
+        "bicycle",
+        "motorcycle",
+        "pedestrian",
+        "traffic_cone",
+        "barrier",
+    ]
     old = []
     for info in doc["data_list"]:
         inst = info["instances"]
@@ -201,19 +275,31 @@ def test_the_older_infos_layout_reads_as_the_v1_layout(nusc_infos, tmp_path):
         cams = {}
         for cam, image in info["images"].items():
             sensor2lidar = np.linalg.inv(np.asarray(image["lidar2cam"]))
-            cams[cam] = {"data_path": f"./data/nuscenes/samples/{cam}/{image['img_path']}",
-                         "sensor2lidar_rotation": sensor2lidar[:3, :3].tolist(),
-                         "sensor2lidar_translation": sensor2lidar[:3, 3].tolist(),
-                         "cam_intrinsic": np.asarray(image["cam2img"])[:3, :3].tolist()}
-        old.append({"token": info["token"], "timestamp": int(round(info["timestamp"] * 1e6)),
-                    "lidar_path": f"./data/nuscenes/samples/LIDAR_TOP/{info['lidar_points']['lidar_path']}",
-                    "lidar2ego_translation": lidar2ego[:3, 3].tolist(), "lidar2ego_rotation": quat_wxyz(lidar2ego),
-                    "ego2global_translation": ego2global[:3, 3].tolist(), "ego2global_rotation": quat_wxyz(ego2global),
-                    "gt_boxes": np.array([i["bbox_3d"] for i in inst]), "gt_velocity": np.array([i["velocity"] for i in inst]),
-                    "gt_names": np.array([classes[i["bbox_label_3d"]] if i["bbox_label_3d"] >= 0 else "ignore"
-                                          for i in inst]),
-                    "num_lidar_pts": np.array([i["num_lidar_pts"] for i in inst]),
-                    "num_radar_pts": np.array([i["num_radar_pts"] for i in inst]), "cams": cams})
+            cams[cam] = {
+                "data_path": f"./data/nuscenes/samples/{cam}/{image['img_path']}",
+                "sensor2lidar_rotation": sensor2lidar[:3, :3].tolist(),
+                "sensor2lidar_translation": sensor2lidar[:3, 3].tolist(),
+                "cam_intrinsic": np.asarray(image["cam2img"])[:3, :3].tolist(),
+            }
+        old.append(
+            {
+                "token": info["token"],
+                "timestamp": int(round(info["timestamp"] * 1e6)),
+                "lidar_path": f"./data/nuscenes/samples/LIDAR_TOP/{info['lidar_points']['lidar_path']}",
+                "lidar2ego_translation": lidar2ego[:3, 3].tolist(),
+                "lidar2ego_rotation": quat_wxyz(lidar2ego),
+                "ego2global_translation": ego2global[:3, 3].tolist(),
+                "ego2global_rotation": quat_wxyz(ego2global),
+                "gt_boxes": np.array([i["bbox_3d"] for i in inst]),
+                "gt_velocity": np.array([i["velocity"] for i in inst]),
+                "gt_names": np.array(
+                    [classes[i["bbox_label_3d"]] if i["bbox_label_3d"] >= 0 else "ignore" for i in inst]
+                ),
+                "num_lidar_pts": np.array([i["num_lidar_pts"] for i in inst]),
+                "num_radar_pts": np.array([i["num_radar_pts"] for i in inst]),
+                "cams": cams,
+            }
+        )
     path = tmp_path / "old.pkl"
     path.write_bytes(pickle.dumps({"infos": old, "metadata": {"version": "v1.0-mini"}}))
     # The sensor files sit beside the v1.x infos: point the older file's folder there.
@@ -229,14 +315,16 @@ def test_the_older_infos_layout_reads_as_the_v1_layout(nusc_infos, tmp_path):
                 np.testing.assert_allclose(np.array(x, float), np.array(y, float), atol=1e-6, err_msg=f"{name}.{col}")
             else:
                 assert x == y, (name, col)
-    assert [Path(p).name for p in from_old.cameras.data.column("image_path").to_pylist()] == \
-        [Path(p).name for p in from_new.cameras.data.column("image_path").to_pylist()]
+    assert [Path(p).name for p in from_old.cameras.data.column("image_path").to_pylist()] == [
+        Path(p).name for p in from_new.cameras.data.column("image_path").to_pylist()
+    ]
 
 
 @pytest.mark.slow
 def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_path, monkeypatch):
-    """render reads what mmdet3d users have (the .pkl and its files), gives each prediction table
-    its own line style and legend entry, and keeps score labels inside the axes."""
+    """Render reads what mmdet3d users have (the .pkl and its files), gives each prediction table
+    its own line style and legend entry, and keeps score labels inside the axes.
+    """
     code, _, err = run_cli("gt", "--infos", nusc_pkl, "-o", tmp_path / "gt")
     assert code == 0, err
     from lt3d.tables import read_parquet, write_parquet
@@ -256,8 +344,21 @@ def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_pa
         return real_save(fig, path, *args, **kw)
 
     monkeypatch.setattr(plotting, "save_figure", keep_figure)
-    code, out, err = run_cli("render", "--infos", nusc_pkl, "--sample", token, "--gt", tmp_path / "gt", "--pred",
-                             tmp_path / "a.parquet", "--pred", tmp_path / "b.parquet", "-o", tmp_path / "r.png")
+    code, out, err = run_cli(
+        "render",
+        "--infos",
+        nusc_pkl,
+        "--sample",
+        token,
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "a.parquet",
+        "--pred",
+        tmp_path / "b.parquet",
+        "-o",
+        tmp_path / "r.png",
+    )
     assert code == 0, err
     import cv2
 
@@ -271,8 +372,9 @@ def test_render_draws_the_real_keyframe_from_its_infos(nusc_pkl, run_cli, tmp_pa
     assert all(t.get_clip_on() for t in bev.texts)
     assert "(m" in bev.get_xlabel() and "(m" in bev.get_ylabel()
     titles = [a.get_title() for a in figures[0].axes[1:]]
-    assert sorted(titles) == sorted(["CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT",
-                                     "CAM_BACK_RIGHT"])  # every image found and drawn
+    assert sorted(titles) == sorted(
+        ["CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT"]
+    )  # every image found and drawn
 
 
 @pytest.mark.slow
@@ -284,8 +386,17 @@ def test_render_draws_an_av2_sweep(av2_root, run_cli, tmp_path):
     token = f"{log}:{ds.lidar_timestamps(log)[0]}"
     code, _, err = run_cli("gt", "--av2-root", av2_root / "sensor", "--split", "val", "-o", tmp_path / "gt")
     assert code == 0, err
-    code, _, err = run_cli("render", "--av2-root", av2_root / "sensor", "--sample", token, "--gt", tmp_path / "gt",
-                           "-o", tmp_path / "av2.png")
+    code, _, err = run_cli(
+        "render",
+        "--av2-root",
+        av2_root / "sensor",
+        "--sample",
+        token,
+        "--gt",
+        tmp_path / "gt",
+        "-o",
+        tmp_path / "av2.png",
+    )
     assert code == 0 and (tmp_path / "av2.png").stat().st_size > 10000, err
     # A global-frame table on an ego-frame dataset is refused.
     from dataclasses import replace
@@ -294,8 +405,17 @@ def test_render_draws_an_av2_sweep(av2_root, run_cli, tmp_path):
 
     gt = read_parquet(tmp_path / "gt" / "gt.parquet")
     write_parquet(replace(gt.with_column("score", np.full(len(gt), 0.5)), frame=Frame.GLOBAL), tmp_path / "g.parquet")
-    code, _, err = run_cli("render", "--av2-root", av2_root / "sensor", "--sample", token, "--pred",
-                           tmp_path / "g.parquet", "-o", tmp_path / "x.png")
+    code, _, err = run_cli(
+        "render",
+        "--av2-root",
+        av2_root / "sensor",
+        "--sample",
+        token,
+        "--pred",
+        tmp_path / "g.parquet",
+        "-o",
+        tmp_path / "x.png",
+    )
     assert code == 1 and "the g table is in the global frame, but this dataset's sensors are in the ego frame" in err
     assert not (tmp_path / "x.png").exists()
 
@@ -317,7 +437,8 @@ def _fake_mmdet3d_boxes_class(monkeypatch, name: str):
 def test_mmdet3d_results_pkl_converts_with_its_infos(nusc_pkl, run_cli, tmp_path, monkeypatch):
     """A results.pkl as mmdet3d dumps it (LiDARInstance3DBoxes of bottom-centred LiDAR-frame boxes,
     torch tensors), holding the keyframe's own GT: converted with the infos it must give back the
-    GT table that read_infos builds (itself checked against a hand computation above)."""
+    GT table that read_infos builds (itself checked against a hand computation above).
+    """
     import pickle
 
     import torch
@@ -333,8 +454,9 @@ def test_mmdet3d_results_pkl_converts_with_its_infos(nusc_pkl, run_cli, tmp_path
     boxes.tensor, boxes.box_dim, boxes.with_yaw = torch.tensor(rows, dtype=torch.float32), 9, True
     scores = torch.linspace(0.9, 0.2, len(kept))
     labels = torch.tensor([inst["bbox_label_3d"] for inst in kept])
-    (tmp_path / "results.pkl").write_bytes(pickle.dumps(
-        [{"pts_bbox": {"boxes_3d": boxes, "scores_3d": scores, "labels_3d": labels}}]))
+    (tmp_path / "results.pkl").write_bytes(
+        pickle.dumps([{"pts_bbox": {"boxes_3d": boxes, "scores_3d": scores, "labels_3d": labels}}])
+    )
     code, out, err = run_cli("convert", tmp_path / "results.pkl", "--infos", nusc_pkl, "-o", tmp_path / "r.parquet")
     assert code == 0, err
     from lt3d.tables import read_parquet
@@ -348,8 +470,18 @@ def test_mmdet3d_results_pkl_converts_with_its_infos(nusc_pkl, run_cli, tmp_path
     # protocol (#28: this used to fail with "not 'nuscenes-lt3d' as --taxonomy says").
     code, _, err = run_cli("gt", "--infos", nusc_pkl, "-o", tmp_path / "gt")
     assert code == 0, err
-    code, out, err = run_cli("eval", "--gt", tmp_path / "gt", "--pred", tmp_path / "r.parquet", "-o", tmp_path / "ev",
-                             "--plots", "none", "-q")
+    code, out, err = run_cli(
+        "eval",
+        "--gt",
+        tmp_path / "gt",
+        "--pred",
+        tmp_path / "r.parquet",
+        "-o",
+        tmp_path / "ev",
+        "--plots",
+        "none",
+        "-q",
+    )
     assert code == 0, err
     assert "eval: protocol nuscenes (" in out
     summary = json.loads((tmp_path / "ev" / "metrics_summary.json").read_text())

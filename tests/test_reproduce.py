@@ -1,10 +1,10 @@
 """`lt3d-fuse reproduce` end to end at a toy size (one epoch of four samples per detector): every
-row, the table files, the plots and the commands; a second run skips every step."""
+row, the table files, the plots and the commands; a second run skips every step.
+"""
 
 import json
 
 import pytest
-
 from conftest import TOY_STUDY
 
 
@@ -17,9 +17,11 @@ def test_reproduce_runs_every_row_and_resumes(toy_study, run_cli):
     names = [r.split(",")[0] for r in rows[1:]]
     assert names[:3] == ["FCOS3D", "PointPillars", "PointPillars + hierarchy"] and len(names) == 12
     assert any(n.startswith("CenterPoint + hierarchy + filter (") for n in names)
-    assert names[-3:] == ["CenterPoint + hierarchy + late fusion (calibrated on val)",
-                          "CenterPoint + hierarchy + IJCV late fusion (calibrated on val)",
-                          "CenterPoint + hierarchy ⊕ PointPillars + hierarchy (WBF)"]
+    assert names[-3:] == [
+        "CenterPoint + hierarchy + late fusion (calibrated on val)",
+        "CenterPoint + hierarchy + IJCV late fusion (calibrated on val)",
+        "CenterPoint + hierarchy ⊕ PointPillars + hierarchy (WBF)",
+    ]
     values = [float(v) for r in rows[1:] for v in r.split(",")[1:]]
     # A group none of whose classes has test GT (likely on a 3-scene world) is n/a (NaN), the rest APs.
     assert all(v != v or 0.0 <= v <= 100.0 for v in values)
@@ -35,8 +37,11 @@ def test_reproduce_runs_every_row_and_resumes(toy_study, run_cli):
     assert len(ijcv) == 1 and "centerpoint_hier_val.parquet" in ijcv[0] and "gt_val" in ijcv[0]
     assert json.loads((out / "latefusion_ijcv_calib.json").read_text())["rule"] == "lt3d-lf-ijcv"
     ensembles = [line for line in commands.splitlines() if line.startswith("lt3d-fuse ensemble ")]
-    assert len(ensembles) == 1 and "centerpoint_hier_test.parquet" in ensembles[0] and \
-        "pointpillars_hier_test.parquet" in ensembles[0]
+    assert (
+        len(ensembles) == 1
+        and "centerpoint_hier_test.parquet" in ensembles[0]
+        and "pointpillars_hier_test.parquet" in ensembles[0]
+    )
     assert "test GT boxes per class" in stdout
     # The filter radius was chosen on val: the sweep ran on the val detections only, and every
     # evaluation on test (held out from training and from every choice).
@@ -57,8 +62,25 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
     import numpy as np
 
     out = tmp_path / "study"
-    code, stdout, err = run_cli("reproduce", "-o", out, "--scenes", 3, "--samples-per-scene", 3, "--epochs", 1,
-                                "--samples-per-epoch", 4, "--batch-size", 2, "--workers", 0, "--seeds", "0,1")
+    code, stdout, err = run_cli(
+        "reproduce",
+        "-o",
+        out,
+        "--scenes",
+        3,
+        "--samples-per-scene",
+        3,
+        "--epochs",
+        1,
+        "--samples-per-epoch",
+        4,
+        "--batch-size",
+        2,
+        "--workers",
+        0,
+        "--seeds",
+        "0,1",
+    )
     assert code == 0, err
     # One world and one GT per split, shared; each seed trains its own six runs.
     assert (out / "world" / "splits.json").is_file() and not (out / "seed0" / "world").exists()
@@ -88,6 +110,7 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
         assert np.isnan(np.array(got)[~finite]).all(), name
     assert (out / "table.png").stat().st_size > 5000
     assert "mean ± sd over training seeds 0, 1" in (out / "table.md").read_text()
+
     # gaps.csv: each changed row minus the row it changes, seed by seed (oracle: the seeds' own
     # tables, subtracted here; rows named by their method, the chosen radius stripped).
     def by_method(table):
@@ -95,8 +118,16 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
 
     per_seed = [by_method(seed0), by_method(seed1)]
     lines = (out / "gaps.csv").read_text().splitlines()
-    assert lines[0].split(",")[:8] == ["method", "base", "Many_lca0_mean", "Many_lca0_sd", "Many_lca0_up",
-                                       "Many_lca0_down", "Many_lca0_called", "Many_lca0_scenes_agree"]
+    assert lines[0].split(",")[:8] == [
+        "method",
+        "base",
+        "Many_lca0_mean",
+        "Many_lca0_sd",
+        "Many_lca0_up",
+        "Many_lca0_down",
+        "Many_lca0_called",
+        "Many_lca0_scenes_agree",
+    ]
     scene_rows = [r.split(",") for r in (out / "gaps_scenes.csv").read_text().splitlines()[1:]]
     scene = {(r[0], int(r[2]), r[3]): [float(v) for v in r[4:]] for r in scene_rows}
     assert len(scene) == 9 * 2 * 8
@@ -107,7 +138,7 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
     for method, row in gaps.items():
         for col in range(8):  # Many, Medium, Few, All at LCA 0 and 1, as the seed tables order them
             diffs = np.array([t[method][col] - t[row[1]][col] for t in per_seed])
-            mean, sd, up, down, called, agree = row[2 + 6 * col: 8 + 6 * col]
+            mean, sd, up, down, called, agree = row[2 + 6 * col : 8 + 6 * col]
             intervals = [scene[method, s, keys[col]] for s in (0, 1)]
             if np.isnan(diffs).any():
                 assert mean == "nan" and called == "0" and agree == "0", method

@@ -22,13 +22,16 @@ def test_a_gap_every_seed_agrees_on_and_larger_than_its_sd_is_called():
     assert PairedGap.of([0.0, 1.0], [2.0, 2.5]).called  # gaps -2, -1.5: mean -1.75, sd 0.354
 
 
-@pytest.mark.parametrize("method, base, why", [
-    ([2.0, 0.0, 3.0], [1.0, 1.0, 1.0], "gaps 1, -1, 2: the seeds disagree"),
-    ([1.5, 1.6, 4.0], [1.0, 1.0, 1.0], "gaps 0.5, 0.6, 3.0: all up, but mean 1.37 < sd 1.42"),
-    ([3.0], [1.0], "one seed has no spread"),
-    ([3.0, float("nan")], [1.0, 1.0], "a seed without the figure"),
-    ([1.0, 1.0], [1.0, 1.0], "no change"),
-])
+@pytest.mark.parametrize(
+    "method, base, why",
+    [
+        ([2.0, 0.0, 3.0], [1.0, 1.0, 1.0], "gaps 1, -1, 2: the seeds disagree"),
+        ([1.5, 1.6, 4.0], [1.0, 1.0, 1.0], "gaps 0.5, 0.6, 3.0: all up, but mean 1.37 < sd 1.42"),
+        ([3.0], [1.0], "one seed has no spread"),
+        ([3.0, float("nan")], [1.0, 1.0], "a seed without the figure"),
+        ([1.0, 1.0], [1.0, 1.0], "no change"),
+    ],
+)
 def test_other_gaps_are_not_called(method, base, why):
     assert not PairedGap.of(method, base).called, why
 

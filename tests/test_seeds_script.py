@@ -1,5 +1,6 @@
 """scripts/seeds.py's bookkeeping: a cut training is resumed, not scored, and the training time
-it records survives a re-run. The oracles are hand-made checkpoints and a hand-summed CSV."""
+it records survives a re-run. The oracles are hand-made checkpoints and a hand-summed CSV.
+"""
 
 import importlib.util
 from pathlib import Path
@@ -36,8 +37,14 @@ def test_training_state_tells_none_cut_and_finished(seeds, tmp_path):
 
 def test_training_seconds_adds_the_segments_of_a_resumed_run(seeds, tmp_path):
     assert seeds.training_seconds(tmp_path) != seeds.training_seconds(tmp_path)  # NaN: no metrics.csv
-    rows = ["step,epoch,wall_s", "1,1,1.0", "2,1,2.5", "3,2,10.0",  # first process: 10 s
-            "4,3,0.5", "5,3,7.0"]  # resumed: counts from 0 again, 7 s
+    rows = [
+        "step,epoch,wall_s",
+        "1,1,1.0",
+        "2,1,2.5",
+        "3,2,10.0",  # first process: 10 s
+        "4,3,0.5",
+        "5,3,7.0",
+    ]  # resumed: counts from 0 again, 7 s
     (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
     assert seeds.training_seconds(tmp_path) == 17
 
@@ -59,5 +66,8 @@ def test_tables_are_written_for_the_seeds_done_so_far(seeds, tmp_path):
     # Many: mean 0.6, sd sqrt(((-0.1)^2 + 0.1^2) / 1) = 0.1414
     assert "seeds 0,1 " in md and "0.600 ± 0.141" in md and "0: 100, 1: 120" in md
     assert (tmp_path / "seeds.csv").read_text().splitlines() == [
-        "seed,threads,train_s,wall_s,Many,All", "0,2,100,0,0.5,0.3", "1,2,120,0,0.7,0.5"]
+        "seed,threads,train_s,wall_s,Many,All",
+        "0,2,100,0,0.5,0.3",
+        "1,2,120,0,0.7,0.5",
+    ]
     assert (tmp_path / "seeds.md").read_text() == md

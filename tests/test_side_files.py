@@ -1,6 +1,7 @@
 """Every option that names a side file (pipeline TOML, radius JSON, eval config, taxonomy, infos,
 late-fusion calibration, scene list) answers a binary, malformed or wrongly shaped file with one
-line naming the file: exit 1, no traceback, nothing written (hardening §5)."""
+line naming the file: exit 1, no traceback, nothing written (hardening §5).
+"""
 
 import os
 
@@ -11,16 +12,59 @@ CONTENTS = {"binary": bytes(range(256)) * 4, "malformed": b'{"a": ', "list": b"[
 
 OPTIONS = {
     "pipeline": lambda d, f, o: ["run", "--lidar", d / "lidar.parquet", "--pipeline", f, "-o", o / "x.parquet"],
-    "radius-per-class": lambda d, f, o: ["filter", "--lidar", d / "lidar.parquet", "--rgb", d / "rgb.parquet",
-                                         "--radius-per-class", f, "-o", o / "x.parquet", "-q"],
-    "config": lambda d, f, o: ["eval", "--gt", d / "gt", "--pred", d / "lidar.parquet", "--config", f, "-o", o / "ev",
-                               "-q", "--no-plots"],
-    "taxonomy": lambda d, f, o: ["eval", "--gt", d / "gt", "--pred", d / "lidar.parquet", "--taxonomy", f, "-o",
-                                 o / "ev", "-q", "--no-plots"],
+    "radius-per-class": lambda d, f, o: [
+        "filter",
+        "--lidar",
+        d / "lidar.parquet",
+        "--rgb",
+        d / "rgb.parquet",
+        "--radius-per-class",
+        f,
+        "-o",
+        o / "x.parquet",
+        "-q",
+    ],
+    "config": lambda d, f, o: [
+        "eval",
+        "--gt",
+        d / "gt",
+        "--pred",
+        d / "lidar.parquet",
+        "--config",
+        f,
+        "-o",
+        o / "ev",
+        "-q",
+        "--no-plots",
+    ],
+    "taxonomy": lambda d, f, o: [
+        "eval",
+        "--gt",
+        d / "gt",
+        "--pred",
+        d / "lidar.parquet",
+        "--taxonomy",
+        f,
+        "-o",
+        o / "ev",
+        "-q",
+        "--no-plots",
+    ],
     "infos": lambda d, f, o: ["gt", "--infos", f, "-o", o / "g"],
-    "calibration": lambda d, f, o: ["latefuse", "--lidar", d / "lidar.parquet", "--boxes2d", d / "b2d.parquet",
-                                    "--cameras", d / "gt" / "cameras.parquet", "--calibration", f, "-o",
-                                    o / "x.parquet", "-q"],
+    "calibration": lambda d, f, o: [
+        "latefuse",
+        "--lidar",
+        d / "lidar.parquet",
+        "--boxes2d",
+        d / "b2d.parquet",
+        "--cameras",
+        d / "gt" / "cameras.parquet",
+        "--calibration",
+        f,
+        "-o",
+        o / "x.parquet",
+        "-q",
+    ],
 }
 
 
@@ -41,7 +85,7 @@ def test_a_bad_side_file_is_one_line_naming_it(small_tables, run_cli, tmp_path, 
 @pytest.mark.parametrize("content", ["binary", "malformed", "strings"])
 def test_a_bad_scene_list_is_one_line_naming_it(synth_tables_root, run_cli, tmp_path, content):
     side = tmp_path / "scenes.json"
-    side.write_bytes({"strings": b'[1, 2]'}.get(content, CONTENTS[content]))
+    side.write_bytes({"strings": b"[1, 2]"}.get(content, CONTENTS[content]))
     code, _, err = run_cli("gt", "--dataroot", synth_tables_root, "--split", side, "-o", tmp_path / "g")
     assert code == 1 and error_lines(err)[0].startswith(f"error: {side}: ") and "Traceback" not in err, err
     assert not (tmp_path / "g").exists()

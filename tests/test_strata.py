@@ -1,5 +1,6 @@
 """Strata: lidar-point sparse/dense and distance bins under the ignore rule, against a hand case
-and an independent brute force of the rule (a pure-Python matcher and AP written here)."""
+and an independent brute force of the rule (a pure-Python matcher and AP written here).
+"""
 
 import numpy as np
 import pytest
@@ -17,9 +18,19 @@ TAX = load_taxonomy("nuscenes-lt3d")
 
 def _boxes(rows, gt):
     n = len(rows)
-    cols = {"sample_token": np.array(["s0"] * n, dtype=object), "label": np.array([r[0] for r in rows], dtype=object),
-            "x": np.array([r[1] for r in rows], float), "y": np.zeros(n), "z": np.zeros(n), "length": np.ones(n),
-            "width": np.ones(n), "height": np.ones(n), "yaw": np.zeros(n), "vx": np.zeros(n), "vy": np.zeros(n)}
+    cols = {
+        "sample_token": np.array(["s0"] * n, dtype=object),
+        "label": np.array([r[0] for r in rows], dtype=object),
+        "x": np.array([r[1] for r in rows], float),
+        "y": np.zeros(n),
+        "z": np.zeros(n),
+        "length": np.ones(n),
+        "width": np.ones(n),
+        "height": np.ones(n),
+        "yaw": np.zeros(n),
+        "vx": np.zeros(n),
+        "vy": np.zeros(n),
+    }
     cols["num_lidar_pts" if gt else "score"] = np.array([r[2] for r in rows], np.int32 if gt else float)
     return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.EGO, taxonomy=TAX.name, samples=("s0",))
 
@@ -30,7 +41,8 @@ def test_hand_case_sparse_and_dense():
     the detection of A is near a GT of the other stratum, so it is neither TP nor FP; the ranking
     is B (TP) then the FP: precision 1 up to recall 1, and 1/2 at recall 1 exactly (np.interp
     takes the last point there). The devkit's AP averages recall points 1..100 (min_recall 0 drops
-    point 0): AP = (99 + 0.5) / 100 at every threshold; the same for dense."""
+    point 0): AP = (99 + 0.5) / 100 at every threshold; the same for dense.
+    """
     gt = _boxes([("adult", 0.0, 100), ("adult", 10.0, 2)], gt=True)
     pred = _boxes([("adult", 0.1, 0.9), ("adult", 10.1, 0.8), ("adult", 30.0, 0.7)], gt=False)
     cfg = load_config("nuscenes-lt3d", class_range_m={c: 100.0 for c in TAX.classes})
@@ -67,8 +79,9 @@ def _brute_force_stratum(inputs, cfg, selected):
                 if best is not None and best_d < th:
                     taken.add(best)
                     flags.append(True)
-                elif any(gt.sample[g] == pred.sample[p] and np.hypot(*(gt.xyz[g, :2] - pred.xyz[p, :2])) < th
-                         for g in ign):
+                elif any(
+                    gt.sample[g] == pred.sample[p] and np.hypot(*(gt.xyz[g, :2] - pred.xyz[p, :2])) < th for g in ign
+                ):
                     continue
                 else:
                     flags.append(False)
@@ -87,12 +100,19 @@ def _brute_force_stratum(inputs, cfg, selected):
 
 @pytest.mark.parametrize("protocol", ["nuscenes-lt3d", "nuscenes"])
 def test_ignore_rule_equals_a_brute_force(protocol):
-    case = make_case(n_samples=10, gt_per_sample=14, preds_per_sample=50, seed=9, tie_fraction=0.0,
-                     taxonomy=protocol)
+    case = make_case(n_samples=10, gt_per_sample=14, preds_per_sample=50, seed=9, tie_fraction=0.0, taxonomy=protocol)
     rng = np.random.default_rng(0)
     gt = case.gt.with_column("num_lidar_pts", rng.integers(1, 300, len(case.gt)).astype(np.int32))
-    report = evaluate(gt, case.pred, protocol, frames=case.frames, bike_racks=case.bike_racks, strata="lidar-points",
-                      strata_rule="ignore", ranges_m=(0, 20, 40), )
+    report = evaluate(
+        gt,
+        case.pred,
+        protocol,
+        frames=case.frames,
+        bike_racks=case.bike_racks,
+        strata="lidar-points",
+        strata_rule="ignore",
+        ranges_m=(0, 20, 40),
+    )
     cfg = report.config
     inputs = prepare_inputs(gt, case.pred, cfg, case.frames, case.bike_racks)
     points = np.asarray(gt.col("num_lidar_pts"), float)[inputs.gt.row]
@@ -120,13 +140,13 @@ def test_strata_refusals():
     with pytest.raises(LT3DError, match="strata"):
         evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, strata="points")
     with pytest.raises(LT3DError, match="no LiDAR point count"):
-        evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, strata="lidar-points",
-                 strata_rule="restrict")
+        evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, strata="lidar-points", strata_rule="restrict")
     with pytest.raises(LT3DError, match="strata_rule"):
         evaluate(case.gt, case.pred, "nuscenes-lt3d", frames=case.frames, strata_rule="drop")
     no_points = case.gt.data.drop_columns(["num_lidar_pts"])
     from dataclasses import replace
 
     with pytest.raises(LT3DError, match="num_lidar_pts"):
-        evaluate(replace(case.gt, data=no_points), case.pred, "nuscenes-lt3d", frames=case.frames,
-                 strata="lidar-points")
+        evaluate(
+            replace(case.gt, data=no_points), case.pred, "nuscenes-lt3d", frames=case.frames, strata="lidar-points"
+        )

@@ -1,7 +1,8 @@
 """The study's launchers: jobs through submitit's local executor (failures reported with their
 logs, a re-run submitting only what is missing), the SLURM submission rendered through submitit
 with a stand-in ``sbatch`` (no cluster is reachable here), a requeued training resuming, and a toy
-study whose tables are the same with the jobs launcher as with the local one."""
+study whose tables are the same with the jobs launcher as with the local one.
+"""
 
 import json
 import os
@@ -23,8 +24,9 @@ def convert_step(tmp_path: Path, name: str, source: Path) -> Step:
 
 
 def a_table(path: Path) -> Path:
-    from lt3d.tables import write_parquet
     from test_fusion import boxes3d
+
+    from lt3d.tables import write_parquet
 
     write_parquet(boxes3d([("s0", "car", 1, 2, 0, 0.5)]), path)
     return path
@@ -34,8 +36,11 @@ def test_local_jobs_report_failures_and_a_rerun_submits_only_what_is_missing(tmp
     good = convert_step(tmp_path, "good", a_table(tmp_path / "in.parquet"))
     bad = convert_step(tmp_path, "bad", tmp_path / "missing.parquet")
     launcher = LocalJobsLauncher(tmp_path / "study", jobs=2)
-    with pytest.raises(LT3DError, match=r"1 job\(s\) failed: bad \(lt3d-fuse convert .*missing.parquet.*\): "
-                                        r"exit status 1; log .*jobs/bad/log.txt"):
+    with pytest.raises(
+        LT3DError,
+        match=r"1 job\(s\) failed: bad \(lt3d-fuse convert .*missing.parquet.*\): "
+        r"exit status 1; log .*jobs/bad/log.txt",
+    ):
         launcher.run([good, bad], "the batch")
     assert good.done.exists() and not bad.done.exists()
     jobs = tmp_path / "study" / "jobs"
@@ -51,25 +56,44 @@ def test_local_jobs_report_failures_and_a_rerun_submits_only_what_is_missing(tmp
 
 
 def test_slurm_submission_renders_the_options(tmp_path, monkeypatch):
-    """submitit's SLURM executor, its sbatch a stand-in that records the submission."""
+    """Submitit's SLURM executor, its sbatch a stand-in that records the submission."""
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
-    (bin_dir / "sbatch").write_text("#!/bin/sh\necho \"Submitted batch job 4242\"\n")
+    (bin_dir / "sbatch").write_text('#!/bin/sh\necho "Submitted batch job 4242"\n')
     (bin_dir / "srun").write_text("#!/bin/sh\nexit 0\n")
     for tool in ("sbatch", "srun"):
         os.chmod(bin_dir / tool, 0o755)
     monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
-    options = SlurmOptions(partition="gpu", gpus_per_job=2, time_min=90, array_parallelism=2,
-                           extra=parse_slurm_extra(["account=lt3d", "qos=high"]))
+    options = SlurmOptions(
+        partition="gpu",
+        gpus_per_job=2,
+        time_min=90,
+        array_parallelism=2,
+        extra=parse_slurm_extra(["account=lt3d", "qos=high"]),
+    )
     launcher = SlurmLauncher(tmp_path / "study", options)
-    steps = [Step(("train", "centerpoint", "-o", str(tmp_path / f"run{i}")), tmp_path / f"run{i}" / "done.json",
-                  "training", f"seed{i}-train-centerpoint", resume_from=tmp_path / f"run{i}" / "last.pt")
-             for i in range(3)]
+    steps = [
+        Step(
+            ("train", "centerpoint", "-o", str(tmp_path / f"run{i}")),
+            tmp_path / f"run{i}" / "done.json",
+            "training",
+            f"seed{i}-train-centerpoint",
+            resume_from=tmp_path / f"run{i}" / "last.pt",
+        )
+        for i in range(3)
+    ]
     jobs = launcher.submit(launcher.prepare(steps))
     assert [j.job_id for j in jobs] == ["4242_0", "4242_1", "4242_2"]  # one job array
     script = (tmp_path / "study" / "jobs" / "submitit" / "4242_submission.sh").read_text()
-    for line in ("#SBATCH --partition=gpu", "#SBATCH --gpus-per-node=2", "#SBATCH --time=90", "#SBATCH --array=0-2%2",
-                 "#SBATCH --account=lt3d", "#SBATCH --qos=high", "#SBATCH --job-name=lt3d-study"):
+    for line in (
+        "#SBATCH --partition=gpu",
+        "#SBATCH --gpus-per-node=2",
+        "#SBATCH --time=90",
+        "#SBATCH --array=0-2%2",
+        "#SBATCH --account=lt3d",
+        "#SBATCH --qos=high",
+        "#SBATCH --job-name=lt3d-study",
+    ):
         assert line in script.splitlines(), (line, script)
     assert (tmp_path / "study" / "jobs" / "seed1-train-centerpoint" / "command.sh").is_file()
     with pytest.raises(LT3DError, match="--slurm-extra takes key=value"):
@@ -94,9 +118,11 @@ def test_a_requeued_training_resumes(tmp_path, monkeypatch):
 
 
 def test_reproduce_refuses_bad_launcher_options_before_any_work(tmp_path, run_cli):
-    for args, message in ((("--launcher", "cloud"), "--launcher must be one of local, submitit, submitit-local"),
-                          (("--launcher", "submitit-local", "--jobs", "0"), "--jobs"),
-                          (("--launcher", "submitit", "--slurm-extra", "qos"), "--slurm-extra takes key=value")):
+    for args, message in (
+        (("--launcher", "cloud"), "--launcher must be one of local, submitit, submitit-local"),
+        (("--launcher", "submitit-local", "--jobs", "0"), "--jobs"),
+        (("--launcher", "submitit", "--slurm-extra", "qos"), "--slurm-extra takes key=value"),
+    ):
         code, _, err = run_cli("reproduce", "-o", tmp_path / "study", *args)
         assert code != 0 and message in err, err
         assert not (tmp_path / "study").exists()
@@ -107,7 +133,8 @@ def test_reproduce_with_local_jobs_gives_the_local_tables(tmp_path, run_cli, toy
     """A toy study with --launcher submitit-local --jobs 2 whose CenterPoint training fails (its
     folder holds a last.pt that is a folder): the run stops naming that job and its log; with the
     cause gone, a second run submits only what is missing and its tables equal the local launcher's
-    (``toy_study``: the same study with the local launcher)."""
+    (``toy_study``: the same study with the local launcher).
+    """
     from conftest import TOY_STUDY
 
     local_study, _ = toy_study

@@ -1,5 +1,6 @@
 """A Table in the data-science stack: short reprs, column access, per-sample iteration, and Arrow
-interop (pyarrow, polars, pandas, DuckDB) that keeps kind, frame, taxonomy, provenance and samples."""
+interop (pyarrow, polars, pandas, DuckDB) that keeps kind, frame, taxonomy, provenance and samples.
+"""
 
 from __future__ import annotations
 
@@ -14,19 +15,38 @@ from lt3d.tables import Frame, Table, TableKind, table_from_columns
 def boxes(n: int = 9, samples: tuple[str, ...] = ("s0", "s1", "s_empty", "s2")) -> Table:
     rng = np.random.default_rng(1)
     filled = [s for s in samples if s != "s_empty"]
-    return table_from_columns({
-        "sample_token": np.array([filled[(i * 7) % len(filled)] for i in range(n)], dtype=object),
-        "label": np.array(["car", "child", "debris"] * (n // 3) + ["car"] * (n % 3), dtype=object),
-        "score": rng.random(n), "x": rng.normal(size=n), "y": rng.normal(size=n), "z": rng.normal(size=n),
-        "length": np.full(n, 4.0), "width": np.full(n, 2.0), "height": np.full(n, 1.5), "yaw": np.zeros(n),
-        "vx": np.zeros(n), "vy": np.zeros(n), "my_extra": np.arange(n),
-    }, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy="nuscenes-lt3d", provenance=({"tool": "test", "n": n},),
-        samples=samples)
+    return table_from_columns(
+        {
+            "sample_token": np.array([filled[(i * 7) % len(filled)] for i in range(n)], dtype=object),
+            "label": np.array(["car", "child", "debris"] * (n // 3) + ["car"] * (n % 3), dtype=object),
+            "score": rng.random(n),
+            "x": rng.normal(size=n),
+            "y": rng.normal(size=n),
+            "z": rng.normal(size=n),
+            "length": np.full(n, 4.0),
+            "width": np.full(n, 2.0),
+            "height": np.full(n, 1.5),
+            "yaw": np.zeros(n),
+            "vx": np.zeros(n),
+            "vy": np.zeros(n),
+            "my_extra": np.arange(n),
+        },
+        TableKind.BOXES3D,
+        frame=Frame.GLOBAL,
+        taxonomy="nuscenes-lt3d",
+        provenance=({"tool": "test", "n": n},),
+        samples=samples,
+    )
 
 
 def assert_same(a: Table, b: Table) -> None:
-    assert (a.kind, a.frame, a.taxonomy, a.provenance, a.samples) == (b.kind, b.frame, b.taxonomy, b.provenance,
-                                                                       b.samples)
+    assert (a.kind, a.frame, a.taxonomy, a.provenance, a.samples) == (
+        b.kind,
+        b.frame,
+        b.taxonomy,
+        b.provenance,
+        b.samples,
+    )
     assert a.columns == b.columns
     for c in a.columns:
         np.testing.assert_array_equal(a.col(c), b.col(c))

@@ -4,10 +4,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import error_lines
 
 from lt3d.errors import LT3DError
 from lt3d.tables import Frame, TableKind, read_parquet, table_from_columns, write_parquet
-from conftest import error_lines
 
 
 def boxes(n=4, labels=("car", "adult", "child", "debris"), **overrides):
@@ -16,14 +16,26 @@ def boxes(n=4, labels=("car", "adult", "child", "debris"), **overrides):
         "sample_token": np.array([f"s{i % 2}" for i in range(n)], dtype=object),
         "label": np.array([labels[i % len(labels)] for i in range(n)], dtype=object),
         "score": rng.random(n),
-        "x": rng.normal(size=n) * 10, "y": rng.normal(size=n) * 10, "z": rng.normal(size=n),
-        "length": np.full(n, 4.0), "width": np.full(n, 2.0), "height": np.full(n, 1.5),
-        "yaw": rng.uniform(-np.pi, np.pi, n), "vx": np.full(n, np.nan), "vy": np.zeros(n),
+        "x": rng.normal(size=n) * 10,
+        "y": rng.normal(size=n) * 10,
+        "z": rng.normal(size=n),
+        "length": np.full(n, 4.0),
+        "width": np.full(n, 2.0),
+        "height": np.full(n, 1.5),
+        "yaw": rng.uniform(-np.pi, np.pi, n),
+        "vx": np.full(n, np.nan),
+        "vy": np.zeros(n),
         "my_extra": np.arange(n),
     }
     cols.update(overrides)
-    return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy="nuscenes-lt3d",
-                              provenance=({"tool": "test"},), samples=("s0", "s1", "s_empty"))
+    return table_from_columns(
+        cols,
+        TableKind.BOXES3D,
+        frame=Frame.GLOBAL,
+        taxonomy="nuscenes-lt3d",
+        provenance=({"tool": "test"},),
+        samples=("s0", "s1", "s_empty"),
+    )
 
 
 def test_roundtrip_keeps_types_metadata_and_extra_columns(tmp_path):
@@ -42,7 +54,8 @@ def test_roundtrip_keeps_types_metadata_and_extra_columns(tmp_path):
 @pytest.mark.parametrize("seed", range(5))
 def test_string_codes_equal_a_python_lookup_for_plain_and_dictionary_columns(seed):
     """Codes of plain and dictionary-encoded chunked columns (nulls, empty and all-null chunks,
-    values outside the list) equal ``values.index(v)`` or -1, computed row by row here."""
+    values outside the list) equal ``values.index(v)`` or -1, computed row by row here.
+    """
     from lt3d.tables.table import string_codes
 
     rng = np.random.default_rng(seed)
@@ -58,7 +71,8 @@ def test_string_codes_equal_a_python_lookup_for_plain_and_dictionary_columns(see
 
 def test_dictionary_strings_read_as_codes_decode_and_write_back_plain(tmp_path):
     """``dictionary_strings=True`` keeps string columns as dictionary codes in memory; values,
-    validation and the file written back are those of a plain read."""
+    validation and the file written back are those of a plain read.
+    """
     table = boxes(n=40, attribute=np.array([["", "vehicle.moving"][i % 2] for i in range(40)], dtype=object))
     path = tmp_path / "t.parquet"
     pq.write_table(table.to_arrow(), path, row_group_size=16)  # several row groups: one dictionary each
@@ -83,9 +97,12 @@ def test_dictionary_strings_read_as_codes_decode_and_write_back_plain(tmp_path):
 
 
 def test_validation_reports_every_problem(tmp_path):
-    table = boxes(x=np.array([0.0, np.nan, 1.0, 2.0]), length=np.array([4.0, 4.0, -1.0, 4.0]),
-                  label=np.array(["car", "unicorn", "child", "debris"], dtype=object),
-                  score=np.array([0.1, 0.2, np.nan, 0.3]))
+    table = boxes(
+        x=np.array([0.0, np.nan, 1.0, 2.0]),
+        length=np.array([4.0, 4.0, -1.0, 4.0]),
+        label=np.array(["car", "unicorn", "child", "debris"], dtype=object),
+        score=np.array([0.1, 0.2, np.nan, 0.3]),
+    )
     data = table.to_arrow().drop_columns(["vy"])
     path = tmp_path / "bad.parquet"
     pq.write_table(data, path)
@@ -123,10 +140,23 @@ def test_corrupt_and_truncated_files(tmp_path):
 
 
 def test_duplicate_camera_rows_are_reported(tmp_path):
-    cols = {"sample_token": np.array(["s", "s"], dtype=object), "camera": np.array(["CAM_FRONT"] * 2, dtype=object),
-            "width": [1600, 1600], "height": [900, 900], "fx": [1.0, 1.0], "fy": [1.0, 1.0], "cx": [0.0, 0.0],
-            "cy": [0.0, 0.0], "tx": [0.0, 0.0], "ty": [0.0, 0.0], "tz": [0.0, 0.0], "qw": [1.0, 1.0],
-            "qx": [0.0, 0.0], "qy": [0.0, 0.0], "qz": [0.0, 0.0]}
+    cols = {
+        "sample_token": np.array(["s", "s"], dtype=object),
+        "camera": np.array(["CAM_FRONT"] * 2, dtype=object),
+        "width": [1600, 1600],
+        "height": [900, 900],
+        "fx": [1.0, 1.0],
+        "fy": [1.0, 1.0],
+        "cx": [0.0, 0.0],
+        "cy": [0.0, 0.0],
+        "tx": [0.0, 0.0],
+        "ty": [0.0, 0.0],
+        "tz": [0.0, 0.0],
+        "qw": [1.0, 1.0],
+        "qx": [0.0, 0.0],
+        "qy": [0.0, 0.0],
+        "qz": [0.0, 0.0],
+    }
     path = tmp_path / "cams.parquet"
     write_parquet(table_from_columns(cols, TableKind.CAMERAS), path)
     with pytest.raises(LT3DError, match=r"duplicate \(sample_token, camera\) rows: s / CAM_FRONT"):
@@ -153,10 +183,22 @@ def test_pandas_round_trip_and_validation():
     from lt3d.tables import TableKind
     from lt3d.tables.table import Table
 
-    frame = pd.DataFrame({"sample_token": ["a", "a", "b"], "label": ["car", "child", "car"], "score": [0.9, 0.5, 0.1],
-                          "x": [1.0, 2.0, 3.0], "y": [0.0, 1.0, 2.0], "z": [0.0, 0.0, 0.0], "length": [4.0, 0.5, 4.0],
-                          "width": [2.0, 0.5, 2.0], "height": [1.5, 1.0, 1.5], "yaw": [0.0, 0.1, 0.2],
-                          "vx": [0.0, 0.0, 0.0], "vy": [0.0, 0.0, 0.0]})
+    frame = pd.DataFrame(
+        {
+            "sample_token": ["a", "a", "b"],
+            "label": ["car", "child", "car"],
+            "score": [0.9, 0.5, 0.1],
+            "x": [1.0, 2.0, 3.0],
+            "y": [0.0, 1.0, 2.0],
+            "z": [0.0, 0.0, 0.0],
+            "length": [4.0, 0.5, 4.0],
+            "width": [2.0, 0.5, 2.0],
+            "height": [1.5, 1.0, 1.5],
+            "yaw": [0.0, 0.1, 0.2],
+            "vx": [0.0, 0.0, 0.0],
+            "vy": [0.0, 0.0, 0.0],
+        }
+    )
     table = Table.from_pandas(frame, TableKind.BOXES3D, taxonomy="nuscenes-lt3d")
     assert len(table) == 3 and table.taxonomy == "nuscenes-lt3d"
     back = table.to_pandas()
@@ -167,6 +209,7 @@ def test_pandas_round_trip_and_validation():
 
 # --- plain Parquet (no lt3d metadata) and corrupt metadata (hardening §5, §6) -----------------
 
+
 def _plain(small_tables, tmp_path, name: str, src: str) -> str:
     """A copy of one of the small tables without its lt3d metadata, as pandas/polars would write it."""
     path = tmp_path / name
@@ -174,18 +217,24 @@ def _plain(small_tables, tmp_path, name: str, src: str) -> str:
     return str(path)
 
 
-PLAIN = {"boxes3d": "lidar.parquet", "boxes2d": "b2d.parquet", "cameras": "gt/cameras.parquet",
-         "frames": "gt/frames.parquet"}
+PLAIN = {
+    "boxes3d": "lidar.parquet",
+    "boxes2d": "b2d.parquet",
+    "cameras": "gt/cameras.parquet",
+    "frames": "gt/frames.parquet",
+}
 
 
 @pytest.mark.parametrize("kind", list(PLAIN))
 @pytest.mark.parametrize("command", ["info", "validate", "convert"])
-def test_every_table_command_accepts_plain_parquet_and_infers_the_kind(small_tables, run_cli, tmp_path, kind,
-                                                                     command):
+def test_every_table_command_accepts_plain_parquet_and_infers_the_kind(small_tables, run_cli, tmp_path, kind, command):
     plain = _plain(small_tables, tmp_path, "plain.parquet", PLAIN[kind])
     rows = pq.read_metadata(plain).num_rows
-    args = {"info": ["info", plain, "--json"], "validate": ["validate", plain],
-            "convert": ["convert", plain, "-o", tmp_path / "out.parquet"]}[command]
+    args = {
+        "info": ["info", plain, "--json"],
+        "validate": ["validate", plain],
+        "convert": ["convert", plain, "-o", tmp_path / "out.parquet"],
+    }[command]
     code, out, err = run_cli(*args)
     assert code == 0, err
     if command == "info":
@@ -204,7 +253,9 @@ def test_kind_override_and_the_errors_of_inference(small_tables, run_cli, tmp_pa
     code, _, err = run_cli("validate", plain, "--kind", "cameras")
     assert code == 1 and "missing column 'fx'" in err
     # Columns of no kind: the closest kind and what it lacks.
-    pq.write_table(pa.table({"sample_token": ["a"], "label": ["car"], "x1": [0.0], "y1": [0.0]}), tmp_path / "odd.parquet")
+    pq.write_table(
+        pa.table({"sample_token": ["a"], "label": ["car"], "x1": [0.0], "y1": [0.0]}), tmp_path / "odd.parquet"
+    )
     code, _, err = run_cli("info", tmp_path / "odd.parquet")
     assert code == 1 and "fit no table kind (closest: boxes2d, which lacks camera, score, x2, y2)" in err, err
     # Columns of two kinds at once: ambiguous, --kind decides.
@@ -221,25 +272,41 @@ def test_kind_override_and_the_errors_of_inference(small_tables, run_cli, tmp_pa
 def test_rescore_takes_plain_2d_and_camera_tables(small_tables, run_cli, tmp_path):
     b2d = _plain(small_tables, tmp_path, "b2d.parquet", "b2d.parquet")
     cams = _plain(small_tables, tmp_path, "cams.parquet", "gt/cameras.parquet")
-    for boxes2d, cameras, out in ((small_tables / "b2d.parquet", small_tables / "gt/cameras.parquet", "lt3d"),
-                                  (b2d, cams, "plain")):
-        code, _, err = run_cli("rescore", "--lidar", small_tables / "lidar.parquet", "--boxes2d", boxes2d, "--cameras",
-                               cameras, "-o", tmp_path / f"{out}.parquet", "-q")
+    for boxes2d, cameras, out in (
+        (small_tables / "b2d.parquet", small_tables / "gt/cameras.parquet", "lt3d"),
+        (b2d, cams, "plain"),
+    ):
+        code, _, err = run_cli(
+            "rescore",
+            "--lidar",
+            small_tables / "lidar.parquet",
+            "--boxes2d",
+            boxes2d,
+            "--cameras",
+            cameras,
+            "-o",
+            tmp_path / f"{out}.parquet",
+            "-q",
+        )
         assert code == 0, err
-    np.testing.assert_array_equal(read_parquet(tmp_path / "plain.parquet").col("score"),
-                                  read_parquet(tmp_path / "lt3d.parquet").col("score"))
+    np.testing.assert_array_equal(
+        read_parquet(tmp_path / "plain.parquet").col("score"), read_parquet(tmp_path / "lt3d.parquet").col("score")
+    )
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("lt3d.frame", b"sideways", "corrupt lt3d metadata 'lt3d.frame' ('sideways', expected global or ego)"),
-    ("lt3d.provenance", b"{not json", "corrupt lt3d metadata 'lt3d.provenance' (not JSON"),
-    ("lt3d.provenance", b"[1, 2]", "corrupt lt3d metadata 'lt3d.provenance' (expected a list of objects)"),
-    ("lt3d.samples", b"{\"a\": 1}", "corrupt lt3d metadata 'lt3d.samples' (a JSON dict, expected a list)"),
-    ("lt3d.samples", b"[1, 2]", "corrupt lt3d metadata 'lt3d.samples' (expected a list of sample tokens)"),
-    ("lt3d.taxonomy", b"klingon", "lt3d metadata 'lt3d.taxonomy': unknown taxonomy 'klingon'"),
-    ("lt3d.kind", b"spaceship", "unknown table kind 'spaceship' in metadata"),
-    ("lt3d.extra", b"\xff\xfe", "corrupt lt3d metadata 'lt3d.extra' (not UTF-8)"),
-])
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("lt3d.frame", b"sideways", "corrupt lt3d metadata 'lt3d.frame' ('sideways', expected global or ego)"),
+        ("lt3d.provenance", b"{not json", "corrupt lt3d metadata 'lt3d.provenance' (not JSON"),
+        ("lt3d.provenance", b"[1, 2]", "corrupt lt3d metadata 'lt3d.provenance' (expected a list of objects)"),
+        ("lt3d.samples", b'{"a": 1}', "corrupt lt3d metadata 'lt3d.samples' (a JSON dict, expected a list)"),
+        ("lt3d.samples", b"[1, 2]", "corrupt lt3d metadata 'lt3d.samples' (expected a list of sample tokens)"),
+        ("lt3d.taxonomy", b"klingon", "lt3d metadata 'lt3d.taxonomy': unknown taxonomy 'klingon'"),
+        ("lt3d.kind", b"spaceship", "unknown table kind 'spaceship' in metadata"),
+        ("lt3d.extra", b"\xff\xfe", "corrupt lt3d metadata 'lt3d.extra' (not UTF-8)"),
+    ],
+)
 def test_corrupt_metadata_is_one_line_naming_the_key(tmp_path, run_cli, key, value, message):
     path = tmp_path / "t.parquet"
     write_parquet(boxes(), path)
@@ -250,12 +317,21 @@ def test_corrupt_metadata_is_one_line_naming_the_key(tmp_path, run_cli, key, val
     assert len(error_lines(err)) == 1 and "Traceback" not in err
 
 
-@pytest.mark.parametrize("kind, src, column, value, message", [
-    ("boxes2d", "b2d.parquet", "x2", -1.0, "inverted box (x2 < x1)"),
-    ("cameras", "gt/cameras.parquet", "qw", 0.0, "quaternion (qw, qx, qy, qz) is not unit length"),
-    ("frames", "gt/frames.parquet", "ego_qw", 2.0, "quaternion (ego_qw, ego_qx, ego_qy, ego_qz) is not unit length"),
-    ("boxes3d", "lidar.parquet", "vy", float("-inf"), "column 'vy' is infinite"),
-])
+@pytest.mark.parametrize(
+    "kind, src, column, value, message",
+    [
+        ("boxes2d", "b2d.parquet", "x2", -1.0, "inverted box (x2 < x1)"),
+        ("cameras", "gt/cameras.parquet", "qw", 0.0, "quaternion (qw, qx, qy, qz) is not unit length"),
+        (
+            "frames",
+            "gt/frames.parquet",
+            "ego_qw",
+            2.0,
+            "quaternion (ego_qw, ego_qx, ego_qy, ego_qz) is not unit length",
+        ),
+        ("boxes3d", "lidar.parquet", "vy", float("-inf"), "column 'vy' is infinite"),
+    ],
+)
 def test_values_that_make_stages_silently_wrong_are_refused(small_tables, tmp_path, kind, src, column, value, message):
     data = pq.read_table(small_tables / src)
     values = data.column(column).to_numpy().copy()
@@ -274,7 +350,8 @@ def test_values_that_make_stages_silently_wrong_are_refused(small_tables, tmp_pa
 @pytest.mark.parametrize("encoding", ["plain", "dictionary", "dictionary per chunk"])
 def test_sample_list_of_an_undeclared_table_is_first_appearance_order(encoding):
     """Tables from pandas declare no samples: the list is the tokens in first-appearance order
-    (oracle: a Python dict over the tokens), whatever the column's encoding and chunking."""
+    (oracle: a Python dict over the tokens), whatever the column's encoding and chunking.
+    """
     import pyarrow as pa
 
     from lt3d.tables.schema import TableKind

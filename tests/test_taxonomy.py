@@ -13,8 +13,14 @@ def test_builtin_taxonomies_match_protocol():
     lt3d = load_taxonomy("nuscenes-lt3d")
     assert len(lt3d.classes) == 18
     assert lt3d.coarse_classes == ("vehicle", "pedestrian", "movable")
-    assert set(lt3d.groups["Few"]) == {"emergency_vehicle", "child", "police_officer", "stroller",
-                                       "personal_mobility", "debris"}
+    assert set(lt3d.groups["Few"]) == {
+        "emergency_vehicle",
+        "child",
+        "police_officer",
+        "stroller",
+        "personal_mobility",
+        "debris",
+    }
     assert sum(len(g) for g in lt3d.groups.values()) == 18
     assert lt3d.class_range_m["debris"] == 30 and lt3d.class_range_m["stroller"] == 40
     assert lt3d.category_map["vehicle.emergency.police"] == "emergency_vehicle"
@@ -44,8 +50,12 @@ def _write(tmp_path, spec):
 
 
 def test_hierarchy_listing_a_class_twice_fails(tmp_path):
-    spec = {"name": "t", "classes": ["a", "b"], "hierarchy": {"x": ["a", "b"], "y": ["a"]},
-            "class_range_m": {"a": 1, "b": 1}}
+    spec = {
+        "name": "t",
+        "classes": ["a", "b"],
+        "hierarchy": {"x": ["a", "b"], "y": ["a"]},
+        "class_range_m": {"a": 1, "b": 1},
+    }
     with pytest.raises(LT3DError, match="lists class 'a' twice"):
         load_taxonomy(_write(tmp_path, spec))
 
@@ -57,8 +67,13 @@ def test_hierarchy_missing_a_class_fails(tmp_path):
 
 
 def test_user_taxonomy_file_loads(tmp_path):
-    spec = {"name": "mine", "classes": ["a", "b", "c"], "hierarchy": {"x": ["a", "b"], "y": ["c"]},
-            "class_range_m": {"a": 10, "b": 20, "c": 30}, "groups": {"Many": ["a"], "Few": ["b", "c"]}}
+    spec = {
+        "name": "mine",
+        "classes": ["a", "b", "c"],
+        "hierarchy": {"x": ["a", "b"], "y": ["c"]},
+        "class_range_m": {"a": 10, "b": 20, "c": 30},
+        "groups": {"Many": ["a"], "Few": ["b", "c"]},
+    }
     tax = load_taxonomy(_write(tmp_path, spec))
     assert tax.lca_distance("a", "b") == 1 and tax.lca_distance("a", "c") == 2
     np.testing.assert_array_equal(tax.label_codes(np.array(["c", "a", "zz"], dtype=object)), [2, 0, -1])

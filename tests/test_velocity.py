@@ -11,13 +11,38 @@ from lt3d.detectors.ops.attributes import speed_attributes
 
 def test_speed_attributes_follow_the_nuscenes_result_writers():
     """Hand-written expectations, after mmdet3d's CenterPoint result formatting (0.2 m/s)."""
-    labels = ["car", "car", "bus", "bus", "bicycle", "motorcycle", "adult", "child", "pedestrian", "traffic_cone",
-              "stroller", "emergency_vehicle", "truck"]
+    labels = [
+        "car",
+        "car",
+        "bus",
+        "bus",
+        "bicycle",
+        "motorcycle",
+        "adult",
+        "child",
+        "pedestrian",
+        "traffic_cone",
+        "stroller",
+        "emergency_vehicle",
+        "truck",
+    ]
     vx = [5.0, 0.1, 3.0, 0.0, 0.0, 2.0, 1.0, 0.0, 0.15, 9.0, 1.0, np.nan, 0.15]
     vy = [0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.15, 0.0, 0.0, np.nan, 0.15]
-    expected = ["vehicle.moving", "vehicle.parked", "vehicle.moving", "vehicle.stopped", "cycle.without_rider",
-                "cycle.with_rider", "pedestrian.moving", "pedestrian.standing", "pedestrian.moving", "",
-                "", "vehicle.parked", "vehicle.moving"]
+    expected = [
+        "vehicle.moving",
+        "vehicle.parked",
+        "vehicle.moving",
+        "vehicle.stopped",
+        "cycle.without_rider",
+        "cycle.with_rider",
+        "pedestrian.moving",
+        "pedestrian.standing",
+        "pedestrian.moving",
+        "",
+        "",
+        "vehicle.parked",
+        "vehicle.moving",
+    ]
     assert list(speed_attributes(np.array(labels, dtype=object), vx, vy, "nuscenes-lt3d")) == expected
     assert speed_attributes(np.array(["REGULAR_VEHICLE"], dtype=object), [1.0], [0.0], "av2") is None
 
@@ -26,8 +51,20 @@ def test_detect_writes_attributes_from_the_predicted_speed(trained, world, tmp_p
     from lt3d.tables import read_parquet
 
     out = tmp_path / "cp.parquet"
-    code, _, err = run_cli("detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world,
-                           "--split", "val", "-o", out, "--workers", 0)
+    code, _, err = run_cli(
+        "detect",
+        "centerpoint",
+        "--checkpoint",
+        trained / "last.pt",
+        "--dataroot",
+        world,
+        "--split",
+        "val",
+        "-o",
+        out,
+        "--workers",
+        0,
+    )
     assert code == 0, err
     table = read_parquet(out)
     attribute = table.col("attribute")
@@ -41,7 +78,8 @@ def test_detect_writes_attributes_from_the_predicted_speed(trained, world, tmp_p
 @pytest.mark.train
 def test_centerpoint_learns_the_speed_of_a_few_moving_objects(overfit_centerpoint):
     """Overfit two frames (3 sweeps each) with the tiny preset's velocity settings: at the centres
-    of the moving GT objects (> 1 m/s) the predicted BEV velocity is within 0.3 m/s (median)."""
+    of the moving GT objects (> 1 m/s) the predicted BEV velocity is within 0.3 m/s (median).
+    """
     from lt3d.detectors.centerpoint import box_code_at_targets, centerpoint_presets
 
     tiny = centerpoint_presets()["tiny"]
@@ -61,15 +99,28 @@ def test_centerpoint_learns_the_speed_of_a_few_moving_objects(overfit_centerpoin
 
 def test_velocity_gate_targets_by_hand():
     """With ``velocity_gate_mps`` the targets mark moving objects (speed above the gate), weight
-    the classifier on objects of known velocity, and regress velocity on moving objects only."""
+    the classifier on objects of known velocity, and regress velocity on moving objects only.
+    """
     from lt3d.detectors.centerpoint import CenterCoder, CenterTargets
 
-    targets = CenterTargets(CenterCoder((-10.0, -10.0), 1.0), (20, 20), np.array([[0], [1]]), np.array([0, 0]), 2,
-                            max_objects=8, velocity_weight=1.0, velocity_gate_mps=0.5)
-    boxes = np.array([[1, 2, 0, 4, 2, 1.5, 0.3, 5.0, 0.0],     # moving, 5 m/s
-                      [-3, 1, 0, 4, 2, 1.5, 0.3, 0.3, 0.3],    # 0.42 m/s: static under a 0.5 m/s gate
-                      [5, -5, 0, 1, 1, 1, 0, np.nan, np.nan]],  # unknown velocity: no weight at all
-                     dtype=np.float32)
+    targets = CenterTargets(
+        CenterCoder((-10.0, -10.0), 1.0),
+        (20, 20),
+        np.array([[0], [1]]),
+        np.array([0, 0]),
+        2,
+        max_objects=8,
+        velocity_weight=1.0,
+        velocity_gate_mps=0.5,
+    )
+    boxes = np.array(
+        [
+            [1, 2, 0, 4, 2, 1.5, 0.3, 5.0, 0.0],  # moving, 5 m/s
+            [-3, 1, 0, 4, 2, 1.5, 0.3, 0.3, 0.3],  # 0.42 m/s: static under a 0.5 m/s gate
+            [5, -5, 0, 1, 1, 1, 0, np.nan, np.nan],
+        ],  # unknown velocity: no weight at all
+        dtype=np.float32,
+    )
     t = targets(boxes, np.array([0, 0, 1]))
     np.testing.assert_array_equal(t["moving"][:4], [1, 0, 0, 0])
     np.testing.assert_array_equal(t["moving_weight"][:4], [1, 1, 0, 0])
@@ -79,16 +130,20 @@ def test_velocity_gate_targets_by_hand():
 
 def test_velocity_gate_zeroes_the_velocity_of_centres_called_static():
     """Decoding with a gate: a centre whose moving logit is negative reports velocity 0, one whose
-    logit is positive reports the regressed velocity (hand-made head outputs)."""
+    logit is positive reports the regressed velocity (hand-made head outputs).
+    """
     from dataclasses import replace
 
     from lt3d.detectors.centerpoint import CenterPoint, centerpoint_presets
     from lt3d.detectors.ops.pillars import PillarGrid
     from lt3d.taxonomy import load_taxonomy
 
-    cfg = replace(centerpoint_presets()["tiny"], grid=PillarGrid(range_m=(-12.8, -12.8, -5.0, 12.8, 12.8, 3.0),
-                                                                 pillar_m=0.8), velocity_gate_mps=0.5,
-                  score_threshold=0.5)
+    cfg = replace(
+        centerpoint_presets()["tiny"],
+        grid=PillarGrid(range_m=(-12.8, -12.8, -5.0, 12.8, 12.8, 3.0), pillar_m=0.8),
+        velocity_gate_mps=0.5,
+        score_threshold=0.5,
+    )
     model = CenterPoint(cfg, load_taxonomy("nuscenes-lt3d")).eval()
     k, (h, w) = len(model.space.names), model.size_hw
     heatmap = torch.full((1, k, h, w), -20.0)

@@ -12,15 +12,17 @@ import numpy as np
 from numba import njit
 
 # The 12 edges of a box in lt3d.geometry.box_corners' corner order.
-BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]],
-                     dtype=np.int64)
+BOX_EDGES = np.array(
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]], dtype=np.int64
+)
 DEFAULT_NEAR_M = 0.1
 
 
 @njit(cache=True, nogil=True)
 def project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges):
     """One box's 8 camera-frame corners -> unclipped image extent (x1, y1, x2, y2) of the part in
-    front of the near plane, and whether any part is in front."""
+    front of the near plane, and whether any part is in front.
+    """
     x1 = np.inf
     y1 = np.inf
     x2 = -np.inf
@@ -79,22 +81,32 @@ def world_to_camera(points: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarr
     return (np.asarray(points, dtype=np.float64) - cam_trans) @ cam_rot
 
 
-def project_boxes(corners: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarray, intrinsics: tuple[float, ...],
-                  image_wh: tuple[int, int], near_m: float = DEFAULT_NEAR_M) -> tuple[np.ndarray, np.ndarray]:
+def project_boxes(
+    corners: np.ndarray,
+    cam_rot: np.ndarray,
+    cam_trans: np.ndarray,
+    intrinsics: tuple[float, ...],
+    image_wh: tuple[int, int],
+    near_m: float = DEFAULT_NEAR_M,
+) -> tuple[np.ndarray, np.ndarray]:
     """(N,8,3) box corners -> (N,4) clipped image boxes and (N,) visibility in one camera.
 
     Args:
         corners: corners in the tables' frame (``lt3d.geometry.box_corners``).
-        cam_rot, cam_trans: camera-to-frame rotation (3,3) and translation (3,).
+        cam_rot: (3,3) camera-to-frame rotation.
+        cam_trans: (3,) camera-to-frame translation, metres.
         intrinsics: (fx, fy, cx, cy), pixels.
         image_wh: image width and height, pixels.
+        near_m: the clipping plane z = near_m in the camera frame, metres.
     """
     cam = world_to_camera(corners, cam_rot, cam_trans)
     boxes = np.zeros((len(cam), 4))
     visible = np.zeros(len(cam), dtype=bool)
     fx, fy, cx, cy = intrinsics
     for i in range(len(cam)):
-        *box, vis = project_box_kernel(cam[i], fx, fy, cx, cy, float(image_wh[0]), float(image_wh[1]), near_m, BOX_EDGES)
+        *box, vis = project_box_kernel(
+            cam[i], fx, fy, cx, cy, float(image_wh[0]), float(image_wh[1]), near_m, BOX_EDGES
+        )
         boxes[i] = box
         visible[i] = vis
     return boxes, visible
@@ -139,7 +151,8 @@ def _outside_view(center, radius, cam_rot, cam_trans, intr, w, h, near_m):
     """True if a sphere (``center`` in the tables' frame, ``radius`` m) lies wholly behind the near
     plane or wholly beyond one side of the image (u < 0, u > w, v < 0 or v > h for every point in
     front of the near plane): then the box inside it projects to no visible pixel, and its 8
-    corners need not be projected. The test is exact in that direction (False says nothing)."""
+    corners need not be projected. The test is exact in that direction (False says nothing).
+    """
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     if not (fx > 0.0 and fy > 0.0):
         return False
@@ -194,11 +207,29 @@ def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, 
 
 
 @njit(cache=True, nogil=True)
-def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_trans, intr, wh,
-                   det_offsets, det_boxes, n_labels, class_agnostic, iou_threshold, near_m, edges):
+def rescore_kernel(
+    center,
+    lwh,
+    quat,
+    label,
+    sample,
+    cam_offsets,
+    cam_rot,
+    cam_trans,
+    intr,
+    wh,
+    det_offsets,
+    det_boxes,
+    n_labels,
+    class_agnostic,
+    iou_threshold,
+    near_m,
+    edges,
+):
     """Per box: status 1 (IoU >= threshold with a 2D detection in some camera), 0 (visible in some
     camera, no match), -1 (visible in none). Detections are grouped by (camera row, class):
-    ``det_offsets[k * n_labels + c]`` starts camera k's class-c ones (``detections_per_camera``)."""
+    ``det_offsets[k * n_labels + c]`` starts camera k's class-c ones (``detections_per_camera``).
+    """
     n = center.shape[0]
     status = np.full(n, -1, dtype=np.int8)
     corners = np.zeros((8, 3))
@@ -245,8 +276,9 @@ def rescore_kernel(center, lwh, quat, label, sample, cam_offsets, cam_rot, cam_t
 
 
 @njit(cache=True, nogil=True)
-def project_into_sample_cameras_kernel(center, lwh, quat, sample, cam_offsets, cam_rot, cam_trans, intr, wh, near_m,
-                                       edges):
+def project_into_sample_cameras_kernel(
+    center, lwh, quat, sample, cam_offsets, cam_rot, cam_trans, intr, wh, near_m, edges
+):
     """Every box into every camera of its sample (``cam_offsets[s]:cam_offsets[s+1]``).
 
     Returns, per visible (box, camera) pair: box index (P,), camera row (P,), clipped image box
@@ -279,8 +311,9 @@ def project_into_sample_cameras_kernel(center, lwh, quat, sample, cam_offsets, c
                 _box_corners_kernel(center[i], lwh[i], quat[i], corners)
                 have_corners = True
             _to_camera(corners, cam_rot[k], cam_trans[k], cam)
-            ux1, uy1, ux2, uy2, front = project_extent_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3],
-                                                              near_m, edges)
+            ux1, uy1, ux2, uy2, front = project_extent_kernel(
+                cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], near_m, edges
+            )
             if not front:
                 continue
             x1, y1, x2, y2, visible = clip_to_image(ux1, uy1, ux2, uy2, wh[k, 0], wh[k, 1])

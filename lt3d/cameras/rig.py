@@ -58,19 +58,31 @@ class CameraRig:
         )
 
 
-def project_into_sample_cameras(center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, sample: np.ndarray,
-                                rig: CameraRig, near_m: float):
+def project_into_sample_cameras(
+    center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, sample: np.ndarray, rig: CameraRig, near_m: float
+):
     """Every box into every camera of its sample (``sample``: (N,) row of ``rig.samples``, -1 for
     none), the visible (box, camera) pairs in box order: box index (P,), camera row (P,), clipped
     image box (P,4), truncation (P,), centre depth (P,) m (``project_into_sample_cameras_kernel``).
-    Row ranges run in parallel threads; the pairs come back in the order one call gives."""
+    Row ranges run in parallel threads; the pairs come back in the order one call gives.
+    """
     from lt3d.cameras.projection import BOX_EDGES, project_into_sample_cameras_kernel
     from lt3d.parallel import map_row_chunks
 
     def pairs_of_rows(lo: int, hi: int):
         box_index, *rest = project_into_sample_cameras_kernel(
-            center[lo:hi], lwh[lo:hi], quat[lo:hi], sample[lo:hi], rig.offsets, rig.rot, rig.trans, rig.intr, rig.wh,
-            near_m, BOX_EDGES)
+            center[lo:hi],
+            lwh[lo:hi],
+            quat[lo:hi],
+            sample[lo:hi],
+            rig.offsets,
+            rig.rot,
+            rig.trans,
+            rig.intr,
+            rig.wh,
+            near_m,
+            BOX_EDGES,
+        )
         return (box_index + lo, *rest)
 
     parts = map_row_chunks(pairs_of_rows, len(center))
@@ -80,13 +92,21 @@ def project_into_sample_cameras(center: np.ndarray, lwh: np.ndarray, quat: np.nd
 CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (0.5, -0.5) for sy in (0.5, -0.5) for sz in (0.5, -0.5)])
 
 
-def corner_boxes(center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, box_index: np.ndarray, cam_row: np.ndarray,
-                 rig: CameraRig, min_depth_m: float) -> tuple[np.ndarray, np.ndarray]:
+def corner_boxes(
+    center: np.ndarray,
+    lwh: np.ndarray,
+    quat: np.ndarray,
+    box_index: np.ndarray,
+    cam_row: np.ndarray,
+    rig: CameraRig,
+    min_depth_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Image boxes of (box, camera) pairs as mmdet3d-era releases compute them (the IJCV
     late-fusion release's ``build_projected_boxes``): only the corners deeper than ``min_depth_m``
     are projected (no clipping of the edges at a near plane), their pixel coordinates truncated to
     integers, and the box of those corners clipped to the image. Returns (P,4) boxes and (P,)
-    whether the pair has one (some corner deep enough, non-zero width and height)."""
+    whether the pair has one (some corner deep enough, non-zero width and height).
+    """
     if not len(box_index):
         return np.zeros((0, 4)), np.zeros(0, bool)
     rot_box = quat_to_matrix(quat[box_index])
@@ -113,7 +133,8 @@ def camera_rows(table: Table, rig: CameraRig) -> np.ndarray:
     """(N,) the rig row of each row's (sample_token, camera), -1 where the rig has none.
 
     From the codes of the two columns (plain or dictionary-encoded strings) through a (sample,
-    camera name) grid of rig rows: no per-row string is built."""
+    camera name) grid of rig rows: no per-row string is built.
+    """
     if not rig.cameras:
         return np.full(len(table), -1, np.int64)
     names = sorted(set(rig.cameras))
@@ -173,7 +194,8 @@ def assign_cameras(boxes: Table, rig: CameraRig, near_m: float) -> np.ndarray:
 def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
     """Project 3D camera detections into their camera -> Boxes2D: the ``camera`` column's camera,
     or, for detections merged across cameras (no such column), the camera that sees the centre
-    (``assign_cameras``); boxes no camera sees are dropped."""
+    (``assign_cameras``); boxes no camera sees are dropped.
+    """
     from lt3d.cameras.projection import BOX_EDGES, project_in_cameras_kernel
 
     if rgb.has("camera"):
@@ -181,23 +203,37 @@ def camera_boxes_to_2d(rgb: Table, rig: CameraRig, near_m: float) -> Table:
     else:
         key_codes = assign_cameras(rgb, rig, near_m)
     center, lwh, quat = box_arrays(rgb)
-    boxes, visible = project_in_cameras_kernel(center, lwh, quat, key_codes, rig.rot, rig.trans, rig.intr, rig.wh,
-                                               near_m, BOX_EDGES)
+    boxes, visible = project_in_cameras_kernel(
+        center, lwh, quat, key_codes, rig.rot, rig.trans, rig.intr, rig.wh, near_m, BOX_EDGES
+    )
     kept = rgb.filter(visible)
-    camera = kept.data.column("camera") if rgb.has("camera") else pa.array(
-        np.asarray(rig.cameras, dtype=object)[key_codes[visible]] if visible.any() else np.zeros(0, dtype=object),
-        pa.string())
-    cols = {"sample_token": kept.data.column("sample_token"), "camera": camera,
-            "label": kept.data.column("label"), "score": kept.data.column("score")}
+    camera = (
+        kept.data.column("camera")
+        if rgb.has("camera")
+        else pa.array(
+            np.asarray(rig.cameras, dtype=object)[key_codes[visible]] if visible.any() else np.zeros(0, dtype=object),
+            pa.string(),
+        )
+    )
+    cols = {
+        "sample_token": kept.data.column("sample_token"),
+        "camera": camera,
+        "label": kept.data.column("label"),
+        "score": kept.data.column("score"),
+    }
     cols.update({c: boxes[visible, i] for i, c in enumerate(("x1", "y1", "x2", "y2"))})
-    return table_from_columns(cols, TableKind.BOXES2D, taxonomy=rgb.taxonomy,
-                              provenance=(*rgb.provenance, {"stage": "project-rgb-3d-to-2d"}))
+    return table_from_columns(
+        cols, TableKind.BOXES2D, taxonomy=rgb.taxonomy, provenance=(*rgb.provenance, {"stage": "project-rgb-3d-to-2d"})
+    )
 
 
-def detections_per_camera(boxes2d: Table, rig: CameraRig, labels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def detections_per_camera(
+    boxes2d: Table, rig: CameraRig, labels: list[str]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """2D detections grouped by camera row, then by class: (K*L+1,) offsets — camera row k's
     class-l detections are ``offsets[k*L+l] : offsets[k*L+l+1]``, all of camera k's
-    ``offsets[k*L] : offsets[(k+1)*L]`` (L = len(labels)) — (M,4) boxes, (M,) label codes."""
+    ``offsets[k*L] : offsets[(k+1)*L]`` (L = len(labels)) — (M,4) boxes, (M,) label codes.
+    """
     n_labels = len(labels)
     label = column_codes(boxes2d, "label", labels)
     cell = camera_rows(boxes2d, rig) * n_labels + label
@@ -214,7 +250,8 @@ FAR_FROM_CAMERAS_M = 500.0  # no camera of a sample sees a box this far: frames 
 def check_frames_by_geometry(stage: str, boxes: Table, cameras: Table, rig: CameraRig) -> None:
     """A cameras table that declares no frame (written before frames were declared) is checked
     by geometry: when the median box lies kilometres from every camera of its sample, the boxes
-    and the camera poses are in different frames (ego boxes against camera-to-global poses)."""
+    and the camera poses are in different frames (ego boxes against camera-to-global poses).
+    """
     if cameras.frame is not None or not len(boxes) or not len(rig.samples):
         return
     sample = column_codes(boxes, "sample_token", rig.samples)
@@ -226,6 +263,8 @@ def check_frames_by_geometry(stage: str, boxes: Table, cameras: Table, rig: Came
     distance = np.linalg.norm(centre - rig.trans[first], axis=1)
     median = float(np.median(distance))
     if median > FAR_FROM_CAMERAS_M:
-        raise LT3DError(f"stage '{stage}': the boxes lie {median / 1000:.1f} km (median) from their samples' cameras; "
-                        f"the boxes ({boxes.frame.value if boxes.frame else 'undeclared frame'}) and the cameras table "
-                        "(no frame declared) look like different frames (ego vs global?)")
+        raise LT3DError(
+            f"stage '{stage}': the boxes lie {median / 1000:.1f} km (median) from their samples' cameras; "
+            f"the boxes ({boxes.frame.value if boxes.frame else 'undeclared frame'}) and the cameras table "
+            "(no frame declared) look like different frames (ego vs global?)"
+        )

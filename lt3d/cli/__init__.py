@@ -27,6 +27,7 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
+
 def _version(value: bool) -> None:
     if value:
         from lt3d import __version__
@@ -36,11 +37,16 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.", callback=_version,
-                                       is_eager=True)) -> None:
+def _root(
+    version: bool = typer.Option(
+        False, "--version", help="Print the version and exit.", callback=_version, is_eager=True
+    ),
+) -> None:
     """Long-tailed 3D detection: detection tables, post-hoc LiDAR-RGB fusion, the LT3D evaluator."""
 
 
+# The order of registration is the order of the commands in --help.
+# isort: off
 from lt3d.cli import tables_cmds  # noqa: E402,F401  (registers commands on app)
 from lt3d.cli import eval_cmd  # noqa: E402,F401
 from lt3d.cli import compare_cmd  # noqa: E402,F401
@@ -49,14 +55,15 @@ from lt3d.cli import data_cmds  # noqa: E402,F401
 from lt3d.cli import demo_cmd  # noqa: E402,F401
 from lt3d.cli import detector_cmds  # noqa: E402,F401
 from lt3d.cli import reproduce_cmd  # noqa: E402,F401
-
+# isort: on
 
 _WORKER_PREFIX = "Caught LT3DError in DataLoader worker"
 
 
 def _error_lines(message: str) -> list[str]:
     """The lines to print. An error raised in a torch data-loader worker comes back wrapped in the
-    worker's traceback; only its own message (the last line) is for the user."""
+    worker's traceback; only its own message (the last line) is for the user.
+    """
     lines = message.splitlines()
     if lines and lines[0].startswith(_WORKER_PREFIX):
         return [lines[-1].split("LT3DError: ", 1)[-1]]
@@ -65,7 +72,8 @@ def _error_lines(message: str) -> list[str]:
 
 class Interrupted(BaseException):
     """SIGINT or SIGTERM arrived: unwinds like KeyboardInterrupt, so that temporary outputs are
-    removed on the way out (``atomic_write_bytes``, ``atomic_output_dir``)."""
+    removed on the way out (``atomic_write_bytes``, ``atomic_output_dir``).
+    """
 
     def __init__(self, signum: int):
         super().__init__(signum)
@@ -85,7 +93,8 @@ def _interrupted_cause(exc: BaseException) -> Interrupted | None:
 
 def _show_library_warnings() -> None:
     """Library warnings (``lt3d.errors.LT3DWarning``) as one ``warning: ...`` line on stderr,
-    without Python's file and line; other warnings as Python shows them."""
+    without Python's file and line; other warnings as Python shows them.
+    """
     import warnings
 
     from lt3d.errors import LT3DWarning
@@ -103,7 +112,8 @@ def _show_library_warnings() -> None:
 
 def _command_options(argv: list[str]) -> set[str]:
     """The option strings (``--overwrite``, ``-o``, ...) of the command ``argv`` runs, so that an
-    error's advice names only options it has (``lt3d.errors.advice_for_command``)."""
+    error's advice names only options it has (``lt3d.errors.advice_for_command``).
+    """
     import typer.main
 
     name = next((a for a in argv if not str(a).startswith("-")), None)
@@ -133,7 +143,8 @@ def _install_signal_handlers() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app, turning domain and filesystem errors into one line per problem and
-    exit 1; SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output."""
+    exit 1; SIGINT exits 130 and SIGTERM 143 with one line, leaving no partial output.
+    """
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _install_signal_handlers()
     _show_library_warnings()
@@ -165,8 +176,11 @@ def main(argv: list[str] | None = None) -> None:
         if exc.name != "torch":
             raise
         # torch is the optional 'detectors' extra: evaluation and fusion run without it.
-        print("error: this command runs the detectors, which need PyTorch: pip install 'lt3d-fuse[detectors]' "
-              "(the CPU wheel: pip install torch==2.13.0)", file=sys.stderr)
+        print(
+            "error: this command runs the detectors, which need PyTorch: pip install 'lt3d-fuse[detectors]' "
+            "(the CPU wheel: pip install torch==2.13.0)",
+            file=sys.stderr,
+        )
         sys.exit(1)
     except OSError as exc:
         # Filesystem errors are user errors: the atomic writers already name their output; this

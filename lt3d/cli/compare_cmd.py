@@ -1,7 +1,7 @@
 """``lt3d-fuse compare``: two or more detection tables on one GT_DIR, paired over the same scene draws."""
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -15,30 +15,54 @@ REPORT_FILES = ("compare.json", "compare.md")
 
 @app.command("compare")
 def compare_command(
-    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder: compare.json, compare.md, the figure.")],
-    gt: Annotated[Optional[Path], typer.Option(
-        "--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`), with --pred.")] = None,
-    pred: Annotated[Optional[list[Path]], typer.Option(
-        "--pred", help="A prediction table (Parquet or nuScenes results JSON); give it twice or more: the first is "
-        "the baseline A, each other is compared with it.")] = None,
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Output folder: compare.json, compare.md, the figure.")
+    ],
+    gt: Annotated[
+        Path | None,
+        typer.Option("--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`), with --pred."),
+    ] = None,
+    pred: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--pred",
+            help="A prediction table (Parquet or nuScenes results JSON); give it twice or more: the first is "
+            "the baseline A, each other is compared with it.",
+        ),
+    ] = None,
     *,
-    report: Annotated[Optional[list[Path]], typer.Option(
-        "--report", help="Instead of --gt/--pred: saved report folders (from eval), side by side in a table (their "
-        "own intervals where they have them; unpaired).")] = None,
-    format: Annotated[str, typer.Option("--format", help="With --report: table.md, table.tex or table.csv "
-                                        "(md, latex, csv).")] = "md",
-    names: Annotated[Optional[str], typer.Option(help="A name per --pred, comma-separated [default: the file names, or A,B,C,... where two share one].")] = None,
+    report: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--report",
+            help="Instead of --gt/--pred: saved report folders (from eval), side by side in a table (their "
+            "own intervals where they have them; unpaired).",
+        ),
+    ] = None,
+    format: Annotated[
+        str, typer.Option("--format", help="With --report: table.md, table.tex or table.csv (md, latex, csv).")
+    ] = "md",
+    names: Annotated[
+        str | None,
+        typer.Option(
+            help="A name per --pred, comma-separated [default: the file names, or A,B,C,... where two share one]."
+        ),
+    ] = None,
     bootstrap: Annotated[int, typer.Option("--bootstrap", help="Scene-bootstrap replicates (>= 1).")] = 1000,
     seed: BootstrapSeedOpt = 0,
     ci: CiOpt = 0.95,
-    protocol: Annotated[Optional[Protocol], typer.Option(
-        help="Evaluation protocol [default: inferred from the baseline's labels, as eval does].")] = None,
+    protocol: Annotated[
+        Protocol | None,
+        typer.Option(help="Evaluation protocol [default: inferred from the baseline's labels, as eval does]."),
+    ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="No figure.")] = False,
     plot_format: PlotFormatOpt = PlotFormat.png,
     dpi: DpiOpt = 150,
     allow_missing_samples: Annotated[bool, typer.Option(help="Treat GT samples absent from a table as empty.")] = False,
-    allow_train_overlap: Annotated[bool, typer.Option(
-        help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
+    allow_train_overlap: Annotated[
+        bool,
+        typer.Option(help="Score a detector on samples it trained on (refused by default; recorded in the report)."),
+    ] = False,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
@@ -71,11 +95,20 @@ def compare_command(
     check_report_folder(output, overwrite)
     gt_dir = read_gt_dir(gt)
     tables = [read_boxes3d(p, dictionary_strings=True) for p in pred]
-    result = compare(gt_dir.gt, *tables, protocol=protocol.value if protocol else None,
-                     names=name_list,
-                     frames=gt_dir.frames, bike_racks=gt_dir.bike_racks, bootstrap=bootstrap, seed=seed, ci=ci,
-                     allow_missing_samples=allow_missing_samples, allow_train_overlap=allow_train_overlap,
-                     progress=None if quiet else (lambda msg: typer.echo(f"compare: {msg}", err=True)))
+    result = compare(
+        gt_dir.gt,
+        *tables,
+        protocol=protocol.value if protocol else None,
+        names=name_list,
+        frames=gt_dir.frames,
+        bike_racks=gt_dir.bike_racks,
+        bootstrap=bootstrap,
+        seed=seed,
+        ci=ci,
+        allow_missing_samples=allow_missing_samples,
+        allow_train_overlap=allow_train_overlap,
+        progress=None if quiet else (lambda msg: typer.echo(f"compare: {msg}", err=True)),
+    )
     with atomic_output_dir(output) as tmp:
         written = result.write(tmp, plots=not no_plots, plot_format=plot_format.value, dpi=dpi)
     if not quiet:
@@ -85,8 +118,9 @@ def compare_command(
     typer.echo(f"wrote {len(written)} files to {output}")
 
 
-def _compare_reports(folders: list[Path], names: str | None, fmt: str, output: Path, overwrite: bool, plots: bool,
-                     style, quiet: bool) -> None:
+def _compare_reports(
+    folders: list[Path], names: str | None, fmt: str, output: Path, overwrite: bool, plots: bool, style, quiet: bool
+) -> None:
     from lt3d.eval.compare import FORMATS, plot_per_class_bars, table_of_reports
     from lt3d.eval.report import read_report
     from lt3d.files import atomic_output_dir, check_report_folder, write_text

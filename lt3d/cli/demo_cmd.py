@@ -17,7 +17,7 @@ val and test scenes are val and test scenes there too; the evaluator's training-
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -82,20 +82,34 @@ def cached_world(cfg, say) -> Path:
     return root
 
 
-def demo_world_config(scenes: int | None, samples_per_scene: int, test_samples_per_scene: int | None,
-                      test_tail_boost: float | None, seed: int, workers: int):
+def demo_world_config(
+    scenes: int | None,
+    samples_per_scene: int,
+    test_samples_per_scene: int | None,
+    test_tail_boost: float | None,
+    seed: int,
+    workers: int,
+):
     """The demo's SynthConfig: the default world (``DEMO_SPLITS``, short tail-boosted test scenes)
-    unless ``scenes`` asks for a world split by the default fractions."""
+    unless ``scenes`` asks for a world split by the default fractions.
+    """
     from lt3d.data.synth import SynthConfig
 
     default_world = scenes is None
     if default_world:
         test_samples_per_scene = test_samples_per_scene or DEMO_TEST_SAMPLES_PER_SCENE
         test_tail_boost = DEMO_TEST_TAIL_BOOST if test_tail_boost is None else test_tail_boost
-    return SynthConfig(scenes=sum(DEMO_SPLITS) if default_world else scenes,
-                       splits=DEMO_SPLITS if default_world else None, samples_per_scene=samples_per_scene, seed=seed,
-                       sweeps=DEMO_SWEEPS, image_scale=DEMO_IMAGE_SCALE, workers=workers,
-                       test_samples_per_scene=test_samples_per_scene, test_tail_boost=test_tail_boost)
+    return SynthConfig(
+        scenes=sum(DEMO_SPLITS) if default_world else scenes,
+        splits=DEMO_SPLITS if default_world else None,
+        samples_per_scene=samples_per_scene,
+        seed=seed,
+        sweeps=DEMO_SWEEPS,
+        image_scale=DEMO_IMAGE_SCALE,
+        workers=workers,
+        test_samples_per_scene=test_samples_per_scene,
+        test_tail_boost=test_tail_boost,
+    )
 
 
 def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> tuple:
@@ -125,8 +139,11 @@ def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
     for offset, (split, gtd) in enumerate(splits.items()):
         world = World(gt=gtd.gt, frames=gtd.frames, cameras=gtd.cameras, bike_racks=gtd.bike_racks)
         base = seed + 100 * offset
-        detections[split] = (simulate_lidar(world, seed=base + 1), simulate_rgb(world, seed=base + 2),
-                             simulate_2d(world, seed=base + 3))
+        detections[split] = (
+            simulate_lidar(world, seed=base + 1),
+            simulate_rgb(world, seed=base + 2),
+            simulate_2d(world, seed=base + 3),
+        )
         for name, table in zip(("lidar", "rgb", "boxes2d"), detections[split]):
             write_parquet(table, output / "detections" / f"{name}_{split}.parquet")
     return detections
@@ -145,13 +162,15 @@ def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, 
         source = plugin.open_source(cfg, dataroot=world, split="train")
         run = output / "runs" / name
         say(f"training {name} (tiny, about 10 minutes on 2 cores)")
-        paths[role] = train(plugin, cfg, source, TrainRequest(name, "tiny", run, workers=workers,
-                                                              resume=(run / "last.pt").is_file()))
+        paths[role] = train(
+            plugin, cfg, source, TrainRequest(name, "tiny", run, workers=workers, resume=(run / "last.pt").is_file())
+        )
     return paths
 
 
-def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object], workers: int, say,
-                        split_names: tuple[str, ...]) -> dict:
+def _trained_detections(
+    world: Path, output: Path, checkpoints: dict[str, object], workers: int, say, split_names: tuple[str, ...]
+) -> dict:
     """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections."""
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors.data.camera_sources import open_camera_source
@@ -166,8 +185,9 @@ def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object
     detections = {}
     for split in split_names:
         say(f"detecting with {DETECTORS['lidar']} on {split}")
-        lidar = detect(cks["lidar"], NuScenesLidarSource(world, version, split, cks["lidar"].config.train.nsweeps),
-                       workers=workers)
+        lidar = detect(
+            cks["lidar"], NuScenesLidarSource(world, version, split, cks["lidar"].config.train.nsweeps), workers=workers
+        )
         images = open_camera_source(image_wh=cks["rgb"].config.image_wh, dataroot=world, split=split, with_gt=False)
         say(f"detecting with {DETECTORS['rgb']} on {split} ({len(images)} images)")
         rgb = detect_images(cks["rgb"], images, workers=workers)
@@ -183,12 +203,16 @@ def _trained_detections(world: Path, output: Path, checkpoints: dict[str, object
 
 def _paired_gains(reports: dict, base_name: str) -> dict:
     """Each row that fuses the LiDAR table minus the LiDAR row, per group, paired over the same
-    scene draws (``lt3d.eval.compare.paired_deltas``)."""
+    scene draws (``lt3d.eval.compare.paired_deltas``).
+    """
     from lt3d.eval.compare import paired_deltas
 
     base = reports[base_name]
-    return {name: {g: paired_deltas(base, report, 0.95)["groups"][g] for g in GROUPS}
-            for name, report in reports.items() if name.startswith(base_name) and name != base_name}
+    return {
+        name: {g: paired_deltas(base, report, 0.95)["groups"][g] for g in GROUPS}
+        for name, report in reports.items()
+        if name.startswith(base_name) and name != base_name
+    }
 
 
 def _print_results(results: dict, gains: dict, n_samples: int, what: str, split: str) -> None:
@@ -212,10 +236,12 @@ def _print_results(results: dict, gains: dict, n_samples: int, what: str, split:
     counts = {g: sum(objects.get(c) or 0 for c in members.get(g, [])) for g in GROUPS}
     caption = f"group means average the classes with {split} GT (n/a: none has any)"
     if boot is not None:
-        caption += (f"; [95% interval]: scene bootstrap, {boot['replicates']} draws of the {boot['num_scenes']} "
-                    f"{split} scenes")
-    table = RichTable(title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} held-out {split} samples; {what}",
-                      caption=caption)
+        caption += (
+            f"; [95% interval]: scene bootstrap, {boot['replicates']} draws of the {boot['num_scenes']} {split} scenes"
+        )
+    table = RichTable(
+        title=f"LT3D mAP % (nuscenes-lt3d, LCA=0) on the {n_samples} held-out {split} samples; {what}", caption=caption
+    )
     table.add_column("method")
     for group in GROUPS:
         table.add_column(f"{group} ({counts[group]} obj.)", justify="right")
@@ -225,14 +251,22 @@ def _print_results(results: dict, gains: dict, n_samples: int, what: str, split:
     console = Console(width=170)
     console.print(table)
     if gains:
-        paired = RichTable(title="gain over the LiDAR row, AP points, paired over the same scene draws [95% interval]",
-                           caption="P: share of draws in which the fused row is better")
+        paired = RichTable(
+            title="gain over the LiDAR row, AP points, paired over the same scene draws [95% interval]",
+            caption="P: share of draws in which the fused row is better",
+        )
         paired.add_column("method")
         for group in GROUPS:
             paired.add_column(group, justify="right")
         for name, row in gains.items():
-            paired.add_row(name, *[f"{format_ap(d['delta'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, "
-                                   f"{format_ap(d['hi'], 1, 100)}] P {d['p_better']:.2f}" for d in row.values()])
+            paired.add_row(
+                name,
+                *[
+                    f"{format_ap(d['delta'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, "
+                    f"{format_ap(d['hi'], 1, 100)}] P {d['p_better']:.2f}"
+                    for d in row.values()
+                ],
+            )
         console.print(paired)
     if boot is not None:
         for where, note in boot["notes"].items():
@@ -241,24 +275,41 @@ def _print_results(results: dict, gains: dict, n_samples: int, what: str, split:
 
 @app.command("demo")
 def demo_command(
-    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the tables, reports and plots.")] = Path("demo-out"),
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the tables, reports and plots.")] = Path(
+        "demo-out"
+    ),
     *,
-    scenes: Annotated[Optional[int], typer.Option(
-        help="Synthetic scenes, split by the default fractions (60/20/20 %), instead of the default world "
-             "(6 train, 2 val, 12 short tail-boosted test scenes).")] = None,
+    scenes: Annotated[
+        int | None,
+        typer.Option(
+            help="Synthetic scenes, split by the default fractions (60/20/20 %), instead of the default world "
+            "(6 train, 2 val, 12 short tail-boosted test scenes)."
+        ),
+    ] = None,
     samples_per_scene: Annotated[int, typer.Option(help="Keyframes per scene.")] = 20,
-    test_samples_per_scene: Annotated[Optional[int], typer.Option(
-        help="Keyframes per test scene [default: 6 in the default world, else --samples-per-scene].")] = None,
-    test_tail_boost: Annotated[Optional[float], typer.Option(
-        help="Class-frequency exponent of the test scenes [default: 0.3 in the default world, else 1].")] = None,
-    bootstrap: Annotated[int, typer.Option(
-        help="Scene-bootstrap replicates behind the printed intervals (0: none).")] = DEMO_BOOTSTRAP,
+    test_samples_per_scene: Annotated[
+        int | None,
+        typer.Option(help="Keyframes per test scene [default: 6 in the default world, else --samples-per-scene]."),
+    ] = None,
+    test_tail_boost: Annotated[
+        float | None,
+        typer.Option(help="Class-frequency exponent of the test scenes [default: 0.3 in the default world, else 1]."),
+    ] = None,
+    bootstrap: Annotated[
+        int, typer.Option(help="Scene-bootstrap replicates behind the printed intervals (0: none).")
+    ] = DEMO_BOOTSTRAP,
     seed: Annotated[int, typer.Option(help="Seed of the world (and of the simulated detectors).")] = 0,
     workers: Annotated[int, typer.Option(help="Processes for world generation, data loading and the sweep.")] = 2,
     train: Annotated[bool, typer.Option("--train", help="Retrain the three detectors (tiny presets) first.")] = False,
-    simulated: Annotated[bool, typer.Option("--simulated", help="Detections simulated from the GT instead of trained detectors.")] = False,
-    dataroot: Annotated[Optional[Path], typer.Option(help="A nuScenes-format dataroot to use instead of the synthetic world.")] = None,
-    tune_split: Annotated[str, typer.Option(help="Split the filter radius and the late-fusion calibration are chosen on.")] = "val",
+    simulated: Annotated[
+        bool, typer.Option("--simulated", help="Detections simulated from the GT instead of trained detectors.")
+    ] = False,
+    dataroot: Annotated[
+        Path | None, typer.Option(help="A nuScenes-format dataroot to use instead of the synthetic world.")
+    ] = None,
+    tune_split: Annotated[
+        str, typer.Option(help="Split the filter radius and the late-fusion calibration are chosen on.")
+    ] = "val",
     eval_split: Annotated[str, typer.Option(help="Held-out split every method is reported on.")] = "test",
 ) -> None:
     """Synthetic world -> GT -> CenterPoint / FCOS3D / CenterNet2-lite -> sweep, filter, rescore, eval."""
@@ -267,35 +318,49 @@ def demo_command(
     from lt3d.cli.progress import stage_progress
     from lt3d.data.render import render_sample
     from lt3d.eval import evaluate, load_config
+    from lt3d.eval.numbers import json_safe
     from lt3d.eval.plots import write_plots
+    from lt3d.files import removed_on_failure, write_text
     from lt3d.fusion import Evidence, Filter, LateFusion, Rescore
     from lt3d.fusion.calibration_fit import fit_coordinate
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.tables import write_parquet
-    from lt3d.eval.numbers import json_safe
-    from lt3d.files import removed_on_failure, write_text
 
     if output.exists() and any(output.iterdir()):
         raise LT3DError(f"{output}: exists and is not empty; choose a new folder or remove it")
     check_seeds({"--seed": seed})
-    check_ranges({"--scenes": (scenes, 3), "--samples-per-scene": (samples_per_scene, 1), "--workers": (workers, 0),
-                  "--test-samples-per-scene": (test_samples_per_scene, 1), "--bootstrap": (bootstrap, 0)})
+    check_ranges(
+        {
+            "--scenes": (scenes, 3),
+            "--samples-per-scene": (samples_per_scene, 1),
+            "--workers": (workers, 0),
+            "--test-samples-per-scene": (test_samples_per_scene, 1),
+            "--bootstrap": (bootstrap, 0),
+        }
+    )
     if test_tail_boost is not None and not (0 < test_tail_boost < float("inf")):
         raise LT3DError(f"--test-tail-boost must be a finite number > 0, got {test_tail_boost}")
     if train and simulated:
         raise LT3DError("--train and --simulated exclude each other")
     if tune_split == eval_split:
-        raise LT3DError(f"--tune-split and --eval-split are both '{eval_split}': settings chosen on the reported "
-                        f"split would not be held out")
+        raise LT3DError(
+            f"--tune-split and --eval-split are both '{eval_split}': settings chosen on the reported "
+            f"split would not be held out"
+        )
     if train and "train" in (tune_split, eval_split):
         raise LT3DError("--train trains on the train split; tune and report on two other splits")
     if not (train or simulated) and dataroot is None and eval_split == "train":
         # The bundled weights' training scenes are known up front: the synthetic world's train split.
-        raise LT3DError("--eval-split train: the bundled detectors were trained on the synthetic world's train "
-                        "scenes, so they cannot be scored there; report on val or test")
+        raise LT3DError(
+            "--eval-split train: the bundled detectors were trained on the synthetic world's train "
+            "scenes, so they cannot be scored there; report on val or test"
+        )
     if train:
-        typer.echo("--train: training CenterPoint, FCOS3D and CenterNet2-lite (tiny presets) first, about 30 minutes "
-                   "on 2 cores", err=True)
+        typer.echo(
+            "--train: training CenterPoint, FCOS3D and CenterNet2-lite (tiny presets) first, about 30 minutes "
+            "on 2 cores",
+            err=True,
+        )
     # A demo that fails or is interrupted leaves no half-written folder to block its re-run.
     with removed_on_failure(output):
         start = time.time()
@@ -307,8 +372,12 @@ def demo_command(
                 world = dataroot
                 say(f"using the dataset at {dataroot}")
             else:
-                world = cached_world(demo_world_config(scenes, samples_per_scene, test_samples_per_scene,
-                                                       test_tail_boost, seed, workers), say)
+                world = cached_world(
+                    demo_world_config(
+                        scenes, samples_per_scene, test_samples_per_scene, test_tail_boost, seed, workers
+                    ),
+                    say,
+                )
             say("exporting ground truth")
             ds, splits = _export_splits(world, output, (tune_split, eval_split))
             if simulated:
@@ -317,15 +386,26 @@ def demo_command(
                 names = {"lidar": "LiDAR (simulated)", "rgb": "RGB (simulated monocular 3D)"}
                 what = "simulated detectors"
             else:
-                checkpoints = _train_detectors(world, output, workers, say) if train else dict.fromkeys(DETECTORS, "synth-tiny")
+                checkpoints = (
+                    _train_detectors(world, output, workers, say) if train else dict.fromkeys(DETECTORS, "synth-tiny")
+                )
                 detections = _trained_detections(world, output, checkpoints, workers, say, (tune_split, eval_split))
                 names = {"lidar": "CenterPoint (LiDAR)", "rgb": "FCOS3D (RGB)"}
                 what = f"{'freshly trained' if train else 'bundled synth-tiny'} tiny detectors"
             say(f"sweeping the filter radius on {tune_split}")
             base = Filter.from_preset("nuscenes-lt3d")
             tune_gt = splits[tune_split]
-            sweep = sweep_radii(*detections[tune_split][:2], tune_gt.gt, tune_gt.frames, cfg, list(SWEEP_RADII_M), base,
-                                tune_gt.bike_racks, workers, title=f"{names['lidar']} filtered by {names['rgb']}, {tune_split}")
+            sweep = sweep_radii(
+                *detections[tune_split][:2],
+                tune_gt.gt,
+                tune_gt.frames,
+                cfg,
+                list(SWEEP_RADII_M),
+                base,
+                tune_gt.bike_racks,
+                workers,
+                title=f"{names['lidar']} filtered by {names['rgb']}, {tune_split}",
+            )
             write_text(output / "sweep" / "sweep.csv", sweep.csv())
             sweep.plot(output / "sweep" / "sweep_map")
             best = sweep.best_radius_m or base.radius_m
@@ -339,9 +419,14 @@ def demo_command(
             write_parquet(fused, output / "detections" / f"lidar_filtered_rescored_{eval_split}.parquet")
             say(f"calibrating late fusion on {tune_split} (coordinate search), fusing {eval_split}")
             late = LateFusion.from_preset("lt3d-lf")
-            calibration = fit_coordinate(late, detections[tune_split][0], Evidence(boxes2d=detections[tune_split][2],
-                                                                                  cameras=tune_gt.cameras),
-                                         tune_gt.gt, tune_gt.frames, tune_gt.bike_racks)
+            calibration = fit_coordinate(
+                late,
+                detections[tune_split][0],
+                Evidence(boxes2d=detections[tune_split][2], cameras=tune_gt.cameras),
+                tune_gt.gt,
+                tune_gt.frames,
+                tune_gt.bike_racks,
+            )
             write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
             late_stage = replace(late, calibration=calibration)
             late_fused = late_stage(lidar, val_2d).table
@@ -350,17 +435,21 @@ def demo_command(
             write_parquet(late_fused, output / "detections" / f"lidar_latefusion_{eval_split}.parquet")
             write_parquet(filtered_late, output / "detections" / f"lidar_filtered_latefusion_{eval_split}.parquet")
             lf = f"late fusion (calibrated on {tune_split})"
-            runs = {names["rgb"]: ("rgb", rgb), names["lidar"]: ("lidar", lidar),
-                    f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
-                    f"{names['lidar']} + rescore": ("lidar_rescore", rescored),
-                    f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
-                    f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
-                    f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late)}
+            runs = {
+                names["rgb"]: ("rgb", rgb),
+                names["lidar"]: ("lidar", lidar),
+                f"{names['lidar']} + filter {best:g} m": ("lidar_filter", filtered),
+                f"{names['lidar']} + rescore": ("lidar_rescore", rescored),
+                f"{names['lidar']} + filter {best:g} m + rescore": ("lidar_filter_rescore", fused),
+                f"{names['lidar']} + {lf}": ("lidar_latefusion", late_fused),
+                f"{names['lidar']} + filter {best:g} m + {lf}": ("lidar_filter_latefusion", filtered_late),
+            }
             results, overlap, reports = {}, {}, {}
             for name, (slug, table) in runs.items():
                 say(f"evaluating {name}")
-                report = evaluate(val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks,
-                                  bootstrap=bootstrap, seed=seed)
+                report = evaluate(
+                    val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks, bootstrap=bootstrap, seed=seed
+                )
                 report.write(output / "eval" / slug)
                 results[name] = report.summary
                 reports[name] = report
@@ -378,24 +467,60 @@ def demo_command(
                 summary2d = report2d.summary
             say("rendering a sample")
             samples = list(val.frames.col("sample_token"))
-            render_sample(ds, samples[len(samples) // 2], output / "sample.png", gt=val.gt, preds=[("fused", fused)],
-                          score_min=0.4)
+            render_sample(
+                ds,
+                samples[len(samples) // 2],
+                output / "sample.png",
+                gt=val.gt,
+                preds=[("fused", fused)],
+                score_min=0.4,
+            )
         gains = _paired_gains(reports, names["lidar"]) if bootstrap else {}
         _print_results(results, gains, len(samples), what, eval_split)
-        summary = {name: {"groups": s["lt3d"]["groups"], "nd_score": s["nd_score"],
-                          **({"bootstrap": {k: s["bootstrap"][k] for k in ("groups", "mean_ap", "nd_score")}}
-                             if "bootstrap" in s else {})} for name, s in results.items()}
+        summary = {
+            name: {
+                "groups": s["lt3d"]["groups"],
+                "nd_score": s["nd_score"],
+                **(
+                    {"bootstrap": {k: s["bootstrap"][k] for k in ("groups", "mean_ap", "nd_score")}}
+                    if "bootstrap" in s
+                    else {}
+                ),
+            }
+            for name, s in results.items()
+        }
         if summary2d is not None:
             groups = "  ".join(f"{g} {100 * v['ap50']:.1f}" for g, v in summary2d["groups"].items())
             typer.echo(f"CenterNet2-lite 2D AP@0.5 % on {eval_split}: {groups}")
             summary["CenterNet2-lite (2D)"] = {"groups2d": summary2d["groups"]}
         first = next(iter(results.values()))
-        write_text(output / "demo_summary.json", json.dumps(json_safe({
-            "world": str(world), "detectors": what, "tune_split": tune_split, "eval_split": eval_split,
-            "results": summary, "paired_gains": gains, "num_gt": first["lt3d"]["num_gt"],
-            "num_objects": first["lt3d"]["num_objects"],
-            "bootstrap": {k: v for k, v in first["bootstrap"].items() if k in (
-                "replicates", "unit", "level", "seed", "num_scenes", "notes")} if "bootstrap" in first else None,
-            "training_overlap": overlap}), indent=1))
-        typer.echo(f"filter radius chosen on {tune_split} by the sweep: {best:g} m; world {world}; outputs in {output} "
-                   f"({time.time() - start:.0f} s)")
+        write_text(
+            output / "demo_summary.json",
+            json.dumps(
+                json_safe(
+                    {
+                        "world": str(world),
+                        "detectors": what,
+                        "tune_split": tune_split,
+                        "eval_split": eval_split,
+                        "results": summary,
+                        "paired_gains": gains,
+                        "num_gt": first["lt3d"]["num_gt"],
+                        "num_objects": first["lt3d"]["num_objects"],
+                        "bootstrap": {
+                            k: v
+                            for k, v in first["bootstrap"].items()
+                            if k in ("replicates", "unit", "level", "seed", "num_scenes", "notes")
+                        }
+                        if "bootstrap" in first
+                        else None,
+                        "training_overlap": overlap,
+                    }
+                ),
+                indent=1,
+            ),
+        )
+        typer.echo(
+            f"filter radius chosen on {tune_split} by the sweep: {best:g} m; world {world}; outputs in {output} "
+            f"({time.time() - start:.0f} s)"
+        )

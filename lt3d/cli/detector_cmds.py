@@ -6,7 +6,7 @@ Torch is imported inside the commands only, so ``lt3d-fuse --help`` stays torch-
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -16,11 +16,23 @@ from lt3d.errors import LT3DError
 from lt3d.options import check_ranges, check_seeds
 
 
-def resolve_config(plugin, preset: str, *, config_file: Path | None = None, sets: list[str] | None = None,
-                   epochs=None, batch_size=None, lr=None, hierarchy=None, head=None, samples_per_epoch=None):
+def resolve_config(
+    plugin,
+    preset: str,
+    *,
+    config_file: Path | None = None,
+    sets: list[str] | None = None,
+    epochs=None,
+    batch_size=None,
+    lr=None,
+    hierarchy=None,
+    head=None,
+    samples_per_epoch=None,
+):
     """The preset's config, then the ``--config`` file, then the shorthand flags (each a
     ``--set``: ``--epochs 3`` is ``--set train.epochs=3``), then the ``--set`` assignments in
-    order (``lt3d.detectors.config_overrides``). None keeps the value."""
+    order (``lt3d.detectors.config_overrides``). None keeps the value.
+    """
     from lt3d.detectors.config_overrides import apply_config, read_config_file
 
     presets = plugin.presets()
@@ -31,14 +43,26 @@ def resolve_config(plugin, preset: str, *, config_file: Path | None = None, sets
         raise LT3DError(f"--head must be group-free or multi-group, got '{head}'")
     if head is not None and not hasattr(cfg, "head"):
         raise LT3DError(f"{plugin.name} has no --head option")
-    shorthands = [f"{key}={json.dumps(value)}" for key, value in (
-        ("train.epochs", epochs), ("train.batch_size", batch_size), ("train.lr", lr),
-        ("train.samples_per_epoch", samples_per_epoch), ("hierarchy", hierarchy), ("head", head)) if value is not None]
+    shorthands = [
+        f"{key}={json.dumps(value)}"
+        for key, value in (
+            ("train.epochs", epochs),
+            ("train.batch_size", batch_size),
+            ("train.lr", lr),
+            ("train.samples_per_epoch", samples_per_epoch),
+            ("hierarchy", hierarchy),
+            ("head", head),
+        )
+        if value is not None
+    ]
     file_data = read_config_file(config_file, plugin.name) if config_file is not None else None
     cfg = apply_config(cfg, file_data, [*shorthands, *(sets or [])], str(config_file or "--set"))
     train = cfg.train
-    for name, value in (("epochs", train.epochs), ("batch_size", train.batch_size),
-                        ("samples_per_epoch", train.samples_per_epoch)):
+    for name, value in (
+        ("epochs", train.epochs),
+        ("batch_size", train.batch_size),
+        ("samples_per_epoch", train.samples_per_epoch),
+    ):
         if value is not None and value < 1:
             raise LT3DError(f"--{name.replace('_', '-')} (train.{name}) must be >= 1, got {value}")
     if not (train.lr > 0):
@@ -48,9 +72,14 @@ def resolve_config(plugin, preset: str, *, config_file: Path | None = None, sets
 
 @app.command("detectors")
 def detectors_command(
-    name: Annotated[Optional[str], typer.Argument(help="A detector, for --show-config.")] = None,
-    show_config: Annotated[bool, typer.Option("--show-config", help="Print the detector's config as JSON (what "
-                                              "`train --config` reads and a run's config.json holds).")] = False,
+    name: Annotated[str | None, typer.Argument(help="A detector, for --show-config.")] = None,
+    show_config: Annotated[
+        bool,
+        typer.Option(
+            "--show-config",
+            help="Print the detector's config as JSON (what `train --config` reads and a run's config.json holds).",
+        ),
+    ] = False,
     preset: Annotated[str, typer.Option(help="The preset --show-config prints.")] = "tiny",
 ) -> None:
     """List the detector plug-ins (modality, presets, output table kind), or print one's config."""
@@ -78,8 +107,14 @@ def detectors_command(
     for name in registry.names():
         plugin = registry.get(name)
         bundled = ", ".join(b for b in BUNDLED if bundled_path(name, b).is_file()) or "-"
-        table.add_row(name, plugin.modality, plugin.output_kind.value, ", ".join(plugin.presets()), bundled,
-                      getattr(plugin, "description", ""))
+        table.add_row(
+            name,
+            plugin.modality,
+            plugin.output_kind.value,
+            ", ".join(plugin.presets()),
+            bundled,
+            getattr(plugin, "description", ""),
+        )
     Console(width=160).print(table)
 
 
@@ -89,42 +124,72 @@ def train_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Run folder (checkpoints, config.json, metrics.csv).")],
     *,
     dataroot: Annotated[Path, typer.Option(help="nuScenes-format dataset root (real nuScenes or `lt3d-fuse synth`).")],
-    version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
-    split: Annotated[str, typer.Option(help="Training split: train, mini_train, a splits.json name or a scene-list file.")] = "train",
+    version: Annotated[str | None, typer.Option(help="Dataset version (default: the one present).")] = None,
+    split: Annotated[
+        str, typer.Option(help="Training split: train, mini_train, a splits.json name or a scene-list file.")
+    ] = "train",
     preset: Annotated[str, typer.Option(help="tiny (CPU, minutes) | small (CPU, ~1 h) | full (GPU).")] = "tiny",
-    epochs: Annotated[Optional[int], typer.Option(help="Override the preset's epochs (= --set train.epochs=N).")] = None,
-    batch_size: Annotated[Optional[int], typer.Option(
-        help="Samples per step, per process under torchrun (= --set train.batch_size=N).")] = None,
-    lr: Annotated[Optional[float], typer.Option(help="Peak learning rate (= --set train.lr=X).")] = None,
-    samples_per_epoch: Annotated[Optional[int], typer.Option(
-        help="Samples drawn per epoch (= --set train.samples_per_epoch=N).")] = None,
-    hierarchy: Annotated[Optional[bool], typer.Option("--hierarchy/--no-hierarchy", help="Coarse + object targets (default on).")] = None,
-    head: Annotated[Optional[str], typer.Option(help="group-free | multi-group (CenterPoint).")] = None,
-    config: Annotated[Optional[Path], typer.Option(
-        "--config", help="A config file (TOML or JSON, e.g. a run's config.json) merged onto the preset.")] = None,
-    set_: Annotated[Optional[list[str]], typer.Option(
-        "--set", help="Override one field, by dotted path: --set train.lr=0.001 --set head_channels=96 (repeatable; "
-                      "applied after --config and the shorthand flags).")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Override the preset's epochs (= --set train.epochs=N).")] = None,
+    batch_size: Annotated[
+        int | None, typer.Option(help="Samples per step, per process under torchrun (= --set train.batch_size=N).")
+    ] = None,
+    lr: Annotated[float | None, typer.Option(help="Peak learning rate (= --set train.lr=X).")] = None,
+    samples_per_epoch: Annotated[
+        int | None, typer.Option(help="Samples drawn per epoch (= --set train.samples_per_epoch=N).")
+    ] = None,
+    hierarchy: Annotated[
+        bool | None, typer.Option("--hierarchy/--no-hierarchy", help="Coarse + object targets (default on).")
+    ] = None,
+    head: Annotated[str | None, typer.Option(help="group-free | multi-group (CenterPoint).")] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="A config file (TOML or JSON, e.g. a run's config.json) merged onto the preset."),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override one field, by dotted path: --set train.lr=0.001 --set head_channels=96 (repeatable; "
+            "applied after --config and the shorthand flags).",
+        ),
+    ] = None,
     taxonomy: Annotated[str, typer.Option(help="Label taxonomy.")] = "nuscenes-lt3d",
     device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
     workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of the initialisation, sampling and augmentation.")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --output from last.pt.")] = False,
-    threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
-    val_split: Annotated[Optional[str], typer.Option(
-        help="Evaluate on this held-out split during training (never the training split or test).")] = None,
+    threads: Annotated[int | None, typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
+    val_split: Annotated[
+        str | None,
+        typer.Option(help="Evaluate on this held-out split during training (never the training split or test)."),
+    ] = None,
     eval_every: Annotated[int, typer.Option(help="With --val-split: epochs between evaluations (and the last).")] = 1,
-    best_metric: Annotated[str, typer.Option(help="With --val-split: the group whose metric picks best.pt "
-                                             "(Many, Medium, Few, All).")] = "All",
-    amp: Annotated[bool, typer.Option("--amp", help="Mixed precision: float16 autocast + GradScaler on CUDA, "
-                                      "bfloat16 autocast on CPU.")] = False,
-    log: Annotated[str, typer.Option("--log", help="csv (metrics.csv) or tensorboard (also event files under "
-                                     "RUN/tensorboard; needs the tensorboard package).")] = "csv",
-    checkpoint_every: Annotated[int, typer.Option(help="Also write last.pt every N steps within an epoch (0: at epoch "
-                                                  "ends only); a resume continues mid-epoch.")] = 0,
+    best_metric: Annotated[
+        str, typer.Option(help="With --val-split: the group whose metric picks best.pt (Many, Medium, Few, All).")
+    ] = "All",
+    amp: Annotated[
+        bool,
+        typer.Option("--amp", help="Mixed precision: float16 autocast + GradScaler on CUDA, bfloat16 autocast on CPU."),
+    ] = False,
+    log: Annotated[
+        str,
+        typer.Option(
+            "--log",
+            help="csv (metrics.csv) or tensorboard (also event files under "
+            "RUN/tensorboard; needs the tensorboard package).",
+        ),
+    ] = "csv",
+    checkpoint_every: Annotated[
+        int,
+        typer.Option(
+            help="Also write last.pt every N steps within an epoch (0: at epoch "
+            "ends only); a resume continues mid-epoch."
+        ),
+    ] = 0,
 ) -> None:
     """Train a detector; a checkpoint per epoch, resumable, a loss curve at the end; with
-    --val-split, evaluation every --eval-every epochs (val_metrics.csv, best.pt, val_curve.png)."""
+    --val-split, evaluation every --eval-every epochs (val_metrics.csv, best.pt, val_curve.png).
+    """
     import torch
 
     from lt3d.detectors import registry
@@ -134,37 +199,72 @@ def train_command(
 
     check_seeds({"--seed": seed})
     plugin = registry.get(detector)
-    cfg = resolve_config(plugin, preset, config_file=config, sets=set_, epochs=epochs, batch_size=batch_size, lr=lr,
-                         hierarchy=hierarchy, head=head, samples_per_epoch=samples_per_epoch)
+    cfg = resolve_config(
+        plugin,
+        preset,
+        config_file=config,
+        sets=set_,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        hierarchy=hierarchy,
+        head=head,
+        samples_per_epoch=samples_per_epoch,
+    )
     resolve_device(device)
-    check_ranges({"--workers": (workers, 0), "--threads": (threads, 1),
-                  "--checkpoint-every": (checkpoint_every, 0)})  # before torch, which raises a traceback
+    check_ranges(
+        {"--workers": (workers, 0), "--threads": (threads, 1), "--checkpoint-every": (checkpoint_every, 0)}
+    )  # before torch, which raises a traceback
     check_log_kind(log)
     if threads is not None:
         torch.set_num_threads(threads)
     source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=split, taxonomy=taxonomy)
     sweeps_used = getattr(source, "sweeps_used", None)  # LiDAR sources say how many sweeps they aggregate
     if sweeps_used is not None and sweeps_used < cfg.train.nsweeps:
-        typer.echo(f"note: {dataroot} has {sweeps_used} sweep(s) per keyframe; the preset asks for "
-                   f"{cfg.train.nsweeps}, so {sweeps_used} are used", err=True)
+        typer.echo(
+            f"note: {dataroot} has {sweeps_used} sweep(s) per keyframe; the preset asks for "
+            f"{cfg.train.nsweeps}, so {sweeps_used} are used",
+            err=True,
+        )
     validation = None
     if val_split is not None:
         validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
-    last = train(plugin, cfg, source, TrainRequest(detector, preset, output, device, workers, seed, resume,
-                                                   validation=validation, amp=amp, log=log,
-                                                   checkpoint_every=checkpoint_every))
+    last = train(
+        plugin,
+        cfg,
+        source,
+        TrainRequest(
+            detector,
+            preset,
+            output,
+            device,
+            workers,
+            seed,
+            resume,
+            validation=validation,
+            amp=amp,
+            log=log,
+            checkpoint_every=checkpoint_every,
+        ),
+    )
     unit = f"{plugin.unit}s"
-    seen = (f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen" if cfg.train.samples_per_epoch
-            else f"{cfg.train.epochs} epochs")
-    typer.echo(f"trained {detector} ({preset}) on a split of {len(source)} {unit} ({seen}) in "
-               f"{time.time() - start:.0f} s; checkpoint {last}")
+    seen = (
+        f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen"
+        if cfg.train.samples_per_epoch
+        else f"{cfg.train.epochs} epochs"
+    )
+    typer.echo(
+        f"trained {detector} ({preset}) on a split of {len(source)} {unit} ({seen}) in "
+        f"{time.time() - start:.0f} s; checkpoint {last}"
+    )
     if device.startswith("cuda"):
         typer.echo(f"peak GPU memory {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB")
 
 
-def _validation(plugin, cfg, dataroot: Path, version, split: str, val_split: str, taxonomy: str, every: int,
-                metric: str):
+def _validation(
+    plugin, cfg, dataroot: Path, version, split: str, val_split: str, taxonomy: str, every: int, metric: str
+):
     """The held-out split's source and GT for evaluation during training."""
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.nuscenes import NuScenesDataset
@@ -190,22 +290,39 @@ def detect_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Boxes3D table to write (.parquet or .json).")],
     *,
     checkpoint: Annotated[str, typer.Option(help="Checkpoint file, or a bundled name (synth-tiny).")],
-    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes-format dataset root.")] = None,
-    version: Annotated[Optional[str], typer.Option(help="Dataset version (default: the one present).")] = None,
+    dataroot: Annotated[Path | None, typer.Option(help="nuScenes-format dataset root.")] = None,
+    version: Annotated[str | None, typer.Option(help="Dataset version (default: the one present).")] = None,
     split: Annotated[str, typer.Option(help="Split to detect on.")] = "val",
-    infos: Annotated[Optional[Path], typer.Option(help="mmdet3d infos JSON instead of --dataroot.")] = None,
-    av2_root: Annotated[Optional[Path], typer.Option(help="AV2 sensor root instead of --dataroot (ego-frame output).")] = None,
+    infos: Annotated[Path | None, typer.Option(help="mmdet3d infos JSON instead of --dataroot.")] = None,
+    av2_root: Annotated[
+        Path | None, typer.Option(help="AV2 sensor root instead of --dataroot (ego-frame output).")
+    ] = None,
     batch_size: Annotated[int, typer.Option(help="Samples per forward pass.")] = 4,
     device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
     workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 0,
-    score_threshold: Annotated[Optional[float], typer.Option(help="Drop boxes scoring lower (default: the config's).")] = None,
-    taxonomy: Annotated[Optional[str], typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
-    variant: Annotated[Optional[str], typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")] = None,
-    threads: Annotated[Optional[int], typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
-    test_flip: Annotated[Optional[bool], typer.Option("--test-flip/--no-test-flip", help="Test-time flips: centernet2 also detects on the mirrored image and merges; centerpoint "
-                              "averages its maps over the cloud mirrored across x, y and both (default: the config's).")] = None,
-    soft_nms_sigma: Annotated[Optional[float], typer.Option(help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; default: the config's).")] = None,
-    class_score_weight: Annotated[Optional[float], typer.Option(help="w in P(O)^(1-w) P(C|O)^w (centernet2; default: the config's).")] = None,
+    score_threshold: Annotated[
+        float | None, typer.Option(help="Drop boxes scoring lower (default: the config's).")
+    ] = None,
+    taxonomy: Annotated[str | None, typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
+    variant: Annotated[
+        str | None, typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")
+    ] = None,
+    threads: Annotated[int | None, typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
+    test_flip: Annotated[
+        bool | None,
+        typer.Option(
+            "--test-flip/--no-test-flip",
+            help="Test-time flips: centernet2 also detects on the mirrored image and merges; centerpoint "
+            "averages its maps over the cloud mirrored across x, y and both (default: the config's).",
+        ),
+    ] = None,
+    soft_nms_sigma: Annotated[
+        float | None,
+        typer.Option(help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; default: the config's)."),
+    ] = None,
+    class_score_weight: Annotated[
+        float | None, typer.Option(help="w in P(O)^(1-w) P(C|O)^w (centernet2; default: the config's).")
+    ] = None,
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Run a detector over a split and write one table (Boxes3D; Boxes2D for 2D detectors), every sample declared."""
@@ -217,7 +334,6 @@ def detect_command(
     from lt3d.convert.formats import check_detections_output, write_detections
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.device import resolve_device
-
     from lt3d.files import check_file_output
 
     # Before any work: a detection run of minutes must not end by replacing an earlier table
@@ -226,7 +342,11 @@ def detect_command(
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
-    if score_threshold is not None and not (0 <= score_threshold <= 1) or (score_threshold is not None and math.isnan(score_threshold)):
+    if (
+        score_threshold is not None
+        and not (0 <= score_threshold <= 1)
+        or (score_threshold is not None and math.isnan(score_threshold))
+    ):
         raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
     from lt3d.detectors import registry
 
@@ -247,11 +367,23 @@ def detect_command(
             raise LT3DError(f"--variant {variant} needs a checkpoint trained with --hierarchy")
         ck = replace(ck, config=replace(ck.config, inference_variant=variant))
     # Inference settings that only some detectors' configs have: (flag, field, value, valid, rule).
-    settings = (("--test-flip", "test_flip", test_flip, True, ""),
-                ("--soft-nms-sigma", "soft_nms_sigma", soft_nms_sigma,
-                 soft_nms_sigma is not None and soft_nms_sigma >= 0, ">= 0"),
-                ("--class-score-weight", "class_score_weight", class_score_weight,
-                 class_score_weight is not None and 0 <= class_score_weight <= 1, "in [0, 1]"))
+    settings = (
+        ("--test-flip", "test_flip", test_flip, True, ""),
+        (
+            "--soft-nms-sigma",
+            "soft_nms_sigma",
+            soft_nms_sigma,
+            soft_nms_sigma is not None and soft_nms_sigma >= 0,
+            ">= 0",
+        ),
+        (
+            "--class-score-weight",
+            "class_score_weight",
+            class_score_weight,
+            class_score_weight is not None and 0 <= class_score_weight <= 1,
+            "in [0, 1]",
+        ),
+    )
     config_fields = {f.name for f in fields(ck.config)}
     for flag, name, value, valid, rule in settings:
         if value is None:
@@ -262,21 +394,37 @@ def detect_command(
         if not valid:  # NaN fails every comparison
             raise LT3DError(f"{flag} must be {rule}, got {value}")
         ck = replace(ck, config=replace(ck.config, **{name: value}))
-    source = plugin.open_source(ck.config, dataroot=dataroot, version=version, split=split, infos=infos,
-                                av2_root=av2_root, taxonomy=ck.taxonomy, with_gt=False)
+    source = plugin.open_source(
+        ck.config,
+        dataroot=dataroot,
+        version=version,
+        split=split,
+        infos=infos,
+        av2_root=av2_root,
+        taxonomy=ck.taxonomy,
+        with_gt=False,
+    )
     start = time.time()
     from lt3d.cli.progress import count_progress
 
     rank0 = os.environ.get("RANK", "0") == "0"
     unit = plugin.unit
     with count_progress(f"detect {detector}", len(source), enabled=rank0, unit=f"{unit}s") as update:
-        table = plugin.detect(ck, source, device=device, batch_size=batch_size, workers=workers,
-                           score_threshold=score_threshold, progress=lambda done, total: update(done))
+        table = plugin.detect(
+            ck,
+            source,
+            device=device,
+            batch_size=batch_size,
+            workers=workers,
+            score_threshold=score_threshold,
+            progress=lambda done, total: update(done),
+        )
     if table is None:
         return
     write_detections(table, output)
     elapsed = time.time() - start
     frame = f" ({table.frame.value} frame)" if table.frame is not None else ""
-    typer.echo(f"wrote {output}: {len(table)} boxes on {len(source.sample_tokens)} samples{frame} in "
-               f"{elapsed:.1f} s ({1000 * elapsed / len(source):.0f} ms/{unit})")
-
+    typer.echo(
+        f"wrote {output}: {len(table)} boxes on {len(source.sample_tokens)} samples{frame} in "
+        f"{elapsed:.1f} s ({1000 * elapsed / len(source):.0f} ms/{unit})"
+    )

@@ -2,12 +2,11 @@
 
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from lt3d.cli import app
-from lt3d.errors import LT3DError
 from lt3d.cli.shared_options import (
     BootstrapOpt,
     BootstrapSeedOpt,
@@ -21,6 +20,7 @@ from lt3d.cli.shared_options import (
     PlotsOpt,
     plot_set,
 )
+from lt3d.errors import LT3DError
 from lt3d.options import parse_class_values, parse_floats
 
 
@@ -44,13 +44,19 @@ class MaxBoxesPolicy(str, Enum):
     truncate = "truncate"
 
 
-DEVKIT_ERR_NAMES = {"trans_err": "mATE", "scale_err": "mASE", "orient_err": "mAOE", "vel_err": "mAVE",
-                    "attr_err": "mAAE"}
+DEVKIT_ERR_NAMES = {
+    "trans_err": "mATE",
+    "scale_err": "mASE",
+    "orient_err": "mAOE",
+    "vel_err": "mAVE",
+    "attr_err": "mAAE",
+}
 
 
 def print_devkit_block(summary: dict) -> None:
     """The summary lines nuscenes-devkit's NuScenesEval.main prints, in its format, so logs grep
-    the same (its per-class table is the one above, printed once)."""
+    the same (its per-class table is the one above, printed once).
+    """
     print(f"mAP: {summary['mean_ap']:.4f}")
     for name, value in summary["tp_errors"].items():
         print(f"{DEVKIT_ERR_NAMES[name]}: {value:.4f}")
@@ -92,17 +98,22 @@ def print_report(summary: dict, cfg) -> None:
         errs = [summary["label_tp_errors"][cls][k] for k in keys]
         n_obj = objects.get(cls)
         # AV2 has no attributes and our AV2 tables no velocities: AVE and AAE would be placeholders
-        cells = ["n/a" if "av2" in summary and k in ("vel_err", "attr_err") else "nan" if e != e else f"{e:.3f}"
-                 for k, e in zip(keys, errs)]
-        table.add_row(cls, *[f"{a:.3f}" for a in aps], *cells, str(lt3d["num_gt"][cls]),
-                      "?" if n_obj is None else str(n_obj))
+        cells = [
+            "n/a" if "av2" in summary and k in ("vel_err", "attr_err") else "nan" if e != e else f"{e:.3f}"
+            for k, e in zip(keys, errs)
+        ]
+        table.add_row(
+            cls, *[f"{a:.3f}" for a in aps], *cells, str(lt3d["num_gt"][cls]), "?" if n_obj is None else str(n_obj)
+        )
     console = Console(width=160)
     console.print(table)
     boot = summary.get("bootstrap")
     title = "group mAP (classes with GT; n/a: none)"
     if boot is not None:
-        title += (f"; [{boot['level']:.0%} scene-bootstrap interval, {boot['replicates']} draws of "
-                  f"{boot['num_scenes']} scenes]")
+        title += (
+            f"; [{boot['level']:.0%} scene-bootstrap interval, {boot['replicates']} draws of "
+            f"{boot['num_scenes']} scenes]"
+        )
     groups = RichTable(title=title, caption="devkit rule: a class without GT counts as AP 0 (mAP, groups_ap0)")
     groups.add_column("group")
     for level in cfg.lca_levels:
@@ -123,15 +134,22 @@ def print_report(summary: dict, cfg) -> None:
         n = lt3d["group_classes"][group]
         counts = [objects.get(c) for c in members.get(group, [])]
         n_obj = "?" if any(c is None for c in counts) else str(sum(counts))
-        groups.add_row(group, *[cell(values[str(lv)], lv, group) for lv in cfg.lca_levels],
-                       f"{n['averaged']}/{n['classes']}", format_ap(lt3d["groups_ap0"][group]["0"], 4), n_obj)
+        groups.add_row(
+            group,
+            *[cell(values[str(lv)], lv, group) for lv in cfg.lca_levels],
+            f"{n['averaged']}/{n['classes']}",
+            format_ap(lt3d["groups_ap0"][group]["0"], 4),
+            n_obj,
+        )
     console.print(groups)
     if boot is not None:
         for where, note in boot["notes"].items():
             console.print(f"note ({where}): {note}")
         if "av2" not in summary:
-            console.print(f"mAP [{boot['mean_ap']['lo']:.4f}, {boot['mean_ap']['hi']:.4f}]   "
-                          f"NDS [{boot['nd_score']['lo']:.4f}, {boot['nd_score']['hi']:.4f}] ({boot['level']:.0%})")
+            console.print(
+                f"mAP [{boot['mean_ap']['lo']:.4f}, {boot['mean_ap']['hi']:.4f}]   "
+                f"NDS [{boot['nd_score']['lo']:.4f}, {boot['nd_score']['hi']:.4f}] ({boot['level']:.0%})"
+            )
     if "av2" in summary:
         # AV2 has no attributes and our AV2 exports no velocities: an NDS would be built from
         # AVE = AAE = 1 placeholders, so the AV2 protocol reports av2's own metrics and no NDS.
@@ -141,59 +159,95 @@ def print_report(summary: dict, cfg) -> None:
         console.print(f"mAP (LCA=0) {summary['mean_ap']:.4f}   NDS {summary['nd_score']:.4f}")
         print_devkit_block(summary)
     if "per_range_mean_ap" in lt3d:
-        console.print("mAP per distance bin: " + "  ".join(f"{b} m: {v:.4f}" for b, v in lt3d["per_range_mean_ap"].items()))
+        console.print(
+            "mAP per distance bin: " + "  ".join(f"{b} m: {v:.4f}" for b, v in lt3d["per_range_mean_ap"].items())
+        )
 
 
 @app.command("eval")
 def eval_command(
-    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`), or "
-                                     "an AV2 labels feather.")],
-    pred: Annotated[Path, typer.Option("--pred", help="Predictions: Boxes3D Parquet, nuScenes results JSON or an AV2 "
-                                       "feather.")],
+    gt: Annotated[
+        Path,
+        typer.Option(
+            "--gt", help="GT_DIR with gt.parquet and frames.parquet (from `lt3d-fuse gt`), or an AV2 labels feather."
+        ),
+    ],
+    pred: Annotated[
+        Path, typer.Option("--pred", help="Predictions: Boxes3D Parquet, nuScenes results JSON or an AV2 feather.")
+    ],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics and plots.")],
     *,
-    protocol: Annotated[Optional[Protocol], typer.Option(
-        help="Evaluation protocol [default: from the predictions' labels: the 10 nuScenes classes -> nuscenes, "
-             "LT3D classes -> nuscenes-lt3d, AV2 classes -> av2-lt3d; printed].")] = None,
-    ranges: Annotated[Optional[str], typer.Option(help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")] = None,
-    config: Annotated[Optional[Path], typer.Option(help="JSON file overriding protocol settings.")] = None,
-    class_range: Annotated[Optional[str], typer.Option(help="Per-class ranges, e.g. car=30,adult=20.")] = None,
-    taxonomy: Annotated[Optional[Path], typer.Option(help="A custom taxonomy JSON file.")] = None,
+    protocol: Annotated[
+        Protocol | None,
+        typer.Option(
+            help="Evaluation protocol [default: from the predictions' labels: the 10 nuScenes classes -> nuscenes, "
+            "LT3D classes -> nuscenes-lt3d, AV2 classes -> av2-lt3d; printed]."
+        ),
+    ] = None,
+    ranges: Annotated[str | None, typer.Option(help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")] = None,
+    config: Annotated[Path | None, typer.Option(help="JSON file overriding protocol settings.")] = None,
+    class_range: Annotated[str | None, typer.Option(help="Per-class ranges, e.g. car=30,adult=20.")] = None,
+    taxonomy: Annotated[Path | None, typer.Option(help="A custom taxonomy JSON file.")] = None,
     plots: PlotsOpt = PlotSet.summary,
     no_plots: NoPlotsOpt = False,
     plot_format: PlotFormatOpt = PlotFormat.png,
     dpi: DpiOpt = 150,
-    allow_missing_samples: Annotated[bool, typer.Option(help="Treat GT samples absent from the predictions as empty.")] = False,
-    allow_train_overlap: Annotated[bool, typer.Option(
-        help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
-    max_boxes_policy: Annotated[MaxBoxesPolicy, typer.Option(help="More than 500 boxes in a sample: error or keep the top 500.")] = MaxBoxesPolicy.error,
+    allow_missing_samples: Annotated[
+        bool, typer.Option(help="Treat GT samples absent from the predictions as empty.")
+    ] = False,
+    allow_train_overlap: Annotated[
+        bool,
+        typer.Option(help="Score a detector on samples it trained on (refused by default; recorded in the report)."),
+    ] = False,
+    max_boxes_policy: Annotated[
+        MaxBoxesPolicy, typer.Option(help="More than 500 boxes in a sample: error or keep the top 500.")
+    ] = MaxBoxesPolicy.error,
     bootstrap: BootstrapOpt = 0,
     seed: BootstrapSeedOpt = 0,
     ci: CiOpt = 0.95,
-    strata: Annotated[Optional[StrataKind], typer.Option(
-        help="lidar-points: AP per class and group for sparse and dense GT (each class split at its median "
-             "num_lidar_pts), under lt3d.strata.")] = None,
-    strata_rule: Annotated[Optional[StrataRule], typer.Option(
-        help="GT outside a stratum: restrict (cut both sides by distance; the --ranges default) or ignore (a "
-             "prediction near another stratum's GT is neither TP nor FP; applies to --ranges too) [default: "
-             "restrict for --ranges, ignore for --strata].")] = None,
-    details: Annotated[bool, typer.Option("--details", help="Write details.parquet: every evaluated box's match, "
-                                          "distance and TP/FP per threshold and LCA level.")] = False,
-    no_roi: Annotated[bool, typer.Option("--no-roi", help="av2-lt3d: score every box, not only those in av2's region "
-                                         "of interest (applied by default when the GT_DIR has roi.parquet).")] = False,
+    strata: Annotated[
+        StrataKind | None,
+        typer.Option(
+            help="lidar-points: AP per class and group for sparse and dense GT (each class split at its median "
+            "num_lidar_pts), under lt3d.strata."
+        ),
+    ] = None,
+    strata_rule: Annotated[
+        StrataRule | None,
+        typer.Option(
+            help="GT outside a stratum: restrict (cut both sides by distance; the --ranges default) or ignore (a "
+            "prediction near another stratum's GT is neither TP nor FP; applies to --ranges too) [default: "
+            "restrict for --ranges, ignore for --strata]."
+        ),
+    ] = None,
+    details: Annotated[
+        bool,
+        typer.Option(
+            "--details",
+            help="Write details.parquet: every evaluated box's match, distance and TP/FP per threshold and LCA level.",
+        ),
+    ] = False,
+    no_roi: Annotated[
+        bool,
+        typer.Option(
+            "--no-roi",
+            help="av2-lt3d: score every box, not only those in av2's region "
+            "of interest (applied by default when the GT_DIR has roi.parquet).",
+        ),
+    ] = False,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval import evaluate, load_config
     from lt3d.eval.bootstrap import check_bootstrap_options
-    from lt3d.eval.strata import check_strata_options
     from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
+    from lt3d.eval.strata import check_strata_options
     from lt3d.files import atomic_output_dir, check_report_folder
     from lt3d.plotting import PlotStyle
+    from lt3d.tables.gt_dir import read_gt_dir
 
     figures = plot_set(plots, no_plots)
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
@@ -217,23 +271,48 @@ def eval_command(
         typer.echo(f"eval: protocol {name} ({why}; --protocol chooses another)")
     else:
         name = protocol.value
-    cfg = load_config(name, config, parse_class_values(class_range, "--class-range") or None,
-                      str(taxonomy) if taxonomy else None)
+    cfg = load_config(
+        name, config, parse_class_values(class_range, "--class-range") or None, str(taxonomy) if taxonomy else None
+    )
     predictions = labels_for_protocol(predictions, cfg, str(pred), cli=True)
     edges = parse_floats(ranges, "--ranges")
     roi = gt_dir.roi if cfg.av2_metrics and not no_roi else None
     if cfg.av2_metrics and not no_roi and gt_dir.roi is None:
-        typer.echo(f"eval: no region-of-interest pruning: {gt} has no roi.parquet (export the GT with "
-                   "`lt3d-fuse gt --av2-root` to score as LT3D and av2's defaults do)", err=True)
-    stages = 2 + int(bool(bootstrap)) + int(strata is not None) + int(roi is not None) + int(cfg.confusion) + (len(edges) - 1 if edges else 0) + int(cfg.av2_metrics) + int(figures != "none")
+        typer.echo(
+            f"eval: no region-of-interest pruning: {gt} has no roi.parquet (export the GT with "
+            "`lt3d-fuse gt --av2-root` to score as LT3D and av2's defaults do)",
+            err=True,
+        )
+    stages = (
+        2
+        + int(bool(bootstrap))
+        + int(strata is not None)
+        + int(roi is not None)
+        + int(cfg.confusion)
+        + (len(edges) - 1 if edges else 0)
+        + int(cfg.av2_metrics)
+        + int(figures != "none")
+    )
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
-        report = evaluate(gt_dir.gt, predictions, cfg, frames=gt_dir.frames, bike_racks=gt_dir.bike_racks,
-                          ranges_m=edges, allow_missing_samples=allow_missing_samples,
-                          allow_train_overlap=allow_train_overlap,
-                          max_boxes_policy=max_boxes_policy.value, bootstrap=bootstrap, seed=seed, ci=ci,
-                          strata=strata.value if strata else None,
-                          strata_rule=strata_rule.value if strata_rule else None, details=details, roi=roi,
-                          progress=say)
+        report = evaluate(
+            gt_dir.gt,
+            predictions,
+            cfg,
+            frames=gt_dir.frames,
+            bike_racks=gt_dir.bike_racks,
+            ranges_m=edges,
+            allow_missing_samples=allow_missing_samples,
+            allow_train_overlap=allow_train_overlap,
+            max_boxes_policy=max_boxes_policy.value,
+            bootstrap=bootstrap,
+            seed=seed,
+            ci=ci,
+            strata=strata.value if strata else None,
+            strata_rule=strata_rule.value if strata_rule else None,
+            details=details,
+            roi=roi,
+            progress=say,
+        )
         report.summary["lt3d"]["protocol_inferred"] = why
         with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
             if figures != "none":
@@ -246,38 +325,60 @@ def eval_command(
 
 @app.command("eval2d")
 def eval2d_command(
-    gt: Annotated[Path, typer.Option("--gt", help="GT_DIR with cameras.parquet and gt2d.parquet (from `lt3d-fuse gt`; "
-                                     "gt.parquet is not needed), or a COCO dataset JSON (images, annotations, categories).")],
-    pred: Annotated[Path, typer.Option("--pred", help="Predictions: a Boxes2D Parquet table, or a COCO results JSON "
-                                       "([{image_id, category_id, bbox, score}]) whose image ids are those of a COCO "
-                                       "--gt or of --image-map.")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Output folder for metrics_summary.json and PR plots.")],
+    gt: Annotated[
+        Path,
+        typer.Option(
+            "--gt",
+            help="GT_DIR with cameras.parquet and gt2d.parquet (from `lt3d-fuse gt`; "
+            "gt.parquet is not needed), or a COCO dataset JSON (images, annotations, categories).",
+        ),
+    ],
+    pred: Annotated[
+        Path,
+        typer.Option(
+            "--pred",
+            help="Predictions: a Boxes2D Parquet table, or a COCO results JSON "
+            "([{image_id, category_id, bbox, score}]) whose image ids are those of a COCO "
+            "--gt or of --image-map.",
+        ),
+    ],
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Output folder for metrics_summary.json and PR plots.")
+    ],
     *,
     taxonomy: Annotated[str, typer.Option(help="Taxonomy of the labels (its classes and groups).")] = "nuscenes-lt3d",
-    plots: Annotated[PlotSet, typer.Option("--plots", help="PR curves per group (summary and all) or none.")
-                     ] = PlotSet.summary,
+    plots: Annotated[
+        PlotSet, typer.Option("--plots", help="PR curves per group (summary and all) or none.")
+    ] = PlotSet.summary,
     no_plots: NoPlotsOpt = False,
     plot_format: PlotFormatOpt = PlotFormat.png,
     dpi: DpiOpt = 150,
-    allow_train_overlap: Annotated[bool, typer.Option(
-        help="Score a detector on samples it trained on (refused by default; recorded in the report).")] = False,
-    allow_missing_samples: Annotated[bool, typer.Option(
-        help="Treat GT samples absent from the predictions as empty (refused by default).")] = False,
-    image_map: Annotated[Optional[Path], typer.Option(
-        help="For a COCO results --pred with a GT_DIR: image id -> sample token and camera (a JSON map, or a COCO "
-             "dataset file with 'images').")] = None,
+    allow_train_overlap: Annotated[
+        bool,
+        typer.Option(help="Score a detector on samples it trained on (refused by default; recorded in the report)."),
+    ] = False,
+    allow_missing_samples: Annotated[
+        bool, typer.Option(help="Treat GT samples absent from the predictions as empty (refused by default).")
+    ] = False,
+    image_map: Annotated[
+        Path | None,
+        typer.Option(
+            help="For a COCO results --pred with a GT_DIR: image id -> sample token and camera (a JSON map, or a COCO "
+            "dataset file with 'images')."
+        ),
+    ] = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
     """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
     import time
 
-    from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.eval.image.evaluate import evaluate_2d
-    from lt3d.tables.io import read_parquet
     from lt3d.files import atomic_output_dir, check_report_folder
-    from lt3d.tables.schema import TableKind
     from lt3d.plotting import PlotStyle
+    from lt3d.tables.gt_dir import read_gt_dir
+    from lt3d.tables.io import read_parquet
+    from lt3d.tables.schema import TableKind
     from lt3d.taxonomy import load_taxonomy
 
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
@@ -296,8 +397,9 @@ def eval2d_command(
 
         if coco_gt and image_map is not None:
             raise LT3DError("--image-map: a COCO --gt already maps its image ids; give one or the other")
-        predictions = read_coco_detections(pred, taxonomy, image_map=gt if coco_gt else image_map,
-                                           plain_images=coco_gt, cameras=gt_dir.cameras)
+        predictions = read_coco_detections(
+            pred, taxonomy, image_map=gt if coco_gt else image_map, plain_images=coco_gt, cameras=gt_dir.cameras
+        )
         # A COCO results list cannot list an image without detections: as pycocotools does, an
         # image it does not mention has none (the summary counts them: missing_samples).
         allow_missing_samples = True
@@ -305,8 +407,9 @@ def eval2d_command(
         if image_map is not None:
             raise LT3DError("--image-map applies to a COCO results --pred only")
         predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
-    report = evaluate_2d(gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap,
-                         allow_missing_samples=allow_missing_samples)
+    report = evaluate_2d(
+        gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap, allow_missing_samples=allow_missing_samples
+    )
     with atomic_output_dir(output) as tmp:
         written = report.write(tmp, plots=plot_set(plots, no_plots) != "none", plot_format=plot_format.value, dpi=dpi)
     s = report.summary
@@ -322,5 +425,7 @@ def eval2d_command(
         for name, g in s["groups"].items():
             table.add_row(f"[b]{name}[/b]", f"{g['ap']:.4f}", f"{g['ap50']:.4f}", "")
         Console(width=120).print(table)
-    typer.echo(f"mAP@[.5:.95] {s['mean_ap']:.4f}  mAP@0.5 {s['mean_ap50']:.4f} on {s['num_images']} images "
-               f"({s['num_pred']} predictions) in {time.time() - start:.1f} s; wrote {len(written)} files to {output}")
+    typer.echo(
+        f"mAP@[.5:.95] {s['mean_ap']:.4f}  mAP@0.5 {s['mean_ap50']:.4f} on {s['num_images']} images "
+        f"({s['num_pred']} predictions) in {time.time() - start:.1f} s; wrote {len(written)} files to {output}"
+    )

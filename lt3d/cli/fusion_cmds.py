@@ -6,32 +6,51 @@ import json
 import re
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from lt3d.cli import app
-from lt3d.cli.shared_options import DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt
 from lt3d.cli.eval_cmd import Protocol
-from lt3d.options import parse_floats
+from lt3d.cli.shared_options import DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt
 from lt3d.errors import LT3DError
+from lt3d.options import parse_floats
 
 LidarOpt = Annotated[Path, typer.Option("--lidar", help="LiDAR detections: Boxes3D Parquet or nuScenes JSON.")]
-RgbOpt = Annotated[Optional[Path], typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")]
-Boxes2dOpt = Annotated[Optional[Path], typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")]
-CamerasOpt = Annotated[Optional[Path], typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")]
-TaxonomyOpt = Annotated[Optional[str], typer.Option(
-    help="Taxonomy of the input labels (name or JSON file): for JSON/CSV inputs and plain Parquet (default: the "
-         "built-in one containing all labels); a table declaring another taxonomy is refused.")]
-ImageMapOpt = Annotated[Optional[Path], typer.Option(
-    "--image-map", help="For COCO results as --boxes2d: image id -> sample token and camera (a JSON map, or the COCO "
-    "dataset file with 'images'; images named by their samples/CAM_*/ file resolve through the cameras).")]
-OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Output table (.parquet, or .json for nuScenes "
-                                                "results); default: beside the LiDAR input, named after the stage.")]
+RgbOpt = Annotated[Path | None, typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")]
+Boxes2dOpt = Annotated[
+    Path | None, typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")
+]
+CamerasOpt = Annotated[Path | None, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")]
+TaxonomyOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Taxonomy of the input labels (name or JSON file): for JSON/CSV inputs and plain Parquet (default: the "
+        "built-in one containing all labels); a table declaring another taxonomy is refused."
+    ),
+]
+ImageMapOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--image-map",
+        help="For COCO results as --boxes2d: image id -> sample token and camera (a JSON map, or the COCO "
+        "dataset file with 'images'; images named by their samples/CAM_*/ file resolve through the cameras).",
+    ),
+]
+OutOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "-o",
+        "--output",
+        help="Output table (.parquet, or .json for nuScenes "
+        "results); default: beside the LiDAR input, named after the stage.",
+    ),
+]
 
 
-def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None,
-                  image_map: Path | None = None):
+def load_evidence(
+    rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None, image_map: Path | None = None
+):
     from lt3d.convert.formats import read_rgb_boxes3d, read_table
     from lt3d.fusion import Evidence
     from lt3d.tables import TableKind, read_parquet
@@ -47,8 +66,11 @@ def load_evidence(rgb: Path | None, boxes2d: Path | None, cameras: Path | None, 
     # String columns stay dictionary codes: the stages only compare, group and copy them.
     rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None
     # COCO results resolve their images through --image-map and the cameras' image files
-    b2d = read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True, image_map=image_map,
-                     cameras=cams) if boxes2d else None
+    b2d = (
+        read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True, image_map=image_map, cameras=cams)
+        if boxes2d
+        else None
+    )
     if b2d is not None and b2d.kind is not TableKind.BOXES2D:
         raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
     if image_map is not None and boxes2d is None:
@@ -80,7 +102,8 @@ def _slug(value) -> str:
 
 def _digest_unless(stage, default) -> str:
     """``-<6 hex>`` of the stage's parameters when they differ from ``default`` beyond the slug's
-    main one: two runs with other settings never share a default output name."""
+    main one: two runs with other settings never share a default output name.
+    """
     if stage == default:
         return ""
     text = json.dumps(stage.parameters(), sort_keys=True, default=str)
@@ -89,7 +112,8 @@ def _digest_unless(stage, default) -> str:
 
 def stage_slug(stage) -> str:
     """A short name for a stage and its parameters: ``filter-r2``, ``rescore-iou0.5``, and a short
-    digest of every other parameter that differs from the defaults (``filter-r8-3f9a1c``)."""
+    digest of every other parameter that differs from the defaults (``filter-r8-3f9a1c``).
+    """
     from lt3d.fusion import Filter, LateFusion, Pipeline, Rescore
 
     if isinstance(stage, Pipeline):
@@ -97,8 +121,9 @@ def stage_slug(stage) -> str:
     if isinstance(stage, Filter):
         return f"filter-r{_slug(float(stage.radius_m))}" + _digest_unless(stage, Filter(radius_m=stage.radius_m))
     if isinstance(stage, Rescore):
-        return (f"rescore-iou{_slug(float(stage.iou_threshold))}"
-                + _digest_unless(stage, Rescore(iou_threshold=stage.iou_threshold)))
+        return f"rescore-iou{_slug(float(stage.iou_threshold))}" + _digest_unless(
+            stage, Rescore(iou_threshold=stage.iou_threshold)
+        )
     if isinstance(stage, LateFusion):
         cal = stage.active_calibration
         name = cal.method.removeprefix("preset:") if cal.method.startswith("preset:") else Path(cal.source).stem
@@ -115,11 +140,21 @@ def default_output(lidar: Path, stage) -> Path:
     return lidar.with_name(f"{lidar.stem}.{stage_slug(stage)}{suffix}")
 
 
-def run_stage(stage, lidar: Path, evidence_paths: tuple, output: Path | None, quiet: bool,
-              taxonomy: str | None = None, overwrite: bool = False, command: str = "run", image_map: Path | None = None):
+def run_stage(
+    stage,
+    lidar: Path,
+    evidence_paths: tuple,
+    output: Path | None,
+    quiet: bool,
+    taxonomy: str | None = None,
+    overwrite: bool = False,
+    command: str = "run",
+    image_map: Path | None = None,
+):
     """Read the inputs, run ``stage``, write its table: refused up front when the output exists
     (unless ``overwrite``), is an input, or has no table extension, or evidence is missing. The
-    output's provenance names each input file with its SHA-256."""
+    output's provenance names each input file with its SHA-256.
+    """
     from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
     from lt3d.files import check_file_output, input_records
     from lt3d.fusion import Evidence, Filter, Pipeline
@@ -155,15 +190,23 @@ def filter_command(
     rgb: Annotated[Path, typer.Option("--rgb", help="RGB 3D detections: Boxes3D Parquet or nuScenes JSON.")],
     output: OutOpt = None,
     *,
-    radius: Annotated[Optional[float], typer.Option(
-        help="Keep radius in metres [default: 2, or the preset's].")] = None,
-    preset: Annotated[Optional[str], typer.Option(
-        help="nuscenes-lt3d (8 m; filters 14 classes, car, adult, traffic_cone and barrier pass through) or av2-lt3d "
-             "(12 m, 14 classes).")] = None,
-    classes: Annotated[Optional[str], typer.Option(
-        help="Classes filtered, comma-separated; the others pass through [default: every class, or the preset's].")
+    radius: Annotated[float | None, typer.Option(help="Keep radius in metres [default: 2, or the preset's].")] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            help="nuscenes-lt3d (8 m; filters 14 classes, car, adult, traffic_cone and barrier pass through) "
+            "or av2-lt3d (12 m, 14 classes)."
+        ),
     ] = None,
-    radius_per_class: Annotated[Optional[str], typer.Option(help="adult=1,car=4 or a JSON file (e.g. sweep's best_radii.json).")] = None,
+    classes: Annotated[
+        str | None,
+        typer.Option(
+            help="Classes filtered, comma-separated; the others pass through [default: every class, or the preset's]."
+        ),
+    ] = None,
+    radius_per_class: Annotated[
+        str | None, typer.Option(help="adult=1,car=4 or a JSON file (e.g. sweep's best_radii.json).")
+    ] = None,
     class_agnostic: Annotated[bool, typer.Option(help="An RGB detection of any class counts.")] = False,
     min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
     taxonomy: TaxonomyOpt = None,
@@ -174,7 +217,8 @@ def filter_command(
 
     Without --preset or --classes every class is filtered, cars included; the classes filtered and
     passed through are printed. The default output is beside the LiDAR input, named after the
-    stage and its settings (cp.filter-r2.parquet)."""
+    stage and its settings (cp.filter-r2.parquet).
+    """
     from lt3d.fusion import Filter
     from lt3d.options import load_radius_per_class
 
@@ -183,8 +227,13 @@ def filter_command(
     if radius_per_class and Path(radius_per_class).is_file() and class_list is None:
         spec = json.loads(Path(radius_per_class).read_text())
         class_list = tuple(spec["classes"]) if "classes" in spec else None
-    options = {"radius_m": radius, "classes": class_list, "radius_per_class_m": per_class or None,
-               "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
+    options = {
+        "radius_m": radius,
+        "classes": class_list,
+        "radius_per_class_m": per_class or None,
+        "class_agnostic": class_agnostic,
+        "min_rgb_score": min_rgb_score,
+    }
     if preset:
         stage = Filter.from_preset(preset, **options)
     else:
@@ -199,7 +248,9 @@ def rescore_command(
     output: OutOpt = None,
     *,
     boxes2d: Boxes2dOpt = None,
-    rgb: Annotated[Optional[Path], typer.Option("--rgb", help="Camera-tagged RGB 3D detections, projected as 2D evidence.")] = None,
+    rgb: Annotated[
+        Path | None, typer.Option("--rgb", help="Camera-tagged RGB 3D detections, projected as 2D evidence.")
+    ] = None,
     iou: Annotated[float, typer.Option(help="IoU needed with a 2D detection.")] = 0.5,
     up: Annotated[float, typer.Option(help="Score factor for a match.")] = 1.25,
     down: Annotated[float, typer.Option(help="Score factor for visible but unmatched boxes.")] = 0.75,
@@ -244,36 +295,59 @@ def late_fusion_stage(preset: str | None, calibration: Path | None, **params):
 @app.command("latefuse")
 def latefuse_command(
     lidar: LidarOpt,
-    boxes2d: Annotated[Path, typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")],
+    boxes2d: Annotated[
+        Path, typer.Option("--boxes2d", help="2D detections: Boxes2D Parquet, CSV or a folder of <token>@<CAM>.txt.")
+    ],
     cameras: Annotated[Path, typer.Option("--cameras", help="Cameras table (e.g. GT_DIR/cameras.parquet).")],
     output: OutOpt = None,
     *,
-    preset: Annotated[Optional[str], typer.Option(help="lt3d-lf: the follow-up's published rule and calibration; lt3d-lf-ijcv: "
-                                                  "the IJCV release's final rule (57.0 mAP on nuScenes val).")] = None,
-    calibration: Annotated[Optional[Path], typer.Option(help="calib.json from `lt3d-fuse calibrate` (fitted on another split; "
-                                                        "its rule with it).")] = None,
-    iou: Annotated[Optional[float], typer.Option(help="IoU a pair must exceed [0.5].")] = None,
-    relabel: Annotated[Optional[Relabel], typer.Option(help="Relabel a LiDAR box matched by another class [always].")] = None,
-    unmatched_factor: Annotated[Optional[float], typer.Option(help="Score factor, visible but unmatched [0.3].")] = None,
-    min_lidar_score: Annotated[Optional[float], typer.Option(help="Drop LiDAR boxes scoring <= this [0.1].")] = None,
-    min_2d_score: Annotated[Optional[float], typer.Option(help="Ignore 2D boxes scoring < this [0.2].")] = None,
-    allow_calibration_overlap: Annotated[bool, typer.Option(help="Fuse samples the calibration was fitted on (recorded in provenance).")] = False,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            help="lt3d-lf: the follow-up's published rule and calibration; lt3d-lf-ijcv: "
+            "the IJCV release's final rule (57.0 mAP on nuScenes val)."
+        ),
+    ] = None,
+    calibration: Annotated[
+        Path | None,
+        typer.Option(help="calib.json from `lt3d-fuse calibrate` (fitted on another split; its rule with it)."),
+    ] = None,
+    iou: Annotated[float | None, typer.Option(help="IoU a pair must exceed [0.5].")] = None,
+    relabel: Annotated[
+        Relabel | None, typer.Option(help="Relabel a LiDAR box matched by another class [always].")
+    ] = None,
+    unmatched_factor: Annotated[float | None, typer.Option(help="Score factor, visible but unmatched [0.3].")] = None,
+    min_lidar_score: Annotated[float | None, typer.Option(help="Drop LiDAR boxes scoring <= this [0.1].")] = None,
+    min_2d_score: Annotated[float | None, typer.Option(help="Ignore 2D boxes scoring < this [0.2].")] = None,
+    allow_calibration_overlap: Annotated[
+        bool, typer.Option(help="Fuse samples the calibration was fitted on (recorded in provenance).")
+    ] = False,
     taxonomy: TaxonomyOpt = None,
     image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Calibrated late fusion in the image plane: match projected LiDAR boxes to 2D boxes one to one,
-    fuse matched scores (Bayes), relabel, down-weight visible-but-unmatched boxes."""
-    stage = late_fusion_stage(preset, calibration, iou_threshold=iou, relabel=relabel.value if relabel else None,
-                              unmatched_factor=unmatched_factor, min_lidar_score=min_lidar_score,
-                              min_2d_score=min_2d_score, allow_calibration_overlap=allow_calibration_overlap)
+    fuse matched scores (Bayes), relabel, down-weight visible-but-unmatched boxes.
+    """
+    stage = late_fusion_stage(
+        preset,
+        calibration,
+        iou_threshold=iou,
+        relabel=relabel.value if relabel else None,
+        unmatched_factor=unmatched_factor,
+        min_lidar_score=min_lidar_score,
+        min_2d_score=min_2d_score,
+        allow_calibration_overlap=allow_calibration_overlap,
+    )
     run_stage(stage, lidar, (None, boxes2d, cameras), output, quiet, taxonomy, overwrite, "latefuse", image_map)
     if calibration is None and preset is not None:
         # Its factors are published values tuned on real nuScenes val: say so where they are used.
-        typer.echo(f"note: preset {preset}'s calibration factors were tuned on real nuScenes val by their "
-                   "authors (not fitted here); on other data fit your own on a held-out split (lt3d-fuse calibrate)",
-                   err=True)
+        typer.echo(
+            f"note: preset {preset}'s calibration factors were tuned on real nuScenes val by their "
+            "authors (not fitted here); on other data fit your own on a held-out split (lt3d-fuse calibrate)",
+            err=True,
+        )
 
 
 @app.command("calibrate")
@@ -284,16 +358,29 @@ def calibrate_command(
     gt: Annotated[Path, typer.Option("--gt", help="GT_DIR of the calibration split (never the evaluated one).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Calibration JSON to write.")],
     *,
-    preset: Annotated[str, typer.Option(help="The rule calibrated: lt3d-lf or lt3d-lf-ijcv (whose per-class LiDAR "
-                                        "thresholds are fitted too).")] = "lt3d-lf",
-    method: Annotated[CalibrationMethod, typer.Option(help="coordinate: the follow-up's search on c; platt: "
-                                                      "per-class logistic calibration of both scores.")] = CalibrationMethod.coordinate,
-    start: Annotated[Optional[str], typer.Option(help="Starting calibration: a preset name or a calib.json "
-                                                 "[the --preset's].")] = None,
+    preset: Annotated[
+        str,
+        typer.Option(
+            help="The rule calibrated: lt3d-lf or lt3d-lf-ijcv (whose per-class LiDAR thresholds are fitted too)."
+        ),
+    ] = "lt3d-lf",
+    method: Annotated[
+        CalibrationMethod,
+        typer.Option(
+            help="coordinate: the follow-up's search on c; platt: per-class logistic calibration of both scores."
+        ),
+    ] = CalibrationMethod.coordinate,
+    start: Annotated[
+        str | None, typer.Option(help="Starting calibration: a preset name or a calib.json [the --preset's].")
+    ] = None,
     step: Annotated[float, typer.Option(help="Search step of the per-class factor c.")] = 0.1,
     threshold_step: Annotated[float, typer.Option(help="Search step of the per-class LiDAR thresholds.")] = 0.01,
-    relabel: Annotated[Optional[Relabel], typer.Option(help="Relabel mode of the stage being calibrated [the preset's].")] = None,
-    iou: Annotated[Optional[float], typer.Option(help="IoU threshold of the stage being calibrated [the preset's].")] = None,
+    relabel: Annotated[
+        Relabel | None, typer.Option(help="Relabel mode of the stage being calibrated [the preset's].")
+    ] = None,
+    iou: Annotated[
+        float | None, typer.Option(help="IoU threshold of the stage being calibrated [the preset's].")
+    ] = None,
     taxonomy: TaxonomyOpt = None,
     image_map: ImageMapOpt = None,
     overwrite: OverwriteOpt = False,
@@ -301,16 +388,18 @@ def calibrate_command(
 ) -> None:
     """Fit late fusion's per-class c on a held-out split by the follow-up's coordinate search
     (objective: each class's LCA 0 AP there), and for lt3d-lf-ijcv its per-class LiDAR thresholds;
-    the file records the split's samples and the rule."""
-    from lt3d.tables.gt_dir import read_gt_dir
-    from lt3d.fusion import Calibration, Evidence, LateFusion
-    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt, fit_thresholds
+    the file records the split's samples and the rule.
+    """
     from lt3d.convert.formats import read_boxes3d
     from lt3d.files import check_file_output, write_text
+    from lt3d.fusion import Calibration, Evidence, LateFusion
+    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt, fit_thresholds
+    from lt3d.tables.gt_dir import read_gt_dir
 
     start = start or preset
-    check_file_output(output, [lidar, boxes2d, cameras, image_map, start if start.endswith(".json") else None],
-                      overwrite)
+    check_file_output(
+        output, [lidar, boxes2d, cameras, image_map, start if start.endswith(".json") else None], overwrite
+    )
     for flag, value in (("--step", step), ("--threshold-step", threshold_step)):
         if not 0 < value < float("inf"):
             raise LT3DError(f"{flag} must be a finite number > 0, got {value}")
@@ -318,7 +407,9 @@ def calibrate_command(
         raise LT3DError(f"{output}: the calibration is written as .json")
     base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
     base = dataclasses.replace(base, rule=preset)
-    overrides = {k: v for k, v in (("relabel", relabel.value if relabel else None), ("iou_threshold", iou)) if v is not None}
+    overrides = {
+        k: v for k, v in (("relabel", relabel.value if relabel else None), ("iou_threshold", iou)) if v is not None
+    }
     stage = LateFusion.from_preset(preset, calibration=base, **overrides)
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
     evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy, image_map)
@@ -339,31 +430,50 @@ def calibrate_command(
                 note(cls, f"2D {fmt(cal.platt_2d):>18s}  3D {fmt(cal.platt_3d):>18s}  p {cal.p:.3f}")
         what = "Platt coefficients fitted"
     else:
-        fitted = fit_coordinate(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.bike_racks, step=step,
-                                progress=lambda cls, c0, c1: note(cls, f"c {c0:.2f} -> {c1:.2f}"))
+        fitted = fit_coordinate(
+            stage,
+            lidar_table,
+            split,
+            gt_dir.gt,
+            gt_dir.frames,
+            gt_dir.bike_racks,
+            step=step,
+            progress=lambda cls, c0, c1: note(cls, f"c {c0:.2f} -> {c1:.2f}"),
+        )
         what = "c fitted"
     if stage.min_lidar_score_per_class:  # the rule has per-class LiDAR thresholds: fitted with c
-        fitted = fit_thresholds(dataclasses.replace(stage, calibration=fitted), lidar_table, split, gt_dir.gt,
-                                gt_dir.frames, gt_dir.bike_racks, step=threshold_step,
-                                progress=lambda cls, t0, t1: note(cls, f"LiDAR threshold {t0:.2f} -> {t1:.2f}"))
+        fitted = fit_thresholds(
+            dataclasses.replace(stage, calibration=fitted),
+            lidar_table,
+            split,
+            gt_dir.gt,
+            gt_dir.frames,
+            gt_dir.bike_racks,
+            step=threshold_step,
+            progress=lambda cls, t0, t1: note(cls, f"LiDAR threshold {t0:.2f} -> {t1:.2f}"),
+        )
         what += " and LiDAR thresholds"
     write_text(output, json.dumps(fitted.to_json(), indent=1))
     if not quiet:
         typer.echo("\n".join(lines))
-    typer.echo(f"wrote {output}: {what} for {len(classes)} class(es) on {len(fitted.samples)} samples "
-               f"(sha256 {fitted.samples_sha256[:12]}...)")
+    typer.echo(
+        f"wrote {output}: {what} for {len(classes)} class(es) on {len(fitted.samples)} samples "
+        f"(sha256 {fitted.samples_sha256[:12]}...)"
+    )
 
 
 @app.command("run")
 def run_command(
     lidar: LidarOpt,
-    output: Annotated[Optional[Path], typer.Option("-o", "--output", help="Output table (.parquet or .json).")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Output table (.parquet or .json).")] = None,
     *,
     rgb: RgbOpt = None,
     boxes2d: Boxes2dOpt = None,
     cameras: CamerasOpt = None,
-    stage: Annotated[Optional[list[str]], typer.Option("--stage", help="name:key=value,... e.g. filter:radius=2 (repeatable).")] = None,
-    pipeline: Annotated[Optional[Path], typer.Option(help="Pipeline TOML with [[stage]] tables.")] = None,
+    stage: Annotated[
+        list[str] | None, typer.Option("--stage", help="name:key=value,... e.g. filter:radius=2 (repeatable).")
+    ] = None,
+    pipeline: Annotated[Path | None, typer.Option(help="Pipeline TOML with [[stage]] tables.")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the resolved pipeline and stop.")] = False,
     taxonomy: TaxonomyOpt = None,
     image_map: ImageMapOpt = None,
@@ -391,14 +501,15 @@ def sweep_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder.")],
     radii: Annotated[str, typer.Option(help="Radii in metres, comma-separated.")] = "0.5,1,2,4,8",
     *,
-    protocol: Annotated[Optional[Protocol], typer.Option(
-        help="Evaluation protocol [default: from the labels, as eval does; printed].")] = None,
-    preset: Annotated[Optional[str], typer.Option(help="Filter preset giving the filtered classes.")] = None,
-    classes: Annotated[Optional[str], typer.Option(help="Classes filtered, comma-separated.")] = None,
+    protocol: Annotated[
+        Protocol | None, typer.Option(help="Evaluation protocol [default: from the labels, as eval does; printed].")
+    ] = None,
+    preset: Annotated[str | None, typer.Option(help="Filter preset giving the filtered classes.")] = None,
+    classes: Annotated[str | None, typer.Option(help="Classes filtered, comma-separated.")] = None,
     class_agnostic: Annotated[bool, typer.Option(help="Class-agnostic filter.")] = False,
     min_rgb_score: Annotated[float, typer.Option(help="Ignore RGB detections scoring below this.")] = 0.0,
     per_class: Annotated[bool, typer.Option("--per-class", help="Print per-class AP at every radius.")] = False,
-    workers: Annotated[Optional[int], typer.Option(help="Parallel evaluation processes (default: CPU count).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Parallel evaluation processes (default: CPU count).")] = None,
     taxonomy: TaxonomyOpt = None,
     plot_format: PlotFormatOpt = PlotFormat.png,
     dpi: DpiOpt = 150,
@@ -407,14 +518,13 @@ def sweep_command(
 ) -> None:
     """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.tables.gt_dir import read_gt_dir
-    from lt3d.eval import load_config
-    from lt3d.fusion import Filter
     from lt3d.convert.formats import read_boxes3d, read_rgb_boxes3d
+    from lt3d.eval import load_config
+    from lt3d.files import check_report_folder
+    from lt3d.fusion import Filter
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.plotting import PlotStyle
-
-    from lt3d.files import check_report_folder
+    from lt3d.tables.gt_dir import read_gt_dir
 
     PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before the sweep runs
     check_report_folder(output, overwrite)
@@ -438,9 +548,19 @@ def sweep_command(
     lidar_table = read_boxes3d(lidar, taxonomy=taxonomy or cfg.taxonomy.name)
     rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name)
     with stage_progress("sweep", enabled=not quiet, total=len(radius_list) + 1) as say:
-        result = sweep_radii(lidar_table, rgb_table, gt_dir.gt, gt_dir.frames, cfg, radius_list, base,
-                             gt_dir.bike_racks, workers, progress=say,
-                             title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})")
+        result = sweep_radii(
+            lidar_table,
+            rgb_table,
+            gt_dir.gt,
+            gt_dir.frames,
+            cfg,
+            radius_list,
+            base,
+            gt_dir.bike_racks,
+            workers,
+            progress=say,
+            title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})",
+        )
     written = result.write(output, base, plot_format=plot_format.value, dpi=dpi)
     for radius, groups, kept in zip(result.radii, result.groups, result.kept):
         name = "no filter" if radius is None else f"{radius:g} m"
@@ -456,19 +576,31 @@ def sweep_command(
 
 @app.command("ensemble")
 def ensemble_command(
-    tables: Annotated[list[Path], typer.Argument(help="Two or more Boxes3D tables of the same samples (Parquet, "
-                                                 "nuScenes results JSON, AV2 feather).")],
+    tables: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Two or more Boxes3D tables of the same samples (Parquet, nuScenes results JSON, AV2 feather)."
+        ),
+    ],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output table (.parquet or .json).")],
     *,
     method: Annotated[str, typer.Option(help="wbf (weighted boxes fusion), nms or soft-nms.")] = "wbf",
-    iou: Annotated[float, typer.Option(help="Rotated BEV IoU above which boxes cluster (wbf) or suppress (nms).")] = 0.55,
-    score: Annotated[str, typer.Option(help="WBF's fused score: avg, max, box-and-model-avg or "
-                                       "absent-model-aware-avg (all in [0, 1]).")] = "avg",
-    weights: Annotated[Optional[str], typer.Option(help="A weight per table, comma-separated, e.g. 2,1.")] = None,
-    class_agnostic: Annotated[bool, typer.Option("--class-agnostic", help="Cluster boxes of every class together.")] = False,
+    iou: Annotated[
+        float, typer.Option(help="Rotated BEV IoU above which boxes cluster (wbf) or suppress (nms).")
+    ] = 0.55,
+    score: Annotated[
+        str,
+        typer.Option(help="WBF's fused score: avg, max, box-and-model-avg or absent-model-aware-avg (all in [0, 1])."),
+    ] = "avg",
+    weights: Annotated[str | None, typer.Option(help="A weight per table, comma-separated, e.g. 2,1.")] = None,
+    class_agnostic: Annotated[
+        bool, typer.Option("--class-agnostic", help="Cluster boxes of every class together.")
+    ] = False,
     skip_score: Annotated[float, typer.Option(help="Drop boxes scoring below this first.")] = 0.0,
-    max_per_sample: Annotated[int, typer.Option(help="Keep each sample's top-scoring boxes up to this many (the "
-                                                "nuScenes limit); 0 keeps all.")] = 500,
+    max_per_sample: Annotated[
+        int,
+        typer.Option(help="Keep each sample's top-scoring boxes up to this many (the nuScenes limit); 0 keeps all."),
+    ] = 500,
     taxonomy: TaxonomyOpt = None,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
@@ -489,11 +621,20 @@ def ensemble_command(
         weight_list = tuple(parse_floats(weights, "--weights") or ())
         if len(weight_list) != len(tables):
             raise LT3DError(f"--weights gives {len(weight_list)} weight(s) for {len(tables)} tables")
-    stage = Ensemble(method=method, iou_threshold=iou, score=score, weights=weight_list, class_agnostic=class_agnostic,
-                     skip_score=skip_score, max_per_sample=max_per_sample or None)
+    stage = Ensemble(
+        method=method,
+        iou_threshold=iou,
+        score=score,
+        weights=weight_list,
+        class_agnostic=class_agnostic,
+        skip_score=skip_score,
+        max_per_sample=max_per_sample or None,
+    )
     read = [read_boxes3d(t, taxonomy=taxonomy, dictionary_strings=True) for t in tables]
     result = stage.ensemble(read)
     write_boxes3d(result.table, output)
     if not quiet:
         print_summaries(result.summaries)
-    typer.echo(f"wrote {output}: {len(result.table)} boxes fused from {sum(len(t) for t in read)} of {len(read)} tables")
+    typer.echo(
+        f"wrote {output}: {len(result.table)} boxes fused from {sum(len(t) for t in read)} of {len(read)} tables"
+    )

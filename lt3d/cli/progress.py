@@ -62,7 +62,8 @@ def stage_progress(title: str, enabled: bool = True, total: int | None = None) -
 @contextlib.contextmanager
 def count_progress(title: str, total: int, enabled: bool = True, unit: str = "") -> Iterator[Callable[[int], None]]:
     """Yields ``update(done)`` for a countable job (scenes, samples): a rich bar on a terminal;
-    otherwise a plain line at every tenth of ``total`` with the elapsed time, flushed."""
+    otherwise a plain line at every tenth of ``total`` with the elapsed time, flushed.
+    """
     import sys
 
     if not enabled:
@@ -75,8 +76,11 @@ def count_progress(title: str, total: int, enabled: bool = True, unit: str = "")
         def update_line(done: int) -> None:
             if done == total or done * 10 // max(total, 1) > reported[0] * 10 // max(total, 1):
                 reported[0] = done
-                print(f"{title}: {done}/{total}{' ' + unit if unit else ''} (+{time.time() - start:.1f} s)",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"{title}: {done}/{total}{' ' + unit if unit else ''} (+{time.time() - start:.1f} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
         yield update_line
         return

@@ -18,9 +18,14 @@ class PlotFormat(str, Enum):
     svg = "svg"
 
 
-PlotsOpt = Annotated[PlotSet, typer.Option(
-    "--plots", help="Figures to write: summary (AP per class and group, confusion, AP vs distance), all (adds "
-    "the per-class PR and TP-error curves) or none.")]
+PlotsOpt = Annotated[
+    PlotSet,
+    typer.Option(
+        "--plots",
+        help="Figures to write: summary (AP per class and group, confusion, AP vs distance), all (adds "
+        "the per-class PR and TP-error curves) or none.",
+    ),
+]
 NoPlotsOpt = Annotated[bool, typer.Option("--no-plots", help="Same as --plots none.")]
 PlotFormatOpt = Annotated[PlotFormat, typer.Option("--plot-format", help="Figure file format.")]
 DpiOpt = Annotated[int, typer.Option("--dpi", help="Figure resolution (dots per inch, 50-1200).")]
@@ -30,12 +35,21 @@ def plot_set(plots: PlotSet, no_plots: bool) -> str:
     return "none" if no_plots else plots.value
 
 
-OverwriteOpt = Annotated[bool, typer.Option(
-    "--overwrite", help="Replace an output that already exists (by default an existing output is refused).")]
+OverwriteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite", help="Replace an output that already exists (by default an existing output is refused)."
+    ),
+]
 
 
-BootstrapOpt = Annotated[int, typer.Option(
-    "--bootstrap", help="Scene-bootstrap replicates (0: none): percentile intervals of mAP, NDS, every group and "
-    "class, resampling whole scenes with replacement.")]
+BootstrapOpt = Annotated[
+    int,
+    typer.Option(
+        "--bootstrap",
+        help="Scene-bootstrap replicates (0: none): percentile intervals of mAP, NDS, every group and "
+        "class, resampling whole scenes with replacement.",
+    ),
+]
 BootstrapSeedOpt = Annotated[int, typer.Option("--seed", help="Random seed of the scene draws.")]
 CiOpt = Annotated[float, typer.Option("--ci", help="Confidence level of the intervals.")]

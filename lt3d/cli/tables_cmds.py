@@ -3,14 +3,14 @@
 import json
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from lt3d.cli import app
 from lt3d.cli.shared_options import OverwriteOpt
-from lt3d.errors import LT3DError
 from lt3d.convert.formats import Fmt, check_given_format, read_table
+from lt3d.errors import LT3DError
 
 
 class Kind(str, Enum):
@@ -20,8 +20,10 @@ class Kind(str, Enum):
     cameras = "cameras"
 
 
-TAXONOMY_HELP = ("Taxonomy of the labels (name or JSON file) of JSON/CSV inputs and plain Parquet; a table declaring "
-                 "another is refused.")
+TAXONOMY_HELP = (
+    "Taxonomy of the labels (name or JSON file) of JSON/CSV inputs and plain Parquet; a table declaring "
+    "another is refused."
+)
 KIND_HELP = "Kind of a plain Parquet table (default: from its columns; lt3d tables say their own)."
 
 
@@ -30,18 +32,29 @@ def convert(
     input: Annotated[Path, typer.Argument(help="Input file (or folder of <token>@<CAM>.txt 2D files).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output file; format from its extension.")],
     *,
-    taxonomy: Annotated[Optional[str], typer.Option(help="Taxonomy of the labels (name or JSON file).")] = None,
-    from_: Annotated[Optional[Fmt], typer.Option("--from", help="Input format (default: from the extension).")] = None,
-    to: Annotated[Optional[Fmt], typer.Option(help="Output format (default: from the extension).")] = None,
-    to_taxonomy: Annotated[Optional[str], typer.Option(help="Relabel into this taxonomy (classes without a counterpart are dropped).")] = None,
-    kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
-    image_map: Annotated[Optional[Path], typer.Option(
-        help="COCO input: image id -> sample token and camera (a JSON map, or a COCO dataset with 'images').")] = None,
-    infos: Annotated[Optional[Path], typer.Option(
-        help="mmdet3d results.pkl input: the infos (.pkl or JSON) it was computed on.")] = None,
-    coco_kind: Annotated[Optional[str], typer.Option(
-        help="COCO output: results (a results list, and its images in <name>.images.json; the default for a scored "
-             "table) or dataset (one COCO dataset with scored annotations).")] = None,
+    taxonomy: Annotated[str | None, typer.Option(help="Taxonomy of the labels (name or JSON file).")] = None,
+    from_: Annotated[Fmt | None, typer.Option("--from", help="Input format (default: from the extension).")] = None,
+    to: Annotated[Fmt | None, typer.Option(help="Output format (default: from the extension).")] = None,
+    to_taxonomy: Annotated[
+        str | None, typer.Option(help="Relabel into this taxonomy (classes without a counterpart are dropped).")
+    ] = None,
+    kind: Annotated[Kind | None, typer.Option(help=KIND_HELP)] = None,
+    image_map: Annotated[
+        Path | None,
+        typer.Option(
+            help="COCO input: image id -> sample token and camera (a JSON map, or a COCO dataset with 'images')."
+        ),
+    ] = None,
+    infos: Annotated[
+        Path | None, typer.Option(help="mmdet3d results.pkl input: the infos (.pkl or JSON) it was computed on.")
+    ] = None,
+    coco_kind: Annotated[
+        str | None,
+        typer.Option(
+            help="COCO output: results (a results list, and its images in <name>.images.json; the default for a scored "
+            "table) or dataset (one COCO dataset with scored annotations)."
+        ),
+    ] = None,
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Convert between nuScenes results JSON, AV2 feather/CSV, COCO and other 2D detection files, and lt3d Parquet."""
@@ -53,8 +66,9 @@ def convert(
         raise LT3DError(f"--coco-kind must be results or dataset, got {coco_kind!r}")
     if from_ is not None:
         check_given_format(input, from_)
-    table = read_table(input, from_, taxonomy=taxonomy, kind=kind.value if kind else None, image_map=image_map,
-                       infos=infos)
+    table = read_table(
+        input, from_, taxonomy=taxonomy, kind=kind.value if kind else None, image_map=image_map, infos=infos
+    )
     if to_taxonomy is not None:
         from lt3d.convert.relabel import relabel
         from lt3d.taxonomy import load_taxonomy
@@ -63,8 +77,11 @@ def convert(
         typer.echo(f"relabelled into {to_taxonomy}: {dropped} row(s) of classes without a counterpart dropped")
     from lt3d.tables.schema import TableKind
 
-    if table.kind is TableKind.BOXES2D and output.suffix.lower() == ".json" and (
-            coco_kind or ("results" if table.has("score") else "dataset")) == "results":
+    if (
+        table.kind is TableKind.BOXES2D
+        and output.suffix.lower() == ".json"
+        and (coco_kind or ("results" if table.has("score") else "dataset")) == "results"
+    ):
         from lt3d.convert.coco import images_file
         from lt3d.files import check_file_output as check
 
@@ -82,8 +99,10 @@ def convert(
 def _brief_provenance(entry: dict) -> dict:
     def brief(record):
         if isinstance(record, dict) and isinstance(record.get("samples"), list):
-            return {**{k: v for k, v in record.items() if k != "samples"}, "samples": f"{len(record['samples'])} tokens "
-                    f"(sha256 {str(record.get('samples_sha256', ''))[:16]}...)"}
+            return {
+                **{k: v for k, v in record.items() if k != "samples"},
+                "samples": f"{len(record['samples'])} tokens (sha256 {str(record.get('samples_sha256', ''))[:16]}...)",
+            }
         return record
 
     out = dict(entry)
@@ -99,8 +118,8 @@ def info(
     table_path: Annotated[Path, typer.Argument(metavar="TABLE", help="A table (Parquet, nuScenes JSON, AV2 feather).")],
     *,
     json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
-    kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
-    taxonomy: Annotated[Optional[str], typer.Option(help=TAXONOMY_HELP)] = None,
+    kind: Annotated[Kind | None, typer.Option(help=KIND_HELP)] = None,
+    taxonomy: Annotated[str | None, typer.Option(help=TAXONOMY_HELP)] = None,
 ) -> None:
     """Kind, frame, taxonomy, rows, samples, boxes per class, score quantiles and provenance."""
     import numpy as np
@@ -149,8 +168,8 @@ def info(
 def validate(
     tables: Annotated[list[Path], typer.Argument(metavar="TABLE...", help="Tables to check.")],
     *,
-    kind: Annotated[Optional[Kind], typer.Option(help=KIND_HELP)] = None,
-    taxonomy: Annotated[Optional[str], typer.Option(help=TAXONOMY_HELP)] = None,
+    kind: Annotated[Kind | None, typer.Option(help=KIND_HELP)] = None,
+    taxonomy: Annotated[str | None, typer.Option(help=TAXONOMY_HELP)] = None,
 ) -> None:
     """Check tables against the schema; print every problem, exit 1 if any."""
     failures: list[str] = []

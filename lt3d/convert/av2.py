@@ -31,7 +31,8 @@ def _read_any(path: Path) -> pa.Table:
 
 def read_av2_boxes(path: str | Path, *, taxonomy: str = "av2", drop_unknown: bool = False) -> Table:
     """Read AV2 detections or annotations (feather/CSV). A log's ``annotations.feather`` without a
-    ``log_id`` column takes the log id from its folder name."""
+    ``log_id`` column takes the log id from its folder name.
+    """
     path = Path(path)
     data = _read_any(path)
     log_id = None if "log_id" in data.column_names else path.parent.name

@@ -43,8 +43,12 @@ def read_boxes2d_csv(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
     try:
-        data = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(
-            column_types={"sample_token": pa.string(), "camera": pa.string(), "label": pa.string()}))
+        data = pacsv.read_csv(
+            path,
+            convert_options=pacsv.ConvertOptions(
+                column_types={"sample_token": pa.string(), "camera": pa.string(), "label": pa.string()}
+            ),
+        )
     except (pa.ArrowException, OSError) as exc:
         raise LT3DError(f"{path}: not a readable CSV file ({str(exc).splitlines()[0]})") from None
     cols = {name: data.column(name) for name in data.column_names}

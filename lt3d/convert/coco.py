@@ -48,7 +48,8 @@ def _image_key(image: dict, where: str, plain: bool = False, by_file: dict | Non
     """(sample token, camera) of a COCO ``images`` entry; an image named only by its file (the
     nuScenes ``samples/CAM_*/...jpg`` path mmdetection writes) through ``by_file`` (file base name
     -> key, from a cameras table's ``image_path``); with ``plain``, an image that names neither is
-    sample ``coco-<id>`` of camera ``image``."""
+    sample ``coco-<id>`` of camera ``image``.
+    """
     token = image.get("sample_token", image.get("token"))
     camera = image.get("camera", image.get("cam_name"))
     if token is None and by_file and isinstance(image.get("file_name"), str):
@@ -61,15 +62,18 @@ def _image_key(image: dict, where: str, plain: bool = False, by_file: dict | Non
     if plain and token is None and camera is None:
         return f"coco-{image.get('id')}", PLAIN_COCO_CAMERA
     if not isinstance(token, str) or not isinstance(camera, str):
-        raise LT3DError(f"{where}: image {image.get('id')!r} names no sample token and camera (expected "
-                        "'sample_token'/'token' and 'camera'/'cam_name', or a CAM_* folder in 'file_name')")
+        raise LT3DError(
+            f"{where}: image {image.get('id')!r} names no sample token and camera (expected "
+            "'sample_token'/'token' and 'camera'/'cam_name', or a CAM_* folder in 'file_name')"
+        )
     return token, camera
 
 
 def _image_map(doc, where: str, plain: bool = False, by_file: dict | None = None) -> tuple[dict, dict | None]:
     """({image id: (token, camera)}, {category id: name} or None) from a map or a COCO dataset
     (``plain``: images of a plain COCO dataset become their own samples; ``by_file``: file base
-    name -> key, ``_image_key``)."""
+    name -> key, ``_image_key``).
+    """
     if isinstance(doc, dict) and isinstance(doc.get("images"), list):
         images = {}
         for image in doc["images"]:
@@ -86,17 +90,21 @@ def _image_map(doc, where: str, plain: bool = False, by_file: dict | None = None
             if isinstance(value, dict):
                 value = (value.get("sample_token"), value.get("camera"))
             if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(isinstance(v, str) for v in value)):
-                raise LT3DError(f"{where}: image {key!r} maps to {json.dumps(value)[:60]}, expected "
-                                '{"sample_token": ..., "camera": ...}')
+                raise LT3DError(
+                    f"{where}: image {key!r} maps to {json.dumps(value)[:60]}, expected "
+                    '{"sample_token": ..., "camera": ...}'
+                )
             images[key] = tuple(value)
         return images, None
-    raise LT3DError(f"{where}: an image map is a JSON object (image id -> sample token and camera) or a COCO "
-                    "dataset with 'images'")
+    raise LT3DError(
+        f"{where}: an image map is a JSON object (image id -> sample token and camera) or a COCO dataset with 'images'"
+    )
 
 
 def taxonomy_label(name: str, tax, unknown: str = "") -> str:
     """A COCO category name as a class of ``tax``: itself, or what the taxonomy's category map maps
-    a raw dataset category to; ``unknown`` for a name that is neither (the taxonomy drops it)."""
+    a raw dataset category to; ``unknown`` for a name that is neither (the taxonomy drops it).
+    """
     return name if name in tax.classes else tax.category_map.get(name, unknown)
 
 
@@ -110,8 +118,14 @@ def image_files(cameras: Table | None) -> dict[str, tuple[str, str]]:
     return {Path(str(p)).name: (t, c) for p, t, c in zip(paths, tokens, names) if p}
 
 
-def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", image_map: str | Path | None = None,
-                         *, plain_images: bool = False, cameras: Table | None = None) -> Table:
+def read_coco_detections(
+    path: str | Path,
+    taxonomy: str = "nuscenes-lt3d",
+    image_map: str | Path | None = None,
+    *,
+    plain_images: bool = False,
+    cameras: Table | None = None,
+) -> Table:
     """Read COCO-style 2D detections into a validated Boxes2D table (see the module docstring).
 
     Raises:
@@ -126,8 +140,9 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
     by_file = image_files(cameras)
     images, categories = _image_map(doc, str(path), by_file=by_file) if isinstance(doc, dict) else ({}, None)
     if image_map is not None:
-        mapped, mapped_categories = _image_map(_load(Path(image_map), "image map"), str(image_map), plain_images,
-                                               by_file)
+        mapped, mapped_categories = _image_map(
+            _load(Path(image_map), "image map"), str(image_map), plain_images, by_file
+        )
         images = {**images, **mapped}
         categories = categories or mapped_categories
     # Image ids are ints in COCO files and strings in JSON object keys: match either way.
@@ -148,9 +163,11 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
         boxes.append(bbox)
         scores.append(det["score"])
     if missing:
-        raise LT3DError(f"{path}: image id(s) {summarise_items(sorted(missing))} have no sample token and camera "
-                        "(give --image-map: a JSON image map or the COCO dataset file with 'images', whose images "
-                        "name a sample token or a file of the cameras table)")
+        raise LT3DError(
+            f"{path}: image id(s) {summarise_items(sorted(missing))} have no sample token and camera "
+            "(give --image-map: a JSON image map or the COCO dataset file with 'images', whose images "
+            "name a sample token or a file of the cameras table)"
+        )
     try:
         xywh = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         score = np.asarray(scores, dtype=np.float64)
@@ -166,9 +183,16 @@ def read_coco_detections(path: str | Path, taxonomy: str = "nuscenes-lt3d", imag
         labels = np.asarray([taxonomy_label(categories[c], tax, unknown=categories[c]) for c in cat_ids], dtype=object)
     else:
         labels = labels_from_ids(np.asarray(cat_ids, dtype=np.int64), taxonomy, str(path))
-    cols = {"sample_token": np.asarray(tokens, dtype=object), "camera": np.asarray(cams, dtype=object),
-            "label": labels, "score": score, "x1": xywh[:, 0], "y1": xywh[:, 1],
-            "x2": xywh[:, 0] + xywh[:, 2], "y2": xywh[:, 1] + xywh[:, 3]}
+    cols = {
+        "sample_token": np.asarray(tokens, dtype=object),
+        "camera": np.asarray(cams, dtype=object),
+        "label": labels,
+        "score": score,
+        "x1": xywh[:, 0],
+        "y1": xywh[:, 1],
+        "x2": xywh[:, 0] + xywh[:, 2],
+        "y2": xywh[:, 1] + xywh[:, 3],
+    }
     return finish_boxes2d(cols, str(path), taxonomy)
 
 
@@ -185,15 +209,26 @@ def to_coco(table: Table) -> dict:
     category = {c: i + 1 for i, c in enumerate(classes)}
     x1, y1, x2, y2 = (table.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2"))
     score = table.col("score").astype(np.float64)
-    annotations = [{"id": i + 1, "image_id": image_ids[(t, c)], "category_id": category[lab],
-                    "bbox": [float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])],
-                    "area": float((x2[i] - x1[i]) * (y2[i] - y1[i])), "iscrowd": 0, "score": float(score[i])}
-                   for i, (t, c, lab) in enumerate(zip(tokens, cameras, table.data.column("label").to_pylist()))]
-    return {"info": {"description": "lt3d-fuse Boxes2D detections", "taxonomy": table.taxonomy},
-            "images": [{"id": i, "file_name": f"{c}/{t}", "sample_token": t, "camera": c}
-                       for (t, c), i in image_ids.items()],
-            "categories": [{"id": i, "name": c} for c, i in category.items()],
-            "annotations": annotations}
+    annotations = [
+        {
+            "id": i + 1,
+            "image_id": image_ids[(t, c)],
+            "category_id": category[lab],
+            "bbox": [float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])],
+            "area": float((x2[i] - x1[i]) * (y2[i] - y1[i])),
+            "iscrowd": 0,
+            "score": float(score[i]),
+        }
+        for i, (t, c, lab) in enumerate(zip(tokens, cameras, table.data.column("label").to_pylist()))
+    ]
+    return {
+        "info": {"description": "lt3d-fuse Boxes2D detections", "taxonomy": table.taxonomy},
+        "images": [
+            {"id": i, "file_name": f"{c}/{t}", "sample_token": t, "camera": c} for (t, c), i in image_ids.items()
+        ],
+        "categories": [{"id": i, "name": c} for c, i in category.items()],
+        "annotations": annotations,
+    }
 
 
 COCO_KINDS = ("results", "dataset")
@@ -209,7 +244,8 @@ def write_coco(table: Table, path: str | Path, kind: str | None = None) -> list[
     """Write a Boxes2D table as COCO: ``kind`` "results" (the default for a table with scores) is
     the list pycocotools' ``loadRes`` takes, with its images and categories beside it in
     ``images_file(path)`` (give that as ``--image-map`` to read it back); "dataset" is one COCO
-    dataset object whose annotations carry the scores. Returns the paths written."""
+    dataset object whose annotations carry the scores. Returns the paths written.
+    """
     from lt3d.files import write_text
 
     kind = kind or ("results" if table.has("score") else "dataset")
@@ -221,8 +257,10 @@ def write_coco(table: Table, path: str | Path, kind: str | None = None) -> list[
         return [Path(path)]
     if not table.has("score"):
         raise LT3DError("COCO results need scores; this table has none (write it as --coco-kind dataset)")
-    results = [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"], "score": a["score"]}
-               for a in doc["annotations"]]
+    results = [
+        {"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"], "score": a["score"]}
+        for a in doc["annotations"]
+    ]
     images = {k: v for k, v in doc.items() if k != "annotations"}
     write_text(images_file(path), json.dumps(images))
     write_text(path, json.dumps(results))
@@ -244,8 +282,12 @@ def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):
 
     path = Path(path)
     doc = _load(path, "COCO ground truth")
-    if not (isinstance(doc, dict) and isinstance(doc.get("images"), list) and isinstance(doc.get("annotations"), list)
-            and isinstance(doc.get("categories"), list)):
+    if not (
+        isinstance(doc, dict)
+        and isinstance(doc.get("images"), list)
+        and isinstance(doc.get("annotations"), list)
+        and isinstance(doc.get("categories"), list)
+    ):
         raise LT3DError(f"{path}: not a COCO dataset (an object with 'images', 'annotations' and 'categories')")
     images, categories = _image_map(doc, str(path), plain=True)
     tax = load_taxonomy(taxonomy)
@@ -260,10 +302,16 @@ def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):
     if len(set(keys)) != len(keys):
         raise LT3DError(f"{path}: two images name the same sample token and camera")
     n = len(keys)
-    cameras = cameras_table([k[0] for k in keys], [k[1] for k in keys], np.asarray(sizes).reshape(-1, 2),
-                            np.tile(np.eye(3), (n, 1, 1)), np.tile(np.eye(4), (n, 1, 1)), None,
-                            {"tool": "convert", "from": "coco", "source": str(path)})
-    rows = {"sample_token": [], "camera": [], "label": [], "x1": [], "y1": [], "x2": [], "y2": []}
+    cameras = cameras_table(
+        [k[0] for k in keys],
+        [k[1] for k in keys],
+        np.asarray(sizes).reshape(-1, 2),
+        np.tile(np.eye(3), (n, 1, 1)),
+        np.tile(np.eye(4), (n, 1, 1)),
+        None,
+        {"tool": "convert", "from": "coco", "source": str(path)},
+    )
+    rows: dict[str, list] = {"sample_token": [], "camera": [], "label": [], "x1": [], "y1": [], "x2": [], "y2": []}
     for i, ann in enumerate(doc["annotations"]):
         ok = isinstance(ann, dict) and {"image_id", "category_id", "bbox"} <= set(ann)
         bbox = ann.get("bbox") if ok else None
@@ -283,12 +331,20 @@ def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):
         for key, value in zip(rows, (token, camera, label, x, y, x + w, y + h)):
             rows[key].append(value)
     if doc["annotations"] and not rows["label"]:
-        raise LT3DError(f"{path}: none of the categories ({summarise_items(sorted(set((categories or {}).values())))}) "
-                        f"is a class of taxonomy '{taxonomy}' or a raw category its category map maps")
-    cols = {k: np.asarray(v, dtype=object if k in ("sample_token", "camera", "label") else np.float64)
-            for k, v in rows.items()}
-    table = table_from_columns(cols, TableKind.BOXES2D, taxonomy=taxonomy,
-                               provenance=({"tool": "convert", "from": "coco", "source": str(path)},))
+        raise LT3DError(
+            f"{path}: none of the categories ({summarise_items(sorted(set((categories or {}).values())))}) "
+            f"is a class of taxonomy '{taxonomy}' or a raw category its category map maps"
+        )
+    cols = {
+        k: np.asarray(v, dtype=object if k in ("sample_token", "camera", "label") else np.float64)
+        for k, v in rows.items()
+    }
+    table = table_from_columns(
+        cols,
+        TableKind.BOXES2D,
+        taxonomy=taxonomy,
+        provenance=({"tool": "convert", "from": "coco", "source": str(path)},),
+    )
     from lt3d.tables.validate import raise_if_problems, validate_arrow
 
     _, problems = validate_arrow(table.data, TableKind.BOXES2D, str(path), tax, gt=True)

@@ -1,12 +1,12 @@
 """The one registry of table formats: what a file is (extension, then its first bytes), and the
 reader or writer for it. The library (``read_table``, ``write_table``, ``read_boxes3d``) and the CLI
-(``--from``/``--to``) both use it."""
+(``--from``/``--to``) both use it.
+"""
 
 from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from lt3d.errors import LT3DError
@@ -33,7 +33,8 @@ class Fmt(str, Enum):
 
 def sniff_format(path: Path) -> Fmt | None:
     """The format the file's first bytes show (Parquet, Arrow/Feather, JSON), or None (CSV, text,
-    unreadable): lets a wrong --from be named as the cause instead of blaming the file."""
+    unreadable): lets a wrong --from be named as the cause instead of blaming the file.
+    """
     try:
         with path.open("rb") as fh:
             head = fh.read(8)
@@ -53,8 +54,10 @@ def check_given_format(path: Path, given: Fmt) -> None:
     if found is Fmt.nuscenes_json and given is Fmt.coco:
         return  # both JSON; the COCO reader names what is wrong inside
     if found is not None and found is not given:
-        raise LT3DError(f"{path}: --from {given.value} was given, but the file is {found.value} "
-                        f"(pass --from {found.value}, or leave --from out)")
+        raise LT3DError(
+            f"{path}: --from {given.value} was given, but the file is {found.value} "
+            f"(pass --from {found.value}, or leave --from out)"
+        )
 
 
 def input_format(path: Path, hint: str = "; pass --from") -> Fmt:
@@ -72,13 +75,15 @@ def input_format(path: Path, hint: str = "; pass --from") -> Fmt:
     if suffix == ".csv":
         header = path.open().readline() if path.is_file() else ""
         return Fmt.boxes2d_csv if "x1" in header.split(",") else Fmt.av2_csv
-    raise LT3DError(f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or "
-                    f".csv){hint}")
+    raise LT3DError(
+        f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or .csv){hint}"
+    )
 
 
 def json_flavour(path: Path) -> Fmt:
-    """nuScenes results (an object with 'results') or COCO detections (a list, or an object with
-    'annotations'/'images'), from the file's start."""
+    """NuScenes results (an object with 'results') or COCO detections (a list, or an object with
+    'annotations'/'images'), from the file's start.
+    """
     try:
         with path.open("rb") as fh:
             head = fh.read(1 << 16)
@@ -92,17 +97,31 @@ def json_flavour(path: Path) -> Fmt:
 
 def output_format(path: Path) -> Fmt:
     suffix = path.suffix.lower()
-    mapping = {".parquet": Fmt.parquet, ".pq": Fmt.parquet, ".json": Fmt.nuscenes_json,
-               ".feather": Fmt.av2_feather, ".arrow": Fmt.av2_feather, ".csv": Fmt.av2_csv}
+    mapping = {
+        ".parquet": Fmt.parquet,
+        ".pq": Fmt.parquet,
+        ".json": Fmt.nuscenes_json,
+        ".feather": Fmt.av2_feather,
+        ".arrow": Fmt.av2_feather,
+        ".csv": Fmt.av2_csv,
+    }
     if suffix not in mapping:
         raise LT3DError(f"{path}: cannot tell the output format from the extension; pass --to")
     return mapping[suffix]
 
 
-def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str | None = None,
-               kind: TableKind | str | None = None, image_map: Path | None = None, infos: Path | None = None,
-               dictionary_strings: bool = False, format_hint: str = "; pass --from",
-               cameras: Table | None = None) -> Table:
+def read_table(
+    path: str | Path,
+    fmt: Fmt | str | None = None,
+    *,
+    taxonomy: str | None = None,
+    kind: TableKind | str | None = None,
+    image_map: Path | None = None,
+    infos: Path | None = None,
+    dictionary_strings: bool = False,
+    format_hint: str = "; pass --from",
+    cameras: Table | None = None,
+) -> Table:
     """Any table lt3d reads: lt3d Parquet, a nuScenes results JSON, AV2 feather/CSV, COCO
     detections, 2D CSV or a folder of ``<token>@<CAM>.txt`` files, an mmdet3d ``results.pkl``.
 
@@ -138,8 +157,9 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
 
     if fmt is Fmt.parquet:
         return read_parquet(path, kind, taxonomy=taxonomy, dictionary_strings=dictionary_strings)
-    if kind is not None and kind is not (TableKind.BOXES2D if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt, Fmt.coco)
-                                         else TableKind.BOXES3D):
+    if kind is not None and kind is not (
+        TableKind.BOXES2D if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt, Fmt.coco) else TableKind.BOXES3D
+    ):
         raise LT3DError(f"{path}: --kind {kind.value} does not fit a {fmt.value} input")
     if fmt is Fmt.nuscenes_json:
         return read_nuscenes_results(path, taxonomy=taxonomy)
@@ -151,8 +171,10 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
         return read_boxes2d_txt_dir(path, taxonomy=taxonomy or "nuscenes-lt3d")
     if fmt is Fmt.mmdet3d_pkl:
         if infos is None:
-            raise LT3DError(f"{path}: an mmdet3d results.pkl needs --infos (the infos the model was run on: sample "
-                            "tokens and poses)")
+            raise LT3DError(
+                f"{path}: an mmdet3d results.pkl needs --infos (the infos the model was run on: sample "
+                "tokens and poses)"
+            )
         from lt3d.convert.mmdet3d_results import read_mmdet3d_results
 
         return read_mmdet3d_results(path, infos)
@@ -160,21 +182,25 @@ def read_table(path: str | Path, fmt: Fmt | str | None = None, *, taxonomy: str 
         from lt3d.convert.coco import read_coco_detections
 
         try:
-            return read_coco_detections(path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map,
-                                        cameras=cameras)
+            return read_coco_detections(
+                path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map, cameras=cameras
+            )
         except LT3DError as exc:
             if not guessed:
                 raise
             # The format was guessed from the file's start: say so, or a list of something else
             # fails with a COCO complaint that names no cause.
-            raise LT3DError(f"{exc} (read as COCO detections: the JSON is a list or has 'annotations'/'images'; a "
-                            "nuScenes results file is an object with 'results')") from None
+            raise LT3DError(
+                f"{exc} (read as COCO detections: the JSON is a list or has 'annotations'/'images'; a "
+                "nuScenes results file is an object with 'results')"
+            ) from None
     raise NotImplementedError(fmt)
 
-def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *,
-                coco_kind: str | None = None) -> Fmt:
+
+def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *, coco_kind: str | None = None) -> Fmt:
     """Write ``table`` atomically in ``fmt`` (default from the extension; a ``.json`` of 2D boxes
-    is COCO); returns the format written. A kind the format cannot hold is refused first."""
+    is COCO); returns the format written. A kind the format cannot hold is refused first.
+    """
     from lt3d.convert.av2 import write_av2_boxes
     from lt3d.convert.coco import write_coco
     from lt3d.convert.nuscenes_json import write_nuscenes_results
@@ -187,10 +213,16 @@ def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *,
         out_fmt = Fmt.coco  # a .json of 2D detections: COCO (nuScenes results hold 3D boxes)
     if out_fmt is Fmt.coco and table.kind is not TableKind.BOXES2D:
         raise LT3DError(f"COCO output holds 2D detections; this is a {table.kind.value} table")
-    if table.kind not in (TableKind.BOXES3D, TableKind.BOXES2D) and out_fmt is not Fmt.parquet \
-            or table.kind is TableKind.BOXES2D and out_fmt not in (Fmt.parquet, Fmt.coco):
-        raise LT3DError(f"a {table.kind.value} table can only be written as parquet"
-                        + (" or COCO JSON" if table.kind is TableKind.BOXES2D else ""))
+    if (
+        table.kind not in (TableKind.BOXES3D, TableKind.BOXES2D)
+        and out_fmt is not Fmt.parquet
+        or table.kind is TableKind.BOXES2D
+        and out_fmt not in (Fmt.parquet, Fmt.coco)
+    ):
+        raise LT3DError(
+            f"a {table.kind.value} table can only be written as parquet"
+            + (" or COCO JSON" if table.kind is TableKind.BOXES2D else "")
+        )
     if out_fmt is Fmt.parquet:
         write_parquet(table, path)
     elif out_fmt is Fmt.coco:
@@ -206,28 +238,30 @@ def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *,
 
 def read_rgb_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:
     """``read_boxes3d`` for the filter's RGB evidence: a file of 2D boxes given there is named as
-    what it is, with where 2D boxes go, instead of failing as a malformed 3D file."""
+    what it is, with where 2D boxes go, instead of failing as a malformed 3D file.
+    """
     try:
         return read_boxes3d(path, taxonomy=taxonomy, dictionary_strings=dictionary_strings)
     except LT3DError as exc:
         what = two_d_kind(Path(path))
         if what is None:
             raise
-        raise LT3DError(f"{path}: holds 2D boxes ({what}); the filter takes RGB 3D detections (a Boxes3D table or a "
-                        "nuScenes results JSON, such as FCOS3D's); 2D boxes feed rescore or latefuse (--boxes2d)"
-                        ) from exc
+        raise LT3DError(
+            f"{path}: holds 2D boxes ({what}); the filter takes RGB 3D detections (a Boxes3D table or a "
+            "nuScenes results JSON, such as FCOS3D's); 2D boxes feed rescore or latefuse (--boxes2d)"
+        ) from exc
 
 
 def two_d_kind(path: Path) -> str | None:
     """What kind of 2D box file ``path`` is (COCO, a 2D CSV or text folder, a Boxes2D Parquet), or
-    None when it is none of them."""
+    None when it is none of them.
+    """
     try:
         fmt = input_format(path, "")
     except LT3DError:
         return None
     if fmt in (Fmt.coco, Fmt.boxes2d_csv, Fmt.boxes2d_txt):
-        return {Fmt.coco: "COCO detections", Fmt.boxes2d_csv: "a 2D box CSV",
-                Fmt.boxes2d_txt: "2D text files"}[fmt]
+        return {Fmt.coco: "COCO detections", Fmt.boxes2d_csv: "a 2D box CSV", Fmt.boxes2d_txt: "2D text files"}[fmt]
     if fmt is Fmt.parquet:
         import pyarrow.parquet as pq
 
@@ -242,7 +276,8 @@ def two_d_kind(path: Path) -> str | None:
 
 def read_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:
     """A Boxes3D table from Parquet, a nuScenes results JSON, or AV2 feather/CSV (by extension);
-    ``dictionary_strings`` as for ``read_parquet`` (Parquet only)."""
+    ``dictionary_strings`` as for ``read_parquet`` (Parquet only).
+    """
     from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
@@ -267,8 +302,9 @@ BOXES3D_OUTPUT_SUFFIXES = (*PARQUET_SUFFIXES, ".json", ".feather", ".arrow", ".c
 def check_boxes3d_output(path: str | Path) -> None:
     """Refuse, before any work, an output path whose extension names no 3D box format."""
     if Path(path).suffix.lower() not in BOXES3D_OUTPUT_SUFFIXES:
-        raise LT3DError(f"{path}: a 3D box table is written as .parquet, .json (nuScenes results), .feather or .csv "
-                        "(AV2)")
+        raise LT3DError(
+            f"{path}: a 3D box table is written as .parquet, .json (nuScenes results), .feather or .csv (AV2)"
+        )
 
 
 def write_boxes3d(table: Table, path: str | Path) -> None:
@@ -292,7 +328,8 @@ def write_boxes3d(table: Table, path: str | Path) -> None:
 def check_detections_output(path: str | Path, kind) -> None:
     """Refuse, before any work, an output path ``write_detections`` cannot write a ``kind``
     (a ``TableKind``) table to: Boxes3D as ``check_boxes3d_output``; Boxes2D as Parquet or COCO
-    ``.json``."""
+    ``.json``.
+    """
     from lt3d.tables.schema import TableKind
 
     if kind is TableKind.BOXES3D:
@@ -303,7 +340,8 @@ def check_detections_output(path: str | Path, kind) -> None:
 
 def write_detections(table: Table, path: str | Path) -> None:
     """A detector's table by extension: Boxes3D as ``write_boxes3d``; Boxes2D as Parquet or, to
-    ``.json``, a COCO dataset (``lt3d.convert.coco``)."""
+    ``.json``, a COCO dataset (``lt3d.convert.coco``).
+    """
     from lt3d.tables.io import write_parquet
     from lt3d.tables.schema import TableKind
 
@@ -317,5 +355,7 @@ def write_detections(table: Table, path: str | Path) -> None:
     elif suffix in PARQUET_SUFFIXES:
         write_parquet(table, path)
     else:
-        raise LT3DError(f"{path}: a {table.kind.value} table is written as .parquet"
-                        + (" or .json (COCO)" if table.kind is TableKind.BOXES2D else ""))
+        raise LT3DError(
+            f"{path}: a {table.kind.value} table is written as .parquet"
+            + (" or .json (COCO)" if table.kind is TableKind.BOXES2D else "")
+        )

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import pickle
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,11 +51,15 @@ class _ResultsUnpickler(pickle.Unpickler):
             return _CameraBoxes if name.startswith("Camera") else _Boxes
         if (module, name) == ("torch.storage", "_load_from_bytes"):
             return _weights_only_storage  # torch's own loader would unpickle the storage unrestricted
-        if (module, name) in {("torch._utils", "_rebuild_tensor_v2"), ("collections", "OrderedDict"),
-                              *NUMPY_PICKLE_GLOBALS}:
+        if (module, name) in {
+            ("torch._utils", "_rebuild_tensor_v2"),
+            ("collections", "OrderedDict"),
+            *NUMPY_PICKLE_GLOBALS,
+        }:
             return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name}: a results file holds boxes, scores and "
-                                     "labels only")
+        raise pickle.UnpicklingError(
+            f"refusing to load {module}.{name}: a results file holds boxes, scores and labels only"
+        )
 
 
 def _array(value, where: str) -> np.ndarray:
@@ -90,46 +95,61 @@ def read_mmdet3d_results(path: str | Path, infos: str | Path) -> Table:
     data_list = doc["data_list"]
     classes = info_classes(doc)
     if len(results) != len(data_list):
-        raise LT3DError(f"{path}: {len(results)} results but {infos} has {len(data_list)} samples (give the infos the "
-                        "model was run on)")
+        raise LT3DError(
+            f"{path}: {len(results)} results but {infos} has {len(data_list)} samples (give the infos the "
+            "model was run on)"
+        )
     cols: dict[str, list] = {}
     tokens = []
     for i, (result, info) in enumerate(zip(results, data_list)):
         where = f"{path}: result {i}"
         entry = result.get("pred_instances_3d", result.get("pts_bbox")) if isinstance(result, dict) else None
         if entry is None and isinstance(result, dict) and "img_bbox" in result:
-            raise LT3DError(f"{where}: camera boxes (img_bbox) are per camera frame; convert mmdet3d's nuScenes "
-                            "results JSON of this model instead")
+            raise LT3DError(
+                f"{where}: camera boxes (img_bbox) are per camera frame; convert mmdet3d's nuScenes "
+                "results JSON of this model instead"
+            )
         if not isinstance(entry, dict):
             raise LT3DError(f"{where}: no 'pred_instances_3d' or 'pts_bbox' dict")
         boxes_obj = entry.get("bboxes_3d", entry.get("boxes_3d"))
         if isinstance(boxes_obj, _CameraBoxes):
-            raise LT3DError(f"{where}: CameraInstance3DBoxes are per camera frame; convert mmdet3d's nuScenes results "
-                            "JSON of this model instead")
+            raise LT3DError(
+                f"{where}: CameraInstance3DBoxes are per camera frame; convert mmdet3d's nuScenes results "
+                "JSON of this model instead"
+            )
         boxes = _array(boxes_obj, f"{where} boxes_3d")
         scores = _array(entry.get("scores_3d"), f"{where} scores_3d").reshape(-1)
         labels = _array(entry.get("labels_3d"), f"{where} labels_3d").reshape(-1).astype(np.int64)
         if boxes.ndim != 2 or boxes.shape[1] not in (7, 9) or not len(boxes) == len(scores) == len(labels):
-            raise LT3DError(f"{where}: boxes_3d must be (N, 7 or 9) with N scores and labels, got {boxes.shape}, "
-                            f"{len(scores)}, {len(labels)}")
+            raise LT3DError(
+                f"{where}: boxes_3d must be (N, 7 or 9) with N scores and labels, got {boxes.shape}, "
+                f"{len(scores)}, {len(labels)}"
+            )
         if ((labels < 0) | (labels >= len(classes))).any():
-            raise LT3DError(f"{where}: label id {int(labels[(labels < 0) | (labels >= len(classes))][0])} outside the "
-                            f"infos' {len(classes)} classes")
+            raise LT3DError(
+                f"{where}: label id {int(labels[(labels < 0) | (labels >= len(classes))][0])} outside the "
+                f"infos' {len(classes)} classes"
+            )
         token = info["token"]
         tokens.append(token)
         centre = boxes[:, :7].copy()
         centre[:, 2] += boxes[:, 5] / 2  # mmdet3d's LiDAR boxes stand on their bottom centre
         velocity = boxes[:, 7:9] if boxes.shape[1] == 9 else np.full((len(boxes), 2), np.nan)
-        lidar2global = np.asarray(info["ego2global"], np.float64) @ np.asarray(info["lidar_points"]["lidar2ego"],
-                                                                               np.float64)
-        out = lidar_boxes_to_global(centre, velocity, lidar2global)
+        lidar2global = np.asarray(info["ego2global"], np.float64) @ np.asarray(
+            info["lidar_points"]["lidar2ego"], np.float64
+        )
+        out: dict[str, Any] = lidar_boxes_to_global(centre, velocity, lidar2global)
         out.update(sample_token=[token] * len(boxes), label=[classes[k] for k in labels], score=scores)
         for key, values in out.items():
             cols.setdefault(key, []).extend(np.asarray(values).tolist())
     table = table_from_columns(
         {k: np.asarray(v, dtype=object if k in ("sample_token", "label") else None) for k, v in cols.items()},
-        TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy="nuscenes", samples=tuple(tokens),
-        provenance=({"tool": "convert", "from": "mmdet3d-results-pkl", "source": str(path), "infos": str(infos)},))
+        TableKind.BOXES3D,
+        frame=Frame.GLOBAL,
+        taxonomy="nuscenes",
+        samples=tuple(tokens),
+        provenance=({"tool": "convert", "from": "mmdet3d-results-pkl", "source": str(path), "infos": str(infos)},),
+    )
     data, problems = validate_arrow(table.data, TableKind.BOXES3D, str(path), load_taxonomy("nuscenes"))
     raise_if_problems(problems, str(path))
     return table

@@ -11,16 +11,16 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from pathlib import Path
-from typing import Optional
 
 import msgspec
 import numpy as np
 
 from lt3d.data.nuscenes_records import gc_paused, stack_floats
 from lt3d.errors import LT3DError, summarise_items
-from lt3d.geometry import quat_to_yaw
 from lt3d.files import write_text
+from lt3d.geometry import quat_to_yaw
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
 from lt3d.tables.table import Table, table_from_columns, table_quaternions
 from lt3d.tables.validate import raise_if_problems, validate_arrow
@@ -38,8 +38,8 @@ def _load_json(path: Path) -> dict:
     def pairs(items: list[tuple[str, object]]) -> dict:
         out = dict(items)
         if len(out) != len(items):
-            seen: set[str] = set()
-            duplicates.extend(k for k, _ in items if k in seen or seen.add(k))
+            counts = Counter(k for k, _ in items)
+            duplicates.extend(k for k, n in counts.items() if n > 1)
         return out
 
     try:
@@ -50,8 +50,10 @@ def _load_json(path: Path) -> dict:
     if not isinstance(doc, dict) or not isinstance(doc.get("results"), dict):
         raise LT3DError(f"{path}: not a nuScenes results file (no 'results' object)")
     if duplicates:
-        raise LT3DError(f"{path}: duplicate key(s) {summarise_items(sorted(set(duplicates)))} (a sample or a box "
-                        "field given twice; JSON readers keep only the last)")
+        raise LT3DError(
+            f"{path}: duplicate key(s) {summarise_items(sorted(set(duplicates)))} (a sample or a box "
+            "field given twice; JSON readers keep only the last)"
+        )
     return doc
 
 
@@ -87,8 +89,8 @@ class _Box(msgspec.Struct, gc=False):  # gc=False: no GC tracking of a million s
     rotation: tuple[float, float, float, float]
     detection_name: str
     detection_score: float
-    velocity: Optional[tuple[float, float]] = None
-    attribute_name: Optional[str] = None
+    velocity: tuple[float, float] | None = None
+    attribute_name: str | None = None
 
 
 class _Results(msgspec.Struct):
@@ -98,7 +100,8 @@ class _Results(msgspec.Struct):
 
 def _fast_columns(path: Path):
     """(columns, sample tokens, meta) decoded and type-checked by msgspec, or None when the file
-    needs the tolerant path (NaN literals, malformed boxes: that path names every problem)."""
+    needs the tolerant path (NaN literals, malformed boxes: that path names every problem).
+    """
     try:
         raw = path.read_bytes()
         doc = msgspec.json.decode(raw, type=_Results)
@@ -114,12 +117,20 @@ def _fast_columns(path: Path):
     nan2 = (math.nan, math.nan)
     n = len(boxes)
 
-    return {"tokens": tokens, "names": [b.detection_name for b in boxes],
+    return (
+        {
+            "tokens": tokens,
+            "names": [b.detection_name for b in boxes],
             "scores": np.fromiter((b.detection_score for b in boxes), np.float64, count=n),
             "attrs": [b.attribute_name or None for b in boxes],
-            "trans": stack_floats((b.translation for b in boxes), 3, n), "size": stack_floats((b.size for b in boxes), 3, n),
+            "trans": stack_floats((b.translation for b in boxes), 3, n),
+            "size": stack_floats((b.size for b in boxes), 3, n),
             "rot": stack_floats((b.rotation for b in boxes), 4, n),
-            "vel": stack_floats((b.velocity or nan2 for b in boxes), 2, n)}, tuple(doc.results), doc.meta
+            "vel": stack_floats((b.velocity or nan2 for b in boxes), 2, n),
+        },
+        tuple(doc.results),
+        doc.meta,
+    )
 
 
 def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Table:
@@ -164,8 +175,16 @@ def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Tabl
             velocity = box.get("velocity")
             vel.append(velocity if velocity is not None else [math.nan, math.nan])
     raise_if_problems(problems, str(path))
-    cols = {"tokens": np.asarray(tokens, dtype=object), "names": names, "scores": scores, "attrs": attrs,
-            "trans": trans, "size": size, "rot": rot, "vel": vel}
+    cols = {
+        "tokens": np.asarray(tokens, dtype=object),
+        "names": names,
+        "scores": scores,
+        "attrs": attrs,
+        "trans": trans,
+        "size": size,
+        "rot": rot,
+        "vel": vel,
+    }
     return _results_table(path, taxonomy, cols, tuple(results.keys()), doc.get("meta", {}))
 
 
@@ -212,7 +231,8 @@ def _results_table(path: Path, taxonomy: str | None, cols: dict, sample_tokens: 
 
 def to_nuscenes_results(table: Table) -> dict:
     """A Boxes3D table (frame global, or undeclared as in a plain Parquet file) -> the nuScenes
-    results document."""
+    results document.
+    """
     if table.frame is not None and table.frame is not Frame.GLOBAL:
         raise LT3DError(f"nuScenes results are in the global frame; this table is in the {table.frame.value} frame")
     quat = table_quaternions(table)
@@ -249,7 +269,8 @@ CAMERA_STAGES = ("filter", "rescore", "latefusion")
 def modality_meta(provenance: tuple[dict, ...]) -> dict:
     """The nuScenes results ``meta`` block from a table's provenance: ``use_camera`` when a camera
     detector made it or a stage fused camera evidence into it, ``use_lidar`` when a LiDAR detector
-    made it (or nothing says otherwise: a table of unknown origin is taken for a LiDAR one)."""
+    made it (or nothing says otherwise: a table of unknown origin is taken for a LiDAR one).
+    """
     lidar = camera = False
     for entry in provenance:
         kind = entry.get("modality") or DETECTOR_MODALITY.get(str(entry.get("detector", "")))
@@ -264,4 +285,3 @@ def modality_meta(provenance: tuple[dict, ...]) -> dict:
 
 def write_nuscenes_results(table: Table, path: str | Path) -> None:
     write_text(path, json.dumps(to_nuscenes_results(table)))
-

@@ -14,7 +14,8 @@ from lt3d.taxonomy import Taxonomy, class_mapping, load_taxonomy
 
 def relabel(table: Table, target: Taxonomy) -> tuple[Table, int]:
     """Rows of ``table`` relabelled by ``class_mapping`` into ``target``; rows of classes without a
-    target class are dropped. Returns the new table (same samples) and the number dropped."""
+    target class are dropped. Returns the new table (same samples) and the number dropped.
+    """
     if table.taxonomy is None:
         raise LT3DError("the table names no taxonomy; say which with --taxonomy")
     source = load_taxonomy(table.taxonomy)
@@ -23,7 +24,8 @@ def relabel(table: Table, target: Taxonomy) -> tuple[Table, int]:
     new_label = np.array([mapping.get(c) for c in source.classes] + [None], dtype=object)[codes]
     keep = np.array([v is not None for v in new_label])
     kept = table.filter(keep)
-    data = kept.data.set_column(kept.data.column_names.index("label"), "label",
-                                pa.array(list(new_label[keep]), pa.string()))
+    data = kept.data.set_column(
+        kept.data.column_names.index("label"), "label", pa.array(list(new_label[keep]), pa.string())
+    )
     provenance = (*table.provenance, {"stage": "relabel", "from": source.name, "to": target.name})
     return replace(kept, data=data, taxonomy=target.name, provenance=provenance), int((~keep).sum())

@@ -89,9 +89,17 @@ class AV2Dataset:
 
         gt = T.concat(boxes)
         all_frames = T.concat(frames)
-        gt = T(gt.data, gt.kind, gt.frame, gt.taxonomy, ({"tool": "gt", "av2_root": str(self.root)},),
-               tuple(all_frames.col("sample_token").astype(str)))
-        return GTDir(gt, all_frames, T.concat(cameras) if cameras else None, roi=roi_table(polygons) if polygons else None)
+        gt = T(
+            gt.data,
+            gt.kind,
+            gt.frame,
+            gt.taxonomy,
+            ({"tool": "gt", "av2_root": str(self.root)},),
+            tuple(all_frames.col("sample_token").astype(str)),
+        )
+        return GTDir(
+            gt, all_frames, T.concat(cameras) if cameras else None, roi=roi_table(polygons) if polygons else None
+        )
 
     def _frames(self, log_id: str, stamps: np.ndarray) -> Table:
         path = self.log_dir(log_id) / "city_SE3_egovehicle.feather"
@@ -103,14 +111,17 @@ class AV2Dataset:
             rows = np.clip(rows, 0, len(ts) - 1)
             missing = ts[rows] != stamps
             if missing.any():
-                raise LT3DError(f"{path}: no pose at {int(missing.sum())} annotated timestamp(s), e.g. {int(stamps[missing][0])}")
+                raise LT3DError(
+                    f"{path}: no pose at {int(missing.sum())} annotated timestamp(s), e.g. {int(stamps[missing][0])}"
+                )
             num = lambda c: poses_tab.column(c).to_numpy()[rows]  # noqa: E731
-            poses = pose_matrix(np.stack([num("tx_m"), num("ty_m"), num("tz_m")], 1),
-                                np.stack([num("qw"), num("qx"), num("qy"), num("qz")], 1))
+            poses = pose_matrix(
+                np.stack([num("tx_m"), num("ty_m"), num("tz_m")], 1),
+                np.stack([num("qw"), num("qx"), num("qy"), num("qz")], 1),
+            )
         else:
             poses = np.tile(np.eye(4), (len(stamps), 1, 1))
-        return frames_table(tokens, [log_id] * len(stamps), list(stamps // 1000), poses,
-                            {"tool": "gt", "log": log_id})
+        return frames_table(tokens, [log_id] * len(stamps), list(stamps // 1000), poses, {"tool": "gt", "log": log_id})
 
     def _cameras(self, log_id: str, stamps: np.ndarray) -> Table | None:
         calib = self.log_dir(log_id) / "calibration"
@@ -128,7 +139,18 @@ class AV2Dataset:
                 names.append(cam["sensor_name"])
                 wh.append((cam["width_px"], cam["height_px"]))
                 ks.append([[cam["fx_px"], 0, cam["cx_px"]], [0, cam["fy_px"], cam["cy_px"]], [0, 0, 1]])
-                poses.append(pose_matrix(np.array([[e["tx_m"], e["ty_m"], e["tz_m"]]]),
-                                         np.array([[e["qw"], e["qx"], e["qy"], e["qz"]]]))[0])
-        return cameras_table(tokens, names, np.asarray(wh), np.asarray(ks, dtype=np.float64), np.asarray(poses), None,
-                             {"tool": "gt", "log": log_id}, frame=Frame.EGO)
+                poses.append(
+                    pose_matrix(
+                        np.array([[e["tx_m"], e["ty_m"], e["tz_m"]]]), np.array([[e["qw"], e["qx"], e["qy"], e["qz"]]])
+                    )[0]
+                )
+        return cameras_table(
+            tokens,
+            names,
+            np.asarray(wh),
+            np.asarray(ks, dtype=np.float64),
+            np.asarray(poses),
+            None,
+            {"tool": "gt", "log": log_id},
+            frame=Frame.EGO,
+        )

@@ -55,8 +55,10 @@ def av2_arrow_to_boxes(
     def num(c: str) -> np.ndarray:
         return data.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
 
-    logs = np.asarray(data.column("log_id").to_pylist(), dtype=object) if "log_id" in names else np.full(
-        data.num_rows, log_id, dtype=object
+    logs = (
+        np.asarray(data.column("log_id").to_pylist(), dtype=object)
+        if "log_id" in names
+        else np.full(data.num_rows, log_id, dtype=object)
     )
     ts = data.column("timestamp_ns").to_numpy(zero_copy_only=False).astype(np.int64)
     quat = np.stack([num(c) for c in QUAT_WXYZ_COLS], axis=1)
@@ -98,8 +100,10 @@ def av2_arrow_to_boxes(
 def boxes_to_av2_arrow(table: Table) -> pa.Table:
     """A Boxes3D table (frame ego) -> AV2 columns (l/w/h order, quaternion, log_id, timestamp_ns)."""
     if table.frame is not Frame.EGO:
-        raise LT3DError("AV2 tables are in the ego frame; this table is in the "
-                        f"{table.frame.value if table.frame else 'undeclared'} frame")
+        raise LT3DError(
+            "AV2 tables are in the ego frame; this table is in the "
+            f"{table.frame.value if table.frame else 'undeclared'} frame"
+        )
     tokens = table.col("sample_token").astype(str)
     if len(tokens) and not all(":" in t for t in tokens[:1000]):
         raise LT3DError("AV2 export needs sample tokens of the form '{log_id}:{timestamp_ns}'")

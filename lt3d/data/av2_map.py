@@ -17,13 +17,15 @@ import pyarrow as pa
 from lt3d.errors import LT3DError
 
 ROI_FILE = "roi.parquet"
-ROI_SCHEMA = pa.schema([("log_id", pa.string()), ("polygon", pa.int32()), ("vertex", pa.int32()),
-                        ("x", pa.float64()), ("y", pa.float64())])
+ROI_SCHEMA = pa.schema(
+    [("log_id", pa.string()), ("polygon", pa.int32()), ("vertex", pa.int32()), ("x", pa.float64()), ("y", pa.float64())]
+)
 
 
 def drivable_area_polygons(log_dir: Path) -> list[np.ndarray] | None:
     """The (N, 2) city-frame vertices of every drivable area of one log, in the archive's order;
-    None when the log has no map archive."""
+    None when the log has no map archive.
+    """
     archives = sorted((log_dir / "map").glob("log_map_archive_*.json"))
     if not archives:
         return None
@@ -50,7 +52,7 @@ def roi_table(polygons_by_log: dict[str, list[np.ndarray]]) -> pa.Table:
 
 
 def polygons_from_table(table: pa.Table, where: str = ROI_FILE) -> dict[str, list[np.ndarray]]:
-    """log id -> its polygons (vertices in order) from a ``roi.parquet`` table."""
+    """Log id -> its polygons (vertices in order) from a ``roi.parquet`` table."""
     missing = [c for c in ROI_SCHEMA.names if c not in table.column_names]
     if missing:
         raise LT3DError(f"{where}: missing column(s) {', '.join(missing)} (expected {', '.join(ROI_SCHEMA.names)})")

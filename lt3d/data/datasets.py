@@ -26,9 +26,15 @@ def dataset_kind(dataroot: Path | None = None, infos: Path | None = None, av2_ro
     return given[0]
 
 
-def read_dataset_gt(*, dataroot: Path | None = None, version: str | None = None, split: str = "val",
-                    infos: Path | None = None, av2_root: Path | None = None,
-                    taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
+def read_dataset_gt(
+    *,
+    dataroot: Path | None = None,
+    version: str | None = None,
+    split: str = "val",
+    infos: Path | None = None,
+    av2_root: Path | None = None,
+    taxonomy: Taxonomy | str = "nuscenes-lt3d",
+) -> GTDir:
     """The GT_DIR tables of one split of the dataset given (``dataset_kind``).
 
     nuScenes format: the split's samples in ``taxonomy`` (global frame, with bike racks); infos:

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from lt3d.cameras.rig import CameraRig, box_arrays, project_into_sample_cameras
 from lt3d.cameras.projection import DEFAULT_NEAR_M
+from lt3d.cameras.rig import CameraRig, box_arrays, project_into_sample_cameras
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, column_codes, sensor_points, table_from_columns
 
@@ -49,5 +49,10 @@ def project_gt_2d(gt: Table, cameras: Table, near_m: float = DEFAULT_NEAR_M) -> 
     for name in CARRIED_COLUMNS:
         if gt.has(name):
             cols[name] = gt.data.column(name).take(box_index)
-    return table_from_columns(cols, TableKind.BOXES2D, taxonomy=gt.taxonomy, samples=gt.samples,
-                              provenance=(*gt.provenance, {"stage": "project-gt-3d-to-2d", "near_m": near_m}))
+    return table_from_columns(
+        cols,
+        TableKind.BOXES2D,
+        taxonomy=gt.taxonomy,
+        samples=gt.samples,
+        provenance=(*gt.provenance, {"stage": "project-gt-3d-to-2d", "near_m": near_m}),
+    )

@@ -30,25 +30,48 @@ from pathlib import Path
 
 import numpy as np
 
-from lt3d.tables.gt_dir import GTDir
+from lt3d.data.frames import cameras_table, frames_table
 from lt3d.errors import LT3DError
 from lt3d.geometry import matrix_to_quat, quat_to_yaw, wrap_angle
+from lt3d.tables.gt_dir import GTDir
 from lt3d.tables.schema import Frame, TableKind
-from lt3d.tables.table import Table, table_from_columns
-from lt3d.data.frames import cameras_table, frames_table
+from lt3d.tables.table import table_from_columns
 
-INFO_CLASSES = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle", "pedestrian",
-                "traffic_cone", "barrier")
+INFO_CLASSES = (
+    "car",
+    "truck",
+    "trailer",
+    "bus",
+    "construction_vehicle",
+    "bicycle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "barrier",
+)
 # mmdetection3d's nuScenes attribute ids (``attr_label``); 8 is "no attribute".
-INFO_ATTRIBUTES = ("cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
-                   "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped", None)
+INFO_ATTRIBUTES = (
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "pedestrian.moving",
+    "pedestrian.standing",
+    "pedestrian.sitting_lying_down",
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+    None,
+)
 NUSCENES_IMAGE_WH = (1600, 900)
 # What a pickled infos file may reference: numpy arrays, scalars and dtypes (both numpy 1 and 2
 # module names) and the codec numpy uses for bytes. Anything else (a class, a function) is refused.
 NUMPY_PICKLE_GLOBALS = {
-    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy", "dtype"), ("numpy", "ndarray"), ("_codecs", "encode"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy", "dtype"),
+    ("numpy", "ndarray"),
+    ("_codecs", "encode"),
 }
 
 
@@ -60,7 +83,7 @@ class _InfosUnpickler(pickle.Unpickler):
 
 
 def _plain(value):
-    """numpy scalars and arrays -> Python numbers and lists, so a .pkl reads like its JSON."""
+    """Numpy scalars and arrays -> Python numbers and lists, so a .pkl reads like its JSON."""
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -108,7 +131,8 @@ def _from_older_layout(doc: dict, path: Path) -> dict:
     quaternion poses) in the v1.x one, field by field as mmdetection3d's ``update_infos_to_v2.py``
     maps it: ``bbox_3d`` is ``gt_boxes`` unchanged (the v1.0 coordinate convention: infos written by
     mmdetection3d < 1.0 used another box layout and must be regenerated), ``lidar2cam`` the inverse
-    of ``sensor2lidar``, the timestamp in seconds."""
+    of ``sensor2lidar``, the timestamp in seconds.
+    """
     classes = list(INFO_CLASSES)
     data_list = []
     try:
@@ -116,10 +140,16 @@ def _from_older_layout(doc: dict, path: Path) -> dict:
             names = list(info.get("gt_names", []))
             boxes = np.asarray(info.get("gt_boxes", np.zeros((0, 7))), np.float64).reshape(-1, 7)
             velocity = np.asarray(info.get("gt_velocity", np.zeros((len(boxes), 2))), np.float64).reshape(-1, 2)
-            instances = [{"bbox_3d": boxes[i].tolist(), "velocity": velocity[i].tolist(),
-                          "bbox_label_3d": classes.index(n) if n in classes else -1,
-                          "num_lidar_pts": int(info["num_lidar_pts"][i]), "num_radar_pts": int(info["num_radar_pts"][i])}
-                         for i, n in enumerate(names)]
+            instances = [
+                {
+                    "bbox_3d": boxes[i].tolist(),
+                    "velocity": velocity[i].tolist(),
+                    "bbox_label_3d": classes.index(n) if n in classes else -1,
+                    "num_lidar_pts": int(info["num_lidar_pts"][i]),
+                    "num_radar_pts": int(info["num_radar_pts"][i]),
+                }
+                for i, n in enumerate(names)
+            ]
             images = {}
             for cam, c in (info.get("cams") or {}).items():
                 sensor2lidar = np.eye(4)
@@ -127,14 +157,25 @@ def _from_older_layout(doc: dict, path: Path) -> dict:
                 sensor2lidar[:3, 3] = np.asarray(c["sensor2lidar_translation"], np.float64)
                 cam2img = np.eye(4)
                 cam2img[:3, :3] = np.asarray(c["cam_intrinsic"], np.float64)
-                images[cam] = {"img_path": Path(c["data_path"]).name, "cam2img": cam2img.tolist(),
-                               "lidar2cam": np.linalg.inv(sensor2lidar).tolist()}
-            data_list.append({
-                "token": info["token"], "timestamp": info["timestamp"] / 1e6, "images": images, "instances": instances,
-                "ego2global": _pose(info["ego2global_translation"], info["ego2global_rotation"]),
-                "lidar_points": {"lidar_path": Path(info["lidar_path"]).name,
-                                 "lidar2ego": _pose(info["lidar2ego_translation"], info["lidar2ego_rotation"])},
-                **({"scene_token": info["scene_token"]} if "scene_token" in info else {})})
+                images[cam] = {
+                    "img_path": Path(c["data_path"]).name,
+                    "cam2img": cam2img.tolist(),
+                    "lidar2cam": np.linalg.inv(sensor2lidar).tolist(),
+                }
+            data_list.append(
+                {
+                    "token": info["token"],
+                    "timestamp": info["timestamp"] / 1e6,
+                    "images": images,
+                    "instances": instances,
+                    "ego2global": _pose(info["ego2global_translation"], info["ego2global_rotation"]),
+                    "lidar_points": {
+                        "lidar_path": Path(info["lidar_path"]).name,
+                        "lidar2ego": _pose(info["lidar2ego_translation"], info["lidar2ego_rotation"]),
+                    },
+                    **({"scene_token": info["scene_token"]} if "scene_token" in info else {}),
+                }
+            )
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise LT3DError(f"{path}: an infos file of the older layout lacks or mistypes a field ({exc!r})") from None
     return {"metainfo": {"version": (doc.get("metadata") or {}).get("version", "")}, "data_list": data_list}
@@ -160,7 +201,8 @@ def info_classes(doc: dict) -> tuple[str, ...]:
 def _instance_attributes(info: dict, boxes_lidar: np.ndarray) -> list[str | None]:
     """Attribute name of each 3D instance from the camera instances (``attr_label``): a camera
     instance's box centre (the same 3D centre, in that camera's frame) taken back to the LiDAR frame
-    lands on its 3D instance's; the nearest within 0.5 m wins."""
+    lands on its 3D instance's; the nearest within 0.5 m wins.
+    """
     out: list[str | None] = [None] * len(boxes_lidar)
     if not len(boxes_lidar):
         return out
@@ -186,7 +228,8 @@ def _instance_attributes(info: dict, boxes_lidar: np.ndarray) -> list[str | None
 @dataclass(frozen=True)
 class InfosTables(GTDir):
     """The GT_DIR tables of an infos file (no bike racks: the infos carry none), and how many of
-    its boxes lie outside the 10 detection classes (dropped)."""
+    its boxes lie outside the 10 detection classes (dropped).
+    """
 
     dropped_unlabelled: int = 0
 
@@ -205,9 +248,15 @@ def lidar_boxes_to_global(bbox_3d: np.ndarray, velocity: np.ndarray, lidar2globa
     global_yaw = wrap_angle(quat_to_yaw(matrix_to_quat(global_rot))) if len(yaw) else np.zeros(0)
     vel3 = np.concatenate([velocity, np.zeros((len(velocity), 1))], axis=1) @ rot.T
     return {
-        "x": center[:, 0], "y": center[:, 1], "z": center[:, 2],
-        "length": bbox_3d[:, 3], "width": bbox_3d[:, 4], "height": bbox_3d[:, 5],
-        "yaw": global_yaw, "vx": vel3[:, 0], "vy": vel3[:, 1],
+        "x": center[:, 0],
+        "y": center[:, 1],
+        "z": center[:, 2],
+        "length": bbox_3d[:, 3],
+        "width": bbox_3d[:, 4],
+        "height": bbox_3d[:, 5],
+        "yaw": global_yaw,
+        "vx": vel3[:, 0],
+        "vy": vel3[:, 1],
     }
 
 
@@ -219,7 +268,8 @@ def read_infos(path: str | Path) -> InfosTables:
 
 def infos_tables(doc: dict, path: Path) -> InfosTables:
     """GT, Frames and Cameras tables of an infos document (``load_infos_document``) read from ``path``
-    (its folder locates the sensor files)."""
+    (its folder locates the sensor files).
+    """
     classes = info_classes(doc)
     gt_cols: dict[str, list] = {}
     tokens, scenes, timestamps, ego_poses = [], [], [], []
@@ -236,8 +286,11 @@ def infos_tables(doc: dict, path: Path) -> InfosTables:
             scenes.append(info.get("scene_token") or lidar_name.split("__")[0])
             timestamps.append(int(round(info["timestamp"] * 1e6)))
             ego_poses.append(ego2global)
-            instances = [inst for inst in info["instances"]
-                         if 0 <= inst["bbox_label_3d"] < len(classes) and classes[inst["bbox_label_3d"]]]
+            instances = [
+                inst
+                for inst in info["instances"]
+                if 0 <= inst["bbox_label_3d"] < len(classes) and classes[inst["bbox_label_3d"]]
+            ]
             dropped += len(info["instances"]) - len(instances)
             boxes = np.asarray([inst["bbox_3d"] for inst in instances], dtype=np.float64).reshape(-1, 7)
             vel = np.asarray([inst["velocity"] for inst in instances], dtype=np.float64).reshape(-1, 2)
@@ -253,20 +306,36 @@ def infos_tables(doc: dict, path: Path) -> InfosTables:
                 lidar2cam = np.asarray(image["lidar2cam"], dtype=np.float64)
                 cam_rows["token"].append(token)
                 cam_rows["camera"].append(camera)
-                cam_rows["wh"].append((image.get("width", NUSCENES_IMAGE_WH[0]), image.get("height", NUSCENES_IMAGE_WH[1])))
+                cam_rows["wh"].append(
+                    (image.get("width", NUSCENES_IMAGE_WH[0]), image.get("height", NUSCENES_IMAGE_WH[1]))
+                )
                 cam_rows["K"].append(np.asarray(image["cam2img"], dtype=np.float64)[:3, :3])
                 cam_rows["pose"].append(lidar2global @ np.linalg.inv(lidar2cam))
-                cam_rows["path"].append(str(infos_file(path.parent, image.get("img_path_rel", image["img_path"]),
-                                                       camera)))
+                cam_rows["path"].append(
+                    str(infos_file(path.parent, image.get("img_path_rel", image["img_path"]), camera))
+                )
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise LT3DError(f"{path}: sample {len(tokens)} of the infos lacks or mistypes a field ({exc!r})") from None
     provenance = {"tool": "read_infos", "source": str(path)}
     gt = table_from_columns(
-        {k: np.asarray(v, dtype=object if k in ("sample_token", "label", "attribute") else None)
-         for k, v in gt_cols.items()},
-        TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy="nuscenes", provenance=(provenance,), samples=tuple(tokens),
+        {
+            k: np.asarray(v, dtype=object if k in ("sample_token", "label", "attribute") else None)
+            for k, v in gt_cols.items()
+        },
+        TableKind.BOXES3D,
+        frame=Frame.GLOBAL,
+        taxonomy="nuscenes",
+        provenance=(provenance,),
+        samples=tuple(tokens),
     )
     frames = frames_table(tokens, scenes, timestamps, np.asarray(ego_poses), provenance)
-    cameras = cameras_table(cam_rows["token"], cam_rows["camera"], np.asarray(cam_rows["wh"]), np.asarray(cam_rows["K"]),
-                            np.asarray(cam_rows["pose"]), cam_rows["path"], provenance)
+    cameras = cameras_table(
+        cam_rows["token"],
+        cam_rows["camera"],
+        np.asarray(cam_rows["wh"]),
+        np.asarray(cam_rows["K"]),
+        np.asarray(cam_rows["pose"]),
+        cam_rows["path"],
+        provenance,
+    )
     return InfosTables(gt=gt, frames=frames, cameras=cameras, dropped_unlabelled=dropped)

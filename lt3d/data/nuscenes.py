@@ -38,8 +38,20 @@ from lt3d.taxonomy import Taxonomy, load_taxonomy
 
 # Read a chunk at a time (``load_columns``): the tables of millions of rows.
 CHUNKED_TABLES = ("sample_data", "sample_annotation")
-TABLES = ("sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "sample_annotation", "instance",
-          "category", "attribute", "scene", "log", "visibility")
+TABLES = (
+    "sample",
+    "sample_data",
+    "ego_pose",
+    "calibrated_sensor",
+    "sensor",
+    "sample_annotation",
+    "instance",
+    "category",
+    "attribute",
+    "scene",
+    "log",
+    "visibility",
+)
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
 LIDAR = "LIDAR_TOP"
 SYNTH_SPLIT_FILE = "splits.json"
@@ -121,7 +133,8 @@ class NuScenesDataset:
 
     def _build(self, raw: dict[str, list], table_root: Path) -> None:
         """Columnar arrays from the decoded records (``lt3d.data.nuscenes_records``); sample_data
-        (2.6 M rows in v1.0-trainval) read a chunk at a time once the tables it refers to are indexed."""
+        (2.6 M rows in v1.0-trainval) read a chunk at a time once the tables it refers to are indexed.
+        """
         sensors = raw["sensor"]
         sensor_channel = {s.token: s.channel for s in sensors}
         sensor_modality = {s.token: s.modality for s in sensors}
@@ -129,14 +142,19 @@ class NuScenesDataset:
         self.cs = _Index([c.token for c in cs])
         self.cs_channel = [sensor_channel[c.sensor_token] for c in cs]
         self.cs_modality = [sensor_modality[c.sensor_token] for c in cs]
-        self.cs_pose = pose_matrix(np.array([c.translation for c in cs], dtype=np.float64).reshape(-1, 3),
-                                   np.array([c.rotation for c in cs], dtype=np.float64).reshape(-1, 4))
-        self.cs_intrinsic = [np.asarray(c.camera_intrinsic, dtype=np.float64) if c.camera_intrinsic else None
-                             for c in cs]
+        self.cs_pose = pose_matrix(
+            np.array([c.translation for c in cs], dtype=np.float64).reshape(-1, 3),
+            np.array([c.rotation for c in cs], dtype=np.float64).reshape(-1, 4),
+        )
+        self.cs_intrinsic = [
+            np.asarray(c.camera_intrinsic, dtype=np.float64) if c.camera_intrinsic else None for c in cs
+        ]
         ego = raw["ego_pose"]
         self.ego = _Index([e.token for e in ego])
-        self.ego_pose = pose_matrix(stack_floats((e.translation for e in ego), 3, len(ego)),
-                                    stack_floats((e.rotation for e in ego), 4, len(ego)))
+        self.ego_pose = pose_matrix(
+            stack_floats((e.translation for e in ego), 3, len(ego)),
+            stack_floats((e.rotation for e in ego), 4, len(ego)),
+        )
         scenes = raw["scene"]
         self.scene = _Index([s.token for s in scenes])
         self.scene_name = [s.name for s in scenes]
@@ -149,11 +167,22 @@ class NuScenesDataset:
         def ints(values: list) -> np.ndarray:
             return np.fromiter((v or 0 for v in values), dtype=np.int64, count=len(values))
 
-        sd = load_columns(table_root, "sample_data", {
-            "token": shared, "sample_token": self.sample.many, "ego_pose_token": self.ego.many,
-            "calibrated_sensor_token": self.cs.many, "timestamp": ints,
-            "is_key_frame": lambda v: np.fromiter(v, dtype=bool, count=len(v)), "filename": list, "prev": shared,
-            "width": ints, "height": ints})
+        sd = load_columns(
+            table_root,
+            "sample_data",
+            {
+                "token": shared,
+                "sample_token": self.sample.many,
+                "ego_pose_token": self.ego.many,
+                "calibrated_sensor_token": self.cs.many,
+                "timestamp": ints,
+                "is_key_frame": lambda v: np.fromiter(v, dtype=bool, count=len(v)),
+                "filename": list,
+                "prev": shared,
+                "width": ints,
+                "height": ints,
+            },
+        )
         del shared  # and its pool
         self.sd = _Index([t for part in sd.pop("token") for t in part])
         self.sd_sample = np.concatenate(sd.pop("sample_token"))
@@ -173,10 +202,12 @@ class NuScenesDataset:
             table[self.sd_sample[rows]] = rows
             self.keyframe[ch] = table
 
-    def _build_annotations(self, table_root: Path, instances: list, cat_name: dict[str, str],
-                           attr_name: dict[str, str]) -> None:
+    def _build_annotations(
+        self, table_root: Path, instances: list, cat_name: dict[str, str], attr_name: dict[str, str]
+    ) -> None:
         """The instance index and the annotation columns, the annotations a chunk of records at a
-        time (only the columns stay)."""
+        time (only the columns stay).
+        """
         self.instance = _Index([i.token for i in instances])
         instance_category = np.array([cat_name[i.category_token] for i in instances], dtype=object)
 
@@ -192,11 +223,24 @@ class NuScenesDataset:
         # Every prev/next token is also some record's token: the 2 x 1.9 M prev/next strings of
         # trainval are then not held twice.
         shared = token_pool()
-        cols = load_columns(table_root, "sample_annotation", {
-            "token": shared, "sample_token": self.sample.many, "instance_token": self.instance.many,
-            "translation": floats(3), "size": floats(3), "rotation": floats(4), "prev": shared, "next": shared,
-            "num_lidar_pts": ints, "num_radar_pts": ints,
-            "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object), "attribute_tokens": attribute})
+        cols = load_columns(
+            table_root,
+            "sample_annotation",
+            {
+                "token": shared,
+                "sample_token": self.sample.many,
+                "instance_token": self.instance.many,
+                "translation": floats(3),
+                "size": floats(3),
+                "rotation": floats(4),
+                "prev": shared,
+                "next": shared,
+                "num_lidar_pts": ints,
+                "num_radar_pts": ints,
+                "visibility_token": lambda v: np.array([t or "" for t in v], dtype=object),
+                "attribute_tokens": attribute,
+            },
+        )
         del shared  # and its pool
 
         # Each field's parts are dropped as soon as they are joined (cols.pop): at trainval scale
@@ -212,8 +256,10 @@ class NuScenesDataset:
         self.ann_attribute = joined("attribute_tokens")
         multi = np.flatnonzero(np.equal(self.ann_attribute, None))
         if len(multi):
-            raise LT3DError(f"{table_root / 'sample_annotation.json'}: {len(multi)} annotation(s) have more than one "
-                            f"attribute: {summarise_items([tokens[i] for i in multi])}")
+            raise LT3DError(
+                f"{table_root / 'sample_annotation.json'}: {len(multi)} annotation(s) have more than one "
+                f"attribute: {summarise_items([tokens[i] for i in multi])}"
+            )
         self.ann = _Index(tokens)
         self.ann_sample = joined("sample_token")
         self.ann_instance = joined("instance_token")
@@ -250,13 +296,16 @@ class NuScenesDataset:
 
         An unknown name is an error when ``strict`` (a user's scene list: a typo must not shrink
         the split silently); otherwise only when no name is known (an official split names all
-        850 scenes, of which a copy such as v1.0-mini holds a few)."""
+        850 scenes, of which a copy such as v1.0-mini holds a few).
+        """
         scenes = set(scenes)
         unknown = sorted(scenes - set(self.scene_name))
         if unknown and (strict or len(unknown) == len(scenes)):
             which = "none" if len(unknown) == len(scenes) else f"{len(unknown)}"
-            raise LT3DError(f"{which} of the {len(scenes)} scene(s) asked for {'is' if which == 'none' else 'are not'} "
-                            f"in {self.dataroot}: {summarise_items(unknown)}")
+            raise LT3DError(
+                f"{which} of the {len(scenes)} scene(s) asked for {'is' if which == 'none' else 'are not'} "
+                f"in {self.dataroot}: {summarise_items(unknown)}"
+            )
         wanted = np.array([name in scenes for name in self.scene_name])
         return [t for t, s in zip(self.sample.tokens, self.sample_scene) if s >= 0 and wanted[s]]
 
@@ -286,8 +335,10 @@ class NuScenesDataset:
             if not all(isinstance(n, str) for n in names):
                 raise LT3DError(f"{path}: a scene list holds scene names (strings)")
             return set(names), True
-        raise LT3DError(f"unknown split '{split}': not train/val/test/mini_train/mini_val/all, not in "
-                        f"{own.name}, and not a scene-list file")
+        raise LT3DError(
+            f"unknown split '{split}': not train/val/test/mini_train/mini_val/all, not in "
+            f"{own.name}, and not a scene-list file"
+        )
 
     # --- sensor data ---------------------------------------------------------------------------
     def sd_pose_global(self, sd_index: int) -> np.ndarray:
@@ -303,11 +354,14 @@ class NuScenesDataset:
             raise LT3DError(f"{path}: not a readable N x 5 float32 point cloud ({exc.strerror or exc})") from None
         # np.fromfile drops a partial record without a word: a cut file would read as a small cloud.
         if size % POINT_RECORD_BYTES:
-            raise LT3DError(f"{path}: {size} bytes is not a whole number of {POINT_RECORD_BYTES}-byte point records "
-                            "(x, y, z, intensity, ring as float32): truncated?")
+            raise LT3DError(
+                f"{path}: {size} bytes is not a whole number of {POINT_RECORD_BYTES}-byte point records "
+                "(x, y, z, intensity, ring as float32): truncated?"
+            )
         if size < MIN_SWEEP_POINTS * POINT_RECORD_BYTES:
-            raise LT3DError(f"{path}: only {size // POINT_RECORD_BYTES} points (a LIDAR_TOP sweep holds thousands): "
-                            "truncated?")
+            raise LT3DError(
+                f"{path}: only {size // POINT_RECORD_BYTES} points (a LIDAR_TOP sweep holds thousands): truncated?"
+            )
         return points.reshape(-1, 5)
 
     def lidar_points(self, sample_token: str, nsweeps: int = 10) -> np.ndarray:
@@ -352,7 +406,7 @@ class NuScenesDataset:
             raise LT3DError(f"sample {sample_token} has no {LIDAR} keyframe")
         return self.sd_pose_global(key)
 
-    def gt_boxes_lidar(self, sample_token: str, taxonomy: Taxonomy) -> "LidarBoxes":
+    def gt_boxes_lidar(self, sample_token: str, taxonomy: Taxonomy) -> LidarBoxes:
         """A sample's GT boxes in its keyframe LIDAR_TOP frame, labelled in ``taxonomy``.
 
         Annotations whose raw category the taxonomy drops are left out. Yaw is the heading in the
@@ -371,15 +425,17 @@ class NuScenesDataset:
         vel = self.ann_velocity[rows]
         vel_lidar = np.column_stack([vel, np.zeros(len(rows))]) @ rot.T if len(rows) else np.zeros((0, 3))
         lwh = self.ann_size_wlh[rows][:, [1, 0, 2]]
-        return LidarBoxes(labels=np.array([taxonomy.index(x) for x in labels[labels != ""]], dtype=np.int64),
-                          boxes=np.column_stack([centers, lwh, wrap_angle(yaw), vel_lidar[:, :2]]).astype(np.float32),
-                          num_lidar_pts=self.ann_num_lidar[rows].copy())
+        return LidarBoxes(
+            labels=np.array([taxonomy.index(x) for x in labels[labels != ""]], dtype=np.int64),
+            boxes=np.column_stack([centers, lwh, wrap_angle(yaw), vel_lidar[:, :2]]).astype(np.float32),
+            num_lidar_pts=self.ann_num_lidar[rows].copy(),
+        )
 
     @cached_property
     def _sample_annotations(self) -> list[np.ndarray]:
         order = np.argsort(self.ann_sample, kind="stable")
         bounds = np.searchsorted(self.ann_sample[order], np.arange(self.num_samples + 1))
-        return [order[bounds[i]:bounds[i + 1]] for i in range(self.num_samples)]
+        return [order[bounds[i] : bounds[i + 1]] for i in range(self.num_samples)]
 
     def cameras(self, sample_token: str) -> list[CameraRecord]:
         s = self.sample(sample_token)
@@ -388,20 +444,30 @@ class NuScenesDataset:
             sd = int(self.keyframe[ch][s]) if s >= 0 else -1
             if sd < 0:
                 continue
-            records.append(CameraRecord(ch, self.dataroot / self.sd_filename[sd], self.cs_intrinsic[self.sd_cs[sd]],
-                                        self.sd_pose_global(sd), int(self.sd_wh[sd, 0]), int(self.sd_wh[sd, 1])))
+            records.append(
+                CameraRecord(
+                    ch,
+                    self.dataroot / self.sd_filename[sd],
+                    self.cs_intrinsic[self.sd_cs[sd]],
+                    self.sd_pose_global(sd),
+                    int(self.sd_wh[sd, 0]),
+                    int(self.sd_wh[sd, 1]),
+                )
+            )
         return records
 
     # --- ground truth --------------------------------------------------------------------------
     @cached_property
     def ann_velocity(self) -> np.ndarray:
         """(A,2) velocity per annotation, m/s, as the devkit's ``box_velocity`` (NaN if unknown);
-        kept for the per-sample readers, which come back to every annotation."""
+        kept for the per-sample readers, which come back to every annotation.
+        """
         return self.annotation_velocity(np.arange(len(self.ann.tokens)))
 
     def annotation_velocity(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows),2) velocity of the annotations ``rows``, m/s, as ``ann_velocity``: a split's
-        export computes only its own rows (trainval's 1.9 M rows would cost ~0.3 GiB of temporaries)."""
+        export computes only its own rows (trainval's 1.9 M rows would cost ~0.3 GiB of temporaries).
+        """
         prev, next_ = self.ann_prev[rows], self.ann_next[rows]
         has_prev, has_next = prev >= 0, next_ >= 0
         first = np.where(has_prev, prev, rows)
@@ -425,7 +491,8 @@ class NuScenesDataset:
 
     def gt_tables(self, sample_tokens: list[str], taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
         """GT Boxes3D (global frame), Frames, Cameras and bike racks of the given samples (no 2D
-        GT: ``lt3d.data.gt2d.project_gt_2d`` derives it from GT and cameras)."""
+        GT: ``lt3d.data.gt2d.project_gt_2d`` derives it from GT and cameras).
+        """
         tax = load_taxonomy(taxonomy) if isinstance(taxonomy, str) else taxonomy
         s_idx = self.sample.many(sample_tokens)
         if (s_idx < 0).any():
@@ -443,11 +510,14 @@ class NuScenesDataset:
         rows = in_split[labels != ""]
         if len(in_split) and not len(rows):
             seen = sorted(set(self.ann_category[in_split]))
-            raise LT3DError(f"taxonomy '{tax.name}' maps none of the {len(in_split)} annotations of {self.dataroot} "
-                            f"(categories {summarise_items(seen, 3)}): it has no category map for this dataset")
+            raise LT3DError(
+                f"taxonomy '{tax.name}' maps none of the {len(in_split)} annotations of {self.dataroot} "
+                f"(categories {summarise_items(seen, 3)}): it has no category map for this dataset"
+            )
         samples = tuple(sample_tokens)
-        gt = self._boxes(rows, np.array([tax.category_map[c] for c in self.ann_category[rows]], dtype=object),
-                         tax.name, samples)
+        gt = self._boxes(
+            rows, np.array([tax.category_map[c] for c in self.ann_category[rows]], dtype=object), tax.name, samples
+        )
         bike_racks = self._boxes(racks, np.full(len(racks), "bicycle_rack", dtype=object), None, samples)
         return GTDir(gt, self._frames(s_idx, sample_tokens), self._cameras(s_idx), bike_racks)
 
@@ -457,11 +527,15 @@ class NuScenesDataset:
         cols = {
             "sample_token": np.asarray(self.sample.tokens, dtype=object)[self.ann_sample[rows]],
             "label": labels,
-            "x": self.ann_translation[rows, 0], "y": self.ann_translation[rows, 1], "z": self.ann_translation[rows, 2],
-            "length": self.ann_size_wlh[rows, 1], "width": self.ann_size_wlh[rows, 0],
+            "x": self.ann_translation[rows, 0],
+            "y": self.ann_translation[rows, 1],
+            "z": self.ann_translation[rows, 2],
+            "length": self.ann_size_wlh[rows, 1],
+            "width": self.ann_size_wlh[rows, 0],
             "height": self.ann_size_wlh[rows, 2],
             "yaw": quat_to_yaw(rot) if len(rows) else np.zeros(0),
-            "vx": vel[:, 0], "vy": vel[:, 1],
+            "vx": vel[:, 0],
+            "vy": vel[:, 1],
             **{c: rot[:, i] for i, c in enumerate(QUAT_WXYZ_COLS)},
             "attribute": np.array([a or None for a in self.ann_attribute[rows]], dtype=object),
             "num_lidar_pts": self.ann_num_lidar[rows].astype(np.int32),
@@ -472,8 +546,9 @@ class NuScenesDataset:
             "visibility": self.ann_visibility[rows],
         }
         provenance = ({"tool": "gt", "dataroot": str(self.dataroot), "version": self.version},)
-        return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy=taxonomy,
-                                  provenance=provenance, samples=samples)
+        return table_from_columns(
+            cols, TableKind.BOXES3D, frame=Frame.GLOBAL, taxonomy=taxonomy, provenance=provenance, samples=samples
+        )
 
     def _frames(self, s_idx: np.ndarray, sample_tokens: list[str]) -> Table:
         lidar = self.keyframe[LIDAR][s_idx]
@@ -482,8 +557,13 @@ class NuScenesDataset:
             raise LT3DError(f"{len(bad)} sample(s) have no {LIDAR} keyframe: {summarise_items(bad)}")
         poses = self.ego_pose[self.sd_ego[lidar]]
         scenes = [self.scene_name[i] for i in self.sample_scene[s_idx]]
-        return frames_table(list(sample_tokens), scenes, list(self.sample_timestamp[s_idx]), poses,
-                            {"tool": "gt", "dataroot": str(self.dataroot), "version": self.version})
+        return frames_table(
+            list(sample_tokens),
+            scenes,
+            list(self.sample_timestamp[s_idx]),
+            poses,
+            {"tool": "gt", "dataroot": str(self.dataroot), "version": self.version},
+        )
 
     def _cameras(self, s_idx: np.ndarray) -> Table:
         tokens, names, wh, intr, poses, paths = [], [], [], [], [], []
@@ -498,6 +578,12 @@ class NuScenesDataset:
                 intr.append(self.cs_intrinsic[self.sd_cs[sd]])
                 poses.append(self.sd_pose_global(sd))
                 paths.append(str(self.dataroot / self.sd_filename[sd]))
-        return cameras_table(tokens, names, np.asarray(wh).reshape(-1, 2), np.asarray(intr).reshape(-1, 3, 3),
-                             np.asarray(poses).reshape(-1, 4, 4), paths,
-                             {"tool": "gt", "dataroot": str(self.dataroot), "version": self.version})
+        return cameras_table(
+            tokens,
+            names,
+            np.asarray(wh).reshape(-1, 2),
+            np.asarray(intr).reshape(-1, 3, 3),
+            np.asarray(poses).reshape(-1, 4, 4),
+            paths,
+            {"tool": "gt", "dataroot": str(self.dataroot), "version": self.version},
+        )

@@ -12,16 +12,16 @@ from __future__ import annotations
 
 import gc
 import itertools
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Optional, Union
 
 import msgspec
 import numpy as np
 
 from lt3d.errors import LT3DError
 
-Number = Union[int, float]  # some exports (Lyft's) write integers as floats; the reader truncates
+Number = int | float  # some exports (Lyft's) write integers as floats; the reader truncates
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -31,7 +31,8 @@ def gc_paused() -> Iterator[None]:
     """The cyclic GC off for the block (restored as it was). Decoding millions of JSON records
     creates millions of tracked containers (their tuples and lists), which trigger full
     collections that traverse everything alive; decoded records hold no cycles, so pausing the
-    GC loses nothing and saves a third of a trainval load, a fifth of a 1.2 M-box results file."""
+    GC loses nothing and saves a third of a trainval load, a fifth of a 1.2 M-box results file.
+    """
     was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -45,14 +46,16 @@ def token_pool() -> Callable[[list[str]], list[str]]:
     """A converter for ``load_columns`` that returns one string object per distinct value across
     all its calls (the first seen): prev/next tokens name other records, so without it each token
     of a trainval table is held two or three times. Drop the converter when the load is done; its
-    pool goes with it."""
+    pool goes with it.
+    """
     pool: dict[str, str] = {}
     return lambda values: list(map(pool.setdefault, values, values))
 
 
 def stack_floats(rows: Iterable[tuple], width: int, count: int) -> np.ndarray:
     """(count, width) float64 from ``count`` fixed-length tuples of decoded records: fromiter over
-    the flattened values, several times np.array's speed on millions of rows."""
+    the flattened values, several times np.array's speed on millions of rows.
+    """
     return np.fromiter(itertools.chain.from_iterable(rows), np.float64, count=count * width).reshape(count, width)
 
 
@@ -96,8 +99,8 @@ class SampleData(msgspec.Struct, gc=False):
     is_key_frame: bool
     filename: str
     prev: str
-    width: Optional[Number] = None
-    height: Optional[Number] = None
+    width: Number | None = None
+    height: Number | None = None
 
 
 class Category(msgspec.Struct, gc=False):
@@ -127,7 +130,7 @@ class SampleAnnotation(msgspec.Struct, gc=False):
     attribute_tokens: list[str]
     num_lidar_pts: Number = -1
     num_radar_pts: Number = -1
-    visibility_token: Optional[str] = None
+    visibility_token: str | None = None
 
 
 class AnyRecord(msgspec.Struct, gc=False):
@@ -135,9 +138,18 @@ class AnyRecord(msgspec.Struct, gc=False):
 
 
 RECORDS: dict[str, type] = {
-    "sample": Sample, "sample_data": SampleData, "ego_pose": EgoPose, "calibrated_sensor": CalibratedSensor,
-    "sensor": Sensor, "sample_annotation": SampleAnnotation, "instance": Instance, "category": Category,
-    "attribute": Attribute, "scene": Scene, "log": AnyRecord, "visibility": AnyRecord,
+    "sample": Sample,
+    "sample_data": SampleData,
+    "ego_pose": EgoPose,
+    "calibrated_sensor": CalibratedSensor,
+    "sensor": Sensor,
+    "sample_annotation": SampleAnnotation,
+    "instance": Instance,
+    "category": Category,
+    "attribute": Attribute,
+    "scene": Scene,
+    "log": AnyRecord,
+    "visibility": AnyRecord,
 }
 
 
@@ -156,7 +168,7 @@ def load_table(table_root: Path, name: str) -> list:
     except OSError as exc:
         raise LT3DError(f"{path}: not a readable JSON table ({exc})") from None
     try:
-        return msgspec.json.decode(data, type=list[RECORDS[name]])
+        return msgspec.json.decode(data, type=list[RECORDS[name]])  # type: ignore[valid-type]
     except msgspec.ValidationError as exc:
         raise LT3DError(f"{path}: not a valid nuScenes {name} table ({exc})") from None
     except msgspec.DecodeError as exc:
@@ -176,8 +188,9 @@ def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list]
     """The top-level array of ``path`` decoded ``chunk_bytes`` at a time. nuScenes records hold
     no nested objects, so every ``}`` outside a string ends a record: each chunk is cut after its
     last ``}`` and decoded as an array of its own; the separators between chunks are checked, and
-    a cut that lands inside a string makes the chunk invalid JSON (raised as ``_NotChunkable``)."""
-    decoder = msgspec.json.Decoder(list[record])
+    a cut that lands inside a string makes the chunk invalid JSON (raised as ``_NotChunkable``).
+    """
+    decoder = msgspec.json.Decoder(list[record])  # type: ignore[valid-type]
     with path.open("rb") as fh:
         buf = fh.read(chunk_bytes).lstrip()
         if not buf.startswith(b"["):
@@ -196,7 +209,7 @@ def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list]
                 if cut < 0:
                     buf = data
                     continue
-                body, buf = data[:cut + 1], data[cut + 1:]
+                body, buf = data[: cut + 1], data[cut + 1 :]
             body = body.strip()
             if not first and body:
                 if not body.startswith(b","):
@@ -212,8 +225,9 @@ def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list]
                 return
 
 
-def load_columns(table_root: Path, name: str, columns: dict[str, Callable[[list], object]],
-                 chunk_bytes: int = CHUNK_BYTES) -> dict[str, list]:
+def load_columns(
+    table_root: Path, name: str, columns: dict[str, Callable[[list], object]], chunk_bytes: int = CHUNK_BYTES
+) -> dict[str, list]:
     """Per field of ``RECORDS[name]``, the list of ``columns[field](values of one chunk)``, the
     file decoded a chunk at a time so that only one chunk's records are alive at once (the
     largest tables of v1.0-trainval are a GiB; their records, whole, several GiB). Concatenate

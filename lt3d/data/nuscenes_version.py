@@ -18,8 +18,11 @@ def resolve_version(dataroot: Path, version: str | None) -> str:
         # A table folder under another name (v1.01-train, lyft's "train_data", a renamed copy):
         # any folder holding sample.json is one, and --version reads it.
         tables = sorted(p.parent.name for p in dataroot.glob("*/sample.json"))
-        hint = (f"; its table folder{'s are' if len(tables) > 1 else ' is'} {', '.join(tables)}: pass --version "
-                f"{tables[0]}" if tables else "")
+        hint = (
+            f"; its table folder{'s are' if len(tables) > 1 else ' is'} {', '.join(tables)}: pass --version {tables[0]}"
+            if tables
+            else ""
+        )
         raise LT3DError(f"{dataroot}: not a nuScenes-format dataroot (no v1.0-* folder of tables inside{hint})")
     if len(found) > 1:
         raise LT3DError(f"{dataroot}: holds several versions ({', '.join(found)}); pass --version")

@@ -40,7 +40,7 @@ class ClassStats:
     counts: np.ndarray
 
     @classmethod
-    def from_boxes(cls, boxes: np.ndarray, labels: np.ndarray, num_classes: int) -> "ClassStats":
+    def from_boxes(cls, boxes: np.ndarray, labels: np.ndarray, num_classes: int) -> ClassStats:
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 9)
         labels = np.asarray(labels, dtype=np.int64)
         counts = np.bincount(labels, minlength=num_classes)
@@ -57,5 +57,5 @@ class ClassStats:
         return {"mean_lwh": self.mean_lwh.tolist(), "mean_z": self.mean_z.tolist(), "counts": self.counts.tolist()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ClassStats":
+    def from_dict(cls, data: dict) -> ClassStats:
         return cls(np.asarray(data["mean_lwh"]), np.asarray(data["mean_z"]), np.asarray(data["counts"]))

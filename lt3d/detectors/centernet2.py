@@ -13,7 +13,8 @@ Final score: sqrt(P(O) * P(C | O)). The paper writes the product P(O) P(C | O); 
 a class (a monotone function of the product) but keeps the scores on the scale of either stage's
 probabilities, so one score threshold suits both calibrations. ``class_score_weight`` w generalises
 it to the weighted geometric mean P(O)^(1-w) P(C | O)^w (w = 0.5: the above), which does reorder:
-w > 0.5 trusts the second stage, which has seen the pooled proposal, more than the first. NMS within each class per image.
+w > 0.5 trusts the second stage, which has seen the pooled proposal, more than the first. NMS within each class per
+image.
 NMS is greedy, or with ``soft_nms_sigma`` > 0 Gaussian Soft-NMS (``ops.boxes2d.soft_nms_2d``).
 With ``test_flip`` both stages also run on the horizontally mirrored image and its detections,
 mirrored back, join that NMS (a two-view ensemble at twice the inference cost; it makes detection
@@ -48,8 +49,8 @@ from lt3d.detectors.ops.heatmap import draw_gaussian, gaussian_radius
 from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.ops.losses import gaussian_focal_loss
 from lt3d.detectors.ops.peaks import is_peak
-from lt3d.detectors.types import CameraFrame, Detections2D
 from lt3d.detectors.plugin import CameraPlugin
+from lt3d.detectors.types import CameraFrame, Detections2D
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
@@ -97,15 +98,18 @@ class CenterNet2Config(CameraDetectorConfig):
     def __post_init__(self):
         ious = (self.fg_iou, *self.cascade_ious)
         if not all(0 < a < b < 1 for a, b in zip(ious, ious[1:])) or not all(0 < v < 1 for v in ious):
-            raise ValueError(f"cascade_ious must increase from fg_iou ({self.fg_iou}) and stay below 1, "
-                             f"got {list(self.cascade_ious)}")
+            raise ValueError(
+                f"cascade_ious must increase from fg_iou ({self.fg_iou}) and stay below 1, "
+                f"got {list(self.cascade_ious)}"
+            )
 
 
 def centernet2_presets() -> dict[str, CenterNet2Config]:
     """``tiny``: a 4-stage ResNet of widths 24-144, a 64-wide FPN P2-P5, 400x225 input; ``small``:
     wider (32-192, 96-wide FPN), with the test-time flip, Soft-NMS and class score weight 0.8 (chosen
     on the synthetic world's train split, README); ``full``: ResNet-18 widths with 2 blocks per
-    stage on 800x450 input."""
+    stage on 800x450 input.
+    """
     # tiny: measured 9.4 minutes on 2 cores. small: 6 x 1760 images, sized to about 55 minutes at
     # the 3.2 images/s (whole run) measured on 2026-12-17's 2 cores (AMD EPYC, Zen 2: about 2.3x
     # slower for these convolutions than the machine the tiny schedule was measured on); its loss was
@@ -117,13 +121,28 @@ def centernet2_presets() -> dict[str, CenterNet2Config]:
     # two of them often share a stride-8 cell (one centre peak each is all a cell can give).
     ranges = ((0.0, 16.0), (16.0, 40.0), (40.0, 80.0), (80.0, 1e5))
     tiny = CenterNet2Config(encoder=ResNetConfig(out_stages=4), level_ranges_px=ranges, train=train["tiny"])
-    small = replace(tiny, encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1),
-                                               fpn_channels=96, out_stages=4), roi_hidden=384, roi_sampling_ratio=1,
-                    test_flip=True, soft_nms_sigma=0.5, class_score_weight=0.8, train=train["small"])
-    full = CenterNet2Config(encoder=ResNetConfig(stem_channels=64, channels=(64, 128, 256, 512), blocks=(2, 2, 2, 2),
-                                                 fpn_channels=256, out_stages=4), image_wh=(800, 450), proposals_test=256,
-                            level_ranges_px=tuple((2 * lo, 2 * hi) for lo, hi in ranges), roi_hidden=1024,
-                            train=train["full"])
+    small = replace(
+        tiny,
+        encoder=ResNetConfig(
+            stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1), fpn_channels=96, out_stages=4
+        ),
+        roi_hidden=384,
+        roi_sampling_ratio=1,
+        test_flip=True,
+        soft_nms_sigma=0.5,
+        class_score_weight=0.8,
+        train=train["small"],
+    )
+    full = CenterNet2Config(
+        encoder=ResNetConfig(
+            stem_channels=64, channels=(64, 128, 256, 512), blocks=(2, 2, 2, 2), fpn_channels=256, out_stages=4
+        ),
+        image_wh=(800, 450),
+        proposals_test=256,
+        level_ranges_px=tuple((2 * lo, 2 * hi) for lo, hi in ranges),
+        roi_hidden=1024,
+        train=train["full"],
+    )
     return {"tiny": tiny, "small": small, "full": full}
 
 
@@ -166,14 +185,19 @@ class CenterNet2Targets:
                 single = np.zeros_like(heat)
                 draw_gaussian(single, ix, iy, radius)
                 np.maximum(heat, single, out=heat)
-                inside = ((xs[None, :] > boxes[j, 0]) & (xs[None, :] < boxes[j, 2]) & (ys[:, None] > boxes[j, 1])
-                          & (ys[:, None] < boxes[j, 3]))
+                inside = (
+                    (xs[None, :] > boxes[j, 0])
+                    & (xs[None, :] < boxes[j, 2])
+                    & (ys[:, None] > boxes[j, 1])
+                    & (ys[:, None] < boxes[j, 3])
+                )
                 take = inside & (single >= self.reg_min_heat) & (single >= owner_heat)
                 take[iy, ix] = True  # the centre cell always regresses its own box
                 owner_heat[take] = single[take]
                 yy, xx = np.nonzero(take)
-                ltrb[yy, xx] = np.stack([xs[xx] - boxes[j, 0], ys[yy] - boxes[j, 1], boxes[j, 2] - xs[xx],
-                                         boxes[j, 3] - ys[yy]], axis=1)
+                ltrb[yy, xx] = np.stack(
+                    [xs[xx] - boxes[j, 0], ys[yy] - boxes[j, 1], boxes[j, 2] - xs[xx], boxes[j, 3] - ys[yy]], axis=1
+                )
                 weight[yy, xx] = single[yy, xx]
             heat_maps.append(heat.reshape(-1))
             ltrb_maps.append(ltrb.reshape(-1, 4))
@@ -182,26 +206,42 @@ class CenterNet2Targets:
         gt_labels = np.full(self.max_objects, -1, np.int64)
         n = min(len(boxes), self.max_objects)
         gt_boxes[:n], gt_labels[:n] = boxes[:n], labels[:n]
-        return {"heatmap": np.concatenate(heat_maps), "ltrb": np.concatenate(ltrb_maps),
-                "reg_weight": np.concatenate(weight_maps), "gt_boxes": gt_boxes, "gt_labels": gt_labels}
+        return {
+            "heatmap": np.concatenate(heat_maps),
+            "ltrb": np.concatenate(ltrb_maps),
+            "reg_weight": np.concatenate(weight_maps),
+            "gt_boxes": gt_boxes,
+            "gt_labels": gt_labels,
+        }
 
 
 def stage_delta_scale(stage: int) -> tuple[float, ...]:
     """The delta normalisation of refinement stage ``stage`` (0 first): Cascade R-CNN's, which
-    halves and thirds it for the later stages, whose boxes are already closer to their GT."""
+    halves and thirds it for the later stages, whose boxes are already closer to their GT.
+    """
     return tuple(v / (stage + 1) for v in DELTA_SCALE)
 
 
-def encode_deltas(proposals: torch.Tensor, targets: torch.Tensor, scale: tuple[float, ...] = DELTA_SCALE) -> torch.Tensor:
+def encode_deltas(
+    proposals: torch.Tensor, targets: torch.Tensor, scale: tuple[float, ...] = DELTA_SCALE
+) -> torch.Tensor:
     pw, ph = (proposals[:, 2] - proposals[:, 0]).clamp(min=1e-3), (proposals[:, 3] - proposals[:, 1]).clamp(min=1e-3)
     tw, th = (targets[:, 2] - targets[:, 0]).clamp(min=1e-3), (targets[:, 3] - targets[:, 1]).clamp(min=1e-3)
-    d = torch.stack([((targets[:, 0] + targets[:, 2]) - (proposals[:, 0] + proposals[:, 2])) / 2 / pw,
-                     ((targets[:, 1] + targets[:, 3]) - (proposals[:, 1] + proposals[:, 3])) / 2 / ph,
-                     torch.log(tw / pw), torch.log(th / ph)], dim=1)
+    d = torch.stack(
+        [
+            ((targets[:, 0] + targets[:, 2]) - (proposals[:, 0] + proposals[:, 2])) / 2 / pw,
+            ((targets[:, 1] + targets[:, 3]) - (proposals[:, 1] + proposals[:, 3])) / 2 / ph,
+            torch.log(tw / pw),
+            torch.log(th / ph),
+        ],
+        dim=1,
+    )
     return d / d.new_tensor(scale)
 
 
-def decode_deltas(proposals: torch.Tensor, deltas: torch.Tensor, scale: tuple[float, ...] = DELTA_SCALE) -> torch.Tensor:
+def decode_deltas(
+    proposals: torch.Tensor, deltas: torch.Tensor, scale: tuple[float, ...] = DELTA_SCALE
+) -> torch.Tensor:
     d = deltas * deltas.new_tensor(scale)
     pw, ph = proposals[:, 2] - proposals[:, 0], proposals[:, 3] - proposals[:, 1]
     cx = (proposals[:, 0] + proposals[:, 2]) / 2 + d[:, 0] * pw
@@ -212,12 +252,18 @@ def decode_deltas(proposals: torch.Tensor, deltas: torch.Tensor, scale: tuple[fl
 
 class RoiStage(nn.Module):
     """One refinement stage of the cascade: two FC layers on the pooled ROI, a per-class
-    classifier and a class-agnostic box refinement."""
+    classifier and a class-agnostic box refinement.
+    """
 
     def __init__(self, in_features: int, hidden: int, num_outputs: int):
         super().__init__()
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(in_features, hidden), nn.ReLU(inplace=True),
-                                nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
+        self.fc = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(in_features, hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(inplace=True),
+        )
         self.cls = nn.Linear(hidden, num_outputs)
         self.box = nn.Linear(hidden, 4)
         nn.init.constant_(self.cls.bias, -2.0)
@@ -232,7 +278,8 @@ class RoiStage(nn.Module):
 class CenterNet2(nn.Module):
     """See the module docstring. ``forward(images)`` -> first-stage outputs and the FPN levels;
     ``loss`` runs the second stage on sampled proposals; ``detect`` both stages. In eval mode with
-    ``test_flip``, ``forward`` also returns the mirrored image's outputs under ``flipped``."""
+    ``test_flip``, ``forward`` also returns the mirrored image's outputs under ``flipped``.
+    """
 
     def __init__(self, cfg: CenterNet2Config, taxonomy: Taxonomy):
         super().__init__()
@@ -244,16 +291,22 @@ class CenterNet2(nn.Module):
         self.heat = nn.Conv2d(c, 1, 3, padding=1)
         self.sides = nn.Conv2d(c, 4, 3, padding=1)
         nn.init.constant_(self.heat.bias, -4.6)  # prior objectness 0.01
-        self.roi_fc = nn.Sequential(nn.Flatten(), nn.Linear(c * cfg.roi_size ** 2, cfg.roi_hidden), nn.ReLU(inplace=True),
-                                    nn.Linear(cfg.roi_hidden, cfg.roi_hidden), nn.ReLU(inplace=True))
+        self.roi_fc = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(c * cfg.roi_size**2, cfg.roi_hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(cfg.roi_hidden, cfg.roi_hidden),
+            nn.ReLU(inplace=True),
+        )
         self.roi_cls = nn.Linear(cfg.roi_hidden, len(self.space.names))
         self.roi_box = nn.Linear(cfg.roi_hidden, 4)
         nn.init.constant_(self.roi_cls.bias, -2.0)
         nn.init.normal_(self.roi_box.weight, std=0.001)
         nn.init.zeros_(self.roi_box.bias)
         # The cascade's further stages (the first keeps its roi_* names, so one-stage checkpoints load).
-        self.cascade = nn.ModuleList(RoiStage(c * cfg.roi_size ** 2, cfg.roi_hidden, len(self.space.names))
-                                     for _ in cfg.cascade_ious)
+        self.cascade = nn.ModuleList(
+            RoiStage(c * cfg.roi_size**2, cfg.roi_hidden, len(self.space.names)) for _ in cfg.cascade_ious
+        )
         w, h = cfg.image_wh
         self.level_shapes = tuple(level_shape(h, w, s) for s in cfg.encoder.strides)
         self.strides = cfg.encoder.strides
@@ -294,8 +347,8 @@ class CenterNet2(nn.Module):
         prob = torch.sigmoid(out["heatmap"])
         # Peaks: a cell that is the maximum of its 3x3 neighbourhood on its own level.
         peaks, start = [], 0
-        for (lh, lw) in self.level_shapes:
-            p = prob[:, start:start + lh * lw].view(-1, 1, lh, lw)
+        for lh, lw in self.level_shapes:
+            p = prob[:, start : start + lh * lw].view(-1, 1, lh, lw)
             peaks.append(is_peak(p).flatten(1))
             start += lh * lw
         scores = prob * torch.cat(peaks, 1)
@@ -321,8 +374,9 @@ class CenterNet2(nn.Module):
             sel = torch.nonzero(levels == lv).squeeze(1)
             if len(sel):
                 # .to: under autocast the pyramid's levels may come out in different dtypes.
-                pooled[sel] = roi_align(f, rois[sel], roi_batch[sel], s, self.cfg.roi_size,
-                                        self.cfg.roi_sampling_ratio).to(pooled.dtype)
+                pooled[sel] = roi_align(
+                    f, rois[sel], roi_batch[sel], s, self.cfg.roi_size, self.cfg.roi_sampling_ratio
+                ).to(pooled.dtype)
         if self.cascade and torch.is_grad_enabled():
             # Cascade R-CNN's gradient scaling: the stages share the pyramid, which gets the mean
             # of their gradients rather than the sum.
@@ -333,10 +387,12 @@ class CenterNet2(nn.Module):
         hidden = self.roi_fc(pooled)
         return self.roi_cls(hidden), self.roi_box(hidden)
 
-    def _cascade_targets(self, rois: torch.Tensor, roi_batch: torch.Tensor, targets: dict, fg_iou: float,
-                         scale: tuple[float, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _cascade_targets(
+        self, rois: torch.Tensor, roi_batch: torch.Tensor, targets: dict, fg_iou: float, scale: tuple[float, ...]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(R,K) class targets, (P,4) delta targets of the positives and (R,) positive mask of the
-        ROIs a later stage refines: each ROI takes its best GT of its image at IoU >= ``fg_iou``."""
+        ROIs a later stage refines: each ROI takes its best GT of its image at IoU >= ``fg_iou``.
+        """
         label_targets = torch.as_tensor(self.space.targets, device=rois.device)
         cls_t = torch.zeros((len(rois), len(self.space.names)), device=rois.device)
         is_pos = torch.zeros(len(rois), dtype=torch.bool, device=rois.device)
@@ -373,7 +429,7 @@ class CenterNet2(nn.Module):
         reg_loss = (giou_loss(pred_boxes, target_boxes) * weight[pos]).sum() / reg_norm
         # Second stage on sampled proposals (+ the GT boxes themselves, as CenterNet2 does).
         props = self.proposals(out, cfg.proposals_train)
-        gen = torch.Generator().manual_seed(int(heat_t.sum().item() * 1000) % (2 ** 31))
+        gen = torch.Generator().manual_seed(int(heat_t.sum().item() * 1000) % (2**31))
         rois, roi_batch, cls_t, delta_t, is_pos = [], [], [], [], []
         label_targets = torch.as_tensor(self.space.targets, device=heat_t.device)
         for b, (boxes, _) in enumerate(props):
@@ -388,7 +444,9 @@ class CenterNet2(nn.Module):
             pos_idx, neg_idx = torch.nonzero(positive).squeeze(1), torch.nonzero(~positive).squeeze(1)
             n_pos = min(len(pos_idx), int(cfg.rois_per_image * cfg.positive_fraction))
             pos_idx = pos_idx[torch.randperm(len(pos_idx), generator=gen)[:n_pos].to(pos_idx.device)]
-            neg_idx = neg_idx[torch.randperm(len(neg_idx), generator=gen)[:cfg.rois_per_image - n_pos].to(neg_idx.device)]
+            neg_idx = neg_idx[
+                torch.randperm(len(neg_idx), generator=gen)[: cfg.rois_per_image - n_pos].to(neg_idx.device)
+            ]
             sel = torch.cat([pos_idx, neg_idx])
             rois.append(cand[sel])
             roi_batch.append(torch.full((len(sel),), b, dtype=torch.long, device=cand.device))
@@ -410,25 +468,34 @@ class CenterNet2(nn.Module):
         stage_rois = rois.detach()
         for stage, fg_iou in enumerate(cfg.cascade_ious, start=1):
             # The previous stage's refined boxes, detached (Cascade R-CNN), with this stage's IoU.
-            stage_rois = clip_boxes(decode_deltas(stage_rois, deltas.detach(), stage_delta_scale(stage - 1)),
-                                    *cfg.image_wh)
+            stage_rois = clip_boxes(
+                decode_deltas(stage_rois, deltas.detach(), stage_delta_scale(stage - 1)), *cfg.image_wh
+            )
             scale = stage_delta_scale(stage)
             stage_cls_t, stage_delta_t, stage_pos = self._cascade_targets(stage_rois, roi_batch, targets, fg_iou, scale)
             stage_logits, deltas = self._roi_outputs(out["features"], stage_rois, roi_batch, stage)
-            cls_loss = cls_loss + F.binary_cross_entropy_with_logits(stage_logits, stage_cls_t, reduction="sum") / n_rois
-            box_loss = box_loss + (F.smooth_l1_loss(deltas[stage_pos], stage_delta_t, beta=1 / 9, reduction="sum")
-                                   / n_rois if stage_pos.any() else deltas.sum() * 0.0)
+            cls_loss = (
+                cls_loss + F.binary_cross_entropy_with_logits(stage_logits, stage_cls_t, reduction="sum") / n_rois
+            )
+            box_loss = box_loss + (
+                F.smooth_l1_loss(deltas[stage_pos], stage_delta_t, beta=1 / 9, reduction="sum") / n_rois
+                if stage_pos.any()
+                else deltas.sum() * 0.0
+            )
         total = heat_loss + reg_loss + cls_loss + box_loss
         return {"loss": total, "heatmap": heat_loss, "giou": reg_loss, "roi_cls": cls_loss, "roi_box": box_loss}
 
     @torch.no_grad()
     def _scored_rois(self, out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Both stages on one view: (R,4) refined boxes (input pixels, clipped), (R,) their image and
-        (R,K) per-class scores P(O)^(1-w) P(C | O)^w."""
+        (R,K) per-class scores P(O)^(1-w) P(C | O)^w.
+        """
         cfg = self.cfg
         props = self.proposals(out, cfg.proposals_test)
         rois = torch.cat([p[0] for p in props])
-        roi_batch = torch.cat([torch.full((len(p[0]),), b, dtype=torch.long, device=rois.device) for b, p in enumerate(props)])
+        roi_batch = torch.cat(
+            [torch.full((len(p[0]),), b, dtype=torch.long, device=rois.device) for b, p in enumerate(props)]
+        )
         objectness = torch.cat([p[1] for p in props])
         cls_logits, deltas = self._roi_outputs(out["features"], rois, roi_batch)
         probs = torch.sigmoid(cls_logits)
@@ -443,7 +510,7 @@ class CenterNet2(nn.Module):
         if w_cls == 0.5:  # the geometric mean as before the weight existed, bit for bit
             scores = torch.sqrt(objectness[:, None] * class_prob)
         else:
-            scores = objectness[:, None] ** (1 - w_cls) * class_prob ** w_cls
+            scores = objectness[:, None] ** (1 - w_cls) * class_prob**w_cls
         return boxes, roi_batch, scores
 
     @torch.no_grad()
@@ -454,7 +521,11 @@ class CenterNet2(nn.Module):
         if "flipped" in out:
             f_boxes, f_batch, f_scores = self._scored_rois(out["flipped"])
             f_boxes[:, [0, 2]] = cfg.image_wh[0] - f_boxes[:, [2, 0]]  # back into the unmirrored image
-            boxes, roi_batch, scores = torch.cat([boxes, f_boxes]), torch.cat([roi_batch, f_batch]), torch.cat([scores, f_scores])
+            boxes, roi_batch, scores = (
+                torch.cat([boxes, f_boxes]),
+                torch.cat([roi_batch, f_batch]),
+                torch.cat([scores, f_scores]),
+            )
         results = []
         for b in range(len(out["heatmap"])):
             sel = torch.nonzero(roi_batch == b).squeeze(1)
@@ -464,14 +535,19 @@ class CenterNet2(nn.Module):
             ok = box_area(cand_boxes) > 0
             cand_boxes, cand_scores, cand_labels = cand_boxes[ok], cand_scores[ok], cand_labels[ok]
             if cfg.soft_nms_sigma > 0:
-                keep, kept_scores = soft_nms_2d(cand_boxes, cand_scores, cand_labels, cfg.soft_nms_sigma,
-                                                cfg.score_threshold, cfg.max_boxes)
+                keep, kept_scores = soft_nms_2d(
+                    cand_boxes, cand_scores, cand_labels, cfg.soft_nms_sigma, cfg.score_threshold, cfg.max_boxes
+                )
             else:
-                keep = nms_2d(cand_boxes, cand_scores, cand_labels, cfg.nms_iou)[:cfg.max_boxes]
+                keep = nms_2d(cand_boxes, cand_scores, cand_labels, cfg.nms_iou)[: cfg.max_boxes]
                 kept_scores = cand_scores[keep]
-            results.append(Detections2D(cand_boxes[keep].cpu().numpy().astype(np.float32),
-                                        kept_scores.cpu().numpy().astype(np.float32),
-                                        cand_labels[keep].cpu().numpy().astype(np.int64)))
+            results.append(
+                Detections2D(
+                    cand_boxes[keep].cpu().numpy().astype(np.float32),
+                    kept_scores.cpu().numpy().astype(np.float32),
+                    cand_labels[keep].cpu().numpy().astype(np.int64),
+                )
+            )
         return results
 
 

@@ -27,8 +27,8 @@ from lt3d.detectors.ops.losses import gaussian_focal_loss, weighted_l1
 from lt3d.detectors.ops.peaks import is_peak
 from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.ops.postprocess import finalize
-from lt3d.detectors.types import Detections
 from lt3d.detectors.plugin import LidarPlugin
+from lt3d.detectors.types import Detections
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
@@ -36,12 +36,23 @@ HEAD_KINDS = ("group-free", "multi-group")
 # CenterPoint's multi-group task heads (similar-size classes share a head); for the 18 LT3D classes
 # the 10-class groups are extended with the new classes by size.
 MULTI_GROUPS = {
-    "nuscenes": [["car"], ["truck", "construction_vehicle"], ["bus", "trailer"], ["barrier"],
-                 ["motorcycle", "bicycle"], ["pedestrian", "traffic_cone"]],
-    "nuscenes-lt3d": [["car"], ["truck", "construction_vehicle", "emergency_vehicle"], ["bus", "trailer"], ["barrier"],
-                      ["motorcycle", "bicycle"], ["adult", "child", "police_officer", "construction_worker", "stroller",
-                                                  "personal_mobility", "traffic_cone"],
-                      ["pushable_pullable", "debris"]],
+    "nuscenes": [
+        ["car"],
+        ["truck", "construction_vehicle"],
+        ["bus", "trailer"],
+        ["barrier"],
+        ["motorcycle", "bicycle"],
+        ["pedestrian", "traffic_cone"],
+    ],
+    "nuscenes-lt3d": [
+        ["car"],
+        ["truck", "construction_vehicle", "emergency_vehicle"],
+        ["bus", "trailer"],
+        ["barrier"],
+        ["motorcycle", "bicycle"],
+        ["adult", "child", "police_officer", "construction_worker", "stroller", "personal_mobility", "traffic_cone"],
+        ["pushable_pullable", "debris"],
+    ],
 }
 BOX_CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)  # then the two velocity terms
 
@@ -87,25 +98,47 @@ class CenterPointConfig(LidarDetectorConfig):
 def centerpoint_presets() -> dict[str, CenterPointConfig]:
     """``tiny``: 0.4 m pillars, a light SECOND, 3 sweeps, minutes on 2 CPU cores; ``small``: wider
     and longer, about an hour on 2 cores; ``full``: the published nuScenes pillar config (0.2 m,
-    64/128/256 with 3/5/5 layers, a 512-filter group-free head, 10 sweeps, 20 epochs)."""
+    64/128/256 with 3/5/5 layers, a 512-filter group-free head, 10 sweeps, 20 epochs).
+    """
     cpu = cpu_presets()
-    tiny = CenterPointConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], head_channels=64, branch_convs=0,
-                             velocity_weight=1.0, train=cpu["tiny"][1])
+    tiny = CenterPointConfig(
+        grid=PillarGrid(pillar_m=0.4),
+        backbone=cpu["tiny"][0],
+        head_channels=64,
+        branch_convs=0,
+        velocity_weight=1.0,
+        train=cpu["tiny"][1],
+    )
     small = replace(tiny, backbone=cpu["small"][0], head_channels=96, train=cpu["small"][1])
     full = CenterPointConfig(
         grid=PillarGrid(pillar_m=0.2),
-        backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,
-                                out_stride=4, lag_scale=10.0),
-        head_channels=512, branch_convs=1,
-        train=TrainConfig(epochs=20, batch_size=4, lr=1e-3, cbgs=True, cbgs_off_last=5, nsweeps=10,
-                          augment=AugmentConfig(paste_per_class=(2, 4, 6))),
+        backbone=BackboneConfig(
+            pillar_channels=64,
+            channels=(64, 128, 256),
+            layers=(3, 5, 5),
+            neck_channels=128,
+            out_stride=4,
+            lag_scale=10.0,
+        ),
+        head_channels=512,
+        branch_convs=1,
+        train=TrainConfig(
+            epochs=20,
+            batch_size=4,
+            lr=1e-3,
+            cbgs=True,
+            cbgs_off_last=5,
+            nsweeps=10,
+            augment=AugmentConfig(paste_per_class=(2, 4, 6)),
+        ),
     )
     return {"tiny": tiny, "small": small, "full": full}
 
 
 def task_groups(space: LabelSpace, taxonomy: Taxonomy, kind: str) -> list[list[int]]:
     """Output indices per task head: one group (group-free), or size groups (multi-group), the
-    coarse and ``object`` outputs forming one more group."""
+    coarse and ``object`` outputs forming one more group.
+    """
     if kind not in HEAD_KINDS:
         raise ValueError(f"head must be one of {HEAD_KINDS}, got {kind!r}")
     if kind == "group-free":
@@ -151,10 +184,18 @@ class CenterTargets:
         weight = np.zeros((self.max_objects, 10), dtype=np.float32)
         cells = self.coder.cells(boxes)
         inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
-        boxes, labels, cells = boxes[inside][:self.max_objects], labels[inside][:self.max_objects], cells[inside][:self.max_objects]
-        radius = np.maximum(self.min_radius, gaussian_radius(boxes[:, 3] / self.coder.cell_m, boxes[:, 4] / self.coder.cell_m,
-                                                             self.min_overlap).astype(np.int64))
-        for j, (label, (ix, iy), r) in enumerate(zip(labels, cells, radius)):
+        boxes, labels, cells = (
+            boxes[inside][: self.max_objects],
+            labels[inside][: self.max_objects],
+            cells[inside][: self.max_objects],
+        )
+        radius = np.maximum(
+            self.min_radius,
+            gaussian_radius(boxes[:, 3] / self.coder.cell_m, boxes[:, 4] / self.coder.cell_m, self.min_overlap).astype(
+                np.int64
+            ),
+        )
+        for label, (ix, iy), r in zip(labels, cells, radius):
             for out in self.class_targets[label]:
                 draw_gaussian(heatmap[out], int(ix), int(iy), int(r))
         n = len(boxes)
@@ -175,15 +216,18 @@ class CenterTargets:
         return out
 
 
-
-def box_code_at_targets(out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], key: str = "box") -> torch.Tensor:
+def box_code_at_targets(
+    out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], key: str = "box"
+) -> torch.Tensor:
     """(B, max_objects, C) the head's ``key`` map (``box``: the 10 box-code channels; ``motion``:
     the moving logit) at each target object's centre cell and task group: what the regression
-    loss compares with ``targets["code"]`` (velocity in [..., 8:10])."""
+    loss compares with ``targets["code"]`` (velocity in [..., 8:10]).
+    """
     b, g, c, h, w = out[key].shape
     box = out[key].view(b, g, c, h * w)
     rows = torch.arange(b, device=box.device)[:, None].expand_as(targets["ind"])
     return box[rows, targets["group"], :, targets["ind"]]
+
 
 class CenterPoint(nn.Module):
     """Pillar CenterPoint. See the module docstring; the engine contract is in ``lt3d.detectors.base``."""
@@ -195,17 +239,27 @@ class CenterPoint(nn.Module):
         self.space = LabelSpace.build(taxonomy, cfg.hierarchy)
         groups = task_groups(self.space, taxonomy, cfg.head)
         self.encoder = BEVEncoder(cfg.grid, cfg.backbone)
-        self.head = CenterHead(cfg.backbone.out_channels, cfg.head_channels, groups, cfg.branch_convs,
-                               motion=cfg.velocity_gate_mps > 0)
+        self.head = CenterHead(
+            cfg.backbone.out_channels, cfg.head_channels, groups, cfg.branch_convs, motion=cfg.velocity_gate_mps > 0
+        )
         nx, ny = cfg.grid.size_xy
         stride = cfg.backbone.out_stride
         self.size_hw = (ny // stride, nx // stride)
         self.coder = CenterCoder((cfg.grid.range_m[0], cfg.grid.range_m[1]), cfg.grid.pillar_m * stride)
-        class_group = np.array([next(g for g, members in enumerate(groups) if c in members)
-                                for c in range(self.space.num_fine)], dtype=np.int64)
-        self.targets = CenterTargets(self.coder, self.size_hw, self.space.targets, class_group, len(self.space.names),
-                                     max_objects=cfg.max_boxes, velocity_weight=cfg.velocity_weight,
-                                     velocity_gate_mps=cfg.velocity_gate_mps)
+        class_group = np.array(
+            [next(g for g, members in enumerate(groups) if c in members) for c in range(self.space.num_fine)],
+            dtype=np.int64,
+        )
+        self.targets = CenterTargets(
+            self.coder,
+            self.size_hw,
+            self.space.targets,
+            class_group,
+            len(self.space.names),
+            max_objects=cfg.max_boxes,
+            velocity_weight=cfg.velocity_weight,
+            velocity_gate_mps=cfg.velocity_gate_mps,
+        )
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         if self.cfg.test_flip and not self.training:
@@ -256,7 +310,9 @@ class CenterPoint(nn.Module):
             merged["motion"] = torch.logit(torch.stack(motions).mean(0).clamp(1e-6, 1 - 1e-6))
         return merged
 
-    def loss(self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t) -> dict[str, torch.Tensor]:
+    def loss(
+        self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t
+    ) -> dict[str, torch.Tensor]:
         num_objects = count_mean((targets["code_weight"][..., 0] > 0).sum().to(out["heatmap"].dtype)).clamp(min=1.0)
         heatmap = gaussian_focal_loss(out["heatmap"], targets["heatmap"]) / num_objects
         pred = box_code_at_targets(out, targets)
@@ -264,8 +320,10 @@ class CenterPoint(nn.Module):
         losses = {"loss": heatmap + self.cfg.reg_weight * reg, "heatmap": heatmap, "box": reg}
         if "motion" in out:
             logit = box_code_at_targets(out, targets, "motion")[..., 0]
-            motion = (F.binary_cross_entropy_with_logits(logit, targets["moving"], reduction="none")
-                      * targets["moving_weight"]).sum() / num_objects
+            motion = (
+                F.binary_cross_entropy_with_logits(logit, targets["moving"], reduction="none")
+                * targets["moving_weight"]
+            ).sum() / num_objects
             losses["loss"] = losses["loss"] + motion
             losses["motion"] = motion
         return losses
@@ -289,8 +347,16 @@ class CenterPoint(nn.Module):
         results = []
         for i in range(b):
             keep = top_scores[i] >= cfg.score_threshold
-            results.append(finalize(boxes[i][keep].cpu().numpy(), top_scores[i][keep].cpu().numpy(),
-                                    labels[i][keep].cpu().numpy(), cfg.grid, cfg.nms_iou, cfg.max_boxes))
+            results.append(
+                finalize(
+                    boxes[i][keep].cpu().numpy(),
+                    top_scores[i][keep].cpu().numpy(),
+                    labels[i][keep].cpu().numpy(),
+                    cfg.grid,
+                    cfg.nms_iou,
+                    cfg.max_boxes,
+                )
+            )
         return results
 
 

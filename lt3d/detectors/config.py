@@ -130,18 +130,26 @@ class LidarDetectorConfig:
 
 def cpu_presets():
     """The encoder and training settings the CPU presets of both LiDAR detectors share:
-    {preset: (BackboneConfig, TrainConfig)} for ``tiny`` and ``small``."""
+    {preset: (BackboneConfig, TrainConfig)} for ``tiny`` and ``small``.
+    """
     # 3 sweeps: 6 were tried for the velocity head (2026-12-17) and did not move it (held-out car
     # velocity error 4.65 vs 4.67 m/s), at 14% more training time and a slower demo world.
-    tiny_train = TrainConfig(epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3, warmup_fraction=0.15,
-                             ema=0.995)
+    tiny_train = TrainConfig(
+        epochs=3, batch_size=4, lr=3e-3, samples_per_epoch=560, nsweeps=3, warmup_fraction=0.15, ema=0.995
+    )
     return {
-        "tiny": (BackboneConfig(pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32,
-                                lag_scale=10.0),
-                 tiny_train),
-        "small": (BackboneConfig(pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48,
-                                 lag_scale=10.0),
-                  dataclasses.replace(tiny_train, epochs=6, lr=2e-3, samples_per_epoch=1200)),
+        "tiny": (
+            BackboneConfig(
+                pillar_channels=32, channels=(48, 96, 128), layers=(1, 2, 2), neck_channels=32, lag_scale=10.0
+            ),
+            tiny_train,
+        ),
+        "small": (
+            BackboneConfig(
+                pillar_channels=48, channels=(64, 128, 160), layers=(2, 3, 3), neck_channels=48, lag_scale=10.0
+            ),
+            dataclasses.replace(tiny_train, epochs=6, lr=2e-3, samples_per_epoch=1200),
+        ),
     }
 
 
@@ -176,12 +184,25 @@ class CameraDetectorConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-def camera_train_presets(tiny_epochs: int, tiny_images: int, small_epochs: int, small_images: int
-                         ) -> dict[str, TrainConfig]:
+def camera_train_presets(
+    tiny_epochs: int, tiny_images: int, small_epochs: int, small_images: int
+) -> dict[str, TrainConfig]:
     """Training settings of a camera detector's presets: ``tiny`` and ``small`` schedules (epochs x
     images per epoch), each sized from the detector's measured training throughput on 2 cores to
-    fit its budget (``tiny`` 10 minutes, ``small`` 60)."""
-    tiny = TrainConfig(epochs=tiny_epochs, batch_size=8, lr=2e-3, samples_per_epoch=tiny_images, warmup_fraction=0.1,
-                       ema=0.998, nsweeps=0, cbgs=True)
-    return {"tiny": tiny, "small": dataclasses.replace(tiny, epochs=small_epochs, samples_per_epoch=small_images),
-            "full": TrainConfig(epochs=12, batch_size=16, lr=2e-3, warmup_fraction=0.05, nsweeps=0)}
+    fit its budget (``tiny`` 10 minutes, ``small`` 60).
+    """
+    tiny = TrainConfig(
+        epochs=tiny_epochs,
+        batch_size=8,
+        lr=2e-3,
+        samples_per_epoch=tiny_images,
+        warmup_fraction=0.1,
+        ema=0.998,
+        nsweeps=0,
+        cbgs=True,
+    )
+    return {
+        "tiny": tiny,
+        "small": dataclasses.replace(tiny, epochs=small_epochs, samples_per_epoch=small_images),
+        "full": TrainConfig(epochs=12, batch_size=16, lr=2e-3, warmup_fraction=0.05, nsweeps=0),
+    }

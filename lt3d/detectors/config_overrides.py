@@ -26,7 +26,8 @@ from lt3d.errors import LT3DError
 def read_config_file(path: str | Path, detector: str | None = None) -> dict:
     """A config file's fields: TOML (``.toml``) or JSON (anything else). A run's ``config.json``
     (the run's metadata with the config under ``config``) gives its ``config``; one written by
-    another detector than ``detector`` is refused."""
+    another detector than ``detector`` is refused.
+    """
     path = Path(path)
     try:
         text = path.read_text()
@@ -34,8 +35,9 @@ def read_config_file(path: str | Path, detector: str | None = None) -> dict:
     except OSError as exc:
         raise LT3DError(f"{path}: cannot read the config ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise LT3DError(f"{path}: not a readable {'TOML' if path.suffix.lower() == '.toml' else 'JSON'} config "
-                        f"({exc})") from None
+        raise LT3DError(
+            f"{path}: not a readable {'TOML' if path.suffix.lower() == '.toml' else 'JSON'} config ({exc})"
+        ) from None
     if not isinstance(data, dict):
         raise LT3DError(f"{path}: a config is a table of fields, not a {type(data).__name__}")
     if "format" in data and isinstance(data.get("config"), dict):  # a run folder's config.json
@@ -52,13 +54,16 @@ def _merge(base: dict, extra: dict, cls: type, where: str, prefix: str = "") -> 
     out = dict(base)
     for key, value in extra.items():
         if key not in names:
-            raise LT3DError(f"{where}: unknown config key '{prefix}{key}' (fields of {cls.__name__}: "
-                            f"{', '.join(names)})")
+            raise LT3DError(
+                f"{where}: unknown config key '{prefix}{key}' (fields of {cls.__name__}: {', '.join(names)})"
+            )
         hint = hints[key]
         if dataclasses.is_dataclass(hint):
             if not isinstance(value, dict):
-                raise LT3DError(f"{where}: '{prefix}{key}' is a table of fields ({', '.join(f.name for f in dataclasses.fields(hint))}), "
-                                f"not {value!r}")
+                raise LT3DError(
+                    f"{where}: '{prefix}{key}' is a table of fields "
+                    f"({', '.join(f.name for f in dataclasses.fields(hint))}), not {value!r}"
+                )
             out[key] = _merge(base.get(key) or {}, value, hint, where, f"{prefix}{key}.")
         else:
             out[key] = _checked(value, hint, f"{prefix}{key}", where)
@@ -114,12 +119,14 @@ def _describe(hint: Any) -> str:
             return f"a list of {_describe(args[0])}"
         return f"a list of {len(args)} values ({', '.join(_describe(a) for a in args)})"
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
-        hint, getattr(hint, "__name__", str(hint)))
+        hint, getattr(hint, "__name__", str(hint))
+    )
 
 
 def parse_assignment(text: str) -> tuple[list[str], Any]:
     """``"train.lr=0.001"`` -> (["train", "lr"], 0.001): the value as a TOML literal, a bare word
-    as a string."""
+    as a string.
+    """
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
         raise LT3DError(f"--set takes key=value (e.g. train.lr=0.001), got '{text}'")
@@ -133,7 +140,8 @@ def parse_assignment(text: str) -> tuple[list[str], Any]:
 
 def apply_config(cfg: Any, file_data: dict | None = None, assignments: list[str] = (), where: str = "config") -> Any:
     """``cfg`` (a preset) with ``file_data`` merged in and then each ``--set`` assignment; the
-    result is validated by the dataclasses themselves (their own range checks run)."""
+    result is validated by the dataclasses themselves (their own range checks run).
+    """
     cls = type(cfg)
     data = to_dict(cfg)
     if file_data:

@@ -22,17 +22,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lt3d.bev_iou import nms_per_class
 from lt3d.detectors.base import ClassStats
-from lt3d.detectors.models.towers import conv_tower
-from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
-from lt3d.bev_iou import nms_per_class
+from lt3d.detectors.models.towers import conv_tower
 from lt3d.detectors.ops.camera_boxes import local_yaw, project_centres
+from lt3d.detectors.ops.levels import assign_levels, level_shape
 from lt3d.detectors.ops.losses import sigmoid_focal_loss, weighted_l1
-from lt3d.detectors.types import ATTRIBUTES, CameraFrame, Detections
 from lt3d.detectors.plugin import CameraPlugin
+from lt3d.detectors.types import ATTRIBUTES, CameraFrame, Detections
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
 
@@ -66,17 +66,25 @@ class FCOS3DConfig(CameraDetectorConfig):
 
 def fcos3d_presets() -> dict[str, FCOS3DConfig]:
     """``tiny``/``small``: the CenterNet2-lite encoders at 400x225; ``full``: ResNet-18 widths on
-    800x450 with 4-conv towers (the paper: ResNet-101-DCN at 1600x900)."""
+    800x450 with 4-conv towers (the paper: ResNet-101-DCN at 1600x900).
+    """
     # tiny: measured 8 minutes on 2 cores. small: 8 x 4800 images, about 50 minutes at the
     # 13 images/s that the small network trains at with image loading (bench_detectors: 18.3
     # images/s for the model step; tiny trains at 0.71 of its model-step rate overall).
     train = camera_train_presets(6, 2000, 8, 4800)
     tiny = FCOS3DConfig(encoder=ResNetConfig(), train=train["tiny"], score_threshold=0.05)
-    small = replace(tiny, encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1),
-                                               fpn_channels=96), train=train["small"])
-    full = FCOS3DConfig(encoder=ResNetConfig(stem_channels=64, channels=(64, 128, 256, 512), blocks=(2, 2, 2, 2),
-                                             fpn_channels=256), image_wh=(800, 450), head_convs=4,
-                        level_ranges_px=((0.0, 80.0), (80.0, 160.0), (160.0, 1e5)), train=train["full"])
+    small = replace(
+        tiny,
+        encoder=ResNetConfig(stem_channels=24, channels=(32, 64, 128, 192), blocks=(1, 2, 2, 1), fpn_channels=96),
+        train=train["small"],
+    )
+    full = FCOS3DConfig(
+        encoder=ResNetConfig(stem_channels=64, channels=(64, 128, 256, 512), blocks=(2, 2, 2, 2), fpn_channels=256),
+        image_wh=(800, 450),
+        head_convs=4,
+        level_ranges_px=((0.0, 80.0), (80.0, 160.0), (160.0, 1e5)),
+        train=train["full"],
+    )
     return {"tiny": tiny, "small": small, "full": full}
 
 
@@ -124,25 +132,41 @@ class FCOS3DTargets:
                 yy, xx = np.meshgrid(rows, cols, indexing="ij")
                 cells = start + (yy * lw + xx).reshape(-1)
                 du, dv = ((u - xs[xx]) / s).reshape(-1), ((v - ys[yy]) / s).reshape(-1)
-                dist = du ** 2 + dv ** 2
+                dist = du**2 + dv**2
                 take = dist < best[cells]
                 cells, du, dv, dist = cells[take], du[take], dv[take], dist[take]
                 best[cells] = dist
                 c = labels[j]
                 label[cells] = c
-                code[cells] = np.array([0, 0, np.log(boxes[j, 2]), *np.log(boxes[j, 3:6] / self.mean_lwh[c]),
-                                        np.sin(alpha[j]), np.cos(alpha[j]),
-                                        np.nan_to_num(boxes[j, 7]), np.nan_to_num(boxes[j, 8])], np.float32)
+                code[cells] = np.array(
+                    [
+                        0,
+                        0,
+                        np.log(boxes[j, 2]),
+                        *np.log(boxes[j, 3:6] / self.mean_lwh[c]),
+                        np.sin(alpha[j]),
+                        np.cos(alpha[j]),
+                        np.nan_to_num(boxes[j, 7]),
+                        np.nan_to_num(boxes[j, 8]),
+                    ],
+                    np.float32,
+                )
                 code[cells, 0], code[cells, 1] = du, dv
                 weight[cells] = CODE_WEIGHTS
                 if not np.isfinite(boxes[j, 7:9]).all():
                     weight[cells, 8:] = 0
-                centerness[cells] = np.exp(-dist / (2 * CENTERNESS_SIGMA ** 2))
+                centerness[cells] = np.exp(-dist / (2 * CENTERNESS_SIGMA**2))
                 direction[cells] = int(alpha[j] >= 0)
                 attr[cells] = frame.attributes[j] if frame.attributes is not None else -1
             start += lh * lw
-        return {"label": label, "code": code, "code_weight": weight, "centerness": centerness, "dir": direction,
-                "attr": attr}
+        return {
+            "label": label,
+            "code": code,
+            "code_weight": weight,
+            "centerness": centerness,
+            "dir": direction,
+            "attr": attr,
+        }
 
 
 class FCOS3D(nn.Module):
@@ -167,8 +191,13 @@ class FCOS3D(nn.Module):
         w, h = cfg.image_wh
         self.level_shapes = tuple(level_shape(h, w, s) for s in cfg.encoder.strides)
         self.strides = cfg.encoder.strides
-        self.targets = FCOS3DTargets(self.level_shapes, self.strides, cfg.level_ranges_px, cfg.radius_strides,
-                                     np.asarray(stats.mean_lwh, dtype=np.float64))
+        self.targets = FCOS3DTargets(
+            self.level_shapes,
+            self.strides,
+            cfg.level_ranges_px,
+            cfg.radius_strides,
+            np.asarray(stats.mean_lwh, dtype=np.float64),
+        )
 
     def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
         outs: dict[str, list] = {k: [] for k in ("cls", "centerness", "code", "dir", "attr")}
@@ -191,23 +220,39 @@ class FCOS3D(nn.Module):
         cls_target[rows[:, 0:1], rows[:, 1:2], lit] = 1.0
         cls_loss = sigmoid_focal_loss(out["cls"], cls_target) / num_pos
         reg_loss = weighted_l1(out["code"][pos], targets["code"][pos], targets["code_weight"][pos]) / num_pos
-        ctr_loss = F.binary_cross_entropy_with_logits(out["centerness"][pos], targets["centerness"][pos],
-                                                      reduction="sum") / num_pos
+        ctr_loss = (
+            F.binary_cross_entropy_with_logits(out["centerness"][pos], targets["centerness"][pos], reduction="sum")
+            / num_pos
+        )
         dir_loss = F.cross_entropy(out["dir"][pos], targets["dir"][pos], reduction="sum") / num_pos
         has_attr = pos & (targets["attr"] >= 0)
         attr_loss = F.cross_entropy(out["attr"][has_attr], targets["attr"][has_attr], reduction="sum") / num_pos
         cfg = self.cfg
-        total = (cls_loss + reg_loss + cfg.centerness_weight * ctr_loss + cfg.dir_weight * dir_loss
-                 + cfg.attr_weight * attr_loss)
-        return {"loss": total, "cls": cls_loss, "box": reg_loss, "centerness": ctr_loss, "dir": dir_loss,
-                "attr": attr_loss}
+        total = (
+            cls_loss
+            + reg_loss
+            + cfg.centerness_weight * ctr_loss
+            + cfg.dir_weight * dir_loss
+            + cfg.attr_weight * attr_loss
+        )
+        return {
+            "loss": total,
+            "cls": cls_loss,
+            "box": reg_loss,
+            "centerness": ctr_loss,
+            "dir": dir_loss,
+            "attr": attr_loss,
+        }
 
     @torch.no_grad()
     def detect(self, out: dict, batch: dict) -> list[Detections]:
         """Per image: boxes (K,9) in the *camera* frame (as ``CameraFrame.boxes``) with their
-        attributes, after NMS within each class."""
+        attributes, after NMS within each class.
+        """
         cfg = self.cfg
-        probs = combine_scores(torch.sigmoid(out["cls"]).transpose(1, 2), self.space, cfg.inference_variant).transpose(1, 2)
+        probs = combine_scores(torch.sigmoid(out["cls"]).transpose(1, 2), self.space, cfg.inference_variant).transpose(
+            1, 2
+        )
         scores = probs * torch.sigmoid(out["centerness"])[..., None]
         b, n, k = scores.shape
         locs, strides = [], []
@@ -240,8 +285,14 @@ class FCOS3D(nn.Module):
             boxes_np, scores_np, labels_np = boxes.cpu().numpy(), top.cpu().numpy(), lab.cpu().numpy()
             kept = nms_per_class(boxes_np[:, [0, 2, 3, 4, 6]], scores_np, labels_np, cfg.bev_nms_iou)
             attrs = out["attr"][i, cell[torch.as_tensor(kept, dtype=torch.long)]].argmax(-1).cpu().numpy()
-            results.append(Detections(boxes_np[kept].astype(np.float32), scores_np[kept].astype(np.float32),
-                                      labels_np[kept].astype(np.int64), attrs.astype(np.int64)))
+            results.append(
+                Detections(
+                    boxes_np[kept].astype(np.float32),
+                    scores_np[kept].astype(np.float32),
+                    labels_np[kept].astype(np.int64),
+                    attrs.astype(np.int64),
+                )
+            )
         return results
 
 

@@ -40,7 +40,7 @@ class LabelSpace:
         return self.object_index >= 0
 
     @classmethod
-    def build(cls, taxonomy: Taxonomy, hierarchy: bool) -> "LabelSpace":
+    def build(cls, taxonomy: Taxonomy, hierarchy: bool) -> LabelSpace:
         fine = tuple(taxonomy.classes)
         if not hierarchy:
             return cls(fine, len(fine), np.arange(len(fine))[:, None], np.full(len(fine), -1), -1)
@@ -60,11 +60,11 @@ def combine_scores(probs, space: LabelSpace, variant: str):
     """
     if variant not in INFERENCE_VARIANTS:
         raise ValueError(f"inference variant must be one of {INFERENCE_VARIANTS}, got {variant!r}")
-    fine = probs[:, :space.num_fine]
+    fine = probs[:, : space.num_fine]
     if variant == "fine" or not space.hierarchical:
         return fine
     if variant in ("coarse", "both"):
         fine = fine * probs[:, list(space.coarse_of)]
     if variant in ("object", "both"):
-        fine = fine * probs[:, space.object_index:space.object_index + 1]
+        fine = fine * probs[:, space.object_index : space.object_index + 1]
     return fine

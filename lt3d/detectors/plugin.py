@@ -35,9 +35,18 @@ class DetectorPlugin(Protocol):
     def build(cfg: Any, taxonomy: Any, class_stats: Any = None) -> Any: ...
 
     @classmethod
-    def open_source(cls, cfg: Any, *, dataroot: Path | None = None, version: str | None = None, split: str = "val",
-                    infos: Path | None = None, av2_root: Path | None = None, taxonomy: Any = "nuscenes-lt3d",
-                    with_gt: bool = True) -> Any: ...
+    def open_source(
+        cls,
+        cfg: Any,
+        *,
+        dataroot: Path | None = None,
+        version: str | None = None,
+        split: str = "val",
+        infos: Path | None = None,
+        av2_root: Path | None = None,
+        taxonomy: Any = "nuscenes-lt3d",
+        with_gt: bool = True,
+    ) -> Any: ...
 
     @classmethod
     def training_set(cls, model: Any, cfg: Any, source: Any, request: Any, ctx: Any) -> tuple[Any, Any]: ...
@@ -57,19 +66,38 @@ class LidarPlugin:
     output_kind: ClassVar[TableKind] = TableKind.BOXES3D
 
     @classmethod
-    def open_source(cls, cfg, *, dataroot=None, version=None, split="val", infos=None, av2_root=None,
-                    taxonomy="nuscenes-lt3d", with_gt=True):
+    def open_source(
+        cls,
+        cfg,
+        *,
+        dataroot=None,
+        version=None,
+        split="val",
+        infos=None,
+        av2_root=None,
+        taxonomy="nuscenes-lt3d",
+        with_gt=True,
+    ):
         """A LiDAR source (nuScenes format, infos or AV2) aggregating ``cfg.train.nsweeps`` sweeps;
-        GT is read on demand, so ``with_gt`` costs nothing either way."""
+        GT is read on demand, so ``with_gt`` costs nothing either way.
+        """
         from lt3d.detectors.data.sources import open_source
 
-        return open_source(dataroot=dataroot, version=version, split=split, nsweeps=cfg.train.nsweeps, infos=infos,
-                           av2_root=av2_root, taxonomy=taxonomy)
+        return open_source(
+            dataroot=dataroot,
+            version=version,
+            split=split,
+            nsweeps=cfg.train.nsweeps,
+            infos=infos,
+            av2_root=av2_root,
+            taxonomy=taxonomy,
+        )
 
     @classmethod
     def training_set(cls, model, cfg, source, request, ctx):
         """LiDAR frames with copy-paste (its database built once, by rank 0, in the run folder) and
-        the global augmentation; returns (dataset, collate)."""
+        the global augmentation; returns (dataset, collate).
+        """
         import numpy as np
 
         from lt3d.detectors.data.dataset import TrainingSet, collate
@@ -85,8 +113,9 @@ class LidarPlugin:
             key = database_key(source, tcfg.augment.paste_min_points, classes)
             if ctx.is_main and not PasteDatabase.built_from(db_path, key):
                 request.run_dir.mkdir(parents=True, exist_ok=True)
-                PasteDatabase.build(source, list(range(len(source))), tcfg.augment.paste_min_points, classes,
-                                    workers=request.workers).save(db_path, key)
+                PasteDatabase.build(
+                    source, list(range(len(source))), tcfg.augment.paste_min_points, classes, workers=request.workers
+                ).save(db_path, key)
             distributed.barrier(ctx)
             paste_db = PasteDatabase.load(db_path)
         return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
@@ -110,13 +139,31 @@ class CameraPlugin:
     unit: ClassVar[str] = "image"
 
     @classmethod
-    def open_source(cls, cfg, *, dataroot=None, version=None, split="val", infos=None, av2_root=None,
-                    taxonomy="nuscenes-lt3d", with_gt=True):
+    def open_source(
+        cls,
+        cfg,
+        *,
+        dataroot=None,
+        version=None,
+        split="val",
+        infos=None,
+        av2_root=None,
+        taxonomy="nuscenes-lt3d",
+        with_gt=True,
+    ):
         """The split's camera images, resized to ``cfg.image_wh``, with their GT when ``with_gt``."""
         from lt3d.detectors.data.camera_sources import open_camera_source
 
-        return open_camera_source(image_wh=cfg.image_wh, dataroot=dataroot, version=version, split=split, infos=infos,
-                                  av2_root=av2_root, taxonomy=taxonomy, with_gt=with_gt)
+        return open_camera_source(
+            image_wh=cfg.image_wh,
+            dataroot=dataroot,
+            version=version,
+            split=split,
+            infos=infos,
+            av2_root=av2_root,
+            taxonomy=taxonomy,
+            with_gt=with_gt,
+        )
 
     @classmethod
     def training_set(cls, model, cfg, source, request, ctx):

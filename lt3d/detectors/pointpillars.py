@@ -18,18 +18,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lt3d.bev_iou import axis_snapped_rects, rect_iou
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
-from lt3d.bev_iou import axis_snapped_rects, rect_iou
 from lt3d.detectors.ops.coders import AnchorResidualCoder
 from lt3d.detectors.ops.losses import sigmoid_focal_loss
 from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.ops.postprocess import finalize
-from lt3d.detectors.types import Detections
 from lt3d.detectors.plugin import LidarPlugin
+from lt3d.detectors.types import Detections
 from lt3d.geometry import wrap_angle
 from lt3d.tables.schema import TableKind
 from lt3d.taxonomy import Taxonomy
@@ -57,21 +57,31 @@ class PointPillarsConfig(LidarDetectorConfig):
 def pointpillars_presets() -> dict[str, PointPillarsConfig]:
     """``tiny`` and ``small`` mirror CenterPoint's encoders; ``full``: 0.25 m pillars, 64/128/256."""
     cpu = cpu_presets()
-    tiny = PointPillarsConfig(grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], velocity_weight=1.0,
-                              train=cpu["tiny"][1])
+    tiny = PointPillarsConfig(
+        grid=PillarGrid(pillar_m=0.4), backbone=cpu["tiny"][0], velocity_weight=1.0, train=cpu["tiny"][1]
+    )
     small = replace(tiny, backbone=cpu["small"][0], train=cpu["small"][1])
     full = PointPillarsConfig(
         grid=PillarGrid(range_m=(-50.0, -50.0, -5.0, 50.0, 50.0, 3.0), pillar_m=0.25),
-        backbone=BackboneConfig(pillar_channels=64, channels=(64, 128, 256), layers=(3, 5, 5), neck_channels=128,
-                                out_stride=2, lag_scale=10.0),
-        train=TrainConfig(epochs=24, batch_size=4, lr=1e-3, nsweeps=10, augment=AugmentConfig(paste_per_class=(2, 4, 6))),
+        backbone=BackboneConfig(
+            pillar_channels=64,
+            channels=(64, 128, 256),
+            layers=(3, 5, 5),
+            neck_channels=128,
+            out_stride=2,
+            lag_scale=10.0,
+        ),
+        train=TrainConfig(
+            epochs=24, batch_size=4, lr=1e-3, nsweeps=10, augment=AugmentConfig(paste_per_class=(2, 4, 6))
+        ),
     )
     return {"tiny": tiny, "small": small, "full": full}
 
 
 def iou_thresholds(mean_lwh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(positive, negative) IoU thresholds per class by BEV footprint, after the KITTI/nuScenes
-    configs: vehicles 0.6 / 0.45, people and two-wheelers 0.5 / 0.35, small objects 0.35 / 0.2."""
+    configs: vehicles 0.6 / 0.45, people and two-wheelers 0.5 / 0.35, small objects 0.35 / 0.2.
+    """
     area = mean_lwh[:, 0] * mean_lwh[:, 1]
     pos = np.where(area >= 4.0, 0.6, np.where(area >= 0.8, 0.5, 0.35))
     neg = np.where(area >= 4.0, 0.45, np.where(area >= 0.8, 0.35, 0.2))
@@ -99,7 +109,8 @@ class AnchorTargets:
     @cached_property
     def _layout(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         """The anchor grid, derived once from ``anchors``: cell-centre xs and ys (m), the cell size
-        (m) and each anchor shape's (class x rotation) axis-snapped half-extents (A,2)."""
+        (m) and each anchor shape's (class x rotation) axis-snapped half-extents (A,2).
+        """
         per_cell = len(self.pos_iou) * len(ROTATIONS)
         cells_xy = self.anchors[::per_cell, :2].astype(np.float64)
         xs, ys = np.unique(cells_xy[:, 0]), np.unique(cells_xy[:, 1])
@@ -111,7 +122,8 @@ class AnchorTargets:
         """(anchor, GT) index pairs whose axis-snapped rectangles may overlap: for each GT box and
         each anchor shape (class x rotation), the cells whose centres lie within the two
         half-extents (plus 1 mm of slack for rounding; the exact IoU decides). Replaces a dense
-        anchors x GT matrix, nearly all zeros, with the few hundred pairs per box that matter."""
+        anchors x GT matrix, nearly all zeros, with the few hundred pairs per box that matter.
+        """
         xs, ys, cell_m, shape_half = self._layout
         per_cell = len(shape_half)
         box_half = 0.5 * (rects[:, 2:] - rects[:, :2])
@@ -134,7 +146,8 @@ class AnchorTargets:
         """Assignment over positive-IoU (anchor, GT) pairs of one output column. Per anchor: its best
         GT (ties: the lower GT index) and positive / ignored by its class's thresholds; every GT
         also makes its best anchor of each class positive (ties: the lower anchor index).
-        Returns (anchors, positive, ignored, best GT)."""
+        Returns (anchors, positive, ignored, best GT).
+        """
         cls = self.anchor_class[anchor]
         first = np.lexsort((gt, -iou, anchor))
         head = first[np.r_[True, anchor[first][1:] != anchor[first][:-1]]]
@@ -172,12 +185,18 @@ class AnchorTargets:
         pos_index = np.flatnonzero(label[:, 0] == 1)
         gt = boxes[matched[pos_index]]
         code = np.nan_to_num(AnchorResidualCoder().encode(gt, self.anchors[pos_index]))
-        weight = np.tile(np.asarray(BOX_CODE_WEIGHTS + (self.velocity_weight,) * 2, dtype=np.float32),
-                         (len(pos_index), 1))
+        weight = np.tile(
+            np.asarray(BOX_CODE_WEIGHTS + (self.velocity_weight,) * 2, dtype=np.float32), (len(pos_index), 1)
+        )
         weight[:, 7:] *= np.isfinite(gt[:, 7:9])
         rot = np.mod(gt[:, 6] - DIR_OFFSET, 2 * np.pi)
-        return {"anchor_label": label, "pos_index": pos_index, "pos_code": code.astype(np.float32),
-                "pos_weight": weight, "pos_dir": (rot >= np.pi).astype(np.int64)}
+        return {
+            "anchor_label": label,
+            "pos_index": pos_index,
+            "pos_code": code.astype(np.float32),
+            "pos_weight": weight,
+            "pos_dir": (rot >= np.pi).astype(np.int64),
+        }
 
 
 class PointPillars(nn.Module):
@@ -193,8 +212,13 @@ class PointPillars(nn.Module):
         nx, ny = cfg.grid.size_xy
         stride = cfg.backbone.out_stride
         size_hw = (ny // stride, nx // stride)
-        anchors = make_anchors(size_hw, (cfg.grid.range_m[0], cfg.grid.range_m[1]), cfg.grid.pillar_m * stride,
-                               class_stats.mean_lwh, class_stats.mean_z)
+        anchors = make_anchors(
+            size_hw,
+            (cfg.grid.range_m[0], cfg.grid.range_m[1]),
+            cfg.grid.pillar_m * stride,
+            class_stats.mean_lwh,
+            class_stats.mean_z,
+        )
         columns = 3 if cfg.hierarchy else 1
         self.head = AnchorHead(cfg.backbone.out_channels, num_classes * len(ROTATIONS), columns)
         self.register_buffer("anchors", torch.from_numpy(anchors), persistent=False)
@@ -207,7 +231,9 @@ class PointPillars(nn.Module):
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         return self.head(self.encoder(points, batch_index, batch_size))
 
-    def loss(self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t) -> dict[str, torch.Tensor]:
+    def loss(
+        self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t
+    ) -> dict[str, torch.Tensor]:
         label = targets["anchor_label"]  # (B, N, T): 1 positive, 0 negative, -1 ignored
         num_pos = count_mean((label[..., 0] == 1).sum().to(out["cls"].dtype)).clamp(min=1.0)
         valid = (label >= 0).to(out["cls"].dtype)  # ignored anchors add nothing

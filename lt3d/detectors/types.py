@@ -75,7 +75,8 @@ class CameraFrame:
 @dataclass(frozen=True)
 class Detections2D:
     """One image's 2D detections: ``boxes`` (K,4) float32 x1, y1, x2, y2 in the original image's
-    pixels; ``scores`` (K,) float32; ``labels`` (K,) int64 fine-class indices."""
+    pixels; ``scores`` (K,) float32; ``labels`` (K,) int64 fine-class indices.
+    """
 
     boxes: np.ndarray
     scores: np.ndarray
@@ -83,5 +84,13 @@ class Detections2D:
 
 
 # nuScenes attribute names (the FCOS3D attribute head's classes, in this order).
-ATTRIBUTES = ("cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
-              "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped")
+ATTRIBUTES = (
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "pedestrian.moving",
+    "pedestrian.standing",
+    "pedestrian.sitting_lying_down",
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+)

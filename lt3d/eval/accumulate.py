@@ -61,8 +61,9 @@ def pr_curve(is_tp: np.ndarray, scores: np.ndarray, npos: int) -> tuple[np.ndarr
     return tp / (fp + tp), tp / float(npos), scores
 
 
-def accumulate_curve(is_tp: np.ndarray, scores: np.ndarray, npos: int,
-                     tp_errors: dict[str, np.ndarray] | None = None) -> MetricData:
+def accumulate_curve(
+    is_tp: np.ndarray, scores: np.ndarray, npos: int, tp_errors: dict[str, np.ndarray] | None = None
+) -> MetricData:
     """Interpolated curves for one class and threshold.
 
     Args:
@@ -92,7 +93,7 @@ def accumulate_curve(is_tp: np.ndarray, scores: np.ndarray, npos: int,
 def calc_ap(md: MetricData, min_recall: float, min_precision: float) -> float:
     """Mean precision above ``min_recall`` (its bin excluded), less ``min_precision``, rescaled."""
     prec = np.copy(md.precision)
-    prec = prec[round(100 * min_recall) + 1:]
+    prec = prec[round(100 * min_recall) + 1 :]
     prec -= min_precision
     prec[prec < 0] = 0
     return float(np.mean(prec)) / (1.0 - min_precision)
@@ -112,10 +113,10 @@ def calc_tp(md: MetricData, min_recall: float, metric_name: str) -> float:
     last_ind = md.max_recall_ind
     if last_ind < first_ind:
         return 1.0
-    return float(np.mean(getattr(md, metric_name)[first_ind: last_ind + 1]))
+    return float(np.mean(getattr(md, metric_name)[first_ind : last_ind + 1]))
 
 
-def angle_diff(x: np.ndarray, y: np.ndarray, period: np.ndarray) -> np.ndarray:
+def angle_diff(x: np.ndarray, y: np.ndarray, period: np.ndarray | float) -> np.ndarray:
     """Smallest signed difference x - y for the given period(s), in (-pi, pi]."""
     diff = np.mod(x - y + period / 2, period) - period / 2
     return np.where(diff > np.pi, diff - 2 * np.pi, diff)

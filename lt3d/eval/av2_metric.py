@@ -81,10 +81,12 @@ def _sweep_keys(table: Table) -> tuple[np.ndarray, np.ndarray]:
     return parts[:, 0], ts
 
 
-def _evaluated_gt(gt: Table, group: np.ndarray, n_groups: int, max_range_m: float,
-                  in_roi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _evaluated_gt(
+    gt: Table, group: np.ndarray, n_groups: int, max_range_m: float, in_roi: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """GT rows evaluated (in range, with points, of an evaluated class) grouped by sweep x class,
-    and the (G+1,) group offsets into them."""
+    and the (G+1,) group offsets into them.
+    """
     xyz = np.stack([gt.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1).reshape(-1, 3)
     pts = gt.col("num_lidar_pts").astype(np.int64) if gt.has("num_lidar_pts") else np.ones(len(gt), np.int64)
     keep = (np.linalg.norm(xyz, axis=1) < max_range_m) & (pts > 0) & (group >= 0)
@@ -148,17 +150,26 @@ def _tp_errors(dt_xyz, gt_xyz, dt_lwh, gt_lwh, dt_q, gt_q) -> np.ndarray:
     return np.array([ate.mean(), ase.mean(), aoe.mean()])
 
 
-def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: float = 50.0,
-                 max_dets_per_class: int = 100, gt_in_roi: np.ndarray | None = None,
-                 pred_in_roi: np.ndarray | None = None) -> dict[str, dict[str, float]]:
+def evaluate_av2(
+    gt: Table,
+    pred: Table,
+    classes: tuple[str, ...],
+    max_range_m: float = 50.0,
+    max_dets_per_class: int = 100,
+    gt_in_roi: np.ndarray | None = None,
+    pred_in_roi: np.ndarray | None = None,
+) -> dict[str, dict[str, float]]:
     """AV2 metrics per class plus ``AVERAGE_METRICS`` (rounded to 3 decimals, as av2 does).
 
     Args:
         gt: Boxes3D ground truth, ego frame; ``num_lidar_pts`` holds ``num_interior_pts``.
         pred: Boxes3D detections, ego frame.
         classes: the categories evaluated (AV2's 26).
-        gt_in_roi, pred_in_roi: (N,) bool over each table's rows, the boxes in the region of
-            interest (``lt3d.eval.av2_roi.roi_mask``): av2's ``eval_only_roi_instances``.
+        max_range_m: boxes farther from the ego vehicle are not evaluated.
+        max_dets_per_class: the most detections per class and sweep, by score.
+        gt_in_roi: (N,) bool over the GT rows, the boxes in the region of interest
+            (``lt3d.eval.av2_roi.roi_mask``): av2's ``eval_only_roi_instances``.
+        pred_in_roi: the same over the prediction rows.
     """
     cls_index = {c: i for i, c in enumerate(classes)}
     sweeps: dict[str, int] = {}
@@ -175,12 +186,21 @@ def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: 
     gt_rows, gt_offsets = _evaluated_gt(gt, gt_group, len(sweeps) * n_cls, max_range_m, gt_in_roi)
     dt_group = group_ids(pred)
     frame_order, ranked, evaluated = _ranked_detections(pred, dt_group, max_range_m, max_dets_per_class, pred_in_roi)
-    box = lambda t, rows: np.stack([t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")],  # noqa: E731
-                                   axis=1).reshape(-1, 6)[rows]
+
+    def box(t: Table, rows: np.ndarray) -> np.ndarray:
+        return np.stack([t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")], axis=1)[
+            rows
+        ]
+
     gt_box, dt_box = box(gt, gt_rows), box(pred, ranked)
     gt_q, dt_q = table_quaternions(gt)[gt_rows], table_quaternions(pred)[ranked]
-    nearest, dist, first = _assign_kernel(np.where(evaluated, dt_group[ranked], -1), np.ascontiguousarray(dt_box[:, :3]),
-                                          gt_offsets, np.ascontiguousarray(gt_box[:, :3]), len(gt_rows))
+    nearest, dist, first = _assign_kernel(
+        np.where(evaluated, dt_group[ranked], -1),
+        np.ascontiguousarray(dt_box[:, :3]),
+        gt_offsets,
+        np.ascontiguousarray(gt_box[:, :3]),
+        len(gt_rows),
+    )
     tp = {t: first & (dist < t) for t in AV2_THRESHOLDS_M}
     dt_score = pred.col("score").astype(np.float64)[ranked]
     dt_label = np.where(dt_group[ranked] >= 0, dt_group[ranked] % n_cls, -1)
@@ -202,10 +222,17 @@ def evaluate_av2(gt: Table, pred: Table, classes: tuple[str, ...], max_range_m: 
         errors = normalisation.copy()
         if len(tp_rows):
             g = nearest[tp_rows]
-            errors = _tp_errors(dt_box[tp_rows, :3], gt_box[g, :3], dt_box[tp_rows, 3:], gt_box[g, 3:],
-                                dt_q[tp_rows], gt_q[g])
+            errors = _tp_errors(
+                dt_box[tp_rows, :3], gt_box[g, :3], dt_box[tp_rows, 3:], gt_box[g, 3:], dt_q[tp_rows], gt_q[g]
+            )
         cds = ap * float(np.mean(1 - errors / normalisation))
-        metrics[name] = {"AP": ap, "ATE": float(errors[0]), "ASE": float(errors[1]), "AOE": float(errors[2]), "CDS": cds}
+        metrics[name] = {
+            "AP": ap,
+            "ATE": float(errors[0]),
+            "ASE": float(errors[1]),
+            "AOE": float(errors[2]),
+            "CDS": cds,
+        }
     keys = ("AP", "ATE", "ASE", "AOE", "CDS")
     metrics["AVERAGE_METRICS"] = {k: float(np.mean([metrics[c][k] for c in classes])) for k in keys}
     # pandas rounds with numpy (round half to even on the scaled value); so do we.

@@ -22,14 +22,17 @@ from lt3d.geometry import quat_to_matrix
 
 RESOLUTION_SCALE = 10.0  # cells a metre (0.1 m cells)
 ROI_DILATION_CELLS = 5.0 * RESOLUTION_SCALE
-UNIT_VERTICES = np.array([[+1, +1, +1], [+1, -1, +1], [+1, -1, -1], [+1, +1, -1],
-                          [-1, +1, +1], [-1, -1, +1], [-1, -1, -1], [-1, +1, -1]], dtype=np.float64)
+UNIT_VERTICES = np.array(
+    [[+1, +1, +1], [+1, -1, +1], [+1, -1, -1], [+1, +1, -1], [-1, +1, +1], [-1, -1, +1], [-1, -1, -1], [-1, +1, -1]],
+    dtype=np.float64,
+)
 
 
 @dataclass(frozen=True)
 class RoiRaster:
     """A log's ROI cells (``array[row, col]``, row = y) and the grid's offset (city -> cell:
-    ``(xy + offset) * RESOLUTION_SCALE``, truncated)."""
+    ``(xy + offset) * RESOLUTION_SCALE``, truncated).
+    """
 
     array: np.ndarray
     offset: np.ndarray
@@ -53,8 +56,9 @@ class RoiRaster:
             cells = np.round(_to_grid(polygon, offset)).astype(np.int32)
             ImageDraw.Draw(image).polygon([(int(x), int(y)) for x, y in cells], outline=1, fill=1)
         drivable = np.array(image)
-        distance = cv2.distanceTransform(np.ones_like(drivable, dtype=np.uint8) - drivable, distanceType=cv2.DIST_L2,
-                                         maskSize=cv2.DIST_MASK_PRECISE)
+        distance = cv2.distanceTransform(
+            np.ones_like(drivable, dtype=np.uint8) - drivable, distanceType=cv2.DIST_L2, maskSize=cv2.DIST_MASK_PRECISE
+        )
         roi = np.less_equal(distance.astype(np.float32), ROI_DILATION_CELLS).astype(np.uint8)
         return cls(roi, offset)
 
@@ -73,10 +77,12 @@ def _to_grid(xy: np.ndarray, offset: np.ndarray) -> np.ndarray:
     return (xy @ np.eye(2).T + offset) * RESOLUTION_SCALE
 
 
-def box_vertices_city(xyz: np.ndarray, lwh: np.ndarray, quat_wxyz: np.ndarray, ego_xyz: np.ndarray,
-                      ego_quat_wxyz: np.ndarray) -> np.ndarray:
+def box_vertices_city(
+    xyz: np.ndarray, lwh: np.ndarray, quat_wxyz: np.ndarray, ego_xyz: np.ndarray, ego_quat_wxyz: np.ndarray
+) -> np.ndarray:
     """(N, 8, 3) vertices of ego-frame boxes in the city frame (the ego pose composed with the
-    box's pose, as av2's ``CuboidList.transform`` does, then the scaled unit vertices)."""
+    box's pose, as av2's ``CuboidList.transform`` does, then the scaled unit vertices).
+    """
     n = len(xyz)
     box = np.tile(np.eye(4), (n, 1, 1))
     box[:, :3, :3] = quat_to_matrix(quat_wxyz)
@@ -91,7 +97,8 @@ def box_vertices_city(xyz: np.ndarray, lwh: np.ndarray, quat_wxyz: np.ndarray, e
 
 def roi_mask(boxes, frames, rasters: dict[str, RoiRaster]) -> np.ndarray:
     """(N,) bool over a Boxes3D table (ego frame, AV2 sample tokens ``log:timestamp``): the box is
-    in its log's ROI. A log without a raster keeps its boxes (as av2 cannot prune without a map)."""
+    in its log's ROI. A log without a raster keeps its boxes (as av2 cannot prune without a map).
+    """
     from lt3d.tables.table import column_codes, table_quaternions
 
     n = len(boxes)

@@ -36,8 +36,11 @@ MAX_REPLICATES = 1_000_000
 
 def check_bootstrap_options(replicates: int, level: float, seed: int) -> None:
     """Refuse bad options before any work (library names: ``bootstrap``, ``ci``, ``seed``)."""
-    if isinstance(replicates, bool) or not isinstance(replicates, (int, np.integer)) or not (
-            0 <= replicates <= MAX_REPLICATES):
+    if (
+        isinstance(replicates, bool)
+        or not isinstance(replicates, (int, np.integer))
+        or not (0 <= replicates <= MAX_REPLICATES)
+    ):
         raise LT3DError(f"bootstrap: expected a whole number of replicates in 0..{MAX_REPLICATES}, got {replicates!r}")
     if not isinstance(level, (float, int)) or not 0 < float(level) < 1:
         raise LT3DError(f"ci: expected a confidence level strictly between 0 and 1 (e.g. 0.95), got {level!r}")
@@ -49,7 +52,8 @@ def check_bootstrap_options(replicates: int, level: float, seed: int) -> None:
 class SceneDraws:
     """``counts[r, s]``: how many times replicate r drew scene ``scenes[s]`` (each row sums to the
     number of scenes). The draws depend only on the sorted scene names, the replicate count and
-    the seed, so two evaluations of one split share them."""
+    the seed, so two evaluations of one split share them.
+    """
 
     scenes: tuple[str, ...]
     counts: np.ndarray
@@ -76,10 +80,11 @@ def sample_scenes(inputs: EvalInputs, scene_of_sample: dict[str, str], draws: Sc
 
 
 def scene_of_samples(frames, sample_tokens: tuple[str, ...]) -> dict[str, str]:
-    """sample token -> scene name from a Frames table's ``scene`` column (refused without one)."""
+    """Sample token -> scene name from a Frames table's ``scene`` column (refused without one)."""
     if frames is None or not frames.has("scene"):
-        raise LT3DError("bootstrap resamples scenes: it needs the frames table with its 'scene' column "
-                        "(frames.parquet of a GT_DIR)")
+        raise LT3DError(
+            "bootstrap resamples scenes: it needs the frames table with its 'scene' column (frames.parquet of a GT_DIR)"
+        )
     tokens = frames.col("sample_token").astype(str)
     scenes = frames.col("scene").astype(str)
     mapping = dict(zip(tokens.tolist(), scenes.tolist()))
@@ -117,7 +122,8 @@ class Replicates:
 def _segments(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, scene_of_pred: np.ndarray):
     """Concatenated (code, score) of every (level, class, threshold) ranked list (code: scene * 2 +
     is_tp, as the kernels read it), with the segment bounds and classes, in (level, class,
-    threshold) order."""
+    threshold) order.
+    """
     n_cls, n_th = len(cfg.class_names), len(cfg.dist_ths_m)
     pred = inputs.pred
     parts_tp, parts_score, parts_scene = [], [], []
@@ -143,8 +149,15 @@ def _codes(scene: np.ndarray, is_tp: np.ndarray) -> np.ndarray:
     return (scene.astype(np.int32) << 1) | is_tp.astype(np.int32)
 
 
-def _tp_errors(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, counts: np.ndarray,
-               npos_w: np.ndarray, scene_of_pred: np.ndarray, x_grid: np.ndarray) -> np.ndarray:
+def _tp_errors(
+    inputs: EvalInputs,
+    cfg: EvalConfig,
+    matched: MatchedPredictions,
+    counts: np.ndarray,
+    npos_w: np.ndarray,
+    scene_of_pred: np.ndarray,
+    x_grid: np.ndarray,
+) -> np.ndarray:
     """(R, C, M) TP errors per replicate (NaN where the protocol says so)."""
     from lt3d.eval.bootstrap_kernels import segment_tp_errors
 
@@ -154,15 +167,28 @@ def _tp_errors(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions,
     errors = np.full((len(pred), len(TP_METRICS)), np.nan)
     bounds = np.searchsorted(pred.label, np.arange(n_cls + 1))
     for c, name in enumerate(cfg.class_names):
-        rows = np.flatnonzero(is_tp[bounds[c]:bounds[c + 1]]) + bounds[c]
+        rows = np.flatnonzero(is_tp[bounds[c] : bounds[c + 1]]) + bounds[c]
         arrays = tp_error_arrays(inputs, matched, rows, name, cfg, t)
         for m, metric in enumerate(TP_METRICS):
             errors[rows, m] = arrays[metric]
     first = round(100 * cfg.min_recall) + 1
     code = _codes(scene_of_pred, is_tp)
-    out = _in_threads(lambda part, part_npos: segment_tp_errors(
-        code, pred.score, errors, bounds[:-1].copy(), bounds[1:].copy(), np.arange(n_cls),
-        part, part_npos, x_grid, first), counts, npos_w)
+    out = _in_threads(
+        lambda part, part_npos: segment_tp_errors(
+            code,
+            pred.score,
+            errors,
+            bounds[:-1].copy(),
+            bounds[1:].copy(),
+            np.arange(n_cls),
+            part,
+            part_npos,
+            x_grid,
+            first,
+        ),
+        counts,
+        npos_w,
+    )
     for c, name in enumerate(cfg.class_names):
         for m, metric in enumerate(TP_METRICS):
             if metric in cfg.tp_nan.get(name, ()):
@@ -172,7 +198,8 @@ def _tp_errors(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions,
 
 def _in_threads(kernel, counts: np.ndarray, npos_w: np.ndarray) -> np.ndarray:
     """``kernel(counts, npos_w)`` over blocks of replicates in threads, one block a CPU (the
-    kernels release the GIL; replicates are independent), concatenated in order."""
+    kernels release the GIL; replicates are independent), concatenated in order.
+    """
     from lt3d.parallel import usable_cpus
 
     n = counts.shape[0]
@@ -187,10 +214,12 @@ def _in_threads(kernel, counts: np.ndarray, npos_w: np.ndarray) -> np.ndarray:
         return np.concatenate(list(parts))
 
 
-def _group_figures(class_ap: np.ndarray, num_gt: np.ndarray, cfg: EvalConfig
-                   ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """group -> (R, L) means as ``lt3d.eval.evaluate``'s groups (classes with GT in the replicate)
-    and groups_ap0 (every class of the group)."""
+def _group_figures(
+    class_ap: np.ndarray, num_gt: np.ndarray, cfg: EvalConfig
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Group -> (R, L) means as ``lt3d.eval.evaluate``'s groups (classes with GT in the replicate)
+    and groups_ap0 (every class of the group).
+    """
     has_gt = (num_gt > 0)[:, None, :]  # (R, 1, C)
     groups, groups_ap0 = {}, {}
     for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
@@ -203,12 +232,15 @@ def _group_figures(class_ap: np.ndarray, num_gt: np.ndarray, cfg: EvalConfig
     return groups, groups_ap0
 
 
-def scene_bootstrap(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, draws: SceneDraws,
-                    sample_scene: np.ndarray) -> Replicates:
+def scene_bootstrap(
+    inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, draws: SceneDraws, sample_scene: np.ndarray
+) -> Replicates:
     """Every replicate's figures from one match.
 
     Args:
-        inputs, cfg, matched: what the plain evaluation used (``matched`` with TP errors).
+        inputs: the plain evaluation's inputs.
+        cfg: its configuration.
+        matched: its matched predictions, with TP errors.
         draws: the scene draws.
         sample_scene: (S,) index into ``draws.scenes`` of each evaluated sample.
     """
@@ -227,8 +259,13 @@ def scene_bootstrap(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredict
         first, min_precision = 0, 0.0
     else:
         first, min_precision = round(100 * cfg.min_recall) + 1, float(cfg.min_precision)
-    ap = _in_threads(lambda part, part_npos: segment_aps(code, score, lo, hi, seg_class, part, part_npos, x_grid,
-                                                         first, min_precision), counts, npos_w)
+    ap = _in_threads(
+        lambda part, part_npos: segment_aps(
+            code, score, lo, hi, seg_class, part, part_npos, x_grid, first, min_precision
+        ),
+        counts,
+        npos_w,
+    )
     ap = ap.reshape(len(counts), n_lev, n_cls, n_th)
     class_ap = ap.mean(axis=3)
     groups, groups_ap0 = _group_figures(class_ap, npos_w, cfg)
@@ -242,9 +279,17 @@ def scene_bootstrap(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredict
         nd_score = (cfg.mean_ap_weight * mean_ap + scores.sum(axis=1)) / (cfg.mean_ap_weight + len(TP_METRICS))
     else:
         nd_score = np.full(len(counts), np.nan)
-    return Replicates(draws=draws, levels=tuple(matched.levels), classes=tuple(cfg.class_names), class_ap=class_ap,
-                      groups=groups, groups_ap0=groups_ap0, mean_ap=mean_ap, nd_score=nd_score,
-                      num_gt=npos_w.astype(np.int64))
+    return Replicates(
+        draws=draws,
+        levels=tuple(matched.levels),
+        classes=tuple(cfg.class_names),
+        class_ap=class_ap,
+        groups=groups,
+        groups_ap0=groups_ap0,
+        mean_ap=mean_ap,
+        nd_score=nd_score,
+        num_gt=npos_w.astype(np.int64),
+    )
 
 
 def interval(values: np.ndarray, level: float) -> dict[str, float]:
@@ -258,15 +303,25 @@ def interval(values: np.ndarray, level: float) -> dict[str, float]:
 
 def interval_block(rep: Replicates, cfg: EvalConfig, level: float, num_objects: dict[str, int | None]) -> dict:
     """The ``bootstrap`` block of metrics_summary.json."""
-    def per_level(li: int) -> dict:
-        return {"groups": {g: interval(v[:, li], level) for g, v in rep.groups.items()},
-                "groups_ap0": {g: interval(v[:, li], level) for g, v in rep.groups_ap0.items()},
-                "classes": {c: interval(rep.class_ap[:, li, i], level) for i, c in enumerate(rep.classes)}}
 
-    block = {"replicates": rep.draws.replicates, "unit": UNIT, "level": float(level), "seed": rep.draws.seed,
-             "method": "percentile", "num_scenes": len(rep.draws.scenes),
-             "mean_ap": interval(rep.mean_ap, level), "nd_score": interval(rep.nd_score, level),
-             **per_level(0)}
+    def per_level(li: int) -> dict:
+        return {
+            "groups": {g: interval(v[:, li], level) for g, v in rep.groups.items()},
+            "groups_ap0": {g: interval(v[:, li], level) for g, v in rep.groups_ap0.items()},
+            "classes": {c: interval(rep.class_ap[:, li, i], level) for i, c in enumerate(rep.classes)},
+        }
+
+    block = {
+        "replicates": rep.draws.replicates,
+        "unit": UNIT,
+        "level": float(level),
+        "seed": rep.draws.seed,
+        "method": "percentile",
+        "num_scenes": len(rep.draws.scenes),
+        "mean_ap": interval(rep.mean_ap, level),
+        "nd_score": interval(rep.nd_score, level),
+        **per_level(0),
+    }
     block["lca"] = {str(lv): per_level(li) for li, lv in enumerate(rep.levels) if lv != 0}
     block["notes"] = interval_notes(len(rep.draws.scenes), cfg, num_objects)
     return block
@@ -275,17 +330,21 @@ def interval_block(rep: Replicates, cfg: EvalConfig, level: float, num_objects: 
 def interval_notes(num_scenes: int, cfg: EvalConfig, num_objects: dict[str, int | None]) -> dict[str, str]:
     """Why an interval should not be read as the precision of a figure: "all" when the split has
     fewer than 2 scenes, and per group when its classes hold fewer than ``MIN_GROUP_OBJECTS``
-    distinct objects (or the GT has no ``instance`` column to count them)."""
+    distinct objects (or the GT has no ``instance`` column to count them).
+    """
     notes = {}
     if num_scenes < 2:
         notes["all"] = f"{num_scenes} scene(s): a scene bootstrap has nothing to resample, no interval is meaningful"
     for group, members in [*cfg.taxonomy.groups.items(), ("All", cfg.class_names)]:
-        counts = [num_objects.get(c) for c in members]
-        if any(n is None for n in counts):
+        counted = [num_objects.get(c) for c in members]
+        counts = [n for n in counted if n is not None]
+        if len(counts) < len(counted):
             notes[group] = "objects not counted (the GT has no 'instance' column)"
             continue
         total, with_gt = sum(counts), sum(n > 0 for n in counts)
         if total < MIN_GROUP_OBJECTS:
-            notes[group] = (f"rests on {total} object(s) in {with_gt} class(es) (< {MIN_GROUP_OBJECTS}): the interval "
-                            "says which scenes hold them more than how well the classes are detected")
+            notes[group] = (
+                f"rests on {total} object(s) in {with_gt} class(es) (< {MIN_GROUP_OBJECTS}): the interval "
+                "says which scenes hold them more than how well the classes are detected"
+            )
     return notes

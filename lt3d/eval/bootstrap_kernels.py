@@ -40,7 +40,8 @@ def _walk(code, score, lo, hi, weights, k_at, fp_at, prev_score, next_score):
     """One pass over rows lo..hi (``code``: scene * 2 + is_tp, int32, so that the pass reads 4
     bytes a prediction): per recall point, the weighted FP count before the (K+1)-th TP copy, the
     score of the expanded element just before it and of that copy. Returns (total TP, total FP,
-    score of the last weighted element)."""
+    score of the last weighted element).
+    """
     n_grid = k_at.shape[0]
     tp = 0
     fp = 0
@@ -119,7 +120,8 @@ def _ap(x_grid, k_at, fp_at, tp_total, fp_total, npos, first, min_precision):
 def segment_aps(code, score, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first, min_precision):
     """(R, G) AP of each segment (one class's ranked predictions at one threshold and LCA level)
     in each replicate; ``counts`` (R, S) how often each scene is drawn, ``npos_w`` (R, C) the
-    weighted GT count per class."""
+    weighted GT count per class.
+    """
     n_rep, n_seg, n_grid = counts.shape[0], seg_lo.shape[0], x_grid.shape[0]
     out = np.zeros((n_rep, n_seg))
     k_at = np.empty(n_grid, np.int64)
@@ -132,8 +134,9 @@ def segment_aps(code, score, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, 
             if npos == 0 or seg_hi[s] == seg_lo[s]:
                 continue
             _recall_counts(npos, x_grid, k_at)
-            tp_total, fp_total, _ = _walk(code, score, seg_lo[s], seg_hi[s], counts[r], k_at, fp_at, prev_score,
-                                          next_score)
+            tp_total, fp_total, _ = _walk(
+                code, score, seg_lo[s], seg_hi[s], counts[r], k_at, fp_at, prev_score, next_score
+            )
             if tp_total > 0:
                 out[r, s] = _ap(x_grid, k_at, fp_at, tp_total, fp_total, npos, first, min_precision)
     return out
@@ -142,7 +145,8 @@ def segment_aps(code, score, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, 
 @njit(cache=True, nogil=True)
 def segment_tp_errors(code, score, errors, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first):
     """(R, G, M) the devkit's ``calc_tp`` of each TP metric (``errors`` (N, M), NaN where a
-    metric has no value) per segment and replicate: 1.0 where nothing is matched."""
+    metric has no value) per segment and replicate: 1.0 where nothing is matched.
+    """
     n_rep, n_seg, n_grid = counts.shape[0], seg_lo.shape[0], x_grid.shape[0]
     n_metrics = errors.shape[1]
     out = np.ones((n_rep, n_seg, n_metrics))
@@ -166,14 +170,16 @@ def segment_tp_errors(code, score, errors, seg_lo, seg_hi, seg_class, counts, np
             if npos == 0 or seg_hi[s] == seg_lo[s]:
                 continue
             _recall_counts(npos, x_grid, k_at)
-            tp_total, fp_total, last_score = _walk(code, score, seg_lo[s], seg_hi[s], weights, k_at, fp_at,
-                                                   prev_score, next_score)
+            tp_total, fp_total, last_score = _walk(
+                code, score, seg_lo[s], seg_hi[s], weights, k_at, fp_at, prev_score, next_score
+            )
             if tp_total == 0:
                 continue
             last = 0
             for g in range(n_grid):
-                conf[g] = _confidence_at(x_grid[g], k_at[g], fp_at[g], tp_total, npos, prev_score[g], next_score[g],
-                                         last_score)
+                conf[g] = _confidence_at(
+                    x_grid[g], k_at[g], fp_at[g], tp_total, npos, prev_score[g], next_score[g], last_score
+                )
                 if conf[g] != 0:
                     last = g
             if last < first:

@@ -24,7 +24,8 @@ N_BINS = 10
 
 def reliability(score: np.ndarray, is_tp: np.ndarray, n_bins: int = N_BINS) -> dict:
     """{"ece", "num_pred", "confidence", "accuracy", "count"} of one set of detections (bins
-    without detections: NaN confidence and accuracy, count 0); ECE NaN without detections."""
+    without detections: NaN confidence and accuracy, count 0); ECE NaN without detections.
+    """
     edges = np.linspace(0.0, 1.0, n_bins + 1)
     which = np.clip(np.searchsorted(edges, score, side="right") - 1, 0, n_bins - 1)
     count = np.bincount(which, minlength=n_bins)
@@ -33,14 +34,22 @@ def reliability(score: np.ndarray, is_tp: np.ndarray, n_bins: int = N_BINS) -> d
         accuracy = np.bincount(which, weights=is_tp.astype(np.float64), minlength=n_bins) / count
     n = int(count.sum())
     ece = float(np.nansum(count / max(n, 1) * np.abs(accuracy - confidence))) if n else float("nan")
-    return {"ece": ece, "num_pred": n, "confidence": confidence.tolist(), "accuracy": accuracy.tolist(),
-            "count": count.astype(int).tolist()}
+    return {
+        "ece": ece,
+        "num_pred": n,
+        "confidence": confidence.tolist(),
+        "accuracy": accuracy.tolist(),
+        "count": count.astype(int).tolist(),
+    }
 
 
 def calibration_block(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions) -> dict:
     """The ``lt3d["calibration"]`` block: per class ECE, per group ECE and reliability curve."""
-    t = matched.thresholds.index(float(cfg.dist_th_tp_m)) if float(cfg.dist_th_tp_m) in matched.thresholds else \
-        len(cfg.dist_ths_m) - 1
+    t = (
+        matched.thresholds.index(float(cfg.dist_th_tp_m))
+        if float(cfg.dist_th_tp_m) in matched.thresholds
+        else len(cfg.dist_ths_m) - 1
+    )
     is_tp = matched.match[t] >= 0
     score, label = inputs.pred.score, inputs.pred.label
     classes = {}

@@ -36,7 +36,8 @@ class Comparison:
 
     def delta(self, name: str, figure: str = "All", level: int = 0) -> dict[str, float]:
         """{"delta", "lo", "hi", "p_better"} of ``name`` minus the baseline for a group, a class,
-        or "mean_ap" / "nd_score"."""
+        or "mean_ap" / "nd_score".
+        """
         if name not in self.summary["deltas"]:
             raise LT3DError(f"no compared table named {name!r} (compared: {', '.join(self.summary['deltas'])})")
         block = self.summary["deltas"][name]
@@ -53,17 +54,24 @@ class Comparison:
         groups = list(self.reports[0].groups)
         boot = self.summary["bootstrap"]
         head = "| method | " + " | ".join([*groups, "mAP", "NDS"]) + " |"
-        lines = [f"LT3D AP % ({self.summary['protocol']}, LCA 0; groups over the classes with GT). Differences to "
-                 f"{self.names[0]} with {boot['level']:.0%} paired scene-bootstrap intervals ({boot['replicates']} "
-                 f"draws of {boot['num_scenes']} scenes, seed {boot['seed']}).", "", head,
-                 "|" + "---|" * (len(groups) + 3)]
+        lines = [
+            f"LT3D AP % ({self.summary['protocol']}, LCA 0; groups over the classes with GT). Differences to "
+            f"{self.names[0]} with {boot['level']:.0%} paired scene-bootstrap intervals ({boot['replicates']} "
+            f"draws of {boot['num_scenes']} scenes, seed {boot['seed']}).",
+            "",
+            head,
+            "|" + "---|" * (len(groups) + 3),
+        ]
         for name, report in zip(self.names, self.reports):
             cells = [format_ap(report.groups[g], 1, 100) for g in groups]
             cells += [format_ap(report.mean_ap, 1, 100), format_ap(report.nd_score, 1, 100)]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         for name in self.names[1:]:
             d = self.summary["deltas"][name]
-            cells = [_delta_cell(d["groups"][g]) for g in groups] + [_delta_cell(d["mean_ap"]), _delta_cell(d["nd_score"])]
+            cells = [_delta_cell(d["groups"][g]) for g in groups] + [
+                _delta_cell(d["mean_ap"]),
+                _delta_cell(d["nd_score"]),
+            ]
             lines.append(f"| {name} − {self.names[0]} | " + " | ".join(cells) + " |")
         return "\n".join(lines) + "\n"
 
@@ -91,35 +99,54 @@ def _delta_cell(d: dict[str, float]) -> str:
 
 def paired_delta(a: np.ndarray, b: np.ndarray, point: float, level: float) -> dict[str, float]:
     """{"delta": the point difference, "lo", "hi": the percentile interval of the per-replicate
-    differences b - a, "p_better": the share of (finite) replicates with b > a}."""
+    differences b - a, "p_better": the share of (finite) replicates with b > a}.
+    """
     diff = b - a
     finite = diff[np.isfinite(diff)]
-    return {"delta": float(point), **interval(diff, level),
-            "p_better": float(np.mean(finite > 0)) if len(finite) else float("nan")}
+    return {
+        "delta": float(point),
+        **interval(diff, level),
+        "p_better": float(np.mean(finite > 0)) if len(finite) else float("nan"),
+    }
 
 
 def paired_deltas(base: EvalReport, other: EvalReport, level: float) -> dict[str, Any]:
     """``other - base`` of two reports scored with the same bootstrap draws: mean_ap, nd_score,
-    groups and classes at LCA 0, and the other levels under ``lca``."""
+    groups and classes at LCA 0, and the other levels under ``lca``.
+    """
     ra, rb = base.replicates, other.replicates
     sa, sb = base.summary, other.summary
 
     def per_level(li: int, lv: int) -> dict:
         key = str(lv)
         return {
-            "groups": {g: paired_delta(ra.groups[g][:, li], rb.groups[g][:, li],
-                                       sb["lt3d"]["groups"][g][key] - sa["lt3d"]["groups"][g][key], level)
-                       for g in ra.groups},
-            "classes": {c: paired_delta(ra.class_ap[:, li, i], rb.class_ap[:, li, i],
-                                        np.mean(list(sb["lt3d"]["lca_aps"][key][c].values()))
-                                        - np.mean(list(sa["lt3d"]["lca_aps"][key][c].values())), level)
-                        for i, c in enumerate(ra.classes)},
+            "groups": {
+                g: paired_delta(
+                    ra.groups[g][:, li],
+                    rb.groups[g][:, li],
+                    sb["lt3d"]["groups"][g][key] - sa["lt3d"]["groups"][g][key],
+                    level,
+                )
+                for g in ra.groups
+            },
+            "classes": {
+                c: paired_delta(
+                    ra.class_ap[:, li, i],
+                    rb.class_ap[:, li, i],
+                    np.mean(list(sb["lt3d"]["lca_aps"][key][c].values()))
+                    - np.mean(list(sa["lt3d"]["lca_aps"][key][c].values())),
+                    level,
+                )
+                for i, c in enumerate(ra.classes)
+            },
         }
 
-    return {"mean_ap": paired_delta(ra.mean_ap, rb.mean_ap, other.mean_ap - base.mean_ap, level),
-            "nd_score": paired_delta(ra.nd_score, rb.nd_score, other.nd_score - base.nd_score, level),
-            **per_level(0, 0),
-            "lca": {str(lv): per_level(li, lv) for li, lv in enumerate(ra.levels) if lv != 0}}
+    return {
+        "mean_ap": paired_delta(ra.mean_ap, rb.mean_ap, other.mean_ap - base.mean_ap, level),
+        "nd_score": paired_delta(ra.nd_score, rb.nd_score, other.nd_score - base.nd_score, level),
+        **per_level(0, 0),
+        "lca": {str(lv): per_level(li, lv) for li, lv in enumerate(ra.levels) if lv != 0},
+    }
 
 
 def _names(names: Sequence[str] | None, count: int, what: str) -> tuple[str, ...]:
@@ -134,10 +161,22 @@ def _same_draws(a: Replicates, b: Replicates) -> bool:
     return a.draws.scenes == b.draws.scenes and np.array_equal(a.draws.counts, b.draws.counts)
 
 
-def compare(gt: Table, baseline: Table, *others: Table, protocol: Any = None, names: Sequence[str] | None = None,
-            frames: Table | None = None, bike_racks: Table | None = None, bootstrap: int = DEFAULT_REPLICATES,
-            seed: int = 0, ci: float = 0.95, allow_missing_samples: bool = False, allow_train_overlap: bool = False,
-            max_boxes_policy: str = "error", progress: Callable[[str], None] | None = None) -> Comparison:
+def compare(
+    gt: Table,
+    baseline: Table,
+    *others: Table,
+    protocol: Any = None,
+    names: Sequence[str] | None = None,
+    frames: Table | None = None,
+    bike_racks: Table | None = None,
+    bootstrap: int = DEFAULT_REPLICATES,
+    seed: int = 0,
+    ci: float = 0.95,
+    allow_missing_samples: bool = False,
+    allow_train_overlap: bool = False,
+    max_boxes_policy: str = "error",
+    progress: Callable[[str], None] | None = None,
+) -> Comparison:
     """Score ``baseline`` and each of ``others`` on one split under the same scene draws; each
     other minus the baseline, per group and class at every LCA level and for mAP and NDS.
 
@@ -175,9 +214,19 @@ def compare(gt: Table, baseline: Table, *others: Table, protocol: Any = None, na
     reports = []
     for name, table in zip(names, tables):
         say(f"scoring {name}")
-        report = evaluate(gt, table, protocol, frames=frames, bike_racks=bike_racks,
-                          allow_missing_samples=allow_missing_samples, allow_train_overlap=allow_train_overlap,
-                          max_boxes_policy=max_boxes_policy, bootstrap=bootstrap, seed=seed, ci=ci)
+        report = evaluate(
+            gt,
+            table,
+            protocol,
+            frames=frames,
+            bike_racks=bike_racks,
+            allow_missing_samples=allow_missing_samples,
+            allow_train_overlap=allow_train_overlap,
+            max_boxes_policy=max_boxes_policy,
+            bootstrap=bootstrap,
+            seed=seed,
+            ci=ci,
+        )
         if protocol is None:
             protocol = report.config  # the baseline's protocol for every table
         reports.append(report)
@@ -187,12 +236,22 @@ def compare(gt: Table, baseline: Table, *others: Table, protocol: Any = None, na
             raise LT3DError(f"{name} was not scored under the baseline's scene draws")
     boot = first.summary["bootstrap"]
     summary = {
-        "protocol": first.protocol, "baseline": names[0], "methods": list(names),
+        "protocol": first.protocol,
+        "baseline": names[0],
+        "methods": list(names),
         "bootstrap": {k: boot[k] for k in ("replicates", "unit", "level", "seed", "num_scenes", "method", "notes")},
-        "figures": {name: {"mean_ap": r.mean_ap, "nd_score": r.nd_score, "groups": r.summary["lt3d"]["groups"],
-                           "classes": r.summary["mean_dist_aps"]} for name, r in zip(names, reports)},
+        "figures": {
+            name: {
+                "mean_ap": r.mean_ap,
+                "nd_score": r.nd_score,
+                "groups": r.summary["lt3d"]["groups"],
+                "classes": r.summary["mean_dist_aps"],
+            }
+            for name, r in zip(names, reports)
+        },
         "deltas": {name: paired_deltas(first, r, ci) for name, r in zip(names[1:], reports[1:])},
-        "num_gt": first.summary["lt3d"]["num_gt"], "num_objects": first.summary["lt3d"]["num_objects"],
+        "num_gt": first.summary["lt3d"]["num_gt"],
+        "num_objects": first.summary["lt3d"]["num_objects"],
         "group_definition": first.summary["lt3d"]["group_definition"],
     }
     return Comparison(names, tuple(reports), summary)
@@ -211,8 +270,9 @@ def plot_class_deltas(comparison: Comparison, path: Path, style) -> Path:
         colours["classes" if not cfg.taxonomy.groups else "other"] = "0.3"
         group_of = {c: group_of.get(c, "classes" if not cfg.taxonomy.groups else "other") for c in cfg.class_names}
     n_cls = len(cfg.class_names)
-    fig, axes = plt.subplots(len(others), 1, figsize=(max(7.0, 0.45 * n_cls), 4.2 * len(others)), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        len(others), 1, figsize=(max(7.0, 0.45 * n_cls), 4.2 * len(others)), squeeze=False, layout="constrained"
+    )
     for ax, name in zip(axes[:, 0], others):
         classes = comparison.summary["deltas"][name]["classes"]
         has_gt = [c for c in cfg.class_names if comparison.summary["num_gt"][c] > 0]
@@ -225,18 +285,29 @@ def plot_class_deltas(comparison: Comparison, path: Path, style) -> Path:
             d = np.array([classes[order[i]]["delta"] for i in idx])
             lo = np.array([classes[order[i]]["lo"] for i in idx])
             hi = np.array([classes[order[i]]["hi"] for i in idx])
-            ax.errorbar(x[idx], 100 * d, yerr=100 * np.clip([d - lo, hi - d], 0, None), fmt="o", color=colour,
-                        capsize=2, label=group)
+            ax.errorbar(
+                x[idx],
+                100 * d,
+                yerr=100 * np.clip([d - lo, hi - d], 0, None),
+                fmt="o",
+                color=colour,
+                capsize=2,
+                label=group,
+            )
         ax.axhline(0, color="0.4", linewidth=0.8)
         ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
         all_d = comparison.summary["deltas"][name]["groups"]["All"]
-        ax.set(ylabel="AP difference (points)",
-               title=f"{name} − {comparison.names[0]}: All {_delta_cell(all_d)}, P(better) {all_d['p_better']:.2f}")
+        ax.set(
+            ylabel="AP difference (points)",
+            title=f"{name} − {comparison.names[0]}: All {_delta_cell(all_d)}, P(better) {all_d['p_better']:.2f}",
+        )
         legend_outside(ax)
     boot = comparison.summary["bootstrap"]
-    fig.suptitle(f"per-class AP difference, LCA 0, {boot['level']:.0%} paired scene-bootstrap intervals "
-                 f"({boot['replicates']} draws of {boot['num_scenes']} scenes); classes without GT left out",
-                 fontsize=9)
+    fig.suptitle(
+        f"per-class AP difference, LCA 0, {boot['level']:.0%} paired scene-bootstrap intervals "
+        f"({boot['replicates']} draws of {boot['num_scenes']} scenes); classes without GT left out",
+        fontsize=9,
+    )
     return save_figure(fig, path, style)
 
 
@@ -247,7 +318,8 @@ FORMATS = ("md", "latex", "csv")
 class ReportsTable:
     """Saved reports side by side, as a paper's table: methods x Many/Medium/Few/All (LCA 0, the
     classes with GT) and NDS, in %, each with its scene-bootstrap interval where the report has
-    one. Unpaired: for paired differences, score the tables with ``compare``."""
+    one. Unpaired: for paired differences, score the tables with ``compare``.
+    """
 
     names: tuple[str, ...]
     reports: tuple[EvalReport, ...]
@@ -282,11 +354,16 @@ class ReportsTable:
             writer.writerows([head, *rows])
             return buffer.getvalue()
         if fmt == "latex":
+
             def tex(text: str) -> str:
                 return text.replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
 
-            lines = [r"\begin{tabular}{l" + "r" * (len(head) - 1) + "}", r"\toprule",
-                     " & ".join(tex(h) for h in head) + r" \\", r"\midrule"]
+            lines = [
+                r"\begin{tabular}{l" + "r" * (len(head) - 1) + "}",
+                r"\toprule",
+                " & ".join(tex(h) for h in head) + r" \\",
+                r"\midrule",
+            ]
             lines += [" & ".join(tex(c) for c in row) + r" \\" for row in rows]
             lines += [r"\bottomrule", r"\end{tabular}"]
             return "\n".join(lines) + "\n"
@@ -303,14 +380,16 @@ def table_of_reports(reports: Sequence[EvalReport], names: Sequence[str] | None 
     names = _names(names, len(reports), "reports")
     protocols = {r.protocol for r in reports}
     if len(protocols) > 1:
-        raise LT3DError(f"reports: scored under different protocols ({', '.join(sorted(protocols))}); their figures "
-                        "do not compare")
+        raise LT3DError(
+            f"reports: scored under different protocols ({', '.join(sorted(protocols))}); their figures do not compare"
+        )
     return ReportsTable(names, reports)
 
 
 def plot_per_class_bars(table: ReportsTable, path: Path, style) -> Path:
     """Grouped bars: each class's AP (LCA 0) per method, classes in group order, no-GT classes
-    left out."""
+    left out.
+    """
     from lt3d.plotting import legend_outside, pyplot, save_figure
 
     plt = pyplot()
@@ -325,7 +404,10 @@ def plot_per_class_bars(table: ReportsTable, path: Path, style) -> Path:
         aps = [report.summary["mean_dist_aps"].get(c, np.nan) for c in order]
         ax.bar(x + (i - (len(table.reports) - 1) / 2) * width, aps, width, label=name)
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
-    ax.set(ylim=(0, 1.05), ylabel="AP (LCA 0, mean over thresholds)",
-           title=f"AP per class ({first.protocol}); classes without GT left out")
+    ax.set(
+        ylim=(0, 1.05),
+        ylabel="AP (LCA 0, mean over thresholds)",
+        title=f"AP per class ({first.protocol}); classes without GT left out",
+    )
     legend_outside(ax)
     return save_figure(fig, path, style)

@@ -110,8 +110,12 @@ def _devkit_names(spec: dict, source: str) -> dict:
 
 
 def _finite(value, low: float, what: str, source: str, strict: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value < float("inf") and (
-        value > low if strict else value >= low)
+    ok = (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and value < float("inf")
+        and (value > low if strict else value >= low)
+    )
     if not ok:
         raise LT3DError(f"{source}: {what} must be a finite number {'>' if strict else '>='} {low:g}, got {value!r}")
 
@@ -173,12 +177,21 @@ _KEY_TYPES = {
     "dist_ths_m": ("a list of numbers", lambda v: isinstance(v, (list, tuple))),
     "min_recall": ("a number", lambda v: _is_number(v)),
     "min_precision": ("a number", lambda v: _is_number(v)),
-    "lca_levels": ("a list of whole numbers", lambda v: isinstance(v, list) and all(
-        isinstance(x, int) and not isinstance(x, bool) for x in v)),
+    "lca_levels": (
+        "a list of whole numbers",
+        lambda v: isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v),
+    ),
     "confusion": ("true or false", lambda v: isinstance(v, bool)),
     "distance": ("a string (bev or 3d)", lambda v: isinstance(v, str)),
-    "tp_nan": ("an object of class -> list of metric names", lambda v: isinstance(v, dict) and all(
-        isinstance(k, str) and isinstance(x, list) and all(isinstance(m, str) for m in x) for k, x in v.items())),
+    "tp_nan": (
+        "an object of class -> list of metric names",
+        lambda v: (
+            isinstance(v, dict)
+            and all(
+                isinstance(k, str) and isinstance(x, list) and all(isinstance(m, str) for m in x) for k, x in v.items()
+            )
+        ),
+    ),
     "orient_period_pi": ("a list of class names", lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)),
     "points_filter": ("true or false", lambda v: isinstance(v, bool)),
     "bike_rack_filter": ("true or false", lambda v: isinstance(v, bool)),
@@ -199,8 +212,12 @@ def _check_types(kwargs: dict, source: str) -> None:
             raise LT3DError(f"{source}: '{key}' must be {expected[0]}, got {value!r}")
 
 
-def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None = None,
-                class_range_m: dict[str, float] | None = None, taxonomy: str | Path | None = None) -> EvalConfig:
+def load_config(
+    protocol: str = "nuscenes-lt3d",
+    config_file: str | Path | None = None,
+    class_range_m: dict[str, float] | None = None,
+    taxonomy: str | Path | None = None,
+) -> EvalConfig:
     """A protocol's config, optionally overridden by a user JSON file, class ranges or a taxonomy."""
     if protocol not in PROTOCOLS:
         raise LT3DError(f"unknown protocol '{protocol}'; choose one of {', '.join(PROTOCOLS)}")
@@ -229,10 +246,13 @@ def load_config(protocol: str = "nuscenes-lt3d", config_file: str | Path | None 
 
 def as_config(protocol: object, where: str) -> EvalConfig:
     """A protocol name ("nuscenes", "nuscenes-lt3d", "av2-lt3d") or an ``EvalConfig`` as an
-    ``EvalConfig``; anything else is an LT3DError saying what ``where`` accepts."""
+    ``EvalConfig``; anything else is an LT3DError saying what ``where`` accepts.
+    """
     if isinstance(protocol, EvalConfig):
         return protocol
     if isinstance(protocol, str):
         return load_config(protocol)
-    raise LT3DError(f"{where}: the protocol is a name ({', '.join(PROTOCOLS)}) or an EvalConfig from "
-                    f"lt3d.eval.load_config, not a {type(protocol).__name__}")
+    raise LT3DError(
+        f"{where}: the protocol is a name ({', '.join(PROTOCOLS)}) or an EvalConfig from "
+        f"lt3d.eval.load_config, not a {type(protocol).__name__}"
+    )

@@ -22,21 +22,23 @@ from lt3d.tables.table import Table
 
 def details_table(gt: Table, inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions) -> pa.Table:
     """The details table (see the module docstring); ``tp_<t>`` is a prediction's TP flag and a
-    GT box's matched flag."""
+    GT box's matched flag.
+    """
     gt = gt_in_taxonomy(gt, cfg)
     classes = np.asarray(cfg.class_names, dtype=object)
     samples = np.asarray(inputs.sample_tokens, dtype=object)
     n_pred, n_gt = len(inputs.pred), len(inputs.gt)
-    has_annotation = gt.has("annotation")
-    annotation = np.asarray(gt.data.column("annotation").to_pylist(), dtype=object) if has_annotation else None
+    annotation = np.asarray(gt.data.column("annotation").to_pylist(), dtype=object) if gt.has("annotation") else None
     cols: dict[str, list | np.ndarray] = {
         "side": ["pred"] * n_pred + ["gt"] * n_gt,
         "sample_token": np.concatenate([samples[inputs.pred.sample], samples[inputs.gt.sample]]).tolist(),
         "label": np.concatenate([classes[inputs.pred.label], classes[inputs.gt.label]]).tolist(),
-        "score": pa.array(np.r_[inputs.pred.score, np.zeros(n_gt)], mask=np.r_[np.zeros(n_pred, bool), np.ones(n_gt, bool)]),
+        "score": pa.array(
+            np.r_[inputs.pred.score, np.zeros(n_gt)], mask=np.r_[np.zeros(n_pred, bool), np.ones(n_gt, bool)]
+        ),
         "row": np.r_[inputs.pred.row, inputs.gt.row].astype(np.int64),
     }
-    if has_annotation:
+    if annotation is not None:
         cols["annotation"] = [None] * n_pred + annotation[inputs.gt.row].tolist()
     on_gt = np.r_[np.zeros(n_pred, bool), np.ones(n_gt, bool)]  # the mask of a predictions-only column
     for t, threshold in enumerate(matched.thresholds):
@@ -48,14 +50,17 @@ def details_table(gt: Table, inputs: EvalInputs, cfg: EvalConfig, matched: Match
         by = np.full(n_gt, -1, np.int64)
         by[match[hit]] = inputs.pred.row[hit]
         cols[f"tp_{key}"] = pa.array(np.r_[hit, by >= 0], pa.bool_())
-        cols[f"dist_{key}"] = pa.array(np.r_[matched.dist[t], np.zeros(n_gt)], mask=on_gt | np.r_[~hit, np.zeros(n_gt, bool)])
+        cols[f"dist_{key}"] = pa.array(
+            np.r_[matched.dist[t], np.zeros(n_gt)], mask=on_gt | np.r_[~hit, np.zeros(n_gt, bool)]
+        )
         cols[f"match_row_{key}"] = pa.array(np.r_[gt_row, by], pa.int64(), mask=np.r_[~hit, by < 0])
-        if has_annotation:
-            tokens = np.where(hit, annotation[np.where(hit, gt_row, 0)], None)
-            cols[f"match_annotation_{key}"] = pa.array([*tokens.tolist(), *[None] * n_gt], pa.string())
+        if annotation is not None:
+            tokens: list = np.where(hit, annotation[np.where(hit, gt_row, 0)], None).tolist()  # type: ignore[call-overload]
+            cols[f"match_annotation_{key}"] = pa.array([*tokens, *[None] * n_gt], pa.string())
         for level in matched.levels:
             if level > 0 and t < len(cfg.dist_ths_m):
                 ignored = matched.ignored(slice(None), t, level)
-                cols[f"ignored_lca{level}_{key}"] = pa.array(np.r_[ignored, np.zeros(n_gt, bool)], pa.bool_(),
-                                                             mask=on_gt)
+                cols[f"ignored_lca{level}_{key}"] = pa.array(
+                    np.r_[ignored, np.zeros(n_gt, bool)], pa.bool_(), mask=on_gt
+                )
     return pa.table(cols)

@@ -38,10 +38,12 @@ def _th_key(threshold: float) -> str:
 
 
 def _ap_table(cm: ClassMetrics, cfg: EvalConfig, level: int) -> dict[str, dict[str, float]]:
-    """class -> threshold key ("0.5", ...) -> AP at one LCA level."""
+    """Class -> threshold key ("0.5", ...) -> AP at one LCA level."""
     li = cfg.lca_levels.index(level)
-    return {c: {_th_key(t): float(cm.ap[li, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
-            for i, c in enumerate(cfg.class_names)}
+    return {
+        c: {_th_key(t): float(cm.ap[li, i, j]) for j, t in enumerate(cfg.dist_ths_m)}
+        for i, c in enumerate(cfg.class_names)
+    }
 
 
 def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
@@ -56,7 +58,8 @@ def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
         tp_errors[m] = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
     tp_scores = {m: max(0.0, 1.0 - tp_errors[m]) if np.isfinite(tp_errors[m]) else 0.0 for m in TP_METRICS}
     nd_score = (cfg.mean_ap_weight * mean_ap + float(np.sum(list(tp_scores.values())))) / (
-        cfg.mean_ap_weight + len(tp_scores))
+        cfg.mean_ap_weight + len(tp_scores)
+    )
     return {
         "label_aps": label_aps,
         "mean_dist_aps": mean_dist_aps,
@@ -88,7 +91,9 @@ def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     }
 
 
-def _per_range(inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...], progress: Progress) -> tuple[dict, dict]:
+def _per_range(
+    inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...], progress: Progress
+) -> tuple[dict, dict]:
     per_range, per_range_map = {}, {}
     for lo, hi in zip(edges_m[:-1], edges_m[1:]):
         name = f"{lo:g}-{hi:g}"
@@ -105,7 +110,8 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
     groups) of prepared inputs: what a sweep needs from each setting, without re-preparing the
     ground truth. LCA 0 only and no TP errors: the hierarchical levels' nearest-other-class search
     and the TP error arrays are most of an evaluation's time, and no sweep figure reads them (the
-    LCA 0 APs do not depend on them)."""
+    LCA 0 APs do not depend on them).
+    """
     cm = compute_class_metrics(inputs, cfg, levels=(0,), with_tp=False)
     per_class_mean = cm.ap[0].mean(axis=1)
     class_ap = {c: float(per_class_mean[i]) for i, c in enumerate(cfg.class_names)}
@@ -114,7 +120,8 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
 
 def _range_edges(ranges_m) -> tuple[float, ...]:
     """``--ranges`` as float edges: at least two, ascending, distances (>= 0; the last may be inf).
-    Checked before any work: a NaN edge used to give an empty bin and exit 0."""
+    Checked before any work: a NaN edge used to give an empty bin and exit 0.
+    """
     try:
         edges = tuple(float(e) for e in ranges_m)
     except (TypeError, ValueError):
@@ -213,8 +220,15 @@ def evaluate(
         gt, pred = gt.filter(roi_masks[0]), pred.filter(roi_masks[1])
     say = progress or (lambda _msg: None)
     say("checking and filtering inputs")
-    inputs = prepare_inputs(gt, pred, cfg, frames, bike_racks, allow_missing_samples=allow_missing_samples,
-                            max_boxes_policy=max_boxes_policy)
+    inputs = prepare_inputs(
+        gt,
+        pred,
+        cfg,
+        frames,
+        bike_racks,
+        allow_missing_samples=allow_missing_samples,
+        max_boxes_policy=max_boxes_policy,
+    )
     overlap = check_training_overlap(pred, inputs.sample_tokens, allow=allow_train_overlap, command="eval")
     scene_of_sample = scene_of_samples(frames, inputs.sample_tokens) if bootstrap else None
     say(f"matching {len(inputs.pred)} predictions to {len(inputs.gt)} GT boxes")
@@ -227,7 +241,7 @@ def evaluate(
     lt3d["calibration"] = calibration_block(inputs, cfg, matched)
     box_details = details_table(gt, inputs, cfg, matched) if details else None
     replicates = None
-    if bootstrap:
+    if scene_of_sample is not None:
         draws = SceneDraws.draw(tuple(scene_of_sample.values()), bootstrap, seed)
         say(f"scene bootstrap: {bootstrap} replicates over {len(draws.scenes)} scenes")
         replicates = scene_bootstrap(inputs, cfg, matched, draws, sample_scenes(inputs, scene_of_sample, draws))
@@ -256,22 +270,33 @@ def evaluate(
 
         say("AV2 metrics")
         if roi_masks is None:
-            summary["av2"] = evaluate_av2(gt, pred, cfg.class_names, max(cfg.class_range_m.values()),
-                                          cfg.av2_max_dets_per_class)
+            summary["av2"] = evaluate_av2(
+                gt, pred, cfg.class_names, max(cfg.class_range_m.values()), cfg.av2_max_dets_per_class
+            )
         else:  # av2 caps the in-range detections before the ROI mask: the unpruned tables, masked
-            summary["av2"] = evaluate_av2(gt_full, pred_full, cfg.class_names, max(cfg.class_range_m.values()),
-                                          cfg.av2_max_dets_per_class, *roi_masks)
+            summary["av2"] = evaluate_av2(
+                gt_full,
+                pred_full,
+                cfg.class_names,
+                max(cfg.class_range_m.values()),
+                cfg.av2_max_dets_per_class,
+                *roi_masks,
+            )
     summary["eval_time"] = time.time() - start
     summary["cfg"] = cfg.serialize()
     # The devkit's ``meta`` is the results file's modality block; our counts go under ``lt3d``.
     results_meta = pred.extra.get("nuscenes_meta")
     summary["meta"] = dict(results_meta) if isinstance(results_meta, dict) else {}
-    summary["lt3d"]["counts"] = {"num_samples": len(inputs.sample_tokens), "num_gt_evaluated": len(inputs.gt),
-                                 "num_pred_evaluated": len(inputs.pred)}
+    summary["lt3d"]["counts"] = {
+        "num_samples": len(inputs.sample_tokens),
+        "num_gt_evaluated": len(inputs.gt),
+        "num_pred_evaluated": len(inputs.pred),
+    }
     curves = {f"{c}:{t}": md for (c, t), md in cm.curves.items()}
     hier = {f"{c}:{t}/lca{level}": prec.tolist() for (level, c, t), prec in cm.hier_precision.items()}
-    return EvalReport(summary=summary, details=curves, hier_details=hier, config=cfg, replicates=replicates,
-                      box_details=box_details)
+    return EvalReport(
+        summary=summary, details=curves, hier_details=hier, config=cfg, replicates=replicates, box_details=box_details
+    )
 
 
 def _roi_masks(gt: Table, pred: Table, frames: Table | None, roi) -> tuple[tuple[np.ndarray, np.ndarray], dict]:
@@ -285,15 +310,22 @@ def _roi_masks(gt: Table, pred: Table, frames: Table | None, roi) -> tuple[tuple
     rasters = {log: RoiRaster.from_polygons(polys) for log, polys in polygons.items() if polys}
     logs = sorted(set(np.asarray(frames.col("scene")).astype(str)))
     masks = (roi_mask(gt, frames, rasters), roi_mask(pred, frames, rasters))
-    block = {"applied": True, "rule": "any of the 8 vertices in av2's ROI raster (drivable area dilated 5 m)",
-             "gt_kept": int(masks[0].sum()), "gt_total": len(gt), "pred_kept": int(masks[1].sum()),
-             "pred_total": len(pred), "logs_without_map": [log for log in logs if log not in rasters]}
+    block = {
+        "applied": True,
+        "rule": "any of the 8 vertices in av2's ROI raster (drivable area dilated 5 m)",
+        "gt_kept": int(masks[0].sum()),
+        "gt_total": len(gt),
+        "pred_kept": int(masks[1].sum()),
+        "pred_total": len(pred),
+        "logs_without_map": [log for log in logs if log not in rasters],
+    }
     return masks, block
 
 
 def _object_counts(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict[str, int | None]:
-    """class -> distinct ``instance`` among the evaluated GT boxes (None without that column):
-    keyframes of one object are one object, however many boxes they make."""
+    """Class -> distinct ``instance`` among the evaluated GT boxes (None without that column):
+    keyframes of one object are one object, however many boxes they make.
+    """
     gt = gt_in_taxonomy(gt, cfg)  # the table whose rows inputs.gt.row counts
     if not gt.has("instance"):
         return {c: None for c in cfg.class_names}

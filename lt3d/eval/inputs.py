@@ -15,8 +15,15 @@ from lt3d.errors import LT3DError, summarise_items
 from lt3d.eval.config import EvalConfig
 from lt3d.geometry import quat_to_matrix, quat_to_yaw
 from lt3d.tables.schema import QUAT_WXYZ_COLS, Frame, TableKind
-from lt3d.tables.table import (Table, column_codes, covered_samples, rank_in_group, sensor_points, table_quaternions,
-                              unique_strings)
+from lt3d.tables.table import (
+    Table,
+    column_codes,
+    covered_samples,
+    rank_in_group,
+    sensor_points,
+    table_quaternions,
+    unique_strings,
+)
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 
 
@@ -113,7 +120,8 @@ class _Located:
     """What the filters and the ranking need of every row of a table, before any row is dropped:
     (N,) sample code, label code, (N,3) float64 centre, ego distance, sensor points, float64 score
     (0 without a score column), and the row's position in the devkit's box order (rows grouped by
-    sample in sample-list order, file order inside one)."""
+    sample in sample-list order, file order inside one).
+    """
 
     sample: np.ndarray
     label: np.ndarray
@@ -141,13 +149,21 @@ def _locate(table: Table, sample_tokens: tuple[str, ...], cfg: EvalConfig, ego_x
     else:  # already grouped by sample, as the files lt3d writes are
         devkit_index = np.arange(n, dtype=np.int64)
     score = table.col("score").astype(np.float64) if table.has("score") else np.zeros(n)
-    return _Located(sample, column_codes(table, "label", cfg.class_names).astype(np.int32), xyz, ego_dist,
-                    sensor_points(table), score, devkit_index)
+    return _Located(
+        sample,
+        column_codes(table, "label", cfg.class_names).astype(np.int32),
+        xyz,
+        ego_dist,
+        sensor_points(table),
+        score,
+        devkit_index,
+    )
 
 
 def _gather(table: Table, located: _Located, rows: np.ndarray, attributes: tuple[str, ...]) -> EvalBoxes:
     """The EvalBoxes of ``rows`` (table row indices, in the order wanted), each field gathered once
-    from the table's columns (the float32 columns are gathered before widening: half the bytes)."""
+    from the table's columns (the float32 columns are gathered before widening: half the bytes).
+    """
     n = len(rows)
 
     def floats(columns: tuple[str, ...]) -> np.ndarray:
@@ -161,8 +177,11 @@ def _gather(table: Table, located: _Located, rows: np.ndarray, attributes: tuple
         yaw = quat_to_yaw(floats(QUAT_WXYZ_COLS)) if n else np.zeros(0)
     else:
         yaw = table.col("yaw")[rows].astype(np.float64)
-    attr = (np.maximum(column_codes(table, "attribute", attributes), 0)[rows] if table.has("attribute")
-            else np.zeros(n, np.int64))
+    attr = (
+        np.maximum(column_codes(table, "attribute", attributes), 0)[rows]
+        if table.has("attribute")
+        else np.zeros(n, np.int64)
+    )
     return EvalBoxes(
         sample=located.sample[rows],
         label=located.label[rows],
@@ -198,7 +217,7 @@ def _in_bike_rack(boxes: _Located, racks: Table | None, sample_tokens: tuple[str
     for r in range(len(racks)):
         if rack_sample[r] < 0 or lo[r] == hi[r]:
             continue
-        idx = candidates[lo[r]:hi[r]]
+        idx = candidates[lo[r] : hi[r]]
         local = (boxes.xyz[idx] - rack_xyz[r]) @ rack_rot[r]  # rows: coordinates in the rack frame
         flagged[idx] |= np.all(np.abs(local) <= rack_half[r], axis=1)
     return flagged
@@ -230,7 +249,8 @@ def ranking(located: _Located, keep: np.ndarray) -> np.ndarray:
     devkit's ``sorted(...)[::-1]``).
 
     Two stable sorts instead of a three-key lexsort: the rows in descending devkit index, then by
-    score, then by class as int16 (numpy's stable sort of 16-bit keys is a radix sort)."""
+    score, then by class as int16 (numpy's stable sort of 16-bit keys is a radix sort).
+    """
     rows = np.flatnonzero(keep)[::-1]
     index = located.devkit_index[rows]
     if np.any(index[1:] > index[:-1]):  # not grouped by sample: put them in descending devkit order
@@ -261,7 +281,9 @@ def prepare_inputs(
     _check_table(gt, cfg, "ground truth", gt=True)
     _check_table(pred, cfg, "predictions", gt=False)
     if gt.frame is not None and pred.frame is not None and gt.frame is not pred.frame:
-        raise LT3DError(f"ground truth is in the {gt.frame.value} frame but predictions in the {pred.frame.value} frame")
+        raise LT3DError(
+            f"ground truth is in the {gt.frame.value} frame but predictions in the {pred.frame.value} frame"
+        )
     sample_tokens = tuple(frames.col("sample_token").astype(str)) if frames is not None else gt.sample_list()
     sample_set = set(sample_tokens)
     stray_gt = sorted(set(covered_samples(gt)) - sample_set)
@@ -285,7 +307,10 @@ def prepare_inputs(
     pred_order = list(pred_samples) + [t for t in sample_tokens if t not in pred_set]
     sample_tokens_ordered = tuple(pred_order)
     ego_xyz = _ego_positions(frames, sample_tokens_ordered, gt.frame)
-    attributes = ("", *sorted({a for t in (gt, pred) if t.has("attribute") for a in unique_strings(t, "attribute")} - {""}))
+    attributes = (
+        "",
+        *sorted({a for t in (gt, pred) if t.has("attribute") for a in unique_strings(t, "attribute")} - {""}),
+    )
     gt_at, pred_at = (_locate(t, sample_tokens_ordered, cfg, ego_xyz) for t in (gt, pred))
     ranges = np.array([cfg.class_range_m[c] for c in cfg.class_names], dtype=np.float64)
 

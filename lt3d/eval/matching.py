@@ -52,7 +52,8 @@ def _use_numpy(n_pred: int, offsets: np.ndarray, n_thresholds: int) -> bool:
 
 def _candidates(start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(A, M) GT rows ``start[a] .. start[a] + count[a] - 1`` of each prediction (padded with 0)
-    and the (A, M) mask of real ones."""
+    and the (A, M) mask of real ones.
+    """
     width = int(count.max()) if len(count) else 0
     slot = np.arange(width)
     real = slot[None, :] < count[:, None]
@@ -70,8 +71,15 @@ def _distances(gt_xyz: np.ndarray, gt_rows: np.ndarray, pred_xyz: np.ndarray, us
     return np.sqrt(d2)
 
 
-def _greedy_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, allowed: np.ndarray, thresholds: np.ndarray,
-                  use_z: bool, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _greedy_numpy(
+    pred: EvalBoxes,
+    offsets: np.ndarray,
+    gt: EvalBoxes,
+    allowed: np.ndarray,
+    thresholds: np.ndarray,
+    use_z: bool,
+    group: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     n_pred, n_th, n_samples = len(pred), len(thresholds), len(offsets) - 1
     match = np.full((n_th, n_pred), -1, np.int64)
     dist = np.full((n_th, n_pred), np.inf)
@@ -120,13 +128,21 @@ def _greedy_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, allowed: 
     return match, dist
 
 
-def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.ndarray, thresholds: np.ndarray,
-                 use_z: bool, group: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def greedy_match(
+    pred: EvalBoxes,
+    gt: EvalBoxes,
+    n_samples: int,
+    allowed: np.ndarray,
+    thresholds: np.ndarray,
+    use_z: bool,
+    group: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Greedy matching of predictions (in the given row order) to GT.
 
     Args:
-        pred, gt: boxes; predictions are processed in their row order (``EvalInputs.pred`` is
-            already in ranking order).
+        pred: predictions, processed in their row order (``EvalInputs.pred`` is already in
+            ranking order).
+        gt: ground truth boxes.
         n_samples: number of samples (GT offsets).
         allowed: (C, C) bool: allowed[i, j] says a class-i prediction may take class-j GT.
         thresholds: (T,) distance thresholds, metres.
@@ -146,9 +162,19 @@ def greedy_match(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, allowed: np.nda
         return _greedy_numpy(pred, offsets, gt, allowed, thresholds, use_z, group)
     from lt3d.eval.matching_kernels import greedy_kernel
 
-    return greedy_kernel(pred.sample, np.ascontiguousarray(pred.xyz), pred.label.astype(np.int64), group, allowed,
-                         offsets, np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64), thresholds, use_z,
-                         int(group.max()) + 1)
+    return greedy_kernel(
+        pred.sample,
+        np.ascontiguousarray(pred.xyz),
+        pred.label.astype(np.int64),
+        group,
+        allowed,
+        offsets,
+        np.ascontiguousarray(gt.xyz),
+        gt.label.astype(np.int64),
+        thresholds,
+        use_z,
+        int(group.max()) + 1,
+    )
 
 
 def _nearest_numpy(pred: EvalBoxes, offsets: np.ndarray, gt: EvalBoxes, lca: np.ndarray, use_z: bool) -> np.ndarray:
@@ -186,8 +212,9 @@ def nearest_other_class(pred: EvalBoxes, gt: EvalBoxes, n_samples: int, lca: np.
     gt_xyz, gt_label = np.ascontiguousarray(gt.xyz), gt.label.astype(np.int64)
 
     def rows(lo: int, hi: int) -> np.ndarray:
-        return nearest_by_lca_kernel(pred.sample[lo:hi], xyz[lo:hi], label[lo:hi], offsets, gt_xyz, gt_label, lca,
-                                     use_z)
+        return nearest_by_lca_kernel(
+            pred.sample[lo:hi], xyz[lo:hi], label[lo:hi], offsets, gt_xyz, gt_label, lca, use_z
+        )
 
     # Each prediction's distances are its own: row ranges run in parallel threads (nogil kernel).
     return np.concatenate(map_row_chunks(rows, len(pred)))

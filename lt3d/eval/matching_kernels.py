@@ -1,5 +1,6 @@
 """The greedy matcher's numba kernels (``lt3d.eval.matching`` calls them on large cases; importing
-numba and initialising its CPU target costs about half a second, which small cases skip)."""
+numba and initialising its CPU target costs about half a second, which small cases skip).
+"""
 
 from __future__ import annotations
 
@@ -20,8 +21,9 @@ def _centre_distance(a, b, use_z):
 
 
 @njit(cache=True, nogil=True)
-def greedy_kernel(pred_sample, pred_xyz, pred_label, pred_group, allowed, gt_offsets, gt_xyz, gt_label, thresholds,
-                   use_z, n_groups):
+def greedy_kernel(
+    pred_sample, pred_xyz, pred_label, pred_group, allowed, gt_offsets, gt_xyz, gt_label, thresholds, use_z, n_groups
+):
     n_pred = pred_sample.shape[0]
     n_th = thresholds.shape[0]
     n_gt = gt_xyz.shape[0]

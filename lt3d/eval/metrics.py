@@ -49,8 +49,15 @@ class ClassMetrics:
     npred: np.ndarray
 
 
-def _tp_error_arrays(gt: EvalBoxes, pred: EvalBoxes, pred_idx: np.ndarray, gt_idx: np.ndarray, dist: np.ndarray,
-                     class_name: str, cfg: EvalConfig) -> dict[str, np.ndarray]:
+def _tp_error_arrays(
+    gt: EvalBoxes,
+    pred: EvalBoxes,
+    pred_idx: np.ndarray,
+    gt_idx: np.ndarray,
+    dist: np.ndarray,
+    class_name: str,
+    cfg: EvalConfig,
+) -> dict[str, np.ndarray]:
     """TP errors of matched pairs (rows of ``pred`` and ``gt``), in ranked order."""
     period = np.pi if class_name in cfg.orient_period_pi else 2 * np.pi
     gt_attr = gt.attr[gt_idx]
@@ -89,16 +96,21 @@ class MatchedPredictions:
 
     def ignored(self, rows: slice | np.ndarray, t: int, level: int) -> np.ndarray:
         """Of the predictions ``rows``, the false positives at threshold row ``t`` that ``level``
-        ignores (an other-class GT at LCA <= level lies within the threshold)."""
+        ignores (an other-class GT at LCA <= level lies within the threshold).
+        """
         if level == 0:
             return np.zeros(len(self.match[t, rows]), dtype=bool)
+        if self.other is None:
+            raise ValueError("MatchedPredictions.other is computed when an LCA level above 0 is evaluated")
         return (self.match[t, rows] < 0) & (self.other[rows, level] < self.thresholds[t])
 
 
-def match_predictions(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ...] | None = None,
-                      with_tp: bool = True) -> MatchedPredictions:
+def match_predictions(
+    inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ...] | None = None, with_tp: bool = True
+) -> MatchedPredictions:
     """Greedy-match the predictions (already in ranking order) at every threshold, and find each
-    one's nearest other-class GT when a hierarchical level is asked for."""
+    one's nearest other-class GT when a hierarchical level is asked for.
+    """
     levels = tuple(cfg.lca_levels if levels is None else levels)
     thresholds = list(cfg.dist_ths_m)
     if with_tp and cfg.dist_th_tp_m not in thresholds:
@@ -108,24 +120,36 @@ def match_predictions(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ..
     n_samples = len(inputs.sample_tokens)
     n_cls = len(cfg.class_names)
     match, dist = greedy_match(inputs.pred, inputs.gt, n_samples, np.eye(n_cls, dtype=bool), th, use_z)
-    other = (nearest_other_class(inputs.pred, inputs.gt, n_samples, cfg.taxonomy.lca_matrix, use_z)
-             if max(levels) > 0 else None)
+    other = (
+        nearest_other_class(inputs.pred, inputs.gt, n_samples, cfg.taxonomy.lca_matrix, use_z)
+        if max(levels) > 0
+        else None
+    )
     tp_col = thresholds.index(cfg.dist_th_tp_m) if with_tp else -1
     return MatchedPredictions(tuple(float(t) for t in thresholds), match, dist, other, levels, tp_col)
 
 
-def tp_error_arrays(inputs: EvalInputs, matched: MatchedPredictions, rows: np.ndarray, class_name: str,
-                    cfg: EvalConfig, t: int) -> dict[str, np.ndarray]:
+def tp_error_arrays(
+    inputs: EvalInputs, matched: MatchedPredictions, rows: np.ndarray, class_name: str, cfg: EvalConfig, t: int
+) -> dict[str, np.ndarray]:
     """TP errors of the prediction rows ``rows`` (true positives at threshold row ``t`` of the
-    match), in their order, against the GT each matched there."""
-    return _tp_error_arrays(inputs.gt, inputs.pred, rows, matched.match[t, rows], matched.dist[t, rows], class_name,
-                            cfg)
+    match), in their order, against the GT each matched there.
+    """
+    return _tp_error_arrays(
+        inputs.gt, inputs.pred, rows, matched.match[t, rows], matched.dist[t, rows], class_name, cfg
+    )
 
 
-def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int, ...] | None = None,
-                          with_tp: bool = True, matched: MatchedPredictions | None = None) -> ClassMetrics:
+def compute_class_metrics(
+    inputs: EvalInputs,
+    cfg: EvalConfig,
+    levels: tuple[int, ...] | None = None,
+    with_tp: bool = True,
+    matched: MatchedPredictions | None = None,
+) -> ClassMetrics:
     """AP for every class x threshold x LCA level, plus TP errors at ``cfg.dist_th_tp_m``
-    (``matched``: a match already made with the same levels and ``with_tp``)."""
+    (``matched``: a match already made with the same levels and ``with_tp``).
+    """
     matched = matched or match_predictions(inputs, cfg, levels, with_tp)
     levels, with_tp = matched.levels, matched.tp_col >= 0
     classes = cfg.class_names
@@ -171,8 +195,9 @@ def compute_class_metrics(inputs: EvalInputs, cfg: EvalConfig, levels: tuple[int
                 ap[li, c, t] = calc_ap(level_md, cfg.min_recall, cfg.min_precision)
                 if level > 0:
                     hier_precision[(level, name, threshold)] = level_md.precision
-    return ClassMetrics(ap=ap, tp_errors=tp_errors, curves=curves, hier_precision=hier_precision, npos=npos,
-                        npred=npred)
+    return ClassMetrics(
+        ap=ap, tp_errors=tp_errors, curves=curves, hier_precision=hier_precision, npos=npos, npred=npred
+    )
 
 
 def confusion_matrices(inputs: EvalInputs, cfg: EvalConfig) -> dict[str, dict]:
@@ -186,8 +211,15 @@ def confusion_matrices(inputs: EvalInputs, cfg: EvalConfig) -> dict[str, dict]:
     parent = np.array([tax.coarse_classes.index(tax.parent[c]) for c in tax.classes])
     allowed = parent[:, None] == parent[None, :]
     pred = inputs.pred  # in ranking order: each class's predictions by descending score
-    match, _ = greedy_match(pred, inputs.gt, len(inputs.sample_tokens), allowed,
-                            np.array([CONFUSION_THRESHOLD_M]), cfg.distance == "3d", group=pred.label)
+    match, _ = greedy_match(
+        pred,
+        inputs.gt,
+        len(inputs.sample_tokens),
+        allowed,
+        np.array([CONFUSION_THRESHOLD_M]),
+        cfg.distance == "3d",
+        group=pred.label,
+    )
     matched = match[0] >= 0
     counts = np.zeros((n_cls, n_cls))
     np.add.at(counts, (pred.label[matched], inputs.gt.label[match[0][matched]]), 1)

@@ -15,13 +15,18 @@ from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save
 
 class ReportView(Protocol):
     """What the plots read of an ``lt3d.eval.report.EvalReport`` (named here, not imported: the
-    report's ``plot`` method calls these functions)."""
+    report's ``plot`` method calls these functions).
+    """
 
-    summary: dict[str, Any]
-    details: dict[str, Any]
+    @property
+    def summary(self) -> dict[str, Any]: ...
+
+    @property
+    def details(self) -> dict[str, Any]: ...
 
     @property
     def mean_ap(self) -> float: ...
+
 
 _TP_UNITS = {"trans_err": "m", "scale_err": "1-IoU", "orient_err": "rad", "vel_err": "m/s", "attr_err": "1-acc"}
 
@@ -37,13 +42,21 @@ def _no_gt_note(ax, report: ReportView, cls: str) -> bool:
     if report.summary["lt3d"]["num_gt"].get(cls, 0) > 0:
         return False
     n_pred = report.summary["lt3d"]["num_pred"].get(cls, 0)
-    ax.text(0.5, 0.5, f"no {cls} GT in the evaluated split\n({n_pred} predictions, all false positives)",
-            ha="center", va="center", fontsize=9, transform=ax.transAxes)
+    ax.text(
+        0.5,
+        0.5,
+        f"no {cls} GT in the evaluated split\n({n_pred} predictions, all false positives)",
+        ha="center",
+        va="center",
+        fontsize=9,
+        transform=ax.transAxes,
+    )
     return True
 
 
-def plot_pr_curves(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
-                   style: PlotStyle = DEFAULT_STYLE) -> None:
+def plot_pr_curves(
+    report: ReportView, cfg: EvalConfig, out: Path, written: list[Path], style: PlotStyle = DEFAULT_STYLE
+) -> None:
     plt = pyplot()
     for cls in cfg.class_names:
         fig, ax = plt.subplots(figsize=(5, 4))
@@ -61,8 +74,9 @@ def plot_pr_curves(report: ReportView, cfg: EvalConfig, out: Path, written: list
         save_figure(fig, out / f"{cls}_pr", style, written)
 
 
-def plot_tp_curves(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
-                   style: PlotStyle = DEFAULT_STYLE) -> None:
+def plot_tp_curves(
+    report: ReportView, cfg: EvalConfig, out: Path, written: list[Path], style: PlotStyle = DEFAULT_STYLE
+) -> None:
     plt = pyplot()
     for cls in cfg.class_names:
         md = report.details[f"{cls}:{cfg.dist_th_tp_m}"]
@@ -74,20 +88,26 @@ def plot_tp_curves(report: ReportView, cfg: EvalConfig, out: Path, written: list
                 err = report.summary["label_tp_errors"][cls][metric]
                 if err is None or not np.isfinite(err):
                     continue
-                curve = np.asarray(getattr(md, metric)[1:last + 1], dtype=np.float64)
-                ax.plot(md.recall[1:last + 1], curve, label=f"{metric} ({_TP_UNITS[metric]}): {err:.3f}")
+                curve = np.asarray(getattr(md, metric)[1 : last + 1], dtype=np.float64)
+                ax.plot(md.recall[1 : last + 1], curve, label=f"{metric} ({_TP_UNITS[metric]}): {err:.3f}")
                 if np.isfinite(curve).any():
                     top = max(top, 1.05 * float(np.nanmax(curve)))  # show errors above 1.5 (e.g. AOE up to pi)
             ax.axvline(cfg.min_recall, linestyle="--", color=(0, 0, 0, 0.3))
             if ax.get_legend_handles_labels()[0]:
                 legend_outside(ax)
-        ax.set(xlim=(0, 1), ylim=(0, top), xlabel="recall", ylabel="error",
-               title=_title(cfg, f"{cls}: TP errors at {cfg.dist_th_tp_m:g} m"))
+        ax.set(
+            xlim=(0, 1),
+            ylim=(0, top),
+            xlabel="recall",
+            ylabel="error",
+            title=_title(cfg, f"{cls}: TP errors at {cfg.dist_th_tp_m:g} m"),
+        )
         save_figure(fig, out / f"{cls}_tp", style, written)
 
 
-def plot_ap_bars(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
-                   style: PlotStyle = DEFAULT_STYLE) -> None:
+def plot_ap_bars(
+    report: ReportView, cfg: EvalConfig, out: Path, written: list[Path], style: PlotStyle = DEFAULT_STYLE
+) -> None:
     """AP per class at every LCA level, classes ordered and shaded by Many/Medium/Few."""
     plt = pyplot()
     tax = cfg.taxonomy
@@ -119,28 +139,43 @@ def plot_ap_bars(report: ReportView, cfg: EvalConfig, out: Path, written: list[P
             label += f" [{format_ap(band['lo'])}, {format_ap(band['hi'])}]"
             if np.isfinite(mean0):  # the group mean at LCA 0 and its interval across the group's slots
                 ax.hlines(mean0, start - 0.45, start + n - 0.55, colors=f"C{gi + 4}", linewidths=1.2)
-                ax.fill_between([start - 0.45, start + n - 0.55], band["lo"], band["hi"], color=f"C{gi + 4}",
-                                alpha=0.18, linewidth=0)
-        ax.text(start + n / 2 - 0.5, 1.01, f"{label} ({counted['averaged']}/{counted['classes']} with GT)",
-                ha="center", fontsize=8)
+                ax.fill_between(
+                    [start - 0.45, start + n - 0.55],
+                    band["lo"],
+                    band["hi"],
+                    color=f"C{gi + 4}",
+                    alpha=0.18,
+                    linewidth=0,
+                )
+        ax.text(
+            start + n / 2 - 0.5,
+            1.01,
+            f"{label} ({counted['averaged']}/{counted['classes']} with GT)",
+            ha="center",
+            fontsize=8,
+        )
         start += n
     for xi, cls in enumerate(order):  # an empty slot says why: nothing to score, not AP 0
         if lt3d["num_gt"].get(cls, 0) == 0:
             ax.text(xi, 0.02, "no GT", rotation=90, ha="center", va="bottom", fontsize=7, color="0.35")
     ax.set_xticks(x, order, rotation=60, ha="right", fontsize=8)
-    title = f"AP per class; mAP {report.mean_ap:.3f} over all {len(order)} classes (no GT: 0), groups over those with GT"
+    title = (
+        f"AP per class; mAP {report.mean_ap:.3f} over all {len(order)} classes (no GT: 0), groups over those with GT"
+    )
     if boot is not None:
-        title += (f" [{boot['mean_ap']['lo']:.3f}, {boot['mean_ap']['hi']:.3f}]; {boot['level']:.0%} scene-bootstrap "
-                  f"intervals ({boot['replicates']} draws of {boot['num_scenes']} scenes)")
+        title += (
+            f" [{boot['mean_ap']['lo']:.3f}, {boot['mean_ap']['hi']:.3f}]; {boot['level']:.0%} scene-bootstrap "
+            f"intervals ({boot['replicates']} draws of {boot['num_scenes']} scenes)"
+        )
     ax.set(ylim=(0, 1.08), ylabel="AP (mean over thresholds)", title=_title(cfg, title))
     legend_outside(ax)
     save_figure(fig, out / "ap_by_class", style, written)
 
 
-def plot_confusion(report: ReportView, out: Path, written: list[Path],
-                   style: PlotStyle = DEFAULT_STYLE) -> None:
+def plot_confusion(report: ReportView, out: Path, written: list[Path], style: PlotStyle = DEFAULT_STYLE) -> None:
     """Per coarse class: the share of each predicted class's matched boxes per GT class, with the
-    count in each cell; a predicted class with no match at all is hatched "no matches" (not 0)."""
+    count in each cell; a predicted class with no match at all is hatched "no matches" (not 0).
+    """
     plt = pyplot()
     for coarse, block in report.summary["lt3d"].get("confusion", {}).items():
         matrix = np.array(block["matrix"], dtype=float)
@@ -157,18 +192,29 @@ def plot_confusion(report: ReportView, out: Path, written: list[Path],
                 continue
             for j in range(n):
                 value = matrix[i, j]
-                ax.text(j, i, f"{value:.2f}\n({counts[i, j]})", ha="center", va="center", fontsize=7,
-                        color="white" if value < 0.6 else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{value:.2f}\n({counts[i, j]})",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if value < 0.6 else "black",
+                )
         ax.set_xticks(range(n), names, rotation=45, ha="right", fontsize=8)
         ax.set_yticks(range(n), [f"{c} ({k})" for c, k in zip(names, matched)], fontsize=8)
-        ax.set(xlabel="matched GT class", ylabel="predicted class (matched boxes)",
-               title=f"{coarse}: confusion within {CONFUSION_THRESHOLD_M:g} m")
+        ax.set(
+            xlabel="matched GT class",
+            ylabel="predicted class (matched boxes)",
+            title=f"{coarse}: confusion within {CONFUSION_THRESHOLD_M:g} m",
+        )
         fig.colorbar(im, ax=ax, fraction=0.046, label="share of the row's matches")
         save_figure(fig, out / f"confusion_{coarse}", style, written)
 
 
-def plot_ap_vs_distance(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
-                   style: PlotStyle = DEFAULT_STYLE) -> None:
+def plot_ap_vs_distance(
+    report: ReportView, cfg: EvalConfig, out: Path, written: list[Path], style: PlotStyle = DEFAULT_STYLE
+) -> None:
     per_range = report.summary["lt3d"].get("per_range")
     if not per_range:
         return
@@ -182,10 +228,12 @@ def plot_ap_vs_distance(report: ReportView, cfg: EvalConfig, out: Path, written:
     save_figure(fig, out / "ap_vs_distance", style, written)
 
 
-def plot_reliability(report: ReportView, cfg: EvalConfig, out: Path, written: list[Path],
-                     style: PlotStyle = DEFAULT_STYLE) -> None:
+def plot_reliability(
+    report: ReportView, cfg: EvalConfig, out: Path, written: list[Path], style: PlotStyle = DEFAULT_STYLE
+) -> None:
     """Reliability diagram per group: share of true positives (at the TP-error threshold) against
-    the mean score in each score bin, the diagonal, each bin's count and the group's ECE."""
+    the mean score in each score bin, the diagonal, each bin's count and the group's ECE.
+    """
     block = report.summary["lt3d"].get("calibration")
     if block is None:
         return
@@ -209,11 +257,19 @@ def plot_reliability(report: ReportView, cfg: EvalConfig, out: Path, written: li
     save_figure(fig, out / "reliability", style, written)
 
 
-def write_plots(report: ReportView, cfg: EvalConfig, out_dir: str | Path, per_class: bool = True, *,
-                plot_format: str = "png", dpi: int = 150) -> list[Path]:
+def write_plots(
+    report: ReportView,
+    cfg: EvalConfig,
+    out_dir: str | Path,
+    per_class: bool = True,
+    *,
+    plot_format: str = "png",
+    dpi: int = 150,
+) -> list[Path]:
     """The plots into ``out_dir``; returns the written paths. ``per_class=False`` leaves out the
     per-class PR and TP-error curves (two figures per class, most of the cost) and keeps the
-    summary set: AP per class and group, confusion, AP vs distance, the reliability diagram."""
+    summary set: AP per class and group, confusion, AP vs distance, the reliability diagram.
+    """
     out = Path(out_dir)
     style = PlotStyle(plot_format, dpi)
     written: list[Path] = []

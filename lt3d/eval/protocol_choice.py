@@ -21,9 +21,11 @@ from lt3d.tables.table import Table, unique_strings
 from lt3d.taxonomy import load_taxonomy
 
 PROTOCOL_OF_TAXONOMY = {"nuscenes": "nuscenes", "nuscenes-lt3d": "nuscenes-lt3d", "av2": "av2-lt3d"}
-WHY = {"nuscenes": "the predictions use the devkit's 10 nuScenes classes",
-       "nuscenes-lt3d": "the predictions use the 18 LT3D classes",
-       "av2-lt3d": "the predictions use AV2 classes"}
+WHY = {
+    "nuscenes": "the predictions use the devkit's 10 nuScenes classes",
+    "nuscenes-lt3d": "the predictions use the 18 LT3D classes",
+    "av2-lt3d": "the predictions use AV2 classes",
+}
 
 
 def fitting_protocols(labels: set[str]) -> list[str]:
@@ -55,14 +57,17 @@ def infer_protocol(gt: Table, pred: Table) -> tuple[str, str]:
         return gt_protocol, f"the predictions' classes are {gt.taxonomy or 'nuscenes-lt3d'} classes, as the GT's"
     if candidates:
         return candidates[0], WHY[candidates[0]]
-    raise LT3DError(f"the predictions' labels fit no protocol ({', '.join(sorted(labels)[:8])}); name the "
-                    f"taxonomy of your labels with --taxonomy or relabel them with lt3d-fuse convert --to-taxonomy")
+    raise LT3DError(
+        f"the predictions' labels fit no protocol ({', '.join(sorted(labels)[:8])}); name the "
+        f"taxonomy of your labels with --taxonomy or relabel them with lt3d-fuse convert --to-taxonomy"
+    )
 
 
 def labels_for_protocol(pred: Table, cfg: EvalConfig, where: str, cli: bool = False) -> Table:
     """``pred`` declared in the protocol's taxonomy when its labels are that taxonomy's classes;
     otherwise an LT3DError naming the fix (another protocol, or a relabel and what it drops), in
-    the words of the command line (``cli``) or of Python."""
+    the words of the command line (``cli``) or of Python.
+    """
     if pred.taxonomy == cfg.taxonomy.name:
         return pred
     labels = set(unique_strings(pred, "label"))
@@ -71,20 +76,24 @@ def labels_for_protocol(pred: Table, cfg: EvalConfig, where: str, cli: bool = Fa
     fits = [p for p in fitting_protocols(labels) if p != cfg.name]
     fixes = [f"--protocol {p}" if cli else f"protocol='{p}'" for p in fits]
     if pred.taxonomy is not None:
-        fixes.append(f"lt3d-fuse convert {where} --to-taxonomy {cfg.taxonomy.name} -o ... "
-                     f"({relabel_effect(pred, cfg)})")
+        fixes.append(
+            f"lt3d-fuse convert {where} --to-taxonomy {cfg.taxonomy.name} -o ... ({relabel_effect(pred, cfg)})"
+        )
     outside = sorted(labels - set(cfg.class_names))
-    raise LT3DError(f"{where}: labels not in protocol '{cfg.name}' ({', '.join(outside[:6])}"
-                    f"{' ...' if len(outside) > 6 else ''}); " + ("fix: " + " or ".join(fixes) if fixes else
-                                                                 "relabel them into its taxonomy"))
+    raise LT3DError(
+        f"{where}: labels not in protocol '{cfg.name}' ({', '.join(outside[:6])}"
+        f"{' ...' if len(outside) > 6 else ''}); "
+        + ("fix: " + " or ".join(fixes) if fixes else "relabel them into its taxonomy")
+    )
 
 
 def relabel_effect(pred: Table, cfg: EvalConfig) -> str:
     """What relabelling ``pred`` into the protocol's taxonomy keeps, in words: "keeps 950 of 1000
-    boxes; drops every pedestrian (50)" — a class dropped wholesale is named."""
+    boxes; drops every pedestrian (50)" — a class dropped wholesale is named.
+    """
     from lt3d.taxonomy import class_mapping
 
-    source = load_taxonomy(pred.taxonomy)
+    source = load_taxonomy(pred.label_taxonomy)
     mapping = class_mapping(source, cfg.taxonomy)
     labels = pred.col("label").astype(str)
     names, counts = np.unique(labels, return_counts=True)

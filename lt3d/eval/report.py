@@ -49,12 +49,14 @@ class EvalReport:
         """Group -> mAP at LCA 0 (Many/Medium/Few/All) over the group's classes **that have GT in
         the evaluated split** (NaN where none has; ``summary["lt3d"]["group_classes"]`` says how
         many). The devkit's rule, a class without GT counting 0, is ``summary["lt3d"]["groups_ap0"]``
-        and, over every class, ``mean_ap``."""
+        and, over every class, ``mean_ap``.
+        """
         return {g: float(v["0"]) for g, v in self.summary.get("lt3d", {}).get("groups", {}).items()}
 
     def ci(self, figure: str = "All", level: int = 0) -> tuple[float, float]:
         """(lo, hi) of the scene-bootstrap interval of a group ("Many", "Few", "All", ...), a class,
-        or "mean_ap" / "nd_score", at an LCA level; needs ``evaluate(..., bootstrap=N)``."""
+        or "mean_ap" / "nd_score", at an LCA level; needs ``evaluate(..., bootstrap=N)``.
+        """
         from lt3d.errors import LT3DError
 
         block = self.summary.get("bootstrap")
@@ -74,7 +76,8 @@ class EvalReport:
     def __repr__(self) -> str:
         """Both headline conventions, named: ``mAP`` is the devkit's (over every class of the
         protocol, a class without GT counting 0); the groups and All average the classes that have
-        GT in the evaluated split, with how many that is."""
+        GT in the evaluated split, with how many that is.
+        """
         lt3d = self.summary.get("lt3d", {})
         counts, counted = lt3d.get("counts", {}), lt3d.get("group_classes", {})
         n_classes = len(self.summary.get("mean_dist_aps", {}))
@@ -86,8 +89,10 @@ class EvalReport:
         groups = ", ".join(group(g, v) for g, v in self.groups.items())
         # AV2's summary is av2's own CDS; an NDS there would rest on AVE = AAE = 1 placeholders
         nds = "" if "av2" in self.summary else f", NDS {format_ap(self.nd_score)}"
-        return (f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)} over {n_classes} classes (no GT: 0){nds}; "
-                f"over the classes with GT: {groups}; {counts.get('num_samples', '?')} samples)")
+        return (
+            f"EvalReport({self.protocol}: mAP {format_ap(self.mean_ap)} over {n_classes} classes (no GT: 0){nds}; "
+            f"over the classes with GT: {groups}; {counts.get('num_samples', '?')} samples)"
+        )
 
     def table(self, to: str = "arrow", *, long: bool = False):
         """One row per class: ``class``, ``group``, ``num_gt``, ``num_pred``, ``ap`` (LCA 0, mean
@@ -97,7 +102,8 @@ class EvalReport:
 
         ``long=True``: one row per figure instead, ``class``, ``group``, ``lca`` (an int),
         ``metric`` ("ap", "ap_<t>m", or a TP error at LCA 0) and ``value``: what a paper's table
-        or a plotting library groups by."""
+        or a plotting library groups by.
+        """
         import numpy as np
         import pyarrow as pa
 
@@ -111,10 +117,13 @@ class EvalReport:
         group_of = {}
         if self.config is not None:
             group_of = {c: g for g, members in self.config.taxonomy.groups.items() for c in members}
-        cols: dict[str, Any] = {"class": classes, "group": [group_of.get(c) for c in classes],
-                                "num_gt": [lt3d.get("num_gt", {}).get(c) for c in classes],
-                                "num_pred": [lt3d.get("num_pred", {}).get(c) for c in classes],
-                                "ap": [s["mean_dist_aps"][c] for c in classes]}
+        cols: dict[str, Any] = {
+            "class": classes,
+            "group": [group_of.get(c) for c in classes],
+            "num_gt": [lt3d.get("num_gt", {}).get(c) for c in classes],
+            "num_pred": [lt3d.get("num_pred", {}).get(c) for c in classes],
+            "ap": [s["mean_dist_aps"][c] for c in classes],
+        }
         for level, aps in lt3d.get("lca_aps", {}).items():
             if level != "0":
                 cols[f"ap_lca{level}"] = [float(np.mean(list(aps[c].values()))) for c in classes]
@@ -147,21 +156,31 @@ class EvalReport:
         for cls, errors in s.get("label_tp_errors", {}).items():
             for metric, value in errors.items():
                 add(cls, 0, metric, value)
-        return pa.table({"class": pa.array(rows["class"], pa.string()), "group": pa.array(rows["group"], pa.string()),
-                         "lca": pa.array(rows["lca"], pa.int8()), "metric": pa.array(rows["metric"], pa.string()),
-                         "value": pa.array(rows["value"], pa.float64())})
+        return pa.table(
+            {
+                "class": pa.array(rows["class"], pa.string()),
+                "group": pa.array(rows["group"], pa.string()),
+                "lca": pa.array(rows["lca"], pa.int8()),
+                "metric": pa.array(rows["metric"], pa.string()),
+                "value": pa.array(rows["value"], pa.float64()),
+            }
+        )
 
-    def plot(self, out_dir: str | Path, *, plots: str = "summary", plot_format: str = "png",
-             dpi: int = 150) -> list[Path]:
+    def plot(
+        self, out_dir: str | Path, *, plots: str = "summary", plot_format: str = "png", dpi: int = 150
+    ) -> list[Path]:
         """The evaluator's figures into ``out_dir`` ("summary": AP per class and group, confusion,
-        AP vs distance; "all" adds the per-class PR and TP-error curves); returns the paths."""
+        AP vs distance; "all" adds the per-class PR and TP-error curves); returns the paths.
+        """
         from lt3d.eval.plots import write_plots
 
         if self.config is None:
             from lt3d.errors import LT3DError
 
-            raise LT3DError("this report carries no EvalConfig (it was not made by lt3d.eval.evaluate); "
-                            "pass it to lt3d.eval.plots.write_plots")
+            raise LT3DError(
+                "this report carries no EvalConfig (it was not made by lt3d.eval.evaluate); "
+                "pass it to lt3d.eval.plots.write_plots"
+            )
         return write_plots(self, self.config, out_dir, per_class=plots == "all", plot_format=plot_format, dpi=dpi)
 
     def summary_json(self) -> str:
@@ -171,18 +190,22 @@ class EvalReport:
 
     def details_json(self) -> str:
         """The devkit's metrics_details.json: ``"class:threshold"`` -> MetricData (loadable with
-        ``DetectionMetricDataList.deserialize``)."""
+        ``DetectionMetricDataList.deserialize``).
+        """
         return json.dumps({key: md.serialize() for key, md in self.details.items()})
 
     def lca_details_json(self) -> str:
         """The hierarchical precision curves, ``"class:threshold/lcaN"`` -> {"precision": [...]}."""
         return json.dumps(json_safe({key: {"precision": prec} for key, prec in self.hier_details.items()}))
 
-    def write(self, out_dir: str | Path, *, plots: str = "none", plot_format: str = "png",
-              dpi: int = 150) -> list[Path]:
+    def write(
+        self, out_dir: str | Path, *, plots: str = "none", plot_format: str = "png", dpi: int = 150
+    ) -> list[Path]:
         """Write metrics_summary.json, metrics_details.json, (with hierarchical levels)
-        metrics_details_lca.json and (evaluated with ``details=True``) details.parquet, each atomically, and with ``plots`` ("summary" or "all", as
-        ``lt3d-fuse eval --plots``) the figures under ``plots/``; returns the paths."""
+        metrics_details_lca.json and (evaluated with ``details=True``) details.parquet, each atomically,
+        and with ``plots`` ("summary" or "all", as ``lt3d-fuse eval --plots``) the figures under
+        ``plots/``; returns the paths.
+        """
         from lt3d.files import write_text
 
         if plots not in PLOT_SETS:
@@ -212,7 +235,8 @@ def read_report(folder: str | Path) -> EvalReport:
     """A report folder that ``lt3d-fuse eval`` (or ``EvalReport.write``) wrote, as an ``EvalReport``
     again: its summary, curves, hierarchical curves, per-box details where written, and the
     protocol it was scored under (so ``table()``, ``plot()`` and ``ci()`` work). The bootstrap's
-    replicates are not saved; their intervals are, in the summary."""
+    replicates are not saved; their intervals are, in the summary.
+    """
     import dataclasses
 
     import numpy as np
@@ -231,8 +255,9 @@ def read_report(folder: str | Path) -> EvalReport:
         hier_raw = json.loads(lca_path.read_text()) if lca_path.is_file() else {}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LT3DError(f"{folder}: an unreadable report file ({exc})") from None
-    details = {key: MetricData(**{k: np.asarray(v, dtype=np.float64) for k, v in md.items()})
-               for key, md in raw.items()}
+    details = {
+        key: MetricData(**{k: np.asarray(v, dtype=np.float64) for k, v in md.items()}) for key, md in raw.items()
+    }
     hier = {key: [float("nan") if v is None else v for v in value["precision"]] for key, value in hier_raw.items()}
     config = None
     cfg = summary.get("cfg", {})
@@ -241,11 +266,16 @@ def read_report(folder: str | Path) -> EvalReport:
     if cfg.get("name") in PROTOCOLS:
         base = load_config(cfg["name"], taxonomy=cfg.get("taxonomy"))
         config = dataclasses.replace(
-            base, class_range_m={**base.class_range_m, **cfg.get("class_range", {})},
-            dist_ths_m=tuple(cfg.get("dist_ths", base.dist_ths_m)), dist_th_tp_m=cfg.get("dist_th_tp", base.dist_th_tp_m),
-            min_recall=cfg.get("min_recall", base.min_recall), min_precision=cfg.get("min_precision", base.min_precision),
+            base,
+            class_range_m={**base.class_range_m, **cfg.get("class_range", {})},
+            dist_ths_m=tuple(cfg.get("dist_ths", base.dist_ths_m)),
+            dist_th_tp_m=cfg.get("dist_th_tp", base.dist_th_tp_m),
+            min_recall=cfg.get("min_recall", base.min_recall),
+            min_precision=cfg.get("min_precision", base.min_precision),
             mean_ap_weight=cfg.get("mean_ap_weight", base.mean_ap_weight),
-            lca_levels=tuple(cfg.get("lca_levels", base.lca_levels)), ap_interp=cfg.get("ap_interp", base.ap_interp))
+            lca_levels=tuple(cfg.get("lca_levels", base.lca_levels)),
+            ap_interp=cfg.get("ap_interp", base.ap_interp),
+        )
     box_details = None
     if (folder / "details.parquet").is_file():
         import pyarrow.parquet as pq

@@ -13,20 +13,21 @@ from __future__ import annotations
 
 import math
 import statistics
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 
 @dataclass(frozen=True)
 class Spread:
     """Mean and sample sd (n - 1) of one figure over seeds; NaN when any seed's value is NaN,
-    sd NaN for one seed."""
+    sd NaN for one seed.
+    """
 
     mean: float
     sd: float
 
     @classmethod
-    def of(cls, values: Sequence[float]) -> "Spread":
+    def of(cls, values: Sequence[float]) -> Spread:
         if not values or any(math.isnan(v) for v in values):
             return cls(float("nan"), float("nan"))
         return cls(statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else float("nan"))
@@ -35,7 +36,8 @@ class Spread:
 @dataclass(frozen=True)
 class PairedGap:
     """``method - base`` of one figure, seed by seed (the same units as the figure, e.g. mAP
-    points). ``up`` / ``down``: how many seeds the gap is > 0 / < 0."""
+    points). ``up`` / ``down``: how many seeds the gap is > 0 / < 0.
+    """
 
     gaps: tuple[float, ...]
 
@@ -54,13 +56,14 @@ class PairedGap:
     @property
     def called(self) -> bool:
         """A finding: at least two seeds, every seed moves the same way, and the mean gap exceeds
-        the sd of the gaps (|mean| > sd). Anything less is reported as not called."""
+        the sd of the gaps (|mean| > sd). Anything less is reported as not called.
+        """
         s = self.spread
         n = len(self.gaps)
         return n >= 2 and not math.isnan(s.mean) and (self.up == n or self.down == n) and abs(s.mean) > s.sd
 
     @classmethod
-    def of(cls, method: Sequence[float], base: Sequence[float]) -> "PairedGap":
+    def of(cls, method: Sequence[float], base: Sequence[float]) -> PairedGap:
         if len(method) != len(base):
             raise ValueError(f"paired gap needs one value per seed on both sides, got {len(method)} and {len(base)}")
         return cls(tuple(float(m) - float(b) for m, b in zip(method, base)))

@@ -33,19 +33,23 @@ RULES = ("restrict", "ignore")
 
 def check_strata_options(strata: str | None, rule: str | None) -> None:
     """Refuse bad strata options before any work (library names: ``strata``, ``strata_rule``).
-    ``rule`` None: each kind's own (restrict for distance bins, ignore for lidar points)."""
+    ``rule`` None: each kind's own (restrict for distance bins, ignore for lidar points).
+    """
     if strata is not None and strata not in STRATA_KINDS:
         raise LT3DError(f"strata: expected one of {', '.join(STRATA_KINDS)}, got {strata!r}")
     if rule is not None and rule not in RULES:
         raise LT3DError(f"strata_rule: expected one of {', '.join(RULES)}, got {rule!r}")
     if strata == "lidar-points" and rule == "restrict":
-        raise LT3DError("strata_rule='restrict' cuts predictions by the stratifying value, and a prediction has "
-                        "no LiDAR point count: lidar-points strata are scored with strata_rule='ignore'")
+        raise LT3DError(
+            "strata_rule='restrict' cuts predictions by the stratifying value, and a prediction has "
+            "no LiDAR point count: lidar-points strata are scored with strata_rule='ignore'"
+        )
 
 
 def stratum_class_aps(inputs: EvalInputs, cfg: EvalConfig, selected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """((C,) AP at LCA 0, mean over the thresholds, (C,) GT count) of the stratum whose GT rows
-    are ``selected`` (bool over ``inputs.gt``), under the ignore rule."""
+    are ``selected`` (bool over ``inputs.gt``), under the ignore rule.
+    """
     n_cls, n_samples = len(cfg.class_names), len(inputs.sample_tokens)
     th = np.asarray(cfg.dist_ths_m, dtype=np.float64)
     use_z = cfg.distance == "3d"
@@ -71,14 +75,17 @@ def stratum_class_aps(inputs: EvalInputs, cfg: EvalConfig, selected: np.ndarray)
 
 
 def _stratum_block(class_ap: np.ndarray, npos: np.ndarray, cfg: EvalConfig) -> dict:
-    return {"classes": {c: float(class_ap[i]) for i, c in enumerate(cfg.class_names)},
-            "groups": class_group_means(class_ap, npos, cfg),
-            "num_gt": {c: int(npos[i]) for i, c in enumerate(cfg.class_names)}}
+    return {
+        "classes": {c: float(class_ap[i]) for i, c in enumerate(cfg.class_names)},
+        "groups": class_group_means(class_ap, npos, cfg),
+        "num_gt": {c: int(npos[i]) for i, c in enumerate(cfg.class_names)},
+    }
 
 
 def lidar_point_strata(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict:
     """The ``lt3d["strata"]["lidar-points"]`` block: each class split at its median in-box LiDAR
-    point count, sparse and dense scored under the ignore rule."""
+    point count, sparse and dense scored under the ignore rule.
+    """
     table = gt_in_taxonomy(gt, cfg)  # the table whose rows inputs.gt.row counts
     if not table.has("num_lidar_pts"):
         raise LT3DError("lidar-points strata need the GT's num_lidar_pts column (written by `lt3d-fuse gt`)")
@@ -92,14 +99,18 @@ def lidar_point_strata(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict:
     strata = {}
     for name, selected in (("sparse", sparse), ("dense", ~sparse)):
         strata[name] = _stratum_block(*stratum_class_aps(inputs, cfg, selected), cfg)
-    return {"rule": "ignore", "split": "each class at the median num_lidar_pts of its evaluated GT: sparse <= median",
-            "median_points": {c: (None if np.isnan(m) else float(m)) for c, m in zip(cfg.class_names, median)},
-            "strata": strata}
+    return {
+        "rule": "ignore",
+        "split": "each class at the median num_lidar_pts of its evaluated GT: sparse <= median",
+        "median_points": {c: (None if np.isnan(m) else float(m)) for c, m in zip(cfg.class_names, median)},
+        "strata": strata,
+    }
 
 
 def distance_strata_ignore(inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...]) -> tuple[dict, dict]:
     """(per_range, per_range_mean_ap) of the distance bins under the ignore rule: a bin's GT are
-    those whose ego distance lies in [lo, hi); predictions are not cut."""
+    those whose ego distance lies in [lo, hi); predictions are not cut.
+    """
     per_range, per_range_map = {}, {}
     for lo, hi in zip(edges_m[:-1], edges_m[1:]):
         selected = (inputs.gt.ego_dist >= lo) & (inputs.gt.ego_dist < hi)

@@ -85,14 +85,17 @@ class Calibration:
             for key in ("platt_2d", "platt_3d"):
                 coef = getattr(cal, key)
                 if coef is not None and (len(coef) != 2 or not np.isfinite(coef).all()):
-                    raise LT3DError(f"calibration: class {name}: {key} must be two finite numbers (slope, "
-                                    f"intercept), got {list(coef)}")
+                    raise LT3DError(
+                        f"calibration: class {name}: {key} must be two finite numbers (slope, "
+                        f"intercept), got {list(coef)}"
+                    )
         for name, value in self.lidar_thresholds.items():
             if not (np.isfinite(value) and 0 <= value < 1):
                 raise LT3DError(f"calibration: class {name}: LiDAR threshold must be in [0, 1), got {value}")
         if self.rule not in load_latefusion_presets():
-            raise LT3DError(f"calibration: rule '{self.rule}' is not a late-fusion preset "
-                            f"({', '.join(load_latefusion_presets())})")
+            raise LT3DError(
+                f"calibration: rule '{self.rule}' is not a late-fusion preset ({', '.join(load_latefusion_presets())})"
+            )
 
     @classmethod
     def from_preset(cls, name: str) -> Calibration:
@@ -100,8 +103,13 @@ class Calibration:
         if name not in presets:
             raise LT3DError(f"unknown late-fusion preset '{name}'; choose one of {', '.join(presets)}")
         spec = presets[name]
-        return cls(taxonomy=spec["taxonomy"], method=f"preset:{name}", source=f"preset:{name}", rule=name,
-                   classes={k: ClassCalibration(c=float(v), p=float(spec["p"])) for k, v in spec["c"].items()})
+        return cls(
+            taxonomy=spec["taxonomy"],
+            method=f"preset:{name}",
+            source=f"preset:{name}",
+            rule=name,
+            classes={k: ClassCalibration(c=float(v), p=float(spec["p"])) for k, v in spec["c"].items()},
+        )
 
     @classmethod
     def read(cls, path: str | Path) -> Calibration:
@@ -113,16 +121,27 @@ class Calibration:
         if not isinstance(spec, dict) or spec.get("format") != FORMAT:
             raise LT3DError(f"{path}: not an lt3d late-fusion calibration (expected format '{FORMAT}')")
         try:
-            classes = {str(k): ClassCalibration(
-                c=float(v.get("c", 1.0)), p=float(v.get("p", 0.1)),
-                platt_2d=tuple(map(float, v["platt_2d"])) if v.get("platt_2d") is not None else None,
-                platt_3d=tuple(map(float, v["platt_3d"])) if v.get("platt_3d") is not None else None)
-                for k, v in spec["classes"].items()}
+            classes = {
+                str(k): ClassCalibration(
+                    c=float(v.get("c", 1.0)),
+                    p=float(v.get("p", 0.1)),
+                    platt_2d=tuple(map(float, v["platt_2d"])) if v.get("platt_2d") is not None else None,
+                    platt_3d=tuple(map(float, v["platt_3d"])) if v.get("platt_3d") is not None else None,
+                )
+                for k, v in spec["classes"].items()
+            }
             samples = tuple(str(s) for s in spec.get("samples", []))
             thresholds = {str(k): float(v) for k, v in (spec.get("lidar_thresholds") or {}).items()}
-            cal = cls(taxonomy=str(spec["taxonomy"]), classes=classes, method=str(spec.get("method", "")),
-                      samples=samples, samples_sha256=str(spec.get("samples_sha256", "")), source=str(path),
-                      rule=str(spec.get("rule", "lt3d-lf")), lidar_thresholds=thresholds)
+            cal = cls(
+                taxonomy=str(spec["taxonomy"]),
+                classes=classes,
+                method=str(spec.get("method", "")),
+                samples=samples,
+                samples_sha256=str(spec.get("samples_sha256", "")),
+                source=str(path),
+                rule=str(spec.get("rule", "lt3d-lf")),
+                lidar_thresholds=thresholds,
+            )
         except LT3DError as exc:
             raise LT3DError(f"{path}: {exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -132,47 +151,74 @@ class Calibration:
         if not samples and not cal.method.startswith("preset:"):
             # Fail closed: a fitted calibration that lists no samples cannot prove it was fitted
             # off the evaluated split (an emptied list would switch the overlap guard off).
-            raise LT3DError(f"{path}: a '{cal.method or 'fitted'}' calibration that records no samples (emptied by "
-                            "hand?); refit it with lt3d-fuse calibrate")
+            raise LT3DError(
+                f"{path}: a '{cal.method or 'fitted'}' calibration that records no samples (emptied by "
+                "hand?); refit it with lt3d-fuse calibrate"
+            )
         return cal
 
     def to_json(self) -> dict:
-        return {"format": FORMAT, "taxonomy": self.taxonomy, "method": self.method, "rule": self.rule,
-                "lidar_thresholds": dict(self.lidar_thresholds),
-                "classes": {k: {"c": v.c, "p": v.p, "platt_2d": list(v.platt_2d) if v.platt_2d else None,
-                                "platt_3d": list(v.platt_3d) if v.platt_3d else None}
-                            for k, v in self.classes.items()},
-                "num_samples": len(self.samples), "samples_sha256": self.samples_sha256,
-                "samples": list(self.samples)}
+        return {
+            "format": FORMAT,
+            "taxonomy": self.taxonomy,
+            "method": self.method,
+            "rule": self.rule,
+            "lidar_thresholds": dict(self.lidar_thresholds),
+            "classes": {
+                k: {
+                    "c": v.c,
+                    "p": v.p,
+                    "platt_2d": list(v.platt_2d) if v.platt_2d else None,
+                    "platt_3d": list(v.platt_3d) if v.platt_3d else None,
+                }
+                for k, v in self.classes.items()
+            },
+            "num_samples": len(self.samples),
+            "samples_sha256": self.samples_sha256,
+            "samples": list(self.samples),
+        }
 
     def with_class(self, name: str, **changes) -> Calibration:
         return replace(self, classes={**self.classes, name: replace(self.classes[name], **changes)})
 
     def summary(self) -> dict:
         """What provenance records: method, source, the digest and size of the calibration split."""
-        return {"method": self.method, "source": self.source, "taxonomy": self.taxonomy, "rule": self.rule,
-                "num_samples": len(self.samples), "samples_sha256": self.samples_sha256}
+        return {
+            "method": self.method,
+            "source": self.source,
+            "taxonomy": self.taxonomy,
+            "rule": self.rule,
+            "num_samples": len(self.samples),
+            "samples_sha256": self.samples_sha256,
+        }
 
     def require_classes(self, labels, what: str) -> None:
         missing = sorted(set(labels) - set(self.classes))
         if missing:
-            raise LT3DError(f"the calibration ({self.source or self.method}) lacks class(es) {', '.join(missing)} "
-                            f"that the {what} use")
+            raise LT3DError(
+                f"the calibration ({self.source or self.method}) lacks class(es) {', '.join(missing)} "
+                f"that the {what} use"
+            )
 
     def arrays(self, classes: list[str]) -> dict[str, np.ndarray]:
         """Per-class arrays in ``classes`` order (NaN Platt coefficients where none)."""
         cal = [self.classes.get(c, ClassCalibration()) for c in classes]
         nan2 = (np.nan, np.nan)
-        return {"c": np.array([k.c for k in cal]), "p": np.array([k.p for k in cal]),
-                "platt_2d": np.array([k.platt_2d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2),
-                "platt_3d": np.array([k.platt_3d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2)}
+        return {
+            "c": np.array([k.c for k in cal]),
+            "p": np.array([k.p for k in cal]),
+            "platt_2d": np.array([k.platt_2d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2),
+            "platt_3d": np.array([k.platt_3d or nan2 for k in cal], dtype=np.float64).reshape(-1, 2),
+        }
 
 
-def calibrated(score: np.ndarray, label: np.ndarray, factor: np.ndarray | None, platt: np.ndarray,
-               clip: bool = True) -> np.ndarray:
+def calibrated(
+    score: np.ndarray, label: np.ndarray, factor: np.ndarray | None, platt: np.ndarray, clip: bool = True
+) -> np.ndarray:
     """A modality's probability per row: Platt where the row's class has coefficients, else
     ``factor[label] * score`` (or the score itself when ``factor`` is None), clipped to
-    [0, 1 - 1e-6] unless ``clip`` is False (the IJCV release's rule: ``c * s`` may exceed 1)."""
+    [0, 1 - 1e-6] unless ``clip`` is False (the IJCV release's rule: ``c * s`` may exceed 1).
+    """
     score = np.asarray(score, dtype=np.float64)
     out = score * factor[label] if factor is not None else score.copy()
     coef = platt[label]
@@ -184,7 +230,8 @@ def calibrated(score: np.ndarray, label: np.ndarray, factor: np.ndarray | None, 
 
 def bayes_fuse(a: np.ndarray, b: np.ndarray, prior: np.ndarray) -> np.ndarray:
     """The follow-up's calibrated Bayesian rule for two independent detectors' probabilities:
-    (a*b/p) / (a*b/p + (1-a)(1-b)/(1-p)). ``a``, ``b`` must lie in [0, 1)."""
+    (a*b/p) / (a*b/p + (1-a)(1-b)/(1-p)). ``a``, ``b`` must lie in [0, 1).
+    """
     num = a * b / prior
     return num / (num + (1 - a) * (1 - b) / (1 - prior))
 

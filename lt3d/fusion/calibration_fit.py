@@ -18,8 +18,8 @@ trial re-matches, since a threshold changes which boxes compete for the 2D boxes
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
-from typing import Callable
 
 import numpy as np
 
@@ -41,11 +41,17 @@ def class_ap(fused: Table, gt: Table, cls: str, cfg, frames: Table | None, bike_
     return float(report.summary["mean_dist_aps"][cls])
 
 
-def coordinate_search(objective: Callable[[float], float], start: float, step: float, max_steps: int = 50,
-                      bounds: tuple[float, float] = (0.0, np.inf)) -> float:
+def coordinate_search(
+    objective: Callable[[float], float],
+    start: float,
+    step: float,
+    max_steps: int = 50,
+    bounds: tuple[float, float] = (0.0, np.inf),
+) -> float:
     """The follow-up's 1-D search: from ``start`` try ``+step`` repeatedly while the objective
     strictly improves; if the first upward step does not improve, go down instead (staying within
-    ``bounds``, inclusive). Returns the last improving value (``start`` if none)."""
+    ``bounds``, inclusive). Returns the last improving value (``start`` if none).
+    """
     best_c, best = start, objective(start)
     for direction in (+1, -1):
         c, moved = best_c, False
@@ -67,7 +73,8 @@ MIN_PLATT_SAMPLES = 10
 
 def logistic_fit(score: np.ndarray, is_tp: np.ndarray, l2: float = 1e-3) -> tuple[float, float] | None:
     """(slope, intercept) of P(TP | score) = sigmoid(slope * logit(score) + intercept), by
-    maximum likelihood with a small L2 penalty; None with fewer than 10 labels or one class only."""
+    maximum likelihood with a small L2 penalty; None with fewer than 10 labels or one class only.
+    """
     from scipy.optimize import minimize
 
     from lt3d.fusion.calibration import logit
@@ -87,17 +94,20 @@ def logistic_fit(score: np.ndarray, is_tp: np.ndarray, l2: float = 1e-3) -> tupl
     return float(res.x[0]), float(res.x[1])
 
 
-def lidar_tp_labels(lidar: Table, gt: Table, frames: Table | None, bike_racks: Table | None, cfg,
-                    threshold_m: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+def lidar_tp_labels(
+    lidar: Table, gt: Table, frames: Table | None, bike_racks: Table | None, cfg, threshold_m: float = 2.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(rows, is_tp) of the LiDAR boxes the protocol evaluates (inside the class ranges): TP when
-    greedily matched, by score, to a same-class GT box within ``threshold_m``."""
+    greedily matched, by score, to a same-class GT box within ``threshold_m``.
+    """
     from lt3d.eval.inputs import prepare_inputs
     from lt3d.eval.matching import greedy_match
 
     inputs = prepare_inputs(gt, lidar, cfg, frames, bike_racks)
     allowed = np.eye(len(cfg.class_names), dtype=bool)
-    match, _ = greedy_match(inputs.pred, inputs.gt, len(inputs.sample_tokens), allowed, np.array([threshold_m]),
-                            cfg.distance == "3d")
+    match, _ = greedy_match(
+        inputs.pred, inputs.gt, len(inputs.sample_tokens), allowed, np.array([threshold_m]), cfg.distance == "3d"
+    )
     return inputs.pred.row, match[0] >= 0
 
 
@@ -120,9 +130,17 @@ def require_something_to_fit(lidar: Table, gt: Table) -> None:
         raise LT3DError("calibrate: the ground truth (gt) has no boxes: there is nothing to fit against")
 
 
-def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None, gt2d: Table,
-              bike_racks: Table | None = None, start: Calibration | None = None,
-              protocol: str = "nuscenes-lt3d") -> Calibration:
+def fit_platt(
+    stage: LateFusion,
+    lidar: Table,
+    evidence: Evidence,
+    gt: Table,
+    frames: Table | None,
+    gt2d: Table,
+    bike_racks: Table | None = None,
+    start: Calibration | None = None,
+    protocol: str = "nuscenes-lt3d",
+) -> Calibration:
     """Per-class Platt coefficients for both modalities and the prior, fitted on this split.
 
     Only boxes the stage would use are fitted on (LiDAR score > ``min_lidar_score``, 2D score >=
@@ -134,8 +152,10 @@ def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, fr
     stage.check_inputs(lidar, evidence)
     require_something_to_fit(lidar, gt)
     if gt2d is None:
-        raise LT3DError("fit_platt needs the 2D ground truth (gt2d: gt2d.parquet in a GT_DIR, which lt3d-fuse gt "
-                        "writes when cameras are known)")
+        raise LT3DError(
+            "fit_platt needs the 2D ground truth (gt2d: gt2d.parquet in a GT_DIR, which lt3d-fuse gt "
+            "writes when cameras are known)"
+        )
     cfg = load_config(protocol)
     rows, is_tp = lidar_tp_labels(lidar, gt, frames, bike_racks, cfg)
     s3 = lidar.col("score").astype(np.float64)[rows]
@@ -153,17 +173,20 @@ def fit_platt(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, fr
         m3 = use3 & (labels3 == cls)
         m2 = use2 & (labels2 == cls)
         platt_3d, platt_2d = logistic_fit(s3[m3], is_tp[m3]), logistic_fit(s2[m2], tp2[m2])
-        prior = float(np.clip(is_tp[m3].mean(), 0.01, 0.99)) if m3.sum() >= MIN_PLATT_SAMPLES else \
-            current.classes[cls].p
+        prior = (
+            float(np.clip(is_tp[m3].mean(), 0.01, 0.99)) if m3.sum() >= MIN_PLATT_SAMPLES else current.classes[cls].p
+        )
         current = current.with_class(cls, platt_3d=platt_3d, platt_2d=platt_2d, p=prior)
     samples = tuple(lidar.sample_list())
     return replace(current, method="platt", samples=samples, samples_sha256=samples_digest(samples), source="")
 
 
-def _search_setup(stage: LateFusion, calibration: Calibration, lidar: Table, evidence: Evidence, gt: Table,
-                  step: float, protocol: str):
+def _search_setup(
+    stage: LateFusion, calibration: Calibration, lidar: Table, evidence: Evidence, gt: Table, step: float, protocol: str
+):
     """A coordinate search's checks and set-up: the stage with ``calibration`` (free to fuse the
-    split it is fitted on) and the protocol's LCA 0 config."""
+    split it is fitted on) and the protocol's LCA 0 config.
+    """
     if not 0 < step < float("inf"):
         raise LT3DError(f"calibrate: step must be a finite number > 0, got {step}")
     stage = replace(stage, calibration=calibration, allow_calibration_overlap=True)
@@ -172,18 +195,32 @@ def _search_setup(stage: LateFusion, calibration: Calibration, lidar: Table, evi
     return stage, replace(load_config(protocol), lca_levels=(0,), confusion=False)
 
 
-def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None,
-                   bike_racks: Table | None = None, start: Calibration | None = None, step: float = 0.1,
-                   max_steps: int = 50, protocol: str = "nuscenes-lt3d",
-                   progress: Callable[[str, float, float], None] | None = None) -> Calibration:
+def fit_coordinate(
+    stage: LateFusion,
+    lidar: Table,
+    evidence: Evidence,
+    gt: Table,
+    frames: Table | None,
+    bike_racks: Table | None = None,
+    start: Calibration | None = None,
+    step: float = 0.1,
+    max_steps: int = 50,
+    protocol: str = "nuscenes-lt3d",
+    progress: Callable[[str, float, float], None] | None = None,
+) -> Calibration:
     """Per-class ``c`` by coordinate search on this (calibration) split; ``p`` kept from ``start``.
 
     Args:
         stage: the late-fusion stage whose thresholds the calibration is for.
-        lidar, evidence: the calibration split's LiDAR table and its 2D boxes + cameras.
-        gt, frames, bike_racks: that split's ground truth.
+        lidar: the calibration split's LiDAR table.
+        evidence: its 2D boxes and cameras.
+        gt: that split's ground truth.
+        frames: its Frames table.
+        bike_racks: its bicycle racks (nuScenes).
         start: the starting calibration (default: the stage's, i.e. the lt3d-lf preset).
         step: search step of ``c``.
+        max_steps: the most steps per class.
+        protocol: the protocol whose AP is searched.
         progress: called per class with (class, start c, fitted c).
 
     Returns:
@@ -192,20 +229,27 @@ def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
     base = start or stage.active_calibration
     stage, cfg = _search_setup(stage, base, lidar, evidence, gt, step, protocol)
     if cfg.taxonomy.name != base.taxonomy:
-        raise LT3DError(f"calibrate: protocol '{protocol}' evaluates taxonomy '{cfg.taxonomy.name}' but the "
-                        f"calibration is for '{base.taxonomy}'")
+        raise LT3DError(
+            f"calibrate: protocol '{protocol}' evaluates taxonomy '{cfg.taxonomy.name}' but the "
+            f"calibration is for '{base.taxonomy}'"
+        )
     matches = stage.match(lidar, evidence)
     current = base
     gt_classes = set(unique_strings(gt, "label"))
     # Only classes that some same-class match can use have a c that changes anything.
     n3 = column_codes(lidar, "label", matches.classes)[matches.box]
     same = n3 == matches.label_2d
-    tunable = [c for i, c in enumerate(matches.classes)
-               if c in gt_classes and c in current.classes and np.any(same & (n3 == i))]
+    tunable = [
+        c
+        for i, c in enumerate(matches.classes)
+        if c in gt_classes and c in current.classes and np.any(same & (n3 == i))
+    ]
     for cls in tunable:
-        def score(c: float) -> float:
-            return class_ap(stage.fuse(lidar, matches, current.with_class(cls, c=c)).table, gt, cls, cfg, frames,
-                            bike_racks)
+
+        def score(c: float, cls: str = cls, current: Calibration = current) -> float:
+            return class_ap(
+                stage.fuse(lidar, matches, current.with_class(cls, c=c)).table, gt, cls, cfg, frames, bike_racks
+            )
 
         c0 = current.classes[cls].c
         best_c = coordinate_search(score, c0, step, max_steps)
@@ -219,10 +263,19 @@ def fit_coordinate(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
 THRESHOLD_BOUNDS = (0.01, 0.5)
 
 
-def fit_thresholds(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Table, frames: Table | None,
-                   bike_racks: Table | None = None, calibration: Calibration | None = None, step: float = 0.01,
-                   max_steps: int = 30, protocol: str = "nuscenes-lt3d",
-                   progress: Callable[[str, float, float], None] | None = None) -> Calibration:
+def fit_thresholds(
+    stage: LateFusion,
+    lidar: Table,
+    evidence: Evidence,
+    gt: Table,
+    frames: Table | None,
+    bike_racks: Table | None = None,
+    calibration: Calibration | None = None,
+    step: float = 0.01,
+    max_steps: int = 30,
+    protocol: str = "nuscenes-lt3d",
+    progress: Callable[[str, float, float], None] | None = None,
+) -> Calibration:
     """Per-class LiDAR score thresholds by coordinate search on this (calibration) split.
 
     Each class with GT here and LiDAR boxes starts from the stage's threshold for it
@@ -236,7 +289,8 @@ def fit_thresholds(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
     thresholds = dict(stage.min_lidar_score_per_class)
     present = set(unique_strings(gt, "label")) & set(unique_strings(lidar, "label"))
     for cls in [c for c in cfg.class_names if c in present]:
-        def score(t: float) -> float:
+
+        def score(t: float, cls: str = cls) -> float:
             trial = replace(stage, min_lidar_score_per_class={**thresholds, cls: t})
             fused = trial.fuse(lidar, trial.match(lidar, evidence)).table
             return class_ap(fused, gt, cls, cfg, frames, bike_racks)
@@ -246,5 +300,4 @@ def fit_thresholds(stage: LateFusion, lidar: Table, evidence: Evidence, gt: Tabl
         if progress:
             progress(cls, t0, thresholds[cls])
     samples = tuple(lidar.sample_list())
-    return replace(cal, lidar_thresholds=thresholds, samples=samples, samples_sha256=samples_digest(samples),
-                   source="")
+    return replace(cal, lidar_thresholds=thresholds, samples=samples, samples_sha256=samples_digest(samples), source="")

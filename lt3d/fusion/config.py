@@ -17,15 +17,34 @@ from lt3d.options import load_radius_per_class, parse_class_values
 STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore, "latefusion": LateFusion}
 # Short CLI names -> dataclass fields.
 ALIASES = {
-    "radius": "radius_m", "iou": "iou_threshold", "up": "up_factor", "down": "down_factor",
-    "clip": "clip_scores", "agnostic": "class_agnostic", "min_score": "min_rgb_score",
-    "unmatched": "unmatched_factor", "allow_overlap": "allow_calibration_overlap",
-    "compatible": "compatible_labels", "rescue": "rescue_classes",
+    "radius": "radius_m",
+    "iou": "iou_threshold",
+    "up": "up_factor",
+    "down": "down_factor",
+    "clip": "clip_scores",
+    "agnostic": "class_agnostic",
+    "min_score": "min_rgb_score",
+    "unmatched": "unmatched_factor",
+    "allow_overlap": "allow_calibration_overlap",
+    "compatible": "compatible_labels",
+    "rescue": "rescue_classes",
 }
 BOOL_FIELDS = {"class_agnostic", "clip_scores", "use_3d", "allow_calibration_overlap", "clip_probabilities"}
-FLOAT_FIELDS = {"radius_m", "iou_threshold", "up_factor", "down_factor", "min_rgb_score", "min_2d_score", "near_m",
-                "unmatched_factor", "min_lidar_score", "relaxed_iou", "min_ioa_2d", "rescue_min_score",
-                "rescue_unmatched_factor"}
+FLOAT_FIELDS = {
+    "radius_m",
+    "iou_threshold",
+    "up_factor",
+    "down_factor",
+    "min_rgb_score",
+    "min_2d_score",
+    "near_m",
+    "unmatched_factor",
+    "min_lidar_score",
+    "relaxed_iou",
+    "min_ioa_2d",
+    "rescue_min_score",
+    "rescue_unmatched_factor",
+}
 NAME_LIST_FIELDS = {"classes", "rescue_classes", "camera_order"}
 
 
@@ -50,7 +69,8 @@ def _label_pairs(stage_type: str, value: Any) -> tuple[tuple[str, str], ...]:
     if isinstance(value, str):
         value = [item.split(">") for item in _names(value)]
     if not isinstance(value, (list, tuple)) or any(
-            not isinstance(p, (list, tuple)) or len(p) != 2 or not all(isinstance(v, str) for v in p) for p in value):
+        not isinstance(p, (list, tuple)) or len(p) != 2 or not all(isinstance(v, str) for v in p) for p in value
+    ):
         raise LT3DError(f"stage {stage_type}: compatible_labels are LiDAR>2D label pairs (adult>child), got {value!r}")
     return tuple((a, b) for a, b in value)
 
@@ -95,7 +115,9 @@ def build_stage(stage_type: str, params: dict[str, Any]):
     fields = set(cls.__dataclass_fields__) - {"name"}
     unknown = sorted(set(params) - fields)
     if unknown:
-        raise LT3DError(f"stage {stage_type}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
+        raise LT3DError(
+            f"stage {stage_type}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}"
+        )
     params = {k: _coerce(stage_type, k, v) for k, v in params.items()}
     if preset is not None:
         if cls not in (Filter, LateFusion):
@@ -135,8 +157,9 @@ def load_pipeline_toml(path: str | Path) -> Pipeline:
         if stage_type is None:
             raise LT3DError(f"{path}: stage {i + 1} has no 'type'")
         if not isinstance(stage_type, str):
-            raise LT3DError(f"{path}: stage {i + 1}: 'type' must be a string ({', '.join(STAGE_TYPES)}), "
-                            f"got {stage_type!r}")
+            raise LT3DError(
+                f"{path}: stage {i + 1}: 'type' must be a string ({', '.join(STAGE_TYPES)}), got {stage_type!r}"
+            )
         try:
             built.append(build_stage(stage_type, entry))
         except LT3DError as exc:

@@ -89,10 +89,14 @@ class Ensemble(ComposableStage):
                 raise LT3DError(f"ensemble: weights must be positive numbers, one per table, got {self.weights!r}")
         if not self.soft_nms_sigma > 0:
             raise LT3DError(f"ensemble: soft_nms_sigma must be > 0, got {self.soft_nms_sigma}")
-        if self.max_per_sample is not None and (isinstance(self.max_per_sample, bool) or
-                                                not isinstance(self.max_per_sample, (int, np.integer)) or
-                                                self.max_per_sample < 1):
-            raise LT3DError(f"ensemble: max_per_sample must be a whole number >= 1 or None, got {self.max_per_sample!r}")
+        if self.max_per_sample is not None and (
+            isinstance(self.max_per_sample, bool)
+            or not isinstance(self.max_per_sample, (int, np.integer))
+            or self.max_per_sample < 1
+        ):
+            raise LT3DError(
+                f"ensemble: max_per_sample must be a whole number >= 1 or None, got {self.max_per_sample!r}"
+            )
 
     def check_evidence(self, evidence: Evidence) -> None:
         if not evidence.others:
@@ -127,8 +131,10 @@ class Ensemble(ComposableStage):
         out = _table(rows, pool, tables[0], pool["sample_names"])
         counts = {"fused": int(len(rows["score"])), "input": int(len(pool["score"]))}
         if self.max_per_sample is not None:
-            keep = rank_in_group(column_codes(out, "sample_token", pool["sample_names"]),
-                                 out.col("score")) < self.max_per_sample
+            keep = (
+                rank_in_group(column_codes(out, "sample_token", pool["sample_names"]), out.col("score"))
+                < self.max_per_sample
+            )
             if not keep.all():
                 out = out.filter(keep)
                 counts["fused"], counts["capped"] = int(keep.sum()), int((~keep).sum())
@@ -182,8 +188,7 @@ class Ensemble(ComposableStage):
                 keep = nms_per_class(bev, score[idx], label[idx], self.iou_threshold)
                 kept_scores = score[idx][keep]
             else:
-                keep, kept_scores = _soft_nms(bev, score[idx], label[idx], self.soft_nms_sigma,
-                                              self.soft_nms_min_score)
+                keep, kept_scores = _soft_nms(bev, score[idx], label[idx], self.soft_nms_sigma, self.soft_nms_min_score)
             for k, s in zip(keep, kept_scores):
                 j = idx[k]
                 box = np.array([pool[c][j] for c in BOX_COLUMNS])
@@ -221,7 +226,8 @@ def _bev(pool: dict, idx) -> np.ndarray:
 
 def _weighted_box(pool: dict, members: list[int], ws: np.ndarray) -> np.ndarray:
     """The members' fused box (``BOX_COLUMNS``): means weighted by score x weight; the yaw a
-    circular mean after aligning each yaw to the first (highest-weighted) member's modulo pi."""
+    circular mean after aligning each yaw to the first (highest-weighted) member's modulo pi.
+    """
     m = np.asarray(members)
     w = ws[m]
     out = np.empty(len(BOX_COLUMNS))
@@ -238,8 +244,9 @@ def _weighted_box(pool: dict, members: list[int], ws: np.ndarray) -> np.ndarray:
     return out
 
 
-def _fused_score(rule: str, ws: np.ndarray, weights: np.ndarray, models: np.ndarray, total: float,
-                 n_models: int) -> tuple[float, int]:
+def _fused_score(
+    rule: str, ws: np.ndarray, weights: np.ndarray, models: np.ndarray, total: float, n_models: int
+) -> tuple[float, int]:
     """(score, 1 if WBF's own value exceeded 1 and was clipped else 0) of one cluster."""
     n = len(ws)
     if rule == "max":
@@ -258,7 +265,8 @@ def _fused_score(rule: str, ws: np.ndarray, weights: np.ndarray, models: np.ndar
 def _soft_nms(bev: np.ndarray, score: np.ndarray, label: np.ndarray, sigma: float, min_score: float):
     """Gaussian soft-NMS within each class: repeatedly keep the highest score and decay the others
     of its class by exp(-IoU^2 / sigma); boxes below ``min_score`` are dropped. Returns (kept
-    indices, their decayed scores), in the order kept."""
+    indices, their decayed scores), in the order kept.
+    """
     score = score.astype(np.float64).copy()
     alive = np.ones(len(score), bool)
     keep, kept = [], []
@@ -277,12 +285,23 @@ def _soft_nms(bev: np.ndarray, score: np.ndarray, label: np.ndarray, sigma: floa
 
 def _rows(fused_rows: list) -> dict:
     if not fused_rows:
-        return {"box": np.zeros((0, len(BOX_COLUMNS))), "score": np.zeros(0), "label": np.zeros(0, np.int64),
-                "ref": np.zeros(0, np.int64), "members": np.zeros(0, np.int64), "models": np.zeros(0, np.int64)}
+        return {
+            "box": np.zeros((0, len(BOX_COLUMNS))),
+            "score": np.zeros(0),
+            "label": np.zeros(0, np.int64),
+            "ref": np.zeros(0, np.int64),
+            "members": np.zeros(0, np.int64),
+            "models": np.zeros(0, np.int64),
+        }
     box, score, label, ref, members, models = zip(*fused_rows)
-    return {"box": np.stack(box), "score": np.asarray(score), "label": np.asarray(label, np.int64),
-            "ref": np.asarray(ref, np.int64), "members": np.asarray(members, np.int64),
-            "models": np.asarray(models, np.int64)}
+    return {
+        "box": np.stack(box),
+        "score": np.asarray(score),
+        "label": np.asarray(label, np.int64),
+        "ref": np.asarray(ref, np.int64),
+        "members": np.asarray(members, np.int64),
+        "models": np.asarray(models, np.int64),
+    }
 
 
 def _table(rows: dict, pool: dict, like: Table, samples: list[str]) -> Table:
@@ -291,12 +310,20 @@ def _table(rows: dict, pool: dict, like: Table, samples: list[str]) -> Table:
     tokens = np.asarray(pool["sample_names"], dtype=object)
     ref = rows["ref"]
     order = np.lexsort((-rows["score"], pool["sample"][ref])) if len(ref) else np.zeros(0, np.int64)
-    cols = {"sample_token": tokens[pool["sample"][ref][order]], "label": labels[rows["label"][order]],
-            "score": rows["score"][order]}
+    cols = {
+        "sample_token": tokens[pool["sample"][ref][order]],
+        "label": labels[rows["label"][order]],
+        "score": rows["score"][order],
+    }
     for i, c in enumerate(BOX_COLUMNS):
         cols[c] = rows["box"][order, i]
     cols["ensemble_members"] = pa.array(rows["members"][order], pa.int32())
     cols["ensemble_tables"] = pa.array(rows["models"][order], pa.int32())
-    return table_from_columns(cols, TableKind.BOXES3D, frame=like.frame, taxonomy=like.taxonomy,
-                              provenance=like.provenance, samples=tuple(samples))
-
+    return table_from_columns(
+        cols,
+        TableKind.BOXES3D,
+        frame=like.frame,
+        taxonomy=like.taxonomy,
+        provenance=like.provenance,
+        samples=tuple(samples),
+    )

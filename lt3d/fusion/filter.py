@@ -20,8 +20,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lt3d.errors import LT3DError
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_evidence_covers,
-                               check_lidar, check_same_frame, class_counts)
+from lt3d.fusion.stage import (
+    ComposableStage,
+    Evidence,
+    StageResult,
+    StageSummary,
+    check_evidence_covers,
+    check_lidar,
+    check_same_frame,
+    class_counts,
+)
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table, column_codes, unique_strings
 
@@ -37,8 +45,10 @@ def check_rgb_is_3d(rgb, where: str) -> None:
     from lt3d.tables.schema import TableKind
 
     if isinstance(rgb, Table) and rgb.kind is TableKind.BOXES2D:
-        raise LT3DError(f"{where}: the RGB evidence holds 2D boxes; the filter takes RGB 3D detections (a Boxes3D "
-                        "table, e.g. FCOS3D's); 2D boxes feed Rescore or LateFusion (Evidence.boxes2d)")
+        raise LT3DError(
+            f"{where}: the RGB evidence holds 2D boxes; the filter takes RGB 3D detections (a Boxes3D "
+            "table, e.g. FCOS3D's); 2D boxes feed Rescore or LateFusion (Evidence.boxes2d)"
+        )
 
 
 @dataclass(frozen=True, repr=False)
@@ -75,14 +85,19 @@ class Filter(ComposableStage):
     def __post_init__(self) -> None:
         def number(value: object, what: str) -> None:
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                hint = " (a SweepResult's best radius is result.best_radius_m)" if type(value).__name__ in (
-                    "SweepResult", "method") else ""
+                hint = (
+                    " (a SweepResult's best radius is result.best_radius_m)"
+                    if type(value).__name__ in ("SweepResult", "method")
+                    else ""
+                )
                 raise LT3DError(f"filter: {what} must be a number of metres, not a {type(value).__name__}{hint}")
 
         number(self.radius_m, "radius_m")
         if not isinstance(self.radius_per_class_m, dict):
-            raise LT3DError(f"filter: radius_per_class_m must be a dict class -> metres, not a "
-                            f"{type(self.radius_per_class_m).__name__}")
+            raise LT3DError(
+                f"filter: radius_per_class_m must be a dict class -> metres, not a "
+                f"{type(self.radius_per_class_m).__name__}"
+            )
         for cls, radius in self.radius_per_class_m.items():
             number(radius, f"radius_per_class_m['{cls}']")
         if isinstance(self.classes, str):
@@ -107,15 +122,17 @@ class Filter(ComposableStage):
         every = list(load_taxonomy(taxonomy).classes) if taxonomy else []
         filtered = list(self.classes) if self.classes is not None else every
         passed = [c for c in every if c not in filtered]
-        radius = f"{self.radius_m:g} m" + (f" ({len(self.radius_per_class_m)} classes with their own radius)"
-                                           if self.radius_per_class_m else "")
+        radius = f"{self.radius_m:g} m" + (
+            f" ({len(self.radius_per_class_m)} classes with their own radius)" if self.radius_per_class_m else ""
+        )
         what = "every class" if self.classes is None else f"{len(filtered)} classes ({', '.join(filtered)})"
         tail = f"; {len(passed)} pass through unfiltered ({', '.join(passed)})" if passed else ""
         return f"filter: keeps a box only near an RGB detection within {radius}, for {what}{tail}"
 
     def check_class_names(self, taxonomy: str | None) -> None:
         """Every class the filter names (``classes``, ``radius_per_class_m``) is in the taxonomy:
-        a misspelt class would otherwise switch the filter off for nothing, silently."""
+        a misspelt class would otherwise switch the filter off for nothing, silently.
+        """
         if taxonomy is None:
             return
         from lt3d.taxonomy import load_taxonomy
@@ -126,8 +143,9 @@ class Filter(ComposableStage):
         if unknown:
             raise LT3DError(f"filter: class(es) not in taxonomy '{taxonomy}': {', '.join(unknown)}")
 
-    def nearest_rgb_distance(self, lidar: Table, rgb: Table, max_radius_m: float = np.inf,
-                             rows: np.ndarray | None = None) -> np.ndarray:
+    def nearest_rgb_distance(
+        self, lidar: Table, rgb: Table, max_radius_m: float = np.inf, rows: np.ndarray | None = None
+    ) -> np.ndarray:
         """(N,) distance from each LiDAR box to the nearest eligible RGB detection (inf if none
         within ``max_radius_m``), in the same sample (and class unless class-agnostic).
 
@@ -169,10 +187,12 @@ class Filter(ComposableStage):
         out[rows], _ = tree.query(coords(lidar, rows, lidar_group), k=1, distance_upper_bound=bound, workers=-1)
         return out
 
-    def _groups(self, table: Table, samples: tuple[str, ...],
-                classes: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray | None]:
+    def _groups(
+        self, table: Table, samples: tuple[str, ...], classes: tuple[str, ...]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """((N,) int64 group per row: sample (x class unless class-agnostic), -1 outside them;
-        (N,) int64 class code per row, -1 outside ``classes``, or None when class-agnostic)."""
+        (N,) int64 class code per row, -1 outside ``classes``, or None when class-agnostic).
+        """
         s = column_codes(table, "sample_token", samples)
         if self.class_agnostic:
             return s, None
@@ -208,4 +228,3 @@ class Filter(ComposableStage):
         keep = ~filtered | (distance < radius)
         summary = StageSummary(self.name, class_counts(lidar, {"kept": keep, "removed": ~keep}))
         return StageResult(self.stamp(lidar.filter(keep), rgb), (summary,))
-

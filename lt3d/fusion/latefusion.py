@@ -53,13 +53,29 @@ import numpy as np
 import pyarrow as pa
 from scipy.optimize import linear_sum_assignment
 
+from lt3d.cameras.projection import DEFAULT_NEAR_M
+from lt3d.cameras.rig import (
+    CameraRig,
+    box_arrays,
+    camera_rows,
+    check_frames_by_geometry,
+    corner_boxes,
+    project_into_sample_cameras,
+)
 from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
-from lt3d.cameras.rig import (CameraRig, box_arrays, camera_rows, check_frames_by_geometry, corner_boxes,
-                              project_into_sample_cameras)
-from lt3d.cameras.projection import DEFAULT_NEAR_M
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_boxes2d_in_images,
-                               check_evidence_covers, check_lidar, check_same_frame, class_counts, no_camera_mask)
+from lt3d.fusion.stage import (
+    ComposableStage,
+    Evidence,
+    StageResult,
+    StageSummary,
+    check_boxes2d_in_images,
+    check_evidence_covers,
+    check_lidar,
+    check_same_frame,
+    class_counts,
+    no_camera_mask,
+)
 from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.taxonomy import load_taxonomy
 
@@ -71,7 +87,8 @@ MIN_MATCH_SCORE = 1e-6  # the IJCV release's LAP cost limit is 1 - this
 
 def assign_by_gain(gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One-to-one assignment of rows to columns maximising the sum of ``gain`` over matched pairs;
-    pairs with gain <= 0 are never matched. Returns (rows, cols) of the matched pairs."""
+    pairs with gain <= 0 are never matched. Returns (rows, cols) of the matched pairs.
+    """
     valid = gain > 0
     if not valid.any():
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -89,7 +106,8 @@ def assign_pairs(iou: np.ndarray, iou_threshold: float) -> tuple[np.ndarray, np.
 
 def overlap_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N,4) x (M,4) axis-aligned boxes (x1, y1, x2, y2) -> (N,M) IoU and (N,M) IoA of ``b``
-    (overlap / area of the ``b`` box; 0 where that area is 0)."""
+    (overlap / area of the ``b`` box; 0 where that area is 0).
+    """
     iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
     ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
     inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
@@ -104,8 +122,12 @@ def overlap_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
 def centre_inside(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     """(N,M): the centre of ``inner`` box j lies in ``outer`` box i, bounds inclusive."""
     cx, cy = (inner[:, 0] + inner[:, 2]) / 2, (inner[:, 1] + inner[:, 3]) / 2
-    return ((cx[None, :] >= outer[:, None, 0]) & (cx[None, :] <= outer[:, None, 2])
-            & (cy[None, :] >= outer[:, None, 1]) & (cy[None, :] <= outer[:, None, 3]))
+    return (
+        (cx[None, :] >= outer[:, None, 0])
+        & (cx[None, :] <= outer[:, None, 2])
+        & (cy[None, :] >= outer[:, None, 1])
+        & (cy[None, :] <= outer[:, None, 3])
+    )
 
 
 @dataclass(frozen=True)
@@ -200,8 +222,10 @@ class LateFusion(ComposableStage):
         if self.match_mode not in MATCH_MODES:
             raise LT3DError(f"latefusion: match_mode must be one of {', '.join(MATCH_MODES)}, got '{self.match_mode}'")
         if not isinstance(self.min_lidar_score_per_class, dict):
-            raise LT3DError("latefusion: min_lidar_score_per_class must be a dict class -> score, not a "
-                            f"{type(self.min_lidar_score_per_class).__name__}")
+            raise LT3DError(
+                "latefusion: min_lidar_score_per_class must be a dict class -> score, not a "
+                f"{type(self.min_lidar_score_per_class).__name__}"
+            )
         for key in ("rescue_classes", "camera_order"):
             value = getattr(self, key)
             if isinstance(value, str) or not all(isinstance(v, str) for v in value):
@@ -209,8 +233,9 @@ class LateFusion(ComposableStage):
             object.__setattr__(self, key, tuple(value))
         pairs = tuple(tuple(p) for p in self.compatible_labels)
         if any(len(p) != 2 or not all(isinstance(v, str) for v in p) for p in pairs):
-            raise LT3DError(f"latefusion: compatible_labels must be (LiDAR label, 2D label) pairs, got "
-                            f"{self.compatible_labels!r}")
+            raise LT3DError(
+                f"latefusion: compatible_labels must be (LiDAR label, 2D label) pairs, got {self.compatible_labels!r}"
+            )
         object.__setattr__(self, "compatible_labels", pairs)
 
         def unit(x) -> bool:
@@ -219,43 +244,61 @@ class LateFusion(ComposableStage):
         def factor(x) -> bool:
             return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and x >= 0
 
-        checks = {"iou_threshold": unit(self.iou_threshold), "min_lidar_score": unit(self.min_lidar_score),
-                  "min_2d_score": unit(self.min_2d_score), "unmatched_factor": factor(self.unmatched_factor),
-                  "near_m": self.near_m > 0, "relaxed_iou": unit(self.relaxed_iou) or self.relaxed_iou == 1,
-                  "min_ioa_2d": factor(self.min_ioa_2d), "rescue_min_score": unit(self.rescue_min_score),
-                  "rescue_unmatched_factor": factor(self.rescue_unmatched_factor),
-                  "centre_inside_score": self.centre_inside_score is None or factor(self.centre_inside_score)}
+        checks = {
+            "iou_threshold": unit(self.iou_threshold),
+            "min_lidar_score": unit(self.min_lidar_score),
+            "min_2d_score": unit(self.min_2d_score),
+            "unmatched_factor": factor(self.unmatched_factor),
+            "near_m": self.near_m > 0,
+            "relaxed_iou": unit(self.relaxed_iou) or self.relaxed_iou == 1,
+            "min_ioa_2d": factor(self.min_ioa_2d),
+            "rescue_min_score": unit(self.rescue_min_score),
+            "rescue_unmatched_factor": factor(self.rescue_unmatched_factor),
+            "centre_inside_score": self.centre_inside_score is None or factor(self.centre_inside_score),
+        }
         checks.update({f"min_lidar_score_per_class['{k}']": unit(v) for k, v in self.min_lidar_score_per_class.items()})
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
-            values = {**{k: getattr(self, k, None) for k in checks},
-                      **{f"min_lidar_score_per_class['{k}']": v for k, v in self.min_lidar_score_per_class.items()}}
-            raise LT3DError(f"latefusion: invalid {', '.join(f'{k}={values[k]}' for k in bad)} "
-                            "(IoU and the score thresholds in [0, 1), factors, IoA and the centre score >= 0, "
-                            "near_m > 0)")
+            values = {
+                **{k: getattr(self, k, None) for k in checks},
+                **{f"min_lidar_score_per_class['{k}']": v for k, v in self.min_lidar_score_per_class.items()},
+            }
+            raise LT3DError(
+                f"latefusion: invalid {', '.join(f'{k}={values[k]}' for k in bad)} "
+                "(IoU and the score thresholds in [0, 1), factors, IoA and the centre score >= 0, "
+                "near_m > 0)"
+            )
         classes = set(load_taxonomy(self.active_calibration.taxonomy).classes)
-        named = {"min_lidar_score_per_class": list(self.min_lidar_score_per_class), "rescue_classes": self.rescue_classes,
-                 "compatible_labels": [c for p in self.compatible_labels for c in p]}
+        named = {
+            "min_lidar_score_per_class": list(self.min_lidar_score_per_class),
+            "rescue_classes": self.rescue_classes,
+            "compatible_labels": [c for p in self.compatible_labels for c in p],
+        }
         for key, names in named.items():
             unknown = sorted(set(names) - classes)
             if unknown:
-                raise LT3DError(f"latefusion: {key} names class(es) not in taxonomy "
-                                f"'{self.active_calibration.taxonomy}': {', '.join(unknown)}")
+                raise LT3DError(
+                    f"latefusion: {key} names class(es) not in taxonomy "
+                    f"'{self.active_calibration.taxonomy}': {', '.join(unknown)}"
+                )
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> LateFusion:
         """The preset's rule, calibration and thresholds (``lt3d-lf``: the follow-up's;
         ``lt3d-lf-ijcv``: the IJCV release's final rule), then ``overrides``. A calibration with
         fitted LiDAR thresholds (``Calibration.lidar_thresholds``) sets them unless
-        ``min_lidar_score_per_class`` is overridden too."""
+        ``min_lidar_score_per_class`` is overridden too.
+        """
         presets = load_latefusion_presets()
         if name not in presets:
             raise LT3DError(f"unknown late-fusion preset '{name}'; choose one of {', '.join(presets)}")
         params = {**presets[name]["stage"], "calibration": Calibration.from_preset(name), **overrides}
         cal = params["calibration"]
         if cal is not None and cal.lidar_thresholds and "min_lidar_score_per_class" not in overrides:
-            params["min_lidar_score_per_class"] = {**params.get("min_lidar_score_per_class", {}),
-                                                   **cal.lidar_thresholds}
+            params["min_lidar_score_per_class"] = {
+                **params.get("min_lidar_score_per_class", {}),
+                **cal.lidar_thresholds,
+            }
         return cls(**params)
 
     @classmethod
@@ -268,19 +311,34 @@ class LateFusion(ComposableStage):
         return self.calibration if self.calibration is not None else Calibration.from_preset("lt3d-lf")
 
     def parameters(self) -> dict:
-        params = {k: getattr(self, k) for k in ("match_mode", "iou_threshold", "min_lidar_score", "min_2d_score",
-                                                 "relabel", "unmatched_factor", "near_m", "projection",
-                                                 "allow_calibration_overlap")}
+        params = {
+            k: getattr(self, k)
+            for k in (
+                "match_mode",
+                "iou_threshold",
+                "min_lidar_score",
+                "min_2d_score",
+                "relabel",
+                "unmatched_factor",
+                "near_m",
+                "projection",
+                "allow_calibration_overlap",
+            )
+        }
         if self.match_mode == "class_relaxed":
-            params.update(relaxed_iou=self.relaxed_iou, min_ioa_2d=self.min_ioa_2d,
-                          centre_inside_score=self.centre_inside_score)
+            params.update(
+                relaxed_iou=self.relaxed_iou, min_ioa_2d=self.min_ioa_2d, centre_inside_score=self.centre_inside_score
+            )
         if self.match_mode != "iou":
             params["compatible_labels"] = [list(p) for p in self.compatible_labels]
         if self.min_lidar_score_per_class:
             params["min_lidar_score_per_class"] = dict(self.min_lidar_score_per_class)
         if self.rescue_classes:
-            params.update(rescue_classes=list(self.rescue_classes), rescue_min_score=self.rescue_min_score,
-                          rescue_unmatched_factor=self.rescue_unmatched_factor)
+            params.update(
+                rescue_classes=list(self.rescue_classes),
+                rescue_min_score=self.rescue_min_score,
+                rescue_unmatched_factor=self.rescue_unmatched_factor,
+            )
         if self.camera_order:
             params["camera_order"] = list(self.camera_order)
         params["clip_probabilities"] = self.clip_probabilities
@@ -289,7 +347,8 @@ class LateFusion(ComposableStage):
 
     def candidates(self, lidar: Table, code: np.ndarray, classes: list[str]) -> tuple[np.ndarray, np.ndarray]:
         """(N,) kept rows (above their class's threshold, or rescue candidates) and (N,) rescue rows;
-        ``code``: each row's label code into ``classes`` (-1: none of them)."""
+        ``code``: each row's label code into ``classes`` (-1: none of them).
+        """
         threshold = np.array([self.min_lidar_score_per_class.get(c, self.min_lidar_score) for c in classes] + [np.inf])
         score = lidar.col("score").astype(np.float64)
         base = score > threshold[code]  # code -1 (not a class) -> inf: never a candidate
@@ -299,7 +358,8 @@ class LateFusion(ComposableStage):
 
     def pair_gain(self, proj: np.ndarray, det_box: np.ndarray, compatible: np.ndarray) -> np.ndarray:
         """(P,D) the assignment gain of each (projected box, 2D box) pair (<= 0: not a match);
-        ``compatible`` (P,D) is read by the class modes only (None in ``iou`` mode)."""
+        ``compatible`` (P,D) is read by the class modes only (None in ``iou`` mode).
+        """
         iou, ioa = overlap_matrices(proj, det_box)
         if self.match_mode != "class_relaxed":
             ok = iou > self.iou_threshold
@@ -322,8 +382,10 @@ class LateFusion(ComposableStage):
         cal = self.active_calibration
         for table, what in ((lidar, "LiDAR table"), (evidence.boxes2d, "2D table")):
             if table.taxonomy is not None and table.taxonomy != cal.taxonomy:
-                raise LT3DError(f"latefusion: the {what} is in taxonomy '{table.taxonomy}' but the calibration "
-                                f"({cal.source or cal.method}) is for '{cal.taxonomy}'")
+                raise LT3DError(
+                    f"latefusion: the {what} is in taxonomy '{table.taxonomy}' but the calibration "
+                    f"({cal.source or cal.method}) is for '{cal.taxonomy}'"
+                )
         check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
         check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
         check_evidence_covers(self.name, lidar, evidence.boxes2d, "2D boxes")
@@ -332,15 +394,19 @@ class LateFusion(ComposableStage):
         for table, what in ((lidar, "LiDAR boxes"), (evidence.boxes2d, "2D boxes")):
             unknown = sorted(set(unique_strings(table, "label")) - set(tax.classes))
             if unknown:
-                raise LT3DError(f"latefusion: {what} have labels not in taxonomy '{cal.taxonomy}': {', '.join(unknown)}")
+                raise LT3DError(
+                    f"latefusion: {what} have labels not in taxonomy '{cal.taxonomy}': {', '.join(unknown)}"
+                )
         cal.require_classes(unique_strings(evidence.boxes2d, "label"), "2D boxes")
         cal.require_classes(unique_strings(lidar, "label"), "LiDAR boxes")
         if cal.samples and not self.allow_calibration_overlap:
             overlap = set(lidar.sample_list()) & set(cal.samples)
             if overlap:
-                raise LT3DError(f"latefusion: {len(overlap)} sample(s) of the LiDAR table were used to fit the "
-                                f"calibration ({cal.source or cal.method}); fusing them would tune on the evaluated "
-                                "split (pass allow_calibration_overlap=True to do it anyway)")
+                raise LT3DError(
+                    f"latefusion: {len(overlap)} sample(s) of the LiDAR table were used to fit the "
+                    f"calibration ({cal.source or cal.method}); fusing them would tune on the evaluated "
+                    "split (pass allow_calibration_overlap=True to do it anyway)"
+                )
 
     # --- matching (calibration-free) and fusion ---------------------------------------------
 
@@ -359,8 +425,9 @@ class LateFusion(ComposableStage):
         if self.projection == "clip":
             box_index, cam_row, proj, _, _ = project_into_sample_cameras(center, lwh, quat, sample, rig, self.near_m)
         else:  # the pairs the clipping projection sees (a superset), boxed from their deep corners
-            box_index, cam_row, _, _, _ = project_into_sample_cameras(center, lwh, quat, sample, rig,
-                                                                       min(self.near_m, DEFAULT_NEAR_M))
+            box_index, cam_row, _, _, _ = project_into_sample_cameras(
+                center, lwh, quat, sample, rig, min(self.near_m, DEFAULT_NEAR_M)
+            )
             proj, has = corner_boxes(center, lwh, quat, box_index, cam_row, rig, self.near_m)
             box_index, cam_row, proj = box_index[has], cam_row[has], proj[has]
         visible = np.zeros(len(lidar), bool)
@@ -386,8 +453,9 @@ class LateFusion(ComposableStage):
                 continue
             pairs = pair_order[lo:hi]
             dets = det_order[d_lo:d_hi]
-            pair_compatible = (compatible[np.ix_(box_label[box_index[pairs]], det_label[dets])]
-                               if self.match_mode != "iou" else None)
+            pair_compatible = (
+                compatible[np.ix_(box_label[box_index[pairs]], det_label[dets])] if self.match_mode != "iou" else None
+            )
             r, c = assign_by_gain(self.pair_gain(proj[pairs], det_box[dets], pair_compatible))
             out_box.append(box_index[pairs[r]])
             out_cam.append(np.full(len(r), k, np.int64))
@@ -399,13 +467,23 @@ class LateFusion(ComposableStage):
         cam_name = np.array([name_code[rig.cameras[k]] for k in cam], np.int64)
         first = {n: i for i, n in enumerate(self.camera_order)}
         rank = np.array([first.get(n, len(first) + k) for k, n in enumerate(rig.cameras)], np.int64)
-        return Matches(kept=kept, visible=visible & kept, box=box, camera=cam_name,
-                       camera_order=rank[cam] if len(cam) else cam, score_2d=det_score[det], label_2d=det_label[det],
-                       classes=classes, camera_names=camera_names,
-                       no_camera=no_camera_mask(self.name, lidar, evidence.cameras), rescue=rescue)
+        return Matches(
+            kept=kept,
+            visible=visible & kept,
+            box=box,
+            camera=cam_name,
+            camera_order=rank[cam] if len(cam) else cam,
+            score_2d=det_score[det],
+            label_2d=det_label[det],
+            classes=classes,
+            camera_names=camera_names,
+            no_camera=no_camera_mask(self.name, lidar, evidence.cameras),
+            rescue=rescue,
+        )
 
-    def fuse(self, lidar: Table, matches: Matches, calibration: Calibration | None = None,
-             evidence_tables: tuple = ()) -> StageResult:
+    def fuse(
+        self, lidar: Table, matches: Matches, calibration: Calibration | None = None, evidence_tables: tuple = ()
+    ) -> StageResult:
         """Apply a calibration to precomputed matches (the calibration search calls this often)."""
         cal = calibration or self.active_calibration
         classes = matches.classes
@@ -460,9 +538,13 @@ class LateFusion(ComposableStage):
         out = out.with_column("fusion_matched_camera", pa.array(camera.tolist(), pa.string()))
         out = out.with_column("fusion_source_label", pa.array(source.tolist(), pa.string())).filter(keep)
         unfused = keep & ~matched & ~rescue
-        counts = {"fused": keep & bayes & ~overflow, "relabelled": keep & relabelled,
-                  "matched_unchanged": keep & matched & ~bayes & ~relabelled,
-                  "down_weighted": unfused & matches.visible, "unseen": unfused & ~matches.visible & ~no_camera}
+        counts = {
+            "fused": keep & bayes & ~overflow,
+            "relabelled": keep & relabelled,
+            "matched_unchanged": keep & matched & ~bayes & ~relabelled,
+            "down_weighted": unfused & matches.visible,
+            "unseen": unfused & ~matches.visible & ~no_camera,
+        }
         if not self.clip_probabilities:
             counts["rule_overflow"] = keep & overflow
         if self.rescue_classes:

@@ -17,12 +17,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lt3d.errors import LT3DError
-from lt3d.cameras.rig import (CameraRig, box_arrays, camera_boxes_to_2d, check_frames_by_geometry,
-                                 detections_per_camera)
 from lt3d.cameras.projection import BOX_EDGES, DEFAULT_NEAR_M, rescore_kernel
-from lt3d.fusion.stage import (ComposableStage, Evidence, StageResult, StageSummary, check_boxes2d_in_images,
-                               check_evidence_covers, check_lidar, check_same_frame, class_counts, no_camera_mask)
+from lt3d.cameras.rig import CameraRig, box_arrays, camera_boxes_to_2d, check_frames_by_geometry, detections_per_camera
+from lt3d.errors import LT3DError
+from lt3d.fusion.stage import (
+    ComposableStage,
+    Evidence,
+    StageResult,
+    StageSummary,
+    check_boxes2d_in_images,
+    check_evidence_covers,
+    check_lidar,
+    check_same_frame,
+    class_counts,
+    no_camera_mask,
+)
 from lt3d.parallel import map_row_chunks
 from lt3d.tables.table import Table, column_codes, unique_strings
 
@@ -60,7 +69,9 @@ class Rescore(ComposableStage):
     def check_evidence(self, evidence: Evidence) -> None:
         evidence.require(self.name, cameras=True)
         if evidence.boxes2d is None and evidence.rgb is None:
-            raise LT3DError("stage 'rescore' needs --boxes2d (or --rgb 3D camera detections) evidence, which was not given")
+            raise LT3DError(
+                "stage 'rescore' needs --boxes2d (or --rgb 3D camera detections) evidence, which was not given"
+            )
 
     def evidence_2d(self, evidence: Evidence, rig: CameraRig) -> Table:
         if evidence.boxes2d is not None:
@@ -83,9 +94,25 @@ class Rescore(ComposableStage):
         label = column_codes(lidar, "label", labels)
 
         def status_of_rows(lo: int, hi: int) -> np.ndarray:
-            return rescore_kernel(center[lo:hi], lwh[lo:hi], quat[lo:hi], label[lo:hi], sample[lo:hi], rig.offsets,
-                                  rig.rot, rig.trans, rig.intr, rig.wh, det_offsets, det_boxes, len(labels),
-                                  self.class_agnostic, self.iou_threshold, self.near_m, BOX_EDGES)
+            return rescore_kernel(
+                center[lo:hi],
+                lwh[lo:hi],
+                quat[lo:hi],
+                label[lo:hi],
+                sample[lo:hi],
+                rig.offsets,
+                rig.rot,
+                rig.trans,
+                rig.intr,
+                rig.wh,
+                det_offsets,
+                det_boxes,
+                len(labels),
+                self.class_agnostic,
+                self.iou_threshold,
+                self.near_m,
+                BOX_EDGES,
+            )
 
         # Each box's status is its own: row ranges run in parallel threads (the kernel drops the GIL).
         return np.concatenate(map_row_chunks(status_of_rows, len(lidar)))
@@ -96,8 +123,12 @@ class Rescore(ComposableStage):
         check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
         check_same_frame(self.name, evidence.rgb, "RGB", evidence.cameras, "cameras")
         check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
-        check_evidence_covers(self.name, lidar, evidence.boxes2d if evidence.boxes2d is not None else evidence.rgb,
-                              "2D boxes" if evidence.boxes2d is not None else "RGB detections")
+        check_evidence_covers(
+            self.name,
+            lidar,
+            evidence.boxes2d if evidence.boxes2d is not None else evidence.rgb,
+            "2D boxes" if evidence.boxes2d is not None else "RGB detections",
+        )
         check_boxes2d_in_images(self.name, evidence.boxes2d, evidence.cameras)
         no_camera = no_camera_mask(self.name, lidar, evidence.cameras)
         status = self.match_status(lidar, evidence)

@@ -17,7 +17,6 @@ from lt3d.tables.provenance import evidence_records
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, column_codes, require_table, unique_strings
 
-
 GIVEN = type("Given", (), {"__repr__": lambda self: "<given>"})()  # Evidence.given's stand-in for a table
 
 
@@ -42,8 +41,10 @@ class Evidence:
     def __post_init__(self) -> None:
         rgb = self.rgb
         if isinstance(rgb, Table) and rgb.kind is TableKind.BOXES2D:
-            raise LT3DError("Evidence: rgb holds 2D boxes; rgb is RGB 3D detections (a Boxes3D table, e.g. FCOS3D's) "
-                            "for the filter; 2D boxes go in boxes2d and feed Rescore or LateFusion")
+            raise LT3DError(
+                "Evidence: rgb holds 2D boxes; rgb is RGB 3D detections (a Boxes3D table, e.g. FCOS3D's) "
+                "for the filter; 2D boxes go in boxes2d and feed Rescore or LateFusion"
+            )
         for name, kind in (("rgb", TableKind.BOXES3D), ("boxes2d", TableKind.BOXES2D), ("cameras", TableKind.CAMERAS)):
             if getattr(self, name) is not GIVEN:
                 require_table(getattr(self, name), name, "Evidence", kind, optional=True)
@@ -55,16 +56,22 @@ class Evidence:
     @classmethod
     def given(cls, rgb: bool = False, boxes2d: bool = False, cameras: bool = False) -> Evidence:
         """Which evidence a command was given, before reading it: for ``check_evidence`` up front,
-        so that a missing input is named before any file is read."""
-        return cls(rgb=GIVEN if rgb else None, boxes2d=GIVEN if boxes2d else None,  # type: ignore[arg-type]
-                   cameras=GIVEN if cameras else None)  # type: ignore[arg-type]
+        so that a missing input is named before any file is read.
+        """
+        return cls(
+            rgb=GIVEN if rgb else None,
+            boxes2d=GIVEN if boxes2d else None,  # type: ignore[arg-type]
+            cameras=GIVEN if cameras else None,
+        )  # type: ignore[arg-type]
 
     def require(self, stage: str, **needs: bool) -> None:
         """Raise before any work if a stage lacks evidence it needs."""
         missing = [name for name, needed in needs.items() if needed and getattr(self, name) is None]
         if missing:
             flags = {"rgb": "--rgb", "boxes2d": "--boxes2d", "cameras": "--cameras"}
-            raise LT3DError(f"stage '{stage}' needs {', '.join(flags[m] for m in missing)} evidence, which was not given")
+            raise LT3DError(
+                f"stage '{stage}' needs {', '.join(flags[m] for m in missing)} evidence, which was not given"
+            )
 
 
 @dataclass(frozen=True)
@@ -95,7 +102,7 @@ class StageSummary:
         from lt3d.tables.arrow import as_frame
 
         keys = list(dict.fromkeys(k for per_class in self.counts.values() for k in per_class))
-        cols = {"class": list(self.counts)}
+        cols: dict[str, list] = {"class": list(self.counts)}
         cols.update({k: [self.counts[c].get(k, 0) for c in self.counts] for k in keys})
         return as_frame(pa.table(cols), to)
 
@@ -145,8 +152,11 @@ class ComposableStage:
         shown = []
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
-            if f.name == "name" or value == f.default or (f.default_factory is not MISSING
-                                                         and value == f.default_factory()):
+            if (
+                f.name == "name"
+                or value == f.default
+                or (f.default_factory is not MISSING and value == f.default_factory())
+            ):
                 continue
             shown.append(f"{f.name}={_short(value)}")
         return f"{type(self).__name__}({', '.join(shown)})"
@@ -158,8 +168,9 @@ class ComposableStage:
     def stamp(self, table: Table, *evidence: Table | None, evidence_used: str | None = None) -> Table:
         """Append this stage's entry; the evidence tables' training records come along, so the
         evaluator's overlap guard also sees the detectors that shaped the scores. ``evidence_used``
-        names the evidence the scores came from, where a stage chooses among what it was given."""
-        entry = {"stage": self.name, "parameters": self.parameters()}
+        names the evidence the scores came from, where a stage chooses among what it was given.
+        """
+        entry: dict[str, Any] = {"stage": self.name, "parameters": self.parameters()}
         if evidence_used is not None:
             entry["evidence_used"] = evidence_used
         records = evidence_records(*evidence)
@@ -185,23 +196,28 @@ def _short(value: Any, limit: int = 4) -> str:
 
 def check_same_frame(stage: str, table: Table | None, what: str, other: Table | None, other_what: str) -> None:
     """Two tables a stage combines must declare the same frame (when both declare one): an
-    ego-frame table projected with global-frame poses gives silently wrong results."""
+    ego-frame table projected with global-frame poses gives silently wrong results.
+    """
     if table is None or other is None or table.frame is None or other.frame is None or table.frame is other.frame:
         return
-    raise LT3DError(f"{stage}: the {what} table is in the {table.frame.value} frame but the {other_what} table in the "
-                    f"{other.frame.value} frame")
+    raise LT3DError(
+        f"{stage}: the {what} table is in the {table.frame.value} frame but the {other_what} table in the "
+        f"{other.frame.value} frame"
+    )
 
 
 MIN_EVIDENCE_SHARE = 0.5
 
 
-def check_evidence_covers(stage: str, lidar: Table, evidence: Table | None, what: str,
-                          min_share: float = MIN_EVIDENCE_SHARE) -> None:
+def check_evidence_covers(
+    stage: str, lidar: Table, evidence: Table | None, what: str, min_share: float = MIN_EVIDENCE_SHARE
+) -> None:
     """Evidence of other samples (another split's 2D boxes or cameras) would leave every box
     unmatched and exit 0: refuse when it covers fewer than ``min_share`` of the LiDAR table's
     samples. Checked where the evidence declares the samples it covers (what ``detect``, ``gt``
     and the converters write): a hand-made table without that list may rightly hold no row of a
-    sample, and then nothing can be told from it."""
+    sample, and then nothing can be told from it.
+    """
     if evidence is None or evidence is GIVEN or evidence.samples is None:
         return
     samples = lidar.sample_list()
@@ -210,8 +226,10 @@ def check_evidence_covers(stage: str, lidar: Table, evidence: Table | None, what
     have = set(evidence.sample_list())
     shared = sum(token in have for token in samples)
     if shared < min_share * len(samples):
-        raise LT3DError(f"stage '{stage}': the {what} cover {shared} of the LiDAR table's {len(samples)} samples "
-                        f"(evidence of other samples: another split?); give the {what} of the same samples")
+        raise LT3DError(
+            f"stage '{stage}': the {what} cover {shared} of the LiDAR table's {len(samples)} samples "
+            f"(evidence of other samples: another split?); give the {what} of the same samples"
+        )
 
 
 # Share of a camera's 2D boxes that may fall outside its image before the table is refused as
@@ -225,13 +243,18 @@ def check_boxes2d_in_images(stage: str, boxes2d: Table | None, cameras: Table | 
     quarter-size cameras table) match nothing, down-weight every box and keep the ranking, so the
     AP does not move and the stage looks useless: refuse a table in which more than
     ``MAX_OUTSIDE_SHARE`` of some camera's boxes leave ``[0, width] x [0, height]``, naming the
-    camera, the image size and how far the boxes reach."""
+    camera, the image size and how far the boxes reach.
+    """
     if boxes2d is None or cameras is None or len(boxes2d) == 0:
         return
-    keys = np.char.add(np.asarray(cameras.col("sample_token")).astype(str),
-                       np.char.add("|", np.asarray(cameras.col("camera")).astype(str)))
-    box_keys = np.char.add(np.asarray(boxes2d.col("sample_token")).astype(str),
-                           np.char.add("|", np.asarray(boxes2d.col("camera")).astype(str)))
+    keys = np.char.add(
+        np.asarray(cameras.col("sample_token")).astype(str),
+        np.char.add("|", np.asarray(cameras.col("camera")).astype(str)),
+    )
+    box_keys = np.char.add(
+        np.asarray(boxes2d.col("sample_token")).astype(str),
+        np.char.add("|", np.asarray(boxes2d.col("camera")).astype(str)),
+    )
     order = np.argsort(keys)
     pos = np.searchsorted(keys[order], box_keys)
     pos = np.clip(pos, 0, len(keys) - 1)
@@ -248,15 +271,18 @@ def check_boxes2d_in_images(stage: str, boxes2d: Table | None, cameras: Table | 
         if share > MAX_OUTSIDE_SHARE:
             w, h = int(width[mine].max()), int(height[mine].max())
             reach_x, reach_y = float(x2[mine].max()), float(y2[mine].max())
-            raise LT3DError(f"stage '{stage}': {100 * share:.0f} % of camera {cam}'s 2D boxes fall outside its "
-                            f"{w}x{h} images (they reach x {reach_x:.0f}, y {reach_y:.0f}: "
-                            f"{max(reach_x / w, reach_y / h):.1f}x the image size); the 2D boxes and the cameras "
-                            "table are on different pixel scales (a full-resolution run against resized images?)")
+            raise LT3DError(
+                f"stage '{stage}': {100 * share:.0f} % of camera {cam}'s 2D boxes fall outside its "
+                f"{w}x{h} images (they reach x {reach_x:.0f}, y {reach_y:.0f}: "
+                f"{max(reach_x / w, reach_y / h):.1f}x the image size); the 2D boxes and the cameras "
+                "table are on different pixel scales (a full-resolution run against resized images?)"
+            )
 
 
 def no_camera_mask(stage: str, lidar: Table, cameras: Table | None) -> np.ndarray:
     """(N,) bool: the LiDAR boxes whose sample has no camera rows (no 2D evidence can ever apply to
-    them); warned once, naming the samples (or, for AV2 tokens ``log:timestamp``, the logs)."""
+    them); warned once, naming the samples (or, for AV2 tokens ``log:timestamp``, the logs).
+    """
     if cameras is None or len(lidar) == 0:
         return np.zeros(len(lidar), dtype=bool)
     from lt3d.errors import summarise_items, warn
@@ -267,10 +293,15 @@ def no_camera_mask(stage: str, lidar: Table, cameras: Table | None) -> np.ndarra
     if missing.any():
         lost = sorted(set(tokens[missing].tolist()))
         logs = sorted({t.rsplit(":", 1)[0] for t in lost if ":" in t})
-        where = f"log(s) {summarise_items(logs)}" if logs and len(logs) < len(lost) else \
-            f"sample(s) {summarise_items(lost)}"
-        warn(f"{stage}: {int(missing.sum())} LiDAR box(es) in {len(lost)} sample(s) have no camera rows "
-             f"({where}): left as they are and counted as no_camera, not as rescored")
+        where = (
+            f"log(s) {summarise_items(logs)}"
+            if logs and len(logs) < len(lost)
+            else f"sample(s) {summarise_items(lost)}"
+        )
+        warn(
+            f"{stage}: {int(missing.sum())} LiDAR box(es) in {len(lost)} sample(s) have no camera rows "
+            f"({where}): left as they are and counted as no_camera, not as rescored"
+        )
     return missing
 
 

@@ -1,11 +1,13 @@
 """Radius sweeps of the filter: nearest RGB distances once, one threshold per radius, evaluations
-in parallel worker processes."""
+in parallel worker processes.
+"""
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
-import json
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -16,10 +18,10 @@ from lt3d.eval.config import EvalConfig, as_config
 from lt3d.eval.evaluate import class_and_group_aps
 from lt3d.eval.inputs import EvalInputs, prepare_inputs
 from lt3d.fusion.filter import Filter
-from lt3d.tables.schema import TableKind
-from lt3d.tables.table import Table, require_table
 from lt3d.parallel import fork_pool
 from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save_figure
+from lt3d.tables.schema import TableKind
+from lt3d.tables.table import Table, require_table
 
 # Inputs shared with forked workers (copy-on-write), set by ``sweep_radii`` before the pool starts.
 _STATE: dict = {}
@@ -53,7 +55,8 @@ class SweepResult:
         """Class -> why it gets what it gets, in words: "4 m" (its best radius), "unfiltered" (no
         radius beats no filter), "passthrough" (the filter does not thin this class), "no GT"
         (nothing to score it on), or "too few GT (n < 10)" (a choice on fewer boxes is noise, so
-        none is made)."""
+        none is made).
+        """
         out = {}
         for cls, radius in self.best_radius_per_class_m.items():
             n = (self.num_gt or {}).get(cls)
@@ -79,24 +82,33 @@ class SweepResult:
 
     def best_radius_config(self, base: Filter) -> dict:
         """A filter config using each class's best radius; classes best unfiltered, without enough
-        GT to choose on (``best_radius_choice``) or outside the base filter pass through."""
+        GT to choose on (``best_radius_choice``) or outside the base filter pass through.
+        """
         best = self.best_radius_per_class_m
         counts = self.num_gt or {}
-        filtered = [c for c, r in best.items() if r is not None and (base.classes is None or c in base.classes)
-                    and counts.get(c, MIN_GT_FOR_CHOICE) >= MIN_GT_FOR_CHOICE]
+        filtered = [
+            c
+            for c, r in best.items()
+            if r is not None
+            and (base.classes is None or c in base.classes)
+            and counts.get(c, MIN_GT_FOR_CHOICE) >= MIN_GT_FOR_CHOICE
+        ]
         return {"radius_per_class_m": {c: best[c] for c in filtered}, "classes": filtered}
 
     def __repr__(self) -> str:
         best = self.best_radius_m
         tried = ", ".join(f"{r:g}" for r in self.radii if r is not None)
         gain = self.groups[self.radii.index(best)]["All"] - self.groups[0]["All"]
-        return (f"SweepResult({self.title + ': ' if self.title else ''}radii {tried} m; best "
-                f"{'no filter' if best is None else f'{best:g} m'} (All mAP {self.groups[0]['All']:.3f} -> "
-                f"{self.groups[0]['All'] + gain:.3f}))")
+        return (
+            f"SweepResult({self.title + ': ' if self.title else ''}radii {tried} m; best "
+            f"{'no filter' if best is None else f'{best:g} m'} (All mAP {self.groups[0]['All']:.3f} -> "
+            f"{self.groups[0]['All'] + gain:.3f}))"
+        )
 
     def table(self, to: str = "arrow"):
         """One row per setting: ``radius_m`` (null: no filter), ``kept``, ``mAP_<group>`` and
-        ``AP_<class>`` at LCA 0. ``to``: "arrow", "pandas" or "polars"."""
+        ``AP_<class>`` at LCA 0. ``to``: "arrow", "pandas" or "polars".
+        """
         import pyarrow as pa
 
         from lt3d.tables.arrow import as_frame
@@ -112,30 +124,41 @@ class SweepResult:
         lines = [",".join(["radius_m", "kept", *[f"mAP_{g}" for g in groups], *[f"AP_{c}" for c in classes]])]
         for radius, g, ap, kept in zip(self.radii, self.groups, self.class_ap, self.kept):
             name = "none" if radius is None else f"{radius:g}"
-            lines.append(",".join([name, str(kept), *[f"{g[k]:.6f}" for k in groups],
-                                   *[f"{ap[c]:.6f}" for c in classes]]))
+            lines.append(
+                ",".join([name, str(kept), *[f"{g[k]:.6f}" for k in groups], *[f"{ap[c]:.6f}" for c in classes]])
+            )
         return "\n".join(lines) + "\n"
 
     def plot(self, path: str | Path, *, plot_format: str = "png", dpi: int = 150) -> Path:
-        """mAP per group against the radius (log axis, a tick at each radius tried), the unfiltered
+        """MAP per group against the radius (log axis, a tick at each radius tried), the unfiltered
         baseline dotted, the chosen radius marked, as ``plot_format`` (png, pdf or svg) at
-        ``dpi``; returns the written path."""
+        ``dpi``; returns the written path.
+        """
         return plot_sweep(self, path, PlotStyle(plot_format, dpi))
 
-    def write(self, out_dir: str | Path, base: Filter | None = None, *, plot_format: str = "png",
-              dpi: int = 150) -> list[Path]:
+    def write(
+        self, out_dir: str | Path, base: Filter | None = None, *, plot_format: str = "png", dpi: int = 150
+    ) -> list[Path]:
         """What ``lt3d-fuse sweep`` writes into ``out_dir``: sweep.csv, sweep.json, best_radii.json
         (for ``--radius-per-class``) and the plot (``plot_format`` at ``dpi``), atomically as one
-        folder; returns the paths."""
+        folder; returns the paths.
+        """
         from lt3d.files import atomic_output_dir, write_text
 
         style = PlotStyle(plot_format, dpi)  # checked before anything is written
 
         out = Path(out_dir)
-        summary = {"radii": list(self.radii), "groups": list(self.groups), "class_ap": list(self.class_ap),
-                   "kept": list(self.kept), "best_radius_overall": self.best_radius_m,
-                   "best_radius_per_class": self.best_radius_per_class_m,
-                   "best_radius_choice": self.best_radius_choice(), "num_gt": self.num_gt, "title": self.title}
+        summary = {
+            "radii": list(self.radii),
+            "groups": list(self.groups),
+            "class_ap": list(self.class_ap),
+            "kept": list(self.kept),
+            "best_radius_overall": self.best_radius_m,
+            "best_radius_per_class": self.best_radius_per_class_m,
+            "best_radius_choice": self.best_radius_choice(),
+            "num_gt": self.num_gt,
+            "title": self.title,
+        }
         with atomic_output_dir(out) as tmp:  # the files appear together or not at all
             write_text(tmp / "sweep.csv", self.csv())
             write_text(tmp / "sweep.json", json.dumps(summary, indent=1))
@@ -148,7 +171,8 @@ def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
     """One setting, from the inputs prepared once: the filter's keep mask (over the LiDAR table's
     rows) selects the prepared predictions, in their ranking order. Equal to evaluating the
     filtered table (tested): the filter only removes rows, so sample order, ranking and ties of
-    the kept rows are unchanged."""
+    the kept rows are unchanged.
+    """
     lidar: Table = _STATE["lidar"]
     inputs: EvalInputs = _STATE["inputs"]
     radius = _STATE["radii"][index]
@@ -165,10 +189,19 @@ def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
 DEFAULT_RADII_M = (0.5, 1.0, 2.0, 4.0, 8.0)
 
 
-def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None,
-                cfg: str | EvalConfig = "nuscenes-lt3d", radii: tuple[float, ...] | list[float] = DEFAULT_RADII_M,
-                base: Filter | None = None, bike_racks: Table | None = None, workers: int | None = None,
-                progress=None, title: str = "") -> SweepResult:
+def sweep_radii(
+    lidar: Table,
+    rgb: Table,
+    gt: Table,
+    frames: Table | None = None,
+    cfg: str | EvalConfig = "nuscenes-lt3d",
+    radii: tuple[float, ...] | list[float] = DEFAULT_RADII_M,
+    base: Filter | None = None,
+    bike_racks: Table | None = None,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+    title: str = "",
+) -> SweepResult:
     """Evaluate the unfiltered LiDAR table and the filter at each radius.
 
     Args:
@@ -182,6 +215,7 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None
             default ``Filter()``: every class.
         bike_racks: bicycle racks (nuScenes) for the bike-rack filter.
         workers: forked evaluation processes (default: CPU count).
+        progress: called with a line of progress ("evaluated k of n settings").
         title: what was swept, for the plot (e.g. "CenterPoint + FCOS3D, val").
 
     Nearest same-class RGB distances are computed once (up to the largest radius); each radius is
@@ -190,8 +224,11 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None
     from lt3d.fusion.filter import check_rgb_is_3d
 
     check_rgb_is_3d(rgb, "sweep_radii")
-    for name, value, kind in (("lidar", lidar, TableKind.BOXES3D), ("rgb", rgb, TableKind.BOXES3D),
-                              ("gt", gt, TableKind.BOXES3D)):
+    for name, value, kind in (
+        ("lidar", lidar, TableKind.BOXES3D),
+        ("rgb", rgb, TableKind.BOXES3D),
+        ("gt", gt, TableKind.BOXES3D),
+    ):
         require_table(value, name, "sweep_radii", kind)
     require_table(frames, "frames", "sweep_radii", TableKind.FRAMES, optional=True)
     cfg = as_config(cfg, "sweep_radii")
@@ -232,10 +269,15 @@ def sweep_radii(lidar: Table, rgb: Table, gt: Table, frames: Table | None = None
     finally:
         _STATE.clear()
     npos = np.bincount(inputs.gt.label, minlength=len(cfg.class_names))
-    return SweepResult(radii=tuple(settings), groups=tuple(r[0] for r in results),
-                       class_ap=tuple(r[1] for r in results), kept=tuple(r[2] for r in results), title=title,
-                       num_gt={c: int(npos[i]) for i, c in enumerate(cfg.class_names)},
-                       filtered=tuple(base.classes) if base.classes is not None else None)
+    return SweepResult(
+        radii=tuple(settings),
+        groups=tuple(r[0] for r in results),
+        class_ap=tuple(r[1] for r in results),
+        kept=tuple(r[2] for r in results),
+        title=title,
+        num_gt={c: int(npos[i]) for i, c in enumerate(cfg.class_names)},
+        filtered=tuple(base.classes) if base.classes is not None else None,
+    )
 
 
 def plot_sweep(result: SweepResult, path: str | Path, style: PlotStyle = DEFAULT_STYLE) -> Path:

@@ -18,13 +18,25 @@ from lt3d.taxonomy import Taxonomy, load_taxonomy
 
 # Typical (length, width, height) per coarse class, metres.
 _COARSE_SIZE = {"vehicle": (4.5, 1.9, 1.7), "pedestrian": (0.7, 0.7, 1.7), "movable": (0.6, 0.5, 1.0)}
-_SIZE_OVERRIDE = {"truck": (7.0, 2.5, 3.0), "bus": (11.0, 2.9, 3.5), "trailer": (10.0, 2.7, 3.8),
-                  "construction_vehicle": (6.5, 2.8, 3.2), "bicycle": (1.8, 0.6, 1.3), "motorcycle": (2.1, 0.8, 1.5),
-                  "child": (0.5, 0.5, 1.2), "stroller": (1.0, 0.6, 1.1), "barrier": (2.2, 0.5, 1.0),
-                  "traffic_cone": (0.4, 0.4, 1.0), "debris": (0.8, 0.8, 0.4), "pushable_pullable": (0.8, 0.6, 1.0)}
-ATTRIBUTES = {"vehicle": ("vehicle.moving", "vehicle.parked", "vehicle.stopped"),
-              "pedestrian": ("pedestrian.moving", "pedestrian.standing", "pedestrian.sitting_lying_down"),
-              "cycle": ("cycle.with_rider", "cycle.without_rider")}
+_SIZE_OVERRIDE = {
+    "truck": (7.0, 2.5, 3.0),
+    "bus": (11.0, 2.9, 3.5),
+    "trailer": (10.0, 2.7, 3.8),
+    "construction_vehicle": (6.5, 2.8, 3.2),
+    "bicycle": (1.8, 0.6, 1.3),
+    "motorcycle": (2.1, 0.8, 1.5),
+    "child": (0.5, 0.5, 1.2),
+    "stroller": (1.0, 0.6, 1.1),
+    "barrier": (2.2, 0.5, 1.0),
+    "traffic_cone": (0.4, 0.4, 1.0),
+    "debris": (0.8, 0.8, 0.4),
+    "pushable_pullable": (0.8, 0.6, 1.0),
+}
+ATTRIBUTES = {
+    "vehicle": ("vehicle.moving", "vehicle.parked", "vehicle.stopped"),
+    "pedestrian": ("pedestrian.moving", "pedestrian.standing", "pedestrian.sitting_lying_down"),
+    "cycle": ("cycle.with_rider", "cycle.without_rider"),
+}
 
 
 @dataclass(frozen=True)
@@ -32,7 +44,7 @@ class Case:
     gt: Table
     pred: Table
     frames: Table
-    bike_racks: Table
+    bike_racks: Table | None
 
 
 def class_sizes(tax: Taxonomy) -> np.ndarray:
@@ -60,10 +72,25 @@ def class_attributes(tax: Taxonomy, label: np.ndarray, rng: np.random.Generator)
 # Rough relative frequencies with nuScenes's imbalance (consistent with the Many > 50k, Medium 5k-50k,
 # Few < 5k split of the LT3D paper); for generating worlds only, not a measured statistic.
 NUSCENES_LIKE_FREQUENCY = {
-    "car": 400, "adult": 160, "barrier": 120, "traffic_cone": 80, "truck": 70, "trailer": 20,
-    "pushable_pullable": 24, "bus": 13, "construction_vehicle": 12, "motorcycle": 10, "bicycle": 9,
-    "construction_worker": 9, "debris": 3, "emergency_vehicle": 2, "child": 1.6, "police_officer": 1.1,
-    "stroller": 1.0, "personal_mobility": 0.7, "pedestrian": 170,
+    "car": 400,
+    "adult": 160,
+    "barrier": 120,
+    "traffic_cone": 80,
+    "truck": 70,
+    "trailer": 20,
+    "pushable_pullable": 24,
+    "bus": 13,
+    "construction_vehicle": 12,
+    "motorcycle": 10,
+    "bicycle": 9,
+    "construction_worker": 9,
+    "debris": 3,
+    "emergency_vehicle": 2,
+    "child": 1.6,
+    "police_officer": 1.1,
+    "stroller": 1.0,
+    "personal_mobility": 0.7,
+    "pedestrian": 170,
 }
 
 
@@ -77,11 +104,14 @@ def long_tail_probs(tax: Taxonomy, exponent: float = 1.6) -> np.ndarray:
 
 
 def _boxes_table(cols: dict, tax: Taxonomy, frame: Frame, samples: tuple[str, ...], tool: str) -> Table:
-    return table_from_columns(cols, TableKind.BOXES3D, frame=frame, taxonomy=tax.name,
-                              provenance=({"tool": tool},), samples=samples)
+    return table_from_columns(
+        cols, TableKind.BOXES3D, frame=frame, taxonomy=tax.name, provenance=({"tool": tool},), samples=samples
+    )
 
 
-def make_frames(n_samples: int, rng: np.random.Generator, prefix: str = "sample") -> tuple[tuple[str, ...], Table, np.ndarray]:
+def make_frames(
+    n_samples: int, rng: np.random.Generator, prefix: str = "sample"
+) -> tuple[tuple[str, ...], Table, np.ndarray]:
     from lt3d.data.frames import frames_table
 
     tokens = tuple(f"{prefix}{i:06d}" for i in range(n_samples))
@@ -96,9 +126,18 @@ def make_frames(n_samples: int, rng: np.random.Generator, prefix: str = "sample"
     return tokens, frames, np.concatenate([ego_xy, np.zeros((n_samples, 1))], axis=1)
 
 
-def make_case(n_samples: int = 50, gt_per_sample: float = 30.0, preds_per_sample: int = 120, *,
-              taxonomy: str = "nuscenes-lt3d", seed: int = 0, max_range_m: float = 60.0,
-              empty_classes: int = 1, tie_fraction: float = 0.1, with_bike_racks: bool = True) -> Case:
+def make_case(
+    n_samples: int = 50,
+    gt_per_sample: float = 30.0,
+    preds_per_sample: int = 120,
+    *,
+    taxonomy: str = "nuscenes-lt3d",
+    seed: int = 0,
+    max_range_m: float = 60.0,
+    empty_classes: int = 1,
+    tie_fraction: float = 0.1,
+    with_bike_racks: bool = True,
+) -> Case:
     """A random evaluation case in the global frame.
 
     Args:
@@ -123,19 +162,43 @@ def make_case(n_samples: int = 50, gt_per_sample: float = 30.0, preds_per_sample
     pred = _random_predictions(tax, rng, ego, gt, preds_per_sample, gt_per_sample, max_range_m, tie_fraction)
     names = np.asarray(tax.classes, dtype=object)
     token_arr = np.asarray(tokens, dtype=object)
-    gt_cols = {"sample_token": token_arr[gt["sample"]], "label": names[gt["label"]], **_box_columns(gt),
-               "attribute": gt["attribute"], "num_lidar_pts": gt["num_lidar"], "num_radar_pts": gt["num_radar"]}
-    pred_cols = {"sample_token": token_arr[pred["sample"]], "label": names[pred["label"]], "score": pred["score"],
-                 **_box_columns(pred), "attribute": pred["attribute"]}
+    gt_cols = {
+        "sample_token": token_arr[gt["sample"]],
+        "label": names[gt["label"]],
+        **_box_columns(gt),
+        "attribute": gt["attribute"],
+        "num_lidar_pts": gt["num_lidar"],
+        "num_radar_pts": gt["num_radar"],
+    }
+    pred_cols = {
+        "sample_token": token_arr[pred["sample"]],
+        "label": names[pred["label"]],
+        "score": pred["score"],
+        **_box_columns(pred),
+        "attribute": pred["attribute"],
+    }
     racks = _bike_racks(gt_cols, gt["sample"], gt["label"], tax, rng, tokens) if with_bike_racks else None
-    return Case(gt=_boxes_table(gt_cols, tax, Frame.GLOBAL, tokens, "sim.gt"),
-                pred=_boxes_table(pred_cols, tax, Frame.GLOBAL, tokens, "sim.pred"), frames=frames, bike_racks=racks)
+    return Case(
+        gt=_boxes_table(gt_cols, tax, Frame.GLOBAL, tokens, "sim.gt"),
+        pred=_boxes_table(pred_cols, tax, Frame.GLOBAL, tokens, "sim.pred"),
+        frames=frames,
+        bike_racks=racks,
+    )
 
 
 def _box_columns(boxes: dict) -> dict:
     xyz, lwh, vel = boxes["xyz"], boxes["lwh"], boxes["vel"]
-    return {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "length": lwh[:, 0], "width": lwh[:, 1],
-            "height": lwh[:, 2], "yaw": boxes["yaw"], "vx": vel[:, 0], "vy": vel[:, 1]}
+    return {
+        "x": xyz[:, 0],
+        "y": xyz[:, 1],
+        "z": xyz[:, 2],
+        "length": lwh[:, 0],
+        "width": lwh[:, 1],
+        "height": lwh[:, 2],
+        "yaw": boxes["yaw"],
+        "vx": vel[:, 0],
+        "vy": vel[:, 1],
+    }
 
 
 def _disc(rng: np.random.Generator, centres: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -145,8 +208,9 @@ def _disc(rng: np.random.Generator, centres: np.ndarray, radius_m: float) -> tup
     return centres + np.stack([r * np.cos(a), r * np.sin(a), rng.normal(0.9, 0.3, len(centres))], 1), r
 
 
-def _random_gt(tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, per_sample: float, probs: np.ndarray,
-               max_range_m: float) -> dict:
+def _random_gt(
+    tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, per_sample: float, probs: np.ndarray, max_range_m: float
+) -> dict:
     """GT arrays: long-tailed labels in a disc around each ego, 5% NaN velocities, 5% zero-point boxes."""
     sample = np.repeat(np.arange(len(ego)), rng.poisson(per_sample, len(ego)))
     n = len(sample)
@@ -156,14 +220,29 @@ def _random_gt(tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, per_sam
     vel[rng.random(n) < 0.05] = np.nan
     num_lidar = rng.poisson(np.maximum(1.0, 200.0 / (1 + radius)), n).astype(np.int32)
     num_lidar[rng.random(n) < 0.05] = 0
-    return {"sample": sample, "label": label, "xyz": xyz, "lwh": class_sizes(tax)[label] * rng.uniform(0.85, 1.15, (n, 3)),
-            "yaw": rng.uniform(-np.pi, np.pi, n), "vel": vel, "attribute": class_attributes(tax, label, rng),
-            "num_lidar": num_lidar,
-            "num_radar": (rng.random(n) < 0.3).astype(np.int32) * rng.integers(0, 3, n).astype(np.int32)}
+    return {
+        "sample": sample,
+        "label": label,
+        "xyz": xyz,
+        "lwh": class_sizes(tax)[label] * rng.uniform(0.85, 1.15, (n, 3)),
+        "yaw": rng.uniform(-np.pi, np.pi, n),
+        "vel": vel,
+        "attribute": class_attributes(tax, label, rng),
+        "num_lidar": num_lidar,
+        "num_radar": (rng.random(n) < 0.3).astype(np.int32) * rng.integers(0, 3, n).astype(np.int32),
+    }
 
 
-def _random_predictions(tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, gt: dict, per_sample: int,
-                        gt_per_sample: float, max_range_m: float, tie_fraction: float) -> dict:
+def _random_predictions(
+    tax: Taxonomy,
+    rng: np.random.Generator,
+    ego: np.ndarray,
+    gt: dict,
+    per_sample: int,
+    gt_per_sample: float,
+    max_range_m: float,
+    tie_fraction: float,
+) -> dict:
     """Detected GT (noise, 20% sibling confusions), 15% duplicates, background FPs; capped per sample."""
     n_samples, n_cls = len(ego), len(tax.classes)
     det_src = np.flatnonzero(rng.random(len(gt["sample"])) < 0.8)
@@ -194,8 +273,16 @@ def _random_predictions(tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray
     keep = top_k_per_sample(sample, score, per_sample)
     keep = keep[np.lexsort((rng.random(len(keep)), sample[keep]))]
     xyz = np.concatenate([p_xyz, fp_xyz])
-    return {"sample": sample[keep], "label": label[keep], "score": score[keep], "xyz": xyz[keep], "lwh": lwh[keep],
-            "yaw": yaw[keep], "vel": vel[keep], "attribute": attribute[keep]}
+    return {
+        "sample": sample[keep],
+        "label": label[keep],
+        "score": score[keep],
+        "xyz": xyz[keep],
+        "lwh": lwh[keep],
+        "yaw": yaw[keep],
+        "vel": vel[keep],
+        "attribute": attribute[keep],
+    }
 
 
 def top_k_per_sample(sample: np.ndarray, score: np.ndarray, k: int) -> np.ndarray:
@@ -213,10 +300,19 @@ def _bike_racks(gt_cols, gt_sample, gt_label, tax, rng, tokens) -> Table | None:
     idx = np.flatnonzero(np.isin(gt_label, cycles))
     idx = idx[rng.random(len(idx)) < 0.3]
     n = len(idx)
-    cols = {"sample_token": np.asarray(tokens, dtype=object)[gt_sample[idx]],
-            "label": np.full(n, "bicycle_rack", dtype=object), "x": gt_cols["x"][idx] + rng.normal(0, 0.5, n),
-            "y": gt_cols["y"][idx] + rng.normal(0, 0.5, n), "z": gt_cols["z"][idx], "length": np.full(n, 3.0),
-            "width": np.full(n, 1.5), "height": np.full(n, 2.5), "yaw": rng.uniform(-np.pi, np.pi, n),
-            "vx": np.full(n, np.nan), "vy": np.full(n, np.nan)}
-    return table_from_columns(cols, TableKind.BOXES3D, frame=Frame.GLOBAL, provenance=({"tool": "sim.racks"},),
-                              samples=tokens)
+    cols = {
+        "sample_token": np.asarray(tokens, dtype=object)[gt_sample[idx]],
+        "label": np.full(n, "bicycle_rack", dtype=object),
+        "x": gt_cols["x"][idx] + rng.normal(0, 0.5, n),
+        "y": gt_cols["y"][idx] + rng.normal(0, 0.5, n),
+        "z": gt_cols["z"][idx],
+        "length": np.full(n, 3.0),
+        "width": np.full(n, 1.5),
+        "height": np.full(n, 2.5),
+        "yaw": rng.uniform(-np.pi, np.pi, n),
+        "vx": np.full(n, np.nan),
+        "vy": np.full(n, np.nan),
+    }
+    return table_from_columns(
+        cols, TableKind.BOXES3D, frame=Frame.GLOBAL, provenance=({"tool": "sim.racks"},), samples=tokens
+    )

@@ -18,9 +18,9 @@ import shlex
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from lt3d.errors import LT3DError
 
@@ -31,7 +31,8 @@ LAUNCHERS = ("local", "submitit", "submitit-local")
 class Step:
     """One study step: ``lt3d-fuse`` arguments, the file that exists once it has run, a progress
     line, a folder name for its job, and for a training the checkpoint whose presence when the job
-    starts adds ``--resume`` (so a job SLURM requeues after preemption continues from it)."""
+    starts adds ``--resume`` (so a job SLURM requeues after preemption continues from it).
+    """
 
     argv: tuple[str, ...]
     done: Path
@@ -65,7 +66,8 @@ class SlurmOptions:
 
 def run_step(argv: list[str], log: str, resume_from: str | None = None) -> None:
     """A job's body: ``python -m lt3d argv`` (with ``--resume`` when ``resume_from`` exists by
-    then), its output in ``log``; a non-zero exit raises."""
+    then), its output in ``log``; a non-zero exit raises.
+    """
     if resume_from is not None and Path(resume_from).exists() and "--resume" not in argv:
         argv = [*argv, "--resume"]
     with open(log, "ab") as out:
@@ -107,7 +109,8 @@ class JobsLauncher:
     def run(self, steps: list[Step], what: str, succeeded: Callable[[Step], None] | None = None) -> list[Step]:
         """Run ``steps`` (a batch with no order among them) as jobs; ``succeeded(step)`` for each
         job that finished well (before any failure is raised, so that a re-run skips them); raise
-        if any failed. Returns the steps submitted (the others were done already)."""
+        if any failed. Returns the steps submitted (the others were done already).
+        """
         todo = self.prepare(steps)
         if not todo:
             return []
@@ -169,8 +172,13 @@ class SlurmLauncher(JobsLauncher):
 
         o = self.options
         executor = submitit.SlurmExecutor(folder=self.folder / "submitit")
-        params = {"time": o.time_min, "gpus_per_node": o.gpus_per_job, "array_parallelism": o.array_parallelism,
-                  "job_name": "lt3d-study", "additional_parameters": dict(o.extra)}
+        params = {
+            "time": o.time_min,
+            "gpus_per_node": o.gpus_per_job,
+            "array_parallelism": o.array_parallelism,
+            "job_name": "lt3d-study",
+            "additional_parameters": dict(o.extra),
+        }
         if o.partition:
             params["partition"] = o.partition
         executor.update_parameters(**params)

@@ -1,5 +1,6 @@
 """Arrow helpers below the ``Table`` type: decoding dictionary-encoded columns and looking strings up
-by code. Used by ``table`` and ``validate`` alike (so neither imports the other for them)."""
+by code. Used by ``table`` and ``validate`` alike (so neither imports the other for them).
+"""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ from lt3d.errors import LT3DError
 
 def plain_strings(data: pa.Table) -> pa.Table:
     """``data`` with dictionary-encoded columns decoded to their value type (as they are written:
-    files keep the schema's plain string columns)."""
+    files keep the schema's plain string columns).
+    """
     for i, f in enumerate(data.schema):
         if pa.types.is_dictionary(f.type):
             data = data.set_column(i, f.name, data.column(i).cast(f.type.value_type))
@@ -23,17 +25,22 @@ def plain_strings(data: pa.Table) -> pa.Table:
 
 def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -> np.ndarray:
     """(N,) int64 index of each row's string in ``values`` (-1 if absent or null). A dictionary-
-    encoded column is looked up once per distinct value of each chunk, its rows by their codes."""
+    encoded column is looked up once per distinct value of each chunk, its rows by their codes.
+    """
     value_set = pa.array(list(values), pa.string())
     if not pa.types.is_dictionary(column.type):
-        return pc.fill_null(pc.index_in(column, value_set=value_set), -1).to_numpy(
-            zero_copy_only=False).astype(np.int64)
+        return (
+            pc.fill_null(pc.index_in(column, value_set=value_set), -1).to_numpy(zero_copy_only=False).astype(np.int64)
+        )
     out = np.empty(len(column), np.int64)
     start = 0
     for chunk in column.chunks:
         stop = start + len(chunk)
-        of_value = pc.fill_null(pc.index_in(chunk.dictionary, value_set=value_set), -1).to_numpy(
-            zero_copy_only=False).astype(np.int64)
+        of_value = (
+            pc.fill_null(pc.index_in(chunk.dictionary, value_set=value_set), -1)
+            .to_numpy(zero_copy_only=False)
+            .astype(np.int64)
+        )
         if not len(of_value):
             out[start:stop] = -1
         else:
@@ -51,7 +58,8 @@ FRAME_KINDS = ("arrow", "pandas", "polars")
 
 def optional_module(name: str, what: str):
     """The optional extra ``name`` (pandas, polars), or an LT3DError saying that ``what`` needs it
-    and how to install it."""
+    and how to install it.
+    """
     try:
         return importlib.import_module(name)
     except ImportError:
@@ -60,7 +68,8 @@ def optional_module(name: str, what: str):
 
 def as_frame(data: pa.Table, to: str = "arrow"):
     """``data`` as the frame a caller asked for: the Arrow table itself, or a pandas or polars
-    DataFrame (each an optional extra; a missing one is an LT3DError naming the install)."""
+    DataFrame (each an optional extra; a missing one is an LT3DError naming the install).
+    """
     if to == "arrow":
         return data
     if to not in FRAME_KINDS:

@@ -1,6 +1,7 @@
 """The GT_DIR layout every command reads: ``gt.parquet`` (Boxes3D), ``frames.parquet``,
 optional ``cameras.parquet``, ``bike_racks.parquet`` (Boxes3D of nuScenes bicycle racks) and
-``gt2d.parquet`` (Boxes2D without score: the GT projected into the cameras, ``lt3d.data.gt2d``)."""
+``gt2d.parquet`` (Boxes2D without score: the GT projected into the cameras, ``lt3d.data.gt2d``).
+"""
 
 from __future__ import annotations
 
@@ -36,8 +37,10 @@ class GTDir:
         parts = []
         if self.gt is not None:
             frame = self.gt.frame.value if self.gt.frame else "frame ?"
-            parts.append(f"gt: {len(self.gt):,} boxes in {len(self.gt.sample_list()):,} samples "
-                         f"({self.gt.taxonomy or 'taxonomy ?'}, {frame})")
+            parts.append(
+                f"gt: {len(self.gt):,} boxes in {len(self.gt.sample_list()):,} samples "
+                f"({self.gt.taxonomy or 'taxonomy ?'}, {frame})"
+            )
         for name in ("frames", "cameras", "bike_racks", "gt2d"):
             table = getattr(self, name)
             if table is not None:
@@ -49,7 +52,8 @@ class GTDir:
 
 def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
     """Read a GT_DIR. ``frames.parquet`` is required for global-frame GT. With ``two_d_only``
-    (2D evaluation) a folder of ``cameras.parquet`` and ``gt2d.parquet`` alone is enough."""
+    (2D evaluation) a folder of ``cameras.parquet`` and ``gt2d.parquet`` alone is enough.
+    """
     path = Path(path)
     if not path.is_dir():
         expected = f"{CAMERAS_FILE} and {GT2D_FILE}" if two_d_only else f"{GT_FILE} and {FRAMES_FILE}"
@@ -57,9 +61,15 @@ def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
     if two_d_only and not (path / GT_FILE).is_file():
         missing = [name for name in (CAMERAS_FILE, GT2D_FILE) if not (path / name).is_file()]
         if missing:
-            raise LT3DError(f"{path}: a 2D GT folder needs {CAMERAS_FILE} and {GT2D_FILE}; missing {', '.join(missing)}")
-        return GTDir(gt=None, frames=None, cameras=read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS),
-                     gt2d=read_parquet(path / GT2D_FILE, TableKind.BOXES2D))
+            raise LT3DError(
+                f"{path}: a 2D GT folder needs {CAMERAS_FILE} and {GT2D_FILE}; missing {', '.join(missing)}"
+            )
+        return GTDir(
+            gt=None,
+            frames=None,
+            cameras=read_parquet(path / CAMERAS_FILE, TableKind.CAMERAS),
+            gt2d=read_parquet(path / GT2D_FILE, TableKind.BOXES2D),
+        )
     if not (path / GT_FILE).is_file():
         raise LT3DError(f"{path}: missing {GT_FILE}")
     gt = read_parquet(path / GT_FILE, TableKind.BOXES3D)
@@ -86,8 +96,13 @@ def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
 def write_gt_dir(out: str | Path, gt_dir: GTDir) -> list[Path]:
     out = Path(out)
     written = []
-    for name, table in ((GT_FILE, gt_dir.gt), (FRAMES_FILE, gt_dir.frames), (CAMERAS_FILE, gt_dir.cameras),
-                        (RACKS_FILE, gt_dir.bike_racks), (GT2D_FILE, gt_dir.gt2d)):
+    for name, table in (
+        (GT_FILE, gt_dir.gt),
+        (FRAMES_FILE, gt_dir.frames),
+        (CAMERAS_FILE, gt_dir.cameras),
+        (RACKS_FILE, gt_dir.bike_racks),
+        (GT2D_FILE, gt_dir.gt2d),
+    ):
         if table is not None:
             write_parquet(table, out / name)
             written.append(out / name)

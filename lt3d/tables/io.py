@@ -13,9 +13,14 @@ from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table
 
 
-
-def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_score: bool = False,
-                 taxonomy: str | None = None, dictionary_strings: bool = False) -> Table:
+def read_parquet(
+    path: str | Path,
+    kind: TableKind | None = None,
+    *,
+    require_score: bool = False,
+    taxonomy: str | None = None,
+    dictionary_strings: bool = False,
+) -> Table:
     """Read and validate a table written by lt3d (or any Parquet file with the schema's columns).
 
     Args:
@@ -43,8 +48,11 @@ def read_parquet(path: str | Path, kind: TableKind | None = None, *, require_sco
         # ParquetFile, not read_table: one file needs no pyarrow.dataset (read_table's route, an
         # extra import at every command's start).
         with pq.ParquetFile(path) as parquet:
-            strings = [f.name for f in parquet.schema_arrow
-                       if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)] if dictionary_strings else []
+            strings = (
+                [f.name for f in parquet.schema_arrow if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
+                if dictionary_strings
+                else []
+            )
             if not strings:
                 data = parquet.read()
         if strings:

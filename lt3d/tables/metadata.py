@@ -38,9 +38,14 @@ class TableMetadata:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (enums as their strings): what ``DataFrame.attrs['lt3d']`` holds."""
-        return {"kind": self.kind.value if self.kind else None, "frame": self.frame.value if self.frame else None,
-                "taxonomy": self.taxonomy, "provenance": [dict(p) for p in self.provenance],
-                "samples": list(self.samples) if self.samples is not None else None, "extra": dict(self.extra)}
+        return {
+            "kind": self.kind.value if self.kind else None,
+            "frame": self.frame.value if self.frame else None,
+            "taxonomy": self.taxonomy,
+            "provenance": [dict(p) for p in self.provenance],
+            "samples": list(self.samples) if self.samples is not None else None,
+            "extra": dict(self.extra),
+        }
 
 
 def _decode(meta: dict[bytes, bytes], key: bytes, where: str) -> str | None:
@@ -63,8 +68,10 @@ def _decode_json(meta: dict[bytes, bytes], key: bytes, where: str, expected: typ
     except json.JSONDecodeError as exc:
         raise LT3DError(f"{where}: corrupt lt3d metadata '{key.decode()}' (not JSON: {exc.msg})") from None
     if not isinstance(value, expected):
-        raise LT3DError(f"{where}: corrupt lt3d metadata '{key.decode()}' (a JSON {type(value).__name__}, "
-                        f"expected a {expected.__name__})")
+        raise LT3DError(
+            f"{where}: corrupt lt3d metadata '{key.decode()}' (a JSON {type(value).__name__}, "
+            f"expected a {expected.__name__})"
+        )
     return value
 
 
@@ -76,18 +83,23 @@ def decode_metadata(meta: dict[bytes, bytes] | None, where: str) -> TableMetadat
         raise LT3DError(f"{where}: unknown table kind '{kind}' in metadata")
     frame = _decode(meta, META_FRAME, where)
     if frame is not None and frame not in {f.value for f in Frame}:
-        raise LT3DError(f"{where}: corrupt lt3d metadata 'lt3d.frame' ('{frame}', expected "
-                        f"{' or '.join(f.value for f in Frame)})")
+        raise LT3DError(
+            f"{where}: corrupt lt3d metadata 'lt3d.frame' ('{frame}', expected {' or '.join(f.value for f in Frame)})"
+        )
     provenance = _decode_json(meta, META_PROVENANCE, where, list, [])
     if not all(isinstance(step, dict) for step in provenance):
         raise LT3DError(f"{where}: corrupt lt3d metadata 'lt3d.provenance' (expected a list of objects)")
     samples = _decode_json(meta, META_SAMPLES, where, list, None)
     if samples is not None and not all(isinstance(t, str) for t in samples):
         raise LT3DError(f"{where}: corrupt lt3d metadata 'lt3d.samples' (expected a list of sample tokens)")
-    return TableMetadata(kind=TableKind(kind) if kind else None, frame=Frame(frame) if frame else None,
-                         taxonomy=_decode(meta, META_TAXONOMY, where), provenance=tuple(provenance),
-                         samples=tuple(samples) if samples is not None else None,
-                         extra=_decode_json(meta, META_EXTRA, where, dict, {}))
+    return TableMetadata(
+        kind=TableKind(kind) if kind else None,
+        frame=Frame(frame) if frame else None,
+        taxonomy=_decode(meta, META_TAXONOMY, where),
+        provenance=tuple(provenance),
+        samples=tuple(samples) if samples is not None else None,
+        extra=_decode_json(meta, META_EXTRA, where, dict, {}),
+    )
 
 
 def metadata_from_dict(values: dict[str, Any] | None, where: str) -> TableMetadata:

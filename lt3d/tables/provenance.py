@@ -14,8 +14,8 @@ The guard fails closed: a record whose token list was removed or does not match 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from lt3d.errors import LT3DError
 from lt3d.tables.table import Table
@@ -63,9 +63,14 @@ class Overlap:
     reason: str  # "" when the record is intact, else why it cannot be trusted
 
     def to_dict(self) -> dict:
-        return {"detector": self.detector, "checkpoint": self.checkpoint, "num_train_samples": self.num_train_samples,
-                "num_overlapping": len(self.overlapping), "overlapping_samples": list(self.overlapping),
-                "untrusted_record": self.reason}
+        return {
+            "detector": self.detector,
+            "checkpoint": self.checkpoint,
+            "num_train_samples": self.num_train_samples,
+            "num_overlapping": len(self.overlapping),
+            "overlapping_samples": list(self.overlapping),
+            "untrusted_record": self.reason,
+        }
 
 
 def _overlap(record: dict, evaluated: set[str]) -> Overlap:
@@ -82,24 +87,31 @@ def _overlap(record: dict, evaluated: set[str]) -> Overlap:
     elif record.get("samples_sha256") != samples_digest(samples):
         reason = "its samples_sha256 does not match its sample list"
     if reason:  # fail closed: an edited record cannot prove the evaluated samples are held out
-        return Overlap(detector, checkpoint, count if isinstance(count, int) else None, tuple(sorted(evaluated)), reason)
-    return Overlap(detector, checkpoint, count, tuple(sorted(evaluated & set(samples))), "")
+        return Overlap(
+            detector, checkpoint, count if isinstance(count, int) else None, tuple(sorted(evaluated)), reason
+        )
+    return Overlap(detector, checkpoint, count, tuple(sorted(evaluated & set(samples or ()))), "")
 
 
 def check_training_overlap(pred: Table, evaluated_samples: Iterable[str], *, allow: bool, command: str) -> list[dict]:
     """Refuse (``LT3DError``, one line) when a detector behind ``pred`` trained on any evaluated
-    sample, unless ``allow``; returns what the report records: one dict per training record."""
+    sample, unless ``allow``; returns what the report records: one dict per training record.
+    """
     evaluated = set(evaluated_samples)
     found = [_overlap(r, evaluated) for r in training_records(pred)]
     bad = [o for o in found if o.overlapping]
     if bad and not allow:
         o = bad[0]
         trained = f"{o.num_train_samples} samples" if o.num_train_samples is not None else "an unknown sample set"
-        why = (f"its training record was edited ({o.reason}), so held-out data cannot be shown"
-               if o.reason else f"{len(o.overlapping)} of the {len(evaluated)} evaluated GT samples are among them")
+        why = (
+            f"its training record was edited ({o.reason}), so held-out data cannot be shown"
+            if o.reason
+            else f"{len(o.overlapping)} of the {len(evaluated)} evaluated GT samples are among them"
+        )
         more = f" (and {len(bad) - 1} more detector(s))" if len(bad) > 1 else ""
-        raise LT3DError(f"{command}: detector {o.detector} (checkpoint {o.checkpoint}) was trained on {trained}; "
-                        f"{why}{more}. Evaluate on a split it never saw, or pass allow_train_overlap=True to score it "
-                        f"anyway (recorded in the report)")
+        raise LT3DError(
+            f"{command}: detector {o.detector} (checkpoint {o.checkpoint}) was trained on {trained}; "
+            f"{why}{more}. Evaluate on a split it never saw, or pass allow_train_overlap=True to score it "
+            f"anyway (recorded in the report)"
+        )
     return [o.to_dict() for o in found]
-

@@ -143,17 +143,24 @@ def infer_kind(columns: list[str], where: str) -> TableKind:
     from lt3d.errors import LT3DError
 
     have = set(columns)
-    missing = {kind: [c for c in req if c not in have and not (kind is TableKind.BOXES3D and c == "score")]
-               for kind, req in REQUIRED_COLUMNS.items()}
+    missing = {
+        kind: [c for c in req if c not in have and not (kind is TableKind.BOXES3D and c == "score")]
+        for kind, req in REQUIRED_COLUMNS.items()
+    }
     fits = [kind for kind, lacks in missing.items() if not lacks]
     if len(fits) == 1:
         return fits[0]
     if fits:
-        raise LT3DError(f"{where}: has no lt3d metadata and its columns fit several kinds "
-                        f"({', '.join(k.value for k in fits)}); pass --kind")
+        raise LT3DError(
+            f"{where}: has no lt3d metadata and its columns fit several kinds "
+            f"({', '.join(k.value for k in fits)}); pass --kind"
+        )
     closest = min(missing, key=lambda k: len(missing[k]) / len(REQUIRED_COLUMNS[k]))
-    raise LT3DError(f"{where}: has no lt3d metadata and its columns fit no table kind (closest: {closest.value}, "
-                    f"which lacks {', '.join(missing[closest])})")
+    raise LT3DError(
+        f"{where}: has no lt3d metadata and its columns fit no table kind (closest: {closest.value}, "
+        f"which lacks {', '.join(missing[closest])})"
+    )
+
 
 # Parquet key-value metadata keys.
 META_KIND: Final = b"lt3d.kind"

@@ -18,6 +18,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from lt3d.errors import LT3DError
+from lt3d.tables.arrow import optional_module, plain_strings, string_codes
+from lt3d.tables.metadata import TableMetadata, decode_metadata, metadata_from_dict
 from lt3d.tables.schema import (
     META_EXTRA,
     META_FRAME,
@@ -31,8 +33,6 @@ from lt3d.tables.schema import (
     TableKind,
     infer_kind,
 )
-from lt3d.tables.arrow import optional_module, plain_strings, string_codes
-from lt3d.tables.metadata import TableMetadata, decode_metadata, metadata_from_dict
 from lt3d.tables.validate import raise_if_problems, validate_arrow
 from lt3d.taxonomy import infer_taxonomy, load_taxonomy
 
@@ -70,8 +70,10 @@ class Table:
 
     def __getitem__(self, name: str) -> np.ndarray:
         if not isinstance(name, str):
-            raise LT3DError(f"a Table is indexed by a column name (t['score']), not a {type(name).__name__}; "
-                            "use t.filter(mask) or t.take(indices) for rows")
+            raise LT3DError(
+                f"a Table is indexed by a column name (t['score']), not a {type(name).__name__}; "
+                "use t.filter(mask) or t.take(indices) for rows"
+            )
         if name not in self.data.column_names:
             raise LT3DError(f"the {self.kind.value} table has no column '{name}' (it has: {', '.join(self.columns)})")
         return self.col(name)
@@ -85,7 +87,7 @@ class Table:
         order = np.argsort(codes, kind="stable")
         bounds = np.searchsorted(codes[order], np.arange(len(tokens) + 1))
         for i, token in enumerate(tokens):
-            yield token, self.take(order[bounds[i]:bounds[i + 1]])
+            yield token, self.take(order[bounds[i] : bounds[i + 1]])
 
     def __repr__(self) -> str:
         return _table_repr(self)
@@ -100,6 +102,13 @@ class Table:
     @property
     def columns(self) -> list[str]:
         return list(self.data.column_names)
+
+    @property
+    def label_taxonomy(self) -> str:
+        """The taxonomy of the ``label`` column; a table without labels has none to give."""
+        if self.taxonomy is None:
+            raise LT3DError(f"a {self.kind.value} table has no labels, so no taxonomy")
+        return self.taxonomy
 
     def col(self, name: str) -> np.ndarray:
         """One column as a numpy array (strings as an object array; nulls as None / NaN)."""
@@ -165,7 +174,8 @@ class Table:
     def to_pandas(self):
         """The rows as a pandas DataFrame; the lt3d metadata (kind, frame, taxonomy, provenance,
         samples, extra) rides in ``df.attrs['lt3d']``, which ``Table.from_pandas`` reads back.
-        Needs pandas (``pip install 'lt3d-fuse[pandas]'``)."""
+        Needs pandas (``pip install 'lt3d-fuse[pandas]'``).
+        """
         optional_module("pandas", "Table.to_pandas")
         frame = self.to_arrow().to_pandas()
         frame.attrs["lt3d"] = decode_metadata(self.metadata(), "table").as_dict()
@@ -174,18 +184,27 @@ class Table:
     def to_polars(self):
         """The rows as a polars DataFrame (zero-copy through Arrow). Polars frames hold no
         metadata: keep the Table, or pass ``like=table`` to ``Table.from_polars`` to restore kind,
-        frame, taxonomy, provenance and samples. Needs polars (``pip install 'lt3d-fuse[polars]'``)."""
+        frame, taxonomy, provenance and samples. Needs polars (``pip install 'lt3d-fuse[polars]'``).
+        """
         pl = optional_module("polars", "Table.to_polars")
         return pl.from_arrow(self.to_arrow())
 
     @classmethod
-    def from_arrow(cls, data: Any, kind: TableKind | None = None, *, where: str = "Arrow table",
-                   require_score: bool = False, taxonomy: str | None = None) -> Table:
+    def from_arrow(
+        cls,
+        data: Any,
+        kind: TableKind | None = None,
+        *,
+        where: str = "Arrow table",
+        require_score: bool = False,
+        taxonomy: str | None = None,
+    ) -> Table:
         """A validated table from a ``pa.Table`` or any object with ``__arrow_c_stream__``
         (a polars or DuckDB result, another Table); its lt3d schema metadata, where present, says
         kind, frame, taxonomy, provenance and samples.
 
         Args:
+            data: a ``pa.Table`` or an object with ``__arrow_c_stream__``.
             kind: expected kind; a table whose metadata names another kind is refused. Without
                 metadata, ``kind`` (if given) says what it is, else it is inferred from the columns.
             where: named in error messages (a file path, "DataFrame").
@@ -196,8 +215,10 @@ class Table:
         """
         if not isinstance(data, pa.Table):
             if not hasattr(data, "__arrow_c_stream__"):
-                raise LT3DError(f"{where}: Table.from_arrow needs a pyarrow Table or an object with the Arrow "
-                                f"stream interface, not a {type(data).__name__}")
+                raise LT3DError(
+                    f"{where}: Table.from_arrow needs a pyarrow Table or an object with the Arrow "
+                    f"stream interface, not a {type(data).__name__}"
+                )
             data = pa.table(data)
         return _validated(data, decode_metadata(data.schema.metadata, where), kind, where, require_score, taxonomy)
 
@@ -205,7 +226,8 @@ class Table:
     def from_pandas(cls, df: Any, /, kind: TableKind | None = None, **metadata: Any) -> Table:
         """A validated table from a pandas DataFrame with the schema's columns. The lt3d metadata
         ``to_pandas`` put in ``df.attrs['lt3d']`` is read back; ``kind`` and ``metadata``
-        (frame, taxonomy, provenance, samples, extra) given here take precedence."""
+        (frame, taxonomy, provenance, samples, extra) given here take precedence.
+        """
         optional_module("pandas", "Table.from_pandas")
         import pandas as pd
 
@@ -216,10 +238,12 @@ class Table:
         return _from_frame(data, stored, kind, metadata, "DataFrame")
 
     @classmethod
-    def from_polars(cls, df: Any, /, kind: TableKind | None = None, *, like: Table | None = None,
-                    **metadata: Any) -> Table:
+    def from_polars(
+        cls, df: Any, /, kind: TableKind | None = None, *, like: Table | None = None, **metadata: Any
+    ) -> Table:
         """A validated table from a polars DataFrame with the schema's columns; ``like`` (a Table)
-        lends its kind, frame, taxonomy, provenance and samples, ``kind``/``metadata`` override."""
+        lends its kind, frame, taxonomy, provenance and samples, ``kind``/``metadata`` override.
+        """
         pl = optional_module("polars", "Table.from_polars")
         if not isinstance(df, pl.DataFrame):
             raise LT3DError(f"Table.from_polars needs a polars DataFrame, not a {type(df).__name__}")
@@ -247,16 +271,20 @@ def _from_frame(data: pa.Table, stored: TableMetadata, kind: TableKind | None, g
     if unknown:
         raise LT3DError(f"{where}: unknown metadata {', '.join(unknown)} (expected: {', '.join(METADATA_FIELDS)})")
     frame = given.get("frame", stored.frame)
-    merged = TableMetadata(kind=kind or stored.kind, frame=Frame(frame) if frame is not None else None,
-                           taxonomy=given.get("taxonomy", stored.taxonomy),
-                           provenance=tuple(given.get("provenance", stored.provenance)),
-                           samples=tuple(given["samples"]) if given.get("samples") is not None else stored.samples,
-                           extra=dict(given.get("extra", stored.extra)))
+    merged = TableMetadata(
+        kind=kind or stored.kind,
+        frame=Frame(frame) if frame is not None else None,
+        taxonomy=given.get("taxonomy", stored.taxonomy),
+        provenance=tuple(given.get("provenance", stored.provenance)),
+        samples=tuple(given["samples"]) if given.get("samples") is not None else stored.samples,
+        extra=dict(given.get("extra", stored.extra)),
+    )
     return _validated(data, merged, None, where, False, None)
 
 
-def _validated(data: pa.Table, meta: TableMetadata, kind: TableKind | None, where: str, require_score: bool,
-               taxonomy: str | None) -> Table:
+def _validated(
+    data: pa.Table, meta: TableMetadata, kind: TableKind | None, where: str, require_score: bool, taxonomy: str | None
+) -> Table:
     """``data`` checked against its kind's schema and taxonomy, as ``read_parquet`` reads a file."""
     if meta.kind is not None:
         if kind is not None and meta.kind is not kind:
@@ -267,9 +295,11 @@ def _validated(data: pa.Table, meta: TableMetadata, kind: TableKind | None, wher
     taxonomy_name = meta.taxonomy
     given = load_taxonomy(taxonomy) if taxonomy is not None else None
     if given is not None and taxonomy_name is not None and taxonomy_name not in (taxonomy, given.name):
-        raise LT3DError(f"{where}: its labels are in taxonomy '{taxonomy_name}', not '{given.name}', the taxonomy "
-                        "expected here (asked for, or that of the table it is combined with; relabel with: lt3d-fuse "
-                        f"convert {Path(where).name} --to-taxonomy {given.name} -o ...)")
+        raise LT3DError(
+            f"{where}: its labels are in taxonomy '{taxonomy_name}', not '{given.name}', the taxonomy "
+            "expected here (asked for, or that of the table it is combined with; relabel with: lt3d-fuse "
+            f"convert {Path(where).name} --to-taxonomy {given.name} -o ...)"
+        )
     if meta.kind is None and kind in (TableKind.BOXES3D, TableKind.BOXES2D) and "label" in data.column_names:
         # A plain table (pandas, polars, another tool; lt3d's own tables say their kind and, where
         # they have one, their taxonomy): its labels must still be a taxonomy's, or 'Car' vs 'car'
@@ -285,8 +315,15 @@ def _validated(data: pa.Table, meta: TableMetadata, kind: TableKind | None, wher
         raise LT3DError(f"{where}: lt3d metadata 'lt3d.taxonomy': {exc}") from None
     data, problems = validate_arrow(data, kind, where, tax, gt=not require_score)
     raise_if_problems(problems, where)
-    return Table(data=data.replace_schema_metadata(None), kind=kind, frame=meta.frame, taxonomy=taxonomy_name,
-                 provenance=meta.provenance, samples=meta.samples, extra=meta.extra)
+    return Table(
+        data=data.replace_schema_metadata(None),
+        kind=kind,
+        frame=meta.frame,
+        taxonomy=taxonomy_name,
+        provenance=meta.provenance,
+        samples=meta.samples,
+        extra=meta.extra,
+    )
 
 
 REPR_COLUMNS = 6
@@ -326,8 +363,7 @@ def _table_repr(t: Table) -> str:
     shown = ", ".join(types[:14]) + (f", … (+{len(types) - 14} more)" if len(types) > 14 else "")
     names, rows = _preview(t)
     widths = [max([len(n), *(len(r[i]) for r in rows)]) for i, n in enumerate(names)]  # an empty table too
-    lines = [f"Table({_header(t)})", f"  columns: {shown}",
-             "  " + "  ".join(n.ljust(w) for n, w in zip(names, widths))]
+    lines = [f"Table({_header(t)})", f"  columns: {shown}", "  " + "  ".join(n.ljust(w) for n, w in zip(names, widths))]
     lines += ["  " + "  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in rows]
     if len(t) > len(rows):
         lines.append(f"  … {len(t) - len(rows):,} more rows")
@@ -339,8 +375,10 @@ def _table_html(t: Table) -> str:
     head = "".join(f"<th>{html.escape(n)}</th>" for n in names)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in r) + "</tr>" for r in rows)
     more = f"<p>… {len(t) - len(rows):,} more rows; {len(t.columns)} columns</p>" if len(t) > len(rows) else ""
-    return (f"<div><p><b>Table</b>({html.escape(_header(t))})</p>"
-            f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{more}</div>")
+    return (
+        f"<div><p><b>Table</b>({html.escape(_header(t))})</p>"
+        f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{more}</div>"
+    )
 
 
 def table_from_columns(
@@ -357,8 +395,10 @@ def table_from_columns(
     required = REQUIRED_COLUMNS[kind]
     arrays = {}
     for name, values in columns.items():
-        arr = values if isinstance(values, (pa.Array, pa.ChunkedArray)) else pa.array(
-            values.tolist() if isinstance(values, np.ndarray) and values.dtype == object else values
+        arr = (
+            values
+            if isinstance(values, (pa.Array, pa.ChunkedArray))
+            else pa.array(values.tolist() if isinstance(values, np.ndarray) and values.dtype == object else values)
         )
         if name in required:
             arr = arr.cast(required[name])
@@ -370,7 +410,8 @@ def table_from_columns(
 def rank_in_group(group: np.ndarray, score: np.ndarray) -> np.ndarray:
     """(N,) each row's rank among the rows of its group by descending score (0: the highest; equal
     scores: the earlier row first); ``group`` holds codes >= 0. ``rank < k`` keeps each group's k
-    top-scoring rows."""
+    top-scoring rows.
+    """
     group = np.asarray(group)
     order = np.lexsort((-np.asarray(score, dtype=np.float64), group))  # by group, then score descending
     counts = np.bincount(group, minlength=int(group.max()) + 1) if len(group) else np.zeros(0, np.int64)
@@ -393,7 +434,8 @@ def unique_strings(table: Table, column: str) -> list[str]:
 def covered_samples(table: Table) -> tuple[str, ...]:
     """Every sample a table speaks for: its declared samples (``sample_list``; a detector declares
     the empty ones too), then any sample token among its rows that the list lacks, in
-    first-appearance order."""
+    first-appearance order.
+    """
     return tuple(dict.fromkeys([*table.sample_list(), *unique_strings(table, "sample_token")]))
 
 
@@ -408,7 +450,8 @@ def table_quaternions(table: Table) -> np.ndarray:
 
 def sensor_points(table: Table) -> np.ndarray:
     """(N,) int64 LiDAR + radar points of each box (a missing column or NaN counts 0; -1 for every
-    row when the table has neither column: unknown)."""
+    row when the table has neither column: unknown).
+    """
     if not (table.has("num_lidar_pts") or table.has("num_radar_pts")):
         return np.full(len(table), -1, np.int64)
     points = np.zeros(len(table), np.int64)
@@ -418,14 +461,15 @@ def sensor_points(table: Table) -> np.ndarray:
     return points
 
 
-def require_table(value: object, name: str, where: str, kind: TableKind | None = None,
-                  optional: bool = False) -> None:
+def require_table(value: object, name: str, where: str, kind: TableKind | None = None, optional: bool = False) -> None:
     """An argument that must be a ``Table`` (of ``kind``): anything else is an LT3DError naming
-    the argument and how to make one (``read_table``)."""
+    the argument and how to make one (``read_table``).
+    """
     if value is None and optional:
         return
     if not isinstance(value, Table):
-        raise LT3DError(f"{where}: {name} must be an lt3d Table (lt3d.read_table(path) reads one), not a "
-                        f"{type(value).__name__}")
+        raise LT3DError(
+            f"{where}: {name} must be an lt3d Table (lt3d.read_table(path) reads one), not a {type(value).__name__}"
+        )
     if kind is not None and value.kind is not kind:
         raise LT3DError(f"{where}: {name} must be a {kind.value} table, not {value.kind.value}")

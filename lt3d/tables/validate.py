@@ -7,6 +7,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from lt3d.errors import LT3DError, summarise_items
+from lt3d.tables.arrow import string_codes
 from lt3d.tables.schema import (
     BOXES3D_OPTIONAL_REQUIRED,
     FINITE_COLUMNS,
@@ -20,7 +21,6 @@ from lt3d.tables.schema import (
     UNIT_QUATERNIONS,
     TableKind,
 )
-from lt3d.tables.arrow import string_codes
 from lt3d.taxonomy import Taxonomy
 
 _MAX_ROWS_LISTED = 5
@@ -41,7 +41,8 @@ def is_dictionary_of_strings(t: pa.DataType) -> bool:
 
 def _rows_of(mask: np.ndarray, tokens: pa.ChunkedArray | None = None) -> str:
     """``3 row(s): 0 (sample s1), 4 (sample s2), 9 (sample s2)``: the offending rows, with their
-    sample tokens when the table has them (a row number alone is hard to find in a JSON file)."""
+    sample tokens when the table has them (a row number alone is hard to find in a JSON file).
+    """
     where = np.flatnonzero(mask)
     shown = where[:_MAX_ROWS_LISTED]
     if tokens is not None:
@@ -81,11 +82,15 @@ def coerce_columns(data: pa.Table, kind: TableKind, where: str, problems: list[s
 def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxonomy | None) -> list[str]:
     """NaN/inf coordinates, infinite velocities, non-unit quaternions, inverted 2D boxes, non-positive
     sizes, NaN or infinite scores, infinite values in any other float column, unknown labels,
-    duplicate camera rows."""
+    duplicate camera rows.
+    """
     problems: list[str] = []
     names = data.column_names
-    tokens = data.column("sample_token") if "sample_token" in names and _is_string(
-        data.schema.field("sample_token").type) else None
+    tokens = (
+        data.column("sample_token")
+        if "sample_token" in names and _is_string(data.schema.field("sample_token").type)
+        else None
+    )
 
     def numeric(name: str) -> bool:
         return name in names and _is_numeric(data.schema.field(name).type)
@@ -129,8 +134,9 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
             norm = np.linalg.norm(q, axis=1)
             bad = np.isfinite(norm) & (np.abs(norm - 1.0) > UNIT_QUATERNION_TOL)
             if bad.any():
-                problems.append(f"{where}: quaternion ({', '.join(quat)}) is not unit length (zero or scaled) in "
-                                f"{_rows(bad)}")
+                problems.append(
+                    f"{where}: quaternion ({', '.join(quat)}) is not unit length (zero or scaled) in {_rows(bad)}"
+                )
     for low, high in ORDERED_PAIRS.get(kind, ()):
         if numeric(low) and numeric(high):
             lo, hi = (column_values(c) for c in (low, high))
@@ -155,8 +161,13 @@ def value_problems(data: pa.Table, kind: TableKind, where: str, taxonomy: Taxono
         problems.append(f"{where}: column 'sample_token' is null in {_rows(bad)}")
     if taxonomy is not None and "label" in names and kind in LABELLED_KINDS:
         labels = data.column("label")
-        bad = string_codes(labels, taxonomy.classes) < 0 if _is_string(labels.type) else ~pc.is_in(
-            labels, value_set=pa.array(taxonomy.classes, pa.string())).to_numpy(zero_copy_only=False).astype(bool)
+        bad = (
+            string_codes(labels, taxonomy.classes) < 0
+            if _is_string(labels.type)
+            else ~pc.is_in(labels, value_set=pa.array(taxonomy.classes, pa.string()))
+            .to_numpy(zero_copy_only=False)
+            .astype(bool)
+        )
         if bad.any():
             unknown = sorted({str(v) for v in pc.filter(labels, pa.array(bad)).to_pylist()})
             problems.append(

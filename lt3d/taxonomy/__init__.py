@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -75,7 +75,7 @@ class Taxonomy:
         return codes[inverse].reshape(-1) if len(uniq) else np.zeros(0, np.int32)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _lca_matrix(tax: Taxonomy) -> np.ndarray:
     parent_idx = np.array([tax.coarse_classes.index(tax.parent[c]) for c in tax.classes])
     same_parent = parent_idx[:, None] == parent_idx[None, :]
@@ -137,11 +137,11 @@ def taxonomy_from_dict(spec: dict, source: str) -> Taxonomy:
     )
 
 
-# Taxonomy holds dicts, so make it hashable by identity for the lru_cache above.
+# Taxonomy holds dicts, so make it hashable by identity for the cache above.
 Taxonomy.__hash__ = object.__hash__  # type: ignore[method-assign]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _load_builtin(name: str) -> Taxonomy:
     text = resources.files("lt3d.taxonomy").joinpath("data", f"{name}.json").read_text()
     return taxonomy_from_dict(json.loads(text), f"builtin taxonomy '{name}'")
@@ -153,9 +153,7 @@ def load_taxonomy(name_or_path: str | Path) -> Taxonomy:
         return _load_builtin(name_or_path)
     path = Path(name_or_path)
     if not path.is_file():
-        raise LT3DError(
-            f"unknown taxonomy '{name_or_path}': not one of {', '.join(BUILTIN_TAXONOMIES)} and not a file"
-        )
+        raise LT3DError(f"unknown taxonomy '{name_or_path}': not one of {', '.join(BUILTIN_TAXONOMIES)} and not a file")
     try:
         spec = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -184,13 +182,18 @@ def infer_taxonomy(labels, where: str) -> str:
         misses[name] = missing
     fewest = min(len(m) for m in misses.values())
     closest = [n for n in INFERENCE_ORDER if len(misses[n]) == fewest]
-    detail = "; ".join(f"'{n}' lacks {', '.join(misses[n][:8])}" + (" ..." if len(misses[n]) > 8 else "")
-                       for n in closest)
-    raise LT3DError(f"{where}: labels fit no built-in taxonomy (closest: {detail}); pass --taxonomy with a "
-                    "taxonomy file if the labels are your own")
+    detail = "; ".join(
+        f"'{n}' lacks {', '.join(misses[n][:8])}" + (" ..." if len(misses[n]) > 8 else "") for n in closest
+    )
+    raise LT3DError(
+        f"{where}: labels fit no built-in taxonomy (closest: {detail}); pass --taxonomy with a "
+        "taxonomy file if the labels are your own"
+    )
 
 
-def derive_groups(instance_counts: dict[str, int], many_min: int = 50_000, few_max: int = 5_000) -> dict[str, tuple[str, ...]]:
+def derive_groups(
+    instance_counts: dict[str, int], many_min: int = 50_000, few_max: int = 5_000
+) -> dict[str, tuple[str, ...]]:
     """Many/Medium/Few split from training-set instance counts (LT3D thresholds: >50k, 5k-50k, <5k)."""
     groups: dict[str, list[str]] = {"Many": [], "Medium": [], "Few": []}
     for cls, n in instance_counts.items():
@@ -209,12 +212,14 @@ def builtin_spec(name: str) -> dict:
 def with_derived_groups(name: str, counts: dict[str, int], source: str) -> dict:
     """The built-in taxonomy ``name`` with Many/Medium/Few derived from ``counts`` (GT boxes per
     class of a training split, ``derive_groups``' thresholds); every class is in a group (a class
-    without boxes is Few). Checked by building it."""
+    without boxes is Few). Checked by building it.
+    """
     spec = builtin_spec(name)
     full = {c: int(counts.get(c, 0)) for c in spec["classes"]}
     spec["groups"] = {g: list(members) for g, members in derive_groups(full).items()}
-    spec["description"] = (f"{spec.get('description', name)} Many/Medium/Few derived from {source}: "
-                           + ", ".join(f"{c} {n}" for c, n in full.items()))
+    spec["description"] = f"{spec.get('description', name)} Many/Medium/Few derived from {source}: " + ", ".join(
+        f"{c} {n}" for c, n in full.items()
+    )
     taxonomy_from_dict(spec, f"derived taxonomy of {name}")
     return spec
 
@@ -223,8 +228,9 @@ def class_mapping(source: Taxonomy, target: Taxonomy) -> dict[str, str]:
     """Each ``source`` class that maps onto exactly one ``target`` class through the raw dataset
     categories both taxonomies map (e.g. nuScenes-LT3D ``adult``, ``child``, ``police_officer`` ->
     nuScenes ``pedestrian``). A class whose categories reach no target class, or several, is left
-    out (``stroller`` and ``emergency_vehicle`` have no nuScenes detection class)."""
+    out (``stroller`` and ``emergency_vehicle`` have no nuScenes detection class).
+    """
     reached: dict[str, set[str | None]] = {c: set() for c in source.classes}
     for raw, cls in source.category_map.items():
         reached[cls].add(target.category_map.get(raw))
-    return {c: next(iter(t)) for c, t in reached.items() if len(t) == 1 and None not in t}
+    return {c: one for c, t in reached.items() if len(t) == 1 for one in t if one is not None}

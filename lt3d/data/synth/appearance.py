@@ -22,8 +22,10 @@ APPEARANCE: dict[str, dict] = {
     "adult": {"body": None, "bands": [(0.0, 0.5, (90, 60, 40)), (0.88, 1.0, (120, 160, 200))]},
     "child": {"body": (60, 200, 255), "bands": [(0.0, 0.45, (200, 80, 200)), (0.85, 1.0, (120, 160, 200))]},
     "police_officer": {"body": (90, 40, 20), "bands": [(0.55, 0.65, (255, 255, 255)), (0.88, 1.0, (30, 30, 30))]},
-    "construction_worker": {"body": (0, 140, 255), "bands": [(0.45, 0.52, (230, 230, 230)),
-                                                             (0.65, 0.72, (230, 230, 230)), (0.88, 1.0, (0, 230, 255))]},
+    "construction_worker": {
+        "body": (0, 140, 255),
+        "bands": [(0.45, 0.52, (230, 230, 230)), (0.65, 0.72, (230, 230, 230)), (0.88, 1.0, (0, 230, 255))],
+    },
     "stroller": {"body": (160, 60, 120), "bands": [(0.0, 0.25, (20, 20, 20)), (0.7, 1.0, (200, 120, 170))]},
     "personal_mobility": {"body": (50, 50, 50), "bands": [(0.0, 0.15, (0, 200, 0)), (0.85, 1.0, (120, 160, 200))]},
     "pushable_pullable": {"body": (40, 120, 40), "bands": [(0.85, 1.0, (30, 80, 30))]},
@@ -49,5 +51,8 @@ def class_look(name: str, superclass_look: dict | None, similarity: float, rng: 
     return {"body": body, "bands": bands}
 
 
-SUPERCLASS_LOOK = {"vehicle": {"body": (150, 150, 150)}, "pedestrian": {"body": (90, 90, 120)},
-                   "movable": {"body": (60, 110, 160)}}
+SUPERCLASS_LOOK = {
+    "vehicle": {"body": (150, 150, 150)},
+    "pedestrian": {"body": (90, 90, 120)},
+    "movable": {"body": (60, 110, 160)},
+}

@@ -1,5 +1,6 @@
 """Rendering the synthetic world into a pinhole camera: painter's algorithm over box faces,
-near-plane clipping of every face, OpenCV fills, JPEG out."""
+near-plane clipping of every face, OpenCV fills, JPEG out.
+"""
 
 from __future__ import annotations
 
@@ -35,15 +36,30 @@ def _project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     return uv[:, :2] / uv[:, 2:3]
 
 
-def render(boxes_center: np.ndarray, boxes_lwh: np.ndarray, boxes_yaw: np.ndarray, looks: list[dict],
-           cam2global: np.ndarray, K: np.ndarray, width: int, height: int, near: float = 0.2,
-           lane_marks: np.ndarray | None = None) -> np.ndarray:
+def render(
+    boxes_center: np.ndarray,
+    boxes_lwh: np.ndarray,
+    boxes_yaw: np.ndarray,
+    looks: list[dict],
+    cam2global: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    near: float = 0.2,
+    lane_marks: np.ndarray | None = None,
+) -> np.ndarray:
     """(H,W,3) uint8 BGR image of boxes on a ground plane under a sky.
 
     Args:
-        boxes_center, boxes_lwh, boxes_yaw: (N,3), (N,3), (N,) boxes in the global frame.
+        boxes_center: (N,3) box centres in the global frame.
+        boxes_lwh: (N,3) box sizes.
+        boxes_yaw: (N,) box headings.
         looks: per box ``{"body": bgr, "bands": [(lo, hi, bgr), ...]}`` (see appearance.py).
-        cam2global: (4,4) OpenCV camera pose; K: (3,3) intrinsics.
+        cam2global: (4,4) OpenCV camera pose.
+        K: (3,3) intrinsics.
+        width: image width, pixels.
+        height: image height, pixels.
+        near: the near clipping distance, metres.
         lane_marks: optional (M,2,3) global line segments drawn on the ground.
     """
     image = np.empty((height, width, 3), np.uint8)
@@ -63,8 +79,9 @@ def render(boxes_center: np.ndarray, boxes_lwh: np.ndarray, boxes_yaw: np.ndarra
                 cam = np.array([a, a + t * (b - a)]) if a[2] >= near else np.array([a + t * (b - a), b])
             uv = _project(cam, K)
             if np.abs(uv).max() < 1e5:
-                cv2.line(image, tuple(int(v) for v in uv[0]), tuple(int(v) for v in uv[1]), (235, 235, 235), 2,
-                         cv2.LINE_AA)
+                cv2.line(
+                    image, tuple(int(v) for v in uv[0]), tuple(int(v) for v in uv[1]), (235, 235, 235), 2, cv2.LINE_AA
+                )
     if len(boxes_center) == 0:
         return image
     corners = box_corners(boxes_center, boxes_lwh, boxes_yaw)  # (N,8,3)
@@ -84,8 +101,7 @@ def render(boxes_center: np.ndarray, boxes_lwh: np.ndarray, boxes_yaw: np.ndarra
             for lo, hi, colour in look["bands"]:
                 lo_e, hi_e = bottom + (top - bottom) * lo, bottom + (top - bottom) * hi
                 band = np.array([hi_e[0], hi_e[1], lo_e[1], lo_e[0]])
-                polys.append((np.linalg.norm(quad.mean(axis=0)) - 1e-3, band,
-                              tuple(np.array(colour, float) * shade)))
+                polys.append((np.linalg.norm(quad.mean(axis=0)) - 1e-3, band, tuple(np.array(colour, float) * shade)))
         top_quad = c[list(TOP_FACE)]
         polys.append((np.linalg.norm(top_quad.mean(axis=0)), top_quad, tuple(np.minimum(body * 1.1, 255))))
     polys.sort(key=lambda p: -p[0])  # far to near

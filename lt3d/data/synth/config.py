@@ -33,19 +33,46 @@ EXTRA_SPECS: dict[str, tuple] = {
 }
 BIKE_RACK = ("static_object.bicycle_rack", (3.0, 1.2, 1.2))
 NUSCENES_CATEGORIES = (
-    "animal", "human.pedestrian.adult", "human.pedestrian.child", "human.pedestrian.construction_worker",
-    "human.pedestrian.personal_mobility", "human.pedestrian.police_officer", "human.pedestrian.stroller",
-    "human.pedestrian.wheelchair", "movable_object.barrier", "movable_object.debris",
-    "movable_object.pushable_pullable", "movable_object.trafficcone", "static_object.bicycle_rack", "vehicle.bicycle",
-    "vehicle.bus.bendy", "vehicle.bus.rigid", "vehicle.car", "vehicle.construction", "vehicle.emergency.ambulance",
-    "vehicle.emergency.police", "vehicle.motorcycle", "vehicle.trailer", "vehicle.truck",
+    "animal",
+    "human.pedestrian.adult",
+    "human.pedestrian.child",
+    "human.pedestrian.construction_worker",
+    "human.pedestrian.personal_mobility",
+    "human.pedestrian.police_officer",
+    "human.pedestrian.stroller",
+    "human.pedestrian.wheelchair",
+    "movable_object.barrier",
+    "movable_object.debris",
+    "movable_object.pushable_pullable",
+    "movable_object.trafficcone",
+    "static_object.bicycle_rack",
+    "vehicle.bicycle",
+    "vehicle.bus.bendy",
+    "vehicle.bus.rigid",
+    "vehicle.car",
+    "vehicle.construction",
+    "vehicle.emergency.ambulance",
+    "vehicle.emergency.police",
+    "vehicle.motorcycle",
+    "vehicle.trailer",
+    "vehicle.truck",
 )
-ATTRIBUTES = ("vehicle.moving", "vehicle.stopped", "vehicle.parked", "cycle.with_rider", "cycle.without_rider",
-              "pedestrian.sitting_lying_down", "pedestrian.standing", "pedestrian.moving")
-VISIBILITY_LEVELS = (("1", "v0-40", "visibility of whole object is between 0 and 40%"),
-                     ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
-                     ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
-                     ("4", "v80-100", "visibility of whole object is between 80 and 100%"))
+ATTRIBUTES = (
+    "vehicle.moving",
+    "vehicle.stopped",
+    "vehicle.parked",
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "pedestrian.sitting_lying_down",
+    "pedestrian.standing",
+    "pedestrian.moving",
+)
+VISIBILITY_LEVELS = (
+    ("1", "v0-40", "visibility of whole object is between 0 and 40%"),
+    ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
+    ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
+    ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
+)
 
 
 @dataclass(frozen=True)
@@ -108,9 +135,13 @@ class SynthConfig:
             return self
         from dataclasses import replace
 
-        return replace(self, samples_per_scene=self.test_samples_per_scene or self.samples_per_scene,
-                       tail_boost=self.tail_boost if self.test_tail_boost is None else self.test_tail_boost,
-                       test_samples_per_scene=None, test_tail_boost=None)
+        return replace(
+            self,
+            samples_per_scene=self.test_samples_per_scene or self.samples_per_scene,
+            tail_boost=self.tail_boost if self.test_tail_boost is None else self.test_tail_boost,
+            test_samples_per_scene=None,
+            test_tail_boost=None,
+        )
 
     @property
     def version(self) -> str:
@@ -118,9 +149,11 @@ class SynthConfig:
 
     def split_sizes(self) -> tuple[int, int, int]:
         """(train, val, test) scene counts: ``splits`` as given, else from the fractions (at
-        least one val scene from 2 scenes on and one test scene from 3 on, when the fraction is > 0)."""
+        least one val scene from 2 scenes on and one test scene from 3 on, when the fraction is > 0).
+        """
         if self.splits is not None:
-            return tuple(int(n) for n in self.splits)
+            n_train, n_val, n_test = (int(n) for n in self.splits)
+            return n_train, n_val, n_test
         n = self.scenes
         n_val = max(1, round(n * self.val_fraction)) if n >= 2 and self.val_fraction > 0 else 0
         n_test = max(1, round(n * self.test_fraction)) if n >= 3 and self.test_fraction > 0 else 0

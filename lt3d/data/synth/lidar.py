@@ -20,7 +20,8 @@ def beam_directions(beams: int, azimuth_steps: int) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def cast_kernel(origin, dirs, centers, half, yaws, ground_z, max_range):
     """Nearest hit per ray: distance (inf if none), box index (-1 ground/none); and per box the
-    number of rays that would hit it were nothing in front (for visibility)."""
+    number of rays that would hit it were nothing in front (for visibility).
+    """
     n_rays = dirs.shape[0]
     n_boxes = centers.shape[0]
     dist = np.full(n_rays, np.inf)
@@ -75,9 +76,18 @@ def cast_kernel(origin, dirs, centers, half, yaws, ground_z, max_range):
     return dist, hit, free_hits
 
 
-def cast(origin: np.ndarray, yaw: float, dirs_sensor: np.ndarray, centers: np.ndarray, lwh: np.ndarray,
-         yaws: np.ndarray, rng: np.random.Generator, range_noise_m: float, dropout: float,
-         max_range_m: float = MAX_RANGE_M) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def cast(
+    origin: np.ndarray,
+    yaw: float,
+    dirs_sensor: np.ndarray,
+    centers: np.ndarray,
+    lwh: np.ndarray,
+    yaws: np.ndarray,
+    rng: np.random.Generator,
+    range_noise_m: float,
+    dropout: float,
+    max_range_m: float = MAX_RANGE_M,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One sweep from a level sensor at ``origin`` (global) heading ``yaw``.
 
     Returns:
@@ -102,8 +112,16 @@ def cast(origin: np.ndarray, yaw: float, dirs_sensor: np.ndarray, centers: np.nd
     return points, box, rays, free
 
 
-def expected_point_counts(origin: np.ndarray, centers: np.ndarray, lwh: np.ndarray, yaws: np.ndarray, beams: int,
-                          azimuth_steps: int, dropout: float, max_range_m: float = MAX_RANGE_M) -> np.ndarray:
+def expected_point_counts(
+    origin: np.ndarray,
+    centers: np.ndarray,
+    lwh: np.ndarray,
+    yaws: np.ndarray,
+    beams: int,
+    azimuth_steps: int,
+    dropout: float,
+    max_range_m: float = MAX_RANGE_M,
+) -> np.ndarray:
     """(M,) LiDAR returns each box would get with nothing in front of it, without casting rays.
 
     For tables-only worlds (scale benchmarks): the box's azimuth extent seen from ``origin`` over

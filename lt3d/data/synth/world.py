@@ -1,6 +1,7 @@
 """Scenes of the synthetic world: a straight road, the ego driving along it, and long-tailed
 object instances placed by class (lanes, parking, bike lanes, sidewalks, work zones) moving on
-straight lines at per-class speeds. All positions are analytic in time."""
+straight lines at per-class speeds. All positions are analytic in time.
+"""
 
 from __future__ import annotations
 
@@ -47,8 +48,10 @@ class Scene:
     def to_global(self, p_scene: np.ndarray) -> np.ndarray:
         c, s = np.cos(self.theta), np.sin(self.theta)
         p = np.asarray(p_scene, dtype=np.float64)
-        return np.stack([self.origin[0] + c * p[..., 0] - s * p[..., 1], self.origin[1] + s * p[..., 0] + c * p[..., 1],
-                         p[..., 2]], axis=-1)
+        return np.stack(
+            [self.origin[0] + c * p[..., 0] - s * p[..., 1], self.origin[1] + s * p[..., 0] + c * p[..., 1], p[..., 2]],
+            axis=-1,
+        )
 
     def ego(self, t: float) -> tuple[np.ndarray, float]:
         """Global ego position (rear axle on the ground) and heading at time t."""
@@ -70,12 +73,24 @@ def _attribute(cls: str, moving: bool, rng: np.random.Generator) -> str:
     return ""
 
 
-REFLECTIVITY = {"traffic_cone": 90.0, "barrier": 60.0, "emergency_vehicle": 55.0, "police_officer": 45.0,
-                "construction_worker": 70.0}
+REFLECTIVITY = {
+    "traffic_cone": 90.0,
+    "barrier": 60.0,
+    "emergency_vehicle": 55.0,
+    "police_officer": 45.0,
+    "construction_worker": 70.0,
+}
 
 
-def _place(zone: str, cls: str, lwh: np.ndarray, moving: bool, x_range: tuple[float, float], work_zone,
-           rng: np.random.Generator) -> tuple[np.ndarray, float]:
+def _place(
+    zone: str,
+    cls: str,
+    lwh: np.ndarray,
+    moving: bool,
+    x_range: tuple[float, float],
+    work_zone,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, float]:
     x = rng.uniform(*x_range)
     side = 1.0 if rng.random() < 0.5 else -1.0
     if zone == "lane" and (moving or rng.random() < 0.4):
@@ -99,7 +114,11 @@ def _place(zone: str, cls: str, lwh: np.ndarray, moving: bool, x_range: tuple[fl
         else:
             x = rng.uniform(work_zone[0], work_zone[0] + 35.0)
             y = work_zone[1] * rng.uniform(4.8, 7.6)
-        yaw = rng.choice([0.0, np.pi / 2, np.pi]) + rng.normal(0, 0.05) if cls == "barrier" else rng.uniform(-np.pi, np.pi)
+        yaw = (
+            rng.choice([0.0, np.pi / 2, np.pi]) + rng.normal(0, 0.05)
+            if cls == "barrier"
+            else rng.uniform(-np.pi, np.pi)
+        )
     else:
         raise NotImplementedError(zone)
     return np.array([x, y, lwh[2] / 2]), float(yaw)
@@ -112,7 +131,8 @@ def _overlaps(p: np.ndarray, lwh: np.ndarray, placed: list[tuple[np.ndarray, flo
 
 def make_scene(cfg: SynthConfig, index: int, name: str) -> Scene:
     """Draw one scene deterministically from (seed, index); the writer passes the number of the
-    scene's name as ``index`` (``writer.scene_number``), so a scene's content follows its name."""
+    scene's name as ``index`` (``writer.scene_number``), so a scene's content follows its name.
+    """
     rng = np.random.default_rng([cfg.seed, index])
     duration = cfg.samples_per_scene * 0.5
     ego_speed = rng.uniform(2.0, 9.0)
@@ -140,8 +160,11 @@ def make_scene(cfg: SynthConfig, index: int, name: str) -> Scene:
         speed = rng.uniform(*speeds) if moving else 0.0
         parent = tax.parent.get(cls, "pedestrian" if cls == "wheelchair" else "movable")
         look = class_look(cls, SUPERCLASS_LOOK.get(parent), cfg.appearance_similarity, rng)
-        instances.append(Instance(cls, category, lwh, p0, yaw, speed, _attribute(cls, moving, rng), look,
-                                  REFLECTIVITY.get(cls, 30.0)))
+        instances.append(
+            Instance(
+                cls, category, lwh, p0, yaw, speed, _attribute(cls, moving, rng), look, REFLECTIVITY.get(cls, 30.0)
+            )
+        )
     # Bicycle racks with parked bicycles inside (for the evaluator's bike-rack filter).
     for _ in range(rng.poisson(0.6)):
         side = 1.0 if rng.random() < 0.5 else -1.0
@@ -150,24 +173,46 @@ def make_scene(cfg: SynthConfig, index: int, name: str) -> Scene:
         if _overlaps(p0, lwh, placed):
             continue
         placed.append((p0, 0.5 * float(np.hypot(lwh[0], lwh[1]))))
-        instances.append(Instance("bicycle_rack", BIKE_RACK[0], lwh, p0, 0.0, 0.0, "",
-                                  class_look("bicycle_rack", None, 0, rng), 20.0))
+        instances.append(
+            Instance(
+                "bicycle_rack", BIKE_RACK[0], lwh, p0, 0.0, 0.0, "", class_look("bicycle_rack", None, 0, rng), 20.0
+            )
+        )
         for k in range(int(rng.integers(1, 4))):
             bike = np.asarray(CLASS_SPECS["bicycle"][1]) * rng.uniform(0.95, 1.05, 3)
             pb = p0 + np.array([-1.0 + k * 0.9, 0.0, bike[2] / 2 - lwh[2] / 2])
-            instances.append(Instance("bicycle", CLASS_SPECS["bicycle"][0], bike,
-                                      pb, np.pi / 2, 0.0, "cycle.without_rider",
-                                      class_look("bicycle", None, 0, rng), 30.0))
+            instances.append(
+                Instance(
+                    "bicycle",
+                    CLASS_SPECS["bicycle"][0],
+                    bike,
+                    pb,
+                    np.pi / 2,
+                    0.0,
+                    "cycle.without_rider",
+                    class_look("bicycle", None, 0, rng),
+                    30.0,
+                )
+            )
     # Unannotated clutter: poles and bins behind the sidewalks.
     for _ in range(cfg.clutter):
         side = 1.0 if rng.random() < 0.5 else -1.0
         lwh = np.array([0.3, 0.3, 4.0]) if rng.random() < 0.6 else np.array([1.2, 0.8, 1.3])
         p0 = np.array([rng.uniform(*x_range), side * rng.uniform(15.0, 22.0), lwh[2] / 2])
-        instances.append(Instance("clutter", None, lwh, p0, rng.uniform(-np.pi, np.pi), 0.0, "",
-                                  class_look("clutter", None, 0, rng), 25.0))
+        instances.append(
+            Instance(
+                "clutter", None, lwh, p0, rng.uniform(-np.pi, np.pi), 0.0, "", class_look("clutter", None, 0, rng), 25.0
+            )
+        )
     # Scenes 3 km apart on a 10 x 10 grid (global coordinates stay within ~30 km, as float32
     # consumers of global positions expect); scenes 100 numbers apart share a place, as logs of
     # one city do.
     origin = np.array([400.0 + 3000.0 * (index % 10), 900.0 + 3000.0 * ((index // 10) % 10), 0.0])
-    return Scene(name=name, index=index, origin=origin, theta=float(rng.uniform(-np.pi, np.pi)), ego_speed=ego_speed,
-                 instances=instances)
+    return Scene(
+        name=name,
+        index=index,
+        origin=origin,
+        theta=float(rng.uniform(-np.pi, np.pi)),
+        ego_speed=ego_speed,
+        instances=instances,
+    )

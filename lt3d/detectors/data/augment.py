@@ -8,13 +8,16 @@ from lt3d.detectors.config import AugmentConfig
 from lt3d.geometry import wrap_angle
 
 
-def augment_frame(points: np.ndarray, boxes: np.ndarray, cfg: AugmentConfig,
-                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def augment_frame(
+    points: np.ndarray, boxes: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Apply a random global flip, rotation and scale.
 
     Args:
         points: (N,5) x, y, z, intensity, lag.
         boxes: (M,9) x, y, z, l, w, h, yaw, vx, vy.
+        cfg: the flip, rotation and scale ranges.
+        rng: the generator the draws come from.
 
     Returns:
         New (points, boxes); the inputs are not modified.

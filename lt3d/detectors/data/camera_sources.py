@@ -28,7 +28,8 @@ MIN_DEPTH_M = 0.5
 
 def read_image(path: Path, image_wh: tuple[int, int]) -> np.ndarray:
     """(H,W,3) uint8 RGB resized to ``image_wh``; one-line error naming the file when it is
-    missing or not a readable image."""
+    missing or not a readable image.
+    """
     import cv2
 
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -52,8 +53,16 @@ class CameraSource:
         check_files: fail up front, naming a file, when image files are missing.
     """
 
-    def __init__(self, cameras: Table, gt: Table | None, taxonomy: Taxonomy | str, image_wh: tuple[int, int],
-                 frame: Frame = Frame.GLOBAL, check_files: bool = True, where: str = "dataset"):
+    def __init__(
+        self,
+        cameras: Table,
+        gt: Table | None,
+        taxonomy: Taxonomy | str,
+        image_wh: tuple[int, int],
+        frame: Frame = Frame.GLOBAL,
+        check_files: bool = True,
+        where: str = "dataset",
+    ):
         if not len(cameras):
             raise LT3DError(f"{where}: no camera images for the split")
         if not cameras.has("image_path"):
@@ -70,13 +79,17 @@ class CameraSource:
         self.image_sample = np.array([sample_index[t] for t in tokens], dtype=np.int64)
         self.size_wh = np.stack([cameras.col("width"), cameras.col("height")], axis=1).astype(np.float64)
         self.intrinsics = np.stack([cameras.col(c).astype(np.float64) for c in CAM_INTRINSIC_COLS], axis=1)
-        self.poses = pose_matrix(np.stack([cameras.col(c).astype(np.float64) for c in ("tx", "ty", "tz")], axis=1),
-                                 np.stack([cameras.col(c).astype(np.float64) for c in ("qw", "qx", "qy", "qz")], axis=1))
+        self.poses = pose_matrix(
+            np.stack([cameras.col(c).astype(np.float64) for c in ("tx", "ty", "tz")], axis=1),
+            np.stack([cameras.col(c).astype(np.float64) for c in ("qw", "qx", "qy", "qz")], axis=1),
+        )
         if check_files:
             missing = [p for p in self.paths if not p.is_file()]
             if missing:
-                raise LT3DError(f"{where}: {len(missing)} of {len(self.paths)} camera images of the split are missing "
-                                f"(first: {missing[0]})")
+                raise LT3DError(
+                    f"{where}: {len(missing)} of {len(self.paths)} camera images of the split are missing "
+                    f"(first: {missing[0]})"
+                )
         self._gt_rows: list[np.ndarray] = [np.zeros(0, np.int64)] * len(self.sample_tokens)
         self.gt = gt
         if gt is not None:
@@ -90,7 +103,7 @@ class CameraSource:
         rows = np.flatnonzero(keep)
         order = rows[np.argsort(sample[rows], kind="stable")]
         bounds = np.searchsorted(sample[order], np.arange(len(self.sample_tokens) + 1))
-        self._gt_rows = [order[bounds[i]:bounds[i + 1]] for i in range(len(self.sample_tokens))]
+        self._gt_rows = [order[bounds[i] : bounds[i + 1]] for i in range(len(self.sample_tokens))]
         self._labels = labels
         self._center = np.stack([gt.col(c).astype(np.float64) for c in ("x", "y", "z")], axis=1)
         self._lwh = np.stack([gt.col(c).astype(np.float64) for c in ("length", "width", "height")], axis=1)
@@ -117,12 +130,18 @@ class CameraSource:
 
         rows = self._gt_rows[self.image_sample[i]]
         if self.gt is None or not len(rows):
-            return np.zeros((0, 9), np.float32), np.zeros(0, np.int64), np.zeros((0, 4), np.float32), np.zeros(0, np.int64)
+            return (
+                np.zeros((0, 9), np.float32),
+                np.zeros(0, np.int64),
+                np.zeros((0, 4), np.float32),
+                np.zeros(0, np.int64),
+            )
         pose = self.poses[i]
         k = self.scaled_intrinsic(i)
         corners = box_corners(self._center[rows], self._lwh[rows], self._yaw[rows])
-        boxes2d, visible = project_boxes(corners, pose[:3, :3], pose[:3, 3], (k[0, 0], k[1, 1], k[0, 2], k[1, 2]),
-                                         self.image_wh)
+        boxes2d, visible = project_boxes(
+            corners, pose[:3, :3], pose[:3, 3], (k[0, 0], k[1, 1], k[0, 2], k[1, 2]), self.image_wh
+        )
         cam_boxes = boxes_to_camera(self._center[rows], self._lwh[rows], self._yaw[rows], self._vel[rows], pose)
         keep = visible & (cam_boxes[:, 2] > MIN_DEPTH_M)
         return (cam_boxes[keep], self._labels[rows][keep], boxes2d[keep].astype(np.float32), self._attr[rows][keep])
@@ -138,25 +157,38 @@ class CameraSource:
         if not with_gt:
             return CameraFrame(token, self.cameras[i], image, self.scaled_intrinsic(i), self.poses[i])
         boxes, labels, boxes2d, attrs = self._image_gt(i)
-        return CameraFrame(token, self.cameras[i], image, self.scaled_intrinsic(i), self.poses[i], boxes, labels,
-                           boxes2d, attrs)
+        return CameraFrame(
+            token, self.cameras[i], image, self.scaled_intrinsic(i), self.poses[i], boxes, labels, boxes2d, attrs
+        )
 
 
-def open_camera_source(*, image_wh: tuple[int, int], dataroot: Path | None = None, version: str | None = None,
-                       split: str = "val", infos: Path | None = None, av2_root: Path | None = None,
-                       taxonomy: Taxonomy | str = "nuscenes-lt3d", with_gt: bool = True) -> CameraSource:
+def open_camera_source(
+    *,
+    image_wh: tuple[int, int],
+    dataroot: Path | None = None,
+    version: str | None = None,
+    split: str = "val",
+    infos: Path | None = None,
+    av2_root: Path | None = None,
+    taxonomy: Taxonomy | str = "nuscenes-lt3d",
+    with_gt: bool = True,
+) -> CameraSource:
     """The camera source for exactly one of ``dataroot`` (nuScenes format) or ``infos``."""
     from lt3d.data.datasets import dataset_kind, read_dataset_gt
 
     if dataset_kind(dataroot, infos, av2_root) == "av2":
-        raise LT3DError(f"{av2_root}: the camera detectors read nuScenes-format images (--dataroot or --infos); "
-                        f"AV2 camera input is not supported")
+        raise LT3DError(
+            f"{av2_root}: the camera detectors read nuScenes-format images (--dataroot or --infos); "
+            f"AV2 camera input is not supported"
+        )
     tables = read_dataset_gt(dataroot=dataroot, version=version, split=split, infos=infos, taxonomy=taxonomy)
     if infos is not None:
         return CameraSource(tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=str(infos))
     bad = sorted(set(tables.frames.sample_list()) - set(tables.cameras.data.column("sample_token").to_pylist()))
     if bad:
-        raise LT3DError(f"{dataroot}: {len(bad)} sample(s) of split '{split}' have no camera keyframes: "
-                        f"{summarise_items(bad)}")
-    return CameraSource(tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh,
-                        where=f"{dataroot} (split {split})")
+        raise LT3DError(
+            f"{dataroot}: {len(bad)} sample(s) of split '{split}' have no camera keyframes: {summarise_items(bad)}"
+        )
+    return CameraSource(
+        tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=f"{dataroot} (split {split})"
+    )

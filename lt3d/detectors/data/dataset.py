@@ -6,8 +6,8 @@ reproducible and a resumed run equals an uninterrupted one.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
@@ -21,8 +21,14 @@ from lt3d.detectors.ops.pillars import PillarGrid
 def crop_points(points: np.ndarray, grid: PillarGrid) -> np.ndarray:
     """Points inside the grid's range (what the model would keep anyway; smaller batches)."""
     x0, y0, z0, x1, y1, z1 = grid.range_m
-    keep = ((points[:, 0] >= x0) & (points[:, 0] < x1) & (points[:, 1] >= y0) & (points[:, 1] < y1)
-            & (points[:, 2] >= z0) & (points[:, 2] < z1))
+    keep = (
+        (points[:, 0] >= x0)
+        & (points[:, 0] < x1)
+        & (points[:, 1] >= y0)
+        & (points[:, 1] < y1)
+        & (points[:, 2] >= z0)
+        & (points[:, 2] < z1)
+    )
     return points[keep]
 
 
@@ -91,7 +97,9 @@ def stack_fields(items: list[dict], skip: tuple[str, ...] = ()) -> dict:
         if key.startswith("pos_"):
             out[key] = torch.cat([it[key] for it in items])
             if "pos_batch" not in out:
-                out["pos_batch"] = torch.cat([torch.full((len(it[key]),), b, dtype=torch.long) for b, it in enumerate(items)])
+                out["pos_batch"] = torch.cat(
+                    [torch.full((len(it[key]),), b, dtype=torch.long) for b, it in enumerate(items)]
+                )
         else:
             out[key] = torch.stack([it[key] for it in items])
     return out
@@ -101,5 +109,7 @@ def collate(items: list[dict]) -> dict:
     """Points concatenated with a ``batch_index``; the other fields as ``stack_fields``."""
     out = stack_fields(items, skip=("points",))
     out["points"] = torch.cat([it["points"] for it in items])
-    out["batch_index"] = torch.cat([torch.full((len(it["points"]),), b, dtype=torch.long) for b, it in enumerate(items)])
+    out["batch_index"] = torch.cat(
+        [torch.full((len(it["points"]),), b, dtype=torch.long) for b, it in enumerate(items)]
+    )
     return out

@@ -6,8 +6,8 @@ uint8 (3,H,W) tensors (normalised inside the model, so checkpoints carry their n
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 import torch
@@ -28,14 +28,21 @@ def flip_frame(frame: CameraFrame) -> CameraFrame:
     boxes[:, 7] *= -1
     boxes2d = frame.boxes2d.copy()
     boxes2d[:, [0, 2]] = w - frame.boxes2d[:, [2, 0]]
-    return replace(frame, image=np.ascontiguousarray(frame.image[:, ::-1]), intrinsic=k, boxes=boxes.astype(np.float32),
-                   boxes2d=boxes2d)
+    return replace(
+        frame,
+        image=np.ascontiguousarray(frame.image[:, ::-1]),
+        intrinsic=k,
+        boxes=boxes.astype(np.float32),
+        boxes2d=boxes2d,
+    )
 
 
 def image_tensors(frame: CameraFrame) -> dict:
     """The model's inputs of one image: ``image`` (3,H,W) uint8 and ``intrinsic`` (3,3) float32."""
-    return {"image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
-            "intrinsic": torch.from_numpy(frame.intrinsic.astype(np.float32))}
+    return {
+        "image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
+        "intrinsic": torch.from_numpy(frame.intrinsic.astype(np.float32)),
+    }
 
 
 @dataclass

@@ -14,6 +14,7 @@ def cbgs_indices(sample_labels: list[np.ndarray], num_classes: int, rng: np.rand
     Args:
         sample_labels: per sample, the class indices of its boxes.
         num_classes: number of classes.
+        rng: the generator the draws and the shuffle come from.
     """
     members = [np.flatnonzero([(labels == c).any() for labels in sample_labels]) for c in range(num_classes)]
     present = [m for m in members if len(m)]
@@ -27,11 +28,19 @@ def cbgs_indices(sample_labels: list[np.ndarray], num_classes: int, rng: np.rand
     return rng.permutation(np.concatenate(draws))
 
 
-def epoch_indices(num_samples: int, sample_labels: list[np.ndarray] | None, num_classes: int, epoch: int, seed: int,
-                  balanced: bool, cap: int | None) -> np.ndarray:
+def epoch_indices(
+    num_samples: int,
+    sample_labels: list[np.ndarray] | None,
+    num_classes: int,
+    epoch: int,
+    seed: int,
+    balanced: bool,
+    cap: int | None,
+) -> np.ndarray:
     """The sample order of one epoch: deterministic in (seed, epoch), so a resumed run sees the
     same samples as an uninterrupted one. ``cap`` sets the samples drawn per epoch: a prefix of
-    the list, or further shuffled passes when it is longer than the list."""
+    the list, or further shuffled passes when it is longer than the list.
+    """
     rng = np.random.default_rng([seed, epoch, 7])
 
     def one_pass() -> np.ndarray:

@@ -34,8 +34,15 @@ class NuScenesLidarSource:
 
     frame = Frame.GLOBAL
 
-    def __init__(self, dataroot: str | Path, version: str, split: str, nsweeps: int,
-                 taxonomy: Taxonomy | str = "nuscenes-lt3d", check_files: bool = True):
+    def __init__(
+        self,
+        dataroot: str | Path,
+        version: str,
+        split: str,
+        nsweeps: int,
+        taxonomy: Taxonomy | str = "nuscenes-lt3d",
+        check_files: bool = True,
+    ):
         from lt3d.data.nuscenes import LIDAR, NuScenesDataset
 
         self.ds = NuScenesDataset(dataroot, version)
@@ -50,8 +57,10 @@ class NuScenesLidarSource:
             missing = [p for p in missing if not p.is_file()]
             if (rows < 0).any() or missing:
                 what = str(missing[0]) if missing else "no LIDAR_TOP keyframe"
-                raise LT3DError(f"{dataroot}: {len(missing) + int((rows < 0).sum())} of {len(rows)} samples of split "
-                                f"'{split}' have no LiDAR file (first: {what})")
+                raise LT3DError(
+                    f"{dataroot}: {len(missing) + int((rows < 0).sum())} of {len(rows)} samples of split "
+                    f"'{split}' have no LiDAR file (first: {what})"
+                )
         self.sweeps_used = min(nsweeps, self.ds.sweeps_available(self.sample_tokens[0]))
 
     def __len__(self) -> int:
@@ -68,7 +77,8 @@ class NuScenesLidarSource:
 
     def trainable_gt(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Sample i's GT boxes (M,9) and labels (M,) in the sensor frame, without the boxes that
-        hold no LiDAR point (no point cloud is read)."""
+        hold no LiDAR point (no point cloud is read).
+        """
         gt = self.ds.gt_boxes_lidar(self.sample_tokens[i], self.taxonomy)
         keep = gt.num_lidar_pts != 0
         return gt.boxes[keep], gt.labels[keep]
@@ -76,7 +86,8 @@ class NuScenesLidarSource:
 
 class InfosLidarSource:
     """Samples of an mmdet3d infos JSON (the real nuScenes keyframe in ``../shared``): one sweep
-    each (the infos list no sweeps), time lag 0; no GT for training (10-class boxes only)."""
+    each (the infos list no sweeps), time lag 0; no GT for training (10-class boxes only).
+    """
 
     frame = Frame.GLOBAL
 
@@ -115,7 +126,9 @@ class InfosLidarSource:
 
     def sensor_to_output(self, i: int) -> np.ndarray:
         info = self.infos[i]
-        return np.asarray(info["ego2global"], dtype=np.float64) @ np.asarray(info["lidar_points"]["lidar2ego"], dtype=np.float64)
+        return np.asarray(info["ego2global"], dtype=np.float64) @ np.asarray(
+            info["lidar_points"]["lidar2ego"], dtype=np.float64
+        )
 
 
 class AV2LidarSource:
@@ -124,7 +137,8 @@ class AV2LidarSource:
     AV2 points come in the ego frame (both lidars merged, origin on the ground at the rear axle).
     The models were trained in a nuScenes LIDAR_TOP frame (1.84 m up, x to the ego's right), so
     the points are moved into a virtual sensor with the nuScenes LIDAR_TOP-to-ego pose and the
-    boxes back to the ego frame with it. Intensity as stored, time lag 0 (one sweep)."""
+    boxes back to the ego frame with it. Intensity as stored, time lag 0 (one sweep).
+    """
 
     frame = Frame.EGO
 
@@ -157,9 +171,16 @@ class AV2LidarSource:
         return pose
 
 
-def open_source(*, dataroot: Path | None = None, version: str | None = None, split: str = "val", nsweeps: int = 10,
-                infos: Path | None = None, av2_root: Path | None = None,
-                taxonomy: Taxonomy | str = "nuscenes-lt3d"):
+def open_source(
+    *,
+    dataroot: Path | None = None,
+    version: str | None = None,
+    split: str = "val",
+    nsweeps: int = 10,
+    infos: Path | None = None,
+    av2_root: Path | None = None,
+    taxonomy: Taxonomy | str = "nuscenes-lt3d",
+):
     """The source for exactly one of ``dataroot`` (nuScenes format), ``infos`` or ``av2_root``."""
     from lt3d.data.datasets import dataset_kind
 

@@ -52,15 +52,19 @@ def resolve_checkpoint_path(detector: str, spec: str | Path) -> Path:
     if str(spec) in BUNDLED:
         path = bundled_path(detector, str(spec))
         if not path.is_file():
-            raise LT3DError(f"no bundled '{spec}' checkpoint for {detector} (expected {path}); "
-                            f"make it with scripts/train_bundled.py")
+            raise LT3DError(
+                f"no bundled '{spec}' checkpoint for {detector} (expected {path}); "
+                f"make it with scripts/train_bundled.py"
+            )
         return path
     path = Path(spec)
     if path.is_dir():
         if (path / "last.pt").is_file():
             return path / "last.pt"  # a run folder: its latest checkpoint
-        raise LT3DError(f"{path}: a folder without last.pt; give a checkpoint file (a run folder's last.pt or "
-                        "epoch_N.pt), or a bundled name: " + ", ".join(BUNDLED))
+        raise LT3DError(
+            f"{path}: a folder without last.pt; give a checkpoint file (a run folder's last.pt or "
+            "epoch_N.pt), or a bundled name: " + ", ".join(BUNDLED)
+        )
     if not path.is_file():
         raise LT3DError(f"{path}: checkpoint not found (give a file, or a bundled name: {', '.join(BUNDLED)})")
     return path
@@ -83,8 +87,10 @@ def load_checkpoint(detector: str, spec: str | Path, taxonomy: str | None = None
             payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types on corrupt/truncated files
         if "weights_only" in str(exc) or "Unsupported global" in str(exc):
-            raise LT3DError(f"{path}: not a checkpoint this toolkit wrote (it holds Python objects beyond tensors "
-                            "and plain data; refused unread)") from None
+            raise LT3DError(
+                f"{path}: not a checkpoint this toolkit wrote (it holds Python objects beyond tensors "
+                "and plain data; refused unread)"
+            ) from None
         first = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
         raise LT3DError(f"{path}: not a readable checkpoint ({first})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
@@ -115,6 +121,7 @@ def build_model(ck: LoadedCheckpoint) -> torch.nn.Module:
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
-        raise LT3DError(f"{ck.path}: weights do not fit the model its config describes "
-                        f"({str(exc).splitlines()[0][:200]})") from None
+        raise LT3DError(
+            f"{ck.path}: weights do not fit the model its config describes ({str(exc).splitlines()[0][:200]})"
+        ) from None
     return model.eval()

@@ -12,22 +12,28 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from lt3d.bev_iou import nms_per_class
 from lt3d.detectors.data.image_dataset import ImageInferenceSet, collate_images
 from lt3d.detectors.engine.checkpoint import LoadedCheckpoint
 from lt3d.detectors.engine.detect import detect_sharded
-from lt3d.bev_iou import nms_per_class
 from lt3d.detectors.ops.camera_boxes import boxes_from_camera
 from lt3d.detectors.types import ATTRIBUTES
+from lt3d.parallel import quiet_loader_worker_signals
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, table_from_columns
-from lt3d.parallel import quiet_loader_worker_signals
 
 
-def run_camera_model(model, source, indices: list[int], device: torch.device, batch_size: int, workers: int,
-                     progress=None) -> dict:
+def run_camera_model(
+    model, source, indices: list[int], device: torch.device, batch_size: int, workers: int, progress=None
+) -> dict:
     """Per image index: the model's detections (camera frame / input pixels)."""
-    loader = torch.utils.data.DataLoader(ImageInferenceSet(source, indices), batch_size=batch_size,
-                                         worker_init_fn=quiet_loader_worker_signals, num_workers=workers, collate_fn=collate_images)
+    loader = torch.utils.data.DataLoader(
+        ImageInferenceSet(source, indices),
+        batch_size=batch_size,
+        worker_init_fn=quiet_loader_worker_signals,
+        num_workers=workers,
+        collate_fn=collate_images,
+    )
     out: dict = {}
     with torch.inference_mode():
         for batch in loader:
@@ -40,8 +46,9 @@ def run_camera_model(model, source, indices: list[int], device: torch.device, ba
     return out
 
 
-def boxes3d_table(dets: dict, source, ck: LoadedCheckpoint, score_threshold: float, max_boxes: int, nms_iou: float,
-                  provenance: dict) -> Table:
+def boxes3d_table(
+    dets: dict, source, ck: LoadedCheckpoint, score_threshold: float, max_boxes: int, nms_iou: float, provenance: dict
+) -> Table:
     """Per-image camera-frame boxes -> one Boxes3D table in the output frame, cross-camera NMS per sample."""
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
     attr_names = np.asarray([*ATTRIBUTES, None], dtype=object)
@@ -54,25 +61,72 @@ def boxes3d_table(dets: dict, source, ck: LoadedCheckpoint, score_threshold: flo
             if not keep.any():
                 continue
             center, lwh, yaw, vel = boxes_from_camera(det.boxes[keep], source.poses[i])
-            rows.append((center, lwh, yaw, vel, det.scores[keep], det.labels[keep],
-                         det.attributes[keep] if det.attributes is not None else np.full(int(keep.sum()), -1),
-                         np.full(int(keep.sum()), source.cameras[i], dtype=object)))
+            rows.append(
+                (
+                    center,
+                    lwh,
+                    yaw,
+                    vel,
+                    det.scores[keep],
+                    det.labels[keep],
+                    det.attributes[keep] if det.attributes is not None else np.full(int(keep.sum()), -1),
+                    np.full(int(keep.sum()), source.cameras[i], dtype=object),
+                )
+            )
         if not rows:
             continue
         center, lwh, yaw, vel, score, label, attr, cam = (np.concatenate(x) for x in zip(*rows))
         kept = nms_per_class(np.column_stack([center[:, :2], lwh[:, :2], yaw]), score, label, nms_iou)[:max_boxes]
-        parts.append({"sample_token": np.full(len(kept), source.sample_tokens[s], dtype=object),
-                      "label": classes[label[kept]], "score": score[kept], "x": center[kept, 0], "y": center[kept, 1],
-                      "z": center[kept, 2], "length": lwh[kept, 0], "width": lwh[kept, 1], "height": lwh[kept, 2],
-                      "yaw": yaw[kept], "vx": vel[kept, 0], "vy": vel[kept, 1], "camera": cam[kept],
-                      "attribute": attr_names[attr[kept]]})
-    keys = ("sample_token", "label", "score", "x", "y", "z", "length", "width", "height", "yaw", "vx", "vy", "camera",
-            "attribute")
-    cols = {k: (np.concatenate([p[k] for p in parts]) if parts else
-                np.zeros(0, dtype=object if k in ("sample_token", "label", "camera", "attribute") else np.float64))
-            for k in keys}
-    return table_from_columns(cols, TableKind.BOXES3D, frame=source.frame, taxonomy=ck.taxonomy.name,
-                              provenance=(provenance,), samples=tuple(source.sample_tokens))
+        parts.append(
+            {
+                "sample_token": np.full(len(kept), source.sample_tokens[s], dtype=object),
+                "label": classes[label[kept]],
+                "score": score[kept],
+                "x": center[kept, 0],
+                "y": center[kept, 1],
+                "z": center[kept, 2],
+                "length": lwh[kept, 0],
+                "width": lwh[kept, 1],
+                "height": lwh[kept, 2],
+                "yaw": yaw[kept],
+                "vx": vel[kept, 0],
+                "vy": vel[kept, 1],
+                "camera": cam[kept],
+                "attribute": attr_names[attr[kept]],
+            }
+        )
+    keys = (
+        "sample_token",
+        "label",
+        "score",
+        "x",
+        "y",
+        "z",
+        "length",
+        "width",
+        "height",
+        "yaw",
+        "vx",
+        "vy",
+        "camera",
+        "attribute",
+    )
+    cols = {
+        k: (
+            np.concatenate([p[k] for p in parts])
+            if parts
+            else np.zeros(0, dtype=object if k in ("sample_token", "label", "camera", "attribute") else np.float64)
+        )
+        for k in keys
+    }
+    return table_from_columns(
+        cols,
+        TableKind.BOXES3D,
+        frame=source.frame,
+        taxonomy=ck.taxonomy.name,
+        provenance=(provenance,),
+        samples=tuple(source.sample_tokens),
+    )
 
 
 def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, score_threshold: float, provenance: dict) -> Table:
@@ -86,24 +140,52 @@ def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, score_threshold: flo
         boxes = det.boxes[keep].astype(np.float64) / np.array([sx, sy, sx, sy])
         w, h = source.size_wh[i]
         boxes = np.clip(boxes, 0, [w, h, w, h])
-        parts.append({"sample_token": np.full(int(keep.sum()), source.sample_tokens[source.image_sample[i]], dtype=object),
-                      "camera": np.full(int(keep.sum()), source.cameras[i], dtype=object),
-                      "label": classes[det.labels[keep]], "score": det.scores[keep],
-                      **{c: boxes[:, j] for j, c in enumerate(BOX2D_COLS)}})
+        parts.append(
+            {
+                "sample_token": np.full(int(keep.sum()), source.sample_tokens[source.image_sample[i]], dtype=object),
+                "camera": np.full(int(keep.sum()), source.cameras[i], dtype=object),
+                "label": classes[det.labels[keep]],
+                "score": det.scores[keep],
+                **{c: boxes[:, j] for j, c in enumerate(BOX2D_COLS)},
+            }
+        )
     cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    return table_from_columns(cols, TableKind.BOXES2D, taxonomy=ck.taxonomy.name, provenance=(provenance,),
-                              samples=tuple(source.sample_tokens))
+    return table_from_columns(
+        cols,
+        TableKind.BOXES2D,
+        taxonomy=ck.taxonomy.name,
+        provenance=(provenance,),
+        samples=tuple(source.sample_tokens),
+    )
 
 
-def detect_images(ck: LoadedCheckpoint, source, *, device: str = "cpu", batch_size: int = 8, workers: int = 0,
-                  score_threshold: float | None = None, progress=None) -> Table | None:
+def detect_images(
+    ck: LoadedCheckpoint,
+    source,
+    *,
+    device: str = "cpu",
+    batch_size: int = 8,
+    workers: int = 0,
+    score_threshold: float | None = None,
+    progress=None,
+) -> Table | None:
     """Run a camera checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
+
     def assemble(merged, ck, provenance):
         cfg = ck.config
         if ck.plugin.output_kind is TableKind.BOXES2D:
             return boxes2d_table(merged, source, ck, cfg.score_threshold, provenance)
         return boxes3d_table(merged, source, ck, cfg.score_threshold, cfg.max_boxes, cfg.bev_nms_iou, provenance)
 
-    return detect_sharded(ck, source, run_camera_model, assemble, device=device, batch_size=batch_size,
-                          workers=workers, score_threshold=score_threshold, progress=progress,
-                          provenance={"image_wh": list(ck.config.image_wh)})
+    return detect_sharded(
+        ck,
+        source,
+        run_camera_model,
+        assemble,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        score_threshold=score_threshold,
+        progress=progress,
+        provenance={"image_wh": list(ck.config.image_wh)},
+    )

@@ -64,14 +64,21 @@ def attempt_store(world_size: int) -> dist.Store | None:
         return None
     if int(os.environ.get("GROUP_WORLD_SIZE", "1") or 1) > 1:
         if os.environ.get("RANK") == "0" and os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") == "0":
-            print("lt3d: torchrun --max-restarts over several nodes: launch with TORCH_DISABLE_SHARE_RDZV_TCP_STORE=1 "
-                  "so that a restarted group cannot meet in its previous attempt's keys (pytorch/pytorch#135712)",
-                  file=sys.stderr)
+            print(
+                "lt3d: torchrun --max-restarts over several nodes: launch with TORCH_DISABLE_SHARE_RDZV_TCP_STORE=1 "
+                "so that a restarted group cannot meet in its previous attempt's keys (pytorch/pytorch#135712)",
+                file=sys.stderr,
+            )
         return None
     from torch.distributed.constants import default_pg_timeout
 
-    agent = dist.TCPStore(os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), world_size,
-                          is_master=False, timeout=default_pg_timeout)
+    agent = dist.TCPStore(
+        os.environ["MASTER_ADDR"],
+        int(os.environ["MASTER_PORT"]),
+        world_size,
+        is_master=False,
+        timeout=default_pg_timeout,
+    )
     return dist.PrefixStore(f"lt3d/attempt_{os.environ.get('TORCHELASTIC_RESTART_COUNT', '0')}", agent)
 
 

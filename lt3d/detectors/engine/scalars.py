@@ -1,6 +1,7 @@
 """A run's scalar logs: ``metrics.csv`` always (the engine writes it), and with ``--log
 tensorboard`` the same losses, learning rate, throughput and validation metrics as TensorBoard
-event files under ``RUN/tensorboard`` (``tensorboard --logdir RUN``)."""
+event files under ``RUN/tensorboard`` (``tensorboard --logdir RUN``).
+"""
 
 from __future__ import annotations
 
@@ -20,13 +21,16 @@ def check_log_kind(kind: str) -> None:
         try:
             from torch.utils.tensorboard import SummaryWriter  # noqa: F401
         except ImportError:
-            raise LT3DError("--log tensorboard needs the tensorboard package "
-                            "(pip install 'lt3d-fuse[tensorboard]'); --log csv needs nothing") from None
+            raise LT3DError(
+                "--log tensorboard needs the tensorboard package "
+                "(pip install 'lt3d-fuse[tensorboard]'); --log csv needs nothing"
+            ) from None
 
 
 class ScalarLog:
     """Writes the engine's per-step rows (``metrics.csv``'s fields) and validation metrics to
-    TensorBoard when ``kind`` is ``tensorboard``; does nothing for ``csv`` (or off rank 0)."""
+    TensorBoard when ``kind`` is ``tensorboard``; does nothing for ``csv`` (or off rank 0).
+    """
 
     def __init__(self, run_dir: Path | None, kind: str = "csv"):
         self.writer = None

@@ -56,7 +56,8 @@ class TrainRequest:
 
 def elastic_restart() -> bool:
     """Whether this process is a torchrun restart of its group (``--max-restarts``): the run in its
-    folder is then continued (as with ``--resume``), not refused as an existing run."""
+    folder is then continued (as with ``--resume``), not refused as an existing run.
+    """
     import os
 
     return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") or 0) > 0
@@ -71,16 +72,22 @@ def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]
 def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int, say: bool = True) -> None:
     """No training box of any class (the dataset's categories map to none of the taxonomy's: a
     nuScenes world with ``--taxonomy av2``) is an error; classes the head will predict without a
-    single training box are named in one warning line."""
+    single training box are named in one warning line.
+    """
     if int(stats.counts.sum()) == 0:
-        raise LT3DError(f"the training split's {num_samples} samples hold no GT box of any class of taxonomy "
-                        f"'{taxonomy.name}' (its categories map to none of them?); pass the taxonomy of the "
-                        "dataset's labels with --taxonomy")
+        raise LT3DError(
+            f"the training split's {num_samples} samples hold no GT box of any class of taxonomy "
+            f"'{taxonomy.name}' (its categories map to none of them?); pass the taxonomy of the "
+            "dataset's labels with --taxonomy"
+        )
     empty = [c for c, n in zip(taxonomy.classes, stats.counts) if n == 0]
     if empty and say:
-        print(f"train: warning: {len(empty)} of {len(taxonomy.classes)} classes have no training box ("
-              f"{', '.join(empty[:8])}{' ...' if len(empty) > 8 else ''}); the head still predicts them",
-              file=sys.stderr, flush=True)
+        print(
+            f"train: warning: {len(empty)} of {len(taxonomy.classes)} classes have no training box ("
+            f"{', '.join(empty[:8])}{' ...' if len(empty) > 8 else ''}); the head still predicts them",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
@@ -101,11 +108,12 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
         ax.plot(steps, [json.loads(r["parts"])[name] for r in rows], lw=0.6, alpha=0.4, label=name)
     window = max(1, len(rows) // 50)
     smooth = np.convolve([float(r["loss"]) for r in rows], np.ones(window) / window, mode="valid")
-    ax.plot(steps[window - 1:], smooth, color="k", lw=1.5, label=f"loss (mean of {window})")
+    ax.plot(steps[window - 1 :], smooth, color="k", lw=1.5, label=f"loss (mean of {window})")
     for k in np.flatnonzero(np.diff(epochs)) + 1:  # the first step of each later epoch
         ax.axvline(steps[k], color="0.5", linestyle=":", linewidth=0.8)
-        ax.text(steps[k], 1.0, f" epoch {epochs[k]}", transform=ax.get_xaxis_transform(), fontsize=7,
-                va="top", color="0.35")
+        ax.text(
+            steps[k], 1.0, f" epoch {epochs[k]}", transform=ax.get_xaxis_transform(), fontsize=7, va="top", color="0.35"
+        )
     ax.set(xlabel="step", ylabel="loss", yscale="log", title=f"training loss: {metrics_csv.parent.name}")
     legend_outside(ax)
     save_figure(fig, out_png)
@@ -114,7 +122,8 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
 def _describe_checkpoint(path: Path, detector: str) -> tuple[dict | None, str | None]:
     """(payload, None) for a training checkpoint of ``detector`` at ``path``, else (None, what the
     file is instead): a folder, an empty or unreadable file, inference-only weights, another
-    detector's checkpoint."""
+    detector's checkpoint.
+    """
     if path.is_dir():
         return None, f"{path.name}: a folder, not a checkpoint"
     try:
@@ -146,7 +155,8 @@ def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, P
     or unreadable (cut by a full disk, an interrupt in an older version) the newest readable
     ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder and
     what each file is. A ``last.pt`` that is a folder is refused outright: the first epoch's
-    checkpoint could not be written over it."""
+    checkpoint could not be written over it.
+    """
     last = run_dir / "last.pt"
     if last.is_dir():
         raise LT3DError(f"--resume: {last} is a folder, not a checkpoint; move it away or choose another folder")
@@ -157,8 +167,11 @@ def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, P
             problems.append(problem)
             continue
         if path != last and say:
-            print(f"train: --resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"train: --resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
+                file=sys.stderr,
+                flush=True,
+            )
         return payload, path
     if not problems:
         raise LT3DError(f"--resume: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
@@ -179,7 +192,8 @@ def _config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
 
 def _stored_config(cls: type, stored: dict | None) -> dict | None:
     """A checkpoint's config as ``to_dict`` writes it today: fields added since the run was saved
-    take their defaults (so an older run still resumes); an unreadable config stays as stored."""
+    take their defaults (so an older run still resumes); an unreadable config stays as stored.
+    """
     try:
         return to_dict(from_dict(cls, stored))
     except (TypeError, ValueError):
@@ -188,6 +202,7 @@ def _stored_config(cls: type, stored: dict | None) -> dict | None:
 
 def _checkpoints_in(run_dir: Path) -> list[Path]:
     """The run folder's checkpoints, newest first: ``last.pt``, then ``epoch_N.pt`` by N."""
+
     def epoch_of(path: Path) -> int:
         tail = path.stem.removeprefix("epoch_")
         return int(tail) if tail.isdigit() else -1
@@ -206,8 +221,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     device = resolve_device(request.device)
     ctx = distributed.setup(request.device)
     if request.validation is not None and ctx.enabled:
-        raise LT3DError("--eval-every runs in a single process; under torchrun evaluate the epoch checkpoints "
-                        "with lt3d-fuse detect and eval")
+        raise LT3DError(
+            "--eval-every runs in a single process; under torchrun evaluate the epoch checkpoints "
+            "with lt3d-fuse detect and eval"
+        )
     run_dir = request.run_dir
     last = run_dir / "last.pt"
     resume_payload = None
@@ -224,21 +241,35 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             # Compared after normalising, so fields added since the run was saved are not listed.
             diff = _config_diff(stored, current)
             if diff == ["train.epochs"] and int(resume_payload.get("epoch", 0)) >= int(
-                    stored.get("train", {}).get("epochs", 0)):
-                raise LT3DError(f"--resume: train.epochs: the run in {run_dir} finished its "
-                                f"{stored['train']['epochs']} epochs, and a finished run cannot be extended (its "
-                                "learning-rate schedule has ended); start a new folder")
-            raise LT3DError(f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
-                            f"resume with the same options")
+                stored.get("train", {}).get("epochs", 0)
+            ):
+                raise LT3DError(
+                    f"--resume: train.epochs: the run in {run_dir} finished its "
+                    f"{stored['train']['epochs']} epochs, and a finished run cannot be extended (its "
+                    "learning-rate schedule has ended); start a new folder"
+                )
+            raise LT3DError(
+                f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
+                f"resume with the same options"
+            )
         # The data, split and seed are part of the run too: resuming on other samples would
         # replace the checkpoint's training-sample list (what the overlap guard reads).
-        changed = [name for name, same in (
-            ("seed", resume_payload.get("seed") == request.seed),
-            ("training samples (dataroot/split)", list(resume_payload.get("train_samples") or []) == list(source.sample_tokens)),
-        ) if not same]
+        changed = [
+            name
+            for name, same in (
+                ("seed", resume_payload.get("seed") == request.seed),
+                (
+                    "training samples (dataroot/split)",
+                    list(resume_payload.get("train_samples") or []) == list(source.sample_tokens),
+                ),
+            )
+            if not same
+        ]
         if changed:
-            raise LT3DError(f"--resume: the run in {run_dir} differs in {', '.join(changed)}; resume with the same "
-                            f"data, split and seed")
+            raise LT3DError(
+                f"--resume: the run in {run_dir} differs in {', '.join(changed)}; resume with the same "
+                f"data, split and seed"
+            )
         done = int(resume_payload.get("epoch", 0))
         if done >= cfg.train.epochs:
             # A finished run (say one copied into a study folder to reuse it) is checked above
@@ -246,8 +277,12 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             if ctx.is_main:
                 if resume_path != last:
                     save_checkpoint(resume_payload, last)
-                print(f"train: --resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); "
-                      "nothing to train", file=sys.stderr, flush=True)
+                print(
+                    f"train: --resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); "
+                    "nothing to train",
+                    file=sys.stderr,
+                    flush=True,
+                )
             distributed.shutdown(ctx)
             return last
     elif ctx.is_main:
@@ -265,25 +300,33 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
 
     def indices_for(epoch: int) -> np.ndarray:
         balanced = tcfg.cbgs and epoch < tcfg.epochs - tcfg.cbgs_off_last
-        order = epoch_indices(len(source), sample_labels, len(tax.classes), epoch, request.seed, balanced,
-                              tcfg.samples_per_epoch)
+        order = epoch_indices(
+            len(source), sample_labels, len(tax.classes), epoch, request.seed, balanced, tcfg.samples_per_epoch
+        )
         per_step = tcfg.batch_size * ctx.world_size
-        order = order[:len(order) // per_step * per_step]
-        return order[ctx.rank::ctx.world_size]
+        order = order[: len(order) // per_step * per_step]
+        return order[ctx.rank :: ctx.world_size]
 
     steps_per_epoch = len(indices_for(0)) // tcfg.batch_size
     if steps_per_epoch == 0:
-        raise LT3DError(f"the training split has {len(source)} samples: too few for batch size {tcfg.batch_size}"
-                        f" x {ctx.world_size} process(es)")
+        raise LT3DError(
+            f"the training split has {len(source)} samples: too few for batch size {tcfg.batch_size}"
+            f" x {ctx.world_size} process(es)"
+        )
     # Only now the model and the training set (which writes the run folder's paste database): a
     # request refused above leaves no folder behind.
     model = plugin.build(cfg, tax, stats).to(device)
     dataset, collate_fn = plugin.training_set(model, cfg, source, request, ctx)
     total_steps = steps_per_epoch * tcfg.epochs
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=tcfg.lr, total_steps=total_steps,
-                                                    pct_start=tcfg.warmup_fraction, div_factor=10.0,
-                                                    final_div_factor=100.0)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer,
+        max_lr=tcfg.lr,
+        total_steps=total_steps,
+        pct_start=tcfg.warmup_fraction,
+        div_factor=10.0,
+        final_div_factor=100.0,
+    )
     ema = _Ema(model, tcfg.ema) if tcfg.ema > 0 else None
     start_epoch, step = 0, 0
     if resume_payload is not None:
@@ -300,18 +343,30 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     scaler = torch.amp.GradScaler(device.type, enabled=amp_dtype is torch.float16)
     net = model
     if ctx.enabled:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[ctx.local_rank] if device.type == "cuda" else None)
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[ctx.local_rank] if device.type == "cuda" else None
+        )
     reduce = distributed.count_mean(ctx)
 
-    meta = {"format": FORMAT, "detector": plugin.name, "preset": request.preset, "config": to_dict(cfg),
-            "taxonomy": {"name": tax.name, "classes": list(tax.classes)}, "class_stats": stats.to_dict(),
-            "train_samples": list(source.sample_tokens), "sweeps_used": source.sweeps_used, "seed": request.seed,
-            # Results are bit-reproducible per seed only at the same intra-op thread count.
-            "threads": torch.get_num_threads()}
+    meta = {
+        "format": FORMAT,
+        "detector": plugin.name,
+        "preset": request.preset,
+        "config": to_dict(cfg),
+        "taxonomy": {"name": tax.name, "classes": list(tax.classes)},
+        "class_stats": stats.to_dict(),
+        "train_samples": list(source.sample_tokens),
+        "sweeps_used": source.sweeps_used,
+        "seed": request.seed,
+        # Results are bit-reproducible per seed only at the same intra-op thread count.
+        "threads": torch.get_num_threads(),
+    }
     metrics_csv = run_dir / "metrics.csv"
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "train_samples"}, indent=1))
+        (run_dir / "config.json").write_text(
+            json.dumps({k: v for k, v in meta.items() if k != "train_samples"}, indent=1)
+        )
         _truncate_metrics(metrics_csv, step)
     progress = _Progress(request.progress and ctx.is_main, total_steps, step)
     scalars = ScalarLog(run_dir if ctx.is_main else None, request.log)
@@ -319,11 +374,17 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
 
     def checkpoint(rows: list[dict], paths: list[Path], **position) -> None:
         """Rank 0: the steps' metrics appended, then the run's state at ``position`` (epoch, step,
-        and within an epoch its epoch_step) written to ``paths`` in order."""
+        and within an epoch its epoch_step) written to ``paths`` in order.
+        """
         _append_metrics(metrics_csv, rows)
         scalars.steps(rows)
-        payload = {**meta, "model": (ema.model if ema else model).state_dict(), "optimizer": optimizer.state_dict(),
-                   "scheduler": scheduler.state_dict(), **position}
+        payload = {
+            **meta,
+            "model": (ema.model if ema else model).state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            **position,
+        }
         if ema:
             payload["model_raw"] = model.state_dict()
         for path in paths:
@@ -334,11 +395,18 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             dataset.epoch = epoch
             order = indices_for(epoch)
             if epoch == start_epoch and skip_steps:
-                order = order[skip_steps * tcfg.batch_size:]
-            loader = torch.utils.data.DataLoader(dataset, batch_size=tcfg.batch_size, sampler=order.tolist(),
-                                                 worker_init_fn=quiet_loader_worker_signals, num_workers=request.workers,
-                                                 collate_fn=collate_fn, drop_last=True, persistent_workers=False,
-                                                 pin_memory=device.type == "cuda")
+                order = order[skip_steps * tcfg.batch_size :]
+            loader = torch.utils.data.DataLoader(
+                dataset,
+                batch_size=tcfg.batch_size,
+                sampler=order.tolist(),
+                worker_init_fn=quiet_loader_worker_signals,
+                num_workers=request.workers,
+                collate_fn=collate_fn,
+                drop_last=True,
+                persistent_workers=False,
+                pin_memory=device.type == "cuda",
+            )
             net.train()
             rows = []
             for batch in loader:
@@ -351,8 +419,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                     losses = model.loss(out, batch, reduce)
                 loss = losses["loss"].float()
                 if not distributed.all_true(ctx, bool(torch.isfinite(loss).item())):
-                    raise LT3DError(f"training diverged: the loss is not finite at step {step + 1} (epoch {epoch + 1});"
-                                    f" the last good checkpoint is {last if last.exists() else 'none (first epoch)'}")
+                    raise LT3DError(
+                        f"training diverged: the loss is not finite at step {step + 1} (epoch {epoch + 1});"
+                        f" the last good checkpoint is {last if last.exists() else 'none (first epoch)'}"
+                    )
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(loss).backward()
                 scaler.unscale_(optimizer)  # clip the true gradients, not the scaled ones
@@ -365,11 +435,20 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                     ema.update(model, step)
                 rate = batch["batch_size"] * ctx.world_size / max(time.time() - t0, 1e-9)
                 parts = {k: round(float(v.detach()), 5) for k, v in losses.items() if k != "loss"}
-                rows.append({"step": step, "epoch": epoch + 1, "lr": f"{scheduler.get_last_lr()[0]:.6g}",
-                             "loss": f"{float(loss.detach()):.5f}", "parts": json.dumps(parts), "samples_per_s": f"{rate:.2f}",
-                             "wall_s": f"{time.time() - start:.1f}"})
-                progress.update(epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate,
-                                epoch_end=step % steps_per_epoch == 0)
+                rows.append(
+                    {
+                        "step": step,
+                        "epoch": epoch + 1,
+                        "lr": f"{scheduler.get_last_lr()[0]:.6g}",
+                        "loss": f"{float(loss.detach()):.5f}",
+                        "parts": json.dumps(parts),
+                        "samples_per_s": f"{rate:.2f}",
+                        "wall_s": f"{time.time() - start:.1f}",
+                    }
+                )
+                progress.update(
+                    epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate, epoch_end=step % steps_per_epoch == 0
+                )
                 in_epoch = step - epoch * steps_per_epoch
                 if request.checkpoint_every and in_epoch % request.checkpoint_every == 0 and in_epoch < steps_per_epoch:
                     if ctx.is_main:  # mid-epoch: last.pt only, with how far into its epoch it is
@@ -394,10 +473,12 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     return last
 
 
-def _validate(detector: str, last: Path, run_dir: Path, epoch: int, step: int, request: TrainRequest,
-              scalars: ScalarLog) -> None:
+def _validate(
+    detector: str, last: Path, run_dir: Path, epoch: int, step: int, request: TrainRequest, scalars: ScalarLog
+) -> None:
     """Score the epoch's checkpoint on the validation split; keep it as best.pt when its metric is
-    the best so far; one line on stderr."""
+    the best so far; one line on stderr.
+    """
     validation = request.validation
     metrics = evaluate_checkpoint(detector, last, validation, request.device)
     scalars.validation(validation.split, metrics, step)
@@ -405,13 +486,17 @@ def _validate(detector: str, last: Path, run_dir: Path, epoch: int, step: int, r
     if best:
         keep_best(last, run_dir)
     text = " ".join(f"{g} {v:.4f}" for g, v in metrics.items())
-    print(f"train: {validation.split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}",
-          file=sys.stderr, flush=True)
+    print(
+        f"train: {validation.split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 class _Ema:
     """An exponential moving average of a model's weights (buffers such as batch-norm running
-    statistics are copied as they are)."""
+    statistics are copied as they are).
+    """
 
     def __init__(self, model: torch.nn.Module, decay: float):
         import copy
@@ -453,7 +538,8 @@ def _append_metrics(path: Path, rows: list[dict]) -> None:
 
 class _Progress:
     """A rich bar on stderr: epoch, step m of n, running losses, samples/s, elapsed and ETA; when
-    stderr is not a terminal, one plain line every ``LOG_EVERY_STEPS`` steps and at each epoch's end."""
+    stderr is not a terminal, one plain line every ``LOG_EVERY_STEPS`` steps and at each epoch's end.
+    """
 
     LOG_EVERY_STEPS = 20
 
@@ -465,11 +551,25 @@ class _Progress:
         if not enabled or self.lines:
             return
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                            TimeRemainingColumn(), TextColumn("{task.fields[losses]}"), console=Console(stderr=True),
-                            transient=True)
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[losses]}"),
+            console=Console(stderr=True),
+            transient=True,
+        )
         self.task = self.bar.add_task("train", total=total, completed=completed, losses="")
         self.bar.start()
         self.mean = None
@@ -479,14 +579,20 @@ class _Progress:
             return
         self.step += 1
         self.mean = loss if self.mean is None or not math.isfinite(self.mean) else 0.95 * self.mean + 0.05 * loss
-        text = f"loss {self.mean:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in parts.items()) + f" | {rate:.1f} samples/s"
+        text = (
+            f"loss {self.mean:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in parts.items()) + f" | {rate:.1f} samples/s"
+        )
         if self.bar is not None:
             self.bar.update(self.task, advance=1, description=f"train epoch {epoch}/{epochs}", losses=text)
         elif self.step % self.LOG_EVERY_STEPS == 0 or epoch_end or self.step == self.total:
             import sys
 
-            print(f"train: epoch {epoch}/{epochs} step {self.step}/{self.total} {text} "
-                  f"(+{time.time() - self.start:.0f} s)", file=sys.stderr, flush=True)
+            print(
+                f"train: epoch {epoch}/{epochs} step {self.step}/{self.total} {text} "
+                f"(+{time.time() - self.start:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def close(self) -> None:
         if self.bar is not None:

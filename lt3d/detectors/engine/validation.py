@@ -15,8 +15,8 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from lt3d.tables.gt_dir import GTDir
 from lt3d.errors import LT3DError
+from lt3d.tables.gt_dir import GTDir
 
 GROUPS = ("Many", "Medium", "Few", "All")
 VAL_FILE = "val_metrics.csv"
@@ -28,7 +28,8 @@ class Validation:
     """``source``: the split's detector source (the training source's kind); ``gt``: its GT
     (``gt``/``frames``/``bike_racks`` for 3D, ``cameras``/``gt2d`` for 2D); ``every``: epochs
     between evaluations (the last epoch is always evaluated); ``metric``: the group whose value
-    picks ``best.pt``; ``split``: its name, for messages."""
+    picks ``best.pt``; ``split``: its name, for messages.
+    """
 
     source: object
     gt: GTDir
@@ -42,8 +43,10 @@ class Validation:
         if self.metric not in GROUPS:
             raise LT3DError(f"--best-metric must be one of {', '.join(GROUPS)}, got '{self.metric}'")
         if self.split == REPORTED_SPLIT:
-            raise LT3DError(f"--val-split {REPORTED_SPLIT}: the test split is where figures are reported; evaluate "
-                            "during training on val (settings are chosen there)")
+            raise LT3DError(
+                f"--val-split {REPORTED_SPLIT}: the test split is where figures are reported; evaluate "
+                "during training on val (settings are chosen there)"
+            )
 
     def due(self, epoch: int, epochs: int) -> bool:
         """Whether to evaluate after ``epoch`` (1-based) of ``epochs``."""
@@ -55,9 +58,12 @@ def check_split(val_split: str, train_split: str) -> None:
         raise LT3DError(f"--val-split {val_split} is the training split; evaluate on a held-out split (val)")
 
 
-def evaluate_checkpoint(detector: str, checkpoint: Path, validation: Validation, device: str = "cpu") -> dict[str, float]:
+def evaluate_checkpoint(
+    detector: str, checkpoint: Path, validation: Validation, device: str = "cpu"
+) -> dict[str, float]:
     """Group metrics of ``checkpoint`` on the validation split: LT3D mAP at LCA 0 (3D) or COCO
-    AP@0.5 (2D) per Many/Medium/Few/All."""
+    AP@0.5 (2D) per Many/Medium/Few/All.
+    """
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.tables.schema import TableKind
 
@@ -77,7 +83,8 @@ def evaluate_checkpoint(detector: str, checkpoint: Path, validation: Validation,
 
 def record(run_dir: Path, epoch: int, step: int, metrics: dict[str, float], metric: str) -> bool:
     """Append a row to ``val_metrics.csv``; returns whether ``metric`` is the best so far (NaN
-    never is)."""
+    never is).
+    """
     path = run_dir / VAL_FILE
     rows = read_rows(path)
     rows = [r for r in rows if int(r["epoch"]) < epoch]  # a resumed run rewrites what follows

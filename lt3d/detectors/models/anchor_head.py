@@ -1,5 +1,6 @@
 """PointPillars' anchor head: per cell, per class, anchors at two rotations; 1x1 convs predict
-classification logits (every output for every anchor), box residuals and a 2-bin direction."""
+classification logits (every output for every anchor), box residuals and a 2-bin direction.
+"""
 
 from __future__ import annotations
 
@@ -13,12 +14,14 @@ ANCHOR_PRIOR = 0.01  # RetinaNet's classification bias prior
 ROTATIONS = (0.0, math.pi / 2)
 
 
-def make_anchors(size_hw: tuple[int, int], origin_xy: tuple[float, float], cell_m: float, mean_lwh: np.ndarray,
-                 mean_z: np.ndarray) -> np.ndarray:
+def make_anchors(
+    size_hw: tuple[int, int], origin_xy: tuple[float, float], cell_m: float, mean_lwh: np.ndarray, mean_z: np.ndarray
+) -> np.ndarray:
     """(H * W * C * R, 7) anchors x, y, z, l, w, h, yaw in (iy, ix, class, rotation) order.
 
     Centres sit at the output cells' centres; class c's anchors have its mean training size and
-    centre height."""
+    centre height.
+    """
     h, w = size_hw
     num_classes = len(mean_lwh)
     ys = origin_xy[1] + (np.arange(h) + 0.5) * cell_m
@@ -38,7 +41,8 @@ class AnchorHead(nn.Module):
 
     Each anchor classifies its own class only: T = 1 (fine) or, with the hierarchy, 3 (its fine
     class, that class's coarse class, ``object``). Per-class anchors with per-class scores keep the
-    head cheap on CPU (an all-classes classifier on every anchor is 22x the logits)."""
+    head cheap on CPU (an all-classes classifier on every anchor is 22x the logits).
+    """
 
     def __init__(self, c_in: int, anchors_per_cell: int, num_outputs: int):
         super().__init__()

@@ -55,7 +55,9 @@ class BackboneConfig:
     def __post_init__(self):
         edges = self.time_bin_edges_s
         if any(not (0 < e < float("inf")) for e in edges) or list(edges) != sorted(set(edges)):
-            raise ValueError(f"backbone.time_bin_edges_s must be increasing positive lags in seconds, got {list(edges)}")
+            raise ValueError(
+                f"backbone.time_bin_edges_s must be increasing positive lags in seconds, got {list(edges)}"
+            )
 
     @property
     def out_channels(self) -> int:
@@ -63,17 +65,22 @@ class BackboneConfig:
 
 
 def conv_bn_relu(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False), SyncBatchNorm2d(c_out, eps=1e-3, momentum=0.01),
-                         nn.ReLU(inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False),
+        SyncBatchNorm2d(c_out, eps=1e-3, momentum=0.01),
+        nn.ReLU(inplace=True),
+    )
 
 
 class PillarEncoder(nn.Module):
     """Points -> (B, C x T, ny, nx) pseudo-image: a linear layer + BN + ReLU per decorated point,
     max-pooled into its pillar (PointPillars' PFN with one layer), one C-channel image per time
-    bin (``BackboneConfig.time_bin_edges_s``; T = 1 without edges), bin-major along the channels."""
+    bin (``BackboneConfig.time_bin_edges_s``; T = 1 without edges), bin-major along the channels.
+    """
 
-    def __init__(self, grid: PillarGrid, channels: int, lag_scale: float = 1.0,
-                 time_bin_edges_s: tuple[float, ...] = ()):
+    def __init__(
+        self, grid: PillarGrid, channels: int, lag_scale: float = 1.0, time_bin_edges_s: tuple[float, ...] = ()
+    ):
         super().__init__()
         self.grid = grid
         self.channels = channels
@@ -105,13 +112,18 @@ class PillarEncoder(nn.Module):
         # pick their kernels (and so their float summation order) by memory format; that view
         # changed every training's bits from step 1 (CenterPoint tiny, seed 0: step-1 loss
         # 21.69566 vs 21.69557 before time bins), though "no edges" is meant to be the old encoder.
-        return bev.view(batch_size, bins, ny, nx, self.channels).permute(0, 1, 4, 2, 3).reshape(
-            batch_size, bins * self.channels, ny, nx).contiguous()
+        return (
+            bev.view(batch_size, bins, ny, nx, self.channels)
+            .permute(0, 1, 4, 2, 3)
+            .reshape(batch_size, bins * self.channels, ny, nx)
+            .contiguous()
+        )
 
 
 class SecondFPN(nn.Module):
     """SECOND backbone (strided stages of 3x3 convs) and a neck that resamples every stage to
-    ``out_stride`` and concatenates them (SECOND-FPN)."""
+    ``out_stride`` and concatenates them (SECOND-FPN).
+    """
 
     def __init__(self, c_in: int, cfg: BackboneConfig):
         super().__init__()
@@ -125,13 +137,17 @@ class SecondFPN(nn.Module):
             c_in = c_out
             if stride >= cfg.out_stride:
                 k = stride // cfg.out_stride
-                up = nn.ConvTranspose2d(c_out, cfg.neck_channels, k, k, bias=False) if k > 1 else \
-                    nn.Conv2d(c_out, cfg.neck_channels, 1, bias=False)
+                up = (
+                    nn.ConvTranspose2d(c_out, cfg.neck_channels, k, k, bias=False)
+                    if k > 1
+                    else nn.Conv2d(c_out, cfg.neck_channels, 1, bias=False)
+                )
             else:
                 k = cfg.out_stride // stride
                 up = nn.Conv2d(c_out, cfg.neck_channels, k, k, bias=False)
-            self.necks.append(nn.Sequential(up, SyncBatchNorm2d(cfg.neck_channels, eps=1e-3, momentum=0.01),
-                                            nn.ReLU(inplace=True)))
+            self.necks.append(
+                nn.Sequential(up, SyncBatchNorm2d(cfg.neck_channels, eps=1e-3, momentum=0.01), nn.ReLU(inplace=True))
+            )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         outs = []

@@ -27,7 +27,8 @@ def _branch(c_in: int, c_out: int, convs: int) -> nn.Sequential:
 
 class TaskHead(nn.Module):
     """One task: a shared 3x3 conv, heatmap logits for its outputs, the box branches and, with
-    ``motion``, a moving/static logit (CenterPoint's ``velocity_gate_mps``)."""
+    ``motion``, a moving/static logit (CenterPoint's ``velocity_gate_mps``).
+    """
 
     def __init__(self, c_in: int, channels: int, num_outputs: int, branch_convs: int, motion: bool = False):
         super().__init__()
@@ -62,8 +63,9 @@ class CenterHead(nn.Module):
         order = [i for g in self.groups for i in g]
         if sorted(order) != list(range(self.num_outputs)):
             raise ValueError(f"task groups must cover outputs 0..{self.num_outputs - 1} exactly once")
-        self.register_buffer("perm", torch.tensor(sorted(range(self.num_outputs), key=order.__getitem__)),
-                             persistent=False)
+        self.register_buffer(
+            "perm", torch.tensor(sorted(range(self.num_outputs), key=order.__getitem__)), persistent=False
+        )
         group_of = torch.empty(self.num_outputs, dtype=torch.long)
         for g, members in enumerate(self.groups):
             group_of[members] = g

@@ -37,15 +37,17 @@ class _AllReduceSum(torch.autograd.Function):
         return g
 
 
-def _global_stats(norm: nn.modules.batchnorm._BatchNorm, sums: torch.Tensor, squares: torch.Tensor,
-                  count: float) -> tuple[torch.Tensor, torch.Tensor]:
+def _global_stats(
+    norm: nn.modules.batchnorm._BatchNorm, sums: torch.Tensor, squares: torch.Tensor, count: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """All-reduce per-channel sums, squares and the element count; update the running stats as
-    batch norm does (unbiased variance); return the batch mean and biased variance."""
+    batch norm does (unbiased variance); return the batch mean and biased variance.
+    """
     stats = _AllReduceSum.apply(torch.cat([sums, squares, sums.new_tensor([count])]))
     c = len(sums)
     n = stats[-1]
     mean = stats[:c] / n
-    var = stats[c:2 * c] / n - mean * mean
+    var = stats[c : 2 * c] / n - mean * mean
     with torch.no_grad():
         norm.num_batches_tracked += 1
         m = norm.momentum

@@ -44,7 +44,7 @@ class ResNetConfig:
     @property
     def strides(self) -> tuple[int, ...]:
         first = 4 * 2 ** (len(self.channels) - self.out_stages)
-        return tuple(first * 2 ** i for i in range(self.out_stages + self.extra_levels))
+        return tuple(first * 2**i for i in range(self.out_stages + self.extra_levels))
 
 
 def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
@@ -78,7 +78,9 @@ class ResNet(nn.Module):
         self.cfg = cfg
         self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(PIXEL_STD).view(1, 3, 1, 1), persistent=False)
-        self.stem = nn.Sequential(conv_bn_relu(3, cfg.stem_channels, 2), conv_bn_relu(cfg.stem_channels, cfg.stem_channels, 2))
+        self.stem = nn.Sequential(
+            conv_bn_relu(3, cfg.stem_channels, 2), conv_bn_relu(cfg.stem_channels, cfg.stem_channels, 2)
+        )
         stages, cin = [], cfg.stem_channels
         for i, (cout, n) in enumerate(zip(cfg.channels, cfg.blocks)):
             layers = [BasicBlock(cin, cout, 1 if i == 0 else 2)] + [BasicBlock(cout, cout, 1) for _ in range(n - 1)]
@@ -92,7 +94,7 @@ class ResNet(nn.Module):
         for stage in self.stages:
             x = stage(x)
             outs.append(x)
-        return outs[-self.cfg.out_stages:]
+        return outs[-self.cfg.out_stages :]
 
 
 class FPN(nn.Module):
@@ -120,7 +122,7 @@ class ImageEncoder(nn.Module):
     def __init__(self, cfg: ResNetConfig):
         super().__init__()
         self.backbone = ResNet(cfg)
-        self.fpn = FPN(tuple(cfg.channels[-cfg.out_stages:]), cfg.fpn_channels, cfg.extra_levels)
+        self.fpn = FPN(tuple(cfg.channels[-cfg.out_stages :]), cfg.fpn_channels, cfg.extra_levels)
         self.strides = cfg.strides
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:

@@ -23,16 +23,19 @@ _TAXONOMIES_WITH_ATTRIBUTES = ("nuscenes", "nuscenes-lt3d")
 
 def speed_attributes(labels: np.ndarray, vx_mps: np.ndarray, vy_mps: np.ndarray, taxonomy: str) -> np.ndarray | None:
     """(N,) object array of attribute names for boxes of ``labels`` with BEV velocity (vx, vy) in
-    m/s (NaN: unknown, read as not moving); None for a taxonomy without nuScenes attributes (AV2)."""
+    m/s (NaN: unknown, read as not moving); None for a taxonomy without nuScenes attributes (AV2).
+    """
     if taxonomy not in _TAXONOMIES_WITH_ATTRIBUTES:
         return None
     labels = np.asarray(labels, dtype=object)
     speed = np.hypot(np.asarray(vx_mps, dtype=np.float64), np.asarray(vy_mps, dtype=np.float64))
     moving = np.nan_to_num(speed, nan=0.0) > MOVING_SPEED_MPS
     out = np.full(len(labels), "", dtype=object)
-    for family, when_moving, when_still in ((VEHICLES, "vehicle.moving", "vehicle.parked"),
-                                            (CYCLES, "cycle.with_rider", "cycle.without_rider"),
-                                            (PEOPLE, "pedestrian.moving", "pedestrian.standing")):
+    for family, when_moving, when_still in (
+        (VEHICLES, "vehicle.moving", "vehicle.parked"),
+        (CYCLES, "cycle.with_rider", "cycle.without_rider"),
+        (PEOPLE, "pedestrian.moving", "pedestrian.standing"),
+    ):
         member = np.isin(labels, list(family))
         out[member & moving] = when_moving
         out[member & ~moving] = when_still

@@ -29,7 +29,9 @@ def giou_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     rb = torch.minimum(pred[:, 2:], target[:, 2:])
     inter = (rb - lt).clamp(min=0).prod(dim=1)
     union = (box_area(pred) + box_area(target) - inter).clamp(min=1e-9)
-    hull = (torch.maximum(pred[:, 2:], target[:, 2:]) - torch.minimum(pred[:, :2], target[:, :2])).clamp(min=0).prod(dim=1)
+    hull = (
+        (torch.maximum(pred[:, 2:], target[:, 2:]) - torch.minimum(pred[:, :2], target[:, :2])).clamp(min=0).prod(dim=1)
+    )
     return 1 - (inter / union - (hull - union) / hull.clamp(min=1e-9))
 
 
@@ -40,7 +42,8 @@ def clip_boxes(boxes: torch.Tensor, width: float, height: float) -> torch.Tensor
 
 def _apart_by_label(boxes: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Boxes offset by label so far apart that boxes of different labels never overlap: one IoU
-    pass then separates the classes."""
+    pass then separates the classes.
+    """
     span = (boxes.max() - boxes.min()).abs() + 1.0
     return boxes + (labels.to(boxes.dtype) * span * 2)[:, None]
 
@@ -68,8 +71,14 @@ def nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, iou_
     return order[torch.tensor(keep, dtype=torch.long, device=boxes.device)]
 
 
-def soft_nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, sigma: float,
-                score_threshold: float, max_keep: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def soft_nms_2d(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    labels: torch.Tensor,
+    sigma: float,
+    score_threshold: float,
+    max_keep: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Gaussian Soft-NMS within each label (Bodla et al., 2017).
 
     Greedily takes the highest-scoring remaining box and multiplies the score of every remaining
@@ -92,20 +101,29 @@ def soft_nms_2d(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
         keep.append(i)
         kept_scores.append(current[i].clone())
         alive[i] = False
-        decay = torch.exp(-box_iou(shifted[i:i + 1], shifted)[0] ** 2 / sigma)
+        decay = torch.exp(-(box_iou(shifted[i : i + 1], shifted)[0] ** 2) / sigma)
         current = torch.where(alive, current * decay, current)
         alive &= current >= score_threshold
     return torch.tensor(keep, dtype=torch.long, device=boxes.device), torch.stack(kept_scores)
 
 
-def roi_align(feature: torch.Tensor, rois: torch.Tensor, roi_batch: torch.Tensor, stride: int, output_size: int = 7,
-              sampling_ratio: int = 2) -> torch.Tensor:
+def roi_align(
+    feature: torch.Tensor,
+    rois: torch.Tensor,
+    roi_batch: torch.Tensor,
+    stride: int,
+    output_size: int = 7,
+    sampling_ratio: int = 2,
+) -> torch.Tensor:
     """ROI align (the "aligned" variant) with ``grid_sample``.
 
     Args:
         feature: (B,C,H,W) one FPN level.
-        rois: (R,4) boxes in image pixels; roi_batch: (R,) their image in the batch.
+        rois: (R,4) boxes in image pixels.
+        roi_batch: (R,) each box's image in the batch.
         stride: the level's stride.
+        output_size: bins per side of the output.
+        sampling_ratio: bilinear samples per bin and axis.
 
     Returns:
         (R, C, output_size, output_size): each bin the mean of ``sampling_ratio``^2 bilinear samples
@@ -131,7 +149,7 @@ def roi_align(feature: torch.Tensor, rois: torch.Tensor, roi_batch: torch.Tensor
     for i in torch.unique(roi_batch).tolist():
         sel = torch.nonzero(roi_batch == i).squeeze(1)
         g = grid[sel].reshape(1, len(sel) * n, n, 2)
-        sampled = F.grid_sample(feature[i:i + 1], g, mode="bilinear", padding_mode="zeros", align_corners=False)
+        sampled = F.grid_sample(feature[i : i + 1], g, mode="bilinear", padding_mode="zeros", align_corners=False)
         out[sel] = sampled.view(c, len(sel), n, n).permute(1, 0, 2, 3).to(out.dtype)  # autocast: grid_sample is fp32
     # One sample per bin is its own mean; avg_pool2d(kernel 1) would only copy it (2.5% of a step).
     return out if sampling_ratio == 1 else F.avg_pool2d(out, sampling_ratio)

@@ -23,8 +23,9 @@ def _ground_axes_in_camera(cam_to_output: np.ndarray) -> tuple[np.ndarray, np.nd
     return rot[0], rot[1]  # R^T e_x and R^T e_y are the first two rows of R
 
 
-def boxes_to_camera(center: np.ndarray, lwh: np.ndarray, yaw: np.ndarray, vel: np.ndarray,
-                    cam_to_output: np.ndarray) -> np.ndarray:
+def boxes_to_camera(
+    center: np.ndarray, lwh: np.ndarray, yaw: np.ndarray, vel: np.ndarray, cam_to_output: np.ndarray
+) -> np.ndarray:
     """(M,3) centres, (M,3) sizes, (M,) yaws, (M,2) velocities in the output frame -> (M,9) camera boxes."""
     rot, trans = cam_to_output[:3, :3], cam_to_output[:3, 3]
     c = (np.asarray(center, dtype=np.float64) - trans) @ rot
@@ -53,11 +54,16 @@ def boxes_from_camera(boxes: np.ndarray, cam_to_output: np.ndarray) -> tuple[np.
 
 
 def local_yaw(theta: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """alpha = theta - atan2(z, x), wrapped to [-pi, pi)."""
+    """Alpha = theta - atan2(z, x), wrapped to [-pi, pi)."""
     return wrap_angle(theta - np.arctan2(z, x))
 
 
 def project_centres(xyz: np.ndarray, intrinsic: np.ndarray) -> np.ndarray:
     """(M,3) camera-frame points -> (M,2) pixels."""
-    return np.stack([intrinsic[0, 0] * xyz[:, 0] / xyz[:, 2] + intrinsic[0, 2],
-                     intrinsic[1, 1] * xyz[:, 1] / xyz[:, 2] + intrinsic[1, 2]], axis=1)
+    return np.stack(
+        [
+            intrinsic[0, 0] * xyz[:, 0] / xyz[:, 2] + intrinsic[0, 2],
+            intrinsic[1, 1] * xyz[:, 1] / xyz[:, 2] + intrinsic[1, 2],
+        ],
+        axis=1,
+    )

@@ -37,8 +37,9 @@ class CenterCoder:
     def encode(self, boxes: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """(M,9) boxes and their (M,2) cells -> (M,10) codes (NaN velocity stays NaN)."""
         offset = (boxes[:, :2] - np.asarray(self.origin_xy)) / self.cell_m - cells
-        return np.column_stack([offset, boxes[:, 2], np.log(boxes[:, 3:6]), np.sin(boxes[:, 6]),
-                                np.cos(boxes[:, 6]), boxes[:, 7:9]]).astype(np.float32)
+        return np.column_stack(
+            [offset, boxes[:, 2], np.log(boxes[:, 3:6]), np.sin(boxes[:, 6]), np.cos(boxes[:, 6]), boxes[:, 7:9]]
+        ).astype(np.float32)
 
     def decode(self, codes: torch.Tensor, ix: torch.Tensor, iy: torch.Tensor) -> torch.Tensor:
         """(..., 10) codes at cells (ix, iy) -> (..., 9) boxes."""
@@ -54,14 +55,22 @@ class AnchorResidualCoder:
     """SECOND / PointPillars residuals of a box relative to an anchor (x, y, z, l, w, h, yaw):
     ``(dx, dy) / diagonal, dz / h_a, log(l / l_a), log(w / w_a), log(h / h_a), yaw - yaw_a, vx, vy``.
     The yaw residual is compared through sin(a - b) in the loss, so it is ambiguous by pi; a
-    direction classifier resolves that at decoding."""
+    direction classifier resolves that at decoding.
+    """
 
     def encode(self, boxes: np.ndarray, anchors: np.ndarray) -> np.ndarray:
         """(M,9) boxes and (M,7) anchors -> (M,9) residuals."""
         diag = np.hypot(anchors[:, 3], anchors[:, 4])
-        return np.column_stack([(boxes[:, 0] - anchors[:, 0]) / diag, (boxes[:, 1] - anchors[:, 1]) / diag,
-                                (boxes[:, 2] - anchors[:, 2]) / anchors[:, 5], np.log(boxes[:, 3:6] / anchors[:, 3:6]),
-                                boxes[:, 6] - anchors[:, 6], boxes[:, 7:9]]).astype(np.float32)
+        return np.column_stack(
+            [
+                (boxes[:, 0] - anchors[:, 0]) / diag,
+                (boxes[:, 1] - anchors[:, 1]) / diag,
+                (boxes[:, 2] - anchors[:, 2]) / anchors[:, 5],
+                np.log(boxes[:, 3:6] / anchors[:, 3:6]),
+                boxes[:, 6] - anchors[:, 6],
+                boxes[:, 7:9],
+            ]
+        ).astype(np.float32)
 
     def decode(self, codes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
         """(...,9) residuals and (...,7) anchors -> (...,9) boxes (yaw not yet direction-corrected)."""

@@ -29,8 +29,10 @@ class PillarGrid:
     @property
     def size_xy(self) -> tuple[int, int]:
         """(nx, ny): number of cells along x and y."""
-        return (round((self.range_m[3] - self.range_m[0]) / self.pillar_m),
-                round((self.range_m[4] - self.range_m[1]) / self.pillar_m))
+        return (
+            round((self.range_m[3] - self.range_m[0]) / self.pillar_m),
+            round((self.range_m[4] - self.range_m[1]) / self.pillar_m),
+        )
 
 
 @dataclass(frozen=True)
@@ -68,8 +70,14 @@ def pillarise(points: torch.Tensor, batch_index: torch.Tensor, batch_size: int, 
     """
     x0, y0, z0, x1, y1, z1 = grid.range_m
     nx, ny = grid.size_xy
-    inside = ((points[:, 0] >= x0) & (points[:, 0] < x1) & (points[:, 1] >= y0) & (points[:, 1] < y1)
-              & (points[:, 2] >= z0) & (points[:, 2] < z1))
+    inside = (
+        (points[:, 0] >= x0)
+        & (points[:, 0] < x1)
+        & (points[:, 1] >= y0)
+        & (points[:, 1] < y1)
+        & (points[:, 2] >= z0)
+        & (points[:, 2] < z1)
+    )
     pts = points[inside]
     ix = ((pts[:, 0] - x0) / grid.pillar_m).long().clamp_(0, nx - 1)
     iy = ((pts[:, 1] - y0) / grid.pillar_m).long().clamp_(0, ny - 1)
@@ -78,15 +86,19 @@ def pillarise(points: torch.Tensor, batch_index: torch.Tensor, batch_size: int, 
     count = torch.zeros(num_cells, dtype=pts.dtype, device=pts.device).index_add_(0, cell, torch.ones_like(pts[:, 0]))
     sums = torch.zeros(num_cells, 3, dtype=pts.dtype, device=pts.device).index_add_(0, cell, pts[:, :3])
     mean_xyz = sums[cell] / count[cell, None]
-    center_xy = torch.stack([(ix.to(pts.dtype) + 0.5) * grid.pillar_m + x0,
-                             (iy.to(pts.dtype) + 0.5) * grid.pillar_m + y0], dim=1)
+    center_xy = torch.stack(
+        [(ix.to(pts.dtype) + 0.5) * grid.pillar_m + x0, (iy.to(pts.dtype) + 0.5) * grid.pillar_m + y0], dim=1
+    )
     return Pillars(pts, cell, count, mean_xyz, center_xy, batch_size)
 
 
 def pillar_point_features(p: Pillars, lag_scale: float = 1.0) -> torch.Tensor:
     """(P, 10) decorated point features: x, y, z (m), intensity/255, lag (s) x ``lag_scale``,
     offsets to the pillar's mean (3) and to the pillar's centre (2), as PointPillars and
-    CenterPoint decorate them."""
+    CenterPoint decorate them.
+    """
     pts = p.points
-    return torch.cat([pts[:, :3], pts[:, 3:4] / 255.0, pts[:, 4:5] * lag_scale, pts[:, :3] - p.mean_xyz,
-                      pts[:, :2] - p.center_xy], dim=1)
+    return torch.cat(
+        [pts[:, :3], pts[:, 3:4] / 255.0, pts[:, 4:5] * lag_scale, pts[:, :3] - p.mean_xyz, pts[:, :2] - p.center_xy],
+        dim=1,
+    )

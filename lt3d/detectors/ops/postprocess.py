@@ -9,12 +9,18 @@ from lt3d.detectors.ops.pillars import PillarGrid
 from lt3d.detectors.types import Detections
 
 
-def finalize(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, grid: PillarGrid, nms_iou: float,
-             max_boxes: int) -> Detections:
+def finalize(
+    boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, grid: PillarGrid, nms_iou: float, max_boxes: int
+) -> Detections:
     """Keep candidates centred inside the grid, NMS within each class, at most ``max_boxes``.
 
     Args:
-        boxes: (K,9) decoded boxes (sensor frame); scores: (K,); labels: (K,) fine classes.
+        boxes: (K,9) decoded boxes (sensor frame).
+        scores: (K,) their scores.
+        labels: (K,) their fine classes.
+        grid: the pillar grid whose extent keeps a centre.
+        nms_iou: the BEV IoU above which NMS suppresses.
+        max_boxes: the most boxes kept.
     """
     x0, y0, _, x1, y1, _ = grid.range_m
     inside = (boxes[:, 0] >= x0) & (boxes[:, 0] < x1) & (boxes[:, 1] >= y0) & (boxes[:, 1] < y1)

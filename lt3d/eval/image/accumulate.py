@@ -17,8 +17,9 @@ from lt3d.eval.image.matching import MatchResult
 RECALL_POINTS = np.linspace(0.0, 1.00, int(np.round((1.00 - 0.0) / 0.01)) + 1, endpoint=True)
 
 
-def precision_table(match: MatchResult, gt: ImageBoxes, num_classes: int,
-                    image_mask: np.ndarray | None = None) -> np.ndarray:
+def precision_table(
+    match: MatchResult, gt: ImageBoxes, num_classes: int, image_mask: np.ndarray | None = None
+) -> np.ndarray:
     """(T, R, K) precision at the recall points; -1 for classes without GT.
 
     ``image_mask`` (num_images,) restricts both sides to some images (e.g. one camera).
@@ -37,7 +38,7 @@ def precision_table(match: MatchResult, gt: ImageBoxes, num_classes: int,
     rows = rows[np.lexsort((pred.order[rows], pred.image[rows], -pred.score[rows], pred.label[rows]))]
     bounds = np.searchsorted(pred.label[rows], np.arange(num_classes + 1))
     for k in np.flatnonzero(npos):
-        sel = rows[bounds[k]:bounds[k + 1]]
+        sel = rows[bounds[k] : bounds[k + 1]]
         tp = np.cumsum(match.matched[:, sel], axis=1).astype(float)
         fp = np.cumsum(~match.matched[:, sel], axis=1).astype(float)
         q = np.zeros((n_thr, len(RECALL_POINTS)))

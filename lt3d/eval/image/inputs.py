@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lt3d.errors import LT3DError, summarise_items
 from lt3d.cameras.rig import CameraRig, camera_rows
+from lt3d.errors import LT3DError, summarise_items
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, column_codes, covered_samples, unique_strings
 from lt3d.tables.validate import raise_if_problems, validate_arrow
@@ -24,7 +24,8 @@ IMAGE_SLACK_PX = 0.5
 @dataclass(frozen=True)
 class ImageBoxes:
     """One side's boxes. ``image`` indexes ``ImageInputs.images``; ``label`` the class list;
-    ``xyxy`` (N,4) float64 pixels; ``score`` (N,) float64 (GT: 0); ``order`` (N,) input row."""
+    ``xyxy`` (N,4) float64 pixels; ``score`` (N,) float64 (GT: 0); ``order`` (N,) input row.
+    """
 
     image: np.ndarray
     label: np.ndarray
@@ -64,8 +65,10 @@ def _check_boxes(table: Table, rig: CameraRig, rows: np.ndarray, what: str) -> N
     outside = ((xyxy[:, :2] < -IMAGE_SLACK_PX) | (xyxy[:, 2:] > wh + IMAGE_SLACK_PX)).any(axis=1)
     if outside.any():
         i = int(np.flatnonzero(outside)[0])
-        raise LT3DError(f"{what}: {int(outside.sum())} box(es) outside their image (first: row {i}, box "
-                        f"{np.round(xyxy[i], 1).tolist()} in a {int(wh[i, 0])}x{int(wh[i, 1])} image)")
+        raise LT3DError(
+            f"{what}: {int(outside.sum())} box(es) outside their image (first: row {i}, box "
+            f"{np.round(xyxy[i], 1).tolist()} in a {int(wh[i, 0])}x{int(wh[i, 1])} image)"
+        )
 
 
 def check_prediction_samples(pred: Table, gt_samples: tuple[str, ...], allow_missing_samples: bool = False) -> int:
@@ -79,12 +82,16 @@ def check_prediction_samples(pred: Table, gt_samples: tuple[str, ...], allow_mis
     covered = set(covered_samples(pred))
     missing = [t for t in gt_samples if t not in covered]
     if missing and not allow_missing_samples:
-        raise LT3DError(f"predictions: {len(missing)} of the GT's {len(gt_samples)} sample(s) are missing from "
-                        f"them: {summarise_items(missing)}; pass allow_missing_samples=True to treat them as empty")
+        raise LT3DError(
+            f"predictions: {len(missing)} of the GT's {len(gt_samples)} sample(s) are missing from "
+            f"them: {summarise_items(missing)}; pass allow_missing_samples=True to treat them as empty"
+        )
     return len(missing)
 
 
-def prepare_image_inputs(gt2d: Table, pred: Table, cameras: Table, classes: tuple[str, ...], taxonomy=None) -> ImageInputs:
+def prepare_image_inputs(
+    gt2d: Table, pred: Table, cameras: Table, classes: tuple[str, ...], taxonomy=None
+) -> ImageInputs:
     """Check both tables against the GT_DIR's images and the classes; arrays for matching.
 
     Raises ``LT3DError`` (one line) for a prediction on a camera the GT does not have, on an image
@@ -102,14 +109,23 @@ def prepare_image_inputs(gt2d: Table, pred: Table, cameras: Table, classes: tupl
     known_cams = sorted(set(rig.cameras))
     unknown = sorted(set(unique_strings(pred, "camera")) - set(known_cams))
     if unknown:
-        raise LT3DError(f"predictions: camera(s) {summarise_items(unknown)} are not cameras of the GT "
-                        f"(known: {', '.join(known_cams)})")
+        raise LT3DError(
+            f"predictions: camera(s) {summarise_items(unknown)} are not cameras of the GT "
+            f"(known: {', '.join(known_cams)})"
+        )
     sides = []
     for table, what in ((gt2d, "gt2d"), (pred, "predictions")):
         rows = camera_rows(table, rig)
         if (rows < 0).any():
-            bad = sorted({f"{s} / {c}" for s, c, r in zip(table.data.column("sample_token").to_pylist(),
-                                                            table.data.column("camera").to_pylist(), rows) if r < 0})
+            bad = sorted(
+                {
+                    f"{s} / {c}"
+                    for s, c, r in zip(
+                        table.data.column("sample_token").to_pylist(), table.data.column("camera").to_pylist(), rows
+                    )
+                    if r < 0
+                }
+            )
             raise LT3DError(f"{what}: {len(bad)} image(s) not in the GT's cameras.parquet: {summarise_items(bad)}")
         labels = column_codes(table, "label", classes)
         if (labels < 0).any():
@@ -120,7 +136,9 @@ def prepare_image_inputs(gt2d: Table, pred: Table, cameras: Table, classes: tupl
     # The rig's rows are sorted by sample token (stable in the cameras table's order); COCO's image
     # order is by (sample, camera): rank the rows that way.
     keys = np.asarray(rig.keys, dtype=object)
-    by_image = np.lexsort((np.asarray(rig.cameras, dtype=str), np.asarray([k.split("|", 1)[0] for k in keys], dtype=str)))
+    by_image = np.lexsort(
+        (np.asarray(rig.cameras, dtype=str), np.asarray([k.split("|", 1)[0] for k in keys], dtype=str))
+    )
     rank = np.empty(len(keys), np.int64)
     rank[by_image] = np.arange(len(keys))
     images = tuple(keys[by_image])

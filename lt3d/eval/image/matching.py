@@ -74,7 +74,8 @@ def _coco_match_kernel(pred_offsets, pred_xywh, gt_offsets, gt_xywh, thresholds,
 @dataclass(frozen=True)
 class MatchResult:
     """Per prediction (in the order of ``pred``): ``matched`` (T,N) a TP at each IoU threshold;
-    ``kept`` (N,) among the top ``max_dets`` of its (image, class)."""
+    ``kept`` (N,) among the top ``max_dets`` of its (image, class).
+    """
 
     pred: ImageBoxes
     matched: np.ndarray
@@ -88,22 +89,33 @@ def _xywh(xyxy: np.ndarray) -> np.ndarray:
 
 def group_order(boxes: ImageBoxes, num_classes: int, by_score: bool) -> tuple[np.ndarray, np.ndarray]:
     """Row order grouped by (image, class), then by descending score (predictions) or input order
-    (GT); and the group key of each ordered row."""
+    (GT); and the group key of each ordered row.
+    """
     key = boxes.image * num_classes + boxes.label
     order = np.lexsort((boxes.order, -boxes.score, key) if by_score else (boxes.order, key))
     return order, key[order]
 
 
-def match_images(pred: ImageBoxes, gt: ImageBoxes, num_images: int, num_classes: int,
-                 thresholds: np.ndarray = IOU_THRESHOLDS, max_dets: int = MAX_DETS) -> MatchResult:
+def match_images(
+    pred: ImageBoxes,
+    gt: ImageBoxes,
+    num_images: int,
+    num_classes: int,
+    thresholds: np.ndarray = IOU_THRESHOLDS,
+    max_dets: int = MAX_DETS,
+) -> MatchResult:
     """Greedy-match every (image, class) group; results are returned in ``pred``'s row order."""
     groups = np.arange(num_images * num_classes + 1)
     p_order, p_key = group_order(pred, num_classes, by_score=True)
     g_order, g_key = group_order(gt, num_classes, by_score=False)
     matched_sorted, kept_sorted = _coco_match_kernel(
-        np.searchsorted(p_key, groups), np.ascontiguousarray(_xywh(pred.xyxy[p_order])),
-        np.searchsorted(g_key, groups), np.ascontiguousarray(_xywh(gt.xyxy[g_order])),
-        np.asarray(thresholds, dtype=np.float64), max_dets)
+        np.searchsorted(p_key, groups),
+        np.ascontiguousarray(_xywh(pred.xyxy[p_order])),
+        np.searchsorted(g_key, groups),
+        np.ascontiguousarray(_xywh(gt.xyxy[g_order])),
+        np.asarray(thresholds, dtype=np.float64),
+        max_dets,
+    )
     matched = np.zeros_like(matched_sorted)
     kept = np.zeros_like(kept_sorted)
     matched[:, p_order] = matched_sorted

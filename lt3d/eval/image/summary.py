@@ -14,25 +14,33 @@ from lt3d.eval.image.matching import MatchResult
 
 
 def _mean_valid(values: np.ndarray) -> float:
-    """pycocotools' summary: the mean over the entries that are not -1 (NaN when none is)."""
+    """Pycocotools' summary: the mean over the entries that are not -1 (NaN when none is)."""
     valid = values[values > -1]
     return float(np.mean(valid)) if valid.size else float("nan")
 
 
 def summarise(precision: np.ndarray, classes: tuple[str, ...], groups: dict[str, tuple[str, ...]]) -> dict:
     """AP@[.5:.95] and AP@0.5 per class with GT, their means (``stats[0]``, ``stats[1]``) and the
-    group means (over the group's classes with GT; All = every class with GT)."""
+    group means (over the group's classes with GT; All = every class with GT).
+    """
     has_gt = precision[0, 0] > -1
     ap = {c: float(np.mean(precision[:, :, k])) for k, c in enumerate(classes) if has_gt[k]}
     ap50 = {c: float(np.mean(precision[0, :, k])) for k, c in enumerate(classes) if has_gt[k]}
     group_ap = {}
     for name, members in {**groups, "All": tuple(classes)}.items():
         present = [c for c in members if c in ap]
-        group_ap[name] = {"ap": float(np.mean([ap[c] for c in present])) if present else float("nan"),
-                          "ap50": float(np.mean([ap50[c] for c in present])) if present else float("nan"),
-                          "classes_with_gt": len(present)}
-    return {"ap": ap, "ap50": ap50, "mean_ap": _mean_valid(precision), "mean_ap50": _mean_valid(precision[0]),
-            "groups": group_ap}
+        group_ap[name] = {
+            "ap": float(np.mean([ap[c] for c in present])) if present else float("nan"),
+            "ap50": float(np.mean([ap50[c] for c in present])) if present else float("nan"),
+            "classes_with_gt": len(present),
+        }
+    return {
+        "ap": ap,
+        "ap50": ap50,
+        "mean_ap": _mean_valid(precision),
+        "mean_ap50": _mean_valid(precision[0]),
+        "groups": group_ap,
+    }
 
 
 @dataclass(frozen=True)
@@ -47,27 +55,38 @@ class Eval2DReport:
     def __repr__(self) -> str:
         s = self.summary
         groups = ", ".join(f"{g} {v['ap50']:.3f}" for g, v in s.get("groups", {}).items())
-        return (f"Eval2DReport(AP@0.5 {groups}; {len(s.get('ap', {}))} classes with GT, "
-                f"{s.get('num_images', '?')} images, {s.get('num_pred', '?')} predictions)")
+        return (
+            f"Eval2DReport(AP@0.5 {groups}; {len(s.get('ap', {}))} classes with GT, "
+            f"{s.get('num_images', '?')} images, {s.get('num_pred', '?')} predictions)"
+        )
 
     def table(self, to: str = "arrow"):
         """One row per class with GT: ``class``, ``group``, ``num_gt``, ``ap`` (AP@[.5:.95]),
-        ``ap50``. ``to``: "arrow", "pandas" or "polars"."""
+        ``ap50``. ``to``: "arrow", "pandas" or "polars".
+        """
         import pyarrow as pa
 
         from lt3d.tables.arrow import as_frame
 
         classes = list(self.summary["ap"])
         group_of = {c: g for g, members in self.groups.items() if g != "All" for c in members}
-        return as_frame(pa.table({"class": classes, "group": [group_of.get(c) for c in classes],
-                                  "num_gt": [self.summary["num_gt"].get(c) for c in classes],
-                                  "ap": [self.summary["ap"][c] for c in classes],
-                                  "ap50": [self.summary["ap50"][c] for c in classes]}), to)
+        return as_frame(
+            pa.table(
+                {
+                    "class": classes,
+                    "group": [group_of.get(c) for c in classes],
+                    "num_gt": [self.summary["num_gt"].get(c) for c in classes],
+                    "ap": [self.summary["ap"][c] for c in classes],
+                    "ap50": [self.summary["ap50"][c] for c in classes],
+                }
+            ),
+            to,
+        )
 
-    def write(self, out_dir: str | Path, *, plots: bool = True, plot_format: str = "png",
-              dpi: int = 150) -> list[Path]:
+    def write(self, out_dir: str | Path, *, plots: bool = True, plot_format: str = "png", dpi: int = 150) -> list[Path]:
         """metrics_summary.json and (``plots``) a PR figure per group as ``plot_format`` (png, pdf
-        or svg) at ``dpi``: the figure options of ``EvalReport.write`` and ``SweepResult.write``."""
+        or svg) at ``dpi``: the figure options of ``EvalReport.write`` and ``SweepResult.write``.
+        """
         from lt3d.eval.numbers import json_safe
         from lt3d.files import write_text
         from lt3d.plotting import PlotStyle
@@ -116,11 +135,17 @@ def plot_pr_curves(report: Eval2DReport, out: Path, style=None) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for cls in members:
             k = report.classes.index(cls)
-            line, = ax.plot(RECALL_POINTS, report.precision[0, :, k], label=f"{cls}: AP50 {report.summary['ap50'][cls]:.3f}")
+            (line,) = ax.plot(
+                RECALL_POINTS, report.precision[0, :, k], label=f"{cls}: AP50 {report.summary['ap50'][cls]:.3f}"
+            )
             ax.plot(RECALL_POINTS, report.precision[t75, :, k], ls="--", color=line.get_color(), lw=0.8)
-        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
-               title=f"{name}: 2D PR at IoU 0.5 (solid) / 0.75 (dashed); AP50 {g['ap50']:.3f}")
+        ax.set(
+            xlim=(0, 1),
+            ylim=(0, 1.02),
+            xlabel="recall",
+            ylabel="precision",
+            title=f"{name}: 2D PR at IoU 0.5 (solid) / 0.75 (dashed); AP50 {g['ap50']:.3f}",
+        )
         legend_outside(ax)
         save_figure(fig, out / f"pr_{name}", style or DEFAULT_STYLE, written)
     return written
-
