@@ -36,6 +36,7 @@ nav:
   - Datasets: datasets.md
   - The LT3D study: study.md
   - The study on a cluster: cluster.md
+  - Results: results.md
   - Benchmarks: benchmarks.md
   - Testing: testing.md
   - Architecture: architecture.md
