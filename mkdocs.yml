@@ -38,6 +38,8 @@ nav:
   - The study on a cluster: cluster.md
   - Results: results.md
   - Benchmarks: benchmarks.md
+  - Notes:
+      - The velocity head: notes/velocity.md
   - Testing: testing.md
   - Architecture: architecture.md
   - Changelog: changelog.md
