@@ -35,11 +35,9 @@ def cli_markdown() -> str:
     """The reference page: typer's own help record of every option (flags with their metavar,
     help), and the default as the command defines it.
     """
-    import typer
+    from lt3d.cli.app import all_commands
 
-    import lt3d.cli as cli
-
-    group = typer.main.get_command(cli.app)
+    commands = all_commands()
     lines = [
         "# CLI reference",
         "",
@@ -47,8 +45,8 @@ def cli_markdown() -> str:
         "`lt3d-fuse COMMAND --help` prints the same.",
         "",
     ]
-    for name in sorted(group.commands):
-        command = group.commands[name]
+    for name in sorted(commands):
+        command = commands[name]
         if command.hidden:
             continue
         ctx = command.make_context(name, ["--help"], resilient_parsing=True)

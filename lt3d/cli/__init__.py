@@ -1,8 +1,9 @@
 """The ``lt3d-fuse`` command line (typer).
 
 Library code raises ``LT3DError``; only ``main`` turns it into an error message on stderr and exit
-code 1, with no traceback. Heavy modules are imported inside the commands, so ``--help`` is fast
-and never imports torch.
+code 1, with no traceback. A command's module is imported only when that command runs
+(``lt3d.cli.app``), and heavy modules only inside the commands, so ``--help`` is fast and never
+imports torch.
 """
 
 from __future__ import annotations
@@ -13,49 +14,8 @@ import threading
 
 import typer
 
+from lt3d.cli.app import app, load_command
 from lt3d.errors import LT3DError, advice_for_command
-
-app = typer.Typer(
-    name="lt3d-fuse",
-    help="Long-tailed 3D detection: detection tables, post-hoc LiDAR-RGB fusion, the LT3D evaluator.",
-    context_settings={"help_option_names": ["-h", "--help"]},
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    # Plain click help: typer's rich help imports rich.markdown and markdown-it (~0.1 s of the
-    # start-up that every `--help`, script and sweep worker pays); the help text has no markup.
-    rich_markup_mode=None,
-)
-
-
-def _version(value: bool) -> None:
-    if value:
-        from lt3d import __version__
-
-        typer.echo(f"lt3d-fuse {__version__}")
-        raise typer.Exit()
-
-
-@app.callback()
-def _root(
-    version: bool = typer.Option(
-        False, "--version", help="Print the version and exit.", callback=_version, is_eager=True
-    ),
-) -> None:
-    """Long-tailed 3D detection: detection tables, post-hoc LiDAR-RGB fusion, the LT3D evaluator."""
-
-
-# The order of registration is the order of the commands in --help.
-# isort: off
-from lt3d.cli import tables_cmds  # noqa: E402,F401  (registers commands on app)
-from lt3d.cli import eval_cmd  # noqa: E402,F401
-from lt3d.cli import compare_cmd  # noqa: E402,F401
-from lt3d.cli import fusion_cmds  # noqa: E402,F401
-from lt3d.cli import data_cmds  # noqa: E402,F401
-from lt3d.cli import demo_cmd  # noqa: E402,F401
-from lt3d.cli import detector_cmds  # noqa: E402,F401
-from lt3d.cli import reproduce_cmd  # noqa: E402,F401
-# isort: on
 
 _WORKER_PREFIX = "Caught LT3DError in DataLoader worker"
 
@@ -114,11 +74,8 @@ def _command_options(argv: list[str]) -> set[str]:
     """The option strings (``--overwrite``, ``-o``, ...) of the command ``argv`` runs, so that an
     error's advice names only options it has (``lt3d.errors.advice_for_command``).
     """
-    import typer.main
-
     name = next((a for a in argv if not str(a).startswith("-")), None)
-    group = typer.main.get_command(app)
-    command = getattr(group, "commands", {}).get(str(name)) if name is not None else None
+    command = load_command(str(name)) if name is not None else None
     if command is None:
         return set()
     return {opt for param in command.params for opt in (*param.opts, *param.secondary_opts)}

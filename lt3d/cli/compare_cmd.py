@@ -5,9 +5,8 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
-from lt3d.cli.eval_cmd import Protocol
-from lt3d.cli.shared_options import BootstrapSeedOpt, CiOpt, DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt
+from lt3d.cli.app import app
+from lt3d.cli.shared_options import BootstrapSeedOpt, CiOpt, DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt, Protocol
 from lt3d.errors import LT3DError
 
 REPORT_FILES = ("compare.json", "compare.md")

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
+from lt3d.cli.app import app
 from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.data.nuscenes_version import resolve_version  # noqa: F401  (re-exported)
 from lt3d.errors import LT3DError

@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
+from lt3d.cli.app import app
 from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.errors import LT3DError
 from lt3d.options import check_ranges, check_seeds

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
+from lt3d.cli.app import app
 from lt3d.cli.shared_options import (
     BootstrapOpt,
     BootstrapSeedOpt,
@@ -18,16 +18,11 @@ from lt3d.cli.shared_options import (
     PlotFormatOpt,
     PlotSet,
     PlotsOpt,
+    Protocol,
     plot_set,
 )
 from lt3d.errors import LT3DError
 from lt3d.options import parse_class_values, parse_floats
-
-
-class Protocol(str, Enum):
-    nuscenes = "nuscenes"
-    nuscenes_lt3d = "nuscenes-lt3d"
-    av2_lt3d = "av2-lt3d"
 
 
 class StrataKind(str, Enum):

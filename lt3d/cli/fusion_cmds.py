@@ -10,9 +10,8 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
-from lt3d.cli.eval_cmd import Protocol
-from lt3d.cli.shared_options import DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt
+from lt3d.cli.app import app
+from lt3d.cli.shared_options import DpiOpt, OverwriteOpt, PlotFormat, PlotFormatOpt, Protocol
 from lt3d.errors import LT3DError
 from lt3d.options import parse_floats
 

@@ -17,7 +17,7 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
+from lt3d.cli.app import app
 from lt3d.errors import LT3DError
 from lt3d.options import check_ranges, check_seeds
 

@@ -1,9 +1,17 @@
-"""Options several commands share: which figures, their file format and dpi; --overwrite."""
+"""Options several commands share: the protocol, which figures, their file format and dpi; --overwrite."""
 
 from enum import Enum
 from typing import Annotated
 
 import typer
+
+
+class Protocol(str, Enum):
+    """The evaluation protocols (eval, compare, sweep, calibrate)."""
+
+    nuscenes = "nuscenes"
+    nuscenes_lt3d = "nuscenes-lt3d"
+    av2_lt3d = "av2-lt3d"
 
 
 class PlotSet(str, Enum):

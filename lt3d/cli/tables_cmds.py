@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from lt3d.cli import app
+from lt3d.cli.app import app
 from lt3d.cli.shared_options import OverwriteOpt
 from lt3d.convert.formats import Fmt, check_given_format, read_table
 from lt3d.errors import LT3DError
