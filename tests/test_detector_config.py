@@ -10,8 +10,8 @@ import json
 import pytest
 from conftest import FAST
 
-from lt3d.cli.detector_cmds import resolve_config
 from lt3d.detectors import registry
+from lt3d.detectors.config_overrides import resolve_config
 from lt3d.errors import LT3DError
 
 
@@ -49,7 +49,7 @@ def test_set_and_toml_override_fields_by_path(tmp_path):
     assert cfg.train.epochs == tiny.train.epochs and cfg.grid == tiny.grid  # everything else the preset's
     toml = tmp_path / "run.toml"
     toml.write_text("head_channels = 32\n[train]\nepochs = 2\n")
-    cfg = resolve_config(plugin, "tiny", config_file=toml, epochs=5, sets=["train.batch_size=2"])
+    cfg = resolve_config(plugin, "tiny", config_file=toml, overrides={"train.epochs": 5}, sets=["train.batch_size=2"])
     # Order: preset, file, shorthand flags, --set.
     assert cfg.head_channels == 32 and cfg.train.epochs == 5 and cfg.train.batch_size == 2
 
@@ -62,7 +62,7 @@ def test_set_and_toml_override_fields_by_path(tmp_path):
         (["train=3"], "'train' is a table of fields (epochs, batch_size"),
         (["train.augment.flip=1"], "'train.augment.flip' must be true or false, not 1"),
         (["lr"], "--set takes key=value"),
-        (["train.epochs=0"], "(train.epochs) must be >= 1, got 0"),
+        (["train.epochs=0"], "train.epochs must be >= 1, got 0"),
     ],
 )
 def test_a_bad_override_is_one_line_naming_it(sets, message, run_cli, world, tmp_path):
@@ -152,3 +152,59 @@ def test_eval_during_training_refuses_the_reported_and_the_training_split(split,
         "train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", *FAST, "--val-split", split
     )
     assert code == 1 and message in err and not (tmp_path / "r").exists()
+
+
+def test_detect_set_and_config_are_the_shorthand_flags(trained, world, tmp_path, run_cli):
+    """``detect --set`` and ``--config`` change the checkpoint's inference settings as the
+    shorthand flags do (the same table), the threshold holds for every box, and a field the
+    weights were trained for is refused before any work.
+    """
+    from lt3d.tables import read_parquet
+
+    base = ["detect", "centerpoint", "--checkpoint", trained / "last.pt", "--dataroot", world, "--split", "val"]
+    (tmp_path / "inference.toml").write_text("score_threshold = 0.105\nnms_iou = 0.3\n")
+    runs = {
+        "flags": ["--score-threshold", "0.105", "--set", "nms_iou=0.3"],
+        "sets": ["--set", "score_threshold=0.105", "--set", "nms_iou=0.3"],
+        "file": ["--config", tmp_path / "inference.toml"],
+    }
+    tables = {}
+    for name, extra in runs.items():
+        code, _, err = run_cli(*base, *extra, "-o", tmp_path / f"{name}.parquet")
+        assert code == 0, err
+        tables[name] = read_parquet(tmp_path / f"{name}.parquet")
+    rows = {name: t.data.drop_columns([]).to_pylist() for name, t in tables.items()}
+    assert rows["flags"] == rows["sets"] == rows["file"] and len(rows["flags"]) > 0
+    assert (tables["sets"].col("score") >= 0.105).all()
+    for extra, message in (
+        (["--set", "head_channels=8"], "head_channels is fixed by the checkpoint's training"),
+        (["--set", "nms_iou=2"], "nms_iou must be in (0, 1], got 2"),
+        (["--score-threshold", "1.5"], "--score-threshold must be in [0, 1], got 1.5"),
+        (["--set", "soft_nms_sigma=0.5"], "unknown config key 'soft_nms_sigma' (fields of CenterPointConfig"),
+    ):
+        code, _, err = run_cli(*base, *extra, "-o", tmp_path / "refused.parquet")
+        assert code == 1 and len(err.strip().splitlines()) == 1 and message in err, (extra, err)
+        assert not (tmp_path / "refused.parquet").exists()
+
+
+def test_library_errors_name_parameters_and_the_cli_its_flags(run_cli, world, tmp_path):
+    """A Python caller is told about the parameters it passed, a CLI user about the flags."""
+    from lt3d.detectors.inference import with_inference_settings
+
+    centernet2 = registry.get("centernet2").presets()["tiny"]
+    with pytest.raises(LT3DError) as exc:
+        with_inference_settings(centernet2, "centernet2", settings={"class_score_weight": 1.5})
+    assert str(exc.value) == "class_score_weight must be in [0, 1], got 1.5"
+    with pytest.raises(LT3DError) as exc:
+        resolve_config(registry.get("centerpoint"), "tiny", overrides={"train.epochs": 0})
+    assert str(exc.value) == "train.epochs must be >= 1, got 0"
+    with pytest.raises(LT3DError) as exc:
+        resolve_config(registry.get("fcos3d"), "tiny", overrides={"head": "multi-group"})
+    assert str(exc.value) == "head: fcos3d has no such setting"
+    for extra, message in (
+        (["--epochs", "0"], "error: --epochs must be >= 1, got 0"),
+        (["--head", "multi-group"], "error: --head: fcos3d has no such setting"),
+    ):
+        detector = "fcos3d" if "--head" in extra else "centerpoint"
+        code, _, err = run_cli("train", detector, "--dataroot", world, "-o", tmp_path / "r", *extra)
+        assert code == 1 and err.strip() == message, err

@@ -167,7 +167,7 @@ def test_overfit_a_few_frames(world, overfit_centerpoint):
     class _Ck:  # what detections_table needs of a checkpoint
         taxonomy = source.taxonomy
 
-    table = detections_table(dets, source, _Ck, 0.05, 500, {"tool": "test"})
+    table = detections_table(dets, source, _Ck, 500, {"tool": "test"})
     ds = NuScenesDataset(world, "v1.0-mini")
     gt = ds.gt_tables(source.sample_tokens)
     eval_cfg = load_config("nuscenes-lt3d", class_range_m={c: 24.0 for c in source.taxonomy.classes})

@@ -151,8 +151,8 @@ def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
 
 def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, Path]:
     """Train the three detectors' ``tiny`` presets on the world's train split; {role: last.pt}."""
-    from lt3d.cli.detector_cmds import resolve_config
     from lt3d.detectors import registry
+    from lt3d.detectors.config_overrides import resolve_config
     from lt3d.detectors.engine.train import TrainRequest, train
 
     paths = {}

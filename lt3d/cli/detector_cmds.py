@@ -16,60 +16,6 @@ from lt3d.errors import LT3DError
 from lt3d.options import check_ranges, check_seeds
 
 
-def resolve_config(
-    plugin,
-    preset: str,
-    *,
-    config_file: Path | None = None,
-    sets: list[str] | None = None,
-    epochs=None,
-    batch_size=None,
-    lr=None,
-    hierarchy=None,
-    head=None,
-    samples_per_epoch=None,
-):
-    """The preset's config, then the ``--config`` file, then the shorthand flags (each a
-    ``--set``: ``--epochs 3`` is ``--set train.epochs=3``), then the ``--set`` assignments in
-    order (``lt3d.detectors.config_overrides``). None keeps the value.
-    """
-    from lt3d.detectors.config_overrides import apply_config, read_config_file
-
-    presets = plugin.presets()
-    if preset not in presets:
-        raise LT3DError(f"unknown preset '{preset}' for {plugin.name}; known: {', '.join(presets)}")
-    cfg = presets[preset]
-    if head is not None and head not in ("group-free", "multi-group"):
-        raise LT3DError(f"--head must be group-free or multi-group, got '{head}'")
-    if head is not None and not hasattr(cfg, "head"):
-        raise LT3DError(f"{plugin.name} has no --head option")
-    shorthands = [
-        f"{key}={json.dumps(value)}"
-        for key, value in (
-            ("train.epochs", epochs),
-            ("train.batch_size", batch_size),
-            ("train.lr", lr),
-            ("train.samples_per_epoch", samples_per_epoch),
-            ("hierarchy", hierarchy),
-            ("head", head),
-        )
-        if value is not None
-    ]
-    file_data = read_config_file(config_file, plugin.name) if config_file is not None else None
-    cfg = apply_config(cfg, file_data, [*shorthands, *(sets or [])], str(config_file or "--set"))
-    train = cfg.train
-    for name, value in (
-        ("epochs", train.epochs),
-        ("batch_size", train.batch_size),
-        ("samples_per_epoch", train.samples_per_epoch),
-    ):
-        if value is not None and value < 1:
-            raise LT3DError(f"--{name.replace('_', '-')} (train.{name}) must be >= 1, got {value}")
-    if not (train.lr > 0):
-        raise LT3DError(f"--lr (train.lr) must be > 0, got {train.lr}")
-    return cfg
-
-
 @app.command("detectors")
 def detectors_command(
     name: Annotated[str | None, typer.Argument(help="A detector, for --show-config.")] = None,
@@ -199,18 +145,24 @@ def train_command(
 
     check_seeds({"--seed": seed})
     plugin = registry.get(detector)
-    cfg = resolve_config(
-        plugin,
-        preset,
-        config_file=config,
-        sets=set_,
-        epochs=epochs,
-        batch_size=batch_size,
-        lr=lr,
-        hierarchy=hierarchy,
-        head=head,
-        samples_per_epoch=samples_per_epoch,
-    )
+    from lt3d.cli.shared_options import in_flags
+    from lt3d.detectors.config_overrides import resolve_config
+
+    # The shorthand flags are --set assignments by another name; the library's messages name the
+    # fields, said here as the flags that set them.
+    shorthands = {
+        "train.epochs": ("--epochs", epochs),
+        "train.batch_size": ("--batch-size", batch_size),
+        "train.lr": ("--lr", lr),
+        "train.samples_per_epoch": ("--samples-per-epoch", samples_per_epoch),
+        "hierarchy": ("--hierarchy", hierarchy),
+        "head": ("--head", head),
+    }
+    given = {key: value for key, (_, value) in shorthands.items() if value is not None}
+    try:
+        cfg = resolve_config(plugin, preset, config_file=config, overrides=given, sets=set_, where="--set")
+    except LT3DError as exc:
+        raise in_flags(exc, {key: flag for key, (flag, _) in shorthands.items() if key in given}) from None
     resolve_device(device)
     check_ranges(
         {"--workers": (workers, 0), "--threads": (threads, 1), "--checkpoint-every": (checkpoint_every, 0)}
@@ -301,11 +253,15 @@ def detect_command(
     device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
     workers: Annotated[int, typer.Option(help="Data-loader worker processes.")] = 0,
     score_threshold: Annotated[
-        float | None, typer.Option(help="Drop boxes scoring lower (default: the config's).")
+        float | None, typer.Option(help="Drop boxes scoring lower (= --set score_threshold=X; default: the config's).")
     ] = None,
     taxonomy: Annotated[str | None, typer.Option(help="Refuse a checkpoint trained for another taxonomy.")] = None,
     variant: Annotated[
-        str | None, typer.Option(help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse)).")
+        str | None,
+        typer.Option(
+            help="Hierarchy scores: fine | object | coarse | both (x P(object), x P(coarse); "
+            "= --set inference_variant=NAME)."
+        ),
     ] = None,
     threads: Annotated[int | None, typer.Option(help="Torch intra-op threads (default: torch's).")] = None,
     test_flip: Annotated[
@@ -313,20 +269,42 @@ def detect_command(
         typer.Option(
             "--test-flip/--no-test-flip",
             help="Test-time flips: centernet2 also detects on the mirrored image and merges; centerpoint "
-            "averages its maps over the cloud mirrored across x, y and both (default: the config's).",
+            "averages its maps over the cloud mirrored across x, y and both (= --set test_flip=true; "
+            "default: the config's).",
         ),
     ] = None,
     soft_nms_sigma: Annotated[
         float | None,
-        typer.Option(help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; default: the config's)."),
+        typer.Option(
+            help="Gaussian Soft-NMS sigma, 0 for greedy NMS (centernet2; = --set soft_nms_sigma=X; default: the "
+            "config's)."
+        ),
     ] = None,
     class_score_weight: Annotated[
-        float | None, typer.Option(help="w in P(O)^(1-w) P(C|O)^w (centernet2; default: the config's).")
+        float | None,
+        typer.Option(
+            help="w in P(O)^(1-w) P(C|O)^w (centernet2; = --set class_score_weight=X; default: the config's)."
+        ),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="A file (TOML or JSON) of inference settings merged onto the checkpoint's config; a run's "
+            "config.json sets them to that run's.",
+        ),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Change one inference setting: --set score_threshold=0.2 --set nms_iou=0.3 (repeatable; applied "
+            "after --config and the shorthand flags; the fields the weights were trained for are refused).",
+        ),
     ] = None,
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Run a detector over a split and write one table (Boxes3D; Boxes2D for 2D detectors), every sample declared."""
-    import math
     import os
 
     import torch
@@ -342,12 +320,6 @@ def detect_command(
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
-    if (
-        score_threshold is not None
-        and not (0 <= score_threshold <= 1)
-        or (score_threshold is not None and math.isnan(score_threshold))
-    ):
-        raise LT3DError(f"--score-threshold must be in [0, 1], got {score_threshold}")
     from lt3d.detectors import registry
 
     plugin = registry.get(detector)
@@ -356,44 +328,28 @@ def detect_command(
     if threads is not None:
         torch.set_num_threads(threads)
     ck = load_checkpoint(detector, checkpoint, taxonomy)
-    from dataclasses import fields, replace
+    from dataclasses import replace
 
-    if variant is not None:
-        from lt3d.detectors.hierarchy import INFERENCE_VARIANTS
+    from lt3d.cli.shared_options import in_flags
+    from lt3d.detectors.inference import with_inference_settings
 
-        if variant not in INFERENCE_VARIANTS:
-            raise LT3DError(f"--variant must be one of {', '.join(INFERENCE_VARIANTS)}, got '{variant}'")
-        if variant != "fine" and not ck.config.hierarchy:
-            raise LT3DError(f"--variant {variant} needs a checkpoint trained with --hierarchy")
-        ck = replace(ck, config=replace(ck.config, inference_variant=variant))
-    # Inference settings that only some detectors' configs have: (flag, field, value, valid, rule).
-    settings = (
-        ("--test-flip", "test_flip", test_flip, True, ""),
-        (
-            "--soft-nms-sigma",
-            "soft_nms_sigma",
-            soft_nms_sigma,
-            soft_nms_sigma is not None and soft_nms_sigma >= 0,
-            ">= 0",
-        ),
-        (
-            "--class-score-weight",
-            "class_score_weight",
-            class_score_weight,
-            class_score_weight is not None and 0 <= class_score_weight <= 1,
-            "in [0, 1]",
-        ),
-    )
-    config_fields = {f.name for f in fields(ck.config)}
-    for flag, name, value, valid, rule in settings:
-        if value is None:
-            continue
-        if name not in config_fields:
-            having = [n for n in registry.names() if name in {f.name for f in fields(registry.get(n).config_cls)}]
-            raise LT3DError(f"{flag}: {detector} has no such setting ({', '.join(having) or 'no detector'} has)")
-        if not valid:  # NaN fails every comparison
-            raise LT3DError(f"{flag} must be {rule}, got {value}")
-        ck = replace(ck, config=replace(ck.config, **{name: value}))
+    # The shorthand flags are inference settings by another name: the library checks them all,
+    # and its messages name the settings, which are said here as the flags that set them.
+    shorthands = {
+        "score_threshold": ("--score-threshold", score_threshold),
+        "inference_variant": ("--variant", variant),
+        "test_flip": ("--test-flip", test_flip),
+        "soft_nms_sigma": ("--soft-nms-sigma", soft_nms_sigma),
+        "class_score_weight": ("--class-score-weight", class_score_weight),
+    }
+    given = {name: value for name, (_, value) in shorthands.items() if value is not None}
+    try:
+        settings = with_inference_settings(
+            ck.config, detector, config_file=config, settings=given, assignments=set_ or [], where="--set"
+        )
+    except LT3DError as exc:
+        raise in_flags(exc, {name: flag for name, (flag, _) in shorthands.items() if name in given}) from None
+    ck = replace(ck, config=settings)
     source = plugin.open_source(
         ck.config,
         dataroot=dataroot,
@@ -416,7 +372,6 @@ def detect_command(
             device=device,
             batch_size=batch_size,
             workers=workers,
-            score_threshold=score_threshold,
             progress=lambda done, total: update(done),
         )
     if table is None:

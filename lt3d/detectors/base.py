@@ -12,8 +12,8 @@ A model is an ``nn.Module`` with:
 * ``loss(outputs, targets, count_mean) -> dict[str, Tensor]`` with a ``loss`` total; ``count_mean``
   turns a local positive count into the mean over DDP ranks so that every rank normalises by the
   same number (identity in a single process);
-* ``detect(outputs[, batch]) -> list[Detections]``: decoded boxes per sample or image, NMS within
-  each class only;
+* ``detect(outputs[, batch]) -> list[Detections]``: decoded boxes per sample or image scoring at
+  least the config's ``score_threshold`` (the one place it is applied), NMS within each class only;
 * LiDAR models: ``grid``, their ``PillarGrid`` (points outside it are dropped before batching).
 """
 

@@ -156,3 +156,46 @@ def apply_config(cfg: Any, file_data: dict | None = None, assignments: list[str]
         return from_dict(cls, data)
     except (TypeError, ValueError) as exc:
         raise LT3DError(f"{where}: {exc}") from None
+
+
+def resolve_config(
+    plugin: Any,
+    preset: str,
+    *,
+    config_file: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    sets: list[str] | None = None,
+    where: str = "sets",
+) -> Any:
+    """A training config: ``plugin``'s ``preset``, then ``config_file`` (TOML or JSON; a run's
+    ``config.json`` reproduces that run's config), then ``overrides`` (dotted field path ->
+    value, e.g. ``{"train.epochs": 3}``), then each ``key=value`` of ``sets`` in order.
+
+    Raises:
+        LT3DError: an unknown preset, field or value type, or a training size out of range
+            (``train.epochs``, ``train.batch_size``, ``train.samples_per_epoch`` >= 1, ``train.lr`` > 0).
+    """
+    presets = plugin.presets()
+    if preset not in presets:
+        raise LT3DError(f"unknown preset '{preset}' for {plugin.name}; known: {', '.join(presets)}")
+    cfg = presets[preset]
+    overrides = dict(overrides or {})
+    head = overrides.get("head")
+    if head is not None and not hasattr(cfg, "head"):
+        raise LT3DError(f"head: {plugin.name} has no such setting")
+    if head is not None and head not in ("group-free", "multi-group"):
+        raise LT3DError(f"head must be group-free or multi-group, got '{head}'")
+    assignments = [f"{key}={json.dumps(value)}" for key, value in overrides.items()]
+    file_data = read_config_file(config_file, plugin.name) if config_file is not None else None
+    cfg = apply_config(cfg, file_data, [*assignments, *(sets or [])], str(config_file or where))
+    train = cfg.train
+    for name, value in (
+        ("epochs", train.epochs),
+        ("batch_size", train.batch_size),
+        ("samples_per_epoch", train.samples_per_epoch),
+    ):
+        if value is not None and value < 1:
+            raise LT3DError(f"train.{name} must be >= 1, got {value}")
+    if not (train.lr > 0):
+        raise LT3DError(f"train.lr must be > 0, got {train.lr}")
+    return cfg

@@ -50,7 +50,7 @@ def run_model(
 
 
 def detections_table(
-    dets: dict[int, Detections], source, ck: LoadedCheckpoint, score_threshold: float, max_boxes: int, provenance: dict
+    dets: dict[int, Detections], source, ck: LoadedCheckpoint, max_boxes: int, provenance: dict
 ) -> Table:
     """Assemble per-sample detections into a Boxes3D table in the source's frame, with each box's
     nuScenes attribute named from its class and predicted speed (``ops.attributes``).
@@ -61,8 +61,7 @@ def detections_table(
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
     for i, token in enumerate(source.sample_tokens):
         det = dets[i]
-        keep = np.flatnonzero(det.scores >= score_threshold)
-        keep = keep[np.argsort(-det.scores[keep], kind="stable")][:max_boxes]
+        keep = np.argsort(-det.scores, kind="stable")[:max_boxes]  # the model applied the score threshold
         if not len(keep):
             continue
         boxes = det.boxes[keep].astype(np.float64)
@@ -151,7 +150,7 @@ def detect(
     """Run a LiDAR checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
 
     def assemble(merged, ck, provenance):
-        return detections_table(merged, source, ck, ck.config.score_threshold, ck.config.max_boxes, provenance)
+        return detections_table(merged, source, ck, ck.config.max_boxes, provenance)
 
     return detect_sharded(
         ck,

@@ -46,9 +46,7 @@ def run_camera_model(
     return out
 
 
-def boxes3d_table(
-    dets: dict, source, ck: LoadedCheckpoint, score_threshold: float, max_boxes: int, nms_iou: float, provenance: dict
-) -> Table:
+def boxes3d_table(dets: dict, source, ck: LoadedCheckpoint, max_boxes: int, nms_iou: float, provenance: dict) -> Table:
     """Per-image camera-frame boxes -> one Boxes3D table in the output frame, cross-camera NMS per sample."""
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
     attr_names = np.asarray([*ATTRIBUTES, None], dtype=object)
@@ -57,20 +55,20 @@ def boxes3d_table(
         rows = []
         for i in np.flatnonzero(source.image_sample == s):
             det = dets[int(i)]
-            keep = det.scores >= score_threshold
-            if not keep.any():
+            n = len(det.scores)  # every box scores at least the threshold (the model applied it)
+            if not n:
                 continue
-            center, lwh, yaw, vel = boxes_from_camera(det.boxes[keep], source.poses[i])
+            center, lwh, yaw, vel = boxes_from_camera(det.boxes, source.poses[i])
             rows.append(
                 (
                     center,
                     lwh,
                     yaw,
                     vel,
-                    det.scores[keep],
-                    det.labels[keep],
-                    det.attributes[keep] if det.attributes is not None else np.full(int(keep.sum()), -1),
-                    np.full(int(keep.sum()), source.cameras[i], dtype=object),
+                    det.scores,
+                    det.labels,
+                    det.attributes if det.attributes is not None else np.full(n, -1),
+                    np.full(n, source.cameras[i], dtype=object),
                 )
             )
         if not rows:
@@ -129,23 +127,23 @@ def boxes3d_table(
     )
 
 
-def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, score_threshold: float, provenance: dict) -> Table:
+def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, provenance: dict) -> Table:
     """Per-image detections (input pixels) -> one Boxes2D table in each image's original pixels."""
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
     parts = []
     for i in range(len(source)):
-        det = dets[i]
-        keep = det.scores >= score_threshold
+        det = dets[i]  # every box scores at least the threshold (the model applied it)
+        n = len(det.scores)
         sx, sy = source.scale(i)
-        boxes = det.boxes[keep].astype(np.float64) / np.array([sx, sy, sx, sy])
+        boxes = det.boxes.astype(np.float64) / np.array([sx, sy, sx, sy])
         w, h = source.size_wh[i]
         boxes = np.clip(boxes, 0, [w, h, w, h])
         parts.append(
             {
-                "sample_token": np.full(int(keep.sum()), source.sample_tokens[source.image_sample[i]], dtype=object),
-                "camera": np.full(int(keep.sum()), source.cameras[i], dtype=object),
-                "label": classes[det.labels[keep]],
-                "score": det.scores[keep],
+                "sample_token": np.full(n, source.sample_tokens[source.image_sample[i]], dtype=object),
+                "camera": np.full(n, source.cameras[i], dtype=object),
+                "label": classes[det.labels],
+                "score": det.scores,
                 **{c: boxes[:, j] for j, c in enumerate(BOX2D_COLS)},
             }
         )
@@ -174,8 +172,8 @@ def detect_images(
     def assemble(merged, ck, provenance):
         cfg = ck.config
         if ck.plugin.output_kind is TableKind.BOXES2D:
-            return boxes2d_table(merged, source, ck, cfg.score_threshold, provenance)
-        return boxes3d_table(merged, source, ck, cfg.score_threshold, cfg.max_boxes, cfg.bev_nms_iou, provenance)
+            return boxes2d_table(merged, source, ck, provenance)
+        return boxes3d_table(merged, source, ck, cfg.max_boxes, cfg.bev_nms_iou, provenance)
 
     return detect_sharded(
         ck,
