@@ -96,7 +96,8 @@ def test_the_readme_is_a_front_page():
 REFERENCE_PAGES = ["README.md"] + [
     f"docs/{name}.md"
     for name in (
-        "index getting-started tables api cli evaluator protocol fusion detectors datasets study cluster testing architecture"
+        "index getting-started tables api cli evaluator protocol fusion detectors datasets study cluster testing "
+        "architecture"
     ).split()
 ]
 _ISO_DATE = re.compile(r"\b20\d\d-[01]\d-[0-3]\d\b")
