@@ -20,7 +20,8 @@ DatasetKind = Literal["nuscenes", "infos", "av2"]
 
 def dataset_kind(dataroot: Path | None = None, infos: Path | None = None, av2_root: Path | None = None) -> DatasetKind:
     """The kind of the one dataset given; none or several is one line naming the three options."""
-    given = [kind for kind, path in (("nuscenes", dataroot), ("infos", infos), ("av2", av2_root)) if path is not None]
+    options: tuple[tuple[DatasetKind, Path | None], ...] = (("nuscenes", dataroot), ("infos", infos), ("av2", av2_root))
+    given = [kind for kind, path in options if path is not None]
     if len(given) != 1:
         raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
     return given[0]
@@ -41,16 +42,17 @@ def read_dataset_gt(
     the file's samples and its 10 classes (an ``InfosTables``, which also counts the boxes it
     dropped); AV2: the split's logs in the AV2 taxonomy (ego frame). No 2D GT (``gt2d``).
     """
-    kind = dataset_kind(dataroot, infos, av2_root)
-    if kind == "infos":
+    dataset_kind(dataroot, infos, av2_root)  # exactly one of the three is given
+    if infos is not None:
         from lt3d.data.mmdet3d_infos import read_infos
 
         return read_infos(infos)
-    if kind == "av2":
+    if av2_root is not None:
         from lt3d.data.av2 import AV2Dataset
 
         return AV2Dataset(av2_root, split).gt_tables()
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
 
+    assert dataroot is not None  # dataset_kind raised otherwise
     return NuScenesDataset(dataroot, resolve_version(Path(dataroot), version)).split_gt(split, taxonomy)

@@ -27,6 +27,7 @@ import json
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -294,7 +295,7 @@ def infos_tables(doc: dict, path: Path) -> InfosTables:
             dropped += len(info["instances"]) - len(instances)
             boxes = np.asarray([inst["bbox_3d"] for inst in instances], dtype=np.float64).reshape(-1, 7)
             vel = np.asarray([inst["velocity"] for inst in instances], dtype=np.float64).reshape(-1, 2)
-            cols = lidar_boxes_to_global(boxes, vel, lidar2global)
+            cols: dict[str, Any] = lidar_boxes_to_global(boxes, vel, lidar2global)
             cols["sample_token"] = [token] * len(instances)
             cols["label"] = [classes[inst["bbox_label_3d"]] for inst in instances]
             cols["attribute"] = _instance_attributes(info, boxes)

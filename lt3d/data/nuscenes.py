@@ -254,7 +254,7 @@ class NuScenesDataset:
         # load_columns gives every field at least one part (an empty table: one empty part).
         tokens = flat("token")
         self.ann_attribute = joined("attribute_tokens")
-        multi = np.flatnonzero(np.equal(self.ann_attribute, None))
+        multi = np.flatnonzero(np.equal(self.ann_attribute, None))  # type: ignore[call-overload]
         if len(multi):
             raise LT3DError(
                 f"{table_root / 'sample_annotation.json'}: {len(multi)} annotation(s) have more than one "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -93,7 +94,7 @@ def _records(cameras: Table, token: str) -> list[CameraRecord]:
         out.append(
             CameraRecord(
                 str(rows.data.column("camera")[i]),
-                Path(paths[i]) if paths[i] else Path(""),
+                Path(str(paths[i])) if paths[i] else Path(""),
                 np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]),
                 pose,
                 int(rows.col("width")[i]),
@@ -119,12 +120,15 @@ def view_from_infos(infos: str | Path, sample_token: str) -> SampleView:
         raise LT3DError(f"{path}: not a readable point cloud ({exc})") from None
     lidar2ego = np.asarray(info["lidar_points"]["lidar2ego"], dtype=np.float64)
     global2ego = np.linalg.inv(np.asarray(info["ego2global"], dtype=np.float64))
+    cameras = infos_tables({**doc, "data_list": [info]}, infos).cameras
+    if cameras is None:
+        raise LT3DError(f"{infos}: sample {sample_token} has no camera records")
     return SampleView(
         sample_token,
         Frame.GLOBAL,
         points[:, :3] @ lidar2ego[:3, :3].T + lidar2ego[:3, 3],
         global2ego,
-        _records(infos_tables({**doc, "data_list": [info]}, infos).cameras, sample_token),
+        _records(cameras, sample_token),
         str(infos),
     )
 
@@ -204,7 +208,7 @@ def render_sample(
     frame2ego = view.frame2ego
     ego_pts = view.ego_points
     cams = [c for c in view.cameras if (camera is None or c.channel == camera) and _has_image(c)]
-    layers = [("GT", _boxes_of(gt, sample_token, None), "-")]
+    layers: list[tuple[str, Table | None, Any]] = [("GT", _boxes_of(gt, sample_token, None), "-")]
     layers += [
         (n, _boxes_of(t, sample_token, score_min), PRED_STYLES[i % len(PRED_STYLES)])
         for i, (n, t) in enumerate(preds or [])

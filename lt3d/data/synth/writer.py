@@ -265,7 +265,7 @@ class _SceneWriter:
         n_lidar = int(counts[i])
         ratio = n_lidar / free[i] if free[i] > 0 else 0.0
         vis = "4" if ratio > 0.8 else "3" if ratio > 0.6 else "2" if ratio > 0.4 else "1"
-        is_vehicle = inst.category.startswith("vehicle")
+        is_vehicle = (inst.category or "").startswith("vehicle")
         n_radar = (
             int(self.rng.poisson(min(6.0, 1.0 + n_lidar / 20)))
             if is_vehicle and (inst.speed > 0.2 or n_lidar > 0)
@@ -308,7 +308,7 @@ class _SceneWriter:
         annotated = [i for i, o in enumerate(self.scene.instances) if o.category is not None]
         for k, sample in enumerate(samples):
             for i in annotated:
-                ann = self.annotation(i, k, sample["token"])
+                ann = self.annotation(i, k, str(sample["token"]))
                 if ann is not None:
                     per_instance.setdefault(i, []).append(ann)
         for i, anns in per_instance.items():
