@@ -4,6 +4,7 @@ every registered command, in its module, with the command's own one-line help.
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 
@@ -24,31 +25,26 @@ def test_the_table_is_the_commands():
             assert make_default_short_help(entry.short_help, limit) == command.get_short_help_str(limit), name
 
 
-def test_a_command_imports_only_its_own_module():
+def command_modules_after(argv: list[str]) -> tuple[list[str], str]:
+    """The command modules imported in a fresh interpreter by ``lt3d-fuse ARGV``, and its stdout."""
     code = (
         "import sys\n"
         "from lt3d.cli import main\n"
         "try:\n"
-        "    main(['filter', '--help'])\n"
+        f"    main({argv!r})\n"
         "except SystemExit:\n"
         "    pass\n"
         "print(sorted(m for m in sys.modules if m.startswith('lt3d.cli.') and m.endswith(('_cmd', '_cmds'))))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip().splitlines()[-1] == "['lt3d.cli.fusion_cmds']"
+    return ast.literal_eval(out.strip().splitlines()[-1]), out
+
+
+def test_a_command_imports_only_its_own_module():
+    assert command_modules_after(["filter", "--help"])[0] == ["lt3d.cli.fusion_cmds"]
 
 
 def test_the_command_list_loads_no_command_module():
-    code = (
-        "import sys\n"
-        "from lt3d.cli import main\n"
-        "try:\n"
-        "    main(['--help'])\n"
-        "except SystemExit:\n"
-        "    pass\n"
-        "print(sorted(m for m in sys.modules if m.startswith('lt3d.cli.') and m.endswith(('_cmd', '_cmds'))))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    lines = out.strip().splitlines()
-    assert lines[-1] == "[]"
+    modules, out = command_modules_after(["--help"])
+    assert modules == []
     assert all(name in out for name in COMMANDS)

@@ -17,20 +17,25 @@ from typing import Any
 from lt3d.errors import LT3DError
 
 
+def _real(v: Any) -> bool:
+    """A number given as a number (a TOML ``true`` is not 1)."""
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
 def _unit(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 1
+    return _real(v) and 0 <= v <= 1
 
 
 def _iou(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and 0 < v <= 1
+    return _real(v) and 0 < v <= 1
 
 
 def _count(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+    return _real(v) and isinstance(v, int) and v >= 1
 
 
 def _sigma(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+    return _real(v) and math.isfinite(v) and v >= 0
 
 
 def _variant(v: Any) -> bool:
