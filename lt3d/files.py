@@ -42,19 +42,19 @@ def input_records(inputs: dict[str, str | Path | None]) -> dict[str, dict[str, s
     return out
 
 
-def check_file_output(output: str | Path, inputs: list, overwrite: bool, flag: str = "--overwrite") -> None:
+def check_file_output(output: str | Path, inputs: list, overwrite: bool) -> None:
     """The output rules of every command that writes one file, checked before any work: never over
     one of its ``inputs``, a folder where a file is asked for is refused, and an existing file is
-    replaced only with ``overwrite`` (``flag`` names the option in the message).
+    replaced only with ``overwrite``.
     """
     path = Path(output)
     if path.is_dir():
         raise LT3DError(f"cannot write {output}: it is an existing folder; give the output file's path")
     refuse_overwriting_inputs(output, inputs)
-    refuse_existing_output(output, overwrite, flag)
+    refuse_existing_output(output, overwrite)
 
 
-def check_report_folder(output: str | Path, overwrite: bool, flag: str = "--overwrite") -> None:
+def check_report_folder(output: str | Path, overwrite: bool) -> None:
     """The output rule of a report command (eval, eval2d, sweep, compare): a folder that holds
     anything is refused unless ``overwrite``; then the report's files replace their namesakes and
     everything else in the folder stays (``atomic_output_dir``). A file where the folder should
@@ -65,18 +65,18 @@ def check_report_folder(output: str | Path, overwrite: bool, flag: str = "--over
         raise LT3DError(f"{output}: exists and is not a folder")
     if path.is_dir() and any(path.iterdir()) and not overwrite:
         raise LT3DError(
-            f"{output}: the folder is not empty; pass {flag} to replace the report's files in it, "
+            f"{output}: the folder is not empty; pass `overwrite=True` to replace the report's files in it, "
             "or choose another folder"
         )
 
 
-def refuse_existing_output(output: str | Path, overwrite: bool, flag: str = "--overwrite") -> None:
+def refuse_existing_output(output: str | Path, overwrite: bool) -> None:
     """An output file that already exists is refused unless ``overwrite``: a rerun with other
     settings must not silently replace an earlier result. A folder where a file is asked for is
     the writer's error to name.
     """
     if not overwrite and Path(output).is_file():
-        raise LT3DError(f"{output} already exists; pass {flag} to replace it, or choose another output")
+        raise LT3DError(f"{output} already exists; pass `overwrite=True` to replace it, or choose another output")
 
 
 def refuse_overwriting_inputs(output: str | Path, inputs: list[str | Path]) -> None:

@@ -61,16 +61,18 @@ def test_set_and_toml_override_fields_by_path(tmp_path):
         (["head_channels=abc"], "'head_channels' must be an integer, not 'abc'"),
         (["train=3"], "'train' is a table of fields (epochs, batch_size"),
         (["train.augment.flip=1"], "'train.augment.flip' must be true or false, not 1"),
-        (["lr"], "--set takes key=value"),
-        (["train.epochs=0"], "train.epochs must be >= 1, got 0"),
+        (["lr"], "`sets` takes key=value"),
+        (["train.epochs=0"], "`train.epochs` must be >= 1, got 0"),
     ],
 )
 def test_a_bad_override_is_one_line_naming_it(sets, message, run_cli, world, tmp_path):
     with pytest.raises(LT3DError) as exc:
         resolve_config(registry.get("centerpoint"), "tiny", sets=sets)
     assert message in str(exc.value)
+    # The command names --set where the library names its parameter, and config fields plainly.
+    said = message.replace("`sets`", "--set").replace("`", "")
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", tmp_path / "r", "--set", sets[0])
-    assert code == 1 and len(err.strip().splitlines()) == 1 and message in err and not (tmp_path / "r").exists()
+    assert code == 1 and len(err.strip().splitlines()) == 1 and said in err and not (tmp_path / "r").exists()
 
 
 def test_a_runs_config_json_is_what_config_reads_back(trained):
@@ -194,13 +196,13 @@ def test_library_errors_name_parameters_and_the_cli_its_flags(run_cli, world, tm
     centernet2 = registry.get("centernet2").presets()["tiny"]
     with pytest.raises(LT3DError) as exc:
         with_inference_settings(centernet2, "centernet2", settings={"class_score_weight": 1.5})
-    assert str(exc.value) == "class_score_weight must be in [0, 1], got 1.5"
+    assert str(exc.value) == "`class_score_weight` must be in [0, 1], got 1.5"
     with pytest.raises(LT3DError) as exc:
         resolve_config(registry.get("centerpoint"), "tiny", overrides={"train.epochs": 0})
-    assert str(exc.value) == "train.epochs must be >= 1, got 0"
+    assert str(exc.value) == "`train.epochs` must be >= 1, got 0"
     with pytest.raises(LT3DError) as exc:
         resolve_config(registry.get("fcos3d"), "tiny", overrides={"head": "multi-group"})
-    assert str(exc.value) == "head: fcos3d has no such setting"
+    assert str(exc.value) == "`head`: fcos3d has no such setting"
     for extra, message in (
         (["--epochs", "0"], "error: --epochs must be >= 1, got 0"),
         (["--head", "multi-group"], "error: --head: fcos3d has no such setting"),

@@ -305,7 +305,7 @@ def test_too_many_boxes_error_and_truncate():
 def test_unknown_label_and_nan_are_errors():
     gt = boxes([("car", 0, 0)], gt=True)
     with pytest.raises(
-        LT3DError, match="labels not in protocol 'nuscenes-lt3d' .pedestrian.; fix: protocol='nuscenes'"
+        LT3DError, match="labels not in protocol 'nuscenes-lt3d' .pedestrian.; fix: `protocol='nuscenes'`"
     ):
         evaluate(gt, boxes([("pedestrian", 0, 0, 0.5)], taxonomy="nuscenes"), "nuscenes-lt3d")
     with pytest.raises(LT3DError, match="'x' has NaN/inf"):

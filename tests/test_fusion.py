@@ -133,7 +133,7 @@ def test_filter_radius_is_strict():
 
 def test_filter_needs_rgb_evidence_and_keeps_inputs_untouched():
     lidar = boxes3d([("s0", "child", 0, 0, 0, 0.9)])
-    with pytest.raises(LT3DError, match="needs --rgb"):
+    with pytest.raises(LT3DError, match="needs `rgb`"):
         Filter()(lidar, Evidence())
     before = lidar.data
     Filter(radius_m=1)(lidar, Evidence(rgb=lidar))
@@ -287,7 +287,7 @@ def test_rescore_with_camera_tagged_3d_evidence_and_missing_evidence():
     rgb = boxes3d([("s0", "child", 10.2, 0.1, 1, 0.7)], camera="CAM_FRONT")
     out = Rescore(iou_threshold=0.5)(lidar, Evidence(rgb=rgb, cameras=cams)).table
     np.testing.assert_allclose(out.col("score"), [1.0, 0.6], rtol=1e-6)
-    with pytest.raises(LT3DError, match="needs --cameras"):
+    with pytest.raises(LT3DError, match="needs `cameras`"):
         Rescore()(lidar, Evidence(rgb=rgb))
 
 
@@ -367,7 +367,7 @@ def test_pipeline_composes_and_records_provenance():
     assert len(result.table) == 1
     assert [p["stage"] for p in result.table.provenance] == ["filter", "rescore"]
     assert result.table.provenance[0]["parameters"]["radius_m"] == 2
-    with pytest.raises(LT3DError, match="needs --cameras"):  # checked before the filter runs
+    with pytest.raises(LT3DError, match="needs `cameras`"):  # checked before the filter runs
         Pipeline([Filter(), Rescore()])(lidar, Evidence(rgb=rgb))
 
 

@@ -184,7 +184,7 @@ def test_calibration_overlap_guard_and_file_round_trip(tmp_path):
 
 def test_bad_input():
     lidar, evidence = scene()
-    with pytest.raises(LT3DError, match="needs --cameras"):
+    with pytest.raises(LT3DError, match="needs `cameras`"):
         LateFusion(calibration=CAL)(lidar, Evidence(boxes2d=evidence.boxes2d))
     other = Calibration(taxonomy="av2", method="test", classes={"BUS": ClassCalibration()})
     with pytest.raises(LT3DError, match="calibration .* is for 'av2'"):

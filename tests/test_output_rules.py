@@ -374,7 +374,10 @@ def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path
     """
     import re
 
-    from lt3d.cli import _command_options
+    from lt3d.cli.app import load_command
+
+    def options_of(command: str) -> set[str]:
+        return {opt for param in load_command(command).params for opt in (*param.opts, *param.secondary_opts)}
 
     t = small_tables
     partial = _without_samples(t / "lidar.parquet", tmp_path / "partial.parquet", drop_first_sample=True)
@@ -436,11 +439,12 @@ def test_every_refusal_names_only_options_its_command_has(small_tables, tmp_path
         assert code == 1, (args[0], err)
         lines = error_lines(err)
         assert lines, (args[0], err)
-        options = _command_options([str(a) for a in args])
+        options = options_of(str(args[0]))
         named = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", " ".join(lines)))
         assert named <= options, (args[0], named - options, err)
         advised += bool(named)
-        assert "=True" not in err and "max_boxes_policy" not in err, err  # parameter advice is translated
+        # Parameter advice is translated, or left out where the command has no option for it.
+        assert "=True" not in err and "max_boxes_policy" not in err and "`" not in err, err
     assert advised >= 3  # the commands that have the options still get the advice
 
 

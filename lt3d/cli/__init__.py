@@ -15,7 +15,7 @@ import threading
 import typer
 
 from lt3d.cli.app import app, load_command
-from lt3d.errors import LT3DError, advice_for_command
+from lt3d.errors import LT3DError
 
 _WORKER_PREFIX = "Caught LT3DError in DataLoader worker"
 
@@ -70,15 +70,14 @@ def _show_library_warnings() -> None:
     warnings.showwarning = show
 
 
-def _command_options(argv: list[str]) -> set[str]:
-    """The option strings (``--overwrite``, ``-o``, ...) of the command ``argv`` runs, so that an
-    error's advice names only options it has (``lt3d.errors.advice_for_command``).
+def _command_flags(argv: list[str]):
+    """The options of the command ``argv`` runs, by parameter name, so that an error names the
+    parameters as that command's options (``lt3d.cli.terms``).
     """
+    from lt3d.cli.terms import command_flags
+
     name = next((a for a in argv if not str(a).startswith("-")), None)
-    command = load_command(str(name)) if name is not None else None
-    if command is None:
-        return set()
-    return {opt for param in command.params for opt in (*param.opts, *param.secondary_opts)}
+    return command_flags(load_command(str(name)) if name is not None else None)
 
 
 def _exit_interrupted(exc: Interrupted) -> None:
@@ -120,9 +119,11 @@ def main(argv: list[str] | None = None) -> None:
     except Interrupted as exc:
         _exit_interrupted(exc)
     except LT3DError as exc:
-        options = _command_options(sys.argv[1:] if argv is None else argv)
+        from lt3d.cli.terms import in_command_terms
+
+        flags = _command_flags(sys.argv[1:] if argv is None else argv)
         for line in _error_lines(str(exc)):
-            print(f"error: {advice_for_command(line, options)}", file=sys.stderr)
+            print(f"error: {in_command_terms(line, flags)}", file=sys.stderr)
         sys.exit(1)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)

@@ -91,7 +91,7 @@ def train_command(
         Path | None,
         typer.Option("--config", help="A config file (TOML or JSON, e.g. a run's config.json) merged onto the preset."),
     ] = None,
-    set_: Annotated[
+    sets: Annotated[
         list[str] | None,
         typer.Option(
             "--set",
@@ -145,7 +145,6 @@ def train_command(
 
     check_seeds({"--seed": seed})
     plugin = registry.get(detector)
-    from lt3d.cli.shared_options import in_flags
     from lt3d.detectors.config_overrides import resolve_config
 
     # The shorthand flags are --set assignments by another name; the library's messages name the
@@ -160,9 +159,9 @@ def train_command(
     }
     given = {key: value for key, (_, value) in shorthands.items() if value is not None}
     try:
-        cfg = resolve_config(plugin, preset, config_file=config, overrides=given, sets=set_, where="--set")
+        cfg = resolve_config(plugin, preset, config_file=config, overrides=given, sets=sets)
     except LT3DError as exc:
-        raise in_flags(exc, {key: flag for key, (flag, _) in shorthands.items() if key in given}) from None
+        raise _in_shorthand_terms(exc, "train", shorthands, given) from None
     resolve_device(device)
     check_ranges(
         {"--workers": (workers, 0), "--threads": (threads, 1), "--checkpoint-every": (checkpoint_every, 0)}
@@ -212,6 +211,19 @@ def train_command(
     )
     if device.startswith("cuda"):
         typer.echo(f"peak GPU memory {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB")
+
+
+def _in_shorthand_terms(error: LT3DError, command: str, shorthands: dict, given: dict) -> LT3DError:
+    """``error`` (a config's) in this command's terms, a config field said as its shorthand flag only
+    where that flag was given (a field set by ``--config`` or ``--set`` is named as in the config).
+    """
+    from lt3d.cli.app import load_command
+    from lt3d.cli.terms import Flag, command_flags, error_in_command_terms
+
+    flags = command_flags(load_command(command))
+    flags = {name: flag for name, flag in flags.items() if name not in shorthands}
+    said = {field: Flag(shorthands[field][0]) for field in given}
+    return error_in_command_terms(error, flags | said, plain=True)
 
 
 def _validation(
@@ -294,7 +306,7 @@ def detect_command(
             "config.json sets them to that run's.",
         ),
     ] = None,
-    set_: Annotated[
+    sets: Annotated[
         list[str] | None,
         typer.Option(
             "--set",
@@ -330,7 +342,6 @@ def detect_command(
     ck = load_checkpoint(detector, checkpoint, taxonomy)
     from dataclasses import replace
 
-    from lt3d.cli.shared_options import in_flags
     from lt3d.detectors.inference import with_inference_settings
 
     # The shorthand flags are inference settings by another name: the library checks them all,
@@ -344,11 +355,9 @@ def detect_command(
     }
     given = {name: value for name, (_, value) in shorthands.items() if value is not None}
     try:
-        settings = with_inference_settings(
-            ck.config, detector, config_file=config, settings=given, assignments=set_ or [], where="--set"
-        )
+        settings = with_inference_settings(ck.config, detector, config_file=config, settings=given, sets=sets or [])
     except LT3DError as exc:
-        raise in_flags(exc, {name: flag for name, (flag, _) in shorthands.items() if name in given}) from None
+        raise _in_shorthand_terms(exc, "detect", shorthands, given) from None
     ck = replace(ck, config=settings)
     source = plugin.open_source(
         ck.config,

@@ -179,7 +179,9 @@ def eval_command(
             "LT3D classes -> nuscenes-lt3d, AV2 classes -> av2-lt3d; printed]."
         ),
     ] = None,
-    ranges: Annotated[str | None, typer.Option(help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")] = None,
+    ranges_m: Annotated[
+        str | None, typer.Option("--ranges", help="Distance-bin edges in metres, e.g. 0,20,30,40,50.")
+    ] = None,
     config: Annotated[Path | None, typer.Option(help="JSON file overriding protocol settings.")] = None,
     class_range: Annotated[str | None, typer.Option(help="Per-class ranges, e.g. car=30,adult=20.")] = None,
     taxonomy: Annotated[Path | None, typer.Option(help="A custom taxonomy JSON file.")] = None,
@@ -269,8 +271,8 @@ def eval_command(
     cfg = load_config(
         name, config, parse_class_values(class_range, "--class-range") or None, str(taxonomy) if taxonomy else None
     )
-    predictions = labels_for_protocol(predictions, cfg, str(pred), cli=True)
-    edges = parse_floats(ranges, "--ranges")
+    predictions = labels_for_protocol(predictions, cfg, str(pred))
+    edges = parse_floats(ranges_m, "--ranges")
     roi = gt_dir.roi if cfg.av2_metrics and not no_roi else None
     if cfg.av2_metrics and not no_roi and gt_dir.roi is None:
         typer.echo(

@@ -61,22 +61,3 @@ BootstrapOpt = Annotated[
 ]
 BootstrapSeedOpt = Annotated[int, typer.Option("--seed", help="Random seed of the scene draws.")]
 CiOpt = Annotated[float, typer.Option("--ci", help="Confidence level of the intervals.")]
-
-
-def in_flags(error, flags: dict[str, str]):
-    """``error`` (an ``LT3DError``) with each message line that begins with a library parameter of
-    ``flags`` (``score_threshold must be ...``) beginning with the command's flag for it instead:
-    the library speaks of its parameters, the command of its options.
-    """
-    import re
-
-    from lt3d.errors import LT3DError
-
-    def said(line: str) -> str:
-        match = re.match(r"[\w.]*\w", line)
-        if match and match.group(0) in flags:
-            return flags[match.group(0)] + line[match.end() :]
-        return line
-
-    lines = [said(line) for line in str(error).splitlines()]
-    return LT3DError(lines[0], lines[1:] or None)

@@ -33,8 +33,8 @@ def convert(
     output: Annotated[Path, typer.Option("-o", "--output", help="Output file; format from its extension.")],
     *,
     taxonomy: Annotated[str | None, typer.Option(help="Taxonomy of the labels (name or JSON file).")] = None,
-    from_: Annotated[Fmt | None, typer.Option("--from", help="Input format (default: from the extension).")] = None,
-    to: Annotated[Fmt | None, typer.Option(help="Output format (default: from the extension).")] = None,
+    fmt: Annotated[Fmt | None, typer.Option("--from", help="Input format (default: from the extension).")] = None,
+    to_fmt: Annotated[Fmt | None, typer.Option("--to", help="Output format (default: from the extension).")] = None,
     to_taxonomy: Annotated[
         str | None, typer.Option(help="Relabel into this taxonomy (classes without a counterpart are dropped).")
     ] = None,
@@ -64,10 +64,10 @@ def convert(
     check_file_output(output, [input, image_map, infos], overwrite)
     if coco_kind is not None and coco_kind not in ("results", "dataset"):
         raise LT3DError(f"--coco-kind must be results or dataset, got {coco_kind!r}")
-    if from_ is not None:
-        check_given_format(input, from_)
+    if fmt is not None:
+        check_given_format(input, fmt)
     table = read_table(
-        input, from_, taxonomy=taxonomy, kind=kind.value if kind else None, image_map=image_map, infos=infos
+        input, fmt, taxonomy=taxonomy, kind=kind.value if kind else None, image_map=image_map, infos=infos
     )
     if to_taxonomy is not None:
         from lt3d.convert.relabel import relabel
@@ -86,7 +86,7 @@ def convert(
         from lt3d.files import check_file_output as check
 
         check(images_file(output), [input, image_map], overwrite)  # the results' images file beside it
-    written = write_table(table, output, to, coco_kind=coco_kind)
+    written = write_table(table, output, to_fmt, coco_kind=coco_kind)
     typer.echo(f"wrote {output}: {len(table)} {table.kind.value} rows, {len(table.sample_list())} samples")
     from lt3d.convert.formats import Fmt
 
@@ -129,7 +129,7 @@ def info(
     if table_path.is_dir() and ((table_path / GT_FILE).is_file() or (table_path / CAMERAS_FILE).is_file()):
         tables = ", ".join(sorted(p.name for p in table_path.glob("*.parquet")))
         raise LT3DError(f"{table_path}: a GT folder; give one of its tables ({tables})")
-    table = read_table(table_path, taxonomy=taxonomy, kind=kind.value if kind else None, format_hint="")
+    table = read_table(table_path, taxonomy=taxonomy, kind=kind.value if kind else None)
     summary: dict = {
         "path": str(table_path),
         "kind": table.kind.value,
@@ -175,7 +175,7 @@ def validate(
     failures: list[str] = []
     for path in tables:
         try:
-            table = read_table(path, taxonomy=taxonomy, kind=kind.value if kind else None, format_hint="")
+            table = read_table(path, taxonomy=taxonomy, kind=kind.value if kind else None)
         except LT3DError as exc:
             failures.extend(exc.problems)
             continue

@@ -165,7 +165,7 @@ def read_coco_detections(
     if missing:
         raise LT3DError(
             f"{path}: image id(s) {summarise_items(sorted(missing))} have no sample token and camera "
-            "(give --image-map: a JSON image map or the COCO dataset file with 'images', whose images "
+            "(give `image_map`: a JSON image map or the COCO dataset file with 'images', whose images "
             "name a sample token or a file of the cameras table)"
         )
     try:
@@ -243,20 +243,20 @@ def images_file(path: str | Path) -> Path:
 def write_coco(table: Table, path: str | Path, kind: str | None = None) -> list[Path]:
     """Write a Boxes2D table as COCO: ``kind`` "results" (the default for a table with scores) is
     the list pycocotools' ``loadRes`` takes, with its images and categories beside it in
-    ``images_file(path)`` (give that as ``--image-map`` to read it back); "dataset" is one COCO
+    ``images_file(path)`` (give that as ``image_map`` to read it back); "dataset" is one COCO
     dataset object whose annotations carry the scores. Returns the paths written.
     """
     from lt3d.files import write_text
 
     kind = kind or ("results" if table.has("score") else "dataset")
     if kind not in COCO_KINDS:
-        raise LT3DError(f"coco_kind: expected one of {', '.join(COCO_KINDS)}, got {kind!r}")
+        raise LT3DError(f"`coco_kind`: expected one of {', '.join(COCO_KINDS)}, got {kind!r}")
     doc = to_coco(table)
     if kind == "dataset":
         write_text(path, json.dumps(doc))
         return [Path(path)]
     if not table.has("score"):
-        raise LT3DError("COCO results need scores; this table has none (write it as --coco-kind dataset)")
+        raise LT3DError("COCO results need scores; this table has none (write it with `coco_kind='dataset'`)")
     results = [
         {"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"], "score": a["score"]}
         for a in doc["annotations"]

@@ -55,12 +55,12 @@ def check_given_format(path: Path, given: Fmt) -> None:
         return  # both JSON; the COCO reader names what is wrong inside
     if found is not None and found is not given:
         raise LT3DError(
-            f"{path}: --from {given.value} was given, but the file is {found.value} "
-            f"(pass --from {found.value}, or leave --from out)"
+            f"{path}: `fmt='{given.value}'` was given, but the file is {found.value} "
+            f"(pass `fmt='{found.value}'`, or leave `fmt` out)"
         )
 
 
-def input_format(path: Path, hint: str = "; pass --from") -> Fmt:
+def input_format(path: Path) -> Fmt:
     if path.is_dir():
         return Fmt.boxes2d_txt
     suffix = path.suffix.lower()
@@ -76,7 +76,7 @@ def input_format(path: Path, hint: str = "; pass --from") -> Fmt:
         header = path.open().readline() if path.is_file() else ""
         return Fmt.boxes2d_csv if "x1" in header.split(",") else Fmt.av2_csv
     raise LT3DError(
-        f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or .csv){hint}"
+        f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or .csv); pass `fmt`"
     )
 
 
@@ -106,7 +106,7 @@ def output_format(path: Path) -> Fmt:
         ".csv": Fmt.av2_csv,
     }
     if suffix not in mapping:
-        raise LT3DError(f"{path}: cannot tell the output format from the extension; pass --to")
+        raise LT3DError(f"{path}: cannot tell the output format from the extension; pass `to_fmt`")
     return mapping[suffix]
 
 
@@ -119,7 +119,6 @@ def read_table(
     image_map: Path | None = None,
     infos: Path | None = None,
     dictionary_strings: bool = False,
-    format_hint: str = "; pass --from",
     cameras: Table | None = None,
 ) -> Table:
     """Any table lt3d reads: lt3d Parquet, a nuScenes results JSON, AV2 feather/CSV, COCO
@@ -137,20 +136,18 @@ def read_table(
             file (``samples/CAM_*/...jpg``) to a sample and camera.
         infos: mmdet3d results.pkl input: the infos it was computed on.
         dictionary_strings: Parquet only, as for ``read_parquet``.
-        format_hint: appended to the error when the extension names no format (a command
-            without ``--from`` passes "").
     """
     from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
     path = Path(path)
     guessed = fmt is None
-    fmt = input_format(path, format_hint) if fmt is None else Fmt(fmt)
+    fmt = input_format(path) if fmt is None else Fmt(fmt)
     kind = TableKind(kind) if kind is not None else None
     if image_map is not None and fmt is not Fmt.coco:
-        raise LT3DError(f"--image-map applies to COCO input; {path} is read as {fmt.value}")
+        raise LT3DError(f"`image_map` applies to COCO input; {path} is read as {fmt.value}")
     if infos is not None and fmt is not Fmt.mmdet3d_pkl:
-        raise LT3DError(f"--infos applies to an mmdet3d results.pkl; {path} is read as {fmt.value}")
+        raise LT3DError(f"`infos` applies to an mmdet3d results.pkl; {path} is read as {fmt.value}")
     from lt3d.convert.av2 import read_av2_boxes
     from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
     from lt3d.convert.nuscenes_json import read_nuscenes_results
@@ -160,7 +157,7 @@ def read_table(
     if kind is not None and kind is not (
         TableKind.BOXES2D if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt, Fmt.coco) else TableKind.BOXES3D
     ):
-        raise LT3DError(f"{path}: --kind {kind.value} does not fit a {fmt.value} input")
+        raise LT3DError(f"{path}: `kind='{kind.value}'` does not fit a {fmt.value} input")
     if fmt is Fmt.nuscenes_json:
         return read_nuscenes_results(path, taxonomy=taxonomy)
     if fmt in (Fmt.av2_feather, Fmt.av2_csv):
@@ -172,7 +169,7 @@ def read_table(
     if fmt is Fmt.mmdet3d_pkl:
         if infos is None:
             raise LT3DError(
-                f"{path}: an mmdet3d results.pkl needs --infos (the infos the model was run on: sample "
+                f"{path}: an mmdet3d results.pkl needs `infos` (the infos the model was run on: sample "
                 "tokens and poses)"
             )
         from lt3d.convert.mmdet3d_results import read_mmdet3d_results
@@ -197,8 +194,10 @@ def read_table(
     raise NotImplementedError(fmt)
 
 
-def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *, coco_kind: str | None = None) -> Fmt:
-    """Write ``table`` atomically in ``fmt`` (default from the extension; a ``.json`` of 2D boxes
+def write_table(
+    table: Table, path: str | Path, to_fmt: Fmt | str | None = None, *, coco_kind: str | None = None
+) -> Fmt:
+    """Write ``table`` atomically in ``to_fmt`` (default from the extension; a ``.json`` of 2D boxes
     is COCO); returns the format written. A kind the format cannot hold is refused first.
     """
     from lt3d.convert.av2 import write_av2_boxes
@@ -208,8 +207,8 @@ def write_table(table: Table, path: str | Path, fmt: Fmt | str | None = None, *,
     from lt3d.tables.schema import TableKind
 
     path = Path(path)
-    out_fmt = output_format(path) if fmt is None else Fmt(fmt)
-    if table.kind is TableKind.BOXES2D and out_fmt is Fmt.nuscenes_json and fmt is None:
+    out_fmt = output_format(path) if to_fmt is None else Fmt(to_fmt)
+    if table.kind is TableKind.BOXES2D and out_fmt is Fmt.nuscenes_json and to_fmt is None:
         out_fmt = Fmt.coco  # a .json of 2D detections: COCO (nuScenes results hold 3D boxes)
     if out_fmt is Fmt.coco and table.kind is not TableKind.BOXES2D:
         raise LT3DError(f"COCO output holds 2D detections; this is a {table.kind.value} table")
@@ -248,7 +247,8 @@ def read_rgb_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionar
             raise
         raise LT3DError(
             f"{path}: holds 2D boxes ({what}); the filter takes RGB 3D detections (a Boxes3D table or a "
-            "nuScenes results JSON, such as FCOS3D's); 2D boxes feed rescore or latefuse (--boxes2d)"
+            "nuScenes results JSON, such as FCOS3D's); 2D boxes feed rescore or latefuse (their "
+            "`boxes2d` evidence)"
         ) from exc
 
 
@@ -257,7 +257,7 @@ def two_d_kind(path: Path) -> str | None:
     None when it is none of them.
     """
     try:
-        fmt = input_format(path, "")
+        fmt = input_format(path)
     except LT3DError:
         return None
     if fmt in (Fmt.coco, Fmt.boxes2d_csv, Fmt.boxes2d_txt):

@@ -17,7 +17,7 @@ def relabel(table: Table, target: Taxonomy) -> tuple[Table, int]:
     target class are dropped. Returns the new table (same samples) and the number dropped.
     """
     if table.taxonomy is None:
-        raise LT3DError("the table names no taxonomy; say which with --taxonomy")
+        raise LT3DError("the table names no taxonomy; pass `taxonomy` (that of its labels) when reading it")
     source = load_taxonomy(table.taxonomy)
     mapping = class_mapping(source, target)
     codes = column_codes(table, "label", source.classes)

@@ -23,7 +23,7 @@ def dataset_kind(dataroot: Path | None = None, infos: Path | None = None, av2_ro
     options: tuple[tuple[DatasetKind, Path | None], ...] = (("nuscenes", dataroot), ("infos", infos), ("av2", av2_root))
     given = [kind for kind, path in options if path is not None]
     if len(given) != 1:
-        raise LT3DError("give exactly one of --dataroot (nuScenes format), --infos or --av2-root")
+        raise LT3DError("give exactly one of `dataroot` (nuScenes format), `infos` or `av2_root`")
     return given[0]
 
 

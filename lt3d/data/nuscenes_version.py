@@ -19,11 +19,12 @@ def resolve_version(dataroot: Path, version: str | None) -> str:
         # any folder holding sample.json is one, and --version reads it.
         tables = sorted(p.parent.name for p in dataroot.glob("*/sample.json"))
         hint = (
-            f"; its table folder{'s are' if len(tables) > 1 else ' is'} {', '.join(tables)}: pass --version {tables[0]}"
+            f"; its table folder{'s are' if len(tables) > 1 else ' is'} {', '.join(tables)}: "
+            f"pass `version='{tables[0]}'`"
             if tables
             else ""
         )
         raise LT3DError(f"{dataroot}: not a nuScenes-format dataroot (no v1.0-* folder of tables inside{hint})")
     if len(found) > 1:
-        raise LT3DError(f"{dataroot}: holds several versions ({', '.join(found)}); pass --version")
+        raise LT3DError(f"{dataroot}: holds several versions ({', '.join(found)}); pass `version`")
     return found[0]

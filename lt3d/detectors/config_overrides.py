@@ -129,7 +129,7 @@ def parse_assignment(text: str) -> tuple[list[str], Any]:
     """
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
-        raise LT3DError(f"--set takes key=value (e.g. train.lr=0.001), got '{text}'")
+        raise LT3DError(f"`sets` takes key=value (e.g. train.lr=0.001), got '{text}'")
     raw = raw.strip()
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
@@ -139,7 +139,7 @@ def parse_assignment(text: str) -> tuple[list[str], Any]:
 
 
 def apply_config(cfg: Any, file_data: dict | None = None, assignments: list[str] = (), where: str = "config") -> Any:
-    """``cfg`` (a preset) with ``file_data`` merged in and then each ``--set`` assignment; the
+    """``cfg`` (a preset) with ``file_data`` merged in and then each ``key=value`` assignment; the
     result is validated by the dataclasses themselves (their own range checks run).
     """
     cls = type(cfg)
@@ -151,7 +151,7 @@ def apply_config(cfg: Any, file_data: dict | None = None, assignments: list[str]
         nested: Any = value
         for key in reversed(path):
             nested = {key: nested}
-        data = _merge(data, nested, cls, f"--set {text}")
+        data = _merge(data, nested, cls, f"`sets` {text}")
     try:
         return from_dict(cls, data)
     except (TypeError, ValueError) as exc:
@@ -165,7 +165,7 @@ def resolve_config(
     config_file: str | Path | None = None,
     overrides: dict[str, Any] | None = None,
     sets: list[str] | None = None,
-    where: str = "sets",
+    where: str = "`sets`",
 ) -> Any:
     """A training config: ``plugin``'s ``preset``, then ``config_file`` (TOML or JSON; a run's
     ``config.json`` reproduces that run's config), then ``overrides`` (dotted field path ->
@@ -182,9 +182,9 @@ def resolve_config(
     overrides = dict(overrides or {})
     head = overrides.get("head")
     if head is not None and not hasattr(cfg, "head"):
-        raise LT3DError(f"head: {plugin.name} has no such setting")
+        raise LT3DError(f"`head`: {plugin.name} has no such setting")
     if head is not None and head not in ("group-free", "multi-group"):
-        raise LT3DError(f"head must be group-free or multi-group, got '{head}'")
+        raise LT3DError(f"`head` must be group-free or multi-group, got '{head}'")
     assignments = [f"{key}={json.dumps(value)}" for key, value in overrides.items()]
     file_data = read_config_file(config_file, plugin.name) if config_file is not None else None
     cfg = apply_config(cfg, file_data, [*assignments, *(sets or [])], str(config_file or where))
@@ -195,7 +195,7 @@ def resolve_config(
         ("samples_per_epoch", train.samples_per_epoch),
     ):
         if value is not None and value < 1:
-            raise LT3DError(f"train.{name} must be >= 1, got {value}")
+            raise LT3DError(f"`train.{name}` must be >= 1, got {value}")
     if not (train.lr > 0):
-        raise LT3DError(f"train.lr must be > 0, got {train.lr}")
+        raise LT3DError(f"`train.lr` must be > 0, got {train.lr}")
     return cfg

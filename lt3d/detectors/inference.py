@@ -76,18 +76,18 @@ def check_inference_setting(config: Any, name: str, value: Any, detector: str = 
                 n for n in registry.names() if name in {f.name for f in dataclasses.fields(registry.get(n).config_cls)}
             ]
             raise LT3DError(
-                f"{name}: {detector or type(config).__name__} has no such setting "
+                f"`{name}`: {detector or type(config).__name__} has no such setting "
                 f"({', '.join(having) or 'no detector'} has)"
             )
         raise LT3DError(
-            f"{name} is fixed by the checkpoint's training; detect changes only the inference settings "
+            f"`{name}` is fixed by the checkpoint's training; detect changes only the inference settings "
             f"({', '.join(inference_fields(config))})"
         )
     valid, rule = INFERENCE_FIELDS[name]
     if not valid(value):  # NaN fails every comparison
-        raise LT3DError(f"{name} must be {rule}, got {value}")
+        raise LT3DError(f"`{name}` must be {rule}, got {value}")
     if name == "inference_variant" and value != "fine" and not config.hierarchy:
-        raise LT3DError(f"inference_variant {value} needs a checkpoint trained with hierarchy")
+        raise LT3DError(f"`inference_variant='{value}'` needs a checkpoint trained with hierarchy")
 
 
 def with_inference_settings(
@@ -96,12 +96,12 @@ def with_inference_settings(
     *,
     config_file: str | Path | None = None,
     settings: dict[str, Any] | None = None,
-    assignments: Sequence[str] = (),
-    where: str = "overrides",
+    sets: Sequence[str] = (),
+    where: str = "`sets`",
 ) -> Any:
     """A checkpoint's ``config`` with its inference settings changed: first ``config_file`` (TOML
     or JSON; a run's ``config.json`` sets every field to that run's), then ``settings`` (field ->
-    value), then each ``key=value`` of ``assignments`` in order.
+    value), then each ``key=value`` of ``sets`` in order.
 
     Raises:
         LT3DError: a change to a field that is not an inference setting (the weights were trained
@@ -114,7 +114,7 @@ def with_inference_settings(
     file_data = read_config_file(config_file, detector) if config_file is not None else None
     new = config if file_data is None else apply_config(config, file_data, [], str(config_file))
     new = dataclasses.replace(new, **(settings or {}))
-    new = apply_config(new, None, list(assignments), where) if assignments else new
+    new = apply_config(new, None, list(sets), where) if sets else new
     for field in dataclasses.fields(config):
         value = getattr(new, field.name)
         if value != getattr(config, field.name):

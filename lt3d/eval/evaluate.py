@@ -119,18 +119,18 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
 
 
 def _range_edges(ranges_m) -> tuple[float, ...]:
-    """``--ranges`` as float edges: at least two, ascending, distances (>= 0; the last may be inf).
+    """``ranges_m`` as float edges: at least two, ascending, distances (>= 0; the last may be inf).
     Checked before any work: a NaN edge used to give an empty bin and exit 0.
     """
     try:
         edges = tuple(float(e) for e in ranges_m)
     except (TypeError, ValueError):
-        raise LT3DError(f"--ranges: expected numbers, got {ranges_m!r}") from None
+        raise LT3DError(f"`ranges_m`: expected numbers, got {ranges_m!r}") from None
     text = ",".join(map(str, edges))
     if len(edges) < 2 or any(not b > a for a, b in zip(edges[:-1], edges[1:])):
-        raise LT3DError(f"--ranges needs at least two ascending edges, got {text}")
+        raise LT3DError(f"`ranges_m` needs at least two ascending edges, got {text}")
     if not edges[0] >= 0 or any(not e < float("inf") for e in edges[:-1]):
-        raise LT3DError(f"--ranges edges are distances in metres (>= 0, only the last may be inf), got {text}")
+        raise LT3DError(f"`ranges_m` edges are distances in metres (>= 0, only the last may be inf), got {text}")
     return edges
 
 

@@ -237,7 +237,7 @@ def _limit_boxes(pred: Table, cfg: EvalConfig, policy: str) -> Table:
         names = [f"{uniq[i]} ({counts[i]} boxes)" for i in np.flatnonzero(over)]
         raise LT3DError(
             f"{int(over.sum())} sample(s) have more than {limit} predicted boxes: {summarise_items(names)}; "
-            "pass max_boxes_policy='truncate' to keep the top-scoring ones"
+            "pass `max_boxes_policy='truncate'` to keep the top-scoring ones"
         )
     if policy != "truncate":
         raise LT3DError(f"unknown max-boxes policy '{policy}' (error or truncate)")
@@ -300,7 +300,7 @@ def prepare_inputs(
     if missing and not allow_missing_samples:
         raise LT3DError(
             f"{len(missing)} GT sample(s) are missing from the predictions: {summarise_items(missing)}; "
-            "pass allow_missing_samples=True to treat them as empty"
+            "pass `allow_missing_samples=True` to treat them as empty"
         )
     pred = _limit_boxes(pred, cfg, max_boxes_policy)
     # The devkit's prediction order follows the results file: samples in the predictions' order.

@@ -58,15 +58,14 @@ def infer_protocol(gt: Table, pred: Table) -> tuple[str, str]:
     if candidates:
         return candidates[0], WHY[candidates[0]]
     raise LT3DError(
-        f"the predictions' labels fit no protocol ({', '.join(sorted(labels)[:8])}); name the "
-        f"taxonomy of your labels with --taxonomy or relabel them with lt3d-fuse convert --to-taxonomy"
+        f"the predictions' labels fit no protocol ({', '.join(sorted(labels)[:8])}); read them with "
+        "their taxonomy named (`taxonomy`) or relabel them (lt3d-fuse convert --to-taxonomy)"
     )
 
 
-def labels_for_protocol(pred: Table, cfg: EvalConfig, where: str, cli: bool = False) -> Table:
+def labels_for_protocol(pred: Table, cfg: EvalConfig, where: str) -> Table:
     """``pred`` declared in the protocol's taxonomy when its labels are that taxonomy's classes;
-    otherwise an LT3DError naming the fix (another protocol, or a relabel and what it drops), in
-    the words of the command line (``cli``) or of Python.
+    otherwise an LT3DError naming the fix (another protocol, or a relabel and what it drops).
     """
     if pred.taxonomy == cfg.taxonomy.name:
         return pred
@@ -74,7 +73,7 @@ def labels_for_protocol(pred: Table, cfg: EvalConfig, where: str, cli: bool = Fa
     if labels <= set(cfg.class_names):
         return replace(pred, taxonomy=cfg.taxonomy.name)
     fits = [p for p in fitting_protocols(labels) if p != cfg.name]
-    fixes = [f"--protocol {p}" if cli else f"protocol='{p}'" for p in fits]
+    fixes = [f"`protocol='{p}'`" for p in fits]
     if pred.taxonomy is not None:
         fixes.append(
             f"lt3d-fuse convert {where} --to-taxonomy {cfg.taxonomy.name} -o ... ({relabel_effect(pred, cfg)})"

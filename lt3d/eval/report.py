@@ -61,7 +61,9 @@ class EvalReport:
 
         block = self.summary.get("bootstrap")
         if block is None:
-            raise LT3DError("this report has no bootstrap intervals: evaluate with bootstrap=N (eval --bootstrap N)")
+            raise LT3DError(
+                "this report has no bootstrap intervals: evaluate with `bootstrap=N` (N scene-bootstrap draws)"
+            )
         if figure in ("mean_ap", "nd_score"):
             found = block[figure]
         else:

@@ -135,7 +135,7 @@ def parse_stage_spec(spec: str):
             continue
         key, sep, value = item.partition("=")
         if not sep:
-            raise LT3DError(f"--stage {spec}: expected key=value, got '{item}'")
+            raise LT3DError(f"stage spec '{spec}': expected key=value, got '{item}'")
         params[key.strip()] = value.strip()
     return build_stage(stage_type.strip(), params)
 

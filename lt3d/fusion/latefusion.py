@@ -405,7 +405,7 @@ class LateFusion(ComposableStage):
                 raise LT3DError(
                     f"latefusion: {len(overlap)} sample(s) of the LiDAR table were used to fit the "
                     f"calibration ({cal.source or cal.method}); fusing them would tune on the evaluated "
-                    "split (pass allow_calibration_overlap=True to do it anyway)"
+                    "split (pass `allow_calibration_overlap=True` to do it anyway)"
                 )
 
     # --- matching (calibration-free) and fusion ---------------------------------------------

@@ -70,7 +70,7 @@ class Rescore(ComposableStage):
         evidence.require(self.name, cameras=True)
         if evidence.boxes2d is None and evidence.rgb is None:
             raise LT3DError(
-                "stage 'rescore' needs --boxes2d (or --rgb 3D camera detections) evidence, which was not given"
+                "stage 'rescore' needs `boxes2d` (or `rgb` 3D camera detections) evidence, which was not given"
             )
 
     def evidence_2d(self, evidence: Evidence, rig: CameraRig) -> Table:

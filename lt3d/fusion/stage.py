@@ -68,9 +68,8 @@ class Evidence:
         """Raise before any work if a stage lacks evidence it needs."""
         missing = [name for name, needed in needs.items() if needed and getattr(self, name) is None]
         if missing:
-            flags = {"rgb": "--rgb", "boxes2d": "--boxes2d", "cameras": "--cameras"}
             raise LT3DError(
-                f"stage '{stage}' needs {', '.join(flags[m] for m in missing)} evidence, which was not given"
+                f"stage '{stage}' needs {', '.join(f'`{m}`' for m in missing)} evidence, which was not given"
             )
 
 

@@ -111,7 +111,7 @@ def check_training_overlap(pred: Table, evaluated_samples: Iterable[str], *, all
         more = f" (and {len(bad) - 1} more detector(s))" if len(bad) > 1 else ""
         raise LT3DError(
             f"{command}: detector {o.detector} (checkpoint {o.checkpoint}) was trained on {trained}; "
-            f"{why}{more}. Evaluate on a split it never saw, or pass allow_train_overlap=True to score it "
+            f"{why}{more}. Evaluate on a split it never saw, or pass `allow_train_overlap=True` to score it "
             f"anyway (recorded in the report)"
         )
     return [o.to_dict() for o in found]

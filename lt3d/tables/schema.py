@@ -153,7 +153,7 @@ def infer_kind(columns: list[str], where: str) -> TableKind:
     if fits:
         raise LT3DError(
             f"{where}: has no lt3d metadata and its columns fit several kinds "
-            f"({', '.join(k.value for k in fits)}); pass --kind"
+            f"({', '.join(k.value for k in fits)}); pass `kind`"
         )
     closest = min(missing, key=lambda k: len(missing[k]) / len(REQUIRED_COLUMNS[k]))
     raise LT3DError(

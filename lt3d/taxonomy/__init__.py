@@ -186,8 +186,8 @@ def infer_taxonomy(labels, where: str) -> str:
         f"'{n}' lacks {', '.join(misses[n][:8])}" + (" ..." if len(misses[n]) > 8 else "") for n in closest
     )
     raise LT3DError(
-        f"{where}: labels fit no built-in taxonomy (closest: {detail}); pass --taxonomy with a "
-        "taxonomy file if the labels are your own"
+        f"{where}: labels fit no built-in taxonomy (closest: {detail}); pass `taxonomy` (a "
+        "taxonomy file) if the labels are your own"
     )
 
 

@@ -64,7 +64,7 @@ def scene_names(cfg: SynthConfig) -> dict[str, list[str]]:
         raise LT3DError(f"synth: {exc}") from None
     if sum(sizes.values()) != cfg.scenes or min(sizes.values()) < 0 or sizes["train"] < 1:
         raise LT3DError(
-            f"synth: splits {tuple(sizes.values())} must be >= 0 with >= 1 train scene and sum to --scenes {cfg.scenes}"
+            f"synth: splits {tuple(sizes.values())} must be >= 0 with >= 1 train scene and sum to `scenes={cfg.scenes}`"
         )
     pools = split_name_pools()
     for split, n in sizes.items():

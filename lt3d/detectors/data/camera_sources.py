@@ -178,7 +178,7 @@ def open_camera_source(
 
     if dataset_kind(dataroot, infos, av2_root) == "av2":
         raise LT3DError(
-            f"{av2_root}: the camera detectors read nuScenes-format images (--dataroot or --infos); "
+            f"{av2_root}: the camera detectors read nuScenes-format images (`dataroot` or `infos`); "
             f"AV2 camera input is not supported"
         )
     tables = read_dataset_gt(dataroot=dataroot, version=version, split=split, infos=infos, taxonomy=taxonomy)

@@ -14,7 +14,7 @@ def amp_dtype_for(device: torch.device) -> torch.dtype:
 
 def resolve_device(device: str) -> torch.device:
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise LT3DError(f"--device {device}: CUDA is not available on this machine (use --device cpu)")
+        raise LT3DError(f"`device='{device}'`: CUDA is not available on this machine (use `device='cpu'`)")
     if not (device == "cpu" or device.startswith("cuda")):
-        raise LT3DError(f"--device must be cpu or cuda[:N], got '{device}'")
+        raise LT3DError(f"`device` must be cpu or cuda[:N], got '{device}'")
     return torch.device(device)

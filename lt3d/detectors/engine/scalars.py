@@ -14,16 +14,16 @@ LOG_KINDS = ("csv", "tensorboard")
 
 
 def check_log_kind(kind: str) -> None:
-    """``--log`` must be a known kind, and TensorBoard importable when asked for (one line)."""
+    """``log`` must be a known kind, and TensorBoard importable when asked for (one line)."""
     if kind not in LOG_KINDS:
-        raise LT3DError(f"--log must be one of {', '.join(LOG_KINDS)}, got '{kind}'")
+        raise LT3DError(f"`log` must be one of {', '.join(LOG_KINDS)}, got '{kind}'")
     if kind == "tensorboard":
         try:
             from torch.utils.tensorboard import SummaryWriter  # noqa: F401
         except ImportError:
             raise LT3DError(
-                "--log tensorboard needs the tensorboard package "
-                "(pip install 'lt3d-fuse[tensorboard]'); --log csv needs nothing"
+                "`log='tensorboard'` needs the tensorboard package "
+                "(pip install 'lt3d-fuse[tensorboard]'); `log='csv'` needs nothing"
             ) from None
 
 

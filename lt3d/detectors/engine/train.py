@@ -77,8 +77,8 @@ def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int, say: boo
     if int(stats.counts.sum()) == 0:
         raise LT3DError(
             f"the training split's {num_samples} samples hold no GT box of any class of taxonomy "
-            f"'{taxonomy.name}' (its categories map to none of them?); pass the taxonomy of the "
-            "dataset's labels with --taxonomy"
+            f"'{taxonomy.name}' (its categories map to none of them?); pass `taxonomy` "
+            "(that of the dataset's labels)"
         )
     empty = [c for c, n in zip(taxonomy.classes, stats.counts) if n == 0]
     if empty and say:
@@ -151,7 +151,7 @@ def _describe_checkpoint(path: Path, detector: str) -> tuple[dict | None, str | 
 
 
 def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, Path]:
-    """The payload ``--resume`` continues from and its file: ``last.pt``, or where it is missing
+    """The payload ``resume`` continues from and its file: ``last.pt``, or where it is missing
     or unreadable (cut by a full disk, an interrupt in an older version) the newest readable
     ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder and
     what each file is. A ``last.pt`` that is a folder is refused outright: the first epoch's
@@ -159,7 +159,7 @@ def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, P
     """
     last = run_dir / "last.pt"
     if last.is_dir():
-        raise LT3DError(f"--resume: {last} is a folder, not a checkpoint; move it away or choose another folder")
+        raise LT3DError(f"`resume`: {last} is a folder, not a checkpoint; move it away or choose another folder")
     problems = []
     for path in _checkpoints_in(run_dir):
         payload, problem = _describe_checkpoint(path, detector)
@@ -168,14 +168,14 @@ def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, P
             continue
         if path != last and say:
             print(
-                f"train: --resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
+                f"train: resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
                 file=sys.stderr,
                 flush=True,
             )
         return payload, path
     if not problems:
-        raise LT3DError(f"--resume: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
-    raise LT3DError(f"--resume: no readable checkpoint in {run_dir} to resume from ({'; '.join(problems)})")
+        raise LT3DError(f"`resume`: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
+    raise LT3DError(f"`resume`: no readable checkpoint in {run_dir} to resume from ({'; '.join(problems)})")
 
 
 def _config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
@@ -214,7 +214,7 @@ def _checkpoints_in(run_dir: Path) -> list[Path]:
 def train(plugin, cfg, source, request: TrainRequest) -> Path:
     """Train ``plugin`` with ``cfg`` on ``source``; returns the path of ``last.pt``.
 
-    Raises ``LT3DError`` for an unusable request (no CUDA, ``--resume`` without a checkpoint, a
+    Raises ``LT3DError`` for an unusable request (no CUDA, ``resume`` without a checkpoint, a
     resume whose config differs) and when the loss stops being finite (naming the step; the last
     good checkpoint stays).
     """
@@ -222,8 +222,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     ctx = distributed.setup(request.device)
     if request.validation is not None and ctx.enabled:
         raise LT3DError(
-            "--eval-every runs in a single process; under torchrun evaluate the epoch checkpoints "
-            "with lt3d-fuse detect and eval"
+            "evaluation during training (`validation`) runs in a single process; under torchrun "
+            "evaluate the epoch checkpoints afterwards (lt3d-fuse detect and eval)"
         )
     run_dir = request.run_dir
     last = run_dir / "last.pt"
@@ -244,12 +244,12 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 stored.get("train", {}).get("epochs", 0)
             ):
                 raise LT3DError(
-                    f"--resume: train.epochs: the run in {run_dir} finished its "
+                    f"`resume`: train.epochs: the run in {run_dir} finished its "
                     f"{stored['train']['epochs']} epochs, and a finished run cannot be extended (its "
                     "learning-rate schedule has ended); start a new folder"
                 )
             raise LT3DError(
-                f"--resume: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
+                f"`resume`: the options differ from the run in {run_dir} (fields: {', '.join(diff)}); "
                 f"resume with the same options"
             )
         # The data, split and seed are part of the run too: resuming on other samples would
@@ -267,7 +267,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         ]
         if changed:
             raise LT3DError(
-                f"--resume: the run in {run_dir} differs in {', '.join(changed)}; resume with the same "
+                f"`resume`: the run in {run_dir} differs in {', '.join(changed)}; resume with the same "
                 f"data, split and seed"
             )
         done = int(resume_payload.get("epoch", 0))
@@ -278,7 +278,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 if resume_path != last:
                     save_checkpoint(resume_payload, last)
                 print(
-                    f"train: --resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); "
+                    f"train: resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); "
                     "nothing to train",
                     file=sys.stderr,
                     flush=True,
@@ -288,11 +288,13 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     elif ctx.is_main:
         held = _checkpoints_in(run_dir)
         if held:
-            raise LT3DError(f"{run_dir}: already holds a run ({held[0].name}); pass --resume or choose another folder")
+            raise LT3DError(
+                f"{run_dir}: already holds a run ({held[0].name}); pass `resume=True` or choose another folder"
+            )
 
     tax = source.taxonomy
     if not hasattr(source, "trainable_gt"):
-        raise LT3DError("training needs a nuScenes-format dataroot with annotations (--dataroot)")
+        raise LT3DError("training needs a nuScenes-format dataroot with annotations (`dataroot`)")
     torch.manual_seed(request.seed)
     stats, sample_labels = _class_stats(source, len(tax.classes))
     check_training_boxes(stats, tax, len(source), ctx.is_main)
@@ -481,13 +483,13 @@ def _validate(
     """
     validation = request.validation
     metrics = evaluate_checkpoint(detector, last, validation, request.device)
-    scalars.validation(validation.split, metrics, step)
-    best = record(run_dir, epoch, step, metrics, validation.metric)
+    scalars.validation(validation.val_split, metrics, step)
+    best = record(run_dir, epoch, step, metrics, validation.best_metric)
     if best:
         keep_best(last, run_dir)
     text = " ".join(f"{g} {v:.4f}" for g, v in metrics.items())
     print(
-        f"train: {validation.split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}",
+        f"train: {validation.val_split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}",
         file=sys.stderr,
         flush=True,
     )

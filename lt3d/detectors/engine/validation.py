@@ -26,36 +26,36 @@ REPORTED_SPLIT = "test"
 @dataclass(frozen=True)
 class Validation:
     """``source``: the split's detector source (the training source's kind); ``gt``: its GT
-    (``gt``/``frames``/``bike_racks`` for 3D, ``cameras``/``gt2d`` for 2D); ``every``: epochs
-    between evaluations (the last epoch is always evaluated); ``metric``: the group whose value
-    picks ``best.pt``; ``split``: its name, for messages.
+    (``gt``/``frames``/``bike_racks`` for 3D, ``cameras``/``gt2d`` for 2D); ``eval_every``:
+    epochs between evaluations (the last epoch is always evaluated); ``best_metric``: the group
+    whose value picks ``best.pt``; ``val_split``: its name, for messages.
     """
 
     source: object
     gt: GTDir
-    every: int
-    metric: str = "All"
-    split: str = "val"
+    eval_every: int
+    best_metric: str = "All"
+    val_split: str = "val"
 
     def __post_init__(self) -> None:
-        if self.every < 1:
-            raise LT3DError(f"--eval-every must be >= 1, got {self.every}")
-        if self.metric not in GROUPS:
-            raise LT3DError(f"--best-metric must be one of {', '.join(GROUPS)}, got '{self.metric}'")
-        if self.split == REPORTED_SPLIT:
+        if self.eval_every < 1:
+            raise LT3DError(f"`eval_every` must be >= 1, got {self.eval_every}")
+        if self.best_metric not in GROUPS:
+            raise LT3DError(f"`best_metric` must be one of {', '.join(GROUPS)}, got '{self.best_metric}'")
+        if self.val_split == REPORTED_SPLIT:
             raise LT3DError(
-                f"--val-split {REPORTED_SPLIT}: the test split is where figures are reported; evaluate "
+                f"`val_split='{REPORTED_SPLIT}'`: the test split is where figures are reported; evaluate "
                 "during training on val (settings are chosen there)"
             )
 
     def due(self, epoch: int, epochs: int) -> bool:
         """Whether to evaluate after ``epoch`` (1-based) of ``epochs``."""
-        return epoch % self.every == 0 or epoch == epochs
+        return epoch % self.eval_every == 0 or epoch == epochs
 
 
 def check_split(val_split: str, train_split: str) -> None:
     if val_split == train_split:
-        raise LT3DError(f"--val-split {val_split} is the training split; evaluate on a held-out split (val)")
+        raise LT3DError(f"`val_split='{val_split}'` is the training split; evaluate on a held-out split (val)")
 
 
 def evaluate_checkpoint(

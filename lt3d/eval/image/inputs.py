@@ -84,7 +84,7 @@ def check_prediction_samples(pred: Table, gt_samples: tuple[str, ...], allow_mis
     if missing and not allow_missing_samples:
         raise LT3DError(
             f"predictions: {len(missing)} of the GT's {len(gt_samples)} sample(s) are missing from "
-            f"them: {summarise_items(missing)}; pass allow_missing_samples=True to treat them as empty"
+            f"them: {summarise_items(missing)}; pass `allow_missing_samples=True` to treat them as empty"
         )
     return len(missing)
 
