@@ -171,3 +171,60 @@ def test_the_lazy_names_are_visible_to_type_checkers():
     assert seen == {name: (module, renamed.get(name, name)) for name, module in lt3d._LAZY.items()}
     for name in lt3d._LAZY:
         assert getattr(lt3d, name) is not None
+
+
+def _as_gt_dir(ex):
+    from lt3d.data.gt2d import project_gt_2d
+    from lt3d.tables.gt_dir import GTDir
+
+    gt2d = project_gt_2d(ex.gt, ex.cameras)
+    truth = GTDir(gt=ex.gt, frames=ex.frames, cameras=ex.cameras, bike_racks=ex.bike_racks, gt2d=gt2d)
+    return truth, {"frames": ex.frames, "bike_racks": ex.bike_racks}
+
+
+def test_evaluate_and_sweep_accept_a_gt_dir(example):
+    """One GTDir (what read_gt returns) is GT enough for evaluate and sweep_radii, which give what
+    they give for its tables passed one by one; a table passed beside a GTDir that holds its own
+    is refused.
+    """
+    from lt3d.fusion.calibration_fit import fit_platt
+
+    ex = example
+    truth, parts = _as_gt_dir(ex)
+
+    one = lt3d.evaluate(truth, ex.lidar, "nuscenes-lt3d")
+    apart = lt3d.evaluate(ex.gt, ex.lidar, "nuscenes-lt3d", **parts)
+    assert one.summary["mean_ap"] == apart.summary["mean_ap"] and one.summary["label_aps"] == apart.summary["label_aps"]
+
+    swept = lt3d.sweep_radii(ex.lidar, ex.rgb, truth, radii=(1.0, 3.0), workers=1)
+    swept_apart = lt3d.sweep_radii(ex.lidar, ex.rgb, ex.gt, radii=(1.0, 3.0), workers=1, **parts)
+    assert swept.csv() == swept_apart.csv()
+    with pytest.raises(LT3DError, match=r"^evaluate: `gt` is a GTDir, which holds its own frames; pass `frames`"):
+        lt3d.evaluate(truth, ex.lidar, "nuscenes-lt3d", frames=ex.frames)
+    with pytest.raises(LT3DError, match=r"^fit_platt: `gt` is a GTDir, which holds its own gt2d"):
+        fit_platt(
+            lt3d.LateFusion(), ex.lidar, lt3d.Evidence(boxes2d=ex.boxes2d, cameras=ex.cameras), truth, gt2d=truth.gt2d
+        )
+
+
+@pytest.mark.slow
+def test_the_calibration_fits_accept_a_gt_dir():
+    """The same for fit_platt, fit_coordinate and fit_thresholds (each fit takes seconds)."""
+    from dataclasses import replace
+
+    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt, fit_thresholds
+
+    ex = lt3d.example_tables(n_samples=6, seed=3)
+    truth, parts = _as_gt_dir(ex)
+    gt2d = truth.gt2d
+    late = lt3d.LateFusion.from_preset("lt3d-lf")
+    evidence = lt3d.Evidence(boxes2d=ex.boxes2d, cameras=ex.cameras)
+    assert fit_platt(late, ex.lidar, evidence, truth) == fit_platt(late, ex.lidar, evidence, ex.gt, gt2d=gt2d, **parts)
+    kw = {"max_steps": 1}
+    assert fit_coordinate(late, ex.lidar, evidence, truth, **kw) == fit_coordinate(
+        late, ex.lidar, evidence, ex.gt, **parts, **kw
+    )
+    thresholds = replace(late, min_lidar_score_per_class={"car": 0.1})
+    assert fit_thresholds(thresholds, ex.lidar, evidence, truth, **kw) == fit_thresholds(
+        thresholds, ex.lidar, evidence, ex.gt, **parts, **kw
+    )

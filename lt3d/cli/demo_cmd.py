@@ -397,13 +397,11 @@ def demo_command(
             tune_gt = splits[tune_split]
             sweep = sweep_radii(
                 *detections[tune_split][:2],
-                tune_gt.gt,
-                tune_gt.frames,
-                cfg,
-                list(SWEEP_RADII_M),
-                base,
-                tune_gt.bike_racks,
-                workers,
+                tune_gt,
+                cfg=cfg,
+                radii=list(SWEEP_RADII_M),
+                base=base,
+                workers=workers,
                 title=f"{names['lidar']} filtered by {names['rgb']}, {tune_split}",
             )
             write_text(output / "sweep" / "sweep.csv", sweep.csv())
@@ -423,9 +421,7 @@ def demo_command(
                 late,
                 detections[tune_split][0],
                 Evidence(boxes2d=detections[tune_split][2], cameras=tune_gt.cameras),
-                tune_gt.gt,
-                tune_gt.frames,
-                tune_gt.bike_racks,
+                tune_gt,
             )
             write_text(output / "latefusion_calibration.json", json.dumps(calibration.to_json(), indent=1))
             late_stage = replace(late, calibration=calibration)

@@ -422,7 +422,7 @@ def calibrate_command(
 
     split = Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras)
     if method is CalibrationMethod.platt:
-        fitted = fit_platt(stage, lidar_table, split, gt_dir.gt, gt_dir.frames, gt_dir.gt2d, gt_dir.bike_racks)
+        fitted = fit_platt(stage, lidar_table, split, gt_dir)
         for cls, cal in fitted.classes.items():
             if cal.platt_2d or cal.platt_3d:
                 fmt = lambda c: "-" if c is None else f"{c[0]:.2f}*logit+{c[1]:.2f}"  # noqa: E731
@@ -433,9 +433,7 @@ def calibrate_command(
             stage,
             lidar_table,
             split,
-            gt_dir.gt,
-            gt_dir.frames,
-            gt_dir.bike_racks,
+            gt_dir,
             step=step,
             progress=lambda cls, c0, c1: note(cls, f"c {c0:.2f} -> {c1:.2f}"),
         )
@@ -445,9 +443,7 @@ def calibrate_command(
             dataclasses.replace(stage, calibration=fitted),
             lidar_table,
             split,
-            gt_dir.gt,
-            gt_dir.frames,
-            gt_dir.bike_racks,
+            gt_dir,
             step=threshold_step,
             progress=lambda cls, t0, t1: note(cls, f"LiDAR threshold {t0:.2f} -> {t1:.2f}"),
         )
@@ -550,13 +546,11 @@ def sweep_command(
         result = sweep_radii(
             lidar_table,
             rgb_table,
-            gt_dir.gt,
-            gt_dir.frames,
-            cfg,
-            radius_list,
-            base,
-            gt_dir.bike_racks,
-            workers,
+            gt_dir,
+            cfg=cfg,
+            radii=radius_list,
+            base=base,
+            workers=workers,
             progress=say,
             title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})",
         )

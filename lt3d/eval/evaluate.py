@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 import pyarrow as pa
@@ -26,6 +27,7 @@ from lt3d.eval.metrics import ClassMetrics, compute_class_metrics, confusion_mat
 from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
 from lt3d.eval.report import EvalReport
 from lt3d.eval.strata import check_strata_options, distance_strata_ignore, lidar_point_strata
+from lt3d.tables.gt_dir import GTDir, as_gt_dir
 from lt3d.tables.provenance import check_training_overlap
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, require_table
@@ -135,7 +137,7 @@ def _range_edges(ranges_m) -> tuple[float, ...]:
 
 
 def evaluate(
-    gt: Table,
+    gt: Table | GTDir,
     pred: Table,
     protocol: str | EvalConfig | None = None,
     *,
@@ -158,7 +160,8 @@ def evaluate(
 
     Args:
         gt: Boxes3D ground truth (global frame with ``frames``, or ego frame); its
-            ``num_lidar_pts``/``num_radar_pts`` drive the zero-point filter.
+            ``num_lidar_pts``/``num_radar_pts`` drive the zero-point filter. Or a ``GTDir``
+            (``lt3d.read_gt``), which brings its frames, bicycle racks and ROI along.
         pred: Boxes3D predictions in the same frame.
         protocol: "nuscenes", "nuscenes-lt3d", "av2-lt3d", or an ``EvalConfig``; None infers it
             from the labels (10 nuScenes classes -> nuscenes, LT3D -> nuscenes-lt3d, AV2 -> av2-lt3d;
@@ -199,6 +202,9 @@ def evaluate(
         LT3DError: bad input (see ``prepare_inputs``) or bad options.
     """
     start = time.time()
+    truth = as_gt_dir(gt, "evaluate", frames=frames, bike_racks=bike_racks, roi=roi)
+    gt = cast(Table, truth.gt)  # a Table, or what require_table names
+    frames, bike_racks, roi = truth.frames, truth.bike_racks, truth.roi
     edges = None if ranges_m is None else _range_edges(ranges_m)
     check_bootstrap_options(bootstrap, ci, seed)
     check_strata_options(strata, strata_rule)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
+from typing import cast
 
 import numpy as np
 
@@ -28,6 +29,7 @@ from lt3d.eval import evaluate, load_config
 from lt3d.fusion.calibration import Calibration, samples_digest
 from lt3d.fusion.latefusion import LateFusion
 from lt3d.fusion.stage import Evidence
+from lt3d.tables.gt_dir import GTDir, as_gt_dir
 from lt3d.tables.table import Table, column_codes, unique_strings
 
 
@@ -134,26 +136,31 @@ def fit_platt(
     stage: LateFusion,
     lidar: Table,
     evidence: Evidence,
-    gt: Table,
-    frames: Table | None,
-    gt2d: Table,
+    gt: Table | GTDir,
+    frames: Table | None = None,
+    gt2d: Table | None = None,
     bike_racks: Table | None = None,
     start: Calibration | None = None,
     protocol: str = "nuscenes-lt3d",
 ) -> Calibration:
     """Per-class Platt coefficients for both modalities and the prior, fitted on this split.
 
-    Only boxes the stage would use are fitted on (LiDAR score > ``min_lidar_score``, 2D score >=
-    ``min_2d_score``). A class with too few labels keeps the start's ``c`` (2D) or the raw score
-    (3D), and its start prior.
+    ``gt`` is the split's Boxes3D ground truth with its ``frames``, ``gt2d`` (the GT projected into
+    the cameras) and ``bike_racks`` beside it, or a ``GTDir`` holding them. Only boxes the stage
+    would use are fitted on (LiDAR score > ``min_lidar_score``, 2D score >= ``min_2d_score``). A
+    class with too few labels keeps the start's ``c`` (2D) or the raw score (3D), and its start
+    prior.
     """
+    truth = as_gt_dir(gt, "fit_platt", frames=frames, gt2d=gt2d, bike_racks=bike_racks)
+    gt = cast(Table, truth.gt)  # a Table, or what require_table names
+    frames, gt2d, bike_racks = truth.frames, truth.gt2d, truth.bike_racks
     base = start or stage.active_calibration
     stage = replace(stage, calibration=base, allow_calibration_overlap=True)
     stage.check_inputs(lidar, evidence)
     require_something_to_fit(lidar, gt)
     if gt2d is None:
         raise LT3DError(
-            "fit_platt needs the 2D ground truth (gt2d: gt2d.parquet in a GT_DIR, which lt3d-fuse gt "
+            "fit_platt needs the 2D ground truth (`gt2d`: gt2d.parquet in a GT_DIR, which lt3d-fuse gt "
             "writes when cameras are known)"
         )
     cfg = load_config(protocol)
@@ -199,8 +206,8 @@ def fit_coordinate(
     stage: LateFusion,
     lidar: Table,
     evidence: Evidence,
-    gt: Table,
-    frames: Table | None,
+    gt: Table | GTDir,
+    frames: Table | None = None,
     bike_racks: Table | None = None,
     start: Calibration | None = None,
     step: float = 0.1,
@@ -214,7 +221,7 @@ def fit_coordinate(
         stage: the late-fusion stage whose thresholds the calibration is for.
         lidar: the calibration split's LiDAR table.
         evidence: its 2D boxes and cameras.
-        gt: that split's ground truth.
+        gt: that split's ground truth, or a ``GTDir`` holding it with its frames and racks.
         frames: its Frames table.
         bike_racks: its bicycle racks (nuScenes).
         start: the starting calibration (default: the stage's, i.e. the lt3d-lf preset).
@@ -226,6 +233,9 @@ def fit_coordinate(
     Returns:
         A calibration with method "coordinate" recording the split's samples.
     """
+    truth = as_gt_dir(gt, "fit_coordinate", frames=frames, bike_racks=bike_racks)
+    gt = cast(Table, truth.gt)  # a Table, or what require_table names
+    frames, bike_racks = truth.frames, truth.bike_racks
     base = start or stage.active_calibration
     stage, cfg = _search_setup(stage, base, lidar, evidence, gt, step, protocol)
     if cfg.taxonomy.name != base.taxonomy:
@@ -267,8 +277,8 @@ def fit_thresholds(
     stage: LateFusion,
     lidar: Table,
     evidence: Evidence,
-    gt: Table,
-    frames: Table | None,
+    gt: Table | GTDir,
+    frames: Table | None = None,
     bike_racks: Table | None = None,
     calibration: Calibration | None = None,
     step: float = 0.01,
@@ -282,8 +292,11 @@ def fit_thresholds(
     (``min_lidar_score_per_class``, else ``min_lidar_score``) and moves by ``step`` within
     [0.01, 0.5] while its LCA 0 AP improves; every trial re-matches and re-fuses the whole table
     and evaluates that class. Returns ``calibration`` (default: the stage's) with
-    ``lidar_thresholds`` set and the split's samples recorded.
+    ``lidar_thresholds`` set and the split's samples recorded. ``gt`` as for ``fit_coordinate``.
     """
+    truth = as_gt_dir(gt, "fit_thresholds", frames=frames, bike_racks=bike_racks)
+    gt = cast(Table, truth.gt)  # a Table, or what require_table names
+    frames, bike_racks = truth.frames, truth.bike_racks
     cal = calibration or stage.active_calibration
     stage, cfg = _search_setup(stage, cal, lidar, evidence, gt, step, protocol)
     thresholds = dict(stage.min_lidar_score_per_class)

@@ -10,6 +10,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from lt3d.eval.inputs import EvalInputs, prepare_inputs
 from lt3d.fusion.filter import Filter
 from lt3d.parallel import fork_pool
 from lt3d.plotting import DEFAULT_STYLE, PlotStyle, legend_outside, pyplot, save_figure
+from lt3d.tables.gt_dir import GTDir, as_gt_dir
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, require_table
 
@@ -192,7 +194,7 @@ DEFAULT_RADII_M = (0.5, 1.0, 2.0, 4.0, 8.0)
 def sweep_radii(
     lidar: Table,
     rgb: Table,
-    gt: Table,
+    gt: Table | GTDir,
     frames: Table | None = None,
     cfg: str | EvalConfig = "nuscenes-lt3d",
     radii: tuple[float, ...] | list[float] = DEFAULT_RADII_M,
@@ -207,7 +209,8 @@ def sweep_radii(
     Args:
         lidar: Boxes3D predictions of the detector the filter thins out.
         rgb: Boxes3D RGB detections, the filter's evidence.
-        gt: Boxes3D ground truth, as for ``evaluate`` (``read_gt`` gives it with the next two).
+        gt: Boxes3D ground truth, as for ``evaluate``, or a ``GTDir`` (``read_gt``), which brings
+            its frames and bicycle racks along.
         frames: the Frames table of the evaluated samples.
         cfg: a protocol name or an ``EvalConfig``.
         radii: radii in metres (>= 0, finite).
@@ -224,6 +227,9 @@ def sweep_radii(
     from lt3d.fusion.filter import check_rgb_is_3d
 
     check_rgb_is_3d(rgb, "sweep_radii")
+    truth = as_gt_dir(gt, "sweep_radii", frames=frames, bike_racks=bike_racks)
+    gt = cast(Table, truth.gt)  # a Table, or what require_table names
+    frames, bike_racks = truth.frames, truth.bike_racks
     for name, value, kind in (
         ("lidar", lidar, TableKind.BOXES3D),
         ("rgb", rgb, TableKind.BOXES3D),

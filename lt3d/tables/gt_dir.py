@@ -114,3 +114,20 @@ def write_gt_dir(out: str | Path, gt_dir: GTDir) -> list[Path]:
         atomic_write_bytes(out / ROI_FILE, lambda tmp: pq.write_table(gt_dir.roi, tmp))
         written.append(out / ROI_FILE)
     return written
+
+
+def as_gt_dir(gt: Table | GTDir | None, where: str, **tables: Table | pa.Table | None) -> GTDir:
+    """The ground truth a function was given, as one ``GTDir``: ``gt`` itself when it is one (a
+    folder's tables travel together), else ``gt`` with the ``tables`` given beside it (``frames``,
+    ``bike_racks``, ``gt2d``, ``roi``). A GTDir given with one of its tables passed again is
+    refused: which of the two was meant cannot be told.
+    """
+    if isinstance(gt, GTDir):
+        again = [name for name, table in tables.items() if table is not None]
+        if again:
+            raise LT3DError(
+                f"{where}: `gt` is a GTDir, which holds its own {', '.join(again)}; pass "
+                f"`{again[0]}` only beside a GT table"
+            )
+        return gt
+    return GTDir(gt=gt, **{"frames": None, **tables})
