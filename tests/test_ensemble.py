@@ -222,7 +222,7 @@ def test_the_stage_composes_and_keeps_every_inputs_provenance():
     pipe = Ensemble() | lt3d.Rescore()
     out = pipe(ex.lidar, lt3d.Evidence(others=(other,), boxes2d=ex.boxes2d, cameras=ex.cameras)).table
     assert [p.get("stage") for p in out.provenance[-2:]] == ["ensemble", "rescore"]
-    with pytest.raises(LT3DError, match="other tables"):
+    with pytest.raises(LT3DError, match="needs `others` evidence"):
         Ensemble()(ex.lidar, lt3d.Evidence())
     with pytest.raises(LT3DError, match="method"):
         Ensemble(method="vote")

@@ -3,6 +3,7 @@ and the projection of the real nuScenes keyframe's boxes against its stored 2D b
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -525,3 +526,35 @@ def test_threaded_row_ranges_equal_one_call(monkeypatch):
             assert a.equals(b)
         else:
             assert a == b
+
+
+def test_each_stage_names_the_evidence_it_needs_and_its_output_slug():
+    """needs() per stage, checked by check_needs from the names alone (what the CLI has before it
+    reads a file), inner stages of a pipeline by their own name; output_slug() by hand.
+    """
+    from lt3d.fusion import Ensemble, Filter, LateFusion, Rescore
+    from lt3d.fusion.stage import check_needs
+
+    assert Filter().needs() == (("rgb",),)
+    assert Rescore().needs() == (("cameras",), ("boxes2d", "rgb"))
+    assert LateFusion().needs() == (("boxes2d",), ("cameras",))
+    assert Ensemble().needs() == (("others",),)
+    check_needs(Filter() | Rescore(), {"rgb", "cameras"})  # rescore projects the RGB 3D boxes
+    with pytest.raises(LT3DError, match=r"^stage 'rescore' needs `boxes2d` or `rgb` evidence, which was not given$"):
+        check_needs(Rescore(), {"cameras"})
+    with pytest.raises(LT3DError, match=r"^stage 'latefusion' needs `cameras` evidence"):
+        check_needs(Filter() | LateFusion(), {"rgb", "boxes2d"})
+
+    class Plain:  # a stage of one's own, without needs(): nothing is required of it
+        name = "mine"
+
+    check_needs(Plain(), set())
+
+    assert Filter(radius_m=2.0).output_slug() == "filter-r2"
+    assert Rescore().output_slug() == "rescore-iou0.5"
+    assert (Filter(radius_m=2.0) | Rescore()).output_slug() == "filter-r2+rescore-iou0.5"
+    assert LateFusion.from_preset("lt3d-lf").output_slug() == "latefusion-lt3d-lf"
+    other = Filter(radius_m=2.0, min_rgb_score=0.3).output_slug()
+    assert (
+        re.fullmatch(r"filter-r2-[0-9a-f]{6}", other) and other != Filter(radius_m=2.0, min_rgb_score=0.4).output_slug()
+    )

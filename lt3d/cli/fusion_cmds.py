@@ -1,9 +1,7 @@
 """``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
 
 import dataclasses
-import hashlib
 import json
-import re
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -94,49 +92,12 @@ def print_summaries(summaries) -> None:
         console.print(table)
 
 
-def _slug(value) -> str:
-    text = f"{value:g}" if isinstance(value, float) else str(value)
-    return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")
-
-
-def _digest_unless(stage, default) -> str:
-    """``-<6 hex>`` of the stage's parameters when they differ from ``default`` beyond the slug's
-    main one: two runs with other settings never share a default output name.
-    """
-    if stage == default:
-        return ""
-    text = json.dumps(stage.parameters(), sort_keys=True, default=str)
-    return "-" + hashlib.sha256(text.encode()).hexdigest()[:6]
-
-
-def stage_slug(stage) -> str:
-    """A short name for a stage and its parameters: ``filter-r2``, ``rescore-iou0.5``, and a short
-    digest of every other parameter that differs from the defaults (``filter-r8-3f9a1c``).
-    """
-    from lt3d.fusion import Filter, LateFusion, Pipeline, Rescore
-
-    if isinstance(stage, Pipeline):
-        return "+".join(stage_slug(s) for s in stage.stages)
-    if isinstance(stage, Filter):
-        return f"filter-r{_slug(float(stage.radius_m))}" + _digest_unless(stage, Filter(radius_m=stage.radius_m))
-    if isinstance(stage, Rescore):
-        return f"rescore-iou{_slug(float(stage.iou_threshold))}" + _digest_unless(
-            stage, Rescore(iou_threshold=stage.iou_threshold)
-        )
-    if isinstance(stage, LateFusion):
-        cal = stage.active_calibration
-        name = cal.method.removeprefix("preset:") if cal.method.startswith("preset:") else Path(cal.source).stem
-        # calibration is compare=False: the name above says it; the digest covers the thresholds.
-        return f"latefusion-{_slug(name)}" + _digest_unless(stage, LateFusion.from_preset("lt3d-lf"))
-    return _slug(getattr(stage, "name", "stage"))
-
-
 def default_output(lidar: Path, stage) -> Path:
     """``cp.parquet`` + filter at 2 m -> ``cp.filter-r2.parquet`` beside the input (same format)."""
     from lt3d.convert.formats import BOXES3D_OUTPUT_SUFFIXES
 
     suffix = lidar.suffix.lower() if lidar.suffix.lower() in BOXES3D_OUTPUT_SUFFIXES else ".parquet"
-    return lidar.with_name(f"{lidar.stem}.{stage_slug(stage)}{suffix}")
+    return lidar.with_name(f"{lidar.stem}.{stage.output_slug()}{suffix}")
 
 
 def run_stage(
@@ -156,12 +117,14 @@ def run_stage(
     """
     from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
     from lt3d.files import check_file_output, input_records
-    from lt3d.fusion import Evidence, Filter, Pipeline
+    from lt3d.fusion import Filter, Pipeline
+    from lt3d.fusion.stage import check_needs
 
     output = output if output is not None else default_output(lidar, stage)
     check_file_output(output, [lidar, image_map, *[p for p in evidence_paths if p is not None]], overwrite)
     check_boxes3d_output(output)
-    stage.check_evidence(Evidence.given(*(p is not None for p in evidence_paths)))
+    given = {name for name, path in zip(("rgb", "boxes2d", "cameras"), evidence_paths) if path is not None}
+    check_needs(stage, given)  # before any file is read
     from concurrent.futures import ThreadPoolExecutor
 
     inputs = dict(zip(("lidar", "rgb", "boxes2d", "cameras"), (lidar, *evidence_paths)))

@@ -98,9 +98,8 @@ class Ensemble(ComposableStage):
                 f"ensemble: max_per_sample must be a whole number >= 1 or None, got {self.max_per_sample!r}"
             )
 
-    def check_evidence(self, evidence: Evidence) -> None:
-        if not evidence.others:
-            raise LT3DError("stage 'ensemble' needs other tables to fuse with (Evidence.others), which were not given")
+    def needs(self) -> tuple[tuple[str, ...], ...]:
+        return (("others",),)  # the other detectors' (or seeds', flips') tables to fuse with
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         self.check_evidence(evidence)

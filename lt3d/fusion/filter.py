@@ -29,6 +29,8 @@ from lt3d.fusion.stage import (
     check_lidar,
     check_same_frame,
     class_counts,
+    digest_unless,
+    slug_text,
 )
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table, column_codes, unique_strings
@@ -111,9 +113,15 @@ class Filter(ComposableStage):
         if not np.isfinite(self.min_rgb_score):
             raise LT3DError(f"filter: min_rgb_score must be a number, got {self.min_rgb_score}")
 
+    def needs(self) -> tuple[tuple[str, ...], ...]:
+        return (("rgb",),)
+
     def check_evidence(self, evidence: Evidence) -> None:
-        evidence.require(self.name, rgb=True)
+        super().check_evidence(evidence)
         check_rgb_is_3d(evidence.rgb, "filter")
+
+    def output_slug(self) -> str:
+        return f"filter-r{slug_text(float(self.radius_m))}" + digest_unless(self, Filter(radius_m=self.radius_m))
 
     def describe_classes(self, taxonomy: str | None) -> str:
         """One line: which classes this filter filters (and at what radius) and which pass through."""

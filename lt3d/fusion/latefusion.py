@@ -48,6 +48,7 @@ rank) and counts the box as ``rule_overflow``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -74,7 +75,9 @@ from lt3d.fusion.stage import (
     check_lidar,
     check_same_frame,
     class_counts,
+    digest_unless,
     no_camera_mask,
+    slug_text,
 )
 from lt3d.tables.table import Table, column_codes, unique_strings
 from lt3d.taxonomy import load_taxonomy
@@ -373,12 +376,18 @@ class LateFusion(ComposableStage):
 
     # --- checks -----------------------------------------------------------------------------
 
-    def check_evidence(self, evidence: Evidence) -> None:
-        evidence.require(self.name, boxes2d=True, cameras=True)
+    def needs(self) -> tuple[tuple[str, ...], ...]:
+        return (("boxes2d",), ("cameras",))
+
+    def output_slug(self) -> str:
+        cal = self.active_calibration
+        name = cal.method.removeprefix("preset:") if cal.method.startswith("preset:") else Path(cal.source).stem
+        # calibration is compare=False: the name above says it; the digest covers the thresholds.
+        return f"latefusion-{slug_text(name)}" + digest_unless(self, LateFusion.from_preset("lt3d-lf"))
 
     def check_inputs(self, lidar: Table, evidence: Evidence) -> None:
         check_lidar(lidar, self.name)
-        evidence.require(self.name, boxes2d=True, cameras=True)
+        self.check_evidence(evidence)
         cal = self.active_calibration
         for table, what in ((lidar, "LiDAR table"), (evidence.boxes2d, "2D table")):
             if table.taxonomy is not None and table.taxonomy != cal.taxonomy:

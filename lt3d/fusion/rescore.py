@@ -30,7 +30,9 @@ from lt3d.fusion.stage import (
     check_lidar,
     check_same_frame,
     class_counts,
+    digest_unless,
     no_camera_mask,
+    slug_text,
 )
 from lt3d.parallel import map_row_chunks
 from lt3d.tables.table import Table, column_codes, unique_strings
@@ -66,12 +68,12 @@ class Rescore(ComposableStage):
         if not all(np.isfinite(values)) or self.up_factor < 0 or self.down_factor < 0 or self.near_m <= 0:
             raise LT3DError("rescore: factors must be finite and >= 0, near_m > 0 and min_2d_score a number")
 
-    def check_evidence(self, evidence: Evidence) -> None:
-        evidence.require(self.name, cameras=True)
-        if evidence.boxes2d is None and evidence.rgb is None:
-            raise LT3DError(
-                "stage 'rescore' needs `boxes2d` (or `rgb` 3D camera detections) evidence, which was not given"
-            )
+    def needs(self) -> tuple[tuple[str, ...], ...]:
+        return (("cameras",), ("boxes2d", "rgb"))  # 2D boxes, or 3D camera detections projected
+
+    def output_slug(self) -> str:
+        default = Rescore(iou_threshold=self.iou_threshold)
+        return f"rescore-iou{slug_text(float(self.iou_threshold))}" + digest_unless(self, default)
 
     def evidence_2d(self, evidence: Evidence, rig: CameraRig) -> Table:
         if evidence.boxes2d is not None:

@@ -7,6 +7,10 @@ summary. ``a | b`` and ``Pipeline([a, b])`` compose stages; a pipeline is a stag
 
 from __future__ import annotations
 
+import hashlib
+import json
+import re
+from collections.abc import Collection
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
@@ -16,8 +20,6 @@ from lt3d.errors import LT3DError
 from lt3d.tables.provenance import evidence_records
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, column_codes, require_table, unique_strings
-
-GIVEN = type("Given", (), {"__repr__": lambda self: "<given>"})()  # Evidence.given's stand-in for a table
 
 
 @dataclass(frozen=True)
@@ -46,31 +48,28 @@ class Evidence:
                 "for the filter; 2D boxes go in boxes2d and feed Rescore or LateFusion"
             )
         for name, kind in (("rgb", TableKind.BOXES3D), ("boxes2d", TableKind.BOXES2D), ("cameras", TableKind.CAMERAS)):
-            if getattr(self, name) is not GIVEN:
-                require_table(getattr(self, name), name, "Evidence", kind, optional=True)
+            require_table(getattr(self, name), name, "Evidence", kind, optional=True)
         if not isinstance(self.others, tuple):
             object.__setattr__(self, "others", tuple(self.others))
         for i, table in enumerate(self.others):
             require_table(table, f"others[{i}]", "Evidence", TableKind.BOXES3D)
 
-    @classmethod
-    def given(cls, rgb: bool = False, boxes2d: bool = False, cameras: bool = False) -> Evidence:
-        """Which evidence a command was given, before reading it: for ``check_evidence`` up front,
-        so that a missing input is named before any file is read.
-        """
-        return cls(
-            rgb=GIVEN if rgb else None,
-            boxes2d=GIVEN if boxes2d else None,  # type: ignore[arg-type]
-            cameras=GIVEN if cameras else None,
-        )  # type: ignore[arg-type]
+    def names(self) -> frozenset[str]:
+        """The evidence this bundle holds, by field name (``others`` when it has any)."""
+        held = {name for name in ("rgb", "boxes2d", "cameras") if getattr(self, name) is not None}
+        return frozenset(held | ({"others"} if self.others else set()))
 
-    def require(self, stage: str, **needs: bool) -> None:
-        """Raise before any work if a stage lacks evidence it needs."""
-        missing = [name for name, needed in needs.items() if needed and getattr(self, name) is None]
-        if missing:
-            raise LT3DError(
-                f"stage '{stage}' needs {', '.join(f'`{m}`' for m in missing)} evidence, which was not given"
-            )
+
+def check_needs(stage: Any, given: Collection[str]) -> None:
+    """Raise before any work, and before any file is read, when a stage (each stage of a
+    pipeline) lacks evidence it ``needs()``; ``given``: the names of the evidence there is.
+    """
+    for inner in getattr(stage, "stages", None) or (stage,):
+        needs = getattr(inner, "needs", None)
+        for alternatives in needs() if needs is not None else ():
+            if not set(alternatives) & set(given):
+                said = " or ".join(f"`{name}`" for name in alternatives)
+                raise LT3DError(f"stage '{inner.name}' needs {said} evidence, which was not given")
 
 
 @dataclass(frozen=True)
@@ -137,9 +136,31 @@ class Stage(Protocol):
 
 
 class ComposableStage:
-    """Mixin giving ``|`` composition and provenance stamping to stage dataclasses."""
+    """Mixin giving ``|`` composition, evidence checks, output names and provenance stamping to
+    stage dataclasses.
+    """
 
     name = "stage"
+
+    def needs(self) -> tuple[tuple[str, ...], ...]:
+        """The evidence the stage cannot run without: each entry names ``Evidence`` fields of which
+        at least one must be given (``(("cameras",), ("boxes2d", "rgb"))``).
+        """
+        return ()
+
+    def check_evidence(self, evidence: Evidence) -> None:
+        """Raise before any work when evidence the stage needs is missing (``check_needs``)."""
+        check_needs(self, evidence.names())
+
+    def output_slug(self) -> str:
+        """A short name for the stage and its parameters, for default output file names
+        (``cp.filter-r2.parquet``): two stages with other settings never share one.
+        """
+        try:
+            default = type(self)()
+        except TypeError:  # a stage without defaults for every parameter: always the digest
+            default = None
+        return slug_text(self.name) + digest_unless(self, default)
 
     def __or__(self, other: Stage) -> Pipeline:
         left = self.stages if isinstance(self, Pipeline) else (self,)
@@ -176,6 +197,24 @@ class ComposableStage:
         if records:
             entry["evidence_training"] = records
         return table.with_provenance(entry)
+
+
+def slug_text(value: Any) -> str:
+    """``value`` for a file name: a float as ``%g``, anything else as text, runs of other
+    characters than letters, digits and dots as one ``-``.
+    """
+    text = f"{value:g}" if isinstance(value, float) else str(value)
+    return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")
+
+
+def digest_unless(stage: Any, default: Any) -> str:
+    """``-<6 hex>`` of the stage's parameters when they differ from ``default`` beyond what its
+    slug already says: two runs with other settings never share a default output name.
+    """
+    if stage == default:
+        return ""
+    text = json.dumps(stage.parameters(), sort_keys=True, default=str)
+    return "-" + hashlib.sha256(text.encode()).hexdigest()[:6]
 
 
 def _short(value: Any, limit: int = 4) -> str:
@@ -217,7 +256,7 @@ def check_evidence_covers(
     and the converters write): a hand-made table without that list may rightly hold no row of a
     sample, and then nothing can be told from it.
     """
-    if evidence is None or evidence is GIVEN or evidence.samples is None:
+    if evidence is None or evidence.samples is None:
         return
     samples = lidar.sample_list()
     if not samples:
@@ -326,6 +365,10 @@ class Pipeline(ComposableStage):
         for stage in self.stages:
             if hasattr(stage, "check_evidence"):
                 stage.check_evidence(evidence)
+
+    def output_slug(self) -> str:
+        slugs = (s.output_slug() if hasattr(s, "output_slug") else slug_text(s.name) for s in self.stages)
+        return "+".join(slugs)
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         self.check_evidence(evidence)  # fail on missing evidence before any work
