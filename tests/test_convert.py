@@ -409,3 +409,30 @@ def test_info_does_not_suggest_an_option_it_lacks(tmp_path, run_cli):
     (tmp_path / "t.txt").write_text("x")
     code, _, err = run_cli("info", tmp_path / "t.txt")
     assert code == 1 and "cannot tell the format" in err and "--from" not in err, err
+
+
+def test_the_format_registry_answers_every_lookup(tmp_path):
+    """FORMATS has every format; what a file is read as and a path written as, by hand."""
+    from pathlib import Path
+
+    from lt3d.convert.formats import FORMATS, Fmt, input_format, output_format
+    from lt3d.tables.schema import TableKind
+
+    assert set(FORMATS) == set(Fmt)
+    assert output_format(Path("a.json")) is Fmt.nuscenes_json
+    assert output_format(Path("a.json"), TableKind.BOXES2D) is Fmt.coco
+    assert output_format(Path("a.pq"), TableKind.FRAMES) is Fmt.parquet
+    assert output_format(Path("a.arrow")) is Fmt.av2_feather and output_format(Path("a.csv")) is Fmt.av2_csv
+    files = {
+        "two_d.csv": ("sample_token,camera,x1,y1,x2,y2,label,score\n", Fmt.boxes2d_csv),
+        "av2.csv": ("log_id,timestamp_ns,tx_m\n", Fmt.av2_csv),
+        "list.json": ('[{"image_id": 1}]', Fmt.coco),
+        "coco.json": ('{"images": [], "annotations": []}', Fmt.coco),
+        "nus.json": ('{"meta": {}, "results": {}}', Fmt.nuscenes_json),
+        "r.pkl": ("", Fmt.mmdet3d_pkl),
+    }
+    for name, (text, fmt) in files.items():
+        (tmp_path / name).write_text(text)
+        assert input_format(tmp_path / name) is fmt, name
+    (tmp_path / "txt").mkdir()
+    assert input_format(tmp_path / "txt") is Fmt.boxes2d_txt

@@ -1,10 +1,14 @@
-"""The one registry of table formats: what a file is (extension, then its first bytes), and the
-reader or writer for it. The library (``read_table``, ``write_table``, ``read_boxes3d``) and the CLI
-(``--from``/``--to``) both use it.
+"""The one registry of table formats: ``FORMATS`` holds, per format, the extensions it is read
+from and written to, the table kinds it holds, and its reader and writer; every lookup (what a
+file is, by extension and then its first bytes; how to read or write it; what a kind can be
+written as) goes through it. The library (``read_table``, ``write_table``, ``read_boxes3d``) and
+the CLI (``--from``/``--to``) both use it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -29,6 +33,159 @@ class Fmt(str, Enum):
     boxes2d_txt = "boxes2d-txt"
     coco = "coco"
     mmdet3d_pkl = "mmdet3d-pkl"
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """What ``read_table`` was asked for, as each reader takes it."""
+
+    taxonomy: str | None = None
+    kind: TableKind | None = None
+    image_map: Path | None = None
+    infos: Path | None = None
+    dictionary_strings: bool = False
+    cameras: Table | None = None
+
+
+@dataclass(frozen=True)
+class FormatSpec:
+    """One format: ``suffixes`` it is read from (and written to, where it has a ``write``);
+    ``kinds``: the ``TableKind`` values it holds (None: every kind); ``claims``: for a suffix two
+    formats share, whether the file is this one (from its first bytes or header); ``folder``: read
+    from a folder; ``options``: the ``ReadOptions`` only this format takes, ``what`` naming its
+    input for them; ``written_as``: what a table of a kind it holds can be written as.
+    """
+
+    suffixes: tuple[str, ...]
+    kinds: frozenset[str] | None
+    read: Callable[[Path, ReadOptions], Table]
+    write: Callable[[Table, Path, str | None], None] | None = None
+    claims: Callable[[Path], bool] | None = None
+    folder: bool = False
+    options: tuple[str, ...] = ()
+    what: str = ""
+    written_as: str = ""
+
+    def holds(self, kind: TableKind) -> bool:
+        return self.kinds is None or kind.value in self.kinds
+
+
+def _read_parquet(path: Path, opts: ReadOptions) -> Table:
+    from lt3d.tables.io import read_parquet
+
+    return read_parquet(path, opts.kind, taxonomy=opts.taxonomy, dictionary_strings=opts.dictionary_strings)
+
+
+def _write_parquet(table: Table, path: Path, _coco_kind: str | None) -> None:
+    from lt3d.tables.io import write_parquet
+
+    write_parquet(table, path)
+
+
+def _read_nuscenes_json(path: Path, opts: ReadOptions) -> Table:
+    from lt3d.convert.nuscenes_json import read_nuscenes_results
+
+    return read_nuscenes_results(path, taxonomy=opts.taxonomy)
+
+
+def _write_nuscenes_json(table: Table, path: Path, _coco_kind: str | None) -> None:
+    from lt3d.convert.nuscenes_json import write_nuscenes_results
+
+    write_nuscenes_results(table, path)
+
+
+def _read_av2(path: Path, opts: ReadOptions) -> Table:
+    from lt3d.convert.av2 import read_av2_boxes
+
+    return read_av2_boxes(path, taxonomy=opts.taxonomy or "av2")
+
+
+def _write_av2(table: Table, path: Path, _coco_kind: str | None) -> None:
+    from lt3d.convert.av2 import write_av2_boxes
+
+    write_av2_boxes(table, path)
+
+
+def _read_boxes2d_csv(path: Path, opts: ReadOptions) -> Table:
+    from lt3d.convert.boxes2d import read_boxes2d_csv
+
+    return read_boxes2d_csv(path, taxonomy=opts.taxonomy or "nuscenes-lt3d")
+
+
+def _is_boxes2d_csv(path: Path) -> bool:
+    header = path.open().readline() if path.is_file() else ""
+    return "x1" in header.split(",")
+
+
+def _read_boxes2d_txt(path: Path, opts: ReadOptions) -> Table:
+    from lt3d.convert.boxes2d import read_boxes2d_txt_dir
+
+    return read_boxes2d_txt_dir(path, taxonomy=opts.taxonomy or "nuscenes-lt3d")
+
+
+def _read_coco(path: Path, opts: ReadOptions) -> Table:
+    from lt3d.convert.coco import read_coco_detections
+
+    return read_coco_detections(
+        path, taxonomy=opts.taxonomy or "nuscenes-lt3d", image_map=opts.image_map, cameras=opts.cameras
+    )
+
+
+def _write_coco(table: Table, path: Path, coco_kind: str | None) -> None:
+    from lt3d.convert.coco import write_coco
+
+    write_coco(table, path, coco_kind)
+
+
+def _read_mmdet3d(path: Path, opts: ReadOptions) -> Table:
+    if opts.infos is None:
+        raise LT3DError(
+            f"{path}: an mmdet3d results.pkl needs `infos` (the infos the model was run on: sample tokens and poses)"
+        )
+    from lt3d.convert.mmdet3d_results import read_mmdet3d_results
+
+    return read_mmdet3d_results(path, opts.infos)
+
+
+BOXES3D, BOXES2D = frozenset({"boxes3d"}), frozenset({"boxes2d"})
+# In lookup order: of the formats sharing an extension, one that claims the file comes first,
+# then the first listed (nuScenes JSON before COCO, AV2 CSV before 2D CSV).
+FORMATS: dict[Fmt, FormatSpec] = {
+    Fmt.parquet: FormatSpec(PARQUET_SUFFIXES, None, _read_parquet, _write_parquet, written_as="parquet"),
+    Fmt.nuscenes_json: FormatSpec((".json",), BOXES3D, _read_nuscenes_json, _write_nuscenes_json),
+    Fmt.av2_feather: FormatSpec((".feather", ".arrow"), BOXES3D, _read_av2, _write_av2),
+    Fmt.av2_csv: FormatSpec((".csv",), BOXES3D, _read_av2, _write_av2),
+    Fmt.boxes2d_csv: FormatSpec((".csv",), BOXES2D, _read_boxes2d_csv, claims=_is_boxes2d_csv),
+    Fmt.boxes2d_txt: FormatSpec((), BOXES2D, _read_boxes2d_txt, folder=True),
+    Fmt.coco: FormatSpec(
+        (".json",),
+        BOXES2D,
+        _read_coco,
+        _write_coco,
+        claims=lambda path: json_flavour(path) is Fmt.coco,
+        options=("image_map",),
+        what="COCO input",
+        written_as="COCO JSON",
+    ),
+    Fmt.mmdet3d_pkl: FormatSpec((".pkl",), BOXES3D, _read_mmdet3d, options=("infos",), what="an mmdet3d results.pkl"),
+}
+
+
+def _by_suffix(
+    suffix: str, path: Path | None = None, kind: TableKind | None = None, writing: bool = False
+) -> list[Fmt]:
+    """The formats of ``suffix`` (holding ``kind``, with a writer when ``writing``), the one that
+    claims ``path`` first.
+    """
+    found = [
+        fmt
+        for fmt, spec in FORMATS.items()
+        if suffix in spec.suffixes and (kind is None or spec.holds(kind)) and (spec.write is not None or not writing)
+    ]
+    if path is None:
+        return found
+    claimed = [fmt for fmt in found if (claims := FORMATS[fmt].claims) is not None and claims(path)]
+    return claimed + [fmt for fmt in found if FORMATS[fmt].claims is None]
 
 
 def sniff_format(path: Path) -> Fmt | None:
@@ -61,23 +218,15 @@ def check_given_format(path: Path, given: Fmt) -> None:
 
 
 def input_format(path: Path) -> Fmt:
+    """The format of the file (or folder) at ``path``: by extension, then its first bytes."""
     if path.is_dir():
-        return Fmt.boxes2d_txt
-    suffix = path.suffix.lower()
-    if suffix in (".parquet", ".pq"):
-        return Fmt.parquet
-    if suffix == ".json":
-        return json_flavour(path)
-    if suffix == ".pkl":
-        return Fmt.mmdet3d_pkl
-    if suffix in (".feather", ".arrow"):
-        return Fmt.av2_feather
-    if suffix == ".csv":
-        header = path.open().readline() if path.is_file() else ""
-        return Fmt.boxes2d_csv if "x1" in header.split(",") else Fmt.av2_csv
-    raise LT3DError(
-        f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or .csv); pass `fmt`"
-    )
+        return next(fmt for fmt, spec in FORMATS.items() if spec.folder)
+    found = _by_suffix(path.suffix.lower(), path)
+    if not found:
+        raise LT3DError(
+            f"{path}: cannot tell the format from the extension (.parquet, .json, .feather, .arrow or .csv); pass `fmt`"
+        )
+    return found[0]
 
 
 def json_flavour(path: Path) -> Fmt:
@@ -95,19 +244,17 @@ def json_flavour(path: Path) -> Fmt:
     return Fmt.nuscenes_json
 
 
-def output_format(path: Path) -> Fmt:
+def output_format(path: Path, kind: TableKind | None = None) -> Fmt:
+    """The format to write ``path`` in, by its extension: the first that holds ``kind`` (a
+    ``.json`` of 2D boxes is COCO), else the first with a writer.
+    """
     suffix = path.suffix.lower()
-    mapping = {
-        ".parquet": Fmt.parquet,
-        ".pq": Fmt.parquet,
-        ".json": Fmt.nuscenes_json,
-        ".feather": Fmt.av2_feather,
-        ".arrow": Fmt.av2_feather,
-        ".csv": Fmt.av2_csv,
-    }
-    if suffix not in mapping:
+    found = (_by_suffix(suffix, kind=kind, writing=True) if kind is not None else []) or _by_suffix(
+        suffix, writing=True
+    )
+    if not found:
         raise LT3DError(f"{path}: cannot tell the output format from the extension; pass `to_fmt`")
-    return mapping[suffix]
+    return found[0]
 
 
 def read_table(
@@ -137,61 +284,31 @@ def read_table(
         infos: mmdet3d results.pkl input: the infos it was computed on.
         dictionary_strings: Parquet only, as for ``read_parquet``.
     """
-    from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
     path = Path(path)
     guessed = fmt is None
     fmt = input_format(path) if fmt is None else Fmt(fmt)
+    spec = FORMATS[fmt]
     kind = TableKind(kind) if kind is not None else None
-    if image_map is not None and fmt is not Fmt.coco:
-        raise LT3DError(f"`image_map` applies to COCO input; {path} is read as {fmt.value}")
-    if infos is not None and fmt is not Fmt.mmdet3d_pkl:
-        raise LT3DError(f"`infos` applies to an mmdet3d results.pkl; {path} is read as {fmt.value}")
-    from lt3d.convert.av2 import read_av2_boxes
-    from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir
-    from lt3d.convert.nuscenes_json import read_nuscenes_results
-
-    if fmt is Fmt.parquet:
-        return read_parquet(path, kind, taxonomy=taxonomy, dictionary_strings=dictionary_strings)
-    if kind is not None and kind is not (
-        TableKind.BOXES2D if fmt in (Fmt.boxes2d_csv, Fmt.boxes2d_txt, Fmt.coco) else TableKind.BOXES3D
-    ):
+    for option, value in (("image_map", image_map), ("infos", infos)):
+        if value is not None and option not in spec.options:
+            owner = next(s for s in FORMATS.values() if option in s.options)
+            raise LT3DError(f"`{option}` applies to {owner.what}; {path} is read as {fmt.value}")
+    if kind is not None and spec.kinds is not None and not spec.holds(kind):
         raise LT3DError(f"{path}: `kind='{kind.value}'` does not fit a {fmt.value} input")
-    if fmt is Fmt.nuscenes_json:
-        return read_nuscenes_results(path, taxonomy=taxonomy)
-    if fmt in (Fmt.av2_feather, Fmt.av2_csv):
-        return read_av2_boxes(path, taxonomy=taxonomy or "av2")
-    if fmt is Fmt.boxes2d_csv:
-        return read_boxes2d_csv(path, taxonomy=taxonomy or "nuscenes-lt3d")
-    if fmt is Fmt.boxes2d_txt:
-        return read_boxes2d_txt_dir(path, taxonomy=taxonomy or "nuscenes-lt3d")
-    if fmt is Fmt.mmdet3d_pkl:
-        if infos is None:
-            raise LT3DError(
-                f"{path}: an mmdet3d results.pkl needs `infos` (the infos the model was run on: sample "
-                "tokens and poses)"
-            )
-        from lt3d.convert.mmdet3d_results import read_mmdet3d_results
-
-        return read_mmdet3d_results(path, infos)
-    if fmt is Fmt.coco:
-        from lt3d.convert.coco import read_coco_detections
-
-        try:
-            return read_coco_detections(
-                path, taxonomy=taxonomy or "nuscenes-lt3d", image_map=image_map, cameras=cameras
-            )
-        except LT3DError as exc:
-            if not guessed:
-                raise
-            # The format was guessed from the file's start: say so, or a list of something else
-            # fails with a COCO complaint that names no cause.
-            raise LT3DError(
-                f"{exc} (read as COCO detections: the JSON is a list or has 'annotations'/'images'; a "
-                "nuScenes results file is an object with 'results')"
-            ) from None
-    raise NotImplementedError(fmt)
+    opts = ReadOptions(taxonomy, kind, image_map, infos, dictionary_strings, cameras)
+    try:
+        return spec.read(path, opts)
+    except LT3DError as exc:
+        if fmt is not Fmt.coco or not guessed:
+            raise
+        # The format was guessed from the file's start: say so, or a list of something else
+        # fails with a COCO complaint that names no cause.
+        raise LT3DError(
+            f"{exc} (read as COCO detections: the JSON is a list or has 'annotations'/'images'; a "
+            "nuScenes results file is an object with 'results')"
+        ) from None
 
 
 def write_table(
@@ -200,38 +317,17 @@ def write_table(
     """Write ``table`` atomically in ``to_fmt`` (default from the extension; a ``.json`` of 2D boxes
     is COCO); returns the format written. A kind the format cannot hold is refused first.
     """
-    from lt3d.convert.av2 import write_av2_boxes
-    from lt3d.convert.coco import write_coco
-    from lt3d.convert.nuscenes_json import write_nuscenes_results
-    from lt3d.tables.io import write_parquet
-    from lt3d.tables.schema import TableKind
-
     path = Path(path)
-    out_fmt = output_format(path) if to_fmt is None else Fmt(to_fmt)
-    if table.kind is TableKind.BOXES2D and out_fmt is Fmt.nuscenes_json and to_fmt is None:
-        out_fmt = Fmt.coco  # a .json of 2D detections: COCO (nuScenes results hold 3D boxes)
-    if out_fmt is Fmt.coco and table.kind is not TableKind.BOXES2D:
-        raise LT3DError(f"COCO output holds 2D detections; this is a {table.kind.value} table")
-    if (
-        table.kind not in (TableKind.BOXES3D, TableKind.BOXES2D)
-        and out_fmt is not Fmt.parquet
-        or table.kind is TableKind.BOXES2D
-        and out_fmt not in (Fmt.parquet, Fmt.coco)
-    ):
-        raise LT3DError(
-            f"a {table.kind.value} table can only be written as parquet"
-            + (" or COCO JSON" if table.kind is TableKind.BOXES2D else "")
-        )
-    if out_fmt is Fmt.parquet:
-        write_parquet(table, path)
-    elif out_fmt is Fmt.coco:
-        write_coco(table, path, coco_kind)
-    elif out_fmt is Fmt.nuscenes_json:
-        write_nuscenes_results(table, path)
-    elif out_fmt in (Fmt.av2_feather, Fmt.av2_csv):
-        write_av2_boxes(table, path)
-    else:
+    out_fmt = output_format(path, table.kind) if to_fmt is None else Fmt(to_fmt)
+    spec = FORMATS[out_fmt]
+    if spec.write is None:
         raise LT3DError(f"{out_fmt.value} is an input-only format")
+    if not spec.holds(table.kind):
+        if out_fmt is Fmt.coco:
+            raise LT3DError(f"COCO output holds 2D detections; this is a {table.kind.value} table")
+        writers = [s.written_as or f.value for f, s in FORMATS.items() if s.write is not None and s.holds(table.kind)]
+        raise LT3DError(f"a {table.kind.value} table can only be written as {' or '.join(writers)}")
+    spec.write(table, path, coco_kind)
     return out_fmt
 
 
@@ -278,25 +374,20 @@ def read_boxes3d(path: str | Path, *, taxonomy: str | None = None, dictionary_st
     """A Boxes3D table from Parquet, a nuScenes results JSON, or AV2 feather/CSV (by extension);
     ``dictionary_strings`` as for ``read_parquet`` (Parquet only).
     """
-    from lt3d.tables.io import read_parquet
     from lt3d.tables.schema import TableKind
 
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix in PARQUET_SUFFIXES:
-        return read_parquet(path, TableKind.BOXES3D, taxonomy=taxonomy, dictionary_strings=dictionary_strings)
-    if suffix == ".json":
-        from lt3d.convert.nuscenes_json import read_nuscenes_results
-
-        return read_nuscenes_results(path, taxonomy=taxonomy)
-    if suffix in (".feather", ".arrow", ".csv"):
-        from lt3d.convert.av2 import read_av2_boxes
-
-        return read_av2_boxes(path, taxonomy=taxonomy or "av2")
-    raise LT3DError(f"{path}: unknown 3D box format '{suffix}' (expected .parquet, .json, .feather or .csv)")
+    found = [fmt for fmt in _by_suffix(suffix, kind=TableKind.BOXES3D) if fmt is not Fmt.mmdet3d_pkl]
+    if not found:
+        raise LT3DError(f"{path}: unknown 3D box format '{suffix}' (expected .parquet, .json, .feather or .csv)")
+    opts = ReadOptions(taxonomy, TableKind.BOXES3D, dictionary_strings=dictionary_strings)
+    return FORMATS[found[0]].read(path, opts)
 
 
-BOXES3D_OUTPUT_SUFFIXES = (*PARQUET_SUFFIXES, ".json", ".feather", ".arrow", ".csv")
+# The extensions a Boxes3D table can be written to (a .pkl is read with its infos, never written).
+_BOXES3D_WRITERS = [spec for spec in FORMATS.values() if spec.write is not None and (spec.kinds or BOXES3D) >= BOXES3D]
+BOXES3D_OUTPUT_SUFFIXES = tuple(dict.fromkeys(suffix for spec in _BOXES3D_WRITERS for suffix in spec.suffixes))
 
 
 def check_boxes3d_output(path: str | Path) -> None:
@@ -309,20 +400,10 @@ def check_boxes3d_output(path: str | Path) -> None:
 
 def write_boxes3d(table: Table, path: str | Path) -> None:
     """Write a Boxes3D table in the format its extension names (see ``read_boxes3d``), atomically."""
-    from lt3d.tables.io import write_parquet
+    from lt3d.tables.schema import TableKind
 
     check_boxes3d_output(path)
-    suffix = Path(path).suffix.lower()
-    if suffix in PARQUET_SUFFIXES:
-        write_parquet(table, path)
-    elif suffix == ".json":
-        from lt3d.convert.nuscenes_json import write_nuscenes_results
-
-        write_nuscenes_results(table, path)
-    else:
-        from lt3d.convert.av2 import write_av2_boxes
-
-        write_av2_boxes(table, path)
+    FORMATS[output_format(Path(path), TableKind.BOXES3D)].write(table, Path(path), None)  # type: ignore[misc]
 
 
 def check_detections_output(path: str | Path, kind) -> None:
@@ -334,28 +415,23 @@ def check_detections_output(path: str | Path, kind) -> None:
 
     if kind is TableKind.BOXES3D:
         check_boxes3d_output(path)
-    elif Path(path).suffix.lower() not in (*PARQUET_SUFFIXES, ".json"):
+    elif not _by_suffix(Path(path).suffix.lower(), kind=kind, writing=True):
         raise LT3DError(f"{path}: a {kind.value} table is written as .parquet or .json (a COCO detections file)")
 
 
 def write_detections(table: Table, path: str | Path) -> None:
     """A detector's table by extension: Boxes3D as ``write_boxes3d``; Boxes2D as Parquet or, to
-    ``.json``, a COCO dataset (``lt3d.convert.coco``).
+    ``.json``, a COCO dataset (``lt3d.convert.coco``: one self-contained file per detection run).
     """
-    from lt3d.tables.io import write_parquet
     from lt3d.tables.schema import TableKind
 
-    suffix = Path(path).suffix.lower()
     if table.kind is TableKind.BOXES3D:
         write_boxes3d(table, path)
-    elif table.kind is TableKind.BOXES2D and suffix == ".json":
-        from lt3d.convert.coco import write_coco
-
-        write_coco(table, path, "dataset")  # one self-contained file per detection run
-    elif suffix in PARQUET_SUFFIXES:
-        write_parquet(table, path)
-    else:
+        return
+    found = _by_suffix(Path(path).suffix.lower(), kind=table.kind, writing=True)
+    if not found:
         raise LT3DError(
             f"{path}: a {table.kind.value} table is written as .parquet"
             + (" or .json (COCO)" if table.kind is TableKind.BOXES2D else "")
         )
+    FORMATS[found[0]].write(table, Path(path), "dataset")  # type: ignore[misc]
