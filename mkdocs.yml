@@ -40,6 +40,8 @@ nav:
   - Benchmarks: benchmarks.md
   - Notes:
       - The velocity head: notes/velocity.md
+      - CenterNet2-lite small: notes/centernet2-lite-small.md
+      - Reproducibility across machines: notes/reproducibility.md
   - Testing: testing.md
   - Architecture: architecture.md
   - Changelog: changelog.md

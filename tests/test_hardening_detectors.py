@@ -109,7 +109,7 @@ def test_resume_survives_a_corrupt_last_checkpoint(trained, world, run_cli, tmp_
     (run / "last.pt").write_bytes(b"not a checkpoint")
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, "--resume", *FAST)
     assert code == 0, err
-    assert "train: --resume: last.pt: " in err and "resuming from epoch_2.pt" in err
+    assert "train: resume: last.pt: " in err and "resuming from epoch_2.pt" in err
     for path in run.glob("*.pt"):
         path.write_bytes(b"\0" * 10)
     code, _, err = run_cli("train", "centerpoint", "--dataroot", world, "-o", run, "--resume", *FAST)
