@@ -14,6 +14,7 @@ import json
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -31,6 +32,13 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 def logit(p: np.ndarray) -> np.ndarray:
     p = np.clip(np.asarray(p, dtype=np.float64), PROB_EPS, 1 - PROB_EPS)
     return np.log(p / (1 - p))
+
+
+def _coefficients(value) -> tuple[float, float] | None:
+    """A JSON Platt pair ``[a, b]`` (``a * logit(s) + b``), or None; its length and values are
+    ``ClassCalibration``'s to check (one line naming the class).
+    """
+    return None if value is None else cast("tuple[float, float]", tuple(map(float, value)))
 
 
 @dataclass(frozen=True)
@@ -125,8 +133,8 @@ class Calibration:
                 str(k): ClassCalibration(
                     c=float(v.get("c", 1.0)),
                     p=float(v.get("p", 0.1)),
-                    platt_2d=tuple(map(float, v["platt_2d"])) if v.get("platt_2d") is not None else None,
-                    platt_3d=tuple(map(float, v["platt_3d"])) if v.get("platt_3d") is not None else None,
+                    platt_2d=_coefficients(v.get("platt_2d")),
+                    platt_3d=_coefficients(v.get("platt_3d")),
                 )
                 for k, v in spec["classes"].items()
             }

@@ -168,8 +168,8 @@ def fit_platt(
     s3 = lidar.col("score").astype(np.float64)[rows]
     labels3 = lidar.col("label").astype(str)[rows]
     use3 = s3 > stage.min_lidar_score
-    b2 = evidence.boxes2d
-    tp2 = boxes2d_tp_labels(b2, gt2d, evidence.cameras, cfg.class_names)
+    b2 = evidence.table("boxes2d")
+    tp2 = boxes2d_tp_labels(b2, gt2d, evidence.table("cameras"), cfg.class_names)
     s2 = b2.col("score").astype(np.float64)
     labels2 = b2.col("label").astype(str)
     use2 = s2 >= stage.min_2d_score

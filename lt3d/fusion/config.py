@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -112,7 +113,7 @@ def build_stage(stage_type: str, params: dict[str, Any]):
     cls = STAGE_TYPES[stage_type]
     params = {ALIASES.get(k, k): v for k, v in params.items()}
     preset = params.pop("preset", None)
-    fields = set(cls.__dataclass_fields__) - {"name"}
+    fields = {f.name for f in dataclasses.fields(cls)} - {"name"}
     unknown = sorted(set(params) - fields)
     if unknown:
         raise LT3DError(

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -163,8 +164,8 @@ class Ensemble(ComposableStage):
                         continue
                 members.append([j])
                 fused = np.vstack([fused, _weighted_box(pool, [j], ws)])
-            for k, m in enumerate(members):
-                m = np.asarray(m)
+            for k, member_list in enumerate(members):
+                m = np.asarray(member_list)
                 score, over = _fused_score(self.score, ws[m], weights, pool["model"][m], total, n_models)
                 clipped += over
                 label = pool["label"][m[0]]
@@ -202,6 +203,7 @@ def _pool(tables: list[Table], skip_score: float) -> dict:
     samples = list(dict.fromkeys(s for t in tables for s in t.sample_list()))
     labels = sorted({str(v) for t in tables for v in np.asarray(t.col("label")).astype(str)})
     parts: dict[str, list] = {k: [] for k in (*BOX_COLUMNS, "score", "sample", "label", "model", "row")}
+    pool: dict[str, Any]
     for m, t in enumerate(tables):
         keep = np.asarray(t.col("score"), dtype=np.float64) >= skip_score
         rows = np.flatnonzero(keep)

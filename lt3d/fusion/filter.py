@@ -171,7 +171,7 @@ class Filter(ComposableStage):
         rgb_group, rgb_class = self._groups(rgb, samples, classes)
         # RGB boxes of samples or classes that no queried LiDAR box has cannot matter.
         eligible = rgb_group >= 0
-        if not self.class_agnostic and not rows.all():
+        if lidar_class is not None and rgb_class is not None and not rows.all():  # not class-agnostic
             queried = np.zeros(len(classes), dtype=bool)  # classes come from the LiDAR table: codes >= 0
             queried[lidar_class[rows]] = True
             eligible &= queried[np.maximum(rgb_class, 0)]  # rows outside the classes are already ineligible
@@ -223,7 +223,7 @@ class Filter(ComposableStage):
         check_lidar(lidar, self.name)
         self.check_evidence(evidence)
         self.check_class_names(lidar.taxonomy)
-        rgb = evidence.rgb
+        rgb = evidence.table("rgb")
         check_same_frame(self.name, lidar, "LiDAR", rgb, "RGB")
         check_evidence_covers(self.name, lidar, rgb, "RGB detections")
         radius = self.radii_per_row(lidar)

@@ -242,10 +242,10 @@ class LateFusion(ComposableStage):
         object.__setattr__(self, "compatible_labels", pairs)
 
         def unit(x) -> bool:
-            return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and 0 <= x < 1
+            return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and bool(0 <= x < 1)
 
         def factor(x) -> bool:
-            return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and x >= 0
+            return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and bool(x >= 0)
 
         checks = {
             "iou_threshold": unit(self.iou_threshold),
@@ -359,16 +359,18 @@ class LateFusion(ComposableStage):
         rescue = ~base & rescuable & (score > self.rescue_min_score)
         return base | rescue, rescue
 
-    def pair_gain(self, proj: np.ndarray, det_box: np.ndarray, compatible: np.ndarray) -> np.ndarray:
+    def pair_gain(self, proj: np.ndarray, det_box: np.ndarray, compatible: np.ndarray | None) -> np.ndarray:
         """(P,D) the assignment gain of each (projected box, 2D box) pair (<= 0: not a match);
         ``compatible`` (P,D) is read by the class modes only (None in ``iou`` mode).
         """
         iou, ioa = overlap_matrices(proj, det_box)
         if self.match_mode != "class_relaxed":
             ok = iou > self.iou_threshold
-            if self.match_mode == "class_iou":
+            if self.match_mode == "class_iou" and compatible is not None:
                 ok &= compatible
             return np.where(ok, iou - self.iou_threshold, 0.0)
+        if compatible is None:  # only the iou mode passes none: every pair is then compatible
+            compatible = np.ones(iou.shape, bool)
         inside = centre_inside(proj, det_box) if self.centre_inside_score is not None else np.zeros_like(compatible)
         valid = compatible & ((iou >= self.relaxed_iou) | (ioa >= self.min_ioa_2d) | inside)
         score = np.maximum(np.maximum(iou, ioa), np.where(inside, self.centre_inside_score or 0.0, 0.0))
@@ -389,24 +391,25 @@ class LateFusion(ComposableStage):
         check_lidar(lidar, self.name)
         self.check_evidence(evidence)
         cal = self.active_calibration
-        for table, what in ((lidar, "LiDAR table"), (evidence.boxes2d, "2D table")):
+        boxes2d, cameras = evidence.table("boxes2d"), evidence.table("cameras")
+        for table, what in ((lidar, "LiDAR table"), (boxes2d, "2D table")):
             if table.taxonomy is not None and table.taxonomy != cal.taxonomy:
                 raise LT3DError(
                     f"latefusion: the {what} is in taxonomy '{table.taxonomy}' but the calibration "
                     f"({cal.source or cal.method}) is for '{cal.taxonomy}'"
                 )
-        check_same_frame(self.name, lidar, "LiDAR", evidence.cameras, "cameras")
-        check_evidence_covers(self.name, lidar, evidence.cameras, "cameras")
-        check_evidence_covers(self.name, lidar, evidence.boxes2d, "2D boxes")
-        check_boxes2d_in_images(self.name, evidence.boxes2d, evidence.cameras)
+        check_same_frame(self.name, lidar, "LiDAR", cameras, "cameras")
+        check_evidence_covers(self.name, lidar, cameras, "cameras")
+        check_evidence_covers(self.name, lidar, boxes2d, "2D boxes")
+        check_boxes2d_in_images(self.name, boxes2d, cameras)
         tax = load_taxonomy(cal.taxonomy)
-        for table, what in ((lidar, "LiDAR boxes"), (evidence.boxes2d, "2D boxes")):
+        for table, what in ((lidar, "LiDAR boxes"), (boxes2d, "2D boxes")):
             unknown = sorted(set(unique_strings(table, "label")) - set(tax.classes))
             if unknown:
                 raise LT3DError(
                     f"latefusion: {what} have labels not in taxonomy '{cal.taxonomy}': {', '.join(unknown)}"
                 )
-        cal.require_classes(unique_strings(evidence.boxes2d, "label"), "2D boxes")
+        cal.require_classes(unique_strings(boxes2d, "label"), "2D boxes")
         cal.require_classes(unique_strings(lidar, "label"), "LiDAR boxes")
         if cal.samples and not self.allow_calibration_overlap:
             overlap = set(lidar.sample_list()) & set(cal.samples)
@@ -421,8 +424,9 @@ class LateFusion(ComposableStage):
 
     def match(self, lidar: Table, evidence: Evidence) -> Matches:
         """Project, compute IoU per camera and assign one-to-one (no scores are fused here)."""
-        rig = CameraRig.from_table(evidence.cameras)
-        check_frames_by_geometry(self.name, lidar, evidence.cameras, rig)
+        cameras = evidence.table("cameras")
+        rig = CameraRig.from_table(cameras)
+        check_frames_by_geometry(self.name, lidar, cameras, rig)
         cal = self.active_calibration
         classes = list(load_taxonomy(cal.taxonomy).classes)
         box_label = column_codes(lidar, "label", classes)
@@ -441,7 +445,7 @@ class LateFusion(ComposableStage):
             box_index, cam_row, proj = box_index[has], cam_row[has], proj[has]
         visible = np.zeros(len(lidar), bool)
         visible[box_index] = True
-        b2 = evidence.boxes2d
+        b2 = evidence.table("boxes2d")
         b2 = b2.filter(b2.col("score").astype(np.float64) >= self.min_2d_score)
         det_cam = camera_rows(b2, rig)
         det_box = np.stack([b2.col(c).astype(np.float64) for c in ("x1", "y1", "x2", "y2")], 1).reshape(-1, 4)
@@ -469,11 +473,13 @@ class LateFusion(ComposableStage):
             out_box.append(box_index[pairs[r]])
             out_cam.append(np.full(len(r), k, np.int64))
             out_det.append(dets[c])
-        cat = lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)  # noqa: E731
-        box, cam, det = cat(out_box, np.int64), cat(out_cam, np.int64), cat(out_det, np.int64)
+        box, cam, det = (
+            np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+            for parts in (out_box, out_cam, out_det)
+        )
         camera_names = sorted(set(rig.cameras))
         name_code = {n: i for i, n in enumerate(camera_names)}
-        cam_name = np.array([name_code[rig.cameras[k]] for k in cam], np.int64)
+        cam_name = np.array([name_code[rig.cameras[int(k)]] for k in cam], np.int64)
         first = {n: i for i, n in enumerate(self.camera_order)}
         rank = np.array([first.get(n, len(first) + k) for k, n in enumerate(rig.cameras)], np.int64)
         return Matches(
@@ -486,7 +492,7 @@ class LateFusion(ComposableStage):
             label_2d=det_label[det],
             classes=classes,
             camera_names=camera_names,
-            no_camera=no_camera_mask(self.name, lidar, evidence.cameras),
+            no_camera=no_camera_mask(self.name, lidar, cameras),
             rescue=rescue,
         )
 

@@ -79,15 +79,16 @@ class Rescore(ComposableStage):
         if evidence.boxes2d is not None:
             boxes2d = evidence.boxes2d
         else:
-            boxes2d = camera_boxes_to_2d(evidence.rgb, rig, self.near_m)
+            boxes2d = camera_boxes_to_2d(evidence.table("rgb"), rig, self.near_m)
         if self.min_2d_score > 0:
             boxes2d = boxes2d.filter(boxes2d.col("score").astype(np.float64) >= self.min_2d_score)
         return boxes2d
 
     def match_status(self, lidar: Table, evidence: Evidence) -> np.ndarray:
         """(N,) int8 status per LiDAR box: 1 match, 0 visible but unmatched, -1 visible in no camera."""
-        rig = CameraRig.from_table(evidence.cameras)
-        check_frames_by_geometry(self.name, lidar, evidence.cameras, rig)
+        cameras = evidence.table("cameras")
+        rig = CameraRig.from_table(cameras)
+        check_frames_by_geometry(self.name, lidar, cameras, rig)
         boxes2d = self.evidence_2d(evidence, rig)
         labels = sorted(set(unique_strings(lidar, "label")) | set(unique_strings(boxes2d, "label")))
         det_offsets, det_boxes, _ = detections_per_camera(boxes2d, rig, labels)

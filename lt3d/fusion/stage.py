@@ -54,6 +54,15 @@ class Evidence:
         for i, table in enumerate(self.others):
             require_table(table, f"others[{i}]", "Evidence", TableKind.BOXES3D)
 
+    def table(self, name: str) -> Table:
+        """The evidence table ``name`` (``rgb``, ``boxes2d`` or ``cameras``), which a stage's
+        ``needs()`` has made sure of; missing, it is named in one line.
+        """
+        table = getattr(self, name)
+        if table is None:
+            raise LT3DError(f"`{name}` evidence was not given")
+        return table
+
     def names(self) -> frozenset[str]:
         """The evidence this bundle holds, by field name (``others`` when it has any)."""
         held = {name for name in ("rgb", "boxes2d", "cameras") if getattr(self, name) is not None}
