@@ -243,7 +243,7 @@ def _overfit(name, world, tmp_path, steps):
     source = open_camera_source(image_wh=wh, dataroot=world, split="train")
     counts = [len(source.trainable_gt(i)[1]) for i in range(len(source))]
     images = _Images(source, np.argsort(counts, kind="stable")[::-1][:2])
-    last = train(plugin, cfg, images, TrainRequest(name, "tiny", tmp_path / name, workers=0, progress=False))
+    last = train(plugin, cfg, images, TrainRequest(name, "tiny", tmp_path / name, workers=0))
     rows = list(csv.DictReader((tmp_path / name / "metrics.csv").open()))
     assert float(rows[-1]["loss"]) < 0.2 * float(rows[0]["loss"])
     model = build_model(load_checkpoint(name, last))

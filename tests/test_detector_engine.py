@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -478,3 +479,33 @@ def test_train_log_option_is_checked_before_any_work(world, tmp_path, run_cli, m
     )
     assert code == 1 and len(error_lines(err)) == 1 and "needs the tensorboard package" in err, err
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.train
+def test_the_engine_reports_progress_through_callbacks_and_prints_nothing(world, tmp_path, capfd):
+    """train() tells TrainRequest.progress of every optimiser step and .say of its lines (here a
+    finished run resumed); the engine itself writes nothing to stdout or stderr.
+    """
+    from lt3d.detectors import registry
+    from lt3d.detectors.config_overrides import resolve_config
+    from lt3d.detectors.engine.train import TrainRequest, train
+
+    plugin = registry.get("centerpoint")
+    sizes = {"train.epochs": 2, "train.samples_per_epoch": 4, "train.batch_size": 2}
+    cfg = resolve_config(plugin, "tiny", overrides=sizes)
+    source = plugin.open_source(cfg, dataroot=world, split="train")
+    steps, lines = [], []
+    request = TrainRequest("centerpoint", "tiny", tmp_path / "r", workers=0, progress=steps.append, say=lines.append)
+    train(plugin, cfg, source, request)
+    # 2 epochs of 4 samples in batches of 2: steps 1-4, the epoch ends at 2 and 4.
+    assert [(s.epoch, s.step, s.total_steps, s.epoch_end) for s in steps] == [
+        (1, 1, 4, False),
+        (1, 2, 4, True),
+        (2, 3, 4, False),
+        (2, 4, 4, True),
+    ]
+    assert all(s.epochs == 2 and np.isfinite(s.loss) and s.samples_per_s > 0 for s in steps) and lines == []
+    train(plugin, cfg, source, replace(request, resume=True))
+    assert len(steps) == 4 and len(lines) == 1 and lines[0].endswith("is finished (2 of 2 epochs); nothing to train")
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out, err)

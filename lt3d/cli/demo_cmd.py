@@ -151,6 +151,7 @@ def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
 
 def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, Path]:
     """Train the three detectors' ``tiny`` presets on the world's train split; {role: last.pt}."""
+    from lt3d.cli.progress import TrainProgress
     from lt3d.detectors import registry
     from lt3d.detectors.config_overrides import resolve_config
     from lt3d.detectors.engine.train import TrainRequest, train
@@ -162,9 +163,12 @@ def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, 
         source = plugin.open_source(cfg, dataroot=world, split="train")
         run = output / "runs" / name
         say(f"training {name} (tiny, about 10 minutes on 2 cores)")
-        paths[role] = train(
-            plugin, cfg, source, TrainRequest(name, "tiny", run, workers=workers, resume=(run / "last.pt").is_file())
-        )
+        with TrainProgress() as progress:
+            resume = (run / "last.pt").is_file()
+            request = TrainRequest(
+                name, "tiny", run, workers=workers, resume=resume, progress=progress, say=progress.say
+            )
+            paths[role] = train(plugin, cfg, source, request)
     return paths
 
 

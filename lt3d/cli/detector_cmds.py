@@ -181,11 +181,10 @@ def train_command(
     if val_split is not None:
         validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
-    last = train(
-        plugin,
-        cfg,
-        source,
-        TrainRequest(
+    from lt3d.cli.progress import TrainProgress
+
+    with TrainProgress() as progress:
+        request = TrainRequest(
             detector,
             preset,
             output,
@@ -193,12 +192,14 @@ def train_command(
             workers,
             seed,
             resume,
+            progress=progress,
+            say=progress.say,
             validation=validation,
             amp=amp,
             log=log,
             checkpoint_every=checkpoint_every,
-        ),
-    )
+        )
+        last = train(plugin, cfg, source, request)
     unit = f"{plugin.unit}s"
     seen = (
         f"{cfg.train.epochs} x {cfg.train.samples_per_epoch} {unit} seen"

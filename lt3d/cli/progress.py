@@ -90,3 +90,83 @@ def count_progress(title: str, total: int, enabled: bool = True, unit: str = "")
     with Progress(transient=True, console=Console(stderr=True)) as bar:
         task = bar.add_task(title, total=total)
         yield lambda done: bar.update(task, completed=done)
+
+
+class TrainProgress:
+    """A training's progress on stderr, fed ``TrainStep``s by the engine: a rich bar (epoch, step m
+    of n, running losses, samples/s, elapsed and ETA) on a terminal; when stderr is not one, a
+    plain line every ``LOG_EVERY_STEPS`` steps and at each epoch's end. ``say`` prints the
+    engine's other lines as ``train: ...``. Use it as a context manager (the bar stops at the end).
+    """
+
+    LOG_EVERY_STEPS = 20
+
+    def __init__(self, enabled: bool = True) -> None:
+        import sys
+
+        self.enabled, self.lines = enabled, enabled and not sys.stderr.isatty()
+        self.start, self.mean, self.bar, self.task = time.time(), None, None, None
+
+    def __enter__(self) -> TrainProgress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+    def say(self, line: str) -> None:
+        import sys
+
+        if self.enabled:
+            print(f"train: {line}", file=sys.stderr, flush=True)
+
+    def __call__(self, step) -> None:
+        import math
+        import sys
+
+        if not self.enabled:
+            return
+        loss = step.loss
+        self.mean = loss if self.mean is None or not math.isfinite(self.mean) else 0.95 * self.mean + 0.05 * loss
+        text = (
+            f"loss {self.mean:.3f} "
+            + " ".join(f"{k} {v:.3f}" for k, v in step.parts.items())
+            + f" | {step.samples_per_s:.1f} samples/s"
+        )
+        if self.lines:
+            if step.step % self.LOG_EVERY_STEPS == 0 or step.epoch_end or step.step == step.total_steps:
+                print(
+                    f"train: epoch {step.epoch}/{step.epochs} step {step.step}/{step.total_steps} {text} "
+                    f"(+{time.time() - self.start:.0f} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            return
+        if self.bar is None:
+            self.bar = self._bar(step)
+        self.bar.update(self.task, advance=1, description=f"train epoch {step.epoch}/{step.epochs}", losses=text)
+
+    def _bar(self, first):
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[losses]}"),
+            console=Console(stderr=True),
+            transient=True,
+        )
+        self.task = bar.add_task("train", total=first.total_steps, completed=first.step - 1, losses="")
+        bar.start()
+        return bar

@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import csv
 import json
-import math
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.detectors.engine.device import amp_dtype_for, resolve_device
 from lt3d.detectors.engine.scalars import ScalarLog
 from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
-from lt3d.errors import LT3DError
+from lt3d.errors import LT3DError, warn
 from lt3d.parallel import quiet_loader_worker_signals
 from lt3d.tables.schema import TableKind
 
@@ -45,13 +44,33 @@ class TrainRequest:
     workers: int = 2
     seed: int = 0
     resume: bool = False
-    progress: bool = True
+    # Called on rank 0 after every optimiser step (a progress bar: lt3d.cli.progress.TrainProgress)
+    progress: Callable[[TrainStep], None] | None = None
+    # Called on rank 0 with each line worth telling: a resume, a validation, a finished run
+    say: Callable[[str], None] | None = None
     validation: Validation | None = None  # evaluation during training (engine/validation.py)
     amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
     log: str = "csv"  # "tensorboard": also TensorBoard event files (engine/scalars.py)
     # Also write last.pt every this many steps within an epoch (0: at epoch ends only); a resume
     # from such a checkpoint continues mid-epoch, skipping the batches its epoch has had.
     checkpoint_every: int = 0
+
+
+@dataclass(frozen=True)
+class TrainStep:
+    """One optimiser step of a training, as ``TrainRequest.progress`` is told of it: ``step`` of
+    ``total_steps`` (counted over the whole run, a resumed one included), in ``epoch`` (1-based)
+    of ``epochs``; ``epoch_end`` on an epoch's last step.
+    """
+
+    epoch: int
+    epochs: int
+    step: int
+    total_steps: int
+    loss: float
+    parts: dict[str, float]
+    samples_per_s: float
+    epoch_end: bool
 
 
 def elastic_restart() -> bool:
@@ -69,7 +88,7 @@ def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]
     return ClassStats.from_boxes(np.concatenate(boxes), np.concatenate(labels), num_classes), list(labels)
 
 
-def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int, say: bool = True) -> None:
+def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int) -> None:
     """No training box of any class (the dataset's categories map to none of the taxonomy's: a
     nuScenes world with ``--taxonomy av2``) is an error; classes the head will predict without a
     single training box are named in one warning line.
@@ -81,12 +100,10 @@ def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int, say: boo
             "(that of the dataset's labels)"
         )
     empty = [c for c, n in zip(taxonomy.classes, stats.counts) if n == 0]
-    if empty and say:
-        print(
-            f"train: warning: {len(empty)} of {len(taxonomy.classes)} classes have no training box ("
-            f"{', '.join(empty[:8])}{' ...' if len(empty) > 8 else ''}); the head still predicts them",
-            file=sys.stderr,
-            flush=True,
+    if empty:
+        warn(
+            f"train: {len(empty)} of {len(taxonomy.classes)} classes have no training box ("
+            f"{', '.join(empty[:8])}{' ...' if len(empty) > 8 else ''}); the head still predicts them"
         )
 
 
@@ -150,7 +167,7 @@ def _describe_checkpoint(path: Path, detector: str) -> tuple[dict | None, str | 
     return payload, None
 
 
-def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, Path]:
+def _resume_checkpoint(run_dir: Path, say: Callable[[str], None], detector: str) -> tuple[dict, Path]:
     """The payload ``resume`` continues from and its file: ``last.pt``, or where it is missing
     or unreadable (cut by a full disk, an interrupt in an older version) the newest readable
     ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder and
@@ -166,12 +183,8 @@ def _resume_checkpoint(run_dir: Path, say: bool, detector: str) -> tuple[dict, P
         if problem is not None:
             problems.append(problem)
             continue
-        if path != last and say:
-            print(
-                f"train: resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}",
-                file=sys.stderr,
-                flush=True,
-            )
+        if path != last:
+            say(f"resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}")
         return payload, path
     if not problems:
         raise LT3DError(f"`resume`: no checkpoint in {run_dir} to resume from (last.pt or epoch_N.pt)")
@@ -220,6 +233,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     """
     device = resolve_device(request.device)
     ctx = distributed.setup(request.device)
+    # What is worth a line, told on rank 0 only (the other ranks would repeat it).
+    say = request.say if request.say is not None and ctx.is_main else lambda _line: None
     if request.validation is not None and ctx.enabled:
         raise LT3DError(
             "evaluation during training (`validation`) runs in a single process; under torchrun "
@@ -229,11 +244,10 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     last = run_dir / "last.pt"
     resume_payload = None
     if not request.resume and elastic_restart() and _checkpoints_in(run_dir):
-        if ctx.is_main:
-            print(f"train: torchrun restarted the group: resuming the run in {run_dir}", file=sys.stderr, flush=True)
+        say(f"torchrun restarted the group: resuming the run in {run_dir}")
         request = replace(request, resume=True)
     if request.resume:
-        resume_payload, resume_path = _resume_checkpoint(run_dir, ctx.is_main, request.detector)
+        resume_payload, resume_path = _resume_checkpoint(run_dir, say, request.detector)
         current = to_dict(cfg)
         stored = _stored_config(type(cfg), resume_payload.get("config"))
         if stored != current:
@@ -277,12 +291,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             if ctx.is_main:
                 if resume_path != last:
                     save_checkpoint(resume_payload, last)
-                print(
-                    f"train: resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); "
-                    "nothing to train",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                say(f"resume: the run in {run_dir} is finished ({done} of {cfg.train.epochs} epochs); nothing to train")
             distributed.shutdown(ctx)
             return last
     elif ctx.is_main:
@@ -297,7 +306,8 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         raise LT3DError("training needs a nuScenes-format dataroot with annotations (`dataroot`)")
     torch.manual_seed(request.seed)
     stats, sample_labels = _class_stats(source, len(tax.classes))
-    check_training_boxes(stats, tax, len(source), ctx.is_main)
+    if ctx.is_main:
+        check_training_boxes(stats, tax, len(source))
     tcfg = cfg.train
 
     def indices_for(epoch: int) -> np.ndarray:
@@ -370,7 +380,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
             json.dumps({k: v for k, v in meta.items() if k != "train_samples"}, indent=1)
         )
         _truncate_metrics(metrics_csv, step)
-    progress = _Progress(request.progress and ctx.is_main, total_steps, step)
+    report = request.progress if ctx.is_main else None
     scalars = ScalarLog(run_dir if ctx.is_main else None, request.log)
     start = time.time()
 
@@ -448,9 +458,9 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                         "wall_s": f"{time.time() - start:.1f}",
                     }
                 )
-                progress.update(
-                    epoch + 1, tcfg.epochs, float(loss.detach()), parts, rate, epoch_end=step % steps_per_epoch == 0
-                )
+                if report is not None:
+                    end = step % steps_per_epoch == 0
+                    report(TrainStep(epoch + 1, tcfg.epochs, step, total_steps, float(loss.detach()), parts, rate, end))
                 in_epoch = step - epoch * steps_per_epoch
                 if request.checkpoint_every and in_epoch % request.checkpoint_every == 0 and in_epoch < steps_per_epoch:
                     if ctx.is_main:  # mid-epoch: last.pt only, with how far into its epoch it is
@@ -465,7 +475,6 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                     _validate(plugin.name, last, run_dir, epoch + 1, step, request, scalars)
             distributed.barrier(ctx)
     finally:
-        progress.close()
         scalars.close()
     if ctx.is_main:
         _loss_curve(metrics_csv, run_dir / "loss_curve.png")
@@ -488,11 +497,8 @@ def _validate(
     if best:
         keep_best(last, run_dir)
     text = " ".join(f"{g} {v:.4f}" for g, v in metrics.items())
-    print(
-        f"train: {validation.val_split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}",
-        file=sys.stderr,
-        flush=True,
-    )
+    if request.say is not None:
+        request.say(f"{validation.val_split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}")
 
 
 class _Ema:
@@ -536,66 +542,3 @@ def _append_metrics(path: Path, rows: list[dict]) -> None:
         if new:
             writer.writeheader()
         writer.writerows(rows)
-
-
-class _Progress:
-    """A rich bar on stderr: epoch, step m of n, running losses, samples/s, elapsed and ETA; when
-    stderr is not a terminal, one plain line every ``LOG_EVERY_STEPS`` steps and at each epoch's end.
-    """
-
-    LOG_EVERY_STEPS = 20
-
-    def __init__(self, enabled: bool, total: int, completed: int):
-
-        self.bar = None
-        self.lines = enabled and not sys.stderr.isatty()
-        self.total, self.step, self.start, self.mean = total, completed, time.time(), None
-        if not enabled or self.lines:
-            return
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self.bar = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[losses]}"),
-            console=Console(stderr=True),
-            transient=True,
-        )
-        self.task = self.bar.add_task("train", total=total, completed=completed, losses="")
-        self.bar.start()
-        self.mean = None
-
-    def update(self, epoch: int, epochs: int, loss: float, parts: dict, rate: float, epoch_end: bool = False) -> None:
-        if self.bar is None and not self.lines:
-            return
-        self.step += 1
-        self.mean = loss if self.mean is None or not math.isfinite(self.mean) else 0.95 * self.mean + 0.05 * loss
-        text = (
-            f"loss {self.mean:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in parts.items()) + f" | {rate:.1f} samples/s"
-        )
-        if self.bar is not None:
-            self.bar.update(self.task, advance=1, description=f"train epoch {epoch}/{epochs}", losses=text)
-        elif self.step % self.LOG_EVERY_STEPS == 0 or epoch_end or self.step == self.total:
-            import sys
-
-            print(
-                f"train: epoch {epoch}/{epochs} step {self.step}/{self.total} {text} "
-                f"(+{time.time() - self.start:.0f} s)",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
