@@ -175,30 +175,33 @@ def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, 
 def _trained_detections(
     world: Path, output: Path, checkpoints: dict[str, object], workers: int, say, split_names: tuple[str, ...]
 ) -> dict:
-    """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections."""
+    """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections.
+    Each detector runs through its plug-in's hooks (``open_source``, ``detect``), as ``detect`` runs it.
+    """
     from lt3d.data.nuscenes_version import resolve_version
-    from lt3d.detectors.data.camera_sources import open_camera_source
-    from lt3d.detectors.data.sources import NuScenesLidarSource
+    from lt3d.detectors import registry
     from lt3d.detectors.engine.checkpoint import load_checkpoint
-    from lt3d.detectors.engine.detect import detect
-    from lt3d.detectors.engine.detect_camera import detect_images
     from lt3d.tables import write_parquet
 
     cks = {role: load_checkpoint(DETECTORS[role], spec) for role, spec in checkpoints.items()}
     version = resolve_version(world, None)
     detections = {}
     for split in split_names:
-        say(f"detecting with {DETECTORS['lidar']} on {split}")
-        lidar = detect(
-            cks["lidar"], NuScenesLidarSource(world, version, split, cks["lidar"].config.train.nsweeps), workers=workers
-        )
-        images = open_camera_source(image_wh=cks["rgb"].config.image_wh, dataroot=world, split=split, with_gt=False)
-        say(f"detecting with {DETECTORS['rgb']} on {split} ({len(images)} images)")
-        rgb = detect_images(cks["rgb"], images, workers=workers)
+        sources: dict = {}  # the two camera detectors read the same images at one size: opened once
+        tables = []
         # 2D on both splits: late fusion is calibrated on the tuning split, rescoring runs on the other.
-        say(f"detecting with {DETECTORS['boxes2d']} on {split} ({len(images)} images)")
-        boxes2d = detect_images(cks["boxes2d"], images, workers=workers)
-        detections[split] = (lidar, rgb, boxes2d)
+        for role in ("lidar", "rgb", "boxes2d"):
+            plugin, ck = registry.get(DETECTORS[role]), cks[role]
+            key = (plugin.modality, getattr(ck.config, "image_wh", None))
+            if key not in sources:
+                sources[key] = plugin.open_source(
+                    ck.config, dataroot=world, version=version, split=split, with_gt=False
+                )
+            source = sources[key]
+            count = "" if plugin.modality == "lidar" else f" ({len(source)} images)"
+            say(f"detecting with {DETECTORS[role]} on {split}{count}")
+            tables.append(plugin.detect(ck, source, workers=workers))
+        detections[split] = tuple(tables)
         for name, table in zip(("lidar", "rgb", "boxes2d"), detections[split]):
             if table is not None:
                 write_parquet(table, output / "detections" / f"{name}_{split}.parquet")
