@@ -227,7 +227,7 @@ def bench_roi_align() -> None:
 
     sys.path.insert(0, str(REPO))
     from lt3d.detectors.ops.boxes2d import roi_align
-    from tests.references import brute_roi_align
+    from tests.support.references import brute_roi_align
 
     rng = np.random.default_rng(3)
     feature = rng.normal(size=(2, 64, 57, 100)).astype(np.float32)
@@ -330,7 +330,7 @@ def bench_eval2d(n_samples: int) -> None:
     from lt3d.tables.schema import TableKind
     from lt3d.tables.table import table_from_columns
     from lt3d.taxonomy import load_taxonomy
-    from tests.coco_bridge import coco_eval
+    from tests.support.coco_bridge import coco_eval
 
     tax = load_taxonomy("nuscenes-lt3d")
     rng = np.random.default_rng(5)

@@ -19,7 +19,7 @@ Four sections, each labelled:
 2. **In-process kernels** at val scale (6019 generated samples, 500 predictions each): our full
    ``nuscenes-lt3d`` report and the ``nuscenes`` metric, median of ``--repeats`` runs.
 3. **The devkit's parts** on the first ``--devkit-samples`` samples of that case, through the
-   test bridge (``tests/devkit_bridge.py``): building its ``DetectionBox`` objects,
+   test bridge (``tests/support/devkit_bridge.py``): building its ``DetectionBox`` objects,
    ``filter_eval_boxes``, and ``DetectionEval.evaluate`` itself, timed separately, against our
    in-process evaluation of the same subset.
 """
@@ -580,7 +580,7 @@ def bootstrap_and_plain(args) -> None:
 def devkit_parts(nus, cfg, args) -> None:
     from dataclasses import replace
 
-    from devkit_bridge import run_devkit
+    from support.devkit_bridge import run_devkit
 
     from lt3d.eval import evaluate
 

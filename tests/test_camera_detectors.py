@@ -12,7 +12,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
-from conftest import error_lines
+from helpers import error_lines
+from support.references import brute_roi_align, brute_soft_nms
 from torch import nn
 
 from lt3d.detectors import registry
@@ -27,7 +28,6 @@ from lt3d.detectors.ops.camera_boxes import boxes_from_camera, boxes_to_camera
 from lt3d.detectors.types import CameraFrame
 from lt3d.geometry import quat_to_matrix
 from lt3d.taxonomy import load_taxonomy
-from tests.references import brute_roi_align, brute_soft_nms
 
 TAX = load_taxonomy("nuscenes-lt3d")
 STATS = ClassStats(

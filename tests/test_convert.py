@@ -6,7 +6,7 @@ import numpy as np
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 from lt3d.convert.av2 import read_av2_boxes, write_av2_boxes
 from lt3d.convert.boxes2d import read_boxes2d_csv, read_boxes2d_txt_dir

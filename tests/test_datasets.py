@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 from lt3d.data.nuscenes import NuScenesDataset
 from lt3d.data.synth import SynthConfig, generate
@@ -29,7 +29,7 @@ def synth_root(tmp_path_factory):
 
 
 def import_devkit_nuscenes():
-    from conftest import require_reference
+    from helpers import require_reference
 
     return require_reference("nuscenes.nuscenes", "nuscenes-devkit")
 
@@ -380,7 +380,7 @@ def test_lt3d_gt_dir_evaluates_under_the_10_class_protocol(synth_root):
 
 def test_reader_on_real_nuscenes_schema_tables(tmp_path):
     """Real nuScenes-schema tables (one Lyft sample): token joins, LiDAR rows without width/height."""
-    from conftest import SHARED_REAL, require_shared
+    from helpers import SHARED_REAL, require_shared
 
     from lt3d.taxonomy import taxonomy_from_dict
 

@@ -8,7 +8,7 @@ import dataclasses
 import json
 
 import pytest
-from conftest import FAST
+from helpers import FAST
 
 from lt3d.detectors import registry
 from lt3d.detectors.config_overrides import resolve_config

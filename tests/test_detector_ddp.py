@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST
+from helpers import FAST
 
 pytestmark = pytest.mark.slow
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
@@ -34,7 +34,7 @@ def assert_same_rows(a, b, exact: tuple[str, ...], close: tuple[str, ...], tol: 
 
 def test_ddp_first_step_gradients_equal_the_union_batch(world, tmp_path):
     out = tmp_path / "grads.json"
-    proc = run([*TORCHRUN, str(Path(__file__).with_name("ddp_check.py")), str(world), str(out)])
+    proc = run([*TORCHRUN, str(Path(__file__).parent / "support" / "ddp_check.py"), str(world), str(out)])
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     assert result["world_size"] == 2 and result["params"] > 20
@@ -166,7 +166,7 @@ def test_two_nodes_through_c10d_rendezvous(world, tmp_path):
         f"127.0.0.1:{port}",
         "--rdzv-id",
         "lt3d-test",
-        str(Path(__file__).with_name("ddp_check.py")),
+        str(Path(__file__).parent / "support" / "ddp_check.py"),
         str(world),
         str(out),
     ]
@@ -203,7 +203,7 @@ def test_a_restarted_attempt_never_meets_in_the_previous_attempts_keys():
     for attempt, rank0_delay_s in ((0, 0), (1, 5)):
         procs = [
             subprocess.Popen(
-                [sys.executable, str(Path(__file__).with_name("attempt_store_check.py")), str(rank0_delay_s)],
+                [sys.executable, str(Path(__file__).parent / "support" / "attempt_store_check.py"), str(rank0_delay_s)],
                 env={**env, "RANK": str(r), "LOCAL_RANK": str(r), "TORCHELASTIC_RESTART_COUNT": str(attempt)},
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,

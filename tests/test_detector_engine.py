@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from conftest import FAST, error_lines
+from helpers import FAST, error_lines
 
 
 def read_metrics(path):

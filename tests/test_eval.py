@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 import pytest
-from conftest import matching_backend
+from helpers import matching_backend
 from hypothesis import given
 from hypothesis import strategies as st
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import error_lines
+from helpers import error_lines
+from support.coco_bridge import coco_eval, import_pycocotools
 
 from lt3d.data.frames import cameras_table
 from lt3d.errors import LT3DError
@@ -16,7 +17,6 @@ from lt3d.tables.gt_dir import GTDir, write_gt_dir
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import table_from_columns
 from lt3d.taxonomy import load_taxonomy
-from tests.coco_bridge import coco_eval, import_pycocotools
 
 TAX = load_taxonomy("nuscenes-lt3d")
 CAMS = ("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT")

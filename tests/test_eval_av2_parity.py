@@ -14,7 +14,7 @@ pytestmark = pytest.mark.parity
 
 
 def import_av2():
-    from conftest import require_reference
+    from helpers import require_reference
 
     return require_reference("av2.evaluation.detection.eval", "av2")
 

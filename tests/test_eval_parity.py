@@ -7,7 +7,7 @@ scores, NaN velocities, zero-point GT and bike racks.
 
 import numpy as np
 import pytest
-from devkit_bridge import LT3D_CLASS_RANGE_M, LT3D_PROTOCOL, devkit_config, import_devkit, run_devkit
+from support.devkit_bridge import LT3D_CLASS_RANGE_M, LT3D_PROTOCOL, devkit_config, import_devkit, run_devkit
 
 from lt3d.eval import evaluate, load_config
 from lt3d.sim.cases import make_case

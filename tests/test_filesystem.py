@@ -13,7 +13,7 @@ import tempfile
 
 import pyarrow.parquet as pq
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import write_simulated_tables
+from helpers import write_simulated_tables
 
 from lt3d.tables import read_parquet
 

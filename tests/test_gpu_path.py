@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from conftest import FAST
+from helpers import FAST
 
 
 def _iou(a, b) -> float:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from conftest import FAST, error_lines
+from helpers import FAST, error_lines
 
 
 @pytest.fixture()

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import WORLD, error_lines
+from helpers import WORLD, error_lines
 
 from lt3d.data.synth import generate
 from lt3d.tables import read_parquet, write_parquet

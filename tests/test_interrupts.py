@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

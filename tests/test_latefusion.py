@@ -408,7 +408,7 @@ def test_cli_calibrate_latefuse_run_and_toml(tmp_path, run_cli):
 
 @pytest.mark.parity
 def test_logistic_fit_equals_scikit_learn():
-    from conftest import require_reference
+    from helpers import require_reference
 
     sklearn = require_reference("sklearn.linear_model", "scikit-learn")
     from lt3d.fusion.calibration import logit

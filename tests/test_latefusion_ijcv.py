@@ -6,9 +6,9 @@ numbers against the release's configs as the reference module copies them; calib
 
 import json
 
-import ijcv_reference as ref
 import numpy as np
 import pytest
+from support import ijcv_reference as ref
 from test_fusion import boxes2d, boxes3d, camera_rig, opencv_projection
 
 from lt3d.errors import LT3DError

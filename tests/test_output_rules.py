@@ -7,7 +7,7 @@ its own files. Each case is one error line, exit 1, nothing written or lost.
 from pathlib import Path
 
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 
 def _file_commands(t: Path) -> dict[str, list]:

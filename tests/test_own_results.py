@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 
 def _scaled(src, dst, factor: float):

@@ -119,7 +119,7 @@ def test_a_training_in_a_fresh_process_imports_torch_dynamo(world, tmp_path):
     about pandas when the optimizer imports torch._dynamo, and an error there stops training. Run
     as a user runs it (a fresh process), since in-process tests have pandas imported already.
     """
-    from conftest import FAST
+    from helpers import FAST
 
     out = subprocess.run(
         [
@@ -205,17 +205,28 @@ REFERENCE_MODULES = {"nuscenes", "av2", "sklearn"}
 
 
 def _imports(tree) -> list[tuple[str, object]]:
-    """(root module, enclosing top-level node) of every import in a parsed file."""
+    """(root module, enclosing top-level node) of every import in a parsed file; a module of
+    tests/support counts by its own name (``from support.devkit_bridge import`` -> devkit_bridge).
+    """
     import ast
 
     found = []
     for top in tree.body:
         for node in ast.walk(top):
             if isinstance(node, ast.Import):
-                found += [(alias.name.split(".")[0], top) for alias in node.names]
+                found += [(_root(alias.name), top) for alias in node.names]
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                found.append((node.module.split(".")[0], top))
+                if node.module in ("support", "tests.support"):
+                    found += [(alias.name, top) for alias in node.names]
+                else:
+                    found.append((_root(node.module), top))
     return found
+
+
+def _root(module: str) -> str:
+    parts = module.split(".")
+    parts = parts[1:] if parts[0] == "tests" and len(parts) > 1 else parts
+    return parts[1] if parts[0] == "support" and len(parts) > 1 else parts[0]
 
 
 def _is_parity(tree, node) -> bool:
@@ -242,10 +253,11 @@ def test_every_module_the_tests_import_comes_with_the_dev_install():
     from pathlib import Path
 
     tests = Path(__file__).parent
-    helpers = {p.stem for p in tests.glob("*.py") if not p.stem.startswith("test_")}
-    first_party = {"lt3d", "tests", *(p.stem for p in tests.glob("*.py"))}
+    files = sorted([*tests.glob("*.py"), *tests.glob("support/*.py")])
+    helpers = {p.stem for p in files if not p.stem.startswith("test_")}
+    first_party = {"lt3d", "tests", "support", *(p.stem for p in files)}
     problems, reference_helpers = [], set()
-    parsed = {p: ast.parse(p.read_text()) for p in sorted(tests.glob("*.py"))}
+    parsed = {p: ast.parse(p.read_text()) for p in files}
     for path, tree in parsed.items():
         for root, node in _imports(tree):
             if root in sys.stdlib_module_names or root in first_party or root in DEV_MODULES:

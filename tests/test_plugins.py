@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import FAST
+from helpers import FAST
 
 # It trains (two epochs of four samples): the train tier, which CI runs.
 pytestmark = pytest.mark.train

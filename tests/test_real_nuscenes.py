@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import require_shared
+from helpers import require_shared
 
 from lt3d.data.mmdet3d_infos import read_infos
 

@@ -5,7 +5,7 @@ row, the table files, the plots and the commands; a second run skips every step.
 import json
 
 import pytest
-from conftest import TOY_STUDY
+from helpers import TOY_STUDY
 
 
 @pytest.mark.slow

@@ -6,7 +6,7 @@ line naming the file: exit 1, no traceback, nothing written (hardening §5).
 import os
 
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 CONTENTS = {"binary": bytes(range(256)) * 4, "malformed": b'{"a": ', "list": b"[1, 2]", "strings": b'{"car": "far"}'}
 

@@ -135,7 +135,7 @@ def test_reproduce_with_local_jobs_gives_the_local_tables(tmp_path, run_cli, toy
     cause gone, a second run submits only what is missing and its tables equal the local launcher's
     (``toy_study``: the same study with the local launcher).
     """
-    from conftest import TOY_STUDY
+    from helpers import TOY_STUDY
 
     local_study, _ = toy_study
     jobs = ("reproduce", "-o", tmp_path / "jobs", *TOY_STUDY, "--launcher", "submitit-local", "--jobs", 2)

@@ -4,7 +4,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 from lt3d.errors import LT3DError
 from lt3d.tables import Frame, TableKind, read_parquet, table_from_columns, write_parquet

@@ -1,7 +1,7 @@
 """Numeric options are range-checked, NaN included: one line, exit 1, nothing written."""
 
 import pytest
-from conftest import error_lines
+from helpers import error_lines
 
 
 @pytest.mark.parametrize(

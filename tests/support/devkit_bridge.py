@@ -17,7 +17,7 @@ from lt3d.tables.table import table_quaternions
 
 
 def import_devkit():
-    from conftest import require_reference
+    from helpers import require_reference
 
     return require_reference("nuscenes.eval.detection.evaluate", "nuscenes-devkit")
 
