@@ -20,43 +20,28 @@ import typer
 from lt3d.cli.app import app
 from lt3d.errors import LT3DError
 from lt3d.options import check_ranges, check_seeds
-
-GROUPS = ("Many", "Medium", "Few", "All")
-# A row's figures: "<group>@<LCA level>", in the tables' column order.
-KEYS = tuple(f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1"))
-MIN_VAL_BOXES = 5
-DIST_EDGES_M = "0,10,20,30,40,50"
-# Trainings: run name -> (detector, extra train flags).
-TRAININGS = {
-    "fcos3d": ("fcos3d", ()),
-    "centernet2": ("centernet2", ()),
-    "pointpillars": ("pointpillars", ("--no-hierarchy",)),
-    "pointpillars_hier": ("pointpillars", ("--hierarchy",)),
-    "centerpoint": ("centerpoint", ("--no-hierarchy",)),
-    "centerpoint_hier": ("centerpoint", ("--hierarchy",)),
-}
-# The split settings are chosen on (the radius sweeps, the late-fusion calibration) and the
-# held-out split every row is reported on.
-TUNE, REPORT = "val", "test"
-# Runs whose tuning-split detections a later step reads; the others are detected on REPORT only.
-TRAIN_DETECTIONS = ("fcos3d", "centernet2", "pointpillars_hier", "centerpoint_hier")
-# Each row that changes one thing, and the row it changes: over seeds, gaps.md reports the paired
-# gap (same seed: the fused row holds the very boxes of its base), on which a finding rests.
-BASES = {
-    "PointPillars + hierarchy": "PointPillars",
-    "PointPillars + hierarchy + filter": "PointPillars + hierarchy",
-    "CenterPoint + hierarchy": "CenterPoint",
-    "CenterPoint + hierarchy + filter": "CenterPoint + hierarchy",
-    "CenterPoint + hierarchy + rescore": "CenterPoint + hierarchy",
-    "CenterPoint + hierarchy + filter + rescore": "CenterPoint + hierarchy + rescore",
-    "CenterPoint + hierarchy + late fusion": "CenterPoint + hierarchy",
-    "CenterPoint + hierarchy + IJCV late fusion": "CenterPoint + hierarchy + late fusion",
-    "CenterPoint + hierarchy ⊕ PointPillars + hierarchy": "CenterPoint + hierarchy",
-}
-# The ensemble rows' rule (lt3d-fuse ensemble's defaults: WBF, rotated BEV IoU 0.55, class-aware).
-ENSEMBLE = ("--method", "wbf", "--iou", 0.55)
-# Scene-bootstrap replicates behind each seed's paired comparison of a row with its base.
-SCENE_BOOTSTRAP = 1000
+from lt3d.study.definition import (
+    BASES,
+    DIST_EDGES_M,
+    ENSEMBLE,
+    GROUPS,
+    MIN_VAL_BOXES,
+    REPORT,
+    SCENE_BOOTSTRAP,
+    TRAIN_DETECTIONS,
+    TRAININGS,
+    TUNE,
+)
+from lt3d.study.plots import write_plots
+from lt3d.study.tables import (
+    method_label,
+    scenes_agree,
+    summary_row,
+    val_counts,
+    write_gap_table,
+    write_seed_table,
+    write_table,
+)
 
 
 class Study:
@@ -101,99 +86,6 @@ class Study:
                 raise
             if exc.code:
                 raise LT3DError(f"reproduce: step failed ({what}): {line}") from None
-
-
-def _val_counts(gt_dir: Path) -> dict[str, int]:
-    import pyarrow.parquet as pq
-
-    from lt3d.taxonomy import load_taxonomy
-
-    labels = pq.read_table(gt_dir / "gt.parquet", columns=["label", "num_lidar_pts", "num_radar_pts"])
-    pts = labels.column("num_lidar_pts").to_numpy() + labels.column("num_radar_pts").to_numpy()
-    names = [n for n, p in zip(labels.column("label").to_pylist(), pts) if p > 0]  # what the evaluator keeps
-    return {c: names.count(c) for c in load_taxonomy("nuscenes-lt3d").classes}
-
-
-def _row(summary: dict) -> dict[str, float]:
-    groups = summary["lt3d"]["groups"]
-    return {f"{g}@{lvl}": 100 * groups[g][lvl] for g in GROUPS for lvl in ("0", "1")}
-
-
-def _write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict) -> str:
-    from lt3d.eval.numbers import format_ap
-    from lt3d.files import write_text
-
-    head = "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " |"
-    lines = [head, "|" + "---|" * (len(GROUPS) + 1)]
-    for name, r in rows.items():
-        lines.append(
-            f"| {name} | "
-            + " | ".join(f"{format_ap(r[f'{g}@0'], 1)} / {format_ap(r[f'{g}@1'], 1)}" for g in GROUPS)
-            + " |"
-        )
-    few = min(counts.values())
-    md = "\n".join(lines) + (
-        f"\n\nmAP % on the held-out {REPORT} split ({preset} presets); {minutes:.0f} min in all; fewest {REPORT} "
-        f"boxes of a class: {few}.\n"
-    )
-    write_text(out / "table.md", md)
-    csv = ["method," + ",".join(f"{g}_lca{lvl}" for g in GROUPS for lvl in ("0", "1"))]
-    csv += [
-        f"{name}," + ",".join(f"{r[f'{g}@{lvl}']:.4f}" for g in GROUPS for lvl in ("0", "1"))
-        for name, r in rows.items()
-    ]
-    write_text(out / "table.csv", "\n".join(csv) + "\n")
-    return md
-
-
-def _plots(out: Path, reports: dict[str, dict]) -> None:
-    """Within-superclass confusion of CenterPoint and FCOS3D side by side; AP vs distance."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from lt3d.files import atomic_write_bytes
-
-    pair = {"CenterPoint + hierarchy": reports["CenterPoint + hierarchy"], "FCOS3D": reports["FCOS3D"]}
-    supers = list(next(iter(pair.values()))["lt3d"]["confusion"])
-    fig, axes = plt.subplots(len(supers), 2, figsize=(11, 4.2 * len(supers)), squeeze=False)
-    for col, (name, summary) in enumerate(pair.items()):
-        for row, sup in enumerate(supers):
-            conf = summary["lt3d"]["confusion"][sup]
-            matrix = np.array(conf["matrix"], dtype=float)
-            ax = axes[row, col]
-            ax.imshow(np.nan_to_num(matrix, nan=0.0), vmin=0, vmax=1, cmap="viridis")
-            ax.set_xticks(range(len(conf["classes"])), conf["classes"], rotation=60, fontsize=7, ha="right")
-            ax.set_yticks(range(len(conf["classes"])), conf["classes"], fontsize=7)
-            ax.set(title=f"{name}: {sup}", xlabel="matched GT class", ylabel="predicted class")
-            for i in range(matrix.shape[0]):
-                for j in range(matrix.shape[1]):
-                    if np.isfinite(matrix[i, j]):
-                        ax.text(
-                            j,
-                            i,
-                            f"{matrix[i, j]:.2f}",
-                            ha="center",
-                            va="center",
-                            fontsize=6,
-                            color="white" if matrix[i, j] < 0.6 else "black",
-                        )
-    fig.tight_layout()
-    atomic_write_bytes(out / "confusion_centerpoint_vs_fcos3d.png", lambda tmp: fig.savefig(tmp, dpi=90, format="png"))
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, summary in pair.items():
-        bins = summary["lt3d"]["per_range_mean_ap"]
-        ax.plot(range(len(bins)), [100 * v for v in bins.values()], marker="o", label=name)
-        ax.set_xticks(range(len(bins)), list(bins), fontsize=8)
-    ax.set(xlabel="distance to the ego (m)", ylabel="mAP % (LCA 0, nuscenes-lt3d)", title=f"AP vs distance, {REPORT}")
-    ax.legend()
-    atomic_write_bytes(
-        out / "ap_vs_distance.png", lambda tmp: fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight")
-    )
-    plt.close(fig)
 
 
 def _study_rows(
@@ -630,7 +522,7 @@ def _seed_ensemble(study: Study, output: Path, gts: dict[str, Path], seeds: list
             f"scene bootstrap of the seed ensemble against seed {s}",
         )
         gaps[s] = json.loads((folder / "compare.json").read_text())["deltas"]["ensemble"]["groups"]
-    row = _row(report)
+    row = summary_row(report)
     boot = report["bootstrap"]["groups"]
     lines = [
         "| method | " + " | ".join(f"{g} (LCA 0) [95 % CI]" for g in GROUPS) + " |",
@@ -656,180 +548,6 @@ def _seed_ensemble(study: Study, output: Path, gts: dict[str, Path], seeds: list
     )
     write_text(output / "ensemble.md", md)
     return md
-
-
-def _label(method: str, details: list[str]) -> str:
-    """``method (detail)``, or with several seeds whose details differ ``method (d0, d1, ...)``."""
-    if not any(details):
-        return method
-    unique = list(dict.fromkeys(details))
-    return f"{method} ({unique[0]})" if len(unique) == 1 else f"{method} ({', '.join(details)} per seed)"
-
-
-def _write_seed_table(
-    out: Path,
-    per_seed: dict[int, dict[str, dict[str, float]]],
-    labels: dict[str, str],
-    minutes: float,
-    preset: str,
-    world_seed: int,
-    counts: dict,
-) -> str:
-    """table.md / table.csv of mean ± sd (sample sd, n - 1) over the seeds' rows, and table.png."""
-    from lt3d.eval.numbers import format_ap
-    from lt3d.eval.seed_stats import Spread
-    from lt3d.files import write_text
-
-    seeds = list(per_seed)
-
-    def stats(method: str, key: str) -> tuple[float, float]:
-        spread = Spread.of([per_seed[s][method][key] for s in seeds])
-        return spread.mean, spread.sd
-
-    def cell(method: str, key: str) -> str:
-        mean, sd = stats(method, key)
-        return "n/a" if mean != mean else f"{format_ap(mean, 1)} ± {format_ap(sd, 1)}"
-
-    lines = [
-        "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " | All (LCA 0) per seed |",
-        "|" + "---|" * (len(GROUPS) + 2),
-    ]
-    for method, label in labels.items():
-        per = ", ".join(format_ap(per_seed[s][method]["All@0"], 1) for s in seeds)
-        lines.append(
-            f"| {label} | "
-            + " | ".join(f"{cell(method, f'{g}@0')} / {cell(method, f'{g}@1')}" for g in GROUPS)
-            + f" | {per} |"
-        )
-    few = min(counts.values())
-    md = "\n".join(lines) + (
-        f"\n\nmAP % on the held-out {REPORT} split ({preset} presets), mean ± sd over training seeds "
-        f"{', '.join(map(str, seeds))} (one world, seed {world_seed}); {minutes:.0f} min in all; fewest {REPORT} "
-        f"boxes of a class: {few}. Each seed's own table: seed<N>/table.md.\n"
-    )
-    write_text(out / "table.md", md)
-    csv = ["method," + ",".join(f"{k.replace('@', '_lca')}_{m}" for k in KEYS for m in ("mean", "sd"))]
-    csv += [f"{method}," + ",".join(f"{v:.4f}" for k in KEYS for v in stats(method, k)) for method in labels]
-    write_text(out / "table.csv", "\n".join(csv) + "\n")
-    _seed_bars(out, {labels[m]: [stats(m, f"{g}@0") for g in GROUPS] for m in labels}, seeds)
-    return md
-
-
-def scenes_agree(intervals: list[dict[str, float]], mean_gap: float) -> int:
-    """How many seeds' paired scene-bootstrap intervals exclude 0 on the side of ``mean_gap``."""
-    if mean_gap != mean_gap or mean_gap == 0:
-        return 0
-    return sum((d["lo"] > 0) if mean_gap > 0 else (d["hi"] < 0) for d in intervals)
-
-
-def _write_gap_table(
-    out: Path,
-    per_seed: dict[int, dict[str, dict[str, float]]],
-    labels: dict[str, str],
-    scene_gaps: dict[int, dict[str, dict]],
-) -> str:
-    """gaps.md / gaps.csv: each BASES row minus its base, seed by seed, at LCA 0 and 1 per group:
-    mean ± sd of the paired gaps in mAP points, how many seeds go up / down, whether the gap is
-    called over seeds (``PairedGap.called``), and in how many seeds the paired scene-bootstrap
-    interval excludes 0 on the same side (called over scenes when all do); gaps_scenes.csv holds
-    each seed's scene-bootstrap difference and interval.
-    """
-    from lt3d.eval.numbers import format_ap
-    from lt3d.eval.seed_stats import PairedGap
-    from lt3d.files import write_text
-
-    seeds = list(per_seed)
-
-    pairs = [m for m in labels if m in BASES]
-    gaps = {
-        (m, k): PairedGap.of([per_seed[s][m][k] for s in seeds], [per_seed[s][BASES[m]][k] for s in seeds])
-        for m in pairs
-        for k in KEYS
-    }
-    agree = {
-        (m, k): scenes_agree([scene_gaps[s][m][k] for s in seeds], gaps[m, k].spread.mean) for m in pairs for k in KEYS
-    }
-
-    def cell(m: str, k: str) -> str:
-        g = gaps[m, k]
-        s = g.spread
-        if s.mean != s.mean:
-            return "n/a"
-        text = f"{s.mean:+.1f} ± {format_ap(s.sd, 1)} ({g.up}↑ {g.down}↓; scenes {agree[m, k]}/{len(seeds)})"
-        both = g.called and agree[m, k] == len(seeds)
-        return f"**{text}**{' ✓' if both else ''}" if g.called else text
-
-    lines = ["| change | from | " + " | ".join(f"{g} (LCA 0)" for g in GROUPS) + " |", "|" + "---|" * (len(GROUPS) + 2)]
-    for m in pairs:
-        lines.append(f"| {labels[m]} | {labels[BASES[m]]} | " + " | ".join(cell(m, f"{g}@0") for g in GROUPS) + " |")
-    md = "\n".join(lines) + (
-        f"\n\nPaired gaps in mAP points (a row minus the row it changes, seed by seed: training seeds "
-        f"{', '.join(map(str, seeds))}), mean ± sd over the seeds, and how many seeds go up (↑) or down (↓). "
-        "**Bold**: called a finding over training seeds (every seed moves the same way and |mean| > sd); the rest "
-        f'are not. "scenes k/n": in k of the n seeds the paired {SCENE_BOOTSTRAP}-draw scene-bootstrap 95 % '
-        "interval of the gap excludes 0 on the same side (`lt3d-fuse compare` on the report split); ✓: called "
-        "over both sources of variation, seeds and scenes. LCA 1 in gaps.csv; each seed's interval in "
-        "gaps_scenes.csv.\n"
-    )
-    write_text(out / "gaps.md", md)
-    csv = [
-        "method,base,"
-        + ",".join(
-            f"{k.replace('@', '_lca')}_{c}"
-            for k in KEYS
-            for c in ("mean", "sd", "up", "down", "called", "scenes_agree")
-        )
-    ]
-    for m in pairs:
-        cells = []
-        for k in KEYS:
-            g = gaps[m, k]
-            cells += [
-                f"{g.spread.mean:.4f}",
-                f"{g.spread.sd:.4f}",
-                str(g.up),
-                str(g.down),
-                str(int(g.called)),
-                str(agree[m, k]),
-            ]
-        csv.append(f"{m},{BASES[m]}," + ",".join(cells))
-    write_text(out / "gaps.csv", "\n".join(csv) + "\n")
-    scenes = ["method,base,seed,key,delta,lo,hi,p_better"]
-    for m in pairs:
-        for s in seeds:
-            for k in KEYS:
-                d = scene_gaps[s][m][k]
-                scenes.append(
-                    f"{m},{BASES[m]},{s},{k},{d['delta']:.4f},{d['lo']:.4f},{d['hi']:.4f},{d['p_better']:.4f}"
-                )
-    write_text(out / "gaps_scenes.csv", "\n".join(scenes) + "\n")
-    return md
-
-
-def _seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: list[int]) -> None:
-    """table.png: each method's mAP % at LCA 0 per group, bars at the mean, whiskers ± 1 sd."""
-    import numpy as np
-
-    from lt3d.plotting import PlotStyle, pyplot, save_figure
-
-    fig, ax = pyplot().subplots(figsize=(11, 4.5))
-    width = 0.8 / len(GROUPS)
-    x = np.arange(len(rows))
-    for j, group in enumerate(GROUPS):
-        means = np.array([r[j][0] for r in rows.values()])
-        sds = np.array([r[j][1] for r in rows.values()])
-        ax.bar(
-            x + (j - (len(GROUPS) - 1) / 2) * width,
-            np.nan_to_num(means),
-            width,
-            yerr=np.nan_to_num(sds),
-            capsize=2,
-            label=group,
-        )
-    ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=7)
-    ax.set(ylabel="mAP % (LCA 0)", title=f"the study on {REPORT}: mean ± sd over seeds {', '.join(map(str, seeds))}")
-    ax.legend(fontsize=8)
-    save_figure(fig, out / "table.png", PlotStyle(dpi=90))  # the study's other figures' resolution
 
 
 def parse_slurm_extra(items: list[str] | None) -> dict[str, str]:
@@ -1009,7 +727,7 @@ def reproduce_command(
         gts = {s: output / f"gt_{s}" for s in (TUNE, REPORT)}
         for split, gt in gts.items():
             study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
-        counts = _val_counts(gts[REPORT])
+        counts = val_counts(gts[REPORT])
         if launch is not None:  # the long steps of every seed as jobs: all trainings, then all detections
             launch.say = say
             outs = [output if seeds is None else output / f"seed{s}" for s in train_seeds]
@@ -1031,21 +749,21 @@ def reproduce_command(
             )
             say("writing the table and the plots")
             study.flush()
-            per_seed[train_seed] = {method: _row(summary) for method, summary in reports.items()}
+            per_seed[train_seed] = {method: summary_row(summary) for method, summary in reports.items()}
             for method, detail, _ in rows:
                 details.setdefault(method, []).append(detail)
-            md = _write_table(
+            md = write_table(
                 out,
-                {_label(m, [d]): per_seed[train_seed][m] for m, d, _ in rows},
+                {method_label(m, [d]): per_seed[train_seed][m] for m, d, _ in rows},
                 (time.time() - start) / 60,
                 preset,
                 counts,
             )
-            _plots(out, reports)
+            write_plots(out, reports)
         if seeds is not None:
-            labels = {method: _label(method, ds) for method, ds in details.items()}
-            md = _write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
-            md += "\n" + _write_gap_table(output, per_seed, labels, scene_gaps)
+            labels = {method: method_label(method, ds) for method, ds in details.items()}
+            md = write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
+            md += "\n" + write_gap_table(output, per_seed, labels, scene_gaps)
             if len(train_seeds) > 1:  # one seed (--seeds 0) has nothing to ensemble
                 md += "\n" + _seed_ensemble(study, output, gts, train_seeds)
     typer.echo(
