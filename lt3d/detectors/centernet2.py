@@ -42,6 +42,7 @@ from torch import nn
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
+from lt3d.detectors.models.init import init_bias
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
 from lt3d.detectors.models.towers import conv_tower
 from lt3d.detectors.ops.boxes2d import box_area, box_iou, clip_boxes, giou_loss, nms_2d, roi_align, soft_nms_2d
@@ -161,8 +162,8 @@ class CenterNet2Targets:
     reg_min_heat: float = 0.5
 
     def __call__(self, frame: CameraFrame) -> dict[str, np.ndarray]:
-        boxes = frame.boxes2d.astype(np.float64)
-        labels = frame.labels
+        _, labels, gt_2d = frame.gt()
+        boxes = gt_2d.astype(np.float64)
         w = boxes[:, 2] - boxes[:, 0]
         h = boxes[:, 3] - boxes[:, 1]
         ok = (w >= 1) & (h >= 1)
@@ -290,7 +291,7 @@ class CenterNet2(nn.Module):
         self.tower = conv_tower(c, cfg.head_convs)
         self.heat = nn.Conv2d(c, 1, 3, padding=1)
         self.sides = nn.Conv2d(c, 4, 3, padding=1)
-        nn.init.constant_(self.heat.bias, -4.6)  # prior objectness 0.01
+        init_bias(self.heat, -4.6)  # prior objectness 0.01
         self.roi_fc = nn.Sequential(
             nn.Flatten(),
             nn.Linear(c * cfg.roi_size**2, cfg.roi_hidden),
@@ -430,7 +431,11 @@ class CenterNet2(nn.Module):
         # Second stage on sampled proposals (+ the GT boxes themselves, as CenterNet2 does).
         props = self.proposals(out, cfg.proposals_train)
         gen = torch.Generator().manual_seed(int(heat_t.sum().item() * 1000) % (2**31))
-        rois, roi_batch, cls_t, delta_t, is_pos = [], [], [], [], []
+        roi_parts: list[torch.Tensor] = []
+        batch_parts: list[torch.Tensor] = []
+        cls_parts: list[torch.Tensor] = []
+        delta_t: list[torch.Tensor] = []
+        pos_parts: list[torch.Tensor] = []
         label_targets = torch.as_tensor(self.space.targets, device=heat_t.device)
         for b, (boxes, _) in enumerate(props):
             valid = targets["gt_labels"][b] >= 0
@@ -448,16 +453,17 @@ class CenterNet2(nn.Module):
                 torch.randperm(len(neg_idx), generator=gen)[: cfg.rois_per_image - n_pos].to(neg_idx.device)
             ]
             sel = torch.cat([pos_idx, neg_idx])
-            rois.append(cand[sel])
-            roi_batch.append(torch.full((len(sel),), b, dtype=torch.long, device=cand.device))
+            roi_parts.append(cand[sel])
+            batch_parts.append(torch.full((len(sel),), b, dtype=torch.long, device=cand.device))
             target = torch.zeros((len(sel), len(self.space.names)), device=cand.device)
             if n_pos:
                 lab = gt_labels[match[pos_idx]]
                 target[torch.arange(n_pos, device=cand.device)[:, None], label_targets[lab]] = 1.0
                 delta_t.append(encode_deltas(cand[pos_idx], gt_boxes[match[pos_idx]]))
-            cls_t.append(target)
-            is_pos.append(torch.arange(len(sel), device=cand.device) < n_pos)
-        rois, roi_batch, cls_t, is_pos = torch.cat(rois), torch.cat(roi_batch), torch.cat(cls_t), torch.cat(is_pos)
+            cls_parts.append(target)
+            pos_parts.append(torch.arange(len(sel), device=cand.device) < n_pos)
+        rois, roi_batch = torch.cat(roi_parts), torch.cat(batch_parts)
+        cls_t, is_pos = torch.cat(cls_parts), torch.cat(pos_parts)
         cls_logits, deltas = self._roi_outputs(out["features"], rois.detach(), roi_batch)
         n_rois = count_mean(torch.tensor(float(len(rois)), device=rois.device)).clamp(min=1.0)
         cls_loss = F.binary_cross_entropy_with_logits(cls_logits, cls_t, reduction="sum") / n_rois

@@ -285,7 +285,9 @@ class CenterPoint(nn.Module):
         motion = torch.sigmoid(out["motion"]).unflatten(0, (len(flips), batch_size)) if "motion" in out else None
         prob = torch.sigmoid(out["heatmap"]).unflatten(0, (len(flips), batch_size))
         box = out["box"].unflatten(0, (len(flips), batch_size))  # (4, B, G, 10, H, W): code on dim 2 of b
-        probs, boxes, motions = [], [], []
+        probs: list[torch.Tensor] = []
+        boxes: list[torch.Tensor] = []
+        motions: list[torch.Tensor | None] = []
         for k, (flip_y, flip_x) in enumerate(flips):
             p, b = prob[k], box[k].clone()
             m = motion[k] if motion is not None else None
@@ -307,7 +309,8 @@ class CenterPoint(nn.Module):
         mean_prob = torch.stack(probs).mean(0).clamp(1e-6, 1 - 1e-6)
         merged = {"heatmap": torch.logit(mean_prob), "box": torch.stack(boxes).mean(0)}
         if motion is not None:
-            merged["motion"] = torch.logit(torch.stack(motions).mean(0).clamp(1e-6, 1 - 1e-6))
+            moving = [m for m in motions if m is not None]  # every flip has one when the model has motion
+            merged["motion"] = torch.logit(torch.stack(moving).mean(0).clamp(1e-6, 1 - 1e-6))
         return merged
 
     def loss(

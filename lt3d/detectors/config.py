@@ -92,7 +92,7 @@ def from_dict(cls: type, data: dict) -> Any:
     kwargs = {}
     for name, value in data.items():
         hint = hints[name]
-        if is_dataclass(hint):
+        if isinstance(hint, type) and is_dataclass(hint):
             kwargs[name] = from_dict(hint, value)
         elif isinstance(value, list):
             kwargs[name] = _tuples(value)

@@ -16,6 +16,7 @@ import json
 import tomllib
 import types
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, get_type_hints
 
@@ -58,7 +59,7 @@ def _merge(base: dict, extra: dict, cls: type, where: str, prefix: str = "") -> 
                 f"{where}: unknown config key '{prefix}{key}' (fields of {cls.__name__}: {', '.join(names)})"
             )
         hint = hints[key]
-        if dataclasses.is_dataclass(hint):
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
             if not isinstance(value, dict):
                 raise LT3DError(
                     f"{where}: '{prefix}{key}' is a table of fields "
@@ -138,7 +139,9 @@ def parse_assignment(text: str) -> tuple[list[str], Any]:
     return [k.strip() for k in key.split(".")], value
 
 
-def apply_config(cfg: Any, file_data: dict | None = None, assignments: list[str] = (), where: str = "config") -> Any:
+def apply_config(
+    cfg: Any, file_data: dict | None = None, assignments: Sequence[str] = (), where: str = "config"
+) -> Any:
     """``cfg`` (a preset) with ``file_data`` merged in and then each ``key=value`` assignment; the
     result is validated by the dataclasses themselves (their own range checks run).
     """

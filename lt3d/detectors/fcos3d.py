@@ -26,6 +26,7 @@ from lt3d.bev_iou import nms_per_class
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
+from lt3d.detectors.models.init import init_bias
 from lt3d.detectors.models.resnet import ImageEncoder, ResNetConfig, level_locations
 from lt3d.detectors.models.towers import conv_tower
 from lt3d.detectors.ops.camera_boxes import local_yaw, project_centres
@@ -111,7 +112,8 @@ class FCOS3DTargets:
         direction = np.zeros(n_cells, np.int64)
         attr = np.full(n_cells, -1, np.int64)
         best = np.full(n_cells, np.inf)
-        boxes, labels, b2d = frame.boxes.astype(np.float64), frame.labels, frame.boxes2d.astype(np.float64)
+        gt_boxes, labels, gt_2d = frame.gt()
+        boxes, b2d = gt_boxes.astype(np.float64), gt_2d.astype(np.float64)
         h_img, w_img = frame.image.shape[:2]
         uv = project_centres(boxes[:, :3], frame.intrinsic) if len(boxes) else np.zeros((0, 2))
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < w_img) & (uv[:, 1] >= 0) & (uv[:, 1] < h_img)
@@ -172,6 +174,8 @@ class FCOS3DTargets:
 class FCOS3D(nn.Module):
     """See the module docstring. ``forward(images)`` -> per-cell outputs over all levels."""
 
+    mean_lwh: torch.Tensor  # buffers, as mypy is to see them
+
     def __init__(self, cfg: FCOS3DConfig, taxonomy: Taxonomy, stats: ClassStats):
         super().__init__()
         self.cfg = cfg
@@ -181,7 +185,7 @@ class FCOS3D(nn.Module):
         self.cls_tower = conv_tower(c, cfg.head_convs)
         self.reg_tower = conv_tower(c, cfg.head_convs)
         self.cls = nn.Conv2d(c, len(self.space.names), 3, padding=1)
-        nn.init.constant_(self.cls.bias, -4.6)
+        init_bias(self.cls, -4.6)
         self.centerness = nn.Conv2d(c, 1, 3, padding=1)
         self.reg = nn.Conv2d(c, CODE_SIZE, 3, padding=1)
         self.dir = nn.Conv2d(c, 2, 3, padding=1)
@@ -255,12 +259,12 @@ class FCOS3D(nn.Module):
         )
         scores = probs * torch.sigmoid(out["centerness"])[..., None]
         b, n, k = scores.shape
-        locs, strides = [], []
+        loc_parts, stride_parts = [], []
         for shape, s in zip(self.level_shapes, self.strides):
             loc = level_locations(shape, s, scores.device)
-            locs.append(loc)
-            strides.append(torch.full((len(loc),), float(s), device=scores.device))
-        locs, strides = torch.cat(locs), torch.cat(strides)
+            loc_parts.append(loc)
+            stride_parts.append(torch.full((len(loc),), float(s), device=scores.device))
+        locs, strides = torch.cat(loc_parts), torch.cat(stride_parts)
         results = []
         for i in range(b):
             top, idx = scores[i].reshape(-1).topk(min(cfg.max_candidates, n * k))

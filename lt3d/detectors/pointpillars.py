@@ -162,7 +162,8 @@ class AnchorTargets:
 
     def __call__(self, boxes: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray]:
         n = len(self.anchors)
-        columns = 1 if self.class_coarse is None else 3
+        coarse = self.class_coarse
+        columns = 1 if coarse is None else 3
         label = np.zeros((n, columns), dtype=np.int64)
         matched = np.full(n, -1, dtype=np.int64)
         rects = axis_snapped_rects(boxes[:, [0, 1, 3, 4, 6]])
@@ -172,8 +173,8 @@ class AnchorTargets:
         anchor, gt, iou = anchor[overlap], gt[overlap], iou[overlap]
         anchor_class, gt_class = self.anchor_class[anchor], labels[gt]
         members = [gt_class == anchor_class]  # column 0: the anchor's own class
-        if columns == 3:  # the anchor class's coarse class, then every GT box
-            members += [self.class_coarse[gt_class] == self.class_coarse[anchor_class], np.ones(len(gt), bool)]
+        if coarse is not None:  # 3 columns: the anchor class's coarse class, then every GT box
+            members += [coarse[gt_class] == coarse[anchor_class], np.ones(len(gt), bool)]
         for col, keep in enumerate(members):
             if not keep.any():
                 continue
@@ -201,6 +202,9 @@ class AnchorTargets:
 
 class PointPillars(nn.Module):
     """Anchor-based pillar detector; the engine contract is in ``lt3d.detectors.base``."""
+
+    anchors: torch.Tensor  # buffers, as mypy is to see them
+    anchor_class: torch.Tensor
 
     def __init__(self, cfg: PointPillarsConfig, taxonomy: Taxonomy, class_stats: ClassStats):
         super().__init__()

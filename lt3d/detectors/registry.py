@@ -18,8 +18,12 @@ from __future__ import annotations
 
 import importlib
 from importlib.metadata import entry_points
+from typing import TYPE_CHECKING
 
 from lt3d.errors import LT3DError
+
+if TYPE_CHECKING:
+    from lt3d.detectors.plugin import DetectorPlugin
 
 ENTRY_POINT_GROUP = "lt3d.detectors"
 BUILTIN: dict[str, str] = {
@@ -42,7 +46,7 @@ def names() -> list[str]:
     return list(_paths())
 
 
-def get(name: str) -> type:
+def get(name: str) -> type[DetectorPlugin]:
     """The plug-in class registered as ``name``; an unknown name lists the known ones."""
     paths = _paths()
     if name not in paths:

@@ -25,6 +25,12 @@ class LidarFrame:
     boxes: np.ndarray | None = None
     labels: np.ndarray | None = None
 
+    def gt(self) -> tuple[np.ndarray, np.ndarray]:
+        """(boxes, labels) of a frame loaded with its GT (training); one without is a caller's bug."""
+        if self.boxes is None or self.labels is None:
+            raise ValueError(f"{self.sample_token}: the frame was loaded without its GT")
+        return self.boxes, self.labels
+
 
 @dataclass(frozen=True)
 class Detections:
@@ -70,6 +76,14 @@ class CameraFrame:
     labels: np.ndarray | None = None
     boxes2d: np.ndarray | None = None
     attributes: np.ndarray | None = None
+
+    def gt(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(boxes, labels, boxes2d) of an image loaded with its GT (training); one without is a
+        caller's bug.
+        """
+        if self.boxes is None or self.labels is None or self.boxes2d is None:
+            raise ValueError(f"{self.sample_token} {self.camera}: the image was loaded without its GT")
+        return self.boxes, self.labels, self.boxes2d
 
 
 @dataclass(frozen=True)

@@ -182,13 +182,17 @@ def open_camera_source(
             f"AV2 camera input is not supported"
         )
     tables = read_dataset_gt(dataroot=dataroot, version=version, split=split, infos=infos, taxonomy=taxonomy)
+    cameras, frames = tables.cameras, tables.frames
+    if cameras is None:
+        raise LT3DError(f"{infos or dataroot}: no camera records (the camera detectors read the images they name)")
     if infos is not None:
-        return CameraSource(tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=str(infos))
-    bad = sorted(set(tables.frames.sample_list()) - set(tables.cameras.data.column("sample_token").to_pylist()))
+        return CameraSource(cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=str(infos))
+    assert frames is not None  # a nuScenes-format dataroot's split always has its frames
+    bad = sorted(set(frames.sample_list()) - set(cameras.data.column("sample_token").to_pylist()))
     if bad:
         raise LT3DError(
             f"{dataroot}: {len(bad)} sample(s) of split '{split}' have no camera keyframes: {summarise_items(bad)}"
         )
     return CameraSource(
-        tables.cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=f"{dataroot} (split {split})"
+        cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=f"{dataroot} (split {split})"
     )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ class TrainingSet(torch.utils.data.Dataset):
         seed: base seed.
     """
 
-    source: object
+    source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
     targets: Callable
     grid: PillarGrid
     augment: AugmentConfig | None
@@ -75,7 +76,7 @@ class TrainingSet(torch.utils.data.Dataset):
 class InferenceSet(torch.utils.data.Dataset):
     """Frames for detection: points only, plus the index of the sample."""
 
-    source: object
+    source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
     grid: PillarGrid
     indices: list[int]
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,12 +23,13 @@ def flip_frame(frame: CameraFrame) -> CameraFrame:
     w = frame.image.shape[1]
     k = frame.intrinsic.copy()
     k[0, 2] = w - k[0, 2]
-    boxes = frame.boxes.copy()
+    gt_boxes, _, gt_2d = frame.gt()
+    boxes = gt_boxes.copy()
     boxes[:, 0] *= -1
     boxes[:, 6] = wrap_angle(np.pi - boxes[:, 6])  # heading (h_x, h_z) -> (-h_x, h_z)
     boxes[:, 7] *= -1
-    boxes2d = frame.boxes2d.copy()
-    boxes2d[:, [0, 2]] = w - frame.boxes2d[:, [2, 0]]
+    boxes2d = gt_2d.copy()
+    boxes2d[:, [0, 2]] = w - gt_2d[:, [2, 0]]
     return replace(
         frame,
         image=np.ascontiguousarray(frame.image[:, ::-1]),
@@ -49,7 +51,7 @@ def image_tensors(frame: CameraFrame) -> dict:
 class ImageTrainingSet(torch.utils.data.Dataset):
     """Training images: optional flip, then the model's targets (``targets(frame) -> dict``)."""
 
-    source: object
+    source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
     targets: Callable
     flip: bool
     seed: int
@@ -72,7 +74,7 @@ class ImageTrainingSet(torch.utils.data.Dataset):
 class ImageInferenceSet(torch.utils.data.Dataset):
     """Images for detection, with their intrinsics and the image index."""
 
-    source: object
+    source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
     indices: list[int]
 
     def __len__(self) -> int:

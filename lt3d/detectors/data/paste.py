@@ -11,6 +11,7 @@ from __future__ import annotations
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -45,8 +46,8 @@ class PasteDatabase:
         """
         import torch
 
-        loader = torch.utils.data.DataLoader(
-            _ObjectsOfFrame(source, indices, min_points, classes),
+        loader: Any = torch.utils.data.DataLoader(
+            cast(Any, _ObjectsOfFrame(source, indices, min_points, classes)),  # a map-style dataset
             batch_size=None,
             worker_init_fn=quiet_loader_worker_signals,
             num_workers=workers,

@@ -43,8 +43,13 @@ def epoch_indices(
     """
     rng = np.random.default_rng([seed, epoch, 7])
 
+    if balanced and sample_labels is None:
+        raise ValueError("epoch_indices: class-balanced sampling needs each sample's labels")
+
     def one_pass() -> np.ndarray:
-        return cbgs_indices(sample_labels, num_classes, rng) if balanced else rng.permutation(num_samples)
+        if balanced and sample_labels is not None:
+            return cbgs_indices(sample_labels, num_classes, rng)
+        return rng.permutation(num_samples)
 
     order = one_pass()
     while cap and len(order) < cap:

@@ -184,11 +184,12 @@ def open_source(
     """The source for exactly one of ``dataroot`` (nuScenes format), ``infos`` or ``av2_root``."""
     from lt3d.data.datasets import dataset_kind
 
-    kind = dataset_kind(dataroot, infos, av2_root)
-    if kind == "infos":
+    kind = dataset_kind(dataroot, infos, av2_root)  # exactly one of the three is given
+    if kind == "infos" and infos is not None:
         return InfosLidarSource(infos, taxonomy)
-    if kind == "av2":
+    if kind == "av2" and av2_root is not None:
         return AV2LidarSource(av2_root, split, taxonomy)
     from lt3d.data.nuscenes_version import resolve_version
 
+    assert dataroot is not None
     return NuScenesLidarSource(dataroot, resolve_version(Path(dataroot), version), split, nsweeps, taxonomy)

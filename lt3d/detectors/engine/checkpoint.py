@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -21,6 +22,9 @@ from lt3d.detectors.config import from_dict
 from lt3d.errors import LT3DError
 from lt3d.files import atomic_write_bytes, file_sha256
 from lt3d.taxonomy import Taxonomy, load_taxonomy
+
+if TYPE_CHECKING:
+    from lt3d.detectors.plugin import DetectorPlugin
 
 FORMAT = "lt3d-detector-checkpoint/1"
 BUNDLED = ("synth-tiny",)
@@ -41,10 +45,10 @@ class LoadedCheckpoint:
     path: Path
     sha256: str
     payload: dict
-    config: object
+    config: Any  # the detector's config dataclass (its plug-in's config_cls)
     taxonomy: Taxonomy
     class_stats: ClassStats | None
-    plugin: type
+    plugin: type[DetectorPlugin]
 
 
 def resolve_checkpoint_path(detector: str, spec: str | Path) -> Path:

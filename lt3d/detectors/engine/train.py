@@ -180,8 +180,8 @@ def _resume_checkpoint(run_dir: Path, say: Callable[[str], None], detector: str)
     problems = []
     for path in _checkpoints_in(run_dir):
         payload, problem = _describe_checkpoint(path, detector)
-        if problem is not None:
-            problems.append(problem)
+        if problem is not None or payload is None:
+            problems.append(problem or f"{path.name}: unreadable")
             continue
         if path != last:
             say(f"resume: {problems[0] if problems else 'last.pt is missing'}; resuming from {path.name}")
@@ -207,6 +207,8 @@ def _stored_config(cls: type, stored: dict | None) -> dict | None:
     """A checkpoint's config as ``to_dict`` writes it today: fields added since the run was saved
     take their defaults (so an older run still resumes); an unreadable config stays as stored.
     """
+    if stored is None:
+        return None
     try:
         return to_dict(from_dict(cls, stored))
     except (TypeError, ValueError):
@@ -491,6 +493,8 @@ def _validate(
     the best so far; one line on stderr.
     """
     validation = request.validation
+    if validation is None:
+        return
     metrics = evaluate_checkpoint(detector, last, validation, request.device)
     scalars.validation(validation.val_split, metrics, step)
     best = record(run_dir, epoch, step, metrics, validation.best_metric)
@@ -519,8 +523,8 @@ class _Ema:
         d = min(self.decay, (1 + step) / (10 + step))
         for e, p in zip(self.model.parameters(), model.parameters()):
             e.mul_(d).add_(p.detach(), alpha=1 - d)
-        for e, b in zip(self.model.buffers(), model.buffers()):
-            e.copy_(b)
+        for mine, theirs in zip(self.model.buffers(), model.buffers()):
+            mine.copy_(theirs)
 
 
 def _truncate_metrics(path: Path, step: int) -> None:

@@ -76,8 +76,7 @@ def evaluate_checkpoint(
         return {g: float(summary["groups"][g]["ap50"]) for g in GROUPS if g in summary["groups"]}
     from lt3d.eval.evaluate import evaluate
 
-    gt = validation.gt
-    report = evaluate(gt.gt, table, frames=gt.frames, bike_racks=gt.bike_racks)
+    report = evaluate(validation.gt, table)  # the split's GT_DIR: its frames and racks come along
     return {g: v for g, v in report.groups.items() if g in GROUPS}
 
 

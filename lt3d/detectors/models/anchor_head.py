@@ -10,6 +10,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from lt3d.detectors.models.init import init_bias
+
 ANCHOR_PRIOR = 0.01  # RetinaNet's classification bias prior
 ROTATIONS = (0.0, math.pi / 2)
 
@@ -50,9 +52,9 @@ class AnchorHead(nn.Module):
         self.cls = nn.Conv2d(c_in, anchors_per_cell * num_outputs, 1)
         self.box = nn.Conv2d(c_in, anchors_per_cell * 9, 1)
         self.dir = nn.Conv2d(c_in, anchors_per_cell * 2, 1)
-        nn.init.constant_(self.cls.bias, -math.log((1 - ANCHOR_PRIOR) / ANCHOR_PRIOR))
+        init_bias(self.cls, -math.log((1 - ANCHOR_PRIOR) / ANCHOR_PRIOR))
         nn.init.normal_(self.box.weight, std=0.01)
-        nn.init.zeros_(self.box.bias)
+        init_bias(self.box, 0.0)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         b, _, h, w = x.shape

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from lt3d.detectors.models.backbone import conv_bn_relu
+from lt3d.detectors.models.init import init_bias
 
 BRANCHES = (("reg", 2), ("height", 1), ("dim", 3), ("rot", 2), ("vel", 2))
 HEATMAP_PRIOR = 0.1  # CenterPoint initialises the heatmap bias to -log((1 - p) / p) = -2.19
@@ -34,7 +35,7 @@ class TaskHead(nn.Module):
         super().__init__()
         self.shared = conv_bn_relu(c_in, channels)
         self.heatmap = _branch(channels, num_outputs, branch_convs)
-        nn.init.constant_(self.heatmap[-1].bias, -math.log((1 - HEATMAP_PRIOR) / HEATMAP_PRIOR))
+        init_bias(self.heatmap[-1], -math.log((1 - HEATMAP_PRIOR) / HEATMAP_PRIOR))
         self.branches = nn.ModuleDict({name: _branch(channels, n, branch_convs) for name, n in BRANCHES})
         self.motion = _branch(channels, 1, branch_convs) if motion else None
 
@@ -55,6 +56,9 @@ class CenterHead(nn.Module):
             the CPU presets cheap).
         motion: also a moving/static logit per task, returned as ``motion`` (B, G, 1, H, W).
     """
+
+    perm: torch.Tensor  # buffers, as mypy is to see them
+    group_of: torch.Tensor
 
     def __init__(self, c_in: int, channels: int, groups: list[list[int]], branch_convs: int, motion: bool = False):
         super().__init__()

@@ -48,11 +48,13 @@ def _global_stats(
     n = stats[-1]
     mean = stats[:c] / n
     var = stats[c : 2 * c] / n - mean * mean
+    running_mean, running_var, tracked, m = norm.running_mean, norm.running_var, norm.num_batches_tracked, norm.momentum
+    if running_mean is None or running_var is None or tracked is None or m is None:
+        raise ValueError("the global batch statistics need a norm that tracks running stats with a momentum")
     with torch.no_grad():
-        norm.num_batches_tracked += 1
-        m = norm.momentum
-        norm.running_mean.mul_(1 - m).add_(m * mean.detach())
-        norm.running_var.mul_(1 - m).add_(m * var.detach() * n / (n - 1))
+        tracked += 1
+        running_mean.mul_(1 - m).add_(m * mean.detach())
+        running_var.mul_(1 - m).add_(m * var.detach() * n / (n - 1))
     return mean, var
 
 

@@ -73,6 +73,9 @@ class BasicBlock(nn.Module):
 class ResNet(nn.Module):
     """(B,3,H,W) uint8 RGB -> the last ``out_stages`` stage outputs, finest first."""
 
+    mean: torch.Tensor  # buffers, as mypy is to see them
+    std: torch.Tensor
+
     def __init__(self, cfg: ResNetConfig):
         super().__init__()
         self.cfg = cfg

@@ -95,7 +95,8 @@ def soft_nms_2d(
     shifted = _apart_by_label(boxes, labels)
     current = scores.clone()
     alive = current >= score_threshold
-    keep, kept_scores = [], []
+    keep: list[int] = []
+    kept_scores: list[torch.Tensor] = []
     while bool(alive.any()) and (max_keep is None or len(keep) < max_keep):
         i = int(torch.where(alive, current, current.new_tensor(-1.0)).argmax())
         keep.append(i)
