@@ -43,11 +43,12 @@ class Interrupted(BaseException):
 def _interrupted_cause(exc: BaseException) -> Interrupted | None:
     """The Interrupted in ``exc``'s cause/context chain, if any."""
     seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, Interrupted):
-            return exc
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
+    link: BaseException | None = exc
+    while link is not None and id(link) not in seen:
+        if isinstance(link, Interrupted):
+            return link
+        seen.add(id(link))
+        link = link.__cause__ or link.__context__
     return None
 
 
@@ -157,9 +158,10 @@ def main(argv: list[str] | None = None) -> None:
             _exit_interrupted(interrupted)
         # Usage errors (missing or bad options): click's exception, vendored by recent typer
         # versions, so recognised by its interface rather than its class.
-        if hasattr(exc, "show") and isinstance(getattr(exc, "exit_code", None), int):
+        code = getattr(exc, "exit_code", None)
+        if hasattr(exc, "show") and isinstance(code, int):
             exc.show()
-            sys.exit(exc.exit_code)
+            sys.exit(code)
         raise
     finally:
         if threading.current_thread() is threading.main_thread():

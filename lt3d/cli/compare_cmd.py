@@ -95,7 +95,7 @@ def compare_command(
     gt_dir = read_gt_dir(gt)
     tables = [read_boxes3d(p, dictionary_strings=True) for p in pred]
     result = compare(
-        gt_dir.gt,
+        gt_dir.table("gt"),
         *tables,
         protocol=protocol.value if protocol else None,
         names=name_list,

@@ -60,14 +60,15 @@ def synth_command(
 
     check_seeds({"--seed": seed})
 
-    split_sizes = None
+    split_sizes: tuple[int, int, int] | None = None
     if splits is not None:
         try:
-            split_sizes = tuple(int(v) for v in splits.split(","))
+            sizes = tuple(int(v) for v in splits.split(","))
         except ValueError:
-            split_sizes = ()
-        if len(split_sizes) != 3 or min(split_sizes) < 0 or split_sizes[0] < 1:
+            sizes = ()
+        if len(sizes) != 3 or min(sizes) < 0 or sizes[0] < 1:
             raise LT3DError(f"synth: --splits {splits!r}: three scene counts TRAIN,VAL,TEST (>= 0, train >= 1)")
+        split_sizes = (sizes[0], sizes[1], sizes[2])
         if scenes is not None and scenes != sum(split_sizes):
             raise LT3DError(f"synth: --splits {splits} sums to {sum(split_sizes)} scenes, not --scenes {scenes}")
         scenes = sum(split_sizes)
@@ -204,15 +205,16 @@ def gt_command(
             av2_root=av2_root,
             taxonomy=taxonomy or "nuscenes-lt3d",
         )
-        if getattr(gt_dir, "dropped_unlabelled", 0):
-            typer.echo(f"note: {gt_dir.dropped_unlabelled} box(es) outside the 10 detection classes were dropped")
+        dropped = getattr(gt_dir, "dropped_unlabelled", 0)  # an mmdet3d infos file's tables count them
+        if dropped:
+            typer.echo(f"note: {dropped} box(es) outside the 10 detection classes were dropped")
         if gt_dir.cameras is not None and len(gt_dir.cameras):
             from dataclasses import replace
 
             from lt3d.data.gt2d import project_gt_2d
 
             say("projecting the GT into the cameras (2D GT)")
-            gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.gt, gt_dir.cameras))
+            gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.table("gt"), gt_dir.cameras))
         from lt3d.files import atomic_output_dir
 
         say(f"writing {output}")
@@ -226,9 +228,10 @@ def gt_command(
         from lt3d.files import write_text
         from lt3d.taxonomy import with_derived_groups
 
-        labels, counts = np.unique(np.asarray(gt_dir.gt.col("label")).astype(str), return_counts=True)
+        gt_table = gt_dir.table("gt")
+        labels, counts = np.unique(np.asarray(gt_table.col("label")).astype(str), return_counts=True)
         spec = with_derived_groups(
-            gt_dir.gt.taxonomy, dict(zip(labels.tolist(), counts.tolist())), f"the {split} split's GT boxes"
+            str(gt_table.taxonomy), dict(zip(labels.tolist(), counts.tolist())), f"the {split} split's GT boxes"
         )
         write_text(derive_groups, json.dumps(spec, indent=1))
         typer.echo(
@@ -237,9 +240,9 @@ def gt_command(
             + " classes (use it with --taxonomy)"
         )
     elapsed = time.time() - start
-    n = len(gt_dir.frames)
+    n = len(gt_dir.table("frames"))
     typer.echo(
-        f"wrote {', '.join(p.name for p in written)} to {output}: {n} samples, {len(gt_dir.gt)} GT boxes "
+        f"wrote {', '.join(p.name for p in written)} to {output}: {n} samples, {len(gt_dir.table('gt'))} GT boxes "
         f"in {elapsed:.1f} s ({n / elapsed:.0f} samples/s)"
     )
 
@@ -285,6 +288,7 @@ def render_command(
     elif infos is not None:
         view = view_from_infos(infos, sample)
     else:
+        assert av2_root is not None  # dataset_kind: exactly one of the three roots is given
         view = view_from_av2(av2_root, split, sample)
     gt_table = read_gt_dir(gt).gt if gt else None
     preds = [(p.stem, read_boxes3d(p)) for p in pred or []]

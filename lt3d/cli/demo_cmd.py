@@ -100,7 +100,7 @@ def demo_world_config(
         test_samples_per_scene = test_samples_per_scene or DEMO_TEST_SAMPLES_PER_SCENE
         test_tail_boost = DEMO_TEST_TAIL_BOOST if test_tail_boost is None else test_tail_boost
     return SynthConfig(
-        scenes=sum(DEMO_SPLITS) if default_world else scenes,
+        scenes=sum(DEMO_SPLITS) if scenes is None else scenes,
         splits=DEMO_SPLITS if default_world else None,
         samples_per_scene=samples_per_scene,
         seed=seed,
@@ -125,7 +125,7 @@ def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) 
     splits = {}
     for split in split_names:
         tables = ds.split_gt(split, "nuscenes-lt3d")
-        splits[split] = replace(tables, gt2d=project_gt_2d(tables.gt, tables.cameras))
+        splits[split] = replace(tables, gt2d=project_gt_2d(tables.table("gt"), tables.table("cameras")))
         write_gt_dir(output / f"gt_{split}", splits[split])
     return ds, splits
 
@@ -173,7 +173,12 @@ def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, 
 
 
 def _trained_detections(
-    world: Path, output: Path, checkpoints: dict[str, object], workers: int, say, split_names: tuple[str, ...]
+    world: Path,
+    output: Path,
+    checkpoints: dict[str, str] | dict[str, Path],
+    workers: int,
+    say,
+    split_names: tuple[str, ...],
 ) -> dict:
     """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections.
     Each detector runs through its plug-in's hooks (``open_source``, ``detect``), as ``detect`` runs it.
@@ -402,8 +407,10 @@ def demo_command(
             say(f"sweeping the filter radius on {tune_split}")
             base = Filter.from_preset("nuscenes-lt3d")
             tune_gt = splits[tune_split]
+            tune_lidar, tune_rgb, _ = detections[tune_split]
             sweep = sweep_radii(
-                *detections[tune_split][:2],
+                tune_lidar,
+                tune_rgb,
                 tune_gt,
                 cfg=cfg,
                 radii=list(SWEEP_RADII_M),

@@ -234,17 +234,17 @@ def _validation(
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
-    from lt3d.detectors.engine.validation import Validation, check_split
+    from lt3d.detectors.engine.validation import Validation, check_split, check_validation_options
     from lt3d.tables.schema import TableKind
 
     check_split(val_split, split)
-    Validation(None, None, every, metric, val_split)  # the option checks, before any data is read
+    check_validation_options(every, metric, val_split)  # before any data is read
     version = resolve_version(dataroot, version)
     gt = NuScenesDataset(dataroot, version).split_gt(val_split, taxonomy)
     if plugin.output_kind is TableKind.BOXES2D:  # scored by eval2d, against the projected GT
         from dataclasses import replace
 
-        gt = replace(gt, gt2d=project_gt_2d(gt.gt, gt.cameras))
+        gt = replace(gt, gt2d=project_gt_2d(gt.table("gt"), gt.table("cameras")))
     source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=val_split, taxonomy=taxonomy)
     return Validation(source, gt, every, metric, val_split)
 

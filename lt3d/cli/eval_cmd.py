@@ -264,7 +264,7 @@ def eval_command(
     predictions = read_boxes3d(pred, taxonomy=str(taxonomy) if taxonomy else None, dictionary_strings=True)
     why = None
     if protocol is None:
-        name, why = infer_protocol(gt_dir.gt, predictions)
+        name, why = infer_protocol(gt_dir.table("gt"), predictions)
         typer.echo(f"eval: protocol {name} ({why}; --protocol chooses another)")
     else:
         name = protocol.value
@@ -292,7 +292,7 @@ def eval_command(
     )
     with stage_progress("eval", enabled=not quiet, total=stages) as say:
         report = evaluate(
-            gt_dir.gt,
+            gt_dir.table("gt"),
             predictions,
             cfg,
             frames=gt_dir.frames,

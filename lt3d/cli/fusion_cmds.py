@@ -133,7 +133,8 @@ def run_stage(
     with ThreadPoolExecutor(1) as pool:
         records = pool.submit(input_records, inputs)
         lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
-        evidence = load_evidence(*evidence_paths, lidar_table.taxonomy, image_map)
+        rgb, boxes2d, cameras = evidence_paths
+        evidence = load_evidence(rgb, boxes2d, cameras, lidar_table.taxonomy, image_map)
         if not quiet:
             for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
                 if isinstance(part, Filter):
@@ -444,7 +445,7 @@ def run_command(
 
     if bool(stage) == bool(pipeline):
         raise LT3DError("give the stages with --stage ... or --pipeline FILE (exactly one of them)")
-    pipe = load_pipeline_toml(pipeline) if pipeline else Pipeline(tuple(parse_stage_spec(s) for s in stage))
+    pipe = load_pipeline_toml(pipeline) if pipeline else Pipeline(tuple(parse_stage_spec(s) for s in stage or []))
     if dry_run:
         typer.echo(json.dumps(pipe.describe(), indent=1))
         return
@@ -495,7 +496,7 @@ def sweep_command(
         from lt3d.eval.protocol_choice import infer_protocol
 
         probe = read_boxes3d(lidar, taxonomy=taxonomy)
-        name, why = infer_protocol(gt_dir.gt, probe)
+        name, why = infer_protocol(gt_dir.table("gt"), probe)
         typer.echo(f"sweep: protocol {name} ({why}; --protocol chooses another)")
     else:
         name = protocol.value

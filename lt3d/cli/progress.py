@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 
 @contextlib.contextmanager
@@ -105,7 +106,9 @@ class TrainProgress:
         import sys
 
         self.enabled, self.lines = enabled, enabled and not sys.stderr.isatty()
-        self.start, self.mean, self.bar, self.task = time.time(), None, None, None
+        self.start, self.mean = time.time(), None
+        self.bar: Any = None  # a rich Progress, made at the first step
+        self.task: Any = None
 
     def __enter__(self) -> TrainProgress:
         return self

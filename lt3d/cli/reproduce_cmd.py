@@ -12,6 +12,7 @@ import json
 import math
 import shlex
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
@@ -48,7 +49,8 @@ class Study:
     """Runs and records the study's commands under one folder."""
 
     def __init__(self, out: Path, say):
-        self.out, self.say, self.commands = out, say, []
+        self.out, self.say = out, say
+        self.commands: list[str] = []
         self.log = out / "commands.sh"
 
     def flush(self) -> None:
@@ -68,7 +70,7 @@ class Study:
             self.commands.append(f"# {mark}: {step.command_line}")
         self.flush()
 
-    def run(self, argv: list[str], done: Path | None, what: str) -> None:
+    def run(self, argv: Sequence[str | Path | int | float], done: Path | None, what: str) -> None:
         """Run ``lt3d-fuse argv`` unless ``done`` exists (then it is recorded as skipped)."""
         from lt3d.cli import main
 
@@ -740,7 +742,9 @@ def reproduce_command(
             detections = [st for out in outs for st in _detection_steps(world, out, workers)]
             detected = launch.run(detections, "the detections")
             study.record_jobs([*trainings, *detections], [*trained, *detected])
-        per_seed, details, scene_gaps = {}, {}, {}
+        per_seed: dict = {}
+        details: dict = {}
+        scene_gaps: dict = {}
         for train_seed in train_seeds:
             # One seed keeps the layout of a single study; several put each seed's runs in seed<N>/.
             out = output if seeds is None else output / f"seed{train_seed}"

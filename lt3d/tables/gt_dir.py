@@ -32,6 +32,15 @@ class GTDir:
     # AV2: each log's drivable-area polygons (lt3d.data.av2_map, roi.parquet), for ROI pruning
     roi: pa.Table | None = None
 
+    def table(self, name: str) -> Table:
+        """The folder's table ``name`` (``gt``, ``frames``, ``cameras``, ``bike_racks``, ``gt2d``);
+        one it does not hold is named in one line.
+        """
+        table = getattr(self, name)
+        if table is None:
+            raise LT3DError(f"the GT folder holds no {name} table ({name}.parquet)")
+        return table
+
     def __repr__(self) -> str:
         """One line: what the folder holds, by table (a notebook shows this, not 5 table previews)."""
         parts = []

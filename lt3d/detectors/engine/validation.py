@@ -38,19 +38,24 @@ class Validation:
     val_split: str = "val"
 
     def __post_init__(self) -> None:
-        if self.eval_every < 1:
-            raise LT3DError(f"`eval_every` must be >= 1, got {self.eval_every}")
-        if self.best_metric not in GROUPS:
-            raise LT3DError(f"`best_metric` must be one of {', '.join(GROUPS)}, got '{self.best_metric}'")
-        if self.val_split == REPORTED_SPLIT:
-            raise LT3DError(
-                f"`val_split='{REPORTED_SPLIT}'`: the test split is where figures are reported; evaluate "
-                "during training on val (settings are chosen there)"
-            )
+        check_validation_options(self.eval_every, self.best_metric, self.val_split)
 
     def due(self, epoch: int, epochs: int) -> bool:
         """Whether to evaluate after ``epoch`` (1-based) of ``epochs``."""
         return epoch % self.eval_every == 0 or epoch == epochs
+
+
+def check_validation_options(eval_every: int, best_metric: str, val_split: str) -> None:
+    """A ``Validation``'s settings, checked before any data is read."""
+    if eval_every < 1:
+        raise LT3DError(f"`eval_every` must be >= 1, got {eval_every}")
+    if best_metric not in GROUPS:
+        raise LT3DError(f"`best_metric` must be one of {', '.join(GROUPS)}, got '{best_metric}'")
+    if val_split == REPORTED_SPLIT:
+        raise LT3DError(
+            f"`val_split='{REPORTED_SPLIT}'`: the test split is where figures are reported; evaluate "
+            "during training on val (settings are chosen there)"
+        )
 
 
 def check_split(val_split: str, train_split: str) -> None:
