@@ -53,7 +53,7 @@ def test_a_library_message_said_in_a_commands_flags(library, command):
 
 def test_plain_names_lose_their_backticks():
     assert in_command_terms("`train.epochs` must be >= 1; `a`", {}, plain=True) == "train.epochs must be >= 1; a"
-    assert in_command_terms("`train.epochs` and `a`", {}, plain=["a"]) == "`train.epochs` and a"
+    assert in_command_terms("`train.epochs` and `a`", {}, plain=False) == "`train.epochs` and `a`"
 
 
 def _flag_strings(root: Path) -> list[str]:

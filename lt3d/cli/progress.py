@@ -102,10 +102,10 @@ class TrainProgress:
 
     LOG_EVERY_STEPS = 20
 
-    def __init__(self, enabled: bool = True) -> None:
+    def __init__(self) -> None:
         import sys
 
-        self.enabled, self.lines = enabled, enabled and not sys.stderr.isatty()
+        self.lines = not sys.stderr.isatty()
         self.start, self.mean = time.time(), None
         self.bar: Any = None  # a rich Progress, made at the first step
         self.task: Any = None
@@ -120,15 +120,12 @@ class TrainProgress:
     def say(self, line: str) -> None:
         import sys
 
-        if self.enabled:
-            print(f"train: {line}", file=sys.stderr, flush=True)
+        print(f"train: {line}", file=sys.stderr, flush=True)
 
     def __call__(self, step) -> None:
         import math
         import sys
 
-        if not self.enabled:
-            return
         loss = step.loss
         self.mean = loss if self.mean is None or not math.isfinite(self.mean) else 0.95 * self.mean + 0.05 * loss
         text = (

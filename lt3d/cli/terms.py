@@ -5,11 +5,11 @@ Library code names its parameters in backticks (``lt3d.errors``): ```radius_m` m
 it (``--radius must be > 0``, ``pass --overwrite to replace it``), and leaves out advice to pass a
 parameter it has no option for: a user is never told of an option the command lacks. A
 backticked name the command has no option for stays as it is (a parameter of the library, or a
-quoted field of a file).
+quoted field of a file), or, with ``plain``, loses its backticks (a config's field names).
 """
 
 import re
-from collections.abc import Collection, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from lt3d.errors import LT3DError
@@ -18,9 +18,7 @@ from lt3d.errors import LT3DError
 _PARAMETER = re.compile(r"`(?P<name>[A-Za-z_][\w.]*)(?:=(?P<value>[^`]*))?`")
 # Advice to pass a parameter: "(pass `x=1` ...)" in brackets, or a clause "; pass `x=1` ...".
 _ADVICE_IN_BRACKETS = re.compile(r"\s*\((?:or\s+)?(?:pass|give)\s+`(?P<name>[\w.]+)[^`]*`[^()]*\)")
-_ADVICE_CLAUSE = re.compile(
-    r"(?P<lead>[;,]?\s*(?:or\s+)?)(?:pass|give)\s+`(?P<name>[\w.]+)[^`]*`(?:[^;()]|\([^()]*\))*"
-)
+_ADVICE_CLAUSE = re.compile(r"[;,]?\s*(?:or\s+)?(?:pass|give)\s+`(?P<name>[\w.]+)[^`]*`(?:[^;()]|\([^()]*\))*")
 
 
 @dataclass(frozen=True)
@@ -44,11 +42,11 @@ def command_flags(command) -> dict[str, Flag]:
     return flags
 
 
-def _said(match: "re.Match[str]", flags: Mapping[str, Flag], plain: Collection[str] | bool) -> str:
+def _said(match: "re.Match[str]", flags: Mapping[str, Flag], plain: bool) -> str:
     name, value = match.group("name"), match.group("value")
     flag = flags.get(name)
     if flag is None:
-        return match.group(0)[1:-1] if plain is True or (plain is not False and name in plain) else match.group(0)
+        return match.group(0)[1:-1] if plain else match.group(0)
     if value is None:
         return flag.option
     if not flag.takes_value:
@@ -56,10 +54,10 @@ def _said(match: "re.Match[str]", flags: Mapping[str, Flag], plain: Collection[s
     return f"{flag.option} {value.strip(chr(39) + chr(34))}"
 
 
-def in_command_terms(text: str, flags: Mapping[str, Flag], plain: Collection[str] | bool = ()) -> str:
+def in_command_terms(text: str, flags: Mapping[str, Flag], plain: bool = False) -> str:
     """``text`` with each backticked parameter said as its option in ``flags``, and the advice to
-    pass a parameter that has none left out; a name in ``plain`` (every other name: ``True``) loses
-    its backticks instead.
+    pass a parameter that has none left out; with ``plain`` every other backticked name loses its
+    backticks.
     """
 
     def keep_or_drop(match: "re.Match[str]") -> str:
@@ -71,9 +69,7 @@ def in_command_terms(text: str, flags: Mapping[str, Flag], plain: Collection[str
     return _PARAMETER.sub(lambda match: _said(match, flags, plain), text)
 
 
-def error_in_command_terms(
-    error: LT3DError, flags: Mapping[str, Flag], plain: Collection[str] | bool = ()
-) -> LT3DError:
+def error_in_command_terms(error: LT3DError, flags: Mapping[str, Flag], plain: bool = False) -> LT3DError:
     """``error`` with every line of its message in the command's terms (``in_command_terms``)."""
     lines = [in_command_terms(line, flags, plain) for line in str(error).splitlines()]
     return LT3DError(lines[0], lines[1:] or None)

@@ -474,7 +474,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
                 # epoch resumable.
                 checkpoint(rows, [last, run_dir / f"epoch_{epoch + 1}.pt"], epoch=epoch + 1, step=step)
                 if request.validation is not None and request.validation.due(epoch + 1, tcfg.epochs):
-                    _validate(plugin.name, last, run_dir, epoch + 1, step, request, scalars)
+                    _validate(plugin.name, last, run_dir, epoch + 1, step, request, scalars, say)
             distributed.barrier(ctx)
     finally:
         scalars.close()
@@ -487,10 +487,17 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
 
 
 def _validate(
-    detector: str, last: Path, run_dir: Path, epoch: int, step: int, request: TrainRequest, scalars: ScalarLog
+    detector: str,
+    last: Path,
+    run_dir: Path,
+    epoch: int,
+    step: int,
+    request: TrainRequest,
+    scalars: ScalarLog,
+    say: Callable[[str], None],
 ) -> None:
     """Score the epoch's checkpoint on the validation split; keep it as best.pt when its metric is
-    the best so far; one line on stderr.
+    the best so far; one line through ``say`` (train's rank-0 line).
     """
     validation = request.validation
     if validation is None:
@@ -501,8 +508,7 @@ def _validate(
     if best:
         keep_best(last, run_dir)
     text = " ".join(f"{g} {v:.4f}" for g, v in metrics.items())
-    if request.say is not None:
-        request.say(f"{validation.val_split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}")
+    say(f"{validation.val_split} after epoch {epoch}: {text}{' (best so far: best.pt)' if best else ''}")
 
 
 class _Ema:
