@@ -226,16 +226,19 @@ def test_a_failed_demo_leaves_nothing_that_blocks_its_rerun(run_cli, tmp_path):
 
 def test_an_interrupted_reproduce_step_exits_with_the_signal_status(monkeypatch, tmp_path):
     """Ctrl-C inside a step used to end reproduce as 'step failed', exit 1."""
-    import lt3d.cli
-    from lt3d.cli.reproduce_cmd import Study
+    import signal
 
-    def interrupted(argv):
-        raise SystemExit(130)
+    from lt3d.cli import Interrupted, main
+    from lt3d.study.steps import MakeWorld
 
-    monkeypatch.setattr(lt3d.cli, "main", interrupted)
+    def interrupted(self, display):
+        raise Interrupted(signal.SIGINT)
+
+    monkeypatch.setattr(MakeWorld, "run", interrupted)
     with pytest.raises(SystemExit) as exc:
-        Study(tmp_path, lambda msg: None).run(["gt", "--help"], None, "a step")
+        main(["reproduce", "-o", str(tmp_path / "study"), "--scenes", "3"])
     assert exc.value.code == 130
+    assert (tmp_path / "study" / "commands.sh").read_text().count("lt3d-fuse synth ") == 1
 
 
 def test_messages_name_the_cause(run_cli, tmp_path):

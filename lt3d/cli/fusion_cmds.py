@@ -1,6 +1,5 @@
 """``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
 
-import dataclasses
 import json
 from enum import Enum
 from pathlib import Path
@@ -45,36 +44,6 @@ OutOpt = Annotated[
 ]
 
 
-def load_evidence(
-    rgb: Path | None, boxes2d: Path | None, cameras: Path | None, taxonomy: str | None, image_map: Path | None = None
-):
-    from lt3d.convert.formats import read_rgb_boxes3d, read_table
-    from lt3d.fusion import Evidence
-    from lt3d.tables import TableKind, read_parquet
-
-    if cameras is not None and cameras.is_dir():
-        # a GT_DIR: its cameras.parquet (what `lt3d-fuse gt` writes next to gt.parquet)
-        from lt3d.tables.gt_dir import CAMERAS_FILE
-
-        if not (cameras / CAMERAS_FILE).is_file():
-            raise LT3DError(f"--cameras {cameras}: a folder without {CAMERAS_FILE}; give the cameras table")
-        cameras = cameras / CAMERAS_FILE
-    cams = read_parquet(cameras, TableKind.CAMERAS) if cameras else None
-    # String columns stay dictionary codes: the stages only compare, group and copy them.
-    rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy, dictionary_strings=True) if rgb else None
-    # COCO results resolve their images through --image-map and the cameras' image files
-    b2d = (
-        read_table(boxes2d, taxonomy=taxonomy, dictionary_strings=True, image_map=image_map, cameras=cams)
-        if boxes2d
-        else None
-    )
-    if b2d is not None and b2d.kind is not TableKind.BOXES2D:
-        raise LT3DError(f"{boxes2d}: is a {b2d.kind.value} table, expected boxes2d")
-    if image_map is not None and boxes2d is None:
-        raise LT3DError("--image-map maps the images of a COCO --boxes2d, which was not given")
-    return Evidence(rgb=rgb_table, boxes2d=b2d, cameras=cams)
-
-
 def print_summaries(summaries) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
@@ -111,37 +80,33 @@ def run_stage(
     command: str = "run",
     image_map: Path | None = None,
 ):
-    """Read the inputs, run ``stage``, write its table: refused up front when the output exists
-    (unless ``overwrite``), is an input, or has no table extension, or evidence is missing. The
-    output's provenance names each input file with its SHA-256.
+    """``fuse_files`` with the command's output default (beside the LiDAR input), the filtered
+    classes said before the stage runs and the per-class summary after it.
     """
-    from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
-    from lt3d.files import check_file_output, input_records
     from lt3d.fusion import Filter, Pipeline
-    from lt3d.fusion.stage import check_needs
+    from lt3d.fusion.files import fuse_files
 
     output = output if output is not None else default_output(lidar, stage)
-    check_file_output(output, [lidar, image_map, *[p for p in evidence_paths if p is not None]], overwrite)
-    check_boxes3d_output(output)
-    given = {name for name, path in zip(("rgb", "boxes2d", "cameras"), evidence_paths) if path is not None}
-    check_needs(stage, given)  # before any file is read
-    from concurrent.futures import ThreadPoolExecutor
+    rgb, boxes2d, cameras = evidence_paths
 
-    inputs = dict(zip(("lidar", "rgb", "boxes2d", "cameras"), (lidar, *evidence_paths)))
-    # The inputs' SHA-256 for the provenance, hashed in a thread while they are read and fused
-    # (hashlib and pyarrow release the GIL), not in a second pass over the files after the stage.
-    with ThreadPoolExecutor(1) as pool:
-        records = pool.submit(input_records, inputs)
-        lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
-        rgb, boxes2d, cameras = evidence_paths
-        evidence = load_evidence(rgb, boxes2d, cameras, lidar_table.taxonomy, image_map)
-        if not quiet:
-            for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
-                if isinstance(part, Filter):
-                    typer.echo(part.describe_classes(lidar_table.taxonomy))
-        result = stage(lidar_table, evidence)
-        table = result.table.with_provenance({"tool": f"lt3d-fuse {command}", "inputs": records.result()})
-    write_boxes3d(table, output)
+    def describe(lidar_table) -> None:
+        for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
+            if isinstance(part, Filter):
+                typer.echo(part.describe_classes(lidar_table.taxonomy))
+
+    result, lidar_table = fuse_files(
+        stage,
+        lidar,
+        output,
+        rgb=rgb,
+        boxes2d=boxes2d,
+        cameras=cameras,
+        taxonomy=taxonomy,
+        image_map=image_map,
+        overwrite=overwrite,
+        tool=f"lt3d-fuse {command}",
+        before=None if quiet else describe,
+    )
     if not quiet:
         print_summaries(result.summaries)
     typer.echo(f"wrote {output}: {len(result.table)} of {len(lidar_table)} boxes")
@@ -353,71 +318,31 @@ def calibrate_command(
     (objective: each class's LCA 0 AP there), and for lt3d-lf-ijcv its per-class LiDAR thresholds;
     the file records the split's samples and the rule.
     """
-    from lt3d.convert.formats import read_boxes3d
-    from lt3d.files import check_file_output, write_text
-    from lt3d.fusion import Calibration, Evidence, LateFusion
-    from lt3d.fusion.calibration_fit import fit_coordinate, fit_platt, fit_thresholds
-    from lt3d.tables.gt_dir import read_gt_dir
+    from lt3d.fusion.files import calibrate_files
 
-    start = start or preset
-    check_file_output(
-        output, [lidar, boxes2d, cameras, image_map, start if start.endswith(".json") else None], overwrite
+    fitted = calibrate_files(
+        lidar,
+        boxes2d,
+        cameras,
+        gt,
+        output,
+        preset=preset,
+        method=method.value,
+        start=start,
+        step=step,
+        threshold_step=threshold_step,
+        relabel=relabel.value if relabel else None,
+        iou=iou,
+        taxonomy=taxonomy,
+        image_map=image_map,
+        overwrite=overwrite,
     )
-    for flag, value in (("--step", step), ("--threshold-step", threshold_step)):
-        if not 0 < value < float("inf"):
-            raise LT3DError(f"{flag} must be a finite number > 0, got {value}")
-    if output.suffix.lower() != ".json":
-        raise LT3DError(f"{output}: the calibration is written as .json")
-    base = Calibration.from_preset(start) if not start.endswith(".json") else Calibration.read(start)
-    base = dataclasses.replace(base, rule=preset)
-    overrides = {
-        k: v for k, v in (("relabel", relabel.value if relabel else None), ("iou_threshold", iou)) if v is not None
-    }
-    stage = LateFusion.from_preset(preset, calibration=base, **overrides)
-    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy, dictionary_strings=True)
-    evidence = load_evidence(None, boxes2d, cameras, lidar_table.taxonomy, image_map)
-    gt_dir = read_gt_dir(gt)
-    lines: list[str] = []
-    classes: set[str] = set()  # the classes something was fitted for
-
-    def note(cls: str, text: str) -> None:
-        classes.add(cls)
-        lines.append(f"  {cls:22s} {text}")
-
-    split = Evidence(boxes2d=evidence.boxes2d, cameras=evidence.cameras)
-    if method is CalibrationMethod.platt:
-        fitted = fit_platt(stage, lidar_table, split, gt_dir)
-        for cls, cal in fitted.classes.items():
-            if cal.platt_2d or cal.platt_3d:
-                fmt = lambda c: "-" if c is None else f"{c[0]:.2f}*logit+{c[1]:.2f}"  # noqa: E731
-                note(cls, f"2D {fmt(cal.platt_2d):>18s}  3D {fmt(cal.platt_3d):>18s}  p {cal.p:.3f}")
-        what = "Platt coefficients fitted"
-    else:
-        fitted = fit_coordinate(
-            stage,
-            lidar_table,
-            split,
-            gt_dir,
-            step=step,
-            progress=lambda cls, c0, c1: note(cls, f"c {c0:.2f} -> {c1:.2f}"),
-        )
-        what = "c fitted"
-    if stage.min_lidar_score_per_class:  # the rule has per-class LiDAR thresholds: fitted with c
-        fitted = fit_thresholds(
-            dataclasses.replace(stage, calibration=fitted),
-            lidar_table,
-            split,
-            gt_dir,
-            step=threshold_step,
-            progress=lambda cls, t0, t1: note(cls, f"LiDAR threshold {t0:.2f} -> {t1:.2f}"),
-        )
-        what += " and LiDAR thresholds"
-    write_text(output, json.dumps(fitted.to_json(), indent=1))
     if not quiet:
-        typer.echo("\n".join(lines))
+        typer.echo("\n".join(fitted.notes))
+    cal = fitted.calibration
     typer.echo(
-        f"wrote {output}: {what} for {len(classes)} class(es) on {len(fitted.samples)} samples "
-        f"(sha256 {fitted.samples_sha256[:12]}...)"
+        f"wrote {output}: {fitted.what} for {fitted.classes} class(es) on {len(cal.samples)} samples "
+        f"(sha256 {cal.samples_sha256[:12]}...)"
     )
 
 

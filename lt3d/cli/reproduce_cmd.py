@@ -1,18 +1,10 @@
 """``lt3d-fuse reproduce``: the LT3D study (the paper's Table 1 / 3 rows) on a generated world.
 
-One command that makes the world, exports its GT, trains the six detectors it needs on train,
-detects on val and test, chooses the filter radius and calibrates late fusion on val, fuses on
-test and evaluates every row there (the held-out protocol: nothing is chosen on test). Every
-step is an ``lt3d-fuse`` command line, run in-process and written to ``commands.sh``; a step
-whose output exists is skipped, so re-running resumes (an interrupted training resumes from
-its ``last.pt``).
+The study is ``lt3d.study`` (``run_study``); this command reads its options, shows its progress
+and prints its table.
 """
 
-import json
 import math
-import shlex
-import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
@@ -21,535 +13,6 @@ import typer
 from lt3d.cli.app import app
 from lt3d.errors import LT3DError
 from lt3d.options import check_ranges, check_seeds
-from lt3d.study.definition import (
-    BASES,
-    DIST_EDGES_M,
-    ENSEMBLE,
-    GROUPS,
-    MIN_VAL_BOXES,
-    REPORT,
-    SCENE_BOOTSTRAP,
-    TRAIN_DETECTIONS,
-    TRAININGS,
-    TUNE,
-)
-from lt3d.study.plots import write_plots
-from lt3d.study.tables import (
-    method_label,
-    scenes_agree,
-    summary_row,
-    val_counts,
-    write_gap_table,
-    write_seed_table,
-    write_table,
-)
-
-
-class Study:
-    """Runs and records the study's commands under one folder."""
-
-    def __init__(self, out: Path, say):
-        self.out, self.say = out, say
-        self.commands: list[str] = []
-        self.log = out / "commands.sh"
-
-    def flush(self) -> None:
-        self.log.write_text(
-            "#!/bin/sh\n# The commands `lt3d-fuse reproduce` ran, in order (this run).\nset -e\n"
-            + "\n".join(self.commands)
-            + "\n"
-        )
-
-    def record_jobs(self, steps, submitted) -> None:
-        """A batch of job steps: those ``submitted`` marked as jobs (each job's folder has its log),
-        the others as done already.
-        """
-        names = {step.name for step in submitted}
-        for step in steps:
-            mark = f"as a job (jobs/{step.name}/)" if step.name in names else "done already"
-            self.commands.append(f"# {mark}: {step.command_line}")
-        self.flush()
-
-    def run(self, argv: Sequence[str | Path | int | float], done: Path | None, what: str) -> None:
-        """Run ``lt3d-fuse argv`` unless ``done`` exists (then it is recorded as skipped)."""
-        from lt3d.cli import main
-
-        line = "lt3d-fuse " + " ".join(shlex.quote(str(a)) for a in argv)
-        if done is not None and done.exists():
-            self.commands.append(f"# done already: {line}")
-            return
-        self.say(what)
-        self.commands.append(line)
-        self.flush()
-        try:
-            main([str(a) for a in argv])
-        except SystemExit as exc:
-            if exc.code in (130, 143):  # interrupted (Ctrl-C, SIGTERM): the step said so; exit as it did
-                raise
-            if exc.code:
-                raise LT3DError(f"reproduce: step failed ({what}): {line}") from None
-
-
-def _study_rows(
-    study: Study, world: Path, gts: dict[str, Path], out: Path, preset: str, seed: int, workers: int, train_extra: list
-) -> tuple[list[tuple[str, str, Path]], dict[str, dict], dict[str, dict]]:
-    """Train, detect, tune on TUNE, fuse and evaluate on REPORT, all with training seed ``seed``
-    under ``out``; returns the rows as (method, its tuned detail, table), each method's report,
-    and each BASES row's paired scene-bootstrap difference to its base (``_scene_gaps``).
-    """
-    det = out / "detections"
-    for step in _training_steps(world, out, preset, seed, workers, train_extra):
-        study.run(list(step.argv), step.done, step.what)
-        _mark_trained(step)
-    for step in _detection_steps(world, out, workers):
-        study.run(list(step.argv), step.done, step.what)
-    fused, sweeps = out / "fused", out / "sweep"
-    radii = {}
-    for lidar in ("pointpillars_hier", "centerpoint_hier"):
-        study.run(
-            [
-                "sweep",
-                "--lidar",
-                det / f"{lidar}_{TUNE}.parquet",
-                "--rgb",
-                det / f"fcos3d_{TUNE}.parquet",
-                "--gt",
-                gts[TUNE],
-                "--preset",
-                "nuscenes-lt3d",
-                "--radii",
-                "1,2,4,8,16",
-                "-o",
-                sweeps / lidar,
-                "--workers",
-                workers,
-                "-q",
-            ],
-            sweeps / lidar / "sweep.json",
-            f"sweeping the filter radius on {TUNE} ({lidar})",
-        )
-        best = json.loads((sweeps / lidar / "sweep.json").read_text())["best_radius_overall"]
-        radii[lidar] = 8.0 if best is None else float(best)
-        study.run(
-            [
-                "filter",
-                "--lidar",
-                det / f"{lidar}_{REPORT}.parquet",
-                "--rgb",
-                det / f"fcos3d_{REPORT}.parquet",
-                "--preset",
-                "nuscenes-lt3d",
-                "--radius",
-                radii[lidar],
-                "-o",
-                fused / f"{lidar}_filter.parquet",
-                "-q",
-            ],
-            fused / f"{lidar}_filter.parquet",
-            f"filtering {lidar} on {REPORT}",
-        )
-    cams = gts[REPORT] / "cameras.parquet"
-    cp = det / f"centerpoint_hier_{REPORT}.parquet"
-    b2d_report, b2d_tune = det / f"centernet2_{REPORT}.parquet", det / f"centernet2_{TUNE}.parquet"
-    study.run(
-        [
-            "rescore",
-            "--lidar",
-            cp,
-            "--boxes2d",
-            b2d_report,
-            "--cameras",
-            cams,
-            "-o",
-            fused / "cp_rescore.parquet",
-            "-q",
-        ],
-        fused / "cp_rescore.parquet",
-        f"rescoring CenterPoint on {REPORT}",
-    )
-    study.run(
-        [
-            "rescore",
-            "--lidar",
-            fused / "centerpoint_hier_filter.parquet",
-            "--boxes2d",
-            b2d_report,
-            "--cameras",
-            cams,
-            "-o",
-            fused / "cp_filter_rescore.parquet",
-            "-q",
-        ],
-        fused / "cp_filter_rescore.parquet",
-        f"filter + rescore on {REPORT}",
-    )
-    study.run(
-        [
-            "calibrate",
-            "--lidar",
-            det / f"centerpoint_hier_{TUNE}.parquet",
-            "--boxes2d",
-            b2d_tune,
-            "--cameras",
-            gts[TUNE] / "cameras.parquet",
-            "--gt",
-            gts[TUNE],
-            "-o",
-            out / "latefusion_calib.json",
-            "-q",
-        ],
-        out / "latefusion_calib.json",
-        f"calibrating late fusion on {TUNE}",
-    )
-    study.run(
-        [
-            "latefuse",
-            "--lidar",
-            cp,
-            "--boxes2d",
-            b2d_report,
-            "--cameras",
-            cams,
-            "--calibration",
-            out / "latefusion_calib.json",
-            "-o",
-            fused / "cp_latefusion.parquet",
-            "-q",
-        ],
-        fused / "cp_latefusion.parquet",
-        f"late fusion on {REPORT}",
-    )
-    study.run(
-        [
-            "calibrate",
-            "--lidar",
-            det / f"centerpoint_hier_{TUNE}.parquet",
-            "--boxes2d",
-            b2d_tune,
-            "--cameras",
-            gts[TUNE] / "cameras.parquet",
-            "--gt",
-            gts[TUNE],
-            "--preset",
-            "lt3d-lf-ijcv",
-            "-o",
-            out / "latefusion_ijcv_calib.json",
-            "-q",
-        ],
-        out / "latefusion_ijcv_calib.json",
-        f"calibrating the IJCV late-fusion rule on {TUNE}",
-    )
-    study.run(
-        [
-            "latefuse",
-            "--lidar",
-            cp,
-            "--boxes2d",
-            b2d_report,
-            "--cameras",
-            cams,
-            "--calibration",
-            out / "latefusion_ijcv_calib.json",
-            "-o",
-            fused / "cp_latefusion_ijcv.parquet",
-            "-q",
-        ],
-        fused / "cp_latefusion_ijcv.parquet",
-        f"IJCV late fusion on {REPORT}",
-    )
-    study.run(
-        [
-            "ensemble",
-            cp,
-            det / f"pointpillars_hier_{REPORT}.parquet",
-            *ENSEMBLE,
-            "-o",
-            fused / "cp_pp_ensemble.parquet",
-            "-q",
-        ],
-        fused / "cp_pp_ensemble.parquet",
-        f"ensembling CenterPoint and PointPillars on {REPORT}",
-    )
-    # (method, the setting chosen on TUNE or "", table): the method names stay the same over
-    # seeds, so the seeds' rows can be averaged; the chosen radius may differ per seed.
-    rows = [
-        ("FCOS3D", "", det / f"fcos3d_{REPORT}.parquet"),
-        ("PointPillars", "", det / f"pointpillars_{REPORT}.parquet"),
-        ("PointPillars + hierarchy", "", det / f"pointpillars_hier_{REPORT}.parquet"),
-        (
-            "PointPillars + hierarchy + filter",
-            f"{radii['pointpillars_hier']:g} m",
-            fused / "pointpillars_hier_filter.parquet",
-        ),
-        ("CenterPoint", "", det / f"centerpoint_{REPORT}.parquet"),
-        ("CenterPoint + hierarchy", "", cp),
-        (
-            "CenterPoint + hierarchy + filter",
-            f"{radii['centerpoint_hier']:g} m",
-            fused / "centerpoint_hier_filter.parquet",
-        ),
-        ("CenterPoint + hierarchy + rescore", "", fused / "cp_rescore.parquet"),
-        ("CenterPoint + hierarchy + filter + rescore", "", fused / "cp_filter_rescore.parquet"),
-        ("CenterPoint + hierarchy + late fusion", f"calibrated on {TUNE}", fused / "cp_latefusion.parquet"),
-        ("CenterPoint + hierarchy + IJCV late fusion", f"calibrated on {TUNE}", fused / "cp_latefusion_ijcv.parquet"),
-        ("CenterPoint + hierarchy ⊕ PointPillars + hierarchy", "WBF", fused / "cp_pp_ensemble.parquet"),
-    ]
-    reports = {}
-    for i, (method, _, table) in enumerate(rows):
-        ev = out / "eval" / f"{i:02d}_{table.stem}"
-        study.run(
-            [
-                "eval",
-                "--gt",
-                gts[REPORT],
-                "--pred",
-                table,
-                "--protocol",
-                "nuscenes-lt3d",
-                "--ranges",
-                DIST_EDGES_M,
-                "-o",
-                ev,
-                "-q",
-            ],
-            ev / "metrics_summary.json",
-            f"evaluating {method}",
-        )
-        reports[method] = json.loads((ev / "metrics_summary.json").read_text())
-    return rows, reports, _scene_gaps(study, gts, out, {method: table for method, _, table in rows})
-
-
-def _training_steps(world: Path, out: Path, preset: str, seed: int, workers: int, train_extra: list) -> list:
-    """The six trainings of one seed as steps (done: the run's done.json, which the study writes)."""
-    from lt3d.study.launchers import Step
-
-    steps = []
-    for name, (detector, flags) in TRAININGS.items():
-        run = out / "runs" / name
-        resume = ["--resume"] if (run / "last.pt").is_file() else []
-        argv = [
-            "train",
-            detector,
-            "--dataroot",
-            world,
-            "--split",
-            "train",
-            "-o",
-            run,
-            "--preset",
-            preset,
-            "--seed",
-            seed,
-            "--workers",
-            workers,
-            *flags,
-            *train_extra,
-            *resume,
-        ]
-        steps.append(
-            Step(
-                tuple(map(str, argv)),
-                run / "done.json",
-                f"training {name} ({preset}, seed {seed})",
-                _job_name(out, f"train-{name}"),
-                resume_from=run / "last.pt",
-            )
-        )
-    return steps
-
-
-def _job_name(out: Path, step: str) -> str:
-    """A step's job folder name: ``seed1-train-fcos3d`` in a seed's folder, ``train-fcos3d`` in a
-    single study's.
-    """
-    return f"{out.name}-{step}" if out.name.startswith("seed") else step
-
-
-def _mark_trained(step) -> None:
-    """The run's done.json: the training finished (a later study skips it)."""
-    from lt3d.files import write_text
-
-    argv = list(step.argv)
-    write_text(
-        step.done,
-        json.dumps(
-            {
-                "detector": argv[1],
-                "preset": argv[argv.index("--preset") + 1],
-                "seed": int(argv[argv.index("--seed") + 1]),
-            }
-        ),
-    )
-
-
-def _detection_steps(world: Path, out: Path, workers: int) -> list:
-    """Each training's detections on test (and on val for the runs a later step tunes with)."""
-    from lt3d.study.launchers import Step
-
-    det, steps = out / "detections", []
-    for name, (detector, _) in TRAININGS.items():
-        for split in (TUNE, REPORT) if name in TRAIN_DETECTIONS else (REPORT,):
-            table = det / f"{name}_{split}.parquet"
-            argv = [
-                "detect",
-                detector,
-                "--checkpoint",
-                out / "runs" / name / "last.pt",
-                "--dataroot",
-                world,
-                "--split",
-                split,
-                "-o",
-                table,
-                "--workers",
-                workers,
-            ]
-            steps.append(
-                Step(
-                    tuple(map(str, argv)),
-                    table,
-                    f"detecting with {name} on {split}",
-                    _job_name(out, f"detect-{name}-{split}"),
-                )
-            )
-    return steps
-
-
-def _scene_gaps(study: Study, gts: dict[str, Path], out: Path, tables: dict[str, Path]) -> dict[str, dict]:
-    """Method -> "<group>@<level>" -> {delta, lo, hi, p_better}: each BASES row minus its base on
-    REPORT, paired over the same scene draws (one ``lt3d-fuse compare`` per pair).
-    """
-    gaps = {}
-    for i, (method, base) in enumerate(BASES.items()):
-        folder = out / "compare" / f"{i:02d}"
-        study.run(
-            [
-                "compare",
-                "--gt",
-                gts[REPORT],
-                "--pred",
-                tables[base],
-                "--pred",
-                tables[method],
-                "--names",
-                "base,row",
-                "--protocol",
-                "nuscenes-lt3d",
-                "--bootstrap",
-                SCENE_BOOTSTRAP,
-                "--seed",
-                0,
-                "--no-plots",
-                "-q",
-                "-o",
-                folder,
-            ],
-            folder / "compare.json",
-            f"scene bootstrap of {method} against {base}",
-        )
-        deltas = json.loads((folder / "compare.json").read_text())["deltas"]["row"]
-        gaps[method] = {
-            f"{g}@{lvl}": (deltas if lvl == "0" else deltas["lca"][lvl])["groups"][g]
-            for g in GROUPS
-            for lvl in ("0", "1")
-        }
-    return gaps
-
-
-def _seed_ensemble(study: Study, output: Path, gts: dict[str, Path], seeds: list[int]) -> str:
-    """The training seeds' CenterPoint + hierarchy tables ensembled (WBF) on REPORT, scored with its
-    scene-bootstrap interval and compared, paired over the same scene draws, with each seed's own
-    table; ensemble.md says what the ensemble adds. Returns that Markdown.
-    """
-    from lt3d.eval.numbers import format_ap
-    from lt3d.eval.seed_stats import Spread
-    from lt3d.files import write_text
-
-    tables = [output / f"seed{s}" / "detections" / f"centerpoint_hier_{REPORT}.parquet" for s in seeds]
-    fused = output / "ensemble" / f"centerpoint_hier_seeds_{REPORT}.parquet"
-    study.run(
-        ["ensemble", *tables, *ENSEMBLE, "-o", fused, "-q"],
-        fused,
-        f"ensembling the {len(seeds)} seeds' CenterPoint + hierarchy on {REPORT}",
-    )
-    ev = output / "ensemble" / "eval"
-    study.run(
-        [
-            "eval",
-            "--gt",
-            gts[REPORT],
-            "--pred",
-            fused,
-            "--protocol",
-            "nuscenes-lt3d",
-            "--bootstrap",
-            SCENE_BOOTSTRAP,
-            "--seed",
-            0,
-            "--no-plots",
-            "-q",
-            "-o",
-            ev,
-        ],
-        ev / "metrics_summary.json",
-        "evaluating the seed ensemble",
-    )
-    report = json.loads((ev / "metrics_summary.json").read_text())
-    gaps = {}
-    for s, table in zip(seeds, tables):
-        folder = output / "ensemble" / f"compare_seed{s}"
-        study.run(
-            [
-                "compare",
-                "--gt",
-                gts[REPORT],
-                "--pred",
-                table,
-                "--pred",
-                fused,
-                "--names",
-                "seed,ensemble",
-                "--protocol",
-                "nuscenes-lt3d",
-                "--bootstrap",
-                SCENE_BOOTSTRAP,
-                "--seed",
-                0,
-                "--no-plots",
-                "-q",
-                "-o",
-                folder,
-            ],
-            folder / "compare.json",
-            f"scene bootstrap of the seed ensemble against seed {s}",
-        )
-        gaps[s] = json.loads((folder / "compare.json").read_text())["deltas"]["ensemble"]["groups"]
-    row = summary_row(report)
-    boot = report["bootstrap"]["groups"]
-    lines = [
-        "| method | " + " | ".join(f"{g} (LCA 0) [95 % CI]" for g in GROUPS) + " |",
-        "|" + "---|" * (len(GROUPS) + 1),
-    ]
-    lines.append(
-        f"| CenterPoint + hierarchy, seeds {', '.join(map(str, seeds))} ensembled (WBF) | "
-        + " | ".join(f"{row[f'{g}@0']:.1f} [{100 * boot[g]['lo']:.1f}, {100 * boot[g]['hi']:.1f}]" for g in GROUPS)
-        + " |"
-    )
-    cells = []
-    for g in GROUPS:
-        gain = Spread.of([100 * gaps[s][g]["delta"] for s in seeds])
-        excl = scenes_agree([gaps[s][g] for s in seeds], gain.mean)
-        cells.append(f"{gain.mean:+.1f} ± {format_ap(gain.sd, 1)} (scenes {excl}/{len(seeds)})")
-    lines.append("| minus each seed's own table | " + " | ".join(cells) + " |")
-    md = (
-        "\n".join(lines) + f"\n\nThe {len(seeds)} training seeds' CenterPoint + hierarchy tables on {REPORT} fused by "
-        "`lt3d-fuse ensemble` (weighted boxes fusion, rotated BEV IoU 0.55): one table, so its interval is the "
-        f"{SCENE_BOOTSTRAP}-draw scene bootstrap (`eval --bootstrap`), and its gain is the ensemble minus each seed's "
-        'own table, mean ± sd over the seeds in mAP points; "scenes k/n": in k seeds the paired scene-bootstrap '
-        "95 % interval of that gain excludes 0 on the same side.\n"
-    )
-    write_text(output / "ensemble.md", md)
-    return md
 
 
 def parse_slurm_extra(items: list[str] | None) -> dict[str, str]:
@@ -667,9 +130,12 @@ def reproduce_command(
     """Reproduce the LT3D study: train on train, choose the filter radius and calibration on val, fuse and
     evaluate on test.
     """
-    from lt3d.cli.progress import stage_progress
+    from lt3d.cli.progress import TrainProgress, count_progress, stage_progress
+    from lt3d.study.definition import MIN_VAL_BOXES, REPORT
+    from lt3d.study.runner import PRESETS, StudyPlan, run_study
+    from lt3d.study.steps import StudyDisplay
 
-    if preset not in ("tiny", "small", "full"):
+    if preset not in PRESETS:
         raise LT3DError(f"reproduce: --preset must be tiny, small or full, got '{preset}'")
     check_ranges(
         {
@@ -687,89 +153,27 @@ def reproduce_command(
     launch = _launcher(
         launcher, output, jobs, slurm_partition, slurm_gpus_per_job, slurm_time, slurm_array_parallelism, slurm_extra
     )
-    output.mkdir(parents=True, exist_ok=True)
-    start = time.time()
-    train_extra = [
-        *(["--epochs", epochs] if epochs is not None else []),
-        *(["--samples-per-epoch", samples_per_epoch] if samples_per_epoch is not None else []),
-        *(["--batch-size", batch_size] if batch_size is not None else []),
-    ]
-    # world + 2 GT; per seed: train + val detect per run, train detects, 2 sweeps + 2 filters + 7 fusion steps,
-    # 12 evals, the paired scene bootstraps, the table; with several seeds, the seed ensemble (3 + a compare a seed)
-    steps = 3 + len(train_seeds) * (2 * len(TRAININGS) + len(TRAIN_DETECTIONS) + 11 + 13 + len(BASES))
-    steps += 2 + len(train_seeds) if len(train_seeds) > 1 else 0
-    steps += 2 if launcher != "local" else 0  # the two job batches
-    with stage_progress("reproduce", total=steps) as say:
-        study = Study(output, say)
-        world = dataroot or output / "world"
-        if dataroot is None:
-            study.run(
-                [
-                    "synth",
-                    "-o",
-                    world,
-                    "--scenes",
-                    scenes,
-                    "--samples-per-scene",
-                    samples_per_scene,
-                    "--seed",
-                    seed,
-                    "--sweeps",
-                    3,
-                    "--image-scale",
-                    0.25,
-                    "--tail-boost",
-                    tail_boost,
-                    "--workers",
-                    workers,
-                ],
-                world / "splits.json",
-                "generating the world",
-            )
-        gts = {s: output / f"gt_{s}" for s in (TUNE, REPORT)}
-        for split, gt in gts.items():
-            study.run(["gt", "--dataroot", world, "--split", split, "-o", gt], gt / "gt.parquet", f"GT of {split}")
-        counts = val_counts(gts[REPORT])
-        if launch is not None:  # the long steps of every seed as jobs: all trainings, then all detections
-            launch.say = say
-            outs = [output if seeds is None else output / f"seed{s}" for s in train_seeds]
-            trainings = [
-                st
-                for s, out in zip(train_seeds, outs)
-                for st in _training_steps(world, out, preset, s, workers, train_extra)
-            ]
-            trained = launch.run(trainings, "the trainings", succeeded=_mark_trained)
-            detections = [st for out in outs for st in _detection_steps(world, out, workers)]
-            detected = launch.run(detections, "the detections")
-            study.record_jobs([*trainings, *detections], [*trained, *detected])
-        per_seed: dict = {}
-        details: dict = {}
-        scene_gaps: dict = {}
-        for train_seed in train_seeds:
-            # One seed keeps the layout of a single study; several put each seed's runs in seed<N>/.
-            out = output if seeds is None else output / f"seed{train_seed}"
-            rows, reports, scene_gaps[train_seed] = _study_rows(
-                study, world, gts, out, preset, train_seed, workers, train_extra
-            )
-            say("writing the table and the plots")
-            study.flush()
-            per_seed[train_seed] = {method: summary_row(summary) for method, summary in reports.items()}
-            for method, detail, _ in rows:
-                details.setdefault(method, []).append(detail)
-            md = write_table(
-                out,
-                {method_label(m, [d]): per_seed[train_seed][m] for m, d, _ in rows},
-                (time.time() - start) / 60,
-                preset,
-                counts,
-            )
-            write_plots(out, reports)
-        if seeds is not None:
-            labels = {method: method_label(method, ds) for method, ds in details.items()}
-            md = write_seed_table(output, per_seed, labels, (time.time() - start) / 60, preset, seed, counts)
-            md += "\n" + write_gap_table(output, per_seed, labels, scene_gaps)
-            if len(train_seeds) > 1:  # one seed (--seeds 0) has nothing to ensemble
-                md += "\n" + _seed_ensemble(study, output, gts, train_seeds)
+    settings = (
+        ("train.epochs", epochs),
+        ("train.samples_per_epoch", samples_per_epoch),
+        ("train.batch_size", batch_size),
+    )
+    plan = StudyPlan(
+        output,
+        preset=preset,
+        seeds=tuple(train_seeds),
+        seed_folders=seeds is not None,  # one seed keeps the layout of a single study
+        dataroot=dataroot,
+        scenes=scenes,
+        samples_per_scene=samples_per_scene,
+        world_seed=seed,
+        tail_boost=tail_boost,
+        train_settings=tuple((key, value) for key, value in settings if value is not None),
+        workers=workers,
+    )
+    with stage_progress("reproduce", total=plan.step_count(jobs=launch is not None)) as say:
+        outcome = run_study(plan, StudyDisplay(say, TrainProgress, count_progress), launch)
+    counts = outcome.counts
     typer.echo(
         f"{REPORT} GT boxes per class (after the zero-point filter): "
         + ", ".join(f"{c} {n}" for c, n in counts.items())
@@ -781,10 +185,10 @@ def reproduce_command(
             "their AP is noise; use more --scenes or a lower --tail-boost",
             err=True,
         )
-    typer.echo(md)
+    typer.echo(outcome.markdown)
     written = (
         "table.md, table.csv, table.png, gaps.md, gaps.csv, commands.sh and seed<N>/ for each seed"
         if seeds is not None
         else "table.md, table.csv, confusion_centerpoint_vs_fcos3d.png, ap_vs_distance.png and commands.sh"
     )
-    typer.echo(f"wrote {written} to {output} ({(time.time() - start) / 60:.1f} min)")
+    typer.echo(f"wrote {written} to {output} ({outcome.minutes:.1f} min)")

@@ -7,15 +7,15 @@ GROUPS = ("Many", "Medium", "Few", "All")
 # A row's figures: "<group>@<LCA level>", in the tables' column order.
 KEYS = tuple(f"{g}@{lvl}" for g in GROUPS for lvl in ("0", "1"))
 MIN_VAL_BOXES = 5
-DIST_EDGES_M = "0,10,20,30,40,50"
-# Trainings: run name -> (detector, extra train flags).
-TRAININGS = {
+DIST_EDGES_M = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0)  # the distance bins each row is also scored in
+# Trainings: run name -> (detector, config fields set on the preset).
+TRAININGS: dict[str, tuple[str, tuple[tuple[str, bool], ...]]] = {
     "fcos3d": ("fcos3d", ()),
     "centernet2": ("centernet2", ()),
-    "pointpillars": ("pointpillars", ("--no-hierarchy",)),
-    "pointpillars_hier": ("pointpillars", ("--hierarchy",)),
-    "centerpoint": ("centerpoint", ("--no-hierarchy",)),
-    "centerpoint_hier": ("centerpoint", ("--hierarchy",)),
+    "pointpillars": ("pointpillars", (("hierarchy", False),)),
+    "pointpillars_hier": ("pointpillars", (("hierarchy", True),)),
+    "centerpoint": ("centerpoint", (("hierarchy", False),)),
+    "centerpoint_hier": ("centerpoint", (("hierarchy", True),)),
 }
 # The split settings are chosen on (the radius sweeps, the late-fusion calibration) and the
 # held-out split every row is reported on.
@@ -35,7 +35,9 @@ BASES = {
     "CenterPoint + hierarchy + IJCV late fusion": "CenterPoint + hierarchy + late fusion",
     "CenterPoint + hierarchy ⊕ PointPillars + hierarchy": "CenterPoint + hierarchy",
 }
-# The ensemble rows' rule (lt3d-fuse ensemble's defaults: WBF, rotated BEV IoU 0.55, class-aware).
-ENSEMBLE = ("--method", "wbf", "--iou", 0.55)
+# The radii the filter's radius is chosen from on TUNE, metres.
+SWEEP_RADII_M = (1.0, 2.0, 4.0, 8.0, 16.0)
+# The radius a study filters with when its sweep found no radius better than no filter.
+FALLBACK_RADIUS_M = 8.0
 # Scene-bootstrap replicates behind each seed's paired comparison of a row with its base.
 SCENE_BOOTSTRAP = 1000

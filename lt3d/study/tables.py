@@ -199,3 +199,39 @@ def write_gap_table(
                 )
     write_text(out / "gaps_scenes.csv", "\n".join(scenes) + "\n")
     return md
+
+
+def write_ensemble_table(out: Path, report: dict, gains: dict[int, dict[str, dict]]) -> str:
+    """ensemble.md: the seeds' ensembled table's figures on REPORT with its scene-bootstrap interval
+    (``report``: its metrics_summary.json), and its gain over each seed's own table (``gains``:
+    seed -> group -> the paired comparison's {delta, lo, hi}), mean ± sd over the seeds.
+    """
+    from lt3d.eval.numbers import format_ap
+    from lt3d.eval.seed_stats import Spread
+    from lt3d.files import write_text
+
+    seeds = list(gains)
+    row = summary_row(report)
+    boot = report["bootstrap"]["groups"]
+    lines = [
+        "| method | " + " | ".join(f"{g} (LCA 0) [95 % CI]" for g in GROUPS) + " |",
+        "|" + "---|" * (len(GROUPS) + 1),
+        f"| CenterPoint + hierarchy, seeds {', '.join(map(str, seeds))} ensembled (WBF) | "
+        + " | ".join(f"{row[f'{g}@0']:.1f} [{100 * boot[g]['lo']:.1f}, {100 * boot[g]['hi']:.1f}]" for g in GROUPS)
+        + " |",
+    ]
+    cells = []
+    for g in GROUPS:
+        gain = Spread.of([100 * gains[s][g]["delta"] for s in seeds])
+        agree = scenes_agree([gains[s][g] for s in seeds], gain.mean)
+        cells.append(f"{gain.mean:+.1f} ± {format_ap(gain.sd, 1)} (scenes {agree}/{len(seeds)})")
+    lines.append("| minus each seed's own table | " + " | ".join(cells) + " |")
+    md = (
+        "\n".join(lines) + f"\n\nThe {len(seeds)} training seeds' CenterPoint + hierarchy tables on {REPORT} fused by "
+        "`lt3d-fuse ensemble` (weighted boxes fusion, rotated BEV IoU 0.55): one table, so its interval is the "
+        f"{SCENE_BOOTSTRAP}-draw scene bootstrap (`eval --bootstrap`), and its gain is the ensemble minus each seed's "
+        'own table, mean ± sd over the seeds in mAP points; "scenes k/n": in k seeds the paired scene-bootstrap '
+        "95 % interval of that gain excludes 0 on the same side.\n"
+    )
+    write_text(out / "ensemble.md", md)
+    return md

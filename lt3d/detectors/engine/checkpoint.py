@@ -40,6 +40,13 @@ def save_checkpoint(payload: dict, path: Path) -> None:
     atomic_write_bytes(path, lambda tmp: torch.save(payload, tmp))
 
 
+def read_payload(path: str | Path) -> dict:
+    """A checkpoint file's dict as saved (plain data and tensors), unvalidated: what a bookkeeper
+    reads (its ``epoch``, ``config``, ``threads``); errors as ``torch.load`` raises them.
+    """
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
 @dataclass(frozen=True)
 class LoadedCheckpoint:
     path: Path

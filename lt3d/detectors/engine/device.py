@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
 
 from lt3d.errors import LT3DError
@@ -18,3 +21,15 @@ def resolve_device(device: str) -> torch.device:
     if not (device == "cpu" or device.startswith("cuda")):
         raise LT3DError(f"`device` must be cpu or cuda[:N], got '{device}'")
     return torch.device(device)
+
+
+@contextlib.contextmanager
+def intra_op_threads(threads: int | None) -> Iterator[None]:
+    """Torch's intra-op thread count set to ``threads`` inside the block (None: unchanged)."""
+    before = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -1,22 +1,18 @@
-"""scripts/seeds.py's bookkeeping: a cut training is resumed, not scored, and the training time
+"""lt3d.study.seeds' bookkeeping: a cut training is resumed, not scored, and the training time
 it records survives a re-run. The oracles are hand-made checkpoints and a hand-summed CSV.
 """
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "seeds.py"
-
 
 @pytest.fixture(scope="module")
 def seeds():
-    spec = importlib.util.spec_from_file_location("seeds_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from lt3d.study import seeds
+
+    return seeds
 
 
 def _checkpoint(path: Path, epoch: int, epochs: int) -> None:
@@ -71,3 +67,27 @@ def test_tables_are_written_for_the_seeds_done_so_far(seeds, tmp_path):
         "1,2,120,0,0.7,0.5",
     ]
     assert (tmp_path / "seeds.md").read_text() == md
+
+
+@pytest.mark.slow  # reads the toy study's trainings; CI's long tier runs it
+def test_a_finished_seed_is_detected_scored_and_tabled_not_retrained(seeds, toy_study, tmp_path):
+    import json
+    import shutil
+
+    study, _ = toy_study
+    out = tmp_path / "seeds"
+    run = out / "centerpoint-tiny" / "seed0" / "train"
+    shutil.copytree(study / "runs" / "centerpoint", run)  # one finished epoch of the study's world
+    before = sorted(p.name for p in run.iterdir())
+    md = seeds.run_seeds(study / "world", "centerpoint", "tiny", [0], out, threads=1)
+    assert sorted(p.name for p in run.iterdir()) == before  # not retrained
+    # The oracle: the study's own evaluation of the same run on the same test split.
+    want = json.loads((study / "eval" / "04_centerpoint_test" / "metrics_summary.json").read_text())
+    rows = (out / "centerpoint-tiny" / "seeds.csv").read_text().splitlines()
+    header, values = rows[0].split(","), rows[1].split(",")
+    got = dict(zip(header, values))
+    assert len(rows) == 2 and got["seed"] == "0"
+    for group in seeds.GROUPS:
+        assert abs(float(got[group]) - want["lt3d"]["groups"][group]["0"]) < 1e-9, group
+    assert abs(float(got["NDS"]) - want["nd_score"]) < 1e-9
+    assert "one seed (no spread yet)" in md and (out / "gt_test" / "gt.parquet").is_file()
