@@ -5,6 +5,7 @@ by code. Used by ``table`` and ``validate`` alike (so neither imports the other 
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -29,9 +30,10 @@ def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -
     """
     value_set = pa.array(list(values), pa.string())
     if not pa.types.is_dictionary(column.type):
-        return (
+        codes: np.ndarray = (
             pc.fill_null(pc.index_in(column, value_set=value_set), -1).to_numpy(zero_copy_only=False).astype(np.int64)
         )
+        return codes
     out = np.empty(len(column), np.int64)
     start = 0
     for chunk in column.chunks:
@@ -56,7 +58,7 @@ def string_codes(column: pa.ChunkedArray, values: list[str] | tuple[str, ...]) -
 FRAME_KINDS = ("arrow", "pandas", "polars")
 
 
-def optional_module(name: str, what: str):
+def optional_module(name: str, what: str) -> Any:
     """The optional extra ``name`` (pandas, polars), or an LT3DError saying that ``what`` needs it
     and how to install it.
     """
@@ -66,7 +68,7 @@ def optional_module(name: str, what: str):
         raise LT3DError(f"{what} needs {name} (pip install 'lt3d-fuse[{name}]')") from None
 
 
-def as_frame(data: pa.Table, to: str = "arrow"):
+def as_frame(data: pa.Table, to: str = "arrow") -> Any:
     """``data`` as the frame a caller asked for: the Arrow table itself, or a pandas or polars
     DataFrame (each an optional extra; a missing one is an LT3DError naming the install).
     """

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import pyarrow as pa
 
@@ -39,7 +40,7 @@ class GTDir:
         table = getattr(self, name)
         if table is None:
             raise LT3DError(f"the GT folder holds no {name} table ({name}.parquet)")
-        return table
+        return cast(Table, table)
 
     def __repr__(self) -> str:
         """One line: what the folder holds, by table (a notebook shows this, not 5 table previews)."""

@@ -58,7 +58,7 @@ def _decode(meta: dict[bytes, bytes], key: bytes, where: str) -> str | None:
         raise LT3DError(f"{where}: corrupt lt3d metadata '{key.decode()}' (not UTF-8)") from None
 
 
-def _decode_json(meta: dict[bytes, bytes], key: bytes, where: str, expected: type, default):
+def _decode_json(meta: dict[bytes, bytes], key: bytes, where: str, expected: type, default: Any) -> Any:
     """A JSON metadata value of the ``expected`` type; a corrupt one is an error naming the key."""
     text = _decode(meta, key, where)
     if text is None:

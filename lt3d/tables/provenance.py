@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 from lt3d.errors import LT3DError
 from lt3d.tables.table import Table
@@ -26,7 +27,9 @@ def samples_digest(samples: Iterable[str]) -> str:
     return hashlib.sha256("\n".join(sorted(str(s) for s in samples)).encode()).hexdigest()
 
 
-def training_record(detector: str, checkpoint: str, checkpoint_sha256: str, samples: Iterable[str] | None) -> dict:
+def training_record(
+    detector: str, checkpoint: str, checkpoint_sha256: str, samples: Iterable[str] | None
+) -> dict[str, Any]:
     """The ``training`` record ``detect`` writes; ``samples`` None: the checkpoint does not say."""
     record = {"detector": detector, "checkpoint": checkpoint, "checkpoint_sha256": checkpoint_sha256}
     if samples is None:
@@ -35,7 +38,7 @@ def training_record(detector: str, checkpoint: str, checkpoint_sha256: str, samp
     return {**record, "num_samples": len(tokens), "samples_sha256": samples_digest(tokens), "samples": tokens}
 
 
-def training_records(table: Table) -> list[dict]:
+def training_records(table: Table) -> list[dict[str, Any]]:
     """Every training record of ``table``'s provenance: its detectors' and its evidence's."""
     records = []
     for entry in table.provenance:
@@ -47,7 +50,7 @@ def training_records(table: Table) -> list[dict]:
     return records
 
 
-def evidence_records(*tables: Table | None) -> list[dict]:
+def evidence_records(*tables: Table | None) -> list[dict[str, Any]]:
     """What a fusion stage copies from its evidence tables (``evidence_training``)."""
     return [r for t in tables if t is not None for r in training_records(t)]
 
@@ -62,7 +65,7 @@ class Overlap:
     overlapping: tuple[str, ...]
     reason: str  # "" when the record is intact, else why it cannot be trusted
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {
             "detector": self.detector,
             "checkpoint": self.checkpoint,
@@ -73,7 +76,7 @@ class Overlap:
         }
 
 
-def _overlap(record: dict, evaluated: set[str]) -> Overlap:
+def _overlap(record: dict[str, Any], evaluated: set[str]) -> Overlap:
     detector, checkpoint = str(record.get("detector", "?")), str(record.get("checkpoint", "?"))
     count = record.get("num_samples")
     samples = record.get("samples")
@@ -93,7 +96,9 @@ def _overlap(record: dict, evaluated: set[str]) -> Overlap:
     return Overlap(detector, checkpoint, count, tuple(sorted(evaluated & set(samples or ()))), "")
 
 
-def check_training_overlap(pred: Table, evaluated_samples: Iterable[str], *, allow: bool, command: str) -> list[dict]:
+def check_training_overlap(
+    pred: Table, evaluated_samples: Iterable[str], *, allow: bool, command: str
+) -> list[dict[str, Any]]:
     """Refuse (``LT3DError``, one line) when a detector behind ``pred`` trained on any evaluated
     sample, unless ``allow``; returns what the report records: one dict per training record.
     """

@@ -66,7 +66,7 @@ class Table:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
-        return self.data.num_rows
+        return int(self.data.num_rows)
 
     def __getitem__(self, name: str) -> np.ndarray:
         if not isinstance(name, str):
@@ -117,9 +117,12 @@ class Table:
             column = column.cast(column.type.value_type)
         if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
             return np.asarray(column.to_pylist(), dtype=object)
-        if column.null_count and (pa.types.is_floating(column.type)):
-            return column.to_numpy(zero_copy_only=False)
-        return column.to_numpy()
+        values: np.ndarray = (
+            column.to_numpy(zero_copy_only=False)
+            if column.null_count and pa.types.is_floating(column.type)
+            else column.to_numpy()
+        )
+        return values
 
     def has(self, name: str) -> bool:
         return name in self.data.column_names
@@ -171,7 +174,7 @@ class Table:
         existing.update(self.metadata())
         return plain_strings(self.data).replace_schema_metadata(existing)
 
-    def to_pandas(self):
+    def to_pandas(self) -> Any:
         """The rows as a pandas DataFrame; the lt3d metadata (kind, frame, taxonomy, provenance,
         samples, extra) rides in ``df.attrs['lt3d']``, which ``Table.from_pandas`` reads back.
         Needs pandas (``pip install 'lt3d-fuse[pandas]'``).
@@ -181,7 +184,7 @@ class Table:
         frame.attrs["lt3d"] = decode_metadata(self.metadata(), "table").as_dict()
         return frame
 
-    def to_polars(self):
+    def to_polars(self) -> Any:
         """The rows as a polars DataFrame (zero-copy through Arrow). Polars frames hold no
         metadata: keep the Table, or pass ``like=table`` to ``Table.from_polars`` to restore kind,
         frame, taxonomy, provenance and samples. Needs polars (``pip install 'lt3d-fuse[polars]'``).
@@ -266,7 +269,9 @@ class Table:
 METADATA_FIELDS = ("frame", "taxonomy", "provenance", "samples", "extra")
 
 
-def _from_frame(data: pa.Table, stored: TableMetadata, kind: TableKind | None, given: dict, where: str) -> Table:
+def _from_frame(
+    data: pa.Table, stored: TableMetadata, kind: TableKind | None, given: dict[str, Any], where: str
+) -> Table:
     unknown = sorted(set(given) - set(METADATA_FIELDS))
     if unknown:
         raise LT3DError(f"{where}: unknown metadata {', '.join(unknown)} (expected: {', '.join(METADATA_FIELDS)})")

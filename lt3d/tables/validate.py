@@ -27,16 +27,18 @@ _MAX_ROWS_LISTED = 5
 
 
 def _is_numeric(t: pa.DataType) -> bool:
-    return pa.types.is_integer(t) or pa.types.is_floating(t)
+    return bool(pa.types.is_integer(t) or pa.types.is_floating(t))
 
 
 def _is_string(t: pa.DataType) -> bool:
-    return pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_dictionary(t)
+    return bool(pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_dictionary(t))
 
 
 def is_dictionary_of_strings(t: pa.DataType) -> bool:
     """A dictionary-encoded string column (``read_parquet(..., dictionary_strings=True)``)."""
-    return pa.types.is_dictionary(t) and (pa.types.is_string(t.value_type) or pa.types.is_large_string(t.value_type))
+    return bool(
+        pa.types.is_dictionary(t) and (pa.types.is_string(t.value_type) or pa.types.is_large_string(t.value_type))
+    )
 
 
 def _rows_of(mask: np.ndarray, tokens: pa.ChunkedArray | None = None) -> str:
