@@ -1,4 +1,4 @@
-"""Hardening II (#29) for the detector commands: inputs that used to train or detect silently on
+"""The detector commands: inputs that used to train or detect silently on
 wrong data are one line naming the cause, exit 1, nothing written.
 """
 

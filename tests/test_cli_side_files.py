@@ -1,6 +1,6 @@
 """Every option that names a side file (pipeline TOML, radius JSON, eval config, taxonomy, infos,
 late-fusion calibration, scene list) answers a binary, malformed or wrongly shaped file with one
-line naming the file: exit 1, no traceback, nothing written (hardening §5).
+line naming the file: exit 1, no traceback, nothing written.
 """
 
 import os

@@ -1,4 +1,4 @@
-"""Bring your own results (#46): plausible-but-wrong numbers refused or said — 2D boxes on another
+"""External results: plausible-but-wrong numbers refused or said — 2D boxes on another
 pixel scale, boxes no camera can see, the nuScenes JSON meta, the evidence a stage used, the
 lt3d-lf preset's origin, AV2's placeholders.
 """

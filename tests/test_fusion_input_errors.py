@@ -1,4 +1,4 @@
-"""Hardening II (#29) for the fusion stages and late-fusion calibration: evidence of other samples
+"""The fusion stages and late-fusion calibration: evidence of other samples
 and hand-edited calibrations are refused in one line instead of giving silently wrong scores.
 """
 

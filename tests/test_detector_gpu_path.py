@@ -1,4 +1,4 @@
-"""The GPU path's code, exercised on CPU (#31 §4): mixed precision (bf16 autocast here, fp16 +
+"""The GPU path's code, exercised on CPU: mixed precision (bf16 autocast here, fp16 +
 GradScaler on CUDA) and the device-agnostic 2D NMS. scripts/gpu_check.sh runs the CUDA side.
 """
 

@@ -1,4 +1,4 @@
-"""The output rules, command by command (hardening III): a command that writes a file refuses an
+"""The output rules, command by command: a command that writes a file refuses an
 existing one unless --overwrite, never writes over one of its inputs and refuses a folder given as
 a file; a report command refuses a non-empty folder unless --overwrite, and then replaces only
 its own files. Each case is one error line, exit 1, nothing written or lost.
