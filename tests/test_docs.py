@@ -77,7 +77,7 @@ def test_every_python_snippet_runs(where, code, docs_data, monkeypatch):
 
 def test_the_cli_reference_is_generated_from_the_commands():
     result = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "gen_cli_docs.py"), "--check"], capture_output=True, text=True
+        [sys.executable, str(REPO / "scripts" / "tools" / "gen_cli_docs.py"), "--check"], capture_output=True, text=True
     )
     assert result.returncode == 0, result.stderr
 

@@ -1,6 +1,6 @@
 """Regenerate the figures the docs show (docs/img/), from simulated tables: nothing to download.
 
-    python scripts/docs_figures.py [--loss-from RUN_DIR]
+    python scripts/tools/docs_figures.py [--loss-from RUN_DIR]
 
 Writes docs/img/ap_by_class.png, confusion_pedestrian.png and sweep_map.png from
 ``lt3d.example_tables(n_samples=30, seed=0)`` (filter + rescore, then the evaluator's summary
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import lt3d
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "img"
+OUT = Path(__file__).resolve().parents[2] / "docs" / "img"
 
 
 def main() -> None:

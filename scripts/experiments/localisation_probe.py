@@ -3,7 +3,7 @@ class-agnostic AP (localisation and recall without classification) and each clas
 ceiling at IoU 0.5 (the share of its GT boxes any kept prediction of the class matches).
 
 Usage:
-    python scripts/localisation_probe.py --gt GT_DIR --pred boxes2d.parquet [--group Many]
+    python scripts/experiments/localisation_probe.py --gt GT_DIR --pred boxes2d.parquet [--group Many]
 
 It reuses eval2d's matching and accumulation (COCO rules, 100 detections per image and class)
 at other IoU thresholds; AP@0.5 equals eval2d's.

@@ -1,6 +1,6 @@
 """Is the motion cue in a CenterPoint checkpoint's features? A linear probe at the GT centres.
 
-    python scripts/velocity_probe.py --world WORLD --checkpoint RUN/last.pt [--frames 60]
+    python scripts/experiments/velocity_probe.py --world WORLD --checkpoint RUN/last.pt [--frames 60]
 
 Reads the head's shared features (what the velocity branch, a 1x1 conv, sees) at the GT centre
 cells of ``--frames`` evenly spaced train frames, fits a linear map to the GT velocity by least

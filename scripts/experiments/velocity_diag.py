@@ -1,6 +1,6 @@
 """What a CenterPoint checkpoint's velocity head answers at the GT centres of a split's frames.
 
-    python scripts/velocity_diag.py --world WORLD --checkpoint synth-tiny --split train --frames 12
+    python scripts/experiments/velocity_diag.py --world WORLD --checkpoint synth-tiny --split train --frames 12
 
 Prints, per split: how many GT objects move (> 1 m/s), their median speed, the median predicted
 speed at the centres of moving and of static objects, and the median velocity error of each.

@@ -4,7 +4,7 @@ Every command: its help text and a table of its options (flags and metavar, defa
 the command defines them. ``tests/test_docs.py`` fails when the committed page differs from what this
 script writes.
 
-Usage: python scripts/gen_cli_docs.py [--check]
+Usage: python scripts/tools/gen_cli_docs.py [--check]
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import re
 import sys
 from pathlib import Path
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
 
 
 def _cell(text: object) -> str:
@@ -41,7 +41,7 @@ def cli_markdown() -> str:
     lines = [
         "# CLI reference",
         "",
-        "Generated from the command definitions by `python scripts/gen_cli_docs.py`; "
+        "Generated from the command definitions by `python scripts/tools/gen_cli_docs.py`; "
         "`lt3d-fuse COMMAND --help` prints the same.",
         "",
     ]
@@ -70,7 +70,7 @@ def main() -> None:
     text = cli_markdown()
     if args.check:
         if not DOC.is_file() or DOC.read_text() != text:
-            print(f"{DOC} is out of date: run python scripts/gen_cli_docs.py", file=sys.stderr)
+            print(f"{DOC} is out of date: run python scripts/tools/gen_cli_docs.py", file=sys.stderr)
             sys.exit(1)
         return
     DOC.write_text(text)

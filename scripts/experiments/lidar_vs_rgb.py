@@ -6,7 +6,7 @@ detector and prints, per superclass, the share of matched predictions whose GT h
 class (the confusion matrix's diagonal weighted by the matched counts: 1 = no within-superclass
 confusion) and the mean ATE over the superclass's classes with a finite ATE.
 
-Usage: python scripts/lidar_vs_rgb.py --lidar EVAL_DIR --rgb EVAL_DIR
+Usage: python scripts/experiments/lidar_vs_rgb.py --lidar EVAL_DIR --rgb EVAL_DIR
 """
 
 from __future__ import annotations

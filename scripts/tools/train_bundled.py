@@ -21,7 +21,7 @@ A run folder that already holds a finished ``last.pt`` is reused only when its r
 (``recipe.json``: the world and train commands), its config (today's preset), seed and training
 samples all match; anything else (a stale run of an older recipe or preset) is trained afresh.
 
-Usage: python scripts/train_bundled.py [--world DIR] [--runs DIR]
+Usage: python scripts/tools/train_bundled.py [--world DIR] [--runs DIR]
            [--detectors centerpoint,pointpillars,fcos3d,centernet2]
 """
 

@@ -2,7 +2,7 @@
 (``lt3d.study.seeds``).
 
 Usage:
-    python scripts/seeds.py --world WORLD --detector centerpoint --preset tiny --seeds 0,1,2 --out runs/seeds
+    python scripts/tools/seeds.py --world WORLD --detector centerpoint --preset tiny --seeds 0,1,2 --out runs/seeds
 
 Writes ``OUT/<detector>-<preset>/seeds.csv`` (one row per seed) and ``seeds.md`` (mean +- sd),
 anew after each seed; a re-run resumes (a finished seed is read back, a cut training resumed).

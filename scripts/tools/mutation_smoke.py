@@ -5,8 +5,8 @@ tie rule, a comparison, a fusion factor) in a temporary copy of the tracked file
 tests that guard it against that copy. A mutation the tests do not catch is a hole in the suite.
 An unmutated copy is run first: it must pass, so that a failure means the mutation was seen.
 
-    python scripts/mutation_smoke.py            # all mutations
-    python scripts/mutation_smoke.py --only tie-rule filter-strict
+    python scripts/tools/mutation_smoke.py            # all mutations
+    python scripts/tools/mutation_smoke.py --only tie-rule filter-strict
 
 Not part of CI's default run (about a minute per mutation on 2 cores). Exit status 1 when a
 mutation survives or the baseline fails.
@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 EVAL_PARITY = ("tests/test_eval_parity.py",)
 FUSION_NO_REAL = ("tests/test_fusion.py", "-k", "not real_nuscenes")
