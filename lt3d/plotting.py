@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from lt3d.errors import LT3DError
 
@@ -31,7 +32,7 @@ class PlotStyle:
 DEFAULT_STYLE = PlotStyle()
 
 
-def pyplot():
+def pyplot() -> Any:
     """matplotlib.pyplot on the Agg backend."""
     import matplotlib
 
@@ -41,14 +42,16 @@ def pyplot():
     return plt
 
 
-def legend_outside(ax, **kwargs) -> None:
+def legend_outside(ax: Any, **kwargs: Any) -> None:
     """The legend right of the axes, never over the data (none where nothing is labelled)."""
     if not ax.get_legend_handles_labels()[0] and "handles" not in kwargs:
         return
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8, frameon=False, **kwargs)
 
 
-def save_figure(fig, path: str | Path, style: PlotStyle = DEFAULT_STYLE, written: list[Path] | None = None) -> Path:
+def save_figure(
+    fig: Any, path: str | Path, style: PlotStyle = DEFAULT_STYLE, written: list[Path] | None = None
+) -> Path:
     """Save ``fig`` atomically as ``path`` with the style's extension, close it, and return (and
     append to ``written``) the path.
     """

@@ -9,7 +9,7 @@ filters, rescores and late-fuses the test scenes, evaluates every step there and
 changed per Many/Medium/Few group.
 
 Held out by construction: the bundled weights were trained on the train scenes of the seed-0
-world (``scripts/train_bundled.py``), a scene's content follows its name, and the demo world's
+world (``scripts/tools/train_bundled.py``), a scene's content follows its name, and the demo world's
 val and test scenes are val and test scenes there too; the evaluator's training-overlap guard
 (``lt3d.tables.provenance``) checks it on every evaluation from the detectors' provenance.
 """

@@ -12,6 +12,7 @@ and the sweep's evaluator are start-up that the ``filter`` command does not need
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 _MODULE_OF = {
     "Calibration": "lt3d.fusion.calibration",
@@ -30,7 +31,7 @@ _MODULE_OF = {
 __all__ = sorted(_MODULE_OF)
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name not in _MODULE_OF:
         raise AttributeError(f"module 'lt3d.fusion' has no attribute '{name}'")
     value = getattr(importlib.import_module(_MODULE_OF[name]), name)

@@ -11,30 +11,33 @@ can be refused.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
 from lt3d.errors import LT3DError
-from lt3d.tables.provenance import samples_digest  # noqa: F401  (re-exported: calibrate, tests)
+from lt3d.tables.provenance import samples_digest as samples_digest  # re-exported: calibrate, tests
 
 FORMAT = "lt3d-latefusion-calibration/1"
 PROB_EPS = 1e-6
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
+    out: np.ndarray = 1.0 / (1.0 + np.exp(-x))
+    return out
 
 
 def logit(p: np.ndarray) -> np.ndarray:
     p = np.clip(np.asarray(p, dtype=np.float64), PROB_EPS, 1 - PROB_EPS)
-    return np.log(p / (1 - p))
+    out: np.ndarray = np.log(p / (1 - p))
+    return out
 
 
-def _coefficients(value) -> tuple[float, float] | None:
+def _coefficients(value: Any) -> tuple[float, float] | None:
     """A JSON Platt pair ``[a, b]`` (``a * logit(s) + b``), or None; its length and values are
     ``ClassCalibration``'s to check (one line naming the class).
     """
@@ -165,7 +168,7 @@ class Calibration:
             )
         return cal
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         return {
             "format": FORMAT,
             "taxonomy": self.taxonomy,
@@ -186,10 +189,10 @@ class Calibration:
             "samples": list(self.samples),
         }
 
-    def with_class(self, name: str, **changes) -> Calibration:
+    def with_class(self, name: str, **changes: Any) -> Calibration:
         return replace(self, classes={**self.classes, name: replace(self.classes[name], **changes)})
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """What provenance records: method, source, the digest and size of the calibration split."""
         return {
             "method": self.method,
@@ -200,7 +203,7 @@ class Calibration:
             "samples_sha256": self.samples_sha256,
         }
 
-    def require_classes(self, labels, what: str) -> None:
+    def require_classes(self, labels: Iterable[str], what: str) -> None:
         missing = sorted(set(labels) - set(self.classes))
         if missing:
             raise LT3DError(
@@ -241,8 +244,12 @@ def bayes_fuse(a: np.ndarray, b: np.ndarray, prior: np.ndarray) -> np.ndarray:
     (a*b/p) / (a*b/p + (1-a)(1-b)/(1-p)). ``a``, ``b`` must lie in [0, 1).
     """
     num = a * b / prior
-    return num / (num + (1 - a) * (1 - b) / (1 - prior))
+    fused: np.ndarray = num / (num + (1 - a) * (1 - b) / (1 - prior))
+    return fused
 
 
-def load_latefusion_presets() -> dict[str, dict]:
-    return json.loads(resources.files("lt3d.fusion").joinpath("presets", "latefusion.json").read_text())
+def load_latefusion_presets() -> dict[str, dict[str, Any]]:
+    presets: dict[str, dict[str, Any]] = json.loads(
+        resources.files("lt3d.fusion").joinpath("presets", "latefusion.json").read_text()
+    )
+    return presets

@@ -26,14 +26,18 @@ import numpy as np
 
 from lt3d.errors import LT3DError
 from lt3d.eval import evaluate, load_config
-from lt3d.fusion.calibration import Calibration, samples_digest
+from lt3d.eval.config import EvalConfig
+from lt3d.fusion.calibration import Calibration
 from lt3d.fusion.latefusion import LateFusion
 from lt3d.fusion.stage import Evidence
 from lt3d.tables.gt_dir import GTDir, as_gt_dir
+from lt3d.tables.provenance import samples_digest
 from lt3d.tables.table import Table, column_codes, unique_strings
 
 
-def class_ap(fused: Table, gt: Table, cls: str, cfg, frames: Table | None, bike_racks: Table | None) -> float:
+def class_ap(
+    fused: Table, gt: Table, cls: str, cfg: EvalConfig, frames: Table | None, bike_racks: Table | None
+) -> float:
     """LCA 0 AP of one class (mean over thresholds), evaluating that class's rows alone."""
     pred = fused.filter(fused.col("label").astype(str) == cls)
     truth = gt.filter(gt.col("label").astype(str) == cls)
@@ -86,18 +90,18 @@ def logistic_fit(score: np.ndarray, is_tp: np.ndarray, l2: float = 1e-3) -> tupl
         return None
     x = logit(score)
 
-    def loss_grad(w):
+    def loss_grad(w: np.ndarray) -> tuple[float, np.ndarray]:
         z = w[0] * x + w[1]
         prob = 1.0 / (1.0 + np.exp(-z))
         loss = np.sum(np.logaddexp(0.0, z) - y * z) + l2 * float(w @ w)
-        return loss, np.array([np.sum((prob - y) * x), np.sum(prob - y)]) + 2 * l2 * w
+        return float(loss), np.array([np.sum((prob - y) * x), np.sum(prob - y)]) + 2 * l2 * w
 
     res = minimize(loss_grad, np.array([1.0, 0.0]), jac=True, method="L-BFGS-B")
     return float(res.x[0]), float(res.x[1])
 
 
 def lidar_tp_labels(
-    lidar: Table, gt: Table, frames: Table | None, bike_racks: Table | None, cfg, threshold_m: float = 2.0
+    lidar: Table, gt: Table, frames: Table | None, bike_racks: Table | None, cfg: EvalConfig, threshold_m: float = 2.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """(rows, is_tp) of the LiDAR boxes the protocol evaluates (inside the class ranges): TP when
     greedily matched, by score, to a same-class GT box within ``threshold_m``.
@@ -121,7 +125,8 @@ def boxes2d_tp_labels(boxes2d: Table, gt2d: Table, cameras: Table, classes: tupl
     inputs = prepare_image_inputs(gt2d, boxes2d, cameras, classes)
     result = match_images(inputs.pred, inputs.gt, len(inputs.images), len(classes))
     at_50 = int(np.argmin(np.abs(result.thresholds - 0.5)))
-    return result.matched[at_50].astype(bool)
+    matched: np.ndarray = result.matched[at_50].astype(bool)
+    return matched
 
 
 def require_something_to_fit(lidar: Table, gt: Table) -> None:
@@ -190,7 +195,7 @@ def fit_platt(
 
 def _search_setup(
     stage: LateFusion, calibration: Calibration, lidar: Table, evidence: Evidence, gt: Table, step: float, protocol: str
-):
+) -> tuple[LateFusion, EvalConfig]:
     """A coordinate search's checks and set-up: the stage with ``calibration`` (free to fuse the
     split it is fitted on) and the protocol's LCA 0 config.
     """

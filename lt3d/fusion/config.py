@@ -15,7 +15,12 @@ from lt3d.fusion.rescore import Rescore
 from lt3d.fusion.stage import Pipeline
 from lt3d.options import load_radius_per_class, parse_class_values
 
-STAGE_TYPES: dict[str, type] = {"filter": Filter, "rescore": Rescore, "latefusion": LateFusion}
+BuiltStage = Filter | Rescore | LateFusion
+STAGE_TYPES: dict[str, type[BuiltStage]] = {
+    "filter": Filter,
+    "rescore": Rescore,
+    "latefusion": LateFusion,
+}
 # Short CLI names -> dataclass fields.
 ALIASES = {
     "radius": "radius_m",
@@ -107,7 +112,7 @@ def _coerce(stage_type: str, key: str, value: Any) -> Any:
     return value
 
 
-def build_stage(stage_type: str, params: dict[str, Any]):
+def build_stage(stage_type: str, params: dict[str, Any]) -> BuiltStage:
     if stage_type not in STAGE_TYPES:
         raise LT3DError(f"unknown stage '{stage_type}'; choose one of {', '.join(STAGE_TYPES)}")
     cls = STAGE_TYPES[stage_type]
@@ -121,13 +126,15 @@ def build_stage(stage_type: str, params: dict[str, Any]):
         )
     params = {k: _coerce(stage_type, k, v) for k, v in params.items()}
     if preset is not None:
-        if cls not in (Filter, LateFusion):
-            raise LT3DError(f"stage {stage_type}: presets exist only for the filter and late fusion")
-        return cls.from_preset(str(preset), **params)
+        if cls is Filter:
+            return Filter.from_preset(str(preset), **params)
+        if cls is LateFusion:
+            return LateFusion.from_preset(str(preset), **params)
+        raise LT3DError(f"stage {stage_type}: presets exist only for the filter and late fusion")
     return cls(**params)
 
 
-def parse_stage_spec(spec: str):
+def parse_stage_spec(spec: str) -> BuiltStage:
     """``name[:key=value,key=value]`` -> a stage; list values use ``|`` (classes=child|stroller)."""
     stage_type, _, rest = spec.partition(":")
     params: dict[str, Any] = {}
@@ -151,7 +158,7 @@ def load_pipeline_toml(path: str | Path) -> Pipeline:
     stages = spec.get("stage")
     if not isinstance(stages, list) or not stages:
         raise LT3DError(f"{path}: needs one or more [[stage]] tables")
-    built = []
+    built: list[BuiltStage] = []
     for i, entry in enumerate(stages):
         entry = dict(entry)
         stage_type = entry.pop("type", None)

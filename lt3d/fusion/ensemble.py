@@ -44,6 +44,8 @@ from lt3d.tables.table import Table, column_codes, rank_in_group, table_from_col
 METHODS = ("wbf", "nms", "soft-nms")
 SCORES = ("avg", "max", "box-and-model-avg", "absent-model-aware-avg")
 BOX_COLUMNS = ("x", "y", "z", "length", "width", "height", "yaw", "vx", "vy")
+# The pooled boxes of every input (and the fused rows): named numpy columns plus the name lists.
+Pool = dict[str, Any]
 
 
 @dataclass(frozen=True, repr=False)
@@ -144,7 +146,7 @@ class Ensemble(ComposableStage):
         return StageResult(self.stamp(out, *tables[1:]), (summary,))
 
     # --- weighted boxes fusion ------------------------------------------------------------------
-    def _wbf(self, pool: dict, weights: np.ndarray) -> tuple[dict, int]:
+    def _wbf(self, pool: Pool, weights: np.ndarray) -> tuple[Pool, int]:
         ws = pool["score"] * weights[pool["model"]]
         group = pool["sample"] if self.class_agnostic else pool["sample"] * (pool["label"].max() + 1) + pool["label"]
         order = np.lexsort((-ws, group))  # by group, then weighted score descending (stable)
@@ -176,7 +178,7 @@ class Ensemble(ComposableStage):
         return _rows(fused_rows), clipped
 
     # --- NMS baselines --------------------------------------------------------------------------
-    def _nms(self, pool: dict, weights: np.ndarray) -> dict:
+    def _nms(self, pool: Pool, weights: np.ndarray) -> Pool:
         score = pool["score"] * weights[pool["model"]] / weights.sum()
         label = np.zeros(len(score), np.int64) if self.class_agnostic else pool["label"]
         out = []
@@ -196,14 +198,14 @@ class Ensemble(ComposableStage):
         return _rows(out)
 
 
-def _pool(tables: list[Table], skip_score: float) -> dict:
+def _pool(tables: list[Table], skip_score: float) -> Pool:
     """Every table's boxes in one set of arrays, with the table (``model``) and row of each."""
     from lt3d.tables.table import column_codes
 
     samples = list(dict.fromkeys(s for t in tables for s in t.sample_list()))
     labels = sorted({str(v) for t in tables for v in np.asarray(t.col("label")).astype(str)})
-    parts: dict[str, list] = {k: [] for k in (*BOX_COLUMNS, "score", "sample", "label", "model", "row")}
-    pool: dict[str, Any]
+    parts: dict[str, list[Any]] = {k: [] for k in (*BOX_COLUMNS, "score", "sample", "label", "model", "row")}
+    pool: Pool
     for m, t in enumerate(tables):
         keep = np.asarray(t.col("score"), dtype=np.float64) >= skip_score
         rows = np.flatnonzero(keep)
@@ -220,12 +222,12 @@ def _pool(tables: list[Table], skip_score: float) -> dict:
     return pool
 
 
-def _bev(pool: dict, idx) -> np.ndarray:
+def _bev(pool: Pool, idx: np.ndarray | list[int]) -> np.ndarray:
     idx = np.asarray(idx)
     return np.stack([pool["x"][idx], pool["y"][idx], pool["length"][idx], pool["width"][idx], pool["yaw"][idx]], axis=1)
 
 
-def _weighted_box(pool: dict, members: list[int], ws: np.ndarray) -> np.ndarray:
+def _weighted_box(pool: Pool, members: list[int], ws: np.ndarray) -> np.ndarray:
     """The members' fused box (``BOX_COLUMNS``): means weighted by score x weight; the yaw a
     circular mean after aligning each yaw to the first (highest-weighted) member's modulo pi.
     """
@@ -263,7 +265,9 @@ def _fused_score(
     return (1.0, 1) if value > 1.0 else (value, 0)
 
 
-def _soft_nms(bev: np.ndarray, score: np.ndarray, label: np.ndarray, sigma: float, min_score: float):
+def _soft_nms(
+    bev: np.ndarray, score: np.ndarray, label: np.ndarray, sigma: float, min_score: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian soft-NMS within each class: repeatedly keep the highest score and decay the others
     of its class by exp(-IoU^2 / sigma); boxes below ``min_score`` are dropped. Returns (kept
     indices, their decayed scores), in the order kept.
@@ -284,7 +288,7 @@ def _soft_nms(bev: np.ndarray, score: np.ndarray, label: np.ndarray, sigma: floa
     return np.asarray(keep, np.int64), np.asarray(kept)
 
 
-def _rows(fused_rows: list) -> dict:
+def _rows(fused_rows: list[tuple[Any, ...]]) -> Pool:
     if not fused_rows:
         return {
             "box": np.zeros((0, len(BOX_COLUMNS))),
@@ -305,7 +309,7 @@ def _rows(fused_rows: list) -> dict:
     }
 
 
-def _table(rows: dict, pool: dict, like: Table, samples: list[str]) -> Table:
+def _table(rows: Pool, pool: Pool, like: Table, samples: list[str]) -> Table:
     """The fused boxes as a Boxes3D table, by descending score within each sample."""
     labels = np.asarray(pool["label_names"], dtype=object)
     tokens = np.asarray(pool["sample_names"], dtype=object)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from importlib import resources
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -38,11 +39,14 @@ from lt3d.tables.table import Table, column_codes, unique_strings
 GROUP_SEPARATION_M = 1.0e6  # groups sit this far apart on the extra axis: no radius reaches across
 
 
-def load_presets() -> dict[str, dict]:
-    return json.loads(resources.files("lt3d.fusion").joinpath("presets", "filter.json").read_text())
+def load_presets() -> dict[str, dict[str, Any]]:
+    presets: dict[str, dict[str, Any]] = json.loads(
+        resources.files("lt3d.fusion").joinpath("presets", "filter.json").read_text()
+    )
+    return presets
 
 
-def check_rgb_is_3d(rgb, where: str) -> None:
+def check_rgb_is_3d(rgb: Table | None, where: str) -> None:
     """The filter's evidence is RGB **3D** detections; 2D boxes are Rescore's and LateFusion's."""
     from lt3d.tables.schema import TableKind
 
@@ -75,7 +79,7 @@ class Filter(ComposableStage):
     name: str = "filter"
 
     @classmethod
-    def from_preset(cls, preset: str, **overrides) -> Filter:
+    def from_preset(cls, preset: str, **overrides: Any) -> Filter:
         presets = load_presets()
         if preset not in presets:
             raise LT3DError(f"unknown filter preset '{preset}'; choose one of {', '.join(presets)}")
@@ -217,7 +221,8 @@ class Filter(ComposableStage):
 
     def keep_mask(self, lidar: Table, distance: np.ndarray) -> np.ndarray:
         radius = self.radii_per_row(lidar)
-        return np.isnan(radius) | (distance < radius)
+        keep: np.ndarray = np.isnan(radius) | (distance < radius)
+        return keep
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         check_lidar(lidar, self.name)

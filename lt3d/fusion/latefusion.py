@@ -49,6 +49,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -125,12 +126,13 @@ def overlap_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
 def centre_inside(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     """(N,M): the centre of ``inner`` box j lies in ``outer`` box i, bounds inclusive."""
     cx, cy = (inner[:, 0] + inner[:, 2]) / 2, (inner[:, 1] + inner[:, 3]) / 2
-    return (
+    inside: np.ndarray = (
         (cx[None, :] >= outer[:, None, 0])
         & (cx[None, :] <= outer[:, None, 2])
         & (cy[None, :] >= outer[:, None, 1])
         & (cy[None, :] <= outer[:, None, 3])
     )
+    return inside
 
 
 @dataclass(frozen=True)
@@ -241,10 +243,10 @@ class LateFusion(ComposableStage):
             )
         object.__setattr__(self, "compatible_labels", pairs)
 
-        def unit(x) -> bool:
+        def unit(x: object) -> bool:
             return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and bool(0 <= x < 1)
 
-        def factor(x) -> bool:
+        def factor(x: object) -> bool:
             return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x)) and bool(x >= 0)
 
         checks = {
@@ -286,7 +288,7 @@ class LateFusion(ComposableStage):
                 )
 
     @classmethod
-    def from_preset(cls, name: str, **overrides) -> LateFusion:
+    def from_preset(cls, name: str, **overrides: Any) -> LateFusion:
         """The preset's rule, calibration and thresholds (``lt3d-lf``: the follow-up's;
         ``lt3d-lf-ijcv``: the IJCV release's final rule), then ``overrides``. A calibration with
         fitted LiDAR thresholds (``Calibration.lidar_thresholds``) sets them unless
@@ -305,7 +307,7 @@ class LateFusion(ComposableStage):
         return cls(**params)
 
     @classmethod
-    def from_calibration(cls, calibration: Calibration, **overrides) -> LateFusion:
+    def from_calibration(cls, calibration: Calibration, **overrides: Any) -> LateFusion:
         """The rule a calibration was fitted for (``calibration.rule``, a preset) with it."""
         return cls.from_preset(calibration.rule, calibration=calibration, **overrides)
 
@@ -313,7 +315,7 @@ class LateFusion(ComposableStage):
     def active_calibration(self) -> Calibration:
         return self.calibration if self.calibration is not None else Calibration.from_preset("lt3d-lf")
 
-    def parameters(self) -> dict:
+    def parameters(self) -> dict[str, Any]:
         params = {
             k: getattr(self, k)
             for k in (
@@ -497,7 +499,11 @@ class LateFusion(ComposableStage):
         )
 
     def fuse(
-        self, lidar: Table, matches: Matches, calibration: Calibration | None = None, evidence_tables: tuple = ()
+        self,
+        lidar: Table,
+        matches: Matches,
+        calibration: Calibration | None = None,
+        evidence_tables: tuple[Table | None, ...] = (),
     ) -> StageResult:
         """Apply a calibration to precomputed matches (the calibration search calls this often)."""
         cal = calibration or self.active_calibration

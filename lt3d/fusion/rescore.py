@@ -97,7 +97,7 @@ class Rescore(ComposableStage):
         label = column_codes(lidar, "label", labels)
 
         def status_of_rows(lo: int, hi: int) -> np.ndarray:
-            return rescore_kernel(
+            status: np.ndarray = rescore_kernel(
                 center[lo:hi],
                 lwh[lo:hi],
                 quat[lo:hi],
@@ -116,6 +116,7 @@ class Rescore(ComposableStage):
                 self.near_m,
                 BOX_EDGES,
             )
+            return status
 
         # Each box's status is its own: row ranges run in parallel threads (the kernel drops the GIL).
         return np.concatenate(map_row_chunks(status_of_rows, len(lidar)))

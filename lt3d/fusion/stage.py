@@ -38,7 +38,7 @@ class Evidence:
     rgb: Table | None = None
     boxes2d: Table | None = None
     cameras: Table | None = None
-    others: tuple = ()
+    others: tuple[Table, ...] = ()
 
     def __post_init__(self) -> None:
         rgb = self.rgb
@@ -58,7 +58,7 @@ class Evidence:
         """The evidence table ``name`` (``rgb``, ``boxes2d`` or ``cameras``), which a stage's
         ``needs()`` has made sure of; missing, it is named in one line.
         """
-        table = getattr(self, name)
+        table: Table | None = getattr(self, name)
         if table is None:
             raise LT3DError(f"`{name}` evidence was not given")
         return table
@@ -95,21 +95,21 @@ class StageSummary:
                 out[key] = out.get(key, 0) + n
         return out
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"stage": self.stage, "counts": self.counts, "totals": self.totals()}
 
     def __repr__(self) -> str:
         totals = ", ".join(f"{k} {v:,}" for k, v in self.totals().items())
         return f"StageSummary({self.stage}: {totals}; {len(self.counts)} classes)"
 
-    def table(self, to: str = "arrow"):
+    def table(self, to: str = "arrow") -> Any:
         """One row per class: ``class`` and one column per count (kept, removed, ...)."""
         import pyarrow as pa
 
         from lt3d.tables.arrow import as_frame
 
         keys = list(dict.fromkeys(k for per_class in self.counts.values() for k in per_class))
-        cols: dict[str, list] = {"class": list(self.counts)}
+        cols: dict[str, list[Any]] = {"class": list(self.counts)}
         cols.update({k: [self.counts[c].get(k, 0) for c in self.counts] for k in keys})
         return as_frame(pa.table(cols), to)
 
@@ -139,7 +139,8 @@ def class_counts(table: Table, masks: dict[str, np.ndarray]) -> dict[str, dict[s
 
 @runtime_checkable
 class Stage(Protocol):
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult: ...
 
@@ -364,7 +365,7 @@ def check_lidar(lidar: Table, stage: str) -> None:
 class Pipeline(ComposableStage):
     """Stages applied in order; itself a stage."""
 
-    stages: tuple = ()
+    stages: tuple[Stage, ...] = ()
     name: str = "pipeline"
 
     def __post_init__(self) -> None:
@@ -381,7 +382,7 @@ class Pipeline(ComposableStage):
 
     def __call__(self, lidar: Table, evidence: Evidence) -> StageResult:
         self.check_evidence(evidence)  # fail on missing evidence before any work
-        table, summaries = lidar, []
+        table, summaries = lidar, list[StageSummary]()
         for stage in self.stages:
             result = stage(table, evidence)
             table = result.table
@@ -389,4 +390,6 @@ class Pipeline(ComposableStage):
         return StageResult(table, tuple(summaries))
 
     def describe(self) -> list[dict[str, Any]]:
-        return [{"stage": s.name, "parameters": s.parameters()} for s in self.stages]
+        return [
+            {"stage": s.name, "parameters": s.parameters() if hasattr(s, "parameters") else {}} for s in self.stages
+        ]

@@ -10,7 +10,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, require_table
 
 # Inputs shared with forked workers (copy-on-write), set by ``sweep_radii`` before the pool starts.
-_STATE: dict = {}
+_STATE: dict[str, Any] = {}
 
 
 # A class's own radius is chosen only on at least this many evaluated GT boxes.
@@ -82,7 +82,7 @@ class SweepResult:
         """Class -> its best radius by LCA0 AP (None: best unfiltered)."""
         return {cls: self.radii[int(np.argmax([ap[cls] for ap in self.class_ap]))] for cls in self.class_ap[0]}
 
-    def best_radius_config(self, base: Filter) -> dict:
+    def best_radius_config(self, base: Filter) -> dict[str, Any]:
         """A filter config using each class's best radius; classes best unfiltered, without enough
         GT to choose on (``best_radius_choice``) or outside the base filter pass through.
         """
@@ -107,7 +107,7 @@ class SweepResult:
             f"{self.groups[0]['All'] + gain:.3f}))"
         )
 
-    def table(self, to: str = "arrow"):
+    def table(self, to: str = "arrow") -> Any:
         """One row per setting: ``radius_m`` (null: no filter), ``kept``, ``mAP_<group>`` and
         ``AP_<class>`` at LCA 0. ``to``: "arrow", "pandas" or "polars".
         """
@@ -115,7 +115,7 @@ class SweepResult:
 
         from lt3d.tables.arrow import as_frame
 
-        cols: dict = {"radius_m": pa.array(self.radii, pa.float64()), "kept": list(self.kept)}
+        cols: dict[str, Any] = {"radius_m": pa.array(self.radii, pa.float64()), "kept": list(self.kept)}
         cols.update({f"mAP_{g}": [row[g] for row in self.groups] for g in self.groups[0]})
         cols.update({f"AP_{c}": [row[c] for row in self.class_ap] for c in self.class_ap[0]})
         return as_frame(pa.table(cols), to)
@@ -169,7 +169,7 @@ class SweepResult:
         return [out / "sweep.csv", out / "sweep.json", out / "best_radii.json", out / figure.name]
 
 
-def _evaluate_setting(index: int) -> tuple[dict, dict, int]:
+def _evaluate_setting(index: int) -> tuple[dict[str, Any], dict[str, Any], int]:
     """One setting, from the inputs prepared once: the filter's keep mask (over the LiDAR table's
     rows) selects the prepared predictions, in their ranking order. Equal to evaluating the
     filtered table (tested): the filter only removes rows, so sample order, ranking and ties of
@@ -256,7 +256,7 @@ def sweep_radii(
     workers = max(1, min(workers or os.cpu_count() or 1, len(settings) - 1))
     results = []
 
-    def done(result) -> None:
+    def done(result: tuple[dict[str, Any], dict[str, Any], int]) -> None:
         results.append(result)
         if progress:
             progress(f"evaluated {len(results)} of {len(settings)} settings")

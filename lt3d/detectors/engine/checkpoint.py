@@ -65,7 +65,7 @@ def resolve_checkpoint_path(detector: str, spec: str | Path) -> Path:
         if not path.is_file():
             raise LT3DError(
                 f"no bundled '{spec}' checkpoint for {detector} (expected {path}); "
-                f"make it with scripts/train_bundled.py"
+                f"make it with scripts/tools/train_bundled.py"
             )
         return path
     path = Path(spec)
