@@ -51,7 +51,8 @@ def cummean(x: np.ndarray) -> np.ndarray:
         return np.ones(len(x))
     sum_vals = np.nancumsum(x.astype(float))
     count_vals = np.cumsum(~np.isnan(x))
-    return np.divide(sum_vals, count_vals, out=np.zeros_like(sum_vals), where=count_vals != 0)
+    result: np.ndarray = np.divide(sum_vals, count_vals, out=np.zeros_like(sum_vals), where=count_vals != 0)
+    return result
 
 
 def pr_curve(is_tp: np.ndarray, scores: np.ndarray, npos: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -119,10 +120,12 @@ def calc_tp(md: MetricData, min_recall: float, metric_name: str) -> float:
 def angle_diff(x: np.ndarray, y: np.ndarray, period: np.ndarray | float) -> np.ndarray:
     """Smallest signed difference x - y for the given period(s), in (-pi, pi]."""
     diff = np.mod(x - y + period / 2, period) - period / 2
-    return np.where(diff > np.pi, diff - 2 * np.pi, diff)
+    result: np.ndarray = np.where(diff > np.pi, diff - 2 * np.pi, diff)
+    return result
 
 
 def scale_iou(lwh_a: np.ndarray, lwh_b: np.ndarray) -> np.ndarray:
     """Aligned 3D IoU of boxes of sizes (N,3) and (N,3) centred at one point."""
     inter = np.prod(np.minimum(lwh_a, lwh_b), axis=1)
-    return inter / (np.prod(lwh_a, axis=1) + np.prod(lwh_b, axis=1) - inter)
+    result: np.ndarray = inter / (np.prod(lwh_a, axis=1) + np.prod(lwh_b, axis=1) - inter)
+    return result

@@ -22,7 +22,9 @@ EPS = np.finfo(float).eps
 
 
 @njit(cache=True, nogil=True)
-def _assign_kernel(dt_group, dt_xyz, gt_offsets, gt_xyz, n_gt):
+def _assign_kernel(
+    dt_group: np.ndarray, dt_xyz: np.ndarray, gt_offsets: np.ndarray, gt_xyz: np.ndarray, n_gt: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each detection's nearest GT in its group, and whether it is the first to pick that GT."""
     n = dt_group.shape[0]
     nearest = np.full(n, -1, dtype=np.int64)
@@ -63,13 +65,15 @@ def _yaw_av2(quat_wxyz: np.ndarray) -> np.ndarray:
         # scipy's "Gimbal lock detected" for a box pitched by 90 degrees: av2 computes the same
         # angles the same way, and the warning tells a user of our CLI nothing
         warnings.simplefilter("ignore", UserWarning)
-        return Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_euler("xyz")[:, 2]
+        result: np.ndarray = Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_euler("xyz")[:, 2]
+        return result
 
 
 def _wrap_angles(angles: np.ndarray, period: float = np.pi) -> np.ndarray:
     angles = np.abs(angles)
     divs, mods = np.divmod(angles, period)
-    return np.where(divs != 0, period - mods, angles)
+    result: np.ndarray = np.where(divs != 0, period - mods, angles)
+    return result
 
 
 def _sweep_keys(table: Table) -> tuple[np.ndarray, np.ndarray]:
@@ -98,7 +102,9 @@ def _evaluated_gt(
     return rows, offsets
 
 
-def _ranked_detections(pred: Table, group: np.ndarray, max_range_m: float, cap: int, in_roi: np.ndarray | None = None):
+def _ranked_detections(
+    pred: Table, group: np.ndarray, max_range_m: float, cap: int, in_roi: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Detections in av2's order and which of them are evaluated.
 
     av2 sorts by (log_id, timestamp_ns, category), then by score inside each sweep x category, and
@@ -142,7 +148,9 @@ def _average_precision(is_tp: np.ndarray, num_gts: int) -> float:
     return float(np.mean(np.interp(np.linspace(0, 1, 101), cum_tp / num_gts, precision, right=0)))
 
 
-def _tp_errors(dt_xyz, gt_xyz, dt_lwh, gt_lwh, dt_q, gt_q) -> np.ndarray:
+def _tp_errors(
+    dt_xyz: np.ndarray, gt_xyz: np.ndarray, dt_lwh: np.ndarray, gt_lwh: np.ndarray, dt_q: np.ndarray, gt_q: np.ndarray
+) -> np.ndarray:
     """Mean ATE (3D, m), ASE (1 - min/max volume ratio) and AOE (rad) of matched pairs."""
     ate = np.linalg.norm(dt_xyz - gt_xyz, axis=1)
     ase = 1 - np.prod(np.minimum(dt_lwh, gt_lwh), axis=1) / np.prod(np.maximum(dt_lwh, gt_lwh), axis=1)
@@ -188,9 +196,11 @@ def evaluate_av2(
     frame_order, ranked, evaluated = _ranked_detections(pred, dt_group, max_range_m, max_dets_per_class, pred_in_roi)
 
     def box(t: Table, rows: np.ndarray) -> np.ndarray:
-        return np.stack([t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")], axis=1)[
-            rows
-        ]
+        stacked: np.ndarray = np.stack(
+            [t.col(c).astype(np.float64) for c in ("x", "y", "z", "length", "width", "height")], axis=1
+        )
+        result: np.ndarray = stacked[rows]
+        return result
 
     gt_box, dt_box = box(gt, gt_rows), box(pred, ranked)
     gt_q, dt_q = table_quaternions(gt)[gt_rows], table_quaternions(pred)[ranked]

@@ -14,6 +14,11 @@ ROI's edge, and hundreds sit there.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from lt3d.tables.table import Table
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,7 +79,8 @@ class RoiRaster:
 
 def _to_grid(xy: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """av2's Sim(2) city -> grid with R = I: ``(xy @ I.T + t) * s``, in that order."""
-    return (xy @ np.eye(2).T + offset) * RESOLUTION_SCALE
+    result: np.ndarray = (xy @ np.eye(2).T + offset) * RESOLUTION_SCALE
+    return result
 
 
 def box_vertices_city(
@@ -92,10 +98,11 @@ def box_vertices_city(
     ego[:, :3, 3] = ego_xyz
     city = ego @ box
     local = (lwh[:, None, :] / 2.0) * UNIT_VERTICES[None]
-    return local @ np.transpose(city[:, :3, :3], (0, 2, 1)) + city[:, None, :3, 3]
+    result: np.ndarray = local @ np.transpose(city[:, :3, :3], (0, 2, 1)) + city[:, None, :3, 3]
+    return result
 
 
-def roi_mask(boxes, frames, rasters: dict[str, RoiRaster]) -> np.ndarray:
+def roi_mask(boxes: Table, frames: Table, rasters: dict[str, RoiRaster]) -> np.ndarray:
     """(N,) bool over a Boxes3D table (ego frame, AV2 sample tokens ``log:timestamp``): the box is
     in its log's ROI. A log without a raster keeps its boxes (as av2 cannot prune without a map).
     """

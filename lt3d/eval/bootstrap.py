@@ -15,6 +15,12 @@ under the same draws.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lt3d.tables.table import Table
+
 import warnings
 from dataclasses import dataclass
 
@@ -79,7 +85,7 @@ def sample_scenes(inputs: EvalInputs, scene_of_sample: dict[str, str], draws: Sc
     return np.array([index[scene_of_sample[t]] for t in inputs.sample_tokens], dtype=np.int64)
 
 
-def scene_of_samples(frames, sample_tokens: tuple[str, ...]) -> dict[str, str]:
+def scene_of_samples(frames: Table | None, sample_tokens: tuple[str, ...]) -> dict[str, str]:
     """Sample token -> scene name from a Frames table's ``scene`` column (refused without one)."""
     if frames is None or not frames.has("scene"):
         raise LT3DError(
@@ -119,7 +125,9 @@ class Replicates:
     num_gt: np.ndarray
 
 
-def _segments(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, scene_of_pred: np.ndarray):
+def _segments(
+    inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, scene_of_pred: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Concatenated (code, score) of every (level, class, threshold) ranked list (code: scene * 2 +
     is_tp, as the kernels read it), with the segment bounds and classes, in (level, class,
     threshold) order.
@@ -146,7 +154,8 @@ def _segments(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions, 
 
 
 def _codes(scene: np.ndarray, is_tp: np.ndarray) -> np.ndarray:
-    return (scene.astype(np.int32) << 1) | is_tp.astype(np.int32)
+    code: np.ndarray = (scene.astype(np.int32) << 1) | is_tp.astype(np.int32)
+    return code
 
 
 def _tp_errors(
@@ -196,7 +205,9 @@ def _tp_errors(
     return out
 
 
-def _in_threads(kernel, counts: np.ndarray, npos_w: np.ndarray) -> np.ndarray:
+def _in_threads(
+    kernel: Callable[[np.ndarray, np.ndarray], np.ndarray], counts: np.ndarray, npos_w: np.ndarray
+) -> np.ndarray:
     """``kernel(counts, npos_w)`` over blocks of replicates in threads, one block a CPU (the
     kernels release the GIL; replicates are independent), concatenated in order.
     """
@@ -301,10 +312,12 @@ def interval(values: np.ndarray, level: float) -> dict[str, float]:
     return {"lo": float(lo), "hi": float(hi)}
 
 
-def interval_block(rep: Replicates, cfg: EvalConfig, level: float, num_objects: dict[str, int | None]) -> dict:
+def interval_block(
+    rep: Replicates, cfg: EvalConfig, level: float, num_objects: dict[str, int | None]
+) -> dict[str, Any]:
     """The ``bootstrap`` block of metrics_summary.json."""
 
-    def per_level(li: int) -> dict:
+    def per_level(li: int) -> dict[str, Any]:
         return {
             "groups": {g: interval(v[:, li], level) for g, v in rep.groups.items()},
             "groups_ap0": {g: interval(v[:, li], level) for g, v in rep.groups_ap0.items()},

@@ -24,7 +24,7 @@ N_METRICS = 5
 
 
 @njit(cache=True, nogil=True)
-def _recall_counts(npos, grid, out_k):
+def _recall_counts(npos: int, grid: np.ndarray, out_k: np.ndarray) -> None:
     """out_k[g]: the largest K with K / npos <= grid[g] (TPs at or below that recall)."""
     for g in range(grid.shape[0]):
         k = int(np.floor(grid[g] * npos))
@@ -36,7 +36,17 @@ def _recall_counts(npos, grid, out_k):
 
 
 @njit(cache=True, nogil=True)
-def _walk(code, score, lo, hi, weights, k_at, fp_at, prev_score, next_score):
+def _walk(
+    code: np.ndarray,
+    score: np.ndarray,
+    lo: int,
+    hi: int,
+    weights: np.ndarray,
+    k_at: np.ndarray,
+    fp_at: np.ndarray,
+    prev_score: np.ndarray,
+    next_score: np.ndarray,
+) -> tuple[int, int, float]:
     """One pass over rows lo..hi (``code``: scene * 2 + is_tp, int32, so that the pass reads 4
     bytes a prediction): per recall point, the weighted FP count before the (K+1)-th TP copy, the
     score of the expanded element just before it and of that copy. Returns (total TP, total FP,
@@ -71,7 +81,7 @@ def _walk(code, score, lo, hi, weights, k_at, fp_at, prev_score, next_score):
 
 
 @njit(cache=True, nogil=True)
-def _line(x, x0, y0, x1, y1):
+def _line(x: float, x0: float, y0: float, x1: float, y1: float) -> float:
     if x == x0:
         return y0
     slope = (y1 - y0) / (x1 - x0)
@@ -79,7 +89,7 @@ def _line(x, x0, y0, x1, y1):
 
 
 @njit(cache=True, nogil=True)
-def _precision_at(x, k, fp, tp_total, npos, fp_total):
+def _precision_at(x: float, k: int, fp: int, tp_total: int, npos: int, fp_total: int) -> float:
     """np.interp(x, rec, prec, right=0) of the expanded list at one recall point."""
     if k == 0:
         if fp > 0:  # FPs before the first TP: points at recall 0, precision 0
@@ -93,7 +103,9 @@ def _precision_at(x, k, fp, tp_total, npos, fp_total):
 
 
 @njit(cache=True, nogil=True)
-def _confidence_at(x, k, fp, tp_total, npos, prev_score, next_score, last_score):
+def _confidence_at(
+    x: float, k: int, fp: int, tp_total: int, npos: int, prev_score: float, next_score: float, last_score: float
+) -> float:
     """np.interp(x, rec, conf, right=0) of the expanded list at one recall point."""
     if k == 0:
         if fp > 0:
@@ -107,17 +119,38 @@ def _confidence_at(x, k, fp, tp_total, npos, prev_score, next_score, last_score)
 
 
 @njit(cache=True, nogil=True)
-def _ap(x_grid, k_at, fp_at, tp_total, fp_total, npos, first, min_precision):
+def _ap(
+    x_grid: np.ndarray,
+    k_at: np.ndarray,
+    fp_at: np.ndarray,
+    tp_total: int,
+    fp_total: int,
+    npos: int,
+    first: int,
+    min_precision: float,
+) -> float:
     acc = 0.0
     for g in range(first, x_grid.shape[0]):
         p = _precision_at(x_grid[g], k_at[g], fp_at[g], tp_total, npos, fp_total) - min_precision
         if p > 0:
             acc += p
-    return acc / (x_grid.shape[0] - first) / (1.0 - min_precision)
+    result: float = acc / (x_grid.shape[0] - first) / (1.0 - min_precision)
+    return result
 
 
 @njit(cache=True, nogil=True)
-def segment_aps(code, score, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first, min_precision):
+def segment_aps(
+    code: np.ndarray,
+    score: np.ndarray,
+    seg_lo: np.ndarray,
+    seg_hi: np.ndarray,
+    seg_class: np.ndarray,
+    counts: np.ndarray,
+    npos_w: np.ndarray,
+    x_grid: np.ndarray,
+    first: int,
+    min_precision: float,
+) -> np.ndarray:
     """(R, G) AP of each segment (one class's ranked predictions at one threshold and LCA level)
     in each replicate; ``counts`` (R, S) how often each scene is drawn, ``npos_w`` (R, C) the
     weighted GT count per class.
@@ -143,7 +176,18 @@ def segment_aps(code, score, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, 
 
 
 @njit(cache=True, nogil=True)
-def segment_tp_errors(code, score, errors, seg_lo, seg_hi, seg_class, counts, npos_w, x_grid, first):
+def segment_tp_errors(
+    code: np.ndarray,
+    score: np.ndarray,
+    errors: np.ndarray,
+    seg_lo: np.ndarray,
+    seg_hi: np.ndarray,
+    seg_class: np.ndarray,
+    counts: np.ndarray,
+    npos_w: np.ndarray,
+    x_grid: np.ndarray,
+    first: int,
+) -> np.ndarray:
     """(R, G, M) the devkit's ``calc_tp`` of each TP metric (``errors`` (N, M), NaN where a
     metric has no value) per segment and replicate: 1.0 where nothing is matched.
     """

@@ -13,6 +13,8 @@ ranking is (AP says that).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from lt3d.eval.config import EvalConfig
@@ -22,7 +24,7 @@ from lt3d.eval.metrics import MatchedPredictions
 N_BINS = 10
 
 
-def reliability(score: np.ndarray, is_tp: np.ndarray, n_bins: int = N_BINS) -> dict:
+def reliability(score: np.ndarray, is_tp: np.ndarray, n_bins: int = N_BINS) -> dict[str, Any]:
     """{"ece", "num_pred", "confidence", "accuracy", "count"} of one set of detections (bins
     without detections: NaN confidence and accuracy, count 0); ECE NaN without detections.
     """
@@ -43,7 +45,7 @@ def reliability(score: np.ndarray, is_tp: np.ndarray, n_bins: int = N_BINS) -> d
     }
 
 
-def calibration_block(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions) -> dict:
+def calibration_block(inputs: EvalInputs, cfg: EvalConfig, matched: MatchedPredictions) -> dict[str, Any]:
     """The ``lt3d["calibration"]`` block: per class ECE, per group ECE and reliability curve."""
     t = (
         matched.thresholds.index(float(cfg.dist_th_tp_m))

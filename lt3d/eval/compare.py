@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from lt3d.eval.bootstrap import Replicates, interval
 from lt3d.eval.numbers import format_ap
 from lt3d.eval.report import EvalReport
 from lt3d.tables.table import Table
+
+if TYPE_CHECKING:
+    from lt3d.plotting import PlotStyle
 
 DEFAULT_REPLICATES = 1000
 
@@ -42,12 +45,12 @@ class Comparison:
             raise LT3DError(f"no compared table named {name!r} (compared: {', '.join(self.summary['deltas'])})")
         block = self.summary["deltas"][name]
         if figure in ("mean_ap", "nd_score"):
-            return block[figure]
+            return cast("dict[str, float]", block[figure])
         scope = block if level == 0 else block["lca"][str(level)]
         found = scope["groups"].get(figure, scope["classes"].get(figure))
         if found is None:
             raise LT3DError(f"no group or class {figure!r} in this comparison")
-        return found
+        return cast("dict[str, float]", found)
 
     def markdown(self) -> str:
         """Methods x Many/Medium/Few/All (LCA 0) and NDS, with each B - A and its interval."""
@@ -117,7 +120,7 @@ def paired_deltas(base: EvalReport, other: EvalReport, level: float) -> dict[str
     ra, rb = base.replicates, other.replicates
     sa, sb = base.summary, other.summary
 
-    def per_level(li: int, lv: int) -> dict:
+    def per_level(li: int, lv: int) -> dict[str, Any]:
         key = str(lv)
         return {
             "groups": {
@@ -257,7 +260,7 @@ def compare(
     return Comparison(names, tuple(reports), summary)
 
 
-def plot_class_deltas(comparison: Comparison, path: Path, style) -> Path:
+def plot_class_deltas(comparison: Comparison, path: Path, style: PlotStyle) -> Path:
     """Per compared table, B - A per class at LCA 0 with its interval, sorted, coloured by group."""
     from lt3d.plotting import legend_outside, pyplot, save_figure
 
@@ -386,7 +389,7 @@ def table_of_reports(reports: Sequence[EvalReport], names: Sequence[str] | None 
     return ReportsTable(names, reports)
 
 
-def plot_per_class_bars(table: ReportsTable, path: Path, style) -> Path:
+def plot_per_class_bars(table: ReportsTable, path: Path, style: PlotStyle) -> Path:
     """Grouped bars: each class's AP (LCA 0) per method, classes in group order, no-GT classes
     left out.
     """

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from lt3d.errors import LT3DError
 from lt3d.taxonomy import Taxonomy, load_taxonomy
@@ -63,7 +65,7 @@ class EvalConfig:
     def class_names(self) -> tuple[str, ...]:
         return self.taxonomy.classes
 
-    def serialize(self) -> dict:
+    def serialize(self) -> dict[str, Any]:
         """The ``cfg`` block of metrics_summary.json (devkit key names where they exist)."""
         return {
             "name": self.name,
@@ -94,7 +96,7 @@ DEVKIT_KEYS = {"class_range": "class_range_m", "dist_ths": "dist_ths_m", "dist_t
 DEVKIT_DIST_FCN = {"center_distance": "bev", "center_distance_3d": "3d"}
 
 
-def _devkit_names(spec: dict, source: str) -> dict:
+def _devkit_names(spec: dict[str, Any], source: str) -> dict[str, Any]:
     spec = dict(spec)
     for devkit, ours in DEVKIT_KEYS.items():
         if devkit in spec:
@@ -109,7 +111,7 @@ def _devkit_names(spec: dict, source: str) -> dict:
     return spec
 
 
-def _finite(value, low: float, what: str, source: str, strict: bool = False) -> None:
+def _finite(value: object, low: float, what: str, source: str, strict: bool = False) -> None:
     ok = (
         isinstance(value, (int, float))
         and not isinstance(value, bool)
@@ -120,7 +122,7 @@ def _finite(value, low: float, what: str, source: str, strict: bool = False) -> 
         raise LT3DError(f"{source}: {what} must be a finite number {'>' if strict else '>='} {low:g}, got {value!r}")
 
 
-def _check_values(kwargs: dict, source: str) -> None:
+def _check_values(kwargs: dict[str, Any], source: str) -> None:
     """Numbers of a user config that would otherwise fail deep in the matching, or silently."""
     ths = kwargs.get("dist_ths_m", (0.5,))
     if not ths:
@@ -138,7 +140,7 @@ def _check_values(kwargs: dict, source: str) -> None:
         raise LT3DError(f"{source}: distance must be 'bev' or '3d', got {kwargs['distance']!r}")
 
 
-def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> EvalConfig:
+def _from_spec(spec: dict[str, Any], source: str, taxonomy: Taxonomy | None = None) -> EvalConfig:
     spec = _devkit_names(spec, source)
     known = set(EvalConfig.__dataclass_fields__) - {"taxonomy", "class_range_m"}
     unknown = sorted(set(spec) - known - {"taxonomy", "class_range_m"})
@@ -171,7 +173,7 @@ def _from_spec(spec: dict, source: str, taxonomy: Taxonomy | None = None) -> Eva
 _NUMBER = (int, float)
 # key -> (what it must be, the check): a hand-written config is checked before it is used, so a
 # wrong type is one line naming the key, not a traceback from a comparison deep inside.
-_KEY_TYPES = {
+_KEY_TYPES: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "name": ("a string", lambda v: isinstance(v, str)),
     # its values, dist_th_tp_m, mean_ap_weight and max_boxes_per_sample: _check_values
     "dist_ths_m": ("a list of numbers", lambda v: isinstance(v, (list, tuple))),
@@ -201,11 +203,11 @@ _KEY_TYPES = {
 }
 
 
-def _is_number(value) -> bool:
+def _is_number(value: object) -> bool:
     return isinstance(value, _NUMBER) and not isinstance(value, bool)
 
 
-def _check_types(kwargs: dict, source: str) -> None:
+def _check_types(kwargs: dict[str, Any], source: str) -> None:
     for key, value in kwargs.items():
         expected = _KEY_TYPES.get(key)
         if expected is not None and not expected[1](value):

@@ -11,6 +11,8 @@ racks) are not listed. Threshold columns are named by the threshold in metres, e
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pyarrow as pa
 
@@ -29,7 +31,7 @@ def details_table(gt: Table, inputs: EvalInputs, cfg: EvalConfig, matched: Match
     samples = np.asarray(inputs.sample_tokens, dtype=object)
     n_pred, n_gt = len(inputs.pred), len(inputs.gt)
     annotation = np.asarray(gt.data.column("annotation").to_pylist(), dtype=object) if gt.has("annotation") else None
-    cols: dict[str, list | np.ndarray] = {
+    cols: dict[str, list[Any] | np.ndarray | pa.Array] = {
         "side": ["pred"] * n_pred + ["gt"] * n_gt,
         "sample_token": np.concatenate([samples[inputs.pred.sample], samples[inputs.gt.sample]]).tolist(),
         "label": np.concatenate([classes[inputs.pred.label], classes[inputs.gt.label]]).tolist(),
@@ -55,7 +57,7 @@ def details_table(gt: Table, inputs: EvalInputs, cfg: EvalConfig, matched: Match
         )
         cols[f"match_row_{key}"] = pa.array(np.r_[gt_row, by], pa.int64(), mask=np.r_[~hit, by < 0])
         if annotation is not None:
-            tokens: list = np.where(hit, annotation[np.where(hit, gt_row, 0)], None).tolist()  # type: ignore[call-overload]
+            tokens: list[str | None] = np.where(hit, annotation[np.where(hit, gt_row, 0)], None).tolist()  # type: ignore[call-overload]
             cols[f"match_annotation_{key}"] = pa.array([*tokens, *[None] * n_gt], pa.string())
         for level in matched.levels:
             if level > 0 and t < len(cfg.dist_ths_m):

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from typing import cast
+from collections.abc import Callable, Iterable
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -48,7 +48,7 @@ def _ap_table(cm: ClassMetrics, cfg: EvalConfig, level: int) -> dict[str, dict[s
     }
 
 
-def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
+def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict[str, Any]:
     """The devkit's summary keys from LCA0, NDS included."""
     classes = cfg.class_names
     label_aps = _ap_table(cm, cfg, 0)
@@ -73,7 +73,7 @@ def _summary(cm: ClassMetrics, cfg: EvalConfig) -> dict:
     }
 
 
-def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
+def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict[str, Any]:
     classes = cfg.class_names
     lca_aps, mean_ap_lca = {}, {}
     per_class_mean = {}
@@ -95,7 +95,7 @@ def _lt3d_block(cm: ClassMetrics, cfg: EvalConfig) -> dict:
 
 def _per_range(
     inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...], progress: Progress
-) -> tuple[dict, dict]:
+) -> tuple[dict[str, Any], dict[str, Any]]:
     per_range, per_range_map = {}, {}
     for lo, hi in zip(edges_m[:-1], edges_m[1:]):
         name = f"{lo:g}-{hi:g}"
@@ -120,7 +120,7 @@ def class_and_group_aps(inputs: EvalInputs, cfg: EvalConfig) -> tuple[dict[str, 
     return class_ap, class_group_means(per_class_mean, cm.npos, cfg)
 
 
-def _range_edges(ranges_m) -> tuple[float, ...]:
+def _range_edges(ranges_m: Iterable[float]) -> tuple[float, ...]:
     """``ranges_m`` as float edges: at least two, ascending, distances (>= 0; the last may be inf).
     Checked before any work: a NaN edge used to give an empty bin and exit 0.
     """
@@ -153,7 +153,7 @@ def evaluate(
     strata: str | None = None,
     strata_rule: str | None = None,
     details: bool = False,
-    roi: pa.Table | dict | None = None,
+    roi: pa.Table | dict[str, Any] | None = None,
     progress: Progress | None = None,
 ) -> EvalReport:
     """Evaluate predictions against ground truth under one protocol.
@@ -305,7 +305,9 @@ def evaluate(
     )
 
 
-def _roi_masks(gt: Table, pred: Table, frames: Table | None, roi) -> tuple[tuple[np.ndarray, np.ndarray], dict]:
+def _roi_masks(
+    gt: Table, pred: Table, frames: Table | None, roi: pa.Table | dict[str, Any]
+) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, Any]]:
     """((GT in ROI, predictions in ROI), the report's ``lt3d["roi"]`` block)."""
     from lt3d.data.av2_map import polygons_from_table
     from lt3d.eval.av2_roi import RoiRaster, roi_mask

@@ -318,7 +318,8 @@ def prepare_inputs(
         mask = located.ego_dist < ranges[located.label]
         if is_gt and cfg.points_filter:
             mask &= located.num_pts != 0
-        return mask & ~_in_bike_rack(located, bike_racks, sample_tokens_ordered, cfg)
+        result: np.ndarray = mask & ~_in_bike_rack(located, bike_racks, sample_tokens_ordered, cfg)
+        return result
 
     # Rows are chosen and ordered first, then every field gathered once in that order.
     gt_rows = np.empty(len(gt), np.int64)

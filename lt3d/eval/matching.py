@@ -36,7 +36,8 @@ _BLOCK_PAIRS = 4_000_000
 
 def sample_offsets(gt: EvalBoxes, n_samples: int) -> np.ndarray:
     """(S+1,) start of each sample's GT rows (GT rows are grouped by sample)."""
-    return np.r_[0, np.cumsum(np.bincount(gt.sample, minlength=n_samples))].astype(np.int64)
+    result: np.ndarray = np.r_[0, np.cumsum(np.bincount(gt.sample, minlength=n_samples))].astype(np.int64)
+    return result
 
 
 def _use_numpy(n_pred: int, offsets: np.ndarray, n_thresholds: int) -> bool:
@@ -68,7 +69,8 @@ def _distances(gt_xyz: np.ndarray, gt_rows: np.ndarray, pred_xyz: np.ndarray, us
     if use_z:
         dz = gt_xyz[gt_rows, 2] - pred_xyz[:, None, 2]
         d2 += dz * dz
-    return np.sqrt(d2)
+    result: np.ndarray = np.sqrt(d2)
+    return result
 
 
 def _greedy_numpy(

@@ -9,7 +9,7 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _centre_distance(a, b, use_z):
+def _centre_distance(a: np.ndarray, b: np.ndarray, use_z: bool) -> float:
     """BEV (or 3D) distance between two centre rows, with the devkit's operation order."""
     dx = a[0] - b[0]
     dy = a[1] - b[1]
@@ -17,13 +17,24 @@ def _centre_distance(a, b, use_z):
     if use_z:
         dz = a[2] - b[2]
         d2 += dz * dz
-    return np.sqrt(d2)
+    result: float = np.sqrt(d2)
+    return result
 
 
 @njit(cache=True, nogil=True)
 def greedy_kernel(
-    pred_sample, pred_xyz, pred_label, pred_group, allowed, gt_offsets, gt_xyz, gt_label, thresholds, use_z, n_groups
-):
+    pred_sample: np.ndarray,
+    pred_xyz: np.ndarray,
+    pred_label: np.ndarray,
+    pred_group: np.ndarray,
+    allowed: np.ndarray,
+    gt_offsets: np.ndarray,
+    gt_xyz: np.ndarray,
+    gt_label: np.ndarray,
+    thresholds: np.ndarray,
+    use_z: bool,
+    n_groups: int,
+) -> tuple[np.ndarray, np.ndarray]:
     n_pred = pred_sample.shape[0]
     n_th = thresholds.shape[0]
     n_gt = gt_xyz.shape[0]
@@ -56,7 +67,16 @@ def greedy_kernel(
 
 
 @njit(cache=True, nogil=True)
-def nearest_by_lca_kernel(pred_sample, pred_xyz, pred_label, gt_offsets, gt_xyz, gt_label, lca, use_z):
+def nearest_by_lca_kernel(
+    pred_sample: np.ndarray,
+    pred_xyz: np.ndarray,
+    pred_label: np.ndarray,
+    gt_offsets: np.ndarray,
+    gt_xyz: np.ndarray,
+    gt_label: np.ndarray,
+    lca: np.ndarray,
+    use_z: bool,
+) -> np.ndarray:
     n_pred = pred_sample.shape[0]
     out = np.full((n_pred, 3), np.inf)
     for p in range(n_pred):

@@ -9,6 +9,7 @@ level — a level only turns some FPs into ignored predictions (protocol §3).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -200,7 +201,7 @@ def compute_class_metrics(
     )
 
 
-def confusion_matrices(inputs: EvalInputs, cfg: EvalConfig) -> dict[str, dict]:
+def confusion_matrices(inputs: EvalInputs, cfg: EvalConfig) -> dict[str, dict[str, Any]]:
     """Per coarse class: (K,K) fraction of class-i predictions matched (greedy, 2 m) to class-j GT.
 
     Each row is an independent greedy matching of that class's predictions against the GT of

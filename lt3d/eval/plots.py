@@ -37,7 +37,7 @@ def _title(cfg: EvalConfig, text: str) -> str:
     return f"{text} ({cfg.name}{level})"
 
 
-def _no_gt_note(ax, report: ReportView, cls: str) -> bool:
+def _no_gt_note(ax: Any, report: ReportView, cls: str) -> bool:
     """A note instead of an empty panel for a class without GT in the evaluated split."""
     if report.summary["lt3d"]["num_gt"].get(cls, 0) > 0:
         return False

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,7 +101,7 @@ class EvalReport:
             f"over the classes with GT: {groups}; {counts.get('num_samples', '?')} samples)"
         )
 
-    def table(self, to: str = "arrow", *, long: bool = False):
+    def table(self, to: str = "arrow", *, long: bool = False) -> Any:
         """One row per class: ``class``, ``group``, ``num_gt``, ``num_pred``, ``ap`` (LCA 0, mean
         over the distance thresholds, as ``mean_dist_aps``), ``ap_lca1``/``ap_lca2`` where the
         protocol has them, ``ap_<t>m`` per threshold, and the TP errors. ``to``: "arrow",
@@ -135,7 +140,7 @@ class EvalReport:
             cols[metric] = [float(s["label_tp_errors"][c][metric]) for c in classes]
         return as_frame(pa.table(cols), to)
 
-    def _long_table(self):
+    def _long_table(self) -> pa.Table:
         import numpy as np
         import pyarrow as pa
 
@@ -143,9 +148,9 @@ class EvalReport:
         group_of = {}
         if self.config is not None:
             group_of = {c: g for g, members in self.config.taxonomy.groups.items() for c in members}
-        rows: dict[str, list] = {"class": [], "group": [], "lca": [], "metric": [], "value": []}
+        rows: dict[str, list[Any]] = {"class": [], "group": [], "lca": [], "metric": [], "value": []}
 
-        def add(cls: str, lca: int, metric: str, value) -> None:
+        def add(cls: str, lca: int, metric: str, value: float) -> None:
             for key, v in zip(rows, (cls, group_of.get(cls), lca, metric, float(value))):
                 rows[key].append(v)
 

@@ -17,6 +17,8 @@ AP; no TP errors.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from lt3d.errors import LT3DError
@@ -74,7 +76,7 @@ def stratum_class_aps(inputs: EvalInputs, cfg: EvalConfig, selected: np.ndarray)
     return ap.mean(axis=1), npos
 
 
-def _stratum_block(class_ap: np.ndarray, npos: np.ndarray, cfg: EvalConfig) -> dict:
+def _stratum_block(class_ap: np.ndarray, npos: np.ndarray, cfg: EvalConfig) -> dict[str, Any]:
     return {
         "classes": {c: float(class_ap[i]) for i, c in enumerate(cfg.class_names)},
         "groups": class_group_means(class_ap, npos, cfg),
@@ -82,7 +84,7 @@ def _stratum_block(class_ap: np.ndarray, npos: np.ndarray, cfg: EvalConfig) -> d
     }
 
 
-def lidar_point_strata(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict:
+def lidar_point_strata(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict[str, Any]:
     """The ``lt3d["strata"]["lidar-points"]`` block: each class split at its median in-box LiDAR
     point count, sparse and dense scored under the ignore rule.
     """
@@ -107,7 +109,9 @@ def lidar_point_strata(gt: Table, inputs: EvalInputs, cfg: EvalConfig) -> dict:
     }
 
 
-def distance_strata_ignore(inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...]) -> tuple[dict, dict]:
+def distance_strata_ignore(
+    inputs: EvalInputs, cfg: EvalConfig, edges_m: tuple[float, ...]
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """(per_range, per_range_mean_ap) of the distance bins under the ignore rule: a bin's GT are
     those whose ego distance lies in [lo, hi); predictions are not cut.
     """

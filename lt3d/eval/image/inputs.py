@@ -7,6 +7,11 @@ score ties break as pycocotools breaks them.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from lt3d.taxonomy import Taxonomy
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,7 +95,7 @@ def check_prediction_samples(pred: Table, gt_samples: tuple[str, ...], allow_mis
 
 
 def prepare_image_inputs(
-    gt2d: Table, pred: Table, cameras: Table, classes: tuple[str, ...], taxonomy=None
+    gt2d: Table, pred: Table, cameras: Table, classes: tuple[str, ...], taxonomy: Taxonomy | None = None
 ) -> ImageInputs:
     """Check both tables against the GT_DIR's images and the classes; arrays for matching.
 

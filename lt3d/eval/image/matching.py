@@ -22,7 +22,14 @@ MAX_DETS = 100
 
 
 @njit(cache=True, nogil=True)
-def _coco_match_kernel(pred_offsets, pred_xywh, gt_offsets, gt_xywh, thresholds, max_dets):
+def _coco_match_kernel(
+    pred_offsets: np.ndarray,
+    pred_xywh: np.ndarray,
+    gt_offsets: np.ndarray,
+    gt_xywh: np.ndarray,
+    thresholds: np.ndarray,
+    max_dets: int,
+) -> tuple[np.ndarray, np.ndarray]:
     n_pred = pred_xywh.shape[0]
     n_thr = thresholds.shape[0]
     matched = np.zeros((n_thr, n_pred), dtype=np.bool_)

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lt3d.plotting import PlotStyle
+
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +24,7 @@ def _mean_valid(values: np.ndarray) -> float:
     return float(np.mean(valid)) if valid.size else float("nan")
 
 
-def summarise(precision: np.ndarray, classes: tuple[str, ...], groups: dict[str, tuple[str, ...]]) -> dict:
+def summarise(precision: np.ndarray, classes: tuple[str, ...], groups: dict[str, tuple[str, ...]]) -> dict[str, Any]:
     """AP@[.5:.95] and AP@0.5 per class with GT, their means (``stats[0]``, ``stats[1]``) and the
     group means (over the group's classes with GT; All = every class with GT).
     """
@@ -47,7 +52,7 @@ def summarise(precision: np.ndarray, classes: tuple[str, ...], groups: dict[str,
 class Eval2DReport:
     """``summary``: the metrics_summary.json dict; ``precision``: (T, R, K) over all images."""
 
-    summary: dict
+    summary: dict[str, Any]
     precision: np.ndarray = field(repr=False)
     classes: tuple[str, ...] = field(repr=False)
     groups: dict[str, tuple[str, ...]] = field(default_factory=dict, repr=False)
@@ -60,7 +65,7 @@ class Eval2DReport:
             f"{s.get('num_images', '?')} images, {s.get('num_pred', '?')} predictions)"
         )
 
-    def table(self, to: str = "arrow"):
+    def table(self, to: str = "arrow") -> Any:
         """One row per class with GT: ``class``, ``group``, ``num_gt``, ``ap`` (AP@[.5:.95]),
         ``ap50``. ``to``: "arrow", "pandas" or "polars".
         """
@@ -120,7 +125,7 @@ def build_report(inputs: ImageInputs, match: MatchResult, groups: dict[str, tupl
     return Eval2DReport(summary, precision, inputs.classes, dict(groups))
 
 
-def plot_pr_curves(report: Eval2DReport, out: Path, style=None) -> list[Path]:
+def plot_pr_curves(report: Eval2DReport, out: Path, style: PlotStyle | None = None) -> list[Path]:
     """One figure per group: precision vs recall at IoU 0.5 (solid) and 0.75 (dashed) per class."""
     from lt3d.plotting import DEFAULT_STYLE, legend_outside, pyplot, save_figure
 
