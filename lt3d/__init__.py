@@ -20,7 +20,7 @@ imports torch.
 from __future__ import annotations
 
 from importlib import import_module
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from lt3d.errors import LT3DError
 
@@ -81,7 +81,7 @@ _RENAMED = {"read_gt": "read_gt_dir"}
 __all__ = ["LT3DError", "__version__", *_LAZY]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'lt3d' has no attribute {name!r}")

@@ -24,7 +24,10 @@ def bev_corners(boxes: np.ndarray) -> np.ndarray:
 
 
 def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
+    result: np.ndarray = (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (
+        b[..., 0] - o[..., 0]
+    )
+    return result
 
 
 def _intersection_area(poly_a: np.ndarray, poly_b: np.ndarray) -> np.ndarray:
@@ -76,7 +79,8 @@ def _pair_iou(a: np.ndarray, b: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> n
     """(K,) BEV IoU of the pairs (a[ia], b[ib])."""
     inter = _intersection_area(bev_corners(a[ia]), bev_corners(b[ib]))
     union = a[ia, 2] * a[ia, 3] + b[ib, 2] * b[ib, 3] - inter
-    return np.clip(inter / np.maximum(union, 1e-12), 0.0, 1.0)
+    result: np.ndarray = np.clip(inter / np.maximum(union, 1e-12), 0.0, 1.0)
+    return result
 
 
 def rotated_iou_bev(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -134,7 +138,8 @@ def nms_per_class(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, iou
     better = (ia < ib) & (lab[ia] == lab[ib])  # position ia outranks ib: only it can suppress ib
     ia, ib = ia[better], ib[better]
     over = _pair_iou(b, b, ia, ib) > iou_threshold if len(ia) else np.zeros(0, dtype=bool)
-    return order[_greedy(len(order), ia[over], ib[over])].astype(np.int64)
+    result: np.ndarray = order[_greedy(len(order), ia[over], ib[over])].astype(np.int64)
+    return result
 
 
 def axis_snapped_rects(boxes: np.ndarray) -> np.ndarray:
@@ -156,4 +161,5 @@ def rect_iou(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
     inter = w * h
     area_a = (pa[..., 2] - pa[..., 0]) * (pa[..., 3] - pa[..., 1])
     area_b = (pb[..., 2] - pb[..., 0]) * (pb[..., 3] - pb[..., 1])
-    return inter / np.maximum(area_a + area_b - inter, 1e-12)
+    result: np.ndarray = inter / np.maximum(area_a + area_b - inter, 1e-12)
+    return result

@@ -11,7 +11,9 @@ import hashlib
 import os
 import shutil
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from lt3d.errors import LT3DError
 
@@ -42,7 +44,7 @@ def input_records(inputs: dict[str, str | Path | None]) -> dict[str, dict[str, s
     return out
 
 
-def check_file_output(output: str | Path, inputs: list, overwrite: bool) -> None:
+def check_file_output(output: str | Path, inputs: list[Any], overwrite: bool) -> None:
     """The output rules of every command that writes one file, checked before any work: never over
     one of its ``inputs``, a folder where a file is asked for is refused, and an existing file is
     replaced only with ``overwrite``.
@@ -113,7 +115,7 @@ def write_error(path: Path, exc: OSError) -> LT3DError:
 
 
 @contextlib.contextmanager
-def _removed_on_failure(path: Path, tmp_suffix: str, make_tmp):
+def _removed_on_failure(path: Path, tmp_suffix: str, make_tmp: Callable[..., str]) -> Iterator[str]:
     """The shared core of the atomic writers: create missing parents and a temporary sibling, yield
     it, and on any failure or interruption remove the temporary and the parents created; an
     OSError becomes an LT3DError naming ``path``.
@@ -154,8 +156,8 @@ def _concerns_output(exc: OSError, path: Path) -> bool:
     return not names or any(n in targets or n.startswith(tmp_prefix) for n in names)
 
 
-def _mkstemp_path(**kwargs) -> str:
-    fd, tmp = tempfile.mkstemp(**kwargs)
+def _mkstemp_path(*, prefix: str, suffix: str, dir: Path) -> str:
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=dir)
     os.close(fd)
     return tmp
 
@@ -184,7 +186,7 @@ def _process_umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | Path, write, *, tmp_suffix: str = ".tmp") -> None:
+def atomic_write_bytes(path: str | Path, write: Callable[[str], object], *, tmp_suffix: str = ".tmp") -> None:
     """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file, and a
     failure (LT3DError naming ``path`` for filesystem errors) leaves nothing behind. ``tmp_suffix``
     is for writers that insist on an extension (``np.savez``).
@@ -199,7 +201,7 @@ def atomic_write_bytes(path: str | Path, write, *, tmp_suffix: str = ".tmp") -> 
 
 
 @contextlib.contextmanager
-def atomic_output_dir(path: str | Path):
+def atomic_output_dir(path: str | Path) -> Iterator[Path]:
     """Yield a temporary sibling folder to write a multi-file output into; on success its files
     replace the same names in ``path`` (or it becomes ``path``), on any failure or interruption it
     is removed. Readers never see half a report.
@@ -207,8 +209,8 @@ def atomic_output_dir(path: str | Path):
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise LT3DError(f"cannot write {path}: it exists and is not a folder")
-    with _removed_on_failure(path, ".tmp", tempfile.mkdtemp) as tmp:
-        tmp = Path(tmp)
+    with _removed_on_failure(path, ".tmp", tempfile.mkdtemp) as tmp_name:
+        tmp = Path(tmp_name)
         yield tmp
         if path.exists():
             _merge_into(tmp, path)
@@ -244,7 +246,7 @@ def write_text(path: str | Path, text: str) -> None:
 
 
 @contextlib.contextmanager
-def removed_on_failure(folder: str | Path):
+def removed_on_failure(folder: str | Path) -> Iterator[Path]:
     """A multi-step command's output folder: if the block fails or is interrupted, what it wrote is
     removed (the folder itself too when the block created it), so a re-run is not blocked by
     half an output. The folder must be new or empty on entry.

@@ -87,7 +87,10 @@ def points_in_boxes(points: np.ndarray, center: np.ndarray, lwh: np.ndarray, yaw
     local_x = c * rel[..., 0] + s * rel[..., 1]
     local_y = -s * rel[..., 0] + c * rel[..., 1]
     half = np.asarray(lwh, dtype=np.float64).reshape(-1, 3)[None] / 2
-    return (np.abs(local_x) <= half[..., 0]) & (np.abs(local_y) <= half[..., 1]) & (np.abs(rel[..., 2]) <= half[..., 2])
+    result: np.ndarray = (
+        (np.abs(local_x) <= half[..., 0]) & (np.abs(local_y) <= half[..., 1]) & (np.abs(rel[..., 2]) <= half[..., 2])
+    )
+    return result
 
 
 def points_in_boxes_pairs(

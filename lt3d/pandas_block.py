@@ -34,7 +34,7 @@ class _RefusePandas:
     """
 
     @staticmethod
-    def find_spec(name: str, path=None, target=None):
+    def find_spec(name: str, path: object = None, target: object = None) -> None:
         if name == "pandas" or name.startswith("pandas."):
             raise ModuleNotFoundError("lt3d-fuse table commands do not import pandas (lt3d.pandas_block)", name=name)
         return None

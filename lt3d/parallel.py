@@ -10,9 +10,16 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+from collections.abc import Callable
+from typing import TYPE_CHECKING, TypeVar
+
+if TYPE_CHECKING:
+    from multiprocessing.pool import Pool
+
+T = TypeVar("T")
 
 
-def quiet_worker_signals(*_) -> None:
+def quiet_worker_signals(*_: object) -> None:
     """Initializer of a ``multiprocessing.Pool`` worker (``Pool(initializer=...)``): SIGINT ignored,
     SIGTERM the default (``Pool.terminate`` stops workers with it).
     """
@@ -20,7 +27,7 @@ def quiet_worker_signals(*_) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def quiet_loader_worker_signals(*_) -> None:
+def quiet_loader_worker_signals(*_: object) -> None:
     """``worker_init_fn`` of a torch DataLoader: its workers ignore SIGINT and leave on SIGTERM
     with exit status 0.
 
@@ -35,13 +42,13 @@ def quiet_loader_worker_signals(*_) -> None:
     signal.signal(signal.SIGTERM, _exit_quietly)
 
 
-def _exit_quietly(*_) -> None:
+def _exit_quietly(*_: object) -> None:
     import os
 
     os._exit(0)
 
 
-def fork_pool(workers: int):
+def fork_pool(workers: int) -> Pool:
     """A fork-context ``multiprocessing.Pool`` of ``workers`` processes with quiet signals."""
     return mp.get_context("fork").Pool(workers, initializer=quiet_worker_signals)
 
@@ -60,7 +67,7 @@ def usable_cpus() -> int:
 MIN_ROWS_PER_THREAD = 20000
 
 
-def map_row_chunks(fn, n_rows: int) -> list:
+def map_row_chunks(fn: Callable[[int, int], T], n_rows: int) -> list[T]:
     """``[fn(lo, hi), ...]`` over contiguous row ranges that cover ``range(n_rows)`` in order, run
     in threads, one range a CPU (a single call when there are fewer than 2 x
     ``MIN_ROWS_PER_THREAD`` rows). For kernels that release the GIL (numba ``nogil=True``) and

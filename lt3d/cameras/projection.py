@@ -19,7 +19,9 @@ DEFAULT_NEAR_M = 0.1
 
 
 @njit(cache=True, nogil=True)
-def project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges):
+def project_extent_kernel(
+    corners_cam: np.ndarray, fx: float, fy: float, cx: float, cy: float, near_m: float, edges: np.ndarray
+) -> tuple[float, float, float, float, bool]:
     """One box's 8 camera-frame corners -> unclipped image extent (x1, y1, x2, y2) of the part in
     front of the near plane, and whether any part is in front.
     """
@@ -58,7 +60,9 @@ def project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def clip_to_image(x1, y1, x2, y2, width, height):
+def clip_to_image(
+    x1: float, y1: float, x2: float, y2: float, width: float, height: float
+) -> tuple[float, float, float, float, bool]:
     """An image extent clipped to [0, width] x [0, height], and whether anything is left."""
     x1 = min(max(x1, 0.0), width)
     x2 = min(max(x2, 0.0), width)
@@ -68,7 +72,17 @@ def clip_to_image(x1, y1, x2, y2, width, height):
 
 
 @njit(cache=True, nogil=True)
-def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges):
+def project_box_kernel(
+    corners_cam: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: float,
+    height: float,
+    near_m: float,
+    edges: np.ndarray,
+) -> tuple[float, float, float, float, bool]:
     """One box's 8 camera-frame corners -> clipped image box (x1, y1, x2, y2), visible flag."""
     x1, y1, x2, y2, any_point = project_extent_kernel(corners_cam, fx, fy, cx, cy, near_m, edges)
     if not any_point:
@@ -78,7 +92,8 @@ def project_box_kernel(corners_cam, fx, fy, cx, cy, width, height, near_m, edges
 
 def world_to_camera(points: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarray) -> np.ndarray:
     """Points (...,3) in the tables' frame -> camera frame, given the camera-to-frame pose (R, t)."""
-    return (np.asarray(points, dtype=np.float64) - cam_trans) @ cam_rot
+    result: np.ndarray = (np.asarray(points, dtype=np.float64) - cam_trans) @ cam_rot
+    return result
 
 
 def project_boxes(
@@ -113,7 +128,7 @@ def project_boxes(
 
 
 @njit(cache=True, nogil=True)
-def _box_corners_kernel(center, lwh, quat, out):
+def _box_corners_kernel(center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, out: np.ndarray) -> None:
     """Corners of one box (rotation from a (w, x, y, z) quaternion) into ``out`` (8,3)."""
     w, x, y, z = quat[0], quat[1], quat[2], quat[3]
     n = np.sqrt(w * w + x * x + y * y + z * z)
@@ -132,7 +147,7 @@ def _box_corners_kernel(center, lwh, quat, out):
 
 
 @njit(cache=True, nogil=True)
-def _to_camera(corners, cam_rot, cam_trans, out):
+def _to_camera(corners: np.ndarray, cam_rot: np.ndarray, cam_trans: np.ndarray, out: np.ndarray) -> None:
     for i in range(8):
         dx = corners[i, 0] - cam_trans[0]
         dy = corners[i, 1] - cam_trans[1]
@@ -147,7 +162,16 @@ _SPHERE_MARGIN_M = 1e-6
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _outside_view(center, radius, cam_rot, cam_trans, intr, w, h, near_m):
+def _outside_view(
+    center: np.ndarray,
+    radius: float,
+    cam_rot: np.ndarray,
+    cam_trans: np.ndarray,
+    intr: np.ndarray,
+    w: float,
+    h: float,
+    near_m: float,
+) -> bool:
     """True if a sphere (``center`` in the tables' frame, ``radius`` m) lies wholly behind the near
     plane or wholly beyond one side of the image (u < 0, u > w, v < 0 or v > h for every point in
     front of the near plane): then the box inside it projects to no visible pixel, and its 8
@@ -172,23 +196,46 @@ def _outside_view(center, radius, cam_rot, cam_trans, intr, w, h, near_m):
         return True
     if (fy * y + cy * z) < -r * np.sqrt(fy * fy + cy * cy):
         return True
-    return (fy * y + (cy - h) * z) > r * np.sqrt(fy * fy + (cy - h) * (cy - h))
+    below: bool = (fy * y + (cy - h) * z) > r * np.sqrt(fy * fy + (cy - h) * (cy - h))
+    return below
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _half_diagonal(lwh):
-    return 0.5 * np.sqrt(lwh[0] * lwh[0] + lwh[1] * lwh[1] + lwh[2] * lwh[2])
+def _half_diagonal(lwh: np.ndarray) -> float:
+    half: float = 0.5 * np.sqrt(lwh[0] * lwh[0] + lwh[1] * lwh[1] + lwh[2] * lwh[2])
+    return half
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _project_into(corners, k, cam_rot, cam_trans, intr, wh, near_m, edges, cam):
+def _project_into(
+    corners: np.ndarray,
+    k: int,
+    cam_rot: np.ndarray,
+    cam_trans: np.ndarray,
+    intr: np.ndarray,
+    wh: np.ndarray,
+    near_m: float,
+    edges: np.ndarray,
+    cam: np.ndarray,
+) -> tuple[float, float, float, float, bool]:
     """Project one box's corners into camera row ``k`` (``cam`` is scratch space)."""
     _to_camera(corners, cam_rot[k], cam_trans[k], cam)
     return project_box_kernel(cam, intr[k, 0], intr[k, 1], intr[k, 2], intr[k, 3], wh[k, 0], wh[k, 1], near_m, edges)
 
 
 @njit(cache=True, nogil=True)
-def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, intr, wh, near_m, edges):
+def project_in_cameras_kernel(
+    center: np.ndarray,
+    lwh: np.ndarray,
+    quat: np.ndarray,
+    cam_index: np.ndarray,
+    cam_rot: np.ndarray,
+    cam_trans: np.ndarray,
+    intr: np.ndarray,
+    wh: np.ndarray,
+    near_m: float,
+    edges: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Each box projected into one given camera (``cam_index[i]``, -1 to skip) -> (N,4), (N,) visible."""
     n = center.shape[0]
     boxes = np.zeros((n, 4))
@@ -208,24 +255,24 @@ def project_in_cameras_kernel(center, lwh, quat, cam_index, cam_rot, cam_trans, 
 
 @njit(cache=True, nogil=True)
 def rescore_kernel(
-    center,
-    lwh,
-    quat,
-    label,
-    sample,
-    cam_offsets,
-    cam_rot,
-    cam_trans,
-    intr,
-    wh,
-    det_offsets,
-    det_boxes,
-    n_labels,
-    class_agnostic,
-    iou_threshold,
-    near_m,
-    edges,
-):
+    center: np.ndarray,
+    lwh: np.ndarray,
+    quat: np.ndarray,
+    label: np.ndarray,
+    sample: np.ndarray,
+    cam_offsets: np.ndarray,
+    cam_rot: np.ndarray,
+    cam_trans: np.ndarray,
+    intr: np.ndarray,
+    wh: np.ndarray,
+    det_offsets: np.ndarray,
+    det_boxes: np.ndarray,
+    n_labels: int,
+    class_agnostic: bool,
+    iou_threshold: float,
+    near_m: float,
+    edges: np.ndarray,
+) -> np.ndarray:
     """Per box: status 1 (IoU >= threshold with a 2D detection in some camera), 0 (visible in some
     camera, no match), -1 (visible in none). Detections are grouped by (camera row, class):
     ``det_offsets[k * n_labels + c]`` starts camera k's class-c ones (``detections_per_camera``).
@@ -277,8 +324,18 @@ def rescore_kernel(
 
 @njit(cache=True, nogil=True)
 def project_into_sample_cameras_kernel(
-    center, lwh, quat, sample, cam_offsets, cam_rot, cam_trans, intr, wh, near_m, edges
-):
+    center: np.ndarray,
+    lwh: np.ndarray,
+    quat: np.ndarray,
+    sample: np.ndarray,
+    cam_offsets: np.ndarray,
+    cam_rot: np.ndarray,
+    cam_trans: np.ndarray,
+    intr: np.ndarray,
+    wh: np.ndarray,
+    near_m: float,
+    edges: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every box into every camera of its sample (``cam_offsets[s]:cam_offsets[s+1]``).
 
     Returns, per visible (box, camera) pair: box index (P,), camera row (P,), clipped image box

@@ -60,7 +60,7 @@ class CameraRig:
 
 def project_into_sample_cameras(
     center: np.ndarray, lwh: np.ndarray, quat: np.ndarray, sample: np.ndarray, rig: CameraRig, near_m: float
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every box into every camera of its sample (``sample``: (N,) row of ``rig.samples``, -1 for
     none), the visible (box, camera) pairs in box order: box index (P,), camera row (P,), clipped
     image box (P,4), truncation (P,), centre depth (P,) m (``project_into_sample_cameras_kernel``).
@@ -69,8 +69,8 @@ def project_into_sample_cameras(
     from lt3d.cameras.projection import BOX_EDGES, project_into_sample_cameras_kernel
     from lt3d.parallel import map_row_chunks
 
-    def pairs_of_rows(lo: int, hi: int):
-        box_index, *rest = project_into_sample_cameras_kernel(
+    def pairs_of_rows(lo: int, hi: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        box_index, cam_row, boxes, truncation, depth = project_into_sample_cameras_kernel(
             center[lo:hi],
             lwh[lo:hi],
             quat[lo:hi],
@@ -83,10 +83,11 @@ def project_into_sample_cameras(
             near_m,
             BOX_EDGES,
         )
-        return (box_index + lo, *rest)
+        return box_index + lo, cam_row, boxes, truncation, depth
 
     parts = map_row_chunks(pairs_of_rows, len(center))
-    return tuple(np.concatenate(arrays) for arrays in zip(*parts))
+    box_index, cam_row, boxes, truncation, depth = (np.concatenate(arrays) for arrays in zip(*parts))
+    return box_index, cam_row, boxes, truncation, depth
 
 
 CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (0.5, -0.5) for sy in (0.5, -0.5) for sz in (0.5, -0.5)])

@@ -8,6 +8,7 @@ duplicates, background false positives, tied scores, NaN velocities. Determinist
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -100,10 +101,11 @@ def long_tail_probs(tax: Taxonomy, exponent: float = 1.6) -> np.ndarray:
         p = np.array([NUSCENES_LIKE_FREQUENCY[c] for c in tax.classes], dtype=np.float64)
     else:
         p = 1.0 / np.arange(1, len(tax.classes) + 1) ** exponent
-    return p / p.sum()
+    result: np.ndarray = p / p.sum()
+    return result
 
 
-def _boxes_table(cols: dict, tax: Taxonomy, frame: Frame, samples: tuple[str, ...], tool: str) -> Table:
+def _boxes_table(cols: dict[str, Any], tax: Taxonomy, frame: Frame, samples: tuple[str, ...], tool: str) -> Table:
     return table_from_columns(
         cols, TableKind.BOXES3D, frame=frame, taxonomy=tax.name, provenance=({"tool": tool},), samples=samples
     )
@@ -186,7 +188,7 @@ def make_case(
     )
 
 
-def _box_columns(boxes: dict) -> dict:
+def _box_columns(boxes: dict[str, Any]) -> dict[str, Any]:
     xyz, lwh, vel = boxes["xyz"], boxes["lwh"], boxes["vel"]
     return {
         "x": xyz[:, 0],
@@ -210,7 +212,7 @@ def _disc(rng: np.random.Generator, centres: np.ndarray, radius_m: float) -> tup
 
 def _random_gt(
     tax: Taxonomy, rng: np.random.Generator, ego: np.ndarray, per_sample: float, probs: np.ndarray, max_range_m: float
-) -> dict:
+) -> dict[str, Any]:
     """GT arrays: long-tailed labels in a disc around each ego, 5% NaN velocities, 5% zero-point boxes."""
     sample = np.repeat(np.arange(len(ego)), rng.poisson(per_sample, len(ego)))
     n = len(sample)
@@ -237,12 +239,12 @@ def _random_predictions(
     tax: Taxonomy,
     rng: np.random.Generator,
     ego: np.ndarray,
-    gt: dict,
+    gt: dict[str, Any],
     per_sample: int,
     gt_per_sample: float,
     max_range_m: float,
     tie_fraction: float,
-) -> dict:
+) -> dict[str, Any]:
     """Detected GT (noise, 20% sibling confusions), 15% duplicates, background FPs; capped per sample."""
     n_samples, n_cls = len(ego), len(tax.classes)
     det_src = np.flatnonzero(rng.random(len(gt["sample"])) < 0.8)
@@ -295,7 +297,14 @@ def top_k_per_sample(sample: np.ndarray, score: np.ndarray, k: int) -> np.ndarra
     return np.sort(order[rank < k])
 
 
-def _bike_racks(gt_cols, gt_sample, gt_label, tax, rng, tokens) -> Table | None:
+def _bike_racks(
+    gt_cols: dict[str, Any],
+    gt_sample: np.ndarray,
+    gt_label: np.ndarray,
+    tax: Taxonomy,
+    rng: np.random.Generator,
+    tokens: tuple[str, ...],
+) -> Table | None:
     cycles = [tax.index(c) for c in ("bicycle", "motorcycle") if c in tax.classes]
     idx = np.flatnonzero(np.isin(gt_label, cycles))
     idx = idx[rng.random(len(idx)) < 0.3]

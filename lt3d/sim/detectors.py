@@ -95,7 +95,9 @@ def _confusion_targets(tax: Taxonomy) -> dict[int, int]:
     return out
 
 
-def _background(world: World, n_per_sample: int, rng: np.random.Generator, tax: Taxonomy):
+def _background(
+    world: World, n_per_sample: int, rng: np.random.Generator, tax: Taxonomy
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n_samples = len(world.frames)
     sample = np.repeat(np.arange(n_samples), n_per_sample)
     r = 55 * np.sqrt(rng.random(len(sample)))
@@ -201,10 +203,23 @@ def simulate_rgb(world: World, seed: int = 2, max_per_sample: int = 300, depth_e
     sample = _sample_index(world, table)
     cams = _camera_seeing_centre(table, sample, world, rig)
     names = np.asarray(rig.cameras, dtype=object)
-    return table.filter(cams >= 0).with_column("camera", names[cams[cams >= 0]].tolist())
+    result: Table = table.filter(cams >= 0).with_column("camera", names[cams[cams >= 0]].tolist())
+    return result
 
 
-def _assemble(world, tax, rng, sample, xyz, label, score, yaw, cap, tool, yaw_noise):
+def _assemble(
+    world: World,
+    tax: Taxonomy,
+    rng: np.random.Generator,
+    sample: np.ndarray,
+    xyz: np.ndarray,
+    label: np.ndarray,
+    score: np.ndarray,
+    yaw: np.ndarray,
+    cap: int,
+    tool: str,
+    yaw_noise: float,
+) -> Table:
     keep = top_k_per_sample(sample, score, cap)
     sample, xyz, label, score, yaw = sample[keep], xyz[keep], label[keep], score[keep], yaw[keep]
     n = len(sample)

@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from lt3d.errors import LT3DError
 
@@ -83,7 +84,7 @@ class JobsLauncher:
         self.folder = Path(study_dir) / "jobs"
         self.say = say
 
-    def executor(self):  # pragma: no cover - each subclass makes its own
+    def executor(self) -> Any:  # pragma: no cover - each subclass makes its own
         raise NotImplementedError
 
     def log(self, step: Step) -> Path:
@@ -102,9 +103,10 @@ class JobsLauncher:
         """``run_step``'s arguments for ``step``."""
         return list(step.argv), str(self.log(step)), str(step.resume_from) if step.resume_from is not None else None
 
-    def submit(self, todo: list[Step]) -> list:
+    def submit(self, todo: list[Step]) -> list[Any]:
         executor = self.executor()
-        return executor.map_array(run_step, *zip(*(self.job_args(step) for step in todo)))
+        jobs: list[Any] = executor.map_array(run_step, *zip(*(self.job_args(step) for step in todo)))
+        return jobs
 
     def run(self, steps: list[Step], what: str, succeeded: Callable[[Step], None] | None = None) -> list[Step]:
         """Run ``steps`` (a batch with no order among them) as jobs; ``succeeded(step)`` for each
@@ -118,7 +120,7 @@ class JobsLauncher:
         self.wait(todo, self.submit(todo), succeeded)
         return todo
 
-    def wait(self, todo: list[Step], jobs: list, succeeded: Callable[[Step], None] | None = None) -> None:
+    def wait(self, todo: list[Step], jobs: list[Any], succeeded: Callable[[Step], None] | None = None) -> None:
         failed = []
         for step, job in zip(todo, jobs):
             try:
@@ -141,17 +143,17 @@ class LocalJobsLauncher(JobsLauncher):
             raise LT3DError(f"launcher: jobs must be >= 1, got {jobs}")
         self.jobs = jobs
 
-    def executor(self):
+    def executor(self) -> Any:
         import submitit
 
         executor = submitit.LocalExecutor(folder=self.folder / "submitit")
         executor.update_parameters(timeout_min=7 * 24 * 60)
         return executor
 
-    def submit(self, todo: list[Step]) -> list:
+    def submit(self, todo: list[Step]) -> list[Any]:
         # The local executor starts every job it is given at once: hand them over ``jobs`` at a time.
         executor = self.executor()
-        jobs: list = []
+        jobs: list[Any] = []
         pending = list(todo)
         while pending or any(not j.done() for j in jobs):
             while pending and sum(not j.done() for j in jobs) < self.jobs:
@@ -167,7 +169,7 @@ class SlurmLauncher(JobsLauncher):
         super().__init__(study_dir, say)
         self.options = options
 
-    def executor(self):
+    def executor(self) -> Any:
         import submitit
 
         o = self.options

@@ -5,11 +5,12 @@ against distance, and the mean ± sd bars over seeds.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from lt3d.study.definition import GROUPS, REPORT
 
 
-def write_plots(out: Path, reports: dict[str, dict]) -> None:
+def write_plots(out: Path, reports: dict[str, dict[str, Any]]) -> None:
     """Within-superclass confusion of CenterPoint and FCOS3D side by side; AP vs distance."""
     import numpy as np
 

@@ -149,7 +149,7 @@ class Study:
         except LT3DError as exc:
             raise LT3DError(f"study step failed ({step.what}): {exc.problems[0]}", exc.problems[1:] or None) from None
 
-    def record_jobs(self, steps: list, submitted: list) -> None:
+    def record_jobs(self, steps: list[Any], submitted: list[Any]) -> None:
         """A batch of job steps: those ``submitted`` marked as jobs (each job's folder has its log),
         the others as done already.
         """
@@ -317,7 +317,7 @@ def fusion_rows(plan: StudyPlan, study: Study, seed: int) -> list[tuple[str, str
 
 def seed_rows(
     plan: StudyPlan, study: Study, seed: int
-) -> tuple[list[tuple[str, str, Path]], dict[str, dict], dict[str, dict]]:
+) -> tuple[list[tuple[str, str, Path]], dict[str, dict[str, Any]], dict[str, dict[str, Any]]]:
     """One seed's rows on REPORT (``fusion_rows``), each row's report, and each BASES row's paired
     scene-bootstrap difference to its base (``scene_gaps``). The trainings and detections run
     here unless a launcher ran them already.
@@ -342,7 +342,7 @@ def seed_rows(
     return rows, reports, scene_gaps(plan, study, seed, {method: table for method, _, table in rows})
 
 
-def scene_gaps(plan: StudyPlan, study: Study, seed: int, tables: dict[str, Path]) -> dict[str, dict]:
+def scene_gaps(plan: StudyPlan, study: Study, seed: int, tables: dict[str, Path]) -> dict[str, dict[str, Any]]:
     """Method -> "<group>@<level>" -> {delta, lo, hi, p_better}: each BASES row minus its base on
     REPORT, paired over the same scene draws (one comparison a pair).
     """
@@ -443,7 +443,7 @@ def run_study(plan: StudyPlan, display: StudyDisplay | None = None, launcher: An
         study.record_jobs([*train_jobs, *detect_jobs], [*trained, *detected])
     per_seed: dict[int, dict[str, dict[str, float]]] = {}
     details: dict[str, list[str]] = {}
-    gaps: dict[int, dict[str, dict]] = {}
+    gaps: dict[int, dict[str, dict[str, Any]]] = {}
     md = ""
     for seed in plan.seeds:
         rows, reports, gaps[seed] = seed_rows(plan, study, seed)

@@ -17,6 +17,7 @@ import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from lt3d.study.steps import Detect, Evaluate, Evaluate2D, ExportGT, StudyDisplay, StudyStep, Train
 
@@ -62,7 +63,7 @@ def run_seed(
     out: Path,
     threads: int,
     display: StudyDisplay | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Train (or resume), detect on test and evaluate one seed in ``out/seed<N>/``; the test GT is
     exported once, to ``out.parent/gt_test``. Returns the seed's row: its seed, the thread count
     its weights were trained with, the training's own time (``train_s``, also when a later call
@@ -131,7 +132,7 @@ def mean_sd(values: list[float]) -> str:
     return f"{statistics.fmean(values):.3f} ± {statistics.stdev(values):.3f}"
 
 
-def write_tables(out: Path, detector: str, preset: str, rows: list[dict]) -> str:
+def write_tables(out: Path, detector: str, preset: str, rows: list[dict[str, Any]]) -> str:
     """``seeds.csv`` (a row per seed) and ``seeds.md`` (mean ± sd per column) for the seeds done so far."""
     from lt3d.files import write_text
 

@@ -599,9 +599,10 @@ class Evaluate:
         with atomic_output_dir(self.out) as tmp:
             report.write(tmp, plots="summary" if self.plots else "none")
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """The report's metrics_summary.json, once the step has run."""
-        return json.loads(self.done.read_text())
+        result: dict[str, Any] = json.loads(self.done.read_text())
+        return result
 
 
 @dataclass(frozen=True)
@@ -664,9 +665,10 @@ class Compare:
         with atomic_output_dir(self.out) as tmp:
             result.write(tmp, plots=False)
 
-    def deltas(self, name: str) -> dict:
+    def deltas(self, name: str) -> dict[str, Any]:
         """compare.json's differences of the table named ``name`` minus the first, once it has run."""
-        return json.loads(self.done.read_text())["deltas"][name]
+        result: dict[str, Any] = json.loads(self.done.read_text())["deltas"][name]
+        return result
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ table over seeds, and the paired gaps over seeds and scenes (markdown and CSV).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from lt3d.study.definition import BASES, GROUPS, KEYS, REPORT, SCENE_BOOTSTRAP
 from lt3d.study.plots import seed_bars
@@ -21,12 +22,14 @@ def val_counts(gt_dir: Path) -> dict[str, int]:
     return {c: names.count(c) for c in load_taxonomy("nuscenes-lt3d").classes}
 
 
-def summary_row(summary: dict) -> dict[str, float]:
+def summary_row(summary: dict[str, Any]) -> dict[str, float]:
     groups = summary["lt3d"]["groups"]
     return {f"{g}@{lvl}": 100 * groups[g][lvl] for g in GROUPS for lvl in ("0", "1")}
 
 
-def write_table(out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict) -> str:
+def write_table(
+    out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict[str, Any]
+) -> str:
     from lt3d.eval.numbers import format_ap
     from lt3d.files import write_text
 
@@ -68,7 +71,7 @@ def write_seed_table(
     minutes: float,
     preset: str,
     world_seed: int,
-    counts: dict,
+    counts: dict[str, Any],
 ) -> str:
     """table.md / table.csv of mean ± sd (sample sd, n - 1) over the seeds' rows, and table.png."""
     from lt3d.eval.numbers import format_ap
@@ -121,7 +124,7 @@ def write_gap_table(
     out: Path,
     per_seed: dict[int, dict[str, dict[str, float]]],
     labels: dict[str, str],
-    scene_gaps: dict[int, dict[str, dict]],
+    scene_gaps: dict[int, dict[str, dict[str, Any]]],
 ) -> str:
     """gaps.md / gaps.csv: each BASES row minus its base, seed by seed, at LCA 0 and 1 per group:
     mean ± sd of the paired gaps in mAP points, how many seeds go up / down, whether the gap is
@@ -201,7 +204,7 @@ def write_gap_table(
     return md
 
 
-def write_ensemble_table(out: Path, report: dict, gains: dict[int, dict[str, dict]]) -> str:
+def write_ensemble_table(out: Path, report: dict[str, Any], gains: dict[int, dict[str, dict[str, Any]]]) -> str:
     """ensemble.md: the seeds' ensembled table's figures on REPORT with its scene-bootstrap interval
     (``report``: its metrics_summary.json), and its gain over each seed's own table (``gains``:
     seed -> group -> the paired comparison's {delta, lo, hi}), mean ± sd over the seeds.

@@ -7,10 +7,12 @@ the same layout. Loading validates the hierarchy: every class exactly once.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +86,7 @@ def _lca_matrix(tax: Taxonomy) -> np.ndarray:
     return lca
 
 
-def taxonomy_from_dict(spec: dict, source: str) -> Taxonomy:
+def taxonomy_from_dict(spec: dict[str, Any], source: str) -> Taxonomy:
     """Build and validate a taxonomy from its JSON layout; ``source`` names it in error messages."""
     problems = []
     for key in ("name", "classes", "hierarchy"):
@@ -165,7 +167,7 @@ def load_taxonomy(name_or_path: str | Path) -> Taxonomy:
 INFERENCE_ORDER = ("nuscenes-lt3d", "nuscenes", "av2")
 
 
-def infer_taxonomy(labels, where: str) -> str:
+def infer_taxonomy(labels: Iterable[str], where: str) -> str:
     """The built-in taxonomy whose classes contain every label (``nuscenes-lt3d`` first, then
     ``nuscenes``, then ``av2``), for tables and results files that do not say theirs.
 
@@ -202,14 +204,15 @@ def derive_groups(
     return {k: tuple(v) for k, v in groups.items()}
 
 
-def builtin_spec(name: str) -> dict:
+def builtin_spec(name: str) -> dict[str, Any]:
     """A built-in taxonomy's JSON layout (the dict ``taxonomy_from_dict`` takes)."""
     if name not in BUILTIN_TAXONOMIES:
         raise LT3DError(f"unknown built-in taxonomy '{name}' (one of {', '.join(BUILTIN_TAXONOMIES)})")
-    return json.loads(resources.files("lt3d.taxonomy").joinpath("data", f"{name}.json").read_text())
+    result: dict[str, Any] = json.loads(resources.files("lt3d.taxonomy").joinpath("data", f"{name}.json").read_text())
+    return result
 
 
-def with_derived_groups(name: str, counts: dict[str, int], source: str) -> dict:
+def with_derived_groups(name: str, counts: dict[str, int], source: str) -> dict[str, Any]:
     """The built-in taxonomy ``name`` with Many/Medium/Few derived from ``counts`` (GT boxes per
     class of a training split, ``derive_groups``' thresholds); every class is in a group (a class
     without boxes is Few). Checked by building it.
