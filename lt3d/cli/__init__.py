@@ -11,11 +11,16 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from types import FrameType
+from typing import TYPE_CHECKING, TextIO
 
 import typer
 
 from lt3d.cli.app import app, load_command
 from lt3d.errors import LT3DError
+
+if TYPE_CHECKING:
+    from lt3d.cli.terms import Flag
 
 _WORKER_PREFIX = "Caught LT3DError in DataLoader worker"
 
@@ -62,7 +67,14 @@ def _show_library_warnings() -> None:
 
     shown = warnings.showwarning
 
-    def show(message, category, filename, lineno, file=None, line=None):
+    def show(
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: TextIO | None = None,
+        line: str | None = None,
+    ) -> None:
         if issubclass(category, LT3DWarning):
             print(f"warning: {message}", file=sys.stderr)
         else:
@@ -71,7 +83,7 @@ def _show_library_warnings() -> None:
     warnings.showwarning = show
 
 
-def _command_flags(argv: list[str]):
+def _command_flags(argv: list[str]) -> dict[str, Flag]:
     """The options of the command ``argv`` runs, by parameter name, so that an error names the
     parameters as that command's options (``lt3d.cli.terms``).
     """
@@ -86,7 +98,7 @@ def _exit_interrupted(exc: Interrupted) -> None:
     sys.exit(128 + exc.signum)
 
 
-def _raise_interrupted(signum, frame) -> None:
+def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signum)
 
 

@@ -9,7 +9,7 @@ importing a command module, and ``lt3d-fuse filter ...`` imports only the module
 from __future__ import annotations
 
 import importlib
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import typer
 import typer.core
@@ -118,17 +118,17 @@ COMMANDS: dict[str, CommandEntry] = {
 class LazyCommandGroup(typer.core.TyperGroup):
     """A group whose commands are built from their modules when first asked for by name."""
 
-    def list_commands(self, ctx) -> list[str]:
+    def list_commands(self, ctx: Any) -> list[str]:
         return list(COMMANDS)
 
-    def get_command(self, ctx, cmd_name: str):
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
         if cmd_name not in self.commands and cmd_name in COMMANDS:
             command = load_command(cmd_name)
             if command is not None:
                 self.commands[cmd_name] = command
         return self.commands.get(cmd_name)
 
-    def format_commands(self, ctx, formatter) -> None:
+    def format_commands(self, ctx: Any, formatter: Any) -> None:
         """The command list from ``COMMANDS``, shortened as click shortens a command's help."""
         limit = formatter.width - 6 - max(len(name) for name in COMMANDS)
         with formatter.section("Commands"):
@@ -166,7 +166,7 @@ def _root(
     """Long-tailed 3D detection: detection tables, post-hoc LiDAR-RGB fusion, the LT3D evaluator."""
 
 
-def load_command(name: str):
+def load_command(name: str) -> Any:
     """The click command ``name`` (its module imported, which registers it on ``app``), or None."""
     entry = COMMANDS.get(name)
     if entry is None:

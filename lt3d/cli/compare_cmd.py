@@ -1,7 +1,10 @@
 """``lt3d-fuse compare``: two or more detection tables on one GT_DIR, paired over the same scene draws."""
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
+
+if TYPE_CHECKING:
+    from lt3d.plotting import PlotStyle
 
 import typer
 
@@ -118,7 +121,14 @@ def compare_command(
 
 
 def _compare_reports(
-    folders: list[Path], names: str | None, fmt: str, output: Path, overwrite: bool, plots: bool, style, quiet: bool
+    folders: list[Path],
+    names: str | None,
+    fmt: str,
+    output: Path,
+    overwrite: bool,
+    plots: bool,
+    style: "PlotStyle",
+    quiet: bool,
 ) -> None:
     from lt3d.eval.compare import FORMATS, plot_per_class_bars, table_of_reports
     from lt3d.eval.report import read_report

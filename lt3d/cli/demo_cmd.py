@@ -16,8 +16,13 @@ val and test scenes are val and test scenes there too; the evaluator's training-
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
+
+if TYPE_CHECKING:
+    from lt3d.data.synth.config import SynthConfig
+    from lt3d.tables.gt_dir import GTDir
 
 import typer
 
@@ -52,7 +57,7 @@ def cache_root() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "lt3d-fuse"
 
 
-def cached_world(cfg, say) -> Path:
+def cached_world(cfg: "SynthConfig", say: Callable[[str], None]) -> Path:
     """The world of ``cfg`` from the cache, generated (atomically: a temp folder renamed) if absent."""
     import dataclasses
     import hashlib
@@ -89,7 +94,7 @@ def demo_world_config(
     test_tail_boost: float | None,
     seed: int,
     workers: int,
-):
+) -> "SynthConfig":
     """The demo's SynthConfig: the default world (``DEMO_SPLITS``, short tail-boosted test scenes)
     unless ``scenes`` asks for a world split by the default fractions.
     """
@@ -112,7 +117,7 @@ def demo_world_config(
     )
 
 
-def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> tuple:
+def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) -> "tuple[Any, dict[str, GTDir]]":
     """GT_DIRs of the named splits; returns (dataset, {split: GTDir})."""
     from dataclasses import replace
 
@@ -130,7 +135,7 @@ def _export_splits(data_root: Path, output: Path, split_names: tuple[str, ...]) 
     return ds, splits
 
 
-def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
+def _simulate_detectors(splits: dict[str, Any], output: Path, seed: int) -> dict[str, Any]:
     """{split: (lidar, rgb, boxes2d)} simulated on each split's GT, written to output/detections."""
     from lt3d.sim.detectors import World, simulate_2d, simulate_lidar, simulate_rgb
     from lt3d.tables import write_parquet
@@ -149,7 +154,7 @@ def _simulate_detectors(splits: dict, output: Path, seed: int) -> dict:
     return detections
 
 
-def _train_detectors(world: Path, output: Path, workers: int, say) -> dict[str, Path]:
+def _train_detectors(world: Path, output: Path, workers: int, say: Callable[[str], None]) -> dict[str, Path]:
     """Train the three detectors' ``tiny`` presets on the world's train split; {role: last.pt}."""
     from lt3d.cli.progress import TrainProgress
     from lt3d.detectors import registry
@@ -177,9 +182,9 @@ def _trained_detections(
     output: Path,
     checkpoints: dict[str, str] | dict[str, Path],
     workers: int,
-    say,
+    say: Callable[[str], None],
     split_names: tuple[str, ...],
-) -> dict:
+) -> dict[str, Any]:
     """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections.
     Each detector runs through its plug-in's hooks (``open_source``, ``detect``), as ``detect`` runs it.
     """
@@ -192,7 +197,9 @@ def _trained_detections(
     version = resolve_version(world, None)
     detections = {}
     for split in split_names:
-        sources: dict = {}  # the two camera detectors read the same images at one size: opened once
+        sources: dict[
+            tuple[str, Any], Any
+        ] = {}  # the two camera detectors read the same images at one size: opened once
         tables = []
         # 2D on both splits: late fusion is calibrated on the tuning split, rescoring runs on the other.
         for role in ("lidar", "rgb", "boxes2d"):
@@ -213,7 +220,7 @@ def _trained_detections(
     return detections
 
 
-def _paired_gains(reports: dict, base_name: str) -> dict:
+def _paired_gains(reports: dict[str, Any], base_name: str) -> dict[str, Any]:
     """Each row that fuses the LiDAR table minus the LiDAR row, per group, paired over the same
     scene draws (``lt3d.eval.compare.paired_deltas``).
     """
@@ -227,7 +234,7 @@ def _paired_gains(reports: dict, base_name: str) -> dict:
     }
 
 
-def _print_results(results: dict, gains: dict, n_samples: int, what: str, split: str) -> None:
+def _print_results(results: dict[str, Any], gains: dict[str, Any], n_samples: int, what: str, split: str) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
@@ -236,7 +243,7 @@ def _print_results(results: dict, gains: dict, n_samples: int, what: str, split:
     first = next(iter(results.values()))
     boot = first.get("bootstrap")
 
-    def cell(summary: dict, group: str) -> str:
+    def cell(summary: dict[str, Any], group: str) -> str:
         value = format_ap(summary["lt3d"]["groups"][group]["0"], 1, 100)
         if "bootstrap" not in summary:
             return value
@@ -458,7 +465,13 @@ def demo_command(
             for name, (slug, table) in runs.items():
                 say(f"evaluating {name}")
                 report = evaluate(
-                    val.gt, table, cfg, frames=val.frames, bike_racks=val.bike_racks, bootstrap=bootstrap, seed=seed
+                    val.table("gt"),
+                    table,
+                    cfg,
+                    frames=val.frames,
+                    bike_racks=val.bike_racks,
+                    bootstrap=bootstrap,
+                    seed=seed,
                 )
                 report.write(output / "eval" / slug)
                 results[name] = report.summary
@@ -476,7 +489,7 @@ def demo_command(
                 report2d.write(output / "eval" / "centernet2_2d")
                 summary2d = report2d.summary
             say("rendering a sample")
-            samples = list(val.frames.col("sample_token"))
+            samples = list(val.table("frames").col("sample_token"))
             render_sample(
                 ds,
                 samples[len(samples) // 2],

@@ -6,7 +6,11 @@ Torch is imported inside the commands only, so ``lt3d-fuse --help`` stays torch-
 import json
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
+
+if TYPE_CHECKING:
+    from lt3d.detectors.engine.validation import Validation
+    from lt3d.detectors.plugin import DetectorPlugin
 
 import typer
 
@@ -214,7 +218,7 @@ def train_command(
         typer.echo(f"peak GPU memory {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB")
 
 
-def _in_shorthand_terms(error: LT3DError, command: str, shorthands: dict, given: dict) -> LT3DError:
+def _in_shorthand_terms(error: LT3DError, command: str, shorthands: dict[str, Any], given: dict[str, Any]) -> LT3DError:
     """``error`` (a config's) in this command's terms, a config field said as its shorthand flag only
     where that flag was given (a field set by ``--config`` or ``--set`` is named as in the config).
     """
@@ -228,8 +232,16 @@ def _in_shorthand_terms(error: LT3DError, command: str, shorthands: dict, given:
 
 
 def _validation(
-    plugin, cfg, dataroot: Path, version, split: str, val_split: str, taxonomy: str, every: int, metric: str
-):
+    plugin: "type[DetectorPlugin]",
+    cfg: Any,
+    dataroot: Path,
+    version: str | None,
+    split: str,
+    val_split: str,
+    taxonomy: str,
+    every: int,
+    metric: str,
+) -> "Validation":
     """The held-out split's source and GT for evaluation during training."""
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.nuscenes import NuScenesDataset

@@ -2,7 +2,10 @@
 
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
+
+if TYPE_CHECKING:
+    from lt3d.eval.config import EvalConfig
 
 import typer
 
@@ -48,7 +51,7 @@ DEVKIT_ERR_NAMES = {
 }
 
 
-def print_devkit_block(summary: dict) -> None:
+def print_devkit_block(summary: dict[str, Any]) -> None:
     """The summary lines nuscenes-devkit's NuScenesEval.main prints, in its format, so logs grep
     the same (its per-class table is the one above, printed once).
     """
@@ -59,7 +62,7 @@ def print_devkit_block(summary: dict) -> None:
     print(f"Eval time: {summary['eval_time']:.1f}s")
 
 
-def print_av2_block(av2: dict) -> None:
+def print_av2_block(av2: dict[str, Any]) -> None:
     """av2's own summary (what its ``evaluate`` returns): AP, ATE, ASE, AOE, CDS per class and on average."""
     keys = ("AP", "ATE", "ASE", "AOE", "CDS")
     avg = av2["AVERAGE_METRICS"]
@@ -70,7 +73,7 @@ def print_av2_block(av2: dict) -> None:
             print(f"{cls}\t" + "\t".join(f"{row[k]:.3f}" for k in keys))
 
 
-def print_report(summary: dict, cfg) -> None:
+def print_report(summary: dict[str, Any], cfg: "EvalConfig") -> None:
     """Per-class table (AP per LCA level, TP errors) and the group summary on stdout."""
     from rich.console import Console
     from rich.table import Table as RichTable

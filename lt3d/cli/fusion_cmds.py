@@ -1,9 +1,15 @@
 """``filter``, ``rescore``, ``run`` and ``sweep``: the fusion commands."""
 
 import json
+from collections.abc import Iterable
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
+
+if TYPE_CHECKING:
+    from lt3d.fusion.latefusion import LateFusion
+    from lt3d.fusion.stage import ComposableStage, StageSummary
+    from lt3d.tables.table import Table
 
 import typer
 
@@ -44,7 +50,7 @@ OutOpt = Annotated[
 ]
 
 
-def print_summaries(summaries) -> None:
+def print_summaries(summaries: "Iterable[StageSummary]") -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
@@ -61,7 +67,7 @@ def print_summaries(summaries) -> None:
         console.print(table)
 
 
-def default_output(lidar: Path, stage) -> Path:
+def default_output(lidar: Path, stage: "ComposableStage") -> Path:
     """``cp.parquet`` + filter at 2 m -> ``cp.filter-r2.parquet`` beside the input (same format)."""
     from lt3d.convert.formats import BOXES3D_OUTPUT_SUFFIXES
 
@@ -70,16 +76,16 @@ def default_output(lidar: Path, stage) -> Path:
 
 
 def run_stage(
-    stage,
+    stage: "ComposableStage",
     lidar: Path,
-    evidence_paths: tuple,
+    evidence_paths: tuple[Path | None, Path | None, Path | None],
     output: Path | None,
     quiet: bool,
     taxonomy: str | None = None,
     overwrite: bool = False,
     command: str = "run",
     image_map: Path | None = None,
-):
+) -> None:
     """``fuse_files`` with the command's output default (beside the LiDAR input), the filtered
     classes said before the stage runs and the per-class summary after it.
     """
@@ -89,7 +95,7 @@ def run_stage(
     output = output if output is not None else default_output(lidar, stage)
     rgb, boxes2d, cameras = evidence_paths
 
-    def describe(lidar_table) -> None:
+    def describe(lidar_table: "Table") -> None:
         for part in stage.stages if isinstance(stage, Pipeline) else (stage,):
             if isinstance(part, Filter):
                 typer.echo(part.describe_classes(lidar_table.taxonomy))
@@ -209,15 +215,16 @@ class Relabel(str, Enum):
     never = "never"
 
 
-def late_fusion_stage(preset: str | None, calibration: Path | None, **params):
-    from lt3d.fusion import Calibration, LateFusion
+def late_fusion_stage(preset: str | None, calibration: Path | None, **params: Any) -> "LateFusion":
+    from lt3d.fusion.calibration import Calibration
+    from lt3d.fusion.latefusion import LateFusion
 
     if (preset is None) == (calibration is None):
         raise LT3DError("give exactly one of --preset lt3d-lf|lt3d-lf-ijcv or --calibration calib.json")
     params = {k: v for k, v in params.items() if v is not None}
-    if preset is not None:
-        return LateFusion.from_preset(preset, **params)
-    return LateFusion.from_calibration(Calibration.read(calibration), **params)
+    if calibration is not None:
+        return LateFusion.from_calibration(Calibration.read(calibration), **params)
+    return LateFusion.from_preset(str(preset), **params)
 
 
 @app.command("latefuse")

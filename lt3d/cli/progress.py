@@ -5,7 +5,10 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lt3d.detectors.engine.train import TrainStep
 
 
 @contextlib.contextmanager
@@ -106,14 +109,15 @@ class TrainProgress:
         import sys
 
         self.lines = not sys.stderr.isatty()
-        self.start, self.mean = time.time(), None
+        self.start = time.time()
+        self.mean: float | None = None
         self.bar: Any = None  # a rich Progress, made at the first step
         self.task: Any = None
 
     def __enter__(self) -> TrainProgress:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self.bar is not None:
             self.bar.stop()
 
@@ -122,7 +126,7 @@ class TrainProgress:
 
         print(f"train: {line}", file=sys.stderr, flush=True)
 
-    def __call__(self, step) -> None:
+    def __call__(self, step: TrainStep) -> None:
         import math
         import sys
 
@@ -146,7 +150,7 @@ class TrainProgress:
             self.bar = self._bar(step)
         self.bar.update(self.task, advance=1, description=f"train epoch {step.epoch}/{step.epochs}", losses=text)
 
-    def _bar(self, first):
+    def _bar(self, first: TrainStep) -> Any:
         from rich.console import Console
         from rich.progress import (
             BarColumn,

@@ -6,7 +6,10 @@ and prints its table.
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
+
+if TYPE_CHECKING:
+    from lt3d.study.launchers import JobsLauncher
 
 import typer
 
@@ -35,7 +38,7 @@ def _launcher(
     time_min: int,
     parallelism: int,
     extra: list[str] | None,
-):
+) -> "JobsLauncher | None":
     """The launcher of ``--launcher`` (None: local), its options checked before any work."""
     from lt3d.study.launchers import LAUNCHERS, LocalJobsLauncher, SlurmLauncher, SlurmOptions, check_submitit
 

@@ -3,7 +3,7 @@
 import json
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -96,8 +96,8 @@ def convert(
         typer.echo(f"wrote {images_file(output)}: its images and categories (read the results back with --image-map)")
 
 
-def _brief_provenance(entry: dict) -> dict:
-    def brief(record):
+def _brief_provenance(entry: dict[str, Any]) -> dict[str, Any]:
+    def brief(record: Any) -> Any:
         if isinstance(record, dict) and isinstance(record.get("samples"), list):
             return {
                 **{k: v for k, v in record.items() if k != "samples"},
@@ -130,7 +130,7 @@ def info(
         tables = ", ".join(sorted(p.name for p in table_path.glob("*.parquet")))
         raise LT3DError(f"{table_path}: a GT folder; give one of its tables ({tables})")
     table = read_table(table_path, taxonomy=taxonomy, kind=kind.value if kind else None)
-    summary: dict = {
+    summary: dict[str, Any] = {
         "path": str(table_path),
         "kind": table.kind.value,
         "frame": table.frame.value if table.frame else None,

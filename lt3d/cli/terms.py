@@ -11,6 +11,7 @@ quoted field of a file), or, with ``plain``, loses its backticks (a config's fie
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from lt3d.errors import LT3DError
 
@@ -30,7 +31,7 @@ class Flag:
     takes_value: bool = True
 
 
-def command_flags(command) -> dict[str, Flag]:
+def command_flags(command: Any) -> dict[str, Flag]:
     """The options of a click ``command``, by the name of the parameter each sets."""
     flags = {}
     for param in getattr(command, "params", []):

@@ -9,6 +9,7 @@ Pixels are those of the camera's full-resolution image, x right, y down.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -21,7 +22,7 @@ from lt3d.tables.validate import raise_if_problems, validate_arrow
 from lt3d.taxonomy import load_taxonomy
 
 
-def finish_boxes2d(columns: dict, where: str, taxonomy: str) -> Table:
+def finish_boxes2d(columns: dict[str, Any], where: str, taxonomy: str) -> Table:
     table = table_from_columns(
         columns, TableKind.BOXES2D, taxonomy=taxonomy, provenance=({"tool": "convert", "from": "2d", "source": where},)
     )
@@ -35,7 +36,8 @@ def labels_from_ids(ids: np.ndarray, taxonomy: str, where: str) -> np.ndarray:
     bad = (ids < 0) | (ids >= len(classes))
     if bad.any():
         raise LT3DError(f"{where}: class_id {int(ids[bad][0])} outside 0..{len(classes) - 1} of taxonomy '{taxonomy}'")
-    return classes[ids]
+    result: np.ndarray = classes[ids]
+    return result
 
 
 def read_boxes2d_csv(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> Table:

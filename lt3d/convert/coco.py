@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,12 +26,16 @@ from lt3d.convert.boxes2d import finish_boxes2d, labels_from_ids
 from lt3d.errors import LT3DError, summarise_items
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, table_from_columns
+
+if TYPE_CHECKING:
+    from lt3d.tables.gt_dir import GTDir
+    from lt3d.taxonomy import Taxonomy
 from lt3d.taxonomy import load_taxonomy
 
 _CAMERA_IN_PATH = re.compile(r"(?:^|/)(CAM_[A-Z_]+|ring_[a-z_]+|stereo_[a-z_]+)(?:/|__|$)")
 
 
-def _load(path: Path, what: str):
+def _load(path: Path, what: str) -> Any:
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
     try:
@@ -44,7 +49,9 @@ def _load(path: Path, what: str):
 PLAIN_COCO_CAMERA = "image"
 
 
-def _image_key(image: dict, where: str, plain: bool = False, by_file: dict | None = None) -> tuple[str, str]:
+def _image_key(
+    image: dict[str, Any], where: str, plain: bool = False, by_file: dict[str, Any] | None = None
+) -> tuple[str, str]:
     """(sample token, camera) of a COCO ``images`` entry; an image named only by its file (the
     nuScenes ``samples/CAM_*/...jpg`` path mmdetection writes) through ``by_file`` (file base name
     -> key, from a cameras table's ``image_path``); with ``plain``, an image that names neither is
@@ -55,7 +62,8 @@ def _image_key(image: dict, where: str, plain: bool = False, by_file: dict | Non
     if token is None and by_file and isinstance(image.get("file_name"), str):
         found = by_file.get(Path(image["file_name"]).name)
         if found is not None:
-            return found
+            result: tuple[str, str] = found
+            return result
     if camera is None and isinstance(image.get("file_name"), str):
         found = _CAMERA_IN_PATH.search(image["file_name"])
         camera = found.group(1) if found else None
@@ -69,7 +77,9 @@ def _image_key(image: dict, where: str, plain: bool = False, by_file: dict | Non
     return token, camera
 
 
-def _image_map(doc, where: str, plain: bool = False, by_file: dict | None = None) -> tuple[dict, dict | None]:
+def _image_map(
+    doc: Any, where: str, plain: bool = False, by_file: dict[str, Any] | None = None
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """({image id: (token, camera)}, {category id: name} or None) from a map or a COCO dataset
     (``plain``: images of a plain COCO dataset become their own samples; ``by_file``: file base
     name -> key, ``_image_key``).
@@ -101,7 +111,7 @@ def _image_map(doc, where: str, plain: bool = False, by_file: dict | None = None
     )
 
 
-def taxonomy_label(name: str, tax, unknown: str = "") -> str:
+def taxonomy_label(name: str, tax: Taxonomy, unknown: str = "") -> str:
     """A COCO category name as a class of ``tax``: itself, or what the taxonomy's category map maps
     a raw dataset category to; ``unknown`` for a name that is neither (the taxonomy drops it).
     """
@@ -196,7 +206,7 @@ def read_coco_detections(
     return finish_boxes2d(cols, str(path), taxonomy)
 
 
-def to_coco(table: Table) -> dict:
+def to_coco(table: Table) -> dict[str, Any]:
     """A Boxes2D table -> a COCO dataset object with scored annotations (see the module docstring)."""
     if table.kind is not TableKind.BOXES2D:
         raise LT3DError(f"COCO output holds 2D detections; this is a {table.kind.value} table")
@@ -267,7 +277,7 @@ def write_coco(table: Table, path: str | Path, kind: str | None = None) -> list[
     return [Path(path), images_file(path)]
 
 
-def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):
+def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d") -> GTDir:
     """A COCO dataset JSON (``images`` with ``width``/``height``, ``annotations``, ``categories``)
     as a 2D GT folder: ``GTDir(gt=None, frames=None, cameras=..., gt2d=...)`` for ``evaluate_2d``.
 
@@ -311,7 +321,7 @@ def read_coco_ground_truth(path: str | Path, taxonomy: str = "nuscenes-lt3d"):
         None,
         {"tool": "convert", "from": "coco", "source": str(path)},
     )
-    rows: dict[str, list] = {"sample_token": [], "camera": [], "label": [], "x1": [], "y1": [], "x2": [], "y2": []}
+    rows: dict[str, list[Any]] = {"sample_token": [], "camera": [], "label": [], "x1": [], "y1": [], "x2": [], "y2": []}
     for i, ann in enumerate(doc["annotations"]):
         ok = isinstance(ann, dict) and {"image_id", "category_id", "bbox"} <= set(ann)
         bbox = ann.get("bbox") if ok else None

@@ -406,7 +406,7 @@ def write_boxes3d(table: Table, path: str | Path) -> None:
     FORMATS[output_format(Path(path), TableKind.BOXES3D)].write(table, Path(path), None)  # type: ignore[misc]
 
 
-def check_detections_output(path: str | Path, kind) -> None:
+def check_detections_output(path: str | Path, kind: TableKind) -> None:
     """Refuse, before any work, an output path ``write_detections`` cannot write a ``kind``
     (a ``TableKind``) table to: Boxes3D as ``check_boxes3d_output``; Boxes2D as Parquet or COCO
     ``.json``.

@@ -39,14 +39,14 @@ class _CameraBoxes(_Boxes):
     kind = "camera"
 
 
-def _weights_only_storage(data: bytes):
+def _weights_only_storage(data: bytes) -> Any:
     import torch
 
     return torch.load(io.BytesIO(data), weights_only=True)
 
 
 class _ResultsUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
+    def find_class(self, module: str, name: str) -> Any:
         if module.startswith("mmdet3d.") and name.endswith("Instance3DBoxes"):
             return _CameraBoxes if name.startswith("Camera") else _Boxes
         if (module, name) == ("torch.storage", "_load_from_bytes"):
@@ -62,7 +62,7 @@ class _ResultsUnpickler(pickle.Unpickler):
         )
 
 
-def _array(value, where: str) -> np.ndarray:
+def _array(value: Any, where: str) -> np.ndarray:
     if isinstance(value, _Boxes):
         value = getattr(value, "tensor", None)
     if hasattr(value, "detach"):  # a torch tensor
@@ -99,7 +99,7 @@ def read_mmdet3d_results(path: str | Path, infos: str | Path) -> Table:
             f"{path}: {len(results)} results but {infos} has {len(data_list)} samples (give the infos the "
             "model was run on)"
         )
-    cols: dict[str, list] = {}
+    cols: dict[str, list[Any]] = {}
     tokens = []
     for i, (result, info) in enumerate(zip(results, data_list)):
         where = f"{path}: result {i}"

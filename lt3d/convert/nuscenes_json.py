@@ -13,6 +13,7 @@ import json
 import math
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -29,13 +30,13 @@ from lt3d.taxonomy import infer_taxonomy, load_taxonomy
 _BOX_KEYS = ("translation", "size", "rotation", "detection_name", "detection_score")
 
 
-def _load_json(path: Path) -> dict:
+def _load_json(path: Path) -> dict[str, Any]:
     """The document, refusing duplicate keys (a sample given twice: json keeps only the last)."""
     if not path.is_file():
         raise LT3DError(f"{path}: no such file")
     duplicates: list[str] = []
 
-    def pairs(items: list[tuple[str, object]]) -> dict:
+    def pairs(items: list[tuple[str, object]]) -> dict[str, Any]:
         out = dict(items)
         if len(out) != len(items):
             counts = Counter(k for k, _ in items)
@@ -57,7 +58,7 @@ def _load_json(path: Path) -> dict:
     return doc
 
 
-def _box_problem(box) -> str | None:
+def _box_problem(box: object) -> str | None:
     """What is wrong with one results box, or None."""
     if not isinstance(box, dict):
         return f"is not an object (a JSON {type(box).__name__})"
@@ -95,10 +96,10 @@ class _Box(msgspec.Struct, gc=False):  # gc=False: no GC tracking of a million s
 
 class _Results(msgspec.Struct):
     results: dict[str, list[_Box]]
-    meta: dict = {}
+    meta: dict[str, Any] = {}
 
 
-def _fast_columns(path: Path):
+def _fast_columns(path: Path) -> tuple[dict[str, Any], tuple[str, ...], dict[str, Any]] | None:
     """(columns, sample tokens, meta) decoded and type-checked by msgspec, or None when the file
     needs the tolerant path (NaN literals, malformed boxes: that path names every problem).
     """
@@ -188,7 +189,9 @@ def read_nuscenes_results(path: str | Path, taxonomy: str | None = None) -> Tabl
     return _results_table(path, taxonomy, cols, tuple(results.keys()), doc.get("meta", {}))
 
 
-def _results_table(path: Path, taxonomy: str | None, cols: dict, sample_tokens: tuple[str, ...], meta: dict) -> Table:
+def _results_table(
+    path: Path, taxonomy: str | None, cols: dict[str, Any], sample_tokens: tuple[str, ...], meta: dict[str, Any]
+) -> Table:
     if taxonomy is None:
         taxonomy = infer_taxonomy(set(cols["names"]), str(path)) if len(cols["names"]) else "nuscenes-lt3d"
     try:
@@ -229,7 +232,7 @@ def _results_table(path: Path, taxonomy: str | None, cols: dict, sample_tokens: 
     return Table(data, table.kind, table.frame, table.taxonomy, table.provenance, table.samples, table.extra)
 
 
-def to_nuscenes_results(table: Table) -> dict:
+def to_nuscenes_results(table: Table) -> dict[str, Any]:
     """A Boxes3D table (frame global, or undeclared as in a plain Parquet file) -> the nuScenes
     results document.
     """
@@ -242,7 +245,7 @@ def to_nuscenes_results(table: Table) -> dict:
     scores = table.col("score").astype(np.float64) if table.has("score") else np.full(len(table), -1.0)
     attrs = table.col("attribute") if table.has("attribute") else np.full(len(table), None, dtype=object)
     labels, tokens = table.col("label"), table.col("sample_token")
-    results: dict[str, list] = {t: [] for t in table.sample_list()}
+    results: dict[str, list[Any]] = {t: [] for t in table.sample_list()}
     for i in range(len(table)):
         results.setdefault(tokens[i], []).append(
             {
@@ -266,7 +269,7 @@ DETECTOR_MODALITY = {"centerpoint": "lidar", "pointpillars": "lidar", "fcos3d": 
 CAMERA_STAGES = ("filter", "rescore", "latefusion")
 
 
-def modality_meta(provenance: tuple[dict, ...]) -> dict:
+def modality_meta(provenance: tuple[dict[str, Any], ...]) -> dict[str, Any]:
     """The nuScenes results ``meta`` block from a table's provenance: ``use_camera`` when a camera
     detector made it or a stage fused camera evidence into it, ``use_lidar`` when a LiDAR detector
     made it (or nothing says otherwise: a table of unknown origin is taken for a LiDAR one).
