@@ -114,7 +114,11 @@ class AV2Dataset:
                 raise LT3DError(
                     f"{path}: no pose at {int(missing.sum())} annotated timestamp(s), e.g. {int(stamps[missing][0])}"
                 )
-            num = lambda c: poses_tab.column(c).to_numpy()[rows]  # noqa: E731
+
+            def num(column: str) -> np.ndarray:
+                values: np.ndarray = poses_tab.column(column).to_numpy()[rows]
+                return values
+
             poses = pose_matrix(
                 np.stack([num("tx_m"), num("ty_m"), num("tz_m")], 1),
                 np.stack([num("qw"), num("qx"), num("qy"), num("qz")], 1),

@@ -53,7 +53,8 @@ def av2_arrow_to_boxes(
         category = category[keep]
 
     def num(c: str) -> np.ndarray:
-        return data.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+        result: np.ndarray = data.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+        return result
 
     logs = (
         np.asarray(data.column("log_id").to_pylist(), dtype=object)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -39,7 +40,7 @@ def drivable_area_polygons(log_dir: Path) -> list[np.ndarray] | None:
 
 def roi_table(polygons_by_log: dict[str, list[np.ndarray]]) -> pa.Table:
     """The ``roi.parquet`` table of each log's drivable-area polygons."""
-    cols: dict[str, list] = {name: [] for name in ROI_SCHEMA.names}
+    cols: dict[str, list[Any]] = {name: [] for name in ROI_SCHEMA.names}
     for log_id, polygons in polygons_by_log.items():
         for p, poly in enumerate(polygons):
             n = len(poly)

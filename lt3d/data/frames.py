@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from lt3d.geometry import matrix_to_quat, quat_to_matrix
@@ -10,7 +12,7 @@ from lt3d.tables.table import Table, table_from_columns
 
 
 def frames_table(
-    tokens: list[str], scenes: list[str], timestamps_us: list[int], ego2global: np.ndarray, provenance: dict
+    tokens: list[str], scenes: list[str], timestamps_us: list[int], ego2global: np.ndarray, provenance: dict[str, Any]
 ) -> Table:
     """Frames from (S,4,4) ego-to-global poses of each sample's LiDAR keyframe."""
     ego2global = np.asarray(ego2global, dtype=np.float64).reshape(-1, 4, 4)
@@ -32,7 +34,7 @@ def cameras_table(
     intrinsics: np.ndarray,
     cam2global: np.ndarray,
     image_paths: list[str] | None,
-    provenance: dict,
+    provenance: dict[str, Any],
     frame: Frame = Frame.GLOBAL,
 ) -> Table:
     """Cameras from (K,2) image sizes, (K,3,3) intrinsics and (K,4,4) camera-to-``frame`` poses

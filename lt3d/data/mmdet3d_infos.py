@@ -25,6 +25,7 @@ from __future__ import annotations
 import io
 import json
 import pickle
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,13 +78,13 @@ NUMPY_PICKLE_GLOBALS = {
 
 
 class _InfosUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
+    def find_class(self, module: str, name: str) -> Any:
         if (module, name) not in NUMPY_PICKLE_GLOBALS:
             raise pickle.UnpicklingError(f"refusing to load {module}.{name}: an infos file holds only data")
         return super().find_class(module, name)
 
 
-def _plain(value):
+def _plain(value: Any) -> Any:
     """Numpy scalars and arrays -> Python numbers and lists, so a .pkl reads like its JSON."""
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
@@ -96,7 +97,7 @@ def _plain(value):
     return value
 
 
-def load_infos_document(path: str | Path) -> dict:
+def load_infos_document(path: str | Path) -> dict[str, Any]:
     """The infos document (``metainfo``, ``data_list``) of a ``.pkl`` or JSON infos file.
 
     Raises:
@@ -121,13 +122,16 @@ def load_infos_document(path: str | Path) -> dict:
     return doc
 
 
-def _pose(translation, rotation_wxyz) -> list:
+def _pose(translation: Sequence[float], rotation_wxyz: Sequence[float]) -> list[Any]:
     from lt3d.data.frames import pose_matrix
 
-    return pose_matrix(np.asarray([translation], np.float64), np.asarray([rotation_wxyz], np.float64))[0].tolist()
+    result: list[Any] = pose_matrix(np.asarray([translation], np.float64), np.asarray([rotation_wxyz], np.float64))[
+        0
+    ].tolist()
+    return result
 
 
-def _from_older_layout(doc: dict, path: Path) -> dict:
+def _from_older_layout(doc: dict[str, Any], path: Path) -> dict[str, Any]:
     """The older layout (``infos`` with ``gt_boxes``/``gt_names``, ``cams``, translation +
     quaternion poses) in the v1.x one, field by field as mmdetection3d's ``update_infos_to_v2.py``
     maps it: ``bbox_3d`` is ``gt_boxes`` unchanged (the v1.0 coordinate convention: infos written by
@@ -190,7 +194,7 @@ def infos_file(root: Path, name: str, channel: str) -> Path:
     return root / name
 
 
-def info_classes(doc: dict) -> tuple[str, ...]:
+def info_classes(doc: dict[str, Any]) -> tuple[str, ...]:
     """The label of each ``bbox_label_3d`` id: the infos' own ``metainfo.categories`` when present."""
     categories = (doc.get("metainfo") or {}).get("categories")
     if isinstance(categories, dict) and categories:
@@ -199,7 +203,7 @@ def info_classes(doc: dict) -> tuple[str, ...]:
     return INFO_CLASSES
 
 
-def _instance_attributes(info: dict, boxes_lidar: np.ndarray) -> list[str | None]:
+def _instance_attributes(info: dict[str, Any], boxes_lidar: np.ndarray) -> list[str | None]:
     """Attribute name of each 3D instance from the camera instances (``attr_label``): a camera
     instance's box centre (the same 3D centre, in that camera's frame) taken back to the LiDAR frame
     lands on its 3D instance's; the nearest within 0.5 m wins.
@@ -267,14 +271,14 @@ def read_infos(path: str | Path) -> InfosTables:
     return infos_tables(load_infos_document(path), path)
 
 
-def infos_tables(doc: dict, path: Path) -> InfosTables:
+def infos_tables(doc: dict[str, Any], path: Path) -> InfosTables:
     """GT, Frames and Cameras tables of an infos document (``load_infos_document``) read from ``path``
     (its folder locates the sensor files).
     """
     classes = info_classes(doc)
-    gt_cols: dict[str, list] = {}
+    gt_cols: dict[str, list[Any]] = {}
     tokens, scenes, timestamps, ego_poses = [], [], [], []
-    cam_rows: dict[str, list] = {"token": [], "camera": [], "wh": [], "K": [], "pose": [], "path": []}
+    cam_rows: dict[str, list[Any]] = {"token": [], "camera": [], "wh": [], "K": [], "pose": [], "path": []}
     dropped = 0
     try:
         for info in doc["data_list"]:

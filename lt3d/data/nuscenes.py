@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -62,7 +64,8 @@ MIN_SWEEP_POINTS = 1000  # below any spinning LiDAR's sweep (nuScenes: ~34k; the
 
 def official_splits() -> dict[str, list[str]]:
     """The official nuScenes scene lists (train, val, test, mini_train, mini_val)."""
-    return json.loads(resources.files("lt3d.data").joinpath("nuscenes_splits.json").read_text())
+    result: dict[str, list[str]] = json.loads(resources.files("lt3d.data").joinpath("nuscenes_splits.json").read_text())
+    return result
 
 
 class _Index:
@@ -131,7 +134,7 @@ class NuScenesDataset:
             del raw  # the other tables' records go before the annotations are decoded
             self._build_annotations(table_root, instances, cat_name, attr_name)
 
-    def _build(self, raw: dict[str, list], table_root: Path) -> None:
+    def _build(self, raw: dict[str, list[Any]], table_root: Path) -> None:
         """Columnar arrays from the decoded records (``lt3d.data.nuscenes_records``); sample_data
         (2.6 M rows in v1.0-trainval) read a chunk at a time once the tables it refers to are indexed.
         """
@@ -164,7 +167,7 @@ class NuScenesDataset:
         self.sample_timestamp = np.fromiter((s.timestamp for s in samples), dtype=np.int64, count=len(samples))
         shared = token_pool()
 
-        def ints(values: list) -> np.ndarray:
+        def ints(values: list[Any]) -> np.ndarray:
             return np.fromiter((v or 0 for v in values), dtype=np.int64, count=len(values))
 
         sd = load_columns(
@@ -203,7 +206,7 @@ class NuScenesDataset:
             self.keyframe[ch] = table
 
     def _build_annotations(
-        self, table_root: Path, instances: list, cat_name: dict[str, str], attr_name: dict[str, str]
+        self, table_root: Path, instances: list[Any], cat_name: dict[str, str], attr_name: dict[str, str]
     ) -> None:
         """The instance index and the annotation columns, the annotations a chunk of records at a
         time (only the columns stay).
@@ -214,10 +217,10 @@ class NuScenesDataset:
         def attribute(values: list[list[str]]) -> np.ndarray:  # None marks more than one (refused below)
             return np.array([None if len(v) > 1 else attr_name[v[0]] if v else "" for v in values], dtype=object)
 
-        def ints(values: list) -> np.ndarray:
+        def ints(values: list[Any]) -> np.ndarray:
             return np.fromiter(values, dtype=np.int64, count=len(values))
 
-        def floats(width: int):
+        def floats(width: int) -> Callable[[list[Any]], np.ndarray]:
             return lambda values: stack_floats(values, width, len(values))
 
         # Every prev/next token is also some record's token: the 2 x 1.9 M prev/next strings of
@@ -248,7 +251,7 @@ class NuScenesDataset:
         def joined(field: str) -> np.ndarray:
             return np.concatenate(cols.pop(field))
 
-        def flat(field: str) -> list:
+        def flat(field: str) -> list[Any]:
             return [t for part in cols.pop(field) for t in part]
 
         # load_columns gives every field at least one part (an empty table: one empty part).
@@ -343,7 +346,8 @@ class NuScenesDataset:
     # --- sensor data ---------------------------------------------------------------------------
     def sd_pose_global(self, sd_index: int) -> np.ndarray:
         """(4,4) sensor -> global at that sample_data's timestamp."""
-        return self.ego_pose[self.sd_ego[sd_index]] @ self.cs_pose[self.sd_cs[sd_index]]
+        result: np.ndarray = self.ego_pose[self.sd_ego[sd_index]] @ self.cs_pose[self.sd_cs[sd_index]]
+        return result
 
     def _read_points(self, sd_index: int) -> np.ndarray:
         path = self.dataroot / self.sd_filename[sd_index]
@@ -480,7 +484,8 @@ class NuScenesDataset:
         with np.errstate(divide="ignore", invalid="ignore"):
             vel = diff[:, :2] / time_diff[:, None]
         vel[~valid] = np.nan
-        return vel
+        result: np.ndarray = vel
+        return result
 
     def split_gt(self, split: str, taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
         """``gt_tables`` of a split's samples; a split without samples is an error naming it."""

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import gc
 import itertools
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -52,7 +53,7 @@ def token_pool() -> Callable[[list[str]], list[str]]:
     return lambda values: list(map(pool.setdefault, values, values))
 
 
-def stack_floats(rows: Iterable[tuple], width: int, count: int) -> np.ndarray:
+def stack_floats(rows: Iterable[Sequence[float]], width: int, count: int) -> np.ndarray:
     """(count, width) float64 from ``count`` fixed-length tuples of decoded records: fromiter over
     the flattened values, several times np.array's speed on millions of rows.
     """
@@ -153,7 +154,7 @@ RECORDS: dict[str, type] = {
 }
 
 
-def load_table(table_root: Path, name: str) -> list:
+def load_table(table_root: Path, name: str) -> list[Any]:
     """The records of ``<table_root>/<name>.json`` as ``RECORDS[name]`` structs.
 
     Raises:
@@ -184,7 +185,7 @@ class _NotChunkable(Exception):
     """A chunk boundary fell inside a string or the layout is unusual: decode the file whole."""
 
 
-def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list]:
+def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list[Any]]:
     """The top-level array of ``path`` decoded ``chunk_bytes`` at a time. nuScenes records hold
     no nested objects, so every ``}`` outside a string ends a record: each chunk is cut after its
     last ``}`` and decoded as an array of its own; the separators between chunks are checked, and
@@ -226,8 +227,8 @@ def _record_chunks(path: Path, record: type, chunk_bytes: int) -> Iterator[list]
 
 
 def load_columns(
-    table_root: Path, name: str, columns: dict[str, Callable[[list], object]], chunk_bytes: int = CHUNK_BYTES
-) -> dict[str, list]:
+    table_root: Path, name: str, columns: dict[str, Callable[[list[Any]], object]], chunk_bytes: int = CHUNK_BYTES
+) -> dict[str, list[Any]]:
     """Per field of ``RECORDS[name]``, the list of ``columns[field](values of one chunk)``, the
     file decoded a chunk at a time so that only one chunk's records are alive at once (the
     largest tables of v1.0-trainval are a GiB; their records, whole, several GiB). Concatenate
@@ -236,7 +237,7 @@ def load_columns(
     path = table_root / f"{name}.json"
     if not path.is_file():
         raise LT3DError(f"{path}: missing nuScenes table")
-    parts: dict[str, list] = {field: [] for field in columns}
+    parts: dict[str, list[Any]] = {field: [] for field in columns}
     try:
         for records in _record_chunks(path, RECORDS[name], chunk_bytes):
             for field, convert in columns.items():

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -18,6 +18,9 @@ from lt3d.errors import LT3DError
 from lt3d.geometry import box_corners, quat_to_yaw
 from lt3d.tables.schema import Frame
 from lt3d.tables.table import Table
+
+if TYPE_CHECKING:
+    from lt3d.plotting import PlotStyle
 
 BEV_RANGE_M = 60.0
 NEAR_M = 0.1
@@ -181,7 +184,7 @@ def render_sample(
     nsweeps: int = 1,
     score_min: float = 0.3,
     camera: str | None = None,
-    plot_style=None,
+    plot_style: PlotStyle | None = None,
 ) -> Path:
     """Write a figure: BEV (ego-centred, x forward up) on the left, camera images with boxes on the right.
 
@@ -313,12 +316,14 @@ def render_sample(
     return save_figure(fig, Path(out_path), plot_style or DEFAULT_STYLE)
 
 
-def _has_image(cam) -> bool:
+def _has_image(cam: CameraRecord) -> bool:
     path = str(cam.image_path)
     return path not in ("", ".", "None") and Path(path).is_file()
 
 
-def _draw_projected(image: np.ndarray, layers, cam, classes) -> None:
+def _draw_projected(
+    image: np.ndarray, layers: list[tuple[str, Table | None, Any]], cam: CameraRecord, classes: list[str]
+) -> None:
     rot, trans = cam.cam2global[:3, :3], cam.cam2global[:3, 3]
     for name, table, _style in layers:
         if table is None or len(table) == 0:

@@ -7,10 +7,13 @@ class towards its superclass's mean look to make images harder too.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 # BGR colours. Bands: (bottom fraction, top fraction, colour) on the side faces.
-APPEARANCE: dict[str, dict] = {
+APPEARANCE: dict[str, dict[str, Any]] = {
     "car": {"body": None, "bands": [(0.45, 0.75, (60, 60, 60))]},  # random paint, dark windows
     "truck": {"body": (225, 225, 225), "bands": [(0.6, 0.9, (80, 80, 80))]},
     "trailer": {"body": (180, 190, 200), "bands": [(0.05, 0.12, (40, 40, 200))]},
@@ -39,13 +42,18 @@ APPEARANCE: dict[str, dict] = {
 }
 
 
-def class_look(name: str, superclass_look: dict | None, similarity: float, rng: np.random.Generator) -> dict:
+def class_look(
+    name: str, superclass_look: dict[str, Any] | None, similarity: float, rng: np.random.Generator
+) -> dict[str, Any]:
     """A concrete look for one instance: random colours where the class has none, then blended."""
     spec = APPEARANCE.get(name, APPEARANCE["clutter"])
     body = spec["body"] if spec["body"] is not None else tuple(int(v) for v in rng.integers(30, 230, 3))
     bands = list(spec["bands"])
     if superclass_look is not None and similarity > 0:
-        mix = lambda a, b: tuple(int(round((1 - similarity) * x + similarity * y)) for x, y in zip(a, b))  # noqa: E731
+
+        def mix(a: Sequence[int], b: Sequence[int]) -> tuple[int, ...]:
+            return tuple(int(round((1 - similarity) * x + similarity * y)) for x, y in zip(a, b))
+
         body = mix(body, superclass_look["body"])
         bands = [(lo, hi, mix(c, superclass_look["body"])) for lo, hi, c in bands]
     return {"body": body, "bands": bands}

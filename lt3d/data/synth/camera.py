@@ -4,6 +4,9 @@ near-plane clipping of every face, OpenCV fills, JPEG out.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import cv2
 import numpy as np
 
@@ -33,14 +36,15 @@ def _clip_polygon_near(poly: np.ndarray, near: float) -> np.ndarray:
 
 def _project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     uv = points_cam @ K.T
-    return uv[:, :2] / uv[:, 2:3]
+    result: np.ndarray = uv[:, :2] / uv[:, 2:3]
+    return result
 
 
 def render(
     boxes_center: np.ndarray,
     boxes_lwh: np.ndarray,
     boxes_yaw: np.ndarray,
-    looks: list[dict],
+    looks: list[dict[str, Any]],
     cam2global: np.ndarray,
     K: np.ndarray,
     width: int,
@@ -67,7 +71,11 @@ def render(
     image[:horizon] = SKY_BGR
     image[horizon:] = GROUND_BGR
     rot, trans = cam2global[:3, :3], cam2global[:3, 3]
-    to_cam = lambda p: (np.asarray(p) - trans) @ rot  # noqa: E731
+
+    def to_cam(points: np.ndarray) -> np.ndarray:
+        cam: np.ndarray = (np.asarray(points) - trans) @ rot
+        return cam
+
     if lane_marks is not None and len(lane_marks):
         for seg in lane_marks:
             cam = to_cam(seg)
@@ -116,7 +124,7 @@ def render(
     return image
 
 
-def write_jpeg(path, image: np.ndarray, quality: int = 85) -> None:
+def write_jpeg(path: Path, image: np.ndarray, quality: int = 85) -> None:
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise RuntimeError(f"JPEG encoding failed for {path}")

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 # LT3D class -> (raw nuScenes category, mean (l, w, h) m, zone, (min, max) speed m/s when moving,
 #                probability of moving, relative frequency ~ nuScenes train counts in thousands).
-CLASS_SPECS: dict[str, tuple] = {
+CLASS_SPECS: dict[str, tuple[Any, ...]] = {
     "car": ("vehicle.car", (4.63, 1.96, 1.74), "lane", (3.0, 12.0), 0.6, 400),
     "truck": ("vehicle.truck", (6.93, 2.51, 2.84), "lane", (2.0, 10.0), 0.5, 70),
     "trailer": ("vehicle.trailer", (12.0, 2.90, 3.87), "parked", (2.0, 8.0), 0.2, 20),
@@ -27,7 +28,7 @@ CLASS_SPECS: dict[str, tuple] = {
     "barrier": ("movable_object.barrier", (2.50, 0.50, 0.98), "work", (0.0, 0.0), 0.0, 120),
 }
 # Raw categories the LT3D taxonomy drops, generated rarely so that the mapping is exercised.
-EXTRA_SPECS: dict[str, tuple] = {
+EXTRA_SPECS: dict[str, tuple[Any, ...]] = {
     "wheelchair": ("human.pedestrian.wheelchair", (1.10, 0.70, 1.30), "sidewalk", (0.3, 1.0), 0.5, 0.4),
     "animal": ("animal", (0.80, 0.35, 0.60), "sidewalk", (0.3, 2.0), 0.5, 0.4),
 }

@@ -18,7 +18,15 @@ def beam_directions(beams: int, azimuth_steps: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def cast_kernel(origin, dirs, centers, half, yaws, ground_z, max_range):
+def cast_kernel(
+    origin: np.ndarray,
+    dirs: np.ndarray,
+    centers: np.ndarray,
+    half: np.ndarray,
+    yaws: np.ndarray,
+    ground_z: float,
+    max_range: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest hit per ray: distance (inf if none), box index (-1 ground/none); and per box the
     number of rays that would hit it were nothing in front (for visibility).
     """

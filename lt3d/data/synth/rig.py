@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 LIDAR_TO_EGO_T = np.array([0.943713, 0.0, 1.84023])
@@ -19,7 +21,7 @@ CAMERAS = (
 IMAGE_WH = (1600, 900)
 
 
-def cam_to_ego(yaw_deg: float, position) -> np.ndarray:
+def cam_to_ego(yaw_deg: float, position: Sequence[float] | np.ndarray) -> np.ndarray:
     """(4,4) camera-to-ego pose of a level OpenCV camera (x right, y down, z forward) whose optical
     axis points ``yaw_deg`` from the ego heading (ego: x forward, y left, z up).
     """

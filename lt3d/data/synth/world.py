@@ -6,6 +6,7 @@ straight lines at per-class speeds. All positions are analytic in time.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -29,11 +30,12 @@ class Instance:
     yaw: float  # scene-frame heading
     speed: float
     attribute: str  # "" for none
-    look: dict
+    look: dict[str, Any]
     reflectivity: float
 
     def position(self, t: float) -> np.ndarray:
-        return self.p0 + self.speed * t * np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
+        result: np.ndarray = self.p0 + self.speed * t * np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
+        return result
 
 
 @dataclass
@@ -88,7 +90,7 @@ def _place(
     lwh: np.ndarray,
     moving: bool,
     x_range: tuple[float, float],
-    work_zone,
+    work_zone: tuple[float, float] | None,
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, float]:
     x = rng.uniform(*x_range)

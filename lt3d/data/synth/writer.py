@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,7 +26,7 @@ KEYFRAME_EVERY = 10  # 2 Hz keyframes
 BASE_TIMESTAMP_US = 1_533_000_000_000_000
 
 
-def token(seed: int, *parts) -> str:
+def token(seed: int, *parts: object) -> str:
     return hashlib.md5("|".join(map(str, (seed, *parts))).encode()).hexdigest()
 
 
@@ -89,7 +91,7 @@ def sweep_indices(samples_per_scene: int, sweeps: int) -> list[int]:
     return sorted({key - d for key in keys for d in range(sweeps)})
 
 
-def _pose_row(tok: str, ts: int, pose: np.ndarray) -> dict:
+def _pose_row(tok: str, ts: int, pose: np.ndarray) -> dict[str, Any]:
     return {
         "token": tok,
         "timestamp": ts,
@@ -108,7 +110,7 @@ class _SceneWriter:
         self.scene = make_scene(cfg, number, name)
         self.rng = np.random.default_rng([cfg.seed, number, 1])
         self.dirs = beam_directions(cfg.beams, cfg.azimuth_steps)
-        self.rows: dict[str, list] = {
+        self.rows: dict[str, list[Any]] = {
             k: []
             for k in (
                 "scene",
@@ -129,7 +131,7 @@ class _SceneWriter:
         self.key_counts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._calibration()
 
-    def tok(self, *parts) -> str:
+    def tok(self, *parts: object) -> str:
         return token(self.seed, *parts)
 
     def _calibration(self) -> None:
@@ -162,7 +164,7 @@ class _SceneWriter:
                 }
             )
 
-    def write_sweep(self, j: int) -> dict:
+    def write_sweep(self, j: int) -> dict[str, Any]:
         """Cast, write and index LiDAR sweep ``j`` (keyframes also get their camera images)."""
         t = j * SWEEP_DT_S
         ts = self.t0_us + int(round(t * 1e6))
@@ -253,7 +255,7 @@ class _SceneWriter:
                 }
             )
 
-    def annotation(self, i: int, k: int, sample_token: str) -> dict | None:
+    def annotation(self, i: int, k: int, sample_token: str) -> dict[str, Any] | None:
         """Instance ``i`` at keyframe ``k``, or None when it is beyond the annotation range."""
         inst = self.scene.instances[i]
         t = k * 0.5
@@ -285,7 +287,7 @@ class _SceneWriter:
             "num_radar_pts": n_radar,
         }
 
-    def run(self) -> dict[str, list]:
+    def run(self) -> dict[str, list[Any]]:
         # Tables only: keyframes alone, no sensor files written.
         sweeps = 1 if self.cfg.tables_only else self.cfg.sweeps
         lidar_sd = [self.write_sweep(j) for j in sweep_indices(self.cfg.samples_per_scene, sweeps)]
@@ -304,7 +306,7 @@ class _SceneWriter:
         ]
         _link(samples)
         self.rows["sample"] = samples
-        per_instance: dict[int, list[dict]] = {}
+        per_instance: dict[int, list[dict[str, Any]]] = {}
         annotated = [i for i, o in enumerate(self.scene.instances) if o.category is not None]
         for k, sample in enumerate(samples):
             for i in annotated:
@@ -346,7 +348,7 @@ class _SceneWriter:
         return self.rows
 
 
-def simulate_scene(args: tuple[SynthConfig, int, str, str]) -> dict[str, list]:
+def simulate_scene(args: tuple[SynthConfig, int, str, str]) -> dict[str, list[Any]]:
     """Generate one scene's sensor files and table rows (a pool worker's job)."""
     cfg, index, name, out_dir = args
     return _SceneWriter(cfg, index, name, Path(out_dir)).run()
@@ -365,7 +367,7 @@ def _lane_marks(scene: Scene, ego_pos: np.ndarray) -> np.ndarray:
     return scene.to_global(np.asarray(segs))
 
 
-def _link(records: list[dict]) -> None:
+def _link(records: list[dict[str, Any]]) -> None:
     """Set prev/next tokens along a time-ordered list."""
     for a, b in zip(records[:-1], records[1:]):
         a["next"], b["prev"] = b["token"], a["token"]
@@ -377,7 +379,7 @@ def _link(records: list[dict]) -> None:
         r.setdefault("next", "")
 
 
-def _static_tables(seed: int, log_tokens: list[str]) -> dict[str, list]:
+def _static_tables(seed: int, log_tokens: list[str]) -> dict[str, list[Any]]:
     sensors = [{"token": token(seed, "sensor", "LIDAR_TOP"), "channel": "LIDAR_TOP", "modality": "lidar"}]
     sensors += [{"token": token(seed, "sensor", c[0]), "channel": c[0], "modality": "camera"} for c in CAMERAS]
     return {
@@ -399,7 +401,9 @@ def _static_tables(seed: int, log_tokens: list[str]) -> dict[str, list]:
     }
 
 
-def generate(out_dir: str | Path, cfg: SynthConfig, progress=None) -> dict:
+def generate(
+    out_dir: str | Path, cfg: SynthConfig, progress: Callable[[int, int], None] | None = None
+) -> dict[str, Any]:
     """Write the dataset under ``out_dir``; returns a summary (version, scenes, samples, split sizes)."""
     out = Path(out_dir)
     split = scene_names(cfg)
@@ -419,7 +423,7 @@ def generate(out_dir: str | Path, cfg: SynthConfig, progress=None) -> dict:
             results.append(simulate_scene(job))
             if progress:
                 progress(len(results), len(jobs))
-    tables: dict[str, list] = {}
+    tables: dict[str, list[Any]] = {}
     for res in results:
         for key, values in res.items():
             tables.setdefault(key, []).extend(values)
