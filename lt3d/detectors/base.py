@@ -20,8 +20,17 @@ A model is an ``nn.Module`` with:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
+
+
+def local_count(count: torch.Tensor) -> torch.Tensor:
+    """The ``count_mean`` of a single process: a local count is already the mean over ranks."""
+    return count
 
 
 @dataclass(frozen=True)
@@ -53,9 +62,9 @@ class ClassStats:
             z[c] = boxes[labels == c, 2].mean()
         return cls(lwh, z, counts)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"mean_lwh": self.mean_lwh.tolist(), "mean_z": self.mean_z.tolist(), "counts": self.counts.tolist()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> ClassStats:
+    def from_dict(cls, data: dict[str, Any]) -> ClassStats:
         return cls(np.asarray(data["mean_lwh"]), np.asarray(data["mean_z"]), np.asarray(data["counts"]))

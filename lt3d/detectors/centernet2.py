@@ -32,14 +32,16 @@ class-agnostic AP@0.5 of the ``small`` model is 0.62 against 0.84 at IoU 0.1.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from lt3d.detectors.base import ClassStats
+from lt3d.detectors.base import ClassStats, local_count
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.init import init_bias
@@ -96,7 +98,7 @@ class CenterNet2Config(CameraDetectorConfig):
     class_score_weight: float = 0.5
     cascade_ious: tuple[float, ...] = ()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         ious = (self.fg_iou, *self.cascade_ious)
         if not all(0 < a < b < 1 for a, b in zip(ious, ious[1:])) or not all(0 < v < 1 for v in ious):
             raise ValueError(
@@ -313,13 +315,13 @@ class CenterNet2(nn.Module):
         self.strides = cfg.encoder.strides
         self.targets = CenterNet2Targets(self.level_shapes, self.strides, cfg.level_ranges_px, cfg.max_objects)
 
-    def forward(self, images: torch.Tensor) -> dict:
+    def forward(self, images: torch.Tensor) -> dict[str, Any]:
         out = self._first_stage(images)
         if self.cfg.test_flip and not self.training:
             out["flipped"] = self._first_stage(images.flip(-1))
         return out
 
-    def _first_stage(self, images: torch.Tensor) -> dict:
+    def _first_stage(self, images: torch.Tensor) -> dict[str, Any]:
         feats = self.encoder(images)
         heat, sides = [], []
         for f in feats:
@@ -328,7 +330,7 @@ class CenterNet2(nn.Module):
             sides.append(self.sides(t).flatten(2).transpose(1, 2))
         return {"heatmap": torch.cat(heat, 1), "sides": torch.cat(sides, 1), "features": feats}
 
-    def _locations(self, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _locations(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(L,2) cell centres, (L,) stride and (L,) level of every cell of every level."""
         locs, strides, levels = [], [], []
         for lv, (shape, s) in enumerate(zip(self.level_shapes, self.strides)):
@@ -342,7 +344,7 @@ class CenterNet2(nn.Module):
         return F.softplus(sides) * strides[None, :, None]
 
     @torch.no_grad()
-    def proposals(self, out: dict, k: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    def proposals(self, out: dict[str, Any], k: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Per image: (P,4) proposal boxes (input pixels) and (P,) objectness, after NMS."""
         locs, strides, _ = self._locations(out["heatmap"].device)
         prob = torch.sigmoid(out["heatmap"])
@@ -366,7 +368,9 @@ class CenterNet2(nn.Module):
             result.append((boxes[keep], top[keep]))
         return result
 
-    def _roi_outputs(self, feats: list[torch.Tensor], rois: torch.Tensor, roi_batch: torch.Tensor, stage: int = 0):
+    def _roi_outputs(
+        self, feats: list[torch.Tensor], rois: torch.Tensor, roi_batch: torch.Tensor, stage: int = 0
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(R,K) class logits and (R,4) box deltas of cascade stage ``stage`` (0: the first) at ``rois``."""
         sizes = torch.sqrt(box_area(rois).clamp(min=1.0)).detach().cpu().numpy()
         levels = torch.from_numpy(assign_levels(sizes, self.cfg.level_ranges_px)).to(rois.device)
@@ -384,12 +388,18 @@ class CenterNet2(nn.Module):
             scale = 1.0 / (1 + len(self.cascade))
             pooled = pooled * scale + pooled.detach() * (1 - scale)
         if stage:
-            return self.cascade[stage - 1](pooled)
+            logits, deltas = self.cascade[stage - 1](pooled)
+            return logits, deltas
         hidden = self.roi_fc(pooled)
         return self.roi_cls(hidden), self.roi_box(hidden)
 
     def _cascade_targets(
-        self, rois: torch.Tensor, roi_batch: torch.Tensor, targets: dict, fg_iou: float, scale: tuple[float, ...]
+        self,
+        rois: torch.Tensor,
+        roi_batch: torch.Tensor,
+        targets: dict[str, Any],
+        fg_iou: float,
+        scale: tuple[float, ...],
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(R,K) class targets, (P,4) delta targets of the positives and (R,) positive mask of the
         ROIs a later stage refines: each ROI takes its best GT of its image at IoU >= ``fg_iou``.
@@ -412,7 +422,12 @@ class CenterNet2(nn.Module):
             cls_t[pos[:, None], label_targets[gt_labels[match]]] = 1.0
         return cls_t, encode_deltas(rois[is_pos], matched[is_pos], scale), is_pos
 
-    def loss(self, out: dict, targets: dict, count_mean=lambda t: t) -> dict[str, torch.Tensor]:
+    def loss(
+        self,
+        out: dict[str, Any],
+        targets: dict[str, Any],
+        count_mean: Callable[[torch.Tensor], torch.Tensor] = local_count,
+    ) -> dict[str, torch.Tensor]:
         cfg = self.cfg
         heat_t = targets["heatmap"]
         num_objects = count_mean((heat_t >= 1.0).sum().to(heat_t.dtype)).clamp(min=1.0)
@@ -492,7 +507,7 @@ class CenterNet2(nn.Module):
         return {"loss": total, "heatmap": heat_loss, "giou": reg_loss, "roi_cls": cls_loss, "roi_box": box_loss}
 
     @torch.no_grad()
-    def _scored_rois(self, out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _scored_rois(self, out: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Both stages on one view: (R,4) refined boxes (input pixels, clipped), (R,) their image and
         (R,K) per-class scores P(O)^(1-w) P(C | O)^w.
         """
@@ -520,7 +535,7 @@ class CenterNet2(nn.Module):
         return boxes, roi_batch, scores
 
     @torch.no_grad()
-    def detect(self, out: dict, batch: dict | None = None) -> list[Detections2D]:
+    def detect(self, out: dict[str, Any], batch: dict[str, Any] | None = None) -> list[Detections2D]:
         """Per image: boxes in *input* pixels (the engine rescales them to the original image)."""
         cfg = self.cfg
         boxes, roi_batch, scores = self._scored_rois(out)

@@ -9,6 +9,7 @@ Training: Gaussian focal loss on the heatmaps (CornerNet radius, min 2 cells) pl
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -16,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from lt3d.detectors.base import ClassStats
+from lt3d.detectors.base import ClassStats, local_count
 from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.backbone import BackboneConfig, BEVEncoder
@@ -90,7 +91,7 @@ class CenterPointConfig(LidarDetectorConfig):
     velocity_gate_mps: float = 0.0
     test_flip: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not 0 <= self.velocity_gate_mps < float("inf"):
             raise ValueError(f"velocity_gate_mps must be a finite speed >= 0 m/s, got {self.velocity_gate_mps}")
 
@@ -264,7 +265,8 @@ class CenterPoint(nn.Module):
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         if self.cfg.test_flip and not self.training:
             return self._double_flip(points, batch_index, batch_size)
-        return self.head(self.encoder(points, batch_index, batch_size))
+        result: dict[str, torch.Tensor] = self.head(self.encoder(points, batch_index, batch_size))
+        return result
 
     def _double_flip(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
         """``forward`` averaged over the identity and the three mirrored clouds (``test_flip``)."""
@@ -282,8 +284,13 @@ class CenterPoint(nn.Module):
             views.append(view)
         index = torch.cat([batch_index + k * batch_size for k in range(len(flips))])
         out = self.head(self.encoder(torch.cat(views), index, len(flips) * batch_size))
-        motion = torch.sigmoid(out["motion"]).unflatten(0, (len(flips), batch_size)) if "motion" in out else None
-        prob = torch.sigmoid(out["heatmap"]).unflatten(0, (len(flips), batch_size))
+        # torch's stub leaves Tensor.unflatten untyped.
+        motion = (
+            torch.sigmoid(out["motion"]).unflatten(0, (len(flips), batch_size))  # type: ignore[no-untyped-call]
+            if "motion" in out
+            else None
+        )
+        prob = torch.sigmoid(out["heatmap"]).unflatten(0, (len(flips), batch_size))  # type: ignore[no-untyped-call]
         box = out["box"].unflatten(0, (len(flips), batch_size))  # (4, B, G, 10, H, W): code on dim 2 of b
         probs: list[torch.Tensor] = []
         boxes: list[torch.Tensor] = []
@@ -314,7 +321,10 @@ class CenterPoint(nn.Module):
         return merged
 
     def loss(
-        self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t
+        self,
+        out: dict[str, torch.Tensor],
+        targets: dict[str, torch.Tensor],
+        count_mean: Callable[[torch.Tensor], torch.Tensor] = local_count,
     ) -> dict[str, torch.Tensor]:
         num_objects = count_mean((targets["code_weight"][..., 0] > 0).sum().to(out["heatmap"].dtype)).clamp(min=1.0)
         heatmap = gaussian_focal_loss(out["heatmap"], targets["heatmap"]) / num_objects

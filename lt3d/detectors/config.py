@@ -73,16 +73,17 @@ class TrainConfig:
     augment: AugmentConfig = AugmentConfig()
 
 
-def to_dict(cfg: Any) -> dict:
+def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-able data (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    result: dict[str, Any] = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    return result
 
 
 def _tuples(value: Any) -> Any:
     return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
 
 
-def from_dict(cls: type, data: dict) -> Any:
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
     """Rebuild a (nested) frozen config dataclass from ``to_dict`` output; unknown keys are errors."""
     hints = get_type_hints(cls)
     names = {f.name for f in fields(cls)}
@@ -128,7 +129,7 @@ class LidarDetectorConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-def cpu_presets():
+def cpu_presets() -> dict[str, tuple[BackboneConfig, TrainConfig]]:
     """The encoder and training settings the CPU presets of both LiDAR detectors share:
     {preset: (BackboneConfig, TrainConfig)} for ``tiny`` and ``small``.
     """

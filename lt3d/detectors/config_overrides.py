@@ -24,7 +24,7 @@ from lt3d.detectors.config import from_dict, to_dict
 from lt3d.errors import LT3DError
 
 
-def read_config_file(path: str | Path, detector: str | None = None) -> dict:
+def read_config_file(path: str | Path, detector: str | None = None) -> dict[str, Any]:
     """A config file's fields: TOML (``.toml``) or JSON (anything else). A run's ``config.json``
     (the run's metadata with the config under ``config``) gives its ``config``; one written by
     another detector than ``detector`` is refused.
@@ -44,11 +44,12 @@ def read_config_file(path: str | Path, detector: str | None = None) -> dict:
     if "format" in data and isinstance(data.get("config"), dict):  # a run folder's config.json
         if detector is not None and data.get("detector") not in (None, detector):
             raise LT3DError(f"{path}: the config of a {data.get('detector')} run, not {detector}")
-        return data["config"]
+        result: dict[str, Any] = data["config"]
+        return result
     return data
 
 
-def _merge(base: dict, extra: dict, cls: type, where: str, prefix: str = "") -> dict:
+def _merge(base: dict[str, Any], extra: dict[str, Any], cls: type, where: str, prefix: str = "") -> dict[str, Any]:
     """``extra`` merged into ``base`` (both ``to_dict`` shaped), each key checked against ``cls``."""
     hints = get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
@@ -140,7 +141,7 @@ def parse_assignment(text: str) -> tuple[list[str], Any]:
 
 
 def apply_config(
-    cfg: Any, file_data: dict | None = None, assignments: Sequence[str] = (), where: str = "config"
+    cfg: Any, file_data: dict[str, Any] | None = None, assignments: Sequence[str] = (), where: str = "config"
 ) -> Any:
     """``cfg`` (a preset) with ``file_data`` merged in and then each ``key=value`` assignment; the
     result is validated by the dataclasses themselves (their own range checks run).

@@ -15,7 +15,9 @@ class per camera and then across the sample's cameras (``engine.detect_camera``)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.bev_iou import nms_per_class
-from lt3d.detectors.base import ClassStats
+from lt3d.detectors.base import ClassStats, local_count
 from lt3d.detectors.config import CameraDetectorConfig, camera_train_presets
 from lt3d.detectors.hierarchy import LabelSpace, combine_scores
 from lt3d.detectors.models.init import init_bias
@@ -204,7 +206,7 @@ class FCOS3D(nn.Module):
         )
 
     def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
-        outs: dict[str, list] = {k: [] for k in ("cls", "centerness", "code", "dir", "attr")}
+        outs: dict[str, list[Any]] = {k: [] for k in ("cls", "centerness", "code", "dir", "attr")}
         for lv, f in enumerate(self.encoder(images)):
             tc, tr = self.cls_tower(f), self.reg_tower(f)
             outs["cls"].append(self.cls(tc).flatten(2).transpose(1, 2))
@@ -214,7 +216,12 @@ class FCOS3D(nn.Module):
             outs["attr"].append(self.attr(tr).flatten(2).transpose(1, 2))
         return {k: torch.cat(v, 1) for k, v in outs.items()}
 
-    def loss(self, out: dict, targets: dict, count_mean=lambda t: t) -> dict[str, torch.Tensor]:
+    def loss(
+        self,
+        out: dict[str, Any],
+        targets: dict[str, Any],
+        count_mean: Callable[[torch.Tensor], torch.Tensor] = local_count,
+    ) -> dict[str, torch.Tensor]:
         label = targets["label"]
         pos = label >= 0
         num_pos = count_mean(pos.sum().to(out["cls"].dtype)).clamp(min=1.0)
@@ -249,7 +256,7 @@ class FCOS3D(nn.Module):
         }
 
     @torch.no_grad()
-    def detect(self, out: dict, batch: dict) -> list[Detections]:
+    def detect(self, out: dict[str, Any], batch: dict[str, Any]) -> list[Detections]:
         """Per image: boxes (K,9) in the *camera* frame (as ``CameraFrame.boxes``) with their
         attributes, after NMS within each class.
         """

@@ -8,10 +8,14 @@ boxes; the coarse ones can optionally be multiplied in (the LT3D supplement's va
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from lt3d.taxonomy import ROOT_NAME, Taxonomy
+
+if TYPE_CHECKING:
+    import torch
 
 INFERENCE_VARIANTS = ("fine", "object", "coarse", "both")
 
@@ -52,7 +56,7 @@ class LabelSpace:
         return cls(names, len(fine), targets, coarse_of, obj)
 
 
-def combine_scores(probs, space: LabelSpace, variant: str):
+def combine_scores(probs: torch.Tensor, space: LabelSpace, variant: str) -> torch.Tensor:
     """Fine-class scores from (..., K, ...) output probabilities along axis 1 (torch tensors).
 
     ``fine``: the fine probability alone (the paper's default); ``object``: x P(object);

@@ -11,10 +11,26 @@ implement those four for point-cloud and image detectors; a plug-in subclasses o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 from lt3d.tables.schema import TableKind
+
+if TYPE_CHECKING:
+    import torch
+
+    from lt3d.detectors.base import ClassStats
+    from lt3d.detectors.data.camera_sources import CameraSource
+    from lt3d.detectors.data.sources import LidarSource
+    from lt3d.detectors.engine.checkpoint import LoadedCheckpoint
+    from lt3d.detectors.engine.distributed import Dist
+    from lt3d.detectors.engine.train import TrainRequest
+    from lt3d.tables.table import Table
+    from lt3d.taxonomy import Taxonomy
+
+# A training set and its collate function (batches of stacked fields).
+TrainingData = tuple["torch.utils.data.Dataset[dict[str, Any]]", Callable[[list[dict[str, Any]]], dict[str, Any]]]
 
 
 @runtime_checkable
@@ -31,8 +47,9 @@ class DetectorPlugin(Protocol):
     @staticmethod
     def presets() -> dict[str, Any]: ...
 
+    # ``cfg`` is the plug-in's own ``config_cls`` instance; a source is what its ``open_source`` opens.
     @staticmethod
-    def build(cfg: Any, taxonomy: Any, class_stats: Any = None) -> Any: ...
+    def build(cfg: Any, taxonomy: Taxonomy, class_stats: ClassStats | None = None) -> torch.nn.Module: ...
 
     @classmethod
     def open_source(
@@ -44,18 +61,18 @@ class DetectorPlugin(Protocol):
         split: str = "val",
         infos: Path | None = None,
         av2_root: Path | None = None,
-        taxonomy: Any = "nuscenes-lt3d",
+        taxonomy: Taxonomy | str = "nuscenes-lt3d",
         with_gt: bool = True,
     ) -> Any: ...
 
     @classmethod
-    def training_set(cls, model: Any, cfg: Any, source: Any, request: Any, ctx: Any) -> tuple[Any, Any]: ...
+    def training_set(cls, model: Any, cfg: Any, source: Any, request: TrainRequest, ctx: Dist) -> TrainingData: ...
 
     @staticmethod
-    def model_inputs(batch: dict) -> tuple: ...
+    def model_inputs(batch: dict[str, Any]) -> tuple[Any, ...]: ...
 
     @staticmethod
-    def detect(ck: Any, source: Any, **options: Any) -> Any: ...
+    def detect(ck: LoadedCheckpoint, source: Any, **options: Any) -> Table | None: ...
 
 
 class LidarPlugin:
@@ -68,16 +85,16 @@ class LidarPlugin:
     @classmethod
     def open_source(
         cls,
-        cfg,
+        cfg: Any,
         *,
-        dataroot=None,
-        version=None,
-        split="val",
-        infos=None,
-        av2_root=None,
-        taxonomy="nuscenes-lt3d",
-        with_gt=True,
-    ):
+        dataroot: Path | None = None,
+        version: str | None = None,
+        split: str = "val",
+        infos: Path | None = None,
+        av2_root: Path | None = None,
+        taxonomy: Taxonomy | str = "nuscenes-lt3d",
+        with_gt: bool = True,
+    ) -> LidarSource:
         """A LiDAR source (nuScenes format, infos or AV2) aggregating ``cfg.train.nsweeps`` sweeps;
         GT is read on demand, so ``with_gt`` costs nothing either way.
         """
@@ -94,7 +111,7 @@ class LidarPlugin:
         )
 
     @classmethod
-    def training_set(cls, model, cfg, source, request, ctx):
+    def training_set(cls, model: Any, cfg: Any, source: LidarSource, request: TrainRequest, ctx: Dist) -> TrainingData:
         """LiDAR frames with copy-paste (its database built once, by rank 0, in the run folder) and
         the global augmentation; returns (dataset, collate).
         """
@@ -121,12 +138,12 @@ class LidarPlugin:
         return TrainingSet(source, model.targets, model.grid, tcfg.augment, paste_db, per_class, request.seed), collate
 
     @staticmethod
-    def model_inputs(batch: dict) -> tuple:
+    def model_inputs(batch: dict[str, Any]) -> tuple[Any, ...]:
         """(points, batch_index, batch_size): the forward arguments of a LiDAR model."""
         return batch["points"], batch["batch_index"], batch["batch_size"]
 
     @staticmethod
-    def detect(ck, source, **options):
+    def detect(ck: LoadedCheckpoint, source: LidarSource, **options: Any) -> Table | None:
         from lt3d.detectors.engine.detect import detect
 
         return detect(ck, source, **options)
@@ -141,16 +158,16 @@ class CameraPlugin:
     @classmethod
     def open_source(
         cls,
-        cfg,
+        cfg: Any,
         *,
-        dataroot=None,
-        version=None,
-        split="val",
-        infos=None,
-        av2_root=None,
-        taxonomy="nuscenes-lt3d",
-        with_gt=True,
-    ):
+        dataroot: Path | None = None,
+        version: str | None = None,
+        split: str = "val",
+        infos: Path | None = None,
+        av2_root: Path | None = None,
+        taxonomy: Taxonomy | str = "nuscenes-lt3d",
+        with_gt: bool = True,
+    ) -> CameraSource:
         """The split's camera images, resized to ``cfg.image_wh``, with their GT when ``with_gt``."""
         from lt3d.detectors.data.camera_sources import open_camera_source
 
@@ -166,19 +183,19 @@ class CameraPlugin:
         )
 
     @classmethod
-    def training_set(cls, model, cfg, source, request, ctx):
+    def training_set(cls, model: Any, cfg: Any, source: CameraSource, request: TrainRequest, ctx: Dist) -> TrainingData:
         """Images with horizontal flips (``cfg.flip``); returns (dataset, collate)."""
         from lt3d.detectors.data.image_dataset import ImageTrainingSet, collate_images
 
         return ImageTrainingSet(source, model.targets, cfg.flip, request.seed), collate_images
 
     @staticmethod
-    def model_inputs(batch: dict) -> tuple:
+    def model_inputs(batch: dict[str, Any]) -> tuple[Any, ...]:
         """(images,): the forward arguments of a camera model."""
         return (batch["image"],)
 
     @staticmethod
-    def detect(ck, source, **options):
+    def detect(ck: LoadedCheckpoint, source: CameraSource, **options: Any) -> Table | None:
         from lt3d.detectors.engine.detect_camera import detect_images
 
         return detect_images(ck, source, **options)

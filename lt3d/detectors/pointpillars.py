@@ -10,6 +10,7 @@ anchor, top ``max_candidates``, then rotated-BEV NMS within each class only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -19,7 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lt3d.bev_iou import axis_snapped_rects, rect_iou
-from lt3d.detectors.base import ClassStats
+from lt3d.detectors.base import ClassStats, local_count
 from lt3d.detectors.config import AugmentConfig, LidarDetectorConfig, TrainConfig, cpu_presets
 from lt3d.detectors.hierarchy import LabelSpace
 from lt3d.detectors.models.anchor_head import ROTATIONS, AnchorHead, make_anchors
@@ -233,10 +234,14 @@ class PointPillars(nn.Module):
         self.targets = AnchorTargets(anchors, anchor_class, pos, neg, coarse, cfg.velocity_weight)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> dict[str, torch.Tensor]:
-        return self.head(self.encoder(points, batch_index, batch_size))
+        result: dict[str, torch.Tensor] = self.head(self.encoder(points, batch_index, batch_size))
+        return result
 
     def loss(
-        self, out: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], count_mean=lambda t: t
+        self,
+        out: dict[str, torch.Tensor],
+        targets: dict[str, torch.Tensor],
+        count_mean: Callable[[torch.Tensor], torch.Tensor] = local_count,
     ) -> dict[str, torch.Tensor]:
         label = targets["anchor_label"]  # (B, N, T): 1 positive, 0 negative, -1 ignored
         num_pos = count_mean((label[..., 0] == 1).sum().to(out["cls"].dtype)).clamp(min=1.0)

@@ -53,6 +53,7 @@ def get(name: str) -> type[DetectorPlugin]:
         raise LT3DError(f"unknown detector '{name}'; known: {', '.join(paths)}")
     module, _, attr = paths[name].partition(":")
     try:
-        return getattr(importlib.import_module(module), attr)
+        result: type[DetectorPlugin] = getattr(importlib.import_module(module), attr)
+        return result
     except (ImportError, AttributeError) as exc:
         raise LT3DError(f"detector '{name}': cannot load {paths[name]} ({exc})") from None

@@ -34,7 +34,7 @@ def crop_points(points: np.ndarray, grid: PillarGrid) -> np.ndarray:
 
 
 @dataclass
-class TrainingSet(torch.utils.data.Dataset):
+class TrainingSet(torch.utils.data.Dataset[dict[str, Any]]):
     """Training frames: copy-paste, global augmentation, then the model's targets.
 
     Attributes:
@@ -48,7 +48,7 @@ class TrainingSet(torch.utils.data.Dataset):
     """
 
     source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
-    targets: Callable
+    targets: Callable[..., dict[str, Any]]
     grid: PillarGrid
     augment: AugmentConfig | None
     paste_db: PasteDatabase | None
@@ -59,7 +59,7 @@ class TrainingSet(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.source)
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i: int) -> dict[str, Any]:
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])
         frame = self.source.load(int(i))
         points, boxes, labels = frame.points, frame.boxes, frame.labels
@@ -73,7 +73,7 @@ class TrainingSet(torch.utils.data.Dataset):
 
 
 @dataclass
-class InferenceSet(torch.utils.data.Dataset):
+class InferenceSet(torch.utils.data.Dataset[dict[str, Any]]):
     """Frames for detection: points only, plus the index of the sample."""
 
     source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
@@ -83,15 +83,15 @@ class InferenceSet(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __getitem__(self, k: int) -> dict:
+    def __getitem__(self, k: int) -> dict[str, Any]:
         i = self.indices[k]
         frame = self.source.load(i, with_gt=False)
         return {"points": torch.from_numpy(crop_points(frame.points, self.grid)), "index": torch.tensor(i)}
 
 
-def stack_fields(items: list[dict], skip: tuple[str, ...] = ()) -> dict:
+def stack_fields(items: list[dict[str, Any]], skip: tuple[str, ...] = ()) -> dict[str, Any]:
     """Fixed-shape arrays stacked; ``pos_*`` arrays concatenated with a ``pos_batch`` index."""
-    out: dict = {"batch_size": len(items)}
+    out: dict[str, Any] = {"batch_size": len(items)}
     for key in items[0]:
         if key in skip:
             continue
@@ -106,7 +106,7 @@ def stack_fields(items: list[dict], skip: tuple[str, ...] = ()) -> dict:
     return out
 
 
-def collate(items: list[dict]) -> dict:
+def collate(items: list[dict[str, Any]]) -> dict[str, Any]:
     """Points concatenated with a ``batch_index``; the other fields as ``stack_fields``."""
     out = stack_fields(items, skip=("points",))
     out["points"] = torch.cat([it["points"] for it in items])

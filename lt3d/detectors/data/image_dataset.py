@@ -39,7 +39,7 @@ def flip_frame(frame: CameraFrame) -> CameraFrame:
     )
 
 
-def image_tensors(frame: CameraFrame) -> dict:
+def image_tensors(frame: CameraFrame) -> dict[str, Any]:
     """The model's inputs of one image: ``image`` (3,H,W) uint8 and ``intrinsic`` (3,3) float32."""
     return {
         "image": torch.from_numpy(frame.image).permute(2, 0, 1).contiguous(),
@@ -48,11 +48,11 @@ def image_tensors(frame: CameraFrame) -> dict:
 
 
 @dataclass
-class ImageTrainingSet(torch.utils.data.Dataset):
+class ImageTrainingSet(torch.utils.data.Dataset[dict[str, Any]]):
     """Training images: optional flip, then the model's targets (``targets(frame) -> dict``)."""
 
     source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
-    targets: Callable
+    targets: Callable[..., dict[str, Any]]
     flip: bool
     seed: int
     epoch: int = 0
@@ -60,7 +60,7 @@ class ImageTrainingSet(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.source)
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i: int) -> dict[str, Any]:
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])
         frame = self.source.load(int(i))
         if self.flip and rng.random() < 0.5:
@@ -71,7 +71,7 @@ class ImageTrainingSet(torch.utils.data.Dataset):
 
 
 @dataclass
-class ImageInferenceSet(torch.utils.data.Dataset):
+class ImageInferenceSet(torch.utils.data.Dataset[dict[str, Any]]):
     """Images for detection, with their intrinsics and the image index."""
 
     source: Any  # a detector source (lt3d.detectors.data): len() and load(i, with_gt)
@@ -80,12 +80,12 @@ class ImageInferenceSet(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __getitem__(self, k: int) -> dict:
+    def __getitem__(self, k: int) -> dict[str, Any]:
         i = self.indices[k]
         frame = self.source.load(i, with_gt=False)
         return {**image_tensors(frame), "index": torch.tensor(i)}
 
 
-def collate_images(items: list[dict]) -> dict:
+def collate_images(items: list[dict[str, Any]]) -> dict[str, Any]:
     """Images, intrinsics and targets stacked (``stack_fields``)."""
     return stack_fields(items)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -19,6 +19,10 @@ from lt3d.bev_iou import rotated_iou_bev
 from lt3d.files import atomic_write_bytes
 from lt3d.geometry import points_in_boxes_pairs
 from lt3d.parallel import quiet_loader_worker_signals
+
+if TYPE_CHECKING:
+    from lt3d.detectors.data.sources import LidarSource
+    from lt3d.taxonomy import Taxonomy
 
 
 @dataclass(frozen=True)
@@ -39,7 +43,12 @@ class PasteDatabase:
 
     @classmethod
     def build(
-        cls, source, indices: list[int], min_points: int, classes: np.ndarray | None = None, workers: int = 0
+        cls,
+        source: LidarSource,
+        indices: list[int],
+        min_points: int,
+        classes: np.ndarray | None = None,
+        workers: int = 0,
     ) -> PasteDatabase:
         """Collect the objects of ``classes`` (default: all) with at least ``min_points`` points,
         frame by frame in ``indices`` order (frames are read by ``workers`` loader processes).
@@ -108,7 +117,10 @@ class PasteDatabase:
             return points, boxes, labels
         cand = np.concatenate(picks)
         cand_boxes = self.boxes[cand]
-        bev = lambda b: b[:, [0, 1, 3, 4, 6]]  # noqa: E731
+
+        def bev(b: np.ndarray) -> np.ndarray:
+            return b[:, [0, 1, 3, 4, 6]]
+
         clash = (
             rotated_iou_bev(bev(cand_boxes), bev(boxes)).max(axis=1) > 0 if len(boxes) else np.zeros(len(cand), bool)
         )
@@ -135,31 +147,32 @@ class PasteDatabase:
 class _ObjectsOfFrame:
     """Map-style dataset: frame k -> its qualifying objects (boxes, labels, point chunks)."""
 
-    def __init__(self, source, indices: list[int], min_points: int, classes: np.ndarray | None):
+    def __init__(self, source: LidarSource, indices: list[int], min_points: int, classes: np.ndarray | None) -> None:
         self.source, self.indices, self.min_points, self.classes = source, indices, min_points, classes
 
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __getitem__(self, k: int):
+    def __getitem__(self, k: int) -> tuple[list[np.ndarray], list[int], list[np.ndarray]]:
         frame = self.source.load(self.indices[k])
-        wanted = np.ones(len(frame.labels), bool) if self.classes is None else np.isin(frame.labels, self.classes)
+        frame_boxes, frame_labels = frame.gt()
+        wanted = np.ones(len(frame_labels), np.bool_) if self.classes is None else np.isin(frame_labels, self.classes)
         if not wanted.any():
             return [], [], []
         point_index, box_index = points_in_boxes_pairs(
-            frame.points[:, :3], frame.boxes[:, :3], frame.boxes[:, 3:6], frame.boxes[:, 6]
+            frame.points[:, :3], frame_boxes[:, :3], frame_boxes[:, 3:6], frame_boxes[:, 6]
         )
-        counts = np.bincount(box_index, minlength=len(frame.boxes))
+        counts = np.bincount(box_index, minlength=len(frame_boxes))
         starts = np.concatenate([[0], np.cumsum(counts)])  # pairs come box by box
         chosen = np.flatnonzero((counts >= self.min_points) & wanted)
         return (
-            [frame.boxes[j] for j in chosen],
-            [int(frame.labels[j]) for j in chosen],
+            [frame_boxes[j] for j in chosen],
+            [int(frame_labels[j]) for j in chosen],
             [frame.points[point_index[starts[j] : starts[j + 1]]] for j in chosen],
         )
 
 
-def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
+def paste_counts(taxonomy: Taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
     """Objects pasted per class from the (Many, Medium, Few) counts; taxonomies without groups
     use the Medium count for every class.
     """
@@ -170,7 +183,7 @@ def paste_counts(taxonomy, per_group: tuple[int, int, int]) -> np.ndarray:
     return counts
 
 
-def database_key(source, min_points: int, classes: np.ndarray) -> str:
+def database_key(source: LidarSource, min_points: int, classes: np.ndarray) -> str:
     """SHA-256 of what a paste database is built from: the source's samples and sweeps, the
     minimum points per object and the pasted classes.
     """

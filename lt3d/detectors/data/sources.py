@@ -9,6 +9,7 @@ sensor frame).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,7 +107,7 @@ class InfosLidarSource:
             if not self._lidar_path(info).is_file():
                 raise LT3DError(f"{path}: LiDAR file {self._lidar_path(info)} of sample {info['token']} is missing")
 
-    def _lidar_path(self, info: dict) -> Path:
+    def _lidar_path(self, info: dict[str, Any]) -> Path:
         from lt3d.data.mmdet3d_infos import infos_file
 
         return infos_file(self.root, info["lidar_points"]["lidar_path"], "LIDAR_TOP")
@@ -171,6 +172,10 @@ class AV2LidarSource:
         return pose
 
 
+# What a LiDAR detector reads: any of the three sources (one interface: __len__, load, samples...).
+LidarSource = NuScenesLidarSource | InfosLidarSource | AV2LidarSource
+
+
 def open_source(
     *,
     dataroot: Path | None = None,
@@ -180,7 +185,7 @@ def open_source(
     infos: Path | None = None,
     av2_root: Path | None = None,
     taxonomy: Taxonomy | str = "nuscenes-lt3d",
-):
+) -> LidarSource:
     """The source for exactly one of ``dataroot`` (nuScenes format), ``infos`` or ``av2_root``."""
     from lt3d.data.datasets import dataset_kind
 

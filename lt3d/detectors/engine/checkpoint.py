@@ -35,23 +35,24 @@ def bundled_path(detector: str, name: str) -> Path:
     return Path(str(resources.files("lt3d.detectors").joinpath("weights", f"{detector}-{name}.pt")))
 
 
-def save_checkpoint(payload: dict, path: Path) -> None:
+def save_checkpoint(payload: dict[str, Any], path: Path) -> None:
     """``torch.save`` to a temp file in the same folder, then rename: never a partial checkpoint."""
     atomic_write_bytes(path, lambda tmp: torch.save(payload, tmp))
 
 
-def read_payload(path: str | Path) -> dict:
+def read_payload(path: str | Path) -> dict[str, Any]:
     """A checkpoint file's dict as saved (plain data and tensors), unvalidated: what a bookkeeper
     reads (its ``epoch``, ``config``, ``threads``); errors as ``torch.load`` raises them.
     """
-    return torch.load(path, map_location="cpu", weights_only=True)
+    result: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
+    return result
 
 
 @dataclass(frozen=True)
 class LoadedCheckpoint:
     path: Path
     sha256: str
-    payload: dict
+    payload: dict[str, Any]
     config: Any  # the detector's config dataclass (its plug-in's config_cls)
     taxonomy: Taxonomy
     class_stats: ClassStats | None
@@ -135,4 +136,5 @@ def build_model(ck: LoadedCheckpoint) -> torch.nn.Module:
         raise LT3DError(
             f"{ck.path}: weights do not fit the model its config describes ({str(exc).splitlines()[0][:200]})"
         ) from None
-    return model.eval()
+    result: torch.nn.Module = model.eval()
+    return result

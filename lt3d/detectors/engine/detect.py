@@ -8,7 +8,9 @@ ranks and rank 0 assembles the one table in split order.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -26,9 +28,18 @@ from lt3d.tables.provenance import training_record
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table, table_from_columns
 
+if TYPE_CHECKING:
+    from lt3d.detectors.data.sources import LidarSource
+
 
 def run_model(
-    model, source, indices: list[int], device: torch.device, batch_size: int, workers: int, progress=None
+    model: Any,
+    source: LidarSource,
+    indices: list[int],
+    device: torch.device,
+    batch_size: int,
+    workers: int,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[int, Detections]:
     """Detections (sensor frame) for the given sample indices of ``source``."""
     loader = torch.utils.data.DataLoader(
@@ -50,12 +61,12 @@ def run_model(
 
 
 def detections_table(
-    dets: dict[int, Detections], source, ck: LoadedCheckpoint, max_boxes: int, provenance: dict
+    dets: dict[int, Detections], source: LidarSource, ck: LoadedCheckpoint, max_boxes: int, provenance: dict[str, Any]
 ) -> Table:
     """Assemble per-sample detections into a Boxes3D table in the source's frame, with each box's
     nuScenes attribute named from its class and predicted speed (``ops.attributes``).
     """
-    cols: dict[str, list] = {
+    cols: dict[str, list[Any]] = {
         k: [] for k in ("sample_token", "label", "score", "x", "y", "z", "length", "width", "height", "yaw", "vx", "vy")
     }
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
@@ -90,16 +101,16 @@ def detections_table(
 
 def detect_sharded(
     ck: LoadedCheckpoint,
-    source,
-    run,
-    assemble,
+    source: Any,
+    run: Callable[..., dict[int, Any]],
+    assemble: Callable[[dict[int, Any], LoadedCheckpoint, dict[str, Any]], Table],
     *,
     device: str,
     batch_size: int,
     workers: int,
     score_threshold: float | None,
-    progress,
-    provenance: dict,
+    progress: Callable[[int, int], None] | None,
+    provenance: dict[str, Any],
 ) -> Table | None:
     """The detection flow both engines share: apply ``score_threshold`` to the model's config (the
     model drops candidates below it), shard the source's items across torchrun ranks, run
@@ -115,7 +126,7 @@ def detect_sharded(
     dets = run(model, source, indices, dev, batch_size, workers, progress if ctx.is_main else None)
     gathered = distributed.gather_objects(ctx, dets)
     table = None
-    if ctx.is_main:
+    if ctx.is_main and gathered is not None:  # rank 0 holds every rank's part
         merged = {k: v for part in gathered for k, v in part.items()}
         provenance = {
             "tool": "detect",
@@ -139,17 +150,17 @@ def detect_sharded(
 
 def detect(
     ck: LoadedCheckpoint,
-    source,
+    source: LidarSource,
     *,
     device: str = "cpu",
     batch_size: int = 4,
     workers: int = 0,
     score_threshold: float | None = None,
-    progress=None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Table | None:
     """Run a LiDAR checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
 
-    def assemble(merged, ck, provenance):
+    def assemble(merged: dict[int, Any], ck: LoadedCheckpoint, provenance: dict[str, Any]) -> Table:
         return detections_table(merged, source, ck, ck.config.max_boxes, provenance)
 
     return detect_sharded(

@@ -9,6 +9,9 @@ of the split is declared. Under torchrun the images are sharded across ranks and
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import torch
 
@@ -22,10 +25,19 @@ from lt3d.parallel import quiet_loader_worker_signals
 from lt3d.tables.schema import BOX2D_COLS, TableKind
 from lt3d.tables.table import Table, table_from_columns
 
+if TYPE_CHECKING:
+    from lt3d.detectors.data.camera_sources import CameraSource
+
 
 def run_camera_model(
-    model, source, indices: list[int], device: torch.device, batch_size: int, workers: int, progress=None
-) -> dict:
+    model: Any,
+    source: CameraSource,
+    indices: list[int],
+    device: torch.device,
+    batch_size: int,
+    workers: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[int, Any]:
     """Per image index: the model's detections (camera frame / input pixels)."""
     loader = torch.utils.data.DataLoader(
         ImageInferenceSet(source, indices),
@@ -34,7 +46,7 @@ def run_camera_model(
         num_workers=workers,
         collate_fn=collate_images,
     )
-    out: dict = {}
+    out: dict[int, Any] = {}
     with torch.inference_mode():
         for batch in loader:
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
@@ -46,7 +58,14 @@ def run_camera_model(
     return out
 
 
-def boxes3d_table(dets: dict, source, ck: LoadedCheckpoint, max_boxes: int, nms_iou: float, provenance: dict) -> Table:
+def boxes3d_table(
+    dets: dict[int, Any],
+    source: CameraSource,
+    ck: LoadedCheckpoint,
+    max_boxes: int,
+    nms_iou: float,
+    provenance: dict[str, Any],
+) -> Table:
     """Per-image camera-frame boxes -> one Boxes3D table in the output frame, cross-camera NMS per sample."""
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
     attr_names = np.asarray([*ATTRIBUTES, None], dtype=object)
@@ -127,7 +146,9 @@ def boxes3d_table(dets: dict, source, ck: LoadedCheckpoint, max_boxes: int, nms_
     )
 
 
-def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, provenance: dict) -> Table:
+def boxes2d_table(
+    dets: dict[int, Any], source: CameraSource, ck: LoadedCheckpoint, provenance: dict[str, Any]
+) -> Table:
     """Per-image detections (input pixels) -> one Boxes2D table in each image's original pixels."""
     classes = np.asarray(ck.taxonomy.classes, dtype=object)
     parts = []
@@ -159,17 +180,17 @@ def boxes2d_table(dets: dict, source, ck: LoadedCheckpoint, provenance: dict) ->
 
 def detect_images(
     ck: LoadedCheckpoint,
-    source,
+    source: CameraSource,
     *,
     device: str = "cpu",
     batch_size: int = 8,
     workers: int = 0,
     score_threshold: float | None = None,
-    progress=None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Table | None:
     """Run a camera checkpoint over a source. Returns the table on rank 0 (None on other ranks)."""
 
-    def assemble(merged, ck, provenance):
+    def assemble(merged: dict[int, Any], ck: LoadedCheckpoint, provenance: dict[str, Any]) -> Table:
         cfg = ck.config
         if ck.plugin.output_kind is TableKind.BOXES2D:
             return boxes2d_table(merged, source, ck, provenance)

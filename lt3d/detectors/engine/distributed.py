@@ -8,10 +8,14 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import torch
 import torch.distributed as dist
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -82,7 +86,7 @@ def attempt_store(world_size: int) -> dist.Store | None:
     return dist.PrefixStore(f"lt3d/attempt_{os.environ.get('TORCHELASTIC_RESTART_COUNT', '0')}", agent)
 
 
-def count_mean(ctx: Dist):
+def count_mean(ctx: Dist) -> Callable[[torch.Tensor], torch.Tensor]:
     """A function mapping a local count tensor to its mean over ranks (identity in one process).
 
     Losses divide their sums by this, so with DDP's gradient averaging the step equals one
@@ -113,11 +117,11 @@ def barrier(ctx: Dist) -> None:
         dist.barrier()
 
 
-def gather_objects(ctx: Dist, obj):
+def gather_objects(ctx: Dist, obj: T) -> list[T] | None:
     """Rank 0 gets the list of every rank's object (in rank order); other ranks get None."""
     if not ctx.enabled:
         return [obj]
-    out = [None] * ctx.world_size if ctx.is_main else None
+    out: list[T] | None = [obj] * ctx.world_size if ctx.is_main else None  # placeholders, overwritten
     dist.gather_object(obj, out, dst=0)
     return out
 

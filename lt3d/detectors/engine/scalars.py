@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from lt3d.errors import LT3DError
 
@@ -39,7 +40,7 @@ class ScalarLog:
 
             self.writer = SummaryWriter(str(Path(run_dir) / "tensorboard"))
 
-    def steps(self, rows: list[dict]) -> None:
+    def steps(self, rows: list[dict[str, Any]]) -> None:
         if self.writer is None:
             return
         for row in rows:

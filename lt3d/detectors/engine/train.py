@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,6 +29,10 @@ from lt3d.detectors.engine.scalars import ScalarLog
 from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
 from lt3d.errors import LT3DError, warn
 from lt3d.parallel import quiet_loader_worker_signals
+
+if TYPE_CHECKING:
+    from lt3d.detectors.plugin import DetectorPlugin
+    from lt3d.taxonomy import Taxonomy
 from lt3d.tables.schema import TableKind
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
@@ -82,13 +87,13 @@ def elastic_restart() -> bool:
     return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") or 0) > 0
 
 
-def _class_stats(source, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
+def _class_stats(source: Any, num_classes: int) -> tuple[ClassStats, list[np.ndarray]]:
     """Class statistics of the training split and, per sample, its GT labels (for CBGS)."""
     boxes, labels = zip(*(source.trainable_gt(i) for i in range(len(source))))
     return ClassStats.from_boxes(np.concatenate(boxes), np.concatenate(labels), num_classes), list(labels)
 
 
-def check_training_boxes(stats: ClassStats, taxonomy, num_samples: int) -> None:
+def check_training_boxes(stats: ClassStats, taxonomy: Taxonomy, num_samples: int) -> None:
     """No training box of any class (the dataset's categories map to none of the taxonomy's: a
     nuScenes world with ``--taxonomy av2``) is an error; classes the head will predict without a
     single training box are named in one warning line.
@@ -136,7 +141,7 @@ def _loss_curve(metrics_csv: Path, out_png: Path) -> None:
     save_figure(fig, out_png)
 
 
-def _describe_checkpoint(path: Path, detector: str) -> tuple[dict | None, str | None]:
+def _describe_checkpoint(path: Path, detector: str) -> tuple[dict[str, Any] | None, str | None]:
     """(payload, None) for a training checkpoint of ``detector`` at ``path``, else (None, what the
     file is instead): a folder, an empty or unreadable file, inference-only weights, another
     detector's checkpoint.
@@ -167,7 +172,7 @@ def _describe_checkpoint(path: Path, detector: str) -> tuple[dict | None, str | 
     return payload, None
 
 
-def _resume_checkpoint(run_dir: Path, say: Callable[[str], None], detector: str) -> tuple[dict, Path]:
+def _resume_checkpoint(run_dir: Path, say: Callable[[str], None], detector: str) -> tuple[dict[str, Any], Path]:
     """The payload ``resume`` continues from and its file: ``last.pt``, or where it is missing
     or unreadable (cut by a full disk, an interrupt in an older version) the newest readable
     ``epoch_N.pt``, named in one line; none readable is an LT3DError naming the run folder and
@@ -191,7 +196,7 @@ def _resume_checkpoint(run_dir: Path, say: Callable[[str], None], detector: str)
     raise LT3DError(f"`resume`: no readable checkpoint in {run_dir} to resume from ({'; '.join(problems)})")
 
 
-def _config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
+def _config_diff(stored: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
     """Dotted names of the fields that differ (``train.epochs``), nested dicts walked."""
     out = []
     for key in sorted(set(stored) | set(current)):
@@ -203,7 +208,7 @@ def _config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def _stored_config(cls: type, stored: dict | None) -> dict | None:
+def _stored_config(cls: type, stored: dict[str, Any] | None) -> dict[str, Any] | None:
     """A checkpoint's config as ``to_dict`` writes it today: fields added since the run was saved
     take their defaults (so an older run still resumes); an unreadable config stays as stored.
     """
@@ -226,7 +231,7 @@ def _checkpoints_in(run_dir: Path) -> list[Path]:
     return [p for p in (run_dir / "last.pt", *epochs) if p.exists()]
 
 
-def train(plugin, cfg, source, request: TrainRequest) -> Path:
+def train(plugin: type[DetectorPlugin], cfg: Any, source: Any, request: TrainRequest) -> Path:
     """Train ``plugin`` with ``cfg`` on ``source``; returns the path of ``last.pt``.
 
     Raises ``LT3DError`` for an unusable request (no CUDA, ``resume`` without a checkpoint, a
@@ -329,8 +334,11 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
         )
     # Only now the model and the training set (which writes the run folder's paste database): a
     # request refused above leaves no folder behind.
-    model = plugin.build(cfg, tax, stats).to(device)
-    dataset, collate_fn = plugin.training_set(model, cfg, source, request, ctx)
+    # The model contract (lt3d.detectors.base) is structural: loss, detect, targets beside forward.
+    model: Any = plugin.build(cfg, tax, stats).to(device)
+    training_data = plugin.training_set(model, cfg, source, request, ctx)
+    dataset: Any = training_data[0]  # its epoch is set each epoch (the sampling and augmentation seeds)
+    collate_fn = training_data[1]
     total_steps = steps_per_epoch * tcfg.epochs
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
@@ -386,7 +394,7 @@ def train(plugin, cfg, source, request: TrainRequest) -> Path:
     scalars = ScalarLog(run_dir if ctx.is_main else None, request.log)
     start = time.time()
 
-    def checkpoint(rows: list[dict], paths: list[Path], **position) -> None:
+    def checkpoint(rows: list[dict[str, Any]], paths: list[Path], **position: int) -> None:
         """Rank 0: the steps' metrics appended, then the run's state at ``position`` (epoch, step,
         and within an epoch its epoch_step) written to ``paths`` in order.
         """
@@ -545,7 +553,7 @@ def _truncate_metrics(path: Path, step: int) -> None:
         writer.writerows(rows)
 
 
-def _append_metrics(path: Path, rows: list[dict]) -> None:
+def _append_metrics(path: Path, rows: list[dict[str, Any]]) -> None:
     new = not path.is_file()
     with path.open("a", newline="") as fh:
         writer = csv.DictWriter(fh, METRIC_FIELDS)

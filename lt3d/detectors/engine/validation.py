@@ -14,6 +14,7 @@ import csv
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from lt3d.errors import LT3DError
 from lt3d.tables.gt_dir import GTDir
@@ -74,6 +75,8 @@ def evaluate_checkpoint(
 
     ck = load_checkpoint(detector, checkpoint)
     table = ck.plugin.detect(ck, validation.source, device=device)
+    if table is None:  # detect returns the table on rank 0 only
+        raise LT3DError("validation: evaluate_checkpoint runs on rank 0, where detection returns its table")
     if table.kind is TableKind.BOXES2D:
         from lt3d.eval.image.evaluate import evaluate_2d
 
@@ -102,7 +105,7 @@ def record(run_dir: Path, epoch: int, step: int, metrics: dict[str, float], metr
     return value == value and (not previous or value > max(previous))
 
 
-def read_rows(path: Path) -> list[dict]:
+def read_rows(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
     with open(path, newline="") as fh:

@@ -52,7 +52,7 @@ class BackboneConfig:
     lag_scale: float = 1.0
     time_bin_edges_s: tuple[float, ...] = ()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         edges = self.time_bin_edges_s
         if any(not (0 < e < float("inf")) for e in edges) or list(edges) != sorted(set(edges)):
             raise ValueError(
@@ -166,4 +166,5 @@ class BEVEncoder(nn.Module):
         self.backbone = SecondFPN(self.pillars.out_channels, cfg)
 
     def forward(self, points: torch.Tensor, batch_index: torch.Tensor, batch_size: int) -> torch.Tensor:
-        return self.backbone(self.pillars(points, batch_index, batch_size))
+        result: torch.Tensor = self.backbone(self.pillars(points, batch_index, batch_size))
+        return result

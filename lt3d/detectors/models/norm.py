@@ -12,6 +12,8 @@ since ``torch.distributed.nn.functional.all_reduce``, which does the same, is de
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -25,13 +27,13 @@ class _AllReduceSum(torch.autograd.Function):
     """y = sum over ranks of x; dL/dx = sum over ranks of dL/dy (every rank's loss uses y)."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
         y = x.clone()
         dist.all_reduce(y)
         return y
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
         g = grad.clone()
         dist.all_reduce(g)
         return g
@@ -43,7 +45,8 @@ def _global_stats(
     """All-reduce per-channel sums, squares and the element count; update the running stats as
     batch norm does (unbiased variance); return the batch mean and biased variance.
     """
-    stats = _AllReduceSum.apply(torch.cat([sums, squares, sums.new_tensor([count])]))
+    # torch types Function.apply as untyped; it returns forward's tensor.
+    stats: torch.Tensor = _AllReduceSum.apply(torch.cat([sums, squares, sums.new_tensor([count])]))  # type: ignore[no-untyped-call]
     c = len(sums)
     n = stats[-1]
     mean = stats[:c] / n

@@ -129,10 +129,11 @@ class ImageEncoder(nn.Module):
         self.strides = cfg.strides
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        return self.fpn(self.backbone(images))
+        result: list[torch.Tensor] = self.fpn(self.backbone(images))
+        return result
 
 
-def level_locations(size_hw: tuple[int, int], stride: int, device=None) -> torch.Tensor:
+def level_locations(size_hw: tuple[int, int], stride: int, device: torch.device | str | None = None) -> torch.Tensor:
     """(H*W, 2) image coordinates (x, y, pixels) of a level's cell centres, row-major."""
     h, w = size_hw
     ys, xs = torch.meshgrid(torch.arange(h, device=device), torch.arange(w, device=device), indexing="ij")

@@ -32,7 +32,8 @@ class CenterCoder:
 
     def cells(self, boxes: np.ndarray) -> np.ndarray:
         """(M,9) boxes -> (M,2) int64 (ix, iy) of the cell holding each centre."""
-        return np.floor((boxes[:, :2] - np.asarray(self.origin_xy)) / self.cell_m).astype(np.int64)
+        result: np.ndarray = np.floor((boxes[:, :2] - np.asarray(self.origin_xy)) / self.cell_m).astype(np.int64)
+        return result
 
     def encode(self, boxes: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """(M,9) boxes and their (M,2) cells -> (M,10) codes (NaN velocity stays NaN)."""
