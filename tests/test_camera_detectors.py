@@ -252,8 +252,8 @@ def _overfit(name, world, tmp_path, steps):
 
 @pytest.mark.train
 def test_centernet2_overfits_a_few_frames(world, tmp_path):
-    """Recall at IoU 0.5 (right class, score >= 0.3) on the two training images: an untrained head finds
-    none of their 35 boxes. The bar has a margin for the machine: the same seed and steps found >= 50 %
+    """Recall at IoU 0.5 (right class, score >= 0.3) on the two training images, which an untrained head finds
+    boxes only by chance (35 boxes here). The bar has a margin for the machine: the same seed and steps found >= 50 %
     on earlier sessions' machines and 43 % on an AMD Zen 4 (AVX-512) one, where 250 steps give 46 %;
     many of the boxes are a few pixels wide at this input size.
     """
