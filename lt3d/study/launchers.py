@@ -18,7 +18,7 @@ import shlex
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,11 @@ from typing import Any
 from lt3d.errors import LT3DError
 
 LAUNCHERS = ("local", "submitit", "submitit-local")
+
+
+def command_line(argv: Sequence[str]) -> str:
+    """``lt3d-fuse`` arguments as the shell line that runs them (each argument quoted)."""
+    return "lt3d-fuse " + " ".join(shlex.quote(a) for a in argv)
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,7 @@ class Step:
 
     @property
     def command_line(self) -> str:
-        return "lt3d-fuse " + " ".join(shlex.quote(a) for a in self.argv)
+        return command_line(self.argv)
 
 
 @dataclass(frozen=True)

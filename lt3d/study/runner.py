@@ -11,7 +11,6 @@ order, the ``lt3d-fuse`` command line that does each step.
 
 from __future__ import annotations
 
-import shlex
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from lt3d.study.definition import (
     TRAININGS,
     TUNE,
 )
+from lt3d.study.launchers import command_line
 from lt3d.study.steps import (
     Calibrate,
     Compare,
@@ -137,7 +137,7 @@ class Study:
         """Run ``step`` unless its output exists (then it is recorded as done already). A step's
         error is raised as the study's, naming the step.
         """
-        line = "lt3d-fuse " + " ".join(shlex.quote(a) for a in step.argv())
+        line = command_line(step.argv())
         if step.done.exists():
             self.commands.append(f"# done already: {line}")
             return

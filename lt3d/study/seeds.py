@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import io
-import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -116,20 +115,23 @@ def run_seed(
 
 
 def _run(step: StudyStep, display: StudyDisplay) -> None:
-    import shlex
+    from lt3d.study.launchers import command_line
 
-    display.say("lt3d-fuse " + " ".join(shlex.quote(a) for a in step.argv()))
+    display.say(command_line(step.argv()))
     step.run(display)
 
 
 def mean_sd(values: list[float]) -> str:
     """``mean ± sample sd`` of the finite values; one value has no spread and says so."""
+    from lt3d.eval.seed_stats import Spread
+
     values = [v for v in values if v == v]
     if not values:
         return "n/a"
     if len(values) == 1:
         return f"{values[0]:.3f} (one seed)"
-    return f"{statistics.fmean(values):.3f} ± {statistics.stdev(values):.3f}"
+    spread = Spread.of(values)
+    return f"{spread.mean:.3f} ± {spread.sd:.3f}"
 
 
 def write_tables(out: Path, detector: str, preset: str, rows: list[dict[str, Any]]) -> str:
