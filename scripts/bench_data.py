@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from installed_bytecode import compile_lt3d
+
 CHILD = """
 import resource, sys, time
 t0 = time.perf_counter()
@@ -119,6 +121,7 @@ def main() -> None:
     parser.add_argument("--trainval-scenes", type=int, default=850, help="scenes of the --trainval world")
     parser.add_argument("--world", type=Path, help="--trainval on this tables-only world instead of a new one")
     args = parser.parse_args()
+    print(compile_lt3d(), flush=True)
     if args.trainval:
         trainval(args.workers, args.trainval_scenes, args.world)
         return

@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from installed_bytecode import compile_lt3d
+
 
 def whole_command(detector: str, world: Path, split: str) -> float:
     with tempfile.TemporaryDirectory() as tmp:
@@ -88,6 +90,7 @@ def main() -> None:
     parser.add_argument("--split", default="val")
     parser.add_argument("--detectors", default="centerpoint,fcos3d,centernet2")
     args = parser.parse_args()
+    print(compile_lt3d(), flush=True)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import torch"], check=True)
     torch_start = time.perf_counter() - start

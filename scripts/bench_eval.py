@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from installed_bytecode import compile_lt3d
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
@@ -737,6 +738,7 @@ def main() -> None:
     if args.skip_kernels:
         sections.discard("kernels")
     print(f"{os.cpu_count()} CPUs; python {sys.version.split()[0]}", flush=True)
+    print(compile_lt3d(), flush=True)
     if "startup" in sections:
         startup(max(args.repeats, 11))
     if "whole" in sections:

@@ -27,6 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from installed_bytecode import compile_lt3d
 from scipy.spatial import distance_matrix
 
 
@@ -213,6 +214,7 @@ def main() -> None:
     sections = set(args.sections.split(","))
     if sections - set(SECTIONS):
         parser.error(f"unknown sections {sorted(sections - set(SECTIONS))}; choose from {', '.join(SECTIONS)}")
+    print(compile_lt3d(), flush=True)
     if sections & {"stages", "latefusion", "commands"}:
         from lt3d.sim.detectors import simulate_2d, simulate_lidar, simulate_rgb, simulate_world
 
