@@ -29,12 +29,13 @@ def _modules_compiled_from_source(env: dict[str, str]) -> list[str]:
 
 
 def test_after_compile_lt3d_cli_loads_from_bytecode_with_writes_off() -> None:
-    sys.path.insert(0, str(REPO / "scripts"))
-    try:
-        from installed_bytecode import compile_lt3d
-    finally:
-        sys.path.remove(str(REPO / "scripts"))
-    line = compile_lt3d()
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("installed_bytecode", REPO / "scripts" / "installed_bytecode.py")
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    line = script.compile_lt3d()
     assert str(Path(lt3d.__file__).parent) in line
     env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
     env.pop("PYTHONPYCACHEPREFIX", None)

@@ -69,12 +69,9 @@ def compare_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
     """Paired comparison: each table minus the first per group and class, with scene-bootstrap intervals."""
-    from lt3d.convert.formats import read_boxes3d
     from lt3d.eval.bootstrap import check_bootstrap_options
-    from lt3d.eval.compare import compare
-    from lt3d.files import atomic_output_dir, check_report_folder
+    from lt3d.eval_files import compare_files
     from lt3d.plotting import PlotStyle
-    from lt3d.tables.gt_dir import read_gt_dir
 
     style = PlotStyle(plot_format.value, dpi)  # checks --dpi before any work
     if report:
@@ -94,25 +91,23 @@ def compare_command(
         raise LT3DError(f"--names gives {len(name_list)} name(s) for {len(pred)} --pred tables")
     if name_list is None and len({p.stem for p in pred}) == len(pred):
         name_list = [p.stem for p in pred]  # the files' names where they tell the tables apart
-    check_report_folder(output, overwrite)
-    gt_dir = read_gt_dir(gt)
-    tables = [read_boxes3d(p, dictionary_strings=True) for p in pred]
-    result = compare(
-        gt_dir.table("gt"),
-        *tables,
-        protocol=protocol.value if protocol else None,
+    result, written = compare_files(
+        gt,
+        pred,
+        output,
         names=name_list,
-        frames=gt_dir.frames,
-        bike_racks=gt_dir.bike_racks,
+        protocol=protocol.value if protocol else None,
         bootstrap=bootstrap,
         seed=seed,
         ci=ci,
         allow_missing_samples=allow_missing_samples,
         allow_train_overlap=allow_train_overlap,
+        plots=not no_plots,
+        plot_format=plot_format.value,
+        dpi=dpi,
+        overwrite=overwrite,
         progress=None if quiet else (lambda msg: typer.echo(f"compare: {msg}", err=True)),
     )
-    with atomic_output_dir(output) as tmp:
-        written = result.write(tmp, plots=not no_plots, plot_format=plot_format.value, dpi=dpi)
     if not quiet:
         typer.echo(result.markdown())
         for where, note in result.summary["bootstrap"]["notes"].items():

@@ -172,8 +172,7 @@ def gt_command(
     """Export ground truth, frames, cameras, bike racks and the 2D GT (when cameras are known) to
     GT_DIR for eval, eval2d and fusion.
     """
-    from lt3d.data.datasets import dataset_kind, read_dataset_gt
-    from lt3d.tables.gt_dir import write_gt_dir
+    from lt3d.data.datasets import dataset_kind, export_gt
 
     source = {"infos": "--infos", "av2": "--av2-root"}.get(dataset_kind(dataroot, infos, av2_root))
     if source and taxonomy is not None:
@@ -196,30 +195,19 @@ def gt_command(
     from lt3d.cli.progress import stage_progress
 
     with stage_progress("gt", total=3) as say:
-        say("reading the annotations")
-        gt_dir = read_dataset_gt(
+        gt_dir, written = export_gt(
+            output,
             dataroot=dataroot,
             version=version,
             split=split,
             infos=infos,
             av2_root=av2_root,
             taxonomy=taxonomy or "nuscenes-lt3d",
+            progress=say,
         )
-        dropped = getattr(gt_dir, "dropped_unlabelled", 0)  # an mmdet3d infos file's tables count them
-        if dropped:
-            typer.echo(f"note: {dropped} box(es) outside the 10 detection classes were dropped")
-        if gt_dir.cameras is not None and len(gt_dir.cameras):
-            from dataclasses import replace
-
-            from lt3d.data.gt2d import project_gt_2d
-
-            say("projecting the GT into the cameras (2D GT)")
-            gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.table("gt"), gt_dir.cameras))
-        from lt3d.files import atomic_output_dir
-
-        say(f"writing {output}")
-        with atomic_output_dir(output) as tmp:
-            written = write_gt_dir(tmp, gt_dir)
+    dropped = getattr(gt_dir, "dropped_unlabelled", 0)  # an mmdet3d infos file's tables count them
+    if dropped:
+        typer.echo(f"note: {dropped} box(es) outside the 10 detection classes were dropped")
     if derive_groups is not None:
         import json
 

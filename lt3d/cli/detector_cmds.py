@@ -334,21 +334,19 @@ def detect_command(
 
     import torch
 
-    from lt3d.convert.formats import check_detections_output, write_detections
     from lt3d.detectors.engine.checkpoint import load_checkpoint
     from lt3d.detectors.engine.device import resolve_device
-    from lt3d.files import check_file_output
+    from lt3d.detectors.files import check_detect_output, detect_to_file
 
-    # Before any work: a detection run of minutes must not end by replacing an earlier table
-    # (as the table commands, detect refuses an existing output unless --overwrite).
-    check_file_output(output, [], overwrite)
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
     from lt3d.detectors import registry
 
     plugin = registry.get(detector)
-    check_detections_output(output, plugin.output_kind)
+    # Before any work: a detection run of minutes must not end by replacing an earlier table
+    # (as the table commands, detect refuses an existing output unless --overwrite).
+    check_detect_output(plugin, output, overwrite)
     resolve_device(device)
     if threads is not None:
         torch.set_num_threads(threads)
@@ -372,36 +370,33 @@ def detect_command(
     except LT3DError as exc:
         raise _in_shorthand_terms(exc, "detect", shorthands, given) from None
     ck = replace(ck, config=settings)
-    source = plugin.open_source(
-        ck.config,
+    start = time.time()
+    from functools import partial
+
+    from lt3d.cli.progress import count_progress
+
+    rank0 = os.environ.get("RANK", "0") == "0"
+    unit = plugin.unit
+    detected = detect_to_file(
+        plugin,
+        ck,
+        output,
         dataroot=dataroot,
         version=version,
         split=split,
         infos=infos,
         av2_root=av2_root,
-        taxonomy=ck.taxonomy,
-        with_gt=False,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        counting=partial(count_progress, f"detect {detector}", enabled=rank0, unit=f"{unit}s"),
     )
-    start = time.time()
-    from lt3d.cli.progress import count_progress
-
-    rank0 = os.environ.get("RANK", "0") == "0"
-    unit = plugin.unit
-    with count_progress(f"detect {detector}", len(source), enabled=rank0, unit=f"{unit}s") as update:
-        table = plugin.detect(
-            ck,
-            source,
-            device=device,
-            batch_size=batch_size,
-            workers=workers,
-            progress=lambda done, total: update(done),
-        )
+    table = detected.table
     if table is None:
         return
-    write_detections(table, output)
     elapsed = time.time() - start
     frame = f" ({table.frame.value} frame)" if table.frame is not None else ""
     typer.echo(
-        f"wrote {output}: {len(table)} boxes on {len(source.sample_tokens)} samples{frame} in "
-        f"{elapsed:.1f} s ({1000 * elapsed / len(source):.0f} ms/{unit})"
+        f"wrote {output}: {len(table)} boxes on {detected.samples} samples{frame} in "
+        f"{elapsed:.1f} s ({1000 * elapsed / detected.units:.0f} ms/{unit})"
     )

@@ -24,7 +24,6 @@ from lt3d.cli.shared_options import (
     Protocol,
     plot_set,
 )
-from lt3d.errors import LT3DError
 from lt3d.options import parse_class_values, parse_floats
 
 
@@ -239,88 +238,42 @@ def eval_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display or table.")] = False,
 ) -> None:
     """Evaluate predictions: nuScenes mAP/NDS, LCA 0/1/2 hierarchical AP, groups, confusion, AV2."""
+    from functools import partial
+
     from lt3d.cli.progress import stage_progress
-    from lt3d.convert.formats import read_boxes3d
-    from lt3d.eval import evaluate, load_config
-    from lt3d.eval.bootstrap import check_bootstrap_options
-    from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
-    from lt3d.eval.strata import check_strata_options
-    from lt3d.files import atomic_output_dir, check_report_folder
-    from lt3d.plotting import PlotStyle
-    from lt3d.tables.gt_dir import read_gt_dir
+    from lt3d.cli.terms import Flag, in_command_terms
+    from lt3d.eval_files import evaluate_files
 
-    figures = plot_set(plots, no_plots)
-    PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
-    check_bootstrap_options(bootstrap, ci, seed)
-    check_strata_options(strata.value if strata else None, strata_rule.value if strata_rule else None)
-    check_report_folder(output, overwrite)
-    if gt.is_file() and gt.suffix.lower() in (".feather", ".arrow"):
-        # An AV2 labels file (annotations.feather, or a labels feather as av2's evaluator takes):
-        # ego-frame boxes, no frames needed (and no ROI: that needs the log's map, via `gt --av2-root`)
-        from lt3d.convert.av2 import read_av2_boxes
-        from lt3d.tables.gt_dir import GTDir
-
-        gt_dir = GTDir(gt=read_av2_boxes(gt, taxonomy=str(taxonomy) if taxonomy else "av2"), frames=None)
-    else:
-        gt_dir = read_gt_dir(gt)
-    # String columns stay dictionary codes: the evaluator only maps them to codes and groups by them.
-    predictions = read_boxes3d(pred, taxonomy=str(taxonomy) if taxonomy else None, dictionary_strings=True)
-    why = None
-    if protocol is None:
-        name, why = infer_protocol(gt_dir.table("gt"), predictions)
-        typer.echo(f"eval: protocol {name} ({why}; --protocol chooses another)")
-    else:
-        name = protocol.value
-    cfg = load_config(
-        name, config, parse_class_values(class_range, "--class-range") or None, str(taxonomy) if taxonomy else None
+    flags = {"protocol": Flag("--protocol")}
+    result = evaluate_files(
+        gt,
+        pred,
+        output,
+        protocol=protocol.value if protocol else None,
+        config=config,
+        class_range=parse_class_values(class_range, "--class-range") or None,
+        taxonomy=str(taxonomy) if taxonomy else None,
+        ranges_m=parse_floats(ranges_m, "--ranges"),
+        bootstrap=bootstrap,
+        seed=seed,
+        ci=ci,
+        strata=strata.value if strata else None,
+        strata_rule=strata_rule.value if strata_rule else None,
+        details=details,
+        roi=not no_roi,
+        allow_missing_samples=allow_missing_samples,
+        allow_train_overlap=allow_train_overlap,
+        max_boxes_policy=max_boxes_policy.value,
+        plots=plot_set(plots, no_plots),
+        plot_format=plot_format.value,
+        dpi=dpi,
+        overwrite=overwrite,
+        notice=lambda line: typer.echo(f"eval: {in_command_terms(line, flags)}"),
+        stages=partial(stage_progress, "eval", not quiet),
     )
-    predictions = labels_for_protocol(predictions, cfg, str(pred))
-    edges = parse_floats(ranges_m, "--ranges")
-    roi = gt_dir.roi if cfg.av2_metrics and not no_roi else None
-    if cfg.av2_metrics and not no_roi and gt_dir.roi is None:
-        typer.echo(
-            f"eval: no region-of-interest pruning: {gt} has no roi.parquet (export the GT with "
-            "`lt3d-fuse gt --av2-root` to score as LT3D and av2's defaults do)",
-            err=True,
-        )
-    stages = (
-        2
-        + int(bool(bootstrap))
-        + int(strata is not None)
-        + int(roi is not None)
-        + int(cfg.confusion)
-        + (len(edges) - 1 if edges else 0)
-        + int(cfg.av2_metrics)
-        + int(figures != "none")
-    )
-    with stage_progress("eval", enabled=not quiet, total=stages) as say:
-        report = evaluate(
-            gt_dir.table("gt"),
-            predictions,
-            cfg,
-            frames=gt_dir.frames,
-            bike_racks=gt_dir.bike_racks,
-            ranges_m=edges,
-            allow_missing_samples=allow_missing_samples,
-            allow_train_overlap=allow_train_overlap,
-            max_boxes_policy=max_boxes_policy.value,
-            bootstrap=bootstrap,
-            seed=seed,
-            ci=ci,
-            strata=strata.value if strata else None,
-            strata_rule=strata_rule.value if strata_rule else None,
-            details=details,
-            roi=roi,
-            progress=say,
-        )
-        report.summary["lt3d"]["protocol_inferred"] = why
-        with atomic_output_dir(output) as tmp:  # the report appears whole or not at all
-            if figures != "none":
-                say(f"plots ({figures})")
-            written = report.write(tmp, plots=figures, plot_format=plot_format.value, dpi=dpi)
     if not quiet:
-        print_report(report.summary, cfg)
-    typer.echo(f"wrote {len(written)} files to {output}")
+        print_report(result.report.summary, result.cfg)
+    typer.echo(f"wrote {len(result.written)} files to {output}")
 
 
 @app.command("eval2d")
@@ -373,45 +326,22 @@ def eval2d_command(
     """COCO-style 2D AP (AP@0.5, AP@[.5:.95]) per class, Many/Medium/Few group and camera."""
     import time
 
-    from lt3d.eval.image.evaluate import evaluate_2d
-    from lt3d.files import atomic_output_dir, check_report_folder
-    from lt3d.plotting import PlotStyle
-    from lt3d.tables.gt_dir import read_gt_dir
-    from lt3d.tables.io import read_parquet
-    from lt3d.tables.schema import TableKind
-    from lt3d.taxonomy import load_taxonomy
+    from lt3d.eval_files import evaluate_2d_files
 
-    PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before any work
-    check_report_folder(output, overwrite)
-    tax = load_taxonomy(taxonomy)
     start = time.time()
-    coco_gt = gt.suffix.lower() == ".json"
-    if coco_gt:
-        from lt3d.convert.coco import read_coco_ground_truth
-
-        gt_dir = read_coco_ground_truth(gt, taxonomy)
-    else:
-        gt_dir = read_gt_dir(gt, two_d_only=True)
-    if pred.suffix.lower() == ".json":
-        from lt3d.convert.coco import read_coco_detections
-
-        if coco_gt and image_map is not None:
-            raise LT3DError("--image-map: a COCO --gt already maps its image ids; give one or the other")
-        predictions = read_coco_detections(
-            pred, taxonomy, image_map=gt if coco_gt else image_map, plain_images=coco_gt, cameras=gt_dir.cameras
-        )
-        # A COCO results list cannot list an image without detections: as pycocotools does, an
-        # image it does not mention has none (the summary counts them: missing_samples).
-        allow_missing_samples = True
-    else:
-        if image_map is not None:
-            raise LT3DError("--image-map applies to a COCO results --pred only")
-        predictions = read_parquet(pred, TableKind.BOXES2D, require_score=True)
-    report = evaluate_2d(
-        gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap, allow_missing_samples=allow_missing_samples
+    report, written = evaluate_2d_files(
+        gt,
+        pred,
+        output,
+        taxonomy=taxonomy,
+        image_map=image_map,
+        allow_missing_samples=allow_missing_samples,
+        allow_train_overlap=allow_train_overlap,
+        plots=plot_set(plots, no_plots) != "none",
+        plot_format=plot_format.value,
+        dpi=dpi,
+        overwrite=overwrite,
     )
-    with atomic_output_dir(output) as tmp:
-        written = report.write(tmp, plots=plot_set(plots, no_plots) != "none", plot_format=plot_format.value, dpi=dpi)
     s = report.summary
     if not quiet:
         from rich.console import Console

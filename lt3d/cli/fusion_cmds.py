@@ -409,48 +409,34 @@ def sweep_command(
 ) -> None:
     """Evaluate the unfiltered baseline and the filter at each radius; report the best radii."""
     from lt3d.cli.progress import stage_progress
-    from lt3d.convert.formats import read_boxes3d, read_rgb_boxes3d
-    from lt3d.eval import load_config
-    from lt3d.files import check_report_folder
+    from lt3d.cli.terms import Flag, in_command_terms
     from lt3d.fusion import Filter
-    from lt3d.fusion.sweep import sweep_radii
-    from lt3d.plotting import PlotStyle
-    from lt3d.tables.gt_dir import read_gt_dir
-
-    PlotStyle(plot_format.value, dpi)  # a bad --dpi is refused before the sweep runs
-    check_report_folder(output, overwrite)
+    from lt3d.fusion.files import sweep_files
 
     radius_list = list(parse_floats(radii, "--radii") or ())
     if not radius_list or any(r < 0 for r in radius_list):
         raise LT3DError("--radii needs one or more non-negative radii")
-    gt_dir = read_gt_dir(gt)
-    if protocol is None:
-        from lt3d.eval.protocol_choice import infer_protocol
-
-        probe = read_boxes3d(lidar, taxonomy=taxonomy)
-        name, why = infer_protocol(gt_dir.table("gt"), probe)
-        typer.echo(f"sweep: protocol {name} ({why}; --protocol chooses another)")
-    else:
-        name = protocol.value
-    cfg = load_config(name, taxonomy=taxonomy)
     class_list = tuple(c for c in classes.split(",") if c) if classes else None
     options = {"classes": class_list, "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
     base = Filter.from_preset(preset, **options) if preset else Filter(**options)
-    lidar_table = read_boxes3d(lidar, taxonomy=taxonomy or cfg.taxonomy.name)
-    rgb_table = read_rgb_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name)
+    flags = {"protocol": Flag("--protocol")}
     with stage_progress("sweep", enabled=not quiet, total=len(radius_list) + 1) as say:
-        result = sweep_radii(
-            lidar_table,
-            rgb_table,
-            gt_dir,
-            cfg=cfg,
-            radii=radius_list,
+        result, written = sweep_files(
+            lidar,
+            rgb,
+            gt,
+            output,
+            radius_list,
             base=base,
+            protocol=protocol.value if protocol else None,
+            taxonomy=taxonomy,
             workers=workers,
+            plot_format=plot_format.value,
+            dpi=dpi,
+            overwrite=overwrite,
+            notice=lambda line: typer.echo(f"sweep: {in_command_terms(line, flags)}"),
             progress=say,
-            title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})",
         )
-    written = result.write(output, base, plot_format=plot_format.value, dpi=dpi)
     for radius, groups, kept in zip(result.radii, result.groups, result.kept):
         name = "no filter" if radius is None else f"{radius:g} m"
         typer.echo(f"{name:>10s}  kept {kept:>8d}  " + "  ".join(f"{g} {v:.4f}" for g, v in groups.items()))
@@ -495,16 +481,13 @@ def ensemble_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Fuse several 3D detection tables: weighted boxes fusion with rotated IoU (or NMS / soft-NMS)."""
-    from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
-    from lt3d.files import check_file_output
     from lt3d.fusion.ensemble import Ensemble
+    from lt3d.fusion.files import ensemble_files
 
     if len(tables) < 2:
         raise LT3DError("ensemble needs two or more tables")
     if max_per_sample < 0:
         raise LT3DError(f"--max-per-sample must be >= 0 (0 keeps all), got {max_per_sample}")
-    check_file_output(output, list(tables), overwrite)
-    check_boxes3d_output(output)
     weight_list = None
     if weights is not None:
         weight_list = tuple(parse_floats(weights, "--weights") or ())
@@ -519,11 +502,7 @@ def ensemble_command(
         skip_score=skip_score,
         max_per_sample=max_per_sample or None,
     )
-    read = [read_boxes3d(t, taxonomy=taxonomy, dictionary_strings=True) for t in tables]
-    result = stage.ensemble(read)
-    write_boxes3d(result.table, output)
+    result, input_boxes = ensemble_files(stage, tables, output, taxonomy=taxonomy, overwrite=overwrite)
     if not quiet:
         print_summaries(result.summaries)
-    typer.echo(
-        f"wrote {output}: {len(result.table)} boxes fused from {sum(len(t) for t in read)} of {len(read)} tables"
-    )
+    typer.echo(f"wrote {output}: {len(result.table)} boxes fused from {input_boxes} of {len(tables)} tables")

@@ -8,6 +8,7 @@ each reader's tables as the one ``GTDir`` shape (GT, frames, cameras, bike racks
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -56,3 +57,42 @@ def read_dataset_gt(
 
     assert dataroot is not None  # dataset_kind raised otherwise
     return NuScenesDataset(dataroot, resolve_version(Path(dataroot), version)).split_gt(split, taxonomy)
+
+
+def export_gt(
+    output: str | Path,
+    *,
+    dataroot: Path | None = None,
+    version: str | None = None,
+    split: str = "val",
+    infos: Path | None = None,
+    av2_root: Path | None = None,
+    taxonomy: Taxonomy | str = "nuscenes-lt3d",
+    progress: Callable[[str], None] | None = None,
+) -> tuple[GTDir, list[Path]]:
+    """One split's GT_DIR written to ``output`` (atomically: the folder appears whole or not at
+    all): ``read_dataset_gt``'s tables and, where the dataset has cameras, the GT projected into
+    them (``gt2d``). ``progress`` is told as each of the three stages starts.
+
+    Returns:
+        The GT_DIR as written and the files written.
+    """
+    from dataclasses import replace
+
+    from lt3d.files import atomic_output_dir
+    from lt3d.tables.gt_dir import write_gt_dir
+
+    say = progress or (lambda _message: None)
+    say("reading the annotations")
+    gt_dir = read_dataset_gt(
+        dataroot=dataroot, version=version, split=split, infos=infos, av2_root=av2_root, taxonomy=taxonomy
+    )
+    if gt_dir.cameras is not None and len(gt_dir.cameras):
+        from lt3d.data.gt2d import project_gt_2d
+
+        say("projecting the GT into the cameras (2D GT)")
+        gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.table("gt"), gt_dir.cameras))
+    say(f"writing {output}")
+    with atomic_output_dir(output) as tmp:
+        written = write_gt_dir(tmp, gt_dir)
+    return gt_dir, [Path(output) / Path(p).relative_to(tmp) for p in written]

@@ -9,7 +9,7 @@ existing output only with ``overwrite``, a table suffix; the evidence the stage 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -215,3 +215,97 @@ def calibrate_files(
 
 def _platt_text(coefficients: tuple[float, float] | None) -> str:
     return "-" if coefficients is None else f"{coefficients[0]:.2f}*logit+{coefficients[1]:.2f}"
+
+
+def ensemble_files(
+    stage: Any,
+    tables: Sequence[str | Path],
+    output: str | Path,
+    *,
+    taxonomy: str | None = None,
+    overwrite: bool = False,
+) -> tuple[Any, int]:
+    """Fuse the detection tables in ``tables`` with ``stage`` (an ``Ensemble``) and write the
+    fused table to ``output`` (Parquet or nuScenes JSON, by suffix); refused before any file is
+    read where ``output`` is an input, exists (unless ``overwrite``) or has no table suffix.
+
+    Returns:
+        The stage's ``StageResult`` (its table as written) and how many boxes the inputs held.
+    """
+    from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
+    from lt3d.files import check_file_output
+
+    check_file_output(output, list(tables), overwrite)
+    check_boxes3d_output(output)
+    read = [read_boxes3d(t, taxonomy=taxonomy, dictionary_strings=True) for t in tables]
+    result = stage.ensemble(read)
+    write_boxes3d(result.table, output)
+    return result, sum(len(t) for t in read)
+
+
+def sweep_files(
+    lidar: str | Path,
+    rgb: str | Path,
+    gt: str | Path,
+    output: str | Path,
+    radii_m: Sequence[float],
+    *,
+    base: Any = None,
+    protocol: str | None = None,
+    taxonomy: str | None = None,
+    workers: int | None = None,
+    plot_format: str = "png",
+    dpi: int = 150,
+    overwrite: bool = False,
+    notice: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Any, list[Path]]:
+    """The filter ``base`` (default ``Filter()``) at each radius of ``radii_m`` and unfiltered,
+    each scored on the GT_DIR ``gt`` (``sweep_radii``), written to the report folder ``output``
+    (sweep.json, best_radii.json and the figure as ``plot_format`` at ``dpi``).
+
+    ``protocol`` None infers it from the LiDAR table's labels and says which and why through
+    ``notice``. Refused before any file is read where the folder exists and is not empty (unless
+    ``overwrite``), ``dpi`` is bad or a radius is negative.
+
+    Returns:
+        The ``SweepResult`` and the files written.
+    """
+    from lt3d.convert.formats import read_boxes3d, read_rgb_boxes3d
+    from lt3d.eval import load_config
+    from lt3d.files import atomic_output_dir, check_report_folder
+    from lt3d.fusion.filter import Filter
+    from lt3d.fusion.sweep import sweep_radii
+    from lt3d.plotting import PlotStyle
+    from lt3d.tables.gt_dir import read_gt_dir
+
+    PlotStyle(plot_format, dpi)  # a bad dpi is refused before the sweep runs
+    check_report_folder(output, overwrite)
+    radii = [float(r) for r in radii_m]
+    if not radii or any(r < 0 for r in radii):
+        raise LT3DError("`radii_m` needs one or more non-negative radii")
+    lidar, rgb, gt = Path(lidar), Path(rgb), Path(gt)
+    base = base if base is not None else Filter()
+    gt_dir = read_gt_dir(gt)
+    if protocol is None:
+        from lt3d.eval.protocol_choice import infer_protocol
+
+        probe = read_boxes3d(lidar, taxonomy=taxonomy)
+        protocol, why = infer_protocol(gt_dir.table("gt"), probe)
+        if notice is not None:
+            notice(f"protocol {protocol} ({why}; `protocol` chooses another)")
+    cfg = load_config(protocol, taxonomy=taxonomy)
+    result = sweep_radii(
+        read_boxes3d(lidar, taxonomy=taxonomy or cfg.taxonomy.name),
+        read_rgb_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name),
+        gt_dir,
+        cfg=cfg,
+        radii=radii,
+        base=base,
+        workers=workers,
+        progress=progress,
+        title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})",
+    )
+    with atomic_output_dir(output) as tmp:  # the folder appears whole or not at all
+        written = result.write(tmp, base, plot_format=plot_format, dpi=dpi)
+    return result, [Path(output) / p.name for p in written]

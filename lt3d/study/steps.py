@@ -169,18 +169,9 @@ class ExportGT:
         return _args("gt", "--dataroot", self.dataroot, "--split", self.split, "-o", self.out)
 
     def run(self, display: StudyDisplay) -> None:
-        from dataclasses import replace
+        from lt3d.data.datasets import export_gt
 
-        from lt3d.data.datasets import read_dataset_gt
-        from lt3d.data.gt2d import project_gt_2d
-        from lt3d.files import atomic_output_dir
-        from lt3d.tables.gt_dir import write_gt_dir
-
-        gt_dir = read_dataset_gt(dataroot=self.dataroot, split=self.split, taxonomy=PROTOCOL)
-        if gt_dir.cameras is not None and len(gt_dir.cameras):
-            gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.table("gt"), gt_dir.cameras))
-        with atomic_output_dir(self.out) as tmp:
-            write_gt_dir(tmp, gt_dir)
+        export_gt(self.out, dataroot=self.dataroot, split=self.split, taxonomy=PROTOCOL)
 
 
 @dataclass(frozen=True)
@@ -314,28 +305,24 @@ class Detect:
         return Job(self.argv(), self.done, self.what, self.job_name)
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.convert.formats import check_detections_output, write_detections
+        from functools import partial
+
         from lt3d.detectors import registry
         from lt3d.detectors.engine.checkpoint import load_checkpoint
-        from lt3d.files import check_file_output
+        from lt3d.detectors.files import check_detect_output, detect_to_file
 
         plugin = registry.get(self.detector)
-        check_file_output(self.output, [], overwrite=False)
-        check_detections_output(self.output, plugin.output_kind)
-        ck = load_checkpoint(self.detector, self.checkpoint)
-        source = plugin.open_source(
-            ck.config, dataroot=self.dataroot, split=self.split, taxonomy=ck.taxonomy, with_gt=False
+        check_detect_output(plugin, self.output)
+        detect_to_file(
+            plugin,
+            load_checkpoint(self.detector, self.checkpoint),
+            self.output,
+            dataroot=self.dataroot,
+            split=self.split,
+            batch_size=self.batch_size,
+            workers=self.workers,
+            counting=partial(display.counting, f"detect {self.detector}"),
         )
-        with display.counting(f"detect {self.detector}", len(source)) as update:
-            table = plugin.detect(
-                ck,
-                source,
-                batch_size=self.batch_size,
-                workers=self.workers,
-                progress=lambda done, total: update(done),
-            )
-        if table is not None:  # None on the other ranks under torchrun
-            write_detections(table, self.output)
 
 
 @dataclass(frozen=True)
@@ -382,28 +369,13 @@ class Sweep:
         return None if best is None else float(best)
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.convert.formats import read_boxes3d, read_rgb_boxes3d
-        from lt3d.eval import load_config
-        from lt3d.files import check_report_folder
+        from lt3d.fusion.files import sweep_files
         from lt3d.fusion.filter import Filter
-        from lt3d.fusion.sweep import sweep_radii
-        from lt3d.tables.gt_dir import read_gt_dir
 
-        check_report_folder(self.out, overwrite=False)
-        gt_dir = read_gt_dir(self.gt)
-        cfg = load_config(PROTOCOL)
         base = Filter.from_preset(PROTOCOL, classes=None, class_agnostic=False, min_rgb_score=0.0)
-        result = sweep_radii(
-            read_boxes3d(self.lidar, taxonomy=cfg.taxonomy.name),
-            read_rgb_boxes3d(self.rgb, taxonomy=cfg.taxonomy.name),
-            gt_dir,
-            cfg=cfg,
-            radii=list(self.radii_m),
-            base=base,
-            workers=self.workers,
-            title=f"{self.lidar.stem} filtered by {self.rgb.stem}, {self.gt.name} ({cfg.name})",
+        sweep_files(
+            self.lidar, self.rgb, self.gt, self.out, self.radii_m, base=base, protocol=PROTOCOL, workers=self.workers
         )
-        result.write(self.out, base)
 
 
 @dataclass(frozen=True)
@@ -531,15 +503,11 @@ class EnsembleTables:
         return _args("ensemble", *self.tables, "--method", self.method, "--iou", self.iou, "-o", self.output, "-q")
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.convert.formats import check_boxes3d_output, read_boxes3d, write_boxes3d
-        from lt3d.files import check_file_output
         from lt3d.fusion.ensemble import Ensemble
+        from lt3d.fusion.files import ensemble_files
 
-        check_file_output(self.output, list(self.tables), overwrite=False)
-        check_boxes3d_output(self.output)
         stage = Ensemble(method=self.method, iou_threshold=self.iou, max_per_sample=500)
-        result = stage.ensemble([read_boxes3d(t, dictionary_strings=True) for t in self.tables])
-        write_boxes3d(result.table, self.output)
+        ensemble_files(stage, self.tables, self.output)
 
 
 @dataclass(frozen=True)
@@ -574,30 +542,18 @@ class Evaluate:
         )
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.convert.formats import read_boxes3d
-        from lt3d.eval import evaluate, load_config
-        from lt3d.eval.protocol_choice import labels_for_protocol
-        from lt3d.files import atomic_output_dir, check_report_folder
-        from lt3d.tables.gt_dir import read_gt_dir
+        from lt3d.eval_files import evaluate_files
 
-        check_report_folder(self.out, overwrite=False)
-        gt_dir = read_gt_dir(self.gt)
-        cfg = load_config(PROTOCOL)
-        predictions = read_boxes3d(self.pred, dictionary_strings=True)
-        predictions = labels_for_protocol(predictions, cfg, str(self.pred))
-        report = evaluate(
-            gt_dir.table("gt"),
-            predictions,
-            cfg,
-            frames=gt_dir.frames,
-            bike_racks=gt_dir.bike_racks,
+        evaluate_files(
+            self.gt,
+            self.pred,
+            self.out,
+            protocol=PROTOCOL,
             ranges_m=self.ranges_m,
             bootstrap=self.bootstrap,
             seed=0,
+            plots="summary" if self.plots else "none",
         )
-        report.summary["lt3d"]["protocol_inferred"] = None  # named, as the command line names it
-        with atomic_output_dir(self.out) as tmp:
-            report.write(tmp, plots="summary" if self.plots else "none")
 
     def summary(self) -> dict[str, Any]:
         """The report's metrics_summary.json, once the step has run."""
@@ -644,26 +600,18 @@ class Compare:
         )
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.convert.formats import read_boxes3d
-        from lt3d.eval.compare import compare
-        from lt3d.files import atomic_output_dir, check_report_folder
-        from lt3d.tables.gt_dir import read_gt_dir
+        from lt3d.eval_files import compare_files
 
-        check_report_folder(self.out, overwrite=False)
-        gt_dir = read_gt_dir(self.gt)
-        tables = [read_boxes3d(p, dictionary_strings=True) for p in self.preds]
-        result = compare(
-            gt_dir.table("gt"),
-            *tables,
+        compare_files(
+            self.gt,
+            self.preds,
+            self.out,
+            names=self.names,
             protocol=PROTOCOL,
-            names=list(self.names),
-            frames=gt_dir.frames,
-            bike_racks=gt_dir.bike_racks,
             bootstrap=self.bootstrap,
             seed=0,
+            plots=False,
         )
-        with atomic_output_dir(self.out) as tmp:
-            result.write(tmp, plots=False)
 
     def deltas(self, name: str) -> dict[str, Any]:
         """compare.json's differences of the table named ``name`` minus the first, once it has run."""
@@ -688,16 +636,6 @@ class Evaluate2D:
         return _args("eval2d", "--gt", self.gt, "--pred", self.pred, "-o", self.out, "--no-plots", "-q")
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.eval.image.evaluate import evaluate_2d
-        from lt3d.files import atomic_output_dir, check_report_folder
-        from lt3d.tables.gt_dir import read_gt_dir
-        from lt3d.tables.io import read_parquet
-        from lt3d.tables.schema import TableKind
-        from lt3d.taxonomy import load_taxonomy
+        from lt3d.eval_files import evaluate_2d_files
 
-        check_report_folder(self.out, overwrite=False)
-        gt_dir = read_gt_dir(self.gt, two_d_only=True)
-        predictions = read_parquet(self.pred, TableKind.BOXES2D, require_score=True)
-        report = evaluate_2d(gt_dir, predictions, load_taxonomy(PROTOCOL))
-        with atomic_output_dir(self.out) as tmp:
-            report.write(tmp, plots=False)
+        evaluate_2d_files(self.gt, self.pred, self.out, taxonomy=PROTOCOL, plots=False)
