@@ -412,10 +412,11 @@ def bench_loading(dataroot: Path | None, n: int = 20) -> None:
 
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors import registry
+    from lt3d.detectors.contract import TrainRequest
     from lt3d.detectors.data.augment import augment_frame
     from lt3d.detectors.data.sources import NuScenesLidarSource
     from lt3d.detectors.engine import distributed
-    from lt3d.detectors.engine.train import TrainRequest, _class_stats
+    from lt3d.detectors.engine.train import _class_stats
     from lt3d.geometry import points_in_boxes, points_in_boxes_pairs
 
     for name in ("centerpoint", "pointpillars"):

@@ -18,11 +18,12 @@ from torch import nn
 
 from lt3d.detectors import registry
 from lt3d.detectors.base import ClassStats
+from lt3d.detectors.contract import TrainRequest
 from lt3d.detectors.data.camera_sources import open_camera_source
 from lt3d.detectors.data.image_dataset import collate_images, flip_frame
 from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
 from lt3d.detectors.engine.detect_camera import run_camera_model
-from lt3d.detectors.engine.train import TrainRequest, train
+from lt3d.detectors.engine.train import train
 from lt3d.detectors.ops.boxes2d import nms_2d, roi_align, soft_nms_2d
 from lt3d.detectors.ops.camera_boxes import boxes_from_camera, boxes_to_camera
 from lt3d.detectors.types import CameraFrame

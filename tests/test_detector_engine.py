@@ -488,7 +488,8 @@ def test_the_engine_reports_progress_through_callbacks_and_prints_nothing(world,
     """
     from lt3d.detectors import registry
     from lt3d.detectors.config_overrides import resolve_config
-    from lt3d.detectors.engine.train import TrainRequest, train
+    from lt3d.detectors.contract import TrainRequest
+    from lt3d.detectors.engine.train import train
 
     plugin = registry.get("centerpoint")
     sizes = {"train.epochs": 2, "train.samples_per_epoch": 4, "train.batch_size": 2}

@@ -276,3 +276,79 @@ def test_every_module_the_tests_import_comes_with_the_dev_install():
                     problems.append(f"{path.name}: uses the reference helper {root} outside a parity-marked test")
     assert not problems, problems
     assert reference_helpers == {"devkit_bridge"}  # the check sees the helper it guards
+
+
+def _lt3d_import_graph() -> dict[str, set[str]]:
+    """Module -> the lt3d modules it imports anywhere in its file (at the top, inside functions,
+    under ``if TYPE_CHECKING``), read from the source with ``ast``.
+    """
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    modules = {}
+    for path in (root / "lt3d").rglob("*.py"):
+        parts = path.relative_to(root).with_suffix("").parts
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join(
+                        package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else [])
+                    )
+                # `from lt3d.detectors import registry` imports the module lt3d.detectors.registry
+                targets |= {
+                    f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names
+                }
+        graph[name] = {t for t in targets if t in modules and t != name}
+    return graph
+
+
+def test_no_lt3d_modules_import_each_other_in_a_circle():
+    """The layers hold (docs/architecture.md): no circle of imports between lt3d's modules, type-only
+    and function-level imports included. Circles found by Tarjan's strongly connected components.
+    """
+    graph = _lt3d_import_graph()
+    # the reader sees top-level, function-level and type-only imports, and modules named by `from`
+    assert "lt3d.cli.app" in graph["lt3d.cli.eval_cmd"]
+    assert "lt3d.eval_files" in graph["lt3d.study.steps"]  # inside a method
+    assert "lt3d.detectors.contract" in graph["lt3d.detectors.plugin"]  # under TYPE_CHECKING
+    assert "lt3d.detectors.registry" in graph["lt3d.detectors.engine.checkpoint"]  # from lt3d.detectors import registry
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in sorted(graph[node]):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    assert not circles, circles

@@ -60,7 +60,7 @@ def test_a_plugin_from_another_package_is_listed_trains_and_detects(world, tmp_p
     install_toy_package(tmp_path / "site", monkeypatch)
     assert registry.names()[:4] == ["centerpoint", "pointpillars", "fcos3d", "centernet2"]
     assert "toydet" in registry.names() and registry.get("toydet").__name__ == "ToyPlugin"
-    from lt3d.detectors.plugin import DetectorPlugin
+    from lt3d.detectors.contract import DetectorPlugin
 
     # The contract is checked on the class: a plug-in lacking the engine hooks is not one.
     assert isinstance(registry.get("toydet"), DetectorPlugin)

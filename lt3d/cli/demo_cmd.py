@@ -159,7 +159,8 @@ def _train_detectors(world: Path, output: Path, workers: int, say: Callable[[str
     from lt3d.cli.progress import TrainProgress
     from lt3d.detectors import registry
     from lt3d.detectors.config_overrides import resolve_config
-    from lt3d.detectors.engine.train import TrainRequest, train
+    from lt3d.detectors.contract import TrainRequest
+    from lt3d.detectors.engine.train import train
 
     paths = {}
     for role, name in DETECTORS.items():

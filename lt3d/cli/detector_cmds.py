@@ -9,8 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 if TYPE_CHECKING:
-    from lt3d.detectors.engine.validation import Validation
-    from lt3d.detectors.plugin import DetectorPlugin
+    from lt3d.detectors.contract import DetectorPlugin, Validation
 
 import typer
 
@@ -143,9 +142,10 @@ def train_command(
     import torch
 
     from lt3d.detectors import registry
+    from lt3d.detectors.contract import TrainRequest
     from lt3d.detectors.engine.device import resolve_device
     from lt3d.detectors.engine.scalars import check_log_kind
-    from lt3d.detectors.engine.train import TrainRequest, train
+    from lt3d.detectors.engine.train import train
 
     check_seeds({"--seed": seed})
     plugin = registry.get(detector)
@@ -246,7 +246,8 @@ def _validation(
     from lt3d.data.gt2d import project_gt_2d
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
-    from lt3d.detectors.engine.validation import Validation, check_split, check_validation_options
+    from lt3d.detectors.contract import Validation, check_validation_options
+    from lt3d.detectors.engine.validation import check_split
     from lt3d.tables.schema import TableKind
 
     check_split(val_split, split)

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from lt3d.detectors.engine.train import TrainStep
+    from lt3d.detectors.contract import TrainStep
 
 
 @contextlib.contextmanager

@@ -11,8 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from lt3d.detectors.engine.checkpoint import LoadedCheckpoint
-    from lt3d.detectors.plugin import DetectorPlugin
+    from lt3d.detectors.contract import DetectorPlugin, LoadedCheckpoint
     from lt3d.tables.table import Table
 
 # Opens the display of a count of ``total`` units (samples or images); yields ``update(done)``.

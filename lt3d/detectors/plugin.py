@@ -1,9 +1,7 @@
-"""The detector plug-in contract, in code: what the engine and the CLI ask a plug-in.
-
-A plug-in class (registered in ``lt3d.detectors.registry``, or through the ``lt3d.detectors``
-entry-point group by another package) satisfies ``DetectorPlugin``. The engine and the commands
-never switch on its modality: they ask it to open its data source, build its training set, turn a
-batch into its model's forward arguments and run detection. ``LidarPlugin`` and ``CameraPlugin``
+"""The plug-ins' shared engine hooks. A plug-in class satisfies ``DetectorPlugin``
+(``lt3d.detectors.contract``); the engine and the commands never switch on its modality: they
+ask it to open its data source, build its training set, turn a batch into its model's forward
+arguments and run detection. ``LidarPlugin`` and ``CameraPlugin``
 implement those four for point-cloud and image detectors; a plug-in subclasses one and adds its
 ``name``, ``config_cls``, ``presets()`` and ``build()`` (the model contract:
 ``lt3d.detectors.base``).
@@ -11,68 +9,17 @@ implement those four for point-cloud and image detectors; a plug-in subclasses o
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from lt3d.tables.schema import TableKind
 
 if TYPE_CHECKING:
-    import torch
-
-    from lt3d.detectors.base import ClassStats
+    from lt3d.detectors.contract import Dist, LoadedCheckpoint, TrainingData, TrainRequest
     from lt3d.detectors.data.camera_sources import CameraSource
     from lt3d.detectors.data.sources import LidarSource
-    from lt3d.detectors.engine.checkpoint import LoadedCheckpoint
-    from lt3d.detectors.engine.distributed import Dist
-    from lt3d.detectors.engine.train import TrainRequest
     from lt3d.tables.table import Table
     from lt3d.taxonomy import Taxonomy
-
-# A training set and its collate function (batches of stacked fields).
-TrainingData = tuple["torch.utils.data.Dataset[dict[str, Any]]", Callable[[list[dict[str, Any]]], dict[str, Any]]]
-
-
-@runtime_checkable
-class DetectorPlugin(Protocol):
-    """What a registered detector class provides (class attributes and static/class methods)."""
-
-    name: ClassVar[str]
-    modality: ClassVar[str]  # "lidar" or "camera": what it reads (shown by `lt3d-fuse detectors`)
-    unit: ClassVar[str]  # one detection input: "sample" (a LiDAR sweep stack) or "image"
-    output_kind: ClassVar[TableKind]
-    config_cls: ClassVar[type]
-    description: ClassVar[str]
-
-    @staticmethod
-    def presets() -> dict[str, Any]: ...
-
-    # ``cfg`` is the plug-in's own ``config_cls`` instance; a source is what its ``open_source`` opens.
-    @staticmethod
-    def build(cfg: Any, taxonomy: Taxonomy, class_stats: ClassStats | None = None) -> torch.nn.Module: ...
-
-    @classmethod
-    def open_source(
-        cls,
-        cfg: Any,
-        *,
-        dataroot: Path | None = None,
-        version: str | None = None,
-        split: str = "val",
-        infos: Path | None = None,
-        av2_root: Path | None = None,
-        taxonomy: Taxonomy | str = "nuscenes-lt3d",
-        with_gt: bool = True,
-    ) -> Any: ...
-
-    @classmethod
-    def training_set(cls, model: Any, cfg: Any, source: Any, request: TrainRequest, ctx: Dist) -> TrainingData: ...
-
-    @staticmethod
-    def model_inputs(batch: dict[str, Any]) -> tuple[Any, ...]: ...
-
-    @staticmethod
-    def detect(ck: LoadedCheckpoint, source: Any, **options: Any) -> Table | None: ...
 
 
 class LidarPlugin:

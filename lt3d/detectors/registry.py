@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 from lt3d.errors import LT3DError
 
 if TYPE_CHECKING:
-    from lt3d.detectors.plugin import DetectorPlugin
+    from lt3d.detectors.contract import DetectorPlugin
 
 ENTRY_POINT_GROUP = "lt3d.detectors"
 BUILTIN: dict[str, str] = {

@@ -241,7 +241,8 @@ class Train:
     def run(self, display: StudyDisplay) -> None:
         from lt3d.detectors import registry
         from lt3d.detectors.config_overrides import resolve_config
-        from lt3d.detectors.engine.train import TrainRequest, train
+        from lt3d.detectors.contract import TrainRequest
+        from lt3d.detectors.engine.train import train
 
         plugin = registry.get(self.detector)
         cfg = resolve_config(plugin, self.preset, overrides=dict(self.settings))

@@ -9,22 +9,19 @@ checkpoints ``optimizer``, ``scheduler``, ``epoch`` (epochs completed), ``step``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from lt3d.detectors import registry
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import from_dict
+from lt3d.detectors.contract import LoadedCheckpoint
 from lt3d.errors import LT3DError
 from lt3d.files import atomic_write_bytes, file_sha256
-from lt3d.taxonomy import Taxonomy, load_taxonomy
-
-if TYPE_CHECKING:
-    from lt3d.detectors.plugin import DetectorPlugin
+from lt3d.taxonomy import load_taxonomy
 
 FORMAT = "lt3d-detector-checkpoint/1"
 BUNDLED = ("synth-tiny",)
@@ -46,17 +43,6 @@ def read_payload(path: str | Path) -> dict[str, Any]:
     """
     result: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
     return result
-
-
-@dataclass(frozen=True)
-class LoadedCheckpoint:
-    path: Path
-    sha256: str
-    payload: dict[str, Any]
-    config: Any  # the detector's config dataclass (its plug-in's config_cls)
-    taxonomy: Taxonomy
-    class_stats: ClassStats | None
-    plugin: type[DetectorPlugin]
 
 
 def resolve_checkpoint_path(detector: str, spec: str | Path) -> Path:

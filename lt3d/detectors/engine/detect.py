@@ -17,9 +17,10 @@ import torch
 
 from lt3d.data.mmdet3d_infos import lidar_boxes_to_global
 from lt3d.detectors.config import to_dict
+from lt3d.detectors.contract import LoadedCheckpoint
 from lt3d.detectors.data.dataset import InferenceSet, collate
 from lt3d.detectors.engine import distributed
-from lt3d.detectors.engine.checkpoint import LoadedCheckpoint, build_model
+from lt3d.detectors.engine.checkpoint import build_model
 from lt3d.detectors.engine.device import resolve_device
 from lt3d.detectors.ops.attributes import speed_attributes
 from lt3d.detectors.types import Detections

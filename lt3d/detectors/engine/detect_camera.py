@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from lt3d.bev_iou import nms_per_class
+from lt3d.detectors.contract import LoadedCheckpoint
 from lt3d.detectors.data.image_dataset import ImageInferenceSet, collate_images
-from lt3d.detectors.engine.checkpoint import LoadedCheckpoint
 from lt3d.detectors.engine.detect import detect_sharded
 from lt3d.detectors.ops.camera_boxes import boxes_from_camera
 from lt3d.detectors.types import ATTRIBUTES

@@ -12,7 +12,7 @@ import csv
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,61 +21,22 @@ import torch
 
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.config import from_dict, to_dict
+from lt3d.detectors.contract import TrainRequest, TrainStep
 from lt3d.detectors.data.sampling import epoch_indices
 from lt3d.detectors.engine import distributed
 from lt3d.detectors.engine.checkpoint import FORMAT, save_checkpoint
 from lt3d.detectors.engine.device import amp_dtype_for, resolve_device
 from lt3d.detectors.engine.scalars import ScalarLog
-from lt3d.detectors.engine.validation import Validation, evaluate_checkpoint, keep_best, plot_curves, record
+from lt3d.detectors.engine.validation import evaluate_checkpoint, keep_best, plot_curves, record
 from lt3d.errors import LT3DError, warn
 from lt3d.parallel import quiet_loader_worker_signals
 
 if TYPE_CHECKING:
-    from lt3d.detectors.plugin import DetectorPlugin
+    from lt3d.detectors.contract import DetectorPlugin
     from lt3d.taxonomy import Taxonomy
 from lt3d.tables.schema import TableKind
 
 METRIC_FIELDS = ("step", "epoch", "lr", "loss", "parts", "samples_per_s", "wall_s")
-
-
-@dataclass(frozen=True)
-class TrainRequest:
-    """What ``lt3d-fuse train`` asks for (the model config is already resolved)."""
-
-    detector: str
-    preset: str
-    run_dir: Path
-    device: str = "cpu"
-    workers: int = 2
-    seed: int = 0
-    resume: bool = False
-    # Called on rank 0 after every optimiser step (a progress bar: lt3d.cli.progress.TrainProgress)
-    progress: Callable[[TrainStep], None] | None = None
-    # Called on rank 0 with each line worth telling: a resume, a validation, a finished run
-    say: Callable[[str], None] | None = None
-    validation: Validation | None = None  # evaluation during training (engine/validation.py)
-    amp: bool = False  # mixed precision: fp16 + GradScaler on CUDA, bf16 autocast on CPU
-    log: str = "csv"  # "tensorboard": also TensorBoard event files (engine/scalars.py)
-    # Also write last.pt every this many steps within an epoch (0: at epoch ends only); a resume
-    # from such a checkpoint continues mid-epoch, skipping the batches its epoch has had.
-    checkpoint_every: int = 0
-
-
-@dataclass(frozen=True)
-class TrainStep:
-    """One optimiser step of a training, as ``TrainRequest.progress`` is told of it: ``step`` of
-    ``total_steps`` (counted over the whole run, a resumed one included), in ``epoch`` (1-based)
-    of ``epochs``; ``epoch_end`` on an epoch's last step.
-    """
-
-    epoch: int
-    epochs: int
-    step: int
-    total_steps: int
-    loss: float
-    parts: dict[str, float]
-    samples_per_s: float
-    epoch_end: bool
 
 
 def elastic_restart() -> bool:

@@ -12,51 +12,13 @@ from __future__ import annotations
 
 import csv
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lt3d.detectors.contract import GROUPS, Validation
 from lt3d.errors import LT3DError
-from lt3d.tables.gt_dir import GTDir
 
-GROUPS = ("Many", "Medium", "Few", "All")
 VAL_FILE = "val_metrics.csv"
-REPORTED_SPLIT = "test"
-
-
-@dataclass(frozen=True)
-class Validation:
-    """``source``: the split's detector source (the training source's kind); ``gt``: its GT
-    (``gt``/``frames``/``bike_racks`` for 3D, ``cameras``/``gt2d`` for 2D); ``eval_every``:
-    epochs between evaluations (the last epoch is always evaluated); ``best_metric``: the group
-    whose value picks ``best.pt``; ``val_split``: its name, for messages.
-    """
-
-    source: object
-    gt: GTDir
-    eval_every: int
-    best_metric: str = "All"
-    val_split: str = "val"
-
-    def __post_init__(self) -> None:
-        check_validation_options(self.eval_every, self.best_metric, self.val_split)
-
-    def due(self, epoch: int, epochs: int) -> bool:
-        """Whether to evaluate after ``epoch`` (1-based) of ``epochs``."""
-        return epoch % self.eval_every == 0 or epoch == epochs
-
-
-def check_validation_options(eval_every: int, best_metric: str, val_split: str) -> None:
-    """A ``Validation``'s settings, checked before any data is read."""
-    if eval_every < 1:
-        raise LT3DError(f"`eval_every` must be >= 1, got {eval_every}")
-    if best_metric not in GROUPS:
-        raise LT3DError(f"`best_metric` must be one of {', '.join(GROUPS)}, got '{best_metric}'")
-    if val_split == REPORTED_SPLIT:
-        raise LT3DError(
-            f"`val_split='{REPORTED_SPLIT}'`: the test split is where figures are reported; evaluate "
-            "during training on val (settings are chosen there)"
-        )
 
 
 def check_split(val_split: str, train_split: str) -> None:
