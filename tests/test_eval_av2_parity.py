@@ -193,8 +193,8 @@ def test_roi_mask_equals_av2_on_the_real_logs(av2_root):
     from av2.map.map_api import ArgoverseStaticMap
     from av2.utils.io import read_city_SE3_ego
 
-    from lt3d.data.av2_map import polygons_from_table
     from lt3d.eval.av2_roi import RoiRaster, roi_mask
+    from lt3d.tables.roi import polygons_from_table
 
     gt_dir, pred = _real_av2_case(av2_root, 0)
     assert gt_dir.roi is not None

@@ -352,3 +352,40 @@ def test_no_lt3d_modules_import_each_other_in_a_circle():
         if node not in index:
             visit(node)
     assert not circles, circles
+
+
+# The floors of docs/architecture.md, ground floor first: a module imports from its own floor or below.
+FLOORS = (
+    ("lt3d.errors", "lt3d.geometry", "lt3d.bev_iou", "lt3d.parallel", "lt3d.pandas_block"),
+    ("lt3d.files", "lt3d.options", "lt3d.taxonomy"),
+    ("lt3d.tables", "lt3d.plotting"),
+    ("lt3d.cameras",),
+    ("lt3d.eval", "lt3d.data"),
+    ("lt3d.fusion", "lt3d.eval_files", "lt3d.convert", "lt3d.sim", "lt3d.detectors"),
+    ("lt3d.study",),
+    ("lt3d",),  # the package's lazy names (type-only imports of every floor)
+    ("lt3d.cli", "lt3d.__main__"),
+)
+
+
+def _floor(module: str) -> int:
+    matches = [
+        (len(prefix), floor)
+        for floor, prefixes in enumerate(FLOORS)
+        for prefix in prefixes
+        if module == prefix or module.startswith(prefix + ".")
+    ]
+    assert matches, f"{module} is on no floor of docs/architecture.md"
+    return max(matches)[1]
+
+
+def test_no_lt3d_module_imports_from_a_higher_floor():
+    """docs/architecture.md's layers, checked on every import (type-only and function-level too)."""
+    graph = _lt3d_import_graph()
+    upward = sorted(
+        f"{module} (floor {_floor(module) + 1}) imports {target} (floor {_floor(target) + 1})"
+        for module, targets in graph.items()
+        for target in targets
+        if _floor(target) > _floor(module)
+    )
+    assert not upward, upward

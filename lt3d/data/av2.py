@@ -66,7 +66,8 @@ class AV2Dataset:
             logs: logs to export (default: all of the split).
             only_with_lidar: keep only sweeps whose LiDAR file is present.
         """
-        from lt3d.data.av2_map import drivable_area_polygons, roi_table
+        from lt3d.data.av2_map import drivable_area_polygons
+        from lt3d.tables.roi import roi_table
 
         boxes, frames, cameras, polygons = [], [], [], {}
         for log_id in logs or self.logs:

@@ -309,8 +309,8 @@ def _roi_masks(
     gt: Table, pred: Table, frames: Table | None, roi: pa.Table | dict[str, Any]
 ) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, Any]]:
     """((GT in ROI, predictions in ROI), the report's ``lt3d["roi"]`` block)."""
-    from lt3d.data.av2_map import polygons_from_table
     from lt3d.eval.av2_roi import RoiRaster, roi_mask
+    from lt3d.tables.roi import polygons_from_table
 
     if frames is None:
         raise LT3DError("roi: ROI pruning needs the frames table (each sweep's city pose)")

@@ -13,12 +13,12 @@ import pyarrow as pa
 
 from lt3d.errors import LT3DError
 from lt3d.tables.io import read_parquet, write_parquet
+from lt3d.tables.roi import ROI_FILE
 from lt3d.tables.schema import TableKind
 from lt3d.tables.table import Table
 
 GT_FILE, FRAMES_FILE, CAMERAS_FILE, RACKS_FILE = "gt.parquet", "frames.parquet", "cameras.parquet", "bike_racks.parquet"
 GT2D_FILE = "gt2d.parquet"
-ROI_FILE = "roi.parquet"
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ class GTDir:
     cameras: Table | None = None
     bike_racks: Table | None = None
     gt2d: Table | None = None
-    # AV2: each log's drivable-area polygons (lt3d.data.av2_map, roi.parquet), for ROI pruning
+    # AV2: each log's drivable-area polygons (lt3d.tables.roi, roi.parquet), for ROI pruning
     roi: pa.Table | None = None
 
     def table(self, name: str) -> Table:
@@ -93,7 +93,7 @@ def read_gt_dir(path: str | Path, *, two_d_only: bool = False) -> GTDir:
     if (path / ROI_FILE).is_file():
         import pyarrow.parquet as pq
 
-        from lt3d.data.av2_map import polygons_from_table
+        from lt3d.tables.roi import polygons_from_table
 
         try:
             roi = pq.read_table(path / ROI_FILE)
