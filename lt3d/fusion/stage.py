@@ -295,36 +295,34 @@ def check_boxes2d_in_images(stage: str, boxes2d: Table | None, cameras: Table | 
     """
     if boxes2d is None or cameras is None or len(boxes2d) == 0:
         return
-    keys = np.char.add(
-        np.asarray(cameras.col("sample_token")).astype(str),
-        np.char.add("|", np.asarray(cameras.col("camera")).astype(str)),
+    # Each box's camera row by integer codes of (sample, camera): string keys cost seconds at
+    # val scale, more than the rescoring itself.
+    samples, names = unique_strings(cameras, "sample_token"), unique_strings(cameras, "camera")
+    cells = np.full(len(samples) * len(names), -1, np.int64)
+    cells[column_codes(cameras, "sample_token", samples) * len(names) + column_codes(cameras, "camera", names)] = (
+        np.arange(len(cameras))
     )
-    box_keys = np.char.add(
-        np.asarray(boxes2d.col("sample_token")).astype(str),
-        np.char.add("|", np.asarray(boxes2d.col("camera")).astype(str)),
-    )
-    order = np.argsort(keys)
-    pos = np.searchsorted(keys[order], box_keys)
-    pos = np.clip(pos, 0, len(keys) - 1)
-    row = order[pos]
-    known = keys[row] == box_keys
+    box_sample = column_codes(boxes2d, "sample_token", samples)
+    box_camera = column_codes(boxes2d, "camera", names)
+    row = np.where((box_sample >= 0) & (box_camera >= 0), cells[box_sample * len(names) + box_camera], -1)
+    known = row >= 0
+    row, box_camera = row[known], box_camera[known]
     width, height = (np.asarray(cameras.col(c), dtype=np.float64)[row] for c in ("width", "height"))
-    x1, y1, x2, y2 = (np.asarray(boxes2d.col(c), dtype=np.float64) for c in ("x1", "y1", "x2", "y2"))
+    x1, y1, x2, y2 = (np.asarray(boxes2d.col(c), dtype=np.float64)[known] for c in ("x1", "y1", "x2", "y2"))
     tol = OUTSIDE_TOLERANCE_PX
-    outside = known & ((x1 < -tol) | (y1 < -tol) | (x2 > width + tol) | (y2 > height + tol))
-    names = np.asarray(boxes2d.col("camera")).astype(str)
-    for cam in np.unique(names[known]):
-        mine = known & (names == cam)
-        share = outside[mine].sum() / mine.sum()
-        if share > MAX_OUTSIDE_SHARE:
-            w, h = int(width[mine].max()), int(height[mine].max())
-            reach_x, reach_y = float(x2[mine].max()), float(y2[mine].max())
-            raise LT3DError(
-                f"stage '{stage}': {100 * share:.0f} % of camera {cam}'s 2D boxes fall outside its "
-                f"{w}x{h} images (they reach x {reach_x:.0f}, y {reach_y:.0f}: "
-                f"{max(reach_x / w, reach_y / h):.1f}x the image size); the 2D boxes and the cameras "
-                "table are on different pixel scales (a full-resolution run against resized images?)"
-            )
+    outside = (x1 < -tol) | (y1 < -tol) | (x2 > width + tol) | (y2 > height + tol)
+    boxes = np.bincount(box_camera, minlength=len(names))
+    shares = np.bincount(box_camera, weights=outside, minlength=len(names)) / np.maximum(boxes, 1)
+    for code in np.flatnonzero((boxes > 0) & (shares > MAX_OUTSIDE_SHARE))[:1]:
+        mine = box_camera == code
+        w, h = int(width[mine].max()), int(height[mine].max())
+        reach_x, reach_y = float(x2[mine].max()), float(y2[mine].max())
+        raise LT3DError(
+            f"stage '{stage}': {100 * shares[code]:.0f} % of camera {names[code]}'s 2D boxes fall outside its "
+            f"{w}x{h} images (they reach x {reach_x:.0f}, y {reach_y:.0f}: "
+            f"{max(reach_x / w, reach_y / h):.1f}x the image size); the 2D boxes and the cameras "
+            "table are on different pixel scales (a full-resolution run against resized images?)"
+        )
 
 
 def no_camera_mask(stage: str, lidar: Table, cameras: Table | None) -> np.ndarray:
@@ -335,11 +333,13 @@ def no_camera_mask(stage: str, lidar: Table, cameras: Table | None) -> np.ndarra
         return np.zeros(len(lidar), dtype=bool)
     from lt3d.errors import summarise_items, warn
 
-    tokens = np.asarray(lidar.col("sample_token")).astype(str)
-    have = set(np.asarray(cameras.col("sample_token")).astype(str).tolist())
-    missing = ~np.isin(tokens, list(have))
+    missing = column_codes(lidar, "sample_token", unique_strings(cameras, "sample_token")) < 0
     if missing.any():
-        lost = sorted(set(tokens[missing].tolist()))
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        tokens = pc.unique(lidar.data.column("sample_token").filter(pa.array(missing))).to_pylist()
+        lost = sorted(str(t) for t in tokens)
         logs = sorted({t.rsplit(":", 1)[0] for t in lost if ":" in t})
         where = (
             f"log(s) {summarise_items(logs)}"
