@@ -39,8 +39,8 @@ def class_ap(
     fused: Table, gt: Table, cls: str, cfg: EvalConfig, frames: Table | None, bike_racks: Table | None
 ) -> float:
     """LCA 0 AP of one class (mean over thresholds), evaluating that class's rows alone."""
-    pred = fused.filter(fused.col("label").astype(str) == cls)
-    truth = gt.filter(gt.col("label").astype(str) == cls)
+    pred = fused.filter(column_codes(fused, "label", (cls,)) == 0)
+    truth = gt.filter(column_codes(gt, "label", (cls,)) == 0)
     # Calibration is a setting chosen on a split the protocol allows to be the detector's
     # training split; the overlap guard is for reported figures (eval, eval2d).
     report = evaluate(truth, pred, cfg, frames=frames, bike_racks=bike_racks, allow_train_overlap=True)

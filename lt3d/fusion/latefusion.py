@@ -546,18 +546,25 @@ class LateFusion(ComposableStage):
         label = n3_all.copy()
         label[box[best]] = pair_label[best]
         relabelled = matched & (label != n3_all)
-        camera = np.full(n, None, dtype=object)
-        camera[box[best]] = np.array(matches.camera_names, dtype=object)[matches.camera[best]]
+        if (label < 0).any():
+            raise LT3DError(
+                f"{self.name}: LiDAR labels outside taxonomy '{cal.taxonomy}' (check_inputs refuses them)"
+            )
+        camera = np.full(n, -1, np.int64)  # the matched camera's index, -1 (null) where none
+        camera[box[best]] = matches.camera[best]
         bayes = np.zeros(n, bool)
         bayes[box[best]] = same[best]
         overflow = np.zeros(n, bool)
         overflow[box[best]] = overflow_pair[best]
         keep = matches.kept
         no_camera = matches.no_camera if matches.no_camera is not None else np.zeros(n, bool)
-        source = lidar.col("label")
-        out = lidar.with_column("score", score).with_column("label", np.array(classes, dtype=object)[label])
-        out = out.with_column("fusion_matched_camera", pa.array(camera.tolist(), pa.string()))
-        out = out.with_column("fusion_source_label", pa.array(source.tolist(), pa.string())).filter(keep)
+        # The new columns built in Arrow (the search calls this often: Python lists cost more than the rule).
+        source = lidar.data.column("label").cast(pa.string())
+        labels = pa.array(list(classes), pa.string()).take(pa.array(label))
+        cameras = pa.array(list(matches.camera_names), pa.string()).take(pa.array(camera, mask=camera < 0))
+        out = lidar.with_column("score", score).with_column("label", labels)
+        out = out.with_column("fusion_matched_camera", cameras)
+        out = out.with_column("fusion_source_label", source.combine_chunks()).filter(keep)
         unfused = keep & ~matched & ~rescue
         counts = {
             "fused": keep & bayes & ~overflow,
