@@ -8,7 +8,7 @@ implementations written here, independently of lt3d's fusion code (a dense dista
 sample and class, as the public LT3D code does; per-camera numpy projection with scipy rotations,
 IoU matrices and scipy's assignment) measured in the same run on the first N samples and scaled
 linearly to the full case; both outputs are checked equal on that subset. Then the whole
-commands as a user runs them (``lt3d-fuse filter`` / ``rescore`` on the case written as Parquet,
+commands as a user runs them (``lt3d-fuse filter`` / ``rescore`` / ``latefuse`` on the case written as Parquet,
 start-up and I/O included) next to the Parquet I/O floor (a fresh process that only reads the
 same inputs and writes the same output with pyarrow), a 10-radius sweep against warm
 evaluations, and the late-fusion calibration on a 1500-sample split.
@@ -343,7 +343,7 @@ def kdtree_floor(lidar, rgb, classes, radius_m: float, repeats: int) -> float:
 
 
 def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
-    """``lt3d-fuse filter`` and ``rescore`` as whole processes on the case written as Parquet, next
+    """``lt3d-fuse filter``, ``rescore`` and ``latefuse`` as whole processes on the case written as Parquet, next
     to the I/O floor of the same files (median of ``repeats``).
     """
     import pyarrow.parquet as pq
@@ -376,6 +376,20 @@ def whole_commands(lidar, rgb, boxes2d, cameras, repeats: int) -> None:
             ),
             "rescore": (
                 ["rescore", "--lidar", paths["lidar"], "--boxes2d", paths["boxes2d"], "--cameras", paths["cameras"]],
+                [paths["lidar"], paths["boxes2d"], paths["cameras"]],
+            ),
+            "latefuse": (
+                [
+                    "latefuse",
+                    "--lidar",
+                    paths["lidar"],
+                    "--boxes2d",
+                    paths["boxes2d"],
+                    "--cameras",
+                    paths["cameras"],
+                    "--preset",
+                    "lt3d-lf",
+                ],
                 [paths["lidar"], paths["boxes2d"], paths["cameras"]],
             ),
         }

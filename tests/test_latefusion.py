@@ -15,7 +15,7 @@ from test_fusion import boxes2d, boxes3d, camera_rig, opencv_projection
 from lt3d.errors import LT3DError
 from lt3d.fusion import Evidence
 from lt3d.fusion.calibration import Calibration, ClassCalibration, bayes_fuse, samples_digest
-from lt3d.fusion.latefusion import LateFusion, assign_pairs
+from lt3d.fusion.latefusion import LateFusion, assign_by_gain
 
 
 def test_bayes_rule_hand_computed():
@@ -43,7 +43,7 @@ def brute_best_gain(iou, thr):
 @given(st.integers(1, 4), st.integers(1, 4), st.integers(0, 2**31 - 1), st.sampled_from([0.3, 0.5]))
 def test_assignment_is_the_best_matching(n, m, seed, thr):
     iou = np.random.default_rng(seed).choice([0.0, 0.2, 0.4, 0.5, 0.55, 0.7, 0.9, 1.0], size=(n, m))
-    rows, cols = assign_pairs(iou, thr)
+    rows, cols = assign_by_gain(np.where(iou > thr, iou - thr, 0.0))
     assert len(set(rows)) == len(rows) and len(set(cols)) == len(cols)  # one-to-one
     assert all(iou[r, c] > thr for r, c in zip(rows, cols))
     assert float(np.sum(iou[rows, cols] - thr)) == pytest.approx(brute_best_gain(iou, thr), abs=1e-12)

@@ -66,6 +66,7 @@ from lt3d.cameras.rig import (
 )
 from lt3d.errors import LT3DError
 from lt3d.fusion.calibration import Calibration, bayes_fuse, calibrated, load_latefusion_presets
+from lt3d.fusion.latefusion_kernels import camera_gain_kernel
 from lt3d.fusion.stage import (
     ComposableStage,
     Evidence,
@@ -101,38 +102,6 @@ def assign_by_gain(gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     r, c = linear_sum_assignment(sub, maximize=True)
     ok = sub[r, c] > 0
     return rows_any[r[ok]], cols_any[c[ok]]
-
-
-def assign_pairs(iou: np.ndarray, iou_threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """One-to-one assignment maximising sum(IoU - threshold) over the pairs with IoU > threshold."""
-    return assign_by_gain(np.where(iou > iou_threshold, iou - iou_threshold, 0.0))
-
-
-def overlap_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N,4) x (M,4) axis-aligned boxes (x1, y1, x2, y2) -> (N,M) IoU and (N,M) IoA of ``b``
-    (overlap / area of the ``b`` box; 0 where that area is 0).
-    """
-    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
-    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
-    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-    union = area_a[:, None] + area_b[None, :] - inter
-    iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
-    ioa_b = np.where(area_b[None, :] > 0, inter / np.where(area_b > 0, area_b, 1.0)[None, :], 0.0)
-    return iou, ioa_b
-
-
-def centre_inside(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
-    """(N,M): the centre of ``inner`` box j lies in ``outer`` box i, bounds inclusive."""
-    cx, cy = (inner[:, 0] + inner[:, 2]) / 2, (inner[:, 1] + inner[:, 3]) / 2
-    inside: np.ndarray = (
-        (cx[None, :] >= outer[:, None, 0])
-        & (cx[None, :] <= outer[:, None, 2])
-        & (cy[None, :] >= outer[:, None, 1])
-        & (cy[None, :] <= outer[:, None, 3])
-    )
-    return inside
 
 
 @dataclass(frozen=True)
@@ -361,23 +330,6 @@ class LateFusion(ComposableStage):
         rescue = ~base & rescuable & (score > self.rescue_min_score)
         return base | rescue, rescue
 
-    def pair_gain(self, proj: np.ndarray, det_box: np.ndarray, compatible: np.ndarray | None) -> np.ndarray:
-        """(P,D) the assignment gain of each (projected box, 2D box) pair (<= 0: not a match);
-        ``compatible`` (P,D) is read by the class modes only (None in ``iou`` mode).
-        """
-        iou, ioa = overlap_matrices(proj, det_box)
-        if self.match_mode != "class_relaxed":
-            ok = iou > self.iou_threshold
-            if self.match_mode == "class_iou" and compatible is not None:
-                ok &= compatible
-            return np.where(ok, iou - self.iou_threshold, 0.0)
-        if compatible is None:  # only the iou mode passes none: every pair is then compatible
-            compatible = np.ones(iou.shape, bool)
-        inside = centre_inside(proj, det_box) if self.centre_inside_score is not None else np.zeros_like(compatible)
-        valid = compatible & ((iou >= self.relaxed_iou) | (ioa >= self.min_ioa_2d) | inside)
-        score = np.maximum(np.maximum(iou, ioa), np.where(inside, self.centre_inside_score or 0.0, 0.0))
-        return np.where(valid, score - MIN_MATCH_SCORE, 0.0)
-
     # --- checks -----------------------------------------------------------------------------
 
     def needs(self) -> tuple[tuple[str, ...], ...]:
@@ -461,20 +413,39 @@ class LateFusion(ComposableStage):
         pair_order = np.argsort(cam_row, kind="stable")
         cams_with_pairs, pair_start = np.unique(cam_row[pair_order], return_index=True)
         pair_end = np.r_[pair_start[1:], len(pair_order)]
+        det_lo = np.searchsorted(det_cam_sorted, cams_with_pairs)
+        det_hi = np.searchsorted(det_cam_sorted, cams_with_pairs + 1)
+        # Each camera's pairs and 2D boxes contiguous, in the order the loop below reads them.
+        proj_sorted, pair_label = np.ascontiguousarray(proj[pair_order]), box_label[box_index[pair_order]]
+        det_sorted, det_label_sorted = np.ascontiguousarray(det_box[det_order]), det_label[det_order]
+        mode = MATCH_MODES.index(self.match_mode)
+        use_centre = self.centre_inside_score is not None
+        centre_score = float(self.centre_inside_score or 0.0)
         out_box, out_cam, out_det = [], [], []
-        for k, lo, hi in zip(cams_with_pairs, pair_start, pair_end):
-            d_lo, d_hi = np.searchsorted(det_cam_sorted, [k, k + 1])
+        for k, lo, hi, d_lo, d_hi in zip(cams_with_pairs, pair_start, pair_end, det_lo, det_hi):
             if d_hi == d_lo:
                 continue
-            pairs = pair_order[lo:hi]
-            dets = det_order[d_lo:d_hi]
-            pair_compatible = (
-                compatible[np.ix_(box_label[box_index[pairs]], det_label[dets])] if self.match_mode != "iou" else None
+            sub, sub_rows, sub_cols = camera_gain_kernel(
+                proj_sorted[lo:hi],
+                det_sorted[d_lo:d_hi],
+                pair_label[lo:hi],
+                det_label_sorted[d_lo:d_hi],
+                compatible,
+                mode,
+                self.iou_threshold,
+                self.relaxed_iou,
+                self.min_ioa_2d,
+                use_centre,
+                centre_score,
+                MIN_MATCH_SCORE,
             )
-            r, c = assign_by_gain(self.pair_gain(proj[pairs], det_box[dets], pair_compatible))
-            out_box.append(box_index[pairs[r]])
-            out_cam.append(np.full(len(r), k, np.int64))
-            out_det.append(dets[c])
+            if not len(sub_rows):
+                continue
+            r, c = assign_by_gain(sub)
+            pairs = pair_order[lo + sub_rows[r]]
+            out_box.append(box_index[pairs])
+            out_cam.append(np.full(len(pairs), k, np.int64))
+            out_det.append(det_order[d_lo + sub_cols[c]])
         box, cam, det = (
             np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
             for parts in (out_box, out_cam, out_det)
@@ -547,9 +518,7 @@ class LateFusion(ComposableStage):
         label[box[best]] = pair_label[best]
         relabelled = matched & (label != n3_all)
         if (label < 0).any():
-            raise LT3DError(
-                f"{self.name}: LiDAR labels outside taxonomy '{cal.taxonomy}' (check_inputs refuses them)"
-            )
+            raise LT3DError(f"{self.name}: LiDAR labels outside taxonomy '{cal.taxonomy}' (check_inputs refuses them)")
         camera = np.full(n, -1, np.int64)  # the matched camera's index, -1 (null) where none
         camera[box[best]] = matches.camera[best]
         bayes = np.zeros(n, bool)
