@@ -95,13 +95,20 @@ def assign_by_gain(gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     pairs with gain <= 0 are never matched. Returns (rows, cols) of the matched pairs.
     """
     valid = gain > 0
-    if not valid.any():
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rows_any, cols_any = np.flatnonzero(valid.any(1)), np.flatnonzero(valid.any(0))
-    sub = np.where(valid, gain, 0.0)[np.ix_(rows_any, cols_any)]
-    r, c = linear_sum_assignment(sub, maximize=True)
-    ok = sub[r, c] > 0
-    return rows_any[r[ok]], cols_any[c[ok]]
+    r, c = assign_compacted(np.where(valid, gain, 0.0)[np.ix_(rows_any, cols_any)])
+    return rows_any[r], cols_any[c]
+
+
+def assign_compacted(gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``assign_by_gain`` of a matrix already compacted: no negative gains, and every row and
+    column with a positive one (what ``camera_gain_kernel`` returns).
+    """
+    if not gain.size:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    r, c = linear_sum_assignment(gain, maximize=True)
+    ok = gain[r, c] > 0
+    return r[ok], c[ok]
 
 
 @dataclass(frozen=True)
@@ -441,7 +448,7 @@ class LateFusion(ComposableStage):
             )
             if not len(sub_rows):
                 continue
-            r, c = assign_by_gain(sub)
+            r, c = assign_compacted(sub)
             pairs = pair_order[lo + sub_rows[r]]
             out_box.append(box_index[pairs])
             out_cam.append(np.full(len(pairs), k, np.int64))
