@@ -11,7 +11,7 @@ import pytest
 
 from lt3d.errors import LT3DError
 from lt3d.fusion.stage import MAX_OUTSIDE_SHARE, OUTSIDE_TOLERANCE_PX, check_boxes2d_in_images, no_camera_mask
-from lt3d.tables.schema import TableKind
+from lt3d.tables.schema import CAM_INTRINSIC_COLS, QUAT_WXYZ_COLS, TableKind
 from lt3d.tables.table import Table
 
 
@@ -22,6 +22,14 @@ def _case(seed: int, outside_share: float):
     rows = [(s, c, float(rng.choice([400, 800])), float(rng.choice([225, 450]))) for s in samples for c in cams]
     rows = [r for r in rows if rng.random() > 0.15]  # some (sample, camera) pairs have no camera row
     cameras = {k: [r[i] for r in rows] for i, k in enumerate(("sample_token", "camera", "width", "height"))}
+    # The rest of a cameras table: an identity pose and the principal point at the image centre.
+    cameras |= {c: [1.0 if c == QUAT_WXYZ_COLS[0] else 0.0] * len(rows) for c in (*QUAT_WXYZ_COLS, "tx", "ty", "tz")}
+    cameras |= dict(
+        zip(
+            CAM_INTRINSIC_COLS,
+            ([500.0] * len(rows), [500.0] * len(rows), [r[2] / 2 for r in rows], [r[3] / 2 for r in rows]),
+        )
+    )
     n = 600
     box_samples = rng.choice([*samples, "s_unknown"], n)
     box_cams = rng.choice([*cams, "CAM_OTHER"], n)
@@ -72,6 +80,7 @@ def test_boxes_outside_their_images_are_refused_exactly_when_brute_force_says_so
             check_boxes2d_in_images("rescore", b2d, cams)
         named = [cam for cam in shares if f"camera {cam}'s" in str(raised.value)]
         assert len(named) == 1 and named[0] in over
+        assert named[0] == sorted(over)[0]  # the first camera by name, as the check reports
         assert f"{100 * shares[named[0]]:.0f} %" in str(raised.value)
     else:
         check_boxes2d_in_images("rescore", b2d, cams)

@@ -295,19 +295,15 @@ def check_boxes2d_in_images(stage: str, boxes2d: Table | None, cameras: Table | 
     """
     if boxes2d is None or cameras is None or len(boxes2d) == 0:
         return
-    # Each box's camera row by integer codes of (sample, camera): string keys cost seconds at
-    # val scale, more than the rescoring itself.
-    samples, names = unique_strings(cameras, "sample_token"), unique_strings(cameras, "camera")
-    cells = np.full(len(samples) * len(names), -1, np.int64)
-    cells[column_codes(cameras, "sample_token", samples) * len(names) + column_codes(cameras, "camera", names)] = (
-        np.arange(len(cameras))
-    )
-    box_sample = column_codes(boxes2d, "sample_token", samples)
-    box_camera = column_codes(boxes2d, "camera", names)
-    row = np.where((box_sample >= 0) & (box_camera >= 0), cells[box_sample * len(names) + box_camera], -1)
+    from lt3d.cameras.rig import CameraRig, camera_rows
+
+    rig = CameraRig.from_table(cameras)
+    row = camera_rows(boxes2d, rig)  # each box's camera row by codes (string keys cost seconds at val scale)
     known = row >= 0
-    row, box_camera = row[known], box_camera[known]
-    width, height = (np.asarray(cameras.col(c), dtype=np.float64)[row] for c in ("width", "height"))
+    row = row[known]
+    names = sorted(set(rig.cameras))
+    box_camera = np.searchsorted(names, rig.cameras)[row] if rig.cameras else row
+    width, height = rig.wh[row, 0], rig.wh[row, 1]
     x1, y1, x2, y2 = (np.asarray(boxes2d.col(c), dtype=np.float64)[known] for c in ("x1", "y1", "x2", "y2"))
     tol = OUTSIDE_TOLERANCE_PX
     outside = (x1 < -tol) | (y1 < -tol) | (x2 > width + tol) | (y2 > height + tol)
