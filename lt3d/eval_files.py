@@ -103,7 +103,7 @@ def evaluate_files(
     from lt3d.eval.bootstrap import check_bootstrap_options
     from lt3d.eval.protocol_choice import infer_protocol, labels_for_protocol
     from lt3d.eval.strata import check_strata_options
-    from lt3d.files import atomic_output_dir, check_report_folder
+    from lt3d.files import atomic_output_dir, check_report_folder, final_paths
     from lt3d.plotting import PlotStyle
 
     say = notice or (lambda _message: None)
@@ -160,7 +160,7 @@ def evaluate_files(
         with atomic_output_dir(output) as tmp:
             if plots != "none":
                 progress(f"plots ({plots})")
-            written = report.write(tmp, plots=plots, plot_format=plot_format, dpi=dpi)
+            written = final_paths(report.write(tmp, plots=plots, plot_format=plot_format, dpi=dpi), tmp, output)
     return EvaluatedFiles(report, cfg, why, written)
 
 
@@ -184,7 +184,7 @@ def evaluate_2d_files(
     """
     from lt3d.errors import LT3DError
     from lt3d.eval.image.evaluate import evaluate_2d
-    from lt3d.files import atomic_output_dir, check_report_folder
+    from lt3d.files import atomic_output_dir, check_report_folder, final_paths
     from lt3d.plotting import PlotStyle
     from lt3d.tables.gt_dir import read_gt_dir
     from lt3d.tables.io import read_parquet
@@ -221,7 +221,7 @@ def evaluate_2d_files(
         gt_dir, predictions, tax, allow_train_overlap=allow_train_overlap, allow_missing_samples=allow_missing_samples
     )
     with atomic_output_dir(output) as tmp:
-        written = report.write(tmp, plots=plots, plot_format=plot_format, dpi=dpi)
+        written = final_paths(report.write(tmp, plots=plots, plot_format=plot_format, dpi=dpi), tmp, output)
     return report, written
 
 
@@ -248,7 +248,7 @@ def compare_files(
     """
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval.compare import compare
-    from lt3d.files import atomic_output_dir, check_report_folder
+    from lt3d.files import atomic_output_dir, check_report_folder, final_paths
     from lt3d.tables.gt_dir import read_gt_dir
 
     check_report_folder(output, overwrite)
@@ -269,5 +269,5 @@ def compare_files(
         progress=progress,
     )
     with atomic_output_dir(output) as tmp:
-        written = result.write(tmp, plots=plots, plot_format=plot_format, dpi=dpi)
+        written = final_paths(result.write(tmp, plots=plots, plot_format=plot_format, dpi=dpi), tmp, output)
     return result, written

@@ -11,7 +11,7 @@ import hashlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -218,6 +218,13 @@ def atomic_output_dir(path: str | Path) -> Iterator[Path]:
         else:
             os.chmod(tmp, umask_mode(directory=True))
             os.replace(tmp, path)
+
+
+def final_paths(written: Iterable[str | Path], tmp: Path, path: str | Path) -> list[Path]:
+    """Where files written into ``atomic_output_dir``'s temporary folder ``tmp`` stand once it has
+    become (or been merged into) ``path``.
+    """
+    return [Path(path) / Path(p).relative_to(tmp) for p in written]
 
 
 def _merge_into(src: Path, dst: Path) -> None:

@@ -51,6 +51,7 @@ def test_evaluate_files_writes_what_evaluate_returns_and_says_the_inferred_proto
     assert written["mean_ap"] == pytest.approx(direct.summary["mean_ap"], abs=1e-12)
     assert written["lt3d"]["protocol_inferred"] == result.protocol_inferred
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == sorted(p.name for p in result.written)
+    assert all(p.parent == tmp_path / "r" and p.is_file() for p in result.written)  # where they stand now
 
 
 def test_sweep_files_checks_radii_by_parameter_name_and_leaves_no_folder_on_failure(small_tables, tmp_path):

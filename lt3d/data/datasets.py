@@ -79,7 +79,7 @@ def export_gt(
     """
     from dataclasses import replace
 
-    from lt3d.files import atomic_output_dir
+    from lt3d.files import atomic_output_dir, final_paths
     from lt3d.tables.gt_dir import write_gt_dir
 
     say = progress or (lambda _message: None)
@@ -94,5 +94,5 @@ def export_gt(
         gt_dir = replace(gt_dir, gt2d=project_gt_2d(gt_dir.table("gt"), gt_dir.cameras))
     say(f"writing {output}")
     with atomic_output_dir(output) as tmp:
-        written = write_gt_dir(tmp, gt_dir)
-    return gt_dir, [Path(output) / Path(p).relative_to(tmp) for p in written]
+        written = final_paths(write_gt_dir(tmp, gt_dir), tmp, output)
+    return gt_dir, written

@@ -273,7 +273,7 @@ def sweep_files(
     """
     from lt3d.convert.formats import read_boxes3d, read_rgb_boxes3d
     from lt3d.eval import load_config
-    from lt3d.files import atomic_output_dir, check_report_folder
+    from lt3d.files import atomic_output_dir, check_report_folder, final_paths
     from lt3d.fusion.filter import Filter
     from lt3d.fusion.sweep import sweep_radii
     from lt3d.plotting import PlotStyle
@@ -307,5 +307,5 @@ def sweep_files(
         title=f"{lidar.stem} filtered by {rgb.stem}, {gt.name} ({cfg.name})",
     )
     with atomic_output_dir(output) as tmp:  # the folder appears whole or not at all
-        written = result.write(tmp, base, plot_format=plot_format, dpi=dpi)
-    return result, [Path(output) / p.name for p in written]
+        written = final_paths(result.write(tmp, base, plot_format=plot_format, dpi=dpi), tmp, output)
+    return result, written
