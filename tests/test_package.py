@@ -292,17 +292,13 @@ def _lt3d_import_graph() -> dict[str, set[str]]:
         modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
-        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         targets = set()
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
                 targets |= {alias.name for alias in node.names}
             elif isinstance(node, ast.ImportFrom):
+                assert node.level == 0, f"{path}: a relative import (lt3d imports absolutely; this reader relies on it)"
                 base = node.module or ""
-                if node.level:
-                    base = ".".join(
-                        package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else [])
-                    )
                 # `from lt3d.detectors import registry` imports the module lt3d.detectors.registry
                 targets |= {
                     f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names
