@@ -287,17 +287,21 @@ def sweep_files(
     lidar, rgb, gt = Path(lidar), Path(rgb), Path(gt)
     base = base if base is not None else Filter()
     gt_dir = read_gt_dir(gt)
+    lidar_table = None
     if protocol is None:
         from lt3d.eval.protocol_choice import infer_protocol
 
-        probe = read_boxes3d(lidar, taxonomy=taxonomy)
-        protocol, why = infer_protocol(gt_dir.table("gt"), probe)
+        lidar_table = read_boxes3d(lidar, taxonomy=taxonomy)
+        protocol, why = infer_protocol(gt_dir.table("gt"), lidar_table)
         if notice is not None:
             notice(f"protocol {protocol} ({why}; `protocol` chooses another)")
     cfg = load_config(protocol, taxonomy=taxonomy)
+    labels = taxonomy or cfg.taxonomy.name
+    if lidar_table is None or lidar_table.taxonomy != labels:  # read once where its labels are the protocol's
+        lidar_table = read_boxes3d(lidar, taxonomy=labels)
     result = sweep_radii(
-        read_boxes3d(lidar, taxonomy=taxonomy or cfg.taxonomy.name),
-        read_rgb_boxes3d(rgb, taxonomy=taxonomy or cfg.taxonomy.name),
+        lidar_table,
+        read_rgb_boxes3d(rgb, taxonomy=labels),
         gt_dir,
         cfg=cfg,
         radii=radii,
