@@ -51,11 +51,12 @@ def parts(detector: str, world: Path, split: str) -> tuple[int, dict[str, float]
     """(items, {part: seconds}) of detection done step by step in this process."""
     import torch
 
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors.engine.checkpoint import build_model, load_checkpoint
 
     ck = load_checkpoint(detector, "synth-tiny")
     plugin = ck.plugin
-    source = plugin.open_source(ck.config, dataroot=world, split=split, with_gt=False)
+    source = plugin.open_source(ck.config, DatasetSplit(dataroot=world, split=split), with_gt=False)
     model = build_model(ck).eval()
     times = dict.fromkeys(("read inputs", "forward", "decode + NMS"), 0.0)
     batch_size = 4 if plugin.modality == "lidar" else 8

@@ -16,6 +16,7 @@ from helpers import error_lines
 from support.references import brute_roi_align, brute_soft_nms
 from torch import nn
 
+from lt3d.data.datasets import DatasetSplit
 from lt3d.detectors import registry
 from lt3d.detectors.base import ClassStats
 from lt3d.detectors.contract import TrainRequest
@@ -183,7 +184,7 @@ def test_models_on_a_real_nuscenes_image(nusc_infos, name):
     """Shapes and a finite loss (and gradients) on the real CAM_FRONT image, with its projected GT."""
     plugin = registry.get(name)
     cfg = plugin.presets()["tiny"]
-    source = open_camera_source(image_wh=cfg.image_wh, infos=nusc_infos, taxonomy="nuscenes")
+    source = open_camera_source(DatasetSplit(infos=nusc_infos), cfg.image_wh, taxonomy="nuscenes")
     front = source.cameras.index("CAM_FRONT")
     frame = source.load(front)
     assert frame.image.shape == (225, 400, 3) and len(frame.labels) >= 20  # 47 boxes in CAM_FRONT, most targets
@@ -241,7 +242,7 @@ def _overfit(name, world, tmp_path, steps):
             warmup_fraction=0.1,
         ),
     )
-    source = open_camera_source(image_wh=wh, dataroot=world, split="train")
+    source = open_camera_source(DatasetSplit(dataroot=world, split="train"), wh)
     counts = [len(source.trainable_gt(i)[1]) for i in range(len(source))]
     images = _Images(source, np.argsort(counts, kind="stable")[::-1][:2])
     last = train(plugin, cfg, images, TrainRequest(name, "tiny", tmp_path / name, workers=0))
@@ -397,7 +398,7 @@ def test_centernet2_cascade_trains_every_stage(world):
         cascade_ious=(0.6, 0.7),
     )
     model = plugin.build(cfg, TAX).train()
-    source = open_camera_source(image_wh=cfg.image_wh, dataroot=world, split="train")
+    source = open_camera_source(DatasetSplit(dataroot=world, split="train"), cfg.image_wh)
     counts = [len(source.trainable_gt(i)[1]) for i in range(len(source))]
     items = ImageTrainingSet(source, model.targets, flip=False, seed=0)
     batch = collate_images([items[int(i)] for i in np.argsort(counts, kind="stable")[::-1][:2]])

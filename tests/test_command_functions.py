@@ -76,6 +76,21 @@ def test_sweep_files_checks_radii_by_parameter_name_and_leaves_no_folder_on_fail
     assert result.radii == (None, 1.0, 2.0) and all(p.parent == tmp_path / "s" and p.is_file() for p in written)
 
 
+def test_sweep_files_reads_the_lidar_table_once_when_it_infers_the_protocol(small_tables, tmp_path, monkeypatch):
+    """The inferred protocol's sweep is the named protocol's, from one read of the LiDAR table."""
+    import lt3d.convert.formats as formats
+    from lt3d.fusion.files import sweep_files
+
+    read, reads, notices = formats.read_boxes3d, [], []
+    monkeypatch.setattr(formats, "read_boxes3d", lambda path, **kw: reads.append(Path(path)) or read(path, **kw))
+    files = (small_tables / "lidar.parquet", small_tables / "rgb.parquet", small_tables / "gt")
+    inferred, _ = sweep_files(*files, tmp_path / "inferred", [1, 4], workers=1, notice=notices.append)
+    assert reads.count(files[0]) == 1, reads  # (read_rgb_boxes3d reads the RGB table through it too)
+    assert len(notices) == 1 and notices[0].startswith("protocol nuscenes-lt3d ("), notices
+    named, _ = sweep_files(*files, tmp_path / "named", [1, 4], protocol="nuscenes-lt3d", workers=1)
+    assert inferred.groups == named.groups and inferred.kept == named.kept
+
+
 def test_ensemble_files_never_writes_over_an_input(small_tables, tmp_path):
     from lt3d.fusion.ensemble import Ensemble
     from lt3d.fusion.files import ensemble_files

@@ -486,6 +486,7 @@ def test_the_engine_reports_progress_through_callbacks_and_prints_nothing(world,
     """train() tells TrainRequest.progress of every optimiser step and .say of its lines (here a
     finished run resumed); the engine itself writes nothing to stdout or stderr.
     """
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors import registry
     from lt3d.detectors.config_overrides import resolve_config
     from lt3d.detectors.contract import TrainRequest
@@ -494,7 +495,7 @@ def test_the_engine_reports_progress_through_callbacks_and_prints_nothing(world,
     plugin = registry.get("centerpoint")
     sizes = {"train.epochs": 2, "train.samples_per_epoch": 4, "train.batch_size": 2}
     cfg = resolve_config(plugin, "tiny", overrides=sizes)
-    source = plugin.open_source(cfg, dataroot=world, split="train")
+    source = plugin.open_source(cfg, DatasetSplit(dataroot=world, split="train"))
     steps, lines = [], []
     request = TrainRequest("centerpoint", "tiny", tmp_path / "r", workers=0, progress=steps.append, say=lines.append)
     train(plugin, cfg, source, request)

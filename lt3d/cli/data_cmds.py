@@ -172,9 +172,10 @@ def gt_command(
     """Export ground truth, frames, cameras, bike racks and the 2D GT (when cameras are known) to
     GT_DIR for eval, eval2d and fusion.
     """
-    from lt3d.data.datasets import dataset_kind, export_gt
+    from lt3d.data.datasets import DatasetSplit, export_gt
 
-    source = {"infos": "--infos", "av2": "--av2-root"}.get(dataset_kind(dataroot, infos, av2_root))
+    dataset = DatasetSplit(dataroot=dataroot, version=version, split=split or "val", infos=infos, av2_root=av2_root)
+    source = {"infos": "--infos", "av2": "--av2-root"}.get(dataset.kind)
     if source and taxonomy is not None:
         # Their labels come with the file (the infos' 10 classes, AV2's categories): a taxonomy
         # cannot be chosen, and a silently ignored option would mislead.
@@ -184,7 +185,6 @@ def gt_command(
         )
     if infos is not None and split is not None:
         raise LT3DError("gt: an infos file is one split already; --split applies to --dataroot and --av2-root")
-    split = split or "val"
     if derive_groups is not None:
         from lt3d.files import check_file_output
 
@@ -195,16 +195,7 @@ def gt_command(
     from lt3d.cli.progress import stage_progress
 
     with stage_progress("gt", total=3) as say:
-        gt_dir, written = export_gt(
-            output,
-            dataroot=dataroot,
-            version=version,
-            split=split,
-            infos=infos,
-            av2_root=av2_root,
-            taxonomy=taxonomy or "nuscenes-lt3d",
-            progress=say,
-        )
+        gt_dir, written = export_gt(output, dataset, taxonomy=taxonomy or "nuscenes-lt3d", progress=say)
     dropped = getattr(gt_dir, "dropped_unlabelled", 0)  # an mmdet3d infos file's tables count them
     if dropped:
         typer.echo(f"note: {dropped} box(es) outside the 10 detection classes were dropped")
@@ -219,7 +210,7 @@ def gt_command(
         gt_table = gt_dir.table("gt")
         labels, counts = np.unique(np.asarray(gt_table.col("label")).astype(str), return_counts=True)
         spec = with_derived_groups(
-            str(gt_table.taxonomy), dict(zip(labels.tolist(), counts.tolist())), f"the {split} split's GT boxes"
+            str(gt_table.taxonomy), dict(zip(labels.tolist(), counts.tolist())), f"the {dataset.split} split's GT boxes"
         )
         write_text(derive_groups, json.dumps(spec, indent=1))
         typer.echo(

@@ -157,6 +157,7 @@ def _simulate_detectors(splits: dict[str, Any], output: Path, seed: int) -> dict
 def _train_detectors(world: Path, output: Path, workers: int, say: Callable[[str], None]) -> dict[str, Path]:
     """Train the three detectors' ``tiny`` presets on the world's train split; {role: last.pt}."""
     from lt3d.cli.progress import TrainProgress
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors import registry
     from lt3d.detectors.config_overrides import resolve_config
     from lt3d.detectors.contract import TrainRequest
@@ -166,7 +167,7 @@ def _train_detectors(world: Path, output: Path, workers: int, say: Callable[[str
     for role, name in DETECTORS.items():
         plugin = registry.get(name)
         cfg = resolve_config(plugin, "tiny")
-        source = plugin.open_source(cfg, dataroot=world, split="train")
+        source = plugin.open_source(cfg, DatasetSplit(dataroot=world, split="train"))
         run = output / "runs" / name
         say(f"training {name} (tiny, about 10 minutes on 2 cores)")
         with TrainProgress() as progress:
@@ -189,6 +190,7 @@ def _trained_detections(
     """{split: (lidar, rgb, boxes2d)} from the trained detectors, written to output/detections.
     Each detector runs through its plug-in's hooks (``open_source``, ``detect``), as ``detect`` runs it.
     """
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors import registry
     from lt3d.detectors.engine.checkpoint import load_checkpoint
@@ -208,7 +210,7 @@ def _trained_detections(
             key = (plugin.modality, getattr(ck.config, "image_wh", None))
             if key not in sources:
                 sources[key] = plugin.open_source(
-                    ck.config, dataroot=world, version=version, split=split, with_gt=False
+                    ck.config, DatasetSplit(dataroot=world, version=version, split=split), with_gt=False
                 )
             source = sources[key]
             count = "" if plugin.modality == "lidar" else f" ({len(source)} images)"

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 if TYPE_CHECKING:
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors.contract import DetectorPlugin, Validation
 
 import typer
@@ -173,7 +174,10 @@ def train_command(
     check_log_kind(log)
     if threads is not None:
         torch.set_num_threads(threads)
-    source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=split, taxonomy=taxonomy)
+    from lt3d.data.datasets import DatasetSplit
+
+    dataset = DatasetSplit(dataroot=dataroot, version=version, split=split)
+    source = plugin.open_source(cfg, dataset, taxonomy=taxonomy)
     sweeps_used = getattr(source, "sweeps_used", None)  # LiDAR sources say how many sweeps they aggregate
     if sweeps_used is not None and sweeps_used < cfg.train.nsweeps:
         typer.echo(
@@ -183,7 +187,7 @@ def train_command(
         )
     validation = None
     if val_split is not None:
-        validation = _validation(plugin, cfg, dataroot, version, split, val_split, taxonomy, eval_every, best_metric)
+        validation = _validation(plugin, cfg, dataset, val_split, taxonomy, eval_every, best_metric)
     start = time.time()
     from lt3d.cli.progress import TrainProgress
 
@@ -234,31 +238,28 @@ def _in_shorthand_terms(error: LT3DError, command: str, shorthands: dict[str, An
 def _validation(
     plugin: "type[DetectorPlugin]",
     cfg: Any,
-    dataroot: Path,
-    version: str | None,
-    split: str,
+    training: "DatasetSplit",
     val_split: str,
     taxonomy: str,
     every: int,
     metric: str,
 ) -> "Validation":
     """The held-out split's source and GT for evaluation during training."""
+    from dataclasses import replace
+
+    from lt3d.data.datasets import read_dataset_gt
     from lt3d.data.gt2d import project_gt_2d
-    from lt3d.data.nuscenes import NuScenesDataset
-    from lt3d.data.nuscenes_version import resolve_version
     from lt3d.detectors.contract import Validation, check_validation_options
     from lt3d.detectors.engine.validation import check_split
     from lt3d.tables.schema import TableKind
 
-    check_split(val_split, split)
+    check_split(val_split, training.split)
     check_validation_options(every, metric, val_split)  # before any data is read
-    version = resolve_version(dataroot, version)
-    gt = NuScenesDataset(dataroot, version).split_gt(val_split, taxonomy)
+    held_out = replace(training, split=val_split)
+    gt = read_dataset_gt(held_out, taxonomy)
     if plugin.output_kind is TableKind.BOXES2D:  # scored by eval2d, against the projected GT
-        from dataclasses import replace
-
         gt = replace(gt, gt2d=project_gt_2d(gt.table("gt"), gt.table("cameras")))
-    source = plugin.open_source(cfg, dataroot=dataroot, version=version, split=val_split, taxonomy=taxonomy)
+    source = plugin.open_source(cfg, held_out, taxonomy=taxonomy)
     return Validation(source, gt, every, metric, val_split)
 
 
@@ -342,7 +343,10 @@ def detect_command(
     if batch_size < 1:
         raise LT3DError(f"--batch-size must be >= 1, got {batch_size}")
     check_ranges({"--workers": (workers, 0), "--threads": (threads, 1)})  # before torch, which raises a traceback
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors import registry
+
+    dataset = DatasetSplit(dataroot=dataroot, version=version, split=split, infos=infos, av2_root=av2_root)
 
     plugin = registry.get(detector)
     # Before any work: a detection run of minutes must not end by replacing an earlier table
@@ -382,11 +386,7 @@ def detect_command(
         plugin,
         ck,
         output,
-        dataroot=dataroot,
-        version=version,
-        split=split,
-        infos=infos,
-        av2_root=av2_root,
+        dataset,
         device=device,
         batch_size=batch_size,
         workers=workers,

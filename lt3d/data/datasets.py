@@ -2,13 +2,16 @@
 
 Every command that reads a dataset takes exactly one of ``--dataroot`` (nuScenes format: real
 nuScenes or the synthetic world), ``--infos`` (an mmdet3d infos file) or ``--av2-root`` (an AV2
-sensor-dataset root). ``dataset_kind`` is that rule, written once; ``read_dataset_gt`` returns
-each reader's tables as the one ``GTDir`` shape (GT, frames, cameras, bike racks).
+sensor-dataset root). ``dataset_kind`` is that rule, written once; a ``DatasetSplit`` is one split
+of such a dataset, the value the readers, the detectors' sources and the study pass around;
+``read_dataset_gt`` returns each reader's tables as the one ``GTDir`` shape (GT, frames, cameras,
+bike racks).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -28,45 +31,74 @@ def dataset_kind(dataroot: Path | None = None, infos: Path | None = None, av2_ro
     return given[0]
 
 
-def read_dataset_gt(
-    *,
-    dataroot: Path | None = None,
-    version: str | None = None,
-    split: str = "val",
-    infos: Path | None = None,
-    av2_root: Path | None = None,
-    taxonomy: Taxonomy | str = "nuscenes-lt3d",
-) -> GTDir:
-    """The GT_DIR tables of one split of the dataset given (``dataset_kind``).
+@dataclass(frozen=True)
+class DatasetSplit:
+    """One split of one dataset: exactly one of ``dataroot`` (a nuScenes-format root, with its
+    ``version``: by default the one present), ``infos`` (an mmdet3d infos file, one split
+    already: ``split`` is not read) or ``av2_root`` (an AV2 sensor-dataset root, whose folder
+    ``split`` is read). Constructing one checks the one-of rule (``dataset_kind``); paths given
+    as strings are kept as ``Path``.
+
+    Example: ``DatasetSplit(dataroot=Path("world"), split="test")``.
+    """
+
+    dataroot: Path | None = None
+    version: str | None = None
+    split: str = "val"
+    infos: Path | None = None
+    av2_root: Path | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("dataroot", "infos", "av2_root"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, Path):
+                object.__setattr__(self, name, Path(value))
+        dataset_kind(self.dataroot, self.infos, self.av2_root)
+
+    @property
+    def kind(self) -> DatasetKind:
+        """``"nuscenes"``, ``"infos"`` or ``"av2"``: which of the three roots is given."""
+        return dataset_kind(self.dataroot, self.infos, self.av2_root)
+
+    @property
+    def root(self) -> Path:
+        """The one path given (the dataroot, the infos file or the AV2 root)."""
+        root = self.dataroot or self.infos or self.av2_root
+        assert root is not None  # __post_init__ checked that one is given
+        return root
+
+    @property
+    def where(self) -> str:
+        """The split as an error message names it: the infos file, or the root and its split."""
+        return str(self.infos) if self.infos is not None else f"{self.root} (split {self.split})"
+
+
+def read_dataset_gt(dataset: DatasetSplit, taxonomy: Taxonomy | str = "nuscenes-lt3d") -> GTDir:
+    """The GT_DIR tables of one split of a dataset.
 
     nuScenes format: the split's samples in ``taxonomy`` (global frame, with bike racks); infos:
     the file's samples and its 10 classes (an ``InfosTables``, which also counts the boxes it
     dropped); AV2: the split's logs in the AV2 taxonomy (ego frame). No 2D GT (``gt2d``).
     """
-    dataset_kind(dataroot, infos, av2_root)  # exactly one of the three is given
-    if infos is not None:
+    if dataset.infos is not None:
         from lt3d.data.mmdet3d_infos import read_infos
 
-        return read_infos(infos)
-    if av2_root is not None:
+        return read_infos(dataset.infos)
+    if dataset.av2_root is not None:
         from lt3d.data.av2 import AV2Dataset
 
-        return AV2Dataset(av2_root, split).gt_tables()
+        return AV2Dataset(dataset.av2_root, dataset.split).gt_tables()
     from lt3d.data.nuscenes import NuScenesDataset
     from lt3d.data.nuscenes_version import resolve_version
 
-    assert dataroot is not None  # dataset_kind raised otherwise
-    return NuScenesDataset(dataroot, resolve_version(Path(dataroot), version)).split_gt(split, taxonomy)
+    root = dataset.root
+    return NuScenesDataset(root, resolve_version(root, dataset.version)).split_gt(dataset.split, taxonomy)
 
 
 def export_gt(
     output: str | Path,
+    dataset: DatasetSplit,
     *,
-    dataroot: Path | None = None,
-    version: str | None = None,
-    split: str = "val",
-    infos: Path | None = None,
-    av2_root: Path | None = None,
     taxonomy: Taxonomy | str = "nuscenes-lt3d",
     progress: Callable[[str], None] | None = None,
 ) -> tuple[GTDir, list[Path]]:
@@ -84,9 +116,7 @@ def export_gt(
 
     say = progress or (lambda _message: None)
     say("reading the annotations")
-    gt_dir = read_dataset_gt(
-        dataroot=dataroot, version=version, split=split, infos=infos, av2_root=av2_root, taxonomy=taxonomy
-    )
+    gt_dir = read_dataset_gt(dataset, taxonomy)
     if gt_dir.cameras is not None and len(gt_dir.cameras):
         from lt3d.data.gt2d import project_gt_2d
 

@@ -24,6 +24,7 @@ from lt3d.taxonomy import Taxonomy
 if TYPE_CHECKING:
     import torch
 
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.tables.table import Table
 
 # The groups evaluation during training records, and the split headline figures are reported on.
@@ -55,16 +56,7 @@ class DetectorPlugin(Protocol):
 
     @classmethod
     def open_source(
-        cls,
-        cfg: Any,
-        *,
-        dataroot: Path | None = None,
-        version: str | None = None,
-        split: str = "val",
-        infos: Path | None = None,
-        av2_root: Path | None = None,
-        taxonomy: Taxonomy | str = "nuscenes-lt3d",
-        with_gt: bool = True,
+        cls, cfg: Any, dataset: DatasetSplit, *, taxonomy: Taxonomy | str = "nuscenes-lt3d", with_gt: bool = True
     ) -> Any: ...
 
     @classmethod

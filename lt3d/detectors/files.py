@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors.contract import DetectorPlugin, LoadedCheckpoint
     from lt3d.tables.table import Table
 
@@ -49,34 +50,21 @@ def detect_to_file(
     plugin: type[DetectorPlugin],
     ck: LoadedCheckpoint,
     output: str | Path,
+    dataset: DatasetSplit,
     *,
-    dataroot: Path | None = None,
-    version: str | None = None,
-    split: str = "val",
-    infos: Path | None = None,
-    av2_root: Path | None = None,
     device: str = "cpu",
     batch_size: int = 4,
     workers: int = 0,
     counting: CountDisplay = _no_count,
 ) -> Detected:
-    """Run the checkpoint ``ck`` of ``plugin`` over one split of a dataset (``open_source``, no
-    GT read) and write its table to ``output`` (``write_detections``: every sample declared).
-    ``counting`` opens the display of the units detected. ``check_detect_output`` is the check to
-    make before loading the checkpoint.
+    """Run the checkpoint ``ck`` of ``plugin`` over one split of a dataset (``open_source`` in
+    the checkpoint's taxonomy, no GT read) and write its table to ``output``
+    (``write_detections``: every sample declared). ``counting`` opens the display of the units
+    detected. ``check_detect_output`` is the check to make before loading the checkpoint.
     """
     from lt3d.convert.formats import write_detections
 
-    source = plugin.open_source(
-        ck.config,
-        dataroot=dataroot,
-        version=version,
-        split=split,
-        infos=infos,
-        av2_root=av2_root,
-        taxonomy=ck.taxonomy,
-        with_gt=False,
-    )
+    source = plugin.open_source(ck.config, dataset, taxonomy=ck.taxonomy, with_gt=False)
     with counting(len(source)) as update:
         table = plugin.detect(
             ck,

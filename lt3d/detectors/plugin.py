@@ -9,12 +9,12 @@ implement those four for point-cloud and image detectors; a plug-in subclasses o
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from lt3d.tables.schema import TableKind
 
 if TYPE_CHECKING:
+    from lt3d.data.datasets import DatasetSplit
     from lt3d.detectors.contract import Dist, LoadedCheckpoint, TrainingData, TrainRequest
     from lt3d.detectors.data.camera_sources import CameraSource
     from lt3d.detectors.data.sources import LidarSource
@@ -31,31 +31,14 @@ class LidarPlugin:
 
     @classmethod
     def open_source(
-        cls,
-        cfg: Any,
-        *,
-        dataroot: Path | None = None,
-        version: str | None = None,
-        split: str = "val",
-        infos: Path | None = None,
-        av2_root: Path | None = None,
-        taxonomy: Taxonomy | str = "nuscenes-lt3d",
-        with_gt: bool = True,
+        cls, cfg: Any, dataset: DatasetSplit, *, taxonomy: Taxonomy | str = "nuscenes-lt3d", with_gt: bool = True
     ) -> LidarSource:
         """A LiDAR source (nuScenes format, infos or AV2) aggregating ``cfg.train.nsweeps`` sweeps;
         GT is read on demand, so ``with_gt`` costs nothing either way.
         """
         from lt3d.detectors.data.sources import open_source
 
-        return open_source(
-            dataroot=dataroot,
-            version=version,
-            split=split,
-            nsweeps=cfg.train.nsweeps,
-            infos=infos,
-            av2_root=av2_root,
-            taxonomy=taxonomy,
-        )
+        return open_source(dataset, cfg.train.nsweeps, taxonomy)
 
     @classmethod
     def training_set(cls, model: Any, cfg: Any, source: LidarSource, request: TrainRequest, ctx: Dist) -> TrainingData:
@@ -104,30 +87,12 @@ class CameraPlugin:
 
     @classmethod
     def open_source(
-        cls,
-        cfg: Any,
-        *,
-        dataroot: Path | None = None,
-        version: str | None = None,
-        split: str = "val",
-        infos: Path | None = None,
-        av2_root: Path | None = None,
-        taxonomy: Taxonomy | str = "nuscenes-lt3d",
-        with_gt: bool = True,
+        cls, cfg: Any, dataset: DatasetSplit, *, taxonomy: Taxonomy | str = "nuscenes-lt3d", with_gt: bool = True
     ) -> CameraSource:
         """The split's camera images, resized to ``cfg.image_wh``, with their GT when ``with_gt``."""
         from lt3d.detectors.data.camera_sources import open_camera_source
 
-        return open_camera_source(
-            image_wh=cfg.image_wh,
-            dataroot=dataroot,
-            version=version,
-            split=split,
-            infos=infos,
-            av2_root=av2_root,
-            taxonomy=taxonomy,
-            with_gt=with_gt,
-        )
+        return open_camera_source(dataset, cfg.image_wh, taxonomy=taxonomy, with_gt=with_gt)
 
     @classmethod
     def training_set(cls, model: Any, cfg: Any, source: CameraSource, request: TrainRequest, ctx: Dist) -> TrainingData:

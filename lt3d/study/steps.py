@@ -169,9 +169,9 @@ class ExportGT:
         return _args("gt", "--dataroot", self.dataroot, "--split", self.split, "-o", self.out)
 
     def run(self, display: StudyDisplay) -> None:
-        from lt3d.data.datasets import export_gt
+        from lt3d.data.datasets import DatasetSplit, export_gt
 
-        export_gt(self.out, dataroot=self.dataroot, split=self.split, taxonomy=PROTOCOL)
+        export_gt(self.out, DatasetSplit(dataroot=self.dataroot, split=self.split), taxonomy=PROTOCOL)
 
 
 @dataclass(frozen=True)
@@ -239,6 +239,7 @@ class Train:
         return Job(self.argv(), self.done, self.what, self.job_name, resume_from=self.checkpoint)
 
     def run(self, display: StudyDisplay) -> None:
+        from lt3d.data.datasets import DatasetSplit
         from lt3d.detectors import registry
         from lt3d.detectors.config_overrides import resolve_config
         from lt3d.detectors.contract import TrainRequest
@@ -246,7 +247,7 @@ class Train:
 
         plugin = registry.get(self.detector)
         cfg = resolve_config(plugin, self.preset, overrides=dict(self.settings))
-        source = plugin.open_source(cfg, dataroot=self.dataroot, split="train", taxonomy=PROTOCOL)
+        source = plugin.open_source(cfg, DatasetSplit(dataroot=self.dataroot, split="train"), taxonomy=PROTOCOL)
         with display.training() as shown:
             request = TrainRequest(
                 self.detector,
@@ -308,6 +309,7 @@ class Detect:
     def run(self, display: StudyDisplay) -> None:
         from functools import partial
 
+        from lt3d.data.datasets import DatasetSplit
         from lt3d.detectors import registry
         from lt3d.detectors.engine.checkpoint import load_checkpoint
         from lt3d.detectors.files import check_detect_output, detect_to_file
@@ -318,8 +320,7 @@ class Detect:
             plugin,
             load_checkpoint(self.detector, self.checkpoint),
             self.output,
-            dataroot=self.dataroot,
-            split=self.split,
+            DatasetSplit(dataroot=self.dataroot, split=self.split),
             batch_size=self.batch_size,
             workers=self.workers,
             counting=partial(display.counting, f"detect {self.detector}"),

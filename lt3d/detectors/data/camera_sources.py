@@ -9,6 +9,7 @@ images: ``len(source)`` counts (sample, camera) pairs; ``sample_tokens`` lists t
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from lt3d.geometry import box_corners
 from lt3d.tables.schema import CAM_INTRINSIC_COLS, Frame
 from lt3d.tables.table import Table, column_codes, sensor_points
 from lt3d.taxonomy import Taxonomy, load_taxonomy
+
+if TYPE_CHECKING:
+    from lt3d.data.datasets import DatasetSplit
 
 # GT whose centre is closer to the camera plane than this is not a training target (its
 # projection is unstable), m.
@@ -163,36 +167,32 @@ class CameraSource:
 
 
 def open_camera_source(
-    *,
+    dataset: DatasetSplit,
     image_wh: tuple[int, int],
-    dataroot: Path | None = None,
-    version: str | None = None,
-    split: str = "val",
-    infos: Path | None = None,
-    av2_root: Path | None = None,
+    *,
     taxonomy: Taxonomy | str = "nuscenes-lt3d",
     with_gt: bool = True,
 ) -> CameraSource:
-    """The camera source for exactly one of ``dataroot`` (nuScenes format) or ``infos``."""
-    from lt3d.data.datasets import dataset_kind, read_dataset_gt
+    """The camera source of one split of a nuScenes-format dataroot or an infos file, its images
+    resized to ``image_wh``.
+    """
+    from lt3d.data.datasets import read_dataset_gt
 
-    if dataset_kind(dataroot, infos, av2_root) == "av2":
+    if dataset.kind == "av2":
         raise LT3DError(
-            f"{av2_root}: the camera detectors read nuScenes-format images (`dataroot` or `infos`); "
+            f"{dataset.root}: the camera detectors read nuScenes-format images (`dataroot` or `infos`); "
             f"AV2 camera input is not supported"
         )
-    tables = read_dataset_gt(dataroot=dataroot, version=version, split=split, infos=infos, taxonomy=taxonomy)
+    tables = read_dataset_gt(dataset, taxonomy)
     cameras, frames = tables.cameras, tables.frames
     if cameras is None:
-        raise LT3DError(f"{infos or dataroot}: no camera records (the camera detectors read the images they name)")
-    if infos is not None:
-        return CameraSource(cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=str(infos))
-    assert frames is not None  # a nuScenes-format dataroot's split always has its frames
-    bad = sorted(set(frames.sample_list()) - set(cameras.data.column("sample_token").to_pylist()))
-    if bad:
-        raise LT3DError(
-            f"{dataroot}: {len(bad)} sample(s) of split '{split}' have no camera keyframes: {summarise_items(bad)}"
-        )
-    return CameraSource(
-        cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=f"{dataroot} (split {split})"
-    )
+        raise LT3DError(f"{dataset.root}: no camera records (the camera detectors read the images they name)")
+    if dataset.infos is None:
+        assert frames is not None  # a nuScenes-format dataroot's split always has its frames
+        bad = sorted(set(frames.sample_list()) - set(cameras.data.column("sample_token").to_pylist()))
+        if bad:
+            raise LT3DError(
+                f"{dataset.root}: {len(bad)} sample(s) of split '{dataset.split}' have no camera keyframes: "
+                f"{summarise_items(bad)}"
+            )
+    return CameraSource(cameras, tables.gt if with_gt else None, taxonomy, image_wh, where=dataset.where)

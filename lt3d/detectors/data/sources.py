@@ -9,7 +9,7 @@ sensor frame).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -17,6 +17,9 @@ from lt3d.detectors.types import LidarFrame
 from lt3d.errors import LT3DError
 from lt3d.tables.schema import Frame
 from lt3d.taxonomy import Taxonomy, load_taxonomy
+
+if TYPE_CHECKING:
+    from lt3d.data.datasets import DatasetSplit
 
 
 class NuScenesLidarSource:
@@ -176,25 +179,15 @@ class AV2LidarSource:
 LidarSource = NuScenesLidarSource | InfosLidarSource | AV2LidarSource
 
 
-def open_source(
-    *,
-    dataroot: Path | None = None,
-    version: str | None = None,
-    split: str = "val",
-    nsweeps: int = 10,
-    infos: Path | None = None,
-    av2_root: Path | None = None,
-    taxonomy: Taxonomy | str = "nuscenes-lt3d",
-) -> LidarSource:
-    """The source for exactly one of ``dataroot`` (nuScenes format), ``infos`` or ``av2_root``."""
-    from lt3d.data.datasets import dataset_kind
-
-    kind = dataset_kind(dataroot, infos, av2_root)  # exactly one of the three is given
-    if kind == "infos" and infos is not None:
-        return InfosLidarSource(infos, taxonomy)
-    if kind == "av2" and av2_root is not None:
-        return AV2LidarSource(av2_root, split, taxonomy)
+def open_source(dataset: DatasetSplit, nsweeps: int = 10, taxonomy: Taxonomy | str = "nuscenes-lt3d") -> LidarSource:
+    """The LiDAR source of one split of a dataset (nuScenes format, infos or AV2); a nuScenes-format
+    source aggregates ``nsweeps`` sweeps per keyframe.
+    """
+    if dataset.infos is not None:
+        return InfosLidarSource(dataset.infos, taxonomy)
+    if dataset.av2_root is not None:
+        return AV2LidarSource(dataset.av2_root, dataset.split, taxonomy)
     from lt3d.data.nuscenes_version import resolve_version
 
-    assert dataroot is not None
-    return NuScenesLidarSource(dataroot, resolve_version(Path(dataroot), version), split, nsweeps, taxonomy)
+    root = dataset.root
+    return NuScenesLidarSource(root, resolve_version(root, dataset.version), dataset.split, nsweeps, taxonomy)
