@@ -31,6 +31,7 @@ def test_reproduce_runs_every_row_and_resumes(toy_study, run_cli):
     for png in ("confusion_centerpoint_vs_fcos3d.png", "ap_vs_distance.png"):
         assert (out / png).stat().st_size > 5000
     commands = (out / "commands.sh").read_text()
+    first_table = (out / "table.md").read_text()
     assert commands.count("lt3d-fuse train ") == 6 and commands.count("lt3d-fuse calibrate ") == 2
     # The IJCV rule is calibrated on val (its c and LiDAR thresholds) and fuses test with that file.
     ijcv = [line for line in commands.splitlines() if "--preset lt3d-lf-ijcv" in line]
@@ -55,6 +56,11 @@ def test_reproduce_runs_every_row_and_resumes(toy_study, run_cli):
     assert code == 0, err
     again = (out / "commands.sh").read_text()
     assert "lt3d-fuse train " not in again.replace("# done already: lt3d-fuse train ", "")
+    # ... and its table says the time it took is this run's, not the study's (a fresh run: in all).
+    table = (out / "table.md").read_text()
+    assert " min in all; " in first_table and " min in all" not in table
+    done = again.count("# done already: ")
+    assert done > 40 and f"min in this run, which resumed a study with {done} step(s) done; " in table
 
 
 @pytest.mark.slow

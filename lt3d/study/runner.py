@@ -123,6 +123,7 @@ class Study:
         self.display = display or StudyDisplay()
         self.commands: list[str] = []
         self.log = out / "commands.sh"
+        self.done_before = 0  # steps this run found done (by an earlier run of the study)
 
     def flush(self) -> None:
         from lt3d.files import write_text
@@ -140,6 +141,7 @@ class Study:
         line = command_line(step.argv())
         if step.done.exists():
             self.commands.append(f"# done already: {line}")
+            self.done_before += 1
             return
         self.display.say(step.what)
         self.commands.append(line)
@@ -156,6 +158,7 @@ class Study:
         names = {job.name for job in submitted}
         for step in steps:
             mark = f"as a job (jobs/{step.name}/)" if step.name in names else "done already"
+            self.done_before += step.name not in names
             self.commands.append(f"# {mark}: {step.command_line}")
         self.flush()
 
@@ -407,6 +410,15 @@ def seed_ensemble(plan: StudyPlan, study: Study) -> str:
     return write_ensemble_table(plan.output, evaluation.summary(), gains)
 
 
+def time_taken(seconds: float, done_before: int) -> str:
+    """What the tables say of the time: the whole study's where this run did every step, else
+    only this run's, saying that it resumed (the earlier runs' time is not known here).
+    """
+    if not done_before:
+        return f"{seconds / 60:.0f} min in all"
+    return f"{seconds / 60:.0f} min in this run, which resumed a study with {done_before} step(s) done"
+
+
 def run_study(plan: StudyPlan, display: StudyDisplay | None = None, launcher: Any = None) -> StudyOutcome:
     """Run (or resume) the study of ``plan``; ``launcher`` (``lt3d.study.launchers``) runs every
     seed's trainings, then every detection, as jobs; None runs every step in this process.
@@ -454,12 +466,12 @@ def run_study(plan: StudyPlan, display: StudyDisplay | None = None, launcher: An
             details.setdefault(method, []).append(detail)
         out = plan.seed_dir(seed)
         labelled = {method_label(m, [d]): per_seed[seed][m] for m, d, _ in rows}
-        md = write_table(out, labelled, (time.time() - start) / 60, plan.preset, counts)
+        md = write_table(out, labelled, time_taken(time.time() - start, study.done_before), plan.preset, counts)
         write_plots(out, reports)
     if plan.seed_folders:
         labels = {method: method_label(method, ds) for method, ds in details.items()}
-        minutes = (time.time() - start) / 60
-        md = write_seed_table(plan.output, per_seed, labels, minutes, plan.preset, plan.world_seed, counts)
+        took = time_taken(time.time() - start, study.done_before)
+        md = write_seed_table(plan.output, per_seed, labels, took, plan.preset, plan.world_seed, counts)
         md += "\n" + write_gap_table(plan.output, per_seed, labels, gaps)
         if len(plan.seeds) > 1:  # one seed (--seeds 0) has nothing to ensemble
             md += "\n" + seed_ensemble(plan, study)

@@ -27,9 +27,7 @@ def summary_row(summary: dict[str, Any]) -> dict[str, float]:
     return {f"{g}@{lvl}": 100 * groups[g][lvl] for g in GROUPS for lvl in ("0", "1")}
 
 
-def write_table(
-    out: Path, rows: dict[str, dict[str, float]], minutes: float, preset: str, counts: dict[str, Any]
-) -> str:
+def write_table(out: Path, rows: dict[str, dict[str, float]], took: str, preset: str, counts: dict[str, Any]) -> str:
     from lt3d.eval.numbers import format_ap
     from lt3d.files import write_text
 
@@ -43,7 +41,7 @@ def write_table(
         )
     few = min(counts.values())
     md = "\n".join(lines) + (
-        f"\n\nmAP % on the held-out {REPORT} split ({preset} presets); {minutes:.0f} min in all; fewest {REPORT} "
+        f"\n\nmAP % on the held-out {REPORT} split ({preset} presets); {took}; fewest {REPORT} "
         f"boxes of a class: {few}.\n"
     )
     write_text(out / "table.md", md)
@@ -68,7 +66,7 @@ def write_seed_table(
     out: Path,
     per_seed: dict[int, dict[str, dict[str, float]]],
     labels: dict[str, str],
-    minutes: float,
+    took: str,
     preset: str,
     world_seed: int,
     counts: dict[str, Any],
@@ -102,7 +100,7 @@ def write_seed_table(
     few = min(counts.values())
     md = "\n".join(lines) + (
         f"\n\nmAP % on the held-out {REPORT} split ({preset} presets), mean ± sd over training seeds "
-        f"{', '.join(map(str, seeds))} (one world, seed {world_seed}); {minutes:.0f} min in all; fewest {REPORT} "
+        f"{', '.join(map(str, seeds))} (one world, seed {world_seed}); {took}; fewest {REPORT} "
         f"boxes of a class: {few}. Each seed's own table: seed<N>/table.md.\n"
     )
     write_text(out / "table.md", md)
