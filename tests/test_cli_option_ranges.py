@@ -42,6 +42,17 @@ def test_stages_refuse_nan_parameters(stage, kwargs):
         cls(**kwargs)
 
 
+@pytest.mark.parametrize("radii", ["-1,2", "nan,1", "inf", ""])
+def test_sweep_refuses_radii_that_are_not_distances_before_reading(small_tables, run_cli, tmp_path, radii):
+    """Checked by sweep_files (said as --radii), before any table is read: the LiDAR path is missing."""
+    missing = tmp_path / "no-lidar.parquet"
+    out = tmp_path / "sweep"
+    args = ("--rgb", small_tables / "rgb.parquet", "--gt", small_tables / "gt", "-o", out, f"--radii={radii}")
+    code, _, err = run_cli("sweep", "--lidar", missing, *args)
+    assert code == 1 and len(error_lines(err)) == 1, err
+    assert "error: --radii needs one or more finite radii >= 0 m, got [" in err and not out.exists()
+
+
 @pytest.mark.parametrize("value", ["-5", "0", "nan"])
 def test_eval_refuses_class_ranges_that_are_not_distances(small_tables, run_cli, tmp_path, value):
     code, _, err = run_cli(

@@ -390,7 +390,7 @@ def sweep_command(
     rgb: Annotated[Path, typer.Option("--rgb", help="RGB 3D detections.")],
     gt: Annotated[Path, typer.Option("--gt", help="GT_DIR (gt.parquet, frames.parquet).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output folder.")],
-    radii: Annotated[str, typer.Option(help="Radii in metres, comma-separated.")] = "0.5,1,2,4,8",
+    radii_m: Annotated[str, typer.Option("--radii", help="Radii in metres, comma-separated.")] = "0.5,1,2,4,8",
     *,
     protocol: Annotated[
         Protocol | None, typer.Option(help="Evaluation protocol [default: from the labels, as eval does; printed].")
@@ -413,9 +413,7 @@ def sweep_command(
     from lt3d.fusion import Filter
     from lt3d.fusion.files import sweep_files
 
-    radius_list = list(parse_floats(radii, "--radii") or ())
-    if not radius_list or any(r < 0 for r in radius_list):
-        raise LT3DError("--radii needs one or more non-negative radii")
+    radius_list = list(parse_floats(radii_m, "--radii") or ())  # their range: sweep_files checks it
     class_list = tuple(c for c in classes.split(",") if c) if classes else None
     options = {"classes": class_list, "class_agnostic": class_agnostic, "min_rgb_score": min_rgb_score}
     base = Filter.from_preset(preset, **options) if preset else Filter(**options)

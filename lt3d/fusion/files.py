@@ -9,6 +9,7 @@ existing output only with ``overwrite``, a table suffix; the evidence the stage 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -266,7 +267,7 @@ def sweep_files(
 
     ``protocol`` None infers it from the LiDAR table's labels and says which and why through
     ``notice``. Refused before any file is read where the folder exists and is not empty (unless
-    ``overwrite``), ``dpi`` is bad or a radius is negative.
+    ``overwrite``), ``dpi`` is bad or a radius is negative or not finite.
 
     Returns:
         The ``SweepResult`` and the files written.
@@ -282,8 +283,8 @@ def sweep_files(
     PlotStyle(plot_format, dpi)  # a bad dpi is refused before the sweep runs
     check_report_folder(output, overwrite)
     radii = [float(r) for r in radii_m]
-    if not radii or any(r < 0 for r in radii):
-        raise LT3DError("`radii_m` needs one or more non-negative radii")
+    if not radii or not all(math.isfinite(r) and r >= 0 for r in radii):
+        raise LT3DError(f"`radii_m` needs one or more finite radii >= 0 m, got {radii}")
     lidar, rgb, gt = Path(lidar), Path(rgb), Path(gt)
     base = base if base is not None else Filter()
     gt_dir = read_gt_dir(gt)
