@@ -237,6 +237,7 @@ def compare_files(
     ci: float = 0.95,
     allow_missing_samples: bool = False,
     allow_train_overlap: bool = False,
+    mean: bool = False,
     plots: bool = True,
     plot_format: str = "png",
     dpi: int = 150,
@@ -244,7 +245,8 @@ def compare_files(
     progress: Say | None = None,
 ) -> tuple[Comparison, list[Path]]:
     """The tables in ``preds`` compared with the first on the GT_DIR ``gt`` (``lt3d.compare``: the
-    same scene draws for every table), written to the report folder ``output``.
+    same scene draws for every table; with ``mean`` their mean too), written to the report folder
+    ``output``.
     """
     from lt3d.convert.formats import read_boxes3d
     from lt3d.eval.compare import compare
@@ -266,6 +268,7 @@ def compare_files(
         ci=ci,
         allow_missing_samples=allow_missing_samples,
         allow_train_overlap=allow_train_overlap,
+        mean=mean,
         progress=progress,
     )
     with atomic_output_dir(output) as tmp:

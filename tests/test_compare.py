@@ -68,6 +68,61 @@ def test_paired_deltas_are_replicate_differences_under_the_same_draws(case):
     assert "| shuffled − full |" in md and "paired scene-bootstrap" in md
 
 
+def test_the_mean_of_tables_against_a_brute_force_of_each_draw():
+    """``mean=True``: each figure's value is the mean of the tables' plain figures, and its interval
+    the percentile of the per-draw means, each draw's tables built and scored by the plain
+    evaluator (``test_bootstrap.brute_force_replicate``) with the draws the comparison used. No
+    tied scores: a scene drawn twice then has no tie whose order the two paths could break apart.
+    """
+    from dataclasses import replace
+
+    from test_bootstrap import brute_force_replicate
+
+    case = with_scenes(make_case(n_samples=40, gt_per_sample=15, preds_per_sample=80, seed=8, tie_fraction=0.0), 4)
+
+    tables = [case.pred, _worse(case, seed=1), _worse(case, seed=2)]
+    result = lt3d.compare(
+        case.gt, *tables, names=["s0", "s1", "s2"], frames=case.frames, bike_racks=case.bike_racks, bootstrap=9, seed=5
+    )
+    assert "mean" not in result.summary  # only when asked
+    result = lt3d.compare(
+        case.gt,
+        *tables,
+        names=["s0", "s1", "s2"],
+        frames=case.frames,
+        bike_racks=case.bike_racks,
+        bootstrap=9,
+        seed=5,
+        mean=True,
+    )
+    mean = result.summary["mean"]
+    draws = result.reports[0].replicates.draws
+    per_draw = [
+        [brute_force_replicate(replace(case, pred=t), draws.counts[r], draws.scenes, "nuscenes-lt3d") for t in tables]
+        for r in range(draws.replicates)
+    ]
+    plain = [lt3d.evaluate(case.gt, t, "nuscenes-lt3d", frames=case.frames, bike_racks=case.bike_racks) for t in tables]
+    checked = 0
+    for level in ("0", "1", "2"):
+        block = mean if level == "0" else mean["lca"][level]
+        for group in ("Many", "Medium", "Few", "All"):
+            values = np.array([[p.summary["lt3d"]["groups"][group][level] for p in draw] for draw in per_draw])
+            got = block["groups"][group]
+            point = np.mean([p.summary["lt3d"]["groups"][group][level] for p in plain])
+            if np.isnan(point):
+                assert np.isnan(got["value"])
+                continue
+            means = values.mean(axis=1)
+            assert got["value"] == pytest.approx(point, abs=1e-12)
+            assert got["lo"] == pytest.approx(np.percentile(means, 2.5), abs=1e-12)
+            assert got["hi"] == pytest.approx(np.percentile(means, 97.5), abs=1e-12)
+            checked += 1
+    assert checked >= 9
+    assert mean["tables"] == 3 and mean["mean_ap"]["value"] == pytest.approx(np.mean([p.mean_ap for p in plain]))
+    assert mean["classes"]["car"]["lo"] <= mean["classes"]["car"]["value"] <= mean["classes"]["car"]["hi"]
+    assert "| mean of the 3 tables |" in result.markdown()
+
+
 def test_compare_refuses_bad_calls(case):
     with pytest.raises(LT3DError, match="at least two"):
         lt3d.compare(case.gt, case.pred, frames=case.frames)
@@ -109,7 +164,27 @@ def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     assert summary["baseline"] == "full" and summary["methods"] == ["full", "shuffled"]
     assert summary["bootstrap"]["replicates"] == 50 and summary["bootstrap"]["unit"] == "scene"
     assert set(summary["deltas"]["shuffled"]["groups"]) == {"Many", "Medium", "Few", "All"}
-    assert "| shuffled − full |" in stdout
+    assert "| shuffled − full |" in stdout and "mean" not in summary
+    code, stdout, err = run_cli(
+        "compare",
+        "--gt",
+        files / "gt",
+        "--pred",
+        files / "full.parquet",
+        "--pred",
+        files / "shuffled.parquet",
+        "--bootstrap",
+        "50",
+        "--mean",
+        "-o",
+        tmp_path / "mean",
+    )
+    assert code == 0, err
+    mean = json.loads((tmp_path / "mean" / "compare.json").read_text())["mean"]
+    figures = summary["figures"]
+    want = (figures["full"]["groups"]["All"]["0"] + figures["shuffled"]["groups"]["All"]["0"]) / 2
+    assert mean["tables"] == 2 and mean["groups"]["All"]["value"] == pytest.approx(want)
+    assert "| mean of the 2 tables |" in stdout
     # the same folder again: refused, nothing changed; with --overwrite only the report's files are replaced
     (out / "mine.txt").write_text("keep me")
     before = (out / "compare.json").read_bytes()
@@ -244,3 +319,5 @@ def test_compare_saved_report_folders_as_a_papers_table(files, tmp_path, run_cli
     assert "\\begin{tabular}" in (tmp_path / "cmp_latex" / "table.tex").read_text()
     code, _, err = run_cli("compare", "--report", reports[0], "--gt", files / "gt", "-o", tmp_path / "x")
     assert code == 1 and "not both" in err
+    code, _, err = run_cli("compare", "--report", reports[0], "--report", reports[1], "--mean", "-o", tmp_path / "x")
+    assert code == 1 and "--mean needs the tables" in err and not (tmp_path / "x").exists()

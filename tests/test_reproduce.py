@@ -101,6 +101,10 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
         header = lines[0].split(",")
         return header, {r.split(",")[0]: [float(v) for v in r.split(",")[1:]] for r in lines[1:]}
 
+    def by_method(table):
+        return {name.split(" (")[0]: values for name, values in table.items()}
+
+    keys = [f"{g}@{lvl}" for g in ("Many", "Medium", "Few", "All") for lvl in ("0", "1")]
     _, seed0 = read(out / "seed0")
     _, seed1 = read(out / "seed1")
     header, summary = read(out)
@@ -116,12 +120,30 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
         assert np.isnan(np.array(got)[~finite]).all(), name
     assert (out / "table.png").stat().st_size > 5000
     assert "mean ± sd over training seeds 0, 1" in (out / "table.md").read_text()
+    # Each row's seed mean with its scene-bootstrap interval (intervals.csv, fractions): the value
+    # is the mean of the seeds' own tables (the oracle above: table.csv), and table.md shows the
+    # LCA 0 interval beside it.
+    rows = [r.split(",") for r in (out / "intervals.csv").read_text().splitlines()]
+    assert rows[0] == ["method", "key", "value", "lo", "hi"] and len(rows) == 1 + 12 * 8
+    ci = {(r[0], r[1]): [float(v) for v in r[2:]] for r in rows[1:]}
+    md = (out / "table.md").read_text()
+    assert "Many (LCA 0 [95 % CI] / 1)" in md and "interval of the seed mean" in md
+    columns = {key: 2 * i for i, key in enumerate(keys)}  # each key's mean column in table.csv
+    for method, got in summary.items():  # the top-level table.csv names its rows by method
+        line = next(r for r in md.splitlines() if r.startswith((f"| {method} |", f"| {method} (")))
+        for key, col in columns.items():
+            value, lo, hi = ci[method, key]
+            if np.isnan(got[col]):
+                assert np.isnan(value), (method, key)
+                continue
+            assert abs(100 * value - got[col]) < 1e-3 and lo <= hi, (method, key)
+            if key.endswith("@0"):
+                assert f"[{100 * lo:.1f}, {100 * hi:.1f}]" in line, (method, key, line)
+    compare = (out / "commands.sh").read_text().split("--mean")
+    assert len(compare) == 13  # one `compare --mean` of the two seeds' tables a row
 
     # gaps.csv: each changed row minus the row it changes, seed by seed (oracle: the seeds' own
     # tables, subtracted here; rows named by their method, the chosen radius stripped).
-    def by_method(table):
-        return {name.split(" (")[0]: values for name, values in table.items()}
-
     per_seed = [by_method(seed0), by_method(seed1)]
     lines = (out / "gaps.csv").read_text().splitlines()
     assert lines[0].split(",")[:8] == [
@@ -137,7 +159,6 @@ def test_reproduce_over_seeds_reports_mean_and_sd_of_the_seeds_tables(tmp_path, 
     scene_rows = [r.split(",") for r in (out / "gaps_scenes.csv").read_text().splitlines()[1:]]
     scene = {(r[0], int(r[2]), r[3]): [float(v) for v in r[4:]] for r in scene_rows}
     assert len(scene) == 9 * 2 * 8
-    keys = [f"{g}@{lvl}" for g in ("Many", "Medium", "Few", "All") for lvl in ("0", "1")]
     gaps = {r.split(",")[0]: r.split(",") for r in lines[1:]}
     assert gaps["CenterPoint + hierarchy + late fusion"][1] == "CenterPoint + hierarchy" and len(gaps) == 9
     assert gaps["CenterPoint + hierarchy + IJCV late fusion"][1] == "CenterPoint + hierarchy + late fusion"

@@ -65,6 +65,14 @@ def compare_command(
         bool,
         typer.Option(help="Score a detector on samples it trained on (refused by default; recorded in the report)."),
     ] = False,
+    mean: Annotated[
+        bool,
+        typer.Option(
+            "--mean",
+            help="Also the tables' mean (one method's training seeds, say) per group and class, with the "
+            "interval of its per-draw means (compare.json 'mean').",
+        ),
+    ] = False,
     overwrite: OverwriteOpt = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table on stdout.")] = False,
 ) -> None:
@@ -77,6 +85,8 @@ def compare_command(
     if report:
         if gt is not None or pred:
             raise LT3DError("give either --report folders or --gt with --pred, not both")
+        if mean:  # saved reports keep no per-draw figures to average
+            raise LT3DError("--mean needs the tables (--gt with --pred) scored on the same draws, not --report folders")
         _compare_reports(report, names, format, output, overwrite, not no_plots, style, quiet)
         return
     if gt is None or not pred:
@@ -102,6 +112,7 @@ def compare_command(
         ci=ci,
         allow_missing_samples=allow_missing_samples,
         allow_train_overlap=allow_train_overlap,
+        mean=mean,
         plots=not no_plots,
         plot_format=plot_format.value,
         dpi=dpi,

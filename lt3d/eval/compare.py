@@ -6,6 +6,10 @@ object leaves it out for both: the interval of the difference is far narrower th
 figure's own when the tables share their luck. ``p_better`` is the share of replicates in which
 B's figure exceeds A's (replicates where a figure is undefined, e.g. a group without GT, are left
 out). A table compared with itself gives exactly 0 and [0, 0].
+
+With ``mean=True`` the comparison also gives the tables' mean figure (one method's training
+seeds, say) with the percentile interval of its per-replicate means: the uncertainty of the mean
+that the choice of test scenes leaves, with the tables' own spread beside it for the trainings'.
 """
 
 from __future__ import annotations
@@ -76,6 +80,11 @@ class Comparison:
                 _delta_cell(d["nd_score"]),
             ]
             lines.append(f"| {name} − {self.names[0]} | " + " | ".join(cells) + " |")
+        if "mean" in self.summary:
+            m = self.summary["mean"]
+            cells = [_value_cell(m["groups"][g]) for g in groups]
+            cells += [_value_cell(m["mean_ap"]), _value_cell(m["nd_score"])]
+            lines.append(f"| mean of the {len(self.names)} tables | " + " | ".join(cells) + " |")
         return "\n".join(lines) + "\n"
 
     def write(self, out_dir: str | Path, *, plots: bool = True, plot_format: str = "png", dpi: int = 150) -> list[Path]:
@@ -98,6 +107,10 @@ class Comparison:
 
 def _delta_cell(d: dict[str, float]) -> str:
     return f"{format_ap(d['delta'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, {format_ap(d['hi'], 1, 100)}]"
+
+
+def _value_cell(d: dict[str, float]) -> str:
+    return f"{format_ap(d['value'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, {format_ap(d['hi'], 1, 100)}]"
 
 
 def paired_delta(a: np.ndarray, b: np.ndarray, point: float, level: float) -> dict[str, float]:
@@ -152,6 +165,41 @@ def paired_deltas(base: EvalReport, other: EvalReport, level: float) -> dict[str
     }
 
 
+def mean_of_reports(reports: Sequence[EvalReport], level: float) -> dict[str, Any]:
+    """The reports' mean figures, each with the percentile interval of its per-replicate means
+    (the reports scored under the same draws): mean_ap, nd_score, groups and classes at LCA 0,
+    the other levels under ``lca``; each {"value", "lo", "hi"}. A group without GT is NaN.
+    """
+    reps = [r.replicates for r in reports]
+
+    def block(points: Sequence[float], replicates: Sequence[np.ndarray]) -> dict[str, float]:
+        return {"value": float(np.mean(points)), **interval(np.mean(np.stack(replicates), axis=0), level)}
+
+    def per_level(li: int, lv: int) -> dict[str, Any]:
+        key = str(lv)
+        return {
+            "groups": {
+                g: block([r.summary["lt3d"]["groups"][g][key] for r in reports], [rep.groups[g][:, li] for rep in reps])
+                for g in reps[0].groups
+            },
+            "classes": {
+                c: block(
+                    [np.mean(list(r.summary["lt3d"]["lca_aps"][key][c].values())) for r in reports],
+                    [rep.class_ap[:, li, i] for rep in reps],
+                )
+                for i, c in enumerate(reps[0].classes)
+            },
+        }
+
+    return {
+        "tables": len(reports),
+        "mean_ap": block([r.mean_ap for r in reports], [rep.mean_ap for rep in reps]),
+        "nd_score": block([r.nd_score for r in reports], [rep.nd_score for rep in reps]),
+        **per_level(0, 0),
+        "lca": {str(lv): per_level(li, lv) for li, lv in enumerate(reps[0].levels) if lv != 0},
+    }
+
+
 def _names(names: Sequence[str] | None, count: int, what: str) -> tuple[str, ...]:
     """The given names (one per table or report), or A, B, C, ..."""
     names = tuple(names) if names is not None else tuple(chr(ord("A") + i) for i in range(count))
@@ -178,6 +226,7 @@ def compare(
     allow_missing_samples: bool = False,
     allow_train_overlap: bool = False,
     max_boxes_policy: str = "error",
+    mean: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> Comparison:
     """Score ``baseline`` and each of ``others`` on one split under the same scene draws; each
@@ -198,6 +247,8 @@ def compare(
         allow_missing_samples: as ``lt3d.evaluate``.
         allow_train_overlap: as ``lt3d.evaluate``.
         max_boxes_policy: as ``lt3d.evaluate``.
+        mean: also the tables' mean with its interval (``mean_of_reports``; summary["mean"]), for
+            tables that are draws of one method (its training seeds).
         progress: called with a short message per table.
 
     Returns:
@@ -257,6 +308,8 @@ def compare(
         "num_objects": first.summary["lt3d"]["num_objects"],
         "group_definition": first.summary["lt3d"]["group_definition"],
     }
+    if mean:
+        summary["mean"] = mean_of_reports(reports, ci)
     return Comparison(names, tuple(reports), summary)
 
 

@@ -369,6 +369,32 @@ def scene_gaps(plan: StudyPlan, study: Study, seed: int, tables: dict[str, Path]
     return gaps
 
 
+def seed_mean_intervals(
+    plan: StudyPlan, study: Study, tables: dict[str, list[Path]]
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Method -> "<group>@<level>" -> {value, lo, hi}: the mean of the seeds' figures on REPORT with
+    the scene-bootstrap interval of that mean (every seed's table scored on each draw:
+    ``compare --mean``), one comparison a row.
+    """
+    intervals = {}
+    for i, (method, paths) in enumerate(tables.items()):
+        step = Compare(
+            plan.output / f"gt_{REPORT}",
+            tuple(paths),
+            tuple(f"seed{s}" for s in plan.seeds),
+            plan.output / "intervals" / f"{i:02d}",
+            SCENE_BOOTSTRAP,
+            what=f"scene bootstrap of the seed mean of {method}",
+            mean=True,
+        )
+        study.run(step)
+        mean = step.mean_figures()
+        intervals[method] = {
+            f"{g}@{lvl}": (mean if lvl == "0" else mean["lca"][lvl])["groups"][g] for g in GROUPS for lvl in ("0", "1")
+        }
+    return intervals
+
+
 def seed_ensemble(plan: StudyPlan, study: Study) -> str:
     """The training seeds' CenterPoint + hierarchy tables ensembled (WBF) on REPORT, scored with its
     scene-bootstrap interval and compared, paired over the same scene draws, with each seed's own
@@ -455,6 +481,7 @@ def run_study(plan: StudyPlan, display: StudyDisplay | None = None, launcher: An
         study.record_jobs([*train_jobs, *detect_jobs], [*trained, *detected])
     per_seed: dict[int, dict[str, dict[str, float]]] = {}
     details: dict[str, list[str]] = {}
+    tables: dict[str, list[Path]] = {}  # method -> its table of each seed
     gaps: dict[int, dict[str, dict[str, Any]]] = {}
     md = ""
     for seed in plan.seeds:
@@ -462,16 +489,18 @@ def run_study(plan: StudyPlan, display: StudyDisplay | None = None, launcher: An
         display.say("writing the table and the plots")
         study.flush()
         per_seed[seed] = {method: summary_row(summary) for method, summary in reports.items()}
-        for method, detail, _ in rows:
+        for method, detail, table in rows:
             details.setdefault(method, []).append(detail)
+            tables.setdefault(method, []).append(table)
         out = plan.seed_dir(seed)
         labelled = {method_label(m, [d]): per_seed[seed][m] for m, d, _ in rows}
         md = write_table(out, labelled, time_taken(time.time() - start, study.done_before), plan.preset, counts)
         write_plots(out, reports)
     if plan.seed_folders:
         labels = {method: method_label(method, ds) for method, ds in details.items()}
+        intervals = seed_mean_intervals(plan, study, tables) if len(plan.seeds) > 1 else None
         took = time_taken(time.time() - start, study.done_before)
-        md = write_seed_table(plan.output, per_seed, labels, took, plan.preset, plan.world_seed, counts)
+        md = write_seed_table(plan.output, per_seed, labels, took, plan.preset, plan.world_seed, counts, intervals)
         md += "\n" + write_gap_table(plan.output, per_seed, labels, gaps)
         if len(plan.seeds) > 1:  # one seed (--seeds 0) has nothing to ensemble
             md += "\n" + seed_ensemble(plan, study)

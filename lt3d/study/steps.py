@@ -566,7 +566,8 @@ class Evaluate:
 @dataclass(frozen=True)
 class Compare:
     """Tables compared with the first of them on a GT_DIR, paired over the same ``bootstrap``
-    scene draws (seed 0; ``lt3d-fuse compare`` without its figure).
+    scene draws (seed 0; ``lt3d-fuse compare`` without its figure); with ``mean`` also their mean
+    with its interval (``compare --mean``: the tables are one method's training seeds).
     """
 
     gt: Path
@@ -575,6 +576,7 @@ class Compare:
     out: Path
     bootstrap: int
     what: str = ""
+    mean: bool = False
 
     @property
     def done(self) -> Path:
@@ -595,6 +597,7 @@ class Compare:
             self.bootstrap,
             "--seed",
             0,
+            *(("--mean",) if self.mean else ()),
             "--no-plots",
             "-q",
             "-o",
@@ -612,12 +615,18 @@ class Compare:
             protocol=PROTOCOL,
             bootstrap=self.bootstrap,
             seed=0,
+            mean=self.mean,
             plots=False,
         )
 
     def deltas(self, name: str) -> dict[str, Any]:
         """compare.json's differences of the table named ``name`` minus the first, once it has run."""
         result: dict[str, Any] = json.loads(self.done.read_text())["deltas"][name]
+        return result
+
+    def mean_figures(self) -> dict[str, Any]:
+        """compare.json's mean of the tables with its intervals (a ``mean`` step, once it has run)."""
+        result: dict[str, Any] = json.loads(self.done.read_text())["mean"]
         return result
 
 

@@ -70,8 +70,13 @@ def write_seed_table(
     preset: str,
     world_seed: int,
     counts: dict[str, Any],
+    intervals: dict[str, dict[str, dict[str, float]]] | None = None,
 ) -> str:
-    """table.md / table.csv of mean ± sd (sample sd, n - 1) over the seeds' rows, and table.png."""
+    """table.md / table.csv of mean ± sd (sample sd, n - 1) over the seeds' rows, and table.png;
+    with ``intervals`` (method -> "<group>@<level>" -> {value, lo, hi}, fractions: the
+    scene-bootstrap interval of the seed mean) each LCA 0 cell also shows [lo, hi], and
+    intervals.csv holds them all.
+    """
     from lt3d.eval.numbers import format_ap
     from lt3d.eval.seed_stats import Spread
     from lt3d.files import write_text
@@ -84,10 +89,17 @@ def write_seed_table(
 
     def cell(method: str, key: str) -> str:
         mean, sd = stats(method, key)
-        return "n/a" if mean != mean else f"{format_ap(mean, 1)} ± {format_ap(sd, 1)}"
+        if mean != mean:
+            return "n/a"
+        text = f"{format_ap(mean, 1)} ± {format_ap(sd, 1)}"
+        if intervals is not None and key.endswith("@0"):
+            ci = intervals[method][key]
+            text += f" [{format_ap(ci['lo'], 1, 100)}, {format_ap(ci['hi'], 1, 100)}]"
+        return text
 
+    shown = "LCA 0 [95 % CI] / 1" if intervals is not None else "LCA 0 / 1"
     lines = [
-        "| method | " + " | ".join(f"{g} (LCA 0 / 1)" for g in GROUPS) + " | All (LCA 0) per seed |",
+        "| method | " + " | ".join(f"{g} ({shown})" for g in GROUPS) + " | All (LCA 0) per seed |",
         "|" + "---|" * (len(GROUPS) + 2),
     ]
     for method, label in labels.items():
@@ -103,6 +115,20 @@ def write_seed_table(
         f"{', '.join(map(str, seeds))} (one world, seed {world_seed}); {took}; fewest {REPORT} "
         f"boxes of a class: {few}. Each seed's own table: seed<N>/table.md.\n"
     )
+    if intervals is not None:
+        md += (
+            f"[lo, hi]: the 95 % scene-bootstrap interval of the seed mean ({SCENE_BOOTSTRAP} draws of the "
+            f"{REPORT} scenes, every seed's table scored on each draw: `lt3d-fuse compare --mean`), the "
+            "uncertainty the choice of test scenes leaves; ± sd is the trainings'. LCA 1 and the rest in "
+            "intervals.csv.\n"
+        )
+        rows = ["method,key,value,lo,hi"]
+        rows += [
+            f"{method},{key},{ci['value']:.6f},{ci['lo']:.6f},{ci['hi']:.6f}"
+            for method in labels
+            for key, ci in intervals[method].items()
+        ]
+        write_text(out / "intervals.csv", "\n".join(rows) + "\n")
     write_text(out / "table.md", md)
     csv = ["method," + ",".join(f"{k.replace('@', '_lca')}_{m}" for k in KEYS for m in ("mean", "sd"))]
     csv += [f"{method}," + ",".join(f"{v:.4f}" for k in KEYS for v in stats(method, k)) for method in labels]
