@@ -134,6 +134,11 @@ def test_compare_refuses_bad_calls(case):
         lt3d.compare(case.gt, case.pred, case.pred, frames=case.frames, bootstrap=0)
 
 
+def _both(files):
+    """``compare`` of the two tables in ``files`` on its GT_DIR."""
+    return ("compare", "--gt", files / "gt", "--pred", files / "full.parquet", "--pred", files / "shuffled.parquet")
+
+
 @pytest.fixture(scope="module")
 def files(case, tmp_path_factory):
     root = tmp_path_factory.mktemp("compare")
@@ -146,13 +151,7 @@ def files(case, tmp_path_factory):
 def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     out = tmp_path / "cmp"
     code, stdout, err = run_cli(
-        "compare",
-        "--gt",
-        files / "gt",
-        "--pred",
-        files / "full.parquet",
-        "--pred",
-        files / "shuffled.parquet",
+        *_both(files),
         "--bootstrap",
         "50",
         "-o",
@@ -166,13 +165,7 @@ def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     assert set(summary["deltas"]["shuffled"]["groups"]) == {"Many", "Medium", "Few", "All"}
     assert "| shuffled − full |" in stdout and "mean" not in summary
     code, stdout, err = run_cli(
-        "compare",
-        "--gt",
-        files / "gt",
-        "--pred",
-        files / "full.parquet",
-        "--pred",
-        files / "shuffled.parquet",
+        *_both(files),
         "--bootstrap",
         "50",
         "--mean",
@@ -189,13 +182,7 @@ def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     (out / "mine.txt").write_text("keep me")
     before = (out / "compare.json").read_bytes()
     code, _, err = run_cli(
-        "compare",
-        "--gt",
-        files / "gt",
-        "--pred",
-        files / "full.parquet",
-        "--pred",
-        files / "shuffled.parquet",
+        *_both(files),
         "--bootstrap",
         "20",
         "-o",
@@ -204,13 +191,7 @@ def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
     assert code == 1 and "not empty" in err and "--overwrite" in err
     assert (out / "compare.json").read_bytes() == before
     code, _, err = run_cli(
-        "compare",
-        "--gt",
-        files / "gt",
-        "--pred",
-        files / "full.parquet",
-        "--pred",
-        files / "shuffled.parquet",
+        *_both(files),
         "--bootstrap",
         "20",
         "-o",
@@ -235,13 +216,7 @@ def test_compare_cli_writes_json_table_and_figure(files, tmp_path, run_cli):
 def test_compare_cli_refuses_before_any_work(files, tmp_path, run_cli, args, message):
     out = tmp_path / "cmp"
     code, _, err = run_cli(
-        "compare",
-        "--gt",
-        files / "gt",
-        "--pred",
-        files / "full.parquet",
-        "--pred",
-        files / "shuffled.parquet",
+        *_both(files),
         "-o",
         out,
         *args,
