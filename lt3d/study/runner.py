@@ -123,7 +123,8 @@ class Study:
         self.display = display or StudyDisplay()
         self.commands: list[str] = []
         self.log = out / "commands.sh"
-        self.done_before = 0  # steps this run found done (by an earlier run of the study)
+        self.done_before = 0  # steps this run found done by an earlier run of the study
+        self.made: set[Path] = set()  # the outputs this run made (its steps, its jobs)
 
     def flush(self) -> None:
         from lt3d.files import write_text
@@ -141,7 +142,7 @@ class Study:
         line = command_line(step.argv())
         if step.done.exists():
             self.commands.append(f"# done already: {line}")
-            self.done_before += 1
+            self.done_before += step.done not in self.made  # a job of this run made it, or an earlier run
             return
         self.display.say(step.what)
         self.commands.append(line)
@@ -150,6 +151,7 @@ class Study:
             step.run(self.display)
         except LT3DError as exc:
             raise LT3DError(f"study step failed ({step.what}): {exc.problems[0]}", exc.problems[1:] or None) from None
+        self.made.add(step.done)
 
     def record_jobs(self, steps: list[Any], submitted: list[Any]) -> None:
         """A batch of job steps: those ``submitted`` marked as jobs (each job's folder has its log),
@@ -158,7 +160,10 @@ class Study:
         names = {job.name for job in submitted}
         for step in steps:
             mark = f"as a job (jobs/{step.name}/)" if step.name in names else "done already"
-            self.done_before += step.name not in names
+            if step.name in names:
+                self.made.add(step.done)
+            else:
+                self.done_before += 1
             self.commands.append(f"# {mark}: {step.command_line}")
         self.flush()
 
