@@ -41,10 +41,11 @@ def test_only_what_an_earlier_run_made_counts_as_done_before(tmp_path):
     study.record_jobs(jobs, [jobs[0]])  # the second one was done before the launcher ran
     assert study.done_before == 2
     study.run(_Touch(by_job))  # the step after the job finds the job's output
+    study.run(_Touch(skipped_job))  # ... and the step of the job done before, counted once
     assert study.done_before == 2 and by_job.read_text() == "made by the job"
     commands = (tmp_path / "commands.sh").read_text()
-    # commands.sh marks every skipped step so (a, b listed again, d; c's step after its job is not
-    # flushed yet); done_before counts only the earlier run's
+    # commands.sh marks every skipped step so (a, b listed again, d; the steps after the jobs are
+    # not flushed yet); done_before counts only the earlier run's
     assert commands.count("# done already: ") == 3 and "# as a job (jobs/c/): lt3d-fuse touch " in commands
 
 

@@ -123,8 +123,13 @@ class Study:
         self.display = display or StudyDisplay()
         self.commands: list[str] = []
         self.log = out / "commands.sh"
-        self.done_before = 0  # steps this run found done by an earlier run of the study
         self.made: set[Path] = set()  # the outputs this run made (its steps, its jobs)
+        self.found: set[Path] = set()  # the outputs an earlier run of the study had made
+
+    @property
+    def done_before(self) -> int:
+        """How many steps an earlier run had done (each once, however often this run meets it)."""
+        return len(self.found)
 
     def flush(self) -> None:
         from lt3d.files import write_text
@@ -142,7 +147,8 @@ class Study:
         line = command_line(step.argv())
         if step.done.exists():
             self.commands.append(f"# done already: {line}")
-            self.done_before += step.done not in self.made  # a job of this run made it, or an earlier run
+            if step.done not in self.made:  # not this run's own job's: an earlier run's
+                self.found.add(step.done)
             return
         self.display.say(step.what)
         self.commands.append(line)
@@ -160,10 +166,7 @@ class Study:
         names = {job.name for job in submitted}
         for step in steps:
             mark = f"as a job (jobs/{step.name}/)" if step.name in names else "done already"
-            if step.name in names:
-                self.made.add(step.done)
-            else:
-                self.done_before += 1
+            (self.made if step.name in names else self.found).add(step.done)
             self.commands.append(f"# {mark}: {step.command_line}")
         self.flush()
 
