@@ -21,7 +21,7 @@ from lt3d.study.definition import (
     BASES,
     DIST_EDGES_M,
     FALLBACK_RADIUS_M,
-    GROUPS,
+    KEYS,
     REPORT,
     SCENE_BOOTSTRAP,
     SWEEP_RADII_M,
@@ -368,13 +368,16 @@ def scene_gaps(plan: StudyPlan, study: Study, seed: int, tables: dict[str, Path]
             what=f"scene bootstrap of {method} against {base}",
         )
         study.run(comparison)
-        deltas = comparison.deltas("row")
-        gaps[method] = {
-            f"{g}@{lvl}": (deltas if lvl == "0" else deltas["lca"][lvl])["groups"][g]
-            for g in GROUPS
-            for lvl in ("0", "1")
-        }
+        gaps[method] = by_group_key(comparison.deltas("row"))
     return gaps
+
+
+def by_group_key(block: dict[str, Any]) -> dict[str, Any]:
+    """A compare.json block (a table's deltas, or the tables' mean) as "<group>@<level>" -> its
+    entry, at LCA 0 and 1 (the keys of the study's tables).
+    """
+    levels = {key: key.split("@") for key in KEYS}
+    return {key: (block if lvl == "0" else block["lca"][lvl])["groups"][g] for key, (g, lvl) in levels.items()}
 
 
 def seed_mean_intervals(
@@ -396,10 +399,7 @@ def seed_mean_intervals(
             mean=True,
         )
         study.run(step)
-        mean = step.mean_figures()
-        intervals[method] = {
-            f"{g}@{lvl}": (mean if lvl == "0" else mean["lca"][lvl])["groups"][g] for g in GROUPS for lvl in ("0", "1")
-        }
+        intervals[method] = by_group_key(step.mean_figures())
     return intervals
 
 
