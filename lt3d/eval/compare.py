@@ -73,18 +73,15 @@ class Comparison:
             cells = [format_ap(report.groups[g], 1, 100) for g in groups]
             cells += [format_ap(report.mean_ap, 1, 100), format_ap(report.nd_score, 1, 100)]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+
+        def with_intervals(label: str, block: dict[str, Any], point: str) -> str:
+            figures = [block["groups"][g] for g in groups] + [block["mean_ap"], block["nd_score"]]
+            return f"| {label} | " + " | ".join(_interval_cell(f, point) for f in figures) + " |"
+
         for name in self.names[1:]:
-            d = self.summary["deltas"][name]
-            cells = [_delta_cell(d["groups"][g]) for g in groups] + [
-                _delta_cell(d["mean_ap"]),
-                _delta_cell(d["nd_score"]),
-            ]
-            lines.append(f"| {name} − {self.names[0]} | " + " | ".join(cells) + " |")
+            lines.append(with_intervals(f"{name} − {self.names[0]}", self.summary["deltas"][name], "delta"))
         if "mean" in self.summary:
-            m = self.summary["mean"]
-            cells = [_value_cell(m["groups"][g]) for g in groups]
-            cells += [_value_cell(m["mean_ap"]), _value_cell(m["nd_score"])]
-            lines.append(f"| mean of the {len(self.names)} tables | " + " | ".join(cells) + " |")
+            lines.append(with_intervals(f"mean of the {len(self.names)} tables", self.summary["mean"], "value"))
         return "\n".join(lines) + "\n"
 
     def write(self, out_dir: str | Path, *, plots: bool = True, plot_format: str = "png", dpi: int = 150) -> list[Path]:
@@ -105,12 +102,9 @@ class Comparison:
         return paths
 
 
-def _delta_cell(d: dict[str, float]) -> str:
-    return f"{format_ap(d['delta'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, {format_ap(d['hi'], 1, 100)}]"
-
-
-def _value_cell(d: dict[str, float]) -> str:
-    return f"{format_ap(d['value'], 1, 100)} [{format_ap(d['lo'], 1, 100)}, {format_ap(d['hi'], 1, 100)}]"
+def _interval_cell(d: dict[str, float], point: str = "delta") -> str:
+    """``d[point] [lo, hi]`` in %: a difference ("delta") or a mean ("value") with its interval."""
+    return f"{format_ap(d[point], 1, 100)} [{format_ap(d['lo'], 1, 100)}, {format_ap(d['hi'], 1, 100)}]"
 
 
 def paired_delta(a: np.ndarray, b: np.ndarray, point: float, level: float) -> dict[str, float]:
@@ -355,7 +349,7 @@ def plot_class_deltas(comparison: Comparison, path: Path, style: PlotStyle) -> P
         all_d = comparison.summary["deltas"][name]["groups"]["All"]
         ax.set(
             ylabel="AP difference (points)",
-            title=f"{name} − {comparison.names[0]}: All {_delta_cell(all_d)}, P(better) {all_d['p_better']:.2f}",
+            title=f"{name} − {comparison.names[0]}: All {_interval_cell(all_d)}, P(better) {all_d['p_better']:.2f}",
         )
         legend_outside(ax)
     boot = comparison.summary["bootstrap"]
