@@ -59,8 +59,16 @@ def write_plots(out: Path, reports: dict[str, dict[str, Any]]) -> None:
     plt.close(fig)
 
 
-def seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: list[int]) -> None:
-    """table.png: each method's mAP % at LCA 0 per group, bars at the mean, whiskers ± 1 sd."""
+def seed_bars(
+    out: Path,
+    rows: dict[str, list[tuple[float, float]]],
+    seeds: list[int],
+    intervals: dict[str, list[tuple[float, float]]] | None = None,
+) -> None:
+    """table.png: each method's mAP % at LCA 0 per group, bars at the mean, a thick whisker ± 1 sd
+    over the seeds and, with ``intervals`` (method -> per group (lo, hi) in %, the scene-bootstrap
+    interval of the seed mean), a thin capped whisker from lo to hi.
+    """
     import numpy as np
 
     from lt3d.plotting import PlotStyle, pyplot, save_figure
@@ -69,17 +77,23 @@ def seed_bars(out: Path, rows: dict[str, list[tuple[float, float]]], seeds: list
     width = 0.8 / len(GROUPS)
     x = np.arange(len(rows))
     for j, group in enumerate(GROUPS):
-        means = np.array([r[j][0] for r in rows.values()])
-        sds = np.array([r[j][1] for r in rows.values()])
-        ax.bar(
-            x + (j - (len(GROUPS) - 1) / 2) * width,
-            np.nan_to_num(means),
-            width,
-            yerr=np.nan_to_num(sds),
-            capsize=2,
-            label=group,
-        )
+        means = np.nan_to_num(np.array([r[j][0] for r in rows.values()]))
+        sds = np.nan_to_num(np.array([r[j][1] for r in rows.values()]))
+        at = x + (j - (len(GROUPS) - 1) / 2) * width
+        ax.bar(at, means, width, label=group)
+        if intervals is None:
+            ax.errorbar(at, means, yerr=sds, fmt="none", ecolor="black", capsize=2, lw=1)
+            continue
+        lo = np.nan_to_num(np.array([intervals[m][j][0] for m in rows]))
+        hi = np.nan_to_num(np.array([intervals[m][j][1] for m in rows]))
+        span = np.stack([np.maximum(means - lo, 0), np.maximum(hi - means, 0)])
+        ax.errorbar(at, means, yerr=sds, fmt="none", ecolor="0.25", lw=3.5, alpha=0.7)
+        ax.errorbar(at, means, yerr=span, fmt="none", ecolor="black", capsize=2, lw=0.8)
     ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=7)
-    ax.set(ylabel="mAP % (LCA 0)", title=f"the study on {REPORT}: mean ± sd over seeds {', '.join(map(str, seeds))}")
+    spread = "thick: ± 1 sd over seeds, thin: 95 % scene-bootstrap interval" if intervals else "whiskers ± 1 sd"
+    ax.set(
+        ylabel="mAP % (LCA 0)",
+        title=f"the study on {REPORT}: mean over seeds {', '.join(map(str, seeds))} ({spread})",
+    )
     ax.legend(fontsize=8)
     save_figure(fig, out / "table.png", PlotStyle(dpi=90))  # the study's other figures' resolution

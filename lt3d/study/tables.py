@@ -133,7 +133,13 @@ def write_seed_table(
     csv = ["method," + ",".join(f"{k.replace('@', '_lca')}_{m}" for k in KEYS for m in ("mean", "sd"))]
     csv += [f"{method}," + ",".join(f"{v:.4f}" for k in KEYS for v in stats(method, k)) for method in labels]
     write_text(out / "table.csv", "\n".join(csv) + "\n")
-    seed_bars(out, {labels[m]: [stats(m, f"{g}@0") for g in GROUPS] for m in labels}, seeds)
+    shown_ci = None
+    if intervals is not None:
+        shown_ci = {
+            labels[m]: [(100 * intervals[m][f"{g}@0"]["lo"], 100 * intervals[m][f"{g}@0"]["hi"]) for g in GROUPS]
+            for m in labels
+        }
+    seed_bars(out, {labels[m]: [stats(m, f"{g}@0") for g in GROUPS] for m in labels}, seeds, shown_ci)
     return md
 
 
