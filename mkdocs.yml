@@ -42,6 +42,7 @@ nav:
       - The velocity head: notes/velocity.md
       - CenterNet2-lite small: notes/centernet2-lite-small.md
       - Reproducibility across machines: notes/reproducibility.md
+      - "Ensembling: the IoU on val": notes/ensemble-iou.md
   - Testing: testing.md
   - Architecture: architecture.md
   - Changelog: changelog.md
