@@ -90,7 +90,9 @@ def seed_bars(
         ax.errorbar(at, means, yerr=sds, fmt="none", ecolor="0.25", lw=3.5, alpha=0.7)
         ax.errorbar(at, means, yerr=span, fmt="none", ecolor="black", capsize=2, lw=0.8)
     ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=7)
-    spread = "thick: ± 1 sd over seeds, thin: 95 % scene-bootstrap interval" if intervals else "whiskers ± 1 sd"
+    spread = "whiskers ± 1 sd"
+    if intervals is not None:
+        spread = "thick: ± 1 sd over seeds, thin: 95 % scene-bootstrap interval"
     ax.set(
         ylabel="mAP % (LCA 0)",
         title=f"the study on {REPORT}: mean over seeds {', '.join(map(str, seeds))} ({spread})",
